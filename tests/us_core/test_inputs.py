@@ -1,0 +1,188 @@
+"""Every bad input gives a clear error naming the argument; degenerate valid input works."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import shapely
+
+from us_core import (
+    ActorShape,
+    GaussianTrajectory,
+    GoalPath,
+    InputError,
+    StitchError,
+    StitchParams,
+    stitch,
+    stitch_batch,
+)
+
+EYE = np.tile(np.eye(2), (3, 1, 1))
+MEANS = np.c_[np.arange(1.0, 4.0), np.zeros(3)]
+GOAL = GoalPath([[0, 0], [10, 0]])
+
+
+def test_error_base() -> None:
+    assert issubclass(InputError, ValueError) and issubclass(InputError, StitchError)
+
+
+@pytest.mark.parametrize(
+    ("means", "cov", "match"),
+    [
+        (np.c_[[1, np.nan, 3], [0, 0, 0]], EYE, r"means\[1\]: contains NaN or inf"),
+        (np.c_[[1, np.inf, 3], [0, 0, 0]], EYE, r"means\[1\]"),
+        (
+            MEANS,
+            np.where(np.arange(3)[:, None, None] == 2, np.nan, EYE),
+            r"covariances\[2\]: contains NaN",
+        ),
+        (
+            MEANS,
+            np.array([np.eye(2), [[1, 0.5], [0, 1]], np.eye(2)]),
+            r"covariances\[1\]: is not symmetric",
+        ),
+        (
+            MEANS,
+            np.array([np.eye(2), np.eye(2), [[1, 2], [2, 1]]]),
+            r"covariances\[2\]: is not positive definite",
+        ),
+        (
+            MEANS,
+            np.array([np.eye(2), -np.eye(2), np.eye(2)]),
+            r"covariances\[1\]: is not positive definite",
+        ),
+        (MEANS, EYE[:2], r"covariances: must have shape \(H, 2, 2\) = \(3, 2, 2\)"),
+        (MEANS[:, :1], EYE, r"means: must have shape \(H, 2\)"),
+        (np.zeros((0, 2)), EYE[:0], r"means: must have shape \(H, 2\) with H >= 1"),
+    ],
+)
+def test_bad_trajectory(means: np.ndarray, cov: np.ndarray, match: str) -> None:
+    with pytest.raises(InputError, match=match):
+        GaussianTrajectory(means, cov)
+
+
+def test_nearly_symmetric_is_symmetrised() -> None:
+    cov = np.array([[[1.0, 0.3], [0.3 + 1e-12, 2.0]]])
+    traj = GaussianTrajectory([[0.0, 0.0]], cov)
+    assert traj.covariances[0, 0, 1] == traj.covariances[0, 1, 0]
+
+
+@pytest.mark.parametrize(
+    ("dt", "match"),
+    [
+        (0.0, "dt: must be finite and > 0"),
+        (-1, "dt"),
+        (np.nan, "dt"),
+        ("x", "dt: must be a number"),
+    ],
+)
+def test_bad_dt(dt: object, match: str) -> None:
+    with pytest.raises(InputError, match=match):
+        GaussianTrajectory(MEANS, EYE, dt=dt)
+
+
+def test_bad_headings() -> None:
+    with pytest.raises(InputError, match=r"headings: must have shape \(H,\) = \(3,\)"):
+        GaussianTrajectory(MEANS, EYE, headings=[0.0, 1.0])
+
+
+@pytest.mark.parametrize(
+    ("points", "match"),
+    [
+        ([[0, 0]], "at least two distinct points"),
+        ([[1, 1], [1, 1 + 1e-12]], "at least two distinct points"),
+        ([[0, 0], [np.nan, 1]], r"points\[1\]: contains NaN"),
+        ([0, 1, 2], r"points: must have shape \(K\+1, 2\)"),
+    ],
+)
+def test_bad_goal(points: list, match: str) -> None:
+    with pytest.raises(InputError, match=match):
+        GoalPath(points)
+
+
+def test_goal_from_linestring_and_merging() -> None:
+    g = GoalPath.from_linestring(shapely.LineString([(0, 0), (0, 0), (1, 0), (1, 1e-10), (2, 0)]))
+    np.testing.assert_array_equal(g.points, [[0, 0], [1, 0], [2, 0]])
+    with pytest.raises(InputError, match="line: must be a shapely LineString"):
+        GoalPath.from_linestring([(0, 0), (1, 1)])
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"lambda0": -0.1}, "lambda0: must be >= 0"),
+        ({"alpha": 0.0}, r"alpha: must be in \(0, 1\]"),
+        ({"alpha": 1.5}, r"alpha: must be in \(0, 1\]"),
+        ({"c": 0.0}, "c: must be > 0"),
+        ({"c": -1.0}, "c: must be > 0"),
+        ({"iterations": 0}, "iterations: must be >= 1"),
+        ({"iterations": 2.5}, "iterations: must be an integer"),
+        ({"sample_distance": 0.0}, r"sample_distance: must be in \(0, decay_distance"),
+        ({"sample_distance": 11.0}, r"sample_distance: must be in \(0, decay_distance = 10.0\]"),
+        (
+            {"projection": "manhattan"},
+            "projection: unknown 'manhattan'; valid: mahalanobis, euclidean",
+        ),
+        ({"lambda0": np.inf}, "lambda0: must be finite"),
+        ({"decay": 3}, "decay: must be a callable"),
+        ({"decay_distance": 0.0}, "decay_distance: must be > 0"),
+    ],
+)
+def test_bad_params(kwargs: dict, match: str) -> None:
+    with pytest.raises(InputError, match=match):
+        StitchParams(**kwargs)
+
+
+def test_bad_method_and_polygons() -> None:
+    traj = GaussianTrajectory(MEANS, EYE)
+    with pytest.raises(InputError, match="method: unknown 'fast'; valid: alternating, exact"):
+        stitch(traj, GOAL, method="fast")
+    with pytest.raises(InputError, match=r"polygons: has 2 footprints but means has H = 3"):
+        stitch(traj, GOAL, np.zeros((2, 4, 2)))
+    with pytest.raises(InputError, match=r"polygons: must have shape \(H, V, 2\) with V >= 3"):
+        stitch(traj, GOAL, np.zeros((3, 2, 2)))
+    with pytest.raises(InputError, match=r"polygons\[1\]: contains NaN"):
+        stitch(traj, GOAL, np.where(np.arange(3)[:, None, None] == 1, np.nan, np.zeros((3, 4, 2))))
+    with pytest.raises(InputError, match="either polygons or shape"):
+        stitch(traj, GOAL, np.zeros((3, 4, 2)), shape=ActorShape(4, 2))
+    with pytest.raises(InputError, match="width: must be finite and > 0"):
+        ActorShape(4.0, 0.0)
+    with pytest.raises(InputError, match=r"goals: has 1 entries for 2 trajectories"):
+        stitch_batch([traj, traj], [GOAL])
+    with pytest.raises(InputError, match=r"trajectories\[0\]: must be GaussianTrajectory"):
+        stitch_batch([MEANS], GOAL)
+
+
+def test_bad_decay_output() -> None:
+    traj = GaussianTrajectory(np.c_[np.arange(1.0, 4.0), [0, 5, 9]], EYE)
+    params = StitchParams(decay=lambda t, big_t: -np.ones_like(t))
+    with pytest.raises(InputError, match=r"decay: f\(t, T\) must return one finite value > 0"):
+        stitch(traj, GOAL, params=params)
+
+
+@pytest.mark.parametrize("method", ["alternating", "exact"])
+def test_degenerate_but_valid(method: str) -> None:
+    # H = 1 with a two-point path.
+    one = GaussianTrajectory([[1.0, 1.0]], [np.eye(2)])
+    r = stitch(one, GOAL, shape=ActorShape(4, 2), method=method)
+    assert r.prefix.shape == (1, 2) and r.breakaway == 1
+    # Duplicate consecutive points in the goal.
+    g = GoalPath([[0, 0], [5, 0], [5, 0], [10, 0]])
+    assert g.num_segments == 2
+    assert np.isfinite(stitch(GaussianTrajectory(MEANS, EYE), g, method=method).path).all()
+    # Footprint overlapping the path everywhere: T = H; nowhere (and far): T = 0.
+    on = stitch(GaussianTrajectory(MEANS, EYE), GOAL, shape=ActorShape(4, 2), method=method)
+    assert on.breakaway == 3 and (on.scores == 1).all()
+    far = stitch(
+        GaussianTrajectory(MEANS + [0, 50], EYE), GOAL, shape=ActorShape(4, 2), method=method
+    )
+    assert far.breakaway == 0 and (far.scores < 1e-100).all()
+    # λ0 = 0 with T = H: y = μ.
+    r0 = stitch(
+        GaussianTrajectory(MEANS + [0, 0.5], EYE),
+        GOAL,
+        params=StitchParams(lambda0=0),
+        method=method,
+    )
+    assert r0.breakaway == 3
+    np.testing.assert_array_equal(r0.prefix, MEANS + [0, 0.5])

@@ -1,0 +1,52 @@
+"""Uncertainty-aware stitching of learned short-term trajectories with lane paths.
+
+The paper's method (Yalamanchi et al., IEEE IV 2020), exact to ``CONTRACT.md`` §1–2:
+compatibility scores and breakaway, the λ_t schedule, the alternating and exact per-waypoint
+solvers, the extension along the lane and the full path.
+
+Examples
+--------
+>>> import numpy as np
+>>> from us_core import ActorShape, GaussianTrajectory, GoalPath, stitch
+>>> t = np.arange(1, 61) * 0.1
+>>> traj = GaussianTrajectory(np.c_[10 * t, np.zeros(60)], np.tile(np.eye(2), (60, 1, 1)))
+>>> stitch(traj, GoalPath([[0, 1], [100, 1]]), shape=ActorShape(4.5, 1.9)).breakaway
+60
+"""
+
+from us_core.compatibility import breakaway, compatibility_scores, footprints
+from us_core.errors import InputError, StitchError
+from us_core.extension import extension, full_path
+from us_core.inputs import ActorShape, GaussianTrajectory, GoalPath, StitchParams
+from us_core.schedule import lambda_schedule
+from us_core.solvers import (
+    METHODS,
+    posterior_covariances,
+    solve_alternating,
+    solve_exact,
+    waypoint_objective,
+)
+from us_core.stitch import StitchResult, stitch, stitch_batch
+
+__all__ = [
+    "METHODS",
+    "ActorShape",
+    "GaussianTrajectory",
+    "GoalPath",
+    "InputError",
+    "StitchError",
+    "StitchParams",
+    "StitchResult",
+    "breakaway",
+    "compatibility_scores",
+    "extension",
+    "footprints",
+    "full_path",
+    "lambda_schedule",
+    "posterior_covariances",
+    "solve_alternating",
+    "solve_exact",
+    "stitch",
+    "stitch_batch",
+    "waypoint_objective",
+]

@@ -1,0 +1,262 @@
+"""Batched geometry kernels on padded arrays: the hot path of every public function.
+
+Everything here works on ``A`` actors at once: points ``(A, N, 2)`` against goal paths packed into
+``(A, K, 2)`` segment arrays (shorter paths padded with invalid segments). One actor is ``A = 1``,
+so a single call and a batch run the very same arithmetic and return the same numbers.
+
+Two implementations share one signature: numpy (always) and numba (the ``fast`` extra, used
+automatically when importable; see :mod:`us_core._numba`). ``USE_NUMBA`` switches between them.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from us_core.inputs import GoalPath
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+# Ties between segments: a candidate within this of the least value counts as tied, and the one
+# with the smallest arc length wins. Relative part for large values, absolute part (m²) for ~0.
+TIE_RTOL = 1e-12
+TIE_ATOL = 1e-20
+
+
+@dataclass(frozen=True, eq=False)
+class PackedGoals:
+    """Goal paths of ``A`` actors padded to the longest one's ``K`` segments."""
+
+    starts: FloatArray  # (A, K, 2) segment start points
+    vectors: FloatArray  # (A, K, 2) segment vectors b - a
+    len2: FloatArray  # (A, K) squared lengths (1 on padding, never 0)
+    lengths: FloatArray  # (A, K)
+    seg_arcs: FloatArray  # (A, K) arc length at each segment start
+    vert_arcs: FloatArray  # (A, K+1) arc length at each vertex, +inf on padding
+    nseg: IntArray  # (A,) number of real segments
+    total: FloatArray  # (A,) path length
+    valid: NDArray[np.bool_]  # (A, K)
+
+    @classmethod
+    def pack(cls, goals: Sequence[GoalPath]) -> PackedGoals:
+        """Pack goal paths (one per actor)."""
+        a = len(goals)
+        nseg = np.array([g.num_segments for g in goals], dtype=np.int64)
+        k = int(nseg.max())
+        if a == 1:
+            g = goals[0]
+            starts = g.starts[None]
+            vectors = g.vectors[None]
+            lengths = g.lengths[None]
+            vert = g.arcs[None]
+            valid = np.ones((1, k), dtype=bool)
+        else:
+            starts = np.zeros((a, k, 2))
+            # Padding: unit segments along x (finite arithmetic), masked out by ``valid``.
+            vectors = np.zeros((a, k, 2))
+            vectors[..., 0] = 1.0
+            lengths = np.ones((a, k))
+            vert = np.full((a, k + 1), np.inf)
+            valid = np.arange(k)[None, :] < nseg[:, None]
+            for i, g in enumerate(goals):
+                n = g.num_segments
+                starts[i, :n] = g.starts
+                vectors[i, :n] = g.vectors
+                lengths[i, :n] = g.lengths
+                vert[i, : n + 1] = g.arcs
+        return cls(
+            starts=starts,
+            vectors=vectors,
+            len2=lengths * lengths,
+            lengths=lengths,
+            seg_arcs=vert[:, :-1],
+            vert_arcs=vert,
+            nseg=nseg,
+            total=np.array([g.length for g in goals]),
+            valid=valid,
+        )
+
+
+def _first_min(values: FloatArray, arcs: FloatArray) -> IntArray:
+    """Index of the least value over the last axis, ties to the smallest arc length."""
+    vmin = values.min(axis=-1, keepdims=True)
+    tied = values <= vmin * (1.0 + TIE_RTOL) + TIE_ATOL
+    # Segments are ordered by arc length; within a tie the first segment holds the smallest arc,
+    # except that a later segment can hold the same arc (its start vertex). argmin on the arc of
+    # the tied candidates picks the smallest and, among equal arcs, the first segment.
+    return np.argmin(np.where(tied, arcs, np.inf), axis=-1)
+
+
+def project_euclidean_np(
+    points: FloatArray, goals: PackedGoals
+) -> tuple[IntArray, FloatArray, FloatArray]:
+    """Closest point of each actor's path to its points.
+
+    Parameters
+    ----------
+    points : (A, N, 2)
+    goals : PackedGoals
+
+    Returns
+    -------
+    segments (A, N) int, taus (A, N) in [0, 1], squared distances (A, N).
+    """
+    rel = points[:, :, None, :] - goals.starts[:, None, :, :]
+    vx = goals.vectors[:, None, :, 0]
+    vy = goals.vectors[:, None, :, 1]
+    tau = np.clip((rel[..., 0] * vx + rel[..., 1] * vy) / goals.len2[:, None, :], 0.0, 1.0)
+    ex = rel[..., 0] - tau * vx
+    ey = rel[..., 1] - tau * vy
+    d2 = ex * ex + ey * ey
+    if not goals.valid.all():
+        d2 = np.where(goals.valid[:, None, :], d2, np.inf)
+    arcs = goals.seg_arcs[:, None, :] + tau * goals.lengths[:, None, :]
+    k = _first_min(d2, arcs)
+    idx = k[..., None]
+    return (
+        k,
+        np.take_along_axis(tau, idx, axis=-1)[..., 0],
+        np.take_along_axis(d2, idx, axis=-1)[..., 0],
+    )
+
+
+def project_mahalanobis_np(
+    points: FloatArray, weights: FloatArray, goals: PackedGoals
+) -> tuple[IntArray, FloatArray, FloatArray]:
+    """Point g of each path least in (g − p)ᵀW(g − p), one weight matrix per point.
+
+    On segment a + τ(b − a) the quadratic in τ is minimised in closed form,
+    τ* = clamp(dᵀW(p − a) / dᵀWd, 0, 1), then the least over the segments is taken.
+
+    Parameters
+    ----------
+    points : (A, N, 2)
+    weights : (A, N, 2, 2) symmetric positive definite
+    goals : PackedGoals
+
+    Returns
+    -------
+    segments (A, N) int, taus (A, N), values (A, N) of the quadratic at the minimiser.
+    """
+    w00 = weights[:, :, 0, 0, None]
+    w01 = weights[:, :, 0, 1, None]
+    w11 = weights[:, :, 1, 1, None]
+    rx = points[:, :, None, 0] - goals.starts[:, None, :, 0]
+    ry = points[:, :, None, 1] - goals.starts[:, None, :, 1]
+    vx = goals.vectors[:, None, :, 0]
+    vy = goals.vectors[:, None, :, 1]
+    wvx = w00 * vx + w01 * vy
+    wvy = w01 * vx + w11 * vy
+    dwd = vx * wvx + vy * wvy
+    tau = np.clip((rx * wvx + ry * wvy) / dwd, 0.0, 1.0)
+    ex = rx - tau * vx
+    ey = ry - tau * vy
+    val = w00 * ex * ex + 2.0 * w01 * ex * ey + w11 * ey * ey
+    if not goals.valid.all():
+        val = np.where(goals.valid[:, None, :], val, np.inf)
+    arcs = goals.seg_arcs[:, None, :] + tau * goals.lengths[:, None, :]
+    k = _first_min(val, arcs)
+    idx = k[..., None]
+    return (
+        k,
+        np.take_along_axis(tau, idx, axis=-1)[..., 0],
+        np.take_along_axis(val, idx, axis=-1)[..., 0],
+    )
+
+
+def _load_numba() -> Any:
+    if os.environ.get("US_CORE_DISABLE_NUMBA", "") not in ("", "0"):
+        return None
+    try:
+        from us_core import _numba
+    except ImportError:
+        return None
+    return _numba
+
+
+_NB = _load_numba()
+#: True when the compiled kernels are in use (numba installed and not disabled by
+#: ``US_CORE_DISABLE_NUMBA=1``).
+USE_NUMBA: bool = _NB is not None
+
+
+def project_euclidean(
+    points: FloatArray, goals: PackedGoals
+) -> tuple[IntArray, FloatArray, FloatArray]:
+    """Dispatch :func:`project_euclidean_np` or its compiled twin."""
+    if USE_NUMBA and _NB is not None:
+        return _NB.project_euclidean(points, goals)
+    return project_euclidean_np(points, goals)
+
+
+def project_mahalanobis(
+    points: FloatArray, weights: FloatArray, goals: PackedGoals
+) -> tuple[IntArray, FloatArray, FloatArray]:
+    """Dispatch :func:`project_mahalanobis_np` or its compiled twin."""
+    if USE_NUMBA and _NB is not None:
+        return _NB.project_mahalanobis(points, weights, goals)
+    return project_mahalanobis_np(points, weights, goals)
+
+
+def gather_points(
+    goals: PackedGoals, segments: IntArray, taus: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Points ``a_k + τ(b_k − a_k)`` and their arc lengths, shapes (A, N, 2) and (A, N)."""
+    sx = np.take_along_axis(goals.starts[..., 0], segments, axis=1)
+    sy = np.take_along_axis(goals.starts[..., 1], segments, axis=1)
+    vx = np.take_along_axis(goals.vectors[..., 0], segments, axis=1)
+    vy = np.take_along_axis(goals.vectors[..., 1], segments, axis=1)
+    pts = np.stack((sx + taus * vx, sy + taus * vy), axis=-1)
+    arcs = np.take_along_axis(goals.seg_arcs, segments, axis=1) + taus * np.take_along_axis(
+        goals.lengths, segments, axis=1
+    )
+    return pts, arcs
+
+
+def segment_at_arc(goals: PackedGoals, arcs: FloatArray) -> IntArray:
+    """Segment holding each arc length (A, N): the later one at a vertex, clamped to the path."""
+    inner = goals.vert_arcs[:, None, 1:-1]  # vertices between segments
+    k = (inner <= arcs[..., None]).sum(axis=-1)
+    return np.minimum(k, goals.nseg[:, None] - 1).astype(np.int64)
+
+
+def point_and_normal_at(goals: PackedGoals, arcs: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Points G(σ) and left unit normals n(σ), each (A, N, 2); σ clamped to [0, length]."""
+    k = segment_at_arc(goals, arcs)
+    seg_arc = np.take_along_axis(goals.seg_arcs, k, axis=1)
+    seg_len = np.take_along_axis(goals.lengths, k, axis=1)
+    tau = np.clip((arcs - seg_arc) / seg_len, 0.0, 1.0)
+    pts, _ = gather_points(goals, k, tau)
+    vx = np.take_along_axis(goals.vectors[..., 0], k, axis=1) / seg_len
+    vy = np.take_along_axis(goals.vectors[..., 1], k, axis=1) / seg_len
+    return pts, np.stack((-vy, vx), axis=-1)
+
+
+def inv2(m: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Inverse and determinant of a stack of 2×2 matrices (..., 2, 2)."""
+    a, b, c, d = m[..., 0, 0], m[..., 0, 1], m[..., 1, 0], m[..., 1, 1]
+    det = a * d - b * c
+    out = np.empty_like(m)
+    out[..., 0, 0] = d / det
+    out[..., 0, 1] = -b / det
+    out[..., 1, 0] = -c / det
+    out[..., 1, 1] = a / det
+    return out, det
+
+
+def quad2(m: FloatArray, v: FloatArray) -> FloatArray:
+    """vᵀMv for stacks (..., 2, 2) and (..., 2)."""
+    x, y = v[..., 0], v[..., 1]
+    return m[..., 0, 0] * x * x + (m[..., 0, 1] + m[..., 1, 0]) * x * y + m[..., 1, 1] * y * y
+
+
+def matvec2(m: FloatArray, v: FloatArray) -> FloatArray:
+    """Mv for stacks (..., 2, 2) and (..., 2)."""
+    x, y = v[..., 0], v[..., 1]
+    return np.stack((m[..., 0, 0] * x + m[..., 0, 1] * y, m[..., 1, 0] * x + m[..., 1, 1] * y), -1)

@@ -1,0 +1,95 @@
+"""Extension of the stitched prefix along the goal path, and the full path (CONTRACT §2).
+
+From y_H: p = Π_G(y_H) at arc σ_H on segment k with unit tangent u and left normal n, and the
+signed offset e = ±‖y_H − p‖, positive where y_H lies left of u. With J = ⌊d/s⌋ the extension is
+G(σ_H + j·s) + e·(1 − j/J)·n(σ_H + j·s) for j = 1..J, keeping the samples with σ ≤ the path
+length (n of the segment holding σ, the later one at a vertex); then every vertex of G with arc
+length beyond the last sample (beyond σ_H when no sample fits) follows. The offset shrinks
+linearly and the J-th sample lies on G.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from us_core import _kernels as K
+from us_core.errors import InputError
+from us_core.inputs import GoalPath, StitchParams, as_points
+
+__all__ = ["extension", "full_path"]
+
+FloatArray = NDArray[np.float64]
+# Samples a rounding error past the end still count as on the path.
+_END_TOL = 1e-9
+
+
+def extension_packed(
+    last: FloatArray, goals: K.PackedGoals, params: StitchParams
+) -> tuple[FloatArray, NDArray[np.bool_], FloatArray]:
+    """Batched extension from the last prefix points (A, 2).
+
+    Returns the samples (A, J, 2), which of them lie on the path (A, J), and the arc length
+    after which the rest of G follows (A,).
+    """
+    seg, tau, d2 = K.project_euclidean(last[:, None, :], goals)
+    p, sigma = K.gather_points(goals, seg, tau)
+    p, sigma, seg = p[:, 0], sigma[:, 0], seg[:, 0]
+    v = np.take_along_axis(goals.vectors, seg[:, None, None], axis=1)[:, 0]
+    rel = last - p
+    side = np.sign(v[:, 0] * rel[:, 1] - v[:, 1] * rel[:, 0])
+    e = side * np.sqrt(d2[:, 0])
+    j_count = params.extension_samples
+    j = np.arange(1, j_count + 1, dtype=float)
+    arcs = sigma[:, None] + j[None, :] * params.sample_distance
+    on_path = arcs <= goals.total[:, None] + _END_TOL
+    pts, normals = K.point_and_normal_at(goals, arcs)
+    shrink = e[:, None] * (1.0 - j / j_count)[None, :]
+    samples = pts + shrink[..., None] * normals
+    count = on_path.sum(axis=1)
+    after = np.where(count > 0, sigma + count * params.sample_distance, sigma)
+    return samples, on_path, after
+
+
+def assemble_path(
+    prefix: FloatArray, samples: FloatArray, goal: GoalPath, after: float
+) -> FloatArray:
+    """Prefix, extension samples, then the vertices of G with arc length beyond ``after``."""
+    rest = goal.points[goal.arcs > after + _END_TOL]
+    return np.concatenate((prefix, samples, rest), axis=0)
+
+
+def _params(params: StitchParams | None) -> StitchParams:
+    if params is None:
+        return StitchParams()
+    if not isinstance(params, StitchParams):
+        raise InputError("params", f"must be StitchParams, got {type(params).__name__}")
+    return params
+
+
+def extension(
+    goal: GoalPath, last_point: ArrayLike, params: StitchParams | None = None
+) -> FloatArray:
+    """The extension samples that lie on the path, from the last prefix point y_H; (J', 2).
+
+    Examples
+    --------
+    >>> from us_core import GoalPath, StitchParams
+    >>> ext = extension(GoalPath([[0, 0], [100, 0]]), [0.0, 2.0], StitchParams(decay_distance=4))
+    >>> ext.round(3).tolist()
+    [[1.0, 1.5], [2.0, 1.0], [3.0, 0.5], [4.0, 0.0]]
+    """
+    params = _params(params)
+    p = as_points("last_point", last_point)
+    if p.shape[0] != 1:
+        raise InputError("last_point", f"must be one point (2,), got {p.shape[0]} points")
+    samples, on_path, _ = extension_packed(p, K.PackedGoals.pack([goal]), params)
+    return samples[0][on_path[0]]
+
+
+def full_path(prefix: ArrayLike, goal: GoalPath, params: StitchParams | None = None) -> FloatArray:
+    """Path S: the prefix y_1..y_H, its extension, then the rest of G; shape (N, 2)."""
+    params = _params(params)
+    y = as_points("prefix", prefix)
+    samples, on_path, after = extension_packed(y[-1:], K.PackedGoals.pack([goal]), params)
+    return assemble_path(y, samples[0][on_path[0]], goal, float(after[0]))

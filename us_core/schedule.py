@@ -1,0 +1,93 @@
+"""The weight schedule λ_t of the goal term (CONTRACT §2).
+
+λ_t = λ0 for t ≤ T, and λ_t = λ0 + ‖Σ_t⁻¹(μ_t − Π_G(μ_t))‖ / (c·f(t)) for t > T. With the default
+f(t) = 1/(t − T) the weight grows linearly after the breakaway:
+λ_t = λ0 + (t − T)·‖Σ_t⁻¹(μ_t − Π_G(μ_t))‖ / c.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from us_core import _kernels as K
+from us_core.errors import InputError
+from us_core.inputs import GaussianTrajectory, GoalPath, StitchParams
+
+__all__ = ["lambda_schedule"]
+
+FloatArray = NDArray[np.float64]
+
+
+def lambdas_packed(
+    means: FloatArray,
+    precisions: FloatArray,
+    goals: K.PackedGoals,
+    breakaways: NDArray[np.int64],
+    params: StitchParams,
+) -> FloatArray:
+    """Batched schedule (A, H) for means and precisions (A, H, ...) and breakaways (A,)."""
+    a, h, _ = means.shape
+    seg, tau, _ = K.project_euclidean(means, goals)
+    g, _ = K.gather_points(goals, seg, tau)
+    pull = K.matvec2(precisions, means - g)
+    norm = np.hypot(pull[..., 0], pull[..., 1])
+    t = np.broadcast_to(np.arange(1, h + 1, dtype=np.int64)[None, :], (a, h))
+    big_t = np.broadcast_to(breakaways[:, None], (a, h))
+    after = t > big_t
+    lam = np.full((a, h), params.lambda0)
+    if params.decay is None:
+        lam += np.where(after, (t - big_t) * norm / params.c, 0.0)
+        return lam
+    if after.any():
+        f = np.asarray(params.decay(t[after], big_t[after]), dtype=float)
+        if f.shape != (int(after.sum()),) or not np.isfinite(f).all() or (f <= 0).any():
+            raise InputError(
+                "decay",
+                f"f(t, T) must return one finite value > 0 per waypoint t > T "
+                f"({int(after.sum())} of them), got shape {f.shape} with min "
+                f"{np.min(f) if f.size else 'n/a'}",
+            )
+        lam[after] += norm[after] / (params.c * f)
+    return lam
+
+
+def lambda_schedule(
+    trajectory: GaussianTrajectory,
+    goal: GoalPath,
+    breakaway: int,
+    params: StitchParams | None = None,
+) -> FloatArray:
+    """λ_t for every waypoint, shape (H,) [1/m²].
+
+    Parameters
+    ----------
+    trajectory : GaussianTrajectory
+    goal : GoalPath
+    breakaway : int
+        T in 0..H.
+    params : StitchParams, optional
+        ``lambda0``, ``c`` and ``decay``: f(t, T) is called with two int arrays of equal
+        length, the waypoint numbers t > T and the breakaway T, and must return values > 0.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from us_core import GaussianTrajectory, GoalPath
+    >>> traj = GaussianTrajectory([[0, 1.0], [1, 2.0]], np.tile(np.eye(2), (2, 1, 1)))
+    >>> lambda_schedule(traj, GoalPath([[-5, 0], [5, 0]]), 1).tolist()
+    [0.55, 2.55]
+    """
+    params = StitchParams() if params is None else params
+    h = trajectory.horizon
+    if isinstance(breakaway, bool) or not isinstance(breakaway, int | np.integer):
+        raise InputError("breakaway", f"must be an integer in 0..{h}, got {breakaway!r}")
+    if not 0 <= breakaway <= h:
+        raise InputError("breakaway", f"must be in 0..H = 0..{h}, got {breakaway}")
+    return lambdas_packed(
+        trajectory.means[None],
+        trajectory.precisions[None],
+        K.PackedGoals.pack([goal]),
+        np.array([breakaway], dtype=np.int64),
+        params,
+    )[0]

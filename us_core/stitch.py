@@ -1,0 +1,355 @@
+"""The whole method in one call: scores, breakaway, schedule, solve, extension (CONTRACT §2).
+
+:func:`stitch` handles one actor; :func:`stitch_batch` many actors at once (different goal
+paths and horizons allowed), padding them into arrays so that no Python loop over actors or
+waypoints runs in the numerical part. A single call is a batch of one, so both return the same
+numbers.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from us_core import _kernels as K
+from us_core.compatibility import (
+    _headings_from_means,
+    _rectangles,
+    breakaway_packed,
+    scores_packed,
+)
+from us_core.errors import InputError
+from us_core.extension import assemble_path, extension_packed
+from us_core.inputs import ActorShape, GaussianTrajectory, GoalPath, StitchParams, validate_polygons
+from us_core.schedule import lambdas_packed
+from us_core.solvers import (
+    METHODS,
+    alternating_packed,
+    exact_packed,
+    objective_packed,
+    posterior_packed,
+)
+
+__all__ = ["StitchResult", "stitch", "stitch_batch"]
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class StitchResult:
+    """The stitched path of one actor.
+
+    Attributes
+    ----------
+    prefix : (H, 2)
+        Stitched waypoints y_t [m].
+    goal_points : (H, 2)
+        Their goal points g_t on G.
+    segments : (H,) int
+        Segment of G holding each g_t.
+    arcs : (H,)
+        Arc length of each g_t [m].
+    scores : (H,)
+        Compatibility S_t.
+    breakaway : int
+        T (0 when no waypoint is compatible).
+    lambdas : (H,)
+        λ_t [1/m²].
+    objective : (H,)
+        F_t at the result.
+    covariances : (H, 2, 2)
+        Posterior covariances (Σ_t⁻¹ + λ_t I)⁻¹.
+    extension : (J', 2)
+        The extension samples.
+    path : (N, 2)
+        Prefix, extension, rest of G.
+    method : str
+        ``"alternating"`` or ``"exact"``.
+    iterations : int
+        Iterations used (M for alternating, 1 for exact).
+    elapsed : float
+        Wall time [s] of the call; in a batch, the call's time divided by the number of actors.
+    """
+
+    prefix: FloatArray
+    goal_points: FloatArray
+    segments: NDArray[np.int64]
+    arcs: FloatArray
+    scores: FloatArray
+    breakaway: int
+    lambdas: FloatArray
+    objective: FloatArray
+    covariances: FloatArray
+    extension: FloatArray
+    path: FloatArray
+    method: str
+    iterations: int
+    elapsed: float
+
+    @property
+    def total_objective(self) -> float:
+        """Σ_t F_t."""
+        return float(self.objective.sum())
+
+
+def _check_method(method: str) -> str:
+    if method not in METHODS:
+        raise InputError("method", f"unknown {method!r}; valid: {', '.join(METHODS)}")
+    return method
+
+
+def _check_params(params: StitchParams | None) -> StitchParams:
+    if params is None:
+        return StitchParams()
+    if not isinstance(params, StitchParams):
+        raise InputError("params", f"must be StitchParams, got {type(params).__name__}")
+    return params
+
+
+def stitch(
+    trajectory: GaussianTrajectory,
+    goal: GoalPath,
+    polygons: ArrayLike | None = None,
+    *,
+    shape: ActorShape | None = None,
+    params: StitchParams | None = None,
+    method: str = "alternating",
+) -> StitchResult:
+    """Stitch a learned trajectory with a goal path.
+
+    Parameters
+    ----------
+    trajectory : GaussianTrajectory
+        The learned short-term trajectory (H Gaussians).
+    goal : GoalPath
+        The goal lane path.
+    polygons : array_like (H, V, 2), optional
+        Explicit footprints, one per waypoint.
+    shape : ActorShape, optional
+        A rectangle footprint instead of ``polygons``; with neither the footprint is μ_t.
+    params : StitchParams, optional
+        The paper's defaults when omitted.
+    method : {"alternating", "exact"}
+        The paper's M alternating steps, or the per-waypoint global optimum.
+
+    Returns
+    -------
+    StitchResult
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from us_core import ActorShape, GaussianTrajectory, GoalPath, stitch
+    >>> t = np.arange(1, 61) * 0.1
+    >>> traj = GaussianTrajectory(np.c_[10 * t, 0.05 * t**2], np.tile(np.eye(2) * 0.5, (60, 1, 1)))
+    >>> res = stitch(traj, GoalPath([[0, 0], [200, 0]]), shape=ActorShape(4.5, 1.9), method="exact")
+    >>> res.breakaway, round(float(res.prefix[-1, 1]), 3)
+    (60, 1.412)
+    """
+    return stitch_batch(
+        [trajectory],
+        [goal],
+        None if polygons is None else [polygons],
+        shapes=None if shape is None else [shape],
+        params=params,
+        method=method,
+    )[0]
+
+
+def _broadcast(name: str, value: object, count: int) -> list[object]:
+    if value is None:
+        return [None] * count
+    if isinstance(value, GoalPath | ActorShape):
+        return [value] * count
+    if not isinstance(value, Sequence | np.ndarray):
+        raise InputError(
+            name, f"must be a sequence with one entry per actor, got {type(value).__name__}"
+        )
+    items = list(value)
+    if len(items) != count:
+        raise InputError(name, f"has {len(items)} entries for {count} trajectories")
+    return items
+
+
+def stitch_batch(
+    trajectories: Sequence[GaussianTrajectory],
+    goals: Sequence[GoalPath] | GoalPath,
+    polygons: Sequence[ArrayLike | None] | None = None,
+    *,
+    shapes: Sequence[ActorShape | None] | ActorShape | None = None,
+    params: StitchParams | None = None,
+    method: str = "alternating",
+) -> list[StitchResult]:
+    """Stitch many actors in one call; the same numbers as :func:`stitch` on each.
+
+    Parameters
+    ----------
+    trajectories : sequence of GaussianTrajectory
+        Horizons may differ.
+    goals : GoalPath or sequence of GoalPath
+        One per actor, or one shared by all.
+    polygons : sequence of (H_i, V_i, 2) arrays or None, optional
+        Explicit footprints per actor (None for an actor without one).
+    shapes : ActorShape or sequence of ActorShape or None, optional
+        Rectangle footprints per actor (or one for all); an actor may have polygons or a
+        shape, not both.
+    params : StitchParams, optional
+        Shared by all actors.
+    method : {"alternating", "exact"}
+
+    Returns
+    -------
+    list of StitchResult
+    """
+    start = time.perf_counter()
+    _check_method(method)
+    params = _check_params(params)
+    trajs = list(trajectories)
+    a = len(trajs)
+    if a == 0:
+        return []
+    for i, tr in enumerate(trajs):
+        if not isinstance(tr, GaussianTrajectory):
+            raise InputError(
+                "trajectories", f"must be GaussianTrajectory, got {type(tr).__name__}", i
+            )
+    goal_list: list[GoalPath] = []
+    for i, g in enumerate(_broadcast("goals", goals, a)):
+        if not isinstance(g, GoalPath):
+            raise InputError("goals", f"must be a GoalPath, got {type(g).__name__}", i)
+        goal_list.append(g)
+    poly_list = _broadcast("polygons", polygons, a)
+    shape_list = _broadcast("shapes", shapes, a)
+
+    hs = np.array([tr.horizon for tr in trajs])
+    h = int(hs.max())
+    if a == 1:
+        means = trajs[0].means[None]
+        cov = trajs[0].covariances[None]
+        prec = trajs[0].precisions[None]
+        given_psi = None if trajs[0].headings is None else trajs[0].headings[None]
+    else:
+        # Padding repeats the last waypoint with a unit covariance; its results are dropped.
+        means = np.empty((a, h, 2))
+        cov = np.tile(np.eye(2), (a, h, 1, 1))
+        prec = cov.copy()
+        for i, tr in enumerate(trajs):
+            n = tr.horizon
+            means[i, :n] = tr.means
+            means[i, n:] = tr.means[-1]
+            cov[i, :n] = tr.covariances
+            prec[i, :n] = tr.precisions
+        given_psi = None
+    packed = K.PackedGoals.pack(goal_list)
+
+    polys = _footprints(trajs, poly_list, shape_list, means, given_psi, h)
+    has_polygon = np.array(
+        [p is not None or s is not None for p, s in zip(poly_list, shape_list, strict=True)]
+    )
+    lines = [g.prepared_line for g in goal_list]
+    scores = scores_packed(means, prec, polys, has_polygon, packed, lines, params.projection)
+    if a > 1:
+        scores = np.where(np.arange(h)[None, :] < hs[:, None], scores, 0.0)
+    big_t = breakaway_packed(scores, params.alpha)
+    lam = lambdas_packed(means, prec, packed, big_t, params)
+    if method == "exact":
+        y, g, seg, arcs = exact_packed(means, cov, lam, packed)
+        iterations = 1
+    else:
+        y, g, seg, arcs = alternating_packed(means, cov, lam, packed, params.iterations)
+        iterations = params.iterations
+    obj = objective_packed(means, prec, lam, y, packed)
+    post = posterior_packed(cov, lam)
+    last = y[np.arange(a), hs - 1]
+    samples, on_path, after = extension_packed(last, packed, params)
+
+    elapsed = (time.perf_counter() - start) / a
+    out = []
+    for i in range(a):
+        n = int(hs[i])
+        prefix = y[i, :n]
+        ext = samples[i][on_path[i]]
+        out.append(
+            StitchResult(
+                prefix=prefix,
+                goal_points=g[i, :n],
+                segments=seg[i, :n],
+                arcs=arcs[i, :n],
+                scores=scores[i, :n],
+                breakaway=int(big_t[i]),
+                lambdas=lam[i, :n],
+                objective=obj[i, :n],
+                covariances=post[i, :n],
+                extension=ext,
+                path=assemble_path(prefix, ext, goal_list[i], float(after[i])),
+                method=method,
+                iterations=iterations,
+                elapsed=elapsed,
+            )
+        )
+    return out
+
+
+def _footprints(
+    trajs: list[GaussianTrajectory],
+    poly_list: list[object],
+    shape_list: list[object],
+    means: FloatArray,
+    given_psi: FloatArray | None,
+    h: int,
+) -> FloatArray | None:
+    """Footprints (A, H, V, 2) of all actors, or None when none has one.
+
+    Rows of actors without a footprint hold their means at every vertex; footprints with fewer
+    vertices than the most repeat their last vertex (same polygon, same best vertex).
+    """
+    a = len(trajs)
+    if all(p is None for p in poly_list) and all(s is None for s in shape_list):
+        return None
+    if a == 1:
+        tr, p, s = trajs[0], poly_list[0], shape_list[0]
+        if p is not None:
+            if s is not None:
+                raise InputError("polygons", "give either polygons or shape, not both")
+            return validate_polygons(p, tr.horizon)[None]  # type: ignore[arg-type]
+        if not isinstance(s, ActorShape):
+            raise InputError("shape", f"must be an ActorShape, got {type(s).__name__}")
+        psi = given_psi if given_psi is not None else _headings_from_means(means)
+        return _rectangles(means, psi, np.array([s.length]), np.array([s.width]))
+    explicit: dict[int, FloatArray] = {}
+    for i, (tr, p, s) in enumerate(zip(trajs, poly_list, shape_list, strict=True)):
+        if p is not None and s is not None:
+            raise InputError("polygons", "give either polygons or a shape, not both", i)
+        if p is not None:
+            explicit[i] = validate_polygons(p, tr.horizon)  # type: ignore[arg-type]
+        elif s is not None and not isinstance(s, ActorShape):
+            raise InputError("shapes", f"must be an ActorShape, got {type(s).__name__}", i)
+    v = max([4] + [q.shape[1] for q in explicit.values()])
+    out = np.repeat(means[:, :, None, :], v, axis=2)
+    rect_rows = [i for i, s in enumerate(shape_list) if s is not None]
+    if rect_rows:
+        if len({trajs[i].horizon for i in rect_rows}) == 1:
+            psi = _headings_from_means(means[rect_rows])
+        else:
+            # Headings depend on each actor's own horizon (one-sided gradient at its end).
+            psi = np.zeros((len(rect_rows), h))
+            for j, i in enumerate(rect_rows):
+                psi[j, : trajs[i].horizon] = _headings_from_means(trajs[i].means[None])[0]
+        for j, i in enumerate(rect_rows):
+            hd = trajs[i].headings
+            if hd is not None:
+                psi[j, : hd.shape[0]] = hd
+        dims = np.array([[s.length, s.width] for s in shape_list if isinstance(s, ActorShape)])
+        rects = _rectangles(means[rect_rows], psi, dims[:, 0], dims[:, 1])
+        out[rect_rows, :, :4] = rects
+        out[rect_rows, :, 4:] = rects[:, :, 3:4]
+    for i, q in explicit.items():
+        n, qv = q.shape[0], q.shape[1]
+        out[i, :n, :qv] = q
+        out[i, :n, qv:] = q[:, -1:]
+        out[i, n:] = out[i, n - 1]
+    return out
