@@ -83,14 +83,21 @@ class PackedGoals:
         )
 
 
-def _first_min(values: FloatArray, arcs: FloatArray) -> IntArray:
-    """Index of the least value over the last axis, ties to the smallest arc length."""
+def _first_min(values: FloatArray) -> IntArray:
+    """Index of the least value over the last axis (segments), ties to the smallest arc length.
+
+    For one query point the candidate on segment k has an arc length in
+    [arc(a_k), arc(b_k)], so arc lengths never decrease with k: the first tied segment holds
+    the smallest arc (a later one can only equal it, at their shared vertex).
+    """
     vmin = values.min(axis=-1, keepdims=True)
-    tied = values <= vmin * (1.0 + TIE_RTOL) + TIE_ATOL
-    # Segments are ordered by arc length; within a tie the first segment holds the smallest arc,
-    # except that a later segment can hold the same arc (its start vertex). argmin on the arc of
-    # the tied candidates picks the smallest and, among equal arcs, the first segment.
-    return np.argmin(np.where(tied, arcs, np.inf), axis=-1)
+    return np.argmax(values <= vmin * (1.0 + TIE_RTOL) + TIE_ATOL, axis=-1)
+
+
+def _pick(values: FloatArray, k: IntArray) -> FloatArray:
+    """values[a, n, k[a, n]] for values (A, N, K) and k (A, N)."""
+    a, n = k.shape
+    return values[np.arange(a)[:, None], np.arange(n)[None, :], k]
 
 
 def project_euclidean_np(
@@ -116,14 +123,8 @@ def project_euclidean_np(
     d2 = ex * ex + ey * ey
     if not goals.valid.all():
         d2 = np.where(goals.valid[:, None, :], d2, np.inf)
-    arcs = goals.seg_arcs[:, None, :] + tau * goals.lengths[:, None, :]
-    k = _first_min(d2, arcs)
-    idx = k[..., None]
-    return (
-        k,
-        np.take_along_axis(tau, idx, axis=-1)[..., 0],
-        np.take_along_axis(d2, idx, axis=-1)[..., 0],
-    )
+    k = _first_min(d2)
+    return k, _pick(tau, k), _pick(d2, k)
 
 
 def project_mahalanobis_np(
@@ -160,14 +161,48 @@ def project_mahalanobis_np(
     val = w00 * ex * ex + 2.0 * w01 * ex * ey + w11 * ey * ey
     if not goals.valid.all():
         val = np.where(goals.valid[:, None, :], val, np.inf)
-    arcs = goals.seg_arcs[:, None, :] + tau * goals.lengths[:, None, :]
-    k = _first_min(val, arcs)
-    idx = k[..., None]
-    return (
-        k,
-        np.take_along_axis(tau, idx, axis=-1)[..., 0],
-        np.take_along_axis(val, idx, axis=-1)[..., 0],
-    )
+    k = _first_min(val)
+    return k, _pick(tau, k), _pick(val, k)
+
+
+def min_mahalanobis_np(
+    vertices: FloatArray, weights: FloatArray, actors: IntArray, goals: PackedGoals
+) -> FloatArray:
+    """Least (g − p)ᵀW(g − p) over the vertices p and g ∈ G, one W per row; values only.
+
+    Each row r (a footprint) has vertices (R, V, 2), a weight (R, 2, 2) and its actor's path
+    ``actors[r]``. W = LᵀL (Cholesky) turns the quadratic into a squared Euclidean distance
+    in whitened coordinates, where the projection on each segment is the usual clamped one.
+
+    Returns
+    -------
+    (R,) least values.
+    """
+    a = weights[:, 0, 0]
+    b = weights[:, 0, 1]
+    l00 = np.sqrt(a)
+    l01 = b / l00
+    l11 = np.sqrt(weights[:, 1, 1] - l01 * l01)
+
+    def whiten(x: FloatArray) -> FloatArray:
+        # x (R, M, 2) -> L x
+        shape = (-1,) + (1,) * (x.ndim - 2)
+        c00, c01, c11 = l00.reshape(shape), l01.reshape(shape), l11.reshape(shape)
+        return np.stack((c00 * x[..., 0] + c01 * x[..., 1], c11 * x[..., 1]), axis=-1)
+
+    s = whiten(goals.starts[actors])  # (R, K, 2)
+    v = whiten(goals.vectors[actors])
+    p = whiten(vertices)  # (R, V, 2)
+    rx = p[:, :, None, 0] - s[:, None, :, 0]
+    ry = p[:, :, None, 1] - s[:, None, :, 1]
+    vx, vy = v[:, None, :, 0], v[:, None, :, 1]
+    tau = np.clip((rx * vx + ry * vy) / (vx * vx + vy * vy), 0.0, 1.0)
+    ex = rx - tau * vx
+    ey = ry - tau * vy
+    d2 = ex * ex + ey * ey
+    if not goals.valid.all():
+        d2 = np.where(goals.valid[actors][:, None, :], d2, np.inf)
+    return d2.min(axis=(1, 2))
 
 
 def _load_numba() -> Any:
@@ -204,18 +239,22 @@ def project_mahalanobis(
     return project_mahalanobis_np(points, weights, goals)
 
 
+def min_mahalanobis(
+    vertices: FloatArray, weights: FloatArray, actors: IntArray, goals: PackedGoals
+) -> FloatArray:
+    """Dispatch :func:`min_mahalanobis_np` or its compiled twin."""
+    if USE_NUMBA and _NB is not None:
+        return _NB.min_mahalanobis(vertices, weights, actors, goals)
+    return min_mahalanobis_np(vertices, weights, actors, goals)
+
+
 def gather_points(
     goals: PackedGoals, segments: IntArray, taus: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
     """Points ``a_k + τ(b_k − a_k)`` and their arc lengths, shapes (A, N, 2) and (A, N)."""
-    sx = np.take_along_axis(goals.starts[..., 0], segments, axis=1)
-    sy = np.take_along_axis(goals.starts[..., 1], segments, axis=1)
-    vx = np.take_along_axis(goals.vectors[..., 0], segments, axis=1)
-    vy = np.take_along_axis(goals.vectors[..., 1], segments, axis=1)
-    pts = np.stack((sx + taus * vx, sy + taus * vy), axis=-1)
-    arcs = np.take_along_axis(goals.seg_arcs, segments, axis=1) + taus * np.take_along_axis(
-        goals.lengths, segments, axis=1
-    )
+    rows = np.arange(segments.shape[0])[:, None]
+    pts = goals.starts[rows, segments] + taus[..., None] * goals.vectors[rows, segments]
+    arcs = goals.seg_arcs[rows, segments] + taus * goals.lengths[rows, segments]
     return pts, arcs
 
 
@@ -229,13 +268,12 @@ def segment_at_arc(goals: PackedGoals, arcs: FloatArray) -> IntArray:
 def point_and_normal_at(goals: PackedGoals, arcs: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Points G(σ) and left unit normals n(σ), each (A, N, 2); σ clamped to [0, length]."""
     k = segment_at_arc(goals, arcs)
-    seg_arc = np.take_along_axis(goals.seg_arcs, k, axis=1)
-    seg_len = np.take_along_axis(goals.lengths, k, axis=1)
-    tau = np.clip((arcs - seg_arc) / seg_len, 0.0, 1.0)
+    rows = np.arange(k.shape[0])[:, None]
+    seg_len = goals.lengths[rows, k]
+    tau = np.clip((arcs - goals.seg_arcs[rows, k]) / seg_len, 0.0, 1.0)
     pts, _ = gather_points(goals, k, tau)
-    vx = np.take_along_axis(goals.vectors[..., 0], k, axis=1) / seg_len
-    vy = np.take_along_axis(goals.vectors[..., 1], k, axis=1) / seg_len
-    return pts, np.stack((-vy, vx), axis=-1)
+    u = goals.vectors[rows, k] / seg_len[..., None]
+    return pts, np.stack((-u[..., 1], u[..., 0]), axis=-1)
 
 
 def inv2(m: FloatArray) -> tuple[FloatArray, FloatArray]:

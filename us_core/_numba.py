@@ -112,6 +112,50 @@ def _mahal(points, weights, starts, vectors, lengths, seg_arcs, nseg):
     return seg, taus, vals
 
 
+@numba.njit(cache=True, fastmath=False)
+def _min_mahal(vertices, weights, actors, starts, vectors, nseg):
+    r_count, v_count = vertices.shape[0], vertices.shape[1]
+    out = np.empty(r_count)
+    for r in range(r_count):
+        i = actors[r]
+        w00 = weights[r, 0, 0]
+        w01 = weights[r, 0, 1]
+        w11 = weights[r, 1, 1]
+        best = np.inf
+        for k in range(nseg[i]):
+            vx = vectors[i, k, 0]
+            vy = vectors[i, k, 1]
+            wvx = w00 * vx + w01 * vy
+            wvy = w01 * vx + w11 * vy
+            dwd = vx * wvx + vy * wvy
+            for j in range(v_count):
+                rx = vertices[r, j, 0] - starts[i, k, 0]
+                ry = vertices[r, j, 1] - starts[i, k, 1]
+                t = (rx * wvx + ry * wvy) / dwd
+                t = min(max(t, 0.0), 1.0)
+                ex = rx - t * vx
+                ey = ry - t * vy
+                q = w00 * ex * ex + 2.0 * w01 * ex * ey + w11 * ey * ey
+                if q < best:
+                    best = q
+        out[r] = best
+    return out
+
+
+def min_mahalanobis(
+    vertices: FloatArray, weights: FloatArray, actors: IntArray, goals: PackedGoals
+) -> FloatArray:
+    """Compiled :func:`us_core._kernels.min_mahalanobis_np` (without the whitening)."""
+    return _min_mahal(
+        np.ascontiguousarray(vertices),
+        np.ascontiguousarray(weights),
+        np.ascontiguousarray(actors, dtype=np.int64),
+        goals.starts,
+        goals.vectors,
+        goals.nseg,
+    )
+
+
 def project_euclidean(
     points: FloatArray, goals: PackedGoals
 ) -> tuple[IntArray, FloatArray, FloatArray]:

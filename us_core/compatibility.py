@@ -110,29 +110,33 @@ def scores_packed(
     when no actor has one; ``lines`` are the prepared shapely paths, one per actor.
     """
     a, h, _ = means.shape
-    if polygons is None:
-        verts = means[:, :, None, :]
-    else:
-        verts = polygons
+    verts = means[:, :, None, :] if polygons is None else polygons
     v = verts.shape[2]
-    pts = verts.reshape(a, h * v, 2)
-    if projection == "mahalanobis":
-        w = np.repeat(precisions, v, axis=1) if v > 1 else precisions
-        _, _, d2 = K.project_mahalanobis(pts, w, goals)
-        d2 = d2.reshape(a, h, v)
-    else:
-        seg, tau, _ = K.project_euclidean(pts, goals)
-        g, _ = K.gather_points(goals, seg, tau)
-        d2 = K.quad2(precisions[:, :, None], (g - pts).reshape(a, h, v, 2))
-    scores = np.exp(-0.5 * d2.min(axis=2))
+    hit = np.zeros((a, h), dtype=bool)
     if polygons is not None and has_polygon.any():
         rows = np.flatnonzero(has_polygon)
         polys = shapely.polygons(polygons[rows].reshape(rows.size * h, v, 2))
         line_arr = np.empty(rows.size, dtype=object)
         line_arr[:] = [lines[int(i)] for i in rows]
-        hit = shapely.intersects(np.repeat(line_arr, h), polys).reshape(rows.size, h)
-        scores[rows] = np.where(hit, 1.0, scores[rows])
-    return scores
+        hit[rows] = shapely.intersects(np.repeat(line_arr, h), polys).reshape(rows.size, h)
+    scores = np.ones((a, h))
+    if projection == "mahalanobis":
+        # Only footprints that miss the path need the vertex distances.
+        todo = np.flatnonzero(~hit.ravel())
+        if todo.size:
+            d2 = K.min_mahalanobis(
+                verts.reshape(a * h, v, 2)[todo],
+                precisions.reshape(a * h, 2, 2)[todo],
+                todo // h,
+                goals,
+            )
+            scores.ravel()[todo] = np.exp(-0.5 * d2)
+        return scores
+    pts = verts.reshape(a, h * v, 2)
+    seg, tau, _ = K.project_euclidean(pts, goals)
+    g, _ = K.gather_points(goals, seg, tau)
+    d2 = K.quad2(precisions[:, :, None], (g - pts).reshape(a, h, v, 2)).min(axis=2)
+    return np.where(hit, 1.0, np.exp(-0.5 * d2))
 
 
 def compatibility_scores(

@@ -1,0 +1,286 @@
+"""The comparison's methods on a hand-made scenario (compare.methods, CONTRACT §4)."""
+
+from __future__ import annotations
+
+import enum
+import math
+import sys
+import types
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+
+from compare import methods as M
+from compare.scenario import ActorHistory, LaneGraph, Modes, Scenario
+from us_core import GoalPath
+from us_core.errors import InputError
+from us_core.tracking import pure_pursuit, retime, speed_profile
+
+T = np.arange(1, 61) * 0.1
+SPEED = 10.0
+
+
+def _left_turn(n: int = 40) -> np.ndarray:
+    """Lane: 15 m straight along +x, then a quarter circle of radius 20 to the left, then +y."""
+    th = np.linspace(0.0, math.pi / 2, n)[1:]
+    return np.concatenate(
+        [
+            np.c_[np.linspace(-20.0, 15.0, 36), np.zeros(36)],
+            np.c_[15.0 + 20.0 * np.sin(th), 20.0 - 20.0 * np.cos(th)],
+            np.c_[np.full(40, 35.0), np.linspace(21.0, 60.0, 40)],
+        ]
+    )
+
+
+def _straight() -> np.ndarray:
+    return np.c_[np.linspace(-20.0, 120.0, 141), np.zeros(141)]
+
+
+def _modes() -> Modes:
+    """Two modes: straight on at 10 m/s (p = 0.7), and a left turn onto the turning lane."""
+    straight = np.c_[SPEED * T, np.zeros(60)]
+    turn = retime(_left_turn()[20:], SPEED, 0.0, times=T, origin=(0.0, 0.0)) + [0.0, 0.3]
+    sd = 0.2 + 0.3 * T
+    cov = np.zeros((60, 2, 2))
+    cov[:, 0, 0] = sd**2
+    cov[:, 1, 1] = (0.6 * sd) ** 2
+    return Modes(np.stack([straight, turn]), np.stack([cov, cov]), np.array([0.7, 0.3]))
+
+
+def _scenario(goal_index: int = 0, *, kind: str = "vehicle", modes: bool = True) -> Scenario:
+    hx = np.linspace(-20.0, 0.0, 21)
+    history = ActorHistory(
+        xy=np.c_[hx, np.zeros(21)],
+        heading=np.zeros(21),
+        speed=np.full(21, SPEED),
+        acceleration=np.zeros(21),
+        yaw_rate=np.zeros(21),
+        length=12.0 if kind == "bus" else 4.5,
+        width=2.5 if kind == "bus" else 1.9,
+        type=kind,
+    )
+    lanes = LaneGraph({"straight": _straight(), "left": _left_turn()}, {})
+    return Scenario(
+        scenario_id="hand",
+        actor_id="a1",
+        source="synthetic",
+        history=history,
+        future=np.c_[SPEED * T, np.zeros(60)],
+        lanes=lanes,
+        candidates=[_straight(), _left_turn()],
+        goal_index=goal_index,
+        modes=_modes() if modes else None,
+    )
+
+
+# --- every method -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("goal_index", [0, 1])
+@pytest.mark.parametrize("name", M.method_names())
+def test_every_method_returns_60_finite_points(name: str, goal_index: int) -> None:
+    scenario = _scenario(goal_index)
+    method = M.get_method(name)
+    out = method(scenario)
+    assert out.trajectory.shape == (60, 2)
+    assert np.isfinite(out.trajectory).all()
+    assert isinstance(out.status, str) and isinstance(out.iterations, int)
+    assert out.extra["solve_time"] >= 0 and out.extra["track_time"] >= 0
+    if method.has_objective:
+        assert math.isfinite(out.objective)
+    else:
+        assert math.isnan(out.objective)
+    # The actor moves forward from where it is: the first point is about one step ahead.
+    assert np.hypot(*(out.trajectory[0] - scenario.position)) == pytest.approx(SPEED * 0.1, 0.1)
+
+
+def test_prepare_then_run_is_repeatable() -> None:
+    method = M.get_method("us_exact")
+    state = method.prepare(_scenario(1))
+    a, b = method.run(state), method.run(state)
+    np.testing.assert_array_equal(a.trajectory, b.trajectory)
+    assert a.objective == b.objective
+
+
+# --- each method against a second computation ---------------------------------------------
+
+
+def test_ballistic_is_the_speed_profile_along_the_heading() -> None:
+    s = _scenario().replace(
+        history=ActorHistory(
+            xy=np.c_[np.zeros(5), np.linspace(-4.0, 0.0, 5)] + [3.0, 4.0],
+            heading=np.full(5, math.pi / 2),
+            speed=np.full(5, 4.0),
+            acceleration=np.full(5, 1.5),
+            yaw_rate=np.zeros(5),
+        )
+    )
+    out = M.METHODS["ballistic"](s)
+    dist = speed_profile(4.0, 1.5, T).distance
+    np.testing.assert_allclose(out.trajectory, np.c_[np.full(60, 3.0), 4.0 + dist], atol=1e-12)
+    assert out.path is None
+
+
+def test_pp_and_learned_match_their_building_blocks() -> None:
+    s = _scenario(1)
+    pp = M.METHODS["pp"](s)
+    ref = pure_pursuit(_left_turn(), (0.0, 0.0), 0.0, SPEED, 0.0)
+    np.testing.assert_allclose(pp.trajectory, ref.xy)
+    learned = M.METHODS["learned"](s)
+    assert learned.extra["mode"] == 1 and learned.extra["mode_choice"] == "dtw"
+    expect = retime(_modes().means[1], SPEED, 0.0, times=T, origin=(0.0, 0.0))
+    np.testing.assert_allclose(learned.trajectory, expect)
+
+
+def test_mode_choice_follows_the_goal() -> None:
+    # Straight goal: the straight mode; turning goal: the turning one.
+    assert M.METHODS["learned"](_scenario(0)).extra["mode"] == 0
+    assert M.METHODS["us_exact"](_scenario(1)).extra["mode"] == 1
+
+
+def test_mode_choice_falls_back_to_probability(monkeypatch: pytest.MonkeyPatch) -> None:
+    import compare.lanes
+
+    monkeypatch.delattr(compare.lanes, "choose_mode")
+    out = M.METHODS["learned"](_scenario(1))
+    assert out.extra["mode"] == 0 and out.extra["mode_choice"] == "probability"
+
+
+@pytest.mark.parametrize(("name", "steps"), [("ls1", 10), ("ls3", 30), ("ls5", 50)])
+def test_ls_keeps_n_seconds_of_means_then_the_goal(name: str, steps: int) -> None:
+    s = _scenario(1)
+    out = M.METHODS[name](s)
+    assert out.extra["T"] == steps
+    assert out.path is not None
+    np.testing.assert_array_equal(out.path[:steps], s.modes.means[1][:steps])  # type: ignore[union-attr]
+    # It ends on the goal: the tail of its path is the goal's tail.
+    np.testing.assert_allclose(out.path[-1], _left_turn()[-1])
+
+
+def test_us_exact_objective_is_never_above_alternating() -> None:
+    for goal_index in (0, 1):
+        s = _scenario(goal_index)
+        alt = M.METHODS["us_alternating"](s)
+        exact = M.METHODS["us_exact"](s)
+        assert exact.objective <= alt.objective + 1e-9 * max(1.0, abs(alt.objective))
+        assert alt.iterations == 10 and exact.iterations >= 1
+        assert 0 <= exact.extra["T"] <= 60
+
+
+def test_large_vehicles_get_the_10_m_turn_radius() -> None:
+    bus = _scenario(1, kind="bus")
+    state = M.METHODS["pp"].prepare(bus)
+    assert state.min_turn_radius == M.LARGE_TURN_RADIUS
+    assert M.METHODS["pp"].prepare(_scenario(1)).min_turn_radius == M.TURN_RADIUS
+    # A hairpin that a car can follow and a bus cannot: the bus's path stays wider.
+    hairpin = np.concatenate(
+        [
+            np.c_[np.linspace(0.0, 5.0, 6), np.zeros(6)],
+            np.c_[
+                5.0 + 6.0 * np.sin(np.linspace(0, np.pi, 40)[1:]),
+                6.0 - 6.0 * np.cos(np.linspace(0, np.pi, 40)[1:]),
+            ],
+            np.c_[np.linspace(4.0, -60.0, 30), np.full(30, 12.0)],
+        ]
+    )
+    bus_xy = state.track(hairpin)
+    turns = np.abs(np.diff(np.unwrap(np.arctan2(*np.diff(bus_xy, axis=0).T[::-1]))))
+    steps = np.hypot(*np.diff(bus_xy, axis=0).T)
+    mean_step = 0.5 * (steps[:-1] + steps[1:])  # chords of an arc turn by κ times this
+    assert (turns <= mean_step / M.LARGE_TURN_RADIUS * 1.01 + 1e-9).all()
+    car_xy = M.METHODS["pp"].prepare(_scenario(1)).track(hairpin)
+    car_turns = np.abs(np.diff(np.unwrap(np.arctan2(*np.diff(car_xy, axis=0).T[::-1]))))
+    assert car_turns.max() > 1.5 * turns.max()
+
+
+# --- errors -------------------------------------------------------------------------------
+
+
+def test_methods_needing_modes_fail_clearly_without_them() -> None:
+    s = _scenario(modes=False)
+    assert np.isfinite(M.METHODS["pp"](s).trajectory).all()
+    for name in ("learned", "ls3", "us_exact"):
+        with pytest.raises(M.MethodError, match=rf"{name} on hand/a1: .*scenario.modes.*is None"):
+            M.METHODS[name](s)
+
+
+def test_unknown_method_and_option() -> None:
+    with pytest.raises(InputError, match="unknown 'rasternet'; available: ballistic, pp"):
+        M.get_method("rasternet")
+    with pytest.raises(InputError, match="us_exact does not take .*smoothness"):
+        M.METHODS["us_exact"].prepare(_scenario(), smoothness=1.0)
+    with pytest.raises(InputError, match="params: must be StitchParams"):
+        M.METHODS["pp"].prepare(_scenario(), params={"lambda0": 1.0})
+
+
+def test_bad_goal_is_a_method_error() -> None:
+    s = _scenario().replace(candidates=[np.zeros((3, 2))])
+    with pytest.raises(M.MethodError, match="pp on hand/a1: cannot prepare: points"):
+        M.METHODS["pp"](s)
+
+
+# --- the joint back-ends, through a stand-in formulations module --------------------------
+
+
+class _Status(enum.Enum):
+    OK = "ok"
+    FAILED = "solver error"
+
+
+@dataclass
+class _Result:
+    path: np.ndarray
+    objective: float
+    status: _Status
+    iterations: int
+
+
+def _fake_formulations(status: _Status, path: np.ndarray | None = None) -> types.ModuleType:
+    mod = types.ModuleType("formulations")
+    calls: list[dict] = []
+
+    def available_backends() -> list[str]:
+        return ["osqp", "global"]
+
+    def solve_joint(trajectory, goal, **kwargs):
+        calls.append(kwargs)
+        if path is None:
+            raise RuntimeError("solver exploded")
+        return _Result(path, 12.5, status, 7)
+
+    mod.available_backends = available_backends  # type: ignore[attr-defined]
+    mod.solve_joint = solve_joint  # type: ignore[attr-defined]
+    mod.calls = calls  # type: ignore[attr-defined]
+    return mod
+
+
+def test_joint_methods_registered_for_available_backends(monkeypatch: pytest.MonkeyPatch) -> None:
+    fake = _fake_formulations(_Status.OK, _left_turn())
+    monkeypatch.setitem(sys.modules, "formulations", fake)
+    names = M.method_names()
+    assert "joint_osqp" in names and "joint_casadi" not in names and "joint_global" not in names
+    bus = _scenario(1, kind="bus")
+    out = M.get_method("joint_osqp")(bus, smoothness=0.5)
+    assert out.status == "ok" and out.objective == 12.5 and out.iterations == 7
+    np.testing.assert_allclose(out.trajectory, M.METHODS["pp"](bus).trajectory)
+    kwargs = fake.calls[-1]
+    assert kwargs["backend"] == "osqp" and kwargs["smoothness"] == 0.5
+    assert kwargs["turn_radius"] == M.LARGE_TURN_RADIUS
+    np.testing.assert_array_equal(kwargs["anchor"], bus.position)
+
+
+def test_joint_failures_are_method_errors(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "formulations", _fake_formulations(_Status.OK))
+    with pytest.raises(M.MethodError, match="joint_osqp on hand/a1: RuntimeError: solver exploded"):
+        M.get_method("joint_osqp")(_scenario())
+    bad = np.full((5, 2), np.nan)
+    monkeypatch.setitem(sys.modules, "formulations", _fake_formulations(_Status.FAILED, bad))
+    with pytest.raises(M.MethodError, match="returned no usable path .status solver error"):
+        M.get_method("joint_osqp")(_scenario())
+
+
+def test_registry_without_formulations(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setitem(sys.modules, "formulations", types.ModuleType("formulations"))
+    assert M.method_names() == list(M.METHODS)
+    assert GoalPath(_straight()).length == pytest.approx(140.0)
