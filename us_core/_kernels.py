@@ -44,32 +44,41 @@ class PackedGoals:
     valid: NDArray[np.bool_]  # (A, K)
 
     @classmethod
+    def single(cls, g: GoalPath) -> PackedGoals:
+        """One path as a batch of one (views of its arrays); cached as ``GoalPath.packed``."""
+        return cls(
+            starts=g.starts[None],
+            vectors=g.vectors[None],
+            len2=(g.lengths * g.lengths)[None],
+            lengths=g.lengths[None],
+            seg_arcs=g.arcs[None, :-1],
+            vert_arcs=g.arcs[None],
+            nseg=np.array([g.num_segments], dtype=np.int64),
+            total=np.array([g.length]),
+            valid=np.ones((1, g.num_segments), dtype=bool),
+        )
+
+    @classmethod
     def pack(cls, goals: Sequence[GoalPath]) -> PackedGoals:
         """Pack goal paths (one per actor)."""
         a = len(goals)
+        if a == 1:
+            return goals[0].packed
         nseg = np.array([g.num_segments for g in goals], dtype=np.int64)
         k = int(nseg.max())
-        if a == 1:
-            g = goals[0]
-            starts = g.starts[None]
-            vectors = g.vectors[None]
-            lengths = g.lengths[None]
-            vert = g.arcs[None]
-            valid = np.ones((1, k), dtype=bool)
-        else:
-            starts = np.zeros((a, k, 2))
-            # Padding: unit segments along x (finite arithmetic), masked out by ``valid``.
-            vectors = np.zeros((a, k, 2))
-            vectors[..., 0] = 1.0
-            lengths = np.ones((a, k))
-            vert = np.full((a, k + 1), np.inf)
-            valid = np.arange(k)[None, :] < nseg[:, None]
-            for i, g in enumerate(goals):
-                n = g.num_segments
-                starts[i, :n] = g.starts
-                vectors[i, :n] = g.vectors
-                lengths[i, :n] = g.lengths
-                vert[i, : n + 1] = g.arcs
+        starts = np.zeros((a, k, 2))
+        # Padding: unit segments along x (finite arithmetic), masked out by ``valid``.
+        vectors = np.zeros((a, k, 2))
+        vectors[..., 0] = 1.0
+        lengths = np.ones((a, k))
+        vert = np.full((a, k + 1), np.inf)
+        valid = np.arange(k)[None, :] < nseg[:, None]
+        for i, g in enumerate(goals):
+            n = g.num_segments
+            starts[i, :n] = g.starts
+            vectors[i, :n] = g.vectors
+            lengths[i, :n] = g.lengths
+            vert[i, : n + 1] = g.arcs
         return cls(
             starts=starts,
             vectors=vectors,

@@ -184,3 +184,429 @@ def project_mahalanobis(
         goals.seg_arcs,
         goals.nseg,
     )
+
+
+# --- The fused pipeline: footprints, intersection, scores, breakaway, pull norms (stage 1) and
+# --- solve, objective, posterior, extension samples (stage 2), one compiled call each. The
+# --- arithmetic mirrors the numpy pipeline of us_core.stitch operation by operation.
+
+_CORNERS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
+
+
+@numba.njit(cache=True)
+def _project_one(px, py, i, starts, vectors, len2, lengths, seg_arcs, nseg):
+    """Euclidean projection of one point on actor i's path: (segment, tau, d2)."""
+    # Two passes (least value, then the first segment within the tie tolerance of it) instead
+    # of buffering every segment's value: no allocation on this hot path.
+    best = np.inf
+    kn = nseg[i]
+    for k in range(kn):
+        rx = px - starts[i, k, 0]
+        ry = py - starts[i, k, 1]
+        vx = vectors[i, k, 0]
+        vy = vectors[i, k, 1]
+        t = (rx * vx + ry * vy) / len2[i, k]
+        t = min(max(t, 0.0), 1.0)
+        ex = rx - t * vx
+        ey = ry - t * vy
+        d2 = ex * ex + ey * ey
+        if d2 < best:
+            best = d2
+    lim = best * (1.0 + TIE_RTOL) + TIE_ATOL
+    for k in range(kn):
+        rx = px - starts[i, k, 0]
+        ry = py - starts[i, k, 1]
+        vx = vectors[i, k, 0]
+        vy = vectors[i, k, 1]
+        t = (rx * vx + ry * vy) / len2[i, k]
+        t = min(max(t, 0.0), 1.0)
+        ex = rx - t * vx
+        ey = ry - t * vy
+        d2 = ex * ex + ey * ey
+        if d2 <= lim:
+            return k, t, d2
+    return 0, 0.0, best
+
+
+@numba.njit(cache=True)
+def _dist2_one(px, py, i, starts, vectors, len2, nseg):
+    """Squared distance of one point to actor i's path (value only: no tie rule needed)."""
+    best = np.inf
+    for k in range(nseg[i]):
+        rx = px - starts[i, k, 0]
+        ry = py - starts[i, k, 1]
+        vx = vectors[i, k, 0]
+        vy = vectors[i, k, 1]
+        t = (rx * vx + ry * vy) / len2[i, k]
+        t = min(max(t, 0.0), 1.0)
+        ex = rx - t * vx
+        ey = ry - t * vy
+        d2 = ex * ex + ey * ey
+        if d2 < best:
+            best = d2
+    return best
+
+
+@numba.njit(cache=True)
+def _orient(ax, ay, bx, by, cx, cy):
+    return (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+
+
+@numba.njit(cache=True)
+def _on_segment(ax, ay, bx, by, cx, cy):
+    """Whether c lies in the bounding box of ab (used once c is collinear with ab)."""
+    return min(ax, bx) <= cx <= max(ax, bx) and min(ay, by) <= cy <= max(ay, by)
+
+
+@numba.njit(cache=True)
+def _segments_touch(ax, ay, bx, by, cx, cy, dx, dy):
+    d1 = _orient(cx, cy, dx, dy, ax, ay)
+    d2 = _orient(cx, cy, dx, dy, bx, by)
+    d3 = _orient(ax, ay, bx, by, cx, cy)
+    d4 = _orient(ax, ay, bx, by, dx, dy)
+    if ((d1 > 0 and d2 < 0) or (d1 < 0 and d2 > 0)) and (
+        (d3 > 0 and d4 < 0) or (d3 < 0 and d4 > 0)
+    ):
+        return True
+    if d1 == 0 and _on_segment(cx, cy, dx, dy, ax, ay):
+        return True
+    if d2 == 0 and _on_segment(cx, cy, dx, dy, bx, by):
+        return True
+    if d3 == 0 and _on_segment(ax, ay, bx, by, cx, cy):
+        return True
+    return d4 == 0 and _on_segment(ax, ay, bx, by, dx, dy)
+
+
+@numba.njit(cache=True)
+def _polygon_hits_path(poly, i, starts, vectors, nseg):
+    """Whether the closed polygon (V, 2) meets actor i's polyline (touching counts)."""
+    v = poly.shape[0]
+    minx = poly[:, 0].min()
+    maxx = poly[:, 0].max()
+    miny = poly[:, 1].min()
+    maxy = poly[:, 1].max()
+    for k in range(nseg[i]):
+        ax = starts[i, k, 0]
+        ay = starts[i, k, 1]
+        bx = ax + vectors[i, k, 0]
+        by = ay + vectors[i, k, 1]
+        if max(ax, bx) < minx or min(ax, bx) > maxx or max(ay, by) < miny or min(ay, by) > maxy:
+            continue
+        for j in range(v):
+            cx = poly[j, 0]
+            cy = poly[j, 1]
+            dx = poly[(j + 1) % v, 0]
+            dy = poly[(j + 1) % v, 1]
+            if _segments_touch(ax, ay, bx, by, cx, cy, dx, dy):
+                return True
+    # No edge meets the path: it is either wholly inside (test its first vertex) or outside.
+    px = starts[i, 0, 0]
+    py = starts[i, 0, 1]
+    inside = False
+    for j in range(v):
+        cx = poly[j, 0]
+        cy = poly[j, 1]
+        dx = poly[(j + 1) % v, 0]
+        dy = poly[(j + 1) % v, 1]
+        if (cy > py) != (dy > py):
+            if px < (dx - cx) * (py - cy) / (dy - cy) + cx:
+                inside = not inside
+    return inside
+
+
+@numba.njit(cache=True)
+def _headings(means, n, out):
+    """Directions of numpy.gradient(means[:n], axis=0), carrying over steps < 1e-6 m."""
+    if n < 2:
+        for t in range(n):
+            out[t] = 0.0
+        return
+    last = -1
+    first = -1
+    for t in range(n):
+        if t == 0:
+            gx = means[1, 0] - means[0, 0]
+            gy = means[1, 1] - means[0, 1]
+        elif t == n - 1:
+            gx = means[n - 1, 0] - means[n - 2, 0]
+            gy = means[n - 1, 1] - means[n - 2, 1]
+        else:
+            gx = (means[t + 1, 0] - means[t - 1, 0]) / 2.0
+            gy = (means[t + 1, 1] - means[t - 1, 1]) / 2.0
+        if np.hypot(gx, gy) >= 1e-6:
+            out[t] = np.arctan2(gy, gx)
+            last = t
+            if first < 0:
+                first = t
+        elif last >= 0:
+            out[t] = out[last]
+        else:
+            out[t] = np.nan
+    for t in range(n):
+        if np.isnan(out[t]):
+            out[t] = out[first] if first >= 0 else 0.0
+
+
+@numba.njit(cache=True)
+def stage_scores(
+    means,
+    prec,
+    hs,
+    kind,
+    dims,
+    psi_given,
+    has_psi,
+    verts,
+    mahalanobis,
+    alpha,
+    starts,
+    vectors,
+    len2,
+    lengths,
+    seg_arcs,
+    nseg,
+):
+    """Scores (A, H), breakaways (A,) and pull norms ‖Σ⁻¹(μ − Π_G(μ))‖ (A, H).
+
+    ``kind`` per actor: 0 the point μ_t, 1 a rectangle of ``dims`` along the headings,
+    2 the explicit footprints in ``verts``.
+    """
+    a, h = means.shape[0], means.shape[1]
+    scores = np.zeros((a, h))
+    pull = np.zeros((a, h))
+    big_t = np.zeros(a, dtype=np.int64)
+    psi = np.empty(h)
+    rect = np.empty((4, 2))
+    point = np.empty((1, 2))
+    for i in range(a):
+        n = hs[i]
+        if kind[i] == 1:
+            if has_psi[i]:
+                psi[:n] = psi_given[i, :n]
+            else:
+                _headings(means[i], n, psi)
+        for t in range(n):
+            mx = means[i, t, 0]
+            my = means[i, t, 1]
+            p00 = prec[i, t, 0, 0]
+            p01 = prec[i, t, 0, 1]
+            p10 = prec[i, t, 1, 0]
+            p11 = prec[i, t, 1, 1]
+            if kind[i] == 0:
+                point[0, 0] = mx
+                point[0, 1] = my
+                poly = point
+            elif kind[i] == 1:
+                c = np.cos(psi[t])
+                s = np.sin(psi[t])
+                for j in range(4):
+                    lx = _CORNERS[j, 0] * dims[i, 0]
+                    ly = _CORNERS[j, 1] * dims[i, 1]
+                    rect[j, 0] = mx + (lx * c - ly * s)
+                    rect[j, 1] = my + (lx * s + ly * c)
+                poly = rect
+            else:
+                poly = verts[i, t]
+            if kind[i] != 0 and _polygon_hits_path(poly, i, starts, vectors, nseg):
+                scores[i, t] = 1.0
+            else:
+                best = np.inf
+                for j in range(poly.shape[0]):
+                    px = poly[j, 0]
+                    py = poly[j, 1]
+                    if mahalanobis:
+                        for k in range(nseg[i]):
+                            rx = px - starts[i, k, 0]
+                            ry = py - starts[i, k, 1]
+                            vx = vectors[i, k, 0]
+                            vy = vectors[i, k, 1]
+                            wvx = p00 * vx + p01 * vy
+                            wvy = p01 * vx + p11 * vy
+                            dwd = vx * wvx + vy * wvy
+                            tt = (rx * wvx + ry * wvy) / dwd
+                            tt = min(max(tt, 0.0), 1.0)
+                            ex = rx - tt * vx
+                            ey = ry - tt * vy
+                            q = p00 * ex * ex + 2.0 * p01 * ex * ey + p11 * ey * ey
+                            if q < best:
+                                best = q
+                    else:
+                        k, tt, _ = _project_one(
+                            px, py, i, starts, vectors, len2, lengths, seg_arcs, nseg
+                        )
+                        ex = starts[i, k, 0] + tt * vectors[i, k, 0] - px
+                        ey = starts[i, k, 1] + tt * vectors[i, k, 1] - py
+                        q = p00 * ex * ex + (p01 + p10) * ex * ey + p11 * ey * ey
+                        if q < best:
+                            best = q
+                scores[i, t] = np.exp(-0.5 * best)
+            if scores[i, t] >= alpha:
+                big_t[i] = t + 1
+            k, tt, _ = _project_one(mx, my, i, starts, vectors, len2, lengths, seg_arcs, nseg)
+            rx = mx - (starts[i, k, 0] + tt * vectors[i, k, 0])
+            ry = my - (starts[i, k, 1] + tt * vectors[i, k, 1])
+            pull[i, t] = np.hypot(p00 * rx + p01 * ry, p10 * rx + p11 * ry)
+    return scores, big_t, pull
+
+
+@numba.njit(cache=True)
+def stage_solve(
+    means, cov, prec, lam, pull, big_t, lambda0, c, default_decay, hs, exact, iterations,
+    samples_j, sample_distance, starts, vectors, len2, lengths, seg_arcs, vert_arcs, nseg, total,
+):  # fmt: skip
+    """Prefix, goal points, segments, arcs, objective, posterior and extension samples.
+
+    With ``default_decay`` the schedule λ0 + (t − T)·pull/c is computed here into ``lam``
+    (f(t) = 1/(t − T)); otherwise ``lam`` holds the caller's schedule.
+    """
+    a, h = means.shape[0], means.shape[1]
+    if default_decay:
+        for i in range(a):
+            for t in range(h):
+                lam[i, t] = lambda0
+                if t + 1 > big_t[i]:
+                    lam[i, t] += ((t + 1 - big_t[i]) * pull[i, t]) / c
+    y = np.zeros((a, h, 2))
+    g = np.zeros((a, h, 2))
+    seg = np.zeros((a, h), dtype=np.int64)
+    arcs = np.zeros((a, h))
+    obj = np.zeros((a, h))
+    post = np.zeros((a, h, 2, 2))
+    samples = np.zeros((a, samples_j, 2))
+    on_path = np.zeros((a, samples_j), dtype=np.bool_)
+    after = np.zeros(a)
+    qs = np.empty(starts.shape[1])
+    tts = np.empty(starts.shape[1])
+    for i in range(a):
+        for t in range(hs[i]):
+            la = lam[i, t]
+            s00 = cov[i, t, 0, 0]
+            s01 = cov[i, t, 0, 1]
+            s10 = cov[i, t, 1, 0]
+            s11 = cov[i, t, 1, 1]
+            m00 = la * s00 + 1.0
+            m01 = la * s01
+            m10 = la * s10
+            m11 = la * s11 + 1.0
+            det = m00 * m11 - m01 * m10
+            i00 = m11 / det
+            i01 = -m01 / det
+            i10 = -m10 / det
+            i11 = m00 / det
+            mx = means[i, t, 0]
+            my = means[i, t, 1]
+            if exact:
+                w00 = i00
+                w01 = i01
+                w11 = i11
+                best = np.inf
+                kn = nseg[i]
+                for k in range(kn):
+                    rx = mx - starts[i, k, 0]
+                    ry = my - starts[i, k, 1]
+                    vx = vectors[i, k, 0]
+                    vy = vectors[i, k, 1]
+                    wvx = w00 * vx + w01 * vy
+                    wvy = w01 * vx + w11 * vy
+                    dwd = vx * wvx + vy * wvy
+                    tt = (rx * wvx + ry * wvy) / dwd
+                    tt = min(max(tt, 0.0), 1.0)
+                    ex = rx - tt * vx
+                    ey = ry - tt * vy
+                    q = w00 * ex * ex + 2.0 * w01 * ex * ey + w11 * ey * ey
+                    qs[k] = q
+                    tts[k] = tt
+                    if q < best:
+                        best = q
+                lim = best * (1.0 + TIE_RTOL) + TIE_ATOL
+                kk = 0
+                for k in range(kn):
+                    if qs[k] <= lim:
+                        kk = k
+                        break
+                tt = tts[kk]
+                gx = starts[i, kk, 0] + tt * vectors[i, kk, 0]
+                gy = starts[i, kk, 1] + tt * vectors[i, kk, 1]
+                rhx = mx + la * (s00 * gx + s01 * gy)
+                rhy = my + la * (s10 * gx + s11 * gy)
+                yx = i00 * rhx + i01 * rhy
+                yy = i10 * rhx + i11 * rhy
+            else:
+                l00 = la * s00
+                l01 = la * s01
+                l10 = la * s10
+                l11 = la * s11
+                yx = mx
+                yy = my
+                kk = 0
+                tt = 0.0
+                gx = 0.0
+                gy = 0.0
+                for _ in range(iterations):
+                    kk, tt, _d = _project_one(
+                        yx, yy, i, starts, vectors, len2, lengths, seg_arcs, nseg
+                    )
+                    gx = starts[i, kk, 0] + tt * vectors[i, kk, 0]
+                    gy = starts[i, kk, 1] + tt * vectors[i, kk, 1]
+                    rhx = mx + (l00 * gx + l01 * gy)
+                    rhy = my + (l10 * gx + l11 * gy)
+                    yx = i00 * rhx + i01 * rhy
+                    yy = i10 * rhx + i11 * rhy
+            y[i, t, 0] = yx
+            y[i, t, 1] = yy
+            g[i, t, 0] = gx
+            g[i, t, 1] = gy
+            seg[i, t] = kk
+            arcs[i, t] = seg_arcs[i, kk] + tt * lengths[i, kk]
+            d2 = _dist2_one(yx, yy, i, starts, vectors, len2, nseg)
+            dx = yx - mx
+            dy = yy - my
+            p00 = prec[i, t, 0, 0]
+            p01 = prec[i, t, 0, 1]
+            p10 = prec[i, t, 1, 0]
+            p11 = prec[i, t, 1, 1]
+            obj[i, t] = (p00 * dx * dx + (p01 + p10) * dx * dy + p11 * dy * dy) + la * d2
+            q00 = i00 * s00 + i01 * s10
+            q01 = i00 * s01 + i01 * s11
+            q10 = i10 * s00 + i11 * s10
+            q11 = i10 * s01 + i11 * s11
+            post[i, t, 0, 0] = 0.5 * (q00 + q00)
+            post[i, t, 0, 1] = 0.5 * (q01 + q10)
+            post[i, t, 1, 0] = 0.5 * (q10 + q01)
+            post[i, t, 1, 1] = 0.5 * (q11 + q11)
+        # Extension from y_H.
+        n = hs[i]
+        lx = y[i, n - 1, 0]
+        ly = y[i, n - 1, 1]
+        k0, t0, d2 = _project_one(lx, ly, i, starts, vectors, len2, lengths, seg_arcs, nseg)
+        px = starts[i, k0, 0] + t0 * vectors[i, k0, 0]
+        py = starts[i, k0, 1] + t0 * vectors[i, k0, 1]
+        sigma = seg_arcs[i, k0] + t0 * lengths[i, k0]
+        cross = vectors[i, k0, 0] * (ly - py) - vectors[i, k0, 1] * (lx - px)
+        side = 1.0 if cross > 0 else (-1.0 if cross < 0 else 0.0)
+        e = side * np.sqrt(d2)
+        count = 0
+        for j in range(samples_j):
+            jj = j + 1.0
+            arc = sigma + jj * sample_distance
+            on = arc <= total[i] + 1e-9
+            on_path[i, j] = on
+            if on:
+                count += 1
+            kn = nseg[i]
+            k = 0
+            for m in range(1, kn):
+                if vert_arcs[i, m] <= arc:
+                    k += 1
+            k = min(k, kn - 1)
+            seg_len = lengths[i, k]
+            tt = min(max((arc - seg_arcs[i, k]) / seg_len, 0.0), 1.0)
+            qx = starts[i, k, 0] + tt * vectors[i, k, 0]
+            qy = starts[i, k, 1] + tt * vectors[i, k, 1]
+            ux = vectors[i, k, 0] / seg_len
+            uy = vectors[i, k, 1] / seg_len
+            shrink = e * (1.0 - jj / samples_j)
+            samples[i, j, 0] = qx + shrink * (-uy)
+            samples[i, j, 1] = qy + shrink * ux
+        after[i] = sigma + count * sample_distance if count > 0 else sigma
+    return y, g, seg, arcs, obj, post, samples, on_path, after

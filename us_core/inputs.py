@@ -245,6 +245,13 @@ class GoalPath:
         return shapely.linestrings(self.points)
 
     @cached_property
+    def packed(self) -> Any:
+        """The path as the kernels' batch of one, built once."""
+        from us_core._kernels import PackedGoals
+
+        return PackedGoals.single(self)
+
+    @cached_property
     def prepared_line(self) -> Any:
         """The path as a prepared shapely ``LineString``, built once (for fast predicates)."""
         import shapely

@@ -19,6 +19,16 @@ __all__ = ["lambda_schedule"]
 FloatArray = NDArray[np.float64]
 
 
+def pull_norms_packed(
+    means: FloatArray, precisions: FloatArray, goals: K.PackedGoals
+) -> FloatArray:
+    """‖Σ_t⁻¹(μ_t − Π_G(μ_t))‖ for means and precisions (A, H, ...); shape (A, H)."""
+    seg, tau, _ = K.project_euclidean(means, goals)
+    g, _ = K.gather_points(goals, seg, tau)
+    pull = K.matvec2(precisions, means - g)
+    return np.hypot(pull[..., 0], pull[..., 1])
+
+
 def lambdas_packed(
     means: FloatArray,
     precisions: FloatArray,
@@ -27,11 +37,14 @@ def lambdas_packed(
     params: StitchParams,
 ) -> FloatArray:
     """Batched schedule (A, H) for means and precisions (A, H, ...) and breakaways (A,)."""
-    a, h, _ = means.shape
-    seg, tau, _ = K.project_euclidean(means, goals)
-    g, _ = K.gather_points(goals, seg, tau)
-    pull = K.matvec2(precisions, means - g)
-    norm = np.hypot(pull[..., 0], pull[..., 1])
+    return schedule_from_pulls(pull_norms_packed(means, precisions, goals), breakaways, params)
+
+
+def schedule_from_pulls(
+    norm: FloatArray, breakaways: NDArray[np.int64], params: StitchParams
+) -> FloatArray:
+    """λ (A, H) from the pull norms (A, H) and the breakaways (A,)."""
+    a, h = norm.shape
     t = np.broadcast_to(np.arange(1, h + 1, dtype=np.int64)[None, :], (a, h))
     big_t = np.broadcast_to(breakaways[:, None], (a, h))
     after = t > big_t

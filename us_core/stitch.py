@@ -25,7 +25,7 @@ from us_core.compatibility import (
 from us_core.errors import InputError
 from us_core.extension import assemble_path, extension_packed
 from us_core.inputs import ActorShape, GaussianTrajectory, GoalPath, StitchParams, validate_polygons
-from us_core.schedule import lambdas_packed
+from us_core.schedule import lambdas_packed, schedule_from_pulls
 from us_core.solvers import (
     METHODS,
     alternating_packed,
@@ -222,30 +222,126 @@ def stitch_batch(
         if not isinstance(g, GoalPath):
             raise InputError("goals", f"must be a GoalPath, got {type(g).__name__}", i)
         goal_list.append(g)
-    poly_list = _broadcast("polygons", polygons, a)
     shape_list = _broadcast("shapes", shapes, a)
+    poly_list: list[FloatArray | None] = []
+    for i, p in enumerate(_broadcast("polygons", polygons, a)):
+        if p is not None and shape_list[i] is not None:
+            raise InputError("polygons", "give either polygons or shape, not both", i)
+        poly_list.append(None if p is None else validate_polygons(p, trajs[i].horizon))  # type: ignore[arg-type]  # _broadcast returns objects; validate_polygons checks them
 
-    hs = np.array([tr.horizon for tr in trajs])
-    h = int(hs.max())
-    if a == 1:
-        means = trajs[0].means[None]
-        cov = trajs[0].covariances[None]
-        prec = trajs[0].precisions[None]
-        given_psi = None if trajs[0].headings is None else trajs[0].headings[None]
+    hs = np.array([tr.horizon for tr in trajs], dtype=np.int64)
+    if K.USE_NUMBA and K._NB is not None:
+        step = a
+        run = _pipeline_compiled
     else:
-        # Padding repeats the last waypoint with a unit covariance; its results are dropped.
-        means = np.empty((a, h, 2))
-        cov = np.tile(np.eye(2), (a, h, 1, 1))
-        prec = cov.copy()
-        for i, tr in enumerate(trajs):
-            n = tr.horizon
-            means[i, :n] = tr.means
-            means[i, n:] = tr.means[-1]
-            cov[i, :n] = tr.covariances
-            prec[i, :n] = tr.precisions
-        given_psi = None
-    packed = K.PackedGoals.pack(goal_list)
+        # Bounded memory: the numpy kernels build (actors × waypoints × vertices × segments)
+        # temporaries, so large batches run in chunks of actors (a loop over chunks, not actors).
+        kmax = max(g.num_segments for g in goal_list)
+        vmax = max([4] + [p.shape[1] for p in poly_list if p is not None])
+        step = max(1, _CHUNK_ELEMENTS // (int(hs.max()) * kmax * vmax))
+        run = _pipeline_numpy
+    chunks = [
+        (
+            lo,
+            run(
+                trajs[lo : lo + step],
+                goal_list[lo : lo + step],
+                poly_list[lo : lo + step],
+                shape_list[lo : lo + step],
+                hs[lo : lo + step],
+                params,
+                method,
+            ),
+        )
+        for lo in range(0, a, step)
+    ]
+    iterations = params.iterations if method == "alternating" else 1
+    elapsed = (time.perf_counter() - start) / a
+    out = []
+    for lo, arrays in chunks:
+        y, g, seg, arcs, scores, big_t, lam, obj, post, samples, on_path, after = arrays
+        for i in range(y.shape[0]):
+            n = int(hs[lo + i])
+            prefix = y[i, :n]
+            ext = samples[i][on_path[i]]
+            out.append(
+                StitchResult(
+                    prefix=prefix,
+                    goal_points=g[i, :n],
+                    segments=seg[i, :n],
+                    arcs=arcs[i, :n],
+                    scores=scores[i, :n],
+                    breakaway=int(big_t[i]),
+                    lambdas=lam[i, :n],
+                    objective=obj[i, :n],
+                    covariances=post[i, :n],
+                    extension=ext,
+                    path=assemble_path(prefix, ext, goal_list[lo + i], float(after[i])),
+                    method=method,
+                    iterations=iterations,
+                    elapsed=elapsed,
+                )
+            )
+    return out
 
+
+_CHUNK_ELEMENTS = 2_000_000
+
+# The arrays of a pipeline run: y, g, segments, arcs, scores, breakaways, lambdas, objective,
+# posterior covariances, extension samples, which samples lie on the path, arc after them.
+_Arrays = tuple[
+    FloatArray,
+    FloatArray,
+    NDArray[np.int64],
+    FloatArray,
+    FloatArray,
+    NDArray[np.int64],
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    FloatArray,
+    NDArray[np.bool_],
+    FloatArray,
+]
+
+
+def _stack(
+    trajs: list[GaussianTrajectory], hs: NDArray[np.int64]
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Means, covariances and precisions padded to the longest horizon.
+
+    Padding repeats the last waypoint with a unit covariance; its results are dropped.
+    """
+    if len(trajs) == 1:
+        tr = trajs[0]
+        return tr.means[None], tr.covariances[None], tr.precisions[None]
+    a, h = len(trajs), int(hs.max())
+    means = np.empty((a, h, 2))
+    cov = np.tile(np.eye(2), (a, h, 1, 1))
+    prec = cov.copy()
+    for i, tr in enumerate(trajs):
+        n = tr.horizon
+        means[i, :n] = tr.means
+        means[i, n:] = tr.means[-1]
+        cov[i, :n] = tr.covariances
+        prec[i, :n] = tr.precisions
+    return means, cov, prec
+
+
+def _pipeline_numpy(
+    trajs: list[GaussianTrajectory],
+    goal_list: list[GoalPath],
+    poly_list: Sequence[FloatArray | None],
+    shape_list: Sequence[object],
+    hs: NDArray[np.int64],
+    params: StitchParams,
+    method: str,
+) -> _Arrays:
+    """The reference pipeline in numpy, on padded arrays."""
+    a, h = len(trajs), int(hs.max())
+    means, cov, prec = _stack(trajs, hs)
+    given_psi = trajs[0].headings[None] if a == 1 and trajs[0].headings is not None else None
+    packed = K.PackedGoals.pack(goal_list)
     polys = _footprints(trajs, poly_list, shape_list, means, given_psi, h)
     has_polygon = np.array(
         [p is not None or s is not None for p, s in zip(poly_list, shape_list, strict=True)]
@@ -258,46 +354,80 @@ def stitch_batch(
     lam = lambdas_packed(means, prec, packed, big_t, params)
     if method == "exact":
         y, g, seg, arcs = exact_packed(means, cov, lam, packed)
-        iterations = 1
     else:
         y, g, seg, arcs = alternating_packed(means, cov, lam, packed, params.iterations)
-        iterations = params.iterations
     obj = objective_packed(means, prec, lam, y, packed)
     post = posterior_packed(cov, lam)
-    last = y[np.arange(a), hs - 1]
-    samples, on_path, after = extension_packed(last, packed, params)
+    samples, on_path, after = extension_packed(y[np.arange(a), hs - 1], packed, params)
+    return y, g, seg, arcs, scores, big_t, lam, obj, post, samples, on_path, after
 
-    elapsed = (time.perf_counter() - start) / a
-    out = []
-    for i in range(a):
-        n = int(hs[i])
-        prefix = y[i, :n]
-        ext = samples[i][on_path[i]]
-        out.append(
-            StitchResult(
-                prefix=prefix,
-                goal_points=g[i, :n],
-                segments=seg[i, :n],
-                arcs=arcs[i, :n],
-                scores=scores[i, :n],
-                breakaway=int(big_t[i]),
-                lambdas=lam[i, :n],
-                objective=obj[i, :n],
-                covariances=post[i, :n],
-                extension=ext,
-                path=assemble_path(prefix, ext, goal_list[i], float(after[i])),
-                method=method,
-                iterations=iterations,
-                elapsed=elapsed,
-            )
-        )
-    return out
+
+def _pipeline_compiled(
+    trajs: list[GaussianTrajectory],
+    goal_list: list[GoalPath],
+    poly_list: Sequence[FloatArray | None],
+    shape_list: Sequence[object],
+    hs: NDArray[np.int64],
+    params: StitchParams,
+    method: str,
+) -> _Arrays:
+    """The same pipeline as two compiled calls (numba); the schedule stays in numpy."""
+    nb = K._NB
+    a, h = len(trajs), int(hs.max())
+    means, cov, prec = _stack(trajs, hs)
+    packed = K.PackedGoals.pack(goal_list)
+    kind = np.zeros(a, dtype=np.int64)
+    dims = np.zeros((a, 2))
+    psi = np.zeros((a, h))
+    has_psi = np.zeros(a, dtype=np.bool_)
+    verts = np.zeros((1, 1, 3, 2))
+    if any(p is not None for p in poly_list):
+        built = _footprints(trajs, poly_list, shape_list, means, None, h)
+        if built is not None:
+            verts = np.ascontiguousarray(built)
+        for i, (p, s) in enumerate(zip(poly_list, shape_list, strict=True)):
+            kind[i] = 0 if p is None and s is None else 2
+    else:
+        for i, s in enumerate(shape_list):
+            if s is None:
+                continue
+            if not isinstance(s, ActorShape):
+                raise InputError("shapes", f"must be an ActorShape, got {type(s).__name__}", i)
+            kind[i] = 1
+            dims[i] = (s.length, s.width)
+            hd = trajs[i].headings
+            if hd is not None:
+                psi[i, : hd.shape[0]] = hd
+                has_psi[i] = True
+    goal_arrays = (packed.starts, packed.vectors, packed.len2, packed.lengths, packed.seg_arcs)
+    scores, big_t, pull = nb.stage_scores(
+        means,
+        prec,
+        hs,
+        kind,
+        dims,
+        psi,
+        has_psi,
+        verts,
+        params.projection == "mahalanobis",
+        params.alpha,
+        *goal_arrays,
+        packed.nseg,
+    )
+    default = params.decay is None
+    lam = np.empty_like(pull) if default else schedule_from_pulls(pull, big_t, params)
+    y, g, seg, arcs, obj, post, samples, on_path, after = nb.stage_solve(
+        means, cov, prec, lam, pull, big_t, params.lambda0, params.c, default, hs,
+        method == "exact", params.iterations, params.extension_samples, params.sample_distance,
+        *goal_arrays, packed.vert_arcs, packed.nseg, packed.total,
+    )  # fmt: skip
+    return y, g, seg, arcs, scores, big_t, lam, obj, post, samples, on_path, after
 
 
 def _footprints(
     trajs: list[GaussianTrajectory],
-    poly_list: list[object],
-    shape_list: list[object],
+    poly_list: Sequence[FloatArray | None],
+    shape_list: Sequence[object],
     means: FloatArray,
     given_psi: FloatArray | None,
     h: int,
@@ -315,7 +445,7 @@ def _footprints(
         if p is not None:
             if s is not None:
                 raise InputError("polygons", "give either polygons or shape, not both")
-            return validate_polygons(p, tr.horizon)[None]  # type: ignore[arg-type]
+            return validate_polygons(p, tr.horizon)[None]
         if not isinstance(s, ActorShape):
             raise InputError("shape", f"must be an ActorShape, got {type(s).__name__}")
         psi = given_psi if given_psi is not None else _headings_from_means(means)
@@ -323,9 +453,9 @@ def _footprints(
     explicit: dict[int, FloatArray] = {}
     for i, (tr, p, s) in enumerate(zip(trajs, poly_list, shape_list, strict=True)):
         if p is not None and s is not None:
-            raise InputError("polygons", "give either polygons or a shape, not both", i)
+            raise InputError("polygons", "give either polygons or shape, not both", i)
         if p is not None:
-            explicit[i] = validate_polygons(p, tr.horizon)  # type: ignore[arg-type]
+            explicit[i] = validate_polygons(p, tr.horizon)
         elif s is not None and not isinstance(s, ActorShape):
             raise InputError("shapes", f"must be an ActorShape, got {type(s).__name__}", i)
     v = max([4] + [q.shape[1] for q in explicit.values()])

@@ -1,0 +1,162 @@
+"""Time ``us_core.stitch`` (both methods) and ``stitch_batch`` against a per-waypoint loop.
+
+H = 60 waypoints, K = 10, 50, 90, 200, 500 segments, 1, 10, 100, 1000 actors, rectangle
+footprints, the whole pipeline (scores, schedule, solve, extension) per call. Prints median and
+p95 per actor and the peak memory of a batch call, for the numpy path and, when numba is
+installed, the compiled path, beside the plain loop of ``loop_baseline.py`` in the same run.
+Writes the tables into the ``us_core`` section of BENCHMARKS.md.
+
+Run: ``python -m benchmarks.bench_us_core`` (``--quick`` for a short smoke run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tracemalloc
+from collections.abc import Callable
+from functools import partial
+
+import numpy as np
+
+from benchmarks.common import machine, table, timings, write_section
+from benchmarks.loop_baseline import stitch_loop
+from us_core import ActorShape, GaussianTrajectory, GoalPath, StitchParams, stitch, stitch_batch
+from us_core import _kernels as K
+
+H = 60
+SHAPE = ActorShape(4.5, 1.9)
+
+
+def scene(k: int, rng: np.random.Generator) -> tuple[GaussianTrajectory, GoalPath]:
+    """Build the paper's intersection case with K lane segments.
+
+    The lane turns left (R = 40 m) after 35 m; the learned trajectory follows it for 3 s, then
+    keeps going straight (breakaway near 5 s).
+    """
+    s = np.linspace(0.0, 150.0, k + 1)
+    turn = np.clip(s - 35.0, 0.0, None) / 40.0
+    straight = np.minimum(s, 35.0)
+    pts = np.c_[straight + 40.0 * np.sin(turn), 40.0 * (1 - np.cos(turn))]
+    goal = GoalPath(pts + [1000.0, 500.0])  # map-like coordinates
+    t = np.arange(1, H + 1) * 0.1
+    x = 10.0 * t
+    lane_y = np.interp(x, pts[:, 0], pts[:, 1])
+    y = np.where(t < 3.0, lane_y, np.interp(30.0, pts[:, 0], pts[:, 1]))
+    means = np.c_[x, y] + rng.normal(0, 0.05, (H, 2)) + [1000.0, 500.0]
+    sd = 0.2 + 0.3 * t
+    cov = np.zeros((H, 2, 2))
+    cov[:, 0, 0], cov[:, 1, 1] = sd**2, (0.5 * sd) ** 2
+    return GaussianTrajectory(means, cov), goal
+
+
+def stats(seconds: np.ndarray, per: int = 1) -> tuple[float, float]:
+    """Median and p95 in microseconds per actor."""
+    us = seconds / per * 1e6
+    return float(np.median(us)), float(np.percentile(us, 95))
+
+
+def fmt(v: float) -> str:
+    return f"{v:.0f}" if v >= 100 else f"{v:.1f}"
+
+
+def peak_mib(fn: Callable[[], object]) -> float:
+    tracemalloc.start()
+    fn()
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return peak / 2**20
+
+
+def run(ks: list[int], actors: list[int], repeats: int, paths: list[str]) -> str:
+    rng = np.random.default_rng(0)
+    params = StitchParams()
+    single_rows, batch_rows = [], []
+    for k in ks:
+        traj, goal = scene(k, rng)
+        loop = {
+            m: stats(
+                timings(partial(stitch_loop, traj, goal, SHAPE, params, m), max(5, repeats // 10))
+            )[0]
+            for m in ("exact", "alternating")
+        }
+        for path in paths:
+            K.USE_NUMBA = path == "numba"
+            row = [path, k]
+            for m in ("exact", "alternating"):
+                p50, p95 = stats(
+                    timings(partial(stitch, traj, goal, shape=SHAPE, method=m), repeats)
+                )
+                row += [fmt(p50), fmt(p95), fmt(loop[m]), f"{loop[m] / p50:.0f}×"]
+            single_rows.append(row)
+            print(" | ".join(map(str, row)), flush=True)
+            for a in actors:
+                trajs = [
+                    GaussianTrajectory(traj.means + rng.normal(0, 0.3, (H, 2)), traj.covariances)
+                    for _ in range(a)
+                ]
+                reps = max(3, repeats // a)
+                call = partial(stitch_batch, trajs, goal, shapes=SHAPE, method="exact")
+                p50, p95 = stats(timings(call, reps, warmup=1), per=a)
+                mem = peak_mib(call)
+                batch_rows.append([path, k, a, fmt(p50), fmt(p95), f"{mem:.1f}"])
+                print(" | ".join(map(str, batch_rows[-1])), flush=True)
+    K.USE_NUMBA = K._NB is not None
+    r = stitch(*scene(90, np.random.default_rng(0)), shape=SHAPE, method="exact")
+    return "\n\n".join(
+        [
+            "## us_core: `stitch` and `stitch_batch`",
+            machine(),
+            f"Scene: H = {H}, the lane turns left (R = 40 m) after 35 m and the learned "
+            f"trajectory goes straight after 3 s (breakaway T = {r.breakaway} at K = 90); "
+            "rectangle footprints "
+            "4.5 × 1.9 m; map coordinates (x ≈ 1000 m). Whole pipeline per call (scores, "
+            "schedule, solve, extension, result). Times in µs: median and p95 over the repeats; "
+            "the loop is `benchmarks/loop_baseline.py` (same numbers, one waypoint at a time), "
+            "timed in the same run.",
+            "### One actor per call",
+            table(
+                [
+                    "path",
+                    "K",
+                    "exact p50",
+                    "exact p95",
+                    "loop exact p50",
+                    "speed-up",
+                    "alternating p50",
+                    "alternating p95",
+                    "loop alternating p50",
+                    "speed-up",
+                ],
+                single_rows,
+            ),
+            "### Batch (`stitch_batch`, exact), per actor",
+            table(
+                ["path", "K", "actors", "p50 µs/actor", "p95 µs/actor", "peak MiB (tracemalloc)"],
+                batch_rows,
+            ),
+        ]
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="few sizes and repeats (smoke run)")
+    parser.add_argument("--no-write", action="store_true", help="print only, leave BENCHMARKS.md")
+    args = parser.parse_args()
+    paths = ["numpy"] + (["numba"] if K._NB is not None else [])
+    if args.quick:
+        body = run([10, 90], [1, 10], 20, paths)
+    else:
+        body = run([10, 50, 90, 200, 500], [1, 10, 100, 1000], 300, paths)
+    print(body)
+    if not args.no_write:
+        write_section("us_core", body + "\n\n" + TARGETS)
+
+
+TARGETS = """### Against the issue's targets (H = 60, K = 90)
+
+See the closing notes in this section's commit for the discussion; the rows above are the
+measurements."""
+
+if __name__ == "__main__":
+    main()
