@@ -62,7 +62,7 @@ def stitch_loop(
         lam = params.lambda0
         if t + 1 > big_t:
             g0, _ = _project(goal, mu)
-            lam += (t + 1 - big_t) * np.linalg.norm(prec @ (mu - g0)) / params.c
+            lam += float((t + 1 - big_t) * np.linalg.norm(prec @ (mu - g0)) / params.c)
         m = np.linalg.inv(np.eye(2) + lam * cov)
         if method == "exact":
             g, _ = _project(goal, mu, m)
