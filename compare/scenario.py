@@ -75,7 +75,8 @@ class ActorHistory:
     @property
     def is_large(self) -> bool:
         """Large vehicles (bus, truck) get the 10 m minimum turn radius of pure pursuit."""
-        return self.type.lower() in {"bus", "truck", "large_vehicle", "trailer"} or self.length > 7.5
+        large = {"bus", "truck", "large_vehicle", "trailer"}
+        return self.type.lower() in large or self.length > 7.5
 
 
 @dataclass(frozen=True, eq=False)
@@ -260,7 +261,8 @@ def load_scenarios(path: str | Path) -> list[Scenario]:
         if "count" not in z or "format_version" not in z:
             raise InputError("path", f"{path} is not a scenario archive (no count/format_version)")
         if int(z["format_version"]) != FORMAT_VERSION:
-            raise InputError("path", f"{path}: unsupported format_version {int(z['format_version'])}")
+            version = int(z["format_version"])
+            raise InputError("path", f"{path}: unsupported format_version {version}")
         out = []
         for i in range(int(z["count"])):
             p = f"{i}/"

@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -42,6 +43,21 @@ class PackedGoals:
     nseg: IntArray  # (A,) number of real segments
     total: FloatArray  # (A,) path length
     valid: NDArray[np.bool_]  # (A, K)
+
+    @cached_property
+    def soa(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Start x, y, vector x, y and 1/length² as contiguous (A, 1, K) arrays (numpy path)."""
+
+        def col(x: FloatArray) -> FloatArray:
+            return np.ascontiguousarray(x)[:, None, :]
+
+        return (
+            col(self.starts[..., 0]),
+            col(self.starts[..., 1]),
+            col(self.vectors[..., 0]),
+            col(self.vectors[..., 1]),
+            col(1.0 / self.len2),
+        )
 
     @classmethod
     def single(cls, g: GoalPath) -> PackedGoals:
@@ -123,13 +139,18 @@ def project_euclidean_np(
     -------
     segments (A, N) int, taus (A, N) in [0, 1], squared distances (A, N).
     """
-    rel = points[:, :, None, :] - goals.starts[:, None, :, :]
-    vx = goals.vectors[:, None, :, 0]
-    vy = goals.vectors[:, None, :, 1]
-    tau = np.clip((rel[..., 0] * vx + rel[..., 1] * vy) / goals.len2[:, None, :], 0.0, 1.0)
-    ex = rel[..., 0] - tau * vx
-    ey = rel[..., 1] - tau * vy
-    d2 = ex * ex + ey * ey
+    sx, sy, vx, vy, inv_len2 = goals.soa
+    rx = points[..., 0:1] - sx  # (A, N, K)
+    ry = points[..., 1:2] - sy
+    tmp = np.empty_like(rx)
+    tau = np.multiply(rx, vx)
+    tau += np.multiply(ry, vy, out=tmp)
+    tau *= inv_len2
+    np.clip(tau, 0.0, 1.0, out=tau)
+    rx -= np.multiply(tau, vx, out=tmp)
+    ry -= np.multiply(tau, vy, out=tmp)
+    d2 = np.multiply(rx, rx, out=rx)
+    d2 += np.multiply(ry, ry, out=tmp)
     if not goals.valid.all():
         d2 = np.where(goals.valid[:, None, :], d2, np.inf)
     k = _first_min(d2)
@@ -157,17 +178,31 @@ def project_mahalanobis_np(
     w00 = weights[:, :, 0, 0, None]
     w01 = weights[:, :, 0, 1, None]
     w11 = weights[:, :, 1, 1, None]
-    rx = points[:, :, None, 0] - goals.starts[:, None, :, 0]
-    ry = points[:, :, None, 1] - goals.starts[:, None, :, 1]
-    vx = goals.vectors[:, None, :, 0]
-    vy = goals.vectors[:, None, :, 1]
-    wvx = w00 * vx + w01 * vy
-    wvy = w01 * vx + w11 * vy
-    dwd = vx * wvx + vy * wvy
-    tau = np.clip((rx * wvx + ry * wvy) / dwd, 0.0, 1.0)
-    ex = rx - tau * vx
-    ey = ry - tau * vy
-    val = w00 * ex * ex + 2.0 * w01 * ex * ey + w11 * ey * ey
+    sx, sy, vx, vy, _ = goals.soa
+    rx = points[..., 0:1] - sx  # (A, N, K)
+    ry = points[..., 1:2] - sy
+    tmp = np.empty_like(rx)
+    wvx = w00 * vx
+    wvx += np.multiply(w01, vy, out=tmp)
+    wvy = w01 * vx
+    wvy += np.multiply(w11, vy, out=tmp)
+    dwd = vx * wvx
+    dwd += np.multiply(vy, wvy, out=tmp)
+    tau = np.multiply(rx, wvx, out=wvx)
+    tau += np.multiply(ry, wvy, out=tmp)
+    tau /= dwd
+    np.clip(tau, 0.0, 1.0, out=tau)
+    rx -= np.multiply(tau, vx, out=tmp)
+    ry -= np.multiply(tau, vy, out=tmp)
+    val = np.multiply(rx, rx, out=dwd)
+    val *= w00
+    cross = np.multiply(rx, ry, out=wvy)
+    cross *= w01
+    cross *= 2.0
+    val += cross
+    np.multiply(ry, ry, out=rx)
+    rx *= w11
+    val += rx
     if not goals.valid.all():
         val = np.where(goals.valid[:, None, :], val, np.inf)
     k = _first_min(val)
@@ -205,10 +240,15 @@ def min_mahalanobis_np(
     rx = p[:, :, None, 0] - s[:, None, :, 0]
     ry = p[:, :, None, 1] - s[:, None, :, 1]
     vx, vy = v[:, None, :, 0], v[:, None, :, 1]
-    tau = np.clip((rx * vx + ry * vy) / (vx * vx + vy * vy), 0.0, 1.0)
-    ex = rx - tau * vx
-    ey = ry - tau * vy
-    d2 = ex * ex + ey * ey
+    tmp = np.empty_like(rx)
+    tau = rx * vx
+    tau += np.multiply(ry, vy, out=tmp)
+    tau /= vx * vx + vy * vy
+    np.clip(tau, 0.0, 1.0, out=tau)
+    rx -= np.multiply(tau, vx, out=tmp)
+    ry -= np.multiply(tau, vy, out=tmp)
+    d2 = np.multiply(rx, rx, out=rx)
+    d2 += np.multiply(ry, ry, out=tmp)
     if not goals.valid.all():
         d2 = np.where(goals.valid[actors][:, None, :], d2, np.inf)
     return d2.min(axis=(1, 2))
