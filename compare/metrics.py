@@ -53,6 +53,8 @@ LANE_CHANGE_HEADING = math.radians(30.0)
 LANE_CHANGE_SHIFT = 2.5
 #: Ground-truth points closer than this [m] to the previous kept one are ignored for headings.
 HEADING_STEP = 0.5
+#: A future step turning back by more than this from the previous one is jitter [rad].
+REVERSAL = np.radians(120.0)
 #: Points of the track closer than this [m] to the previous kept one are merged.
 _MERGE = 1e-6
 
@@ -175,7 +177,9 @@ def heading_change(history_heading: ArrayLike, future: ArrayLike, origin: ArrayL
     """Signed heading change Δψ [rad] from the current heading to the end of the ground truth.
 
     Headings along the future are those of its steps at least ``HEADING_STEP`` = 0.5 m long,
-    unwrapped starting from the current heading, so a U-turn of 200° is 200°, not −160°.
+    unwrapped starting from the current heading, so a U-turn of 200° is 200°, not −160°; a
+    step turning back by more than ``REVERSAL`` = 120° from the previous one (the jitter of an
+    annotated box when the actor stops) is ignored.
     Returns 0 when the actor moves less than 0.5 m.
     """
     hh = np.asarray(history_heading, dtype=np.float64).reshape(-1)
@@ -188,9 +192,14 @@ def heading_change(history_heading: ArrayLike, future: ArrayLike, origin: ArrayL
     if pts.shape[0] < 2:
         return 0.0
     step = np.diff(pts, axis=0)
-    psi = np.arctan2(step[:, 1], step[:, 0])
-    psi = np.unwrap(np.concatenate(([psi0], psi)))
-    return float(psi[-1] - psi0)
+    psi = np.unwrap(np.concatenate(([psi0], np.arctan2(step[:, 1], step[:, 0]))))
+    # A step that turns back by more than REVERSAL from the one before is box jitter of an
+    # almost stopped actor (a real U-turn turns gradually over many steps): skip it.
+    kept = [psi[0]]
+    for p in psi[1:]:
+        if abs(p - kept[-1]) <= REVERSAL:
+            kept.append(p)
+    return float(kept[-1] - psi0)
 
 
 def maneuver_class(history_xy: ArrayLike, history_heading: ArrayLike, future: ArrayLike) -> str:

@@ -189,3 +189,18 @@ def test_maneuver_class_rejects_bad_input() -> None:
         maneuver_class(np.zeros((3, 3)), [0.0], np.zeros((60, 2)))
     with pytest.raises(InputError, match="history_heading"):
         maneuver_class(np.zeros((3, 2)), [], np.zeros((60, 2)))
+
+
+def test_box_jitter_at_a_stop_is_not_a_u_turn() -> None:
+    # Drives 20 m east, stops, and its box jitters 0.6 m backwards at the very end.
+    from compare.metrics import maneuver_class
+
+    hist = np.c_[np.linspace(-20, 0, 21), np.zeros(21)]
+    fut = np.c_[np.minimum(np.linspace(0.5, 30, 60), 20.0), np.zeros(60)]
+    fut[-1, 0] = 19.4
+    assert maneuver_class(hist, np.zeros(21), fut) == "straight"
+    # A genuine U-turn (10 m east, then a half circle of radius 6 m to the left) still is one.
+    ang = np.linspace(-np.pi / 2, np.pi / 2, 40)
+    east = np.c_[np.linspace(0.5, 10, 20), np.zeros(20)]
+    uturn = np.vstack((east, np.c_[10 + 6 * np.cos(ang), 6 + 6 * np.sin(ang)]))
+    assert maneuver_class(hist, np.zeros(21), uturn) == "u-turn"
