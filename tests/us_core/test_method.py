@@ -18,6 +18,7 @@ from us_core import (
     StitchParams,
     breakaway,
     compatibility_scores,
+    extension,
     footprints,
     lambda_schedule,
     posterior_covariances,
@@ -27,7 +28,7 @@ from us_core import (
     stitch_batch,
     waypoint_objective,
 )
-from us_core.geometry import point_at, project
+from us_core.geometry import lateral_offset, normal_at, point_at, project
 
 
 def brute_force_exact(traj: GaussianTrajectory, goal: GoalPath, lam: np.ndarray) -> np.ndarray:
@@ -297,3 +298,27 @@ def test_batch_equals_one_call_each(seed: int, method: str, mixed: bool) -> None
                 getattr(batch[i], name), getattr(one, name), rtol=1e-12, atol=1e-12
             )
         assert batch[i].breakaway == one.breakaway
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    st.integers(0, 10_000),
+    st.floats(-1.5, 1.5).filter(lambda e: abs(e) > 1e-3),
+    st.floats(0.3, 3.0),
+    st.floats(2.0, 15.0),
+)
+def test_extension_property(seed: int, offset: float, s: float, d: float) -> None:
+    # A long gently wiggling path; y_H at a signed offset from a point in its first part.
+    rng = np.random.default_rng(seed)
+    x = np.cumsum(rng.uniform(3, 6, 30))
+    goal = GoalPath(np.c_[x, rng.normal(0, 0.3, 30)])
+    params = StitchParams(sample_distance=min(s, d), decay_distance=d)
+    sigma = float(rng.uniform(0, 0.3 * goal.length))
+    y_h = point_at(goal, sigma)[0] + offset * normal_at(goal, sigma)[0]
+    e = float(lateral_offset(goal, y_h)[0])
+    ext = extension(goal, y_h, params)
+    assert len(ext) == params.extension_samples  # the path is long enough for all J samples
+    # The J-th sample lies on the path; every other keeps the side of the offset.
+    assert project(goal, ext[-1]).distances[0] < 1e-9
+    lat = lateral_offset(goal, ext[:-1])
+    assert (np.sign(lat[np.abs(lat) > 1e-9]) == np.sign(e)).all()
