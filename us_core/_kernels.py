@@ -28,6 +28,8 @@ IntArray = NDArray[np.int64]
 # with the smallest arc length wins. Relative part for large values, absolute part (m²) for ~0.
 TIE_RTOL = 1e-12
 TIE_ATOL = 1e-20
+#: Segments per bounding box in the compiled kernels' pruning.
+CHUNK = 8
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,6 +60,28 @@ class PackedGoals:
             col(self.vectors[..., 1]),
             col(1.0 / self.len2),
         )
+
+    @cached_property
+    def boxes(self) -> FloatArray:
+        """Bounding boxes (A, C, 4) = (min x, min y, max x, max y) of runs of ``CHUNK`` segments.
+
+        The compiled kernels skip a run whose box is farther than the best candidate so far
+        (an exact pruning: no point of a run is nearer than its box).
+        """
+        a, k = self.lengths.shape
+        c = -(-k // CHUNK)
+        pad = c * CHUNK - k
+        ends = self.starts + self.vectors
+        lo = np.minimum(self.starts, ends)
+        hi = np.maximum(self.starts, ends)
+        valid = self.valid[..., None]
+        lo = np.where(valid, lo, np.inf)
+        hi = np.where(valid, hi, -np.inf)
+        lo = np.pad(lo, ((0, 0), (0, pad), (0, 0)), constant_values=np.inf)
+        hi = np.pad(hi, ((0, 0), (0, pad), (0, 0)), constant_values=-np.inf)
+        lo = lo.reshape(a, c, CHUNK, 2).min(axis=2)
+        hi = hi.reshape(a, c, CHUNK, 2).max(axis=2)
+        return np.ascontiguousarray(np.concatenate((lo, hi), axis=-1))
 
     @classmethod
     def single(cls, g: GoalPath) -> PackedGoals:

@@ -7,24 +7,24 @@ is missing, and :mod:`us_core._kernels` then keeps the numpy path.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numba
 import numpy as np
 
-from us_core._kernels import TIE_ATOL, TIE_RTOL
+from us_core._kernels import CHUNK, TIE_ATOL, TIE_RTOL
 
 if TYPE_CHECKING:
     from us_core._kernels import FloatArray, IntArray, PackedGoals
 
 
 @numba.njit(cache=True, fastmath=False)
-def _euclid(points, starts, vectors, len2, lengths, seg_arcs, nseg):
+def _euclid(points, gsx, gsy, gvx, gvy, gil2, lengths, seg_arcs, nseg):
     a, n = points.shape[0], points.shape[1]
     seg = np.zeros((a, n), dtype=np.int64)
     taus = np.zeros((a, n))
     vals = np.zeros((a, n))
-    kmax = starts.shape[1]
+    kmax = gsx.shape[1]
     d2s = np.empty(kmax)
     tt = np.empty(kmax)
     for i in range(a):
@@ -34,11 +34,11 @@ def _euclid(points, starts, vectors, len2, lengths, seg_arcs, nseg):
             py = points[i, j, 1]
             best = np.inf
             for k in range(kn):
-                rx = px - starts[i, k, 0]
-                ry = py - starts[i, k, 1]
-                vx = vectors[i, k, 0]
-                vy = vectors[i, k, 1]
-                t = (rx * vx + ry * vy) / len2[i, k]
+                rx = px - gsx[i, k]
+                ry = py - gsy[i, k]
+                vx = gvx[i, k]
+                vy = gvy[i, k]
+                t = (rx * vx + ry * vy) * gil2[i, k]
                 t = min(max(t, 0.0), 1.0)
                 ex = rx - t * vx
                 ey = ry - t * vy
@@ -63,12 +63,12 @@ def _euclid(points, starts, vectors, len2, lengths, seg_arcs, nseg):
 
 
 @numba.njit(cache=True, fastmath=False)
-def _mahal(points, weights, starts, vectors, lengths, seg_arcs, nseg):
+def _mahal(points, weights, gsx, gsy, gvx, gvy, lengths, seg_arcs, nseg):
     a, n = points.shape[0], points.shape[1]
     seg = np.zeros((a, n), dtype=np.int64)
     taus = np.zeros((a, n))
     vals = np.zeros((a, n))
-    kmax = starts.shape[1]
+    kmax = gsx.shape[1]
     qs = np.empty(kmax)
     tt = np.empty(kmax)
     for i in range(a):
@@ -81,10 +81,10 @@ def _mahal(points, weights, starts, vectors, lengths, seg_arcs, nseg):
             w11 = weights[i, j, 1, 1]
             best = np.inf
             for k in range(kn):
-                rx = px - starts[i, k, 0]
-                ry = py - starts[i, k, 1]
-                vx = vectors[i, k, 0]
-                vy = vectors[i, k, 1]
+                rx = px - gsx[i, k]
+                ry = py - gsy[i, k]
+                vx = gvx[i, k]
+                vy = gvy[i, k]
                 wvx = w00 * vx + w01 * vy
                 wvy = w01 * vx + w11 * vy
                 dwd = vx * wvx + vy * wvy
@@ -113,7 +113,7 @@ def _mahal(points, weights, starts, vectors, lengths, seg_arcs, nseg):
 
 
 @numba.njit(cache=True, fastmath=False)
-def _min_mahal(vertices, weights, actors, starts, vectors, nseg):
+def _min_mahal(vertices, weights, actors, gsx, gsy, gvx, gvy, nseg):
     r_count, v_count = vertices.shape[0], vertices.shape[1]
     out = np.empty(r_count)
     for r in range(r_count):
@@ -123,14 +123,14 @@ def _min_mahal(vertices, weights, actors, starts, vectors, nseg):
         w11 = weights[r, 1, 1]
         best = np.inf
         for k in range(nseg[i]):
-            vx = vectors[i, k, 0]
-            vy = vectors[i, k, 1]
+            vx = gvx[i, k]
+            vy = gvy[i, k]
             wvx = w00 * vx + w01 * vy
             wvy = w01 * vx + w11 * vy
             dwd = vx * wvx + vy * wvy
             for j in range(v_count):
-                rx = vertices[r, j, 0] - starts[i, k, 0]
-                ry = vertices[r, j, 1] - starts[i, k, 1]
+                rx = vertices[r, j, 0] - gsx[i, k]
+                ry = vertices[r, j, 1] - gsy[i, k]
                 t = (rx * wvx + ry * wvy) / dwd
                 t = min(max(t, 0.0), 1.0)
                 ex = rx - t * vx
@@ -142,16 +142,29 @@ def _min_mahal(vertices, weights, actors, starts, vectors, nseg):
     return out
 
 
+def _call(kernel: object) -> Any:
+    """A compiled kernel as a plain callable (numba's stub types its dispatcher too narrowly)."""
+    return kernel
+
+
+def soa(goals: PackedGoals) -> tuple[FloatArray, ...]:
+    """Start x, y, vector x, y and 1/length², each a contiguous (A, K) array.
+
+    Structure of arrays: the segment loops then read memory in order (about twice as fast as
+    reading the interleaved (A, K, 2) arrays).
+    """
+    return tuple(x[:, 0, :] for x in goals.soa)
+
+
 def min_mahalanobis(
     vertices: FloatArray, weights: FloatArray, actors: IntArray, goals: PackedGoals
 ) -> FloatArray:
     """Compiled :func:`us_core._kernels.min_mahalanobis_np` (without the whitening)."""
-    return _min_mahal(
+    return _call(_min_mahal)(
         np.ascontiguousarray(vertices),
         np.ascontiguousarray(weights),
         np.ascontiguousarray(actors, dtype=np.int64),
-        goals.starts,
-        goals.vectors,
+        *soa(goals)[:4],
         goals.nseg,
     )
 
@@ -160,11 +173,9 @@ def project_euclidean(
     points: FloatArray, goals: PackedGoals
 ) -> tuple[IntArray, FloatArray, FloatArray]:
     """Compiled :func:`us_core._kernels.project_euclidean_np`."""
-    return _euclid(
+    return _call(_euclid)(
         np.ascontiguousarray(points),
-        goals.starts,
-        goals.vectors,
-        goals.len2,
+        *soa(goals),
         goals.lengths,
         goals.seg_arcs,
         goals.nseg,
@@ -175,11 +186,10 @@ def project_mahalanobis(
     points: FloatArray, weights: FloatArray, goals: PackedGoals
 ) -> tuple[IntArray, FloatArray, FloatArray]:
     """Compiled :func:`us_core._kernels.project_mahalanobis_np`."""
-    return _mahal(
+    return _call(_mahal)(
         np.ascontiguousarray(points),
         np.ascontiguousarray(weights),
-        goals.starts,
-        goals.vectors,
+        *soa(goals)[:4],
         goals.lengths,
         goals.seg_arcs,
         goals.nseg,
@@ -193,58 +203,117 @@ def project_mahalanobis(
 _CORNERS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
 
 
-@numba.njit(cache=True)
-def _project_one(px, py, i, starts, vectors, len2, lengths, seg_arcs, nseg):
-    """Euclidean projection of one point on actor i's path: (segment, tau, d2)."""
-    # Two passes (least value, then the first segment within the tie tolerance of it) instead
-    # of buffering every segment's value: no allocation on this hot path.
-    best = np.inf
+# Pruning: runs of CHUNK segments with their bounding boxes (PackedGoals.boxes). No point of a
+# run is nearer than its box, and (g − p)ᵀW(g − p) ≥ λ_min(W)·‖g − p‖², so a run whose box bound
+# exceeds the best value so far (with a margin for rounding) cannot hold the minimiser or a tie.
+_PRUNE_RTOL = 1e-9
+_PRUNE_ATOL = 1e-18
+
+
+@numba.njit(cache=True, inline="always")
+def _box_d2(px, py, gbb, i, c):
+    dx = max(max(gbb[i, c, 0] - px, px - gbb[i, c, 2]), 0.0)
+    dy = max(max(gbb[i, c, 1] - py, py - gbb[i, c, 3]), 0.0)
+    return dx * dx + dy * dy
+
+
+@numba.njit(cache=True, inline="always")
+def _lambda_min(w00, w01, w11):
+    """Least eigenvalue of a symmetric 2×2 matrix, shrunk a little to stay a lower bound."""
+    half = 0.5 * (w00 + w11)
+    d = np.sqrt((0.5 * (w00 - w11)) ** 2 + w01 * w01)
+    return max(half - d, 0.0) * (1.0 - 1e-9)
+
+
+@numba.njit(cache=True, inline="always")
+def _seg_euclid(px, py, i, k, gsx, gsy, gvx, gvy, gil2):
+    rx = px - gsx[i, k]
+    ry = py - gsy[i, k]
+    vx = gvx[i, k]
+    vy = gvy[i, k]
+    t = (rx * vx + ry * vy) * gil2[i, k]
+    t = min(max(t, 0.0), 1.0)
+    ex = rx - t * vx
+    ey = ry - t * vy
+    return t, ex * ex + ey * ey
+
+
+@numba.njit(cache=True, inline="always")
+def _seg_mahal(px, py, w00, w01, w11, i, k, gsx, gsy, gvx, gvy):
+    rx = px - gsx[i, k]
+    ry = py - gsy[i, k]
+    vx = gvx[i, k]
+    vy = gvy[i, k]
+    wvx = w00 * vx + w01 * vy
+    wvy = w01 * vx + w11 * vy
+    dwd = vx * wvx + vy * wvy
+    t = (rx * wvx + ry * wvy) / dwd
+    t = min(max(t, 0.0), 1.0)
+    ex = rx - t * vx
+    ey = ry - t * vy
+    return t, w00 * ex * ex + 2.0 * w01 * ex * ey + w11 * ey * ey
+
+
+@numba.njit(cache=True, inline="always")
+def _seg_value(px, py, w00, w01, w11, euclid, i, k, gsx, gsy, gvx, gvy, gil2):
+    if euclid:
+        return _seg_euclid(px, py, i, k, gsx, gsy, gvx, gvy, gil2)
+    return _seg_mahal(px, py, w00, w01, w11, i, k, gsx, gsy, gvx, gvy)
+
+
+@numba.njit(cache=True, inline="always")
+def _search(px, py, w00, w01, w11, euclid, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, best, want_arg):
+    """Least value over actor i's segments (and, with ``want_arg``, its segment and tau).
+
+    The metric is Euclidean when ``euclid``, else (g − p)ᵀW(g − p); ``best`` is an upper bound
+    already known (np.inf for none). Runs are visited nearest box first, then in order, skipping
+    those that cannot reach the best so far. With ``want_arg`` a second look at the segments
+    before the best one finds the first (smallest arc length) within the tie tolerance; a
+    skipped run's values all exceed it. Returns (segment, tau, value); segment −1 when nothing
+    beat ``best``. No buffers: stores into scratch arrays defeat the compiler's alias analysis.
+    """
     kn = nseg[i]
-    for k in range(kn):
-        rx = px - starts[i, k, 0]
-        ry = py - starts[i, k, 1]
-        vx = vectors[i, k, 0]
-        vy = vectors[i, k, 1]
-        t = (rx * vx + ry * vy) / len2[i, k]
-        t = min(max(t, 0.0), 1.0)
-        ex = rx - t * vx
-        ey = ry - t * vy
-        d2 = ex * ex + ey * ey
-        if d2 < best:
-            best = d2
+    nc = (kn + CHUNK - 1) // CHUNK
+    lmin = 1.0 if euclid else _lambda_min(w00, w01, w11)
+    first = 0
+    bmin = np.inf
+    for c in range(nc):
+        b = _box_d2(px, py, gbb, i, c)
+        if b < bmin:
+            bmin = b
+            first = c
+    kbest = -1
+    tbest = 0.0
+    for step in range(nc + 1):
+        c = first if step == 0 else step - 1
+        if step > 0 and c == first:
+            continue
+        if lmin * _box_d2(px, py, gbb, i, c) > best * (1.0 + _PRUNE_RTOL) + _PRUNE_ATOL:
+            continue
+        for k in range(c * CHUNK, min(kn, (c + 1) * CHUNK)):
+            t, q = _seg_value(px, py, w00, w01, w11, euclid, i, k, gsx, gsy, gvx, gvy, gil2)
+            if q < best:
+                best = q
+                kbest = k
+                tbest = t
+    if not want_arg or kbest < 0:
+        return kbest, tbest, best
     lim = best * (1.0 + TIE_RTOL) + TIE_ATOL
-    for k in range(kn):
-        rx = px - starts[i, k, 0]
-        ry = py - starts[i, k, 1]
-        vx = vectors[i, k, 0]
-        vy = vectors[i, k, 1]
-        t = (rx * vx + ry * vy) / len2[i, k]
-        t = min(max(t, 0.0), 1.0)
-        ex = rx - t * vx
-        ey = ry - t * vy
-        d2 = ex * ex + ey * ey
-        if d2 <= lim:
-            return k, t, d2
-    return 0, 0.0, best
+    for c in range(kbest // CHUNK + 1):
+        if lmin * _box_d2(px, py, gbb, i, c) > lim * (1.0 + _PRUNE_RTOL) + _PRUNE_ATOL:
+            continue
+        for k in range(c * CHUNK, min(kbest, (c + 1) * CHUNK)):
+            t, q = _seg_value(px, py, w00, w01, w11, euclid, i, k, gsx, gsy, gvx, gvy, gil2)
+            if q <= lim:
+                return k, t, q
+    return kbest, tbest, best
 
 
-@numba.njit(cache=True)
-def _dist2_one(px, py, i, starts, vectors, len2, nseg):
-    """Squared distance of one point to actor i's path (value only: no tie rule needed)."""
-    best = np.inf
-    for k in range(nseg[i]):
-        rx = px - starts[i, k, 0]
-        ry = py - starts[i, k, 1]
-        vx = vectors[i, k, 0]
-        vy = vectors[i, k, 1]
-        t = (rx * vx + ry * vy) / len2[i, k]
-        t = min(max(t, 0.0), 1.0)
-        ex = rx - t * vx
-        ey = ry - t * vy
-        d2 = ex * ex + ey * ey
-        if d2 < best:
-            best = d2
-    return best
+@numba.njit(cache=True, inline="always")
+def _project_one(px, py, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
+    """Euclidean projection of one point on actor i's path: (segment, tau, d2)."""
+    return _search(px, py, 1.0, 0.0, 1.0, True, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf,
+                   True)  # fmt: skip
 
 
 @numba.njit(cache=True)
@@ -278,7 +347,7 @@ def _segments_touch(ax, ay, bx, by, cx, cy, dx, dy):
 
 
 @numba.njit(cache=True)
-def _polygon_hits_path(poly, i, starts, vectors, nseg):
+def _polygon_hits_path(poly, i, gsx, gsy, gvx, gvy, nseg):
     """Whether the closed polygon (V, 2) meets actor i's polyline (touching counts)."""
     v = poly.shape[0]
     minx = poly[:, 0].min()
@@ -286,10 +355,10 @@ def _polygon_hits_path(poly, i, starts, vectors, nseg):
     miny = poly[:, 1].min()
     maxy = poly[:, 1].max()
     for k in range(nseg[i]):
-        ax = starts[i, k, 0]
-        ay = starts[i, k, 1]
-        bx = ax + vectors[i, k, 0]
-        by = ay + vectors[i, k, 1]
+        ax = gsx[i, k]
+        ay = gsy[i, k]
+        bx = ax + gvx[i, k]
+        by = ay + gvy[i, k]
         if max(ax, bx) < minx or min(ax, bx) > maxx or max(ay, by) < miny or min(ay, by) > maxy:
             continue
         for j in range(v):
@@ -300,8 +369,8 @@ def _polygon_hits_path(poly, i, starts, vectors, nseg):
             if _segments_touch(ax, ay, bx, by, cx, cy, dx, dy):
                 return True
     # No edge meets the path: it is either wholly inside (test its first vertex) or outside.
-    px = starts[i, 0, 0]
-    py = starts[i, 0, 1]
+    px = gsx[i, 0]
+    py = gsy[i, 0]
     inside = False
     for j in range(v):
         cx = poly[j, 0]
@@ -359,11 +428,12 @@ def stage_scores(
     verts,
     mahalanobis,
     alpha,
-    starts,
-    vectors,
-    len2,
-    lengths,
-    seg_arcs,
+    gsx,
+    gsy,
+    gvx,
+    gvy,
+    gil2,
+    gbb,
     nseg,
 ):
     """Scores (A, H), breakaways (A,) and pull norms ‖Σ⁻¹(μ − Π_G(μ))‖ (A, H).
@@ -407,7 +477,7 @@ def stage_scores(
                 poly = rect
             else:
                 poly = verts[i, t]
-            if kind[i] != 0 and _polygon_hits_path(poly, i, starts, vectors, nseg):
+            if kind[i] != 0 and _polygon_hits_path(poly, i, gsx, gsy, gvx, gvy, nseg):
                 scores[i, t] = 1.0
             else:
                 best = np.inf
@@ -415,36 +485,23 @@ def stage_scores(
                     px = poly[j, 0]
                     py = poly[j, 1]
                     if mahalanobis:
-                        for k in range(nseg[i]):
-                            rx = px - starts[i, k, 0]
-                            ry = py - starts[i, k, 1]
-                            vx = vectors[i, k, 0]
-                            vy = vectors[i, k, 1]
-                            wvx = p00 * vx + p01 * vy
-                            wvy = p01 * vx + p11 * vy
-                            dwd = vx * wvx + vy * wvy
-                            tt = (rx * wvx + ry * wvy) / dwd
-                            tt = min(max(tt, 0.0), 1.0)
-                            ex = rx - tt * vx
-                            ey = ry - tt * vy
-                            q = p00 * ex * ex + 2.0 * p01 * ex * ey + p11 * ey * ey
-                            if q < best:
-                                best = q
+                        _k, _t, best = _search(
+                            px, py, p00, p01, p11, False, i, gsx, gsy, gvx, gvy, gil2, gbb,
+                            nseg, best, False,
+                        )  # fmt: skip
                     else:
-                        k, tt, _ = _project_one(
-                            px, py, i, starts, vectors, len2, lengths, seg_arcs, nseg
-                        )
-                        ex = starts[i, k, 0] + tt * vectors[i, k, 0] - px
-                        ey = starts[i, k, 1] + tt * vectors[i, k, 1] - py
+                        k, tt, _ = _project_one(px, py, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
+                        ex = gsx[i, k] + tt * gvx[i, k] - px
+                        ey = gsy[i, k] + tt * gvy[i, k] - py
                         q = p00 * ex * ex + (p01 + p10) * ex * ey + p11 * ey * ey
                         if q < best:
                             best = q
                 scores[i, t] = np.exp(-0.5 * best)
             if scores[i, t] >= alpha:
                 big_t[i] = t + 1
-            k, tt, _ = _project_one(mx, my, i, starts, vectors, len2, lengths, seg_arcs, nseg)
-            rx = mx - (starts[i, k, 0] + tt * vectors[i, k, 0])
-            ry = my - (starts[i, k, 1] + tt * vectors[i, k, 1])
+            k, tt, _ = _project_one(mx, my, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
+            rx = mx - (gsx[i, k] + tt * gvx[i, k])
+            ry = my - (gsy[i, k] + tt * gvy[i, k])
             pull[i, t] = np.hypot(p00 * rx + p01 * ry, p10 * rx + p11 * ry)
     return scores, big_t, pull
 
@@ -452,7 +509,8 @@ def stage_scores(
 @numba.njit(cache=True)
 def stage_solve(
     means, cov, prec, lam, pull, big_t, lambda0, c, default_decay, hs, exact, iterations,
-    samples_j, sample_distance, starts, vectors, len2, lengths, seg_arcs, vert_arcs, nseg, total,
+    samples_j, sample_distance, gsx, gsy, gvx, gvy, gil2, gbb, lengths, seg_arcs, vert_arcs, nseg,
+    total,
 ):  # fmt: skip
     """Prefix, goal points, segments, arcs, objective, posterior and extension samples.
 
@@ -475,8 +533,6 @@ def stage_solve(
     samples = np.zeros((a, samples_j, 2))
     on_path = np.zeros((a, samples_j), dtype=np.bool_)
     after = np.zeros(a)
-    qs = np.empty(starts.shape[1])
-    tts = np.empty(starts.shape[1])
     for i in range(a):
         for t in range(hs[i]):
             la = lam[i, t]
@@ -496,37 +552,12 @@ def stage_solve(
             mx = means[i, t, 0]
             my = means[i, t, 1]
             if exact:
-                w00 = i00
-                w01 = i01
-                w11 = i11
-                best = np.inf
-                kn = nseg[i]
-                for k in range(kn):
-                    rx = mx - starts[i, k, 0]
-                    ry = my - starts[i, k, 1]
-                    vx = vectors[i, k, 0]
-                    vy = vectors[i, k, 1]
-                    wvx = w00 * vx + w01 * vy
-                    wvy = w01 * vx + w11 * vy
-                    dwd = vx * wvx + vy * wvy
-                    tt = (rx * wvx + ry * wvy) / dwd
-                    tt = min(max(tt, 0.0), 1.0)
-                    ex = rx - tt * vx
-                    ey = ry - tt * vy
-                    q = w00 * ex * ex + 2.0 * w01 * ex * ey + w11 * ey * ey
-                    qs[k] = q
-                    tts[k] = tt
-                    if q < best:
-                        best = q
-                lim = best * (1.0 + TIE_RTOL) + TIE_ATOL
-                kk = 0
-                for k in range(kn):
-                    if qs[k] <= lim:
-                        kk = k
-                        break
-                tt = tts[kk]
-                gx = starts[i, kk, 0] + tt * vectors[i, kk, 0]
-                gy = starts[i, kk, 1] + tt * vectors[i, kk, 1]
+                kk, tt, _q = _search(
+                    mx, my, i00, i01, i11, False, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg,
+                    np.inf, True,
+                )  # fmt: skip
+                gx = gsx[i, kk] + tt * gvx[i, kk]
+                gy = gsy[i, kk] + tt * gvy[i, kk]
                 rhx = mx + la * (s00 * gx + s01 * gy)
                 rhy = my + la * (s10 * gx + s11 * gy)
                 yx = i00 * rhx + i01 * rhy
@@ -543,11 +574,9 @@ def stage_solve(
                 gx = 0.0
                 gy = 0.0
                 for _ in range(iterations):
-                    kk, tt, _d = _project_one(
-                        yx, yy, i, starts, vectors, len2, lengths, seg_arcs, nseg
-                    )
-                    gx = starts[i, kk, 0] + tt * vectors[i, kk, 0]
-                    gy = starts[i, kk, 1] + tt * vectors[i, kk, 1]
+                    kk, tt, _d = _project_one(yx, yy, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
+                    gx = gsx[i, kk] + tt * gvx[i, kk]
+                    gy = gsy[i, kk] + tt * gvy[i, kk]
                     rhx = mx + (l00 * gx + l01 * gy)
                     rhy = my + (l10 * gx + l11 * gy)
                     yx = i00 * rhx + i01 * rhy
@@ -558,7 +587,10 @@ def stage_solve(
             g[i, t, 1] = gy
             seg[i, t] = kk
             arcs[i, t] = seg_arcs[i, kk] + tt * lengths[i, kk]
-            d2 = _dist2_one(yx, yy, i, starts, vectors, len2, nseg)
+            _k, _t, d2 = _search(
+                yx, yy, 1.0, 0.0, 1.0, True, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf,
+                False,
+            )  # fmt: skip
             dx = yx - mx
             dy = yy - my
             p00 = prec[i, t, 0, 0]
@@ -578,11 +610,11 @@ def stage_solve(
         n = hs[i]
         lx = y[i, n - 1, 0]
         ly = y[i, n - 1, 1]
-        k0, t0, d2 = _project_one(lx, ly, i, starts, vectors, len2, lengths, seg_arcs, nseg)
-        px = starts[i, k0, 0] + t0 * vectors[i, k0, 0]
-        py = starts[i, k0, 1] + t0 * vectors[i, k0, 1]
+        k0, t0, d2 = _project_one(lx, ly, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
+        px = gsx[i, k0] + t0 * gvx[i, k0]
+        py = gsy[i, k0] + t0 * gvy[i, k0]
         sigma = seg_arcs[i, k0] + t0 * lengths[i, k0]
-        cross = vectors[i, k0, 0] * (ly - py) - vectors[i, k0, 1] * (lx - px)
+        cross = gvx[i, k0] * (ly - py) - gvy[i, k0] * (lx - px)
         side = 1.0 if cross > 0 else (-1.0 if cross < 0 else 0.0)
         e = side * np.sqrt(d2)
         count = 0
@@ -601,10 +633,10 @@ def stage_solve(
             k = min(k, kn - 1)
             seg_len = lengths[i, k]
             tt = min(max((arc - seg_arcs[i, k]) / seg_len, 0.0), 1.0)
-            qx = starts[i, k, 0] + tt * vectors[i, k, 0]
-            qy = starts[i, k, 1] + tt * vectors[i, k, 1]
-            ux = vectors[i, k, 0] / seg_len
-            uy = vectors[i, k, 1] / seg_len
+            qx = gsx[i, k] + tt * gvx[i, k]
+            qy = gsy[i, k] + tt * gvy[i, k]
+            ux = gvx[i, k] / seg_len
+            uy = gvy[i, k] / seg_len
             shrink = e * (1.0 - jj / samples_j)
             samples[i, j, 0] = qx + shrink * (-uy)
             samples[i, j, 1] = qy + shrink * ux

@@ -399,7 +399,7 @@ def _pipeline_compiled(
             if hd is not None:
                 psi[i, : hd.shape[0]] = hd
                 has_psi[i] = True
-    goal_arrays = (packed.starts, packed.vectors, packed.len2, packed.lengths, packed.seg_arcs)
+    goal_arrays = (*nb.soa(packed), packed.boxes)
     scores, big_t, pull = nb.stage_scores(
         means,
         prec,
@@ -419,7 +419,7 @@ def _pipeline_compiled(
     y, g, seg, arcs, obj, post, samples, on_path, after = nb.stage_solve(
         means, cov, prec, lam, pull, big_t, params.lambda0, params.c, default, hs,
         method == "exact", params.iterations, params.extension_samples, params.sample_distance,
-        *goal_arrays, packed.vert_arcs, packed.nseg, packed.total,
+        *goal_arrays, packed.lengths, packed.seg_arcs, packed.vert_arcs, packed.nseg, packed.total,
     )  # fmt: skip
     return y, g, seg, arcs, scores, big_t, lam, obj, post, samples, on_path, after
 
