@@ -347,28 +347,45 @@ def _segments_touch(ax, ay, bx, by, cx, cy, dx, dy):
 
 
 @numba.njit(cache=True)
-def _polygon_hits_path(poly, i, gsx, gsy, gvx, gvy, nseg):
+def _polygon_hits_path(poly, i, gsx, gsy, gvx, gvy, gbb, nseg):
     """Whether the closed polygon (V, 2) meets actor i's polyline (touching counts)."""
     v = poly.shape[0]
     minx = poly[:, 0].min()
     maxx = poly[:, 0].max()
     miny = poly[:, 1].min()
     maxy = poly[:, 1].max()
-    for k in range(nseg[i]):
-        ax = gsx[i, k]
-        ay = gsy[i, k]
-        bx = ax + gvx[i, k]
-        by = ay + gvy[i, k]
-        if max(ax, bx) < minx or min(ax, bx) > maxx or max(ay, by) < miny or min(ay, by) > maxy:
+    kn = nseg[i]
+    for c in range((kn + CHUNK - 1) // CHUNK):
+        if gbb[i, c, 2] < minx or gbb[i, c, 0] > maxx or gbb[i, c, 3] < miny or gbb[i, c, 1] > maxy:
             continue
-        for j in range(v):
-            cx = poly[j, 0]
-            cy = poly[j, 1]
-            dx = poly[(j + 1) % v, 0]
-            dy = poly[(j + 1) % v, 1]
-            if _segments_touch(ax, ay, bx, by, cx, cy, dx, dy):
+        for k in range(c * CHUNK, min(kn, (c + 1) * CHUNK)):
+            if _segment_hits_polygon(poly, v, i, k, gsx, gsy, gvx, gvy, minx, maxx, miny, maxy):
                 return True
-    # No edge meets the path: it is either wholly inside (test its first vertex) or outside.
+    return _path_inside_polygon(poly, v, i, gsx, gsy)
+
+
+@numba.njit(cache=True)
+def _segment_hits_polygon(poly, v, i, k, gsx, gsy, gvx, gvy, minx, maxx, miny, maxy):
+    """Whether segment k of actor i's path meets an edge of the polygon."""
+    ax = gsx[i, k]
+    ay = gsy[i, k]
+    bx = ax + gvx[i, k]
+    by = ay + gvy[i, k]
+    if max(ax, bx) < minx or min(ax, bx) > maxx or max(ay, by) < miny or min(ay, by) > maxy:
+        return False
+    for j in range(v):
+        cx = poly[j, 0]
+        cy = poly[j, 1]
+        dx = poly[(j + 1) % v, 0]
+        dy = poly[(j + 1) % v, 1]
+        if _segments_touch(ax, ay, bx, by, cx, cy, dx, dy):
+            return True
+    return False
+
+
+@numba.njit(cache=True)
+def _path_inside_polygon(poly, v, i, gsx, gsy):
+    """With no edge meeting the path, it is wholly inside or outside: test its first vertex."""
     px = gsx[i, 0]
     py = gsy[i, 0]
     inside = False
@@ -477,7 +494,7 @@ def stage_scores(
                 poly = rect
             else:
                 poly = verts[i, t]
-            if kind[i] != 0 and _polygon_hits_path(poly, i, gsx, gsy, gvx, gvy, nseg):
+            if kind[i] != 0 and _polygon_hits_path(poly, i, gsx, gsy, gvx, gvy, gbb, nseg):
                 scores[i, t] = 1.0
             else:
                 best = np.inf
