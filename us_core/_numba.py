@@ -18,191 +18,6 @@ if TYPE_CHECKING:
     from us_core._kernels import FloatArray, IntArray, PackedGoals
 
 
-@numba.njit(cache=True, fastmath=False)
-def _euclid(points, gsx, gsy, gvx, gvy, gil2, lengths, seg_arcs, nseg):
-    a, n = points.shape[0], points.shape[1]
-    seg = np.zeros((a, n), dtype=np.int64)
-    taus = np.zeros((a, n))
-    vals = np.zeros((a, n))
-    kmax = gsx.shape[1]
-    d2s = np.empty(kmax)
-    tt = np.empty(kmax)
-    for i in range(a):
-        kn = nseg[i]
-        for j in range(n):
-            px = points[i, j, 0]
-            py = points[i, j, 1]
-            best = np.inf
-            for k in range(kn):
-                rx = px - gsx[i, k]
-                ry = py - gsy[i, k]
-                vx = gvx[i, k]
-                vy = gvy[i, k]
-                t = (rx * vx + ry * vy) * gil2[i, k]
-                t = min(max(t, 0.0), 1.0)
-                ex = rx - t * vx
-                ey = ry - t * vy
-                d2 = ex * ex + ey * ey
-                d2s[k] = d2
-                tt[k] = t
-                if d2 < best:
-                    best = d2
-            lim = best * (1.0 + TIE_RTOL) + TIE_ATOL
-            barc = np.inf
-            bk = 0
-            for k in range(kn):
-                if d2s[k] <= lim:
-                    arc = seg_arcs[i, k] + tt[k] * lengths[i, k]
-                    if arc < barc:
-                        barc = arc
-                        bk = k
-            seg[i, j] = bk
-            taus[i, j] = tt[bk]
-            vals[i, j] = d2s[bk]
-    return seg, taus, vals
-
-
-@numba.njit(cache=True, fastmath=False)
-def _mahal(points, weights, gsx, gsy, gvx, gvy, lengths, seg_arcs, nseg):
-    a, n = points.shape[0], points.shape[1]
-    seg = np.zeros((a, n), dtype=np.int64)
-    taus = np.zeros((a, n))
-    vals = np.zeros((a, n))
-    kmax = gsx.shape[1]
-    qs = np.empty(kmax)
-    tt = np.empty(kmax)
-    for i in range(a):
-        kn = nseg[i]
-        for j in range(n):
-            px = points[i, j, 0]
-            py = points[i, j, 1]
-            w00 = weights[i, j, 0, 0]
-            w01 = weights[i, j, 0, 1]
-            w11 = weights[i, j, 1, 1]
-            best = np.inf
-            for k in range(kn):
-                rx = px - gsx[i, k]
-                ry = py - gsy[i, k]
-                vx = gvx[i, k]
-                vy = gvy[i, k]
-                wvx = w00 * vx + w01 * vy
-                wvy = w01 * vx + w11 * vy
-                dwd = vx * wvx + vy * wvy
-                t = (rx * wvx + ry * wvy) / dwd
-                t = min(max(t, 0.0), 1.0)
-                ex = rx - t * vx
-                ey = ry - t * vy
-                q = w00 * ex * ex + 2.0 * w01 * ex * ey + w11 * ey * ey
-                qs[k] = q
-                tt[k] = t
-                if q < best:
-                    best = q
-            lim = best * (1.0 + TIE_RTOL) + TIE_ATOL
-            barc = np.inf
-            bk = 0
-            for k in range(kn):
-                if qs[k] <= lim:
-                    arc = seg_arcs[i, k] + tt[k] * lengths[i, k]
-                    if arc < barc:
-                        barc = arc
-                        bk = k
-            seg[i, j] = bk
-            taus[i, j] = tt[bk]
-            vals[i, j] = qs[bk]
-    return seg, taus, vals
-
-
-@numba.njit(cache=True, fastmath=False)
-def _min_mahal(vertices, weights, actors, gsx, gsy, gvx, gvy, nseg):
-    r_count, v_count = vertices.shape[0], vertices.shape[1]
-    out = np.empty(r_count)
-    for r in range(r_count):
-        i = actors[r]
-        w00 = weights[r, 0, 0]
-        w01 = weights[r, 0, 1]
-        w11 = weights[r, 1, 1]
-        best = np.inf
-        for k in range(nseg[i]):
-            vx = gvx[i, k]
-            vy = gvy[i, k]
-            wvx = w00 * vx + w01 * vy
-            wvy = w01 * vx + w11 * vy
-            dwd = vx * wvx + vy * wvy
-            for j in range(v_count):
-                rx = vertices[r, j, 0] - gsx[i, k]
-                ry = vertices[r, j, 1] - gsy[i, k]
-                t = (rx * wvx + ry * wvy) / dwd
-                t = min(max(t, 0.0), 1.0)
-                ex = rx - t * vx
-                ey = ry - t * vy
-                q = w00 * ex * ex + 2.0 * w01 * ex * ey + w11 * ey * ey
-                if q < best:
-                    best = q
-        out[r] = best
-    return out
-
-
-def _call(kernel: object) -> Any:
-    """A compiled kernel as a plain callable (numba's stub types its dispatcher too narrowly)."""
-    return kernel
-
-
-def soa(goals: PackedGoals) -> tuple[FloatArray, ...]:
-    """Start x, y, vector x, y and 1/length², each a contiguous (A, K) array.
-
-    Structure of arrays: the segment loops then read memory in order (about twice as fast as
-    reading the interleaved (A, K, 2) arrays).
-    """
-    return tuple(x[:, 0, :] for x in goals.soa)
-
-
-def min_mahalanobis(
-    vertices: FloatArray, weights: FloatArray, actors: IntArray, goals: PackedGoals
-) -> FloatArray:
-    """Compiled :func:`us_core._kernels.min_mahalanobis_np` (without the whitening)."""
-    return _call(_min_mahal)(
-        np.ascontiguousarray(vertices),
-        np.ascontiguousarray(weights),
-        np.ascontiguousarray(actors, dtype=np.int64),
-        *soa(goals)[:4],
-        goals.nseg,
-    )
-
-
-def project_euclidean(
-    points: FloatArray, goals: PackedGoals
-) -> tuple[IntArray, FloatArray, FloatArray]:
-    """Compiled :func:`us_core._kernels.project_euclidean_np`."""
-    return _call(_euclid)(
-        np.ascontiguousarray(points),
-        *soa(goals),
-        goals.lengths,
-        goals.seg_arcs,
-        goals.nseg,
-    )
-
-
-def project_mahalanobis(
-    points: FloatArray, weights: FloatArray, goals: PackedGoals
-) -> tuple[IntArray, FloatArray, FloatArray]:
-    """Compiled :func:`us_core._kernels.project_mahalanobis_np`."""
-    return _call(_mahal)(
-        np.ascontiguousarray(points),
-        np.ascontiguousarray(weights),
-        *soa(goals)[:4],
-        goals.lengths,
-        goals.seg_arcs,
-        goals.nseg,
-    )
-
-
-# --- The fused pipeline: footprints, intersection, scores, breakaway, pull norms (stage 1) and
-# --- solve, objective, posterior, extension samples (stage 2), one compiled call each. The
-# --- arithmetic mirrors the numpy pipeline of us_core.stitch operation by operation.
-
-_CORNERS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
-
-
 # Pruning: runs of CHUNK segments with their bounding boxes (PackedGoals.boxes). No point of a
 # run is nearer than its box, and (g − p)ᵀW(g − p) ≥ λ_min(W)·‖g − p‖², so a run whose box bound
 # exceeds the best value so far (with a margin for rounding) cannot hold the minimiser or a tie.
@@ -314,6 +129,114 @@ def _project_one(px, py, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
     """Euclidean projection of one point on actor i's path: (segment, tau, d2)."""
     return _search(px, py, 1.0, 0.0, 1.0, True, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf,
                    True)  # fmt: skip
+
+
+# --- The per-function kernels behind us_core._kernels (public geometry functions).
+
+
+@numba.njit(cache=True)
+def _euclid(points, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
+    a, n = points.shape[0], points.shape[1]
+    seg = np.zeros((a, n), dtype=np.int64)
+    taus = np.zeros((a, n))
+    vals = np.zeros((a, n))
+    for i in range(a):
+        for j in range(n):
+            seg[i, j], taus[i, j], vals[i, j] = _search(
+                points[i, j, 0], points[i, j, 1], 1.0, 0.0, 1.0, True, i,
+                gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf, True,
+            )  # fmt: skip
+    return seg, taus, vals
+
+
+@numba.njit(cache=True)
+def _mahal(points, weights, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
+    a, n = points.shape[0], points.shape[1]
+    seg = np.zeros((a, n), dtype=np.int64)
+    taus = np.zeros((a, n))
+    vals = np.zeros((a, n))
+    for i in range(a):
+        for j in range(n):
+            seg[i, j], taus[i, j], vals[i, j] = _search(
+                points[i, j, 0], points[i, j, 1], weights[i, j, 0, 0], weights[i, j, 0, 1],
+                weights[i, j, 1, 1], False, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf, True,
+            )  # fmt: skip
+    return seg, taus, vals
+
+
+@numba.njit(cache=True)
+def _min_mahal(vertices, weights, actors, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
+    out = np.empty(vertices.shape[0])
+    for r in range(vertices.shape[0]):
+        best = np.inf
+        for j in range(vertices.shape[1]):
+            _k, _t, best = _search(
+                vertices[r, j, 0], vertices[r, j, 1], weights[r, 0, 0], weights[r, 0, 1],
+                weights[r, 1, 1], False, actors[r], gsx, gsy, gvx, gvy, gil2, gbb, nseg, best,
+                False,
+            )  # fmt: skip
+        out[r] = best
+    return out
+
+
+def _call(kernel: object) -> Any:
+    """A compiled kernel as a plain callable (numba's stub types its dispatcher too narrowly)."""
+    return kernel
+
+
+def soa(goals: PackedGoals) -> tuple[FloatArray, ...]:
+    """Start x, y, vector x, y and 1/length², each a contiguous (A, K) array.
+
+    Structure of arrays: the segment loops then read memory in order (about twice as fast as
+    reading the interleaved (A, K, 2) arrays).
+    """
+    return tuple(x[:, 0, :] for x in goals.soa)
+
+
+def min_mahalanobis(
+    vertices: FloatArray, weights: FloatArray, actors: IntArray, goals: PackedGoals
+) -> FloatArray:
+    """Compiled :func:`us_core._kernels.min_mahalanobis_np` (without the whitening)."""
+    return _call(_min_mahal)(
+        np.ascontiguousarray(vertices),
+        np.ascontiguousarray(weights),
+        np.ascontiguousarray(actors, dtype=np.int64),
+        *soa(goals),
+        goals.boxes,
+        goals.nseg,
+    )
+
+
+def project_euclidean(
+    points: FloatArray, goals: PackedGoals
+) -> tuple[IntArray, FloatArray, FloatArray]:
+    """Compiled :func:`us_core._kernels.project_euclidean_np`."""
+    return _call(_euclid)(
+        np.ascontiguousarray(points),
+        *soa(goals),
+        goals.boxes,
+        goals.nseg,
+    )
+
+
+def project_mahalanobis(
+    points: FloatArray, weights: FloatArray, goals: PackedGoals
+) -> tuple[IntArray, FloatArray, FloatArray]:
+    """Compiled :func:`us_core._kernels.project_mahalanobis_np`."""
+    return _call(_mahal)(
+        np.ascontiguousarray(points),
+        np.ascontiguousarray(weights),
+        *soa(goals),
+        goals.boxes,
+        goals.nseg,
+    )
+
+
+# --- The fused pipeline: footprints, intersection, scores, breakaway, pull norms (stage 1) and
+# --- solve, objective, posterior, extension samples (stage 2), one compiled call each. The
+# --- arithmetic mirrors the numpy pipeline of us_core.stitch operation by operation.
+
+_CORNERS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
 
 
 @numba.njit(cache=True)

@@ -15,7 +15,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from us_core import _kernels as K
 from us_core.errors import InputError
-from us_core.inputs import GoalPath, StitchParams, as_points
+from us_core.inputs import GoalPath, StitchParams, as_points, check_params
 
 __all__ = ["extension", "full_path"]
 
@@ -59,14 +59,6 @@ def assemble_path(
     return np.concatenate((prefix, samples, rest), axis=0)
 
 
-def _params(params: StitchParams | None) -> StitchParams:
-    if params is None:
-        return StitchParams()
-    if not isinstance(params, StitchParams):
-        raise InputError("params", f"must be StitchParams, got {type(params).__name__}")
-    return params
-
-
 def extension(
     goal: GoalPath, last_point: ArrayLike, params: StitchParams | None = None
 ) -> FloatArray:
@@ -79,7 +71,7 @@ def extension(
     >>> ext.round(3).tolist()
     [[1.0, 1.5], [2.0, 1.0], [3.0, 0.5], [4.0, 0.0]]
     """
-    params = _params(params)
+    params = check_params(params)
     p = as_points("last_point", last_point)
     if p.shape[0] != 1:
         raise InputError("last_point", f"must be one point (2,), got {p.shape[0]} points")
@@ -89,7 +81,7 @@ def extension(
 
 def full_path(prefix: ArrayLike, goal: GoalPath, params: StitchParams | None = None) -> FloatArray:
     """Path S: the prefix y_1..y_H, its extension, then the rest of G; shape (N, 2)."""
-    params = _params(params)
+    params = check_params(params)
     y = as_points("prefix", prefix)
     samples, on_path, after = extension_packed(y[-1:], K.PackedGoals.pack([goal]), params)
     return assemble_path(y, samples[0][on_path[0]], goal, float(after[0]))

@@ -26,6 +26,7 @@ __all__ = [
     "GoalPath",
     "StitchParams",
     "as_points",
+    "check_params",
     "validate_polygons",
 ]
 
@@ -359,6 +360,15 @@ class StitchParams:
     def extension_samples(self) -> int:
         """J = ⌊d/s⌋, robust to the rounding of d/s (e.g. 0.3/0.1)."""
         return int(math.floor(self.decay_distance / self.sample_distance + 1e-9))
+
+
+def check_params(params: StitchParams | None) -> StitchParams:
+    """``params`` itself, or the paper's defaults for None; anything else is an error."""
+    if params is None:
+        return StitchParams()
+    if not isinstance(params, StitchParams):
+        raise InputError("params", f"must be StitchParams, got {type(params).__name__}")
+    return params
 
 
 def validate_polygons(polygons: ArrayLike, horizon: int) -> FloatArray:

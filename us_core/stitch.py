@@ -24,7 +24,14 @@ from us_core.compatibility import (
 )
 from us_core.errors import InputError
 from us_core.extension import assemble_path, extension_packed
-from us_core.inputs import ActorShape, GaussianTrajectory, GoalPath, StitchParams, validate_polygons
+from us_core.inputs import (
+    ActorShape,
+    GaussianTrajectory,
+    GoalPath,
+    StitchParams,
+    check_params,
+    validate_polygons,
+)
 from us_core.schedule import lambdas_packed, schedule_from_pulls
 from us_core.solvers import (
     METHODS,
@@ -100,14 +107,6 @@ def _check_method(method: str) -> str:
     if method not in METHODS:
         raise InputError("method", f"unknown {method!r}; valid: {', '.join(METHODS)}")
     return method
-
-
-def _check_params(params: StitchParams | None) -> StitchParams:
-    if params is None:
-        return StitchParams()
-    if not isinstance(params, StitchParams):
-        raise InputError("params", f"must be StitchParams, got {type(params).__name__}")
-    return params
 
 
 def stitch(
@@ -207,7 +206,7 @@ def stitch_batch(
     """
     start = time.perf_counter()
     _check_method(method)
-    params = _check_params(params)
+    params = check_params(params)
     trajs = list(trajectories)
     a = len(trajs)
     if a == 0:
