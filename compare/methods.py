@@ -35,6 +35,7 @@ Examples
 
 from __future__ import annotations
 
+import functools
 import importlib
 import math
 import time
@@ -202,8 +203,14 @@ class Prepared:
 RunFunction = Callable[[Prepared], MethodOutput]
 
 
-def _choose_mode(scenario: Scenario, goal: GoalPath) -> tuple[GaussianTrajectory, int, str]:
-    """Return the mode closest to the goal by DTW (the paper's), its index and how chosen."""
+@functools.lru_cache(maxsize=256)
+def _choose_mode(scenario: Scenario) -> tuple[GaussianTrajectory, int, str]:
+    """Return the mode closest to the goal by DTW (the paper's), its index and how chosen.
+
+    Cached per scenario object (scenarios hash by identity): every method that uses the modes
+    prepares from the same choice, and the DTW (~10 ms) runs once per scenario.
+    """
+    goal = scenario.goal
     modes = scenario.modes
     if modes is None:
         raise InputError("scenario.modes", "is None; run a predictor (or load modes) first")
@@ -272,7 +279,7 @@ class Method:
             mode: int | None = None
             choice = ""
             if self.uses_modes:
-                trajectory, mode, choice = _choose_mode(scenario, goal)
+                trajectory, mode, choice = _choose_mode(scenario)
             return Prepared(
                 method=self.name,
                 key=key,
@@ -404,13 +411,33 @@ def _us(method: str) -> RunFunction:
     return run
 
 
+def handles_turn_radius(backend: str) -> bool:
+    """Whether a joint back-end imposes a turn radius (its registry ``nlp`` flag)."""
+    try:
+        registry_ = importlib.import_module("formulations.registry")
+        return bool(registry_.get(backend).nlp)
+    except (ImportError, AttributeError, InputError):
+        return False
+
+
+def joint_turn_radius(state: Prepared, backend: str) -> float | None:
+    """Turn radius R [m] of a joint method (None: no limit).
+
+    The ``turn_radius`` option, else the actor's minimum turn radius where the back-end can
+    impose it (an NLP) and none on the QP back-ends (which raise a clear error when asked).
+    """
+    default = state.min_turn_radius if handles_turn_radius(backend) else None
+    radius = state.options.get("turn_radius", default)
+    return None if radius is None else float(radius)
+
+
 def _joint(backend: str) -> RunFunction:
     def run(state: Prepared) -> MethodOutput:
         if state.trajectory is None:
             raise MethodError(state.method, state.key, "needs the learned trajectory")
         formulations = importlib.import_module("formulations")
         smoothness = float(state.options.get("smoothness", JOINT_SMOOTHNESS))
-        turn_radius = state.options.get("turn_radius", state.min_turn_radius)
+        turn_radius = joint_turn_radius(state, backend)
         t0 = time.perf_counter()
         res = formulations.solve_joint(
             state.trajectory,
@@ -444,6 +471,7 @@ def _joint(backend: str) -> RunFunction:
             turn_radius=turn_radius,
             setup_time=getattr(res, "setup_time", math.nan),
             backend_solve_time=getattr(res, "solve_time", math.nan),
+            max_violation=float(res.residuals().max_violation()),
         )
 
     return run

@@ -2,7 +2,9 @@
 
 The paper's method (Yalamanchi et al., IEEE IV 2020), exact to ``CONTRACT.md`` §1–2:
 compatibility scores and breakaway, the λ_t schedule, the alternating and exact per-waypoint
-solvers, the extension along the lane and the full path.
+solvers, the extension along the lane and the full path. The submodules (``geometry``,
+``compatibility``, ``schedule``, ``solvers``, ``extension``, ``tracking``) hold each concept's
+functions; ``us_core.extension.extension`` gives the extension samples alone.
 
 Examples
 --------
@@ -16,7 +18,7 @@ Examples
 
 from us_core.compatibility import breakaway, compatibility_scores, footprints
 from us_core.errors import InputError, StitchError
-from us_core.extension import extension, full_path
+from us_core.extension import full_path
 from us_core.inputs import ActorShape, GaussianTrajectory, GoalPath, StitchParams
 from us_core.schedule import lambda_schedule
 from us_core.solvers import (
@@ -39,7 +41,6 @@ __all__ = [
     "StitchResult",
     "breakaway",
     "compatibility_scores",
-    "extension",
     "footprints",
     "full_path",
     "lambda_schedule",

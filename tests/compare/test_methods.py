@@ -235,6 +235,9 @@ class _Result:
     status: _Status
     iterations: int
 
+    def residuals(self) -> types.SimpleNamespace:
+        return types.SimpleNamespace(max_violation=lambda: 0.0)
+
 
 def _fake_formulations(status: _Status, path: np.ndarray | None = None) -> types.ModuleType:
     mod = types.ModuleType("formulations")
@@ -266,8 +269,18 @@ def test_joint_methods_registered_for_available_backends(monkeypatch: pytest.Mon
     np.testing.assert_allclose(out.trajectory, M.METHODS["pp"](bus).trajectory)
     kwargs = fake.calls[-1]
     assert kwargs["backend"] == "osqp" and kwargs["smoothness"] == 0.5
-    assert kwargs["turn_radius"] == M.LARGE_TURN_RADIUS
+    assert kwargs["turn_radius"] is None  # a QP back-end: no turn radius unless asked
     np.testing.assert_array_equal(kwargs["anchor"], bus.position)
+
+
+def test_joint_turn_radius_default_follows_the_back_end() -> None:
+    # The real back-ends: the NLP one (casadi) gets the actor's minimum radius (10 m for a bus).
+    bus = _scenario(1, kind="bus")
+    nlp = M.get_method("joint_casadi")(bus)
+    assert nlp.extra["turn_radius"] == M.LARGE_TURN_RADIUS and nlp.status == "optimal"
+    assert nlp.extra["max_violation"] <= 1e-6
+    qp = M.get_method("joint_osqp")(bus)
+    assert qp.extra["turn_radius"] is None and qp.status == "optimal"
 
 
 def test_joint_failures_are_method_errors(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -18,7 +18,6 @@ from us_core import (
     StitchParams,
     breakaway,
     compatibility_scores,
-    extension,
     footprints,
     lambda_schedule,
     posterior_covariances,
@@ -28,6 +27,7 @@ from us_core import (
     stitch_batch,
     waypoint_objective,
 )
+from us_core.extension import extension
 from us_core.geometry import lateral_offset, normal_at, point_at, project
 
 

@@ -1,0 +1,403 @@
+"""Time the joint program's back-ends beside the raw solver calls of the same problems.
+
+H = 60 waypoints, K ≈ 90 segments (the scenes of ``tests/formulations/conftest.py``: random,
+U-turn, sparse segments, a trajectory leaving the lane, all near map coordinates x ≈ 1000 m),
+smoothness w = 1 with the anchor y_0. For every back-end the wrapper's time is printed beside the
+raw solver call on the very same data in the same run:
+
+- ``osqp``: cold = solver object built, set up and solved once (from the exact per-waypoint
+  start); warm re-solve = ``update(means, covariances)`` of the next frame (means moved by
+  2 cm, covariances scaled by ±2 %) and ``solve()`` with the warm start, with and without the
+  exact polish; raw = ``osqp.OSQP.update`` + ``warm_start`` + ``solve`` with the QP data
+  prepared beforehand.
+- ``cvxpy``: the DPP problem's first compile, then update + re-solve; raw = Clarabel's
+  ``solve_via_data`` on the same canonical data.
+- ``casadi``: the turn-radius NLP's first round, started from the same frame's QP solution;
+  raw = the compiled ``casadi.Function`` call alone; convergence = IPOPT ``Solve_Succeeded``.
+- ``global``: 20 waypoints, 30 segments, every segment a candidate: time to the certified
+  optimum (SCIP's own solving time as the raw figure) and the certified gap.
+
+A solve counts only if its status is ``OPTIMAL`` (raw: the solver's own success). Writes its
+table into the ``formulations`` section of BENCHMARKS.md.
+
+Run from the repository root: ``python -m benchmarks.bench_formulations`` (``--quick`` for a
+short smoke run, ``--no-write`` to leave BENCHMARKS.md alone).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.metadata
+import math
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+from benchmarks.common import machine, table, write_section
+from formulations import Status, solve_joint
+from formulations.problem import JointProblem, prepare
+from tests.formulations.conftest import KINDS, Scene, make_scene
+
+H = 60
+K = 90
+W = 1.0
+RADIUS = {"random": 8.0, "u_turn": 9.0, "sparse": 12.0, "leaves_lane": 6.0}
+TARGETS = {
+    "osqp warm": "≤ 150 µs (raw 88 µs in the issue)",
+    "osqp cold": "≤ 650 µs",
+    "cvxpy re-solve": "≤ 3 ms",
+    "casadi NLP": "p50 ≤ 15 ms, converged on all",
+}
+
+
+MISSED = """Where a target is missed, and why:
+
+- *osqp warm re-solve ≤ 150 µs*: met only for a change of the means with P kept and without
+  the exact polish. The raw OSQP call itself takes 75 µs (P kept) to 130–210 µs (a new P
+  after a covariance change, i.e. a refactorisation; eps 1e-3 / 1e-5) on this machine; the
+  wrapper adds ≈ 40–60 µs of numpy (the changed terms rebuilt, the gradient at the
+  reference) and the exact polish ≈ 90–110 µs (one banded KKT solve and the KKT checks, in
+  numpy; the factor is reused when P and the active set are unchanged). The polish turns
+  OSQP's answer into a verified KKT point, exact to rounding; without it J was within 1.5e-7
+  (eps 1e-5) and 1.3e-6 (eps 1e-3) of it on these scenes, one round, thanks to the solve in
+  δ = x − x_ref. It is on by default; `OsqpJointSolver(refine=False)` is the fast path.
+- *osqp cold ≤ 650 µs*: the raw OSQP setup + solve alone is at the target here; the wrapper
+  adds the term building and the polish (≈ 0.5 ms in all).
+- *global*: no target; SCIP branch and bound on 600 binaries, with cvxpy's cone form of the
+  quadratic, takes seconds (SCIP's own solving time is the raw column)."""
+
+
+def stats(seconds: list[float] | np.ndarray) -> tuple[float, float]:
+    """Median and p95 [µs]."""
+    us = np.asarray(seconds) * 1e6
+    return float(np.median(us)), float(np.percentile(us, 95))
+
+
+def fmt(v: float) -> str:
+    if v >= 1e5:
+        return f"{v / 1e6:.2f} s"
+    if v >= 1e3:
+        return f"{v / 1e3:.2f} ms"
+    return f"{v:.0f} µs"
+
+
+def scenes(count: int, horizon: int = H, segments: int = K) -> list[Scene]:
+    return [make_scene(KINDS[i % 4], 100 + i, horizon, segments) for i in range(count)]
+
+
+def _frame(p: JointProblem, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    tr = p.trajectory
+    return tr.means + rng.normal(0, 0.02, tr.means.shape), tr.covariances * (
+        1 + rng.uniform(-0.02, 0.02)
+    )
+
+
+def _row(
+    name: str, data: list[float], raw: list[float] | None, runs: str, target: str
+) -> list[str]:
+    a, b = stats(data)
+    ra, rb = stats(raw) if raw else (math.nan, math.nan)
+    raw_cells = [fmt(ra), fmt(rb)] if raw else ["–", "–"]
+    return [name, fmt(a), fmt(b), *raw_cells, runs, target]
+
+
+def _osqp_solver(p: JointProblem, sc: Scene, refine: bool, eps: float = 1e-5) -> Any:
+    from formulations.osqp_ import OsqpJointSolver
+
+    s = OsqpJointSolver(H, refine=refine, eps_abs=eps, eps_rel=eps)
+    tr = sc.trajectory
+    s.setup(
+        tr.means,
+        tr.covariances,
+        p.lambdas,
+        sc.goal,
+        p.start.segments,
+        smoothness=W,
+        anchor=sc.anchor,
+        prefix=p.stitched.prefix,
+        taus=p.start.taus,
+    )
+    return s
+
+
+def _osqp_warm(
+    p: JointProblem,
+    sc: Scene,
+    frames: list[tuple[np.ndarray, np.ndarray]],
+    eps: float,
+    means_only: bool = False,
+) -> dict[str, tuple[list[float], int]]:
+    """Warm re-solves of the frames: wrapper with and without the polish, and raw OSQP.
+
+    With ``means_only`` the covariances stay: P and its factorisation are kept.
+    """
+    import osqp
+
+    def change(m: np.ndarray, c: np.ndarray) -> dict[str, np.ndarray]:
+        return {"means": m} if means_only else {"means": m, "covariances": c}
+
+    out: dict[str, tuple[list[float], int]] = {}
+    for refine, key in ((True, "polish"), (False, "plain")):
+        s = _osqp_solver(p, sc, refine, eps)
+        s.solve()
+        times, good = [], 0
+        for m, c in frames:
+            t0 = time.perf_counter()
+            s.update(**change(m, c))
+            sol = s.solve()
+            times.append(time.perf_counter() - t0)
+            good += sol.status is Status.OPTIMAL
+        out[key] = (times, good)
+    s = _osqp_solver(p, sc, False, eps)
+    s.solve()
+    pm, qd, lo, up = s.step_data()
+    raw = osqp.OSQP()
+    raw.setup(pm, qd, s.raw._derivative_cache["A"], lo, up, **s.settings)
+    raw.solve(raise_error=False)
+    zero = np.zeros(3 * H)
+    times, good = [], 0
+    for m, c in frames:
+        s.update(**change(m, c))
+        pm, qd, lo, up = s.step_data()  # the very data the wrapper sends, built untimed
+        px = pm.data
+        t0 = time.perf_counter()
+        if means_only:
+            raw.update(q=qd, l=lo, u=up)
+        else:
+            raw.update(q=qd, l=lo, u=up, Px=px)
+        raw.warm_start(x=zero)
+        res = raw.solve(raise_error=False)
+        times.append(time.perf_counter() - t0)
+        good += res.info.status_val == osqp.SolverStatus.OSQP_SOLVED
+        s.solve()  # keep the wrapper's reference in step with the frames
+    out["raw"] = (times, good)
+    return out
+
+
+def bench_osqp(scs: list[Scene], repeats: int) -> list[list[str]]:
+    import osqp
+
+    cold: list[float] = []
+    cold_raw: list[float] = []
+    loop: list[float] = []
+    ok_cold = 0
+    warm: dict[tuple[tuple[float, bool], str], list[float]] = {}
+    good: dict[tuple[tuple[float, bool], str], int] = {}
+    n_warm = 0
+    for i, sc in enumerate(scs):
+        p = prepare(sc.trajectory, sc.goal, smoothness=W, anchor=sc.anchor)
+        t0 = time.perf_counter()
+        sol = _osqp_solver(p, sc, True).solve()
+        cold.append(time.perf_counter() - t0)
+        ok_cold += sol.status is Status.OPTIMAL
+        # Raw cold: OSQP set up on the same QP data and solved (the data built beforehand).
+        s0 = _osqp_solver(p, sc, False)
+        pm, qd, lo, up = s0.step_data()
+        amat = s0.raw._derivative_cache["A"]
+        t0 = time.perf_counter()
+        r = osqp.OSQP()
+        r.setup(pm, qd, amat, lo, up, **s0.settings)
+        r.solve(raise_error=False)
+        cold_raw.append(time.perf_counter() - t0)
+        # Warm re-solves of the next frames: the same frames for every variant.
+        rng = np.random.default_rng(i)
+        frames = [_frame(p, rng) for _ in range(repeats)]
+        n_warm += len(frames)
+        for eps, means_only in ((1e-5, False), (1e-3, False), (1e-3, True)):
+            variant = (eps, means_only)
+            for key, (times, ok) in _osqp_warm(p, sc, frames, eps, means_only).items():
+                warm.setdefault((variant, key), []).extend(times)
+                good[variant, key] = good.get((variant, key), 0) + ok
+        t0 = time.perf_counter()
+        solve_joint(sc.trajectory, sc.goal, smoothness=W, anchor=sc.anchor)
+        loop.append(time.perf_counter() - t0)
+    n = len(scs)
+    rows = [_row("osqp cold setup+solve", cold, cold_raw, f"{ok_cold}/{n}", TARGETS["osqp cold"])]
+    for variant in ((1e-5, False), (1e-3, False), (1e-3, True)):
+        eps, means_only = variant
+        raw_ok = good[variant, "raw"]
+        what = "means only (P kept)" if means_only else "means + covariances"
+        for key, label in (("polish", "exact polish"), ("plain", "no polish")):
+            rows.append(
+                _row(
+                    f"osqp warm re-solve, {what}, eps {eps:g}, {label}",
+                    warm[variant, key],
+                    warm[variant, "raw"],
+                    f"{good[variant, key]}/{n_warm} (raw solved {raw_ok})",
+                    TARGETS["osqp warm"],
+                )
+            )
+    rows.append(_row("osqp `solve_joint` (stitch + reassignment loop)", loop, None, f"{n}", "–"))
+    return rows
+
+
+def bench_cvxpy(scs: list[Scene], repeats: int) -> list[list[str]]:
+    import cvxpy as cp
+
+    from formulations.cvxpy_ import _SETTINGS, CvxpyJointSolver
+
+    compile_times: list[float] = []
+    resolve: list[float] = []
+    raw_times: list[float] = []
+    good = total = 0
+    for i, sc in enumerate(scs):
+        p = prepare(sc.trajectory, sc.goal, smoothness=W, anchor=sc.anchor)
+        s = CvxpyJointSolver(H)
+        s.update(
+            means=sc.trajectory.means,
+            covariances=sc.trajectory.covariances,
+            lambdas=p.lambdas,
+            goal=sc.goal,
+            segments=p.start.segments,
+            smoothness=W,
+            anchor=sc.anchor,
+        )
+        t0 = time.perf_counter()
+        s.solve()
+        compile_times.append(time.perf_counter() - t0)
+        rng = np.random.default_rng(i)
+        for _ in range(repeats):
+            m, c = _frame(p, rng)
+            t0 = time.perf_counter()
+            s.update(means=m, covariances=c)
+            sol = s.solve()
+            resolve.append(time.perf_counter() - t0)
+            good += sol.status is Status.OPTIMAL
+            total += 1
+            # Raw: Clarabel alone on the canonical data of the same parameter values.
+            data, chain, _ = s.problem.get_problem_data(cp.CLARABEL)
+            opts = dict(_SETTINGS["CLARABEL"])
+            t0 = time.perf_counter()
+            chain.solver.solve_via_data(data, False, False, opts)
+            raw_times.append(time.perf_counter() - t0)
+    return [
+        _row(
+            "cvxpy DPP re-solve (update + solve, Clarabel)",
+            resolve,
+            raw_times,
+            f"{good}/{total}",
+            TARGETS["cvxpy re-solve"],
+        ),
+        _row("cvxpy first solve (DPP compile)", compile_times, None, f"{len(scs)}", "apart"),
+    ]
+
+
+def bench_casadi(scs: list[Scene]) -> tuple[list[list[str]], float]:
+    from formulations import casadi_, reassign, turning
+    from formulations.options import COMMON, parse
+
+    wrapper: list[float] = []
+    raw_times: list[float] = []
+    whole: list[float] = []
+    converged = optimal = 0
+    opts = parse("casadi", {}, casadi_.OPTIONS)
+    for sc in scs:
+        radius = RADIUS[sc.kind]
+        p = prepare(sc.trajectory, sc.goal, smoothness=W, anchor=sc.anchor, turn_radius=radius)
+        qp = casadi_._QPData(p)
+        fn = casadi_.qp_function(H, opts["eps_abs"], opts["eps_rel"], opts["max_iter"])
+        out = reassign.run(
+            p, casadi_._qp_round(qp, fn, True), max_rounds=COMMON["max_rounds"].default
+        )
+        chain = np.vstack((sc.anchor - p.origin, out.prefix))
+        kept = tuple(int(k) for k in turning.kept_indices(chain))
+        solve_nlp = casadi_._nlp_round(qp, p, opts, kept)  # compiled (cached) outside the timer
+        t0 = time.perf_counter()
+        rnd = solve_nlp(out.segments, out.prefix, out.taus)
+        wrapper.append(time.perf_counter() - t0)
+        raw_times.append(float(rnd.extras["ipopt_call_time"]))
+        converged += rnd.extras["nlp_status"] == "Solve_Succeeded"
+        optimal += rnd.status is Status.OPTIMAL
+        t0 = time.perf_counter()
+        solve_joint(
+            sc.trajectory,
+            sc.goal,
+            smoothness=W,
+            anchor=sc.anchor,
+            backend="casadi",
+            turn_radius=radius,
+        )
+        whole.append(time.perf_counter() - t0)
+    n = len(scs)
+    rows = [
+        _row(
+            "casadi turn-radius NLP, first round from the QP",
+            wrapper,
+            raw_times,
+            f"{optimal}/{n}",
+            TARGETS["casadi NLP"],
+        ),
+        _row("casadi `solve_joint` with R (QP loop + NLP loop)", whole, None, f"{n}", "–"),
+    ]
+    return rows, converged / n
+
+
+def bench_global(count: int) -> list[list[str]]:
+    times: list[float] = []
+    raw_times: list[float] = []
+    gaps: list[float] = []
+    found: list[float] = []
+    good = 0
+    for i in range(count):
+        sc = make_scene(KINDS[i % 4], 200 + i, 20, 30)
+        t0 = time.perf_counter()
+        res = solve_joint(
+            sc.trajectory, sc.goal, smoothness=W, anchor=sc.anchor, backend="global", window=None
+        )
+        times.append(time.perf_counter() - t0)
+        raw_times.append(float(res.extras.get("scip_time", math.nan)))
+        gaps.append(float(res.extras.get("gap", math.nan)))
+        found.append(float(res.extras.get("optimality_gap", math.nan)))
+        good += res.status is Status.OPTIMAL
+    name = (
+        f"global MIQP to the certified optimum, H = 20, K = 30, every segment a candidate "
+        f"(certified gap of the cvxpy heuristic: max {np.nanmax(gaps):.1e}; J improved by "
+        f"max {np.nanmax(found):.1e})"
+    )
+    return [_row(name, times, raw_times, f"{good}/{count}", "reported")]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="few scenes and repeats")
+    ap.add_argument("--no-write", action="store_true", help="do not touch BENCHMARKS.md")
+    args = ap.parse_args()
+    n_scenes, repeats, n_global = (4, 5, 1) if args.quick else (24, 30, 4)
+    load_before = os.getloadavg()
+    scs = scenes(n_scenes)
+    rows = bench_osqp(scs, repeats)
+    rows += bench_cvxpy(scs, max(3, repeats // 3))
+    cas_rows, converged = bench_casadi(scs)
+    rows += cas_rows
+    rows += bench_global(n_global)
+    load_after = os.getloadavg()
+    header = ["back-end / call", "p50", "p95", "raw p50", "raw p95", "OPTIMAL / runs", "target"]
+    text = table(header, rows)
+    print(text)
+    print(f"IPOPT converged on {100 * converged:.0f} % of the NLP scenes")
+    scip = importlib.metadata.version("pyscipopt")
+    # This run itself keeps one of the two cores busy (load ≈ 1).
+    quiet = "otherwise quiet" if load_before[0] < 0.8 else "NOT quiet: other jobs shared it"
+    body = "\n\n".join(
+        [
+            "## Joint program (`benchmarks/bench_formulations.py`)",
+            machine() + f" pyscipopt {scip}.",
+            f"Load average (1 min) before / after: {load_before[0]:.2f} / {load_after[0]:.2f}; "
+            f"the machine was {quiet} (this run keeps one of the 2 cores busy).",
+            f"{n_scenes} scenes (random, U-turn, sparse segments, leaving the lane; "
+            f"H = {H}, K = {K}, x ≈ 1000 m), smoothness w = {W} with the anchor; {repeats} warm "
+            "frames per scene for OSQP. Wrapper times beside the raw solver call on the same "
+            "data in the same run.",
+            text,
+            f"IPOPT converged (Solve_Succeeded) on {100 * converged:.0f} % of the NLP scenes.",
+            MISSED,
+        ]
+    )
+    if not args.no_write:
+        write_section("formulations", body)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,366 @@
+"""Pure assembly of the joint QP's data: one block per cost term, the blocks summed (CONTRACT §3).
+
+No solver is imported here. The variables are stacked as
+
+    x = (y_1x, y_1y, y_2x, y_2y, ..., y_Hx, y_Hy, τ_1, ..., τ_H),   n = 3H,
+
+and, with the goal assignment fixed (g_t = a_t + τ_t d_t on the assigned segment, a_t its start
+and d_t = b_t − a_t its vector), the objective is the quadratic
+
+    J(x) = ½ xᵀ P x + qᵀx + c,   subject to 0 ≤ τ_t ≤ 1,
+
+the sum of three terms, each a :class:`Term` holding its own Hessian block, linear part and
+constant:
+
+- prior       Σ_t (y_t − μ_t)ᵀ Σ_t⁻¹ (y_t − μ_t)
+- goal        Σ_t λ_t ‖y_t − a_t − τ_t d_t‖²
+- smoothness  w Σ ‖y_{t−1} − 2y_t + y_{t+1}‖², with y_0 the fixed anchor when one is given.
+
+Every term always emits the same entries for a horizon H (zeros where a weight or the anchor is
+absent), so the sparsity pattern of P depends on H alone: a solver set up once per H can be
+re-solved after any update of values (see :class:`Pattern`). All coordinates here are in the
+local frame of :mod:`formulations.problem` (centred on the actor), never raw map coordinates.
+
+Examples
+--------
+>>> import numpy as np
+>>> h = 3
+>>> terms = [prior_term(np.zeros((h, 2)), np.tile(np.eye(2), (h, 1, 1))),
+...          goal_term(np.ones(h), np.zeros((h, 2)), np.tile([1.0, 0.0], (h, 1))),
+...          smoothness_term(h, 0.5, None)]
+>>> qp = assemble(terms)
+>>> qp.P.shape, round(qp.objective(np.zeros(3 * h)), 12)
+((9, 9), 0.0)
+"""
+
+from __future__ import annotations
+
+import functools
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+__all__ = [
+    "Pattern",
+    "QPData",
+    "Term",
+    "assemble",
+    "goal_term",
+    "num_variables",
+    "objective",
+    "pattern",
+    "precision_factors",
+    "prior_term",
+    "smoothness_term",
+    "tau_bounds",
+    "tau_index",
+    "y_index",
+]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+def num_variables(horizon: int) -> int:
+    """Count n = 3H: two coordinates of y_t and one τ_t per waypoint."""
+    return 3 * horizon
+
+
+def y_index(horizon: int) -> IntArray:
+    """Index of y_t's coordinates in x, shape (H, 2)."""
+    return np.arange(2 * horizon, dtype=np.int64).reshape(horizon, 2)
+
+
+def tau_index(horizon: int) -> IntArray:
+    """Index of τ_t in x, shape (H,)."""
+    return np.arange(2 * horizon, 3 * horizon, dtype=np.int64)
+
+
+@dataclass(frozen=True, eq=False)
+class Term:
+    """One cost term ½ xᵀP_term x + q_termᵀx + c_term.
+
+    ``rows``, ``cols`` and ``values`` are the upper-triangle (row ≤ col) entries of P_term as
+    triplets; duplicates are summed on assembly. The positions depend only on the horizon.
+    """
+
+    name: str
+    rows: IntArray
+    cols: IntArray
+    values: FloatArray
+    linear: FloatArray
+    constant: float
+
+
+@functools.lru_cache(maxsize=64)
+def _prior_index(h: int) -> tuple[IntArray, IntArray]:
+    iy = y_index(h)
+    rows = np.stack((iy[:, 0], iy[:, 0], iy[:, 1]), axis=1).ravel()
+    cols = np.stack((iy[:, 0], iy[:, 1], iy[:, 1]), axis=1).ravel()
+    rows.setflags(write=False)
+    cols.setflags(write=False)
+    return rows, cols
+
+
+@functools.lru_cache(maxsize=64)
+def _goal_index(h: int) -> tuple[IntArray, IntArray]:
+    iy = y_index(h)
+    it = tau_index(h)
+    rows = np.stack((iy[:, 0], iy[:, 1], iy[:, 0], iy[:, 1], it), axis=1).ravel()
+    cols = np.stack((iy[:, 0], iy[:, 1], it, it, it), axis=1).ravel()
+    rows.setflags(write=False)
+    cols.setflags(write=False)
+    return rows, cols
+
+
+def prior_term(means: FloatArray, precisions: FloatArray) -> Term:
+    """Σ_t (y_t − μ_t)ᵀΣ_t⁻¹(y_t − μ_t): a 2×2 block Σ_t⁻¹ per waypoint."""
+    return prior_term_parts(
+        means,
+        precisions[:, 0, 0],
+        0.5 * (precisions[:, 0, 1] + precisions[:, 1, 0]),
+        precisions[:, 1, 1],
+    )
+
+
+def prior_term_parts(means: FloatArray, p00: FloatArray, p01: FloatArray, p11: FloatArray) -> Term:
+    """:func:`prior_term` from the entries of the precisions (the fast path of the solvers)."""
+    h = means.shape[0]
+    rows, cols = _prior_index(h)
+    values = np.empty((h, 3))
+    values[:, 0] = 2.0 * p00
+    values[:, 1] = 2.0 * p01
+    values[:, 2] = 2.0 * p11
+    mx, my = means[:, 0], means[:, 1]
+    pmx = p00 * mx + p01 * my
+    pmy = p01 * mx + p11 * my
+    linear = np.zeros(3 * h)
+    lin = linear[: 2 * h].reshape(h, 2)
+    lin[:, 0] = -2.0 * pmx
+    lin[:, 1] = -2.0 * pmy
+    constant = float(np.dot(mx, pmx) + np.dot(my, pmy))
+    return Term("prior", rows, cols, values.ravel(), linear, constant)
+
+
+def goal_term(lambdas: FloatArray, starts: FloatArray, vectors: FloatArray) -> Term:
+    """Σ_t λ_t‖y_t − a_t − τ_t d_t‖² for the assigned segments' starts a_t and vectors d_t."""
+    h = lambdas.shape[0]
+    rows, cols = _goal_index(h)
+    lam2 = 2.0 * lambdas
+    dd = np.einsum("ti,ti->t", vectors, vectors)
+    values = np.stack(
+        (lam2, lam2, -lam2 * vectors[:, 0], -lam2 * vectors[:, 1], lam2 * dd), axis=1
+    ).ravel()
+    da = np.einsum("ti,ti->t", vectors, starts)
+    linear = np.zeros(num_variables(h))
+    linear[: 2 * h] = (-lam2[:, None] * starts).ravel()
+    linear[2 * h :] = lam2 * da
+    constant = float(np.dot(lambdas, np.einsum("ti,ti->t", starts, starts)))
+    return Term("goal", rows, cols, values, linear, constant)
+
+
+# Pairs (a ≤ b) of the three points of a second difference, and the products of their
+# coefficients (1, −2, 1).
+_PAIRS = np.array([(0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)], dtype=np.int64)
+_PAIR_COEF = np.array([1.0, -2.0, 1.0, 4.0, -2.0, 1.0])
+# The anchored row y_0 − 2y_1 + y_2 over its two variables: pairs and products of (−2, 1).
+_HEAD_PAIRS = np.array([(0, 0), (0, 1), (1, 1)], dtype=np.int64)
+_HEAD_COEF = np.array([4.0, -2.0, 1.0])
+
+
+def smoothness_term(horizon: int, weight: float, anchor: FloatArray | None) -> Term:
+    """w·Σ‖y_{t−1} − 2y_t + y_{t+1}‖², over t = 2..H−1, and t = 1 with y_0 = ``anchor``.
+
+    The anchored row is always emitted (with weight 0 without an anchor), so that the entries of
+    P are the same with and without an anchor.
+    """
+    h = horizon
+    rows, cols, body, head = _smooth_index(h)
+    flag = 0.0 if anchor is None else 1.0
+    values = np.concatenate(
+        (np.tile(2.0 * weight * _PAIR_COEF, body), np.tile(2.0 * weight * flag * _HEAD_COEF, head))
+    )
+    linear = np.zeros(num_variables(h))
+    constant = 0.0
+    if anchor is not None and h >= 2:
+        # w‖e + (−2y_1 + y_2)‖² with e = y_0: linear 2w·e·(−2, 1), constant w‖e‖².
+        linear[0:2] = -4.0 * weight * anchor
+        linear[2:4] = 2.0 * weight * anchor
+        constant = float(weight * np.dot(anchor, anchor))
+    return Term("smoothness", rows, cols, values, linear, constant)
+
+
+@functools.lru_cache(maxsize=64)
+def _smooth_index(h: int) -> tuple[IntArray, IntArray, int, int]:
+    """Entries of the second-difference rows: (rows, cols, body repeats, head repeats)."""
+    iy = y_index(h)
+    rows_l: list[IntArray] = []
+    cols_l: list[IntArray] = []
+    body = head = 0
+    if h >= 3:
+        # Rows i = 1..H-2 (0-based centre), all three points variable; x then y coordinate.
+        centre = np.arange(1, h - 1)
+        pts = np.stack((centre - 1, centre, centre + 1), axis=1)  # (m, 3)
+        for c in range(2):
+            idx = iy[pts, c]  # (m, 3)
+            rows_l.append(idx[:, _PAIRS[:, 0]].ravel())
+            cols_l.append(idx[:, _PAIRS[:, 1]].ravel())
+        body = 2 * (h - 2)
+    if h >= 2:
+        for c in range(2):
+            idx = iy[:2, c]
+            rows_l.append(idx[_HEAD_PAIRS[:, 0]])
+            cols_l.append(idx[_HEAD_PAIRS[:, 1]])
+        head = 2
+    empty = np.zeros(0, dtype=np.int64)
+    rows = np.concatenate(rows_l) if rows_l else empty
+    cols = np.concatenate(cols_l) if cols_l else empty
+    rows.setflags(write=False)
+    cols.setflags(write=False)
+    return rows, cols, body, head
+
+
+def tau_bounds(horizon: int) -> tuple[sp.csc_matrix, FloatArray, FloatArray]:
+    """Constraint rows l ≤ Ax ≤ u for 0 ≤ τ_t ≤ 1: A = [0 | I_H]."""
+    n = num_variables(horizon)
+    a = sp.csc_matrix(
+        (np.ones(horizon), (np.arange(horizon), tau_index(horizon))), shape=(horizon, n)
+    )
+    return a, np.zeros(horizon), np.ones(horizon)
+
+
+class Pattern:
+    """The fixed upper-triangular CSC pattern of P for a list of terms, and where each goes.
+
+    ``data(values_per_term)`` sums the terms' triplet values into the CSC data array with one
+    ``bincount`` per term, so that a solver set up with this pattern can be updated in place.
+    """
+
+    def __init__(self, n: int, terms: Sequence[Term]):
+        self.n = n
+        keys = [t.cols.astype(np.int64) * n + t.rows for t in terms]
+        allkeys = np.concatenate(keys) if keys else np.zeros(0, dtype=np.int64)
+        unique, inverse = np.unique(allkeys, return_inverse=True)
+        self.nnz = int(unique.size)
+        self.indices = (unique % n).astype(np.int64)
+        cols = unique // n
+        self.indptr = np.concatenate(([0], np.cumsum(np.bincount(cols, minlength=n)))).astype(
+            np.int64
+        )
+        bounds = np.cumsum([0] + [k.size for k in keys])
+        self.maps = [inverse[bounds[i] : bounds[i + 1]] for i in range(len(keys))]
+
+    def term_data(self, index: int, values: FloatArray) -> FloatArray:
+        """One term's contribution to the CSC data array."""
+        return np.bincount(self.maps[index], weights=values, minlength=self.nnz).astype(np.float64)
+
+    def matrix(self, data: FloatArray) -> sp.csc_matrix:
+        """The CSC matrix with this pattern and ``data``; explicit zeros are kept."""
+        return sp.csc_matrix((data, self.indices, self.indptr), shape=(self.n, self.n))
+
+
+@functools.lru_cache(maxsize=32)
+def pattern(horizon: int) -> Pattern:
+    """The pattern of P for a horizon, with the term order prior, goal, smoothness (cached).
+
+    The terms' entries do not depend on their values, so one pattern serves every problem of
+    this horizon.
+    """
+    h = horizon
+    zeros = np.zeros((h, 2))
+    terms = [
+        prior_term(zeros, np.tile(np.eye(2), (h, 1, 1))),
+        goal_term(np.ones(h), zeros, np.ones((h, 2))),
+        smoothness_term(h, 1.0, np.zeros(2)),
+    ]
+    return Pattern(num_variables(h), terms)
+
+
+@dataclass(frozen=True, eq=False)
+class QPData:
+    """The assembled QP: min ½xᵀPx + qᵀx + c subject to l ≤ Ax ≤ u.
+
+    ``P`` is upper triangular (CSC, OSQP's convention) with the fixed pattern of the horizon.
+    """
+
+    P: sp.csc_matrix
+    q: FloatArray
+    constant: float
+    A: sp.csc_matrix
+    l: FloatArray  # noqa: E741 (the QP literature's name)
+    u: FloatArray
+    horizon: int
+
+    def full_hessian(self) -> sp.csc_matrix:
+        """The symmetric P (both triangles)."""
+        upper = self.P
+        return (upper + upper.T - sp.diags(upper.diagonal())).tocsc()
+
+    def objective(self, x: FloatArray) -> float:
+        """½xᵀPx + qᵀx + c."""
+        return float(0.5 * x @ (self.full_hessian() @ x) + self.q @ x + self.constant)
+
+
+def assemble(terms: Sequence[Term]) -> QPData:
+    """Sum the terms' blocks into one QP with the τ bounds."""
+    if not terms:
+        raise ValueError("assemble needs at least one term")
+    n = terms[0].linear.shape[0]
+    h = n // 3
+    pattern = Pattern(n, terms)
+    data = np.zeros(pattern.nnz)
+    for i, t in enumerate(terms):
+        data += pattern.term_data(i, t.values)
+    q = np.sum([t.linear for t in terms], axis=0)
+    a, lo, up = tau_bounds(h)
+    return QPData(pattern.matrix(data), q, float(sum(t.constant for t in terms)), a, lo, up, h)
+
+
+def objective(
+    prefix: FloatArray,
+    goal_points: FloatArray,
+    means: FloatArray,
+    precisions: FloatArray,
+    lambdas: FloatArray,
+    *,
+    smoothness: float = 0.0,
+    anchor: FloatArray | None = None,
+) -> float:
+    """J from the arrays, term by term (the formula of CONTRACT §3, no QP data).
+
+    Parameters
+    ----------
+    prefix, goal_points, means : (H, 2)
+    precisions : (H, 2, 2)
+    lambdas : (H,)
+    smoothness : float
+        w ≥ 0.
+    anchor : (2,), optional
+        y_0 at the head of the smoothness chain.
+    """
+    d = prefix - means
+    prior = np.einsum("ti,tij,tj->", d, precisions, d)
+    e = prefix - goal_points
+    goal = np.dot(lambdas, np.einsum("ti,ti->t", e, e))
+    chain = prefix if anchor is None else np.vstack((anchor, prefix))
+    smooth = 0.0
+    if smoothness != 0.0 and chain.shape[0] >= 3:
+        dd = chain[:-2] - 2.0 * chain[1:-1] + chain[2:]
+        smooth = smoothness * float(np.einsum("ti,ti->", dd, dd))
+    return float(prior + goal + smooth)
+
+
+def precision_factors(precisions: FloatArray) -> FloatArray:
+    """Upper-triangular L_t with L_tᵀL_t = Σ_t⁻¹, shape (H, 2, 2), for least-squares forms."""
+    p00, p01, p11 = precisions[:, 0, 0], precisions[:, 0, 1], precisions[:, 1, 1]
+    l00 = np.sqrt(p00)
+    l01 = p01 / l00
+    l11 = np.sqrt(np.maximum(p11 - l01 * l01, 0.0))
+    out = np.zeros_like(precisions)
+    out[:, 0, 0] = l00
+    out[:, 0, 1] = l01
+    out[:, 1, 1] = l11
+    return out

@@ -1,0 +1,479 @@
+"""Back-end ``cvxpy``: the QP as a DPP-parameterised problem compiled once, with plug-ins.
+
+The problem is written once per horizon with every number a ``cvxpy.Parameter`` (precision
+factors, λ's, the assigned segments, the smoothness weight, the anchor), checked with
+``is_dpp()``, so that cvxpy compiles it on the first solve and a re-solve only maps new
+parameter values (:class:`CvxpyJointSolver`). Without plug-ins one compiled problem per
+(horizon, solver) is cached and shared by all calls. Solvers: ``"CLARABEL"`` (default,
+interior point, accurate) or ``"OSQP"``.
+
+Plug-ins
+--------
+A plug-in is a callable ``plugin(y, g, ctx)`` called once when the problem is built. ``y``
+(H, 2) and ``g`` (H, 2) are cvxpy expressions of the prefix and the goal points **in world
+coordinates**; ``ctx`` is a :class:`PluginContext` with the actor's data (μ, Σ, λ, the goal
+path, the anchor) and the local-frame variables. It returns a cvxpy constraint, a scalar cvxpy
+expression (a convex cost term added to J), an iterable of those, or None. The returned
+``objective`` stays J of CONTRACT §3 (the plug-in costs are in ``extras["plugin_cost"]``);
+the reassignment loop keeps J + plug-in costs non-increasing. Constraints that cannot all
+hold give ``Status.INFEASIBLE`` with a message (NaN arrays, no path), never an exception; a
+plug-in that returns something else, or makes the problem non-convex (not DCP), is an
+``InputError`` naming ``plugins``.
+
+Examples
+--------
+Keep every y_t inside a convex corridor (half-planes n·y ≤ b), bound each step's length,
+and pull y_H towards a point:
+
+>>> import cvxpy as cp
+>>> import numpy as np
+>>> from formulations import solve_joint
+>>> from us_core import GaussianTrajectory, GoalPath
+>>> t = np.arange(1, 31) * 0.1
+>>> traj = GaussianTrajectory(np.c_[1000 + 10 * t, 500 + 0.5 * t**2],
+...                           np.tile(np.eye(2), (30, 1, 1)))
+>>> goal = GoalPath([[990, 500], [1100, 500]])
+>>> def corridor(y, g, ctx):          # 500 - 0.5 <= y_t,y <= 500 + 1.5
+...     return [y[:, 1] <= 501.5, y[:, 1] >= 499.5]
+>>> def steps(y, g, ctx):             # at most 12 m/s
+...     return cp.norm(y[1:] - y[:-1], 2, axis=1) <= 12.0 * ctx.dt
+>>> def pull(y, g, ctx):              # a cost term: y_H towards (1030, 501)
+...     return 10.0 * cp.sum_squares(y[-1] - np.array([1030.0, 501.0]))
+>>> res = solve_joint(traj, goal, smoothness=1.0, backend="cvxpy",
+...                   plugins=[corridor, steps, pull])
+>>> res.status.name, bool(res.prefix[:, 1].max() <= 501.5 + 1e-6)
+('OPTIMAL', True)
+>>> bool(np.linalg.norm(np.diff(res.prefix, axis=0), axis=1).max() <= 1.2 + 1e-6)
+True
+>>> def contradiction(y, g, ctx):      # cannot hold together with the corridor
+...     return y[0, 1] >= 502.0
+>>> bad = solve_joint(traj, goal, backend="cvxpy", plugins=[corridor, contradiction])
+>>> bad.status.name, bad.message.startswith("infeasible"), bool(np.isnan(bad.path).all())
+('INFEASIBLE', True, True)
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import cvxpy as cp
+import numpy as np
+from numpy.typing import NDArray
+
+from formulations import build, reassign
+from formulations import options as opt
+from formulations.problem import JointProblem
+from formulations.result import JointResult, Status
+from us_core import GoalPath, InputError
+from us_core import _kernels as K
+
+__all__ = ["OPTIONS", "SOLVERS", "CvxpyJointSolver", "PluginContext", "solve"]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+Plugin = Callable[..., Any]
+
+#: Solvers this back-end accepts (both installed with the ``solvers`` extra).
+SOLVERS = ("CLARABEL", "OSQP")
+
+OPTIONS: dict[str, opt.Option] = {
+    "solver": opt.Option("CLARABEL", opt.one_of(*SOLVERS), "cvxpy solver"),
+}
+
+_STATUS = {
+    cp.OPTIMAL: Status.OPTIMAL,
+    cp.OPTIMAL_INACCURATE: Status.OPTIMAL_INACCURATE,
+    cp.INFEASIBLE: Status.INFEASIBLE,
+    cp.INFEASIBLE_INACCURATE: Status.INFEASIBLE,
+    cp.USER_LIMIT: Status.MAX_ITERATIONS,
+}
+
+# Solver settings: tight enough for the facts of CONTRACT §3 (J to 1e-6 relative).
+_SETTINGS: dict[str, dict[str, Any]] = {
+    "CLARABEL": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
+    "OSQP": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 100000, "polishing": False},
+}
+
+
+def map_status(status: str | None) -> Status:
+    """Map cvxpy's status string to a :class:`Status`; anything unlisted is a solver error."""
+    return _STATUS.get(status or "", Status.SOLVER_ERROR)
+
+
+@dataclass(frozen=True, eq=False)
+class PluginContext:
+    """What a plug-in may use besides ``y`` and ``g`` (world coordinates unless *local*).
+
+    Attributes
+    ----------
+    horizon : int
+    dt : float
+        Time step [s].
+    means : (H, 2)
+        μ_t.
+    covariances : (H, 2, 2)
+        Σ_t.
+    lambdas : (H,)
+        λ_t.
+    goal : GoalPath
+    anchor : (2,) or None
+        y_0.
+    origin : (2,)
+        Centre of the local frame (world = local + origin).
+    y_local, g_local : cvxpy expressions (H, 2)
+        The prefix and goal points in the local frame (better conditioned constraints).
+    taus : cvxpy Variable (H,)
+    """
+
+    horizon: int
+    dt: float
+    means: FloatArray
+    covariances: FloatArray
+    lambdas: FloatArray
+    goal: GoalPath | None
+    anchor: FloatArray | None
+    origin: FloatArray
+    y_local: Any = field(repr=False)
+    g_local: Any = field(repr=False)
+    taus: Any = field(repr=False)
+
+
+def collect(index: int, out: Any) -> tuple[list[Any], list[Any]]:
+    """Split a plug-in's return value into constraints and scalar cost terms."""
+    if out is None:
+        return [], []
+    items = out if isinstance(out, Iterable) and not isinstance(out, cp.Expression) else [out]
+    constraints: list[Any] = []
+    costs: list[Any] = []
+    for item in items:
+        if isinstance(item, cp.constraints.constraint.Constraint):
+            constraints.append(item)
+        elif isinstance(item, cp.Expression) and item.is_scalar():
+            costs.append(item)
+        else:
+            raise InputError(
+                "plugins",
+                f"returned {type(item).__name__}; valid: cvxpy constraints, scalar cvxpy "
+                "expressions (cost terms), an iterable of them, or None",
+                index,
+            )
+    return constraints, costs
+
+
+class CvxpyJointSolver:
+    """The joint QP for one horizon as a DPP problem: parameters updated, compiled once.
+
+    Parameters
+    ----------
+    horizon : int
+    solver : {"CLARABEL", "OSQP"}
+    plugins : sequence of callables
+        See the module docstring; called once, here.
+    context : PluginContext fields, optional
+        ``means``, ``covariances``, ``lambdas``, ``goal``, ``anchor``, ``origin``, ``dt`` for
+        the plug-ins (required when there are plug-ins).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from us_core import GoalPath
+    >>> s = CvxpyJointSolver(3)
+    >>> s.update(means=np.array([[1.0, 1.0], [2.0, 1.0], [3.0, 1.0]]),
+    ...          covariances=np.tile(np.eye(2), (3, 1, 1)), lambdas=np.ones(3),
+    ...          goal=GoalPath([[0, 0], [10, 0]]), segments=np.zeros(3, int))
+    >>> sol = s.solve()
+    >>> sol.status.name, np.round(sol.prefix[:, 1], 6).tolist()
+    ('OPTIMAL', [0.5, 0.5, 0.5])
+    """
+
+    UPDATE_KEYS = ("means", "covariances", "lambdas", "goal", "segments", "smoothness", "anchor")
+
+    def __init__(
+        self,
+        horizon: int,
+        *,
+        solver: str = "CLARABEL",
+        plugins: Sequence[Plugin] = (),
+        context: dict[str, Any] | None = None,
+    ):
+        if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
+            raise InputError("horizon", f"must be an integer >= 1, got {horizon!r}")
+        h = self.horizon = int(horizon)
+        self.solver = opt.one_of(*SOLVERS)("solver", solver)
+        self._values: dict[str, Any] = {"smoothness": 0.0, "anchor": None}
+        self.y = cp.Variable((h, 2), name="y")
+        self.taus = cp.Variable(h, name="tau")
+        # Few, grouped parameters: each assignment of a value is checked by cvxpy, so fewer
+        # is faster; update() sets only the groups whose inputs changed.
+        par = self.par = {
+            # l00, l01, l11 of the precision factor L_t (LᵀL = Σ⁻¹) and c_t = L_t μ_t
+            "prior": cp.Parameter((h, 5), name="prior"),
+            # sqrt(λ_t), sqrt(λ_t)·a_t, sqrt(λ_t)·d_t of the assigned segments
+            "goal": cp.Parameter((h, 5), name="goal"),
+            # a_t and d_t themselves, for g_t = a_t + τ_t d_t
+            "seg": cp.Parameter((h, 4), name="segments"),
+            # sqrt(w), sqrt(w) with an anchor (else 0), sqrt(w)·y_0 (local)
+            "smooth": cp.Parameter(4, name="smoothness"),
+            "origin": cp.Parameter(2, name="origin"),
+        }
+        y, tau = self.y, self.taus
+        pr, go, sm = par["prior"], par["goal"], par["smooth"]
+        prior_x = cp.multiply(pr[:, 0], y[:, 0]) + cp.multiply(pr[:, 1], y[:, 1]) - pr[:, 3]
+        prior_y = cp.multiply(pr[:, 2], y[:, 1]) - pr[:, 4]
+        goal_x = cp.multiply(go[:, 0], y[:, 0]) - go[:, 1] - cp.multiply(go[:, 3], tau)
+        goal_y = cp.multiply(go[:, 0], y[:, 1]) - go[:, 2] - cp.multiply(go[:, 4], tau)
+        cost = cp.sum_squares(prior_x) + cp.sum_squares(prior_y)
+        cost += cp.sum_squares(goal_x) + cp.sum_squares(goal_y)
+        if h >= 3:
+            cost += cp.sum_squares(sm[0] * (y[:-2] - 2 * y[1:-1] + y[2:]))
+        if h >= 2:
+            cost += cp.sum_squares(sm[1] * (y[1] - 2 * y[0]) + sm[2:4])
+        seg = par["seg"]
+        self.g_local = seg[:, 0:2] + cp.multiply(seg[:, 2:4], cp.reshape(tau, (h, 1), order="C"))
+        self.base_cost = cost
+        constraints: list[Any] = [tau >= 0, tau <= 1]
+        self.plugin_constraints: list[Any] = []
+        self.plugin_costs: list[Any] = []
+        if plugins:
+            if context is None:
+                raise InputError("context", "plug-ins need the actor's context")
+            ctx = PluginContext(
+                horizon=h,
+                dt=float(context["dt"]),
+                means=context["means"],
+                covariances=context["covariances"],
+                lambdas=context["lambdas"],
+                goal=context["goal"],
+                anchor=context["anchor"],
+                origin=context["origin"],
+                y_local=y,
+                g_local=self.g_local,
+                taus=tau,
+            )
+            y_world = y + cp.reshape(par["origin"], (1, 2), order="C")
+            g_world = self.g_local + cp.reshape(par["origin"], (1, 2), order="C")
+            for i, plugin in enumerate(plugins):
+                cons, costs = collect(i, plugin(y_world, g_world, ctx))
+                self.plugin_constraints += cons
+                self.plugin_costs += costs
+            constraints += self.plugin_constraints
+        extra = cp.sum(cp.hstack(self.plugin_costs)) if self.plugin_costs else 0.0
+        self.problem = cp.Problem(cp.Minimize(cost + extra), constraints)
+        if not self.problem.is_dcp():
+            raise InputError(
+                "plugins",
+                "the plug-ins make the problem non-convex (not DCP); valid: convex "
+                "constraints and convex cost terms in the cvxpy sense",
+            )
+        self.dpp = bool(self.problem.is_dpp())
+        self.origin: FloatArray | None = None
+        self._factors: FloatArray | None = None
+        self._pending: set[str] = set()
+        self.compile_time = 0.0
+        self._solved_once = False
+
+    def update(self, **changes: Any) -> None:
+        """Set parameter values; keys as :class:`~formulations.osqp_.OsqpJointSolver`.
+
+        Only the parameter groups whose inputs changed are recomputed and assigned.
+        """
+        unknown = sorted(set(changes) - set(self.UPDATE_KEYS))
+        if unknown:
+            raise InputError(
+                "update",
+                f"unknown key(s) {', '.join(unknown)}; valid: {', '.join(self.UPDATE_KEYS)}",
+            )
+        self._values.update(changes)
+        v = self._values
+        missing = [k for k in ("means", "covariances", "lambdas", "goal", "segments") if k not in v]
+        if missing:
+            self._pending |= set(changes)
+            return  # the first update may come in parts; solve() checks completeness
+        changed = self._pending | set(changes)
+        self._pending = set()
+        h = self.horizon
+        anchor = v["anchor"]
+        means = np.asarray(v["means"], dtype=float)
+        if means.shape != (h, 2):
+            raise InputError("means", f"must have shape ({h}, 2), got {means.shape}")
+        origin = np.asarray(anchor if anchor is not None else means[0], dtype=float)
+        moved = self.origin is None or not np.array_equal(origin, self.origin)
+        self.origin = origin
+        p = self.par
+        if moved:
+            p["origin"].value = origin
+        if moved or changed & {"means", "covariances"}:
+            cov = np.asarray(v["covariances"], dtype=float)
+            if cov.shape != (h, 2, 2):
+                raise InputError("covariances", f"must have shape ({h}, 2, 2), got {cov.shape}")
+            if "covariances" in changed or self._factors is None:
+                prec, _ = K.inv2(cov)
+                self._factors = build.precision_factors(0.5 * (prec + np.swapaxes(prec, 1, 2)))
+            fac = self._factors
+            c = np.einsum("tij,tj->ti", fac, means - origin)
+            p["prior"].value = np.column_stack((fac[:, 0, 0], fac[:, 0, 1], fac[:, 1, 1], c))
+        if moved or changed & {"lambdas", "goal", "segments"}:
+            lam = np.asarray(v["lambdas"], dtype=float)
+            seg = np.asarray(v["segments"], dtype=np.int64)
+            if lam.shape != (h,) or seg.shape != (h,):
+                raise InputError("update", f"lambdas and segments must have shape ({h},)")
+            goal: GoalPath = v["goal"]
+            a = goal.starts[seg] - origin
+            d = goal.vectors[seg]
+            sq = np.sqrt(lam)[:, None]
+            p["goal"].value = np.column_stack((sq, sq * a, sq * d))
+            p["seg"].value = np.column_stack((a, d))
+        if moved or changed & {"smoothness", "anchor"}:
+            sw = float(np.sqrt(v["smoothness"]))
+            if anchor is None:
+                p["smooth"].value = np.array([sw, 0.0, 0.0, 0.0])
+            else:
+                e = sw * (np.asarray(anchor, dtype=float) - origin)
+                p["smooth"].value = np.array([sw, sw, e[0], e[1]])
+
+    def solve(self, warm: tuple[FloatArray, FloatArray] | None = None) -> CvxpySolution:
+        """Solve with the current parameters (the first call compiles the problem)."""
+        del warm  # Clarabel is an interior-point method; OSQP warm starts through cvxpy itself
+        start = time.perf_counter()
+        try:
+            self.problem.solve(solver=self.solver, warm_start=True, **_SETTINGS[self.solver])
+            raw = self.problem.status
+            status = map_status(raw)
+            message = "" if status is Status.OPTIMAL else f"cvxpy/{self.solver}: {raw}"
+        except cp.error.SolverError as e:
+            raw, status, message = "solver_error", Status.SOLVER_ERROR, f"cvxpy/{self.solver}: {e}"
+        elapsed = time.perf_counter() - start
+        if not self._solved_once:
+            self.compile_time = elapsed
+            self._solved_once = True
+        h = self.horizon
+        if status is Status.INFEASIBLE:
+            message = (
+                "infeasible: the plug-in constraints cannot all hold together with 0 <= tau <= 1 "
+                f"(cvxpy/{self.solver} status {raw!r})"
+            )
+        if not status.has_solution or self.y.value is None or self.taus.value is None:
+            nan = np.full((h, 2), np.nan)
+            return CvxpySolution(
+                nan, np.full(h, np.nan), status, raw, message, elapsed, 0.0, np.nan, 0
+            )
+        stats = self.problem.solver_stats
+        iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0
+        cost = float(sum(float(c.value) for c in self.plugin_costs))
+        viol = max((float(np.max(c.violation())) for c in self.plugin_constraints), default=0.0)
+        return CvxpySolution(
+            np.asarray(self.y.value, dtype=float) + self.origin,
+            np.clip(np.asarray(self.taus.value, dtype=float), 0.0, 1.0),
+            status,
+            raw,
+            message,
+            elapsed,
+            cost,
+            viol,
+            iters,
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class CvxpySolution:
+    """One solve: prefix (world coordinates), τ, status, the plug-ins' cost and violation."""
+
+    prefix: FloatArray
+    taus: FloatArray
+    status: Status
+    raw_status: str
+    message: str
+    solve_time: float
+    plugin_cost: float
+    plugin_violation: float
+    iterations: int
+
+
+@functools.lru_cache(maxsize=8)
+def _shared(horizon: int, solver: str) -> CvxpyJointSolver:
+    """One compiled problem per (horizon, solver) for calls without plug-ins."""
+    return CvxpyJointSolver(horizon, solver=solver)
+
+
+def solve(
+    problem: JointProblem,
+    options: dict[str, Any],
+    plugins: tuple[Any, ...] = (),
+    *,
+    segments: IntArray | None = None,
+) -> JointResult:
+    """Run the reassignment loop on one compiled problem (see the module docstring).
+
+    ``segments`` replaces the exact per-waypoint assignment as the start (used by ``global``).
+    """
+    start = time.perf_counter()
+    h = problem.horizon
+    traj = problem.trajectory
+    if plugins:
+        context = {
+            "dt": traj.dt,
+            "means": traj.means,
+            "covariances": traj.covariances,
+            "lambdas": problem.lambdas,
+            "goal": problem.goal,
+            "anchor": problem.anchor,
+            "origin": problem.origin,
+        }
+        solver = CvxpyJointSolver(h, solver=options["solver"], plugins=plugins, context=context)
+    else:
+        solver = _shared(h, options["solver"])
+    fresh = not solver._solved_once
+    solver.update(
+        means=traj.means,
+        covariances=traj.covariances,
+        lambdas=problem.lambdas,
+        goal=problem.goal,
+        segments=problem.start.segments if segments is None else segments,
+        smoothness=problem.smoothness,
+        anchor=problem.anchor,
+    )
+    setup_time = time.perf_counter() - start
+    first = {"done": False}
+
+    def solve_fixed(segments: IntArray, warm: FloatArray, taus: FloatArray) -> reassign.Round:
+        t0 = time.perf_counter()
+        solver.update(segments=segments)
+        sol = solver.solve()
+        elapsed = time.perf_counter() - t0
+        if not first["done"]:
+            first["done"] = True
+        prefix = sol.prefix - problem.origin if sol.status.has_solution else None
+        tau = sol.taus if sol.status.has_solution else None
+        return reassign.Round(
+            sol.status,
+            prefix,
+            tau,
+            sol.iterations,
+            elapsed,
+            sol.message,
+            extra_cost=sol.plugin_cost,
+            extras={"plugin_cost": sol.plugin_cost, "plugin_violation": sol.plugin_violation},
+        )
+
+    outcome = reassign.run(
+        problem,
+        solve_fixed,
+        max_rounds=options["max_rounds"],
+        segments=segments,
+        taus=None if segments is None else np.zeros(h),
+    )
+    return reassign.finish(
+        problem,
+        outcome,
+        "cvxpy",
+        setup_time,
+        {
+            "dpp": solver.dpp,
+            "compile_time": solver.compile_time if fresh else 0.0,
+            "solver": solver.solver,
+        },
+    )

@@ -1,0 +1,469 @@
+"""Back-end ``osqp``: the sparse QP of :mod:`formulations.build` straight into OSQP.
+
+No modelling layer: :class:`OsqpJointSolver` sets OSQP up once per horizon H (the sparsity
+pattern of P depends on H alone) and re-solves after :meth:`OsqpJointSolver.update` of means,
+covariances, λ's, the assignment, the smoothness weight or the anchor, with a warm start.
+Only the terms whose inputs changed are rebuilt, and only the changed OSQP data are sent (the
+factorisation is kept when P does not change).
+
+Accuracy, three measures that the facts of CONTRACT §3 need (the tests show them):
+
+- the local frame (centred on the anchor, else μ_1): in raw map coordinates OSQP at its default
+  tolerance returned objectives 20–34 % off;
+- the QP is solved for the step δ = x − x_ref from a reference point (the warm start: the exact
+  per-waypoint solution, then the previous solution), so that OSQP's relative tolerances and
+  its cost scaling refer to the gradient there; from the raw variables OSQP needed thousands of
+  iterations at 1e-9 on the smoothed problem and still missed 1e-6, in δ it needs tens to
+  hundreds at ``eps = 1e-5``;
+- an exact polish (:mod:`formulations.refine`, on by default): the active set of the τ bounds
+  that OSQP found, one banded KKT solve, the KKT signs checked; ``OPTIMAL`` then means exact to
+  rounding. When the polish cannot verify KKT the OSQP solution is kept as
+  ``OPTIMAL_INACCURATE``. OSQP's own polishing is off (it prints a line whenever no bound is
+  active, and judged by its residuals it once accepted a worse point).
+
+J is never taken from OSQP: it is recomputed from the returned arrays.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import osqp
+from numpy.typing import ArrayLike, NDArray
+
+from formulations import build, reassign
+from formulations import options as opt
+from formulations import refine as refine_
+from formulations.problem import JointProblem
+from formulations.result import JointResult, Status
+from us_core import GoalPath, InputError
+
+__all__ = ["OPTIONS", "OsqpJointSolver", "OsqpSolution", "solve"]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+#: Options of this back-end (beside ``max_rounds``); defaults chosen so that the facts of
+#: CONTRACT §3 hold at 1e-6 relative.
+OPTIONS: dict[str, opt.Option] = {
+    "eps_abs": opt.Option(1e-5, opt.positive, "OSQP absolute tolerance"),
+    "eps_rel": opt.Option(1e-5, opt.positive, "OSQP relative tolerance"),
+    "max_iter": opt.Option(4000, opt.integer(1), "OSQP iteration cap per solve"),
+    "polishing": opt.Option(False, opt.boolean, "OSQP's own polishing"),
+    "refine": opt.Option(True, opt.boolean, "exact active-set polish (formulations.refine)"),
+    "time_limit": opt.Option(0.0, lambda n, v: 0.0 if v == 0 else opt.positive(n, v), "[s]"),
+}
+
+_STATUS = {
+    osqp.SolverStatus.OSQP_SOLVED: Status.OPTIMAL,
+    osqp.SolverStatus.OSQP_SOLVED_INACCURATE: Status.OPTIMAL_INACCURATE,
+    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE: Status.INFEASIBLE,
+    osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE: Status.INFEASIBLE,
+    osqp.SolverStatus.OSQP_MAX_ITER_REACHED: Status.MAX_ITERATIONS,
+    osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED: Status.TIME_LIMIT,
+}
+
+
+def map_status(value: int) -> Status:
+    """OSQP's status code as a :class:`Status`; anything unlisted is a solver error."""
+    return _STATUS.get(value, Status.SOLVER_ERROR)
+
+
+@dataclass(frozen=True, eq=False)
+class OsqpSolution:
+    """One OSQP solve: prefix (world), τ, status and OSQP's own figures.
+
+    ``refined`` is the number of active-set iterations of the exact polish when it succeeded,
+    minus that number when it failed (the OSQP solution is then returned as it is), 0 if off.
+    """
+
+    prefix: FloatArray
+    taus: FloatArray
+    status: Status
+    raw_status: str
+    iterations: int
+    solve_time: float
+    x: FloatArray
+    refined: int = 0
+
+
+class _FullMatrix:
+    """P x for the symmetric P given by its upper-triangle CSC data (a fixed pattern)."""
+
+    def __init__(self, pattern: build.Pattern):
+        import scipy.sparse as sp
+
+        upper = pattern.matrix(np.arange(1.0, pattern.nnz + 1.0))
+        full = (upper + sp.triu(upper, 1).T).tocsr()
+        full.sort_indices()
+        self._take = (full.data - 1.0).astype(np.int64)
+        self._matrix = full
+
+    def matvec(self, data: FloatArray, x: FloatArray) -> FloatArray:
+        self._matrix.data = data[self._take]
+        return np.asarray(self._matrix @ x)
+
+
+@functools.lru_cache(maxsize=16)
+def _structure(horizon: int) -> tuple[build.Pattern, _FullMatrix, refine_.BandedKKT, Any]:
+    """Everything that depends on the horizon alone, built once (pattern, products, KKT)."""
+    pattern = build.pattern(horizon)
+    a, _, _ = build.tau_bounds(horizon)
+    return pattern, _FullMatrix(pattern), refine_.banded_kkt(horizon), a
+
+
+class OsqpJointSolver:
+    """The joint QP of one horizon, set up once and re-solved with warm starts.
+
+    Parameters
+    ----------
+    horizon : int
+        H; the sparsity pattern depends on it alone.
+    **settings
+        OSQP settings (``eps_abs``, ``eps_rel``, ``max_iter``, ``polishing``, ...), passed on.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from us_core import GoalPath
+    >>> h = 5
+    >>> means = np.c_[np.arange(1.0, h + 1), np.full(h, 1.0)]
+    >>> goal = GoalPath([[0, 0], [10, 0]])
+    >>> s = OsqpJointSolver(h)
+    >>> s.setup(means, np.tile(np.eye(2), (h, 1, 1)), np.ones(h), goal, np.zeros(h, int))
+    >>> round(float(s.solve().prefix[0, 1]), 6)  # (1·1 + 1·0) / (1 + 1)
+    0.5
+    >>> s.update(lambdas=np.full(h, 3.0))
+    >>> round(float(s.solve().prefix[0, 1]), 6)
+    0.25
+    """
+
+    UPDATE_KEYS = ("means", "covariances", "lambdas", "goal", "segments", "smoothness", "anchor")
+
+    def __init__(self, horizon: int, *, refine: bool = True, **settings: Any):
+        if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
+            raise InputError("horizon", f"must be an integer >= 1, got {horizon!r}")
+        self.horizon = int(horizon)
+        self.refine = bool(refine)
+        self.settings: dict[str, Any] = {
+            "eps_abs": 1e-5,
+            "eps_rel": 1e-5,
+            "max_iter": 4000,
+            "polishing": False,
+            "verbose": False,
+            "warm_starting": True,
+        }
+        self.settings.update(settings)
+        self._solver: Any = None
+        self._n = build.num_variables(self.horizon)
+        self._data: dict[str, Any] = {}
+        self._terms: list[build.Term] = []
+        self._pattern: build.Pattern | None = None
+        self._full: _FullMatrix | None = None
+        self._kkt: refine_.BandedKKT | None = None
+        self._ref: FloatArray = np.zeros(0)
+        self._p_dirty = False
+        self._ref_dirty = False
+        self._term_px: list[FloatArray] = []
+        self._px: FloatArray = np.zeros(0)
+        self._q: FloatArray = np.zeros(0)
+        self.setup_time = 0.0
+
+    # -- inputs ---------------------------------------------------------------------------
+    def _check(self, key: str, value: Any) -> Any:
+        h = self.horizon
+        if key == "means":
+            a = np.asarray(value, dtype=float)
+            if a.shape != (h, 2) or not np.isfinite(a).all():
+                raise InputError("means", f"must be finite with shape ({h}, 2), got {a.shape}")
+            return a
+        if key == "covariances":
+            a = np.asarray(value, dtype=float)
+            if a.shape != (h, 2, 2) or not np.isfinite(a).all():
+                raise InputError(
+                    "covariances", f"must be finite with shape ({h}, 2, 2), got {a.shape}"
+                )
+            # Precision entries (p00, p01, p11) of the symmetrised covariances.
+            c00, c11 = a[:, 0, 0], a[:, 1, 1]
+            c01 = 0.5 * (a[:, 0, 1] + a[:, 1, 0])
+            det = c00 * c11 - c01 * c01
+            if ((det <= 0) | (c00 <= 0)).any():
+                raise InputError("covariances", "must be positive definite")
+            return (c11 / det, -c01 / det, c00 / det)
+        if key == "lambdas":
+            a = np.asarray(value, dtype=float)
+            if a.shape != (h,) or not np.isfinite(a).all() or (a < 0).any():
+                raise InputError("lambdas", f"must be finite, >= 0, shape ({h},), got {a.shape}")
+            return a
+        if key == "goal":
+            if not isinstance(value, GoalPath):
+                raise InputError("goal", f"must be a GoalPath, got {type(value).__name__}")
+            return value
+        if key == "segments":
+            a = np.asarray(value)
+            if a.shape != (h,) or not np.issubdtype(a.dtype, np.integer):
+                raise InputError("segments", f"must be integers with shape ({h},), got {a.shape}")
+            return a.astype(np.int64)
+        if key == "smoothness":
+            w = float(value)
+            if not np.isfinite(w) or w < 0:
+                raise InputError("smoothness", f"must be finite and >= 0, got {value!r}")
+            return w
+        if key == "anchor":
+            if value is None:
+                return None
+            a = np.asarray(value, dtype=float)
+            if a.shape != (2,) or not np.isfinite(a).all():
+                raise InputError("anchor", f"must be a finite point (2,) or None, got {a.shape}")
+            return a
+        raise InputError(  # pragma: no cover - keys are checked by the callers
+            "update", f"unknown key {key!r}; valid: {', '.join(self.UPDATE_KEYS)}"
+        )
+
+    def _full_matrix(self) -> _FullMatrix:
+        if self._full is None:
+            raise InputError("solve", "call setup() first")
+        return self._full
+
+    def _origin(self) -> FloatArray:
+        anchor = self._data["anchor"]
+        return np.asarray(anchor if anchor is not None else self._data["means"][0])
+
+    def _build_terms(self, which: set[str]) -> None:
+        d = self._data
+        origin = self._origin()
+        seg = d["segments"]
+        goal: GoalPath = d["goal"]
+        if seg.min() < 0 or seg.max() >= goal.num_segments:
+            raise InputError("segments", f"must be in 0..{goal.num_segments - 1}")
+        if "prior" in which:
+            self._terms[0] = build.prior_term_parts(d["means"] - origin, *d["covariances"])
+        if "goal" in which:
+            self._terms[1] = build.goal_term(
+                d["lambdas"], goal.starts[seg] - origin, goal.vectors[seg]
+            )
+        if "smoothness" in which:
+            anchor = None if d["anchor"] is None else d["anchor"] - origin
+            self._terms[2] = build.smoothness_term(self.horizon, d["smoothness"], anchor)
+
+    # -- the fast path ----------------------------------------------------------------------
+    def setup(
+        self,
+        means: ArrayLike,
+        covariances: ArrayLike,
+        lambdas: ArrayLike,
+        goal: GoalPath,
+        segments: ArrayLike,
+        *,
+        smoothness: float = 0.0,
+        anchor: ArrayLike | None = None,
+        prefix: ArrayLike | None = None,
+        taus: ArrayLike | None = None,
+    ) -> None:
+        """Build every term and set OSQP up (the one factorisation of the pattern).
+
+        ``prefix`` (world coordinates) and ``taus`` are the first reference point (default
+        y = μ, τ = ½). Give a good one: OSQP scales the cost by the size of q at setup, i.e.
+        by the gradient at the reference, and a reference far from the optimum slows every
+        later solve (4000 instead of 150 iterations measured on a leaving-the-lane scene).
+        """
+        start = time.perf_counter()
+        given = {
+            "means": means,
+            "covariances": covariances,
+            "lambdas": lambdas,
+            "goal": goal,
+            "segments": segments,
+            "smoothness": smoothness,
+            "anchor": anchor,
+        }
+        self._data = {k: self._check(k, v) for k, v in given.items()}
+        none = np.zeros(0, np.int64)
+        empty = build.Term("", none, none, np.zeros(0), np.zeros(0), 0.0)
+        self._terms = [empty, empty, empty]
+        self._build_terms({"prior", "goal", "smoothness"})
+        h = self.horizon
+        self._pattern, self._full, self._kkt, tau_a = _structure(h)
+        self._term_px = [self._pattern.term_data(i, t.values) for i, t in enumerate(self._terms)]
+        self._px = self._term_px[0] + self._term_px[1] + self._term_px[2]
+        self._q = self._terms[0].linear + self._terms[1].linear + self._terms[2].linear
+        if prefix is None or taus is None:
+            self._ref = np.concatenate(
+                ((self._data["means"] - self._origin()).ravel(), np.full(h, 0.5))
+            )
+        else:
+            self.warm_start(prefix, taus)
+        qd = self._full_matrix().matvec(self._px, self._ref) + self._q
+        tau = self._ref[2 * h :]
+        self._solver = osqp.OSQP()
+        self._solver.setup(
+            self._pattern.matrix(self._px), qd, tau_a, -tau, 1.0 - tau, **self.settings
+        )
+        self._p_dirty = False
+        self._ref_dirty = False
+        self.setup_time = time.perf_counter() - start
+
+    def update(self, **changes: Any) -> None:
+        """Change inputs; the QP data is rebuilt for the changed terms only.
+
+        Keys: ``means``, ``covariances``, ``lambdas``, ``goal``, ``segments``, ``smoothness``,
+        ``anchor``; any other key is an :class:`~us_core.InputError`. The factorisation is kept
+        when P does not change (``means`` only).
+        """
+        if self._solver is None or self._pattern is None:
+            raise InputError("update", "call setup() before update()")
+        unknown = sorted(set(changes) - set(self.UPDATE_KEYS))
+        if unknown:
+            raise InputError(
+                "update",
+                f"unknown key(s) {', '.join(unknown)}; valid: {', '.join(self.UPDATE_KEYS)}",
+            )
+        old_origin = self._origin()
+        for k, v in changes.items():
+            self._data[k] = self._check(k, v)
+        shift = self._origin() - old_origin
+        moved = bool(shift.any())
+        which: set[str] = set()
+        if moved or "means" in changes or "covariances" in changes:
+            which.add("prior")
+        if moved or changes.keys() & {"lambdas", "goal", "segments"}:
+            which.add("goal")
+        if moved or changes.keys() & {"smoothness", "anchor"}:
+            which.add("smoothness")
+        self._build_terms(which)
+        if moved:
+            # Keep the reference prefix where it is in world coordinates.
+            self._ref[: 2 * self.horizon] -= np.tile(shift, self.horizon)
+        if changes.keys() & {"covariances", "lambdas", "goal", "segments", "smoothness", "anchor"}:
+            for i, name in enumerate(("prior", "goal", "smoothness")):
+                if name in which:
+                    self._term_px[i] = self._pattern.term_data(i, self._terms[i].values)
+            self._px = self._term_px[0] + self._term_px[1] + self._term_px[2]
+            self._p_dirty = True
+        self._q = self._terms[0].linear + self._terms[1].linear + self._terms[2].linear
+
+    def warm_start(self, prefix: ArrayLike, taus: ArrayLike) -> None:
+        """Take a prefix (world coordinates) and τ's as the reference point of the next solve.
+
+        The QP is solved for the step δ = x − x_ref from the reference (OSQP's relative
+        tolerances then refer to the gradient there, not to the size of the coordinates);
+        after a solve, its solution becomes the reference, so a re-solve after an update
+        starts where the last one ended.
+        """
+        h = self.horizon
+        y = np.asarray(prefix, dtype=float) - self._origin()
+        t = np.clip(np.asarray(taus, dtype=float), 0.0, 1.0)
+        if y.shape != (h, 2) or t.shape != (h,):
+            raise InputError("warm_start", f"needs prefix ({h}, 2) and taus ({h},)")
+        self._ref = np.concatenate((y.ravel(), t))
+        self._ref_dirty = True
+
+    def solve(self) -> OsqpSolution:
+        """Solve from the reference point; the solution becomes the next reference."""
+        if self._solver is None:
+            raise InputError("solve", "call setup() before solve()")
+        start = time.perf_counter()
+        h = self.horizon
+        ref = self._ref
+        qd = self._full_matrix().matvec(self._px, ref) + self._q
+        tau = ref[2 * h :]
+        if self._p_dirty:
+            self._solver.update(q=qd, l=-tau, u=1.0 - tau, Px=self._px)
+        else:
+            self._solver.update(q=qd, l=-tau, u=1.0 - tau)
+        self._p_dirty = False
+        if self._ref_dirty:
+            self._solver.warm_start(x=np.zeros(self._n))
+            self._ref_dirty = False
+        res = self._solver.solve(raise_error=False)
+        x = ref + np.asarray(res.x, dtype=float)
+        status = map_status(res.info.status_val)
+        refined = 0
+        if self.refine and self._kkt is not None and np.isfinite(x).all():
+            y = np.asarray(res.y, dtype=float) if res.y is not None else None
+            out = self._kkt.refine(self._px, self._q, x, duals=y)
+            refined = -out.iterations
+            if out.ok:
+                x, status, refined = out.x, Status.OPTIMAL, out.iterations
+            elif status is Status.OPTIMAL:
+                status = Status.OPTIMAL_INACCURATE  # solved to OSQP's tolerance only
+        if status.has_solution:
+            self._ref = x
+            # The solver's own iterate is δ; the next solve starts from δ = 0 at the new ref.
+            self._solver.warm_start(x=np.zeros(self._n))
+        elapsed = time.perf_counter() - start
+        return OsqpSolution(
+            prefix=x[: 2 * h].reshape(h, 2) + self._origin(),
+            taus=np.clip(x[2 * h :], 0.0, 1.0),
+            status=status,
+            raw_status=str(res.info.status),
+            iterations=int(res.info.iter),
+            solve_time=elapsed,
+            x=x,
+            refined=refined,
+        )
+
+    def step_data(self) -> tuple[Any, FloatArray, FloatArray, FloatArray]:
+        """P (upper CSC), q, l, u of the next solve's QP in δ = x − x_ref (for raw calls)."""
+        if self._pattern is None:
+            raise InputError("step_data", "call setup() first")
+        h = self.horizon
+        qd = self._full_matrix().matvec(self._px, self._ref) + self._q
+        tau = self._ref[2 * h :]
+        return self._pattern.matrix(self._px.copy()), qd, -tau, 1.0 - tau
+
+    @property
+    def raw(self) -> Any:
+        """The underlying ``osqp.OSQP`` object."""
+        return self._solver
+
+
+def solve(
+    problem: JointProblem, options: dict[str, Any], plugins: tuple[Any, ...] = ()
+) -> JointResult:
+    """Run the reassignment loop with one :class:`OsqpJointSolver` (see the module docstring)."""
+    del plugins  # not a capability of this back-end (checked by the registry)
+    start = time.perf_counter()
+    settings = {k: options[k] for k in ("eps_abs", "eps_rel", "max_iter", "polishing")}
+    if options["time_limit"]:
+        settings["time_limit"] = options["time_limit"]
+    solver = OsqpJointSolver(problem.horizon, refine=options["refine"], **settings)
+    traj = problem.trajectory
+    first = problem.start
+    solver.setup(
+        traj.means,
+        traj.covariances,
+        problem.lambdas,
+        problem.goal,
+        first.segments,
+        smoothness=problem.smoothness,
+        anchor=problem.anchor,
+        prefix=problem.stitched.prefix,
+        taus=first.taus,
+    )
+    setup_time = time.perf_counter() - start
+    state = {"segments": first.segments}
+
+    def solve_fixed(segments: IntArray, warm: FloatArray, taus: FloatArray) -> reassign.Round:
+        t0 = time.perf_counter()
+        if not np.array_equal(segments, state["segments"]):
+            solver.update(segments=segments)
+            state["segments"] = segments
+        solver.warm_start(warm + problem.origin, taus)
+        sol = solver.solve()
+        elapsed = time.perf_counter() - t0
+        return reassign.Round(
+            sol.status,
+            sol.prefix - problem.origin,
+            sol.taus,
+            sol.iterations,
+            elapsed,
+            "" if sol.status is Status.OPTIMAL else f"OSQP: {sol.raw_status}",
+        )
+
+    outcome = reassign.run(problem, solve_fixed, max_rounds=options["max_rounds"])
+    return reassign.finish(problem, outcome, "osqp", setup_time)

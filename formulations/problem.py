@@ -1,0 +1,199 @@
+"""The joint problem of one actor, validated and moved to a local frame (CONTRACT §3).
+
+:func:`prepare` runs ``us_core.stitch(..., method="exact")`` once: it gives the paper's scores,
+breakaway and λ_t, and the exact per-waypoint solution, whose goal assignment starts every
+back-end. Nothing of ``us_core`` is re-implemented here.
+
+Local frame: every back-end solves in coordinates centred on the actor (the anchor y_0 when
+given, else the first mean μ_1). In raw map coordinates (x ≈ 1000 m) the constant and linear
+parts of the QP dwarf its curvature, and OSQP at its default tolerance returned objectives
+20–34 % off; J is invariant under the translation, so nothing else changes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+import us_core
+from formulations.build import objective
+from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
+from us_core.geometry import Projection, project
+
+__all__ = ["Assignment", "JointProblem", "prepare"]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+@dataclass(frozen=True, eq=False)
+class Assignment:
+    """Goal points on assigned segments: g_t = a_k + τ_t(b_k − a_k), world coordinates."""
+
+    segments: IntArray
+    taus: FloatArray
+    goal_points: FloatArray
+
+
+@dataclass(frozen=True, eq=False)
+class JointProblem:
+    """One actor's joint program, with the local-frame arrays every back-end uses.
+
+    Attributes
+    ----------
+    trajectory, goal, params
+        The validated inputs (world coordinates).
+    smoothness : float
+        w ≥ 0.
+    turn_radius : float or None
+        R > 0 [m].
+    anchor : (2,) or None
+        y_0, world coordinates.
+    origin : (2,)
+        Centre of the local frame: the anchor, else μ_1.
+    means : (H, 2)
+        μ_t − origin.
+    covariances, precisions : (H, 2, 2)
+    lambdas : (H,)
+        λ_t of the paper's schedule.
+    stitched : us_core.StitchResult
+        The exact per-waypoint solution (the starting point).
+    """
+
+    trajectory: GaussianTrajectory
+    goal: GoalPath
+    params: StitchParams
+    smoothness: float
+    turn_radius: float | None
+    anchor: FloatArray | None
+    origin: FloatArray
+    means: FloatArray
+    covariances: FloatArray
+    precisions: FloatArray
+    lambdas: FloatArray
+    stitched: us_core.StitchResult
+
+    @property
+    def horizon(self) -> int:
+        """H."""
+        return self.trajectory.horizon
+
+    @property
+    def anchor_local(self) -> FloatArray | None:
+        """y_0 − origin (the zero vector) or None."""
+        return None if self.anchor is None else self.anchor - self.origin
+
+    @property
+    def start(self) -> Assignment:
+        """The exact per-waypoint solution's assignment."""
+        s = self.stitched
+        seg = s.segments
+        tau = np.clip((s.arcs - self.goal.arcs[seg]) / self.goal.lengths[seg], 0.0, 1.0)
+        return Assignment(seg, tau, s.goal_points)
+
+    @property
+    def start_prefix(self) -> FloatArray:
+        """The exact per-waypoint prefix, local frame."""
+        return self.stitched.prefix - self.origin
+
+    def segment_arrays(self, segments: IntArray) -> tuple[FloatArray, FloatArray]:
+        """Local starts a_k − origin and vectors d_k of the assigned segments, (H, 2) each."""
+        return self.goal.starts[segments] - self.origin, self.goal.vectors[segments]
+
+    def goal_points_local(self, segments: IntArray, taus: FloatArray) -> FloatArray:
+        """g_t − origin for an assignment."""
+        a, d = self.segment_arrays(segments)
+        return a + taus[:, None] * d
+
+    def reassign(self, prefix: FloatArray) -> Projection:
+        """Best goal point of each waypoint for a fixed prefix (world coordinates).
+
+        With y fixed, J's goal part Σ λ_t‖y_t − g_t‖² is separable and least at the Euclidean
+        projection g_t = Π_G(y_t) (ties to the smallest arc), so this step never raises J.
+        """
+        return project(self.goal, prefix)
+
+    def local_objective(self, prefix_local: FloatArray, goal_local: FloatArray) -> float:
+        """J from local-frame arrays."""
+        return objective(
+            prefix_local,
+            goal_local,
+            self.means,
+            self.precisions,
+            self.lambdas,
+            smoothness=self.smoothness,
+            anchor=self.anchor_local,
+        )
+
+
+def _number(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise InputError(name, f"must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise InputError(name, f"must be finite, got {value!r}")
+    return v
+
+
+def prepare(
+    trajectory: GaussianTrajectory,
+    goal: GoalPath,
+    polygons: ArrayLike | None = None,
+    *,
+    shape: ActorShape | None = None,
+    params: StitchParams | None = None,
+    smoothness: float = 0.0,
+    turn_radius: float | None = None,
+    anchor: ArrayLike | None = None,
+) -> JointProblem:
+    """Validate the inputs and build the :class:`JointProblem` (see the module docstring).
+
+    Raises
+    ------
+    InputError
+        As ``us_core.stitch`` for the trajectory, goal, footprints and params; and for
+        ``smoothness`` < 0, ``turn_radius`` ≤ 0 and an ``anchor`` that is not a finite point.
+    """
+    w = _number("smoothness", smoothness)
+    if w < 0:
+        raise InputError("smoothness", f"must be >= 0, got {smoothness!r}")
+    radius = None
+    if turn_radius is not None:
+        radius = _number("turn_radius", turn_radius)
+        if radius <= 0:
+            raise InputError("turn_radius", f"must be > 0 [m], got {turn_radius!r}")
+    y0 = None
+    if anchor is not None:
+        y0 = us_core.inputs.as_points("anchor", anchor)
+        if y0.shape[0] != 1:
+            raise InputError("anchor", f"must be one point (2,), got {y0.shape[0]} points")
+        y0 = y0[0]
+    if not isinstance(trajectory, GaussianTrajectory):
+        raise InputError(
+            "trajectory", f"must be a GaussianTrajectory, got {type(trajectory).__name__}"
+        )
+    if not isinstance(goal, GoalPath):
+        raise InputError("goal", f"must be a GoalPath, got {type(goal).__name__}")
+    params = StitchParams() if params is None else params
+    stitched = us_core.stitch(
+        trajectory, goal, polygons, shape=shape, params=params, method="exact"
+    )
+    origin = (y0 if y0 is not None else trajectory.means[0]).copy()
+    return JointProblem(
+        trajectory=trajectory,
+        goal=goal,
+        params=params,
+        smoothness=w,
+        turn_radius=radius,
+        anchor=y0,
+        origin=origin,
+        means=trajectory.means - origin,
+        covariances=trajectory.covariances,
+        precisions=trajectory.precisions,
+        lambdas=stitched.lambdas,
+        stitched=stitched,
+    )

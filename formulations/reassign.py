@@ -1,0 +1,210 @@
+"""The reassignment loop shared by the heuristic back-ends, and the result it returns.
+
+Start from the exact per-waypoint assignment; solve the convex program with the assignment fixed;
+reassign each g_t to its best segment for the new prefix (the projection Π_G(y_t), which never
+raises J); repeat until the assignment stops changing or ``max_rounds`` solves. A round whose J
+(plus any plug-in cost) is above the previous round's is rejected and the loop stops with the
+previous one, so the returned J never exceeds that of an earlier round, even with an inexact
+solver. A back-end supplies one function, *solve with the assignment fixed*, as a
+:data:`SolveFixed`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from formulations.problem import JointProblem
+from formulations.result import JointResult, Status
+from us_core.extension import full_path
+
+__all__ = ["LoopOutcome", "Round", "SolveFixed", "finish", "run"]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+@dataclass(frozen=True, eq=False)
+class Round:
+    """Outcome of one solve with the assignment fixed (local frame)."""
+
+    status: Status
+    prefix: FloatArray | None
+    taus: FloatArray | None
+    iterations: int
+    solve_time: float
+    message: str = ""
+    extra_cost: float = 0.0
+    extras: Mapping[str, Any] = field(default_factory=dict)
+
+
+#: ``solve_fixed(segments, warm_prefix_local, warm_taus) -> Round``.
+SolveFixed = Callable[[IntArray, FloatArray, FloatArray], Round]
+
+
+@dataclass(frozen=True, eq=False)
+class LoopOutcome:
+    """The best accepted round of the loop, and how the loop went."""
+
+    status: Status
+    segments: IntArray
+    taus: FloatArray
+    prefix: FloatArray  # local frame
+    objective: float  # J (without plug-in costs)
+    history: tuple[float, ...]
+    rounds: int
+    solver_iterations: int
+    solve_time: float
+    message: str
+    converged: bool
+    last: Round | None
+
+
+def run(
+    problem: JointProblem,
+    solve_fixed: SolveFixed,
+    *,
+    max_rounds: int,
+    segments: IntArray | None = None,
+    taus: FloatArray | None = None,
+    prefix: FloatArray | None = None,
+) -> LoopOutcome:
+    """Run solve → reassign rounds from an assignment (default: the exact per-waypoint one)."""
+    start = problem.start
+    seg = start.segments if segments is None else segments
+    tau = start.taus if taus is None else taus
+    warm = problem.start_prefix if prefix is None else prefix
+    history: list[float] = []
+    best: Round | None = None
+    best_seg = seg
+    best_j = math.nan
+    best_total = math.inf
+    iterations = 0
+    solve_time = 0.0
+    message = ""
+    converged = False
+    rounds = 0
+    for r in range(1, max_rounds + 1):
+        out = solve_fixed(seg, warm, tau)
+        rounds = r
+        iterations += out.iterations
+        solve_time += out.solve_time
+        if not out.status.has_solution or out.prefix is None or out.taus is None:
+            detail = out.message or out.status.value
+            if best is None:
+                return LoopOutcome(
+                    out.status,
+                    seg,
+                    np.full(seg.shape, np.nan),
+                    np.full((problem.horizon, 2), np.nan),
+                    math.nan,
+                    (),
+                    r,
+                    iterations,
+                    solve_time,
+                    detail,
+                    False,
+                    out,
+                )
+            message = f"round {r}: {detail}; kept round {r - 1}"
+            break
+        j = problem.local_objective(out.prefix, problem.goal_points_local(seg, out.taus))
+        total = j + out.extra_cost
+        if best is not None and total > best_total:
+            message = f"round {r} raised J from {best_total:.9g} to {total:.9g}; kept round {r - 1}"
+            break
+        best, best_seg, best_j, best_total = out, seg, j, total
+        history.append(total)
+        proj = problem.reassign(out.prefix + problem.origin)
+        if np.array_equal(proj.segments, seg):
+            converged = True
+            message = f"assignment stationary after {r} round(s)"
+            break
+        seg, tau, warm = proj.segments, proj.taus, out.prefix
+    assert best is not None  # the first round either succeeded or returned above
+    status = best.status
+    if not converged and not message:
+        status = Status.MAX_ITERATIONS
+        message = f"assignment still changing after max_rounds = {max_rounds} round(s)"
+    if best.message:
+        message = f"{message}; {best.message}"
+    assert best.prefix is not None and best.taus is not None
+    return LoopOutcome(
+        status,
+        best_seg,
+        best.taus,
+        best.prefix,
+        best_j,
+        tuple(history),
+        rounds,
+        iterations,
+        solve_time,
+        message,
+        converged,
+        best,
+    )
+
+
+def finish(
+    problem: JointProblem,
+    outcome: LoopOutcome,
+    backend: str,
+    setup_time: float,
+    extras: Mapping[str, Any] | None = None,
+) -> JointResult:
+    """Move the outcome back to world coordinates, add the us_core path, recompute J."""
+    info: dict[str, Any] = {"converged": outcome.converged}
+    if outcome.last is not None:
+        info.update(outcome.last.extras)
+    if extras:
+        info.update(extras)
+    h = problem.horizon
+    if not outcome.status.has_solution:
+        nan2 = np.full((h, 2), np.nan)
+        return JointResult(
+            prefix=nan2,
+            goal_points=nan2.copy(),
+            segments=outcome.segments,
+            taus=np.full(h, np.nan),
+            objective=math.nan,
+            status=outcome.status,
+            backend=backend,
+            iterations=outcome.rounds,
+            solver_iterations=outcome.solver_iterations,
+            setup_time=setup_time,
+            solve_time=outcome.solve_time,
+            path=nan2.copy(),
+            lambdas=problem.lambdas,
+            breakaway=problem.stitched.breakaway,
+            history=outcome.history,
+            message=outcome.message,
+            extras=info,
+            problem=problem,
+        )
+    goal_local = problem.goal_points_local(outcome.segments, outcome.taus)
+    prefix = outcome.prefix + problem.origin
+    return JointResult(
+        prefix=prefix,
+        goal_points=goal_local + problem.origin,
+        segments=outcome.segments,
+        taus=outcome.taus,
+        objective=problem.local_objective(outcome.prefix, goal_local),
+        status=outcome.status,
+        backend=backend,
+        iterations=outcome.rounds,
+        solver_iterations=outcome.solver_iterations,
+        setup_time=setup_time,
+        solve_time=outcome.solve_time,
+        path=full_path(prefix, problem.goal, problem.params),
+        lambdas=problem.lambdas,
+        breakaway=problem.stitched.breakaway,
+        history=outcome.history,
+        message=outcome.message,
+        extras=info,
+        problem=problem,
+    )

@@ -1,0 +1,161 @@
+"""One explicit registry of the back-ends, with capability flags and lazy imports.
+
+A back-end's module (and so its solver package) is imported only when it is asked for.
+:func:`available_backends` looks the packages up without importing them. Asking for a back-end
+whose package is missing raises :class:`BackendUnavailableError`, which lists the installed ones;
+an unknown name is an :class:`~us_core.InputError` listing the valid ones.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+from dataclasses import dataclass
+from types import ModuleType
+
+from us_core import InputError, StitchError
+
+__all__ = [
+    "BACKENDS",
+    "Backend",
+    "BackendUnavailableError",
+    "available_backends",
+    "get",
+    "load",
+]
+
+
+@dataclass(frozen=True)
+class Backend:
+    """A back-end: its module, the packages it needs and what it can do.
+
+    Attributes
+    ----------
+    qp : bool
+        Solves the convex QP with the assignment fixed.
+    nlp : bool
+        Handles the turn radius (a nonconvex constraint).
+    integer : bool
+        Solves the assignment as binary variables (global optimum).
+    warm_start : bool
+        Re-solves a set-up problem faster after an update.
+    plugins : bool
+        Accepts user plug-in constraints and cost terms.
+    """
+
+    name: str
+    module: str
+    requires: tuple[str, ...]
+    qp: bool
+    nlp: bool
+    integer: bool
+    warm_start: bool
+    plugins: bool
+    description: str
+
+
+BACKENDS: dict[str, Backend] = {
+    "osqp": Backend(
+        "osqp",
+        "formulations.osqp_",
+        ("osqp",),
+        True,
+        False,
+        False,
+        True,
+        False,
+        "sparse QP straight into OSQP, set up once per horizon, warm re-solves",
+    ),
+    "casadi": Backend(
+        "casadi",
+        "formulations.casadi_",
+        ("casadi",),
+        True,
+        True,
+        False,
+        True,
+        False,
+        "CasADi qpsol (osqp plugin); turn radius as an IPOPT NLP started from the QP",
+    ),
+    "cvxpy": Backend(
+        "cvxpy",
+        "formulations.cvxpy_",
+        ("cvxpy",),
+        True,
+        False,
+        False,
+        True,
+        True,
+        "DPP-parameterised cvxpy problem compiled once (OSQP or Clarabel), with plug-ins",
+    ),
+    "global": Backend(
+        "global",
+        "formulations.global_",
+        ("cvxpy", "pyscipopt"),
+        False,
+        False,
+        True,
+        False,
+        True,
+        "MIQP over a candidate window of segments (cvxpy + SCIP): certified gap",
+    ),
+}
+
+
+class BackendUnavailableError(StitchError, ImportError):
+    """A known back-end whose solver package is not installed (or fails to import).
+
+    Attributes
+    ----------
+    backend : str
+    installed : tuple of str
+        The back-ends that are available.
+    """
+
+    def __init__(self, backend: str, reason: str, installed: tuple[str, ...]):
+        self.backend = backend
+        self.installed = installed
+        listed = ", ".join(installed) if installed else "none"
+        super().__init__(
+            f"back-end {backend!r} is not available ({reason}); installed back-ends: {listed}"
+        )
+
+
+def _package_available(package: str) -> bool:
+    """True when ``package`` can be found (it is not imported)."""
+    return importlib.util.find_spec(package) is not None
+
+
+# Indirection so that tests can simulate a broken or missing package.
+_import_module = importlib.import_module
+
+
+def _missing(spec: Backend) -> list[str]:
+    return [p for p in spec.requires if not _package_available(p)]
+
+
+def available_backends() -> tuple[str, ...]:
+    """Names of the back-ends whose packages are installed, in registry order."""
+    return tuple(name for name, spec in BACKENDS.items() if not _missing(spec))
+
+
+def get(name: str) -> Backend:
+    """The registry entry of ``name``; an unknown name is an InputError listing the valid ones."""
+    if not isinstance(name, str) or name not in BACKENDS:
+        raise InputError("backend", f"unknown {name!r}; valid: {', '.join(BACKENDS)}")
+    return BACKENDS[name]
+
+
+def load(name: str) -> ModuleType:
+    """Import the back-end's module (and so its solver package) on first use."""
+    spec = get(name)
+    missing = _missing(spec)
+    if missing:
+        raise BackendUnavailableError(
+            name, f"package {', '.join(missing)} not installed", available_backends()
+        )
+    try:
+        return _import_module(spec.module)
+    except ImportError as e:
+        installed = tuple(b for b in available_backends() if b != name)
+        raise BackendUnavailableError(name, f"import failed: {e}", installed) from e

@@ -1,0 +1,143 @@
+"""The ``us-compare`` command line (compare.cli, issue 5): help, errors, run, report, list."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import click
+import pytest
+
+from compare import cli
+from compare import runner as R
+
+SMALL = [
+    "--suite-size",
+    "1",
+    "--limit",
+    "3",
+    "--methods",
+    "pp,us_alternating,us_exact",
+    "--no-ablation",
+    "--repeats",
+    "2",
+    "--workers",
+    "1",
+    "--global-limit",
+    "0",
+    "--quiet",
+]
+
+
+def _commands() -> dict[str, click.Command]:
+    return dict(cli.cli.commands)
+
+
+@pytest.mark.parametrize("name", ["run", "report", "list"])
+def test_help_explains_every_option(name: str, capsys: pytest.CaptureFixture[str]) -> None:
+    command = _commands()[name]
+    assert cli.main([name, "--help"]) == 0
+    text = capsys.readouterr().out
+    assert command.help and command.help.split(".")[0] in " ".join(text.split())
+    for param in command.params:
+        if isinstance(param, click.Option) and param.name != "help":
+            assert param.help, f"{name} {param.opts} has no help"
+            assert param.opts[-1] in text
+
+
+def test_top_level_help_names_the_commands(capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["--help"]) == 0
+    out = capsys.readouterr().out
+    assert all(c in out for c in ("run", "report", "list", "Exit status"))
+
+
+def _one_line_error(capsys: pytest.CaptureFixture[str], argv: list[str], match: str) -> None:
+    assert cli.main(argv) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1, captured.err
+    assert lines[0].startswith("us-compare: error: ") and match in lines[0], lines[0]
+    assert "Traceback" not in captured.err + captured.out
+
+
+def test_bad_arguments_are_one_clear_line(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    _one_line_error(capsys, ["run", "--methods", "pp,warp_drive"], "unknown 'warp_drive'")
+    _one_line_error(capsys, ["run", "--data", str(tmp_path / "nowhere")], "does not exist")
+    _one_line_error(capsys, ["run", "--workers", "0"], "'--workers': 0 is not in the range")
+    _one_line_error(capsys, ["run", "--horizons", "1,x"], "comma-separated numbers")
+    _one_line_error(capsys, ["run", "--horizons", "9"], "multiples of 0.1 s in (0, 6]")
+    _one_line_error(capsys, ["run", "--alpha", "2"], "alpha: must be in (0, 1]")
+    _one_line_error(capsys, ["run", "--exclude", "nope"], "--exclude: unknown nope")
+    _one_line_error(capsys, ["run", "--frobnicate"], "No such option '--frobnicate'")
+    _one_line_error(capsys, ["report", "-o", str(tmp_path / "none")], "is not a folder")
+    _one_line_error(capsys, ["report", "-o", str(tmp_path)], "no run in")
+    # A joint back-end whose package is missing.
+    real = R.registry()
+    monkeypatch.setattr(
+        R, "registry", lambda: {k: v for k, v in real.items() if k != "joint_casadi"}
+    )
+    _one_line_error(capsys, ["run", "--methods", "joint_casadi"], "'casadi' is not installed")
+
+
+def test_run_then_report(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    out = tmp_path / "rep"
+    assert cli.main(["run", *SMALL, "-o", str(out)]) == 0
+    captured = capsys.readouterr()
+    last = captured.out.strip().splitlines()[-1]
+    assert last.startswith("us-compare: 3 scenarios × 3 methods in ")
+    assert "9/9 results ok, 0 failed" in last and "best CTE at 6 s" in last
+    assert str(out / "report.html") in last
+    for name in ("report.html", "report.md", "results.parquet", "summary.json", "run.json"):
+        assert (out / name).is_file()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["settings"]["repeats"] == 2 and summary["data"]["scenarios"] == 3
+    # Resume: nothing left to run, same rows.
+    assert cli.main(["run", *SMALL, "-o", str(out)]) == 0
+    assert "(3 already on disk)" in capsys.readouterr().out
+    # Another setting in the same folder is refused in one line ...
+    _one_line_error(capsys, ["run", *SMALL, "--lambda0", "1", "-o", str(out)], "different run")
+    # ... unless asked to start afresh.
+    assert cli.main(["run", *SMALL, "--lambda0", "1", "--fresh", "-o", str(out)]) == 0
+    capsys.readouterr()
+    (out / "report.html").unlink()
+    assert cli.main(["report", "-o", str(out), "--no-figures"]) == 0
+    assert "report re-rendered" in capsys.readouterr().out
+    assert (out / "report.html").is_file()
+
+
+def test_run_on_real_data(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path, shared_data: Path
+) -> None:
+    data = shared_data / "interaction_format"
+    argv = ["run", "--data", str(data), *SMALL[2:], "-o", str(tmp_path)]
+    assert cli.main(argv) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["data"]["kind"] == "interaction" and summary["data"]["skipped"]
+    assert summary["predictor"]["label"] == "learned"
+    _one_line_error(capsys, ["run", "--data", str(data), "--suite-size", "2"], "synthetic suite")
+
+
+def test_list_shows_methods_backends_and_formats(capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["list"]) == 0
+    out = capsys.readouterr().out
+    for text in ("us_alternating", "Joint back-ends", "osqp", "global", "av2", "interaction"):
+        assert text in out
+
+
+def test_python_dash_m_compare(tmp_path: Path) -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "compare", "run", "--methods", "nope"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=120,
+        check=False,
+    )
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        done.stderr.strip(),
+    ] and done.stderr.startswith("us-compare: error: methods: unknown 'nope'")

@@ -1,0 +1,199 @@
+"""The comparison report (compare.report, issue 5): schema, numbers, figures, a real browser.
+
+The numbers of summary.json are recomputed from results.parquet with numpy; the HTML report is
+opened in headless Chromium (a system package; CI installs it), which must decode every
+embedded figure and run the page's check script without a JavaScript error.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import re
+import shutil
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from compare import report as Rep
+from compare import runner as R
+from compare.synthetic import synthetic_suite
+from us_core.errors import InputError
+
+METHODS = ("pp", "learned", "us_alternating", "us_exact", "joint_osqp")
+CHROMIUM_INSTALL = "apt-get update && apt-get install -y chromium"
+
+
+@pytest.fixture(scope="module")
+def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("report")
+    # left turn, right turn, approach, u-turn, lane change
+    scenarios = synthetic_suite(count_per_kind=1)[:5]
+    grid = R.AblationGrid(
+        lambda0=(0.3, 0.55), alpha=(0.3, 0.5, 0.7), smoothness=(0.0, 1.0), turn_radius=(None,)
+    )
+    cfg = R.RunConfig(
+        methods=METHODS, repeats=3, warmup=1, ablation=grid, global_limit=0, chunk_size=2
+    )
+    R.run(scenarios, out, cfg, progress=False)
+    Rep.write_report(out)
+    return out
+
+
+def _summary(run_dir: Path) -> dict[str, Any]:
+    def no_nan(x: str) -> None:
+        raise ValueError(f"summary.json holds {x}")
+
+    return dict(json.loads((run_dir / "summary.json").read_text(), parse_constant=no_nan))
+
+
+def test_summary_follows_the_schema(run_dir: Path) -> None:
+    summary = _summary(run_dir)
+    Rep.validate_summary(summary)
+    assert summary["schema_version"] == Rep.SCHEMA_VERSION
+    assert list(summary["methods"]) == list(METHODS)
+    assert summary["goal_choice"] == "oracle" and summary["predictor"]["label"] == "learned"
+    assert summary["machine"]["cpu_count"] and summary["versions"]["numpy"]
+    assert set(summary["ablation"]) == {"lambda0_alpha", "smoothness_turn_radius"}
+    assert summary["gaps"]["us_alternating"]["reference"] == "us_exact"
+
+
+def test_the_validator_rejects_what_the_schema_forbids(run_dir: Path) -> None:
+    good = _summary(run_dir)
+    bad = copy.deepcopy(good)
+    del bad["methods"]
+    with pytest.raises(ValueError, match="summary: missing required 'methods'"):
+        Rep.validate_summary(bad)
+    bad = copy.deepcopy(good)
+    bad["methods"]["pp"]["latency_ms"]["p50"] = "fast"
+    with pytest.raises(ValueError, match=r"summary.methods.pp.latency_ms.p50: expected number"):
+        Rep.validate_summary(bad)
+    bad = copy.deepcopy(good)
+    bad["methods"]["pp"]["cte"]["all"]["surprise"] = 1
+    with pytest.raises(ValueError, match="unexpected property 'surprise'"):
+        Rep.validate_summary(bad)
+    bad = copy.deepcopy(good)
+    bad["goal_choice"] = "psychic"
+    with pytest.raises(ValueError, match="'psychic' is not one of"):
+        Rep.validate_summary(bad)
+    bad = copy.deepcopy(good)
+    bad["methods"]["pp"]["rows"] = -1
+    with pytest.raises(ValueError, match="-1 < 0"):
+        Rep.validate_summary(bad)
+
+
+def test_summary_numbers_recomputed_from_the_results(run_dir: Path) -> None:
+    summary = _summary(run_dir)
+    rows = pq.read_table(run_dir / "results.parquet").to_pylist()
+    assert len(rows) == 5 * len(METHODS)
+    for m in METHODS:
+        mine = [r for r in rows if r["method"] == m]
+        s = summary["methods"][m]
+        cte = np.array([r["cte"] for r in mine if r["cte"] is not None])
+        np.testing.assert_allclose(s["cte"]["all"]["mean"], cte.mean(axis=0), rtol=1e-12)
+        np.testing.assert_allclose(s["cte"]["all"]["median"], np.median(cte, axis=0), rtol=1e-12)
+        left = np.array([r["cte"] for r in mine if r["maneuver"] == "left"])
+        np.testing.assert_allclose(
+            s["cte"]["by_maneuver"]["left"]["mean"], left.mean(axis=0), rtol=1e-12
+        )
+        lat = np.concatenate([r["latency_ns"] for r in mine]) * 1e-6
+        assert s["latency_ms"]["samples"] == lat.size == 5 * 3
+        for q in (50, 95, 99):
+            assert s["latency_ms"][f"p{q}"] == pytest.approx(np.percentile(lat, q), rel=1e-12)
+        assert s["success_rate"] == sum(r["success"] for r in mine) / len(mine)
+    gap = summary["gaps"]["us_alternating"]
+    alt = [r for r in rows if r["method"] == "us_alternating"]
+    assert gap["compared"] == 5
+    assert gap["different_minimum"]["count"] == sum(r["different_minimum"] for r in alt)
+    assert gap["objective_gap"]["max"] == pytest.approx(max(r["objective_gap"] for r in alt))
+    delta = np.array([np.subtract(r["compared_cte"], r["reference_cte"]) for r in alt])
+    np.testing.assert_allclose(gap["cte_delta"]["mean"], delta.mean(axis=0), atol=1e-12)
+    # Ablation: the mean over the scenarios of each cell, at the last horizon.
+    ab = [r for r in pq.read_table(run_dir / "ablation.parquet").to_pylist()]
+    grid = summary["ablation"]["lambda0_alpha"]
+    cell = [r["cte"][-1] for r in ab if (r["lambda0"], r["alpha"]) == (0.3, 0.7) and r["success"]]
+    assert grid["cte_mean"][0][2] == pytest.approx(np.mean(cell), rel=1e-12)
+    assert grid["count"][0][2] == len(cell) == 5
+
+
+def test_report_files_are_self_contained(run_dir: Path) -> None:
+    import matplotlib.image as mpimg
+
+    figures = sorted(p.name for p in (run_dir / "figures").glob("*.png"))
+    assert figures == sorted(Rep.FIGURES)
+    for name in figures:
+        img = mpimg.imread(run_dir / "figures" / name)
+        assert img.ndim == 3 and img.shape[0] > 200 and img.shape[1] > 300
+    page = (run_dir / "report.html").read_text()
+    assert page.count('src="data:image/png;base64,') == len(figures)
+    assert not re.search(r'(src|href)="(?!data:)', page)  # nothing to fetch
+    for text in ("Goal choice", "oracle", "Predictor", "learned", "Machine", "Versions"):
+        assert text in page
+    md = (run_dir / "report.md").read_text()
+    assert all(f"figures/{n}" in md for n in figures)
+    assert "| us_alternating |" in md
+
+
+def _chromium() -> str:
+    for name in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable"):
+        path = shutil.which(name)
+        if path:
+            return path
+    pytest.fail(
+        "Chromium is not installed: this test opens report.html in a real headless browser. "
+        f"Install it with `{CHROMIUM_INSTALL}` (CI's .ci/run does)."
+    )
+
+
+def test_html_report_opens_in_headless_chromium(run_dir: Path, tmp_path: Path) -> None:
+    browser = _chromium()
+    cmd = [
+        browser,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={tmp_path / 'profile'}",
+        "--enable-logging=stderr",
+        "--v=0",
+        "--dump-dom",
+        (run_dir / "report.html").resolve().as_uri(),
+    ]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=False)
+    assert done.returncode == 0, done.stderr[-2000:]
+    dom = done.stdout
+    n = len(list((run_dir / "figures").glob("*.png")))
+    images = re.search(r'data-images="(\d+)/(\d+)"', dom)
+    errors = re.search(r'data-js-errors="(\d+)"', dom)
+    check = re.search(r'data-report-check="(\w+)"', dom)
+    assert images and errors and check, "the page's check script did not run:\n" + dom[:500]
+    assert (int(images.group(1)), int(images.group(2))) == (n, n)  # every figure decoded
+    assert errors.group(1) == "0" and check.group(1) == "ok"
+    assert "Uncaught" not in done.stderr
+
+
+def test_report_re_renders_from_the_results(run_dir: Path, tmp_path: Path) -> None:
+    copy_dir = tmp_path / "again"
+    shutil.copytree(run_dir, copy_dir)
+    for name in ("summary.json", "report.html", "report.md"):
+        (copy_dir / name).unlink()
+    shutil.rmtree(copy_dir / "figures")
+    shutil.rmtree(copy_dir / "parts")  # only results.parquet and ablation.parquet are left
+    paths = Rep.write_report(copy_dir)
+    assert paths["html"].is_file() and len([k for k in paths if k.startswith("figures/")]) == 6
+    a, b = _summary(run_dir), _summary(copy_dir)
+    a.pop("generated"), b.pop("generated")
+    assert a == b
+
+
+def test_report_needs_a_run(tmp_path: Path) -> None:
+    with pytest.raises(InputError, match="no run in"):
+        Rep.write_report(tmp_path)

@@ -1,0 +1,119 @@
+"""Bad input and missing back-ends: clear errors naming the argument, listing what is valid."""
+
+from __future__ import annotations
+
+import importlib
+
+import numpy as np
+import pytest
+
+from formulations import BackendUnavailableError, available_backends, registry, solve_joint
+from tests.formulations.conftest import make_scene
+from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
+
+
+@pytest.fixture(scope="module")
+def sc():
+    return make_scene("random", 0, horizon=10, segments=10)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"smoothness": -1.0}, "smoothness.*>= 0"),
+        ({"smoothness": float("nan")}, "smoothness.*finite"),
+        ({"smoothness": "1"}, "smoothness.*number"),
+        ({"turn_radius": 0.0, "backend": "casadi"}, "turn_radius.*> 0"),
+        ({"turn_radius": -3.0, "backend": "casadi"}, "turn_radius.*> 0"),
+        ({"turn_radius": 5.0}, "turn_radius.*does not handle.*casadi"),
+        ({"backend": "gurobi"}, "backend.*unknown 'gurobi'.*osqp, casadi, cvxpy, global"),
+        ({"anchor": [1.0, 2.0, 3.0]}, "anchor"),
+        ({"anchor": [np.nan, 0.0]}, "anchor.*NaN"),
+        ({"params": "fast"}, "params"),
+        ({"shape": ActorShape(4.5, 1.9), "polygons": np.zeros((10, 4, 2))}, "polygons.*not both"),
+        ({"polygons": np.zeros((3, 4, 2))}, "polygons"),
+        ({"plugins": 5, "backend": "cvxpy"}, "plugins.*sequence"),
+        ({"tolerance": 1e-3}, "tolerance.*not an option of back-end 'osqp'.*eps_abs"),
+        ({"backend": "cvxpy", "solver": "ECOS"}, "solver.*unknown 'ECOS'.*CLARABEL, OSQP"),
+        ({"eps_abs": -1.0}, "eps_abs.*> 0"),
+        ({"max_rounds": 0}, "max_rounds.*>= 1"),
+        ({"backend": "casadi", "ipopt_tol": 0}, "ipopt_tol"),
+        ({"backend": "global", "window": -1}, "window.*>= 0"),
+        ({"backend": "global", "heuristic": 3}, "heuristic.*JointResult"),
+    ],
+)
+def test_bad_input_names_the_argument(sc, kwargs, match) -> None:
+    polygons = kwargs.pop("polygons", None)
+    with pytest.raises(InputError, match=match):
+        solve_joint(sc.trajectory, sc.goal, polygons, **kwargs)
+
+
+def test_bad_trajectory_and_goal(sc) -> None:
+    with pytest.raises(InputError, match="trajectory.*GaussianTrajectory"):
+        solve_joint(sc.trajectory.means, sc.goal)
+    with pytest.raises(InputError, match="goal.*GoalPath"):
+        solve_joint(sc.trajectory, sc.goal.points)
+    # The inputs themselves are validated by us_core at construction.
+    with pytest.raises(InputError, match=r"covariances\[2\].*positive definite"):
+        cov = np.tile(np.eye(2), (4, 1, 1))
+        cov[2] = -np.eye(2)
+        GaussianTrajectory(np.zeros((4, 2)), cov)
+    with pytest.raises(InputError, match="points"):
+        GoalPath([[0.0, 0.0]])
+    with pytest.raises(InputError, match="lambda0"):
+        StitchParams(lambda0=-1.0)
+
+
+def test_a_missing_package_lists_the_installed_back_ends(sc, monkeypatch) -> None:
+    real = registry._package_available
+    monkeypatch.setattr(registry, "_package_available", lambda p: p != "casadi" and real(p))
+    assert available_backends() == ("osqp", "cvxpy", "global")
+    with pytest.raises(
+        BackendUnavailableError, match="'casadi'.*installed back-ends: osqp, cvxpy, global"
+    ) as e:
+        solve_joint(sc.trajectory, sc.goal, backend="casadi")
+    assert e.value.installed == ("osqp", "cvxpy", "global")
+    assert isinstance(e.value, ImportError)
+
+
+def test_a_broken_import_lists_the_others(sc, monkeypatch) -> None:
+    def fail(name: str):
+        if name == "formulations.osqp_":
+            raise ImportError("libosqp.so: cannot open shared object file")
+        return importlib.import_module(name)
+
+    monkeypatch.setattr(registry, "_import_module", fail)
+    with pytest.raises(
+        BackendUnavailableError, match="'osqp'.*libosqp.*installed back-ends: casadi, cvxpy, global"
+    ) as e:
+        solve_joint(sc.trajectory, sc.goal)
+    assert isinstance(e.value.__cause__, ImportError)
+
+
+def test_nothing_installed(monkeypatch) -> None:
+    monkeypatch.setattr(registry, "_package_available", lambda p: False)
+    assert available_backends() == ()
+    with pytest.raises(BackendUnavailableError, match="installed back-ends: none"):
+        registry.load("cvxpy")
+
+
+def test_capability_flags() -> None:
+    flags = {
+        name: (b.qp, b.nlp, b.integer, b.warm_start, b.plugins)
+        for name, b in registry.BACKENDS.items()
+    }
+    assert flags["casadi"][1] and not flags["osqp"][1]
+    assert flags["global"][2] and flags["cvxpy"][4]
+
+
+def test_importing_formulations_loads_no_solver() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, formulations; "
+        "heavy = ('osqp', 'casadi', 'cvxpy', 'pyscipopt', 'clarabel'); "
+        "print([m for m in heavy if m in sys.modules])"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"

@@ -1,0 +1,89 @@
+"""Exact polish of the τ-bounded QP against an interior-point solver and the KKT conditions."""
+
+from __future__ import annotations
+
+import cvxpy as cp
+import numpy as np
+import pytest
+
+from formulations import build, refine
+from formulations.problem import prepare
+from tests.formulations.conftest import KINDS, TOL, make_scene
+
+
+def _qp(kind: str, seed: int, w: float, lam_zero: bool = False):
+    sc = make_scene(kind, seed, horizon=30, segments=40)
+    p = prepare(sc.trajectory, sc.goal, smoothness=w, anchor=sc.anchor)
+    lam = p.lambdas.copy()
+    if lam_zero:
+        lam[:5] = 0.0
+    a, d = p.segment_arrays(p.start.segments)
+    terms = [
+        build.prior_term(p.means, p.precisions),
+        build.goal_term(lam, a, d),
+        build.smoothness_term(p.horizon, w, p.anchor_local),
+    ]
+    return build.Pattern(build.num_variables(p.horizon), terms), build.assemble(terms)
+
+
+def _reference(qp: build.QPData) -> float:
+    x = cp.Variable(qp.P.shape[0])
+    h = qp.horizon
+    full = qp.full_hessian().toarray()
+    full = 0.5 * (full + full.T)
+    prob = cp.Problem(
+        cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(full)) + qp.q @ x),
+        [x[2 * h :] >= 0, x[2 * h :] <= 1],
+    )
+    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    return float(prob.value) + qp.constant
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("start", ["zeros", "clipped_free"])
+def test_refine_reaches_the_optimum(kind: str, start: str) -> None:
+    pattern, qp = _qp(kind, 2, w=2.0)
+    kkt = refine.BandedKKT(pattern)
+    n = pattern.n
+    if start == "zeros":
+        x0 = np.zeros(n)
+    else:
+        x0 = np.linalg.solve(qp.full_hessian().toarray(), -qp.q)  # ignores the bounds
+    out = kkt.refine(qp.P.data, qp.q, x0)
+    assert out.ok
+    h = qp.horizon
+    tau = out.x[2 * h :]
+    assert (tau >= 0).all() and (tau <= 1).all()
+    # KKT by a second computation: the gradient (dense) vanishes on y and free τ, and points
+    # outward at active bounds.
+    grad = qp.full_hessian() @ out.x + qp.q
+    scale = max(1.0, np.abs(qp.q).max())
+    assert np.abs(grad[: 2 * h]).max() <= TOL["kkt_rel"] * scale
+    free = (tau > 0) & (tau < 1)
+    assert np.abs(grad[2 * h :][free]).max(initial=0.0) <= TOL["kkt_rel"] * scale
+    assert (grad[2 * h :][tau == 0] >= -TOL["kkt_rel"] * scale).all()
+    assert (grad[2 * h :][tau == 1] <= TOL["kkt_rel"] * scale).all()
+    assert qp.objective(out.x) == pytest.approx(_reference(qp), rel=TOL["reference_rel"])
+
+
+def test_primal_fallback_and_inert_tau() -> None:
+    # One primal-dual step from a poor guess cannot finish; the primal active-set method does.
+    pattern, qp = _qp("random", 3, w=5.0, lam_zero=True)
+    kkt = refine.BandedKKT(pattern)
+    out = kkt.refine(qp.P.data, qp.q, np.full(pattern.n, 0.5), max_iter=1)
+    assert out.ok and out.iterations > 1
+    assert qp.objective(out.x) == pytest.approx(_reference(qp), rel=TOL["reference_rel"])
+    # τ of waypoints with λ = 0 is left where it was (it does not enter J).
+    np.testing.assert_allclose(out.x[2 * qp.horizon :][:5], 0.5)
+
+
+def test_gradient_matches_the_dense_product() -> None:
+    pattern, qp = _qp("random", 0, w=1.0)
+    kkt = refine.BandedKKT(pattern)
+    x = np.random.default_rng(0).normal(size=pattern.n)
+    np.testing.assert_allclose(
+        kkt.gradient_original(qp.P.data, qp.q, x),
+        qp.full_hessian() @ x + qp.q,
+        rtol=TOL["closed_form"],
+        atol=TOL["closed_form"] * np.abs(qp.q).max(),
+    )
