@@ -116,6 +116,14 @@ def cli() -> None:
     help="Format of --data (auto: from the folder's files).",
 )
 @click.option(
+    "--model",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Your own model's short-term trajectories (parquet or CSV; schema in "
+    "compare/model_file.py) for the scenarios of --data: they replace the built-in predictor's, "
+    "and scenarios the file does not cover are left out.",
+)
+@click.option(
     "--suite-size",
     type=click.IntRange(min=1),
     default=None,
@@ -347,6 +355,7 @@ def run_command(**o: Any) -> int:
         seed=o["seed"],
         suite_size=o["suite_size"],
         limit=o["limit"],
+        model=o["model"],
     )
     workers = o["workers"] or os.cpu_count() or 1
     if not o["quiet"]:

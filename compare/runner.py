@@ -630,6 +630,7 @@ def load_scenario_set(
     seed: int = 0,
     suite_size: int | None = None,
     limit: int | None = None,
+    model: str | Path | None = None,
 ) -> ScenarioSet:
     """The scenarios of a run, with short-term trajectories.
 
@@ -646,6 +647,9 @@ def load_scenario_set(
         Variants per kind of the synthetic suite (default 8, 56 scenarios).
     limit : int, optional
         Keep the first this many scenarios.
+    model : path-like, optional
+        A file of a user's model output (schema in :mod:`compare.model_file`): its modes
+        replace the scenarios' own, and scenarios it does not cover are left out.
 
     Returns
     -------
@@ -691,13 +695,21 @@ def load_scenario_set(
             skipped = report.summary()
             name = "Argoverse 2" if kind == "av2" else "INTERACTION-format"
             description = f"{name} data in {path}"
+    model_name = "given"
+    if model is not None:
+        from compare.model_file import attach_modes, read_model_output
+
+        before = len(scenarios)
+        scenarios = attach_modes(scenarios, read_model_output(model), missing="drop")
+        model_name = f"{Path(model).name} ({len(scenarios)} of {before} scenarios covered)"
     if limit is not None:
         scenarios = scenarios[:limit]
     if not scenarios:
         extra = f" ({skipped})" if skipped else ""
         raise InputError("data", f"no scenario in {where or kind}{extra}")
     missing = [i for i, s in enumerate(scenarios) if s.modes is None]
-    model = "ctra-ut (compare.predictor.KinematicPredictor)" if missing else "given"
+    if missing:
+        model_name = "ctra-ut (compare.predictor.KinematicPredictor)"
     if missing:
         from compare.predictor import KinematicPredictor
 
@@ -705,8 +717,8 @@ def load_scenario_set(
         modes = pred.predict_many([scenarios[i].history for i in missing])
         for i, m in zip(missing, modes, strict=True):
             scenarios[i] = scenarios[i].replace(modes=m)
-    if kind == "synthetic":
-        model = "ctra-ut (compare.predictor.KinematicPredictor)"
+    if kind == "synthetic" and model is None:
+        model_name = "ctra-ut (compare.predictor.KinematicPredictor)"
     labels = sorted({s.modes.predictor for s in scenarios if s.modes is not None})
     info = {
         "kind": kind,
@@ -715,7 +727,7 @@ def load_scenario_set(
         "scenarios": len(scenarios),
         "skipped": skipped,
         "predictor": ", ".join(labels),
-        "predictor_model": model,
+        "predictor_model": model_name,
         "maneuvers": _counts(s.maneuver or "unknown" for s in scenarios),
         "goal_choice_given": _counts(s.goal_choice for s in scenarios),
     }

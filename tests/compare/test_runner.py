@@ -333,3 +333,22 @@ def test_duplicate_keys_and_bad_grids(suite: list[Scenario], tmp_path: Path) -> 
         R.AblationGrid(alpha=(0.5, 1.5))
     with pytest.raises(InputError, match=r"turn_radius\[1\]: must be > 0, got -5.0"):
         R.AblationGrid(turn_radius=(None, -5.0))
+
+
+def test_a_users_model_file_replaces_the_predictor(suite: list[Scenario], tmp_path: Path) -> None:
+    from compare.model_file import write_model_output
+
+    # The user's "model": the built-in modes shifted 0.5 m left, for two scenarios only.
+    mine = {}
+    for s in suite[:2]:
+        assert s.modes is not None
+        mine[(s.scenario_id, s.actor_id)] = s.modes.__class__(
+            s.modes.means + [0.0, 0.5], s.modes.covariances, s.modes.probabilities
+        )
+    path = tmp_path / "mine.parquet"
+    write_model_output(path, mine)
+    data = R.load_scenario_set(None, model=path, suite_size=2)
+    assert len(data.scenarios) == 2 and "mine.parquet (2 of 14" in data.info["predictor_model"]
+    got = {s.key: s for s in data.scenarios}
+    for s in suite[:2]:
+        np.testing.assert_allclose(got[s.key].modes.means, s.modes.means + [0.0, 0.5])
