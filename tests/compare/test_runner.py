@@ -351,4 +351,6 @@ def test_a_users_model_file_replaces_the_predictor(suite: list[Scenario], tmp_pa
     assert len(data.scenarios) == 2 and "mine.parquet (2 of 14" in data.info["predictor_model"]
     got = {s.key: s for s in data.scenarios}
     for s in suite[:2]:
-        np.testing.assert_allclose(got[s.key].modes.means, s.modes.means + [0.0, 0.5])
+        mode, want = got[s.key].modes, s.modes
+        assert mode is not None and want is not None
+        np.testing.assert_allclose(mode.means, want.means + [0.0, 0.5])
