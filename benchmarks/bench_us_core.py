@@ -71,6 +71,7 @@ def run(ks: list[int], actors: list[int], repeats: int, paths: list[str]) -> str
     rng = np.random.default_rng(0)
     params = StitchParams()
     single_rows, batch_rows = [], []
+    measured: dict[tuple[str, int, str], float] = {}
     for k in ks:
         traj, goal = scene(k, rng)
         loop = {
@@ -87,6 +88,8 @@ def run(ks: list[int], actors: list[int], repeats: int, paths: list[str]) -> str
                     timings(partial(stitch, traj, goal, shape=SHAPE, method=m), repeats)
                 )
                 row += [fmt(p50), fmt(p95), fmt(loop[m]), f"{loop[m] / p50:.0f}×"]
+                measured[(path, k, m)] = p50
+                measured[(path, k, f"{m} speed-up")] = loop[m] / p50
             single_rows.append(row)
             print(" | ".join(map(str, row)), flush=True)
             for a in actors:
@@ -99,9 +102,11 @@ def run(ks: list[int], actors: list[int], repeats: int, paths: list[str]) -> str
                 p50, p95 = stats(timings(call, reps, warmup=1), per=a)
                 mem = peak_mib(call)
                 batch_rows.append([path, k, a, fmt(p50), fmt(p95), f"{mem:.1f}"])
+                measured[(path, k, f"batch {a}")] = p50
                 print(" | ".join(map(str, batch_rows[-1])), flush=True)
     K.USE_NUMBA = K._NB is not None
     r = stitch(*scene(90, np.random.default_rng(0)), shape=SHAPE, method="exact")
+    misses = int((r.scores < 1.0).sum())
     return "\n\n".join(
         [
             "## us_core: `stitch` and `stitch_batch`",
@@ -134,8 +139,98 @@ def run(ks: list[int], actors: list[int], repeats: int, paths: list[str]) -> str
                 ["path", "K", "actors", "p50 µs/actor", "p95 µs/actor", "peak MiB (tracemalloc)"],
                 batch_rows,
             ),
+            targets(measured, misses),
         ]
     )
+
+
+#: The issue's targets at H = 60, K = 90: (path, measurement, bound, "max" or "min", why missed).
+TARGETS = [
+    (
+        "numpy",
+        "exact",
+        1300.0,
+        "max",
+        "the numpy pipeline is ~40 small array calls; "
+        "most of its time is the footprint-vertex scores of the footprints that miss the lane",
+    ),
+    (
+        "numpy",
+        "alternating",
+        2000.0,
+        "max",
+        "M = 10 Euclidean projections of all waypoints on "
+        "all segments, each a few (H × K) array passes",
+    ),
+    (
+        "numpy",
+        "exact speed-up",
+        15.0,
+        "min",
+        "the loop baseline is itself vectorised across the "
+        "segments (numpy per waypoint), so it is fast at K = 90, while the numpy pipeline pays a "
+        "fixed cost of ~40 array calls; the compiled path clears the ratio many times over",
+    ),
+    ("numpy", "alternating speed-up", 15.0, "min", "as for exact"),
+    (
+        "numpy",
+        "batch 100",
+        300.0,
+        "max",
+        "the numpy kernels build (actors × waypoints × "
+        "vertices × segments) temporaries, which at 100 actors leave the cache: memory-bound; "
+        "the compiled path is the batch path",
+    ),
+    (
+        "numba",
+        "exact",
+        100.0,
+        "max",
+        "scores dominate: each footprint that misses the lane "
+        "needs a Mahalanobis search over the segments for its 4 vertices (pruned by bounding "
+        "boxes of runs of 8 segments); the rest is ~30 µs of Python around two compiled calls",
+    ),
+    ("numba", "alternating", 200.0, "max", "M = 10 pruned projections per waypoint"),
+    (
+        "numba",
+        "batch 100",
+        30.0,
+        "max",
+        "the compiled batch runs the actors one after another "
+        "on one core, ~70 µs of arithmetic each in this scene (mostly the vertex scores); "
+        "threads (numba prange) would give at most 2× on this 2-core machine and were left out "
+        "to keep one deterministic code path and the compile time short",
+    ),
+]
+
+
+def targets(measured: dict[tuple[str, int, str], float], misses: int) -> str:
+    """The targets table: measured value, bound, met or missed and why."""
+    rows = []
+    for path, what, bound, kind, why in TARGETS:
+        value = measured.get((path, 90, what))
+        if value is None:
+            continue
+        ok = value <= bound if kind == "max" else value >= bound
+        unit = "×" if "speed-up" in what else " µs"
+        sign = "≤" if kind == "max" else "≥"
+        shown = f"{value:.1f}{unit}" if unit == "×" else f"{value:.0f}{unit}"
+        rows.append(
+            [
+                path,
+                what,
+                shown,
+                f"{sign} {bound:g}{unit}",
+                "met" if ok else "missed",
+                "" if ok else why,
+            ]
+        )
+    return "\n\n".join([
+        "### Against the issue's targets (K = 90, p50 per actor)",
+        f"In this scene {misses} of {H} footprints miss the lane (their scores need the vertex "
+        "distances); a trajectory that stays on its lane is cheaper.",
+        table(["path", "measurement", "measured", "target", "", "why missed"], rows),
+    ])  # fmt: skip
 
 
 def main() -> None:
@@ -150,13 +245,8 @@ def main() -> None:
         body = run([10, 50, 90, 200, 500], [1, 10, 100, 1000], 300, paths)
     print(body)
     if not args.no_write:
-        write_section("us_core", body + "\n\n" + TARGETS)
+        write_section("us_core", body)
 
-
-TARGETS = """### Against the issue's targets (H = 60, K = 90)
-
-See the closing notes in this section's commit for the discussion; the rows above are the
-measurements."""
 
 if __name__ == "__main__":
     main()
