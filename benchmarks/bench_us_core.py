@@ -117,7 +117,8 @@ def run(ks: list[int], actors: list[int], repeats: int, paths: list[str]) -> str
             "4.5 × 1.9 m; map coordinates (x ≈ 1000 m). Whole pipeline per call (scores, "
             "schedule, solve, extension, result). Times in µs: median and p95 over the repeats; "
             "the loop is `benchmarks/loop_baseline.py` (same numbers, one waypoint at a time), "
-            "timed in the same run.",
+            "timed in the same run. Peak memory is tracemalloc's: numpy's allocations and the "
+            "results; numba's runtime allocates the compiled kernels' arrays outside it.",
             "### One actor per call",
             table(
                 [
