@@ -49,7 +49,7 @@ from numpy.typing import NDArray
 from compare.scenario import Scenario
 from us_core import ActorShape, GaussianTrajectory, GoalPath, StitchParams, full_path, stitch
 from us_core.errors import InputError, StitchError
-from us_core.tracking import pure_pursuit, retime, speed_profile
+from us_core.tracking import MERGE_DISTANCE, pure_pursuit, retime, speed_profile
 
 __all__ = [
     "HORIZON_STEPS",
@@ -374,7 +374,14 @@ def _pp(state: Prepared) -> MethodOutput:
 def _learned(state: Prepared) -> MethodOutput:
     t0 = time.perf_counter()
     means = _means(state)
-    traj = retime(means, state.speed, state.acceleration, times=state.times, origin=state.position)
+    steps = np.diff(np.vstack((state.position, means)), axis=0)
+    if np.hypot(steps[:, 0], steps[:, 1]).max() < MERGE_DISTANCE:
+        # The model predicts a standstill: there is no path to retime along, keep its means.
+        traj = means.copy()
+    else:
+        traj = retime(
+            means, state.speed, state.acceleration, times=state.times, origin=state.position
+        )
     extra = {"solve_time": time.perf_counter() - t0, "track_time": 0.0}
     return MethodOutput(traj, means, math.nan, "ok", 0, extra)
 

@@ -297,3 +297,13 @@ def test_registry_without_formulations(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setitem(sys.modules, "formulations", types.ModuleType("formulations"))
     assert M.method_names() == list(M.METHODS)
     assert GoalPath(_straight()).length == pytest.approx(140.0)
+
+
+def test_learned_keeps_a_standstill_prediction() -> None:
+    # A model that predicts the actor stays put while it is still rolling: nothing to retime.
+    s = _scenario()
+    assert s.modes is not None
+    still = np.broadcast_to(s.position, s.modes.means.shape).copy()
+    s = s.replace(modes=s.modes.__class__(still, s.modes.covariances, s.modes.probabilities))
+    out = M.get_method("learned")(s)
+    np.testing.assert_allclose(out.trajectory, np.tile(s.position, (60, 1)))
