@@ -356,8 +356,7 @@ def _headings(means, n, out):
             out[t] = out[first] if first >= 0 else 0.0
 
 
-@numba.njit(cache=True)
-def stage_scores(
+def _stage_scores(
     means,
     prec,
     hs,
@@ -385,10 +384,10 @@ def stage_scores(
     scores = np.zeros((a, h))
     pull = np.zeros((a, h))
     big_t = np.zeros(a, dtype=np.int64)
-    psi = np.empty(h)
-    rect = np.empty((4, 2))
-    point = np.empty((1, 2))
-    for i in range(a):
+    for i in numba.prange(a):
+        psi = np.empty(h)
+        rect = np.empty((4, 2))
+        point = np.empty((1, 2))
         n = hs[i]
         if kind[i] == 1:
             if has_psi[i]:
@@ -446,8 +445,13 @@ def stage_scores(
     return scores, big_t, pull
 
 
-@numba.njit(cache=True)
-def stage_solve(
+# One body, two compilations: serial for one actor (no thread start-up), threads over the actors
+# of a batch. Each actor writes only its own rows, so both give the same numbers.
+stage_scores = numba.njit(cache=True)(_stage_scores)
+stage_scores_parallel = numba.njit(cache=True, parallel=True)(_stage_scores)
+
+
+def _stage_solve(
     means, cov, prec, lam, pull, big_t, lambda0, c, default_decay, hs, exact, iterations,
     samples_j, sample_distance, gsx, gsy, gvx, gvy, gil2, gbb, lengths, seg_arcs, vert_arcs, nseg,
     total,
@@ -473,7 +477,7 @@ def stage_solve(
     samples = np.zeros((a, samples_j, 2))
     on_path = np.zeros((a, samples_j), dtype=np.bool_)
     after = np.zeros(a)
-    for i in range(a):
+    for i in numba.prange(a):
         for t in range(hs[i]):
             la = lam[i, t]
             s00 = cov[i, t, 0, 0]
@@ -582,3 +586,7 @@ def stage_solve(
             samples[i, j, 1] = qy + shrink * ux
         after[i] = sigma + count * sample_distance if count > 0 else sigma
     return y, g, seg, arcs, obj, post, samples, on_path, after
+
+
+stage_solve = numba.njit(cache=True)(_stage_solve)
+stage_solve_parallel = numba.njit(cache=True, parallel=True)(_stage_solve)

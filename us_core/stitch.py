@@ -285,6 +285,8 @@ def stitch_batch(
 
 
 _CHUNK_ELEMENTS = 2_000_000
+#: Batches of at least this many actors run the compiled stages on threads.
+_PARALLEL_ACTORS = 8
 
 # The arrays of a pipeline run: y, g, segments, arcs, scores, breakaways, lambdas, objective,
 # posterior covariances, extension samples, which samples lie on the path, arc after them.
@@ -399,7 +401,11 @@ def _pipeline_compiled(
                 psi[i, : hd.shape[0]] = hd
                 has_psi[i] = True
     goal_arrays = (*nb.soa(packed), packed.boxes)
-    scores, big_t, pull = nb.stage_scores(
+    # Threads over the actors of a batch; one actor stays on the serial compilation.
+    parallel = a >= _PARALLEL_ACTORS
+    stage_scores = nb.stage_scores_parallel if parallel else nb.stage_scores
+    stage_solve = nb.stage_solve_parallel if parallel else nb.stage_solve
+    scores, big_t, pull = stage_scores(
         means,
         prec,
         hs,
@@ -415,7 +421,7 @@ def _pipeline_compiled(
     )
     default = params.decay is None
     lam = np.empty_like(pull) if default else schedule_from_pulls(pull, big_t, params)
-    y, g, seg, arcs, obj, post, samples, on_path, after = nb.stage_solve(
+    y, g, seg, arcs, obj, post, samples, on_path, after = stage_solve(
         means, cov, prec, lam, pull, big_t, params.lambda0, params.c, default, hs,
         method == "exact", params.iterations, params.extension_samples, params.sample_distance,
         *goal_arrays, packed.lengths, packed.seg_arcs, packed.vert_arcs, packed.nseg, packed.total,

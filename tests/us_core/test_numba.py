@@ -47,3 +47,16 @@ def test_numba_matches_numpy(monkeypatch: pytest.MonkeyPatch, method: str, proje
 )
 def test_numba_is_used_when_installed() -> None:
     assert K.USE_NUMBA, "numba is installed, so the compiled kernels must be in use"
+
+
+def test_threaded_batch_equals_serial_calls_exactly() -> None:
+    # A batch of >= 8 actors runs the compiled stages on threads; one actor runs serially.
+    rng = np.random.default_rng(11)
+    scenes = [random_scene(rng, h=20, k=30, offset=500.0) for _ in range(12)]
+    for method in ("alternating", "exact"):
+        batch = stitch_batch([s[0] for s in scenes], [s[1] for s in scenes],
+                             shapes=ActorShape(4.5, 1.9), method=method)  # fmt: skip
+        for (traj, goal), b in zip(scenes, batch, strict=True):
+            one = stitch_batch([traj], [goal], shapes=ActorShape(4.5, 1.9), method=method)[0]
+            for name in FIELDS:
+                np.testing.assert_array_equal(getattr(b, name), getattr(one, name))
