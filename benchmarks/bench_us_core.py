@@ -197,10 +197,10 @@ TARGETS = [
         "batch 100",
         30.0,
         "max",
-        "the compiled batch runs the actors one after another "
-        "on one core, ~70 µs of arithmetic each in this scene (mostly the vertex scores); "
-        "threads (numba prange) would give at most 2× on this 2-core machine and were left out "
-        "to keep one deterministic code path and the compile time short",
+        "the compiled batch spreads the actors over the machine's 2 cores (numba prange, the "
+        "same numbers as one call each), but each actor is ~70 µs of arithmetic in this scene, "
+        "mostly the vertex scores of the footprints that miss the lane: two cores halve it, "
+        "and a further 2× would need a cheaper score",
     ),
 ]
 
