@@ -12,9 +12,7 @@ parts of the QP dwarf its curvature, and OSQP at its default tolerance returned 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -23,6 +21,7 @@ import us_core
 from formulations.build import objective
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
 from us_core.geometry import Projection, project
+from us_core.inputs import check_number
 
 __all__ = ["Assignment", "JointProblem", "prepare"]
 
@@ -130,15 +129,6 @@ class JointProblem:
         )
 
 
-def _number(name: str, value: Any) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise InputError(name, f"must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise InputError(name, f"must be finite, got {value!r}")
-    return v
-
-
 def prepare(
     trajectory: GaussianTrajectory,
     goal: GoalPath,
@@ -158,12 +148,12 @@ def prepare(
         As ``us_core.stitch`` for the trajectory, goal, footprints and params; and for
         ``smoothness`` < 0, ``turn_radius`` ≤ 0 and an ``anchor`` that is not a finite point.
     """
-    w = _number("smoothness", smoothness)
+    w = check_number("smoothness", smoothness)
     if w < 0:
         raise InputError("smoothness", f"must be >= 0, got {smoothness!r}")
     radius = None
     if turn_radius is not None:
-        radius = _number("turn_radius", turn_radius)
+        radius = check_number("turn_radius", turn_radius)
         if radius <= 0:
             raise InputError("turn_radius", f"must be > 0 [m], got {turn_radius!r}")
     y0 = None

@@ -26,6 +26,7 @@ __all__ = [
     "GoalPath",
     "StitchParams",
     "as_points",
+    "check_number",
     "check_params",
     "validate_polygons",
 ]
@@ -324,12 +325,7 @@ class StitchParams:
 
     def __post_init__(self) -> None:
         for name in ("lambda0", "alpha", "c", "sample_distance", "decay_distance"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float | np.floating):
-                raise InputError(name, f"must be a number, got {v!r}")
-            if not math.isfinite(v):
-                raise InputError(name, f"must be finite, got {v!r}")
-            object.__setattr__(self, name, float(v))
+            object.__setattr__(self, name, check_number(name, getattr(self, name)))
         if self.lambda0 < 0:
             raise InputError("lambda0", f"must be >= 0 [1/m²], got {self.lambda0!r}")
         if not 0 < self.alpha <= 1:
@@ -360,6 +356,26 @@ class StitchParams:
     def extension_samples(self) -> int:
         """J = ⌊d/s⌋, robust to the rounding of d/s (e.g. 0.3/0.1)."""
         return int(math.floor(self.decay_distance / self.sample_distance + 1e-9))
+
+
+def check_number(
+    name: str, value: object, *, low: float | None = None, strict: bool = False
+) -> float:
+    """``value`` as a finite float, optionally ``>= low`` (``> low`` when ``strict``).
+
+    Raises
+    ------
+    InputError
+        Naming ``name``, for a non-number (bools included), NaN, inf or a value below ``low``.
+    """
+    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
+        raise InputError(name, f"must be a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise InputError(name, f"must be finite, got {value!r}")
+    if low is not None and (v <= low if strict else v < low):
+        raise InputError(name, f"must be {'>' if strict else '>='} {low}, got {v!r}")
+    return v
 
 
 def check_params(params: StitchParams | None) -> StitchParams:

@@ -30,7 +30,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from us_core.errors import InputError
-from us_core.inputs import as_points
+from us_core.inputs import as_points, check_number
 
 __all__ = ["SpeedProfile", "Tracked", "pure_pursuit", "retime", "speed_profile"]
 
@@ -73,17 +73,6 @@ class Tracked(NamedTuple):
     heading: FloatArray
     speed: FloatArray
     curvature: FloatArray
-
-
-def _number(name: str, value: object, *, low: float | None = None, strict: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise InputError(name, f"must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise InputError(name, f"must be finite, got {v!r}")
-    if low is not None and (v <= low if strict else v < low):
-        raise InputError(name, f"must be {'>' if strict else '>='} {low}, got {v!r}")
-    return v
 
 
 def _unclamped(
@@ -181,11 +170,11 @@ def speed_profile(
     >>> speed_profile(2.0, -1.0, [1.0, 5.0]).speed
     array([1., 0.])
     """
-    v0 = _number("v0", v0)
-    a0 = _number("a0", a0)
-    hold = _number("hold", hold, low=0.0)
-    jerk = _number("jerk", jerk, low=0.0, strict=True)
-    v_max = _number("v_max", v_max, low=0.0, strict=True)
+    v0 = check_number("v0", v0)
+    a0 = check_number("a0", a0)
+    hold = check_number("hold", hold, low=0.0)
+    jerk = check_number("jerk", jerk, low=0.0, strict=True)
+    v_max = check_number("v_max", v_max, low=0.0, strict=True)
     try:
         t = np.asarray(times, dtype=np.float64)
     except (TypeError, ValueError) as e:
@@ -316,13 +305,13 @@ def pure_pursuit(
     pos = as_points("position", position)
     if pos.shape[0] != 1:
         raise InputError("position", f"must be one point (2,), got {pos.shape[0]} points")
-    psi = _number("heading", heading)
-    speed = _number("speed", speed)
-    acceleration = _number("acceleration", acceleration)
-    dt = _number("dt", dt, low=0.0, strict=True)
-    horizon = _number("horizon", horizon, low=0.0, strict=True)
-    lookahead = _number("lookahead", lookahead, low=0.0, strict=True)
-    min_turn_radius = _number("min_turn_radius", min_turn_radius, low=0.0, strict=True)
+    psi = check_number("heading", heading)
+    speed = check_number("speed", speed)
+    acceleration = check_number("acceleration", acceleration)
+    dt = check_number("dt", dt, low=0.0, strict=True)
+    horizon = check_number("horizon", horizon, low=0.0, strict=True)
+    lookahead = check_number("lookahead", lookahead, low=0.0, strict=True)
+    min_turn_radius = check_number("min_turn_radius", min_turn_radius, low=0.0, strict=True)
     if isinstance(substeps, bool) or not isinstance(substeps, int | np.integer) or substeps < 1:
         raise InputError("substeps", f"must be an integer >= 1, got {substeps!r}")
     substeps = int(substeps)
