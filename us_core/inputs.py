@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from us_core.errors import InputError
+from us_core.validation import check_number
 
 __all__ = [
     "PROJECTIONS",
@@ -356,26 +357,6 @@ class StitchParams:
     def extension_samples(self) -> int:
         """J = ⌊d/s⌋, robust to the rounding of d/s (e.g. 0.3/0.1)."""
         return int(math.floor(self.decay_distance / self.sample_distance + 1e-9))
-
-
-def check_number(
-    name: str, value: object, *, low: float | None = None, strict: bool = False
-) -> float:
-    """``value`` as a finite float, optionally ``>= low`` (``> low`` when ``strict``).
-
-    Raises
-    ------
-    InputError
-        Naming ``name``, for a non-number (bools included), NaN, inf or a value below ``low``.
-    """
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise InputError(name, f"must be a number, got {value!r}")
-    v = float(value)
-    if not math.isfinite(v):
-        raise InputError(name, f"must be finite, got {value!r}")
-    if low is not None and (v <= low if strict else v < low):
-        raise InputError(name, f"must be {'>' if strict else '>='} {low}, got {v!r}")
-    return v
 
 
 def check_params(params: StitchParams | None) -> StitchParams:
