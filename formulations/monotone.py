@@ -1,0 +1,379 @@
+"""The exact monotone optimum of the joint program without smoothness or turn radius (CONTRACT §3).
+
+With w_smooth = 0 and no turn radius, J separates over the waypoints once the goal points are
+chosen: minimising over y_t for a fixed goal point g = G(σ) leaves
+
+    h_t(σ) = min_y (y − μ_t)ᵀΣ_t⁻¹(y − μ_t) + λ_t‖y − g‖² = (g − μ_t)ᵀW_t(g − μ_t),
+    W_t = (Σ_t + I/λ_t)⁻¹ = λ_t(I + λ_tΣ_t)⁻¹        (W_t = 0 for λ_t = 0),
+
+and on segment k, g = a_k + τ(b_k − a_k) with τ ∈ [0, 1], h_t is the convex quadratic
+c0 + c1·τ + c2·τ² with c2 = dᵀW_td, c1 = 2dᵀW_t(a_k − μ_t), c0 = (a_k − μ_t)ᵀW_t(a_k − μ_t),
+d = b_k − a_k. *Monotone progress* asks σ_1 ≤ σ_2 ≤ … ≤ σ_H, and σ(Π_G(y_0)) ≤ σ_1 when an
+anchor y_0 is given, so the monotone optimum is the dynamic program
+
+    V_1(σ) = h_1(σ) on [σ_0, L],    V_t(σ) = h_t(σ) + min_{σ_0 ≤ σ' ≤ σ} V_{t−1}(σ'),
+    J* = min_σ V_H(σ),
+
+with σ_0 = 0 without an anchor and L the path length.
+
+Exact representation
+--------------------
+Every V_t is held exactly as a continuous piecewise-quadratic function: a sorted list of pieces,
+each on an interval [τ_lo, τ_hi] of one segment k with coefficients (c0, c1, c2) in τ, c2 ≥ 0.
+Nothing is sampled. The running minimum of such a function is again piecewise quadratic: on a
+piece, with P the least value of all earlier pieces and v the piece's own least point (its
+vertex clamped to the interval), it is the constant P up to the point x where the piece first
+falls below P, the piece itself on [x, v], and the constant q(v) on [v, τ_hi] (the whole piece
+is the constant P when it never falls below P). x is the smaller root of q(τ) = P, taken with
+the cancellation-free form of the quadratic formula. Adjacent pieces of one segment with equal
+coefficients are merged, zero-width pieces dropped, and adding h_t keeps the pieces (they never
+straddle a vertex), so each stage costs O(pieces) numpy operations with no loop over pieces.
+Where a record runs on into the next piece, that piece's crossing is its left end exactly (the
+function is continuous), so rounding never splits off slivers.
+
+Backtracking: σ_H is the least point of V_H (the first piece's, on ties). Each piece of the
+running minimum remembers where its value is attained, the least point of an earlier piece for
+a constant part and the point itself where the minimum is the function, so σ_{t−1}, the
+smallest least point of V_{t−1} over σ' ≤ σ_t, is read off in O(1) per stage. Then
+y_t = (Σ_t⁻¹ + λ_tI)⁻¹(Σ_t⁻¹μ_t + λ_tg_t) and J is recomputed from the arrays.
+
+Piece counts: stage t holds the segments after σ_0 plus the breakpoints its running minima have
+kept. Following a lane each stage adds one, K + t − 1 pieces at stage t (149 at H = 60, K = 90);
+:attr:`MonotoneSolution.pieces` reports the total and :attr:`MonotoneSolution.max_pieces` the
+largest stage.
+
+Conventions
+-----------
+- A goal point exactly on an interior vertex is reported on the later segment with τ = 0 (the
+  contract's convention for the normal at a vertex); the path's end point is on the last segment
+  with τ = 1. Segments are then non-decreasing, τ non-decreasing within a segment, and the arcs
+  σ_t = σ_k + τ_t·L_k non-decreasing exactly (no rounding can reorder them).
+- A waypoint with λ_t = 0 costs nothing for any goal point (y_t = μ_t); the tie rule gives it its
+  predecessor's goal point (σ_0, or the path's start without an anchor, for leading ones).
+- σ_0 is the Euclidean projection of the anchor (ties to the smallest arc, as
+  :func:`us_core.geometry.project`); an anchor projecting onto the path's end forces every
+  σ_t = L.
+
+Examples
+--------
+>>> import numpy as np
+>>> from us_core import GaussianTrajectory, GoalPath
+>>> t = np.arange(1, 31) * 0.1
+>>> traj = GaussianTrajectory(np.c_[8 * t, 0.5 + 0 * t], np.tile(np.eye(2), (30, 1, 1)))
+>>> sol = monotone_exact(traj, GoalPath([[0, 0], [10, 0], [30, 0]]))
+>>> bool(np.all(np.diff(sol.arcs) >= 0)), sol.prefix.shape
+(True, (30, 2))
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from formulations.build import objective
+from formulations.problem import JointProblem, prepare
+from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
+from us_core.geometry import project
+from us_core.solvers import closed_form
+
+__all__ = ["MonotoneSolution", "monotone_exact", "segment_quadratics", "solve_monotone"]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+@dataclass(frozen=True, eq=False)
+class MonotoneSolution:
+    """The exact monotone optimum of one actor's joint program (w_smooth = 0, no turn radius).
+
+    Attributes
+    ----------
+    prefix : (H, 2)
+        y_t, world coordinates [m].
+    goal_points : (H, 2)
+        g_t = a_k + τ_t(b_k − a_k), world coordinates [m].
+    segments : (H,) int
+        k_t, non-decreasing.
+    taus : (H,)
+        τ_t ∈ [0, 1], non-decreasing within a segment.
+    arcs : (H,)
+        σ_t = σ_{k_t} + τ_t·L_{k_t} [m], non-decreasing.
+    objective : float
+        J recomputed from ``prefix`` and ``goal_points`` by the formula of CONTRACT §3.
+    dp_objective : float
+        min V_H, the dynamic program's value (equal to ``objective`` up to rounding).
+    anchor_arc : float or None
+        σ_0 = σ(Π_G(y_0)) when an anchor is given [m].
+    pieces : int
+        Quadratic pieces over all stages V_1..V_H.
+    max_pieces : int
+        Pieces of the largest stage.
+    """
+
+    prefix: FloatArray
+    goal_points: FloatArray
+    segments: IntArray
+    taus: FloatArray
+    arcs: FloatArray
+    objective: float
+    dp_objective: float
+    anchor_arc: float | None
+    pieces: int
+    max_pieces: int
+
+
+def _least(p: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Each piece's smallest least point v in [lo, hi], q(v) and the slope q'(lo); ``p`` (5, n)."""
+    lo, hi, c0, c1, c2 = p
+    c2x2 = 2.0 * c2
+    dlo = c1 + c2x2 * lo
+    interior = (dlo < 0.0) & (c1 + c2x2 * hi > 0.0)  # the vertex is inside, hence c2 > 0
+    v = hi.copy()
+    np.divide(-c1, c2x2, out=v, where=interior)
+    v[dlo >= 0.0] = lo[dlo >= 0.0]
+    np.clip(v, lo, hi, out=v)
+    return v, c0 + v * (c1 + c2 * v), dlo
+
+
+def segment_quadratics(problem: JointProblem) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Coefficients of h_t on every segment in τ, local frame: c0, c1, c2 of shape (H, K).
+
+    h_t(a_k + τd_k) = c0[t, k] + c1[t, k]·τ + c2[t, k]·τ² with W_t = λ_t(I + λ_tΣ_t)⁻¹; all
+    zero where λ_t = 0.
+    """
+    lam = problem.lambdas[:, None]
+    cov = problem.covariances
+    # (I + λΣ)⁻¹ in closed form, times λ, as the components w00, w01, w11 (H, 1).
+    m00 = 1.0 + lam * cov[:, 0, :1]
+    m11 = 1.0 + lam * cov[:, 1, 1:]
+    m01 = 0.5 * lam * (cov[:, 0, 1:] + cov[:, 1, :1])
+    scale = lam / (m00 * m11 - m01 * m01)
+    w00, w01, w11 = scale * m11, -scale * m01, scale * m00
+    dx, dy = problem.goal.vectors.T  # (K,)
+    starts = problem.goal.starts - problem.origin
+    ex = starts[:, 0] - problem.means[:, :1]  # (H, K)
+    ey = starts[:, 1] - problem.means[:, 1:]
+    wdx = w00 * dx + w01 * dy
+    wdy = w01 * dx + w11 * dy
+    c2 = dx * wdx + dy * wdy
+    c1 = 2.0 * (ex * wdx + ey * wdy)
+    c0 = w00 * ex * ex + 2.0 * w01 * ex * ey + w11 * ey * ey
+    return c0, c1, c2
+
+
+def _prefix_min(seg: IntArray, p: FloatArray) -> tuple[IntArray, FloatArray, FloatArray]:
+    """The running minimum σ ↦ min over σ' ≤ σ of f, exactly, as pieces (module docstring).
+
+    Parameters
+    ----------
+    seg : (n,) int
+        Segment of each piece of f.
+    p : (5, n)
+        Rows τ_lo, τ_hi, c0, c1, c2 of f's pieces, sorted along the path and contiguous.
+
+    Returns
+    -------
+    seg, p
+        The running minimum's pieces, in the same form.
+    marks : (3, m)
+        For each of its pieces, where the minimum is attained, for the backtracking: the
+        index of f's piece holding the least point and that point's τ (the first for a
+        constant piece; −1 where the minimum is f itself there), and the index of f's piece
+        the piece comes from.
+    """
+    n = p.shape[1]
+    lo, hi, c0, c1, c2 = p
+    v, m, dlo = _least(p)
+    prev = np.empty(n)
+    prev[0] = np.inf
+    np.minimum.accumulate(m[:-1], out=prev[1:])
+    new = m < prev  # the piece sets a new record somewhere
+    idx = np.arange(n, dtype=float)
+    record = np.maximum.accumulate(np.where(new, idx, 0.0))
+    before = np.empty(n)  # the record an earlier piece set (P's least point)
+    before[0] = 0.0
+    before[1:] = record[:-1]
+    excess = c0 + lo * (c1 + c2 * lo) - prev  # ≥ 0 up to rounding, −inf on the first piece
+    # Where the previous piece's record reaches its right end, the running minimum is attained
+    # at this piece's left end (f is continuous), so the excess is 0: taking it as computed
+    # would split off slivers of rounding width.
+    follows = np.zeros(n, dtype=bool)
+    follows[1:] = new[:-1] & (v[:-1] == hi[:-1])
+    # Smaller root s of c2·s² + dlo·s + excess = 0 (s = τ − lo), in the form without cancellation
+    # (dlo < 0 wherever excess > 0 and the piece sets a record).
+    rising = new & (excess > 0.0) & ~follows
+    e = np.where(rising, excess, 0.0)
+    root = np.sqrt(np.maximum(dlo * dlo - 4.0 * c2 * e, 0.0))
+    s = 2.0 * e / np.where(rising, root - dlo, 1.0)
+    x = np.where(new, np.minimum(lo + s, v), hi)
+    vb = np.where(new, v, hi)
+    zero = np.zeros(n)
+    none = np.full(n, -1.0)
+    # Each piece of f gives [lo, x] at the earlier minimum P, [x, v] f itself, [v, hi] at q(v).
+    parts = np.array(
+        [
+            [lo, x, vb],
+            [x, vb, hi],
+            [prev, c0, m],
+            [zero, c1, zero],
+            [zero, c2, zero],
+            [before, none, idx],
+            [v[before.astype(np.int64)], zero, v],
+            [idx, idx, idx],
+        ]
+    )
+    parts = parts.transpose(0, 2, 1).reshape(8, 3 * n)
+    segs = np.repeat(seg, 3)
+    keep = parts[1] > parts[0]
+    parts, segs = parts[:, keep], segs[keep]
+    # Merge runs of one segment with equal coefficients (the constant runs of the minimum;
+    # equal constants come from the same record, so their marks agree).
+    k = segs.shape[0]
+    start = np.ones(k, dtype=bool)
+    start[1:] = (segs[1:] != segs[:-1]) | (parts[2:5, 1:] != parts[2:5, :-1]).any(axis=0)
+    first = np.flatnonzero(start)
+    out = parts[:, first]
+    last = np.empty_like(first)
+    last[:-1] = first[1:] - 1
+    last[-1] = k - 1
+    out[1] = parts[1, last]
+    return segs[first], out[:5], out[5:]
+
+
+def _check_problem(problem: object) -> JointProblem:
+    if not isinstance(problem, JointProblem):
+        raise InputError("problem", f"must be a JointProblem, got {type(problem).__name__}")
+    if problem.smoothness != 0.0:
+        raise InputError(
+            "problem",
+            f"the exact monotone solver needs smoothness 0, got {problem.smoothness!r}",
+        )
+    if problem.turn_radius is not None:
+        raise InputError(
+            "problem",
+            f"the exact monotone solver takes no turn radius, got {problem.turn_radius!r}",
+        )
+    return problem
+
+
+def solve_monotone(problem: JointProblem) -> MonotoneSolution:
+    """Exact minimiser of J over monotone goal points (see the module docstring).
+
+    Parameters
+    ----------
+    problem : JointProblem
+        From :func:`formulations.problem.prepare`, with ``smoothness`` 0 and no turn radius.
+
+    Returns
+    -------
+    MonotoneSolution
+
+    Raises
+    ------
+    InputError
+        ``problem`` is not a :class:`JointProblem`, or has a smoothness weight or a turn radius.
+    """
+    problem = _check_problem(problem)
+    goal = problem.goal
+    nseg = goal.num_segments
+    h = problem.horizon
+    coef = np.stack(segment_quadratics(problem), axis=1)  # (H, 3, K)
+
+    anchor_arc = None
+    k0, tau0 = 0, 0.0
+    if problem.anchor is not None:
+        proj = project(goal, problem.anchor)
+        anchor_arc = float(proj.arcs[0])
+        k0, tau0 = int(proj.segments[0]), float(proj.taus[0])
+        if tau0 >= 1.0 and k0 < nseg - 1:
+            k0, tau0 = k0 + 1, 0.0
+
+    segs = np.empty(h, dtype=np.int64)
+    taus = np.empty(h)
+    if tau0 >= 1.0:
+        # σ_0 is the path's end: the only monotone choice is σ_t = L for every waypoint.
+        segs[:] = nseg - 1
+        taus[:] = 1.0
+        counts = [1] * h
+        dp_value = float(coef[:, :, -1].sum())
+    else:
+        seg = np.arange(k0, nseg, dtype=np.int64)
+        p = np.vstack((np.zeros(seg.shape[0]), np.ones(seg.shape[0]), coef[0][:, k0:]))
+        p[0, 0] = tau0
+        stage_segs, stage_marks = [seg], []
+        for t in range(1, h):
+            seg, p, marks = _prefix_min(seg, p)
+            p[2:] += coef[t][:, seg]
+            stage_segs.append(seg)
+            stage_marks.append(marks)
+        v, m, _ = _least(p)
+        i = int(np.argmin(m))
+        k, tau, dp_value = int(seg[i]), float(v[i]), float(m[i])
+        segs[-1], taus[-1] = k, tau
+        for t in range(h - 1, 0, -1):
+            rec, rec_tau, src = stage_marks[t - 1][:, i]
+            if rec >= 0.0:
+                i = int(rec)
+                k, tau = int(stage_segs[t - 1][i]), float(rec_tau)
+            else:
+                i = int(src)
+            segs[t - 1], taus[t - 1] = k, tau
+        counts = [s.shape[0] for s in stage_segs]
+
+    # A point on an interior vertex goes to the later segment (τ = 0).
+    at_end = (taus >= 1.0) & (segs < nseg - 1)
+    segs = np.where(at_end, segs + 1, segs)
+    taus = np.where(at_end, 0.0, np.clip(taus, 0.0, 1.0))
+    arcs = goal.arcs[segs] + taus * goal.lengths[segs]
+    goal_local = problem.goal_points_local(segs, taus)
+    prefix_local = closed_form(problem.means, problem.covariances, problem.lambdas, goal_local)
+    j = objective(prefix_local, goal_local, problem.means, problem.precisions, problem.lambdas)
+    return MonotoneSolution(
+        prefix=prefix_local + problem.origin,
+        goal_points=goal_local + problem.origin,
+        segments=segs,
+        taus=taus,
+        arcs=arcs,
+        objective=j,
+        dp_objective=dp_value,
+        anchor_arc=anchor_arc,
+        pieces=int(sum(counts)),
+        max_pieces=int(max(counts)),
+    )
+
+
+def monotone_exact(
+    trajectory: GaussianTrajectory,
+    goal: GoalPath,
+    polygons: ArrayLike | None = None,
+    *,
+    shape: ActorShape | None = None,
+    params: StitchParams | None = None,
+    anchor: ArrayLike | None = None,
+) -> MonotoneSolution:
+    """The exact monotone optimum of one actor: :func:`prepare` then :func:`solve_monotone`.
+
+    The joint problem is built with w_smooth = 0 and no turn radius.
+
+    Parameters
+    ----------
+    trajectory : GaussianTrajectory
+    goal : GoalPath
+    polygons : array_like (H, V, 2), optional
+        Footprints for the compatibility scores (as ``us_core.stitch``).
+    shape : ActorShape, optional
+        A rectangle footprint instead of ``polygons``.
+    params : StitchParams, optional
+        The paper's parameters (λ_t schedule); the paper's defaults when omitted.
+    anchor : (2,), optional
+        y_0: the goal points start at or after σ(Π_G(y_0)).
+
+    Raises
+    ------
+    InputError
+        As :func:`formulations.problem.prepare` (trajectory, goal, footprints, params, anchor).
+    """
+    problem = prepare(trajectory, goal, polygons, shape=shape, params=params, anchor=anchor)
+    return solve_monotone(problem)
