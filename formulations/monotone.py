@@ -132,7 +132,7 @@ def _least(p: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     interior = (dlo < 0.0) & (c1 + c2x2 * hi > 0.0)  # the vertex is inside, hence c2 > 0
     v = hi.copy()
     np.divide(-c1, c2x2, out=v, where=interior)
-    v[dlo >= 0.0] = lo[dlo >= 0.0]
+    np.copyto(v, lo, where=dlo >= 0.0)
     np.clip(v, lo, hi, out=v)
     return v, c0 + v * (c1 + c2 * v), dlo
 
