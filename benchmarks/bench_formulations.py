@@ -1,6 +1,6 @@
 """Time the joint program's back-ends beside the raw solver calls of the same problems.
 
-H = 60 waypoints, K ≈ 90 segments (the scenes of ``tests/formulations/conftest.py``: random,
+H = 60 waypoints, K ≈ 90 segments (the scenes of ``benchmarks/scenes.py``, as in the tests: random,
 U-turn, sparse segments, a trajectory leaving the lane, all near map coordinates x ≈ 1000 m),
 smoothness w = 1 with the anchor y_0. For every back-end the wrapper's time is printed beside the
 raw solver call on the very same data in the same run:
@@ -36,16 +36,16 @@ from typing import Any
 import numpy as np
 
 from benchmarks.common import machine, table, write_section
-from formulations import Status, solve_joint
+from benchmarks.scenes import KINDS, Scene, make_scene
+from formulations import Status, build, solve_joint
 from formulations.problem import JointProblem, prepare
-from tests.formulations.conftest import KINDS, Scene, make_scene
 
 H = 60
 K = 90
 W = 1.0
 RADIUS = {"random": 8.0, "u_turn": 9.0, "sparse": 12.0, "leaves_lane": 6.0}
 TARGETS = {
-    "osqp warm": "≤ 150 µs (raw 88 µs in the issue)",
+    "osqp warm": "≤ 150 µs",
     "osqp cold": "≤ 650 µs",
     "cvxpy re-solve": "≤ 3 ms",
     "casadi NLP": "p50 ≤ 15 ms, converged on all",
@@ -154,7 +154,7 @@ def _osqp_warm(
     s.solve()
     pm, qd, lo, up = s.step_data()
     raw = osqp.OSQP()
-    raw.setup(pm, qd, s.raw._derivative_cache["A"], lo, up, **s.settings)
+    raw.setup(pm, qd, build.tau_bounds(H)[0], lo, up, **s.settings)
     raw.solve(raise_error=False)
     zero = np.zeros(3 * H)
     times, good = [], 0
@@ -195,7 +195,7 @@ def bench_osqp(scs: list[Scene], repeats: int) -> list[list[str]]:
         # Raw cold: OSQP set up on the same QP data and solved (the data built beforehand).
         s0 = _osqp_solver(p, sc, False)
         pm, qd, lo, up = s0.step_data()
-        amat = s0.raw._derivative_cache["A"]
+        amat, _, _ = build.tau_bounds(H)
         t0 = time.perf_counter()
         r = osqp.OSQP()
         r.setup(pm, qd, amat, lo, up, **s0.settings)

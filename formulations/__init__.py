@@ -157,5 +157,7 @@ def solve_joint(
         anchor=anchor,
     )
     prep_time = time.perf_counter() - start
-    result: JointResult = module.solve(problem, parsed, plugs)
+    result: JointResult = (
+        module.solve(problem, parsed, plugs) if spec.plugins else module.solve(problem, parsed)
+    )
     return replace(result, setup_time=result.setup_time + prep_time)

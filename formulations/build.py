@@ -43,6 +43,8 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from us_core import InputError
+
 __all__ = [
     "Pattern",
     "QPData",
@@ -52,7 +54,9 @@ __all__ = [
     "num_variables",
     "objective",
     "pattern",
+    "precision_entries",
     "precision_factors",
+    "precision_matrices",
     "prior_term",
     "smoothness_term",
     "tau_bounds",
@@ -351,6 +355,27 @@ def objective(
         dd = chain[:-2] - 2.0 * chain[1:-1] + chain[2:]
         smooth = smoothness * float(np.einsum("ti,ti->", dd, dd))
     return float(prior + goal + smooth)
+
+
+def precision_entries(covariances: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Entries (p00, p01, p11) of Σ_t⁻¹ for covariances (H, 2, 2), symmetrised first.
+
+    Raises
+    ------
+    InputError
+        Naming ``covariances`` when one is not positive definite.
+    """
+    c00, c11 = covariances[:, 0, 0], covariances[:, 1, 1]
+    c01 = 0.5 * (covariances[:, 0, 1] + covariances[:, 1, 0])
+    det = c00 * c11 - c01 * c01
+    if ((det <= 0) | (c00 <= 0)).any():
+        raise InputError("covariances", "must be positive definite")
+    return c11 / det, -c01 / det, c00 / det
+
+
+def precision_matrices(p00: FloatArray, p01: FloatArray, p11: FloatArray) -> FloatArray:
+    """The symmetric 2×2 precisions (H, 2, 2) from their entries."""
+    return np.stack((np.stack((p00, p01), axis=-1), np.stack((p01, p11), axis=-1)), axis=-2)
 
 
 def precision_factors(precisions: FloatArray) -> FloatArray:

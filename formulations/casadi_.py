@@ -7,16 +7,17 @@ as the other back-ends' and a repeated solve is one call.
 - **QP** (no turn radius): solved for the step δ = x − x_ref from the round's warm start (as
   :mod:`formulations.osqp_`), then polished exactly by :mod:`formulations.refine`.
 - **Turn radius R** (hard): first the QP reassignment loop; then the NLP, started from that
-  QP solution of the same frame (from the per-waypoint solution IPOPT took ~6× longer and ended
-  in a worse local optimum in 9–29 % of frames), again in reassignment rounds. The constraint
-  is the check of :mod:`formulations.turning` written smoothly: the chain (y_0 where given,
-  then y_1..y_H) is thinned as the check does at the QP solution, and the NLP keeps that
-  thinning — every kept step ≥ 1.01·0.05 m, every dropped point within 0.99·0.05 m of its kept
-  predecessor — so the check sees exactly the NLP's points. At each interior kept point, with
-  steps a and b, ‖â − b̂‖² ≤ ((‖a‖ + ‖b‖)/(2R))², i.e. 2·sin(θ/2) ≤ mean step / R. The
-  lower bound on the kept steps is the guard against vanishing steps: the squared
-  Menger-curvature form alone let IPOPT return coincident waypoints on a U-turn, a kink it
-  does not see. A result is ``OPTIMAL`` only if the measured curvature is ≤ 1/R within 1 %.
+  QP solution of the same frame (closer to the constrained optimum than the per-waypoint
+  solution, so IPOPT needs fewer iterations and ends in a worse local optimum less often),
+  again in reassignment rounds. The constraint is the check of :mod:`formulations.turning`
+  written smoothly: the chain (y_0 where given, then y_1..y_H) is thinned as the check does at
+  the QP solution, and the NLP keeps that thinning — every kept step ≥ 1.01·0.05 m, every
+  dropped point within 0.99·0.05 m of its kept predecessor — so the check sees exactly the
+  NLP's points. At each interior kept point, with steps a and b,
+  ‖â − b̂‖² ≤ ((‖a‖ + ‖b‖)/(2R))², i.e. 2·sin(θ/2) ≤ mean step / R. The lower bound on the
+  kept steps guards against vanishing steps: with the curvature form alone IPOPT may put
+  waypoints on top of each other, a kink that form does not see. A result is ``OPTIMAL`` only
+  if the measured curvature is ≤ 1/R within 1 %.
 """
 
 from __future__ import annotations
@@ -34,18 +35,17 @@ from formulations import options as opt
 from formulations import refine as refine_
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
+from us_core.validation import check_positive
 
 __all__ = ["OPTIONS", "nlp_function", "qp_function", "solve"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
+#: Options of this back-end (beside ``max_rounds``): the QP's, then the turn-radius NLP's.
 OPTIONS: dict[str, opt.Option] = {
-    "eps_abs": opt.Option(1e-5, opt.positive, "OSQP absolute tolerance (QP)"),
-    "eps_rel": opt.Option(1e-5, opt.positive, "OSQP relative tolerance (QP)"),
-    "max_iter": opt.Option(4000, opt.integer(1), "OSQP iteration cap per QP solve"),
-    "refine": opt.Option(True, opt.boolean, "exact active-set polish of the QP"),
-    "ipopt_tol": opt.Option(1e-8, opt.positive, "IPOPT tolerance (turn-radius NLP)"),
+    **opt.OSQP_QP,
+    "ipopt_tol": opt.Option(1e-8, check_positive, "IPOPT tolerance (turn-radius NLP)"),
     "ipopt_max_iter": opt.Option(500, opt.integer(1), "IPOPT iteration cap per NLP solve"),
     "nlp_rounds": opt.Option(100, opt.integer(1), "cap on NLP solve → reassign rounds"),
 }
@@ -364,11 +364,8 @@ def _straight_chain(
     return out if anchor is None else out[1:]
 
 
-def solve(
-    problem: JointProblem, options: dict[str, Any], plugins: tuple[Any, ...] = ()
-) -> JointResult:
+def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     """QP reassignment loop, then (with a turn radius) the NLP loop from the QP solution."""
-    del plugins  # not a capability of this back-end (checked by the registry)
     start = time.perf_counter()
     h = problem.horizon
     qp = _QPData(problem)

@@ -69,7 +69,7 @@ from formulations import options as opt
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
 from us_core import GoalPath, InputError
-from us_core import _kernels as K
+from us_core.validation import check_integer
 
 __all__ = ["OPTIONS", "SOLVERS", "CvxpyJointSolver", "PluginContext", "solve"]
 
@@ -200,9 +200,7 @@ class CvxpyJointSolver:
         plugins: Sequence[Plugin] = (),
         context: dict[str, Any] | None = None,
     ):
-        if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
-            raise InputError("horizon", f"must be an integer >= 1, got {horizon!r}")
-        h = self.horizon = int(horizon)
+        h = self.horizon = check_integer("horizon", horizon, low=1)
         self.solver = opt.one_of(*SOLVERS)("solver", solver)
         self._values: dict[str, Any] = {"smoothness": 0.0, "anchor": None}
         self.y = cp.Variable((h, 2), name="y")
@@ -234,7 +232,6 @@ class CvxpyJointSolver:
             cost += cp.sum_squares(sm[1] * (y[1] - 2 * y[0]) + sm[2:4])
         seg = par["seg"]
         self.g_local = seg[:, 0:2] + cp.multiply(seg[:, 2:4], cp.reshape(tau, (h, 1), order="C"))
-        self.base_cost = cost
         constraints: list[Any] = [tau >= 0, tau <= 1]
         self.plugin_constraints: list[Any] = []
         self.plugin_costs: list[Any] = []
@@ -292,7 +289,7 @@ class CvxpyJointSolver:
         missing = [k for k in ("means", "covariances", "lambdas", "goal", "segments") if k not in v]
         if missing:
             self._pending |= set(changes)
-            return  # the first update may come in parts; solve() checks completeness
+            return  # the first update may come in parts; solve() refuses an incomplete one
         changed = self._pending | set(changes)
         self._pending = set()
         h = self.horizon
@@ -311,8 +308,8 @@ class CvxpyJointSolver:
             if cov.shape != (h, 2, 2):
                 raise InputError("covariances", f"must have shape ({h}, 2, 2), got {cov.shape}")
             if "covariances" in changed or self._factors is None:
-                prec, _ = K.inv2(cov)
-                self._factors = build.precision_factors(0.5 * (prec + np.swapaxes(prec, 1, 2)))
+                prec = build.precision_matrices(*build.precision_entries(cov))
+                self._factors = build.precision_factors(prec)
             fac = self._factors
             c = np.einsum("tij,tj->ti", fac, means - origin)
             p["prior"].value = np.column_stack((fac[:, 0, 0], fac[:, 0, 1], fac[:, 1, 1], c))
@@ -335,9 +332,16 @@ class CvxpyJointSolver:
                 e = sw * (np.asarray(anchor, dtype=float) - origin)
                 p["smooth"].value = np.array([sw, sw, e[0], e[1]])
 
-    def solve(self, warm: tuple[FloatArray, FloatArray] | None = None) -> CvxpySolution:
-        """Solve with the current parameters (the first call compiles the problem)."""
-        del warm  # Clarabel is an interior-point method; OSQP warm starts through cvxpy itself
+    def solve(self) -> CvxpySolution:
+        """Solve with the current parameters (the first call compiles the problem).
+
+        No warm start is passed: Clarabel is an interior-point method, and with OSQP cvxpy
+        warm-starts from the previous solution itself.
+        """
+        if self.origin is None or self._pending:
+            raise InputError(
+                "solve", "call update() with means, covariances, lambdas, goal and segments first"
+            )
         start = time.perf_counter()
         try:
             self.problem.solve(solver=self.solver, warm_start=True, **_SETTINGS[self.solver])
@@ -437,15 +441,12 @@ def solve(
         anchor=problem.anchor,
     )
     setup_time = time.perf_counter() - start
-    first = {"done": False}
 
     def solve_fixed(segments: IntArray, warm: FloatArray, taus: FloatArray) -> reassign.Round:
         t0 = time.perf_counter()
         solver.update(segments=segments)
         sol = solver.solve()
         elapsed = time.perf_counter() - t0
-        if not first["done"]:
-            first["done"] = True
         prefix = sol.prefix - problem.origin if sol.status.has_solution else None
         tau = sol.taus if sol.status.has_solution else None
         return reassign.Round(

@@ -19,7 +19,7 @@ included; or a :class:`~formulations.JointResult` given as ``heuristic=``). ``ex
 ``optimality_gap`` (J_heuristic − J) / J, with plug-in costs added to both J's.
 The certificate holds over the candidate windows (over every assignment with
 ``window=None``) and to SCIP's tolerances. For small problems: the MIQP grows with H·|W|
-(20 waypoints with all 30 segments as candidates took 6 s p50, 11 s p95 in BENCHMARKS.md).
+binaries (BENCHMARKS.md gives its times).
 """
 
 from __future__ import annotations
@@ -33,11 +33,12 @@ import cvxpy as cp
 import numpy as np
 from numpy.typing import NDArray
 
-from formulations import cvxpy_, reassign
+from formulations import build, cvxpy_, reassign
 from formulations import options as opt
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
 from us_core import InputError
+from us_core.validation import check_integer, check_positive
 
 __all__ = ["OPTIONS", "candidate_windows", "solve"]
 
@@ -48,7 +49,7 @@ IntArray = NDArray[np.int64]
 def _window(name: str, value: Any) -> int | None:
     if value is None:
         return None
-    return opt.integer(0)(name, value)
+    return check_integer(name, value, low=0)
 
 
 def _heuristic(name: str, value: Any) -> JointResult | None:
@@ -59,9 +60,9 @@ def _heuristic(name: str, value: Any) -> JointResult | None:
 
 OPTIONS: dict[str, opt.Option] = {
     "window": opt.Option(5, _window, "candidate segments either side (None: all segments)"),
-    "time_limit": opt.Option(60.0, opt.positive, "SCIP time limit [s]"),
-    "mip_gap": opt.Option(1e-9, opt.positive, "SCIP relative gap to stop at"),
-    "feastol": opt.Option(1e-6, opt.positive, "SCIP feasibility tolerance (its default)"),
+    "time_limit": opt.Option(60.0, check_positive, "SCIP time limit [s]"),
+    "mip_gap": opt.Option(1e-9, check_positive, "SCIP relative gap to stop at"),
+    "feastol": opt.Option(1e-6, check_positive, "SCIP feasibility tolerance (its default)"),
     "heuristic": opt.Option(None, _heuristic, "a JointResult to certify (default: cvxpy's)"),
 }
 
@@ -87,7 +88,7 @@ def candidate_windows(segments: IntArray, num_segments: int, half: int | None) -
 
 def _miqp(
     problem: JointProblem, windows: IntArray, plugins: tuple[Any, ...]
-) -> tuple[cp.Problem, cp.Variable, cp.Variable, cp.Variable, Any]:
+) -> tuple[cp.Problem, cp.Variable]:
     h, width = windows.shape
     goal = problem.goal
     a = goal.starts[windows] - problem.origin  # (H, W, 2)
@@ -97,7 +98,7 @@ def _miqp(
     w = cp.Variable((h, width), name="w")
     gx = cp.sum(cp.multiply(z, a[..., 0]) + cp.multiply(w, d[..., 0]), axis=1)
     gy = cp.sum(cp.multiply(z, a[..., 1]) + cp.multiply(w, d[..., 1]), axis=1)
-    fac = _factors(problem)
+    fac = build.precision_factors(problem.precisions)
     c = np.einsum("tij,tj->ti", fac, problem.means)
     cost = cp.sum_squares(
         cp.multiply(fac[:, 0, 0], y[:, 0]) + cp.multiply(fac[:, 0, 1], y[:, 1]) - c[:, 0]
@@ -140,13 +141,7 @@ def _miqp(
     miqp = cp.Problem(cp.Minimize(cost + extra), constraints + plug_constraints)
     if not miqp.is_dcp():
         raise InputError("plugins", "the plug-ins make the problem non-convex (not DCP)")
-    return miqp, y, z, w, extra
-
-
-def _factors(problem: JointProblem) -> FloatArray:
-    from formulations.build import precision_factors
-
-    return precision_factors(problem.precisions)
+    return miqp, z
 
 
 def solve(
@@ -165,7 +160,7 @@ def solve(
         )
     base = heuristic.segments if heuristic.status.has_solution else problem.start.segments
     windows = candidate_windows(base, problem.goal.num_segments, options["window"])
-    miqp, _, z, _, _ = _miqp(problem, windows, plugins)
+    miqp, z = _miqp(problem, windows, plugins)
     setup_time = time.perf_counter() - start
     t0 = time.perf_counter()
     scip_params = {
@@ -194,20 +189,13 @@ def solve(
     if model is None or z.value is None or not status.has_solution:
         if status.has_solution:
             status = Status.SOLVER_ERROR
-        nan = np.full((problem.horizon, 2), np.nan)
-        outcome = reassign.LoopOutcome(
+        outcome = reassign.LoopOutcome.failed(
             status,
             base,
-            np.full(problem.horizon, np.nan),
-            nan,
-            math.nan,
-            (),
-            1,
-            0,
-            miqp_time,
-            f"SCIP: {raw}",
-            False,
-            None,
+            rounds=1,
+            solver_iterations=0,
+            solve_time=miqp_time,
+            message=f"SCIP: {raw}",
         )
         return reassign.finish(problem, outcome, "global", setup_time, info)
     # SCIP's bound refers to its own (shifted) objective; the difference to its incumbent does

@@ -2,21 +2,21 @@
 
 Each back-end declares its options as a mapping name → :class:`Option` (a default and a check);
 :func:`parse` rejects an unknown name with an :class:`~us_core.InputError` naming it and listing
-the valid ones, and checks every value.
+the valid ones, and checks every value. The checks are those of :mod:`us_core.validation`; this
+module adds only the ones that take a parameter (a bound, a list of valid strings).
 """
 
 from __future__ import annotations
 
-import math
+import functools
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-
 from us_core import InputError
+from us_core.validation import check_bool, check_integer, check_number, check_positive
 
-__all__ = ["COMMON", "Option", "boolean", "integer", "one_of", "parse", "positive"]
+__all__ = ["COMMON", "OSQP_QP", "Option", "integer", "non_negative", "one_of", "parse"]
 
 
 @dataclass(frozen=True)
@@ -28,31 +28,14 @@ class Option:
     doc: str = ""
 
 
-def positive(name: str, value: Any) -> float:
-    """A finite number > 0."""
-    if isinstance(value, bool) or not isinstance(value, int | float | np.integer | np.floating):
-        raise InputError(name, f"must be a number > 0, got {value!r}")
-    if not math.isfinite(value) or value <= 0:
-        raise InputError(name, f"must be finite and > 0, got {value!r}")
-    return float(value)
-
-
 def integer(minimum: int) -> Callable[[str, Any], int]:
-    """An integer ≥ ``minimum``."""
-
-    def check(name: str, value: Any) -> int:
-        if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < minimum:
-            raise InputError(name, f"must be an integer >= {minimum}, got {value!r}")
-        return int(value)
-
-    return check
+    """The check of an integer ≥ ``minimum`` (:func:`us_core.validation.check_integer`)."""
+    return functools.partial(check_integer, low=minimum)
 
 
-def boolean(name: str, value: Any) -> bool:
-    """True or False."""
-    if not isinstance(value, bool | np.bool_):
-        raise InputError(name, f"must be True or False, got {value!r}")
-    return bool(value)
+def non_negative(name: str, value: Any) -> float:
+    """A finite number ≥ 0 (:func:`us_core.validation.check_number`)."""
+    return check_number(name, value, low=0.0)
 
 
 def one_of(*valid: str) -> Callable[[str, Any], str]:
@@ -73,6 +56,17 @@ COMMON: dict[str, Option] = {
     "max_rounds": Option(
         50, integer(1), "cap on solve → reassign rounds (1 keeps the starting assignment)"
     ),
+}
+
+
+#: Options of the back-ends that solve the QP with OSQP (``osqp``, ``casadi``): its tolerances
+#: and iteration cap, and the exact polish of :mod:`formulations.refine`. The defaults keep the
+#: facts of CONTRACT §3 at 1e-6 relative.
+OSQP_QP: dict[str, Option] = {
+    "eps_abs": Option(1e-5, check_positive, "OSQP absolute tolerance"),
+    "eps_rel": Option(1e-5, check_positive, "OSQP relative tolerance"),
+    "max_iter": Option(4000, integer(1), "OSQP iteration cap per QP solve"),
+    "refine": Option(True, check_bool, "exact active-set polish (formulations.refine)"),
 }
 
 

@@ -8,18 +8,17 @@ factorisation is kept when P does not change).
 
 Accuracy, three measures that the facts of CONTRACT §3 need (the tests show them):
 
-- the local frame (centred on the anchor, else μ_1): in raw map coordinates OSQP at its default
-  tolerance returned objectives 20–34 % off;
+- the local frame (centred on the anchor, else μ_1, :mod:`formulations.problem`);
 - the QP is solved for the step δ = x − x_ref from a reference point (the warm start: the exact
   per-waypoint solution, then the previous solution), so that OSQP's relative tolerances and
-  its cost scaling refer to the gradient there; from the raw variables OSQP needed thousands of
-  iterations at 1e-9 on the smoothed problem and still missed 1e-6, in δ it needs tens to
-  hundreds at ``eps = 1e-5``;
+  its cost scaling refer to the gradient there rather than to the size of the coordinates (on
+  the smoothed problem, whose P is ill-conditioned, the raw variables need far more iterations
+  for the same J);
 - an exact polish (:mod:`formulations.refine`, on by default): the active set of the τ bounds
   that OSQP found, one banded KKT solve, the KKT signs checked; ``OPTIMAL`` then means exact to
   rounding. When the polish cannot verify KKT the OSQP solution is kept as
-  ``OPTIMAL_INACCURATE``. OSQP's own polishing is off (it prints a line whenever no bound is
-  active, and judged by its residuals it once accepted a worse point).
+  ``OPTIMAL_INACCURATE``. OSQP's own polishing is off: it prints a line whenever no bound is
+  active, and it judges a point by its residuals, not by the KKT signs.
 
 J is never taken from OSQP: it is recomputed from the returned arrays.
 """
@@ -33,6 +32,7 @@ from typing import Any
 
 import numpy as np
 import osqp
+import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from formulations import build, reassign
@@ -41,21 +41,18 @@ from formulations import refine as refine_
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
 from us_core import GoalPath, InputError
+from us_core.validation import check_bool, check_integer, check_number
 
 __all__ = ["OPTIONS", "OsqpJointSolver", "OsqpSolution", "solve"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-#: Options of this back-end (beside ``max_rounds``); defaults chosen so that the facts of
-#: CONTRACT §3 hold at 1e-6 relative.
+#: Options of this back-end (beside ``max_rounds``).
 OPTIONS: dict[str, opt.Option] = {
-    "eps_abs": opt.Option(1e-5, opt.positive, "OSQP absolute tolerance"),
-    "eps_rel": opt.Option(1e-5, opt.positive, "OSQP relative tolerance"),
-    "max_iter": opt.Option(4000, opt.integer(1), "OSQP iteration cap per solve"),
-    "polishing": opt.Option(False, opt.boolean, "OSQP's own polishing"),
-    "refine": opt.Option(True, opt.boolean, "exact active-set polish (formulations.refine)"),
-    "time_limit": opt.Option(0.0, lambda n, v: 0.0 if v == 0 else opt.positive(n, v), "[s]"),
+    **opt.OSQP_QP,
+    "polishing": opt.Option(False, check_bool, "OSQP's own polishing"),
+    "time_limit": opt.Option(0.0, opt.non_negative, "OSQP time limit per solve [s], 0: none"),
 }
 
 _STATUS = {
@@ -95,8 +92,6 @@ class _FullMatrix:
     """P x for the symmetric P given by its upper-triangle CSC data (a fixed pattern)."""
 
     def __init__(self, pattern: build.Pattern):
-        import scipy.sparse as sp
-
         upper = pattern.matrix(np.arange(1.0, pattern.nnz + 1.0))
         full = (upper + sp.triu(upper, 1).T).tocsr()
         full.sort_indices()
@@ -145,9 +140,7 @@ class OsqpJointSolver:
     UPDATE_KEYS = ("means", "covariances", "lambdas", "goal", "segments", "smoothness", "anchor")
 
     def __init__(self, horizon: int, *, refine: bool = True, **settings: Any):
-        if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
-            raise InputError("horizon", f"must be an integer >= 1, got {horizon!r}")
-        self.horizon = int(horizon)
+        self.horizon = check_integer("horizon", horizon, low=1)
         self.refine = bool(refine)
         self.settings: dict[str, Any] = {
             "eps_abs": 1e-5,
@@ -187,13 +180,7 @@ class OsqpJointSolver:
                 raise InputError(
                     "covariances", f"must be finite with shape ({h}, 2, 2), got {a.shape}"
                 )
-            # Precision entries (p00, p01, p11) of the symmetrised covariances.
-            c00, c11 = a[:, 0, 0], a[:, 1, 1]
-            c01 = 0.5 * (a[:, 0, 1] + a[:, 1, 0])
-            det = c00 * c11 - c01 * c01
-            if ((det <= 0) | (c00 <= 0)).any():
-                raise InputError("covariances", "must be positive definite")
-            return (c11 / det, -c01 / det, c00 / det)
+            return build.precision_entries(a)
         if key == "lambdas":
             a = np.asarray(value, dtype=float)
             if a.shape != (h,) or not np.isfinite(a).all() or (a < 0).any():
@@ -209,10 +196,7 @@ class OsqpJointSolver:
                 raise InputError("segments", f"must be integers with shape ({h},), got {a.shape}")
             return a.astype(np.int64)
         if key == "smoothness":
-            w = float(value)
-            if not np.isfinite(w) or w < 0:
-                raise InputError("smoothness", f"must be finite and >= 0, got {value!r}")
-            return w
+            return check_number("smoothness", value, low=0.0)
         if key == "anchor":
             if value is None:
                 return None
@@ -269,7 +253,7 @@ class OsqpJointSolver:
         ``prefix`` (world coordinates) and ``taus`` are the first reference point (default
         y = μ, τ = ½). Give a good one: OSQP scales the cost by the size of q at setup, i.e.
         by the gradient at the reference, and a reference far from the optimum slows every
-        later solve (4000 instead of 150 iterations measured on a leaving-the-lane scene).
+        later solve.
         """
         start = time.perf_counter()
         given = {
@@ -422,11 +406,8 @@ class OsqpJointSolver:
         return self._solver
 
 
-def solve(
-    problem: JointProblem, options: dict[str, Any], plugins: tuple[Any, ...] = ()
-) -> JointResult:
+def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     """Run the reassignment loop with one :class:`OsqpJointSolver` (see the module docstring)."""
-    del plugins  # not a capability of this back-end (checked by the registry)
     start = time.perf_counter()
     settings = {k: options[k] for k in ("eps_abs", "eps_rel", "max_iter", "polishing")}
     if options["time_limit"]:

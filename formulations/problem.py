@@ -6,8 +6,8 @@ back-end. Nothing of ``us_core`` is re-implemented here.
 
 Local frame: every back-end solves in coordinates centred on the actor (the anchor y_0 when
 given, else the first mean μ_1). In raw map coordinates (x ≈ 1000 m) the constant and linear
-parts of the QP dwarf its curvature, and OSQP at its default tolerance returned objectives
-20–34 % off; J is invariant under the translation, so nothing else changes.
+parts of the QP dwarf its curvature, and a first-order solver's relative tolerances then leave
+J far off; J is invariant under the translation, so nothing else changes.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import us_core
 from formulations.build import objective
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
 from us_core.geometry import Projection, project
-from us_core.inputs import check_number
+from us_core.validation import check_number, check_positive
 
 __all__ = ["Assignment", "JointProblem", "prepare"]
 
@@ -148,14 +148,8 @@ def prepare(
         As ``us_core.stitch`` for the trajectory, goal, footprints and params; and for
         ``smoothness`` < 0, ``turn_radius`` ≤ 0 and an ``anchor`` that is not a finite point.
     """
-    w = check_number("smoothness", smoothness)
-    if w < 0:
-        raise InputError("smoothness", f"must be >= 0, got {smoothness!r}")
-    radius = None
-    if turn_radius is not None:
-        radius = check_number("turn_radius", turn_radius)
-        if radius <= 0:
-            raise InputError("turn_radius", f"must be > 0 [m], got {turn_radius!r}")
+    w = check_number("smoothness", smoothness, low=0.0)
+    radius = None if turn_radius is None else check_positive("turn_radius", turn_radius)
     y0 = None
     if anchor is not None:
         y0 = us_core.inputs.as_points("anchor", anchor)

@@ -64,6 +64,35 @@ class LoopOutcome:
     converged: bool
     last: Round | None
 
+    @classmethod
+    def failed(
+        cls,
+        status: Status,
+        segments: IntArray,
+        *,
+        rounds: int,
+        solver_iterations: int,
+        solve_time: float,
+        message: str,
+        last: Round | None = None,
+    ) -> LoopOutcome:
+        """An outcome without a solution: NaN arrays, no history."""
+        h = segments.shape[0]
+        return cls(
+            status,
+            segments,
+            np.full(h, np.nan),
+            np.full((h, 2), np.nan),
+            math.nan,
+            (),
+            rounds,
+            solver_iterations,
+            solve_time,
+            message,
+            False,
+            last,
+        )
+
 
 def run(
     problem: JointProblem,
@@ -97,19 +126,14 @@ def run(
         if not out.status.has_solution or out.prefix is None or out.taus is None:
             detail = out.message or out.status.value
             if best is None:
-                return LoopOutcome(
+                return LoopOutcome.failed(
                     out.status,
                     seg,
-                    np.full(seg.shape, np.nan),
-                    np.full((problem.horizon, 2), np.nan),
-                    math.nan,
-                    (),
-                    r,
-                    iterations,
-                    solve_time,
-                    detail,
-                    False,
-                    out,
+                    rounds=r,
+                    solver_iterations=iterations,
+                    solve_time=solve_time,
+                    message=detail,
+                    last=out,
                 )
             message = f"round {r}: {detail}; kept round {r - 1}"
             break
@@ -164,43 +188,32 @@ def finish(
     if extras:
         info.update(extras)
     h = problem.horizon
-    if not outcome.status.has_solution:
-        nan2 = np.full((h, 2), np.nan)
-        return JointResult(
-            prefix=nan2,
-            goal_points=nan2.copy(),
-            segments=outcome.segments,
-            taus=np.full(h, np.nan),
-            objective=math.nan,
-            status=outcome.status,
-            backend=backend,
-            iterations=outcome.rounds,
-            solver_iterations=outcome.solver_iterations,
-            setup_time=setup_time,
-            solve_time=outcome.solve_time,
-            path=nan2.copy(),
-            lambdas=problem.lambdas,
-            breakaway=problem.stitched.breakaway,
-            history=outcome.history,
-            message=outcome.message,
-            extras=info,
-            problem=problem,
-        )
-    goal_local = problem.goal_points_local(outcome.segments, outcome.taus)
-    prefix = outcome.prefix + problem.origin
+    if outcome.status.has_solution:
+        goal_local = problem.goal_points_local(outcome.segments, outcome.taus)
+        prefix = outcome.prefix + problem.origin
+        goal_points = goal_local + problem.origin
+        taus = outcome.taus
+        objective = problem.local_objective(outcome.prefix, goal_local)
+        path = full_path(prefix, problem.goal, problem.params)
+    else:
+        prefix = np.full((h, 2), np.nan)
+        goal_points = prefix.copy()
+        taus = np.full(h, np.nan)
+        objective = math.nan
+        path = prefix.copy()
     return JointResult(
         prefix=prefix,
-        goal_points=goal_local + problem.origin,
+        goal_points=goal_points,
         segments=outcome.segments,
-        taus=outcome.taus,
-        objective=problem.local_objective(outcome.prefix, goal_local),
+        taus=taus,
+        objective=objective,
         status=outcome.status,
         backend=backend,
         iterations=outcome.rounds,
         solver_iterations=outcome.solver_iterations,
         setup_time=setup_time,
         solve_time=outcome.solve_time,
-        path=full_path(prefix, problem.goal, problem.params),
+        path=path,
         lambdas=problem.lambdas,
         breakaway=problem.stitched.breakaway,
         history=outcome.history,

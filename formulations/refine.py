@@ -1,16 +1,14 @@
 """Exact polishing of a QP solution: a primal-dual active set on the τ bounds.
 
 First-order solvers (OSQP's ADMM) stop at a tolerance; the facts of CONTRACT §3 want J to
-1e-6 relative, and on the smoothed problem (its second differences make P ill-conditioned)
-ADMM in the raw variables needed thousands of iterations for that (in the step δ from a
-reference, :mod:`formulations.osqp_`, far fewer, and J came within ~1e-7). OSQP's own
-polishing is judged by its residuals and prints a line whenever no bound is active. The
-only inequalities of the joint QP are 0 ≤ τ_t ≤ 1, so once a solver has (nearly) found the
-active set, the optimum is one linear solve away: fix the active τ's at their bounds, solve
-the KKT system of the rest, check the signs. A primal-dual active-set step (Hintermüller,
-Ito & Kunisch 2002) repairs a slightly wrong guess in a few iterations, and the primal
-active-set method (Nocedal & Wright, Alg. 16.3) takes over if those steps cycle;
-:meth:`BandedKKT.refine` reports failure rather than guess.
+1e-6 relative, which on the smoothed problem (its second differences make P ill-conditioned)
+takes ADMM many iterations. OSQP's own polishing is judged by its residuals and prints a line
+whenever no bound is active. The only inequalities of the joint QP are 0 ≤ τ_t ≤ 1, so once a
+solver has (nearly) found the active set, the optimum is one linear solve away: fix the active
+τ's at their bounds, solve the KKT system of the rest, check the signs. A primal-dual
+active-set step (Hintermüller, Ito & Kunisch 2002) repairs a slightly wrong guess in a few
+iterations, and the primal active-set method (Nocedal & Wright, Alg. 16.3) takes over if those
+steps cycle; :meth:`BandedKKT.refine` reports failure rather than guess.
 
 The variables are reordered per waypoint (y_tx, y_ty, τ_t), which makes P banded (bandwidth 6
 with smoothness); the system is solved with LAPACK's banded Cholesky, whose factor is kept

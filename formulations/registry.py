@@ -25,12 +25,22 @@ __all__ = [
 ]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class Backend:
     """A back-end: its module, the packages it needs and what it can do.
 
+    Every field is a keyword; a capability not named is off.
+
     Attributes
     ----------
+    name : str
+        The name :func:`formulations.solve_joint` takes as ``backend``.
+    module : str
+        The module holding ``OPTIONS`` and ``solve`` (imported on first use).
+    requires : tuple of str
+        The packages it imports.
+    description : str
+        One line for listings.
     qp : bool
         Solves the convex QP with the assignment fixed.
     nlp : bool
@@ -46,58 +56,48 @@ class Backend:
     name: str
     module: str
     requires: tuple[str, ...]
-    qp: bool
-    nlp: bool
-    integer: bool
-    warm_start: bool
-    plugins: bool
     description: str
+    qp: bool = False
+    nlp: bool = False
+    integer: bool = False
+    warm_start: bool = False
+    plugins: bool = False
 
 
 BACKENDS: dict[str, Backend] = {
     "osqp": Backend(
-        "osqp",
-        "formulations.osqp_",
-        ("osqp",),
-        True,
-        False,
-        False,
-        True,
-        False,
-        "sparse QP straight into OSQP, set up once per horizon, warm re-solves",
+        name="osqp",
+        module="formulations.osqp_",
+        requires=("osqp",),
+        qp=True,
+        warm_start=True,
+        description="sparse QP straight into OSQP, set up once per horizon, warm re-solves",
     ),
     "casadi": Backend(
-        "casadi",
-        "formulations.casadi_",
-        ("casadi",),
-        True,
-        True,
-        False,
-        True,
-        False,
-        "CasADi qpsol (osqp plugin); turn radius as an IPOPT NLP started from the QP",
+        name="casadi",
+        module="formulations.casadi_",
+        requires=("casadi",),
+        qp=True,
+        nlp=True,
+        warm_start=True,
+        description="CasADi qpsol (osqp plugin); turn radius as an IPOPT NLP started from the QP",
     ),
     "cvxpy": Backend(
-        "cvxpy",
-        "formulations.cvxpy_",
-        ("cvxpy",),
-        True,
-        False,
-        False,
-        True,
-        True,
-        "DPP-parameterised cvxpy problem compiled once (OSQP or Clarabel), with plug-ins",
+        name="cvxpy",
+        module="formulations.cvxpy_",
+        requires=("cvxpy",),
+        qp=True,
+        warm_start=True,
+        plugins=True,
+        description="DPP-parameterised cvxpy problem compiled once (Clarabel or OSQP), plug-ins",
     ),
     "global": Backend(
-        "global",
-        "formulations.global_",
-        ("cvxpy", "pyscipopt"),
-        False,
-        False,
-        True,
-        False,
-        True,
-        "MIQP over a candidate window of segments (cvxpy + SCIP): certified gap",
+        name="global",
+        module="formulations.global_",
+        requires=("cvxpy", "pyscipopt"),
+        integer=True,
+        plugins=True,
+        description="MIQP over a candidate window of segments (cvxpy + SCIP): certified gap",
     ),
 }
 

@@ -1,21 +1,85 @@
 """Every numerical tolerance of the test suite, in one table (as osqp-python's conftest).
 
-Each entry says what it bounds and why it is that size.
+Each entry says what it bounds and why it is that size. Relative entries end in ``_rel``, absolute
+ones in ``_abs`` (metres unless said otherwise); the unsuffixed ones serve as both.
 """
 
-TOL = {
-    # Closed forms against each other (same maths, different rounding): float64 noise.
+TOL: dict[str, float] = {
+    # -- rounding ---------------------------------------------------------------------------
+    # The same formula or closed form computed twice, or a batch against one call each
+    # (float64 rounding of values of order one to a hundred).
+    "rounding": 1e-12,
+    # Closed forms against each other (same maths, different order of operations), and
+    # coordinates computed two ways: float64 noise on values of tens of metres.
     "closed_form": 1e-9,
-    # numba kernels against the numpy kernels (the issue's bound).
+    # numba kernels against the numpy kernels.
     "numba": 1e-9,
+    # -- us_core ----------------------------------------------------------------------------
     # Brute force samples the path every ~1 mm: the sampled objective is above the exact optimum
     # by at most O(h²·‖W‖) with h the spacing; relative bound on the objective.
     "brute_force_rel": 1e-4,
     "brute_force_abs": 1e-6,
+    # The same for a squared Mahalanobis distance [m²] sampled every 2 mm with ‖W‖ ~ 10.
+    "brute_force_sq_abs": 1e-5,
+    # A compatibility score exp(−D²/2) from D² minimised over a 1 mm sampling of G, relative.
+    "sampled_score_rel": 1e-3,
+    # A score that must vanish: an actor 50 m from the path with Σ = I.
+    "vanishing_score": 1e-100,
     # Exact ≤ alternating and monotone alternating, up to rounding of the objective.
     "objective_order": 1e-9,
-    # Rigid motions of the scene: positions move with it to rounding of coordinates ~1e3 m.
+    # Rigid motions of the scene: positions move with it to rounding of coordinates ~1e3 m;
+    # objectives relative, and absolute near zero.
     "rigid_motion": 1e-6,
+    "rigid_objective_abs": 1e-8,
     # λ → ∞ puts y on the path: distance bound at λ0 = 1e9 with Σ ~ 1 m².
     "on_path": 1e-6,
+    # A point set narrower than this [m] is no path (GoalPath merges closer points).
+    "degenerate_abs": 1e-6,
+    # -- formulations -------------------------------------------------------------------------
+    # w = 0: J against the sum of the exact per-waypoint optima (CONTRACT §3), relative.
+    "exact_sum_rel": 1e-6,
+    # ... and never above the alternating method's sum, up to rounding of the sums.
+    "order_rel": 1e-9,
+    # With smoothness: back-ends against each other (OSQP-based ones stop at eps 1e-5 before
+    # their exact polish, cvxpy's Clarabel at 1e-10), relative.
+    "agree_rel": 1e-5,
+    # The global J against each heuristic's: SCIP solves to a relative gap of 1e-9 and the
+    # chosen assignment is re-solved exactly, so only rounding remains.
+    "global_rel": 1e-7,
+    # The reassignment loop: J per round non-increasing up to rounding, relative.
+    "monotone_rel": 1e-12,
+    # Turn radius: measured curvature ≤ (1/R)·(1 + 1 %), CONTRACT §3.
+    "curvature_rel": 1e-2,
+    # J with a turn radius ≥ the unconstrained J, up to solver tolerance, relative.
+    "turn_order_rel": 1e-6,
+    # Plug-in constraints at the returned arrays [m] (solver feasibility tolerance).
+    "plugin_abs": 1e-6,
+    # The build module's assembled QP against the formula, relative (float64 rounding of the
+    # constants, ~|μ|²·‖Σ⁻¹‖ in the local frame), and absolute near J = 0.
+    "build_rel": 1e-10,
+    "build_abs": 1e-9,
+    # Residual checks of a solution: τ bounds and goal points on their segments [m].
+    "feasible_abs": 1e-7,
+    # A scene whose exact τ's are all inside (0, 1) by at least this (a test's precondition).
+    "interior_abs": 1e-6,
+    # The projections as the assignment: J with g_t = Π_G(y_t) is never above J, relative.
+    "assignment_rel": 1e-9,
+    # Two exact solves of the same QP (updated vs fresh, exact polish vs dense solve) [m].
+    "solution_abs": 1e-8,
+    # The interior-point reference of the polish tests: Clarabel's gap and feasibility
+    # tolerances.
+    "reference_solver": 1e-10,
+    # Exact polish against that reference, relative J.
+    "reference_rel": 1e-8,
+    # Gradient at the polished point (stationarity, bound signs), relative to ‖q‖∞.
+    "kkt_rel": 1e-7,
+    # Rotating and translating the scene by up to 5e4 m: J relative, positions [m].
+    "rigid_rel": 1e-7,
+    "rigid_abs": 1e-6,
+    # SCIP's lower bound against J: its feasibility tolerance (1e-6) on the cone constraints.
+    "scip_rel": 1e-5,
+    # A strict improvement of J must beat this, relative.
+    "improve_rel": 1e-6,
+    # The turn-radius check on a sampled circle (float64 rounding of sin and chords).
+    "circle_rel": 1e-8,
 }

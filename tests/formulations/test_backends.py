@@ -7,9 +7,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from benchmarks.scenes import make_scene
 from formulations import Status, casadi_, cvxpy_, osqp_, solve_joint, turning
 from formulations.problem import prepare
-from tests.formulations.conftest import TOL, make_scene
+from tests.tolerances import TOL
 from us_core import GaussianTrajectory, GoalPath, InputError
 
 
@@ -162,7 +163,7 @@ def test_the_nlp_restart_chain_is_feasible() -> None:
     straight = casadi_._straight_chain(warm, anchor, kept)
     new_chain = np.vstack((anchor, straight))
     assert tuple(turning.kept_indices(new_chain)) == kept
-    assert turning.max_curvature(new_chain) == pytest.approx(0.0, abs=1e-9)
+    assert turning.max_curvature(new_chain) == pytest.approx(0.0, abs=TOL["rounding"])
 
 
 def test_turn_radius_where_ipopt_needs_the_restart() -> None:

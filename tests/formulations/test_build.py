@@ -8,8 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import us_core
+from benchmarks.scenes import make_scene
 from formulations import build
-from tests.formulations.conftest import TOL, make_scene
+from tests.tolerances import TOL
 
 
 def _random_terms(rng: np.random.Generator, h: int, anchored: bool, w: float):
@@ -44,7 +45,7 @@ def test_assembled_qp_equals_the_formula(seed: int, h: int, anchored: bool, w: f
     x = np.concatenate((y.ravel(), tau))
     g = starts + tau[:, None] * vectors
     direct = build.objective(y, g, means, prec, lam, smoothness=w, anchor=anchor)
-    assert qp.objective(x) == pytest.approx(direct, rel=TOL["build_rel"], abs=1e-9)
+    assert qp.objective(x) == pytest.approx(direct, rel=TOL["build_rel"], abs=TOL["build_abs"])
     # Each term's block alone gives its own part of J (the blocks are summed).
     parts = [
         build.objective(y, g, means, prec, np.zeros(h)),
@@ -55,7 +56,7 @@ def test_assembled_qp_equals_the_formula(seed: int, h: int, anchored: bool, w: f
     ]
     for term, part in zip(terms, parts, strict=True):
         alone = build.assemble([term])
-        assert alone.objective(x) == pytest.approx(part, rel=TOL["build_rel"], abs=1e-9)
+        assert alone.objective(x) == pytest.approx(part, rel=TOL["build_rel"], abs=TOL["build_abs"])
 
 
 def test_pattern_depends_on_the_horizon_only() -> None:
@@ -83,7 +84,7 @@ def test_unconstrained_optimum_is_the_exact_per_waypoint_solution() -> None:
     res = us_core.stitch(sc.trajectory, sc.goal, method="exact")
     goal = sc.goal
     tau = (res.arcs - goal.arcs[res.segments]) / goal.lengths[res.segments]
-    assert ((tau > 1e-6) & (tau < 1 - 1e-6)).all()
+    assert ((tau > TOL["interior_abs"]) & (tau < 1 - TOL["interior_abs"])).all()
     origin = sc.trajectory.means[0]
     terms = [
         build.prior_term(sc.trajectory.means - origin, sc.trajectory.precisions),
@@ -107,7 +108,7 @@ def test_smoothness_edges() -> None:
     x = np.concatenate((y.ravel(), np.zeros(2)))
     qp = build.assemble([two])
     r = np.array([1.0, 2.0]) - 2 * y[0] + y[1]
-    assert qp.objective(x) == pytest.approx(2.0 * r @ r)
+    assert qp.objective(x) == pytest.approx(2.0 * r @ r, rel=TOL["build_rel"])
     with pytest.raises(ValueError, match="at least one term"):
         build.assemble([])
 
@@ -118,6 +119,6 @@ def test_precision_factors() -> None:
     prec = a @ np.swapaxes(a, 1, 2) + 0.01 * np.eye(2)
     fac = build.precision_factors(prec)
     np.testing.assert_allclose(
-        np.swapaxes(fac, 1, 2) @ fac, prec, rtol=TOL["closed_form"], atol=TOL["closed_form"]
+        np.swapaxes(fac, 1, 2) @ fac, prec, rtol=TOL["rounding"], atol=TOL["rounding"]
     )
     assert (fac[:, 1, 0] == 0).all()

@@ -7,8 +7,8 @@ import importlib
 import numpy as np
 import pytest
 
+from benchmarks.scenes import make_scene
 from formulations import BackendUnavailableError, available_backends, registry, solve_joint
-from tests.formulations.conftest import make_scene
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
 
 

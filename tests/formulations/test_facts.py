@@ -1,4 +1,4 @@
-"""The facts of issue 3 on random and adversarial scenes, for every back-end."""
+"""The facts of CONTRACT §3 on random and adversarial scenes, for every back-end."""
 
 from __future__ import annotations
 
@@ -9,8 +9,9 @@ import pytest
 
 import formulations
 import us_core
+from benchmarks.scenes import KINDS, Scene, make_scene
 from formulations import JointResult, Status, solve_joint, turning
-from tests.formulations.conftest import KINDS, TOL, Scene, make_scene
+from tests.tolerances import TOL
 
 HEURISTICS = ("osqp", "casadi", "cvxpy")
 SCENES = [(kind, seed) for kind in KINDS for seed in (0, 1)]
@@ -39,7 +40,7 @@ def solved(
 
 def _audit(res: JointResult) -> None:
     r = res.residuals()
-    assert r.objective_error <= TOL["closed_form"]
+    assert r.objective_error <= TOL["rounding"]
     assert r.tau_bounds <= TOL["feasible_abs"] and r.goal_points <= TOL["feasible_abs"]
     assert r.assignment_gap >= -TOL["assignment_rel"] * max(1.0, abs(r.objective))
     assert res.path.shape[1] == 2 and np.array_equal(res.path[: res.prefix.shape[0]], res.prefix)
@@ -115,7 +116,7 @@ def test_global_certifies_the_gap_of_a_poor_heuristic() -> None:
     assert glob.status is Status.OPTIMAL
     assert glob.objective < poor.objective * (1 - TOL["improve_rel"])
     gap = (poor.objective - glob.extras["lower_bound"]) / poor.objective
-    assert glob.extras["gap"] == pytest.approx(gap)
+    assert glob.extras["gap"] == pytest.approx(gap, rel=TOL["rounding"])
     assert glob.extras["gap"] >= glob.extras["optimality_gap"] - TOL["scip_rel"] > 0
 
 

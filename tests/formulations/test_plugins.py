@@ -8,8 +8,9 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
+from benchmarks.scenes import make_scene
 from formulations import Status, solve_joint
-from tests.formulations.conftest import TOL, make_scene
+from tests.tolerances import TOL
 from us_core import InputError
 
 

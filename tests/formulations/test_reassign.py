@@ -7,10 +7,10 @@ import math
 import numpy as np
 import pytest
 
+from benchmarks.scenes import make_scene
 from formulations import reassign
 from formulations.problem import JointProblem, prepare
 from formulations.result import Status
-from tests.formulations.conftest import make_scene
 
 
 @pytest.fixture(scope="module")

@@ -6,9 +6,10 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
+from benchmarks.scenes import KINDS, make_scene
 from formulations import build, refine
 from formulations.problem import prepare
-from tests.formulations.conftest import KINDS, TOL, make_scene
+from tests.tolerances import TOL
 
 
 def _qp(kind: str, seed: int, w: float, lam_zero: bool = False):
@@ -35,7 +36,12 @@ def _reference(qp: build.QPData) -> float:
         cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(full)) + qp.q @ x),
         [x[2 * h :] >= 0, x[2 * h :] <= 1],
     )
-    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    prob.solve(
+        solver=cp.CLARABEL,
+        tol_gap_abs=TOL["reference_solver"],
+        tol_gap_rel=TOL["reference_solver"],
+        tol_feas=TOL["reference_solver"],
+    )
     return float(prob.value) + qp.constant
 
 
@@ -84,6 +90,6 @@ def test_gradient_matches_the_dense_product() -> None:
     np.testing.assert_allclose(
         kkt.gradient_original(qp.P.data, qp.q, x),
         qp.full_hessian() @ x + qp.q,
-        rtol=TOL["closed_form"],
-        atol=TOL["closed_form"] * np.abs(qp.q).max(),
+        rtol=TOL["rounding"],
+        atol=TOL["rounding"] * np.abs(qp.q).max(),
     )

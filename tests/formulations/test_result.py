@@ -9,8 +9,9 @@ import importlib
 import numpy as np
 import pytest
 
+from benchmarks.scenes import make_scene
 from formulations import JointResult, Status, build, solve_joint
-from tests.formulations.conftest import TOL, make_scene
+from tests.tolerances import TOL
 
 
 @pytest.fixture(scope="module")
@@ -27,7 +28,7 @@ def test_result_is_frozen_and_typed(result: JointResult) -> None:
     assert result.goal_points.shape == (h, 2) and result.segments.shape == (h,)
     assert result.taus.shape == (h,) and result.lambdas.shape == (h,)
     assert result.segments.dtype.kind == "i"
-    assert result.history[-1] == pytest.approx(result.objective)
+    assert result.history[-1] == pytest.approx(result.objective, rel=TOL["rounding"])
 
 
 def test_residuals_recompute_from_the_arrays(result: JointResult) -> None:
@@ -42,9 +43,10 @@ def test_residuals_recompute_from_the_arrays(result: JointResult) -> None:
     dd = chain[:-2] - 2 * chain[1:-1] + chain[2:]
     direct = prior + goal + p.smoothness * np.sum(dd**2)
     assert r.objective == pytest.approx(direct, rel=TOL["build_rel"])
-    assert r.objective_error <= TOL["closed_form"]
+    assert r.objective_error <= TOL["rounding"]
     assert r.max_violation() <= TOL["feasible_abs"]
-    assert r.turn_radius == 0.0 and r.min_turn_radius == pytest.approx(1 / r.max_curvature)
+    assert r.turn_radius == 0.0
+    assert r.min_turn_radius == pytest.approx(1 / r.max_curvature, rel=TOL["rounding"])
     # arcs of the goal points lie on the path
     assert (result.arcs >= 0).all() and (result.arcs <= p.goal.length + TOL["feasible_abs"]).all()
     # A moved prefix is audited too: J changes accordingly.
@@ -92,4 +94,4 @@ def test_build_objective_matches_result(result: JointResult) -> None:
         smoothness=p.smoothness,
         anchor=p.anchor_local,
     )
-    assert j == pytest.approx(result.objective, rel=TOL["closed_form"])
+    assert j == pytest.approx(result.objective, rel=TOL["rounding"])

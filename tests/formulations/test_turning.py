@@ -8,7 +8,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from formulations import turning
-from tests.formulations.conftest import TOL
+from tests.tolerances import TOL
 
 
 @settings(max_examples=25, deadline=None)
@@ -39,7 +39,7 @@ def test_straight_line_and_short_chains() -> None:
 
 def test_a_reversal_is_a_kink() -> None:
     pts = np.array([[0.0, 0.0], [1.0, 0.0], [0.5, 0.0]])
-    assert turning.max_curvature(pts) == pytest.approx(2.0 / 0.75)
+    assert turning.max_curvature(pts) == pytest.approx(2.0 / 0.75, rel=TOL["rounding"])
 
 
 def test_coincident_points_cannot_hide_a_kink() -> None:
@@ -51,12 +51,13 @@ def test_coincident_points_cannot_hide_a_kink() -> None:
     pts = np.vstack((forward, still, back))
     kept = turning.kept_indices(pts)
     assert set(range(11, 16)).isdisjoint(kept)
-    assert turning.max_curvature(pts) == pytest.approx(2.0 / 0.1, rel=0.1)
+    assert turning.max_curvature(pts) == pytest.approx(2.0 / 0.1, rel=TOL["closed_form"])
     # Duplicating every point of a circle changes nothing.
     phi = 0.05 * np.arange(30)
     circle = np.c_[10 * np.cos(phi), 10 * np.sin(phi)]
     doubled = np.repeat(circle, 2, axis=0)
-    assert turning.max_curvature(doubled) == pytest.approx(turning.max_curvature(circle))
+    single = turning.max_curvature(circle)
+    assert turning.max_curvature(doubled) == pytest.approx(single, rel=TOL["rounding"])
 
 
 def test_thinning_measures_from_the_last_kept_point() -> None:

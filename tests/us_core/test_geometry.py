@@ -35,7 +35,7 @@ def test_euclidean_projection_matches_shapely(rng: np.random.Generator) -> None:
         dist = shapely.distance(shapely.points(q), line)
         np.testing.assert_allclose(proj.distances, dist, atol=TOL["closed_form"])
         # The returned point is on the path at the returned arc length.
-        np.testing.assert_allclose(point_at(goal, proj.arcs), proj.points, atol=1e-9)
+        np.testing.assert_allclose(point_at(goal, proj.arcs), proj.points, atol=TOL["closed_form"])
 
 
 def test_projection_ties_go_to_smallest_arc() -> None:
@@ -61,12 +61,13 @@ def test_mahalanobis_projection_matches_dense_sampling(rng: np.random.Generator)
         proj = project_mahalanobis(goal, q, w)
         d = samples[None] - q[:, None]
         brute = np.einsum("nsi,nij,nsj->ns", d, w, d).min(axis=1)
-        assert (proj.values <= brute + 1e-12).all()
-        np.testing.assert_allclose(proj.values, brute, rtol=TOL["brute_force_rel"], atol=1e-5)
-        # Identity weight: the Euclidean projection.
+        assert (proj.values <= brute + TOL["rounding"]).all()
         np.testing.assert_allclose(
-            project_mahalanobis(goal, q, np.eye(2)).values, project(goal, q).values, rtol=1e-12
+            proj.values, brute, rtol=TOL["brute_force_rel"], atol=TOL["brute_force_sq_abs"]
         )
+        # Identity weight: the Euclidean projection.
+        identity = project_mahalanobis(goal, q, np.eye(2)).values
+        np.testing.assert_allclose(identity, project(goal, q).values, rtol=TOL["rounding"])
 
 
 def test_point_normal_tangent_at_vertices() -> None:
@@ -92,9 +93,9 @@ def test_lateral_offset_sign() -> None:
 )
 def test_projection_is_no_farther_than_any_vertex(pts: list, q: tuple) -> None:
     p = np.array(pts)
-    if np.ptp(p, axis=0).max() < 1e-6:
+    if np.ptp(p, axis=0).max() < TOL["degenerate_abs"]:
         return
     goal = GoalPath(p)
     proj = project(goal, q)
     vertex_d2 = ((goal.points - np.array(q)) ** 2).sum(axis=1).min()
-    assert proj.values[0] <= vertex_d2 + 1e-9
+    assert proj.values[0] <= vertex_d2 + TOL["closed_form"]

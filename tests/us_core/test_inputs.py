@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import shapely
 
+from tests.tolerances import TOL
 from us_core import (
     ActorShape,
     GaussianTrajectory,
@@ -176,7 +177,7 @@ def test_degenerate_but_valid(method: str) -> None:
     far = stitch(
         GaussianTrajectory(MEANS + [0, 50], EYE), GOAL, shape=ActorShape(4, 2), method=method
     )
-    assert far.breakaway == 0 and (far.scores < 1e-100).all()
+    assert far.breakaway == 0 and (far.scores < TOL["vanishing_score"]).all()
     # λ0 = 0 with T = H: y = μ.
     r0 = stitch(
         GaussianTrajectory(MEANS + [0, 0.5], EYE),

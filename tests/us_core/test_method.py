@@ -63,7 +63,7 @@ def test_exact_against_brute_force(seed: int) -> None:
     np.testing.assert_allclose(
         project(goal, sol.prefix).distances[1:],
         np.linalg.norm(sol.prefix - sol.goal_points, axis=1)[1:],
-        atol=1e-9,
+        atol=TOL["closed_form"],
     )
     alt = solve_alternating(traj, goal, lam, 10)
     f_alt = waypoint_objective(traj, goal, lam, alt.prefix)
@@ -82,7 +82,7 @@ def test_closed_form_is_the_product_of_gaussians(rng: np.random.Generator) -> No
         )
     post = posterior_covariances(traj, lam)
     want = np.linalg.inv(np.linalg.inv(traj.covariances) + lam[:, None, None] * np.eye(2))
-    np.testing.assert_allclose(post, want, rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(post, want, rtol=TOL["closed_form"], atol=TOL["rounding"])
 
 
 @pytest.mark.parametrize("seed", range(5))
@@ -112,8 +112,8 @@ def test_alternating_is_the_papers_iteration(rng: np.random.Generator) -> None:
             ]
         )
     sol = solve_alternating(traj, goal, lam, 4)
-    np.testing.assert_allclose(sol.prefix, y, atol=1e-9)
-    np.testing.assert_allclose(sol.goal_points, g, atol=1e-9)
+    np.testing.assert_allclose(sol.prefix, y, atol=TOL["closed_form"])
+    np.testing.assert_allclose(sol.goal_points, g, atol=TOL["closed_form"])
 
 
 def test_scores_against_brute_force(rng: np.random.Generator) -> None:
@@ -136,11 +136,13 @@ def test_scores_against_brute_force(rng: np.random.Generator) -> None:
                 else:
                     e = project(goal, polys[t]).points - polys[t]
                     d2 = np.einsum("vi,ij,vj->v", e, p, e).min()
-                np.testing.assert_allclose(s[t], np.exp(-d2 / 2), rtol=1e-3, atol=1e-12)
+                np.testing.assert_allclose(
+                    s[t], np.exp(-d2 / 2), rtol=TOL["sampled_score_rel"], atol=TOL["rounding"]
+                )
         # Mahalanobis D² is a minimum over all of G, so never below the Euclidean shortcut's S.
         sm = compatibility_scores(traj, goal, shape=shape)
         se = compatibility_scores(traj, goal, shape=shape, projection="euclidean")
-        assert (sm >= se - 1e-12).all()
+        assert (sm >= se - TOL["rounding"]).all()
 
 
 def test_breakaway_is_the_last_compatible_waypoint() -> None:
@@ -156,13 +158,13 @@ def test_schedule_closed_form(rng: np.random.Generator) -> None:
     pull = np.einsum("hij,hj->hi", traj.precisions, traj.means - project(goal, traj.means).points)
     t = np.arange(1, 11)
     want = np.where(t <= 4, 0.3, 0.3 + (t - 4) * np.linalg.norm(pull, axis=1) / 2.0)
-    np.testing.assert_allclose(lam, want, rtol=1e-12)
+    np.testing.assert_allclose(lam, want, rtol=TOL["rounding"])
     custom = StitchParams(lambda0=0.3, c=2.0, decay=lambda t, big_t: np.exp(-(t - big_t) / 3.0))
     lam2 = lambda_schedule(traj, goal, 4, custom)
     want2 = np.where(
         t <= 4, 0.3, 0.3 + np.linalg.norm(pull, axis=1) / (2.0 * np.exp(-(t - 4) / 3.0))
     )
-    np.testing.assert_allclose(lam2, want2, rtol=1e-12)
+    np.testing.assert_allclose(lam2, want2, rtol=TOL["rounding"])
 
 
 def test_extension_lands_on_the_path_and_keeps_the_side() -> None:
@@ -206,10 +208,14 @@ def test_stitch_fields_are_consistent(rng: np.random.Generator) -> None:
         r = stitch(traj, goal, shape=ActorShape(4.5, 1.9), method=method)
         assert r.prefix.shape == (20, 2) and r.covariances.shape == (20, 2, 2)
         np.testing.assert_array_equal(r.path[:20], r.prefix)
-        np.testing.assert_allclose(r.objective, waypoint_objective(traj, goal, r.lambdas, r.prefix))
+        np.testing.assert_allclose(
+            r.objective, waypoint_objective(traj, goal, r.lambdas, r.prefix), rtol=TOL["rounding"]
+        )
         assert r.breakaway == breakaway(r.scores, 0.5)
-        np.testing.assert_allclose(r.lambdas, lambda_schedule(traj, goal, r.breakaway))
-        np.testing.assert_allclose(point_at(goal, r.arcs), r.goal_points, atol=1e-9)
+        np.testing.assert_allclose(
+            r.lambdas, lambda_schedule(traj, goal, r.breakaway), rtol=TOL["rounding"]
+        )
+        np.testing.assert_allclose(point_at(goal, r.arcs), r.goal_points, atol=TOL["closed_form"])
         assert r.iterations == (10 if method == "alternating" else 1) and r.elapsed > 0
         with pytest.raises(AttributeError):
             r.breakaway = 3  # type: ignore[misc]
@@ -222,7 +228,7 @@ def test_u_turn(method: str) -> None:
     assert np.isfinite(r.path).all()
     # The exact method never does worse than the alternating one on any waypoint.
     other = stitch(traj, goal, shape=ActorShape(4.5, 1.9), method="exact")
-    assert (other.objective <= r.objective + 1e-9 * (1 + r.objective)).all()
+    assert (other.objective <= r.objective + TOL["objective_order"] * (1 + r.objective)).all()
 
 
 def rotation(theta: float) -> np.ndarray:
@@ -250,8 +256,10 @@ def test_rigid_motion_moves_the_result(
     b = stitch(traj2, goal2, shape=shape, method=method)
     assert a.breakaway == b.breakaway
     np.testing.assert_allclose(b.prefix, a.prefix @ rot.T + shift, atol=TOL["rigid_motion"])
-    np.testing.assert_allclose(b.objective, a.objective, rtol=1e-6, atol=1e-8)
-    np.testing.assert_allclose(b.covariances, rot @ a.covariances @ rot.T, atol=1e-9)
+    np.testing.assert_allclose(
+        b.objective, a.objective, rtol=TOL["rigid_motion"], atol=TOL["rigid_objective_abs"]
+    )
+    np.testing.assert_allclose(b.covariances, rot @ a.covariances @ rot.T, atol=TOL["closed_form"])
 
 
 @settings(max_examples=25, deadline=None)
@@ -294,9 +302,8 @@ def test_batch_equals_one_call_each(seed: int, method: str, mixed: bool) -> None
             "covariances",
             "path",
         ):
-            np.testing.assert_allclose(
-                getattr(batch[i], name), getattr(one, name), rtol=1e-12, atol=1e-12
-            )
+            got, want = getattr(batch[i], name), getattr(one, name)
+            np.testing.assert_allclose(got, want, rtol=TOL["rounding"], atol=TOL["rounding"])
         assert batch[i].breakaway == one.breakaway
 
 
@@ -319,6 +326,6 @@ def test_extension_property(seed: int, offset: float, s: float, d: float) -> Non
     ext = extension(goal, y_h, params)
     assert len(ext) == params.extension_samples  # the path is long enough for all J samples
     # The J-th sample lies on the path; every other keeps the side of the offset.
-    assert project(goal, ext[-1]).distances[0] < 1e-9
+    assert project(goal, ext[-1]).distances[0] < TOL["closed_form"]
     lat = lateral_offset(goal, ext[:-1])
-    assert (np.sign(lat[np.abs(lat) > 1e-9]) == np.sign(e)).all()
+    assert (np.sign(lat[np.abs(lat) > TOL["closed_form"]]) == np.sign(e)).all()

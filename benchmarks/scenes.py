@@ -1,10 +1,7 @@
-"""Scenes and the tolerance table of the formulations tests.
+"""Scenes of the joint program, shared by the tests of ``formulations`` and its benchmark.
 
-Scenes are random (a curved, jittered lane and a trajectory drifting off it) or adversarial: a
-U-turn (a hairpin goal whose two branches are a lane width apart), sparse segments (a goal of
-three long segments with a sharp corner, many waypoints per segment), and a trajectory that
-leaves the lane (it turns away, so the breakaway is early and λ_t large). All sit near map
-coordinates (x ≈ 1000 m), which is what the local frame is for.
+Random and adversarial ones (U-turn, sparse segments, leaving the lane) near map coordinates;
+no solver and no assertion lives here.
 """
 
 from __future__ import annotations
@@ -16,50 +13,7 @@ from numpy.typing import NDArray
 
 from us_core import GaussianTrajectory, GoalPath
 
-#: Every tolerance of these tests, with what it bounds and why it is that size.
-TOL = {
-    # w = 0: J against the sum of the exact per-waypoint optima (the issue's bound), relative.
-    "exact_sum_rel": 1e-6,
-    # ... and never above the alternating method's sum, up to rounding of the sums.
-    "order_rel": 1e-9,
-    # With smoothness: back-ends against each other (the issue's bound), relative.
-    "agree_rel": 1e-5,
-    # The global J against each heuristic's: SCIP solves to a relative gap of 1e-9 and the
-    # chosen assignment is re-solved exactly, so only rounding remains.
-    "global_rel": 1e-7,
-    # The reassignment loop: J per round non-increasing up to rounding, relative.
-    "monotone_rel": 1e-12,
-    # Turn radius: measured curvature ≤ (1/R)·(1 + 1 %), CONTRACT §3.
-    "curvature_rel": 1e-2,
-    # J with a turn radius ≥ the unconstrained J, up to solver tolerance, relative.
-    "turn_order_rel": 1e-6,
-    # Plug-in constraints at the returned arrays [m] (solver feasibility tolerance).
-    "plugin_abs": 1e-6,
-    # The build module's assembled QP against the formula, relative (float64 rounding of the
-    # constants, ~|μ|²·‖Σ⁻¹‖ in the local frame).
-    "build_rel": 1e-10,
-    # Residual checks of a solution: τ bounds and goal points on their segments [m].
-    "feasible_abs": 1e-7,
-    # The same formula or closed form computed twice (float64 rounding), relative.
-    "closed_form": 1e-12,
-    # The projections as the assignment: J with g_t = Π_G(y_t) is never above J, relative.
-    "assignment_rel": 1e-9,
-    # Two exact solves of the same QP (updated vs fresh, exact polish vs dense solve) [m].
-    "solution_abs": 1e-8,
-    # Exact polish against Clarabel at 1e-10 tolerances, relative J.
-    "reference_rel": 1e-8,
-    # Gradient at the polished point (stationarity, bound signs), relative to ‖q‖∞.
-    "kkt_rel": 1e-7,
-    # Rotating and translating the scene by up to 5e4 m: J relative, positions [m].
-    "rigid_rel": 1e-7,
-    "rigid_abs": 1e-6,
-    # SCIP's lower bound against J: its feasibility tolerance (1e-6) on the cone constraints.
-    "scip_rel": 1e-5,
-    # A strict improvement of J must beat this, relative.
-    "improve_rel": 1e-6,
-    # The turn-radius check on a sampled circle (float64 rounding of sin and chords).
-    "circle_rel": 1e-8,
-}
+__all__ = ["KINDS", "OFFSET", "Scene", "all_scenes", "make_scene"]
 
 FloatArray = NDArray[np.float64]
 KINDS = ("random", "u_turn", "sparse", "leaves_lane")
@@ -94,7 +48,14 @@ def _rotate(points: FloatArray, angle: float) -> FloatArray:
 
 
 def make_scene(kind: str, seed: int, horizon: int = 60, segments: int = 90) -> Scene:
-    """One scene of the given kind, rotated and placed near ``OFFSET``."""
+    """One scene of the given kind, rotated and placed near ``OFFSET``.
+
+    Kinds: ``"random"`` (a curved, jittered lane and a trajectory drifting off it),
+    ``"u_turn"`` (a hairpin goal whose two branches are a lane width apart, driven slowly,
+    cut and overshot), ``"sparse"`` (three long segments with a sharp corner, many waypoints
+    per segment) and ``"leaves_lane"`` (the trajectory turns away: an early breakaway and large
+    λ_t). All sit near map coordinates (x ≈ 1000 m), which is what the local frame is for.
+    """
     rng = np.random.default_rng(seed)
     h = horizon
     t = np.arange(0, h + 1) * 0.1
