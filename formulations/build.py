@@ -239,8 +239,9 @@ def tau_bounds(horizon: int) -> tuple[sp.csc_matrix, FloatArray, FloatArray]:
 class Pattern:
     """The fixed upper-triangular CSC pattern of P for a list of terms, and where each goes.
 
-    ``data(values_per_term)`` sums the terms' triplet values into the CSC data array with one
-    ``bincount`` per term, so that a solver set up with this pattern can be updated in place.
+    :meth:`term_data` sums a term's triplet values into the CSC data array with one
+    ``bincount``, so that a solver set up with this pattern can be updated in place. The index
+    arrays are read-only: one pattern per horizon is shared by every solver and thread.
     """
 
     def __init__(self, n: int, terms: Sequence[Term]):
@@ -255,7 +256,9 @@ class Pattern:
             np.int64
         )
         bounds = np.cumsum([0] + [k.size for k in keys])
-        self.maps = [inverse[bounds[i] : bounds[i + 1]] for i in range(len(keys))]
+        self.maps = tuple(inverse[bounds[i] : bounds[i + 1]].copy() for i in range(len(keys)))
+        for a in (self.indices, self.indptr, *self.maps):
+            a.setflags(write=False)
 
     def term_data(self, index: int, values: FloatArray) -> FloatArray:
         """One term's contribution to the CSC data array."""

@@ -1,8 +1,9 @@
 """Back-end ``casadi``: the QP through ``qpsol`` (osqp plugin), the turn radius through IPOPT.
 
-Both are compiled once per shape into ``casadi.Function`` objects (cached) whose parameters are
-the numeric data of :mod:`formulations.build` (P's nonzeros and q), so the program is the same
-as the other back-ends' and a repeated solve is one call.
+Both are compiled once per shape and thread into ``casadi.Function`` objects whose parameters
+are the numeric data of :mod:`formulations.build` (P's nonzeros and q), so the program is the
+same as the other back-ends' and a repeated solve is one call. A Function keeps solver memory
+and ``stats()`` of its last call, so threads never share one (:mod:`formulations.caching`).
 
 - **QP** (no turn radius): solved for the step δ = x − x_ref from the round's warm start (as
   :mod:`formulations.osqp_`), then polished exactly by :mod:`formulations.refine`.
@@ -22,7 +23,6 @@ as the other back-ends' and a repeated solve is one call.
 
 from __future__ import annotations
 
-import functools
 import time
 from typing import Any
 
@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 from formulations import build, reassign, turning
 from formulations import options as opt
 from formulations import refine as refine_
+from formulations.caching import per_thread_cache
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
 from us_core.validation import check_positive
@@ -82,7 +83,7 @@ def _quadratic(pattern: build.Pattern, x: ca.SX, pdata: ca.SX, q: ca.SX) -> ca.S
     return ca.bilin(upper, x, x) - 0.5 * ca.dot(diag, x * x) + ca.dot(q, x)
 
 
-@functools.lru_cache(maxsize=16)
+@per_thread_cache(maxsize=16)
 def qp_function(horizon: int, eps_abs: float, eps_rel: float, max_iter: int) -> ca.Function:
     """``qpsol`` (osqp plugin) for min ½δᵀPδ + qᵀδ, bounds on δ; p = [P nonzeros, q]."""
     pattern = build.pattern(horizon)
@@ -121,7 +122,7 @@ def _chain_indices(
     return pairs, dropped, triples
 
 
-@functools.lru_cache(maxsize=32)
+@per_thread_cache(maxsize=32)
 def nlp_function(
     horizon: int, anchored: bool, kept: tuple[int, ...], tol: float, max_iter: int
 ) -> tuple[ca.Function, int, int, int]:

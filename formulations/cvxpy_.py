@@ -4,7 +4,8 @@ The problem is written once per horizon with every number a ``cvxpy.Parameter`` 
 factors, λ's, the assigned segments, the smoothness weight, the anchor), checked with
 ``is_dpp()``, so that cvxpy compiles it on the first solve and a re-solve only maps new
 parameter values (:class:`CvxpyJointSolver`). Without plug-ins one compiled problem per
-(horizon, solver) is cached and shared by all calls. Solvers: ``"CLARABEL"`` (default,
+(horizon, solver) is cached for the calls of each thread (a solve sets its parameters, so two
+threads never share one: :mod:`formulations.caching`). Solvers: ``"CLARABEL"`` (default,
 interior point, accurate) or ``"OSQP"``.
 
 Plug-ins
@@ -54,7 +55,6 @@ True
 
 from __future__ import annotations
 
-import functools
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -66,6 +66,7 @@ from numpy.typing import NDArray
 
 from formulations import build, reassign
 from formulations import options as opt
+from formulations.caching import per_thread_cache
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
 from us_core import GoalPath, InputError
@@ -344,7 +345,7 @@ class CvxpyJointSolver:
             )
         start = time.perf_counter()
         try:
-            self.problem.solve(solver=self.solver, warm_start=True, **_SETTINGS[self.solver])
+            self.problem.solve(solver=self.solver, warm_start=False, **_SETTINGS[self.solver])
             raw = self.problem.status
             status = map_status(raw)
             message = "" if status is Status.OPTIMAL else f"cvxpy/{self.solver}: {raw}"
@@ -397,9 +398,9 @@ class CvxpySolution:
     iterations: int
 
 
-@functools.lru_cache(maxsize=8)
+@per_thread_cache(maxsize=8)
 def _shared(horizon: int, solver: str) -> CvxpyJointSolver:
-    """One compiled problem per (horizon, solver) for calls without plug-ins."""
+    """One compiled problem per (horizon, solver) and thread, for calls without plug-ins."""
     return CvxpyJointSolver(horizon, solver=solver)
 
 

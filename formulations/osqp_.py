@@ -89,14 +89,16 @@ class OsqpSolution:
 
 
 class _FullMatrix:
-    """P x for the symmetric P given by its upper-triangle CSC data (a fixed pattern)."""
+    """P x for the symmetric P given by its upper-triangle CSC data (a fixed pattern).
 
-    def __init__(self, pattern: build.Pattern):
-        upper = pattern.matrix(np.arange(1.0, pattern.nnz + 1.0))
-        full = (upper + sp.triu(upper, 1).T).tocsr()
-        full.sort_indices()
-        self._take = (full.data - 1.0).astype(np.int64)
-        self._matrix = full
+    The index arrays come from :func:`_full_layout` (cached, read-only, shared); the values a
+    product writes live in this object, which belongs to one solver.
+    """
+
+    def __init__(self, horizon: int):
+        take, indices, indptr, n = _full_layout(horizon)
+        self._take = take
+        self._matrix = sp.csr_matrix((np.zeros(take.size), indices, indptr), shape=(n, n))
 
     def matvec(self, data: FloatArray, x: FloatArray) -> FloatArray:
         self._matrix.data = data[self._take]
@@ -104,11 +106,26 @@ class _FullMatrix:
 
 
 @functools.lru_cache(maxsize=16)
-def _structure(horizon: int) -> tuple[build.Pattern, _FullMatrix, refine_.BandedKKT, Any]:
-    """Everything that depends on the horizon alone, built once (pattern, products, KKT)."""
+def _full_layout(horizon: int) -> tuple[IntArray, NDArray[Any], NDArray[Any], int]:
+    """Where the pattern's data go in the CSR of both triangles: (take, indices, indptr, n)."""
     pattern = build.pattern(horizon)
-    a, _, _ = build.tau_bounds(horizon)
-    return pattern, _FullMatrix(pattern), refine_.banded_kkt(horizon), a
+    upper = pattern.matrix(np.arange(1.0, pattern.nnz + 1.0))
+    full = (upper + sp.triu(upper, 1).T).tocsr()
+    full.sort_indices()
+    take = (full.data - 1.0).astype(np.int64)
+    indices, indptr = full.indices.copy(), full.indptr.copy()
+    for a in (take, indices, indptr):
+        a.setflags(write=False)
+    return take, indices, indptr, pattern.n
+
+
+@functools.lru_cache(maxsize=16)
+def _tau_rows(horizon: int) -> sp.csc_matrix:
+    """The constraint matrix [0 | I_H] of the τ bounds, read-only (OSQP copies it at setup)."""
+    a = build.tau_bounds(horizon)[0]
+    for arr in (a.data, a.indices, a.indptr):
+        arr.setflags(write=False)
+    return a
 
 
 class OsqpJointSolver:
@@ -271,7 +288,11 @@ class OsqpJointSolver:
         self._terms = [empty, empty, empty]
         self._build_terms({"prior", "goal", "smoothness"})
         h = self.horizon
-        self._pattern, self._full, self._kkt, tau_a = _structure(h)
+        # Per-solver buffers on shared read-only layouts: a solve writes only into its own.
+        self._pattern = build.pattern(h)
+        self._full = _FullMatrix(h)
+        self._kkt = refine_.banded_kkt(h)
+        tau_a = _tau_rows(h)
         self._term_px = [self._pattern.term_data(i, t.values) for i, t in enumerate(self._terms)]
         self._px = self._term_px[0] + self._term_px[1] + self._term_px[2]
         self._q = self._terms[0].linear + self._terms[1].linear + self._terms[2].linear

@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from formulations import build
 
-__all__ = ["BandedKKT", "Refined", "banded_kkt"]
+__all__ = ["BandedKKT", "KKTLayout", "Refined", "banded_kkt", "layout"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -56,24 +56,53 @@ class Refined:
     kkt: float
 
 
-class BandedKKT:
-    """Banded solves of the joint QP's KKT system for one sparsity pattern.
+def _read_only(*arrays: NDArray[Any]) -> None:
+    for a in arrays:
+        a.setflags(write=False)
 
-    Parameters
+
+@dataclass(frozen=True, eq=False)
+class KKTLayout:
+    """Where the entries of P go in the banded and CSR forms, for one sparsity pattern.
+
+    Index arrays only, all read-only: one layout is shared by every :class:`BandedKKT` of a
+    horizon (and so by every thread), while the buffers a solve writes belong to the object.
+
+    Attributes
     ----------
-    pattern : build.Pattern
-        The CSC pattern of P (upper triangle), in the order of :mod:`formulations.build`.
+    n, h : int
+        Number of variables 3H and H.
+    pos : (n,)
+        Banded position (per-waypoint order y_tx, y_ty, τ_t) of each original variable.
+    flat : (nnz,)
+        Flat position in solveh_banded's upper form of each entry of the pattern.
+    tau_b : (H,)
+        Banded positions of τ_1..τ_H.
+    col, row : (n, BAND + 1), (n, BAND)
+        Flat positions of the entries in column / row v of the banded matrix (−1: none).
+    take, indices, indptr
+        P (both triangles) as CSR in the banded order: ``data[take]`` are its values.
     """
 
-    def __init__(self, pattern: build.Pattern):
+    n: int
+    h: int
+    pos: IntArray
+    flat: IntArray
+    tau_b: IntArray
+    col: IntArray
+    row: IntArray
+    take: IntArray
+    indices: NDArray[np.int32 | np.int64]
+    indptr: NDArray[np.int32 | np.int64]
+
+    @classmethod
+    def of(cls, pattern: build.Pattern) -> KKTLayout:
+        """The layout of ``pattern``; a ValueError if P is not banded in the per-waypoint order."""
         n = pattern.n
         h = n // 3
-        self.n = n
-        self.h = h
         pos = np.empty(n, dtype=np.int64)
         pos[build.y_index(h).ravel()] = (3 * np.arange(h)[:, None] + np.arange(2)).ravel()
         pos[build.tau_index(h)] = 3 * np.arange(h) + 2
-        self.pos = pos  # banded position of each original variable
         rows = pattern.indices
         cols = np.repeat(np.arange(n), np.diff(pattern.indptr))
         i, j = pos[rows], pos[cols]
@@ -81,15 +110,12 @@ class BandedKKT:
         if (hi - lo).max(initial=0) > _BAND:
             raise ValueError("P is not banded in the per-waypoint order")
         # solveh_banded's upper form: ab[BAND + i - j, j] = a[i, j] for i <= j.
-        self.flat = (_BAND + lo - hi) * n + hi
-        self.tau_b = pos[build.tau_index(h)]  # banded positions of τ_1..τ_H
-        # Flat positions of the entries in row/column v of the banded matrix (for fixing v).
+        flat = (_BAND + lo - hi) * n + hi
         offs = np.arange(_BAND + 1)
-        self._col = (_BAND - offs)[None, :] * n + np.arange(n)[:, None]  # a[v-o, v]
+        col = (_BAND - offs)[None, :] * n + np.arange(n)[:, None]  # a[v-o, v]
         row_j = np.arange(n)[:, None] + offs[None, 1:]  # a[v, v+o]
-        self._row = np.where(row_j < n, (_BAND - offs[None, 1:]) * n + row_j, -1)
-        # P (both triangles) as CSR in the banded order, for fast products; ``_take`` maps the
-        # pattern's data onto its entries.
+        row = np.where(row_j < n, (_BAND - offs[None, 1:]) * n + row_j, -1)
+        # The CSR of both triangles, built on markers 1..nnz to find where each entry goes.
         marker = np.arange(1.0, rows.size + 1.0)
         off = i != j
         full = scipy.sparse.csr_matrix(
@@ -100,8 +126,44 @@ class BandedKKT:
             shape=(n, n),
         )
         full.sort_indices()
-        self._take = (full.data - 1.0).astype(np.int64)
-        self._csr = full
+        take = (full.data - 1.0).astype(np.int64)
+        indices, indptr = full.indices.copy(), full.indptr.copy()
+        tau_b = pos[build.tau_index(h)]
+        _read_only(pos, flat, tau_b, col, row, take, indices, indptr)
+        return cls(n, h, pos, flat, tau_b, col, row, take, indices, indptr)
+
+
+@functools.lru_cache(maxsize=16)
+def layout(horizon: int) -> KKTLayout:
+    """The :class:`KKTLayout` of :func:`formulations.build.pattern` for a horizon (cached)."""
+    return KKTLayout.of(build.pattern(horizon))
+
+
+class BandedKKT:
+    """Banded solves of the joint QP's KKT system for one sparsity pattern.
+
+    The object keeps the values of P for its products and the last banded factor: it belongs
+    to one solver and one thread (two threads must not share one; :func:`banded_kkt` gives each
+    caller its own, on the shared read-only :class:`KKTLayout`).
+
+    Parameters
+    ----------
+    pattern : build.Pattern or KKTLayout
+        The CSC pattern of P (upper triangle), in the order of :mod:`formulations.build`, or
+        its layout.
+    """
+
+    def __init__(self, pattern: build.Pattern | KKTLayout):
+        lay = pattern if isinstance(pattern, KKTLayout) else KKTLayout.of(pattern)
+        self.layout = lay
+        self.n = lay.n
+        self.h = lay.h
+        self.pos = lay.pos
+        self.flat = lay.flat
+        self.tau_b = lay.tau_b
+        self._csr = scipy.sparse.csr_matrix(
+            (np.zeros(lay.take.size), lay.indices, lay.indptr), shape=(lay.n, lay.n)
+        )
         self._factor: tuple[FloatArray, IntArray, FloatArray] | None = None
 
     def banded(self, data: FloatArray) -> FloatArray:
@@ -112,7 +174,7 @@ class BandedKKT:
 
     def load(self, data: FloatArray) -> None:
         """Take P's data for the products :meth:`matvec`."""
-        self._csr.data = data[self._take]
+        self._csr.data = data[self.layout.take]
 
     def matvec(self, x: FloatArray) -> FloatArray:
         """P x in the banded order, P as last given to :meth:`load`."""
@@ -268,8 +330,8 @@ class BandedKKT:
             ab = ab0.copy()
             if fixed.size:
                 flat = ab.reshape(-1)
-                flat[self._col[fixed].ravel()] = 0.0
-                rpos = self._row[fixed].ravel()
+                flat[self.layout.col[fixed].ravel()] = 0.0
+                rpos = self.layout.row[fixed].ravel()
                 flat[rpos[rpos >= 0]] = 0.0
                 ab[_BAND, fixed] = 1.0  # identity rows for the fixed variables
             factor, info = _PBTRF(ab, lower=0)
@@ -281,7 +343,6 @@ class BandedKKT:
         return np.asarray(x) if info == 0 else np.full(self.n, np.nan)
 
 
-@functools.lru_cache(maxsize=16)
 def banded_kkt(horizon: int) -> BandedKKT:
-    """The :class:`BandedKKT` of :func:`formulations.build.pattern` for a horizon (cached)."""
-    return BandedKKT(build.pattern(horizon))
+    """A new :class:`BandedKKT` for a horizon, on the cached layout of its pattern."""
+    return BandedKKT(layout(horizon))
