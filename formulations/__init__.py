@@ -120,7 +120,10 @@ def solve_joint(
     Returns
     -------
     JointResult
-        ``setup_time`` includes the exact per-waypoint start (``us_core.stitch``).
+        ``setup_time`` includes the exact per-waypoint start (``us_core.stitch``). The result
+        is audited from its own arrays: one that violates a constraint beyond tolerance (τ
+        bounds, goal points, turn radius, plug-ins) has status ``CONSTRAINT_VIOLATION``, never
+        a solution status, whatever the solver said.
 
     Raises
     ------
@@ -155,9 +158,8 @@ def solve_joint(
         smoothness=smoothness,
         turn_radius=turn_radius,
         anchor=anchor,
+        plugins=plugs,
     )
     prep_time = time.perf_counter() - start
-    result: JointResult = (
-        module.solve(problem, parsed, plugs) if spec.plugins else module.solve(problem, parsed)
-    )
+    result: JointResult = module.solve(problem, parsed)
     return replace(result, setup_time=result.setup_time + prep_time)

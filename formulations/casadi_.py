@@ -23,6 +23,7 @@ and ``stats()`` of its last call, so threads never share one (:mod:`formulations
 
 from __future__ import annotations
 
+import math
 import time
 from typing import Any
 
@@ -35,7 +36,7 @@ from formulations import options as opt
 from formulations import refine as refine_
 from formulations.caching import per_thread_cache
 from formulations.problem import JointProblem
-from formulations.result import JointResult, Status
+from formulations.result import TURN_RADIUS_TOL, JointResult, Status
 from us_core.validation import check_positive
 
 __all__ = ["OPTIONS", "nlp_function", "qp_function", "solve"]
@@ -186,7 +187,8 @@ class _QPData:
         self.prior = build.prior_term(problem.means, problem.precisions)
         self.smooth = build.smoothness_term(self.h, problem.smoothness, problem.anchor_local)
 
-    def data(self, segments: IntArray) -> tuple[FloatArray, FloatArray]:
+    def data(self, segments: IntArray) -> tuple[FloatArray, FloatArray, float]:
+        """P's nonzeros, q and the constant c of J = ½xᵀPx + qᵀx + c for an assignment."""
         a, d = self.problem.segment_arrays(segments)
         goal = build.goal_term(self.problem.lambdas, a, d)
         terms = [self.prior, goal, self.smooth]
@@ -195,7 +197,7 @@ class _QPData:
             start=np.zeros(self.pattern.nnz),
         )
         q = self.prior.linear + goal.linear + self.smooth.linear
-        return px, q
+        return px, q, self.prior.constant + goal.constant + self.smooth.constant
 
 
 def _qp_round(qp: _QPData, fn: ca.Function, use_refine: bool) -> reassign.SolveFixed:
@@ -203,7 +205,7 @@ def _qp_round(qp: _QPData, fn: ca.Function, use_refine: bool) -> reassign.SolveF
 
     def solve_fixed(segments: IntArray, warm: FloatArray, taus: FloatArray) -> reassign.Round:
         t0 = time.perf_counter()
-        px, q = qp.data(segments)
+        px, q, c = qp.data(segments)
         ref = np.concatenate((warm.ravel(), np.clip(taus, 0.0, 1.0)))
         qd = qp.kkt.gradient_original(px, q, ref)
         lbx = np.full(3 * h, -np.inf)
@@ -215,11 +217,15 @@ def _qp_round(qp: _QPData, fn: ca.Function, use_refine: bool) -> reassign.SolveF
         raw = str(stats.get("return_status", "unknown"))
         status = _QP_STATUS.get(raw, Status.SOLVER_ERROR)
         x = ref + np.asarray(out["x"], dtype=float).ravel()
+        # qpsol's f is J at ref + δ less J(ref) = ½ refᵀ(P ref + 2q) + c.
+        reported = float(out["f"]) + 0.5 * float(ref @ (qd + q)) + c
         message = "" if status is Status.OPTIMAL else f"casadi osqp: {raw}"
         if use_refine and np.isfinite(x).all():
             ref_out = qp.kkt.refine(px, q, x)
             if ref_out.ok:
                 x, status, message = ref_out.x, Status.OPTIMAL, ""
+                grad = qp.kkt.gradient_original(px, q, x)
+                reported = 0.5 * float(x @ (grad + q)) + c
             elif status is Status.OPTIMAL:
                 status = Status.OPTIMAL_INACCURATE  # solved to OSQP's tolerance only
                 message = "casadi osqp: solved, exact polish failed"
@@ -231,6 +237,7 @@ def _qp_round(qp: _QPData, fn: ca.Function, use_refine: bool) -> reassign.SolveF
             max(iters, 0),
             time.perf_counter() - t0,
             message,
+            reported=reported if status.has_solution else math.nan,
         )
 
     return solve_fixed
@@ -267,7 +274,7 @@ def _nlp_round(
     y0 = np.zeros(2) if problem.anchor_local is None else problem.anchor_local
     state: dict[str, Any] = {"lam_g": None, "lam_x": None}
 
-    def attempt(x0: FloatArray, p: FloatArray, warm_duals: bool) -> dict[str, Any]:
+    def attempt(x0: FloatArray, p: FloatArray, c: float, warm_duals: bool) -> dict[str, Any]:
         args: dict[str, Any] = {"p": p, "x0": x0, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
         if warm_duals and state["lam_g"] is not None:
             args["lam_g0"] = state["lam_g"]
@@ -284,19 +291,22 @@ def _nlp_round(
         if not np.isfinite(x).all():
             status, message = Status.SOLVER_ERROR, f"IPOPT returned non-finite values ({raw})"
         elif status.has_solution:
+            # IPOPT's word is not enough: an iterate that fails the contract's check is no
+            # solution, whatever IPOPT said (it also "succeeds" at points over the limit).
             chain = prefix if problem.anchor_local is None else np.vstack((y0, prefix))
             kappa = turning.max_curvature(chain)
-            if kappa * radius > 1.0 + 1e-2:
-                status = Status.OPTIMAL_INACCURATE
+            if kappa * radius > 1.0 + TURN_RADIUS_TOL:
+                status = Status.CONSTRAINT_VIOLATION
                 message = (
                     f"IPOPT: {raw}, but the measured curvature {kappa:.6g} 1/m exceeds "
-                    f"1/R = {1 / radius:.6g} by more than 1 %"
+                    f"1/R = {1 / radius:.6g} by more than {100 * TURN_RADIUS_TOL:g} %"
                 )
         return {
             "status": status,
             "x": x,
             "raw": raw,
             "message": message,
+            "f": float(out["f"]) + c,
             "iters": int(stats.get("iter_count", 0)),
             "time": t_call,
             "duals": (out["lam_g"], out["lam_x"]),
@@ -304,20 +314,24 @@ def _nlp_round(
 
     def solve_fixed(segments: IntArray, warm: FloatArray, taus: FloatArray) -> reassign.Round:
         t0 = time.perf_counter()
-        px, q = qp.data(segments)
+        px, q, c = qp.data(segments)
         p = np.concatenate((px, q, y0, [0.5 / radius]))
         tau0 = np.clip(taus, 0.0, 1.0)
-        first = state["lam_g"] is None
-        res = attempt(np.concatenate((warm.ravel(), tau0)), p, True)
+        res = attempt(np.concatenate((warm.ravel(), tau0)), p, c, True)
         iters, t_call, restarted = res["iters"], res["time"], False
-        if first and res["status"] is not Status.OPTIMAL:
-            # From the QP solution IPOPT may fail to untie a reversal (restoration failure);
-            # a straight chain with the same thinning is feasible by construction.
+        if res["status"] is not Status.OPTIMAL:
+            # From the warm start IPOPT may fail to untie a reversal (restoration failure, an
+            # iteration cap at a kink); a straight chain with the same thinning is feasible by
+            # construction, so it is tried whenever the first attempt is not a verified optimum.
             straight = _straight_chain(warm, y0 if anchored else None, kept)
-            again = attempt(np.concatenate((straight.ravel(), tau0)), p, False)
+            again = attempt(np.concatenate((straight.ravel(), tau0)), p, c, False)
             iters += again["iters"]
             t_call += again["time"]
             if again["status"] is Status.OPTIMAL or not res["status"].has_solution:
+                if not again["status"].has_solution:
+                    again["message"] = (
+                        f"{res['message']}; from a straight chain: {again['message']}"
+                    )
                 res, restarted = again, True
         state["lam_g"], state["lam_x"] = res["duals"]
         x = res["x"]
@@ -333,6 +347,7 @@ def _nlp_round(
                 "ipopt_call_time": t_call,
                 "nlp_restarted": restarted,
             },
+            reported=res["f"] if res["status"].has_solution else math.nan,
         )
 
     return solve_fixed

@@ -10,16 +10,18 @@ interior point, accurate) or ``"OSQP"``.
 
 Plug-ins
 --------
-A plug-in is a callable ``plugin(y, g, ctx)`` called once when the problem is built. ``y``
-(H, 2) and ``g`` (H, 2) are cvxpy expressions of the prefix and the goal points **in world
-coordinates**; ``ctx`` is a :class:`PluginContext` with the actor's data (μ, Σ, λ, the goal
-path, the anchor) and the local-frame variables. It returns a cvxpy constraint, a scalar cvxpy
-expression (a convex cost term added to J), an iterable of those, or None. The returned
-``objective`` stays J of CONTRACT §3 (the plug-in costs are in ``extras["plugin_cost"]``);
-the reassignment loop keeps J + plug-in costs non-increasing. Constraints that cannot all
-hold give ``Status.INFEASIBLE`` with a message (NaN arrays, no path), never an exception; a
-plug-in that returns something else, or makes the problem non-convex (not DCP), is an
-``InputError`` naming ``plugins``.
+A plug-in is a callable ``plugin(y, g, ctx)`` called when the problem is built, and again by
+:meth:`~formulations.JointResult.residuals` on variables holding the returned arrays (so its
+constraints are re-evaluated at the result, not taken from the solver). ``y`` (H, 2) and ``g``
+(H, 2) are cvxpy expressions of the prefix and the goal points **in world coordinates**; ``ctx``
+is a :class:`PluginContext` with the actor's data (μ, Σ, λ, the goal path, the anchor) and the
+local-frame variables. It returns a cvxpy constraint, a scalar cvxpy expression (a convex cost
+term added to J), an iterable of those, or None. The returned ``objective`` stays J of CONTRACT
+§3 (the plug-in costs are in ``extras["plugin_cost"]``); the reassignment loop keeps J + plug-in
+costs non-increasing. Constraints that cannot all hold give ``Status.INFEASIBLE`` with a message
+(NaN arrays, no path), never an exception; a result that violates them beyond tolerance is
+``Status.CONSTRAINT_VIOLATION``; a plug-in that returns something else, or makes the problem
+non-convex (not DCP), is an ``InputError`` naming ``plugins``.
 
 Examples
 --------
@@ -55,6 +57,7 @@ True
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -165,6 +168,64 @@ def collect(index: int, out: Any) -> tuple[list[Any], list[Any]]:
     return constraints, costs
 
 
+def apply_plugins(
+    plugins: Sequence[Plugin], ctx: PluginContext, origin: Any
+) -> tuple[list[Any], list[Any]]:
+    """Call every plug-in on y and g in world coordinates: its constraints and cost terms.
+
+    ``origin`` (an array or a cvxpy Parameter (2,)) is added to ``ctx.y_local`` and
+    ``ctx.g_local``; a plug-in's bad return value is an InputError naming its index.
+    """
+    shift = cp.reshape(origin, (1, 2), order="C")
+    y_world = ctx.y_local + shift
+    g_world = ctx.g_local + shift
+    constraints: list[Any] = []
+    costs: list[Any] = []
+    for i, plugin in enumerate(plugins):
+        cons, cost = collect(i, plugin(y_world, g_world, ctx))
+        constraints += cons
+        costs += cost
+    return constraints, costs
+
+
+def problem_context(problem: JointProblem, y_local: Any, g_local: Any, taus: Any) -> PluginContext:
+    """The :class:`PluginContext` of a joint problem with the given local-frame expressions."""
+    traj = problem.trajectory
+    return PluginContext(
+        horizon=problem.horizon,
+        dt=traj.dt,
+        means=traj.means,
+        covariances=traj.covariances,
+        lambdas=problem.lambdas,
+        goal=problem.goal,
+        anchor=problem.anchor,
+        origin=problem.origin,
+        y_local=y_local,
+        g_local=g_local,
+        taus=taus,
+    )
+
+
+def plugin_violation(
+    problem: JointProblem, prefix: FloatArray, goal_points: FloatArray, taus: FloatArray
+) -> float:
+    """Largest violation of the problem's plug-in constraints at the given arrays (world).
+
+    The plug-ins are called again on variables holding these values, so the check is that of
+    the returned arrays, not the solver's own report.
+    """
+    h = problem.horizon
+    y_local = cp.Variable((h, 2))
+    y_local.value = prefix - problem.origin
+    g_local = cp.Variable((h, 2))
+    g_local.value = goal_points - problem.origin
+    tau = cp.Variable(h)
+    tau.value = taus
+    ctx = problem_context(problem, y_local, g_local, tau)
+    constraints, _ = apply_plugins(problem.plugins, ctx, problem.origin)
+    return max((float(np.max(c.violation())) for c in constraints), default=0.0)
+
+
 class CvxpyJointSolver:
     """The joint QP for one horizon as a DPP problem: parameters updated, compiled once.
 
@@ -173,7 +234,7 @@ class CvxpyJointSolver:
     horizon : int
     solver : {"CLARABEL", "OSQP"}
     plugins : sequence of callables
-        See the module docstring; called once, here.
+        See the module docstring; called once here (and again by ``residuals()``).
     context : PluginContext fields, optional
         ``means``, ``covariances``, ``lambdas``, ``goal``, ``anchor``, ``origin``, ``dt`` for
         the plug-ins (required when there are plug-ins).
@@ -252,12 +313,7 @@ class CvxpyJointSolver:
                 g_local=self.g_local,
                 taus=tau,
             )
-            y_world = y + cp.reshape(par["origin"], (1, 2), order="C")
-            g_world = self.g_local + cp.reshape(par["origin"], (1, 2), order="C")
-            for i, plugin in enumerate(plugins):
-                cons, costs = collect(i, plugin(y_world, g_world, ctx))
-                self.plugin_constraints += cons
-                self.plugin_costs += costs
+            self.plugin_constraints, self.plugin_costs = apply_plugins(plugins, ctx, par["origin"])
             constraints += self.plugin_constraints
         extra = cp.sum(cp.hstack(self.plugin_costs)) if self.plugin_costs else 0.0
         self.problem = cp.Problem(cp.Minimize(cost + extra), constraints)
@@ -364,12 +420,13 @@ class CvxpyJointSolver:
         if not status.has_solution or self.y.value is None or self.taus.value is None:
             nan = np.full((h, 2), np.nan)
             return CvxpySolution(
-                nan, np.full(h, np.nan), status, raw, message, elapsed, 0.0, np.nan, 0
+                nan, np.full(h, np.nan), status, raw, message, elapsed, 0.0, np.nan, 0, np.nan
             )
         stats = self.problem.solver_stats
         iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0
         cost = float(sum(float(c.value) for c in self.plugin_costs))
         viol = max((float(np.max(c.violation())) for c in self.plugin_constraints), default=0.0)
+        value = self.problem.value
         return CvxpySolution(
             np.asarray(self.y.value, dtype=float) + self.origin,
             np.clip(np.asarray(self.taus.value, dtype=float), 0.0, 1.0),
@@ -380,12 +437,17 @@ class CvxpyJointSolver:
             cost,
             viol,
             iters,
+            math.nan if value is None else float(value) - cost,
         )
 
 
 @dataclass(frozen=True, eq=False)
 class CvxpySolution:
-    """One solve: prefix (world coordinates), τ, status, the plug-ins' cost and violation."""
+    """One solve: prefix (world coordinates), τ, status, the plug-ins' cost and violation.
+
+    ``objective`` is cvxpy's ``problem.value`` less the plug-in costs: J as the solver reported
+    it (NaN without a solution).
+    """
 
     prefix: FloatArray
     taus: FloatArray
@@ -396,6 +458,7 @@ class CvxpySolution:
     plugin_cost: float
     plugin_violation: float
     iterations: int
+    objective: float
 
 
 @per_thread_cache(maxsize=8)
@@ -405,11 +468,7 @@ def _shared(horizon: int, solver: str) -> CvxpyJointSolver:
 
 
 def solve(
-    problem: JointProblem,
-    options: dict[str, Any],
-    plugins: tuple[Any, ...] = (),
-    *,
-    segments: IntArray | None = None,
+    problem: JointProblem, options: dict[str, Any], *, segments: IntArray | None = None
 ) -> JointResult:
     """Run the reassignment loop on one compiled problem (see the module docstring).
 
@@ -418,6 +477,7 @@ def solve(
     start = time.perf_counter()
     h = problem.horizon
     traj = problem.trajectory
+    plugins = problem.plugins
     if plugins:
         context = {
             "dt": traj.dt,
@@ -458,7 +518,8 @@ def solve(
             elapsed,
             sol.message,
             extra_cost=sol.plugin_cost,
-            extras={"plugin_cost": sol.plugin_cost, "plugin_violation": sol.plugin_violation},
+            extras={"plugin_cost": sol.plugin_cost},
+            reported=sol.objective,
         )
 
     outcome = reassign.run(

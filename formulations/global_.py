@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from formulations import build, cvxpy_, reassign
 from formulations import options as opt
 from formulations.problem import JointProblem
-from formulations.result import JointResult, Status
+from formulations.result import JointResult, Status, audited
 from us_core import InputError
 from us_core.validation import check_integer, check_positive
 
@@ -86,9 +86,7 @@ def candidate_windows(segments: IntArray, num_segments: int, half: int | None) -
     return (first[:, None] + np.arange(width)[None, :]).astype(np.int64)
 
 
-def _miqp(
-    problem: JointProblem, windows: IntArray, plugins: tuple[Any, ...]
-) -> tuple[cp.Problem, cp.Variable]:
+def _miqp(problem: JointProblem, windows: IntArray) -> tuple[cp.Problem, cp.Variable]:
     h, width = windows.shape
     goal = problem.goal
     a = goal.starts[windows] - problem.origin  # (H, W, 2)
@@ -115,28 +113,8 @@ def _miqp(
             cost += sw**2 * cp.sum_squares(chain[:-2] - 2 * chain[1:-1] + chain[2:])
     constraints = [cp.sum(z, axis=1) == 1, w >= 0, w <= z]
     g_local = cp.hstack([cp.reshape(gx, (h, 1), order="C"), cp.reshape(gy, (h, 1), order="C")])
-    plug_constraints: list[Any] = []
-    plug_costs: list[Any] = []
-    if plugins:
-        traj = problem.trajectory
-        ctx = cvxpy_.PluginContext(
-            horizon=h,
-            dt=traj.dt,
-            means=traj.means,
-            covariances=traj.covariances,
-            lambdas=problem.lambdas,
-            goal=goal,
-            anchor=problem.anchor,
-            origin=problem.origin,
-            y_local=y,
-            g_local=g_local,
-            taus=None,
-        )
-        for i, plugin in enumerate(plugins):
-            out = plugin(y + problem.origin[None, :], g_local + problem.origin[None, :], ctx)
-            cons, costs = cvxpy_.collect(i, out)
-            plug_constraints += cons
-            plug_costs += costs
+    ctx = cvxpy_.problem_context(problem, y, g_local, None)
+    plug_constraints, plug_costs = cvxpy_.apply_plugins(problem.plugins, ctx, problem.origin)
     extra = cp.sum(cp.hstack(plug_costs)) if plug_costs else 0.0
     miqp = cp.Problem(cp.Minimize(cost + extra), constraints + plug_constraints)
     if not miqp.is_dcp():
@@ -144,15 +122,13 @@ def _miqp(
     return miqp, z
 
 
-def solve(
-    problem: JointProblem, options: dict[str, Any], plugins: tuple[Any, ...] = ()
-) -> JointResult:
+def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     """Heuristic, MIQP over the candidate windows, exact re-solve of the chosen assignment."""
     start = time.perf_counter()
     heuristic = options["heuristic"]
     if heuristic is None:
         heuristic = cvxpy_.solve(
-            problem, {"solver": "CLARABEL", "max_rounds": options["max_rounds"]}, plugins
+            problem, {"solver": "CLARABEL", "max_rounds": options["max_rounds"]}
         )
     elif heuristic.prefix.shape != (problem.horizon, 2):
         raise InputError(
@@ -160,7 +136,7 @@ def solve(
         )
     base = heuristic.segments if heuristic.status.has_solution else problem.start.segments
     windows = candidate_windows(base, problem.goal.num_segments, options["window"])
-    miqp, z = _miqp(problem, windows, plugins)
+    miqp, z = _miqp(problem, windows)
     setup_time = time.perf_counter() - start
     t0 = time.perf_counter()
     scip_params = {
@@ -205,7 +181,7 @@ def solve(
     lower = miqp_value - abs_gap
     chosen = windows[np.arange(problem.horizon), np.argmax(z.value, axis=1)]
     # The exact re-solve of the chosen assignment (one round: the certificate is for it).
-    exact = cvxpy_.solve(problem, {"solver": "CLARABEL", "max_rounds": 1}, plugins, segments=chosen)
+    exact = cvxpy_.solve(problem, {"solver": "CLARABEL", "max_rounds": 1}, segments=chosen)
     if exact.status is Status.MAX_ITERATIONS:
         # One round by design: the assignment "changes" only through ties at vertices.
         exact = replace(exact, status=Status.OPTIMAL)
@@ -232,14 +208,16 @@ def solve(
     )
     extras = {**final.extras, **info}
     message = f"SCIP: {raw}; certified gap of the heuristic {info['gap']:.3g}"
-    return replace(
-        final,
-        status=status if final.status is Status.OPTIMAL else final.status,
-        backend="global",
-        iterations=1,
-        solver_iterations=int(model.getNNodes()),
-        setup_time=setup_time,
-        solve_time=miqp_time + exact.solve_time,
-        message=message,
-        extras=extras,
+    return audited(
+        replace(
+            final,
+            status=status if final.status is Status.OPTIMAL else final.status,
+            backend="global",
+            iterations=1,
+            solver_iterations=int(model.getNNodes()),
+            setup_time=setup_time,
+            solve_time=miqp_time + exact.solve_time,
+            message=message,
+            extras=extras,
+        )
     )

@@ -26,6 +26,7 @@ J is never taken from OSQP: it is recomputed from the returned arrays.
 from __future__ import annotations
 
 import functools
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -76,6 +77,9 @@ class OsqpSolution:
 
     ``refined`` is the number of active-set iterations of the exact polish when it succeeded,
     minus that number when it failed (the OSQP solution is then returned as it is), 0 if off.
+    ``objective`` is J as the solver reports it: OSQP's ``obj_val`` of the step δ plus J at the
+    reference, or, after the exact polish, the QP's ½xᵀPx + qᵀx + c at the polished x (NaN
+    without a solution).
     """
 
     prefix: FloatArray
@@ -86,6 +90,7 @@ class OsqpSolution:
     solve_time: float
     x: FloatArray
     refined: int = 0
+    objective: float = math.nan
 
 
 class _FullMatrix:
@@ -387,6 +392,9 @@ class OsqpJointSolver:
         res = self._solver.solve(raise_error=False)
         x = ref + np.asarray(res.x, dtype=float)
         status = map_status(res.info.status_val)
+        constant = self._terms[0].constant + self._terms[1].constant + self._terms[2].constant
+        # OSQP's obj_val is J at x = ref + δ less J(ref) = ½ refᵀ(P ref + 2q) + c.
+        reported = float(res.info.obj_val) + 0.5 * float(ref @ (qd + self._q)) + constant
         refined = 0
         if self.refine and self._kkt is not None and np.isfinite(x).all():
             y = np.asarray(res.y, dtype=float) if res.y is not None else None
@@ -394,6 +402,8 @@ class OsqpJointSolver:
             refined = -out.iterations
             if out.ok:
                 x, status, refined = out.x, Status.OPTIMAL, out.iterations
+                px = self._full_matrix().matvec(self._px, x)
+                reported = 0.5 * float(x @ px) + float(self._q @ x) + constant
             elif status is Status.OPTIMAL:
                 status = Status.OPTIMAL_INACCURATE  # solved to OSQP's tolerance only
         if status.has_solution:
@@ -410,6 +420,7 @@ class OsqpJointSolver:
             solve_time=elapsed,
             x=x,
             refined=refined,
+            objective=reported if status.has_solution else math.nan,
         )
 
     def step_data(self) -> tuple[Any, FloatArray, FloatArray, FloatArray]:
@@ -465,6 +476,7 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
             sol.iterations,
             elapsed,
             "" if sol.status is Status.OPTIMAL else f"OSQP: {sol.raw_status}",
+            reported=sol.objective,
         )
 
     outcome = reassign.run(problem, solve_fixed, max_rounds=options["max_rounds"])

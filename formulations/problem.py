@@ -12,7 +12,9 @@ J far off; J is invariant under the translation, so nothing else changes.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -61,6 +63,10 @@ class JointProblem:
         λ_t of the paper's schedule.
     stitched : us_core.StitchResult
         The exact per-waypoint solution (the starting point).
+    plugins : tuple of callables
+        The user's plug-in constraints and cost terms (see :mod:`formulations.cvxpy_`).
+    monotone : bool
+        Whether the goal points must advance along G (their order is audited then).
     """
 
     trajectory: GaussianTrajectory
@@ -75,6 +81,8 @@ class JointProblem:
     precisions: FloatArray
     lambdas: FloatArray
     stitched: us_core.StitchResult
+    plugins: tuple[Callable[..., Any], ...] = ()
+    monotone: bool = False
 
     @property
     def horizon(self) -> int:
@@ -139,6 +147,7 @@ def prepare(
     smoothness: float = 0.0,
     turn_radius: float | None = None,
     anchor: ArrayLike | None = None,
+    plugins: tuple[Callable[..., Any], ...] = (),
 ) -> JointProblem:
     """Validate the inputs and build the :class:`JointProblem` (see the module docstring).
 
@@ -180,4 +189,5 @@ def prepare(
         precisions=trajectory.precisions,
         lambdas=stitched.lambdas,
         stitched=stitched,
+        plugins=tuple(plugins),
     )

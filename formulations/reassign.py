@@ -2,10 +2,12 @@
 
 Start from the exact per-waypoint assignment; solve the convex program with the assignment fixed;
 reassign each g_t to its best segment for the new prefix (the projection Π_G(y_t), which never
-raises J); repeat until the assignment stops changing or ``max_rounds`` solves. A round whose J
-(plus any plug-in cost) is above the previous round's is rejected and the loop stops with the
-previous one, so the returned J never exceeds that of an earlier round, even with an inexact
-solver. A back-end supplies one function, *solve with the assignment fixed*, as a
+raises J); repeat until the assignment stops changing or ``max_rounds`` solves. Until a round is
+accepted, a round whose arrays violate a constraint (an NLP iterate over the turn radius) is
+rejected but still reassigned from, so the loop can leave an assignment where the solver fails.
+A round whose J (plus any plug-in cost) is above the previous round's is rejected and the loop
+stops with the previous one, so the returned J never exceeds that of an earlier round, even with
+an inexact solver. A back-end supplies one function, *solve with the assignment fixed*, as a
 :data:`SolveFixed`.
 """
 
@@ -20,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formulations.problem import JointProblem
-from formulations.result import JointResult, Status
+from formulations.result import JointResult, Status, audited
 from us_core.extension import full_path
 
 __all__ = ["LoopOutcome", "Round", "SolveFixed", "finish", "run"]
@@ -41,6 +43,8 @@ class Round:
     message: str = ""
     extra_cost: float = 0.0
     extras: Mapping[str, Any] = field(default_factory=dict)
+    #: J of this round as the solver itself reported it (NaN: none).
+    reported: float = math.nan
 
 
 #: ``solve_fixed(segments, warm_prefix_local, warm_taus) -> Round``.
@@ -76,13 +80,21 @@ class LoopOutcome:
         message: str,
         last: Round | None = None,
     ) -> LoopOutcome:
-        """An outcome without a solution: NaN arrays, no history."""
+        """An outcome without a solution and no history.
+
+        The arrays are NaN, except for a ``CONSTRAINT_VIOLATION`` round, whose arrays are kept
+        for inspection.
+        """
         h = segments.shape[0]
+        taus, prefix = np.full(h, np.nan), np.full((h, 2), np.nan)
+        if status is Status.CONSTRAINT_VIOLATION and last is not None:
+            if last.prefix is not None and last.taus is not None:
+                taus, prefix = last.taus, last.prefix
         return cls(
             status,
             segments,
-            np.full(h, np.nan),
-            np.full((h, 2), np.nan),
+            taus,
+            prefix,
             math.nan,
             (),
             rounds,
@@ -113,6 +125,8 @@ def run(
     best_seg = seg
     best_j = math.nan
     best_total = math.inf
+    best_round = 0
+    rejected = 0
     iterations = 0
     solve_time = 0.0
     message = ""
@@ -125,6 +139,14 @@ def run(
         solve_time += out.solve_time
         if not out.status.has_solution or out.prefix is None or out.taus is None:
             detail = out.message or out.status.value
+            if best is None and r < max_rounds and _violating(out):
+                # Not accepted, but its projection is a new assignment to try from there.
+                assert out.prefix is not None
+                proj = problem.reassign(out.prefix + problem.origin)
+                if not np.array_equal(proj.segments, seg):
+                    seg, tau, warm = proj.segments, proj.taus, out.prefix
+                    rejected += 1
+                    continue
             if best is None:
                 return LoopOutcome.failed(
                     out.status,
@@ -135,19 +157,23 @@ def run(
                     message=detail,
                     last=out,
                 )
-            message = f"round {r}: {detail}; kept round {r - 1}"
+            message = f"round {r}: {detail}; kept round {best_round}"
             break
         j = problem.local_objective(out.prefix, problem.goal_points_local(seg, out.taus))
         total = j + out.extra_cost
         if best is not None and total > best_total:
-            message = f"round {r} raised J from {best_total:.9g} to {total:.9g}; kept round {r - 1}"
+            message = (
+                f"round {r} raised J from {best_total:.9g} to {total:.9g}; kept round {best_round}"
+            )
             break
-        best, best_seg, best_j, best_total = out, seg, j, total
+        best, best_seg, best_j, best_total, best_round = out, seg, j, total, r
         history.append(total)
         proj = problem.reassign(out.prefix + problem.origin)
         if np.array_equal(proj.segments, seg):
             converged = True
             message = f"assignment stationary after {r} round(s)"
+            if rejected:
+                message += f" ({rejected} first rejected: over a constraint)"
             break
         seg, tau, warm = proj.segments, proj.taus, out.prefix
     assert best is not None  # the first round either succeeded or returned above
@@ -174,6 +200,16 @@ def run(
     )
 
 
+def _violating(out: Round) -> bool:
+    """A round whose arrays exist but violate a constraint (not accepted, but informative)."""
+    return (
+        out.status is Status.CONSTRAINT_VIOLATION
+        and out.prefix is not None
+        and out.taus is not None
+        and bool(np.isfinite(out.prefix).all())
+    )
+
+
 def finish(
     problem: JointProblem,
     outcome: LoopOutcome,
@@ -181,43 +217,55 @@ def finish(
     setup_time: float,
     extras: Mapping[str, Any] | None = None,
 ) -> JointResult:
-    """Move the outcome back to world coordinates, add the us_core path, recompute J."""
+    """Move the outcome back to world coordinates, add the us_core path, recompute J, audit.
+
+    The result is :func:`formulations.result.audited`: a solution whose arrays violate a
+    constraint beyond tolerance is returned as ``CONSTRAINT_VIOLATION``.
+    """
     info: dict[str, Any] = {"converged": outcome.converged}
     if outcome.last is not None:
         info.update(outcome.last.extras)
     if extras:
         info.update(extras)
     h = problem.horizon
-    if outcome.status.has_solution:
+    if np.isfinite(outcome.prefix).all() and np.isfinite(outcome.taus).all():
+        # A solution, or the arrays of a violation kept for inspection (no path to track).
         goal_local = problem.goal_points_local(outcome.segments, outcome.taus)
         prefix = outcome.prefix + problem.origin
         goal_points = goal_local + problem.origin
         taus = outcome.taus
         objective = problem.local_objective(outcome.prefix, goal_local)
-        path = full_path(prefix, problem.goal, problem.params)
+        path = (
+            full_path(prefix, problem.goal, problem.params)
+            if outcome.status.has_solution
+            else np.full((h, 2), np.nan)
+        )
     else:
         prefix = np.full((h, 2), np.nan)
         goal_points = prefix.copy()
         taus = np.full(h, np.nan)
         objective = math.nan
         path = prefix.copy()
-    return JointResult(
-        prefix=prefix,
-        goal_points=goal_points,
-        segments=outcome.segments,
-        taus=taus,
-        objective=objective,
-        status=outcome.status,
-        backend=backend,
-        iterations=outcome.rounds,
-        solver_iterations=outcome.solver_iterations,
-        setup_time=setup_time,
-        solve_time=outcome.solve_time,
-        path=path,
-        lambdas=problem.lambdas,
-        breakaway=problem.stitched.breakaway,
-        history=outcome.history,
-        message=outcome.message,
-        extras=info,
-        problem=problem,
+    return audited(
+        JointResult(
+            prefix=prefix,
+            goal_points=goal_points,
+            segments=outcome.segments,
+            taus=taus,
+            objective=objective,
+            status=outcome.status,
+            backend=backend,
+            iterations=outcome.rounds,
+            solver_iterations=outcome.solver_iterations,
+            setup_time=setup_time,
+            solve_time=outcome.solve_time,
+            path=path,
+            lambdas=problem.lambdas,
+            breakaway=problem.stitched.breakaway,
+            history=outcome.history,
+            message=outcome.message,
+            extras=info,
+            problem=problem,
+            solver_objective=math.nan if outcome.last is None else outcome.last.reported,
+        )
     )

@@ -1,9 +1,8 @@
 """The typed, frozen result of the joint program, which can audit itself (CONTRACT §3).
 
-:class:`JointResult` carries the arrays, the status as a :class:`Status` Enum, the objective J
-recomputed from the returned arrays, the back-end, iterations and times;
-:meth:`JointResult.residuals` recomputes, from the returned arrays alone, the constraint
-violations, the objective and the turn radius measured as CONTRACT §3 says.
+:class:`JointResult` carries the arrays, the status, J recomputed from the arrays and the
+back-end's own objective; :meth:`JointResult.residuals` recomputes every constraint from the
+arrays alone, and :func:`audited` gives a result that violates one a non-solution status.
 """
 
 from __future__ import annotations
@@ -11,28 +10,37 @@ from __future__ import annotations
 import enum
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from formulations import build, turning
+from formulations import turning
 
 if TYPE_CHECKING:
     from formulations.problem import JointProblem
 
-__all__ = ["JointResult", "Residuals", "Status"]
+__all__ = ["FEASIBILITY_TOL", "TURN_RADIUS_TOL", "JointResult", "Residuals", "Status", "audited"]
 
 FloatArray = NDArray[np.float64]
+
+#: Largest violation of the τ bounds, of the goal points' segments [m], of the monotone order [m]
+#: and of the plug-in constraints (in their own units) that a solution may carry.
+FEASIBILITY_TOL = 1e-6
+#: Largest relative excess κ_max·R − 1 of the turn-radius check (CONTRACT §3: within 1 %).
+TURN_RADIUS_TOL = 1e-2
 
 
 class Status(enum.Enum):
     """Outcome of a joint solve; each back-end maps its own codes here explicitly.
 
     ``OPTIMAL`` and ``OPTIMAL_INACCURATE`` carry a solution; ``MAX_ITERATIONS`` and
-    ``TIME_LIMIT`` carry the best iterate found (a feasible point of the last accepted solve);
-    ``INFEASIBLE`` and ``SOLVER_ERROR`` carry NaN arrays, never a silent path.
+    ``TIME_LIMIT`` carry the best iterate found (a feasible point of the last accepted solve).
+    ``CONSTRAINT_VIOLATION`` is what a back-end returned when its arrays, audited, violate a
+    constraint beyond tolerance: the arrays are kept for inspection but the path is NaN (there
+    is nothing to track). ``INFEASIBLE`` and ``SOLVER_ERROR`` carry NaN arrays, never a silent
+    path.
     """
 
     OPTIMAL = "optimal"
@@ -40,6 +48,7 @@ class Status(enum.Enum):
     INFEASIBLE = "infeasible"
     MAX_ITERATIONS = "max_iterations"
     TIME_LIMIT = "time_limit"
+    CONSTRAINT_VIOLATION = "constraint_violation"
     SOLVER_ERROR = "solver_error"
 
     @property
@@ -65,13 +74,18 @@ class Residuals:
     Attributes
     ----------
     objective : float
-        J recomputed from ``prefix`` and ``goal_points``.
+        J recomputed from ``prefix`` and ``goal_points`` (the formula of CONTRACT §3).
     objective_error : float
-        |J recomputed − ``result.objective``| / max(1, |J|).
+        |J recomputed − the back-end's own objective| / max(1, |J|): OSQP's ``obj_val``,
+        IPOPT's ``f``, cvxpy's ``problem.value`` (less the plug-in costs), each mapped to the
+        same constant (``result.solver_objective``); NaN where the back-end reports none.
     tau_bounds : float
         Largest violation of 0 ≤ τ_t ≤ 1.
     goal_points : float
         Largest distance [m] between g_t and a_k + τ_t(b_k − a_k) on its segment k_t.
+    order : float
+        With monotone progress, the largest step back [m] of the arcs σ(g_t) along G (from
+        σ(Π_G(y_0)) where anchored); 0 without.
     assignment_gap : float
         J − J with every g_t replaced by the projection Π_G(y_t), ≥ 0 up to rounding; 0 when the
         assignment is stationary (no segment change can lower J for this prefix).
@@ -82,13 +96,15 @@ class Residuals:
     turn_radius : float
         Relative excess max(0, κ_max·R − 1) over the requested turn radius R (0 without R).
     plugins : float
-        Largest violation of the plug-in constraints at the solution (0 without plug-ins).
+        Largest violation of the plug-in constraints, re-evaluated at the returned arrays (0
+        without plug-ins).
     """
 
     objective: float
     objective_error: float
     tau_bounds: float
     goal_points: float
+    order: float
     assignment_gap: float
     max_curvature: float
     min_turn_radius: float
@@ -96,8 +112,23 @@ class Residuals:
     plugins: float
 
     def max_violation(self) -> float:
-        """Largest constraint violation: τ bounds, goal points, turn radius, plug-ins."""
-        return max(self.tau_bounds, self.goal_points, self.turn_radius, self.plugins)
+        """Largest constraint violation: τ bounds, goal points, order, turn radius, plug-ins."""
+        return max(self.tau_bounds, self.goal_points, self.order, self.turn_radius, self.plugins)
+
+    def violations(self) -> dict[str, float]:
+        """The constraints violated beyond tolerance, name → residual (empty when feasible).
+
+        τ bounds, goal points, order and plug-ins against :data:`FEASIBILITY_TOL`, the turn
+        radius against :data:`TURN_RADIUS_TOL`; a NaN residual counts as violated.
+        """
+        checks = {
+            "tau_bounds": (self.tau_bounds, FEASIBILITY_TOL),
+            "goal_points": (self.goal_points, FEASIBILITY_TOL),
+            "order": (self.order, FEASIBILITY_TOL),
+            "turn_radius": (self.turn_radius, TURN_RADIUS_TOL),
+            "plugins": (self.plugins, FEASIBILITY_TOL),
+        }
+        return {k: v for k, (v, tol) in checks.items() if not v <= tol}
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,7 +138,8 @@ class JointResult:
     Attributes
     ----------
     prefix : (H, 2)
-        Stitched waypoints y_t [m] (NaN when ``status`` has no solution).
+        Stitched waypoints y_t [m] (NaN when ``status`` has no solution, except for
+        ``CONSTRAINT_VIOLATION``, which keeps the violating arrays for inspection).
     goal_points : (H, 2)
         Goal points g_t = a_k + τ_t(b_k − a_k) on the assigned segments.
     segments : (H,) int
@@ -137,6 +169,12 @@ class JointResult:
     extras : mapping
         Back-end specific figures (e.g. ``"lower_bound"`` and ``"gap"`` of the global back-end,
         ``"qp_objective"`` of the turn-radius NLP, ``"plugin_cost"`` of cvxpy).
+    problem : JointProblem
+        The problem solved (what :meth:`residuals` audits against).
+    solver_objective : float
+        J as the back-end itself reported it for these arrays (OSQP's ``obj_val``, IPOPT's
+        ``f``, cvxpy's ``problem.value`` less the plug-in costs, or the QP's ½xᵀPx + qᵀx + c
+        after the exact polish), mapped to the constant of J; NaN where it reports none.
     """
 
     prefix: FloatArray
@@ -157,6 +195,7 @@ class JointResult:
     message: str = ""
     extras: Mapping[str, Any] = field(default_factory=dict)
     problem: JointProblem | None = field(default=None, repr=False)
+    solver_objective: float = math.nan
 
     @property
     def arcs(self) -> FloatArray:
@@ -167,44 +206,85 @@ class JointResult:
         return np.asarray(g.arcs[self.segments] + self.taus * g.lengths[self.segments])
 
     def residuals(self) -> Residuals:
-        """Recompute objective, constraint violations and turn radius from the arrays."""
+        """Recompute objective, constraint violations and turn radius from the arrays.
+
+        Everything is measured on ``prefix``, ``goal_points``, ``segments`` and ``taus`` alone
+        (plug-in constraints are built again and evaluated at those values); NaN everywhere
+        when the arrays are NaN (no solution).
+        """
         p = self.problem
         if p is None:
             raise ValueError("residuals() needs the result's problem")
-        if not self.status.has_solution:
+        if not (np.isfinite(self.prefix).all() and np.isfinite(self.taus).all()):
             nan = math.nan
-            return Residuals(nan, nan, nan, nan, nan, nan, nan, nan, nan)
+            return Residuals(nan, nan, nan, nan, nan, nan, nan, nan, nan, nan)
         origin = p.origin
         y = self.prefix - origin
         g = self.goal_points - origin
-        anchor = p.anchor_local
-        j = build.objective(
-            y, g, p.means, p.precisions, p.lambdas, smoothness=p.smoothness, anchor=anchor
-        )
+        j = p.local_objective(y, g)
         seg = self.segments
         goal = p.goal
         on_seg = goal.starts[seg] - origin + self.taus[:, None] * goal.vectors[seg]
-        proj = p.reassign(self.prefix)
-        j_proj = build.objective(
-            y,
-            proj.points - origin,
-            p.means,
-            p.precisions,
-            p.lambdas,
-            smoothness=p.smoothness,
-            anchor=anchor,
-        )
+        j_proj = p.local_objective(y, p.reassign(self.prefix).points - origin)
         chain = self.prefix if p.anchor is None else np.vstack((p.anchor, self.prefix))
         kappa = turning.max_curvature(chain)
         excess = 0.0 if p.turn_radius is None else max(0.0, kappa * p.turn_radius - 1.0)
         return Residuals(
             objective=j,
-            objective_error=abs(j - self.objective) / max(1.0, abs(j)),
+            objective_error=abs(j - self.solver_objective) / max(1.0, abs(j)),
             tau_bounds=float(np.maximum(np.maximum(-self.taus, self.taus - 1.0), 0.0).max()),
             goal_points=float(np.hypot(*(g - on_seg).T).max()),
+            order=self._order(),
             assignment_gap=j - j_proj,
             max_curvature=kappa,
             min_turn_radius=math.inf if kappa == 0 else 1.0 / kappa,
             turn_radius=excess,
-            plugins=float(self.extras.get("plugin_violation", 0.0)),
+            plugins=self._plugin_violation(),
         )
+
+    def _order(self) -> float:
+        """Largest step back of σ(g_t) along G under monotone progress, else 0."""
+        p = self.problem
+        assert p is not None
+        if not p.monotone:
+            return 0.0
+        arcs = self.arcs
+        if p.anchor is not None:
+            arcs = np.concatenate((p.reassign(p.anchor).arcs, arcs))
+        return float(np.maximum(arcs[:-1] - arcs[1:], 0.0).max(initial=0.0))
+
+    def _plugin_violation(self) -> float:
+        p = self.problem
+        assert p is not None
+        if not p.plugins:
+            return 0.0
+        from formulations.cvxpy_ import plugin_violation  # cvxpy only when there are plug-ins
+
+        return plugin_violation(p, self.prefix, self.goal_points, self.taus)
+
+
+def audited(result: JointResult) -> JointResult:
+    """The result if its arrays pass :meth:`JointResult.residuals`, else a violation.
+
+    A result with a solution status whose residuals exceed tolerance (τ bounds, goal points,
+    order, turn radius, plug-ins) comes back with status ``CONSTRAINT_VIOLATION``, its arrays
+    kept, a NaN path and a message naming what is violated and what the back-end said; no
+    back-end's word makes a violating result a solution. Results without a solution are
+    returned as they are.
+    """
+    if not result.status.has_solution:
+        return result
+    bad = result.residuals().violations()
+    if not bad:
+        return result
+    listed = ", ".join(f"{k} {v:.3g}" for k, v in bad.items())
+    message = (
+        f"constraint violation beyond tolerance ({listed}); the back-end said "
+        f"{result.status.value}: {result.message}"
+    )
+    return replace(
+        result,
+        status=Status.CONSTRAINT_VIOLATION,
+        path=np.full_like(result.path, np.nan),
+        message=message,
+    )

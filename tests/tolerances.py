@@ -58,6 +58,10 @@ TOL: dict[str, float] = {
     # constants, ~|μ|²·‖Σ⁻¹‖ in the local frame), and absolute near J = 0.
     "build_rel": 1e-10,
     "build_abs": 1e-9,
+    # J recomputed from the arrays against the back-end's own objective, relative to max(1, J):
+    # the QP form ½xᵀPx + qᵀx + c cancels constants of order |μ|²‖Σ⁻¹‖ (local frame), and an
+    # interior-point solver's objective refers to its iterate before τ is clipped to [0, 1].
+    "objective_error": 1e-9,
     # Residual checks of a solution: τ bounds and goal points on their segments [m].
     "feasible_abs": 1e-7,
     # A scene whose exact τ's are all inside (0, 1) by at least this (a test's precondition).

@@ -167,8 +167,9 @@ def test_the_nlp_restart_chain_is_feasible() -> None:
 
 
 def test_turn_radius_where_ipopt_needs_the_restart() -> None:
-    # Leaving the lane, the QP prefix stops and reverses; from it IPOPT's restoration failed
-    # ("Restoration_Failed"), from the straight chain it converges.
+    # Leaving the lane, the QP prefix stops and reverses; from it, and from the straight chain
+    # tried next, IPOPT ends over the limit in the first round. That round is no solution, but
+    # reassigned from it the loop converges.
     sc = make_scene("leaves_lane", 303)
     res = solve_joint(
         sc.trajectory,
@@ -179,5 +180,7 @@ def test_turn_radius_where_ipopt_needs_the_restart() -> None:
         turn_radius=6.0,
     )
     assert res.status is Status.OPTIMAL, res.message
+    assert "1 first rejected" in res.message
     chain = np.vstack((sc.anchor, res.prefix))
     assert turning.max_curvature(chain) <= (1 + TOL["curvature_rel"]) / 6.0
+    assert not res.residuals().violations()

@@ -40,7 +40,7 @@ def solved(
 
 def _audit(res: JointResult) -> None:
     r = res.residuals()
-    assert r.objective_error <= TOL["rounding"]
+    assert r.objective_error <= TOL["objective_error"]
     assert r.tau_bounds <= TOL["feasible_abs"] and r.goal_points <= TOL["feasible_abs"]
     assert r.assignment_gap >= -TOL["assignment_rel"] * max(1.0, abs(r.objective))
     assert res.path.shape[1] == 2 and np.array_equal(res.path[: res.prefix.shape[0]], res.prefix)
@@ -144,7 +144,7 @@ def _radius(kind: str) -> float:
 
 
 @pytest.mark.parametrize(("kind", "seed"), SCENES)
-def test_turn_radius_holds_when_optimal(kind: str, seed: int) -> None:
+def test_turn_radius_holds(kind: str, seed: int) -> None:
     sc = scene(kind, seed, 40, 60)
     radius = _radius(kind)
     res = solve_joint(
@@ -156,11 +156,12 @@ def test_turn_radius_holds_when_optimal(kind: str, seed: int) -> None:
         turn_radius=radius,
     )
     free = solve_joint(sc.trajectory, sc.goal, smoothness=1.0, anchor=sc.anchor)
-    assert res.status.has_solution, res.message
-    if res.status is Status.OPTIMAL:
-        chain = np.vstack((sc.anchor, res.prefix))
-        assert turning.max_curvature(chain) <= (1 + TOL["curvature_rel"]) / radius
-        assert res.residuals().turn_radius <= TOL["curvature_rel"]
+    assert res.status is Status.OPTIMAL, res.message
+    chain = np.vstack((sc.anchor, res.prefix))
+    assert turning.max_curvature(chain) <= (1 + TOL["curvature_rel"]) / radius
+    r = res.residuals()
+    assert r.turn_radius <= TOL["curvature_rel"] and not r.violations()
+    assert r.objective_error <= TOL["objective_error"]
     assert res.objective >= free.objective * (1 - TOL["turn_order_rel"])
     assert res.extras["qp_objective"] == pytest.approx(free.objective, rel=TOL["agree_rel"])
 

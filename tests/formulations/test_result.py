@@ -43,7 +43,7 @@ def test_residuals_recompute_from_the_arrays(result: JointResult) -> None:
     dd = chain[:-2] - 2 * chain[1:-1] + chain[2:]
     direct = prior + goal + p.smoothness * np.sum(dd**2)
     assert r.objective == pytest.approx(direct, rel=TOL["build_rel"])
-    assert r.objective_error <= TOL["rounding"]
+    assert r.objective_error <= TOL["objective_error"]
     assert r.max_violation() <= TOL["feasible_abs"]
     assert r.turn_radius == 0.0
     assert r.min_turn_radius == pytest.approx(1 / r.max_curvature, rel=TOL["rounding"])
