@@ -30,6 +30,19 @@ FloatArray = NDArray[np.float64]
 FEASIBILITY_TOL = 1e-6
 #: Largest relative excess κ_max·R − 1 of the turn-radius check (CONTRACT §3: within 1 %).
 TURN_RADIUS_TOL = 1e-2
+# The tolerance of each constraint residual.
+_TOLERANCES = {
+    "tau_bounds": FEASIBILITY_TOL,
+    "goal_points": FEASIBILITY_TOL,
+    "order": FEASIBILITY_TOL,
+    "turn_radius": TURN_RADIUS_TOL,
+    "plugins": FEASIBILITY_TOL,
+}
+
+
+def _over(values: Mapping[str, float]) -> dict[str, float]:
+    """The residuals above their tolerance (a NaN one counts as above)."""
+    return {k: v for k, v in values.items() if not v <= _TOLERANCES[k]}
 
 
 class Status(enum.Enum):
@@ -121,14 +134,7 @@ class Residuals:
         τ bounds, goal points, order and plug-ins against :data:`FEASIBILITY_TOL`, the turn
         radius against :data:`TURN_RADIUS_TOL`; a NaN residual counts as violated.
         """
-        checks = {
-            "tau_bounds": (self.tau_bounds, FEASIBILITY_TOL),
-            "goal_points": (self.goal_points, FEASIBILITY_TOL),
-            "order": (self.order, FEASIBILITY_TOL),
-            "turn_radius": (self.turn_radius, TURN_RADIUS_TOL),
-            "plugins": (self.plugins, FEASIBILITY_TOL),
-        }
-        return {k: v for k, (v, tol) in checks.items() if not v <= tol}
+        return _over({k: getattr(self, k) for k in _TOLERANCES})
 
 
 @dataclass(frozen=True, eq=False)
@@ -220,27 +226,39 @@ class JointResult:
             return Residuals(nan, nan, nan, nan, nan, nan, nan, nan, nan, nan)
         origin = p.origin
         y = self.prefix - origin
-        g = self.goal_points - origin
-        j = p.local_objective(y, g)
-        seg = self.segments
-        goal = p.goal
-        on_seg = goal.starts[seg] - origin + self.taus[:, None] * goal.vectors[seg]
+        j = p.local_objective(y, self.goal_points - origin)
         j_proj = p.local_objective(y, p.reassign(self.prefix).points - origin)
-        chain = self.prefix if p.anchor is None else np.vstack((p.anchor, self.prefix))
-        kappa = turning.max_curvature(chain)
-        excess = 0.0 if p.turn_radius is None else max(0.0, kappa * p.turn_radius - 1.0)
+        kappa = self._max_curvature()
         return Residuals(
             objective=j,
             objective_error=abs(j - self.solver_objective) / max(1.0, abs(j)),
-            tau_bounds=float(np.maximum(np.maximum(-self.taus, self.taus - 1.0), 0.0).max()),
-            goal_points=float(np.hypot(*(g - on_seg).T).max()),
-            order=self._order(),
             assignment_gap=j - j_proj,
             max_curvature=kappa,
             min_turn_radius=math.inf if kappa == 0 else 1.0 / kappa,
-            turn_radius=excess,
-            plugins=self._plugin_violation(),
+            **self._constraints(kappa),
         )
+
+    def _max_curvature(self) -> float:
+        p = self.problem
+        assert p is not None
+        chain = self.prefix if p.anchor is None else np.vstack((p.anchor, self.prefix))
+        return turning.max_curvature(chain)
+
+    def _constraints(self, kappa: float) -> dict[str, float]:
+        """The constraint residuals of finite arrays, given the measured curvature ``kappa``."""
+        p = self.problem
+        assert p is not None
+        origin = p.origin
+        seg = p.goal.starts[self.segments] - origin
+        on_seg = seg + self.taus[:, None] * p.goal.vectors[self.segments]
+        g = self.goal_points - origin
+        return {
+            "tau_bounds": float(np.maximum(np.maximum(-self.taus, self.taus - 1.0), 0.0).max()),
+            "goal_points": float(np.hypot(*(g - on_seg).T).max()),
+            "order": self._order(),
+            "turn_radius": 0.0 if p.turn_radius is None else max(0.0, kappa * p.turn_radius - 1.0),
+            "plugins": self._plugin_violation(),
+        }
 
     def _order(self) -> float:
         """Largest step back of σ(g_t) along G under monotone progress, else 0."""
@@ -269,12 +287,24 @@ def audited(result: JointResult) -> JointResult:
     A result with a solution status whose residuals exceed tolerance (τ bounds, goal points,
     order, turn radius, plug-ins) comes back with status ``CONSTRAINT_VIOLATION``, its arrays
     kept, a NaN path and a message naming what is violated and what the back-end said; no
-    back-end's word makes a violating result a solution. Results without a solution are
-    returned as they are.
+    back-end's word makes a violating result a solution; one with NaN arrays is a
+    ``SOLVER_ERROR``. Results without a solution are returned as they are.
     """
     if not result.status.has_solution:
         return result
-    bad = result.residuals().violations()
+    p = result.problem
+    if p is None:
+        raise ValueError("audited() needs the result's problem")
+    if not (np.isfinite(result.prefix).all() and np.isfinite(result.taus).all()):
+        return replace(
+            result,
+            status=Status.SOLVER_ERROR,
+            path=np.full_like(result.path, np.nan),
+            message=f"non-finite arrays under status {result.status.value}: {result.message}",
+        )
+    # The objective and the assignment gap are no constraints: only these are measured.
+    kappa = 0.0 if p.turn_radius is None else result._max_curvature()
+    bad = _over(result._constraints(kappa))
     if not bad:
         return result
     listed = ", ".join(f"{k} {v:.3g}" for k, v in bad.items())

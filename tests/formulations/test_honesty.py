@@ -190,3 +190,12 @@ def test_bad_anchor(anchor: object) -> None:
     sc = make_scene("random", 0, horizon=5, segments=5)
     with pytest.raises(InputError, match="anchor"):
         solve_joint(sc.trajectory, sc.goal, anchor=anchor)
+
+
+def test_a_solution_status_with_nan_arrays_is_a_solver_error() -> None:
+    sc = make_scene("random", 1, horizon=6, segments=6)
+    res = solve_joint(sc.trajectory, sc.goal)
+    broken = dataclasses.replace(res, prefix=np.full_like(res.prefix, np.nan))
+    out = audited(broken)
+    assert out.status is Status.SOLVER_ERROR and "non-finite" in out.message
+    assert np.isnan(out.path).all()
