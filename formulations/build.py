@@ -43,6 +43,8 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
+from us_core import InputError
+
 __all__ = [
     "Pattern",
     "QPData",
@@ -52,7 +54,9 @@ __all__ = [
     "num_variables",
     "objective",
     "pattern",
+    "precision_entries",
     "precision_factors",
+    "precision_matrices",
     "prior_term",
     "smoothness_term",
     "tau_bounds",
@@ -235,8 +239,9 @@ def tau_bounds(horizon: int) -> tuple[sp.csc_matrix, FloatArray, FloatArray]:
 class Pattern:
     """The fixed upper-triangular CSC pattern of P for a list of terms, and where each goes.
 
-    ``data(values_per_term)`` sums the terms' triplet values into the CSC data array with one
-    ``bincount`` per term, so that a solver set up with this pattern can be updated in place.
+    :meth:`term_data` sums a term's triplet values into the CSC data array with one
+    ``bincount``, so that a solver set up with this pattern can be updated in place. The index
+    arrays are read-only: one pattern per horizon is shared by every solver and thread.
     """
 
     def __init__(self, n: int, terms: Sequence[Term]):
@@ -251,7 +256,9 @@ class Pattern:
             np.int64
         )
         bounds = np.cumsum([0] + [k.size for k in keys])
-        self.maps = [inverse[bounds[i] : bounds[i + 1]] for i in range(len(keys))]
+        self.maps = tuple(inverse[bounds[i] : bounds[i + 1]].copy() for i in range(len(keys)))
+        for a in (self.indices, self.indptr, *self.maps):
+            a.setflags(write=False)
 
     def term_data(self, index: int, values: FloatArray) -> FloatArray:
         """One term's contribution to the CSC data array."""
@@ -351,6 +358,27 @@ def objective(
         dd = chain[:-2] - 2.0 * chain[1:-1] + chain[2:]
         smooth = smoothness * float(np.einsum("ti,ti->", dd, dd))
     return float(prior + goal + smooth)
+
+
+def precision_entries(covariances: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Entries (p00, p01, p11) of Σ_t⁻¹ for covariances (H, 2, 2), symmetrised first.
+
+    Raises
+    ------
+    InputError
+        Naming ``covariances`` when one is not positive definite.
+    """
+    c00, c11 = covariances[:, 0, 0], covariances[:, 1, 1]
+    c01 = 0.5 * (covariances[:, 0, 1] + covariances[:, 1, 0])
+    det = c00 * c11 - c01 * c01
+    if ((det <= 0) | (c00 <= 0)).any():
+        raise InputError("covariances", "must be positive definite")
+    return c11 / det, -c01 / det, c00 / det
+
+
+def precision_matrices(p00: FloatArray, p01: FloatArray, p11: FloatArray) -> FloatArray:
+    """The symmetric 2×2 precisions (H, 2, 2) from their entries."""
+    return np.stack((np.stack((p00, p01), axis=-1), np.stack((p01, p11), axis=-1)), axis=-2)
 
 
 def precision_factors(precisions: FloatArray) -> FloatArray:

@@ -1,27 +1,29 @@
 """Back-end ``casadi``: the QP through ``qpsol`` (osqp plugin), the turn radius through IPOPT.
 
-Both are compiled once per shape into ``casadi.Function`` objects (cached) whose parameters are
-the numeric data of :mod:`formulations.build` (P's nonzeros and q), so the program is the same
-as the other back-ends' and a repeated solve is one call.
+Both are compiled once per shape and thread into ``casadi.Function`` objects whose parameters
+are the numeric data of :mod:`formulations.build` (P's nonzeros and q), so the program is the
+same as the other back-ends' and a repeated solve is one call. A Function keeps solver memory
+and ``stats()`` of its last call, so threads never share one (:mod:`formulations.caching`).
 
 - **QP** (no turn radius): solved for the step δ = x − x_ref from the round's warm start (as
   :mod:`formulations.osqp_`), then polished exactly by :mod:`formulations.refine`.
 - **Turn radius R** (hard): first the QP reassignment loop; then the NLP, started from that
-  QP solution of the same frame (from the per-waypoint solution IPOPT took ~6× longer and ended
-  in a worse local optimum in 9–29 % of frames), again in reassignment rounds. The constraint
-  is the check of :mod:`formulations.turning` written smoothly: the chain (y_0 where given,
-  then y_1..y_H) is thinned as the check does at the QP solution, and the NLP keeps that
-  thinning — every kept step ≥ 1.01·0.05 m, every dropped point within 0.99·0.05 m of its kept
-  predecessor — so the check sees exactly the NLP's points. At each interior kept point, with
-  steps a and b, ‖â − b̂‖² ≤ ((‖a‖ + ‖b‖)/(2R))², i.e. 2·sin(θ/2) ≤ mean step / R. The
-  lower bound on the kept steps is the guard against vanishing steps: the squared
-  Menger-curvature form alone let IPOPT return coincident waypoints on a U-turn, a kink it
-  does not see. A result is ``OPTIMAL`` only if the measured curvature is ≤ 1/R within 1 %.
+  QP solution of the same frame (closer to the constrained optimum than the per-waypoint
+  solution, so IPOPT needs fewer iterations and ends in a worse local optimum less often),
+  again in reassignment rounds. The constraint is the check of :mod:`formulations.turning`
+  written smoothly: the chain (y_0 where given, then y_1..y_H) is thinned as the check does at
+  the QP solution, and the NLP keeps that thinning — every kept step ≥ 1.01·0.05 m, every
+  dropped point within 0.99·0.05 m of its kept predecessor — so the check sees exactly the
+  NLP's points. At each interior kept point, with steps a and b,
+  ‖â − b̂‖² ≤ ((‖a‖ + ‖b‖)/(2R))², i.e. 2·sin(θ/2) ≤ mean step / R. The lower bound on the
+  kept steps guards against vanishing steps: with the curvature form alone IPOPT may put
+  waypoints on top of each other, a kink that form does not see. A result is ``OPTIMAL`` only
+  if the measured curvature is ≤ 1/R within 1 %.
 """
 
 from __future__ import annotations
 
-import functools
+import math
 import time
 from typing import Any
 
@@ -32,20 +34,20 @@ from numpy.typing import NDArray
 from formulations import build, reassign, turning
 from formulations import options as opt
 from formulations import refine as refine_
+from formulations.caching import per_thread_cache
 from formulations.problem import JointProblem
-from formulations.result import JointResult, Status
+from formulations.result import TURN_RADIUS_TOL, JointResult, Status
+from us_core.validation import check_positive
 
 __all__ = ["OPTIONS", "nlp_function", "qp_function", "solve"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
+#: Options of this back-end (beside ``max_rounds``): the QP's, then the turn-radius NLP's.
 OPTIONS: dict[str, opt.Option] = {
-    "eps_abs": opt.Option(1e-5, opt.positive, "OSQP absolute tolerance (QP)"),
-    "eps_rel": opt.Option(1e-5, opt.positive, "OSQP relative tolerance (QP)"),
-    "max_iter": opt.Option(4000, opt.integer(1), "OSQP iteration cap per QP solve"),
-    "refine": opt.Option(True, opt.boolean, "exact active-set polish of the QP"),
-    "ipopt_tol": opt.Option(1e-8, opt.positive, "IPOPT tolerance (turn-radius NLP)"),
+    **opt.OSQP_QP,
+    "ipopt_tol": opt.Option(1e-8, check_positive, "IPOPT tolerance (turn-radius NLP)"),
     "ipopt_max_iter": opt.Option(500, opt.integer(1), "IPOPT iteration cap per NLP solve"),
     "nlp_rounds": opt.Option(100, opt.integer(1), "cap on NLP solve → reassign rounds"),
 }
@@ -82,7 +84,7 @@ def _quadratic(pattern: build.Pattern, x: ca.SX, pdata: ca.SX, q: ca.SX) -> ca.S
     return ca.bilin(upper, x, x) - 0.5 * ca.dot(diag, x * x) + ca.dot(q, x)
 
 
-@functools.lru_cache(maxsize=16)
+@per_thread_cache(maxsize=16)
 def qp_function(horizon: int, eps_abs: float, eps_rel: float, max_iter: int) -> ca.Function:
     """``qpsol`` (osqp plugin) for min ½δᵀPδ + qᵀδ, bounds on δ; p = [P nonzeros, q]."""
     pattern = build.pattern(horizon)
@@ -121,7 +123,7 @@ def _chain_indices(
     return pairs, dropped, triples
 
 
-@functools.lru_cache(maxsize=32)
+@per_thread_cache(maxsize=32)
 def nlp_function(
     horizon: int, anchored: bool, kept: tuple[int, ...], tol: float, max_iter: int
 ) -> tuple[ca.Function, int, int, int]:
@@ -185,7 +187,8 @@ class _QPData:
         self.prior = build.prior_term(problem.means, problem.precisions)
         self.smooth = build.smoothness_term(self.h, problem.smoothness, problem.anchor_local)
 
-    def data(self, segments: IntArray) -> tuple[FloatArray, FloatArray]:
+    def data(self, segments: IntArray) -> tuple[FloatArray, FloatArray, float]:
+        """P's nonzeros, q and the constant c of J = ½xᵀPx + qᵀx + c for an assignment."""
         a, d = self.problem.segment_arrays(segments)
         goal = build.goal_term(self.problem.lambdas, a, d)
         terms = [self.prior, goal, self.smooth]
@@ -194,7 +197,7 @@ class _QPData:
             start=np.zeros(self.pattern.nnz),
         )
         q = self.prior.linear + goal.linear + self.smooth.linear
-        return px, q
+        return px, q, self.prior.constant + goal.constant + self.smooth.constant
 
 
 def _qp_round(qp: _QPData, fn: ca.Function, use_refine: bool) -> reassign.SolveFixed:
@@ -202,7 +205,7 @@ def _qp_round(qp: _QPData, fn: ca.Function, use_refine: bool) -> reassign.SolveF
 
     def solve_fixed(segments: IntArray, warm: FloatArray, taus: FloatArray) -> reassign.Round:
         t0 = time.perf_counter()
-        px, q = qp.data(segments)
+        px, q, c = qp.data(segments)
         ref = np.concatenate((warm.ravel(), np.clip(taus, 0.0, 1.0)))
         qd = qp.kkt.gradient_original(px, q, ref)
         lbx = np.full(3 * h, -np.inf)
@@ -214,11 +217,15 @@ def _qp_round(qp: _QPData, fn: ca.Function, use_refine: bool) -> reassign.SolveF
         raw = str(stats.get("return_status", "unknown"))
         status = _QP_STATUS.get(raw, Status.SOLVER_ERROR)
         x = ref + np.asarray(out["x"], dtype=float).ravel()
+        # qpsol's f is J at ref + δ less J(ref) = ½ refᵀ(P ref + 2q) + c.
+        reported = float(out["f"]) + 0.5 * float(ref @ (qd + q)) + c
         message = "" if status is Status.OPTIMAL else f"casadi osqp: {raw}"
         if use_refine and np.isfinite(x).all():
             ref_out = qp.kkt.refine(px, q, x)
             if ref_out.ok:
                 x, status, message = ref_out.x, Status.OPTIMAL, ""
+                grad = qp.kkt.gradient_original(px, q, x)
+                reported = 0.5 * float(x @ (grad + q)) + c
             elif status is Status.OPTIMAL:
                 status = Status.OPTIMAL_INACCURATE  # solved to OSQP's tolerance only
                 message = "casadi osqp: solved, exact polish failed"
@@ -230,6 +237,7 @@ def _qp_round(qp: _QPData, fn: ca.Function, use_refine: bool) -> reassign.SolveF
             max(iters, 0),
             time.perf_counter() - t0,
             message,
+            reported=reported if status.has_solution else math.nan,
         )
 
     return solve_fixed
@@ -266,7 +274,7 @@ def _nlp_round(
     y0 = np.zeros(2) if problem.anchor_local is None else problem.anchor_local
     state: dict[str, Any] = {"lam_g": None, "lam_x": None}
 
-    def attempt(x0: FloatArray, p: FloatArray, warm_duals: bool) -> dict[str, Any]:
+    def attempt(x0: FloatArray, p: FloatArray, c: float, warm_duals: bool) -> dict[str, Any]:
         args: dict[str, Any] = {"p": p, "x0": x0, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
         if warm_duals and state["lam_g"] is not None:
             args["lam_g0"] = state["lam_g"]
@@ -283,19 +291,22 @@ def _nlp_round(
         if not np.isfinite(x).all():
             status, message = Status.SOLVER_ERROR, f"IPOPT returned non-finite values ({raw})"
         elif status.has_solution:
+            # IPOPT's word is not enough: an iterate that fails the contract's check is no
+            # solution, whatever IPOPT said (it also "succeeds" at points over the limit).
             chain = prefix if problem.anchor_local is None else np.vstack((y0, prefix))
             kappa = turning.max_curvature(chain)
-            if kappa * radius > 1.0 + 1e-2:
-                status = Status.OPTIMAL_INACCURATE
+            if kappa * radius > 1.0 + TURN_RADIUS_TOL:
+                status = Status.CONSTRAINT_VIOLATION
                 message = (
                     f"IPOPT: {raw}, but the measured curvature {kappa:.6g} 1/m exceeds "
-                    f"1/R = {1 / radius:.6g} by more than 1 %"
+                    f"1/R = {1 / radius:.6g} by more than {100 * TURN_RADIUS_TOL:g} %"
                 )
         return {
             "status": status,
             "x": x,
             "raw": raw,
             "message": message,
+            "f": float(out["f"]) + c,
             "iters": int(stats.get("iter_count", 0)),
             "time": t_call,
             "duals": (out["lam_g"], out["lam_x"]),
@@ -303,20 +314,24 @@ def _nlp_round(
 
     def solve_fixed(segments: IntArray, warm: FloatArray, taus: FloatArray) -> reassign.Round:
         t0 = time.perf_counter()
-        px, q = qp.data(segments)
+        px, q, c = qp.data(segments)
         p = np.concatenate((px, q, y0, [0.5 / radius]))
         tau0 = np.clip(taus, 0.0, 1.0)
-        first = state["lam_g"] is None
-        res = attempt(np.concatenate((warm.ravel(), tau0)), p, True)
+        res = attempt(np.concatenate((warm.ravel(), tau0)), p, c, True)
         iters, t_call, restarted = res["iters"], res["time"], False
-        if first and res["status"] is not Status.OPTIMAL:
-            # From the QP solution IPOPT may fail to untie a reversal (restoration failure);
-            # a straight chain with the same thinning is feasible by construction.
+        if res["status"] is not Status.OPTIMAL:
+            # From the warm start IPOPT may fail to untie a reversal (restoration failure, an
+            # iteration cap at a kink); a straight chain with the same thinning is feasible by
+            # construction, so it is tried whenever the first attempt is not a verified optimum.
             straight = _straight_chain(warm, y0 if anchored else None, kept)
-            again = attempt(np.concatenate((straight.ravel(), tau0)), p, False)
+            again = attempt(np.concatenate((straight.ravel(), tau0)), p, c, False)
             iters += again["iters"]
             t_call += again["time"]
             if again["status"] is Status.OPTIMAL or not res["status"].has_solution:
+                if not again["status"].has_solution:
+                    again["message"] = (
+                        f"{res['message']}; from a straight chain: {again['message']}"
+                    )
                 res, restarted = again, True
         state["lam_g"], state["lam_x"] = res["duals"]
         x = res["x"]
@@ -332,6 +347,7 @@ def _nlp_round(
                 "ipopt_call_time": t_call,
                 "nlp_restarted": restarted,
             },
+            reported=res["f"] if res["status"].has_solution else math.nan,
         )
 
     return solve_fixed
@@ -364,11 +380,8 @@ def _straight_chain(
     return out if anchor is None else out[1:]
 
 
-def solve(
-    problem: JointProblem, options: dict[str, Any], plugins: tuple[Any, ...] = ()
-) -> JointResult:
+def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     """QP reassignment loop, then (with a turn radius) the NLP loop from the QP solution."""
-    del plugins  # not a capability of this back-end (checked by the registry)
     start = time.perf_counter()
     h = problem.horizon
     qp = _QPData(problem)

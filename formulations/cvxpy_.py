@@ -4,21 +4,24 @@ The problem is written once per horizon with every number a ``cvxpy.Parameter`` 
 factors, λ's, the assigned segments, the smoothness weight, the anchor), checked with
 ``is_dpp()``, so that cvxpy compiles it on the first solve and a re-solve only maps new
 parameter values (:class:`CvxpyJointSolver`). Without plug-ins one compiled problem per
-(horizon, solver) is cached and shared by all calls. Solvers: ``"CLARABEL"`` (default,
+(horizon, solver) is cached for the calls of each thread (a solve sets its parameters, so two
+threads never share one: :mod:`formulations.caching`). Solvers: ``"CLARABEL"`` (default,
 interior point, accurate) or ``"OSQP"``.
 
 Plug-ins
 --------
-A plug-in is a callable ``plugin(y, g, ctx)`` called once when the problem is built. ``y``
-(H, 2) and ``g`` (H, 2) are cvxpy expressions of the prefix and the goal points **in world
-coordinates**; ``ctx`` is a :class:`PluginContext` with the actor's data (μ, Σ, λ, the goal
-path, the anchor) and the local-frame variables. It returns a cvxpy constraint, a scalar cvxpy
-expression (a convex cost term added to J), an iterable of those, or None. The returned
-``objective`` stays J of CONTRACT §3 (the plug-in costs are in ``extras["plugin_cost"]``);
-the reassignment loop keeps J + plug-in costs non-increasing. Constraints that cannot all
-hold give ``Status.INFEASIBLE`` with a message (NaN arrays, no path), never an exception; a
-plug-in that returns something else, or makes the problem non-convex (not DCP), is an
-``InputError`` naming ``plugins``.
+A plug-in is a callable ``plugin(y, g, ctx)`` called when the problem is built, and again by
+:meth:`~formulations.JointResult.residuals` on variables holding the returned arrays (so its
+constraints are re-evaluated at the result, not taken from the solver). ``y`` (H, 2) and ``g``
+(H, 2) are cvxpy expressions of the prefix and the goal points **in world coordinates**; ``ctx``
+is a :class:`PluginContext` with the actor's data (μ, Σ, λ, the goal path, the anchor) and the
+local-frame variables. It returns a cvxpy constraint, a scalar cvxpy expression (a convex cost
+term added to J), an iterable of those, or None. The returned ``objective`` stays J of CONTRACT
+§3 (the plug-in costs are in ``extras["plugin_cost"]``); the reassignment loop keeps J + plug-in
+costs non-increasing. Constraints that cannot all hold give ``Status.INFEASIBLE`` with a message
+(NaN arrays, no path), never an exception; a result that violates them beyond tolerance is
+``Status.CONSTRAINT_VIOLATION``; a plug-in that returns something else, or makes the problem
+non-convex (not DCP), is an ``InputError`` naming ``plugins``.
 
 Examples
 --------
@@ -54,7 +57,7 @@ True
 
 from __future__ import annotations
 
-import functools
+import math
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
@@ -66,10 +69,11 @@ from numpy.typing import NDArray
 
 from formulations import build, reassign
 from formulations import options as opt
+from formulations.caching import per_thread_cache
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
 from us_core import GoalPath, InputError
-from us_core import _kernels as K
+from us_core.validation import check_integer
 
 __all__ = ["OPTIONS", "SOLVERS", "CvxpyJointSolver", "PluginContext", "solve"]
 
@@ -164,6 +168,64 @@ def collect(index: int, out: Any) -> tuple[list[Any], list[Any]]:
     return constraints, costs
 
 
+def apply_plugins(
+    plugins: Sequence[Plugin], ctx: PluginContext, origin: Any
+) -> tuple[list[Any], list[Any]]:
+    """Call every plug-in on y and g in world coordinates: its constraints and cost terms.
+
+    ``origin`` (an array or a cvxpy Parameter (2,)) is added to ``ctx.y_local`` and
+    ``ctx.g_local``; a plug-in's bad return value is an InputError naming its index.
+    """
+    shift = cp.reshape(origin, (1, 2), order="C")
+    y_world = ctx.y_local + shift
+    g_world = ctx.g_local + shift
+    constraints: list[Any] = []
+    costs: list[Any] = []
+    for i, plugin in enumerate(plugins):
+        cons, cost = collect(i, plugin(y_world, g_world, ctx))
+        constraints += cons
+        costs += cost
+    return constraints, costs
+
+
+def problem_context(problem: JointProblem, y_local: Any, g_local: Any, taus: Any) -> PluginContext:
+    """The :class:`PluginContext` of a joint problem with the given local-frame expressions."""
+    traj = problem.trajectory
+    return PluginContext(
+        horizon=problem.horizon,
+        dt=traj.dt,
+        means=traj.means,
+        covariances=traj.covariances,
+        lambdas=problem.lambdas,
+        goal=problem.goal,
+        anchor=problem.anchor,
+        origin=problem.origin,
+        y_local=y_local,
+        g_local=g_local,
+        taus=taus,
+    )
+
+
+def plugin_violation(
+    problem: JointProblem, prefix: FloatArray, goal_points: FloatArray, taus: FloatArray
+) -> float:
+    """Largest violation of the problem's plug-in constraints at the given arrays (world).
+
+    The plug-ins are called again on variables holding these values, so the check is that of
+    the returned arrays, not the solver's own report.
+    """
+    h = problem.horizon
+    y_local = cp.Variable((h, 2))
+    y_local.value = prefix - problem.origin
+    g_local = cp.Variable((h, 2))
+    g_local.value = goal_points - problem.origin
+    tau = cp.Variable(h)
+    tau.value = taus
+    ctx = problem_context(problem, y_local, g_local, tau)
+    constraints, _ = apply_plugins(problem.plugins, ctx, problem.origin)
+    return max((float(np.max(c.violation())) for c in constraints), default=0.0)
+
+
 class CvxpyJointSolver:
     """The joint QP for one horizon as a DPP problem: parameters updated, compiled once.
 
@@ -172,7 +234,7 @@ class CvxpyJointSolver:
     horizon : int
     solver : {"CLARABEL", "OSQP"}
     plugins : sequence of callables
-        See the module docstring; called once, here.
+        See the module docstring; called once here (and again by ``residuals()``).
     context : PluginContext fields, optional
         ``means``, ``covariances``, ``lambdas``, ``goal``, ``anchor``, ``origin``, ``dt`` for
         the plug-ins (required when there are plug-ins).
@@ -200,9 +262,7 @@ class CvxpyJointSolver:
         plugins: Sequence[Plugin] = (),
         context: dict[str, Any] | None = None,
     ):
-        if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
-            raise InputError("horizon", f"must be an integer >= 1, got {horizon!r}")
-        h = self.horizon = int(horizon)
+        h = self.horizon = check_integer("horizon", horizon, low=1)
         self.solver = opt.one_of(*SOLVERS)("solver", solver)
         self._values: dict[str, Any] = {"smoothness": 0.0, "anchor": None}
         self.y = cp.Variable((h, 2), name="y")
@@ -234,7 +294,6 @@ class CvxpyJointSolver:
             cost += cp.sum_squares(sm[1] * (y[1] - 2 * y[0]) + sm[2:4])
         seg = par["seg"]
         self.g_local = seg[:, 0:2] + cp.multiply(seg[:, 2:4], cp.reshape(tau, (h, 1), order="C"))
-        self.base_cost = cost
         constraints: list[Any] = [tau >= 0, tau <= 1]
         self.plugin_constraints: list[Any] = []
         self.plugin_costs: list[Any] = []
@@ -254,12 +313,7 @@ class CvxpyJointSolver:
                 g_local=self.g_local,
                 taus=tau,
             )
-            y_world = y + cp.reshape(par["origin"], (1, 2), order="C")
-            g_world = self.g_local + cp.reshape(par["origin"], (1, 2), order="C")
-            for i, plugin in enumerate(plugins):
-                cons, costs = collect(i, plugin(y_world, g_world, ctx))
-                self.plugin_constraints += cons
-                self.plugin_costs += costs
+            self.plugin_constraints, self.plugin_costs = apply_plugins(plugins, ctx, par["origin"])
             constraints += self.plugin_constraints
         extra = cp.sum(cp.hstack(self.plugin_costs)) if self.plugin_costs else 0.0
         self.problem = cp.Problem(cp.Minimize(cost + extra), constraints)
@@ -292,7 +346,7 @@ class CvxpyJointSolver:
         missing = [k for k in ("means", "covariances", "lambdas", "goal", "segments") if k not in v]
         if missing:
             self._pending |= set(changes)
-            return  # the first update may come in parts; solve() checks completeness
+            return  # the first update may come in parts; solve() refuses an incomplete one
         changed = self._pending | set(changes)
         self._pending = set()
         h = self.horizon
@@ -311,8 +365,8 @@ class CvxpyJointSolver:
             if cov.shape != (h, 2, 2):
                 raise InputError("covariances", f"must have shape ({h}, 2, 2), got {cov.shape}")
             if "covariances" in changed or self._factors is None:
-                prec, _ = K.inv2(cov)
-                self._factors = build.precision_factors(0.5 * (prec + np.swapaxes(prec, 1, 2)))
+                prec = build.precision_matrices(*build.precision_entries(cov))
+                self._factors = build.precision_factors(prec)
             fac = self._factors
             c = np.einsum("tij,tj->ti", fac, means - origin)
             p["prior"].value = np.column_stack((fac[:, 0, 0], fac[:, 0, 1], fac[:, 1, 1], c))
@@ -335,12 +389,19 @@ class CvxpyJointSolver:
                 e = sw * (np.asarray(anchor, dtype=float) - origin)
                 p["smooth"].value = np.array([sw, sw, e[0], e[1]])
 
-    def solve(self, warm: tuple[FloatArray, FloatArray] | None = None) -> CvxpySolution:
-        """Solve with the current parameters (the first call compiles the problem)."""
-        del warm  # Clarabel is an interior-point method; OSQP warm starts through cvxpy itself
+    def solve(self) -> CvxpySolution:
+        """Solve with the current parameters (the first call compiles the problem).
+
+        No warm start is passed: Clarabel is an interior-point method, and with OSQP cvxpy
+        warm-starts from the previous solution itself.
+        """
+        if self.origin is None or self._pending:
+            raise InputError(
+                "solve", "call update() with means, covariances, lambdas, goal and segments first"
+            )
         start = time.perf_counter()
         try:
-            self.problem.solve(solver=self.solver, warm_start=True, **_SETTINGS[self.solver])
+            self.problem.solve(solver=self.solver, warm_start=False, **_SETTINGS[self.solver])
             raw = self.problem.status
             status = map_status(raw)
             message = "" if status is Status.OPTIMAL else f"cvxpy/{self.solver}: {raw}"
@@ -359,12 +420,13 @@ class CvxpyJointSolver:
         if not status.has_solution or self.y.value is None or self.taus.value is None:
             nan = np.full((h, 2), np.nan)
             return CvxpySolution(
-                nan, np.full(h, np.nan), status, raw, message, elapsed, 0.0, np.nan, 0
+                nan, np.full(h, np.nan), status, raw, message, elapsed, 0.0, np.nan, 0, np.nan
             )
         stats = self.problem.solver_stats
         iters = int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0
         cost = float(sum(float(c.value) for c in self.plugin_costs))
         viol = max((float(np.max(c.violation())) for c in self.plugin_constraints), default=0.0)
+        value = self.problem.value
         return CvxpySolution(
             np.asarray(self.y.value, dtype=float) + self.origin,
             np.clip(np.asarray(self.taus.value, dtype=float), 0.0, 1.0),
@@ -375,12 +437,17 @@ class CvxpyJointSolver:
             cost,
             viol,
             iters,
+            math.nan if value is None else float(value) - cost,
         )
 
 
 @dataclass(frozen=True, eq=False)
 class CvxpySolution:
-    """One solve: prefix (world coordinates), τ, status, the plug-ins' cost and violation."""
+    """One solve: prefix (world coordinates), τ, status, the plug-ins' cost and violation.
+
+    ``objective`` is cvxpy's ``problem.value`` less the plug-in costs: J as the solver reported
+    it (NaN without a solution).
+    """
 
     prefix: FloatArray
     taus: FloatArray
@@ -391,20 +458,17 @@ class CvxpySolution:
     plugin_cost: float
     plugin_violation: float
     iterations: int
+    objective: float
 
 
-@functools.lru_cache(maxsize=8)
+@per_thread_cache(maxsize=8)
 def _shared(horizon: int, solver: str) -> CvxpyJointSolver:
-    """One compiled problem per (horizon, solver) for calls without plug-ins."""
+    """One compiled problem per (horizon, solver) and thread, for calls without plug-ins."""
     return CvxpyJointSolver(horizon, solver=solver)
 
 
 def solve(
-    problem: JointProblem,
-    options: dict[str, Any],
-    plugins: tuple[Any, ...] = (),
-    *,
-    segments: IntArray | None = None,
+    problem: JointProblem, options: dict[str, Any], *, segments: IntArray | None = None
 ) -> JointResult:
     """Run the reassignment loop on one compiled problem (see the module docstring).
 
@@ -413,6 +477,7 @@ def solve(
     start = time.perf_counter()
     h = problem.horizon
     traj = problem.trajectory
+    plugins = problem.plugins
     if plugins:
         context = {
             "dt": traj.dt,
@@ -437,15 +502,12 @@ def solve(
         anchor=problem.anchor,
     )
     setup_time = time.perf_counter() - start
-    first = {"done": False}
 
     def solve_fixed(segments: IntArray, warm: FloatArray, taus: FloatArray) -> reassign.Round:
         t0 = time.perf_counter()
         solver.update(segments=segments)
         sol = solver.solve()
         elapsed = time.perf_counter() - t0
-        if not first["done"]:
-            first["done"] = True
         prefix = sol.prefix - problem.origin if sol.status.has_solution else None
         tau = sol.taus if sol.status.has_solution else None
         return reassign.Round(
@@ -456,7 +518,8 @@ def solve(
             elapsed,
             sol.message,
             extra_cost=sol.plugin_cost,
-            extras={"plugin_cost": sol.plugin_cost, "plugin_violation": sol.plugin_violation},
+            extras={"plugin_cost": sol.plugin_cost},
+            reported=sol.objective,
         )
 
     outcome = reassign.run(

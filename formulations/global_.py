@@ -19,7 +19,7 @@ included; or a :class:`~formulations.JointResult` given as ``heuristic=``). ``ex
 ``optimality_gap`` (J_heuristic − J) / J, with plug-in costs added to both J's.
 The certificate holds over the candidate windows (over every assignment with
 ``window=None``) and to SCIP's tolerances. For small problems: the MIQP grows with H·|W|
-(20 waypoints with all 30 segments as candidates took 6 s p50, 11 s p95 in BENCHMARKS.md).
+binaries (BENCHMARKS.md gives its times).
 """
 
 from __future__ import annotations
@@ -33,11 +33,12 @@ import cvxpy as cp
 import numpy as np
 from numpy.typing import NDArray
 
-from formulations import cvxpy_, reassign
+from formulations import build, cvxpy_, reassign
 from formulations import options as opt
 from formulations.problem import JointProblem
-from formulations.result import JointResult, Status
+from formulations.result import JointResult, Status, audited
 from us_core import InputError
+from us_core.validation import check_integer, check_positive
 
 __all__ = ["OPTIONS", "candidate_windows", "solve"]
 
@@ -48,7 +49,7 @@ IntArray = NDArray[np.int64]
 def _window(name: str, value: Any) -> int | None:
     if value is None:
         return None
-    return opt.integer(0)(name, value)
+    return check_integer(name, value, low=0)
 
 
 def _heuristic(name: str, value: Any) -> JointResult | None:
@@ -59,9 +60,9 @@ def _heuristic(name: str, value: Any) -> JointResult | None:
 
 OPTIONS: dict[str, opt.Option] = {
     "window": opt.Option(5, _window, "candidate segments either side (None: all segments)"),
-    "time_limit": opt.Option(60.0, opt.positive, "SCIP time limit [s]"),
-    "mip_gap": opt.Option(1e-9, opt.positive, "SCIP relative gap to stop at"),
-    "feastol": opt.Option(1e-6, opt.positive, "SCIP feasibility tolerance (its default)"),
+    "time_limit": opt.Option(60.0, check_positive, "SCIP time limit [s]"),
+    "mip_gap": opt.Option(1e-9, check_positive, "SCIP relative gap to stop at"),
+    "feastol": opt.Option(1e-6, check_positive, "SCIP feasibility tolerance (its default)"),
     "heuristic": opt.Option(None, _heuristic, "a JointResult to certify (default: cvxpy's)"),
 }
 
@@ -85,9 +86,7 @@ def candidate_windows(segments: IntArray, num_segments: int, half: int | None) -
     return (first[:, None] + np.arange(width)[None, :]).astype(np.int64)
 
 
-def _miqp(
-    problem: JointProblem, windows: IntArray, plugins: tuple[Any, ...]
-) -> tuple[cp.Problem, cp.Variable, cp.Variable, cp.Variable, Any]:
+def _miqp(problem: JointProblem, windows: IntArray) -> tuple[cp.Problem, cp.Variable]:
     h, width = windows.shape
     goal = problem.goal
     a = goal.starts[windows] - problem.origin  # (H, W, 2)
@@ -97,7 +96,7 @@ def _miqp(
     w = cp.Variable((h, width), name="w")
     gx = cp.sum(cp.multiply(z, a[..., 0]) + cp.multiply(w, d[..., 0]), axis=1)
     gy = cp.sum(cp.multiply(z, a[..., 1]) + cp.multiply(w, d[..., 1]), axis=1)
-    fac = _factors(problem)
+    fac = build.precision_factors(problem.precisions)
     c = np.einsum("tij,tj->ti", fac, problem.means)
     cost = cp.sum_squares(
         cp.multiply(fac[:, 0, 0], y[:, 0]) + cp.multiply(fac[:, 0, 1], y[:, 1]) - c[:, 0]
@@ -114,50 +113,22 @@ def _miqp(
             cost += sw**2 * cp.sum_squares(chain[:-2] - 2 * chain[1:-1] + chain[2:])
     constraints = [cp.sum(z, axis=1) == 1, w >= 0, w <= z]
     g_local = cp.hstack([cp.reshape(gx, (h, 1), order="C"), cp.reshape(gy, (h, 1), order="C")])
-    plug_constraints: list[Any] = []
-    plug_costs: list[Any] = []
-    if plugins:
-        traj = problem.trajectory
-        ctx = cvxpy_.PluginContext(
-            horizon=h,
-            dt=traj.dt,
-            means=traj.means,
-            covariances=traj.covariances,
-            lambdas=problem.lambdas,
-            goal=goal,
-            anchor=problem.anchor,
-            origin=problem.origin,
-            y_local=y,
-            g_local=g_local,
-            taus=None,
-        )
-        for i, plugin in enumerate(plugins):
-            out = plugin(y + problem.origin[None, :], g_local + problem.origin[None, :], ctx)
-            cons, costs = cvxpy_.collect(i, out)
-            plug_constraints += cons
-            plug_costs += costs
+    ctx = cvxpy_.problem_context(problem, y, g_local, None)
+    plug_constraints, plug_costs = cvxpy_.apply_plugins(problem.plugins, ctx, problem.origin)
     extra = cp.sum(cp.hstack(plug_costs)) if plug_costs else 0.0
     miqp = cp.Problem(cp.Minimize(cost + extra), constraints + plug_constraints)
     if not miqp.is_dcp():
         raise InputError("plugins", "the plug-ins make the problem non-convex (not DCP)")
-    return miqp, y, z, w, extra
+    return miqp, z
 
 
-def _factors(problem: JointProblem) -> FloatArray:
-    from formulations.build import precision_factors
-
-    return precision_factors(problem.precisions)
-
-
-def solve(
-    problem: JointProblem, options: dict[str, Any], plugins: tuple[Any, ...] = ()
-) -> JointResult:
+def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     """Heuristic, MIQP over the candidate windows, exact re-solve of the chosen assignment."""
     start = time.perf_counter()
     heuristic = options["heuristic"]
     if heuristic is None:
         heuristic = cvxpy_.solve(
-            problem, {"solver": "CLARABEL", "max_rounds": options["max_rounds"]}, plugins
+            problem, {"solver": "CLARABEL", "max_rounds": options["max_rounds"]}
         )
     elif heuristic.prefix.shape != (problem.horizon, 2):
         raise InputError(
@@ -165,7 +136,7 @@ def solve(
         )
     base = heuristic.segments if heuristic.status.has_solution else problem.start.segments
     windows = candidate_windows(base, problem.goal.num_segments, options["window"])
-    miqp, _, z, _, _ = _miqp(problem, windows, plugins)
+    miqp, z = _miqp(problem, windows)
     setup_time = time.perf_counter() - start
     t0 = time.perf_counter()
     scip_params = {
@@ -194,20 +165,13 @@ def solve(
     if model is None or z.value is None or not status.has_solution:
         if status.has_solution:
             status = Status.SOLVER_ERROR
-        nan = np.full((problem.horizon, 2), np.nan)
-        outcome = reassign.LoopOutcome(
+        outcome = reassign.LoopOutcome.failed(
             status,
             base,
-            np.full(problem.horizon, np.nan),
-            nan,
-            math.nan,
-            (),
-            1,
-            0,
-            miqp_time,
-            f"SCIP: {raw}",
-            False,
-            None,
+            rounds=1,
+            solver_iterations=0,
+            solve_time=miqp_time,
+            message=f"SCIP: {raw}",
         )
         return reassign.finish(problem, outcome, "global", setup_time, info)
     # SCIP's bound refers to its own (shifted) objective; the difference to its incumbent does
@@ -217,7 +181,7 @@ def solve(
     lower = miqp_value - abs_gap
     chosen = windows[np.arange(problem.horizon), np.argmax(z.value, axis=1)]
     # The exact re-solve of the chosen assignment (one round: the certificate is for it).
-    exact = cvxpy_.solve(problem, {"solver": "CLARABEL", "max_rounds": 1}, plugins, segments=chosen)
+    exact = cvxpy_.solve(problem, {"solver": "CLARABEL", "max_rounds": 1}, segments=chosen)
     if exact.status is Status.MAX_ITERATIONS:
         # One round by design: the assignment "changes" only through ties at vertices.
         exact = replace(exact, status=Status.OPTIMAL)
@@ -244,14 +208,16 @@ def solve(
     )
     extras = {**final.extras, **info}
     message = f"SCIP: {raw}; certified gap of the heuristic {info['gap']:.3g}"
-    return replace(
-        final,
-        status=status if final.status is Status.OPTIMAL else final.status,
-        backend="global",
-        iterations=1,
-        solver_iterations=int(model.getNNodes()),
-        setup_time=setup_time,
-        solve_time=miqp_time + exact.solve_time,
-        message=message,
-        extras=extras,
+    return audited(
+        replace(
+            final,
+            status=status if final.status is Status.OPTIMAL else final.status,
+            backend="global",
+            iterations=1,
+            solver_iterations=int(model.getNNodes()),
+            setup_time=setup_time,
+            solve_time=miqp_time + exact.solve_time,
+            message=message,
+            extras=extras,
+        )
     )

@@ -8,18 +8,17 @@ factorisation is kept when P does not change).
 
 Accuracy, three measures that the facts of CONTRACT §3 need (the tests show them):
 
-- the local frame (centred on the anchor, else μ_1): in raw map coordinates OSQP at its default
-  tolerance returned objectives 20–34 % off;
+- the local frame (centred on the anchor, else μ_1, :mod:`formulations.problem`);
 - the QP is solved for the step δ = x − x_ref from a reference point (the warm start: the exact
   per-waypoint solution, then the previous solution), so that OSQP's relative tolerances and
-  its cost scaling refer to the gradient there; from the raw variables OSQP needed thousands of
-  iterations at 1e-9 on the smoothed problem and still missed 1e-6, in δ it needs tens to
-  hundreds at ``eps = 1e-5``;
+  its cost scaling refer to the gradient there rather than to the size of the coordinates (on
+  the smoothed problem, whose P is ill-conditioned, the raw variables need far more iterations
+  for the same J);
 - an exact polish (:mod:`formulations.refine`, on by default): the active set of the τ bounds
   that OSQP found, one banded KKT solve, the KKT signs checked; ``OPTIMAL`` then means exact to
   rounding. When the polish cannot verify KKT the OSQP solution is kept as
-  ``OPTIMAL_INACCURATE``. OSQP's own polishing is off (it prints a line whenever no bound is
-  active, and judged by its residuals it once accepted a worse point).
+  ``OPTIMAL_INACCURATE``. OSQP's own polishing is off: it prints a line whenever no bound is
+  active, and it judges a point by its residuals, not by the KKT signs.
 
 J is never taken from OSQP: it is recomputed from the returned arrays.
 """
@@ -27,12 +26,14 @@ J is never taken from OSQP: it is recomputed from the returned arrays.
 from __future__ import annotations
 
 import functools
+import math
 import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import osqp
+import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
 from formulations import build, reassign
@@ -41,21 +42,18 @@ from formulations import refine as refine_
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
 from us_core import GoalPath, InputError
+from us_core.validation import check_bool, check_integer, check_number
 
 __all__ = ["OPTIONS", "OsqpJointSolver", "OsqpSolution", "solve"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
-#: Options of this back-end (beside ``max_rounds``); defaults chosen so that the facts of
-#: CONTRACT §3 hold at 1e-6 relative.
+#: Options of this back-end (beside ``max_rounds``).
 OPTIONS: dict[str, opt.Option] = {
-    "eps_abs": opt.Option(1e-5, opt.positive, "OSQP absolute tolerance"),
-    "eps_rel": opt.Option(1e-5, opt.positive, "OSQP relative tolerance"),
-    "max_iter": opt.Option(4000, opt.integer(1), "OSQP iteration cap per solve"),
-    "polishing": opt.Option(False, opt.boolean, "OSQP's own polishing"),
-    "refine": opt.Option(True, opt.boolean, "exact active-set polish (formulations.refine)"),
-    "time_limit": opt.Option(0.0, lambda n, v: 0.0 if v == 0 else opt.positive(n, v), "[s]"),
+    **opt.OSQP_QP,
+    "polishing": opt.Option(False, check_bool, "OSQP's own polishing"),
+    "time_limit": opt.Option(0.0, opt.non_negative, "OSQP time limit per solve [s], 0: none"),
 }
 
 _STATUS = {
@@ -79,6 +77,9 @@ class OsqpSolution:
 
     ``refined`` is the number of active-set iterations of the exact polish when it succeeded,
     minus that number when it failed (the OSQP solution is then returned as it is), 0 if off.
+    ``objective`` is J as the solver reports it: OSQP's ``obj_val`` of the step δ plus J at the
+    reference, or, after the exact polish, the QP's ½xᵀPx + qᵀx + c at the polished x (NaN
+    without a solution).
     """
 
     prefix: FloatArray
@@ -89,19 +90,20 @@ class OsqpSolution:
     solve_time: float
     x: FloatArray
     refined: int = 0
+    objective: float = math.nan
 
 
 class _FullMatrix:
-    """P x for the symmetric P given by its upper-triangle CSC data (a fixed pattern)."""
+    """P x for the symmetric P given by its upper-triangle CSC data (a fixed pattern).
 
-    def __init__(self, pattern: build.Pattern):
-        import scipy.sparse as sp
+    The index arrays come from :func:`_full_layout` (cached, read-only, shared); the values a
+    product writes live in this object, which belongs to one solver.
+    """
 
-        upper = pattern.matrix(np.arange(1.0, pattern.nnz + 1.0))
-        full = (upper + sp.triu(upper, 1).T).tocsr()
-        full.sort_indices()
-        self._take = (full.data - 1.0).astype(np.int64)
-        self._matrix = full
+    def __init__(self, horizon: int):
+        take, indices, indptr, n = _full_layout(horizon)
+        self._take = take
+        self._matrix = sp.csr_matrix((np.zeros(take.size), indices, indptr), shape=(n, n))
 
     def matvec(self, data: FloatArray, x: FloatArray) -> FloatArray:
         self._matrix.data = data[self._take]
@@ -109,11 +111,26 @@ class _FullMatrix:
 
 
 @functools.lru_cache(maxsize=16)
-def _structure(horizon: int) -> tuple[build.Pattern, _FullMatrix, refine_.BandedKKT, Any]:
-    """Everything that depends on the horizon alone, built once (pattern, products, KKT)."""
+def _full_layout(horizon: int) -> tuple[IntArray, NDArray[Any], NDArray[Any], int]:
+    """Where the pattern's data go in the CSR of both triangles: (take, indices, indptr, n)."""
     pattern = build.pattern(horizon)
-    a, _, _ = build.tau_bounds(horizon)
-    return pattern, _FullMatrix(pattern), refine_.banded_kkt(horizon), a
+    upper = pattern.matrix(np.arange(1.0, pattern.nnz + 1.0))
+    full = (upper + sp.triu(upper, 1).T).tocsr()
+    full.sort_indices()
+    take = (full.data - 1.0).astype(np.int64)
+    indices, indptr = full.indices.copy(), full.indptr.copy()
+    for a in (take, indices, indptr):
+        a.setflags(write=False)
+    return take, indices, indptr, pattern.n
+
+
+@functools.lru_cache(maxsize=16)
+def _tau_rows(horizon: int) -> sp.csc_matrix:
+    """The constraint matrix [0 | I_H] of the τ bounds, read-only (OSQP copies it at setup)."""
+    a = build.tau_bounds(horizon)[0]
+    for arr in (a.data, a.indices, a.indptr):
+        arr.setflags(write=False)
+    return a
 
 
 class OsqpJointSolver:
@@ -145,9 +162,7 @@ class OsqpJointSolver:
     UPDATE_KEYS = ("means", "covariances", "lambdas", "goal", "segments", "smoothness", "anchor")
 
     def __init__(self, horizon: int, *, refine: bool = True, **settings: Any):
-        if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
-            raise InputError("horizon", f"must be an integer >= 1, got {horizon!r}")
-        self.horizon = int(horizon)
+        self.horizon = check_integer("horizon", horizon, low=1)
         self.refine = bool(refine)
         self.settings: dict[str, Any] = {
             "eps_abs": 1e-5,
@@ -187,13 +202,7 @@ class OsqpJointSolver:
                 raise InputError(
                     "covariances", f"must be finite with shape ({h}, 2, 2), got {a.shape}"
                 )
-            # Precision entries (p00, p01, p11) of the symmetrised covariances.
-            c00, c11 = a[:, 0, 0], a[:, 1, 1]
-            c01 = 0.5 * (a[:, 0, 1] + a[:, 1, 0])
-            det = c00 * c11 - c01 * c01
-            if ((det <= 0) | (c00 <= 0)).any():
-                raise InputError("covariances", "must be positive definite")
-            return (c11 / det, -c01 / det, c00 / det)
+            return build.precision_entries(a)
         if key == "lambdas":
             a = np.asarray(value, dtype=float)
             if a.shape != (h,) or not np.isfinite(a).all() or (a < 0).any():
@@ -209,10 +218,7 @@ class OsqpJointSolver:
                 raise InputError("segments", f"must be integers with shape ({h},), got {a.shape}")
             return a.astype(np.int64)
         if key == "smoothness":
-            w = float(value)
-            if not np.isfinite(w) or w < 0:
-                raise InputError("smoothness", f"must be finite and >= 0, got {value!r}")
-            return w
+            return check_number("smoothness", value, low=0.0)
         if key == "anchor":
             if value is None:
                 return None
@@ -269,7 +275,7 @@ class OsqpJointSolver:
         ``prefix`` (world coordinates) and ``taus`` are the first reference point (default
         y = μ, τ = ½). Give a good one: OSQP scales the cost by the size of q at setup, i.e.
         by the gradient at the reference, and a reference far from the optimum slows every
-        later solve (4000 instead of 150 iterations measured on a leaving-the-lane scene).
+        later solve.
         """
         start = time.perf_counter()
         given = {
@@ -287,7 +293,11 @@ class OsqpJointSolver:
         self._terms = [empty, empty, empty]
         self._build_terms({"prior", "goal", "smoothness"})
         h = self.horizon
-        self._pattern, self._full, self._kkt, tau_a = _structure(h)
+        # Per-solver buffers on shared read-only layouts: a solve writes only into its own.
+        self._pattern = build.pattern(h)
+        self._full = _FullMatrix(h)
+        self._kkt = refine_.banded_kkt(h)
+        tau_a = _tau_rows(h)
         self._term_px = [self._pattern.term_data(i, t.values) for i, t in enumerate(self._terms)]
         self._px = self._term_px[0] + self._term_px[1] + self._term_px[2]
         self._q = self._terms[0].linear + self._terms[1].linear + self._terms[2].linear
@@ -382,6 +392,9 @@ class OsqpJointSolver:
         res = self._solver.solve(raise_error=False)
         x = ref + np.asarray(res.x, dtype=float)
         status = map_status(res.info.status_val)
+        constant = self._terms[0].constant + self._terms[1].constant + self._terms[2].constant
+        # OSQP's obj_val is J at x = ref + δ less J(ref) = ½ refᵀ(P ref + 2q) + c.
+        reported = float(res.info.obj_val) + 0.5 * float(ref @ (qd + self._q)) + constant
         refined = 0
         if self.refine and self._kkt is not None and np.isfinite(x).all():
             y = np.asarray(res.y, dtype=float) if res.y is not None else None
@@ -389,6 +402,8 @@ class OsqpJointSolver:
             refined = -out.iterations
             if out.ok:
                 x, status, refined = out.x, Status.OPTIMAL, out.iterations
+                px = self._full_matrix().matvec(self._px, x)
+                reported = 0.5 * float(x @ px) + float(self._q @ x) + constant
             elif status is Status.OPTIMAL:
                 status = Status.OPTIMAL_INACCURATE  # solved to OSQP's tolerance only
         if status.has_solution:
@@ -405,6 +420,7 @@ class OsqpJointSolver:
             solve_time=elapsed,
             x=x,
             refined=refined,
+            objective=reported if status.has_solution else math.nan,
         )
 
     def step_data(self) -> tuple[Any, FloatArray, FloatArray, FloatArray]:
@@ -422,11 +438,8 @@ class OsqpJointSolver:
         return self._solver
 
 
-def solve(
-    problem: JointProblem, options: dict[str, Any], plugins: tuple[Any, ...] = ()
-) -> JointResult:
+def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     """Run the reassignment loop with one :class:`OsqpJointSolver` (see the module docstring)."""
-    del plugins  # not a capability of this back-end (checked by the registry)
     start = time.perf_counter()
     settings = {k: options[k] for k in ("eps_abs", "eps_rel", "max_iter", "polishing")}
     if options["time_limit"]:
@@ -463,6 +476,7 @@ def solve(
             sol.iterations,
             elapsed,
             "" if sol.status is Status.OPTIMAL else f"OSQP: {sol.raw_status}",
+            reported=sol.objective,
         )
 
     outcome = reassign.run(problem, solve_fixed, max_rounds=options["max_rounds"])

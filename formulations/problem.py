@@ -6,13 +6,15 @@ back-end. Nothing of ``us_core`` is re-implemented here.
 
 Local frame: every back-end solves in coordinates centred on the actor (the anchor y_0 when
 given, else the first mean μ_1). In raw map coordinates (x ≈ 1000 m) the constant and linear
-parts of the QP dwarf its curvature, and OSQP at its default tolerance returned objectives
-20–34 % off; J is invariant under the translation, so nothing else changes.
+parts of the QP dwarf its curvature, and a first-order solver's relative tolerances then leave
+J far off; J is invariant under the translation, so nothing else changes.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -21,7 +23,7 @@ import us_core
 from formulations.build import objective
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
 from us_core.geometry import Projection, project
-from us_core.inputs import check_number
+from us_core.validation import check_number, check_positive
 
 __all__ = ["Assignment", "JointProblem", "prepare"]
 
@@ -61,6 +63,10 @@ class JointProblem:
         λ_t of the paper's schedule.
     stitched : us_core.StitchResult
         The exact per-waypoint solution (the starting point).
+    plugins : tuple of callables
+        The user's plug-in constraints and cost terms (see :mod:`formulations.cvxpy_`).
+    monotone : bool
+        Whether the goal points must advance along G (their order is audited then).
     """
 
     trajectory: GaussianTrajectory
@@ -75,6 +81,8 @@ class JointProblem:
     precisions: FloatArray
     lambdas: FloatArray
     stitched: us_core.StitchResult
+    plugins: tuple[Callable[..., Any], ...] = ()
+    monotone: bool = False
 
     @property
     def horizon(self) -> int:
@@ -139,6 +147,7 @@ def prepare(
     smoothness: float = 0.0,
     turn_radius: float | None = None,
     anchor: ArrayLike | None = None,
+    plugins: tuple[Callable[..., Any], ...] = (),
 ) -> JointProblem:
     """Validate the inputs and build the :class:`JointProblem` (see the module docstring).
 
@@ -148,14 +157,8 @@ def prepare(
         As ``us_core.stitch`` for the trajectory, goal, footprints and params; and for
         ``smoothness`` < 0, ``turn_radius`` ≤ 0 and an ``anchor`` that is not a finite point.
     """
-    w = check_number("smoothness", smoothness)
-    if w < 0:
-        raise InputError("smoothness", f"must be >= 0, got {smoothness!r}")
-    radius = None
-    if turn_radius is not None:
-        radius = check_number("turn_radius", turn_radius)
-        if radius <= 0:
-            raise InputError("turn_radius", f"must be > 0 [m], got {turn_radius!r}")
+    w = check_number("smoothness", smoothness, low=0.0)
+    radius = None if turn_radius is None else check_positive("turn_radius", turn_radius)
     y0 = None
     if anchor is not None:
         y0 = us_core.inputs.as_points("anchor", anchor)
@@ -186,4 +189,5 @@ def prepare(
         precisions=trajectory.precisions,
         lambdas=stitched.lambdas,
         stitched=stitched,
+        plugins=tuple(plugins),
     )

@@ -1,4 +1,4 @@
-"""The facts of issue 3 on random and adversarial scenes, for every back-end."""
+"""The facts of CONTRACT §3 on random and adversarial scenes, for every back-end."""
 
 from __future__ import annotations
 
@@ -9,8 +9,9 @@ import pytest
 
 import formulations
 import us_core
+from benchmarks.scenes import KINDS, Scene, make_scene
 from formulations import JointResult, Status, solve_joint, turning
-from tests.formulations.conftest import KINDS, TOL, Scene, make_scene
+from tests.tolerances import TOL
 
 HEURISTICS = ("osqp", "casadi", "cvxpy")
 SCENES = [(kind, seed) for kind in KINDS for seed in (0, 1)]
@@ -39,7 +40,7 @@ def solved(
 
 def _audit(res: JointResult) -> None:
     r = res.residuals()
-    assert r.objective_error <= TOL["closed_form"]
+    assert r.objective_error <= TOL["objective_error"]
     assert r.tau_bounds <= TOL["feasible_abs"] and r.goal_points <= TOL["feasible_abs"]
     assert r.assignment_gap >= -TOL["assignment_rel"] * max(1.0, abs(r.objective))
     assert res.path.shape[1] == 2 and np.array_equal(res.path[: res.prefix.shape[0]], res.prefix)
@@ -115,7 +116,7 @@ def test_global_certifies_the_gap_of_a_poor_heuristic() -> None:
     assert glob.status is Status.OPTIMAL
     assert glob.objective < poor.objective * (1 - TOL["improve_rel"])
     gap = (poor.objective - glob.extras["lower_bound"]) / poor.objective
-    assert glob.extras["gap"] == pytest.approx(gap)
+    assert glob.extras["gap"] == pytest.approx(gap, rel=TOL["rounding"])
     assert glob.extras["gap"] >= glob.extras["optimality_gap"] - TOL["scip_rel"] > 0
 
 
@@ -143,7 +144,7 @@ def _radius(kind: str) -> float:
 
 
 @pytest.mark.parametrize(("kind", "seed"), SCENES)
-def test_turn_radius_holds_when_optimal(kind: str, seed: int) -> None:
+def test_turn_radius_holds(kind: str, seed: int) -> None:
     sc = scene(kind, seed, 40, 60)
     radius = _radius(kind)
     res = solve_joint(
@@ -155,11 +156,12 @@ def test_turn_radius_holds_when_optimal(kind: str, seed: int) -> None:
         turn_radius=radius,
     )
     free = solve_joint(sc.trajectory, sc.goal, smoothness=1.0, anchor=sc.anchor)
-    assert res.status.has_solution, res.message
-    if res.status is Status.OPTIMAL:
-        chain = np.vstack((sc.anchor, res.prefix))
-        assert turning.max_curvature(chain) <= (1 + TOL["curvature_rel"]) / radius
-        assert res.residuals().turn_radius <= TOL["curvature_rel"]
+    assert res.status is Status.OPTIMAL, res.message
+    chain = np.vstack((sc.anchor, res.prefix))
+    assert turning.max_curvature(chain) <= (1 + TOL["curvature_rel"]) / radius
+    r = res.residuals()
+    assert r.turn_radius <= TOL["curvature_rel"] and not r.violations()
+    assert r.objective_error <= TOL["objective_error"]
     assert res.objective >= free.objective * (1 - TOL["turn_order_rel"])
     assert res.extras["qp_objective"] == pytest.approx(free.objective, rel=TOL["agree_rel"])
 
