@@ -1,6 +1,6 @@
 """Throughput of the comparison harness: scenarios per second per worker, per method.
 
-Each method runs alone through :func:`compare.runner.run` over the built-in synthetic suite (56
+Each method runs alone through :func:`compare.harness.run` over the built-in synthetic suite (56
 scenarios) in one process, with one timed call per scenario and no warm-up, ablation or gaps:
 the harness's whole cost per scenario (goal choice, ``prepare`` with the DTW mode choice, the
 method, pure pursuit, the cross-track errors, the streamed parquet parts). Then every method
@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 
 from benchmarks.common import machine, table, write_section
-from compare import runner as R
+from compare import harness as R
 from compare.methods import method_names
 
 

@@ -311,8 +311,8 @@ def cli() -> None:
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
 def run_command(**o: Any) -> int:
     """Run the methods over a scenario set and write the report."""
-    from compare import report as report_mod
-    from compare import runner
+    from compare import harness
+    from compare.report import write_report
 
     start = time.perf_counter()
     params = StitchParams(
@@ -323,13 +323,13 @@ def run_command(**o: Any) -> int:
     )
     grid = None
     if o["ablation"]:
-        grid = runner.AblationGrid(
+        grid = harness.AblationGrid(
             lambda0=_floats(o["ablation_lambda0"], "--ablation-lambda0"),
             alpha=_floats(o["ablation_alpha"], "--ablation-alpha"),
             smoothness=_floats(o["ablation_smoothness"], "--ablation-smoothness"),
             turn_radius=_radii(o["ablation_turn_radius"]),
         )
-    config = runner.RunConfig(
+    config = harness.RunConfig(
         methods=_method_list(o["methods"], o["exclude"]),
         horizons=_floats(o["horizons"], "--horizons"),
         params=params,
@@ -349,7 +349,7 @@ def run_command(**o: Any) -> int:
     names = config.method_names()  # bad names fail here, before any loading
     if o["data"] is not None and o["suite_size"] is not None:
         raise InputError("--suite-size", "applies to the synthetic suite only, not with --data")
-    data = runner.load_scenario_set(
+    data = harness.load_scenario_set(
         o["data"],
         kind=o["data_format"],
         seed=o["seed"],
@@ -365,7 +365,7 @@ def run_command(**o: Any) -> int:
             f"{len(names)} methods on {where} → {o['output']}/",
             err=True,
         )
-    summary = runner.run(
+    summary = harness.run(
         data,
         o["output"],
         config,
@@ -374,7 +374,7 @@ def run_command(**o: Any) -> int:
         fresh=o["fresh"],
         progress=not o["quiet"],
     )
-    paths = report_mod.write_report(o["output"])
+    paths = write_report(o["output"])
     return _finish(summary, paths, time.perf_counter() - start)
 
 
@@ -423,11 +423,11 @@ def _finish(summary: Any, paths: dict[str, Path], elapsed: float) -> int:
 @click.option("--no-figures", is_flag=True, help="Tables only (faster).")
 def report_command(output: Path, no_figures: bool) -> int:
     """Re-render the report (summary.json, report.html, report.md, figures) from the results."""
-    from compare import report as report_mod
+    from compare.report import write_report
 
     if not output.is_dir():
         raise InputError("--output", f"{output} is not a folder")
-    paths = report_mod.write_report(output, figures=not no_figures)
+    paths = write_report(output, figures=not no_figures)
     headline, ok = _headline(paths["summary"])
     click.echo(f"{PROG}: report re-rendered: {ok} results ok; {headline}; {paths['html']}")
     return 0 if ok > 0 else 1
@@ -436,8 +436,9 @@ def report_command(output: Path, no_figures: bool) -> int:
 @cli.command("list")
 def list_command() -> int:
     """List the methods, the joint back-ends (installed or not) and the data formats."""
-    from compare import runner
+    from compare.harness.run import DATA_FORMATS
     from compare.methods import registry
+    from formulations import registry as backends
 
     methods = registry()
     width = max(len(m) for m in methods)
@@ -446,29 +447,22 @@ def list_command() -> int:
         click.echo(f"  {name:<{width}}  {m.description}")
     click.echo("")
     click.echo("Joint back-ends (formulations):")
-    try:
-        from formulations import registry as freg
-
-        installed = set(freg.available_backends())
-        for name, b in freg.BACKENDS.items():
-            caps = [c for c in ("qp", "nlp", "integer", "warm_start", "plugins") if getattr(b, c)]
-            state = (
-                "installed" if name in installed else "missing: pip install " + " ".join(b.requires)
-            )
-            click.echo(f"  {name:<8} {state:<10} [{', '.join(caps)}]  {b.description}")
-        click.echo("  (global certifies the joint heuristics' gap: --global-limit)")
-    except ImportError as e:
-        click.echo(f"  formulations is not importable: {e}")
+    installed = set(backends.available_backends())
+    for name, b in backends.BACKENDS.items():
+        caps = [c for c in ("qp", "nlp", "integer", "warm_start", "plugins") if getattr(b, c)]
+        state = "installed" if name in installed else "missing: pip install " + " ".join(b.requires)
+        click.echo(f"  {name:<8} {state:<10} [{', '.join(caps)}]  {b.description}")
+    click.echo("  (global certifies the joint heuristics' gap: --global-limit)")
     click.echo("")
     click.echo("Data formats (--data):")
-    for name, text in runner.DATA_FORMATS.items():
+    for name, text in DATA_FORMATS.items():
         click.echo(f"  {name:<12} {text}")
     return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI; returns the exit status (the console script's entry point)."""
-    from compare.runner import HarnessError
+    from compare.harness import HarnessError
 
     try:
         rv = cli.main(

@@ -88,8 +88,8 @@ import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from numpy.typing import NDArray
 
+from compare.harness.store import DIFFERENT_MINIMUM, ERROR, gather, read_manifest
 from compare.metrics import MANEUVERS
-from compare.runner import DIFFERENT_MINIMUM, ERROR, gather, read_manifest
 from compare.scenario import Scenario, load_scenarios
 from us_core.errors import InputError
 
@@ -1330,7 +1330,7 @@ def write_report(output: str | Path, *, figures: bool = True) -> dict[str, Path]
     InputError
         No run in ``output``, or no result rows in it.
     """
-    from compare.runner import ABLATION_SCHEMA, RESULT_SCHEMA
+    from compare.harness.store import ABLATION_SCHEMA, RESULT_SCHEMA
 
     out = Path(output)
     manifest = read_manifest(out)

@@ -1,4 +1,4 @@
-"""The ``us-compare`` command line (compare.cli, issue 5): help, errors, run, report, list."""
+"""The ``us-compare`` command line (compare.cli): help, errors, run, report, list."""
 
 from __future__ import annotations
 
@@ -11,7 +11,8 @@ import click
 import pytest
 
 from compare import cli
-from compare import runner as R
+from compare.harness import config
+from compare.methods import registry
 
 SMALL = [
     "--suite-size",
@@ -76,9 +77,9 @@ def test_bad_arguments_are_one_clear_line(
     _one_line_error(capsys, ["report", "-o", str(tmp_path / "none")], "is not a folder")
     _one_line_error(capsys, ["report", "-o", str(tmp_path)], "no run in")
     # A joint back-end whose package is missing.
-    real = R.registry()
+    real = registry()
     monkeypatch.setattr(
-        R, "registry", lambda: {k: v for k, v in real.items() if k != "joint_casadi"}
+        config, "registry", lambda: {k: v for k, v in real.items() if k != "joint_casadi"}
     )
     _one_line_error(capsys, ["run", "--methods", "joint_casadi"], "'casadi' is not installed")
 

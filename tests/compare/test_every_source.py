@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from compare import runner as R
+from compare import harness as R
 from compare.methods import registry
 from compare.metrics import cross_track_error
 

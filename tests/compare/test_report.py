@@ -1,4 +1,4 @@
-"""The comparison report (compare.report, issue 5): schema, numbers, figures, a real browser.
+"""The comparison report (compare.report): schema, numbers, figures, a real browser.
 
 The numbers of summary.json are recomputed from results.parquet with numpy; the HTML report is
 opened in headless Chromium (a system package; CI installs it), which must decode every
@@ -19,8 +19,8 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+from compare import harness as R
 from compare import report as Rep
-from compare import runner as R
 from compare.synthetic import synthetic_suite
 from us_core.errors import InputError
 

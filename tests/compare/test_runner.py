@@ -1,4 +1,4 @@
-"""The comparison runner (compare.runner, issue 5): records, streaming, resume, failures, workers.
+"""The comparison harness (compare.harness): records, streaming, resume, failures, workers.
 
 Tiny scenario sets and few repeats keep it fast; numbers are checked against a second
 computation (the methods and metrics called directly, us_core.stitch for the gaps).
@@ -14,8 +14,9 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
-from compare import runner as R
-from compare.methods import get_method
+from compare import harness as R
+from compare.harness import config, executors
+from compare.methods import get_method, registry
 from compare.metrics import cross_track_error
 from compare.scenario import Scenario, save_scenarios
 from compare.synthetic import synthetic_suite
@@ -204,7 +205,7 @@ def test_dask_local_cluster_gives_the_same_numbers(suite: list[Scenario], tmp_pa
 def test_unreachable_scheduler_is_a_clear_error(
     suite: list[Scenario], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    monkeypatch.setattr(R, "DASK_CONNECT_TIMEOUT", 1.0)
+    monkeypatch.setattr(executors, "DASK_CONNECT_TIMEOUT", 1.0)
     with pytest.raises(InputError, match="cannot reach a Dask scheduler"):
         R.run(
             suite[:1],
@@ -316,9 +317,9 @@ def test_bad_settings(kw: dict[str, Any], match: str) -> None:
 def test_unknown_and_missing_methods(monkeypatch: pytest.MonkeyPatch) -> None:
     with pytest.raises(InputError, match="unknown 'nope'; available: ballistic, pp"):
         R.RunConfig(methods=("nope",)).method_names()
-    real = R.registry()
+    real = registry()
     monkeypatch.setattr(
-        R, "registry", lambda: {k: v for k, v in real.items() if k != "joint_casadi"}
+        config, "registry", lambda: {k: v for k, v in real.items() if k != "joint_casadi"}
     )
     with pytest.raises(InputError, match="back-end 'casadi' is not installed"):
         R.RunConfig(methods=("joint_casadi",)).method_names()

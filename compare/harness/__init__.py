@@ -1,0 +1,62 @@
+"""The comparison harness: every chosen method over a scenario set, streamed to disk.
+
+This package holds the run and what it writes; the methods, the metrics and the scenarios are
+in the rest of :mod:`compare`, the report that reads a run in :mod:`compare.report`.
+
+- :mod:`~compare.harness.config`: :class:`RunConfig` and :class:`AblationGrid`, the settings;
+- :mod:`~compare.harness.timing`: one timed row (prepare, warm-up, repeats, first call);
+- :mod:`~compare.harness.references`: the gaps to the exact optimum and the global MIQP;
+- :mod:`~compare.harness.ablation`: the parameter grids, one row per cell;
+- :mod:`~compare.harness.store`: the schemas, the parts, the manifest, resuming, gathering;
+- :mod:`~compare.harness.executors`: this process, a local process pool, or Dask;
+- :mod:`~compare.harness.run`: scenario sets, chunks of work and :func:`run`.
+"""
+
+from compare.harness.config import AblationGrid, RunConfig
+from compare.harness.references import global_indices
+from compare.harness.run import (
+    ChunkResult,
+    ChunkTask,
+    HarnessError,
+    RunSummary,
+    ScenarioSet,
+    load_scenario_set,
+    run,
+    run_chunk,
+)
+from compare.harness.store import (
+    ABLATION_SCHEMA,
+    DETERMINISTIC_COLUMNS,
+    DIFFERENT_MINIMUM,
+    OK_STATUSES,
+    RESULT_SCHEMA,
+    TIMING_COLUMNS,
+    VOLATILE_COLUMNS,
+    environment,
+    gather,
+    read_manifest,
+)
+
+__all__ = [
+    "ABLATION_SCHEMA",
+    "DETERMINISTIC_COLUMNS",
+    "DIFFERENT_MINIMUM",
+    "OK_STATUSES",
+    "RESULT_SCHEMA",
+    "TIMING_COLUMNS",
+    "VOLATILE_COLUMNS",
+    "AblationGrid",
+    "ChunkResult",
+    "ChunkTask",
+    "HarnessError",
+    "RunConfig",
+    "RunSummary",
+    "ScenarioSet",
+    "environment",
+    "gather",
+    "global_indices",
+    "load_scenario_set",
+    "read_manifest",
+    "run",
+    "run_chunk",
+]

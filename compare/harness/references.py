@@ -1,0 +1,172 @@
+"""The gaps of the approximate methods to a reference: the exact optimum and the global MIQP.
+
+Each function here adds the reference columns of :data:`~compare.harness.store.RESULT_SCHEMA`
+to rows that :mod:`compare.harness.timing` made; which scenarios get a reference is decided by
+the run (:func:`global_indices`).
+
+On the ``us_alternating`` row: the per-waypoint gap ``F_t(alternating) − F_t(exact)``
+(``waypoint_gaps``, from :func:`us_core.stitch` with both methods on the same prepared state),
+its sum (``objective_gap``) and relative value, the largest distance between the two prefixes
+(``prefix_distance``, [m]) and whether it exceeds
+:data:`~compare.harness.store.DIFFERENT_MINIMUM` = 1 mm (``different_minimum``: the
+alternating method stopped in another local minimum), and the cross-track errors of the exact
+solution tracked the same way (``reference_cte``), so that the report can say what the gap
+costs. On ``joint_<backend>`` rows, the same against the ``global`` back-end of
+:mod:`formulations` (the assignment as binaries: a certificate). The MIQP takes seconds even on
+small problems, so it runs on ``global_limit`` scenarios spread over the set, on the first
+``global_waypoints`` waypoints (both the heuristic and ``global`` solve that shorter program):
+``objective_gap`` when SCIP proves optimality, and always ``gap_bound`` (the heuristic's J minus
+the MIQP's lower bound, a certified upper bound on the gap).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+import formulations
+from compare.harness.config import RunConfig
+from compare.harness.store import DIFFERENT_MINIMUM, ERROR
+from compare.harness.timing import message, number, scenario_cte
+from compare.methods import JOINT_SMOOTHNESS, Prepared, joint_turn_radius
+from compare.scenario import Scenario
+from us_core import GaussianTrajectory, stitch
+
+__all__ = ["alternating_gap", "global_gap", "global_indices"]
+
+
+def _distance(prefix: ArrayLike, reference: ArrayLike) -> dict[str, Any]:
+    """How far a prefix is from the reference's: largest distance [m], and where it differs."""
+    dist = np.hypot(*(np.asarray(prefix) - np.asarray(reference)).T)
+    return {
+        "prefix_distance": float(dist.max()),
+        "different_waypoints": int(np.count_nonzero(dist > DIFFERENT_MINIMUM)),
+        "different_minimum": bool(dist.max() > DIFFERENT_MINIMUM),
+    }
+
+
+def alternating_gap(row: dict[str, Any], state: Prepared, s: Scenario, cfg: RunConfig) -> None:
+    """Gap of the alternating method to the exact per-waypoint optimum, on ``row``."""
+    if state.trajectory is None:
+        return
+    t0 = time.perf_counter()
+    kw: dict[str, Any] = {"shape": state.shape, "params": state.params}
+    try:
+        alt = stitch(state.trajectory, state.goal, method="alternating", **kw)
+        ex = stitch(state.trajectory, state.goal, method="exact", **kw)
+        ref_traj = state.track(np.asarray(ex.path))
+        ref_cte = scenario_cte(s, ref_traj, cfg)
+    except Exception as e:
+        row.update(reference="us_exact", reference_status=ERROR, error=row["error"] or message(e))
+        return
+    gaps = np.asarray(alt.objective) - np.asarray(ex.objective)
+    ref = float(np.sum(ex.objective))
+    row.update(
+        reference="us_exact",
+        reference_status="ok",
+        objective_gap=float(gaps.sum()),
+        objective_gap_rel=float(gaps.sum()) / max(abs(ref), 1e-12),
+        waypoint_gaps=gaps.tolist(),
+        **_distance(alt.prefix, ex.prefix),
+        reference_cte=ref_cte,
+        compared_cte=row["cte"],
+        reference_waypoints=int(gaps.shape[0]),
+        gap_bound=float(gaps.sum()),
+        reference_time=time.perf_counter() - t0,
+    )
+
+
+def global_indices(n: int, limit: int) -> set[int]:
+    """Indices of the scenarios the ``global`` back-end certifies.
+
+    ``limit`` of the ``n`` scenarios, spread evenly, the first one included.
+    """
+    if limit <= 0 or n <= 0:
+        return set()
+    if limit >= n:
+        return set(range(n))
+    return {i * n // limit for i in range(limit)}
+
+
+def global_gap(
+    rows: Sequence[tuple[dict[str, Any], Prepared | None]], s: Scenario, cfg: RunConfig
+) -> None:
+    """Certify each joint heuristic with the ``global`` back-end, on their rows.
+
+    The MIQP is small only on short horizons, so both the heuristic's back-end and ``global``
+    solve the program on the first ``cfg.global_waypoints`` waypoints (same w_smooth, anchor,
+    λ schedule); the row gets the gap between them, the certified bound (heuristic minus the
+    MIQP's lower bound) and the cross-track errors of both solutions tracked the same way.
+    Rows with a turn radius are not compared (the MIQP has none).
+    """
+    solved: dict[float, tuple[Any, str, list[float] | None, float, str]] = {}
+    for row, state in rows:
+        if state is None or state.trajectory is None or row["status"] == ERROR:
+            continue
+        row["reference"] = "global"
+        smooth = state.options.get("smoothness")
+        smooth = JOINT_SMOOTHNESS if smooth is None else float(smooth)
+        if joint_turn_radius(state, row["method"][len("joint_") :]) is not None:
+            row["reference_status"] = "not compared: the global back-end has no turn radius"
+            continue
+        h = min(cfg.global_waypoints, state.trajectory.horizon)
+        short = GaussianTrajectory(
+            np.asarray(state.trajectory.means)[:h],
+            np.asarray(state.trajectory.covariances)[:h],
+            dt=state.trajectory.dt,
+        )
+        common: dict[str, Any] = {
+            "shape": state.shape,
+            "params": state.params,
+            "smoothness": smooth,
+            "anchor": state.position,
+        }
+        if smooth not in solved:
+            t0 = time.perf_counter()
+            try:
+                res = formulations.solve_joint(
+                    short,
+                    state.goal,
+                    backend="global",
+                    window=cfg.global_window,
+                    time_limit=cfg.global_time_limit,
+                    **common,
+                )
+                status = str(getattr(res.status, "value", res.status))
+                cte = None
+                if res.status.has_solution and np.isfinite(np.asarray(res.path)).all():
+                    cte = scenario_cte(s, state.track(np.asarray(res.path, dtype=float)), cfg)
+                solved[smooth] = (res, status, cte, time.perf_counter() - t0, "")
+            except Exception as e:
+                solved[smooth] = (None, ERROR, None, time.perf_counter() - t0, message(e))
+        res, status, ref_cte, elapsed, err = solved[smooth]
+        row.update(reference_status=status, reference_time=elapsed, reference_waypoints=h)
+        if res is None or ref_cte is None:
+            row["reference_status"] = f"{ERROR}: {err}"[:500] if err else status
+            continue
+        backend = row["method"][len("joint_") :]
+        try:
+            heur = formulations.solve_joint(short, state.goal, backend=backend, **common)
+        except Exception as e:
+            row["reference_status"] = f"{ERROR}: heuristic on {h} waypoints: {message(e)}"[:500]
+            continue
+        if not heur.status.has_solution:
+            row["reference_status"] = f"heuristic on {h} waypoints: {heur.status.value}"
+            continue
+        lower = number(res.extras.get("lower_bound"))
+        gap = float(heur.objective) - float(res.objective)
+        row.update(
+            gap_bound=None if lower is None else float(heur.objective) - lower,
+            **_distance(heur.prefix, res.prefix),
+            reference_cte=ref_cte,
+            compared_cte=scenario_cte(s, state.track(np.asarray(heur.path, dtype=float)), cfg),
+        )
+        if res.status.ok:  # a certified optimum; otherwise only the bound is
+            row.update(
+                objective_gap=gap,
+                objective_gap_rel=gap / max(abs(float(res.objective)), 1e-12),
+            )
