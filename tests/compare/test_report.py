@@ -7,6 +7,7 @@ embedded figure and run the page's check script without a JavaScript error.
 
 from __future__ import annotations
 
+import ast
 import copy
 import json
 import re
@@ -197,3 +198,24 @@ def test_report_re_renders_from_the_results(run_dir: Path, tmp_path: Path) -> No
 def test_report_needs_a_run(tmp_path: Path) -> None:
     with pytest.raises(InputError, match="no run in"):
         Rep.write_report(tmp_path)
+
+
+def _imports(path: Path) -> set[str]:
+    """Modules a source file imports (``from pkg import mod`` counted as ``pkg.mod``)."""
+    found: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and node.module:
+            found.add(node.module)
+            found |= {f"{node.module}.{a.name}" for a in node.names}
+        elif isinstance(node, ast.Import):
+            found |= {a.name for a in node.names}
+    return found
+
+
+def test_the_report_reads_the_store_and_never_the_run() -> None:
+    files = sorted(Path(Rep.__file__).parent.glob("*.py"))
+    used = {p.name: {m for m in _imports(p) if m.startswith("compare.harness.")} for p in files}
+    other = {
+        m for ms in used.values() for m in ms if not f"{m}.".startswith("compare.harness.store.")
+    }
+    assert any(used.values()) and not other, used

@@ -216,6 +216,12 @@ def test_unreachable_scheduler_is_a_clear_error(
         )
 
 
+def test_executors_know_nothing_of_the_comparison() -> None:
+    source = Path(executors.__file__).read_text()
+    imports = [line for line in source.splitlines() if line.startswith(("import ", "from "))]
+    assert imports and not [line for line in imports if "compare" in line], imports
+
+
 def test_ablation_cells_agree_with_the_main_rows(suite: list[Scenario], tmp_path: Path) -> None:
     grid = R.AblationGrid(
         lambda0=(0.55, 2.0),

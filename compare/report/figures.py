@@ -1,0 +1,376 @@
+"""The report's figures (PNG, matplotlib's Agg back-end), drawn from the summary and the results.
+
+One function per figure and :func:`draw_figures`, which draws them all into a folder; the
+numbers come from :mod:`compare.report.summary`, the captions and the pages that embed the
+figures from :mod:`compare.report.render`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.compute as pc
+from numpy.typing import NDArray
+
+from compare.report.summary import table_rows
+from compare.scenario import Scenario
+
+__all__ = ["FIGURES", "draw_figures"]
+
+FloatArray = NDArray[np.float64]
+
+#: Figure files, in report order.
+FIGURES = (
+    "cte_vs_horizon.png",
+    "ablation_lambda0_alpha.png",
+    "ablation_smoothness_turn_radius.png",
+    "latency.png",
+    "objective_gap.png",
+    "case_studies.png",
+)
+
+_STYLE = {
+    "ballistic": ("#7f7f7f", ":", "x"),
+    "pp": ("#8c564b", "--", "s"),
+    "learned": ("#1f77b4", "-", "o"),
+    "ls1": ("#c5b0d5", "-.", "v"),
+    "ls3": ("#9467bd", "-.", "^"),
+    "ls5": ("#5e3c99", "-.", "<"),
+    "us_alternating": ("#d62728", "-", "D"),
+    "us_exact": ("#ff7f0e", "--", "d"),
+}
+_JOINT_COLORS = ("#2ca02c", "#17becf", "#bcbd22", "#e377c2")
+
+
+def _style(method: str) -> tuple[str, str, str]:
+    """Colour, line style and marker of a method, the same in every figure."""
+    if method in _STYLE:
+        return _STYLE[method]
+    k = sum(ord(c) for c in method)  # joint back-ends: a stable colour per name
+    if method.startswith("joint_"):
+        known = ("joint_osqp", "joint_casadi", "joint_cvxpy")
+        k = known.index(method) if method in known else k
+    return (_JOINT_COLORS[k % len(_JOINT_COLORS)], "-", "P")
+
+
+def _plt() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _save(fig: Any, path: Path) -> Path:
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    _plt().close(fig)
+    return path
+
+
+def _fig_cte(summary: Mapping[str, Any], path: Path) -> Path | None:
+    plt = _plt()
+    methods = summary["methods"]
+    h = summary["horizons"]
+    panels = [("All scenarios", None), ("Left turns", "left"), ("Right turns", "right")]
+    fig, axes = plt.subplots(1, 3, figsize=(13.5, 4.4), sharey=True)
+    handles = []
+    for ax, (title, maneuver) in zip(axes, panels, strict=True):
+        count = 0
+        for m, s in methods.items():
+            stats = s["cte"]["all"] if maneuver is None else s["cte"]["by_maneuver"].get(maneuver)
+            if not stats or not stats["count"]:
+                continue
+            y = [np.nan if v is None else v for v in stats["mean"]]
+            color, ls, marker = _style(m)
+            (line,) = ax.plot(h, y, color=color, ls=ls, marker=marker, ms=4, lw=1.6, label=m)
+            if ax is axes[0]:
+                handles.append(line)
+            count = max(count, stats["count"])
+        ax.set_title(f"{title} (n = {count})")
+        ax.set_xlabel("horizon [s]")
+        ax.set_yscale("log")
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("mean cross-track error [m] (log)")
+    if not handles:
+        plt.close(fig)
+        return None
+    fig.legend(
+        handles=handles,
+        loc="lower center",
+        ncol=min(len(handles), 6),
+        frameon=False,
+        bbox_to_anchor=(0.5, -0.12),
+    )
+    fig.suptitle("Cross-track error against horizon (paper Figs. 3a and 4)")
+    return _save(fig, path)
+
+
+def _fig_grid(grid: Mapping[str, Any], a_name: str, b_name: str, path: Path, title: str) -> Path:
+    plt = _plt()
+    data = np.array([[np.nan if v is None else v for v in row] for row in grid["cte_mean"]])
+    fig, ax = plt.subplots(figsize=(6.4, 4.8))
+    im = ax.imshow(data, cmap="viridis_r", aspect="auto", origin="lower")
+    fmt = {"turn_radius": lambda v: "none" if v is None else f"{v:g} m"}
+    lab = {
+        "lambda0": "λ0 [1/m²]",
+        "alpha": "α",
+        "smoothness": "w_smooth [1/m²]",
+        "turn_radius": "turn radius R",
+    }
+    ax.set_yticks(
+        range(len(grid[a_name])), [fmt.get(a_name, lambda v: f"{v:g}")(v) for v in grid[a_name]]
+    )
+    ax.set_xticks(
+        range(len(grid[b_name])), [fmt.get(b_name, lambda v: f"{v:g}")(v) for v in grid[b_name]]
+    )
+    ax.set_ylabel(lab[a_name])
+    ax.set_xlabel(lab[b_name])
+    for i in range(data.shape[0]):
+        for j in range(data.shape[1]):
+            v = data[i, j]
+            if not np.isfinite(v):
+                ax.text(j, i, "–", ha="center", va="center", fontsize=8)
+                continue
+            r, g, b, _ = im.cmap(im.norm(v))
+            dark = 0.299 * r + 0.587 * g + 0.114 * b < 0.5
+            ax.text(
+                j,
+                i,
+                f"{v:.3f}",
+                ha="center",
+                va="center",
+                fontsize=8,
+                color="white" if dark else "black",
+            )
+    fig.colorbar(im, ax=ax, label=f"mean cross-track error at {grid['horizon']:g} s [m]")
+    ax.set_title(f"{title}\n{grid['method']}")
+    return _save(fig, path)
+
+
+def _fig_latency(results: pa.Table, order: Sequence[str], path: Path) -> Path | None:
+    plt = _plt()
+    rows = table_rows(results, ("method", "latency_ns"))
+    data = {m: [] for m in order}  # type: dict[str, list[float]]
+    for r in rows:
+        if r["latency_ns"]:
+            data.setdefault(r["method"], []).extend(x * 1e-6 for x in r["latency_ns"])
+    names = [m for m in data if data[m]]
+    if not names:
+        return None
+    fig, ax = plt.subplots(figsize=(8.5, 0.45 * len(names) + 1.6))
+    ax.boxplot(
+        [data[m] for m in names],
+        orientation="horizontal",
+        whis=(1, 99),
+        showfliers=True,
+        flierprops={"markersize": 2, "alpha": 0.4},
+    )
+    ax.set_yticks(range(1, len(names) + 1), names)
+    ax.invert_yaxis()
+    ax.set_xscale("log")
+    ax.set_xlabel("latency of run() per call [ms] (log; box: p25–p75, whiskers: p1–p99)")
+    for i, m in enumerate(names, start=1):
+        p50 = float(np.median(data[m]))
+        ax.text(ax.get_xlim()[1], i, f" p50 {p50:.3g} ms", va="center", fontsize=8)
+    ax.grid(True, axis="x", which="both", alpha=0.3)
+    ax.set_title("Latency per method (preparation excluded; first calls apart)")
+    return _save(fig, path)
+
+
+def _fig_gaps(results: pa.Table, path: Path) -> Path | None:
+    plt = _plt()
+    rows = table_rows(results, ("method", "reference", "objective_gap_rel", "objective_gap"))
+    series: dict[str, list[float]] = {}
+    for r in rows:
+        if r["reference"] and r["objective_gap_rel"] is not None:
+            series.setdefault(f"{r['method']} vs {r['reference']}", []).append(
+                r["objective_gap_rel"]
+            )
+    if not series:
+        return None
+    floor = 1e-9
+    fig, ax = plt.subplots(figsize=(7.5, 4.2))
+    edges = np.logspace(-9, 1, 41)
+    for k, (name, vals) in enumerate(series.items()):
+        v = np.clip(np.abs(np.asarray(vals, float)), floor, edges[-1])
+        ax.hist(
+            v,
+            bins=edges,
+            alpha=0.6,
+            label=f"{name} (n = {len(vals)})",
+            color=("#d62728", "#2ca02c", "#17becf", "#bcbd22")[k % 4],
+        )
+    ax.set_xscale("log")
+    ax.set_xlabel(
+        f"relative objective gap per scenario (|gap| / reference; ≤ {floor:g} binned at the left)"
+    )
+    ax.set_ylabel("scenarios")
+    ax.legend(frameon=False)
+    ax.set_title("Exact against approximate: objective gap")
+    return _save(fig, path)
+
+
+def _ellipse(cov: FloatArray, k: float, n: int = 48) -> FloatArray:
+    w, v = np.linalg.eigh(cov)
+    t = np.linspace(0, 2 * np.pi, n)
+    circle = np.stack([np.cos(t), np.sin(t)], axis=1)
+    return np.asarray((circle * (k * np.sqrt(np.maximum(w, 0.0)))) @ v.T)
+
+
+def _fig_cases(
+    scenarios: Sequence[Scenario], results: pa.Table, order: Sequence[str], path: Path
+) -> Path | None:
+    if not scenarios:
+        return None
+    plt = _plt()
+    keys = [s.key for s in scenarios]
+    sub = results.filter(pc.is_in(results["key"], value_set=pa.array(keys)))
+    rows = table_rows(sub, ("key", "method", "trajectory", "mode", "status"))
+    traj: dict[tuple[str, str], Any] = {(r["key"], r["method"]): r for r in rows}
+    joint = next((m for m in order if m.startswith("joint_")), None)
+    shown = [("pp", "PP"), ("us_alternating", "US"), ("us_exact", "US exact")]
+    if joint is not None:
+        shown.append((joint, f"joint ({joint[6:]})"))
+    n = len(scenarios)
+    cols = 2 if n > 1 else 1
+    rows_n = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows_n, cols, figsize=(6.2 * cols, 5.4 * rows_n), squeeze=False)
+    for ax, s in zip(axes.flat, scenarios, strict=False):
+        p0 = s.position
+        pts = [s.future, p0[None, :]]
+        for line in s.lanes.centerlines.values():
+            ax.plot(line[:, 0], line[:, 1], color="#cccccc", lw=1.0, zorder=1)
+        goal = np.asarray(s.candidates[s.goal_index])
+        ax.plot(
+            goal[:, 0],
+            goal[:, 1],
+            color="#555555",
+            lw=2.2,
+            ls="--",
+            zorder=2,
+            label=f"goal lane ({s.goal_choice})",
+        )
+        learned = traj.get((s.key, "learned"))
+        mode = None if learned is None else learned["mode"]
+        if mode is None and s.modes is not None:
+            mode = int(np.argmax(s.modes.probabilities))
+        if s.modes is not None and mode is not None:
+            mu = s.modes.means[mode]
+            cov = s.modes.covariances[mode]
+            ax.plot(mu[:, 0], mu[:, 1], color="#1f77b4", lw=1.4, zorder=4, label="learned (means)")
+            for t in range(9, mu.shape[0], 10):
+                e1 = _ellipse(cov[t], 1.0) + mu[t]
+                e2 = _ellipse(cov[t], 2.0) + mu[t]
+                ax.fill(e1[:, 0], e1[:, 1], color="#1f77b4", alpha=0.22, lw=0, zorder=3)
+                ax.plot(e2[:, 0], e2[:, 1], color="#1f77b4", alpha=0.45, lw=0.7, ls=":", zorder=3)
+            pts.append(mu)
+        for m, label in shown:
+            r = traj.get((s.key, m))
+            if r is None or r["trajectory"] is None:
+                continue
+            xy = np.asarray(r["trajectory"], float)
+            color, ls, _ = _style(m)
+            ax.plot(xy[:, 0], xy[:, 1], color=color, ls=ls, lw=1.5, zorder=5, label=label)
+            pts.append(xy)
+        ax.plot(
+            s.future[:, 0],
+            s.future[:, 1],
+            color="black",
+            lw=3.2,
+            alpha=0.55,
+            zorder=4.5,
+            label="ground truth",
+        )
+        ax.plot(*p0, marker="o", color="black", ms=6, zorder=7)
+        allp = np.concatenate(pts)
+        lo, hi = allp.min(axis=0), allp.max(axis=0)
+        centre, half = (lo + hi) / 2, 0.56 * float(np.max(hi - lo)) + 3.0
+        ax.set_xlim(centre[0] - half, centre[0] + half)
+        ax.set_ylim(centre[1] - half, centre[1] + half)
+        ax.set_aspect("equal", adjustable="box")
+        ax.set_title(f"{s.maneuver or 'scenario'}: {s.key}", fontsize=9)
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]")
+        ax.grid(True, alpha=0.2)
+    for ax in list(axes.flat)[n:]:
+        ax.axis("off")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(
+        handles,
+        labels,
+        loc="lower center",
+        ncol=min(len(labels), 7),
+        frameon=False,
+        bbox_to_anchor=(0.5, -0.03),
+    )
+    fig.suptitle(
+        "Case studies (paper Fig. 5): the learned mode with its 1σ (filled) and 2σ (dotted) "
+        "ellipses every 1 s"
+    )
+    fig.tight_layout(rect=(0, 0.03, 1, 0.97))
+    return _save(fig, path)
+
+
+def draw_figures(
+    summary: Mapping[str, Any],
+    results: pa.Table,
+    cases: Sequence[Scenario] | None,
+    folder: Path,
+) -> list[Path]:
+    """Draw every figure the run has data for into ``folder`` (its old PNGs removed).
+
+    Parameters
+    ----------
+    summary : dict
+        The run's summary (:func:`compare.report.summary.summarize`).
+    results : pyarrow.Table
+        The result rows (:data:`~compare.harness.store.RESULT_SCHEMA`).
+    cases : sequence of Scenario, optional
+        The case-study scenarios (None: no case-study panel).
+    folder : Path
+        Created if missing.
+
+    Returns
+    -------
+    list of Path
+        The figures drawn, in the order of :data:`FIGURES`.
+    """
+    folder.mkdir(exist_ok=True)
+    for stale in folder.glob("*.png"):
+        stale.unlink()
+    order = list(summary["methods"])
+    made: list[Path | None] = [_fig_cte(summary, folder / "cte_vs_horizon.png")]
+    ab = summary["ablation"]
+    if "lambda0_alpha" in ab:
+        made.append(
+            _fig_grid(
+                ab["lambda0_alpha"],
+                "lambda0",
+                "alpha",
+                folder / "ablation_lambda0_alpha.png",
+                "Ablation over (λ0, α)",
+            )
+        )
+    if "smoothness_turn_radius" in ab:
+        made.append(
+            _fig_grid(
+                ab["smoothness_turn_radius"],
+                "smoothness",
+                "turn_radius",
+                folder / "ablation_smoothness_turn_radius.png",
+                "Joint program: w_smooth × turn radius",
+            )
+        )
+    made.append(_fig_latency(results, order, folder / "latency.png"))
+    made.append(_fig_gaps(results, folder / "objective_gap.png"))
+    if cases is not None:
+        made.append(_fig_cases(cases, results, order, folder / "case_studies.png"))
+    drawn = [p for p in made if p is not None]
+    drawn.sort(key=lambda p: FIGURES.index(p.name) if p.name in FIGURES else len(FIGURES))
+    return drawn

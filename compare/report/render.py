@@ -1,0 +1,432 @@
+"""The report's pages, ``report.html`` and ``report.md``, and :func:`write_report`.
+
+The HTML page is self-contained (its CSS, the figures as base64 and a check script inline).
+The tables and the "about this run" lines are built once from the summary and rendered both
+ways; the numbers come from :mod:`compare.report.summary`, the figures from
+:mod:`compare.report.figures`, the run's files from :mod:`compare.harness.store`.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+from compare.harness import store
+from compare.report.figures import draw_figures
+from compare.report.schema import validate_summary
+from compare.report.summary import summarize
+from compare.scenario import load_scenarios
+from us_core.errors import InputError
+
+__all__ = ["write_report"]
+
+
+def _fmt(v: Any) -> str:
+    """A number for a table: three significant digits, fixed decimals, e-notation when tiny."""
+    if v is None:
+        return "–"
+    if isinstance(v, float):
+        a = abs(v)
+        if v == 0:
+            return "0"
+        if a < 1e-3 or a >= 1e5:
+            return f"{v:.2e}"
+        decimals = 0 if a >= 100 else 1 if a >= 10 else 2 if a >= 1 else 3
+        return f"{v:.{decimals}f}"
+    return str(v)
+
+
+def _tables(summary: Mapping[str, Any]) -> list[tuple[str, str, list[str], list[list[str]]]]:
+    """(id, title, header, rows) of every table; both reports render them."""
+    h = summary["horizons"]
+    methods = summary["methods"]
+    out = []
+    head = ["method", *[f"{x:g} s" for x in h], "n", "success"]
+    for tid, stat in (("cte", "mean"), ("cte-median", "median")):
+        rows = [
+            [
+                m,
+                *[_fmt(v) for v in s["cte"]["all"][stat]],
+                str(s["cte"]["all"]["count"]),
+                f"{100 * (s['success_rate'] or 0):.0f} %",
+            ]
+            for m, s in methods.items()
+        ]
+        title = f"{stat.capitalize()} cross-track error [m] by horizon, all scenarios"
+        out.append((tid, title, head, rows))
+    classes: list[str] = []
+    for s in methods.values():
+        for k in s["cte"]["by_maneuver"]:
+            if k not in classes:
+                classes.append(k)
+    if classes:
+        last = f"{h[-1]:g} s"
+        rows = []
+        for m, s in methods.items():
+            by = s["cte"]["by_maneuver"]
+            rows.append(
+                [
+                    m,
+                    *[
+                        f"{_fmt(by[k]['mean'][-1])} (n={by[k]['count']})" if k in by else "–"
+                        for k in classes
+                    ],
+                ]
+            )
+        out.append(
+            (
+                "maneuver",
+                f"Mean cross-track error [m] at {last} by maneuver class",
+                ["method", *classes],
+                rows,
+            )
+        )
+    rows = []
+    for m, s in methods.items():
+        lat = s["latency_ms"]
+        first = s["first_call_ms"]
+        bs = s["backend_setup_ms"]
+        rows.append(
+            [
+                m,
+                _fmt(lat["p50"]),
+                _fmt(lat["p95"]),
+                _fmt(lat["p99"]),
+                str(lat["samples"]),
+                _fmt(first["median"]),
+                _fmt(s["setup_ms"]["median"]),
+                "–" if bs is None else _fmt(bs["median"]),
+            ]
+        )
+    out.append(
+        (
+            "latency",
+            "Latency [ms] of run() per call; one-off costs apart",
+            [
+                "method",
+                "p50",
+                "p95",
+                "p99",
+                "samples",
+                "first call (median)",
+                "prepare (median)",
+                "back-end setup (median)",
+            ],
+            rows,
+        )
+    )
+    gaps = summary["gaps"]
+    if gaps:
+        rows = []
+        mid_i = len(h) // 2 - 1 if len(h) > 1 else 0
+        for m, g in gaps.items():
+            og, rel, dm, dist = (
+                g["objective_gap"],
+                g["objective_gap_rel"],
+                g["different_minimum"],
+                g["distance_m"],
+            )
+            delta = g["cte_delta"]["mean"]
+            rows.append(
+                [
+                    f"{m} vs {g['reference']}",
+                    ", ".join(str(w) for w in g["waypoints"]) or "–",
+                    str(g["compared"]),
+                    _fmt(og["mean"]),
+                    _fmt(og["max"]),
+                    _fmt(g["gap_bound"]["max"]),
+                    _fmt(rel["median"]),
+                    _fmt(rel["max"]),
+                    f"{dm['count']} ({100 * (dm['rate'] or 0):.0f} %)",
+                    _fmt(dist["median"]),
+                    _fmt(dist["max"]),
+                    _fmt(delta[mid_i]),
+                    _fmt(delta[-1]),
+                    "; ".join(f"{k}: {v}" for k, v in g["not_compared"].items()) or "–",
+                ]
+            )
+        out.append(
+            (
+                "gaps",
+                "Exact against approximate (gap = objective − reference's)",
+                [
+                    "method vs reference",
+                    "waypoints",
+                    "certified scenarios",
+                    "mean gap",
+                    "max gap",
+                    "max certified bound",
+                    "median rel. gap",
+                    "max rel. gap",
+                    f"different minimum (> {store.DIFFERENT_MINIMUM * 1e3:g} mm)",
+                    "median distance [m]",
+                    "max distance [m]",
+                    f"Δ CTE at {h[mid_i]:g} s [m]",
+                    f"Δ CTE at {h[-1]:g} s [m]",
+                    "not compared",
+                ],
+                rows,
+            )
+        )
+    errs = [(m, e) for m, s in methods.items() for e in s["errors"]]
+    if errs:
+        out.append(
+            (
+                "errors",
+                "Failures (most frequent messages per method)",
+                ["method", "count", "message"],
+                [[m, str(e["count"]), e["message"]] for m, e in errs],
+            )
+        )
+    return out
+
+
+def _about(summary: Mapping[str, Any], manifest: Mapping[str, Any]) -> list[tuple[str, str]]:
+    d = summary["data"]
+    p = summary["params"]
+    mach = summary["machine"]
+    versions = ", ".join(f"{k} {v}" for k, v in summary["versions"].items() if v)
+    goal = summary["goal_choice"]
+    goal_text = (
+        "oracle — the candidate lane path closest to the ground truth (the paper's choice; "
+        "it uses the future, so it is an upper bound on what a real goal choice gives)"
+        if goal == "oracle"
+        else "compatibility — the candidate most compatible with the learned trajectory "
+        "(no ground truth used)"
+    )
+    settings = summary["settings"]
+    smooth = settings.get("smoothness")
+    radius = settings.get("turn_radius")
+    skipped = f"; loader skipped: {d['skipped']}" if d.get("skipped") else ""
+    radius_text = (
+        "the actor's (5 m / 10 m) where the back-end handles one" if radius is None else radius
+    )
+    maneuvers = ", ".join(f"{k} {v}" for k, v in d["maneuvers"].items())
+    return [
+        (
+            "Data",
+            f"{d['description']}{' at ' + d['path'] if d['path'] else ''}: "
+            f"{d['scenarios']} scenarios ({maneuvers}){skipped}",
+        ),
+        ("Predictor", f'"{summary["predictor"]["label"]}" — {summary["predictor"]["model"]}'),
+        ("Goal choice", goal_text),
+        (
+            "Parameters",
+            f"λ0 = {p['lambda0']:g} 1/m², α = {p['alpha']:g}, M = {p['iterations']}, "
+            f"c = {p['c']:g} m, projection {p['projection']}; joint: w_smooth = "
+            f"{'method default' if smooth is None else smooth}, turn radius = "
+            f"{radius_text}",
+        ),
+        (
+            "Latency",
+            f"{settings.get('warmup')} warm-up + up to {settings.get('repeats')} timed "
+            f"calls per scenario and method (budget {settings.get('latency_budget')} s), "
+            f"time.perf_counter_ns around run() only",
+        ),
+        (
+            "Machine",
+            f"{mach.get('platform')}, {mach.get('processor')}, {mach.get('cpu_count')} "
+            f"CPUs, Python {mach.get('python')}; {mach.get('workers')} worker(s) via "
+            f"{mach.get('scheduler')}",
+        ),
+        ("Versions", versions),
+        ("Seed", str(summary["seed"])),
+    ]
+
+
+_CHECK_SCRIPT = """
+<script>
+(function () {
+  var errors = [];
+  window.addEventListener('error', function (e) { errors.push(String(e.message)); });
+  window.addEventListener('load', function () {
+    var imgs = document.images, ok = 0;
+    for (var i = 0; i < imgs.length; i++) {
+      if (imgs[i].complete && imgs[i].naturalWidth > 0) { ok++; }
+    }
+    var b = document.body;
+    b.setAttribute('data-images', ok + '/' + imgs.length);
+    b.setAttribute('data-js-errors', String(errors.length));
+    var good = ok === imgs.length && errors.length === 0;
+    b.setAttribute('data-report-check', good ? 'ok' : 'failed');
+  });
+})();
+</script>
+"""
+
+_CSS = """
+body { font-family: system-ui, -apple-system, Segoe UI, Roboto, sans-serif; margin: 2em auto;
+       max-width: 1200px; padding: 0 1em; color: #222; }
+h1 { font-size: 1.6em; } h2 { margin-top: 1.8em; border-bottom: 1px solid #ddd; }
+table { border-collapse: collapse; margin: 0.8em 0; font-size: 0.9em; }
+th, td { border: 1px solid #ddd; padding: 3px 8px; text-align: right; }
+th:first-child, td:first-child, .desc th, .desc td { text-align: left; }
+th { background: #f4f4f4; }
+dl { display: grid; grid-template-columns: max-content auto; gap: 4px 16px; }
+dt { font-weight: 600; } dd { margin: 0; }
+img { max-width: 100%; height: auto; display: block; margin: 0.6em 0; }
+.note { color: #555; font-size: 0.9em; }
+"""
+
+_CAPTIONS = {
+    "cte_vs_horizon.png": "Mean cross-track error against horizon per method: all scenarios, "
+    "left turns, right turns (the paper's Figures 3a and 4).",
+    "ablation_lambda0_alpha.png": "Ablation over (λ0, α) of the paper's method: mean "
+    "cross-track error at the last horizon (the paper's Figure 3b).",
+    "ablation_smoothness_turn_radius.png": "Ablation of the joint program over w_smooth and "
+    "the turn radius R.",
+    "latency.png": "Latency distribution of each method's run() (preparation outside the "
+    "timer; the first call in each worker process is reported apart).",
+    "objective_gap.png": "Objective gap of each approximate method to its reference (the exact "
+    "per-waypoint optimum, or the global MIQP), relative, per scenario.",
+    "case_studies.png": "Case studies: lanes, goal lane, learned mode with its 1σ and 2σ "
+    "ellipses, PP, US, the joint program and the ground truth (the paper's Figure 5).",
+}
+
+
+def _html(summary: Mapping[str, Any], manifest: Mapping[str, Any], figures: Sequence[Path]) -> str:
+    e = html.escape
+    parts = [
+        '<!doctype html><html lang="en"><head><meta charset="utf-8">',
+        '<meta name="viewport" content="width=device-width, initial-scale=1">',
+        "<title>us-compare report</title>",
+        f'<style>{_CSS}</style></head><body data-report-check="pending">',
+        "<h1>Uncertainty-aware stitching: comparison report</h1>",
+        '<p class="note">Accuracy (cross-track error) and latency of the paper\'s method (US), '
+        "its baselines and the joint program, after Yalamanchi et al., IEEE IV 2020.</p>",
+        "<h2>About this run</h2><dl>",
+    ]
+    for k, v in _about(summary, manifest):
+        parts.append(f"<dt>{e(k)}</dt><dd>{e(v)}</dd>")
+    parts.append("</dl>")
+    desc = {m: s["description"] for m, s in summary["methods"].items()}
+    parts.append('<h2>Methods</h2><table class="desc"><tr><th>method</th><th>what it is</th></tr>')
+    parts += [
+        f'<tr><td>{e(m)}</td><td style="text-align:left">{e(d)}</td></tr>' for m, d in desc.items()
+    ]
+    parts.append("</table>")
+    figs = {p.name: p for p in figures}
+    tables = _tables(summary)
+    placement = {
+        "cte": ["cte_vs_horizon.png"],
+        "latency": ["latency.png"],
+        "gaps": ["objective_gap.png"],
+    }
+    for tid, title, head, rows in tables:
+        parts.append(f'<h2 id="{tid}">{e(title)}</h2><table><tr>')
+        parts += [f"<th>{e(x)}</th>" for x in head]
+        parts.append("</tr>")
+        for r in rows:
+            parts.append("<tr>" + "".join(f"<td>{e(x)}</td>" for x in r) + "</tr>")
+        parts.append("</table>")
+        for name in placement.get(tid, []):
+            if name in figs:
+                parts.append(_img(figs[name]))
+    ab = [
+        n
+        for n in ("ablation_lambda0_alpha.png", "ablation_smoothness_turn_radius.png")
+        if n in figs
+    ]
+    if ab:
+        parts.append('<h2 id="ablation">Ablation</h2>')
+        parts += [_img(figs[n]) for n in ab]
+    if "case_studies.png" in figs:
+        parts.append('<h2 id="cases">Case studies</h2>')
+        parts.append(_img(figs["case_studies.png"]))
+    parts.append(
+        '<h2>Files</h2><p class="note">results.parquet (one row per scenario × method), '
+        "ablation.parquet, summary.json (schema in compare/report/schema.py), run.json (the "
+        "settings), figures/*.png, parts/ (the streamed chunks).</p>"
+    )
+    parts.append(f'<p class="note">Generated {e(summary["generated"])} by us-compare.</p>')
+    parts.append(_CHECK_SCRIPT)
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def _img(path: Path) -> str:
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    cap = html.escape(_CAPTIONS.get(path.name, path.name))
+    return (
+        f'<figure><img alt="{cap}" src="data:image/png;base64,{data}">'
+        f'<figcaption class="note">{cap}</figcaption></figure>'
+    )
+
+
+def _markdown(
+    summary: Mapping[str, Any], manifest: Mapping[str, Any], figures: Sequence[Path]
+) -> str:
+    lines = ["# Uncertainty-aware stitching: comparison report", ""]
+    for k, v in _about(summary, manifest):
+        lines.append(f"- **{k}**: {v}")
+    lines.append("")
+    for _, title, head, rows in _tables(summary):
+        lines += [
+            f"## {title}",
+            "",
+            "| " + " | ".join(head) + " |",
+            "|" + "|".join("---" for _ in head) + "|",
+        ]
+        lines += ["| " + " | ".join(x.replace("|", "\\|") for x in r) + " |" for r in rows]
+        lines.append("")
+    lines.append("## Figures")
+    lines.append("")
+    for p in figures:
+        lines += [
+            f"![{_CAPTIONS.get(p.name, p.name)}](figures/{p.name})",
+            "",
+            f"*{_CAPTIONS.get(p.name, p.name)}*",
+            "",
+        ]
+    return "\n".join(lines)
+
+
+def write_report(output: str | Path, *, figures: bool = True) -> dict[str, Path]:
+    """Write (or re-render) the report of the run in ``output``.
+
+    Parameters
+    ----------
+    output : path-like
+        A folder written by :func:`compare.harness.run`.
+    figures : bool
+        Draw the figures (False: tables only).
+
+    Returns
+    -------
+    dict
+        ``"summary"``, ``"html"``, ``"markdown"``, ``"results"`` and ``"figures/<name>"`` paths.
+
+    Raises
+    ------
+    InputError
+        No run in ``output``, or no result rows in it.
+    """
+    out = Path(output)
+    manifest = store.read_manifest(out)
+    if (out / "parts").is_dir():
+        store.gather(out)
+    results = store.read_table(out, "results")
+    if results.num_rows == 0:
+        raise InputError("output", f"{out} holds no result rows yet; run `us-compare run` first")
+    ablation = store.read_table(out, "ablation")
+    summary = summarize(results, ablation, manifest)
+    validate_summary(summary)
+    tmp = out / "summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2, allow_nan=False))
+    tmp.replace(out / "summary.json")
+    paths: dict[str, Path] = {"summary": out / "summary.json", "results": out / "results.parquet"}
+    drawn: list[Path] = []
+    if figures:
+        cases_file = out / "case_studies.npz"
+        cases = load_scenarios(cases_file) if cases_file.is_file() else None
+        drawn = draw_figures(summary, results, cases, out / "figures")
+        paths.update({f"figures/{p.name}": p for p in drawn})
+    (out / "report.html").write_text(_html(summary, manifest, drawn), encoding="utf-8")
+    (out / "report.md").write_text(_markdown(summary, manifest, drawn), encoding="utf-8")
+    paths["html"] = out / "report.html"
+    paths["markdown"] = out / "report.md"
+    return paths

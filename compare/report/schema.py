@@ -1,0 +1,257 @@
+"""The schema of ``summary.json`` (:data:`SCHEMA`) and the validator that checks it.
+
+A small JSON Schema subset, checked by hand so the report needs no schema package; what the
+numbers are and how they are computed is :mod:`compare.report.summary`.
+
+Schema of ``summary.json`` (version 1)
+--------------------------------------
+Numbers that do not exist (no successful row, a horizon nobody reached) are ``null``; times are
+in milliseconds, distances and cross-track errors in metres.
+
+``schema_version`` (int, 1), ``generated`` (ISO time), ``data`` (``kind``, ``path``,
+``description``, ``scenarios``, ``skipped``, ``maneuvers``: counts per class), ``predictor``
+(``label``: what reports call it, "learned"; ``model``: what it is), ``goal_choice``
+("oracle" | "compatibility"), ``seed``, ``horizons`` [s], ``params`` (the StitchParams),
+``settings`` (the run's settings), ``machine``, ``versions``, and:
+
+``methods``: for each method name —
+
+- ``description``; ``rows``, ``succeeded``, ``failed`` (status "error"), ``success_rate``
+  (succeeded / rows; success is status "ok", or "optimal" for a joint back-end);
+- ``cte``: ``all`` and ``by_maneuver.<class>``, each ``{count, mean: [per horizon],
+  median: [per horizon]}``, over the rows that produced a trajectory;
+- ``latency_ms``: ``{samples, p50, p95, p99, mean, min, max}`` over every timed call of the
+  method's ``run`` (preparation excluded);
+- ``first_call_ms``: ``{count, median, max}`` of the first call in each worker process (cold
+  caches, lazy imports, compilation), apart from the percentiles;
+- ``setup_ms``: ``{median, p95}`` of ``prepare`` (outside the timer);
+  ``backend_setup_ms``: ``{median, p95}`` of a joint back-end's own set-up, or null;
+- ``objective``: ``{mean, median}`` of the stitching objective, or null;
+- ``errors``: up to five ``{message, count}``, most frequent first.
+
+``gaps``: for each approximate method measured against a reference (``us_alternating`` against
+the exact per-waypoint optimum ``us_exact``; ``joint_<backend>`` against ``global``) —
+``reference``, ``compared`` (scenarios with a certified gap), ``waypoints`` (horizons of the
+compared problems: 60 for alternating, ``global_waypoints`` for the MIQP), ``objective_gap``
+and ``objective_gap_rel`` (``{mean, median, p95, max, min}``: objective minus the reference's,
+absolute and relative, where the reference is a proven optimum), ``gap_bound`` (the same five
+of the certified upper bound on the gap: objective minus the reference's lower bound),
+``waypoint_gap`` (``{mean, max, by_waypoint}``: over all waypoints, and the mean at each
+waypoint t = 1..H; null where the objective is not a sum over waypoints),
+``different_minimum`` (``{count, rate}``: the prefix farther than 1 mm from the reference's at
+some waypoint), ``distance_m`` (``{mean, median, max}`` of that largest distance, over the
+scenarios with a different minimum), ``cte_delta`` (``{mean, median}`` per horizon of the
+compared solution's cross-track error minus the reference's, both tracked by pure pursuit:
+positive when the gap costs accuracy) and
+``not_compared`` (reason → count).
+
+``ablation``: ``lambda0_alpha`` and ``smoothness_turn_radius`` when run, each with ``method``,
+the two axes (``lambda0`` and ``alpha``, or ``smoothness`` and ``turn_radius`` — null is no
+limit), ``horizon`` (the last one [s]), ``cte_mean`` (rows: first axis, columns: second axis,
+the mean cross-track error at ``horizon`` over successful cells), ``cte_mean_by_horizon``
+(the same per horizon, the horizon last) and ``count``.
+
+Examples
+--------
+>>> validate_summary({"schema_version": 1})  # doctest: +IGNORE_EXCEPTION_DETAIL
+Traceback (most recent call last):
+ValueError: summary: missing required 'generated'
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping
+from typing import Any
+
+__all__ = ["SCHEMA", "SCHEMA_VERSION", "validate_summary"]
+
+SCHEMA_VERSION = 1
+
+_NUM = {"type": ["number", "null"]}
+_INT = {"type": "integer", "minimum": 0}
+_STR = {"type": "string"}
+_NUMS = {"type": "array", "items": _NUM}
+
+
+def _obj(props: Mapping[str, Any], required: Iterable[str] | None = None) -> dict[str, Any]:
+    return {
+        "type": "object",
+        "properties": dict(props),
+        "required": list(props if required is None else required),
+        "additionalProperties": False,
+    }
+
+
+def _stats(*names: str) -> dict[str, Any]:
+    return _obj({n: _NUM for n in names})
+
+
+_CTE = _obj({"count": _INT, "mean": _NUMS, "median": _NUMS})
+_FREE = {"type": "object"}
+_METHOD = _obj(
+    {
+        "description": _STR,
+        "rows": _INT,
+        "succeeded": _INT,
+        "failed": _INT,
+        "success_rate": _NUM,
+        "cte": _obj({"all": _CTE, "by_maneuver": {"type": "object", "additionalProperties": _CTE}}),
+        "latency_ms": _obj(
+            {
+                "samples": _INT,
+                "p50": _NUM,
+                "p95": _NUM,
+                "p99": _NUM,
+                "mean": _NUM,
+                "min": _NUM,
+                "max": _NUM,
+            }
+        ),
+        "first_call_ms": _obj({"count": _INT, "median": _NUM, "max": _NUM}),
+        "setup_ms": _stats("median", "p95"),
+        "backend_setup_ms": {
+            "type": ["object", "null"],
+            **{k: v for k, v in _stats("median", "p95").items() if k != "type"},
+        },
+        "objective": {
+            "type": ["object", "null"],
+            **{k: v for k, v in _stats("mean", "median").items() if k != "type"},
+        },
+        "errors": {
+            "type": "array",
+            "items": _obj({"message": _STR, "count": _INT}),
+        },
+    }
+)
+_GAP = _obj(
+    {
+        "reference": _STR,
+        "compared": _INT,
+        "waypoints": {"type": "array", "items": _INT},
+        "objective_gap": _stats("mean", "median", "p95", "max", "min"),
+        "gap_bound": _stats("mean", "median", "p95", "max", "min"),
+        "objective_gap_rel": _stats("mean", "median", "p95", "max", "min"),
+        "waypoint_gap": {
+            "type": ["object", "null"],
+            **{
+                k: v
+                for k, v in _obj({"mean": _NUM, "max": _NUM, "by_waypoint": _NUMS}).items()
+                if k != "type"
+            },
+        },
+        "different_minimum": _obj({"count": _INT, "rate": _NUM}),
+        "distance_m": _stats("mean", "median", "max"),
+        "cte_delta": _obj({"mean": _NUMS, "median": _NUMS}),
+        "not_compared": {"type": "object", "additionalProperties": _INT},
+    }
+)
+_GRID_COMMON = {
+    "method": _STR,
+    "horizon": {"type": "number"},
+    "cte_mean": {"type": "array", "items": _NUMS},
+    "cte_mean_by_horizon": {"type": "array", "items": {"type": "array", "items": _NUMS}},
+    "count": {"type": "array", "items": {"type": "array", "items": _INT}},
+}
+
+#: JSON Schema (draft 2020-12 subset: type, properties, required, additionalProperties, items,
+#: enum, minimum) of ``summary.json``; the module docstring explains every field.
+SCHEMA: dict[str, Any] = _obj(
+    {
+        "schema_version": {"type": "integer", "enum": [SCHEMA_VERSION]},
+        "generated": _STR,
+        "data": _obj(
+            {
+                "kind": _STR,
+                "path": _STR,
+                "description": _STR,
+                "scenarios": _INT,
+                "skipped": {"type": ["string", "null"]},
+                "maneuvers": {"type": "object", "additionalProperties": _INT},
+            }
+        ),
+        "predictor": _obj({"label": _STR, "model": _STR}),
+        "goal_choice": {"type": "string", "enum": ["oracle", "compatibility"]},
+        "seed": _INT,
+        "horizons": {"type": "array", "items": {"type": "number"}},
+        "params": _FREE,
+        "settings": _FREE,
+        "machine": _FREE,
+        "versions": {"type": "object", "additionalProperties": {"type": ["string", "null"]}},
+        "methods": {"type": "object", "additionalProperties": _METHOD},
+        "gaps": {"type": "object", "additionalProperties": _GAP},
+        "ablation": _obj(
+            {
+                "lambda0_alpha": _obj({**_GRID_COMMON, "lambda0": _NUMS, "alpha": _NUMS}),
+                "smoothness_turn_radius": _obj(
+                    {**_GRID_COMMON, "smoothness": _NUMS, "turn_radius": _NUMS}
+                ),
+            },
+            required=(),
+        ),
+    }
+)
+
+_TYPES: dict[str, Any] = {
+    "object": dict,
+    "array": list,
+    "string": str,
+    "boolean": bool,
+    "null": type(None),
+}
+
+
+def _is(value: Any, kind: str) -> bool:
+    if kind == "integer":
+        return isinstance(value, int) and not isinstance(value, bool)
+    if kind == "number":
+        return (
+            isinstance(value, int | float)
+            and not isinstance(value, bool)
+            and math.isfinite(float(value))
+        )
+    return isinstance(value, _TYPES[kind])
+
+
+def _validate(value: Any, schema: Mapping[str, Any], where: str, errors: list[str]) -> None:
+    kinds = schema.get("type")
+    if kinds is not None:
+        kinds = [kinds] if isinstance(kinds, str) else list(kinds)
+        if not any(_is(value, k) for k in kinds):
+            errors.append(f"{where}: expected {' or '.join(kinds)}, got {value!r:.60}")
+            return
+    if "enum" in schema and value not in schema["enum"]:
+        errors.append(f"{where}: {value!r} is not one of {schema['enum']}")
+    if "minimum" in schema and _is(value, "number") and value < schema["minimum"]:
+        errors.append(f"{where}: {value!r} < {schema['minimum']}")
+    if isinstance(value, dict):
+        props = schema.get("properties", {})
+        for name in schema.get("required", []):
+            if name not in value:
+                errors.append(f"{where}: missing required {name!r}")
+        extra = schema.get("additionalProperties", True)
+        for name, v in value.items():
+            if name in props:
+                _validate(v, props[name], f"{where}.{name}", errors)
+            elif extra is False:
+                errors.append(f"{where}: unexpected property {name!r}")
+            elif isinstance(extra, dict):
+                _validate(v, extra, f"{where}.{name}", errors)
+    if isinstance(value, list) and "items" in schema:
+        for i, v in enumerate(value):
+            _validate(v, schema["items"], f"{where}[{i}]", errors)
+
+
+def validate_summary(summary: Any, schema: Mapping[str, Any] = SCHEMA) -> None:
+    """Check ``summary`` against :data:`SCHEMA`.
+
+    Raises
+    ------
+    ValueError
+        Listing every violation (path, what was expected, what was found).
+    """
+    errors: list[str] = []
+    _validate(summary, schema, "summary", errors)
+    if errors:
+        more = f" (and {len(errors) - 10} more)" if len(errors) > 10 else ""
+        raise ValueError("; ".join(errors[:10]) + more)
