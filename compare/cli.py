@@ -1,4 +1,7 @@
-"""``us-compare``: the comparison harness on the command line (issue 5).
+"""``us-compare``: the comparison harness on the command line.
+
+Here are the commands, their options and exit statuses; the settings are checked, and the run
+carried out, by :mod:`compare.harness`, and the report written by :mod:`compare.report`.
 
 Subcommands:
 
@@ -470,10 +473,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     except click.exceptions.Exit as e:
         return int(e.exit_code)
-    except click.Abort:
-        _fail("interrupted; the results on disk are kept: run the same command again to resume")
-        return 130
-    except KeyboardInterrupt:
+    except (click.Abort, KeyboardInterrupt):
         _fail("interrupted; the results on disk are kept: run the same command again to resume")
         return 130
     except click.ClickException as e:

@@ -1,5 +1,8 @@
 """The methods of the comparison: each turns a scenario into a 6 s trajectory (CONTRACT §4).
 
+Here are the methods and their registry; timing them, measuring their gaps and storing their
+rows is :mod:`compare.harness`, scoring their trajectories :mod:`compare.metrics`.
+
 Every method is a :class:`Method` with two steps, so that a harness can time the work alone:
 
 - ``prepare(scenario, *, params=None, **options) -> Prepared``: everything that is not the
@@ -36,7 +39,6 @@ Examples
 from __future__ import annotations
 
 import functools
-import importlib
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -46,6 +48,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+import formulations
+from compare.lanes import choose_mode
 from compare.scenario import Scenario
 from us_core import ActorShape, GaussianTrajectory, GoalPath, StitchParams, full_path, stitch
 from us_core.errors import InputError, StitchError
@@ -162,7 +166,7 @@ class Prepared:
     mode : int or None
         Its index.
     mode_choice : str
-        How it was chosen: ``"dtw"`` or ``"probability"`` (when DTW is unavailable).
+        How it was chosen: ``"dtw"`` (dynamic time warping to the goal, the paper's choice).
     options : dict
         Method options (e.g. ``smoothness`` and ``turn_radius`` of the joint back-ends).
     """
@@ -208,22 +212,13 @@ def _choose_mode(scenario: Scenario) -> tuple[GaussianTrajectory, int, str]:
     """Return the mode closest to the goal by DTW (the paper's), its index and how chosen.
 
     Cached per scenario object (scenarios hash by identity): every method that uses the modes
-    prepares from the same choice, and the DTW (~10 ms) runs once per scenario.
+    prepares from the same choice, and the DTW runs once per scenario.
     """
-    goal = scenario.goal
     modes = scenario.modes
     if modes is None:
         raise InputError("scenario.modes", "is None; run a predictor (or load modes) first")
-    try:
-        choose = importlib.import_module("compare.lanes").choose_mode
-    except (ImportError, AttributeError):
-        choose = None
-    if choose is None:
-        # The DTW helper is not there: the most probable mode, and the output says so.
-        mode, how = int(np.argmax(modes.probabilities)), "probability"
-    else:
-        mode, how = int(choose(modes, goal, start=scenario.position)), "dtw"
-    return modes.trajectory(mode), mode, how
+    mode = int(choose_mode(modes, scenario.goal, start=scenario.position))
+    return modes.trajectory(mode), mode, "dtw"
 
 
 @dataclass(frozen=True, eq=False)
@@ -419,12 +414,12 @@ def _us(method: str) -> RunFunction:
 
 
 def handles_turn_radius(backend: str) -> bool:
-    """Whether a joint back-end imposes a turn radius (its registry ``nlp`` flag)."""
-    try:
-        registry_ = importlib.import_module("formulations.registry")
-        return bool(registry_.get(backend).nlp)
-    except (ImportError, AttributeError, InputError):
-        return False
+    """Whether a joint back-end imposes a turn radius (its registry ``nlp`` flag).
+
+    False for a name the registry of :mod:`formulations` does not know.
+    """
+    spec = formulations.registry.BACKENDS.get(backend)
+    return spec is not None and bool(spec.nlp)
 
 
 def joint_turn_radius(state: Prepared, backend: str) -> float | None:
@@ -442,7 +437,6 @@ def _joint(backend: str) -> RunFunction:
     def run(state: Prepared) -> MethodOutput:
         if state.trajectory is None:
             raise MethodError(state.method, state.key, "needs the learned trajectory")
-        formulations = importlib.import_module("formulations")
         smoothness = float(state.options.get("smoothness", JOINT_SMOOTHNESS))
         turn_radius = joint_turn_radius(state, backend)
         t0 = time.perf_counter()
@@ -457,7 +451,7 @@ def _joint(backend: str) -> RunFunction:
             backend=backend,
         )
         solve = time.perf_counter() - t0
-        status = getattr(res.status, "value", None) or getattr(res.status, "name", res.status)
+        status = res.status.value
         path = np.asarray(res.path, dtype=np.float64)
         if path.ndim != 2 or path.shape[1] != 2 or path.shape[0] < 2 or not np.isfinite(path).all():
             raise MethodError(
@@ -476,8 +470,8 @@ def _joint(backend: str) -> RunFunction:
             backend=backend,
             smoothness=smoothness,
             turn_radius=turn_radius,
-            setup_time=getattr(res, "setup_time", math.nan),
-            backend_solve_time=getattr(res, "solve_time", math.nan),
+            setup_time=res.setup_time,
+            backend_solve_time=res.solve_time,
             max_violation=float(res.residuals().max_violation()),
         )
 
@@ -509,12 +503,7 @@ JOINT_BACKENDS = ("osqp", "casadi", "cvxpy")
 
 
 def _joint_methods() -> dict[str, Method]:
-    try:
-        formulations = importlib.import_module("formulations")
-        available = formulations.available_backends
-    except (ImportError, AttributeError):
-        return {}  # formulations (or its registry) is not there yet
-    installed = set(available())
+    installed = set(formulations.available_backends())
     return {
         f"joint_{b}": Method(
             f"joint_{b}",

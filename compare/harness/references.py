@@ -12,8 +12,8 @@ its sum (``objective_gap``) and relative value, the largest distance between the
 alternating method stopped in another local minimum), and the cross-track errors of the exact
 solution tracked the same way (``reference_cte``), so that the report can say what the gap
 costs. On ``joint_<backend>`` rows, the same against the ``global`` back-end of
-:mod:`formulations` (the assignment as binaries: a certificate). The MIQP takes seconds even on
-small problems, so it runs on ``global_limit`` scenarios spread over the set, on the first
+:mod:`formulations` (the assignment as binaries: a certificate). The MIQP is slow even on small
+problems, so it runs on ``global_limit`` scenarios spread over the set, on the first
 ``global_waypoints`` waypoints (both the heuristic and ``global`` solve that shorter program):
 ``objective_gap`` when SCIP proves optimality, and always ``gap_bound`` (the heuristic's J minus
 the MIQP's lower bound, a certified upper bound on the gap).

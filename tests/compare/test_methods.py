@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import enum
 import math
-import sys
 import types
 from dataclasses import dataclass
 
 import numpy as np
 import pytest
 
+import formulations
 from compare import methods as M
 from compare.scenario import ActorHistory, LaneGraph, Modes, Scenario
 from us_core import GoalPath
@@ -139,14 +139,6 @@ def test_mode_choice_follows_the_goal() -> None:
     assert M.METHODS["us_exact"](_scenario(1)).extra["mode"] == 1
 
 
-def test_mode_choice_falls_back_to_probability(monkeypatch: pytest.MonkeyPatch) -> None:
-    import compare.lanes
-
-    monkeypatch.delattr(compare.lanes, "choose_mode")
-    out = M.METHODS["learned"](_scenario(1))
-    assert out.extra["mode"] == 0 and out.extra["mode_choice"] == "probability"
-
-
 @pytest.mark.parametrize(("name", "steps"), [("ls1", 10), ("ls3", 30), ("ls5", 50)])
 def test_ls_keeps_n_seconds_of_means_then_the_goal(name: str, steps: int) -> None:
     s = _scenario(1)
@@ -234,6 +226,8 @@ class _Result:
     objective: float
     status: _Status
     iterations: int
+    setup_time: float = 0.0
+    solve_time: float = 0.0
 
     def residuals(self) -> types.SimpleNamespace:
         return types.SimpleNamespace(max_violation=lambda: 0.0)
@@ -254,13 +248,14 @@ def _fake_formulations(status: _Status, path: np.ndarray | None = None) -> types
 
     mod.available_backends = available_backends  # type: ignore[attr-defined]
     mod.solve_joint = solve_joint  # type: ignore[attr-defined]
+    mod.registry = formulations.registry  # type: ignore[attr-defined]
     mod.calls = calls  # type: ignore[attr-defined]
     return mod
 
 
 def test_joint_methods_registered_for_available_backends(monkeypatch: pytest.MonkeyPatch) -> None:
     fake = _fake_formulations(_Status.OK, _left_turn())
-    monkeypatch.setitem(sys.modules, "formulations", fake)
+    monkeypatch.setattr(M, "formulations", fake)
     names = M.method_names()
     assert "joint_osqp" in names and "joint_casadi" not in names and "joint_global" not in names
     bus = _scenario(1, kind="bus")
@@ -284,17 +279,17 @@ def test_joint_turn_radius_default_follows_the_back_end() -> None:
 
 
 def test_joint_failures_are_method_errors(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(sys.modules, "formulations", _fake_formulations(_Status.OK))
+    monkeypatch.setattr(M, "formulations", _fake_formulations(_Status.OK))
     with pytest.raises(M.MethodError, match="joint_osqp on hand/a1: RuntimeError: solver exploded"):
         M.get_method("joint_osqp")(_scenario())
     bad = np.full((5, 2), np.nan)
-    monkeypatch.setitem(sys.modules, "formulations", _fake_formulations(_Status.FAILED, bad))
+    monkeypatch.setattr(M, "formulations", _fake_formulations(_Status.FAILED, bad))
     with pytest.raises(M.MethodError, match="returned no usable path .status solver error"):
         M.get_method("joint_osqp")(_scenario())
 
 
-def test_registry_without_formulations(monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setitem(sys.modules, "formulations", types.ModuleType("formulations"))
+def test_registry_without_installed_backends(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(M.formulations, "available_backends", lambda: ())
     assert M.method_names() == list(M.METHODS)
     assert GoalPath(_straight()).length == pytest.approx(140.0)
 
