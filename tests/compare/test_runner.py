@@ -313,6 +313,8 @@ def test_real_data_gets_the_learned_trajectory(shared_data: Path) -> None:
         ({"methods": ()}, "must not be empty"),
         ({"latency_budget": 0.0}, "latency_budget: must be > 0"),
         ({"turn_radius": -1.0}, "turn_radius: must be > 0"),
+        ({"seed": 1.5}, "seed: must be an integer >= 0"),
+        ({"gaps": "yes"}, "gaps: must be True or False"),
     ],
 )
 def test_bad_settings(kw: dict[str, Any], match: str) -> None:
@@ -340,6 +342,8 @@ def test_duplicate_keys_and_bad_grids(suite: list[Scenario], tmp_path: Path) -> 
         R.AblationGrid(alpha=(0.5, 1.5))
     with pytest.raises(InputError, match=r"turn_radius\[1\]: must be > 0, got -5.0"):
         R.AblationGrid(turn_radius=(None, -5.0))
+    with pytest.raises(InputError, match=r"lambda0\[1\]: must be finite, got nan"):
+        R.AblationGrid(lambda0=(0.5, math.nan))
 
 
 def test_a_users_model_file_replaces_the_predictor(suite: list[Scenario], tmp_path: Path) -> None:
