@@ -42,7 +42,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from compare import loaders
 from compare.harness import executors, store
 from compare.harness.ablation import ablation_rows
 from compare.harness.config import RunConfig
@@ -50,10 +49,7 @@ from compare.harness.references import alternating_gap, global_gap, global_indic
 from compare.harness.timing import WORKER, error_row, message, method_row
 from compare.lanes import assign_goals
 from compare.methods import Method, Prepared, registry
-from compare.model_file import attach_modes, read_model_output
-from compare.predictor import KinematicPredictor
 from compare.scenario import Scenario, load_scenarios, save_scenarios
-from compare.synthetic import synthetic_suite
 from us_core.errors import InputError, StitchError
 from us_core.validation import check_integer
 
@@ -170,6 +166,13 @@ def load_scenario_set(
     InputError
         A missing path, an unknown format, no scenario, or a bad file (named by the loader).
     """
+    # The loaders, the suite and the predictor are imported here, not with the module: they pull
+    # in scipy.signal, and the worker processes that import this module never load data.
+    from compare import loaders
+    from compare.model_file import attach_modes, read_model_output
+    from compare.predictor import KinematicPredictor
+    from compare.synthetic import synthetic_suite
+
     kinds = ("auto", *DATA_FORMATS)
     if kind not in kinds:
         raise InputError("kind", f"unknown {kind!r}; valid: {', '.join(kinds)}")
