@@ -11,125 +11,27 @@ automatically when importable; see :mod:`us_core._numba`). ``USE_NUMBA`` switche
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
-from dataclasses import dataclass
-from functools import cached_property
-from typing import Any
+from types import ModuleType
 
 import numpy as np
-from numpy.typing import NDArray
 
-from us_core.inputs import GoalPath
+from us_core._packed import TIE_ATOL, TIE_RTOL, FloatArray, IntArray, PackedGoals
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
-
-# Ties between segments: a candidate within this of the least value counts as tied, and the one
-# with the smallest arc length wins. Relative part for large values, absolute part (m²) for ~0.
-TIE_RTOL = 1e-12
-TIE_ATOL = 1e-20
-#: Segments per bounding box in the compiled kernels' pruning.
-CHUNK = 8
-
-
-@dataclass(frozen=True, eq=False)
-class PackedGoals:
-    """Goal paths of ``A`` actors padded to the longest one's ``K`` segments."""
-
-    starts: FloatArray  # (A, K, 2) segment start points
-    vectors: FloatArray  # (A, K, 2) segment vectors b - a
-    len2: FloatArray  # (A, K) squared lengths (1 on padding, never 0)
-    lengths: FloatArray  # (A, K)
-    seg_arcs: FloatArray  # (A, K) arc length at each segment start
-    vert_arcs: FloatArray  # (A, K+1) arc length at each vertex, +inf on padding
-    nseg: IntArray  # (A,) number of real segments
-    total: FloatArray  # (A,) path length
-    valid: NDArray[np.bool_]  # (A, K)
-
-    @cached_property
-    def soa(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Start x, y, vector x, y and 1/length² as contiguous (A, 1, K) arrays (numpy path)."""
-
-        def col(x: FloatArray) -> FloatArray:
-            return np.ascontiguousarray(x)[:, None, :]
-
-        return (
-            col(self.starts[..., 0]),
-            col(self.starts[..., 1]),
-            col(self.vectors[..., 0]),
-            col(self.vectors[..., 1]),
-            col(1.0 / self.len2),
-        )
-
-    @cached_property
-    def boxes(self) -> FloatArray:
-        """Bounding boxes (A, C, 4) = (min x, min y, max x, max y) of runs of ``CHUNK`` segments.
-
-        The compiled kernels skip a run whose box is farther than the best candidate so far
-        (an exact pruning: no point of a run is nearer than its box).
-        """
-        a, k = self.lengths.shape
-        c = -(-k // CHUNK)
-        pad = c * CHUNK - k
-        ends = self.starts + self.vectors
-        lo = np.minimum(self.starts, ends)
-        hi = np.maximum(self.starts, ends)
-        valid = self.valid[..., None]
-        lo = np.where(valid, lo, np.inf)
-        hi = np.where(valid, hi, -np.inf)
-        lo = np.pad(lo, ((0, 0), (0, pad), (0, 0)), constant_values=np.inf)
-        hi = np.pad(hi, ((0, 0), (0, pad), (0, 0)), constant_values=-np.inf)
-        lo = lo.reshape(a, c, CHUNK, 2).min(axis=2)
-        hi = hi.reshape(a, c, CHUNK, 2).max(axis=2)
-        return np.ascontiguousarray(np.concatenate((lo, hi), axis=-1))
-
-    @classmethod
-    def single(cls, g: GoalPath) -> PackedGoals:
-        """One path as a batch of one (views of its arrays); cached as ``GoalPath.packed``."""
-        return cls(
-            starts=g.starts[None],
-            vectors=g.vectors[None],
-            len2=(g.lengths * g.lengths)[None],
-            lengths=g.lengths[None],
-            seg_arcs=g.arcs[None, :-1],
-            vert_arcs=g.arcs[None],
-            nseg=np.array([g.num_segments], dtype=np.int64),
-            total=np.array([g.length]),
-            valid=np.ones((1, g.num_segments), dtype=bool),
-        )
-
-    @classmethod
-    def pack(cls, goals: Sequence[GoalPath]) -> PackedGoals:
-        """Pack goal paths (one per actor)."""
-        a = len(goals)
-        if a == 1:
-            return goals[0].packed
-        nseg = np.array([g.num_segments for g in goals], dtype=np.int64)
-        k = int(nseg.max())
-        starts = np.zeros((a, k, 2))
-        # Padding: unit segments along x (finite arithmetic), masked out by ``valid``.
-        vectors = np.zeros((a, k, 2))
-        vectors[..., 0] = 1.0
-        lengths = np.ones((a, k))
-        vert = np.full((a, k + 1), np.inf)
-        valid = np.arange(k)[None, :] < nseg[:, None]
-        for i, g in enumerate(goals):
-            n = g.num_segments
-            starts[i, :n] = g.starts
-            vectors[i, :n] = g.vectors
-            lengths[i, :n] = g.lengths
-            vert[i, : n + 1] = g.arcs
-        return cls(
-            starts=starts,
-            vectors=vectors,
-            len2=lengths * lengths,
-            lengths=lengths,
-            seg_arcs=vert[:, :-1],
-            vert_arcs=vert,
-            nseg=nseg,
-            total=np.array([g.length for g in goals]),
-            valid=valid,
-        )
+__all__ = [
+    "USE_NUMBA",
+    "FloatArray",
+    "IntArray",
+    "PackedGoals",
+    "gather_points",
+    "inv2",
+    "matvec2",
+    "min_mahalanobis",
+    "point_and_normal_at",
+    "project_euclidean",
+    "project_mahalanobis",
+    "quad2",
+    "segment_at_arc",
+]
 
 
 def _first_min(values: FloatArray) -> IntArray:
@@ -278,7 +180,7 @@ def min_mahalanobis_np(
     return d2.min(axis=(1, 2))
 
 
-def _load_numba() -> Any:
+def _load_numba() -> ModuleType | None:
     if os.environ.get("US_CORE_DISABLE_NUMBA", "") not in ("", "0"):
         return None
     try:

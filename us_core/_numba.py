@@ -1,22 +1,20 @@
-"""Compiled twins of the projection kernels in :mod:`us_core._kernels` (the ``fast`` extra).
+"""Compiled twins of the kernels in :mod:`us_core._kernels` and the fused stitch pipeline.
 
-Same inputs, same tie rule, same arithmetic order per segment as the numpy versions, so the
-results agree to rounding (tested to 1e-9). Importing this module raises ImportError when numba
-is missing, and :mod:`us_core._kernels` then keeps the numpy path.
+Numba (the ``fast`` extra) compiles the projections, the footprint scores and the per-waypoint
+solve over the segment arrays of :class:`~us_core._packed.PackedGoals`. Same inputs and tie rule
+as the numpy kernels, so the results agree to rounding. Importing this module without numba
+raises ``ModuleNotFoundError``, and :mod:`us_core._kernels` then keeps the numpy path; the numpy
+kernels, the dispatch and the packing live there and in :mod:`us_core._packed`.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numba
 import numpy as np
 
-from us_core._kernels import CHUNK, TIE_ATOL, TIE_RTOL
-
-if TYPE_CHECKING:
-    from us_core._kernels import FloatArray, IntArray, PackedGoals
-
+from us_core._packed import CHUNK, TIE_ATOL, TIE_RTOL, FloatArray, IntArray, PackedGoals
 
 # Pruning: runs of CHUNK segments with their bounding boxes (PackedGoals.boxes). No point of a
 # run is nearer than its box, and (g − p)ᵀW(g − p) ≥ λ_min(W)·‖g − p‖², so a run whose box bound

@@ -16,6 +16,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from us_core._packed import PackedGoals
 from us_core.errors import InputError
 from us_core.validation import check_number
 
@@ -248,10 +249,8 @@ class GoalPath:
         return shapely.linestrings(self.points)
 
     @cached_property
-    def packed(self) -> Any:
+    def packed(self) -> PackedGoals:
         """The path as the kernels' batch of one, built once."""
-        from us_core._kernels import PackedGoals
-
         return PackedGoals.single(self)
 
     @cached_property

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from us_core import _kernels as K
+from us_core._packed import CHUNK_ELEMENTS, PARALLEL_ACTORS
 from us_core.compatibility import (
     _headings_from_means,
     _rectangles,
@@ -237,7 +238,7 @@ def stitch_batch(
         # temporaries, so large batches run in chunks of actors (a loop over chunks, not actors).
         kmax = max(g.num_segments for g in goal_list)
         vmax = max([4] + [p.shape[1] for p in poly_list if p is not None])
-        step = max(1, _CHUNK_ELEMENTS // (int(hs.max()) * kmax * vmax))
+        step = max(1, CHUNK_ELEMENTS // (int(hs.max()) * kmax * vmax))
         run = _pipeline_numpy
     chunks = [
         (
@@ -283,10 +284,6 @@ def stitch_batch(
             )
     return out
 
-
-_CHUNK_ELEMENTS = 2_000_000
-#: Batches of at least this many actors run the compiled stages on threads.
-_PARALLEL_ACTORS = 8
 
 # The arrays of a pipeline run: y, g, segments, arcs, scores, breakaways, lambdas, objective,
 # posterior covariances, extension samples, which samples lie on the path, arc after them.
@@ -374,6 +371,8 @@ def _pipeline_compiled(
 ) -> _Arrays:
     """The same pipeline as two compiled calls (numba); the schedule stays in numpy."""
     nb = K._NB
+    if nb is None:  # the dispatch in stitch_batch chooses this pipeline only with numba loaded
+        raise RuntimeError("the compiled pipeline needs us_core._numba")
     a, h = len(trajs), int(hs.max())
     means, cov, prec = _stack(trajs, hs)
     packed = K.PackedGoals.pack(goal_list)
@@ -402,7 +401,7 @@ def _pipeline_compiled(
                 has_psi[i] = True
     goal_arrays = (*nb.soa(packed), packed.boxes)
     # Threads over the actors of a batch; one actor stays on the serial compilation.
-    parallel = a >= _PARALLEL_ACTORS
+    parallel = a >= PARALLEL_ACTORS
     stage_scores = nb.stage_scores_parallel if parallel else nb.stage_scores
     stage_solve = nb.stage_solve_parallel if parallel else nb.stage_solve
     scores, big_t, pull = stage_scores(

@@ -1,0 +1,166 @@
+"""The packed goal layout shared by the numpy and compiled kernels, and their constants.
+
+:class:`PackedGoals` holds the goal paths of ``A`` actors as padded ``(A, K)`` segment arrays,
+with the structure-of-arrays views and bounding boxes the kernels read. A leaf module: it imports
+numpy only, so :mod:`us_core.inputs`, :mod:`us_core._kernels` and :mod:`us_core._numba` all build
+on it without importing each other. The kernels themselves live in those two modules.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = [
+    "CHUNK",
+    "CHUNK_ELEMENTS",
+    "PARALLEL_ACTORS",
+    "TIE_ATOL",
+    "TIE_RTOL",
+    "FloatArray",
+    "IntArray",
+    "PackedGoals",
+    "Polyline",
+]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+# Ties between segments: a candidate within this of the least value counts as tied, and the one
+# with the smallest arc length wins. Relative part for large values, absolute part (m²) for ~0.
+TIE_RTOL = 1e-12
+TIE_ATOL = 1e-20
+#: Segments per bounding box in the compiled kernels' pruning.
+CHUNK = 8
+#: Bound on the elements of one numpy temporary (actors × waypoints × vertices × segments): a
+#: larger batch runs the numpy pipeline in chunks of actors.
+CHUNK_ELEMENTS = 2_000_000
+#: Batches of at least this many actors run the compiled stages on threads.
+PARALLEL_ACTORS = 8
+
+
+class Polyline(Protocol):
+    """The segment arrays of one path (what :class:`us_core.GoalPath` provides)."""
+
+    @property
+    def starts(self) -> FloatArray:
+        """Segment start points (K, 2)."""
+
+    @property
+    def vectors(self) -> FloatArray:
+        """Segment vectors b − a (K, 2)."""
+
+    @property
+    def lengths(self) -> FloatArray:
+        """Segment lengths (K,)."""
+
+    @property
+    def arcs(self) -> FloatArray:
+        """Arc length at each vertex (K+1,)."""
+
+
+@dataclass(frozen=True, eq=False)
+class PackedGoals:
+    """Goal paths of ``A`` actors padded to the longest one's ``K`` segments."""
+
+    starts: FloatArray  # (A, K, 2) segment start points
+    vectors: FloatArray  # (A, K, 2) segment vectors b - a
+    len2: FloatArray  # (A, K) squared lengths (1 on padding, never 0)
+    lengths: FloatArray  # (A, K)
+    seg_arcs: FloatArray  # (A, K) arc length at each segment start
+    vert_arcs: FloatArray  # (A, K+1) arc length at each vertex, +inf on padding
+    nseg: IntArray  # (A,) number of real segments
+    total: FloatArray  # (A,) path length
+    valid: NDArray[np.bool_]  # (A, K)
+
+    @cached_property
+    def soa(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """Start x, y, vector x, y and 1/length² as contiguous (A, 1, K) arrays (numpy path)."""
+
+        def col(x: FloatArray) -> FloatArray:
+            return np.ascontiguousarray(x)[:, None, :]
+
+        return (
+            col(self.starts[..., 0]),
+            col(self.starts[..., 1]),
+            col(self.vectors[..., 0]),
+            col(self.vectors[..., 1]),
+            col(1.0 / self.len2),
+        )
+
+    @cached_property
+    def boxes(self) -> FloatArray:
+        """Bounding boxes (A, C, 4) = (min x, min y, max x, max y) of runs of ``CHUNK`` segments.
+
+        The compiled kernels skip a run whose box is farther than the best candidate so far
+        (an exact pruning: no point of a run is nearer than its box).
+        """
+        a, k = self.lengths.shape
+        c = -(-k // CHUNK)
+        pad = c * CHUNK - k
+        ends = self.starts + self.vectors
+        lo = np.minimum(self.starts, ends)
+        hi = np.maximum(self.starts, ends)
+        valid = self.valid[..., None]
+        lo = np.where(valid, lo, np.inf)
+        hi = np.where(valid, hi, -np.inf)
+        lo = np.pad(lo, ((0, 0), (0, pad), (0, 0)), constant_values=np.inf)
+        hi = np.pad(hi, ((0, 0), (0, pad), (0, 0)), constant_values=-np.inf)
+        lo = lo.reshape(a, c, CHUNK, 2).min(axis=2)
+        hi = hi.reshape(a, c, CHUNK, 2).max(axis=2)
+        return np.ascontiguousarray(np.concatenate((lo, hi), axis=-1))
+
+    @classmethod
+    def single(cls, g: Polyline) -> PackedGoals:
+        """One path as a batch of one (views of its arrays); cached as ``GoalPath.packed``."""
+        k = g.vectors.shape[0]
+        return cls(
+            starts=g.starts[None],
+            vectors=g.vectors[None],
+            len2=(g.lengths * g.lengths)[None],
+            lengths=g.lengths[None],
+            seg_arcs=g.arcs[None, :-1],
+            vert_arcs=g.arcs[None],
+            nseg=np.array([k], dtype=np.int64),
+            total=np.array([float(g.arcs[-1])]),
+            valid=np.ones((1, k), dtype=bool),
+        )
+
+    @classmethod
+    def pack(cls, goals: Sequence[Polyline]) -> PackedGoals:
+        """Pack goal paths (one per actor); a single path is its cached ``packed`` batch."""
+        a = len(goals)
+        if a == 1:
+            cached: PackedGoals | None = getattr(goals[0], "packed", None)
+            return cls.single(goals[0]) if cached is None else cached
+        nseg = np.array([g.vectors.shape[0] for g in goals], dtype=np.int64)
+        k = int(nseg.max())
+        starts = np.zeros((a, k, 2))
+        # Padding: unit segments along x (finite arithmetic), masked out by ``valid``.
+        vectors = np.zeros((a, k, 2))
+        vectors[..., 0] = 1.0
+        lengths = np.ones((a, k))
+        vert = np.full((a, k + 1), np.inf)
+        valid = np.arange(k)[None, :] < nseg[:, None]
+        for i, g in enumerate(goals):
+            n = int(nseg[i])
+            starts[i, :n] = g.starts
+            vectors[i, :n] = g.vectors
+            lengths[i, :n] = g.lengths
+            vert[i, : n + 1] = g.arcs
+        return cls(
+            starts=starts,
+            vectors=vectors,
+            len2=lengths * lengths,
+            lengths=lengths,
+            seg_arcs=vert[:, :-1],
+            vert_arcs=vert,
+            nseg=nseg,
+            total=np.array([float(g.arcs[-1]) for g in goals]),
+            valid=valid,
+        )
