@@ -10,6 +10,7 @@ automatically when importable; see :mod:`us_core._numba`). ``USE_NUMBA`` switche
 
 from __future__ import annotations
 
+import importlib
 import os
 from types import ModuleType
 
@@ -181,13 +182,20 @@ def min_mahalanobis_np(
 
 
 def _load_numba() -> ModuleType | None:
+    """The compiled kernels, or None when numba is not installed or ``US_CORE_DISABLE_NUMBA``.
+
+    Only numba itself missing falls back to numpy: any other error of the compiled module
+    (a broken install, an import of ours that fails) is raised, never hidden behind the slower
+    path.
+    """
     if os.environ.get("US_CORE_DISABLE_NUMBA", "") not in ("", "0"):
         return None
     try:
-        from us_core import _numba
-    except ImportError:
+        return importlib.import_module("us_core._numba")
+    except ModuleNotFoundError as e:
+        if e.name != "numba":
+            raise
         return None
-    return _numba
 
 
 _NB = _load_numba()

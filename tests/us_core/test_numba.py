@@ -1,22 +1,64 @@
-"""The compiled kernels (extra ``fast``) give the numpy path's numbers to 1e-9."""
+"""The compiled kernels (extra ``fast``): in use when installed, and the numpy path's numbers."""
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import sys
 
 import numpy as np
 import pytest
 
 from tests.tolerances import TOL
 from tests.us_core.conftest import random_scene, u_turn
-from us_core import ActorShape, StitchParams, stitch_batch
+from us_core import ActorShape, GoalPath, StitchParams, stitch_batch
 from us_core import _kernels as K
-
-pytest.importorskip("numba", reason="the optional compiled path needs the 'fast' extra (numba)")
+from us_core.geometry import project
 
 FIELDS = ("prefix", "goal_points", "scores", "lambdas", "objective", "covariances", "path")
+# Installed is what the finder sees, not what imports: a numba that fails to import is a
+# broken install and must fail the test below, not skip it.
+NUMBA_INSTALLED = importlib.util.find_spec("numba") is not None
+DISABLED = os.environ.get("US_CORE_DISABLE_NUMBA", "") not in ("", "0")
+compiled = pytest.mark.skipif(
+    not NUMBA_INSTALLED or DISABLED,
+    reason="the compiled path needs the 'fast' extra (numba) and no US_CORE_DISABLE_NUMBA",
+)
 
 
+@compiled
+def test_compiled_path_is_used_when_numba_is_installed(monkeypatch: pytest.MonkeyPatch) -> None:
+    assert K.USE_NUMBA, "numba is installed, so the compiled kernels must be in use"
+    assert K._NB is sys.modules["us_core._numba"]
+
+    def numpy_path(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the numpy kernel ran although numba is installed")
+
+    monkeypatch.setattr(K, "project_euclidean_np", numpy_path)
+    proj = project(GoalPath([[0, 0], [10, 0]]), [[3.0, 4.0]])
+    np.testing.assert_array_equal(proj.points, [[3.0, 0.0]])
+
+
+def test_only_numba_missing_falls_back_to_numpy(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("US_CORE_DISABLE_NUMBA", raising=False)
+    monkeypatch.delitem(sys.modules, "us_core._numba", raising=False)
+    monkeypatch.setitem(sys.modules, "numba", None)  # import numba -> ModuleNotFoundError
+    assert K._load_numba() is None
+
+
+def test_a_broken_compiled_module_raises(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv("US_CORE_DISABLE_NUMBA", raising=False)
+    monkeypatch.setitem(sys.modules, "us_core._numba", None)  # our module fails to import
+    with pytest.raises(ModuleNotFoundError, match="us_core._numba"):
+        K._load_numba()
+
+
+def test_the_environment_variable_disables_numba(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("US_CORE_DISABLE_NUMBA", "1")
+    assert K._load_numba() is None
+
+
+@compiled
 @pytest.mark.parametrize("method", ["alternating", "exact"])
 @pytest.mark.parametrize("projection", ["mahalanobis", "euclidean"])
 def test_numba_matches_numpy(monkeypatch: pytest.MonkeyPatch, method: str, projection: str) -> None:
@@ -39,14 +81,6 @@ def test_numba_matches_numpy(monkeypatch: pytest.MonkeyPatch, method: str, proje
             np.testing.assert_allclose(
                 getattr(a, name), getattr(b, name), rtol=TOL["numba"], atol=TOL["numba"]
             )
-
-
-@pytest.mark.skipif(
-    os.environ.get("US_CORE_DISABLE_NUMBA", "") not in ("", "0"),
-    reason="US_CORE_DISABLE_NUMBA turns the compiled path off on purpose",
-)
-def test_numba_is_used_when_installed() -> None:
-    assert K.USE_NUMBA, "numba is installed, so the compiled kernels must be in use"
 
 
 def test_threaded_batch_equals_serial_calls_exactly() -> None:
