@@ -46,6 +46,7 @@ from compare.scenario import LaneGraph, Modes, Scenario
 from us_core import ActorShape, GaussianTrajectory, GoalPath, StitchParams
 from us_core.compatibility import breakaway, compatibility_scores
 from us_core.errors import InputError
+from us_core.geometry import Projection, project_polyline, project_segments
 
 __all__ = [
     "BACK_DISTANCE",
@@ -112,64 +113,8 @@ def _arcs(polyline: FloatArray) -> FloatArray:
     return np.concatenate(([0.0], np.cumsum(step)))
 
 
-@dataclass(frozen=True)
-class PolylineProjection:
-    """Closest points of a polyline to query points (Euclidean; ties to the smallest arc).
-
-    Attributes are arrays of shape (N,) except ``points`` (N, 2): the closest points, their arc
-    lengths [m], the segment holding each (0-based), the position τ ∈ [0, 1] on it and the
-    distances [m] from the query points.
-    """
-
-    points: FloatArray
-    arcs: FloatArray
-    segments: NDArray[np.int64]
-    taus: FloatArray
-    distances: FloatArray
-
-
-def project_polyline(polyline: ArrayLike, points: ArrayLike) -> PolylineProjection:
-    """Project points onto a polyline.
-
-    Parameters
-    ----------
-    polyline : array_like, shape (n, 2)
-        Vertices [m], n ≥ 2 (zero-length segments are allowed and never win a tie).
-    points : array_like, shape (N, 2) or (2,)
-        Query points [m].
-
-    Returns
-    -------
-    PolylineProjection
-
-    Examples
-    --------
-    >>> p = project_polyline([[0, 0], [10, 0]], [[3, 4]])
-    >>> float(p.arcs[0]), float(p.distances[0])
-    (3.0, 4.0)
-    """
-    line = _polyline("polyline", polyline)
-    q = _points("points", points)
-    a = line[:-1]
-    v = np.diff(line, axis=0)
-    vv = np.einsum("ij,ij->i", v, v)
-    rel = q[:, None, :] - a[None, :, :]  # (N, K, 2)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        tau = np.einsum("nkj,kj->nk", rel, v) / vv
-    tau = np.where(vv > 0, np.clip(np.nan_to_num(tau), 0.0, 1.0), 0.0)
-    foot = a[None] + tau[..., None] * v[None]
-    d2 = np.sum((q[:, None, :] - foot) ** 2, axis=2)
-    k = np.argmin(d2, axis=1)  # first minimum = smallest arc length
-    n = np.arange(q.shape[0])
-    arcs = _arcs(line)
-    t = tau[n, k]
-    return PolylineProjection(
-        points=foot[n, k],
-        arcs=arcs[k] + t * np.sqrt(vv[k]),
-        segments=k.astype(np.int64),
-        taus=t,
-        distances=np.sqrt(d2[n, k]),
-    )
+#: The result of :func:`project_polyline` (points, arcs, segments, taus, distances).
+PolylineProjection = Projection
 
 
 def mean_distance(polyline: ArrayLike, points: ArrayLike) -> float:
@@ -353,12 +298,9 @@ def _start_lanes(
 ) -> list[tuple[int, float, float]]:
     """(lane, arc of the projection, distance) of the lanes passing both gates, nearest first."""
     vv = np.einsum("ij,ij->i", idx.seg_vec, idx.seg_vec)
-    rel = p - idx.seg_start
-    with np.errstate(invalid="ignore", divide="ignore"):
-        tau = np.einsum("ij,ij->i", rel, idx.seg_vec) / vv
-    tau = np.where(vv > 0, np.clip(np.nan_to_num(tau), 0.0, 1.0), 0.0)
+    tau, d2 = project_segments(p, idx.seg_start, idx.seg_vec)
     # Zero-length segments have no tangent: they never decide a start lane.
-    d = np.where(vv > 0, np.hypot(*(rel - tau[:, None] * idx.seg_vec).T), np.inf)
+    d = np.where(vv > 0, np.sqrt(d2), np.inf)
     # Per lane the smallest distance, then the first segment reaching it in the few lanes that
     # pass the distance gate.
     lane_min = np.minimum.reduceat(d, idx.offsets[:-1])

@@ -23,6 +23,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from us_core.errors import InputError
+from us_core.geometry import project_polyline, thin
 from us_core.inputs import as_points
 
 __all__ = [
@@ -77,14 +78,6 @@ def _horizon_indices(horizons: Sequence[float], dt: float, n: int, name: str) ->
     return idx - 1
 
 
-def _merge(points: FloatArray, distance: float) -> FloatArray:
-    kept = [0]
-    for i in range(1, points.shape[0]):
-        if math.hypot(*(points[i] - points[kept[-1]])) >= distance:
-            kept.append(i)
-    return points[kept]
-
-
 def cross_track_error(
     predicted: ArrayLike,
     ground_truth: ArrayLike,
@@ -136,19 +129,12 @@ def cross_track_error(
     idx = _horizon_indices(horizons, float(dt), pred.shape[0], "predicted")
     if origin is not None:
         track = np.concatenate([as_points("origin", origin)[:1], track])
-    track = _merge(track, _MERGE)
+    track = track[thin(track, _MERGE)]
     p = pred[idx]
     if track.shape[0] == 1:
         return np.hypot(*(p - track[0]).T)
-    a = track[:-1]
-    vec = track[1:] - a
-    len2 = np.einsum("ij,ij->i", vec, vec)
-    rel = p[:, None, :] - a[None, :, :]  # (P, K, 2)
-    tau = np.clip(np.einsum("pkj,kj->pk", rel, vec) / len2, 0.0, 1.0)
-    d2 = np.sum((rel - tau[..., None] * vec) ** 2, axis=2)
-    k = np.argmin(d2, axis=1)  # first minimum: the smallest arc
-    rows = np.arange(p.shape[0])
-    dist = np.sqrt(d2[rows, k])
+    proj = project_polyline(track, p)
+    k = proj.segments
     # Projection on an end: the distance to the line through that end along its heading.
     u0 = _end_direction(track)
     u1 = _end_direction(track[::-1])
@@ -156,9 +142,9 @@ def cross_track_error(
     r1 = p - track[-1]
     cross_first = np.abs(u0[0] * r0[:, 1] - u0[1] * r0[:, 0])
     cross_last = np.abs(u1[0] * r1[:, 1] - u1[1] * r1[:, 0])
-    at_start = (k == 0) & (tau[rows, 0] <= 0.0)
-    at_end = (k == vec.shape[0] - 1) & (tau[rows, -1] >= 1.0) & ~at_start
-    return np.where(at_start, cross_first, np.where(at_end, cross_last, dist))
+    at_start = (k == 0) & (proj.taus <= 0.0)
+    at_end = (k == track.shape[0] - 2) & (proj.taus >= 1.0) & ~at_start
+    return np.where(at_start, cross_first, np.where(at_end, cross_last, proj.distances))
 
 
 def _end_direction(track: FloatArray) -> FloatArray:
@@ -186,9 +172,8 @@ def heading_change(history_heading: ArrayLike, future: ArrayLike, origin: ArrayL
     if hh.size == 0 or not np.isfinite(hh[-1]):
         raise InputError("history_heading", "needs a finite last (current) heading [rad]")
     psi0 = float(hh[-1])
-    pts = _merge(
-        np.concatenate([as_points("origin", origin)[:1], as_points("future", future)]), HEADING_STEP
-    )
+    pts = np.concatenate([as_points("origin", origin)[:1], as_points("future", future)])
+    pts = pts[thin(pts, HEADING_STEP)]
     if pts.shape[0] < 2:
         return 0.0
     step = np.diff(pts, axis=0)

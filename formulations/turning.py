@@ -23,6 +23,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from us_core.geometry import thin
+
 __all__ = ["MIN_STEP", "curvatures", "kept_indices", "max_curvature"]
 
 FloatArray = NDArray[np.float64]
@@ -32,18 +34,14 @@ MIN_STEP = 0.05
 
 
 def kept_indices(points: ArrayLike, min_step: float = MIN_STEP) -> NDArray[np.int64]:
-    """Indices of the points kept by the thinning (the first point is always kept)."""
+    """Indices of the points kept by the thinning (the first point is always kept).
+
+    The walk of :func:`us_core.geometry.thin`; an empty chain keeps nothing.
+    """
     p = np.asarray(points, dtype=float)
     if p.shape[0] == 0:
         return np.zeros(0, dtype=np.int64)
-    # Sequential by nature (each decision depends on the last kept point); H is small.
-    kept = [0]
-    last = p[0]
-    for i in range(1, p.shape[0]):
-        if np.hypot(*(p[i] - last)) >= min_step:
-            kept.append(i)
-            last = p[i]
-    return np.asarray(kept, dtype=np.int64)
+    return thin(p, min_step)
 
 
 def curvatures(points: ArrayLike, min_step: float = MIN_STEP) -> FloatArray:

@@ -35,13 +35,17 @@ __all__ = [
 ]
 
 
-def _first_min(values: FloatArray) -> IntArray:
+def first_min(values: FloatArray, *, exact: bool = False) -> IntArray:
     """Index of the least value over the last axis (segments), ties to the smallest arc length.
 
     For one query point the candidate on segment k has an arc length in
     [arc(a_k), arc(b_k)], so arc lengths never decrease with k: the first tied segment holds
-    the smallest arc (a later one can only equal it, at their shared vertex).
+    the smallest arc (a later one can only equal it, at their shared vertex). Candidates within
+    ``TIE_RTOL``/``TIE_ATOL`` of the least value count as tied, or only equal ones with
+    ``exact`` (``numpy.argmin``'s first minimum).
     """
+    if exact:
+        return np.argmin(values, axis=-1)
     vmin = values.min(axis=-1, keepdims=True)
     return np.argmax(values <= vmin * (1.0 + TIE_RTOL) + TIE_ATOL, axis=-1)
 
@@ -50,6 +54,37 @@ def _pick(values: FloatArray, k: IntArray) -> FloatArray:
     """values[a, n, k[a, n]] for values (A, N, K) and k (A, N)."""
     a, n = k.shape
     return values[np.arange(a)[:, None], np.arange(n)[None, :], k]
+
+
+def clamped_projection(
+    rx: FloatArray,
+    ry: FloatArray,
+    vx: FloatArray,
+    vy: FloatArray,
+    *,
+    norm2: FloatArray | None = None,
+    inv_norm2: FloatArray | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """Closest point of each segment a + τv, τ ∈ [0, 1], to each point p: τ and the distance².
+
+    τ = clamp(r·v / ‖v‖², 0, 1) and d² = ‖r − τv‖² with r = p − a. Inputs broadcast; ``rx`` and
+    ``ry`` (the components of r) already have the full shape and are overwritten. Give ‖v‖²
+    either as ``norm2`` (divided by) or as ``inv_norm2`` (multiplied by): the goal-path kernels
+    multiply by the 1/‖v‖² that their compiled twins use too, raw polylines divide by vₓ² + v_y².
+    """
+    tmp = np.empty_like(rx)
+    tau = np.multiply(rx, vx)
+    tau += np.multiply(ry, vy, out=tmp)
+    if inv_norm2 is not None:
+        tau *= inv_norm2
+    else:
+        tau /= norm2
+    np.clip(tau, 0.0, 1.0, out=tau)
+    rx -= np.multiply(tau, vx, out=tmp)
+    ry -= np.multiply(tau, vy, out=tmp)
+    d2 = np.multiply(rx, rx, out=rx)
+    d2 += np.multiply(ry, ry, out=tmp)
+    return tau, d2
 
 
 def project_euclidean_np(
@@ -69,18 +104,10 @@ def project_euclidean_np(
     sx, sy, vx, vy, inv_len2 = goals.soa
     rx = points[..., 0:1] - sx  # (A, N, K)
     ry = points[..., 1:2] - sy
-    tmp = np.empty_like(rx)
-    tau = np.multiply(rx, vx)
-    tau += np.multiply(ry, vy, out=tmp)
-    tau *= inv_len2
-    np.clip(tau, 0.0, 1.0, out=tau)
-    rx -= np.multiply(tau, vx, out=tmp)
-    ry -= np.multiply(tau, vy, out=tmp)
-    d2 = np.multiply(rx, rx, out=rx)
-    d2 += np.multiply(ry, ry, out=tmp)
+    tau, d2 = clamped_projection(rx, ry, vx, vy, inv_norm2=inv_len2)
     if not goals.valid.all():
         d2 = np.where(goals.valid[:, None, :], d2, np.inf)
-    k = _first_min(d2)
+    k = first_min(d2)
     return k, _pick(tau, k), _pick(d2, k)
 
 
@@ -132,7 +159,7 @@ def project_mahalanobis_np(
     val += rx
     if not goals.valid.all():
         val = np.where(goals.valid[:, None, :], val, np.inf)
-    k = _first_min(val)
+    k = first_min(val)
     return k, _pick(tau, k), _pick(val, k)
 
 
@@ -167,15 +194,7 @@ def min_mahalanobis_np(
     rx = p[:, :, None, 0] - s[:, None, :, 0]
     ry = p[:, :, None, 1] - s[:, None, :, 1]
     vx, vy = v[:, None, :, 0], v[:, None, :, 1]
-    tmp = np.empty_like(rx)
-    tau = rx * vx
-    tau += np.multiply(ry, vy, out=tmp)
-    tau /= vx * vx + vy * vy
-    np.clip(tau, 0.0, 1.0, out=tau)
-    rx -= np.multiply(tau, vx, out=tmp)
-    ry -= np.multiply(tau, vy, out=tmp)
-    d2 = np.multiply(rx, rx, out=rx)
-    d2 += np.multiply(ry, ry, out=tmp)
+    _, d2 = clamped_projection(rx, ry, vx, vy, norm2=vx * vx + vy * vy)
     if not goals.valid.all():
         d2 = np.where(goals.valid[actors][:, None, :], d2, np.inf)
     return d2.min(axis=(1, 2))
@@ -257,6 +276,31 @@ def point_and_normal_at(goals: PackedGoals, arcs: FloatArray) -> tuple[FloatArra
     pts, _ = gather_points(goals, k, tau)
     u = goals.vectors[rows, k] / seg_len[..., None]
     return pts, np.stack((-u[..., 1], u[..., 0]), axis=-1)
+
+
+def thin_indices(points: FloatArray, min_distance: float) -> IntArray:
+    """Indices kept by the walk of :func:`us_core.geometry.thin` (unvalidated arguments).
+
+    Walking from the first point (always kept), a point closer than ``min_distance`` to the last
+    kept one is dropped. A step of at least ``min_distance`` from a kept point keeps the next
+    one without a second distance, and when every step is that long all points are kept at
+    once. A NaN distance is never ``>= min_distance``, so a NaN point is dropped.
+    """
+    n = points.shape[0]
+    if n < 2:
+        return np.arange(n, dtype=np.int64)
+    steps = np.diff(points, axis=0)
+    step = np.hypot(steps[:, 0], steps[:, 1])
+    far = step >= min_distance
+    if far.all():
+        return np.arange(n, dtype=np.int64)
+    # Sequential by nature: each decision depends on the last kept point.
+    kept = [0]
+    for i in range(1, n):
+        j = kept[-1]
+        if far[i - 1] if j == i - 1 else np.hypot(*(points[i] - points[j])) >= min_distance:
+            kept.append(i)
+    return np.asarray(kept, dtype=np.int64)
 
 
 def inv2(m: FloatArray) -> tuple[FloatArray, FloatArray]:

@@ -1,6 +1,11 @@
-"""Geometry on a goal path, vectorised over many points and all segments at once.
+"""Geometry on a polyline, vectorised over many points and all segments at once (shapely-style).
 
-Every function takes one point ``(2,)`` or many ``(N, 2)`` and returns arrays over the points.
+Projections onto a goal path (:func:`project`, :func:`project_mahalanobis`) or onto any polyline
+(:func:`project_polyline`, :func:`project_segments`), points, normals and tangents at arc lengths,
+the signed lateral offset, and the thinning walk :func:`thin` that drops points too close to the
+last kept one. Every function takes one point ``(2,)`` or many ``(N, 2)``. The numpy arithmetic
+lives in :mod:`us_core._kernels` (with numba twins for goal paths); the footprint scores, the
+schedule and the solvers live in their own modules.
 
 Examples
 --------
@@ -20,8 +25,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from us_core import _kernels as K
+from us_core._packed import PackedGoals
 from us_core.errors import InputError
 from us_core.inputs import GoalPath, as_points
+from us_core.validation import check_number
 
 __all__ = [
     "Projection",
@@ -30,7 +37,10 @@ __all__ = [
     "point_at",
     "project",
     "project_mahalanobis",
+    "project_polyline",
+    "project_segments",
     "tangent_at",
+    "thin",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -56,10 +66,18 @@ class Projection:
         return np.sqrt(self.values)
 
 
-def _goal(goal: GoalPath) -> K.PackedGoals:
+def _goal(goal: GoalPath) -> PackedGoals:
     if not isinstance(goal, GoalPath):
         raise InputError("goal", f"must be a GoalPath, got {type(goal).__name__}")
-    return K.PackedGoals.pack([goal])
+    return goal.packed
+
+
+def _projection(
+    packed: PackedGoals, seg: NDArray[np.int64], tau: FloatArray, values: FloatArray
+) -> Projection:
+    """The :class:`Projection` of one path's (1, N) kernel results."""
+    pts, arcs = K.gather_points(packed, seg, tau)
+    return Projection(pts[0], arcs[0], seg[0], tau[0], values[0])
 
 
 def project(goal: GoalPath, points: ArrayLike) -> Projection:
@@ -77,9 +95,132 @@ def project(goal: GoalPath, points: ArrayLike) -> Projection:
     """
     packed = _goal(goal)
     p = as_points("points", points)
-    seg, tau, d2 = K.project_euclidean(p[None], packed)
-    pts, arcs = K.gather_points(packed, seg, tau)
-    return Projection(pts[0], arcs[0], seg[0], tau[0], d2[0])
+    return _projection(packed, *K.project_euclidean(p[None], packed))
+
+
+def project_polyline(polyline: ArrayLike, points: ArrayLike) -> Projection:
+    """Euclidean projection onto any polyline, given by its vertices (nothing merged).
+
+    The closest point of each segment a + τ(b − a) is at τ = clamp((p − a)·(b − a) / ‖b − a‖²,
+    0, 1); the least squared distance over the segments wins, and of equal ones the first
+    (smallest arc length). A zero-length segment counts as its point (τ = 0). Unlike
+    :func:`project` this takes raw vertices (a lane centerline, a ground-truth track) and always
+    runs the numpy kernel.
+
+    Parameters
+    ----------
+    polyline : array_like, (n, 2)
+        Vertices [m], n ≥ 2.
+    points : array_like, (2,) or (N, 2)
+        Query points [m].
+
+    Returns
+    -------
+    Projection
+        ``values`` are squared distances [m²]; ``distances`` their roots.
+
+    Examples
+    --------
+    >>> p = project_polyline([[0, 0], [10, 0]], [[3, 4]])
+    >>> float(p.arcs[0]), float(p.distances[0])
+    (3.0, 4.0)
+    """
+    line = as_points("polyline", polyline)
+    if line.shape[0] < 2:
+        raise InputError("polyline", f"needs at least two vertices, got {line.shape[0]}")
+    p = as_points("points", points)
+    starts = line[:-1]
+    vectors = np.diff(line, axis=0)
+    tau, d2 = _segments(p[:, None, :], starts, vectors)  # (N, K)
+    k = K.first_min(d2, exact=True)
+    n = np.arange(p.shape[0])
+    t = tau[n, k]
+    lengths = np.hypot(vectors[:, 0], vectors[:, 1])
+    arcs = np.concatenate(([0.0], np.cumsum(lengths)))
+    return Projection(starts[k] + t[:, None] * vectors[k], arcs[k] + t * lengths[k], k, t, d2[n, k])
+
+
+def project_segments(
+    points: ArrayLike, starts: ArrayLike, vectors: ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """Closest point of each segment a + τv, τ ∈ [0, 1], to each point, elementwise.
+
+    τ = clamp((p − a)·v / ‖v‖², 0, 1) and the squared distance ‖p − a − τv‖², for arrays of
+    points, starts a and vectors v of any shapes ``(..., 2)`` that broadcast together (a zero
+    vector gives τ = 0). The building block of :func:`project_polyline`, for callers that reduce
+    over their own groups of segments (the segments of many lanes at once, say).
+
+    Returns
+    -------
+    taus, squared distances : ndarray
+        Both of the broadcast shape without the last axis.
+
+    Examples
+    --------
+    One point against two segments; ``points[:, None]`` would pair every point with every
+    segment.
+
+    >>> tau, d2 = project_segments([2.0, 1.0], [[0, 0], [5, 5]], [[4, 0], [0, 1]])
+    >>> tau.tolist(), d2.tolist()
+    ([0.5, 0.0], [1.0, 25.0])
+    """
+    return _segments(
+        _float_pairs("points", points),
+        _float_pairs("starts", starts),
+        _float_pairs("vectors", vectors),
+    )
+
+
+def _segments(p: FloatArray, a: FloatArray, v: FloatArray) -> tuple[FloatArray, FloatArray]:
+    shape = np.broadcast_shapes(p.shape, a.shape, v.shape)[:-1]
+    # At least one axis: the kernel works in place, which a 0-d result cannot.
+    rx = np.broadcast_to(p[..., 0] - a[..., 0], shape).reshape(shape or (1,)).copy()
+    ry = np.broadcast_to(p[..., 1] - a[..., 1], shape).reshape(shape or (1,)).copy()
+    vx, vy = v[..., 0], v[..., 1]
+    n2 = vx * vx + vy * vy
+    tau, d2 = K.clamped_projection(rx, ry, vx, vy, norm2=np.where(n2 > 0, n2, 1.0))
+    return tau.reshape(shape), d2.reshape(shape)
+
+
+def _float_pairs(name: str, value: ArrayLike) -> FloatArray:
+    a = np.asarray(value, dtype=float)
+    if a.ndim == 0 or a.shape[-1] != 2:
+        raise InputError(name, f"must have shape (..., 2), got {a.shape}")
+    if not np.isfinite(a).all():
+        raise InputError(name, "contains NaN or inf")
+    return a
+
+
+def thin(points: ArrayLike, min_distance: float) -> NDArray[np.int64]:
+    """Indices of the points kept when those closer than ``min_distance`` to the last kept go.
+
+    The walk starts at the first point, which is always kept. Each decision depends on the last
+    kept point, so this is a walk, not a filter on consecutive steps: a run of short steps is
+    thinned to points ``min_distance`` apart. When every step is long enough all points are
+    kept without the walk. A point with NaN coordinates is never far enough and is dropped.
+
+    Parameters
+    ----------
+    points : array_like, (N, 2)
+        The chain [m], N ≥ 0.
+    min_distance : float
+        Least distance [m] of a kept point from the previous kept one, ≥ 0.
+
+    Returns
+    -------
+    ndarray of int, (M,)
+        Increasing indices into ``points``; ``points[thin(points, d)]`` is the thinned chain.
+
+    Examples
+    --------
+    >>> thin([[0, 0], [0.3, 0], [0.6, 0], [0.9, 0], [2, 0]], 0.5).tolist()
+    [0, 2, 4]
+    """
+    d = check_number("min_distance", min_distance, low=0.0)
+    p = np.asarray(points, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise InputError("points", f"must have shape (N, 2), got {p.shape}")
+    return K.thin_indices(p, d)
 
 
 def project_mahalanobis(goal: GoalPath, points: ArrayLike, weights: ArrayLike) -> Projection:
@@ -107,9 +248,9 @@ def project_mahalanobis(goal: GoalPath, points: ArrayLike, weights: ArrayLike) -
         )
     if not np.isfinite(w).all():
         raise InputError("weights", "contains NaN or inf")
-    seg, tau, val = K.project_mahalanobis(p[None], np.ascontiguousarray(w)[None], packed)
-    pts, arcs = K.gather_points(packed, seg, tau)
-    return Projection(pts[0], arcs[0], seg[0], tau[0], val[0])
+    return _projection(
+        packed, *K.project_mahalanobis(p[None], np.ascontiguousarray(w)[None], packed)
+    )
 
 
 def _arcs(arcs: ArrayLike) -> FloatArray:
@@ -139,11 +280,9 @@ def tangent_at(goal: GoalPath, arcs: ArrayLike) -> FloatArray:
 
 def lateral_offset(goal: GoalPath, points: ArrayLike) -> FloatArray:
     """Signed distance to G: positive left of the tangent of the projection's segment; (N,)."""
-    packed = _goal(goal)
     p = as_points("points", points)
-    seg, tau, d2 = K.project_euclidean(p[None], packed)
-    pts, _ = K.gather_points(packed, seg, tau)
-    v = goal.vectors[seg[0]]
-    rel = p - pts[0]
+    proj = project(goal, p)
+    v = goal.vectors[proj.segments]
+    rel = p - proj.points
     side = np.sign(v[:, 0] * rel[:, 1] - v[:, 1] * rel[:, 0])
-    return side * np.sqrt(d2[0])
+    return side * np.sqrt(proj.values)

@@ -16,6 +16,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from us_core._kernels import thin_indices
 from us_core._packed import PackedGoals
 from us_core.errors import InputError
 from us_core.validation import check_number
@@ -210,16 +211,10 @@ class GoalPath:
         if pts.ndim != 2 or pts.shape[1] != 2:
             raise InputError("points", f"must have shape (K+1, 2), got {pts.shape}")
         _check_finite("points", pts)
-        if pts.shape[0] >= 2:
-            step = np.linalg.norm(np.diff(pts, axis=0), axis=1)
-            keep = np.concatenate(([True], step >= _MERGE_DISTANCE))
-            # A run of close points is merged into its first point, measured point to point.
-            if not keep.all():
-                kept = [0]
-                for i in range(1, pts.shape[0]):
-                    if np.hypot(*(pts[i] - pts[kept[-1]])) >= _MERGE_DISTANCE:
-                        kept.append(i)
-                pts = pts[kept]
+        # A run of close points is merged into its first point, measured from the kept one.
+        kept = thin_indices(pts, _MERGE_DISTANCE)
+        if kept.shape[0] < pts.shape[0]:
+            pts = pts[kept]
         if pts.shape[0] < 2:
             raise InputError(
                 "points", "needs at least two distinct points (closer than 1e-9 m are merged)"

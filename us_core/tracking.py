@@ -30,7 +30,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from us_core.errors import InputError
-from us_core.inputs import as_points, check_number
+from us_core.geometry import project_polyline, thin
+from us_core.inputs import as_points
+from us_core.validation import check_integer, check_number
 
 __all__ = ["SpeedProfile", "Tracked", "pure_pursuit", "retime", "speed_profile"]
 
@@ -201,15 +203,7 @@ def speed_profile(
 def _clean_polyline(name: str, points: ArrayLike) -> FloatArray:
     """Points as (N, 2) with consecutive near-duplicates (< MERGE_DISTANCE) merged."""
     pts = as_points(name, points)
-    if pts.shape[0] >= 2:
-        step = np.hypot(*np.diff(pts, axis=0).T)
-        if (step < MERGE_DISTANCE).any():
-            kept = [0]
-            for i in range(1, pts.shape[0]):
-                if math.hypot(*(pts[i] - pts[kept[-1]])) >= MERGE_DISTANCE:
-                    kept.append(i)
-            pts = pts[kept]
-    return pts
+    return pts[thin(pts, MERGE_DISTANCE)]
 
 
 def _time_grid(horizon: float, dt: float) -> int:
@@ -228,14 +222,12 @@ def _initial_arc(pts: FloatArray, arcs: FloatArray, p: FloatArray) -> tuple[floa
     Only when it falls on the end vertex is the last segment extended past the end (an actor
     already beyond the path), so a closed path starts at its beginning, not its end.
     """
-    a = pts[:-1]
-    vec = pts[1:] - a
-    len2 = np.einsum("ij,ij->i", vec, vec)
-    raw = np.einsum("ij,ij->i", p - a, vec) / len2
-    tau = np.clip(raw, 0.0, 1.0)
-    d2 = np.sum((a + tau[:, None] * vec - p) ** 2, axis=1)
-    k = int(np.argmin(d2))  # first minimum = smallest arc, as segments are in arc order
-    t = float(raw[k]) if k == len(len2) - 1 and raw[k] > 1.0 else float(tau[k])
+    proj = project_polyline(pts, p)
+    k, t = int(proj.segments[0]), float(proj.taus[0])
+    if k == pts.shape[0] - 2 and t >= 1.0:
+        v = pts[-1] - pts[-2]
+        r = p - pts[-2]
+        t = max(float((r[0] * v[0] + r[1] * v[1]) / (v[0] * v[0] + v[1] * v[1])), 1.0)
     return float(arcs[k] + t * (arcs[k + 1] - arcs[k])), k
 
 
@@ -312,9 +304,7 @@ def pure_pursuit(
     horizon = check_number("horizon", horizon, low=0.0, strict=True)
     lookahead = check_number("lookahead", lookahead, low=0.0, strict=True)
     min_turn_radius = check_number("min_turn_radius", min_turn_radius, low=0.0, strict=True)
-    if isinstance(substeps, bool) or not isinstance(substeps, int | np.integer) or substeps < 1:
-        raise InputError("substeps", f"must be an integer >= 1, got {substeps!r}")
-    substeps = int(substeps)
+    substeps = check_integer("substeps", substeps, low=1)
     steps = _time_grid(horizon, dt)
     n = steps * substeps
     h = dt / substeps
