@@ -1,4 +1,4 @@
-"""Calibration of the kinematic predictor's uncertainty: report and fit (issue 4).
+"""Calibration of the kinematic predictor's uncertainty: report and fit.
 
 A short-term trajectory is *calibrated* when the ground truth falls inside its ellipses as often
 as a 2-D Gaussian says: with ``D² = (x − μ_t)ᵀ Σ_t⁻¹ (x − μ_t)`` chi-square with 2 degrees of
@@ -29,44 +29,11 @@ Command line::
 fits on the synthetic suite (:func:`compare.synthetic.synthetic_suite` with the seed and count
 given) unless ``--data`` names a scenario archive (:func:`compare.scenario.save_scenarios`, any
 scenario set: synthetic or real), prints the report at the start and after the fit and the
-fitted ``PredictorNoise(...)``, and writes them as JSON to ``--out``. It is deterministic; about
-a minute on one core.
+fitted ``PredictorNoise(...)``, and writes them as JSON to ``--out``. It is deterministic.
 
-**Measured.** ``python -m compare.calibration`` (seed 0, 20 scenes per kind, 140 scenarios)
-gives the defaults of :class:`~compare.predictor.PredictorNoise` (rounded to three digits).
-With them, the fraction of the ground truth inside the ellipses per horizon:
-
-===============================  =====  =====  =====  =====  =====  =====  =========
-set (mode scored)                1 s    2 s    3 s    4 s    5 s    6 s    rms error
-===============================  =====  =====  =====  =====  =====  =====  =========
-fit set, closest, 1σ (0.393)     0.514  0.443  0.421  0.414  0.407  0.421  0.056
-fit set, closest, 2σ (0.865)     0.836  0.779  0.829  0.843  0.843  0.779
-default suite, closest, 1σ       0.554  0.482  0.482  0.500  0.518  0.464  0.081
-default suite, closest, 2σ       0.839  0.821  0.893  0.875  0.875  0.821
-held out (seed 1, 140), 1σ       0.579  0.536  0.479  0.464  0.407  0.379  0.088
-held out (seed 1, 140), 2σ       0.857  0.800  0.793  0.879  0.807  0.750
-held out (seed 2, 140), 1σ       0.500  0.479  0.429  0.486  0.464  0.393  0.069
-held out (seed 2, 140), 2σ       0.829  0.836  0.857  0.843  0.771  0.750
-fit set, most probable, 1σ       0.536  0.407  0.350  0.350  0.329  0.321  0.187
-fit set, most probable, 2σ       0.757  0.636  0.643  0.607  0.579  0.514
-===============================  =====  =====  =====  =====  =====  =====  =========
-
-(the default suite is seed 0 with 8 scenes per kind, a subset of the fit set). The closest mode
-is calibrated to within about 0.1 at every horizon, also held out, with one systematic shape:
-the errors are heavier-tailed than a Gaussian's, most at 1–2 s (too many points inside 1σ and
-too few inside 2σ at once). By kind, the squared distances of straight driving and lane changes
-are small (medians 0.2–1.4) and those of actors leaving their lane large at 1–2 s (median 5–7:
-a departure that begins at t = 0 leaves no trace in the history), right turns at 5–6 s
-(median 3–6: the constant turn rate overshoots the end of the turn). The most probable mode
-alone is overconfident beyond 1 s, because a turn that ends or begins is carried by the other
-modes. The parameters are weakly determined along some directions (refits from other starting
-values land on similar tables with different values).
-
-**Real data.** On the 192 Argoverse 2 windows of ``../shared/data/av2`` (89 % straight driving)
-the synthetic defaults are underconfident: closest mode 0.64–0.75 inside 1σ and 0.90–0.96 inside
-2σ (rms error 0.217). Refitted there (``save_scenarios`` of the loaded windows, then
-``--data``), the closest mode reaches 0.385–0.453 and 0.797–0.859 (rms error 0.035, in sample):
-the fit transfers, the defaults reflect the synthetic suite's mix of maneuvers.
+The defaults of :class:`~compare.predictor.PredictorNoise` are this command's fit (seed 0, 20
+scenes per kind, 140 scenarios), rounded to three digits; the calibration they reach on the fit
+set, held-out seeds and real data is in ``BENCHMARKS.md``.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Goal paths from a lane graph: candidates, the oracle and compatible choices, mode choice by DTW.
 
 A *candidate goal path* is a polyline that follows the lane graph from the actor's lane
-(CONTRACT §4, issue 4):
+(CONTRACT §4):
 
 1. **Start lanes** are the lanes whose centerline passes within ``max_distance`` (default 3.5 m,
    about a lane width) of the actor's position, with the centerline tangent at the projection
@@ -28,6 +28,9 @@ without looking at the future, the **most compatible** path (:func:`choose_compa
 largest breakaway T of the contract's compatibility score, ties broken by the mean score). With
 several modes of the learned model, :func:`choose_mode` takes the one closest to the goal path by
 dynamic time warping (:func:`dtw_distance`), as the paper does.
+
+The polyline projection is :func:`us_core.geometry.project_polyline` (re-exported here); the
+lane graph itself is :class:`compare.scenario.LaneGraph`, built by the loaders.
 """
 
 from __future__ import annotations
@@ -47,6 +50,8 @@ from us_core import ActorShape, GaussianTrajectory, GoalPath, StitchParams
 from us_core.compatibility import breakaway, compatibility_scores
 from us_core.errors import InputError
 from us_core.geometry import Projection, project_polyline, project_segments
+from us_core.inputs import as_points
+from us_core.validation import check_integer, check_number, check_positive
 
 __all__ = [
     "BACK_DISTANCE",
@@ -97,17 +102,6 @@ def _polyline(name: str, value: ArrayLike) -> FloatArray:
     return a
 
 
-def _points(name: str, value: ArrayLike) -> FloatArray:
-    a = np.asarray(value, dtype=float)
-    if a.ndim == 1 and a.shape == (2,):
-        a = a[None, :]
-    if a.ndim != 2 or a.shape[1] != 2:
-        raise InputError(name, f"must have shape (N, 2) or (2,), got {a.shape}")
-    if not np.isfinite(a).all():
-        raise InputError(name, "contains NaN or inf")
-    return a
-
-
 def _arcs(polyline: FloatArray) -> FloatArray:
     step = np.hypot(*np.diff(polyline, axis=0).T)
     return np.concatenate(([0.0], np.cumsum(step)))
@@ -123,7 +117,7 @@ def mean_distance(polyline: ArrayLike, points: ArrayLike) -> float:
     Computed by GEOS (shapely), in C; :func:`project_polyline` gives the same distances.
     """
     line = _polyline("polyline", polyline)
-    q = _points("points", points)
+    q = as_points("points", points)
     return float(np.mean(shapely.distance(shapely.linestrings(line), shapely.points(q))))
 
 
@@ -146,8 +140,7 @@ def resample_polyline(
     [0.0, 1.0, 2.0, 2.5]
     """
     line = _polyline("polyline", polyline)
-    if not spacing > 0:
-        raise InputError("spacing", f"must be > 0 [m], got {spacing!r}")
+    spacing = check_positive("spacing", spacing)
     arcs = _arcs(line)
     s0 = float(np.clip(start, 0.0, arcs[-1]))
     s1 = float(arcs[-1]) if stop is None else float(np.clip(stop, s0, arcs[-1]))
@@ -286,9 +279,8 @@ def goal_length(
     >>> goal_length(1.0)
     30.0
     """
-    for name, v in (("speed", speed), ("acceleration", acceleration)):
-        if not math.isfinite(v):
-            raise InputError(name, f"must be finite, got {v!r}")
+    speed = check_number("speed", speed)
+    acceleration = check_number("acceleration", acceleration)
     v_peak = max(speed, 0.0) + 2.0 * max(acceleration, 0.0)
     return float(max(minimum, horizon * v_peak + extension))
 
@@ -411,23 +403,20 @@ def candidate_goal_paths(
     p = np.asarray(position, dtype=float).reshape(-1)
     if p.shape != (2,) or not np.isfinite(p).all():
         raise InputError("position", f"must be a finite (2,) point, got {position!r}")
-    if not math.isfinite(heading):
-        raise InputError("heading", f"must be finite [rad], got {heading!r}")
-    for name, v in (
-        ("min_length", min_length),
-        ("max_distance", max_distance),
-        ("max_heading", max_heading),
-        ("back_distance", back_distance),
-    ):
-        if not (math.isfinite(v) and v >= 0):
-            raise InputError(name, f"must be finite and >= 0, got {v!r}")
-    if isinstance(max_candidates, bool) or int(max_candidates) != max_candidates:
-        raise InputError("max_candidates", f"must be an integer >= 1, got {max_candidates!r}")
-    if max_candidates < 1:
-        raise InputError("max_candidates", f"must be >= 1, got {max_candidates!r}")
+    heading = check_number("heading", heading)
+    min_length, max_distance, max_heading, back_distance = (
+        check_number(name, v, low=0.0)
+        for name, v in (
+            ("min_length", min_length),
+            ("max_distance", max_distance),
+            ("max_heading", max_heading),
+            ("back_distance", back_distance),
+        )
+    )
+    max_candidates = check_integer("max_candidates", max_candidates, low=1)
     idx = _index(lanes)
     out: list[FloatArray] = []
-    for lane, arc, _ in _start_lanes(idx, p, float(heading), max_distance, max_heading):
+    for lane, arc, _ in _start_lanes(idx, p, heading, max_distance, max_heading):
         behind = _behind(idx, lane, arc, back_distance)
         line, arcs = idx.lines[lane], idx.arcs[lane]
         ahead0 = _cut(line, arcs, arc, float(arcs[-1])) if arc < arcs[-1] else line[-1:]
@@ -480,7 +469,7 @@ def choose_oracle(
     InputError
         When there is no candidate, or none within ``max_mean_distance``.
     """
-    gt = _points("future", future)
+    gt = as_points("future", future)
     if len(candidates) == 0:
         raise InputError("candidates", "is empty; the oracle needs at least one candidate")
     dist = np.array(
@@ -558,8 +547,8 @@ def dtw_distance(a: ArrayLike, b: ArrayLike, *, open_end: bool = False) -> float
     >>> dtw_distance([[0, 0], [1, 0]], [[0, 1], [0, 1], [1, 1]])
     3.0
     """
-    x = _points("a", a)
-    y = _points("b", b)
+    x = as_points("a", a)
+    y = as_points("b", b)
     if len(x) == 0 or len(y) == 0:
         raise InputError("a" if len(x) == 0 else "b", "must have at least one point")
     n, m = len(x), len(y)
@@ -608,7 +597,7 @@ def choose_mode(
     if means.ndim != 3 or means.shape[2] != 2 or means.shape[0] < 1 or means.shape[1] < 1:
         raise InputError("modes", f"means must have shape (M, H, 2), got {means.shape}")
     line = _polyline("goal", goal.points if isinstance(goal, GoalPath) else goal)
-    s = means[:, 0].mean(axis=0) if start is None else _points("start", start)[0]
+    s = means[:, 0].mean(axis=0) if start is None else as_points("start", start)[0]
     s0 = float(project_polyline(line, s).arcs[0])
     ref = resample_polyline(line, spacing, start=s0)
     costs = [dtw_distance(mu, ref, open_end=True) for mu in means]

@@ -5,6 +5,9 @@
 - :func:`maneuver_class`: left, right, u-turn, straight or lane-change from the ground truth, so
   that results split by class as in the paper's Figure 4.
 
+The tracking that turns a path into predicted points is :mod:`us_core.tracking`; the tables
+that aggregate the scores are the report's.
+
 Examples
 --------
 >>> import numpy as np
@@ -25,6 +28,7 @@ from numpy.typing import ArrayLike, NDArray
 from us_core.errors import InputError
 from us_core.geometry import project_polyline, thin
 from us_core.inputs import as_points
+from us_core.validation import check_positive
 
 __all__ = [
     "HORIZONS",
@@ -122,11 +126,10 @@ def cross_track_error(
     >>> cross_track_error(np.c_[np.arange(1.0, 61.0) + 30.0, np.ones(60)], gt, horizons=[6.0])
     array([1.])
     """
-    if isinstance(dt, bool) or not isinstance(dt, int | float | np.floating) or not dt > 0:
-        raise InputError("dt", f"must be a number > 0 [s], got {dt!r}")
+    dt = check_positive("dt", dt)
     pred = as_points("predicted", predicted)
     track = as_points("ground_truth", ground_truth)
-    idx = _horizon_indices(horizons, float(dt), pred.shape[0], "predicted")
+    idx = _horizon_indices(horizons, dt, pred.shape[0], "predicted")
     if origin is not None:
         track = np.concatenate([as_points("origin", origin)[:1], track])
     track = track[thin(track, _MERGE)]

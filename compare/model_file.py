@@ -1,4 +1,4 @@
-"""File input for a user's own short-term model: any learned model's output plugs in (issue 4).
+"""File input for a user's own short-term model: any learned model's output plugs in.
 
 Schema
 ------
@@ -40,7 +40,6 @@ Examples
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal
@@ -50,6 +49,7 @@ from numpy.typing import NDArray
 
 from compare.scenario import Modes, Scenario
 from us_core.errors import InputError
+from us_core.validation import check_positive
 
 __all__ = [
     "COLUMNS",
@@ -198,8 +198,7 @@ def read_model_output(
         ``t`` not a positive multiple of ``dt``, a missing or repeated step, modes with
         differing horizons, a covariance that is not positive definite.
     """
-    if not (isinstance(dt, int | float) and math.isfinite(dt) and dt > 0):
-        raise InputError("dt", f"must be a finite number > 0 [s], got {dt!r}")
+    dt = check_positive("dt", dt)
     path = Path(path)
     kind = _format(path)
     table = _read_table(path)

@@ -1,4 +1,4 @@
-"""A kinematic short-term predictor with honest uncertainty: the learned model's place (issue 4).
+"""A kinematic short-term predictor with honest uncertainty: the learned model's place.
 
 No trained network is available here, so the short-term uncertainty-aware trajectory comes from
 a constant turn rate and acceleration (CTRA) model whose uncertainty is propagated by an unscented
@@ -17,9 +17,8 @@ the times τ ≤ 0 before now (:func:`fit_state`):
 - heading: a parabola ``ψ(τ) = ψ0 + ω·τ + ½·j·τ²`` over the last 1.5 s (``heading_fit=(1.5,
   2)``) on the unwrapped headings; its value and slope at τ = 0 are ψ0 and ω. A line would
   report the turn rate of the middle of its window, late by half a window when a turn begins
-  or ends; the parabola has no such lag and its extra noise is small over 1.5 s (on the
-  synthetic suite it lowers the mean error at 6 s from 19.4 m to 18.6 m and at 3 s from 5.3 m
-  to 4.9 m). The history's own ``acceleration`` and ``yaw_rate`` columns are not used (they
+  or ends; the parabola has no such lag and its extra noise is small over 1.5 s. The history's
+  own ``acceleration`` and ``yaw_rate`` columns are not used (they
   are derivatives the loaders estimate the same way);
 - the position is the last state's.
 
@@ -73,10 +72,7 @@ it is the three-point Gauss–Hermite rule (it also matches the fourth moment). 
 UT of the same P0 centred at its turn rate; :mod:`compare.calibration` calibrates the mode
 closest to the ground truth, the one the evaluation picks when the goal is the oracle.
 
-**Accuracy** (synthetic suite, seed 0, 20 scenes per kind): the mid mode's mean is off the
-ground truth by 0.5, 2.2, 4.9, 8.5, 13.2 and 18.6 m on average at 1..6 s, most in the turns
-(a constant turn rate and a held acceleration cannot know that a turn ends or where the driver
-speeds up again); calibration tables are in :mod:`compare.calibration`.
+The accuracy of its modes on the synthetic suite is in ``BENCHMARKS.md``.
 
 Examples
 --------
@@ -102,6 +98,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from compare.scenario import ActorHistory, Modes
 from us_core.errors import InputError
+from us_core.validation import check_integer, check_number, check_positive, check_window_degree
 
 __all__ = [
     "DEFAULT_NOISE",
@@ -131,7 +128,7 @@ class PredictorNoise:
 
     The defaults are fitted by ``python -m compare.calibration`` on the synthetic suite
     (:func:`compare.synthetic.synthetic_suite`, seed 0, 20 scenes per kind); see that module
-    for the fit and the calibration it reaches.
+    for the fit and ``BENCHMARKS.md`` for the calibration it reaches.
 
     Attributes
     ----------
@@ -175,16 +172,9 @@ class PredictorNoise:
 
     def __post_init__(self) -> None:
         for f in fields(self):
-            value = getattr(self, f.name)
-            if isinstance(value, bool) or not isinstance(value, int | float | np.floating):
-                raise InputError(f"noise.{f.name}", f"must be a number, got {value!r}")
-            if not math.isfinite(value):
-                raise InputError(f"noise.{f.name}", f"must be finite, got {value!r}")
             positive = f.name in ("position", "heading", "speed", "yaw_rate", "acceleration")
-            if (positive and value <= 0) or value < 0:
-                valid = "> 0" if positive else ">= 0"
-                raise InputError(f"noise.{f.name}", f"must be {valid}, got {value!r}")
-            object.__setattr__(self, f.name, float(value))
+            value = check_number(f"noise.{f.name}", getattr(self, f.name), low=0.0, strict=positive)
+            object.__setattr__(self, f.name, value)
 
     def as_dict(self) -> dict[str, float]:
         """The parameters by name."""
@@ -253,18 +243,6 @@ def _poly_fit(values: FloatArray, dt: float, degree: int) -> tuple[FloatArray, F
     return b[:2], var * inv[:2, :2]
 
 
-def _check_fit(name: str, fit: tuple[float, int]) -> tuple[float, int]:
-    try:
-        window, degree = fit
-    except (TypeError, ValueError):
-        raise InputError(name, f"must be (window [s], degree), got {fit!r}") from None
-    if not (isinstance(window, int | float) and math.isfinite(window) and window > 0):
-        raise InputError(name, f"window must be a finite number > 0 [s], got {window!r}")
-    if degree not in (1, 2) or isinstance(degree, bool):
-        raise InputError(name, f"degree must be 1 or 2, got {degree!r}")
-    return float(window), int(degree)
-
-
 def fit_state(
     history: ActorHistory,
     *,
@@ -294,8 +272,8 @@ def fit_state(
     if not isinstance(history, ActorHistory):
         raise InputError("history", f"must be an ActorHistory, got {type(history).__name__}")
     (w_v, d_v), (w_h, d_h) = (
-        _check_fit("speed_fit", speed_fit),
-        _check_fit("heading_fit", heading_fit),
+        check_window_degree("speed_fit", speed_fit),
+        check_window_degree("heading_fit", heading_fit),
     )
     total = history.xy.shape[0]
     n_v = int(min(total, max(2, round(w_v / dt) + 1)))
@@ -355,6 +333,13 @@ def _displacement(
     return np.exp(1j * psi) * z
 
 
+def _duration(name: str, value: object) -> float:
+    """A duration >= 0 [s], where inf means "always" (checked by ``check_number`` otherwise)."""
+    if isinstance(value, int | float | np.floating) and value == math.inf:
+        return math.inf
+    return check_number(name, value, low=0.0)
+
+
 def ctra_positions(
     states: ArrayLike, times: ArrayLike, *, acceleration_time: float = math.inf
 ) -> FloatArray:
@@ -391,10 +376,9 @@ def ctra_positions(
         raise InputError("states", f"must have shape (..., 6), got {s.shape}")
     if t.ndim != 1 or (t < 0).any() or not np.isfinite(t).all():
         raise InputError("times", f"must be a 1-D array of finite times >= 0, got shape {t.shape}")
-    if not acceleration_time >= 0:
-        raise InputError("acceleration_time", f"must be >= 0 [s], got {acceleration_time!r}")
+    hold = _duration("acceleration_time", acceleration_time)
     e = s[..., None, :]
-    z = _displacement(e[..., 2], e[..., 3], e[..., 4], e[..., 5], t, float(acceleration_time))
+    z = _displacement(e[..., 2], e[..., 3], e[..., 4], e[..., 5], t, hold)
     return np.stack([s[..., None, 0] + z.real, s[..., None, 1] + z.imag], axis=-1)
 
 
@@ -445,31 +429,18 @@ class KinematicPredictor:
     ) -> None:
         if not isinstance(noise, PredictorNoise):
             raise InputError("noise", f"must be a PredictorNoise, got {type(noise).__name__}")
-        if isinstance(horizon, bool) or not isinstance(horizon, int | np.integer) or horizon < 1:
-            raise InputError("horizon", f"must be an integer >= 1, got {horizon!r}")
-        if not (isinstance(dt, int | float) and math.isfinite(dt) and dt > 0):
-            raise InputError("dt", f"must be a finite number > 0 [s], got {dt!r}")
-        self.speed_fit = _check_fit("speed_fit", speed_fit)
-        self.heading_fit = _check_fit("heading_fit", heading_fit)
-        if not (isinstance(turn_rate_spread, int | float) and math.isfinite(turn_rate_spread)):
-            raise InputError(
-                "turn_rate_spread", f"must be a finite number, got {turn_rate_spread!r}"
-            )
+        self.horizon = check_integer("horizon", horizon, low=1)
+        self.dt = check_positive("dt", dt)
+        self.speed_fit = check_window_degree("speed_fit", speed_fit)
+        self.heading_fit = check_window_degree("heading_fit", heading_fit)
+        self.turn_rate_spread = check_number("turn_rate_spread", turn_rate_spread)
         if turn_rate_spread < 1.0:
             raise InputError(
                 "turn_rate_spread",
                 f"must be >= 1 so that the mode probabilities are >= 0, got {turn_rate_spread!r}",
             )
         self.noise = noise
-        self.horizon = int(horizon)
-        self.dt = float(dt)
-        self.turn_rate_spread = float(turn_rate_spread)
-        if not (isinstance(acceleration_time, int | float) and acceleration_time >= 0):
-            raise InputError(
-                "acceleration_time",
-                f"must be a number >= 0 [s] (inf: always), got {acceleration_time!r}",
-            )
-        self.acceleration_time = float(acceleration_time)
+        self.acceleration_time = _duration("acceleration_time", acceleration_time)
         self.label = label
 
     def __repr__(self) -> str:

@@ -1,4 +1,4 @@
-"""The built-in synthetic suite: deterministic scenes like the paper's case studies (issue 4).
+"""The built-in synthetic suite: deterministic scenes like the paper's case studies.
 
 :func:`synthetic_suite` builds, for a seed, ``count_per_kind`` variants of each of seven kinds
 (:data:`KINDS`):
@@ -79,6 +79,7 @@ from compare.metrics import maneuver_class
 from compare.predictor import KinematicPredictor
 from compare.scenario import ActorHistory, LaneGraph, Scenario
 from us_core.errors import InputError
+from us_core.validation import check_integer
 
 __all__ = ["KINDS", "synthetic_suite"]
 
@@ -548,12 +549,8 @@ def synthetic_suite(
         ``source="synthetic"``, ids ``"synthetic-{seed}-{kind}-{variant:02d}"`` with actor
         ``"a0"``, oracle goals.
     """
-    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-        raise InputError("seed", f"must be an integer >= 0, got {seed!r}")
-    if isinstance(count_per_kind, bool) or not isinstance(count_per_kind, int | np.integer):
-        raise InputError("count_per_kind", f"must be an integer >= 1, got {count_per_kind!r}")
-    if count_per_kind < 1:
-        raise InputError("count_per_kind", f"must be >= 1, got {count_per_kind!r}")
+    seed = check_integer("seed", seed, low=0)
+    count_per_kind = check_integer("count_per_kind", count_per_kind, low=1)
     unknown = [k for k in kinds if k not in KINDS]
     if unknown:
         raise InputError("kinds", f"unknown {unknown!r}; valid: {', '.join(KINDS)}")

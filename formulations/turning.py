@@ -9,6 +9,8 @@ kept point is dropped. At each interior kept point, with a and b the two steps m
 
 exact on a uniformly sampled circle (κ = 1/R), and a reversal (θ = π) counts as a kink of
 curvature 2 / mean step. A turn radius R holds when max κ ≤ 1/R (checked within 1 %).
+The thinning is :func:`us_core.geometry.thin`; the back-ends that impose the radius are their own
+modules.
 
 Examples
 --------

@@ -164,6 +164,20 @@ def test_pure_pursuit_converges_to_extension_past_end() -> None:
     assert (tr.xy[-1] @ u) > 50.0
 
 
+def test_pure_pursuit_starts_beyond_the_end_and_at_the_start_of_a_loop() -> None:
+    # Already past the end of the path: the projection runs on along the last segment, so the
+    # tracker steers back onto that line ahead of it, never back to the end point.
+    tr = pure_pursuit([[0.0, 0.0], [10.0, 0.0]], (15.0, 1.0), 0.0, 10.0, 0.0)
+    assert (np.diff(tr.xy[:, 0]) > 0).all() and tr.xy[0, 0] > 15.0
+    assert abs(tr.xy[-1, 1]) < 0.05
+    # A closed loop: the start (arc 0) and the end share a point; the smaller arc wins, so the
+    # actor follows the first side instead of running off the end.
+    loop = [[0.0, 0.0], [40.0, 0.0], [40.0, 40.0], [0.0, 40.0], [0.0, 0.0]]
+    tr = pure_pursuit(loop, (0.0, 0.0), 0.0, 5.0, 0.0, horizon=2.0)
+    np.testing.assert_allclose(tr.xy[:, 1], 0.0, atol=1e-9)
+    np.testing.assert_allclose(tr.xy[-1, 0], 10.0, atol=1e-9)
+
+
 def test_pure_pursuit_follows_u_turn() -> None:
     # 10 m out, a half circle of radius 8 to the left, 40 m back: progress must stay monotone.
     th = np.linspace(0.0, np.pi, 61)

@@ -4,7 +4,10 @@ The paper's method (Yalamanchi et al., IEEE IV 2020), exact to ``CONTRACT.md`` Â
 compatibility scores and breakaway, the Î»_t schedule, the alternating and exact per-waypoint
 solvers, the extension along the lane and the full path. The submodules (``geometry``,
 ``compatibility``, ``schedule``, ``solvers``, ``extension``, ``tracking``) hold each concept's
-functions; ``us_core.extension.extension`` gives the extension samples alone.
+functions; ``us_core.extension.extension`` gives the extension samples alone. Scalar checks are
+in ``us_core.validation``, the batched kernels in the private ``_packed``, ``_kernels`` and
+``_numba``. The joint program (``formulations``) and the evaluation (``compare``) build on this
+package; it imports neither.
 
 Examples
 --------

@@ -2,7 +2,8 @@
 
 The scene: a car approaching an intersection at 10 m/s whose learned trajectory goes straight
 while the goal lane turns left (the paper's case study). Prints the breakaway T, the λ_t
-schedule, the path length and the objective of both solvers.
+schedule, the path length and the objective of both solvers. The comparison of methods on many
+scenarios is ``python -m compare``.
 """
 
 from __future__ import annotations

@@ -4,8 +4,10 @@ Everything here works on ``A`` actors at once: points ``(A, N, 2)`` against goal
 ``(A, K, 2)`` segment arrays (shorter paths padded with invalid segments). One actor is ``A = 1``,
 so a single call and a batch run the very same arithmetic and return the same numbers.
 
-Two implementations share one signature: numpy (always) and numba (the ``fast`` extra, used
-automatically when importable; see :mod:`us_core._numba`). ``USE_NUMBA`` switches between them.
+Here: the numpy kernels (projections, the clamped segment projection they share, the thinning
+walk, 2×2 helpers) and the dispatch to their compiled twins in :mod:`us_core._numba` (the
+``fast`` extra, used when numba is installed; ``USE_NUMBA`` switches). Not here: the packed
+layout (:mod:`us_core._packed`) and the validated public functions (:mod:`us_core.geometry`).
 """
 
 from __future__ import annotations

@@ -133,33 +133,26 @@ def _project_one(px, py, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
 
 
 @numba.njit(cache=True)
-def _euclid(points, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
+def _project(points, weights, euclid, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
+    """Projection of each actor's points on its path; ``weights`` unread when ``euclid``."""
     a, n = points.shape[0], points.shape[1]
     seg = np.zeros((a, n), dtype=np.int64)
     taus = np.zeros((a, n))
     vals = np.zeros((a, n))
     for i in range(a):
         for j in range(n):
+            w00, w01, w11 = 1.0, 0.0, 1.0
+            if not euclid:
+                w00, w01, w11 = weights[i, j, 0, 0], weights[i, j, 0, 1], weights[i, j, 1, 1]
             seg[i, j], taus[i, j], vals[i, j] = _search(
-                points[i, j, 0], points[i, j, 1], 1.0, 0.0, 1.0, True, i,
+                points[i, j, 0], points[i, j, 1], w00, w01, w11, euclid, i,
                 gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf, True,
             )  # fmt: skip
     return seg, taus, vals
 
 
-@numba.njit(cache=True)
-def _mahal(points, weights, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
-    a, n = points.shape[0], points.shape[1]
-    seg = np.zeros((a, n), dtype=np.int64)
-    taus = np.zeros((a, n))
-    vals = np.zeros((a, n))
-    for i in range(a):
-        for j in range(n):
-            seg[i, j], taus[i, j], vals[i, j] = _search(
-                points[i, j, 0], points[i, j, 1], weights[i, j, 0, 0], weights[i, j, 0, 1],
-                weights[i, j, 1, 1], False, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf, True,
-            )  # fmt: skip
-    return seg, taus, vals
+# A weights argument of the right type for the Euclidean calls (never read).
+_NO_WEIGHTS = np.zeros((0, 0, 2, 2))
 
 
 @numba.njit(cache=True)
@@ -209,8 +202,10 @@ def project_euclidean(
     points: FloatArray, goals: PackedGoals
 ) -> tuple[IntArray, FloatArray, FloatArray]:
     """Compiled :func:`us_core._kernels.project_euclidean_np`."""
-    return _call(_euclid)(
+    return _call(_project)(
         np.ascontiguousarray(points),
+        _NO_WEIGHTS,
+        True,
         *soa(goals),
         goals.boxes,
         goals.nseg,
@@ -221,9 +216,10 @@ def project_mahalanobis(
     points: FloatArray, weights: FloatArray, goals: PackedGoals
 ) -> tuple[IntArray, FloatArray, FloatArray]:
     """Compiled :func:`us_core._kernels.project_mahalanobis_np`."""
-    return _call(_mahal)(
+    return _call(_project)(
         np.ascontiguousarray(points),
         np.ascontiguousarray(weights),
+        False,
         *soa(goals),
         goals.boxes,
         goals.nseg,

@@ -5,6 +5,9 @@ predicates); otherwise S_t = max over the vertices p of exp(−D²/2) with
 D² = min over g ∈ G of (g − p)ᵀΣ_t⁻¹(g − p) (``projection="mahalanobis"``) or
 D² = (Π_G(p) − p)ᵀΣ_t⁻¹(Π_G(p) − p) (``"euclidean"``, the paper's onboard shortcut).
 The breakaway is T = max{t : S_t ≥ α}, and T = 0 when no waypoint is compatible.
+
+Also here: the footprints (rectangles along the headings). The projections are
+:mod:`us_core.geometry`'s kernels; the schedule that uses T is :mod:`us_core.schedule`.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ import shapely
 from numpy.typing import ArrayLike, NDArray
 
 from us_core import _kernels as K
+from us_core._packed import FloatArray
 from us_core.errors import InputError
 from us_core.inputs import (
     PROJECTIONS,
@@ -27,7 +31,6 @@ from us_core.inputs import (
 
 __all__ = ["breakaway", "compatibility_scores", "footprints", "headings_of"]
 
-FloatArray = NDArray[np.float64]
 _MIN_STEP = 1e-6
 
 

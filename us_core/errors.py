@@ -1,4 +1,8 @@
-"""One exception base for the whole library, with subclasses that carry data."""
+"""One exception base for the whole library, with subclasses that carry data.
+
+The checks that raise :class:`InputError` live where the arguments arrive: scalars in
+:mod:`us_core.validation`, arrays in :mod:`us_core.inputs`.
+"""
 
 from __future__ import annotations
 

@@ -6,6 +6,9 @@ G(σ_H + j·s) + e·(1 − j/J)·n(σ_H + j·s) for j = 1..J, keeping the sample
 length (n of the segment holding σ, the later one at a vertex); then every vertex of G with arc
 length beyond the last sample (beyond σ_H when no sample fits) follows. The offset shrinks
 linearly and the J-th sample lies on G.
+
+The projection and the points and normals at arc lengths are the kernels of
+:mod:`us_core.geometry`; the prefix being extended comes from :mod:`us_core.solvers`.
 """
 
 from __future__ import annotations
@@ -14,12 +17,12 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from us_core import _kernels as K
+from us_core._packed import FloatArray
 from us_core.errors import InputError
 from us_core.inputs import GoalPath, StitchParams, as_points, check_params
 
 __all__ = ["extension", "full_path"]
 
-FloatArray = NDArray[np.float64]
 # Samples a rounding error past the end still count as on the path.
 _END_TOL = 1e-9
 

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from us_core import _kernels as K
-from us_core._packed import PackedGoals
+from us_core._packed import FloatArray, PackedGoals
 from us_core.errors import InputError
 from us_core.inputs import GoalPath, as_points
 from us_core.validation import check_number
@@ -42,8 +42,6 @@ __all__ = [
     "tangent_at",
     "thin",
 ]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True, eq=False)

@@ -2,7 +2,9 @@
 
 Every constructor checks its arguments and raises :class:`~us_core.errors.InputError` (a
 ``ValueError``) that names the argument, the index and what is valid. Arrays are copied and made
-read-only, so a validated object cannot be changed behind the solver's back.
+read-only, so a validated object cannot be changed behind the solver's back. Scalar checks are
+:mod:`us_core.validation`'s (``check_number`` is re-exported here); a goal path's packed segment
+layout is :mod:`us_core._packed`'s.
 """
 
 from __future__ import annotations
@@ -17,9 +19,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from us_core._kernels import thin_indices
-from us_core._packed import PackedGoals
+from us_core._packed import FloatArray, PackedGoals
 from us_core.errors import InputError
-from us_core.validation import check_number
+from us_core.validation import check_integer, check_number, check_positive
 
 __all__ = [
     "PROJECTIONS",
@@ -34,7 +36,6 @@ __all__ = [
     "validate_polygons",
 ]
 
-FloatArray = NDArray[np.float64]
 #: The decay f of the schedule: ``f(t, T) -> array``, called with two int arrays of equal length,
 #: the waypoint numbers ``t > T`` (1-based) and the breakaway ``T`` of each (actors of a batch
 #: differ); it must return one positive value per entry. The default is ``1 / (t - T)``.
@@ -151,10 +152,7 @@ class GaussianTrajectory:
                 "valid: symmetric with positive eigenvalues",
                 i,
             )
-        if isinstance(dt, bool) or not isinstance(dt, int | float | np.floating):
-            raise InputError("dt", f"must be a number > 0, got {dt!r}")
-        if not math.isfinite(dt) or dt <= 0:
-            raise InputError("dt", f"must be finite and > 0 [s], got {dt!r}")
+        dt = check_positive("dt", dt)
         psi = None
         if headings is not None:
             psi = _float_array("headings", headings)
@@ -168,7 +166,7 @@ class GaussianTrajectory:
         prec[:, 0, 1] = prec[:, 1, 0] = -off / det
         object.__setattr__(self, "means", _frozen(means))
         object.__setattr__(self, "covariances", _frozen(cov))
-        object.__setattr__(self, "dt", float(dt))
+        object.__setattr__(self, "dt", dt)
         object.__setattr__(self, "headings", psi)
         object.__setattr__(self, "precisions", _frozen(prec))
 
@@ -277,12 +275,7 @@ class ActorShape:
 
     def __post_init__(self) -> None:
         for name in ("length", "width"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int | float | np.floating):
-                raise InputError(name, f"must be a number > 0 [m], got {v!r}")
-            if not math.isfinite(v) or v <= 0:
-                raise InputError(name, f"must be finite and > 0 [m], got {v!r}")
-            object.__setattr__(self, name, float(v))
+            object.__setattr__(self, name, check_positive(name, getattr(self, name)))
 
 
 @dataclass(frozen=True)
@@ -327,11 +320,7 @@ class StitchParams:
             raise InputError("alpha", f"must be in (0, 1], got {self.alpha!r}")
         if self.c <= 0:
             raise InputError("c", f"must be > 0 [m], got {self.c!r}")
-        if isinstance(self.iterations, bool) or not isinstance(self.iterations, int | np.integer):
-            raise InputError("iterations", f"must be an integer >= 1, got {self.iterations!r}")
-        if self.iterations < 1:
-            raise InputError("iterations", f"must be >= 1, got {self.iterations!r}")
-        object.__setattr__(self, "iterations", int(self.iterations))
+        object.__setattr__(self, "iterations", check_integer("iterations", self.iterations, low=1))
         if self.decay_distance <= 0:
             raise InputError("decay_distance", f"must be > 0 [m], got {self.decay_distance!r}")
         if not 0 < self.sample_distance <= self.decay_distance:

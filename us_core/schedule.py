@@ -3,6 +3,9 @@
 λ_t = λ0 for t ≤ T, and λ_t = λ0 + ‖Σ_t⁻¹(μ_t − Π_G(μ_t))‖ / (c·f(t)) for t > T. With the default
 f(t) = 1/(t − T) the weight grows linearly after the breakaway:
 λ_t = λ0 + (t − T)·‖Σ_t⁻¹(μ_t − Π_G(μ_t))‖ / c.
+
+T comes from :mod:`us_core.compatibility`; the solvers that weigh the goal term with λ_t are
+:mod:`us_core.solvers`.
 """
 
 from __future__ import annotations
@@ -11,12 +14,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from us_core import _kernels as K
+from us_core._packed import FloatArray
 from us_core.errors import InputError
 from us_core.inputs import GaussianTrajectory, GoalPath, StitchParams
+from us_core.validation import check_integer
 
 __all__ = ["lambda_schedule"]
-
-FloatArray = NDArray[np.float64]
 
 
 def pull_norms_packed(
@@ -93,9 +96,8 @@ def lambda_schedule(
     """
     params = StitchParams() if params is None else params
     h = trajectory.horizon
-    if isinstance(breakaway, bool) or not isinstance(breakaway, int | np.integer):
-        raise InputError("breakaway", f"must be an integer in 0..{h}, got {breakaway!r}")
-    if not 0 <= breakaway <= h:
+    breakaway = check_integer("breakaway", breakaway, low=0)
+    if breakaway > h:
         raise InputError("breakaway", f"must be in 0..H = 0..{h}, got {breakaway}")
     return lambdas_packed(
         trajectory.means[None],

@@ -9,6 +9,9 @@ y = (Σ⁻¹ + λI)⁻¹(Σ⁻¹μ + λg), computed here as (I + λΣ)⁻¹(μ +
   the Mahalanobis projection of μ_t under Σ_t + I/λ_t, then the closed form. The weight is scaled to
   (λΣ + I)⁻¹ (same minimiser), which stays finite at λ = 0, where it is the identity: g_t is then
   the Euclidean projection Π_G(μ_t) and y_t = μ_t.
+
+Also here: F_t at a given prefix and the posterior covariances. The schedule λ_t is
+:mod:`us_core.schedule`'s; the whole method in one call is :mod:`us_core.stitch`.
 """
 
 from __future__ import annotations
@@ -16,11 +19,13 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
 from us_core import _kernels as K
+from us_core._packed import FloatArray, IntArray
 from us_core.errors import InputError
 from us_core.inputs import GaussianTrajectory, GoalPath
+from us_core.validation import check_integer
 
 __all__ = [
     "METHODS",
@@ -31,8 +36,6 @@ __all__ = [
     "waypoint_objective",
 ]
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
 
 #: Valid values of ``method``.
 METHODS = ("alternating", "exact")
@@ -119,6 +122,15 @@ def _lambdas(trajectory: GaussianTrajectory, lambdas: ArrayLike) -> FloatArray:
     return lam
 
 
+def _single(
+    trajectory: GaussianTrajectory, goal: GoalPath, lambdas: ArrayLike
+) -> tuple[FloatArray, FloatArray, FloatArray, K.PackedGoals]:
+    """Means, covariances and checked λ_t of one actor as a batch of one, with its goal."""
+    lam = _lambdas(trajectory, lambdas)
+    packed = K.PackedGoals.pack([goal])
+    return trajectory.means[None], trajectory.covariances[None], lam[None], packed
+
+
 def _solution(
     out: tuple[FloatArray, FloatArray, IntArray, FloatArray],
 ) -> WaypointSolution:
@@ -130,54 +142,26 @@ def solve_exact(
     trajectory: GaussianTrajectory, goal: GoalPath, lambdas: ArrayLike
 ) -> WaypointSolution:
     """Global minimiser of every F_t (see the module docstring)."""
-    lam = _lambdas(trajectory, lambdas)
-    return _solution(
-        exact_packed(
-            trajectory.means[None],
-            trajectory.covariances[None],
-            lam[None],
-            K.PackedGoals.pack([goal]),
-        )
-    )
+    return _solution(exact_packed(*_single(trajectory, goal, lambdas)))
 
 
 def solve_alternating(
     trajectory: GaussianTrajectory, goal: GoalPath, lambdas: ArrayLike, iterations: int = 10
 ) -> WaypointSolution:
     """The paper's alternating projection and closed form, ``iterations`` = M ≥ 1 steps."""
-    lam = _lambdas(trajectory, lambdas)
-    if (
-        isinstance(iterations, bool)
-        or not isinstance(iterations, int | np.integer)
-        or iterations < 1
-    ):
-        raise InputError("iterations", f"must be an integer >= 1, got {iterations!r}")
-    return _solution(
-        alternating_packed(
-            trajectory.means[None],
-            trajectory.covariances[None],
-            lam[None],
-            K.PackedGoals.pack([goal]),
-            int(iterations),
-        )
-    )
+    batch = _single(trajectory, goal, lambdas)
+    return _solution(alternating_packed(*batch, check_integer("iterations", iterations, low=1)))
 
 
 def waypoint_objective(
     trajectory: GaussianTrajectory, goal: GoalPath, lambdas: ArrayLike, prefix: ArrayLike
 ) -> FloatArray:
     """F_t(y_t) for every waypoint, shape (H,)."""
-    lam = _lambdas(trajectory, lambdas)
+    means, _, lam, packed = _single(trajectory, goal, lambdas)
     y = np.asarray(prefix, dtype=float)
     if y.shape != trajectory.means.shape:
         raise InputError("prefix", f"must have shape {trajectory.means.shape}, got {y.shape}")
-    return objective_packed(
-        trajectory.means[None],
-        trajectory.precisions[None],
-        lam[None],
-        y[None],
-        K.PackedGoals.pack([goal]),
-    )[0]
+    return objective_packed(means, trajectory.precisions[None], lam, y[None], packed)[0]
 
 
 def posterior_covariances(trajectory: GaussianTrajectory, lambdas: ArrayLike) -> FloatArray:

@@ -3,7 +3,8 @@
 :func:`stitch` handles one actor; :func:`stitch_batch` many actors at once (different goal
 paths and horizons allowed), padding them into arrays so that no Python loop over actors or
 waypoints runs in the numerical part. A single call is a batch of one, so both return the same
-numbers.
+numbers. This module wires the stages (the numpy pipeline, or the two compiled calls of
+:mod:`us_core._numba`); each stage's maths and its one-actor function live in its own module.
 """
 
 from __future__ import annotations
@@ -11,12 +12,13 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from us_core import _kernels as K
-from us_core._packed import CHUNK_ELEMENTS, PARALLEL_ACTORS
+from us_core._packed import CHUNK_ELEMENTS, PARALLEL_ACTORS, FloatArray
 from us_core.compatibility import (
     _headings_from_means,
     _rectangles,
@@ -43,8 +45,6 @@ from us_core.solvers import (
 )
 
 __all__ = ["StitchResult", "stitch", "stitch_batch"]
-
-FloatArray = NDArray[np.float64]
 
 
 @dataclass(frozen=True, eq=False)
@@ -240,21 +240,8 @@ def stitch_batch(
         vmax = max([4] + [p.shape[1] for p in poly_list if p is not None])
         step = max(1, CHUNK_ELEMENTS // (int(hs.max()) * kmax * vmax))
         run = _pipeline_numpy
-    chunks = [
-        (
-            lo,
-            run(
-                trajs[lo : lo + step],
-                goal_list[lo : lo + step],
-                poly_list[lo : lo + step],
-                shape_list[lo : lo + step],
-                hs[lo : lo + step],
-                params,
-                method,
-            ),
-        )
-        for lo in range(0, a, step)
-    ]
+    batch = _Batch(trajs, goal_list, poly_list, shape_list, hs)
+    chunks = [(lo, run(batch.part(lo, lo + step), params, method)) for lo in range(0, a, step)]
     iterations = params.iterations if method == "alternating" else 1
     elapsed = (time.perf_counter() - start) / a
     out = []
@@ -303,6 +290,26 @@ _Arrays = tuple[
 ]
 
 
+class _Batch(NamedTuple):
+    """The checked inputs of a run of actors: trajectories, goals, footprints, horizons."""
+
+    trajs: list[GaussianTrajectory]
+    goals: list[GoalPath]
+    polygons: list[FloatArray | None]
+    shapes: list[object]
+    hs: NDArray[np.int64]
+
+    def part(self, lo: int, hi: int) -> _Batch:
+        """Actors ``lo`` to ``hi`` (a chunk of a numpy run)."""
+        return _Batch(
+            self.trajs[lo:hi],
+            self.goals[lo:hi],
+            self.polygons[lo:hi],
+            self.shapes[lo:hi],
+            self.hs[lo:hi],
+        )
+
+
 def _stack(
     trajs: list[GaussianTrajectory], hs: NDArray[np.int64]
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -326,16 +333,9 @@ def _stack(
     return means, cov, prec
 
 
-def _pipeline_numpy(
-    trajs: list[GaussianTrajectory],
-    goal_list: list[GoalPath],
-    poly_list: Sequence[FloatArray | None],
-    shape_list: Sequence[object],
-    hs: NDArray[np.int64],
-    params: StitchParams,
-    method: str,
-) -> _Arrays:
+def _pipeline_numpy(batch: _Batch, params: StitchParams, method: str) -> _Arrays:
     """The reference pipeline in numpy, on padded arrays."""
+    trajs, goal_list, poly_list, shape_list, hs = batch
     a, h = len(trajs), int(hs.max())
     means, cov, prec = _stack(trajs, hs)
     given_psi = trajs[0].headings[None] if a == 1 and trajs[0].headings is not None else None
@@ -360,16 +360,9 @@ def _pipeline_numpy(
     return y, g, seg, arcs, scores, big_t, lam, obj, post, samples, on_path, after
 
 
-def _pipeline_compiled(
-    trajs: list[GaussianTrajectory],
-    goal_list: list[GoalPath],
-    poly_list: Sequence[FloatArray | None],
-    shape_list: Sequence[object],
-    hs: NDArray[np.int64],
-    params: StitchParams,
-    method: str,
-) -> _Arrays:
+def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arrays:
     """The same pipeline as two compiled calls (numba); the schedule stays in numpy."""
+    trajs, goal_list, poly_list, shape_list, hs = batch
     nb = K._NB
     if nb is None:  # the dispatch in stitch_batch chooses this pipeline only with numba loaded
         raise RuntimeError("the compiled pipeline needs us_core._numba")

@@ -1,5 +1,8 @@
 """Tracking a path the way the paper's evaluation does (CONTRACT §4).
 
+The polyline projection and the thinning are :mod:`us_core.geometry`'s; the evaluation that
+tracks every method's path and scores it lives in :mod:`compare`.
+
 Three pieces, shared by every method of the comparison:
 
 - :func:`speed_profile`: the paper's speed profile from the state at t = 0: the acceleration
@@ -27,8 +30,9 @@ import math
 from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import ArrayLike, NDArray
+from numpy.typing import ArrayLike
 
+from us_core._packed import FloatArray
 from us_core.errors import InputError
 from us_core.geometry import project_polyline, thin
 from us_core.inputs import as_points
@@ -36,7 +40,6 @@ from us_core.validation import check_integer, check_number
 
 __all__ = ["SpeedProfile", "Tracked", "pure_pursuit", "retime", "speed_profile"]
 
-FloatArray = NDArray[np.float64]
 
 #: Consecutive path points closer than this [m] are merged before tracking or retiming.
 MERGE_DISTANCE = 1e-9

@@ -15,7 +15,14 @@ import numpy as np
 
 from us_core.errors import InputError
 
-__all__ = ["check_bool", "check_integer", "check_number", "check_numbers", "check_positive"]
+__all__ = [
+    "check_bool",
+    "check_integer",
+    "check_number",
+    "check_numbers",
+    "check_positive",
+    "check_window_degree",
+]
 
 
 def _range(low: float | None, high: float | None, strict: bool) -> str:
@@ -68,7 +75,9 @@ def check_positive(name: str, value: object) -> float:
     return check_number(name, value, low=0.0, strict=True)
 
 
-def check_integer(name: str, value: object, *, low: int | None = None) -> int:
+def check_integer(
+    name: str, value: object, *, low: int | None = None, index: int | None = None
+) -> int:
     """``value`` as an int (numpy integers included, bools and floats not), ``>= low``."""
     if (
         isinstance(value, bool)
@@ -76,7 +85,7 @@ def check_integer(name: str, value: object, *, low: int | None = None) -> int:
         or (low is not None and value < low)
     ):
         bound = "" if low is None else f" >= {low}"
-        raise InputError(name, f"must be an integer{bound}, got {value!r}")
+        raise InputError(name, f"must be an integer{bound}, got {value!r}", index)
     return int(value)
 
 
@@ -104,3 +113,33 @@ def check_numbers(
     if not out and not allow_empty:
         raise InputError(name, "must not be empty")
     return out
+
+
+def check_window_degree(
+    name: str, value: object, *, degrees: tuple[int, ...] = (1, 2)
+) -> tuple[float, int]:
+    """``value`` as a ``(window, degree)`` pair of a local polynomial fit.
+
+    The window [s] is checked by :func:`check_number` (> 0) and the degree by
+    :func:`check_integer`, one of ``degrees``; the errors name ``name`` with the index of the
+    entry (0 the window, 1 the degree).
+
+    Examples
+    --------
+    >>> check_window_degree("speed_fit", (1, 2))
+    (1.0, 2)
+    >>> check_window_degree("speed_fit", (1.0, 3))
+    Traceback (most recent call last):
+    ...
+    us_core.errors.InputError: speed_fit[1]: must be 1 or 2, got 3
+    """
+    pair: Any = value
+    try:
+        window, degree = pair
+    except (TypeError, ValueError):
+        raise InputError(name, f"must be (window [s], degree), got {value!r}") from None
+    w = check_number(name, window, low=0.0, strict=True, index=0)
+    d = check_integer(name, degree, index=1)
+    if d not in degrees:
+        raise InputError(name, f"must be {' or '.join(map(str, degrees))}, got {degree!r}", 1)
+    return w, d

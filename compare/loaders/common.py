@@ -53,6 +53,7 @@ from compare.lanes import (
 )
 from compare.scenario import ActorHistory, LaneGraph, Scenario
 from us_core.errors import InputError
+from us_core.validation import check_integer
 
 __all__ = [
     "DT",
@@ -460,9 +461,7 @@ def build_scenarios(
     -------
     list of Scenario
     """
-    if isinstance(stride, bool) or int(stride) != stride or stride < 1:
-        raise InputError("window_stride", f"must be an integer >= 1 [samples], got {stride!r}")
-    stride = int(stride)
+    stride = check_integer("window_stride", stride, low=1)
     span = HISTORY_STEPS + 1 + HORIZON
     sub = max(1, round(0.5 / dt))
     out: list[Scenario] = []

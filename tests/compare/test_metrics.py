@@ -124,7 +124,7 @@ def test_cross_track_error_stationary_and_horizons() -> None:
         ({"horizons": [0.25]}, "horizons.*multiples of dt"),
         ({"horizons": [7.0]}, "predicted: has 60 points"),
         ({"horizons": []}, "horizons: must be a non-empty"),
-        ({"dt": 0.0}, "dt: must be a number > 0"),
+        ({"dt": 0.0}, "dt: must be > 0"),
         ({"origin": (0, 0, 0)}, "origin: must have shape"),
     ],
 )

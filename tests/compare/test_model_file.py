@@ -276,7 +276,7 @@ def test_bad_files(tmp_path: Path) -> None:
     empty = _write(tmp_path, {c: _rows(tmp_path)[c][:0] for c in COLUMNS}, "empty.parquet")
     with pytest.raises(InputError, match=r"^path: .*empty\.parquet: the table has no rows"):
         read_model_output(empty)
-    with pytest.raises(InputError, match="dt: must be a finite number > 0"):
+    with pytest.raises(InputError, match="dt: must be > 0"):
         read_model_output(empty, dt=0.0)
     with pytest.raises(InputError, match=r"mapping: \('a', 'b'\): must be Modes"):
         write_model_output(tmp_path / "w.csv", {("a", "b"): "modes"})  # type: ignore[dict-item]

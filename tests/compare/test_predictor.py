@@ -258,12 +258,12 @@ def test_short_history_and_predictor_options() -> None:
     "kwargs, match",
     [
         ({"horizon": 0}, "horizon: must be an integer >= 1"),
-        ({"dt": 0.0}, "dt: must be a finite number > 0"),
+        ({"dt": 0.0}, "dt: must be > 0"),
         ({"turn_rate_spread": 0.5}, "turn_rate_spread: must be >= 1"),
-        ({"heading_fit": (1.0, 3)}, "heading_fit: degree must be 1 or 2"),
-        ({"speed_fit": (0.0, 1)}, r"speed_fit: window must be a finite number > 0"),
+        ({"heading_fit": (1.0, 3)}, r"heading_fit\[1\]: must be 1 or 2"),
+        ({"speed_fit": (0.0, 1)}, r"speed_fit\[0\]: must be > 0"),
         ({"speed_fit": 1.0}, r"speed_fit: must be \(window \[s\], degree\)"),
-        ({"acceleration_time": -1.0}, "acceleration_time: must be a number >= 0"),
+        ({"acceleration_time": -1.0}, "acceleration_time: must be >= 0"),
         ({"noise": "loud"}, "noise: must be a PredictorNoise"),
     ],
 )

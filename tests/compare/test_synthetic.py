@@ -177,7 +177,7 @@ def test_without_modes_and_bad_arguments() -> None:
     assert all(s.modes is None for s in synthetic_suite(count_per_kind=1, with_modes=False))
     with pytest.raises(InputError, match="seed: must be an integer >= 0, got -1"):
         synthetic_suite(-1)
-    with pytest.raises(InputError, match="count_per_kind: must be >= 1, got 0"):
+    with pytest.raises(InputError, match="count_per_kind: must be an integer >= 1, got 0"):
         synthetic_suite(count_per_kind=0)
     with pytest.raises(InputError, match="kinds: unknown \\['roundabout'\\]"):
         synthetic_suite(kinds=["roundabout"])

@@ -70,7 +70,7 @@ def test_nearly_symmetric_is_symmetrised() -> None:
 @pytest.mark.parametrize(
     ("dt", "match"),
     [
-        (0.0, "dt: must be finite and > 0"),
+        (0.0, "dt: must be > 0"),
         (-1, "dt"),
         (np.nan, "dt"),
         ("x", "dt: must be a number"),
@@ -115,7 +115,7 @@ def test_goal_from_linestring_and_merging() -> None:
         ({"alpha": 1.5}, r"alpha: must be in \(0, 1\]"),
         ({"c": 0.0}, "c: must be > 0"),
         ({"c": -1.0}, "c: must be > 0"),
-        ({"iterations": 0}, "iterations: must be >= 1"),
+        ({"iterations": 0}, "iterations: must be an integer >= 1"),
         ({"iterations": 2.5}, "iterations: must be an integer"),
         ({"sample_distance": 0.0}, r"sample_distance: must be in \(0, decay_distance"),
         ({"sample_distance": 11.0}, r"sample_distance: must be in \(0, decay_distance = 10.0\]"),
@@ -145,7 +145,7 @@ def test_bad_method_and_polygons() -> None:
         stitch(traj, GOAL, np.where(np.arange(3)[:, None, None] == 1, np.nan, np.zeros((3, 4, 2))))
     with pytest.raises(InputError, match="either polygons or shape"):
         stitch(traj, GOAL, np.zeros((3, 4, 2)), shape=ActorShape(4, 2))
-    with pytest.raises(InputError, match="width: must be finite and > 0"):
+    with pytest.raises(InputError, match="width: must be > 0"):
         ActorShape(4.0, 0.0)
     with pytest.raises(InputError, match=r"goals: has 1 entries for 2 trajectories"):
         stitch_batch([traj, traj], [GOAL])
