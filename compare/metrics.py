@@ -5,6 +5,9 @@
 - :func:`maneuver_class`: left, right, u-turn, straight or lane-change from the ground truth, so
   that results split by class as in the paper's Figure 4.
 
+The tracking that turns a path into predicted points is :mod:`us_core.tracking`; the tables
+that aggregate the scores are the report's.
+
 Examples
 --------
 >>> import numpy as np
@@ -23,7 +26,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from us_core.errors import InputError
+from us_core.geometry import project_polyline, thin
 from us_core.inputs import as_points
+from us_core.validation import check_positive
 
 __all__ = [
     "HORIZONS",
@@ -77,14 +82,6 @@ def _horizon_indices(horizons: Sequence[float], dt: float, n: int, name: str) ->
     return idx - 1
 
 
-def _merge(points: FloatArray, distance: float) -> FloatArray:
-    kept = [0]
-    for i in range(1, points.shape[0]):
-        if math.hypot(*(points[i] - points[kept[-1]])) >= distance:
-            kept.append(i)
-    return points[kept]
-
-
 def cross_track_error(
     predicted: ArrayLike,
     ground_truth: ArrayLike,
@@ -129,26 +126,18 @@ def cross_track_error(
     >>> cross_track_error(np.c_[np.arange(1.0, 61.0) + 30.0, np.ones(60)], gt, horizons=[6.0])
     array([1.])
     """
-    if isinstance(dt, bool) or not isinstance(dt, int | float | np.floating) or not dt > 0:
-        raise InputError("dt", f"must be a number > 0 [s], got {dt!r}")
+    dt = check_positive("dt", dt)
     pred = as_points("predicted", predicted)
     track = as_points("ground_truth", ground_truth)
-    idx = _horizon_indices(horizons, float(dt), pred.shape[0], "predicted")
+    idx = _horizon_indices(horizons, dt, pred.shape[0], "predicted")
     if origin is not None:
         track = np.concatenate([as_points("origin", origin)[:1], track])
-    track = _merge(track, _MERGE)
+    track = track[thin(track, _MERGE)]
     p = pred[idx]
     if track.shape[0] == 1:
         return np.hypot(*(p - track[0]).T)
-    a = track[:-1]
-    vec = track[1:] - a
-    len2 = np.einsum("ij,ij->i", vec, vec)
-    rel = p[:, None, :] - a[None, :, :]  # (P, K, 2)
-    tau = np.clip(np.einsum("pkj,kj->pk", rel, vec) / len2, 0.0, 1.0)
-    d2 = np.sum((rel - tau[..., None] * vec) ** 2, axis=2)
-    k = np.argmin(d2, axis=1)  # first minimum: the smallest arc
-    rows = np.arange(p.shape[0])
-    dist = np.sqrt(d2[rows, k])
+    proj = project_polyline(track, p)
+    k = proj.segments
     # Projection on an end: the distance to the line through that end along its heading.
     u0 = _end_direction(track)
     u1 = _end_direction(track[::-1])
@@ -156,9 +145,9 @@ def cross_track_error(
     r1 = p - track[-1]
     cross_first = np.abs(u0[0] * r0[:, 1] - u0[1] * r0[:, 0])
     cross_last = np.abs(u1[0] * r1[:, 1] - u1[1] * r1[:, 0])
-    at_start = (k == 0) & (tau[rows, 0] <= 0.0)
-    at_end = (k == vec.shape[0] - 1) & (tau[rows, -1] >= 1.0) & ~at_start
-    return np.where(at_start, cross_first, np.where(at_end, cross_last, dist))
+    at_start = (k == 0) & (proj.taus <= 0.0)
+    at_end = (k == track.shape[0] - 2) & (proj.taus >= 1.0) & ~at_start
+    return np.where(at_start, cross_first, np.where(at_end, cross_last, proj.distances))
 
 
 def _end_direction(track: FloatArray) -> FloatArray:
@@ -186,9 +175,8 @@ def heading_change(history_heading: ArrayLike, future: ArrayLike, origin: ArrayL
     if hh.size == 0 or not np.isfinite(hh[-1]):
         raise InputError("history_heading", "needs a finite last (current) heading [rad]")
     psi0 = float(hh[-1])
-    pts = _merge(
-        np.concatenate([as_points("origin", origin)[:1], as_points("future", future)]), HEADING_STEP
-    )
+    pts = np.concatenate([as_points("origin", origin)[:1], as_points("future", future)])
+    pts = pts[thin(pts, HEADING_STEP)]
     if pts.shape[0] < 2:
         return 0.0
     step = np.diff(pts, axis=0)

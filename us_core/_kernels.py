@@ -4,141 +4,50 @@ Everything here works on ``A`` actors at once: points ``(A, N, 2)`` against goal
 ``(A, K, 2)`` segment arrays (shorter paths padded with invalid segments). One actor is ``A = 1``,
 so a single call and a batch run the very same arithmetic and return the same numbers.
 
-Two implementations share one signature: numpy (always) and numba (the ``fast`` extra, used
-automatically when importable; see :mod:`us_core._numba`). ``USE_NUMBA`` switches between them.
+Here: the numpy kernels (projections, the clamped segment projection they share, the thinning
+walk, 2×2 helpers) and the dispatch to their compiled twins in :mod:`us_core._numba` (the
+``fast`` extra, used when numba is installed; ``USE_NUMBA`` switches). Not here: the packed
+layout (:mod:`us_core._packed`) and the validated public functions (:mod:`us_core.geometry`).
 """
 
 from __future__ import annotations
 
+import importlib
 import os
-from collections.abc import Sequence
-from dataclasses import dataclass
-from functools import cached_property
-from typing import Any
+from types import ModuleType
 
 import numpy as np
-from numpy.typing import NDArray
 
-from us_core.inputs import GoalPath
+from us_core._packed import TIE_ATOL, TIE_RTOL, FloatArray, IntArray, PackedGoals
 
-FloatArray = NDArray[np.float64]
-IntArray = NDArray[np.int64]
-
-# Ties between segments: a candidate within this of the least value counts as tied, and the one
-# with the smallest arc length wins. Relative part for large values, absolute part (m²) for ~0.
-TIE_RTOL = 1e-12
-TIE_ATOL = 1e-20
-#: Segments per bounding box in the compiled kernels' pruning.
-CHUNK = 8
-
-
-@dataclass(frozen=True, eq=False)
-class PackedGoals:
-    """Goal paths of ``A`` actors padded to the longest one's ``K`` segments."""
-
-    starts: FloatArray  # (A, K, 2) segment start points
-    vectors: FloatArray  # (A, K, 2) segment vectors b - a
-    len2: FloatArray  # (A, K) squared lengths (1 on padding, never 0)
-    lengths: FloatArray  # (A, K)
-    seg_arcs: FloatArray  # (A, K) arc length at each segment start
-    vert_arcs: FloatArray  # (A, K+1) arc length at each vertex, +inf on padding
-    nseg: IntArray  # (A,) number of real segments
-    total: FloatArray  # (A,) path length
-    valid: NDArray[np.bool_]  # (A, K)
-
-    @cached_property
-    def soa(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-        """Start x, y, vector x, y and 1/length² as contiguous (A, 1, K) arrays (numpy path)."""
-
-        def col(x: FloatArray) -> FloatArray:
-            return np.ascontiguousarray(x)[:, None, :]
-
-        return (
-            col(self.starts[..., 0]),
-            col(self.starts[..., 1]),
-            col(self.vectors[..., 0]),
-            col(self.vectors[..., 1]),
-            col(1.0 / self.len2),
-        )
-
-    @cached_property
-    def boxes(self) -> FloatArray:
-        """Bounding boxes (A, C, 4) = (min x, min y, max x, max y) of runs of ``CHUNK`` segments.
-
-        The compiled kernels skip a run whose box is farther than the best candidate so far
-        (an exact pruning: no point of a run is nearer than its box).
-        """
-        a, k = self.lengths.shape
-        c = -(-k // CHUNK)
-        pad = c * CHUNK - k
-        ends = self.starts + self.vectors
-        lo = np.minimum(self.starts, ends)
-        hi = np.maximum(self.starts, ends)
-        valid = self.valid[..., None]
-        lo = np.where(valid, lo, np.inf)
-        hi = np.where(valid, hi, -np.inf)
-        lo = np.pad(lo, ((0, 0), (0, pad), (0, 0)), constant_values=np.inf)
-        hi = np.pad(hi, ((0, 0), (0, pad), (0, 0)), constant_values=-np.inf)
-        lo = lo.reshape(a, c, CHUNK, 2).min(axis=2)
-        hi = hi.reshape(a, c, CHUNK, 2).max(axis=2)
-        return np.ascontiguousarray(np.concatenate((lo, hi), axis=-1))
-
-    @classmethod
-    def single(cls, g: GoalPath) -> PackedGoals:
-        """One path as a batch of one (views of its arrays); cached as ``GoalPath.packed``."""
-        return cls(
-            starts=g.starts[None],
-            vectors=g.vectors[None],
-            len2=(g.lengths * g.lengths)[None],
-            lengths=g.lengths[None],
-            seg_arcs=g.arcs[None, :-1],
-            vert_arcs=g.arcs[None],
-            nseg=np.array([g.num_segments], dtype=np.int64),
-            total=np.array([g.length]),
-            valid=np.ones((1, g.num_segments), dtype=bool),
-        )
-
-    @classmethod
-    def pack(cls, goals: Sequence[GoalPath]) -> PackedGoals:
-        """Pack goal paths (one per actor)."""
-        a = len(goals)
-        if a == 1:
-            return goals[0].packed
-        nseg = np.array([g.num_segments for g in goals], dtype=np.int64)
-        k = int(nseg.max())
-        starts = np.zeros((a, k, 2))
-        # Padding: unit segments along x (finite arithmetic), masked out by ``valid``.
-        vectors = np.zeros((a, k, 2))
-        vectors[..., 0] = 1.0
-        lengths = np.ones((a, k))
-        vert = np.full((a, k + 1), np.inf)
-        valid = np.arange(k)[None, :] < nseg[:, None]
-        for i, g in enumerate(goals):
-            n = g.num_segments
-            starts[i, :n] = g.starts
-            vectors[i, :n] = g.vectors
-            lengths[i, :n] = g.lengths
-            vert[i, : n + 1] = g.arcs
-        return cls(
-            starts=starts,
-            vectors=vectors,
-            len2=lengths * lengths,
-            lengths=lengths,
-            seg_arcs=vert[:, :-1],
-            vert_arcs=vert,
-            nseg=nseg,
-            total=np.array([g.length for g in goals]),
-            valid=valid,
-        )
+__all__ = [
+    "USE_NUMBA",
+    "FloatArray",
+    "IntArray",
+    "PackedGoals",
+    "gather_points",
+    "inv2",
+    "matvec2",
+    "min_mahalanobis",
+    "point_and_normal_at",
+    "project_euclidean",
+    "project_mahalanobis",
+    "quad2",
+    "segment_at_arc",
+]
 
 
-def _first_min(values: FloatArray) -> IntArray:
+def first_min(values: FloatArray, *, exact: bool = False) -> IntArray:
     """Index of the least value over the last axis (segments), ties to the smallest arc length.
 
     For one query point the candidate on segment k has an arc length in
     [arc(a_k), arc(b_k)], so arc lengths never decrease with k: the first tied segment holds
-    the smallest arc (a later one can only equal it, at their shared vertex).
+    the smallest arc (a later one can only equal it, at their shared vertex). Candidates within
+    ``TIE_RTOL``/``TIE_ATOL`` of the least value count as tied, or only equal ones with
+    ``exact`` (``numpy.argmin``'s first minimum).
     """
+    if exact:
+        return np.argmin(values, axis=-1)
     vmin = values.min(axis=-1, keepdims=True)
     return np.argmax(values <= vmin * (1.0 + TIE_RTOL) + TIE_ATOL, axis=-1)
 
@@ -147,6 +56,37 @@ def _pick(values: FloatArray, k: IntArray) -> FloatArray:
     """values[a, n, k[a, n]] for values (A, N, K) and k (A, N)."""
     a, n = k.shape
     return values[np.arange(a)[:, None], np.arange(n)[None, :], k]
+
+
+def clamped_projection(
+    rx: FloatArray,
+    ry: FloatArray,
+    vx: FloatArray,
+    vy: FloatArray,
+    *,
+    norm2: FloatArray | None = None,
+    inv_norm2: FloatArray | None = None,
+) -> tuple[FloatArray, FloatArray]:
+    """Closest point of each segment a + τv, τ ∈ [0, 1], to each point p: τ and the distance².
+
+    τ = clamp(r·v / ‖v‖², 0, 1) and d² = ‖r − τv‖² with r = p − a. Inputs broadcast; ``rx`` and
+    ``ry`` (the components of r) already have the full shape and are overwritten. Give ‖v‖²
+    either as ``norm2`` (divided by) or as ``inv_norm2`` (multiplied by): the goal-path kernels
+    multiply by the 1/‖v‖² that their compiled twins use too, raw polylines divide by vₓ² + v_y².
+    """
+    tmp = np.empty_like(rx)
+    tau = np.multiply(rx, vx)
+    tau += np.multiply(ry, vy, out=tmp)
+    if inv_norm2 is not None:
+        tau *= inv_norm2
+    else:
+        tau /= norm2
+    np.clip(tau, 0.0, 1.0, out=tau)
+    rx -= np.multiply(tau, vx, out=tmp)
+    ry -= np.multiply(tau, vy, out=tmp)
+    d2 = np.multiply(rx, rx, out=rx)
+    d2 += np.multiply(ry, ry, out=tmp)
+    return tau, d2
 
 
 def project_euclidean_np(
@@ -166,18 +106,10 @@ def project_euclidean_np(
     sx, sy, vx, vy, inv_len2 = goals.soa
     rx = points[..., 0:1] - sx  # (A, N, K)
     ry = points[..., 1:2] - sy
-    tmp = np.empty_like(rx)
-    tau = np.multiply(rx, vx)
-    tau += np.multiply(ry, vy, out=tmp)
-    tau *= inv_len2
-    np.clip(tau, 0.0, 1.0, out=tau)
-    rx -= np.multiply(tau, vx, out=tmp)
-    ry -= np.multiply(tau, vy, out=tmp)
-    d2 = np.multiply(rx, rx, out=rx)
-    d2 += np.multiply(ry, ry, out=tmp)
+    tau, d2 = clamped_projection(rx, ry, vx, vy, inv_norm2=inv_len2)
     if not goals.valid.all():
         d2 = np.where(goals.valid[:, None, :], d2, np.inf)
-    k = _first_min(d2)
+    k = first_min(d2)
     return k, _pick(tau, k), _pick(d2, k)
 
 
@@ -229,7 +161,7 @@ def project_mahalanobis_np(
     val += rx
     if not goals.valid.all():
         val = np.where(goals.valid[:, None, :], val, np.inf)
-    k = _first_min(val)
+    k = first_min(val)
     return k, _pick(tau, k), _pick(val, k)
 
 
@@ -264,28 +196,27 @@ def min_mahalanobis_np(
     rx = p[:, :, None, 0] - s[:, None, :, 0]
     ry = p[:, :, None, 1] - s[:, None, :, 1]
     vx, vy = v[:, None, :, 0], v[:, None, :, 1]
-    tmp = np.empty_like(rx)
-    tau = rx * vx
-    tau += np.multiply(ry, vy, out=tmp)
-    tau /= vx * vx + vy * vy
-    np.clip(tau, 0.0, 1.0, out=tau)
-    rx -= np.multiply(tau, vx, out=tmp)
-    ry -= np.multiply(tau, vy, out=tmp)
-    d2 = np.multiply(rx, rx, out=rx)
-    d2 += np.multiply(ry, ry, out=tmp)
+    _, d2 = clamped_projection(rx, ry, vx, vy, norm2=vx * vx + vy * vy)
     if not goals.valid.all():
         d2 = np.where(goals.valid[actors][:, None, :], d2, np.inf)
     return d2.min(axis=(1, 2))
 
 
-def _load_numba() -> Any:
+def _load_numba() -> ModuleType | None:
+    """The compiled kernels, or None when numba is not installed or ``US_CORE_DISABLE_NUMBA``.
+
+    Only numba itself missing falls back to numpy: any other error of the compiled module
+    (a broken install, an import of ours that fails) is raised, never hidden behind the slower
+    path.
+    """
     if os.environ.get("US_CORE_DISABLE_NUMBA", "") not in ("", "0"):
         return None
     try:
-        from us_core import _numba
-    except ImportError:
+        return importlib.import_module("us_core._numba")
+    except ModuleNotFoundError as e:
+        if e.name != "numba":
+            raise
         return None
-    return _numba
 
 
 _NB = _load_numba()
@@ -347,6 +278,31 @@ def point_and_normal_at(goals: PackedGoals, arcs: FloatArray) -> tuple[FloatArra
     pts, _ = gather_points(goals, k, tau)
     u = goals.vectors[rows, k] / seg_len[..., None]
     return pts, np.stack((-u[..., 1], u[..., 0]), axis=-1)
+
+
+def thin_indices(points: FloatArray, min_distance: float) -> IntArray:
+    """Indices kept by the walk of :func:`us_core.geometry.thin` (unvalidated arguments).
+
+    Walking from the first point (always kept), a point closer than ``min_distance`` to the last
+    kept one is dropped. A step of at least ``min_distance`` from a kept point keeps the next
+    one without a second distance, and when every step is that long all points are kept at
+    once. A NaN distance is never ``>= min_distance``, so a NaN point is dropped.
+    """
+    n = points.shape[0]
+    if n < 2:
+        return np.arange(n, dtype=np.int64)
+    steps = np.diff(points, axis=0)
+    step = np.hypot(steps[:, 0], steps[:, 1])
+    far = step >= min_distance
+    if far.all():
+        return np.arange(n, dtype=np.int64)
+    # Sequential by nature: each decision depends on the last kept point.
+    kept = [0]
+    for i in range(1, n):
+        j = kept[-1]
+        if far[i - 1] if j == i - 1 else np.hypot(*(points[i] - points[j])) >= min_distance:
+            kept.append(i)
+    return np.asarray(kept, dtype=np.int64)
 
 
 def inv2(m: FloatArray) -> tuple[FloatArray, FloatArray]:
