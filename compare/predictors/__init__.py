@@ -1,0 +1,59 @@
+"""Short-term predictors behind one interface: the kinematic model and a learned one.
+
+- :mod:`compare.predictors.base`: the :class:`Predictor` interface (``fit``, ``predict``,
+  ``describe``, ``save``/``load``) and the name → class registry;
+- :mod:`compare.predictors.kinematic`: :class:`KinematicModel`, the CTRA predictor of
+  :mod:`compare.predictor`;
+- :mod:`compare.predictors.knn`: :class:`KnnPredictor`, nearest-neighbour retrieval among the
+  training windows, modes by clustering, covariances calibrated on held-out windows;
+- :mod:`compare.predictors.windows`: window identities, the leakage guard and the splits;
+- :mod:`compare.predictors.evaluate`: accuracy and calibration per horizon.
+"""
+
+from compare.predictors.base import (
+    PREDICTORS,
+    Predictor,
+    fit_predictor,
+    load_predictor,
+    predictor_class,
+    predictor_names,
+)
+from compare.predictors.evaluate import (
+    HORIZONS,
+    TARGET_1SIGMA,
+    TARGET_2SIGMA,
+    PredictionMetrics,
+    closest_mode,
+    evaluate_modes,
+    evaluate_predictor,
+)
+from compare.predictors.kinematic import KinematicModel
+from compare.predictors.knn import KnnPredictor
+from compare.predictors.windows import (
+    TrainingWindows,
+    check_no_leakage,
+    split_scenarios,
+    window_span,
+)
+
+__all__ = [
+    "HORIZONS",
+    "PREDICTORS",
+    "TARGET_1SIGMA",
+    "TARGET_2SIGMA",
+    "KinematicModel",
+    "KnnPredictor",
+    "PredictionMetrics",
+    "Predictor",
+    "TrainingWindows",
+    "check_no_leakage",
+    "closest_mode",
+    "evaluate_modes",
+    "evaluate_predictor",
+    "fit_predictor",
+    "load_predictor",
+    "predictor_class",
+    "predictor_names",
+    "split_scenarios",
+    "window_span",
+]
