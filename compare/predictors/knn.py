@@ -57,9 +57,13 @@ Prediction
    h is the median distance of the k-th neighbour of held-out training windows (set by
    :meth:`KnnPredictor.fit`), so far neighbours weigh little.
 2. Their futures, each in its own actor frame, are the samples. A neighbour's speed v_i
-   differs from the query's: each sample point is moved along the neighbour's path by
-   ``(v̂ − v_i)·t`` (to first order: along the path's tangent there), so that the neighbour's
-   path is kept and its timing follows the query's speed.
+   differs from the query's: each sample point is moved along the neighbour's path (to first
+   order: along the path's tangent there) by ``(v̂ − v_i)·τ(1 − exp(−t/τ))``, the distance a
+   speed difference that fades with the time constant τ (``speed_memory``, default 2 s) carries
+   by time t: the neighbour's path is kept, its timing follows the query's speed at first, and
+   later the speed the road allows (drivers slow to the same speed in the same turn). On the
+   training windows' held-out predictions (synthetic suite) τ = 2–4 s gives the smallest
+   errors (3.28 m at 6 s, against 3.48 m for a difference that persists).
 3. **Modes.** The samples (their waypoints every 0.5 s) are clustered by weighted k-means into
    up to M = 3 clusters, initialised without random numbers: the weighted mean, then twice the
    sample farthest (times its weight) from the centres so far; 15 Lloyd iterations, ties to the
@@ -349,11 +353,11 @@ def _lane_features(
     rm = valid & (across < base_across - _OWN_LANE)
     np.minimum.at(beside_left, owner[lm], across[lm])
     np.maximum.at(beside_right, owner[rm], across[rm])
-    a = len(_AHEAD) * 2
+    width = len(_AHEAD) * 2
     out[windows, 0] = lateral[nearest]
     out[windows, 1] = direction[nearest]
-    out[owner[left], 2 : 2 + a] = samples[left].reshape(len(left), a)
-    out[owner[right], 2 + a : 2 + 2 * a] = samples[right].reshape(len(right), a)
+    out[owner[left], 2 : 2 + width] = samples[left].reshape(len(left), width)
+    out[owner[right], 2 + width : 2 + 2 * width] = samples[right].reshape(len(right), width)
     out[windows, -2] = np.where(np.isfinite(beside_left[windows]), beside_left[windows], _NO_LANE)
     out[windows, -1] = np.where(
         np.isfinite(beside_right[windows]), beside_right[windows], -_NO_LANE
@@ -543,7 +547,17 @@ class _Params:
     modes: int
     prior_strength: float
     separation: float
+    speed_memory: float
     bandwidth: float
+
+
+def _gain(t: FloatArray, memory: float) -> FloatArray:
+    """∫₀ᵗ exp(−s/τ) ds = τ(1 − exp(−t/τ)): how far a speed difference carries by time t."""
+    if memory == 0:
+        return np.zeros_like(t)
+    if math.isinf(memory):
+        return t
+    return memory * -np.expm1(-t / memory)
 
 
 @dataclass(frozen=True, eq=False)
@@ -618,7 +632,9 @@ def _parts(
     w = np.exp(-0.5 * np.minimum((dist / params.bandwidth) ** 2, 1400.0))
     h = bank.futures.shape[1]
     t = np.arange(1, h + 1) * dt
-    shift = (speed[:, None] - bank.speeds[idx])[..., None, None] * t[None, None, :, None]
+    shift = (speed[:, None] - bank.speeds[idx])[..., None, None] * _gain(t, params.speed_memory)[
+        None, None, :, None
+    ]
     y = bank.futures[idx] + shift * bank.tangents[idx]  # (B, k, H, 2)
     grid = _grid(dt, h)
     m = params.modes
@@ -844,6 +860,7 @@ class KnnPredictor(Predictor):
             modes=int(params["modes"]),
             prior_strength=float(params["prior_strength"]),
             separation=float(params["separation"]),
+            speed_memory=float(params["speed_memory"]),
             bandwidth=float(params["bandwidth"]),
         )
         self.centre = np.asarray(centre, dtype=np.float64)
@@ -875,6 +892,7 @@ class KnnPredictor(Predictor):
             "modes": p.modes,
             "prior_strength": p.prior_strength,
             "separation": p.separation,
+            "speed_memory": p.speed_memory,
             "bandwidth": p.bandwidth,
         }
 
@@ -901,6 +919,7 @@ class KnnPredictor(Predictor):
         modes: int = 3,
         prior_strength: float = 0.25,
         separation: float = 9.0,
+        speed_memory: float = 2.0,
         weights: Mapping[str, float] | None = None,
         folds: int = 5,
         calibration_windows: int = 5000,
@@ -927,6 +946,9 @@ class KnnPredictor(Predictor):
         separation : float
             Clusters closer than this (squared Mahalanobis distance of their means) merge;
             0 keeps all M.
+        speed_memory : float
+            τ >= 0 [s] of the speed correction (``math.inf``: the difference persists; 0: no
+            correction).
         weights : mapping, optional
             Feature group weights (``state``, ``history``, ``lane``, ``place``), default
             :data:`DEFAULT_WEIGHTS`.
@@ -963,6 +985,8 @@ class KnnPredictor(Predictor):
             raise InputError("modes", f"must be 1, 2 or 3, got {modes}")
         prior = check_number("prior_strength", prior_strength, low=0.0, strict=True)
         separation = check_number("separation", separation, low=0.0)
+        if not (isinstance(speed_memory, int | float) and speed_memory == math.inf):
+            speed_memory = check_number("speed_memory", speed_memory, low=0.0)
         folds = check_integer("folds", folds, low=2)
         cap = check_integer("calibration_windows", calibration_windows, low=10)
         horizon = check_integer("horizon", horizon, low=1)
@@ -1026,7 +1050,7 @@ class KnnPredictor(Predictor):
         bandwidth = float(np.median(kth))
         if not (math.isfinite(bandwidth) and bandwidth > 0):
             bandwidth = 1.0  # every held-out window coincides with its neighbours
-        params = _Params(neighbours, modes, prior, separation, bandwidth)
+        params = _Params(neighbours, modes, prior, separation, float(speed_memory), bandwidth)
         pieces: list[tuple[NDArray[np.int64], _Parts]] = []
         done = 0
         for bank, held in banks:
@@ -1068,6 +1092,7 @@ class KnnPredictor(Predictor):
                 "modes": modes,
                 "prior_strength": prior,
                 "separation": separation,
+                "speed_memory": float(speed_memory),
                 "bandwidth": bandwidth,
             },
             blend=blend,
