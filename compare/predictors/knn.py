@@ -85,9 +85,10 @@ Prediction
    kinematic prediction. β_t ∈ [0, 1] per waypoint is fitted on held-out training windows
    (step 7): the value on a grid of 0.05 with the smallest mean error of the best mode at t
    (ties to the larger). Where the kinematic model extrapolates the current state better than
-   the neighbours (often the first second) β_t is small. The kinematic prior is propagated on
-   the 0.5 s grid and interpolated (means: a cubic spline through the state at t = 0;
-   covariances: linearly), which keeps a prediction under 1 ms.
+   the neighbours (often the first second) β_t is small. The kinematic prior is propagated at
+   0.1–0.4 s and every 0.5 s and interpolated by a cubic spline (the means, and the Cholesky
+   factors of the covariances, so that they stay positive semidefinite): within 2 cm and 5 % of
+   the full propagation, and a prediction stays under 1 ms.
 6. **Probabilities** ``p_c ∝ n_c + n0/M'`` over the M' modes kept.
 7. **Calibration.** ``Σ_c(t) ← s_t²·(Σ_c(t) + f_t²·I)``, with (s_t, f_t) per waypoint fitted on
    held-out training windows so that the ground truth lies inside the 1σ and 2σ ellipses of
@@ -314,19 +315,27 @@ def _lane_features(
     hits = np.flatnonzero(dist == dmin[seg_cand])
     _, first = np.unique(seg_cand[hits], return_index=True)
     best = hits[first]
-    cum = np.cumsum(ll)
-    base = np.concatenate(([0.0], cum))[seg_off[:-1]]  # arc before each candidate
-    length = cum[seg_off[1:] - 1] - base
-    s0 = cum[best] - ll[best] - base + tau[best] * ll[best]
+    # Arc lengths per candidate (never summed across candidates or windows: a window's features
+    # do not depend on the others in its batch).
+    cum = np.concatenate(
+        [np.cumsum(ll[a:b]) for a, b in zip(seg_off[:-1], seg_off[1:], strict=True)]
+    )
+    length = cum[seg_off[1:] - 1]
+    s0 = cum[best] - ll[best] + tau[best] * ll[best]
     tangent = vec[best] / safe[best, None]
     rel = -foot[best]  # the actor (origin) relative to its projection
     lateral = tangent[:, 0] * rel[:, 1] - tangent[:, 1] * rel[:, 0]
     direction = np.arctan2(tangent[:, 1], tangent[:, 0])
     target = s0[:, None] + np.array(_AHEAD)  # (n, A)
     inside = np.minimum(target, length[:, None])
-    k = np.searchsorted(cum, base[:, None] + inside, side="left")
-    k = np.clip(k, seg_off[:-1, None], seg_off[1:, None] - 1)
-    u = np.clip((base[:, None] + inside - (cum[k] - ll[k])) / safe[k], 0.0, 1.0)
+    k = np.stack(
+        [
+            a + np.searchsorted(cum[a:b], inside[j], side="left")
+            for j, (a, b) in enumerate(zip(seg_off[:-1], seg_off[1:], strict=True))
+        ]
+    )
+    k = np.minimum(k, seg_off[1:, None] - 1)
+    u = np.clip((inside - (cum[k] - ll[k])) / safe[k], 0.0, 1.0)
     last = seg_off[1:] - 1
     last_dir = vec[last] / safe[last, None]
     samples = start[k] + u[..., None] * vec[k]
@@ -471,6 +480,12 @@ def _grid(dt: float, horizon: int) -> NDArray[np.int64]:
     return np.arange(k - 1, horizon, k)
 
 
+def _prior_knots(dt: float, horizon: int) -> NDArray[np.int64]:
+    """Waypoints where the kinematic prior is propagated: the first 0.5 s, then every 0.5 s."""
+    grid = _grid(dt, horizon)
+    return np.union1d(np.arange(min(int(grid[0]), horizon)), grid)
+
+
 def _kmeans(x: FloatArray, w: FloatArray, modes: int) -> NDArray[np.int64]:
     """Weighted k-means of (B, k, D) samples: labels (B, k) (module docstring, step 3)."""
     b, k, _ = x.shape
@@ -579,39 +594,35 @@ def _kinematic_prior(
     m = frames.estimates[rows].copy()
     m[:, :3] = 0.0  # the actor frame: origin and heading zero
     times = kin.times
-    coarse = times[_grid(kin.dt, kin.horizon)]
+    coarse = times[_prior_knots(kin.dt, kin.horizon)]
     if len(coarse) == len(times) or not math.isclose(float(coarse[-1]), float(times[-1])):
         mu, cov, _ = kin.propagate(m, frames.covariances[rows], frames.spreads[rows])
         return mu, cov
     mu, cov, _ = kin.propagate(m, frames.covariances[rows], frames.spreads[rows], times=coarse)
-    spline, left, right, u = _interpolation(kin.dt, kin.horizon)
+    spline = _interpolation(kin.dt, kin.horizon)
     # The means: the cubic spline through (0, 0) and the coarse means, as one linear map.
     means = np.einsum("tj,bmjd->bmtd", spline[:, 1:], mu)
-    var0 = frames.covariances[rows][:, 0, 0]
-    c0 = var0[:, None, None, None, None] * np.broadcast_to(np.eye(2), cov.shape[:2] + (1, 2, 2))
-    cov0 = np.concatenate([c0, cov], axis=2)
-    covs = cov0[:, :, left] * (1.0 - u) + cov0[:, :, right] * u
-    return means, covs
+    # The covariances: the same spline through their Cholesky factors (the standard deviations
+    # grow smoothly, about linearly in t; the variances do not), and Σ = F·Fᵀ stays positive
+    # semidefinite whatever the spline does.
+    chol = np.linalg.cholesky(cov)
+    sd0 = np.sqrt(frames.covariances[rows][:, 0, 0])  # the position's σ at t = 0
+    c0 = sd0[:, None, None, None, None] * np.broadcast_to(np.eye(2), cov.shape[:2] + (1, 2, 2))
+    factors = np.einsum("tj,bmjxy->bmtxy", spline, np.concatenate([c0, chol], axis=2))
+    return means, factors @ np.swapaxes(factors, -1, -2)
 
 
 @functools.lru_cache(maxsize=8)
-def _interpolation(
-    dt: float, horizon: int
-) -> tuple[FloatArray, NDArray[np.int64], NDArray[np.int64], FloatArray]:
-    """From t = 0 and the 0.5 s grid to every waypoint, read-only (shared by every call).
+def _interpolation(dt: float, horizon: int) -> FloatArray:
+    """The cubic spline from t = 0 and the prior's knots to every waypoint, as a matrix.
 
-    The cubic spline's matrix (H, G + 1), and the knots and weights of the linear interpolation.
+    Shape (H, K + 1); read-only, shared by every call.
     """
     times = np.arange(1, horizon + 1) * dt
-    knots = np.concatenate(([0.0], times[_grid(dt, horizon)]))
-    spline = CubicSpline(knots, np.eye(len(knots)), axis=0)(times)  # (H, G + 1)
-    left = np.clip(np.searchsorted(knots, times, side="right") - 1, 0, len(knots) - 2)
-    u = ((times - knots[left]) / (knots[left + 1] - knots[left]))[:, None, None]
-    for a in (spline, left, u):
-        a.setflags(write=False)
-    right = left + 1
-    right.setflags(write=False)
-    return spline, left, right, u
+    knots = np.concatenate(([0.0], times[_prior_knots(dt, horizon)]))
+    spline = CubicSpline(knots, np.eye(len(knots)), axis=0)(times)
+    spline.setflags(write=False)
+    return spline
 
 
 def _parts(

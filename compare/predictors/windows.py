@@ -176,7 +176,7 @@ def _overlaps(train: TrainingWindows, scenario: Scenario) -> str | None:
             j = int(same[0])
             return (
                 f"{key!r} has no known span and shares recording {recording!r} with "
-                f"{train.keys[j]!r}"
+                f"{str(train.keys[j])!r}"
             )
         unknown = a == _UNKNOWN
         inter = unknown | ((a <= last) & (b >= first))
@@ -184,11 +184,11 @@ def _overlaps(train: TrainingWindows, scenario: Scenario) -> str | None:
             j = int(same[np.flatnonzero(inter)[0]])
             return (
                 f"{key!r} (frames {first}..{last} of {recording!r}) overlaps training window "
-                f"{train.keys[j]!r}"
+                f"{str(train.keys[j])!r}"
             )
     hit = np.flatnonzero(train.fingerprints == _fingerprint(scenario))
     if hit.size:
-        return f"{key!r} has the same history as training window {train.keys[int(hit[0])]!r}"
+        return f"{key!r} has the same history as training window {str(train.keys[int(hit[0])])!r}"
     return None
 
 
