@@ -26,7 +26,7 @@ its group's weight (``weights``, default :data:`DEFAULT_WEIGHTS`):
 ``history`` (4)
     The positions 1 s and 0.5 s before t = 0 in the actor frame: the shape of the last second
     (a turn under way, a lateral drift) beyond what three numbers say.
-``lane`` (12)
+``lane`` (16)
     The local lane geometry, from the scenario's candidate goal paths
     (:attr:`~compare.scenario.Scenario.candidates`, built from the map and the state at t = 0
     only; the chosen goal, which the oracle picks from the future, is not used). Each candidate
@@ -34,11 +34,11 @@ its group's weight (``weights``, default :data:`DEFAULT_WEIGHTS`):
     actor's own lane are those whose distance at the projection is within 1 m of the nearest
     one's. Features: the actor's signed lateral offset from the nearest candidate (positive:
     the actor is left of it) and the candidate's direction at the projection relative to the
-    actor's heading; the points 15 m and 35 m ahead of the projection (x, y in the actor frame;
-    past a path's end, straight on along its last segment) of the own-lane candidate that
-    turns most to the left and of the one that turns most to the right (by their direction
-    35 m ahead) — at an intersection, which turns the lane allows and where they begin, on a
-    road its curvature; and the lateral positions of the nearest candidate lanes beside the
+    actor's heading; the points 15, 35 and 60 m ahead of the projection (x, y in the actor
+    frame; past a path's end, straight on along its last segment) of the own-lane candidate
+    that turns most to the left and of the one that turns most to the right (by their
+    direction 60 m ahead) — at an intersection, which turns the lane allows and where they
+    begin, on a road its curvature; and the lateral positions of the nearest candidate lanes beside the
     actor's, on the left and on the right (±6 m where there is none): where a lane change can
     go. Without candidates the lane is a straight line through the actor along its heading,
     with no lane beside it.
@@ -66,8 +66,8 @@ Prediction
    errors (3.28 m at 6 s, against 3.48 m for a difference that persists).
 3. **Modes.** The samples (their waypoints every 0.5 s) are clustered by weighted k-means into
    up to M = 3 clusters, initialised without random numbers: the weighted mean, then twice the
-   sample farthest (times its weight) from the centres so far; 15 Lloyd iterations, ties to the
-   lower cluster. Then, while the closest pair of clusters has a separation
+   sample farthest (times its weight) from the centres so far; at most 15 Lloyd iterations,
+   ties to the lower cluster. Then, while the closest pair of clusters has a separation
    ``max_t (m_a − m_b)ᵀ ((S_a + S_b)/2 + 0.01 I)⁻¹ (m_a − m_b)`` (over the 0.5 s grid) below
    ``separation`` (default 9: means within 3σ at every time), they are merged: a mode is only
    kept apart where the neighbours' futures really split. Empty clusters are dropped.
@@ -88,7 +88,7 @@ Prediction
    the neighbours (often the first second) β_t is small. The kinematic prior is propagated at
    0.1–0.4 s and every 0.5 s and interpolated by a cubic spline (the means, and the Cholesky
    factors of the covariances, so that they stay positive semidefinite): within 2 cm and 5 % of
-   the full propagation, and a prediction stays under 1 ms.
+   the full propagation at a quarter of its cost.
 6. **Probabilities** ``p_c ∝ n_c + n0/M'`` over the M' modes kept.
 7. **Calibration.** ``Σ_c(t) ← s_t²·(Σ_c(t) + f_t²·I)``, with (s_t, f_t) per waypoint fitted on
    held-out training windows so that the ground truth lies inside the 1σ and 2σ ellipses of
@@ -103,10 +103,15 @@ Only the training windows' futures are read: a query's future is never looked at
 prediction use no random numbers: the same windows and options give bit-identical arrays,
 and a query gets the same modes alone or in any batch.
 
-**Measured** (``synthetic_suite`` seed 0, 200 scenes per kind, against seed 1, 100 per kind):
-the closest mode is off by 0.26 / 1.26 / 3.42 m at 1 / 3 / 6 s (the kinematic predictor: 0.49 /
-3.54 / 13.08 m on seed 1, 40 per kind); the ellipses hold 0.40–0.45 (1σ) and 0.84–0.87 (2σ) of
-the ground truth.
+**Measured** (fitted on ``synthetic_suite`` seed 0, 200 scenes per kind; evaluated on seed 1,
+100 per kind, :mod:`compare.predictors.evaluate`): the closest mode is off by 0.27 / 1.21 /
+3.08 m at 1 / 3 / 6 s (the kinematic predictor: 0.51 / 3.68 / 13.21 m), minADE over the 6 s
+1.33 m (4.70 m); its ellipses hold 0.40–0.43 of the ground truth at 1σ and 0.85–0.88 at 2σ
+(targets 0.393 and 0.865; seeds 3 and 4 alike). On the Argoverse 2 sample (three logs, each
+predicted by a model of the other two, 192 windows) the closest mode is off by 0.41 / 2.32 /
+8.09 m (kinematic 0.38 / 2.59 / 9.33 m) and too sure beyond 1 s (0.70–0.80 inside 2σ): two
+logs of another city are little to learn from. Fitting 40,000 windows takes about 15–30 s on
+one core; a prediction about 0.8 ms per actor in batches (``benchmarks/bench_predictors.py``).
 
 Examples
 --------
@@ -249,10 +254,55 @@ class _Frames:
 
 
 def _frames(kin: KinematicPredictor, scenarios: Sequence[Scenario]) -> _Frames:
-    est = [kin.estimate(s.history) for s in scenarios]
-    mean = np.stack([e.mean for e in est]) if est else np.zeros((0, 6))
-    cov = np.stack([e.covariance(kin.noise) for e in est]) if est else np.zeros((0, 6, 6))
-    spreads = np.array([e.mode_spread(kin.noise) for e in est], dtype=float)
+    """The kinematic state estimates of the windows, vectorised over them.
+
+    The same estimate as :meth:`KinematicPredictor.estimate` (:func:`compare.predictor.fit_state`:
+    least squares polynomials of the last speeds and unwrapped headings) and the same state
+    covariance and mode spread (:class:`compare.predictor.StateEstimate`), computed for all
+    windows with one history length at once; a test holds the two to 1e-12.
+    """
+    n = len(scenarios)
+    mean = np.zeros((n, 6))
+    fit_cov = np.zeros((n, 6, 6))
+    by_length: dict[int, list[int]] = {}
+    for i, s in enumerate(scenarios):
+        by_length.setdefault(len(s.history.xy), []).append(i)
+    (w_v, d_v), (w_h, d_h) = kin.speed_fit, kin.heading_fit
+    for total, rows in by_length.items():
+        idx = np.array(rows)
+        n_v = int(min(total, max(2, round(w_v / kin.dt) + 1)))
+        n_h = int(min(total, max(2, round(w_h / kin.dt) + 1)))
+        heading = np.stack([np.asarray(scenarios[i].history.heading, float)[-n_h:] for i in rows])
+        speed = np.stack([np.asarray(scenarios[i].history.speed, float)[-n_v:] for i in rows])
+        psi, cov_psi = _poly_fits(np.unwrap(heading, axis=1), kin.dt, d_h)
+        vel, cov_vel = _poly_fits(speed, kin.dt, d_v)
+        mean[idx, :2] = np.stack([np.asarray(scenarios[i].history.xy, float)[-1] for i in rows])
+        mean[idx, 2], mean[idx, 4] = psi[:, 0], psi[:, 1]
+        mean[idx, 3], mean[idx, 5] = vel[:, 0], vel[:, 1]
+        # (ψ, ω) are state entries 2 and 4; (v, a) are 3 and 5.
+        fit_cov[np.ix_(idx, [2, 4], [2, 4])] = cov_psi
+        fit_cov[np.ix_(idx, [3, 5], [3, 5])] = cov_vel
+    noise = kin.noise
+    var = np.tile(
+        np.array(
+            [
+                noise.position,
+                noise.position,
+                noise.heading,
+                noise.speed,
+                noise.yaw_rate,
+                noise.acceleration,
+            ]
+        )
+        ** 2,
+        (n, 1),
+    )
+    var[:, 4] += (noise.yaw_rate_relative * mean[:, 4]) ** 2
+    var[:, 5] += (noise.acceleration_relative * mean[:, 5]) ** 2
+    cov = fit_cov.copy()
+    cov[:, :2, :2] = 0.0  # the position's share is σ_p² alone
+    cov[:, np.arange(6), np.arange(6)] += var
+    spreads = np.hypot(noise.mode_yaw_rate, noise.mode_yaw_rate_relative * mean[:, 4])
     return _Frames(
         origin=mean[:, :2].copy(),
         heading=mean[:, 2].copy(),
@@ -261,6 +311,26 @@ def _frames(kin: KinematicPredictor, scenarios: Sequence[Scenario]) -> _Frames:
         covariances=cov,
         spreads=spreads,
     )
+
+
+def _poly_fits(values: FloatArray, dt: float, degree: int) -> tuple[FloatArray, FloatArray]:
+    """Least squares polynomials of (A, n) values at τ = (1−n..0)·dt, all rows at once.
+
+    Per row: the value and slope at τ = 0 (A, 2) and their covariance (A, 2, 2), the residual
+    variance times the first block of (XᵀX)⁻¹; the degree drops to n − 1 at most. Sums run
+    along the last axis, row by row, so that a row's result does not depend on the others.
+    """
+    n = values.shape[1]
+    deg = min(degree, n - 1)
+    tau = (np.arange(n) - (n - 1)) * dt
+    x = tau[:, None] ** np.arange(deg + 1)  # (n, deg + 1): columns 1, τ, τ²
+    inv = np.linalg.inv(x.T @ x)
+    xtv = (values[:, None, :] * x.T[None]).sum(axis=2)  # (A, deg + 1)
+    b = (xtv[:, None, :] * inv[None]).sum(axis=2)
+    fitted = (b[:, None, :] * x[None]).sum(axis=2)  # (A, n)
+    dof = n - deg - 1
+    var = ((values - fitted) ** 2).sum(axis=1) / dof if dof > 0 else np.zeros(len(values))
+    return b[:, :2], var[:, None, None] * inv[None, :2, :2]
 
 
 def _to_actor(points: FloatArray, origin: FloatArray, heading: float) -> FloatArray:

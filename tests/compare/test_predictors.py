@@ -209,6 +209,35 @@ def test_the_interpolated_prior_is_the_kinematic_prediction(small_model, queries
     assert (gap <= 0.06 * np.abs(full_cov).max(axis=(-2, -1))).all()
 
 
+def test_the_vectorised_state_estimates_are_the_kinematic_predictors(queries, small) -> None:
+    from compare.predictors.knn import _frames
+
+    kin = KinematicPredictor()
+    short = small[0].replace(
+        history=type(small[0].history)(
+            *(
+                np.asarray(a)[-8:]
+                for a in (
+                    small[0].history.xy,
+                    small[0].history.heading,
+                    small[0].history.speed,
+                    small[0].history.acceleration,
+                    small[0].history.yaw_rate,
+                )
+            )
+        )
+    )
+    windows = [*queries, short, *small[:3]]  # two history lengths
+    frames = _frames(kin, windows)
+    for i, s in enumerate(windows):
+        e = kin.estimate(s.history)
+        np.testing.assert_allclose(frames.estimates[i], e.mean, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(
+            frames.covariances[i], e.covariance(kin.noise), rtol=1e-9, atol=1e-12
+        )
+        assert math.isclose(frames.spreads[i], e.mode_spread(kin.noise), rel_tol=1e-12)
+
+
 def test_fitting_is_deterministic(small, small_model, queries) -> None:
     again = KnnPredictor.fit(small, neighbours=8)
     a, b = small_model._to_arrays(), again._to_arrays()
