@@ -38,10 +38,10 @@ its group's weight (``weights``, default :data:`DEFAULT_WEIGHTS`):
     frame; past a path's end, straight on along its last segment) of the own-lane candidate
     that turns most to the left and of the one that turns most to the right (by their
     direction 60 m ahead) — at an intersection, which turns the lane allows and where they
-    begin, on a road its curvature; and the lateral positions of the nearest candidate lanes beside the
-    actor's, on the left and on the right (±6 m where there is none): where a lane change can
-    go. Without candidates the lane is a straight line through the actor along its heading,
-    with no lane beside it.
+    begin, on a road its curvature; and the lateral positions of the nearest candidate lanes
+    beside the actor's, on the left and on the right (±6 m where there is none): where a lane
+    change can go. Without candidates the lane is a straight line through the actor along its
+    heading, with no lane beside it.
 ``place`` (4, off unless ``weights["place"] > 0``)
     The position and heading (cos, sin) at t = 0 in the map frame: for a model of one site
     (one intersection recorded many times), where on the map the actor is. Such a model is
