@@ -311,7 +311,8 @@ def split_scenarios(
             side[idx] = np.where(a > cut, 1, np.where(b <= cut, 0, -1))
     if whole:
         order = np.random.default_rng(seed).permutation(len(whole))
-        count = max(1, round(fraction * len(whole))) if len(whole) > 1 else 0
+        # At least one group to each side when there are two or more.
+        count = min(len(whole) - 1, max(1, round(fraction * len(whole))))
         held = {whole[int(j)] for j in order[:count]}
         chosen = set(whole)
         for i, g in enumerate(groups):
