@@ -577,7 +577,7 @@ def _kmeans(x: FloatArray, w: FloatArray, modes: int) -> NDArray[np.int64]:
         labels = new_labels
         one = (labels[..., None] == np.arange(cen.shape[1])) * w[..., None]  # (B, k, M)
         mass = one.sum(axis=1)  # (B, M)
-        new = np.einsum("bkm,bkd->bmd", one, x) / np.maximum(mass, 1e-300)[..., None]
+        new = (np.swapaxes(one, 1, 2) @ x) / np.maximum(mass, 1e-300)[..., None]
         cen = np.where(mass[..., None] > 0, new, cen)
     return labels
 
@@ -593,7 +593,9 @@ def _merge(
     src_of = np.array([j for _, j in pairs])
     dst_of = np.array([i for i, _ in pairs])
     g = x.shape[2]
-    ref = np.einsum("bk,bkgd->bgd", w, x) / w.sum(axis=1)[:, None, None]
+    ref = (w[:, None, :] @ x.reshape(b, x.shape[1], -1)).reshape(b, g, 2) / w.sum(axis=1)[
+        :, None, None
+    ]
     xc = x - ref[:, None]
     prods = np.concatenate([xc, xc[..., :1] * xc, xc[..., 1:] * xc[..., 1:]], axis=-1)
     prods = prods.reshape(b, x.shape[1], g * 5)
@@ -671,14 +673,15 @@ def _kinematic_prior(
     mu, cov, _ = kin.propagate(m, frames.covariances[rows], frames.spreads[rows], times=coarse)
     spline = _interpolation(kin.dt, kin.horizon)
     # The means: the cubic spline through (0, 0) and the coarse means, as one linear map.
-    means = np.einsum("tj,bmjd->bmtd", spline[:, 1:], mu)
+    means = spline[:, 1:] @ mu
     # The covariances: the same spline through their Cholesky factors (the standard deviations
     # grow smoothly, about linearly in t; the variances do not), and Σ = F·Fᵀ stays positive
     # semidefinite whatever the spline does.
     chol = np.linalg.cholesky(cov)
     sd0 = np.sqrt(frames.covariances[rows][:, 0, 0])  # the position's σ at t = 0
     c0 = sd0[:, None, None, None, None] * np.broadcast_to(np.eye(2), cov.shape[:2] + (1, 2, 2))
-    factors = np.einsum("tj,bmjxy->bmtxy", spline, np.concatenate([c0, chol], axis=2))
+    stacked = np.concatenate([c0, chol], axis=2)
+    factors = (spline @ stacked.reshape(stacked.shape[:3] + (4,))).reshape(means.shape[:3] + (2, 2))
     return means, factors @ np.swapaxes(factors, -1, -2)
 
 
@@ -728,7 +731,7 @@ def _parts(
     safe = np.maximum(mass, 1e-300)
     # Moments about the neighbours' weighted mean (small numbers: no cancellation): x, y,
     # xx, xy, yy per waypoint, all clusters in one product.
-    ref = np.einsum("bk,bkhd->bhd", w, y) / w.sum(axis=1)[:, None, None]
+    ref = (w[:, None, :] @ y.reshape(b, k, h * 2)).reshape(b, h, 2) / w.sum(axis=1)[:, None, None]
     yc = y - ref[:, None]
     prods = np.concatenate([yc, yc[..., :1] * yc, yc[..., 1:] * yc[..., 1:]], axis=-1)
     mom = (wm @ prods.reshape(b, k, h * 5)).reshape(b, m, h, 5) / safe[..., None, None]
