@@ -280,8 +280,9 @@ def _frames(kin: KinematicPredictor, scenarios: Sequence[Scenario]) -> _Frames:
         mean[idx, 2], mean[idx, 4] = psi[:, 0], psi[:, 1]
         mean[idx, 3], mean[idx, 5] = vel[:, 0], vel[:, 1]
         # (ψ, ω) are state entries 2 and 4; (v, a) are 3 and 5.
-        fit_cov[np.ix_(idx, [2, 4], [2, 4])] = cov_psi
-        fit_cov[np.ix_(idx, [3, 5], [3, 5])] = cov_vel
+        turn, along = np.array([2, 4]), np.array([3, 5])
+        fit_cov[np.ix_(idx, turn, turn)] = cov_psi
+        fit_cov[np.ix_(idx, along, along)] = cov_vel
     noise = kin.noise
     var = np.tile(
         np.array(
