@@ -13,6 +13,16 @@ steps cycle; :meth:`BandedKKT.refine` reports failure rather than guess.
 The variables are reordered per waypoint (y_tx, y_ty, τ_t), which makes P banded (bandwidth 6
 with smoothness); the system is solved with LAPACK's banded Cholesky, whose factor is kept
 for a re-solve with the same P and active set.
+
+General bounds and order (monotone progress, CONTRACT §3): :meth:`BandedKKT.refine` also takes
+per-τ bounds lo_t ≤ τ_t ≤ hi_t (the anchor's bound on τ_1) and order pairs τ_s ≤ τ_u (two goal
+points on one segment). The bounds go through the same steps; when pairs are given and the
+bounds-only optimum breaks one, the primal active-set method takes the pairs in its working set
+as equalities, solved by the range-space method: with the banded factor of P (fixed variables
+as identity rows), Z = P⁻¹Cᵀ for the m active pairs C (m more banded solves) and the dense m×m
+Schur complement CZ, so the band is never widened. The working set is kept linearly
+independent (bounds and pairs form a forest on the τ's and a ground node), and the result
+carries it (:class:`Working`) to warm-start the next solve with the same constraints.
 """
 
 from __future__ import annotations
@@ -29,7 +39,7 @@ from numpy.typing import NDArray
 
 from formulations import build
 
-__all__ = ["BandedKKT", "KKTLayout", "Refined", "banded_kkt", "layout"]
+__all__ = ["BandedKKT", "KKTLayout", "Refined", "Working", "banded_kkt", "layout"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -40,6 +50,13 @@ _BAND = 6
 _KKT_TOL = 1e-10
 # A τ whose diagonal of P is below this (λ_t = 0) does not enter J and is kept where it is.
 _INERT = 1e-300
+# A τ this close to a bound (or two τ's of a pair this close) counts as on it in a working set.
+_ON = 1e-12
+# Projected Newton: the largest ε of the binding set [τ units], the Armijo fraction and the
+# smallest step of the backtracking search.
+_BINDING = 1e-2
+_ARMIJO = 1e-4
+_MIN_STEP = 1e-12
 
 
 _PBTRF: Any = scipy.linalg.lapack.get_lapack_funcs("pbtrf", (np.zeros(1),))
@@ -47,13 +64,43 @@ _PBTRS: Any = scipy.linalg.lapack.get_lapack_funcs("pbtrs", (np.zeros(1),))
 
 
 @dataclass(frozen=True, eq=False)
+class Working:
+    """A working set of the τ constraints: which bounds and order pairs hold as equalities.
+
+    Attributes
+    ----------
+    lower, upper : (H,) bool
+        τ_t at its lower / upper bound.
+    pairs : (m,) bool
+        Order pair i (τ_s ≤ τ_u) active.
+    """
+
+    lower: NDArray[np.bool_]
+    upper: NDArray[np.bool_]
+    pairs: NDArray[np.bool_]
+
+
+@dataclass(frozen=True, eq=False)
 class Refined:
-    """Outcome of :meth:`BandedKKT.refine`: x (original order) and whether KKT holds."""
+    """Outcome of :meth:`BandedKKT.refine`: x (original order) and whether KKT holds.
+
+    ``duals`` are the multipliers of the τ bounds in OSQP's sign (−∂J/∂τ net of the pairs:
+    > 0 at an upper bound, < 0 at a lower one, 0 when free), ``working`` the final working set;
+    both seed a re-solve with the same constraints. ``error`` is non-empty when a
+    factorisation failed (x is then the guess, not a solve).
+    """
 
     x: FloatArray
     ok: bool
     iterations: int
     kkt: float
+    duals: FloatArray | None = None
+    working: Working | None = None
+    error: str = ""
+
+
+#: The primal method's outcome: x (banded order), ok, iterations, kkt, duals, working, error.
+_Primal = tuple[FloatArray, bool, int, float, FloatArray, Working, str]
 
 
 def _read_only(*arrays: NDArray[Any]) -> None:
@@ -197,8 +244,13 @@ class BandedKKT:
         *,
         duals: FloatArray | None = None,
         max_iter: int = 10,
+        lower: FloatArray | None = None,
+        upper: FloatArray | None = None,
+        pairs: IntArray | None = None,
+        working: Working | None = None,
+        primal_iter: int | None = None,
     ) -> Refined:
-        """Exact minimiser of ½xᵀPx + qᵀx subject to 0 ≤ τ ≤ 1, from the guess ``x0``.
+        """Exact minimiser of ½xᵀPx + qᵀx subject to lo ≤ τ ≤ hi (and pairs), from ``x0``.
 
         Parameters
         ----------
@@ -211,49 +263,173 @@ class BandedKKT:
             a lower one, i.e. −∂J/∂τ); they seed the active sets instead of the gradient at x0.
         max_iter : int
             Primal-dual active-set steps before the primal active-set fallback.
+        lower, upper : (H,), optional
+            Bounds of τ (default 0 and 1), lower ≤ upper; a τ with equal bounds is fixed.
+        pairs : (m, 2) int, optional
+            Order constraints τ_s ≤ τ_u, one row (s, u) each, between τ's that enter J.
+        working : Working, optional
+            A working set of an earlier solve with the same constraints (``Refined.working``):
+            with pairs, the primal method starts from it at x0 when it holds there.
+        primal_iter : int, optional
+            Cap on the primal method's iterations (default 8H).
         """
         pos = self.pos
         tb = self.tau_b
+        h = self.h
+        lo = np.zeros(h) if lower is None else np.asarray(lower, dtype=float)
+        hi = np.ones(h) if upper is None else np.asarray(upper, dtype=float)
+        pr = np.zeros((0, 2), dtype=np.int64) if pairs is None else np.asarray(pairs, np.int64)
         ab0 = self.banded(data)
         self.load(data)
         qb = np.empty(self.n)
         qb[pos] = q
         xb = np.empty(self.n)
         xb[pos] = x0
-        tau = np.clip(xb[tb], 0.0, 1.0)
+        tau = np.clip(xb[tb], lo, hi)
         inert = ab0[_BAND, tb] <= _INERT
-        if duals is not None and duals.shape == tau.shape and np.isfinite(duals).all():
-            lam = np.where(inert, 0.0, duals)
-        else:
-            grad = (self.matvec(xb) + qb)[tb]
-            lam = np.where((tau <= 1e-6) & (grad > 0), -grad, 0.0)
-            lam = np.where((tau >= 1 - 1e-6) & (grad < 0), -grad, lam)
-            lam[inert] = 0.0
+        pinned = (lo >= hi) & ~inert
         scale = max(1.0, float(np.abs(qb).max()), float(np.abs(data).max(initial=0.0)))
+        cap = 8 * h if primal_iter is None else primal_iter
+        if pr.shape[0] and working is not None and working.pairs.shape == (pr.shape[0],):
+            out = self._primal(ab0, qb, xb, inert, scale, cap, lo, hi, pr, working)
+            return self._refined(out, 0)
+        it = 0
+        if duals is not None and duals.shape == tau.shape and np.isfinite(duals).all():
+            # Primal-dual steps seeded by the duals: the first one solves with the active set
+            # they name, so a good guess (OSQP's, or the last solve's) finishes in one.
+            lam = np.where(inert, 0.0, duals)
+            for it in range(1, max_iter + 1):
+                # Active sets: τ + λ beyond a bound fixes τ there (λ = −∂J/∂τ, 0 when free).
+                upper_set = (tau + lam > hi) & ~inert & ~pinned
+                lower_set = (tau + lam < lo) & ~inert & ~pinned
+                fixed = upper_set | lower_set | inert | pinned
+                value = np.where(upper_set, hi, np.where(inert, tau, lo))
+                xb = self._solve_fixed(ab0, qb, tb[fixed], value[fixed])
+                if not np.isfinite(xb).all():
+                    return Refined(x0, False, it, np.nan, error="the banded factorisation failed")
+                tau = xb[tb]
+                grad = (self.matvec(xb) + qb)[tb]
+                lam = np.where(fixed & ~inert, -grad, 0.0)
+                # KKT: free τ inside its bounds; λ ≥ 0 at upper bounds, ≤ 0 at lower ones.
+                outside = np.where(fixed, 0.0, np.maximum(lo - tau, tau - hi))
+                wrong = np.where(upper_set, -lam, np.where(lower_set, lam, 0.0)) / scale
+                kkt = max(float(outside.max(initial=0.0)), float(wrong.max(initial=0.0)))
+                if kkt <= _KKT_TOL:
+                    xb[tb] = np.clip(tau, lo, hi)
+                    work = Working(lower_set, upper_set, np.zeros(pr.shape[0], dtype=bool))
+                    done = (xb, True, it, kkt, lam, work, "")
+                    return self._refined(
+                        self._with_order(done, ab0, qb, inert, scale, cap, lo, hi, pr), 0
+                    )
+            xb = np.empty(self.n)
+            xb[pos] = x0
+        # Projected Newton from the guess: it frees and fixes many bounds per step, where the
+        # primal-dual steps can cycle (they do on long runs of goal points at vertices).
+        out = self._newton(ab0, qb, xb, inert, scale, cap, lo, hi)
+        if out[1]:
+            out = self._with_order(out, ab0, qb, inert, scale, cap, lo, hi, pr)
+        return self._refined(out, it)
+
+    def _with_order(
+        self,
+        out: _Primal,
+        ab0: FloatArray,
+        qb: FloatArray,
+        inert: NDArray[np.bool_],
+        scale: float,
+        cap: int,
+        lo: FloatArray,
+        hi: FloatArray,
+        pairs: IntArray,
+    ) -> _Primal:
+        """The bounds-only optimum ``out`` if it keeps every pair, else the primal method."""
+        xb = out[0]
+        tau = xb[self.tau_b]
+        if not pairs.shape[0] or (tau[pairs[:, 1]] - tau[pairs[:, 0]]).min() >= -_ON:
+            # Feasible with the pairs: it is the optimum with them (their multipliers are 0).
+            return out
+        more = self._primal(ab0, qb, xb, inert, scale, cap, lo, hi, pairs, None)
+        x, ok, extra, kkt, duals, work, error = more
+        return x, ok, out[2] + extra, kkt, duals, work, error
+
+    def _newton(
+        self,
+        ab0: FloatArray,
+        qb: FloatArray,
+        xb: FloatArray,
+        inert: NDArray[np.bool_],
+        scale: float,
+        max_iter: int,
+        lo: FloatArray,
+        hi: FloatArray,
+    ) -> _Primal:
+        """Projected Newton on the τ bounds (Bertsekas 1982), ended by an exact KKT check.
+
+        Each step: the ε-binding set B (τ within ε of a bound with the gradient pushing out,
+        ε the size of the scaled projected gradient), the Newton step with B fixed, a
+        diagonally scaled gradient step on B, and a backtracking search along the projection
+        arc (Armijo). Before it, the candidate with B fixed exactly on its bounds is solved
+        (the same factor) and returned when it satisfies KKT: the optimum, exact to rounding.
+        The iterates stay feasible, so a capped run returns a feasible point.
+        """
+        tb = self.tau_b
+        h = self.h
+        pinned = (lo >= hi) & ~inert
+        free = ~inert & ~pinned
+        dt = np.where(inert, 1.0, ab0[_BAND, tb])
+        x = xb.copy()
+        tau = np.where(pinned, lo, np.clip(x[tb], lo, hi))
+        x[tb] = tau
+        px = self.matvec(x)
+        j = 0.5 * float(x @ px) + float(qb @ x)
+        g = px + qb
         kkt = np.inf
+        lam = np.zeros(h)
+        lower_set = upper_set = np.zeros(h, dtype=bool)
         for it in range(1, max_iter + 1):
-            # Active sets: τ + λ beyond a bound fixes τ there (λ = −∂J/∂τ, 0 when free).
-            upper = (tau + lam > 1.0) & ~inert
-            lower = (tau + lam < 0.0) & ~inert
-            fixed = upper | lower | inert
-            value = np.where(upper, 1.0, np.where(inert, tau, 0.0))
-            xb = self._solve_fixed(ab0, qb, tb[fixed], value[fixed])
-            tau = xb[tb]
-            grad = (self.matvec(xb) + qb)[tb]
-            lam = np.where(fixed & ~inert, -grad, 0.0)
-            # KKT: free τ inside [0, 1]; λ ≥ 0 at upper bounds, ≤ 0 at lower ones.
-            outside = np.where(fixed, 0.0, np.maximum(-tau, tau - 1.0))
-            wrong = np.where(upper, -lam, np.where(lower, lam, 0.0)) / scale
+            gt = g[tb]
+            width = np.where(free, tau - np.clip(tau - gt / dt, lo, hi), 0.0)
+            eps = min(_BINDING, float(np.abs(width).max(initial=0.0)))
+            lower_set = free & (tau <= lo + eps) & (gt > 0)
+            upper_set = free & (tau >= hi - eps) & (gt < 0)
+            binding = lower_set | upper_set
+            fixed = binding | inert | pinned
+            snap = np.where(lower_set, lo, np.where(upper_set, hi, tau))
+            cand = self._solve_fixed(ab0, qb, tb[fixed], snap[fixed])
+            if not np.isfinite(cand).all():
+                work = Working(lower_set, upper_set, np.zeros(0, dtype=bool))
+                return x, False, it, np.nan, lam, work, "the banded factorisation failed"
+            tn = cand[tb]
+            gn = (self.matvec(cand) + qb)[tb]
+            outside = np.where(fixed, 0.0, np.maximum(lo - tn, tn - hi))
+            wrong = np.where(lower_set, -gn, np.where(upper_set, gn, 0.0)) / scale
             kkt = max(float(outside.max(initial=0.0)), float(wrong.max(initial=0.0)))
             if kkt <= _KKT_TOL:
-                xb[tb] = np.clip(tau, 0.0, 1.0)
-                return Refined(xb[pos], True, it, kkt)
-        # The primal-dual steps cycled: fall back to the primal active-set method from the
-        # guess clipped into the bounds, which cannot cycle on this strictly convex QP.
-        start = np.empty(self.n)
-        start[pos] = x0
-        xb, ok, extra, kkt = self._primal(ab0, qb, start, inert, scale, 8 * self.h)
-        return Refined(xb[pos], ok, max_iter + extra, kkt)
+                cand[tb] = np.clip(tn, lo, hi)
+                lam = np.where(binding, -gn, 0.0)
+                work = Working(lower_set, upper_set, np.zeros(0, dtype=bool))
+                return cand, True, it, kkt, lam, work, ""
+            target = cand
+            if not np.array_equal(snap, tau):
+                target = self._solve_fixed(ab0, qb, tb[fixed], tau[fixed])
+            step = target - x
+            step[tb[binding]] = -gt[binding] / dt[binding]
+            alpha = 1.0
+            while True:
+                xn = x + alpha * step
+                xn[tb] = np.where(free, np.clip(xn[tb], lo, hi), tau)
+                pn = self.matvec(xn)
+                jn = 0.5 * float(xn @ pn) + float(qb @ xn)
+                if jn <= j - _ARMIJO * float(g @ (x - xn)) or alpha < _MIN_STEP:
+                    break
+                alpha *= 0.5
+            x, j, g, tau = xn, jn, pn + qb, xn[tb]
+        work = Working(lower_set, upper_set, np.zeros(0, dtype=bool))
+        return x, False, max_iter, kkt, lam, work, ""
+
+    def _refined(self, out: _Primal, before: int) -> Refined:
+        x, ok, extra, kkt, duals, work, error = out
+        return Refined(x[self.pos], ok, before + extra, kkt, duals, work, error)
 
     def _primal(
         self,
@@ -263,49 +439,132 @@ class BandedKKT:
         inert: NDArray[np.bool_],
         scale: float,
         max_iter: int,
-    ) -> tuple[FloatArray, bool, int, float]:
-        """Primal active-set method (Nocedal & Wright, Alg. 16.3) on the τ bounds."""
+        lo: FloatArray,
+        hi: FloatArray,
+        pairs: IntArray,
+        working: Working | None,
+    ) -> _Primal:
+        """Primal active-set method (Nocedal & Wright, Alg. 16.3) on the bounds and pairs.
+
+        Returns (x banded, ok, iterations, kkt, duals, working, error).
+        """
         tb = self.tau_b
+        s_ix, u_ix = pairs[:, 0], pairs[:, 1]
         x = xb.copy()
-        tau = np.clip(x[tb], 0.0, 1.0)
+        tau = _feasible(np.clip(x[tb], lo, hi), s_ix, u_ix)
         x[tb] = tau
-        at_lo = (tau <= 1e-12) & ~inert
-        at_up = (tau >= 1.0 - 1e-12) & ~inert & ~at_lo
+        pinned = (lo >= hi) & ~inert
+        at_lo, at_up, on_pair = _working_at(tau, lo, hi, inert, pinned, s_ix, u_ix, working)
+        tau = np.where(at_lo, lo, np.where(at_up, hi, tau))
+        x[tb] = tau
         kkt = np.inf
+        duals = np.zeros(self.h)
         for it in range(1, max_iter + 1):
-            fixed = at_lo | at_up | inert
-            target = self._solve_fixed(ab0, qb, tb[fixed], tau[fixed])
-            t_new = target[tb]
-            step = t_new - tau
-            # Largest step toward the target that keeps every free τ in [0, 1].
+            fixed = at_lo | at_up | inert | pinned
+            value = np.where(at_up, hi, np.where(at_lo | pinned, lo, tau))
+            target, nu = self._solve_eqp(
+                ab0, qb, tb[fixed], value[fixed], s_ix[on_pair], u_ix[on_pair]
+            )
+            if not np.isfinite(target).all():
+                work = Working(at_lo, at_up, on_pair)
+                return x, False, it, np.nan, duals, work, "the banded factorisation failed"
+            step = target[tb] - tau
+            # A constraint implied by the working set (a bound on a τ that active pairs tie to a
+            # fixed one, a pair within a tied group) moves only by rounding: it cannot block.
+            movable, split = ~fixed, np.ones(pairs.shape[0], dtype=bool)
+            if on_pair.any():
+                group = _groups(fixed, s_ix[on_pair], u_ix[on_pair])
+                movable &= group >= 0
+                split = group[s_ix] != group[u_ix]
+            # Largest step toward the target that keeps every free τ in its bounds and every
+            # inactive pair in order.
             with np.errstate(divide="ignore", invalid="ignore"):
                 ratio = np.where(
-                    ~fixed & (step < 0),
-                    -tau / step,
-                    np.where(~fixed & (step > 0), (1 - tau) / step, np.inf),
+                    movable & (step < 0),
+                    (lo - tau) / step,
+                    np.where(movable & (step > 0), (hi - tau) / step, np.inf),
                 )
-            k = int(np.argmin(ratio))
-            alpha = min(1.0, float(ratio[k]))
+                rate = step[u_ix] - step[s_ix]
+                gap = tau[u_ix] - tau[s_ix]
+                ratio_p = np.where(~on_pair & split & (rate < 0), gap / -rate, np.inf)
+            k = int(np.argmin(ratio)) if ratio.size else 0
+            kp = int(np.argmin(ratio_p)) if ratio_p.size else -1
+            by_pair = kp >= 0 and ratio_p[kp] < ratio[k]
+            alpha = min(1.0, max(0.0, float(ratio_p[kp] if by_pair else ratio[k])))
             x = x + alpha * (target - x)
             tau = x[tb]
             if alpha < 1.0:
-                # A bound blocks the step: add it to the working set.
-                if step[k] < 0:
-                    at_lo[k], tau[k] = True, 0.0
+                # A constraint blocks the step: add it to the working set.
+                if by_pair:
+                    on_pair[kp] = True
+                    tau[u_ix[kp]] = tau[s_ix[kp]]
+                elif step[k] < 0:
+                    at_lo[k], tau[k] = True, lo[k]
                 else:
-                    at_up[k], tau[k] = True, 1.0
+                    at_up[k], tau[k] = True, hi[k]
                 x[tb] = tau
                 continue
             grad = (self.matvec(x) + qb)[tb]
-            # At a lower bound the gradient must be ≥ 0, at an upper bound ≤ 0.
-            wrong = np.where(at_lo, -grad, 0.0) + np.where(at_up, grad, 0.0)
-            kkt = float(np.maximum(wrong, 0.0).max(initial=0.0)) / scale
+            # Net of the active pairs' multipliers ν (∇J = Σ ν_i (e_u − e_s) + bound terms).
+            net = grad.copy()
+            if on_pair.any():
+                np.subtract.at(net, u_ix[on_pair], nu)
+                np.add.at(net, s_ix[on_pair], nu)
+            duals = np.where(at_up | at_lo, -net, 0.0)
+            # Multipliers must be ≥ 0: at a lower bound net ≥ 0, at an upper one net ≤ 0.
+            wrong = np.where(at_lo, -net, 0.0) + np.where(at_up, net, 0.0)
+            wrong_p = np.zeros(pairs.shape[0])
+            wrong_p[on_pair] = -nu
+            worst = float(np.maximum(wrong, 0.0).max(initial=0.0))
+            worst_p = float(np.maximum(wrong_p, 0.0).max(initial=0.0))
+            kkt = max(worst, worst_p) / scale
             if kkt <= _KKT_TOL:
-                x[tb] = np.clip(tau, 0.0, 1.0)
-                return x, True, it, kkt
-            j = int(np.argmax(wrong))
-            at_lo[j] = at_up[j] = False
-        return x, False, max_iter, kkt
+                x[tb] = _feasible(np.clip(tau, lo, hi), s_ix, u_ix)  # pairs to the last bit
+                return x, True, it, kkt, duals, Working(at_lo, at_up, on_pair), ""
+            if worst_p > worst:
+                on_pair[int(np.argmax(wrong_p))] = False
+            else:
+                j = int(np.argmax(wrong))
+                at_lo[j] = at_up[j] = False
+        return x, False, max_iter, kkt, duals, Working(at_lo, at_up, on_pair), ""
+
+    def _solve_eqp(
+        self,
+        ab0: FloatArray,
+        qb: FloatArray,
+        fixed: IntArray,
+        value: FloatArray,
+        s_ix: IntArray,
+        u_ix: IntArray,
+    ) -> tuple[FloatArray, FloatArray]:
+        """Minimise with ``fixed`` at ``value`` and τ_s = τ_u on the given pairs (range space).
+
+        Returns x (banded order) and the pairs' multipliers ν (∇J = Σ ν_i (e_u − e_s) on the
+        free variables); NaN when a factorisation fails.
+        """
+        x0 = self._solve_fixed(ab0, qb, fixed, value)
+        m = s_ix.shape[0]
+        if m == 0 or not np.isfinite(x0).all():
+            return x0, np.zeros(m)
+        factor = self._factor
+        assert factor is not None  # set by the successful solve above
+        tb = self.tau_b
+        cols = np.zeros((self.n, m))
+        idx = np.arange(m)
+        cols[tb[u_ix], idx] = 1.0
+        cols[tb[s_ix], idx] = -1.0
+        cols[fixed] = 0.0
+        z, info = _PBTRS(factor[2], cols, lower=0)
+        if info != 0:
+            return np.full(self.n, np.nan), np.zeros(m)
+        z = np.asarray(z).reshape(self.n, m)
+        schur = z[tb[u_ix]] - z[tb[s_ix]]
+        rhs = x0[tb[s_ix]] - x0[tb[u_ix]]
+        try:
+            nu = scipy.linalg.cho_solve(scipy.linalg.cho_factor(schur), rhs)
+        except np.linalg.LinAlgError:
+            return np.full(self.n, np.nan), np.zeros(m)
+        return x0 + z @ nu, nu
 
     def _solve_fixed(
         self, ab0: FloatArray, qb: FloatArray, fixed: IntArray, value: FloatArray
@@ -341,6 +600,102 @@ class BandedKKT:
             self._factor = (ab0.copy(), fixed.copy(), factor)
         x, info = _PBTRS(factor, rhs, lower=0)
         return np.asarray(x) if info == 0 else np.full(self.n, np.nan)
+
+
+def _feasible(tau: FloatArray, s_ix: IntArray, u_ix: IntArray) -> FloatArray:
+    """τ within its bounds made to keep the pairs: each τ_u raised to its τ_s, in order.
+
+    Pairs are chains along the horizon (s < u, sorted by s), so one pass is a running
+    maximum; raising a τ within [lo, 1] keeps it there when its upper bound is 1.
+    """
+    out = tau.copy()
+    for s, u in zip(s_ix.tolist(), u_ix.tolist(), strict=True):
+        if out[u] < out[s]:
+            out[u] = out[s]
+    return out
+
+
+def _groups(fixed: NDArray[np.bool_], s_ix: IntArray, u_ix: IntArray) -> IntArray:
+    """Label of each τ's group under the active pairs (s_ix, u_ix); −1 for a grounded group.
+
+    A group is grounded when one of its τ's is fixed: all of them are then fixed too.
+    """
+    h = fixed.shape[0]
+    parent = list(range(h))
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    for s, u in zip(s_ix.tolist(), u_ix.tolist(), strict=True):
+        a, b = root(s), root(u)
+        if a != b:
+            parent[a] = b
+    label = np.array([root(i) for i in range(h)], dtype=np.int64)
+    grounded = np.zeros(h, dtype=bool)
+    grounded[label[fixed]] = True
+    return np.where(grounded[label], -1, label)
+
+
+def _working_at(
+    tau: FloatArray,
+    lo: FloatArray,
+    hi: FloatArray,
+    inert: NDArray[np.bool_],
+    pinned: NDArray[np.bool_],
+    s_ix: IntArray,
+    u_ix: IntArray,
+    given: Working | None,
+) -> tuple[NDArray[np.bool_], NDArray[np.bool_], NDArray[np.bool_]]:
+    """A linearly independent working set active at τ: ``given`` where it holds, else derived.
+
+    Bounds link a τ to a ground node and pairs link two τ's; the constraints are independent
+    exactly when these links form a forest, so each candidate is kept only when it joins two
+    components (union-find).
+    """
+    free = ~inert & ~pinned
+    if given is not None and given.lower.shape == tau.shape:
+        lo_set, up_set, pr_set = given.lower & free, given.upper & free, given.pairs.copy()
+        holds = (
+            np.all(np.abs(tau[lo_set] - lo[lo_set]) <= _ON)
+            and np.all(np.abs(tau[up_set] - hi[up_set]) <= _ON)
+            and np.all(np.abs(tau[u_ix[pr_set]] - tau[s_ix[pr_set]]) <= _ON)
+        )
+        if not holds:
+            given = None
+    if given is None:
+        lo_set = free & (tau <= lo + _ON)
+        up_set = free & (tau >= hi - _ON) & ~lo_set
+        pr_set = np.abs(tau[u_ix] - tau[s_ix]) <= _ON
+    h = tau.shape[0]
+    parent = list(range(h + 1))  # node h: the ground (fixed values)
+
+    def root(i: int) -> int:
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    def join(i: int, j: int) -> bool:
+        a, b = root(i), root(j)
+        if a == b:
+            return False
+        parent[a] = b
+        return True
+
+    for i in np.flatnonzero(~free).tolist():
+        join(i, h)
+    lower_set = np.zeros(h, dtype=bool)
+    upper_set = np.zeros(h, dtype=bool)
+    for i in np.flatnonzero(lo_set | up_set).tolist():
+        if join(i, h):
+            lower_set[i], upper_set[i] = bool(lo_set[i]), bool(up_set[i] and not lo_set[i])
+    pair_set = np.zeros(s_ix.shape[0], dtype=bool)
+    for k in np.flatnonzero(pr_set).tolist():
+        pair_set[k] = join(int(s_ix[k]), int(u_ix[k]))
+    return lower_set, upper_set, pair_set
 
 
 def banded_kkt(horizon: int) -> BandedKKT:

@@ -99,6 +99,14 @@ BACKENDS: dict[str, Backend] = {
         plugins=True,
         description="MIQP over a candidate window of segments (cvxpy + SCIP): certified gap",
     ),
+    "banded": Backend(
+        name="banded",
+        module="formulations.banded",
+        requires=("scipy",),
+        qp=True,
+        warm_start=True,
+        description="exact banded Cholesky + active set on the τ bounds and order (numba or scipy)",
+    ),
 }
 
 

@@ -67,12 +67,12 @@ def test_bad_trajectory_and_goal(sc) -> None:
 def test_a_missing_package_lists_the_installed_back_ends(sc, monkeypatch) -> None:
     real = registry._package_available
     monkeypatch.setattr(registry, "_package_available", lambda p: p != "casadi" and real(p))
-    assert available_backends() == ("osqp", "cvxpy", "global")
+    assert available_backends() == ("osqp", "cvxpy", "global", "banded")
     with pytest.raises(
-        BackendUnavailableError, match="'casadi'.*installed back-ends: osqp, cvxpy, global"
+        BackendUnavailableError, match="'casadi'.*installed back-ends: osqp, cvxpy, global, banded"
     ) as e:
         solve_joint(sc.trajectory, sc.goal, backend="casadi")
-    assert e.value.installed == ("osqp", "cvxpy", "global")
+    assert e.value.installed == ("osqp", "cvxpy", "global", "banded")
     assert isinstance(e.value, ImportError)
 
 
@@ -84,7 +84,8 @@ def test_a_broken_import_lists_the_others(sc, monkeypatch) -> None:
 
     monkeypatch.setattr(registry, "_import_module", fail)
     with pytest.raises(
-        BackendUnavailableError, match="'osqp'.*libosqp.*installed back-ends: casadi, cvxpy, global"
+        BackendUnavailableError,
+        match="'osqp'.*libosqp.*installed back-ends: casadi, cvxpy, global, banded",
     ) as e:
         solve_joint(sc.trajectory, sc.goal)
     assert isinstance(e.value.__cause__, ImportError)

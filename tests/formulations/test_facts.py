@@ -188,7 +188,7 @@ def test_turn_radius_on_a_stop_and_a_u_turn() -> None:
 
 
 def test_available_backends_lists_the_registry() -> None:
-    assert formulations.available_backends() == ("osqp", "casadi", "cvxpy", "global")
+    assert formulations.available_backends() == ("osqp", "casadi", "cvxpy", "global", "banded")
 
 
 def test_turn_radius_without_anchor_or_smoothness() -> None:
