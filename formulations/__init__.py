@@ -45,6 +45,7 @@ from numpy.typing import ArrayLike
 
 from formulations import options as opt
 from formulations import registry
+from formulations.batch import solve_joint_batch
 from formulations.problem import JointProblem, prepare
 from formulations.registry import BackendUnavailableError, available_backends
 from formulations.result import JointResult, Residuals, Status
@@ -58,6 +59,7 @@ __all__ = [
     "Status",
     "available_backends",
     "solve_joint",
+    "solve_joint_batch",
 ]
 
 

@@ -386,7 +386,9 @@ def _primal(ab, q, x, tb, lo, hi, inert, ps, pu, wl, wu, wp, use_working, scale,
                 if r < best:
                     best, kind, which = r, 2, t
         for i in range(m):
-            if on_pair[i] or group[ps[i]] == group[pu[i]]:
+            # A pair within a group, or between two fixed groups, is implied: it cannot block.
+            gs, gu = group[ps[i]], group[pu[i]]
+            if on_pair[i] or gs == gu or (grounded[gs] and grounded[gu]):
                 continue
             rate = step[pu[i]] - step[ps[i]]
             if rate < 0.0:
@@ -615,7 +617,8 @@ def solve_qp(  # noqa: D103
     kkt = np.nan
     duals = np.zeros(h)
     primal = False
-    if m > 0 and use_working:
+    if m > 0 and (use_working or not use_duals):
+        # With order pairs: the primal method from the start made feasible (refine's rule).
         primal = True
     else:
         converged = False

@@ -331,6 +331,7 @@ class BandedJointSolver:
         self._starts: FloatArray = np.zeros((0, 2))
         self._vectors: FloatArray = np.zeros((0, 2))
         self._anchor: FloatArray = np.zeros(2)
+        self._arc: float | None = None
         # The numpy path's QP terms (formulations.build) and its banded KKT object.
         self._kkt: refine_.BandedKKT | None = None
         self._pattern: build.Pattern | None = None
@@ -388,11 +389,20 @@ class BandedJointSolver:
             return None
         return float(project(d["goal"], d["anchor"]).arcs[0])
 
+    def assign(self, segments: IntArray) -> None:
+        """:meth:`update` of the segments alone, unchecked (the reassignment loop's step).
+
+        ``segments`` must be int64 indices of the goal's segments, as a projection gives them.
+        """
+        self._data["segments"] = segments
+        self._rebuild({"goal", "order"} if self._data["monotone"] else {"goal"})
+        self._duals = self._working = None
+
     def _rebuild(self, which: set[str]) -> None:
         """The local arrays and terms of the changed inputs, and the τ constraints.
 
         ``which`` holds ``"origin"`` (the frame moved: everything local), ``"prior"``,
-        ``"goal"``, ``"smoothness"`` and ``"order"``.
+        ``"goal"``, ``"smoothness"``, ``"arc"`` (the anchor's arc on G) and ``"order"``.
         """
         d = self._data
         seg = d["segments"]
@@ -411,9 +421,11 @@ class BandedJointSolver:
             self._vectors = goal.vectors[seg]
         if "smoothness" in which:
             self._anchor = np.zeros(2) if d["anchor"] is None else d["anchor"] - origin
+        if "arc" in which:
+            self._arc = self._anchor_arc()
         if "order" in which:
             self._order = order_constraints(
-                goal, seg, d["lambdas"], monotone=d["monotone"], anchor_arc=self._anchor_arc()
+                goal, seg, d["lambdas"], monotone=d["monotone"], anchor_arc=self._arc
             )
         if self.kernel != "numpy" or self._pattern is None:
             return
@@ -441,7 +453,7 @@ class BandedJointSolver:
             empty = build.Term("", none, none, np.zeros(0), np.zeros(0), 0.0)
             self._terms = [empty, empty, empty]
             self._term_px = [np.zeros(0)] * 3
-        self._rebuild({"origin", "order"})
+        self._rebuild({"origin", "arc", "order"})
         if y is None or taus is None:
             self._x0 = np.concatenate((self._means.ravel(), np.full(h, 0.5)))
         else:
@@ -534,7 +546,9 @@ class BandedJointSolver:
             which.add("goal")
         if checked.keys() & {"smoothness", "anchor"}:
             which.add("smoothness")
-        if checked.keys() & {"lambdas", "goal", "segments", "anchor", "monotone"}:
+        if checked.keys() & {"goal", "anchor", "monotone"}:
+            which |= {"arc", "order"}
+        if checked.keys() & {"lambdas", "segments"}:
             which.add("order")
         self._rebuild(which)
         shift = self._origin_ - old_origin
@@ -708,16 +722,19 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     seg0, tau0, prefix0 = _start(problem)
     solver.setup_problem(problem, seg0, prefix0, tau0)
     setup_time = time.perf_counter() - start
-    state = {"segments": seg0, "first": True}
+    current = [seg0]
+    first = [True]
 
     def solve_fixed(segments: IntArray, warm: FloatArray, taus: FloatArray) -> reassign.Round:
         t0 = time.perf_counter()
-        if state["first"]:
-            state["first"] = False  # setup_problem took this very start
-        else:
-            if not np.array_equal(segments, state["segments"]):
-                solver.update(segments=segments)
-                state["segments"] = segments
+        # The first round normally starts where setup_problem put the solver already.
+        loaded = first[0] and warm is prefix0 and taus is tau0
+        first[0] = False
+        if not np.array_equal(segments, current[0]):
+            solver.assign(segments)
+            current[0] = segments
+            loaded = False
+        if not loaded:
             solver.warm_start_local(warm, taus)
         sol = solver.solve()
         ok = sol.status.has_solution

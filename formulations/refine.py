@@ -1,28 +1,35 @@
-"""Exact polishing of a QP solution: a primal-dual active set on the τ bounds.
+"""Exact solves of the joint QP with the assignment fixed: banded KKT systems and active sets.
 
 First-order solvers (OSQP's ADMM) stop at a tolerance; the facts of CONTRACT §3 want J to
 1e-6 relative, which on the smoothed problem (its second differences make P ill-conditioned)
 takes ADMM many iterations. OSQP's own polishing is judged by its residuals and prints a line
-whenever no bound is active. The only inequalities of the joint QP are 0 ≤ τ_t ≤ 1, so once a
-solver has (nearly) found the active set, the optimum is one linear solve away: fix the active
-τ's at their bounds, solve the KKT system of the rest, check the signs. A primal-dual
-active-set step (Hintermüller, Ito & Kunisch 2002) repairs a slightly wrong guess in a few
-iterations, and the primal active-set method (Nocedal & Wright, Alg. 16.3) takes over if those
-steps cycle; :meth:`BandedKKT.refine` reports failure rather than guess.
+whenever no bound is active. The only inequalities of the joint QP are bounds on τ, so once the
+active set is known the optimum is one linear solve away: fix the active τ's at their bounds,
+solve the KKT system of the rest, check the signs. :meth:`BandedKKT.refine` finds the active
+set from a guess and reports failure rather than guess:
+
+- with multipliers to seed it (a solver's duals, or the last solve's), primal-dual active-set
+  steps (Hintermüller, Ito & Kunisch 2002): the first solves with the active set they name, so
+  a right guess costs one solve;
+- otherwise, or when those steps cycle (they do on long runs of goal points at vertices, where
+  whole blocks flip between the bounds), projected Newton (Bertsekas 1982): the ε-binding bounds
+  fixed, a Newton step on the rest, a backtracking search along the projection arc; each step
+  first tries the binding set exactly on its bounds and stops when that point satisfies KKT,
+  so the answer is exact to rounding, and the iterates stay feasible.
+
+General bounds and order (monotone progress, CONTRACT §3): ``refine`` also takes per-τ bounds
+lo_t ≤ τ_t ≤ hi_t (the anchor's bound) and order pairs τ_s ≤ τ_u (two goal points on one
+segment). With pairs, the primal active-set method (Nocedal & Wright, Alg. 16.3) from the guess
+made feasible takes the pairs in its working set as equalities, solved by the range-space
+method: with the banded factor of P (fixed variables as identity rows), Z = P⁻¹Cᵀ for the m
+active pairs C (m more banded solves) and the dense m×m Schur complement CZ, so the band is
+never widened. The working set is kept linearly independent (bounds and pairs form a forest on
+the τ's and a ground node), and the result carries it (:class:`Working`) to warm-start the next
+solve with the same constraints.
 
 The variables are reordered per waypoint (y_tx, y_ty, τ_t), which makes P banded (bandwidth 6
 with smoothness); the system is solved with LAPACK's banded Cholesky, whose factor is kept
 for a re-solve with the same P and active set.
-
-General bounds and order (monotone progress, CONTRACT §3): :meth:`BandedKKT.refine` also takes
-per-τ bounds lo_t ≤ τ_t ≤ hi_t (the anchor's bound on τ_1) and order pairs τ_s ≤ τ_u (two goal
-points on one segment). The bounds go through the same steps; when pairs are given and the
-bounds-only optimum breaks one, the primal active-set method takes the pairs in its working set
-as equalities, solved by the range-space method: with the banded factor of P (fixed variables
-as identity rows), Z = P⁻¹Cᵀ for the m active pairs C (m more banded solves) and the dense m×m
-Schur complement CZ, so the band is never widened. The working set is kept linearly
-independent (bounds and pairs form a forest on the τ's and a ground node), and the result
-carries it (:class:`Working`) to warm-start the next solve with the same constraints.
 """
 
 from __future__ import annotations
@@ -324,7 +331,14 @@ class BandedKKT:
             xb = np.empty(self.n)
             xb[pos] = x0
         # Projected Newton from the guess: it frees and fixes many bounds per step, where the
-        # primal-dual steps can cycle (they do on long runs of goal points at vertices).
+        # primal-dual steps can cycle (they do on long runs of goal points at vertices). It is
+        # the bounds-only solve; with pairs it is used only after seeded primal-dual steps.
+        if pr.shape[0]:
+            # With order pairs, the primal method from the guess made feasible: its working set
+            # (the bounds and ties there) is the best start; the bounds-only optimum breaks
+            # the pairs by whole runs, which it then has to re-tie one by one.
+            out = self._primal(ab0, qb, xb, inert, scale, cap, lo, hi, pr, None)
+            return self._refined(out, it)
         out = self._newton(ab0, qb, xb, inert, scale, cap, lo, hi)
         if out[1]:
             out = self._with_order(out, ab0, qb, inert, scale, cap, lo, hi, pr)
@@ -475,7 +489,8 @@ class BandedKKT:
             if on_pair.any():
                 group = _groups(fixed, s_ix[on_pair], u_ix[on_pair])
                 movable &= group >= 0
-                split = group[s_ix] != group[u_ix]
+                # Within a group, or between two grounded ones (both −1), a pair is implied.
+                split = (group[s_ix] != group[u_ix]) & ((group[s_ix] >= 0) | (group[u_ix] >= 0))
             # Largest step toward the target that keeps every free τ in its bounds and every
             # inactive pair in order.
             with np.errstate(divide="ignore", invalid="ignore"):

@@ -86,4 +86,11 @@ TOL: dict[str, float] = {
     "improve_rel": 1e-6,
     # The turn-radius check on a sampled circle (float64 rounding of sin and chords).
     "circle_rel": 1e-8,
+    # -- the banded back-end ------------------------------------------------------------------
+    # Its J against osqp's (exactly polished) and cvxpy's (Clarabel at 1e-10) on the same
+    # scenes, and against the exact monotone DP: both sides exact, relative (issue target).
+    "banded_rel": 1e-9,
+    # The dense gradient of the QP at its solution (stationarity, bound and pair signs),
+    # relative to the QP's largest entry: an exact solve leaves rounding only.
+    "banded_kkt_rel": 1e-9,
 }

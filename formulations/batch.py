@@ -1,0 +1,189 @@
+"""The joint program for many actors in one call (as ``us_core.stitch_batch`` for the paper's).
+
+:func:`solve_joint_batch` runs the exact per-waypoint start of every actor in one
+``us_core.stitch_batch`` call (different horizons and goal paths allowed), builds each actor's
+:class:`~formulations.problem.JointProblem` from it exactly as
+:func:`formulations.problem.prepare` does, and solves each with the back-end's own ``solve``:
+every result is the one :func:`formulations.solve_joint` returns for that actor, bit for bit
+(``stitch_batch`` returns the numbers of one ``stitch`` call each, and nothing else is shared
+between the actors).
+
+Threads: a batch on the ``banded`` back-end with its compiled kernel (which releases the GIL)
+can spread the actors over a thread pool (``threads``); each actor's solve owns all its state,
+so the results do not depend on the threads or their order. The rest of a solve (the
+reassignment loop, the result and its audit) is Python and numpy under the GIL, so threads pay
+little on their own; by default the batch runs on one thread.
+
+Examples
+--------
+>>> import numpy as np
+>>> from us_core import GaussianTrajectory, GoalPath
+>>> t = np.arange(1, 31) * 0.1
+>>> trajs = [GaussianTrajectory(np.c_[v * t, 0.1 * t], np.tile(np.eye(2), (30, 1, 1)))
+...          for v in (8.0, 10.0, 12.0)]
+>>> out = solve_joint_batch(trajs, GoalPath([[0, 0], [100, 0]]), smoothness=1.0)
+>>> [r.status.name for r in out], out[0].backend
+(['OPTIMAL', 'OPTIMAL', 'OPTIMAL'], 'banded')
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+import us_core
+from formulations import options as opt
+from formulations import registry
+from formulations.problem import JointProblem
+from formulations.result import JointResult
+from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
+from us_core.validation import check_bool, check_integer, check_number
+
+__all__ = ["solve_joint_batch"]
+
+FloatArray = NDArray[np.float64]
+
+
+def _anchors(anchors: Any, count: int) -> list[FloatArray | None]:
+    """One y_0 (or None) per actor, each checked as ``prepare`` checks a single anchor."""
+    if anchors is None:
+        return [None] * count
+    if not isinstance(anchors, Sequence | np.ndarray) or isinstance(anchors, str):
+        raise InputError(
+            "anchors", f"must be a sequence with one entry per actor, got {type(anchors).__name__}"
+        )
+    items = list(anchors)
+    if len(items) != count:
+        raise InputError("anchors", f"has {len(items)} entries for {count} trajectories")
+    out: list[FloatArray | None] = []
+    for i, a in enumerate(items):
+        if a is None:
+            out.append(None)
+            continue
+        y0 = us_core.inputs.as_points("anchors", a)
+        if y0.shape[0] != 1:
+            raise InputError("anchors", f"must be one point (2,), got {y0.shape[0]} points", i)
+        out.append(y0[0])
+    return out
+
+
+def _problem(
+    trajectory: GaussianTrajectory,
+    goal: GoalPath,
+    params: StitchParams,
+    smoothness: float,
+    anchor: FloatArray | None,
+    stitched: us_core.StitchResult,
+    monotone: bool,
+) -> JointProblem:
+    """The JointProblem that ``prepare`` builds, from an exact stitch already computed."""
+    origin = (anchor if anchor is not None else trajectory.means[0]).copy()
+    return JointProblem(
+        trajectory=trajectory,
+        goal=goal,
+        params=params,
+        smoothness=smoothness,
+        turn_radius=None,
+        anchor=anchor,
+        origin=origin,
+        means=trajectory.means - origin,
+        covariances=trajectory.covariances,
+        precisions=trajectory.precisions,
+        lambdas=stitched.lambdas,
+        stitched=stitched,
+        plugins=(),
+        monotone=monotone,
+    )
+
+
+def solve_joint_batch(
+    trajectories: Sequence[GaussianTrajectory],
+    goals: Sequence[GoalPath] | GoalPath,
+    polygons: Sequence[ArrayLike | None] | None = None,
+    *,
+    shapes: Sequence[ActorShape | None] | ActorShape | None = None,
+    params: StitchParams | None = None,
+    smoothness: float = 0.0,
+    anchors: Sequence[ArrayLike | None] | None = None,
+    backend: str = "banded",
+    monotone: bool = False,
+    threads: int | None = None,
+    **options: Any,
+) -> list[JointResult]:
+    """Solve the joint program for many actors; the results of one call each.
+
+    Parameters
+    ----------
+    trajectories : sequence of GaussianTrajectory
+        Horizons may differ.
+    goals : GoalPath or sequence of GoalPath
+        One per actor, or one shared by all.
+    polygons : sequence of (H_i, V_i, 2) arrays or None, optional
+        Explicit footprints per actor (None for an actor without one).
+    shapes : ActorShape or sequence of ActorShape or None, optional
+        Rectangle footprints per actor (or one for all); not both for one actor.
+    params : StitchParams, optional
+        Shared by all actors; the paper's defaults when omitted.
+    smoothness : float
+        w ≥ 0, shared by all actors.
+    anchors : sequence of (2,) or None, optional
+        y_0 of each actor (None for an actor without one).
+    backend : str
+        Any back-end of :func:`formulations.available_backends` (default ``"banded"``).
+    monotone : bool
+        Monotone progress of the goal points (CONTRACT §3) for every actor.
+    threads : int, optional
+        Worker threads for the solves (default 1: see the module docstring).
+    **options
+        Options of the back-end, as :func:`formulations.solve_joint` takes them.
+
+    Returns
+    -------
+    list of JointResult
+        In the order of ``trajectories``. ``setup_time`` carries each actor's share of the
+        batched exact stitch.
+
+    Raises
+    ------
+    InputError
+        As :func:`formulations.solve_joint` and ``us_core.stitch_batch``, naming the argument
+        (and the actor's index).
+    BackendUnavailableError
+        The back-end's package is not installed.
+    """
+    start = time.perf_counter()
+    spec = registry.get(backend)
+    module = registry.load(spec.name)
+    parsed = opt.parse(backend, options, module.OPTIONS)
+    w = check_number("smoothness", smoothness, low=0.0)
+    mono = check_bool("monotone", monotone)
+    workers = 1 if threads is None else check_integer("threads", threads, low=1)
+    trajs = list(trajectories)
+    count = len(trajs)
+    if count == 0:
+        return []
+    y0s = _anchors(anchors, count)
+    params = StitchParams() if params is None else params
+    stitched = us_core.stitch_batch(
+        trajs, goals, polygons, shapes=shapes, params=params, method="exact"
+    )
+    goal_list = [goals] * count if isinstance(goals, GoalPath) else list(goals)
+    problems = [
+        _problem(trajs[i], goal_list[i], params, w, y0s[i], stitched[i], mono) for i in range(count)
+    ]
+    prep = (time.perf_counter() - start) / count
+
+    def run(problem: JointProblem) -> JointResult:
+        result: JointResult = module.solve(problem, parsed)
+        return replace(result, setup_time=result.setup_time + prep)
+
+    if workers == 1 or count == 1:
+        return [run(p) for p in problems]
+    with ThreadPoolExecutor(min(workers, count)) as pool:
+        return list(pool.map(run, problems))
