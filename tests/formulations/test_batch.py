@@ -1,0 +1,185 @@
+"""The batch entry point: every result is the single call's, bit for bit, from any thread."""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+from collections.abc import Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+
+from benchmarks.scenes import KINDS, Scene, make_scene
+from formulations import JointResult, Status, banded, solve_joint, solve_joint_batch
+from formulations.options import parse
+from formulations.problem import prepare
+from tests.formulations.test_monotone import make
+from us_core import ActorShape, GoalPath, InputError
+
+KERNELS = ["numpy"] + (["numba"] if banded.kernel_in_use() == "numba" else [])
+
+
+def _identical(a: JointResult, b: JointResult) -> None:
+    """Every array and figure of two results equal bit for bit (times aside)."""
+    assert a.status is b.status and a.backend == b.backend
+    for name in ("prefix", "goal_points", "segments", "taus", "path", "lambdas"):
+        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+    assert np.array_equal(a.objective, b.objective, equal_nan=True)
+    assert np.array_equal(a.solver_objective, b.solver_objective, equal_nan=True)
+    assert (a.iterations, a.solver_iterations, a.breakaway) == (
+        b.iterations,
+        b.solver_iterations,
+        b.breakaway,
+    )
+    assert a.history == b.history and a.message == b.message
+    assert a.extras.keys() == b.extras.keys()
+    for k, v in a.extras.items():
+        w = b.extras[k]
+        assert np.array_equal(v, w, equal_nan=True) if isinstance(v, float) else v == w, k
+
+
+def _mixed(count: int) -> tuple[list[Scene], list[Any], list[Any], list[Any]]:
+    """Scenes of every kind with mixed horizons and paths, footprints and anchors."""
+    scs = [
+        make_scene(KINDS[i % 4], 300 + i, (60, 30, 45, 1, 8)[i % 5], (90, 40, 2)[i % 3])
+        for i in range(count)
+    ]
+    shapes = [ActorShape(4.5, 1.9) if i % 3 == 1 else None for i in range(count)]
+    polygons: list[Any] = [None] * count
+    for i in range(0, count, 7):
+        h = scs[i].trajectory.horizon
+        square = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+        polygons[i] = scs[i].trajectory.means[:, None, :] + square[None] * 0.5
+        shapes[i] = None
+        assert polygons[i].shape == (h, 4, 2)
+    anchors = [sc.anchor if i % 2 else None for i, sc in enumerate(scs)]
+    return scs, shapes, polygons, anchors
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+@pytest.mark.parametrize("w", [0.0, 1.0])
+def test_a_batch_is_one_call_each(kernel: str, w: float) -> None:
+    scs, shapes, polygons, anchors = _mixed(22)
+    out = solve_joint_batch(
+        [sc.trajectory for sc in scs],
+        [sc.goal for sc in scs],
+        polygons,
+        shapes=shapes,
+        smoothness=w,
+        anchors=anchors,
+        kernel=kernel,
+    )
+    assert len(out) == len(scs)
+    for i, sc in enumerate(scs):
+        one = solve_joint(
+            sc.trajectory,
+            sc.goal,
+            polygons[i],
+            shape=shapes[i],
+            smoothness=w,
+            anchor=anchors[i],
+            backend="banded",
+            kernel=kernel,
+        )
+        assert one.status is Status.OPTIMAL, one.message
+        _identical(out[i], one)
+        assert out[i].setup_time > 0
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_a_monotone_batch_is_one_solve_each(kernel: str) -> None:
+    scs = [
+        make(lane, motion, seed, horizon=(20, 35)[seed % 2], segments=15)
+        for seed, (lane, motion) in enumerate(
+            [("hairpin", "reverse"), ("loop", "between"), ("s_curve", "stop"), ("curve", "cut")]
+        )
+    ]
+    out = solve_joint_batch(
+        [sc.trajectory for sc in scs],
+        [sc.goal for sc in scs],
+        smoothness=1.0,
+        anchors=[sc.anchor for sc in scs],
+        monotone=True,
+        kernel=kernel,
+    )
+    opts = parse("banded", {"kernel": kernel}, banded.OPTIONS)
+    for sc, res in zip(scs, out, strict=True):
+        p = prepare(sc.trajectory, sc.goal, smoothness=1.0, anchor=sc.anchor)
+        one = banded.solve(dataclasses.replace(p, monotone=True), opts)
+        assert one.status is Status.OPTIMAL, one.message
+        _identical(res, one)
+        assert res.residuals().order == 0.0 and res.problem is not None
+        assert res.problem.monotone
+
+
+@pytest.fixture
+def interleave() -> Iterator[None]:
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)
+    yield
+    sys.setswitchinterval(old)
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_threads_give_the_serial_results(kernel: str, interleave: None) -> None:
+    scs, shapes, polygons, anchors = _mixed(40)
+    args = ([sc.trajectory for sc in scs], [sc.goal for sc in scs], polygons)
+    kw = {"shapes": shapes, "smoothness": 1.0, "anchors": anchors, "kernel": kernel}
+    serial = solve_joint_batch(*args, **kw)
+    for threads in (2, 4):
+        for a, b in zip(serial, solve_joint_batch(*args, threads=threads, **kw), strict=True):
+            _identical(a, b)
+
+
+def test_other_back_ends_and_shared_inputs() -> None:
+    scs = [make_scene("random", 10 + i, 20, 30) for i in range(3)]
+    goal = scs[0].goal
+    out = solve_joint_batch(
+        [sc.trajectory for sc in scs],
+        goal,
+        shapes=ActorShape(4.5, 1.9),
+        smoothness=0.5,
+        backend="osqp",
+        eps_abs=1e-6,
+    )
+    for sc, res in zip(scs, out, strict=True):
+        one = solve_joint(
+            sc.trajectory,
+            goal,
+            shape=ActorShape(4.5, 1.9),
+            smoothness=0.5,
+            backend="osqp",
+            eps_abs=1e-6,
+        )
+        _identical(res, one)
+    assert solve_joint_batch([], goal) == []
+
+
+def test_bad_input_names_the_argument() -> None:
+    sc = make_scene("random", 1, 8, 10)
+    trajs = [sc.trajectory, sc.trajectory]
+    with pytest.raises(InputError, match="anchors.*3 entries for 2 trajectories"):
+        solve_joint_batch(trajs, sc.goal, anchors=[sc.anchor] * 3)
+    with pytest.raises(InputError, match=r"anchors\[1\].*one point"):
+        solve_joint_batch(trajs, sc.goal, anchors=[None, np.zeros((2, 2))])
+    with pytest.raises(InputError, match="anchors"):
+        solve_joint_batch(trajs, sc.goal, anchors=[None, [np.nan, 0.0]])
+    with pytest.raises(InputError, match="anchors.*sequence"):
+        solve_joint_batch(trajs, sc.goal, anchors=3.0)
+    with pytest.raises(InputError, match="threads"):
+        solve_joint_batch(trajs, sc.goal, threads=0)
+    with pytest.raises(InputError, match="smoothness"):
+        solve_joint_batch(trajs, sc.goal, smoothness=-1.0)
+    with pytest.raises(InputError, match="monotone"):
+        solve_joint_batch(trajs, sc.goal, monotone="yes")
+    with pytest.raises(InputError, match="backend.*unknown 'fast'"):
+        solve_joint_batch(trajs, sc.goal, backend="fast")
+    with pytest.raises(InputError, match="tolerance.*not an option of back-end 'banded'"):
+        solve_joint_batch(trajs, sc.goal, tolerance=1e-3)
+    with pytest.raises(InputError, match=r"goals.*1 entries for 2"):
+        solve_joint_batch(trajs, [sc.goal])
+    with pytest.raises(InputError, match=r"trajectories\[1\].*GaussianTrajectory"):
+        solve_joint_batch([sc.trajectory, sc.goal], sc.goal)  # type: ignore[list-item]
+    with pytest.raises(InputError, match="goals"):
+        solve_joint_batch(trajs, [sc.goal, GoalPath([[0, 0], [1, 0]]).points])
