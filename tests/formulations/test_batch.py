@@ -182,4 +182,4 @@ def test_bad_input_names_the_argument() -> None:
     with pytest.raises(InputError, match=r"trajectories\[1\].*GaussianTrajectory"):
         solve_joint_batch([sc.trajectory, sc.goal], sc.goal)  # type: ignore[list-item]
     with pytest.raises(InputError, match="goals"):
-        solve_joint_batch(trajs, [sc.goal, GoalPath([[0, 0], [1, 0]]).points])
+        solve_joint_batch(trajs, [sc.goal, GoalPath([[0, 0], [1, 0]]).points])  # type: ignore[list-item]
