@@ -17,11 +17,20 @@ raw solver call on the very same data in the same run:
 - ``global``: 20 waypoints, 30 segments, every segment a candidate: time to the certified
   optimum (SCIP's own solving time as the raw figure) and the certified gap.
 
+- ``banded``: ``solve_joint(backend="banded")`` end to end (exact stitch start, reassignment
+  rounds, audited result) with the numba kernel and on the numpy path (``K.USE_NUMBA`` off for
+  us_core too), each timed alternately with ``solve_joint(backend="osqp")`` on the same scene
+  in the same run (the ratio column); the split of its p50 into setup (the exact stitch and
+  the solver's set-up), the banded solves and the rest (the loop's projections and J, the
+  path and the audit, in :mod:`formulations.reassign`); the stateful warm re-solve beside
+  OSQP's; and ``solve_joint_batch`` per actor at 100 actors beside osqp's batch.
+
 A solve counts only if its status is ``OPTIMAL`` (raw: the solver's own success). Writes its
-table into the ``formulations`` section of BENCHMARKS.md.
+table into the ``formulations`` section of BENCHMARKS.md, the banded table into ``banded``.
 
 Run from the repository root: ``python -m benchmarks.bench_formulations`` (``--quick`` for a
-short smoke run, ``--no-write`` to leave BENCHMARKS.md alone).
+short smoke run, ``--no-write`` to leave BENCHMARKS.md alone, ``--banded`` for the banded
+table alone).
 """
 
 from __future__ import annotations
@@ -359,14 +368,241 @@ def bench_global(count: int) -> list[list[str]]:
     return [_row(name, times, raw_times, f"{good}/{count}", "reported")]
 
 
+BANDED_TARGETS = {
+    "numba": "p50 ≤ 200 µs",
+    "numpy": "p50 ≤ 1 ms",
+    "batch": "≤ 100 µs per actor",
+}
+
+
+def _alternate(
+    first: Any, second: Any, repeats: int
+) -> tuple[list[float], list[float], list[float], list[Any]]:
+    """Wall times of ``first`` and ``second`` called in turn, ``first``'s CPU times and results.
+
+    Alternating the two keeps a loaded machine's slow spells from favouring either.
+    """
+    for _ in range(2):
+        first(), second()
+    wall, cpu, other, results = [], [], [], []
+    for _ in range(repeats):
+        t0, c0 = time.perf_counter(), time.thread_time()
+        results.append(first())
+        cpu.append(time.thread_time() - c0)
+        wall.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        second()
+        other.append(time.perf_counter() - t0)
+    return wall, cpu, other, results
+
+
+def _banded_row(
+    name: str,
+    data: list[float],
+    cpu: list[float] | None,
+    ref: list[float] | None,
+    runs: str,
+    target: str,
+) -> list[str]:
+    a, b = stats(data)
+    cells = [name, fmt(a), fmt(b), fmt(stats(cpu)[0]) if cpu else "–"]
+    if ref:
+        ra, rb = stats(ref)
+        cells += [fmt(ra), fmt(rb), f"{a / ra:.2f}"]
+    else:
+        cells += ["–", "–", "–"]
+    return [*cells, runs, target]
+
+
+def _bench_batch(many: list[Scene], threads: int, repeats: int, path: str) -> list[str]:
+    """``solve_joint_batch`` per actor, alternately on banded and on osqp."""
+    from formulations import solve_joint_batch
+
+    trajs = [sc.trajectory for sc in many]
+    goals = [sc.goal for sc in many]
+    anchors = [sc.anchor for sc in many]
+
+    def batch(backend: str = "banded") -> Any:
+        return solve_joint_batch(
+            trajs, goals, smoothness=W, anchors=anchors, backend=backend, threads=threads
+        )
+
+    per, cpu, ref, results = _alternate(batch, lambda: batch("osqp"), repeats)
+    good = sum(r.status is Status.OPTIMAL for out in results for r in out)
+    n = len(many)
+    return _banded_row(
+        f"`solve_joint_batch` per actor, {n} actors, {threads} thread(s), {path} "
+        "(osqp columns: osqp's batch)",
+        [t / n for t in per],
+        [t / n for t in cpu],
+        [t / n for t in ref],
+        f"{good}/{n * len(per)}",
+        BANDED_TARGETS["batch"] if path == "numba" else "–",
+    )
+
+
+def bench_banded(scs: list[Scene], repeats: int, actors: int) -> list[list[str]]:
+    """The banded back-end end to end, its split, warm re-solves and the batch, beside osqp."""
+    from formulations.banded import BandedJointSolver
+    from us_core import _kernels as K
+
+    rows: list[list[str]] = []
+    many = scenes(actors)
+    paths = (["numba"] if K._NB is not None else []) + ["numpy"]
+    for path in paths:
+        K.USE_NUMBA = path == "numba"
+        wall: list[float] = []
+        cpu: list[float] = []
+        ref: list[float] = []
+        setup: list[float] = []
+        solves: list[float] = []
+        rest: list[float] = []
+        rounds: list[int] = []
+        ok = 0
+        for sc in scs:
+
+            def one(sc: Scene = sc, backend: str = "banded") -> Any:
+                return solve_joint(
+                    sc.trajectory, sc.goal, smoothness=W, anchor=sc.anchor, backend=backend
+                )
+
+            w_, c_, o_, results = _alternate(one, lambda sc=sc: one(sc, "osqp"), repeats)
+            wall += w_
+            cpu += c_
+            ref += o_
+            for t, res in zip(w_, results, strict=True):
+                ok += res.status is Status.OPTIMAL
+                setup.append(res.setup_time)
+                solves.append(res.solve_time)
+                rest.append(t - res.setup_time - res.solve_time)
+                rounds.append(res.iterations)
+        n = len(wall)
+        label = "numba kernel" if path == "numba" else "numpy path (us_core on numpy too)"
+        rows.append(
+            _banded_row(
+                f'`solve_joint(backend="banded")` end to end, {label} '
+                f'(osqp columns: `solve_joint(backend="osqp")`)',
+                wall,
+                cpu,
+                ref,
+                f"{ok}/{n}",
+                BANDED_TARGETS[path],
+            )
+        )
+        r50 = float(np.median(rounds))
+        rows.append(
+            _banded_row("… of which setup: exact stitch + solver set-up", setup, None, None, "", "")
+        )
+        rows.append(
+            _banded_row(
+                f"… of which the banded solves ({r50:.0f} rounds p50)", solves, None, None, "", ""
+            )
+        )
+        rows.append(
+            _banded_row(
+                "… of which the rest: the loop's projections and J, path, audit",
+                rest,
+                None,
+                None,
+                "",
+                "",
+            )
+        )
+        # Warm re-solves of the next frames: the stateful solvers side by side.
+        warm: list[float] = []
+        warm_ref: list[float] = []
+        good = total = 0
+        for i, sc in enumerate(scs):
+            p = prepare(sc.trajectory, sc.goal, smoothness=W, anchor=sc.anchor)
+            tr = sc.trajectory
+            s = BandedJointSolver(H)
+            s.setup(
+                tr.means, tr.covariances, p.lambdas, sc.goal, p.start.segments,
+                smoothness=W, anchor=sc.anchor, prefix=p.stitched.prefix, taus=p.start.taus,
+            )  # fmt: skip
+            s.solve()
+            o = _osqp_solver(p, sc, True)
+            o.solve()
+            rng = np.random.default_rng(i)
+            for _ in range(repeats):
+                m, c = _frame(p, rng)
+                t0 = time.perf_counter()
+                s.update(means=m, covariances=c)
+                sol = s.solve()
+                warm.append(time.perf_counter() - t0)
+                good += sol.status is Status.OPTIMAL
+                total += 1
+                t0 = time.perf_counter()
+                o.update(means=m, covariances=c)
+                o.solve()
+                warm_ref.append(time.perf_counter() - t0)
+        rows.append(
+            _banded_row(
+                "banded warm re-solve, means + covariances (osqp columns: exact polish, eps 1e-5)",
+                warm,
+                None,
+                warm_ref,
+                f"{good}/{total}",
+                "–",
+            )
+        )
+        for threads in (1, 2):
+            rows.append(_bench_batch(many, threads, max(2, repeats // 10), path))
+    K.USE_NUMBA = K._NB is not None
+    return rows
+
+
+BANDED_HEADER = [
+    "banded call",
+    "p50",
+    "p95",
+    "CPU p50",
+    "osqp p50",
+    "osqp p95",
+    "p50 ratio",
+    "OPTIMAL / runs",
+    "target",
+]
+
+
+def banded_section(
+    rows: list[list[str]], load: tuple[float, float], n_scenes: int, repeats: int
+) -> str:
+    quiet = "otherwise quiet" if load[0] < 0.8 else "NOT quiet: other jobs shared it"
+    return "\n\n".join(
+        [
+            "## Joint program, banded back-end (`benchmarks/bench_formulations.py`)",
+            machine(),
+            f"Load average (1 min) before / after: {load[0]:.2f} / {load[1]:.2f}; the machine was "
+            f"{quiet}. CPU p50 is the thread's CPU time (what the load does not add).",
+            f"{n_scenes} scenes (H = {H}, K = {K}, x ≈ 1000 m), smoothness w = {W} with the "
+            f"anchor, {repeats} calls per scene, each beside the same call on osqp; the batch on "
+            "the scenes of the same generator.",
+            table(BANDED_HEADER, rows),
+        ]
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="few scenes and repeats")
     ap.add_argument("--no-write", action="store_true", help="do not touch BENCHMARKS.md")
+    ap.add_argument("--banded", action="store_true", help="the banded back-end's table alone")
     args = ap.parse_args()
     n_scenes, repeats, n_global = (4, 5, 1) if args.quick else (24, 30, 4)
+    actors = 20 if args.quick else 100
     load_before = os.getloadavg()
     scs = scenes(n_scenes)
+    banded_rows = bench_banded(scs, repeats, actors)
+    banded_text = banded_section(
+        banded_rows, (load_before[0], os.getloadavg()[0]), n_scenes, repeats
+    )
+    print(table(BANDED_HEADER, banded_rows))
+    if not args.no_write:
+        write_section("banded", banded_text)
+    if args.banded:
+        return
+    load_before = os.getloadavg()
     rows = bench_osqp(scs, repeats)
     rows += bench_cvxpy(scs, max(3, repeats // 3))
     cas_rows, converged = bench_casadi(scs)

@@ -96,51 +96,56 @@ def _matvec(ab, x, out):
 
 
 @numba.njit(cache=True, nogil=True)
-def _factor(ab, fixed, ub):
-    """Banded Cholesky of P with the ``fixed`` variables as identity rows; False if not PD."""
+def _factor(ab, fixed, ub, inv):
+    """Banded Cholesky of P with the ``fixed`` variables as identity rows; False if not PD.
+
+    ``inv`` receives the reciprocals of U's diagonal (the solves multiply by them).
+    """
     n = ab.shape[1]
     for j in range(n):
         for o in range(_BAND + 1):
             ub[o, j] = 0.0
         if fixed[j]:
             ub[6, j] = 1.0
+            inv[j] = 1.0
             continue
         lo = max(0, j - _BAND)
+        d = ab[6, j]
         for i in range(lo, j):
             if fixed[i]:
                 continue
             s = ab[6 + i - j, j]
             for k in range(lo, i):
                 s -= ub[6 + k - i, i] * ub[6 + k - j, j]
-            ub[6 + i - j, j] = s / ub[6, i]
-        s = ab[6, j]
-        for k in range(lo, j):
-            u = ub[6 + k - j, j]
-            s -= u * u
-        if not s > 0.0:
+            u = s * inv[i]
+            ub[6 + i - j, j] = u
+            d -= u * u
+        if not d > 0.0:
             return False
-        ub[6, j] = math.sqrt(s)
+        r = math.sqrt(d)
+        ub[6, j] = r
+        inv[j] = 1.0 / r
     return True
 
 
 @numba.njit(cache=True, nogil=True)
-def _trisolve(ub, b):
+def _trisolve(ub, inv, b):
     """Solve UᵀU x = b in place."""
     n = b.shape[0]
     for j in range(n):
         s = b[j]
         for k in range(max(0, j - _BAND), j):
             s -= ub[6 + k - j, j] * b[k]
-        b[j] = s / ub[6, j]
+        b[j] = s * inv[j]
     for i in range(n - 1, -1, -1):
         s = b[i]
         for j in range(i + 1, min(n, i + _BAND + 1)):
             s -= ub[6 + i - j, j] * b[j]
-        b[i] = s / ub[6, i]
+        b[i] = s * inv[i]
 
 
 @numba.njit(cache=True, nogil=True)
-def _solve_fixed(ab, ub, q, fixed, value, x, tmp):
+def _solve_fixed(ab, ub, inv, q, fixed, value, x, tmp):
     """Minimise with the fixed variables at ``value`` into ``x`` (``ub``: that set's factor)."""
     n = x.shape[0]
     for j in range(n):
@@ -148,7 +153,7 @@ def _solve_fixed(ab, ub, q, fixed, value, x, tmp):
     _matvec(ab, tmp, x)
     for j in range(n):
         x[j] = value[j] if fixed[j] else -(x[j] + q[j])
-    _trisolve(ub, x)
+    _trisolve(ub, inv, x)
     for j in range(n):
         if not math.isfinite(x[j]):
             return False
@@ -182,12 +187,12 @@ def _join(parent, i, j):
 
 
 @numba.njit(cache=True, nogil=True)
-def _eqp(ab, ub, q, fixed, value, bs, bu, act, x, nu, tmp):
+def _eqp(ab, ub, inv, q, fixed, value, bs, bu, act, x, nu, tmp):
     """Minimise with ``fixed`` at ``value`` and x[bs[i]] = x[bu[i]] for the active pairs.
 
     The range-space method on the banded factor ``ub``; returns False when a solve fails.
     """
-    if not _solve_fixed(ab, ub, q, fixed, value, x, tmp):
+    if not _solve_fixed(ab, ub, inv, q, fixed, value, x, tmp):
         return False
     n = x.shape[0]
     m = 0
@@ -209,7 +214,7 @@ def _eqp(ab, ub, q, fixed, value, bs, bu, act, x, nu, tmp):
             z[k, bu[i]] = 1.0
         if not fixed[bs[i]]:
             z[k, bs[i]] = -1.0
-        _trisolve(ub, z[k])
+        _trisolve(ub, inv, z[k])
     s = np.empty((m, m))
     r = np.empty(m)
     for a in range(m):
@@ -328,6 +333,7 @@ def _primal(ab, q, x, tb, lo, hi, inert, ps, pu, wl, wu, wp, use_working, scale,
     grad = np.empty(n)
     nu = np.zeros(m)
     ub = np.empty((_BAND + 1, n))
+    inv = np.empty(n)
     duals = np.zeros(h)
     net = np.empty(h)
     step = np.empty(h)
@@ -341,13 +347,13 @@ def _primal(ab, q, x, tb, lo, hi, inert, ps, pu, wl, wu, wp, use_working, scale,
             fixed[j] = at_lo[t] or at_up[t] or inert[t] or pinned[t]
             value[j] = hi[t] if at_up[t] else (lo[t] if at_lo[t] or pinned[t] else tau[t])
         if not factored or not _same(fixed, last):
-            if not _factor(ab, fixed, ub):
+            if not _factor(ab, fixed, ub, inv):
                 return FAILED, it, np.nan, duals
             last[:] = fixed
             factored = True
         for i in range(m):
             nu[i] = 0.0
-        if not _eqp(ab, ub, q, fixed, value, bs, bu, on_pair, target, nu, tmp):
+        if not _eqp(ab, ub, inv, q, fixed, value, bs, bu, on_pair, target, nu, tmp):
             return FAILED, it, np.nan, duals
         for t in range(h):
             step[t] = target[tb[t]] - tau[t]
@@ -498,6 +504,7 @@ def _newton(ab, q, x, tb, lo, hi, inert, scale, max_iter, wl, wu):
     gn = np.empty(n)
     tmp = np.empty(n)
     ub = np.empty((_BAND + 1, n))
+    inv = np.empty(n)
     duals = np.zeros(h)
     factored = False
     kkt = np.inf
@@ -521,11 +528,11 @@ def _newton(ab, q, x, tb, lo, hi, inert, scale, max_iter, wl, wu):
             if snap[k] != cur[k]:
                 same_snap = False
         if not factored or not _same(fixed, last):
-            if not _factor(ab, fixed, ub):
+            if not _factor(ab, fixed, ub, inv):
                 return FAILED, it, np.nan, duals
             last[:] = fixed
             factored = True
-        if not _solve_fixed(ab, ub, q, fixed, snap, cand, tmp):
+        if not _solve_fixed(ab, ub, inv, q, fixed, snap, cand, tmp):
             return FAILED, it, np.nan, duals
         _matvec(ab, cand, gn)
         kkt = 0.0
@@ -549,7 +556,7 @@ def _newton(ab, q, x, tb, lo, hi, inert, scale, max_iter, wl, wu):
         if same_snap:
             for i in range(n):
                 target[i] = cand[i]
-        elif not _solve_fixed(ab, ub, q, fixed, cur, target, tmp):
+        elif not _solve_fixed(ab, ub, inv, q, fixed, cur, target, tmp):
             return FAILED, it, np.nan, duals
         for i in range(n):
             step[i] = target[i] - x[i]
@@ -630,6 +637,7 @@ def solve_qp(  # noqa: D103
             last = np.zeros(n, dtype=np.bool_)
             value = np.zeros(n)
             ub = np.empty((_BAND + 1, n))
+            inv = np.empty(n)
             x = np.empty(n)
             tmp = np.empty(n)
             factored = False
@@ -642,11 +650,11 @@ def solve_qp(  # noqa: D103
                     fixed[j] = wu[t] or wl[t] or inert[t] or pinned[t]
                     value[j] = hi[t] if wu[t] else (tau[t] if inert[t] else lo[t])
                 if not factored or not _same(fixed, last):
-                    if not _factor(ab, fixed, ub):
+                    if not _factor(ab, fixed, ub, inv):
                         return x0.copy(), FAILED, it, np.nan, duals, np.nan, False
                     last[:] = fixed
                     factored = True
-                if not _solve_fixed(ab, ub, q, fixed, value, x, tmp):
+                if not _solve_fixed(ab, ub, inv, q, fixed, value, x, tmp):
                     return x0.copy(), FAILED, it, np.nan, duals, np.nan, False
                 _matvec(ab, x, grad)
                 kkt = 0.0
