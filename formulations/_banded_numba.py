@@ -2,12 +2,12 @@
 
 The same algorithm as :meth:`formulations.refine.BandedKKT.refine` (which is the numpy path):
 the QP of :mod:`formulations.build` assembled directly in the per-waypoint order (y_tx, y_ty,
-τ_t), bandwidth 6, primal-dual active-set steps on the τ bounds, and the primal active-set
-method with the order pairs in the range space when the bounds-only optimum breaks one. The
-banded Cholesky (A = UᵀU, LAPACK's upper band storage ab[6 + i − j, j] = a[i, j]) and its
-triangular solves are written out here. Every call allocates its own arrays: nothing is shared
-between calls, and the kernels release the GIL. Importing this module raises ImportError when
-numba is missing.
+τ_t), bandwidth 6; primal-dual active-set steps seeded by the last solve's duals, projected
+Newton on the τ bounds ended by an exact KKT check, and, with order pairs, the primal
+active-set method with the active pairs in the range space. The banded Cholesky (A = UᵀU,
+LAPACK's upper band storage ab[6 + i − j, j] = a[i, j]) and its triangular solves are written
+out here. Every call allocates its own arrays: nothing is shared between calls, and the kernels
+release the GIL. Importing this module raises ImportError when numba is missing.
 """
 
 from __future__ import annotations

@@ -12,10 +12,14 @@ tolerance:
 - under monotone progress (``problem.monotone``), the pairs τ_s ≤ τ_u of consecutive waypoints
   that enter J (λ > 0) on one segment, for an assignment with non-decreasing segments (an
   assignment out of order admits no monotone point and is reported ``INFEASIBLE``);
-- primal-dual active-set steps on the bounds (the fixed τ's as identity rows of the banded
-  matrix), then, if the bounds-only optimum breaks a pair or the steps cycle, the primal
-  active-set method with the pairs in the range space (:mod:`formulations.refine`, whose
-  polish of OSQP's answer is the same computation);
+- bounds only: projected Newton from the start (the fixed τ's as identity rows of the banded
+  matrix), which frees and fixes many bounds per step and ends with an exact KKT check; a warm
+  re-solve of :class:`BandedJointSolver` first takes primal-dual steps seeded by the last
+  solve's duals (one factorisation when the active set did not change);
+- with order pairs: the primal active-set method from the start made feasible, the active
+  pairs as equalities in the range space (a dense Schur complement of their size beside the
+  banded factor). All of it is :mod:`formulations.refine`, whose polish of OSQP's answer is
+  the same computation;
 - the numpy path is :meth:`formulations.refine.BandedKKT.refine` (LAPACK ``pbtrf``/``pbtrs``
   through scipy); with the ``fast`` extra (numba) the whole solve, assembly included, is one
   compiled call (:mod:`formulations._banded_numba`), unless ``US_CORE_DISABLE_NUMBA=1`` or the
@@ -72,6 +76,7 @@ __all__ = [
     "OPTIONS",
     "BandedJointSolver",
     "BandedSolution",
+    "Order",
     "kernel_in_use",
     "order_constraints",
     "solve",

@@ -72,8 +72,8 @@ def test_refine_reaches_the_optimum(kind: str, start: str) -> None:
     assert qp.objective(out.x) == pytest.approx(_reference(qp), rel=TOL["reference_rel"])
 
 
-def test_primal_fallback_and_inert_tau() -> None:
-    # One primal-dual step from a poor guess cannot finish; the primal active-set method does.
+def test_projected_newton_from_a_poor_guess_and_inert_tau() -> None:
+    # Without duals to seed the primal-dual steps, projected Newton finds the active set.
     pattern, qp = _qp("random", 3, w=5.0, lam_zero=True)
     kkt = refine.BandedKKT(pattern)
     out = kkt.refine(qp.P.data, qp.q, np.full(pattern.n, 0.5), max_iter=1)
@@ -93,3 +93,38 @@ def test_gradient_matches_the_dense_product() -> None:
         rtol=TOL["rounding"],
         atol=TOL["rounding"] * np.abs(qp.q).max(),
     )
+
+
+def test_order_pairs_and_general_bounds_against_the_reference() -> None:
+    pattern, qp = _qp("sparse", 1, w=1.0)
+    h = qp.horizon
+    kkt = refine.BandedKKT(pattern)
+    lo = np.zeros(h)
+    lo[0] = 0.4
+    pairs = np.stack((np.arange(h - 1), np.arange(1, h)), axis=1)
+    out = kkt.refine(qp.P.data, qp.q, np.zeros(pattern.n), lower=lo, pairs=pairs)
+    assert out.ok and not out.error and out.working is not None
+    tau = out.x[2 * h :]
+    assert (tau >= lo).all() and (np.diff(tau) >= 0).all() and out.working.pairs.any()
+    x = cp.Variable(pattern.n)
+    full = qp.full_hessian().toarray()
+    cons = [x[2 * h :] >= lo, x[2 * h :] <= 1, x[2 * h + 1 :] >= x[2 * h : -1]]
+    prob = cp.Problem(
+        cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(0.5 * (full + full.T))) + qp.q @ x), cons
+    )
+    tight = TOL["reference_solver"]
+    prob.solve(solver=cp.CLARABEL, tol_gap_abs=tight, tol_gap_rel=tight, tol_feas=tight)
+    ref = float(prob.value) + qp.constant
+    assert qp.objective(out.x) <= ref + TOL["reference_rel"] * max(1.0, abs(qp.constant))
+    # The working set it returns re-solves the same problem in one iteration.
+    again = kkt.refine(qp.P.data, qp.q, out.x, lower=lo, pairs=pairs, working=out.working)
+    assert again.ok and again.iterations == 1
+    np.testing.assert_allclose(again.x, out.x, rtol=0, atol=TOL["solution_abs"])
+
+
+def test_a_failed_factorisation_is_reported(monkeypatch) -> None:
+    pattern, qp = _qp("random", 0, w=1.0)
+    kkt = refine.BandedKKT(pattern)
+    monkeypatch.setattr(refine, "_PBTRF", lambda ab, lower: (ab, 1))
+    out = kkt.refine(qp.P.data, qp.q, np.zeros(pattern.n))
+    assert not out.ok and out.error == "the banded factorisation failed"
