@@ -19,6 +19,7 @@ The console script ``us-compare`` is :func:`main`; ``python -m compare`` is the 
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import time
@@ -216,7 +217,15 @@ def cli() -> None:
     default=None,
     metavar="ADDRESS",
     help="Send the work to a Dask cluster at this scheduler address (e.g. tcp://host:8786) "
-    "instead of local processes; the workers need this package installed.",
+    "instead of local processes, or `local` for a Dask LocalCluster of --workers processes × "
+    "--threads-per-worker threads started here; the workers need this package installed.",
+)
+@click.option(
+    "--threads-per-worker",
+    type=click.IntRange(min=1),
+    default=1,
+    show_default=True,
+    help="Threads of each worker of `--scheduler local`.",
 )
 @click.option(
     "--output",
@@ -315,6 +324,7 @@ def cli() -> None:
 def run_command(**o: Any) -> int:
     """Run the methods over a scenario set and write the report."""
     from compare import harness
+    from compare.harness import executors
     from compare.report import write_report
 
     start = time.perf_counter()
@@ -352,31 +362,44 @@ def run_command(**o: Any) -> int:
     names = config.method_names()  # bad names fail here, before any loading
     if o["data"] is not None and o["suite_size"] is not None:
         raise InputError("--suite-size", "applies to the synthetic suite only, not with --data")
-    data = harness.load_scenario_set(
-        o["data"],
-        kind=o["data_format"],
-        seed=o["seed"],
-        suite_size=o["suite_size"],
-        limit=o["limit"],
-        model=o["model"],
-    )
     workers = o["workers"] or os.cpu_count() or 1
-    if not o["quiet"]:
-        where = o["scheduler"] or (f"{workers} local workers" if workers > 1 else "1 process")
-        click.echo(
-            f"{PROG}: {data.info['description']}: {len(data.scenarios)} scenarios × "
-            f"{len(names)} methods on {where} → {o['output']}/",
-            err=True,
+    with contextlib.ExitStack() as stack:
+        scheduler = None
+        if o["scheduler"] is not None:  # reached before the data is loaded: fail fast
+            scheduler = stack.enter_context(
+                executors.dask_client(
+                    o["scheduler"], workers=workers, threads=o["threads_per_worker"]
+                )
+            )
+        data = harness.load_scenario_set(
+            o["data"],
+            kind=o["data_format"],
+            seed=o["seed"],
+            suite_size=o["suite_size"],
+            limit=o["limit"],
+            model=o["model"],
         )
-    summary = harness.run(
-        data,
-        o["output"],
-        config,
-        workers=workers,
-        scheduler=o["scheduler"],
-        fresh=o["fresh"],
-        progress=not o["quiet"],
-    )
+        if not o["quiet"]:
+            if o["scheduler"] == executors.LOCAL_CLUSTER:
+                where = f"a Dask LocalCluster ({workers} × {o['threads_per_worker']} threads)"
+            elif o["scheduler"] is not None:
+                where = f"Dask at {o['scheduler']}"
+            else:
+                where = f"{workers} local workers" if workers > 1 else "1 process"
+            click.echo(
+                f"{PROG}: {data.info['description']}: {len(data.scenarios)} scenarios × "
+                f"{len(names)} methods on {where} → {o['output']}/",
+                err=True,
+            )
+        summary = harness.run(
+            data,
+            o["output"],
+            config,
+            workers=workers,
+            scheduler=scheduler,
+            fresh=o["fresh"],
+            progress=not o["quiet"],
+        )
     paths = write_report(o["output"])
     return _finish(summary, paths, time.perf_counter() - start)
 
@@ -403,12 +426,18 @@ def _headline(summary_json: Path) -> tuple[str, int]:
 
 
 def _finish(summary: Any, paths: dict[str, Path], elapsed: float) -> int:
+    from compare.harness.executors import peak_rss
+
     headline, ok = _headline(paths["summary"])
     resumed = f" ({summary.skipped} already on disk)" if summary.skipped else ""
+    memory = summary.peak_rss
+    rss = f"peak RSS {peak_rss() / (1 << 20):.0f} MiB"
+    if memory.get("worker_max_mb") and len(memory.get("per_worker_mb", {})) > 1:
+        rss += f" (workers up to {memory['worker_max_mb']:.0f} MiB)"
     line = (
         f"{PROG}: {summary.scenarios} scenarios × {len(summary.methods)} methods in "
         f"{elapsed:.1f} s{resumed}: {ok}/{summary.rows} results ok, {summary.errors} failed"
-        f"{'; ' + headline if headline else ''}; report: {paths['html']}"
+        f"{'; ' + headline if headline else ''}; {rss}; report: {paths['html']}"
     )
     click.echo(line)
     return 0 if ok > 0 else 1

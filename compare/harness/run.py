@@ -33,10 +33,11 @@ Examples
 
 from __future__ import annotations
 
-import json
+import contextlib
 import sys
 import time
 import warnings
+from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -285,7 +286,11 @@ class ChunkTask:
 
 @dataclass(frozen=True, eq=False)
 class ChunkResult:
-    """What a :class:`ChunkTask` gives back: its rows and how long it took [s]."""
+    """What a :class:`ChunkTask` gives back: its rows, how long it took [s], where it ran.
+
+    ``peak_rss`` is the peak resident set size [bytes] of the process that ran it, when it
+    finished (:func:`compare.harness.executors.peak_rss`).
+    """
 
     chunk: int
     rows: list[dict[str, Any]]
@@ -293,6 +298,7 @@ class ChunkResult:
     scenarios: int
     elapsed: float
     worker: str
+    peak_rss: int = 0
 
 
 def run_chunk(task: ChunkTask) -> ChunkResult:
@@ -313,6 +319,7 @@ def _scenario_rows(
     rows: list[dict[str, Any]] = []
     ran: list[tuple[dict[str, Any], Prepared | None]] = []
     for name in names:
+        executors.check_stop()  # an interrupted serial run stops between methods
         method = available.get(name)
         if method is None:
             rows.append(error_row(index, s, name, f"method {name!r} is not available here"))
@@ -336,6 +343,7 @@ def _run_chunk(task: ChunkTask) -> ChunkResult:
     rows: list[dict[str, Any]] = []
     ablation: list[dict[str, Any]] = []
     for index, original, names, do_ablation, do_global in task.items:
+        executors.check_stop()
         try:
             s = _with_goal(original, cfg)
         except Exception as e:
@@ -353,8 +361,9 @@ def _run_chunk(task: ChunkTask) -> ChunkResult:
                     r.update(reference="global", reference_status=f"{store.ERROR}: {message(e)}")
         if do_ablation:
             ablation += ablation_rows(index, s, cfg, available, task.plan)
+    elapsed = time.perf_counter() - t0
     return ChunkResult(
-        task.chunk, rows, ablation, len(task.items), time.perf_counter() - t0, WORKER
+        task.chunk, rows, ablation, len(task.items), elapsed, WORKER, executors.peak_rss()
     )
 
 
@@ -433,8 +442,12 @@ class RunSummary:
     elapsed : float
         Wall time [s].
     workers : int
+        Local processes, or the workers of the Dask cluster.
     scheduler : str or None
     methods : tuple of str
+    peak_rss : dict
+        Peak resident set sizes [MiB]: ``driver_mb`` (this process), ``worker_max_mb`` and
+        ``per_worker_mb`` (by ``host:pid``; this process too when it ran chunks).
     """
 
     output: Path
@@ -447,6 +460,7 @@ class RunSummary:
     workers: int
     scheduler: str | None
     methods: tuple[str, ...]
+    peak_rss: dict[str, Any] = field(default_factory=dict)
 
 
 def run(
@@ -456,6 +470,7 @@ def run(
     *,
     workers: int = 1,
     scheduler: Any = None,
+    threads_per_worker: int = 1,
     fresh: bool = False,
     progress: bool = True,
     callback: Callable[[ChunkResult], None] | None = None,
@@ -471,9 +486,13 @@ def run(
     config : RunConfig, optional
         Default ``RunConfig()``.
     workers : int
-        Local processes (1: this process).
+        Local processes (1: this process); with ``scheduler="local"``, the Dask workers.
     scheduler : str or distributed.Client, optional
-        A Dask scheduler address (or client): the chunks go to that cluster instead.
+        A Dask scheduler address (or client), or ``"local"`` for a ``distributed.LocalCluster``
+        of ``workers`` processes started here: the chunks go to that cluster instead. It is
+        reached before anything in ``output`` is touched.
+    threads_per_worker : int
+        Threads of each worker of a ``"local"`` cluster.
     fresh : bool
         Delete the results of an earlier run in ``output`` first; otherwise a run of the same
         settings resumes and a different one is an error.
@@ -489,15 +508,20 @@ def run(
     Raises
     ------
     InputError
-        Bad settings, duplicate scenario keys, or ``output`` holding a different run.
+        Bad settings, duplicate scenario keys, an unreachable scheduler, or ``output`` holding a
+        different run.
     HarnessError
         Chunks were lost (a worker crashed); the rows on disk are kept and a new run resumes.
+    KeyboardInterrupt
+        On Ctrl-C, at once (:mod:`compare.harness.executors`); the parts written are kept, the
+        manifest states the peak memory so far, and a new run resumes.
     """
     start = time.perf_counter()
     cfg = RunConfig() if config is None else config
     if not isinstance(cfg, RunConfig):
         raise InputError("config", f"must be a RunConfig, got {type(cfg).__name__}")
     workers = check_integer("workers", workers, low=1)
+    threads_per_worker = check_integer("threads_per_worker", threads_per_worker, low=1)
     if isinstance(scenarios, ScenarioSet):
         info, items_in = dict(scenarios.info), list(scenarios.scenarios)
     else:
@@ -510,81 +534,63 @@ def run(
         raise InputError("scenarios", "is empty")
     keys = [s.key for s in items_in]
     if len(set(keys)) != len(keys):
-        dup = next(k for k in keys if keys.count(k) > 1)
+        dup = next(k for k, n in Counter(keys).items() if n > 1)
         raise InputError("scenarios", f"keys must be unique; {dup!r} appears more than once")
     names = cfg.method_names()
     plan = cfg.ablation_plan(names)
-    sched_name = None if scheduler is None else str(getattr(scheduler, "scheduler", scheduler))
-    if sched_name is not None and not isinstance(scheduler, str):
-        addr = getattr(getattr(scheduler, "scheduler", None), "address", None)
-        sched_name = str(addr or "dask client")
     out = Path(output)
-    manifest = {
-        "version": store.MANIFEST_VERSION,
-        "fingerprint": cfg.fingerprint(),
-        "config": cfg.as_dict(),
-        "methods": names,
-        "descriptions": {n: registry()[n].description for n in names},
-        "ablation": plan,
-        "scenarios": len(items_in),
-        "keys_sha256": store.keys_digest(items_in),
-        "data": info,
-        **store.environment(workers, sched_name),
-        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-    }
-    if fresh:
-        store.clear(out)
-    elif (out / "run.json").is_file():
-        store.check_resume(out, manifest)
-        old = store.read_manifest(out)
-        manifest["methods"] = list(dict.fromkeys(old.get("methods", []) + names))
-        manifest["descriptions"] = {**old.get("descriptions", {}), **manifest["descriptions"]}
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "run.json").write_text(json.dumps(manifest, indent=2, default=str))
-    if not (out / "case_studies.npz").is_file():
-        picked = _case_studies(items_in, cfg)
-        if picked:
-            save_scenarios(out / "case_studies.npz", picked)
+    with contextlib.ExitStack() as stack:
+        client = None
+        if scheduler is not None:
+            # Reached first: a wrong address must not cost an earlier run's results (--fresh).
+            client = stack.enter_context(
+                executors.dask_client(scheduler, workers=workers, threads=threads_per_worker)
+            )
+        sched_name, where = _scheduler_names(scheduler, client)
+        n_workers = workers if client is None else len(client.nthreads())
+        manifest = {
+            "version": store.MANIFEST_VERSION,
+            "fingerprint": cfg.fingerprint(),
+            "config": cfg.as_dict(),
+            "methods": names,
+            "descriptions": {n: registry()[n].description for n in names},
+            "ablation": plan,
+            "scenarios": len(items_in),
+            "keys_sha256": store.keys_digest(items_in),
+            "data_sha256": store.data_digest(items_in),
+            "data": info,
+            **store.environment(n_workers, where),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        }
+        if fresh:
+            store.clear(out)
+        elif (out / "run.json").is_file():
+            store.check_resume(out, manifest)
+            old = store.read_manifest(out)
+            manifest["methods"] = list(dict.fromkeys(old.get("methods", []) + names))
+            manifest["descriptions"] = {**old.get("descriptions", {}), **manifest["descriptions"]}
+        out.mkdir(parents=True, exist_ok=True)
+        store.write_manifest(out, manifest)
+        if not (out / "case_studies.npz").is_file():
+            picked = _case_studies(items_in, cfg)
+            if picked:
+                save_scenarios(out / "case_studies.npz", picked)
 
-    todo = _todo(out, items_in, names, plan, cfg)
-    skipped = len(items_in) - len(todo)
-
-    writer = store.PartWriter(out)
-    lost: list[str] = []
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(
-            total=len(items_in),
-            initial=skipped,
-            unit="scenario",
-            desc="us-compare",
-            file=sys.stderr,
-            dynamic_ncols=True,
+        todo = _todo(out, items_in, names, plan, cfg)
+        skipped = len(items_in) - len(todo)
+        lost, memory = _stream(
+            out,
+            todo,
+            cfg,
+            plan,
+            manifest,
+            skipped,
+            len(items_in),
+            workers=workers if client is None else 1,
+            client=client,
+            progress=progress,
+            callback=callback,
         )
-    stream = executors.execute(
-        run_chunk,
-        _tasks(todo, cfg, plan),
-        workers=workers if len(todo) > cfg.chunk_size else 1,  # one chunk: no pool to start
-        scheduler=scheduler,
-    )
-    try:
-        for task, result in stream:
-            if isinstance(result, BaseException):
-                lost.append(f"chunk {task.chunk}: {message(result)}")
-            else:
-                writer.write(result.rows, result.ablation)
-                if callback is not None:
-                    callback(result)
-            if bar is not None:
-                bar.update(len(task.items))
-    finally:
-        close = getattr(stream, "close", None)
-        if close is not None:
-            close()
-        if bar is not None:
-            bar.close()
     rows, errors = store.gather(out)
     if lost:
         raise HarnessError(
@@ -598,7 +604,92 @@ def run(
         rows=rows,
         errors=errors,
         elapsed=time.perf_counter() - start,
-        workers=workers,
+        workers=n_workers,
         scheduler=sched_name,
         methods=tuple(names),
+        peak_rss=memory,
     )
+
+
+def _scheduler_names(scheduler: Any, client: Any) -> tuple[str | None, str | None]:
+    """What the summary calls the scheduler, and what the manifest says ran the chunks."""
+    if scheduler is None:
+        return None, None
+    if isinstance(scheduler, str):
+        name = scheduler
+    else:
+        name = str(getattr(getattr(scheduler, "scheduler", None), "address", None) or "dask client")
+    threads = client.nthreads()
+    per = "/".join(map(str, sorted(set(threads.values()))))
+    cluster = type(getattr(client, "cluster", None)).__name__
+    local = scheduler == executors.LOCAL_CLUSTER or cluster == "LocalCluster"
+    kind = "Dask LocalCluster" if local else f"Dask at {name}"
+    return name, f"{kind}: {len(threads)} worker(s) × {per} thread(s)"
+
+
+def _stream(
+    out: Path,
+    todo: list[_Item],
+    cfg: RunConfig,
+    plan: Mapping[str, Mapping[str, Any]],
+    manifest: dict[str, Any],
+    skipped: int,
+    total: int,
+    *,
+    workers: int,
+    client: Any,
+    progress: bool,
+    callback: Callable[[ChunkResult], None] | None,
+) -> tuple[list[str], dict[str, Any]]:
+    """Run the chunks of ``todo`` and write each as it finishes; the lost ones, the memory.
+
+    The peak memory of this process and of each worker is written into the manifest at the end,
+    an interruption included.
+    """
+    writer = store.PartWriter(out)
+    lost: list[str] = []
+    workers_rss: dict[str, int] = {}
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(
+            total=total,
+            initial=skipped,
+            unit="scenario",
+            desc="us-compare",
+            file=sys.stderr,
+            dynamic_ncols=True,
+        )
+    stream = executors.execute(
+        run_chunk,
+        _tasks(todo, cfg, plan),
+        workers=workers if len(todo) > cfg.chunk_size else 1,  # one chunk: no pool to start
+        scheduler=client,
+    )
+    try:
+        for task, result in stream:
+            if isinstance(result, BaseException):
+                lost.append(f"chunk {task.chunk}: {message(result)}")
+            else:
+                writer.write(result.rows, result.ablation)
+                workers_rss[result.worker] = max(workers_rss.get(result.worker, 0), result.peak_rss)
+                if callback is not None:
+                    callback(result)
+            if bar is not None:
+                bar.update(len(task.items))
+    finally:
+        close = getattr(stream, "close", None)
+        if close is not None:
+            close()
+        if bar is not None:
+            bar.close()
+        mib = 1 << 20
+        memory = {
+            "driver_mb": round(executors.peak_rss() / mib, 1),
+            "worker_max_mb": round(max(workers_rss.values(), default=0) / mib, 1),
+            "per_worker_mb": {w: round(b / mib, 1) for w, b in sorted(workers_rss.items())},
+        }
+        manifest["machine"]["peak_rss"] = memory
+        store.write_manifest(out, manifest)
+    return lost, memory

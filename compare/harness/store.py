@@ -28,7 +28,9 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from compare.scenario import Scenario
@@ -48,12 +50,14 @@ __all__ = [
     "PartWriter",
     "check_resume",
     "clear",
+    "data_digest",
     "done",
     "environment",
     "gather",
     "keys_digest",
     "read_manifest",
     "read_table",
+    "write_manifest",
 ]
 
 #: Two prefixes farther apart than this [m] at some waypoint are different local minima.
@@ -174,8 +178,8 @@ VOLATILE_COLUMNS = (*TIMING_COLUMNS, "worker", "warnings")
 #: Columns that the same data and settings reproduce exactly.
 DETERMINISTIC_COLUMNS = tuple(n for n in RESULT_SCHEMA.names if n not in VOLATILE_COLUMNS)
 
-#: Results with at most this many rows are sorted by (scenario, method) when gathered.
-SORT_LIMIT = 200_000
+#: Rows :func:`gather` holds in memory at a time (the results are sorted window by window).
+SORT_LIMIT = 20_000
 
 _SCHEMAS = {"results": RESULT_SCHEMA, "ablation": ABLATION_SCHEMA}
 _OUR_FILES = (
@@ -250,6 +254,40 @@ def keys_digest(scenarios: Sequence[Scenario]) -> str:
     return h.hexdigest()
 
 
+def data_digest(scenarios: Sequence[Scenario]) -> str:
+    """SHA-256 of what fixes a scenario's numbers: state, ground truth, goals and modes.
+
+    A resumed run must hold the same data, not only the same keys (another ``--model`` file
+    gives other numbers for the same windows). The lane graph is left out: the candidate goal
+    paths, which are in, are what the methods use of it.
+    """
+    h = hashlib.sha256()
+    for s in scenarios:
+        hist = s.history
+        h.update(f"{s.key}\0{s.goal_index}\0{s.goal_choice}\0{s.dt!r}\0{hist.type}".encode())
+        h.update(np.array([hist.length, hist.width], dtype=np.float64).tobytes())
+        for a in (hist.xy, hist.heading, hist.speed, hist.acceleration, hist.yaw_rate, s.future):
+            h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+        for c in s.candidates:
+            h.update(np.ascontiguousarray(c, dtype=np.float64).tobytes())
+            h.update(b"|")
+        if s.modes is not None:
+            m = s.modes
+            for a in (m.means, m.covariances, m.probabilities):
+                h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+            h.update(f"{m.dt!r}\0{m.predictor}".encode())
+        h.update(b"\n")
+    return h.hexdigest()
+
+
+def write_manifest(output: str | Path, manifest: dict[str, Any]) -> None:
+    """Write ``run.json`` atomically (a killed run leaves the old manifest or the new one)."""
+    path = Path(output) / "run.json"
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(manifest, indent=2, default=str))
+    os.replace(tmp, path)
+
+
 def read_manifest(output: str | Path) -> dict[str, Any]:
     """The ``run.json`` of an output folder.
 
@@ -314,6 +352,8 @@ def check_resume(output: Path, manifest: dict[str, Any]) -> None:
     diffs = [
         k for k in ("fingerprint", "keys_sha256", "scenarios") if old.get(k) != manifest.get(k)
     ]
+    if "data_sha256" in old and old["data_sha256"] != manifest.get("data_sha256"):
+        diffs.append("data_sha256")
     if not diffs:
         return
     detail = []
@@ -322,6 +362,8 @@ def check_resume(output: Path, manifest: dict[str, Any]) -> None:
         detail = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
     if "keys_sha256" in diffs or "scenarios" in diffs:
         detail.append("the scenarios")
+    elif "data_sha256" in diffs:
+        detail.append("the scenarios' data (their modes, e.g. another --model file)")
     raise InputError(
         "output",
         f"{output} holds results of a different run ({', '.join(detail)} differ); "
@@ -330,10 +372,12 @@ def check_resume(output: Path, manifest: dict[str, Any]) -> None:
 
 
 def gather(output: str | Path) -> tuple[int, int]:
-    """Join the parts into ``results.parquet`` and ``ablation.parquet``.
+    """Join the parts into ``results.parquet`` and ``ablation.parquet``, in bounded memory.
 
-    Parts are streamed one at a time (bounded memory); when the results have at most
-    :data:`SORT_LIMIT` rows they are sorted by scenario index and the manifest's method order.
+    Rows are sorted by scenario index (results then by the manifest's method order) and
+    written window by window: a window is a range of scenario indices with at most
+    :data:`SORT_LIMIT` rows (or one scenario), read from the parts that hold any of them.
+    A part holds a few consecutive scenarios, so each is read about once.
 
     Returns
     -------
@@ -345,30 +389,52 @@ def gather(output: str | Path) -> tuple[int, int]:
     rows = errors = 0
     for kind, schema in _SCHEMAS.items():
         parts = _parts(out, kind)
+        spans: list[tuple[int, int, Path]] = []
+        counts: dict[int, int] = {}
+        for p in parts:
+            index = pq.read_table(p, columns=["index"])["index"].to_numpy()
+            if index.size:
+                spans.append((int(index.min()), int(index.max()), p))
+                values, n = np.unique(index, return_counts=True)
+                for v, c in zip(values.tolist(), n.tolist(), strict=True):
+                    counts[v] = counts.get(v, 0) + c
+            if kind == "results":
+                status = pq.read_table(p, columns=["status"])["status"]
+                errors += int(pc.sum(pc.equal(status, ERROR)).as_py() or 0)
+        total = sum(counts.values())
         target = out / f"{kind}.parquet"
         tmp = target.with_name(target.name + ".tmp")
-        total = sum(pq.ParquetFile(p).metadata.num_rows for p in parts)
-        if total <= SORT_LIMIT:
-            tables = [pq.read_table(p, schema=schema) for p in parts]
-            table = pa.concat_tables(tables) if tables else schema.empty_table()
-            if kind == "results" and table.num_rows:
-                rank = [order.get(m, len(order)) for m in table["method"].to_pylist()]
-                table = table.append_column("_rank", pa.array(rank, pa.int64()))
-                table = table.sort_by([("index", "ascending"), ("_rank", "ascending")])
-                table = table.drop_columns(["_rank"])
-            elif table.num_rows:
-                table = table.sort_by([("index", "ascending")])
-            pq.write_table(table, tmp)
-        else:
-            with pq.ParquetWriter(tmp, schema) as w:
-                for p in sorted(
-                    parts, key=lambda q: pq.read_table(q, columns=["index"])["index"][0].as_py()
-                ):
-                    w.write_table(pq.read_table(p, schema=schema))
+        with pq.ParquetWriter(tmp, schema) as w:
+            for lo, hi in _windows(counts):
+                tables = [
+                    pq.read_table(p, schema=schema) for a, b, p in spans if a <= hi and b >= lo
+                ]
+                table = pa.concat_tables(tables)
+                idx = table["index"]
+                table = table.filter(pc.and_(pc.greater_equal(idx, lo), pc.less_equal(idx, hi)))
+                if kind == "results":
+                    rank = [order.get(m, len(order)) for m in table["method"].to_pylist()]
+                    table = table.append_column("_rank", pa.array(rank, pa.int64()))
+                    table = table.sort_by([("index", "ascending"), ("_rank", "ascending")])
+                    table = table.drop_columns(["_rank"])
+                else:
+                    table = table.sort_by([("index", "ascending")])
+                w.write_table(table)
         os.replace(tmp, target)
         if kind == "results":
             rows = total
-            for p in parts:
-                st = pq.read_table(p, columns=["status"])["status"].to_pylist()
-                errors += sum(1 for x in st if x == ERROR)
     return rows, errors
+
+
+def _windows(counts: dict[int, int]) -> list[tuple[int, int]]:
+    """Ranges [lo, hi] of scenario indices with at most SORT_LIMIT rows each (or one index)."""
+    out: list[tuple[int, int]] = []
+    held = 0
+    for v in sorted(counts):
+        if out and held + counts[v] <= SORT_LIMIT:
+            out[-1] = (out[-1][0], v)
+            held += counts[v]
+        else:
+            out.append((v, v))
+            held = counts[v]
+    return out
