@@ -69,6 +69,8 @@ def _radii(text: str) -> tuple[float | None, ...]:
 def _method_list(methods: str, exclude: str) -> tuple[str, ...] | None:
     from compare.methods import registry
 
+    if not methods.strip():
+        raise InputError("--methods", "is empty; valid: names from `us-compare list`, or all")
     names = [m.strip() for m in methods.split(",") if m.strip()]
     dropped = {m.strip() for m in exclude.split(",") if m.strip()}
     available = list(registry())
@@ -77,7 +79,7 @@ def _method_list(methods: str, exclude: str) -> tuple[str, ...] | None:
         raise InputError(
             "--exclude", f"unknown {', '.join(unknown)}; available: {', '.join(available)}"
         )
-    if not names or names == ["all"]:
+    if names == ["all"]:
         if not dropped:
             return None
         names = available
@@ -109,32 +111,159 @@ def cli() -> None:
     """
 
 
+def _data_options(command: Any) -> Any:
+    """The options that choose the scenarios: shared by ``run`` and ``export``."""
+    options = [
+        click.option("--data", type=click.Path(path_type=Path), default=None, help=_DATA_HELP),
+        click.option(
+            "--format",
+            "data_format",
+            type=click.Choice(["auto", "av2", "interaction", "windows", "npz"]),
+            default="auto",
+            show_default=True,
+            help="Format of --data (auto: from the folder's files; windows: a file of "
+            "`us-compare export`).",
+        ),
+        click.option(
+            "--suite-size",
+            type=click.IntRange(min=1),
+            default=None,
+            help="Variants per kind of the synthetic suite (7 kinds; default 8, 56 scenarios).",
+        ),
+        click.option(
+            "--limit",
+            type=click.IntRange(min=1),
+            default=None,
+            help="Keep the first N scenarios only.",
+        ),
+        click.option(
+            "--seed",
+            type=click.IntRange(min=0),
+            default=0,
+            show_default=True,
+            help="Seed of the synthetic suite; the same seed gives the same numbers.",
+        ),
+        click.option(
+            "--window-stride",
+            type=click.IntRange(min=1),
+            default=None,
+            help="Real data: samples between the t = 0 of consecutive windows of one track "
+            "(default 10, one window per second).",
+        ),
+        click.option(
+            "--min-travel",
+            type=click.FloatRange(min=0),
+            default=None,
+            help="Real data: keep a window when the actor travels at least this far in its "
+            "8 s [m] (default 10).",
+        ),
+        click.option(
+            "--lane-radius",
+            default=None,
+            metavar="M|none",
+            help="Real data: keep the lanes within this distance of the actor with each "
+            "window [m] (default 150; none: the whole map).",
+        ),
+        click.option(
+            "--max-distance",
+            type=click.FloatRange(min=0, min_open=True),
+            default=None,
+            help="Real data: a candidate goal path starts on a lane within this distance of "
+            "the actor [m] (default 3.5).",
+        ),
+        click.option(
+            "--max-heading",
+            type=click.FloatRange(min=0, max=180),
+            default=None,
+            help="Real data: ... whose direction is within this angle of the actor's heading "
+            "[degrees] (default 45).",
+        ),
+        click.option(
+            "--max-candidates",
+            type=click.IntRange(min=1),
+            default=None,
+            help="Real data: at most this many candidate goal paths per window (default 16).",
+        ),
+        click.option(
+            "--back-distance",
+            type=click.FloatRange(min=0),
+            default=None,
+            help="Real data: a candidate goal path starts this far behind the actor [m] "
+            "(default 5).",
+        ),
+        click.option(
+            "--include-ego/--no-include-ego",
+            default=None,
+            help="Argoverse 2 sensor logs: make the ego vehicle a track too (default: yes).",
+        ),
+        click.option(
+            "--map",
+            "map_path",
+            type=click.Path(path_type=Path, dir_okay=False),
+            default=None,
+            help="INTERACTION data: the lanelet2 map of every track file (default: found from "
+            "the layout, maps/<scene>.osm).",
+        ),
+    ]
+    for option in reversed(options):
+        command = option(command)
+    return command
+
+
+def _loader_options(o: dict[str, Any]) -> dict[str, Any]:
+    """The loader options given on the command line (those left out keep their defaults)."""
+    import math
+
+    names = (
+        "window_stride",
+        "min_travel",
+        "max_distance",
+        "max_candidates",
+        "back_distance",
+        "include_ego",
+        "map_path",
+    )
+    out = {n: o[n] for n in names if o[n] is not None}
+    if o["max_heading"] is not None:
+        out["max_heading"] = math.radians(o["max_heading"])
+    radius = o["lane_radius"]
+    if radius is not None:
+        if radius.strip().lower() == "none":
+            out["lane_radius"] = None
+        else:
+            out["lane_radius"] = _floats(radius, "--lane-radius")[0]
+            if not out["lane_radius"] > 0:
+                raise InputError("--lane-radius", f"must be > 0 [m] or none, got {radius!r}")
+    return out
+
+
+def _load(o: dict[str, Any], *, model: Path | None = None, predict: bool = True) -> Any:
+    from compare import harness
+
+    if o["data"] is not None and o["suite_size"] is not None:
+        raise InputError("--suite-size", "applies to the synthetic suite only, not with --data")
+    return harness.load_scenario_set(
+        o["data"],
+        kind=o["data_format"],
+        seed=o["seed"],
+        suite_size=o["suite_size"],
+        limit=o["limit"],
+        model=model,
+        loader_options=_loader_options(o),
+        predict=predict,
+    )
+
+
 @cli.command("run")
-@click.option("--data", type=click.Path(path_type=Path), default=None, help=_DATA_HELP)
-@click.option(
-    "--format",
-    "data_format",
-    type=click.Choice(["auto", "av2", "interaction", "npz"]),
-    default="auto",
-    show_default=True,
-    help="Format of --data (auto: from the folder's files).",
-)
+@_data_options
 @click.option(
     "--model",
     type=click.Path(path_type=Path),
     default=None,
     help="Your own model's short-term trajectories (parquet or CSV; schema in "
-    "compare/model_file.py) for the scenarios of --data: they replace the built-in predictor's, "
-    "and scenarios the file does not cover are left out.",
-)
-@click.option(
-    "--suite-size",
-    type=click.IntRange(min=1),
-    default=None,
-    help="Variants per kind of the synthetic suite (7 kinds; default 8, 56 scenarios).",
-)
-@click.option(
-    "--limit", type=click.IntRange(min=1), default=None, help="Run the first N scenarios only."
+    "compare/model_file.py), keyed by the windows `us-compare export` writes for the same "
+    "--data and options: they replace the built-in predictor's; windows without a model row "
+    "are left out (the run says how many), keys that no window has are an error.",
 )
 @click.option(
     "--methods",
@@ -178,6 +307,29 @@ def cli() -> None:
     help="Distance of the compatibility score (euclidean: the paper's onboard shortcut).",
 )
 @click.option(
+    "--c",
+    "c",
+    type=float,
+    default=StitchParams.c,
+    show_default=True,
+    help="c [m]: how fast the goal weight grows after the breakaway, "
+    "λ_t = λ0 + (t − T)·‖Σ_t⁻¹(μ_t − Π_G(μ_t))‖ / c.",
+)
+@click.option(
+    "--sample-distance",
+    type=float,
+    default=StitchParams.sample_distance,
+    show_default=True,
+    help="s [m]: spacing of the extension's points beyond the last waypoint, in (0, d].",
+)
+@click.option(
+    "--decay-distance",
+    type=float,
+    default=StitchParams.decay_distance,
+    show_default=True,
+    help="d [m]: length over which the extension's offset from the goal decays to zero.",
+)
+@click.option(
     "--smoothness",
     type=float,
     default=None,
@@ -198,13 +350,6 @@ def cli() -> None:
     show_default=True,
     help="The goal lane: the oracle (the candidate closest to the ground truth, as the paper) "
     "or the most compatible candidate (no ground truth used).",
-)
-@click.option(
-    "--seed",
-    type=click.IntRange(min=0),
-    default=0,
-    show_default=True,
-    help="Seed of the synthetic suite; the same seed gives the same numbers.",
 )
 @click.option(
     "--workers",
@@ -333,6 +478,9 @@ def run_command(**o: Any) -> int:
         alpha=o["alpha"],
         iterations=o["iterations"],
         projection=o["projection"],
+        c=o["c"],
+        sample_distance=o["sample_distance"],
+        decay_distance=o["decay_distance"],
     )
     grid = None
     if o["ablation"]:
@@ -360,8 +508,6 @@ def run_command(**o: Any) -> int:
         chunk_size=o["chunk_size"],
     )
     names = config.method_names()  # bad names fail here, before any loading
-    if o["data"] is not None and o["suite_size"] is not None:
-        raise InputError("--suite-size", "applies to the synthetic suite only, not with --data")
     workers = o["workers"] or os.cpu_count() or 1
     with contextlib.ExitStack() as stack:
         scheduler = None
@@ -371,14 +517,13 @@ def run_command(**o: Any) -> int:
                     o["scheduler"], workers=workers, threads=o["threads_per_worker"]
                 )
             )
-        data = harness.load_scenario_set(
-            o["data"],
-            kind=o["data_format"],
-            seed=o["seed"],
-            suite_size=o["suite_size"],
-            limit=o["limit"],
-            model=o["model"],
-        )
+        data = _load(o, model=o["model"])
+        if not o["quiet"] and data.info["model_missing"]:
+            click.echo(
+                f"{PROG}: {data.info['model_missing']} window(s) have no row in {o['model']} "
+                "and are left out",
+                err=True,
+            )
         if not o["quiet"]:
             if o["scheduler"] == executors.LOCAL_CLUSTER:
                 where = f"a Dask LocalCluster ({workers} × {o['threads_per_worker']} threads)"
@@ -465,11 +610,52 @@ def report_command(output: Path, no_figures: bool) -> int:
     return 0 if ok > 0 else 1
 
 
+@cli.command("export")
+@_data_options
+@click.option(
+    "--output",
+    "-o",
+    type=click.Path(path_type=Path, dir_okay=False),
+    default=Path("windows.parquet"),
+    show_default=True,
+    help="The windows file to write (.parquet; schema in compare/export.py).",
+)
+@click.option("--quiet", "-q", is_flag=True, help="No summary line.")
+def export_command(**o: Any) -> int:
+    """Write the windows a model predicts on: keys, histories, lanes, goals, ground truth.
+
+    One row per window (one actor at one moment) of the data and loader options given, as
+    `us-compare run` builds them. Run your model on the histories and write its output keyed by
+    the columns scenario and actor (compare/model_file.py); then `us-compare run` with the same
+    --data and options (or --data this file) and --model your output scores exactly these
+    windows.
+    """
+    from compare.export import write_windows
+
+    if o["output"].suffix.lower() not in (".parquet", ".pq"):
+        raise InputError("--output", f"{o['output']}: must end in .parquet or .pq")
+    data = _load(o, predict=False)
+    path = write_windows(
+        o["output"],
+        data.scenarios,
+        description=data.info["description"],
+        options=data.info["loader_options"],
+    )
+    if not o["quiet"]:
+        skipped = f" (loader: {data.info['skipped']})" if data.info["skipped"] else ""
+        click.echo(
+            f"{PROG}: {len(data.scenarios)} windows of {data.info['description']}{skipped} → "
+            f"{path}; model output keyed by (scenario, actor): compare/model_file.py"
+        )
+    return 0
+
+
 @cli.command("list")
 def list_command() -> int:
     """List the methods, the joint back-ends (installed or not) and the data formats."""
     from compare.harness.run import DATA_FORMATS
     from compare.methods import registry
+    from compare.plugins import load_errors
     from formulations import registry as backends
 
     methods = registry()
@@ -477,6 +663,8 @@ def list_command() -> int:
     click.echo("Methods (--methods):")
     for name, m in methods.items():
         click.echo(f"  {name:<{width}}  {m.description}")
+    for name, why in load_errors().items():
+        click.echo(f"  ({name}: a plug-in left out, {why})")
     click.echo("")
     click.echo("Joint back-ends (formulations):")
     installed = set(backends.available_backends())
@@ -490,6 +678,26 @@ def list_command() -> int:
     for name, text in DATA_FORMATS.items():
         click.echo(f"  {name:<12} {text}")
     return 0
+
+
+def _option_names() -> dict[str, str]:
+    """Parameter name → its long option (``"sample_distance"`` → ``"--sample-distance"``)."""
+    out: dict[str, str] = {}
+    for command in cli.commands.values():
+        for param in command.params:
+            if isinstance(param, click.Option) and param.name:
+                out.setdefault(param.name, max(param.opts, key=len))
+    out.setdefault("threads_per_worker", "--threads-per-worker")
+    return out
+
+
+def _with_option(e: InputError) -> str:
+    """The error's text, naming the command-line option where its argument is one."""
+    text = str(e)
+    option = _option_names().get(e.argument)
+    if option is not None and text.startswith(e.argument):
+        return option + text[len(e.argument) :]
+    return text
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -511,7 +719,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except HarnessError as e:
         _fail(str(e))
         return 1
-    except (InputError, StitchError, FileNotFoundError, NotADirectoryError) as e:
+    except InputError as e:
+        _fail(_with_option(e).replace("\n", " "))
+        return 2
+    except (StitchError, FileNotFoundError, NotADirectoryError) as e:
         _fail(str(e).replace("\n", " "))
         return 2
     return rv if isinstance(rv, int) else 0

@@ -518,8 +518,14 @@ def _joint_methods() -> dict[str, Method]:
 
 
 def registry() -> dict[str, Method]:
-    """All methods available here: the built-ins and the installed joint back-ends."""
-    return {**METHODS, **_joint_methods()}
+    """All methods available here: built-ins, installed joint back-ends, installed plug-ins.
+
+    Plug-ins are the methods that installed packages declare in the entry-point group
+    ``us_stitch.methods`` (:mod:`compare.plugins`).
+    """
+    from compare.plugins import load_entry_point_methods
+
+    return {**METHODS, **_joint_methods(), **load_entry_point_methods()}
 
 
 def method_names() -> list[str]:

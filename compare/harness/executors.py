@@ -10,12 +10,14 @@ A Ctrl-C (SIGINT) stops every executor at once, with a ``KeyboardInterrupt`` in 
 iterates it; results already yielded stay with the caller, the tasks in flight are dropped.
 
 - **serial**: the tasks run one after the other in a helper thread while the calling (main)
-  thread only waits. Solvers install their own SIGINT handlers during a solve (SCIP's catches
-  the signal to end its own solve; CasADi turns the Python ``KeyboardInterrupt`` of IPOPT's
-  callback into a log line and goes on), so the waiting thread re-installs a handler of its own
-  every :data:`POLL` seconds and raises at once when it fires. The helper thread then sees
-  :func:`stop_requested` (a task function checks it between its steps, :func:`check_stop`) and
-  ends; its unfinished task is dropped.
+  thread only waits. Solvers put their own SIGINT handling in place during a solve (CasADi turns
+  the ``KeyboardInterrupt`` of an IPOPT iteration callback into a log line and goes on), so the
+  waiting thread re-installs a handler of its own every :data:`POLL` seconds and raises at once
+  when it fires. The helper thread then sees :func:`stop_requested` (a task function checks it
+  between its steps, :func:`check_stop`) and ends; its unfinished task is dropped. One solver
+  holds the GIL for a whole solve, SCIP (PySCIPOpt's ``optimize``): no thread of the process
+  runs meanwhile, and an interrupt during it takes effect when that solve ends (the harness
+  gives it a time limit of a few seconds).
 - **pool**: the workers ignore SIGINT; the parent, which only waits, gets the interrupt and
   terminates them.
 - **dask**: the futures in flight are cancelled and the client (and a cluster started here)

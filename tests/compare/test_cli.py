@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -13,6 +14,7 @@ import pytest
 from compare import cli
 from compare.harness import config
 from compare.methods import registry
+from tests.compare.conftest import REPO
 
 SMALL = [
     "--suite-size",
@@ -66,12 +68,26 @@ def _one_line_error(capsys: pytest.CaptureFixture[str], argv: list[str], match: 
 def test_bad_arguments_are_one_clear_line(
     capsys: pytest.CaptureFixture[str], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    _one_line_error(capsys, ["run", "--methods", "pp,warp_drive"], "unknown 'warp_drive'")
+    _one_line_error(
+        capsys, ["run", "--methods", "pp,warp_drive"], "--methods: unknown 'warp_drive'"
+    )
+    _one_line_error(capsys, ["run", "--methods", ""], "--methods: is empty")
+    _one_line_error(capsys, ["run", "--methods", " , "], "--methods: no method left to run")
     _one_line_error(capsys, ["run", "--data", str(tmp_path / "nowhere")], "does not exist")
     _one_line_error(capsys, ["run", "--workers", "0"], "'--workers': 0 is not in the range")
     _one_line_error(capsys, ["run", "--horizons", "1,x"], "comma-separated numbers")
-    _one_line_error(capsys, ["run", "--horizons", "9"], "multiples of 0.1 s in (0, 6]")
-    _one_line_error(capsys, ["run", "--alpha", "2"], "alpha: must be in (0, 1]")
+    _one_line_error(
+        capsys, ["run", "--horizons", "9"], "--horizons[0]: must be multiples of 0.1 s in (0, 6]"
+    )
+    _one_line_error(capsys, ["run", "--horizons", "1,6.5"], "--horizons[1]: must be multiples")
+    _one_line_error(capsys, ["run", "--alpha", "2"], "--alpha: must be in (0, 1]")
+    _one_line_error(capsys, ["run", "--c", "0"], "--c: must be > 0 [m]")
+    _one_line_error(capsys, ["run", "--sample-distance", "20"], "--sample-distance: must be in (0")
+    _one_line_error(capsys, ["run", "--decay-distance", "-1"], "--decay-distance: must be > 0")
+    _one_line_error(capsys, ["run", "--window-stride", "5"], "--window-stride: applies to av2")
+    _one_line_error(capsys, ["run", "--lane-radius", "x"], "--lane-radius: must be comma-sep")
+    _one_line_error(capsys, ["run", "--scheduler", "notanaddress"], "--scheduler: cannot reach")
+    _one_line_error(capsys, ["run", "--model", str(tmp_path / "m.csv")], "--model: no model")
     _one_line_error(capsys, ["run", "--exclude", "nope"], "--exclude: unknown nope")
     _one_line_error(capsys, ["run", "--frobnicate"], "No such option '--frobnicate'")
     _one_line_error(capsys, ["report", "-o", str(tmp_path / "none")], "is not a folder")
@@ -110,6 +126,41 @@ def test_run_then_report(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> 
     assert (out / "report.html").is_file()
 
 
+def _listing(folder: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(folder)): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+
+
+def test_an_error_loses_nothing_in_the_output_folder(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    out = tmp_path / "rep"
+    assert cli.main(["run", *SMALL, "-o", str(out)]) == 0
+    capsys.readouterr()
+    before = _listing(out)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("scenario,actor\n")
+    for argv, match in [
+        (["--scheduler", "notanaddress"], "--scheduler: cannot reach"),
+        (["--scheduler", "tcp://127.0.0.1:9"], "--scheduler: cannot reach"),
+        (["--model", str(bad)], "--model: "),
+        (["--methods", ""], "--methods: is empty"),
+        (["--horizons", "7"], "--horizons[0]"),
+        (["--lambda0", "-1"], "--lambda0: must be >= 0"),
+    ]:
+        # --fresh would delete the earlier run: an error found first must not let it.
+        _one_line_error(capsys, ["run", *SMALL, *argv, "--fresh", "-o", str(out)], match)
+        assert _listing(out) == before, argv
+
+
+def test_stitch_parameters_reach_the_run(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    argv = ["run", *SMALL, "--c", "2.5", "--sample-distance", "0.5", "--decay-distance", "8"]
+    assert cli.main([*argv, "-o", str(tmp_path)]) == 0
+    params = json.loads((tmp_path / "run.json").read_text())["fingerprint"]["params"]
+    assert (params["c"], params["sample_distance"], params["decay_distance"]) == (2.5, 0.5, 8.0)
+
+
 def test_run_on_real_data(
     capsys: pytest.CaptureFixture[str], tmp_path: Path, shared_data: Path
 ) -> None:
@@ -135,10 +186,11 @@ def test_python_dash_m_compare(tmp_path: Path) -> None:
         capture_output=True,
         text=True,
         cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": str(REPO)},  # this checkout, whatever is installed
         timeout=120,
         check=False,
     )
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == [
         done.stderr.strip(),
-    ] and done.stderr.startswith("us-compare: error: methods: unknown 'nope'")
+    ] and done.stderr.startswith("us-compare: error: --methods: unknown 'nope'")
