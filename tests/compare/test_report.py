@@ -2,7 +2,8 @@
 
 The numbers of summary.json are recomputed from results.parquet with numpy; the HTML report is
 opened in headless Chromium (a system package; CI installs it), which must decode every
-embedded figure and run the page's check script without a JavaScript error.
+embedded figure and run the page's check script without a JavaScript error. Without a browser
+that test is skipped with the reason, unless US_REQUIRE_BROWSER=1 (CI) makes it a failure.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import ast
 import copy
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -139,15 +141,34 @@ def test_report_files_are_self_contained(run_dir: Path) -> None:
     assert "| us_alternating |" in md
 
 
+#: Set to 1 (as .ci/run does) to make a missing browser a failure instead of a skip.
+REQUIRE_BROWSER = "US_REQUIRE_BROWSER"
+
+
 def _chromium() -> str:
+    """The browser's path; skips the test (fails it under US_REQUIRE_BROWSER=1) without one."""
     for name in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable"):
         path = shutil.which(name)
         if path:
             return path
-    pytest.fail(
+    reason = (
         "Chromium is not installed: this test opens report.html in a real headless browser. "
         f"Install it with `{CHROMIUM_INSTALL}` (CI's .ci/run does)."
     )
+    if os.environ.get(REQUIRE_BROWSER) == "1":
+        pytest.fail(f"{reason} ({REQUIRE_BROWSER}=1 requires it)")
+    pytest.skip(reason)
+
+
+@pytest.mark.parametrize("required", [False, True])
+def test_a_missing_browser_skips_unless_required(
+    required: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    monkeypatch.setenv(REQUIRE_BROWSER, "1" if required else "0")
+    outcome = pytest.fail.Exception if required else pytest.skip.Exception
+    with pytest.raises(outcome, match="Chromium is not installed"):
+        _chromium()
 
 
 def test_html_report_opens_in_headless_chromium(run_dir: Path, tmp_path: Path) -> None:
