@@ -8,11 +8,18 @@ Subcommands:
 - ``us-compare run``: run the methods over a scenario set (default: the built-in synthetic
   suite) and write the report (``./report`` by default);
 - ``us-compare report``: re-render the report from the results of a run;
-- ``us-compare list``: the methods, the joint back-ends installed and the data formats.
+- ``us-compare export``: write the windows a model predicts on (:mod:`compare.export`), to be
+  given back as ``run --model`` (:mod:`compare.model_file`);
+- ``us-compare list``: the methods (plug-ins included), the joint back-ends installed and the
+  data formats.
+
+An error names the option it is about (``--horizons[0]: must be multiples of 0.1 s …``) and
+is found before anything in the output folder changes (``--fresh`` included).
 
 Exit status: 0 when the report is written and some result succeeded, 1 when nothing succeeded
 or work was lost (a crashed worker; run again to resume), 2 for bad arguments (one line on
-stderr, no traceback), 130 when interrupted (run again to resume).
+stderr, no traceback), 130 when interrupted by Ctrl-C, at once, whatever solver runs, with the
+parts written kept (run again to resume).
 
 The console script ``us-compare`` is :func:`main`; ``python -m compare`` is the same.
 """

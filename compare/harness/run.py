@@ -16,8 +16,18 @@ Parallel
 --------
 ``workers=1`` runs in this process; ``workers=N`` uses a local process pool
 (:class:`concurrent.futures.ProcessPoolExecutor`, ``spawn``); ``scheduler=ADDRESS`` (or a
-:class:`distributed.Client`) sends the same chunks to a Dask cluster. Each scenario's numbers
-depend on the scenario and the settings only, so every way gives the same numbers.
+:class:`distributed.Client`) sends the same chunks to a Dask cluster, and ``scheduler="local"``
+to a ``distributed.LocalCluster`` started here. Each scenario's numbers depend on the scenario
+and the settings only, so every way gives the same numbers.
+
+Scale
+-----
+At most two chunks per worker are in flight and each is written as a part file when it
+finishes, so the memory of a run does not grow with the number of scenarios beyond the
+scenario set itself; :func:`compare.harness.store.gather` joins the parts window by window.
+The manifest states the peak resident memory of this process and of every worker
+(``machine.peak_rss``). A run killed at any point leaves whole parts only and resumes from them
+to the numbers of an uninterrupted run.
 
 Examples
 --------

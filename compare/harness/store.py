@@ -349,6 +349,8 @@ def check_resume(output: Path, manifest: dict[str, Any]) -> None:
         Naming what differs (the fingerprint's keys, or the scenarios).
     """
     old = read_manifest(output)
+    # Compared as the manifest stores them: JSON has lists where the settings have tuples.
+    manifest = json.loads(json.dumps(manifest, default=str))
     diffs = [
         k for k in ("fingerprint", "keys_sha256", "scenarios") if old.get(k) != manifest.get(k)
     ]

@@ -161,12 +161,11 @@ def test_model_rows_must_be_keyed_by_the_windows(
     got = R.load_scenario_set(data, model=model, loader_options={"window_stride": 5})
     assert len(got.scenarios) == 3 and got.info["model_missing"] == 1
     assert "3 of 4 windows; 1 without a model row" in got.info["predictor_model"]
-    np.testing.assert_array_equal(
-        got.scenarios[0].modes.means,
-        _modes_for(windows.scenarios[:1])[
-            (windows.scenarios[0].scenario_id, windows.scenarios[0].actor_id)
-        ].means,
-    )
+    first = windows.scenarios[0]
+    modes = got.scenarios[0].modes
+    assert got.scenarios[0].key == first.key and modes is not None
+    want = _modes_for([first])[(first.scenario_id, first.actor_id)]
+    np.testing.assert_array_equal(modes.means, want.means)
     # A key that no window has (the default stride makes other windows): one line, --model.
     stray = _modes_for(windows.scenarios)
     with pytest.raises(InputError, match=r"model: m.parquet: 2 of its 4 .* match no window"):
