@@ -16,8 +16,18 @@ Parallel
 --------
 ``workers=1`` runs in this process; ``workers=N`` uses a local process pool
 (:class:`concurrent.futures.ProcessPoolExecutor`, ``spawn``); ``scheduler=ADDRESS`` (or a
-:class:`distributed.Client`) sends the same chunks to a Dask cluster. Each scenario's numbers
-depend on the scenario and the settings only, so every way gives the same numbers.
+:class:`distributed.Client`) sends the same chunks to a Dask cluster, and ``scheduler="local"``
+to a ``distributed.LocalCluster`` started here. Each scenario's numbers depend on the scenario
+and the settings only, so every way gives the same numbers.
+
+Scale
+-----
+At most two chunks per worker are in flight and each is written as a part file when it
+finishes, so the memory of a run does not grow with the number of scenarios beyond the
+scenario set itself; :func:`compare.harness.store.gather` joins the parts window by window.
+The manifest states the peak resident memory of this process and of every worker
+(``machine.peak_rss``). A run killed at any point leaves whole parts only and resumes from them
+to the numbers of an uninterrupted run.
 
 Examples
 --------
@@ -33,10 +43,11 @@ Examples
 
 from __future__ import annotations
 
-import json
+import contextlib
 import sys
 import time
 import warnings
+from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -104,19 +115,41 @@ DATA_FORMATS = {
     "+ map/)",
     "interaction": "INTERACTION format: recorded_trackfiles/<scene>/vehicle_tracks_*.csv + "
     "maps/<scene>.osm (lanelet2)",
+    "windows": "windows written by `us-compare export` (.parquet; compare.export)",
     "npz": "scenarios saved by compare.scenario.save_scenarios (.npz)",
+}
+
+#: Options of the real-data loaders (:func:`compare.loaders.load_av2`,
+#: :func:`compare.loaders.load_interaction`) that :func:`load_scenario_set` passes on, and the
+#: formats that take each.
+LOADER_OPTIONS = {
+    "window_stride": ("av2", "interaction"),
+    "min_travel": ("av2", "interaction"),
+    "lane_radius": ("av2", "interaction"),
+    "max_distance": ("av2", "interaction"),
+    "max_heading": ("av2", "interaction"),
+    "max_candidates": ("av2", "interaction"),
+    "back_distance": ("av2", "interaction"),
+    "include_ego": ("av2",),
+    "map_path": ("interaction",),
 }
 
 
 def _detect(path: Path) -> str:
+    from compare.export import is_windows_file
+
     if path.is_file():
         if path.suffix == ".npz":
             return "npz"
+        if is_windows_file(path):
+            return "windows"
         if path.suffix in (".parquet", ".feather", ".json"):
             return "av2"
         if path.suffix == ".csv":
             return "interaction"
-        raise InputError("data", f"{path}: unknown file type; valid: .npz, or a data folder")
+        raise InputError(
+            "data", f"{path}: unknown file type; valid: .npz, a windows .parquet, or a data folder"
+        )
     if any(path.rglob("scenario_*.parquet")) or any(path.rglob("annotations.feather")):
         return "av2"
     if any(path.rglob("*.osm")) or any(path.rglob("vehicle_tracks_*.csv")):
@@ -128,6 +161,20 @@ def _detect(path: Path) -> str:
     )
 
 
+def _loader_options(kind: str, options: Mapping[str, Any] | None) -> dict[str, Any]:
+    given = dict(options or {})
+    unknown = sorted(set(given) - set(LOADER_OPTIONS))
+    if unknown:
+        raise InputError(
+            "loader_options", f"unknown {', '.join(unknown)}; valid: {', '.join(LOADER_OPTIONS)}"
+        )
+    for name in given:
+        if kind not in LOADER_OPTIONS[name]:
+            takes = " and ".join(LOADER_OPTIONS[name])
+            raise InputError(name, f"applies to {takes} data only, not to {kind}")
+    return given
+
+
 def load_scenario_set(
     data: str | Path | None = None,
     *,
@@ -136,15 +183,18 @@ def load_scenario_set(
     suite_size: int | None = None,
     limit: int | None = None,
     model: str | Path | None = None,
+    loader_options: Mapping[str, Any] | None = None,
+    predict: bool = True,
 ) -> ScenarioSet:
     """The scenarios of a run, with short-term trajectories.
 
     Parameters
     ----------
     data : path-like, optional
-        An Argoverse 2 or INTERACTION-format folder (or file in one), or a ``.npz`` of saved
-        scenarios; None: the built-in synthetic suite.
-    kind : {"auto", "synthetic", "av2", "interaction", "npz"}
+        An Argoverse 2 or INTERACTION-format folder (or file in one), a windows file of
+        :mod:`compare.export`, or a ``.npz`` of saved scenarios; None: the built-in synthetic
+        suite.
+    kind : {"auto", "synthetic", "av2", "interaction", "windows", "npz"}
         The format (``"auto"``: from the path, :data:`DATA_FORMATS`).
     seed : int
         Seed of the synthetic suite.
@@ -153,23 +203,32 @@ def load_scenario_set(
     limit : int, optional
         Keep the first this many scenarios.
     model : path-like, optional
-        A file of a user's model output (schema in :mod:`compare.model_file`): its modes
-        replace the scenarios' own, and scenarios it does not cover are left out.
+        A file of a user's model output (schema in :mod:`compare.model_file`), keyed by the
+        windows of this data (``us-compare export``): its modes replace the scenarios' own, and
+        the windows it has no row for are left out (``info["model_missing"]`` counts them).
+    loader_options : mapping, optional
+        Options of the real-data loaders (:data:`LOADER_OPTIONS`), e.g. ``window_stride``,
+        ``min_travel``, ``lane_radius``.
+    predict : bool
+        Give the scenarios without modes those of
+        :class:`compare.predictor.KinematicPredictor` (False: leave them None, as an export
+        does).
 
     Returns
     -------
     ScenarioSet
-        Scenarios without modes get them from :class:`compare.predictor.KinematicPredictor`.
 
     Raises
     ------
     InputError
-        A missing path, an unknown format, no scenario, or a bad file (named by the loader).
+        A missing path, an unknown format, a loader option for a format that has none, no
+        scenario, a bad file (named by the loader), or a model file with keys that no window
+        has (named ``model``).
     """
     # The loaders, the suite and the predictor are imported here, not with the module: they pull
     # in scipy.signal, and the worker processes that import this module never load data.
     from compare import loaders
-    from compare.model_file import attach_modes, read_model_output
+    from compare.export import read_windows
     from compare.predictor import KinematicPredictor
     from compare.synthetic import synthetic_suite
 
@@ -179,9 +238,11 @@ def load_scenario_set(
     if limit is not None:
         limit = check_integer("limit", limit, low=1)
     skipped = None
+    options: dict[str, Any] = {}
     if data is None or kind == "synthetic":
         if data is not None:
             raise InputError("data", "the synthetic suite takes no path")
+        options = _loader_options("synthetic", loader_options)
         if suite_size is None:
             scenarios = synthetic_suite(seed)
         else:
@@ -191,39 +252,44 @@ def load_scenario_set(
         kind, where = "synthetic", ""
         description = f"built-in synthetic suite (seed {seed}, {len(scenarios)} scenarios)"
     else:
+        if suite_size is not None:
+            raise InputError("suite_size", "applies to the synthetic suite only, not with data")
         path = Path(data).expanduser()
         if not path.exists():
             raise InputError("data", f"{path} does not exist")
         if kind == "auto":
             kind = _detect(path)
+        options = _loader_options(kind, loader_options)
         where = str(path.resolve())
         if kind == "npz":
             scenarios = load_scenarios(path)
             description = f"saved scenarios {path.name}"
+        elif kind == "windows":
+            scenarios = read_windows(path)
+            description = f"exported windows {path.name}"
         else:
             load = loaders.load_av2 if kind == "av2" else loaders.load_interaction
-            scenarios, report = load(path)
+            scenarios, report = load(path, **options)
             skipped = report.summary()
             name = "Argoverse 2" if kind == "av2" else "INTERACTION-format"
             description = f"{name} data in {path}"
     model_name = "given"
+    missing_model = 0
     if model is not None:
-        before = len(scenarios)
-        scenarios = attach_modes(scenarios, read_model_output(model), missing="drop")
-        model_name = f"{Path(model).name} ({len(scenarios)} of {before} scenarios covered)"
+        scenarios, missing_model, model_name = _with_model(scenarios, model)
     if limit is not None:
         scenarios = scenarios[:limit]
     if not scenarios:
         extra = f" ({skipped})" if skipped else ""
         raise InputError("data", f"no scenario in {where or kind}{extra}")
     missing = [i for i, s in enumerate(scenarios) if s.modes is None]
-    if missing:
+    if missing and predict:
         model_name = "ctra-ut (compare.predictor.KinematicPredictor)"
         pred = KinematicPredictor()
         modes = pred.predict_many([scenarios[i].history for i in missing])
         for i, m in zip(missing, modes, strict=True):
             scenarios[i] = scenarios[i].replace(modes=m)
-    if kind == "synthetic" and model is None:
+    if kind == "synthetic" and model is None and predict:
         model_name = "ctra-ut (compare.predictor.KinematicPredictor)"
     labels = sorted({s.modes.predictor for s in scenarios if s.modes is not None})
     info = {
@@ -232,12 +298,52 @@ def load_scenario_set(
         "description": description,
         "scenarios": len(scenarios),
         "skipped": skipped,
+        "loader_options": options,
         "predictor": ", ".join(labels),
         "predictor_model": model_name,
+        "model_missing": missing_model,
         "maneuvers": _counts(s.maneuver or "unknown" for s in scenarios),
         "goal_choice_given": _counts(s.goal_choice for s in scenarios),
     }
     return ScenarioSet(list(scenarios), info)
+
+
+def _with_model(
+    scenarios: Sequence[Scenario], model: str | Path
+) -> tuple[list[Scenario], int, str]:
+    """The windows with the model's modes, how many lack a model row, and the model's name.
+
+    Raises
+    ------
+    InputError
+        ``model``: a bad file (the reader's message), or keys that no window has.
+    """
+    from compare.model_file import attach_modes, read_model_output
+
+    path = Path(model)
+    if not path.is_file():
+        raise InputError("model", f"no model output file at {path}")
+    try:
+        mapping = read_model_output(path)
+    except InputError as e:
+        raise InputError("model", str(e)) from e
+    windows = {(s.scenario_id, s.actor_id) for s in scenarios}
+    stray = [k for k in mapping if k not in windows]
+    if stray:
+        raise InputError(
+            "model",
+            f"{path.name}: {len(stray)} of its {len(mapping)} (scenario, actor) keys match no "
+            f"window, e.g. scenario {stray[0][0]!r}, actor {stray[0][1]!r}; a model file is "
+            "keyed by the windows `us-compare export` writes for the same data and loader "
+            "options",
+        )
+    try:
+        kept = attach_modes(scenarios, mapping, missing="drop")
+    except InputError as e:
+        raise InputError("model", str(e)) from e
+    lacking = len(scenarios) - len(kept)
+    name = f"{path.name} ({len(kept)} of {len(scenarios)} windows; {lacking} without a model row)"
+    return kept, lacking, name
 
 
 def _counts(values: Iterable[str]) -> dict[str, int]:
@@ -285,7 +391,11 @@ class ChunkTask:
 
 @dataclass(frozen=True, eq=False)
 class ChunkResult:
-    """What a :class:`ChunkTask` gives back: its rows and how long it took [s]."""
+    """What a :class:`ChunkTask` gives back: its rows, how long it took [s], where it ran.
+
+    ``peak_rss`` is the peak resident set size [bytes] of the process that ran it, when it
+    finished (:func:`compare.harness.executors.peak_rss`).
+    """
 
     chunk: int
     rows: list[dict[str, Any]]
@@ -293,6 +403,7 @@ class ChunkResult:
     scenarios: int
     elapsed: float
     worker: str
+    peak_rss: int = 0
 
 
 def run_chunk(task: ChunkTask) -> ChunkResult:
@@ -313,6 +424,7 @@ def _scenario_rows(
     rows: list[dict[str, Any]] = []
     ran: list[tuple[dict[str, Any], Prepared | None]] = []
     for name in names:
+        executors.check_stop()  # an interrupted serial run stops between methods
         method = available.get(name)
         if method is None:
             rows.append(error_row(index, s, name, f"method {name!r} is not available here"))
@@ -336,6 +448,7 @@ def _run_chunk(task: ChunkTask) -> ChunkResult:
     rows: list[dict[str, Any]] = []
     ablation: list[dict[str, Any]] = []
     for index, original, names, do_ablation, do_global in task.items:
+        executors.check_stop()
         try:
             s = _with_goal(original, cfg)
         except Exception as e:
@@ -353,8 +466,9 @@ def _run_chunk(task: ChunkTask) -> ChunkResult:
                     r.update(reference="global", reference_status=f"{store.ERROR}: {message(e)}")
         if do_ablation:
             ablation += ablation_rows(index, s, cfg, available, task.plan)
+    elapsed = time.perf_counter() - t0
     return ChunkResult(
-        task.chunk, rows, ablation, len(task.items), time.perf_counter() - t0, WORKER
+        task.chunk, rows, ablation, len(task.items), elapsed, WORKER, executors.peak_rss()
     )
 
 
@@ -433,8 +547,12 @@ class RunSummary:
     elapsed : float
         Wall time [s].
     workers : int
+        Local processes, or the workers of the Dask cluster.
     scheduler : str or None
     methods : tuple of str
+    peak_rss : dict
+        Peak resident set sizes [MiB]: ``driver_mb`` (this process), ``worker_max_mb`` and
+        ``per_worker_mb`` (by ``host:pid``; this process too when it ran chunks).
     """
 
     output: Path
@@ -447,6 +565,7 @@ class RunSummary:
     workers: int
     scheduler: str | None
     methods: tuple[str, ...]
+    peak_rss: dict[str, Any] = field(default_factory=dict)
 
 
 def run(
@@ -456,6 +575,7 @@ def run(
     *,
     workers: int = 1,
     scheduler: Any = None,
+    threads_per_worker: int = 1,
     fresh: bool = False,
     progress: bool = True,
     callback: Callable[[ChunkResult], None] | None = None,
@@ -471,9 +591,13 @@ def run(
     config : RunConfig, optional
         Default ``RunConfig()``.
     workers : int
-        Local processes (1: this process).
+        Local processes (1: this process); with ``scheduler="local"``, the Dask workers.
     scheduler : str or distributed.Client, optional
-        A Dask scheduler address (or client): the chunks go to that cluster instead.
+        A Dask scheduler address (or client), or ``"local"`` for a ``distributed.LocalCluster``
+        of ``workers`` processes started here: the chunks go to that cluster instead. It is
+        reached before anything in ``output`` is touched.
+    threads_per_worker : int
+        Threads of each worker of a ``"local"`` cluster.
     fresh : bool
         Delete the results of an earlier run in ``output`` first; otherwise a run of the same
         settings resumes and a different one is an error.
@@ -489,15 +613,20 @@ def run(
     Raises
     ------
     InputError
-        Bad settings, duplicate scenario keys, or ``output`` holding a different run.
+        Bad settings, duplicate scenario keys, an unreachable scheduler, or ``output`` holding a
+        different run.
     HarnessError
         Chunks were lost (a worker crashed); the rows on disk are kept and a new run resumes.
+    KeyboardInterrupt
+        On Ctrl-C, at once (:mod:`compare.harness.executors`); the parts written are kept, the
+        manifest states the peak memory so far, and a new run resumes.
     """
     start = time.perf_counter()
     cfg = RunConfig() if config is None else config
     if not isinstance(cfg, RunConfig):
         raise InputError("config", f"must be a RunConfig, got {type(cfg).__name__}")
     workers = check_integer("workers", workers, low=1)
+    threads_per_worker = check_integer("threads_per_worker", threads_per_worker, low=1)
     if isinstance(scenarios, ScenarioSet):
         info, items_in = dict(scenarios.info), list(scenarios.scenarios)
     else:
@@ -510,81 +639,63 @@ def run(
         raise InputError("scenarios", "is empty")
     keys = [s.key for s in items_in]
     if len(set(keys)) != len(keys):
-        dup = next(k for k in keys if keys.count(k) > 1)
+        dup = next(k for k, n in Counter(keys).items() if n > 1)
         raise InputError("scenarios", f"keys must be unique; {dup!r} appears more than once")
     names = cfg.method_names()
     plan = cfg.ablation_plan(names)
-    sched_name = None if scheduler is None else str(getattr(scheduler, "scheduler", scheduler))
-    if sched_name is not None and not isinstance(scheduler, str):
-        addr = getattr(getattr(scheduler, "scheduler", None), "address", None)
-        sched_name = str(addr or "dask client")
     out = Path(output)
-    manifest = {
-        "version": store.MANIFEST_VERSION,
-        "fingerprint": cfg.fingerprint(),
-        "config": cfg.as_dict(),
-        "methods": names,
-        "descriptions": {n: registry()[n].description for n in names},
-        "ablation": plan,
-        "scenarios": len(items_in),
-        "keys_sha256": store.keys_digest(items_in),
-        "data": info,
-        **store.environment(workers, sched_name),
-        "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-    }
-    if fresh:
-        store.clear(out)
-    elif (out / "run.json").is_file():
-        store.check_resume(out, manifest)
-        old = store.read_manifest(out)
-        manifest["methods"] = list(dict.fromkeys(old.get("methods", []) + names))
-        manifest["descriptions"] = {**old.get("descriptions", {}), **manifest["descriptions"]}
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "run.json").write_text(json.dumps(manifest, indent=2, default=str))
-    if not (out / "case_studies.npz").is_file():
-        picked = _case_studies(items_in, cfg)
-        if picked:
-            save_scenarios(out / "case_studies.npz", picked)
+    with contextlib.ExitStack() as stack:
+        client = None
+        if scheduler is not None:
+            # Reached first: a wrong address must not cost an earlier run's results (--fresh).
+            client = stack.enter_context(
+                executors.dask_client(scheduler, workers=workers, threads=threads_per_worker)
+            )
+        sched_name, where = _scheduler_names(scheduler, client)
+        n_workers = workers if client is None else len(client.nthreads())
+        manifest = {
+            "version": store.MANIFEST_VERSION,
+            "fingerprint": cfg.fingerprint(),
+            "config": cfg.as_dict(),
+            "methods": names,
+            "descriptions": {n: registry()[n].description for n in names},
+            "ablation": plan,
+            "scenarios": len(items_in),
+            "keys_sha256": store.keys_digest(items_in),
+            "data_sha256": store.data_digest(items_in),
+            "data": info,
+            **store.environment(n_workers, where),
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        }
+        if fresh:
+            store.clear(out)
+        elif (out / "run.json").is_file():
+            store.check_resume(out, manifest)
+            old = store.read_manifest(out)
+            manifest["methods"] = list(dict.fromkeys(old.get("methods", []) + names))
+            manifest["descriptions"] = {**old.get("descriptions", {}), **manifest["descriptions"]}
+        out.mkdir(parents=True, exist_ok=True)
+        store.write_manifest(out, manifest)
+        if not (out / "case_studies.npz").is_file():
+            picked = _case_studies(items_in, cfg)
+            if picked:
+                save_scenarios(out / "case_studies.npz", picked)
 
-    todo = _todo(out, items_in, names, plan, cfg)
-    skipped = len(items_in) - len(todo)
-
-    writer = store.PartWriter(out)
-    lost: list[str] = []
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(
-            total=len(items_in),
-            initial=skipped,
-            unit="scenario",
-            desc="us-compare",
-            file=sys.stderr,
-            dynamic_ncols=True,
+        todo = _todo(out, items_in, names, plan, cfg)
+        skipped = len(items_in) - len(todo)
+        lost, memory = _stream(
+            out,
+            todo,
+            cfg,
+            plan,
+            manifest,
+            skipped,
+            len(items_in),
+            workers=workers if client is None else 1,
+            client=client,
+            progress=progress,
+            callback=callback,
         )
-    stream = executors.execute(
-        run_chunk,
-        _tasks(todo, cfg, plan),
-        workers=workers if len(todo) > cfg.chunk_size else 1,  # one chunk: no pool to start
-        scheduler=scheduler,
-    )
-    try:
-        for task, result in stream:
-            if isinstance(result, BaseException):
-                lost.append(f"chunk {task.chunk}: {message(result)}")
-            else:
-                writer.write(result.rows, result.ablation)
-                if callback is not None:
-                    callback(result)
-            if bar is not None:
-                bar.update(len(task.items))
-    finally:
-        close = getattr(stream, "close", None)
-        if close is not None:
-            close()
-        if bar is not None:
-            bar.close()
     rows, errors = store.gather(out)
     if lost:
         raise HarnessError(
@@ -598,7 +709,92 @@ def run(
         rows=rows,
         errors=errors,
         elapsed=time.perf_counter() - start,
-        workers=workers,
+        workers=n_workers,
         scheduler=sched_name,
         methods=tuple(names),
+        peak_rss=memory,
     )
+
+
+def _scheduler_names(scheduler: Any, client: Any) -> tuple[str | None, str | None]:
+    """What the summary calls the scheduler, and what the manifest says ran the chunks."""
+    if scheduler is None:
+        return None, None
+    if isinstance(scheduler, str):
+        name = scheduler
+    else:
+        name = str(getattr(getattr(scheduler, "scheduler", None), "address", None) or "dask client")
+    threads = client.nthreads()
+    per = "/".join(map(str, sorted(set(threads.values()))))
+    cluster = type(getattr(client, "cluster", None)).__name__
+    local = scheduler == executors.LOCAL_CLUSTER or cluster == "LocalCluster"
+    kind = "Dask LocalCluster" if local else f"Dask at {name}"
+    return name, f"{kind}: {len(threads)} worker(s) × {per} thread(s)"
+
+
+def _stream(
+    out: Path,
+    todo: list[_Item],
+    cfg: RunConfig,
+    plan: Mapping[str, Mapping[str, Any]],
+    manifest: dict[str, Any],
+    skipped: int,
+    total: int,
+    *,
+    workers: int,
+    client: Any,
+    progress: bool,
+    callback: Callable[[ChunkResult], None] | None,
+) -> tuple[list[str], dict[str, Any]]:
+    """Run the chunks of ``todo`` and write each as it finishes; the lost ones, the memory.
+
+    The peak memory of this process and of each worker is written into the manifest at the end,
+    an interruption included.
+    """
+    writer = store.PartWriter(out)
+    lost: list[str] = []
+    workers_rss: dict[str, int] = {}
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(
+            total=total,
+            initial=skipped,
+            unit="scenario",
+            desc="us-compare",
+            file=sys.stderr,
+            dynamic_ncols=True,
+        )
+    stream = executors.execute(
+        run_chunk,
+        _tasks(todo, cfg, plan),
+        workers=workers if len(todo) > cfg.chunk_size else 1,  # one chunk: no pool to start
+        scheduler=client,
+    )
+    try:
+        for task, result in stream:
+            if isinstance(result, BaseException):
+                lost.append(f"chunk {task.chunk}: {message(result)}")
+            else:
+                writer.write(result.rows, result.ablation)
+                workers_rss[result.worker] = max(workers_rss.get(result.worker, 0), result.peak_rss)
+                if callback is not None:
+                    callback(result)
+            if bar is not None:
+                bar.update(len(task.items))
+    finally:
+        close = getattr(stream, "close", None)
+        if close is not None:
+            close()
+        if bar is not None:
+            bar.close()
+        mib = 1 << 20
+        memory = {
+            "driver_mb": round(executors.peak_rss() / mib, 1),
+            "worker_max_mb": round(max(workers_rss.values(), default=0) / mib, 1),
+            "per_worker_mb": {w: round(b / mib, 1) for w, b in sorted(workers_rss.items())},
+        }
+        manifest["machine"]["peak_rss"] = memory
+        store.write_manifest(out, manifest)
+    return lost, memory
