@@ -11,8 +11,8 @@ the evaluation picks when the goal is the oracle (the paper's choice of the mode
 goal path). ``mode_selection="most-probable"`` scores the most probable mode instead.
 
 **Fit** (:func:`fit_noise`, ``python -m compare.calibration``). The eleven parameters of
-:class:`~compare.predictor.PredictorNoise` are fitted, in logarithms, by Nelder–Mead (restarted
-once from its result) on the calibration error ``Σ_h Σ_r (F_hr − P_r)²`` over the horizons
+:class:`~compare.predictors.kinematic_model.PredictorNoise` are fitted, in logarithms, by
+Nelder–Mead (restarted once from its result) on the calibration error ``Σ_h Σ_r (F_hr − P_r)²`` over the horizons
 h = 1..6 s and the levels r ∈ {1σ, 2σ}, with the indicator ``D² ≤ r²`` smoothed to a logistic
 function of ``log D²`` (width 0.15) so that the objective is continuous, plus two weak terms
 that only break ties: the mean log σ of the ellipses (weight 1e-4, sharper is better) and a
@@ -31,8 +31,8 @@ given) unless ``--data`` names a scenario archive (:func:`compare.scenario.save_
 scenario set: synthetic or real), prints the report at the start and after the fit and the
 fitted ``PredictorNoise(...)``, and writes them as JSON to ``--out``. It is deterministic.
 
-The defaults of :class:`~compare.predictor.PredictorNoise` are this command's fit (seed 0, 20
-scenes per kind, 140 scenarios), rounded to three digits; the calibration they reach on the fit
+The defaults of :class:`~compare.predictors.kinematic_model.PredictorNoise` are this command's
+fit (seed 0, 20 scenes per kind, 140 scenarios), rounded to three digits; the calibration they reach on the fit
 set, held-out seeds and real data is in ``BENCHMARKS.md``.
 """
 
@@ -51,7 +51,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import minimize
 
-from compare.predictor import KinematicPredictor, PredictorNoise
+from compare.predictors.kinematic_model import KinematicPredictor, PredictorNoise
 from compare.scenario import Modes, Scenario
 from us_core.errors import InputError
 
@@ -342,7 +342,7 @@ def fit_noise(
     maxiter: int = 1500,
     restarts: int = 1,
 ) -> CalibrationFit:
-    """Fit the :class:`~compare.predictor.PredictorNoise` so that the report is calibrated.
+    """Fit the :class:`~compare.predictors.kinematic_model.PredictorNoise` to a calibrated report.
 
     Minimises the smoothed calibration error of the module docstring by Nelder–Mead over the
     logarithms of the eleven parameters, starting from ``initial``.

@@ -52,8 +52,8 @@ state with :func:`compare.lanes.goal_length` and a distance gate of 4 m (above t
 3.45 m, plus the wander, so the adjacent lane is always a candidate), the goal is the oracle
 (:func:`compare.lanes.choose_oracle`, ``goal_choice="oracle"``), the maneuver is
 :func:`compare.metrics.maneuver_class` of the ground truth, and the modes come from the
-:class:`~compare.predictor.KinematicPredictor`. A scenario's randomness comes from
-``numpy.random.default_rng([seed, kind, variant])``, so a scene does not depend on how many
+:class:`~compare.predictors.kinematic_model.KinematicPredictor`. A scenario's randomness comes
+from ``numpy.random.default_rng([seed, kind, variant])``, so a scene does not depend on how many
 others are built.
 
 Examples
@@ -76,7 +76,7 @@ from scipy.ndimage import gaussian_filter1d
 from compare.lanes import candidate_goal_paths, choose_oracle, goal_length
 from compare.loaders.common import estimate_kinematics
 from compare.metrics import maneuver_class
-from compare.predictor import KinematicPredictor
+from compare.predictors.kinematic_model import KinematicPredictor
 from compare.scenario import ActorHistory, LaneGraph, Scenario
 from us_core.errors import InputError
 from us_core.validation import check_integer

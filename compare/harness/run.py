@@ -159,7 +159,7 @@ def load_scenario_set(
     Returns
     -------
     ScenarioSet
-        Scenarios without modes get them from :class:`compare.predictor.KinematicPredictor`.
+        Scenarios without modes get them from :class:`compare.predictors.kinematic_model.KinematicPredictor`.
 
     Raises
     ------
@@ -170,7 +170,7 @@ def load_scenario_set(
     # in scipy.signal, and the worker processes that import this module never load data.
     from compare import loaders
     from compare.model_file import attach_modes, read_model_output
-    from compare.predictor import KinematicPredictor
+    from compare.predictors.kinematic_model import KinematicPredictor
     from compare.synthetic import synthetic_suite
 
     kinds = ("auto", *DATA_FORMATS)
@@ -218,13 +218,13 @@ def load_scenario_set(
         raise InputError("data", f"no scenario in {where or kind}{extra}")
     missing = [i for i, s in enumerate(scenarios) if s.modes is None]
     if missing:
-        model_name = "ctra-ut (compare.predictor.KinematicPredictor)"
+        model_name = "ctra-ut (compare.predictors.kinematic_model.KinematicPredictor)"
         pred = KinematicPredictor()
         modes = pred.predict_many([scenarios[i].history for i in missing])
         for i, m in zip(missing, modes, strict=True):
             scenarios[i] = scenarios[i].replace(modes=m)
     if kind == "synthetic" and model is None:
-        model_name = "ctra-ut (compare.predictor.KinematicPredictor)"
+        model_name = "ctra-ut (compare.predictors.kinematic_model.KinematicPredictor)"
     labels = sorted({s.modes.predictor for s in scenarios if s.modes is not None})
     info = {
         "kind": kind,

@@ -2,8 +2,10 @@
 
 - :mod:`compare.predictors.base`: the :class:`Predictor` interface (``fit``, ``predict``,
   ``describe``, ``save``/``load``) and the name → class registry;
-- :mod:`compare.predictors.kinematic`: :class:`KinematicModel`, the CTRA predictor of
-  :mod:`compare.predictor`;
+- :mod:`compare.predictors.kinematic_model`: :class:`KinematicPredictor`, constant turn rate and
+  acceleration with unscented-transform covariances (the state estimate, the propagation);
+- :mod:`compare.predictors.kinematic`: :class:`KinematicModel`, that predictor behind the
+  interface;
 - :mod:`compare.predictors.knn`: :class:`KnnPredictor`, nearest-neighbour retrieval among the
   training windows, modes by clustering, covariances calibrated on held-out windows;
 - :mod:`compare.predictors.windows`: window identities, the leakage guard and the splits;

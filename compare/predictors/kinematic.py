@@ -1,10 +1,10 @@
 """The kinematic predictor behind the :class:`~compare.predictors.base.Predictor` interface.
 
-:class:`KinematicModel` wraps :class:`compare.predictor.KinematicPredictor` (constant turn
-rate and acceleration, unscented-transform covariances, three turn-rate modes). Its
-:meth:`~KinematicModel.fit` is the identity by default (the noise parameters stay
-:data:`compare.predictor.DEFAULT_NOISE`, fitted on the synthetic suite, seed 0, 20 scenes per
-kind) or, with ``calibrate=True``, fits the noise on the training windows by
+:class:`KinematicModel` wraps :class:`compare.predictors.kinematic_model.KinematicPredictor`
+(constant turn rate and acceleration, unscented-transform covariances, three turn-rate modes).
+Its :meth:`~KinematicModel.fit` is the identity by default (the noise parameters stay
+:data:`compare.predictors.kinematic_model.DEFAULT_NOISE`, fitted on the synthetic suite, seed 0,
+20 scenes per kind) or, with ``calibrate=True``, fits the noise on the training windows by
 :func:`compare.calibration.fit_noise` (Nelder–Mead; about a minute for 140 windows on one
 core). It predicts from the history alone; the map is not used.
 
@@ -28,8 +28,8 @@ from typing import Any, Self
 import numpy as np
 from numpy.typing import NDArray
 
-from compare.predictor import DEFAULT_NOISE, KinematicPredictor, PredictorNoise
 from compare.predictors.base import Arrays, Predictor
+from compare.predictors.kinematic_model import DEFAULT_NOISE, KinematicPredictor, PredictorNoise
 from compare.predictors.windows import TrainingWindows
 from compare.scenario import Modes, Scenario
 from us_core.errors import InputError
@@ -38,8 +38,8 @@ from us_core.validation import check_bool, check_integer
 __all__ = ["KinematicModel"]
 
 _DEFAULT_DATA = (
-    "not fitted: the default noise of compare.predictor (fitted on the synthetic suite, "
-    "seed 0, 20 scenes per kind)"
+    "not fitted: the default noise of compare.predictors.kinematic_model (fitted on the "
+    "synthetic suite, seed 0, 20 scenes per kind)"
 )
 
 
@@ -144,7 +144,7 @@ class KinematicModel(Predictor):
         p = self.predictor
         return {
             "predictor": self.name,
-            "model": f"{p.name} (compare.predictor.KinematicPredictor)",
+            "model": f"{p.name} (compare.predictors.kinematic_model.KinematicPredictor)",
             "training_data": self.description,
             "training_windows": 0 if self.training is None else len(self.training),
             "parameters": {

@@ -4,15 +4,16 @@ The predictor has seen how drivers move from states and places like the query's:
 the training windows closest to the query in a feature space of the actor's frame, takes their
 ground-truth futures, clusters them into up to three modes and gives each mode the mean and the
 per-waypoint covariance of its cluster, shrunk toward the kinematic prediction
-(:class:`~compare.predictor.KinematicPredictor`) where the neighbours are few or far and at the
-horizons where the kinematic model is the more accurate, with covariances scaled per waypoint
-so that the ellipses are calibrated on held-out training windows. numpy and scipy only.
+(:class:`~compare.predictors.kinematic_model.KinematicPredictor`) where the neighbours are few
+or far and at the horizons where the kinematic model is the more accurate, with covariances
+scaled per waypoint so that the ellipses are calibrated on held-out training windows. numpy and
+scipy only.
 
 Actor frame
 -----------
 Origin at the actor's position at t = 0, x axis along its heading ψ̂ at t = 0 (the state
-estimate of :func:`compare.predictor.fit_state`, which also gives the speed v̂, acceleration â
-and yaw rate ω̂). Futures, features and modes are computed there; the modes are rotated into
+estimate of :func:`compare.predictors.kinematic_model.fit_state`, which also gives the speed
+v̂, acceleration â and yaw rate ω̂). Futures, features and modes are computed there; the modes are rotated into
 the map frame at the end, so a prediction is invariant to rotating and translating a scene
 (unless the place features are on).
 
@@ -137,9 +138,9 @@ from numpy.typing import NDArray
 from scipy.interpolate import CubicSpline
 from scipy.spatial import cKDTree
 
-from compare.predictor import KinematicPredictor, PredictorNoise
 from compare.predictors.base import Arrays, Predictor
 from compare.predictors.evaluate import TARGET_1SIGMA, TARGET_2SIGMA, closest_mode
+from compare.predictors.kinematic_model import KinematicPredictor, PredictorNoise
 from compare.predictors.windows import TrainingWindows, window_span
 from compare.scenario import Modes, Scenario
 from us_core.errors import InputError
@@ -256,10 +257,11 @@ class _Frames:
 def _frames(kin: KinematicPredictor, scenarios: Sequence[Scenario]) -> _Frames:
     """The kinematic state estimates of the windows, vectorised over them.
 
-    The same estimate as :meth:`KinematicPredictor.estimate` (:func:`compare.predictor.fit_state`:
-    least squares polynomials of the last speeds and unwrapped headings) and the same state
-    covariance and mode spread (:class:`compare.predictor.StateEstimate`), computed for all
-    windows with one history length at once; a test holds the two to 1e-12.
+    The same estimate as :meth:`KinematicPredictor.estimate`
+    (:func:`compare.predictors.kinematic_model.fit_state`: least squares polynomials of the last
+    speeds and unwrapped headings) and the same state covariance and mode spread
+    (:class:`compare.predictors.kinematic_model.StateEstimate`), computed for all windows with one
+    history length at once; a test holds the two to 1e-12.
     """
     n = len(scenarios)
     mean = np.zeros((n, 6))

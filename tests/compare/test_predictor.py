@@ -20,7 +20,7 @@ from compare.calibration import (
     mahalanobis_squared,
     main,
 )
-from compare.predictor import (
+from compare.predictors.kinematic_model import (
     DEFAULT_NOISE,
     KinematicPredictor,
     PredictorNoise,

@@ -12,7 +12,6 @@ import pytest
 from scipy.stats import multivariate_normal
 
 from compare.calibration import calibration_report
-from compare.predictor import KinematicPredictor
 from compare.predictors import (
     TARGET_1SIGMA,
     TARGET_2SIGMA,
@@ -29,6 +28,7 @@ from compare.predictors import (
     split_scenarios,
     window_span,
 )
+from compare.predictors.kinematic_model import KinematicPredictor
 from compare.scenario import LaneGraph, Modes, Scenario, save_scenarios
 from compare.synthetic import synthetic_suite
 from tests.compare.conftest import shared_data_path
