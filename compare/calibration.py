@@ -12,9 +12,9 @@ goal path). ``mode_selection="most-probable"`` scores the most probable mode ins
 
 **Fit** (:func:`fit_noise`, ``python -m compare.calibration``). The eleven parameters of
 :class:`~compare.predictors.kinematic_model.PredictorNoise` are fitted, in logarithms, by
-Nelder–Mead (restarted once from its result) on the calibration error ``Σ_h Σ_r (F_hr − P_r)²`` over the horizons
-h = 1..6 s and the levels r ∈ {1σ, 2σ}, with the indicator ``D² ≤ r²`` smoothed to a logistic
-function of ``log D²`` (width 0.15) so that the objective is continuous, plus two weak terms
+Nelder–Mead (restarted once from its result) on the calibration error
+``Σ_h Σ_r (F_hr − P_r)²`` over the horizons h = 1..6 s and the levels r ∈ {1σ, 2σ}, with the
+indicator ``D² ≤ r²`` smoothed to a logistic function of ``log D²`` (width 0.15) so that the objective is continuous, plus two weak terms
 that only break ties: the mean log σ of the ellipses (weight 1e-4, sharper is better) and a
 pull toward the starting values :data:`INITIAL_NOISE` (1e-4 per squared log-ratio), so that
 directions the data do not determine stay put. The state estimates of the histories do not
@@ -32,8 +32,8 @@ scenario set: synthetic or real), prints the report at the start and after the f
 fitted ``PredictorNoise(...)``, and writes them as JSON to ``--out``. It is deterministic.
 
 The defaults of :class:`~compare.predictors.kinematic_model.PredictorNoise` are this command's
-fit (seed 0, 20 scenes per kind, 140 scenarios), rounded to three digits; the calibration they reach on the fit
-set, held-out seeds and real data is in ``BENCHMARKS.md``.
+fit (seed 0, 20 scenes per kind, 140 scenarios), rounded to three digits; the calibration they
+reach on the fit set, held-out seeds and real data is in ``BENCHMARKS.md``.
 """
 
 from __future__ import annotations

@@ -13,9 +13,9 @@ Actor frame
 -----------
 Origin at the actor's position at t = 0, x axis along its heading ψ̂ at t = 0 (the state
 estimate of :func:`compare.predictors.kinematic_model.fit_state`, which also gives the speed
-v̂, acceleration â and yaw rate ω̂). Futures, features and modes are computed there; the modes are rotated into
-the map frame at the end, so a prediction is invariant to rotating and translating a scene
-(unless the place features are on).
+v̂, acceleration â and yaw rate ω̂). Futures, features and modes are computed there; the modes
+are rotated into the map frame at the end, so a prediction is invariant to rotating and
+translating a scene (unless the place features are on).
 
 Features
 --------
