@@ -14,10 +14,11 @@ goal path). ``mode_selection="most-probable"`` scores the most probable mode ins
 :class:`~compare.predictors.kinematic_model.PredictorNoise` are fitted, in logarithms, by
 Nelder–Mead (restarted once from its result) on the calibration error
 ``Σ_h Σ_r (F_hr − P_r)²`` over the horizons h = 1..6 s and the levels r ∈ {1σ, 2σ}, with the
-indicator ``D² ≤ r²`` smoothed to a logistic function of ``log D²`` (width 0.15) so that the objective is continuous, plus two weak terms
-that only break ties: the mean log σ of the ellipses (weight 1e-4, sharper is better) and a
-pull toward the starting values :data:`INITIAL_NOISE` (1e-4 per squared log-ratio), so that
-directions the data do not determine stay put. The state estimates of the histories do not
+indicator ``D² ≤ r²`` smoothed to a logistic function of ``log D²`` (width 0.15) so that the
+objective is continuous, plus two weak terms that only break ties: the mean log σ of the
+ellipses (weight 1e-4, sharper is better) and a pull toward the starting values
+:data:`INITIAL_NOISE` (1e-4 per squared log-ratio), so that directions the data do not
+determine stay put. The state estimates of the histories do not
 depend on the noise and are computed once; only the waypoints every 0.5 s are propagated.
 
 Command line::

@@ -7,6 +7,8 @@ Subcommands:
 
 - ``us-compare run``: run the methods over a scenario set (default: the built-in synthetic
   suite) and write the report (``./report`` by default);
+- ``us-compare train``: fit a short-term predictor on a data set's windows and write it to a
+  file, which ``us-compare run --predictor FILE`` then uses;
 - ``us-compare report``: re-render the report from the results of a run;
 - ``us-compare list``: the methods, the joint back-ends installed and the data formats.
 
@@ -125,6 +127,16 @@ def cli() -> None:
     help="Your own model's short-term trajectories (parquet or CSV; schema in "
     "compare/model_file.py) for the scenarios of --data: they replace the built-in predictor's, "
     "and scenarios the file does not cover are left out.",
+)
+@click.option(
+    "--predictor",
+    default=None,
+    metavar="NAME|FILE",
+    help="The short-term predictor whose trajectories are stitched: kinematic (the default: "
+    "constant turn rate and acceleration, unscented-transform covariances), knn (nearest "
+    "neighbours, cross-fitted on --data: each recording's windows predicted by a model fitted "
+    "on the other recordings), or a model file written by `us-compare train` (.npz), refused "
+    "when its training windows overlap those of --data. Not with --model.",
 )
 @click.option(
     "--suite-size",
@@ -359,6 +371,7 @@ def run_command(**o: Any) -> int:
         suite_size=o["suite_size"],
         limit=o["limit"],
         model=o["model"],
+        predictor=o["predictor"],
     )
     workers = o["workers"] or os.cpu_count() or 1
     if not o["quiet"]:
@@ -412,6 +425,177 @@ def _finish(summary: Any, paths: dict[str, Path], elapsed: float) -> int:
     )
     click.echo(line)
     return 0 if ok > 0 else 1
+
+
+@cli.command("train")
+@click.option(
+    "--data",
+    type=click.Path(path_type=Path),
+    default=None,
+    help="Training scenarios, in any format `run --data` reads (an Argoverse 2 or "
+    "INTERACTION-format folder, a file in one, a .npz of saved scenarios). Default: the "
+    "built-in synthetic suite.",
+)
+@click.option(
+    "--format",
+    "data_format",
+    type=click.Choice(["auto", "av2", "interaction", "npz"]),
+    default="auto",
+    show_default=True,
+    help="Format of --data (auto: from the folder's files).",
+)
+@click.option(
+    "--suite-size",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Variants per kind of the synthetic suite (7 kinds; default 8, 56 scenarios).",
+)
+@click.option(
+    "--seed",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Seed of the synthetic suite and of the split's shuffle.",
+)
+@click.option(
+    "--limit", type=click.IntRange(min=1), default=None, help="Use the first N scenarios only."
+)
+@click.option(
+    "--predictor",
+    default="knn",
+    show_default=True,
+    help="What to fit: knn (nearest neighbours in the actor frame, modes by clustering, "
+    "covariances calibrated on held-out training windows) or kinematic (the CTRA model, its "
+    "noise fitted by Nelder-Mead: about a minute per 140 windows).",
+)
+@click.option(
+    "--split",
+    type=click.Choice(["file", "scene", "time"]),
+    default=None,
+    help="Hold out part of --data and report the fitted predictor's accuracy and calibration "
+    "on it beside the kinematic one's: whole recordings (file), whole chains of overlapping "
+    "windows (scene) or the end of every recording (time). The model is fitted on the rest. "
+    "Default: fit on everything.",
+)
+@click.option(
+    "--eval-fraction",
+    type=click.FloatRange(min=0, max=1, min_open=True, max_open=True),
+    default=None,
+    help="Share of the recordings, scenes or frames that --split holds out (default 0.25).",
+)
+@click.option(
+    "--neighbours",
+    type=click.IntRange(min=1),
+    default=None,
+    help="knn: neighbours retrieved per prediction (default 32).",
+)
+@click.option(
+    "--place-weight",
+    type=click.FloatRange(min=0),
+    default=None,
+    help="knn: weight of the position and heading on the map among the features (default 0). "
+    "Above 0 the model learns a site (one intersection recorded many times) and refuses to "
+    "predict on another map.",
+)
+@click.option(
+    "--output",
+    "-o",
+    type=click.Path(path_type=Path, dir_okay=False),
+    required=True,
+    help="The model file to write (.npz); `us-compare run --predictor FILE` reads it.",
+)
+@click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
+def train_command(**o: Any) -> int:
+    """Fit a short-term predictor on the windows of --data and write it to a file."""
+    from compare import harness
+    from compare.predictors import (
+        KinematicModel,
+        evaluate_predictor,
+        predictor_class,
+        split_scenarios,
+    )
+
+    start = time.perf_counter()
+    name = o["predictor"]
+    try:
+        cls = predictor_class(name)
+    except InputError as e:
+        raise InputError("--predictor", str(e).partition(": ")[2]) from None
+    options: dict[str, Any] = {}
+    knn_only = {"--neighbours": o["neighbours"], "--place-weight": o["place_weight"]}
+    if name == "knn":
+        if o["neighbours"] is not None:
+            options["neighbours"] = o["neighbours"]
+        if o["place_weight"] is not None:
+            options["weights"] = {"place": o["place_weight"]}
+    else:
+        given = [k for k, v in knn_only.items() if v is not None]
+        if given:
+            raise InputError(given[0], f"applies to the knn predictor, not {name!r}")
+        options["calibrate"] = True
+    if o["split"] is None and o["eval_fraction"] is not None:
+        raise InputError("--eval-fraction", "applies with --split only")
+    if o["data"] is not None and o["suite_size"] is not None:
+        raise InputError("--suite-size", "applies to the synthetic suite only, not with --data")
+    data = harness.load_scenario_set(
+        o["data"],
+        kind=o["data_format"],
+        seed=o["seed"],
+        suite_size=o["suite_size"],
+        limit=o["limit"],
+    )
+    windows = [s.replace(modes=None) for s in data.scenarios]
+    held: list[Any] = []
+    if o["split"] is not None:
+        fraction = 0.25 if o["eval_fraction"] is None else o["eval_fraction"]
+        try:
+            windows, held = split_scenarios(
+                windows, by=o["split"], eval_fraction=fraction, seed=o["seed"]
+            )
+        except InputError as e:
+            raise InputError("--split", str(e).partition(": ")[2]) from None
+    if not o["quiet"]:
+        click.echo(
+            f"{PROG}: fitting {name} on {len(windows)} windows of {data.info['description']}"
+            + (f" ({len(held)} held out)" if held else ""),
+            err=True,
+        )
+    bars: dict[str, Any] = {}
+    if name == "knn" and not o["quiet"]:
+        from tqdm.auto import tqdm
+
+        def progress(stage: str, done: int, total: int) -> None:
+            bar = bars.get(stage)
+            if bar is None:
+                for other in bars.values():
+                    other.close()
+                bar = bars[stage] = tqdm(
+                    total=total, desc=stage, unit="window", file=sys.stderr, dynamic_ncols=True
+                )
+            bar.update(done - bar.n)
+
+        options["progress"] = progress
+    try:
+        model = cls.fit(windows, **options)
+    except InputError as e:
+        if e.argument != "train":
+            raise
+        where = "the training part of --data" if held else "--data"
+        raise InputError("--data", f"{where}: {str(e).partition(': ')[2]}") from None
+    finally:
+        for bar in bars.values():
+            bar.close()
+    path = model.save(o["output"])
+    if held:
+        click.echo(f"held out: {len(held)} windows ({o['split']} split)")
+        for fitted in (model, KinematicModel()):
+            click.echo("\n" + evaluate_predictor(fitted, held).to_markdown() + "\n")
+    d = model.describe()
+    click.echo(
+        f"{PROG}: {d['predictor']} predictor fitted in {time.perf_counter() - start:.1f} s on "
+        f"{d['training_data']}; model: {path}"
+    )
+    return 0
 
 
 @cli.command("report")

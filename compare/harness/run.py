@@ -136,6 +136,7 @@ def load_scenario_set(
     suite_size: int | None = None,
     limit: int | None = None,
     model: str | Path | None = None,
+    predictor: Any = None,
 ) -> ScenarioSet:
     """The scenarios of a run, with short-term trajectories.
 
@@ -155,11 +156,17 @@ def load_scenario_set(
     model : path-like, optional
         A file of a user's model output (schema in :mod:`compare.model_file`): its modes
         replace the scenarios' own, and scenarios it does not cover are left out.
+    predictor : str, path-like or Predictor, optional
+        The short-term predictor of every scenario (:func:`compare.predictors.attach`):
+        ``"kinematic"``, a registered name to cross-fit on the data (``"knn"``), a predictor
+        file (refused when its training windows overlap these) or a fitted predictor. None:
+        the scenarios keep their own modes, and get the kinematic predictor's where they have
+        none. Not with ``model``.
 
     Returns
     -------
     ScenarioSet
-        Scenarios without modes get them from :class:`compare.predictors.kinematic_model.KinematicPredictor`.
+        With modes; ``info`` names the predictor and holds its calibration on these scenarios.
 
     Raises
     ------
@@ -170,7 +177,7 @@ def load_scenario_set(
     # in scipy.signal, and the worker processes that import this module never load data.
     from compare import loaders
     from compare.model_file import attach_modes, read_model_output
-    from compare.predictors.kinematic_model import KinematicPredictor
+    from compare.predictors import attach
     from compare.synthetic import synthetic_suite
 
     kinds = ("auto", *DATA_FORMATS)
@@ -183,10 +190,12 @@ def load_scenario_set(
         if data is not None:
             raise InputError("data", "the synthetic suite takes no path")
         if suite_size is None:
-            scenarios = synthetic_suite(seed)
+            scenarios = synthetic_suite(seed, with_modes=False)
         else:
             scenarios = synthetic_suite(
-                seed, count_per_kind=check_integer("suite_size", suite_size, low=1)
+                seed,
+                count_per_kind=check_integer("suite_size", suite_size, low=1),
+                with_modes=False,
             )
         kind, where = "synthetic", ""
         description = f"built-in synthetic suite (seed {seed}, {len(scenarios)} scenarios)"
@@ -216,24 +225,16 @@ def load_scenario_set(
     if not scenarios:
         extra = f" ({skipped})" if skipped else ""
         raise InputError("data", f"no scenario in {where or kind}{extra}")
-    missing = [i for i, s in enumerate(scenarios) if s.modes is None]
-    if missing:
-        model_name = "ctra-ut (compare.predictors.kinematic_model.KinematicPredictor)"
-        pred = KinematicPredictor()
-        modes = pred.predict_many([scenarios[i].history for i in missing])
-        for i, m in zip(missing, modes, strict=True):
-            scenarios[i] = scenarios[i].replace(modes=m)
-    if kind == "synthetic" and model is None:
-        model_name = "ctra-ut (compare.predictors.kinematic_model.KinematicPredictor)"
-    labels = sorted({s.modes.predictor for s in scenarios if s.modes is not None})
+    if model is not None and predictor is not None:
+        raise InputError("predictor", "and model both give the trajectories; pass one of them")
+    scenarios, predicted = attach(scenarios, predictor, given=model_name)
     info = {
         "kind": kind,
         "path": where,
         "description": description,
         "scenarios": len(scenarios),
         "skipped": skipped,
-        "predictor": ", ".join(labels),
-        "predictor_model": model_name,
+        **predicted,
         "maneuvers": _counts(s.maneuver or "unknown" for s in scenarios),
         "goal_choice_given": _counts(s.goal_choice for s in scenarios),
     }

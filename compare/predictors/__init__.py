@@ -9,9 +9,12 @@
 - :mod:`compare.predictors.knn`: :class:`KnnPredictor`, nearest-neighbour retrieval among the
   training windows, modes by clustering, covariances calibrated on held-out windows;
 - :mod:`compare.predictors.windows`: window identities, the leakage guard and the splits;
-- :mod:`compare.predictors.evaluate`: accuracy and calibration per horizon.
+- :mod:`compare.predictors.evaluate`: accuracy and calibration per horizon;
+- :mod:`compare.predictors.attach`: a run's modes from a chosen predictor (a name, a file), the
+  leakage guard applied, and their calibration on the evaluated windows.
 """
 
+from compare.predictors.attach import attach, calibration_of, cross_fit, resolve_predictor
 from compare.predictors.base import (
     PREDICTORS,
     Predictor,
@@ -48,7 +51,10 @@ __all__ = [
     "PredictionMetrics",
     "Predictor",
     "TrainingWindows",
+    "attach",
+    "calibration_of",
     "check_no_leakage",
+    "cross_fit",
     "closest_mode",
     "evaluate_modes",
     "evaluate_predictor",
@@ -56,6 +62,7 @@ __all__ = [
     "load_predictor",
     "predictor_class",
     "predictor_names",
+    "resolve_predictor",
     "split_scenarios",
     "window_span",
 ]

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from compare.harness import store
+from compare.report.calibration import tables as calibration_tables
 from compare.report.figures import draw_figures
 from compare.report.schema import validate_summary
 from compare.report.summary import summarize
@@ -172,6 +173,7 @@ def _tables(summary: Mapping[str, Any]) -> list[tuple[str, str, list[str], list[
                 rows,
             )
         )
+    out += calibration_tables(summary)
     errs = [(m, e) for m, s in methods.items() for e in s["errors"]]
     if errs:
         out.append(

@@ -51,6 +51,14 @@ limit), ``horizon`` (the last one [s]), ``cte_mean`` (rows: first axis, columns:
 the mean cross-track error at ``horizon`` over successful cells), ``cte_mean_by_horizon``
 (the same per horizon, the horizon last) and ``count``.
 
+``calibration`` (null when the run has no scores of its modes): the short-term predictor on the
+evaluated windows (:mod:`compare.report.calibration`) — ``predictor`` (``{name, model,
+training_data, training_windows}``, or null for modes that came with the data), ``windows``,
+``horizons`` [s], ``targets`` (``inside_1sigma``, ``inside_2sigma``: the shares of a calibrated
+predictor) and ``predictors``: for the run's predictor and the kinematic one, ``{count,
+mode_log_likelihood, calibration_error, inside_1sigma, inside_2sigma, min_ade, min_fde,
+closest_error, mixture_nll}``, the last six per horizon.
+
 Examples
 --------
 >>> validate_summary({"schema_version": 1})  # doctest: +IGNORE_EXCEPTION_DETAIL
@@ -189,6 +197,48 @@ SCHEMA: dict[str, Any] = _obj(
             },
             required=(),
         ),
+        "calibration": {
+            "type": ["object", "null"],
+            "properties": {
+                "predictor": {
+                    "type": ["object", "null"],
+                    "properties": {
+                        "name": _STR,
+                        "model": _STR,
+                        "training_data": _STR,
+                        "training_windows": _INT,
+                    },
+                    "required": ["name", "model", "training_data", "training_windows"],
+                    "additionalProperties": False,
+                },
+                "windows": _INT,
+                "horizons": {"type": "array", "items": {"type": "number"}},
+                "targets": _obj({"inside_1sigma": _NUM, "inside_2sigma": _NUM}),
+                "predictors": {
+                    "type": "object",
+                    "additionalProperties": _obj(
+                        {
+                            "count": _INT,
+                            "mode_log_likelihood": _NUM,
+                            "calibration_error": _NUM,
+                            **{
+                                k: _NUMS
+                                for k in (
+                                    "inside_1sigma",
+                                    "inside_2sigma",
+                                    "min_ade",
+                                    "min_fde",
+                                    "closest_error",
+                                    "mixture_nll",
+                                )
+                            },
+                        }
+                    ),
+                },
+            },
+            "required": ["predictor", "windows", "horizons", "targets", "predictors"],
+            "additionalProperties": False,
+        },
     }
 )
 

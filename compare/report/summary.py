@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from compare.harness.store import ERROR
 from compare.metrics import MANEUVERS
+from compare.report.calibration import summary_section
 from compare.report.schema import SCHEMA_VERSION
 
 __all__ = ["summarize", "table_rows"]
@@ -348,4 +349,5 @@ def summarize(
         "methods": methods,
         "gaps": gaps,
         "ablation": ablation_summary,
+        "calibration": summary_section(manifest),
     }
