@@ -23,14 +23,22 @@ depend on the noise and are computed once; only the waypoints every 0.5 s are pr
 
 Command line::
 
-    python -m compare.calibration [--data SCENARIOS.npz] [--out FIT.json]
+    python -m compare.calibration [--data SCENARIOS] [--out FIT.json]
                                   [--seed 0] [--count-per-kind 20] [--maxiter 1500]
                                   [--mode-selection closest]
+                                  [--predictor kinematic|knn|MODEL.npz]
+                                  [--split file|scene|time] [--eval-fraction 0.25]
 
 fits on the synthetic suite (:func:`compare.synthetic.synthetic_suite` with the seed and count
-given) unless ``--data`` names a scenario archive (:func:`compare.scenario.save_scenarios`, any
-scenario set: synthetic or real), prints the report at the start and after the fit and the
-fitted ``PredictorNoise(...)``, and writes them as JSON to ``--out``. It is deterministic.
+given) unless ``--data`` names a scenario archive (:func:`compare.scenario.save_scenarios`) or a
+data folder (:func:`compare.harness.load_scenario_set`), prints the report at the start and
+after the fit and the fitted ``PredictorNoise(...)``, and writes them as JSON to ``--out``. It
+is deterministic. ``--predictor knn`` instead fits the nearest-neighbour predictor
+(:mod:`compare.predictors.knn`) on the training part of a ``--split`` of the data and prints its
+accuracy and calibration on the held-out part (:mod:`compare.predictors.evaluate`: the closest
+mode's coverage of the 1σ and 2σ ellipses, minADE, minFDE, the mode log-likelihood) beside the
+kinematic predictor's; ``--predictor MODEL.npz`` scores a saved predictor on all of the data,
+after the leakage guard.
 
 The defaults of :class:`~compare.predictors.kinematic_model.PredictorNoise` are this command's
 fit (seed 0, 20 scenes per kind, 140 scenarios), rounded to three digits; the calibration they
@@ -440,37 +448,116 @@ def fit_noise(
     return CalibrationFit(noise, before, after, float(res.fun), evaluations, bool(res.success))
 
 
+def _evaluate_learned(args: argparse.Namespace, scenarios: list[Scenario], source: str) -> int:
+    """``--predictor knn`` or a predictor file: its table beside the kinematic predictor's."""
+    from compare.predictors import (
+        KinematicModel,
+        evaluate_predictor,
+        fit_predictor,
+        load_predictor,
+        predictor_names,
+        split_scenarios,
+    )
+
+    windows = [s.replace(modes=None) for s in scenarios]
+    path = Path(args.predictor)
+    if args.predictor in predictor_names() and not path.is_file():
+        train, held = split_scenarios(
+            windows, by=args.split, eval_fraction=args.eval_fraction, seed=args.seed
+        )
+        model = fit_predictor(args.predictor, train)
+        where = f"fitted on {len(train)} windows, evaluated on {len(held)} ({args.split} split)"
+    else:
+        model = load_predictor(path)
+        held = windows
+        where = f"{path}, evaluated on all {len(held)} windows"
+    results = [evaluate_predictor(model, held), evaluate_predictor(KinematicModel(), held)]
+    print(f"data: {source} ({len(scenarios)} scenarios); {model.name}: {where}")
+    for m in results:
+        print(f"\n{m}\n")
+    if args.out is not None:
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(
+            json.dumps(
+                {
+                    "data": source,
+                    "predictor": model.describe(),
+                    "evaluated": len(held),
+                    "metrics": [m.as_dict() for m in results],
+                },
+                indent=2,
+                default=float,
+            )
+        )
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Command line: fit the noise parameters and print / write the calibration."""
+    """Command line: fit the noise parameters (or score a learned predictor) and report."""
     parser = argparse.ArgumentParser(
         prog="python -m compare.calibration",
         description="Fit the kinematic predictor's noise so that the ground truth's "
-        "Mahalanobis distances are calibrated; report the fraction inside 1σ / 2σ per horizon.",
+        "Mahalanobis distances are calibrated; report the fraction inside 1σ / 2σ per horizon. "
+        "With --predictor knn (or a predictor file), score that predictor on held-out windows "
+        "beside the kinematic one instead.",
     )
-    parser.add_argument("--data", type=Path, help="scenario archive (.npz, save_scenarios)")
+    parser.add_argument(
+        "--data",
+        type=Path,
+        help="scenarios: a .npz of saved scenarios, or an Argoverse 2 / INTERACTION-format "
+        "folder (default: the synthetic suite)",
+    )
     parser.add_argument("--out", type=Path, help="write the fit and the reports as JSON")
-    parser.add_argument("--seed", type=int, default=0, help="synthetic suite seed (default 0)")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="synthetic suite seed and split shuffle (default 0)"
+    )
     parser.add_argument(
         "--count-per-kind", type=int, default=20, help="synthetic scenes per kind (default 20)"
     )
     parser.add_argument("--maxiter", type=int, default=1500, help="Nelder-Mead iterations")
     parser.add_argument("--mode-selection", choices=("closest", "most-probable"), default="closest")
-    args = parser.parse_args(argv)
-    if args.data is not None:
-        from compare.scenario import load_scenarios
-
-        scenarios = load_scenarios(args.data)
-        source = str(args.data)
-    else:
-        from compare.synthetic import synthetic_suite
-
-        scenarios = synthetic_suite(args.seed, count_per_kind=args.count_per_kind, with_modes=False)
-        source = f"synthetic_suite(seed={args.seed}, count_per_kind={args.count_per_kind})"
-    fit = fit_noise(
-        scenarios,
-        maxiter=args.maxiter,
-        mode_selection=args.mode_selection,
+    parser.add_argument(
+        "--predictor",
+        default="kinematic",
+        help="kinematic (default: fit its noise), knn (fit on the training part of --split, "
+        "score on the rest), or a predictor file (.npz, `us-compare train`) scored on all of "
+        "--data, which must not overlap its training windows",
     )
+    parser.add_argument(
+        "--split",
+        choices=("file", "scene", "time"),
+        default="file",
+        help="how --predictor knn holds windows out (default file: whole recordings)",
+    )
+    parser.add_argument(
+        "--eval-fraction",
+        type=float,
+        default=0.25,
+        help="share held out by --split (default 0.25)",
+    )
+    args = parser.parse_args(argv)
+    try:
+        if args.data is not None:
+            from compare.harness import load_scenario_set
+
+            scenarios = load_scenario_set(args.data).scenarios
+            source = str(args.data)
+        else:
+            from compare.synthetic import synthetic_suite
+
+            scenarios = synthetic_suite(
+                args.seed, count_per_kind=args.count_per_kind, with_modes=False
+            )
+            source = f"synthetic_suite(seed={args.seed}, count_per_kind={args.count_per_kind})"
+        if args.predictor != "kinematic":
+            return _evaluate_learned(args, scenarios, source)
+        fit = fit_noise(
+            scenarios,
+            maxiter=args.maxiter,
+            mode_selection=args.mode_selection,
+        )
+    except InputError as e:
+        parser.error(str(e))
     print(f"data: {source} ({len(scenarios)} scenarios)")
     print(f"start ({INITIAL_NOISE!r}):\n{fit.before}\n")
     print(f"after {fit.evaluations} evaluations (converged: {fit.success}):\n{fit.after}\n")
