@@ -580,8 +580,8 @@ def train_command(**o: Any) -> int:
     except InputError as e:
         if e.argument != "train":
             raise
-        where = "the training part of --data" if held else "--data"
-        raise InputError("--data", f"{where}: {str(e).partition(': ')[2]}") from None
+        where = "its training part (after --split): " if held else ""
+        raise InputError("--data", f"{where}{str(e).partition(': ')[2]}") from None
     finally:
         for bar in bars.values():
             bar.close()

@@ -185,6 +185,8 @@ def load_scenario_set(
         raise InputError("kind", f"unknown {kind!r}; valid: {', '.join(kinds)}")
     if limit is not None:
         limit = check_integer("limit", limit, low=1)
+    if model is not None and predictor is not None:
+        raise InputError("predictor", "and model both give the trajectories; pass one of them")
     skipped = None
     if data is None or kind == "synthetic":
         if data is not None:
@@ -225,8 +227,6 @@ def load_scenario_set(
     if not scenarios:
         extra = f" ({skipped})" if skipped else ""
         raise InputError("data", f"no scenario in {where or kind}{extra}")
-    if model is not None and predictor is not None:
-        raise InputError("predictor", "and model both give the trajectories; pass one of them")
     scenarios, predicted = attach(scenarios, predictor, given=model_name)
     info = {
         "kind": kind,

@@ -31,7 +31,6 @@ from compare.predictors import (
 from compare.predictors.kinematic_model import KinematicPredictor
 from compare.scenario import LaneGraph, Modes, Scenario, save_scenarios
 from compare.synthetic import synthetic_suite
-from tests.compare.conftest import shared_data_path
 from us_core.errors import InputError
 
 # Sizes of the synthetic split: 200 scenes per kind (1,400 windows) to train, another seed's
@@ -543,10 +542,9 @@ def test_modes_of_different_counts_are_padded(small, small_model) -> None:
 
 
 @pytest.fixture(scope="module")
-def av2_windows() -> list[Scenario]:
-    path = shared_data_path() / "av2"
-    if not path.is_dir():
-        pytest.skip(f"no Argoverse 2 sample data at {path} (set US_SHARED_DATA)")
+def av2_windows(shared_data: Path) -> list[Scenario]:
+    # Missing data fails the test (tests/compare/conftest.py), it never skips.
+    path = shared_data / "av2"
     from compare.loaders import load_av2
 
     return load_av2(path, window_stride=2)[0]
