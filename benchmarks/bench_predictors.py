@@ -11,8 +11,13 @@ actor ids, so the cross-fitting treats them as one track (they go to one fold to
 **Timed.** ``KnnPredictor.fit`` on all the windows, once (``--repeats`` more), wall time; then
 on the queries (``synthetic_suite`` seed 1, ``--queries`` scenes): ``predict`` of one actor at a
 time (p50 / p95 over the calls) and ``predict_many`` of all of them (the time per actor, p50 /
-p95 over ``--batches`` repeats), beside the kinematic predictor's. One process, one thread of
-our own (numpy as installed). The figures are printed, not written to BENCHMARKS.md.
+p95 over ``--batches`` repeats), beside the kinematic predictor's; wall time
+(``perf_counter``) and the process's CPU time (``process_time``). One process, one thread of
+our own (numpy as installed). The load average before and after is reported: the machine's
+two cores are shared, and a busy machine slows every figure.
+
+Writes the ``predictors`` section of BENCHMARKS.md (``--no-write``: print only; ``--quick``
+never writes).
 
 Run: ``python -m benchmarks.bench_predictors`` (``--quick``: 4,000 windows, 70 queries).
 """
@@ -21,11 +26,12 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 
 import numpy as np
 
-from benchmarks.common import machine, table
+from benchmarks.common import machine, table, write_section
 from compare.predictors import KinematicModel, KnnPredictor
 from compare.scenario import ActorHistory, LaneGraph, Scenario
 from compare.synthetic import KINDS, synthetic_suite
@@ -85,7 +91,8 @@ def main() -> None:
     ap.add_argument("--queries", type=int, default=280, help="query scenes (seed 1)")
     ap.add_argument("--repeats", type=int, default=1, help="timed fits")
     ap.add_argument("--batches", type=int, default=5, help="timed predict_many calls")
-    ap.add_argument("--quick", action="store_true", help="4,000 windows, 70 queries")
+    ap.add_argument("--quick", action="store_true", help="4,000 windows, 70 queries (no write)")
+    ap.add_argument("--no-write", action="store_true", help="print only, leave BENCHMARKS.md")
     args = ap.parse_args()
     if args.quick:
         args.windows, args.scenes, args.queries = 4_000, 700, 70
@@ -98,49 +105,76 @@ def main() -> None:
         f"built {len(train)} windows and {len(queries)} queries in {time.perf_counter() - t0:.0f} s"
     )
 
+    load_before = os.getloadavg()
     fits = []
     model = None
     for _ in range(max(1, args.repeats)):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         model = KnnPredictor.fit(train)
-        fits.append(time.perf_counter() - t0)
+        fits.append((time.perf_counter() - t0, time.process_time() - c0))
     assert model is not None
     kinematic = KinematicModel.fit([])
     rows = []
     for name, pred in (("knn", model), ("kinematic", kinematic)):
         pred.predict_many(queries[:8])  # warm-up
-        single = []
+        single, single_cpu = [], []
         for q in queries:
-            t0 = time.perf_counter_ns()
+            t0, c0 = time.perf_counter_ns(), time.process_time_ns()
             pred.predict(q)
             single.append((time.perf_counter_ns() - t0) * 1e-9)
-        batch = []
+            single_cpu.append((time.process_time_ns() - c0) * 1e-9)
+        batch, batch_cpu = [], []
         for _ in range(max(1, args.batches)):
-            t0 = time.perf_counter_ns()
+            t0, c0 = time.perf_counter_ns(), time.process_time_ns()
             pred.predict_many(queries)
             batch.append((time.perf_counter_ns() - t0) * 1e-9 / len(queries))
-        rows.append((name, *_ms(np.array(single)), *_ms(np.array(batch))))
-    print(machine())
-    print()
-    print(
-        f"KnnPredictor.fit on {len(train)} windows: "
-        + ", ".join(f"{t:.1f} s" for t in fits)
-        + f" (target ≤ 60 s; {model.held_out['windows']} held-out windows calibrate it)"
-    )
-    print()
-    print(
-        table(
-            [
-                "predictor",
-                "predict, one actor p50 [ms]",
-                "p95 [ms]",
-                f"predict_many ({len(queries)}), per actor p50 [ms]",
-                "p95 [ms]",
-            ],
-            rows,
+            batch_cpu.append((time.process_time_ns() - c0) * 1e-9 / len(queries))
+        rows.append(
+            (
+                name,
+                *_ms(np.array(single)),
+                _ms(np.array(single_cpu))[0],
+                *_ms(np.array(batch)),
+                _ms(np.array(batch_cpu))[0],
+            )
         )
+    load_after = os.getloadavg()
+    fit_line = (
+        f"`KnnPredictor.fit` on {len(train)} windows ({args.scenes} synthetic scenes and their "
+        "moved, noisy copies): "
+        + ", ".join(f"{wall:.1f} s wall ({cpu:.1f} s CPU)" for wall, cpu in fits)
+        + f" (target ≤ 60 s on 2 cores; {model.held_out['windows']} cross-fitted held-out "
+        "windows calibrate it)."
     )
-    print("\ntarget: ≤ 1 ms per actor")
+    speed = table(
+        [
+            "predictor",
+            "predict, one actor p50 [ms]",
+            "p95 [ms]",
+            "CPU p50 [ms]",
+            f"predict_many ({len(queries)}), per actor p50 [ms]",
+            "p95 [ms]",
+            "CPU p50 [ms]",
+        ],
+        rows,
+    )
+    body = "\n\n".join(
+        [
+            "## Short-term predictors (`benchmarks/bench_predictors.py`)",
+            machine(),
+            f"Load average (1 min) before / after the timed part: {load_before[0]:.2f} / "
+            f"{load_after[0]:.2f} (this run keeps one of the 2 cores busy; more is other work). "
+            "Wall times beside the process's CPU time (all its threads): on a shared machine "
+            "the CPU time is the figure that does not depend on the other jobs.",
+            fit_line,
+            f"Prediction on {len(queries)} held-out scenes (synthetic suite, seed 1), one actor "
+            f"at a time and in one batch ({args.batches} repeats); target ≤ 1 ms per actor:",
+            speed,
+        ]
+    )
+    print(body)
+    if not (args.quick or args.no_write):
+        write_section("predictors", body)
 
 
 if __name__ == "__main__":
