@@ -303,17 +303,26 @@ def clear(output: Path) -> None:
 
 
 def check_resume(output: Path, manifest: dict[str, Any]) -> None:
-    """Refuse to resume into ``output`` when its run has other settings or scenarios.
+    """Refuse to resume into ``output`` when its run has other settings, scenarios or modes.
+
+    The modes are compared by ``data.modes_sha256``, the digest
+    :func:`compare.predictors.attach` records.
 
     Raises
     ------
     InputError
-        Naming what differs (the fingerprint's keys, or the scenarios).
+        Naming what differs (the fingerprint's keys, the scenarios, the short-term
+        trajectories).
     """
     old = read_manifest(output)
     diffs = [
         k for k in ("fingerprint", "keys_sha256", "scenarios") if old.get(k) != manifest.get(k)
     ]
+    # Other short-term trajectories (another predictor) are another run, too.
+    if (old.get("data") or {}).get("modes_sha256") != (manifest.get("data") or {}).get(
+        "modes_sha256"
+    ):
+        diffs.append("modes")
     if not diffs:
         return
     detail = []
@@ -322,6 +331,8 @@ def check_resume(output: Path, manifest: dict[str, Any]) -> None:
         detail = [k for k in sorted(set(a) | set(b)) if a.get(k) != b.get(k)]
     if "keys_sha256" in diffs or "scenarios" in diffs:
         detail.append("the scenarios")
+    if "modes" in diffs:
+        detail.append("the short-term trajectories (the predictor)")
     raise InputError(
         "output",
         f"{output} holds results of a different run ({', '.join(detail)} differ); "

@@ -14,7 +14,13 @@
   leakage guard applied, and their calibration on the evaluated windows.
 """
 
-from compare.predictors.attach import attach, calibration_of, cross_fit, resolve_predictor
+from compare.predictors.attach import (
+    attach,
+    calibration_of,
+    cross_fit,
+    modes_digest,
+    resolve_predictor,
+)
 from compare.predictors.base import (
     PREDICTORS,
     Predictor,
@@ -60,6 +66,7 @@ __all__ = [
     "evaluate_predictor",
     "fit_predictor",
     "load_predictor",
+    "modes_digest",
     "predictor_class",
     "predictor_names",
     "resolve_predictor",

@@ -39,6 +39,7 @@ Examples
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -54,7 +55,14 @@ from compare.scenario import Modes, Scenario
 from us_core.errors import InputError
 from us_core.validation import check_integer
 
-__all__ = ["CROSS_FIT_FOLDS", "attach", "calibration_of", "cross_fit", "resolve_predictor"]
+__all__ = [
+    "CROSS_FIT_FOLDS",
+    "attach",
+    "calibration_of",
+    "cross_fit",
+    "modes_digest",
+    "resolve_predictor",
+]
 
 #: The most folds of :func:`cross_fit`.
 CROSS_FIT_FOLDS = 5
@@ -280,6 +288,24 @@ def calibration_of(
     )
 
 
+def modes_digest(scenarios: Sequence[Scenario]) -> str:
+    """SHA-256 of every scenario's key and modes (means, covariances, probabilities, dt).
+
+    Two runs whose windows carry other short-term trajectories (another predictor, another
+    model file) have other digests: a run does not resume into the results of another.
+    """
+    h = hashlib.sha256()
+    for s in scenarios:
+        h.update(s.key.encode())
+        h.update(b"\0")
+        m = s.modes
+        if m is None:
+            continue
+        for a in (m.means, m.covariances, m.probabilities, np.array([m.dt])):
+            h.update(np.ascontiguousarray(a, dtype="<f8").tobytes())
+    return h.hexdigest()
+
+
 def _one_line(d: dict[str, Any], source: str) -> str:
     where = f"; file {source}" if source not in ("name", "object") else ""
     return (
@@ -311,8 +337,9 @@ def attach(
     scenarios : list of Scenario
         With modes.
     info : dict
-        ``predictor`` (the modes' labels), ``predictor_model`` (one line),
-        ``predictor_description`` (a dict or None) and ``calibration`` (a dict or None).
+        ``predictor`` (the modes' labels), ``modes_sha256`` (:func:`modes_digest`),
+        ``predictor_model`` (one line), ``predictor_description`` (a dict or None) and
+        ``calibration`` (a dict or None).
 
     Raises
     ------
@@ -361,6 +388,7 @@ def attach(
     labels = sorted({s.modes.predictor for s in out if s.modes is not None})
     info = {
         "predictor": ", ".join(labels),
+        "modes_sha256": modes_digest(out),
         "predictor_model": model_line,
         "predictor_description": None if described is None else _clean(described),
         "calibration": calibration_of(out, name=name, kinematic=kinematic) if out else None,

@@ -143,6 +143,23 @@ def test_run_refuses_a_model_trained_on_the_evaluated_windows(
     assert not (tmp_path / "run.json").exists()
 
 
+def test_a_run_does_not_resume_into_another_predictors_results(
+    model_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["run", "--suite-size", "1", "--seed", "1", *RUN, "-o", str(tmp_path)]
+    assert cli.main(argv) == 0
+    capsys.readouterr()
+    _one_line_error(
+        capsys,
+        [*argv, "--predictor", str(model_file)],
+        "the short-term trajectories (the predictor) differ",
+    )
+    assert cli.main([*argv, "--predictor", "kinematic"]) == 0  # the same modes: resumed
+    assert "(7 already on disk)" in capsys.readouterr().out
+    assert cli.main([*argv, "--predictor", str(model_file), "--fresh"]) == 0
+    assert _summary(tmp_path)["predictor"]["label"] == "knn"
+
+
 def test_run_predictor_errors_are_one_line(
     model_file: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
