@@ -185,6 +185,7 @@ def load_scenario_set(
     model: str | Path | None = None,
     loader_options: Mapping[str, Any] | None = None,
     predict: bool = True,
+    predictor: Any = None,
 ) -> ScenarioSet:
     """The scenarios of a run, with short-term trajectories.
 
@@ -210,13 +211,19 @@ def load_scenario_set(
         Options of the real-data loaders (:data:`LOADER_OPTIONS`), e.g. ``window_stride``,
         ``min_travel``, ``lane_radius``.
     predict : bool
-        Give the scenarios without modes those of
-        :class:`compare.predictor.KinematicPredictor` (False: leave them None, as an export
-        does).
+        Give the scenarios short-term trajectories (False: leave those without modes None, as
+        an export does).
+    predictor : str, path-like or Predictor, optional
+        The short-term predictor of every scenario (:func:`compare.predictors.attach`):
+        ``"kinematic"``, a registered name to cross-fit on the data (``"knn"``), a predictor
+        file (refused when its training windows overlap these) or a fitted predictor. None:
+        the scenarios keep their own modes, and get the kinematic predictor's where they have
+        none. Not with ``model``.
 
     Returns
     -------
     ScenarioSet
+        With modes; ``info`` names the predictor and holds its calibration on these scenarios.
 
     Raises
     ------
@@ -229,7 +236,7 @@ def load_scenario_set(
     # in scipy.signal, and the worker processes that import this module never load data.
     from compare import loaders
     from compare.export import read_windows
-    from compare.predictor import KinematicPredictor
+    from compare.predictors import attach
     from compare.synthetic import synthetic_suite
 
     kinds = ("auto", *DATA_FORMATS)
@@ -237,6 +244,8 @@ def load_scenario_set(
         raise InputError("kind", f"unknown {kind!r}; valid: {', '.join(kinds)}")
     if limit is not None:
         limit = check_integer("limit", limit, low=1)
+    if model is not None and predictor is not None:
+        raise InputError("predictor", "and model both give the trajectories; pass one of them")
     skipped = None
     options: dict[str, Any] = {}
     if data is None or kind == "synthetic":
@@ -244,10 +253,12 @@ def load_scenario_set(
             raise InputError("data", "the synthetic suite takes no path")
         options = _loader_options("synthetic", loader_options)
         if suite_size is None:
-            scenarios = synthetic_suite(seed)
+            scenarios = synthetic_suite(seed, with_modes=False)
         else:
             scenarios = synthetic_suite(
-                seed, count_per_kind=check_integer("suite_size", suite_size, low=1)
+                seed,
+                count_per_kind=check_integer("suite_size", suite_size, low=1),
+                with_modes=False,
             )
         kind, where = "synthetic", ""
         description = f"built-in synthetic suite (seed {seed}, {len(scenarios)} scenarios)"
@@ -282,16 +293,10 @@ def load_scenario_set(
     if not scenarios:
         extra = f" ({skipped})" if skipped else ""
         raise InputError("data", f"no scenario in {where or kind}{extra}")
-    missing = [i for i, s in enumerate(scenarios) if s.modes is None]
-    if missing and predict:
-        model_name = "ctra-ut (compare.predictor.KinematicPredictor)"
-        pred = KinematicPredictor()
-        modes = pred.predict_many([scenarios[i].history for i in missing])
-        for i, m in zip(missing, modes, strict=True):
-            scenarios[i] = scenarios[i].replace(modes=m)
-    if kind == "synthetic" and model is None and predict:
-        model_name = "ctra-ut (compare.predictor.KinematicPredictor)"
     labels = sorted({s.modes.predictor for s in scenarios if s.modes is not None})
+    predicted: dict[str, Any] = {"predictor": ", ".join(labels), "predictor_model": model_name}
+    if predict:
+        scenarios, predicted = attach(scenarios, predictor, given=model_name)
     info = {
         "kind": kind,
         "path": where,
@@ -299,9 +304,8 @@ def load_scenario_set(
         "scenarios": len(scenarios),
         "skipped": skipped,
         "loader_options": options,
-        "predictor": ", ".join(labels),
-        "predictor_model": model_name,
         "model_missing": missing_model,
+        **predicted,
         "maneuvers": _counts(s.maneuver or "unknown" for s in scenarios),
         "goal_choice_given": _counts(s.goal_choice for s in scenarios),
     }

@@ -341,12 +341,16 @@ def clear(output: Path) -> None:
 
 
 def check_resume(output: Path, manifest: dict[str, Any]) -> None:
-    """Refuse to resume into ``output`` when its run has other settings or scenarios.
+    """Refuse to resume into ``output`` when its run has other settings, scenarios or modes.
+
+    The modes are compared by ``data.modes_sha256``, the digest
+    :func:`compare.predictors.attach` records.
 
     Raises
     ------
     InputError
-        Naming what differs (the fingerprint's keys, or the scenarios).
+        Naming what differs (the fingerprint's keys, the scenarios, the short-term
+        trajectories).
     """
     old = read_manifest(output)
     # Compared as the manifest stores them: JSON has lists where the settings have tuples.

@@ -2,14 +2,25 @@
 
 - :mod:`compare.predictors.base`: the :class:`Predictor` interface (``fit``, ``predict``,
   ``describe``, ``save``/``load``) and the name → class registry;
-- :mod:`compare.predictors.kinematic`: :class:`KinematicModel`, the CTRA predictor of
-  :mod:`compare.predictor`;
+- :mod:`compare.predictors.kinematic_model`: :class:`KinematicPredictor`, constant turn rate and
+  acceleration with unscented-transform covariances (the state estimate, the propagation);
+- :mod:`compare.predictors.kinematic`: :class:`KinematicModel`, that predictor behind the
+  interface;
 - :mod:`compare.predictors.knn`: :class:`KnnPredictor`, nearest-neighbour retrieval among the
   training windows, modes by clustering, covariances calibrated on held-out windows;
 - :mod:`compare.predictors.windows`: window identities, the leakage guard and the splits;
-- :mod:`compare.predictors.evaluate`: accuracy and calibration per horizon.
+- :mod:`compare.predictors.evaluate`: accuracy and calibration per horizon;
+- :mod:`compare.predictors.attach`: a run's modes from a chosen predictor (a name, a file), the
+  leakage guard applied, and their calibration on the evaluated windows.
 """
 
+from compare.predictors.attach import (
+    attach,
+    calibration_of,
+    cross_fit,
+    modes_digest,
+    resolve_predictor,
+)
 from compare.predictors.base import (
     PREDICTORS,
     Predictor,
@@ -46,14 +57,19 @@ __all__ = [
     "PredictionMetrics",
     "Predictor",
     "TrainingWindows",
+    "attach",
+    "calibration_of",
     "check_no_leakage",
+    "cross_fit",
     "closest_mode",
     "evaluate_modes",
     "evaluate_predictor",
     "fit_predictor",
     "load_predictor",
+    "modes_digest",
     "predictor_class",
     "predictor_names",
+    "resolve_predictor",
     "split_scenarios",
     "window_span",
 ]
