@@ -388,10 +388,9 @@ def _headline(summary_json: Path) -> tuple[str, int]:
     h = s["horizons"]
     methods = s["methods"]
     ok = sum(m["succeeded"] for m in methods.values())
+    ranked = s["ranking"]["subsets"]["all"]["methods"]  # where every method succeeded
     cte = {
-        name: m["cte"]["all"]["mean"][-1]
-        for name, m in methods.items()
-        if m["cte"]["all"]["mean"] and m["cte"]["all"]["mean"][-1] is not None
+        name: m["mean"][-1] for name, m in ranked.items() if m["mean"] and m["mean"][-1] is not None
     }
     parts = []
     if cte:

@@ -3,15 +3,27 @@
 Here are the methods and their registry; timing them, measuring their gaps and storing their
 rows is :mod:`compare.harness`, scoring their trajectories :mod:`compare.metrics`.
 
-Every method is a :class:`Method` with two steps, so that a harness can time the work alone:
+Every method is a :class:`Method` with three steps, so that a harness can time the method and
+the tracking apart and audit the result outside both timers:
 
-- ``prepare(scenario, *, params=None, **options) -> Prepared``: everything that is not the
-  method itself — validating the goal path and the chosen mode as ``us_core`` inputs, choosing
-  the mode (by dynamic time warping to the goal, :func:`compare.lanes.choose_mode`, the paper's
-  choice), the actor's state at t = 0 and its turn radius;
-- ``run(state) -> MethodOutput``: the method, ending with the trajectory at t = 0.1 … 6.0 s.
+- ``prepare(scenario, *, params=None, choice=None, **options) -> Prepared``: everything that
+  is not the method itself — validating the goal path and the chosen mode as ``us_core``
+  inputs, the actor's state at t = 0 and its turn radius. The mode is the scenario's
+  :class:`ModeChoice` (:func:`choose_scenario_mode`: dynamic time warping to the goal,
+  :func:`compare.lanes.choose_mode`, the paper's choice); a harness computes it once per
+  scenario, outside every method's timer, and passes it as ``choice`` (without one, ``prepare``
+  computes it; nothing is cached between calls);
+- ``solve(state) -> Solution``: the method proper (a stitched path, a solver's result, …);
+- ``track(state, solution) -> MethodOutput``: the trajectory at t = 0.1 … 6.0 s — pure pursuit
+  of the solution's path for the tracked methods, the speed profile for ``learned``, nothing for
+  the methods whose solution is a trajectory already (``ballistic``, ``us_exact_timed``).
 
-Calling a method, ``METHODS["pp"](scenario)``, does both. The methods:
+``run(state)`` is ``track(state, solve(state))`` and calling a method,
+``METHODS["pp"](scenario)``, prepares and runs. :meth:`Method.audit` recomputes a result's
+residuals from its own arrays (a joint back-end's constraint violations, the distance of the
+goal points of US from the goal path): a harness calls it after the timed calls.
+
+The built-in methods (the baselines of CONTRACT §4 first, :data:`BASELINES`):
 
 ========================  =====================================================================
 ``ballistic``             the current state rolled out along its heading with the speed profile
@@ -22,8 +34,15 @@ Calling a method, ``METHODS["pp"](scenario)``, does both. The methods:
                           pursuit
 ``us_alternating``        :func:`us_core.stitch` (the paper's alternating method), its path tracked
 ``us_exact``              :func:`us_core.stitch` with ``method="exact"``, its path tracked
-``joint_<backend>``       :func:`formulations.solve_joint` on each installed back-end, tracked
+``us_exact_timed``        the same stitched prefix y_t taken as the trajectory itself, y_t at
+                          t·dt (untracked: what the tracker costs is ``us_exact`` minus this)
 ========================  =====================================================================
+
+The joint methods are declared once, in :data:`JOINT_PROGRAMS`: each name says its program —
+``joint_<backend>`` the smooth program (w_smooth > 0, y_0 anchored), ``_mono`` with monotone
+progress along the goal, ``_r`` with the actor's turn radius (5 m, 10 m for large vehicles) as a
+hard constraint. A program is registered when its back-end is installed and can solve it
+(:func:`joint_methods`).
 
 Pure pursuit, the speed profile and retiming are those of :mod:`us_core.tracking`: lookahead
 5 m, turn radius at least 5 m (10 m for large vehicles, ``scenario.history.is_large``), two
@@ -34,11 +53,13 @@ Examples
 --------
 >>> sorted(METHODS)[:3]
 ['ballistic', 'learned', 'ls1']
+>>> JOINT_PROGRAMS["joint_casadi_r"].describe()
+'smooth + turn radius, on casadi'
 """
 
 from __future__ import annotations
 
-import functools
+import inspect
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -51,24 +72,37 @@ from numpy.typing import NDArray
 import formulations
 from compare.lanes import choose_mode
 from compare.scenario import Scenario
+from formulations.result import FEASIBILITY_TOL
 from us_core import ActorShape, GaussianTrajectory, GoalPath, StitchParams, full_path, stitch
 from us_core.errors import InputError, StitchError
+from us_core.geometry import project
 from us_core.tracking import MERGE_DISTANCE, pure_pursuit, retime, speed_profile
 
 __all__ = [
+    "BASELINES",
     "HORIZON_STEPS",
+    "JOINT_PROGRAMS",
     "JOINT_SMOOTHNESS",
     "LARGE_TURN_RADIUS",
     "LOOKAHEAD",
     "METHODS",
     "SUBSTEPS",
     "TURN_RADIUS",
+    "Audit",
+    "JointProgram",
     "Method",
     "MethodError",
     "MethodOutput",
+    "ModeChoice",
     "Prepared",
+    "Solution",
+    "choose_scenario_mode",
     "get_method",
+    "handles_turn_radius",
+    "joint_methods",
+    "joint_turn_radius",
     "method_names",
+    "monotone_supported",
     "registry",
 ]
 
@@ -83,9 +117,13 @@ TURN_RADIUS = 5.0
 LARGE_TURN_RADIUS = 10.0
 #: Integration steps of pure pursuit per dt.
 SUBSTEPS = 2
-#: Default w_smooth of the joint back-ends (dimension of Σ⁻¹, 1/m², like λ0); override with
-#: the ``smoothness`` option. Their default turn radius is the actor's (5 m or 10 m).
+#: Default w_smooth of the joint methods (dimension of Σ⁻¹, 1/m², like λ0); override with
+#: the ``smoothness`` option.
 JOINT_SMOOTHNESS = 1.0
+#: The baselines of CONTRACT §4: the report measures every method against the best of them.
+BASELINES = ("ballistic", "pp", "learned", "ls1", "ls3", "ls5")
+#: How the result's trajectory is made from its solution (see the module docstring).
+TRACKINGS = ("pure_pursuit", "retime", "none")
 
 
 class MethodError(StitchError):
@@ -108,6 +146,39 @@ class MethodError(StitchError):
 
 
 @dataclass(frozen=True, eq=False)
+class Solution:
+    """What a method's :meth:`Method.solve` gives, before tracking.
+
+    Attributes
+    ----------
+    path : ndarray, shape (N, 2), or None
+        The path to track (the goal, the stitched path, …); for ``learned`` the means to
+        retime; None for ballistic.
+    objective : float
+        The stitching objective (Σ_t F_t for US, J for the joint program), NaN for the others.
+    status : str
+        ``"ok"``, or a back-end's status.
+    iterations : int
+        Solver iterations (0 where there is no solver).
+    trajectory : ndarray, shape (60, 2), or None
+        The trajectory itself, for the methods that are not tracked.
+    result : object
+        The solver's own result (a :class:`us_core.StitchResult` or a
+        :class:`formulations.JointResult`), for :meth:`Method.audit`.
+    extra : dict
+        Method-specific facts (the breakaway ``"T"``, a back-end's times, …).
+    """
+
+    path: FloatArray | None
+    objective: float = math.nan
+    status: str = "ok"
+    iterations: int = 0
+    trajectory: FloatArray | None = None
+    result: Any = field(default=None, repr=False)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
 class MethodOutput:
     """What a method returns.
 
@@ -125,8 +196,10 @@ class MethodOutput:
         Solver iterations (0 where there is no solver).
     extra : dict
         Method-specific facts: ``"solve_time"`` and ``"track_time"`` [s] of the two parts of
-        ``run``, the ``"mode"`` used and how it was chosen (``"mode_choice"``), the breakaway
-        ``"T"``, …
+        :meth:`Method.run`, the ``"mode"`` used and how it was chosen (``"mode_choice"``), the
+        breakaway ``"T"``, …
+    result : object
+        The solver's own result (see :class:`Solution`).
     """
 
     trajectory: FloatArray
@@ -135,6 +208,68 @@ class MethodOutput:
     status: str
     iterations: int
     extra: dict[str, Any] = field(default_factory=dict)
+    result: Any = field(default=None, repr=False)
+
+
+@dataclass(frozen=True)
+class Audit:
+    """A result's residuals, recomputed from its own arrays outside the timed calls.
+
+    Attributes
+    ----------
+    max_violation : float or None
+        The largest residual (a joint program's constraint violation, the largest distance [m]
+        of the goal points g_t of US from the goal path); None for the methods with no
+        constraint to check.
+    violations : dict
+        The residuals over their tolerance, name → value (empty: the result passes).
+    """
+
+    max_violation: float | None = None
+    violations: Mapping[str, float] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """True when no residual is over its tolerance."""
+        return not self.violations
+
+
+@dataclass(frozen=True)
+class ModeChoice:
+    """The learned mode a scenario's methods use, chosen once per scenario.
+
+    Attributes
+    ----------
+    mode : int
+        Index into ``scenario.modes``.
+    how : str
+        ``"dtw"`` (the mode closest to the goal path by dynamic time warping, the paper's
+        choice) or ``"only"`` (a single mode: nothing to choose).
+    time_ns : int
+        How long the choice took [ns] (outside every method's timer).
+    """
+
+    mode: int
+    how: str
+    time_ns: int = 0
+
+
+def choose_scenario_mode(scenario: Scenario) -> ModeChoice:
+    """The scenario's mode for every method that uses the learned trajectory, timed.
+
+    Raises
+    ------
+    InputError
+        When the scenario has no modes.
+    """
+    t0 = time.perf_counter_ns()
+    modes = scenario.modes
+    if modes is None:
+        raise InputError("scenario.modes", "is None; run a predictor (or load modes) first")
+    if modes.count == 1:
+        return ModeChoice(0, "only", time.perf_counter_ns() - t0)
+    mode = int(choose_mode(modes, scenario.goal, start=scenario.position))
+    return ModeChoice(mode, "dtw", time.perf_counter_ns() - t0)
 
 
 @dataclass(frozen=True, eq=False)
@@ -166,9 +301,9 @@ class Prepared:
     mode : int or None
         Its index.
     mode_choice : str
-        How it was chosen: ``"dtw"`` (dynamic time warping to the goal, the paper's choice).
+        How it was chosen (:attr:`ModeChoice.how`).
     options : dict
-        Method options (e.g. ``smoothness`` and ``turn_radius`` of the joint back-ends).
+        Method options (``smoothness`` and ``turn_radius`` of the joint methods).
     """
 
     method: str
@@ -204,21 +339,12 @@ class Prepared:
         ).xy
 
 
-RunFunction = Callable[[Prepared], MethodOutput]
+SolveFunction = Callable[[Prepared], Solution]
+AuditFunction = Callable[[Prepared, Any], Audit]
 
 
-@functools.lru_cache(maxsize=256)
-def _choose_mode(scenario: Scenario) -> tuple[GaussianTrajectory, int, str]:
-    """Return the mode closest to the goal by DTW (the paper's), its index and how chosen.
-
-    Cached per scenario object (scenarios hash by identity): every method that uses the modes
-    prepares from the same choice, and the DTW runs once per scenario.
-    """
-    modes = scenario.modes
-    if modes is None:
-        raise InputError("scenario.modes", "is None; run a predictor (or load modes) first")
-    mode = int(choose_mode(modes, scenario.goal, start=scenario.position))
-    return modes.trajectory(mode), mode, "dtw"
+def _no_audit(state: Prepared, result: Any) -> Audit:
+    return Audit()
 
 
 @dataclass(frozen=True, eq=False)
@@ -230,26 +356,61 @@ class Method:
     name : str
         Registry name.
     description : str
-        One line for reports.
+        One line for reports: what the method computes (for a joint method, its program).
+    solve_function : callable
+        ``Prepared -> Solution``, the method proper.
+    tracking : {"pure_pursuit", "retime", "none"}
+        How :meth:`track` turns the solution into the trajectory.
     uses_modes : bool
         Whether it needs ``scenario.modes``.
     has_objective : bool
         Whether ``objective`` is meaningful (the stitching methods).
     options : tuple of str
-        Keyword options :meth:`prepare` accepts besides ``params``.
+        Keyword options :meth:`prepare` accepts besides ``params`` and ``choice``.
+    audit_function : callable
+        ``(Prepared, solver result) -> Audit``, the residuals of a result.
+    program : JointProgram or None
+        The joint program a joint method solves.
     """
 
     name: str
     description: str
-    run_function: RunFunction = field(repr=False)
+    solve_function: SolveFunction = field(repr=False)
+    tracking: str = "pure_pursuit"
     uses_modes: bool = True
     has_objective: bool = False
     options: tuple[str, ...] = ()
+    audit_function: AuditFunction = field(default=_no_audit, repr=False)
+    program: JointProgram | None = None
+
+    def __post_init__(self) -> None:
+        if self.tracking not in TRACKINGS:
+            raise InputError("tracking", f"unknown {self.tracking!r}; valid: {TRACKINGS}")
+
+    @property
+    def is_baseline(self) -> bool:
+        """Whether it is one of the baselines of CONTRACT §4 (:data:`BASELINES`)."""
+        return self.name in BASELINES
 
     def prepare(
-        self, scenario: Scenario, *, params: StitchParams | None = None, **options: Any
+        self,
+        scenario: Scenario,
+        *,
+        params: StitchParams | None = None,
+        choice: ModeChoice | None = None,
+        **options: Any,
     ) -> Prepared:
         """Build everything :meth:`run` needs, outside any timer.
+
+        Parameters
+        ----------
+        scenario : Scenario
+        params : StitchParams, optional
+            The paper's defaults when omitted.
+        choice : ModeChoice, optional
+            The scenario's mode (:func:`choose_scenario_mode`); computed here when omitted.
+        **options
+            The method's options (:attr:`options`).
 
         Raises
         ------
@@ -265,6 +426,8 @@ class Method:
             params = StitchParams()
         elif not isinstance(params, StitchParams):
             raise InputError("params", f"must be StitchParams, got {type(params).__name__}")
+        if choice is not None and not isinstance(choice, ModeChoice):
+            raise InputError("choice", f"must be a ModeChoice or None, got {choice!r}")
         key = getattr(scenario, "key", "?")
         try:
             h = scenario.history
@@ -272,9 +435,16 @@ class Method:
             goal = scenario.goal
             trajectory: GaussianTrajectory | None = None
             mode: int | None = None
-            choice = ""
+            how = ""
             if self.uses_modes:
-                trajectory, mode, choice = _choose_mode(scenario)
+                if choice is None:
+                    choice = choose_scenario_mode(scenario)
+                modes = scenario.modes
+                if modes is None:
+                    raise InputError("scenario.modes", "is None; run a predictor first")
+                if not 0 <= choice.mode < modes.count:
+                    raise InputError("choice", f"mode {choice.mode} of {modes.count} modes")
+                trajectory, mode, how = modes.trajectory(choice.mode), choice.mode, choice.how
             return Prepared(
                 method=self.name,
                 key=key,
@@ -290,27 +460,41 @@ class Method:
                 params=params,
                 trajectory=trajectory,
                 mode=mode,
-                mode_choice=choice,
+                mode_choice=how,
                 options=dict(options),
             )
         except (StitchError, ValueError, IndexError, TypeError) as e:
             raise MethodError(self.name, key, f"cannot prepare: {e}") from e
 
-    def run(self, state: Prepared) -> MethodOutput:
-        """Run the method on a prepared state (the part a harness times).
+    def solve(self, state: Prepared) -> Solution:
+        """The method proper on a prepared state (the part a harness times as the method).
 
         Raises
         ------
         MethodError
-            If the method fails or returns anything but 60 finite points.
+            If the method fails.
         """
         try:
-            out = self.run_function(state)
+            return self.solve_function(state)
         except MethodError:
             raise
         except Exception as e:  # any failure of a back-end is the method's failure
             raise MethodError(self.name, state.key, f"{type(e).__name__}: {e}") from e
-        traj = out.trajectory
+
+    def track(self, state: Prepared, solution: Solution) -> MethodOutput:
+        """The trajectory of a solution (the part a harness times as the tracking).
+
+        Raises
+        ------
+        MethodError
+            If tracking fails or gives anything but 60 finite points.
+        """
+        try:
+            traj = self._trajectory(state, solution)
+        except MethodError:
+            raise
+        except Exception as e:
+            raise MethodError(self.name, state.key, f"tracking: {type(e).__name__}: {e}") from e
         if traj.shape != (HORIZON_STEPS, 2) or not np.isfinite(traj).all():
             raise MethodError(
                 self.name,
@@ -318,99 +502,203 @@ class Method:
                 f"returned a trajectory of shape {traj.shape} with non-finite values; "
                 f"valid: ({HORIZON_STEPS}, 2) finite",
             )
+        extra = dict(solution.extra)
         if state.mode is not None:
-            out.extra.setdefault("mode", state.mode)
-            out.extra.setdefault("mode_choice", state.mode_choice)
+            extra.setdefault("mode", state.mode)
+            extra.setdefault("mode_choice", state.mode_choice)
+        return MethodOutput(
+            traj,
+            solution.path,
+            solution.objective,
+            solution.status,
+            solution.iterations,
+            extra,
+            solution.result,
+        )
+
+    def _trajectory(self, state: Prepared, solution: Solution) -> FloatArray:
+        if self.tracking == "none":
+            if solution.trajectory is None:
+                raise MethodError(self.name, state.key, "gave no trajectory")
+            return np.asarray(solution.trajectory, dtype=np.float64)
+        if solution.path is None:
+            raise MethodError(self.name, state.key, "gave no path to track")
+        if self.tracking == "retime":
+            return _retimed(state, np.asarray(solution.path))
+        return state.track(np.asarray(solution.path))
+
+    def run(self, state: Prepared) -> MethodOutput:
+        """Solve and track; ``extra`` gets the ``solve_time`` and ``track_time`` [s]."""
+        t0 = time.perf_counter()
+        solution = self.solve(state)
+        t1 = time.perf_counter()
+        out = self.track(state, solution)
+        out.extra.update(solve_time=t1 - t0, track_time=time.perf_counter() - t1)
         return out
 
+    def audit(self, state: Prepared, out: MethodOutput | Solution) -> Audit:
+        """The residuals of a result, from its own arrays (never inside a timed call)."""
+        try:
+            return self.audit_function(state, out.result)
+        except Exception as e:  # an audit that cannot run is a failed audit
+            return Audit(math.nan, {f"audit ({type(e).__name__}: {e})"[:200]: math.nan})
+
     def __call__(
-        self, scenario: Scenario, *, params: StitchParams | None = None, **options: Any
+        self,
+        scenario: Scenario,
+        *,
+        params: StitchParams | None = None,
+        choice: ModeChoice | None = None,
+        **options: Any,
     ) -> MethodOutput:
         """Prepare and run in one call."""
-        return self.run(self.prepare(scenario, params=params, **options))
+        return self.run(self.prepare(scenario, params=params, choice=choice, **options))
 
 
-def _means(state: Prepared) -> FloatArray:
+def _trajectory_of(state: Prepared) -> GaussianTrajectory:
     if state.trajectory is None:
         raise MethodError(state.method, state.key, "needs the learned trajectory")
-    return np.asarray(state.trajectory.means)
+    return state.trajectory
 
 
-def _tracked(
-    state: Prepared,
-    path: FloatArray,
-    solve_time: float,
-    *,
-    objective: float = math.nan,
-    status: str = "ok",
-    iterations: int = 0,
-    **extra: Any,
-) -> MethodOutput:
-    t0 = time.perf_counter()
-    traj = state.track(path)
-    extra.update(solve_time=solve_time, track_time=time.perf_counter() - t0)
-    return MethodOutput(traj, path, objective, status, iterations, extra)
-
-
-def _ballistic(state: Prepared) -> MethodOutput:
-    t0 = time.perf_counter()
-    dist = speed_profile(state.speed, state.acceleration, state.times).distance
-    u = np.array([math.cos(state.heading), math.sin(state.heading)])
-    traj = state.position + dist[:, None] * u
-    return MethodOutput(
-        traj, None, math.nan, "ok", 0, {"solve_time": time.perf_counter() - t0, "track_time": 0.0}
-    )
-
-
-def _pp(state: Prepared) -> MethodOutput:
-    return _tracked(state, np.asarray(state.goal.points), 0.0)
-
-
-def _learned(state: Prepared) -> MethodOutput:
-    t0 = time.perf_counter()
-    means = _means(state)
+def _retimed(state: Prepared, means: FloatArray) -> FloatArray:
     steps = np.diff(np.vstack((state.position, means)), axis=0)
     if np.hypot(steps[:, 0], steps[:, 1]).max() < MERGE_DISTANCE:
         # The model predicts a standstill: there is no path to retime along, keep its means.
-        traj = means.copy()
-    else:
-        traj = retime(
-            means, state.speed, state.acceleration, times=state.times, origin=state.position
-        )
-    extra = {"solve_time": time.perf_counter() - t0, "track_time": 0.0}
-    return MethodOutput(traj, means, math.nan, "ok", 0, extra)
+        return np.array(means[:HORIZON_STEPS], dtype=np.float64)
+    return retime(means, state.speed, state.acceleration, times=state.times, origin=state.position)
 
 
-def _ls(seconds: float) -> RunFunction:
-    def run(state: Prepared) -> MethodOutput:
-        t0 = time.perf_counter()
-        means = _means(state)
+def _ballistic(state: Prepared) -> Solution:
+    dist = speed_profile(state.speed, state.acceleration, state.times).distance
+    u = np.array([math.cos(state.heading), math.sin(state.heading)])
+    return Solution(None, trajectory=state.position + dist[:, None] * u)
+
+
+def _pp(state: Prepared) -> Solution:
+    return Solution(np.asarray(state.goal.points))
+
+
+def _learned(state: Prepared) -> Solution:
+    return Solution(np.asarray(_trajectory_of(state).means))
+
+
+def _ls(seconds: float) -> SolveFunction:
+    def solve(state: Prepared) -> Solution:
+        means = np.asarray(_trajectory_of(state).means)
         last = min(int(math.floor(seconds / state.dt + 1e-9)), means.shape[0])
-        path = full_path(means[:last], state.goal, state.params)
-        return _tracked(state, path, time.perf_counter() - t0, T=last)
+        return Solution(full_path(means[:last], state.goal, state.params), extra={"T": last})
 
-    return run
+    return solve
 
 
-def _us(method: str) -> RunFunction:
-    def run(state: Prepared) -> MethodOutput:
-        if state.trajectory is None:
-            raise MethodError(state.method, state.key, "needs the learned trajectory")
-        t0 = time.perf_counter()
-        res = stitch(
-            state.trajectory, state.goal, shape=state.shape, params=state.params, method=method
+def _stitched(state: Prepared, method: str) -> Solution:
+    res = stitch(
+        _trajectory_of(state), state.goal, shape=state.shape, params=state.params, method=method
+    )
+    return Solution(
+        np.asarray(res.path),
+        objective=float(np.sum(res.objective)),
+        iterations=int(res.iterations),
+        result=res,
+        extra={"T": int(res.breakaway)},
+    )
+
+
+def _us(method: str) -> SolveFunction:
+    def solve(state: Prepared) -> Solution:
+        return _stitched(state, method)
+
+    return solve
+
+
+def _us_timed(state: Prepared) -> Solution:
+    """US exact, its prefix y_t placed at t·dt (beyond the prefix, along the stitched path).
+
+    With a prefix shorter than 6 s (H < 60) the trajectory goes on along the stitched path
+    from y_H at the prefix's last speed ‖y_H − y_{H−1}‖/dt (from the current position for
+    H = 1), so the timed prefix is all the model's and the rest is its speed carried on.
+    """
+    sol = _stitched(state, "exact")
+    prefix = np.asarray(sol.result.prefix)
+    h = prefix.shape[0]
+    traj = prefix[:HORIZON_STEPS]
+    if h < HORIZON_STEPS:
+        before = prefix[-2] if h > 1 else state.position
+        speed = float(np.hypot(*(prefix[-1] - before))) / state.dt
+        tail = np.asarray(sol.path)[h - 1 :]
+        more = retime(
+            tail, speed, 0.0, times=state.times[: HORIZON_STEPS - h], v_max=max(speed, 15.0)
         )
-        solve = time.perf_counter() - t0
-        return _tracked(
-            state,
-            np.asarray(res.path),
-            solve,
-            objective=float(np.sum(res.objective)),
-            iterations=int(res.iterations),
-            T=int(res.breakaway),
-        )
+        traj = np.vstack((prefix, more))
+    return Solution(
+        sol.path, sol.objective, sol.status, sol.iterations, traj, sol.result, dict(sol.extra)
+    )
 
-    return run
+
+def _audit_us(state: Prepared, result: Any) -> Audit:
+    """The largest distance [m] of the goal points g_t from the goal path (0 up to rounding)."""
+    g = np.asarray(result.goal_points, dtype=np.float64)
+    if not np.isfinite(g).all() or not np.isfinite(np.asarray(result.prefix)).all():
+        return Audit(math.nan, {"finite": math.nan})
+    worst = float(project(state.goal, g).distances.max())
+    return Audit(worst, {} if worst <= FEASIBILITY_TOL else {"goal_points": worst})
+
+
+def _audit_joint(state: Prepared, result: Any) -> Audit:
+    """A joint result's :meth:`formulations.JointResult.residuals`, over their tolerances."""
+    r = result.residuals()
+    return Audit(float(r.max_violation()), dict(r.violations()))
+
+
+# --------------------------------------------------------------------------------------------
+# The joint programs
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class JointProgram:
+    """The program a joint method solves (CONTRACT §3) and the back-end that solves it.
+
+    Every joint method is smooth (w_smooth = :data:`JOINT_SMOOTHNESS`, or the ``smoothness``
+    option) with the actor's current position y_0 anchored.
+
+    Attributes
+    ----------
+    backend : str
+        The :func:`formulations.solve_joint` back-end.
+    monotone : bool
+        Monotone progress of the goal points along G (``monotone=True``).
+    turn_radius : bool
+        The actor's minimum turn radius (5 m, 10 m for large vehicles; or the ``turn_radius``
+        option) as a hard constraint.
+    """
+
+    backend: str
+    monotone: bool = False
+    turn_radius: bool = False
+
+    def describe(self) -> str:
+        """The program in words, e.g. ``'smooth + monotone, on osqp'``."""
+        parts = ["smooth", *(["monotone"] if self.monotone else [])]
+        parts += ["turn radius"] if self.turn_radius else []
+        return f"{' + '.join(parts)}, on {self.backend}"
+
+
+#: Every joint method, by name: the name says the program (declared here once).
+JOINT_PROGRAMS: dict[str, JointProgram] = {
+    "joint_osqp": JointProgram("osqp"),
+    "joint_cvxpy": JointProgram("cvxpy"),
+    "joint_casadi": JointProgram("casadi"),
+    "joint_casadi_r": JointProgram("casadi", turn_radius=True),
+    "joint_osqp_mono": JointProgram("osqp", monotone=True),
+    "joint_casadi_mono_r": JointProgram("casadi", monotone=True, turn_radius=True),
+}
+
+
+def monotone_supported() -> bool:
+    """Whether :func:`formulations.solve_joint` takes ``monotone`` (the ``_mono`` programs)."""
+    return "monotone" in inspect.signature(formulations.solve_joint).parameters
 
 
 def handles_turn_radius(backend: str) -> bool:
@@ -422,69 +710,105 @@ def handles_turn_radius(backend: str) -> bool:
     return spec is not None and bool(spec.nlp)
 
 
-def joint_turn_radius(state: Prepared, backend: str) -> float | None:
-    """Turn radius R [m] of a joint method (None: no limit).
+def joint_turn_radius(state: Prepared, backend: str | None = None) -> float | None:
+    """Turn radius R [m] of a joint method's solve (None: no limit).
 
-    The ``turn_radius`` option, else the actor's minimum turn radius where the back-end can
-    impose it (an NLP) and none on the QP back-ends (which raise a clear error when asked).
+    The ``turn_radius`` option where given (None in it is no limit), else the actor's minimum
+    turn radius for a program with a turn radius (:attr:`JointProgram.turn_radius`), else none.
+    ``backend`` is not used (the method's program, found by ``state.method``, decides); it is
+    accepted for callers that pass it.
     """
-    default = state.min_turn_radius if handles_turn_radius(backend) else None
-    radius = state.options.get("turn_radius", default)
-    return None if radius is None else float(radius)
+    if "turn_radius" in state.options:
+        radius = state.options["turn_radius"]
+        return None if radius is None else float(radius)
+    program = JOINT_PROGRAMS.get(state.method)
+    return state.min_turn_radius if program is not None and program.turn_radius else None
 
 
-def _joint(backend: str) -> RunFunction:
-    def run(state: Prepared) -> MethodOutput:
-        if state.trajectory is None:
-            raise MethodError(state.method, state.key, "needs the learned trajectory")
+def _joint(program: JointProgram) -> SolveFunction:
+    def solve(state: Prepared) -> Solution:
+        trajectory = _trajectory_of(state)
         smoothness = float(state.options.get("smoothness", JOINT_SMOOTHNESS))
-        turn_radius = joint_turn_radius(state, backend)
-        t0 = time.perf_counter()
+        turn_radius = joint_turn_radius(state)
+        monotone: dict[str, Any] = {"monotone": True} if program.monotone else {}
         res = formulations.solve_joint(
-            state.trajectory,
+            trajectory,
             state.goal,
             shape=state.shape,
             params=state.params,
             smoothness=smoothness,
             turn_radius=turn_radius,
             anchor=state.position,
-            backend=backend,
+            backend=program.backend,
+            **monotone,
         )
-        solve = time.perf_counter() - t0
-        status = res.status.value
+        status = str(res.status.value)
         path = np.asarray(res.path, dtype=np.float64)
         if path.ndim != 2 or path.shape[1] != 2 or path.shape[0] < 2 or not np.isfinite(path).all():
             raise MethodError(
                 state.method,
                 state.key,
-                f"back-end {backend} returned no usable path "
+                f"back-end {program.backend} returned no usable path "
                 f"(status {status}, path shape {path.shape})",
             )
-        return _tracked(
-            state,
+        return Solution(
             path,
-            solve,
             objective=float(res.objective),
-            status=str(status),
+            status=status,
             iterations=int(res.iterations),
-            backend=backend,
-            smoothness=smoothness,
-            turn_radius=turn_radius,
-            setup_time=res.setup_time,
-            backend_solve_time=res.solve_time,
-            max_violation=float(res.residuals().max_violation()),
+            result=res,
+            extra={
+                "backend": program.backend,
+                "monotone": program.monotone,
+                "smoothness": smoothness,
+                "turn_radius": turn_radius,
+                "setup_time": res.setup_time,
+                "backend_solve_time": res.solve_time,
+            },
         )
 
-    return run
+    return solve
 
 
-#: The built-in methods (the joint back-ends are added by :func:`registry` when installed).
+def joint_methods() -> dict[str, Method]:
+    """The joint methods of :data:`JOINT_PROGRAMS` that can run here.
+
+    A program is left out when its back-end is not installed, when it asks for a turn radius
+    and the back-end cannot impose one, or when it asks for monotone progress and
+    :func:`formulations.solve_joint` has no ``monotone`` (:func:`monotone_supported`).
+    """
+    installed = set(formulations.available_backends())
+    monotone = monotone_supported()
+    return {
+        name: Method(
+            name,
+            f"joint program ({p.describe()}), tracked",
+            _joint(p),
+            has_objective=True,
+            options=("smoothness", "turn_radius"),
+            audit_function=_audit_joint,
+            program=p,
+        )
+        for name, p in JOINT_PROGRAMS.items()
+        if p.backend in installed
+        and (not p.turn_radius or handles_turn_radius(p.backend))
+        and (not p.monotone or monotone)
+    }
+
+
+#: The built-in methods (the joint methods are added by :func:`registry` when they can run).
 METHODS: dict[str, Method] = {
     m.name: m
     for m in (
-        Method("ballistic", "current state along its heading", _ballistic, uses_modes=False),
+        Method(
+            "ballistic",
+            "current state along its heading",
+            _ballistic,
+            tracking="none",
+            uses_modes=False,
+        ),
         Method("pp", "pure pursuit on the goal", _pp, uses_modes=False),
-        Method("learned", "learned means, retimed", _learned),
+        Method("learned", "learned means, retimed", _learned, tracking="retime"),
         Method("ls1", "LS(1): 1 s of means, then the goal", _ls(1.0)),
         Method("ls3", "LS(3): 3 s of means, then the goal", _ls(3.0)),
         Method("ls5", "LS(5): 5 s of means, then the goal", _ls(5.0)),
@@ -493,33 +817,30 @@ METHODS: dict[str, Method] = {
             "US, alternating (the paper's)",
             _us("alternating"),
             has_objective=True,
+            audit_function=_audit_us,
         ),
-        Method("us_exact", "US, exact per-waypoint optimum", _us("exact"), has_objective=True),
+        Method(
+            "us_exact",
+            "US, exact per-waypoint optimum",
+            _us("exact"),
+            has_objective=True,
+            audit_function=_audit_us,
+        ),
+        Method(
+            "us_exact_timed",
+            "US exact, its prefix y_t taken at t·dt (not tracked)",
+            _us_timed,
+            tracking="none",
+            has_objective=True,
+            audit_function=_audit_us,
+        ),
     )
 }
 
-#: Joint back-ends that get a method when ``formulations.available_backends()`` lists them.
-JOINT_BACKENDS = ("osqp", "casadi", "cvxpy")
-
-
-def _joint_methods() -> dict[str, Method]:
-    installed = set(formulations.available_backends())
-    return {
-        f"joint_{b}": Method(
-            f"joint_{b}",
-            f"joint program on {b}, tracked",
-            _joint(b),
-            has_objective=True,
-            options=("smoothness", "turn_radius"),
-        )
-        for b in JOINT_BACKENDS
-        if b in installed
-    }
-
 
 def registry() -> dict[str, Method]:
-    """All methods available here: the built-ins and the installed joint back-ends."""
-    return {**METHODS, **_joint_methods()}
+    """All methods available here: the built-ins and the joint methods that can run."""
+    return {**METHODS, **joint_methods()}
 
 
 def method_names() -> list[str]:

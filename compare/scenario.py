@@ -7,8 +7,9 @@ chosen, and its short-term uncertainty-aware trajectory as one or more modes of 
 File format (``.npz``, :func:`save_scenarios` / :func:`load_scenarios`): one archive holds many
 scenarios; every array of scenario ``i`` is stored under the key ``"{i}/{name}"`` and the
 scalars and strings under ``"{i}/meta"`` as a JSON string. Lanes are stored as one concatenated
-``(P, 2)`` array of centerline points with ``(L+1,)`` offsets, the lane ids as a string array and
-successors as ``(E, 2)`` index pairs; candidate goal paths likewise as points plus offsets.
+``(P, 2)`` array of centerline points with ``(L+1,)`` offsets, the lane ids as a string array,
+successors and the permitted lane changes as ``(E, 2)`` index pairs; candidate goal paths
+likewise as points plus offsets.
 Loading rebuilds exactly the saved arrays, so a run can be repeated bit for bit.
 """
 
@@ -81,10 +82,15 @@ class ActorHistory:
 
 @dataclass(frozen=True, eq=False)
 class LaneGraph:
-    """Lane centerlines (polylines [m]) and their successors, keyed by lane id (a string)."""
+    """Lane centerlines (polylines [m]) and their successors, keyed by lane id (a string).
+
+    ``lane_changes`` maps a lane to the lanes beside it that the map allows changing to (AV2's
+    neighbours across a dashed or missing marking, lanelet2's left and right relations).
+    """
 
     centerlines: Mapping[str, FloatArray]
     successors: Mapping[str, Sequence[str]] = field(default_factory=dict)
+    lane_changes: Mapping[str, Sequence[str]] = field(default_factory=dict)
 
     def lane_ids(self) -> list[str]:
         """Lane ids in a stable order."""
@@ -240,6 +246,13 @@ def save_scenarios(path: str | Path, scenarios: Iterable[Scenario]) -> Path:
             if a in index and b in index
         ]
         arrays[p + "lane_successors"] = np.array(edges, dtype=np.int64).reshape(-1, 2)
+        changes = [
+            (index[a], index[b])
+            for a, near in s.lanes.lane_changes.items()
+            for b in near
+            if a in index and b in index
+        ]
+        arrays[p + "lane_changes"] = np.array(changes, dtype=np.int64).reshape(-1, 2)
         pts, off = _pack_polylines(s.candidates)
         arrays[p + "candidate_points"], arrays[p + "candidate_offsets"] = pts, off
         if s.modes is not None:
@@ -282,6 +295,10 @@ def load_scenarios(path: str | Path) -> list[Scenario]:
             successors: dict[str, list[str]] = {lane: [] for lane in ids}
             for a, b in z[p + "lane_successors"]:
                 successors[ids[a]].append(ids[b])
+            changes: dict[str, list[str]] = {}
+            if p + "lane_changes" in z:  # archives written before lane changes have none
+                for a, b in z[p + "lane_changes"]:
+                    changes.setdefault(ids[a], []).append(ids[b])
             modes = None
             if p + "modes_means" in z:
                 modes = Modes(
@@ -298,7 +315,7 @@ def load_scenarios(path: str | Path) -> list[Scenario]:
                     source=meta["source"],
                     history=history,
                     future=z[p + "future"],
-                    lanes=LaneGraph(dict(zip(ids, lines, strict=True)), successors),
+                    lanes=LaneGraph(dict(zip(ids, lines, strict=True)), successors, changes),
                     candidates=_unpack_polylines(
                         z[p + "candidate_points"], z[p + "candidate_offsets"]
                     ),

@@ -91,7 +91,7 @@ def _grid_rows(
             res = method.run(state)
             row.update(
                 status=str(res.status),
-                success=str(res.status) in OK_STATUSES,
+                success=str(res.status) in OK_STATUSES and method.audit(state, res).ok,
                 cte=scenario_cte(s, res.trajectory, cfg),
                 objective=float(res.objective),
             )

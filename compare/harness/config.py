@@ -12,8 +12,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-import formulations.registry
-from compare.methods import Method, registry
+from compare.methods import JOINT_PROGRAMS, Method, monotone_supported, registry
 from compare.methods import handles_turn_radius as backend_handles_turn_radius
 from compare.metrics import HORIZONS
 from us_core import StitchParams
@@ -26,7 +25,14 @@ from us_core.validation import (
     check_positive,
 )
 
-__all__ = ["AblationGrid", "RunConfig", "handles_turn_radius", "method_options"]
+__all__ = [
+    "AblationGrid",
+    "RunConfig",
+    "handles_turn_radius",
+    "imposes_turn_radius",
+    "latency_indices",
+    "method_options",
+]
 
 
 @dataclass(frozen=True)
@@ -87,8 +93,19 @@ def _params_dict(p: StitchParams) -> dict[str, Any]:
 
 
 def handles_turn_radius(method: str) -> bool:
-    """Whether a ``joint_<backend>`` method's back-end takes a turn radius (its ``nlp`` flag)."""
-    return method.startswith("joint_") and backend_handles_turn_radius(method[len("joint_") :])
+    """Whether a joint method's back-end can impose a turn radius (its ``nlp`` flag).
+
+    The method's program (:data:`compare.methods.JOINT_PROGRAMS`) names the back-end; False for
+    a method that is not a joint one.
+    """
+    program = JOINT_PROGRAMS.get(method)
+    return program is not None and backend_handles_turn_radius(program.backend)
+
+
+def imposes_turn_radius(method: str) -> bool:
+    """Whether a joint method's program has the turn radius (the ``_r`` methods)."""
+    program = JOINT_PROGRAMS.get(method)
+    return program is not None and program.turn_radius
 
 
 @dataclass(frozen=True)
@@ -106,16 +123,23 @@ class RunConfig:
     smoothness : float, optional
         w_smooth of the joint methods (None: :data:`compare.methods.JOINT_SMOOTHNESS`).
     turn_radius : float, optional
-        Turn radius R [m] of the joint methods (None: the actor's, 5 m or 10 m).
+        Turn radius R [m] of the joint methods whose program has one (the ``_r`` methods;
+        None: the actor's, 5 m or 10 m).
     goal_choice : {"oracle", "compatibility"}
         The goal path: the oracle (closest to the ground truth, the paper's) or the most
         compatible candidate; scenarios whose choice differs are re-assigned.
     seed : int
         Seed of the built-in suite (recorded; the run itself draws no random numbers).
     repeats, warmup : int
-        Timed and untimed calls of each method per scenario.
+        Timed and untimed calls of each method per scenario in the latency pass.
     latency_budget : float
         Stop repeating once this many seconds of samples are taken [s].
+    latency_limit : int
+        Scenarios (spread evenly over the set, :func:`latency_indices`) timed in the latency
+        pass (:mod:`compare.harness.timing`); 0 turns the pass off.
+    latency_fresh : bool
+        Time in a freshly started process (True: first calls are cold, and nothing else of the
+        run is busy), or in this one after the accuracy pass (False: faster; first calls warm).
     gaps : bool
         Measure the gap of the alternating method to the exact optimum.
     global_limit : int
@@ -142,6 +166,8 @@ class RunConfig:
     repeats: int = 5
     warmup: int = 1
     latency_budget: float = 0.2
+    latency_limit: int = 200
+    latency_fresh: bool = True
     gaps: bool = True
     global_limit: int = 4
     global_waypoints: int = 20
@@ -166,6 +192,8 @@ class RunConfig:
             "repeats": check_integer("repeats", self.repeats, low=1),
             "warmup": check_integer("warmup", self.warmup, low=0),
             "latency_budget": check_positive("latency_budget", self.latency_budget),
+            "latency_limit": check_integer("latency_limit", self.latency_limit, low=0),
+            "latency_fresh": check_bool("latency_fresh", self.latency_fresh),
             "gaps": check_bool("gaps", self.gaps),
             "global_limit": check_integer("global_limit", self.global_limit, low=0),
             "global_waypoints": check_integer("global_waypoints", self.global_waypoints, low=1),
@@ -209,12 +237,17 @@ class RunConfig:
         out: list[str] = []
         for name in self.methods:
             if name not in available:
-                if name.startswith("joint_") and name[6:] in formulations.registry.BACKENDS:
-                    installed = [n for n in available if n.startswith("joint_")]
+                program = JOINT_PROGRAMS.get(name)
+                if program is not None:
+                    installed = [n for n in available if n in JOINT_PROGRAMS]
+                    why = (
+                        "formulations.solve_joint has no monotone progress here"
+                        if program.monotone and not monotone_supported()
+                        else f"back-end {program.backend!r} is not installed or not usable here"
+                    )
                     raise InputError(
                         "methods",
-                        f"{name}: back-end {name[6:]!r} is not installed or not usable here; "
-                        f"installed joint methods: {', '.join(installed) or 'none'}",
+                        f"{name}: {why}; installed joint methods: {', '.join(installed) or 'none'}",
                     )
                 raise InputError("methods", f"unknown {name!r}; available: {', '.join(available)}")
             if name not in out:
@@ -246,7 +279,7 @@ class RunConfig:
             }
         joint = grid.joint_method
         if joint is None:
-            joints = [m for m in methods if m.startswith("joint_")]
+            joints = [m for m in methods if m in JOINT_PROGRAMS]
             capable = [m for m in joints if handles_turn_radius(m)]
             wants_radius = any(r is not None for r in grid.turn_radius)
             joint = next(iter((capable if wants_radius else []) + joints), None)
@@ -290,20 +323,39 @@ class RunConfig:
             repeats=self.repeats,
             warmup=self.warmup,
             latency_budget=self.latency_budget,
+            latency_limit=self.latency_limit,
+            latency_fresh=self.latency_fresh,
             chunk_size=self.chunk_size,
         )
         return d
 
 
 def method_options(method: Method, cfg: RunConfig) -> dict[str, Any]:
-    """Options of a method under ``cfg``: w_smooth, and R for the back-ends that handle one.
+    """Options of a method under ``cfg``: w_smooth, and R for the programs that have one.
 
-    Without an R the methods use their default: the actor's minimum turn radius on an NLP
-    back-end, none on the QPs (see :mod:`compare.methods`).
+    Without an R the ``_r`` methods use the actor's minimum turn radius; the others have none
+    (see :data:`compare.methods.JOINT_PROGRAMS`).
     """
     opts: dict[str, Any] = {}
     if "smoothness" in method.options and cfg.smoothness is not None:
         opts["smoothness"] = cfg.smoothness
-    if cfg.turn_radius is not None and handles_turn_radius(method.name):
+    if cfg.turn_radius is not None and imposes_turn_radius(method.name):
         opts["turn_radius"] = cfg.turn_radius
     return opts
+
+
+def latency_indices(n: int, limit: int) -> list[int]:
+    """Indices of the ``limit`` of ``n`` scenarios the latency pass times, spread evenly.
+
+    The first scenario is always one of them; all of them when ``limit >= n``.
+
+    Examples
+    --------
+    >>> latency_indices(10, 3)
+    [0, 3, 6]
+    """
+    if limit <= 0 or n <= 0:
+        return []
+    if limit >= n:
+        return list(range(n))
+    return [i * n // limit for i in range(limit)]

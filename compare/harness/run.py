@@ -46,7 +46,14 @@ from compare.harness import executors, store
 from compare.harness.ablation import ablation_rows
 from compare.harness.config import RunConfig
 from compare.harness.references import alternating_gap, global_gap, global_indices
-from compare.harness.timing import WORKER, error_row, message, method_row
+from compare.harness.timing import (
+    WORKER,
+    error_row,
+    latency_pass,
+    message,
+    method_row,
+    mode_choice,
+)
 from compare.lanes import assign_goals
 from compare.methods import Method, Prepared, registry
 from compare.scenario import Scenario, load_scenarios, save_scenarios
@@ -312,13 +319,14 @@ def _scenario_rows(
     """The rows of the methods ``names`` on ``s``; and those that ran, with their states."""
     rows: list[dict[str, Any]] = []
     ran: list[tuple[dict[str, Any], Prepared | None]] = []
+    choice = mode_choice(s)  # once per scenario, outside every method's timer
     for name in names:
         method = available.get(name)
         if method is None:
             rows.append(error_row(index, s, name, f"method {name!r} is not available here"))
             continue
         try:
-            row, state = method_row(index, s, method, cfg)
+            row, state = method_row(index, s, method, cfg, choice=choice)
             if name == "us_alternating" and cfg.gaps and state is not None:
                 if row["status"] != store.ERROR:
                     alternating_gap(row, state, s, cfg)
@@ -585,6 +593,7 @@ def run(
             close()
         if bar is not None:
             bar.close()
+    latency_pass(out, items_in, names, cfg, progress=progress)  # alone: the pool is shut down
     rows, errors = store.gather(out)
     if lost:
         raise HarnessError(

@@ -8,10 +8,13 @@ Layout of the folder
 --------------------
 ``run.json`` (the manifest: settings, data, machine, versions), ``parts/results-NNNNNN.parquet``
 and ``parts/ablation-NNNNNN.parquet`` (one pair per chunk of scenarios, written atomically as
-chunks finish, so memory stays bounded), ``case_studies.npz`` (a few scenarios for the report's
-panels) and, at the end, ``results.parquet`` and ``ablation.parquet`` (:func:`gather`). A run
-into a folder that holds parts of the same run (same fingerprint of the settings and scenario
-keys, :func:`check_resume`) skips the scenario × method pairs already on disk (:func:`done`).
+chunks finish, so memory stays bounded), ``parts/latency-NNNNNN.parquet`` (the latency pass's
+timed calls, :data:`LATENCY_SCHEMA`) with ``latency.json`` (how that pass ran: processes, cores,
+load, the caches that survive between repeats), ``case_studies.npz`` (a few scenarios for the
+report's panels) and, at the end, ``results.parquet`` and ``ablation.parquet`` (:func:`gather`,
+which merges the latency columns into the results). A run into a folder that holds parts of the
+same run (same fingerprint of the settings and scenario keys, :func:`check_resume`) skips the
+scenario × method pairs already on disk (:func:`done`, :func:`latency_done`).
 """
 
 from __future__ import annotations
@@ -39,6 +42,8 @@ __all__ = [
     "DETERMINISTIC_COLUMNS",
     "DIFFERENT_MINIMUM",
     "ERROR",
+    "LATENCY_COLUMNS",
+    "LATENCY_SCHEMA",
     "MANIFEST_VERSION",
     "OK_STATUSES",
     "RESULT_SCHEMA",
@@ -52,8 +57,11 @@ __all__ = [
     "environment",
     "gather",
     "keys_digest",
+    "latency_done",
+    "read_latency_info",
     "read_manifest",
     "read_table",
+    "write_latency_info",
 ]
 
 #: Two prefixes farther apart than this [m] at some waypoint are different local minima.
@@ -110,10 +118,10 @@ RESULT_SCHEMA = pa.schema(
         ("breakaway", pa.int64()),  # T of the stitching methods, n/dt of LS(n)
         ("setup_time", pa.float64()),  # [s] prepare(), outside the timer
         ("run_time", pa.float64()),  # [s] median of latency_ns
-        ("latency_ns", pa.list_(pa.int64())),  # timed run() calls
-        ("first_call_ns", pa.int64()),  # the first call in a worker process (cold), else null
-        ("solve_time", pa.float64()),  # [s] solver part of the last run()
-        ("track_time", pa.float64()),  # [s] pure-pursuit part of the last run()
+        ("latency_ns", pa.list_(pa.int64())),  # timed calls (method + tracking), latency pass
+        ("first_call_ns", pa.int64()),  # the first call in the latency process, else null
+        ("solve_time", pa.float64()),  # [s] median of method_ns
+        ("track_time", pa.float64()),  # [s] median of track_ns
         ("backend_setup_time", pa.float64()),  # [s] joint back-end set-up (compilation)
         ("backend_solve_time", pa.float64()),  # [s] joint back-end solves
         ("smoothness", pa.float64()),  # w_smooth of a joint method (null otherwise)
@@ -133,7 +141,40 @@ RESULT_SCHEMA = pa.schema(
         ("reference_time", pa.float64()),  # [s] one solve of the reference (not a latency)
         ("warnings", pa.string()),  # Python warnings raised by the method (null: none)
         ("worker", pa.string()),  # host:pid that ran it
+        # --- Latency split, success audit and goal fit. The latency columns (method_ns,
+        # track_ns and latency_ns, first_call_ns, run_time, solve_time, track_time above) come
+        # from the latency pass (LATENCY_SCHEMA parts, merged in by gather); null for a
+        # scenario the pass did not time.
+        ("method_ns", pa.list_(pa.int64())),  # the method part of each timed call
+        ("track_ns", pa.list_(pa.int64())),  # its tracking part (same calls, same order)
+        ("mode_choice_ns", pa.int64()),  # the scenario's DTW mode choice, outside every timer
+        ("mode_choice", pa.string()),  # "dtw", "only" (one mode), null: no modes used
+        ("max_violation", pa.float64()),  # largest residual, recomputed outside the timer
+        ("violations", pa.string()),  # residuals over tolerance, "name=value; …" ("": none)
+        ("goal_fit", _FLOATS),  # [m] ground truth at 1..6 s to the goal path (per scenario)
+        ("candidates", pa.int64()),  # candidate goal paths of the scenario
     ]
+)
+
+#: One row per timed scenario × method of the latency pass (``parts/latency-NNNNNN.parquet``;
+#: :func:`gather` merges them into the results).
+LATENCY_SCHEMA = pa.schema(
+    [
+        ("key", pa.string()),
+        ("method", pa.string()),
+        ("latency_ns", pa.list_(pa.int64())),  # method + tracking, per timed call
+        ("method_ns", pa.list_(pa.int64())),
+        ("track_ns", pa.list_(pa.int64())),
+        ("first_call_ns", pa.int64()),  # the method's first call in the latency process
+        ("run_time", pa.float64()),  # [s] medians
+        ("solve_time", pa.float64()),
+        ("track_time", pa.float64()),
+        ("latency_error", pa.string()),  # why a method could not be timed ("" when it was)
+    ]
+)
+#: The columns of the results that the latency pass fills.
+LATENCY_COLUMNS = tuple(
+    n for n in LATENCY_SCHEMA.names if n not in ("key", "method", "latency_error")
 )
 
 #: One row per scenario × ablation cell (``ablation.parquet``).
@@ -167,6 +208,9 @@ TIMING_COLUMNS = (
     "backend_setup_time",
     "backend_solve_time",
     "reference_time",
+    "method_ns",
+    "track_ns",
+    "mode_choice_ns",
 )
 #: Columns that may differ between runs of the same settings: the times, which worker ran a
 #: row, and the warnings (collected per process, so their repetition depends on the schedule).
@@ -180,6 +224,7 @@ SORT_LIMIT = 200_000
 _SCHEMAS = {"results": RESULT_SCHEMA, "ablation": ABLATION_SCHEMA}
 _OUR_FILES = (
     "run.json",
+    "latency.json",
     "results.parquet",
     "ablation.parquet",
     "summary.json",
@@ -228,6 +273,13 @@ class PartWriter:
         if rows:
             _write_table(self.folder / f"results-{n:06d}.parquet", rows, RESULT_SCHEMA)
 
+    def write_latency(self, rows: list[dict[str, Any]]) -> None:
+        """Write the latency pass's rows of some scenarios (:data:`LATENCY_SCHEMA`)."""
+        if rows:
+            n = self.next
+            self.next += 1
+            _write_table(self.folder / f"latency-{n:06d}.parquet", rows, LATENCY_SCHEMA)
+
 
 def done(output: Path) -> tuple[set[tuple[str, str]], set[str]]:
     """The (scenario key, method) pairs with a result part, and the keys with ablation parts."""
@@ -239,6 +291,52 @@ def done(output: Path) -> tuple[set[tuple[str, str]], set[str]]:
     for p in _parts(output, "ablation"):
         keys.update(pq.read_table(p, columns=["key"])["key"].to_pylist())
     return pairs, keys
+
+
+def latency_done(output: Path) -> set[tuple[str, str]]:
+    """The (scenario key, method) pairs the latency pass has timed already."""
+    pairs: set[tuple[str, str]] = set()
+    for p in _parts(output, "latency"):
+        t = pq.read_table(p, columns=["key", "method"])
+        pairs.update(zip(t["key"].to_pylist(), t["method"].to_pylist(), strict=True))
+    return pairs
+
+
+def read_latency_info(output: str | Path) -> dict[str, Any]:
+    """``latency.json``: how the latency pass ran (empty when there was none)."""
+    path = Path(output) / "latency.json"
+    return dict(json.loads(path.read_text())) if path.is_file() else {}
+
+
+def write_latency_info(output: Path, info: dict[str, Any]) -> None:
+    """Write ``latency.json`` atomically."""
+    tmp = output / "latency.json.tmp"
+    tmp.write_text(json.dumps(info, indent=2, default=str))
+    os.replace(tmp, output / "latency.json")
+
+
+def _latency_rows(output: Path) -> dict[tuple[str, str], dict[str, Any]]:
+    """The latency pass's columns by (key, method); a later part wins over an earlier one."""
+    found: dict[tuple[str, str], dict[str, Any]] = {}
+    for p in _parts(output, "latency"):
+        for r in pq.read_table(p, schema=LATENCY_SCHEMA).to_pylist():
+            found[(r["key"], r["method"])] = {c: r[c] for c in LATENCY_COLUMNS}
+    return found
+
+
+def _with_latency(
+    table: pa.Table, latency: dict[tuple[str, str], dict[str, Any]], schema: pa.Schema
+) -> pa.Table:
+    """``table`` with its latency columns taken from ``latency`` (null where it has none)."""
+    if not latency or table.num_rows == 0:
+        return table
+    pairs = zip(table["key"].to_pylist(), table["method"].to_pylist(), strict=True)
+    found = [latency.get(pair) for pair in pairs]
+    for name in LATENCY_COLUMNS:
+        i = table.schema.get_field_index(name)
+        values = [None if f is None else f[name] for f in found]
+        table = table.set_column(i, name, pa.array(values, type=schema.field(name).type))
+    return table
 
 
 def keys_digest(scenarios: Sequence[Scenario]) -> str:
@@ -342,8 +440,10 @@ def gather(output: str | Path) -> tuple[int, int]:
     """
     out = Path(output)
     order = {m: i for i, m in enumerate(read_manifest(out).get("methods", []))}
+    latency = _latency_rows(out)
     rows = errors = 0
     for kind, schema in _SCHEMAS.items():
+        merge = latency if kind == "results" else {}
         parts = _parts(out, kind)
         target = out / f"{kind}.parquet"
         tmp = target.with_name(target.name + ".tmp")
@@ -351,6 +451,7 @@ def gather(output: str | Path) -> tuple[int, int]:
         if total <= SORT_LIMIT:
             tables = [pq.read_table(p, schema=schema) for p in parts]
             table = pa.concat_tables(tables) if tables else schema.empty_table()
+            table = _with_latency(table, merge, schema)
             if kind == "results" and table.num_rows:
                 rank = [order.get(m, len(order)) for m in table["method"].to_pylist()]
                 table = table.append_column("_rank", pa.array(rank, pa.int64()))
@@ -364,7 +465,7 @@ def gather(output: str | Path) -> tuple[int, int]:
                 for p in sorted(
                     parts, key=lambda q: pq.read_table(q, columns=["index"])["index"][0].as_py()
                 ):
-                    w.write_table(pq.read_table(p, schema=schema))
+                    w.write_table(_with_latency(pq.read_table(p, schema=schema), merge, schema))
         os.replace(tmp, target)
         if kind == "results":
             rows = total

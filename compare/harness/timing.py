@@ -1,49 +1,140 @@
-"""One timed row: a method prepared, warmed up and timed on one scenario.
+"""A method's row of the results, and the latency pass that times the methods.
 
-Here are the row of :data:`~compare.harness.store.RESULT_SCHEMA` a method fills and the
-helpers every row builder shares (its error message, its cross-track errors). The gap
+Here are the row of :data:`~compare.harness.store.RESULT_SCHEMA` a method fills in the accuracy
+pass (:func:`method_row`), the helpers every row builder shares (its error message, its
+cross-track errors, the goal fit) and the latency pass (:func:`latency_pass`). The gap
 references, the ablation and the scheduling of scenarios live elsewhere in the harness.
 
-How latency is measured
------------------------
-For each scenario and method, :meth:`~compare.methods.Method.prepare` runs first, outside any
-timer (its time is kept as ``setup_time``: validating inputs, choosing the mode by DTW). Then
-``warmup`` calls of :meth:`~compare.methods.Method.run` whose times are dropped, and up to
-``repeats`` calls each timed alone with :func:`time.perf_counter_ns` (``latency_ns``), stopping
-early once ``latency_budget`` seconds of samples are taken (at least one sample is). The very
-first call of a method in a worker process (cold caches, lazily imported back-ends, compiled
-kernels loaded) is kept apart as ``first_call_ns``, and a joint back-end's own problem building
-and compilation as ``backend_setup_time``: one-off costs are reported apart from the p50 / p95 /
-p99, which are taken over all samples of a method. Several workers on a small machine share its
-cores, so the report says how many ran.
+Accuracy pass
+-------------
+For each scenario, the learned mode is chosen once (:func:`compare.methods.choose_scenario_mode`,
+dynamic time warping to the goal), outside every method's timer; its time is the row's
+``mode_choice_ns``, the same on every row of the scenario that uses the modes. Each method is
+then prepared (``setup_time``), solved and tracked once, and its result audited after that
+(:meth:`~compare.methods.Method.audit`: ``max_violation``, ``violations``): a row is a
+**success** when its status is OK and no residual is over its tolerance. The row also keeps
+the scenario's **goal fit** (``goal_fit``: the distance [m] of the ground truth at 1..6 s to
+the goal path, which tells a stitching failure from a map that does not describe the drive)
+and the number of candidate goal paths.
+
+Latency pass
+------------
+After the accuracy pass, :func:`latency_pass` times every method on ``latency_limit``
+scenarios spread over the set, in one process that is the only busy one of the run: by
+default a freshly started one (``latency_fresh``), so that each method's **first call** in it
+is cold; it is made apart from the samples (``first_call_ns``). Then ``warmup`` untimed calls
+and up to ``repeats`` timed ones (stopping once ``latency_budget`` seconds are taken), each
+timed in two parts with :func:`time.perf_counter_ns`: the method (``method_ns``:
+:meth:`~compare.methods.Method.solve`) and the tracking (``track_ns``:
+:meth:`~compare.methods.Method.track`); ``latency_ns`` is their sum per call. Preparation and
+the mode choice stay outside both timers. ``latency.json`` states how the pass ran (processes,
+cores, the load average of the machine during it) and :data:`CACHES`, everything that survives
+from one timed call to the next.
 """
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import socket
+import sys
 import time
 import warnings
+from collections.abc import Iterator, Mapping, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from compare.harness.config import RunConfig, method_options
+from compare.harness import store
+from compare.harness.config import RunConfig, latency_indices, method_options
+from compare.harness.executors import quiet_stdout
 from compare.harness.store import ERROR, OK_STATUSES
-from compare.methods import Method, Prepared
-from compare.metrics import cross_track_error
+from compare.lanes import assign_goals
+from compare.methods import Method, ModeChoice, Prepared, choose_scenario_mode, registry
+from compare.metrics import HORIZONS, cross_track_error
 from compare.scenario import Scenario
 from us_core.errors import StitchError
+from us_core.geometry import project_polyline
 
-__all__ = ["WORKER", "base_row", "error_row", "message", "method_row", "number", "scenario_cte"]
+__all__ = [
+    "CACHES",
+    "WORKER",
+    "LatencyResult",
+    "LatencyTask",
+    "base_row",
+    "error_row",
+    "goal_fit",
+    "latency_pass",
+    "message",
+    "method_row",
+    "mode_choice",
+    "number",
+    "scenario_cte",
+    "time_chunk",
+]
 
 FloatArray = NDArray[np.float64]
 
-#: Methods already called in this process (their first call is the cold one).
-_CALLED: set[str] = set()
 #: ``host:pid`` of this process, on every row it writes.
 WORKER = f"{socket.gethostname()}:{os.getpid()}"
+#: Methods already called by the latency pass in this process (their first call is apart).
+_CALLED: set[str] = set()
+
+#: Everything that survives from one timed call to the next: (what, where, what it holds).
+#: The report lists them; a test checks that every cache in the code is named here.
+CACHES = (
+    (
+        "prepared state",
+        "compare.methods.Prepared",
+        "the validated goal path, the chosen mode and the actor's state: built once per "
+        "scenario and method by prepare(), outside the timers, and reused by every call",
+    ),
+    (
+        "compiled kernels",
+        "us_core._numba",
+        "numba kernels, compiled once per process and argument layout (cache=True: loaded "
+        "from __pycache__ on disk); the first call that needs one pays for it",
+    ),
+    (
+        "problem patterns",
+        "formulations.build",
+        "lru_caches of the joint program's sparsity pattern and index arrays per horizon "
+        "(read only)",
+    ),
+    (
+        "OSQP layouts",
+        "formulations.osqp_",
+        "lru_caches of the CSR layout and the τ-bound rows per horizon (read only; the OSQP "
+        "solver itself is set up anew in every call)",
+    ),
+    (
+        "polish layouts",
+        "formulations.refine",
+        "lru_cache of the KKT layout per horizon (read only)",
+    ),
+    (
+        "CasADi functions",
+        "formulations.casadi_",
+        "per-thread compiled qpsol and IPOPT Functions per horizon (and thinning of the "
+        "chain for the turn-radius NLP)",
+    ),
+    (
+        "cvxpy problems",
+        "formulations.cvxpy_",
+        "a per-thread compiled DPP problem per (horizon, solver); parameters are set anew in "
+        "every call, solved without warm start",
+    ),
+    (
+        "lane index",
+        "compare.lanes",
+        "the lane graph's segment index per LaneGraph (weak references): used when goal "
+        "paths are built, never inside a timed call",
+    ),
+)
 
 
 def message(e: BaseException) -> str:
@@ -57,6 +148,23 @@ def scenario_cte(scenario: Scenario, traj: FloatArray, cfg: RunConfig) -> list[f
     return cross_track_error(
         traj, scenario.future, horizons=cfg.horizons, dt=scenario.dt, origin=scenario.position
     ).tolist()
+
+
+def goal_fit(scenario: Scenario) -> list[float]:
+    """Distance [m] from the ground truth at 1..6 s to the scenario's goal path.
+
+    The goal is the chosen candidate (the oracle's under the paper's choice): where it runs far
+    from what the driver did, no method that follows it can be accurate. NaN at a horizon the
+    ground truth does not reach.
+    """
+    future = np.asarray(scenario.future, dtype=np.float64)
+    steps = np.rint(np.asarray(HORIZONS) / scenario.dt).astype(np.int64)
+    inside = steps <= future.shape[0]
+    out = np.full(len(HORIZONS), np.nan)
+    if inside.any():
+        points = future[steps[inside] - 1]
+        out[inside] = project_polyline(scenario.goal.points, points).distances
+    return out.tolist()
 
 
 def number(value: Any) -> float | None:
@@ -84,6 +192,7 @@ def base_row(index: int, s: Scenario, method: str) -> dict[str, Any]:
         "worker": WORKER,
         "reference": "",
         "error": "",
+        "candidates": len(s.candidates),
     }
 
 
@@ -94,36 +203,49 @@ def error_row(index: int, s: Scenario, method: str, text: str) -> dict[str, Any]
     return row
 
 
-def _timed(method: Method, state: Prepared, cfg: RunConfig) -> tuple[Any, list[int], int | None]:
-    first: int | None = None
-    samples: list[int] = []
-    out = None
-    budget = cfg.latency_budget * 1e9
-    for r in range(cfg.warmup + cfg.repeats):
-        t0 = time.perf_counter_ns()
-        out = method.run(state)
-        elapsed = time.perf_counter_ns() - t0
-        if r == 0 and method.name not in _CALLED:
-            _CALLED.add(method.name)
-            first = elapsed
-        if r >= cfg.warmup:
-            samples.append(elapsed)
-            if sum(samples) >= budget:
-                break
-    return out, samples, first
+def mode_choice(s: Scenario) -> ModeChoice | None:
+    """The scenario's mode choice, once for all its methods (None: it has no usable modes).
+
+    Without one, each method that needs the modes fails in its own ``prepare`` with the reason.
+    """
+    if s.modes is None:
+        return None
+    try:
+        return choose_scenario_mode(s)
+    except Exception:
+        return None
+
+
+def _violations(violations: Mapping[str, float]) -> str:
+    return "; ".join(f"{k}={v:.3g}" for k, v in violations.items())
 
 
 def method_row(
-    index: int, s: Scenario, method: Method, cfg: RunConfig
+    index: int, s: Scenario, method: Method, cfg: RunConfig, *, choice: ModeChoice | None = None
 ) -> tuple[dict[str, Any], Prepared | None]:
     """The result row of ``method`` on ``s``, and its prepared state (None if prepare failed).
 
-    Never raises for a failure of the method: the row says ``status="error"`` and why.
+    ``choice`` is the scenario's mode (:func:`mode_choice`); computed here when omitted. Never
+    raises for a failure of the method: the row says ``status="error"`` and why.
     """
     row = base_row(index, s, method.name)
+    try:
+        row["goal_fit"] = goal_fit(s)
+    except Exception:  # a goal the method cannot use either: its prepare says why
+        row["goal_fit"] = None
+    if method.uses_modes:
+        if choice is None:
+            choice = mode_choice(s)
+        if choice is not None:
+            row.update(mode_choice_ns=choice.time_ns, mode_choice=choice.how)
     t0 = time.perf_counter_ns()
     try:
-        state = method.prepare(s, params=cfg.params, **method_options(method, cfg))
+        state = method.prepare(
+            s,
+            params=cfg.params,
+            choice=choice if method.uses_modes else None,
+            **method_options(method, cfg),
+        )
     except Exception as e:
         row.update(status=ERROR, success=False, error=message(e))
         return row, None
@@ -131,7 +253,8 @@ def method_row(
     try:
         with warnings.catch_warnings(record=True) as caught:
             warnings.simplefilter("always")
-            out, samples, first = _timed(method, state, cfg)
+            out = method.run(state)
+        audit = method.audit(state, out)
         cte = scenario_cte(s, out.trajectory, cfg)
     except Exception as e:
         row.update(status=ERROR, success=False, error=message(e))
@@ -142,7 +265,7 @@ def method_row(
     extra = out.extra
     row.update(
         status=str(out.status),
-        success=str(out.status) in OK_STATUSES,
+        success=str(out.status) in OK_STATUSES and audit.ok,
         cte=cte,
         trajectory=np.asarray(out.trajectory).tolist(),
         path=None if out.path is None else np.asarray(out.path).tolist(),
@@ -150,14 +273,246 @@ def method_row(
         iterations=int(out.iterations),
         mode=extra.get("mode"),
         breakaway=extra.get("T"),
-        run_time=float(np.median(samples)) * 1e-9,
-        latency_ns=samples,
-        first_call_ns=first,
-        solve_time=number(extra.get("solve_time")),
-        track_time=number(extra.get("track_time")),
         backend_setup_time=number(extra.get("setup_time")),
         backend_solve_time=number(extra.get("backend_solve_time")),
         smoothness=number(extra.get("smoothness")),
         turn_radius=number(extra.get("turn_radius")),
+        max_violation=audit.max_violation,
+        violations=_violations(audit.violations),
     )
     return row, state
+
+
+# --------------------------------------------------------------------------------------------
+# The latency pass
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class LatencyTask:
+    """Some scenarios to time: ``(scenario, methods)`` pairs, and the settings."""
+
+    items: list[tuple[Scenario, tuple[str, ...]]]
+    config: RunConfig
+
+
+@dataclass(frozen=True, eq=False)
+class LatencyResult:
+    """The rows of a :class:`LatencyTask` and the state of the process that timed them."""
+
+    rows: list[dict[str, Any]]
+    worker: str
+    load: float | None
+    cold: tuple[str, ...]
+
+
+def _load() -> float | None:
+    try:
+        return float(os.getloadavg()[0])
+    except (OSError, AttributeError):  # not on every platform
+        return None
+
+
+def _with_goal(s: Scenario, cfg: RunConfig) -> Scenario:
+    if s.goal_choice == cfg.goal_choice:
+        return s
+    return assign_goals(s, cfg.goal_choice, params=cfg.params)  # type: ignore[arg-type]
+
+
+def _median_s(values: Sequence[int]) -> float | None:
+    return float(np.median(values)) * 1e-9 if values else None
+
+
+def _time_method(
+    method: Method, s: Scenario, choice: ModeChoice | None, cfg: RunConfig
+) -> dict[str, Any]:
+    """The latency row of one method on one scenario (never raises)."""
+    row: dict[str, Any] = {"key": s.key, "method": method.name, "latency_error": ""}
+    try:
+        state = method.prepare(
+            s,
+            params=cfg.params,
+            choice=choice if method.uses_modes else None,
+            **method_options(method, cfg),
+        )
+        if method.name not in _CALLED:
+            _CALLED.add(method.name)
+            t0 = time.perf_counter_ns()
+            method.run(state)
+            row["first_call_ns"] = time.perf_counter_ns() - t0
+        for _ in range(cfg.warmup):
+            method.run(state)
+        total: list[int] = []
+        solve: list[int] = []
+        track: list[int] = []
+        budget = cfg.latency_budget * 1e9
+        for _ in range(cfg.repeats):
+            t0 = time.perf_counter_ns()
+            solution = method.solve(state)
+            t1 = time.perf_counter_ns()
+            method.track(state, solution)
+            t2 = time.perf_counter_ns()
+            solve.append(t1 - t0)
+            track.append(t2 - t1)
+            total.append(t2 - t0)
+            if sum(total) >= budget:
+                break
+    except Exception as e:
+        row["latency_error"] = message(e)[:500]
+        return row
+    row.update(
+        latency_ns=total,
+        method_ns=solve,
+        track_ns=track,
+        run_time=_median_s(total),
+        solve_time=_median_s(solve),
+        track_time=_median_s(track),
+    )
+    return row
+
+
+def time_chunk(task: LatencyTask) -> LatencyResult:
+    """Time the methods of each scenario of ``task`` (in any process); never raises.
+
+    Solvers' output and Python warnings are silenced while it runs.
+    """
+    available = registry()
+    cold = tuple(sorted(_CALLED))
+    load = _load()
+    rows: list[dict[str, Any]] = []
+    with quiet_stdout(), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for original, names in task.items:
+            try:
+                s = _with_goal(original, task.config)
+            except Exception as e:
+                text = f"goal choice: {message(e)}"[:500]
+                rows += [{"key": original.key, "method": n, "latency_error": text} for n in names]
+                continue
+            choice = mode_choice(s)
+            for name in names:
+                method = available.get(name)
+                if method is None:
+                    text = f"method {name!r} is not available here"
+                    rows.append({"key": s.key, "method": name, "latency_error": text})
+                    continue
+                rows.append(_time_method(method, s, choice, task.config))
+    return LatencyResult(rows, WORKER, load, cold)
+
+
+def _fresh_process(tasks: Sequence[LatencyTask]) -> Iterator[LatencyResult]:
+    """Run the tasks one after the other in one freshly spawned process."""
+    ctx = multiprocessing.get_context("spawn")
+    pool = ProcessPoolExecutor(max_workers=1, mp_context=ctx)
+    todo = iter(tasks)
+    pending: set[Future[LatencyResult]] = set()
+    try:
+        for task in todo:
+            pending.add(pool.submit(time_chunk, task))
+            if len(pending) >= 2:  # bounded memory: at most two tasks in flight
+                finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+                yield from (f.result() for f in finished)
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            yield from (f.result() for f in finished)
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def latency_pass(
+    output: str | Path,
+    scenarios: Sequence[Scenario],
+    names: Sequence[str],
+    cfg: RunConfig,
+    *,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Time ``names`` on ``cfg.latency_limit`` of ``scenarios``; write the parts and latency.json.
+
+    Run after the accuracy pass, so that the latency process is the only busy one of the run.
+    Pairs already timed in ``output`` are skipped (a resumed run).
+
+    Returns
+    -------
+    dict
+        What ``latency.json`` holds (empty when the pass is off): ``scenarios`` and ``pairs``
+        timed, ``processes`` (1), ``cpu_count``, ``fresh_process``, ``load_average``
+        (``{start, end, max}`` of the 1-minute load average, every program on the machine
+        included), ``first_calls`` (cold or warm), ``order`` (of the methods' first calls),
+        ``caches`` (:data:`CACHES`), ``worker``, ``error`` (why the pass stopped early, "" when
+        it did not: the results are kept either way).
+    """
+    out = Path(output)
+    if cfg.latency_limit == 0 or not names:
+        return {}
+    picked = latency_indices(len(scenarios), cfg.latency_limit)
+    done = store.latency_done(out)
+    items = [
+        (scenarios[i], tuple(n for n in names if (scenarios[i].key, n) not in done)) for i in picked
+    ]
+    items = [(s, ms) for s, ms in items if ms]
+    info = store.read_latency_info(out)
+    if not items:
+        return info
+    tasks = [
+        LatencyTask(items[k : k + cfg.chunk_size], cfg)
+        for k in range(0, len(items), cfg.chunk_size)
+    ]
+    loads = [x for x in (_load(),) if x is not None]
+    start_load = loads[0] if loads else None
+    writer = store.PartWriter(out)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(
+            total=len(items), unit="scenario", desc="latency", file=sys.stderr, dynamic_ncols=True
+        )
+    results = _fresh_process(tasks) if cfg.latency_fresh else map(time_chunk, tasks)
+    worker, first_cold, lost = WORKER, True, ""
+    try:
+        for k, result in enumerate(results):
+            writer.write_latency(result.rows)
+            if result.load is not None:
+                loads.append(result.load)
+            if k == 0:
+                worker, first_cold = result.worker, not result.cold
+            if bar is not None:
+                bar.update(len(tasks[k].items))
+    except Exception as e:  # a crashed latency process loses times, never the results
+        lost = f"the latency pass stopped: {message(e)}"[:500]
+    finally:
+        if bar is not None:
+            bar.close()
+    end_load = _load()
+    if end_load is not None:
+        loads.append(end_load)
+    timed = len(store.latency_done(out))
+    fresh = bool(cfg.latency_fresh)
+    info = {
+        "scenarios": len(picked),
+        "pairs": timed,
+        "processes": 1,
+        "cpu_count": os.cpu_count(),
+        "fresh_process": fresh,
+        "load_average": {
+            "start": start_load,
+            "end": end_load,
+            "max": max(loads) if loads else None,
+        },
+        "first_calls": (
+            "cold: each method's first call in a freshly started process"
+            if fresh and first_cold
+            else "warm: the timing process had called the methods before (the accuracy pass "
+            "or an earlier run in the same process)"
+        ),
+        "order": list(names),
+        "caches": [{"what": a, "where": b, "holds": c} for a, b, c in CACHES],
+        "worker": worker,
+        "repeats": cfg.repeats,
+        "warmup": cfg.warmup,
+        "budget_s": cfg.latency_budget,
+        "error": lost,
+    }
+    store.write_latency_info(out, info)
+    return info

@@ -108,6 +108,20 @@ _SENSOR_TYPES = {
 _EGO_SIZE = (4.87, 1.85)
 _LANE_TYPES = ("VEHICLE", "BUS")
 _RESAMPLE = 1.0  # [m] spacing of the boundary resampling
+#: Lane markings a vehicle may cross to the neighbouring lane (the mixed ones from one side;
+#: which side is not recorded, so both count). ``NONE`` counts outside intersections.
+CROSSABLE_MARKS = frozenset(
+    {
+        "DASHED_WHITE",
+        "DASHED_YELLOW",
+        "DOUBLE_DASH_WHITE",
+        "DOUBLE_DASH_YELLOW",
+        "DASH_SOLID_WHITE",
+        "DASH_SOLID_YELLOW",
+        "SOLID_DASH_WHITE",
+        "SOLID_DASH_YELLOW",
+    }
+)
 
 
 # --------------------------------------------------------------------------------------------
@@ -212,7 +226,9 @@ def read_av2_map(path: str | Path, *, lane_types: Sequence[str] = _LANE_TYPES) -
 
     Centerlines are the explicit ``centerline`` where present, else the average of the left and
     right boundaries resampled to ``max(2, ⌈longer boundary / 1 m⌉ + 1)`` points each.
-    Successors outside ``lane_types`` are dropped.
+    Successors outside ``lane_types`` are dropped. A lane change to the ``left_neighbor_id``
+    (``right_neighbor_id``) is allowed when the left (right) marking is one of
+    :data:`CROSSABLE_MARKS`, or ``NONE`` outside an intersection.
 
     Raises
     ------
@@ -232,6 +248,7 @@ def read_av2_map(path: str | Path, *, lane_types: Sequence[str] = _LANE_TYPES) -
     items = list(segs.values()) if isinstance(segs, dict) else list(segs)
     centerlines: dict[str, FloatArray] = {}
     successors: dict[str, list[str]] = {}
+    changes: dict[str, list[str]] = {}
     for seg in items:
         if not isinstance(seg, dict) or "id" not in seg:
             raise InputError(str(path), "lane_segments: every segment needs an 'id'")
@@ -248,12 +265,19 @@ def read_av2_map(path: str | Path, *, lane_types: Sequence[str] = _LANE_TYPES) -
             line = 0.5 * (_resample_n(left, n) + _resample_n(right, n))
         centerlines[lane] = line
         successors[lane] = [str(s) for s in seg.get("successors") or ()]
+        for side in ("left", "right"):
+            near = seg.get(f"{side}_neighbor_id")
+            mark = str(seg.get(f"{side}_lane_mark_type") or "NONE")
+            open_mark = mark == "NONE" and not seg.get("is_intersection")
+            if near is not None and (mark in CROSSABLE_MARKS or open_mark):
+                changes.setdefault(lane, []).append(str(near))
     if not centerlines:
         raise InputError(
             str(path), f"field 'lane_segments' has no lane of type {', '.join(lane_types)}"
         )
     successors = {k: [s for s in v if s in centerlines] for k, v in successors.items()}
-    return LaneGraph(centerlines, successors)
+    changes = {k: [s for s in v if s in centerlines] for k, v in changes.items()}
+    return LaneGraph(centerlines, successors, {k: v for k, v in changes.items() if v})
 
 
 def _one(folder: Path, pattern: str, what: str) -> Path:

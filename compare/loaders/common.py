@@ -410,6 +410,7 @@ def crop_lanes(lanes: LaneGraph, position: FloatArray, radius: float | None) -> 
     return LaneGraph(
         {k: lanes.centerlines[k] for k in keep},
         {k: [s for s in lanes.successors.get(k, ()) if s in ks] for k in keep},
+        {k: [s for s in lanes.lane_changes.get(k, ()) if s in ks] for k in keep},
     )
 
 

@@ -12,7 +12,8 @@ with an extra ``case_id``): columns ``track_id``, ``frame_id``, ``timestamp_ms``
 lanelet a vehicle may drive (``traffic_rules.canPass`` under the German vehicle rules) is a lane,
 in each direction it may be driven (``"<id>"`` along the lanelet, ``"<id>:inv"`` against it, for
 two-way lanelets), with its ``centerline``; successors come from
-``RoutingGraph(map, rules).following(lanelet)``.
+``RoutingGraph(map, rules).following(lanelet)``, and the permitted lane changes from its
+``left(lanelet)`` and ``right(lanelet)`` (lanelets merely adjacent across a solid line are not).
 
 **Layouts**: the dataset root (``maps/<scene>.osm`` and
 ``recorded_trackfiles/<scene>/vehicle_tracks_*.csv``), a root with ``maps/`` and the prediction
@@ -98,6 +99,7 @@ def read_lanelet2_map(path: str | Path, *, origin: tuple[float, float] = (0.0, 0
 
     centerlines: dict[str, FloatArray] = {}
     successors: dict[str, list[str]] = {}
+    changes: dict[str, list[str]] = {}
     for base in lmap.laneletLayer:
         for ll in (base, base.invert()):
             if not rules.canPass(ll):
@@ -107,12 +109,16 @@ def read_lanelet2_map(path: str | Path, *, origin: tuple[float, float] = (0.0, 0
                 raise InputError(str(path), f"lanelet {base.id}: its centerline has < 2 points")
             centerlines[name(ll)] = line
             successors[name(ll)] = [name(f) for f in graph.following(ll)]
+            # The lane changes the traffic rules allow (not merely adjacent lanelets).
+            near = [graph.left(ll), graph.right(ll)]
+            changes[name(ll)] = [name(n) for n in near if n is not None]
     if not centerlines:
         raise InputError(
             str(path), "has no lanelet a vehicle may drive (no relation with type=lanelet)"
         )
     successors = {k: [s for s in v if s in centerlines] for k, v in successors.items()}
-    return LaneGraph(centerlines, successors)
+    changes = {k: [s for s in v if s in centerlines] for k, v in changes.items()}
+    return LaneGraph(centerlines, successors, {k: v for k, v in changes.items() if v})
 
 
 def _column(path: Path, table: Any, name: str, numeric: bool = True) -> NDArray[Any]:

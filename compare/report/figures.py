@@ -17,7 +17,8 @@ import pyarrow as pa
 import pyarrow.compute as pc
 from numpy.typing import NDArray
 
-from compare.report.summary import table_rows
+from compare.methods import JOINT_PROGRAMS
+from compare.report.summary import FIT_THRESHOLD, table_rows
 from compare.scenario import Scenario
 
 __all__ = ["FIGURES", "draw_figures"]
@@ -27,6 +28,7 @@ FloatArray = NDArray[np.float64]
 #: Figure files, in report order.
 FIGURES = (
     "cte_vs_horizon.png",
+    "goal_fit.png",
     "ablation_lambda0_alpha.png",
     "ablation_smoothness_turn_radius.png",
     "latency.png",
@@ -43,8 +45,9 @@ _STYLE = {
     "ls5": ("#5e3c99", "-.", "<"),
     "us_alternating": ("#d62728", "-", "D"),
     "us_exact": ("#ff7f0e", "--", "d"),
+    "us_exact_timed": ("#ffbb78", ":", "d"),
 }
-_JOINT_COLORS = ("#2ca02c", "#17becf", "#bcbd22", "#e377c2")
+_JOINT_COLORS = ("#2ca02c", "#17becf", "#bcbd22", "#e377c2", "#98df8a", "#393b79")
 
 
 def _style(method: str) -> tuple[str, str, str]:
@@ -52,9 +55,8 @@ def _style(method: str) -> tuple[str, str, str]:
     if method in _STYLE:
         return _STYLE[method]
     k = sum(ord(c) for c in method)  # joint back-ends: a stable colour per name
-    if method.startswith("joint_"):
-        known = ("joint_osqp", "joint_casadi", "joint_cvxpy")
-        k = known.index(method) if method in known else k
+    if method in JOINT_PROGRAMS:
+        k = list(JOINT_PROGRAMS).index(method)
     return (_JOINT_COLORS[k % len(_JOINT_COLORS)], "-", "P")
 
 
@@ -75,24 +77,21 @@ def _save(fig: Any, path: Path) -> Path:
 
 def _fig_cte(summary: Mapping[str, Any], path: Path) -> Path | None:
     plt = _plt()
-    methods = summary["methods"]
+    subsets = summary["ranking"]["subsets"]
     h = summary["horizons"]
-    panels = [("All scenarios", None), ("Left turns", "left"), ("Right turns", "right")]
+    panels = [("All scenarios", "all"), ("Left turns", "maneuver:left")]
+    panels.append(("Right turns", "maneuver:right"))
     fig, axes = plt.subplots(1, 3, figsize=(13.5, 4.4), sharey=True)
     handles = []
-    for ax, (title, maneuver) in zip(axes, panels, strict=True):
-        count = 0
-        for m, s in methods.items():
-            stats = s["cte"]["all"] if maneuver is None else s["cte"]["by_maneuver"].get(maneuver)
-            if not stats or not stats["count"]:
-                continue
-            y = [np.nan if v is None else v for v in stats["mean"]]
+    for ax, (title, key) in zip(axes, panels, strict=True):
+        sub = subsets.get(key, {"n": 0, "methods": {}})
+        for m, e in sub["methods"].items():
+            y = [np.nan if v is None else v for v in e["mean"]]
             color, ls, marker = _style(m)
             (line,) = ax.plot(h, y, color=color, ls=ls, marker=marker, ms=4, lw=1.6, label=m)
             if ax is axes[0]:
                 handles.append(line)
-            count = max(count, stats["count"])
-        ax.set_title(f"{title} (n = {count})")
+        ax.set_title(f"{title} (n = {sub['n']})")
         ax.set_xlabel("horizon [s]")
         ax.set_yscale("log")
         ax.grid(True, which="both", alpha=0.3)
@@ -103,11 +102,54 @@ def _fig_cte(summary: Mapping[str, Any], path: Path) -> Path | None:
     fig.legend(
         handles=handles,
         loc="lower center",
-        ncol=min(len(handles), 6),
+        ncol=min(len(handles), 7),
         frameon=False,
-        bbox_to_anchor=(0.5, -0.12),
+        bbox_to_anchor=(0.5, -0.16),
     )
-    fig.suptitle("Cross-track error against horizon (paper Figs. 3a and 4)")
+    fig.suptitle(
+        "Cross-track error against horizon, where every method succeeded (paper Figs. 3a and 4)"
+    )
+    return _save(fig, path)
+
+
+def _fig_goal_fit(results: pa.Table, horizons: Sequence[float], path: Path) -> Path | None:
+    """The share of scenarios whose ground truth at each horizon is within x of the goal."""
+    plt = _plt()
+    seen: dict[str, list[float]] = {}
+    for r in table_rows(results, ("key", "goal_fit")):
+        if r["goal_fit"] is not None and r["key"] not in seen:
+            seen[r["key"]] = [np.nan if v is None else v for v in r["goal_fit"]]
+    if not seen:
+        return None
+    fit = np.asarray(list(seen.values()), dtype=float)
+    fig, (ax, bx) = plt.subplots(1, 2, figsize=(12.5, 4.4))
+    cmap = plt.get_cmap("viridis")
+    top = max(float(np.nanpercentile(fit, 99)), 2.0 * FIT_THRESHOLD)
+    for j, t in enumerate(horizons):
+        v = np.sort(fit[:, j][np.isfinite(fit[:, j])])
+        if not v.size:
+            continue
+        share = np.arange(1, v.size + 1) / v.size
+        color = cmap(j / max(1, len(horizons) - 1))
+        ax.step(v, share, where="post", color=color, lw=1.6, label=f"{t:g} s")
+    ax.axvline(FIT_THRESHOLD, color="#d62728", ls="--", lw=1.2, label=f"{FIT_THRESHOLD:g} m")
+    ax.set_xlim(0.0, top)
+    ax.set_ylim(0.0, 1.0)
+    ax.set_xlabel("distance of the ground truth to the goal path [m]")
+    ax.set_ylabel("share of scenarios within")
+    ax.grid(True, alpha=0.3)
+    ax.legend(frameon=False, title="horizon", fontsize=8)
+    ax.set_title(f"Goal fit per horizon (n = {fit.shape[0]} scenarios)")
+    last = fit[:, -1][np.isfinite(fit[:, -1])]
+    edges = np.linspace(0.0, top, 31)
+    bx.hist(np.clip(last, 0.0, top), bins=edges, color="#1f77b4", alpha=0.8)
+    bx.axvline(FIT_THRESHOLD, color="#d62728", ls="--", lw=1.2)
+    within = float(np.mean(last <= FIT_THRESHOLD)) if last.size else float("nan")
+    bx.set_title(f"At {horizons[-1]:g} s: {100 * within:.0f} % within {FIT_THRESHOLD:g} m")
+    bx.set_xlabel(f"distance at {horizons[-1]:g} s [m] (larger values in the last bin)")
+    bx.set_ylabel("scenarios")
+    bx.grid(True, alpha=0.3)
+    fig.suptitle("How well the goal path describes what the driver did")
     return _save(fig, path)
 
 
@@ -155,31 +197,51 @@ def _fig_grid(grid: Mapping[str, Any], a_name: str, b_name: str, path: Path, tit
 
 def _fig_latency(results: pa.Table, order: Sequence[str], path: Path) -> Path | None:
     plt = _plt()
-    rows = table_rows(results, ("method", "latency_ns"))
-    data = {m: [] for m in order}  # type: dict[str, list[float]]
+    rows = table_rows(results, ("method", "latency_ns", "method_ns", "track_ns"))
+    parts = (
+        ("method_ns", "method", "#1f77b4"),
+        ("track_ns", "tracking", "#ff7f0e"),
+        ("latency_ns", "sum", "#7f7f7f"),
+    )
+    data: dict[str, dict[str, list[float]]] = {m: {c: [] for c, _, _ in parts} for m in order}
     for r in rows:
-        if r["latency_ns"]:
-            data.setdefault(r["method"], []).extend(x * 1e-6 for x in r["latency_ns"])
-    names = [m for m in data if data[m]]
+        for c, _, _ in parts:
+            if r[c]:
+                data.setdefault(r["method"], {k: [] for k, _, _ in parts})[c].extend(
+                    x * 1e-6 for x in r[c]
+                )
+    names = [m for m in data if data[m]["latency_ns"]]
     if not names:
         return None
-    fig, ax = plt.subplots(figsize=(8.5, 0.45 * len(names) + 1.6))
-    ax.boxplot(
-        [data[m] for m in names],
-        orientation="horizontal",
-        whis=(1, 99),
-        showfliers=True,
-        flierprops={"markersize": 2, "alpha": 0.4},
-    )
-    ax.set_yticks(range(1, len(names) + 1), names)
+    fig, ax = plt.subplots(figsize=(9.5, 0.75 * len(names) + 1.8))
+    width = 0.26
+    for k, (c, label, color) in enumerate(parts):
+        pos = np.arange(len(names)) + (k - 1) * width
+        values = [[max(x, 1e-4) for x in data[m][c]] or [np.nan] for m in names]
+        bp = ax.boxplot(
+            values,
+            positions=pos,
+            widths=width * 0.85,
+            orientation="horizontal",
+            whis=(1, 99),
+            showfliers=True,
+            patch_artist=True,
+            flierprops={"markersize": 2, "alpha": 0.4},
+        )
+        for box in bp["boxes"]:
+            box.set_facecolor(color)
+            box.set_alpha(0.55)
+        ax.plot([], [], color=color, lw=6, alpha=0.55, label=label)
+    ax.set_yticks(range(len(names)), names)
     ax.invert_yaxis()
     ax.set_xscale("log")
-    ax.set_xlabel("latency of run() per call [ms] (log; box: p25–p75, whiskers: p1–p99)")
-    for i, m in enumerate(names, start=1):
-        p50 = float(np.median(data[m]))
-        ax.text(ax.get_xlim()[1], i, f" p50 {p50:.3g} ms", va="center", fontsize=8)
+    ax.set_xlabel("time per call [ms] (log; box: p25–p75, whiskers: p1–p99)")
+    for i, m in enumerate(names):
+        p50 = float(np.median(data[m]["latency_ns"]))
+        ax.text(ax.get_xlim()[1], i, f" sum p50 {p50:.3g} ms", va="center", fontsize=8)
     ax.grid(True, axis="x", which="both", alpha=0.3)
-    ax.set_title("Latency per method (preparation excluded; first calls apart)")
+    ax.legend(frameon=False, loc="upper center", bbox_to_anchor=(0.5, -0.08), ncol=3)
+    ax.set_title("Latency per method: the method and its tracking timed apart (latency pass)")
     return _save(fig, path)
 
 
@@ -346,6 +408,7 @@ def draw_figures(
         stale.unlink()
     order = list(summary["methods"])
     made: list[Path | None] = [_fig_cte(summary, folder / "cte_vs_horizon.png")]
+    made.append(_fig_goal_fit(results, summary["goal_fit"]["horizons"], folder / "goal_fit.png"))
     ab = summary["ablation"]
     if "lambda0_alpha" in ab:
         made.append(

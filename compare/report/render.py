@@ -40,85 +40,243 @@ def _fmt(v: Any) -> str:
     return str(v)
 
 
+def _ci(delta: Mapping[str, Any] | None, j: int) -> str:
+    """``mean [low, high]`` of a difference at horizon index ``j``."""
+    if delta is None or delta["mean"][j] is None:
+        return "–"
+    return f"{_fmt(delta['mean'][j])} [{_fmt(delta['low'][j])}, {_fmt(delta['high'][j])}]"
+
+
+def _share(v: float | None) -> str:
+    return "–" if v is None else f"{100 * v:.0f} %"
+
+
+def _accuracy(
+    tid: str, title: str, subset: Mapping[str, Any], summary: Mapping[str, Any]
+) -> tuple[str, str, list[str], list[list[str]]]:
+    """A subset's headline table: accuracy at the last horizon against the best baseline."""
+    h = summary["horizons"]
+    last = f"{h[-1]:g} s"
+    best = subset["best_baseline"][-1] if subset["best_baseline"] else None
+    t2, t5 = summary["ranking"]["miss_thresholds"]
+    head = [
+        "method",
+        f"mean at {last}",
+        "median",
+        "p90",
+        f"> {t2:g} m",
+        f"> {t5:g} m",
+        f"Δ mean vs {best or 'best baseline'} [95 % CI]",
+    ]
+    rows = [
+        [
+            m,
+            _fmt(e["mean"][-1]),
+            _fmt(e["median"][-1]),
+            _fmt(e["p90"][-1]),
+            _share(e["above"][0]),
+            _share(e["above"][1]),
+            _ci(e["delta"], -1),
+        ]
+        for m, e in subset["methods"].items()
+    ]
+    if not rows:
+        rows = [["(no scenario)", *["–"] * (len(head) - 1)]]
+    return (tid, f"{title} (n = {subset['n']}) [m]", head, rows)
+
+
 def _tables(summary: Mapping[str, Any]) -> list[tuple[str, str, list[str], list[list[str]]]]:
     """(id, title, header, rows) of every table; both reports render them."""
     h = summary["horizons"]
     methods = summary["methods"]
+    ranking = summary["ranking"]
+    subsets = ranking["subsets"]
     out = []
-    head = ["method", *[f"{x:g} s" for x in h], "n", "success"]
-    for tid, stat in (("cte", "mean"), ("cte-median", "median")):
-        rows = [
-            [
-                m,
-                *[_fmt(v) for v in s["cte"]["all"][stat]],
-                str(s["cte"]["all"]["count"]),
-                f"{100 * (s['success_rate'] or 0):.0f} %",
-            ]
-            for m, s in methods.items()
-        ]
-        title = f"{stat.capitalize()} cross-track error [m] by horizon, all scenarios"
-        out.append((tid, title, head, rows))
-    classes: list[str] = []
-    for s in methods.values():
-        for k in s["cte"]["by_maneuver"]:
-            if k not in classes:
-                classes.append(k)
-    if classes:
-        last = f"{h[-1]:g} s"
-        rows = []
-        for m, s in methods.items():
-            by = s["cte"]["by_maneuver"]
-            rows.append(
-                [
-                    m,
-                    *[
-                        f"{_fmt(by[k]['mean'][-1])} (n={by[k]['count']})" if k in by else "–"
-                        for k in classes
-                    ],
-                ]
-            )
-        out.append(
-            (
-                "maneuver",
-                f"Mean cross-track error [m] at {last} by maneuver class",
-                ["method", *classes],
-                rows,
-            )
-        )
     rows = []
     for m, s in methods.items():
-        lat = s["latency_ms"]
-        first = s["first_call_ms"]
-        bs = s["backend_setup_ms"]
+        not_ok = sum(s["not_ok"].values())
+        statuses = ", ".join(f"{k} {v}" for k, v in s["not_ok"].items())
         rows.append(
             [
                 m,
-                _fmt(lat["p50"]),
-                _fmt(lat["p95"]),
-                _fmt(lat["p99"]),
-                str(lat["samples"]),
-                _fmt(first["median"]),
+                s["role"],
+                s["description"],
+                str(s["rows"]),
+                str(s["succeeded"]),
+                f"{not_ok} ({statuses})" if not_ok else "0",
+                str(s["over_tolerance"]),
+                str(s["failed"]),
+                _share(s["success_rate"]),
+            ]
+        )
+    out.append(
+        (
+            "methods",
+            "Methods and their success (status OK and residuals under tolerance)",
+            [
+                "method",
+                "role",
+                "what it is",
+                "rows",
+                "succeeded",
+                "status not OK",
+                "residuals over tolerance",
+                "errors",
+                "success",
+            ],
+            rows,
+        )
+    )
+    left_out = [f"{m} failed on {k}" for m, k in ranking["excluded_by"].items() if k] + [
+        f"{m} not ranked ({why})" for m, why in ranking["unranked"].items()
+    ]
+    common = (
+        f"Accuracy at {h[-1]:g} s on the {ranking['common']} of {ranking['scenarios']} "
+        "scenarios where every method succeeded"
+        + (f"; left out: {', '.join(left_out)}" if left_out else "")
+    )
+    out.append(_accuracy("cte", common, subsets["all"], summary))
+    head = ["method", *[f"{x:g} s" for x in h]]
+    for tid, stat in (("cte-mean", "mean"), ("cte-median", "median")):
+        rows = [[m, *[_fmt(v) for v in e[stat]]] for m, e in subsets["all"]["methods"].items()]
+        title = (
+            f"{stat.capitalize()} cross-track error [m] by horizon, common subset "
+            f"(n = {subsets['all']['n']})"
+        )
+        out.append((tid, title, head, rows))
+    best = subsets["all"]["best_baseline"]
+    rows = [
+        [m, *[_ci(e["delta"], j) for j in range(len(h))]]
+        for m, e in subsets["all"]["methods"].items()
+    ]
+    out.append(
+        (
+            "delta",
+            "Difference to the best baseline at each horizon [m]: mean [95 % paired bootstrap "
+            f"interval] (n = {subsets['all']['n']})",
+            ["method", *[f"{x:g} s (vs {b})" for x, b in zip(h, best, strict=False)]],
+            rows,
+        )
+    )
+    classes = [k for k in subsets if k.startswith("maneuver:")]
+    if classes:
+        rows = [
+            [
+                m,
+                *[
+                    _fmt(subsets[k]["methods"][m]["mean"][-1])
+                    if m in subsets[k]["methods"]
+                    else "–"
+                    for k in classes
+                ],
+            ]
+            for m in ranking["methods"]
+        ]
+        out.append(
+            (
+                "maneuver",
+                f"Mean cross-track error [m] at {h[-1]:g} s by maneuver class (common subset)",
+                [
+                    "method",
+                    *[f"{subsets[k]['label']} (n = {subsets[k]['n']})" for k in classes],
+                ],
+                rows,
+            )
+        )
+    fit = summary["goal_fit"]
+    if fit["count"]:
+        fh = fit["horizons"]
+        rows = [[stat, *[_fmt(v) for v in fit[stat]]] for stat in ("mean", "median", "p90")]
+        cand = fit["candidates"]
+        out.append(
+            (
+                "goal-fit",
+                f"Goal fit: distance [m] of the ground truth to the goal path ({fit['count']} "
+                f"scenarios; {_share(fit['within'])} within {fit['threshold']:g} m at 6 s; "
+                f"candidate goal paths per scenario: median {_fmt(cand['median'])}, "
+                f"max {cand['max']})",
+                ["statistic", *[f"{x:g} s" for x in fh]],
+                rows,
+            )
+        )
+        out.append(
+            (
+                "goal-fit-maneuver",
+                "Goal fit at 6 s by maneuver class",
+                ["class", "scenarios", "median [m]", f"within {fit['threshold']:g} m"],
+                [
+                    [c, str(v["count"]), _fmt(v["median"]), _share(v["within"])]
+                    for c, v in fit["by_maneuver"].items()
+                ],
+            )
+        )
+        for key, tid, what in (
+            ("fit:within", "fit-within", "the goal path fits the drive"),
+            ("fit:beyond", "fit-beyond", "the goal path does not fit the drive"),
+        ):
+            sub = subsets[key]
+            out.append(_accuracy(tid, f"Accuracy where {what}: {sub['label']}", sub, summary))
+    rows = []
+    for m, s in methods.items():
+        lat = s["latency_ms"]
+        parts = [lat["method"], lat["tracking"], lat["total"]]
+        rows.append(
+            [
+                m,
+                f"{lat['samples']} ({lat['scenarios']})",
+                *[_fmt(p[q]) for p in parts for q in ("p50", "p95", "p99")],
+                _fmt(s["first_call_ms"]["median"]),
                 _fmt(s["setup_ms"]["median"]),
-                "–" if bs is None else _fmt(bs["median"]),
+                "–" if s["backend_setup_ms"] is None else _fmt(s["backend_setup_ms"]["median"]),
+            ]
+        )
+    mc = summary["latency"]["mode_choice_ms"]
+    if mc["scenarios"]:
+        how = ", ".join(f"{k} {v}" for k, v in mc["how"].items())
+        rows.append(
+            [
+                f"mode choice ({how}), once per scenario",
+                f"{mc['scenarios']} scenarios",
+                _fmt(mc["p50"]),
+                _fmt(mc["p95"]),
+                _fmt(mc["p99"]),
+                *["–"] * 9,
             ]
         )
     out.append(
         (
             "latency",
-            "Latency [ms] of run() per call; one-off costs apart",
+            "Latency [ms] per call: the method and its tracking timed apart, and their sum; "
+            "one-off costs apart",
             [
                 "method",
-                "p50",
-                "p95",
-                "p99",
-                "samples",
-                "first call (median)",
+                "calls (scenarios)",
+                "method p50",
+                "method p95",
+                "method p99",
+                "tracking p50",
+                "tracking p95",
+                "tracking p99",
+                "sum p50",
+                "sum p95",
+                "sum p99",
+                "first call",
                 "prepare (median)",
                 "back-end setup (median)",
             ],
             rows,
         )
     )
+    caches = summary["latency"]["pass"].get("caches", [])
+    if caches:
+        out.append(
+            (
+                "caches",
+                "What survives from one timed call to the next",
+                ["what", "where", "what it holds"],
+                [[c["what"], c["where"], c["holds"]] for c in caches],
+            )
+        )
     gaps = summary["gaps"]
     if gaps:
         rows = []
@@ -185,6 +343,51 @@ def _tables(summary: Mapping[str, Any]) -> list[tuple[str, str, list[str], list[
     return out
 
 
+def _success_text() -> str:
+    return (
+        "a row succeeds when its status is OK and its residuals, recomputed from its own arrays "
+        "after the timed calls, are under tolerance (a joint program's constraints; the goal "
+        "points of US on the goal path)"
+    )
+
+
+def _tables_text(summary: Mapping[str, Any]) -> str:
+    r = summary["ranking"]
+    b = r["bootstrap"]
+    return (
+        f"every ranking table compares the methods on the scenarios where all of them "
+        f"succeeded (n in each title; {r['common']} of {r['scenarios']} here); differences to "
+        f"the best baseline (the baseline with the lowest mean at that horizon) carry a "
+        f"{b['kind']} interval at {100 * b['level']:g} % ({b['resamples']} resamples, seed "
+        f"{b['seed']})"
+    )
+
+
+def _latency_text(summary: Mapping[str, Any]) -> str:
+    p = summary["latency"]["pass"]
+    settings = summary["settings"]
+    if not p:
+        return "no latency pass in this run (latency_limit = 0): no times are reported"
+    load = p.get("load_average") or {}
+
+    def la(v: Any) -> str:
+        return "–" if v is None else f"{v:.2f}"
+
+    where = "a freshly started process" if p.get("fresh_process") else "the run's own process"
+    return (
+        f"a separate pass after the accuracy pass, on {p.get('scenarios')} scenarios spread "
+        f"over the set, in {where}: {p.get('processes')} busy process of this run on a machine "
+        f"with {p.get('cpu_count')} cores (1-minute load average {la(load.get('start'))} at the "
+        f"start, {la(load.get('end'))} at the end, {la(load.get('max'))} at most: every program "
+        f"on the machine counts in it); per scenario and method, its first call in the process "
+        f"apart ({p.get('first_calls')}), {settings.get('warmup')} warm-up and up to "
+        f"{settings.get('repeats')} timed calls (budget {settings.get('latency_budget')} s), the "
+        "method and its tracking timed apart with time.perf_counter_ns; preparation and the "
+        "mode choice (once per scenario) outside both timers; what survives between calls is "
+        "in the table of caches" + (f". {p['error']}" if p.get("error") else "")
+    )
+
+
 def _about(summary: Mapping[str, Any], manifest: Mapping[str, Any]) -> list[tuple[str, str]]:
     d = summary["data"]
     p = summary["params"]
@@ -221,12 +424,9 @@ def _about(summary: Mapping[str, Any], manifest: Mapping[str, Any]) -> list[tupl
             f"{'method default' if smooth is None else smooth}, turn radius = "
             f"{radius_text}",
         ),
-        (
-            "Latency",
-            f"{settings.get('warmup')} warm-up + up to {settings.get('repeats')} timed "
-            f"calls per scenario and method (budget {settings.get('latency_budget')} s), "
-            f"time.perf_counter_ns around run() only",
-        ),
+        ("Success", _success_text()),
+        ("Tables", _tables_text(summary)),
+        ("Latency", _latency_text(summary)),
         (
             "Machine",
             f"{mach.get('platform')}, {mach.get('processor')}, {mach.get('cpu_count')} "
@@ -273,14 +473,19 @@ img { max-width: 100%; height: auto; display: block; margin: 0.6em 0; }
 """
 
 _CAPTIONS = {
-    "cte_vs_horizon.png": "Mean cross-track error against horizon per method: all scenarios, "
-    "left turns, right turns (the paper's Figures 3a and 4).",
+    "cte_vs_horizon.png": "Mean cross-track error against horizon per method on the common "
+    "subset (every method succeeded): all scenarios, left turns, right turns (the paper's "
+    "Figures 3a and 4).",
+    "goal_fit.png": "Goal fit: the distance of the ground truth at 1..6 s to the goal path, per "
+    "scenario (the share of scenarios within each distance), with the 1.5 m line that splits "
+    "the ranking tables.",
     "ablation_lambda0_alpha.png": "Ablation over (λ0, α) of the paper's method: mean "
     "cross-track error at the last horizon (the paper's Figure 3b).",
     "ablation_smoothness_turn_radius.png": "Ablation of the joint program over w_smooth and "
     "the turn radius R.",
-    "latency.png": "Latency distribution of each method's run() (preparation outside the "
-    "timer; the first call in each worker process is reported apart).",
+    "latency.png": "Latency per call of each method (the method, its tracking, and their "
+    "sum), from the latency pass; preparation and the mode choice outside the timers, first "
+    "calls apart.",
     "objective_gap.png": "Objective gap of each approximate method to its reference (the exact "
     "per-waypoint optimum, or the global MIQP), relative, per scenario.",
     "case_studies.png": "Case studies: lanes, goal lane, learned mode with its 1σ and 2σ "
@@ -303,16 +508,11 @@ def _html(summary: Mapping[str, Any], manifest: Mapping[str, Any], figures: Sequ
     for k, v in _about(summary, manifest):
         parts.append(f"<dt>{e(k)}</dt><dd>{e(v)}</dd>")
     parts.append("</dl>")
-    desc = {m: s["description"] for m, s in summary["methods"].items()}
-    parts.append('<h2>Methods</h2><table class="desc"><tr><th>method</th><th>what it is</th></tr>')
-    parts += [
-        f'<tr><td>{e(m)}</td><td style="text-align:left">{e(d)}</td></tr>' for m, d in desc.items()
-    ]
-    parts.append("</table>")
     figs = {p.name: p for p in figures}
     tables = _tables(summary)
     placement = {
-        "cte": ["cte_vs_horizon.png"],
+        "cte-mean": ["cte_vs_horizon.png"],
+        "goal-fit-maneuver": ["goal_fit.png"],
         "latency": ["latency.png"],
         "gaps": ["objective_gap.png"],
     }
@@ -413,7 +613,7 @@ def write_report(output: str | Path, *, figures: bool = True) -> dict[str, Path]
     if results.num_rows == 0:
         raise InputError("output", f"{out} holds no result rows yet; run `us-compare run` first")
     ablation = store.read_table(out, "ablation")
-    summary = summarize(results, ablation, manifest)
+    summary = summarize(results, ablation, manifest, store.read_latency_info(out))
     validate_summary(summary)
     tmp = out / "summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2, allow_nan=False))

@@ -3,12 +3,12 @@
 A small JSON Schema subset, checked by hand so the report needs no schema package; what the
 numbers are and how they are computed is :mod:`compare.report.summary`.
 
-Schema of ``summary.json`` (version 1)
+Schema of ``summary.json`` (version 2)
 --------------------------------------
 Numbers that do not exist (no successful row, a horizon nobody reached) are ``null``; times are
 in milliseconds, distances and cross-track errors in metres.
 
-``schema_version`` (int, 1), ``generated`` (ISO time), ``data`` (``kind``, ``path``,
+``schema_version`` (int, 2), ``generated`` (ISO time), ``data`` (``kind``, ``path``,
 ``description``, ``scenarios``, ``skipped``, ``maneuvers``: counts per class), ``predictor``
 (``label``: what reports call it, "learned"; ``model``: what it is), ``goal_choice``
 ("oracle" | "compatibility"), ``seed``, ``horizons`` [s], ``params`` (the StitchParams),
@@ -16,18 +16,41 @@ in milliseconds, distances and cross-track errors in metres.
 
 ``methods``: for each method name —
 
-- ``description``; ``rows``, ``succeeded``, ``failed`` (status "error"), ``success_rate``
-  (succeeded / rows; success is status "ok", or "optimal" for a joint back-end);
-- ``cte``: ``all`` and ``by_maneuver.<class>``, each ``{count, mean: [per horizon],
-  median: [per horizon]}``, over the rows that produced a trajectory;
-- ``latency_ms``: ``{samples, p50, p95, p99, mean, min, max}`` over every timed call of the
-  method's ``run`` (preparation excluded);
-- ``first_call_ms``: ``{count, median, max}`` of the first call in each worker process (cold
-  caches, lazy imports, compilation), apart from the percentiles;
+- ``description``; ``role`` ("baseline", "stitching" or "joint"); ``rows``, ``succeeded``
+  (status OK and residuals under tolerance), ``failed`` (status "error"), ``not_ok`` (status →
+  count of the other statuses that are not OK), ``over_tolerance`` (status OK but a residual
+  over its tolerance), ``max_violation`` (the largest residual), ``success_rate``
+  (succeeded / rows);
+- ``latency_ms``: ``samples`` and ``scenarios`` timed in the latency pass, and ``total`` (the
+  method and its tracking, per call), ``method`` (the method alone) and ``tracking`` (the
+  tracking alone), each ``{p50, p95, p99, mean, min, max}`` over every timed call (preparation
+  and the mode choice excluded);
+- ``first_call_ms``: ``{count, median, max}`` of each method's first call in the latency
+  process, apart from the percentiles;
 - ``setup_ms``: ``{median, p95}`` of ``prepare`` (outside the timer);
   ``backend_setup_ms``: ``{median, p95}`` of a joint back-end's own set-up, or null;
 - ``objective``: ``{mean, median}`` of the stitching objective, or null;
 - ``errors``: up to five ``{message, count}``, most frequent first.
+
+``ranking``: the accuracy tables (:mod:`compare.report.summary` says how they are made) —
+``methods`` (ranked, in report order), ``unranked`` (method → why), ``baselines`` (the ranked
+baselines), ``scenarios`` (with any row), ``common`` (where every ranked method succeeded),
+``excluded_by`` (method → scenarios it did not succeed on), ``bootstrap`` (``resamples``,
+``seed``, ``level``, ``kind``), ``miss_thresholds`` ([2, 5] m), and ``subsets``: ``all``,
+``maneuver:<class>``, ``fit:within`` and ``fit:beyond``, each ``{label, n, best_baseline: [per
+horizon], methods: {name: {mean, median, p90: [per horizon], above: [share above each miss
+threshold at the last horizon], delta: {mean, low, high: [per horizon]} or null}}}``, where
+``delta`` is the method minus the best baseline at that horizon with its bootstrap interval.
+
+``goal_fit``: the distance of the ground truth to the goal path per scenario — ``horizons``
+(1..6 s), ``count``, ``threshold`` (1.5 m), ``mean``, ``median``, ``p90`` (per horizon),
+``within`` (share at most the threshold at 6 s), ``by_maneuver`` (class → ``{count, median,
+within}`` at 6 s) and ``candidates`` (``{median, max}`` candidate goal paths per scenario).
+
+``latency``: ``pass`` (``latency.json``: how the latency pass ran — ``processes``,
+``cpu_count``, ``fresh_process``, ``load_average``, ``first_calls``, ``order``, ``caches``, …;
+empty without a pass) and ``mode_choice_ms`` (``{scenarios, p50, p95, p99, how}``: the
+per-scenario choice of the learned mode, outside every method's timer).
 
 ``gaps``: for each approximate method measured against a reference (``us_alternating`` against
 the exact per-waypoint optimum ``us_exact``; ``joint_<backend>`` against ``global``) —
@@ -53,7 +76,7 @@ the mean cross-track error at ``horizon`` over successful cells), ``cte_mean_by_
 
 Examples
 --------
->>> validate_summary({"schema_version": 1})  # doctest: +IGNORE_EXCEPTION_DETAIL
+>>> validate_summary({"schema_version": 2})  # doctest: +IGNORE_EXCEPTION_DETAIL
 Traceback (most recent call last):
 ValueError: summary: missing required 'generated'
 """
@@ -66,7 +89,7 @@ from typing import Any
 
 __all__ = ["SCHEMA", "SCHEMA_VERSION", "validate_summary"]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 
 _NUM = {"type": ["number", "null"]}
 _INT = {"type": "integer", "minimum": 0}
@@ -87,33 +110,35 @@ def _stats(*names: str) -> dict[str, Any]:
     return _obj({n: _NUM for n in names})
 
 
-_CTE = _obj({"count": _INT, "mean": _NUMS, "median": _NUMS})
 _FREE = {"type": "object"}
+_SPREAD = _stats("p50", "p95", "p99", "mean", "min", "max")
+_NULLABLE_STATS = {
+    "type": ["object", "null"],
+    **{k: v for k, v in _stats("median", "p95").items() if k != "type"},
+}
 _METHOD = _obj(
     {
         "description": _STR,
+        "role": {"type": "string", "enum": ["baseline", "stitching", "joint"]},
         "rows": _INT,
         "succeeded": _INT,
         "failed": _INT,
+        "not_ok": {"type": "object", "additionalProperties": _INT},
+        "over_tolerance": _INT,
+        "max_violation": _NUM,
         "success_rate": _NUM,
-        "cte": _obj({"all": _CTE, "by_maneuver": {"type": "object", "additionalProperties": _CTE}}),
         "latency_ms": _obj(
             {
                 "samples": _INT,
-                "p50": _NUM,
-                "p95": _NUM,
-                "p99": _NUM,
-                "mean": _NUM,
-                "min": _NUM,
-                "max": _NUM,
+                "scenarios": _INT,
+                "total": _SPREAD,
+                "method": _SPREAD,
+                "tracking": _SPREAD,
             }
         ),
         "first_call_ms": _obj({"count": _INT, "median": _NUM, "max": _NUM}),
         "setup_ms": _stats("median", "p95"),
-        "backend_setup_ms": {
-            "type": ["object", "null"],
-            **{k: v for k, v in _stats("median", "p95").items() if k != "type"},
-        },
+        "backend_setup_ms": _NULLABLE_STATS,
         "objective": {
             "type": ["object", "null"],
             **{k: v for k, v in _stats("mean", "median").items() if k != "type"},
@@ -122,6 +147,64 @@ _METHOD = _obj(
             "type": "array",
             "items": _obj({"message": _STR, "count": _INT}),
         },
+    }
+)
+_DELTA = {
+    "type": ["object", "null"],
+    **{k: v for k, v in _obj({"mean": _NUMS, "low": _NUMS, "high": _NUMS}).items() if k != "type"},
+}
+_RANKED = _obj({"mean": _NUMS, "median": _NUMS, "p90": _NUMS, "above": _NUMS, "delta": _DELTA})
+_SUBSET = _obj(
+    {
+        "label": _STR,
+        "n": _INT,
+        "best_baseline": {"type": "array", "items": {"type": ["string", "null"]}},
+        "methods": {"type": "object", "additionalProperties": _RANKED},
+    }
+)
+_RANKING = _obj(
+    {
+        "methods": {"type": "array", "items": _STR},
+        "unranked": {"type": "object", "additionalProperties": _STR},
+        "baselines": {"type": "array", "items": _STR},
+        "scenarios": _INT,
+        "common": _INT,
+        "excluded_by": {"type": "object", "additionalProperties": _INT},
+        "bootstrap": _obj(
+            {"resamples": _INT, "seed": _INT, "level": {"type": "number"}, "kind": _STR}
+        ),
+        "miss_thresholds": {"type": "array", "items": {"type": "number"}},
+        "subsets": {"type": "object", "additionalProperties": _SUBSET},
+    }
+)
+_GOAL_FIT = _obj(
+    {
+        "horizons": {"type": "array", "items": {"type": "number"}},
+        "count": _INT,
+        "threshold": {"type": "number"},
+        "mean": _NUMS,
+        "median": _NUMS,
+        "p90": _NUMS,
+        "within": _NUM,
+        "by_maneuver": {
+            "type": "object",
+            "additionalProperties": _obj({"count": _INT, "median": _NUM, "within": _NUM}),
+        },
+        "candidates": _obj({"median": _NUM, "max": {"type": ["integer", "null"]}}),
+    }
+)
+_LATENCY = _obj(
+    {
+        "pass": _FREE,
+        "mode_choice_ms": _obj(
+            {
+                "scenarios": _INT,
+                "p50": _NUM,
+                "p95": _NUM,
+                "p99": _NUM,
+                "how": {"type": "object", "additionalProperties": _INT},
+            }
+        ),
     }
 )
 _GAP = _obj(
@@ -179,6 +262,9 @@ SCHEMA: dict[str, Any] = _obj(
         "machine": _FREE,
         "versions": {"type": "object", "additionalProperties": {"type": ["string", "null"]}},
         "methods": {"type": "object", "additionalProperties": _METHOD},
+        "ranking": _RANKING,
+        "goal_fit": _GOAL_FIT,
+        "latency": _LATENCY,
         "gaps": {"type": "object", "additionalProperties": _GAP},
         "ablation": _obj(
             {

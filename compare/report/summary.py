@@ -1,9 +1,28 @@
 """The numbers of a run: :func:`summarize` turns the results and ablation tables into the summary.
 
-Only arithmetic over the tables the store holds (percentiles, means, per-maneuver and per-cell
-aggregates); the field-by-field meaning is in :mod:`compare.report.schema`, and the figures and
-the text that show the numbers are in :mod:`compare.report.figures` and
-:mod:`compare.report.render`.
+Only arithmetic over the tables the store holds; the field-by-field meaning is in
+:mod:`compare.report.schema`, and the figures and the text that show the numbers are in
+:mod:`compare.report.figures` and :mod:`compare.report.render`.
+
+How the accuracy tables are made (CONTRACT §4)
+----------------------------------------------
+A row is a **success** when its status is OK and its residuals, recomputed outside the timed
+call, are under tolerance (the ``success`` column). A table that ranks methods uses only the
+scenarios on which *every* ranked method succeeded (the **common subset**, its size ``n`` in
+the table); a method with no success at all is not ranked (it would empty the subset) and the
+report says so. On that subset each method gets, per horizon, the mean, the median and the
+90th percentile of the cross-track error, and at the last horizon the share of scenarios above
+2 m and above 5 m (catastrophic misses). The **best baseline** at a horizon is the baseline
+(:data:`compare.methods.BASELINES`) with the lowest mean there; each method's difference to it
+carries a paired bootstrap 95 % interval: the scenarios are resampled with replacement
+(:data:`BOOTSTRAP_RESAMPLES` times, seeded with :data:`BOOTSTRAP_SEED`, the same resamples for
+every method), the mean of the per-scenario differences taken on each resample, and the 2.5 %
+and 97.5 % percentiles of those means reported (:func:`paired_bootstrap`).
+
+The same tables are repeated on parts of the common subset: each maneuver class, and the
+scenarios whose goal path fits what the driver did (``goal_fit`` at 6 s at most
+:data:`FIT_THRESHOLD` = 1.5 m) and the rest, so that a reader can tell a stitching failure
+from a map that does not describe the drive.
 """
 
 from __future__ import annotations
@@ -15,15 +34,37 @@ from typing import Any
 
 import numpy as np
 import pyarrow as pa
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from compare.harness.store import ERROR
-from compare.metrics import MANEUVERS
+from compare.harness.store import ERROR, OK_STATUSES
+from compare.methods import BASELINES, JOINT_PROGRAMS
+from compare.metrics import HORIZONS, MANEUVERS
 from compare.report.schema import SCHEMA_VERSION
 
-__all__ = ["summarize", "table_rows"]
+__all__ = [
+    "BOOTSTRAP_LEVEL",
+    "BOOTSTRAP_RESAMPLES",
+    "BOOTSTRAP_SEED",
+    "FIT_THRESHOLD",
+    "MISS_THRESHOLDS",
+    "common_subset",
+    "paired_bootstrap",
+    "summarize",
+    "table_rows",
+]
 
 FloatArray = NDArray[np.float64]
+
+#: Resamples, seed and level of the paired bootstrap intervals.
+BOOTSTRAP_RESAMPLES = 2000
+BOOTSTRAP_SEED = 0
+BOOTSTRAP_LEVEL = 0.95
+#: A goal path fits the drive when the ground truth at 6 s is at most this far from it [m].
+FIT_THRESHOLD = 1.5
+#: Cross-track errors above these [m] at the last horizon are catastrophic misses.
+MISS_THRESHOLDS = (2.0, 5.0)
+# Largest number of resampled values drawn at once by the bootstrap (bounded memory).
+_BOOTSTRAP_BLOCK = 4_000_000
 
 
 def _f(x: Any) -> float | None:
@@ -46,15 +87,8 @@ def _mean(values: Sequence[float] | FloatArray) -> float | None:
     return _f(a.mean()) if a.size else None
 
 
-def _cte_stats(ctes: list[list[float]], n: int) -> dict[str, Any]:
-    if not ctes:
-        return {"count": 0, "mean": [None] * n, "median": [None] * n}
-    a = np.asarray(ctes, dtype=float)
-    return {
-        "count": int(a.shape[0]),
-        "mean": [_f(x) for x in np.nanmean(a, axis=0)],
-        "median": [_f(x) for x in np.nanmedian(a, axis=0)],
-    }
+def _floats(values: Iterable[Any]) -> list[float | None]:
+    return [_f(v) for v in values]
 
 
 def table_rows(table: pa.Table, columns: Sequence[str]) -> list[dict[str, Any]]:
@@ -73,9 +107,17 @@ _SUMMARY_COLUMNS = (
     "cte",
     "objective",
     "latency_ns",
+    "method_ns",
+    "track_ns",
     "first_call_ns",
     "setup_time",
     "backend_setup_time",
+    "mode_choice_ns",
+    "mode_choice",
+    "max_violation",
+    "violations",
+    "goal_fit",
+    "candidates",
     "reference",
     "reference_status",
     "objective_gap",
@@ -90,14 +132,36 @@ _SUMMARY_COLUMNS = (
 )
 
 
-def _method_summary(rows: list[dict[str, Any]], description: str, n: int) -> dict[str, Any]:
-    ctes = [r["cte"] for r in rows if r["cte"] is not None]
-    by: dict[str, list[list[float]]] = {}
-    for r in rows:
-        if r["cte"] is not None:
-            by.setdefault(r["maneuver"] or "unknown", []).append(r["cte"])
-    order = [m for m in MANEUVERS if m in by] + sorted(set(by) - set(MANEUVERS))
-    lat = np.asarray([x for r in rows for x in (r["latency_ns"] or [])], dtype=float) * 1e-6
+# --------------------------------------------------------------------------------------------
+# Per method: success, latency, one-off costs
+# --------------------------------------------------------------------------------------------
+
+
+def _spread(values_ms: FloatArray) -> dict[str, float | None]:
+    """p50, p95, p99, mean, min and max of some times [ms]."""
+    a = values_ms[np.isfinite(values_ms)]
+    return {
+        "p50": _pct(a, 50),
+        "p95": _pct(a, 95),
+        "p99": _pct(a, 99),
+        "mean": _mean(a),
+        "min": _f(a.min()) if a.size else None,
+        "max": _f(a.max()) if a.size else None,
+    }
+
+
+def _samples_ms(rows: list[dict[str, Any]], column: str) -> FloatArray:
+    return np.asarray([x for r in rows for x in (r.get(column) or [])], dtype=float) * 1e-6
+
+
+def _role(method: str) -> str:
+    if method in BASELINES:
+        return "baseline"
+    return "joint" if method in JOINT_PROGRAMS or method.startswith("joint_") else "stitching"
+
+
+def _method_summary(rows: list[dict[str, Any]], description: str) -> dict[str, Any]:
+    total = _samples_ms(rows, "latency_ns")
     first = np.asarray(
         [r["first_call_ns"] for r in rows if r["first_call_ns"] is not None], dtype=float
     )
@@ -120,26 +184,31 @@ def _method_summary(rows: list[dict[str, Any]], description: str, n: int) -> dic
                 head, _, rest = msg.partition(": ")
                 msg = f"{head.split(' on ')[0]}: {rest}"
             errs[msg[:300]] = errs.get(msg[:300], 0) + 1
+    ran = [r for r in rows if r["status"] != ERROR]
+    status_ok = [r for r in ran if r["status"] in OK_STATUSES]
+    violated = [r for r in status_ok if not r["success"]]
     succeeded = sum(1 for r in rows if r["success"])
-    failed = sum(1 for r in rows if r["status"] == ERROR)
+    statuses: dict[str, int] = {}
+    for r in ran:
+        if r["status"] not in OK_STATUSES:
+            statuses[str(r["status"])] = statuses.get(str(r["status"]), 0) + 1
+    violations = [r["max_violation"] for r in ran if r["max_violation"] is not None]
     return {
         "description": description,
+        "role": _role(rows[0]["method"]) if rows else "stitching",
         "rows": len(rows),
         "succeeded": succeeded,
-        "failed": failed,
+        "failed": len(rows) - len(ran),
+        "not_ok": dict(sorted(statuses.items())),
+        "over_tolerance": len(violated),
+        "max_violation": _pct(violations, 100),
         "success_rate": _f(succeeded / len(rows)) if rows else None,
-        "cte": {
-            "all": _cte_stats(ctes, n),
-            "by_maneuver": {m: _cte_stats(by[m], n) for m in order},
-        },
         "latency_ms": {
-            "samples": int(lat.size),
-            "p50": _pct(lat, 50),
-            "p95": _pct(lat, 95),
-            "p99": _pct(lat, 99),
-            "mean": _mean(lat),
-            "min": _f(lat.min()) if lat.size else None,
-            "max": _f(lat.max()) if lat.size else None,
+            "samples": int(total.size),
+            "scenarios": sum(1 for r in rows if r.get("latency_ns")),
+            "total": _spread(total),
+            "method": _spread(_samples_ms(rows, "method_ns")),
+            "tracking": _spread(_samples_ms(rows, "track_ns")),
         },
         "first_call_ms": {
             "count": int(first.size),
@@ -154,6 +223,204 @@ def _method_summary(rows: list[dict[str, Any]], description: str, n: int) -> dic
             for m, c in sorted(errs.items(), key=lambda kv: (-kv[1], kv[0]))[:5]
         ],
     }
+
+
+# --------------------------------------------------------------------------------------------
+# Rankings on the common subset
+# --------------------------------------------------------------------------------------------
+
+
+def paired_bootstrap(
+    differences: ArrayLike,
+    *,
+    resamples: int = BOOTSTRAP_RESAMPLES,
+    seed: int = BOOTSTRAP_SEED,
+    level: float = BOOTSTRAP_LEVEL,
+) -> tuple[FloatArray, FloatArray]:
+    """Percentile bootstrap interval of the mean of paired differences, per column.
+
+    Parameters
+    ----------
+    differences : array_like, shape (n,) or (n, k)
+        One row per scenario: a method's error minus the reference's, per horizon.
+    resamples, seed, level
+        Resamples of the n scenarios (with replacement, drawn by
+        ``numpy.random.default_rng(seed)``: the same resamples for the same n), and the
+        interval's level.
+
+    Returns
+    -------
+    (low, high) : ndarray, shape (k,) (or scalars' arrays of shape () for 1-D input)
+        The (1 − level)/2 and (1 + level)/2 percentiles of the resampled means; NaN for n = 0.
+
+    Examples
+    --------
+    >>> low, high = paired_bootstrap(np.arange(10.0))
+    >>> bool(low < 4.5 < high)
+    True
+    """
+    d = np.asarray(differences, dtype=np.float64)
+    flat = d.ndim == 1
+    d = d.reshape(d.shape[0], -1)
+    n, k = d.shape
+    if n == 0:
+        nan = np.full(k, np.nan)
+        return (nan[0], nan[0]) if flat else (nan, nan.copy())
+    rng = np.random.default_rng(seed)
+    block = max(1, _BOOTSTRAP_BLOCK // max(1, n * k))
+    means = np.empty((resamples, k))
+    for start in range(0, resamples, block):
+        stop = min(resamples, start + block)
+        idx = rng.integers(0, n, size=(stop - start, n))
+        means[start:stop] = d[idx].mean(axis=1)
+    tail = 50.0 * (1.0 - level)
+    low, high = np.percentile(means, [tail, 100.0 - tail], axis=0)
+    return (low[0], high[0]) if flat else (low, high)
+
+
+def common_subset(successes: Mapping[str, Iterable[str]], methods: Sequence[str]) -> list[str]:
+    """The scenario keys on which every one of ``methods`` succeeded, in a stable order.
+
+    ``successes`` maps each method to the keys of its successful rows.
+
+    Examples
+    --------
+    >>> common_subset({"a": ["s1", "s2"], "b": ["s2", "s3"]}, ["a", "b"])
+    ['s2']
+    """
+    if not methods:
+        return []
+    sets = [set(successes.get(m, ())) for m in methods]
+    return sorted(set.intersection(*sets))
+
+
+def _ranking(
+    label: str,
+    keys: Sequence[str],
+    errors: Mapping[str, Mapping[str, FloatArray]],
+    methods: Sequence[str],
+    baselines: Sequence[str],
+) -> dict[str, Any]:
+    """The accuracy table of ``methods`` on the scenarios ``keys`` (every one succeeded)."""
+    n = len(keys)
+    out: dict[str, Any] = {"label": label, "n": n, "best_baseline": [], "methods": {}}
+    if n == 0:
+        return out
+    cte = {m: np.stack([errors[m][k] for k in keys]) for m in methods}
+    h = next(iter(cte.values())).shape[1]
+    best: list[str | None] = []
+    for j in range(h):
+        means = {b: float(cte[b][:, j].mean()) for b in baselines}
+        best.append(min(means, key=lambda b: (means[b], baselines.index(b))) if means else None)
+    out["best_baseline"] = best
+    for m in methods:
+        a = cte[m]
+        entry: dict[str, Any] = {
+            "mean": _floats(a.mean(axis=0)),
+            "median": _floats(np.median(a, axis=0)),
+            "p90": _floats(np.percentile(a, 90, axis=0)),
+            "above": [_f(np.mean(a[:, -1] > t)) for t in MISS_THRESHOLDS],
+            "delta": None,
+        }
+        if all(b is not None for b in best):
+            ref = np.stack([cte[str(b)][:, j] for j, b in enumerate(best)], axis=1)
+            diff = a - ref
+            low, high = paired_bootstrap(diff)
+            entry["delta"] = {
+                "mean": _floats(diff.mean(axis=0)),
+                "low": _floats(low),
+                "high": _floats(high),
+            }
+        out["methods"][m] = entry
+    return out
+
+
+def _rankings(
+    rows: list[dict[str, Any]], order: Sequence[str], n_horizons: int
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The ranking tables (all, by maneuver, by goal fit) and the goal-fit summary."""
+    errors: dict[str, dict[str, FloatArray]] = {m: {} for m in order}
+    successes: dict[str, list[str]] = {m: [] for m in order}
+    keys_of: dict[str, set[str]] = {m: set() for m in order}
+    maneuver: dict[str, str] = {}
+    fit: dict[str, list[float]] = {}
+    candidates: dict[str, int] = {}
+    for r in rows:
+        key, m = r["key"], r["method"]
+        keys_of[m].add(key)
+        maneuver.setdefault(key, r["maneuver"] or "unknown")
+        if r.get("goal_fit") is not None and key not in fit:
+            fit[key] = [np.nan if v is None else float(v) for v in r["goal_fit"]]
+        if r.get("candidates") is not None:
+            candidates.setdefault(key, int(r["candidates"]))
+        if r["success"] and r["cte"] is not None and len(r["cte"]) == n_horizons:
+            a = np.asarray(r["cte"], dtype=float)
+            if np.isfinite(a).all():
+                errors[m][key] = a
+                successes[m].append(key)
+    ranked = [m for m in order if successes[m]]
+    unranked = {m: "no successful row" for m in order if not successes[m] and keys_of[m]}
+    baselines = [m for m in ranked if m in BASELINES]
+    common = common_subset(successes, ranked)
+    all_keys = sorted(set().union(*keys_of.values())) if keys_of else []
+    excluded = {m: len(keys_of[m]) - len(successes[m]) for m in ranked}
+    subsets: dict[str, Any] = {"all": _ranking("all scenarios", common, errors, ranked, baselines)}
+    classes = [c for c in MANEUVERS if any(maneuver[k] == c for k in common)]
+    classes += sorted({maneuver[k] for k in common} - set(MANEUVERS))
+    for c in classes:
+        keys = [k for k in common if maneuver[k] == c]
+        subsets[f"maneuver:{c}"] = _ranking(f"{c}", keys, errors, ranked, baselines)
+    last = len(HORIZONS) - 1
+    fits = [k for k in common if k in fit and fit[k][last] <= FIT_THRESHOLD]
+    misfits = [k for k in common if k in fit and fit[k][last] > FIT_THRESHOLD]
+    subsets["fit:within"] = _ranking(
+        f"goal fit ≤ {FIT_THRESHOLD:g} m at 6 s", fits, errors, ranked, baselines
+    )
+    subsets["fit:beyond"] = _ranking(
+        f"goal fit > {FIT_THRESHOLD:g} m at 6 s", misfits, errors, ranked, baselines
+    )
+    ranking = {
+        "methods": ranked,
+        "unranked": unranked,
+        "baselines": baselines,
+        "scenarios": len(all_keys),
+        "common": len(common),
+        "excluded_by": excluded,
+        "bootstrap": {
+            "resamples": BOOTSTRAP_RESAMPLES,
+            "seed": BOOTSTRAP_SEED,
+            "level": BOOTSTRAP_LEVEL,
+            "kind": "paired percentile bootstrap of the mean difference over scenarios",
+        },
+        "miss_thresholds": list(MISS_THRESHOLDS),
+        "subsets": subsets,
+    }
+    f = np.asarray([fit[k] for k in all_keys if k in fit], dtype=float).reshape(-1, len(HORIZONS))
+    by: dict[str, Any] = {}
+    rank = {c: i for i, c in enumerate(MANEUVERS)}
+    for c in sorted({maneuver[k] for k in fit}, key=lambda c: (rank.get(c, len(rank)), c)):
+        at6 = [fit[k][last] for k in fit if maneuver[k] == c]
+        by[c] = {
+            "count": len(at6),
+            "median": _pct(at6, 50),
+            "within": _f(np.mean(np.asarray(at6) <= FIT_THRESHOLD)) if at6 else None,
+        }
+    counts = list(candidates.values())
+    goal_fit = {
+        "horizons": [float(x) for x in HORIZONS],
+        "count": int(f.shape[0]),
+        "threshold": FIT_THRESHOLD,
+        "mean": [_mean(f[:, j]) for j in range(f.shape[1])],
+        "median": [_pct(f[:, j], 50) for j in range(f.shape[1])],
+        "p90": [_pct(f[:, j], 90) for j in range(f.shape[1])],
+        "within": _f(np.mean(f[:, last] <= FIT_THRESHOLD)) if f.size else None,
+        "by_maneuver": by,
+        "candidates": {
+            "median": _pct(counts, 50),
+            "max": int(max(counts)) if counts else None,
+        },
+    }
+    return ranking, goal_fit
 
 
 def _by_waypoint(gaps: list[list[float]]) -> list[float | None]:
@@ -292,22 +559,54 @@ _AXES = {
 }
 
 
+def _mode_choice(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Spread [ms] of the per-scenario mode choice (one value per scenario)."""
+    per: dict[str, float] = {}
+    how: dict[str, str] = {}
+    for r in rows:
+        if r.get("mode_choice_ns") is not None and r["key"] not in per:
+            per[r["key"]] = r["mode_choice_ns"] * 1e-6
+    for r in rows:
+        if r.get("mode_choice") and r["key"] not in how:
+            how[r["key"]] = str(r["mode_choice"])
+    a = np.asarray(list(per.values()), dtype=float)
+    kinds: dict[str, int] = {}
+    for v in how.values():
+        kinds[v] = kinds.get(v, 0) + 1
+    return {
+        "scenarios": int(a.size),
+        "p50": _pct(a, 50),
+        "p95": _pct(a, 95),
+        "p99": _pct(a, 99),
+        "how": dict(sorted(kinds.items())),
+    }
+
+
 def summarize(
-    results: pa.Table, ablation: pa.Table | None, manifest: Mapping[str, Any]
+    results: pa.Table,
+    ablation: pa.Table | None,
+    manifest: Mapping[str, Any],
+    latency: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The summary of a run (its fields are documented in :mod:`compare.report.schema`)."""
+    """The summary of a run (its fields are documented in :mod:`compare.report.schema`).
+
+    ``latency`` is the run's ``latency.json`` (how the latency pass ran), when there is one.
+    """
     horizons = [float(h) for h in manifest["fingerprint"]["horizons"]]
     n = len(horizons)
     rows = table_rows(results, _SUMMARY_COLUMNS)
+    for r in rows:
+        for c in _SUMMARY_COLUMNS:
+            r.setdefault(c, None)
     order = list(manifest.get("methods", []))
     order += sorted({r["method"] for r in rows} - set(order))
     by_method: dict[str, list[dict[str, Any]]] = {m: [] for m in order}
     for r in rows:
         by_method[r["method"]].append(r)
+    order = [m for m in order if by_method[m]]
     descriptions = manifest.get("descriptions", {})
-    methods = {
-        m: _method_summary(rs, str(descriptions.get(m, "")), n) for m, rs in by_method.items() if rs
-    }
+    methods = {m: _method_summary(by_method[m], str(descriptions.get(m, ""))) for m in order}
+    ranking, fit = _rankings(rows, order, n)
     gaps = {}
     for m, rs in by_method.items():
         g = _gap_summary(rs, n)
@@ -346,6 +645,9 @@ def summarize(
         "machine": dict(manifest.get("machine", {})),
         "versions": dict(manifest.get("versions", {})),
         "methods": methods,
+        "ranking": ranking,
+        "goal_fit": fit,
+        "latency": {"pass": dict(latency or {}), "mode_choice_ms": _mode_choice(rows)},
         "gaps": gaps,
         "ablation": ablation_summary,
     }

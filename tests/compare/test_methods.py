@@ -6,6 +6,7 @@ import enum
 import math
 import types
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pytest
@@ -13,7 +14,7 @@ import pytest
 import formulations
 from compare import methods as M
 from compare.scenario import ActorHistory, LaneGraph, Modes, Scenario
-from us_core import GoalPath
+from us_core import GoalPath, stitch
 from us_core.errors import InputError
 from us_core.tracking import pure_pursuit, retime, speed_profile
 
@@ -139,6 +140,80 @@ def test_mode_choice_follows_the_goal() -> None:
     assert M.METHODS["us_exact"](_scenario(1)).extra["mode"] == 1
 
 
+def test_the_mode_is_chosen_once_per_scenario_and_never_cached(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    calls: list[int] = []
+    real = M.choose_mode
+
+    def counting(*args: Any, **kwargs: Any) -> int:
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(M, "choose_mode", counting)
+    s = _scenario(1)
+    choice = M.choose_scenario_mode(s)
+    assert (choice.mode, choice.how, len(calls)) == (1, "dtw", 1) and choice.time_ns > 0
+    for name in ("learned", "ls3", "us_exact", "us_exact_timed"):
+        state = M.get_method(name).prepare(s, choice=choice)
+        assert (state.mode, state.mode_choice) == (1, "dtw")
+    assert len(calls) == 1  # a given choice is used as it is
+    M.get_method("learned").prepare(s)
+    M.get_method("learned").prepare(s)
+    assert len(calls) == 3  # without one, each prepare chooses again: nothing is cached
+    # The choice is the scenario's, whatever it says: mode 0 on the turning goal.
+    forced = M.get_method("learned").prepare(s, choice=M.ModeChoice(0, "dtw"))
+    assert forced.mode == 0
+    with pytest.raises(M.MethodError, match="mode 5 of 2 modes"):
+        M.get_method("learned").prepare(s, choice=M.ModeChoice(5, "dtw"))
+    single = s.replace(modes=Modes(s.modes.means[:1], s.modes.covariances[:1], np.ones(1)))  # type: ignore[union-attr]
+    assert M.choose_scenario_mode(single).how == "only" and len(calls) == 3
+
+
+@pytest.mark.parametrize("name", ["ballistic", "pp", "learned", "ls3", "us_exact"])
+def test_run_is_solve_then_track(name: str) -> None:
+    method = M.get_method(name)
+    state = method.prepare(_scenario(1))
+    solution = method.solve(state)
+    out = method.run(state)
+    np.testing.assert_array_equal(method.track(state, solution).trajectory, out.trajectory)
+    if method.tracking == "pure_pursuit":
+        np.testing.assert_array_equal(out.trajectory, state.track(solution.path))
+    if name == "ballistic":
+        assert solution.path is None and solution.trajectory is not None
+
+
+def test_us_exact_timed_is_the_stitched_prefix_at_t_dt() -> None:
+    s = _scenario(1)
+    timed = M.get_method("us_exact_timed")
+    state = timed.prepare(s)
+    assert state.trajectory is not None
+    res = stitch(state.trajectory, state.goal, shape=state.shape, method="exact")
+    out = timed.run(state)
+    np.testing.assert_array_equal(out.trajectory, res.prefix)
+    np.testing.assert_array_equal(out.path, res.path)
+    tracked = M.get_method("us_exact").run(state)
+    assert out.objective == tracked.objective
+    assert not np.allclose(out.trajectory, tracked.trajectory)
+
+
+def test_us_exact_timed_goes_on_along_the_path_after_a_short_prefix() -> None:
+    s = _scenario(0)
+    assert s.modes is not None
+    short = Modes(s.modes.means[:, :30], s.modes.covariances[:, :30], s.modes.probabilities)
+    s = s.replace(modes=short)
+    out = M.get_method("us_exact_timed")(s)
+    state = M.get_method("us_exact_timed").prepare(s)
+    assert state.trajectory is not None
+    res = stitch(state.trajectory, state.goal, shape=state.shape, method="exact")
+    np.testing.assert_array_equal(out.trajectory[:30], res.prefix)
+    step = np.hypot(*np.diff(out.trajectory[29:], axis=0).T)
+    last = float(np.hypot(*(res.prefix[-1] - res.prefix[-2])))
+    np.testing.assert_allclose(step, last, rtol=1e-9)  # the prefix's last speed, carried on
+    # ... along the stitched path (the straight goal here): its lateral offset stays small.
+    assert np.abs(out.trajectory[30:, 1]).max() < np.abs(res.prefix[-1, 1]) + 1e-9
+
+
 @pytest.mark.parametrize(("name", "steps"), [("ls1", 10), ("ls3", 30), ("ls5", 50)])
 def test_ls_keeps_n_seconds_of_means_then_the_goal(name: str, steps: int) -> None:
     s = _scenario(1)
@@ -229,25 +304,40 @@ class _Result:
     setup_time: float = 0.0
     solve_time: float = 0.0
 
+    violation: float = 0.0
+
     def residuals(self) -> types.SimpleNamespace:
-        return types.SimpleNamespace(max_violation=lambda: 0.0)
+        over = {"tau_bounds": self.violation} if self.violation > 1e-6 else {}
+        return types.SimpleNamespace(max_violation=lambda: self.violation, violations=lambda: over)
 
 
-def _fake_formulations(status: _Status, path: np.ndarray | None = None) -> types.ModuleType:
+def _fake_formulations(
+    status: _Status,
+    path: np.ndarray | None = None,
+    *,
+    monotone: bool = False,
+    violation: float = 0.0,
+) -> types.ModuleType:
     mod = types.ModuleType("formulations")
     calls: list[dict] = []
 
     def available_backends() -> list[str]:
         return ["osqp", "global"]
 
-    def solve_joint(trajectory, goal, **kwargs):
+    def solve(trajectory, goal, **kwargs):
         calls.append(kwargs)
         if path is None:
             raise RuntimeError("solver exploded")
-        return _Result(path, 12.5, status, 7)
+        return _Result(path, 12.5, status, 7, violation=violation)
+
+    def solve_joint(trajectory, goal, **kwargs):
+        return solve(trajectory, goal, **kwargs)
+
+    def solve_joint_monotone(trajectory, goal, *, monotone=False, **kwargs):
+        return solve(trajectory, goal, monotone=monotone, **kwargs)
 
     mod.available_backends = available_backends  # type: ignore[attr-defined]
-    mod.solve_joint = solve_joint  # type: ignore[attr-defined]
+    mod.solve_joint = solve_joint_monotone if monotone else solve_joint  # type: ignore[attr-defined]
     mod.registry = formulations.registry  # type: ignore[attr-defined]
     mod.calls = calls  # type: ignore[attr-defined]
     return mod
@@ -268,14 +358,54 @@ def test_joint_methods_registered_for_available_backends(monkeypatch: pytest.Mon
     np.testing.assert_array_equal(kwargs["anchor"], bus.position)
 
 
-def test_joint_turn_radius_default_follows_the_back_end() -> None:
-    # The real back-ends: the NLP one (casadi) gets the actor's minimum radius (10 m for a bus).
+def test_joint_programs_say_what_they_solve() -> None:
+    # The real back-ends: only the _r program gets the actor's minimum radius (10 m for a bus).
     bus = _scenario(1, kind="bus")
-    nlp = M.get_method("joint_casadi")(bus)
+    with_radius = M.get_method("joint_casadi_r")
+    nlp = with_radius(bus)
     assert nlp.extra["turn_radius"] == M.LARGE_TURN_RADIUS and nlp.status == "optimal"
-    assert nlp.extra["max_violation"] <= 1e-6
-    qp = M.get_method("joint_osqp")(bus)
-    assert qp.extra["turn_radius"] is None and qp.status == "optimal"
+    audit = with_radius.audit(with_radius.prepare(bus), nlp)
+    assert audit.ok and audit.max_violation is not None and audit.max_violation <= 1e-6
+    assert "turn radius" in with_radius.description and "casadi" in with_radius.description
+    for name in ("joint_casadi", "joint_osqp"):
+        out = M.get_method(name)(bus)
+        assert out.extra["turn_radius"] is None and out.status == "optimal", name
+        assert "turn radius" not in M.get_method(name).description
+    # One table declares them: a name's program decides its back-end and constraints.
+    assert {p.backend for p in M.JOINT_PROGRAMS.values()} >= {"osqp", "casadi", "cvxpy"}
+    assert all(
+        name.endswith("_r") == p.turn_radius and ("_mono" in name) == p.monotone
+        for name, p in M.JOINT_PROGRAMS.items()
+    )
+
+
+def test_monotone_programs_only_where_solve_joint_has_monotone(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    plain = _fake_formulations(_Status.OK, _left_turn())
+    monkeypatch.setattr(M, "formulations", plain)
+    assert not M.monotone_supported()
+    assert "joint_osqp_mono" not in M.method_names()
+    mono = _fake_formulations(_Status.OK, _left_turn(), monotone=True)
+    monkeypatch.setattr(M, "formulations", mono)
+    assert M.monotone_supported() and "joint_osqp_mono" in M.method_names()
+    # casadi is not installed in the fake: its programs are not registered.
+    assert "joint_casadi_mono_r" not in M.method_names()
+    M.get_method("joint_osqp_mono")(_scenario(1))
+    assert mono.calls[-1]["monotone"] is True and mono.calls[-1]["backend"] == "osqp"
+    M.get_method("joint_osqp")(_scenario(1))
+    assert mono.calls[-1]["monotone"] is False  # the plain program never asks for it
+
+
+def test_a_result_over_tolerance_fails_its_audit(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(M, "formulations", _fake_formulations(_Status.OK, _left_turn()))
+    method = M.get_method("joint_osqp")
+    state = method.prepare(_scenario(1))
+    assert method.audit(state, method.run(state)).ok
+    bad = _fake_formulations(_Status.OK, _left_turn(), violation=0.3)
+    monkeypatch.setattr(M, "formulations", bad)
+    audit = method.audit(state, method.run(state))
+    assert not audit.ok and audit.max_violation == 0.3 and audit.violations == {"tau_bounds": 0.3}
 
 
 def test_joint_failures_are_method_errors(monkeypatch: pytest.MonkeyPatch) -> None:

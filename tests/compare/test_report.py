@@ -38,7 +38,13 @@ def run_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
         lambda0=(0.3, 0.55), alpha=(0.3, 0.5, 0.7), smoothness=(0.0, 1.0), turn_radius=(None,)
     )
     cfg = R.RunConfig(
-        methods=METHODS, repeats=3, warmup=1, ablation=grid, global_limit=0, chunk_size=2
+        methods=METHODS,
+        repeats=3,
+        warmup=1,
+        latency_budget=10.0,
+        ablation=grid,
+        global_limit=0,
+        chunk_size=2,
     )
     R.run(scenarios, out, cfg, progress=False)
     Rep.write_report(out)
@@ -70,11 +76,13 @@ def test_the_validator_rejects_what_the_schema_forbids(run_dir: Path) -> None:
     with pytest.raises(ValueError, match="summary: missing required 'methods'"):
         Rep.validate_summary(bad)
     bad = copy.deepcopy(good)
-    bad["methods"]["pp"]["latency_ms"]["p50"] = "fast"
-    with pytest.raises(ValueError, match=r"summary.methods.pp.latency_ms.p50: expected number"):
+    bad["methods"]["pp"]["latency_ms"]["tracking"]["p50"] = "fast"
+    with pytest.raises(
+        ValueError, match=r"summary.methods.pp.latency_ms.tracking.p50: expected number"
+    ):
         Rep.validate_summary(bad)
     bad = copy.deepcopy(good)
-    bad["methods"]["pp"]["cte"]["all"]["surprise"] = 1
+    bad["ranking"]["subsets"]["all"]["methods"]["pp"]["surprise"] = 1
     with pytest.raises(ValueError, match="unexpected property 'surprise'"):
         Rep.validate_summary(bad)
     bad = copy.deepcopy(good)
@@ -91,21 +99,38 @@ def test_summary_numbers_recomputed_from_the_results(run_dir: Path) -> None:
     summary = _summary(run_dir)
     rows = pq.read_table(run_dir / "results.parquet").to_pylist()
     assert len(rows) == 5 * len(METHODS)
-    for m in METHODS:
-        mine = [r for r in rows if r["method"] == m]
-        s = summary["methods"][m]
-        cte = np.array([r["cte"] for r in mine if r["cte"] is not None])
-        np.testing.assert_allclose(s["cte"]["all"]["mean"], cte.mean(axis=0), rtol=1e-12)
-        np.testing.assert_allclose(s["cte"]["all"]["median"], np.median(cte, axis=0), rtol=1e-12)
-        left = np.array([r["cte"] for r in mine if r["maneuver"] == "left"])
-        np.testing.assert_allclose(
-            s["cte"]["by_maneuver"]["left"]["mean"], left.mean(axis=0), rtol=1e-12
+    ranked = summary["ranking"]["subsets"]["all"]
+    common = sorted(
+        set.intersection(
+            *({r["key"] for r in rows if r["method"] == m and r["success"]} for m in METHODS)
         )
-        lat = np.concatenate([r["latency_ns"] for r in mine]) * 1e-6
-        assert s["latency_ms"]["samples"] == lat.size == 5 * 3
-        for q in (50, 95, 99):
-            assert s["latency_ms"][f"p{q}"] == pytest.approx(np.percentile(lat, q), rel=1e-12)
-        assert s["success_rate"] == sum(r["success"] for r in mine) / len(mine)
+    )
+    assert ranked["n"] == len(common) == 5
+    for m in METHODS:
+        mine = {r["key"]: r for r in rows if r["method"] == m}
+        s = summary["methods"][m]
+        cte = np.array([mine[k]["cte"] for k in common])
+        np.testing.assert_allclose(ranked["methods"][m]["mean"], cte.mean(axis=0), rtol=1e-12)
+        np.testing.assert_allclose(ranked["methods"][m]["median"], np.median(cte, axis=0))
+        np.testing.assert_allclose(ranked["methods"][m]["p90"], np.percentile(cte, 90, axis=0))
+        left = np.array([mine[k]["cte"] for k in common if mine[k]["maneuver"] == "left"])
+        np.testing.assert_allclose(
+            summary["ranking"]["subsets"]["maneuver:left"]["methods"][m]["mean"],
+            left.mean(axis=0),
+            rtol=1e-12,
+        )
+        parts = {
+            "total": "latency_ns",
+            "method": "method_ns",
+            "tracking": "track_ns",
+        }
+        for part, column in parts.items():
+            lat = np.concatenate([r[column] for r in mine.values()]) * 1e-6
+            assert s["latency_ms"]["samples"] == lat.size == 5 * 3
+            for q in (50, 95, 99):
+                got = s["latency_ms"][part][f"p{q}"]
+                assert got == pytest.approx(np.percentile(lat, q), rel=1e-12)
+        assert s["success_rate"] == sum(r["success"] for r in mine.values()) / len(mine)
     gap = summary["gaps"]["us_alternating"]
     alt = [r for r in rows if r["method"] == "us_alternating"]
     assert gap["compared"] == 5
@@ -189,7 +214,8 @@ def test_report_re_renders_from_the_results(run_dir: Path, tmp_path: Path) -> No
     shutil.rmtree(copy_dir / "figures")
     shutil.rmtree(copy_dir / "parts")  # only results.parquet and ablation.parquet are left
     paths = Rep.write_report(copy_dir)
-    assert paths["html"].is_file() and len([k for k in paths if k.startswith("figures/")]) == 6
+    drawn = [k for k in paths if k.startswith("figures/")]
+    assert paths["html"].is_file() and len(drawn) == len(Rep.FIGURES)
     a, b = _summary(run_dir), _summary(copy_dir)
     a.pop("generated"), b.pop("generated")
     assert a == b
