@@ -192,6 +192,181 @@ def test_bad_arguments_are_named():
         candidate_goal_paths(LaneGraph({}), [0.0, 0.0], 0.0, min_length=10)
 
 
+# ---------------------------------------------------------------------------------------------
+# Lane changes
+# ---------------------------------------------------------------------------------------------
+
+
+def _two_lanes(gap: float = 4.0, **changes: list[str]) -> LaneGraph:
+    """Lanes a (y = 0) and b (y = gap), both along +x from 0 to 200 m."""
+    x = np.linspace(0.0, 200.0, 41)
+    lanes = {"a": np.c_[x, np.zeros_like(x)], "b": np.c_[x, np.full_like(x, gap)]}
+    return LaneGraph(lanes, {}, changes)
+
+
+def test_a_lane_change_blends_into_the_neighbour():
+    g = _two_lanes(a=["b"])
+    paths = candidate_goal_paths(g, [20.0, 0.0], 0.0, min_length=70.0)
+    assert len(paths) == 2  # lane a, then the change to b (b is 4 m away: no start lane)
+    stay, change = paths
+    np.testing.assert_allclose(stay[[0, -1]], [[15.0, 0.0], [200.0, 0.0]])
+    # Starts 5 m behind the actor on lane a, ends on lane b.
+    np.testing.assert_allclose(change[0], [15.0, 0.0])
+    assert project_polyline(change, [20.0, 0.0]).arcs[0] == pytest.approx(5.0, abs=1e-9)
+    np.testing.assert_allclose(change[-1], [200.0, 4.0])
+    # Second computation: over the change length max(10, 70 / 2) = 35 m the offset is
+    # 4·w(u), w(u) = 3u² − 2u³ of the way u = (x − 20) / 35.
+    x = np.array([20.0, 27.0, 37.5, 48.0, 55.0, 90.0])
+    u = np.clip((x - 20.0) / 35.0, 0.0, 1.0)
+    along = shapely.LineString(change)
+    ys = [shapely.intersection(along, shapely.LineString([(v, -1), (v, 5)])).y for v in x]
+    np.testing.assert_allclose(ys, 4.0 * (3.0 - 2.0 * u) * u * u, atol=1e-9)
+    assert (np.diff(change[:, 1]) >= -1e-12).all() and (np.diff(change[:, 0]) > 0).all()
+    shorter = candidate_goal_paths(g, [20.0, 0.0], 0.0, min_length=70.0, lane_change_length=10)
+    assert shapely.LineString(shorter[1]).distance(shapely.Point(30.0, 4.0)) < 1e-9
+
+
+@pytest.mark.parametrize(
+    ("graph", "position", "options"),
+    [
+        (_two_lanes(), [20.0, 0.0], {}),  # the map allows none
+        (_two_lanes(a=["b"]), [20.0, 0.0], {"max_lane_changes": 0}),
+        (_two_lanes(3.0, a=["b"]), [20.0, 0.0], {}),  # b is a start lane: its own path
+    ],
+)
+def test_no_lane_change_where_the_map_or_the_gates_give_none(graph, position, options):
+    paths = candidate_goal_paths(graph, position, 0.0, min_length=70.0, **options)
+    gap = graph.centerlines["b"][0, 1]
+    assert len(paths) == (2 if gap < 3.5 else 1)
+    assert all(abs(p[-1, 1] - p[0, 1]) < 1e-9 for p in paths)  # nobody crosses lanes
+
+
+def test_a_neighbour_the_other_way_is_no_lane_change():
+    g = _two_lanes(a=["b"])
+    back = LaneGraph({"a": g.centerlines["a"], "b": g.centerlines["b"][::-1]}, {}, {"a": ["b"]})
+    assert len(candidate_goal_paths(g, [20.0, 0.0], 0.0, min_length=70.0)) == 2
+    assert len(candidate_goal_paths(back, [20.0, 0.0], 0.0, min_length=70.0)) == 1
+
+
+def test_lane_changes_are_bounded_and_follow_the_neighbours_branches():
+    x = np.linspace(0.0, 100.0, 21)
+    lanes = {"a": np.c_[x, np.zeros_like(x)]}
+    succ: dict[str, list[str]] = {}
+    for k, y in enumerate((4.0, -4.0)):  # a neighbour each side, each forking in three
+        name = f"n{k}"
+        lanes[name] = np.c_[x, np.full_like(x, y)]
+        succ[name] = []
+        for j, turn in enumerate((-0.3, 0.0, 0.3)):
+            tail = np.c_[100.0 + x, y + np.tan(turn) * x]
+            lanes[f"{name}.{j}"] = tail
+            succ[name].append(f"{name}.{j}")
+    g = LaneGraph(lanes, succ, {"a": ["n0", "n1"]})
+    every = candidate_goal_paths(g, [10.0, 0.0], 0.0, min_length=150.0, max_lane_changes=10)
+    assert len(every) == 1 + 6
+    ends = {tuple(np.round(p[-1], 6)) for p in every[1:]}
+    assert len(ends) == 6  # each branch of each neighbour once
+    some = candidate_goal_paths(g, [10.0, 0.0], 0.0, min_length=150.0)
+    assert len(some) == 1 + 4  # MAX_LANE_CHANGES
+    for p, q in zip(some, every, strict=False):
+        np.testing.assert_array_equal(p, q)
+
+
+def test_a_lane_change_can_begin_on_the_next_lane():
+    # The relation holds on a2 only, which begins 10 m ahead of the actor (within 35 m).
+    a1 = np.array([[0.0, 0.0], [30.0, 0.0]])
+    a2 = np.array([[30.0, 0.0], [200.0, 0.0]])
+    b = np.array([[30.0, 4.0], [200.0, 4.0]])
+    g = LaneGraph({"a1": a1, "a2": a2, "b": b}, {"a1": ["a2"]}, {"a2": ["b"]})
+    paths = candidate_goal_paths(g, [20.0, 0.0], 0.0, min_length=70.0)
+    assert len(paths) == 2
+    np.testing.assert_allclose(paths[1][[0, -1]], [[15.0, 0.0], [200.0, 4.0]])
+    far = candidate_goal_paths(g, [20.0, 0.0], 0.0, min_length=70.0, lane_change_length=5.0)
+    assert len(far) == 1  # a2 begins beyond a 5 m change
+
+
+def test_lane_changes_survive_the_file_format(tmp_path):
+    from compare.scenario import load_scenarios, save_scenarios
+
+    g = _two_lanes(a=["b"], b=["a"])
+    s = _scenario_on(g)
+    (back,) = load_scenarios(save_scenarios(tmp_path / "s.npz", [s]))
+    assert dict(back.lanes.lane_changes) == {"a": ["b"], "b": ["a"]}
+
+
+def _scenario_on(lanes: LaneGraph) -> Scenario:
+    t = np.arange(1, 61) * 0.1
+    return Scenario(
+        "lc",
+        "a",
+        "synthetic",
+        ActorHistory(
+            np.c_[np.linspace(-20.0, 0.0, 21) + 20.0, np.zeros(21)],
+            np.zeros(21),
+            np.full(21, 10.0),
+            np.zeros(21),
+            np.zeros(21),
+        ),
+        np.c_[20.0 + 10.0 * t, np.zeros(60)],
+        lanes,
+        [],
+    )
+
+
+@pytest.fixture(scope="module")
+def av2_left_log(shared_data):
+    from compare.loaders import load_av2
+
+    return load_av2(shared_data / "av2" / "sensor" / "val" / "7fab2350-7eaf-3b7e-a39d-6937a4c1bede")
+
+
+def test_av2_lane_changes_follow_the_markings(shared_data):
+    import json
+
+    from compare.loaders import read_av2_map
+    from compare.loaders.av2 import CROSSABLE_MARKS
+
+    for path in sorted((shared_data / "av2").rglob("log_map_archive_*.json")):
+        lanes = read_av2_map(path)
+        raw = json.loads(path.read_text())["lane_segments"]
+        raw = raw if isinstance(raw, dict) else {str(x["id"]): x for x in raw}
+        assert lanes.lane_changes, path.name  # every sample map allows some
+        for lane, near in lanes.lane_changes.items():
+            seg = raw[lane]
+            for other in near:
+                side = "left" if str(seg.get("left_neighbor_id")) == other else "right"
+                assert str(seg[f"{side}_neighbor_id"]) == other
+                mark = seg[f"{side}_lane_mark_type"]
+                assert mark in CROSSABLE_MARKS or (mark == "NONE" and not seg["is_intersection"])
+                # A neighbour lies beside the lane: its centreline 2–6 m from the lane's middle.
+                line = lanes.centerlines[lane]
+                mid = line[len(line) // 2]
+                d = shapely.distance(
+                    shapely.LineString(lanes.centerlines[other]), shapely.Point(mid)
+                )
+                assert 1.5 < d < 6.5, (lane, other, d)
+
+
+def test_av2_oracle_takes_the_lane_change_the_driver_made(av2_left_log):
+    scenarios, _ = av2_left_log
+    by_key = {s.key: s for s in scenarios}
+    s = by_key["7fab2350-7eaf-3b7e-a39d-6937a4c1bede@25/cd7bdca6-7602-4cf9-a16e-ba135684c5f2"]
+    h = s.history
+    length = goal_length(float(h.speed[-1]), float(h.acceleration[-1]))
+    lanes_only = candidate_goal_paths(
+        s.lanes, h.xy[-1], float(h.heading[-1]), min_length=length, max_lane_changes=0
+    )
+    assert len(s.candidates) > len(lanes_only) and s.goal_index >= len(lanes_only)
+
+    def fit(path):  # the ground truth at 6 s to the path
+        return shapely.distance(shapely.LineString(path), shapely.Point(s.future[-1]))
+
+    assert fit(s.candidates[s.goal_index]) < 0.5 < 2.5 < min(fit(p) for p in lanes_only)
+    from compare.lanes import MAX_CANDIDATES, MAX_LANE_CHANGES
+
+    for other in scenarios:  # bounded: few candidates anywhere
+        assert len(other.candidates) <= MAX_CANDIDATES + MAX_LANE_CHANGES
+
+
 def test_goal_length_closed_form():
     assert goal_length(10.0) == 70.0
     assert goal_length(10.0, 1.5) == pytest.approx(6 * 13.0 + 10)
