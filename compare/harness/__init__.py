@@ -4,7 +4,9 @@ This package holds the run and what it writes; the methods, the metrics and the 
 in the rest of :mod:`compare`, the report that reads a run in :mod:`compare.report`.
 
 - :mod:`~compare.harness.config`: :class:`RunConfig` and :class:`AblationGrid`, the settings;
-- :mod:`~compare.harness.timing`: one timed row (prepare, warm-up, repeats, first call);
+- :mod:`~compare.harness.timing`: a method's row (mode choice once per scenario, prepare, run,
+  audit, goal fit) and the latency pass (the method and its tracking timed apart, first calls
+  apart, in one process of its own);
 - :mod:`~compare.harness.references`: the gaps to the exact optimum and the global MIQP;
 - :mod:`~compare.harness.ablation`: the parameter grids, one row per cell;
 - :mod:`~compare.harness.store`: the schemas, the parts, the manifest, resuming, gathering;

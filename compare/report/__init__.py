@@ -10,10 +10,12 @@ and the gathered parts, never the code that ran them) and writes
   :mod:`compare.report.schema` (:data:`SCHEMA`, checked by :func:`validate_summary` before it is
   written);
 - ``figures/*.png`` (:mod:`compare.report.figures`) — cross-track error against horizon per
-  method (all scenarios, left turns, right turns: the paper's Figures 3a and 4), the (λ0, α)
-  ablation heat map (Figure 3b) and the (w_smooth, R) one, latency distributions per method,
-  the objective-gap histogram and case-study panels (lanes, the learned trajectory with its
-  1σ / 2σ ellipses, PP, US, joint, ground truth: Figure 5);
+  method on the scenarios where every method succeeded (all, left turns, right turns: the
+  paper's Figures 3a and 4), the goal fit (how far the ground truth runs from the goal path),
+  the (λ0, α) ablation heat map (Figure 3b) and the (w_smooth, R) one, latency distributions
+  per method (the method, its tracking and their sum), the objective-gap histogram and
+  case-study panels (lanes, the learned trajectory with its 1σ / 2σ ellipses, PP, US, joint,
+  ground truth: Figure 5);
 - ``report.html`` — self-contained (figures embedded as base64 PNG) — and ``report.md``
   (:mod:`compare.report.render`).
 

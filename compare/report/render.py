@@ -406,7 +406,9 @@ def _about(summary: Mapping[str, Any], manifest: Mapping[str, Any]) -> list[tupl
     radius = settings.get("turn_radius")
     skipped = f"; loader skipped: {d['skipped']}" if d.get("skipped") else ""
     radius_text = (
-        "the actor's (5 m / 10 m) where the back-end handles one" if radius is None else radius
+        "the actor's (5 m / 10 m) in the programs with one (the _r methods)"
+        if radius is None
+        else f"{radius:g} m in the programs with one (the _r methods)"
     )
     maneuvers = ", ".join(f"{k} {v}" for k, v in d["maneuvers"].items())
     return [
@@ -464,7 +466,8 @@ body { font-family: system-ui, -apple-system, Segoe UI, Roboto, sans-serif; marg
 h1 { font-size: 1.6em; } h2 { margin-top: 1.8em; border-bottom: 1px solid #ddd; }
 table { border-collapse: collapse; margin: 0.8em 0; font-size: 0.9em; }
 th, td { border: 1px solid #ddd; padding: 3px 8px; text-align: right; }
-th:first-child, td:first-child, .desc th, .desc td { text-align: left; }
+th:first-child, td:first-child, .t-caches td, .t-errors td, .t-methods td:nth-child(3) {
+  text-align: left; }
 th { background: #f4f4f4; }
 dl { display: grid; grid-template-columns: max-content auto; gap: 4px 16px; }
 dt { font-weight: 600; } dd { margin: 0; }
@@ -517,7 +520,7 @@ def _html(summary: Mapping[str, Any], manifest: Mapping[str, Any], figures: Sequ
         "gaps": ["objective_gap.png"],
     }
     for tid, title, head, rows in tables:
-        parts.append(f'<h2 id="{tid}">{e(title)}</h2><table><tr>')
+        parts.append(f'<h2 id="{tid}">{e(title)}</h2><table class="t-{tid}"><tr>')
         parts += [f"<th>{e(x)}</th>" for x in head]
         parts.append("</tr>")
         for r in rows:
