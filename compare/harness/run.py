@@ -57,7 +57,14 @@ from compare.harness import executors, store
 from compare.harness.ablation import ablation_rows
 from compare.harness.config import RunConfig
 from compare.harness.references import alternating_gap, global_gap, global_indices
-from compare.harness.timing import WORKER, error_row, message, method_row
+from compare.harness.timing import (
+    WORKER,
+    error_row,
+    latency_pass,
+    message,
+    method_row,
+    mode_choice,
+)
 from compare.lanes import assign_goals
 from compare.methods import Method, Prepared, registry
 from compare.scenario import Scenario, load_scenarios, save_scenarios
@@ -427,6 +434,7 @@ def _scenario_rows(
     """The rows of the methods ``names`` on ``s``; and those that ran, with their states."""
     rows: list[dict[str, Any]] = []
     ran: list[tuple[dict[str, Any], Prepared | None]] = []
+    choice = mode_choice(s)  # once per scenario, outside every method's timer
     for name in names:
         executors.check_stop()  # an interrupted serial run stops between methods
         method = available.get(name)
@@ -434,7 +442,7 @@ def _scenario_rows(
             rows.append(error_row(index, s, name, f"method {name!r} is not available here"))
             continue
         try:
-            row, state = method_row(index, s, method, cfg)
+            row, state = method_row(index, s, method, cfg, choice=choice)
             if name == "us_alternating" and cfg.gaps and state is not None:
                 if row["status"] != store.ERROR:
                     alternating_gap(row, state, s, cfg)
@@ -700,6 +708,7 @@ def run(
             progress=progress,
             callback=callback,
         )
+    latency_pass(out, items_in, names, cfg, progress=progress)  # alone: the pool is shut down
     rows, errors = store.gather(out)
     if lost:
         raise HarnessError(
