@@ -67,7 +67,9 @@ Examples
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -78,7 +80,17 @@ from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, Stitch
 from us_core.geometry import project
 from us_core.solvers import closed_form
 
-__all__ = ["MonotoneSolution", "monotone_exact", "segment_quadratics", "solve_monotone"]
+__all__ = [
+    "USE_NUMBA",
+    "MonotoneSolution",
+    "Ordered",
+    "anchor_position",
+    "dynamic_program",
+    "monotone_exact",
+    "ordered_projection",
+    "segment_quadratics",
+    "solve_monotone",
+]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -137,6 +149,26 @@ def _least(p: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     return v, c0 + v * (c1 + c2 * v), dlo
 
 
+def _quadratics(
+    w00: FloatArray,
+    w01: FloatArray,
+    w11: FloatArray,
+    centres: FloatArray,
+    starts: FloatArray,
+    vectors: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """c0, c1, c2 (H, K) of (a_k + τd_k − c_t)ᵀW_t(a_k + τd_k − c_t) for W_t given by (H, 1)."""
+    dx, dy = vectors.T  # (K,)
+    ex = starts[:, 0] - centres[:, :1]  # (H, K)
+    ey = starts[:, 1] - centres[:, 1:]
+    wdx = w00 * dx + w01 * dy
+    wdy = w01 * dx + w11 * dy
+    c2 = dx * wdx + dy * wdy
+    c1 = 2.0 * (ex * wdx + ey * wdy)
+    c0 = w00 * ex * ex + 2.0 * w01 * ex * ey + w11 * ey * ey
+    return c0, c1, c2
+
+
 def segment_quadratics(problem: JointProblem) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Coefficients of h_t on every segment in τ, local frame: c0, c1, c2 of shape (H, K).
 
@@ -151,16 +183,8 @@ def segment_quadratics(problem: JointProblem) -> tuple[FloatArray, FloatArray, F
     m01 = 0.5 * lam * (cov[:, 0, 1:] + cov[:, 1, :1])
     scale = lam / (m00 * m11 - m01 * m01)
     w00, w01, w11 = scale * m11, -scale * m01, scale * m00
-    dx, dy = problem.goal.vectors.T  # (K,)
     starts = problem.goal.starts - problem.origin
-    ex = starts[:, 0] - problem.means[:, :1]  # (H, K)
-    ey = starts[:, 1] - problem.means[:, 1:]
-    wdx = w00 * dx + w01 * dy
-    wdy = w01 * dx + w11 * dy
-    c2 = dx * wdx + dy * wdy
-    c1 = 2.0 * (ex * wdx + ey * wdy)
-    c0 = w00 * ex * ex + 2.0 * w01 * ex * ey + w11 * ey * ey
-    return c0, c1, c2
+    return _quadratics(w00, w01, w11, problem.means, starts, problem.goal.vectors)
 
 
 def _prefix_min(seg: IntArray, p: FloatArray) -> tuple[IntArray, FloatArray, FloatArray]:
@@ -258,6 +282,170 @@ def _check_problem(problem: object) -> JointProblem:
     return problem
 
 
+def anchor_position(goal: GoalPath, anchor: FloatArray | None) -> tuple[int, float, float | None]:
+    """Where the order starts: (k_0, τ_0, σ_0) of Π_G(y_0), or (0, 0, None) without an anchor.
+
+    σ_0 is the Euclidean projection's arc (ties to the smallest arc); a projection onto an
+    interior vertex is reported on the later segment with τ_0 = 0 (the convention of the goal
+    points), so an assignment is in order exactly when k_1 ≥ k_0.
+    """
+    if anchor is None:
+        return 0, 0.0, None
+    proj = project(goal, anchor)
+    k0, tau0 = int(proj.segments[0]), float(proj.taus[0])
+    if tau0 >= 1.0 and k0 < goal.num_segments - 1:
+        k0, tau0 = k0 + 1, 0.0
+    return k0, tau0, float(proj.arcs[0])
+
+
+def _stages_numpy(
+    coef: FloatArray, k0: int, tau0: float
+) -> tuple[IntArray, FloatArray, float, IntArray]:
+    """The dynamic program on h_t given by ``coef`` (H, 3, K): σ_t (as k_t, τ_t), min J, pieces.
+
+    The order starts at (k_0, τ_0) with τ_0 < 1. ``pieces`` (H,) counts the pieces of V_t.
+    """
+    h, _, nseg = coef.shape
+    seg = np.arange(k0, nseg, dtype=np.int64)
+    p = np.vstack((np.zeros(seg.shape[0]), np.ones(seg.shape[0]), coef[0][:, k0:]))
+    p[0, 0] = tau0
+    stage_segs, stage_marks = [seg], []
+    for t in range(1, h):
+        seg, p, marks = _prefix_min(seg, p)
+        p[2:] += coef[t][:, seg]
+        stage_segs.append(seg)
+        stage_marks.append(marks)
+    v, m, _ = _least(p)
+    i = int(np.argmin(m))
+    k, tau, value = int(seg[i]), float(v[i]), float(m[i])
+    segs = np.empty(h, dtype=np.int64)
+    taus = np.empty(h)
+    segs[-1], taus[-1] = k, tau
+    for t in range(h - 1, 0, -1):
+        rec, rec_tau, src = stage_marks[t - 1][:, i]
+        if rec >= 0.0:
+            i = int(rec)
+            k, tau = int(stage_segs[t - 1][i]), float(rec_tau)
+        else:
+            i = int(src)
+        segs[t - 1], taus[t - 1] = k, tau
+    counts = np.array([s.shape[0] for s in stage_segs], dtype=np.int64)
+    return segs, taus, value, counts
+
+
+def _load_numba() -> Any:
+    """The compiled stages (:mod:`formulations._monotone_numba`), or None.
+
+    None when numba is missing or ``US_CORE_DISABLE_NUMBA`` is set (as in ``us_core``).
+    """
+    if os.environ.get("US_CORE_DISABLE_NUMBA", "") not in ("", "0"):
+        return None
+    try:
+        from formulations import _monotone_numba
+    except ImportError:
+        return None
+    return _monotone_numba
+
+
+_NB = _load_numba()
+#: True when the dynamic program runs compiled (numba installed and not disabled by
+#: ``US_CORE_DISABLE_NUMBA=1``); both paths give the same numbers to rounding.
+USE_NUMBA: bool = _NB is not None
+
+
+@dataclass(frozen=True, eq=False)
+class Ordered:
+    """The least monotone choice of goal points for per-segment quadratics h_t (world coords).
+
+    ``segments`` non-decreasing, ``taus`` non-decreasing within a segment, a point on an
+    interior vertex on the later segment with τ = 0; ``value`` is min Σ h_t(σ_t) as the
+    program computed it; ``counts`` (H,) the pieces of each stage.
+    """
+
+    segments: IntArray
+    taus: FloatArray
+    arcs: FloatArray
+    value: float
+    counts: IntArray
+
+
+def dynamic_program(
+    goal: GoalPath, coef: FloatArray, anchor: tuple[int, float, float | None]
+) -> Ordered:
+    """Minimise Σ_t h_t(σ_t) over σ_0 ≤ σ_1 ≤ … ≤ σ_H exactly (the module docstring).
+
+    Parameters
+    ----------
+    goal : GoalPath
+    coef : (H, 3, K)
+        c0, c1, c2 of h_t(a_k + τd_k) = c0 + c1·τ + c2·τ² on every segment (c2 ≥ 0).
+    anchor : (k_0, τ_0, σ_0)
+        From :func:`anchor_position`.
+    """
+    nseg = goal.num_segments
+    h = coef.shape[0]
+    k0, tau0, _ = anchor
+    if tau0 >= 1.0:
+        # σ_0 is the path's end: the only monotone choice is σ_t = L for every waypoint.
+        segs = np.full(h, nseg - 1, dtype=np.int64)
+        taus = np.ones(h)
+        counts = np.ones(h, dtype=np.int64)
+        value = float(coef[:, :, -1].sum())
+    elif USE_NUMBA and _NB is not None:
+        segs, taus, value, counts = _NB.stages(np.ascontiguousarray(coef), k0, tau0)
+    else:
+        segs, taus, value, counts = _stages_numpy(coef, k0, tau0)
+    # A point on an interior vertex goes to the later segment (τ = 0).
+    at_end = (taus >= 1.0) & (segs < nseg - 1)
+    segs = np.where(at_end, segs + 1, segs)
+    taus = np.where(at_end, 0.0, np.clip(taus, 0.0, 1.0))
+    arcs = goal.arcs[segs] + taus * goal.lengths[segs]
+    return Ordered(segs, taus, arcs, float(value), counts)
+
+
+def ordered_projection(
+    goal: GoalPath,
+    prefix: FloatArray,
+    lambdas: FloatArray,
+    anchor: tuple[int, float, float | None],
+) -> Ordered:
+    """The goal points in order that are least in Σ_t λ_t‖y_t − g_t‖² for a fixed prefix.
+
+    With y fixed, J's goal part under monotone progress is this program: h_t(σ) =
+    λ_t‖y_t − G(σ)‖², the same dynamic program with W_t = λ_tI around y_t. It is the
+    reassignment of the joint program under monotone progress: the current goal points are
+    one monotone choice, so the least one never raises J. ``prefix`` in world coordinates.
+    """
+    lam = np.asarray(lambdas, dtype=float)[:, None]
+    zero = np.zeros_like(lam)
+    coef = _quadratics(lam, zero, lam, np.asarray(prefix, dtype=float), goal.starts, goal.vectors)
+    return dynamic_program(goal, np.stack(coef, axis=1), anchor)
+
+
+def _solve(problem: JointProblem) -> MonotoneSolution:
+    """:func:`solve_monotone` without the checks (smoothness and turn radius are ignored)."""
+    goal = problem.goal
+    coef = np.stack(segment_quadratics(problem), axis=1)  # (H, 3, K)
+    anchor = anchor_position(goal, problem.anchor)
+    ordered = dynamic_program(goal, coef, anchor)
+    segs, taus = ordered.segments, ordered.taus
+    goal_local = problem.goal_points_local(segs, taus)
+    prefix_local = closed_form(problem.means, problem.covariances, problem.lambdas, goal_local)
+    j = objective(prefix_local, goal_local, problem.means, problem.precisions, problem.lambdas)
+    return MonotoneSolution(
+        prefix=prefix_local + problem.origin,
+        goal_points=goal_local + problem.origin,
+        segments=segs,
+        taus=taus,
+        arcs=ordered.arcs,
+        objective=j,
+        dp_objective=ordered.value,
+        anchor_arc=anchor[2],
+        pieces=int(ordered.counts.sum()),
+        max_pieces=int(ordered.counts.max()),
+    )
+
+
 def solve_monotone(problem: JointProblem) -> MonotoneSolution:
     """Exact minimiser of J over monotone goal points (see the module docstring).
 
@@ -275,73 +463,7 @@ def solve_monotone(problem: JointProblem) -> MonotoneSolution:
     InputError
         ``problem`` is not a :class:`JointProblem`, or has a smoothness weight or a turn radius.
     """
-    problem = _check_problem(problem)
-    goal = problem.goal
-    nseg = goal.num_segments
-    h = problem.horizon
-    coef = np.stack(segment_quadratics(problem), axis=1)  # (H, 3, K)
-
-    anchor_arc = None
-    k0, tau0 = 0, 0.0
-    if problem.anchor is not None:
-        proj = project(goal, problem.anchor)
-        anchor_arc = float(proj.arcs[0])
-        k0, tau0 = int(proj.segments[0]), float(proj.taus[0])
-        if tau0 >= 1.0 and k0 < nseg - 1:
-            k0, tau0 = k0 + 1, 0.0
-
-    segs = np.empty(h, dtype=np.int64)
-    taus = np.empty(h)
-    if tau0 >= 1.0:
-        # σ_0 is the path's end: the only monotone choice is σ_t = L for every waypoint.
-        segs[:] = nseg - 1
-        taus[:] = 1.0
-        counts = [1] * h
-        dp_value = float(coef[:, :, -1].sum())
-    else:
-        seg = np.arange(k0, nseg, dtype=np.int64)
-        p = np.vstack((np.zeros(seg.shape[0]), np.ones(seg.shape[0]), coef[0][:, k0:]))
-        p[0, 0] = tau0
-        stage_segs, stage_marks = [seg], []
-        for t in range(1, h):
-            seg, p, marks = _prefix_min(seg, p)
-            p[2:] += coef[t][:, seg]
-            stage_segs.append(seg)
-            stage_marks.append(marks)
-        v, m, _ = _least(p)
-        i = int(np.argmin(m))
-        k, tau, dp_value = int(seg[i]), float(v[i]), float(m[i])
-        segs[-1], taus[-1] = k, tau
-        for t in range(h - 1, 0, -1):
-            rec, rec_tau, src = stage_marks[t - 1][:, i]
-            if rec >= 0.0:
-                i = int(rec)
-                k, tau = int(stage_segs[t - 1][i]), float(rec_tau)
-            else:
-                i = int(src)
-            segs[t - 1], taus[t - 1] = k, tau
-        counts = [s.shape[0] for s in stage_segs]
-
-    # A point on an interior vertex goes to the later segment (τ = 0).
-    at_end = (taus >= 1.0) & (segs < nseg - 1)
-    segs = np.where(at_end, segs + 1, segs)
-    taus = np.where(at_end, 0.0, np.clip(taus, 0.0, 1.0))
-    arcs = goal.arcs[segs] + taus * goal.lengths[segs]
-    goal_local = problem.goal_points_local(segs, taus)
-    prefix_local = closed_form(problem.means, problem.covariances, problem.lambdas, goal_local)
-    j = objective(prefix_local, goal_local, problem.means, problem.precisions, problem.lambdas)
-    return MonotoneSolution(
-        prefix=prefix_local + problem.origin,
-        goal_points=goal_local + problem.origin,
-        segments=segs,
-        taus=taus,
-        arcs=arcs,
-        objective=j,
-        dp_objective=dp_value,
-        anchor_arc=anchor_arc,
-        pieces=int(sum(counts)),
-        max_pieces=int(max(counts)),
-    )
+    return _solve(_check_problem(problem))
 
 
 def monotone_exact(

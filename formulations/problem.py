@@ -12,18 +12,22 @@ J far off; J is invariant under the translation, so nothing else changes.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 import us_core
-from formulations.build import objective
+from formulations.build import Order, objective, order_bounds
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
 from us_core.geometry import Projection, project
-from us_core.validation import check_number, check_positive
+from us_core.validation import check_bool, check_number, check_positive
+
+if TYPE_CHECKING:
+    from formulations.monotone import MonotoneSolution
 
 __all__ = ["Assignment", "JointProblem", "prepare"]
 
@@ -66,7 +70,10 @@ class JointProblem:
     plugins : tuple of callables
         The user's plug-in constraints and cost terms (see :mod:`formulations.cvxpy_`).
     monotone : bool
-        Whether the goal points must advance along G (their order is audited then).
+        Whether the goal points must advance along G: σ(g_1) ≤ … ≤ σ(g_H), after σ(Π_G(y_0))
+        where anchored. Then the start is the exact monotone optimum without smoothness
+        (:mod:`formulations.monotone`), the reassignment keeps the order
+        (:meth:`reassign`), and the order is audited.
     """
 
     trajectory: GaussianTrajectory
@@ -94,9 +101,42 @@ class JointProblem:
         """y_0 − origin (the zero vector) or None."""
         return None if self.anchor is None else self.anchor - self.origin
 
+    @functools.cached_property
+    def anchor_position(self) -> tuple[int, float] | None:
+        """(k_0, τ_0) of Π_G(y_0), or None without an anchor.
+
+        A point on an interior vertex is on the later segment (τ_0 = 0); under monotone
+        progress an assignment is in order when k_1 ≥ k_0.
+        """
+        if self.anchor is None:
+            return None
+        from formulations.monotone import anchor_position
+
+        k0, tau0, _ = anchor_position(self.goal, self.anchor)
+        return k0, tau0
+
+    @functools.cached_property
+    def anchor_arc(self) -> float | None:
+        """σ(Π_G(y_0)) [m] (the Euclidean projection, ties to the smallest arc), or None."""
+        return None if self.anchor is None else float(project(self.goal, self.anchor).arcs[0])
+
+    @functools.cached_property
+    def monotone_start(self) -> MonotoneSolution:
+        """The exact monotone optimum without smoothness and turn radius (the monotone start).
+
+        With w_smooth = 0 and no turn radius it is the answer; otherwise a point in order
+        from which the reassignment loop goes on.
+        """
+        from formulations.monotone import _solve
+
+        return _solve(self)
+
     @property
     def start(self) -> Assignment:
-        """The exact per-waypoint solution's assignment."""
+        """The starting assignment: the exact per-waypoint one, or the exact monotone one."""
+        if self.monotone:
+            m = self.monotone_start
+            return Assignment(m.segments, m.taus, m.goal_points)
         s = self.stitched
         seg = s.segments
         tau = np.clip((s.arcs - self.goal.arcs[seg]) / self.goal.lengths[seg], 0.0, 1.0)
@@ -104,7 +144,9 @@ class JointProblem:
 
     @property
     def start_prefix(self) -> FloatArray:
-        """The exact per-waypoint prefix, local frame."""
+        """The prefix of :attr:`start`, local frame."""
+        if self.monotone:
+            return self.monotone_start.prefix - self.origin
         return self.stitched.prefix - self.origin
 
     def segment_arrays(self, segments: IntArray) -> tuple[FloatArray, FloatArray]:
@@ -117,12 +159,32 @@ class JointProblem:
         return a + taus[:, None] * d
 
     def reassign(self, prefix: FloatArray) -> Projection:
-        """Best goal point of each waypoint for a fixed prefix (world coordinates).
+        """Best goal points for a fixed prefix (world coordinates), in order when monotone.
 
         With y fixed, J's goal part Σ λ_t‖y_t − g_t‖² is separable and least at the Euclidean
         projection g_t = Π_G(y_t) (ties to the smallest arc), so this step never raises J.
+        Under monotone progress the least goal points in order are the exact dynamic program
+        of :func:`formulations.monotone.ordered_projection`: never out of order, and never
+        raising J either (the current goal points are one choice in order). ``values`` are
+        the squared distances ‖y_t − g_t‖².
         """
-        return project(self.goal, prefix)
+        if not self.monotone:
+            return project(self.goal, prefix)
+        from formulations.monotone import ordered_projection
+
+        y = np.asarray(prefix, dtype=float)
+        at = self.anchor_position
+        anchor = (0, 0.0, None) if at is None else (at[0], at[1], self.anchor_arc)
+        o = ordered_projection(self.goal, y, self.lambdas, anchor)
+        points = self.goal.starts[o.segments] + o.taus[:, None] * self.goal.vectors[o.segments]
+        values = np.einsum("ti,ti->t", y - points, y - points)
+        return Projection(points, o.arcs, o.segments, o.taus, values)
+
+    def order(self, segments: IntArray) -> Order | None:
+        """The order rows of an assignment under monotone progress (None without)."""
+        if not self.monotone:
+            return None
+        return order_bounds(segments, self.anchor_position)
 
     def local_objective(self, prefix_local: FloatArray, goal_local: FloatArray) -> float:
         """J from local-frame arrays."""
@@ -148,6 +210,7 @@ def prepare(
     turn_radius: float | None = None,
     anchor: ArrayLike | None = None,
     plugins: tuple[Callable[..., Any], ...] = (),
+    monotone: bool = False,
 ) -> JointProblem:
     """Validate the inputs and build the :class:`JointProblem` (see the module docstring).
 
@@ -155,9 +218,11 @@ def prepare(
     ------
     InputError
         As ``us_core.stitch`` for the trajectory, goal, footprints and params; and for
-        ``smoothness`` < 0, ``turn_radius`` ≤ 0 and an ``anchor`` that is not a finite point.
+        ``smoothness`` < 0, ``turn_radius`` ≤ 0, an ``anchor`` that is not a finite point and
+        ``monotone`` not a bool.
     """
     w = check_number("smoothness", smoothness, low=0.0)
+    ordered = check_bool("monotone", monotone)
     radius = None if turn_radius is None else check_positive("turn_radius", turn_radius)
     y0 = None
     if anchor is not None:
@@ -190,4 +255,5 @@ def prepare(
         lambdas=stitched.lambdas,
         stitched=stitched,
         plugins=tuple(plugins),
+        monotone=ordered,
     )

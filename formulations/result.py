@@ -52,8 +52,10 @@ class Status(enum.Enum):
     ``TIME_LIMIT`` carry the best iterate found (a feasible point of the last accepted solve).
     ``CONSTRAINT_VIOLATION`` is what a back-end returned when its arrays, audited, violate a
     constraint beyond tolerance: the arrays are kept for inspection but the path is NaN (there
-    is nothing to track). ``INFEASIBLE`` and ``SOLVER_ERROR`` carry NaN arrays, never a silent
-    path.
+    is nothing to track). ``INFEASIBLE`` says the program has no feasible point (proven: no
+    assignment at all admits the constraints); ``NO_FEASIBLE_ASSIGNMENT`` says only that none
+    of the assignments tried admits them (the program may still be feasible). These and
+    ``SOLVER_ERROR`` carry NaN arrays, never a silent path.
     """
 
     OPTIMAL = "optimal"
@@ -62,6 +64,7 @@ class Status(enum.Enum):
     MAX_ITERATIONS = "max_iterations"
     TIME_LIMIT = "time_limit"
     CONSTRAINT_VIOLATION = "constraint_violation"
+    NO_FEASIBLE_ASSIGNMENT = "no_feasible_assignment"
     SOLVER_ERROR = "solver_error"
 
     @property
@@ -204,6 +207,11 @@ class JointResult:
     solver_objective: float = math.nan
 
     @property
+    def monotone(self) -> bool:
+        """Whether monotone progress was asked for (then ``residuals().order`` is audited)."""
+        return bool(self.problem is not None and self.problem.monotone)
+
+    @property
     def arcs(self) -> FloatArray:
         """Arc length σ_t [m] of each goal point on G (needs ``problem``)."""
         if self.problem is None:
@@ -267,8 +275,8 @@ class JointResult:
         if not p.monotone:
             return 0.0
         arcs = self.arcs
-        if p.anchor is not None:
-            arcs = np.concatenate((p.reassign(p.anchor).arcs, arcs))
+        if p.anchor_arc is not None:
+            arcs = np.concatenate(([p.anchor_arc], arcs))
         return float(np.maximum(arcs[:-1] - arcs[1:], 0.0).max(initial=0.0))
 
     def _plugin_violation(self) -> float:

@@ -86,4 +86,23 @@ TOL: dict[str, float] = {
     "improve_rel": 1e-6,
     # The turn-radius check on a sampled circle (float64 rounding of sin and chords).
     "circle_rel": 1e-8,
+    # -- the exact monotone optimum (formulations.monotone) -----------------------------------
+    # The same optimum by two exact routes (the DP's value and J recomputed from the arrays, or
+    # the per-waypoint exact optimum when it is monotone, or a back-end's QP from the DP's
+    # assignment): float64 rounding, relative.
+    "dp_exact_rel": 1e-9,
+    # Positions of two exact routes, relative to the scene's coordinate scale (|x| ~ 1e3 m).
+    "dp_prefix_rel": 1e-9,
+    # Exact J ≤ the brute force's J, up to rounding of the brute force's sums, relative.
+    "dp_brute_order_rel": 1e-9,
+    # Largest spacing of the brute force's σ grid [m]; its J is within the bound computed from
+    # this spacing (see test_monotone._grid_bound).
+    "dp_grid_step": 1e-3,
+    # Goal points on their segments and the arcs recomputed [m].
+    "dp_feasible_abs": 1e-9,
+    # The compiled dynamic program against the numpy one: J relative, τ's absolute.
+    "dp_numba": 1e-12,
+    # Monotone order of a solution [m]: steps back of the arcs, from the anchor's (the anchor's
+    # arc comes from a projection, so its rounding differs from that of the goal points').
+    "order_abs": 1e-9,
 }

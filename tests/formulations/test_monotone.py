@@ -8,6 +8,7 @@ cut the corner, stop (coincident means), hover between two branches or reverse.
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -16,31 +17,14 @@ from hypothesis import strategies as st
 from numpy.typing import NDArray
 
 import us_core
+from formulations import monotone
 from formulations.monotone import MonotoneSolution, monotone_exact, solve_monotone
 from formulations.problem import JointProblem, prepare
+from tests.tolerances import TOL
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
 from us_core.geometry import point_at, project
 
 FloatArray = NDArray[np.float64]
-
-#: Every tolerance of these tests, with what it bounds and why it is that size.
-TOL = {
-    # The same optimum by two exact routes (the DP's value and J recomputed from the arrays, or
-    # the per-waypoint exact optimum when it is monotone): float64 rounding, relative.
-    "exact_rel": 1e-9,
-    # Positions of two exact routes, relative to the scene's coordinate scale (|x| ~ 1e3 m).
-    "prefix_rel": 1e-9,
-    # Exact J ≤ the brute force's J, up to rounding of the brute force's sums, relative.
-    "brute_order_rel": 1e-9,
-    # Largest spacing of the brute force's σ grid [m]; its J is within the bound computed from
-    # this spacing (see _grid_bound).
-    "grid_step": 1e-3,
-    # Rotating and translating the scene by up to 5e4 m: J relative, positions and arcs [m].
-    "rigid_rel": 1e-7,
-    "rigid_abs": 1e-6,
-    # Goal points on their segments and the arcs recomputed [m].
-    "feasible_abs": 1e-9,
-}
 
 LANES = ("straight", "curve", "hairpin", "s_curve", "loop")
 FOLDING = ("hairpin", "s_curve", "loop")
@@ -199,14 +183,14 @@ def audit(sol: MonotoneSolution, problem: JointProblem) -> None:
     # The vertex convention: τ = 1 only on the last segment.
     assert not ((tau == 1.0) & (k < goal.num_segments - 1)).any()
     on_seg = goal.starts[k] + tau[:, None] * goal.vectors[k]
-    assert np.abs(on_seg - sol.goal_points).max() <= TOL["feasible_abs"] * (
+    assert np.abs(on_seg - sol.goal_points).max() <= TOL["dp_feasible_abs"] * (
         1 + np.abs(on_seg).max()
     )
     assert np.allclose(sol.arcs, goal.arcs[k] + tau * goal.lengths[k], rtol=0, atol=1e-12)
     if problem.anchor is not None:
         proj = project(goal, problem.anchor)
         assert sol.anchor_arc == pytest.approx(float(proj.arcs[0]), abs=1e-12)
-        assert sol.arcs[0] >= proj.arcs[0] - TOL["feasible_abs"]
+        assert sol.arcs[0] >= proj.arcs[0] - TOL["dp_feasible_abs"]
     else:
         assert sol.anchor_arc is None
     # y_t is the closed form for its g_t, and J is the formula at the arrays.
@@ -215,11 +199,11 @@ def audit(sol: MonotoneSolution, problem: JointProblem) -> None:
         a = np.eye(2) + lam[t] * problem.covariances[t]
         rhs = problem.trajectory.means[t] + lam[t] * problem.covariances[t] @ sol.goal_points[t]
         y = np.linalg.solve(a, rhs)
-        assert np.abs(y - sol.prefix[t]).max() <= TOL["prefix_rel"] * (1 + np.abs(y).max())
+        assert np.abs(y - sol.prefix[t]).max() <= TOL["dp_prefix_rel"] * (1 + np.abs(y).max())
     assert sol.objective == pytest.approx(
-        _objective(problem, sol.prefix, sol.goal_points), rel=TOL["exact_rel"], abs=1e-12
+        _objective(problem, sol.prefix, sol.goal_points), rel=TOL["dp_exact_rel"], abs=1e-12
     )
-    assert sol.dp_objective == pytest.approx(sol.objective, rel=TOL["exact_rel"], abs=1e-10)
+    assert sol.dp_objective == pytest.approx(sol.objective, rel=TOL["dp_exact_rel"], abs=1e-10)
     assert sol.pieces >= h and sol.max_pieces >= 1
 
 
@@ -248,7 +232,7 @@ def brute_force(problem: JointProblem) -> tuple[float, float]:
     """Monotone DP over a σ grid (spacing ≤ 1 mm, every vertex and σ_0 on it): J and spacing."""
     goal = problem.goal
     s0 = 0.0 if problem.anchor is None else float(project(goal, problem.anchor).arcs[0])
-    n = int(np.ceil((goal.length - s0) / TOL["grid_step"])) + 1
+    n = int(np.ceil((goal.length - s0) / TOL["dp_grid_step"])) + 1
     grid = np.unique(np.r_[np.linspace(s0, goal.length, n), goal.arcs[goal.arcs >= s0]])
     h = _h_on_grid(problem, grid)
     v = h[0]
@@ -314,8 +298,8 @@ def test_exact_against_brute_force_grid(lane: str, motion: str, seed: int, ancho
     sc = make(lane, motion, seed, horizon=8, segments=12)
     sol, problem = solve(sc, anchored=anchored)
     brute, step = brute_force(problem)
-    assert step <= TOL["grid_step"] * (1 + 1e-9)
-    assert sol.objective <= brute + TOL["brute_order_rel"] * max(1.0, brute)
+    assert step <= TOL["dp_grid_step"] * (1 + 1e-9)
+    assert sol.objective <= brute + TOL["dp_brute_order_rel"] * max(1.0, brute)
     assert brute - sol.objective <= _grid_bound(problem, sol, step) + 1e-12 * max(1.0, brute)
 
 
@@ -323,7 +307,7 @@ def test_exact_against_brute_force_grid(lane: str, motion: str, seed: int, ancho
 def test_exact_against_brute_force_on_scattered_means(seed: int) -> None:
     sol, problem = solve(scatter(seed), anchored=False)
     brute, step = brute_force(problem)
-    assert sol.objective <= brute + TOL["brute_order_rel"] * max(1.0, brute)
+    assert sol.objective <= brute + TOL["dp_brute_order_rel"] * max(1.0, brute)
     assert brute - sol.objective <= _grid_bound(problem, sol, step) + 1e-12 * max(1.0, brute)
 
 
@@ -355,8 +339,8 @@ def test_equals_the_per_waypoint_optimum_when_it_is_monotone(
     assert (np.diff(exact.arcs) >= 0).all()  # the premise: the lane is followed forward
     if anchored:
         assert exact.arcs[0] >= project(sc.goal, sc.anchor).arcs[0]
-    assert sol.objective == pytest.approx(exact.objective.sum(), rel=TOL["exact_rel"])
-    tol = TOL["prefix_rel"] * _scale(sc)
+    assert sol.objective == pytest.approx(exact.objective.sum(), rel=TOL["dp_exact_rel"])
+    tol = TOL["dp_prefix_rel"] * _scale(sc)
     assert np.abs(sol.prefix - exact.prefix).max() <= tol
     assert np.abs(sol.goal_points - exact.goal_points).max() <= tol
     # Following the lane, each stage adds about one breakpoint to the K segments' pieces.
@@ -384,7 +368,7 @@ def test_never_below_the_unconstrained_optimum(
     sc = make(lane, motion, seed, horizon, segments)
     sol, problem = solve(sc, anchored=anchored, params=StitchParams(lambda0=lambda0))
     unconstrained = float(problem.stitched.objective.sum())
-    assert sol.objective >= unconstrained - TOL["exact_rel"] * max(1.0, unconstrained)
+    assert sol.objective >= unconstrained - TOL["dp_exact_rel"] * max(1.0, unconstrained)
 
 
 @pytest.mark.parametrize("lane", FOLDING)
@@ -397,7 +381,7 @@ def test_folding_lanes_never_step_backward(lane: str, motion: str) -> None:
         assert (np.diff(sol.arcs) >= 0.0).all()
         exact = problem.stitched
         folds += int((np.diff(exact.arcs) < 0).any())
-        assert sol.objective >= exact.objective.sum() * (1 - TOL["exact_rel"])
+        assert sol.objective >= exact.objective.sum() * (1 - TOL["dp_exact_rel"])
     if motion in ("between", "reverse"):
         # The family is not vacuous: there the per-waypoint optimum does step backward.
         assert folds > 0
@@ -435,8 +419,8 @@ def test_single_waypoint_is_the_per_waypoint_optimum() -> None:
     sc = make("hairpin", "cut", 1, horizon=1, segments=10)
     sol, problem = solve(sc, anchored=False)
     exact = problem.stitched
-    assert sol.objective == pytest.approx(exact.objective.sum(), rel=TOL["exact_rel"])
-    assert np.abs(sol.prefix - exact.prefix).max() <= TOL["prefix_rel"] * _scale(sc)
+    assert sol.objective == pytest.approx(exact.objective.sum(), rel=TOL["dp_exact_rel"])
+    assert np.abs(sol.prefix - exact.prefix).max() <= TOL["dp_prefix_rel"] * _scale(sc)
 
 
 def test_two_point_goal() -> None:
@@ -444,7 +428,7 @@ def test_two_point_goal() -> None:
     assert sc.goal.num_segments == 1
     sol, problem = solve(sc, anchored=True)
     brute, step = brute_force(problem)
-    assert sol.objective <= brute + TOL["brute_order_rel"] * max(1.0, brute)
+    assert sol.objective <= brute + TOL["dp_brute_order_rel"] * max(1.0, brute)
     assert brute - sol.objective <= _grid_bound(problem, sol, step) + 1e-12 * max(1.0, brute)
     assert (sol.segments == 0).all()
 
@@ -460,7 +444,7 @@ def test_zero_lambda_waypoints_keep_their_means() -> None:
     lead = np.cumprod(zero).astype(bool)
     assert lead.any() and (sol.arcs[lead] == 0.0).all()
     brute, step = brute_force(problem)
-    assert sol.objective <= brute + TOL["brute_order_rel"] * max(1.0, brute)
+    assert sol.objective <= brute + TOL["dp_brute_order_rel"] * max(1.0, brute)
     assert brute - sol.objective <= _grid_bound(problem, sol, step) + 1e-12 * max(1.0, brute)
 
 
@@ -478,7 +462,7 @@ def test_interior_zero_lambda_shares_its_predecessors_goal_point(seed: int) -> N
     assert (sol.arcs[zero] == prev[zero]).all()
     assert np.array_equal(sol.prefix[zero], sc.trajectory.means[zero])
     brute, step = brute_force(problem)
-    assert sol.objective <= brute + TOL["brute_order_rel"] * max(1.0, brute)
+    assert sol.objective <= brute + TOL["dp_brute_order_rel"] * max(1.0, brute)
     assert brute - sol.objective <= _grid_bound(problem, sol, step) + 1e-12 * max(1.0, brute)
 
 
@@ -510,7 +494,7 @@ def test_anchor_on_an_interior_vertex() -> None:
     sol, problem = solve(dataclasses.replace(sc, anchor=vertex), anchored=True)
     assert sol.arcs[0] >= sc.goal.arcs[5] - 1e-9
     brute, step = brute_force(problem)
-    assert sol.objective <= brute + TOL["brute_order_rel"] * max(1.0, brute)
+    assert sol.objective <= brute + TOL["dp_brute_order_rel"] * max(1.0, brute)
     assert brute - sol.objective <= _grid_bound(problem, sol, step) + 1e-12 * max(1.0, brute)
 
 
@@ -521,7 +505,7 @@ def test_coincident_means() -> None:
     sc = dataclasses.replace(sc, trajectory=GaussianTrajectory(means, sc.trajectory.covariances))
     sol, problem = solve(sc, anchored=False)
     brute, step = brute_force(problem)
-    assert sol.objective <= brute + TOL["brute_order_rel"] * max(1.0, brute)
+    assert sol.objective <= brute + TOL["dp_brute_order_rel"] * max(1.0, brute)
     assert brute - sol.objective <= _grid_bound(problem, sol, step) + 1e-12 * max(1.0, brute)
 
 
@@ -563,3 +547,71 @@ def test_bad_input_names_the_argument() -> None:
         monotone_exact(sc.trajectory, sc.goal.points)
     with pytest.raises(InputError, match="^params"):
         monotone_exact(sc.trajectory, sc.goal, params={"lambda0": 1.0})
+
+
+# --- the compiled twin and the ordered projection -----------------------------------------------
+
+
+@pytest.mark.parametrize("anchored", [False, True])
+def test_numba_and_numpy_programs_agree(monkeypatch: pytest.MonkeyPatch, anchored: bool) -> None:
+    pytest.importorskip("numba", reason="the compiled dynamic program needs numba")
+    from formulations import _monotone_numba
+
+    monkeypatch.setattr(monotone, "_NB", _monotone_numba)
+    scenes = [make(lane, motion, s, horizon=40, segments=40) for s, (lane, motion) in
+              enumerate(zip(LANES, MOTIONS, strict=True))]  # fmt: skip
+    scenes += [scatter(s) for s in range(10)]
+    for sc in scenes:
+        problem = prepare(sc.trajectory, sc.goal, anchor=sc.anchor if anchored else None)
+        monkeypatch.setattr(monotone, "USE_NUMBA", True)
+        fast = solve_monotone(problem)
+        monkeypatch.setattr(monotone, "USE_NUMBA", False)
+        slow = solve_monotone(problem)
+        assert fast.dp_objective == pytest.approx(slow.dp_objective, rel=TOL["dp_numba"])
+        assert fast.objective == pytest.approx(slow.objective, rel=TOL["dp_numba"])
+        np.testing.assert_array_equal(fast.segments, slow.segments)
+        np.testing.assert_allclose(fast.taus, slow.taus, rtol=0, atol=TOL["dp_numba"])
+        assert (fast.pieces, fast.max_pieces) == (slow.pieces, slow.max_pieces)
+
+
+@pytest.mark.skipif(
+    os.environ.get("US_CORE_DISABLE_NUMBA", "") not in ("", "0"),
+    reason="US_CORE_DISABLE_NUMBA turns the compiled path off on purpose",
+)
+def test_numba_is_used_when_installed() -> None:
+    pytest.importorskip("numba", reason="the compiled dynamic program needs numba")
+    assert monotone.USE_NUMBA
+
+
+def _ordered_brute_force(
+    goal: GoalPath, prefix: FloatArray, lambdas: FloatArray, s0: float
+) -> float:
+    """Min Σ λ_t‖y_t − G(σ_t)‖² over a non-decreasing σ grid (spacing ≤ 1 mm)."""
+    n = int(np.ceil((goal.length - s0) / TOL["dp_grid_step"])) + 1
+    grid = np.unique(np.r_[np.linspace(s0, goal.length, n), goal.arcs[goal.arcs >= s0]])
+    g = point_at(goal, grid)
+    v = np.zeros(grid.shape[0])
+    for t in range(prefix.shape[0]):
+        cost = lambdas[t] * np.sum((g - prefix[t]) ** 2, axis=1)
+        v = cost + (np.minimum.accumulate(v) if t else 0.0)
+    return float(v.min())
+
+
+@pytest.mark.parametrize(("lane", "motion", "seed"), BRUTE)
+def test_the_ordered_projection_is_the_least_in_order(lane: str, motion: str, seed: int) -> None:
+    # For a fixed prefix (the reassignment of the joint program under monotone progress).
+    sc = make(lane, motion, seed, horizon=8, segments=12)
+    problem = prepare(sc.trajectory, sc.goal, anchor=sc.anchor, monotone=True)
+    y = problem.stitched.prefix
+    proj = problem.reassign(y)
+    assert (np.diff(proj.arcs) >= 0).all()
+    assert proj.arcs[0] >= project(sc.goal, sc.anchor).arcs[0] - TOL["order_abs"]
+    value = float(np.dot(problem.lambdas, proj.values))
+    brute = _ordered_brute_force(sc.goal, y, problem.lambdas, float(problem.anchor_arc))
+    w = problem.lambdas
+    bound = float(np.sum(2 * w * np.sqrt(proj.values) * 1e-3 + w * 1e-6))
+    assert value <= brute + TOL["dp_brute_order_rel"] * max(1.0, brute)
+    assert brute - value <= bound + 1e-12 * max(1.0, brute)
+    # Never above the goal points the per-waypoint start had, once they are put in order.
+    start = problem.start
+    assert value <= float(np.dot(w, np.sum((y - start.goal_points) ** 2, axis=1))) * (1 + 1e-12)
