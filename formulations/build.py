@@ -46,13 +46,17 @@ from numpy.typing import NDArray
 from us_core import InputError
 
 __all__ = [
+    "Order",
     "Pattern",
     "QPData",
     "Term",
     "assemble",
+    "constraint_rows",
     "goal_term",
     "num_variables",
     "objective",
+    "order_bounds",
+    "order_rows",
     "pattern",
     "precision_entries",
     "precision_factors",
@@ -234,6 +238,130 @@ def tau_bounds(horizon: int) -> tuple[sp.csc_matrix, FloatArray, FloatArray]:
         (np.ones(horizon), (np.arange(horizon), tau_index(horizon))), shape=(horizon, n)
     )
     return a, np.zeros(horizon), np.ones(horizon)
+
+
+@functools.lru_cache(maxsize=32)
+def order_rows(horizon: int) -> sp.csc_matrix:
+    """The rows τ_t − τ_{t+1}, t = 1..H−1, of the monotone order: a (H−1, 3H) matrix.
+
+    Every row is always present (its upper bound is +∞ where the segments differ), so the
+    pattern depends on H alone. Read-only: cached and shared.
+    """
+    h = horizon
+    rows = np.repeat(np.arange(h - 1), 2)
+    cols = np.stack((tau_index(h)[:-1], tau_index(h)[1:]), axis=1).ravel()
+    vals = np.tile([1.0, -1.0], h - 1)
+    a = sp.csc_matrix((vals, (rows, cols)), shape=(max(h - 1, 0), num_variables(h)))
+    for arr in (a.data, a.indices, a.indptr):
+        arr.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class Order:
+    """Monotone progress for one fixed assignment, as bounds on linear rows of x.
+
+    With the segments k_t fixed and non-decreasing, σ(g_t) ≤ σ(g_{t+1}) is automatic where
+    k_t < k_{t+1} and reads τ_t ≤ τ_{t+1} where k_t = k_{t+1}; σ(Π_G(y_0)) ≤ σ(g_1) reads
+    τ_1 ≥ τ_0 where k_1 is the anchor's segment k_0.
+
+    Attributes
+    ----------
+    same : (H−1,) bool
+        k_t = k_{t+1}: the row τ_t − τ_{t+1} ≤ 0 binds.
+    upper : (H−1,)
+        Upper bounds of the rows :func:`order_rows` (0 where ``same``, +∞ elsewhere).
+    tau_lower, tau_upper : (H,)
+        Bounds of τ: 0 and 1, with τ_0 as τ_1's lower bound on the anchor's segment.
+    """
+
+    same: NDArray[np.bool_]
+    upper: FloatArray
+    tau_lower: FloatArray
+    tau_upper: FloatArray
+
+    def project(self, taus: FloatArray) -> FloatArray:
+        """τ's clipped into their bounds and made non-decreasing along each same-segment run.
+
+        A first-order solver meets the rows only to its tolerance; this puts its τ's in order
+        exactly (the running maximum within a run never leaves [τ_lower, τ_upper]).
+        """
+        t = np.clip(np.asarray(taus, dtype=float), self.tau_lower, self.tau_upper)
+        for i in range(1, t.shape[0]):  # sequential by nature; H is small
+            if self.same[i - 1] and t[i] < t[i - 1]:
+                t[i] = t[i - 1]
+        return t
+
+    def violation(self, taus: FloatArray) -> float:
+        """Largest violation of the bounds and rows at ``taus`` (0 when in order)."""
+        t = np.asarray(taus, dtype=float)
+        out = np.maximum(np.maximum(self.tau_lower - t, t - self.tau_upper), 0.0)
+        back = np.where(self.same, t[:-1] - t[1:], 0.0)
+        return float(max(out.max(initial=0.0), back.max(initial=0.0)))
+
+
+def order_bounds(segments: IntArray, anchor: tuple[int, float] | None = None) -> Order:
+    """The :class:`Order` of an assignment (a pure function of the segments and the anchor).
+
+    Parameters
+    ----------
+    segments : (H,) int
+        k_t, non-decreasing.
+    anchor : (k_0, τ_0), optional
+        The segment and position of Π_G(y_0) (a point on an interior vertex on the later
+        segment, τ_0 = 0), when an anchor is given.
+
+    Raises
+    ------
+    InputError
+        Naming ``segments`` when they decrease somewhere or k_1 < k_0: no τ's put such an
+        assignment in order.
+
+    Examples
+    --------
+    >>> o = order_bounds(np.array([2, 2, 3, 3, 3]), anchor=(2, 0.25))
+    >>> o.same.tolist(), o.upper.tolist(), o.tau_lower.tolist()
+    ([True, False, True, True], [0.0, inf, 0.0, 0.0], [0.25, 0.0, 0.0, 0.0, 0.0])
+    """
+    k = np.asarray(segments, dtype=np.int64)
+    h = k.shape[0]
+    step = np.diff(k)
+    if (step < 0).any():
+        t = int(np.flatnonzero(step < 0)[0])
+        raise InputError(
+            "segments",
+            f"out of order: k_{t + 1} = {int(k[t])} > k_{t + 2} = {int(k[t + 1])} "
+            "(monotone progress needs non-decreasing segments)",
+        )
+    lower = np.zeros(h)
+    if anchor is not None and h:
+        k0, tau0 = int(anchor[0]), float(anchor[1])
+        if k[0] < k0:
+            raise InputError(
+                "segments",
+                f"out of order: k_1 = {int(k[0])} is before the anchor's segment {k0}",
+            )
+        if k[0] == k0:
+            lower[0] = tau0
+    same = step == 0
+    return Order(same, np.where(same, 0.0, np.inf), lower, np.ones(h))
+
+
+def constraint_rows(
+    horizon: int, order: Order | None
+) -> tuple[sp.csc_matrix, FloatArray, FloatArray]:
+    """All rows l ≤ Ax ≤ u of the QP: the τ bounds, then the order rows under monotone progress.
+
+    Without ``order`` these are :func:`tau_bounds`; with it, A = [0 | I_H; order rows], the
+    τ bounds of the :class:`Order` and −∞ ≤ τ_t − τ_{t+1} ≤ ``order.upper``. The pattern of A
+    depends on H alone.
+    """
+    if order is None:
+        return tau_bounds(horizon)
+    a = sp.vstack((tau_bounds(horizon)[0], order_rows(horizon)), format="csc")
+    lo = np.concatenate((order.tau_lower, np.full(horizon - 1, -np.inf)))
+    up = np.concatenate((order.tau_upper, order.upper))
+    return a, lo, up
 
 
 class Pattern:

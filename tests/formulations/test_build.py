@@ -122,3 +122,77 @@ def test_precision_factors() -> None:
         np.swapaxes(fac, 1, 2) @ fac, prec, rtol=TOL["rounding"], atol=TOL["rounding"]
     )
     assert (fac[:, 1, 0] == 0).all()
+
+
+# --- monotone progress: the order rows of an assignment ------------------------------------------
+
+
+def test_order_rows_are_the_differences_of_consecutive_taus() -> None:
+    h = 6
+    rows = build.order_rows(h)
+    x = np.random.default_rng(3).normal(size=build.num_variables(h))
+    tau = x[build.tau_index(h)]
+    np.testing.assert_array_equal(rows @ x, tau[:-1] - tau[1:])
+    assert not rows.data.flags.writeable  # cached and shared
+
+
+def test_order_bounds_of_an_assignment() -> None:
+    k = np.array([3, 3, 4, 4, 4, 7])
+    o = build.order_bounds(k, anchor=(3, 0.4))
+    np.testing.assert_array_equal(o.same, [True, False, True, True, False])
+    np.testing.assert_array_equal(o.upper, [0.0, np.inf, 0.0, 0.0, np.inf])
+    np.testing.assert_array_equal(o.tau_lower, [0.4, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(o.tau_upper, np.ones(6))
+    # The anchor's segment before k_1: no bound on τ_1; no anchor: none either.
+    np.testing.assert_array_equal(build.order_bounds(k, anchor=(2, 0.9)).tau_lower, np.zeros(6))
+    np.testing.assert_array_equal(build.order_bounds(k).tau_lower, np.zeros(6))
+
+
+@pytest.mark.parametrize(
+    ("segments", "anchor", "match"),
+    [
+        ([0, 1, 0], None, r"^segments: out of order: k_2 = 1 > k_3 = 0"),
+        ([2, 2, 3], (3, 0.0), r"^segments: out of order: k_1 = 2 is before the anchor's segment 3"),
+    ],
+)
+def test_order_bounds_refuse_an_assignment_out_of_order(segments, anchor, match) -> None:
+    with pytest.raises(us_core.InputError, match=match):
+        build.order_bounds(np.array(segments), anchor)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31), h=st.integers(1, 12))
+def test_order_rows_hold_exactly_when_the_arcs_advance(seed: int, h: int) -> None:
+    # A second method: the arcs σ_t = σ_{k_t} + τ_t·L_{k_t} of the goal points themselves.
+    rng = np.random.default_rng(seed)
+    goal = us_core.GoalPath(np.cumsum(rng.uniform(0.5, 3.0, (8, 2)), axis=0))
+    k = np.sort(rng.integers(0, goal.num_segments, h))
+    tau = rng.uniform(0, 1, h)
+    k0 = int(rng.integers(0, k[0] + 1))
+    tau0 = float(rng.uniform(0, 1))
+    o = build.order_bounds(k, anchor=(k0, tau0))
+    a, lo, up = build.constraint_rows(h, o)
+    x = np.concatenate((np.zeros(2 * h), tau))
+    ax = a @ x
+    rows_hold = bool(((ax >= lo - 1e-15) & (ax <= up + 1e-15)).all())
+    arcs = goal.arcs[k] + tau * goal.lengths[k]
+    s0 = goal.arcs[k0] + tau0 * goal.lengths[k0]
+    advance = bool((np.diff(np.r_[s0, arcs]) >= 0).all())
+    assert rows_hold == advance
+    assert (o.violation(tau) == 0.0) == advance
+    # The projection puts any τ's in order, and changes none that already are.
+    fixed = o.project(tau)
+    assert o.violation(fixed) == 0.0
+    if advance:
+        np.testing.assert_array_equal(fixed, tau)
+
+
+def test_constraint_rows_have_a_pattern_of_the_horizon_alone() -> None:
+    h = 7
+    a1 = build.constraint_rows(h, build.order_bounds(np.zeros(h, int)))[0]
+    a2 = build.constraint_rows(h, build.order_bounds(np.arange(h)))[0]
+    assert a1.shape == (2 * h - 1, 3 * h)
+    np.testing.assert_array_equal(a1.indices, a2.indices)
+    np.testing.assert_array_equal(a1.indptr, a2.indptr)
+    a0, lo0, up0 = build.constraint_rows(h, None)  # without monotone progress: the τ bounds
+    assert a0.shape == (h, 3 * h) and (lo0 == 0).all() and (up0 == 1).all()

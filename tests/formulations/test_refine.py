@@ -10,6 +10,7 @@ from benchmarks.scenes import KINDS, make_scene
 from formulations import build, refine
 from formulations.problem import prepare
 from tests.tolerances import TOL
+from us_core import GaussianTrajectory
 
 
 def _qp(kind: str, seed: int, w: float, lam_zero: bool = False):
@@ -93,3 +94,121 @@ def test_gradient_matches_the_dense_product() -> None:
         rtol=TOL["rounding"],
         atol=TOL["rounding"] * np.abs(qp.q).max(),
     )
+
+
+# --- the polish under monotone progress ----------------------------------------------------------
+
+
+def _ordered_reference(qp: build.QPData, order: build.Order) -> float:
+    x = cp.Variable(qp.P.shape[0])
+    h = qp.horizon
+    full = qp.full_hessian().toarray()
+    full = 0.5 * (full + full.T)
+    tau = x[2 * h :]
+    cons = [tau >= order.tau_lower, tau <= order.tau_upper]
+    if h >= 2 and order.same.any():
+        same = np.flatnonzero(order.same)
+        cons.append(tau[same] <= tau[same + 1])
+    prob = cp.Problem(cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(full)) + qp.q @ x), cons)
+    prob.solve(
+        solver=cp.CLARABEL,
+        tol_gap_abs=TOL["reference_solver"],
+        tol_gap_rel=TOL["reference_solver"],
+        tol_feas=TOL["reference_solver"],
+    )
+    return float(prob.value) + qp.constant
+
+
+def _ordered_qp(kind: str, seed: int, w: float, lam_zero: bool = False):
+    """A joint QP with a monotone assignment: the exact monotone one, some segments merged.
+
+    The trajectory is driven backwards (its waypoints in reverse order), so that the order
+    binds: the goal points must advance while the means retreat.
+    """
+    sc = make_scene(kind, seed, horizon=30, segments=40)
+    tr = sc.trajectory
+    back = GaussianTrajectory(tr.means[::-1].copy(), tr.covariances[::-1].copy())
+    p = prepare(back, sc.goal, smoothness=w, anchor=sc.anchor, monotone=True)
+    seg = p.start.segments.copy()
+    seg[5:12] = seg[5]  # a longer run on one segment: more order rows bind
+    seg = np.maximum.accumulate(seg)
+    lam = p.lambdas.copy()
+    if lam_zero:
+        lam[3:8] = 0.0
+    a, d = p.segment_arrays(seg)
+    terms = [
+        build.prior_term(p.means, p.precisions),
+        build.goal_term(lam, a, d),
+        build.smoothness_term(p.horizon, w, p.anchor_local),
+    ]
+    order = p.order(seg)
+    assert order is not None
+    return build.Pattern(build.num_variables(p.horizon), terms), build.assemble(terms), order
+
+
+@pytest.mark.parametrize("kind", KINDS)
+@pytest.mark.parametrize("w", [0.0, 2.0])
+@pytest.mark.parametrize("start", ["zeros", "reversed", "unconstrained"])
+def test_ordered_refine_reaches_the_optimum(kind: str, w: float, start: str) -> None:
+    pattern, qp, order = _ordered_qp(kind, 2, w)
+    n, h = pattern.n, qp.horizon
+    if start == "zeros":
+        x0 = np.zeros(n)
+    elif start == "reversed":  # τ's decreasing: every row violated
+        x0 = np.concatenate((np.zeros(2 * h), np.linspace(1, 0, h)))
+    else:
+        x0 = np.linalg.solve(qp.full_hessian().toarray(), -qp.q)  # ignores every constraint
+    out = refine.refine_ordered(build.pattern(h), qp.P.data, qp.q, x0, order)
+    assert out.ok, out
+    tau = out.x[2 * h :]
+    assert order.violation(tau) == 0.0
+    # KKT by a second computation: the dense gradient vanishes on y, and the objective equals
+    # an interior-point solve of the same constrained QP.
+    grad = qp.full_hessian() @ out.x + qp.q
+    scale = max(1.0, np.abs(qp.q).max())
+    assert np.abs(grad[: 2 * h]).max() <= TOL["kkt_rel"] * scale
+    assert qp.objective(out.x) == pytest.approx(
+        _ordered_reference(qp, order), rel=TOL["reference_rel"]
+    )
+
+
+def test_the_order_binds_in_these_qps() -> None:
+    # Not the box-bounded polish in disguise: where the order binds, J is above the box optimum.
+    raised = 0
+    for kind in KINDS:
+        pattern, qp, order = _ordered_qp(kind, 2, 2.0)
+        h = qp.horizon
+        x0 = np.zeros(pattern.n)
+        ordered = refine.refine_ordered(build.pattern(h), qp.P.data, qp.q, x0, order)
+        boxed = refine.BandedKKT(pattern).refine(qp.P.data, qp.q, x0)
+        assert ordered.ok and boxed.ok
+        assert qp.objective(ordered.x) >= qp.objective(boxed.x) * (1 - TOL["reference_rel"])
+        raised += qp.objective(ordered.x) > qp.objective(boxed.x) * (1 + 1e-6)
+    assert raised == len(KINDS)
+
+
+def test_ordered_refine_with_inert_taus() -> None:
+    # τ's with λ_t = 0 do not enter J: they are left out and set to the least value in order.
+    pattern, qp, order = _ordered_qp("u_turn", 1, w=1.0, lam_zero=True)
+    h = qp.horizon
+    out = refine.refine_ordered(build.pattern(h), qp.P.data, qp.q, np.zeros(pattern.n), order)
+    assert out.ok
+    tau = out.x[2 * h :]
+    assert order.violation(tau) == 0.0
+    for t in range(3, 8):
+        low = order.tau_lower[t]
+        expect = max(low, tau[t - 1]) if t > 0 and order.same[t - 1] else low
+        assert tau[t] == expect
+    assert qp.objective(out.x) == pytest.approx(
+        _ordered_reference(qp, order), rel=TOL["reference_rel"]
+    )
+
+
+def test_ordered_refine_reports_failure_rather_than_guess() -> None:
+    pattern, qp, order = _ordered_qp("random", 3, w=5.0)
+    h = qp.horizon
+    x0 = np.concatenate((np.zeros(2 * h), np.linspace(1, 0, h)))
+    out = refine.refine_ordered(build.pattern(h), qp.P.data, qp.q, x0, order, max_iter=1)
+    full = refine.refine_ordered(build.pattern(h), qp.P.data, qp.q, x0, order)
+    assert full.ok and full.iterations > 1  # one step is not enough from there ...
+    assert not out.ok and out.iterations == 1  # ... and the capped run says so
