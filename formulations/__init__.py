@@ -8,7 +8,11 @@ segment k_t of the goal path. With the assignment fixed, J is a convex QP in (y,
 back-end starts from the exact per-waypoint assignment of ``us_core`` and alternates solve →
 reassign (each g_t to its best segment for the new y) until the assignment stops changing,
 never increasing J. An optional hard turn radius R limits the prefix's turning (checked as
-:mod:`formulations.turning` says).
+:mod:`formulations.turning` says). With ``monotone=True`` the goal points advance along G
+(σ(g_1) ≤ … ≤ σ(g_H), after σ(Π_G(y_0)) when anchored): the loop starts from the exact
+monotone optimum without smoothness (:mod:`formulations.monotone`), the QP gets the linear
+order rows of :func:`formulations.build.order_bounds`, and the reassignment is the dynamic
+program that picks the best goal points in order.
 
 Back-ends (:func:`available_backends`, capability flags in :mod:`formulations.registry`):
 
@@ -49,6 +53,7 @@ from formulations.problem import JointProblem, prepare
 from formulations.registry import BackendUnavailableError, available_backends
 from formulations.result import JointResult, Residuals, Status
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
+from us_core.validation import check_bool
 
 __all__ = [
     "BackendUnavailableError",
@@ -76,6 +81,15 @@ def _check_plugins(plugins: Any) -> tuple[Callable[..., Any], ...]:
     return tuple(plugins)
 
 
+def _keeps_order(spec: registry.Backend) -> bool:
+    """Whether a back-end keeps monotone progress.
+
+    Its registry flag ``monotone``; in a registry without that flag, the QP back-ends (their
+    reassignment loop keeps the order).
+    """
+    return bool(getattr(spec, "monotone", spec.qp))
+
+
 def solve_joint(
     trajectory: GaussianTrajectory,
     goal: GoalPath,
@@ -88,6 +102,7 @@ def solve_joint(
     anchor: ArrayLike | None = None,
     backend: str = "osqp",
     plugins: Sequence[Callable[..., Any]] = (),
+    monotone: bool = False,
     **options: Any,
 ) -> JointResult:
     """Solve the joint program for one actor.
@@ -113,6 +128,12 @@ def solve_joint(
     plugins : sequence of callables
         User constraints and cost terms (back-ends with the ``plugins`` capability; see
         :mod:`formulations.cvxpy_`).
+    monotone : bool
+        Monotone progress: the goal points advance along G, σ(g_1) ≤ … ≤ σ(g_H), after
+        σ(Π_G(y_0)) when anchored. The loop then starts from the exact monotone optimum
+        without smoothness (:mod:`formulations.monotone`; with ``smoothness=0`` and no turn
+        radius that is the answer, which the back-end's QP confirms) and every reassignment
+        keeps the order.
     **options
         Back-end options (``max_rounds`` for all; see each back-end's ``OPTIONS``). An unknown
         option is an :class:`~us_core.InputError` naming it.
@@ -128,14 +149,23 @@ def solve_joint(
     Raises
     ------
     InputError
-        Bad input: as ``us_core.stitch``, plus ``smoothness`` < 0, ``turn_radius`` ≤ 0, an
-        unknown back-end or option, a capability the back-end lacks.
+        Bad input: as ``us_core.stitch``, plus ``smoothness`` < 0, ``turn_radius`` ≤ 0,
+        ``monotone`` not a bool, an unknown back-end or option, a capability the back-end
+        lacks.
     BackendUnavailableError
         The back-end's package is not installed; the message lists the installed back-ends.
     """
     start = time.perf_counter()
     spec = registry.get(backend)
     plugs = _check_plugins(plugins)
+    ordered = check_bool("monotone", monotone)
+    if ordered and not _keeps_order(spec):
+        capable = [b.name for b in registry.BACKENDS.values() if _keeps_order(b)]
+        raise InputError(
+            "monotone",
+            f"back-end {backend!r} does not keep monotone progress; use one of: "
+            f"{', '.join(capable)}",
+        )
     if turn_radius is not None and not spec.nlp:
         capable = [b.name for b in registry.BACKENDS.values() if b.nlp]
         raise InputError(
@@ -159,6 +189,7 @@ def solve_joint(
         turn_radius=turn_radius,
         anchor=anchor,
         plugins=plugs,
+        monotone=ordered,
     )
     prep_time = time.perf_counter() - start
     result: JointResult = module.solve(problem, parsed)

@@ -20,6 +20,11 @@ Accuracy, three measures that the facts of CONTRACT §3 need (the tests show the
   ``OPTIMAL_INACCURATE``. OSQP's own polishing is off: it prints a line whenever no bound is
   active, and it judges a point by its residuals, not by the KKT signs.
 
+Under monotone progress (``monotone=True``) the constraint matrix also holds the order rows of
+:func:`formulations.build.order_bounds` (their bounds follow the segments and the anchor), the
+polish is :func:`formulations.refine.refine_ordered`, and a solution the polish cannot verify
+has its τ's put in order exactly (:meth:`formulations.build.Order.project`).
+
 J is never taken from OSQP: it is recomputed from the returned arrays.
 """
 
@@ -39,6 +44,7 @@ from numpy.typing import ArrayLike, NDArray
 from formulations import build, reassign
 from formulations import options as opt
 from formulations import refine as refine_
+from formulations.monotone import anchor_position
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
 from us_core import GoalPath, InputError
@@ -124,10 +130,14 @@ def _full_layout(horizon: int) -> tuple[IntArray, NDArray[Any], NDArray[Any], in
     return take, indices, indptr, pattern.n
 
 
-@functools.lru_cache(maxsize=16)
-def _tau_rows(horizon: int) -> sp.csc_matrix:
-    """The constraint matrix [0 | I_H] of the τ bounds, read-only (OSQP copies it at setup)."""
-    a = build.tau_bounds(horizon)[0]
+@functools.lru_cache(maxsize=32)
+def _rows(horizon: int, monotone: bool) -> sp.csc_matrix:
+    """The constraint matrix: the τ bounds [0 | I_H], and the order rows under monotone progress.
+
+    :func:`formulations.build.constraint_rows`; read-only (OSQP copies it at setup).
+    """
+    order = build.order_bounds(np.zeros(horizon, np.int64)) if monotone else None
+    a = build.constraint_rows(horizon, order)[0]
     for arr in (a.data, a.indices, a.indptr):
         arr.setflags(write=False)
     return a
@@ -140,6 +150,11 @@ class OsqpJointSolver:
     ----------
     horizon : int
         H; the sparsity pattern depends on it alone.
+    refine : bool
+        The exact polish of :mod:`formulations.refine` after each solve.
+    monotone : bool
+        Monotone progress: the rows of :func:`formulations.build.order_bounds` for the current
+        segments and anchor (segments out of order are an InputError naming ``segments``).
     **settings
         OSQP settings (``eps_abs``, ``eps_rel``, ``max_iter``, ``polishing``, ...), passed on.
 
@@ -161,9 +176,14 @@ class OsqpJointSolver:
 
     UPDATE_KEYS = ("means", "covariances", "lambdas", "goal", "segments", "smoothness", "anchor")
 
-    def __init__(self, horizon: int, *, refine: bool = True, **settings: Any):
+    def __init__(
+        self, horizon: int, *, refine: bool = True, monotone: bool = False, **settings: Any
+    ):
         self.horizon = check_integer("horizon", horizon, low=1)
         self.refine = bool(refine)
+        self.monotone = check_bool("monotone", monotone)
+        self._order: build.Order | None = None
+        self._anchor_at: tuple[int, float] | None = None
         self.settings: dict[str, Any] = {
             "eps_abs": 1e-5,
             "eps_rel": 1e-5,
@@ -256,6 +276,27 @@ class OsqpJointSolver:
             anchor = None if d["anchor"] is None else d["anchor"] - origin
             self._terms[2] = build.smoothness_term(self.horizon, d["smoothness"], anchor)
 
+    def _build_order(self, anchor_moved: bool) -> None:
+        """The order rows of the current segments (and the anchor's place on G) when monotone."""
+        if not self.monotone:
+            return
+        d = self._data
+        if anchor_moved:
+            k0, tau0, _ = anchor_position(d["goal"], d["anchor"])
+            self._anchor_at = None if d["anchor"] is None else (k0, tau0)
+        self._order = build.order_bounds(d["segments"], self._anchor_at)
+
+    def _bounds(self, ref: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Bounds l − A·ref and u − A·ref of the rows for the step δ = x − ref."""
+        h = self.horizon
+        tau = ref[2 * h :]
+        order = self._order
+        if order is None:
+            return -tau, 1.0 - tau
+        lo = np.concatenate((order.tau_lower - tau, np.full(h - 1, -np.inf)))
+        up = np.concatenate((order.tau_upper - tau, order.upper - (tau[:-1] - tau[1:])))
+        return lo, up
+
     # -- the fast path ----------------------------------------------------------------------
     def setup(
         self,
@@ -292,12 +333,13 @@ class OsqpJointSolver:
         empty = build.Term("", none, none, np.zeros(0), np.zeros(0), 0.0)
         self._terms = [empty, empty, empty]
         self._build_terms({"prior", "goal", "smoothness"})
+        self._build_order(True)
         h = self.horizon
         # Per-solver buffers on shared read-only layouts: a solve writes only into its own.
         self._pattern = build.pattern(h)
         self._full = _FullMatrix(h)
         self._kkt = refine_.banded_kkt(h)
-        tau_a = _tau_rows(h)
+        rows = _rows(h, self.monotone)
         self._term_px = [self._pattern.term_data(i, t.values) for i, t in enumerate(self._terms)]
         self._px = self._term_px[0] + self._term_px[1] + self._term_px[2]
         self._q = self._terms[0].linear + self._terms[1].linear + self._terms[2].linear
@@ -308,11 +350,9 @@ class OsqpJointSolver:
         else:
             self.warm_start(prefix, taus)
         qd = self._full_matrix().matvec(self._px, self._ref) + self._q
-        tau = self._ref[2 * h :]
+        lo, up = self._bounds(self._ref)
         self._solver = osqp.OSQP()
-        self._solver.setup(
-            self._pattern.matrix(self._px), qd, tau_a, -tau, 1.0 - tau, **self.settings
-        )
+        self._solver.setup(self._pattern.matrix(self._px), qd, rows, lo, up, **self.settings)
         self._p_dirty = False
         self._ref_dirty = False
         self.setup_time = time.perf_counter() - start
@@ -345,6 +385,8 @@ class OsqpJointSolver:
         if moved or changes.keys() & {"smoothness", "anchor"}:
             which.add("smoothness")
         self._build_terms(which)
+        if changes.keys() & {"segments", "goal", "anchor"}:
+            self._build_order(bool(changes.keys() & {"goal", "anchor"}))
         if moved:
             # Keep the reference prefix where it is in world coordinates.
             self._ref[: 2 * self.horizon] -= np.tile(shift, self.horizon)
@@ -380,11 +422,11 @@ class OsqpJointSolver:
         h = self.horizon
         ref = self._ref
         qd = self._full_matrix().matvec(self._px, ref) + self._q
-        tau = ref[2 * h :]
+        lo, up = self._bounds(ref)
         if self._p_dirty:
-            self._solver.update(q=qd, l=-tau, u=1.0 - tau, Px=self._px)
+            self._solver.update(q=qd, l=lo, u=up, Px=self._px)
         else:
-            self._solver.update(q=qd, l=-tau, u=1.0 - tau)
+            self._solver.update(q=qd, l=lo, u=up)
         self._p_dirty = False
         if self._ref_dirty:
             self._solver.warm_start(x=np.zeros(self._n))
@@ -396,9 +438,14 @@ class OsqpJointSolver:
         # OSQP's obj_val is J at x = ref + δ less J(ref) = ½ refᵀ(P ref + 2q) + c.
         reported = float(res.info.obj_val) + 0.5 * float(ref @ (qd + self._q)) + constant
         refined = 0
+        order = self._order
         if self.refine and self._kkt is not None and np.isfinite(x).all():
-            y = np.asarray(res.y, dtype=float) if res.y is not None else None
-            out = self._kkt.refine(self._px, self._q, x, duals=y)
+            if order is not None:
+                assert self._pattern is not None
+                out = refine_.refine_ordered(self._pattern, self._px, self._q, x, order)
+            else:
+                y = np.asarray(res.y, dtype=float) if res.y is not None else None
+                out = self._kkt.refine(self._px, self._q, x, duals=y)
             refined = -out.iterations
             if out.ok:
                 x, status, refined = out.x, Status.OPTIMAL, out.iterations
@@ -406,6 +453,12 @@ class OsqpJointSolver:
                 reported = 0.5 * float(x @ px) + float(self._q @ x) + constant
             elif status is Status.OPTIMAL:
                 status = Status.OPTIMAL_INACCURATE  # solved to OSQP's tolerance only
+        if order is not None and refined <= 0 and np.isfinite(x).all():
+            # OSQP meets the order rows only to its tolerance: put its τ's in order exactly.
+            x = x.copy()
+            x[2 * h :] = order.project(x[2 * h :])
+            px = self._full_matrix().matvec(self._px, x)
+            reported = 0.5 * float(x @ px) + float(self._q @ x) + constant
         if status.has_solution:
             self._ref = x
             # The solver's own iterate is δ; the next solve starts from δ = 0 at the new ref.
@@ -424,13 +477,16 @@ class OsqpJointSolver:
         )
 
     def step_data(self) -> tuple[Any, FloatArray, FloatArray, FloatArray]:
-        """P (upper CSC), q, l, u of the next solve's QP in δ = x − x_ref (for raw calls)."""
+        """P (upper CSC), q, l, u of the next solve's QP in δ = x − x_ref (for raw calls).
+
+        The rows are :func:`formulations.build.constraint_rows` (τ bounds, then the order rows
+        under monotone progress).
+        """
         if self._pattern is None:
             raise InputError("step_data", "call setup() first")
-        h = self.horizon
         qd = self._full_matrix().matvec(self._px, self._ref) + self._q
-        tau = self._ref[2 * h :]
-        return self._pattern.matrix(self._px.copy()), qd, -tau, 1.0 - tau
+        lo, up = self._bounds(self._ref)
+        return self._pattern.matrix(self._px.copy()), qd, lo, up
 
     @property
     def raw(self) -> Any:
@@ -444,7 +500,9 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     settings = {k: options[k] for k in ("eps_abs", "eps_rel", "max_iter", "polishing")}
     if options["time_limit"]:
         settings["time_limit"] = options["time_limit"]
-    solver = OsqpJointSolver(problem.horizon, refine=options["refine"], **settings)
+    solver = OsqpJointSolver(
+        problem.horizon, refine=options["refine"], monotone=problem.monotone, **settings
+    )
     traj = problem.trajectory
     first = problem.start
     solver.setup(
@@ -455,7 +513,7 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
         first.segments,
         smoothness=problem.smoothness,
         anchor=problem.anchor,
-        prefix=problem.stitched.prefix,
+        prefix=problem.start_prefix + problem.origin,
         taus=first.taus,
     )
     setup_time = time.perf_counter() - start

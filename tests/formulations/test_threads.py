@@ -1,12 +1,12 @@
 """Thread independence (CONTRACT §3): the same call gives the same answer from any thread.
 
 Four threads solve the same 50 problems (mixed horizons and repeats of one horizon, with and
-without smoothness; CasADi also with a turn radius), each in its own order, while the others
-solve too; every result must be the serial solve of the same problem bit for bit. Every
-back-end is deterministic once nothing is shared: OSQP and SCIP get a fresh solver per call,
-CasADi a Function per thread, cvxpy a compiled problem per thread solved without warm start
-(a warm start would make the answer depend on what the thread solved before). A tiny GIL
-switch interval makes the threads interleave inside the solves.
+without smoothness, some under monotone progress; CasADi also with a turn radius), each in its
+own order, while the others solve too; every result must be the serial solve of the same
+problem bit for bit. Every back-end is deterministic once nothing is shared: OSQP and SCIP get a
+fresh solver per call, CasADi a Function per thread, cvxpy a compiled problem per thread solved
+without warm start (a warm start would make the answer depend on what the thread solved
+before). A tiny GIL switch interval makes the threads interleave inside the solves.
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ def interleave() -> Iterator[None]:
     sys.setswitchinterval(old)
 
 
-def _problems(backend: str, count: int) -> list[tuple[Any, dict[str, Any]]]:
+def _problems(backend: str, count: int, radius: bool = False) -> list[tuple[Any, dict[str, Any]]]:
     out = []
     for i in range(count):
         sc = make_scene(KINDS[i % 4], 500 + i, HORIZONS[i % 4], 12)
@@ -45,8 +45,9 @@ def _problems(backend: str, count: int) -> list[tuple[Any, dict[str, Any]]]:
             "smoothness": 1.0 if smooth else 0.0,
             "anchor": sc.anchor if smooth else None,
             "backend": backend,
+            "monotone": i % 5 == 2,
         }
-        if backend == "casadi" and i % 3 == 0:
+        if backend == "casadi" and (i % 3 == 0 or radius):
             kw["turn_radius"] = 6.0 + i % 5
         out.append((sc, kw))
     return out
@@ -83,6 +84,18 @@ def test_heuristics_from_four_threads_equal_the_serial_solves(backend: str) -> N
     if backend not in available_backends():
         pytest.skip(f"{backend} is not installed")
     problems = _problems(backend, 50)
+    serial, wrong = _threaded(problems)
+    assert wrong == 0
+    assert all(r.status.ok for r in serial), [r.message for r in serial if not r.status.ok]
+
+
+def test_casadi_with_a_turn_radius_from_four_threads_equals_the_serial_solves() -> None:
+    # Every problem with a turn radius: the IPOPT Functions are compiled and called from four
+    # threads at once (one Function per thread and thinning), which used to crash the process.
+    if "casadi" not in available_backends():
+        pytest.skip("casadi is not installed")
+    problems = _problems("casadi", 24, radius=True)
+    assert all("turn_radius" in kw for _, kw in problems)
     serial, wrong = _threaded(problems)
     assert wrong == 0
     assert all(r.status.ok for r in serial), [r.message for r in serial if not r.status.ok]
