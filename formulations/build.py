@@ -16,6 +16,11 @@ constant:
 - goal        Σ_t λ_t ‖y_t − a_t − τ_t d_t‖²
 - smoothness  w Σ ‖y_{t−1} − 2y_t + y_{t+1}‖², with y_0 the fixed anchor when one is given.
 
+Under monotone progress the assignment adds linear rows (:func:`order_bounds`): τ_t ≤ τ_{t+1}
+where k_t = k_{t+1}, and τ_1 ≥ τ_0 on the anchor's segment; the rows :func:`order_rows` are
+always all present (+∞ upper bounds where they do not bind), so that pattern too depends on H
+alone.
+
 Every term always emits the same entries for a horizon H (zeros where a weight or the anchor is
 absent), so the sparsity pattern of P depends on H alone: a solver set up once per H can be
 re-solved after any update of values (see :class:`Pattern`). All coordinates here are in the

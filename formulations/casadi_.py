@@ -18,7 +18,15 @@ and ``stats()`` of its last call, so threads never share one (:mod:`formulations
   ‖â − b̂‖² ≤ ((‖a‖ + ‖b‖)/(2R))², i.e. 2·sin(θ/2) ≤ mean step / R. The lower bound on the
   kept steps guards against vanishing steps: with the curvature form alone IPOPT may put
   waypoints on top of each other, a kink that form does not see. A result is ``OPTIMAL`` only
-  if the measured curvature is ≤ 1/R within 1 %.
+  if the measured curvature is ≤ 1/R within 1 %. For radii over 50.5 m a row's limit can fall
+  below 1e-6, where IPOPT's absolute tolerances (1e-9 on a row, 1e-8 of bound relaxation) and
+  the cancellation in 2 − 2·cos θ are no longer small beside it: there the rows are scaled to
+  limits of about 1e-6 at the start, ‖â − b̂‖² is computed from the unit vectors directly and
+  the bounds are not relaxed (:func:`is_fine`, :func:`turn_scales`).
+- **Monotone progress**: the order rows τ_t − τ_{t+1} join the QP's and the NLP's constraints,
+  with bounds per assignment (:func:`formulations.build.order_bounds`); the QP's polish is
+  :func:`formulations.refine.refine_ordered`, and τ's a solver met only to its tolerance are
+  put in order exactly.
 """
 
 from __future__ import annotations
@@ -57,6 +65,8 @@ _KEEP_MARGIN = 1.01
 _DROP_MARGIN = 0.99
 # Smooths ‖a‖ = sqrt(a·a + ε²) so that no iterate divides by zero.
 _EPS2 = 1e-12
+# The least limit of a curvature row after scaling (see turn_scale).
+_TURN_FLOOR = 1e-6
 
 _QP_STATUS = {
     "solved": Status.OPTIMAL,
@@ -84,15 +94,27 @@ def _quadratic(pattern: build.Pattern, x: ca.SX, pdata: ca.SX, q: ca.SX) -> ca.S
     return ca.bilin(upper, x, x) - 0.5 * ca.dot(diag, x * x) + ca.dot(q, x)
 
 
+def _order_rows(horizon: int, x: ca.SX) -> list[ca.SX]:
+    """τ_t − τ_{t+1}, t = 1..H−1 (:func:`formulations.build.order_rows`), as expressions."""
+    return [x[2 * horizon + t] - x[2 * horizon + t + 1] for t in range(horizon - 1)]
+
+
 @per_thread_cache(maxsize=16)
-def qp_function(horizon: int, eps_abs: float, eps_rel: float, max_iter: int) -> ca.Function:
-    """``qpsol`` (osqp plugin) for min ½δᵀPδ + qᵀδ, bounds on δ; p = [P nonzeros, q]."""
+def qp_function(
+    horizon: int, eps_abs: float, eps_rel: float, max_iter: int, monotone: bool = False
+) -> ca.Function:
+    """``qpsol`` (osqp plugin) for min ½δᵀPδ + qᵀδ, bounds on δ; p = [P nonzeros, q].
+
+    Under monotone progress the rows g = (τ_t − τ_{t+1})_t of the order come with it (their
+    bounds set per assignment).
+    """
     pattern = build.pattern(horizon)
     n = pattern.n
     x = ca.SX.sym("x", n)
     pdata = ca.SX.sym("P", pattern.nnz)
     q = ca.SX.sym("q", n)
     f = _quadratic(pattern, x, pdata, q)
+    rows = _order_rows(horizon, x) if monotone else []
     settings: dict[str, Any] = {
         "osqp": {
             "eps_abs": eps_abs,
@@ -103,7 +125,10 @@ def qp_function(horizon: int, eps_abs: float, eps_rel: float, max_iter: int) -> 
         },
         "error_on_fail": False,
     }
-    return ca.qpsol("joint_qp", "osqp", {"x": x, "p": ca.vertcat(pdata, q), "f": f}, settings)
+    qp: dict[str, Any] = {"x": x, "p": ca.vertcat(pdata, q), "f": f}
+    if rows:
+        qp["g"] = ca.vertcat(*rows)
+    return ca.qpsol("joint_qp", "osqp", qp, settings)
 
 
 def _chain_indices(
@@ -125,13 +150,25 @@ def _chain_indices(
 
 @per_thread_cache(maxsize=32)
 def nlp_function(
-    horizon: int, anchored: bool, kept: tuple[int, ...], tol: float, max_iter: int
+    horizon: int,
+    anchored: bool,
+    kept: tuple[int, ...],
+    tol: float,
+    max_iter: int,
+    monotone: bool = False,
+    fine: bool = False,
 ) -> tuple[ca.Function, int, int, int]:
     """IPOPT for the turn-radius NLP of one horizon and one thinning of the chain.
 
-    Parameters p = [P nonzeros, q, y_0 (2), 1/(2R)]; the chain is (y_0, y_1..y_H) when
+    Parameters p = [P nonzeros, q, y_0 (2), 1/(2R), s]; the chain is (y_0, y_1..y_H) when
     ``anchored`` (chain index 0 is y_0), else y_1..y_H. Returns the function and the counts of
-    kept-step, dropped-point and curvature constraints (in that order in g).
+    kept-step, dropped-point and curvature constraints (in that order in g; under monotone
+    progress the H − 1 order rows τ_t − τ_{t+1} follow). Each curvature row is
+    s_j·(‖â − b̂‖² − ((‖a‖ + ‖b‖)/(2R))²) ≤ 0. With ``fine`` (a radius so large that a row's
+    limit can be below 1e-6, :func:`is_fine`) ‖â − b̂‖² is the difference of unit vectors
+    squared directly, since 2 − 2·cos θ loses it to cancellation near a straight line, the
+    rows are scaled (:func:`turn_scales`) and IPOPT does not relax the bounds; otherwise
+    ‖â − b̂‖² = 2 − 2·â·b̂ and s_j = 1.
     """
     pattern = build.pattern(horizon)
     n = pattern.n
@@ -141,9 +178,10 @@ def nlp_function(
     q = ca.SX.sym("q", n)
     y0 = ca.SX.sym("y0", 2)
     half_inv_r = ca.SX.sym("half_inv_r")
+    pairs, dropped, triples = _chain_indices(kept, (1 if anchored else 0) + h)
+    scale = ca.SX.sym("turn_scale", len(triples))
     points = [ca.vertcat(x[2 * i], x[2 * i + 1]) for i in range(h)]
     chain = ([y0] if anchored else []) + points
-    pairs, dropped, triples = _chain_indices(kept, len(chain))
     g = []
     for i, j in pairs:
         d = chain[j] - chain[i]
@@ -151,17 +189,26 @@ def nlp_function(
     for i, j in dropped:
         d = chain[i] - chain[j]
         g.append(ca.dot(d, d))
-    for i, j, k in triples:
+    for row, (i, j, k) in enumerate(triples):
         a = chain[j] - chain[i]
         b = chain[k] - chain[j]
         la = ca.sqrt(ca.dot(a, a) + _EPS2)
         lb = ca.sqrt(ca.dot(b, b) + _EPS2)
-        turn2 = 2.0 - 2.0 * ca.dot(a, b) / (la * lb)  # ‖â − b̂‖² = (2 sin(θ/2))²
-        g.append(turn2 - ((la + lb) * half_inv_r) ** 2)
+        if fine:
+            u = a / la - b / lb
+            turn2 = ca.dot(u, u)  # ‖â − b̂‖² = (2 sin(θ/2))²
+        else:
+            turn2 = 2.0 - 2.0 * ca.dot(a, b) / (la * lb)
+        g.append(scale[row] * (turn2 - ((la + lb) * half_inv_r) ** 2))
+    if monotone:
+        g += _order_rows(horizon, x)
     f = _quadratic(pattern, x, pdata, q)
-    nlp = {"x": x, "p": ca.vertcat(pdata, q, y0, half_inv_r), "f": f, "g": ca.vertcat(*g)}
+    p = ca.vertcat(pdata, q, y0, half_inv_r, scale)
+    nlp = {"x": x, "p": p, "f": f, "g": ca.vertcat(*g)}
     settings: dict[str, Any] = {
         "ipopt": {
+            # The bound relaxation (1e-8 absolute) would be 1 % of a fine row's limit.
+            **({"bound_relax_factor": 0.0} if fine else {}),
             "print_level": 0,
             "sb": "yes",
             "tol": tol,
@@ -174,6 +221,34 @@ def nlp_function(
         "error_on_fail": False,
     }
     return ca.nlpsol("joint_nlp", "ipopt", nlp, settings), len(pairs), len(dropped), len(triples)
+
+
+def is_fine(radius: float) -> bool:
+    """Whether a curvature row's limit ((‖a‖ + ‖b‖)/(2R))² can fall below 1e-6 (R > 50.5 m).
+
+    The limit is least at the least kept steps; below 1e-6 IPOPT's absolute tolerances and
+    the cancellation in 2 − 2·cos θ are no longer small beside it (see :func:`turn_scales`).
+    """
+    least = (2.0 * _KEEP_MARGIN * turning.MIN_STEP / (2.0 * radius)) ** 2
+    return least < _TURN_FLOOR
+
+
+def turn_scales(chain: FloatArray, kept: tuple[int, ...], radius: float) -> FloatArray:
+    """The factors s_j of the curvature rows at a start chain: max(1, r_min / r_j).
+
+    Row j's limit is r_j = ((‖a‖ + ‖b‖)/(2R))² (steps at the start, at least the kept-step
+    bound). IPOPT meets a row to an absolute 1e-9 and pushes its slack to ~1e-2 at the start;
+    beside a limit of 2.5e-9 (R = 1e4, steps of 0.5 m) the first lets the curvature exceed
+    1/R by half and the second makes a straight start look infeasible. Scaled by s_j, a row's
+    limit is about r_min or more. All ones unless :func:`is_fine`.
+    """
+    pts = chain[list(kept)]
+    step = np.hypot(*np.diff(pts, axis=0).T)
+    step = np.maximum(step, _KEEP_MARGIN * turning.MIN_STEP)
+    r = ((step[:-1] + step[1:]) / (2.0 * radius)) ** 2
+    if not is_fine(radius):
+        return np.ones(r.shape[0])
+    return np.maximum(1.0, _TURN_FLOOR / r)
 
 
 class _QPData:
@@ -202,17 +277,28 @@ class _QPData:
 
 def _qp_round(qp: _QPData, fn: ca.Function, use_refine: bool) -> reassign.SolveFixed:
     h = qp.h
+    problem = qp.problem
 
     def solve_fixed(segments: IntArray, warm: FloatArray, taus: FloatArray) -> reassign.Round:
         t0 = time.perf_counter()
         px, q, c = qp.data(segments)
+        order = problem.order(segments)
         ref = np.concatenate((warm.ravel(), np.clip(taus, 0.0, 1.0)))
         qd = qp.kkt.gradient_original(px, q, ref)
         lbx = np.full(3 * h, -np.inf)
         ubx = np.full(3 * h, np.inf)
-        lbx[2 * h :] = -ref[2 * h :]
-        ubx[2 * h :] = 1.0 - ref[2 * h :]
-        out = fn(p=np.concatenate((px, qd)), lbx=lbx, ubx=ubx, x0=np.zeros(3 * h))
+        tau_ref = ref[2 * h :]
+        args: dict[str, Any] = {"p": np.concatenate((px, qd)), "x0": np.zeros(3 * h)}
+        if order is None:
+            lbx[2 * h :] = -tau_ref
+            ubx[2 * h :] = 1.0 - tau_ref
+        else:
+            lbx[2 * h :] = order.tau_lower - tau_ref
+            ubx[2 * h :] = order.tau_upper - tau_ref
+            if h >= 2:
+                args["lbg"] = np.full(h - 1, -np.inf)
+                args["ubg"] = order.upper - (tau_ref[:-1] - tau_ref[1:])
+        out = fn(lbx=lbx, ubx=ubx, **args)
         stats = fn.stats()
         raw = str(stats.get("return_status", "unknown"))
         status = _QP_STATUS.get(raw, Status.SOLVER_ERROR)
@@ -220,8 +306,13 @@ def _qp_round(qp: _QPData, fn: ca.Function, use_refine: bool) -> reassign.SolveF
         # qpsol's f is J at ref + δ less J(ref) = ½ refᵀ(P ref + 2q) + c.
         reported = float(out["f"]) + 0.5 * float(ref @ (qd + q)) + c
         message = "" if status is Status.OPTIMAL else f"casadi osqp: {raw}"
+        polished = False
         if use_refine and np.isfinite(x).all():
-            ref_out = qp.kkt.refine(px, q, x)
+            if order is None:
+                ref_out = qp.kkt.refine(px, q, x)
+            else:
+                ref_out = refine_.refine_ordered(qp.pattern, px, q, x, order)
+            polished = ref_out.ok
             if ref_out.ok:
                 x, status, message = ref_out.x, Status.OPTIMAL, ""
                 grad = qp.kkt.gradient_original(px, q, x)
@@ -229,6 +320,12 @@ def _qp_round(qp: _QPData, fn: ca.Function, use_refine: bool) -> reassign.SolveF
             elif status is Status.OPTIMAL:
                 status = Status.OPTIMAL_INACCURATE  # solved to OSQP's tolerance only
                 message = "casadi osqp: solved, exact polish failed"
+        if order is not None and not polished and np.isfinite(x).all():
+            # OSQP meets the order rows only to its tolerance: put its τ's in order exactly.
+            x = x.copy()
+            x[2 * h :] = order.project(x[2 * h :])
+            grad = qp.kkt.gradient_original(px, q, x)
+            reported = 0.5 * float(x @ (grad + q)) + c
         iters = int(stats.get("iter_count", -1))
         return reassign.Round(
             status,
@@ -250,32 +347,49 @@ def _nlp_round(
     radius = problem.turn_radius
     assert radius is not None
     anchored = problem.anchor is not None
+    rows = problem.monotone and h >= 2
     fn, n_keep, n_drop, n_turn = nlp_function(
-        h, anchored, kept, options["ipopt_tol"], options["ipopt_max_iter"]
+        h, anchored, kept, options["ipopt_tol"], options["ipopt_max_iter"], rows, is_fine(radius)
     )
-    lbg = np.concatenate(
+    lbg_turn = np.concatenate(
         (
             np.full(n_keep, (_KEEP_MARGIN * turning.MIN_STEP) ** 2),
             np.zeros(n_drop),
             np.full(n_turn, -np.inf),
         )
     )
-    ubg = np.concatenate(
+    ubg_turn = np.concatenate(
         (
             np.full(n_keep, np.inf),
             np.full(n_drop, (_DROP_MARGIN * turning.MIN_STEP) ** 2),
             np.zeros(n_turn),
         )
     )
-    lbx = np.full(3 * h, -np.inf)
-    ubx = np.full(3 * h, np.inf)
-    lbx[2 * h :] = 0.0
-    ubx[2 * h :] = 1.0
     y0 = np.zeros(2) if problem.anchor_local is None else problem.anchor_local
     state: dict[str, Any] = {"lam_g": None, "lam_x": None}
 
-    def attempt(x0: FloatArray, p: FloatArray, c: float, warm_duals: bool) -> dict[str, Any]:
-        args: dict[str, Any] = {"p": p, "x0": x0, "lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
+    def bounds(segments: IntArray) -> dict[str, FloatArray]:
+        """Variable and row bounds of an assignment (the order rows under monotone progress)."""
+        order = problem.order(segments)
+        lbx = np.full(3 * h, -np.inf)
+        ubx = np.full(3 * h, np.inf)
+        lbx[2 * h :] = 0.0 if order is None else order.tau_lower
+        ubx[2 * h :] = 1.0
+        lbg, ubg = lbg_turn, ubg_turn
+        if rows and order is not None:
+            lbg = np.concatenate((lbg, np.full(h - 1, -np.inf)))
+            ubg = np.concatenate((ubg, order.upper))
+        return {"lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
+
+    def attempt(
+        x0: FloatArray,
+        p: FloatArray,
+        c: float,
+        warm_duals: bool,
+        limits: dict[str, FloatArray],
+        order: build.Order | None,
+    ) -> dict[str, Any]:
+        args: dict[str, Any] = {"p": p, "x0": x0, **limits}
         if warm_duals and state["lam_g"] is not None:
             args["lam_g0"] = state["lam_g"]
             args["lam_x0"] = state["lam_x"]
@@ -286,6 +400,9 @@ def _nlp_round(
         raw = str(stats.get("return_status", "unknown"))
         status = _NLP_STATUS.get(raw, Status.SOLVER_ERROR)
         x = np.asarray(out["x"], dtype=float).ravel()
+        if order is not None and np.isfinite(x).all():
+            # IPOPT meets the rows only to its tolerance: put its τ's in order exactly.
+            x[2 * h :] = order.project(x[2 * h :])
         prefix = x[: 2 * h].reshape(h, 2)
         message = "" if status is Status.OPTIMAL else f"IPOPT: {raw}"
         if not np.isfinite(x).all():
@@ -315,16 +432,19 @@ def _nlp_round(
     def solve_fixed(segments: IntArray, warm: FloatArray, taus: FloatArray) -> reassign.Round:
         t0 = time.perf_counter()
         px, q, c = qp.data(segments)
-        p = np.concatenate((px, q, y0, [0.5 / radius]))
-        tau0 = np.clip(taus, 0.0, 1.0)
-        res = attempt(np.concatenate((warm.ravel(), tau0)), p, c, True)
+        chain = warm if not anchored else np.vstack((y0, warm))
+        p = np.concatenate((px, q, y0, [0.5 / radius], turn_scales(chain, kept, radius)))
+        limits = bounds(segments)
+        order = problem.order(segments)
+        tau0 = np.clip(taus, limits["lbx"][2 * h :], 1.0)
+        res = attempt(np.concatenate((warm.ravel(), tau0)), p, c, True, limits, order)
         iters, t_call, restarted = res["iters"], res["time"], False
         if res["status"] is not Status.OPTIMAL:
             # From the warm start IPOPT may fail to untie a reversal (restoration failure, an
             # iteration cap at a kink); a straight chain with the same thinning is feasible by
             # construction, so it is tried whenever the first attempt is not a verified optimum.
             straight = _straight_chain(warm, y0 if anchored else None, kept)
-            again = attempt(np.concatenate((straight.ravel(), tau0)), p, c, False)
+            again = attempt(np.concatenate((straight.ravel(), tau0)), p, c, False, limits, order)
             iters += again["iters"]
             t_call += again["time"]
             if again["status"] is Status.OPTIMAL or not res["status"].has_solution:
@@ -385,7 +505,9 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     start = time.perf_counter()
     h = problem.horizon
     qp = _QPData(problem)
-    fn = qp_function(h, options["eps_abs"], options["eps_rel"], options["max_iter"])
+    fn = qp_function(
+        h, options["eps_abs"], options["eps_rel"], options["max_iter"], problem.monotone and h >= 2
+    )
     setup_time = time.perf_counter() - start
     outcome = reassign.run(
         problem, _qp_round(qp, fn, options["refine"]), max_rounds=options["max_rounds"]

@@ -18,10 +18,16 @@ is a :class:`PluginContext` with the actor's data (μ, Σ, λ, the goal path, th
 local-frame variables. It returns a cvxpy constraint, a scalar cvxpy expression (a convex cost
 term added to J), an iterable of those, or None. The returned ``objective`` stays J of CONTRACT
 §3 (the plug-in costs are in ``extras["plugin_cost"]``); the reassignment loop keeps J + plug-in
-costs non-increasing. Constraints that cannot all hold give ``Status.INFEASIBLE`` with a message
-(NaN arrays, no path), never an exception; a result that violates them beyond tolerance is
+costs non-increasing. A plug-in that the start assignment cannot meet is not yet an infeasible
+program: the convex relaxation over every assignment (:func:`relaxed_recovery`) either proves
+the program infeasible (``Status.INFEASIBLE``) or proposes other assignments, tried in turn;
+when none is feasible the status is ``Status.NO_FEASIBLE_ASSIGNMENT`` (both with NaN arrays,
+no path, a message, never an exception). An infeasibility claim of the solver is believed only
+after a strict re-solve and a check of the constraints alone (a badly scaled cost misleads the
+solver, not the feasible set). A result that violates the constraints beyond tolerance is
 ``Status.CONSTRAINT_VIOLATION``; a plug-in that returns something else, or makes the problem
-non-convex (not DCP), is an ``InputError`` naming ``plugins``.
+non-convex (not DCP), is an ``InputError`` naming ``plugins``. Under monotone progress the
+order rows are parameters of the compiled problem, and so is the anchor's bound on τ_1.
 
 Examples
 --------
@@ -70,10 +76,11 @@ from numpy.typing import NDArray
 from formulations import build, reassign
 from formulations import options as opt
 from formulations.caching import per_thread_cache
+from formulations.monotone import anchor_position
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
 from us_core import GoalPath, InputError
-from us_core.validation import check_integer
+from us_core.validation import check_bool, check_integer
 
 __all__ = ["OPTIONS", "SOLVERS", "CvxpyJointSolver", "PluginContext", "solve"]
 
@@ -100,6 +107,13 @@ _STATUS = {
 _SETTINGS: dict[str, dict[str, Any]] = {
     "CLARABEL": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
     "OSQP": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iter": 100000, "polishing": False},
+}
+#: Assignments tried when the start is infeasible under the plug-ins (:func:`relaxed_recovery`).
+MAX_CANDIDATES = 16
+# ... and the strict infeasibility certificates a claim of infeasibility is checked with.
+_STRICT: dict[str, dict[str, Any]] = {
+    "CLARABEL": {"tol_infeas_abs": 1e-14, "tol_infeas_rel": 1e-14},
+    "OSQP": {"eps_prim_inf": 1e-14, "eps_dual_inf": 1e-14},
 }
 
 
@@ -238,6 +252,10 @@ class CvxpyJointSolver:
     context : PluginContext fields, optional
         ``means``, ``covariances``, ``lambdas``, ``goal``, ``anchor``, ``origin``, ``dt`` for
         the plug-ins (required when there are plug-ins).
+    monotone : bool
+        Monotone progress: τ_t ≤ τ_{t+1} + s_t with s_t = 0 where k_t = k_{t+1} and 1 (never
+        binding) elsewhere, and τ_1 ≥ τ_0 on the anchor's segment, as parameters
+        (:func:`formulations.build.order_bounds`).
 
     Examples
     --------
@@ -261,9 +279,13 @@ class CvxpyJointSolver:
         solver: str = "CLARABEL",
         plugins: Sequence[Plugin] = (),
         context: dict[str, Any] | None = None,
+        monotone: bool = False,
     ):
         h = self.horizon = check_integer("horizon", horizon, low=1)
         self.solver = opt.one_of(*SOLVERS)("solver", solver)
+        self.monotone = check_bool("monotone", monotone)
+        self._anchor_at: tuple[int, float] | None = None
+        self._order: build.Order | None = None
         self._values: dict[str, Any] = {"smoothness": 0.0, "anchor": None}
         self.y = cp.Variable((h, 2), name="y")
         self.taus = cp.Variable(h, name="tau")
@@ -294,7 +316,15 @@ class CvxpyJointSolver:
             cost += cp.sum_squares(sm[1] * (y[1] - 2 * y[0]) + sm[2:4])
         seg = par["seg"]
         self.g_local = seg[:, 0:2] + cp.multiply(seg[:, 2:4], cp.reshape(tau, (h, 1), order="C"))
-        constraints: list[Any] = [tau >= 0, tau <= 1]
+        constraints: list[Any] = [tau <= 1]
+        if self.monotone:
+            par["tau_lower"] = cp.Parameter(h, name="tau_lower")
+            constraints.append(tau >= par["tau_lower"])
+            if h >= 2:
+                par["order"] = cp.Parameter(h - 1, name="order")
+                constraints.append(tau[:-1] - tau[1:] <= par["order"])
+        else:
+            constraints.append(tau >= 0)
         self.plugin_constraints: list[Any] = []
         self.plugin_costs: list[Any] = []
         if plugins:
@@ -381,6 +411,14 @@ class CvxpyJointSolver:
             sq = np.sqrt(lam)[:, None]
             p["goal"].value = np.column_stack((sq, sq * a, sq * d))
             p["seg"].value = np.column_stack((a, d))
+        if self.monotone and (moved or changed & {"goal", "segments", "anchor"}):
+            if moved or changed & {"goal", "anchor"}:
+                at = anchor_position(v["goal"], None if anchor is None else np.asarray(anchor))
+                self._anchor_at = None if anchor is None else (at[0], at[1])
+            order = self._order = build.order_bounds(np.asarray(v["segments"]), self._anchor_at)
+            p["tau_lower"].value = order.tau_lower
+            if "order" in p:
+                p["order"].value = np.where(order.same, 0.0, 1.0)
         if moved or changed & {"smoothness", "anchor"}:
             sw = float(np.sqrt(v["smoothness"]))
             if anchor is None:
@@ -400,23 +438,37 @@ class CvxpyJointSolver:
                 "solve", "call update() with means, covariances, lambdas, goal and segments first"
             )
         start = time.perf_counter()
-        try:
-            self.problem.solve(solver=self.solver, warm_start=False, **_SETTINGS[self.solver])
-            raw = self.problem.status
-            status = map_status(raw)
-            message = "" if status is Status.OPTIMAL else f"cvxpy/{self.solver}: {raw}"
-        except cp.error.SolverError as e:
-            raw, status, message = "solver_error", Status.SOLVER_ERROR, f"cvxpy/{self.solver}: {e}"
-        elapsed = time.perf_counter() - start
+        raw, status, message = self._call(_SETTINGS[self.solver])
         if not self._solved_once:
-            self.compile_time = elapsed
+            self.compile_time = time.perf_counter() - start
             self._solved_once = True
-        h = self.horizon
         if status is Status.INFEASIBLE:
-            message = (
-                "infeasible: the plug-in constraints cannot all hold together with 0 <= tau <= 1 "
-                f"(cvxpy/{self.solver} status {raw!r})"
-            )
+            # An interior-point method's infeasibility test is relative to the size of its
+            # iterates; on badly scaled data (an anchor 1e5 m away: J ~ 1e10) Clarabel stops
+            # with a false certificate after a few steps. The claim is checked once with
+            # certificates held to 1e-14 before it is believed.
+            raw, status, message = self._call({**_SETTINGS[self.solver], **_STRICT[self.solver]})
+            if status is Status.INFEASIBLE:
+                message = (
+                    "infeasible under this assignment: the plug-in constraints cannot all hold "
+                    f"with the goal points on the assigned segments (cvxpy/{self.solver} status "
+                    f"{raw!r})"
+                )
+                # Without plug-ins the QP is feasible by construction (τ's at their lower
+                # bounds); with them, feasibility does not depend on the cost, whose size is
+                # what misleads the solver (a plug-in y ≥ 1e9 makes J ~ 1e18), so the claim is
+                # tested once more on the constraints alone.
+                if not self.plugin_constraints or feasible_point(
+                    self.problem.constraints, self.solver
+                ):
+                    status = Status.SOLVER_ERROR
+                    message = (
+                        f"cvxpy/{self.solver} claims infeasibility, also with strict "
+                        "certificates, but the constraints alone have a feasible point: the "
+                        "problem is too badly scaled for the solver"
+                    )
+        elapsed = time.perf_counter() - start
+        h = self.horizon
         if not status.has_solution or self.y.value is None or self.taus.value is None:
             nan = np.full((h, 2), np.nan)
             return CvxpySolution(
@@ -427,9 +479,13 @@ class CvxpyJointSolver:
         cost = float(sum(float(c.value) for c in self.plugin_costs))
         viol = max((float(np.max(c.violation())) for c in self.plugin_constraints), default=0.0)
         value = self.problem.value
+        taus = np.clip(np.asarray(self.taus.value, dtype=float), 0.0, 1.0)
+        if self._order is not None:
+            # The solver meets the order rows only to its tolerance: put its τ's in order.
+            taus = self._order.project(taus)
         return CvxpySolution(
             np.asarray(self.y.value, dtype=float) + self.origin,
-            np.clip(np.asarray(self.taus.value, dtype=float), 0.0, 1.0),
+            taus,
             status,
             raw,
             message,
@@ -439,6 +495,17 @@ class CvxpyJointSolver:
             iters,
             math.nan if value is None else float(value) - cost,
         )
+
+    def _call(self, settings: dict[str, Any]) -> tuple[str, Status, str]:
+        """One solve with these settings: cvxpy's raw status, the mapped one and a message."""
+        try:
+            self.problem.solve(solver=self.solver, warm_start=False, **settings)
+            raw = str(self.problem.status)
+            status = map_status(raw)
+            message = "" if status is Status.OPTIMAL else f"cvxpy/{self.solver}: {raw}"
+        except cp.error.SolverError as e:
+            raw, status, message = "solver_error", Status.SOLVER_ERROR, f"cvxpy/{self.solver}: {e}"
+        return raw, status, message
 
 
 @dataclass(frozen=True, eq=False)
@@ -461,10 +528,154 @@ class CvxpySolution:
     objective: float
 
 
+def feasible_point(constraints: Sequence[Any], solver: str) -> bool:
+    """Whether the constraints alone (zero cost) have a point the solver accepts as feasible."""
+    check = cp.Problem(cp.Minimize(0), list(constraints))
+    try:
+        check.solve(solver=solver, **_SETTINGS[solver])
+    except cp.error.SolverError:
+        return False
+    return map_status(check.status).has_solution
+
+
+def relaxed_recovery(
+    problem: JointProblem, segments: IntArray, solver: str = "CLARABEL"
+) -> reassign.Recovery:
+    """What the convex relaxation over every assignment says when ``segments`` are infeasible.
+
+    The relaxation lets each goal point lie in the convex hull of G: g_t = Σ_k (z_tk·a_k +
+    w_tk·d_k) with z_t on the simplex and 0 ≤ w_tk ≤ z_tk (every assignment is a vertex of
+    this set; the global back-end's MIQP with z relaxed), with the same J, the plug-ins and,
+    under monotone progress, the order of the arcs σ_t = Σ_k (z_tk·σ_k + w_tk·L_k), which are
+    linear too. If it is infeasible (checked with strict certificates), so is the program:
+    ``proven``. Otherwise its solution proposes assignments: the segment of most weight, the
+    segment at the relaxed arc, and the goal points nearest the relaxed g_t and y_t. The
+    relaxation is weak (a goal point may sit inside the hull, off G), so the infeasible
+    assignment shifted along G by ±1, ±2, ±3 segments follows, then every goal point on one
+    segment of those the start spans (±3); all in order under monotone progress, each once,
+    at most :data:`MAX_CANDIDATES`.
+    """
+    start = time.perf_counter()
+    h = problem.horizon
+    goal = problem.goal
+    a = goal.starts - problem.origin
+    d = goal.vectors
+    y = cp.Variable((h, 2), name="y")
+    z = cp.Variable((h, goal.num_segments), nonneg=True, name="z")
+    w = cp.Variable((h, goal.num_segments), name="w")
+    g = z @ a + w @ d
+    constraints: list[Any] = [cp.sum(z, axis=1) == 1, w >= 0, w <= z]
+    sigma = z @ goal.arcs[:-1] + w @ goal.lengths
+    if problem.monotone:
+        if h >= 2:
+            constraints.append(sigma[:-1] <= sigma[1:])
+        if problem.anchor_arc is not None:
+            constraints.append(sigma[0] >= problem.anchor_arc)
+    fac = build.precision_factors(problem.precisions)
+    c = np.einsum("tij,tj->ti", fac, problem.means)
+    cost = cp.sum_squares(
+        cp.multiply(fac[:, 0, 0], y[:, 0]) + cp.multiply(fac[:, 0, 1], y[:, 1]) - c[:, 0]
+    )
+    cost += cp.sum_squares(cp.multiply(fac[:, 1, 1], y[:, 1]) - c[:, 1])
+    s = np.sqrt(problem.lambdas)[:, None]
+    cost += cp.sum_squares(cp.multiply(s, y - g))
+    if problem.smoothness > 0:
+        chain = y if problem.anchor_local is None else cp.vstack([problem.anchor_local[None], y])
+        if chain.shape[0] >= 3:
+            cost += problem.smoothness * cp.sum_squares(chain[:-2] - 2 * chain[1:-1] + chain[2:])
+    ctx = problem_context(problem, y, g, None)
+    plug_constraints, plug_costs = apply_plugins(problem.plugins, ctx, problem.origin)
+    extra = cp.sum(cp.hstack(plug_costs)) if plug_costs else 0.0
+    relaxed = cp.Problem(cp.Minimize(cost + extra), constraints + plug_constraints)
+    status = Status.SOLVER_ERROR
+    for settings in (_SETTINGS[solver], {**_SETTINGS[solver], **_STRICT[solver]}):
+        try:
+            relaxed.solve(solver=solver, **settings)
+            status = map_status(relaxed.status)
+        except cp.error.SolverError:
+            status = Status.SOLVER_ERROR
+        if status is not Status.INFEASIBLE:
+            break
+    what = f"relaxed J {relaxed.value:.6g}, a lower bound of the program's"
+    if status is Status.INFEASIBLE:
+        # Believed only if the constraints alone are infeasible too (the cost's scale can
+        # mislead the solver, not the feasible set); else the feasible point found there
+        # proposes the assignments.
+        if not feasible_point(relaxed.constraints, solver):
+            return reassign.Recovery(
+                True,
+                (),
+                "the convex relaxation over every assignment is infeasible (strict "
+                "certificates, and with the constraints alone)",
+                time.perf_counter() - start,
+            )
+        status = Status.OPTIMAL_INACCURATE
+        what = "its solver failed on the cost; the candidates come from a feasible point"
+    elapsed = time.perf_counter() - start
+    if not status.has_solution or y.value is None or z.value is None or w.value is None:
+        return reassign.Recovery(False, (), f"the relaxation failed ({relaxed.status})", elapsed)
+    y_local = np.asarray(y.value, dtype=float)
+    zv, wv = np.asarray(z.value, dtype=float), np.asarray(w.value, dtype=float)
+    rows = np.arange(h)
+    heavy = np.argmax(zv, axis=1)
+    heavy_tau = np.clip(wv[rows, heavy] / np.maximum(zv[rows, heavy], 1e-300), 0.0, 1.0)
+    arc = np.clip(np.asarray(sigma.value, dtype=float), 0.0, goal.length)
+    at_arc = np.clip(np.searchsorted(goal.arcs, arc, side="right") - 1, 0, goal.num_segments - 1)
+    arc_tau = np.clip((arc - goal.arcs[at_arc]) / goal.lengths[at_arc], 0.0, 1.0)
+    g_world = np.asarray(g.value, dtype=float) + problem.origin
+    proposals = [(heavy, heavy_tau), (at_arc, arc_tau)]
+    for points in (g_world, y_local + problem.origin):
+        proj = problem.reassign(points)
+        proposals.append((proj.segments, proj.taus))
+    last = goal.num_segments - 1
+    half = np.full(h, 0.5)
+    for shift in (1, -1, 2, -2, 3, -3):
+        proposals.append((np.clip(segments + shift, 0, last), half))
+    low, high = max(int(segments.min()) - 3, 0), min(int(segments.max()) + 3, last)
+    proposals += [(np.full(h, k), half) for k in range(low, high + 1)]
+    out: list[tuple[IntArray, FloatArray, FloatArray]] = []
+    for seg, tau in proposals:
+        seg = np.asarray(seg, dtype=np.int64)
+        if problem.monotone:
+            seg, tau = _in_order(problem, seg, tau)
+        if not any(np.array_equal(seg, o[0]) for o in out) and not np.array_equal(seg, segments):
+            out.append((seg, np.asarray(tau, dtype=float), y_local))
+    return reassign.Recovery(
+        False,
+        tuple(out[:MAX_CANDIDATES]),
+        f"candidate assignments from the convex relaxation ({what})",
+        elapsed,
+    )
+
+
+def _recover(problem: JointProblem, solver: str) -> reassign.Recover:
+    def recover(segments: IntArray) -> reassign.Recovery:
+        return relaxed_recovery(problem, segments, solver)
+
+    return recover
+
+
+def _in_order(
+    problem: JointProblem, segments: IntArray, taus: FloatArray
+) -> tuple[IntArray, FloatArray]:
+    """The nearest assignment in order (a repair of proposals that are not).
+
+    Segments become their running maximum from the anchor's; τ's are clipped and made
+    non-decreasing within a segment (τ = 0 where a segment was raised).
+    """
+    at = problem.anchor_position
+    floor = 0 if at is None else at[0]
+    raised = np.maximum.accumulate(np.maximum(segments, floor))
+    tau = np.where(raised == segments, taus, 0.0)
+    order = problem.order(raised)
+    assert order is not None
+    return raised, order.project(tau)
+
+
 @per_thread_cache(maxsize=8)
-def _shared(horizon: int, solver: str) -> CvxpyJointSolver:
-    """One compiled problem per (horizon, solver) and thread, for calls without plug-ins."""
-    return CvxpyJointSolver(horizon, solver=solver)
+def _shared(horizon: int, solver: str, monotone: bool = False) -> CvxpyJointSolver:
+    """One compiled problem per (horizon, solver, order) and thread, for calls without plug-ins."""
+    return CvxpyJointSolver(horizon, solver=solver, monotone=monotone)
 
 
 def solve(
@@ -488,9 +699,11 @@ def solve(
             "anchor": problem.anchor,
             "origin": problem.origin,
         }
-        solver = CvxpyJointSolver(h, solver=options["solver"], plugins=plugins, context=context)
+        solver = CvxpyJointSolver(
+            h, solver=options["solver"], plugins=plugins, context=context, monotone=problem.monotone
+        )
     else:
-        solver = _shared(h, options["solver"])
+        solver = _shared(h, options["solver"], problem.monotone)
     fresh = not solver._solved_once
     solver.update(
         means=traj.means,
@@ -528,6 +741,7 @@ def solve(
         max_rounds=options["max_rounds"],
         segments=segments,
         taus=None if segments is None else np.zeros(h),
+        recover=_recover(problem, options["solver"]) if plugins else None,
     )
     return reassign.finish(
         problem,

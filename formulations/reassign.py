@@ -1,10 +1,17 @@
 """The reassignment loop shared by the heuristic back-ends, and the result it returns.
 
-Start from the exact per-waypoint assignment; solve the convex program with the assignment fixed;
-reassign each g_t to its best segment for the new prefix (the projection Π_G(y_t), which never
-raises J); repeat until the assignment stops changing or ``max_rounds`` solves. Until a round is
-accepted, a round whose arrays violate a constraint (an NLP iterate over the turn radius) is
-rejected but still reassigned from, so the loop can leave an assignment where the solver fails.
+Start from the exact per-waypoint assignment (under monotone progress the exact monotone one,
+:attr:`formulations.problem.JointProblem.start`); solve the convex program with the assignment
+fixed; reassign each g_t to its best segment for the new prefix (the projection Π_G(y_t), or
+under monotone progress the best goal points in order, :meth:`JointProblem.reassign`; neither
+raises J, and the second is never out of order); repeat until the assignment stops changing or
+``max_rounds`` solves. Until a round is accepted, a round whose arrays violate a constraint (an
+NLP iterate over the turn radius) is rejected but still reassigned from, so the loop can leave
+an assignment where the solver fails. A first round that is infeasible *under its assignment*
+(plug-in constraints that the assigned segments cannot meet) is not the program's
+infeasibility: a back-end may supply a :data:`Recover` that proves the program infeasible or
+proposes other assignments, which are tried in turn; when none is feasible the result says so
+(``Status.NO_FEASIBLE_ASSIGNMENT``), never ``INFEASIBLE`` without a proof.
 A round whose J (plus any plug-in cost) is above the previous round's is rejected and the loop
 stops with the previous one, so the returned J never exceeds that of an earlier round, even with
 an inexact solver. A back-end supplies one function, *solve with the assignment fixed*, as a
@@ -25,7 +32,7 @@ from formulations.problem import JointProblem
 from formulations.result import JointResult, Status, audited
 from us_core.extension import full_path
 
-__all__ = ["LoopOutcome", "Round", "SolveFixed", "finish", "run"]
+__all__ = ["LoopOutcome", "Recover", "Recovery", "Round", "SolveFixed", "finish", "run"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -49,6 +56,26 @@ class Round:
 
 #: ``solve_fixed(segments, warm_prefix_local, warm_taus) -> Round``.
 SolveFixed = Callable[[IntArray, FloatArray, FloatArray], Round]
+
+
+@dataclass(frozen=True, eq=False)
+class Recovery:
+    """What a back-end knows when the start assignment is infeasible.
+
+    ``proven``: the program itself is infeasible (e.g. its convex relaxation over every
+    assignment is); ``candidates``: other assignments (segments, τ's, local prefix) to try,
+    best first; ``message`` says how they were found.
+    """
+
+    proven: bool
+    candidates: tuple[tuple[IntArray, FloatArray, FloatArray], ...]
+    message: str
+    solve_time: float = 0.0
+
+
+#: ``recover(segments) -> Recovery``, called once when the first round (with these segments)
+#: is infeasible.
+Recover = Callable[[IntArray], Recovery]
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,8 +141,13 @@ def run(
     segments: IntArray | None = None,
     taus: FloatArray | None = None,
     prefix: FloatArray | None = None,
+    recover: Recover | None = None,
 ) -> LoopOutcome:
-    """Run solve → reassign rounds from an assignment (default: the exact per-waypoint one)."""
+    """Run solve → reassign rounds from an assignment (default: :attr:`JointProblem.start`).
+
+    ``recover`` is asked once when the first round is ``INFEASIBLE`` (see the module
+    docstring); its candidates take rounds of ``max_rounds`` like any other.
+    """
     start = problem.start
     seg = start.segments if segments is None else segments
     tau = start.taus if taus is None else taus
@@ -132,6 +164,8 @@ def run(
     message = ""
     converged = False
     rounds = 0
+    recovery: Recovery | None = None
+    pending: list[tuple[IntArray, FloatArray, FloatArray]] = []
     for r in range(1, max_rounds + 1):
         out = solve_fixed(seg, warm, tau)
         rounds = r
@@ -147,6 +181,30 @@ def run(
                     seg, tau, warm = proj.segments, proj.taus, out.prefix
                     rejected += 1
                     continue
+            if best is None and out.status is Status.INFEASIBLE and recover is not None:
+                if recovery is None:
+                    recovery = recover(seg)
+                    solve_time += recovery.solve_time
+                    pending = list(recovery.candidates)
+                if not recovery.proven and pending and r < max_rounds:
+                    seg, tau, warm = pending.pop(0)
+                    continue
+                tried = len(recovery.candidates) - len(pending)
+                status = Status.INFEASIBLE if recovery.proven else Status.NO_FEASIBLE_ASSIGNMENT
+                what = (
+                    "infeasible"
+                    if recovery.proven
+                    else f"no feasible assignment found (the start and {tried} candidate(s))"
+                )
+                return LoopOutcome.failed(
+                    status,
+                    seg,
+                    rounds=r,
+                    solver_iterations=iterations,
+                    solve_time=solve_time,
+                    message=f"{what}: {recovery.message}; last round: {detail}",
+                    last=out,
+                )
             if best is None:
                 return LoopOutcome.failed(
                     out.status,
@@ -183,6 +241,12 @@ def run(
         message = f"assignment still changing after max_rounds = {max_rounds} round(s)"
     if best.message:
         message = f"{message}; {best.message}"
+    if recovery is not None:
+        tried = len(recovery.candidates) - len(pending)
+        message = (
+            f"{message}; the start assignment was infeasible, the first feasible one was "
+            f"candidate {tried} of {len(recovery.candidates)} ({recovery.message})"
+        )
     assert best.prefix is not None and best.taus is not None
     return LoopOutcome(
         status,

@@ -13,6 +13,10 @@ steps cycle; :meth:`BandedKKT.refine` reports failure rather than guess.
 The variables are reordered per waypoint (y_tx, y_ty, τ_t), which makes P banded (bandwidth 6
 with smoothness); the system is solved with LAPACK's banded Cholesky, whose factor is kept
 for a re-solve with the same P and active set.
+
+Under monotone progress the inequalities also include τ_t ≤ τ_{t+1} on one segment;
+:func:`refine_ordered` is the primal active-set method for them, with the τ's that active rows
+tie together solved as one unknown (see there).
 """
 
 from __future__ import annotations

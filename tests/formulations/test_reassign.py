@@ -87,3 +87,61 @@ def test_the_round_cap_is_reported(problem: JointProblem) -> None:
     )
     assert not out.converged
     assert out.status is Status.MAX_ITERATIONS and "max_rounds" in out.message
+
+
+# --- an infeasible start: other assignments, and what the result says ----------------------------
+
+
+def _infeasible_unless(problem: JointProblem, good: np.ndarray) -> reassign.SolveFixed:
+    """INFEASIBLE for every assignment but ``good`` (the exact prefix there)."""
+    base = _scripted(problem, [0.0])
+
+    def solve_fixed(segments, warm, taus):
+        if not np.array_equal(segments, good):
+            return reassign.Round(Status.INFEASIBLE, None, None, 1, 0.0, "no")
+        return base(segments, warm, taus)
+
+    return solve_fixed
+
+
+def _recovery(problem: JointProblem, segs: list[np.ndarray], proven: bool = False):
+    calls: list[np.ndarray] = []
+
+    def recover(segments):
+        calls.append(segments)
+        cands = tuple((s, np.zeros(problem.horizon), problem.start_prefix) for s in segs)
+        return reassign.Recovery(proven, cands, "scripted")
+
+    return recover, calls
+
+
+def test_an_infeasible_start_tries_the_candidates(problem: JointProblem) -> None:
+    good = _shifted(problem)
+    bad = np.zeros_like(good)
+    recover, calls = _recovery(problem, [bad, good])
+    out = reassign.run(problem, _infeasible_unless(problem, good), max_rounds=5, recover=recover)
+    assert len(calls) == 1 and np.array_equal(calls[0], problem.start.segments)
+    assert out.status.has_solution and len(out.history) >= 1
+    assert "candidate 2 of 2 (scripted)" in out.message
+
+
+def test_no_candidate_feasible_is_no_feasible_assignment(problem: JointProblem) -> None:
+    never = np.full(problem.horizon, -1)
+    recover, _ = _recovery(problem, [np.zeros(problem.horizon, np.int64)] * 2)
+    out = reassign.run(problem, _infeasible_unless(problem, never), max_rounds=5, recover=recover)
+    assert out.status is Status.NO_FEASIBLE_ASSIGNMENT
+    assert out.message.startswith("no feasible assignment found (the start and 2 candidate(s))")
+    assert math.isnan(out.objective)
+
+
+def test_a_proof_makes_it_infeasible(problem: JointProblem) -> None:
+    never = np.full(problem.horizon, -1)
+    recover, _ = _recovery(problem, [], proven=True)
+    out = reassign.run(problem, _infeasible_unless(problem, never), max_rounds=5, recover=recover)
+    assert out.status is Status.INFEASIBLE and out.message.startswith("infeasible: scripted")
+
+
+def test_without_recovery_an_infeasible_start_stays_as_it_was(problem: JointProblem) -> None:
+    never = np.full(problem.horizon, -1)
+    out = reassign.run(problem, _infeasible_unless(problem, never), max_rounds=5)
+    assert out.status is Status.INFEASIBLE and out.rounds == 1

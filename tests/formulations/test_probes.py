@@ -1,0 +1,172 @@
+"""Inputs a new user tried, each once wrong: plug-ins, far anchors, huge turn radii.
+
+- A plug-in the start assignment cannot meet is not an infeasible program: other assignments
+  are tried, and the status says what is known (INFEASIBLE only with a proof).
+- An anchor 1e5 m away (J ~ 1e10) misled Clarabel's infeasibility test.
+- A turn radius of 1e4 m or more: IPOPT met the curvature rows to an absolute 1e-9, beside
+  limits of ~1e-9, and reported points far over the limit as solved.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from benchmarks.scenes import make_scene
+from formulations import Status, casadi_, cvxpy_, solve_joint, turning
+from formulations.problem import prepare
+from tests.tolerances import TOL
+from us_core import ActorShape, GaussianTrajectory, GoalPath
+
+#: J of the turning scene with the plug-in g_y ≥ 0.5 at w_smooth = 1, from the global back-end
+#: over every assignment (SCIP, window=None: all twenty goal points on the second segment).
+GLOBAL_J = 1740.7561365157828
+#: ... and at w_smooth = 0.
+GLOBAL_J0 = 1740.7081954747634
+
+
+def _turning_scene() -> tuple[GaussianTrajectory, GoalPath]:
+    """20 waypoints of means (8t, 0.3t²), Σ_t = (0.2 + 0.8t)·I, and a goal that turns left."""
+    t = np.arange(1, 21) * 0.1
+    cov = (0.2 + 0.8 * t)[:, None, None] * np.eye(2)
+    traj = GaussianTrajectory(np.c_[8 * t, 0.3 * t**2], cov)
+    goal = GoalPath([[0, 0], [20, 0], [25, 1], [28, 4], [30, 10], [30, 60]])
+    return traj, goal
+
+
+SHAPE = ActorShape(4.5, 1.9)
+
+
+def _above(y, g, ctx):
+    return [g[:, 1] >= 0.5]
+
+
+# --- plug-ins the start assignment cannot meet ---------------------------------------------------
+
+
+@pytest.mark.parametrize(("w", "expected"), [(1.0, GLOBAL_J), (0.0, GLOBAL_J0)])
+@pytest.mark.parametrize("monotone", [False, True])
+def test_infeasible_under_the_start_is_not_infeasible(
+    w: float, expected: float, monotone: bool
+) -> None:
+    traj, goal = _turning_scene()
+    start = prepare(traj, goal, shape=SHAPE).start.segments
+    assert (start == 0).all()  # the start puts every goal point where g_y = 0
+    res = solve_joint(
+        traj, goal, shape=SHAPE, smoothness=w, backend="cvxpy", plugins=[_above], monotone=monotone
+    )
+    assert res.status is Status.OPTIMAL, res.message
+    assert "the start assignment was infeasible" in res.message
+    r = res.residuals()
+    assert not r.violations() and r.plugins <= TOL["plugin_abs"]
+    assert (res.goal_points[:, 1] >= 0.5 - TOL["plugin_abs"]).all()
+    # The global optimum over every assignment (SCIP) is what the candidates found here.
+    assert res.objective == pytest.approx(expected, rel=TOL["global_rel"])
+
+
+def test_the_relaxation_is_a_lower_bound() -> None:
+    traj, goal = _turning_scene()
+    p = prepare(traj, goal, shape=SHAPE, smoothness=1.0, plugins=(_above,))
+    rec = cvxpy_.relaxed_recovery(p, p.start.segments)
+    assert not rec.proven and rec.candidates
+    bound = float(rec.message.split("relaxed J ")[1].split(",")[0])
+    assert bound <= GLOBAL_J
+    for seg, tau, prefix in rec.candidates:
+        assert seg.shape == (20,) and tau.shape == (20,) and prefix.shape == (20, 2)
+        assert not np.array_equal(seg, p.start.segments)
+
+
+def test_no_feasible_assignment_is_not_called_infeasible() -> None:
+    # g_t = (≤ 10, 0.5) is inside the hull of G but on no segment: the relaxation holds, no
+    # assignment does; the result says exactly that.
+    traj, goal = _turning_scene()
+
+    def off_the_path(y, g, ctx):
+        return [g[:, 1] == 0.5, g[:, 0] <= 10.0]
+
+    res = solve_joint(traj, goal, shape=SHAPE, backend="cvxpy", plugins=[off_the_path])
+    assert res.status is Status.NO_FEASIBLE_ASSIGNMENT and not res.status.has_solution
+    assert res.message.startswith("no feasible assignment found")
+    assert np.isnan(res.prefix).all() and np.isnan(res.path).all() and math.isnan(res.objective)
+
+
+def test_a_proven_infeasible_plugin_is_infeasible() -> None:
+    traj, goal = _turning_scene()
+
+    def contradiction(y, g, ctx):
+        return [y[0, 0] >= 1.0, y[0, 0] <= 0.0]
+
+    res = solve_joint(traj, goal, shape=SHAPE, backend="cvxpy", plugins=[contradiction])
+    assert res.status is Status.INFEASIBLE
+    assert "relaxation over every assignment is infeasible" in res.message
+
+
+def test_a_plugin_too_far_for_the_solver_is_no_infeasibility() -> None:
+    # y ≥ 1e9 is feasible (J ~ 1e18, beyond what the solver resolves): never "infeasible".
+    traj, goal = _turning_scene()
+
+    def far(y, g, ctx):
+        return [y[:, 0] >= 1e9]
+
+    res = solve_joint(traj, goal, shape=SHAPE, backend="cvxpy", plugins=[far])
+    assert res.status is Status.SOLVER_ERROR
+    assert "the constraints alone have a feasible point" in res.message
+
+
+# --- an anchor far away --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("anchor", [[1e5, 0.0], [0.0, 1e5], [-7e4, 7e4]])
+def test_cvxpy_with_an_anchor_far_away(anchor: list[float]) -> None:
+    traj, goal = _turning_scene()
+    kw = {"shape": SHAPE, "smoothness": 1.0, "anchor": anchor}
+    res = solve_joint(traj, goal, backend="cvxpy", **kw)
+    ref = solve_joint(traj, goal, backend="osqp", **kw)
+    assert res.status is Status.OPTIMAL, res.message
+    assert ref.status is Status.OPTIMAL, ref.message
+    assert res.objective > 1e9  # the far anchor dominates J
+    assert res.objective == pytest.approx(ref.objective, rel=TOL["agree_rel"])
+
+
+# --- a huge turn radius --------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("radius", [1e4, 1e5, 1e6])
+def test_casadi_with_a_huge_turn_radius_solves(radius: float) -> None:
+    traj, goal = _turning_scene()
+    kw = {"shape": SHAPE, "smoothness": 1.0, "anchor": [0.0, 0.0], "backend": "casadi"}
+    res = solve_joint(traj, goal, turn_radius=radius, **kw)
+    assert res.status is Status.OPTIMAL, res.message
+    r = res.residuals()
+    assert not r.violations()
+    chain = np.vstack(([0.0, 0.0], res.prefix))
+    assert turning.max_curvature(chain) <= (1 + TOL["curvature_rel"]) / radius
+    free = solve_joint(traj, goal, **kw)
+    assert res.objective >= free.objective * (1 - TOL["turn_order_rel"])
+
+
+@pytest.mark.parametrize("radius", [1e4, 1e5])
+def test_casadi_with_a_huge_turn_radius_on_a_u_turn(radius: float) -> None:
+    sc = make_scene("u_turn", 3, horizon=30, segments=40)
+    res = solve_joint(
+        sc.trajectory, sc.goal, anchor=sc.anchor, smoothness=1.0, backend="casadi",
+        turn_radius=radius,
+    )  # fmt: skip
+    assert res.status is Status.OPTIMAL, res.message
+    chain = np.vstack((sc.anchor, res.prefix))
+    assert turning.max_curvature(chain) <= (1 + TOL["curvature_rel"]) / radius
+
+
+def test_the_curvature_rows_are_scaled_only_for_huge_radii() -> None:
+    chain = np.c_[np.arange(31) * 0.5, np.zeros(31)]
+    kept = tuple(range(31))
+    for radius in (5.0, 8.0, 12.0, 50.0):
+        assert not casadi_.is_fine(radius)
+        assert (casadi_.turn_scales(chain, kept, radius) == 1.0).all()
+    for radius in (1e4, 1e6):
+        assert casadi_.is_fine(radius)
+        s = casadi_.turn_scales(chain, kept, radius)
+        limit = ((0.5 + 0.5) / (2 * radius)) ** 2
+        np.testing.assert_allclose(s * limit, 1e-6, rtol=TOL["closed_form"])
