@@ -339,3 +339,23 @@ def test_a_backend_that_does_not_keep_the_order_says_so(monkeypatch: pytest.Monk
     with pytest.raises(InputError, match="^monotone: back-end 'osqp' does not keep"):
         solve_joint(sc.trajectory, sc.goal, monotone=True)
     solve_joint(sc.trajectory, sc.goal)  # without monotone progress it still solves
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize(("h", "k"), [(1, 1), (1, 4), (2, 1), (3, 2)])
+def test_tiny_monotone_problems(backend: str, h: int, k: int) -> None:
+    # A single waypoint (no order rows at all), two waypoints, a two-point goal path.
+    means = np.c_[np.arange(h, 0, -1) * 1.0, np.ones(h)] + 1000.0  # driving backwards
+    traj = GaussianTrajectory(means, np.tile(np.eye(2), (h, 1, 1)))
+    goal = GoalPath(np.c_[np.linspace(0, 10, k + 1), np.zeros(k + 1)] + 1000.0)
+    anchor = [1000.5, 1000.0]
+    ref = monotone_exact(traj, goal, anchor=anchor)
+    res = solve_joint(traj, goal, backend=backend, anchor=anchor, monotone=True)
+    _audit(res)
+    assert res.objective == pytest.approx(ref.objective, rel=TOL["dp_exact_rel"])
+    for radius in [None, 20.0] if backend == "casadi" else [None]:
+        smooth = solve_joint(
+            traj, goal, backend=backend, smoothness=1.0, anchor=anchor, monotone=True,
+            turn_radius=radius,
+        )  # fmt: skip
+        _audit(smooth)
