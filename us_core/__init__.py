@@ -2,12 +2,13 @@
 
 The paper's method (Yalamanchi et al., IEEE IV 2020), exact to ``CONTRACT.md`` §1–2:
 compatibility scores and breakaway, the λ_t schedule, the alternating and exact per-waypoint
-solvers, the extension along the lane and the full path. The submodules (``geometry``,
-``compatibility``, ``schedule``, ``solvers``, ``extension``, ``tracking``) hold each concept's
-functions; ``us_core.extension.extension`` gives the extension samples alone. Scalar checks are
-in ``us_core.validation``, the batched kernels in the private ``_packed``, ``_kernels`` and
-``_numba``. The joint program (``formulations``) and the evaluation (``compare``) build on this
-package; it imports neither.
+solvers (with the alternating method's convergence: ``StitchResult.steps`` and
+:func:`continue_alternating`), the extension along the lane and the full path. The submodules
+(``geometry``, ``compatibility``, ``schedule``, ``solvers``, ``extension``, ``tracking``) hold
+each concept's functions; ``us_core.extension.extension`` gives the extension samples alone.
+Scalar checks are in ``us_core.validation``, the batched kernels in the private ``_packed``,
+``_kernels`` and ``_numba``. The joint program (``formulations``) and the evaluation
+(``compare``) build on this package; it imports neither.
 
 Examples
 --------
@@ -26,6 +27,8 @@ from us_core.inputs import ActorShape, GaussianTrajectory, GoalPath, StitchParam
 from us_core.schedule import lambda_schedule
 from us_core.solvers import (
     METHODS,
+    Continuation,
+    continue_alternating,
     posterior_covariances,
     solve_alternating,
     solve_exact,
@@ -36,6 +39,7 @@ from us_core.stitch import StitchResult, stitch, stitch_batch
 __all__ = [
     "METHODS",
     "ActorShape",
+    "Continuation",
     "GaussianTrajectory",
     "GoalPath",
     "InputError",
@@ -44,6 +48,7 @@ __all__ = [
     "StitchResult",
     "breakaway",
     "compatibility_scores",
+    "continue_alternating",
     "footprints",
     "full_path",
     "lambda_schedule",

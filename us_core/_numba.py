@@ -5,6 +5,14 @@ solve over the segment arrays of :class:`~us_core._packed.PackedGoals`. Same inp
 as the numpy kernels, so the results agree to rounding. Importing this module without numba
 raises ``ModuleNotFoundError``, and :mod:`us_core._kernels` then keeps the numpy path; the numpy
 kernels, the dispatch and the packing live there and in :mod:`us_core._packed`.
+
+One compilation per kernel: numba compiles a kernel anew for every new combination of array
+types, and an array's type includes its layout (C, F or any), its dtype and whether it is
+read-only. So every array a kernel reads goes through :func:`kernel_array` (a read-only C-contiguous
+view of the given dtype, a copy only when the layout or dtype differ); a 2-point goal, a
+Fortran-ordered trajectory, a frozen input or a fresh batch array then reach the same
+compiled code. Arrays a kernel writes are allocated inside it (or, for the schedule, always
+passed writable).
 """
 
 from __future__ import annotations
@@ -153,6 +161,7 @@ def _project(points, weights, euclid, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
 
 # A weights argument of the right type for the Euclidean calls (never read).
 _NO_WEIGHTS = np.zeros((0, 0, 2, 2))
+_NO_WEIGHTS.setflags(write=False)
 
 
 @numba.njit(cache=True)
@@ -175,26 +184,36 @@ def _call(kernel: object) -> Any:
     return kernel
 
 
+def kernel_array(x: Any, dtype: type = np.float64) -> Any:
+    """``x`` as a read-only C-contiguous array of ``dtype``: the one layout every kernel sees."""
+    a: np.ndarray[Any, Any] = np.ascontiguousarray(x, dtype=dtype)
+    if a.flags.writeable:
+        a = a.view()
+        a.setflags(write=False)
+    return a
+
+
 def soa(goals: PackedGoals) -> tuple[FloatArray, ...]:
-    """Start x, y, vector x, y and 1/length², each a contiguous (A, K) array.
+    """Start x, y, vector x, y and 1/length², each a read-only C-contiguous (A, K) array.
 
     Structure of arrays: the segment loops then read memory in order (about twice as fast as
     reading the interleaved (A, K, 2) arrays).
     """
-    return tuple(x[:, 0, :] for x in goals.soa)
+    return tuple(kernel_array(x[:, 0, :]) for x in goals.soa)
+
+
+def goal_arrays(goals: PackedGoals) -> tuple[Any, ...]:
+    """The segment arrays, boxes and segment counts the kernels take, in their layout."""
+    return (*soa(goals), kernel_array(goals.boxes), kernel_array(goals.nseg, np.int64))
 
 
 def min_mahalanobis(
     vertices: FloatArray, weights: FloatArray, actors: IntArray, goals: PackedGoals
 ) -> FloatArray:
     """Compiled :func:`us_core._kernels.min_mahalanobis_np` (without the whitening)."""
+    arr = kernel_array
     return _call(_min_mahal)(
-        np.ascontiguousarray(vertices),
-        np.ascontiguousarray(weights),
-        np.ascontiguousarray(actors, dtype=np.int64),
-        *soa(goals),
-        goals.boxes,
-        goals.nseg,
+        arr(vertices), arr(weights), arr(actors, np.int64), *goal_arrays(goals)
     )
 
 
@@ -202,28 +221,14 @@ def project_euclidean(
     points: FloatArray, goals: PackedGoals
 ) -> tuple[IntArray, FloatArray, FloatArray]:
     """Compiled :func:`us_core._kernels.project_euclidean_np`."""
-    return _call(_project)(
-        np.ascontiguousarray(points),
-        _NO_WEIGHTS,
-        True,
-        *soa(goals),
-        goals.boxes,
-        goals.nseg,
-    )
+    return _call(_project)(kernel_array(points), _NO_WEIGHTS, True, *goal_arrays(goals))
 
 
 def project_mahalanobis(
     points: FloatArray, weights: FloatArray, goals: PackedGoals
 ) -> tuple[IntArray, FloatArray, FloatArray]:
     """Compiled :func:`us_core._kernels.project_mahalanobis_np`."""
-    return _call(_project)(
-        np.ascontiguousarray(points),
-        np.ascontiguousarray(weights),
-        False,
-        *soa(goals),
-        goals.boxes,
-        goals.nseg,
-    )
+    return _call(_project)(kernel_array(points), kernel_array(weights), False, *goal_arrays(goals))
 
 
 # --- The fused pipeline: footprints, intersection, scores, breakaway, pull norms (stage 1) and
@@ -450,10 +455,11 @@ def _stage_solve(
     samples_j, sample_distance, gsx, gsy, gvx, gvy, gil2, gbb, lengths, seg_arcs, vert_arcs, nseg,
     total,
 ):  # fmt: skip
-    """Prefix, goal points, segments, arcs, objective, posterior and extension samples.
+    """Prefix, goal points, segments, arcs, last steps, objective, posterior, extension samples.
 
     With ``default_decay`` the schedule λ0 + (t − T)·pull/c is computed here into ``lam``
-    (f(t) = 1/(t − T)); otherwise ``lam`` holds the caller's schedule.
+    (f(t) = 1/(t − T)); otherwise ``lam`` holds the caller's schedule. The last step
+    ‖y^M − y^{M−1}‖ is 0 for the exact solver and where λ_t = 0.
     """
     a, h = means.shape[0], means.shape[1]
     if default_decay:
@@ -466,6 +472,7 @@ def _stage_solve(
     g = np.zeros((a, h, 2))
     seg = np.zeros((a, h), dtype=np.int64)
     arcs = np.zeros((a, h))
+    steps = np.zeros((a, h))
     obj = np.zeros((a, h))
     post = np.zeros((a, h, 2, 2))
     samples = np.zeros((a, samples_j, 2))
@@ -511,14 +518,20 @@ def _stage_solve(
                 tt = 0.0
                 gx = 0.0
                 gy = 0.0
+                qx = yx
+                qy = yy
                 for _ in range(iterations):
                     kk, tt, _d = _project_one(yx, yy, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
                     gx = gsx[i, kk] + tt * gvx[i, kk]
                     gy = gsy[i, kk] + tt * gvy[i, kk]
                     rhx = mx + (l00 * gx + l01 * gy)
                     rhy = my + (l10 * gx + l11 * gy)
+                    qx = yx
+                    qy = yy
                     yx = i00 * rhx + i01 * rhy
                     yy = i10 * rhx + i11 * rhy
+                if la != 0.0:
+                    steps[i, t] = np.hypot(yx - qx, yy - qy)
             y[i, t, 0] = yx
             y[i, t, 1] = yy
             g[i, t, 0] = gx
@@ -579,8 +592,85 @@ def _stage_solve(
             samples[i, j, 0] = qx + shrink * (-uy)
             samples[i, j, 1] = qy + shrink * ux
         after[i] = sigma + count * sample_distance if count > 0 else sigma
-    return y, g, seg, arcs, obj, post, samples, on_path, after
+    return y, g, seg, arcs, steps, obj, post, samples, on_path, after
 
 
 stage_solve = numba.njit(cache=True)(_stage_solve)
 stage_solve_parallel = numba.njit(cache=True, parallel=True)(_stage_solve)
+
+
+@numba.njit(cache=True)
+def _continue(means, cov, lam, start, max_steps, tol, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
+    """The alternating iteration of :func:`_stage_solve` from ``start``, per waypoint of actor 0.
+
+    Each waypoint runs until a step is shorter than ``tol`` or ``max_steps`` steps are taken.
+    """
+    h = means.shape[1]
+    y = np.zeros((1, h, 2))
+    g = np.zeros((1, h, 2))
+    count = np.zeros((1, h), dtype=np.int64)
+    last = np.zeros((1, h))
+    for t in range(h):
+        la = lam[0, t]
+        s00 = cov[0, t, 0, 0]
+        s01 = cov[0, t, 0, 1]
+        s10 = cov[0, t, 1, 0]
+        s11 = cov[0, t, 1, 1]
+        m00 = la * s00 + 1.0
+        m01 = la * s01
+        m10 = la * s10
+        m11 = la * s11 + 1.0
+        det = m00 * m11 - m01 * m10
+        i00 = m11 / det
+        i01 = -m01 / det
+        i10 = -m10 / det
+        i11 = m00 / det
+        l00 = la * s00
+        l01 = la * s01
+        l10 = la * s10
+        l11 = la * s11
+        mx = means[0, t, 0]
+        my = means[0, t, 1]
+        yx = start[0, t, 0]
+        yy = start[0, t, 1]
+        gx = 0.0
+        gy = 0.0
+        step = 0.0
+        n = 0
+        while n < max_steps:
+            kk, tt, _d = _project_one(yx, yy, 0, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
+            gx = gsx[0, kk] + tt * gvx[0, kk]
+            gy = gsy[0, kk] + tt * gvy[0, kk]
+            rhx = mx + (l00 * gx + l01 * gy)
+            rhy = my + (l10 * gx + l11 * gy)
+            nx = i00 * rhx + i01 * rhy
+            ny = i10 * rhx + i11 * rhy
+            step = 0.0 if la == 0.0 else np.hypot(nx - yx, ny - yy)
+            yx = nx
+            yy = ny
+            n += 1
+            if step < tol:
+                break
+        y[0, t, 0] = yx
+        y[0, t, 1] = yy
+        g[0, t, 0] = gx
+        g[0, t, 1] = gy
+        count[0, t] = n
+        last[0, t] = step
+    return y, g, count, last
+
+
+def continue_alternating(
+    means: FloatArray,
+    cov: FloatArray,
+    lam: FloatArray,
+    start: FloatArray,
+    goals: PackedGoals,
+    max_steps: int,
+    tol: float,
+) -> tuple[FloatArray, FloatArray, IntArray, FloatArray]:
+    """Compiled :func:`us_core.solvers.continue_packed` (one actor, arrays (1, H, ...))."""
+    arr = kernel_array
+    return _call(_continue)(
+        arr(means), arr(cov), arr(lam), arr(start), int(max_steps), float(tol), *goal_arrays(goals)
+    )

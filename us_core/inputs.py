@@ -2,7 +2,20 @@
 
 Every constructor checks its arguments and raises :class:`~us_core.errors.InputError` (a
 ``ValueError``) that names the argument, the index and what is valid. Arrays are copied and made
-read-only, so a validated object cannot be changed behind the solver's back. Scalar checks are
+read-only, so a validated object cannot be changed behind the solver's back.
+
+Finite is not enough: values that are finite but extreme overflow or vanish inside the solvers
+(λΣ of 1e320, a weight matrix of zeros). So the inputs have documented limits, wide enough for
+any real scene and narrow enough that every intermediate stays finite and non-zero in float64:
+coordinates (means, goal points, footprints, shape sizes) at most :data:`COORDINATE_LIMIT` =
+1e9 m in magnitude, covariance eigenvalues in :data:`VARIANCE_RANGE` = [1e-12, 1e12] m² with a
+condition number at most :data:`CONDITION_LIMIT` = 1e12 (beyond it the 2×2 inverses and their
+Cholesky factors lose all digits in float64),
+``lambda0`` at most :data:`LAMBDA0_LIMIT` = 1e12 1/m², ``c`` at least :data:`C_MIN` = 1e-6 m,
+at most :data:`EXTENSION_SAMPLES_LIMIT` = 10⁵ extension samples J = ⌊d/s⌋, and a custom decay
+giving λ_t at most :data:`LAMBDA_LIMIT` = 1e40 1/m² (the default decay stays far below it
+within the other limits: λ_t ≤ 1e12 + H·(2·1e9·1e12)/1e-6). With λ ≤ 1e40 and
+Σ ≤ 1e12 m², det(I + λΣ) ≤ 1e105, far from overflow. Scalar checks are
 :mod:`us_core.validation`'s (``check_number`` is re-exported here); a goal path's packed segment
 layout is :mod:`us_core._packed`'s.
 """
@@ -24,7 +37,14 @@ from us_core.errors import InputError
 from us_core.validation import check_integer, check_number, check_positive
 
 __all__ = [
+    "CONDITION_LIMIT",
+    "COORDINATE_LIMIT",
+    "C_MIN",
+    "EXTENSION_SAMPLES_LIMIT",
+    "LAMBDA0_LIMIT",
+    "LAMBDA_LIMIT",
     "PROJECTIONS",
+    "VARIANCE_RANGE",
     "ActorShape",
     "DecayFunction",
     "GaussianTrajectory",
@@ -43,6 +63,21 @@ DecayFunction = Callable[[NDArray[np.int64], NDArray[np.int64]], ArrayLike]
 
 #: Valid values of ``StitchParams.projection``.
 PROJECTIONS = ("mahalanobis", "euclidean")
+
+#: Largest magnitude of a coordinate [m] (means, goal points, footprints, shape sizes).
+COORDINATE_LIMIT = 1e9
+#: Range of the eigenvalues of a waypoint covariance [m²].
+VARIANCE_RANGE = (1e-12, 1e12)
+#: Largest ratio of the two eigenvalues of a waypoint covariance (its condition number).
+CONDITION_LIMIT = 1e12
+#: Largest λ0 [1/m²].
+LAMBDA0_LIMIT = 1e12
+#: Smallest c [m].
+C_MIN = 1e-6
+#: Most extension samples J = ⌊d/s⌋.
+EXTENSION_SAMPLES_LIMIT = 100_000
+#: Largest λ_t [1/m²] a custom decay may give.
+LAMBDA_LIMIT = 1e40
 
 _SYMMETRY_RTOL = 1e-9
 _MERGE_DISTANCE = 1e-9
@@ -66,6 +101,19 @@ def _check_finite(name: str, a: FloatArray) -> None:
         raise InputError(name, "contains NaN or inf; valid: finite numbers", int(bad[0]))
 
 
+def _check_coordinates(name: str, a: FloatArray) -> None:
+    """Finite coordinates of magnitude at most :data:`COORDINATE_LIMIT` (first axis: index)."""
+    _check_finite(name, a)
+    big = np.abs(a) > COORDINATE_LIMIT
+    if big.any():
+        bad = tuple(int(i) for i in np.argwhere(big)[0])
+        raise InputError(
+            name,
+            f"has a coordinate {a[bad]:.3g} m; valid: magnitude <= {COORDINATE_LIMIT:g} m",
+            bad[0],
+        )
+
+
 def as_points(name: str, value: ArrayLike) -> FloatArray:
     """Return ``value`` as an ``(N, 2)`` float array, accepting a single point ``(2,)``."""
     a = _float_array(name, value)
@@ -73,7 +121,7 @@ def as_points(name: str, value: ArrayLike) -> FloatArray:
         a = a[None, :]
     if a.ndim != 2 or a.shape[1] != 2:
         raise InputError(name, f"must have shape (N, 2) or (2,), got {a.shape}")
-    _check_finite(name, a)
+    _check_coordinates(name, a)
     return a
 
 
@@ -86,9 +134,10 @@ class GaussianTrajectory:
     Parameters
     ----------
     means : array_like, shape (H, 2)
-        Waypoint means μ_t [m].
+        Waypoint means μ_t [m], each coordinate of magnitude at most 1e9.
     covariances : array_like, shape (H, 2, 2)
-        Waypoint covariances Σ_t [m²], symmetric positive definite. A matrix symmetric to 1e-9
+        Waypoint covariances Σ_t [m²], symmetric positive definite with eigenvalues in
+        [1e-12, 1e12] m² and a condition number at most 1e12. A matrix symmetric to 1e-9
         relative is symmetrised; anything else is an error naming the waypoint.
     dt : float
         Time step [s], > 0.
@@ -120,7 +169,7 @@ class GaussianTrajectory:
         means = _float_array("means", means)
         if means.ndim != 2 or means.shape[1] != 2 or means.shape[0] < 1:
             raise InputError("means", f"must have shape (H, 2) with H >= 1, got {means.shape}")
-        _check_finite("means", means)
+        _check_coordinates("means", means)
         h = means.shape[0]
         cov = _float_array("covariances", covariances)
         if cov.shape != (h, 2, 2):
@@ -131,6 +180,17 @@ class GaussianTrajectory:
         if not np.isfinite(cov).all():
             i = int(np.argwhere(~np.isfinite(cov))[0][0])
             raise InputError("covariances", "contains NaN or inf", i)
+        low, high = VARIANCE_RANGE
+        # |Σ_ij| <= the largest eigenvalue for a positive definite Σ: reject before det overflows.
+        big = np.flatnonzero(np.abs(cov).max(axis=(1, 2)) > high)
+        if big.size:
+            i = int(big[0])
+            raise InputError(
+                "covariances",
+                f"has an entry of {np.abs(cov[i]).max():.3g} m²; valid: eigenvalues within "
+                f"[{low:g}, {high:g}] m²",
+                i,
+            )
         asym = np.abs(cov[:, 0, 1] - cov[:, 1, 0])
         scale = np.maximum(np.abs(cov).max(axis=(1, 2)), np.finfo(float).tiny)
         bad = np.flatnonzero(asym > _SYMMETRY_RTOL * scale)
@@ -150,6 +210,20 @@ class GaussianTrajectory:
                 "covariances",
                 f"is not positive definite (Σ00 = {cov[i, 0, 0]:.3g}, det = {det[i]:.3g}); "
                 "valid: symmetric with positive eigenvalues",
+                i,
+            )
+        # Eigenvalues of the symmetric 2×2 matrices; the least as det / largest (no cancellation).
+        lmax = 0.5 * (cov[:, 0, 0] + cov[:, 1, 1]) + np.hypot(
+            0.5 * (cov[:, 0, 0] - cov[:, 1, 1]), off
+        )
+        lmin = det / lmax
+        bad = np.flatnonzero((lmin < low) | (lmax > high) | (lmax > CONDITION_LIMIT * lmin))
+        if bad.size:
+            i = int(bad[0])
+            raise InputError(
+                "covariances",
+                f"has eigenvalues {lmin[i]:.3g} and {lmax[i]:.3g} m²; valid: within "
+                f"[{low:g}, {high:g}] m², the largest at most {CONDITION_LIMIT:g} times the least",
                 i,
             )
         dt = check_positive("dt", dt)
@@ -208,7 +282,7 @@ class GoalPath:
         pts = _float_array("points", points)
         if pts.ndim != 2 or pts.shape[1] != 2:
             raise InputError("points", f"must have shape (K+1, 2), got {pts.shape}")
-        _check_finite("points", pts)
+        _check_coordinates("points", pts)
         # A run of close points is merged into its first point, measured from the kept one.
         kept = thin_indices(pts, _MERGE_DISTANCE)
         if kept.shape[0] < pts.shape[0]:
@@ -275,7 +349,8 @@ class ActorShape:
 
     def __post_init__(self) -> None:
         for name in ("length", "width"):
-            object.__setattr__(self, name, check_positive(name, getattr(self, name)))
+            v = check_number(name, getattr(self, name), low=0.0, strict=True, high=COORDINATE_LIMIT)
+            object.__setattr__(self, name, v)
 
 
 @dataclass(frozen=True)
@@ -285,15 +360,16 @@ class StitchParams:
     Parameters
     ----------
     lambda0 : float
-        Base weight λ0 [1/m²] of the goal term, ≥ 0.
+        Base weight λ0 [1/m²] of the goal term, in [0, 1e12].
     iterations : int
         Alternating iterations M, ≥ 1.
     alpha : float
         Compatibility threshold of the breakaway, in (0, 1].
     c : float
-        Scale c [m] of the growth of λ_t after the breakaway, > 0.
+        Scale c [m] of the growth of λ_t after the breakaway, ≥ 1e-6.
     sample_distance : float
-        Extension sampling distance s [m], in (0, decay_distance].
+        Extension sampling distance s [m], in (0, decay_distance], with at most 10⁵ samples
+        J = ⌊d/s⌋.
     decay_distance : float
         Distance d [m] over which the extension offset shrinks to zero.
     projection : {"mahalanobis", "euclidean"}
@@ -316,10 +392,16 @@ class StitchParams:
             object.__setattr__(self, name, check_number(name, getattr(self, name)))
         if self.lambda0 < 0:
             raise InputError("lambda0", f"must be >= 0 [1/m²], got {self.lambda0!r}")
+        if self.lambda0 > LAMBDA0_LIMIT:
+            raise InputError(
+                "lambda0", f"must be <= {LAMBDA0_LIMIT:g} [1/m²], got {self.lambda0!r}"
+            )
         if not 0 < self.alpha <= 1:
             raise InputError("alpha", f"must be in (0, 1], got {self.alpha!r}")
         if self.c <= 0:
             raise InputError("c", f"must be > 0 [m], got {self.c!r}")
+        if self.c < C_MIN:
+            raise InputError("c", f"must be >= {C_MIN:g} [m], got {self.c!r}")
         object.__setattr__(self, "iterations", check_integer("iterations", self.iterations, low=1))
         if self.decay_distance <= 0:
             raise InputError("decay_distance", f"must be > 0 [m], got {self.decay_distance!r}")
@@ -328,6 +410,12 @@ class StitchParams:
                 "sample_distance",
                 f"must be in (0, decay_distance = {self.decay_distance}] [m], "
                 f"got {self.sample_distance!r}",
+            )
+        if self.extension_samples > EXTENSION_SAMPLES_LIMIT:
+            raise InputError(
+                "sample_distance",
+                f"gives {self.extension_samples} extension samples d/s; valid: at most "
+                f"{EXTENSION_SAMPLES_LIMIT} (s >= decay_distance / {EXTENSION_SAMPLES_LIMIT})",
             )
         if self.projection not in PROJECTIONS:
             raise InputError(
@@ -363,4 +451,5 @@ def validate_polygons(polygons: ArrayLike, horizon: int) -> FloatArray:
     if not np.isfinite(p).all():
         i = int(np.argwhere(~np.isfinite(p))[0][0])
         raise InputError("polygons", "contains NaN or inf", i)
+    _check_coordinates("polygons", p)
     return p

@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 from us_core import _kernels as K
 from us_core._packed import FloatArray
 from us_core.errors import InputError
-from us_core.inputs import GaussianTrajectory, GoalPath, StitchParams
+from us_core.inputs import LAMBDA_LIMIT, GaussianTrajectory, GoalPath, StitchParams
 from us_core.validation import check_integer
 
 __all__ = ["lambda_schedule"]
@@ -65,6 +65,13 @@ def schedule_from_pulls(
                 f"{np.min(f) if f.size else 'n/a'}",
             )
         lam[after] += norm[after] / (params.c * f)
+        if not (lam <= LAMBDA_LIMIT).all():
+            big = float(lam[~(lam <= LAMBDA_LIMIT)][0])
+            raise InputError(
+                "decay",
+                f"f(t, T) gives λ_t = {big:.3g} [1/m²]; valid: at most {LAMBDA_LIMIT:g} "
+                "(f too small for the pull λ0 + ‖Σ⁻¹(μ − Π_G(μ))‖/(c·f))",
+            )
     return lam
 
 

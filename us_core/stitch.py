@@ -10,7 +10,7 @@ numbers. This module wires the stages (the numpy pipeline, or the two compiled c
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -43,6 +43,7 @@ from us_core.solvers import (
     objective_packed,
     posterior_packed,
 )
+from us_core.validation import check_number
 
 __all__ = ["StitchResult", "stitch", "stitch_batch"]
 
@@ -81,6 +82,11 @@ class StitchResult:
         Iterations used (M for alternating, 1 for exact).
     elapsed : float
         Wall time [s] of the call; in a batch, the call's time divided by the number of actors.
+    steps : (H,)
+        The last step ‖y^M − y^{M−1}‖ [m] of the alternating method per waypoint (0 where
+        λ_t = 0). Zeros for the exact method: its y_t is the global minimiser of F_t, a fixed
+        point of the iteration, so there is no step left to measure. Diagnostics only (the
+        prefix is y^M whatever the steps); see :meth:`converged`.
     """
 
     prefix: FloatArray
@@ -97,11 +103,31 @@ class StitchResult:
     method: str
     iterations: int
     elapsed: float
+    steps: FloatArray
 
     @property
     def total_objective(self) -> float:
         """Σ_t F_t."""
         return float(self.objective.sum())
+
+    def converged(self, tol: float = 1e-6) -> NDArray[np.bool_]:
+        """Whether each waypoint's last step is at most ``tol`` [m], shape (H,).
+
+        A small last step says the iteration has stalled, not how far y^M is from the fixed
+        point it approaches (a slowly contracting iteration takes small steps far from it).
+        Whether y^M is the exact optimum, not converged, or at another stationary point of F_t is
+        what :func:`us_core.solvers.continue_alternating` tells (CONTRACT §2).
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from us_core import GaussianTrajectory, GoalPath
+        >>> traj = GaussianTrajectory([[1.0, 2.0]], [np.eye(2)])
+        >>> stitch(traj, GoalPath([[0, 0], [5, 0]])).converged(1e-9).tolist()
+        [True]
+        """
+        tol = check_number("tol", tol, low=0.0)
+        return np.asarray(self.steps <= tol)
 
 
 def _check_method(method: str) -> str:
@@ -208,6 +234,12 @@ def stitch_batch(
     start = time.perf_counter()
     _check_method(method)
     params = check_params(params)
+    if isinstance(trajectories, GaussianTrajectory) or not isinstance(trajectories, Iterable):
+        raise InputError(
+            "trajectories",
+            f"must be a sequence of GaussianTrajectory, got {type(trajectories).__name__}"
+            + (" (stitch() takes one)" if isinstance(trajectories, GaussianTrajectory) else ""),
+        )
     trajs = list(trajectories)
     a = len(trajs)
     if a == 0:
@@ -246,7 +278,7 @@ def stitch_batch(
     elapsed = (time.perf_counter() - start) / a
     out = []
     for lo, arrays in chunks:
-        y, g, seg, arcs, scores, big_t, lam, obj, post, samples, on_path, after = arrays
+        y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, after = arrays
         for i in range(y.shape[0]):
             n = int(hs[lo + i])
             prefix = y[i, :n]
@@ -267,17 +299,20 @@ def stitch_batch(
                     method=method,
                     iterations=iterations,
                     elapsed=elapsed,
+                    steps=steps[i, :n],
                 )
             )
     return out
 
 
-# The arrays of a pipeline run: y, g, segments, arcs, scores, breakaways, lambdas, objective,
-# posterior covariances, extension samples, which samples lie on the path, arc after them.
+# The arrays of a pipeline run: y, g, segments, arcs, last steps, scores, breakaways, lambdas,
+# objective, posterior covariances, extension samples, which samples lie on the path, arc after
+# them.
 _Arrays = tuple[
     FloatArray,
     FloatArray,
     NDArray[np.int64],
+    FloatArray,
     FloatArray,
     FloatArray,
     NDArray[np.int64],
@@ -351,13 +386,13 @@ def _pipeline_numpy(batch: _Batch, params: StitchParams, method: str) -> _Arrays
     big_t = breakaway_packed(scores, params.alpha)
     lam = lambdas_packed(means, prec, packed, big_t, params)
     if method == "exact":
-        y, g, seg, arcs = exact_packed(means, cov, lam, packed)
+        y, g, seg, arcs, steps = exact_packed(means, cov, lam, packed)
     else:
-        y, g, seg, arcs = alternating_packed(means, cov, lam, packed, params.iterations)
+        y, g, seg, arcs, steps = alternating_packed(means, cov, lam, packed, params.iterations)
     obj = objective_packed(means, prec, lam, y, packed)
     post = posterior_packed(cov, lam)
     samples, on_path, after = extension_packed(y[np.arange(a), hs - 1], packed, params)
-    return y, g, seg, arcs, scores, big_t, lam, obj, post, samples, on_path, after
+    return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, after
 
 
 def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arrays:
@@ -392,33 +427,38 @@ def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arr
             if hd is not None:
                 psi[i, : hd.shape[0]] = hd
                 has_psi[i] = True
-    goal_arrays = (*nb.soa(packed), packed.boxes)
+    # Every array the kernels read in one layout (one compilation serves all calls).
+    arr = nb.kernel_array
+    goal_arrays = nb.goal_arrays(packed)
     # Threads over the actors of a batch; one actor stays on the serial compilation.
     parallel = a >= PARALLEL_ACTORS
     stage_scores = nb.stage_scores_parallel if parallel else nb.stage_scores
     stage_solve = nb.stage_solve_parallel if parallel else nb.stage_solve
+    means, cov, prec, hs_k = arr(means), arr(cov), arr(prec), arr(hs, np.int64)
     scores, big_t, pull = stage_scores(
         means,
         prec,
-        hs,
-        kind,
-        dims,
-        psi,
-        has_psi,
-        verts,
+        hs_k,
+        arr(kind, np.int64),
+        arr(dims),
+        arr(psi),
+        arr(has_psi, np.bool_),
+        arr(verts),
         params.projection == "mahalanobis",
         params.alpha,
         *goal_arrays,
-        packed.nseg,
     )
     default = params.decay is None
+    # The schedule is written by the kernel (default decay): always a fresh writable array.
     lam = np.empty_like(pull) if default else schedule_from_pulls(pull, big_t, params)
-    y, g, seg, arcs, obj, post, samples, on_path, after = stage_solve(
-        means, cov, prec, lam, pull, big_t, params.lambda0, params.c, default, hs,
-        method == "exact", params.iterations, params.extension_samples, params.sample_distance,
-        *goal_arrays, packed.lengths, packed.seg_arcs, packed.vert_arcs, packed.nseg, packed.total,
+    lam = np.require(lam, np.float64, ["C", "W"])
+    y, g, seg, arcs, steps, obj, post, samples, on_path, after = stage_solve(
+        means, cov, prec, lam, arr(pull), arr(big_t, np.int64), params.lambda0, params.c,
+        default, hs_k, method == "exact", params.iterations, params.extension_samples,
+        params.sample_distance, *goal_arrays[:6], arr(packed.lengths), arr(packed.seg_arcs),
+        arr(packed.vert_arcs), goal_arrays[6], arr(packed.total),
     )  # fmt: skip
-    return y, g, seg, arcs, scores, big_t, lam, obj, post, samples, on_path, after
+    return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, after
 
 
 def _footprints(

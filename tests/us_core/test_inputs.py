@@ -187,3 +187,80 @@ def test_degenerate_but_valid(method: str) -> None:
     )
     assert r0.breakaway == 3
     np.testing.assert_array_equal(r0.prefix, MEANS + [0, 0.5])
+
+
+@pytest.mark.parametrize(
+    ("make", "match"),
+    [
+        (lambda: StitchParams(lambda0=1e160), r"lambda0: must be <= 1e\+12"),
+        (lambda: StitchParams(c=1e-300), r"c: must be >= 1e-06"),
+        (
+            lambda: StitchParams(sample_distance=1e-6),
+            r"sample_distance: gives 10000000 extension samples",
+        ),
+        (
+            lambda: GaussianTrajectory(MEANS, EYE * 1e200),
+            r"covariances\[0\]: has an entry of 1e\+200 m²; valid: eigenvalues within",
+        ),
+        (
+            lambda: GaussianTrajectory(MEANS, EYE * 1e-13),
+            r"covariances\[0\]: has eigenvalues 1e-13 and 1e-13 m²",
+        ),
+        (
+            lambda: GaussianTrajectory(MEANS, np.tile(np.diag([1e-6, 1e7]), (3, 1, 1))),
+            r"covariances\[0\]: .* the largest at most 1e\+12 times the least",
+        ),
+        (lambda: GaussianTrajectory(MEANS + [0, 2e9], EYE), r"means\[0\]: has a coordinate 2e\+09"),
+        (lambda: GoalPath([[0, 0], [1e10, 0]]), r"points\[1\]: has a coordinate 1e\+10 m"),
+        (lambda: ActorShape(1e12, 2.0), r"length: must be > 0.0 and <= 1000000000.0"),
+        (
+            lambda: stitch(GaussianTrajectory(MEANS, EYE), GOAL, np.full((3, 4, 2), -5e9)),
+            r"polygons\[0\]: has a coordinate -5e\+09",
+        ),
+    ],
+)
+def test_extreme_values_are_bounded(make: object, match: str) -> None:
+    # Finite but extreme values would overflow inside the solvers (a raw ZeroDivisionError in
+    # the compiled exact solver for λ0 = 1e160, NaN on the numpy path): each limit names its
+    # argument at the boundary instead.
+    with pytest.raises(InputError, match=match):
+        make()  # type: ignore[operator]  # the parametrised callables
+
+
+def test_a_decay_that_blows_lambda_up_is_named() -> None:
+    traj = GaussianTrajectory(np.c_[np.arange(1.0, 4.0), [0, 5, 9]], EYE)
+    params = StitchParams(decay=lambda t, big_t: np.full(t.shape, 1e-300))
+    with pytest.raises(InputError, match=r"decay: f\(t, T\) gives λ_t = .* at most 1e\+40"):
+        stitch(traj, GOAL, params=params)
+
+
+@pytest.mark.parametrize("method", ["alternating", "exact"])
+@pytest.mark.parametrize("projection", ["mahalanobis", "euclidean"])
+def test_values_at_the_limits_give_finite_results(method: str, projection: str) -> None:
+    # Every limit at once (both ends of the eigenvalues, the largest condition number, also
+    # rotated a little inside the limits, λ0 and the smallest c, coordinates near 1e9 m): the
+    # results are finite on whichever path runs.
+    h = 6
+    t = np.arange(1, h + 1, dtype=float)
+    ill = np.array([[1e12, 0.0], [0.0, 1.0]])
+    rot = np.array([[0.6, -0.8], [0.8, 0.6]])
+    tilted = rot @ np.diag([5e11, 1.0]) @ rot.T
+    covs = np.array([np.eye(2) * 1e-12, np.eye(2) * 1e12, ill, tilted, ill * 1e-12, ill])
+    covs = 0.5 * (covs + np.swapaxes(covs, 1, 2))
+    origin = np.array([1e9 - 200.0, -1e9 + 200.0])
+    traj = GaussianTrajectory(origin + np.c_[10 * t, 0.5 * t**2], covs)
+    goal = GoalPath(origin + [[0.0, 3.0], [30.0, 3.0], [60.0, 40.0]])
+    params = StitchParams(lambda0=1e12, c=1e-6, projection=projection)
+    for p in (params, StitchParams(lambda0=0.0, c=1e-6, projection=projection)):
+        r = stitch(traj, goal, shape=ActorShape(4.5, 1.9), params=p, method=method)
+        for name in ("prefix", "scores", "lambdas", "objective", "covariances", "path", "steps"):
+            assert np.isfinite(getattr(r, name)).all(), name
+
+
+def test_stitch_batch_rejects_what_is_not_a_sequence_of_trajectories() -> None:
+    traj = GaussianTrajectory(MEANS, EYE)
+    with pytest.raises(InputError, match="trajectories: must be a sequence of GaussianTrajectory"):
+        stitch_batch(5, GOAL)
+    with pytest.raises(InputError, match=r"got GaussianTrajectory \(stitch\(\) takes one\)"):
+        stitch_batch(traj, GOAL)
+    assert len(stitch_batch((tr for tr in [traj, traj]), GOAL)) == 2  # any iterable

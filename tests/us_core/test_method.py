@@ -301,6 +301,7 @@ def test_batch_equals_one_call_each(seed: int, method: str, mixed: bool) -> None
             "objective",
             "covariances",
             "path",
+            "steps",
         ):
             got, want = getattr(batch[i], name), getattr(one, name)
             np.testing.assert_allclose(got, want, rtol=TOL["rounding"], atol=TOL["rounding"])

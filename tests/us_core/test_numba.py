@@ -5,17 +5,18 @@ from __future__ import annotations
 import importlib.util
 import os
 import sys
+from typing import Any
 
 import numpy as np
 import pytest
 
 from tests.tolerances import TOL
 from tests.us_core.conftest import random_scene, u_turn
-from us_core import ActorShape, GoalPath, StitchParams, stitch_batch
+from us_core import ActorShape, GaussianTrajectory, GoalPath, StitchParams, stitch, stitch_batch
 from us_core import _kernels as K
 from us_core.geometry import project
 
-FIELDS = ("prefix", "goal_points", "scores", "lambdas", "objective", "covariances", "path")
+FIELDS = ("prefix", "goal_points", "scores", "lambdas", "objective", "covariances", "path", "steps")
 # Installed is what the finder sees, not what imports: a numba that fails to import is a
 # broken install and must fail the test below, not skip it.
 NUMBA_INSTALLED = importlib.util.find_spec("numba") is not None
@@ -94,3 +95,53 @@ def test_threaded_batch_equals_serial_calls_exactly() -> None:
             one = stitch_batch([traj], [goal], shapes=ActorShape(4.5, 1.9), method=method)[0]
             for name in FIELDS:
                 np.testing.assert_array_equal(getattr(b, name), getattr(one, name))
+
+
+@compiled
+def test_one_compilation_serves_every_layout() -> None:
+    # A compiled kernel gets one signature per combination of argument types, and a type
+    # includes the layout (C, F, any) and whether the array is read-only: each new one would cost
+    # a fresh compilation of ~20 s. Every layout below must reach the same one.
+    from us_core import _numba as nb
+    from us_core import compatibility_scores, continue_alternating, footprints
+    from us_core.geometry import project_mahalanobis
+
+    rng = np.random.default_rng(5)
+    traj, goal = random_scene(rng, h=12, k=9)
+    fortran = GaussianTrajectory(
+        np.asfortranarray(traj.means), np.asfortranarray(traj.covariances.transpose(2, 1, 0)).T
+    )
+    assert fortran.means.flags.f_contiguous and not fortran.means.flags.c_contiguous
+    two_point = GoalPath(np.asfortranarray([[0.0, 0.0], [30.0, 1.0]]))
+    many = [
+        random_scene(rng, h=int(rng.integers(1, 20)), k=int(rng.integers(1, 12)))
+        for _ in "abcdefghi"
+    ]
+    trajs, goals = [s[0] for s in many], [s[1] for s in many]
+    for method in ("alternating", "exact"):
+        for tr, g in ((traj, goal), (fortran, two_point), (fortran, goal)):
+            polys = np.asfortranarray(footprints(tr, ActorShape(2.0, 1.0)))
+            for projection in ("mahalanobis", "euclidean"):
+                params = StitchParams(projection=projection)
+                for poly, shape in ((None, None), (None, ActorShape(4.5, 1.9)), (polys, None)):
+                    res = stitch(tr, g, poly, shape=shape, params=params, method=method)
+        stitch_batch(trajs, goals, shapes=ActorShape(4.5, 1.9), method=method)  # threads
+        stitch_batch([fortran] * 9, two_point, method=method)
+    compatibility_scores(fortran, two_point, footprints(fortran, ActorShape(4.5, 1.9)))
+    compatibility_scores(traj, goal, np.asfortranarray(footprints(traj, ActorShape(4.5, 1.9))))
+    project(two_point, np.asfortranarray(rng.normal(size=(5, 2))))
+    project(goal, [1.0, 2.0])
+    project_mahalanobis(two_point, np.asfortranarray(rng.normal(size=(5, 2))), np.eye(2))
+    continue_alternating(fortran, two_point, res.lambdas, np.asfortranarray(res.prefix))
+    continue_alternating(traj, goal, res.lambdas, res.prefix, max_steps=3)
+    kernels: dict[str, Any] = {
+        "_project": nb._project,
+        "_min_mahal": nb._min_mahal,
+        "_continue": nb._continue,
+        "stage_scores": nb.stage_scores,
+        "stage_scores_parallel": nb.stage_scores_parallel,
+        "stage_solve": nb.stage_solve,
+        "stage_solve_parallel": nb.stage_solve_parallel,
+    }
+    counts = {name: len(k.signatures) for name, k in kernels.items()}
+    assert counts == dict.fromkeys(kernels, 1), counts
