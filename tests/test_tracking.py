@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -192,6 +193,62 @@ def test_pure_pursuit_follows_u_turn() -> None:
     assert tr.heading[-1] == pytest.approx(math.pi, abs=0.1)
     assert tr.xy[-1, 1] == pytest.approx(16.0, abs=0.3)
     assert tr.xy[-1, 0] < 0.0  # well on the way back
+    # A U-turn the actor can follow is followed, never cut short by a recovery.
+    assert tr.recoveries == 0 and (np.diff(tr.progress) >= 0).all()
+
+
+def _hook() -> np.ndarray:
+    """2 m straight back right after the start, 1 m to the left, then on along y = 1."""
+    return np.array([[0.0, 0.0], [-2.0, 0.0], [-2.0, 1.0], [80.0, 1.0]])
+
+
+def _curved_hook() -> np.ndarray:
+    """2 m back and curving left right after the start, then on along a gentle line."""
+    x = np.linspace(-2.0, 80.0, 80)
+    return np.concatenate([[[0.0, 0.0], [-1.0, 0.2]], np.c_[x, 0.6 + 0.02 * (x + 2.0)]])
+
+
+def _fold() -> np.ndarray:
+    """8 m out, a 180° fold 10 m straight back (1 m to the left), then on along y = 1."""
+    return np.array([[0.0, 0.0], [8.0, 0.0], [-2.0, 1.0], [80.0, 1.0]])
+
+
+def _round_fold() -> np.ndarray:
+    """8 m out, a half circle of radius 0.5 m back, 5 m back, then on along y = 1."""
+    th = np.linspace(-np.pi / 2, np.pi / 2, 13)
+    bend = np.c_[8.0 + 0.5 * np.cos(th), 0.5 + 0.5 * np.sin(th)]
+    return np.concatenate([[[0.0, 0.0]], bend, [[3.0, 1.0], [3.5, 1.0], [80.0, 1.0]]])
+
+
+def _stacked() -> np.ndarray:
+    """A zig-zag of 30 points stacked within ±0.3 m of the start (≈ 12 m of arc), then on."""
+    rng = np.random.default_rng(2)
+    cluster = rng.uniform(-0.3, 0.3, (30, 2))
+    return np.concatenate([[[0.0, 0.0]], cluster, np.c_[np.linspace(1, 80, 80), np.full(80, 0.5)]])
+
+
+@pytest.mark.parametrize("make", [_hook, _curved_hook, _fold, _round_fold, _stacked])
+@pytest.mark.parametrize("speed", [3.0, 10.0, 15.0])
+def test_pure_pursuit_recovers_from_folds_and_hooks(
+    make: Callable[[], np.ndarray], speed: float
+) -> None:
+    # The path ahead is its last part, heading +x. Criterion of "recovers and never loops":
+    # the heading stays within 0.5 rad of the path's direction and turns by at most 1 rad in
+    # all (a loop turns by 2π); the actor never moves backwards; its progress along the path
+    # never decreases; it stays within 1.5 m of the path ahead and spends the last second
+    # within 0.5 m of it.
+    path = make()
+    tr = pure_pursuit(path, (0.0, 0.0), 0.0, speed, 0.0)
+    assert tr.recoveries >= 1  # the fold would have trapped it
+    assert np.abs(tr.heading).max() < 0.5
+    assert np.abs(np.diff(np.concatenate(([0.0], tr.heading)))).sum() < 1.0
+    assert (np.diff(tr.xy[:, 0]) > 0).all() and (np.diff(tr.progress) >= 0).all()
+    # The path ahead: the line of its last leg (every builder ends on a straight line).
+    u = (path[-1] - path[-2]) / np.linalg.norm(path[-1] - path[-2])
+    ahead = shapely.LineString([path[-1] - 200.0 * u, path[-1] + 200.0 * u])
+    gaps = shapely.distance(shapely.points(tr.xy), ahead)
+    assert gaps.max() < 1.5
+    assert gaps[-10:].max() < 0.5
 
 
 @settings(max_examples=15, deadline=None)

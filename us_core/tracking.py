@@ -10,7 +10,10 @@ Three pieces, shared by every method of the comparison:
   clamped to [0, 15] m/s. Speed and distance travelled are closed forms, vectorised over time.
 - :func:`pure_pursuit`: a kinematic unicycle that follows a path with the pure-pursuit law from
   the actor's position, heading, speed and acceleration at t = 0 (lookahead 5 m, turn radius at
-  least 5 m — 10 m for large vehicles, which the caller passes — two steps per 0.1 s).
+  least 5 m — 10 m for large vehicles, which the caller passes — two steps per 0.1 s). Its
+  progress along the path never decreases, and a fold or hook of the path (a stitched path
+  that steps back before going on) cannot trap it: when the lookahead point falls behind the
+  actor it moves on to the path ahead (see the function's docstring).
 - :func:`retime`: places points along a polyline at the distances of the same speed profile.
 
 Examples
@@ -45,7 +48,8 @@ __all__ = ["SpeedProfile", "Tracked", "pure_pursuit", "retime", "speed_profile"]
 MERGE_DISTANCE = 1e-9
 #: Pure pursuit searches the projection up to twice the step's travel plus this [m] ahead of the
 #: previous one: wide enough to keep up with the actor (a lagging projection catches up at this
-#: rate), narrow enough not to jump across a fold of the path.
+#: rate), narrow enough not to jump across a fold of the path. A fold that would trap the
+#: tracker is left by the recovery step instead (:func:`pure_pursuit`).
 WINDOW_MARGIN = 1.0
 
 
@@ -71,6 +75,12 @@ class Tracked(NamedTuple):
         Speeds [m/s] from :func:`speed_profile`.
     curvature : ndarray, shape (H·substeps,)
         Curvature [1/m] commanded in each integration step (after the turn-radius clamp).
+    progress : ndarray, shape (H,)
+        Arc length [m] of the tracker's projection on the path at the output times (past the
+        path's length on the extension of its last segment); never decreasing.
+    recoveries : int
+        Integration steps in which the lookahead point lay behind the actor and the projection
+        moved on to the path ahead (0 on a path without folds or hooks).
     """
 
     times: FloatArray
@@ -78,6 +88,8 @@ class Tracked(NamedTuple):
     heading: FloatArray
     speed: FloatArray
     curvature: FloatArray
+    progress: FloatArray
+    recoveries: int
 
 
 def _unclamped(
@@ -234,6 +246,56 @@ def _initial_arc(pts: FloatArray, arcs: FloatArray, p: FloatArray) -> tuple[floa
     return float(arcs[k] + t * (arcs[k + 1] - arcs[k])), k
 
 
+def _ahead_projection(
+    x: float,
+    y: float,
+    c: float,
+    s: float,
+    start: float,
+    first: int,
+    px: list[float],
+    py: list[float],
+    ux: list[float],
+    uy: list[float],
+    arcs: list[float],
+    lens: list[float],
+) -> tuple[float, int] | None:
+    """Closest point to (x, y) of the path beyond arc ``start`` and ahead of the actor.
+
+    "Ahead" is the open half-plane in front of the heading (cos ψ, sin ψ) = (c, s). On each
+    segment from ``first`` on (the last one extended past the end of the path) that part is an
+    interval of the segment, so the closest point is the clamped projection onto it. Returns
+    its arc and segment, or None when no part of the path beyond ``start`` is ahead.
+    """
+    last = len(lens) - 1
+    best_d2 = math.inf
+    best: tuple[float, int] | None = None
+    for m in range(first, last + 1):
+        lo = max(start - arcs[m], 0.0)
+        hi = math.inf if m == last else lens[m]
+        if lo > hi:
+            continue
+        # (P(a) − x)·u > 0 with P(a) = p_m + a·u_m: a·(u_m·u) > −(p_m − x)·u.
+        rate = ux[m] * c + uy[m] * s
+        offset = (px[m] - x) * c + (py[m] - y) * s
+        if rate > 0.0:
+            lo = max(lo, -offset / rate)
+        elif rate < 0.0:
+            hi = min(hi, -offset / rate)
+        elif offset <= 0.0:
+            continue
+        if not lo < hi:
+            continue
+        along = (x - px[m]) * ux[m] + (y - py[m]) * uy[m]
+        along = min(max(along, lo), hi)
+        qx = px[m] + along * ux[m] - x
+        qy = py[m] + along * uy[m] - y
+        d2 = qx * qx + qy * qy
+        if d2 < best_d2:
+            best_d2, best = d2, (arcs[m] + along, m)
+    return best
+
+
 def pure_pursuit(
     path: ArrayLike,
     position: ArrayLike,
@@ -257,7 +319,14 @@ def pure_pursuit(
        is monotone and a path that folds back (a U-turn) is followed, not short-cut; the last
        segment is extended past the end of the path;
     2. takes the lookahead point ``lookahead`` metres further along the path (past the end,
-       along the last segment's direction);
+       along the last segment's direction). When that point is not ahead of the actor (it lies
+       behind the line through the actor across its heading, so pursuing it would turn the
+       actor around), the path folds back within the lookahead, as a stitched path with a hook
+       or a zig-zag of stacked points does. The projection then moves on to the closest point of
+       the path beyond the lookahead point that lies ahead of the actor, and the lookahead point
+       is taken from there (a *recovery*, counted in ``Tracked.recoveries``). A path that turns
+       back for good (a U-turn) has no such point and is followed round as before; a path the
+       actor follows never triggers it;
     3. steers with the curvature κ = 2 sin(α)/ℓ, α the angle from the heading to the lookahead
        point and ℓ its distance (ℓ equals the lookahead on a straight path; with ℓ the law is
        exact on a circle), clamped to ``|κ| ≤ 1/min_turn_radius``;
@@ -286,7 +355,8 @@ def pure_pursuit(
     Returns
     -------
     Tracked
-        Times, positions, headings, speeds and the commanded curvatures.
+        Times, positions, headings, speeds, the commanded curvatures, the progress along the
+        path and the number of recoveries.
 
     Examples
     --------
@@ -334,6 +404,8 @@ def pure_pursuit(
     ys = np.empty(n)
     psis = np.empty(n)
     kappas = np.empty(n)
+    sigmas = np.empty(n)
+    recoveries = 0
     # The inner loop is scalar Python: the state is sequential, and the per-step work (a few
     # segments near the projection) is too small for numpy's call overhead to pay off.
     for i in range(n):
@@ -365,8 +437,21 @@ def pure_pursuit(
         off = target - arcs[j]
         gx = px[j] + off * ux[j] - x
         gy = py[j] + off * uy[j] - y
-        # 3. the pure-pursuit curvature: 2 sin α / ℓ = 2 (lateral offset) / ℓ².
         c, s = math.cos(psi), math.sin(psi)
+        if gx * c + gy * s <= 0.0:
+            # Not ahead: the path folds back within the lookahead. Move on to the path ahead.
+            ahead = _ahead_projection(x, y, c, s, target, j, px, py, ux, uy, arcs, lens)
+            if ahead is not None:
+                recoveries += 1
+                sigma, k = ahead
+                target = sigma + lookahead
+                j = k
+                while j < last and arcs[j + 1] < target:
+                    j += 1
+                off = target - arcs[j]
+                gx = px[j] + off * ux[j] - x
+                gy = py[j] + off * uy[j] - y
+        # 3. the pure-pursuit curvature: 2 sin α / ℓ = 2 (lateral offset) / ℓ².
         lat = -s * gx + c * gy
         l2 = gx * gx + gy * gy
         kappa = 2.0 * lat / l2 if l2 > 1e-18 else 0.0
@@ -378,7 +463,7 @@ def pure_pursuit(
         x += chord * math.cos(mid)
         y += chord * math.sin(mid)
         psi += 2.0 * half
-        xs[i], ys[i], psis[i], kappas[i] = x, y, psi, kappa
+        xs[i], ys[i], psis[i], kappas[i], sigmas[i] = x, y, psi, kappa, sigma
     out = slice(substeps - 1, None, substeps)
     times = np.arange(1, steps + 1, dtype=np.float64) * dt
     return Tracked(
@@ -387,6 +472,8 @@ def pure_pursuit(
         heading=psis[out].copy(),
         speed=prof.speed[substeps::substeps].copy(),
         curvature=kappas,
+        progress=sigmas[out].copy(),
+        recoveries=recoveries,
     )
 
 
