@@ -21,7 +21,17 @@ from formulations import turning
 if TYPE_CHECKING:
     from formulations.problem import JointProblem
 
-__all__ = ["FEASIBILITY_TOL", "TURN_RADIUS_TOL", "JointResult", "Residuals", "Status", "audited"]
+__all__ = [
+    "FEASIBILITY_TOL",
+    "GLOBAL",
+    "TURN_RADIUS_TOL",
+    "Certificate",
+    "JointResult",
+    "Residuals",
+    "Status",
+    "audited",
+    "check_certificate",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -137,6 +147,105 @@ class Residuals:
         return _over({k: getattr(self, k) for k in _TOLERANCES})
 
 
+#: The candidate set of a certificate over every goal assignment (CONTRACT §3: only such a
+#: certificate is called global).
+GLOBAL = "all segments"
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """A proven lower bound on J over a candidate set of goal assignments, checked against J.
+
+    Attributes
+    ----------
+    lower_bound : float
+        A lower bound on J (plus any plug-in costs) over every assignment of the candidate set.
+    objective : float
+        The J (plus plug-in costs) it was checked against: the result's.
+    gap : float
+        (objective − lower_bound) / objective, 0 when both are 0: the proven relative gap of
+        the result.
+    candidate_set : str
+        ``"all segments"`` (:data:`GLOBAL`) or ``"window ±k"`` (k segments either side of an
+        assignment).
+    nodes : int
+        Nodes of the search (branch and bound, or SCIP's), 0 for a closed form.
+    time : float
+        Wall time of the certificate [s].
+    proven : bool
+        The bound passed :func:`check_certificate` (it is not above a feasible J beyond
+        ``tolerance``); a bound that failed is kept for inspection but proves nothing.
+    method : str
+        ``"branch and bound"``, ``"scip"``, ``"per-waypoint exact"`` or ``"monotone dp"``.
+    tolerance : float
+        How far above J a bound may sit and still count as rounding (relative to max(1, J)).
+    message : str
+        Why it stopped, or why it is not proven.
+    """
+
+    lower_bound: float
+    objective: float
+    gap: float
+    candidate_set: str
+    nodes: int
+    time: float
+    proven: bool
+    method: str
+    tolerance: float = 0.0
+    message: str = ""
+
+    @property
+    def is_global(self) -> bool:
+        """A proven certificate over every assignment (CONTRACT §3's "global")."""
+        return self.proven and self.candidate_set == GLOBAL
+
+    def closes(self, rtol: float) -> bool:
+        """Proven with a gap of at most ``rtol``: the result is optimal over the candidate set."""
+        return self.proven and self.gap <= rtol
+
+
+def check_certificate(
+    lower_bound: float,
+    objective: float,
+    *,
+    candidate_set: str,
+    nodes: int,
+    time: float,
+    method: str,
+    tolerance: float,
+    message: str = "",
+) -> Certificate:
+    """A :class:`Certificate` for a claimed lower bound, checked against a feasible J.
+
+    A lower bound can never exceed a feasible objective: one above J by more than
+    ``tolerance``·max(1, |J|) is a wrong certificate (a solver's tolerance or scaling, not a
+    proof) and comes back with ``proven=False`` and a message saying so; one above J within
+    the tolerance is rounding and is clamped to J. A NaN bound or J proves nothing either.
+    """
+    lower, j = float(lower_bound), float(objective)
+    slack = tolerance * max(1.0, abs(j))
+    if not (math.isfinite(j) and not math.isnan(lower)):
+        return Certificate(
+            lower, j, math.nan, candidate_set, nodes, time, False, method, tolerance,
+            f"no bound to check (lower bound {lower!r}, J {j!r}); {message}".rstrip("; "),
+        )  # fmt: skip
+    if lower > j + slack:
+        note = (
+            f"the lower bound {lower:.9g} is above a feasible J {j:.9g} (by "
+            f"{(lower - j) / max(1.0, abs(j)):.3g} relative, tolerance {tolerance:.1g}): "
+            "not a certificate"
+        )
+        gap = (j - lower) / abs(j) if j != 0.0 else -math.inf
+        return Certificate(
+            lower, j, gap, candidate_set, nodes, time, False, method, tolerance,
+            f"{note}; {message}".rstrip("; "),
+        )  # fmt: skip
+    lower = min(lower, j)
+    diff = j - lower
+    gap = diff / abs(j) if j != 0.0 else (0.0 if diff <= 0.0 else math.inf)
+    return Certificate(lower, j, gap, candidate_set, nodes, time, True, method, tolerance, message)
+
+
 @dataclass(frozen=True, eq=False)
 class JointResult:
     """The joint program's solution for one actor.
@@ -181,6 +290,9 @@ class JointResult:
         J as the back-end itself reported it for these arrays (OSQP's ``obj_val``, IPOPT's
         ``f``, cvxpy's ``problem.value`` less the plug-in costs, or the QP's ½xᵀPx + qᵀx + c
         after the exact polish), mapped to the constant of J; NaN where it reports none.
+    certificate : Certificate or None
+        The global back-end's proven lower bound on J, its gap and candidate set (None for
+        the heuristics).
     """
 
     prefix: FloatArray
@@ -202,6 +314,7 @@ class JointResult:
     extras: Mapping[str, Any] = field(default_factory=dict)
     problem: JointProblem | None = field(default=None, repr=False)
     solver_objective: float = math.nan
+    certificate: Certificate | None = None
 
     @property
     def arcs(self) -> FloatArray:
