@@ -112,4 +112,17 @@ TOL: dict[str, float] = {
     # Monotone order of a solution [m]: steps back of the arcs, from the anchor's (the anchor's
     # arc comes from a projection, so its rounding differs from that of the goal points').
     "order_abs": 1e-9,
+    # -- the kinematic predictor (compare.predictors) ----------------------------------------
+    # Closed form against a fine numerical integration (Simpson on 0.5 ms steps, 6 s).
+    "closed_form_m": 1e-6,
+    # UT against Monte Carlo (200 000 samples; the sampling error of a covariance is
+    # ~sqrt(2/N) = 0.3 %). Small uncertainty: the CTRA map is nearly linear over the sigma
+    # points, the UT matches to the sampling error. Moderate uncertainty (σ_ψ = 0.03 rad,
+    # σ_ω = 0.05 rad/s, 8 m/s): the UT misses by 0.7 % at 2 s and 2.9 % at 6 s (measured).
+    "ut_small_rel": 0.01,
+    "ut_moderate_rel_2s": 0.02,
+    "ut_moderate_rel": 0.05,
+    # Root mean square deviation of the calibration table from its targets (measured 0.081 on
+    # the default suite, 0.088 held out).
+    "calibration_rms": 0.12,
 }

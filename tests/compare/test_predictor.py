@@ -29,24 +29,10 @@ from compare.predictors.kinematic_model import (
 )
 from compare.scenario import ActorHistory, Modes, save_scenarios
 from compare.synthetic import synthetic_suite
+from tests.tolerances import TOL
 from us_core import GaussianTrajectory
 from us_core.errors import InputError
 
-# Tolerances of this file, with their reasons.
-TOL: dict[str, float] = {
-    # Closed form against a fine numerical integration (Simpson on 0.5 ms steps, 6 s).
-    "closed_form_m": 1e-6,
-    # UT against Monte Carlo (200 000 samples; the sampling error of a covariance is
-    # ~sqrt(2/N) = 0.3 %). Small uncertainty: the CTRA map is nearly linear over the sigma
-    # points, the UT matches to the sampling error. Moderate uncertainty (σ_ψ = 0.03 rad,
-    # σ_ω = 0.05 rad/s, 8 m/s): the UT misses by 0.7 % at 2 s and 2.9 % at 6 s (measured).
-    "ut_small_rel": 0.01,
-    "ut_moderate_rel_2s": 0.02,
-    "ut_moderate_rel": 0.05,
-    # Root mean square deviation of the calibration table from its targets (measured 0.081 on
-    # the default suite, 0.088 held out).
-    "calibration_rms": 0.12,
-}
 # Honest bounds of the fractions inside 1σ / 2σ at every horizon (targets 0.393 / 0.865;
 # measured on these two sets, see the docstring of compare.calibration: 0.379–0.579 and
 # 0.750–0.893). The errors are heavier-tailed than a Gaussian's at 1–2 s, hence the upper
