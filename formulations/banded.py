@@ -70,7 +70,7 @@ from formulations.result import JointResult, Status
 from us_core import GoalPath, InputError
 from us_core import _kernels as us_kernels
 from us_core.geometry import project
-from us_core.validation import check_bool, check_integer, check_number
+from us_core.validation import check_integer
 
 __all__ = [
     "OPTIONS",
@@ -346,47 +346,7 @@ class BandedJointSolver:
 
     # -- inputs ---------------------------------------------------------------------------
     def _check(self, key: str, value: Any) -> Any:
-        h = self.horizon
-        if key == "means":
-            a = np.asarray(value, dtype=float)
-            if a.shape != (h, 2) or not np.isfinite(a).all():
-                raise InputError("means", f"must be finite with shape ({h}, 2), got {a.shape}")
-            return a
-        if key == "covariances":
-            a = np.asarray(value, dtype=float)
-            if a.shape != (h, 2, 2) or not np.isfinite(a).all():
-                raise InputError(
-                    "covariances", f"must be finite with shape ({h}, 2, 2), got {a.shape}"
-                )
-            return build.precision_entries(a)
-        if key == "lambdas":
-            a = np.asarray(value, dtype=float)
-            if a.shape != (h,) or not np.isfinite(a).all() or (a < 0).any():
-                raise InputError("lambdas", f"must be finite, >= 0, shape ({h},), got {a.shape}")
-            return a
-        if key == "goal":
-            if not isinstance(value, GoalPath):
-                raise InputError("goal", f"must be a GoalPath, got {type(value).__name__}")
-            return value
-        if key == "segments":
-            a = np.asarray(value)
-            if a.shape != (h,) or not np.issubdtype(a.dtype, np.integer):
-                raise InputError("segments", f"must be integers with shape ({h},), got {a.shape}")
-            return a.astype(np.int64)
-        if key == "smoothness":
-            return check_number("smoothness", value, low=0.0)
-        if key == "anchor":
-            if value is None:
-                return None
-            a = np.asarray(value, dtype=float)
-            if a.shape != (2,) or not np.isfinite(a).all():
-                raise InputError("anchor", f"must be a finite point (2,) or None, got {a.shape}")
-            return a
-        if key == "monotone":
-            return check_bool("monotone", value)
-        raise InputError(  # pragma: no cover - keys are checked by the callers
-            "update", f"unknown key {key!r}; valid: {', '.join(self.UPDATE_KEYS)}"
-        )
+        return opt.check_update(key, value, self.horizon)
 
     def _anchor_arc(self) -> float | None:
         d = self._data

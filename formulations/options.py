@@ -13,10 +13,22 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from us_core import InputError
+import numpy as np
+
+from formulations import build
+from us_core import GoalPath, InputError
 from us_core.validation import check_bool, check_integer, check_number, check_positive
 
-__all__ = ["COMMON", "OSQP_QP", "Option", "integer", "non_negative", "one_of", "parse"]
+__all__ = [
+    "COMMON",
+    "OSQP_QP",
+    "Option",
+    "check_update",
+    "integer",
+    "non_negative",
+    "one_of",
+    "parse",
+]
 
 
 @dataclass(frozen=True)
@@ -82,3 +94,49 @@ def parse(backend: str, given: Mapping[str, Any], spec: Mapping[str, Option]) ->
             )
         out[name] = full[name].check(name, value)
     return out
+
+
+def check_update(key: str, value: Any, h: int) -> Any:
+    """One input of a stateful solver's ``setup``/``update`` at horizon ``h``, checked.
+
+    Means (H, 2) and lambdas (H,) finite (lambdas ≥ 0), covariances (H, 2, 2) finite (returned
+    as their precision entries, :func:`formulations.build.precision_entries`), a GoalPath,
+    integer segments (H,), smoothness ≥ 0, an anchor (2,) or None, monotone a bool. The callers
+    reject unknown keys first.
+    """
+    if key == "means":
+        a = np.asarray(value, dtype=float)
+        if a.shape != (h, 2) or not np.isfinite(a).all():
+            raise InputError("means", f"must be finite with shape ({h}, 2), got {a.shape}")
+        return a
+    if key == "covariances":
+        a = np.asarray(value, dtype=float)
+        if a.shape != (h, 2, 2) or not np.isfinite(a).all():
+            raise InputError("covariances", f"must be finite with shape ({h}, 2, 2), got {a.shape}")
+        return build.precision_entries(a)
+    if key == "lambdas":
+        a = np.asarray(value, dtype=float)
+        if a.shape != (h,) or not np.isfinite(a).all() or (a < 0).any():
+            raise InputError("lambdas", f"must be finite, >= 0, shape ({h},), got {a.shape}")
+        return a
+    if key == "goal":
+        if not isinstance(value, GoalPath):
+            raise InputError("goal", f"must be a GoalPath, got {type(value).__name__}")
+        return value
+    if key == "segments":
+        a = np.asarray(value)
+        if a.shape != (h,) or not np.issubdtype(a.dtype, np.integer):
+            raise InputError("segments", f"must be integers with shape ({h},), got {a.shape}")
+        return a.astype(np.int64)
+    if key == "smoothness":
+        return check_number("smoothness", value, low=0.0)
+    if key == "anchor":
+        if value is None:
+            return None
+        a = np.asarray(value, dtype=float)
+        if a.shape != (2,) or not np.isfinite(a).all():
+            raise InputError("anchor", f"must be a finite point (2,) or None, got {a.shape}")
+        return a
+    if key == "monotone":
+        return check_bool("monotone", value)
+    raise InputError("update", f"unknown key {key!r}")

@@ -49,7 +49,7 @@ def _constraints(res: JointResult) -> banded.Order:
     assert p is not None
     arc = None
     if p.monotone and p.anchor is not None:
-        arc = float(p.reassign(p.anchor).arcs[0])
+        arc = p.anchor_arc
     return banded.order_constraints(
         p.goal, res.segments, p.lambdas, monotone=p.monotone, anchor_arc=arc
     )
@@ -290,7 +290,7 @@ def test_monotone_results_keep_the_order(
     _audit(res)
     assert (np.diff(res.arcs) >= 0.0).all() and (np.diff(res.segments) >= 0).all()
     if anchored:
-        assert res.arcs[0] >= p.reassign(p.anchor).arcs[0]
+        assert p.anchor_arc is not None and res.arcs[0] >= p.anchor_arc
     if w == 0.0:
         assert res.objective == pytest.approx(solve_monotone(p).objective, rel=TOL["banded_rel"])
 
