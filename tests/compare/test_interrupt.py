@@ -38,11 +38,15 @@ SUITE = ["--suite-size", "20"]  # 140 scenarios, far more than run before the si
 TOTAL = 140
 
 
-def _interrupt_after(seconds: float, started: threading.Event) -> threading.Thread:
+def _interrupt_after(
+    seconds: float, started: threading.Event, cancel: threading.Event
+) -> threading.Thread:
+    # ``cancel`` keeps a late signal from reaching the test session once the task is over (a
+    # task that ends before the signal fails its test; it must not stop the whole run).
     def send() -> None:
         started.wait()
-        time.sleep(seconds)
-        os.kill(os.getpid(), signal.SIGINT)
+        if not cancel.wait(seconds):
+            os.kill(os.getpid(), signal.SIGINT)
 
     timer = threading.Thread(target=send, daemon=True)
     timer.start()
@@ -61,10 +65,14 @@ def _interrupted_task(task: Callable[[threading.Event], Any], delay: float) -> d
         finally:
             seen["stopped"] = executors.stop_requested()
 
-    _interrupt_after(delay, started)
-    with pytest.raises(KeyboardInterrupt):
-        for _ in executors.serial(fn, [0]):
-            pass
+    cancel = threading.Event()
+    _interrupt_after(delay, started, cancel)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            for _ in executors.serial(fn, [0]):
+                pass
+    finally:
+        cancel.set()
     seen["finished_before"] = finished.is_set()
     seen.setdefault("stopped", None)
     seen["handler"] = signal.getsignal(signal.SIGINT)
@@ -97,8 +105,8 @@ def test_serial_executor_stops_during_ipopt() -> None:
 
 
 def test_serial_executor_stops_after_a_scip_solve() -> None:
-    # SCIP holds the GIL while it solves (PySCIPOpt's optimize): no thread of this process runs
-    # until the solve ends, so the interrupt takes effect then, and nothing after it runs.
+    # SCIP solves in a child process (formulations.global_): the interrupt takes effect while
+    # this process waits for it or once it ends, and nothing after it runs.
     _, state = _casadi_state()
     common: dict[str, Any] = {"shape": state.shape, "smoothness": 1.0}
     heuristic = formulations.solve_joint(state.trajectory, state.goal, backend="cvxpy", **common)
@@ -111,6 +119,7 @@ def test_serial_executor_stops_after_a_scip_solve() -> None:
                 state.trajectory,
                 state.goal,
                 backend="global",
+                solver="scip",
                 heuristic=heuristic,
                 time_limit=3.0,
                 **common,
