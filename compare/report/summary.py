@@ -245,8 +245,8 @@ def paired_bootstrap(
         One row per scenario: a method's error minus the reference's, per horizon.
     resamples, seed, level
         Resamples of the n scenarios (with replacement, drawn by
-        ``numpy.random.default_rng(seed)``: the same resamples for the same n), and the
-        interval's level.
+        ``numpy.random.default_rng(seed)``: the same resamples for the same n, whatever the
+        number of columns), and the interval's level.
 
     Returns
     -------
@@ -267,12 +267,16 @@ def paired_bootstrap(
         nan = np.full(k, np.nan)
         return (nan[0], nan[0]) if flat else (nan, nan.copy())
     rng = np.random.default_rng(seed)
-    block = max(1, _BOOTSTRAP_BLOCK // max(1, n * k))
+    # Each resample as the count of every scenario in it, so its mean is one matrix product;
+    # blocks of resamples bound the memory, and depend on n alone, so that the resamples are
+    # the same whatever the number of columns.
+    block = max(1, _BOOTSTRAP_BLOCK // n)
     means = np.empty((resamples, k))
     for start in range(0, resamples, block):
-        stop = min(resamples, start + block)
-        idx = rng.integers(0, n, size=(stop - start, n))
-        means[start:stop] = d[idx].mean(axis=1)
+        b = min(resamples, start + block) - start
+        idx = rng.integers(0, n, size=(b, n)) + n * np.arange(b)[:, None]
+        counts = np.bincount(idx.ravel(), minlength=b * n).reshape(b, n)
+        means[start : start + b] = counts @ d / n
     tail = 50.0 * (1.0 - level)
     low, high = np.percentile(means, [tail, 100.0 - tail], axis=0)
     return (low[0], high[0]) if flat else (low, high)
@@ -313,6 +317,15 @@ def _ranking(
         means = {b: float(cte[b][:, j].mean()) for b in baselines}
         best.append(min(means, key=lambda b: (means[b], baselines.index(b))) if means else None)
     out["best_baseline"] = best
+    diffs: dict[str, FloatArray] = {}
+    if all(b is not None for b in best):
+        ref = np.stack([cte[str(b)][:, j] for j, b in enumerate(best)], axis=1)
+        diffs = {m: cte[m] - ref for m in methods}
+        # One bootstrap for all methods: the same resamples of the scenarios for each.
+        low, high = paired_bootstrap(np.concatenate([diffs[m] for m in methods], axis=1))
+        bounds = {
+            m: (low[i * h : (i + 1) * h], high[i * h : (i + 1) * h]) for i, m in enumerate(methods)
+        }
     for m in methods:
         a = cte[m]
         entry: dict[str, Any] = {
@@ -322,14 +335,11 @@ def _ranking(
             "above": [_f(np.mean(a[:, -1] > t)) for t in MISS_THRESHOLDS],
             "delta": None,
         }
-        if all(b is not None for b in best):
-            ref = np.stack([cte[str(b)][:, j] for j, b in enumerate(best)], axis=1)
-            diff = a - ref
-            low, high = paired_bootstrap(diff)
+        if diffs:
             entry["delta"] = {
-                "mean": _floats(diff.mean(axis=0)),
-                "low": _floats(low),
-                "high": _floats(high),
+                "mean": _floats(diffs[m].mean(axis=0)),
+                "low": _floats(bounds[m][0]),
+                "high": _floats(bounds[m][1]),
             }
         out["methods"][m] = entry
     return out

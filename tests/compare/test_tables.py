@@ -172,6 +172,21 @@ def test_paired_bootstrap_against_the_normal_approximation() -> None:
     assert float(c_low) == float(c_high) == pytest.approx(0.25)
 
 
+def test_paired_bootstrap_against_resampling_by_hand() -> None:
+    # The same draws taken as indices: the mean of each resample, then its percentiles.
+    rng = np.random.default_rng(4)
+    d = rng.gamma(2.0, 1.0, size=(37, 3)) - 1.5
+    idx = np.random.default_rng(0).integers(0, 37, size=(2000, 37))
+    means = d[idx].mean(axis=1)
+    low, high = paired_bootstrap(d, seed=0)
+    np.testing.assert_allclose(low, np.percentile(means, 2.5, axis=0), rtol=1e-12)
+    np.testing.assert_allclose(high, np.percentile(means, 97.5, axis=0), rtol=1e-12)
+    # The same resamples for every column: one call for all equals one call per column.
+    for j in range(3):
+        one = paired_bootstrap(d[:, j], seed=0)
+        np.testing.assert_allclose([one[0], one[1]], [low[j], high[j]], rtol=1e-12)
+
+
 def test_common_subset_and_empty_rankings() -> None:
     assert common_subset({"a": ["x", "y"], "b": ["y"]}, ["a", "b"]) == ["y"]
     assert common_subset({"a": ["x"]}, []) == []
