@@ -693,6 +693,7 @@ JOINT_PROGRAMS: dict[str, JointProgram] = {
     "joint_casadi_r": JointProgram("casadi", turn_radius=True),
     "joint_osqp_mono": JointProgram("osqp", monotone=True),
     "joint_casadi_mono_r": JointProgram("casadi", monotone=True, turn_radius=True),
+    "joint_banded": JointProgram("banded"),
 }
 
 

@@ -84,12 +84,8 @@ def _check_plugins(plugins: Any) -> tuple[Callable[..., Any], ...]:
 
 
 def _keeps_order(spec: registry.Backend) -> bool:
-    """Whether a back-end keeps monotone progress.
-
-    Its registry flag ``monotone``; in a registry without that flag, the QP back-ends (their
-    reassignment loop keeps the order).
-    """
-    return bool(getattr(spec, "monotone", spec.qp))
+    """Whether a back-end keeps monotone progress (its registry flag ``monotone``)."""
+    return spec.monotone
 
 
 def solve_joint(

@@ -51,6 +51,8 @@ class Backend:
         Re-solves a set-up problem faster after an update.
     plugins : bool
         Accepts user plug-in constraints and cost terms.
+    monotone : bool
+        Keeps monotone progress of the goal points (``solve_joint(monotone=True)``).
     """
 
     name: str
@@ -62,12 +64,14 @@ class Backend:
     integer: bool = False
     warm_start: bool = False
     plugins: bool = False
+    monotone: bool = False
 
 
 BACKENDS: dict[str, Backend] = {
     "osqp": Backend(
         name="osqp",
         module="formulations.osqp_",
+        monotone=True,
         requires=("osqp",),
         qp=True,
         warm_start=True,
@@ -76,6 +80,7 @@ BACKENDS: dict[str, Backend] = {
     "casadi": Backend(
         name="casadi",
         module="formulations.casadi_",
+        monotone=True,
         requires=("casadi",),
         qp=True,
         nlp=True,
@@ -85,6 +90,7 @@ BACKENDS: dict[str, Backend] = {
     "cvxpy": Backend(
         name="cvxpy",
         module="formulations.cvxpy_",
+        monotone=True,
         requires=("cvxpy",),
         qp=True,
         warm_start=True,
@@ -97,11 +103,13 @@ BACKENDS: dict[str, Backend] = {
         requires=("cvxpy", "pyscipopt"),
         integer=True,
         plugins=True,
-        description="MIQP over a candidate window of segments (cvxpy + SCIP): certified gap",
+        monotone=True,
+        description="branch and bound over every assignment (or SCIP's MIQP): certified gap",
     ),
     "banded": Backend(
         name="banded",
         module="formulations.banded",
+        monotone=True,
         requires=("scipy",),
         qp=True,
         warm_start=True,

@@ -32,7 +32,7 @@ import formulations
 from compare.harness.config import RunConfig
 from compare.harness.store import DIFFERENT_MINIMUM, ERROR
 from compare.harness.timing import message, number, scenario_cte
-from compare.methods import JOINT_SMOOTHNESS, Prepared, joint_turn_radius
+from compare.methods import JOINT_PROGRAMS, JOINT_SMOOTHNESS, Prepared, joint_turn_radius
 from compare.scenario import Scenario
 from us_core import GaussianTrajectory, stitch
 
@@ -101,16 +101,22 @@ def global_gap(
     solve the program on the first ``cfg.global_waypoints`` waypoints (same w_smooth, anchor,
     λ schedule); the row gets the gap between them, the certified bound (heuristic minus the
     MIQP's lower bound) and the cross-track errors of both solutions tracked the same way.
-    Rows with a turn radius are not compared (the MIQP has none).
+    Rows with a turn radius are not compared (the MIQP has none); a monotone program is
+    certified under monotone progress. The back-end is the method's program's
+    (:data:`compare.methods.JOINT_PROGRAMS`).
     """
-    solved: dict[float, tuple[Any, str, list[float] | None, float, str]] = {}
+    solved: dict[tuple[float, bool], tuple[Any, str, list[float] | None, float, str]] = {}
     for row, state in rows:
         if state is None or state.trajectory is None or row["status"] == ERROR:
             continue
         row["reference"] = "global"
+        program = JOINT_PROGRAMS.get(row["method"])
+        if program is None:
+            row["reference_status"] = "not compared: not a joint program of compare.methods"
+            continue
         smooth = state.options.get("smoothness")
         smooth = JOINT_SMOOTHNESS if smooth is None else float(smooth)
-        if joint_turn_radius(state, row["method"][len("joint_") :]) is not None:
+        if joint_turn_radius(state) is not None:
             row["reference_status"] = "not compared: the global back-end has no turn radius"
             continue
         h = min(cfg.global_waypoints, state.trajectory.horizon)
@@ -124,8 +130,10 @@ def global_gap(
             "params": state.params,
             "smoothness": smooth,
             "anchor": state.position,
+            "monotone": program.monotone,
         }
-        if smooth not in solved:
+        key = (smooth, program.monotone)
+        if key not in solved:
             t0 = time.perf_counter()
             try:
                 res = formulations.solve_joint(
@@ -140,17 +148,16 @@ def global_gap(
                 cte = None
                 if res.status.has_solution and np.isfinite(np.asarray(res.path)).all():
                     cte = scenario_cte(s, state.track(np.asarray(res.path, dtype=float)), cfg)
-                solved[smooth] = (res, status, cte, time.perf_counter() - t0, "")
+                solved[key] = (res, status, cte, time.perf_counter() - t0, "")
             except Exception as e:
-                solved[smooth] = (None, ERROR, None, time.perf_counter() - t0, message(e))
-        res, status, ref_cte, elapsed, err = solved[smooth]
+                solved[key] = (None, ERROR, None, time.perf_counter() - t0, message(e))
+        res, status, ref_cte, elapsed, err = solved[key]
         row.update(reference_status=status, reference_time=elapsed, reference_waypoints=h)
         if res is None or ref_cte is None:
             row["reference_status"] = f"{ERROR}: {err}"[:500] if err else status
             continue
-        backend = row["method"][len("joint_") :]
         try:
-            heur = formulations.solve_joint(short, state.goal, backend=backend, **common)
+            heur = formulations.solve_joint(short, state.goal, backend=program.backend, **common)
         except Exception as e:
             row["reference_status"] = f"{ERROR}: heuristic on {h} waypoints: {message(e)}"[:500]
             continue
