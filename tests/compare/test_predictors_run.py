@@ -329,7 +329,7 @@ def test_attach_keeps_given_modes_or_replaces_them() -> None:
     assert info["predictor_model"].startswith("kinematic: ctra-ut")
     assert [p["predictor"] for p in info["calibration"]["predictors"]] == ["kinematic"]
     with pytest.raises(InputError, match="predictor: must be a name, a path or a Predictor"):
-        attach(suite, 3)  # type: ignore[arg-type]
+        attach(suite, 3)
 
 
 def test_cross_fitting_needs_two_recordings() -> None:
