@@ -18,7 +18,8 @@ and the gathered parts, never the code that ran them) and writes
   (:mod:`compare.report.render`).
 
 Both reports state the data, the predictor (called "learned"), the goal choice (oracle or not),
-the machine and the package versions.
+the machine and the package versions, and give the predictor's calibration on the evaluated
+windows beside the kinematic predictor's (:mod:`compare.report.calibration`).
 """
 
 from compare.report.figures import FIGURES
