@@ -134,6 +134,36 @@ CACHES = (
         "the lane graph's segment index per LaneGraph (weak references): used when goal "
         "paths are built, never inside a timed call",
     ),
+    (
+        "plug-in methods",
+        "compare.plugins",
+        "lru_cache of the methods the us_stitch.methods entry points declare (read once per "
+        "process, at registry lookup, never inside a timed call)",
+    ),
+    (
+        "predictor interpolation",
+        "compare.predictors.knn",
+        "lru_cache of the kinematic prior's spline weights per (dt, horizon): used when the "
+        "short-term trajectories are predicted, before any method runs",
+    ),
+    (
+        "compiled kernels",
+        "formulations._banded_numba",
+        "numba kernels of the banded back-end's stages, compiled once per process (cache=True: "
+        "loaded from __pycache__ on disk)",
+    ),
+    (
+        "compiled kernels",
+        "formulations._bb_numba",
+        "numba kernels of the branch and bound's stages, compiled once per process (cache=True: "
+        "loaded from __pycache__ on disk)",
+    ),
+    (
+        "compiled kernels",
+        "formulations._monotone_numba",
+        "numba kernels of the monotone dynamic program's stages, compiled once per process "
+        "(cache=True: loaded from __pycache__ on disk)",
+    ),
 )
 
 

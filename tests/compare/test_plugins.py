@@ -25,22 +25,25 @@ from compare.methods import registry
 from compare.synthetic import synthetic_suite
 
 MODULE = """
-from compare.methods import METHODS, Method, MethodOutput
+import dataclasses
+
+from compare.methods import METHODS, Method
 
 
-def _run(state):
-    out = METHODS["pp"].run_function(state)
-    return MethodOutput(
-        out.trajectory + [0.0, 1.0], out.path, out.objective, out.status, out.iterations,
-        dict(out.extra),
-    )
+def _solve(state):
+    pp = METHODS["pp"]
+    solution = pp.solve_function(state)
+    tracked = pp.track(state, solution)
+    return dataclasses.replace(solution, trajectory=tracked.trajectory + [0.0, 1.0])
 
 
-SHIFTED = Method("shifted_pp", "pure pursuit, 1 m to the left", _run, uses_modes=False)
+SHIFTED = Method(
+    "shifted_pp", "pure pursuit, 1 m to the left", _solve, tracking="none", uses_modes=False
+)
 
 
 def make():
-    return Method("made_pp", "pure pursuit, from a factory", METHODS["pp"].run_function,
+    return Method("made_pp", "pure pursuit, from a factory", METHODS["pp"].solve_function,
                   uses_modes=False)
 
 
