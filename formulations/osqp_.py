@@ -276,15 +276,15 @@ class OsqpJointSolver:
             anchor = None if d["anchor"] is None else d["anchor"] - origin
             self._terms[2] = build.smoothness_term(self.horizon, d["smoothness"], anchor)
 
-    def _build_order(self, anchor_moved: bool) -> None:
-        """The order rows of the current segments (and the anchor's place on G) when monotone."""
-        if not self.monotone:
-            return
-        d = self._data
+    def _order_of(
+        self, data: dict[str, Any], anchor_moved: bool
+    ) -> tuple[build.Order, tuple[int, float] | None]:
+        """The order rows of the segments in ``data`` and the anchor's place on G."""
+        anchor_at = self._anchor_at
         if anchor_moved:
-            k0, tau0, _ = anchor_position(d["goal"], d["anchor"])
-            self._anchor_at = None if d["anchor"] is None else (k0, tau0)
-        self._order = build.order_bounds(d["segments"], self._anchor_at)
+            k0, tau0, _ = anchor_position(data["goal"], data["anchor"])
+            anchor_at = None if data["anchor"] is None else (k0, tau0)
+        return build.order_bounds(data["segments"], anchor_at), anchor_at
 
     def _bounds(self, ref: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Bounds l − A·ref and u − A·ref of the rows for the step δ = x − ref."""
@@ -332,8 +332,9 @@ class OsqpJointSolver:
         none = np.zeros(0, np.int64)
         empty = build.Term("", none, none, np.zeros(0), np.zeros(0), 0.0)
         self._terms = [empty, empty, empty]
+        if self.monotone:
+            self._order, self._anchor_at = self._order_of(self._data, True)
         self._build_terms({"prior", "goal", "smoothness"})
-        self._build_order(True)
         h = self.horizon
         # Per-solver buffers on shared read-only layouts: a solve writes only into its own.
         self._pattern = build.pattern(h)
@@ -372,9 +373,16 @@ class OsqpJointSolver:
                 "update",
                 f"unknown key(s) {', '.join(unknown)}; valid: {', '.join(self.UPDATE_KEYS)}",
             )
+        checked = {k: self._check(k, v) for k, v in changes.items()}
+        merged = {**self._data, **checked}
+        order, anchor_at = self._order, self._anchor_at
+        if self.monotone and changes.keys() & {"segments", "goal", "anchor"}:
+            # Checked before anything changes: an assignment out of order leaves the solver
+            # as it was.
+            order, anchor_at = self._order_of(merged, bool(changes.keys() & {"goal", "anchor"}))
         old_origin = self._origin()
-        for k, v in changes.items():
-            self._data[k] = self._check(k, v)
+        self._data = merged
+        self._order, self._anchor_at = order, anchor_at
         shift = self._origin() - old_origin
         moved = bool(shift.any())
         which: set[str] = set()
@@ -385,8 +393,6 @@ class OsqpJointSolver:
         if moved or changes.keys() & {"smoothness", "anchor"}:
             which.add("smoothness")
         self._build_terms(which)
-        if changes.keys() & {"segments", "goal", "anchor"}:
-            self._build_order(bool(changes.keys() & {"goal", "anchor"}))
         if moved:
             # Keep the reference prefix where it is in world coordinates.
             self._ref[: 2 * self.horizon] -= np.tile(shift, self.horizon)

@@ -184,3 +184,21 @@ def test_turn_radius_where_ipopt_needs_the_restart() -> None:
     chain = np.vstack((sc.anchor, res.prefix))
     assert turning.max_curvature(chain) <= (1 + TOL["curvature_rel"]) / 6.0
     assert not res.residuals().violations()
+
+
+def test_osqp_monotone_refuses_an_assignment_out_of_order_and_keeps_its_own(sc) -> None:
+    p = prepare(sc.trajectory, sc.goal, smoothness=1.0, anchor=sc.anchor, monotone=True)
+    s = osqp_.OsqpJointSolver(30, monotone=True)
+    tr = sc.trajectory
+    s.setup(tr.means, tr.covariances, p.lambdas, sc.goal, p.start.segments, smoothness=1.0,
+            anchor=sc.anchor, prefix=p.start_prefix + p.origin, taus=p.start.taus)  # fmt: skip
+    first = s.solve()
+    assert first.status is Status.OPTIMAL and first.refined > 0
+    backwards = p.start.segments[::-1].copy()
+    assert (np.diff(backwards) < 0).any()
+    with pytest.raises(InputError, match="^segments: out of order"):
+        s.update(segments=backwards)
+    s.warm_start(p.start_prefix + p.origin, p.start.taus)
+    again = s.solve()  # the solver still holds the assignment it had
+    np.testing.assert_allclose(again.prefix, first.prefix, atol=TOL["solution_abs"])
+    assert again.objective == pytest.approx(first.objective, rel=TOL["solution_abs"])
