@@ -380,15 +380,17 @@ def _alternate(
 ) -> tuple[list[float], list[float], list[float], list[Any]]:
     """Wall times of ``first`` and ``second`` called in turn, ``first``'s CPU times and results.
 
-    Alternating the two keeps a loaded machine's slow spells from favouring either.
+    Alternating the two keeps a loaded machine's slow spells from favouring either. CPU time is
+    the process's (every thread of a batch counted), which a loaded machine inflates less than
+    wall time.
     """
     for _ in range(2):
         first(), second()
     wall, cpu, other, results = [], [], [], []
     for _ in range(repeats):
-        t0, c0 = time.perf_counter(), time.thread_time()
+        t0, c0 = time.perf_counter(), time.process_time()
         results.append(first())
-        cpu.append(time.thread_time() - c0)
+        cpu.append(time.process_time() - c0)
         wall.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         second()
@@ -574,7 +576,8 @@ def banded_section(
             "## Joint program, banded back-end (`benchmarks/bench_formulations.py`)",
             machine(),
             f"Load average (1 min) before / after: {load[0]:.2f} / {load[1]:.2f}; the machine was "
-            f"{quiet}. CPU p50 is the thread's CPU time (what the load does not add).",
+            f"{quiet}. CPU p50 is the process's CPU time (all its threads), which the load "
+            "inflates less than wall time.",
             f"{n_scenes} scenes (H = {H}, K = {K}, x ≈ 1000 m), smoothness w = {W} with the "
             f"anchor, {repeats} calls per scene, each beside the same call on osqp; the batch on "
             "the scenes of the same generator.",
