@@ -221,8 +221,17 @@ def order_constraints(
             )
             return Order(lower, upper, none, inert, anchor_arc, msg)
         if live.size:
-            lower[upto] = min(max(float(need[-1]), 0.0), 1.0)
+            lower[upto] = _tau_from(goal, int(k[-1]), anchor_arc)
     return Order(lower, upper, pairs, inert, anchor_arc)
+
+
+def _tau_from(goal: GoalPath, k: int, arc: float) -> float:
+    """The least τ ∈ [0, 1] on segment k whose arc σ_k + τ·L_k, as computed, is ≥ ``arc``."""
+    arc0, length = float(goal.arcs[k]), float(goal.lengths[k])
+    tau = min(max((arc - arc0) / length, 0.0), 1.0)
+    while tau < 1.0 and arc0 + tau * length < arc:
+        tau = float(np.nextafter(tau, 2.0))  # rounding must not put it before the arc
+    return tau
 
 
 def _place_inert(order: Order, goal: GoalPath, segments: IntArray, taus: FloatArray) -> None:
@@ -235,8 +244,7 @@ def _place_inert(order: Order, goal: GoalPath, segments: IntArray, taus: FloatAr
         elif prev_seg == k:
             taus[t] = prev_tau
         elif prev_seg < 0 and order.anchor_arc is not None:
-            need = (order.anchor_arc - goal.arcs[k]) / goal.lengths[k]
-            taus[t] = min(max(float(need), 0.0), 1.0)
+            taus[t] = _tau_from(goal, k, order.anchor_arc)
         else:
             taus[t] = 0.0
 
