@@ -510,10 +510,13 @@ def bench_banded(scs: list[Scene], repeats: int, actors: int) -> list[list[str]]
                 "",
             )
         )
-        # Warm re-solves of the next frames: the stateful solvers side by side.
+        # One QP solve from the exact start (the first round's), and warm re-solves of the
+        # next frames: the stateful solvers side by side.
+        cold: list[float] = []
+        cold_ref: list[float] = []
         warm: list[float] = []
         warm_ref: list[float] = []
-        good = total = 0
+        good = total = good_cold = 0
         for i, sc in enumerate(scs):
             p = prepare(sc.trajectory, sc.goal, smoothness=W, anchor=sc.anchor)
             tr = sc.trajectory
@@ -522,6 +525,16 @@ def bench_banded(scs: list[Scene], repeats: int, actors: int) -> list[list[str]]
                 tr.means, tr.covariances, p.lambdas, sc.goal, p.start.segments,
                 smoothness=W, anchor=sc.anchor, prefix=p.stitched.prefix, taus=p.start.taus,
             )  # fmt: skip
+            o = _osqp_solver(p, sc, True)
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                s.warm_start(p.stitched.prefix, p.start.taus)
+                good_cold += s.solve().status is Status.OPTIMAL
+                cold.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                o.warm_start(p.stitched.prefix, p.start.taus)
+                o.solve()
+                cold_ref.append(time.perf_counter() - t0)
             s.solve()
             o = _osqp_solver(p, sc, True)
             o.solve()
@@ -538,6 +551,16 @@ def bench_banded(scs: list[Scene], repeats: int, actors: int) -> list[list[str]]
                 o.update(means=m, covariances=c)
                 o.solve()
                 warm_ref.append(time.perf_counter() - t0)
+        rows.append(
+            _banded_row(
+                "banded QP solve from the exact start (osqp columns: the same, exact polish)",
+                cold,
+                None,
+                cold_ref,
+                f"{good_cold}/{len(cold)}",
+                "–",
+            )
+        )
         rows.append(
             _banded_row(
                 "banded warm re-solve, means + covariances (osqp columns: exact polish, eps 1e-5)",
