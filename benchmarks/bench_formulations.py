@@ -380,15 +380,17 @@ def _alternate(
 ) -> tuple[list[float], list[float], list[float], list[Any]]:
     """Wall times of ``first`` and ``second`` called in turn, ``first``'s CPU times and results.
 
-    Alternating the two keeps a loaded machine's slow spells from favouring either.
+    Alternating the two keeps a loaded machine's slow spells from favouring either. CPU time is
+    the process's (every thread of a batch counted), which a loaded machine inflates less than
+    wall time.
     """
     for _ in range(2):
         first(), second()
     wall, cpu, other, results = [], [], [], []
     for _ in range(repeats):
-        t0, c0 = time.perf_counter(), time.thread_time()
+        t0, c0 = time.perf_counter(), time.process_time()
         results.append(first())
-        cpu.append(time.thread_time() - c0)
+        cpu.append(time.process_time() - c0)
         wall.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
         second()
@@ -508,10 +510,13 @@ def bench_banded(scs: list[Scene], repeats: int, actors: int) -> list[list[str]]
                 "",
             )
         )
-        # Warm re-solves of the next frames: the stateful solvers side by side.
+        # One QP solve from the exact start (the first round's), and warm re-solves of the
+        # next frames: the stateful solvers side by side.
+        cold: list[float] = []
+        cold_ref: list[float] = []
         warm: list[float] = []
         warm_ref: list[float] = []
-        good = total = 0
+        good = total = good_cold = 0
         for i, sc in enumerate(scs):
             p = prepare(sc.trajectory, sc.goal, smoothness=W, anchor=sc.anchor)
             tr = sc.trajectory
@@ -520,6 +525,16 @@ def bench_banded(scs: list[Scene], repeats: int, actors: int) -> list[list[str]]
                 tr.means, tr.covariances, p.lambdas, sc.goal, p.start.segments,
                 smoothness=W, anchor=sc.anchor, prefix=p.stitched.prefix, taus=p.start.taus,
             )  # fmt: skip
+            o = _osqp_solver(p, sc, True)
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                s.warm_start(p.stitched.prefix, p.start.taus)
+                good_cold += s.solve().status is Status.OPTIMAL
+                cold.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                o.warm_start(p.stitched.prefix, p.start.taus)
+                o.solve()
+                cold_ref.append(time.perf_counter() - t0)
             s.solve()
             o = _osqp_solver(p, sc, True)
             o.solve()
@@ -536,6 +551,16 @@ def bench_banded(scs: list[Scene], repeats: int, actors: int) -> list[list[str]]
                 o.update(means=m, covariances=c)
                 o.solve()
                 warm_ref.append(time.perf_counter() - t0)
+        rows.append(
+            _banded_row(
+                "banded QP solve from the exact start (osqp columns: the same, exact polish)",
+                cold,
+                None,
+                cold_ref,
+                f"{good_cold}/{len(cold)}",
+                "–",
+            )
+        )
         rows.append(
             _banded_row(
                 "banded warm re-solve, means + covariances (osqp columns: exact polish, eps 1e-5)",
@@ -574,7 +599,8 @@ def banded_section(
             "## Joint program, banded back-end (`benchmarks/bench_formulations.py`)",
             machine(),
             f"Load average (1 min) before / after: {load[0]:.2f} / {load[1]:.2f}; the machine was "
-            f"{quiet}. CPU p50 is the thread's CPU time (what the load does not add).",
+            f"{quiet}. CPU p50 is the process's CPU time (all its threads), which the load "
+            "inflates less than wall time.",
             f"{n_scenes} scenes (H = {H}, K = {K}, x ≈ 1000 m), smoothness w = {W} with the "
             f"anchor, {repeats} calls per scene, each beside the same call on osqp; the batch on "
             "the scenes of the same generator.",
