@@ -100,10 +100,12 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-#: Relative rounding allowance of a bound: L is lowered by ROUNDING times the sum of the
-#: magnitudes of the terms it adds (float64 rounding, ε ≈ 2.2e-16, of sums of O(H) terms with a
-#: margin of a few hundred ε).
-ROUNDING = 1e-13
+#: Rounding allowance of a bound per waypoint: L is lowered by (ROUNDING·H + 16ε) times the sum
+#: of the magnitudes of the terms it adds, plus 8ε times each term's sensitivity to the rounding
+#: of its coordinates (:func:`node_bound`). Summing n terms in float64 errs by at most (n − 1)ε
+#: times the sum of their magnitudes (ε = 2⁻⁵² ≈ 2.2e-16); the dynamic program's coefficients
+#: are sums over at most H stages, evaluated once.
+ROUNDING = float(np.finfo(float).eps)
 _BAND = 4  # bandwidth of J's Hessian in y (order y_1x, y_1y, y_2x, …)
 
 
@@ -603,24 +605,29 @@ def node_bound(chain: Chain, yhat: FloatArray, lo: IntArray, hi: IntArray) -> No
         taus = tau_all[idx, segments]
         terms = vals[idx, segments]
         least = float(terms.sum())
+    # Rounding: the sum of the terms errs by (n − 1)ε times their magnitudes; each term's
+    # residual r = a + τd − c rounds by ε(|a| + |d| + |c|), which moves it by 2‖W‖·|r| times
+    # that; the dynamic program adds the coefficients over H stages.
+    eps = float(np.finfo(float).eps)
+    wt = chain.weights
+    norm_w = np.abs(wt[:, 0]) + 2.0 * np.abs(wt[:, 1]) + np.abs(wt[:, 2])
+    reach = (
+        np.abs(chain.starts[segments]).sum(axis=1)
+        + np.abs(chain.vectors[segments]).sum(axis=1)
+        + np.abs(centres).sum(axis=1)
+    )
+    resid = np.sqrt(np.maximum(terms, 0.0) / np.maximum(norm_w, 1e-300))
+    summed = abs(smooth) + abs(lead) + abs(sss) + float(np.abs(terms).sum())
     if chain.monotone:
-        # The dynamic program adds the coefficients: their size is what rounds.
-        sizes = np.abs(c0[idx, segments]) + np.abs(c1[idx, segments]) + c2[idx, segments]
-    else:
-        # The residual r = a + τd − c of each term: its rounding is ε(|a| + |d| + |c|).
-        wt = chain.weights
-        norm_w = np.abs(wt[:, 0]) + 2.0 * np.abs(wt[:, 1]) + np.abs(wt[:, 2])
-        reach = (
-            np.abs(chain.starts[segments]).sum(axis=1)
-            + np.abs(chain.vectors[segments]).sum(axis=1)
-            + np.abs(centres).sum(axis=1)
+        summed += float(
+            (np.abs(c0[idx, segments]) + np.abs(c1[idx, segments]) + c2[idx, segments]).sum()
         )
-        resid = np.sqrt(np.maximum(terms, 0.0) / np.maximum(norm_w, 1e-300))
-        sizes = terms + 4.0 * norm_w * resid * reach
-    magnitude = abs(smooth) + abs(lead) + abs(sss) + float(sizes.sum())
+    allowance = (ROUNDING * h + 16.0 * eps) * summed + 8.0 * eps * float(
+        (norm_w * resid * reach).sum()
+    )
     value = smooth + lead - sss + least
     return NodeBound(
-        value=value - ROUNDING * magnitude,
+        value=value - allowance,
         segments=segments,
         taus=taus,
         terms=terms,
@@ -947,7 +954,7 @@ def branch_and_bound(
     incumbent: Local,
     *,
     root: tuple[IntArray, IntArray] | None = None,
-    rtol: float = 1e-9,
+    rtol: float = 1e-8,
     atol: float = 1e-12,
     node_limit: int = 20000,
     time_limit: float = 60.0,
@@ -1093,7 +1100,7 @@ def branch_and_bound(
     lower = min(open_min, pruned_min)
     if not math.isfinite(lower):
         lower = root_bound if not heap else open_min
-    proven = lower <= best.objective + tolerance() + ROUNDING * max(1.0, abs(best.objective))
+    proven = lower <= best.objective + 1e-12 * max(1.0, abs(best.objective))
     complete = stop == "closed"
     return Outcome(
         best=best,

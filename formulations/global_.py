@@ -51,7 +51,7 @@ Examples
 >>> res = solve_joint(traj, goal, smoothness=1.0, backend="global")
 >>> res.status.name, res.certificate.candidate_set, res.certificate.is_global
 ('OPTIMAL', 'all segments', True)
->>> bool(res.certificate.gap <= 1e-9)
+>>> bool(res.certificate.gap <= 1e-8)
 True
 """
 
@@ -109,7 +109,7 @@ OPTIONS: dict[str, opt.Option] = {
         "auto", opt.one_of("auto", "bnb", "scip"), "branch and bound, SCIP, or auto"
     ),
     "window": opt.Option(None, _window, "candidate segments either side (None: all segments)"),
-    "rtol": opt.Option(1e-9, check_positive, "relative gap at which the search stops"),
+    "rtol": opt.Option(1e-8, check_positive, "relative gap at which the search stops"),
     "time_limit": opt.Option(60.0, check_positive, "time limit of the search [s]"),
     "node_limit": opt.Option(100_000, opt.integer(1), "node limit of the search"),
     "feastol": opt.Option(1e-6, check_positive, "SCIP feasibility tolerance (its default)"),
