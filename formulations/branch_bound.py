@@ -1033,11 +1033,17 @@ def branch_and_bound(
         local: Local | None = None
         pb: NodeBound | None = None
         if parent is not None:
-            pb = node_bound(chain, parent.yhat, lo, hi)
-            bound = max(parent.bound, pb.value)
-            if chain.allows(lo, hi, parent.local.segments):
+            bound = parent.bound
+            inherits = chain.allows(lo, hi, parent.local.segments)
+            if not inherits or parent.yhat is not parent.local.prefix:
+                # The parent's tangent point bounds the child too (a smaller set); where it is
+                # the inherited local solution's own prefix, the bound below is the same one.
+                pb = node_bound(chain, parent.yhat, lo, hi)
+                bound = max(bound, pb.value)
+            if inherits:
                 local = parent.local
             else:
+                assert pb is not None
                 seg, tau = pb.segments, pb.taus
                 if not chain.monotone:
                     keep = (parent.local.segments >= lo) & (parent.local.segments <= hi)

@@ -200,6 +200,16 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
 # -- branch and bound -----------------------------------------------------------------------------
 
 
+def _usable(chain: bb.Chain, res: JointResult) -> bool:
+    """An assignment branch and bound can start from (it re-solves it exactly, in order)."""
+    if not res.status.has_solution:
+        return False
+    seg = res.segments
+    if not chain.monotone:
+        return True
+    return bool((np.diff(seg) >= 0).all() and seg[0] >= chain.first_segment)
+
+
 def _starts(problem: JointProblem, chain: bb.Chain, heuristic: JointResult) -> list[bb.Local]:
     """Feasible starting points: the heuristic's (re-solved exactly) and a w = 0 optimum.
 
@@ -207,7 +217,7 @@ def _starts(problem: JointProblem, chain: bb.Chain, heuristic: JointResult) -> l
     per-waypoint one (when the heuristic has no solution, or w = 0).
     """
     out: list[bb.Local] = []
-    if _order_ok(problem, heuristic):
+    if _usable(chain, heuristic):
         out.append(bb.local_search(chain, heuristic.segments, heuristic.taus))
     if problem.monotone:
         from formulations.monotone import solve_monotone
@@ -227,7 +237,7 @@ def _solve_bnb(
     starts = _starts(problem, chain, heuristic)
     incumbent = min(starts, key=lambda s: s.objective)
     half = options["window"]
-    base = heuristic.segments if _order_ok(problem, heuristic) else incumbent.segments
+    base = heuristic.segments if _usable(chain, heuristic) else incumbent.segments
     root = chain.root(base, half)
     if not chain.allows(*root, incumbent.segments):
         # The window is around the heuristic's assignment, which is then inside it.
