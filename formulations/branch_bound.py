@@ -538,32 +538,45 @@ class NodeBound:
         The goal assignment minimising the separable (or monotone) part.
     terms : (H,)
         h_t at that assignment.
-    coefficients : (c0, c1, c2), (H, K) each
-        h_t per segment in τ.
+    centres : (H, 2)
+        The shifted means c_t = μ_t − ½Σ_t s_t of the h_t.
     yhat : (H, 2)
         The tangent point.
+    chain : Chain
     """
 
     value: float
     segments: IntArray
     taus: FloatArray
     terms: FloatArray
-    coefficients: tuple[FloatArray, FloatArray, FloatArray]
+    centres: FloatArray
     yhat: FloatArray
+    chain: Chain = field(repr=False)
+
+    def _on(self, segments: IntArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """h_t's coefficients (c0, c1, c2) in τ on the given segment of each waypoint."""
+        ch = self.chain
+        w = ch.weights
+        d = ch.vectors[segments]
+        e = ch.starts[segments] - self.centres
+        wd = np.stack(
+            (w[:, 0] * d[:, 0] + w[:, 1] * d[:, 1], w[:, 1] * d[:, 0] + w[:, 2] * d[:, 1]), 1
+        )
+        we = np.stack(
+            (w[:, 0] * e[:, 0] + w[:, 1] * e[:, 1], w[:, 1] * e[:, 0] + w[:, 2] * e[:, 1]), 1
+        )
+        return (e * we).sum(axis=1), 2.0 * (e * wd).sum(axis=1), (d * wd).sum(axis=1)
 
     def at(self, segments: IntArray, taus: FloatArray) -> FloatArray:
         """h_t at another assignment (H,)."""
-        c0, c1, c2 = self.coefficients
-        idx = np.arange(segments.shape[0])
-        return c0[idx, segments] + taus * (c1[idx, segments] + c2[idx, segments] * taus)
+        c0, c1, c2 = self._on(segments)
+        return c0 + taus * (c1 + c2 * taus)
 
     def own_minima(self, segments: IntArray) -> FloatArray:
         """Least h_t over τ ∈ [0, 1] on the given segment of each waypoint (H,)."""
-        c0, c1, c2 = self.coefficients
-        idx = np.arange(segments.shape[0])
-        b1, b2 = c1[idx, segments], c2[idx, segments]
-        tau = _clamped_vertex(b1, b2, np.zeros_like(b1), np.ones_like(b1))
-        return c0[idx, segments] + tau * (b1 + b2 * tau)
+        c0, c1, c2 = self._on(segments)
+        tau = _clamped_vertex(c1, c2, np.zeros_like(c1), np.ones_like(c1))
+        return c0 + tau * (c1 + c2 * tau)
 
 
 def node_bound(chain: Chain, yhat: FloatArray, lo: IntArray, hi: IntArray) -> NodeBound:
@@ -582,15 +595,27 @@ def node_bound(chain: Chain, yhat: FloatArray, lo: IntArray, hi: IntArray) -> No
     lead = float(np.einsum("ti,ti->", s, mu - yhat))
     sss = 0.25 * float(np.einsum("ti,tij,tj->", s, cov, s))
     centres = mu - 0.5 * np.einsum("tij,tj->ti", cov, s)
-    coef = segment_quadratics(chain, centres, chain.weights)
-    c0, c1, c2 = coef
     h = chain.horizon
     idx = np.arange(h)
+    kernel = _compiled()
+    if chain.monotone or kernel is None:
+        coef = segment_quadratics(chain, centres, chain.weights)
+        c0, c1, c2 = coef
     if chain.monotone:
         least, segments, taus = monotone_minimum(
             coef, lo, hi, (chain.first_segment, chain.first_tau)
         )
         terms = c0[idx, segments] + taus * (c1[idx, segments] + c2[idx, segments] * taus)
+    elif kernel is not None:
+        segments, taus, terms = kernel.allowed_minima(
+            centres,
+            chain.weights,
+            chain.starts,
+            chain.vectors,
+            np.ascontiguousarray(lo, dtype=np.int64),
+            np.ascontiguousarray(hi, dtype=np.int64),
+        )
+        least = float(terms.sum())
     else:
         ks = np.arange(chain.num_segments)
         allowed = (ks[None, :] >= lo[:, None]) & (ks[None, :] <= hi[:, None])
@@ -620,7 +645,11 @@ def node_bound(chain: Chain, yhat: FloatArray, lo: IntArray, hi: IntArray) -> No
     summed = abs(smooth) + abs(lead) + abs(sss) + float(np.abs(terms).sum())
     if chain.monotone:
         summed += float(
-            (np.abs(c0[idx, segments]) + np.abs(c1[idx, segments]) + c2[idx, segments]).sum()
+            (
+                np.abs(coef[0][idx, segments])
+                + np.abs(coef[1][idx, segments])
+                + coef[2][idx, segments]
+            ).sum()
         )
     allowance = (ROUNDING * h + 16.0 * eps) * summed + 8.0 * eps * float(
         (norm_w * resid * reach).sum()
@@ -631,8 +660,9 @@ def node_bound(chain: Chain, yhat: FloatArray, lo: IntArray, hi: IntArray) -> No
         segments=segments,
         taus=taus,
         terms=terms,
-        coefficients=coef,
+        centres=centres,
         yhat=yhat,
+        chain=chain,
     )
 
 
@@ -690,9 +720,9 @@ def solve_assignment(chain: Chain, segments: IntArray, taus: FloatArray) -> Loca
         v = 2.0 * lam[:, None] * d  # the columns of B
         g4 = chain.gram.reshape(h, 2, h, 2)
         vl = v[live]
-        gl = g4[live][:, :, live]
+        gl = g4 if live.size == h else g4[live][:, :, live]
         quad = np.diag(2.0 * lam[live] * np.einsum("ti,ti->t", d[live], d[live]))
-        quad -= np.einsum("ti,tisj,sj->ts", vl, gl, vl)
+        quad -= np.einsum("ti,tis->ts", vl, np.einsum("tisj,sj->tis", gl, vl))
         quad = 0.5 * (quad + quad.T)
         u0 = (chain.gram @ (chain.linear + (2.0 * lam[:, None] * a).ravel())).reshape(h, 2)
         lin = 2.0 * lam[live] * np.einsum("ti,ti->t", a[live], d[live])
@@ -735,8 +765,36 @@ def _active_set(
     point the multipliers are partial sums of the gradient over each run: at a lower bound
     every suffix sum (the bound's and the links') must be ≥ 0, at an upper bound or free every
     prefix sum ≤ 0; the most negative one is released (the bound dropped, or the run split).
-    Returns x (always feasible) and the iterations.
+    Returns x (always feasible) and the iterations. The compiled twin
+    (:func:`formulations._bb_numba.active_set`) runs where numba is installed.
     """
+    n = lin.shape[0]
+    limit = max_iter if max_iter is not None else 20 * n + 20
+    kernel = _compiled()
+    if kernel is not None and n > 0:
+        x, it = kernel.active_set(
+            np.ascontiguousarray(quad, dtype=float),
+            np.ascontiguousarray(lin, dtype=float),
+            np.ascontiguousarray(lower, dtype=float),
+            np.ascontiguousarray(upper, dtype=float),
+            np.ascontiguousarray(links, dtype=np.bool_),
+            np.ascontiguousarray(start, dtype=float),
+            limit,
+        )
+        return np.asarray(x), int(it)
+    return _active_set_np(quad, lin, lower, upper, links, start, limit)
+
+
+def _active_set_np(
+    quad: FloatArray,
+    lin: FloatArray,
+    lower: FloatArray,
+    upper: FloatArray,
+    links: BoolArray,
+    start: FloatArray,
+    limit: int,
+) -> tuple[FloatArray, int]:
+    """The numpy version of :func:`_active_set` (the reference, and the path without numba)."""
     n = lin.shape[0]
     x = np.clip(start, lower, upper)
     tol = 1e-12
@@ -751,7 +809,6 @@ def _active_set(
     at_up = np.bincount(run, weights=(x >= upper - tol)) > 0
     pin = np.where(at_lo, -1, np.where(at_up, 1, 0))[run]
     scale = max(1.0, float(np.abs(lin).max()), float(np.abs(quad).max()))
-    limit = max_iter if max_iter is not None else 20 * n + 20
     it = 0
     for it in range(1, limit + 1):
         run = np.cumsum(head) - 1
@@ -847,6 +904,16 @@ def _reassign(
         weights = np.stack((lam, np.zeros_like(lam), lam), axis=1)
         coef = segment_quadratics(chain, prefix, weights)
         _, segments, taus = monotone_minimum(coef, lo, hi, (chain.first_segment, chain.first_tau))
+        return segments, taus
+    kernel = _compiled()
+    if kernel is not None:
+        segments, taus = kernel.nearest_allowed(
+            np.ascontiguousarray(prefix),
+            chain.starts,
+            chain.vectors,
+            np.ascontiguousarray(lo, dtype=np.int64),
+            np.ascontiguousarray(hi, dtype=np.int64),
+        )
         return segments, taus
     ex = prefix[:, None, :] - chain.starts[None]
     d = chain.vectors
@@ -958,7 +1025,8 @@ def branch_and_bound(
     atol: float = 1e-12,
     node_limit: int = 20000,
     time_limit: float = 60.0,
-    ascent: int = 3,
+    ascent: int = 0,
+    ascent_gap: float = 1e-3,
 ) -> Outcome:
     """Best-bound-first branch and bound from a feasible incumbent (module docstring).
 
@@ -974,8 +1042,9 @@ def branch_and_bound(
     node_limit, time_limit : int, float
         Stop after this many nodes or seconds; the bound then still holds, over the open
         nodes too.
-    ascent : int
-        Steps of the tangent point per node that is not pruned at once (:func:`ascend`).
+    ascent, ascent_gap : int, float
+        Steps of the tangent point (``ascend``) at a node whose relative gap is above
+        ``ascent_gap``.
     """
     start = time.perf_counter()
     lo0, hi0 = chain.root() if root is None else chain.propagate(*root)
@@ -1056,7 +1125,8 @@ def branch_and_bound(
             best = local
         at_local = node_bound(chain, local.prefix, lo, hi)
         b = pb if pb is not None and pb.value > at_local.value else at_local
-        if max(bound, b.value) < best.objective - tolerance() and ascent > 0:
+        gap = relative_gap(best.objective, max(bound, b.value))
+        if ascent > 0 and gap > max(rtol, ascent_gap):
             b = ascend(b, lo, hi, ascent)
         bound = max(bound, b.value)
         split = split_of(at_local, local) or split_of(b, local)

@@ -225,6 +225,8 @@ def test_the_active_set_qp_equals_clarabel() -> None:
             if links[i] and start[i + 1] < start[i]:
                 start[i + 1] = start[i]
         x, _ = branch_bound._active_set(quad, lin, lower, np.ones(n), links, start)
+        x_np, _ = branch_bound._active_set_np(quad, lin, lower, np.ones(n), links, start, 500)
+        assert np.allclose(x, x_np, rtol=0, atol=1e-9), trial  # the compiled twin
         v = cp.Variable(n)
         cons = [v >= lower, v <= 1] + [v[i] <= v[i + 1] for i in range(n - 1) if links[i]]
         ref = cp.Problem(cp.Minimize(0.5 * cp.quad_form(v, cp.psd_wrap(quad)) + lin @ v), cons)
