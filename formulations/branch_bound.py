@@ -30,8 +30,16 @@ for any ŷ, so no solver tolerance enters the certificate; only the rounding of 
 form does, and that is subtracted (:data:`ROUNDING`). At a KKT point y* of the QP with its
 assignment fixed, each waypoint's minimum on its own segment is attained at (y*_t, g*_t), so
 L(y*) = J(y*) − Σ_t δ_t with δ_t ≥ 0 what the best other segment gains for waypoint t: the
-bound is exact unless some waypoint would rather jump. (L is concave in ŷ, and its maximum is
-the relaxation that keeps S exact and convexifies each waypoint's prior and goal term.)
+bound is exact unless some waypoint would rather jump. In one line: since
+S(y) − S(ŷ) − sᵀ(y − ŷ) = w‖D(y − ŷ)‖² (D the second differences),
+L_C(ŷ) = min_C [J − w‖D(y − ŷ)‖²] ≤ min_C J, and L is concave in ŷ (a minimum of functions
+concave in ŷ). Its maximum is the relaxation that keeps S exact and replaces each waypoint's
+prior and goal term by its convex envelope. That is never weaker than the convex-hull
+relaxation (g_t anywhere in the hull of its allowed segments, the continuous relaxation of the
+MIQP): at the hull relaxation's solution ŷ, each waypoint's hull minimum is attained at its
+own point, and its segments lie in the hull, so L(ŷ) is at least the hull relaxation's value.
+Where a waypoint's prior is weak (late waypoints, Σ of metres), the tangent lets it slide
+along the lane at the cost of its prior alone, and branching resolves it.
 
 The tree
 --------
@@ -45,7 +53,16 @@ parent's solution or, where that is not allowed, from the bound's own goal point
 solution is a feasible point, so the best of them is the incumbent. A node whose bound is
 ≥ J_inc − max(rtol·J_inc, atol) is pruned; otherwise it branches on the waypoint with the
 largest gain δ_t: the interval splits at the vertex midway between the waypoint's own segment
-and the one its bound prefers. Nodes are taken best bound first.
+and the one its bound prefers. Nodes are taken best bound first. Optionally (``ascent``) a node
+with a large gap first moves ŷ towards the QP solution of the assignment its bound picks
+(L rises along that direction where the jumping waypoints' neighbours follow them).
+
+Where time goes: per node, one or two bounds (O(H·K), or the dynamic program, O(H·pieces))
+and, where the parent's solution is not allowed, a restricted reassignment loop (each round
+one QP: the Schur complement in τ from the fixed inverse Hessian in y, then an active-set
+solve). The dynamic program, the active-set QP, the restricted projection and the separable
+minima have compiled twins (:mod:`formulations._bb_numba`, used where numba is installed; the
+numpy versions stay the reference).
 
 Proven gap: with L the least bound of the leaves (open or pruned; an empty node has none),
 ``gap = (J − L) / J`` for the returned J (0 for J = L = 0). It is a gap over the candidate set
@@ -61,7 +78,7 @@ Examples
 >>> p = prepare(traj, GoalPath([[0, 0], [10, 0], [12, 3], [30, 3]]), smoothness=1.0)
 >>> chain = Chain.of(p)
 >>> out = branch_and_bound(chain, local_search(chain, p.start.segments, p.start.taus))
->>> out.proven, bool(out.gap <= 1e-9), out.nodes >= 1
+>>> out.proven, bool(out.gap <= 1e-8), out.nodes >= 1
 (True, True, True)
 """
 

@@ -409,3 +409,39 @@ def test_bad_options_are_input_errors() -> None:
             solver="bnb",
             plugins=[lambda y, g, ctx: y[:, 0] >= -1e6],
         )
+
+
+@pytest.mark.parametrize("monotone", [False, True])
+def test_the_compiled_kernels_equal_the_numpy_path(
+    monkeypatch: pytest.MonkeyPatch, monotone: bool
+) -> None:
+    sc = make_scene("u_turn", 2, 30, 30)
+    p = replace(
+        prepare(sc.trajectory, sc.goal, smoothness=1.0, anchor=sc.anchor), monotone=monotone
+    )
+    chain = branch_bound.Chain.of(p)
+    rng = np.random.default_rng(3)
+    k = chain.num_segments
+    cases = []
+    for _ in range(10):
+        lo = np.sort(rng.integers(0, k // 2, p.horizon))
+        hi = np.maximum(lo, np.sort(rng.integers(k // 2, k, p.horizon)))
+        lo, hi = chain.propagate(lo, hi)
+        cases.append((p.means + rng.normal(0, 2.0, p.means.shape), lo, hi))
+    if branch_bound._compiled() is None:
+        pytest.skip("numba is not installed")
+
+    def run() -> list[Any]:
+        out = []
+        for yhat, lo, hi in cases:
+            b = branch_bound.node_bound(chain, yhat, lo, hi)
+            out.append((b.value, b.segments, b.taus, branch_bound._reassign(chain, yhat, lo, hi)))
+        return out
+
+    compiled = run()
+    monkeypatch.setattr(branch_bound, "_KERNELS", None)
+    reference = run()
+    for (v1, s1, t1, (r1, q1)), (v2, s2, t2, (r2, q2)) in zip(compiled, reference, strict=True):
+        assert v1 == pytest.approx(v2, rel=TOL["twin_rel"], abs=TOL["twin_rel"])
+        assert np.array_equal(s1, s2) and np.allclose(t1, t2, rtol=0, atol=1e-9)
+        assert np.array_equal(r1, r2) and np.allclose(q1, q2, rtol=0, atol=1e-9)
