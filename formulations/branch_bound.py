@@ -30,8 +30,16 @@ for any ŷ, so no solver tolerance enters the certificate; only the rounding of 
 form does, and that is subtracted (:data:`ROUNDING`). At a KKT point y* of the QP with its
 assignment fixed, each waypoint's minimum on its own segment is attained at (y*_t, g*_t), so
 L(y*) = J(y*) − Σ_t δ_t with δ_t ≥ 0 what the best other segment gains for waypoint t: the
-bound is exact unless some waypoint would rather jump. (L is concave in ŷ, and its maximum is
-the relaxation that keeps S exact and convexifies each waypoint's prior and goal term.)
+bound is exact unless some waypoint would rather jump. In one line: since
+S(y) − S(ŷ) − sᵀ(y − ŷ) = w‖D(y − ŷ)‖² (D the second differences),
+L_C(ŷ) = min_C [J − w‖D(y − ŷ)‖²] ≤ min_C J, and L is concave in ŷ (a minimum of functions
+concave in ŷ). Its maximum is the relaxation that keeps S exact and replaces each waypoint's
+prior and goal term by its convex envelope. That is never weaker than the convex-hull
+relaxation (g_t anywhere in the hull of its allowed segments, the continuous relaxation of the
+MIQP): at the hull relaxation's solution ŷ, each waypoint's hull minimum is attained at its
+own point, and its segments lie in the hull, so L(ŷ) is at least the hull relaxation's value.
+Where a waypoint's prior is weak (late waypoints, Σ of metres), the tangent lets it slide
+along the lane at the cost of its prior alone, and branching resolves it.
 
 The tree
 --------
@@ -45,7 +53,16 @@ parent's solution or, where that is not allowed, from the bound's own goal point
 solution is a feasible point, so the best of them is the incumbent. A node whose bound is
 ≥ J_inc − max(rtol·J_inc, atol) is pruned; otherwise it branches on the waypoint with the
 largest gain δ_t: the interval splits at the vertex midway between the waypoint's own segment
-and the one its bound prefers. Nodes are taken best bound first.
+and the one its bound prefers. Nodes are taken best bound first. Optionally (``ascent``) a node
+with a large gap first moves ŷ towards the QP solution of the assignment its bound picks
+(L rises along that direction where the jumping waypoints' neighbours follow them).
+
+Where time goes: per node, one or two bounds (O(H·K), or the dynamic program, O(H·pieces))
+and, where the parent's solution is not allowed, a restricted reassignment loop (each round
+one QP: the Schur complement in τ from the fixed inverse Hessian in y, then an active-set
+solve). The dynamic program, the active-set QP, the restricted projection and the separable
+minima have compiled twins (:mod:`formulations._bb_numba`, used where numba is installed; the
+numpy versions stay the reference).
 
 Proven gap: with L the least bound of the leaves (open or pruned; an empty node has none),
 ``gap = (J − L) / J`` for the returned J (0 for J = L = 0). It is a gap over the candidate set
@@ -61,7 +78,7 @@ Examples
 >>> p = prepare(traj, GoalPath([[0, 0], [10, 0], [12, 3], [30, 3]]), smoothness=1.0)
 >>> chain = Chain.of(p)
 >>> out = branch_and_bound(chain, local_search(chain, p.start.segments, p.start.taus))
->>> out.proven, bool(out.gap <= 1e-9), out.nodes >= 1
+>>> out.proven, bool(out.gap <= 1e-8), out.nodes >= 1
 (True, True, True)
 """
 
@@ -100,10 +117,12 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-#: Relative rounding allowance of a bound: L is lowered by ROUNDING times the sum of the
-#: magnitudes of the terms it adds (float64 rounding, ε ≈ 2.2e-16, of sums of O(H) terms with a
-#: margin of a few hundred ε).
-ROUNDING = 1e-13
+#: Rounding allowance of a bound per waypoint: L is lowered by (ROUNDING·H + 16ε) times the sum
+#: of the magnitudes of the terms it adds, plus 8ε times each term's sensitivity to the rounding
+#: of its coordinates (:func:`node_bound`). Summing n terms in float64 errs by at most (n − 1)ε
+#: times the sum of their magnitudes (ε = 2⁻⁵² ≈ 2.2e-16); the dynamic program's coefficients
+#: are sums over at most H stages, evaluated once.
+ROUNDING = float(np.finfo(float).eps)
 _BAND = 4  # bandwidth of J's Hessian in y (order y_1x, y_1y, y_2x, …)
 
 
@@ -536,32 +555,45 @@ class NodeBound:
         The goal assignment minimising the separable (or monotone) part.
     terms : (H,)
         h_t at that assignment.
-    coefficients : (c0, c1, c2), (H, K) each
-        h_t per segment in τ.
+    centres : (H, 2)
+        The shifted means c_t = μ_t − ½Σ_t s_t of the h_t.
     yhat : (H, 2)
         The tangent point.
+    chain : Chain
     """
 
     value: float
     segments: IntArray
     taus: FloatArray
     terms: FloatArray
-    coefficients: tuple[FloatArray, FloatArray, FloatArray]
+    centres: FloatArray
     yhat: FloatArray
+    chain: Chain = field(repr=False)
+
+    def _on(self, segments: IntArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """h_t's coefficients (c0, c1, c2) in τ on the given segment of each waypoint."""
+        ch = self.chain
+        w = ch.weights
+        d = ch.vectors[segments]
+        e = ch.starts[segments] - self.centres
+        wd = np.stack(
+            (w[:, 0] * d[:, 0] + w[:, 1] * d[:, 1], w[:, 1] * d[:, 0] + w[:, 2] * d[:, 1]), 1
+        )
+        we = np.stack(
+            (w[:, 0] * e[:, 0] + w[:, 1] * e[:, 1], w[:, 1] * e[:, 0] + w[:, 2] * e[:, 1]), 1
+        )
+        return (e * we).sum(axis=1), 2.0 * (e * wd).sum(axis=1), (d * wd).sum(axis=1)
 
     def at(self, segments: IntArray, taus: FloatArray) -> FloatArray:
         """h_t at another assignment (H,)."""
-        c0, c1, c2 = self.coefficients
-        idx = np.arange(segments.shape[0])
-        return c0[idx, segments] + taus * (c1[idx, segments] + c2[idx, segments] * taus)
+        c0, c1, c2 = self._on(segments)
+        return c0 + taus * (c1 + c2 * taus)
 
     def own_minima(self, segments: IntArray) -> FloatArray:
         """Least h_t over τ ∈ [0, 1] on the given segment of each waypoint (H,)."""
-        c0, c1, c2 = self.coefficients
-        idx = np.arange(segments.shape[0])
-        b1, b2 = c1[idx, segments], c2[idx, segments]
-        tau = _clamped_vertex(b1, b2, np.zeros_like(b1), np.ones_like(b1))
-        return c0[idx, segments] + tau * (b1 + b2 * tau)
+        c0, c1, c2 = self._on(segments)
+        tau = _clamped_vertex(c1, c2, np.zeros_like(c1), np.ones_like(c1))
+        return c0 + tau * (c1 + c2 * tau)
 
 
 def node_bound(chain: Chain, yhat: FloatArray, lo: IntArray, hi: IntArray) -> NodeBound:
@@ -580,15 +612,27 @@ def node_bound(chain: Chain, yhat: FloatArray, lo: IntArray, hi: IntArray) -> No
     lead = float(np.einsum("ti,ti->", s, mu - yhat))
     sss = 0.25 * float(np.einsum("ti,tij,tj->", s, cov, s))
     centres = mu - 0.5 * np.einsum("tij,tj->ti", cov, s)
-    coef = segment_quadratics(chain, centres, chain.weights)
-    c0, c1, c2 = coef
     h = chain.horizon
     idx = np.arange(h)
+    kernel = _compiled()
+    if chain.monotone or kernel is None:
+        coef = segment_quadratics(chain, centres, chain.weights)
+        c0, c1, c2 = coef
     if chain.monotone:
         least, segments, taus = monotone_minimum(
             coef, lo, hi, (chain.first_segment, chain.first_tau)
         )
         terms = c0[idx, segments] + taus * (c1[idx, segments] + c2[idx, segments] * taus)
+    elif kernel is not None:
+        segments, taus, terms = kernel.allowed_minima(
+            centres,
+            chain.weights,
+            chain.starts,
+            chain.vectors,
+            np.ascontiguousarray(lo, dtype=np.int64),
+            np.ascontiguousarray(hi, dtype=np.int64),
+        )
+        least = float(terms.sum())
     else:
         ks = np.arange(chain.num_segments)
         allowed = (ks[None, :] >= lo[:, None]) & (ks[None, :] <= hi[:, None])
@@ -603,29 +647,39 @@ def node_bound(chain: Chain, yhat: FloatArray, lo: IntArray, hi: IntArray) -> No
         taus = tau_all[idx, segments]
         terms = vals[idx, segments]
         least = float(terms.sum())
+    # Rounding: the sum of the terms errs by (n − 1)ε times their magnitudes; each term's
+    # residual r = a + τd − c rounds by ε(|a| + |d| + |c|), which moves it by 2‖W‖·|r| times
+    # that; the dynamic program adds the coefficients over H stages.
+    eps = float(np.finfo(float).eps)
+    wt = chain.weights
+    norm_w = np.abs(wt[:, 0]) + 2.0 * np.abs(wt[:, 1]) + np.abs(wt[:, 2])
+    reach = (
+        np.abs(chain.starts[segments]).sum(axis=1)
+        + np.abs(chain.vectors[segments]).sum(axis=1)
+        + np.abs(centres).sum(axis=1)
+    )
+    resid = np.sqrt(np.maximum(terms, 0.0) / np.maximum(norm_w, 1e-300))
+    summed = abs(smooth) + abs(lead) + abs(sss) + float(np.abs(terms).sum())
     if chain.monotone:
-        # The dynamic program adds the coefficients: their size is what rounds.
-        sizes = np.abs(c0[idx, segments]) + np.abs(c1[idx, segments]) + c2[idx, segments]
-    else:
-        # The residual r = a + τd − c of each term: its rounding is ε(|a| + |d| + |c|).
-        wt = chain.weights
-        norm_w = np.abs(wt[:, 0]) + 2.0 * np.abs(wt[:, 1]) + np.abs(wt[:, 2])
-        reach = (
-            np.abs(chain.starts[segments]).sum(axis=1)
-            + np.abs(chain.vectors[segments]).sum(axis=1)
-            + np.abs(centres).sum(axis=1)
+        summed += float(
+            (
+                np.abs(coef[0][idx, segments])
+                + np.abs(coef[1][idx, segments])
+                + coef[2][idx, segments]
+            ).sum()
         )
-        resid = np.sqrt(np.maximum(terms, 0.0) / np.maximum(norm_w, 1e-300))
-        sizes = terms + 4.0 * norm_w * resid * reach
-    magnitude = abs(smooth) + abs(lead) + abs(sss) + float(sizes.sum())
+    allowance = (ROUNDING * h + 16.0 * eps) * summed + 8.0 * eps * float(
+        (norm_w * resid * reach).sum()
+    )
     value = smooth + lead - sss + least
     return NodeBound(
-        value=value - ROUNDING * magnitude,
+        value=value - allowance,
         segments=segments,
         taus=taus,
         terms=terms,
-        coefficients=coef,
+        centres=centres,
         yhat=yhat,
+        chain=chain,
     )
 
 
@@ -683,9 +737,9 @@ def solve_assignment(chain: Chain, segments: IntArray, taus: FloatArray) -> Loca
         v = 2.0 * lam[:, None] * d  # the columns of B
         g4 = chain.gram.reshape(h, 2, h, 2)
         vl = v[live]
-        gl = g4[live][:, :, live]
+        gl = g4 if live.size == h else g4[live][:, :, live]
         quad = np.diag(2.0 * lam[live] * np.einsum("ti,ti->t", d[live], d[live]))
-        quad -= np.einsum("ti,tisj,sj->ts", vl, gl, vl)
+        quad -= np.einsum("ti,tis->ts", vl, np.einsum("tisj,sj->tis", gl, vl))
         quad = 0.5 * (quad + quad.T)
         u0 = (chain.gram @ (chain.linear + (2.0 * lam[:, None] * a).ravel())).reshape(h, 2)
         lin = 2.0 * lam[live] * np.einsum("ti,ti->t", a[live], d[live])
@@ -728,8 +782,36 @@ def _active_set(
     point the multipliers are partial sums of the gradient over each run: at a lower bound
     every suffix sum (the bound's and the links') must be ≥ 0, at an upper bound or free every
     prefix sum ≤ 0; the most negative one is released (the bound dropped, or the run split).
-    Returns x (always feasible) and the iterations.
+    Returns x (always feasible) and the iterations. The compiled twin
+    (:func:`formulations._bb_numba.active_set`) runs where numba is installed.
     """
+    n = lin.shape[0]
+    limit = max_iter if max_iter is not None else 20 * n + 20
+    kernel = _compiled()
+    if kernel is not None and n > 0:
+        x, it = kernel.active_set(
+            np.ascontiguousarray(quad, dtype=float),
+            np.ascontiguousarray(lin, dtype=float),
+            np.ascontiguousarray(lower, dtype=float),
+            np.ascontiguousarray(upper, dtype=float),
+            np.ascontiguousarray(links, dtype=np.bool_),
+            np.ascontiguousarray(start, dtype=float),
+            limit,
+        )
+        return np.asarray(x), int(it)
+    return _active_set_np(quad, lin, lower, upper, links, start, limit)
+
+
+def _active_set_np(
+    quad: FloatArray,
+    lin: FloatArray,
+    lower: FloatArray,
+    upper: FloatArray,
+    links: BoolArray,
+    start: FloatArray,
+    limit: int,
+) -> tuple[FloatArray, int]:
+    """The numpy version of :func:`_active_set` (the reference, and the path without numba)."""
     n = lin.shape[0]
     x = np.clip(start, lower, upper)
     tol = 1e-12
@@ -744,7 +826,6 @@ def _active_set(
     at_up = np.bincount(run, weights=(x >= upper - tol)) > 0
     pin = np.where(at_lo, -1, np.where(at_up, 1, 0))[run]
     scale = max(1.0, float(np.abs(lin).max()), float(np.abs(quad).max()))
-    limit = max_iter if max_iter is not None else 20 * n + 20
     it = 0
     for it in range(1, limit + 1):
         run = np.cumsum(head) - 1
@@ -840,6 +921,16 @@ def _reassign(
         weights = np.stack((lam, np.zeros_like(lam), lam), axis=1)
         coef = segment_quadratics(chain, prefix, weights)
         _, segments, taus = monotone_minimum(coef, lo, hi, (chain.first_segment, chain.first_tau))
+        return segments, taus
+    kernel = _compiled()
+    if kernel is not None:
+        segments, taus = kernel.nearest_allowed(
+            np.ascontiguousarray(prefix),
+            chain.starts,
+            chain.vectors,
+            np.ascontiguousarray(lo, dtype=np.int64),
+            np.ascontiguousarray(hi, dtype=np.int64),
+        )
         return segments, taus
     ex = prefix[:, None, :] - chain.starts[None]
     d = chain.vectors
@@ -947,11 +1038,12 @@ def branch_and_bound(
     incumbent: Local,
     *,
     root: tuple[IntArray, IntArray] | None = None,
-    rtol: float = 1e-9,
+    rtol: float = 1e-8,
     atol: float = 1e-12,
     node_limit: int = 20000,
     time_limit: float = 60.0,
-    ascent: int = 3,
+    ascent: int = 0,
+    ascent_gap: float = 1e-3,
 ) -> Outcome:
     """Best-bound-first branch and bound from a feasible incumbent (module docstring).
 
@@ -967,8 +1059,9 @@ def branch_and_bound(
     node_limit, time_limit : int, float
         Stop after this many nodes or seconds; the bound then still holds, over the open
         nodes too.
-    ascent : int
-        Steps of the tangent point per node that is not pruned at once (:func:`ascend`).
+    ascent, ascent_gap : int, float
+        Steps of the tangent point (``ascend``) at a node whose relative gap is above
+        ``ascent_gap``.
     """
     start = time.perf_counter()
     lo0, hi0 = chain.root() if root is None else chain.propagate(*root)
@@ -1026,11 +1119,17 @@ def branch_and_bound(
         local: Local | None = None
         pb: NodeBound | None = None
         if parent is not None:
-            pb = node_bound(chain, parent.yhat, lo, hi)
-            bound = max(parent.bound, pb.value)
-            if chain.allows(lo, hi, parent.local.segments):
+            bound = parent.bound
+            inherits = chain.allows(lo, hi, parent.local.segments)
+            if not inherits or parent.yhat is not parent.local.prefix:
+                # The parent's tangent point bounds the child too (a smaller set); where it is
+                # the inherited local solution's own prefix, the bound below is the same one.
+                pb = node_bound(chain, parent.yhat, lo, hi)
+                bound = max(bound, pb.value)
+            if inherits:
                 local = parent.local
             else:
+                assert pb is not None
                 seg, tau = pb.segments, pb.taus
                 if not chain.monotone:
                     keep = (parent.local.segments >= lo) & (parent.local.segments <= hi)
@@ -1043,7 +1142,8 @@ def branch_and_bound(
             best = local
         at_local = node_bound(chain, local.prefix, lo, hi)
         b = pb if pb is not None and pb.value > at_local.value else at_local
-        if max(bound, b.value) < best.objective - tolerance() and ascent > 0:
+        gap = relative_gap(best.objective, max(bound, b.value))
+        if ascent > 0 and gap > max(rtol, ascent_gap):
             b = ascend(b, lo, hi, ascent)
         bound = max(bound, b.value)
         split = split_of(at_local, local) or split_of(b, local)
@@ -1093,7 +1193,7 @@ def branch_and_bound(
     lower = min(open_min, pruned_min)
     if not math.isfinite(lower):
         lower = root_bound if not heap else open_min
-    proven = lower <= best.objective + tolerance() + ROUNDING * max(1.0, abs(best.objective))
+    proven = lower <= best.objective + 1e-12 * max(1.0, abs(best.objective))
     complete = stop == "closed"
     return Outcome(
         best=best,

@@ -51,7 +51,7 @@ Examples
 >>> res = solve_joint(traj, goal, smoothness=1.0, backend="global")
 >>> res.status.name, res.certificate.candidate_set, res.certificate.is_global
 ('OPTIMAL', 'all segments', True)
->>> bool(res.certificate.gap <= 1e-9)
+>>> bool(res.certificate.gap <= 1e-8)
 True
 """
 
@@ -109,7 +109,7 @@ OPTIONS: dict[str, opt.Option] = {
         "auto", opt.one_of("auto", "bnb", "scip"), "branch and bound, SCIP, or auto"
     ),
     "window": opt.Option(None, _window, "candidate segments either side (None: all segments)"),
-    "rtol": opt.Option(1e-9, check_positive, "relative gap at which the search stops"),
+    "rtol": opt.Option(1e-8, check_positive, "relative gap at which the search stops"),
     "time_limit": opt.Option(60.0, check_positive, "time limit of the search [s]"),
     "node_limit": opt.Option(100_000, opt.integer(1), "node limit of the search"),
     "feastol": opt.Option(1e-6, check_positive, "SCIP feasibility tolerance (its default)"),
@@ -200,6 +200,16 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
 # -- branch and bound -----------------------------------------------------------------------------
 
 
+def _usable(chain: bb.Chain, res: JointResult) -> bool:
+    """An assignment branch and bound can start from (it re-solves it exactly, in order)."""
+    if not res.status.has_solution:
+        return False
+    seg = res.segments
+    if not chain.monotone:
+        return True
+    return bool((np.diff(seg) >= 0).all() and seg[0] >= chain.first_segment)
+
+
 def _starts(problem: JointProblem, chain: bb.Chain, heuristic: JointResult) -> list[bb.Local]:
     """Feasible starting points: the heuristic's (re-solved exactly) and a w = 0 optimum.
 
@@ -207,7 +217,7 @@ def _starts(problem: JointProblem, chain: bb.Chain, heuristic: JointResult) -> l
     per-waypoint one (when the heuristic has no solution, or w = 0).
     """
     out: list[bb.Local] = []
-    if _order_ok(problem, heuristic):
+    if _usable(chain, heuristic):
         out.append(bb.local_search(chain, heuristic.segments, heuristic.taus))
     if problem.monotone:
         from formulations.monotone import solve_monotone
@@ -227,7 +237,7 @@ def _solve_bnb(
     starts = _starts(problem, chain, heuristic)
     incumbent = min(starts, key=lambda s: s.objective)
     half = options["window"]
-    base = heuristic.segments if _order_ok(problem, heuristic) else incumbent.segments
+    base = heuristic.segments if _usable(chain, heuristic) else incumbent.segments
     root = chain.root(base, half)
     if not chain.allows(*root, incumbent.segments):
         # The window is around the heuristic's assignment, which is then inside it.
