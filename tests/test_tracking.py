@@ -227,6 +227,31 @@ def _stacked() -> np.ndarray:
     return np.concatenate([[[0.0, 0.0]], cluster, np.c_[np.linspace(1, 80, 80), np.full(80, 0.5)]])
 
 
+@pytest.mark.parametrize(
+    "tail",
+    [
+        # 25 points stacked within 0.3 m, stepping back and sideways by millimetres (a
+        # prediction that slows down): the last step has no direction of its own.
+        np.c_[30.0 - 0.012 * np.arange(1, 26), 0.0012 * np.arange(1, 26)],
+        # A 2 m hook back at the very end.
+        np.array([[28.0, 0.5]]),
+    ],
+)
+def test_pure_pursuit_runs_on_past_a_tail_that_turns_back(tail: np.ndarray) -> None:
+    # Past the end the path runs on along its direction over the last lookahead (the chord
+    # from its last point 5 m or more from the end), not backwards along its last step: the
+    # tracker used to turn round and loop. Criterion: heading within 0.35 rad of +x, never
+    # moving backwards, and past the end within 1 m of that ray.
+    path = np.concatenate([np.c_[np.linspace(0.0, 30.0, 31), np.zeros(31)], tail])
+    tr = pure_pursuit(path, (0.0, 0.0), 0.0, 10.0, 0.0)
+    assert np.abs(tr.heading).max() < 0.35 and (np.diff(tr.xy[:, 0]) > 0).all()
+    assert tr.xy[-1, 0] > 59.0 and (np.diff(tr.progress) >= 0).all()
+    back = path[np.flatnonzero(np.hypot(*(path - path[-1]).T) >= 5.0)[-1]]
+    ray = shapely.LineString([path[-1], path[-1] + 100.0 * (path[-1] - back)])
+    beyond = tr.xy[tr.xy[:, 0] > 35.0]
+    assert shapely.distance(shapely.points(beyond), ray).max() < 1.0
+
+
 @pytest.mark.parametrize("make", [_hook, _curved_hook, _fold, _round_fold, _stacked])
 @pytest.mark.parametrize("speed", [3.0, 10.0, 15.0])
 def test_pure_pursuit_recovers_from_folds_and_hooks(

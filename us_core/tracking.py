@@ -12,8 +12,11 @@ Three pieces, shared by every method of the comparison:
   the actor's position, heading, speed and acceleration at t = 0 (lookahead 5 m, turn radius at
   least 5 m — 10 m for large vehicles, which the caller passes — two steps per 0.1 s). Its
   progress along the path never decreases, and a fold or hook of the path (a stitched path
-  that steps back before going on) cannot trap it: when the lookahead point falls behind the
-  actor it moves on to the path ahead (see the function's docstring).
+  that steps back before going on, a tail of stacked points) cannot trap it: when the
+  lookahead point falls behind the actor it moves on to the path ahead, and past its end a path
+  runs on along its direction over the last lookahead when its last step turns back or is too
+  short to have one (see the function's docstring). Paths are tracked as given: nothing is
+  thinned beyond merging points closer than 1e-9 m.
 - :func:`retime`: places points along a polyline at the distances of the same speed profile.
 
 Examples
@@ -51,6 +54,11 @@ MERGE_DISTANCE = 1e-9
 #: rate), narrow enough not to jump across a fold of the path. A fold that would trap the
 #: tracker is left by the recovery step instead (:func:`pure_pursuit`).
 WINDOW_MARGIN = 1.0
+#: Past its end a path runs on along its last segment when that is at least this long [m] and
+#: does not turn back from the path's direction over the last lookahead; otherwise (a tail of
+#: stacked points, which has no direction of its own, or a fold at the very end) along that
+#: direction over the last lookahead.
+END_HEADING_STEP = 0.5
 
 
 class SpeedProfile(NamedTuple):
@@ -231,19 +239,54 @@ def _time_grid(horizon: float, dt: float) -> int:
     return steps
 
 
-def _initial_arc(pts: FloatArray, arcs: FloatArray, p: FloatArray) -> tuple[float, int]:
+def _initial_arc(
+    pts: FloatArray, ext: FloatArray, arcs: FloatArray, p: FloatArray
+) -> tuple[float, int]:
     """Return the arc and segment of p's projection on the path (ties to the smallest arc).
 
-    Only when it falls on the end vertex is the last segment extended past the end (an actor
-    already beyond the path), so a closed path starts at its beginning, not its end.
+    Only when it falls on the end vertex is the path extended past the end (an actor already
+    beyond the path), along the end direction of ``ext`` (the path with, where its last
+    segment is short, the vertex of :func:`_with_end_direction`), so a closed path starts at
+    its beginning, not its end.
     """
     proj = project_polyline(pts, p)
     k, t = int(proj.segments[0]), float(proj.taus[0])
     if k == pts.shape[0] - 2 and t >= 1.0:
-        v = pts[-1] - pts[-2]
-        r = p - pts[-2]
-        t = max(float((r[0] * v[0] + r[1] * v[1]) / (v[0] * v[0] + v[1] * v[1])), 1.0)
+        if ext.shape[0] > pts.shape[0]:
+            k, t = k + 1, 0.0  # on along the end direction
+        v = ext[k + 1] - ext[k]
+        r = p - ext[k]
+        t = max(float((r[0] * v[0] + r[1] * v[1]) / (v[0] * v[0] + v[1] * v[1])), t)
     return float(arcs[k] + t * (arcs[k + 1] - arcs[k])), k
+
+
+def _chord_back(pts: FloatArray, distance: float) -> FloatArray:
+    """Unit vector to the end from the last point at least ``distance`` from it (else the first)."""
+    rel = pts[:-1] - pts[-1]
+    far = np.flatnonzero(np.hypot(rel[:, 0], rel[:, 1]) >= distance)
+    d = -rel[far[-1]] if far.size else -rel[0]
+    return np.asarray(d / math.hypot(d[0], d[1]))
+
+
+def _with_end_direction(pts: FloatArray, lookahead: float) -> FloatArray:
+    """The path with one more vertex past its end where its last segment gives no direction.
+
+    Past its end a path runs on along its last segment when that is at least
+    :data:`END_HEADING_STEP` long and turns back by at most 90° from the path's direction over
+    the last ``lookahead`` (the direction to the end from the last point at least that far from
+    it). Otherwise it runs on along that direction over the last ``lookahead``: a tail of
+    stacked points with steps of millimetres (a prediction that slows down) has no direction of
+    its own, and a path that ends in a fold or hook continues as it went before the fold. For
+    these a vertex ``END_HEADING_STEP`` past the end along that direction is added; other paths
+    are returned as they are. Only the tracking loop sees the added vertex; the initial
+    projection uses the path itself (a closed path must not start on it).
+    """
+    last = pts[-1] - pts[-2]
+    length = math.hypot(last[0], last[1])
+    overall = _chord_back(pts, lookahead)
+    if length >= END_HEADING_STEP and float(last @ overall) >= 0.0:
+        return pts
+    return np.concatenate([pts, [pts[-1] + END_HEADING_STEP * overall]])
 
 
 def _ahead_projection(
@@ -259,16 +302,18 @@ def _ahead_projection(
     uy: list[float],
     arcs: list[float],
     lens: list[float],
+    reach: float,
 ) -> tuple[float, int] | None:
     """Closest point to (x, y) of the path beyond arc ``start`` and ahead of the actor.
 
     "Ahead" is the open half-plane in front of the heading (cos ψ, sin ψ) = (c, s). On each
     segment from ``first`` on (the last one extended past the end of the path) that part is an
     interval of the segment, so the closest point is the clamped projection onto it. Returns
-    its arc and segment, or None when no part of the path beyond ``start`` is ahead.
+    its arc and segment, or None when no part of the path beyond ``start`` is ahead within
+    ``reach`` of the actor.
     """
     last = len(lens) - 1
-    best_d2 = math.inf
+    best_d2 = reach * reach
     best: tuple[float, int] | None = None
     for m in range(first, last + 1):
         lo = max(start - arcs[m], 0.0)
@@ -291,7 +336,7 @@ def _ahead_projection(
         qx = px[m] + along * ux[m] - x
         qy = py[m] + along * uy[m] - y
         d2 = qx * qx + qy * qy
-        if d2 < best_d2:
+        if d2 <= best_d2 and (best is None or d2 < best_d2):
             best_d2, best = d2, (arcs[m] + along, m)
     return best
 
@@ -315,18 +360,20 @@ def pure_pursuit(
 
     1. projects the position on the path, searching only forward of the previous projection
        (arc from the previous one up to twice the step's travel plus ``WINDOW_MARGIN`` = 1 m
-       ahead), so progress
-       is monotone and a path that folds back (a U-turn) is followed, not short-cut; the last
-       segment is extended past the end of the path;
+       ahead), so progress is monotone and a path that turns back (a U-turn) is followed, not
+       short-cut; past its end the path runs on along its end direction (the last segment's,
+       unless that segment is shorter than ``END_HEADING_STEP`` = 0.5 m or turns back from
+       the path's direction over the last lookahead, which is then taken: a tail of stacked
+       points or a fold at the very end; see :func:`_with_end_direction`);
     2. takes the lookahead point ``lookahead`` metres further along the path (past the end,
-       along the last segment's direction). When that point is not ahead of the actor (it lies
+       along the end direction). When that point is not ahead of the actor (it lies
        behind the line through the actor across its heading, so pursuing it would turn the
        actor around), the path folds back within the lookahead, as a stitched path with a hook
        or a zig-zag of stacked points does. The projection then moves on to the closest point of
-       the path beyond the lookahead point that lies ahead of the actor, and the lookahead point
-       is taken from there (a *recovery*, counted in ``Tracked.recoveries``). A path that turns
-       back for good (a U-turn) has no such point and is followed round as before; a path the
-       actor follows never triggers it;
+       the path beyond the lookahead point that lies ahead of the actor and within the lookahead
+       distance of it, and the lookahead point is taken from there (a *recovery*, counted in
+       ``Tracked.recoveries``). A path that turns back for good (a U-turn) has no such point and
+       is followed round as before; a path the actor follows never triggers it;
     3. steers with the curvature κ = 2 sin(α)/ℓ, α the angle from the heading to the lookahead
        point and ℓ its distance (ℓ equals the lookahead on a straight path; with ℓ the law is
        exact on a circle), clamped to ``|κ| ≤ 1/min_turn_radius``;
@@ -386,11 +433,12 @@ def pure_pursuit(
     travel = np.diff(prof.distance).tolist()
     kmax = 1.0 / min_turn_radius
 
-    vec = pts[1:] - pts[:-1]
+    ext = _with_end_direction(pts, lookahead)
+    vec = ext[1:] - ext[:-1]
     seglen = np.hypot(vec[:, 0], vec[:, 1])
     arcs_a = np.concatenate(([0.0], np.cumsum(seglen)))
-    px = pts[:, 0].tolist()
-    py = pts[:, 1].tolist()
+    px = ext[:, 0].tolist()
+    py = ext[:, 1].tolist()
     ux = (vec[:, 0] / seglen).tolist()
     uy = (vec[:, 1] / seglen).tolist()
     arcs = arcs_a.tolist()
@@ -398,7 +446,7 @@ def pure_pursuit(
     last = len(lens) - 1
 
     x, y = float(pos[0, 0]), float(pos[0, 1])
-    sigma, k = _initial_arc(pts, arcs_a, pos[0])
+    sigma, k = _initial_arc(pts, ext, arcs_a, pos[0])
     j = k  # segment of the lookahead point (monotone, like k)
     xs = np.empty(n)
     ys = np.empty(n)
@@ -440,7 +488,7 @@ def pure_pursuit(
         c, s = math.cos(psi), math.sin(psi)
         if gx * c + gy * s <= 0.0:
             # Not ahead: the path folds back within the lookahead. Move on to the path ahead.
-            ahead = _ahead_projection(x, y, c, s, target, j, px, py, ux, uy, arcs, lens)
+            ahead = _ahead_projection(x, y, c, s, target, j, px, py, ux, uy, arcs, lens, lookahead)
             if ahead is not None:
                 recoveries += 1
                 sigma, k = ahead
