@@ -7,11 +7,15 @@ the run (:func:`global_indices`).
 On the ``us_alternating`` row: the per-waypoint gap ``F_t(alternating) − F_t(exact)``
 (``waypoint_gaps``, from :func:`us_core.stitch` with both methods on the same prepared state),
 its sum (``objective_gap``) and relative value, the largest distance between the two prefixes
-(``prefix_distance``, [m]) and whether it exceeds
-:data:`~compare.harness.store.DIFFERENT_MINIMUM` = 1 mm (``different_minimum``: the
-alternating method stopped in another local minimum), and the cross-track errors of the exact
-solution tracked the same way (``reference_cte``), so that the report can say what the gap
-costs. On ``joint_<backend>`` rows, the same against the ``global`` back-end of
+(``prefix_distance``, [m]), how many waypoints are farther apart than
+:data:`~compare.harness.store.SAME_POINT` = 1 mm (``different_waypoints``, ``differs``), and
+why, per CONTRACT §2 (:func:`convergence_labels`): each such waypoint is *not converged* when
+the same iteration, continued from y^M (:func:`us_core.continue_alternating`: at most 10⁵
+steps, until a step is below 1e-12 m), reaches the exact y_t within 1 mm, and sits at *another
+stationary point* otherwise (``waypoint_labels``, ``not_converged``, ``stationary_points``,
+with the alternating method's last steps, ``last_steps``). Also the cross-track errors of the
+exact solution tracked the same way (``reference_cte``), so that the report can say what the
+gap costs. On ``joint_<backend>`` rows, the same against the ``global`` back-end of
 :mod:`formulations` (the assignment as binaries: a certificate). The MIQP is slow even on small
 problems, so it runs on ``global_limit`` scenarios spread over the set, on the first
 ``global_waypoints`` waypoints (both the heuristic and ``global`` solve that shorter program):
@@ -30,13 +34,13 @@ from numpy.typing import ArrayLike
 
 import formulations
 from compare.harness.config import RunConfig
-from compare.harness.store import DIFFERENT_MINIMUM, ERROR
+from compare.harness.store import ERROR, SAME_POINT, WAYPOINT_LABELS
 from compare.harness.timing import message, number, scenario_cte
 from compare.methods import JOINT_SMOOTHNESS, Prepared, joint_turn_radius
 from compare.scenario import Scenario
-from us_core import GaussianTrajectory, stitch
+from us_core import GaussianTrajectory, StitchResult, continue_alternating, stitch
 
-__all__ = ["alternating_gap", "global_gap", "global_indices"]
+__all__ = ["alternating_gap", "convergence_labels", "global_gap", "global_indices"]
 
 
 def _distance(prefix: ArrayLike, reference: ArrayLike) -> dict[str, Any]:
@@ -44,8 +48,50 @@ def _distance(prefix: ArrayLike, reference: ArrayLike) -> dict[str, Any]:
     dist = np.hypot(*(np.asarray(prefix) - np.asarray(reference)).T)
     return {
         "prefix_distance": float(dist.max()),
-        "different_waypoints": int(np.count_nonzero(dist > DIFFERENT_MINIMUM)),
-        "different_minimum": bool(dist.max() > DIFFERENT_MINIMUM),
+        "different_waypoints": int(np.count_nonzero(dist > SAME_POINT)),
+        "differs": bool(dist.max() > SAME_POINT),
+    }
+
+
+def convergence_labels(
+    trajectory: GaussianTrajectory, goal: Any, alternating: StitchResult, exact: StitchResult
+) -> dict[str, Any]:
+    """Label each waypoint of an alternating result against the exact one (CONTRACT §2).
+
+    ``"optimum"`` within :data:`~compare.harness.store.SAME_POINT` = 1 mm of the exact y_t;
+    otherwise ``"not converged"`` when :func:`us_core.continue_alternating` from y^M (the
+    contract's 10⁵ steps and 1e-12 m) ends within 1 mm of it, else ``"another stationary
+    point"``. Only the differing waypoints are continued (each waypoint's iteration is its own).
+
+    Returns
+    -------
+    dict
+        The row's convergence columns: ``last_steps``, ``waypoint_labels``, ``not_converged``,
+        ``stationary_points``, ``continuation_steps`` and ``continuation_capped``.
+    """
+    optimum, slow, other = WAYPOINT_LABELS
+    far = np.hypot(*(alternating.prefix - exact.prefix).T) > SAME_POINT
+    labels = np.full(far.shape, optimum, dtype=object)
+    steps = capped = 0
+    if far.any():
+        idx = np.flatnonzero(far)
+        sub = GaussianTrajectory(
+            np.asarray(trajectory.means)[idx],
+            np.asarray(trajectory.covariances)[idx],
+            dt=trajectory.dt,
+        )
+        cont = continue_alternating(sub, goal, alternating.lambdas[idx], alternating.prefix[idx])
+        reached = np.hypot(*(cont.prefix - exact.prefix[idx]).T) <= SAME_POINT
+        labels[idx] = np.where(reached, slow, other)
+        steps = int(cont.steps.max())
+        capped = int(np.count_nonzero(~cont.stopped))
+    return {
+        "last_steps": np.asarray(alternating.steps, dtype=float).tolist(),
+        "waypoint_labels": labels.tolist(),
+        "not_converged": int(np.count_nonzero(labels == slow)),
+        "stationary_points": int(np.count_nonzero(labels == other)),
+        "continuation_steps": steps,
+        "continuation_capped": capped,
     }
 
 
@@ -58,6 +104,7 @@ def alternating_gap(row: dict[str, Any], state: Prepared, s: Scenario, cfg: RunC
     try:
         alt = stitch(state.trajectory, state.goal, method="alternating", **kw)
         ex = stitch(state.trajectory, state.goal, method="exact", **kw)
+        labels = convergence_labels(state.trajectory, state.goal, alt, ex)
         ref_traj = state.track(np.asarray(ex.path))
         ref_cte = scenario_cte(s, ref_traj, cfg)
     except Exception as e:
@@ -72,6 +119,7 @@ def alternating_gap(row: dict[str, Any], state: Prepared, s: Scenario, cfg: RunC
         objective_gap_rel=float(gaps.sum()) / max(abs(ref), 1e-12),
         waypoint_gaps=gaps.tolist(),
         **_distance(alt.prefix, ex.prefix),
+        **labels,
         reference_cte=ref_cte,
         compared_cte=row["cte"],
         reference_waypoints=int(gaps.shape[0]),

@@ -37,14 +37,15 @@ from us_core.errors import InputError
 __all__ = [
     "ABLATION_SCHEMA",
     "DETERMINISTIC_COLUMNS",
-    "DIFFERENT_MINIMUM",
     "ERROR",
     "MANIFEST_VERSION",
     "OK_STATUSES",
     "RESULT_SCHEMA",
+    "SAME_POINT",
     "SORT_LIMIT",
     "TIMING_COLUMNS",
     "VOLATILE_COLUMNS",
+    "WAYPOINT_LABELS",
     "PartWriter",
     "check_resume",
     "clear",
@@ -56,8 +57,13 @@ __all__ = [
     "read_table",
 ]
 
-#: Two prefixes farther apart than this [m] at some waypoint are different local minima.
-DIFFERENT_MINIMUM = 1e-3
+#: Two prefixes farther apart than this [m] at some waypoint differ (CONTRACT §2's 1 mm); whether
+#: the alternating method had not converged or sits at another stationary point is its own
+#: column.
+SAME_POINT = 1e-3
+#: Labels of the alternating method's waypoints against the exact optimum (CONTRACT §2): within
+#: SAME_POINT of it; farther, but the continued iteration reaches it; farther, and it does not.
+WAYPOINT_LABELS = ("optimum", "not converged", "another stationary point")
 #: Statuses that count as a success (methods say ``"ok"``, the joint back-ends ``"optimal"``).
 OK_STATUSES = frozenset({"ok", "optimal"})
 #: Status of a row whose method or scenario failed.
@@ -124,8 +130,16 @@ RESULT_SCHEMA = pa.schema(
         ("objective_gap_rel", pa.float64()),  # ... / max(|reference objective|, 1e-12)
         ("waypoint_gaps", _FLOATS),  # per waypoint (alternating vs exact only)
         ("prefix_distance", pa.float64()),  # [m] max over waypoints of ‖y − y_ref‖
-        ("different_waypoints", pa.int64()),  # waypoints farther than DIFFERENT_MINIMUM
-        ("different_minimum", pa.bool_()),
+        ("different_waypoints", pa.int64()),  # waypoints farther than SAME_POINT
+        ("differs", pa.bool_()),  # some waypoint farther than SAME_POINT from the reference's
+        # -- Convergence of us_alternating against us_exact (CONTRACT §2; null on other rows):
+        ("last_steps", _FLOATS),  # [m] ‖y^M − y^{M−1}‖ per waypoint
+        ("waypoint_labels", pa.list_(pa.string())),  # per waypoint, one of WAYPOINT_LABELS
+        ("not_converged", pa.int64()),  # waypoints "not converged"
+        ("stationary_points", pa.int64()),  # waypoints at "another stationary point"
+        ("continuation_steps", pa.int64()),  # most steps the continuation took at a waypoint
+        ("continuation_capped", pa.int64()),  # waypoints whose continuation hit 10⁵ steps
+        # -- end of the convergence columns.
         ("reference_cte", _FLOATS),  # cross-track error of the reference, tracked the same way
         ("compared_cte", _FLOATS),  # ... and of the approximation compared with it
         ("reference_waypoints", pa.int64()),  # waypoints of the compared problem

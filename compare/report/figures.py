@@ -183,9 +183,48 @@ def _fig_latency(results: pa.Table, order: Sequence[str], path: Path) -> Path | 
     return _save(fig, path)
 
 
+def _signed_bins(floor: float, top: float, per_decade: int = 4) -> FloatArray:
+    """Bin edges symmetric about 0 for a symlog axis.
+
+    Log steps over ±[floor, top], and one bin (−floor, floor) in the middle.
+    """
+    decades = math.log10(top / floor)
+    pos = np.logspace(math.log10(floor), math.log10(top), int(round(decades * per_decade)) + 1)
+    return np.concatenate([-pos[::-1], pos])
+
+
+def _signed_hist(ax: Any, series: Mapping[str, Sequence[float]], colors: Sequence[str],
+                 floor: float, top: float, xlabel: str) -> None:  # fmt: skip
+    """Histograms of signed values on a symlog axis (|x| < floor in the middle bin)."""
+    edges = _signed_bins(floor, top)
+    for k, (name, vals) in enumerate(series.items()):
+        v = np.clip(np.asarray(vals, float), -top, top)
+        ax.hist(v, bins=edges, alpha=0.6, label=name, color=colors[k % len(colors)])
+    ax.set_xscale("symlog", linthresh=floor)
+    # A tick every third decade and at 0: every decade's label would overlap.
+    lo, hi = round(math.log10(floor)), round(math.log10(top))
+    exps = list(range(hi, lo, -3))  # the ticks nearest 0 would crowd its label
+    names = ["1" if e == 0 else f"1e{e}" for e in exps]
+    ticks = [-(10.0**e) for e in exps] + [0.0] + [10.0**e for e in exps[::-1]]
+    ax.set_xticks(ticks, [f"−{n}" for n in names] + ["0"] + names[::-1])
+    ax.tick_params(axis="x", labelsize=7)
+    ax.axvline(0.0, color="#444", lw=0.8)
+    ax.set_xlabel(xlabel, fontsize=9)
+    ax.legend(frameon=False, fontsize=8)
+
+
 def _fig_gaps(results: pa.Table, path: Path) -> Path | None:
+    """Signed gaps to the reference, per scenario and per alternating waypoint.
+
+    Left: the relative gap of each scenario, signed (a negative gap, the approximation below its
+    reference, shows left of zero). Right: the per-waypoint gaps of the alternating method's
+    waypoints that differ from the exact ones, split by CONTRACT §2's two labels.
+    """
     plt = _plt()
-    rows = table_rows(results, ("method", "reference", "objective_gap_rel", "objective_gap"))
+    rows = table_rows(
+        results,
+        ("method", "reference", "objective_gap_rel", "waypoint_gaps", "waypoint_labels"),
+    )
     series: dict[str, list[float]] = {}
     for r in rows:
         if r["reference"] and r["objective_gap_rel"] is not None:
@@ -194,25 +233,40 @@ def _fig_gaps(results: pa.Table, path: Path) -> Path | None:
             )
     if not series:
         return None
-    floor = 1e-9
-    fig, ax = plt.subplots(figsize=(7.5, 4.2))
-    edges = np.logspace(-9, 1, 41)
-    for k, (name, vals) in enumerate(series.items()):
-        v = np.clip(np.abs(np.asarray(vals, float)), floor, edges[-1])
-        ax.hist(
-            v,
-            bins=edges,
-            alpha=0.6,
-            label=f"{name} (n = {len(vals)})",
-            color=("#d62728", "#2ca02c", "#17becf", "#bcbd22")[k % 4],
-        )
-    ax.set_xscale("log")
-    ax.set_xlabel(
-        f"relative objective gap per scenario (|gap| / reference; ≤ {floor:g} binned at the left)"
+    by_label: dict[str, list[float]] = {"not converged": [], "another stationary point": []}
+    for r in rows:
+        if r["waypoint_gaps"] is None or r["waypoint_labels"] is None:
+            continue
+        for gap, label in zip(r["waypoint_gaps"], r["waypoint_labels"], strict=True):
+            if label in by_label:
+                by_label[label].append(gap)
+    fig, (left, right) = plt.subplots(1, 2, figsize=(13.5, 4.4))
+    _signed_hist(
+        left,
+        {f"{name} (n = {len(v)} scenarios)": v for name, v in series.items()},
+        ("#d62728", "#2ca02c", "#17becf", "#bcbd22"),
+        1e-9,
+        10.0,
+        "relative objective gap (gap / reference), signed;\n|gap| < 1e-9 in the bin at 0",
     )
-    ax.set_ylabel("scenarios")
-    ax.legend(frameon=False)
-    ax.set_title("Exact against approximate: objective gap")
+    left.set_ylabel("scenarios")
+    left.set_title("Objective gap to the reference, per scenario")
+    if any(by_label.values()):
+        _signed_hist(
+            right,
+            {f"{name} (n = {len(v)} waypoints)": v for name, v in by_label.items()},
+            ("#ff7f0e", "#9467bd"),
+            1e-9,
+            1e3,
+            "F_t(alternating) − F_t(exact), signed, at the waypoints\nfarther than 1 mm from "
+            "the exact y_t",
+        )
+        right.set_ylabel("waypoints")
+    else:
+        right.text(0.5, 0.5, "no alternating waypoint differs from the exact one by > 1 mm",
+                   ha="center", va="center", transform=right.transAxes)  # fmt: skip
+        right.set_axis_off()
+    right.set_title("Alternating against exact: not converged or another stationary point")
     return _save(fig, path)
 
 

@@ -124,13 +124,15 @@ def _tables(summary: Mapping[str, Any]) -> list[tuple[str, str, list[str], list[
         rows = []
         mid_i = len(h) // 2 - 1 if len(h) > 1 else 0
         for m, g in gaps.items():
-            og, rel, dm, dist = (
+            og, rel, dm, dist, conv = (
                 g["objective_gap"],
                 g["objective_gap_rel"],
-                g["different_minimum"],
+                g["differs"],
                 g["distance_m"],
+                g["convergence"],
             )
             delta = g["cte_delta"]["mean"]
+
             rows.append(
                 [
                     f"{m} vs {g['reference']}",
@@ -142,6 +144,8 @@ def _tables(summary: Mapping[str, Any]) -> list[tuple[str, str, list[str], list[
                     _fmt(rel["median"]),
                     _fmt(rel["max"]),
                     f"{dm['count']} ({100 * (dm['rate'] or 0):.0f} %)",
+                    _label_cell(conv, "not_converged"),
+                    _label_cell(conv, "another_stationary_point"),
                     _fmt(dist["median"]),
                     _fmt(dist["max"]),
                     _fmt(delta[mid_i]),
@@ -162,7 +166,9 @@ def _tables(summary: Mapping[str, Any]) -> list[tuple[str, str, list[str], list[
                     "max certified bound",
                     "median rel. gap",
                     "max rel. gap",
-                    f"different minimum (> {store.DIFFERENT_MINIMUM * 1e3:g} mm)",
+                    f"scenarios that differ (> {store.SAME_POINT * 1e3:g} mm)",
+                    "not converged",
+                    "another stationary point",
                     "median distance [m]",
                     "max distance [m]",
                     f"Δ CTE at {h[mid_i]:g} s [m]",
@@ -183,6 +189,14 @@ def _tables(summary: Mapping[str, Any]) -> list[tuple[str, str, list[str], list[
             )
         )
     return out
+
+
+def _label_cell(convergence: Mapping[str, Any] | None, label: str) -> str:
+    """A convergence label's counts (CONTRACT §2), or "–" where there is none (joint rows)."""
+    if convergence is None:
+        return "–"
+    c = convergence[label]
+    return f"{c['waypoints']} waypoints in {c['scenarios']} scenarios"
 
 
 def _about(summary: Mapping[str, Any], manifest: Mapping[str, Any]) -> list[tuple[str, str]]:
@@ -281,8 +295,11 @@ _CAPTIONS = {
     "the turn radius R.",
     "latency.png": "Latency distribution of each method's run() (preparation outside the "
     "timer; the first call in each worker process is reported apart).",
-    "objective_gap.png": "Objective gap of each approximate method to its reference (the exact "
-    "per-waypoint optimum, or the global MIQP), relative, per scenario.",
+    "objective_gap.png": "Signed objective gap of each approximate method to its reference (the "
+    "exact per-waypoint optimum, or the global MIQP): relative, per scenario (left), and per "
+    "waypoint of the alternating method, split into the waypoints that were not converged and "
+    "those at another stationary point (right; CONTRACT §2). Negative gaps would show left of "
+    "zero.",
     "case_studies.png": "Case studies: lanes, goal lane, learned mode with its 1σ and 2σ "
     "ellipses, PP, US, the joint program and the ground truth (the paper's Figure 5).",
 }

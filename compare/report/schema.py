@@ -38,9 +38,16 @@ absolute and relative, where the reference is a proven optimum), ``gap_bound`` (
 of the certified upper bound on the gap: objective minus the reference's lower bound),
 ``waypoint_gap`` (``{mean, max, by_waypoint}``: over all waypoints, and the mean at each
 waypoint t = 1..H; null where the objective is not a sum over waypoints),
-``different_minimum`` (``{count, rate}``: the prefix farther than 1 mm from the reference's at
-some waypoint), ``distance_m`` (``{mean, median, max}`` of that largest distance, over the
-scenarios with a different minimum), ``cte_delta`` (``{mean, median}`` per horizon of the
+``differs`` (``{count, rate, waypoints}``: scenarios whose prefix is farther than 1 mm from the
+reference's at some waypoint, and how many waypoints are), ``convergence`` (alternating only,
+else null; CONTRACT §2: ``{scenarios, waypoints, not_converged, another_stationary_point,
+capped, continuation_steps, last_step_m}``, the two labels each ``{waypoints, scenarios}``: a
+differing waypoint is *not converged* when the continued iteration reaches the exact optimum
+within 1 mm, and at *another stationary point* otherwise; ``capped`` counts continuations that
+hit 10⁵ steps, ``continuation_steps`` and ``last_step_m`` are ``{median, max}`` of the
+continuation's steps and of the alternating method's last step ‖y^M − y^{M−1}‖),
+``distance_m`` (``{mean, median, max}`` of the largest distance, over the scenarios that
+differ), ``cte_delta`` (``{mean, median}`` per horizon of the
 compared solution's cross-track error minus the reference's, both tracked by pure pursuit:
 positive when the gap costs accuracy) and
 ``not_compared`` (reason → count).
@@ -140,7 +147,25 @@ _GAP = _obj(
                 if k != "type"
             },
         },
-        "different_minimum": _obj({"count": _INT, "rate": _NUM}),
+        "differs": _obj({"count": _INT, "rate": _NUM, "waypoints": _INT}),
+        "convergence": {
+            "type": ["object", "null"],
+            **{
+                k: v
+                for k, v in _obj(
+                    {
+                        "scenarios": _INT,
+                        "waypoints": _INT,
+                        "not_converged": _obj({"waypoints": _INT, "scenarios": _INT}),
+                        "another_stationary_point": _obj({"waypoints": _INT, "scenarios": _INT}),
+                        "capped": _INT,
+                        "continuation_steps": _stats("median", "max"),
+                        "last_step_m": _stats("median", "max"),
+                    }
+                ).items()
+                if k != "type"
+            },
+        },
         "distance_m": _stats("mean", "median", "max"),
         "cte_delta": _obj({"mean": _NUMS, "median": _NUMS}),
         "not_compared": {"type": "object", "additionalProperties": _INT},

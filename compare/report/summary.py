@@ -82,7 +82,13 @@ _SUMMARY_COLUMNS = (
     "objective_gap_rel",
     "waypoint_gaps",
     "prefix_distance",
-    "different_minimum",
+    "different_waypoints",
+    "differs",
+    "last_steps",
+    "not_converged",
+    "stationary_points",
+    "continuation_steps",
+    "continuation_capped",
     "reference_cte",
     "compared_cte",
     "reference_waypoints",
@@ -165,6 +171,34 @@ def _by_waypoint(gaps: list[list[float]]) -> list[float | None]:
     return [_mean(a[:, t]) for t in range(h)]
 
 
+def _convergence_summary(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """Why the alternating method differs from the exact one (CONTRACT §2), or None elsewhere.
+
+    Counts of waypoints and of scenarios (with at least one such waypoint) that are *not
+    converged* or at *another stationary point*, the continuation's steps, and the last step of
+    the alternating method over all waypoints.
+    """
+    labelled = [r for r in rows if r["not_converged"] is not None]
+    if not labelled:
+        return None
+    slow = [int(r["not_converged"]) for r in labelled]
+    other = [int(r["stationary_points"]) for r in labelled]
+    steps = [int(r["continuation_steps"]) for r in labelled if r["continuation_steps"]]
+    last = [x for r in labelled for x in (r["last_steps"] or [])]
+    return {
+        "scenarios": len(labelled),
+        "waypoints": len(last),
+        "not_converged": {"waypoints": sum(slow), "scenarios": sum(1 for c in slow if c)},
+        "another_stationary_point": {
+            "waypoints": sum(other),
+            "scenarios": sum(1 for c in other if c),
+        },
+        "capped": sum(int(r["continuation_capped"] or 0) for r in labelled),
+        "continuation_steps": {"median": _pct(steps, 50), "max": _pct(steps, 100)},
+        "last_step_m": {"median": _pct(last, 50), "max": _pct(last, 100)},
+    }
+
+
 def _gap_summary(rows: list[dict[str, Any]], n: int) -> dict[str, Any] | None:
     measured = [r for r in rows if r["reference"]]
     if not measured:
@@ -178,7 +212,7 @@ def _gap_summary(rows: list[dict[str, Any]], n: int) -> dict[str, Any] | None:
     gap = [r["objective_gap"] for r in ok]
     rel = [r["objective_gap_rel"] for r in ok]
     way = [x for r in ok for x in (r["waypoint_gaps"] or [])]
-    diff = [r for r in ok if r["different_minimum"]]
+    diff = [r for r in ok if r["differs"]]
     dist = [r["prefix_distance"] for r in diff]
     deltas = [
         np.asarray(r["compared_cte"], float) - np.asarray(r["reference_cte"], float)
@@ -214,10 +248,12 @@ def _gap_summary(rows: list[dict[str, Any]], n: int) -> dict[str, Any] | None:
         }
         if way
         else None,
-        "different_minimum": {
+        "differs": {
             "count": len(diff),
             "rate": _f(len(diff) / len(ok)) if ok else None,
+            "waypoints": sum(int(r["different_waypoints"] or 0) for r in ok),
         },
+        "convergence": _convergence_summary(ok),
         "distance_m": {"mean": _mean(dist), "median": _pct(dist, 50), "max": _pct(dist, 100)},
         "cte_delta": {
             "mean": [_f(x) for x in d.mean(axis=0)] if d.size else [None] * n,

@@ -109,7 +109,12 @@ def test_summary_numbers_recomputed_from_the_results(run_dir: Path) -> None:
     gap = summary["gaps"]["us_alternating"]
     alt = [r for r in rows if r["method"] == "us_alternating"]
     assert gap["compared"] == 5
-    assert gap["different_minimum"]["count"] == sum(r["different_minimum"] for r in alt)
+    assert gap["differs"]["count"] == sum(r["differs"] for r in alt)
+    conv = gap["convergence"]
+    assert conv["not_converged"]["waypoints"] == sum(r["not_converged"] for r in alt)
+    assert conv["another_stationary_point"]["waypoints"] == sum(r["stationary_points"] for r in alt)
+    assert conv["not_converged"]["scenarios"] == sum(1 for r in alt if r["not_converged"])
+    assert conv["waypoints"] == sum(len(r["last_steps"]) for r in alt)
     assert gap["objective_gap"]["max"] == pytest.approx(max(r["objective_gap"] for r in alt))
     delta = np.array([np.subtract(r["compared_cte"], r["reference_cte"]) for r in alt])
     np.testing.assert_allclose(gap["cte_delta"]["mean"], delta.mean(axis=0), atol=1e-12)
@@ -137,6 +142,21 @@ def test_report_files_are_self_contained(run_dir: Path) -> None:
     md = (run_dir / "report.md").read_text()
     assert all(f"figures/{n}" in md for n in figures)
     assert "| us_alternating |" in md
+
+
+def test_the_gap_table_uses_the_contracts_two_words(run_dir: Path) -> None:
+    # CONTRACT §2: "not converged" and "another stationary point", with their counts; never
+    # "different minimum" for an iteration that had not converged.
+    conv = _summary(run_dir)["gaps"]["us_alternating"]["convergence"]
+    md = (run_dir / "report.md").read_text()
+    row = next(line for line in md.splitlines() if line.startswith("| us_alternating vs us_exact"))
+    for label in ("not_converged", "another_stationary_point"):
+        c = conv[label]
+        assert f"{c['waypoints']} waypoints in {c['scenarios']} scenarios" in row
+    assert "| not converged | another stationary point |" in md
+    for page in (md, (run_dir / "report.html").read_text()):
+        assert "different minimum" not in page.lower()
+        assert "local minimum" not in page.lower()
 
 
 def _chromium() -> str:

@@ -21,7 +21,7 @@ from compare.metrics import cross_track_error
 from compare.scenario import Scenario, save_scenarios
 from compare.synthetic import synthetic_suite
 from tests.tolerances import TOL
-from us_core import StitchParams, stitch
+from us_core import GaussianTrajectory, GoalPath, StitchParams, continue_alternating, stitch
 from us_core.errors import InputError
 
 METHODS = ("pp", "us_alternating", "us_exact")
@@ -105,11 +105,44 @@ def test_alternating_gap_against_us_core(suite: list[Scenario], tmp_path: Path) 
         np.testing.assert_allclose(gaps, alt.objective - ex.objective, atol=TOL["closed_form"])
         assert (gaps >= -TOL["objective_order"] * np.maximum(1.0, ex.objective)).all()
         assert row["objective_gap"] == pytest.approx(gaps.sum(), abs=1e-9)
-        dist = np.hypot(*(alt.prefix - ex.prefix).T).max()
-        assert row["prefix_distance"] == pytest.approx(dist, abs=1e-12)
-        assert row["different_minimum"] == bool(dist > R.DIFFERENT_MINIMUM)
+        dist = np.hypot(*(alt.prefix - ex.prefix).T)
+        assert row["prefix_distance"] == pytest.approx(dist.max(), abs=1e-12)
+        assert row["differs"] == bool(dist.max() > R.SAME_POINT)
+        assert row["different_waypoints"] == int((dist > R.SAME_POINT).sum())
         assert row["reference"] == "us_exact" and row["compared_cte"] == row["cte"]
         assert len(row["reference_cte"]) == 6
+        # CONTRACT §2's labels, recomputed: every differing waypoint continued from y^M.
+        np.testing.assert_allclose(row["last_steps"], alt.steps, atol=TOL["numba"])
+        cont = continue_alternating(st.trajectory, st.goal, alt.lambdas, alt.prefix)
+        reached = np.hypot(*(cont.prefix - ex.prefix).T) <= R.SAME_POINT
+        want = np.where(
+            dist <= R.SAME_POINT,
+            "optimum",
+            np.where(reached, "not converged", "another stationary point"),
+        )
+        assert row["waypoint_labels"] == want.tolist()
+        assert row["not_converged"] == int((want == "not converged").sum())
+        assert row["stationary_points"] == int((want == "another stationary point").sum())
+        assert row["not_converged"] + row["stationary_points"] == row["different_waypoints"]
+        assert row["continuation_capped"] == 0
+    # The suite's first scenes differ from the exact optimum, and not by another minimum.
+    assert sum(rows[s.key]["not_converged"] for s in scenarios) > 0
+
+
+def test_convergence_labels_name_another_stationary_point() -> None:
+    # One waypoint between the legs of an L, Σ loose along x: the iteration stays on the near
+    # leg while the exact optimum lies on the far one.
+    from compare.harness.references import convergence_labels
+
+    traj = GaussianTrajectory([[0.0, 0.0], [0.0, -1.0]], [np.diag([100.0, 0.01])] * 2)
+    goal = GoalPath([[-10.0, -1.0], [1.8, -1.0], [1.8, 10.0]])
+    params = StitchParams(lambda0=1.0, alpha=1e-300)
+    alt = stitch(traj, goal, params=params)
+    ex = stitch(traj, goal, params=params, method="exact")
+    out = convergence_labels(traj, goal, alt, ex)
+    assert out["waypoint_labels"] == ["another stationary point", "optimum"]
+    assert (out["not_converged"], out["stationary_points"]) == (0, 1)
+    assert out["continuation_steps"] >= 1 and out["continuation_capped"] == 0
 
 
 def test_same_settings_give_the_same_numbers(suite: list[Scenario], tmp_path: Path) -> None:
