@@ -67,7 +67,10 @@ def convergence_labels(
     -------
     dict
         The row's convergence columns: ``last_steps``, ``waypoint_labels``, ``not_converged``,
-        ``stationary_points``, ``continuation_steps`` and ``continuation_capped``.
+        ``stationary_points``, ``continuation_steps`` (the most steps a waypoint took) and
+        ``continuation_capped`` (waypoints at another stationary point whose continuation
+        stopped at the 10⁵ steps, still moving: the contract's rule labels them so, though a
+        slower iteration might yet get there).
     """
     optimum, slow, other = WAYPOINT_LABELS
     far = np.hypot(*(alternating.prefix - exact.prefix).T) > SAME_POINT
@@ -84,7 +87,7 @@ def convergence_labels(
         reached = np.hypot(*(cont.prefix - exact.prefix[idx]).T) <= SAME_POINT
         labels[idx] = np.where(reached, slow, other)
         steps = int(cont.steps.max())
-        capped = int(np.count_nonzero(~cont.stopped))
+        capped = int(np.count_nonzero(~cont.stopped & ~reached))
     return {
         "last_steps": np.asarray(alternating.steps, dtype=float).tolist(),
         "waypoint_labels": labels.tolist(),

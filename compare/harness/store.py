@@ -138,7 +138,7 @@ RESULT_SCHEMA = pa.schema(
         ("not_converged", pa.int64()),  # waypoints "not converged"
         ("stationary_points", pa.int64()),  # waypoints at "another stationary point"
         ("continuation_steps", pa.int64()),  # most steps the continuation took at a waypoint
-        ("continuation_capped", pa.int64()),  # waypoints whose continuation hit 10⁵ steps
+        ("continuation_capped", pa.int64()),  # ... of them, stopped by the 10⁵-step cap
         # -- end of the convergence columns.
         ("reference_cte", _FLOATS),  # cross-track error of the reference, tracked the same way
         ("compared_cte", _FLOATS),  # ... and of the approximation compared with it

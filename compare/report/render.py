@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from compare.harness import store
+from compare.metrics import GROUND_TRUTH
 from compare.report.figures import draw_figures
 from compare.report.schema import validate_summary
 from compare.report.summary import summarize
@@ -145,7 +146,10 @@ def _tables(summary: Mapping[str, Any]) -> list[tuple[str, str, list[str], list[
                     _fmt(rel["max"]),
                     f"{dm['count']} ({100 * (dm['rate'] or 0):.0f} %)",
                     _label_cell(conv, "not_converged"),
-                    _label_cell(conv, "another_stationary_point"),
+                    _label_cell(conv, "another_stationary_point")
+                    + (
+                        f"; {conv['capped']} at the 10⁵-step cap" if conv and conv["capped"] else ""
+                    ),
                     _fmt(dist["median"]),
                     _fmt(dist["max"]),
                     _fmt(delta[mid_i]),
@@ -228,6 +232,7 @@ def _about(summary: Mapping[str, Any], manifest: Mapping[str, Any]) -> list[tupl
         ),
         ("Predictor", f'"{summary["predictor"]["label"]}" — {summary["predictor"]["model"]}'),
         ("Goal choice", goal_text),
+        ("Scoring", GROUND_TRUTH),
         (
             "Parameters",
             f"λ0 = {p['lambda0']:g} 1/m², α = {p['alpha']:g}, M = {p['iterations']}, "

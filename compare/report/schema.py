@@ -43,9 +43,10 @@ reference's at some waypoint, and how many waypoints are), ``convergence`` (alte
 else null; CONTRACT §2: ``{scenarios, waypoints, not_converged, another_stationary_point,
 capped, continuation_steps, last_step_m}``, the two labels each ``{waypoints, scenarios}``: a
 differing waypoint is *not converged* when the continued iteration reaches the exact optimum
-within 1 mm, and at *another stationary point* otherwise; ``capped`` counts continuations that
-hit 10⁵ steps, ``continuation_steps`` and ``last_step_m`` are ``{median, max}`` of the
-continuation's steps and of the alternating method's last step ‖y^M − y^{M−1}‖),
+within 1 mm, and at *another stationary point* otherwise; ``capped`` counts those at another
+stationary point whose continuation stopped at 10⁵ steps still moving; ``continuation_steps``
+and ``last_step_m`` are ``{median, max}`` of the continuation's steps and of the alternating
+method's last step ‖y^M − y^{M−1}‖),
 ``distance_m`` (``{mean, median, max}`` of the largest distance, over the scenarios that
 differ), ``cte_delta`` (``{mean, median}`` per horizon of the
 compared solution's cross-track error minus the reference's, both tracked by pure pursuit:

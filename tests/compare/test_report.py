@@ -22,6 +22,7 @@ import pytest
 
 from compare import harness as R
 from compare import report as Rep
+from compare.metrics import GROUND_TRUTH
 from compare.synthetic import synthetic_suite
 from us_core.errors import InputError
 
@@ -155,6 +156,7 @@ def test_the_gap_table_uses_the_contracts_two_words(run_dir: Path) -> None:
         assert f"{c['waypoints']} waypoints in {c['scenarios']} scenarios" in row
     assert "| not converged | another stationary point |" in md
     for page in (md, (run_dir / "report.html").read_text()):
+        assert GROUND_TRUTH in page  # how the ground truth is scored (not retimed)
         assert "different minimum" not in page.lower()
         assert "local minimum" not in page.lower()
 
