@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from compare.harness import store
+from compare.metrics import GROUND_TRUTH
 from compare.report.calibration import tables as calibration_tables
 from compare.report.figures import draw_figures
 from compare.report.schema import validate_summary
@@ -283,13 +284,15 @@ def _tables(summary: Mapping[str, Any]) -> list[tuple[str, str, list[str], list[
         rows = []
         mid_i = len(h) // 2 - 1 if len(h) > 1 else 0
         for m, g in gaps.items():
-            og, rel, dm, dist = (
+            og, rel, dm, dist, conv = (
                 g["objective_gap"],
                 g["objective_gap_rel"],
-                g["different_minimum"],
+                g["differs"],
                 g["distance_m"],
+                g["convergence"],
             )
             delta = g["cte_delta"]["mean"]
+
             rows.append(
                 [
                     f"{m} vs {g['reference']}",
@@ -301,6 +304,11 @@ def _tables(summary: Mapping[str, Any]) -> list[tuple[str, str, list[str], list[
                     _fmt(rel["median"]),
                     _fmt(rel["max"]),
                     f"{dm['count']} ({100 * (dm['rate'] or 0):.0f} %)",
+                    _label_cell(conv, "not_converged"),
+                    _label_cell(conv, "another_stationary_point")
+                    + (
+                        f"; {conv['capped']} at the 10⁵-step cap" if conv and conv["capped"] else ""
+                    ),
                     _fmt(dist["median"]),
                     _fmt(dist["max"]),
                     _fmt(delta[mid_i]),
@@ -321,7 +329,9 @@ def _tables(summary: Mapping[str, Any]) -> list[tuple[str, str, list[str], list[
                     "max certified bound",
                     "median rel. gap",
                     "max rel. gap",
-                    f"different minimum (> {store.DIFFERENT_MINIMUM * 1e3:g} mm)",
+                    f"scenarios that differ (> {store.SAME_POINT * 1e3:g} mm)",
+                    "not converged",
+                    "another stationary point",
                     "median distance [m]",
                     "max distance [m]",
                     f"Δ CTE at {h[mid_i]:g} s [m]",
@@ -390,6 +400,14 @@ def _latency_text(summary: Mapping[str, Any]) -> str:
     )
 
 
+def _label_cell(convergence: Mapping[str, Any] | None, label: str) -> str:
+    """A convergence label's counts (CONTRACT §2), or "–" where there is none (joint rows)."""
+    if convergence is None:
+        return "–"
+    c = convergence[label]
+    return f"{c['waypoints']} waypoints in {c['scenarios']} scenarios"
+
+
 def _about(summary: Mapping[str, Any], manifest: Mapping[str, Any]) -> list[tuple[str, str]]:
     d = summary["data"]
     p = summary["params"]
@@ -421,6 +439,7 @@ def _about(summary: Mapping[str, Any], manifest: Mapping[str, Any]) -> list[tupl
         ),
         ("Predictor", f'"{summary["predictor"]["label"]}" — {summary["predictor"]["model"]}'),
         ("Goal choice", goal_text),
+        ("Scoring", GROUND_TRUTH),
         (
             "Parameters",
             f"λ0 = {p['lambda0']:g} 1/m², α = {p['alpha']:g}, M = {p['iterations']}, "
@@ -491,8 +510,11 @@ _CAPTIONS = {
     "latency.png": "Latency per call of each method (the method, its tracking, and their "
     "sum), from the latency pass; preparation and the mode choice outside the timers, first "
     "calls apart.",
-    "objective_gap.png": "Objective gap of each approximate method to its reference (the exact "
-    "per-waypoint optimum, or the global MIQP), relative, per scenario.",
+    "objective_gap.png": "Signed objective gap of each approximate method to its reference (the "
+    "exact per-waypoint optimum, or the global MIQP): relative, per scenario (left), and per "
+    "waypoint of the alternating method, split into the waypoints that were not converged and "
+    "those at another stationary point (right; CONTRACT §2). Negative gaps would show left of "
+    "zero.",
     "case_studies.png": "Case studies: lanes, goal lane, learned mode with its 1σ and 2σ "
     "ellipses, PP, US, the joint program and the ground truth (the paper's Figure 5).",
 }
