@@ -62,11 +62,12 @@ from compare.lanes import assign_goals
 from compare.methods import Method, Prepared, registry
 from compare.scenario import Scenario, load_scenarios, save_scenarios
 from us_core.errors import InputError, StitchError
-from us_core.validation import check_integer
+from us_core.validation import check_bool, check_integer
 
 __all__ = [
     "CASE_STUDY_MANEUVERS",
     "DATA_FORMATS",
+    "LOADER_OPTIONS",
     "ChunkResult",
     "ChunkTask",
     "HarnessError",
@@ -133,6 +134,10 @@ LOADER_OPTIONS = {
     "include_ego": ("av2",),
     "map_path": ("interaction",),
 }
+
+
+#: Histories given to the predictor at a time (its modes do not depend on the batch).
+_PREDICT_BATCH = 1024
 
 
 def _detect(path: Path) -> str:
@@ -237,6 +242,7 @@ def load_scenario_set(
         raise InputError("kind", f"unknown {kind!r}; valid: {', '.join(kinds)}")
     if limit is not None:
         limit = check_integer("limit", limit, low=1)
+    predict = check_bool("predict", predict)
     skipped = None
     options: dict[str, Any] = {}
     if data is None or kind == "synthetic":
@@ -286,9 +292,11 @@ def load_scenario_set(
     if missing and predict:
         model_name = "ctra-ut (compare.predictor.KinematicPredictor)"
         pred = KinematicPredictor()
-        modes = pred.predict_many([scenarios[i].history for i in missing])
-        for i, m in zip(missing, modes, strict=True):
-            scenarios[i] = scenarios[i].replace(modes=m)
+        for start in range(0, len(missing), _PREDICT_BATCH):  # bounded memory; same modes
+            batch = missing[start : start + _PREDICT_BATCH]
+            modes = pred.predict_many([scenarios[i].history for i in batch])
+            for i, m in zip(batch, modes, strict=True):
+                scenarios[i] = scenarios[i].replace(modes=m)
     if kind == "synthetic" and model is None and predict:
         model_name = "ctra-ut (compare.predictor.KinematicPredictor)"
     labels = sorted({s.modes.predictor for s in scenarios if s.modes is not None})

@@ -199,3 +199,10 @@ def test_ctrl_c_terminates_the_worker_pool(tmp_path: Path) -> None:
             os.killpg(proc.pid, signal.SIGKILL)
             pytest.fail("worker processes outlived the run")
         time.sleep(0.1)
+
+
+def test_ctrl_c_stops_a_run_on_a_local_dask_cluster(tmp_path: Path) -> None:
+    out = tmp_path / "dask"
+    proc = _start(out, *IPOPT_RUN, "--scheduler", "local", "--workers", "1")
+    _wait_for_parts(proc, out)
+    _check_interrupted(proc, out, group=True)  # the cluster's processes end with the run

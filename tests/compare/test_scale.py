@@ -185,3 +185,18 @@ def test_the_manifest_states_peak_memory_per_worker(suite: list[Scenario], tmp_p
     }
     assert memory["worker_max_mb"] == max(memory["per_worker_mb"].values()) > 0
     assert np.isfinite(memory["driver_mb"]) and memory["driver_mb"] > 0
+
+
+def test_the_predictor_runs_in_batches_with_the_same_modes(
+    shared_data: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from compare.harness import run as run_module
+
+    whole = R.load_scenario_set(shared_data / "av2")
+    monkeypatch.setattr(run_module, "_PREDICT_BATCH", 7)
+    batched = R.load_scenario_set(shared_data / "av2")
+    assert len(whole.scenarios) == len(batched.scenarios) > 7
+    for a, b in zip(whole.scenarios, batched.scenarios, strict=True):
+        assert a.modes is not None and b.modes is not None
+        np.testing.assert_array_equal(a.modes.means, b.modes.means)
+        np.testing.assert_array_equal(a.modes.covariances, b.modes.covariances)
