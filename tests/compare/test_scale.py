@@ -8,6 +8,7 @@ kill, the same file whatever the window of the gather) is what makes the large r
 
 from __future__ import annotations
 
+import importlib
 import json
 import math
 import os
@@ -190,7 +191,7 @@ def test_the_manifest_states_peak_memory_per_worker(suite: list[Scenario], tmp_p
 def test_the_predictor_runs_in_batches_with_the_same_modes(
     shared_data: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    from compare.harness import run as run_module
+    run_module = importlib.import_module("compare.harness.run")  # not the function run
 
     whole = R.load_scenario_set(shared_data / "av2")
     monkeypatch.setattr(run_module, "_PREDICT_BATCH", 7)
