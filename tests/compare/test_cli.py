@@ -38,7 +38,7 @@ def _commands() -> dict[str, click.Command]:
     return dict(cli.cli.commands)
 
 
-@pytest.mark.parametrize("name", ["run", "report", "list"])
+@pytest.mark.parametrize("name", ["run", "report", "export", "list"])
 def test_help_explains_every_option(name: str, capsys: pytest.CaptureFixture[str]) -> None:
     command = _commands()[name]
     assert cli.main([name, "--help"]) == 0
@@ -53,7 +53,7 @@ def test_help_explains_every_option(name: str, capsys: pytest.CaptureFixture[str
 def test_top_level_help_names_the_commands(capsys: pytest.CaptureFixture[str]) -> None:
     assert cli.main(["--help"]) == 0
     out = capsys.readouterr().out
-    assert all(c in out for c in ("run", "report", "list", "Exit status"))
+    assert all(c in out for c in ("run", "report", "export", "list", "Exit status"))
 
 
 def _one_line_error(capsys: pytest.CaptureFixture[str], argv: list[str], match: str) -> None:
