@@ -69,11 +69,12 @@ from compare.lanes import assign_goals
 from compare.methods import Method, Prepared, registry
 from compare.scenario import Scenario, load_scenarios, save_scenarios
 from us_core.errors import InputError, StitchError
-from us_core.validation import check_integer
+from us_core.validation import check_bool, check_integer
 
 __all__ = [
     "CASE_STUDY_MANEUVERS",
     "DATA_FORMATS",
+    "LOADER_OPTIONS",
     "ChunkResult",
     "ChunkTask",
     "HarnessError",
@@ -253,6 +254,7 @@ def load_scenario_set(
         limit = check_integer("limit", limit, low=1)
     if model is not None and predictor is not None:
         raise InputError("predictor", "and model both give the trajectories; pass one of them")
+    predict = check_bool("predict", predict)
     skipped = None
     options: dict[str, Any] = {}
     if data is None or kind == "synthetic":
