@@ -455,8 +455,8 @@ def clear(output: Path) -> None:
 def check_resume(output: Path, manifest: dict[str, Any]) -> None:
     """Refuse to resume into ``output`` when its run has other settings, scenarios or modes.
 
-    The modes are compared by ``data.modes_sha256``, the digest
-    :func:`compare.predictors.attach` records.
+    The scenarios' data, their modes included, are compared by ``data_sha256``
+    (:func:`data_digest`): another predictor or another ``--model`` file is another run.
 
     Raises
     ------
@@ -481,7 +481,7 @@ def check_resume(output: Path, manifest: dict[str, Any]) -> None:
     if "keys_sha256" in diffs or "scenarios" in diffs:
         detail.append("the scenarios")
     elif "data_sha256" in diffs:
-        detail.append("the scenarios' data (their modes, e.g. another --model file)")
+        detail.append("the scenarios' data or their short-term trajectories (the predictor)")
     raise InputError(
         "output",
         f"{output} holds results of a different run ({', '.join(detail)} differ); "

@@ -161,7 +161,9 @@ def _wait_for_parts(proc: subprocess.Popen[str], out: Path, count: int = 1) -> N
         time.sleep(0.05)
 
 
-def _check_interrupted(proc: subprocess.Popen[str], out: Path, *, group: bool = False) -> None:
+def _check_interrupted(
+    proc: subprocess.Popen[str], out: Path, *, group: bool = False, dask: bool = False
+) -> None:
     if group:
         os.killpg(proc.pid, signal.SIGINT)
     else:
@@ -174,7 +176,14 @@ def _check_interrupted(proc: subprocess.Popen[str], out: Path, *, group: bool = 
     assert proc.returncode == 130, (stdout, stderr)
     lines = stderr.strip().splitlines()
     assert lines[-1].startswith("us-compare: error: interrupted; the results on disk are kept")
-    assert "Traceback" not in stderr
+    if dask:
+        # A terminal's SIGINT reaches the Dask nanny processes too, and they print asyncio's
+        # KeyboardInterrupt traceback as they end; none may come from this library's code.
+        ours = ("/compare/", "/us_core/", "/formulations/")
+        frames = [ln for ln in stderr.splitlines() if ln.strip().startswith('File "')]
+        assert not [ln for ln in frames if any(o in ln for o in ours)], stderr
+    else:
+        assert "Traceback" not in stderr
     parts = sorted((out / "parts").glob("results-*.parquet"))
     keys = {k for p in parts for k in pq.read_table(p, columns=["key"])["key"].to_pylist()}
     assert 1 <= len(keys) < TOTAL  # what was written is kept, and the run did stop
@@ -214,4 +223,4 @@ def test_ctrl_c_stops_a_run_on_a_local_dask_cluster(tmp_path: Path) -> None:
     out = tmp_path / "dask"
     proc = _start(out, *IPOPT_RUN, "--scheduler", "local", "--workers", "1")
     _wait_for_parts(proc, out)
-    _check_interrupted(proc, out, group=True)  # the cluster's processes end with the run
+    _check_interrupted(proc, out, group=True, dask=True)  # the cluster ends with the run

@@ -152,7 +152,7 @@ def test_a_run_does_not_resume_into_another_predictors_results(
     _one_line_error(
         capsys,
         [*argv, "--predictor", str(model_file)],
-        "the short-term trajectories (the predictor) differ",
+        "short-term trajectories (the predictor) differ",
     )
     assert cli.main([*argv, "--predictor", "kinematic"]) == 0  # the same modes: resumed
     assert "(7 already on disk)" in capsys.readouterr().out
