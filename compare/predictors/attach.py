@@ -66,6 +66,8 @@ __all__ = [
 
 #: The most folds of :func:`cross_fit`.
 CROSS_FIT_FOLDS = 5
+#: Windows given to a predictor at a time, for bounded memory (the modes do not depend on it).
+PREDICT_BATCH = 1024
 
 PredictorSpec = str | Path | Predictor | None
 
@@ -357,7 +359,8 @@ def attach(
         name = given
         if missing:
             kin = KinematicModel()
-            for i, m in zip(missing, kin.predict_many([out[i] for i in missing]), strict=True):
+            predicted = _in_batches(kin, [out[i] for i in missing])
+            for i, m in zip(missing, predicted, strict=True):
                 out[i] = out[i].replace(modes=m)
             described = kin.describe()
             model_line = _one_line(described, "name")
@@ -379,7 +382,7 @@ def attach(
                     raise InputError(
                         "predictor", f"{what} was trained on these data: {_message(e)}"
                     ) from e
-            modes = model.predict_many(out)
+            modes = _in_batches(model, out)
             described = model.describe()
         out = [s.replace(modes=m) for s, m in zip(out, modes, strict=True)]
         model_line = _one_line(described, source)
@@ -394,3 +397,11 @@ def attach(
         "calibration": calibration_of(out, name=name, kinematic=kinematic) if out else None,
     }
     return out, info
+
+
+def _in_batches(model: Predictor, scenarios: Sequence[Scenario]) -> list[Modes]:
+    """``model.predict_many`` over :data:`PREDICT_BATCH` windows at a time."""
+    out: list[Modes] = []
+    for start in range(0, len(scenarios), PREDICT_BATCH):
+        out.extend(model.predict_many(scenarios[start : start + PREDICT_BATCH]))
+    return out

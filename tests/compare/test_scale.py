@@ -191,10 +191,10 @@ def test_the_manifest_states_peak_memory_per_worker(suite: list[Scenario], tmp_p
 def test_the_predictor_runs_in_batches_with_the_same_modes(
     shared_data: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    run_module = importlib.import_module("compare.harness.run")  # not the function run
+    attach_module = importlib.import_module("compare.predictors.attach")  # not the function
 
     whole = R.load_scenario_set(shared_data / "av2")
-    monkeypatch.setattr(run_module, "_PREDICT_BATCH", 7)
+    monkeypatch.setattr(attach_module, "PREDICT_BATCH", 7)
     batched = R.load_scenario_set(shared_data / "av2")
     assert len(whole.scenarios) == len(batched.scenarios) > 7
     for a, b in zip(whole.scenarios, batched.scenarios, strict=True):
