@@ -8,11 +8,13 @@ kernels, the dispatch and the packing live there and in :mod:`us_core._packed`.
 
 One compilation per kernel: numba compiles a kernel anew for every new combination of array
 types, and an array's type includes its layout (C, F or any), its dtype and whether it is
-read-only. So every array a kernel reads goes through :func:`kernel_array` (a read-only C-contiguous
-view of the given dtype, a copy only when the layout or dtype differ); a 2-point goal, a
+read-only. So every array a kernel reads goes through :func:`kernel_array`: a writable
+C-contiguous array of the kernel's dtype, the given one when it is that already, else a copy
+(the frozen arrays of the inputs, a Fortran-ordered trajectory, a slice). A 2-point goal, a
 Fortran-ordered trajectory, a frozen input or a fresh batch array then reach the same
-compiled code. Arrays a kernel writes are allocated inside it (or, for the schedule, always
-passed writable).
+compiled code. Writable, not read-only, because numba's dispatcher types writable arrays on
+its fast path (a read-only argument costs about 0.4 µs more per call). The kernels never write
+their inputs; the arrays they return are allocated inside them.
 """
 
 from __future__ import annotations
@@ -161,7 +163,6 @@ def _project(points, weights, euclid, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
 
 # A weights argument of the right type for the Euclidean calls (never read).
 _NO_WEIGHTS = np.zeros((0, 0, 2, 2))
-_NO_WEIGHTS.setflags(write=False)
 
 
 @numba.njit(cache=True)
@@ -185,26 +186,32 @@ def _call(kernel: object) -> Any:
 
 
 def kernel_array(x: Any, dtype: type = np.float64) -> Any:
-    """``x`` as a read-only C-contiguous array of ``dtype``: the one layout every kernel sees."""
-    a: np.ndarray[Any, Any] = np.ascontiguousarray(x, dtype=dtype)
-    if a.flags.writeable:
-        a = a.view()
-        a.setflags(write=False)
-    return a
+    """``x`` as a writable C-contiguous array of ``dtype``: the one layout every kernel sees.
+
+    ``x`` itself when it is one already (the kernels only read it), else a copy.
+    """
+    if (
+        isinstance(x, np.ndarray)
+        and x.dtype == dtype
+        and x.flags.c_contiguous
+        and x.flags.writeable
+    ):
+        return x
+    return np.array(x, dtype=dtype, order="C")
 
 
 def soa(goals: PackedGoals) -> tuple[FloatArray, ...]:
-    """Start x, y, vector x, y and 1/length², each a read-only C-contiguous (A, K) array.
+    """Start x, y, vector x, y and 1/length², each a C-contiguous (A, K) array.
 
     Structure of arrays: the segment loops then read memory in order (about twice as fast as
     reading the interleaved (A, K, 2) arrays).
     """
-    return tuple(kernel_array(x[:, 0, :]) for x in goals.soa)
+    return goals.kernel_arrays[:5]
 
 
 def goal_arrays(goals: PackedGoals) -> tuple[Any, ...]:
     """The segment arrays, boxes and segment counts the kernels take, in their layout."""
-    return (*soa(goals), kernel_array(goals.boxes), kernel_array(goals.nseg, np.int64))
+    return goals.kernel_arrays[:7]
 
 
 def min_mahalanobis(

@@ -11,7 +11,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -91,6 +91,28 @@ class PackedGoals:
             col(self.vectors[..., 0]),
             col(self.vectors[..., 1]),
             col(1.0 / self.len2),
+        )
+
+    @cached_property
+    def kernel_arrays(self) -> tuple[NDArray[Any], ...]:
+        """What the compiled kernels read, each a C-contiguous array of its own, built once.
+
+        Start x, y, vector x, y and 1/length² (A, K), the boxes (A, C, 4), the segment counts
+        (A,), then the lengths and segment arcs (A, K), the vertex arcs (A, K+1) and the path
+        lengths (A,). One layout for every path, so one compilation of each kernel serves all.
+        The copies are writable only because numba's dispatcher types writable arrays on its
+        fast path; the kernels only read them and nothing else gets them.
+        """
+
+        def copy(x: NDArray[Any], dtype: type) -> NDArray[Any]:
+            return np.array(x, dtype=dtype, order="C")
+
+        tail = (self.lengths, self.seg_arcs, self.vert_arcs, self.total)
+        return (
+            *(copy(x[:, 0, :], np.float64) for x in self.soa),
+            copy(self.boxes, np.float64),
+            copy(self.nseg, np.int64),
+            *(copy(x, np.float64) for x in tail),
         )
 
     @cached_property

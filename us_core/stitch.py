@@ -427,7 +427,8 @@ def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arr
             if hd is not None:
                 psi[i, : hd.shape[0]] = hd
                 has_psi[i] = True
-    # Every array the kernels read in one layout (one compilation serves all calls).
+    # Every array the kernels read in one layout (one compilation serves all calls): writable
+    # and C-contiguous, as those made here are; the inputs' frozen arrays are copied.
     arr = nb.kernel_array
     goal_arrays = nb.goal_arrays(packed)
     # Threads over the actors of a batch; one actor stays on the serial compilation.
@@ -439,24 +440,24 @@ def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arr
         means,
         prec,
         hs_k,
-        arr(kind, np.int64),
-        arr(dims),
-        arr(psi),
-        arr(has_psi, np.bool_),
+        kind,
+        dims,
+        psi,
+        has_psi,
         arr(verts),
         params.projection == "mahalanobis",
         params.alpha,
         *goal_arrays,
     )
     default = params.decay is None
-    # The schedule is written by the kernel (default decay): always a fresh writable array.
-    lam = np.empty_like(pull) if default else schedule_from_pulls(pull, big_t, params)
-    lam = np.require(lam, np.float64, ["C", "W"])
+    # The schedule is written by the kernel (default decay), into a fresh array.
+    lam = np.empty_like(pull) if default else arr(schedule_from_pulls(pull, big_t, params))
+    lengths, seg_arcs, vert_arcs, total = packed.kernel_arrays[7:]
     y, g, seg, arcs, steps, obj, post, samples, on_path, after = stage_solve(
-        means, cov, prec, lam, arr(pull), arr(big_t, np.int64), params.lambda0, params.c,
+        means, cov, prec, lam, pull, big_t, params.lambda0, params.c,
         default, hs_k, method == "exact", params.iterations, params.extension_samples,
-        params.sample_distance, *goal_arrays[:6], arr(packed.lengths), arr(packed.seg_arcs),
-        arr(packed.vert_arcs), goal_arrays[6], arr(packed.total),
+        params.sample_distance, *goal_arrays[:6], lengths, seg_arcs, vert_arcs, goal_arrays[6],
+        total,
     )  # fmt: skip
     return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, after
 
