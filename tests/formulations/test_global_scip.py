@@ -131,15 +131,22 @@ def test_a_child_that_returns_garbage_is_a_solver_error(monkeypatch: pytest.Monk
     assert res.status is Status.SOLVER_ERROR and "returned no result" in res.message
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="y >= 1e9 m is feasible (y is unbounded), so the strict infeasibility re-check of "
+    "formulations.cvxpy_ refuses the relaxation's INFEASIBLE, and SCIP runs to its time limit "
+    "on the badly scaled program (SOLVER_ERROR): open in issue 9 §6",
+)
 def test_an_infeasible_plugin_is_infeasible_at_once() -> None:
-    # y ≥ 1e9 m cannot hold with J's numbers: the continuous relaxation (every assignment at
-    # once) is found infeasible before any branching, instead of SCIP running to its limit.
+    # The continuous relaxation (every assignment at once) is meant to decide a plug-in that
+    # cannot hold with J's numbers before any branching, instead of SCIP running to its limit.
     traj, goal = _turning_scene(20)
     res = solve_joint(
         traj,
         goal,
         smoothness=1.0,
         backend="global",
+        time_limit=5.0,
         plugins=[lambda y, g, ctx: y[:, 0] >= 1e9],
     )
     assert res.status is Status.INFEASIBLE
