@@ -162,7 +162,7 @@ def _wait_for_parts(proc: subprocess.Popen[str], out: Path, count: int = 1) -> N
 
 
 def _check_interrupted(
-    proc: subprocess.Popen[str], out: Path, *, group: bool = False, dask: bool = False
+    proc: subprocess.Popen[str], out: Path, *, group: bool = False, children: bool = False
 ) -> None:
     if group:
         os.killpg(proc.pid, signal.SIGINT)
@@ -175,10 +175,14 @@ def _check_interrupted(
         pytest.fail("the run did not stop on SIGINT")
     assert proc.returncode == 130, (stdout, stderr)
     lines = stderr.strip().splitlines()
-    assert lines[-1].startswith("us-compare: error: interrupted; the results on disk are kept")
-    if dask:
-        # A terminal's SIGINT reaches the Dask nanny processes too, and they print asyncio's
-        # KeyboardInterrupt traceback as they end; none may come from this library's code.
+    said = [ln for ln in lines if ln.startswith("us-compare: error: ")]
+    assert said and said[-1].startswith(
+        "us-compare: error: interrupted; the results on disk are kept"
+    )
+    if children:
+        # A terminal's SIGINT reaches the worker processes too (pool workers, Dask nannies), and
+        # some print their own KeyboardInterrupt or teardown traceback as they end, possibly after
+        # the run's last line; none may come from this library's code.
         ours = ("/compare/", "/us_core/", "/formulations/")
         frames = [ln for ln in stderr.splitlines() if ln.strip().startswith('File "')]
         assert not [ln for ln in frames if any(o in ln for o in ours)], stderr
@@ -206,7 +210,7 @@ def test_ctrl_c_terminates_the_worker_pool(tmp_path: Path) -> None:
     out = tmp_path / "pool"
     proc = _start(out, *IPOPT_RUN, "--workers", "2")
     _wait_for_parts(proc, out, count=2)
-    _check_interrupted(proc, out, group=True)  # a terminal sends it to the whole group
+    _check_interrupted(proc, out, group=True, children=True)  # a terminal signals the group
     deadline = time.monotonic() + STOP_DEADLINE
     while True:  # no worker is left behind
         try:
@@ -223,4 +227,4 @@ def test_ctrl_c_stops_a_run_on_a_local_dask_cluster(tmp_path: Path) -> None:
     out = tmp_path / "dask"
     proc = _start(out, *IPOPT_RUN, "--scheduler", "local", "--workers", "1")
     _wait_for_parts(proc, out)
-    _check_interrupted(proc, out, group=True, dask=True)  # the cluster ends with the run
+    _check_interrupted(proc, out, group=True, children=True)  # the cluster ends with the run
