@@ -170,20 +170,24 @@ def _heuristic_result(problem: JointProblem, options: dict[str, Any], solver: st
                 "heuristic", f"has horizon {given.prefix.shape[0]}, expected {problem.horizon}"
             )
         return given
-    if solver == "scip":
-        from formulations import cvxpy_
+    rounds = {"max_rounds": options["max_rounds"]}
+    if solver == "bnb":
+        try:
+            from formulations import osqp_
+        except ImportError:  # osqp missing: the cvxpy heuristic (global needs cvxpy anyway)
+            pass
+        else:
+            return osqp_.solve(problem, opt.parse("osqp", rounds, osqp_.OPTIONS))
+    from formulations import cvxpy_
 
-        return cvxpy_.solve(problem, {"solver": "CLARABEL", "max_rounds": options["max_rounds"]})
-    from formulations import osqp_
-
-    return osqp_.solve(
-        problem, opt.parse("osqp", {"max_rounds": options["max_rounds"]}, osqp_.OPTIONS)
-    )
+    return cvxpy_.solve(problem, {"solver": "CLARABEL", **rounds})
 
 
 def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     """The heuristic, then branch and bound or SCIP over the candidate set (module docstring)."""
     start = time.perf_counter()
+    if problem.turn_radius is not None:
+        raise InputError("turn_radius", "the global back-end does not handle a turn radius")
     solver = options["solver"]
     if solver == "auto":
         solver = "scip" if problem.plugins else "bnb"

@@ -401,6 +401,9 @@ def test_bad_options_are_input_errors() -> None:
     ):
         with pytest.raises(InputError, match=match):
             solve_joint(sc.trajectory, sc.goal, backend="global", **kw)
+    p = prepare(sc.trajectory, sc.goal, smoothness=1.0)
+    with pytest.raises(InputError, match="turn_radius"):
+        global_.solve(replace(p, turn_radius=8.0), _options())
     with pytest.raises(InputError, match="plugins.*solver='scip'"):
         solve_joint(
             sc.trajectory,
