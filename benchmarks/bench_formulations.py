@@ -488,8 +488,8 @@ def certificate_main(args: argparse.Namespace) -> None:
             machine(),
             f"Load average (1 min) before / after: {load_before[0]:.2f} / {load_after[0]:.2f} on "
             f"{os.cpu_count()} cores: the machine was shared and loaded by other jobs. A pure "
-            f"Python loop of 2e6 squares took {calibration:.2f} s in this run (about 0.1 s on a "
-            "quiet core), a measure of how loaded.",
+            f"Python loop of 2e6 squares took {calibration:.2f} s in this run (a measure of how "
+            "loaded the core was, to compare between runs).",
             "The `global` back-end's branch and bound (`solver='bnb'`, rtol 1e-8, all segments) "
             f"at H = 60, smoothness w = {W} with the anchor, per scene from the joint problem to "
             "the certified result: the `osqp` heuristic, the exact re-solve of its assignment, "
