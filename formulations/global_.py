@@ -64,6 +64,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -497,7 +498,10 @@ def _solve_scip(
         cvxpy_settings.SOLVE_TIME: got["scip_time"],
         cvxpy_settings.NUM_ITERS: 0,
     }
-    miqp.unpack_results(solution, chain, inverse)
+    with warnings.catch_warnings():
+        # cvxpy warns of an inaccurate solution at SCIP's limits; the status says it here.
+        warnings.simplefilter("ignore", UserWarning)
+        miqp.unpack_results(solution, chain, inverse)
     # SCIP's objective is cᵀx of cvxpy's data; J = scale·(cᵀx + offset). Its dual bound holds
     # over the candidate set (to its tolerances), so scale·(dual + offset) bounds J from below.
     lower = scale * (got["dual_bound"] + offset)

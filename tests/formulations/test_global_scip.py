@@ -89,6 +89,21 @@ def test_the_wrong_certificate_scene_is_certified_below_j(solver: str) -> None:
     assert cert.gap <= rel
 
 
+def test_a_stopped_scip_bounds_from_below() -> None:
+    # H = 40, w = 1 on the turning scene: SCIP once claimed a bound 53 % above a feasible J
+    # when stopped. A node limit (deterministic, unlike its clock) stops it here; its bound must
+    # lie below branch and bound's certified optimum.
+    traj, goal = _turning_scene(40)
+    kw: dict[str, Any] = {"shape": ActorShape(4.5, 1.9), "smoothness": 1.0, "backend": "global"}
+    bnb = solve_joint(traj, goal, solver="bnb", **kw)
+    scip = solve_joint(traj, goal, solver="scip", node_limit=20, **kw)
+    assert bnb.status is Status.OPTIMAL and bnb.certificate is not None
+    assert scip.status is Status.MAX_ITERATIONS and scip.certificate is not None
+    assert scip.certificate.proven and scip.certificate.nodes <= 21
+    assert scip.certificate.lower_bound <= bnb.objective * (1 + TOL["scip_bound_rel"])
+    assert bnb.certificate.lower_bound <= scip.objective * (1 + TOL["bnb_bound_rel"])
+
+
 def _small(seed: int, monotone: bool) -> JointProblem:
     sc = make_scene(KINDS[seed % 4], 40 + seed, 7, 8)
     p = prepare(sc.trajectory, sc.goal, smoothness=float(1 + seed), anchor=sc.anchor)
