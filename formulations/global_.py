@@ -64,6 +64,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -170,20 +171,24 @@ def _heuristic_result(problem: JointProblem, options: dict[str, Any], solver: st
                 "heuristic", f"has horizon {given.prefix.shape[0]}, expected {problem.horizon}"
             )
         return given
-    if solver == "scip":
-        from formulations import cvxpy_
+    rounds = {"max_rounds": options["max_rounds"]}
+    if solver == "bnb":
+        try:
+            from formulations import osqp_
+        except ImportError:  # osqp missing: the cvxpy heuristic (global needs cvxpy anyway)
+            pass
+        else:
+            return osqp_.solve(problem, opt.parse("osqp", rounds, osqp_.OPTIONS))
+    from formulations import cvxpy_
 
-        return cvxpy_.solve(problem, {"solver": "CLARABEL", "max_rounds": options["max_rounds"]})
-    from formulations import osqp_
-
-    return osqp_.solve(
-        problem, opt.parse("osqp", {"max_rounds": options["max_rounds"]}, osqp_.OPTIONS)
-    )
+    return cvxpy_.solve(problem, {"solver": "CLARABEL", **rounds})
 
 
 def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     """The heuristic, then branch and bound or SCIP over the candidate set (module docstring)."""
     start = time.perf_counter()
+    if problem.turn_radius is not None:
+        raise InputError("turn_radius", "the global back-end does not handle a turn radius")
     solver = options["solver"]
     if solver == "auto":
         solver = "scip" if problem.plugins else "bnb"
@@ -493,7 +498,10 @@ def _solve_scip(
         cvxpy_settings.SOLVE_TIME: got["scip_time"],
         cvxpy_settings.NUM_ITERS: 0,
     }
-    miqp.unpack_results(solution, chain, inverse)
+    with warnings.catch_warnings():
+        # cvxpy warns of an inaccurate solution at SCIP's limits; the status says it here.
+        warnings.simplefilter("ignore", UserWarning)
+        miqp.unpack_results(solution, chain, inverse)
     # SCIP's objective is cᵀx of cvxpy's data; J = scale·(cᵀx + offset). Its dual bound holds
     # over the candidate set (to its tolerances), so scale·(dual + offset) bounds J from below.
     lower = scale * (got["dual_bound"] + offset)
