@@ -76,6 +76,9 @@ _QP_STATUS = {
     "maximum iterations reached": Status.MAX_ITERATIONS,
     "run time limit reached": Status.TIME_LIMIT,
 }
+# What CasADi's OSQP interface says when osqp_solve returns non-zero: with a set-up workspace,
+# that happens only when OSQP's own SIGINT handler took a Ctrl-C during the solve.
+_OSQP_INTERRUPTED = "Problem in osqp_solve"
 _NLP_STATUS = {
     "Solve_Succeeded": Status.OPTIMAL,
     "Solved_To_Acceptable_Level": Status.OPTIMAL_INACCURATE,
@@ -84,6 +87,16 @@ _NLP_STATUS = {
     "Maximum_CpuTime_Exceeded": Status.TIME_LIMIT,
     "Maximum_WallTime_Exceeded": Status.TIME_LIMIT,
 }
+
+
+def _call(fn: ca.Function, **args: Any) -> dict[str, Any]:
+    """``fn(**args)``; a Ctrl-C that CasADi's OSQP swallowed is raised as ``KeyboardInterrupt``."""
+    try:
+        return fn(**args)
+    except RuntimeError as e:
+        if _OSQP_INTERRUPTED in str(e):
+            raise KeyboardInterrupt("OSQP inside CasADi was interrupted (SIGINT)") from e
+        raise
 
 
 def _quadratic(pattern: build.Pattern, x: ca.SX, pdata: ca.SX, q: ca.SX) -> ca.SX:
@@ -298,7 +311,7 @@ def _qp_round(qp: _QPData, fn: ca.Function, use_refine: bool) -> reassign.SolveF
             if h >= 2:
                 args["lbg"] = np.full(h - 1, -np.inf)
                 args["ubg"] = order.upper - (tau_ref[:-1] - tau_ref[1:])
-        out = fn(lbx=lbx, ubx=ubx, **args)
+        out = _call(fn, lbx=lbx, ubx=ubx, **args)
         stats = fn.stats()
         raw = str(stats.get("return_status", "unknown"))
         status = _QP_STATUS.get(raw, Status.SOLVER_ERROR)
@@ -394,7 +407,7 @@ def _nlp_round(
             args["lam_g0"] = state["lam_g"]
             args["lam_x0"] = state["lam_x"]
         t_call = time.perf_counter()
-        out = fn(**args)
+        out = _call(fn, **args)
         t_call = time.perf_counter() - t_call
         stats = fn.stats()
         raw = str(stats.get("return_status", "unknown"))

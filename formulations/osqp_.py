@@ -73,7 +73,16 @@ _STATUS = {
 
 
 def map_status(value: int) -> Status:
-    """OSQP's status code as a :class:`Status`; anything unlisted is a solver error."""
+    """OSQP's status code as a :class:`Status`; anything unlisted is a solver error.
+
+    Raises
+    ------
+    KeyboardInterrupt
+        If OSQP stopped on a SIGINT: its own handler took the Ctrl-C during the solve, so the
+        interrupt is given back to the caller instead of becoming a failed solve.
+    """
+    if value == osqp.SolverStatus.OSQP_SIGINT:
+        raise KeyboardInterrupt("OSQP was interrupted (SIGINT)")
     return _STATUS.get(value, Status.SOLVER_ERROR)
 
 

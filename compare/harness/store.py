@@ -19,6 +19,7 @@ scenario × method pairs already on disk (:func:`done`, :func:`latency_done`).
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import importlib.metadata
 import json
@@ -27,7 +28,7 @@ import platform
 import shutil
 import socket
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -258,9 +259,23 @@ def _parts(output: Path, kind: str) -> list[Path]:
 
 def _write_table(path: Path, rows: list[dict[str, Any]], schema: pa.Schema) -> None:
     table = pa.Table.from_pylist(rows, schema=schema)
+    with _atomic(path) as tmp:
+        pq.write_table(table, tmp)
+
+
+@contextlib.contextmanager
+def _atomic(path: Path) -> Iterator[Path]:
+    """A temporary path beside ``path``, moved onto it at the end: the file is whole or absent.
+
+    An exception or an interrupt on the way removes the temporary file.
+    """
     tmp = path.with_name(path.name + ".tmp")
-    pq.write_table(table, tmp)
-    os.replace(tmp, path)  # atomic: a part is whole or absent
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
 
 
 class PartWriter:
@@ -328,9 +343,8 @@ def read_latency_info(output: str | Path) -> dict[str, Any]:
 
 def write_latency_info(output: Path, info: dict[str, Any]) -> None:
     """Write ``latency.json`` atomically."""
-    tmp = output / "latency.json.tmp"
-    tmp.write_text(json.dumps(info, indent=2, default=str))
-    os.replace(tmp, output / "latency.json")
+    with _atomic(output / "latency.json") as tmp:
+        tmp.write_text(json.dumps(info, indent=2, default=str))
 
 
 def _latency_rows(output: Path) -> dict[tuple[str, str], dict[str, Any]]:
@@ -395,9 +409,8 @@ def data_digest(scenarios: Sequence[Scenario]) -> str:
 def write_manifest(output: str | Path, manifest: dict[str, Any]) -> None:
     """Write ``run.json`` atomically (a killed run leaves the old manifest or the new one)."""
     path = Path(output) / "run.json"
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(manifest, indent=2, default=str))
-    os.replace(tmp, path)
+    with _atomic(path) as tmp:
+        tmp.write_text(json.dumps(manifest, indent=2, default=str))
 
 
 def read_manifest(output: str | Path) -> dict[str, Any]:
@@ -523,8 +536,7 @@ def gather(output: str | Path) -> tuple[int, int]:
                 errors += int(pc.sum(pc.equal(status, ERROR)).as_py() or 0)
         total = sum(counts.values())
         target = out / f"{kind}.parquet"
-        tmp = target.with_name(target.name + ".tmp")
-        with pq.ParquetWriter(tmp, schema) as w:
+        with _atomic(target) as tmp, pq.ParquetWriter(tmp, schema) as w:
             for lo, hi in _windows(counts):
                 tables = [
                     pq.read_table(p, schema=schema) for a, b, p in spans if a <= hi and b >= lo
@@ -541,7 +553,6 @@ def gather(output: str | Path) -> tuple[int, int]:
                 else:
                     table = table.sort_by([("index", "ascending")])
                 w.write_table(table)
-        os.replace(tmp, target)
         if kind == "results":
             rows = total
     return rows, errors

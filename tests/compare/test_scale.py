@@ -181,9 +181,10 @@ def test_the_manifest_states_peak_memory_per_worker(suite: list[Scenario], tmp_p
     summary = R.run(suite[:4], tmp_path, cfg, progress=False, workers=2)
     memory = json.loads((tmp_path / "run.json").read_text())["machine"]["peak_rss"]
     assert memory == summary.peak_rss
-    assert len(memory["per_worker_mb"]) == 2 and os.getpid() not in {
-        int(w.split(":")[1]) for w in memory["per_worker_mb"]
-    }
+    # One entry per worker process that ran a chunk: a fast worker may take all four chunks
+    # before the other one has started, so there are one or two, never the driver.
+    pids = {int(w.split(":")[1]) for w in memory["per_worker_mb"]}
+    assert 1 <= len(pids) == len(memory["per_worker_mb"]) <= 2 and os.getpid() not in pids
     assert memory["worker_max_mb"] == max(memory["per_worker_mb"].values()) > 0
     assert np.isfinite(memory["driver_mb"]) and memory["driver_mb"] > 0
 
