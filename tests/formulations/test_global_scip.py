@@ -18,7 +18,7 @@ from benchmarks.scenes import KINDS, make_scene
 from formulations import JointResult, Status, global_, solve_joint
 from formulations import options as opt
 from formulations.problem import JointProblem, prepare
-from formulations.result import GLOBAL, check_certificate
+from formulations.result import FEASIBILITY_TOL, GLOBAL, check_certificate
 from us_core import ActorShape, GaussianTrajectory, GoalPath
 
 #: Every tolerance of these tests, with what it bounds and why it is that size.
@@ -146,26 +146,38 @@ def test_a_child_that_returns_garbage_is_a_solver_error(monkeypatch: pytest.Monk
     assert res.status is Status.SOLVER_ERROR and "returned no result" in res.message
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="y >= 1e9 m is feasible (y is unbounded), so the strict infeasibility re-check of "
-    "formulations.cvxpy_ refuses the relaxation's INFEASIBLE, and SCIP runs to its time limit "
-    "on the badly scaled program (SOLVER_ERROR): open in issue 9 §6",
+@pytest.mark.parametrize(
+    "plugins",
+    [
+        [lambda y, g, ctx: y[:, 0] >= 1.0, lambda y, g, ctx: y[:, 0] <= 0.0],  # contradictory
+        [lambda y, g, ctx: g[:, 0] >= 1e3],  # every goal point beyond the lane's end
+    ],
+    ids=["contradictory", "off-the-lane"],
 )
-def test_an_infeasible_plugin_is_infeasible_at_once() -> None:
-    # The continuous relaxation (every assignment at once) is meant to decide a plug-in that
-    # cannot hold with J's numbers before any branching, instead of SCIP running to its limit.
+def test_an_infeasible_plugin_is_infeasible_at_once(plugins: list[Any]) -> None:
+    # The continuous relaxation (every assignment at once) decides a plug-in that cannot hold
+    # before any branching, instead of SCIP running to its limit.
+    traj, goal = _turning_scene(20)
+    res = solve_joint(traj, goal, smoothness=1.0, backend="global", time_limit=5.0, plugins=plugins)
+    assert res.status is Status.INFEASIBLE
+    assert "continuous relaxation" in res.message and "scip_status" not in res.extras
+
+
+def test_a_feasible_badly_scaled_plugin_is_never_called_infeasible() -> None:
+    # y >= 1e9 m holds (y is free), with J near 1e18: SCIP may not finish on it, but the
+    # result must not say INFEASIBLE, and a solution status must meet the plug-in.
     traj, goal = _turning_scene(20)
     res = solve_joint(
         traj,
         goal,
         smoothness=1.0,
         backend="global",
-        time_limit=5.0,
+        time_limit=2.0,
         plugins=[lambda y, g, ctx: y[:, 0] >= 1e9],
     )
-    assert res.status is Status.INFEASIBLE
-    assert "continuous relaxation" in res.message and "scip_status" not in res.extras
+    assert res.status is not Status.INFEASIBLE, res.message
+    # (the audit's own tolerance: a solution status above it would be CONSTRAINT_VIOLATION)
+    assert not res.status.has_solution or res.residuals().plugins <= FEASIBILITY_TOL
 
 
 def test_plugins_go_to_scip_and_are_certified() -> None:
