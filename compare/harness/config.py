@@ -145,9 +145,10 @@ class RunConfig:
     global_limit : int
         Scenarios (spread evenly over the set, :func:`~compare.harness.references.global_indices`)
         on which the ``global`` back-end certifies the joint heuristics; 0 turns it off.
-    global_waypoints, global_window, global_time_limit : int, int, float
-        The certified problem: the first this many waypoints, this many candidate segments
-        either side of the heuristic's, and SCIP's time limit [s].
+    global_waypoints, global_window, global_time_limit : int, int or None, float
+        The certified problem: the first this many waypoints (default 60: the whole prefix),
+        this many candidate segments either side of the heuristic's (default None: all
+        segments, a global certificate), and the search's time limit [s].
     ablation : AblationGrid or None
         The ablation grids; None turns the ablation off.
     ablation_limit : int, optional
@@ -170,8 +171,8 @@ class RunConfig:
     latency_fresh: bool = True
     gaps: bool = True
     global_limit: int = 4
-    global_waypoints: int = 20
-    global_window: int = 2
+    global_waypoints: int = 60
+    global_window: int | None = None
     global_time_limit: float = 5.0
     ablation: AblationGrid | None = field(default_factory=AblationGrid)
     ablation_limit: int | None = None
@@ -197,7 +198,9 @@ class RunConfig:
             "gaps": check_bool("gaps", self.gaps),
             "global_limit": check_integer("global_limit", self.global_limit, low=0),
             "global_waypoints": check_integer("global_waypoints", self.global_waypoints, low=1),
-            "global_window": check_integer("global_window", self.global_window, low=0),
+            "global_window": None
+            if self.global_window is None
+            else check_integer("global_window", self.global_window, low=0),
             "global_time_limit": check_positive("global_time_limit", self.global_time_limit),
             "chunk_size": check_integer("chunk_size", self.chunk_size, low=1),
         }

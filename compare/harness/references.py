@@ -1,4 +1,4 @@
-"""The gaps of the approximate methods to a reference: the exact optimum and the global MIQP.
+"""The gaps of the approximate methods to a reference: the exact optimum and the global optimum.
 
 Each function here adds the reference columns of :data:`~compare.harness.store.RESULT_SCHEMA`
 to rows that :mod:`compare.harness.timing` made; which scenarios get a reference is decided by
@@ -16,11 +16,14 @@ stationary point* otherwise (``waypoint_labels``, ``not_converged``, ``stationar
 with the alternating method's last steps, ``last_steps``). Also the cross-track errors of the
 exact solution tracked the same way (``reference_cte``), so that the report can say what the
 gap costs. On ``joint_<backend>`` rows, the same against the ``global`` back-end of
-:mod:`formulations` (the assignment as binaries: a certificate). The MIQP is slow even on small
-problems, so it runs on ``global_limit`` scenarios spread over the set, on the first
-``global_waypoints`` waypoints (both the heuristic and ``global`` solve that shorter program):
-``objective_gap`` when SCIP proves optimality, and always ``gap_bound`` (the heuristic's J minus
-the MIQP's lower bound, a certified upper bound on the gap).
+:mod:`formulations` (the assignment searched by branch and bound: a certificate). It runs on
+``global_limit`` scenarios spread over the set, on the first ``global_waypoints`` waypoints
+(default: all 60; both the heuristic and ``global`` solve that program) over
+``global_window`` candidate segments either side of the heuristic's (default None: all
+segments, the only set called global):
+``objective_gap`` when the optimum is proven, and ``gap_bound`` (the heuristic's J minus the
+certificate's proven lower bound, an upper bound on the gap) with the certificate's candidate
+set, method, nodes and whether its bound passed the check (``certificate_*``).
 """
 
 from __future__ import annotations
@@ -35,7 +38,7 @@ from numpy.typing import ArrayLike
 import formulations
 from compare.harness.config import RunConfig
 from compare.harness.store import ERROR, SAME_POINT, WAYPOINT_LABELS
-from compare.harness.timing import message, number, scenario_cte
+from compare.harness.timing import message, scenario_cte
 from compare.methods import JOINT_PROGRAMS, JOINT_SMOOTHNESS, Prepared, joint_turn_radius
 from compare.scenario import Scenario
 from us_core import GaussianTrajectory, StitchResult, continue_alternating, stitch
@@ -148,11 +151,12 @@ def global_gap(
 ) -> None:
     """Certify each joint heuristic with the ``global`` back-end, on their rows.
 
-    The MIQP is small only on short horizons, so both the heuristic's back-end and ``global``
-    solve the program on the first ``cfg.global_waypoints`` waypoints (same w_smooth, anchor,
-    λ schedule); the row gets the gap between them, the certified bound (heuristic minus the
-    MIQP's lower bound) and the cross-track errors of both solutions tracked the same way.
-    Rows with a turn radius are not compared (the MIQP has none); a monotone program is
+    Both the heuristic's back-end and ``global`` solve the program on the first
+    ``cfg.global_waypoints`` waypoints (same w_smooth, anchor, λ schedule) over the candidate
+    set ``cfg.global_window``; the row gets the gap between them, the certified bound (heuristic
+    minus the certificate's proven lower bound), the certificate's candidate set, and the
+    cross-track errors of both solutions tracked the same way. Rows with a turn radius are not
+    compared (the global back-end has none); a monotone program is
     certified under monotone progress. The back-end is the method's program's
     (:data:`compare.methods.JOINT_PROGRAMS`).
     """
@@ -215,10 +219,15 @@ def global_gap(
         if not heur.status.has_solution:
             row["reference_status"] = f"heuristic on {h} waypoints: {heur.status.value}"
             continue
-        lower = number(res.extras.get("lower_bound"))
+        cert = res.certificate
+        lower = cert.lower_bound if cert is not None and cert.proven else None
         gap = float(heur.objective) - float(res.objective)
         row.update(
             gap_bound=None if lower is None else float(heur.objective) - lower,
+            certificate_set=None if cert is None else cert.candidate_set,
+            certificate_method=None if cert is None else cert.method,
+            certificate_proven=None if cert is None else bool(cert.proven),
+            certificate_nodes=None if cert is None else int(cert.nodes),
             **_distance(heur.prefix, res.prefix),
             reference_cte=ref_cte,
             compared_cte=scenario_cte(s, state.track(np.asarray(heur.path, dtype=float)), cfg),

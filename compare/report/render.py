@@ -301,6 +301,7 @@ def _tables(summary: Mapping[str, Any]) -> list[tuple[str, str, list[str], list[
                     _fmt(og["mean"]),
                     _fmt(og["max"]),
                     _fmt(g["gap_bound"]["max"]),
+                    _certificate_cell(g.get("certificates") or {}),
                     _fmt(rel["median"]),
                     _fmt(rel["max"]),
                     f"{dm['count']} ({100 * (dm['rate'] or 0):.0f} %)",
@@ -327,6 +328,7 @@ def _tables(summary: Mapping[str, Any]) -> list[tuple[str, str, list[str], list[
                     "mean gap",
                     "max gap",
                     "max certified bound",
+                    "certified over",
                     "median rel. gap",
                     "max rel. gap",
                     f"scenarios that differ (> {store.SAME_POINT * 1e3:g} mm)",
@@ -398,6 +400,18 @@ def _latency_text(summary: Mapping[str, Any]) -> str:
         "mode choice (once per scenario) outside both timers; what survives between calls is "
         "in the table of caches" + (f". {p['error']}" if p.get("error") else "")
     )
+
+
+def _certificate_cell(certificates: dict[str, Any]) -> str:
+    """The candidate sets of a reference's certificates: how many, proven, and by what."""
+    if not certificates:
+        return "–"
+    parts = []
+    for name, c in certificates.items():
+        label = f"{name} (global)" if name == "all segments" else name
+        how = ", ".join(f"{m} {n}" for m, n in c["methods"].items())
+        parts.append(f"{label}: {c['proven']} of {c['count']} proven ({how})")
+    return "; ".join(parts)
 
 
 def _label_cell(convergence: Mapping[str, Any] | None, label: str) -> str:

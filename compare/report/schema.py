@@ -55,10 +55,14 @@ per-scenario choice of the learned mode, outside every method's timer).
 ``gaps``: for each approximate method measured against a reference (``us_alternating`` against
 the exact per-waypoint optimum ``us_exact``; ``joint_<backend>`` against ``global``) —
 ``reference``, ``compared`` (scenarios with a certified gap), ``waypoints`` (horizons of the
-compared problems: 60 for alternating, ``global_waypoints`` for the MIQP), ``objective_gap``
-and ``objective_gap_rel`` (``{mean, median, p95, max, min}``: objective minus the reference's,
-absolute and relative, where the reference is a proven optimum), ``gap_bound`` (the same five
-of the certified upper bound on the gap: objective minus the reference's lower bound),
+compared problems: 60 for alternating, ``global_waypoints`` for the global back-end),
+``objective_gap`` and ``objective_gap_rel`` (``{mean, median, p95, max, min}``: objective
+minus the reference's, absolute and relative, where the reference is a proven optimum),
+``gap_bound`` (the same five of the certified upper bound on the gap: objective minus the
+reference's lower bound),
+``certificates`` (per candidate set of the reference's certificates, ``"all segments"`` — the
+only one called global — or ``"window ±k"``: ``{count, proven, methods}``, empty for a
+reference without certificates),
 ``waypoint_gap`` (``{mean, max, by_waypoint}``: over all waypoints, and the mean at each
 waypoint t = 1..H; null where the objective is not a sum over waypoints),
 ``differs`` (``{count, rate, waypoints}``: scenarios whose prefix is farther than 1 mm from the
@@ -230,6 +234,16 @@ _GAP = _obj(
         "waypoints": {"type": "array", "items": _INT},
         "objective_gap": _stats("mean", "median", "p95", "max", "min"),
         "gap_bound": _stats("mean", "median", "p95", "max", "min"),
+        "certificates": {
+            "type": "object",
+            "additionalProperties": _obj(
+                {
+                    "count": _INT,
+                    "proven": _INT,
+                    "methods": {"type": "object", "additionalProperties": _INT},
+                }
+            ),
+        },
         "objective_gap_rel": _stats("mean", "median", "p95", "max", "min"),
         "waypoint_gap": {
             "type": ["object", "null"],

@@ -136,6 +136,10 @@ _SUMMARY_COLUMNS = (
     "compared_cte",
     "reference_waypoints",
     "gap_bound",
+    "certificate_set",
+    "certificate_method",
+    "certificate_proven",
+    "certificate_nodes",
 )
 
 
@@ -538,7 +542,22 @@ def _gap_summary(rows: list[dict[str, Any]], n: int) -> dict[str, Any] | None:
             "median": [_f(x) for x in np.median(d, axis=0)] if d.size else [None] * n,
         },
         "not_compared": not_compared,
+        "certificates": _certificate_summary(measured),
     }
+
+
+def _certificate_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per candidate set, how many certificates there are, how many proven, by which method."""
+    out: dict[str, Any] = {}
+    for r in rows:
+        if r["certificate_set"] is None:
+            continue
+        entry = out.setdefault(r["certificate_set"], {"count": 0, "proven": 0, "methods": {}})
+        entry["count"] += 1
+        entry["proven"] += int(bool(r["certificate_proven"]))
+        method = str(r["certificate_method"])
+        entry["methods"][method] = entry["methods"].get(method, 0) + 1
+    return out
 
 
 def _axis_values(values: Iterable[Any]) -> list[float | None]:

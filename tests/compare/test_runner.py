@@ -6,6 +6,7 @@ computation (the methods and metrics called directly, us_core.stitch for the gap
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ from compare import harness as R
 from compare.harness import config, executors
 from compare.methods import get_method, registry
 from compare.metrics import cross_track_error
+from compare.report import write_report
 from compare.scenario import Scenario, save_scenarios
 from compare.synthetic import synthetic_suite
 from tests.tolerances import TOL
@@ -304,12 +306,40 @@ def test_global_certificate_on_a_small_problem(suite: list[Scenario], tmp_path: 
     first, second = rows[suite[0].key], rows[suite[1].key]
     assert second["reference"] == ""  # only the chosen subset is certified
     assert first["reference"] == "global" and first["reference_waypoints"] == 4
-    assert first["reference_status"] in ("optimal", "time_limit"), first["reference_status"]
-    # The heuristic is never below a certified lower bound (up to solver tolerance).
-    assert first["gap_bound"] >= -1e-6 * max(1.0, abs(first["objective"]))
-    if first["reference_status"] == "optimal":
-        assert first["objective_gap"] <= first["gap_bound"] + 1e-6 * max(1.0, first["objective"])
+    assert first["reference_status"] == "optimal", first["reference_status"]
+    # A window is a candidate set of its own, never called global.
+    assert first["certificate_set"] == "window ±1" and first["certificate_proven"]
+    scale = TOL["feasible_abs"] * max(1.0, abs(first["objective"]))
+    # The heuristic is never below a certified lower bound (up to solver tolerance) ...
+    assert first["gap_bound"] >= -scale
+    # ... and the gap to the proven optimum is within the bound.
+    assert -scale <= first["objective_gap"] <= first["gap_bound"] + scale
     assert R.global_indices(10, 4) == {0, 2, 5, 7} and R.global_indices(3, 5) == {0, 1, 2}
+
+
+def test_the_default_certificate_is_global_at_full_size(
+    suite: list[Scenario], tmp_path: Path
+) -> None:
+    # All 60 waypoints over all segments: the only candidate set called global; the report
+    # names it.
+    cfg = _cfg(methods=("joint_osqp", "joint_osqp_mono"), global_limit=1)
+    assert cfg.global_window is None and cfg.global_waypoints == 60
+    R.run(suite[:1], tmp_path, cfg, progress=False)
+    rows = [r for r in _table(tmp_path) if r["reference"] == "global"]
+    assert {r["method"] for r in rows} == {"joint_osqp", "joint_osqp_mono"}
+    for r in rows:
+        assert r["reference_status"] == "optimal", r["reference_status"]
+        assert r["reference_waypoints"] == 60 and r["certificate_set"] == "all segments"
+        assert r["certificate_proven"] and r["certificate_nodes"] >= 1
+        scale = TOL["feasible_abs"] * max(1.0, abs(r["objective"]))
+        assert -scale <= r["objective_gap"] <= r["gap_bound"] + scale
+    write_report(tmp_path)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    certs = summary["gaps"]["joint_osqp"]["certificates"]
+    assert certs == {
+        "all segments": {"count": 1, "proven": 1, "methods": certs["all segments"]["methods"]}
+    }
+    assert "all segments (global): 1 of 1 proven" in (tmp_path / "report.md").read_text()
 
 
 def test_load_scenario_set_formats(suite: list[Scenario], tmp_path: Path) -> None:
