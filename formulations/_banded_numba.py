@@ -161,6 +161,24 @@ def _solve_fixed(ab, ub, inv, q, fixed, value, x, tmp):
 
 
 @numba.njit(cache=True, nogil=True)
+def _buffers(n):
+    """A factor-and-solve loop's buffers: fixed and last fixed sets, the factor, tmp, x."""
+    fixed = np.zeros(n, dtype=np.bool_)
+    last = np.zeros(n, dtype=np.bool_)
+    return fixed, last, np.empty((_BAND + 1, n)), np.empty(n), np.empty(n), np.empty(n)
+
+
+@numba.njit(cache=True, nogil=True)
+def bound_ratio(v, lo, hi, step):
+    """The step α at which v + α·step meets a bound, and which (1 lower, 2 upper, 0 none)."""
+    if step < 0.0:
+        return (v - lo) / -step, 1
+    if step > 0.0:
+        return (hi - v) / step, 2
+    return np.inf, 0
+
+
+@numba.njit(cache=True, nogil=True)
 def _same(a, b):
     for i in range(a.shape[0]):
         if a[i] != b[i]:
@@ -325,15 +343,10 @@ def _primal(ab, q, x, tb, lo, hi, inert, ps, pu, wl, wu, wp, use_working, scale,
     for i in range(m):
         bs[i] = tb[ps[i]]
         bu[i] = tb[pu[i]]
-    fixed = np.zeros(n, dtype=np.bool_)
-    last = np.zeros(n, dtype=np.bool_)
+    fixed, last, ub, inv, tmp, target = _buffers(n)
     value = np.zeros(n)
-    target = np.empty(n)
-    tmp = np.empty(n)
     grad = np.empty(n)
     nu = np.zeros(m)
-    ub = np.empty((_BAND + 1, n))
-    inv = np.empty(n)
     duals = np.zeros(h)
     net = np.empty(h)
     step = np.empty(h)
@@ -383,14 +396,9 @@ def _primal(ab, q, x, tb, lo, hi, inert, ps, pu, wl, wu, wp, use_working, scale,
         for t in range(h):
             if fixed[tb[t]] or grounded[group[t]]:
                 continue
-            if step[t] < 0.0:
-                r = (lo[t] - tau[t]) / step[t]
-                if r < best:
-                    best, kind, which = r, 1, t
-            elif step[t] > 0.0:
-                r = (hi[t] - tau[t]) / step[t]
-                if r < best:
-                    best, kind, which = r, 2, t
+            r, side = bound_ratio(tau[t], lo[t], hi[t], step[t])
+            if r < best:
+                best, kind, which = r, side, t
         for i in range(m):
             # A pair within a group, or between two fixed groups, is implied: it cannot block.
             gs, gu = group[ps[i]], group[pu[i]]
@@ -493,18 +501,13 @@ def _newton(ab, q, x, tb, lo, hi, inert, scale, max_iter, wl, wu):
     j = _objective(ab, q, x, px)
     for i in range(n):
         g[i] = px[i] + q[i]
-    fixed = np.zeros(n, dtype=np.bool_)
-    last = np.zeros(n, dtype=np.bool_)
+    fixed, last, ub, inv, tmp, target = _buffers(n)
     snap = np.zeros(n)
     cur = np.zeros(n)
     cand = np.empty(n)
-    target = np.empty(n)
     step = np.empty(n)
     xn = np.empty(n)
     gn = np.empty(n)
-    tmp = np.empty(n)
-    ub = np.empty((_BAND + 1, n))
-    inv = np.empty(n)
     duals = np.zeros(h)
     factored = False
     kkt = np.inf
@@ -633,13 +636,8 @@ def solve_qp(  # noqa: D103
             # Primal-dual steps seeded by the last solve's duals (its active set first).
             for t in range(h):
                 lam_[t] = 0.0 if inert[t] else duals0[t]
-            fixed = np.zeros(n, dtype=np.bool_)
-            last = np.zeros(n, dtype=np.bool_)
+            fixed, last, ub, inv, tmp, x = _buffers(n)
             value = np.zeros(n)
-            ub = np.empty((_BAND + 1, n))
-            inv = np.empty(n)
-            x = np.empty(n)
-            tmp = np.empty(n)
             factored = False
             for it in range(1, pdas_iter + 1):
                 iters = it

@@ -13,6 +13,8 @@ import math
 import numba
 import numpy as np
 
+from formulations._banded_numba import bound_ratio
+
 
 @numba.njit(cache=True)
 def _least(a: float, b: float, q1: float, q2: float) -> float:
@@ -312,14 +314,9 @@ def active_set(quad, lin, lower, upper, links, start, max_iter):
         for i in range(n):
             if pin[i] != 0:
                 continue
-            if step[i] < 0.0:
-                ratio = (x[i] - lower[i]) / -step[i]
-                if ratio < alpha:
-                    alpha, kind, at = ratio, 1, i
-            elif step[i] > 0.0:
-                ratio = (upper[i] - x[i]) / step[i]
-                if ratio < alpha:
-                    alpha, kind, at = ratio, 2, i
+            ratio, side = bound_ratio(x[i], lower[i], upper[i], step[i])
+            if ratio < alpha:
+                alpha, kind, at = ratio, side, i
         for i in range(n - 1):
             closing = step[i + 1] - step[i]
             if links[i] and head[i + 1] and closing < 0.0:

@@ -67,6 +67,7 @@ from formulations import options as opt
 from formulations import refine as refine_
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
+from formulations.stateful import StatefulSolver
 from us_core import GoalPath, InputError
 from us_core import _kernels as us_kernels
 from us_core.geometry import project
@@ -288,7 +289,7 @@ class BandedSolution:
     primal: bool
 
 
-class BandedJointSolver:
+class BandedJointSolver(StatefulSolver):
     """The joint QP of one horizon by banded active sets, with warm re-solves.
 
     Parameters
@@ -299,6 +300,9 @@ class BandedJointSolver:
         The compiled kernel when numba is available (``"auto"``), or the numpy/scipy path.
     max_iter : int
         Cap on the primal active-set iterations of one solve.
+
+    :meth:`setup` takes ``monotone`` (monotone progress, default False) beside the inputs of
+    :meth:`formulations.stateful.StatefulSolver.setup`.
 
     Examples
     --------
@@ -316,16 +320,7 @@ class BandedJointSolver:
     0.25
     """
 
-    UPDATE_KEYS = (
-        "means",
-        "covariances",
-        "lambdas",
-        "goal",
-        "segments",
-        "smoothness",
-        "anchor",
-        "monotone",
-    )
+    UPDATE_KEYS = (*StatefulSolver.UPDATE_KEYS, "monotone")
 
     def __init__(self, horizon: int, *, kernel: str = "auto", max_iter: int = 500):
         self.horizon = check_integer("horizon", horizon, low=1)
@@ -353,9 +348,6 @@ class BandedJointSolver:
         self.setup_time = 0.0
 
     # -- inputs ---------------------------------------------------------------------------
-    def _check(self, key: str, value: Any) -> Any:
-        return opt.check_update(key, value, self.horizon)
-
     def _anchor_arc(self) -> float | None:
         d = self._data
         if not d["monotone"] or d["anchor"] is None:
@@ -434,36 +426,14 @@ class BandedJointSolver:
         self._duals = self._working = None
 
     # -- the fast path ----------------------------------------------------------------------
-    def setup(
-        self,
-        means: ArrayLike,
-        covariances: ArrayLike,
-        lambdas: ArrayLike,
-        goal: GoalPath,
-        segments: ArrayLike,
-        *,
-        smoothness: float = 0.0,
-        anchor: ArrayLike | None = None,
-        monotone: bool = False,
-        prefix: ArrayLike | None = None,
-        taus: ArrayLike | None = None,
+    def _setup(
+        self, data: dict[str, Any], prefix: ArrayLike | None, taus: ArrayLike | None
     ) -> None:
-        """Take every input; ``prefix`` (world) and ``taus`` start the first solve (μ, ½)."""
-        start = time.perf_counter()
-        given = {
-            "means": means,
-            "covariances": covariances,
-            "lambdas": lambdas,
-            "goal": goal,
-            "segments": segments,
-            "smoothness": smoothness,
-            "anchor": anchor,
-            "monotone": monotone,
-        }
-        self._load({k: self._check(k, v) for k, v in given.items()}, None, None)
+        """:meth:`setup`'s own part: ``monotone`` defaults to False, the start point (μ, ½)."""
+        data.setdefault("monotone", False)
+        self._load(data, None, None)
         if prefix is not None and taus is not None:
             self.warm_start(prefix, taus)
-        self.setup_time = time.perf_counter() - start
 
     def setup_problem(
         self,
@@ -483,7 +453,7 @@ class BandedJointSolver:
             "covariances": (prec[:, 0, 0], 0.5 * (prec[:, 0, 1] + prec[:, 1, 0]), prec[:, 1, 1]),
             "lambdas": problem.lambdas,
             "goal": problem.goal,
-            "segments": self._check("segments", segments),
+            "segments": opt.check_update("segments", segments, self.horizon),
             "smoothness": problem.smoothness,
             "anchor": problem.anchor,
             "monotone": problem.monotone,
@@ -500,15 +470,9 @@ class BandedJointSolver:
         """
         if not self._data:
             raise InputError("update", "call setup() before update()")
-        unknown = sorted(set(changes) - set(self.UPDATE_KEYS))
-        if unknown:
-            raise InputError(
-                "update",
-                f"unknown key(s) {', '.join(unknown)}; valid: {', '.join(self.UPDATE_KEYS)}",
-            )
+        checked = self.checked("update", changes)
         old_origin = self._origin_
         old_inert = None if self._order is None else self._order.inert
-        checked = {k: self._check(k, v) for k, v in changes.items()}
         self._data.update(checked)
         which: set[str] = set()
         if checked.keys() & {"means", "anchor"}:

@@ -40,7 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 import us_core
 from formulations import options as opt
 from formulations import registry
-from formulations.problem import JointProblem
+from formulations.problem import JointProblem, check_anchor, from_stitch
 from formulations.result import JointResult
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
 from us_core.validation import check_bool, check_integer, check_number
@@ -66,40 +66,8 @@ def _anchors(anchors: Any, count: int) -> list[FloatArray | None]:
         if a is None:
             out.append(None)
             continue
-        y0 = us_core.inputs.as_points("anchors", a)
-        if y0.shape[0] != 1:
-            raise InputError("anchors", f"must be one point (2,), got {y0.shape[0]} points", i)
-        out.append(y0[0])
+        out.append(check_anchor("anchors", a, i))
     return out
-
-
-def _problem(
-    trajectory: GaussianTrajectory,
-    goal: GoalPath,
-    params: StitchParams,
-    smoothness: float,
-    anchor: FloatArray | None,
-    stitched: us_core.StitchResult,
-    monotone: bool,
-) -> JointProblem:
-    """The JointProblem that ``prepare`` builds, from an exact stitch already computed."""
-    origin = (anchor if anchor is not None else trajectory.means[0]).copy()
-    return JointProblem(
-        trajectory=trajectory,
-        goal=goal,
-        params=params,
-        smoothness=smoothness,
-        turn_radius=None,
-        anchor=anchor,
-        origin=origin,
-        means=trajectory.means - origin,
-        covariances=trajectory.covariances,
-        precisions=trajectory.precisions,
-        lambdas=stitched.lambdas,
-        stitched=stitched,
-        plugins=(),
-        monotone=monotone,
-    )
 
 
 def solve_joint_batch(
@@ -175,7 +143,18 @@ def solve_joint_batch(
     )
     goal_list = [goals] * count if isinstance(goals, GoalPath) else list(goals)
     problems = [
-        _problem(trajs[i], goal_list[i], params, w, y0s[i], stitched[i], mono) for i in range(count)
+        from_stitch(
+            trajs[i],
+            goal_list[i],
+            params,
+            stitched[i],
+            smoothness=w,
+            turn_radius=None,
+            anchor=y0s[i],
+            plugins=(),
+            monotone=mono,
+        )
+        for i in range(count)
     ]
     prep = (time.perf_counter() - start) / count
 

@@ -96,8 +96,8 @@ import scipy.linalg
 from numpy.typing import NDArray
 
 from formulations.build import objective
+from formulations.monotone import anchor_position, goal_weights, quadratics
 from formulations.problem import JointProblem
-from us_core.geometry import project
 
 __all__ = [
     "ROUNDING",
@@ -190,11 +190,7 @@ class Chain:
         cov = problem.covariances
         prec = problem.precisions
         w = problem.smoothness
-        m00 = 1.0 + lam * cov[:, 0, 0]
-        m11 = 1.0 + lam * cov[:, 1, 1]
-        m01 = 0.5 * lam * (cov[:, 0, 1] + cov[:, 1, 0])
-        scale = lam / (m00 * m11 - m01 * m01)
-        weights = np.stack((scale * m11, -scale * m01, scale * m00), axis=1)
+        weights = goal_weights(lam, cov)
         anchor = problem.anchor_local
         rows, offsets = _second_differences(h, anchor)
         hess = np.zeros((2 * h, 2 * h))
@@ -216,11 +212,8 @@ class Chain:
         gram = 0.5 * (gram + gram.T)
         linear = 2.0 * np.einsum("tij,tj->ti", prec, problem.means) - 2.0 * w * rows.T @ offsets
         first_k, first_tau = 0, 0.0
-        if problem.monotone and problem.anchor is not None:
-            proj = project(goal, problem.anchor)
-            first_k, first_tau = int(proj.segments[0]), float(proj.taus[0])
-            if first_tau >= 1.0 and first_k < goal.num_segments - 1:
-                first_k, first_tau = first_k + 1, 0.0
+        if problem.monotone:
+            first_k, first_tau, _ = anchor_position(goal, problem.anchor)
         out = cls(
             horizon=h,
             num_segments=goal.num_segments,
@@ -317,25 +310,6 @@ def _second_differences(h: int, anchor: FloatArray | None) -> tuple[FloatArray, 
 # -- the per-segment quadratics and the monotone dynamic program ------------------------------
 
 
-def segment_quadratics(
-    chain: Chain, centres: FloatArray, weights: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """(g − c_t)ᵀW_t(g − c_t) on every segment as c0 + c1·τ + c2·τ², shape (H, K) each.
-
-    ``weights`` holds (w00, w01, w11) per waypoint, (H, 3).
-    """
-    w00, w01, w11 = (weights[:, i : i + 1] for i in range(3))
-    dx, dy = chain.vectors[:, 0], chain.vectors[:, 1]
-    ex = chain.starts[None, :, 0] - centres[:, :1]
-    ey = chain.starts[None, :, 1] - centres[:, 1:]
-    wdx = w00 * dx + w01 * dy
-    wdy = w01 * dx + w11 * dy
-    c2 = dx * wdx + dy * wdy
-    c1 = 2.0 * (ex * wdx + ey * wdy)
-    c0 = w00 * ex * ex + 2.0 * w01 * ex * ey + w11 * ey * ey
-    return c0, c1, c2
-
-
 def _clamped_vertex(c1: FloatArray, c2: FloatArray, lo: FloatArray, hi: FloatArray) -> FloatArray:
     """Smallest least point of c1·τ + c2·τ² (c2 ≥ 0) on [lo, hi]."""
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -427,7 +401,9 @@ def monotone_minimum(
     Returns
     -------
     value, segments, taus
-        As :func:`monotone_minimum_np`.
+        The least value and a minimiser (segments non-decreasing, τ non-decreasing within a
+        segment). Exact: V_t(σ) = q_t(σ) + min_{σ' ≤ σ} V_{t−1}(σ') held as pieces of
+        quadratics (nothing sampled), then backtracked.
     """
     kernel = _compiled()
     if kernel is not None:
@@ -471,24 +447,7 @@ def monotone_minimum_np(
     hi: IntArray,
     first: tuple[int, float] = (0, 0.0),
 ) -> tuple[float, IntArray, FloatArray]:
-    """Least Σ_t q_t(σ_t) over σ_1 ≤ … ≤ σ_H with σ_t on the segments lo_t..hi_t (numpy).
-
-    Parameters
-    ----------
-    coefficients : (c0, c1, c2), each (H, K)
-        q_t on segment k is c0 + c1·τ + c2·τ², c2 ≥ 0 (convex).
-    lo, hi : (H,) int
-        Allowed segments, lo and hi non-decreasing and lo ≤ hi (see :meth:`Chain.propagate`).
-    first : (segment, τ)
-        σ_1 ≥ this point (the anchor's projection σ_0); it matters where lo_1 is its segment.
-
-    Returns
-    -------
-    value, segments, taus
-        The least value and a minimiser (segments non-decreasing, τ non-decreasing within a
-        segment). Exact: V_t(σ) = q_t(σ) + min_{σ' ≤ σ} V_{t−1}(σ') held as pieces of
-        quadratics (nothing sampled), then backtracked.
-    """
+    """:func:`monotone_minimum` in numpy (the reference, and the path without numba)."""
     c0, c1, c2 = coefficients
     h = c0.shape[0]
     ks = np.arange(lo[0], hi[0] + 1, dtype=np.int64)
@@ -616,7 +575,7 @@ def node_bound(chain: Chain, yhat: FloatArray, lo: IntArray, hi: IntArray) -> No
     idx = np.arange(h)
     kernel = _compiled()
     if chain.monotone or kernel is None:
-        coef = segment_quadratics(chain, centres, chain.weights)
+        coef = quadratics(chain.weights, centres, chain.starts, chain.vectors)
         c0, c1, c2 = coef
     if chain.monotone:
         least, segments, taus = monotone_minimum(
@@ -919,7 +878,7 @@ def _reassign(
     if chain.monotone:
         lam = chain.lambdas
         weights = np.stack((lam, np.zeros_like(lam), lam), axis=1)
-        coef = segment_quadratics(chain, prefix, weights)
+        coef = quadratics(weights, prefix, chain.starts, chain.vectors)
         _, segments, taus = monotone_minimum(coef, lo, hi, (chain.first_segment, chain.first_tau))
         return segments, taus
     kernel = _compiled()

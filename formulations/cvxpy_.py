@@ -365,12 +365,7 @@ class CvxpyJointSolver:
 
         Only the parameter groups whose inputs changed are recomputed and assigned.
         """
-        unknown = sorted(set(changes) - set(self.UPDATE_KEYS))
-        if unknown:
-            raise InputError(
-                "update",
-                f"unknown key(s) {', '.join(unknown)}; valid: {', '.join(self.UPDATE_KEYS)}",
-            )
+        opt.check_keys("update", changes, self.UPDATE_KEYS)
         self._values.update(changes)
         v = self._values
         missing = [k for k in ("means", "covariances", "lambdas", "goal", "segments") if k not in v]

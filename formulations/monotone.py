@@ -149,15 +149,29 @@ def _least(p: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     return v, c0 + v * (c1 + c2 * v), dlo
 
 
-def _quadratics(
-    w00: FloatArray,
-    w01: FloatArray,
-    w11: FloatArray,
-    centres: FloatArray,
-    starts: FloatArray,
-    vectors: FloatArray,
+def goal_weights(lambdas: FloatArray, covariances: FloatArray) -> FloatArray:
+    """W_t = (Σ_t + I/λ_t)⁻¹ = λ_t(I + λ_tΣ_t)⁻¹ as rows (w00, w01, w11), (H, 3); 0 for λ_t = 0.
+
+    (I + λΣ)⁻¹ in closed form, times λ.
+    """
+    lam = lambdas
+    cov = covariances
+    m00 = 1.0 + lam * cov[:, 0, 0]
+    m11 = 1.0 + lam * cov[:, 1, 1]
+    m01 = 0.5 * lam * (cov[:, 0, 1] + cov[:, 1, 0])
+    scale = lam / (m00 * m11 - m01 * m01)
+    return np.stack((scale * m11, -scale * m01, scale * m00), axis=1)
+
+
+def quadratics(
+    weights: FloatArray, centres: FloatArray, starts: FloatArray, vectors: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """c0, c1, c2 (H, K) of (a_k + τd_k − c_t)ᵀW_t(a_k + τd_k − c_t) for W_t given by (H, 1)."""
+    """c0, c1, c2 (H, K) of (a_k + τd_k − c_t)ᵀW_t(a_k + τd_k − c_t), W_t as rows of ``weights``.
+
+    ``weights`` (H, 3) holds (w00, w01, w11) per waypoint (:func:`goal_weights`), ``starts``
+    and ``vectors`` (K, 2) the segments' a_k and d_k in the frame of the centres c_t (H, 2).
+    """
+    w00, w01, w11 = (weights[:, i : i + 1] for i in range(3))
     dx, dy = vectors.T  # (K,)
     ex = starts[:, 0] - centres[:, :1]  # (H, K)
     ey = starts[:, 1] - centres[:, 1:]
@@ -175,16 +189,9 @@ def segment_quadratics(problem: JointProblem) -> tuple[FloatArray, FloatArray, F
     h_t(a_k + τd_k) = c0[t, k] + c1[t, k]·τ + c2[t, k]·τ² with W_t = λ_t(I + λ_tΣ_t)⁻¹; all
     zero where λ_t = 0.
     """
-    lam = problem.lambdas[:, None]
-    cov = problem.covariances
-    # (I + λΣ)⁻¹ in closed form, times λ, as the components w00, w01, w11 (H, 1).
-    m00 = 1.0 + lam * cov[:, 0, :1]
-    m11 = 1.0 + lam * cov[:, 1, 1:]
-    m01 = 0.5 * lam * (cov[:, 0, 1:] + cov[:, 1, :1])
-    scale = lam / (m00 * m11 - m01 * m01)
-    w00, w01, w11 = scale * m11, -scale * m01, scale * m00
+    weights = goal_weights(problem.lambdas, problem.covariances)
     starts = problem.goal.starts - problem.origin
-    return _quadratics(w00, w01, w11, problem.means, starts, problem.goal.vectors)
+    return quadratics(weights, problem.means, starts, problem.goal.vectors)
 
 
 def _prefix_min(seg: IntArray, p: FloatArray) -> tuple[IntArray, FloatArray, FloatArray]:
@@ -416,9 +423,9 @@ def ordered_projection(
     reassignment of the joint program under monotone progress: the current goal points are
     one monotone choice, so the least one never raises J. ``prefix`` in world coordinates.
     """
-    lam = np.asarray(lambdas, dtype=float)[:, None]
-    zero = np.zeros_like(lam)
-    coef = _quadratics(lam, zero, lam, np.asarray(prefix, dtype=float), goal.starts, goal.vectors)
+    lam = np.asarray(lambdas, dtype=float)
+    weights = np.stack((lam, np.zeros_like(lam), lam), axis=1)
+    coef = quadratics(weights, np.asarray(prefix, dtype=float), goal.starts, goal.vectors)
     return dynamic_program(goal, np.stack(coef, axis=1), anchor)
 
 
@@ -481,14 +488,8 @@ def monotone_exact(
 
     Parameters
     ----------
-    trajectory : GaussianTrajectory
-    goal : GoalPath
-    polygons : array_like (H, V, 2), optional
-        Footprints for the compatibility scores (as ``us_core.stitch``).
-    shape : ActorShape, optional
-        A rectangle footprint instead of ``polygons``.
-    params : StitchParams, optional
-        The paper's parameters (λ_t schedule); the paper's defaults when omitted.
+    trajectory, goal, polygons, shape, params
+        As :func:`formulations.solve_joint`.
     anchor : (2,), optional
         y_0: the goal points start at or after σ(Π_G(y_0)).
 

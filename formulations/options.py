@@ -9,7 +9,7 @@ module adds only the ones that take a parameter (a bound, a list of valid string
 from __future__ import annotations
 
 import functools
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,6 +23,7 @@ __all__ = [
     "COMMON",
     "OSQP_QP",
     "Option",
+    "check_keys",
     "check_update",
     "integer",
     "non_negative",
@@ -94,6 +95,13 @@ def parse(backend: str, given: Mapping[str, Any], spec: Mapping[str, Option]) ->
             )
         out[name] = full[name].check(name, value)
     return out
+
+
+def check_keys(name: str, given: Mapping[str, Any], valid: Sequence[str]) -> None:
+    """An InputError naming ``name`` when ``given`` has keys outside ``valid`` (listed)."""
+    unknown = sorted(set(given) - set(valid))
+    if unknown:
+        raise InputError(name, f"unknown key(s) {', '.join(unknown)}; valid: {', '.join(valid)}")
 
 
 def check_update(key: str, value: Any, h: int) -> Any:

@@ -47,6 +47,7 @@ from formulations import refine as refine_
 from formulations.monotone import anchor_position
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
+from formulations.stateful import StatefulSolver
 from us_core import GoalPath, InputError
 from us_core.validation import check_bool, check_integer
 
@@ -152,7 +153,7 @@ def _rows(horizon: int, monotone: bool) -> sp.csc_matrix:
     return a
 
 
-class OsqpJointSolver:
+class OsqpJointSolver(StatefulSolver):
     """The joint QP of one horizon, set up once and re-solved with warm starts.
 
     Parameters
@@ -182,8 +183,6 @@ class OsqpJointSolver:
     >>> round(float(s.solve().prefix[0, 1]), 6)
     0.25
     """
-
-    UPDATE_KEYS = ("means", "covariances", "lambdas", "goal", "segments", "smoothness", "anchor")
 
     def __init__(
         self, horizon: int, *, refine: bool = True, monotone: bool = False, **settings: Any
@@ -218,9 +217,6 @@ class OsqpJointSolver:
         self.setup_time = 0.0
 
     # -- inputs ---------------------------------------------------------------------------
-    def _check(self, key: str, value: Any) -> Any:
-        return opt.check_update(key, value, self.horizon)
-
     def _full_matrix(self) -> _FullMatrix:
         if self._full is None:
             raise InputError("solve", "call setup() first")
@@ -269,37 +265,16 @@ class OsqpJointSolver:
         return lo, up
 
     # -- the fast path ----------------------------------------------------------------------
-    def setup(
-        self,
-        means: ArrayLike,
-        covariances: ArrayLike,
-        lambdas: ArrayLike,
-        goal: GoalPath,
-        segments: ArrayLike,
-        *,
-        smoothness: float = 0.0,
-        anchor: ArrayLike | None = None,
-        prefix: ArrayLike | None = None,
-        taus: ArrayLike | None = None,
+    def _setup(
+        self, data: dict[str, Any], prefix: ArrayLike | None, taus: ArrayLike | None
     ) -> None:
         """Build every term and set OSQP up (the one factorisation of the pattern).
 
-        ``prefix`` (world coordinates) and ``taus`` are the first reference point (default
-        y = μ, τ = ½). Give a good one: OSQP scales the cost by the size of q at setup, i.e.
-        by the gradient at the reference, and a reference far from the optimum slows every
-        later solve.
+        ``prefix`` and ``taus`` are the first reference point: give a good one. OSQP scales
+        the cost by the size of q at setup, i.e. by the gradient at the reference, and a
+        reference far from the optimum slows every later solve.
         """
-        start = time.perf_counter()
-        given = {
-            "means": means,
-            "covariances": covariances,
-            "lambdas": lambdas,
-            "goal": goal,
-            "segments": segments,
-            "smoothness": smoothness,
-            "anchor": anchor,
-        }
-        self._data = {k: self._check(k, v) for k, v in given.items()}
+        self._data = data
         none = np.zeros(0, np.int64)
         empty = build.Term("", none, none, np.zeros(0), np.zeros(0), 0.0)
         self._terms = [empty, empty, empty]
@@ -327,7 +302,6 @@ class OsqpJointSolver:
         self._solver.setup(self._pattern.matrix(self._px), qd, rows, lo, up, **self.settings)
         self._p_dirty = False
         self._ref_dirty = False
-        self.setup_time = time.perf_counter() - start
 
     def update(self, **changes: Any) -> None:
         """Change inputs; the QP data is rebuilt for the changed terms only.
@@ -338,13 +312,7 @@ class OsqpJointSolver:
         """
         if self._solver is None or self._pattern is None:
             raise InputError("update", "call setup() before update()")
-        unknown = sorted(set(changes) - set(self.UPDATE_KEYS))
-        if unknown:
-            raise InputError(
-                "update",
-                f"unknown key(s) {', '.join(unknown)}; valid: {', '.join(self.UPDATE_KEYS)}",
-            )
-        checked = {k: self._check(k, v) for k, v in changes.items()}
+        checked = self.checked("update", changes)
         merged = {**self._data, **checked}
         order, anchor_at = self._order, self._anchor_at
         if self.monotone and changes.keys() & {"segments", "goal", "anchor"}:

@@ -29,7 +29,7 @@ from us_core.validation import check_bool, check_number, check_positive
 if TYPE_CHECKING:
     from formulations.monotone import MonotoneSolution
 
-__all__ = ["Assignment", "JointProblem", "prepare"]
+__all__ = ["Assignment", "JointProblem", "check_anchor", "from_stitch", "prepare"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -199,6 +199,14 @@ class JointProblem:
         )
 
 
+def check_anchor(name: str, value: ArrayLike, index: int | None = None) -> FloatArray:
+    """y_0 as a finite point (2,); an InputError naming ``name`` (and the actor) otherwise."""
+    y0 = us_core.inputs.as_points(name, value)
+    if y0.shape[0] != 1:
+        raise InputError(name, f"must be one point (2,), got {y0.shape[0]} points", index)
+    return y0[0]
+
+
 def prepare(
     trajectory: GaussianTrajectory,
     goal: GoalPath,
@@ -226,10 +234,7 @@ def prepare(
     radius = None if turn_radius is None else check_positive("turn_radius", turn_radius)
     y0 = None
     if anchor is not None:
-        y0 = us_core.inputs.as_points("anchor", anchor)
-        if y0.shape[0] != 1:
-            raise InputError("anchor", f"must be one point (2,), got {y0.shape[0]} points")
-        y0 = y0[0]
+        y0 = check_anchor("anchor", anchor)
     if not isinstance(trajectory, GaussianTrajectory):
         raise InputError(
             "trajectory", f"must be a GaussianTrajectory, got {type(trajectory).__name__}"
@@ -240,20 +245,46 @@ def prepare(
     stitched = us_core.stitch(
         trajectory, goal, polygons, shape=shape, params=params, method="exact"
     )
-    origin = (y0 if y0 is not None else trajectory.means[0]).copy()
+    return from_stitch(
+        trajectory,
+        goal,
+        params,
+        stitched,
+        smoothness=w,
+        turn_radius=radius,
+        anchor=y0,
+        plugins=tuple(plugins),
+        monotone=ordered,
+    )
+
+
+def from_stitch(
+    trajectory: GaussianTrajectory,
+    goal: GoalPath,
+    params: StitchParams,
+    stitched: us_core.StitchResult,
+    *,
+    smoothness: float,
+    turn_radius: float | None,
+    anchor: FloatArray | None,
+    plugins: tuple[Callable[..., Any], ...],
+    monotone: bool,
+) -> JointProblem:
+    """The :class:`JointProblem` of checked inputs and their exact stitch (the local frame)."""
+    origin = (anchor if anchor is not None else trajectory.means[0]).copy()
     return JointProblem(
         trajectory=trajectory,
         goal=goal,
         params=params,
-        smoothness=w,
-        turn_radius=radius,
-        anchor=y0,
+        smoothness=smoothness,
+        turn_radius=turn_radius,
+        anchor=anchor,
         origin=origin,
         means=trajectory.means - origin,
         covariances=trajectory.covariances,
         precisions=trajectory.precisions,
         lambdas=stitched.lambdas,
         stitched=stitched,
-        plugins=tuple(plugins),
-        monotone=ordered,
+        plugins=plugins,
+        monotone=monotone,
     )
