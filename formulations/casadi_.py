@@ -25,8 +25,8 @@ and ``stats()`` of its last call, so threads never share one (:mod:`formulations
   the bounds are not relaxed (:func:`is_fine`, :func:`turn_scales`).
 - **Monotone progress**: the order rows τ_t − τ_{t+1} join the QP's and the NLP's constraints,
   with bounds per assignment (:func:`formulations.build.order_bounds`); the QP's polish is
-  :func:`formulations.refine.refine_ordered`, and τ's a solver met only to its tolerance are
-  put in order exactly.
+  :meth:`formulations.refine.BandedKKT.refine_ordered`, and τ's a solver met only to its
+  tolerance are put in order exactly.
 """
 
 from __future__ import annotations
@@ -324,7 +324,7 @@ def _qp_round(qp: _QPData, fn: ca.Function, use_refine: bool) -> reassign.SolveF
             if order is None:
                 ref_out = qp.kkt.refine(px, q, x)
             else:
-                ref_out = refine_.refine_ordered(qp.pattern, px, q, x, order)
+                ref_out = qp.kkt.refine_ordered(px, q, x, order)
             polished = ref_out.ok
             if ref_out.ok:
                 x, status, message = ref_out.x, Status.OPTIMAL, ""

@@ -22,8 +22,8 @@ Accuracy, three measures that the facts of CONTRACT §3 need (the tests show the
 
 Under monotone progress (``monotone=True``) the constraint matrix also holds the order rows of
 :func:`formulations.build.order_bounds` (their bounds follow the segments and the anchor), the
-polish is :func:`formulations.refine.refine_ordered`, and a solution the polish cannot verify
-has its τ's put in order exactly (:meth:`formulations.build.Order.project`).
+polish is :meth:`formulations.refine.BandedKKT.refine_ordered`, and a solution the polish cannot
+verify has its τ's put in order exactly (:meth:`formulations.build.Order.project`).
 
 J is never taken from OSQP: it is recomputed from the returned arrays.
 """
@@ -386,8 +386,7 @@ class OsqpJointSolver(StatefulSolver):
         order = self._order
         if self.refine and self._kkt is not None and np.isfinite(x).all():
             if order is not None:
-                assert self._pattern is not None
-                out = refine_.refine_ordered(self._pattern, self._px, self._q, x, order)
+                out = self._kkt.refine_ordered(self._px, self._q, x, order)
             else:
                 y = np.asarray(res.y, dtype=float) if res.y is not None else None
                 out = self._kkt.refine(self._px, self._q, x, duals=y)

@@ -31,15 +31,16 @@ The variables are reordered per waypoint (y_tx, y_ty, τ_t), which makes P bande
 with smoothness); the system is solved with LAPACK's banded Cholesky, whose factor is kept
 for a re-solve with the same P and active set.
 
-Under monotone progress the inequalities also include τ_t ≤ τ_{t+1} on one segment;
-:func:`refine_ordered` is the primal active-set method for them, with the τ's that active rows
-tie together solved as one unknown (see there).
+Under monotone progress the inequalities of :class:`formulations.build.Order` (the order rows
+τ_t ≤ τ_{t+1} on one segment and the anchor's bound) are the same computation:
+:meth:`BandedKKT.refine_ordered` turns them into bounds and pairs for :meth:`BandedKKT.refine`
+(the polish of the ``osqp`` and ``casadi`` back-ends; ``banded`` builds its pairs itself).
 """
 
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -348,6 +349,56 @@ class BandedKKT:
         if out[1]:
             out = self._with_order(out, ab0, qb, inert, scale, cap, lo, hi, pr)
         return self._refined(out, it)
+
+    def refine_ordered(
+        self,
+        data: FloatArray,
+        q: FloatArray,
+        x0: FloatArray,
+        order: build.Order,
+        *,
+        max_iter: int | None = None,
+    ) -> Refined:
+        """:meth:`refine` under the monotone order of an assignment, from the guess ``x0``.
+
+        The rows τ_t ≤ τ_{t+1} where k_t = k_{t+1} become pairs between the τ's that enter J
+        (λ_t > 0): consecutive ones on one run of a segment. A bound passes along a run
+        (τ_t ≥ τ_{t−1} ≥ its bound), so each τ gets the largest lower bound of its run so far.
+        τ's that do not enter J are set at the end to the least value their order allows.
+        ``max_iter`` caps the active-set steps (default 8H).
+
+        Parameters
+        ----------
+        data : (nnz,)
+            P's CSC data (upper triangle, the pattern's order).
+        q, x0 : (n,)
+            Linear part and a solver's solution, original order.
+        order : build.Order
+            The monotone order of the assignment.
+        max_iter : int, optional
+            Cap on the active-set iterations (default 8H).
+        """
+        h = self.h
+        inert = self.banded(data)[_BAND, self.tau_b] <= _INERT
+        lower = order.tau_lower.copy()
+        for t in range(1, h):
+            if order.same[t - 1]:
+                lower[t] = max(lower[t], lower[t - 1])
+        live = np.flatnonzero(~inert)
+        run = np.concatenate(([0], np.cumsum(~order.same)))
+        joined = run[live[1:]] == run[live[:-1]]
+        pairs = np.stack((live[:-1][joined], live[1:][joined]), axis=1).astype(np.int64)
+        out = self.refine(
+            data, q, x0, lower=lower, upper=order.tau_upper, pairs=pairs, primal_iter=max_iter
+        )
+        if not out.ok or not inert.any():
+            return out
+        x = out.x.copy()
+        tau = x[2 * h :]
+        for t in np.flatnonzero(inert).tolist():
+            low = float(order.tau_lower[t])
+            tau[t] = max(low, tau[t - 1]) if t > 0 and order.same[t - 1] else low
+        return replace(out, x=x)
 
     def _with_order(
         self,
@@ -721,349 +772,3 @@ def _working_at(
 def banded_kkt(horizon: int) -> BandedKKT:
     """A new :class:`BandedKKT` for a horizon, on the cached layout of its pattern."""
     return BandedKKT(layout(horizon))
-
-
-# Ordered polish: τ's closer than this to each other or to a bound start in the working set.
-_SNAP = 1e-7
-# A step moves a constraint's row by less than this: the constraint does not block it.
-_STEP_EPS = 1e-14
-# Reduced systems up to this bandwidth use the banded Cholesky, wider ones a sparse LU.
-_MAX_BAND = 24
-
-
-@dataclass(frozen=True, eq=False)
-class SymmetricLayout:
-    """P with both triangles as COO triplets (original order) from the pattern's data.
-
-    ``take`` picks the pattern's data for each triplet; read-only, shared per horizon.
-    """
-
-    n: int
-    rows: IntArray
-    cols: IntArray
-    take: IntArray
-
-
-@functools.lru_cache(maxsize=16)
-def symmetric_layout(horizon: int) -> SymmetricLayout:
-    """The :class:`SymmetricLayout` of :func:`formulations.build.pattern` (cached)."""
-    pattern = build.pattern(horizon)
-    n = pattern.n
-    cols = np.repeat(np.arange(n), np.diff(pattern.indptr))
-    rows = pattern.indices
-    idx = np.arange(rows.size)
-    off = rows != cols
-    out = SymmetricLayout(
-        n,
-        np.concatenate((rows, cols[off])).astype(np.int64),
-        np.concatenate((cols, rows[off])).astype(np.int64),
-        np.concatenate((idx, idx[off])).astype(np.int64),
-    )
-    _read_only(out.rows, out.cols, out.take)
-    return out
-
-
-class _Chains:
-    """The live τ's of one ordered QP and the structure of their constraints.
-
-    Live τ's (those entering J) in waypoint order r = 0..m−1; ``pairable[r]``: the row
-    τ_r ≤ τ_{r+1} exists (same segment). A bound passes along a run (τ_t ≥ τ_{t−1} ≥ its
-    bound), so each live τ gets the largest lower bound of its run so far.
-    """
-
-    def __init__(self, h: int, diag_tau: FloatArray, order: build.Order):
-        self.h = h
-        self.inert = diag_tau <= _INERT
-        self.live = np.flatnonzero(~self.inert)
-        self.same = order.same
-        self.lower_all = order.tau_lower
-        lower = order.tau_lower.copy()
-        for t in range(1, h):
-            if order.same[t - 1]:
-                lower[t] = max(lower[t], lower[t - 1])
-        run = np.concatenate(([0], np.cumsum(~order.same)))
-        live = self.live
-        self.lo = lower[live]
-        self.up = order.tau_upper[live]
-        self.pairable = (
-            run[live[1:]] == run[live[:-1]] if live.size > 1 else np.zeros(0, dtype=bool)
-        )
-
-    def feasible(self, tau: FloatArray) -> FloatArray:
-        """τ (live) clipped into the bounds and made non-decreasing along each run."""
-        t = np.clip(tau, self.lo, self.up)
-        for r in range(1, t.shape[0]):
-            if self.pairable[r - 1] and t[r] < t[r - 1]:
-                t[r] = t[r - 1]
-        return t
-
-    def fill_inert(self, tau_all: FloatArray) -> FloatArray:
-        """τ of every waypoint: an inert one at the least value its order allows."""
-        out = tau_all.copy()
-        for t in np.flatnonzero(self.inert):
-            low = self.lower_all[t]
-            out[t] = max(low, out[t - 1]) if t > 0 and self.same[t - 1] else low
-        return out
-
-
-class _WorkingSet:
-    """Links (active rows) between live neighbours and at most one bound per group.
-
-    Groups are the runs of live τ's joined by links; ``bound[r]`` is −1 (lower) or +1 (upper)
-    at the one member whose bound is held, 0 elsewhere.
-    """
-
-    def __init__(self, chains: _Chains, link: NDArray[np.bool_], bound: IntArray):
-        self.c = chains
-        self.link = link
-        self.bound = bound
-
-    def groups(self) -> tuple[IntArray, IntArray]:
-        """Group of each live τ and the first member of each group."""
-        m = self.bound.shape[0]
-        start = np.ones(m, dtype=bool)
-        start[1:] = ~self.link
-        return np.cumsum(start) - 1, np.flatnonzero(start)
-
-    def values(self, group: IntArray, first: IntArray) -> FloatArray:
-        """The held value of each group (NaN for a free group)."""
-        c = self.c
-        held = np.full(first.shape[0], np.nan)
-        at = np.flatnonzero(self.bound)
-        held[group[at]] = np.where(self.bound[at] > 0, c.up[at], c.lo[at])
-        return held
-
-    def snap(self, tau: FloatArray) -> None:
-        """Give every group one value exactly: its held bound, else its members' mean."""
-        group, first = self.groups()
-        held = self.values(group, first)
-        size = np.bincount(group, minlength=first.shape[0])
-        mean = np.bincount(group, weights=tau, minlength=first.shape[0]) / size
-        tau[:] = np.where(np.isnan(held), mean, held)[group]
-
-
-def refine_ordered(
-    pattern: build.Pattern,
-    data: FloatArray,
-    q: FloatArray,
-    x0: FloatArray,
-    order: build.Order,
-    *,
-    max_iter: int | None = None,
-) -> Refined:
-    """Exact minimiser of ½xᵀPx + qᵀx under monotone progress, from the guess ``x0``.
-
-    The constraints are those of :class:`formulations.build.Order`: lo_t ≤ τ_t ≤ 1 and
-    τ_t ≤ τ_{t+1} where k_t = k_{t+1}. The primal active-set method (Nocedal & Wright,
-    Alg. 16.3) keeps a working set in which the active order rows join consecutive τ's into
-    groups, each group free (one shared value) or held at one bound. A step solves the
-    equality-constrained QP with the τ's of a free group replaced by one variable (banded
-    Cholesky in the per-waypoint order, a sparse LU when a long free group widens the band),
-    moves as far as the inactive constraints allow and adds the one that blocks, or checks
-    the multipliers, which follow from the gradient by partial sums along a group, and drops
-    the most negative. It starts from ``x0`` made feasible, with the rows and bounds it meets
-    to 1e-7 in the working set. τ's that do not enter J (λ_t = 0) are left out and set at the
-    end to the least value their order allows.
-
-    Parameters
-    ----------
-    pattern : build.Pattern
-        The pattern of P (:func:`formulations.build.pattern`).
-    data : (nnz,)
-        P's CSC data (upper triangle, the pattern's order).
-    q, x0 : (n,)
-        Linear part and a solver's solution, original order.
-    order : build.Order
-        The monotone order of the assignment.
-    max_iter : int, optional
-        Active-set steps (default 8H).
-    """
-    n = pattern.n
-    h = n // 3
-    lay = symmetric_layout(h)
-    vals = data[lay.take]
-    tau_ix = build.tau_index(h)
-    diag = np.zeros(n)
-    on_diag = lay.rows == lay.cols
-    diag[lay.rows[on_diag]] = vals[on_diag]
-    chains = _Chains(h, diag[tau_ix], order)
-    cols_live = tau_ix[chains.live]
-    scale = max(1.0, float(np.abs(q).max(initial=0.0)), float(np.abs(data).max(initial=0.0)))
-    x = np.asarray(x0, dtype=float).copy()
-    tau = chains.feasible(x[cols_live])
-    ws = _WorkingSet(chains, chains.pairable & (np.diff(tau) <= _SNAP), np.zeros(tau.size, int))
-    _initial_bounds(ws, tau)
-    x[cols_live] = tau
-    limit = 8 * h if max_iter is None else max_iter
-    kkt = np.inf
-    for it in range(1, limit + 1):
-        target = _equality_qp(lay, vals, q, x, cols_live, ws)
-        if target is None:
-            return Refined(x, False, it, np.inf)
-        step = target - x
-        blocked = _blocking(ws, x[cols_live], step[cols_live])
-        if blocked is not None:
-            alpha, kind, at = blocked
-            x = x + alpha * step
-            if kind == 2:
-                ws.link[at] = True
-            else:
-                ws.bound[at] = kind
-            tau = x[cols_live]
-            ws.snap(tau)
-            x[cols_live] = tau
-            continue
-        x = target
-        grad = np.bincount(lay.rows, weights=vals * x[lay.cols], minlength=n) + q
-        mult, kinds, places = _multipliers(ws, grad[cols_live])
-        kkt = max(float(-mult.min(initial=0.0)) / scale, 0.0)
-        if kkt <= _KKT_TOL:
-            out = x.copy()
-            tau_all = out[tau_ix]
-            tau_all[chains.live] = np.clip(out[cols_live], chains.lo, chains.up)
-            out[tau_ix] = chains.fill_inert(tau_all)
-            return Refined(out, True, it, kkt)
-        j = int(np.argmin(mult))
-        if kinds[j] == 2:
-            ws.link[places[j]] = False
-        else:
-            ws.bound[places[j]] = 0
-    return Refined(x, False, limit, kkt)
-
-
-def _initial_bounds(ws: _WorkingSet, tau: FloatArray) -> None:
-    """Hold a bound in each group whose mean is within the snap of it; snap the values."""
-    c = ws.c
-    if not tau.size:
-        return
-    group, first = ws.groups()
-    size = np.bincount(group)
-    mean = np.bincount(group, weights=tau) / size
-    low = np.maximum.reduceat(c.lo, first)
-    high = np.minimum.reduceat(c.up, first)
-    at_low = mean - low <= _SNAP
-    at_high = ~at_low & (high - mean <= _SNAP)
-    # The lower bound held at the member with the largest one, the upper at the last member.
-    last = np.r_[first[1:], tau.size] - 1
-    for g in np.flatnonzero(at_low):
-        mem = np.arange(first[g], last[g] + 1)
-        ws.bound[mem[int(np.argmax(c.lo[mem]))]] = -1
-    ws.bound[last[at_high]] = 1
-    tau[:] = np.clip(mean, low, high)[group]
-    ws.snap(tau)
-
-
-def _blocking(ws: _WorkingSet, tau: FloatArray, tp: FloatArray) -> tuple[float, int, int] | None:
-    """The first constraint outside the working set that the step meets: (α, kind, place).
-
-    kind: +1 upper bound, −1 lower bound (place: the member), 2 a row (place: its first τ).
-    None when the full step stays feasible.
-    """
-    c = ws.c
-    free = ws.bound == 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r_up = np.where(free & (tp > _STEP_EPS), (c.up - tau) / tp, np.inf)
-        r_lo = np.where(free & (tp < -_STEP_EPS), (tau - c.lo) / -tp, np.inf)
-        dp = tp[:-1] - tp[1:]
-        rows = c.pairable & ~ws.link & (dp > _STEP_EPS)
-        r_row = np.where(rows, (tau[1:] - tau[:-1]) / dp, np.inf)
-    best: tuple[float, int, int] | None = None
-    for kind, ratios in ((1, r_up), (-1, r_lo), (2, r_row)):
-        if ratios.size:
-            j = int(np.argmin(ratios))
-            if ratios[j] < 1.0 and (best is None or ratios[j] < best[0]):
-                best = (float(max(ratios[j], 0.0)), kind, j)
-    return best
-
-
-def _equality_qp(
-    lay: SymmetricLayout,
-    vals: FloatArray,
-    q: FloatArray,
-    x: FloatArray,
-    cols_live: IntArray,
-    ws: _WorkingSet,
-) -> FloatArray | None:
-    """Minimiser with the working set held as equalities (None if the system is singular).
-
-    Unknowns in the per-waypoint order y_tx, y_ty, then a free group's one τ at its first
-    member; held τ's (and inert ones, at their current value) move to the right-hand side.
-    """
-    n = lay.n
-    h = n // 3
-    group, first = ws.groups()
-    held = ws.values(group, first)
-    t_live = cols_live - 2 * h
-    own = np.zeros(h, dtype=bool)  # waypoint t carries a free group's unknown
-    free_first = first[np.isnan(held)]
-    own[t_live[free_first]] = True
-    width = 2 + own
-    offset = np.concatenate(([0], np.cumsum(width)))
-    nz = int(offset[-1])
-    slot = np.full(n, -1, dtype=np.int64)
-    slot[0 : 2 * h : 2] = offset[:-1]
-    slot[1 : 2 * h : 2] = offset[:-1] + 1
-    gslot = np.full(first.shape[0], -1, dtype=np.int64)
-    gslot[np.isnan(held)] = offset[t_live[free_first]] + 2
-    slot[cols_live] = gslot[group]
-    x_fixed = x.copy()
-    x_fixed[: 2 * h] = 0.0
-    member_held = held[group]
-    x_fixed[cols_live] = np.where(np.isnan(member_held), 0.0, member_held)
-    si, sj = slot[lay.rows], slot[lay.cols]
-    keep = (si >= 0) & (sj >= 0)
-    # Right-hand side −(q + P x_fixed), gathered by slot.
-    px = np.bincount(lay.rows, weights=vals * x_fixed[lay.cols], minlength=n) + q
-    mapped = slot >= 0
-    rhs = -np.bincount(slot[mapped], weights=px[mapped], minlength=nz)
-    ri, rj, rv = si[keep], sj[keep], vals[keep]
-    band = int(np.abs(ri - rj).max(initial=0))
-    if band <= _MAX_BAND:
-        upper = ri <= rj
-        flat = (band + ri[upper] - rj[upper]) * nz + rj[upper]
-        ab = np.bincount(flat, weights=rv[upper], minlength=(band + 1) * nz).reshape(band + 1, nz)
-        factor, info = _PBTRF(ab, lower=0)
-        if info != 0:
-            return None
-        sol, info = _PBTRS(factor, rhs, lower=0)
-        if info != 0:
-            return None
-    else:
-        reduced = scipy.sparse.csc_matrix((rv, (ri, rj)), shape=(nz, nz))
-        try:
-            sol = scipy.sparse.linalg.splu(reduced, permc_spec="MMD_AT_PLUS_A").solve(rhs)
-        except RuntimeError:  # exactly singular
-            return None
-    sol = np.asarray(sol)
-    if not np.isfinite(sol).all():
-        return None
-    out = x_fixed
-    out[mapped] = sol[slot[mapped]]
-    return out
-
-
-def _multipliers(ws: _WorkingSet, grad: FloatArray) -> tuple[FloatArray, IntArray, IntArray]:
-    """Multipliers (≥ 0 at an optimum) of the working set, their kinds and places.
-
-    Stationarity along a group joined by rows τ_r − τ_{r+1} ≤ 0: a row's multiplier is minus
-    the partial sum S_r of the gradient over the group up to τ_r, left of the group's held
-    bound (or everywhere in a free group), and total − S_r right of it; an upper bound's is
-    minus the group's total, a lower bound's the total.
-    """
-    group, first = ws.groups()
-    m = grad.shape[0]
-    csum = np.cumsum(grad)
-    before = np.concatenate(([0.0], csum))[first]
-    partial = csum - before[group]
-    total = np.bincount(group, weights=grad, minlength=first.shape[0])
-    at = np.flatnonzero(ws.bound)
-    bpos = np.full(first.shape[0], m, dtype=np.int64)
-    bpos[group[at]] = at
-    rows = np.flatnonzero(ws.link)
-    g = group[rows]
-    row_mult = np.where(rows < bpos[g], -partial[rows], total[g] - partial[rows])
-    bound_mult = np.where(ws.bound[at] > 0, -total[group[at]], total[group[at]])
-    mult = np.concatenate((row_mult, bound_mult))
-    kinds = np.concatenate((np.full(rows.size, 2), ws.bound[at])).astype(np.int64)
-    places = np.concatenate((rows, at)).astype(np.int64)
-    return mult, kinds, places

@@ -193,7 +193,7 @@ def test_ordered_refine_reaches_the_optimum(kind: str, w: float, start: str) -> 
         x0 = np.concatenate((np.zeros(2 * h), np.linspace(1, 0, h)))
     else:
         x0 = np.linalg.solve(qp.full_hessian().toarray(), -qp.q)  # ignores every constraint
-    out = refine.refine_ordered(build.pattern(h), qp.P.data, qp.q, x0, order)
+    out = refine.banded_kkt(h).refine_ordered(qp.P.data, qp.q, x0, order)
     assert out.ok, out
     tau = out.x[2 * h :]
     assert order.violation(tau) == 0.0
@@ -214,7 +214,7 @@ def test_the_order_binds_in_these_qps() -> None:
         pattern, qp, order = _ordered_qp(kind, 2, 2.0)
         h = qp.horizon
         x0 = np.zeros(pattern.n)
-        ordered = refine.refine_ordered(build.pattern(h), qp.P.data, qp.q, x0, order)
+        ordered = refine.banded_kkt(h).refine_ordered(qp.P.data, qp.q, x0, order)
         boxed = refine.BandedKKT(pattern).refine(qp.P.data, qp.q, x0)
         assert ordered.ok and boxed.ok
         assert qp.objective(ordered.x) >= qp.objective(boxed.x) * (1 - TOL["reference_rel"])
@@ -226,7 +226,7 @@ def test_ordered_refine_with_inert_taus() -> None:
     # τ's with λ_t = 0 do not enter J: they are left out and set to the least value in order.
     pattern, qp, order = _ordered_qp("u_turn", 1, w=1.0, lam_zero=True)
     h = qp.horizon
-    out = refine.refine_ordered(build.pattern(h), qp.P.data, qp.q, np.zeros(pattern.n), order)
+    out = refine.banded_kkt(h).refine_ordered(qp.P.data, qp.q, np.zeros(pattern.n), order)
     assert out.ok
     tau = out.x[2 * h :]
     assert order.violation(tau) == 0.0
@@ -243,7 +243,7 @@ def test_ordered_refine_reports_failure_rather_than_guess() -> None:
     pattern, qp, order = _ordered_qp("random", 3, w=5.0)
     h = qp.horizon
     x0 = np.concatenate((np.zeros(2 * h), np.linspace(1, 0, h)))
-    out = refine.refine_ordered(build.pattern(h), qp.P.data, qp.q, x0, order, max_iter=1)
-    full = refine.refine_ordered(build.pattern(h), qp.P.data, qp.q, x0, order)
+    out = refine.banded_kkt(h).refine_ordered(qp.P.data, qp.q, x0, order, max_iter=1)
+    full = refine.banded_kkt(h).refine_ordered(qp.P.data, qp.q, x0, order)
     assert full.ok and full.iterations > 1  # one step is not enough from there ...
     assert not out.ok and out.iterations == 1  # ... and the capped run says so
