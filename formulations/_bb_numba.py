@@ -1,6 +1,6 @@
-"""Compiled twin of the monotone dynamic program of :mod:`formulations.branch_bound`.
+"""Compiled twin of the monotone dynamic program of :mod:`formulations.bb_bound`.
 
-The same recursion and the same arithmetic as :func:`formulations.branch_bound.monotone_minimum`
+The same recursion and the same arithmetic as :func:`formulations.bb_bound.monotone_minimum`
 (the numpy version, which stays the reference and the fallback), in scalar loops: one stage is
 a pass over the pieces of the previous one, so the program costs O(H·pieces) with no numpy
 call per stage. Importing this module raises ImportError when numba is missing.
@@ -167,7 +167,7 @@ def monotone_dp(c0, c1, c2, lo, hi, first_seg, first_tau):
 
 @numba.njit(cache=True)
 def active_set(quad, lin, lower, upper, links, start, max_iter):
-    """The primal active-set QP of :func:`formulations.branch_bound._active_set`, compiled.
+    """The primal active-set QP of :func:`formulations.bb_local._active_set`, compiled.
 
     The same working set (runs of linked variables, free or pinned at one bound), the same
     steps, multipliers and ratio test, in scalar loops. Returns (x, iterations).

@@ -112,6 +112,27 @@ class Refined:
     error: str = ""
 
 
+@dataclass(frozen=True, eq=False)
+class _Box:
+    """One :meth:`BandedKKT.refine` call's data in the banded order.
+
+    P's band, q, the τ's that do not enter J, the scale of the KKT test, the iteration cap and
+    the τ bounds.
+    """
+
+    ab0: FloatArray
+    qb: FloatArray
+    inert: NDArray[np.bool_]
+    scale: float
+    cap: int
+    lo: FloatArray
+    hi: FloatArray
+
+    def fields(self) -> tuple[Any, ...]:
+        """(ab0, qb, inert, scale, cap, lo, hi)."""
+        return self.ab0, self.qb, self.inert, self.scale, self.cap, self.lo, self.hi
+
+
 #: The primal method's outcome: x (banded order), ok, iterations, kkt, duals, working, error.
 _Primal = tuple[FloatArray, bool, int, float, FloatArray, Working, str]
 
@@ -303,8 +324,9 @@ class BandedKKT:
         pinned = (lo >= hi) & ~inert
         scale = max(1.0, float(np.abs(qb).max()), float(np.abs(data).max(initial=0.0)))
         cap = 8 * h if primal_iter is None else primal_iter
+        box = _Box(ab0, qb, inert, scale, cap, lo, hi)
         if pr.shape[0] and working is not None and working.pairs.shape == (pr.shape[0],):
-            out = self._primal(ab0, qb, xb, inert, scale, cap, lo, hi, pr, working)
+            out = self._primal(box, xb, pr, working)
             return self._refined(out, 0)
         it = 0
         if duals is not None and duals.shape == tau.shape and np.isfinite(duals).all():
@@ -331,9 +353,7 @@ class BandedKKT:
                     xb[tb] = np.clip(tau, lo, hi)
                     work = Working(lower_set, upper_set, np.zeros(pr.shape[0], dtype=bool))
                     done = (xb, True, it, kkt, lam, work, "")
-                    return self._refined(
-                        self._with_order(done, ab0, qb, inert, scale, cap, lo, hi, pr), 0
-                    )
+                    return self._refined(self._with_order(done, box, pr), 0)
             xb = np.empty(self.n)
             xb[pos] = x0
         # Projected Newton from the guess: it frees and fixes many bounds per step, where the
@@ -343,11 +363,11 @@ class BandedKKT:
             # With order pairs, the primal method from the guess made feasible: its working set
             # (the bounds and ties there) is the best start; the bounds-only optimum breaks
             # the pairs by whole runs, which it then has to re-tie one by one.
-            out = self._primal(ab0, qb, xb, inert, scale, cap, lo, hi, pr, None)
+            out = self._primal(box, xb, pr, None)
             return self._refined(out, it)
-        out = self._newton(ab0, qb, xb, inert, scale, cap, lo, hi)
+        out = self._newton(box, xb)
         if out[1]:
-            out = self._with_order(out, ab0, qb, inert, scale, cap, lo, hi, pr)
+            out = self._with_order(out, box, pr)
         return self._refined(out, it)
 
     def refine_ordered(
@@ -400,39 +420,18 @@ class BandedKKT:
             tau[t] = max(low, tau[t - 1]) if t > 0 and order.same[t - 1] else low
         return replace(out, x=x)
 
-    def _with_order(
-        self,
-        out: _Primal,
-        ab0: FloatArray,
-        qb: FloatArray,
-        inert: NDArray[np.bool_],
-        scale: float,
-        cap: int,
-        lo: FloatArray,
-        hi: FloatArray,
-        pairs: IntArray,
-    ) -> _Primal:
+    def _with_order(self, out: _Primal, box: _Box, pairs: IntArray) -> _Primal:
         """The bounds-only optimum ``out`` if it keeps every pair, else the primal method."""
         xb = out[0]
         tau = xb[self.tau_b]
         if not pairs.shape[0] or (tau[pairs[:, 1]] - tau[pairs[:, 0]]).min() >= -_ON:
             # Feasible with the pairs: it is the optimum with them (their multipliers are 0).
             return out
-        more = self._primal(ab0, qb, xb, inert, scale, cap, lo, hi, pairs, None)
+        more = self._primal(box, xb, pairs, None)
         x, ok, extra, kkt, duals, work, error = more
         return x, ok, out[2] + extra, kkt, duals, work, error
 
-    def _newton(
-        self,
-        ab0: FloatArray,
-        qb: FloatArray,
-        xb: FloatArray,
-        inert: NDArray[np.bool_],
-        scale: float,
-        max_iter: int,
-        lo: FloatArray,
-        hi: FloatArray,
-    ) -> _Primal:
+    def _newton(self, box: _Box, xb: FloatArray) -> _Primal:
         """Projected Newton on the τ bounds (Bertsekas 1982), ended by an exact KKT check.
 
         Each step: the ε-binding set B (τ within ε of a bound with the gradient pushing out,
@@ -442,6 +441,7 @@ class BandedKKT:
         (the same factor) and returned when it satisfies KKT: the optimum, exact to rounding.
         The iterates stay feasible, so a capped run returns a feasible point.
         """
+        ab0, qb, inert, scale, max_iter, lo, hi = box.fields()
         tb = self.tau_b
         h = self.h
         pinned = (lo >= hi) & ~inert
@@ -502,22 +502,13 @@ class BandedKKT:
         return Refined(x[self.pos], ok, before + extra, kkt, duals, work, error)
 
     def _primal(
-        self,
-        ab0: FloatArray,
-        qb: FloatArray,
-        xb: FloatArray,
-        inert: NDArray[np.bool_],
-        scale: float,
-        max_iter: int,
-        lo: FloatArray,
-        hi: FloatArray,
-        pairs: IntArray,
-        working: Working | None,
+        self, box: _Box, xb: FloatArray, pairs: IntArray, working: Working | None
     ) -> _Primal:
         """Primal active-set method (Nocedal & Wright, Alg. 16.3) on the bounds and pairs.
 
         Returns (x banded, ok, iterations, kkt, duals, working, error).
         """
+        ab0, qb, inert, scale, max_iter, lo, hi = box.fields()
         tb = self.tau_b
         s_ix, u_ix = pairs[:, 0], pairs[:, 1]
         x = xb.copy()

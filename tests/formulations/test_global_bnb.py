@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 import us_core
 from benchmarks.scenes import KINDS, make_scene
-from formulations import Status, branch_bound, global_
+from formulations import Status, bb_bound, bb_local, branch_bound, global_
 from formulations import options as opt
 from formulations.monotone import solve_monotone
 from formulations.problem import JointProblem, prepare
@@ -185,7 +185,7 @@ def test_the_tangent_bound_is_below_every_feasible_point(kind: str, monotone: bo
         if monotone:
             seg = np.maximum(seg, chain.first_segment)
             tau = np.maximum.accumulate(np.where(np.diff(seg, prepend=-1) == 0, tau, 0.0))
-            tau = branch_bound._ordered(chain, seg, tau)
+            tau = bb_local._ordered(chain, seg, tau)
         y = p.means + rng.normal(0, 1.0, p.means.shape)
         j = p.local_objective(y, p.goal_points_local(seg, tau))
         assert bound <= j * (1 + TOL["bound_rel"])
@@ -224,8 +224,8 @@ def test_the_active_set_qp_equals_clarabel() -> None:
         for i in range(n - 1):
             if links[i] and start[i + 1] < start[i]:
                 start[i + 1] = start[i]
-        x, _ = branch_bound._active_set(quad, lin, lower, np.ones(n), links, start)
-        x_np, _ = branch_bound._active_set_np(quad, lin, lower, np.ones(n), links, start, 500)
+        x, _ = bb_local._active_set(quad, lin, lower, np.ones(n), links, start)
+        x_np, _ = bb_local._active_set_np(quad, lin, lower, np.ones(n), links, start, 500)
         assert np.allclose(x, x_np, rtol=0, atol=1e-9), trial  # the compiled twin
         v = cp.Variable(n)
         cons = [v >= lower, v <= 1] + [v[i] <= v[i + 1] for i in range(n - 1) if links[i]]
@@ -431,18 +431,18 @@ def test_the_compiled_kernels_equal_the_numpy_path(
         hi = np.maximum(lo, np.sort(rng.integers(k // 2, k, p.horizon)))
         lo, hi = chain.propagate(lo, hi)
         cases.append((p.means + rng.normal(0, 2.0, p.means.shape), lo, hi))
-    if branch_bound._compiled() is None:
+    if bb_bound.kernels() is None:
         pytest.skip("numba is not installed")
 
     def run() -> list[Any]:
         out = []
         for yhat, lo, hi in cases:
             b = branch_bound.node_bound(chain, yhat, lo, hi)
-            out.append((b.value, b.segments, b.taus, branch_bound._reassign(chain, yhat, lo, hi)))
+            out.append((b.value, b.segments, b.taus, bb_local._reassign(chain, yhat, lo, hi)))
         return out
 
     compiled = run()
-    monkeypatch.setattr(branch_bound, "_KERNELS", None)
+    monkeypatch.setattr(bb_bound, "_KERNELS", None)
     reference = run()
     for (v1, s1, t1, (r1, q1)), (v2, s2, t2, (r2, q2)) in zip(compiled, reference, strict=True):
         assert v1 == pytest.approx(v2, rel=TOL["twin_rel"], abs=TOL["twin_rel"])
