@@ -308,14 +308,13 @@ class BandedJointSolver(StatefulSolver):
     --------
     >>> import numpy as np
     >>> from us_core import GoalPath
-    >>> h = 5
-    >>> means = np.c_[np.arange(1.0, h + 1), np.full(h, 1.0)]
-    >>> s = BandedJointSolver(h)
-    >>> s.setup(means, np.tile(np.eye(2), (h, 1, 1)), np.ones(h), GoalPath([[0, 0], [10, 0]]),
-    ...         np.zeros(h, int))
+    >>> s = BandedJointSolver(5)
+    >>> means = np.c_[np.arange(1.0, 6.0), np.ones(5)]  # y = 1 beside the goal y = 0
+    >>> s.setup(means, np.tile(np.eye(2), (5, 1, 1)), np.ones(5), GoalPath([[0, 0], [10, 0]]),
+    ...         np.zeros(5, int))
     >>> round(float(s.solve().prefix[0, 1]), 12)  # (1·1 + 1·0) / (1 + 1)
     0.5
-    >>> s.update(lambdas=np.full(h, 3.0))
+    >>> s.update(lambdas=np.full(5, 3.0))
     >>> round(float(s.solve().prefix[0, 1]), 12)
     0.25
     """

@@ -385,18 +385,9 @@ class BandedKKT:
         (λ_t > 0): consecutive ones on one run of a segment. A bound passes along a run
         (τ_t ≥ τ_{t−1} ≥ its bound), so each τ gets the largest lower bound of its run so far.
         τ's that do not enter J are set at the end to the least value their order allows.
-        ``max_iter`` caps the active-set steps (default 8H).
-
-        Parameters
-        ----------
-        data : (nnz,)
-            P's CSC data (upper triangle, the pattern's order).
-        q, x0 : (n,)
-            Linear part and a solver's solution, original order.
-        order : build.Order
-            The monotone order of the assignment.
-        max_iter : int, optional
-            Cap on the active-set iterations (default 8H).
+        ``data``, ``q`` and ``x0`` as :meth:`refine`; ``order`` the monotone order of the
+        assignment (:func:`formulations.build.order_bounds`); ``max_iter`` caps the active-set
+        steps (default 8H).
         """
         h = self.h
         inert = self.banded(data)[_BAND, self.tau_b] <= _INERT
