@@ -1,6 +1,6 @@
-"""Compiled twin of the monotone dynamic program of :mod:`formulations.branch_bound`.
+"""Compiled twin of the monotone dynamic program of :mod:`formulations.bb_bound`.
 
-The same recursion and the same arithmetic as :func:`formulations.branch_bound.monotone_minimum`
+The same recursion and the same arithmetic as :func:`formulations.bb_bound.monotone_minimum`
 (the numpy version, which stays the reference and the fallback), in scalar loops: one stage is
 a pass over the pieces of the previous one, so the program costs O(H·pieces) with no numpy
 call per stage. Importing this module raises ImportError when numba is missing.
@@ -12,6 +12,8 @@ import math
 
 import numba
 import numpy as np
+
+from formulations._banded_numba import bound_ratio
 
 
 @numba.njit(cache=True)
@@ -165,7 +167,7 @@ def monotone_dp(c0, c1, c2, lo, hi, first_seg, first_tau):
 
 @numba.njit(cache=True)
 def active_set(quad, lin, lower, upper, links, start, max_iter):
-    """The primal active-set QP of :func:`formulations.branch_bound._active_set`, compiled.
+    """The primal active-set QP of :func:`formulations.bb_local._active_set`, compiled.
 
     The same working set (runs of linked variables, free or pinned at one bound), the same
     steps, multipliers and ratio test, in scalar loops. Returns (x, iterations).
@@ -312,14 +314,9 @@ def active_set(quad, lin, lower, upper, links, start, max_iter):
         for i in range(n):
             if pin[i] != 0:
                 continue
-            if step[i] < 0.0:
-                ratio = (x[i] - lower[i]) / -step[i]
-                if ratio < alpha:
-                    alpha, kind, at = ratio, 1, i
-            elif step[i] > 0.0:
-                ratio = (upper[i] - x[i]) / step[i]
-                if ratio < alpha:
-                    alpha, kind, at = ratio, 2, i
+            ratio, side = bound_ratio(x[i], lower[i], upper[i], step[i])
+            if ratio < alpha:
+                alpha, kind, at = ratio, side, i
         for i in range(n - 1):
             closing = step[i + 1] - step[i]
             if links[i] and head[i + 1] and closing < 0.0:
