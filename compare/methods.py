@@ -59,7 +59,6 @@ Examples
 
 from __future__ import annotations
 
-import inspect
 import math
 import time
 from collections.abc import Callable, Mapping
@@ -102,7 +101,6 @@ __all__ = [
     "joint_methods",
     "joint_turn_radius",
     "method_names",
-    "monotone_supported",
     "registry",
 ]
 
@@ -697,11 +695,6 @@ JOINT_PROGRAMS: dict[str, JointProgram] = {
 }
 
 
-def monotone_supported() -> bool:
-    """Whether :func:`formulations.solve_joint` takes ``monotone`` (the ``_mono`` programs)."""
-    return "monotone" in inspect.signature(formulations.solve_joint).parameters
-
-
 def handles_turn_radius(backend: str) -> bool:
     """Whether a joint back-end imposes a turn radius (its registry ``nlp`` flag).
 
@@ -711,13 +704,12 @@ def handles_turn_radius(backend: str) -> bool:
     return spec is not None and bool(spec.nlp)
 
 
-def joint_turn_radius(state: Prepared, backend: str | None = None) -> float | None:
+def joint_turn_radius(state: Prepared) -> float | None:
     """Turn radius R [m] of a joint method's solve (None: no limit).
 
     The ``turn_radius`` option where given (None in it is no limit), else the actor's minimum
-    turn radius for a program with a turn radius (:attr:`JointProgram.turn_radius`), else none.
-    ``backend`` is not used (the method's program, found by ``state.method``, decides); it is
-    accepted for callers that pass it.
+    turn radius for a program with a turn radius (:attr:`JointProgram.turn_radius`), else none;
+    the method's program is found by ``state.method``.
     """
     if "turn_radius" in state.options:
         radius = state.options["turn_radius"]
@@ -731,7 +723,6 @@ def _joint(program: JointProgram) -> SolveFunction:
         trajectory = _trajectory_of(state)
         smoothness = float(state.options.get("smoothness", JOINT_SMOOTHNESS))
         turn_radius = joint_turn_radius(state)
-        monotone: dict[str, Any] = {"monotone": True} if program.monotone else {}
         res = formulations.solve_joint(
             trajectory,
             state.goal,
@@ -741,7 +732,7 @@ def _joint(program: JointProgram) -> SolveFunction:
             turn_radius=turn_radius,
             anchor=state.position,
             backend=program.backend,
-            **monotone,
+            monotone=program.monotone,
         )
         status = str(res.status.value)
         path = np.asarray(res.path, dtype=np.float64)
@@ -774,12 +765,10 @@ def _joint(program: JointProgram) -> SolveFunction:
 def joint_methods() -> dict[str, Method]:
     """The joint methods of :data:`JOINT_PROGRAMS` that can run here.
 
-    A program is left out when its back-end is not installed, when it asks for a turn radius
-    and the back-end cannot impose one, or when it asks for monotone progress and
-    :func:`formulations.solve_joint` has no ``monotone`` (:func:`monotone_supported`).
+    A program is left out when its back-end is not installed, or when it asks for a turn
+    radius and the back-end cannot impose one.
     """
     installed = set(formulations.available_backends())
-    monotone = monotone_supported()
     return {
         name: Method(
             name,
@@ -793,7 +782,6 @@ def joint_methods() -> dict[str, Method]:
         for name, p in JOINT_PROGRAMS.items()
         if p.backend in installed
         and (not p.turn_radius or handles_turn_radius(p.backend))
-        and (not p.monotone or monotone)
     }
 
 

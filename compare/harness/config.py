@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from compare.methods import JOINT_PROGRAMS, Method, monotone_supported, registry
+from compare.methods import JOINT_PROGRAMS, Method, registry
 from compare.methods import handles_turn_radius as backend_handles_turn_radius
 from compare.metrics import HORIZONS
 from us_core import StitchParams
@@ -240,14 +240,10 @@ class RunConfig:
                 program = JOINT_PROGRAMS.get(name)
                 if program is not None:
                     installed = [n for n in available if n in JOINT_PROGRAMS]
-                    why = (
-                        "formulations.solve_joint has no monotone progress here"
-                        if program.monotone and not monotone_supported()
-                        else f"back-end {program.backend!r} is not installed or not usable here"
-                    )
                     raise InputError(
                         "methods",
-                        f"{name}: {why}; installed joint methods: {', '.join(installed) or 'none'}",
+                        f"{name}: back-end {program.backend!r} is not installed or not usable "
+                        f"here; installed joint methods: {', '.join(installed) or 'none'}",
                     )
                 raise InputError("methods", f"unknown {name!r}; available: {', '.join(available)}")
             if name not in out:

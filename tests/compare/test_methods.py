@@ -315,7 +315,6 @@ def _fake_formulations(
     status: _Status,
     path: np.ndarray | None = None,
     *,
-    monotone: bool = False,
     violation: float = 0.0,
 ) -> types.ModuleType:
     mod = types.ModuleType("formulations")
@@ -330,14 +329,11 @@ def _fake_formulations(
             raise RuntimeError("solver exploded")
         return _Result(path, 12.5, status, 7, violation=violation)
 
-    def solve_joint(trajectory, goal, **kwargs):
-        return solve(trajectory, goal, **kwargs)
-
-    def solve_joint_monotone(trajectory, goal, *, monotone=False, **kwargs):
+    def solve_joint(trajectory, goal, *, monotone=False, **kwargs):
         return solve(trajectory, goal, monotone=monotone, **kwargs)
 
     mod.available_backends = available_backends  # type: ignore[attr-defined]
-    mod.solve_joint = solve_joint_monotone if monotone else solve_joint  # type: ignore[attr-defined]
+    mod.solve_joint = solve_joint  # type: ignore[attr-defined]
     mod.registry = formulations.registry  # type: ignore[attr-defined]
     mod.calls = calls  # type: ignore[attr-defined]
     return mod
@@ -379,16 +375,12 @@ def test_joint_programs_say_what_they_solve() -> None:
     )
 
 
-def test_monotone_programs_only_where_solve_joint_has_monotone(
+def test_monotone_programs_ask_solve_joint_for_monotone(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    plain = _fake_formulations(_Status.OK, _left_turn())
-    monkeypatch.setattr(M, "formulations", plain)
-    assert not M.monotone_supported()
-    assert "joint_osqp_mono" not in M.method_names()
-    mono = _fake_formulations(_Status.OK, _left_turn(), monotone=True)
+    mono = _fake_formulations(_Status.OK, _left_turn())
     monkeypatch.setattr(M, "formulations", mono)
-    assert M.monotone_supported() and "joint_osqp_mono" in M.method_names()
+    assert "joint_osqp_mono" in M.method_names()
     # casadi is not installed in the fake: its programs are not registered.
     assert "joint_casadi_mono_r" not in M.method_names()
     M.get_method("joint_osqp_mono")(_scenario(1))
