@@ -142,7 +142,7 @@ CACHES = (
     ),
     (
         "predictor interpolation",
-        "compare.predictors.knn",
+        "compare.predictors.knn_modes",
         "lru_cache of the kinematic prior's spline weights per (dt, horizon): used when the "
         "short-term trajectories are predicted, before any method runs",
     ),

@@ -8,6 +8,8 @@
   interface;
 - :mod:`compare.predictors.knn`: :class:`KnnPredictor`, nearest-neighbour retrieval among the
   training windows, modes by clustering, covariances calibrated on held-out windows;
+  its features in :mod:`~compare.predictors.knn_features`, its modes and calibration in
+  :mod:`~compare.predictors.knn_modes`;
 - :mod:`compare.predictors.windows`: window identities, the leakage guard and the splits;
 - :mod:`compare.predictors.evaluate`: accuracy and calibration per horizon;
 - :mod:`compare.predictors.attach`: a run's modes from a chosen predictor (a name, a file), the
