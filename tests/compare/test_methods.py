@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 import formulations
+from compare import method_base
 from compare import methods as M
 from compare.scenario import ActorHistory, LaneGraph, Modes, Scenario
 from us_core import GoalPath, stitch
@@ -144,13 +145,14 @@ def test_the_mode_is_chosen_once_per_scenario_and_never_cached(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     calls: list[int] = []
-    real = M.choose_mode
+    real = method_base.choose_mode
 
     def counting(*args: Any, **kwargs: Any) -> int:
         calls.append(1)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(M, "choose_mode", counting)
+    # The mode choice lives with the method type (compare.method_base).
+    monkeypatch.setattr(method_base, "choose_mode", counting)
     s = _scenario(1)
     choice = M.choose_scenario_mode(s)
     assert (choice.mode, choice.how, len(calls)) == (1, "dtw", 1) and choice.time_ns > 0
