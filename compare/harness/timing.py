@@ -130,7 +130,7 @@ CACHES = (
     ),
     (
         "lane index",
-        "compare.lanes",
+        "compare.goal_paths",
         "the lane graph's segment index per LaneGraph (weak references): used when goal "
         "paths are built, never inside a timed call",
     ),
