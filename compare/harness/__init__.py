@@ -11,7 +11,9 @@ in the rest of :mod:`compare`, the report that reads a run in :mod:`compare.repo
 - :mod:`~compare.harness.ablation`: the parameter grids, one row per cell;
 - :mod:`~compare.harness.store`: the schemas, the parts, the manifest, resuming, gathering;
 - :mod:`~compare.harness.executors`: this process, a local process pool, or Dask;
-- :mod:`~compare.harness.run`: scenario sets, chunks of work and :func:`run`.
+- :mod:`~compare.harness.data`: scenario sets (the suite, real data, saved or exported windows);
+- :mod:`~compare.harness.chunks`: chunks of work, what is left to run, one chunk in any process;
+- :mod:`~compare.harness.run`: :func:`run`, the chunks executed and streamed to the store.
 """
 
 from compare.harness.config import AblationGrid, RunConfig

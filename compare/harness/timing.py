@@ -75,6 +75,7 @@ __all__ = [
     "number",
     "scenario_cte",
     "time_chunk",
+    "with_goal",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -343,7 +344,8 @@ def _load() -> float | None:
         return None
 
 
-def _with_goal(s: Scenario, cfg: RunConfig) -> Scenario:
+def with_goal(s: Scenario, cfg: RunConfig) -> Scenario:
+    """The scenario with the goal of ``cfg.goal_choice`` (itself when it has that one)."""
     if s.goal_choice == cfg.goal_choice:
         return s
     return assign_goals(s, cfg.goal_choice, params=cfg.params)  # type: ignore[arg-type]
@@ -414,7 +416,7 @@ def time_chunk(task: LatencyTask) -> LatencyResult:
         warnings.simplefilter("ignore")
         for original, names in task.items:
             try:
-                s = _with_goal(original, task.config)
+                s = with_goal(original, task.config)
             except Exception as e:
                 text = f"goal choice: {message(e)}"[:500]
                 rows += [{"key": original.key, "method": n, "latency_error": text} for n in names]
