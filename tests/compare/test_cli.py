@@ -161,6 +161,42 @@ def test_stitch_parameters_reach_the_run(
     assert (params["c"], params["sample_distance"], params["decay_distance"]) == (2.5, 0.5, 8.0)
 
 
+def test_latency_options_reach_the_run(capsys: pytest.CaptureFixture[str], tmp_path: Path) -> None:
+    argv = ["run", *SMALL, "--latency-limit", "2", "--no-latency-fresh", "-o", str(tmp_path)]
+    assert cli.main(argv) == 0
+    settings = json.loads((tmp_path / "run.json").read_text())["config"]
+    assert (settings["latency_limit"], settings["latency_fresh"]) == (2, False)
+    latency = json.loads((tmp_path / "latency.json").read_text())
+    assert latency["scenarios"] == 2 and latency["fresh_process"] is False
+    # The other way round: every scenario of the three, in a process of its own.
+    out = tmp_path / "fresh"
+    argv = ["run", *SMALL, "--latency-limit", "9", "--latency-fresh", "-o", str(out)]
+    assert cli.main(argv) == 0
+    assert json.loads((out / "run.json").read_text())["config"]["latency_fresh"] is True
+    latency = json.loads((out / "latency.json").read_text())
+    assert latency["scenarios"] == 3 and latency["fresh_process"] is True
+    capsys.readouterr()
+    _one_line_error(capsys, ["run", "--latency-limit", "-1"], "'--latency-limit': -1 is not in")
+    _one_line_error(capsys, ["run", "--latency-limit", "many"], "'--latency-limit': 'many' is not")
+    _one_line_error(capsys, ["run", "--latency-fresh=no"], "'--latency-fresh' does not take a")
+
+
+def test_run_defaults_are_the_run_configs() -> None:
+    params = {p.name: p for p in _commands()["run"].params}
+    defaults = config.RunConfig()
+    for name in (
+        "repeats",
+        "warmup",
+        "latency_budget",
+        "latency_limit",
+        "latency_fresh",
+        "gaps",
+        "global_limit",
+        "chunk_size",
+    ):
+        assert params[name].default == getattr(defaults, name), name
+
+
 def test_run_on_real_data(
     capsys: pytest.CaptureFixture[str], tmp_path: Path, shared_data: Path
 ) -> None:
