@@ -35,11 +35,26 @@ from collections.abc import Sequence
 
 import click
 
-from compare.cli_commands import COMMANDS
+from compare.cli_commands import (  # the command functions, re-exported
+    COMMANDS,
+    export_command,
+    list_command,
+    report_command,
+    run_command,
+    train_command,
+)
 from compare.cli_options import PROG
 from us_core.errors import InputError, StitchError
 
-__all__ = ["cli", "main"]
+__all__ = [
+    "cli",
+    "export_command",
+    "list_command",
+    "main",
+    "report_command",
+    "run_command",
+    "train_command",
+]
 
 
 def _fail(message: str) -> None:
