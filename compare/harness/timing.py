@@ -75,6 +75,7 @@ __all__ = [
     "number",
     "scenario_cte",
     "time_chunk",
+    "with_goal",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -130,7 +131,7 @@ CACHES = (
     ),
     (
         "lane index",
-        "compare.lanes",
+        "compare.goal_paths",
         "the lane graph's segment index per LaneGraph (weak references): used when goal "
         "paths are built, never inside a timed call",
     ),
@@ -142,7 +143,7 @@ CACHES = (
     ),
     (
         "predictor interpolation",
-        "compare.predictors.knn",
+        "compare.predictors.knn_modes",
         "lru_cache of the kinematic prior's spline weights per (dt, horizon): used when the "
         "short-term trajectories are predicted, before any method runs",
     ),
@@ -343,7 +344,8 @@ def _load() -> float | None:
         return None
 
 
-def _with_goal(s: Scenario, cfg: RunConfig) -> Scenario:
+def with_goal(s: Scenario, cfg: RunConfig) -> Scenario:
+    """The scenario with the goal of ``cfg.goal_choice`` (itself when it has that one)."""
     if s.goal_choice == cfg.goal_choice:
         return s
     return assign_goals(s, cfg.goal_choice, params=cfg.params)  # type: ignore[arg-type]
@@ -414,7 +416,7 @@ def time_chunk(task: LatencyTask) -> LatencyResult:
         warnings.simplefilter("ignore")
         for original, names in task.items:
             try:
-                s = _with_goal(original, task.config)
+                s = with_goal(original, task.config)
             except Exception as e:
                 text = f"goal choice: {message(e)}"[:500]
                 rows += [{"key": original.key, "method": n, "latency_error": text} for n in names]
