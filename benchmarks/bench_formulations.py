@@ -632,8 +632,7 @@ def certificate_problems(source: str, limit: int | None = None) -> list[tuple[st
     Each scenario is prepared as the ``joint_osqp`` method of :mod:`compare.methods` prepares it
     (the learned mode closest to the goal, the actor's footprint, its position as the anchor).
     """
-    from compare.runner import load_scenario_set
-
+    from compare.harness import load_scenario_set
     from compare.methods import get_method
 
     scenarios = load_scenario_set(None if source == "suite" else AV2_DATA, limit=limit).scenarios
