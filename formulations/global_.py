@@ -74,7 +74,7 @@ from numpy.typing import NDArray
 
 from formulations import branch_bound as bb
 from formulations import options as opt
-from formulations import reassign
+from formulations import reassign, registry
 from formulations.problem import JointProblem
 from formulations.result import (
     GLOBAL,
@@ -175,7 +175,7 @@ def _heuristic_result(problem: JointProblem, options: dict[str, Any], solver: st
     if solver == "bnb":
         try:
             from formulations import osqp_
-        except ImportError:  # osqp missing: the cvxpy heuristic (global needs cvxpy anyway)
+        except ImportError:  # osqp missing (the registry requires it): cvxpy's heuristic
             pass
         else:
             return osqp_.solve(problem, opt.parse("osqp", rounds, osqp_.OPTIONS))
@@ -196,10 +196,30 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
         raise InputError(
             "plugins", "branch and bound takes no plug-ins; use solver='scip' (or 'auto')"
         )
+    if solver == "scip":
+        _check_scip(problem)
     heuristic = _heuristic_result(problem, options, solver)
     if solver == "scip":
         return _solve_scip(problem, options, heuristic, start)
     return _solve_bnb(problem, options, heuristic, start)
+
+
+#: The packages of ``solver="scip"`` (the registry's ``requires`` are those of the default path,
+#: branch and bound, whose heuristic is ``osqp``'s).
+SCIP_REQUIRES = ("cvxpy", "pyscipopt")
+
+
+def _check_scip(problem: JointProblem) -> None:
+    """A clear error naming the missing packages when SCIP is asked for and not installed."""
+    missing = [p for p in SCIP_REQUIRES if not registry._package_available(p)]
+    if missing:
+        why = "plug-ins need solver 'scip'" if problem.plugins else "solver 'scip'"
+        raise registry.BackendUnavailableError(
+            "global",
+            f"{why}: package {', '.join(missing)} not installed (pip install "
+            f"{' '.join(missing)}); solver 'bnb' (the default without plug-ins) needs neither",
+            registry.available_backends(),
+        )
 
 
 # -- branch and bound -----------------------------------------------------------------------------

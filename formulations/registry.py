@@ -100,7 +100,7 @@ BACKENDS: dict[str, Backend] = {
     "global": Backend(
         name="global",
         module="formulations.global_",
-        requires=("cvxpy", "pyscipopt"),
+        requires=("osqp",),  # solver="scip": global_.SCIP_REQUIRES
         integer=True,
         plugins=True,
         monotone=True,

@@ -8,7 +8,13 @@ import numpy as np
 import pytest
 
 from benchmarks.scenes import make_scene
-from formulations import BackendUnavailableError, available_backends, registry, solve_joint
+from formulations import (
+    BackendUnavailableError,
+    Status,
+    available_backends,
+    registry,
+    solve_joint,
+)
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
 
 
@@ -40,6 +46,9 @@ def sc():
         ({"backend": "casadi", "ipopt_tol": 0}, "ipopt_tol"),
         ({"backend": "global", "window": -1}, "window.*>= 0"),
         ({"backend": "global", "heuristic": 3}, "heuristic.*JointResult"),
+        ({"monotone": "yes"}, "monotone.*True or False.*'yes'"),
+        ({"monotone": 1, "backend": "global"}, "monotone.*True or False.*1"),
+        ({"monotone": None, "backend": "cvxpy"}, "monotone.*True or False.*None"),
     ],
 )
 def test_bad_input_names_the_argument(sc, kwargs, match) -> None:
@@ -96,6 +105,60 @@ def test_nothing_installed(monkeypatch) -> None:
     assert available_backends() == ()
     with pytest.raises(BackendUnavailableError, match="installed back-ends: none"):
         registry.load("cvxpy")
+
+
+def test_global_needs_pyscipopt_only_for_scip(sc, monkeypatch) -> None:
+    # Branch and bound (the default without plug-ins) runs on osqp's heuristic: without
+    # pyscipopt the back-end is listed and solves; SCIP asked for says which package is missing.
+    real = registry._package_available
+    monkeypatch.setattr(registry, "_package_available", lambda p: p != "pyscipopt" and real(p))
+    assert available_backends() == ("osqp", "casadi", "cvxpy", "global", "banded")
+    res = solve_joint(sc.trajectory, sc.goal, smoothness=1.0, backend="global")
+    assert res.status is Status.OPTIMAL, res.message
+    assert res.certificate is not None and res.certificate.is_global
+    with pytest.raises(BackendUnavailableError, match="solver 'scip'.*pyscipopt not installed"):
+        solve_joint(sc.trajectory, sc.goal, backend="global", solver="scip")
+    with pytest.raises(BackendUnavailableError, match="plug-ins need solver 'scip'.*pyscipopt"):
+        solve_joint(sc.trajectory, sc.goal, backend="global", plugins=[lambda y, g, c: []])
+    monkeypatch.setattr(registry, "_package_available", lambda p: p != "osqp" and real(p))
+    assert "global" not in available_backends()
+
+
+#: Python with pyscipopt not installed as far as imports can tell (every finder finds nothing).
+_WITHOUT_SCIP = """
+import importlib.abc, sys
+class Hide(importlib.abc.MetaPathFinder):
+    def __init__(self, inner):
+        self.inner = inner
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] == "pyscipopt" or not hasattr(self.inner, "find_spec"):
+            return None
+        return self.inner.find_spec(name, path, target)
+sys.meta_path[:] = [Hide(f) for f in sys.meta_path]
+from benchmarks.scenes import make_scene
+from formulations import available_backends, solve_joint
+sc = make_scene("u_turn", 2, horizon=12, segments=12)
+res = solve_joint(sc.trajectory, sc.goal, smoothness=1.0, anchor=sc.anchor, backend="global")
+try:
+    solve_joint(sc.trajectory, sc.goal, backend="global", solver="scip")
+except ImportError as e:
+    err = str(e)
+print(repr((available_backends(), res.status.name, res.certificate.candidate_set,
+            "pyscipopt" in sys.modules, err)))
+"""
+
+
+def test_global_solves_where_pyscipopt_cannot_be_imported() -> None:
+    import ast
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", _WITHOUT_SCIP], capture_output=True, text=True, check=True
+    )
+    backends, status, candidates, loaded, err = ast.literal_eval(out.stdout.strip())
+    assert "global" in backends and status == "OPTIMAL" and candidates == "all segments"
+    assert not loaded and "pyscipopt not installed" in err
 
 
 def test_capability_flags() -> None:

@@ -6,6 +6,7 @@ is found infeasible at once.
 
 from __future__ import annotations
 
+import importlib.util
 import sys
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
@@ -35,8 +36,8 @@ TOL = {
 }
 
 pytestmark = pytest.mark.skipif(
-    "global" not in __import__("formulations").available_backends(),
-    reason="the global back-end (cvxpy, pyscipopt) is not installed",
+    not all(importlib.util.find_spec(p) for p in global_.SCIP_REQUIRES),
+    reason="the global back-end's SCIP mode (cvxpy, pyscipopt) is not installed",
 )
 
 
