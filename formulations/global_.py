@@ -510,7 +510,8 @@ def _solve_scip(
     if not got["has_solution"] or got["primal"] is None or not status.has_solution:
         if status.has_solution:
             status = Status.SOLVER_ERROR
-        return _failed(problem, status, base, t0, setup_time, f"SCIP: {raw}", info)
+        message = f"SCIP: {raw} without a feasible point; the heuristic: {heuristic.message}"
+        return _failed(problem, status, base, t0, setup_time, message, info)
     solution = {
         "status": cp.OPTIMAL_INACCURATE if raw != "optimal" else cp.OPTIMAL,
         "primal": np.asarray(got["primal"]),

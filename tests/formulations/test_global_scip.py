@@ -105,6 +105,25 @@ def test_a_stopped_scip_bounds_from_below() -> None:
     assert bnb.certificate.lower_bound <= scip.objective * (1 + TOL["bnb_bound_rel"])
 
 
+def test_all_segments_at_h60_is_certified_and_scip_returns() -> None:
+    # H = 60, w = 1, window=None on the turning scene once ended the caller's process with
+    # "double free or corruption (!prev)" inside SCIP. Branch and bound (the default) certifies
+    # it over every segment; SCIP runs in its own process and comes back with a bound below J.
+    traj, goal = _turning_scene(60)
+    kw: dict[str, Any] = {"shape": ActorShape(4.5, 1.9), "smoothness": 1.0, "backend": "global"}
+    bnb = solve_joint(traj, goal, window=None, **kw)
+    cert = bnb.certificate
+    assert bnb.status is Status.OPTIMAL, bnb.message
+    assert cert is not None and cert.is_global and cert.proven and cert.gap <= 1e-8
+    assert bnb.residuals().max_violation() <= TOL["feasible_abs"]
+    scip = solve_joint(traj, goal, window=None, solver="scip", time_limit=3.0, **kw)
+    assert scip.status in (Status.OPTIMAL, Status.TIME_LIMIT), scip.message
+    assert scip.certificate is not None and scip.certificate.proven
+    assert scip.certificate.candidate_set == GLOBAL
+    assert scip.certificate.lower_bound <= bnb.objective * (1 + TOL["scip_bound_rel"])
+    assert scip.objective >= cert.lower_bound * (1 - TOL["bnb_bound_rel"])
+
+
 def _small(seed: int, monotone: bool) -> JointProblem:
     sc = make_scene(KINDS[seed % 4], 40 + seed, 7, 8)
     p = prepare(sc.trajectory, sc.goal, smoothness=float(1 + seed), anchor=sc.anchor)
@@ -177,6 +196,10 @@ def test_a_feasible_badly_scaled_plugin_is_never_called_infeasible() -> None:
         plugins=[lambda y, g, ctx: y[:, 0] >= 1e9],
     )
     assert res.status is not Status.INFEASIBLE, res.message
+    # No solution: the message says what SCIP stopped on, and what the heuristic found.
+    assert res.status.has_solution or (
+        "without a feasible point" in res.message and "badly scaled" in res.message
+    )
     # (the audit's own tolerance: a solution status above it would be CONSTRAINT_VIOLATION)
     assert not res.status.has_solution or res.residuals().plugins <= FEASIBILITY_TOL
 

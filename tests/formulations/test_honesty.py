@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from benchmarks.scenes import make_scene
-from formulations import Status, solve_joint, turning
+from formulations import JointResult, Status, solve_joint, turning
 from formulations.result import audited
 from tests.tolerances import TOL
 from us_core import GaussianTrajectory, GoalPath, InputError
@@ -41,7 +41,7 @@ def _stop_and_reverse(h: int, stop: float) -> GaussianTrajectory:
 ANCHOR = np.array([300.0, 200.0 - R_LANE])
 
 
-@pytest.mark.parametrize("backend", ["osqp", "casadi", "cvxpy", "global"])
+@pytest.mark.parametrize("backend", ["osqp", "casadi", "cvxpy", "global", "banded"])
 def test_objective_error_compares_with_the_solvers_own_objective(backend: str) -> None:
     sc = make_scene("random", 3, horizon=10, segments=12)
     res = solve_joint(sc.trajectory, sc.goal, smoothness=1.0, anchor=sc.anchor, backend=backend)
@@ -83,6 +83,38 @@ def test_plugin_constraints_are_re_evaluated_at_the_arrays() -> None:
     assert bad.status is Status.CONSTRAINT_VIOLATION and not bad.status.has_solution
     assert "plugins 0.25" in bad.message and np.isnan(bad.path).all()
     np.testing.assert_array_equal(bad.prefix, lifted)  # kept for inspection
+
+
+def _broken(res: JointResult, what: str) -> JointResult:
+    """``res`` with one constraint broken by hand in its arrays."""
+    if what == "tau_bounds":  # τ past the segment's end, the goal point moved with it
+        p = res.problem
+        assert p is not None
+        taus = res.taus.copy()
+        taus[3] = 1.05
+        g = res.goal_points.copy()
+        g[3] = p.goal.starts[res.segments[3]] + 1.05 * p.goal.vectors[res.segments[3]]
+        return dataclasses.replace(res, taus=taus, goal_points=g)
+    if what == "goal_points":  # a goal point off its segment by 1 cm
+        return dataclasses.replace(res, goal_points=res.goal_points + [0.0, 0.01])
+    # order: the goal points of waypoints 5 and 6 swapped (monotone progress asked for)
+    idx = np.arange(res.segments.size)
+    idx[[5, 6]] = [6, 5]
+    return dataclasses.replace(
+        res, segments=res.segments[idx], taus=res.taus[idx], goal_points=res.goal_points[idx]
+    )
+
+
+@pytest.mark.parametrize("what", ["tau_bounds", "goal_points", "order"])
+def test_each_broken_constraint_is_a_constraint_violation(what: str) -> None:
+    sc = make_scene("random", 3, horizon=12, segments=12)
+    res = solve_joint(sc.trajectory, sc.goal, smoothness=1.0, anchor=sc.anchor, monotone=True)
+    assert res.status is Status.OPTIMAL and not res.residuals().violations()
+    assert len(set(res.arcs[4:8].round(6))) == 4  # the swap below is a step back
+    bad = audited(_broken(res, what))
+    assert bad.status is Status.CONSTRAINT_VIOLATION and not bad.status.has_solution
+    assert what in bad.residuals().violations() and what in bad.message
+    assert np.isnan(bad.path).all()
 
 
 def test_a_kinked_prefix_under_a_turn_radius_is_no_solution() -> None:
