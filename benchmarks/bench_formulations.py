@@ -37,7 +37,7 @@ table into the ``formulations`` section of BENCHMARKS.md, the banded table into 
 
 Run from the repository root: ``python -m benchmarks.bench_formulations`` (``--quick`` for a
 short smoke run, ``--no-write`` to leave BENCHMARKS.md alone, ``--banded`` for the banded
-table alone).
+table alone, ``--dp`` for the exact monotone DP's section alone: :mod:`benchmarks.bench_dp`).
 """
 
 from __future__ import annotations
@@ -761,11 +761,17 @@ def main() -> None:
     ap.add_argument("--banded", action="store_true", help="the banded back-end's table alone")
     ap.add_argument("--certificate", action="store_true", help="the certificate section only")
     ap.add_argument("--time-limit", type=float, default=30.0, help="per certificate [s]")
+    ap.add_argument("--dp", action="store_true", help="the exact monotone DP's section only")
     args = ap.parse_args()
     if args.certificate:
         certificate_main(args)
         return
     n_scenes, repeats, n_global = (4, 5, 1) if args.quick else (24, 30, 4)
+    if args.dp:
+        from benchmarks.bench_dp import dp_main
+
+        dp_main(args, scenes(n_scenes), repeats)
+        return
     actors = 20 if args.quick else 100
     load_before = os.getloadavg()
     scs = scenes(n_scenes)

@@ -59,16 +59,23 @@ def table(header: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
     return "\n".join(lines)
 
 
-def write_section(name: str, body: str, path: Path = BENCHMARKS_MD) -> None:
-    """Replace (or append) the section between ``<!-- name:start -->`` and ``<!-- name:end -->``."""
+def write_section(
+    name: str, body: str, path: Path = BENCHMARKS_MD, after: str | None = None
+) -> None:
+    """Replace (or add) the section between ``<!-- name:start -->`` and ``<!-- name:end -->``.
+
+    A new section goes right after section ``after`` where that one exists, else at the end.
+    """
     start, end = f"<!-- {name}:start -->", f"<!-- {name}:end -->"
     block = f"{start}\n{body.strip()}\n{end}"
     head = "# Benchmarks\n\nWritten by the scripts in `benchmarks/`; each refreshes its section.\n"
     text = path.read_text() if path.exists() else head
     pattern = re.compile(re.escape(start) + r".*?" + re.escape(end), re.S)
-    text = (
-        pattern.sub(lambda _: block, text)
-        if pattern.search(text)
-        else text.rstrip() + "\n\n" + block + "\n"
-    )
+    later = f"<!-- {after}:end -->" if after else None
+    if pattern.search(text):
+        text = pattern.sub(lambda _: block, text)
+    elif later and later in text:
+        text = text.replace(later, f"{later}\n\n{block}", 1)
+    else:
+        text = text.rstrip() + "\n\n" + block + "\n"
     path.write_text(text)
