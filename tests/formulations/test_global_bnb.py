@@ -328,6 +328,23 @@ def test_monotone_progress_orders_the_goal_points_and_costs_something(kind: str)
     assert (np.diff(arcs) >= -TOL["feasible_abs"]).all()
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="the monotone bound's rounding allowance (ε·H times the coefficients' magnitudes, "
+    "c0 ~ 1e4·J on a long segment) exceeds rtol·J when J is small: gap 1.3e-8 > 1e-8",
+)
+def test_without_smoothness_a_small_monotone_j_is_certified_optimal() -> None:
+    # Found by the thread test's scenes: sparse segments (30–170 m), H = 16, w = 0, monotone,
+    # J = 0.0209. The DP is exact (its J and the heuristic's agree to 1e-11); the certificate
+    # proves J only to its allowance, 2.8e-10 absolute, and the status is OPTIMAL_INACCURATE.
+    sc = make_scene("sparse", 542, 16, 12)
+    p = replace(prepare(sc.trajectory, sc.goal), monotone=True)
+    res = global_.solve(p, _options())
+    assert res.certificate is not None and res.certificate.proven
+    assert res.objective == pytest.approx(solve_monotone(p).objective, rel=TOL["rounding_rel"])
+    assert res.status is Status.OPTIMAL, res.message
+
+
 def test_a_window_is_no_global_certificate() -> None:
     sc = make_scene("random", 9, 20, 30)
     p = prepare(sc.trajectory, sc.goal, smoothness=1.0, anchor=sc.anchor)

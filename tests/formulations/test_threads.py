@@ -104,14 +104,16 @@ def test_casadi_with_a_turn_radius_from_four_threads_equals_the_serial_solves() 
 def test_global_from_four_threads_equals_the_serial_solves() -> None:
     if "global" not in available_backends():
         pytest.skip("global is not installed")
-    problems = []
-    for i in range(3):
-        sc = make_scene(KINDS[i], 700 + i, 5, 5)
-        kw = {"smoothness": float(i % 2), "anchor": sc.anchor, "backend": "global", "window": None}
-        problems.append((sc, kw))
+    # Branch and bound over every segment (the default); SCIP runs in a child process per call.
+    problems = _problems("global", 50)
     serial, wrong = _threaded(problems)
     assert wrong == 0
-    assert all(r.status.ok for r in serial), [r.message for r in serial if not r.status.ok]
+    # Every certificate proven over all segments; one scene (42) stops at gap 1.3e-8 > rtol,
+    # the bound's rounding allowance (test_global_bnb's rounding-limited certificate, xfail).
+    certs = [r.certificate for r in serial]
+    assert all(r.status.has_solution for r in serial), [r.message for r in serial]
+    assert all(c is not None and c.proven and c.is_global for c in certs)
+    assert sum(r.status.ok for r in serial) >= 49, [r.message for r in serial if not r.status.ok]
 
 
 def test_mutable_solver_objects_are_per_thread() -> None:
