@@ -124,22 +124,12 @@ def bench_dp(scs: list[Scene], repeats: int) -> tuple[list[list[str]], list[str]
         n = len(scs)
         label = "numba kernel" if path == "numba" else "numpy path (us_core on numpy too)"
         runs = f"{n} scenes × {repeats}"
-        rows.append(
-            _row(
-                f"`solve_monotone(problem)`: the DP, y and J, {label}",
-                np.hstack(walls["dp"]),
-                np.hstack(cpus["dp"]),
-                runs,
-            )
-        )
-        rows.append(
-            _row(
-                f"`monotone_exact(...)`: prepare (us_core) + the DP, {label}",
-                np.hstack(walls["exact"]),
-                np.hstack(cpus["exact"]),
-                runs,
-            )
-        )
+        for key, what in (
+            ("dp", "`solve_monotone(problem)`: the DP, y and J"),
+            ("exact", "`monotone_exact(...)`: prepare (us_core) + the DP"),
+        ):
+            wall, cpu = np.hstack(walls[key]), np.hstack(cpus[key])
+            rows.append(_row(f"{what}, {label}", wall, cpu, runs))
         worst = max(rel)
         agree = sum(r <= AGREE_REL for r in rel)
         notes.append(

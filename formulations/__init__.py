@@ -22,8 +22,9 @@ Back-ends (:func:`available_backends`, capability flags in :mod:`formulations.re
   from the same frame's QP solution;
 - ``"cvxpy"``: a DPP-parameterised problem compiled once, with user plug-ins
   (:mod:`formulations.cvxpy_` documents the plug-in interface);
-- ``"global"``: the assignment as binary variables (MIQP, SCIP), certifying the gap of the
-  heuristic assignment on small problems.
+- ``"global"``: the optimum over every goal assignment with a certificate: branch and bound
+  (the default without plug-ins; needs osqp only), or the assignment as binary variables
+  (SCIP's MIQP, ``solver="scip"`` and plug-ins; needs cvxpy and pyscipopt).
 
 Examples
 --------

@@ -33,12 +33,14 @@ Two solvers (option ``solver``):
   the caller's. Its lower bound is checked against the J of the re-solved assignment
   (:func:`formulations.result.check_certificate`).
 
-``"auto"`` (the default) takes ``"bnb"`` without plug-ins and ``"scip"`` with them. Both stop at
-``time_limit`` or ``node_limit`` (reported in the certificate and the status), so the outcome
-depends on the wall clock only when the time limit is what stops them. ``extras`` keeps the
-figures of the heuristic: ``heuristic_objective``, ``gap`` (the certified gap of the heuristic,
-(J_heuristic − lower_bound) / J_heuristic) and ``optimality_gap`` ((J_heuristic − J) / J), and
-``lower_bound`` (the certificate's), all with plug-in costs added to the J's.
+``"auto"`` (the default) takes ``"bnb"`` without plug-ins and ``"scip"`` with them. Branch and bound
+needs osqp only (the registry's requirement); ``"scip"`` needs cvxpy and pyscipopt
+(:data:`SCIP_REQUIRES`), and without them raises ``BackendUnavailableError`` naming them. Both stop
+at ``time_limit`` or ``node_limit`` (reported in the certificate and the status), so the outcome
+depends on the wall clock only when the time limit is what stops them. ``extras`` keeps the figures
+of the heuristic: ``heuristic_objective``, ``gap`` (the certified gap of the heuristic, (J_heuristic
+− lower_bound) / J_heuristic) and ``optimality_gap`` ((J_heuristic − J) / J), and ``lower_bound``
+(the certificate's), all with plug-in costs added to the J's.
 
 Examples
 --------
