@@ -8,6 +8,7 @@ error handling in :mod:`compare.cli`.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import sys
 import time
@@ -410,7 +411,8 @@ def list_command() -> int:
     click.echo("Joint back-ends (formulations):")
     installed = set(backends.available_backends())
     for name, b in backends.BACKENDS.items():
-        caps = [c for c in ("qp", "nlp", "integer", "warm_start", "plugins") if getattr(b, c)]
+        # Every capability flag of the registry entry (its boolean fields), in their order.
+        caps = [f.name for f in dataclasses.fields(b) if getattr(b, f.name) is True]
         state = "installed" if name in installed else "missing: pip install " + " ".join(b.requires)
         click.echo(f"  {name:<8} {state:<10} [{', '.join(caps)}]  {b.description}")
     click.echo("  (global certifies the joint heuristics' gap: --global-limit)")
