@@ -118,7 +118,8 @@ def solve_joint(
     smoothness : float
         w ≥ 0, weight of the second differences [1/m²].
     turn_radius : float, optional
-        R > 0 [m], hard; back-ends with the ``nlp`` capability (``"casadi"``).
+        R > 0 [m], hard; back-ends with the ``turn_radius`` capability: ``"casadi"`` (an
+        IPOPT NLP), ``"osqp"`` and ``"cvxpy"`` (convex steps, :mod:`formulations.turn_convex`).
     anchor : (2,), optional
         y_0, the actor's current position, fixed at the head of the smoothness chain and of the
         turn-radius check; also the centre of the local frame.
@@ -164,8 +165,8 @@ def solve_joint(
             f"back-end {backend!r} does not keep monotone progress; use one of: "
             f"{', '.join(capable)}",
         )
-    if turn_radius is not None and not spec.nlp:
-        capable = [b.name for b in registry.BACKENDS.values() if b.nlp]
+    if turn_radius is not None and not spec.turn_radius:
+        capable = [b.name for b in registry.BACKENDS.values() if b.turn_radius]
         raise InputError(
             "turn_radius",
             f"back-end {backend!r} does not handle a turn radius; use one of: {', '.join(capable)}",

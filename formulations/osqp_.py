@@ -41,7 +41,7 @@ import osqp
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
-from formulations import build, reassign
+from formulations import build, reassign, turn_convex
 from formulations import options as opt
 from formulations import refine as refine_
 from formulations.monotone import anchor_position
@@ -60,6 +60,7 @@ OPTIONS: dict[str, opt.Option] = {
     **opt.OSQP_QP,
     "polishing": opt.Option(False, check_bool, "OSQP's own polishing"),
     "time_limit": opt.Option(0.0, opt.non_negative, "OSQP time limit per solve [s], 0: none"),
+    **turn_convex.OPTIONS,
 }
 
 _STATUS = {
@@ -515,4 +516,7 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
         )
 
     outcome = reassign.run(problem, solve_fixed, max_rounds=options["max_rounds"])
+    if problem.turn_radius is not None:  # the convex mode (formulations.turn_convex)
+        step_for = turn_convex.qp_step(problem, options)
+        return turn_convex.solve_after(problem, outcome, "osqp", setup_time, step_for, options)
     return reassign.finish(problem, outcome, "osqp", setup_time)

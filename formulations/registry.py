@@ -44,7 +44,10 @@ class Backend:
     qp : bool
         Solves the convex QP with the assignment fixed.
     nlp : bool
-        Handles the turn radius (a nonconvex constraint).
+        Solves the turn radius as a nonlinear program (IPOPT).
+    turn_radius : bool
+        Handles the turn radius R (``solve_joint(turn_radius=R)``): as an NLP or by the convex
+        steps of :mod:`formulations.turn_convex`.
     integer : bool
         Solves the assignment as binary variables (global optimum).
     warm_start : bool
@@ -61,6 +64,7 @@ class Backend:
     description: str
     qp: bool = False
     nlp: bool = False
+    turn_radius: bool = False
     integer: bool = False
     warm_start: bool = False
     plugins: bool = False
@@ -72,6 +76,7 @@ BACKENDS: dict[str, Backend] = {
         name="osqp",
         module="formulations.osqp_",
         monotone=True,
+        turn_radius=True,
         requires=("osqp",),
         qp=True,
         warm_start=True,
@@ -84,6 +89,7 @@ BACKENDS: dict[str, Backend] = {
         requires=("casadi",),
         qp=True,
         nlp=True,
+        turn_radius=True,
         warm_start=True,
         description="CasADi qpsol (osqp plugin); turn radius as an IPOPT NLP started from the QP",
     ),
@@ -91,6 +97,7 @@ BACKENDS: dict[str, Backend] = {
         name="cvxpy",
         module="formulations.cvxpy_",
         monotone=True,
+        turn_radius=True,
         requires=("cvxpy",),
         qp=True,
         warm_start=True,
