@@ -73,7 +73,7 @@ import cvxpy as cp
 import numpy as np
 from numpy.typing import NDArray
 
-from formulations import build, reassign
+from formulations import build, reassign, turn_convex
 from formulations import options as opt
 from formulations.caching import per_thread_cache
 from formulations.monotone import anchor_position
@@ -93,6 +93,7 @@ SOLVERS = ("CLARABEL", "OSQP")
 
 OPTIONS: dict[str, opt.Option] = {
     "solver": opt.Option("CLARABEL", opt.one_of(*SOLVERS), "cvxpy solver"),
+    **turn_convex.OPTIONS,
 }
 
 _STATUS = {
@@ -359,6 +360,14 @@ class CvxpyJointSolver:
         self._pending: set[str] = set()
         self.compile_time = 0.0
         self._solved_once = False
+        #: What :meth:`extend` added, by name (the turn rows of :mod:`formulations.turn_convex`).
+        self.extra: dict[str, Any] = {}
+
+    def extend(self, name: str, constraints: list[Any], parameters: Any) -> None:
+        """Add constraints to the problem (before its first solve), keeping their parameters."""
+        self.problem = cp.Problem(self.problem.objective, self.problem.constraints + constraints)
+        self.dpp = bool(self.problem.is_dpp())
+        self.extra[name] = parameters
 
     def update(self, **changes: Any) -> None:
         """Set parameter values; keys as :class:`~formulations.osqp_.OsqpJointSolver`.
@@ -673,8 +682,10 @@ def _in_order(
 
 
 @per_thread_cache(maxsize=8)
-def _shared(horizon: int, solver: str, monotone: bool = False) -> CvxpyJointSolver:
-    """One compiled problem per (horizon, solver, order) and thread, for calls without plug-ins."""
+def _shared(
+    horizon: int, solver: str, monotone: bool = False, turn: bool = False
+) -> CvxpyJointSolver:
+    """One compiled problem per (horizon, solver, order, turn rows) and thread, without plug-ins."""
     return CvxpyJointSolver(horizon, solver=solver, monotone=monotone)
 
 
@@ -703,7 +714,9 @@ def solve(
             h, solver=options["solver"], plugins=plugins, context=context, monotone=problem.monotone
         )
     else:
-        solver = _shared(h, options["solver"], problem.monotone)
+        solver = _shared(h, options["solver"], problem.monotone, problem.turn_radius is not None)
+    if problem.turn_radius is not None:
+        turn_convex.cvxpy_rows(solver)  # the convex mode's rows, relaxed for the R-free loop
     fresh = not solver._solved_once
     solver.update(
         means=traj.means,
@@ -743,14 +756,12 @@ def solve(
         taus=None if segments is None else np.zeros(h),
         recover=_recover(problem, options["solver"]) if plugins else None,
     )
-    return reassign.finish(
-        problem,
-        outcome,
-        "cvxpy",
-        setup_time,
-        {
-            "dpp": solver.dpp,
-            "compile_time": solver.compile_time if fresh else 0.0,
-            "solver": solver.solver,
-        },
-    )
+    extras = {
+        "dpp": solver.dpp,
+        "compile_time": solver.compile_time if fresh else 0.0,
+        "solver": solver.solver,
+    }
+    if problem.turn_radius is not None:  # the convex mode (formulations.turn_convex)
+        steps = turn_convex.cvxpy_step(problem, solver)
+        return turn_convex.solve_after(problem, outcome, "cvxpy", setup_time, steps, options, extras)
+    return reassign.finish(problem, outcome, "cvxpy", setup_time, extras)

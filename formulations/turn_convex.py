@@ -12,7 +12,7 @@ import importlib.util
 import math
 import time
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -22,14 +22,17 @@ from numpy.typing import NDArray
 from formulations import build, reassign, turning
 from formulations import options as opt
 from formulations.problem import JointProblem
-from formulations.result import TURN_RADIUS_TOL, JointResult, Status
+from formulations.result import FEASIBILITY_TOL, TURN_RADIUS_TOL, JointResult, Status
 from us_core.validation import check_positive
 
 __all__ = [
     "ACCEPT_TOL",
     "OPTIONS",
     "StepSolver",
+    "Steps",
     "allowance",
+    "cvxpy_rows",
+    "cvxpy_step",
     "feasible_start",
     "linearise",
     "passes",
@@ -71,6 +74,18 @@ _TRUST_MAX = 20.0
 #: x = (y, τ) as :mod:`formulations.build`): J with the assignment fixed, its τ rows (bounds,
 #: order), ``rows``·(y − y_ref) ≤ ``rhs`` and |y − y_ref| ≤ ``trust``; x is None on failure.
 StepSolver = Callable[[FloatArray, sp.csr_matrix, FloatArray, float], tuple[Status, Any, int]]
+
+
+def _no_plugins(x: FloatArray) -> tuple[float, float]:
+    return 0.0, 0.0
+
+
+@dataclass(frozen=True)
+class Steps:
+    """The step solver of one assignment, and ``evaluate(x) -> (plug-in cost, violation)``."""
+
+    step: StepSolver
+    evaluate: Callable[[FloatArray], tuple[float, float]] = _no_plugins
 
 
 def allowance(mean_step: Any, radius: float) -> FloatArray:
@@ -248,15 +263,17 @@ def scp(
     segments: IntArray,
     prefix: FloatArray,
     taus: FloatArray,
-    step: StepSolver,
+    steps: Steps,
     options: dict[str, Any],
     trust: float | None = None,
 ) -> reassign.Round:
     """Trust-region steps from a feasible prefix with the assignment fixed (a :class:`Round`).
 
     Each step solves the QP of :func:`linearise` at the iterate; the candidate (τ's put into
-    their bounds and order) is accepted only when :func:`passes` and J does not rise, and the
-    trust region grows; otherwise it shrinks. ``OPTIMAL``: an accepted step lowered J by less
+    their bounds and order) is accepted only when :func:`passes`, its plug-in constraints hold
+    (re-evaluated) and J (plus plug-in costs) does not rise, and the trust region grows;
+    otherwise it shrinks. A start over a plug-in constraint (the turn-radius start is not
+    built for them) takes the first candidate that holds them all, whatever its J. ``OPTIMAL``: an accepted step lowered J by less
     than ``scp_tol`` (relative); ``OPTIMAL_INACCURATE``: the trust region fell under 0.1 mm
     without such a step; ``MAX_ITERATIONS``: ``scp_iterations`` steps. The iterate returned
     always passes the check (the start must). ``trust`` is the first trust region [m]
@@ -280,25 +297,36 @@ def scp(
     ok, kappa = passes(problem, y)
     if not ok:
         raise ValueError(f"scp needs a feasible start (κ·R = {kappa * radius:.6g})")
-    j = objective(y, tau)
+    cost, violation = steps.evaluate(np.concatenate((y.ravel(), tau)))
+    outside = violation > FEASIBILITY_TOL
+    j = objective(y, tau) + cost
     trust = _initial_trust(_chain(problem, y)) if trust is None else trust
     status, why = Status.MAX_ITERATIONS, "iteration cap"
     iterations = accepted = rejected = 0
     for _ in range(options["scp_iterations"]):
         x_ref = np.concatenate((y.ravel(), tau))
-        st, x, its = step(x_ref, *linearise(_chain(problem, y), anchored, radius), trust)
+        st, x, its = steps.step(x_ref, *linearise(_chain(problem, y), anchored, radius), trust)
         iterations += its
-        if st is Status.INFEASIBLE:  # the trust region cannot pull the chain back: relax
-            st, x, more = step(x_ref, *linearise(_chain(problem, y), anchored, radius, True), trust)
+        if not st.has_solution:  # the trust region cannot pull the chain back: relax
+            g, rhs = linearise(_chain(problem, y), anchored, radius, True)
+            st, x, more = steps.step(x_ref, g, rhs, trust)
             iterations += more
         good = False
         if st.has_solution and x is not None and np.isfinite(x).all():
             y_new = x[: 2 * h].reshape(h, 2)
             tau_new = in_bounds(x[2 * h :])
-            j_new = objective(y_new, tau_new)
-            good = j_new <= j + 1e-12 * max(1.0, abs(j)) and passes(problem, y_new)[0]
+            cost_new, violation = steps.evaluate(np.concatenate((y_new.ravel(), tau_new)))
+            j_new = objective(y_new, tau_new) + cost_new
+            good = (
+                (outside or j_new <= j + 1e-12 * max(1.0, abs(j)))
+                and violation <= FEASIBILITY_TOL
+                and passes(problem, y_new)[0]
+            )
         if not good:
             rejected += 1
+            if outside:  # not yet within the plug-ins: a larger region may reach them
+                trust = min(_GROW * trust, _TRUST_MAX)
+                continue
             trust *= _SHRINK
             if trust < _TRUST_MIN:
                 status, why = Status.OPTIMAL_INACCURATE, "trust region under 0.1 mm"
@@ -306,8 +334,8 @@ def scp(
             continue
         accepted += 1
         moved = float(np.abs(y_new - y).max())
-        drop = j - j_new
-        y, tau, j = y_new, tau_new, j_new
+        drop = math.inf if outside else j - j_new
+        y, tau, j, cost, outside = y_new, tau_new, j_new, cost_new, False
         if drop <= options["scp_tol"] * max(1.0, abs(j)):
             status, why = Status.OPTIMAL, "stationary"
             break
@@ -318,6 +346,9 @@ def scp(
         if status is Status.OPTIMAL
         else f"convex turn radius: {why} ({accepted} steps accepted, {rejected} rejected)"
     )
+    if outside:
+        status = Status.CONSTRAINT_VIOLATION
+        message = f"convex turn radius: no step met the plug-in constraints ({why})"
     return reassign.Round(
         status,
         y,
@@ -325,15 +356,21 @@ def scp(
         iterations,
         time.perf_counter() - t0,
         message,
-        extras={"scp_accepted": accepted, "scp_rejected": rejected, "scp_trust": trust},
-        reported=j,
+        extra_cost=cost,
+        extras={
+            "scp_accepted": accepted,
+            "scp_rejected": rejected,
+            "scp_trust": trust,
+            "plugin_cost": cost,
+        },
+        reported=j - cost,
     )
 
 
 def refine_outcome(
     problem: JointProblem,
     outcome: reassign.LoopOutcome,
-    step_for: Callable[[IntArray], StepSolver],
+    step_for: Callable[[IntArray], Steps],
     options: dict[str, Any],
 ) -> reassign.LoopOutcome:
     """The turn radius imposed on an R-free loop's outcome: a loop whose rounds pass the check.
@@ -396,7 +433,7 @@ def _step_rows(
     return sp.vstack((a_tau, sp.hstack((g, sp.csr_matrix((m, h)))), trust), "csc"), m
 
 
-def clarabel_step(problem: JointProblem) -> Callable[[IntArray], StepSolver]:
+def clarabel_step(problem: JointProblem) -> Callable[[IntArray], Steps]:
     """Step solvers into Clarabel (interior point): each step's QP set up and solved once.
 
     OSQP's ADMM needs thousands of iterations on these steps (the smoothness term and the turn
@@ -432,12 +469,12 @@ def clarabel_step(problem: JointProblem) -> Callable[[IntArray], StepSolver]:
             x = x_ref + np.asarray(sol.x, dtype=float) if status.has_solution else None
             return status, x, int(sol.iterations)
 
-        return step
+        return Steps(step)
 
     return step_for
 
 
-def osqp_step(problem: JointProblem, options: dict[str, Any]) -> Callable[[IntArray], StepSolver]:
+def osqp_step(problem: JointProblem, options: dict[str, Any]) -> Callable[[IntArray], Steps]:
     """Step solvers into OSQP (a new set-up per step), used when Clarabel is not installed."""
     import osqp
 
@@ -469,16 +506,95 @@ def osqp_step(problem: JointProblem, options: dict[str, Any]) -> Callable[[IntAr
             x = None if res.x is None else x_ref + np.asarray(res.x, dtype=float)
             return status, x, int(res.info.iter)
 
-        return step
+        return Steps(step)
 
     return step_for
 
 
-def qp_step(problem: JointProblem, options: dict[str, Any]) -> Callable[[IntArray], StepSolver]:
+def qp_step(problem: JointProblem, options: dict[str, Any]) -> Callable[[IntArray], Steps]:
     """Clarabel's steps when it is installed (:func:`clarabel_step`), else OSQP's."""
     if importlib.util.find_spec("clarabel") is not None:
         return clarabel_step(problem)
     return osqp_step(problem, options)
+
+
+# Bounds of the relaxed rows in the cvxpy problem (no row binds within 1e6 m).
+_FAR = 1e6
+
+
+def _cvxpy_rows_max(h: int) -> int:
+    """Most rows of :func:`linearise` for H waypoints (anchored): 2 per turn, ≤ 4 per step."""
+    return 2 * max(h - 1, 0) + 4 * h
+
+
+def cvxpy_rows(solver: Any) -> None:
+    """Give a :class:`~formulations.cvxpy_.CvxpyJointSolver` the convex mode's rows, relaxed.
+
+    G·vec(y) ≤ b and lo ≤ y ≤ hi with G (dense), b, lo and hi parameters (the problem stays
+    DPP and is compiled once); added on the first call, and set so that none binds (G = 0,
+    b = 1, |y| ≤ 1e6 m) on every call, for the R-free loop. The plug-ins' constraints and costs
+    stay in the same problem.
+    """
+    import cvxpy as cp
+
+    h = solver.horizon
+    if "turn" not in solver.extra:
+        m = _cvxpy_rows_max(h)
+        g, b = cp.Parameter((m, 2 * h), name="turn_rows"), cp.Parameter(m, name="turn_rhs")
+        lo, hi = cp.Parameter((h, 2), name="trust_lo"), cp.Parameter((h, 2), name="trust_hi")
+        rows = [g @ cp.vec(solver.y, order="C") <= b, solver.y >= lo, solver.y <= hi]
+        solver.extend("turn", rows, (g, b, lo, hi))
+    g, b, lo, hi = solver.extra["turn"]
+    g.value = np.zeros(g.shape)
+    b.value = np.ones(b.shape)
+    lo.value = np.full((h, 2), -_FAR)
+    hi.value = np.full((h, 2), _FAR)
+
+
+def cvxpy_step(problem: JointProblem, solver: Any) -> Callable[[IntArray], Steps]:
+    """Steps through a cvxpy solver with :func:`cvxpy_rows` (its plug-ins in every step).
+
+    A step sets the rows' parameters and solves the whole problem; ``evaluate`` re-evaluates
+    the plug-in constraints (:func:`formulations.cvxpy_.plugin_violation`) and costs at x.
+    """
+    from formulations.cvxpy_ import plugin_violation
+
+    h = problem.horizon
+    g_par, b_par, lo_par, hi_par = solver.extra["turn"]
+    m = g_par.shape[0]
+    origin = problem.origin
+
+    def step_for(segments: IntArray) -> Steps:
+        solver.update(segments=segments)
+
+        def step(
+            x_ref: FloatArray, g: sp.csr_matrix, rhs: FloatArray, trust: float
+        ) -> tuple[Status, Any, int]:
+            y_ref = x_ref[: 2 * h]
+            dense = np.zeros((m, 2 * h))
+            dense[: g.shape[0]] = g.toarray()
+            b = np.ones(m)
+            b[: g.shape[0]] = rhs + g @ y_ref
+            g_par.value, b_par.value = dense, b
+            lo_par.value = y_ref.reshape(h, 2) - trust
+            hi_par.value = y_ref.reshape(h, 2) + trust
+            sol = solver.solve()
+            if not sol.status.has_solution:
+                return sol.status, None, sol.iterations
+            return sol.status, np.concatenate(((sol.prefix - origin).ravel(), sol.taus)), 0
+
+        def evaluate(x: FloatArray) -> tuple[float, float]:
+            if not problem.plugins:
+                return 0.0, 0.0
+            y, tau = x[: 2 * h].reshape(h, 2), x[2 * h :]
+            goal = problem.goal_points_local(segments, tau) + origin
+            solver.y.value, solver.taus.value = y, tau
+            cost = float(sum(float(c.value) for c in solver.plugin_costs))
+            return cost, plugin_violation(problem, y + origin, goal, tau)
+
+        return Steps(step, evaluate)
+
+    return step_for
 
 
 def solve_after(
@@ -486,7 +602,7 @@ def solve_after(
     outcome: reassign.LoopOutcome,
     backend: str,
     setup_time: float,
-    step_for: Callable[[IntArray], StepSolver],
+    step_for: Callable[[IntArray], Steps],
     options: dict[str, Any],
     extras: dict[str, Any] | None = None,
 ) -> JointResult:
