@@ -123,14 +123,15 @@ def _predecessors(kept: IntArray, n: int) -> tuple[IntArray, IntArray]:
     return dropped, kept[np.searchsorted(kept, dropped, side="right") - 1]
 
 
-def feasible_start(problem: JointProblem, prefix: FloatArray) -> FloatArray:
-    """A prefix near ``prefix`` that passes the check by construction (local frame).
+def pursue(problem: JointProblem, prefix: FloatArray, look: int = 0) -> FloatArray | None:
+    """The chain walked with the turn limit, pursuing ``prefix`` (local); None if it fails.
 
-    The chain is walked along its kept points (thinning of the check) with the same step
-    lengths; each step takes the heading of the given one where the turn to it is within the
-    allowance (at R·(1 + 2·margin)), else turns by the allowance towards it; dropped points sit
-    on their kept predecessor, so the thinning is the same and every curvature is at most 1/R.
-    If rounding defeats that, the chain is straight along its first kept step (κ = 0).
+    Along the kept points of the check's thinning, with the same step lengths: each step
+    heads for the kept point ``look`` steps beyond its own end (``look = 0``: the given step's
+    own heading; more: towards a point ahead, which keeps the chain near the given one after
+    a turn it cannot follow), turning by at most the allowance (at R·(1 + 2·margin)); dropped
+    points sit on their kept predecessor. So the thinning is the same and every curvature is at
+    most 1/R, unless rounding defeats it: the result is checked, None when it fails.
     """
     radius = problem.turn_radius
     assert radius is not None
@@ -138,22 +139,55 @@ def feasible_start(problem: JointProblem, prefix: FloatArray) -> FloatArray:
     kept = turning.kept_indices(chain)
     out = np.repeat(chain[:1], chain.shape[0], axis=0)
     if kept.shape[0] >= 2:
-        step = np.diff(chain[kept], axis=0)
+        ref = chain[kept]
+        step = np.diff(ref, axis=0)
         length = np.hypot(step[:, 0], step[:, 1])
         heading = np.arctan2(step[:, 1], step[:, 0])
         limit = allowance(0.5 * (length[:-1] + length[1:]), radius * (1.0 + 2.0 * _MARGIN))
-        new = heading.copy()
-        for t in range(1, heading.shape[0]):  # sequential by nature; H is small
-            turn = math.remainder(heading[t] - new[t - 1], 2.0 * math.pi)
-            new[t] = new[t - 1] + min(max(turn, -limit[t - 1]), limit[t - 1])
-        out[kept] = chain[kept[0]] + np.vstack(
-            (np.zeros(2), np.cumsum(length[:, None] * np.c_[np.cos(new), np.sin(new)], axis=0))
-        )
+        m = step.shape[0]
+        new = ref.copy()
+        phi = 0.0
+        for t in range(m):  # sequential by nature; H is small
+            want = heading[t]
+            if look:
+                d = ref[min(t + 1 + look, m)] - new[t]
+                if d @ d > 1e-12:
+                    want = math.atan2(d[1], d[0])
+            if t == 0:
+                phi = want
+            else:
+                turn = math.remainder(want - phi, 2.0 * math.pi)
+                phi += min(max(turn, -limit[t - 1]), limit[t - 1])
+            new[t + 1] = new[t] + length[t] * np.array([math.cos(phi), math.sin(phi)])
+        out[kept] = new
         dropped, pred = _predecessors(kept, chain.shape[0])
         out[dropped] = out[pred]
     start = out if problem.anchor_local is None else out[1:]
-    if passes(problem, start)[0]:
-        return start
+    return start if passes(problem, start)[0] else None
+
+
+#: The look-aheads :func:`feasible_start` tries.
+LOOKS = (0, 2, 5)
+
+
+def feasible_start(problem: JointProblem, prefix: FloatArray) -> FloatArray:
+    """A prefix near ``prefix`` that passes the check (local frame).
+
+    The best (least J, goal points projected) of :func:`pursue` with the look-aheads
+    :data:`LOOKS`; if rounding defeats them all, the chain straight along its first kept step
+    with the same step lengths (κ = 0).
+    """
+    best, best_j = None, math.inf
+    for look in LOOKS:
+        y = pursue(problem, prefix, look)
+        if y is not None:
+            j = problem.local_objective(y, problem.reassign(y + problem.origin).points - problem.origin)
+            if j < best_j:
+                best, best_j = y, j
+    if best is not None:
+        return best
+    chain = _chain(problem, prefix)
+    kept = turning.kept_indices(chain)
     first = chain[kept[1]] - chain[kept[0]] if kept.shape[0] >= 2 else np.array([1.0, 0.0])
     unit = first / max(float(np.hypot(*first)), 1e-300)
     step = np.hypot(*np.diff(chain, axis=0).T)
@@ -302,7 +336,7 @@ def scp(
     j = objective(y, tau) + cost
     trust = _initial_trust(_chain(problem, y)) if trust is None else trust
     status, why = Status.MAX_ITERATIONS, "iteration cap"
-    iterations = accepted = rejected = 0
+    iterations = accepted = rejected = corrected = 0
     for _ in range(options["scp_iterations"]):
         x_ref = np.concatenate((y.ravel(), tau))
         st, x, its = steps.step(x_ref, *linearise(_chain(problem, y), anchored, radius), trust)
@@ -315,13 +349,16 @@ def scp(
         if st.has_solution and x is not None and np.isfinite(x).all():
             y_new = x[: 2 * h].reshape(h, 2)
             tau_new = in_bounds(x[2 * h :])
-            cost_new, violation = steps.evaluate(np.concatenate((y_new.ravel(), tau_new)))
-            j_new = objective(y_new, tau_new) + cost_new
-            good = (
-                (outside or j_new <= j + 1e-12 * max(1.0, abs(j)))
-                and violation <= FEASIBILITY_TOL
-                and passes(problem, y_new)[0]
-            )
+            fixed = False
+            if not passes(problem, y_new)[0]:
+                # Over the limit by the linearisation's error: walk it back within the limit.
+                y_new, fixed = pursue(problem, y_new), True
+            if y_new is not None:
+                cost_new, violation = steps.evaluate(np.concatenate((y_new.ravel(), tau_new)))
+                j_new = objective(y_new, tau_new) + cost_new
+                good = (outside or j_new <= j + 1e-12 * max(1.0, abs(j))) and (
+                    violation <= FEASIBILITY_TOL
+                )
         if not good:
             rejected += 1
             if outside:  # not yet within the plug-ins: a larger region may reach them
@@ -333,7 +370,9 @@ def scp(
                 break
             continue
         accepted += 1
-        moved = float(np.abs(y_new - y).max())
+        corrected += fixed
+        assert y_new is not None
+        moved = 0.0 if fixed else float(np.abs(y_new - y).max())
         drop = math.inf if outside else j - j_new
         y, tau, j, cost, outside = y_new, tau_new, j_new, cost_new, False
         if drop <= options["scp_tol"] * max(1.0, abs(j)):
@@ -360,6 +399,7 @@ def scp(
         extras={
             "scp_accepted": accepted,
             "scp_rejected": rejected,
+            "scp_corrected": corrected,
             "scp_trust": trust,
             "plugin_cost": cost,
         },
