@@ -34,6 +34,7 @@ __all__ = [
     "cvxpy_rows",
     "cvxpy_step",
     "feasible_start",
+    "Linearisation",
     "linearise",
     "passes",
     "refine_outcome",
@@ -70,10 +71,10 @@ _SHRINK = 0.3
 _GROW = 2.0
 _TRUST_MAX = 20.0
 
-#: ``step(x_ref, rows, rhs, trust) -> (status, x, iterations)``: the QP of one step (local frame,
+#: ``step(x_ref, rows, trust) -> (status, x, iterations)``: the QP of one step (local frame,
 #: x = (y, τ) as :mod:`formulations.build`): J with the assignment fixed, its τ rows (bounds,
-#: order), ``rows``·(y − y_ref) ≤ ``rhs`` and |y − y_ref| ≤ ``trust``; x is None on failure.
-StepSolver = Callable[[FloatArray, sp.csr_matrix, FloatArray, float], tuple[Status, Any, int]]
+#: order), the :class:`Linearisation` ``rows`` and |y − y_ref| ≤ ``trust``; x is None on failure.
+StepSolver = Callable[[FloatArray, "Linearisation", float], tuple[Status, Any, int]]
 
 
 def _no_plugins(x: FloatArray) -> tuple[float, float]:
@@ -181,7 +182,9 @@ def feasible_start(problem: JointProblem, prefix: FloatArray) -> FloatArray:
     for look in LOOKS:
         y = pursue(problem, prefix, look)
         if y is not None:
-            j = problem.local_objective(y, problem.reassign(y + problem.origin).points - problem.origin)
+            j = problem.local_objective(
+                y, problem.reassign(y + problem.origin).points - problem.origin
+            )
             if j < best_j:
                 best, best_j = y, j
     if best is not None:
@@ -195,14 +198,39 @@ def feasible_start(problem: JointProblem, prefix: FloatArray) -> FloatArray:
     return out if problem.anchor_local is None else out[1:]
 
 
+@dataclass(frozen=True, eq=False)
+class Linearisation:
+    """The rows of one step (:func:`linearise`), as a matrix and by kind (chain indices).
+
+    ``g``·δy ≤ ``rhs`` holds them all (δy = y − y_now, columns (y_1x, y_1y, ..., y_Hy)). By
+    kind: turn rows Σ_s coef_s·δc_{points_s} ≤ rhs over the (previous kept, centre, next kept)
+    points, the first of each pair the Δ − θ ≤ 0 row; kept-step rows over (start, end);
+    dropped points with their kept predecessor and the room of each coordinate.
+    """
+
+    g: sp.csr_matrix
+    rhs: FloatArray
+    kept: IntArray
+    turn_points: IntArray  # (r, 3)
+    turn_coefs: FloatArray  # (r, 3, 2)
+    turn_rhs: FloatArray  # (r,)
+    turn_plus: NDArray[np.bool_]  # (r,)
+    keep_points: IntArray  # (k, 2)
+    keep_coefs: FloatArray  # (k, 2, 2)
+    keep_rhs: FloatArray  # (k,)
+    dropped: IntArray
+    pred: IntArray
+    room: FloatArray
+
+
 def linearise(
     chain: FloatArray, anchored: bool, radius: float, relax: bool = False
-) -> tuple[sp.csr_matrix, FloatArray]:
-    """Rows G·δy ≤ h of the turn radius linearised at a chain (local), δy = y − y_now, (·, 2H).
+) -> Linearisation:
+    """The turn radius linearised at a chain (local) as linear rows in δy = y − y_now.
 
     With the check's thinning of the chain: at each interior kept point, with steps a and b,
     the signed heading change Δ = ∠(a, b) and the allowance θ(mean step) of :func:`allowance`
-    (at R·(1 + margin)) are linearised and |Δ| ≤ θ imposed (two rows, Δ + θ ≥ 0, Δ − θ ≤ 0);
+    (at R·(1 + margin)) are linearised and |Δ| ≤ θ imposed (two rows, Δ − θ ≤ 0, −Δ − θ ≤ 0);
     kept steps keep a length ≥ 1.01·0.05 m along their direction (â·a ≥ that, a convex
     restriction); dropped points stay within 0.99·0.05 m of their kept predecessor (a box).
     A current chain over a turn row's bound (an accepted iterate may be, within
@@ -212,78 +240,99 @@ def linearise(
     """
     n_chain = chain.shape[0]
     h = n_chain - 1 if anchored else n_chain
-    var = np.arange(n_chain) - (1 if anchored else 0)  # y index of each chain point, −1: y_0
     kept = turning.kept_indices(chain)
-    rows: list[IntArray] = []
-    points: list[IntArray] = []
-    coefs: list[FloatArray] = []
-    rhs: list[FloatArray] = []
-    count = 0
-
-    def add(pt: IntArray, coef: FloatArray, r: IntArray) -> None:
-        rows.append(r)
-        points.append(pt)
-        coefs.append(coef)
-
+    z2, z3 = np.zeros((0, 2), np.int64), np.zeros((0, 3), np.int64)
+    turn = (z3, np.zeros((0, 3, 2)), np.zeros(0), np.zeros(0, bool))
+    keep = (z2, np.zeros((0, 2, 2)), np.zeros(0))
     if kept.shape[0] >= 2:
         step = np.diff(chain[kept], axis=0)
         length = np.hypot(step[:, 0], step[:, 1])
         unit = step / length[:, None]
-        m = step.shape[0]
-        r = np.arange(m)
-        add(kept[:-1], unit, r)  # −â·(c_j − c_i) ≤ |a| − min(KEEP, |a|)
-        add(kept[1:], -unit, r)
-        rhs.append(length - np.minimum(_KEEP, length))
-        count = m
-        if m >= 2:
-            a, b = step[:-1], step[1:]
-            la, lb = length[:-1], length[1:]
-            delta = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.einsum("ij,ij->i", a, b))
-            grad_a = -np.c_[-a[:, 1], a[:, 0]] / (la**2)[:, None]
-            grad_b = np.c_[-b[:, 1], b[:, 0]] / (lb**2)[:, None]
-            r_eff = radius * (1.0 + _MARGIN)
-            ratio = 0.5 * (la + lb) / (2.0 * r_eff)
-            live = np.flatnonzero(ratio < 1.0 - 1e-9)  # else any turn is allowed
-            theta = allowance(0.5 * (la + lb), r_eff)[live]
-            slope = 1.0 / (r_eff * np.sqrt(1.0 - ratio[live] ** 2))
-            ga, gb = grad_a[live], grad_b[live]
-            ta = 0.5 * slope[:, None] * unit[:-1][live]
-            tb = 0.5 * slope[:, None] * unit[1:][live]
-            d = delta[live]
-            i, j, k = kept[live], kept[live + 1], kept[live + 2]
-            for sign, bound in ((1.0, theta - d), (-1.0, theta + d)):
-                ca, cb = sign * ga - ta, sign * gb - tb
-                r = count + np.arange(live.shape[0])
-                add(i, -ca, r)
-                add(j, ca - cb, r)
-                add(k, cb, r)
-                rhs.append(np.maximum(bound, 0.0) if relax else bound)
-                count += live.shape[0]
+        # −â·(c_j − c_i) ≤ |a| − min(KEEP, |a|)
+        keep = (
+            np.c_[kept[:-1], kept[1:]],
+            np.stack((unit, -unit), axis=1),
+            length - np.minimum(_KEEP, length),
+        )
+        if step.shape[0] >= 2:
+            turn = _turn_rows(kept, step, length, unit, radius, relax)
     dropped, pred = _predecessors(kept, n_chain)
-    if dropped.shape[0]:
-        gap = chain[dropped] - chain[pred]
-        room = np.maximum(0.0, _DROP - np.hypot(gap[:, 0], gap[:, 1])) / math.sqrt(2.0)
-        nd = dropped.shape[0]
-        for coord in (0, 1):
-            for sign in (1.0, -1.0):
-                e = np.zeros((nd, 2))
-                e[:, coord] = sign
-                r = count + np.arange(nd)
-                add(dropped, e, r)
-                add(pred, -e, r)
-                rhs.append(room)
-                count += nd
-    if not rows:
-        return sp.csr_matrix((0, 2 * h)), np.zeros(0)
-    r_all = np.concatenate(rows)
-    p_all = np.concatenate(points)
-    c_all = np.concatenate(coefs)
-    v = var[p_all]
+    gap = chain[dropped] - chain[pred]
+    room = np.maximum(0.0, _DROP - np.hypot(gap[:, 0], gap[:, 1])) / math.sqrt(2.0)
+    g, rhs = _matrix(n_chain, h, anchored, turn, keep, (dropped, pred, room))
+    return Linearisation(g, rhs, kept, *turn, *keep, dropped, pred, room)
+
+
+def _turn_rows(
+    kept: IntArray,
+    step: FloatArray,
+    length: FloatArray,
+    unit: FloatArray,
+    radius: float,
+    relax: bool,
+) -> tuple[IntArray, FloatArray, FloatArray, NDArray[np.bool_]]:
+    """Points, coefficients, bounds and kind (Δ − θ ≤ 0 or −Δ − θ ≤ 0) of the turn rows."""
+    a, b = step[:-1], step[1:]
+    la, lb = length[:-1], length[1:]
+    delta = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.einsum("ij,ij->i", a, b))
+    grad_a = -np.c_[-a[:, 1], a[:, 0]] / (la**2)[:, None]
+    grad_b = np.c_[-b[:, 1], b[:, 0]] / (lb**2)[:, None]
+    r_eff = radius * (1.0 + _MARGIN)
+    ratio = 0.5 * (la + lb) / (2.0 * r_eff)
+    live = np.flatnonzero(ratio < 1.0 - 1e-9)  # else any turn is allowed
+    theta = allowance(0.5 * (la + lb), r_eff)[live]
+    slope = 1.0 / (r_eff * np.sqrt(1.0 - ratio[live] ** 2))
+    ga, gb = grad_a[live], grad_b[live]
+    ta = 0.5 * slope[:, None] * unit[:-1][live]
+    tb = 0.5 * slope[:, None] * unit[1:][live]
+    d = delta[live]
+    points = np.c_[kept[live], kept[live + 1], kept[live + 2]]
+    coefs, bounds = [], []
+    for sign, bound in ((1.0, theta - d), (-1.0, theta + d)):
+        ca, cb = sign * ga - ta, sign * gb - tb  # on a = c_j − c_i and b = c_k − c_j
+        coefs.append(np.stack((-ca, ca - cb, cb), axis=1))
+        bounds.append(np.maximum(bound, 0.0) if relax else bound)
+    n = live.shape[0]
+    # Interleaved: the two rows of a point follow each other.
+    inter = np.stack(coefs, axis=1).reshape(2 * n, 3, 2)
+    return (
+        np.repeat(points, 2, axis=0),
+        inter,
+        np.stack(bounds, axis=1).ravel(),
+        np.tile([True, False], n),
+    )
+
+
+def _matrix(
+    n_chain: int,
+    h: int,
+    anchored: bool,
+    turn: tuple[IntArray, FloatArray, FloatArray, NDArray[np.bool_]],
+    keep: tuple[IntArray, FloatArray, FloatArray],
+    drop: tuple[IntArray, IntArray, FloatArray],
+) -> tuple[sp.csr_matrix, FloatArray]:
+    """The rows by kind as one sparse G (on δy; the anchor's coefficients dropped) and h."""
+    var = np.arange(n_chain) - (1 if anchored else 0)  # y index of each chain point, −1: y_0
+    dropped, pred, room = drop
+    nd = dropped.shape[0]
+    e = np.zeros((4 * nd, 2))
+    for q, (coord, sign) in enumerate(((0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0))):
+        e[q * nd : (q + 1) * nd, coord] = sign
+    box_points = np.c_[np.tile(dropped, 4), np.tile(pred, 4)]
+    box_coefs = np.stack((e, -e), axis=1)
+    points = np.concatenate((turn[0].reshape(-1), keep[0].reshape(-1), box_points.reshape(-1)))
+    coefs = np.concatenate(
+        (turn[1].reshape(-1, 2), keep[1].reshape(-1, 2), box_coefs.reshape(-1, 2))
+    )
+    widths = (3,) * turn[0].shape[0] + (2,) * (keep[0].shape[0] + 4 * nd)
+    rows = np.repeat(np.arange(len(widths)), widths)
+    rhs = np.concatenate((turn[2], keep[2], np.tile(room, 4)))
+    v = var[points]
     free = v >= 0
-    row_idx = np.repeat(r_all[free], 2)
+    row_idx = np.repeat(rows[free], 2)
     col_idx = (2 * v[free][:, None] + np.arange(2)).ravel()
-    g = sp.csr_matrix((c_all[free].ravel(), (row_idx, col_idx)), shape=(count, 2 * h))
-    return g, np.concatenate(rhs)
+    g = sp.csr_matrix((coefs[free].ravel(), (row_idx, col_idx)), shape=(len(widths), 2 * h))
+    return g, rhs
 
 
 def _initial_trust(chain: FloatArray) -> float:
@@ -339,11 +388,11 @@ def scp(
     iterations = accepted = rejected = corrected = 0
     for _ in range(options["scp_iterations"]):
         x_ref = np.concatenate((y.ravel(), tau))
-        st, x, its = steps.step(x_ref, *linearise(_chain(problem, y), anchored, radius), trust)
+        st, x, its = steps.step(x_ref, linearise(_chain(problem, y), anchored, radius), trust)
         iterations += its
         if not st.has_solution:  # the trust region cannot pull the chain back: relax
-            g, rhs = linearise(_chain(problem, y), anchored, radius, True)
-            st, x, more = steps.step(x_ref, g, rhs, trust)
+            lin = linearise(_chain(problem, y), anchored, radius, True)
+            st, x, more = steps.step(x_ref, lin, trust)
             iterations += more
         good = False
         if st.has_solution and x is not None and np.isfinite(x).all():
@@ -489,9 +538,8 @@ def clarabel_step(problem: JointProblem) -> Callable[[IntArray], Steps]:
     def step_for(segments: IntArray) -> StepSolver:
         qp, full, a_tau, l_tau, u_tau = _step_data(problem, segments)
 
-        def step(
-            x_ref: FloatArray, g: sp.csr_matrix, rhs: FloatArray, trust: float
-        ) -> tuple[Status, Any, int]:
+        def step(x_ref: FloatArray, lin: Linearisation, trust: float) -> tuple[Status, Any, int]:
+            g, rhs = lin.g, lin.rhs
             at = a_tau @ x_ref
             rows, m = _step_rows(h, a_tau, g, at)
             lo = np.concatenate((l_tau - at, np.full(m, -np.inf), np.full(2 * h, -trust)))
@@ -532,9 +580,8 @@ def osqp_step(problem: JointProblem, options: dict[str, Any]) -> Callable[[IntAr
     def step_for(segments: IntArray) -> StepSolver:
         qp, full, a_tau, l_tau, u_tau = _step_data(problem, segments)
 
-        def step(
-            x_ref: FloatArray, g: sp.csr_matrix, rhs: FloatArray, trust: float
-        ) -> tuple[Status, Any, int]:
+        def step(x_ref: FloatArray, lin: Linearisation, trust: float) -> tuple[Status, Any, int]:
+            g, rhs = lin.g, lin.rhs
             at = a_tau @ x_ref
             rows, m = _step_rows(h, a_tau, g, at)
             lo = np.concatenate((l_tau - at, np.full(m, -np.inf), np.full(2 * h, -trust)))
@@ -562,33 +609,109 @@ def qp_step(problem: JointProblem, options: dict[str, Any]) -> Callable[[IntArra
 _FAR = 1e6
 
 
-def _cvxpy_rows_max(h: int) -> int:
-    """Most rows of :func:`linearise` for H waypoints (anchored): 2 per turn, ≤ 4 per step."""
-    return 2 * max(h - 1, 0) + 4 * h
-
-
 def cvxpy_rows(solver: Any) -> None:
     """Give a :class:`~formulations.cvxpy_.CvxpyJointSolver` the convex mode's rows, relaxed.
 
-    G·vec(y) ≤ b and lo ≤ y ≤ hi with G (dense), b, lo and hi parameters (the problem stays
-    DPP and is compiled once); added on the first call, and set so that none binds (G = 0,
-    b = 1, |y| ≤ 1e6 m) on every call, for the R-free loop. The plug-ins' constraints and costs
-    stay in the same problem.
+    The rows of :class:`Linearisation` in a form whose sparsity does not depend on the
+    thinning, so that the problem is DPP and compiled once: on the chain c = (y_0 or 0, y_1..y_H),
+    u_i = c_i where point i is kept, else u_{i−1} (the last kept point), and w_i the same from
+    the end (the next kept point), α_i ∈ {0, 1} a parameter (u_i = α_i·c_i + (1 − α_i)·u_{i−1});
+    a turn row at point i is then linear in (u_{i−1}, c_i, w_{i+1}), a kept-step row in
+    (u_{i−1}, c_i), a dropped point's box on c_i − u_{i−1}, each with parameter coefficients
+    and bounds; the trust region bounds y. Added on the first call, set so that none binds on
+    every call (for the R-free loop). The plug-ins' constraints and costs are in the same problem.
     """
     import cvxpy as cp
 
     h = solver.horizon
+    n = h + 1
     if "turn" not in solver.extra:
-        m = _cvxpy_rows_max(h)
-        g, b = cp.Parameter((m, 2 * h), name="turn_rows"), cp.Parameter(m, name="turn_rhs")
-        lo, hi = cp.Parameter((h, 2), name="trust_lo"), cp.Parameter((h, 2), name="trust_hi")
-        rows = [g @ cp.vec(solver.y, order="C") <= b, solver.y >= lo, solver.y <= hi]
-        solver.extend("turn", rows, (g, b, lo, hi))
-    g, b, lo, hi = solver.extra["turn"]
-    g.value = np.zeros(g.shape)
-    b.value = np.ones(b.shape)
-    lo.value = np.full((h, 2), -_FAR)
-    hi.value = np.full((h, 2), _FAR)
+        y = solver.y
+        ch = cp.vstack([np.zeros((1, 2)), y])
+        u, w = cp.Variable((n, 2), name="last_kept"), cp.Variable((n, 2), name="next_kept")
+        par = {
+            "alpha": cp.Parameter(n, name="kept"),
+            "plus": cp.Parameter((n - 2, 6), name="turn_plus"),
+            "minus": cp.Parameter((n - 2, 6), name="turn_minus"),
+            "b_plus": cp.Parameter(n - 2, name="turn_plus_rhs"),
+            "b_minus": cp.Parameter(n - 2, name="turn_minus_rhs"),
+            "keep": cp.Parameter((n - 1, 4), name="keep"),
+            "b_keep": cp.Parameter(n - 1, name="keep_rhs"),
+            "drop_lo": cp.Parameter((n - 1, 2), name="drop_lo"),
+            "drop_hi": cp.Parameter((n - 1, 2), name="drop_hi"),
+            "trust_lo": cp.Parameter((h, 2), name="trust_lo"),
+            "trust_hi": cp.Parameter((h, 2), name="trust_hi"),
+        }
+        al = par["alpha"]
+        rows: list[Any] = [u[0] == ch[0], w[n - 1] == ch[n - 1]]
+        for c in (0, 1):
+            rows.append(
+                u[1:, c] == cp.multiply(al[1:], ch[1:, c]) + cp.multiply(1 - al[1:], u[:-1, c])
+            )
+            rows.append(
+                w[:-1, c] == cp.multiply(al[:-1], ch[:-1, c]) + cp.multiply(1 - al[:-1], w[1:, c])
+            )
+        turn_cols = [u[: n - 2, 0], u[: n - 2, 1], ch[1 : n - 1, 0], ch[1 : n - 1, 1]]
+        turn_cols += [w[2:, 0], w[2:, 1]]
+        for kind in ("plus", "minus"):
+            expr = sum(cp.multiply(par[kind][:, s], col) for s, col in enumerate(turn_cols))
+            rows.append(expr <= par[f"b_{kind}"])
+        keep_cols = [u[: n - 1, 0], u[: n - 1, 1], ch[1:, 0], ch[1:, 1]]
+        expr = sum(cp.multiply(par["keep"][:, s], col) for s, col in enumerate(keep_cols))
+        rows.append(expr <= par["b_keep"])
+        rows += [ch[1:] - u[: n - 1] >= par["drop_lo"], ch[1:] - u[: n - 1] <= par["drop_hi"]]
+        rows += [y >= par["trust_lo"], y <= par["trust_hi"]]
+        solver.extend("turn", rows, par)
+    par = solver.extra["turn"]
+    for name, value in _relaxed(h).items():
+        par[name].value = value
+
+
+def _relaxed(h: int) -> dict[str, FloatArray]:
+    """Parameter values of :func:`cvxpy_rows` under which no row binds."""
+    n = h + 1
+    return {
+        "alpha": np.ones(n),
+        "plus": np.zeros((n - 2, 6)),
+        "minus": np.zeros((n - 2, 6)),
+        "b_plus": np.ones(n - 2),
+        "b_minus": np.ones(n - 2),
+        "keep": np.zeros((n - 1, 4)),
+        "b_keep": np.ones(n - 1),
+        "drop_lo": np.full((n - 1, 2), -_FAR),
+        "drop_hi": np.full((n - 1, 2), _FAR),
+        "trust_lo": np.full((h, 2), -_FAR),
+        "trust_hi": np.full((h, 2), _FAR),
+    }
+
+
+def _cvxpy_values(
+    lin: Linearisation, y_ref: FloatArray, anchored: bool, trust: float
+) -> dict[str, FloatArray]:
+    """The parameter values of :func:`cvxpy_rows` for one step (absolute bounds)."""
+    h = y_ref.shape[0]
+    off = 0 if anchored else 1  # chain index → index in (y_0 or 0, y_1..y_H)
+    ref = np.vstack((np.zeros((1, 2)), y_ref))
+    v = _relaxed(h)
+    v["alpha"] = np.zeros(h + 1)
+    v["alpha"][lin.kept + off] = 1.0
+    v["alpha"][0] = 1.0
+    pts = lin.turn_points + off
+    base = lin.turn_rhs + np.einsum("rsc,rsc->r", lin.turn_coefs, ref[pts])
+    for kind, pick in (("plus", lin.turn_plus), ("minus", ~lin.turn_plus)):
+        centre = pts[pick, 1] - 1
+        v[kind][centre] = lin.turn_coefs[pick].reshape(-1, 6)
+        v[f"b_{kind}"][centre] = base[pick]
+    kp = lin.keep_points + off
+    v["keep"][kp[:, 1] - 1] = lin.keep_coefs.reshape(-1, 4)
+    v["b_keep"][kp[:, 1] - 1] = lin.keep_rhs + np.einsum("rsc,rsc->r", lin.keep_coefs, ref[kp])
+    d, p = lin.dropped + off, lin.pred + off
+    gap = ref[d] - ref[p]
+    v["drop_lo"][d - 1] = gap - lin.room[:, None]
+    v["drop_hi"][d - 1] = gap + lin.room[:, None]
+    v["trust_lo"] = y_ref - trust
+    v["trust_hi"] = y_ref + trust
+    return v
 
 
 def cvxpy_step(problem: JointProblem, solver: Any) -> Callable[[IntArray], Steps]:
@@ -600,28 +723,23 @@ def cvxpy_step(problem: JointProblem, solver: Any) -> Callable[[IntArray], Steps
     from formulations.cvxpy_ import plugin_violation
 
     h = problem.horizon
-    g_par, b_par, lo_par, hi_par = solver.extra["turn"]
-    m = g_par.shape[0]
+    par = solver.extra["turn"]
     origin = problem.origin
+    anchored = problem.anchor_local is not None
 
     def step_for(segments: IntArray) -> Steps:
         solver.update(segments=segments)
 
-        def step(
-            x_ref: FloatArray, g: sp.csr_matrix, rhs: FloatArray, trust: float
-        ) -> tuple[Status, Any, int]:
-            y_ref = x_ref[: 2 * h]
-            dense = np.zeros((m, 2 * h))
-            dense[: g.shape[0]] = g.toarray()
-            b = np.ones(m)
-            b[: g.shape[0]] = rhs + g @ y_ref
-            g_par.value, b_par.value = dense, b
-            lo_par.value = y_ref.reshape(h, 2) - trust
-            hi_par.value = y_ref.reshape(h, 2) + trust
+        def step(x_ref: FloatArray, lin: Linearisation, trust: float) -> tuple[Status, Any, int]:
+            for name, value in _cvxpy_values(
+                lin, x_ref[: 2 * h].reshape(h, 2), anchored, trust
+            ).items():
+                par[name].value = value
             sol = solver.solve()
             if not sol.status.has_solution:
                 return sol.status, None, sol.iterations
-            return sol.status, np.concatenate(((sol.prefix - origin).ravel(), sol.taus)), 0
+            x = np.concatenate(((sol.prefix - origin).ravel(), sol.taus))
+            return sol.status, x, sol.iterations
 
         def evaluate(x: FloatArray) -> tuple[float, float]:
             if not problem.plugins:
