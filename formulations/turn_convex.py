@@ -70,6 +70,10 @@ _TRUST_MIN = 1e-4
 _SHRINK = 0.3
 _GROW = 2.0
 _TRUST_MAX = 20.0
+# Correction steps tried on a candidate over the limit before it is walked back.
+_CORRECTIONS = 2
+# ... within this share of the trust region.
+_CORRECTION_TRUST = 0.3
 
 #: ``step(x_ref, rows, trust) -> (status, x, iterations)``: the QP of one step (local frame,
 #: x = (y, τ) as :mod:`formulations.build`): J with the assignment fixed, its τ rows (bounds,
@@ -168,7 +172,7 @@ def pursue(problem: JointProblem, prefix: FloatArray, look: int = 0) -> FloatArr
 
 
 #: The look-aheads :func:`feasible_start` tries.
-LOOKS = (0, 2, 5)
+LOOKS = (0, 1, 2, 3, 5, 8, 12, 20)
 
 
 def feasible_start(problem: JointProblem, prefix: FloatArray) -> FloatArray:
@@ -349,6 +353,7 @@ def scp(
     steps: Steps,
     options: dict[str, Any],
     trust: float | None = None,
+    hand_back: bool = False,
 ) -> reassign.Round:
     """Trust-region steps from a feasible prefix with the assignment fixed (a :class:`Round`).
 
@@ -360,7 +365,9 @@ def scp(
     than ``scp_tol`` (relative); ``OPTIMAL_INACCURATE``: the trust region fell under 0.1 mm
     without such a step; ``MAX_ITERATIONS``: ``scp_iterations`` steps. The iterate returned
     always passes the check (the start must). ``trust`` is the first trust region [m]
-    (default: half the median step); the last one is in ``extras["scp_trust"]``.
+    (default: half the median step); the last one is in ``extras["scp_trust"]``. With
+    ``hand_back`` it also stops (``OPTIMAL``) after an accepted step whose projection onto G
+    changes the assignment: the reassignment loop is the better step then.
     """
     t0 = time.perf_counter()
     h = problem.horizon
@@ -399,8 +406,21 @@ def scp(
             y_new = x[: 2 * h].reshape(h, 2)
             tau_new = in_bounds(x[2 * h :])
             fixed = False
+            for _ in range(_CORRECTIONS):
+                if passes(problem, y_new)[0]:
+                    break
+                # Over the limit by the linearisation's error (second order in the step): a
+                # correction step, linearised at the candidate, pulls it back.
+                fixed = True
+                x_c = np.concatenate((y_new.ravel(), tau_new))
+                lin = linearise(_chain(problem, y_new), anchored, radius)
+                st_c, x_c, its = steps.step(x_c, lin, _CORRECTION_TRUST * trust)
+                iterations += its
+                if not st_c.has_solution or x_c is None or not np.isfinite(x_c).all():
+                    break
+                y_new, tau_new = x_c[: 2 * h].reshape(h, 2), in_bounds(x_c[2 * h :])
             if not passes(problem, y_new)[0]:
-                # Over the limit by the linearisation's error: walk it back within the limit.
+                # Still over: walk it back within the limit.
                 y_new, fixed = pursue(problem, y_new), True
             if y_new is not None:
                 cost_new, violation = steps.evaluate(np.concatenate((y_new.ravel(), tau_new)))
@@ -426,6 +446,10 @@ def scp(
         y, tau, j, cost, outside = y_new, tau_new, j_new, cost_new, False
         if drop <= options["scp_tol"] * max(1.0, abs(j)):
             status, why = Status.OPTIMAL, "stationary"
+            break
+        if hand_back and not np.array_equal(problem.reassign(y + problem.origin).segments, segments):
+            # The goal points want other segments: the reassignment loop moves them first.
+            status, why = Status.OPTIMAL, "assignment changes"
             break
         if moved >= 0.5 * trust:
             trust = min(_GROW * trust, _TRUST_MAX)
@@ -478,7 +502,7 @@ def refine_outcome(
     def solve_fixed(segments: IntArray, warm: FloatArray, taus: FloatArray) -> reassign.Round:
         if not passes(problem, warm)[0]:
             warm = feasible_start(problem, warm)
-        out = scp(problem, segments, warm, taus, step_for(segments), options, state["trust"])
+        out = scp(problem, segments, warm, taus, step_for(segments), options, state["trust"], True)
         # The next assignment starts where this one's trust region ended (at least 1 cm).
         state["trust"] = max(float(out.extras["scp_trust"]), 0.01)
         return out
