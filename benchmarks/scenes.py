@@ -130,7 +130,9 @@ def all_scenes(seeds: range, horizon: int = 60, segments: int = 90) -> list[Scen
 TURN_KINDS = ("u_turn", "tight_turn", "sparse", "stop", "breakaway")
 
 
-def _turn_curve(before: float, radius: float, angle: float, after: float, step: float) -> FloatArray:
+def _turn_curve(
+    before: float, radius: float, angle: float, after: float, step: float
+) -> FloatArray:
     """A straight of length ``before`` along +x, an arc (signed ``angle``), a straight after."""
     n1 = max(int(before / step), 1)
     straight = np.c_[np.linspace(-before, 0.0, n1 + 1), np.zeros(n1 + 1)]
@@ -155,11 +157,12 @@ def _along(curve: FloatArray, arcs: FloatArray) -> FloatArray:
 def turn_scene(kind: str, seed: int, horizon: int = 60) -> Scene:
     """One hard scene for a turn radius of 5–12 m (kinds :data:`TURN_KINDS`), near ``OFFSET``.
 
-    ``"u_turn"``: a hairpin lane of radius 4–9 m driven at 3–6 m/s, the trajectory cutting it
-    (0.5–0.9 of the radius) or overshooting it (1.1–1.5); ``"tight_turn"``: a 90–120° corner
-    of radius 4–12 m, cut or overshot the same way; ``"sparse"``: a lane of two or three long
-    segments meeting at 60–150° corners, rounded at 3–8 m; ``"stop"``: a 90° turn with a stop
-    of 1–2 s (exactly coincident waypoints) before or in it; ``"breakaway"``: a straight lane
+    The turn starts 10–40 % of the way into the horizon's travel. ``"u_turn"``: a hairpin
+    lane of radius 4–9 m driven at 3–6 m/s, the trajectory cutting it (0.5–0.9 of the radius)
+    or overshooting it (1.1–1.5); ``"tight_turn"``: a 90–120° corner of radius 4–12 m, cut or
+    overshot the same way; ``"sparse"``: a lane of two or three long segments meeting at
+    60–150° corners, rounded at 3–8 m; ``"stop"``: a 90° turn with a stop of 20–35 % of the
+    horizon (exactly coincident waypoints) before or in it; ``"breakaway"``: a straight lane
     that the trajectory leaves by a 60–180° turn of radius 3–10 m. Rotated at random.
     """
     rng = np.random.default_rng([seed, TURN_KINDS.index(kind)])
@@ -167,47 +170,42 @@ def turn_scene(kind: str, seed: int, horizon: int = 60) -> Scene:
     t = np.arange(0, h + 1) * 0.1
     side = float(rng.choice([-1.0, 1.0]))
     factor = float(rng.choice([rng.uniform(0.5, 0.9), rng.uniform(1.1, 1.5)]))
-    v = rng.uniform(4.0, 10.0)
-    lead = rng.uniform(3.0, 12.0)
+    v = rng.uniform(3.0, 6.0) if kind == "u_turn" else rng.uniform(4.0, 10.0)
     s = v * t
+    moving = t[-1]
+    if kind == "stop":
+        begin, halt = rng.uniform(0.0, 0.4) * t[-1], rng.uniform(0.2, 0.35) * t[-1]
+        s = v * (np.clip(t, 0.0, begin) + np.clip(t - begin - halt, 0.0, None))
+        moving = t[-1] - halt
+    lead = rng.uniform(0.1, 0.4) * v * moving  # where the turn starts on the drive
     noise = 0.03
-    if kind == "u_turn":
-        r = rng.uniform(4.0, 9.0)
-        lane = _turn_curve(15.0, r, side * np.pi, 40.0, 1.0)
-        drive = _turn_curve(lead, factor * r, side * np.pi, 40.0, 0.1) + [15.0 - lead, 0.0]
-        drive[:, 1] += (1.0 - factor) * r * side * (drive[:, 0] > 15.0 - lead)
-        s = rng.uniform(3.0, 6.0) * t
-    elif kind == "tight_turn":
-        r = rng.uniform(4.0, 12.0)
-        ang = side * rng.uniform(np.pi / 2, 2 * np.pi / 3)
-        lane = _turn_curve(15.0, r, ang, 60.0, 1.0)
-        drive = _turn_curve(lead, factor * r, ang, 60.0, 0.1) + [15.0 - lead, 0.0]
+    if kind in ("u_turn", "tight_turn", "stop"):
+        r = {"u_turn": rng.uniform(4.0, 9.0), "tight_turn": rng.uniform(4.0, 12.0)}.get(
+            kind, rng.uniform(5.0, 10.0)
+        )
+        ang = side * {"u_turn": np.pi, "tight_turn": rng.uniform(np.pi / 2, 2 * np.pi / 3)}.get(
+            kind, np.pi / 2
+        )
+        lane = _turn_curve(lead + 15.0, r, ang, 60.0, 1.0)
+        drive = _turn_curve(lead, factor * r, ang, 60.0, 0.1)
+        noise = 0.0 if kind == "stop" else noise  # the stopped waypoints coincide exactly
     elif kind == "sparse":
-        corner = rng.uniform(10.0, 30.0)
         a1 = side * rng.uniform(np.pi / 3, 5 * np.pi / 6)
-        pts = [[-10.0, 0.0], [corner, 0.0]]
-        length = rng.uniform(30.0, 60.0)
-        second = np.array([corner, 0.0]) + length * np.array([np.cos(a1), np.sin(a1)])
+        pts = [[-10.0, 0.0], [lead, 0.0]]
+        second = np.array([lead, 0.0]) + rng.uniform(30.0, 60.0) * np.array(
+            [np.cos(a1), np.sin(a1)]
+        )
         pts.append(second.tolist())
         if rng.random() < 0.5:
             a2 = a1 + side * rng.uniform(np.pi / 3, 2 * np.pi / 3)
             pts.append((second + 200.0 * np.array([np.cos(a2), np.sin(a2)])).tolist())
         lane = np.array(pts)
-        drive = _turn_curve(corner + 10.0, rng.uniform(3.0, 8.0), a1, 60.0, 0.1) + [corner, 0.0]
+        drive = _turn_curve(lead, rng.uniform(3.0, 8.0), a1, 60.0, 0.1) + [lead, 0.0]
         noise = 0.0
-    elif kind == "stop":
-        r = rng.uniform(5.0, 10.0)
-        lane = _turn_curve(20.0, r, side * np.pi / 2, 60.0, 1.0)
-        drive = _turn_curve(lead, factor * r, side * np.pi / 2, 60.0, 0.1) + [20.0 - lead, 0.0]
-        v = rng.uniform(3.0, 8.0)
-        begin, halt = rng.uniform(0.0, 3.0), rng.uniform(1.0, 2.0)
-        moving = np.clip(t, 0.0, begin) + np.clip(t - begin - halt, 0.0, None)
-        s = v * moving
-        noise = 0.0  # the stopped waypoints coincide exactly
     elif kind == "breakaway":
         lane = np.c_[np.linspace(-10.0, 150.0, 81), np.zeros(81)]
         ang = side * rng.uniform(np.pi / 3, np.pi)
-        drive = _turn_curve(lead + 15.0, rng.uniform(3.0, 10.0), ang, 60.0, 0.1) + [lead + 5.0, 0]
+        drive = _turn_curve(lead, rng.uniform(3.0, 10.0), ang, 60.0, 0.1) + [lead, 0.0]
     else:
         raise ValueError(kind)
     path = _along(drive, s)

@@ -39,7 +39,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from formulations import build, reassign, turning
+from formulations import build, reassign, turn_convex, turning
 from formulations import options as opt
 from formulations import refine as refine_
 from formulations.caching import per_thread_cache
@@ -58,6 +58,7 @@ OPTIONS: dict[str, opt.Option] = {
     "ipopt_tol": opt.Option(1e-8, check_positive, "IPOPT tolerance (turn-radius NLP)"),
     "ipopt_max_iter": opt.Option(500, opt.integer(1), "IPOPT iteration cap per NLP solve"),
     "nlp_rounds": opt.Option(100, opt.integer(1), "cap on NLP solve → reassign rounds"),
+    **turn_convex.OPTIONS,
 }
 
 # Thinning kept by the NLP, with margins on both sides of the check's 0.05 m.
@@ -543,6 +544,7 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
         taus=outcome.taus,
         prefix=outcome.prefix,
     )
+    nlp = turn_convex.fallback(problem, outcome, nlp, options)  # where IPOPT found nothing
     merged = reassign.LoopOutcome(
         nlp.status,
         nlp.segments,

@@ -517,6 +517,6 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
 
     outcome = reassign.run(problem, solve_fixed, max_rounds=options["max_rounds"])
     if problem.turn_radius is not None:  # the convex mode (formulations.turn_convex)
-        step_for = turn_convex.qp_step(problem, options)
+        step_for = turn_convex.qp_step(problem, "osqp")
         return turn_convex.solve_after(problem, outcome, "osqp", setup_time, step_for, options)
     return reassign.finish(problem, outcome, "osqp", setup_time)

@@ -33,6 +33,7 @@ __all__ = [
     "allowance",
     "cvxpy_rows",
     "cvxpy_step",
+    "fallback",
     "feasible_start",
     "Linearisation",
     "linearise",
@@ -537,13 +538,20 @@ def _step_data(
     return qp, qp.full_hessian().tocsr(), a_tau, l_tau, u_tau
 
 
-def _step_rows(
-    h: int, a_tau: sp.csc_matrix, g: sp.csr_matrix, at: FloatArray
-) -> tuple[sp.csc_matrix, int]:
-    """The rows of a step in δx: the τ rows, the turn rows G (on δy) and the trust box."""
-    m = g.shape[0]
-    trust = sp.hstack((sp.identity(2 * h), sp.csr_matrix((2 * h, h))))
-    return sp.vstack((a_tau, sp.hstack((g, sp.csr_matrix((m, h)))), trust), "csc"), m
+def _one_sided(a_tau: sp.csc_matrix, l_tau: FloatArray, u_tau: FloatArray, h: int) -> Any:
+    """The fixed rows of every step as A·δx ≤ b (COO), and b's parts, for Clarabel.
+
+    τ rows with a finite upper bound, then with a finite lower bound (negated), then the trust
+    box on δy (I and −I); b = (u − A·x_ref, −(l − A·x_ref), trust, trust) in that order.
+    """
+    upper, lower = np.flatnonzero(np.isfinite(u_tau)), np.flatnonzero(np.isfinite(l_tau))
+    t = sp.vstack((a_tau[upper], -a_tau[lower])).tocoo()
+    n_t = upper.shape[0] + lower.shape[0]
+    eye = np.arange(2 * h)
+    rows = np.concatenate((t.row, n_t + eye, n_t + 2 * h + eye))
+    cols = np.concatenate((t.col, eye, eye))
+    vals = np.concatenate((t.data, np.ones(2 * h), -np.ones(2 * h)))
+    return rows, cols, vals, upper, lower, n_t + 4 * h
 
 
 def clarabel_step(problem: JointProblem) -> Callable[[IntArray], Steps]:
@@ -551,26 +559,33 @@ def clarabel_step(problem: JointProblem) -> Callable[[IntArray], Steps]:
 
     OSQP's ADMM needs thousands of iterations on these steps (the smoothness term and the turn
     rows of 1/‖a‖ scale; measured on U-turns: 4000 iterations and not solved where Clarabel
-    takes 2–10 ms), so the convex mode solves its steps here when Clarabel is installed.
+    takes 2–10 ms), so the convex mode solves its steps with Clarabel.
     """
     import clarabel
 
     h = problem.horizon
     settings = clarabel.DefaultSettings()
     settings.verbose = False
+    for name in ("tol_gap_abs", "tol_gap_rel", "tol_feas"):
+        setattr(settings, name, 1e-7)
 
-    def step_for(segments: IntArray) -> StepSolver:
+    def step_for(segments: IntArray) -> Steps:
         qp, full, a_tau, l_tau, u_tau = _step_data(problem, segments)
+        rows, cols, vals, upper, lower, m_fixed = _one_sided(a_tau, l_tau, u_tau, h)
 
         def step(x_ref: FloatArray, lin: Linearisation, trust: float) -> tuple[Status, Any, int]:
-            g, rhs = lin.g, lin.rhs
+            g = lin.g.tocoo()
             at = a_tau @ x_ref
-            rows, m = _step_rows(h, a_tau, g, at)
-            lo = np.concatenate((l_tau - at, np.full(m, -np.inf), np.full(2 * h, -trust)))
-            up = np.concatenate((u_tau - at, rhs, np.full(2 * h, trust)))
-            upper, lower = np.isfinite(up), np.isfinite(lo)
-            a = sp.vstack((rows[upper], -rows[lower]), "csc")
-            b = np.concatenate((up[upper], -lo[lower]))
+            a = sp.csc_matrix(
+                (
+                    np.concatenate((vals, g.data)),
+                    (np.concatenate((rows, m_fixed + g.row)), np.concatenate((cols, g.col))),
+                ),
+                shape=(m_fixed + g.shape[0], 3 * h),
+            )
+            b = np.concatenate(
+                ((u_tau - at)[upper], (at - l_tau)[lower], np.full(4 * h, trust), lin.rhs)
+            )
             cones = [clarabel.NonnegativeConeT(b.shape[0])]
             solver = clarabel.DefaultSolver(qp.P, full @ x_ref + qp.q, a, b, cones, settings)
             sol = solver.solve()
@@ -586,47 +601,41 @@ def clarabel_step(problem: JointProblem) -> Callable[[IntArray], Steps]:
     return step_for
 
 
-def osqp_step(problem: JointProblem, options: dict[str, Any]) -> Callable[[IntArray], Steps]:
-    """Step solvers into OSQP (a new set-up per step), used when Clarabel is not installed."""
-    import osqp
+def qp_step(problem: JointProblem, backend: str) -> Callable[[IntArray], Steps]:
+    """Clarabel's steps (:func:`clarabel_step`); without Clarabel, the mode is unavailable."""
+    if importlib.util.find_spec("clarabel") is None:
+        from formulations.registry import BackendUnavailableError, available_backends
 
-    from formulations.osqp_ import map_status
-
-    h = problem.horizon
-    settings = {
-        "eps_abs": options.get("eps_abs", 1e-5),
-        "eps_rel": options.get("eps_rel", 1e-5),
-        "max_iter": options.get("max_iter", 4000),
-        "polishing": False,
-        "verbose": False,
-    }
-
-    def step_for(segments: IntArray) -> StepSolver:
-        qp, full, a_tau, l_tau, u_tau = _step_data(problem, segments)
-
-        def step(x_ref: FloatArray, lin: Linearisation, trust: float) -> tuple[Status, Any, int]:
-            g, rhs = lin.g, lin.rhs
-            at = a_tau @ x_ref
-            rows, m = _step_rows(h, a_tau, g, at)
-            lo = np.concatenate((l_tau - at, np.full(m, -np.inf), np.full(2 * h, -trust)))
-            up = np.concatenate((u_tau - at, rhs, np.full(2 * h, trust)))
-            solver = osqp.OSQP()
-            solver.setup(qp.P, full @ x_ref + qp.q, rows, lo, up, **settings)
-            res = solver.solve(raise_error=False)
-            status = map_status(res.info.status_val)
-            x = None if res.x is None else x_ref + np.asarray(res.x, dtype=float)
-            return status, x, int(res.info.iter)
-
-        return Steps(step)
-
-    return step_for
+        raise BackendUnavailableError(
+            backend, "its turn-radius mode needs the package clarabel", available_backends()
+        )
+    return clarabel_step(problem)
 
 
-def qp_step(problem: JointProblem, options: dict[str, Any]) -> Callable[[IntArray], Steps]:
-    """Clarabel's steps when it is installed (:func:`clarabel_step`), else OSQP's."""
-    if importlib.util.find_spec("clarabel") is not None:
-        return clarabel_step(problem)
-    return osqp_step(problem, options)
+def fallback(
+    problem: JointProblem,
+    qp: reassign.LoopOutcome,
+    nlp: reassign.LoopOutcome,
+    options: dict[str, Any],
+) -> reassign.LoopOutcome:
+    """The NLP's outcome, or the convex mode's from the QP's where the NLP found no solution.
+
+    For ``casadi``: an IPOPT run that ends without a verified solution (restoration failure,
+    iteration cap over the limit) is replaced by :func:`refine_outcome` of the QP loop (when
+    Clarabel is installed), whose rounds all pass the check; its counts exclude the QP loop's.
+    """
+    if nlp.status.has_solution or importlib.util.find_spec("clarabel") is None:
+        return nlp
+    convex = refine_outcome(problem, qp, clarabel_step(problem), options)
+    if not convex.status.has_solution:
+        return nlp
+    return replace(
+        convex,
+        rounds=convex.rounds - qp.rounds + nlp.rounds,
+        solver_iterations=convex.solver_iterations - qp.solver_iterations + nlp.solver_iterations,
+        solve_time=convex.solve_time - qp.solve_time + nlp.solve_time,
+        message=f"{nlp.message}; the convex mode instead: {convex.message}",
+    )
 
 
 # Bounds of the relaxed rows in the cvxpy problem (no row binds within 1e6 m).
