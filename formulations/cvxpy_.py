@@ -436,18 +436,19 @@ class CvxpyJointSolver:
                 e = sw * (np.asarray(anchor, dtype=float) - origin)
                 p["smooth"].value = np.array([sw, sw, e[0], e[1]])
 
-    def solve(self) -> CvxpySolution:
+    def solve(self, settings: dict[str, Any] | None = None) -> CvxpySolution:
         """Solve with the current parameters (the first call compiles the problem).
 
         No warm start is passed: Clarabel is an interior-point method, and with OSQP cvxpy
-        warm-starts from the previous solution itself.
+        warm-starts from the previous solution itself. ``settings`` override the solver's
+        defaults for this solve (the convex turn-radius steps loosen the tolerances).
         """
         if self.origin is None or self._pending:
             raise InputError(
                 "solve", "call update() with means, covariances, lambdas, goal and segments first"
             )
         start = time.perf_counter()
-        raw, status, message = self._call(_SETTINGS[self.solver])
+        raw, status, message = self._call({**_SETTINGS[self.solver], **(settings or {})})
         if not self._solved_once:
             self.compile_time = time.perf_counter() - start
             self._solved_once = True
@@ -763,5 +764,7 @@ def solve(
     }
     if problem.turn_radius is not None:  # the convex mode (formulations.turn_convex)
         steps = turn_convex.cvxpy_step(problem, solver)
-        return turn_convex.solve_after(problem, outcome, "cvxpy", setup_time, steps, options, extras)
+        return turn_convex.solve_after(
+            problem, outcome, "cvxpy", setup_time, steps, options, extras
+        )
     return reassign.finish(problem, outcome, "cvxpy", setup_time, extras)

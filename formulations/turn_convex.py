@@ -40,6 +40,7 @@ __all__ = [
     "passes",
     "refine_outcome",
     "scp",
+    "start_from",
     "solve_after",
 ]
 
@@ -361,8 +362,9 @@ def scp(
     Each step solves the QP of :func:`linearise` at the iterate; the candidate (τ's put into
     their bounds and order) is accepted only when :func:`passes`, its plug-in constraints hold
     (re-evaluated) and J (plus plug-in costs) does not rise, and the trust region grows;
-    otherwise it shrinks. A start over a plug-in constraint (the turn-radius start is not
-    built for them) takes the first candidate that holds them all, whatever its J. ``OPTIMAL``: an accepted step lowered J by less
+    otherwise it shrinks. From a start over a plug-in constraint (the turn-radius start is not
+    built for them) a step is accepted when it comes closer to them, whatever its J, until
+    they hold; a round that ends outside them is ``CONSTRAINT_VIOLATION``. ``OPTIMAL``: an accepted step lowered J by less
     than ``scp_tol`` (relative); ``OPTIMAL_INACCURATE``: the trust region fell under 0.1 mm
     without such a step; ``MAX_ITERATIONS``: ``scp_iterations`` steps. The iterate returned
     always passes the check (the start must). ``trust`` is the first trust region [m]
@@ -389,7 +391,8 @@ def scp(
     if not ok:
         raise ValueError(f"scp needs a feasible start (κ·R = {kappa * radius:.6g})")
     cost, violation = steps.evaluate(np.concatenate((y.ravel(), tau)))
-    outside = violation > FEASIBILITY_TOL
+    off = violation  # the plug-ins' violation at the iterate
+    outside = off > FEASIBILITY_TOL
     j = objective(y, tau) + cost
     trust = _initial_trust(_chain(problem, y)) if trust is None else trust
     status, why = Status.MAX_ITERATIONS, "iteration cap"
@@ -426,9 +429,10 @@ def scp(
             if y_new is not None:
                 cost_new, violation = steps.evaluate(np.concatenate((y_new.ravel(), tau_new)))
                 j_new = objective(y_new, tau_new) + cost_new
-                good = (outside or j_new <= j + 1e-12 * max(1.0, abs(j))) and (
-                    violation <= FEASIBILITY_TOL
-                )
+                if outside:  # first within the plug-ins: any step that comes closer
+                    good = violation <= FEASIBILITY_TOL or violation < (1.0 - 1e-3) * off
+                else:
+                    good = j_new <= j + 1e-12 * max(1.0, abs(j)) and violation <= FEASIBILITY_TOL
         if not good:
             rejected += 1
             if outside:  # not yet within the plug-ins: a larger region may reach them
@@ -444,11 +448,14 @@ def scp(
         assert y_new is not None
         moved = 0.0 if fixed else float(np.abs(y_new - y).max())
         drop = math.inf if outside else j - j_new
-        y, tau, j, cost, outside = y_new, tau_new, j_new, cost_new, False
+        y, tau, j, cost, off = y_new, tau_new, j_new, cost_new, violation
+        outside = off > FEASIBILITY_TOL
         if drop <= options["scp_tol"] * max(1.0, abs(j)):
             status, why = Status.OPTIMAL, "stationary"
             break
-        if hand_back and not np.array_equal(problem.reassign(y + problem.origin).segments, segments):
+        if hand_back and not np.array_equal(
+            problem.reassign(y + problem.origin).segments, segments
+        ):
             # The goal points want other segments: the reassignment loop moves them first.
             status, why = Status.OPTIMAL, "assignment changes"
             break
@@ -481,6 +488,18 @@ def scp(
     )
 
 
+def start_from(problem: JointProblem, prefix: FloatArray) -> FloatArray:
+    """The feasible start of the convex loop for a prefix over the limit.
+
+    :func:`pursue` without look-ahead (it keeps the given chain's shape), else
+    :func:`feasible_start`. Measured on the turn family (H = 30, 200 scenes): the least-J start
+    of :func:`feasible_start` ended more than 5 % above the NLP's J on 13 scenes, this one on 4,
+    and running both (keeping the better) on the same 4 at twice the time.
+    """
+    first = pursue(problem, prefix, 0)
+    return feasible_start(problem, prefix) if first is None else first
+
+
 def refine_outcome(
     problem: JointProblem,
     outcome: reassign.LoopOutcome,
@@ -490,13 +509,29 @@ def refine_outcome(
     """The turn radius imposed on an R-free loop's outcome: a loop whose rounds pass the check.
 
     An outcome that already passes is returned as it is (the R-free optimum is feasible). Else
-    the loop starts from :func:`feasible_start` of its prefix with the goal points projected
-    onto G for it, and each round is :func:`scp` with the step solver of its assignment
+    the loop starts from :func:`start_from` of its prefix, the goal points projected onto G for
+    it, and each round is :func:`scp` with the step solver of its assignment
     (``step_for(segments)``); the counts include the R-free loop's.
     """
     if not outcome.status.has_solution or passes(problem, outcome.prefix)[0]:
         return outcome
-    start = feasible_start(problem, outcome.prefix)
+    loop = _loop(problem, start_from(problem, outcome.prefix), step_for, options)
+    return replace(
+        loop,
+        rounds=outcome.rounds + loop.rounds,
+        solver_iterations=outcome.solver_iterations + loop.solver_iterations,
+        solve_time=outcome.solve_time + loop.solve_time,
+        message=f"QP: {outcome.message}; convex turn radius: {loop.message}",
+    )
+
+
+def _loop(
+    problem: JointProblem,
+    start: FloatArray,
+    step_for: Callable[[IntArray], Steps],
+    options: dict[str, Any],
+) -> reassign.LoopOutcome:
+    """The reassignment loop of :func:`scp` rounds from one feasible start."""
     proj = problem.reassign(start + problem.origin)
     state: dict[str, Any] = {"trust": None}
 
@@ -508,20 +543,13 @@ def refine_outcome(
         state["trust"] = max(float(out.extras["scp_trust"]), 0.01)
         return out
 
-    loop = reassign.run(
+    return reassign.run(
         problem,
         solve_fixed,
         max_rounds=options["max_rounds"],
         segments=proj.segments,
         taus=proj.taus,
         prefix=start,
-    )
-    return replace(
-        loop,
-        rounds=outcome.rounds + loop.rounds,
-        solver_iterations=outcome.solver_iterations + loop.solver_iterations,
-        solve_time=outcome.solve_time + loop.solve_time,
-        message=f"QP: {outcome.message}; convex turn radius: {loop.message}",
     )
 
 
@@ -640,6 +668,8 @@ def fallback(
 
 # Bounds of the relaxed rows in the cvxpy problem (no row binds within 1e6 m).
 _FAR = 1e6
+# The tolerances of a step through cvxpy (a step needs no more than the acceptance test sees).
+_STEP_SETTINGS = {"CLARABEL": {"tol_gap_abs": 1e-7, "tol_gap_rel": 1e-7, "tol_feas": 1e-7}}
 
 
 def cvxpy_rows(solver: Any) -> None:
@@ -768,7 +798,7 @@ def cvxpy_step(problem: JointProblem, solver: Any) -> Callable[[IntArray], Steps
                 lin, x_ref[: 2 * h].reshape(h, 2), anchored, trust
             ).items():
                 par[name].value = value
-            sol = solver.solve()
+            sol = solver.solve(_STEP_SETTINGS.get(solver.solver))
             if not sol.status.has_solution:
                 return sol.status, None, sol.iterations
             x = np.concatenate(((sol.prefix - origin).ravel(), sol.taus))

@@ -52,6 +52,16 @@ TOL: dict[str, float] = {
     "curvature_rel": 1e-2,
     # J with a turn radius ≥ the unconstrained J, up to solver tolerance, relative.
     "turn_order_rel": 1e-6,
+    # The turn-radius family (tests/formulations/test_turn_radius_family.py): the share of
+    # results that must pass the check with a solution status (issue 9: ≥ 98 %) ...
+    "family_pass_share": 0.98,
+    # ... the convex mode's J against the NLP's where both pass: within 5 % (issue 9) on this
+    # share of the scenes (both are local methods; measured 196 of 200 at H = 30, the other
+    # four in another local optimum, up to 3× the NLP's J) ...
+    "family_gap_rel": 5e-2,
+    "family_gap_share": 0.97,
+    # ... and the median gap (measured 2e-4: the convex rows use R·(1 + 0.2 %)).
+    "family_gap_median_rel": 2e-3,
     # Plug-in constraints at the returned arrays [m] (solver feasibility tolerance).
     "plugin_abs": 1e-6,
     # The build module's assembled QP against the formula, relative (float64 rounding of the

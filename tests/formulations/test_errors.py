@@ -25,7 +25,10 @@ def sc():
         ({"smoothness": "1"}, "smoothness.*number"),
         ({"turn_radius": 0.0, "backend": "casadi"}, "turn_radius.*> 0"),
         ({"turn_radius": -3.0, "backend": "casadi"}, "turn_radius.*> 0"),
-        ({"turn_radius": 5.0}, "turn_radius.*does not handle.*casadi"),
+        (
+            {"turn_radius": 5.0, "backend": "banded"},
+            "turn_radius.*'banded' does not handle.*osqp, casadi, cvxpy",
+        ),
         ({"backend": "gurobi"}, "backend.*unknown 'gurobi'.*osqp, casadi, cvxpy, global"),
         ({"anchor": [1.0, 2.0, 3.0]}, "anchor"),
         ({"anchor": [np.nan, 0.0]}, "anchor.*NaN"),

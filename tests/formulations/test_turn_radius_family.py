@@ -1,0 +1,275 @@
+"""The turn radius on every back-end (issue 9 §2) on a seeded family of hard scenes.
+
+The family is :func:`benchmarks.scenes.turn_family` (the benchmark's scenes too): 200 scenes,
+40 of each kind (U-turns and tight turns cut or overshot, sparse lanes of 2–3 long segments,
+stops with coincident waypoints, lanes left at the breakaway), at H = 30 waypoints (3 s: the
+turn starts within the first 40 % of the travel; the benchmark also runs H = 60, which takes
+too long for the suite on this machine), smoothness 1 with the anchor. Each scene is solved
+once by each of ``osqp`` and ``cvxpy`` (the convex mode of :mod:`formulations.turn_convex`) and
+``casadi`` (the IPOPT NLP), with R cycling through 5, 8 and 12 m (67/67/66 scenes); ``cvxpy``
+(the convex mode through cvxpy, about 4× the CPU time of ``osqp``'s) on every second scene (100,
+20 of each kind, R cycling the same way), to keep the file near 90 s here. Every result is
+checked: 100 % carry either a solution that passes the contract's check or a non-solution
+status, ≥ 98 % pass with a solution status, J never rises along the loop, and the convex J is
+compared with the NLP's where both pass.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from benchmarks.scenes import TURN_KINDS, make_scene, turn_family, turn_scene
+from formulations import JointResult, Status, registry, solve_joint, turn_convex, turning
+from formulations.problem import prepare
+from tests.tolerances import TOL
+from us_core import InputError
+
+H = 30
+COUNT = 200
+RADII = (5.0, 8.0, 12.0)
+BACKENDS = ("osqp", "cvxpy", "casadi")
+
+
+@functools.cache
+def family() -> tuple[tuple[object, float], ...]:
+    """The family's scenes, each with its R."""
+    return tuple((sc, RADII[i % 3]) for i, sc in enumerate(turn_family(COUNT, horizon=H)))
+
+
+def scenes(backend: str) -> tuple[int, ...]:
+    """The indices of the family's scenes a back-end solves here (see the module docstring)."""
+    return tuple(range(0, COUNT, 2 if backend == "cvxpy" else 1))
+
+
+@functools.cache
+def results(backend: str) -> tuple[JointResult, ...]:
+    cases = family()
+    return tuple(
+        solve_joint(
+            sc.trajectory,
+            sc.goal,
+            smoothness=1.0,
+            anchor=sc.anchor,
+            backend=backend,
+            turn_radius=radius,
+        )
+        for sc, radius in (cases[i] for i in scenes(backend))
+    )
+
+
+def _passes(r: JointResult) -> bool:
+    """A solution status whose own arrays pass every check (turn radius within 1 %)."""
+    return r.status.has_solution and not r.residuals().violations()
+
+
+def test_the_family_is_hard() -> None:
+    kinds = [sc.kind for sc, _ in family()]
+    assert len(kinds) == COUNT and {k: kinds.count(k) for k in TURN_KINDS} == dict.fromkeys(
+        TURN_KINDS, COUNT // len(TURN_KINDS)
+    )
+    # The R-free optimum breaks the radius on most scenes: the constraint is active there.
+    active = [bool(r.extras["turn_active"]) for r in results("osqp")]
+    assert sum(active) >= 0.8 * COUNT
+    stops = [sc for sc, _ in family() if sc.kind == "stop"]
+    assert all((np.diff(sc.trajectory.means, axis=0) == 0).all(axis=1).any() for sc in stops)
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_every_result_passes_or_says_it_has_none(backend: str) -> None:
+    res = results(backend)
+    honest = [_passes(r) or not r.status.has_solution for r in res]
+    assert all(honest), [i for i, ok in enumerate(honest) if not ok]
+    solved = [_passes(r) for r in res]
+    assert sum(solved) >= TOL["family_pass_share"] * len(res)
+    radii = [family()[i][1] for i in scenes(backend)]
+    for r, radius in zip(res, radii, strict=True):
+        if r.status.has_solution:
+            assert r.residuals().max_curvature * radius <= 1.0 + TOL["curvature_rel"]
+        else:
+            assert np.isnan(r.path).all()
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_j_never_rises_along_the_loop(backend: str) -> None:
+    for r in results(backend):
+        assert r.status.has_solution and len(r.history) >= 1
+        h = np.array(r.history)
+        assert (np.diff(h) <= TOL["monotone_rel"] * np.maximum(1.0, np.abs(h[:-1]))).all()
+        assert r.objective == pytest.approx(h[-1], rel=TOL["closed_form"])
+
+
+@pytest.mark.parametrize("backend", ["osqp", "cvxpy"])
+def test_the_convex_mode_is_near_the_nlp(backend: str) -> None:
+    nlp = results("casadi")
+    pairs = [
+        (c.objective, nlp[i].objective)
+        for c, i in zip(results(backend), scenes(backend), strict=True)
+        if _passes(c) and _passes(nlp[i])
+    ]
+    assert len(pairs) >= TOL["family_pass_share"] * len(scenes(backend))
+    gap = np.array([(c - n) / max(1.0, abs(n)) for c, n in pairs])
+    assert np.median(np.abs(gap)) <= TOL["family_gap_median_rel"]
+    assert (np.abs(gap) <= TOL["family_gap_rel"]).mean() >= TOL["family_gap_share"]
+
+
+def test_both_convex_modes_take_the_same_steps() -> None:
+    # The same linearisation with the steps solved by Clarabel directly or through cvxpy.
+    osqp = results("osqp")
+    same = [
+        abs(osqp[i].objective - b.objective) <= 1e-3 * max(1.0, abs(b.objective))
+        for b, i in zip(results("cvxpy"), scenes("cvxpy"), strict=True)
+    ]
+    assert sum(same) >= 0.9 * len(same)
+
+
+def test_the_capability_flag_and_its_error() -> None:
+    capable = {b.name for b in registry.BACKENDS.values() if b.turn_radius}
+    assert capable == {"osqp", "casadi", "cvxpy"}
+    assert {b.name for b in registry.BACKENDS.values() if b.nlp} == {"casadi"}
+    sc = make_scene("random", 0, horizon=5, segments=5)
+    with pytest.raises(InputError, match="turn_radius.*'global'.*osqp, casadi, cvxpy"):
+        solve_joint(sc.trajectory, sc.goal, backend="global", turn_radius=8.0)
+
+
+@pytest.mark.parametrize("backend", ["osqp", "cvxpy"])
+@pytest.mark.parametrize(
+    ("value", "match"),
+    [
+        (0.0, "turn_radius.*> 0"),
+        (-5.0, "turn_radius.*> 0"),
+        (math.inf, "turn_radius.*finite"),
+        (math.nan, "turn_radius.*finite"),
+        ("8", "turn_radius.*number"),
+    ],
+)
+def test_bad_turn_radius_on_the_convex_mode(backend: str, value: object, match: str) -> None:
+    sc = make_scene("random", 0, horizon=5, segments=5)
+    with pytest.raises(InputError, match=match):
+        solve_joint(sc.trajectory, sc.goal, backend=backend, turn_radius=value)
+
+
+def test_plugins_combine_with_a_turn_radius() -> None:
+    sc = turn_scene("tight_turn", 3, horizon=H)
+    kw = {"smoothness": 1.0, "anchor": sc.anchor, "turn_radius": 8.0}
+    free = solve_joint(sc.trajectory, sc.goal, backend="cvxpy", **kw)
+    # Keep every waypoint within 2 m of its mean along the direction of travel at t = 0:
+    # a corridor the radius-constrained prefix without it leaves.
+    d = sc.trajectory.means[0] - sc.anchor
+    d /= np.hypot(*d)
+    along = (free.prefix - sc.trajectory.means) @ d
+    assert np.abs(along).max() > 2.0
+
+    def corridor(y, g, ctx):
+        return [(y - ctx.means) @ d <= 2.0, (y - ctx.means) @ d >= -2.0]
+
+    res = solve_joint(sc.trajectory, sc.goal, backend="cvxpy", plugins=[corridor], **kw)
+    assert res.status.has_solution, res.message
+    r = res.residuals()
+    assert not r.violations() and r.plugins <= TOL["plugin_abs"]
+    assert r.max_curvature * 8.0 <= 1.0 + TOL["curvature_rel"]
+    assert np.abs((res.prefix - sc.trajectory.means) @ d).max() <= 2.0 + TOL["plugin_abs"]
+    assert res.objective >= free.objective * (1 - TOL["turn_order_rel"])
+
+
+@pytest.mark.parametrize("backend", ["osqp", "cvxpy"])
+@pytest.mark.parametrize("kind", ["u_turn", "stop"])
+def test_monotone_progress_with_a_turn_radius(backend: str, kind: str) -> None:
+    sc = turn_scene(kind, 1, horizon=H)
+    res = solve_joint(
+        sc.trajectory,
+        sc.goal,
+        smoothness=1.0,
+        anchor=sc.anchor,
+        backend=backend,
+        turn_radius=8.0,
+        monotone=True,
+    )
+    assert res.status.has_solution, res.message
+    r = res.residuals()
+    assert not r.violations() and r.order <= TOL["feasible_abs"]
+    assert r.max_curvature * 8.0 <= 1.0 + TOL["curvature_rel"]
+
+
+def test_casadi_falls_back_to_the_convex_mode_where_ipopt_finds_nothing() -> None:
+    sc = turn_scene("u_turn", 2, horizon=H)
+    kw = {"smoothness": 1.0, "anchor": sc.anchor, "turn_radius": 8.0, "backend": "casadi"}
+    res = solve_joint(sc.trajectory, sc.goal, ipopt_max_iter=1, **kw)
+    assert res.status.has_solution, res.message
+    assert "the convex mode instead" in res.message
+    assert not res.residuals().violations()
+    assert res.residuals().max_curvature * 8.0 <= 1.0 + TOL["curvature_rel"]
+
+
+def _chain_problem(radius: float):
+    sc = make_scene("random", 0, horizon=8, segments=8)
+    p = prepare(sc.trajectory, sc.goal, anchor=sc.anchor, turn_radius=8.0)
+    return dataclasses.replace(p, turn_radius=radius)
+
+
+_PROBLEMS = {r: _chain_problem(r) for r in RADII}
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    st.lists(
+        st.tuples(st.floats(-3.0, 3.0), st.floats(-3.0, 3.0), st.booleans()),
+        min_size=8,
+        max_size=8,
+    ),
+    st.sampled_from(RADII),
+    st.sampled_from(turn_convex.LOOKS),
+)
+def test_the_starts_pass_the_check(steps: list, radius: float, look: int) -> None:
+    # Any chain, with coincident points (a step of zero where the flag is set): the pursuit
+    # passes the check or says it failed, and the feasible start always passes.
+    p = _PROBLEMS[radius]
+    d = np.array([[0.0, 0.0] if stop else [x, y] for x, y, stop in steps])
+    prefix = np.cumsum(d, axis=0)
+    chased = turn_convex.pursue(p, prefix, look)
+    if chased is not None:
+        assert turn_convex.passes(p, chased)[0]
+    start = turn_convex.feasible_start(p, prefix)
+    chain = np.vstack((np.zeros(2), start))
+    assert turning.max_curvature(chain) * radius <= 1.0 + turn_convex.ACCEPT_TOL
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.floats(0.06, 5.0), st.floats(0.06, 5.0), st.floats(0.0, 1.0), st.sampled_from(RADII))
+def test_the_allowance_is_the_checks_limit(a: float, b: float, share: float, radius: float) -> None:
+    # A turn by θ = share·allowance between steps of a and b metres has κ ≤ 1/R, with equality
+    # at share 1 (below 2R of mean step): the allowance is exactly the check's limit.
+    theta = share * float(turn_convex.allowance(0.5 * (a + b), radius))
+    chain = np.array([[-a, 0.0], [0.0, 0.0], [b * math.cos(theta), b * math.sin(theta)]])
+    kappa = turning.max_curvature(chain)
+    assert kappa * radius <= 1.0 + TOL["closed_form"]
+    if share == 1.0 and a + b < 4.0 * radius:
+        assert kappa * radius == pytest.approx(1.0, rel=TOL["closed_form"])
+
+
+def test_an_accepted_step_is_never_over_the_limit() -> None:
+    # scp's contract: what it returns passes the check, and it refuses a start that does not.
+    sc = turn_scene("u_turn", 4, horizon=H)
+    p = prepare(sc.trajectory, sc.goal, smoothness=1.0, anchor=sc.anchor, turn_radius=5.0)
+    qp = solve_joint(sc.trajectory, sc.goal, smoothness=1.0, anchor=sc.anchor)
+    y = qp.prefix - p.origin
+    assert not turn_convex.passes(p, y)[0]
+    seg, tau = qp.segments, qp.taus
+    options = {"scp_iterations": 40, "scp_tol": 1e-6}
+    with pytest.raises(ValueError, match="feasible start"):
+        turn_convex.scp(p, seg, y, tau, turn_convex.clarabel_step(p)(seg), options)
+    start = turn_convex.start_from(p, y)
+    proj = p.reassign(start + p.origin)
+    out = turn_convex.scp(
+        p, proj.segments, start, proj.taus, turn_convex.clarabel_step(p)(proj.segments), options
+    )
+    assert out.status in (Status.OPTIMAL, Status.OPTIMAL_INACCURATE, Status.MAX_ITERATIONS)
+    assert out.prefix is not None and turn_convex.passes(p, out.prefix)[0]
+    j0 = p.local_objective(start, p.goal_points_local(proj.segments, proj.taus))
+    assert out.reported <= j0
