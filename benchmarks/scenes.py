@@ -218,7 +218,7 @@ def turn_scene(kind: str, seed: int, horizon: int = 60) -> Scene:
 
 
 def turn_family(count: int = 200, seed: int = 0, horizon: int = 60) -> list[Scene]:
-    """``count`` scenes of :func:`turn_scene`, the kinds in turn, seeds ``seed``, ``seed + 1``, …"""
+    """``count`` scenes of :func:`turn_scene`: the kinds in turn, seeds ``seed``, ``seed + 1``..."""
     return [
         turn_scene(TURN_KINDS[i % len(TURN_KINDS)], seed + i // len(TURN_KINDS), horizon)
         for i in range(count)

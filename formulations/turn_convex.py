@@ -359,13 +359,15 @@ def scp(
 ) -> reassign.Round:
     """Trust-region steps from a feasible prefix with the assignment fixed (a :class:`Round`).
 
-    Each step solves the QP of :func:`linearise` at the iterate; the candidate (τ's put into
-    their bounds and order) is accepted only when :func:`passes`, its plug-in constraints hold
-    (re-evaluated) and J (plus plug-in costs) does not rise, and the trust region grows;
-    otherwise it shrinks. From a start over a plug-in constraint (the turn-radius start is not
-    built for them) a step is accepted when it comes closer to them, whatever its J, until
-    they hold; a round that ends outside them is ``CONSTRAINT_VIOLATION``. ``OPTIMAL``: an accepted step lowered J by less
-    than ``scp_tol`` (relative); ``OPTIMAL_INACCURATE``: the trust region fell under 0.1 mm
+    Each step solves the QP of :func:`linearise` at the iterate. A candidate over the limit (by
+    the linearisation's error, second order in the step) gets up to two correction steps
+    linearised at itself, then is walked back by :func:`pursue`. It is accepted only when
+    :func:`passes`, its plug-in constraints hold (re-evaluated) and J (plus plug-in costs)
+    does not rise; the trust region then grows, else it shrinks. From a start over a plug-in
+    constraint (the turn-radius start is not built for them) a step is accepted when it comes
+    closer to them, whatever its J, until they hold; a round that ends outside them is
+    ``CONSTRAINT_VIOLATION``. ``OPTIMAL``: an accepted step lowered J by less than
+    ``scp_tol`` (relative); ``OPTIMAL_INACCURATE``: the trust region fell under 0.1 mm
     without such a step; ``MAX_ITERATIONS``: ``scp_iterations`` steps. The iterate returned
     always passes the check (the start must). ``trust`` is the first trust region [m]
     (default: half the median step); the last one is in ``extras["scp_trust"]``. With

@@ -25,7 +25,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from benchmarks.scenes import TURN_KINDS, make_scene, turn_family, turn_scene
+from benchmarks.scenes import TURN_KINDS, Scene, make_scene, turn_family, turn_scene
 from formulations import JointResult, Status, registry, solve_joint, turn_convex, turning
 from formulations.problem import prepare
 from tests.tolerances import TOL
@@ -38,7 +38,7 @@ BACKENDS = ("osqp", "cvxpy", "casadi")
 
 
 @functools.cache
-def family() -> tuple[tuple[object, float], ...]:
+def family() -> tuple[tuple[Scene, float], ...]:
     """The family's scenes, each with its R."""
     return tuple((sc, RADII[i % 3]) for i, sc in enumerate(turn_family(COUNT, horizon=H)))
 
