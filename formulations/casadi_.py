@@ -22,7 +22,10 @@ and ``stats()`` of its last call, so threads never share one (:mod:`formulations
   below 1e-6, where IPOPT's absolute tolerances (1e-9 on a row, 1e-8 of bound relaxation) and
   the cancellation in 2 − 2·cos θ are no longer small beside it: there the rows are scaled to
   limits of about 1e-6 at the start, ‖â − b̂‖² is computed from the unit vectors directly and
-  the bounds are not relaxed (:func:`is_fine`, :func:`turn_scales`).
+  the bounds are not relaxed (:func:`is_fine`, :func:`turn_scales`). Where IPOPT ends
+  without a verified solution (also after the straight-chain restart), the convex mode of
+  :mod:`formulations.turn_convex` from the QP solution replaces it (option
+  ``convex_fallback``); its iterates all pass the check.
 - **Monotone progress**: the order rows τ_t − τ_{t+1} join the QP's and the NLP's constraints,
   with bounds per assignment (:func:`formulations.build.order_bounds`); the QP's polish is
   :func:`formulations.refine.refine_ordered`, and τ's a solver met only to its tolerance are
@@ -45,7 +48,7 @@ from formulations import refine as refine_
 from formulations.caching import per_thread_cache
 from formulations.problem import JointProblem
 from formulations.result import TURN_RADIUS_TOL, JointResult, Status
-from us_core.validation import check_positive
+from us_core.validation import check_bool, check_positive
 
 __all__ = ["OPTIONS", "nlp_function", "qp_function", "solve"]
 
@@ -58,6 +61,9 @@ OPTIONS: dict[str, opt.Option] = {
     "ipopt_tol": opt.Option(1e-8, check_positive, "IPOPT tolerance (turn-radius NLP)"),
     "ipopt_max_iter": opt.Option(500, opt.integer(1), "IPOPT iteration cap per NLP solve"),
     "nlp_rounds": opt.Option(100, opt.integer(1), "cap on NLP solve → reassign rounds"),
+    "convex_fallback": opt.Option(
+        True, check_bool, "the convex turn-radius mode where IPOPT finds no solution"
+    ),
     **turn_convex.OPTIONS,
 }
 
@@ -544,7 +550,8 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
         taus=outcome.taus,
         prefix=outcome.prefix,
     )
-    nlp = turn_convex.fallback(problem, outcome, nlp, options)  # where IPOPT found nothing
+    if options["convex_fallback"]:  # where IPOPT found nothing (formulations.turn_convex)
+        nlp = turn_convex.fallback(problem, outcome, nlp, options)
     merged = reassign.LoopOutcome(
         nlp.status,
         nlp.segments,

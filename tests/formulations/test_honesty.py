@@ -145,6 +145,7 @@ def test_a_capped_nlp_over_the_limit_is_a_constraint_violation() -> None:
         backend="casadi",
         turn_radius=R_LANE,
         ipopt_max_iter=5,
+        convex_fallback=False,  # else the convex mode replaces what IPOPT found
     )
     r = res.residuals()
     assert res.status is Status.CONSTRAINT_VIOLATION and not res.status.has_solution

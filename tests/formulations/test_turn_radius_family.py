@@ -205,6 +205,8 @@ def test_casadi_falls_back_to_the_convex_mode_where_ipopt_finds_nothing() -> Non
     assert "the convex mode instead" in res.message
     assert not res.residuals().violations()
     assert res.residuals().max_curvature * 8.0 <= 1.0 + TOL["curvature_rel"]
+    off = solve_joint(sc.trajectory, sc.goal, ipopt_max_iter=1, convex_fallback=False, **kw)
+    assert not off.status.has_solution and "convex mode" not in off.message
 
 
 def _chain_problem(radius: float):
