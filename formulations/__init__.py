@@ -25,6 +25,10 @@ Back-ends (:func:`available_backends`, capability flags in :mod:`formulations.re
 - ``"global"``: the assignment as binary variables (MIQP, SCIP), certifying the gap of the
   heuristic assignment on small problems.
 
+With a turn radius, ``"osqp"`` and ``"cvxpy"`` run the convex mode of
+:mod:`formulations.turn_convex` after their R-free loop (linearised heading rows in a trust
+region, each accepted iterate checked; on cvxpy beside the plug-ins).
+
 Examples
 --------
 >>> import numpy as np
