@@ -15,8 +15,9 @@ A result *passes* when its status has a solution and its own arrays pass every c
 compares the convex mode's J with the NLP's where both pass.
 
 Run from the repository root: ``python -m benchmarks.bench_turn_radius`` (``--horizon 30``
-for the tests' horizon, ``--count N`` scenes, ``--quick`` for 10, ``--no-write`` to leave
-BENCHMARKS.md alone). Writes the ``turn_radius`` section.
+for the tests' horizon, ``--count N`` scenes, ``--quick`` for 10, ``--backends osqp,casadi``
+for a subset, ``--no-write`` to leave BENCHMARKS.md alone). Writes the ``turn_radius``
+section.
 """
 
 from __future__ import annotations
@@ -95,9 +96,11 @@ def rows_of(backend: str, runs: list[Run]) -> list[list[str]]:
 
 
 def gap_rows(results: dict[str, list[Run]]) -> list[list[str]]:
-    nlp = {(r.scene, r.radius): r for r in results["casadi"]}
+    nlp = {(r.scene, r.radius): r for r in results.get("casadi", [])}
+    if not nlp:
+        return []
     out = []
-    for backend in ("osqp", "cvxpy"):
+    for backend in (b for b in ("osqp", "cvxpy") if b in results):
         gaps = np.array(
             [
                 (r.objective - nlp[r.scene, r.radius].objective)
@@ -125,15 +128,17 @@ def main() -> None:
     ap.add_argument("--horizon", type=int, default=60, help="H (the tests use 30)")
     ap.add_argument("--quick", action="store_true", help="10 scenes")
     ap.add_argument("--no-write", action="store_true", help="do not touch BENCHMARKS.md")
+    ap.add_argument("--backends", default=",".join(BACKENDS), help="comma-separated subset")
     args = ap.parse_args()
+    backends = [b for b in BACKENDS if b in args.backends.split(",")]
     count = 10 if args.quick else args.count
     scenes = turn_family(count, horizon=args.horizon)
     load_before = os.getloadavg()[0]
-    results = {b: bench(scenes, b) for b in BACKENDS}
+    results = {b: bench(scenes, b) for b in backends}
     load_after = os.getloadavg()[0]
     header = ["back-end", "R [m]", "runs", "pass", "honest", "wall p50 / p95 [ms]"]
     header += ["CPU p50 / p95 [ms]", "target"]
-    main_table = table(header, [row for b in BACKENDS for row in rows_of(b, results[b])])
+    main_table = table(header, [row for b in backends for row in rows_of(b, results[b])])
     gap_header = ["J gap (J − J_NLP) / max(1, J_NLP)", "scenes", "median", "max", "min"]
     gap_table = table([*gap_header, "within 5 %"], gap_rows(results))
     print(main_table, gap_table, sep="\n\n")
