@@ -73,7 +73,7 @@ import cvxpy as cp
 import numpy as np
 from numpy.typing import NDArray
 
-from formulations import build, reassign, turn_convex
+from formulations import build, reassign, turn_convex, turn_cvxpy
 from formulations import options as opt
 from formulations.caching import per_thread_cache
 from formulations.monotone import anchor_position
@@ -717,7 +717,7 @@ def solve(
     else:
         solver = _shared(h, options["solver"], problem.monotone, problem.turn_radius is not None)
     if problem.turn_radius is not None:
-        turn_convex.cvxpy_rows(solver)  # the convex mode's rows, relaxed for the R-free loop
+        turn_cvxpy.cvxpy_rows(solver)  # the convex mode's rows, relaxed for the R-free loop
     fresh = not solver._solved_once
     solver.update(
         means=traj.means,
@@ -763,7 +763,7 @@ def solve(
         "solver": solver.solver,
     }
     if problem.turn_radius is not None:  # the convex mode (formulations.turn_convex)
-        steps = turn_convex.cvxpy_step(problem, solver)
+        steps = turn_cvxpy.cvxpy_step(problem, solver)
         return turn_convex.solve_after(
             problem, outcome, "cvxpy", setup_time, steps, options, extras
         )
