@@ -64,6 +64,9 @@ OPTIONS: dict[str, opt.Option] = {
     "convex_fallback": opt.Option(
         True, check_bool, "the convex turn-radius mode where IPOPT finds no solution"
     ),
+    "nlp_start": opt.Option(
+        "qp", opt.one_of("qp", "convex"), "the NLP's start: the QP's solution or the convex mode's"
+    ),
     **turn_convex.OPTIONS,
 }
 
@@ -536,7 +539,8 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
         return reassign.finish(problem, outcome, "casadi", setup_time)
     qp_j = outcome.objective
     t1 = time.perf_counter()
-    chain = outcome.prefix
+    first = turn_convex.nlp_start(problem, outcome, options)  # the QP's, or the convex mode's
+    chain = first.prefix
     if problem.anchor_local is not None:
         chain = np.vstack((problem.anchor_local, chain))
     kept = tuple(int(i) for i in turning.kept_indices(chain))
@@ -546,12 +550,12 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
         problem,
         solve_nlp,
         max_rounds=options["nlp_rounds"],
-        segments=outcome.segments,
-        taus=outcome.taus,
-        prefix=outcome.prefix,
+        segments=first.segments,
+        taus=first.taus,
+        prefix=first.prefix,
     )
     if options["convex_fallback"]:  # where IPOPT found nothing (formulations.turn_convex)
-        nlp = turn_convex.fallback(problem, outcome, nlp, options)
+        nlp = turn_convex.fallback(problem, outcome, nlp, options, first)
     merged = reassign.LoopOutcome(
         nlp.status,
         nlp.segments,

@@ -34,6 +34,7 @@ __all__ = [
     "feasible_start",
     "Linearisation",
     "linearise",
+    "nlp_start",
     "passes",
     "refine_outcome",
     "scp",
@@ -639,21 +640,40 @@ def qp_step(problem: JointProblem, backend: str) -> Callable[[IntArray], Steps]:
     return clarabel_step(problem)
 
 
+def nlp_start(
+    problem: JointProblem, qp: reassign.LoopOutcome, options: dict[str, Any]
+) -> reassign.LoopOutcome:
+    """Where ``casadi``'s NLP starts: the QP loop's outcome, or the convex mode's from it.
+
+    The convex one with ``nlp_start="convex"`` (Clarabel installed) when it has a solution.
+    Measured on the turn family (H = 30, 60 scenes, R cycling): the same pass rate (100 %) and
+    the same J (one scene 1 % lower, one 1 % higher) at 1.2× the CPU time: off by default.
+    """
+    if options["nlp_start"] != "convex" or importlib.util.find_spec("clarabel") is None:
+        return qp
+    convex = refine_outcome(problem, qp, clarabel_step(problem), options)
+    return convex if convex.status.has_solution else qp
+
+
 def fallback(
     problem: JointProblem,
     qp: reassign.LoopOutcome,
     nlp: reassign.LoopOutcome,
     options: dict[str, Any],
+    start: reassign.LoopOutcome | None = None,
 ) -> reassign.LoopOutcome:
-    """The NLP's outcome, or the convex mode's from the QP's where the NLP found no solution.
+    """The NLP's outcome, or the convex mode's where the NLP found no solution.
 
     For ``casadi``: an IPOPT run that ends without a verified solution (restoration failure,
     iteration cap over the limit) is replaced by :func:`refine_outcome` of the QP loop (when
-    Clarabel is installed), whose rounds all pass the check; its counts exclude the QP loop's.
+    Clarabel is installed; ``start``, the NLP's start, when it is the convex mode's already),
+    whose rounds all pass the check; its counts exclude the QP loop's.
     """
     if nlp.status.has_solution or importlib.util.find_spec("clarabel") is None:
         return nlp
-    convex = refine_outcome(problem, qp, clarabel_step(problem), options)
+    convex = start if start is not None and start is not qp else None
+    if convex is None:
+        convex = refine_outcome(problem, qp, clarabel_step(problem), options)
     if not convex.status.has_solution:
         return nlp
     return replace(

@@ -275,3 +275,15 @@ def test_an_accepted_step_is_never_over_the_limit() -> None:
     assert out.prefix is not None and turn_convex.passes(p, out.prefix)[0]
     j0 = p.local_objective(start, p.goal_points_local(proj.segments, proj.taus))
     assert out.reported <= j0
+
+
+def test_casadi_can_start_its_nlp_from_the_convex_mode() -> None:
+    sc = turn_scene("stop", 2, horizon=H)
+    kw = {"smoothness": 1.0, "anchor": sc.anchor, "turn_radius": 5.0, "backend": "casadi"}
+    res = solve_joint(sc.trajectory, sc.goal, nlp_start="convex", **kw)
+    assert res.status.has_solution, res.message
+    assert not res.residuals().violations()
+    qp_start = solve_joint(sc.trajectory, sc.goal, **kw)
+    assert not qp_start.residuals().violations()
+    with pytest.raises(InputError, match="nlp_start.*qp, convex"):
+        solve_joint(sc.trajectory, sc.goal, nlp_start="warm", **kw)
