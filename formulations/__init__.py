@@ -26,6 +26,10 @@ Back-ends (:func:`available_backends`, capability flags in :mod:`formulations.re
   (the default without plug-ins; needs osqp only), or the assignment as binary variables
   (SCIP's MIQP, ``solver="scip"`` and plug-ins; needs cvxpy and pyscipopt).
 
+With a turn radius, ``"osqp"`` and ``"cvxpy"`` run the convex mode of
+:mod:`formulations.turn_convex` after their R-free loop (linearised heading rows in a trust
+region, each accepted iterate checked; on cvxpy beside the plug-ins).
+
 Examples
 --------
 >>> import numpy as np
@@ -119,7 +123,8 @@ def solve_joint(
     smoothness : float
         w ≥ 0, weight of the second differences [1/m²].
     turn_radius : float, optional
-        R > 0 [m], hard; back-ends with the ``nlp`` capability (``"casadi"``).
+        R > 0 [m], hard; back-ends with the ``turn_radius`` capability: ``"casadi"`` (an
+        IPOPT NLP), ``"osqp"`` and ``"cvxpy"`` (convex steps, :mod:`formulations.turn_convex`).
     anchor : (2,), optional
         y_0, the actor's current position, fixed at the head of the smoothness chain and of the
         turn-radius check; also the centre of the local frame.
@@ -165,8 +170,8 @@ def solve_joint(
             f"back-end {backend!r} does not keep monotone progress; use one of: "
             f"{', '.join(capable)}",
         )
-    if turn_radius is not None and not spec.nlp:
-        capable = [b.name for b in registry.BACKENDS.values() if b.nlp]
+    if turn_radius is not None and not spec.turn_radius:
+        capable = [b.name for b in registry.BACKENDS.values() if b.turn_radius]
         raise InputError(
             "turn_radius",
             f"back-end {backend!r} does not handle a turn radius; use one of: {', '.join(capable)}",

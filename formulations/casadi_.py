@@ -22,7 +22,10 @@ and ``stats()`` of its last call, so threads never share one (:mod:`formulations
   below 1e-6, where IPOPT's absolute tolerances (1e-9 on a row, 1e-8 of bound relaxation) and
   the cancellation in 2 − 2·cos θ are no longer small beside it: there the rows are scaled to
   limits of about 1e-6 at the start, ‖â − b̂‖² is computed from the unit vectors directly and
-  the bounds are not relaxed (:func:`is_fine`, :func:`turn_scales`).
+  the bounds are not relaxed (:func:`is_fine`, :func:`turn_scales`). Where IPOPT ends
+  without a verified solution (also after the straight-chain restart), the convex mode of
+  :mod:`formulations.turn_convex` from the QP solution replaces it (option
+  ``convex_fallback``); its iterates all pass the check.
 - **Monotone progress**: the order rows τ_t − τ_{t+1} join the QP's and the NLP's constraints,
   with bounds per assignment (:func:`formulations.build.order_bounds`); the QP's polish is
   :meth:`formulations.refine.BandedKKT.refine_ordered`, and τ's a solver met only to its
@@ -39,13 +42,13 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from formulations import build, reassign, turning
+from formulations import build, reassign, turn_convex, turning
 from formulations import options as opt
 from formulations import refine as refine_
 from formulations.caching import per_thread_cache
 from formulations.problem import JointProblem
 from formulations.result import TURN_RADIUS_TOL, JointResult, Status
-from us_core.validation import check_positive
+from us_core.validation import check_bool, check_positive
 
 __all__ = ["OPTIONS", "nlp_function", "qp_function", "solve"]
 
@@ -58,6 +61,13 @@ OPTIONS: dict[str, opt.Option] = {
     "ipopt_tol": opt.Option(1e-8, check_positive, "IPOPT tolerance (turn-radius NLP)"),
     "ipopt_max_iter": opt.Option(500, opt.integer(1), "IPOPT iteration cap per NLP solve"),
     "nlp_rounds": opt.Option(100, opt.integer(1), "cap on NLP solve → reassign rounds"),
+    "convex_fallback": opt.Option(
+        True, check_bool, "the convex turn-radius mode where IPOPT finds no solution"
+    ),
+    "nlp_start": opt.Option(
+        "qp", opt.one_of("qp", "convex"), "the NLP's start: the QP's solution or the convex mode's"
+    ),
+    **turn_convex.OPTIONS,
 }
 
 # Thinning kept by the NLP, with margins on both sides of the check's 0.05 m.
@@ -529,7 +539,8 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
         return reassign.finish(problem, outcome, "casadi", setup_time)
     qp_j = outcome.objective
     t1 = time.perf_counter()
-    chain = outcome.prefix
+    first = turn_convex.nlp_start(problem, outcome, options)  # the QP's, or the convex mode's
+    chain = first.prefix
     if problem.anchor_local is not None:
         chain = np.vstack((problem.anchor_local, chain))
     kept = tuple(int(i) for i in turning.kept_indices(chain))
@@ -539,10 +550,12 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
         problem,
         solve_nlp,
         max_rounds=options["nlp_rounds"],
-        segments=outcome.segments,
-        taus=outcome.taus,
-        prefix=outcome.prefix,
+        segments=first.segments,
+        taus=first.taus,
+        prefix=first.prefix,
     )
+    if options["convex_fallback"]:  # where IPOPT found nothing (formulations.turn_convex)
+        nlp = turn_convex.fallback(problem, outcome, nlp, options, first)
     merged = reassign.LoopOutcome(
         nlp.status,
         nlp.segments,

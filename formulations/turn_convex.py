@@ -1,0 +1,707 @@
+"""The convex turn-radius mode of ``osqp``, ``cvxpy`` and ``casadi``'s fallback (CONTRACT §3).
+
+Sequential convex steps on linearised headings in a trust region, the assignment fixed, each a
+QP; a step is accepted only when the exact check of :mod:`formulations.turning` passes and J
+does not rise. cvxpy's form of the rows is :mod:`formulations.turn_cvxpy`.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from formulations import build, reassign, turning
+from formulations import options as opt
+from formulations.problem import JointProblem
+from formulations.result import FEASIBILITY_TOL, TURN_RADIUS_TOL, JointResult, Status
+from us_core.validation import check_positive
+
+__all__ = [
+    "ACCEPT_TOL",
+    "OPTIONS",
+    "StepSolver",
+    "Steps",
+    "allowance",
+    "fallback",
+    "feasible_start",
+    "Linearisation",
+    "linearise",
+    "nlp_start",
+    "passes",
+    "refine_outcome",
+    "scp",
+    "start_from",
+    "solve_after",
+]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+#: Options of the convex mode (merged into the options of the back-ends that have it).
+OPTIONS: dict[str, opt.Option] = {
+    "scp_iterations": opt.Option(
+        60, opt.integer(1), "cap on trust-region steps per convex turn-radius solve"
+    ),
+    "scp_tol": opt.Option(
+        1e-6, check_positive, "relative decrease of J under which the convex steps stop"
+    ),
+}
+
+#: An iterate is accepted when κ_max·R ≤ 1 + ACCEPT_TOL: half the contract's 1 %, so that the
+#: audit of the returned arrays (in world coordinates) passes with room for rounding.
+ACCEPT_TOL = 0.5 * TURN_RADIUS_TOL
+# The linearised rows use R·(1 + _MARGIN): a little inside the limit, against the second-order
+# error of the linearisation; the feasible start uses R·(1 + 2·_MARGIN).
+_MARGIN = 2e-3
+# The thinning kept by the steps, with margins on both sides of the check's 0.05 m (as casadi).
+_KEEP = 1.01 * turning.MIN_STEP
+_DROP = 0.99 * turning.MIN_STEP
+# Trust region on y [m]: its least size, how it shrinks after a rejected step and grows after
+# an accepted one that reached it, and its largest size.
+_TRUST_MIN = 1e-4
+_SHRINK = 0.3
+_GROW = 2.0
+_TRUST_MAX = 20.0
+# Correction steps tried on a candidate over the limit before it is walked back.
+_CORRECTIONS = 2
+# ... within this share of the trust region.
+_CORRECTION_TRUST = 0.3
+
+#: ``step(x_ref, rows, trust) -> (status, x, iterations)``: the QP of one step (local frame,
+#: x = (y, τ) as :mod:`formulations.build`): J with the assignment fixed, its τ rows (bounds,
+#: order), the :class:`Linearisation` ``rows`` and |y − y_ref| ≤ ``trust``; x is None on failure.
+StepSolver = Callable[[FloatArray, "Linearisation", float], tuple[Status, Any, int]]
+
+
+def _no_plugins(x: FloatArray) -> tuple[float, float]:
+    return 0.0, 0.0
+
+
+@dataclass(frozen=True)
+class Steps:
+    """The step solver of one assignment, and ``evaluate(x) -> (plug-in cost, violation)``."""
+
+    step: StepSolver
+    evaluate: Callable[[FloatArray], tuple[float, float]] = _no_plugins
+
+
+def allowance(mean_step: Any, radius: float) -> FloatArray:
+    """The largest heading change θ [rad] at a point whose two steps have this mean length.
+
+    From κ = 2·sin(θ/2) / mean step ≤ 1/R (:mod:`formulations.turning`):
+    θ ≤ 2·asin(min(1, mean step / (2R))); π (a reversal) once the mean step reaches 2R.
+
+    >>> round(float(allowance(1.0, 0.5)), 12) == round(math.pi, 12)
+    True
+    """
+    ratio = np.minimum(1.0, np.asarray(mean_step, dtype=float) / (2.0 * radius))
+    return np.asarray(2.0 * np.arcsin(ratio))
+
+
+def _chain(problem: JointProblem, prefix: FloatArray) -> FloatArray:
+    """The chain the check measures: (y_0, y_1..y_H) where anchored, else y_1..y_H (local)."""
+    y0 = problem.anchor_local
+    return prefix if y0 is None else np.vstack((y0, prefix))
+
+
+def passes(problem: JointProblem, prefix: FloatArray) -> tuple[bool, float]:
+    """Whether a local prefix passes the turn-radius check with :data:`ACCEPT_TOL`, and κ_max."""
+    radius = problem.turn_radius
+    assert radius is not None
+    if not np.isfinite(prefix).all():
+        return False, math.nan
+    kappa = turning.max_curvature(_chain(problem, prefix))
+    return kappa * radius <= 1.0 + ACCEPT_TOL, kappa
+
+
+def _predecessors(kept: IntArray, n: int) -> tuple[IntArray, IntArray]:
+    """The dropped chain indices and the kept point each was dropped against."""
+    dropped = np.setdiff1d(np.arange(n), kept)
+    return dropped, kept[np.searchsorted(kept, dropped, side="right") - 1]
+
+
+def pursue(problem: JointProblem, prefix: FloatArray, look: int = 0) -> FloatArray | None:
+    """The chain walked with the turn limit, pursuing ``prefix`` (local); None if it fails.
+
+    Along the kept points of the check's thinning, with the same step lengths: each step
+    heads for the kept point ``look`` steps beyond its own end (``look = 0``: the given step's
+    own heading; more: towards a point ahead, which keeps the chain near the given one after
+    a turn it cannot follow), turning by at most the allowance (at R·(1 + 2·margin)); dropped
+    points sit on their kept predecessor. So the thinning is the same and every curvature is at
+    most 1/R, unless rounding defeats it: the result is checked, None when it fails.
+    """
+    radius = problem.turn_radius
+    assert radius is not None
+    chain = _chain(problem, prefix)
+    kept = turning.kept_indices(chain)
+    out = np.repeat(chain[:1], chain.shape[0], axis=0)
+    if kept.shape[0] >= 2:
+        ref = chain[kept]
+        step = np.diff(ref, axis=0)
+        length = np.hypot(step[:, 0], step[:, 1])
+        heading = np.arctan2(step[:, 1], step[:, 0])
+        limit = allowance(0.5 * (length[:-1] + length[1:]), radius * (1.0 + 2.0 * _MARGIN))
+        m = step.shape[0]
+        new = ref.copy()
+        phi = 0.0
+        for t in range(m):  # sequential by nature; H is small
+            want = heading[t]
+            if look:
+                d = ref[min(t + 1 + look, m)] - new[t]
+                if d @ d > 1e-12:
+                    want = math.atan2(d[1], d[0])
+            if t == 0:
+                phi = want
+            else:
+                turn = math.remainder(want - phi, 2.0 * math.pi)
+                phi += min(max(turn, -limit[t - 1]), limit[t - 1])
+            new[t + 1] = new[t] + length[t] * np.array([math.cos(phi), math.sin(phi)])
+        out[kept] = new
+        dropped, pred = _predecessors(kept, chain.shape[0])
+        out[dropped] = out[pred]
+    start = out if problem.anchor_local is None else out[1:]
+    return start if passes(problem, start)[0] else None
+
+
+#: The look-aheads :func:`feasible_start` tries.
+LOOKS = (0, 1, 2, 3, 5, 8, 12, 20)
+
+
+def feasible_start(problem: JointProblem, prefix: FloatArray) -> FloatArray:
+    """A prefix near ``prefix`` that passes the check (local frame).
+
+    The best (least J, goal points projected) of :func:`pursue` with the look-aheads
+    :data:`LOOKS`; if rounding defeats them all, the chain straight along its first kept step
+    with the same step lengths (κ = 0).
+    """
+    best, best_j = None, math.inf
+    for look in LOOKS:
+        y = pursue(problem, prefix, look)
+        if y is not None:
+            j = problem.local_objective(
+                y, problem.reassign(y + problem.origin).points - problem.origin
+            )
+            if j < best_j:
+                best, best_j = y, j
+    if best is not None:
+        return best
+    chain = _chain(problem, prefix)
+    kept = turning.kept_indices(chain)
+    first = chain[kept[1]] - chain[kept[0]] if kept.shape[0] >= 2 else np.array([1.0, 0.0])
+    unit = first / max(float(np.hypot(*first)), 1e-300)
+    step = np.hypot(*np.diff(chain, axis=0).T)
+    out = chain[0] + np.concatenate(([0.0], np.cumsum(step)))[:, None] * unit
+    return out if problem.anchor_local is None else out[1:]
+
+
+@dataclass(frozen=True, eq=False)
+class Linearisation:
+    """The rows of one step (:func:`linearise`), as a matrix and by kind (chain indices).
+
+    ``g``·δy ≤ ``rhs`` holds them all (δy = y − y_now, columns (y_1x, y_1y, ..., y_Hy)). By
+    kind: turn rows Σ_s coef_s·δc_{points_s} ≤ rhs over the (previous kept, centre, next kept)
+    points, the first of each pair the Δ − θ ≤ 0 row; kept-step rows over (start, end);
+    dropped points with their kept predecessor and the room of each coordinate.
+    """
+
+    g: sp.csr_matrix
+    rhs: FloatArray
+    kept: IntArray
+    turn_points: IntArray  # (r, 3)
+    turn_coefs: FloatArray  # (r, 3, 2)
+    turn_rhs: FloatArray  # (r,)
+    turn_plus: NDArray[np.bool_]  # (r,)
+    keep_points: IntArray  # (k, 2)
+    keep_coefs: FloatArray  # (k, 2, 2)
+    keep_rhs: FloatArray  # (k,)
+    dropped: IntArray
+    pred: IntArray
+    room: FloatArray
+
+
+def linearise(
+    chain: FloatArray, anchored: bool, radius: float, relax: bool = False
+) -> Linearisation:
+    """The turn radius linearised at a chain (local) as linear rows in δy = y − y_now.
+
+    With the check's thinning of the chain: at each interior kept point, with steps a and b,
+    the signed heading change Δ = ∠(a, b) and the allowance θ(mean step) of :func:`allowance`
+    (at R·(1 + margin)) are linearised and |Δ| ≤ θ imposed (two rows, Δ − θ ≤ 0, −Δ − θ ≤ 0);
+    kept steps keep a length ≥ 1.01·0.05 m along their direction (â·a ≥ that, a convex
+    restriction); dropped points stay within 0.99·0.05 m of their kept predecessor (a box).
+    A current chain over a turn row's bound (an accepted iterate may be, within
+    :data:`ACCEPT_TOL`) is pulled back to it; with ``relax`` such a bound is the current value
+    instead, so that δy = 0 is feasible. The anchor y_0 (chain index 0 where ``anchored``) is
+    fixed.
+    """
+    n_chain = chain.shape[0]
+    h = n_chain - 1 if anchored else n_chain
+    kept = turning.kept_indices(chain)
+    z2, z3 = np.zeros((0, 2), np.int64), np.zeros((0, 3), np.int64)
+    turn = (z3, np.zeros((0, 3, 2)), np.zeros(0), np.zeros(0, bool))
+    keep = (z2, np.zeros((0, 2, 2)), np.zeros(0))
+    if kept.shape[0] >= 2:
+        step = np.diff(chain[kept], axis=0)
+        length = np.hypot(step[:, 0], step[:, 1])
+        unit = step / length[:, None]
+        # −â·(c_j − c_i) ≤ |a| − min(KEEP, |a|)
+        keep = (
+            np.c_[kept[:-1], kept[1:]],
+            np.stack((unit, -unit), axis=1),
+            length - np.minimum(_KEEP, length),
+        )
+        if step.shape[0] >= 2:
+            turn = _turn_rows(kept, step, length, unit, radius, relax)
+    dropped, pred = _predecessors(kept, n_chain)
+    gap = chain[dropped] - chain[pred]
+    room = np.maximum(0.0, _DROP - np.hypot(gap[:, 0], gap[:, 1])) / math.sqrt(2.0)
+    g, rhs = _matrix(n_chain, h, anchored, turn, keep, (dropped, pred, room))
+    return Linearisation(g, rhs, kept, *turn, *keep, dropped, pred, room)
+
+
+def _turn_rows(
+    kept: IntArray,
+    step: FloatArray,
+    length: FloatArray,
+    unit: FloatArray,
+    radius: float,
+    relax: bool,
+) -> tuple[IntArray, FloatArray, FloatArray, NDArray[np.bool_]]:
+    """Points, coefficients, bounds and kind (Δ − θ ≤ 0 or −Δ − θ ≤ 0) of the turn rows."""
+    a, b = step[:-1], step[1:]
+    la, lb = length[:-1], length[1:]
+    delta = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.einsum("ij,ij->i", a, b))
+    grad_a = -np.c_[-a[:, 1], a[:, 0]] / (la**2)[:, None]
+    grad_b = np.c_[-b[:, 1], b[:, 0]] / (lb**2)[:, None]
+    r_eff = radius * (1.0 + _MARGIN)
+    ratio = 0.5 * (la + lb) / (2.0 * r_eff)
+    live = np.flatnonzero(ratio < 1.0 - 1e-9)  # else any turn is allowed
+    theta = allowance(0.5 * (la + lb), r_eff)[live]
+    slope = 1.0 / (r_eff * np.sqrt(1.0 - ratio[live] ** 2))
+    ga, gb = grad_a[live], grad_b[live]
+    ta = 0.5 * slope[:, None] * unit[:-1][live]
+    tb = 0.5 * slope[:, None] * unit[1:][live]
+    d = delta[live]
+    points = np.c_[kept[live], kept[live + 1], kept[live + 2]]
+    coefs, bounds = [], []
+    for sign, bound in ((1.0, theta - d), (-1.0, theta + d)):
+        ca, cb = sign * ga - ta, sign * gb - tb  # on a = c_j − c_i and b = c_k − c_j
+        coefs.append(np.stack((-ca, ca - cb, cb), axis=1))
+        bounds.append(np.maximum(bound, 0.0) if relax else bound)
+    n = live.shape[0]
+    # Interleaved: the two rows of a point follow each other.
+    inter = np.stack(coefs, axis=1).reshape(2 * n, 3, 2)
+    return (
+        np.repeat(points, 2, axis=0),
+        inter,
+        np.stack(bounds, axis=1).ravel(),
+        np.tile([True, False], n),
+    )
+
+
+def _matrix(
+    n_chain: int,
+    h: int,
+    anchored: bool,
+    turn: tuple[IntArray, FloatArray, FloatArray, NDArray[np.bool_]],
+    keep: tuple[IntArray, FloatArray, FloatArray],
+    drop: tuple[IntArray, IntArray, FloatArray],
+) -> tuple[sp.csr_matrix, FloatArray]:
+    """The rows by kind as one sparse G (on δy; the anchor's coefficients dropped) and h."""
+    var = np.arange(n_chain) - (1 if anchored else 0)  # y index of each chain point, −1: y_0
+    dropped, pred, room = drop
+    nd = dropped.shape[0]
+    e = np.zeros((4 * nd, 2))
+    for q, (coord, sign) in enumerate(((0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0))):
+        e[q * nd : (q + 1) * nd, coord] = sign
+    box_points = np.c_[np.tile(dropped, 4), np.tile(pred, 4)]
+    box_coefs = np.stack((e, -e), axis=1)
+    points = np.concatenate((turn[0].reshape(-1), keep[0].reshape(-1), box_points.reshape(-1)))
+    coefs = np.concatenate(
+        (turn[1].reshape(-1, 2), keep[1].reshape(-1, 2), box_coefs.reshape(-1, 2))
+    )
+    widths = (3,) * turn[0].shape[0] + (2,) * (keep[0].shape[0] + 4 * nd)
+    rows = np.repeat(np.arange(len(widths)), widths)
+    rhs = np.concatenate((turn[2], keep[2], np.tile(room, 4)))
+    v = var[points]
+    free = v >= 0
+    row_idx = np.repeat(rows[free], 2)
+    col_idx = (2 * v[free][:, None] + np.arange(2)).ravel()
+    g = sp.csr_matrix((coefs[free].ravel(), (row_idx, col_idx)), shape=(len(widths), 2 * h))
+    return g, rhs
+
+
+def _initial_trust(chain: FloatArray) -> float:
+    step = np.hypot(*np.diff(chain, axis=0).T)
+    big = step[step >= turning.MIN_STEP]
+    return float(np.clip(0.5 * np.median(big), 0.05, 2.0)) if big.size else 0.05
+
+
+def scp(
+    problem: JointProblem,
+    segments: IntArray,
+    prefix: FloatArray,
+    taus: FloatArray,
+    steps: Steps,
+    options: dict[str, Any],
+    trust: float | None = None,
+    hand_back: bool = False,
+) -> reassign.Round:
+    """Trust-region steps from a feasible prefix with the assignment fixed (a :class:`Round`).
+
+    Each step solves the QP of :func:`linearise` at the iterate. A candidate over the limit (by
+    the linearisation's error, second order in the step) gets up to two correction steps
+    linearised at itself, then is walked back by :func:`pursue`. It is accepted only when
+    :func:`passes`, its plug-in constraints hold (re-evaluated) and J (plus plug-in costs)
+    does not rise; the trust region then grows, else it shrinks. From a start over a plug-in
+    constraint (the turn-radius start is not built for them) a step is accepted when it comes
+    closer to them, whatever its J, until they hold; a round that ends outside them is
+    ``CONSTRAINT_VIOLATION``. ``OPTIMAL``: an accepted step lowered J by less than
+    ``scp_tol`` (relative); ``OPTIMAL_INACCURATE``: the trust region fell under 0.1 mm
+    without such a step; ``MAX_ITERATIONS``: ``scp_iterations`` steps. The iterate returned
+    always passes the check (the start must). ``trust`` is the first trust region [m]
+    (default: half the median step); the last one is in ``extras["scp_trust"]``. With
+    ``hand_back`` it also stops (``OPTIMAL``) after an accepted step whose projection onto G
+    changes the assignment: the reassignment loop is the better step then.
+    """
+    t0 = time.perf_counter()
+    h = problem.horizon
+    radius = problem.turn_radius
+    assert radius is not None
+    order = problem.order(segments)
+    anchored = problem.anchor_local is not None
+
+    def objective(y: FloatArray, tau: FloatArray) -> float:
+        return problem.local_objective(y, problem.goal_points_local(segments, tau))
+
+    def in_bounds(tau: FloatArray) -> FloatArray:
+        return np.clip(tau, 0.0, 1.0) if order is None else order.project(tau)
+
+    y = np.array(prefix, dtype=float)
+    tau = in_bounds(np.asarray(taus, dtype=float))
+    ok, kappa = passes(problem, y)
+    if not ok:
+        raise ValueError(f"scp needs a feasible start (κ·R = {kappa * radius:.6g})")
+    cost, violation = steps.evaluate(np.concatenate((y.ravel(), tau)))
+    off = violation  # the plug-ins' violation at the iterate
+    outside = off > FEASIBILITY_TOL
+    j = objective(y, tau) + cost
+    trust = _initial_trust(_chain(problem, y)) if trust is None else trust
+    status, why = Status.MAX_ITERATIONS, "iteration cap"
+    iterations = accepted = rejected = corrected = 0
+    for _ in range(options["scp_iterations"]):
+        x_ref = np.concatenate((y.ravel(), tau))
+        st, x, its = steps.step(x_ref, linearise(_chain(problem, y), anchored, radius), trust)
+        iterations += its
+        if not st.has_solution:  # the trust region cannot pull the chain back: relax
+            lin = linearise(_chain(problem, y), anchored, radius, True)
+            st, x, more = steps.step(x_ref, lin, trust)
+            iterations += more
+        good = False
+        if st.has_solution and x is not None and np.isfinite(x).all():
+            y_new = x[: 2 * h].reshape(h, 2)
+            tau_new = in_bounds(x[2 * h :])
+            fixed = False
+            for _ in range(_CORRECTIONS):
+                if passes(problem, y_new)[0]:
+                    break
+                # Over the limit by the linearisation's error (second order in the step): a
+                # correction step, linearised at the candidate, pulls it back.
+                fixed = True
+                x_c = np.concatenate((y_new.ravel(), tau_new))
+                lin = linearise(_chain(problem, y_new), anchored, radius)
+                st_c, x_c, its = steps.step(x_c, lin, _CORRECTION_TRUST * trust)
+                iterations += its
+                if not st_c.has_solution or x_c is None or not np.isfinite(x_c).all():
+                    break
+                y_new, tau_new = x_c[: 2 * h].reshape(h, 2), in_bounds(x_c[2 * h :])
+            if not passes(problem, y_new)[0]:
+                # Still over: walk it back within the limit.
+                y_new, fixed = pursue(problem, y_new), True
+            if y_new is not None:
+                cost_new, violation = steps.evaluate(np.concatenate((y_new.ravel(), tau_new)))
+                j_new = objective(y_new, tau_new) + cost_new
+                if outside:  # first within the plug-ins: any step that comes closer
+                    good = violation <= FEASIBILITY_TOL or violation < (1.0 - 1e-3) * off
+                else:
+                    good = j_new <= j + 1e-12 * max(1.0, abs(j)) and violation <= FEASIBILITY_TOL
+        if not good:
+            rejected += 1
+            if outside:  # not yet within the plug-ins: a larger region may reach them
+                trust = min(_GROW * trust, _TRUST_MAX)
+                continue
+            trust *= _SHRINK
+            if trust < _TRUST_MIN:
+                status, why = Status.OPTIMAL_INACCURATE, "trust region under 0.1 mm"
+                break
+            continue
+        accepted += 1
+        corrected += fixed
+        assert y_new is not None
+        moved = 0.0 if fixed else float(np.abs(y_new - y).max())
+        drop = math.inf if outside else j - j_new
+        y, tau, j, cost, off = y_new, tau_new, j_new, cost_new, violation
+        outside = off > FEASIBILITY_TOL
+        if drop <= options["scp_tol"] * max(1.0, abs(j)):
+            status, why = Status.OPTIMAL, "stationary"
+            break
+        if hand_back and not np.array_equal(
+            problem.reassign(y + problem.origin).segments, segments
+        ):
+            # The goal points want other segments: the reassignment loop moves them first.
+            status, why = Status.OPTIMAL, "assignment changes"
+            break
+        if moved >= 0.5 * trust:
+            trust = min(_GROW * trust, _TRUST_MAX)
+    message = (
+        ""
+        if status is Status.OPTIMAL
+        else f"convex turn radius: {why} ({accepted} steps accepted, {rejected} rejected)"
+    )
+    if outside:
+        status = Status.CONSTRAINT_VIOLATION
+        message = f"convex turn radius: no step met the plug-in constraints ({why})"
+    return reassign.Round(
+        status,
+        y,
+        tau,
+        iterations,
+        time.perf_counter() - t0,
+        message,
+        extra_cost=cost,
+        extras={
+            "scp_accepted": accepted,
+            "scp_rejected": rejected,
+            "scp_corrected": corrected,
+            "scp_trust": trust,
+            "plugin_cost": cost,
+        },
+        reported=j - cost,
+    )
+
+
+def start_from(problem: JointProblem, prefix: FloatArray) -> FloatArray:
+    """The feasible start of the convex loop for a prefix over the limit.
+
+    :func:`pursue` without look-ahead (it keeps the given chain's shape), else
+    :func:`feasible_start`. Measured on the turn family (H = 30, 200 scenes): the least-J start
+    of :func:`feasible_start` ended more than 5 % above the NLP's J on 13 scenes, this one on 4,
+    and running both (keeping the better) on the same 4 at twice the time.
+    """
+    first = pursue(problem, prefix, 0)
+    return feasible_start(problem, prefix) if first is None else first
+
+
+def refine_outcome(
+    problem: JointProblem,
+    outcome: reassign.LoopOutcome,
+    step_for: Callable[[IntArray], Steps],
+    options: dict[str, Any],
+) -> reassign.LoopOutcome:
+    """The turn radius imposed on an R-free loop's outcome: a loop whose rounds pass the check.
+
+    An outcome that already passes is returned as it is (the R-free optimum is feasible). Else
+    the loop starts from :func:`start_from` of its prefix, the goal points projected onto G for
+    it, and each round is :func:`scp` with the step solver of its assignment
+    (``step_for(segments)``); the counts include the R-free loop's.
+    """
+    if not outcome.status.has_solution or passes(problem, outcome.prefix)[0]:
+        return outcome
+    loop = _loop(problem, start_from(problem, outcome.prefix), step_for, options)
+    return replace(
+        loop,
+        rounds=outcome.rounds + loop.rounds,
+        solver_iterations=outcome.solver_iterations + loop.solver_iterations,
+        solve_time=outcome.solve_time + loop.solve_time,
+        message=f"QP: {outcome.message}; convex turn radius: {loop.message}",
+    )
+
+
+def _loop(
+    problem: JointProblem,
+    start: FloatArray,
+    step_for: Callable[[IntArray], Steps],
+    options: dict[str, Any],
+) -> reassign.LoopOutcome:
+    """The reassignment loop of :func:`scp` rounds from one feasible start."""
+    proj = problem.reassign(start + problem.origin)
+    state: dict[str, Any] = {"trust": None}
+
+    def solve_fixed(segments: IntArray, warm: FloatArray, taus: FloatArray) -> reassign.Round:
+        if not passes(problem, warm)[0]:
+            warm = feasible_start(problem, warm)
+        out = scp(problem, segments, warm, taus, step_for(segments), options, state["trust"], True)
+        # The next assignment starts where this one's trust region ended (at least 1 cm).
+        state["trust"] = max(float(out.extras["scp_trust"]), 0.01)
+        return out
+
+    return reassign.run(
+        problem,
+        solve_fixed,
+        max_rounds=options["max_rounds"],
+        segments=proj.segments,
+        taus=proj.taus,
+        prefix=start,
+    )
+
+
+def _step_data(
+    problem: JointProblem, segments: IntArray
+) -> tuple[build.QPData, sp.csr_matrix, sp.csc_matrix, FloatArray, FloatArray]:
+    """J's QP data of an assignment (P upper, q), P in full, and its τ rows l ≤ A·x ≤ u."""
+    h = problem.horizon
+    a, d = problem.segment_arrays(segments)
+    prior = build.prior_term(problem.means, problem.precisions)
+    smooth = build.smoothness_term(h, problem.smoothness, problem.anchor_local)
+    qp = build.assemble([prior, build.goal_term(problem.lambdas, a, d), smooth])
+    a_tau, l_tau, u_tau = build.constraint_rows(h, problem.order(segments))
+    return qp, qp.full_hessian().tocsr(), a_tau, l_tau, u_tau
+
+
+def _one_sided(a_tau: sp.csc_matrix, l_tau: FloatArray, u_tau: FloatArray, h: int) -> Any:
+    """The fixed rows of every step as A·δx ≤ b (COO), and b's parts, for Clarabel.
+
+    τ rows with a finite upper bound, then with a finite lower bound (negated), then the trust
+    box on δy (I and −I); b = (u − A·x_ref, −(l − A·x_ref), trust, trust) in that order.
+    """
+    upper, lower = np.flatnonzero(np.isfinite(u_tau)), np.flatnonzero(np.isfinite(l_tau))
+    t = sp.vstack((a_tau[upper], -a_tau[lower])).tocoo()
+    n_t = upper.shape[0] + lower.shape[0]
+    eye = np.arange(2 * h)
+    rows = np.concatenate((t.row, n_t + eye, n_t + 2 * h + eye))
+    cols = np.concatenate((t.col, eye, eye))
+    vals = np.concatenate((t.data, np.ones(2 * h), -np.ones(2 * h)))
+    return rows, cols, vals, upper, lower, n_t + 4 * h
+
+
+def clarabel_step(problem: JointProblem) -> Callable[[IntArray], Steps]:
+    """Step solvers into Clarabel (interior point): each step's QP set up and solved once.
+
+    OSQP's ADMM needs thousands of iterations on these steps (the smoothness term and the turn
+    rows of 1/‖a‖ scale; measured on U-turns: 4000 iterations and not solved where Clarabel
+    takes 2–10 ms), so the convex mode solves its steps with Clarabel.
+    """
+    import clarabel
+
+    h = problem.horizon
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    for name in ("tol_gap_abs", "tol_gap_rel", "tol_feas"):
+        setattr(settings, name, 1e-7)
+
+    def step_for(segments: IntArray) -> Steps:
+        qp, full, a_tau, l_tau, u_tau = _step_data(problem, segments)
+        rows, cols, vals, upper, lower, m_fixed = _one_sided(a_tau, l_tau, u_tau, h)
+
+        def step(x_ref: FloatArray, lin: Linearisation, trust: float) -> tuple[Status, Any, int]:
+            g = lin.g.tocoo()
+            at = a_tau @ x_ref
+            a = sp.csc_matrix(
+                (
+                    np.concatenate((vals, g.data)),
+                    (np.concatenate((rows, m_fixed + g.row)), np.concatenate((cols, g.col))),
+                ),
+                shape=(m_fixed + g.shape[0], 3 * h),
+            )
+            b = np.concatenate(
+                ((u_tau - at)[upper], (at - l_tau)[lower], np.full(4 * h, trust), lin.rhs)
+            )
+            cones = [clarabel.NonnegativeConeT(b.shape[0])]
+            solver = clarabel.DefaultSolver(qp.P, full @ x_ref + qp.q, a, b, cones, settings)
+            sol = solver.solve()
+            raw = str(sol.status)
+            status = {"Solved": Status.OPTIMAL, "AlmostSolved": Status.OPTIMAL_INACCURATE}.get(
+                raw, Status.INFEASIBLE if "Infeasible" in raw else Status.SOLVER_ERROR
+            )
+            x = x_ref + np.asarray(sol.x, dtype=float) if status.has_solution else None
+            return status, x, int(sol.iterations)
+
+        return Steps(step)
+
+    return step_for
+
+
+def qp_step(problem: JointProblem, backend: str) -> Callable[[IntArray], Steps]:
+    """Clarabel's steps (:func:`clarabel_step`); without Clarabel, the mode is unavailable."""
+    if importlib.util.find_spec("clarabel") is None:
+        from formulations.registry import BackendUnavailableError, available_backends
+
+        raise BackendUnavailableError(
+            backend, "its turn-radius mode needs the package clarabel", available_backends()
+        )
+    return clarabel_step(problem)
+
+
+def nlp_start(
+    problem: JointProblem, qp: reassign.LoopOutcome, options: dict[str, Any]
+) -> reassign.LoopOutcome:
+    """Where ``casadi``'s NLP starts: the QP loop's outcome, or the convex mode's from it.
+
+    The convex one with ``nlp_start="convex"`` (Clarabel installed) when it has a solution.
+    Measured on the turn family (H = 30, 60 scenes, R cycling): the same pass rate (100 %) and
+    the same J (one scene 1 % lower, one 1 % higher) at 1.2× the CPU time: off by default.
+    """
+    if options["nlp_start"] != "convex" or importlib.util.find_spec("clarabel") is None:
+        return qp
+    convex = refine_outcome(problem, qp, clarabel_step(problem), options)
+    return convex if convex.status.has_solution else qp
+
+
+def fallback(
+    problem: JointProblem,
+    qp: reassign.LoopOutcome,
+    nlp: reassign.LoopOutcome,
+    options: dict[str, Any],
+    start: reassign.LoopOutcome | None = None,
+) -> reassign.LoopOutcome:
+    """The NLP's outcome, or the convex mode's where the NLP found no solution.
+
+    For ``casadi``: an IPOPT run that ends without a verified solution (restoration failure,
+    iteration cap over the limit) is replaced by :func:`refine_outcome` of the QP loop (when
+    Clarabel is installed; ``start``, the NLP's start, when it is the convex mode's already),
+    whose rounds all pass the check; its counts exclude the QP loop's.
+    """
+    if nlp.status.has_solution or importlib.util.find_spec("clarabel") is None:
+        return nlp
+    convex = start if start is not None and start is not qp else None
+    if convex is None:
+        convex = refine_outcome(problem, qp, clarabel_step(problem), options)
+    if not convex.status.has_solution:
+        return nlp
+    return replace(
+        convex,
+        rounds=convex.rounds - qp.rounds + nlp.rounds,
+        solver_iterations=convex.solver_iterations - qp.solver_iterations + nlp.solver_iterations,
+        solve_time=convex.solve_time - qp.solve_time + nlp.solve_time,
+        message=f"{nlp.message}; the convex mode instead: {convex.message}",
+    )
+
+
+def solve_after(
+    problem: JointProblem,
+    outcome: reassign.LoopOutcome,
+    backend: str,
+    setup_time: float,
+    step_for: Callable[[IntArray], Steps],
+    options: dict[str, Any],
+    extras: dict[str, Any] | None = None,
+) -> JointResult:
+    """:func:`refine_outcome`, then the audited result (:func:`formulations.reassign.finish`)."""
+    t0 = time.perf_counter()
+    turned = refine_outcome(problem, outcome, step_for, options)
+    info = {
+        **(extras or {}),
+        "turn_mode": "convex",
+        "qp_objective": outcome.objective,
+        "turn_time": time.perf_counter() - t0,
+        "turn_active": turned is not outcome,
+    }
+    return reassign.finish(problem, turned, backend, setup_time, info)
