@@ -124,17 +124,20 @@ JOINT_PROGRAMS: dict[str, JointProgram] = {
     "joint_casadi_r": JointProgram("casadi", turn_radius=True),
     "joint_osqp_mono": JointProgram("osqp", monotone=True),
     "joint_casadi_mono_r": JointProgram("casadi", monotone=True, turn_radius=True),
+    "joint_osqp_mono_r": JointProgram("osqp", monotone=True, turn_radius=True),
     "joint_banded": JointProgram("banded"),
 }
 
 
 def handles_turn_radius(backend: str) -> bool:
-    """Whether a joint back-end imposes a turn radius (its registry ``nlp`` flag).
+    """Whether a joint back-end imposes a turn radius (its registry ``turn_radius`` flag).
+
+    casadi as an IPOPT NLP, osqp and cvxpy by their convex mode (:mod:`formulations.turn_convex`).
 
     False for a name the registry of :mod:`formulations` does not know.
     """
     spec = formulations.registry.BACKENDS.get(backend)
-    return spec is not None and bool(spec.nlp)
+    return spec is not None and bool(spec.turn_radius)
 
 
 def joint_turn_radius(state: Prepared) -> float | None:

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import formulations
 from compare.methods import JOINT_PROGRAMS, Method, registry
 from compare.methods import handles_turn_radius as backend_handles_turn_radius
 from compare.metrics import HORIZONS
@@ -93,7 +94,7 @@ def _params_dict(p: StitchParams) -> dict[str, Any]:
 
 
 def handles_turn_radius(method: str) -> bool:
-    """Whether a joint method's back-end can impose a turn radius (its ``nlp`` flag).
+    """Whether a joint method's back-end can impose a turn radius (its ``turn_radius`` flag).
 
     The method's program (:data:`compare.methods.JOINT_PROGRAMS`) names the back-end; False for
     a method that is not a joint one.
@@ -279,7 +280,11 @@ class RunConfig:
         joint = grid.joint_method
         if joint is None:
             joints = [m for m in methods if m in JOINT_PROGRAMS]
-            capable = [m for m in joints if handles_turn_radius(m)]
+            # The exact NLP first where it runs: the QP back-ends' convex mode is a restriction.
+            capable = sorted(
+                (m for m in joints if handles_turn_radius(m)),
+                key=lambda m: not formulations.registry.BACKENDS[JOINT_PROGRAMS[m].backend].nlp,
+            )
             wants_radius = any(r is not None for r in grid.turn_radius)
             joint = next(iter((capable if wants_radius else []) + joints), None)
         elif joint not in available:

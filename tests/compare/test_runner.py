@@ -285,9 +285,15 @@ def test_ablation_cells_agree_with_the_main_rows(suite: list[Scenario], tmp_path
 
 
 def test_plan_leaves_turn_radii_to_backends_that_handle_them() -> None:
+    cfg = R.RunConfig(ablation=R.AblationGrid(joint_method="joint_banded"))
+    plan = cfg.ablation_plan(["us_alternating", "joint_banded"])
+    assert plan["smoothness_turn_radius"]["turn_radius"] == [None]  # banded has no radius
     cfg = R.RunConfig(ablation=R.AblationGrid(joint_method="joint_osqp"))
     plan = cfg.ablation_plan(["us_alternating", "joint_osqp"])
-    assert plan["smoothness_turn_radius"]["turn_radius"] == [None]
+    assert plan["smoothness_turn_radius"]["turn_radius"] == [None, 5.0, 10.0]  # convex mode
+    # Chosen by itself, the ablation takes the exact NLP (casadi) before a convex mode.
+    plan = R.RunConfig().ablation_plan(["joint_osqp", "joint_casadi", "joint_banded"])
+    assert plan["smoothness_turn_radius"]["method"] == "joint_casadi"
     assert R.RunConfig(ablation=None).ablation_plan(["pp"]) == {}
     assert R.RunConfig().ablation_plan(["pp"]) == {}  # neither US nor a joint method runs
     assert set(R.RunConfig().ablation_plan(["us_alternating"])) == {"lambda0_alpha"}
