@@ -23,11 +23,13 @@ from numpy.typing import ArrayLike, NDArray
 import us_core
 from formulations.build import Order, objective, order_bounds
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
+from us_core import _kernels as us_kernels
 from us_core.geometry import Projection, project
+from us_core.inputs import as_points
 from us_core.validation import check_bool, check_number, check_positive
 
 if TYPE_CHECKING:
-    from formulations.monotone import MonotoneSolution
+    from formulations.monotone import MonotoneSolution, Ordered
 
 __all__ = ["Assignment", "JointProblem", "check_anchor", "from_stitch", "prepare"]
 
@@ -170,15 +172,32 @@ class JointProblem:
         """
         if not self.monotone:
             return project(self.goal, prefix)
-        from formulations.monotone import ordered_projection
-
         y = np.asarray(prefix, dtype=float)
-        at = self.anchor_position
-        anchor = (0, 0.0, None) if at is None else (at[0], at[1], self.anchor_arc)
-        o = ordered_projection(self.goal, y, self.lambdas, anchor)
+        o = self._ordered(y)
         points = self.goal.starts[o.segments] + o.taus[:, None] * self.goal.vectors[o.segments]
         values = np.einsum("ti,ti->t", y - points, y - points)
         return Projection(points, o.arcs, o.segments, o.taus, values)
+
+    def reassigned(self, prefix: FloatArray) -> tuple[IntArray, FloatArray]:
+        """The segments and τ's of :meth:`reassign` (the reassignment loop's step), alone.
+
+        The same numbers without the points, arcs and distances that the loop does not use
+        (the projection kernel of :func:`us_core.geometry.project`, its input checked alike).
+        """
+        if self.monotone:
+            o = self._ordered(np.asarray(prefix, dtype=float))
+            return o.segments, o.taus
+        y = as_points("points", prefix)
+        seg, tau, _ = us_kernels.project_euclidean(y[None], self.goal.packed)
+        return seg[0], tau[0]
+
+    def _ordered(self, prefix: FloatArray) -> Ordered:
+        """:func:`formulations.monotone.ordered_projection` of a world prefix."""
+        from formulations.monotone import ordered_projection
+
+        at = self.anchor_position
+        anchor = (0, 0.0, None) if at is None else (at[0], at[1], self.anchor_arc)
+        return ordered_projection(self.goal, prefix, self.lambdas, anchor)
 
     def order(self, segments: IntArray) -> Order | None:
         """The order rows of an assignment under monotone progress (None without)."""

@@ -94,6 +94,8 @@ class LoopOutcome:
     message: str
     converged: bool
     last: Round | None
+    #: g_t − origin of the best round, which ``objective`` was computed from (None: not kept).
+    goal_points: FloatArray | None = None
 
     @classmethod
     def failed(
@@ -148,14 +150,18 @@ def run(
     ``recover`` is asked once when the first round is ``INFEASIBLE`` (see the module
     docstring); its candidates take rounds of ``max_rounds`` like any other.
     """
-    start = problem.start
-    seg = start.segments if segments is None else segments
-    tau = start.taus if taus is None else taus
+    if segments is None or taus is None:
+        start = problem.start
+        seg = start.segments if segments is None else segments
+        tau = start.taus if taus is None else taus
+    else:
+        seg, tau = segments, taus
     warm = problem.start_prefix if prefix is None else prefix
     history: list[float] = []
     best: Round | None = None
     best_seg = seg
     best_j = math.nan
+    best_goal: FloatArray | None = None
     best_total = math.inf
     best_round = 0
     rejected = 0
@@ -176,9 +182,9 @@ def run(
             if best is None and r < max_rounds and _violating(out):
                 # Not accepted, but its projection is a new assignment to try from there.
                 assert out.prefix is not None
-                proj = problem.reassign(out.prefix + problem.origin)
-                if not np.array_equal(proj.segments, seg):
-                    seg, tau, warm = proj.segments, proj.taus, out.prefix
+                new_seg, new_tau = problem.reassigned(out.prefix + problem.origin)
+                if not _same(new_seg, seg):
+                    seg, tau, warm = new_seg, new_tau, out.prefix
                     rejected += 1
                     continue
             if best is None and out.status is Status.INFEASIBLE and recover is not None:
@@ -217,7 +223,8 @@ def run(
                 )
             message = f"round {r}: {detail}; kept round {best_round}"
             break
-        j = problem.local_objective(out.prefix, problem.goal_points_local(seg, out.taus))
+        goal_local = problem.goal_points_local(seg, out.taus)
+        j = problem.local_objective(out.prefix, goal_local)
         total = j + out.extra_cost
         if best is not None and total > best_total:
             message = (
@@ -225,15 +232,16 @@ def run(
             )
             break
         best, best_seg, best_j, best_total, best_round = out, seg, j, total, r
+        best_goal = goal_local
         history.append(total)
-        proj = problem.reassign(out.prefix + problem.origin)
-        if np.array_equal(proj.segments, seg):
+        new_seg, new_tau = problem.reassigned(out.prefix + problem.origin)
+        if _same(new_seg, seg):
             converged = True
             message = f"assignment stationary after {r} round(s)"
             if rejected:
                 message += f" ({rejected} first rejected: over a constraint)"
             break
-        seg, tau, warm = proj.segments, proj.taus, out.prefix
+        seg, tau, warm = new_seg, new_tau, out.prefix
     assert best is not None  # the first round either succeeded or returned above
     status = best.status
     if not converged and not message:
@@ -261,7 +269,13 @@ def run(
         message,
         converged,
         best,
+        best_goal,
     )
+
+
+def _same(a: IntArray, b: IntArray) -> bool:
+    """Equal assignments (``np.array_equal`` of two int arrays, without its overhead)."""
+    return a.shape == b.shape and bool((a == b).all())
 
 
 def _violating(out: Round) -> bool:
@@ -294,11 +308,15 @@ def finish(
     h = problem.horizon
     if np.isfinite(outcome.prefix).all() and np.isfinite(outcome.taus).all():
         # A solution, or the arrays of a violation kept for inspection (no path to track).
-        goal_local = problem.goal_points_local(outcome.segments, outcome.taus)
+        goal_local = outcome.goal_points
+        if goal_local is None:
+            goal_local = problem.goal_points_local(outcome.segments, outcome.taus)
+            objective = problem.local_objective(outcome.prefix, goal_local)
+        else:
+            objective = outcome.objective  # J of the same arrays, computed by the loop
         prefix = outcome.prefix + problem.origin
         goal_points = goal_local + problem.origin
         taus = outcome.taus
-        objective = problem.local_objective(outcome.prefix, goal_local)
         path = (
             full_path(prefix, problem.goal, problem.params)
             if outcome.status.has_solution
