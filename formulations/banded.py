@@ -53,6 +53,7 @@ Examples
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, replace
@@ -155,12 +156,12 @@ class Order:
     anchor_arc: float | None
     error: str = ""
 
-    @property
+    @functools.cached_property
     def s(self) -> IntArray:
         """First waypoint of each pair, contiguous."""
         return np.ascontiguousarray(self.pairs[:, 0])
 
-    @property
+    @functools.cached_property
     def u(self) -> IntArray:
         """Second waypoint of each pair, contiguous."""
         return np.ascontiguousarray(self.pairs[:, 1])
@@ -359,19 +360,20 @@ class BandedJointSolver(StatefulSolver):
         ``segments`` must be int64 indices of the goal's segments, as a projection gives them.
         """
         self._data["segments"] = segments
-        self._rebuild({"goal", "order"} if self._data["monotone"] else {"goal"})
+        self._rebuild({"goal", "order"} if self._data["monotone"] else {"goal"}, check=False)
         self._duals = self._working = None
 
-    def _rebuild(self, which: set[str]) -> None:
+    def _rebuild(self, which: set[str], check: bool = True) -> None:
         """The local arrays and terms of the changed inputs, and the τ constraints.
 
         ``which`` holds ``"origin"`` (the frame moved: everything local), ``"prior"``,
-        ``"goal"``, ``"smoothness"``, ``"arc"`` (the anchor's arc on G) and ``"order"``.
+        ``"goal"``, ``"smoothness"``, ``"arc"`` (the anchor's arc on G) and ``"order"``;
+        ``check=False`` trusts the segments (indices of the goal's segments).
         """
         d = self._data
         seg = d["segments"]
         goal: GoalPath = d["goal"]
-        if seg.min() < 0 or seg.max() >= goal.num_segments:
+        if check and (seg.min() < 0 or seg.max() >= goal.num_segments):
             raise InputError("segments", f"must be in 0..{goal.num_segments - 1}")
         if "origin" in which:
             anchor = d["anchor"]
@@ -421,7 +423,7 @@ class BandedJointSolver(StatefulSolver):
         if y is None or taus is None:
             self._x0 = np.concatenate((self._means.ravel(), np.full(h, 0.5)))
         else:
-            self._x0 = np.concatenate((y.ravel(), np.clip(taus, 0.0, 1.0)))
+            self._x0 = np.concatenate((y.ravel(), build.clip(taus, 0.0, 1.0)))
         self._duals = self._working = None
 
     # -- the fast path ----------------------------------------------------------------------
@@ -512,7 +514,7 @@ class BandedJointSolver(StatefulSolver):
 
     def warm_start_local(self, prefix: FloatArray, taus: FloatArray) -> None:
         """:meth:`warm_start` in the solver's local frame (centred on the anchor, else μ_1)."""
-        self._x0 = np.concatenate((prefix.ravel(), np.clip(taus, 0.0, 1.0)))
+        self._x0 = np.concatenate((prefix.ravel(), build.clip(taus, 0.0, 1.0)))
         self._duals = self._working = None
 
     @property
@@ -541,8 +543,8 @@ class BandedJointSolver(StatefulSolver):
         if code == 1:
             status = Status.MAX_ITERATIONS
             message = f"active set still changing after max_iter = {self.max_iter} iterations"
-        taus = np.clip(x[2 * h :], order.lower, order.upper)
-        if order.inert.any() and self._data["monotone"]:
+        taus = build.clip(x[2 * h :], order.lower, order.upper)
+        if self._data["monotone"] and order.inert.any():
             _place_inert(order, self._data["goal"], self._data["segments"], taus)
         x[2 * h :] = taus
         self._x0 = x.copy()  # the returned x stays the caller's

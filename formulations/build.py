@@ -76,6 +76,12 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
+# np.clip's own ufunc: the same floats without np.clip's Python layers (for the hot loops).
+try:  # numpy >= 2
+    from numpy._core.umath import clip
+except ImportError:  # pragma: no cover - numpy 1.26
+    from numpy.core.umath import clip  # type: ignore[no-redef]
+
 
 def num_variables(horizon: int) -> int:
     """Count n = 3H: two coordinates of y_t and one τ_t per waypoint."""
@@ -291,7 +297,7 @@ class Order:
         A first-order solver meets the rows only to its tolerance; this puts its τ's in order
         exactly (the running maximum within a run never leaves [τ_lower, τ_upper]).
         """
-        t = np.clip(np.asarray(taus, dtype=float), self.tau_lower, self.tau_upper)
+        t = clip(np.asarray(taus, dtype=float), self.tau_lower, self.tau_upper)
         for i in range(1, t.shape[0]):  # sequential by nature; H is small
             if self.same[i - 1] and t[i] < t[i - 1]:
                 t[i] = t[i - 1]

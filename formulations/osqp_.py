@@ -353,7 +353,7 @@ class OsqpJointSolver(StatefulSolver):
         """
         h = self.horizon
         y = np.asarray(prefix, dtype=float) - self._origin()
-        t = np.clip(np.asarray(taus, dtype=float), 0.0, 1.0)
+        t = build.clip(np.asarray(taus, dtype=float), 0.0, 1.0)
         if y.shape != (h, 2) or t.shape != (h,):
             raise InputError("warm_start", f"needs prefix ({h}, 2) and taus ({h},)")
         self._ref = np.concatenate((y.ravel(), t))
@@ -410,7 +410,7 @@ class OsqpJointSolver(StatefulSolver):
         elapsed = time.perf_counter() - start
         return OsqpSolution(
             prefix=x[: 2 * h].reshape(h, 2) + self._origin(),
-            taus=np.clip(x[2 * h :], 0.0, 1.0),
+            taus=build.clip(x[2 * h :], 0.0, 1.0),
             status=status,
             raw_status=str(res.info.status),
             iterations=int(res.info.iter),

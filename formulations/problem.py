@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 import us_core
-from formulations.build import Order, objective, order_bounds
+from formulations.build import Order, clip, objective, order_bounds
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
 from us_core import _kernels as us_kernels
 from us_core.geometry import Projection, project
@@ -141,7 +141,7 @@ class JointProblem:
             return Assignment(m.segments, m.taus, m.goal_points)
         s = self.stitched
         seg = s.segments
-        tau = np.clip((s.arcs - self.goal.arcs[seg]) / self.goal.lengths[seg], 0.0, 1.0)
+        tau = clip((s.arcs - self.goal.arcs[seg]) / self.goal.lengths[seg], 0.0, 1.0)
         return Assignment(seg, tau, s.goal_points)
 
     @property

@@ -319,7 +319,7 @@ class BandedKKT:
         qb[pos] = q
         xb = np.empty(self.n)
         xb[pos] = x0
-        tau = np.clip(xb[tb], lo, hi)
+        tau = build.clip(xb[tb], lo, hi)
         inert = ab0[_BAND, tb] <= _INERT
         pinned = (lo >= hi) & ~inert
         scale = max(1.0, float(np.abs(qb).max()), float(np.abs(data).max(initial=0.0)))
@@ -350,7 +350,7 @@ class BandedKKT:
                 wrong = np.where(upper_set, -lam, np.where(lower_set, lam, 0.0)) / scale
                 kkt = max(float(outside.max(initial=0.0)), float(wrong.max(initial=0.0)))
                 if kkt <= _KKT_TOL:
-                    xb[tb] = np.clip(tau, lo, hi)
+                    xb[tb] = build.clip(tau, lo, hi)
                     work = Working(lower_set, upper_set, np.zeros(pr.shape[0], dtype=bool))
                     done = (xb, True, it, kkt, lam, work, "")
                     return self._refined(self._with_order(done, box, pr), 0)
@@ -439,7 +439,7 @@ class BandedKKT:
         free = ~inert & ~pinned
         dt = np.where(inert, 1.0, ab0[_BAND, tb])
         x = xb.copy()
-        tau = np.where(pinned, lo, np.clip(x[tb], lo, hi))
+        tau = np.where(pinned, lo, build.clip(x[tb], lo, hi))
         x[tb] = tau
         px = self.matvec(x)
         j = 0.5 * float(x @ px) + float(qb @ x)
@@ -449,7 +449,7 @@ class BandedKKT:
         lower_set = upper_set = np.zeros(h, dtype=bool)
         for it in range(1, max_iter + 1):
             gt = g[tb]
-            width = np.where(free, tau - np.clip(tau - gt / dt, lo, hi), 0.0)
+            width = np.where(free, tau - build.clip(tau - gt / dt, lo, hi), 0.0)
             eps = min(_BINDING, float(np.abs(width).max(initial=0.0)))
             lower_set = free & (tau <= lo + eps) & (gt > 0)
             upper_set = free & (tau >= hi - eps) & (gt < 0)
@@ -466,7 +466,7 @@ class BandedKKT:
             wrong = np.where(lower_set, -gn, np.where(upper_set, gn, 0.0)) / scale
             kkt = max(float(outside.max(initial=0.0)), float(wrong.max(initial=0.0)))
             if kkt <= _KKT_TOL:
-                cand[tb] = np.clip(tn, lo, hi)
+                cand[tb] = build.clip(tn, lo, hi)
                 lam = np.where(binding, -gn, 0.0)
                 work = Working(lower_set, upper_set, np.zeros(0, dtype=bool))
                 return cand, True, it, kkt, lam, work, ""
@@ -478,7 +478,7 @@ class BandedKKT:
             alpha = 1.0
             while True:
                 xn = x + alpha * step
-                xn[tb] = np.where(free, np.clip(xn[tb], lo, hi), tau)
+                xn[tb] = np.where(free, build.clip(xn[tb], lo, hi), tau)
                 pn = self.matvec(xn)
                 jn = 0.5 * float(xn @ pn) + float(qb @ xn)
                 if jn <= j - _ARMIJO * float(g @ (x - xn)) or alpha < _MIN_STEP:
@@ -503,7 +503,7 @@ class BandedKKT:
         tb = self.tau_b
         s_ix, u_ix = pairs[:, 0], pairs[:, 1]
         x = xb.copy()
-        tau = _feasible(np.clip(x[tb], lo, hi), s_ix, u_ix)
+        tau = _feasible(build.clip(x[tb], lo, hi), s_ix, u_ix)
         x[tb] = tau
         pinned = (lo >= hi) & ~inert
         at_lo, at_up, on_pair = _working_at(tau, lo, hi, inert, pinned, s_ix, u_ix, working)
@@ -572,7 +572,7 @@ class BandedKKT:
             worst_p = float(np.maximum(wrong_p, 0.0).max(initial=0.0))
             kkt = max(worst, worst_p) / scale
             if kkt <= _KKT_TOL:
-                x[tb] = _feasible(np.clip(tau, lo, hi), s_ix, u_ix)  # pairs to the last bit
+                x[tb] = _feasible(build.clip(tau, lo, hi), s_ix, u_ix)  # pairs to the last bit
                 return x, True, it, kkt, duals, Working(at_lo, at_up, on_pair), ""
             if worst_p > worst:
                 on_pair[int(np.argmax(wrong_p))] = False
