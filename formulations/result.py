@@ -11,12 +11,14 @@ import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
+from types import ModuleType
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from formulations import turning
+from us_core import _kernels as us_kernels
 
 if TYPE_CHECKING:
     from formulations.problem import JointProblem
@@ -365,20 +367,28 @@ class JointResult:
         chain = self.prefix if p.anchor is None else np.vstack((p.anchor, self.prefix))
         return turning.max_curvature(chain)
 
-    def _constraints(self, kappa: float) -> dict[str, float]:
-        """The constraint residuals of finite arrays, given the measured curvature ``kappa``."""
+    def _constraints(self, kappa: float, arrays: bool = True) -> dict[str, float]:
+        """The constraint residuals of finite arrays, given the measured curvature ``kappa``.
+
+        ``arrays=False`` leaves out the τ bounds and the goal points (the audit's compiled
+        kernel measures those).
+        """
         p = self.problem
         assert p is not None
-        origin = p.origin
-        seg = p.goal.starts[self.segments] - origin
-        on_seg = seg + self.taus[:, None] * p.goal.vectors[self.segments]
-        g = self.goal_points - origin
-        return {
-            "tau_bounds": float(np.maximum(np.maximum(-self.taus, self.taus - 1.0), 0.0).max()),
-            "goal_points": float(np.hypot(*(g - on_seg).T).max()),
+        out = {
             "order": self._order(),
             "turn_radius": 0.0 if p.turn_radius is None else max(0.0, kappa * p.turn_radius - 1.0),
             "plugins": self._plugin_violation(),
+        }
+        if not arrays:
+            return out
+        origin, goal, k, t = p.origin, p.goal, self.segments, self.taus
+        on_seg = (goal.starts[k] - origin) + t[:, None] * goal.vectors[k]
+        e = (self.goal_points - origin) - on_seg
+        return {
+            "tau_bounds": float(np.maximum(np.maximum(-t, t - 1.0), 0.0).max()),
+            "goal_points": float(np.hypot(e[:, 0], e[:, 1]).max()),
+            **out,
         }
 
     def _order(self) -> float:
@@ -402,6 +412,23 @@ class JointResult:
         return plugin_violation(p, self.prefix, self.goal_points, self.taus)
 
 
+_AUDIT: ModuleType | None = None
+
+
+def _audit_kernel() -> ModuleType | None:
+    """The audit's compiled kernel, or None without numba (or with it disabled)."""
+    global _AUDIT  # a module, imported once; it holds no state
+    if not us_kernels.USE_NUMBA:
+        return None
+    if _AUDIT is None:
+        try:
+            from formulations import _audit_numba
+        except ImportError:  # pragma: no cover - numba present for us_core but not importable
+            return None
+        _AUDIT = _audit_numba
+    return _AUDIT
+
+
 def audited(result: JointResult) -> JointResult:
     """The result if its arrays pass :meth:`JointResult.residuals`, else a violation.
 
@@ -416,7 +443,15 @@ def audited(result: JointResult) -> JointResult:
     p = result.problem
     if p is None:
         raise ValueError("audited() needs the result's problem")
-    if not (np.isfinite(result.prefix).all() and np.isfinite(result.taus).all()):
+    fast = _audit_kernel()
+    if fast is not None:
+        finite, bound, dist = fast.measure(
+            result.prefix, result.taus, result.goal_points, result.segments,
+            p.goal.starts, p.goal.vectors, p.origin,
+        )  # fmt: skip
+    else:
+        finite = bool(np.isfinite(result.prefix).all() and np.isfinite(result.taus).all())
+    if not finite:
         return replace(
             result,
             status=Status.SOLVER_ERROR,
@@ -425,7 +460,15 @@ def audited(result: JointResult) -> JointResult:
         )
     # The objective and the assignment gap are no constraints: only these are measured.
     kappa = 0.0 if p.turn_radius is None else result._max_curvature()
-    bad = _over(result._constraints(kappa))
+    if fast is not None:
+        values = {
+            "tau_bounds": float(bound),
+            "goal_points": float(dist),
+            **result._constraints(kappa, arrays=False),
+        }
+    else:
+        values = result._constraints(kappa)
+    bad = _over(values)
     if not bad:
         return result
     listed = ", ".join(f"{k} {v:.3g}" for k, v in bad.items())

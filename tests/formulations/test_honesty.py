@@ -199,3 +199,47 @@ def test_a_solution_status_with_nan_arrays_is_a_solver_error() -> None:
     out = audited(broken)
     assert out.status is Status.SOLVER_ERROR and "non-finite" in out.message
     assert np.isnan(out.path).all()
+
+
+@pytest.mark.parametrize("kind", ["random", "u_turn", "sparse", "leaves_lane"])
+def test_the_compiled_audit_measures_what_the_numpy_one_does(
+    kind: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # audited() takes the τ bounds and goal-point distances from a compiled kernel when numba
+    # is there; the numpy residuals are the reference, on clean and on broken arrays.
+    from formulations import result as result_mod
+    from us_core import _kernels as us_kernels
+
+    kernel = result_mod._audit_kernel()
+    if kernel is None:
+        pytest.skip("numba is not installed or is disabled")
+    sc = make_scene(kind, 5, horizon=30, segments=20)
+    res = solve_joint(sc.trajectory, sc.goal, smoothness=1.0, anchor=sc.anchor, backend="banded")
+    assert res.status is Status.OPTIMAL, res.message
+    rng = np.random.default_rng(7)
+    taus = res.taus.copy()
+    taus[[3, 17]] = [-2e-6, 1.0 + 5e-6]  # out of [0, 1]
+    off = res.goal_points + rng.normal(0.0, 1e-5, res.goal_points.shape)  # off their segments
+    variants = [res, dataclasses.replace(res, taus=taus), dataclasses.replace(res, goal_points=off)]
+    p = res.problem
+    assert p is not None
+    for v in variants:
+        finite, bound, dist = kernel.measure(
+            v.prefix, v.taus, v.goal_points, v.segments, p.goal.starts, p.goal.vectors, p.origin
+        )
+        r = v.residuals()
+        assert finite and bound == r.tau_bounds and dist == r.goal_points
+        fast = audited(v)
+        monkeypatch.setattr(us_kernels, "USE_NUMBA", False)
+        slow = audited(v)
+        monkeypatch.setattr(us_kernels, "USE_NUMBA", True)
+        assert (fast.status, fast.message) == (slow.status, slow.message)
+    assert audited(variants[0]) is variants[0]
+    assert audited(variants[1]).status is Status.CONSTRAINT_VIOLATION
+    assert audited(variants[2]).status is Status.CONSTRAINT_VIOLATION
+    nan = dataclasses.replace(res, prefix=np.full_like(res.prefix, np.nan))
+    assert not kernel.measure(
+        nan.prefix, nan.taus, nan.goal_points, nan.segments, p.goal.starts, p.goal.vectors,
+        p.origin,
+    )[0]  # fmt: skip
+    assert audited(nan).status is Status.SOLVER_ERROR
