@@ -401,7 +401,8 @@ class Pattern:
 
     def term_data(self, index: int, values: FloatArray) -> FloatArray:
         """One term's contribution to the CSC data array."""
-        return np.bincount(self.maps[index], weights=values, minlength=self.nnz).astype(np.float64)
+        out = np.bincount(self.maps[index], weights=values, minlength=self.nnz)
+        return out.astype(np.float64, copy=False)  # float64 already with weights: no copy
 
     def matrix(self, data: FloatArray) -> sp.csc_matrix:
         """The CSC matrix with this pattern and ``data``; explicit zeros are kept."""

@@ -231,11 +231,11 @@ class OsqpJointSolver(StatefulSolver):
         origin = self._origin()
         seg = d["segments"]
         goal: GoalPath = d["goal"]
-        if seg.min() < 0 or seg.max() >= goal.num_segments:
-            raise InputError("segments", f"must be in 0..{goal.num_segments - 1}")
         if "prior" in which:
             self._terms[0] = build.prior_term_parts(d["means"] - origin, *d["covariances"])
-        if "goal" in which:
+        if "goal" in which:  # the segments (or the goal) changed, or the frame moved
+            if seg.min() < 0 or seg.max() >= goal.num_segments:
+                raise InputError("segments", f"must be in 0..{goal.num_segments - 1}")
             self._terms[1] = build.goal_term(
                 d["lambdas"], goal.starts[seg] - origin, goal.vectors[seg]
             )
