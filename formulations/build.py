@@ -78,7 +78,7 @@ IntArray = NDArray[np.int64]
 
 # np.clip's own ufunc: the same floats without np.clip's Python layers (for the hot loops).
 try:  # numpy >= 2
-    from numpy._core.umath import clip
+    from numpy._core.umath import clip  # type: ignore[attr-defined]
 except ImportError:  # pragma: no cover - numpy 1.26
     from numpy.core.umath import clip  # type: ignore[no-redef]
 

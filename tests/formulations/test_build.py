@@ -196,3 +196,16 @@ def test_constraint_rows_have_a_pattern_of_the_horizon_alone() -> None:
     np.testing.assert_array_equal(a1.indptr, a2.indptr)
     a0, lo0, up0 = build.constraint_rows(h, None)  # without monotone progress: the τ bounds
     assert a0.shape == (h, 3 * h) and (lo0 == 0).all() and (up0 == 1).all()
+
+
+def test_clip_is_np_clip_to_the_bit() -> None:
+    # build.clip (np.clip's ufunc, for the hot loops) must give np.clip's floats, signed zeros
+    # and bounds that cross included.
+    rng = np.random.default_rng(3)
+    values = np.array([-0.0, 0.0, 1.0, -1e-17, 1.0 + 2e-16, 0.5, 2.0, -0.3])
+    for n in (1, 7, 60, 181):
+        x = rng.choice(values, n) * rng.choice([1.0, -1.0], n)
+        lo = rng.choice([0.0, -0.0, 0.3, 1.0], n)
+        hi = rng.choice([1.0, 0.0, -0.0, 0.7], n)
+        assert build.clip(x, lo, hi).tobytes() == np.clip(x, lo, hi).tobytes()
+        assert build.clip(x, 0.0, 1.0).tobytes() == np.clip(x, 0.0, 1.0).tobytes()
