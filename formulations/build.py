@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
+from scipy.sparse import _sparsetools
 
 from us_core import InputError
 
@@ -75,6 +76,21 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+
+
+def csr_matvec(matrix: sp.csr_matrix, x: FloatArray) -> FloatArray:
+    """``matrix @ x`` for a float64 CSR matrix and vector, by scipy's own kernel.
+
+    The kernel ``matrix @ x`` runs (``csr_matvec``, into zeros: the same floats) without
+    scipy's dispatch layers, for the products in the solvers' hot loops.
+    """
+    if x.dtype != np.float64 or x.ndim != 1 or matrix.dtype != np.float64:
+        return np.asarray(matrix @ x)
+    n_row, n_col = matrix.shape
+    out = np.zeros(n_row)
+    _sparsetools.csr_matvec(n_row, n_col, matrix.indptr, matrix.indices, matrix.data, x, out)
+    return out
+
 
 # np.clip's own ufunc: the same floats without np.clip's Python layers (for the hot loops).
 try:  # numpy >= 2

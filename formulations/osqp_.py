@@ -123,7 +123,7 @@ class _FullMatrix:
 
     def matvec(self, data: FloatArray, x: FloatArray) -> FloatArray:
         self._matrix.data = data[self._take]
-        return np.asarray(self._matrix @ x)
+        return build.csr_matvec(self._matrix, x)
 
 
 @functools.lru_cache(maxsize=16)

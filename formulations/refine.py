@@ -259,7 +259,7 @@ class BandedKKT:
 
     def matvec(self, x: FloatArray) -> FloatArray:
         """P x in the banded order, P as last given to :meth:`load`."""
-        return np.asarray(self._csr @ x)
+        return build.csr_matvec(self._csr, x)
 
     def gradient_original(self, data: FloatArray, q: FloatArray, x: FloatArray) -> FloatArray:
         """P x + q with x, q and the result in the original order of :mod:`build`."""

@@ -209,3 +209,17 @@ def test_clip_is_np_clip_to_the_bit() -> None:
         hi = rng.choice([1.0, 0.0, -0.0, 0.7], n)
         assert build.clip(x, lo, hi).tobytes() == np.clip(x, lo, hi).tobytes()
         assert build.clip(x, 0.0, 1.0).tobytes() == np.clip(x, 0.0, 1.0).tobytes()
+
+
+def test_csr_matvec_is_scipys_product_to_the_bit() -> None:
+    # build.csr_matvec (scipy's kernel without its dispatch) gives matrix @ x exactly.
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(4)
+    for n in (3, 60, 180):
+        a = sp.random(n, n, density=0.1, format="csr", random_state=rng)
+        a.data[::3] *= -1.0
+        for x in (rng.normal(0, 1e3, n), rng.normal(0, 1e3, 2 * n)[::2], np.zeros(n)):
+            assert build.csr_matvec(a, x).tobytes() == np.asarray(a @ x).tobytes()
+        ints = np.arange(n)
+        np.testing.assert_array_equal(build.csr_matvec(a, ints), a @ ints)
