@@ -668,7 +668,7 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
         # The first round normally starts where setup_problem put the solver already.
         loaded = first[0] and warm is prefix0 and taus is tau0
         first[0] = False
-        if not np.array_equal(segments, current[0]):
+        if segments.shape != current[0].shape or not (segments == current[0]).all():
             solver.assign(segments)
             current[0] = segments
             loaded = False

@@ -161,23 +161,37 @@ def prior_term(means: FloatArray, precisions: FloatArray) -> Term:
     )
 
 
-def prior_term_parts(means: FloatArray, p00: FloatArray, p01: FloatArray, p11: FloatArray) -> Term:
-    """:func:`prior_term` from the entries of the precisions (the fast path of the solvers)."""
+def prior_term_parts(
+    means: FloatArray,
+    p00: FloatArray,
+    p01: FloatArray,
+    p11: FloatArray,
+    values: FloatArray | None = None,
+) -> Term:
+    """:func:`prior_term` from the entries of the precisions (the fast path of the solvers).
+
+    ``values``: the Hessian entries of an earlier call with the same precisions (a change of
+    the means alone), taken as they are.
+    """
     h = means.shape[0]
     rows, cols = _prior_index(h)
-    values = np.empty((h, 3))
-    values[:, 0] = 2.0 * p00
-    values[:, 1] = 2.0 * p01
-    values[:, 2] = 2.0 * p11
+    if values is None:
+        block = np.empty((h, 3))
+        block[:, 0] = p00
+        block[:, 1] = p01
+        block[:, 2] = p11
+        block *= 2.0  # in place: the floats of 2.0 * p, fewer temporaries
+        values = block.ravel()
     mx, my = means[:, 0], means[:, 1]
     pmx = p00 * mx + p01 * my
     pmy = p01 * mx + p11 * my
     linear = np.zeros(3 * h)
     lin = linear[: 2 * h].reshape(h, 2)
-    lin[:, 0] = -2.0 * pmx
-    lin[:, 1] = -2.0 * pmy
+    lin[:, 0] = pmx
+    lin[:, 1] = pmy
+    lin *= -2.0
     constant = float(np.dot(mx, pmx) + np.dot(my, pmy))
-    return Term("prior", rows, cols, values.ravel(), linear, constant)
+    return Term("prior", rows, cols, values, linear, constant)
 
 
 def goal_term(lambdas: FloatArray, starts: FloatArray, vectors: FloatArray) -> Term:

@@ -120,9 +120,16 @@ class _FullMatrix:
         take, indices, indptr, n = _full_layout(horizon)
         self._take = take
         self._matrix = sp.csr_matrix((np.zeros(take.size), indices, indptr), shape=(n, n))
+        self._source: FloatArray | None = None
 
     def matvec(self, data: FloatArray, x: FloatArray) -> FloatArray:
-        self._matrix.data = data[self._take]
+        """P x; ``data`` is spread into the CSR when it is another array than the last one.
+
+        The solver replaces its P data by a new array whenever P changes (never in place).
+        """
+        if data is not self._source:
+            self._matrix.data = data[self._take]
+            self._source = data
         return build.csr_matvec(self._matrix, x)
 
 
@@ -226,13 +233,17 @@ class OsqpJointSolver(StatefulSolver):
         anchor = self._data["anchor"]
         return np.asarray(anchor if anchor is not None else self._data["means"][0])
 
-    def _build_terms(self, which: set[str]) -> None:
+    def _build_terms(self, which: set[str], hessian: bool = True) -> None:
+        """The terms in ``which``; ``hessian=False``: the prior's Hessian values are kept."""
         d = self._data
         origin = self._origin()
         seg = d["segments"]
         goal: GoalPath = d["goal"]
         if "prior" in which:
-            self._terms[0] = build.prior_term_parts(d["means"] - origin, *d["covariances"])
+            keep = None if hessian else self._terms[0].values
+            self._terms[0] = build.prior_term_parts(
+                d["means"] - origin, *d["covariances"], values=keep
+            )
         if "goal" in which:  # the segments (or the goal) changed, or the frame moved
             if seg.min() < 0 or seg.max() >= goal.num_segments:
                 raise InputError("segments", f"must be in 0..{goal.num_segments - 1}")
@@ -319,11 +330,13 @@ class OsqpJointSolver(StatefulSolver):
             # Checked before anything changes: an assignment out of order leaves the solver
             # as it was.
             order, anchor_at = self._order_of(merged, bool(changes.keys() & {"goal", "anchor"}))
-        old_origin = self._origin()
+        # The frame (the anchor, else μ_1) can move only with the anchor or the means.
+        may_move = "anchor" in changes or ("means" in changes and merged["anchor"] is None)
+        old_origin = self._origin() if may_move else None
         self._data = merged
         self._order, self._anchor_at = order, anchor_at
-        shift = self._origin() - old_origin
-        moved = bool(shift.any())
+        shift = None if old_origin is None else self._origin() - old_origin
+        moved = shift is not None and bool(shift.any())
         which: set[str] = set()
         if moved or "means" in changes or "covariances" in changes:
             which.add("prior")
@@ -331,8 +344,8 @@ class OsqpJointSolver(StatefulSolver):
             which.add("goal")
         if moved or changes.keys() & {"smoothness", "anchor"}:
             which.add("smoothness")
-        self._build_terms(which)
-        if moved:
+        self._build_terms(which, hessian="covariances" in changes)
+        if moved and shift is not None:
             # Keep the reference prefix where it is in world coordinates.
             self._ref[: 2 * self.horizon] -= np.tile(shift, self.horizon)
         if changes.keys() & {"covariances", "lambdas", "goal", "segments", "smoothness", "anchor"}:
