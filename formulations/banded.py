@@ -685,6 +685,8 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
             sol.message,
             extras={"kkt": sol.kkt, "primal": sol.primal},
             reported=sol.objective,
+            # The solver's a_k − origin and d_k of these segments: problem.segment_arrays'.
+            goal_points=solver._starts + sol.taus[:, None] * solver._vectors if ok else None,
         )
 
     outcome = reassign.run(

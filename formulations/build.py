@@ -522,9 +522,13 @@ def objective(
     prior = np.einsum("ti,tij,tj->", d, precisions, d)
     e = prefix - goal_points
     goal = np.dot(lambdas, np.einsum("ti,ti->t", e, e))
-    chain = prefix if anchor is None else np.vstack((anchor, prefix))
     smooth = 0.0
-    if smoothness != 0.0 and chain.shape[0] >= 3:
+    if smoothness != 0.0 and prefix.shape[0] + (anchor is not None) >= 3:
+        chain = prefix
+        if anchor is not None:  # np.vstack((anchor, prefix)), without its Python layers
+            chain = np.empty((prefix.shape[0] + 1, 2))
+            chain[0] = anchor
+            chain[1:] = prefix
         dd = chain[:-2] - 2.0 * chain[1:-1] + chain[2:]
         smooth = smoothness * float(np.einsum("ti,ti->", dd, dd))
     return float(prior + goal + smooth)

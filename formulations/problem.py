@@ -25,7 +25,7 @@ from formulations.build import Order, clip, objective, order_bounds
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
 from us_core import _kernels as us_kernels
 from us_core.geometry import Projection, project
-from us_core.inputs import as_points
+from us_core.inputs import COORDINATE_LIMIT, as_points
 from us_core.validation import check_bool, check_number, check_positive
 
 if TYPE_CHECKING:
@@ -187,7 +187,13 @@ class JointProblem:
         if self.monotone:
             o = self._ordered(np.asarray(prefix, dtype=float))
             return o.segments, o.taus
-        y = as_points("points", prefix)
+        y = np.asarray(prefix)
+        if not (
+            y.dtype == np.float64
+            and y.shape == (self.horizon, 2)
+            and np.abs(y).max(initial=0.0) <= COORDINATE_LIMIT
+        ):
+            y = as_points("points", prefix)  # what project() checks (and its error)
         seg, tau, _ = us_kernels.project_euclidean(y[None], self.goal.packed)
         return seg[0], tau[0]
 

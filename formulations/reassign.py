@@ -52,6 +52,9 @@ class Round:
     extras: Mapping[str, Any] = field(default_factory=dict)
     #: J of this round as the solver itself reported it (NaN: none).
     reported: float = math.nan
+    #: g_t − origin of ``taus`` on the round's segments, when the back-end has them (the
+    #: floats of :meth:`JointProblem.goal_points_local`); None: computed by the loop.
+    goal_points: FloatArray | None = None
 
 
 #: ``solve_fixed(segments, warm_prefix_local, warm_taus) -> Round``.
@@ -223,7 +226,9 @@ def run(
                 )
             message = f"round {r}: {detail}; kept round {best_round}"
             break
-        goal_local = problem.goal_points_local(seg, out.taus)
+        goal_local = out.goal_points
+        if goal_local is None:
+            goal_local = problem.goal_points_local(seg, out.taus)
         j = problem.local_objective(out.prefix, goal_local)
         total = j + out.extra_cost
         if best is not None and total > best_total:
