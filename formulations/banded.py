@@ -63,14 +63,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from formulations import build, reassign
+from formulations import build, caching, reassign
 from formulations import options as opt
 from formulations import refine as refine_
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
 from formulations.stateful import StatefulSolver
 from us_core import GoalPath, InputError
-from us_core import _kernels as us_kernels
 from us_core.geometry import project
 from us_core.validation import check_integer
 
@@ -106,21 +105,10 @@ _PDAS_STEPS = 3
 # A bound on τ beyond [0, 1] by less than this is rounding (the anchor's projection on a vertex).
 _ARC_TOL = 1e-12
 
-_NUMBA: ModuleType | None = None
-
 
 def _numba() -> ModuleType | None:
     """The compiled kernels, or None without numba (or with ``US_CORE_DISABLE_NUMBA=1``)."""
-    global _NUMBA  # a module, imported once; it holds no state
-    if not us_kernels.USE_NUMBA:
-        return None
-    if _NUMBA is None:
-        try:
-            from formulations import _banded_numba
-        except ImportError:  # pragma: no cover - numba present for us_core but not importable
-            return None
-        _NUMBA = _banded_numba
-    return _NUMBA
+    return caching.compiled("_banded_numba")
 
 
 def kernel_in_use(kernel: str = "auto") -> str:

@@ -1,18 +1,23 @@
-"""Caches of solver objects that a solve mutates, kept per thread.
+"""Caches of solver objects that a solve mutates, kept per thread; the compiled kernels.
 
 A compiled cvxpy problem or a CasADi Function carries state that a call changes (parameter
 values, solver memory, ``stats()``), so one object must never serve two threads at once. What a
 solve only reads (patterns, layouts) is cached with ``functools.lru_cache`` where it is built.
+:func:`compiled` imports a numba kernel module once, when numba is there and not disabled.
 """
 
 from __future__ import annotations
 
 import functools
+import importlib
 import threading
 from collections.abc import Callable
+from types import ModuleType
 from typing import Any, ParamSpec, TypeVar
 
-__all__ = ["per_thread_cache"]
+from us_core import _kernels as us_kernels
+
+__all__ = ["compiled", "per_thread_cache"]
 
 P = ParamSpec("P")
 R = TypeVar("R")
@@ -55,3 +60,22 @@ def per_thread_cache(maxsize: int) -> Callable[[Callable[P, R]], Callable[P, R]]
         return wrapper
 
     return decorate
+
+
+def compiled(name: str) -> ModuleType | None:
+    """The kernel module ``formulations.<name>`` (numba), or None without numba.
+
+    None too while ``us_core``'s switch is off (``US_CORE_DISABLE_NUMBA=1``, or
+    ``us_core._kernels.USE_NUMBA = False``); the module is imported once, and holds no state.
+    """
+    if not us_kernels.USE_NUMBA:
+        return None
+    return _import_kernel(name)
+
+
+@functools.cache
+def _import_kernel(name: str) -> ModuleType | None:
+    try:
+        return importlib.import_module(f"formulations.{name}")
+    except ImportError:  # pragma: no cover - numba present for us_core but not importable
+        return None

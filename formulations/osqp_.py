@@ -241,9 +241,8 @@ class OsqpJointSolver(StatefulSolver):
         goal: GoalPath = d["goal"]
         if "prior" in which:
             keep = None if hessian else self._terms[0].values
-            self._terms[0] = build.prior_term_parts(
-                d["means"] - origin, *d["covariances"], values=keep
-            )
+            p00, p01, p11 = d["covariances"]
+            self._terms[0] = build.prior_term_parts(d["means"] - origin, p00, p01, p11, keep)
         if "goal" in which:  # the segments (or the goal) changed, or the frame moved
             if seg.min() < 0 or seg.max() >= goal.num_segments:
                 raise InputError("segments", f"must be in 0..{goal.num_segments - 1}")

@@ -17,8 +17,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from formulations import turning
-from us_core import _kernels as us_kernels
+from formulations import caching, turning
 
 if TYPE_CHECKING:
     from formulations.problem import JointProblem
@@ -412,21 +411,9 @@ class JointResult:
         return plugin_violation(p, self.prefix, self.goal_points, self.taus)
 
 
-_AUDIT: ModuleType | None = None
-
-
 def _audit_kernel() -> ModuleType | None:
     """The audit's compiled kernel, or None without numba (or with it disabled)."""
-    global _AUDIT  # a module, imported once; it holds no state
-    if not us_kernels.USE_NUMBA:
-        return None
-    if _AUDIT is None:
-        try:
-            from formulations import _audit_numba
-        except ImportError:  # pragma: no cover - numba present for us_core but not importable
-            return None
-        _AUDIT = _audit_numba
-    return _AUDIT
+    return caching.compiled("_audit_numba")
 
 
 def audited(result: JointResult) -> JointResult:

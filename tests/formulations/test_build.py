@@ -217,8 +217,7 @@ def test_csr_matvec_is_scipys_product_to_the_bit() -> None:
 
     rng = np.random.default_rng(4)
     for n in (3, 60, 180):
-        a = sp.random(n, n, density=0.1, format="csr", random_state=rng)
-        a.data[::3] *= -1.0
+        a = sp.csr_matrix(rng.normal(0, 1e3, (n, n)) * (rng.random((n, n)) < 0.1))
         for x in (rng.normal(0, 1e3, n), rng.normal(0, 1e3, 2 * n)[::2], np.zeros(n)):
             assert build.csr_matvec(a, x).tobytes() == np.asarray(a @ x).tobytes()
         ints = np.arange(n)
