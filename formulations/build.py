@@ -55,6 +55,7 @@ __all__ = [
     "Order",
     "Pattern",
     "QPData",
+    "CsrProduct",
     "Term",
     "assemble",
     "constraint_rows",
@@ -78,18 +79,27 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 
-def csr_matvec(matrix: sp.csr_matrix, x: FloatArray) -> FloatArray:
-    """``matrix @ x`` for a float64 CSR matrix and vector, by scipy's own kernel.
+class CsrProduct:
+    """y = A x for a square CSR pattern (read-only, shared indices) and this object's values.
 
-    The kernel ``matrix @ x`` runs (``csr_matvec``, into zeros: the same floats) without
-    scipy's dispatch layers, for the products in the solvers' hot loops.
+    scipy's own kernel (``csr_matvec``: each row summed in index order into zeros) gives the
+    floats of ``csr_matrix @ x`` without building a matrix or passing scipy's dispatch; the
+    solvers' hot loops use it. ``data`` (the values, CSR order) belongs to this object.
     """
-    if x.dtype != np.float64 or x.ndim != 1 or matrix.dtype != np.float64:
-        return np.asarray(matrix @ x)
-    n_row, n_col = matrix.shape
-    out = np.zeros(n_row)
-    _sparsetools.csr_matvec(n_row, n_col, matrix.indptr, matrix.indices, matrix.data, x, out)
-    return out
+
+    def __init__(
+        self, indices: NDArray[np.int32 | np.int64], indptr: NDArray[np.int32 | np.int64], n: int
+    ):
+        self.indices, self.indptr, self.n = indices, indptr, n
+        self.data: FloatArray = np.zeros(indices.size)
+
+    def matvec(self, x: FloatArray) -> FloatArray:
+        """A x, shape (n,)."""
+        if x.dtype != np.float64:
+            x = np.asarray(x, dtype=np.float64)
+        out = np.zeros(self.n)
+        _sparsetools.csr_matvec(self.n, self.n, self.indptr, self.indices, self.data, x, out)
+        return out
 
 
 # np.clip's own ufunc: the same floats without np.clip's Python layers (for the hot loops).

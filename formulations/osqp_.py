@@ -119,7 +119,7 @@ class _FullMatrix:
     def __init__(self, horizon: int):
         take, indices, indptr, n = _full_layout(horizon)
         self._take = take
-        self._matrix = sp.csr_matrix((np.zeros(take.size), indices, indptr), shape=(n, n))
+        self._matrix = build.CsrProduct(indices, indptr, n)
         self._source: FloatArray | None = None
 
     def matvec(self, data: FloatArray, x: FloatArray) -> FloatArray:
@@ -130,7 +130,7 @@ class _FullMatrix:
         if data is not self._source:
             self._matrix.data = data[self._take]
             self._source = data
-        return build.csr_matvec(self._matrix, x)
+        return self._matrix.matvec(x)
 
 
 @functools.lru_cache(maxsize=16)

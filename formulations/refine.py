@@ -242,9 +242,7 @@ class BandedKKT:
         self.pos = lay.pos
         self.flat = lay.flat
         self.tau_b = lay.tau_b
-        self._csr = scipy.sparse.csr_matrix(
-            (np.zeros(lay.take.size), lay.indices, lay.indptr), shape=(lay.n, lay.n)
-        )
+        self._csr = build.CsrProduct(lay.indices, lay.indptr, lay.n)
         self._factor: tuple[FloatArray, IntArray, FloatArray] | None = None
 
     def banded(self, data: FloatArray) -> FloatArray:
@@ -259,7 +257,7 @@ class BandedKKT:
 
     def matvec(self, x: FloatArray) -> FloatArray:
         """P x in the banded order, P as last given to :meth:`load`."""
-        return build.csr_matvec(self._csr, x)
+        return self._csr.matvec(x)
 
     def gradient_original(self, data: FloatArray, q: FloatArray, x: FloatArray) -> FloatArray:
         """P x + q with x, q and the result in the original order of :mod:`build`."""

@@ -211,14 +211,16 @@ def test_clip_is_np_clip_to_the_bit() -> None:
         assert build.clip(x, 0.0, 1.0).tobytes() == np.clip(x, 0.0, 1.0).tobytes()
 
 
-def test_csr_matvec_is_scipys_product_to_the_bit() -> None:
-    # build.csr_matvec (scipy's kernel without its dispatch) gives matrix @ x exactly.
+def test_csr_product_is_scipys_product_to_the_bit() -> None:
+    # build.CsrProduct (scipy's kernel without a matrix or its dispatch) gives matrix @ x.
     import scipy.sparse as sp
 
     rng = np.random.default_rng(4)
     for n in (3, 60, 180):
         a = sp.csr_matrix(rng.normal(0, 1e3, (n, n)) * (rng.random((n, n)) < 0.1))
+        prod = build.CsrProduct(a.indices, a.indptr, n)
+        prod.data = a.data
         for x in (rng.normal(0, 1e3, n), rng.normal(0, 1e3, 2 * n)[::2], np.zeros(n)):
-            assert build.csr_matvec(a, x).tobytes() == np.asarray(a @ x).tobytes()
+            assert prod.matvec(x).tobytes() == np.asarray(a @ x).tobytes()
         ints = np.arange(n)
-        np.testing.assert_array_equal(build.csr_matvec(a, ints), a @ ints)
+        np.testing.assert_array_equal(prod.matvec(ints), a @ ints)
