@@ -237,11 +237,8 @@ def smoothness_term(horizon: int, weight: float, anchor: FloatArray | None) -> T
     P are the same with and without an anchor.
     """
     h = horizon
-    rows, cols, body, head = _smooth_index(h)
-    flag = 0.0 if anchor is None else 1.0
-    values = np.concatenate(
-        (np.tile(2.0 * weight * _PAIR_COEF, body), np.tile(2.0 * weight * flag * _HEAD_COEF, head))
-    )
+    rows, cols, _, _ = _smooth_index(h)
+    values = _smooth_values(h, float(weight), anchor is not None)
     linear = np.zeros(num_variables(h))
     constant = 0.0
     if anchor is not None and h >= 2:
@@ -250,6 +247,18 @@ def smoothness_term(horizon: int, weight: float, anchor: FloatArray | None) -> T
         linear[2:4] = 2.0 * weight * anchor
         constant = float(weight * np.dot(anchor, anchor))
     return Term("smoothness", rows, cols, values, linear, constant)
+
+
+@functools.lru_cache(maxsize=64)
+def _smooth_values(h: int, weight: float, anchored: bool) -> FloatArray:
+    """The entries of the smoothness term (read-only: cached and shared)."""
+    _, _, body, head = _smooth_index(h)
+    flag = 1.0 if anchored else 0.0
+    values = np.concatenate(
+        (np.tile(2.0 * weight * _PAIR_COEF, body), np.tile(2.0 * weight * flag * _HEAD_COEF, head))
+    )
+    values.setflags(write=False)
+    return values
 
 
 @functools.lru_cache(maxsize=64)
