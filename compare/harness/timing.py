@@ -154,6 +154,17 @@ CACHES = (
     ),
     (
         "compiled kernels",
+        "formulations._audit_numba",
+        "the numba kernel of the joint result's audit (τ bounds, goal points), compiled once "
+        "per process (cache=True: loaded from __pycache__ on disk)",
+    ),
+    (
+        "default parameters",
+        "formulations.problem",
+        "the paper's StitchParams() built once (frozen, read only) for calls without params",
+    ),
+    (
+        "compiled kernels",
         "formulations._bb_numba",
         "numba kernels of the branch and bound's stages, compiled once per process (cache=True: "
         "loaded from __pycache__ on disk)",
