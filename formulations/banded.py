@@ -53,6 +53,7 @@ Examples
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, replace
@@ -62,14 +63,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from formulations import build, reassign
+from formulations import build, caching, reassign
 from formulations import options as opt
 from formulations import refine as refine_
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
 from formulations.stateful import StatefulSolver
 from us_core import GoalPath, InputError
-from us_core import _kernels as us_kernels
 from us_core.geometry import project
 from us_core.validation import check_integer
 
@@ -105,21 +105,10 @@ _PDAS_STEPS = 3
 # A bound on τ beyond [0, 1] by less than this is rounding (the anchor's projection on a vertex).
 _ARC_TOL = 1e-12
 
-_NUMBA: ModuleType | None = None
-
 
 def _numba() -> ModuleType | None:
     """The compiled kernels, or None without numba (or with ``US_CORE_DISABLE_NUMBA=1``)."""
-    global _NUMBA  # a module, imported once; it holds no state
-    if not us_kernels.USE_NUMBA:
-        return None
-    if _NUMBA is None:
-        try:
-            from formulations import _banded_numba
-        except ImportError:  # pragma: no cover - numba present for us_core but not importable
-            return None
-        _NUMBA = _banded_numba
-    return _NUMBA
+    return caching.compiled("_banded_numba")
 
 
 def kernel_in_use(kernel: str = "auto") -> str:
@@ -155,12 +144,12 @@ class Order:
     anchor_arc: float | None
     error: str = ""
 
-    @property
+    @functools.cached_property
     def s(self) -> IntArray:
         """First waypoint of each pair, contiguous."""
         return np.ascontiguousarray(self.pairs[:, 0])
 
-    @property
+    @functools.cached_property
     def u(self) -> IntArray:
         """Second waypoint of each pair, contiguous."""
         return np.ascontiguousarray(self.pairs[:, 1])
@@ -359,19 +348,20 @@ class BandedJointSolver(StatefulSolver):
         ``segments`` must be int64 indices of the goal's segments, as a projection gives them.
         """
         self._data["segments"] = segments
-        self._rebuild({"goal", "order"} if self._data["monotone"] else {"goal"})
+        self._rebuild({"goal", "order"} if self._data["monotone"] else {"goal"}, check=False)
         self._duals = self._working = None
 
-    def _rebuild(self, which: set[str]) -> None:
+    def _rebuild(self, which: set[str], check: bool = True) -> None:
         """The local arrays and terms of the changed inputs, and the τ constraints.
 
         ``which`` holds ``"origin"`` (the frame moved: everything local), ``"prior"``,
-        ``"goal"``, ``"smoothness"``, ``"arc"`` (the anchor's arc on G) and ``"order"``.
+        ``"goal"``, ``"smoothness"``, ``"arc"`` (the anchor's arc on G) and ``"order"``;
+        ``check=False`` trusts the segments (indices of the goal's segments).
         """
         d = self._data
         seg = d["segments"]
         goal: GoalPath = d["goal"]
-        if seg.min() < 0 or seg.max() >= goal.num_segments:
+        if check and (seg.min() < 0 or seg.max() >= goal.num_segments):
             raise InputError("segments", f"must be in 0..{goal.num_segments - 1}")
         if "origin" in which:
             anchor = d["anchor"]
@@ -421,7 +411,7 @@ class BandedJointSolver(StatefulSolver):
         if y is None or taus is None:
             self._x0 = np.concatenate((self._means.ravel(), np.full(h, 0.5)))
         else:
-            self._x0 = np.concatenate((y.ravel(), np.clip(taus, 0.0, 1.0)))
+            self._x0 = np.concatenate((y.ravel(), build.clip(taus, 0.0, 1.0)))
         self._duals = self._working = None
 
     # -- the fast path ----------------------------------------------------------------------
@@ -512,7 +502,7 @@ class BandedJointSolver(StatefulSolver):
 
     def warm_start_local(self, prefix: FloatArray, taus: FloatArray) -> None:
         """:meth:`warm_start` in the solver's local frame (centred on the anchor, else μ_1)."""
-        self._x0 = np.concatenate((prefix.ravel(), np.clip(taus, 0.0, 1.0)))
+        self._x0 = np.concatenate((prefix.ravel(), build.clip(taus, 0.0, 1.0)))
         self._duals = self._working = None
 
     @property
@@ -541,8 +531,8 @@ class BandedJointSolver(StatefulSolver):
         if code == 1:
             status = Status.MAX_ITERATIONS
             message = f"active set still changing after max_iter = {self.max_iter} iterations"
-        taus = np.clip(x[2 * h :], order.lower, order.upper)
-        if order.inert.any() and self._data["monotone"]:
+        taus = build.clip(x[2 * h :], order.lower, order.upper)
+        if self._data["monotone"] and order.inert.any():
             _place_inert(order, self._data["goal"], self._data["segments"], taus)
         x[2 * h :] = taus
         self._x0 = x.copy()  # the returned x stays the caller's
@@ -666,7 +656,7 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
         # The first round normally starts where setup_problem put the solver already.
         loaded = first[0] and warm is prefix0 and taus is tau0
         first[0] = False
-        if not np.array_equal(segments, current[0]):
+        if segments.shape != current[0].shape or not (segments == current[0]).all():
             solver.assign(segments)
             current[0] = segments
             loaded = False
@@ -683,6 +673,8 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
             sol.message,
             extras={"kkt": sol.kkt, "primal": sol.primal},
             reported=sol.objective,
+            # The solver's a_k − origin and d_k of these segments: problem.segment_arrays'.
+            goal_points=solver._starts + sol.taus[:, None] * solver._vectors if ok else None,
         )
 
     outcome = reassign.run(

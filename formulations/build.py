@@ -47,6 +47,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
+from scipy.sparse import _sparsetools
 
 from us_core import InputError
 
@@ -54,6 +55,7 @@ __all__ = [
     "Order",
     "Pattern",
     "QPData",
+    "CsrProduct",
     "Term",
     "assemble",
     "constraint_rows",
@@ -75,6 +77,36 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+
+
+class CsrProduct:
+    """y = A x for a square CSR pattern (read-only, shared indices) and this object's values.
+
+    scipy's own kernel (``csr_matvec``: each row summed in index order into zeros) gives the
+    floats of ``csr_matrix @ x`` without building a matrix or passing scipy's dispatch; the
+    solvers' hot loops use it. ``data`` (the values, CSR order) belongs to this object.
+    """
+
+    def __init__(
+        self, indices: NDArray[np.int32 | np.int64], indptr: NDArray[np.int32 | np.int64], n: int
+    ):
+        self.indices, self.indptr, self.n = indices, indptr, n
+        self.data: FloatArray = np.zeros(indices.size)
+
+    def matvec(self, x: FloatArray) -> FloatArray:
+        """A x, shape (n,)."""
+        if x.dtype != np.float64:
+            x = np.asarray(x, dtype=np.float64)
+        out = np.zeros(self.n)
+        _sparsetools.csr_matvec(self.n, self.n, self.indptr, self.indices, self.data, x, out)
+        return out
+
+
+# np.clip's own ufunc: the same floats without np.clip's Python layers (for the hot loops).
+try:  # numpy >= 2
+    from numpy._core.umath import clip  # type: ignore[attr-defined]
+except ImportError:  # pragma: no cover - numpy 1.26
+    from numpy.core.umath import clip  # type: ignore[no-redef]
 
 
 def num_variables(horizon: int) -> int:
@@ -139,23 +171,37 @@ def prior_term(means: FloatArray, precisions: FloatArray) -> Term:
     )
 
 
-def prior_term_parts(means: FloatArray, p00: FloatArray, p01: FloatArray, p11: FloatArray) -> Term:
-    """:func:`prior_term` from the entries of the precisions (the fast path of the solvers)."""
+def prior_term_parts(
+    means: FloatArray,
+    p00: FloatArray,
+    p01: FloatArray,
+    p11: FloatArray,
+    values: FloatArray | None = None,
+) -> Term:
+    """:func:`prior_term` from the entries of the precisions (the fast path of the solvers).
+
+    ``values``: the Hessian entries of an earlier call with the same precisions (a change of
+    the means alone), taken as they are.
+    """
     h = means.shape[0]
     rows, cols = _prior_index(h)
-    values = np.empty((h, 3))
-    values[:, 0] = 2.0 * p00
-    values[:, 1] = 2.0 * p01
-    values[:, 2] = 2.0 * p11
+    if values is None:
+        block = np.empty((h, 3))
+        block[:, 0] = p00
+        block[:, 1] = p01
+        block[:, 2] = p11
+        block *= 2.0  # in place: the floats of 2.0 * p, fewer temporaries
+        values = block.ravel()
     mx, my = means[:, 0], means[:, 1]
     pmx = p00 * mx + p01 * my
     pmy = p01 * mx + p11 * my
     linear = np.zeros(3 * h)
     lin = linear[: 2 * h].reshape(h, 2)
-    lin[:, 0] = -2.0 * pmx
-    lin[:, 1] = -2.0 * pmy
+    lin[:, 0] = pmx
+    lin[:, 1] = pmy
+    lin *= -2.0
     constant = float(np.dot(mx, pmx) + np.dot(my, pmy))
-    return Term("prior", rows, cols, values.ravel(), linear, constant)
+    return Term("prior", rows, cols, values, linear, constant)
 
 
 def goal_term(lambdas: FloatArray, starts: FloatArray, vectors: FloatArray) -> Term:
@@ -191,11 +237,8 @@ def smoothness_term(horizon: int, weight: float, anchor: FloatArray | None) -> T
     P are the same with and without an anchor.
     """
     h = horizon
-    rows, cols, body, head = _smooth_index(h)
-    flag = 0.0 if anchor is None else 1.0
-    values = np.concatenate(
-        (np.tile(2.0 * weight * _PAIR_COEF, body), np.tile(2.0 * weight * flag * _HEAD_COEF, head))
-    )
+    rows, cols, _, _ = _smooth_index(h)
+    values = _smooth_values(h, float(weight), anchor is not None)
     linear = np.zeros(num_variables(h))
     constant = 0.0
     if anchor is not None and h >= 2:
@@ -204,6 +247,18 @@ def smoothness_term(horizon: int, weight: float, anchor: FloatArray | None) -> T
         linear[2:4] = 2.0 * weight * anchor
         constant = float(weight * np.dot(anchor, anchor))
     return Term("smoothness", rows, cols, values, linear, constant)
+
+
+@functools.lru_cache(maxsize=64)
+def _smooth_values(h: int, weight: float, anchored: bool) -> FloatArray:
+    """The entries of the smoothness term (read-only: cached and shared)."""
+    _, _, body, head = _smooth_index(h)
+    flag = 1.0 if anchored else 0.0
+    values = np.concatenate(
+        (np.tile(2.0 * weight * _PAIR_COEF, body), np.tile(2.0 * weight * flag * _HEAD_COEF, head))
+    )
+    values.setflags(write=False)
+    return values
 
 
 @functools.lru_cache(maxsize=64)
@@ -291,7 +346,7 @@ class Order:
         A first-order solver meets the rows only to its tolerance; this puts its τ's in order
         exactly (the running maximum within a run never leaves [τ_lower, τ_upper]).
         """
-        t = np.clip(np.asarray(taus, dtype=float), self.tau_lower, self.tau_upper)
+        t = clip(np.asarray(taus, dtype=float), self.tau_lower, self.tau_upper)
         for i in range(1, t.shape[0]):  # sequential by nature; H is small
             if self.same[i - 1] and t[i] < t[i - 1]:
                 t[i] = t[i - 1]
@@ -395,7 +450,8 @@ class Pattern:
 
     def term_data(self, index: int, values: FloatArray) -> FloatArray:
         """One term's contribution to the CSC data array."""
-        return np.bincount(self.maps[index], weights=values, minlength=self.nnz).astype(np.float64)
+        out = np.bincount(self.maps[index], weights=values, minlength=self.nnz)
+        return out.astype(np.float64, copy=False)  # float64 already with weights: no copy
 
     def matrix(self, data: FloatArray) -> sp.csc_matrix:
         """The CSC matrix with this pattern and ``data``; explicit zeros are kept."""
@@ -485,9 +541,13 @@ def objective(
     prior = np.einsum("ti,tij,tj->", d, precisions, d)
     e = prefix - goal_points
     goal = np.dot(lambdas, np.einsum("ti,ti->t", e, e))
-    chain = prefix if anchor is None else np.vstack((anchor, prefix))
     smooth = 0.0
-    if smoothness != 0.0 and chain.shape[0] >= 3:
+    if smoothness != 0.0 and prefix.shape[0] + (anchor is not None) >= 3:
+        chain = prefix
+        if anchor is not None:  # np.vstack((anchor, prefix)), without its Python layers
+            chain = np.empty((prefix.shape[0] + 1, 2))
+            chain[0] = anchor
+            chain[1:] = prefix
         dd = chain[:-2] - 2.0 * chain[1:-1] + chain[2:]
         smooth = smoothness * float(np.einsum("ti,ti->", dd, dd))
     return float(prior + goal + smooth)

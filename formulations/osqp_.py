@@ -120,11 +120,18 @@ class _FullMatrix:
     def __init__(self, horizon: int):
         take, indices, indptr, n = _full_layout(horizon)
         self._take = take
-        self._matrix = sp.csr_matrix((np.zeros(take.size), indices, indptr), shape=(n, n))
+        self._matrix = build.CsrProduct(indices, indptr, n)
+        self._source: FloatArray | None = None
 
     def matvec(self, data: FloatArray, x: FloatArray) -> FloatArray:
-        self._matrix.data = data[self._take]
-        return np.asarray(self._matrix @ x)
+        """P x; ``data`` is spread into the CSR when it is another array than the last one.
+
+        The solver replaces its P data by a new array whenever P changes (never in place).
+        """
+        if data is not self._source:
+            self._matrix.data = data[self._take]
+            self._source = data
+        return self._matrix.matvec(x)
 
 
 @functools.lru_cache(maxsize=16)
@@ -227,16 +234,19 @@ class OsqpJointSolver(StatefulSolver):
         anchor = self._data["anchor"]
         return np.asarray(anchor if anchor is not None else self._data["means"][0])
 
-    def _build_terms(self, which: set[str]) -> None:
+    def _build_terms(self, which: set[str], hessian: bool = True) -> None:
+        """The terms in ``which``; ``hessian=False``: the prior's Hessian values are kept."""
         d = self._data
         origin = self._origin()
         seg = d["segments"]
         goal: GoalPath = d["goal"]
-        if seg.min() < 0 or seg.max() >= goal.num_segments:
-            raise InputError("segments", f"must be in 0..{goal.num_segments - 1}")
         if "prior" in which:
-            self._terms[0] = build.prior_term_parts(d["means"] - origin, *d["covariances"])
-        if "goal" in which:
+            keep = None if hessian else self._terms[0].values
+            p00, p01, p11 = d["covariances"]
+            self._terms[0] = build.prior_term_parts(d["means"] - origin, p00, p01, p11, keep)
+        if "goal" in which:  # the segments (or the goal) changed, or the frame moved
+            if seg.min() < 0 or seg.max() >= goal.num_segments:
+                raise InputError("segments", f"must be in 0..{goal.num_segments - 1}")
             self._terms[1] = build.goal_term(
                 d["lambdas"], goal.starts[seg] - origin, goal.vectors[seg]
             )
@@ -320,11 +330,13 @@ class OsqpJointSolver(StatefulSolver):
             # Checked before anything changes: an assignment out of order leaves the solver
             # as it was.
             order, anchor_at = self._order_of(merged, bool(changes.keys() & {"goal", "anchor"}))
-        old_origin = self._origin()
+        # The frame (the anchor, else μ_1) can move only with the anchor or the means.
+        may_move = "anchor" in changes or ("means" in changes and merged["anchor"] is None)
+        old_origin = self._origin() if may_move else None
         self._data = merged
         self._order, self._anchor_at = order, anchor_at
-        shift = self._origin() - old_origin
-        moved = bool(shift.any())
+        shift = None if old_origin is None else self._origin() - old_origin
+        moved = shift is not None and bool(shift.any())
         which: set[str] = set()
         if moved or "means" in changes or "covariances" in changes:
             which.add("prior")
@@ -332,8 +344,8 @@ class OsqpJointSolver(StatefulSolver):
             which.add("goal")
         if moved or changes.keys() & {"smoothness", "anchor"}:
             which.add("smoothness")
-        self._build_terms(which)
-        if moved:
+        self._build_terms(which, hessian="covariances" in changes)
+        if moved and shift is not None:
             # Keep the reference prefix where it is in world coordinates.
             self._ref[: 2 * self.horizon] -= np.tile(shift, self.horizon)
         if changes.keys() & {"covariances", "lambdas", "goal", "segments", "smoothness", "anchor"}:
@@ -354,7 +366,7 @@ class OsqpJointSolver(StatefulSolver):
         """
         h = self.horizon
         y = np.asarray(prefix, dtype=float) - self._origin()
-        t = np.clip(np.asarray(taus, dtype=float), 0.0, 1.0)
+        t = build.clip(np.asarray(taus, dtype=float), 0.0, 1.0)
         if y.shape != (h, 2) or t.shape != (h,):
             raise InputError("warm_start", f"needs prefix ({h}, 2) and taus ({h},)")
         self._ref = np.concatenate((y.ravel(), t))
@@ -411,7 +423,7 @@ class OsqpJointSolver(StatefulSolver):
         elapsed = time.perf_counter() - start
         return OsqpSolution(
             prefix=x[: 2 * h].reshape(h, 2) + self._origin(),
-            taus=np.clip(x[2 * h :], 0.0, 1.0),
+            taus=build.clip(x[2 * h :], 0.0, 1.0),
             status=status,
             raw_status=str(res.info.status),
             iterations=int(res.info.iter),
