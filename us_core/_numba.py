@@ -373,6 +373,7 @@ def _stage_scores(
     verts,
     mahalanobis,
     alpha,
+    rows,
     gsx,
     gsy,
     gvx,
@@ -384,7 +385,8 @@ def _stage_scores(
     """Scores (A, H), breakaways (A,) and pull norms ‖Σ⁻¹(μ − Π_G(μ))‖ (A, H).
 
     ``kind`` per actor: 0 the point μ_t, 1 a rectangle of ``dims`` along the headings,
-    2 the explicit footprints in ``verts``.
+    2 the explicit footprints in ``verts``. Actor i's path is row ``rows[i]`` of the goal arrays
+    (actors that share a path share its row).
     """
     a, h = means.shape[0], means.shape[1]
     scores = np.zeros((a, h))
@@ -395,6 +397,7 @@ def _stage_scores(
         rect = np.empty((4, 2))
         point = np.empty((1, 2))
         n = hs[i]
+        r = rows[i]
         if kind[i] == 1:
             if has_psi[i]:
                 psi[:n] = psi_given[i, :n]
@@ -422,7 +425,7 @@ def _stage_scores(
                 poly = rect
             else:
                 poly = verts[i, t]
-            if kind[i] != 0 and _polygon_hits_path(poly, i, gsx, gsy, gvx, gvy, gbb, nseg):
+            if kind[i] != 0 and _polygon_hits_path(poly, r, gsx, gsy, gvx, gvy, gbb, nseg):
                 scores[i, t] = 1.0
             else:
                 best = np.inf
@@ -431,22 +434,22 @@ def _stage_scores(
                     py = poly[j, 1]
                     if mahalanobis:
                         _k, _t, best = _search(
-                            px, py, p00, p01, p11, False, i, gsx, gsy, gvx, gvy, gil2, gbb,
+                            px, py, p00, p01, p11, False, r, gsx, gsy, gvx, gvy, gil2, gbb,
                             nseg, best, False,
                         )  # fmt: skip
                     else:
-                        k, tt, _ = _project_one(px, py, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
-                        ex = gsx[i, k] + tt * gvx[i, k] - px
-                        ey = gsy[i, k] + tt * gvy[i, k] - py
+                        k, tt, _ = _project_one(px, py, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
+                        ex = gsx[r, k] + tt * gvx[r, k] - px
+                        ey = gsy[r, k] + tt * gvy[r, k] - py
                         q = p00 * ex * ex + (p01 + p10) * ex * ey + p11 * ey * ey
                         if q < best:
                             best = q
                 scores[i, t] = np.exp(-0.5 * best)
             if scores[i, t] >= alpha:
                 big_t[i] = t + 1
-            k, tt, _ = _project_one(mx, my, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
-            rx = mx - (gsx[i, k] + tt * gvx[i, k])
-            ry = my - (gsy[i, k] + tt * gvy[i, k])
+            k, tt, _ = _project_one(mx, my, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
+            rx = mx - (gsx[r, k] + tt * gvx[r, k])
+            ry = my - (gsy[r, k] + tt * gvy[r, k])
             pull[i, t] = np.hypot(p00 * rx + p01 * ry, p10 * rx + p11 * ry)
     return scores, big_t, pull
 
@@ -457,16 +460,32 @@ stage_scores = numba.njit(cache=True)(_stage_scores)
 stage_scores_parallel = numba.njit(cache=True, parallel=True)(_stage_scores)
 
 
+@numba.njit(cache=True, inline="always")
+def _shrunk_inverse(la, cov, i, t):
+    """The entries of Σ = cov[i, t] and of (I + λΣ)⁻¹: s00, s01, s10, s11, i00, i01, i10, i11."""
+    s00 = cov[i, t, 0, 0]
+    s01 = cov[i, t, 0, 1]
+    s10 = cov[i, t, 1, 0]
+    s11 = cov[i, t, 1, 1]
+    m00 = la * s00 + 1.0
+    m01 = la * s01
+    m10 = la * s10
+    m11 = la * s11 + 1.0
+    det = m00 * m11 - m01 * m10
+    return s00, s01, s10, s11, m11 / det, -m01 / det, -m10 / det, m00 / det
+
+
 def _stage_solve(
     means, cov, prec, lam, pull, big_t, lambda0, c, default_decay, hs, exact, iterations,
-    samples_j, sample_distance, gsx, gsy, gvx, gvy, gil2, gbb, lengths, seg_arcs, vert_arcs, nseg,
-    total,
+    samples_j, sample_distance, rows, gsx, gsy, gvx, gvy, gil2, gbb, lengths, seg_arcs, vert_arcs,
+    nseg, total,
 ):  # fmt: skip
     """Prefix, goal points, segments, arcs, last steps, objective, posterior, extension samples.
 
     With ``default_decay`` the schedule λ0 + (t − T)·pull/c is computed here into ``lam``
     (f(t) = 1/(t − T)); otherwise ``lam`` holds the caller's schedule. The last step
-    ‖y^M − y^{M−1}‖ is 0 for the exact solver and where λ_t = 0.
+    ‖y^M − y^{M−1}‖ is 0 for the exact solver and where λ_t = 0. Actor i's path is row
+    ``rows[i]`` of the goal arrays.
     """
     a, h = means.shape[0], means.shape[1]
     if default_decay:
@@ -486,30 +505,19 @@ def _stage_solve(
     on_path = np.zeros((a, samples_j), dtype=np.bool_)
     after = np.zeros(a)
     for i in numba.prange(a):
+        r = rows[i]
         for t in range(hs[i]):
             la = lam[i, t]
-            s00 = cov[i, t, 0, 0]
-            s01 = cov[i, t, 0, 1]
-            s10 = cov[i, t, 1, 0]
-            s11 = cov[i, t, 1, 1]
-            m00 = la * s00 + 1.0
-            m01 = la * s01
-            m10 = la * s10
-            m11 = la * s11 + 1.0
-            det = m00 * m11 - m01 * m10
-            i00 = m11 / det
-            i01 = -m01 / det
-            i10 = -m10 / det
-            i11 = m00 / det
+            s00, s01, s10, s11, i00, i01, i10, i11 = _shrunk_inverse(la, cov, i, t)
             mx = means[i, t, 0]
             my = means[i, t, 1]
             if exact:
                 kk, tt, _q = _search(
-                    mx, my, i00, i01, i11, False, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg,
+                    mx, my, i00, i01, i11, False, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg,
                     np.inf, True,
                 )  # fmt: skip
-                gx = gsx[i, kk] + tt * gvx[i, kk]
-                gy = gsy[i, kk] + tt * gvy[i, kk]
+                gx = gsx[r, kk] + tt * gvx[r, kk]
+                gy = gsy[r, kk] + tt * gvy[r, kk]
                 rhx = mx + la * (s00 * gx + s01 * gy)
                 rhy = my + la * (s10 * gx + s11 * gy)
                 yx = i00 * rhx + i01 * rhy
@@ -528,9 +536,9 @@ def _stage_solve(
                 qx = yx
                 qy = yy
                 for _ in range(iterations):
-                    kk, tt, _d = _project_one(yx, yy, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
-                    gx = gsx[i, kk] + tt * gvx[i, kk]
-                    gy = gsy[i, kk] + tt * gvy[i, kk]
+                    kk, tt, _d = _project_one(yx, yy, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
+                    gx = gsx[r, kk] + tt * gvx[r, kk]
+                    gy = gsy[r, kk] + tt * gvy[r, kk]
                     rhx = mx + (l00 * gx + l01 * gy)
                     rhy = my + (l10 * gx + l11 * gy)
                     qx = yx
@@ -544,9 +552,9 @@ def _stage_solve(
             g[i, t, 0] = gx
             g[i, t, 1] = gy
             seg[i, t] = kk
-            arcs[i, t] = seg_arcs[i, kk] + tt * lengths[i, kk]
+            arcs[i, t] = seg_arcs[r, kk] + tt * lengths[r, kk]
             _k, _t, d2 = _search(
-                yx, yy, 1.0, 0.0, 1.0, True, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf,
+                yx, yy, 1.0, 0.0, 1.0, True, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf,
                 False,
             )  # fmt: skip
             dx = yx - mx
@@ -568,33 +576,33 @@ def _stage_solve(
         n = hs[i]
         lx = y[i, n - 1, 0]
         ly = y[i, n - 1, 1]
-        k0, t0, d2 = _project_one(lx, ly, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
-        px = gsx[i, k0] + t0 * gvx[i, k0]
-        py = gsy[i, k0] + t0 * gvy[i, k0]
-        sigma = seg_arcs[i, k0] + t0 * lengths[i, k0]
-        cross = gvx[i, k0] * (ly - py) - gvy[i, k0] * (lx - px)
+        k0, t0, d2 = _project_one(lx, ly, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
+        px = gsx[r, k0] + t0 * gvx[r, k0]
+        py = gsy[r, k0] + t0 * gvy[r, k0]
+        sigma = seg_arcs[r, k0] + t0 * lengths[r, k0]
+        cross = gvx[r, k0] * (ly - py) - gvy[r, k0] * (lx - px)
         side = 1.0 if cross > 0 else (-1.0 if cross < 0 else 0.0)
         e = side * np.sqrt(d2)
         count = 0
         for j in range(samples_j):
             jj = j + 1.0
             arc = sigma + jj * sample_distance
-            on = arc <= total[i] + 1e-9
+            on = arc <= total[r] + 1e-9
             on_path[i, j] = on
             if on:
                 count += 1
-            kn = nseg[i]
+            kn = nseg[r]
             k = 0
             for m in range(1, kn):
-                if vert_arcs[i, m] <= arc:
+                if vert_arcs[r, m] <= arc:
                     k += 1
             k = min(k, kn - 1)
-            seg_len = lengths[i, k]
-            tt = min(max((arc - seg_arcs[i, k]) / seg_len, 0.0), 1.0)
-            qx = gsx[i, k] + tt * gvx[i, k]
-            qy = gsy[i, k] + tt * gvy[i, k]
-            ux = gvx[i, k] / seg_len
-            uy = gvy[i, k] / seg_len
+            seg_len = lengths[r, k]
+            tt = min(max((arc - seg_arcs[r, k]) / seg_len, 0.0), 1.0)
+            qx = gsx[r, k] + tt * gvx[r, k]
+            qy = gsy[r, k] + tt * gvy[r, k]
+            ux = gvx[r, k] / seg_len
+            uy = gvy[r, k] / seg_len
             shrink = e * (1.0 - jj / samples_j)
             samples[i, j, 0] = qx + shrink * (-uy)
             samples[i, j, 1] = qy + shrink * ux
@@ -619,19 +627,7 @@ def _continue(means, cov, lam, start, max_steps, tol, gsx, gsy, gvx, gvy, gil2, 
     last = np.zeros((1, h))
     for t in range(h):
         la = lam[0, t]
-        s00 = cov[0, t, 0, 0]
-        s01 = cov[0, t, 0, 1]
-        s10 = cov[0, t, 1, 0]
-        s11 = cov[0, t, 1, 1]
-        m00 = la * s00 + 1.0
-        m01 = la * s01
-        m10 = la * s10
-        m11 = la * s11 + 1.0
-        det = m00 * m11 - m01 * m10
-        i00 = m11 / det
-        i01 = -m01 / det
-        i10 = -m10 / det
-        i11 = m00 / det
+        s00, s01, s10, s11, i00, i01, i10, i11 = _shrunk_inverse(la, cov, 0, t)
         l00 = la * s00
         l01 = la * s01
         l10 = la * s10

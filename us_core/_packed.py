@@ -26,6 +26,7 @@ __all__ = [
     "IntArray",
     "PackedGoals",
     "Polyline",
+    "distinct",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -38,8 +39,11 @@ TIE_ATOL = 1e-20
 #: Segments per bounding box in the compiled kernels' pruning.
 CHUNK = 8
 #: Bound on the elements of one numpy temporary (actors × waypoints × vertices × segments): a
-#: larger batch runs the numpy pipeline in chunks of actors.
-CHUNK_ELEMENTS = 2_000_000
+#: larger batch runs the numpy pipeline in chunks of actors of about equal size. Sized for the
+#: cache (about 3 MiB per temporary), not only for memory: larger chunks leave the cache and
+#: cost more per actor, smaller ones pay the pipeline's fixed cost of some 40 array calls more
+#: often (BENCHMARKS.md, the us_core batch rows).
+CHUNK_ELEMENTS = 400_000
 #: Batches of at least this many actors run the compiled stages on threads.
 PARALLEL_ACTORS = 8
 
@@ -62,6 +66,23 @@ class Polyline(Protocol):
     @property
     def arcs(self) -> FloatArray:
         """Arc length at each vertex (K+1,)."""
+
+
+def distinct(goals: Sequence[Polyline]) -> tuple[list[Polyline], IntArray]:
+    """The distinct paths (by identity, in order of first use) and each actor's row among them.
+
+    Actors that share a path object (many actors on one lane) share its row, so a batch packs
+    and reads each path once.
+    """
+    first: dict[int, int] = {}
+    unique: list[Polyline] = []
+    rows = np.empty(len(goals), dtype=np.int64)
+    for i, g in enumerate(goals):
+        r = first.setdefault(id(g), len(unique))
+        if r == len(unique):
+            unique.append(g)
+        rows[i] = r
+    return unique, rows
 
 
 @dataclass(frozen=True, eq=False)

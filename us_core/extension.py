@@ -54,12 +54,21 @@ def extension_packed(
     return samples, on_path, after
 
 
+def rest_start(vert_arcs: FloatArray, after: FloatArray) -> NDArray[np.int64]:
+    """Index of the first vertex of G with arc length beyond ``after`` (A,), vertex arcs (A, M).
+
+    Arc lengths never decrease along a path, so the vertices beyond ``after`` are the ones from
+    this index on: the rest of G that follows the extension. Padding (+inf) is never counted.
+    """
+    return (vert_arcs <= (after + _END_TOL)[:, None]).sum(axis=1)
+
+
 def assemble_path(
     prefix: FloatArray, samples: FloatArray, goal: GoalPath, after: float
 ) -> FloatArray:
     """Prefix, extension samples, then the vertices of G with arc length beyond ``after``."""
-    rest = goal.points[goal.arcs > after + _END_TOL]
-    return np.concatenate((prefix, samples, rest), axis=0)
+    first = int(rest_start(goal.arcs[None], np.array([after]))[0])
+    return np.concatenate((prefix, samples, goal.points[first:]), axis=0)
 
 
 def extension(

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterable, Sequence
+from itertools import pairwise
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -18,7 +19,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from us_core import _kernels as K
-from us_core._packed import CHUNK_ELEMENTS, PARALLEL_ACTORS, FloatArray
+from us_core._packed import CHUNK_ELEMENTS, PARALLEL_ACTORS, FloatArray, distinct
 from us_core.compatibility import (
     _headings_from_means,
     _rectangles,
@@ -26,7 +27,7 @@ from us_core.compatibility import (
     scores_packed,
 )
 from us_core.errors import InputError
-from us_core.extension import assemble_path, extension_packed
+from us_core.extension import extension_packed, rest_start
 from us_core.inputs import (
     ActorShape,
     GaussianTrajectory,
@@ -266,23 +267,31 @@ def stitch_batch(
         step = a
         run = _pipeline_compiled
     else:
-        # Bounded memory: the numpy kernels build (actors × waypoints × vertices × segments)
-        # temporaries, so large batches run in chunks of actors (a loop over chunks, not actors).
+        # The numpy kernels build (actors × waypoints × vertices × segments) temporaries: large
+        # batches run in chunks of actors small enough for those to stay in cache (a loop over
+        # chunks, not actors), which also bounds the memory.
         kmax = max(g.num_segments for g in goal_list)
         vmax = max([4] + [p.shape[1] for p in poly_list if p is not None])
         step = max(1, CHUNK_ELEMENTS // (int(hs.max()) * kmax * vmax))
         run = _pipeline_numpy
     batch = _Batch(trajs, goal_list, poly_list, shape_list, hs)
-    chunks = [(lo, run(batch.part(lo, lo + step), params, method)) for lo in range(0, a, step)]
+    # Chunks of equal size (the last one is not left small); one chunk with numba.
+    count = -(-a // step)
+    bounds = [a * j // count for j in range(count + 1)]
+    chunks = [(lo, run(batch.part(lo, hi), params, method)) for lo, hi in pairwise(bounds)]
     iterations = params.iterations if method == "alternating" else 1
     elapsed = (time.perf_counter() - start) / a
     out = []
     for lo, arrays in chunks:
-        y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, after = arrays
-        for i in range(y.shape[0]):
-            n = int(hs[lo + i])
+        y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, rest = arrays
+        # The samples on the path come first (their arcs increase), so a count picks them.
+        on = on_path.sum(axis=1).tolist()
+        ns = hs[lo : lo + y.shape[0]].tolist()
+        firsts = rest.tolist()
+        for i, n in enumerate(ns):
             prefix = y[i, :n]
-            ext = samples[i][on_path[i]]
+            ext = samples[i, : on[i]]
+            points = goal_list[lo + i].points
             out.append(
                 StitchResult(
                     prefix=prefix,
@@ -295,7 +304,7 @@ def stitch_batch(
                     objective=obj[i, :n],
                     covariances=post[i, :n],
                     extension=ext,
-                    path=assemble_path(prefix, ext, goal_list[lo + i], float(after[i])),
+                    path=np.concatenate((prefix, ext, points[firsts[i] :]), axis=0),
                     method=method,
                     iterations=iterations,
                     elapsed=elapsed,
@@ -306,8 +315,8 @@ def stitch_batch(
 
 
 # The arrays of a pipeline run: y, g, segments, arcs, last steps, scores, breakaways, lambdas,
-# objective, posterior covariances, extension samples, which samples lie on the path, arc after
-# them.
+# objective, posterior covariances, extension samples, which samples lie on the path, and the
+# index of the first vertex of G that follows them (the rest of the path).
 _Arrays = tuple[
     FloatArray,
     FloatArray,
@@ -321,7 +330,7 @@ _Arrays = tuple[
     FloatArray,
     FloatArray,
     NDArray[np.bool_],
-    FloatArray,
+    NDArray[np.int64],
 ]
 
 
@@ -356,6 +365,12 @@ def _stack(
         tr = trajs[0]
         return tr.means[None], tr.covariances[None], tr.precisions[None]
     a, h = len(trajs), int(hs.max())
+    if int(hs.min()) == h:
+        return (
+            np.stack([tr.means for tr in trajs]),
+            np.stack([tr.covariances for tr in trajs]),
+            np.stack([tr.precisions for tr in trajs]),
+        )
     means = np.empty((a, h, 2))
     cov = np.tile(np.eye(2), (a, h, 1, 1))
     prec = cov.copy()
@@ -392,7 +407,8 @@ def _pipeline_numpy(batch: _Batch, params: StitchParams, method: str) -> _Arrays
     obj = objective_packed(means, prec, lam, y, packed)
     post = posterior_packed(cov, lam)
     samples, on_path, after = extension_packed(y[np.arange(a), hs - 1], packed, params)
-    return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, after
+    rest = rest_start(packed.vert_arcs, after)
+    return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, rest
 
 
 def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arrays:
@@ -403,7 +419,9 @@ def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arr
         raise RuntimeError("the compiled pipeline needs us_core._numba")
     a, h = len(trajs), int(hs.max())
     means, cov, prec = _stack(trajs, hs)
-    packed = K.PackedGoals.pack(goal_list)
+    # Each distinct path packed once: actors on one lane read the same row.
+    unique, rows = distinct(goal_list)
+    packed = K.PackedGoals.pack(unique)
     kind = np.zeros(a, dtype=np.int64)
     dims = np.zeros((a, 2))
     psi = np.zeros((a, h))
@@ -447,6 +465,7 @@ def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arr
         arr(verts),
         params.projection == "mahalanobis",
         params.alpha,
+        rows,
         *goal_arrays,
     )
     default = params.decay is None
@@ -456,10 +475,11 @@ def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arr
     y, g, seg, arcs, steps, obj, post, samples, on_path, after = stage_solve(
         means, cov, prec, lam, pull, big_t, params.lambda0, params.c,
         default, hs_k, method == "exact", params.iterations, params.extension_samples,
-        params.sample_distance, *goal_arrays[:6], lengths, seg_arcs, vert_arcs, goal_arrays[6],
-        total,
+        params.sample_distance, rows, *goal_arrays[:6], lengths, seg_arcs, vert_arcs,
+        goal_arrays[6], total,
     )  # fmt: skip
-    return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, after
+    rest = rest_start(vert_arcs[rows], after)
+    return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, rest
 
 
 def _footprints(
