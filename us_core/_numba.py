@@ -397,7 +397,7 @@ def _stage_scores(
         rect = np.empty((4, 2))
         point = np.empty((1, 2))
         n = hs[i]
-        r = rows[i]
+        r = numba.uint64(rows[i])  # unsigned: an index numba need not wrap around
         if kind[i] == 1:
             if has_psi[i]:
                 psi[:n] = psi_given[i, :n]
@@ -505,7 +505,7 @@ def _stage_solve(
     on_path = np.zeros((a, samples_j), dtype=np.bool_)
     after = np.zeros(a)
     for i in numba.prange(a):
-        r = rows[i]
+        r = numba.uint64(rows[i])  # unsigned: an index numba need not wrap around
         for t in range(hs[i]):
             la = lam[i, t]
             s00, s01, s10, s11, i00, i01, i10, i11 = _shrunk_inverse(la, cov, i, t)
