@@ -85,8 +85,10 @@ def _seg_value(px, py, w00, w01, w11, euclid, i, k, gsx, gsy, gvx, gvy, gil2):
 
 
 @numba.njit(cache=True, inline="always")
-def _search(px, py, w00, w01, w11, euclid, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, best, want_arg):
-    """Least value over actor i's segments (and, with ``want_arg``, its segment and tau).
+def _search(
+    px, py, w00, w01, w11, euclid, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, best, want_arg, seed
+):  # fmt: skip
+    """Least value over path i's segments (and, with ``want_arg``, its segment and tau).
 
     The metric is Euclidean when ``euclid``, else (g − p)ᵀW(g − p); ``best`` is an upper bound
     already known (np.inf for none). Runs are visited nearest box first, then in order, skipping
@@ -94,19 +96,32 @@ def _search(px, py, w00, w01, w11, euclid, i, gsx, gsy, gvx, gvy, gil2, gbb, nse
     before the best one finds the first (smallest arc length) within the tie tolerance; a
     skipped run's values all exceed it. Returns (segment, tau, value); segment −1 when nothing
     beat ``best``. No buffers: stores into scratch arrays defeat the compiler's alias analysis.
+
+    A ``seed`` segment (≥ 0; −1 for none), e.g. the previous waypoint's, is evaluated first and
+    its run visited first instead of the nearest box: a near seed prunes most runs at once.
+    The result is the same: the least value is the least over all segments whatever the order,
+    and the segment returned is the first one within the tie tolerance of it.
     """
     kn = nseg[i]
     nc = (kn + CHUNK - 1) // CHUNK
     lmin = 1.0 if euclid else _lambda_min(w00, w01, w11)
-    first = 0
-    bmin = np.inf
-    for c in range(nc):
-        b = _box_d2(px, py, gbb, i, c)
-        if b < bmin:
-            bmin = b
-            first = c
     kbest = -1
     tbest = 0.0
+    if seed >= 0:
+        first = seed // CHUNK
+        t, q = _seg_value(px, py, w00, w01, w11, euclid, i, seed, gsx, gsy, gvx, gvy, gil2)
+        if q < best:
+            best = q
+            kbest = seed
+            tbest = t
+    else:
+        first = 0
+        bmin = np.inf
+        for c in range(nc):
+            b = _box_d2(px, py, gbb, i, c)
+            if b < bmin:
+                bmin = b
+                first = c
     for step in range(nc + 1):
         c = first if step == 0 else step - 1
         if step > 0 and c == first:
@@ -133,10 +148,10 @@ def _search(px, py, w00, w01, w11, euclid, i, gsx, gsy, gvx, gvy, gil2, gbb, nse
 
 
 @numba.njit(cache=True, inline="always")
-def _project_one(px, py, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
-    """Euclidean projection of one point on actor i's path: (segment, tau, d2)."""
+def _project_one(px, py, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, seed):
+    """Euclidean projection of one point on path i: (segment, tau, d2); ``seed`` as in _search."""
     return _search(px, py, 1.0, 0.0, 1.0, True, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf,
-                   True)  # fmt: skip
+                   True, seed)  # fmt: skip
 
 
 # --- The per-function kernels behind us_core._kernels (public geometry functions).
@@ -156,7 +171,7 @@ def _project(points, weights, euclid, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
                 w00, w01, w11 = weights[i, j, 0, 0], weights[i, j, 0, 1], weights[i, j, 1, 1]
             seg[i, j], taus[i, j], vals[i, j] = _search(
                 points[i, j, 0], points[i, j, 1], w00, w01, w11, euclid, i,
-                gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf, True,
+                gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf, True, -1,
             )  # fmt: skip
     return seg, taus, vals
 
@@ -174,7 +189,7 @@ def _min_mahal(vertices, weights, actors, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
             _k, _t, best = _search(
                 vertices[r, j, 0], vertices[r, j, 1], weights[r, 0, 0], weights[r, 0, 1],
                 weights[r, 1, 1], False, actors[r], gsx, gsy, gvx, gvy, gil2, gbb, nseg, best,
-                False,
+                False, -1,
             )  # fmt: skip
         out[r] = best
     return out
@@ -403,6 +418,7 @@ def _stage_scores(
                 psi[:n] = psi_given[i, :n]
             else:
                 _headings(means[i], n, psi)
+        near = -1  # the segment nearest the previous mean: the seed of this waypoint's searches
         for t in range(n):
             mx = means[i, t, 0]
             my = means[i, t, 1]
@@ -410,6 +426,10 @@ def _stage_scores(
             p01 = prec[i, t, 0, 1]
             p10 = prec[i, t, 1, 0]
             p11 = prec[i, t, 1, 1]
+            near, tt, _ = _project_one(mx, my, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg, near)
+            rx = mx - (gsx[r, near] + tt * gvx[r, near])
+            ry = my - (gsy[r, near] + tt * gvy[r, near])
+            pull[i, t] = np.hypot(p00 * rx + p01 * ry, p10 * rx + p11 * ry)
             if kind[i] == 0:
                 point[0, 0] = mx
                 point[0, 1] = my
@@ -435,10 +455,12 @@ def _stage_scores(
                     if mahalanobis:
                         _k, _t, best = _search(
                             px, py, p00, p01, p11, False, r, gsx, gsy, gvx, gvy, gil2, gbb,
-                            nseg, best, False,
+                            nseg, best, False, near,
                         )  # fmt: skip
                     else:
-                        k, tt, _ = _project_one(px, py, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
+                        k, tt, _ = _project_one(
+                            px, py, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg, near
+                        )
                         ex = gsx[r, k] + tt * gvx[r, k] - px
                         ey = gsy[r, k] + tt * gvy[r, k] - py
                         q = p00 * ex * ex + (p01 + p10) * ex * ey + p11 * ey * ey
@@ -447,10 +469,6 @@ def _stage_scores(
                 scores[i, t] = np.exp(-0.5 * best)
             if scores[i, t] >= alpha:
                 big_t[i] = t + 1
-            k, tt, _ = _project_one(mx, my, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
-            rx = mx - (gsx[r, k] + tt * gvx[r, k])
-            ry = my - (gsy[r, k] + tt * gvy[r, k])
-            pull[i, t] = np.hypot(p00 * rx + p01 * ry, p10 * rx + p11 * ry)
     return scores, big_t, pull
 
 
@@ -506,15 +524,18 @@ def _stage_solve(
     after = np.zeros(a)
     for i in numba.prange(a):
         r = numba.uint64(rows[i])  # unsigned: an index numba need not wrap around
+        kk = -1  # the goal segment of the last waypoint or iteration: the next searches' seed
         for t in range(hs[i]):
             la = lam[i, t]
             s00, s01, s10, s11, i00, i01, i10, i11 = _shrunk_inverse(la, cov, i, t)
             mx = means[i, t, 0]
             my = means[i, t, 1]
             if exact:
+                # Unseeded: the weighted optimum can sit far from the last one's segment, and the
+                # nearest box is then the better first run (measured on the benchmark scenes).
                 kk, tt, _q = _search(
                     mx, my, i00, i01, i11, False, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg,
-                    np.inf, True,
+                    np.inf, True, -1,
                 )  # fmt: skip
                 gx = gsx[r, kk] + tt * gvx[r, kk]
                 gy = gsy[r, kk] + tt * gvy[r, kk]
@@ -529,14 +550,13 @@ def _stage_solve(
                 l11 = la * s11
                 yx = mx
                 yy = my
-                kk = 0
                 tt = 0.0
                 gx = 0.0
                 gy = 0.0
                 qx = yx
                 qy = yy
                 for _ in range(iterations):
-                    kk, tt, _d = _project_one(yx, yy, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
+                    kk, tt, _d = _project_one(yx, yy, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg, kk)
                     gx = gsx[r, kk] + tt * gvx[r, kk]
                     gy = gsy[r, kk] + tt * gvy[r, kk]
                     rhx = mx + (l00 * gx + l01 * gy)
@@ -555,7 +575,7 @@ def _stage_solve(
             arcs[i, t] = seg_arcs[r, kk] + tt * lengths[r, kk]
             _k, _t, d2 = _search(
                 yx, yy, 1.0, 0.0, 1.0, True, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf,
-                False,
+                False, kk,
             )  # fmt: skip
             dx = yx - mx
             dy = yy - my
@@ -576,7 +596,7 @@ def _stage_solve(
         n = hs[i]
         lx = y[i, n - 1, 0]
         ly = y[i, n - 1, 1]
-        k0, t0, d2 = _project_one(lx, ly, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
+        k0, t0, d2 = _project_one(lx, ly, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg, seg[i, n - 1])
         px = gsx[r, k0] + t0 * gvx[r, k0]
         py = gsy[r, k0] + t0 * gvy[r, k0]
         sigma = seg_arcs[r, k0] + t0 * lengths[r, k0]
@@ -625,6 +645,7 @@ def _continue(means, cov, lam, start, max_steps, tol, gsx, gsy, gvx, gvy, gil2, 
     g = np.zeros((1, h, 2))
     count = np.zeros((1, h), dtype=np.int64)
     last = np.zeros((1, h))
+    kk = -1  # the last goal segment: the seed of the next projection
     for t in range(h):
         la = lam[0, t]
         s00, s01, s10, s11, i00, i01, i10, i11 = _shrunk_inverse(la, cov, 0, t)
@@ -641,7 +662,7 @@ def _continue(means, cov, lam, start, max_steps, tol, gsx, gsy, gvx, gvy, gil2, 
         step = 0.0
         n = 0
         while n < max_steps:
-            kk, tt, _d = _project_one(yx, yy, 0, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
+            kk, tt, _d = _project_one(yx, yy, 0, gsx, gsy, gvx, gvy, gil2, gbb, nseg, kk)
             gx = gsx[0, kk] + tt * gvx[0, kk]
             gy = gsy[0, kk] + tt * gvy[0, kk]
             rhx = mx + (l00 * gx + l01 * gy)

@@ -76,13 +76,13 @@ def distinct(goals: Sequence[Polyline]) -> tuple[list[Polyline], IntArray]:
     """
     first: dict[int, int] = {}
     unique: list[Polyline] = []
-    rows = np.empty(len(goals), dtype=np.int64)
-    for i, g in enumerate(goals):
+    rows = []
+    for g in goals:
         r = first.setdefault(id(g), len(unique))
         if r == len(unique):
             unique.append(g)
-        rows[i] = r
-    return unique, rows
+        rows.append(r)
+    return unique, np.array(rows, dtype=np.int64)
 
 
 @dataclass(frozen=True, eq=False)

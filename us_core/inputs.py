@@ -40,6 +40,7 @@ __all__ = [
     "CONDITION_LIMIT",
     "COORDINATE_LIMIT",
     "C_MIN",
+    "DEFAULT_PARAMS",
     "EXTENSION_SAMPLES_LIMIT",
     "LAMBDA0_LIMIT",
     "LAMBDA_LIMIT",
@@ -430,10 +431,14 @@ class StitchParams:
         return int(math.floor(self.decay_distance / self.sample_distance + 1e-9))
 
 
+#: The paper's defaults, checked once (frozen, so one instance serves every call).
+DEFAULT_PARAMS = StitchParams()
+
+
 def check_params(params: StitchParams | None) -> StitchParams:
     """``params`` itself, or the paper's defaults for None; anything else is an error."""
     if params is None:
-        return StitchParams()
+        return DEFAULT_PARAMS
     if not isinstance(params, StitchParams):
         raise InputError("params", f"must be StitchParams, got {type(params).__name__}")
     return params

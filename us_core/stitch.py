@@ -434,17 +434,20 @@ def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arr
         for i, (p, s) in enumerate(zip(poly_list, shape_list, strict=True)):
             kind[i] = 0 if p is None and s is None else 2
     else:
-        for i, s in enumerate(shape_list):
-            if s is None:
-                continue
+        shaped = [i for i, s in enumerate(shape_list) if s is not None]
+        sizes = []
+        for i in shaped:
+            s = shape_list[i]
             if not isinstance(s, ActorShape):
                 raise InputError("shapes", f"must be an ActorShape, got {type(s).__name__}", i)
-            kind[i] = 1
-            dims[i] = (s.length, s.width)
+            sizes.append((s.length, s.width))
             hd = trajs[i].headings
             if hd is not None:
                 psi[i, : hd.shape[0]] = hd
                 has_psi[i] = True
+        if shaped:
+            kind[shaped] = 1
+            dims[shaped] = sizes
     # Every array the kernels read in one layout (one compilation serves all calls): writable
     # and C-contiguous, as those made here are; the inputs' frozen arrays are copied.
     arr = nb.kernel_array
