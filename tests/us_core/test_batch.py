@@ -1,0 +1,70 @@
+"""A large mixed batch equals one call per actor, on the numpy and the compiled path.
+
+Large enough that the numpy pipeline runs in many chunks of actors and that the compiled one
+reads shared and distinct goal rows (actors on one ``GoalPath`` object share a row).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from tests.us_core.conftest import random_scene
+from us_core import ActorShape, GaussianTrajectory, GoalPath, stitch, stitch_batch
+from us_core import _kernels as K
+from us_core._packed import CHUNK_ELEMENTS
+from us_core.compatibility import footprints
+
+FIELDS = (
+    "prefix",
+    "goal_points",
+    "segments",
+    "arcs",
+    "scores",
+    "lambdas",
+    "objective",
+    "covariances",
+    "extension",
+    "path",
+    "steps",
+)
+ACTORS = 300
+
+
+def _mixed_batch(
+    rng: np.random.Generator,
+) -> tuple[list[GaussianTrajectory], list[GoalPath], list[object], list[ActorShape | None]]:
+    """Horizons 1..60, paths of 1..120 segments (a third of the actors on one shared path),
+    rectangles, triangles and point footprints, near map coordinates."""
+    shared = random_scene(rng, h=1, k=80, offset=1000.0)[1]
+    trajs, goals, polys, shapes = [], [], [], []
+    for i in range(ACTORS):
+        traj, goal = random_scene(
+            rng, h=int(rng.integers(1, 61)), k=int(rng.integers(1, 121)), offset=1000.0
+        )
+        trajs.append(traj)
+        goals.append(shared if i % 3 == 0 else goal)
+        kind = i % 4
+        shapes.append(ActorShape(4.5, 1.9) if kind == 1 else None)
+        polys.append(footprints(traj, ActorShape(3.0, 3.0))[:, :3] if kind == 2 else None)
+    return trajs, goals, polys, shapes
+
+
+@pytest.mark.parametrize("numba", [True, False], ids=["compiled", "numpy"])
+@pytest.mark.parametrize("method", ["exact", "alternating"])
+def test_large_mixed_batch_equals_one_call_each_bit_for_bit(
+    monkeypatch: pytest.MonkeyPatch, numba: bool, method: str
+) -> None:
+    if numba and not K.USE_NUMBA:
+        pytest.skip("the compiled path needs numba")
+    monkeypatch.setattr(K, "USE_NUMBA", numba)
+    trajs, goals, polys, shapes = _mixed_batch(np.random.default_rng(314))
+    # The numpy path runs this batch in many chunks (the bound is per chunk, not per batch).
+    assert ACTORS * 60 * 120 * 4 > 10 * CHUNK_ELEMENTS
+    batch = stitch_batch(trajs, goals, polys, shapes=shapes, method=method)
+    assert len(batch) == ACTORS
+    for i in range(ACTORS):
+        one = stitch(trajs[i], goals[i], polys[i], shape=shapes[i], method=method)
+        assert batch[i].breakaway == one.breakaway
+        for name in FIELDS:
+            np.testing.assert_array_equal(getattr(batch[i], name), getattr(one, name), name)
