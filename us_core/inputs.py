@@ -115,6 +115,14 @@ def _check_coordinates(name: str, a: FloatArray) -> None:
         )
 
 
+def _reject_first(name: str, bad: NDArray[np.bool_], message: Callable[[int], str]) -> None:
+    """Raise for the first waypoint ``i`` where ``bad`` holds, with ``message(i)``."""
+    rows = np.flatnonzero(bad)
+    if rows.size:
+        i = int(rows[0])
+        raise InputError(name, message(i), i)
+
+
 def as_points(name: str, value: ArrayLike) -> FloatArray:
     """Return ``value`` as an ``(N, 2)`` float array, accepting a single point ``(2,)``."""
     a = _float_array(name, value)
@@ -183,50 +191,40 @@ class GaussianTrajectory:
             raise InputError("covariances", "contains NaN or inf", i)
         low, high = VARIANCE_RANGE
         # |Σ_ij| <= the largest eigenvalue for a positive definite Σ: reject before det overflows.
-        big = np.flatnonzero(np.abs(cov).max(axis=(1, 2)) > high)
-        if big.size:
-            i = int(big[0])
-            raise InputError(
-                "covariances",
-                f"has an entry of {np.abs(cov[i]).max():.3g} m²; valid: eigenvalues within "
-                f"[{low:g}, {high:g}] m²",
-                i,
-            )
+        peak = np.abs(cov).max(axis=(1, 2))
+        _reject_first(
+            "covariances",
+            peak > high,
+            lambda i: f"has an entry of {peak[i]:.3g} m²; valid: eigenvalues within "
+            f"[{low:g}, {high:g}] m²",
+        )
         asym = np.abs(cov[:, 0, 1] - cov[:, 1, 0])
-        scale = np.maximum(np.abs(cov).max(axis=(1, 2)), np.finfo(float).tiny)
-        bad = np.flatnonzero(asym > _SYMMETRY_RTOL * scale)
-        if bad.size:
-            i = int(bad[0])
-            raise InputError(
-                "covariances", f"is not symmetric (|Σ01 - Σ10| = {asym[i]:.3g}); valid: Σ = Σᵀ", i
-            )
+        _reject_first(
+            "covariances",
+            asym > _SYMMETRY_RTOL * np.maximum(peak, np.finfo(float).tiny),
+            lambda i: f"is not symmetric (|Σ01 - Σ10| = {asym[i]:.3g}); valid: Σ = Σᵀ",
+        )
         off = 0.5 * (cov[:, 0, 1] + cov[:, 1, 0])
         cov[:, 0, 1] = off
         cov[:, 1, 0] = off
         det = cov[:, 0, 0] * cov[:, 1, 1] - off * off
-        bad = np.flatnonzero((cov[:, 0, 0] <= 0) | (det <= 0))
-        if bad.size:
-            i = int(bad[0])
-            raise InputError(
-                "covariances",
-                f"is not positive definite (Σ00 = {cov[i, 0, 0]:.3g}, det = {det[i]:.3g}); "
-                "valid: symmetric with positive eigenvalues",
-                i,
-            )
+        _reject_first(
+            "covariances",
+            (cov[:, 0, 0] <= 0) | (det <= 0),
+            lambda i: f"is not positive definite (Σ00 = {cov[i, 0, 0]:.3g}, det = {det[i]:.3g}); "
+            "valid: symmetric with positive eigenvalues",
+        )
         # Eigenvalues of the symmetric 2×2 matrices; the least as det / largest (no cancellation).
         lmax = 0.5 * (cov[:, 0, 0] + cov[:, 1, 1]) + np.hypot(
             0.5 * (cov[:, 0, 0] - cov[:, 1, 1]), off
         )
         lmin = det / lmax
-        bad = np.flatnonzero((lmin < low) | (lmax > high) | (lmax > CONDITION_LIMIT * lmin))
-        if bad.size:
-            i = int(bad[0])
-            raise InputError(
-                "covariances",
-                f"has eigenvalues {lmin[i]:.3g} and {lmax[i]:.3g} m²; valid: within "
-                f"[{low:g}, {high:g}] m², the largest at most {CONDITION_LIMIT:g} times the least",
-                i,
-            )
+        _reject_first(
+            "covariances",
+            (lmin < low) | (lmax > high) | (lmax > CONDITION_LIMIT * lmin),
+            lambda i: f"has eigenvalues {lmin[i]:.3g} and {lmax[i]:.3g} m²; valid: within "
+            f"[{low:g}, {high:g}] m², the largest at most {CONDITION_LIMIT:g} times the least",
+        )
         dt = check_positive("dt", dt)
         psi = None
         if headings is not None:

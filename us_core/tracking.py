@@ -289,6 +289,47 @@ def _with_end_direction(pts: FloatArray, lookahead: float) -> FloatArray:
     return np.concatenate([pts, [pts[-1] + END_HEADING_STEP * overall]])
 
 
+def _clamped_point(
+    x: float,
+    y: float,
+    m: int,
+    lo: float,
+    hi: float,
+    px: list[float],
+    py: list[float],
+    ux: list[float],
+    uy: list[float],
+) -> tuple[float, float]:
+    """Closest point to (x, y) of segment m's stretch [lo, hi] [m]: its offset along m, and d²."""
+    along = (x - px[m]) * ux[m] + (y - py[m]) * uy[m]
+    along = min(max(along, lo), hi)
+    qx = px[m] + along * ux[m] - x
+    qy = py[m] + along * uy[m] - y
+    return along, qx * qx + qy * qy
+
+
+def _point_along(
+    target: float,
+    j: int,
+    last: int,
+    arcs: list[float],
+    px: list[float],
+    py: list[float],
+    ux: list[float],
+    uy: list[float],
+    x: float,
+    y: float,
+) -> tuple[int, float, float]:
+    """The point at arc ``target`` (on from segment j, past the end along the last one).
+
+    Returns its segment and the vector to it from (x, y).
+    """
+    while j < last and arcs[j + 1] < target:
+        j += 1
+    off = target - arcs[j]
+    return j, px[j] + off * ux[j] - x, py[j] + off * uy[j] - y
+
+
 def _ahead_projection(
     x: float,
     y: float,
@@ -331,11 +372,7 @@ def _ahead_projection(
             continue
         if not lo < hi:
             continue
-        along = (x - px[m]) * ux[m] + (y - py[m]) * uy[m]
-        along = min(max(along, lo), hi)
-        qx = px[m] + along * ux[m] - x
-        qy = py[m] + along * uy[m] - y
-        d2 = qx * qx + qy * qy
+        along, d2 = _clamped_point(x, y, m, lo, hi, px, py, ux, uy)
         if d2 <= best_d2 and (best is None or d2 < best_d2):
             best_d2, best = d2, (arcs[m] + along, m)
     return best
@@ -467,24 +504,14 @@ def pure_pursuit(
         while m <= last and arcs[m] <= top:
             lo = max(sigma - arcs[m], 0.0)
             hi = top - arcs[m] if m == last else min(lens[m], top - arcs[m])
-            along = (x - px[m]) * ux[m] + (y - py[m]) * uy[m]
-            along = min(max(along, lo), hi)
-            qx = px[m] + along * ux[m] - x
-            qy = py[m] + along * uy[m] - y
-            d2 = qx * qx + qy * qy
+            along, d2 = _clamped_point(x, y, m, lo, hi, px, py, ux, uy)
             if d2 < best_d2:
                 best_d2, best_s, best_k = d2, arcs[m] + along, m
             m += 1
         sigma, k = best_s, best_k
         # 2. the lookahead point.
         target = sigma + lookahead
-        if j < k:
-            j = k
-        while j < last and arcs[j + 1] < target:
-            j += 1
-        off = target - arcs[j]
-        gx = px[j] + off * ux[j] - x
-        gy = py[j] + off * uy[j] - y
+        j, gx, gy = _point_along(target, max(j, k), last, arcs, px, py, ux, uy, x, y)
         c, s = math.cos(psi), math.sin(psi)
         if gx * c + gy * s <= 0.0:
             # Not ahead: the path folds back within the lookahead. Move on to the path ahead.
@@ -493,12 +520,7 @@ def pure_pursuit(
                 recoveries += 1
                 sigma, k = ahead
                 target = sigma + lookahead
-                j = k
-                while j < last and arcs[j + 1] < target:
-                    j += 1
-                off = target - arcs[j]
-                gx = px[j] + off * ux[j] - x
-                gy = py[j] + off * uy[j] - y
+                j, gx, gy = _point_along(target, k, last, arcs, px, py, ux, uy, x, y)
         # 3. the pure-pursuit curvature: 2 sin α / ℓ = 2 (lateral offset) / ℓ².
         lat = -s * gx + c * gy
         l2 = gx * gx + gy * gy
