@@ -195,8 +195,10 @@ class GaussianTrajectory:
         _reject_first(
             "covariances",
             peak > high,
-            lambda i: f"has an entry of {peak[i]:.3g} m²; valid: eigenvalues within "
-            f"[{low:g}, {high:g}] m²",
+            lambda i: (
+                f"has an entry of {peak[i]:.3g} m²; valid: eigenvalues within "
+                f"[{low:g}, {high:g}] m²"
+            ),
         )
         asym = np.abs(cov[:, 0, 1] - cov[:, 1, 0])
         _reject_first(
@@ -211,8 +213,10 @@ class GaussianTrajectory:
         _reject_first(
             "covariances",
             (cov[:, 0, 0] <= 0) | (det <= 0),
-            lambda i: f"is not positive definite (Σ00 = {cov[i, 0, 0]:.3g}, det = {det[i]:.3g}); "
-            "valid: symmetric with positive eigenvalues",
+            lambda i: (
+                f"is not positive definite (Σ00 = {cov[i, 0, 0]:.3g}, det = {det[i]:.3g}); "
+                "valid: symmetric with positive eigenvalues"
+            ),
         )
         # Eigenvalues of the symmetric 2×2 matrices; the least as det / largest (no cancellation).
         lmax = 0.5 * (cov[:, 0, 0] + cov[:, 1, 1]) + np.hypot(
@@ -222,8 +226,10 @@ class GaussianTrajectory:
         _reject_first(
             "covariances",
             (lmin < low) | (lmax > high) | (lmax > CONDITION_LIMIT * lmin),
-            lambda i: f"has eigenvalues {lmin[i]:.3g} and {lmax[i]:.3g} m²; valid: within "
-            f"[{low:g}, {high:g}] m², the largest at most {CONDITION_LIMIT:g} times the least",
+            lambda i: (
+                f"has eigenvalues {lmin[i]:.3g} and {lmax[i]:.3g} m²; valid: within "
+                f"[{low:g}, {high:g}] m², the largest at most {CONDITION_LIMIT:g} times the least"
+            ),
         )
         dt = check_positive("dt", dt)
         psi = None

@@ -33,11 +33,18 @@ ACTORS = 300
 
 def _mixed_batch(
     rng: np.random.Generator,
-) -> tuple[list[GaussianTrajectory], list[GoalPath], list[object], list[ActorShape | None]]:
-    """Horizons 1..60, paths of 1..120 segments (a third of the actors on one shared path),
-    rectangles, triangles and point footprints, near map coordinates."""
+) -> tuple[
+    list[GaussianTrajectory], list[GoalPath], list[np.ndarray | None], list[ActorShape | None]
+]:
+    """Actors of horizons 1..60 on paths of 1..120 segments near map coordinates.
+
+    A third of them share one path object; footprints are rectangles, triangles or points.
+    """
     shared = random_scene(rng, h=1, k=80, offset=1000.0)[1]
-    trajs, goals, polys, shapes = [], [], [], []
+    trajs: list[GaussianTrajectory] = []
+    goals: list[GoalPath] = []
+    polys: list[np.ndarray | None] = []
+    shapes: list[ActorShape | None] = []
     for i in range(ACTORS):
         traj, goal = random_scene(
             rng, h=int(rng.integers(1, 61)), k=int(rng.integers(1, 121)), offset=1000.0
