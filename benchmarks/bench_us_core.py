@@ -12,6 +12,7 @@ Run: ``python -m benchmarks.bench_us_core`` (``--quick`` for a short smoke run).
 from __future__ import annotations
 
 import argparse
+import time
 import tracemalloc
 from collections.abc import Callable
 from functools import partial
@@ -59,6 +60,21 @@ def fmt(v: float) -> str:
     return f"{v:.0f}" if v >= 100 else f"{v:.1f}"
 
 
+def cpu_per_actor(fn: Callable[[], object], repeats: int, actors: int) -> float:
+    """Median CPU time (``process_time``, all threads) per actor in µs, after one warm-up call.
+
+    CPU time, not wall time: on a shared, loaded machine the wall time of a batch counts the
+    other processes' turns too. With threads it adds up the threads' time.
+    """
+    fn()
+    out = np.empty(repeats)
+    for i in range(repeats):
+        c0 = time.process_time()
+        fn()
+        out[i] = time.process_time() - c0
+    return float(np.median(out)) / actors * 1e6
+
+
 def peak_mib(fn: Callable[[], object]) -> float:
     tracemalloc.start()
     fn()
@@ -100,8 +116,9 @@ def run(ks: list[int], actors: list[int], repeats: int, paths: list[str]) -> str
                 reps = max(3, repeats // a)
                 call = partial(stitch_batch, trajs, goal, shapes=SHAPE, method="exact")
                 p50, p95 = stats(timings(call, reps, warmup=1), per=a)
+                cpu = cpu_per_actor(call, reps, a)
                 mem = peak_mib(call)
-                batch_rows.append([path, k, a, fmt(p50), fmt(p95), f"{mem:.1f}"])
+                batch_rows.append([path, k, a, fmt(p50), fmt(p95), fmt(cpu), f"{mem:.1f}"])
                 measured[(path, k, f"batch {a}")] = p50
                 print(" | ".join(map(str, batch_rows[-1])), flush=True)
     K.USE_NUMBA = K._NB is not None
@@ -117,8 +134,10 @@ def run(ks: list[int], actors: list[int], repeats: int, paths: list[str]) -> str
             "4.5 × 1.9 m; map coordinates (x ≈ 1000 m). Whole pipeline per call (scores, "
             "schedule, solve, extension, result). Times in µs: median and p95 over the repeats; "
             "the loop is `benchmarks/loop_baseline.py` (same numbers, one waypoint at a time), "
-            "timed in the same run. Peak memory is tracemalloc's: numpy's allocations and the "
-            "results; numba's runtime allocates the compiled kernels' arrays outside it.",
+            "timed in the same run. CPU p50 is the process's CPU time per actor (all threads: "
+            "the compiled batch runs on threads; less sensitive than wall time to other "
+            "processes on a shared machine). Peak memory is tracemalloc's: numpy's allocations "
+            "and the results; numba's runtime allocates the compiled kernels' arrays outside it.",
             "### One actor per call",
             table(
                 [
@@ -137,7 +156,15 @@ def run(ks: list[int], actors: list[int], repeats: int, paths: list[str]) -> str
             ),
             "### Batch (`stitch_batch`, exact), per actor",
             table(
-                ["path", "K", "actors", "p50 µs/actor", "p95 µs/actor", "peak MiB (tracemalloc)"],
+                [
+                    "path",
+                    "K",
+                    "actors",
+                    "p50 µs/actor",
+                    "p95 µs/actor",
+                    "CPU p50 µs/actor",
+                    "peak MiB (tracemalloc)",
+                ],
                 batch_rows,
             ),
             targets(measured, misses),
@@ -238,12 +265,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="few sizes and repeats (smoke run)")
     parser.add_argument("--no-write", action="store_true", help="print only, leave BENCHMARKS.md")
+    parser.add_argument("--ks", type=int, nargs="+", help="segment counts K (default: all)")
+    parser.add_argument("--actors", type=int, nargs="+", help="batch sizes (default: all)")
     args = parser.parse_args()
     paths = ["numpy"] + (["numba"] if K._NB is not None else [])
+    ks, actors, repeats = [10, 50, 90, 200, 500], [1, 10, 100, 1000], 300
     if args.quick:
-        body = run([10, 90], [1, 10], 20, paths)
-    else:
-        body = run([10, 50, 90, 200, 500], [1, 10, 100, 1000], 300, paths)
+        ks, actors, repeats = [10, 90], [1, 10], 20
+    body = run(args.ks or ks, args.actors or actors, repeats, paths)
     print(body)
     if not args.no_write:
         write_section("us_core", body)
