@@ -294,10 +294,14 @@ def _segments_touch(ax, ay, bx, by, cx, cy, dx, dy):
 def _polygon_hits_path(poly, i, gsx, gsy, gvx, gvy, gbb, nseg):
     """Whether the closed polygon (V, 2) meets actor i's polyline (touching counts)."""
     v = poly.shape[0]
-    minx = poly[:, 0].min()
-    maxx = poly[:, 0].max()
-    miny = poly[:, 1].min()
-    maxy = poly[:, 1].max()
+    # The bounding box in one loop (reductions over column views cost more than the test).
+    minx = maxx = poly[0, 0]
+    miny = maxy = poly[0, 1]
+    for j in range(1, v):
+        minx = min(minx, poly[j, 0])
+        maxx = max(maxx, poly[j, 0])
+        miny = min(miny, poly[j, 1])
+        maxy = max(maxy, poly[j, 1])
     kn = nseg[i]
     for c in range((kn + CHUNK - 1) // CHUNK):
         if gbb[i, c, 2] < minx or gbb[i, c, 0] > maxx or gbb[i, c, 3] < miny or gbb[i, c, 1] > maxy:
