@@ -608,8 +608,6 @@ def _stage_solve(
         side = 1.0 if cross > 0 else (-1.0 if cross < 0 else 0.0)
         e = side * np.sqrt(d2)
         count = 0
-        kn = nseg[r]
-        k = 0  # the segment holding the sample: the inner vertices at or before its arc
         for j in range(samples_j):
             jj = j + 1.0
             arc = sigma + jj * sample_distance
@@ -617,9 +615,12 @@ def _stage_solve(
             on_path[i, j] = on
             if on:
                 count += 1
-            # Vertex arcs never decrease and the samples' arcs grow: walk on from the last one.
-            while k + 1 < kn and vert_arcs[r, k + 1] <= arc:
-                k += 1
+            kn = nseg[r]
+            k = 0
+            for m in range(1, kn):
+                if vert_arcs[r, m] <= arc:
+                    k += 1
+            k = min(k, kn - 1)
             seg_len = lengths[r, k]
             tt = min(max((arc - seg_arcs[r, k]) / seg_len, 0.0), 1.0)
             qx = gsx[r, k] + tt * gvx[r, k]

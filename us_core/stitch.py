@@ -481,7 +481,7 @@ def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arr
         params.sample_distance, rows, *goal_arrays[:6], lengths, seg_arcs, vert_arcs,
         goal_arrays[6], total,
     )  # fmt: skip
-    rest = rest_start(vert_arcs if len(unique) == 1 else vert_arcs[rows], after)
+    rest = rest_start(vert_arcs[rows], after)
     return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, rest
 
 
