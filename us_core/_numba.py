@@ -85,8 +85,10 @@ def _seg_value(px, py, w00, w01, w11, euclid, i, k, gsx, gsy, gvx, gvy, gil2):
 
 
 @numba.njit(cache=True, inline="always")
-def _search(px, py, w00, w01, w11, euclid, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, best, want_arg):
-    """Least value over actor i's segments (and, with ``want_arg``, its segment and tau).
+def _search(
+    px, py, w00, w01, w11, euclid, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, best, want_arg, seed
+):  # fmt: skip
+    """Least value over path i's segments (and, with ``want_arg``, its segment and tau).
 
     The metric is Euclidean when ``euclid``, else (g − p)ᵀW(g − p); ``best`` is an upper bound
     already known (np.inf for none). Runs are visited nearest box first, then in order, skipping
@@ -94,19 +96,32 @@ def _search(px, py, w00, w01, w11, euclid, i, gsx, gsy, gvx, gvy, gil2, gbb, nse
     before the best one finds the first (smallest arc length) within the tie tolerance; a
     skipped run's values all exceed it. Returns (segment, tau, value); segment −1 when nothing
     beat ``best``. No buffers: stores into scratch arrays defeat the compiler's alias analysis.
+
+    A ``seed`` segment (≥ 0; −1 for none), e.g. the previous waypoint's, is evaluated first and
+    its run visited first instead of the nearest box: a near seed prunes most runs at once.
+    The result is the same: the least value is the least over all segments whatever the order,
+    and the segment returned is the first one within the tie tolerance of it.
     """
     kn = nseg[i]
     nc = (kn + CHUNK - 1) // CHUNK
     lmin = 1.0 if euclid else _lambda_min(w00, w01, w11)
-    first = 0
-    bmin = np.inf
-    for c in range(nc):
-        b = _box_d2(px, py, gbb, i, c)
-        if b < bmin:
-            bmin = b
-            first = c
     kbest = -1
     tbest = 0.0
+    if seed >= 0:
+        first = seed // CHUNK
+        t, q = _seg_value(px, py, w00, w01, w11, euclid, i, seed, gsx, gsy, gvx, gvy, gil2)
+        if q < best:
+            best = q
+            kbest = seed
+            tbest = t
+    else:
+        first = 0
+        bmin = np.inf
+        for c in range(nc):
+            b = _box_d2(px, py, gbb, i, c)
+            if b < bmin:
+                bmin = b
+                first = c
     for step in range(nc + 1):
         c = first if step == 0 else step - 1
         if step > 0 and c == first:
@@ -133,10 +148,10 @@ def _search(px, py, w00, w01, w11, euclid, i, gsx, gsy, gvx, gvy, gil2, gbb, nse
 
 
 @numba.njit(cache=True, inline="always")
-def _project_one(px, py, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
-    """Euclidean projection of one point on actor i's path: (segment, tau, d2)."""
+def _project_one(px, py, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, seed):
+    """Euclidean projection of one point on path i: (segment, tau, d2); ``seed`` as in _search."""
     return _search(px, py, 1.0, 0.0, 1.0, True, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf,
-                   True)  # fmt: skip
+                   True, seed)  # fmt: skip
 
 
 # --- The per-function kernels behind us_core._kernels (public geometry functions).
@@ -156,7 +171,7 @@ def _project(points, weights, euclid, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
                 w00, w01, w11 = weights[i, j, 0, 0], weights[i, j, 0, 1], weights[i, j, 1, 1]
             seg[i, j], taus[i, j], vals[i, j] = _search(
                 points[i, j, 0], points[i, j, 1], w00, w01, w11, euclid, i,
-                gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf, True,
+                gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf, True, -1,
             )  # fmt: skip
     return seg, taus, vals
 
@@ -174,7 +189,7 @@ def _min_mahal(vertices, weights, actors, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
             _k, _t, best = _search(
                 vertices[r, j, 0], vertices[r, j, 1], weights[r, 0, 0], weights[r, 0, 1],
                 weights[r, 1, 1], False, actors[r], gsx, gsy, gvx, gvy, gil2, gbb, nseg, best,
-                False,
+                False, -1,
             )  # fmt: skip
         out[r] = best
     return out
@@ -279,10 +294,14 @@ def _segments_touch(ax, ay, bx, by, cx, cy, dx, dy):
 def _polygon_hits_path(poly, i, gsx, gsy, gvx, gvy, gbb, nseg):
     """Whether the closed polygon (V, 2) meets actor i's polyline (touching counts)."""
     v = poly.shape[0]
-    minx = poly[:, 0].min()
-    maxx = poly[:, 0].max()
-    miny = poly[:, 1].min()
-    maxy = poly[:, 1].max()
+    # The bounding box in one loop (reductions over column views cost more than the test).
+    minx = maxx = poly[0, 0]
+    miny = maxy = poly[0, 1]
+    for j in range(1, v):
+        minx = min(minx, poly[j, 0])
+        maxx = max(maxx, poly[j, 0])
+        miny = min(miny, poly[j, 1])
+        maxy = max(maxy, poly[j, 1])
     kn = nseg[i]
     for c in range((kn + CHUNK - 1) // CHUNK):
         if gbb[i, c, 2] < minx or gbb[i, c, 0] > maxx or gbb[i, c, 3] < miny or gbb[i, c, 1] > maxy:
@@ -373,6 +392,7 @@ def _stage_scores(
     verts,
     mahalanobis,
     alpha,
+    rows,
     gsx,
     gsy,
     gvx,
@@ -384,7 +404,8 @@ def _stage_scores(
     """Scores (A, H), breakaways (A,) and pull norms ‖Σ⁻¹(μ − Π_G(μ))‖ (A, H).
 
     ``kind`` per actor: 0 the point μ_t, 1 a rectangle of ``dims`` along the headings,
-    2 the explicit footprints in ``verts``.
+    2 the explicit footprints in ``verts``. Actor i's path is row ``rows[i]`` of the goal arrays
+    (actors that share a path share its row).
     """
     a, h = means.shape[0], means.shape[1]
     scores = np.zeros((a, h))
@@ -395,11 +416,13 @@ def _stage_scores(
         rect = np.empty((4, 2))
         point = np.empty((1, 2))
         n = hs[i]
+        r = numba.uint64(rows[i])  # unsigned: an index numba need not wrap around
         if kind[i] == 1:
             if has_psi[i]:
                 psi[:n] = psi_given[i, :n]
             else:
                 _headings(means[i], n, psi)
+        near = -1  # the segment nearest the previous mean: the seed of this waypoint's searches
         for t in range(n):
             mx = means[i, t, 0]
             my = means[i, t, 1]
@@ -407,6 +430,10 @@ def _stage_scores(
             p01 = prec[i, t, 0, 1]
             p10 = prec[i, t, 1, 0]
             p11 = prec[i, t, 1, 1]
+            near, tt, _ = _project_one(mx, my, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg, near)
+            rx = mx - (gsx[r, near] + tt * gvx[r, near])
+            ry = my - (gsy[r, near] + tt * gvy[r, near])
+            pull[i, t] = np.hypot(p00 * rx + p01 * ry, p10 * rx + p11 * ry)
             if kind[i] == 0:
                 point[0, 0] = mx
                 point[0, 1] = my
@@ -422,7 +449,7 @@ def _stage_scores(
                 poly = rect
             else:
                 poly = verts[i, t]
-            if kind[i] != 0 and _polygon_hits_path(poly, i, gsx, gsy, gvx, gvy, gbb, nseg):
+            if kind[i] != 0 and _polygon_hits_path(poly, r, gsx, gsy, gvx, gvy, gbb, nseg):
                 scores[i, t] = 1.0
             else:
                 best = np.inf
@@ -431,23 +458,21 @@ def _stage_scores(
                     py = poly[j, 1]
                     if mahalanobis:
                         _k, _t, best = _search(
-                            px, py, p00, p01, p11, False, i, gsx, gsy, gvx, gvy, gil2, gbb,
-                            nseg, best, False,
+                            px, py, p00, p01, p11, False, r, gsx, gsy, gvx, gvy, gil2, gbb,
+                            nseg, best, False, near,
                         )  # fmt: skip
                     else:
-                        k, tt, _ = _project_one(px, py, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
-                        ex = gsx[i, k] + tt * gvx[i, k] - px
-                        ey = gsy[i, k] + tt * gvy[i, k] - py
+                        k, tt, _ = _project_one(
+                            px, py, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg, near
+                        )
+                        ex = gsx[r, k] + tt * gvx[r, k] - px
+                        ey = gsy[r, k] + tt * gvy[r, k] - py
                         q = p00 * ex * ex + (p01 + p10) * ex * ey + p11 * ey * ey
                         if q < best:
                             best = q
                 scores[i, t] = np.exp(-0.5 * best)
             if scores[i, t] >= alpha:
                 big_t[i] = t + 1
-            k, tt, _ = _project_one(mx, my, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
-            rx = mx - (gsx[i, k] + tt * gvx[i, k])
-            ry = my - (gsy[i, k] + tt * gvy[i, k])
-            pull[i, t] = np.hypot(p00 * rx + p01 * ry, p10 * rx + p11 * ry)
     return scores, big_t, pull
 
 
@@ -457,16 +482,32 @@ stage_scores = numba.njit(cache=True)(_stage_scores)
 stage_scores_parallel = numba.njit(cache=True, parallel=True)(_stage_scores)
 
 
+@numba.njit(cache=True, inline="always")
+def _shrunk_inverse(la, cov, i, t):
+    """The entries of Σ = cov[i, t] and of (I + λΣ)⁻¹: s00, s01, s10, s11, i00, i01, i10, i11."""
+    s00 = cov[i, t, 0, 0]
+    s01 = cov[i, t, 0, 1]
+    s10 = cov[i, t, 1, 0]
+    s11 = cov[i, t, 1, 1]
+    m00 = la * s00 + 1.0
+    m01 = la * s01
+    m10 = la * s10
+    m11 = la * s11 + 1.0
+    det = m00 * m11 - m01 * m10
+    return s00, s01, s10, s11, m11 / det, -m01 / det, -m10 / det, m00 / det
+
+
 def _stage_solve(
     means, cov, prec, lam, pull, big_t, lambda0, c, default_decay, hs, exact, iterations,
-    samples_j, sample_distance, gsx, gsy, gvx, gvy, gil2, gbb, lengths, seg_arcs, vert_arcs, nseg,
-    total,
+    samples_j, sample_distance, rows, gsx, gsy, gvx, gvy, gil2, gbb, lengths, seg_arcs, vert_arcs,
+    nseg, total,
 ):  # fmt: skip
     """Prefix, goal points, segments, arcs, last steps, objective, posterior, extension samples.
 
     With ``default_decay`` the schedule λ0 + (t − T)·pull/c is computed here into ``lam``
     (f(t) = 1/(t − T)); otherwise ``lam`` holds the caller's schedule. The last step
-    ‖y^M − y^{M−1}‖ is 0 for the exact solver and where λ_t = 0.
+    ‖y^M − y^{M−1}‖ is 0 for the exact solver and where λ_t = 0. Actor i's path is row
+    ``rows[i]`` of the goal arrays.
     """
     a, h = means.shape[0], means.shape[1]
     if default_decay:
@@ -486,30 +527,22 @@ def _stage_solve(
     on_path = np.zeros((a, samples_j), dtype=np.bool_)
     after = np.zeros(a)
     for i in numba.prange(a):
+        r = numba.uint64(rows[i])  # unsigned: an index numba need not wrap around
+        kk = -1  # the goal segment of the last waypoint or iteration: the next searches' seed
         for t in range(hs[i]):
             la = lam[i, t]
-            s00 = cov[i, t, 0, 0]
-            s01 = cov[i, t, 0, 1]
-            s10 = cov[i, t, 1, 0]
-            s11 = cov[i, t, 1, 1]
-            m00 = la * s00 + 1.0
-            m01 = la * s01
-            m10 = la * s10
-            m11 = la * s11 + 1.0
-            det = m00 * m11 - m01 * m10
-            i00 = m11 / det
-            i01 = -m01 / det
-            i10 = -m10 / det
-            i11 = m00 / det
+            s00, s01, s10, s11, i00, i01, i10, i11 = _shrunk_inverse(la, cov, i, t)
             mx = means[i, t, 0]
             my = means[i, t, 1]
             if exact:
+                # Unseeded: the weighted optimum can sit far from the last one's segment, and the
+                # nearest box is then the better first run (measured on the benchmark scenes).
                 kk, tt, _q = _search(
-                    mx, my, i00, i01, i11, False, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg,
-                    np.inf, True,
+                    mx, my, i00, i01, i11, False, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg,
+                    np.inf, True, -1,
                 )  # fmt: skip
-                gx = gsx[i, kk] + tt * gvx[i, kk]
-                gy = gsy[i, kk] + tt * gvy[i, kk]
+                gx = gsx[r, kk] + tt * gvx[r, kk]
+                gy = gsy[r, kk] + tt * gvy[r, kk]
                 rhx = mx + la * (s00 * gx + s01 * gy)
                 rhy = my + la * (s10 * gx + s11 * gy)
                 yx = i00 * rhx + i01 * rhy
@@ -521,16 +554,15 @@ def _stage_solve(
                 l11 = la * s11
                 yx = mx
                 yy = my
-                kk = 0
                 tt = 0.0
                 gx = 0.0
                 gy = 0.0
                 qx = yx
                 qy = yy
                 for _ in range(iterations):
-                    kk, tt, _d = _project_one(yx, yy, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
-                    gx = gsx[i, kk] + tt * gvx[i, kk]
-                    gy = gsy[i, kk] + tt * gvy[i, kk]
+                    kk, tt, _d = _project_one(yx, yy, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg, kk)
+                    gx = gsx[r, kk] + tt * gvx[r, kk]
+                    gy = gsy[r, kk] + tt * gvy[r, kk]
                     rhx = mx + (l00 * gx + l01 * gy)
                     rhy = my + (l10 * gx + l11 * gy)
                     qx = yx
@@ -544,10 +576,10 @@ def _stage_solve(
             g[i, t, 0] = gx
             g[i, t, 1] = gy
             seg[i, t] = kk
-            arcs[i, t] = seg_arcs[i, kk] + tt * lengths[i, kk]
+            arcs[i, t] = seg_arcs[r, kk] + tt * lengths[r, kk]
             _k, _t, d2 = _search(
-                yx, yy, 1.0, 0.0, 1.0, True, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf,
-                False,
+                yx, yy, 1.0, 0.0, 1.0, True, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf,
+                False, kk,
             )  # fmt: skip
             dx = yx - mx
             dy = yy - my
@@ -568,33 +600,33 @@ def _stage_solve(
         n = hs[i]
         lx = y[i, n - 1, 0]
         ly = y[i, n - 1, 1]
-        k0, t0, d2 = _project_one(lx, ly, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
-        px = gsx[i, k0] + t0 * gvx[i, k0]
-        py = gsy[i, k0] + t0 * gvy[i, k0]
-        sigma = seg_arcs[i, k0] + t0 * lengths[i, k0]
-        cross = gvx[i, k0] * (ly - py) - gvy[i, k0] * (lx - px)
+        k0, t0, d2 = _project_one(lx, ly, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg, seg[i, n - 1])
+        px = gsx[r, k0] + t0 * gvx[r, k0]
+        py = gsy[r, k0] + t0 * gvy[r, k0]
+        sigma = seg_arcs[r, k0] + t0 * lengths[r, k0]
+        cross = gvx[r, k0] * (ly - py) - gvy[r, k0] * (lx - px)
         side = 1.0 if cross > 0 else (-1.0 if cross < 0 else 0.0)
         e = side * np.sqrt(d2)
         count = 0
         for j in range(samples_j):
             jj = j + 1.0
             arc = sigma + jj * sample_distance
-            on = arc <= total[i] + 1e-9
+            on = arc <= total[r] + 1e-9
             on_path[i, j] = on
             if on:
                 count += 1
-            kn = nseg[i]
+            kn = nseg[r]
             k = 0
             for m in range(1, kn):
-                if vert_arcs[i, m] <= arc:
+                if vert_arcs[r, m] <= arc:
                     k += 1
             k = min(k, kn - 1)
-            seg_len = lengths[i, k]
-            tt = min(max((arc - seg_arcs[i, k]) / seg_len, 0.0), 1.0)
-            qx = gsx[i, k] + tt * gvx[i, k]
-            qy = gsy[i, k] + tt * gvy[i, k]
-            ux = gvx[i, k] / seg_len
-            uy = gvy[i, k] / seg_len
+            seg_len = lengths[r, k]
+            tt = min(max((arc - seg_arcs[r, k]) / seg_len, 0.0), 1.0)
+            qx = gsx[r, k] + tt * gvx[r, k]
+            qy = gsy[r, k] + tt * gvy[r, k]
+            ux = gvx[r, k] / seg_len
+            uy = gvy[r, k] / seg_len
             shrink = e * (1.0 - jj / samples_j)
             samples[i, j, 0] = qx + shrink * (-uy)
             samples[i, j, 1] = qy + shrink * ux
@@ -617,21 +649,10 @@ def _continue(means, cov, lam, start, max_steps, tol, gsx, gsy, gvx, gvy, gil2, 
     g = np.zeros((1, h, 2))
     count = np.zeros((1, h), dtype=np.int64)
     last = np.zeros((1, h))
+    kk = -1  # the last goal segment: the seed of the next projection
     for t in range(h):
         la = lam[0, t]
-        s00 = cov[0, t, 0, 0]
-        s01 = cov[0, t, 0, 1]
-        s10 = cov[0, t, 1, 0]
-        s11 = cov[0, t, 1, 1]
-        m00 = la * s00 + 1.0
-        m01 = la * s01
-        m10 = la * s10
-        m11 = la * s11 + 1.0
-        det = m00 * m11 - m01 * m10
-        i00 = m11 / det
-        i01 = -m01 / det
-        i10 = -m10 / det
-        i11 = m00 / det
+        s00, s01, s10, s11, i00, i01, i10, i11 = _shrunk_inverse(la, cov, 0, t)
         l00 = la * s00
         l01 = la * s01
         l10 = la * s10
@@ -645,7 +666,7 @@ def _continue(means, cov, lam, start, max_steps, tol, gsx, gsy, gvx, gvy, gil2, 
         step = 0.0
         n = 0
         while n < max_steps:
-            kk, tt, _d = _project_one(yx, yy, 0, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
+            kk, tt, _d = _project_one(yx, yy, 0, gsx, gsy, gvx, gvy, gil2, gbb, nseg, kk)
             gx = gsx[0, kk] + tt * gvx[0, kk]
             gy = gsy[0, kk] + tt * gvy[0, kk]
             rhx = mx + (l00 * gx + l01 * gy)
