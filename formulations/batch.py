@@ -40,7 +40,7 @@ from numpy.typing import ArrayLike, NDArray
 import us_core
 from formulations import options as opt
 from formulations import registry
-from formulations.problem import JointProblem, check_anchor, default_params, from_stitch
+from formulations.problem import JointProblem, check_anchor, from_stitch
 from formulations.result import JointResult
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
 from us_core.validation import check_bool, check_integer, check_number
@@ -137,7 +137,7 @@ def solve_joint_batch(
     if count == 0:
         return []
     y0s = _anchors(anchors, count)
-    params = default_params() if params is None else params
+    params = us_core.inputs.DEFAULT_PARAMS if params is None else params
     stitched = us_core.stitch_batch(
         trajs, goals, polygons, shapes=shapes, params=params, method="exact"
     )

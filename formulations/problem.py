@@ -35,7 +35,6 @@ __all__ = [
     "Assignment",
     "JointProblem",
     "check_anchor",
-    "default_params",
     "from_stitch",
     "prepare",
 ]
@@ -231,12 +230,6 @@ class JointProblem:
         )
 
 
-@functools.cache
-def default_params() -> StitchParams:
-    """The paper's ``StitchParams()``, built once (it is frozen: one instance serves all)."""
-    return StitchParams()
-
-
 def check_anchor(name: str, value: ArrayLike, index: int | None = None) -> FloatArray:
     """y_0 as a finite point (2,); an InputError naming ``name`` (and the actor) otherwise."""
     y0 = us_core.inputs.as_points(name, value)
@@ -279,7 +272,7 @@ def prepare(
         )
     if not isinstance(goal, GoalPath):
         raise InputError("goal", f"must be a GoalPath, got {type(goal).__name__}")
-    params = default_params() if params is None else params
+    params = us_core.inputs.DEFAULT_PARAMS if params is None else params
     stitched = us_core.stitch(
         trajectory, goal, polygons, shape=shape, params=params, method="exact"
     )
