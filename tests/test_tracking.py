@@ -350,8 +350,10 @@ def test_retime_preserves_path(steps: list[tuple[float, float]], v0: float, a0: 
     assert gaps.max() < 1e-7
     inside = dist <= length
     # Arc length along the polyline (first occurrence) cannot exceed the profile's distance and
-    # equals it when the polyline does not cross itself.
-    if shapely.is_simple(line):
+    # equals it when the polyline does not cross or touch itself, judged on a 1 nm grid (a fold
+    # back 1e-56 m beside itself is "simple" in exact arithmetic, but its points lie on both
+    # legs for the locate of the second method).
+    if shapely.is_simple(shapely.set_precision(line, 1e-9)):
         along = shapely.line_locate_point(line, shapely.points(out))
         np.testing.assert_allclose(along, dist, atol=1e-6)
     np.testing.assert_allclose(
