@@ -55,6 +55,7 @@ import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 
+from compare.dtw import dtw_batch
 from compare.scenario import LaneGraph, Modes, Scenario
 from us_core import ActorShape, GaussianTrajectory, GoalPath, StitchParams
 from us_core.compatibility import breakaway, compatibility_scores
@@ -683,7 +684,8 @@ def dtw_distance(a: ArrayLike, b: ArrayLike, *, open_end: bool = False) -> float
 
     ``D(i, j) = ‖a_i − b_j‖ + min(D(i−1, j), D(i, j−1), D(i−1, j−1))`` with ``D(0, 0) = ‖a_0 −
     b_0‖``; the result is ``D(n−1, m−1)``, or with ``open_end`` ``min_j D(n−1, j)`` (all of ``a``
-    matched to a prefix of ``b``). Computed by anti-diagonals, O(n·m) work in n + m vector steps.
+    matched to a prefix of ``b``). O(n·m) work: compiled with numba when it is installed, else
+    by anti-diagonals in n + m numpy steps (:mod:`compare.dtw`; both give the same floats).
 
     Parameters
     ----------
@@ -701,16 +703,7 @@ def dtw_distance(a: ArrayLike, b: ArrayLike, *, open_end: bool = False) -> float
     y = as_points("b", b)
     if len(x) == 0 or len(y) == 0:
         raise InputError("a" if len(x) == 0 else "b", "must have at least one point")
-    n, m = len(x), len(y)
-    cost = np.hypot(x[:, None, 0] - y[None, :, 0], x[:, None, 1] - y[None, :, 1])
-    acc = np.full((n + 1, m + 1), np.inf)
-    acc[0, 0] = 0.0
-    for k in range(2, n + m + 1):  # cells (i, j), 1-based, with i + j = k
-        i = np.arange(max(1, k - m), min(n, k - 1) + 1)
-        j = k - i
-        prev = np.minimum(np.minimum(acc[i - 1, j], acc[i, j - 1]), acc[i - 1, j - 1])
-        acc[i, j] = cost[i - 1, j - 1] + prev
-    return float(acc[n, 1:].min() if open_end else acc[n, m])
+    return float(dtw_batch(x[None], y, open_end)[0])
 
 
 def choose_mode(
@@ -724,8 +717,9 @@ def choose_mode(
 
     The goal path is resampled every ``spacing`` metres from the projection of ``start``
     (default: the mean of the modes' first waypoints) to its end, and each mode's means are
-    compared with it by open-end DTW (:func:`dtw_distance`): the whole mode against the part of
-    the goal it covers, so a mode that stops early is not penalised for the path beyond it.
+    compared with it by open-end DTW (:func:`dtw_distance`, all modes in one call): the whole
+    mode against the part of the goal it covers, so a mode that stops early is not penalised for
+    the path beyond it.
 
     Parameters
     ----------
@@ -746,12 +740,13 @@ def choose_mode(
     means = np.asarray(modes.means if isinstance(modes, Modes) else modes, dtype=float)
     if means.ndim != 3 or means.shape[2] != 2 or means.shape[0] < 1 or means.shape[1] < 1:
         raise InputError("modes", f"means must have shape (M, H, 2), got {means.shape}")
+    if not np.isfinite(means).all():
+        raise InputError("modes", "means must be finite")
     line = _polyline("goal", goal.points if isinstance(goal, GoalPath) else goal)
     s = means[:, 0].mean(axis=0) if start is None else as_points("start", start)[0]
     s0 = float(project_polyline(line, s).arcs[0])
     ref = resample_polyline(line, spacing, start=s0)
-    costs = [dtw_distance(mu, ref, open_end=True) for mu in means]
-    return int(np.argmin(costs))
+    return int(np.argmin(dtw_batch(means, ref, open_end=True)))
 
 
 def assign_goals(
