@@ -454,11 +454,23 @@ def _about(summary: Mapping[str, Any], manifest: Mapping[str, Any]) -> list[tupl
             "Machine",
             f"{mach.get('platform')}, {mach.get('processor')}, {mach.get('cpu_count')} "
             f"CPUs, Python {mach.get('python')}; {mach.get('workers')} worker(s) via "
-            f"{mach.get('scheduler')}",
+            f"{mach.get('scheduler')}{_memory_text(mach.get('peak_rss'))}",
         ),
         ("Versions", versions),
         ("Seed", str(summary["seed"])),
     ]
+
+
+def _memory_text(peak: Mapping[str, Any] | None) -> str:
+    """The accuracy pass's peak resident memory, as the manifest states it ("" without one)."""
+    if not peak:
+        return ""
+    per = peak.get("per_worker_mb") or {}
+    workers = ", ".join(f"{w} {mb:.0f} MiB" for w, mb in per.items())
+    return (
+        f"; peak RSS: driver {peak.get('driver_mb', 0):.0f} MiB, workers up to "
+        f"{peak.get('worker_max_mb', 0):.0f} MiB" + (f" ({workers})" if workers else "")
+    )
 
 
 _CHECK_SCRIPT = """

@@ -169,6 +169,10 @@ def test_report_files_are_self_contained(run_dir: Path) -> None:
         assert text in page
     md = (run_dir / "report.md").read_text()
     assert all(f"figures/{n}" in md for n in figures)
+    # The peak memory the manifest states, in the Machine line of both files.
+    peak = R.read_manifest(run_dir)["machine"]["peak_rss"]
+    memory = f"peak RSS: driver {peak['driver_mb']:.0f} MiB, workers up to"
+    assert peak["driver_mb"] > 0 and memory in md and memory in page
     assert "| us_alternating |" in md
 
 
