@@ -7,13 +7,11 @@ extra; ``US_CORE_DISABLE_NUMBA=1`` switches it off) that computes the same float
 
 from __future__ import annotations
 
-import importlib
-import os
-from types import ModuleType
 from typing import Any
 
 import numpy as np
 
+from us_core._kernels import USE_NUMBA as _USE_NUMBA
 from us_core._packed import FloatArray
 
 
@@ -51,21 +49,9 @@ def dtw_batch_np(x: FloatArray, y: FloatArray, open_end: bool) -> FloatArray:
     return best if open_end else rows[(diags + 1) % 3][:, n].copy()
 
 
-def _load_numba() -> ModuleType | None:
-    """numba, or None when it is not installed or ``US_CORE_DISABLE_NUMBA`` is set."""
-    if os.environ.get("US_CORE_DISABLE_NUMBA", "") not in ("", "0"):
-        return None
-    try:
-        return importlib.import_module("numba")
-    except ModuleNotFoundError as e:
-        if e.name != "numba":
-            raise
-        return None
-
-
-_numba = _load_numba()
-#: True when :func:`dtw_batch` uses the compiled kernel.
-USE_NUMBA: bool = _numba is not None
+#: True when :func:`dtw_batch` uses the compiled kernel: when us_core's kernels do (numba
+#: installed and not switched off by ``US_CORE_DISABLE_NUMBA=1``).
+USE_NUMBA: bool = _USE_NUMBA
 
 
 def _dtw_rows(x: Any, y: Any, open_end: bool) -> Any:  # pragma: no cover - compiled by numba
@@ -87,13 +73,13 @@ def _dtw_rows(x: Any, y: Any, open_end: bool) -> Any:  # pragma: no cover - comp
     return out
 
 
-_dtw_rows_nb: Any = (
-    None
-    if _numba is None
-    else _numba.njit("float64[::1](float64[:, :, ::1], float64[:, ::1], boolean)", cache=True)(
-        _dtw_rows
-    )
-)
+_dtw_rows_nb: Any = None
+if USE_NUMBA:
+    import numba
+
+    _dtw_rows_nb = numba.njit(
+        "float64[::1](float64[:, :, ::1], float64[:, ::1], boolean)", cache=True
+    )(_dtw_rows)
 
 
 def dtw_batch(x: FloatArray, y: FloatArray, open_end: bool) -> FloatArray:
