@@ -565,6 +565,7 @@ def run_command(**o: Any) -> int:
             fresh=o["fresh"],
             progress=not o["quiet"],
         )
+        del data  # the report reads the results from disk: the scenarios' memory is free for it
     paths = write_report(o["output"])
     return _finish(summary, paths, time.perf_counter() - start)
 

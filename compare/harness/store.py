@@ -427,11 +427,29 @@ def read_manifest(output: str | Path) -> dict[str, Any]:
     return dict(json.loads(path.read_text()))
 
 
-def read_table(output: str | Path, kind: str) -> pa.Table:
-    """``results.parquet`` or ``ablation.parquet`` (``kind``) of a folder, empty when absent."""
+def read_table(
+    output: str | Path,
+    kind: str,
+    *,
+    columns: Sequence[str] | None = None,
+    keys: Sequence[str] | None = None,
+) -> pa.Table:
+    """``results.parquet`` or ``ablation.parquet`` (``kind``) of a folder, empty when absent.
+
+    ``columns`` (default: all) and ``keys`` (the rows of these scenario keys only; default: all)
+    bound what is held in memory: a report of 10,000 scenarios reads neither the trajectories
+    nor the tracked paths of every row (three quarters of the table).
+    """
     schema = _SCHEMAS[kind]
+    names = list(schema.names if columns is None else columns)
+    unknown = [c for c in names if c not in schema.names]
+    if unknown:
+        raise InputError("columns", f"not in the {kind} schema: {unknown!r}")
     path = Path(output) / f"{kind}.parquet"
-    return pq.read_table(path, schema=schema) if path.is_file() else schema.empty_table()
+    if not path.is_file():
+        return pa.schema([schema.field(c) for c in names]).empty_table()
+    where = None if keys is None else pc.field("key").isin(pa.array(list(keys), pa.string()))
+    return pq.read_table(path, schema=schema, columns=names, filters=where)
 
 
 def environment(workers: int = 1, scheduler: str | None = None) -> dict[str, Any]:

@@ -438,6 +438,8 @@ def draw_figures(
     results: pa.Table,
     cases: Sequence[Scenario] | None,
     folder: Path,
+    *,
+    case_results: pa.Table | None = None,
 ) -> list[Path]:
     """Draw every figure the run has data for into ``folder`` (its old PNGs removed).
 
@@ -451,6 +453,9 @@ def draw_figures(
         The case-study scenarios (None: no case-study panel).
     folder : Path
         Created if missing.
+    case_results : pyarrow.Table, optional
+        The rows of the case-study scenarios with their trajectories (default: ``results``,
+        which then needs the ``trajectory`` column).
 
     Returns
     -------
@@ -487,7 +492,8 @@ def draw_figures(
     made.append(_fig_latency(results, order, folder / "latency.png"))
     made.append(_fig_gaps(results, folder / "objective_gap.png"))
     if cases is not None:
-        made.append(_fig_cases(cases, results, order, folder / "case_studies.png"))
+        drawn = results if case_results is None else case_results
+        made.append(_fig_cases(cases, drawn, order, folder / "case_studies.png"))
     drawn = [p for p in made if p is not None]
     drawn.sort(key=lambda p: FIGURES.index(p.name) if p.name in FIGURES else len(FIGURES))
     return drawn

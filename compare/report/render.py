@@ -624,6 +624,12 @@ def _markdown(
     return "\n".join(lines)
 
 
+#: The result columns the report reads for every row: all but the trajectories and paths.
+REPORT_COLUMNS = tuple(n for n in store.RESULT_SCHEMA.names if n not in ("trajectory", "path"))
+#: ... and for the case-study scenarios only, to draw them.
+CASE_COLUMNS = ("key", "method", "trajectory", "mode", "status")
+
+
 def write_report(output: str | Path, *, figures: bool = True) -> dict[str, Path]:
     """Write (or re-render) the report of the run in ``output``.
 
@@ -648,7 +654,9 @@ def write_report(output: str | Path, *, figures: bool = True) -> dict[str, Path]
     manifest = store.read_manifest(out)
     if (out / "parts").is_dir():
         store.gather(out)
-    results = store.read_table(out, "results")
+    # Every column but the trajectories and tracked paths (3/4 of the table, 360 MB at 10,000
+    # scenarios): only the case-study figure draws them, for its few scenarios.
+    results = store.read_table(out, "results", columns=REPORT_COLUMNS)
     if results.num_rows == 0:
         raise InputError("output", f"{out} holds no result rows yet; run `us-compare run` first")
     ablation = store.read_table(out, "ablation")
@@ -662,7 +670,12 @@ def write_report(output: str | Path, *, figures: bool = True) -> dict[str, Path]
     if figures:
         cases_file = out / "case_studies.npz"
         cases = load_scenarios(cases_file) if cases_file.is_file() else None
-        drawn = draw_figures(summary, results, cases, out / "figures")
+        case_rows = None
+        if cases:
+            case_rows = store.read_table(
+                out, "results", columns=CASE_COLUMNS, keys=[s.key for s in cases]
+            )
+        drawn = draw_figures(summary, results, cases, out / "figures", case_results=case_rows)
         paths.update({f"figures/{p.name}": p for p in drawn})
     (out / "report.html").write_text(_html(summary, manifest, drawn), encoding="utf-8")
     (out / "report.md").write_text(_markdown(summary, manifest, drawn), encoding="utf-8")

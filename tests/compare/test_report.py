@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 import pytest
 
@@ -266,6 +267,41 @@ def test_report_re_renders_from_the_results(run_dir: Path, tmp_path: Path) -> No
     a, b = _summary(run_dir), _summary(copy_dir)
     a.pop("generated"), b.pop("generated")
     assert a == b
+
+
+def test_the_report_reads_trajectories_of_the_case_studies_only(
+    run_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from compare.harness import store
+    from compare.report import render
+    from compare.scenario import load_scenarios
+
+    whole = store.read_table(run_dir, "results")
+    keys = [s.key for s in load_scenarios(run_dir / "case_studies.npz")]
+    some = store.read_table(run_dir, "results", columns=("key", "method", "cte"), keys=keys[:1])
+    assert some.column_names == ["key", "method", "cte"]
+    assert some.num_rows == len(METHODS) and set(some["key"].to_pylist()) == {keys[0]}
+    want = whole.filter(pc.equal(whole["key"], keys[0])).select(["key", "method", "cte"])
+    assert some.sort_by("method").equals(want.sort_by("method"))
+    with pytest.raises(InputError, match="columns.*'nope'"):
+        store.read_table(run_dir, "results", columns=("key", "nope"))
+    calls: list[tuple[str, Any, Any]] = []
+    real = store.read_table
+
+    def spy(output: Any, kind: str, **kw: Any) -> Any:
+        calls.append((kind, kw.get("columns"), kw.get("keys")))
+        return real(output, kind, **kw)
+
+    monkeypatch.setattr(render.store, "read_table", spy)
+    copy_dir = tmp_path / "again"
+    shutil.copytree(run_dir, copy_dir)
+    paths = Rep.write_report(copy_dir)
+    assert "figures/case_studies.png" in paths
+    heavy = [c for c in calls if c[0] == "results" and {"trajectory", "path"} & set(c[1] or ())]
+    assert [k for _, _, k in heavy] == [keys]  # one read, of the case studies' rows
+    full = [c for c in calls if c[0] == "results" and c[2] is None]
+    assert full and all(c[1] is not None and "trajectory" not in c[1] for c in full)
+    assert (copy_dir / "report.md").read_text() == (run_dir / "report.md").read_text()
 
 
 def test_report_needs_a_run(tmp_path: Path) -> None:
