@@ -468,11 +468,23 @@ def _about(summary: Mapping[str, Any], manifest: Mapping[str, Any]) -> list[tupl
             "Machine",
             f"{mach.get('platform')}, {mach.get('processor')}, {mach.get('cpu_count')} "
             f"CPUs, Python {mach.get('python')}; {mach.get('workers')} worker(s) via "
-            f"{mach.get('scheduler')}",
+            f"{mach.get('scheduler')}{_memory_text(mach.get('peak_rss'))}",
         ),
         ("Versions", versions),
         ("Seed", str(summary["seed"])),
     ]
+
+
+def _memory_text(peak: Mapping[str, Any] | None) -> str:
+    """The accuracy pass's peak resident memory, as the manifest states it ("" without one)."""
+    if not peak:
+        return ""
+    per = peak.get("per_worker_mb") or {}
+    workers = ", ".join(f"{w} {mb:.0f} MiB" for w, mb in per.items())
+    return (
+        f"; peak RSS: driver {peak.get('driver_mb', 0):.0f} MiB, workers up to "
+        f"{peak.get('worker_max_mb', 0):.0f} MiB" + (f" ({workers})" if workers else "")
+    )
 
 
 _CHECK_SCRIPT = """
@@ -626,6 +638,12 @@ def _markdown(
     return "\n".join(lines)
 
 
+#: The result columns the report reads for every row: all but the trajectories and paths.
+REPORT_COLUMNS = tuple(n for n in store.RESULT_SCHEMA.names if n not in ("trajectory", "path"))
+#: ... and for the case-study scenarios only, to draw them.
+CASE_COLUMNS = ("key", "method", "trajectory", "mode", "status")
+
+
 def write_report(output: str | Path, *, figures: bool = True) -> dict[str, Path]:
     """Write (or re-render) the report of the run in ``output``.
 
@@ -650,7 +668,9 @@ def write_report(output: str | Path, *, figures: bool = True) -> dict[str, Path]
     manifest = store.read_manifest(out)
     if (out / "parts").is_dir():
         store.gather(out)
-    results = store.read_table(out, "results")
+    # Every column but the trajectories and tracked paths (3/4 of the table, 360 MB at 10,000
+    # scenarios): only the case-study figure draws them, for its few scenarios.
+    results = store.read_table(out, "results", columns=REPORT_COLUMNS)
     if results.num_rows == 0:
         raise InputError("output", f"{out} holds no result rows yet; run `us-compare run` first")
     ablation = store.read_table(out, "ablation")
@@ -664,7 +684,12 @@ def write_report(output: str | Path, *, figures: bool = True) -> dict[str, Path]
     if figures:
         cases_file = out / "case_studies.npz"
         cases = load_scenarios(cases_file) if cases_file.is_file() else None
-        drawn = draw_figures(summary, results, cases, out / "figures")
+        case_rows = None
+        if cases:
+            case_rows = store.read_table(
+                out, "results", columns=CASE_COLUMNS, keys=[s.key for s in cases]
+            )
+        drawn = draw_figures(summary, results, cases, out / "figures", case_results=case_rows)
         paths.update({f"figures/{p.name}": p for p in drawn})
     (out / "report.html").write_text(_html(summary, manifest, drawn), encoding="utf-8")
     (out / "report.md").write_text(_markdown(summary, manifest, drawn), encoding="utf-8")
