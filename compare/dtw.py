@@ -10,9 +10,11 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from us_core._kernels import USE_NUMBA as _USE_NUMBA
-from us_core._packed import FloatArray
+from us_core import compiled_kernels
+
+FloatArray = NDArray[np.float64]
 
 
 def dtw_batch_np(x: FloatArray, y: FloatArray, open_end: bool) -> FloatArray:
@@ -51,7 +53,7 @@ def dtw_batch_np(x: FloatArray, y: FloatArray, open_end: bool) -> FloatArray:
 
 #: True when :func:`dtw_batch` uses the compiled kernel: when us_core's kernels do (numba
 #: installed and not switched off by ``US_CORE_DISABLE_NUMBA=1``).
-USE_NUMBA: bool = _USE_NUMBA
+USE_NUMBA: bool = compiled_kernels()
 
 
 def _dtw_rows(x: Any, y: Any, open_end: bool) -> Any:  # pragma: no cover - compiled by numba

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from types import ModuleType
 from typing import Any, ParamSpec, TypeVar
 
-from us_core import _kernels as us_kernels
+import us_core
 
 __all__ = ["compiled", "per_thread_cache"]
 
@@ -65,10 +65,10 @@ def per_thread_cache(maxsize: int) -> Callable[[Callable[P, R]], Callable[P, R]]
 def compiled(name: str) -> ModuleType | None:
     """The kernel module ``formulations.<name>`` (numba), or None without numba.
 
-    None too while ``us_core``'s switch is off (``US_CORE_DISABLE_NUMBA=1``, or
-    ``us_core._kernels.USE_NUMBA = False``); the module is imported once, and holds no state.
+    None too while us_core's compiled kernels are off (:func:`us_core.compiled_kernels`:
+    ``US_CORE_DISABLE_NUMBA=1``); the module is imported once, and holds no state.
     """
-    if not us_kernels.USE_NUMBA:
+    if not us_core.compiled_kernels():
         return None
     return _import_kernel(name)
 

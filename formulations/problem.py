@@ -23,8 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 import us_core
 from formulations.build import Order, clip, objective, order_bounds
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
-from us_core import _kernels as us_kernels
-from us_core.geometry import Projection, project
+from us_core.geometry import Projection, project, project_indices
 from us_core.inputs import COORDINATE_LIMIT, as_points
 from us_core.validation import check_bool, check_number, check_positive
 
@@ -200,8 +199,7 @@ class JointProblem:
             and np.abs(y).max(initial=0.0) <= COORDINATE_LIMIT
         ):
             y = as_points("points", prefix)  # what project() checks (and its error)
-        seg, tau, _ = us_kernels.project_euclidean(y[None], self.goal.packed)
-        return seg[0], tau[0]
+        return project_indices(self.goal, y)
 
     def _ordered(self, prefix: FloatArray) -> Ordered:
         """:func:`formulations.monotone.ordered_projection` of a world prefix."""

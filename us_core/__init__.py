@@ -36,6 +36,19 @@ from us_core.solvers import (
 )
 from us_core.stitch import StitchResult, stitch, stitch_batch
 
+
+def compiled_kernels() -> bool:
+    """Whether us_core runs its compiled (numba) kernels now.
+
+    True when numba is installed (the ``fast`` extra) and the switch is on: it is off with
+    ``US_CORE_DISABLE_NUMBA=1`` in the environment. Packages built on us_core follow it, so that
+    one switch chooses compiled or numpy arithmetic everywhere.
+    """
+    from us_core import _kernels
+
+    return bool(_kernels.USE_NUMBA and _kernels._NB is not None)
+
+
 __all__ = [
     "METHODS",
     "ActorShape",
@@ -48,6 +61,7 @@ __all__ = [
     "StitchResult",
     "breakaway",
     "compatibility_scores",
+    "compiled_kernels",
     "continue_alternating",
     "footprints",
     "full_path",

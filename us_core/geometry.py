@@ -36,6 +36,7 @@ __all__ = [
     "normal_at",
     "point_at",
     "project",
+    "project_indices",
     "project_mahalanobis",
     "project_polyline",
     "project_segments",
@@ -94,6 +95,17 @@ def project(goal: GoalPath, points: ArrayLike) -> Projection:
     packed = _goal(goal)
     p = as_points("points", points)
     return _projection(packed, *K.project_euclidean(p[None], packed))
+
+
+def project_indices(goal: GoalPath, points: FloatArray) -> tuple[NDArray[np.int64], FloatArray]:
+    """Π_G(p) as segment indices and τ's, for a float64 array (N, 2) the caller has checked.
+
+    :func:`project` without its input checks, arc lengths and points: the same kernel and the
+    same numbers, for loops that project arrays of their own (the joint program's reassignment).
+    The points must be finite and within the coordinate limit of :func:`project`'s check.
+    """
+    seg, tau, _ = K.project_euclidean(points[None], goal.packed)
+    return seg[0], tau[0]
 
 
 def project_polyline(polyline: ArrayLike, points: ArrayLike) -> Projection:
