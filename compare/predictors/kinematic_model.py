@@ -180,6 +180,27 @@ class PredictorNoise:
         """The parameters by name."""
         return {f.name: float(getattr(self, f.name)) for f in fields(self)}
 
+    def state_variances(self, mean: FloatArray) -> FloatArray:
+        """The noise's variances of the CTRA state, shape of ``mean`` ((6,) or (n, 6)).
+
+        The floors squared, plus ``(c_ω·ω̂)²`` on the yaw rate and ``(c_a·â)²`` on the
+        acceleration of each state ``mean``.
+        """
+        floors = np.array(
+            [
+                self.position,
+                self.position,
+                self.heading,
+                self.speed,
+                self.yaw_rate,
+                self.acceleration,
+            ]
+        )
+        var = np.tile(floors**2, (*mean.shape[:-1], 1))
+        var[..., 4] += (self.yaw_rate_relative * mean[..., 4]) ** 2
+        var[..., 5] += (self.acceleration_relative * mean[..., 5]) ** 2
+        return var
+
 
 #: The fitted noise parameters (see :mod:`compare.calibration`).
 DEFAULT_NOISE = PredictorNoise()
@@ -202,21 +223,7 @@ class StateEstimate:
         The fit's covariance plus the floors of ``noise`` and the relative terms ``(c_ω·ω̂)²``
         and ``(c_a·â)²``.
         """
-        var = (
-            np.array(
-                [
-                    noise.position,
-                    noise.position,
-                    noise.heading,
-                    noise.speed,
-                    noise.yaw_rate,
-                    noise.acceleration,
-                ]
-            )
-            ** 2
-        )
-        var[4] += (noise.yaw_rate_relative * self.mean[4]) ** 2
-        var[5] += (noise.acceleration_relative * self.mean[5]) ** 2
+        var = noise.state_variances(self.mean)
         p = self.fit_covariance.copy()
         p[:2, :2] = 0.0  # the position's share is σ_p² alone
         return p + np.diag(var)

@@ -149,22 +149,7 @@ def _frames(kin: KinematicPredictor, scenarios: Sequence[Scenario]) -> _Frames:
         fit_cov[np.ix_(idx, turn, turn)] = cov_psi
         fit_cov[np.ix_(idx, along, along)] = cov_vel
     noise = kin.noise
-    var = np.tile(
-        np.array(
-            [
-                noise.position,
-                noise.position,
-                noise.heading,
-                noise.speed,
-                noise.yaw_rate,
-                noise.acceleration,
-            ]
-        )
-        ** 2,
-        (n, 1),
-    )
-    var[:, 4] += (noise.yaw_rate_relative * mean[:, 4]) ** 2
-    var[:, 5] += (noise.acceleration_relative * mean[:, 5]) ** 2
+    var = noise.state_variances(mean)
     cov = fit_cov.copy()
     cov[:, :2, :2] = 0.0  # the position's share is σ_p² alone
     cov[:, np.arange(6), np.arange(6)] += var
