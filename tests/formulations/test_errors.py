@@ -37,7 +37,9 @@ def sc():
         ),
         ({"backend": "gurobi"}, "backend.*unknown 'gurobi'.*osqp, casadi, cvxpy, global"),
         ({"anchor": [1.0, 2.0, 3.0]}, "anchor"),
-        ({"anchor": [np.nan, 0.0]}, "anchor.*NaN"),
+        ({"anchor": [np.nan, 0.0]}, r"anchor\[0\].*NaN"),
+        ({"anchor": [0.0, np.inf]}, r"anchor\[1\].*NaN or inf"),  # the coordinate is named
+        ({"anchor": [0.0, 1e12]}, r"anchor\[1\].*coordinate 1e\+12"),
         ({"params": "fast"}, "params"),
         ({"shape": ActorShape(4.5, 1.9), "polygons": np.zeros((10, 4, 2))}, "polygons.*not both"),
         ({"polygons": np.zeros((3, 4, 2))}, "polygons"),
