@@ -47,7 +47,7 @@ from formulations import options as opt
 from formulations import refine as refine_
 from formulations.caching import per_thread_cache
 from formulations.problem import JointProblem
-from formulations.result import TURN_RADIUS_TOL, JointResult, Status
+from formulations.result import TURN_RADIUS_TOL, JointResult, Status, give_back_interrupt
 from us_core.validation import check_bool, check_positive
 
 __all__ = ["OPTIONS", "nlp_function", "qp_function", "solve"]
@@ -100,12 +100,12 @@ _NLP_STATUS = {
 
 
 def _call(fn: ca.Function, **args: Any) -> dict[str, Any]:
-    """``fn(**args)``; a Ctrl-C that CasADi's OSQP swallowed is raised as ``KeyboardInterrupt``."""
+    """``fn(**args)``; a Ctrl-C that CasADi's OSQP took is delivered again (its error stays)."""
     try:
         return fn(**args)
     except RuntimeError as e:
         if _OSQP_INTERRUPTED in str(e):
-            raise KeyboardInterrupt("OSQP inside CasADi was interrupted (SIGINT)") from e
+            give_back_interrupt()
         raise
 
 

@@ -46,7 +46,7 @@ from formulations import options as opt
 from formulations import refine as refine_
 from formulations.monotone import anchor_position
 from formulations.problem import JointProblem
-from formulations.result import JointResult, Status
+from formulations.result import JointResult, Status, give_back_interrupt
 from formulations.stateful import StatefulSolver
 from us_core import GoalPath, InputError
 from us_core.validation import check_bool, check_integer
@@ -77,14 +77,9 @@ _STATUS = {
 def map_status(value: int) -> Status:
     """OSQP's status code as a :class:`Status`; anything unlisted is a solver error.
 
-    Raises
-    ------
-    KeyboardInterrupt
-        If OSQP stopped on a SIGINT: its own handler took the Ctrl-C during the solve, so the
-        interrupt is given back to the caller instead of becoming a failed solve.
+    An interrupted solve among them: :func:`formulations.result.give_back_interrupt` hands the
+    signal back to the process.
     """
-    if value == osqp.SolverStatus.OSQP_SIGINT:
-        raise KeyboardInterrupt("OSQP was interrupted (SIGINT)")
     return _STATUS.get(value, Status.SOLVER_ERROR)
 
 
@@ -390,6 +385,8 @@ class OsqpJointSolver(StatefulSolver):
             self._solver.warm_start(x=np.zeros(self._n))
             self._ref_dirty = False
         res = self._solver.solve(raise_error=False)
+        if res.info.status_val == osqp.SolverStatus.OSQP_SIGINT:
+            give_back_interrupt()  # OSQP's handler took a Ctrl-C: the process's own runs now
         x = ref + np.asarray(res.x, dtype=float)
         status = map_status(res.info.status_val)
         constant = self._terms[0].constant + self._terms[1].constant + self._terms[2].constant

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import enum
 import math
+import signal
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from types import ModuleType
@@ -469,3 +470,14 @@ def audited(result: JointResult) -> JointResult:
         path=np.full_like(result.path, np.nan),
         message=message,
     )
+
+
+def give_back_interrupt() -> None:
+    """Deliver again a SIGINT that a solver's own handler took during its solve.
+
+    OSQP (on its own and inside CasADi) installs a SIGINT handler for the length of a solve and
+    ends the solve as "interrupted", so the process's own handling never ran. Raising the signal
+    again lets it run: a ``KeyboardInterrupt`` under Python's default handler, nothing where the
+    process ignores SIGINT (the harness's pool workers), an orderly stop under Dask's.
+    """
+    signal.raise_signal(signal.SIGINT)

@@ -1,8 +1,10 @@
-"""A Ctrl-C that a solver's own SIGINT handler takes is given back as ``KeyboardInterrupt``.
+"""A Ctrl-C that a solver's own SIGINT handler takes is delivered again to the process.
 
 OSQP (on its own and inside CasADi) installs a SIGINT handler for the length of a solve and ends
-the solve with an "interrupted" status: the Python handler never runs. The back-ends turn that
-status into ``KeyboardInterrupt`` instead of a failed solve, so that Ctrl-C stops the caller.
+the solve with an "interrupted" status: the process's own handler never runs. The back-ends raise
+the signal again (:func:`formulations.result.give_back_interrupt`), so that the process's own
+handling decides: ``KeyboardInterrupt`` under Python's default handler, nothing where SIGINT is
+ignored (the harness's pool workers); the interrupted solve itself is a solver error.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import os
 import signal
 import threading
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -18,10 +21,20 @@ import pytest
 import scipy.sparse as sp
 
 from formulations import casadi_, osqp_
-from formulations.result import Status
+from formulations.result import Status, give_back_interrupt
 
 
-def test_osqp_swallows_a_sigint_and_its_status_is_raised_again() -> None:
+@pytest.fixture
+def ignored() -> Iterator[None]:
+    """SIGINT ignored, as in a pool worker of the harness."""
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def test_osqp_swallows_a_sigint_and_it_is_a_solver_error() -> None:
     n = 2000
     diagonal = (np.arange(n), np.arange(n + 1))
     p = sp.csc_matrix((np.full(n, 2.0), *diagonal), shape=(n, n))
@@ -37,12 +50,20 @@ def test_osqp_swallows_a_sigint_and_its_status_is_raised_again() -> None:
     timer = threading.Timer(0.3, lambda: os.kill(os.getpid(), signal.SIGINT))
     timer.start()
     try:
-        res = solver.solve(raise_error=False)
+        res = solver.solve(raise_error=False)  # no KeyboardInterrupt: OSQP's handler took it
     finally:
         timer.join()
-    assert res.info.status_val == osqp.SolverStatus.OSQP_SIGINT  # the handler never ran
-    with pytest.raises(KeyboardInterrupt, match="OSQP was interrupted"):
-        osqp_.map_status(res.info.status_val)
+    assert res.info.status_val == osqp.SolverStatus.OSQP_SIGINT
+    assert osqp_.map_status(res.info.status_val) is Status.SOLVER_ERROR
+
+
+def test_the_interrupt_is_given_back_to_the_process() -> None:
+    with pytest.raises(KeyboardInterrupt):
+        give_back_interrupt()  # Python's default handler (pytest's, here)
+
+
+def test_a_process_that_ignores_sigint_goes_on(ignored: None) -> None:
+    give_back_interrupt()  # nothing happens
 
 
 @pytest.mark.parametrize(
@@ -53,22 +74,30 @@ def test_osqp_swallows_a_sigint_and_its_status_is_raised_again() -> None:
         (osqp.SolverStatus.OSQP_UNSOLVED, Status.SOLVER_ERROR),
     ],
 )
-def test_other_osqp_statuses_map_without_raising(value: int, status: Status) -> None:
+def test_other_osqp_statuses_map_as_before(value: int, status: Status) -> None:
     assert osqp_.map_status(value) is status
 
 
-def test_casadi_osqp_interrupt_is_raised_and_other_errors_are_not_renamed() -> None:
-    def fails(message: str) -> Any:
-        def fn(**_: Any) -> Any:
-            raise RuntimeError(message)
+def _fails(message: str) -> Any:
+    def fn(**_: Any) -> Any:
+        raise RuntimeError(message)
 
-        return fn
+    return fn
 
-    interrupted = (
-        "Error in Function::call for 'joint_qp' [MXFunction]\n"
-        'osqp_interface.cpp:349: Assertion "ret==0" failed:\nProblem in osqp_solve'
-    )
-    with pytest.raises(KeyboardInterrupt, match="interrupted"):
-        casadi_._call(fails(interrupted), x0=0.0)
+
+INTERRUPTED = (
+    "Error in Function::call for 'joint_qp' [MXFunction]\n"
+    'osqp_interface.cpp:349: Assertion "ret==0" failed:\nProblem in osqp_solve'
+)
+
+
+def test_casadi_osqp_interrupt_is_given_back() -> None:
+    with pytest.raises(KeyboardInterrupt):
+        casadi_._call(_fails(INTERRUPTED), x0=0.0)
+
+
+def test_casadi_osqp_interrupt_where_sigint_is_ignored_stays_an_error(ignored: None) -> None:
+    with pytest.raises(RuntimeError, match="Problem in osqp_solve"):
+        casadi_._call(_fails(INTERRUPTED), x0=0.0)
     with pytest.raises(RuntimeError, match="mismatching shape"):
-        casadi_._call(fails("Input 1 (y) has mismatching shape"), x0=0.0)
+        casadi_._call(_fails("Input 1 (y) has mismatching shape"), x0=0.0)
