@@ -66,7 +66,7 @@ def test_kernels_equal_the_reference_bit_for_bit(x, y, open_end):
 def test_the_compiled_kernel_is_used_when_numba_is_installed():
     pytest.importorskip("numba")
     if not dtw.USE_NUMBA:
-        pytest.skip("US_CORE_DISABLE_NUMBA is set: the numpy path is the one in use")
+        pytest.skip(reason="US_CORE_DISABLE_NUMBA is set: the numpy path is the one in use")
     assert dtw._dtw_rows_nb is not None
     x = np.random.default_rng(3).normal(size=(2, 7, 2))
     y = np.random.default_rng(4).normal(size=(9, 2))

@@ -449,7 +449,7 @@ def test_the_compiled_kernels_equal_the_numpy_path(
         lo, hi = chain.propagate(lo, hi)
         cases.append((p.means + rng.normal(0, 2.0, p.means.shape), lo, hi))
     if bb_bound.kernels() is None:
-        pytest.skip("numba is not installed")
+        pytest.skip(reason="numba is not installed")
 
     def run() -> list[Any]:
         out = []

@@ -245,7 +245,7 @@ def test_the_compiled_audit_measures_what_the_numpy_one_does(
 
     kernel = result_mod._audit_kernel()
     if kernel is None:
-        pytest.skip("numba is not installed or is disabled")
+        pytest.skip(reason="numba is not installed or is disabled")
     sc = make_scene(kind, 5, horizon=30, segments=20)
     res = solve_joint(sc.trajectory, sc.goal, smoothness=1.0, anchor=sc.anchor, backend="banded")
     assert res.status is Status.OPTIMAL, res.message

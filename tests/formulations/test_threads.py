@@ -82,7 +82,7 @@ def _threaded(problems: list[tuple[Any, dict[str, Any]]]) -> tuple[list[JointRes
 @pytest.mark.parametrize("backend", ["osqp", "casadi", "cvxpy"])
 def test_heuristics_from_four_threads_equal_the_serial_solves(backend: str) -> None:
     if backend not in available_backends():
-        pytest.skip(f"{backend} is not installed")
+        pytest.skip(reason=f"{backend} is not installed")
     problems = _problems(backend, 50)
     serial, wrong = _threaded(problems)
     assert wrong == 0
@@ -93,7 +93,7 @@ def test_casadi_with_a_turn_radius_from_four_threads_equals_the_serial_solves() 
     # Every problem with a turn radius: the IPOPT Functions are compiled and called from four
     # threads at once (one Function per thread and thinning), which used to crash the process.
     if "casadi" not in available_backends():
-        pytest.skip("casadi is not installed")
+        pytest.skip(reason="casadi is not installed")
     problems = _problems("casadi", 24, radius=True)
     assert all("turn_radius" in kw for _, kw in problems)
     serial, wrong = _threaded(problems)
@@ -103,7 +103,7 @@ def test_casadi_with_a_turn_radius_from_four_threads_equals_the_serial_solves() 
 
 def test_global_from_four_threads_equals_the_serial_solves() -> None:
     if "global" not in available_backends():
-        pytest.skip("global is not installed")
+        pytest.skip(reason="global is not installed")
     # Branch and bound over every segment (the default); SCIP runs in a child process per call.
     problems = _problems("global", 50)
     serial, wrong = _threaded(problems)

@@ -63,7 +63,7 @@ def test_large_mixed_batch_equals_one_call_each_bit_for_bit(
     monkeypatch: pytest.MonkeyPatch, numba: bool, method: str
 ) -> None:
     if numba and not K.USE_NUMBA:
-        pytest.skip("the compiled path needs numba")
+        pytest.skip(reason="the compiled path needs numba")
     monkeypatch.setattr(K, "USE_NUMBA", numba)
     trajs, goals, polys, shapes = _mixed_batch(np.random.default_rng(314))
     # The numpy path runs this batch in many chunks (the bound is per chunk, not per batch).
