@@ -17,7 +17,14 @@ from formulations._banded_numba import bound_ratio
 
 
 @numba.njit(cache=True)
-def _least(a: float, b: float, q1: float, q2: float) -> float:
+def _least(a: float, b: float, r: float, q: float, u: float) -> tuple[float, float]:
+    """Smallest least point of r + q·(τ − u)² (q ≥ 0) on [a, b], and the value there."""
+    v = min(max(u, a), b) if q > 0.0 else a
+    return v, r + q * (v - u) ** 2
+
+
+@numba.njit(cache=True)
+def _least_tau(a: float, b: float, q1: float, q2: float) -> float:
     """Smallest least point of q1·τ + q2·τ² (q2 ≥ 0) on [a, b]."""
     if q2 > 0.0:
         v = -q1 / (2.0 * q2)
@@ -54,13 +61,14 @@ def _emit(t, m, seg, lo, hi, r0, r1, r2, point, sseg, sa, sb, s0, s1, s2):
 
 
 @numba.njit(cache=True)
-def monotone_dp(c0, c1, c2, lo, hi, first_seg, first_tau):
+def monotone_dp(cr, cq, cu, lo, hi, first_seg, first_tau):
     """Least Σ_t q_t(σ_t) over monotone σ on the allowed segments; see the numpy version.
 
-    Returns (status, value, segments, taus); status 1 means a stage outgrew its buffer (the
-    caller then runs the numpy version).
+    The terms in vertex form r + q·(τ − u)² (``cr``, ``cq``, ``cu``, each (H, K)), and so the
+    pieces (rows s0, s1, s2 of a stage: r, q, u). Returns (status, value, segments, taus);
+    status 1 means a stage outgrew its buffer (the caller then runs the numpy version).
     """
-    h, k = c0.shape
+    h, k = cr.shape
     cap = 4 * k + 8 * h + 16
     sseg = np.empty((h, cap), dtype=np.int64)
     sa = np.empty((h, cap))
@@ -76,9 +84,9 @@ def monotone_dp(c0, c1, c2, lo, hi, first_seg, first_tau):
         sseg[0, m] = kk
         sa[0, m] = first_tau if kk == first_seg else 0.0
         sb[0, m] = 1.0
-        s0[0, m] = c0[0, kk]
-        s1[0, m] = c1[0, kk]
-        s2[0, m] = c2[0, kk]
+        s0[0, m] = cr[0, kk]
+        s1[0, m] = cq[0, kk]
+        s2[0, m] = cu[0, kk]
         m += 1
     count[0] = m
     for t in range(1, h):
@@ -89,28 +97,21 @@ def monotone_dp(c0, c1, c2, lo, hi, first_seg, first_tau):
             seg = sseg[t - 1, i]
             a = sa[t - 1, i]
             b = sb[t - 1, i]
-            q0 = s0[t - 1, i]
-            q1 = s1[t - 1, i]
-            q2 = s2[t - 1, i]
-            v = _least(a, b, q1, q2)
-            mv = q0 + v * (q1 + q2 * v)
+            pr = s0[t - 1, i]
+            pq = s1[t - 1, i]
+            pu = s2[t - 1, i]
+            v, mv = _least(a, b, pr, pq, pu)
             # Parts: [a, x] the constant prev, [x, v] the piece, [v, b] the constant q(v).
             if mv < prev:
                 x = a
-                if prev < math.inf:
-                    qa = q0 + a * (q1 + q2 * a)
-                    e = max(qa - prev, 0.0)
-                    slope = q1 + 2.0 * q2 * a
-                    root = math.sqrt(max(slope * slope - 4.0 * q2 * e, 0.0))
-                    denom = root - slope
-                    if e > 0.0 and denom > 0.0:
-                        x = min(a + 2.0 * e / denom, v)
-                record = prev
+                record = prev if prev < math.inf else 0.0
+                if prev < math.inf and pr + pq * (a - pu) ** 2 > prev:
+                    x = min(max(pu - math.sqrt(max(prev - pr, 0.0) / pq), a), v)
                 prev = mv
                 if seg < cut:
                     continue
                 m = _emit(t, m, seg, a, x, record, 0.0, 0.0, False, sseg, sa, sb, s0, s1, s2)
-                m = _emit(t, m, seg, x, v, q0, q1, q2, False, sseg, sa, sb, s0, s1, s2)
+                m = _emit(t, m, seg, x, v, pr, pq, pu, False, sseg, sa, sb, s0, s1, s2)
                 m = _emit(t, m, seg, v, b, mv, 0.0, 0.0, a == b, sseg, sa, sb, s0, s1, s2)
             else:
                 if seg < cut:
@@ -130,16 +131,24 @@ def monotone_dp(c0, c1, c2, lo, hi, first_seg, first_tau):
             m += 1
         for i in range(m):
             kk = sseg[t, i]
-            s0[t, i] += c0[t, kk]
-            s1[t, i] += c1[t, kk]
-            s2[t, i] += c2[t, kk]
+            r, q, u = s0[t, i], s1[t, i], s2[t, i]
+            q2, u2 = cq[t, kk], cu[t, kk]
+            qs = q + q2
+            if qs > 0.0:
+                s0[t, i] = r + cr[t, kk] + (q * q2 / qs) * (u - u2) ** 2
+                if q == 0.0:
+                    s2[t, i] = u2
+                elif q2 != 0.0:
+                    s2[t, i] = (q * u + q2 * u2) / qs
+            else:
+                s0[t, i] = r + cr[t, kk]
+            s1[t, i] = qs
         count[t] = m
     best = math.inf
     arg = 0
     argv = 0.0
     for i in range(count[h - 1]):
-        v = _least(sa[h - 1, i], sb[h - 1, i], s1[h - 1, i], s2[h - 1, i])
-        mv = s0[h - 1, i] + v * (s1[h - 1, i] + s2[h - 1, i] * v)
+        v, mv = _least(sa[h - 1, i], sb[h - 1, i], s0[h - 1, i], s1[h - 1, i], s2[h - 1, i])
         if mv < best:
             best, arg, argv = mv, i, v
     segments[h - 1] = sseg[h - 1, arg]
@@ -158,8 +167,7 @@ def monotone_dp(c0, c1, c2, lo, hi, first_seg, first_tau):
                 if a > tn:
                     break
                 b = min(b, tn)
-            v = _least(a, b, s1[t, i], s2[t, i])
-            mv = s0[t, i] + v * (s1[t, i] + s2[t, i] * v)
+            v, mv = _least(a, b, s0[t, i], s1[t, i], s2[t, i])
             if mv < low:
                 low, segments[t], taus[t] = mv, seg, v
     return 0, best, segments, taus
@@ -386,7 +394,7 @@ def allowed_minima(centres, weights, starts, vectors, lo, hi):
             wdy = w01 * dx + w11 * dy
             c2 = dx * wdx + dy * wdy
             c1 = 2.0 * (ex * wdx + ey * wdy)
-            tau = _least(0.0, 1.0, c1, c2)
+            tau = _least_tau(0.0, 1.0, c1, c2)
             rx = starts[k, 0] + tau * dx - cx
             ry = starts[k, 1] + tau * dy - cy
             v = w00 * rx * rx + 2.0 * w01 * rx * ry + w11 * ry * ry

@@ -16,7 +16,7 @@ import scipy.linalg
 from numpy.typing import NDArray
 
 from formulations.build import objective
-from formulations.monotone import anchor_position, goal_weights, quadratics
+from formulations.monotone import anchor_position, goal_weights, quadratics, vertex_quadratics
 from formulations.problem import JointProblem
 
 __all__ = [
@@ -234,11 +234,11 @@ def _clamped_vertex(c1: FloatArray, c2: FloatArray, lo: FloatArray, hi: FloatArr
 
 
 def _least(
-    a: FloatArray, b: FloatArray, q0: FloatArray, q1: FloatArray, q2: FloatArray
+    a: FloatArray, b: FloatArray, r: FloatArray, q: FloatArray, u: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
-    """Each piece's smallest least point in [a, b] and its value."""
-    v = _clamped_vertex(q1, q2, a, b)
-    return v, q0 + v * (q1 + q2 * v)
+    """Each piece r + q·(τ − u)²'s smallest least point in [a, b] and its value."""
+    v = np.where(q > 0.0, np.clip(u, a, b), a)
+    return v, r + q * (v - u) ** 2
 
 
 _Pieces = tuple[IntArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]
@@ -249,35 +249,33 @@ def _running_min(p: _Pieces) -> _Pieces:
 
     On a piece with the least value P of all earlier pieces and its own least point v, the
     running minimum is P up to the first point x where the piece falls below P, the piece on
-    [x, v] and the constant q(v) on [v, b] (all of it P when the piece stays above P); x is the
-    smaller root of q = P in the form without cancellation.
+    [x, v] and the constant q(v) on [v, b] (all of it P when the piece stays above P). In the
+    vertex form r + q·(τ − u)², x = u − √((P − r)/q): P − r is a difference of two values of
+    the function's size, so nothing cancels.
     """
-    seg, a, b, q0, q1, q2 = p
+    seg, a, b, r, q, u = p
     n = seg.shape[0]
-    v, m = _least(a, b, q0, q1, q2)
+    v, m = _least(a, b, r, q, u)
     prev = np.empty(n)
     prev[0] = np.inf
     if n > 1:
         np.minimum.accumulate(m[:-1], out=prev[1:])
     new = m < prev
-    slope = q1 + 2.0 * q2 * a
-    qa = q0 + a * (q1 + q2 * a)
     finite = np.isfinite(prev)
-    e = np.where(new & finite, np.maximum(qa - np.where(finite, prev, 0.0), 0.0), 0.0)
-    root = np.sqrt(np.maximum(slope * slope - 4.0 * q2 * e, 0.0))
-    denom = root - slope
+    const = np.where(finite, prev, 0.0)
+    # The piece starts above P and falls below it (so q > 0): the crossing inside [a, v].
+    cross = new & finite & (r + q * (a - u) ** 2 > const)
     with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where((e > 0.0) & (denom > 0.0), 2.0 * e / denom, 0.0)
-    x = np.where(new, np.minimum(a + s, v), b)
+        drop = np.sqrt(np.where(cross, np.maximum(const - r, 0.0) / q, 0.0))
+    x = np.where(new, np.where(cross, np.clip(u - drop, a, v), a), b)
     vb = np.where(new, v, b)
     zero = np.zeros(n)
-    const = np.where(finite, prev, 0.0)
     # Parts per piece: [a, x] the constant P, [x, v] the piece, [v, b] the constant q(v).
     lo = np.stack((a, x, vb), axis=1).ravel()
     hi = np.stack((x, vb, b), axis=1).ravel()
-    r0 = np.stack((const, q0, m), axis=1).ravel()
-    r1 = np.stack((zero, q1, zero), axis=1).ravel()
-    r2 = np.stack((zero, q2, zero), axis=1).ravel()
+    r0 = np.stack((const, r, m), axis=1).ravel()
+    r1 = np.stack((zero, q, zero), axis=1).ravel()
+    r2 = np.stack((zero, u, zero), axis=1).ravel()
     segs = np.repeat(seg, 3)
     keep = hi > lo
     if not keep.any():  # a single point: the domain is σ_0 = L
@@ -294,6 +292,22 @@ def _running_min(p: _Pieces) -> _Pieces:
     return segs[first], lo[first], hi[last], r0[first], r1[first], r2[first]
 
 
+def add_vertex(
+    r: FloatArray, q: FloatArray, u: FloatArray, r2: FloatArray, q2: FloatArray, u2: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The sum of r + q·(τ − u)² and r2 + q2·(τ − u2)² in vertex form (all terms ≥ 0).
+
+    q' = q + q2, u' = (q·u + q2·u2)/q', r' = r + r2 + (q·q2/q')·(u − u2)²; where one of the
+    two is a constant (q = 0) the vertex is the other's exactly.
+    """
+    qs = q + q2
+    pos = qs > 0.0
+    safe = np.where(pos, qs, 1.0)
+    us = np.where(q2 == 0.0, u, np.where(q == 0.0, u2, (q * u + q2 * u2) / safe))
+    rs = r + r2 + np.where(pos, (q * q2 / safe) * (u - u2) ** 2, 0.0)
+    return rs, qs, us
+
+
 def monotone_minimum(
     coefficients: tuple[FloatArray, FloatArray, FloatArray],
     lo: IntArray,
@@ -307,8 +321,11 @@ def monotone_minimum(
 
     Parameters
     ----------
-    coefficients : (c0, c1, c2), each (H, K)
-        q_t on segment k is c0 + c1·τ + c2·τ², c2 ≥ 0 (convex).
+    coefficients : (r, q, u), each (H, K)
+        q_t on segment k in vertex form, r + q·(τ − u)² with q ≥ 0 (convex; u anywhere, a
+        constant where q = 0), as :func:`formulations.monotone.vertex_quadratics` gives it.
+        The program only adds such terms, all ≥ 0 (:func:`add_vertex`), so its rounding is
+        relative to the values it adds, never to ‖a_k − c_t‖² (:func:`node_bound`).
     lo, hi : (H,) int
         Allowed segments, lo and hi non-decreasing and lo ≤ hi (see :meth:`Chain.propagate`).
     first : (segment, τ)
@@ -323,11 +340,11 @@ def monotone_minimum(
     """
     kernel = kernels()
     if kernel is not None:
-        c0, c1, c2 = coefficients
+        r, q, u = coefficients
         status, value, segments, taus = kernel.monotone_dp(
-            np.ascontiguousarray(c0),
-            np.ascontiguousarray(c1),
-            np.ascontiguousarray(c2),
+            np.ascontiguousarray(r),
+            np.ascontiguousarray(q),
+            np.ascontiguousarray(u),
             np.ascontiguousarray(lo, dtype=np.int64),
             np.ascontiguousarray(hi, dtype=np.int64),
             int(first[0]),
@@ -364,51 +381,45 @@ def monotone_minimum_np(
     first: tuple[int, float] = (0, 0.0),
 ) -> tuple[float, IntArray, FloatArray]:
     """:func:`monotone_minimum` in numpy (the reference, and the path without numba)."""
-    c0, c1, c2 = coefficients
-    h = c0.shape[0]
+    cr, cq, cu = coefficients
+    h = cr.shape[0]
     ks = np.arange(lo[0], hi[0] + 1, dtype=np.int64)
     a = np.zeros(ks.shape[0])
     if ks[0] == first[0]:
         a[0] = first[1]
-    stage: _Pieces = (ks, a, np.ones(ks.shape[0]), c0[0, ks], c1[0, ks], c2[0, ks])
+    stage: _Pieces = (ks, a, np.ones(ks.shape[0]), cr[0, ks], cq[0, ks], cu[0, ks])
     stages = [stage]
     for t in range(1, h):
-        seg, pa, pb, r0, r1, r2 = _running_min(stage)
+        seg, pa, pb, pr, pq, pu = _running_min(stage)
         if hi[t] > hi[t - 1]:
             extra = np.arange(hi[t - 1] + 1, hi[t] + 1, dtype=np.int64)
             n = extra.shape[0]
-            lowest = r0[-1] + pb[-1] * (r1[-1] + r2[-1] * pb[-1])
+            lowest = pr[-1] + pq[-1] * (pb[-1] - pu[-1]) ** 2
             seg = np.concatenate((seg, extra))
             pa = np.concatenate((pa, np.zeros(n)))
             pb = np.concatenate((pb, np.ones(n)))
-            r0 = np.concatenate((r0, np.full(n, lowest)))
-            r1 = np.concatenate((r1, np.zeros(n)))
-            r2 = np.concatenate((r2, np.zeros(n)))
+            pr = np.concatenate((pr, np.full(n, lowest)))
+            pq = np.concatenate((pq, np.zeros(n)))
+            pu = np.concatenate((pu, np.zeros(n)))
         keep = seg >= lo[t]
         seg, pa, pb = seg[keep], pa[keep], pb[keep]
-        stage = (
-            seg,
-            pa,
-            pb,
-            r0[keep] + c0[t, seg],
-            r1[keep] + c1[t, seg],
-            r2[keep] + c2[t, seg],
-        )
+        summed = add_vertex(pr[keep], pq[keep], pu[keep], cr[t, seg], cq[t, seg], cu[t, seg])
+        stage = (seg, pa, pb, *summed)
         stages.append(stage)
-    seg, pa, pb, r0, r1, r2 = stage
-    v, m = _least(pa, pb, r0, r1, r2)
+    seg, pa, pb, pr, pq, pu = stage
+    v, m = _least(pa, pb, pr, pq, pu)
     i = int(np.argmin(m))
     value = float(m[i])
     segments = np.empty(h, dtype=np.int64)
     taus = np.empty(h)
     segments[-1], taus[-1] = seg[i], v[i]
     for t in range(h - 2, -1, -1):
-        seg, pa, pb, r0, r1, r2 = stages[t]
+        seg, pa, pb, pr, pq, pu = stages[t]
         k, tau = segments[t + 1], taus[t + 1]
         same = seg == k
         ok = (seg < k) | (same & (pa <= tau))
         pb = np.where(same, np.minimum(pb, tau), pb)
-        v, m = _least(pa, pb, r0, r1, r2)
+        v, m = _least(pa, pb, pr, pq, pu)
         m = np.where(ok, m, np.inf)
         i = int(np.argmin(m))
         segments[t], taus[t] = seg[i], v[i]
@@ -471,6 +482,50 @@ class NodeBound:
         return c0 + tau * (c1 + c2 * tau)
 
 
+def _allowance(
+    chain: Chain,
+    segments: IntArray,
+    taus: FloatArray,
+    terms: FloatArray,
+    centres: FloatArray,
+    rest: float,
+    vertex: tuple[FloatArray, FloatArray] | None = None,
+) -> float:
+    """The rounding allowance of a bound (:data:`ROUNDING`), ``rest`` the smoothness terms' size.
+
+    ``vertex`` (q_t, u_t) of the terms, under monotone progress.
+
+    The sum of n terms errs by (n − 1)ε times their magnitudes; each term's residual
+    r = a + τd − c rounds by ε(|a| + |d| + |c|), which moves it by 2‖W‖·|r| times that. Under
+    monotone progress the dynamic program adds the terms in vertex form over up to H stages:
+    every number it adds is ≥ 0 and of the size of the terms (so their sum covers it), and its
+    vertices u round by ε(|u| + 1) per stage, and by 4ε|a − c|·|Wd|/q where they are computed,
+    each moving a term by its slope 2q|τ − u| times that.
+    """
+    eps = float(np.finfo(float).eps)
+    h = chain.horizon
+    wt = chain.weights
+    d = chain.vectors[segments]
+    norm_w = np.abs(wt[:, 0]) + 2.0 * np.abs(wt[:, 1]) + np.abs(wt[:, 2])
+    reach = np.abs(chain.starts[segments]).sum(axis=1) + np.abs(d).sum(axis=1)
+    reach += np.abs(centres).sum(axis=1)
+    per_stage = ROUNDING * h + 16.0 * eps
+    slopes = 0.0
+    if vertex is not None:
+        q, u = vertex
+        reach += np.abs(u) * np.abs(d).sum(axis=1)
+        wd = np.abs(wt[:, 0] * d[:, 0] + wt[:, 1] * d[:, 1])
+        wd += np.abs(wt[:, 1] * d[:, 0] + wt[:, 2] * d[:, 1])
+        away = np.abs(chain.starts[segments] - centres).sum(axis=1)
+        where = np.zeros_like(q)
+        np.divide(4.0 * eps * away * wd, q, out=where, where=q > 0.0)
+        slope = 2.0 * q * np.abs(taus - u)
+        slopes = float((slope * (per_stage * (1.0 + np.abs(u)) + where)).sum())
+    resid = np.sqrt(np.maximum(terms, 0.0) / np.maximum(norm_w, 1e-300))
+    summed = rest + float(np.abs(terms).sum())
+    return per_stage * summed + slopes + 8.0 * eps * float((norm_w * resid * reach).sum())
+
+
 def node_bound(chain: Chain, yhat: FloatArray, lo: IntArray, hi: IntArray) -> NodeBound:
     """L(ŷ) over the assignments with segments lo_t..hi_t (and monotone where the chain is)."""
     w = chain.smoothness
@@ -490,14 +545,14 @@ def node_bound(chain: Chain, yhat: FloatArray, lo: IntArray, hi: IntArray) -> No
     h = chain.horizon
     idx = np.arange(h)
     kernel = kernels()
-    if chain.monotone or kernel is None:
-        coef = quadratics(chain.weights, centres, chain.starts, chain.vectors)
-        c0, c1, c2 = coef
     if chain.monotone:
+        vertex = vertex_quadratics(chain.weights, centres, chain.starts, chain.vectors)
         least, segments, taus = monotone_minimum(
-            coef, lo, hi, (chain.first_segment, chain.first_tau)
+            vertex, lo, hi, (chain.first_segment, chain.first_tau)
         )
-        terms = c0[idx, segments] + taus * (c1[idx, segments] + c2[idx, segments] * taus)
+        vr, vq, vu = (c[idx, segments] for c in vertex)
+        terms = vr + vq * (taus - vu) ** 2
+        vertex_at: tuple[FloatArray, FloatArray] | None = (vq, vu)
     elif kernel is not None:
         segments, taus, terms = kernel.allowed_minima(
             centres,
@@ -508,7 +563,9 @@ def node_bound(chain: Chain, yhat: FloatArray, lo: IntArray, hi: IntArray) -> No
             np.ascontiguousarray(hi, dtype=np.int64),
         )
         least = float(terms.sum())
+        vertex_at = None
     else:
+        _, c1, c2 = quadratics(chain.weights, centres, chain.starts, chain.vectors)
         ks = np.arange(chain.num_segments)
         allowed = (ks[None, :] >= lo[:, None]) & (ks[None, :] <= hi[:, None])
         tau_all = _clamped_vertex(c1, c2, np.zeros_like(c1), np.ones_like(c1))
@@ -522,30 +579,9 @@ def node_bound(chain: Chain, yhat: FloatArray, lo: IntArray, hi: IntArray) -> No
         taus = tau_all[idx, segments]
         terms = vals[idx, segments]
         least = float(terms.sum())
-    # Rounding: the sum of the terms errs by (n − 1)ε times their magnitudes; each term's
-    # residual r = a + τd − c rounds by ε(|a| + |d| + |c|), which moves it by 2‖W‖·|r| times
-    # that; the dynamic program adds the coefficients over H stages.
-    eps = float(np.finfo(float).eps)
-    wt = chain.weights
-    norm_w = np.abs(wt[:, 0]) + 2.0 * np.abs(wt[:, 1]) + np.abs(wt[:, 2])
-    reach = (
-        np.abs(chain.starts[segments]).sum(axis=1)
-        + np.abs(chain.vectors[segments]).sum(axis=1)
-        + np.abs(centres).sum(axis=1)
-    )
-    resid = np.sqrt(np.maximum(terms, 0.0) / np.maximum(norm_w, 1e-300))
-    summed = abs(smooth) + abs(lead) + abs(sss) + float(np.abs(terms).sum())
-    if chain.monotone:
-        summed += float(
-            (
-                np.abs(coef[0][idx, segments])
-                + np.abs(coef[1][idx, segments])
-                + coef[2][idx, segments]
-            ).sum()
-        )
-    allowance = (ROUNDING * h + 16.0 * eps) * summed + 8.0 * eps * float(
-        (norm_w * resid * reach).sum()
-    )
+        vertex_at = None
+    rest = abs(smooth) + abs(lead) + abs(sss)
+    allowance = _allowance(chain, segments, taus, terms, centres, rest, vertex_at)
     value = smooth + lead - sss + least
     return NodeBound(
         value=value - allowance,

@@ -14,7 +14,7 @@ import scipy.linalg
 from numpy.typing import NDArray
 
 from formulations.bb_bound import Chain, kernels, monotone_minimum
-from formulations.monotone import quadratics
+from formulations.monotone import vertex_quadratics
 
 __all__ = ["Local", "local_search", "solve_assignment"]
 
@@ -256,7 +256,7 @@ def _reassign(
     if chain.monotone:
         lam = chain.lambdas
         weights = np.stack((lam, np.zeros_like(lam), lam), axis=1)
-        coef = quadratics(weights, prefix, chain.starts, chain.vectors)
+        coef = vertex_quadratics(weights, prefix, chain.starts, chain.vectors)
         _, segments, taus = monotone_minimum(coef, lo, hi, (chain.first_segment, chain.first_tau))
         return segments, taus
     kernel = kernels()

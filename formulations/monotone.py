@@ -90,6 +90,7 @@ __all__ = [
     "ordered_projection",
     "segment_quadratics",
     "solve_monotone",
+    "vertex_quadratics",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -181,6 +182,33 @@ def quadratics(
     c1 = 2.0 * (ex * wdx + ey * wdy)
     c0 = w00 * ex * ex + 2.0 * w01 * ex * ey + w11 * ey * ey
     return c0, c1, c2
+
+
+def vertex_quadratics(
+    weights: FloatArray, centres: FloatArray, starts: FloatArray, vectors: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The quadratics of :func:`quadratics` in vertex form: r, q, u (H, K), h = r + q·(τ − u)².
+
+    q = dᵀW_td is the curvature, u = −dᵀW_t(a_k − c_t)/q the vertex (in τ, on the segment's
+    line, possibly outside [0, 1]) and r = ρᵀW_tρ with ρ = a_k + u·d_k − c_t the value there,
+    computed as the quadratic form of the residual ρ. Unlike c0 = (a_k − c_t)ᵀW_t(a_k − c_t),
+    of the size of ‖a_k − c_t‖² (10⁴ times J on a long segment), every number is of the size
+    of h near its minimum, so nothing cancels when the dynamic program adds them. Where q = 0
+    (λ_t = 0) h is 0: r = q = u = 0.
+    """
+    w00, w01, w11 = (weights[:, i : i + 1] for i in range(3))
+    dx, dy = vectors.T  # (K,)
+    ex = starts[:, 0] - centres[:, :1]  # (H, K)
+    ey = starts[:, 1] - centres[:, 1:]
+    wdx = w00 * dx + w01 * dy
+    wdy = w01 * dx + w11 * dy
+    q = dx * wdx + dy * wdy
+    u = np.zeros_like(q)
+    np.divide(-(ex * wdx + ey * wdy), q, out=u, where=q > 0.0)
+    rx = ex + u * dx
+    ry = ey + u * dy
+    r = w00 * rx * rx + 2.0 * w01 * rx * ry + w11 * ry * ry
+    return r, q, u
 
 
 def segment_quadratics(problem: JointProblem) -> tuple[FloatArray, FloatArray, FloatArray]:

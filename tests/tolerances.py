@@ -72,6 +72,10 @@ TOL: dict[str, float] = {
     # the QP form ½xᵀPx + qᵀx + c cancels constants of order |μ|²‖Σ⁻¹‖ (local frame), and an
     # interior-point solver's objective refers to its iterate before τ is clipped to [0, 1].
     "objective_error": 1e-9,
+    # The exact monotone DP's certificate (w = 0): its bound in vertex form is lowered only by
+    # rounding of the size ε·H·J plus the coordinates' (measured gap 4.5e-12 at J = 0.02 beside
+    # segments of 170 m, where the c0 + c1·τ + c2·τ² form's allowance gave 1.3e-8), relative.
+    "dp_gap_rel": 1e-10,
     # Residual checks of a solution: τ bounds and goal points on their segments [m].
     "feasible_abs": 1e-7,
     # A scene whose exact τ's are all inside (0, 1) by at least this (a test's precondition).

@@ -240,8 +240,8 @@ def test_the_active_set_qp_equals_clarabel() -> None:
 def _grid_minimum(
     coef: tuple[FloatArray, ...], lo: Any, hi: Any, first: tuple[int, float]
 ) -> float:
-    c0, c1, c2 = coef
-    h, k = c0.shape
+    r, q, u = coef
+    h, k = r.shape
     # The grid holds σ_0 itself, so that only the grid's spacing separates it from the optimum.
     taus = np.union1d(np.linspace(0.0, 1.0, 4001), [first[1]])
     seg = np.repeat(np.arange(k), taus.size)
@@ -249,10 +249,10 @@ def _grid_minimum(
     sigma = seg + tau
     values = None
     for t in range(h):
-        q = c0[t, seg] + tau * (c1[t, seg] + c2[t, seg] * tau)
+        at = r[t, seg] + q[t, seg] * (tau - u[t, seg]) ** 2
         ok = (seg >= lo[t]) & (seg <= hi[t]) & (sigma >= first[0] + first[1])
-        q = np.where(ok, q, np.inf)
-        values = q if values is None else q + np.minimum.accumulate(values)
+        at = np.where(ok, at, np.inf)
+        values = at if values is None else at + np.minimum.accumulate(values)
     assert values is not None
     return float(values.min())
 
@@ -262,18 +262,18 @@ def test_the_monotone_program_equals_a_dense_grid_and_its_twin() -> None:
     for trial in range(60):
         h, k = int(rng.integers(1, 7)), int(rng.integers(1, 6))
         # Continuous pieces, as the program's callers give: one quadratic in σ per waypoint,
-        # restricted to the segments.
+        # restricted to the segments, in vertex form r + q·(τ − u)².
         centre, curv = rng.uniform(0, k, h), rng.uniform(0.0, 3.0, h)
         kk = np.arange(k)
-        c2 = np.tile(curv[:, None], (1, k))
-        c1 = 2.0 * curv[:, None] * (kk[None, :] - centre[:, None])
-        c0 = curv[:, None] * (kk[None, :] - centre[:, None]) ** 2 + rng.uniform(0, 1, (h, 1))
+        q = np.tile(curv[:, None], (1, k))
+        u = centre[:, None] - kk[None, :]
+        r = np.tile(rng.uniform(0, 1, (h, 1)), (1, k))
         lo = np.maximum.accumulate(np.sort(rng.integers(0, k, h)))
         hi = np.maximum(np.sort(rng.integers(0, k, h)), lo)
         hi = np.minimum.accumulate(hi[::-1])[::-1]
         lo = np.minimum(lo, hi)
         first = (int(lo[0]), float(rng.uniform(0, 1)) if trial % 2 else 0.0)
-        coef = (c0, c1, c2)
+        coef = (r, q, u)
         value, seg, tau = branch_bound.monotone_minimum_np(coef, lo, hi, first)
         twin, seg2, tau2 = branch_bound.monotone_minimum(coef, lo, hi, first)
         grid = _grid_minimum(coef, lo, hi, first)
@@ -282,7 +282,7 @@ def test_the_monotone_program_equals_a_dense_grid_and_its_twin() -> None:
         assert twin == pytest.approx(value, rel=TOL["twin_rel"], abs=TOL["twin_rel"])
         idx = np.arange(h)
         for s, t in ((seg, tau), (seg2, tau2)):
-            at = float((c0[idx, s] + t * (c1[idx, s] + c2[idx, s] * t)).sum())
+            at = float((r[idx, s] + q[idx, s] * (t - u[idx, s]) ** 2).sum())
             assert at == pytest.approx(value, rel=TOL["twin_rel"], abs=TOL["twin_rel"])
             assert (np.diff(s + t) >= -1e-12).all() and (s >= lo).all() and (s <= hi).all()
 
@@ -328,21 +328,25 @@ def test_monotone_progress_orders_the_goal_points_and_costs_something(kind: str)
     assert (np.diff(arcs) >= -TOL["feasible_abs"]).all()
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="the monotone bound's rounding allowance (ε·H times the coefficients' magnitudes, "
-    "c0 ~ 1e4·J on a long segment) exceeds rtol·J when J is small: gap 1.3e-8 > 1e-8",
-)
-def test_without_smoothness_a_small_monotone_j_is_certified_optimal() -> None:
+@pytest.mark.parametrize("compiled", [True, False])
+def test_without_smoothness_a_small_monotone_j_is_certified_optimal(
+    compiled: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
     # Found by the thread test's scenes: sparse segments (30–170 m), H = 16, w = 0, monotone,
-    # J = 0.0209. The DP is exact (its J and the heuristic's agree to 1e-11); the certificate
-    # proves J only to its allowance, 2.8e-10 absolute, and the status is OPTIMAL_INACCURATE.
+    # J = 0.0209. With the terms as c0 + c1·τ + c2·τ² (c0 ~ 1e4·J on the 170 m segment) the
+    # bound's rounding allowance was 2.8e-10, gap 1.3e-8 > rtol; in vertex form it is 1e-13.
+    if compiled and bb_bound.kernels() is None:
+        pytest.skip(reason="numba is not installed")
+    if not compiled:
+        monkeypatch.setattr(bb_bound, "_KERNELS", None)
     sc = make_scene("sparse", 542, 16, 12)
     p = replace(prepare(sc.trajectory, sc.goal), monotone=True)
     res = global_.solve(p, _options())
-    assert res.certificate is not None and res.certificate.proven
+    cert = res.certificate
+    assert cert is not None and cert.proven and cert.nodes == 1
     assert res.objective == pytest.approx(solve_monotone(p).objective, rel=TOL["rounding_rel"])
     assert res.status is Status.OPTIMAL, res.message
+    assert cert.lower_bound <= res.objective and cert.gap <= TOL["dp_gap_rel"]
 
 
 def test_a_window_is_no_global_certificate() -> None:
