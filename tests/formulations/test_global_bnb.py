@@ -23,6 +23,7 @@ from formulations import Status, bb_bound, bb_local, branch_bound, global_
 from formulations import options as opt
 from formulations.monotone import solve_monotone
 from formulations.problem import JointProblem, prepare
+from tests.tolerances import TOL as SHARED
 from us_core import GaussianTrajectory, GoalPath, InputError
 
 FloatArray = NDArray[np.float64]
@@ -346,7 +347,7 @@ def test_without_smoothness_a_small_monotone_j_is_certified_optimal(
     assert cert is not None and cert.proven and cert.nodes == 1
     assert res.objective == pytest.approx(solve_monotone(p).objective, rel=TOL["rounding_rel"])
     assert res.status is Status.OPTIMAL, res.message
-    assert cert.lower_bound <= res.objective and cert.gap <= TOL["dp_gap_rel"]
+    assert cert.lower_bound <= res.objective and cert.gap <= SHARED["dp_gap_rel"]
 
 
 def test_a_window_is_no_global_certificate() -> None:
