@@ -19,17 +19,26 @@ __all__ = ["stages"]
 
 
 @numba.njit(cache=True, inline="always")
-def _least(lo: float, hi: float, c0: float, c1: float, c2: float) -> tuple[float, float, float]:
-    """The piece's smallest least point v in [lo, hi], q(v) and q'(lo) (as ``_least``)."""
-    c2x2 = 2.0 * c2
-    dlo = c1 + c2x2 * lo
-    v = hi
-    if dlo < 0.0 and c1 + c2x2 * hi > 0.0:
-        v = -c1 / c2x2
-    if dlo >= 0.0:
-        v = lo
-    v = min(max(v, lo), hi)
-    return v, c0 + v * (c1 + c2 * v), dlo
+def _least(lo: float, hi: float, r: float, q: float, u: float) -> tuple[float, float]:
+    """The piece r + q·(τ − u)²'s smallest least point v in [lo, hi] and its value (``_least``)."""
+    v = min(max(u, lo), hi) if q > 0.0 else lo
+    return v, r + q * (v - u) ** 2
+
+
+@numba.njit(cache=True, inline="always")
+def _add_vertex(p: Any, j: int, r2: float, q2: float, u2: float) -> None:
+    """Piece j of ``p`` plus r2 + q2·(τ − u2)², in place (as ``add_vertex``)."""
+    r, q, u = p[2, j], p[3, j], p[4, j]
+    qs = q + q2
+    if qs > 0.0:
+        p[2, j] = r + r2 + (q * q2 / qs) * (u - u2) ** 2
+        if q == 0.0:
+            p[4, j] = u2
+        elif q2 != 0.0:
+            p[4, j] = (q * u + q2 * u2) / qs
+    else:
+        p[2, j] = r + r2 + 0.0
+    p[3, j] = qs
 
 
 @numba.njit(cache=True)
@@ -82,7 +91,10 @@ def _emit(
 
 @numba.njit(cache=True)
 def stages(coef: Any, k0: int, tau0: float) -> tuple[Any, Any, float, Any]:
-    """The dynamic program on ``coef`` (H, 3, K) from (k_0, τ_0 < 1): k_t, τ_t, min, pieces."""
+    """The dynamic program on ``coef`` (H, 3, K) from (k_0, τ_0 < 1): k_t, τ_t, min, pieces.
+
+    ``coef`` holds r, q, u of each h_t's vertex form r + q·(τ − u)², and so do the pieces.
+    """
     h = coef.shape[0]
     nseg = coef.shape[2]
     n = nseg - k0
@@ -107,9 +119,8 @@ def stages(coef: Any, k0: int, tau0: float) -> tuple[Any, Any, float, Any]:
     for t in range(1, h):
         v = np.empty(n)
         m = np.empty(n)
-        dlo = np.empty(n)
         for j in range(n):
-            v[j], m[j], dlo[j] = _least(p[0, j], p[1, j], p[2, j], p[3, j], p[4, j])
+            v[j], m[j] = _least(p[0, j], p[1, j], p[2, j], p[3, j], p[4, j])
         # The three parts of each piece, then the merge of equal runs of one segment.
         parts = np.empty((8, 3 * n))
         psegs = np.empty(3 * n, dtype=np.int64)
@@ -119,25 +130,26 @@ def stages(coef: Any, k0: int, tau0: float) -> tuple[Any, Any, float, Any]:
         follows = False
         k = 0
         for j in range(n):
-            lo, hi, c0, c1, c2 = p[0, j], p[1, j], p[2, j], p[3, j], p[4, j]
+            lo, hi, r, q, u = p[0, j], p[1, j], p[2, j], p[3, j], p[4, j]
             if j > 0:
                 prev = min(prev, m[j - 1])
             new = m[j] < prev
             before = record if j > 0 else 0.0
             if new:
                 record = float(j)
-            excess = c0 + lo * (c1 + c2 * lo) - prev
+            excess = r + q * (lo - u) ** 2 - prev
             rising = new and excess > 0.0 and not follows
-            e = excess if rising else 0.0
-            root = math.sqrt(max(dlo[j] * dlo[j] - 4.0 * c2 * e, 0.0))
-            s = 2.0 * e / (root - dlo[j] if rising else 1.0)
-            x = min(lo + s, v[j]) if new else hi
+            x = hi
+            if rising:
+                x = min(max(u - math.sqrt(max(prev - r, 0.0) / q), lo), v[j])
+            elif new:
+                x = lo
             vb = v[j] if new else hi
             ib = int(before)
             # [lo, x] at the earlier minimum, [x, vb] the piece itself, [vb, hi] at q(v).
             fj = float(j)
             k = _emit(parts, psegs, k, seg[j], lo, x, prev, 0.0, 0.0, before, v[ib], fj)
-            k = _emit(parts, psegs, k, seg[j], x, vb, c0, c1, c2, -1.0, 0.0, fj)
+            k = _emit(parts, psegs, k, seg[j], x, vb, r, q, u, -1.0, 0.0, fj)
             k = _emit(parts, psegs, k, seg[j], vb, hi, m[j], 0.0, 0.0, fj, v[j], fj)
             follows = new and v[j] == hi
         # Merge runs of one segment with equal coefficients.
@@ -167,9 +179,7 @@ def stages(coef: Any, k0: int, tau0: float) -> tuple[Any, Any, float, Any]:
         seg = nseg_arr[:n].copy()
         p = np_[:, :n].copy()
         for j in range(n):
-            p[2, j] += coef[t, 0, seg[j]]
-            p[3, j] += coef[t, 1, seg[j]]
-            p[4, j] += coef[t, 2, seg[j]]
+            _add_vertex(p, j, coef[t, 0, seg[j]], coef[t, 1, seg[j]], coef[t, 2, seg[j]])
         counts[t] = n
         offsets[t + 1] = offsets[t] + n
         store_seg = _grow_int(store_seg, offsets[t + 1])
@@ -180,7 +190,7 @@ def stages(coef: Any, k0: int, tau0: float) -> tuple[Any, Any, float, Any]:
     best_m = math.inf
     best_v = 0.0
     for j in range(n):
-        vj, mj, _ = _least(p[0, j], p[1, j], p[2, j], p[3, j], p[4, j])
+        vj, mj = _least(p[0, j], p[1, j], p[2, j], p[3, j], p[4, j])
         if mj < best_m:
             best, best_m, best_v = j, mj, vj
     segs = np.empty(h, dtype=np.int64)

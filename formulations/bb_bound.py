@@ -16,7 +16,13 @@ import scipy.linalg
 from numpy.typing import NDArray
 
 from formulations.build import objective
-from formulations.monotone import anchor_position, goal_weights, quadratics, vertex_quadratics
+from formulations.monotone import (
+    add_vertex,
+    anchor_position,
+    goal_weights,
+    quadratics,
+    vertex_quadratics,
+)
 from formulations.problem import JointProblem
 
 __all__ = [
@@ -290,22 +296,6 @@ def _running_min(p: _Pieces) -> _Pieces:
     first = np.flatnonzero(start)
     last = np.append(first[1:] - 1, segs.shape[0] - 1)
     return segs[first], lo[first], hi[last], r0[first], r1[first], r2[first]
-
-
-def add_vertex(
-    r: FloatArray, q: FloatArray, u: FloatArray, r2: FloatArray, q2: FloatArray, u2: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """The sum of r + q·(τ − u)² and r2 + q2·(τ − u2)² in vertex form (all terms ≥ 0).
-
-    q' = q + q2, u' = (q·u + q2·u2)/q', r' = r + r2 + (q·q2/q')·(u − u2)²; where one of the
-    two is a constant (q = 0) the vertex is the other's exactly.
-    """
-    qs = q + q2
-    pos = qs > 0.0
-    safe = np.where(pos, qs, 1.0)
-    us = np.where(q2 == 0.0, u, np.where(q == 0.0, u2, (q * u + q2 * u2) / safe))
-    rs = r + r2 + np.where(pos, (q * q2 / safe) * (u - u2) ** 2, 0.0)
-    return rs, qs, us
 
 
 def monotone_minimum(

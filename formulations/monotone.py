@@ -7,9 +7,9 @@ chosen: minimising over y_t for a fixed goal point g = G(σ) leaves
     W_t = (Σ_t + I/λ_t)⁻¹ = λ_t(I + λ_tΣ_t)⁻¹        (W_t = 0 for λ_t = 0),
 
 and on segment k, g = a_k + τ(b_k − a_k) with τ ∈ [0, 1], h_t is the convex quadratic
-c0 + c1·τ + c2·τ² with c2 = dᵀW_td, c1 = 2dᵀW_t(a_k − μ_t), c0 = (a_k − μ_t)ᵀW_t(a_k − μ_t),
-d = b_k − a_k. *Monotone progress* asks σ_1 ≤ σ_2 ≤ … ≤ σ_H, and σ(Π_G(y_0)) ≤ σ_1 when an
-anchor y_0 is given, so the monotone optimum is the dynamic program
+r + q·(τ − u)² with q = dᵀW_td, u = −dᵀW_t(a_k − μ_t)/q and r = h_t(u) (vertex form,
+:func:`vertex_quadratics`), d = b_k − a_k. *Monotone progress* asks σ_1 ≤ σ_2 ≤ … ≤ σ_H, and
+σ(Π_G(y_0)) ≤ σ_1 when an anchor y_0 is given, so the monotone optimum is the dynamic program
 
     V_1(σ) = h_1(σ) on [σ_0, L],    V_t(σ) = h_t(σ) + min_{σ_0 ≤ σ' ≤ σ} V_{t−1}(σ'),
     J* = min_σ V_H(σ),
@@ -19,17 +19,21 @@ with σ_0 = 0 without an anchor and L the path length.
 Exact representation
 --------------------
 Every V_t is held exactly as a continuous piecewise-quadratic function: a sorted list of pieces,
-each on an interval [τ_lo, τ_hi] of one segment k with coefficients (c0, c1, c2) in τ, c2 ≥ 0.
-Nothing is sampled. The running minimum of such a function is again piecewise quadratic: on a
-piece, with P the least value of all earlier pieces and v the piece's own least point (its
+each on an interval [τ_lo, τ_hi] of one segment k with coefficients (r, q, u) of r + q·(τ − u)²,
+q ≥ 0 (a constant where q = 0). Nothing is sampled. The vertex form keeps every number of the
+size of the values: the expanded c0 = (a_k − μ_t)ᵀW_t(a_k − μ_t) is of the size of
+‖a_k − μ_t‖², 10⁴ times J beside a long segment, and adding such terms over H stages cancels
+all but a few digits of a small J; a sum of vertex forms adds terms ≥ 0 only
+(:func:`add_vertex`). The running minimum of such a function is again piecewise quadratic: on
+a piece, with P the least value of all earlier pieces and v the piece's own least point (its
 vertex clamped to the interval), it is the constant P up to the point x where the piece first
 falls below P, the piece itself on [x, v], and the constant q(v) on [v, τ_hi] (the whole piece
-is the constant P when it never falls below P). x is the smaller root of q(τ) = P, taken with
-the cancellation-free form of the quadratic formula. Adjacent pieces of one segment with equal
-coefficients are merged, zero-width pieces dropped, and adding h_t keeps the pieces (they never
-straddle a vertex), so each stage costs O(pieces) numpy operations with no loop over pieces.
-Where a record runs on into the next piece, that piece's crossing is its left end exactly (the
-function is continuous), so rounding never splits off slivers.
+is the constant P when it never falls below P); x = u − √((P − r)/q), the smaller root of
+q(τ) = P. Adjacent pieces of one segment with equal coefficients are merged, zero-width pieces
+dropped, and adding h_t keeps the pieces (they never straddle a vertex), so each stage costs
+O(pieces) numpy operations with no loop over pieces. Where a record runs on into the next
+piece, that piece's crossing is its left end exactly (the function is continuous), so rounding
+never splits off slivers.
 
 Backtracking: σ_H is the least point of V_H (the first piece's, on ties). Each piece of the
 running minimum remembers where its value is attained, the least point of an earlier piece for
@@ -84,6 +88,7 @@ __all__ = [
     "USE_NUMBA",
     "MonotoneSolution",
     "Ordered",
+    "add_vertex",
     "anchor_position",
     "dynamic_program",
     "monotone_exact",
@@ -137,17 +142,27 @@ class MonotoneSolution:
     max_pieces: int
 
 
-def _least(p: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Each piece's smallest least point v in [lo, hi], q(v) and the slope q'(lo); ``p`` (5, n)."""
-    lo, hi, c0, c1, c2 = p
-    c2x2 = 2.0 * c2
-    dlo = c1 + c2x2 * lo
-    interior = (dlo < 0.0) & (c1 + c2x2 * hi > 0.0)  # the vertex is inside, hence c2 > 0
-    v = hi.copy()
-    np.divide(-c1, c2x2, out=v, where=interior)
-    np.copyto(v, lo, where=dlo >= 0.0)
-    np.clip(v, lo, hi, out=v)
-    return v, c0 + v * (c1 + c2 * v), dlo
+def _least(p: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Each piece's smallest least point v in [lo, hi] and its value; ``p`` (5, n), vertex form."""
+    lo, hi, r, q, u = p
+    v = np.where(q > 0.0, np.clip(u, lo, hi), lo)
+    return v, r + q * (v - u) ** 2
+
+
+def add_vertex(
+    r: FloatArray, q: FloatArray, u: FloatArray, r2: FloatArray, q2: FloatArray, u2: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The sum of r + q·(τ − u)² and r2 + q2·(τ − u2)² in vertex form (all terms ≥ 0).
+
+    q' = q + q2, u' = (q·u + q2·u2)/q', r' = r + r2 + (q·q2/q')·(u − u2)²; where one of the
+    two is a constant (q = 0) the vertex is the other's exactly.
+    """
+    qs = q + q2
+    pos = qs > 0.0
+    safe = np.where(pos, qs, 1.0)
+    us = np.where(q2 == 0.0, u, np.where(q == 0.0, u2, (q * u + q2 * u2) / safe))
+    rs = r + r2 + np.where(pos, (q * q2 / safe) * (u - u2) ** 2, 0.0)
+    return rs, qs, us
 
 
 def goal_weights(lambdas: FloatArray, covariances: FloatArray) -> FloatArray:
@@ -212,14 +227,14 @@ def vertex_quadratics(
 
 
 def segment_quadratics(problem: JointProblem) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Coefficients of h_t on every segment in τ, local frame: c0, c1, c2 of shape (H, K).
+    """h_t on every segment in vertex form, local frame: r, q, u of shape (H, K).
 
-    h_t(a_k + τd_k) = c0[t, k] + c1[t, k]·τ + c2[t, k]·τ² with W_t = λ_t(I + λ_tΣ_t)⁻¹; all
-    zero where λ_t = 0.
+    h_t(a_k + τd_k) = r[t, k] + q[t, k]·(τ − u[t, k])² with W_t = λ_t(I + λ_tΣ_t)⁻¹
+    (:func:`vertex_quadratics`); all zero where λ_t = 0.
     """
     weights = goal_weights(problem.lambdas, problem.covariances)
     starts = problem.goal.starts - problem.origin
-    return quadratics(weights, problem.means, starts, problem.goal.vectors)
+    return vertex_quadratics(weights, problem.means, starts, problem.goal.vectors)
 
 
 def _prefix_min(seg: IntArray, p: FloatArray) -> tuple[IntArray, FloatArray, FloatArray]:
@@ -230,7 +245,8 @@ def _prefix_min(seg: IntArray, p: FloatArray) -> tuple[IntArray, FloatArray, Flo
     seg : (n,) int
         Segment of each piece of f.
     p : (5, n)
-        Rows τ_lo, τ_hi, c0, c1, c2 of f's pieces, sorted along the path and contiguous.
+        Rows τ_lo, τ_hi, r, q, u of f's pieces (vertex form), sorted along the path and
+        contiguous.
 
     Returns
     -------
@@ -243,8 +259,8 @@ def _prefix_min(seg: IntArray, p: FloatArray) -> tuple[IntArray, FloatArray, Flo
         the piece comes from.
     """
     n = p.shape[1]
-    lo, hi, c0, c1, c2 = p
-    v, m, dlo = _least(p)
+    lo, hi, r, q, u = p
+    v, m = _least(p)
     prev = np.empty(n)
     prev[0] = np.inf
     np.minimum.accumulate(m[:-1], out=prev[1:])
@@ -254,19 +270,17 @@ def _prefix_min(seg: IntArray, p: FloatArray) -> tuple[IntArray, FloatArray, Flo
     before = np.empty(n)  # the record an earlier piece set (P's least point)
     before[0] = 0.0
     before[1:] = record[:-1]
-    excess = c0 + lo * (c1 + c2 * lo) - prev  # ≥ 0 up to rounding, −inf on the first piece
+    excess = r + q * (lo - u) ** 2 - prev  # ≥ 0 up to rounding, −inf on the first piece
     # Where the previous piece's record reaches its right end, the running minimum is attained
     # at this piece's left end (f is continuous), so the excess is 0: taking it as computed
     # would split off slivers of rounding width.
     follows = np.zeros(n, dtype=bool)
     follows[1:] = new[:-1] & (v[:-1] == hi[:-1])
-    # Smaller root s of c2·s² + dlo·s + excess = 0 (s = τ − lo), in the form without cancellation
-    # (dlo < 0 wherever excess > 0 and the piece sets a record).
+    # The crossing x = u − √((P − r)/q) where the piece starts above P (so q > 0).
     rising = new & (excess > 0.0) & ~follows
-    e = np.where(rising, excess, 0.0)
-    root = np.sqrt(np.maximum(dlo * dlo - 4.0 * c2 * e, 0.0))
-    s = 2.0 * e / np.where(rising, root - dlo, 1.0)
-    x = np.where(new, np.minimum(lo + s, v), hi)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        drop = np.sqrt(np.where(rising, np.maximum(prev - r, 0.0) / q, 0.0))
+    x = np.where(new, np.where(rising, np.clip(u - drop, lo, v), lo), hi)
     vb = np.where(new, v, hi)
     zero = np.zeros(n)
     none = np.full(n, -1.0)
@@ -275,9 +289,9 @@ def _prefix_min(seg: IntArray, p: FloatArray) -> tuple[IntArray, FloatArray, Flo
         [
             [lo, x, vb],
             [x, vb, hi],
-            [prev, c0, m],
-            [zero, c1, zero],
-            [zero, c2, zero],
+            [prev, r, m],
+            [zero, q, zero],
+            [zero, u, zero],
             [before, none, idx],
             [v[before.astype(np.int64)], zero, v],
             [idx, idx, idx],
@@ -338,6 +352,8 @@ def _stages_numpy(
 ) -> tuple[IntArray, FloatArray, float, IntArray]:
     """The dynamic program on h_t given by ``coef`` (H, 3, K): σ_t (as k_t, τ_t), min J, pieces.
 
+    ``coef`` holds r, q, u of h_t's vertex form on every segment.
+
     The order starts at (k_0, τ_0) with τ_0 < 1. ``pieces`` (H,) counts the pieces of V_t.
     """
     h, _, nseg = coef.shape
@@ -347,10 +363,10 @@ def _stages_numpy(
     stage_segs, stage_marks = [seg], []
     for t in range(1, h):
         seg, p, marks = _prefix_min(seg, p)
-        p[2:] += coef[t][:, seg]
+        p[2:] = add_vertex(*p[2:], *coef[t][:, seg])
         stage_segs.append(seg)
         stage_marks.append(marks)
-    v, m, _ = _least(p)
+    v, m = _least(p)
     i = int(np.argmin(m))
     k, tau, value = int(seg[i]), float(v[i]), float(m[i])
     segs = np.empty(h, dtype=np.int64)
@@ -413,7 +429,8 @@ def dynamic_program(
     ----------
     goal : GoalPath
     coef : (H, 3, K)
-        c0, c1, c2 of h_t(a_k + τd_k) = c0 + c1·τ + c2·τ² on every segment (c2 ≥ 0).
+        r, q, u of h_t(a_k + τd_k) = r + q·(τ − u)² on every segment (q ≥ 0), the vertex
+        form of :func:`vertex_quadratics`.
     anchor : (k_0, τ_0, σ_0)
         From :func:`anchor_position`.
     """
@@ -425,7 +442,8 @@ def dynamic_program(
         segs = np.full(h, nseg - 1, dtype=np.int64)
         taus = np.ones(h)
         counts = np.ones(h, dtype=np.int64)
-        value = float(coef[:, :, -1].sum())
+        r, q, u = coef[:, 0, -1], coef[:, 1, -1], coef[:, 2, -1]
+        value = float((r + q * (1.0 - u) ** 2).sum())
     elif USE_NUMBA and _NB is not None:
         segs, taus, value, counts = _NB.stages(np.ascontiguousarray(coef), k0, tau0)
     else:
@@ -453,7 +471,7 @@ def ordered_projection(
     """
     lam = np.asarray(lambdas, dtype=float)
     weights = np.stack((lam, np.zeros_like(lam), lam), axis=1)
-    coef = quadratics(weights, np.asarray(prefix, dtype=float), goal.starts, goal.vectors)
+    coef = vertex_quadratics(weights, np.asarray(prefix, dtype=float), goal.starts, goal.vectors)
     return dynamic_program(goal, np.stack(coef, axis=1), anchor)
 
 

@@ -574,6 +574,32 @@ def test_numba_and_numpy_programs_agree(monkeypatch: pytest.MonkeyPatch, anchore
         assert (fast.pieces, fast.max_pieces) == (slow.pieces, slow.max_pieces)
 
 
+@pytest.mark.parametrize("compiled", [True, False])
+@pytest.mark.parametrize(("length", "offset"), [(1000.0, 1e-4), (3000.0, 1e-6), (5000.0, 1e-5)])
+def test_a_small_j_beside_a_long_segment_is_the_dps_value(
+    monkeypatch: pytest.MonkeyPatch, compiled: bool, length: float, offset: float
+) -> None:
+    # Waypoints within 0.1 mm of a lane kilometres long, far from its vertices: J is 1e-11 to
+    # 1e-7, while (a_k − μ_t)ᵀW_t(a_k − μ_t) is 1e7 to 1e9. Summed as c0 + c1·τ + c2·τ² the
+    # dynamic program's value was off by up to 2e-4 relative (negative at J = 1.6e-11); in
+    # vertex form it is J to rounding, and J is the sum of the per-waypoint optima (monotone).
+    if compiled:
+        pytest.importorskip("numba", reason="the compiled dynamic program needs numba")
+        from formulations import _monotone_numba
+
+        monkeypatch.setattr(monotone, "_NB", _monotone_numba)
+    monkeypatch.setattr(monotone, "USE_NUMBA", compiled)
+    t = np.arange(1, 61) * 0.1
+    means = np.c_[length / 2 + 8.0 * t, offset * np.sin(7.0 * t)] + OFFSET
+    traj = GaussianTrajectory(means, np.tile(0.01 * np.eye(2), (60, 1, 1)))
+    goal = GoalPath(np.array([[0.0, 0.0], [length, 0.0], [length, length]]) + OFFSET)
+    sol, problem = solve(Scene(traj, goal, means[0] - [0.8, 0.0]), anchored=True)
+    exact = float(problem.stitched.objective.sum())
+    assert np.all(np.diff(problem.stitched.arcs) > 0)  # the exact optimum is in order
+    assert sol.dp_objective == pytest.approx(sol.objective, rel=TOL["dp_exact_rel"])
+    assert sol.objective == pytest.approx(exact, rel=TOL["dp_exact_rel"])
+
+
 @pytest.mark.skipif(
     os.environ.get("US_CORE_DISABLE_NUMBA", "") not in ("", "0"),
     reason="US_CORE_DISABLE_NUMBA turns the compiled path off on purpose",
