@@ -108,12 +108,13 @@ def test_global_from_four_threads_equals_the_serial_solves() -> None:
     problems = _problems("global", 50)
     serial, wrong = _threaded(problems)
     assert wrong == 0
-    # Every certificate proven over all segments; one scene (42) stops at gap 1.3e-8 > rtol,
-    # the bound's rounding allowance (test_global_bnb's rounding-limited certificate, xfail).
+    # Every certificate proven over all segments and closed (scene 42, J = 0.02 beside a 170 m
+    # segment, was stopped at gap 1.3e-8 by the bound's rounding allowance before the DP's
+    # vertex form; test_global_bnb's small-J certificate).
     certs = [r.certificate for r in serial]
     assert all(r.status.has_solution for r in serial), [r.message for r in serial]
     assert all(c is not None and c.proven and c.is_global for c in certs)
-    assert sum(r.status.ok for r in serial) >= 49, [r.message for r in serial if not r.status.ok]
+    assert all(r.status.ok for r in serial), [r.message for r in serial if not r.status.ok]
 
 
 def test_mutable_solver_objects_are_per_thread() -> None:
