@@ -20,7 +20,6 @@ from formulations.monotone import (
     add_vertex,
     anchor_position,
     goal_weights,
-    quadratics,
     vertex_quadratics,
 )
 from formulations.problem import JointProblem
@@ -555,10 +554,10 @@ def node_bound(chain: Chain, yhat: FloatArray, lo: IntArray, hi: IntArray) -> No
         least = float(terms.sum())
         vertex_at = None
     else:
-        _, c1, c2 = quadratics(chain.weights, centres, chain.starts, chain.vectors)
+        _, _, u = vertex_quadratics(chain.weights, centres, chain.starts, chain.vectors)
         ks = np.arange(chain.num_segments)
         allowed = (ks[None, :] >= lo[:, None]) & (ks[None, :] <= hi[:, None])
-        tau_all = _clamped_vertex(c1, c2, np.zeros_like(c1), np.ones_like(c1))
+        tau_all = np.clip(u, 0.0, 1.0)  # u = 0 where h is 0 (λ_t = 0)
         # The value as the quadratic form of the residual (no cancellation of c0 against c1).
         rx = chain.starts[None, :, 0] + tau_all * chain.vectors[None, :, 0] - centres[:, :1]
         ry = chain.starts[None, :, 1] + tau_all * chain.vectors[None, :, 1] - centres[:, 1:]

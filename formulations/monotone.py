@@ -179,31 +179,13 @@ def goal_weights(lambdas: FloatArray, covariances: FloatArray) -> FloatArray:
     return np.stack((scale * m11, -scale * m01, scale * m00), axis=1)
 
 
-def quadratics(
-    weights: FloatArray, centres: FloatArray, starts: FloatArray, vectors: FloatArray
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """c0, c1, c2 (H, K) of (a_k + τd_k − c_t)ᵀW_t(a_k + τd_k − c_t), W_t as rows of ``weights``.
-
-    ``weights`` (H, 3) holds (w00, w01, w11) per waypoint (:func:`goal_weights`), ``starts``
-    and ``vectors`` (K, 2) the segments' a_k and d_k in the frame of the centres c_t (H, 2).
-    """
-    w00, w01, w11 = (weights[:, i : i + 1] for i in range(3))
-    dx, dy = vectors.T  # (K,)
-    ex = starts[:, 0] - centres[:, :1]  # (H, K)
-    ey = starts[:, 1] - centres[:, 1:]
-    wdx = w00 * dx + w01 * dy
-    wdy = w01 * dx + w11 * dy
-    c2 = dx * wdx + dy * wdy
-    c1 = 2.0 * (ex * wdx + ey * wdy)
-    c0 = w00 * ex * ex + 2.0 * w01 * ex * ey + w11 * ey * ey
-    return c0, c1, c2
-
-
 def vertex_quadratics(
     weights: FloatArray, centres: FloatArray, starts: FloatArray, vectors: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """The quadratics of :func:`quadratics` in vertex form: r, q, u (H, K), h = r + q·(τ − u)².
+    """The quadratics (a_k + τd_k − c_t)ᵀW_t(a_k + τd_k − c_t) as r + q·(τ − u)²: r, q, u (H, K).
 
+    ``weights`` (H, 3) holds (w00, w01, w11) per waypoint (:func:`goal_weights`), ``starts``
+    and ``vectors`` (K, 2) the segments' a_k and d_k in the frame of the centres c_t (H, 2).
     q = dᵀW_td is the curvature, u = −dᵀW_t(a_k − c_t)/q the vertex (in τ, on the segment's
     line, possibly outside [0, 1]) and r = ρᵀW_tρ with ρ = a_k + u·d_k − c_t the value there,
     computed as the quadratic form of the residual ρ. Unlike c0 = (a_k − c_t)ᵀW_t(a_k − c_t),
