@@ -40,9 +40,11 @@ IntArray = NDArray[np.int64]
 
 #: Rounding allowance of a bound per waypoint: L is lowered by (ROUNDING·H + 16ε) times the sum
 #: of the magnitudes of the terms it adds, plus 8ε times each term's sensitivity to the rounding
-#: of its coordinates (:func:`node_bound`). Summing n terms in float64 errs by at most (n − 1)ε
-#: times the sum of their magnitudes (ε = 2⁻⁵² ≈ 2.2e-16); the dynamic program's coefficients
-#: are sums over at most H stages, evaluated once.
+#: of its coordinates (:func:`_allowance`). Summing n terms in float64 errs by at most (n − 1)ε
+#: times the sum of their magnitudes (ε = 2⁻⁵² ≈ 2.2e-16); the dynamic program adds the terms in
+#: vertex form over at most H stages, every number it adds ≥ 0 and of the terms' size, plus its
+#: vertices' rounding times the terms' slopes. (Summed as c0 + c1·τ + c2·τ², its coefficients
+#: were of the size of ‖a_k − c_t‖², up to 10⁴·J beside a long segment, and so was the allowance.)
 ROUNDING = float(np.finfo(float).eps)
 _BAND = 4  # bandwidth of J's Hessian in y (order y_1x, y_1y, y_2x, …)
 
@@ -489,7 +491,9 @@ def _allowance(
     monotone progress the dynamic program adds the terms in vertex form over up to H stages:
     every number it adds is ≥ 0 and of the size of the terms (so their sum covers it), and its
     vertices u round by ε(|u| + 1) per stage, and by 4ε|a − c|·|Wd|/q where they are computed,
-    each moving a term by its slope 2q|τ − u| times that.
+    each moving a term by its slope 2q|τ − u| times that. The magnitudes are taken at the
+    minimiser found (the exact minimiser's terms sum to no more, up to this allowance): a stated
+    error model of float64 arithmetic, not an interval proof.
     """
     eps = float(np.finfo(float).eps)
     h = chain.horizon
