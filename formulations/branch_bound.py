@@ -66,7 +66,8 @@ numpy versions stay the reference).
 
 Proven gap: with L the least bound of the leaves (open or pruned; an empty node has none),
 ``gap = (J − L) / J`` for the returned J (0 for J = L = 0). It is a gap over the candidate set
-the root allows: all segments, or a window around a given assignment.
+the root allows: all segments, or a window around a given assignment. The search closes when
+J − L ≤ max(rtol·J, :data:`ATOL`), the absolute part for a J ≈ 0 whose relative gap is noise.
 
 Examples
 --------
@@ -103,6 +104,7 @@ from formulations.bb_bound import (
 from formulations.bb_local import Local, local_search, solve_assignment
 
 __all__ = [
+    "ATOL",
     "ROUNDING",
     "Chain",
     "Local",
@@ -118,6 +120,11 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
+
+#: Absolute closing tolerance on J: a node is pruned, and a certificate closes, when the bound is
+#: within max(rtol·J, ATOL) of J. J is a sum of squared Mahalanobis distances (1 = one σ), so
+#: 1e-12 is far below any difference that matters, and above the rounding of a J ≈ 0.
+ATOL = 1e-12
 
 
 @dataclass(frozen=True, eq=False)
@@ -183,7 +190,7 @@ def branch_and_bound(
     *,
     root: tuple[IntArray, IntArray] | None = None,
     rtol: float = 1e-8,
-    atol: float = 1e-12,
+    atol: float = ATOL,
     node_limit: int = 20000,
     time_limit: float = 60.0,
     ascent: int = 0,

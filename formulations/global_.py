@@ -5,7 +5,8 @@ The result is the best J found, never above the heuristic's, with a :class:`Cert
 gap ``(J − lower_bound) / J``, the nodes and the time. ``window=None`` (the default) certifies
 over every segment of every waypoint ("all segments", the only certificate called global);
 ``window=k`` over the k segments either side of the heuristic's assignment ("window ±k").
-The status is ``OPTIMAL`` when the certificate is proven and its gap is at most ``rtol``;
+The status is ``OPTIMAL`` when the certificate is proven and its gap is at most ``rtol`` (or,
+by branch and bound, J − lower_bound at most :data:`formulations.branch_bound.ATOL`, for J ≈ 0);
 ``TIME_LIMIT`` or ``MAX_ITERATIONS`` (a node limit) when the search stopped first (the arrays
 are then the best feasible point found and the certificate the bound proven so far);
 ``OPTIMAL_INACCURATE`` when a claimed bound failed its check (above a feasible J: it proves
@@ -300,6 +301,9 @@ def _solve_bnb(
         status, note = Status.OPTIMAL_INACCURATE, cert.message
     elif cert.closes(options["rtol"]):
         status, note = Status.OPTIMAL, "certified"
+    elif cert.closes(options["rtol"], bb.ATOL):
+        diff = cert.objective - cert.lower_bound
+        status, note = Status.OPTIMAL, f"certified to J − L = {diff:.2g} ≤ {bb.ATOL:g} absolute"
     elif out.stop == "time limit":
         status, note = Status.TIME_LIMIT, "stopped at the time limit"
     elif out.stop == "node limit":

@@ -204,9 +204,13 @@ class Certificate:
         """A proven certificate over every assignment (CONTRACT §3's "global")."""
         return self.proven and self.candidate_set == GLOBAL
 
-    def closes(self, rtol: float) -> bool:
-        """Proven with a gap of at most ``rtol``: the result is optimal over the candidate set."""
-        return self.proven and self.gap <= rtol
+    def closes(self, rtol: float, atol: float = 0.0) -> bool:
+        """Proven with a gap of at most ``rtol``, or J − L at most ``atol``: optimal over the set.
+
+        ``atol`` is for J ≈ 0 (a trajectory on its lane, J ~ 1e-13), where a relative gap of
+        rounding noise is meaningless: J − L of 1e-19 proves the optimum all the same.
+        """
+        return self.proven and (self.gap <= rtol or self.objective - self.lower_bound <= atol)
 
 
 def check_certificate(

@@ -14,10 +14,10 @@ from pathlib import Path
 import numpy as np
 
 import us_core
-from compare.loaders import load_av2
+from compare.loaders import load_av2, load_interaction
 from compare.methods import METHODS
 from compare.predictors import attach
-from formulations import Status, global_
+from formulations import Status, branch_bound, global_
 from formulations import options as opt
 from formulations.monotone import solve_monotone
 from formulations.problem import prepare
@@ -58,3 +58,21 @@ def test_the_dp_certifies_every_real_window(shared_data: Path) -> None:
         hard["behind"] += int((np.diff(exact.arcs) < 0.0).any())
     # The hard cases are among them (measured on the 68 windows: 1 fold, 8 stopped, 15 behind).
     assert all(n >= 1 for n in hard.values()), hard
+
+
+def test_interactions_straight_lane_windows_are_certified(shared_data: Path) -> None:
+    # The test scenario drives exactly along a straight lane of three segments: J ~ 5e-13,
+    # rounding noise, whose relative gap (7e-7) says nothing; J − L = 4e-19 closes it (ATOL).
+    # Summed as c0 + c1·τ + c2·τ² the bound was −2e-10 (relative gap 300).
+    scenarios, _ = load_interaction(shared_data / "interaction_format")
+    scenarios, _ = attach(scenarios, "kinematic")
+    assert len(scenarios) >= 2
+    for sc in scenarios:
+        st = METHODS["us_exact"].prepare(sc)
+        assert st.trajectory is not None
+        p = prepare(st.trajectory, st.goal, shape=st.shape, params=st.params, anchor=st.position)
+        res = global_.solve(replace(p, monotone=True), opt.parse("global", {}, global_.OPTIONS))
+        cert = res.certificate
+        assert res.status is Status.OPTIMAL, (sc.key, res.message)
+        assert cert is not None and cert.is_global and cert.method == "monotone dp"
+        assert res.objective - cert.lower_bound <= branch_bound.ATOL, sc.key

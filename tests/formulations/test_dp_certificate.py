@@ -17,10 +17,11 @@ import pytest
 
 import us_core
 from benchmarks.scenes import turn_scene
-from formulations import Status, bb_bound, global_, monotone
+from formulations import Status, bb_bound, branch_bound, global_, monotone
 from formulations import options as opt
 from formulations.monotone import solve_monotone
 from formulations.problem import JointProblem, prepare
+from formulations.result import GLOBAL, check_certificate
 from tests.tolerances import TOL
 from us_core import GaussianTrajectory, GoalPath
 from us_core.geometry import point_at, project
@@ -147,3 +148,30 @@ def test_the_dp_certifies_the_hard_cases(
     bound = bb_bound.node_bound(chain, dp.prefix - p.origin, *chain.root())
     assert bound.value == pytest.approx(dp.objective, rel=TOL["dp_gap_rel"])
     assert bound.value <= dp.objective
+
+
+def test_a_j_of_rounding_noise_closes_by_the_absolute_tolerance() -> None:
+    # A trajectory exactly on a straight lane (as INTERACTION's test scenario): J is rounding
+    # noise (~1e-26) and so is its relative gap, but J − L is far below ATOL: OPTIMAL, and the
+    # message says by which rule.
+    goal = GoalPath(np.array([[0.0, 0.0], [200.0, 0.0], [200.0, 200.0]]) + [3e3, -2e3])
+    t = np.arange(1, 61) * 0.1
+    means = np.c_[100.0 + 8.0 * t, np.zeros(60)] + [3e3, -2e3]
+    traj = GaussianTrajectory(means, np.tile(0.01 * np.eye(2), (60, 1, 1)))
+    p = _problem(traj, goal, means[0] - [0.8, 0.0])
+    res = global_.solve(p, opt.parse("global", {}, global_.OPTIONS))
+    cert = res.certificate
+    assert res.status is Status.OPTIMAL, res.message
+    assert cert is not None and cert.proven and cert.is_global
+    assert 0.0 <= res.objective <= 1e-20 and res.objective - cert.lower_bound <= branch_bound.ATOL
+    assert cert.gap <= TOL["dp_gap_rel"] or "absolute" in res.message
+    # The rule itself: a relative gap above rtol closes only where J − L is within atol.
+    noisy = check_certificate(
+        -4e-25, 5e-26, candidate_set=GLOBAL, nodes=1, time=0.0, method="monotone dp", tolerance=1e-9
+    )
+    assert noisy.proven and noisy.gap > 1.0
+    assert not noisy.closes(1e-8) and noisy.closes(1e-8, branch_bound.ATOL)
+    far = check_certificate(
+        0.5, 1.0, candidate_set=GLOBAL, nodes=1, time=0.0, method="monotone dp", tolerance=1e-9
+    )
+    assert not far.closes(1e-8, branch_bound.ATOL)
