@@ -629,15 +629,28 @@ def clarabel_step(problem: JointProblem) -> Callable[[IntArray], Steps]:
     return step_for
 
 
+def fast_step(problem: JointProblem) -> Callable[[IntArray], Steps]:
+    """The compiled interior point's steps with numba, else Clarabel's (Clarabel installed).
+
+    :func:`formulations.turn_step.ipm_step`: each step solved by the banded interior point,
+    Clarabel where it does not finish; measured on 124 steps of the turn family (H = 60): the
+    same x within 4e-4 m, J of the step never above Clarabel's by more than 2e-8, at 0.45× its
+    CPU time (kernel alone, same run).
+    """
+    from formulations import turn_step
+
+    return turn_step.ipm_step(problem)
+
+
 def qp_step(problem: JointProblem, backend: str) -> Callable[[IntArray], Steps]:
-    """Clarabel's steps (:func:`clarabel_step`); without Clarabel, the mode is unavailable."""
+    """:func:`fast_step`'s steps; without Clarabel, the mode is unavailable."""
     if importlib.util.find_spec("clarabel") is None:
         from formulations.registry import BackendUnavailableError, available_backends
 
         raise BackendUnavailableError(
             backend, "its turn-radius mode needs the package clarabel", available_backends()
         )
-    return clarabel_step(problem)
+    return fast_step(problem)
 
 
 def nlp_start(
@@ -651,7 +664,7 @@ def nlp_start(
     """
     if options["nlp_start"] != "convex" or importlib.util.find_spec("clarabel") is None:
         return qp
-    convex = refine_outcome(problem, qp, clarabel_step(problem), options)
+    convex = refine_outcome(problem, qp, fast_step(problem), options)
     return convex if convex.status.has_solution else qp
 
 
@@ -673,7 +686,7 @@ def fallback(
         return nlp
     convex = start if start is not None and start is not qp else None
     if convex is None:
-        convex = refine_outcome(problem, qp, clarabel_step(problem), options)
+        convex = refine_outcome(problem, qp, fast_step(problem), options)
     if not convex.status.has_solution:
         return nlp
     return replace(

@@ -1,0 +1,123 @@
+"""The step QP of the convex turn-radius mode by the compiled banded interior point.
+
+:func:`ipm_step` gives the step solvers of :mod:`formulations.turn_convex` that solve each step
+with :mod:`formulations._turn_ipm_numba` (the ``fast`` extra): the step's P and rows put in the
+per-waypoint order (y_tx, y_ty, τ_t), where P + AᵀWA is banded. A step it does not solve to
+its tolerance (rounding, an infeasible step) is solved again by Clarabel, which also says
+whether it is infeasible; without numba the steps are Clarabel's alone.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from formulations import caching, turn_convex
+from formulations.problem import JointProblem
+from formulations.result import Status
+
+__all__ = ["IPM_TOL", "interleave", "ipm_step", "kernel", "solve_interleaved"]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+#: Relative tolerance of the interior point on the primal and dual residuals and the gap
+#: (Clarabel's, as the convex mode sets it).
+IPM_TOL = 1e-7
+_MAX_ITER = 60
+
+
+def kernel() -> ModuleType | None:
+    """The compiled kernel, or None without numba (or with ``US_CORE_DISABLE_NUMBA=1``)."""
+    return caching.compiled("_turn_ipm_numba")
+
+
+def interleave(h: int) -> IntArray:
+    """New index of each variable of x = (y_1x, y_1y, ..., y_Hy, τ_1..τ_H): (y_tx, y_ty, τ_t)."""
+    y = (3 * np.arange(h)[:, None] + np.arange(2)).ravel()
+    return np.concatenate((y, 3 * np.arange(h) + 2))
+
+
+def _bandwidth(a: sp.csr_matrix) -> int:
+    """The largest column span of a row of a CSR matrix with sorted indices."""
+    starts, ends = a.indptr[:-1], a.indptr[1:]
+    full = ends > starts
+    if not full.any():
+        return 0
+    return int((a.indices[ends[full] - 1] - a.indices[starts[full]]).max())
+
+
+def solve_interleaved(
+    p_full: sp.csr_matrix, q: FloatArray, a: sp.csr_matrix, b: FloatArray, p_band: int
+) -> tuple[int, FloatArray, int]:
+    """min ½xᵀPx + qᵀx, A·x ≤ b, all in the interleaved order: (code, x, iterations).
+
+    ``p_full`` is P with both triangles (CSR), ``p_band`` its half bandwidth; the code is the
+    kernel's (``OK``, ``CAP`` or ``FAILED``). Needs numba (:func:`kernel` not None).
+    """
+    nb = kernel()
+    assert nb is not None
+    bw = max(p_band, _bandwidth(a))
+    code, x, its = nb.solve_step(
+        p_full.indptr, p_full.indices, p_full.data, q, a.indptr, a.indices, a.data, b, bw,
+        IPM_TOL, _MAX_ITER,
+    )  # fmt: skip
+    return int(code), x, int(its)
+
+
+def ipm_step(problem: JointProblem) -> Callable[[IntArray], turn_convex.Steps]:
+    """Step solvers into the compiled interior point, with Clarabel where it does not finish.
+
+    Without numba: :func:`formulations.turn_convex.clarabel_step`.
+    """
+    nb = kernel()
+    clarabel_for = turn_convex.clarabel_step(problem)
+    if nb is None:
+        return clarabel_for
+    h = problem.horizon
+    new = interleave(h)
+
+    def step_for(segments: IntArray) -> turn_convex.Steps:
+        qp, full, a_tau, l_tau, u_tau = turn_convex._step_data(problem, segments)
+        rows, cols, vals, upper, lower, m_fixed = turn_convex._one_sided(a_tau, l_tau, u_tau, h)
+        f = full.tocoo()
+        p_full = sp.csr_matrix((f.data, (new[f.row], new[f.col])), shape=f.shape)
+        p_full.sort_indices()
+        p_band = int(np.abs(new[f.row] - new[f.col]).max()) if f.nnz else 0
+        fixed_cols = new[cols]
+        fallback: list[turn_convex.Steps] = []
+
+        def step(
+            x_ref: FloatArray, lin: turn_convex.Linearisation, trust: float
+        ) -> tuple[Status, Any, int]:
+            g = lin.g.tocoo()
+            at = a_tau @ x_ref
+            a = sp.csr_matrix(
+                (
+                    np.concatenate((vals, g.data)),
+                    (np.concatenate((rows, m_fixed + g.row)), np.concatenate((fixed_cols, new[g.col]))),
+                ),
+                shape=(m_fixed + g.shape[0], 3 * h),
+            )
+            a.sort_indices()
+            b = np.concatenate(
+                ((u_tau - at)[upper], (at - l_tau)[lower], np.full(4 * h, trust), lin.rhs)
+            )
+            q = np.empty(3 * h)
+            q[new] = full @ x_ref + qp.q
+            code, x, its = solve_interleaved(p_full, q, a, b, p_band)
+            if code == nb.OK:
+                return Status.OPTIMAL, x_ref + x[new], its
+            if not fallback:
+                fallback.append(clarabel_for(segments))
+            st, xc, more = fallback[0].step(x_ref, lin, trust)
+            return st, xc, its + more
+
+        return turn_convex.Steps(step)
+
+    return step_for
