@@ -70,6 +70,10 @@ _TRUST_MIN = 1e-4
 _SHRINK = 0.3
 _GROW = 2.0
 _TRUST_MAX = 20.0
+# An accepted step that kept at least this share of the model's decrease of J (after its
+# corrections) grows the region when it reached it; under the second share it shrinks it.
+_GOOD = 0.5
+_POOR = 0.1
 # Correction steps tried on a candidate over the limit before it is walked back.
 _CORRECTIONS = 2
 # ... within this share of the trust region.
@@ -406,9 +410,12 @@ def scp(
             st, x, more = steps.step(x_ref, lin, trust)
             iterations += more
         good = False
+        model = math.inf  # the model's J at its step (J is exact in the step QP)
         if st.has_solution and x is not None and np.isfinite(x).all():
             y_new = x[: 2 * h].reshape(h, 2)
             tau_new = in_bounds(x[2 * h :])
+            reach = float(np.abs(y_new - y).max())  # how far the model's step went
+            model = objective(y_new, tau_new)
             fixed = False
             for _ in range(_CORRECTIONS):
                 if passes(problem, y_new)[0]:
@@ -438,6 +445,11 @@ def scp(
             if outside:  # not yet within the plug-ins: a larger region may reach them
                 trust = min(_GROW * trust, _TRUST_MAX)
                 continue
+            if cost == 0.0 and j - model <= options["scp_tol"] * max(1.0, abs(j)):
+                # The model's best is no lower than J: the iterate is stationary (it may sit
+                # over the rows' margin, within the check's, and no step can lower J there).
+                status, why = Status.OPTIMAL, "stationary"
+                break
             trust *= _SHRINK
             if trust < _TRUST_MIN:
                 status, why = Status.OPTIMAL_INACCURATE, "trust region under 0.1 mm"
@@ -446,11 +458,21 @@ def scp(
         accepted += 1
         corrected += fixed
         assert y_new is not None
-        moved = 0.0 if fixed else float(np.abs(y_new - y).max())
         drop = math.inf if outside else j - j_new
+        # The model's decrease of J (plug-in costs aside: the drop alone decides with them).
+        predicted = j - cost - model if cost == cost_new == 0.0 else drop
+        # The share of the model's decrease that the accepted (corrected) step kept.
+        kept = drop / predicted if predicted > 0.0 else 1.0
         y, tau, j, cost, off = y_new, tau_new, j_new, cost_new, violation
         outside = off > FEASIBILITY_TOL
-        if drop <= options["scp_tol"] * max(1.0, abs(j)):
+        # The region limited a step the model predicted well: grow it (before a hand-back, so
+        # that the next assignment starts with it); a poor prediction shrinks it.
+        if reach >= 0.5 * trust and kept >= _GOOD:
+            trust = min(_GROW * trust, _TRUST_MAX)
+        elif kept < _POOR:
+            trust = max(_SHRINK * trust, _TRUST_MIN)
+        if predicted <= options["scp_tol"] * max(1.0, abs(j)):
+            # The model (J exact, the rows linearised) sees no more decrease than that.
             status, why = Status.OPTIMAL, "stationary"
             break
         if hand_back and not np.array_equal(
@@ -459,8 +481,6 @@ def scp(
             # The goal points want other segments: the reassignment loop moves them first.
             status, why = Status.OPTIMAL, "assignment changes"
             break
-        if moved >= 0.5 * trust:
-            trust = min(_GROW * trust, _TRUST_MAX)
     message = (
         ""
         if status is Status.OPTIMAL
@@ -482,6 +502,7 @@ def scp(
             "scp_rejected": rejected,
             "scp_corrected": corrected,
             "scp_trust": trust,
+            "scp_stop": why,
             "plugin_cost": cost,
         },
         reported=j - cost,
@@ -515,12 +536,18 @@ def refine_outcome(
     """
     if not outcome.status.has_solution or passes(problem, outcome.prefix)[0]:
         return outcome
-    loop = _loop(problem, start_from(problem, outcome.prefix), step_for, options)
+    starts = [start_from(problem, outcome.prefix)]
+    other = feasible_start(problem, outcome.prefix)
+    if not np.array_equal(other, starts[0]):
+        starts.append(other)
+    loops = [_loop(problem, y, step_for, options) for y in starts]
+    done = [lp for lp in loops if lp.status.has_solution] or loops
+    loop = min(done, key=lambda lp: lp.objective)
     return replace(
         loop,
-        rounds=outcome.rounds + loop.rounds,
-        solver_iterations=outcome.solver_iterations + loop.solver_iterations,
-        solve_time=outcome.solve_time + loop.solve_time,
+        rounds=outcome.rounds + sum(lp.rounds for lp in loops),
+        solver_iterations=outcome.solver_iterations + sum(lp.solver_iterations for lp in loops),
+        solve_time=outcome.solve_time + sum(lp.solve_time for lp in loops),
         message=f"QP: {outcome.message}; convex turn radius: {loop.message}",
     )
 
