@@ -21,7 +21,7 @@ OK, CAP, FAILED = 0, 1, 2
 _STEP_TO_BOUNDARY = 0.99
 _REGULARISATION = 1e-12
 # A factorisation lost to rounding ends the solve as solved within this multiple of tol.
-_NEAR = 10.0
+_NEAR = 100.0
 # ... or when the residuals grow this much over the best iterate's, which is returned.
 _STALL = 100.0
 # The largest diagonal shift (relative) tried before the solve gives up.
@@ -105,13 +105,48 @@ def _longest(v: Any, dv: Any) -> float:  # the largest α with v + α·dv ≥ 0 
 
 
 @numba.njit(cache=True, nogil=True)
+def _normal(pp, pi, pd, ap, ai, ad, w, bw):  # noqa: D103
+    # P + Aᵀ·diag(w)·A in lower band storage (and a tiny diagonal).
+    n, m = pp.shape[0] - 1, ap.shape[0] - 1
+    mb = np.zeros((bw + 1, n))
+    for r in range(n):
+        mb[0, r] += _REGULARISATION
+        for p in range(pp[r], pp[r + 1]):
+            c = pi[p]
+            if c <= r:
+                mb[r - c, c] += pd[p]
+    for r in range(m):
+        for p in range(ap[r], ap[r + 1]):
+            cp, vp = ai[p], ad[p] * w[r]
+            for k in range(ap[r], ap[r + 1]):
+                ck = ai[k]
+                if ck <= cp:
+                    mb[cp - ck, ck] += vp * ad[k]
+    return mb
+
+
+@numba.njit(cache=True, nogil=True)
 def solve_step(pp, pi, pd, q, ap, ai, ad, b, bw, tol, max_iter):  # noqa: D103
     # P (CSR, full symmetric), A (CSR), both in the per-waypoint order; bw: the half bandwidth
     # of P + AᵀA. Returns (code, x, iterations).
     n, m = q.shape[0], b.shape[0]
+    # The start of CVXOPT's coneqp: x minimises ½xᵀPx + qᵀx + ½‖Ax − b‖², s = b − Ax and
+    # z = Ax − b, each shifted inside its cone when it is not.
     x = np.zeros(n)
-    s = np.maximum(b, 0.0) + 1.0
+    s = np.ones(m)
     z = np.ones(m)
+    lb = _normal(pp, pi, pd, ap, ai, ad, np.ones(m), bw)
+    if _factor(lb, bw):
+        x = _solve(lb, bw, _rmatvec(ap, ai, ad, b, n) - q)
+        z = _matvec(ap, ai, ad, x, m) - b
+        s = -z
+        if m:
+            low = s.min()
+            if low <= 0.0:
+                s += 1.0 - low
+            low = z.min()
+            if low <= 0.0:
+                z += 1.0 - low
     scale_b = 1.0 + np.abs(b).max() if m else 1.0
     scale_q = 1.0 + np.abs(q).max()
     best, best_x = math.inf, x.copy()
@@ -131,21 +166,7 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, bw, tol, max_iter):  # noqa: D103
             best, best_x = worst, x.copy()
         elif worst > _STALL * best and best <= _NEAR * tol:
             break  # rounding: the dual residual grows again
-        w = z / s
-        mb = np.zeros((bw + 1, n))
-        for r in range(n):
-            mb[0, r] += _REGULARISATION
-            for p in range(pp[r], pp[r + 1]):
-                c = pi[p]
-                if c <= r:
-                    mb[r - c, c] += pd[p]
-        for r in range(m):
-            for p in range(ap[r], ap[r + 1]):
-                cp, vp = ai[p], ad[p] * w[r]
-                for k in range(ap[r], ap[r + 1]):
-                    ck = ai[k]
-                    if ck <= cp:
-                        mb[cp - ck, ck] += vp * ad[k]
+        mb = _normal(pp, pi, pd, ap, ai, ad, z / s, bw)
         # A factorisation lost to rounding (large z/s on nearly dependent rows) is tried again
         # with a larger diagonal, relative to the largest: the direction stays a descent one.
         big = mb[0].max()

@@ -74,6 +74,9 @@ _TRUST_MAX = 20.0
 # corrections) grows the region when it reached it; under the second share it shrinks it.
 _GOOD = 0.5
 _POOR = 0.1
+# A first start whose J is within this share of the R-free J (a lower bound, up to the
+# reassignment) is kept without trying the second start.
+_CLOSE = 5e-3
 # Correction steps tried on a candidate over the limit before it is walked back.
 _CORRECTIONS = 2
 # ... within this share of the trust region.
@@ -536,13 +539,12 @@ def refine_outcome(
     """
     if not outcome.status.has_solution or passes(problem, outcome.prefix)[0]:
         return outcome
-    starts = [start_from(problem, outcome.prefix)]
-    other = feasible_start(problem, outcome.prefix)
-    if not np.array_equal(other, starts[0]):
-        starts.append(other)
-    loops = [_loop(problem, y, step_for, options) for y in starts]
+    loops = [_loop(problem, start_from(problem, outcome.prefix), step_for, options)]
+    bound = _total(outcome)  # J without the radius: a lower bound, up to the reassignment
+    if not loops[0].status.has_solution or _total(loops[0]) > bound + _CLOSE * abs(bound):
+        loops.append(_loop(problem, feasible_start(problem, outcome.prefix), step_for, options))
     done = [lp for lp in loops if lp.status.has_solution] or loops
-    loop = min(done, key=lambda lp: lp.objective)
+    loop = min(done, key=_total)
     return replace(
         loop,
         rounds=outcome.rounds + sum(lp.rounds for lp in loops),
@@ -550,6 +552,11 @@ def refine_outcome(
         solve_time=outcome.solve_time + sum(lp.solve_time for lp in loops),
         message=f"QP: {outcome.message}; convex turn radius: {loop.message}",
     )
+
+
+def _total(outcome: reassign.LoopOutcome) -> float:
+    """J plus plug-in costs of a loop's outcome (∞ without an accepted round)."""
+    return outcome.history[-1] if outcome.history else math.inf
 
 
 def _loop(

@@ -14,7 +14,6 @@ from types import ModuleType
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from formulations import caching, turn_convex
@@ -43,30 +42,33 @@ def interleave(h: int) -> IntArray:
     return np.concatenate((y, 3 * np.arange(h) + 2))
 
 
-def _bandwidth(a: sp.csr_matrix) -> int:
-    """The largest column span of a row of a CSR matrix with sorted indices."""
-    starts, ends = a.indptr[:-1], a.indptr[1:]
-    full = ends > starts
-    if not full.any():
-        return 0
-    return int((a.indices[ends[full] - 1] - a.indices[starts[full]]).max())
+def _csr(rows: IntArray, cols: IntArray, vals: FloatArray, m: int) -> tuple[Any, ...]:
+    """CSR arrays (indptr, indices, data) of m rows' triplets, and the largest row span."""
+    order = np.argsort(rows, kind="stable")
+    rows, cols, vals = rows[order], cols[order].astype(np.int64), vals[order]
+    indptr = np.zeros(m + 1, dtype=np.int64)
+    np.cumsum(np.bincount(rows, minlength=m), out=indptr[1:])
+    full = np.flatnonzero(indptr[1:] > indptr[:-1])
+    span = 0
+    if full.size:
+        starts = indptr[full]
+        span = int((np.maximum.reduceat(cols, starts) - np.minimum.reduceat(cols, starts)).max())
+    return indptr, cols, vals, span
 
 
 def solve_interleaved(
-    p_full: sp.csr_matrix, q: FloatArray, a: sp.csr_matrix, b: FloatArray, p_band: int
+    p: tuple[Any, ...], q: FloatArray, a: tuple[Any, ...], b: FloatArray
 ) -> tuple[int, FloatArray, int]:
-    """min ½xᵀPx + qᵀx, A·x ≤ b, all in the interleaved order: (code, x, iterations).
+    """Min ½xᵀPx + qᵀx subject to A·x ≤ b, in the interleaved order: (code, x, iterations).
 
-    ``p_full`` is P with both triangles (CSR), ``p_band`` its half bandwidth; the code is the
-    kernel's (``OK``, ``CAP`` or ``FAILED``). Needs numba (:func:`kernel` not None).
+    ``p`` and ``a`` are :func:`_csr`'s (P with both triangles); the code is the kernel's
+    (``OK``, ``CAP`` or ``FAILED``). Needs numba (:func:`kernel` not None).
     """
     nb = kernel()
     assert nb is not None
-    bw = max(p_band, _bandwidth(a))
     code, x, its = nb.solve_step(
-        p_full.indptr, p_full.indices, p_full.data, q, a.indptr, a.indices, a.data, b, bw,
-        IPM_TOL, _MAX_ITER,
-    )  # fmt: skip
+        p[0], p[1], p[2], q, a[0], a[1], a[2], b, max(p[3], a[3]), IPM_TOL, _MAX_ITER
+    )
     return int(code), x, int(its)
 
 
@@ -86,9 +88,7 @@ def ipm_step(problem: JointProblem) -> Callable[[IntArray], turn_convex.Steps]:
         qp, full, a_tau, l_tau, u_tau = turn_convex._step_data(problem, segments)
         rows, cols, vals, upper, lower, m_fixed = turn_convex._one_sided(a_tau, l_tau, u_tau, h)
         f = full.tocoo()
-        p_full = sp.csr_matrix((f.data, (new[f.row], new[f.col])), shape=f.shape)
-        p_full.sort_indices()
-        p_band = int(np.abs(new[f.row] - new[f.col]).max()) if f.nnz else 0
+        p = _csr(new[f.row], new[f.col], f.data, 3 * h)
         fixed_cols = new[cols]
         fallback: list[turn_convex.Steps] = []
 
@@ -97,20 +97,18 @@ def ipm_step(problem: JointProblem) -> Callable[[IntArray], turn_convex.Steps]:
         ) -> tuple[Status, Any, int]:
             g = lin.g.tocoo()
             at = a_tau @ x_ref
-            a = sp.csr_matrix(
-                (
-                    np.concatenate((vals, g.data)),
-                    (np.concatenate((rows, m_fixed + g.row)), np.concatenate((fixed_cols, new[g.col]))),
-                ),
-                shape=(m_fixed + g.shape[0], 3 * h),
+            a = _csr(
+                np.concatenate((rows, m_fixed + g.row)),
+                np.concatenate((fixed_cols, new[g.col])),
+                np.concatenate((vals, g.data)),
+                m_fixed + g.shape[0],
             )
-            a.sort_indices()
             b = np.concatenate(
                 ((u_tau - at)[upper], (at - l_tau)[lower], np.full(4 * h, trust), lin.rhs)
             )
             q = np.empty(3 * h)
             q[new] = full @ x_ref + qp.q
-            code, x, its = solve_interleaved(p_full, q, a, b, p_band)
+            code, x, its = solve_interleaved(p, q, a, b)
             if code == nb.OK:
                 return Status.OPTIMAL, x_ref + x[new], its
             if not fallback:
