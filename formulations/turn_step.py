@@ -72,10 +72,13 @@ def solve_interleaved(
     return int(code), x, int(its)
 
 
-def ipm_step(problem: JointProblem) -> Callable[[IntArray], turn_convex.Steps]:
+def ipm_step(
+    problem: JointProblem, fallback: bool = True
+) -> Callable[[IntArray], turn_convex.Steps]:
     """Step solvers into the compiled interior point, with Clarabel where it does not finish.
 
-    Without numba: :func:`formulations.turn_convex.clarabel_step`.
+    Without numba: :func:`formulations.turn_convex.clarabel_step`. With ``fallback=False`` a
+    step the kernel does not finish is ``SOLVER_ERROR`` (x None) instead of Clarabel's.
     """
     nb = kernel()
     clarabel_for = turn_convex.clarabel_step(problem)
@@ -90,7 +93,7 @@ def ipm_step(problem: JointProblem) -> Callable[[IntArray], turn_convex.Steps]:
         f = full.tocoo()
         p = _csr(new[f.row], new[f.col], f.data, 3 * h)
         fixed_cols = new[cols]
-        fallback: list[turn_convex.Steps] = []
+        instead: list[turn_convex.Steps] = []  # Clarabel's, made when first needed
 
         def step(
             x_ref: FloatArray, lin: turn_convex.Linearisation, trust: float
@@ -112,8 +115,10 @@ def ipm_step(problem: JointProblem) -> Callable[[IntArray], turn_convex.Steps]:
             if code == nb.OK:
                 return Status.OPTIMAL, x_ref + x[new], its
             if not fallback:
-                fallback.append(clarabel_for(segments))
-            st, xc, more = fallback[0].step(x_ref, lin, trust)
+                return Status.SOLVER_ERROR, None, its
+            if not instead:
+                instead.append(clarabel_for(segments))
+            st, xc, more = instead[0].step(x_ref, lin, trust)
             return st, xc, its + more
 
         return turn_convex.Steps(step)

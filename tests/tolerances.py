@@ -62,6 +62,15 @@ TOL: dict[str, float] = {
     "family_gap_share": 0.97,
     # ... and the median gap (measured 2e-4: the convex rows use R·(1 + 0.2 %)).
     "family_gap_median_rel": 2e-3,
+    # The compiled step of the convex turn-radius mode (tests/formulations/test_turn_step.py)
+    # against Clarabel's on the same step (both stop at 1e-7 relative): its rows met within
+    # this share of their scale, relative ...
+    "turn_step_feas_rel": 1e-6,
+    # ... its J never above Clarabel's by more than this, relative (measured 2.3e-7) ...
+    "turn_step_rel": 1e-6,
+    # ... and the same x [m] (measured 1.3e-3 on these steps: Clarabel stops at 1e-7 on flat
+    # optima, where a small change of J moves x far).
+    "turn_step_x_abs": 2e-3,
     # Plug-in constraints at the returned arrays [m] (solver feasibility tolerance).
     "plugin_abs": 1e-6,
     # The build module's assembled QP against the formula, relative (float64 rounding of the

@@ -1,0 +1,101 @@
+"""The compiled interior point of the convex turn-radius steps (formulations.turn_step).
+
+Checked against Clarabel on random steps of the turn family (H = 30): iterates near the
+R-free start pulled feasible, perturbed, each linearised and solved in a random trust region;
+the kernel alone (no fallback) must solve every one, meet the rows, and agree with Clarabel.
+"""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from benchmarks.scenes import turn_family
+from formulations import turn_convex, turn_step
+from formulations.problem import JointProblem, prepare
+from formulations.result import Status
+from tests.tolerances import TOL
+
+pytest.importorskip("numba", reason="the compiled step kernel needs numba (the fast extra)")
+pytest.importorskip("clarabel", reason="the reference steps are Clarabel's")
+
+H = 30
+RADII = (5.0, 8.0, 12.0)
+
+
+@functools.cache
+def problems() -> tuple[JointProblem, ...]:
+    return tuple(
+        prepare(sc.trajectory, sc.goal, smoothness=1.0, anchor=sc.anchor, turn_radius=RADII[i % 3])
+        for i, sc in enumerate(turn_family(12, horizon=H))
+    )
+
+
+def random_steps(seed: int) -> list[tuple[JointProblem, np.ndarray, np.ndarray, float]]:
+    """(problem, segments, x_ref, trust) of random steps, the linearisation made by the test."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for problem in problems():
+        start = problem.start
+        y = turn_convex.feasible_start(problem, problem.start_prefix)
+        for _ in range(4):
+            moved = y + rng.normal(scale=rng.choice([0.0, 0.05, 0.3]), size=y.shape)
+            tau = np.clip(start.taus + rng.normal(scale=0.05, size=H), 0.0, 1.0)
+            x_ref = np.concatenate((moved.ravel(), tau))
+            out.append((problem, start.segments, x_ref, float(rng.uniform(0.02, 3.0))))
+    return out
+
+
+def step_objective(problem: JointProblem, segments: np.ndarray, x: np.ndarray) -> float:
+    y = x[: 2 * H].reshape(H, 2)
+    return problem.local_objective(y, problem.goal_points_local(segments, x[2 * H :]))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_kernel_solves_random_steps_as_clarabel_does(seed: int) -> None:
+    for problem, segments, x_ref, trust in random_steps(seed):
+        anchored = problem.anchor_local is not None
+        y_ref = x_ref[: 2 * H].reshape(H, 2)
+        chain = y_ref if not anchored else np.vstack((problem.anchor_local, y_ref))
+        # relax: δy = 0 meets every row, so each step is feasible.
+        lin = turn_convex.linearise(chain, anchored, problem.turn_radius, True)
+        st, x, its = turn_step.ipm_step(problem, fallback=False)(segments).step(x_ref, lin, trust)
+        st_c, x_c, _ = turn_convex.clarabel_step(problem)(segments).step(x_ref, lin, trust)
+        assert st is Status.OPTIMAL and st_c is Status.OPTIMAL and its > 0
+        assert x is not None and x_c is not None
+        dy = x[: 2 * H] - x_ref[: 2 * H]
+        scale = 1.0 + np.abs(lin.rhs).max()
+        assert (lin.g @ dy <= lin.rhs + TOL["turn_step_feas_rel"] * scale).all()
+        assert np.abs(dy).max() <= trust * (1.0 + TOL["turn_step_feas_rel"])
+        tau = x[2 * H :]
+        assert (tau >= -TOL["turn_step_feas_rel"]).all() and (tau <= 1.0 + 1e-7).all()
+        j, j_c = step_objective(problem, segments, x), step_objective(problem, segments, x_c)
+        # Never worse than Clarabel's beyond the two solvers' tolerances, and the same x.
+        assert j <= j_c + TOL["turn_step_rel"] * max(1.0, abs(j_c))
+        assert np.abs(x - x_c).max() <= TOL["turn_step_x_abs"]
+
+
+def test_without_the_kernel_the_steps_are_clarabels(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(turn_step, "kernel", lambda: None)
+    problem, segments, x_ref, trust = random_steps(3)[0]
+    chain = np.vstack((problem.anchor_local, x_ref[: 2 * H].reshape(H, 2)))
+    lin = turn_convex.linearise(chain, True, problem.turn_radius, True)
+    st, x, _ = turn_step.ipm_step(problem)(segments).step(x_ref, lin, trust)
+    st_c, x_c, _ = turn_convex.clarabel_step(problem)(segments).step(x_ref, lin, trust)
+    assert st is st_c is Status.OPTIMAL
+    np.testing.assert_array_equal(x, x_c)
+
+
+def test_a_step_the_kernel_gives_up_on_is_clarabels(monkeypatch: pytest.MonkeyPatch) -> None:
+    problem, segments, x_ref, trust = random_steps(4)[1]
+    chain = np.vstack((problem.anchor_local, x_ref[: 2 * H].reshape(H, 2)))
+    lin = turn_convex.linearise(chain, True, problem.turn_radius, True)
+    monkeypatch.setattr(turn_step, "_MAX_ITER", 1)  # the kernel stops after one iteration
+    st, x, _ = turn_step.ipm_step(problem, fallback=False)(segments).step(x_ref, lin, trust)
+    assert st is Status.SOLVER_ERROR and x is None
+    st, x, _ = turn_step.ipm_step(problem)(segments).step(x_ref, lin, trust)
+    st_c, x_c, _ = turn_convex.clarabel_step(problem)(segments).step(x_ref, lin, trust)
+    assert st is st_c is Status.OPTIMAL
+    np.testing.assert_array_equal(x, x_c)
