@@ -2,7 +2,8 @@
 
 Sequential convex steps on linearised headings in a trust region, the assignment fixed, each a
 QP; a step is accepted only when the exact check of :mod:`formulations.turning` passes and J
-does not rise. cvxpy's form of the rows is :mod:`formulations.turn_cvxpy`.
+does not rise. cvxpy's form of the rows is :mod:`formulations.turn_cvxpy`; the compiled
+step solver of ``osqp``'s mode is :mod:`formulations.turn_step`.
 """
 
 from __future__ import annotations
@@ -368,12 +369,17 @@ def scp(
     the linearisation's error, second order in the step) gets up to two correction steps
     linearised at itself, then is walked back by :func:`pursue`. It is accepted only when
     :func:`passes`, its plug-in constraints hold (re-evaluated) and J (plus plug-in costs)
-    does not rise; the trust region then grows, else it shrinks. From a start over a plug-in
-    constraint (the turn-radius start is not built for them) a step is accepted when it comes
-    closer to them, whatever its J, until they hold; a round that ends outside them is
-    ``CONSTRAINT_VIOLATION``. ``OPTIMAL``: an accepted step lowered J by less than
-    ``scp_tol`` (relative); ``OPTIMAL_INACCURATE``: the trust region fell under 0.1 mm
-    without such a step; ``MAX_ITERATIONS``: ``scp_iterations`` steps. The iterate returned
+    does not rise. J is exact in the step's QP, so the model's decrease is J's at the QP's
+    step: an accepted step that reached the trust region and kept half of that decrease after
+    its corrections grows the region (also before a hand-back, so that the next assignment
+    starts with it), one that kept under a tenth shrinks it, as a rejected one does. From a
+    start over a plug-in constraint (the turn-radius start is not built for them) a step is
+    accepted when it comes closer to them, whatever its J, until they hold; a round that ends
+    outside them is ``CONSTRAINT_VIOLATION``. ``OPTIMAL``: the model's decrease is under
+    ``scp_tol`` (relative; without plug-in costs, else the accepted step's decrease), whether
+    the step is accepted or not (the iterate may sit over the rows' margin but within the
+    check's, where no step lowers J); ``OPTIMAL_INACCURATE``: the trust region fell under
+    0.1 mm without such a step; ``MAX_ITERATIONS``: ``scp_iterations`` steps. The iterate returned
     always passes the check (the start must). ``trust`` is the first trust region [m]
     (default: half the median step); the last one is in ``extras["scp_trust"]``. With
     ``hand_back`` it also stops (``OPTIMAL``) after an accepted step whose projection onto G
@@ -516,9 +522,10 @@ def start_from(problem: JointProblem, prefix: FloatArray) -> FloatArray:
     """The feasible start of the convex loop for a prefix over the limit.
 
     :func:`pursue` without look-ahead (it keeps the given chain's shape), else
-    :func:`feasible_start`. Measured on the turn family (H = 30, 200 scenes): the least-J start
-    of :func:`feasible_start` ended more than 5 % above the NLP's J on 13 scenes, this one on 4,
-    and running both (keeping the better) on the same 4 at twice the time.
+    :func:`feasible_start`. Measured on the turn family (H = 30, 200 scenes, before the trust
+    region's update of :func:`scp`): the least-J start of :func:`feasible_start` ended more
+    than 5 % above the NLP's J on 13 scenes, this one on 4; :func:`refine_outcome` tries the
+    other where this one ends far above the R-free J.
     """
     first = pursue(problem, prefix, 0)
     return feasible_start(problem, prefix) if first is None else first
@@ -535,7 +542,11 @@ def refine_outcome(
     An outcome that already passes is returned as it is (the R-free optimum is feasible). Else
     the loop starts from :func:`start_from` of its prefix, the goal points projected onto G for
     it, and each round is :func:`scp` with the step solver of its assignment
-    (``step_for(segments)``); the counts include the R-free loop's.
+    (``step_for(segments)``). When that loop ends more than 0.5 % over the R-free J (a lower
+    bound, up to the reassignment), a second loop starts from :func:`feasible_start` (the
+    least-J look-ahead) and the better is kept: measured on the turn family (H = 60, 150 runs)
+    the largest gap over the NLP's J fell from +42 % to +5.5 %. The counts include the R-free
+    loop's and both loops'.
     """
     if not outcome.status.has_solution or passes(problem, outcome.prefix)[0]:
         return outcome
