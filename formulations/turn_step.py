@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from formulations import caching, turn_convex
+from formulations import build, caching, turn_convex
 from formulations.problem import JointProblem
 from formulations.result import Status
 
@@ -86,12 +86,37 @@ def ipm_step(
         return clarabel_for
     h = problem.horizon
     new = interleave(h)
+    # What does not depend on the assignment: the prior and smoothness terms, and the τ rows
+    # without monotone progress.
+    fixed_terms = (
+        build.prior_term(problem.means, problem.precisions),
+        build.smoothness_term(h, problem.smoothness, problem.anchor_local),
+    )
+    rows_cache: dict[bool, tuple[Any, ...]] = {}
+
+    def tau_rows(segments: IntArray) -> tuple[Any, ...]:
+        order = problem.order(segments)
+        if order is None and False in rows_cache:
+            return rows_cache[False]
+        a_tau, l_tau, u_tau = build.constraint_rows(h, order)
+        out = (a_tau, l_tau, u_tau, *turn_convex._one_sided(a_tau, l_tau, u_tau, h))
+        if order is None:
+            rows_cache[False] = out
+        return out
 
     def step_for(segments: IntArray) -> turn_convex.Steps:
-        qp, full, a_tau, l_tau, u_tau = turn_convex._step_data(problem, segments)
-        rows, cols, vals, upper, lower, m_fixed = turn_convex._one_sided(a_tau, l_tau, u_tau, h)
-        f = full.tocoo()
-        p = _csr(new[f.row], new[f.col], f.data, 3 * h)
+        a, d = problem.segment_arrays(segments)
+        terms = (*fixed_terms, build.goal_term(problem.lambdas, a, d))
+        upper_r = np.concatenate([t.rows for t in terms])
+        upper_c = np.concatenate([t.cols for t in terms])
+        upper_v = np.concatenate([t.values for t in terms])
+        off = upper_r != upper_c  # P in full: the upper triplets and their mirror
+        p_r = np.concatenate((upper_r, upper_c[off]))
+        p_c = np.concatenate((upper_c, upper_r[off]))
+        p_v = np.concatenate((upper_v, upper_v[off]))
+        linear = np.sum([t.linear for t in terms], axis=0)
+        p = _csr(new[p_r], new[p_c], p_v, 3 * h)
+        a_tau, l_tau, u_tau, rows, cols, vals, upper, lower, m_fixed = tau_rows(segments)
         fixed_cols = new[cols]
         instead: list[turn_convex.Steps] = []  # Clarabel's, made when first needed
 
@@ -110,7 +135,7 @@ def ipm_step(
                 ((u_tau - at)[upper], (at - l_tau)[lower], np.full(4 * h, trust), lin.rhs)
             )
             q = np.empty(3 * h)
-            q[new] = full @ x_ref + qp.q
+            q[new] = np.bincount(p_r, p_v * x_ref[p_c], minlength=3 * h) + linear
             code, x, its = solve_interleaved(p, q, a, b)
             if code == nb.OK:
                 return Status.OPTIMAL, x_ref + x[new], its
