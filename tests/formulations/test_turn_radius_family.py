@@ -119,6 +119,14 @@ def test_the_convex_mode_is_near_the_nlp(backend: str) -> None:
     assert (np.abs(gap) <= TOL["family_gap_rel"]).mean() >= TOL["family_gap_share"]
 
 
+def test_the_convex_mode_converges_without_a_collapsed_trust_region() -> None:
+    # OPTIMAL_INACCURATE is the trust region falling under 0.1 mm; the model's stationarity
+    # (formulations.turn_convex.scp) ends those runs now: measured 200 of 200 OPTIMAL here.
+    statuses = [r.status for r in results("osqp")]
+    assert Status.OPTIMAL_INACCURATE not in statuses
+    assert statuses.count(Status.OPTIMAL) >= TOL["family_pass_share"] * len(statuses)
+
+
 def test_both_convex_modes_take_the_same_steps() -> None:
     # The same linearisation with the steps solved by Clarabel directly or through cvxpy.
     osqp = results("osqp")
