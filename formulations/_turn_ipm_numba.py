@@ -126,9 +126,10 @@ def _normal(pp, pi, pd, ap, ai, ad, w, bw):  # noqa: D103
 
 
 @numba.njit(cache=True, nogil=True)
-def solve_step(pp, pi, pd, q, ap, ai, ad, b, bw, tol, max_iter):  # noqa: D103
+def solve_step(pp, pi, pd, q, ap, ai, ad, b, bw, tol, max_iter, scale):  # noqa: D103
     # P (CSR, full symmetric), A (CSR), both in the per-waypoint order; bw: the half bandwidth
-    # of P + AᵀA. Returns (code, x, iterations).
+    # of P + AᵀA; the gap is relative to max(1, |objective|, scale). Returns (code, x,
+    # iterations).
     n, m = q.shape[0], b.shape[0]
     # The start of CVXOPT's coneqp: x minimises ½xᵀPx + qᵀx + ½‖Ax − b‖², s = b − Ax and
     # z = Ax − b, each shifted inside its cone when it is not.
@@ -158,7 +159,9 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, bw, tol, max_iter):  # noqa: D103
         objective = 0.5 * (x @ px) + q @ x
         # The worst of the three residuals relative to its tolerance.
         worst = max(
-            np.abs(rp).max() / scale_b, np.abs(rd).max() / scale_q, gap / max(1.0, abs(objective))
+            np.abs(rp).max() / scale_b,
+            np.abs(rd).max() / scale_q,
+            gap / max(1.0, abs(objective), scale),
         )
         if worst <= tol:
             return OK, x, it

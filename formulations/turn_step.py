@@ -57,17 +57,18 @@ def _csr(rows: IntArray, cols: IntArray, vals: FloatArray, m: int) -> tuple[Any,
 
 
 def solve_interleaved(
-    p: tuple[Any, ...], q: FloatArray, a: tuple[Any, ...], b: FloatArray
+    p: tuple[Any, ...], q: FloatArray, a: tuple[Any, ...], b: FloatArray, scale: float = 1.0
 ) -> tuple[int, FloatArray, int]:
     """Min ½xᵀPx + qᵀx subject to A·x ≤ b, in the interleaved order: (code, x, iterations).
 
-    ``p`` and ``a`` are :func:`_csr`'s (P with both triangles); the code is the kernel's
-    (``OK``, ``CAP`` or ``FAILED``). Needs numba (:func:`kernel` not None).
+    ``p`` and ``a`` are :func:`_csr`'s (P with both triangles); the duality gap is relative to
+    max(1, |objective|, ``scale``) (the step's J, whose decrease the objective is). The code
+    is the kernel's (``OK``, ``CAP`` or ``FAILED``). Needs numba (:func:`kernel` not None).
     """
     nb = kernel()
     assert nb is not None
     code, x, its = nb.solve_step(
-        p[0], p[1], p[2], q, a[0], a[1], a[2], b, max(p[3], a[3]), IPM_TOL, _MAX_ITER
+        p[0], p[1], p[2], q, a[0], a[1], a[2], b, max(p[3], a[3]), IPM_TOL, _MAX_ITER, scale
     )
     return int(code), x, int(its)
 
@@ -115,6 +116,7 @@ def ipm_step(
         p_c = np.concatenate((upper_c, upper_r[off]))
         p_v = np.concatenate((upper_v, upper_v[off]))
         linear = np.sum([t.linear for t in terms], axis=0)
+        constant = float(sum(t.constant for t in terms))
         p = _csr(new[p_r], new[p_c], p_v, 3 * h)
         a_tau, l_tau, u_tau, rows, cols, vals, upper, lower, m_fixed = tau_rows(segments)
         fixed_cols = new[cols]
@@ -135,8 +137,10 @@ def ipm_step(
                 ((u_tau - at)[upper], (at - l_tau)[lower], np.full(4 * h, trust), lin.rhs)
             )
             q = np.empty(3 * h)
-            q[new] = np.bincount(p_r, p_v * x_ref[p_c], minlength=3 * h) + linear
-            code, x, its = solve_interleaved(p, q, a, b)
+            px = np.bincount(p_r, p_v * x_ref[p_c], minlength=3 * h)
+            q[new] = px + linear
+            j_ref = 0.5 * float(x_ref @ px) + float(linear @ x_ref) + constant
+            code, x, its = solve_interleaved(p, q, a, b, abs(j_ref))
             if code == nb.OK:
                 return Status.OPTIMAL, x_ref + x[new], its
             if not fallback:
