@@ -220,7 +220,7 @@ class Linearisation:
     dropped points with their kept predecessor and the room of each coordinate.
     """
 
-    g: sp.csr_matrix
+    g: sp.coo_matrix  # triplets (both step solvers take them as they are)
     rhs: FloatArray
     kept: IntArray
     turn_points: IntArray  # (r, 3)
@@ -322,7 +322,7 @@ def _matrix(
     turn: tuple[IntArray, FloatArray, FloatArray, NDArray[np.bool_]],
     keep: tuple[IntArray, FloatArray, FloatArray],
     drop: tuple[IntArray, IntArray, FloatArray],
-) -> tuple[sp.csr_matrix, FloatArray]:
+) -> tuple[sp.coo_matrix, FloatArray]:
     """The rows by kind as one sparse G (on δy; the anchor's coefficients dropped) and h."""
     var = np.arange(n_chain) - (1 if anchored else 0)  # y index of each chain point, −1: y_0
     dropped, pred, room = drop
@@ -343,7 +343,7 @@ def _matrix(
     free = v >= 0
     row_idx = np.repeat(rows[free], 2)
     col_idx = (2 * v[free][:, None] + np.arange(2)).ravel()
-    g = sp.csr_matrix((coefs[free].ravel(), (row_idx, col_idx)), shape=(len(widths), 2 * h))
+    g = sp.coo_matrix((coefs[free].ravel(), (row_idx, col_idx)), shape=(len(widths), 2 * h))
     return g, rhs
 
 
