@@ -18,8 +18,11 @@ from formulations.problem import JointProblem, prepare
 from formulations.result import Status
 from tests.tolerances import TOL
 
-pytest.importorskip("numba", reason="the compiled step kernel needs numba (the fast extra)")
 pytest.importorskip("clarabel", reason="the reference steps are Clarabel's")
+needs_kernel = pytest.mark.skipif(
+    turn_step.kernel() is None,
+    reason="the compiled step kernel needs numba (the fast extra), not US_CORE_DISABLE_NUMBA=1",
+)
 
 H = 30
 RADII = (5.0, 8.0, 12.0)
@@ -53,6 +56,7 @@ def step_objective(problem: JointProblem, segments: np.ndarray, x: np.ndarray) -
     return problem.local_objective(y, problem.goal_points_local(segments, x[2 * H :]))
 
 
+@needs_kernel
 @pytest.mark.parametrize("seed", [0, 1])
 def test_the_kernel_solves_random_steps_as_clarabel_does(seed: int) -> None:
     for problem, segments, x_ref, trust in random_steps(seed):
@@ -88,6 +92,7 @@ def test_without_the_kernel_the_steps_are_clarabels(monkeypatch: pytest.MonkeyPa
     np.testing.assert_array_equal(x, x_c)
 
 
+@needs_kernel
 def test_a_step_the_kernel_gives_up_on_is_clarabels(monkeypatch: pytest.MonkeyPatch) -> None:
     problem, segments, x_ref, trust = random_steps(4)[1]
     chain = np.vstack((problem.anchor_local, x_ref[: 2 * H].reshape(H, 2)))
