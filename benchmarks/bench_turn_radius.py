@@ -12,7 +12,8 @@ Wall time (``perf_counter``) and CPU time (``process_time``) per call.
 
 A result *passes* when its status has a solution and its own arrays pass every check
 (turn radius within 1 %); *honest* when it passes or has a non-solution status. The J gap
-compares the convex mode's J with the NLP's where both pass.
+compares the convex mode's J with the NLP's where both pass (*within 5 %*: either side;
+*≤ NLP + 5 %*: not above it by more, the NLP being a local method too).
 
 Run from the repository root: ``python -m benchmarks.bench_turn_radius`` (``--horizon 30``
 for the tests' horizon, ``--count N`` scenes, ``--quick`` for 10, ``--backends osqp,casadi``
@@ -117,6 +118,7 @@ def gap_rows(results: dict[str, list[Run]]) -> list[list[str]]:
                 f"{gaps.max():.3g}",
                 f"{gaps.min():.3g}",
                 f"{100 * np.mean(np.abs(gaps) <= 0.05):.1f} %",
+                f"{100 * np.mean(gaps <= 0.05):.1f} %",
             ]
         )
     return out
@@ -140,7 +142,7 @@ def main() -> None:
     header += ["CPU p50 / p95 [ms]", "target"]
     main_table = table(header, [row for b in backends for row in rows_of(b, results[b])])
     gap_header = ["J gap (J − J_NLP) / max(1, J_NLP)", "scenes", "median", "max", "min"]
-    gap_table = table([*gap_header, "within 5 %"], gap_rows(results))
+    gap_table = table([*gap_header, "within 5 %", "≤ NLP + 5 %"], gap_rows(results))
     print(main_table, gap_table, sep="\n\n")
     quiet = "otherwise quiet" if load_before < 0.8 else "NOT quiet: other jobs shared it"
     body = "\n\n".join(
