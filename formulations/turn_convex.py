@@ -2,7 +2,8 @@
 
 Sequential convex steps on linearised headings in a trust region, the assignment fixed, each a
 QP; a step is accepted only when the exact check of :mod:`formulations.turning` passes and J
-does not rise. cvxpy's form of the rows is :mod:`formulations.turn_cvxpy`.
+does not rise. cvxpy's form of the rows is :mod:`formulations.turn_cvxpy`; the compiled
+step solver of ``osqp``'s mode is :mod:`formulations.turn_step`.
 """
 
 from __future__ import annotations
@@ -70,6 +71,13 @@ _TRUST_MIN = 1e-4
 _SHRINK = 0.3
 _GROW = 2.0
 _TRUST_MAX = 20.0
+# An accepted step that kept at least this share of the model's decrease of J (after its
+# corrections) grows the region when it reached it; under the second share it shrinks it.
+_GOOD = 0.5
+_POOR = 0.1
+# A first start whose J is within this share of the R-free J (a lower bound, up to the
+# reassignment) is kept without trying the second start.
+_CLOSE = 5e-3
 # Correction steps tried on a candidate over the limit before it is walked back.
 _CORRECTIONS = 2
 # ... within this share of the trust region.
@@ -212,7 +220,7 @@ class Linearisation:
     dropped points with their kept predecessor and the room of each coordinate.
     """
 
-    g: sp.csr_matrix
+    g: sp.coo_matrix  # triplets (both step solvers take them as they are)
     rhs: FloatArray
     kept: IntArray
     turn_points: IntArray  # (r, 3)
@@ -314,7 +322,7 @@ def _matrix(
     turn: tuple[IntArray, FloatArray, FloatArray, NDArray[np.bool_]],
     keep: tuple[IntArray, FloatArray, FloatArray],
     drop: tuple[IntArray, IntArray, FloatArray],
-) -> tuple[sp.csr_matrix, FloatArray]:
+) -> tuple[sp.coo_matrix, FloatArray]:
     """The rows by kind as one sparse G (on δy; the anchor's coefficients dropped) and h."""
     var = np.arange(n_chain) - (1 if anchored else 0)  # y index of each chain point, −1: y_0
     dropped, pred, room = drop
@@ -335,7 +343,7 @@ def _matrix(
     free = v >= 0
     row_idx = np.repeat(rows[free], 2)
     col_idx = (2 * v[free][:, None] + np.arange(2)).ravel()
-    g = sp.csr_matrix((coefs[free].ravel(), (row_idx, col_idx)), shape=(len(widths), 2 * h))
+    g = sp.coo_matrix((coefs[free].ravel(), (row_idx, col_idx)), shape=(len(widths), 2 * h))
     return g, rhs
 
 
@@ -361,12 +369,17 @@ def scp(
     the linearisation's error, second order in the step) gets up to two correction steps
     linearised at itself, then is walked back by :func:`pursue`. It is accepted only when
     :func:`passes`, its plug-in constraints hold (re-evaluated) and J (plus plug-in costs)
-    does not rise; the trust region then grows, else it shrinks. From a start over a plug-in
-    constraint (the turn-radius start is not built for them) a step is accepted when it comes
-    closer to them, whatever its J, until they hold; a round that ends outside them is
-    ``CONSTRAINT_VIOLATION``. ``OPTIMAL``: an accepted step lowered J by less than
-    ``scp_tol`` (relative); ``OPTIMAL_INACCURATE``: the trust region fell under 0.1 mm
-    without such a step; ``MAX_ITERATIONS``: ``scp_iterations`` steps. The iterate returned
+    does not rise. J is exact in the step's QP, so the model's decrease is J's at the QP's
+    step: an accepted step that reached the trust region and kept half of that decrease after
+    its corrections grows the region (also before a hand-back, so that the next assignment
+    starts with it), one that kept under a tenth shrinks it, as a rejected one does. From a
+    start over a plug-in constraint (the turn-radius start is not built for them) a step is
+    accepted when it comes closer to them, whatever its J, until they hold; a round that ends
+    outside them is ``CONSTRAINT_VIOLATION``. ``OPTIMAL``: the model's decrease is under
+    ``scp_tol`` (relative; without plug-in costs, else the accepted step's decrease), whether
+    the step is accepted or not (the iterate may sit over the rows' margin but within the
+    check's, where no step lowers J); ``OPTIMAL_INACCURATE``: the trust region fell under
+    0.1 mm without such a step; ``MAX_ITERATIONS``: ``scp_iterations`` steps. The iterate returned
     always passes the check (the start must). ``trust`` is the first trust region [m]
     (default: half the median step); the last one is in ``extras["scp_trust"]``. With
     ``hand_back`` it also stops (``OPTIMAL``) after an accepted step whose projection onto G
@@ -406,9 +419,12 @@ def scp(
             st, x, more = steps.step(x_ref, lin, trust)
             iterations += more
         good = False
+        model = math.inf  # the model's J at its step (J is exact in the step QP)
         if st.has_solution and x is not None and np.isfinite(x).all():
             y_new = x[: 2 * h].reshape(h, 2)
             tau_new = in_bounds(x[2 * h :])
+            reach = float(np.abs(y_new - y).max())  # how far the model's step went
+            model = objective(y_new, tau_new)
             fixed = False
             for _ in range(_CORRECTIONS):
                 if passes(problem, y_new)[0]:
@@ -438,6 +454,11 @@ def scp(
             if outside:  # not yet within the plug-ins: a larger region may reach them
                 trust = min(_GROW * trust, _TRUST_MAX)
                 continue
+            if cost == 0.0 and j - model <= options["scp_tol"] * max(1.0, abs(j)):
+                # The model's best is no lower than J: the iterate is stationary (it may sit
+                # over the rows' margin, within the check's, and no step can lower J there).
+                status, why = Status.OPTIMAL, "stationary"
+                break
             trust *= _SHRINK
             if trust < _TRUST_MIN:
                 status, why = Status.OPTIMAL_INACCURATE, "trust region under 0.1 mm"
@@ -446,11 +467,21 @@ def scp(
         accepted += 1
         corrected += fixed
         assert y_new is not None
-        moved = 0.0 if fixed else float(np.abs(y_new - y).max())
         drop = math.inf if outside else j - j_new
+        # The model's decrease of J (plug-in costs aside: the drop alone decides with them).
+        predicted = j - cost - model if cost == cost_new == 0.0 else drop
+        # The share of the model's decrease that the accepted (corrected) step kept.
+        kept = drop / predicted if predicted > 0.0 else 1.0
         y, tau, j, cost, off = y_new, tau_new, j_new, cost_new, violation
         outside = off > FEASIBILITY_TOL
-        if drop <= options["scp_tol"] * max(1.0, abs(j)):
+        # The region limited a step the model predicted well: grow it (before a hand-back, so
+        # that the next assignment starts with it); a poor prediction shrinks it.
+        if reach >= 0.5 * trust and kept >= _GOOD:
+            trust = min(_GROW * trust, _TRUST_MAX)
+        elif kept < _POOR:
+            trust = max(_SHRINK * trust, _TRUST_MIN)
+        if predicted <= options["scp_tol"] * max(1.0, abs(j)):
+            # The model (J exact, the rows linearised) sees no more decrease than that.
             status, why = Status.OPTIMAL, "stationary"
             break
         if hand_back and not np.array_equal(
@@ -459,8 +490,6 @@ def scp(
             # The goal points want other segments: the reassignment loop moves them first.
             status, why = Status.OPTIMAL, "assignment changes"
             break
-        if moved >= 0.5 * trust:
-            trust = min(_GROW * trust, _TRUST_MAX)
     message = (
         ""
         if status is Status.OPTIMAL
@@ -482,6 +511,7 @@ def scp(
             "scp_rejected": rejected,
             "scp_corrected": corrected,
             "scp_trust": trust,
+            "scp_stop": why,
             "plugin_cost": cost,
         },
         reported=j - cost,
@@ -492,9 +522,10 @@ def start_from(problem: JointProblem, prefix: FloatArray) -> FloatArray:
     """The feasible start of the convex loop for a prefix over the limit.
 
     :func:`pursue` without look-ahead (it keeps the given chain's shape), else
-    :func:`feasible_start`. Measured on the turn family (H = 30, 200 scenes): the least-J start
-    of :func:`feasible_start` ended more than 5 % above the NLP's J on 13 scenes, this one on 4,
-    and running both (keeping the better) on the same 4 at twice the time.
+    :func:`feasible_start`. Measured on the turn family (H = 30, 200 scenes, before the trust
+    region's update of :func:`scp`): the least-J start of :func:`feasible_start` ended more
+    than 5 % above the NLP's J on 13 scenes, this one on 4; :func:`refine_outcome` tries the
+    other where this one ends far above the R-free J.
     """
     first = pursue(problem, prefix, 0)
     return feasible_start(problem, prefix) if first is None else first
@@ -511,18 +542,32 @@ def refine_outcome(
     An outcome that already passes is returned as it is (the R-free optimum is feasible). Else
     the loop starts from :func:`start_from` of its prefix, the goal points projected onto G for
     it, and each round is :func:`scp` with the step solver of its assignment
-    (``step_for(segments)``); the counts include the R-free loop's.
+    (``step_for(segments)``). When that loop ends more than 0.5 % over the R-free J (a lower
+    bound, up to the reassignment), a second loop starts from :func:`feasible_start` (the
+    least-J look-ahead) and the better is kept: measured on the turn family (H = 60, 150 runs)
+    the largest gap over the NLP's J fell from +42 % to +5.5 %. The counts include the R-free
+    loop's and both loops'.
     """
     if not outcome.status.has_solution or passes(problem, outcome.prefix)[0]:
         return outcome
-    loop = _loop(problem, start_from(problem, outcome.prefix), step_for, options)
+    loops = [_loop(problem, start_from(problem, outcome.prefix), step_for, options)]
+    bound = _total(outcome)  # J without the radius: a lower bound, up to the reassignment
+    if not loops[0].status.has_solution or _total(loops[0]) > bound + _CLOSE * abs(bound):
+        loops.append(_loop(problem, feasible_start(problem, outcome.prefix), step_for, options))
+    done = [lp for lp in loops if lp.status.has_solution] or loops
+    loop = min(done, key=_total)
     return replace(
         loop,
-        rounds=outcome.rounds + loop.rounds,
-        solver_iterations=outcome.solver_iterations + loop.solver_iterations,
-        solve_time=outcome.solve_time + loop.solve_time,
+        rounds=outcome.rounds + sum(lp.rounds for lp in loops),
+        solver_iterations=outcome.solver_iterations + sum(lp.solver_iterations for lp in loops),
+        solve_time=outcome.solve_time + sum(lp.solve_time for lp in loops),
         message=f"QP: {outcome.message}; convex turn radius: {loop.message}",
     )
+
+
+def _total(outcome: reassign.LoopOutcome) -> float:
+    """J plus plug-in costs of a loop's outcome (∞ without an accepted round)."""
+    return outcome.history[-1] if outcome.history else math.inf
 
 
 def _loop(
@@ -629,15 +674,28 @@ def clarabel_step(problem: JointProblem) -> Callable[[IntArray], Steps]:
     return step_for
 
 
+def fast_step(problem: JointProblem) -> Callable[[IntArray], Steps]:
+    """The compiled interior point's steps with numba, else Clarabel's (Clarabel installed).
+
+    :func:`formulations.turn_step.ipm_step`: each step solved by the banded interior point,
+    Clarabel where it does not finish; measured on 124 steps of the turn family (H = 60): the
+    same x within 4e-4 m, J of the step never above Clarabel's by more than 2e-8, at 0.45× its
+    CPU time (kernel alone, same run).
+    """
+    from formulations import turn_step
+
+    return turn_step.ipm_step(problem)
+
+
 def qp_step(problem: JointProblem, backend: str) -> Callable[[IntArray], Steps]:
-    """Clarabel's steps (:func:`clarabel_step`); without Clarabel, the mode is unavailable."""
+    """:func:`fast_step`'s steps; without Clarabel, the mode is unavailable."""
     if importlib.util.find_spec("clarabel") is None:
         from formulations.registry import BackendUnavailableError, available_backends
 
         raise BackendUnavailableError(
             backend, "its turn-radius mode needs the package clarabel", available_backends()
         )
-    return clarabel_step(problem)
+    return fast_step(problem)
 
 
 def nlp_start(
@@ -651,7 +709,7 @@ def nlp_start(
     """
     if options["nlp_start"] != "convex" or importlib.util.find_spec("clarabel") is None:
         return qp
-    convex = refine_outcome(problem, qp, clarabel_step(problem), options)
+    convex = refine_outcome(problem, qp, fast_step(problem), options)
     return convex if convex.status.has_solution else qp
 
 
@@ -673,7 +731,7 @@ def fallback(
         return nlp
     convex = start if start is not None and start is not qp else None
     if convex is None:
-        convex = refine_outcome(problem, qp, clarabel_step(problem), options)
+        convex = refine_outcome(problem, qp, fast_step(problem), options)
     if not convex.status.has_solution:
         return nlp
     return replace(
