@@ -639,9 +639,91 @@ def _start(problem: JointProblem) -> tuple[IntArray, FloatArray, FloatArray]:
     return sol.segments, sol.taus, sol.prefix - problem.origin
 
 
+def _loop_kernel() -> ModuleType | None:
+    """The compiled reassignment loop, or None without numba."""
+    return caching.compiled("_banded_loop_numba")
+
+
+def _solve_compiled(
+    problem: JointProblem, options: dict[str, Any], start: float
+) -> JointResult | None:
+    """The loop of :func:`solve` as one compiled call (no order pairs: not monotone).
+
+    None when us_core's projection of the last prefix disagrees with the kernel's (a tie the
+    two broke differently): :func:`solve` then runs the loop in Python.
+    """
+    lp = _loop_kernel()
+    assert lp is not None
+    first = problem.start
+    seg0, prefix0 = first.segments, problem.start_prefix
+    goal = problem.goal
+    anchor = problem.anchor_local
+    max_iter, max_rounds = options["max_iter"], options["max_rounds"]
+    setup_time = time.perf_counter() - start
+    t0 = time.perf_counter()
+    out = lp.run_loop(
+        problem.means, problem.precisions, problem.lambdas, problem.smoothness,
+        np.zeros(2) if anchor is None else anchor, anchor is not None, problem.origin,
+        *goal.packed.kernel_arrays[:5], goal.num_segments, seg0, first.taus, prefix0,
+        max_rounds, _PDAS_STEPS, max_iter,
+    )  # fmt: skip
+    solve_time = time.perf_counter() - t0
+    stop, rounds, iters, history, best_round, code, kkt, primal, reported = out[:9]
+    seg, taus, prefix, goal_local, last_kkt, last_primal, raised = out[9:]
+    failed = "the banded factorisation failed"
+    if stop == lp.FAILED_FIRST:
+        last = reassign.Round(
+            Status.SOLVER_ERROR, None, None, iters, solve_time, failed,
+            extras={"kkt": float(last_kkt), "primal": bool(last_primal)},
+        )  # fmt: skip
+        outcome = reassign.LoopOutcome.failed(
+            Status.SOLVER_ERROR, seg, rounds=rounds, solver_iterations=iters,
+            solve_time=solve_time, message=failed, last=last,
+        )  # fmt: skip
+        return reassign.finish(problem, outcome, "banded", setup_time, {"kernel": "numba"})
+    converged = stop == lp.CONVERGED
+    if converged and not reassign.same_assignment(
+        problem.reassigned(prefix + problem.origin)[0], seg
+    ):
+        return None
+    status = Status.OPTIMAL if code == 0 else Status.MAX_ITERATIONS
+    best_j = float(history[-1])
+    if converged:
+        message = f"assignment stationary after {rounds} round(s)"
+    elif stop == lp.FAILED_LATER:
+        message = f"round {rounds}: {failed}; kept round {best_round}"
+    elif stop == lp.RAISED:
+        message = (
+            f"round {rounds} raised J from {best_j:.9g} to {raised:.9g}; kept round {best_round}"
+        )
+    else:
+        status = Status.MAX_ITERATIONS
+        message = f"assignment still changing after max_rounds = {max_rounds} round(s)"
+    if code != 0:
+        message += f"; active set still changing after max_iter = {max_iter} iterations"
+    last = reassign.Round(
+        status, prefix, taus, iters, solve_time, extras={"kkt": float(kkt), "primal": primal},
+        reported=float(reported), goal_points=goal_local,
+    )  # fmt: skip
+    outcome = reassign.LoopOutcome(
+        status, seg, taus, prefix, best_j, tuple(history.tolist()), rounds, iters, solve_time,
+        message, converged, last, goal_local,
+    )  # fmt: skip
+    return reassign.finish(problem, outcome, "banded", setup_time, {"kernel": "numba"})
+
+
 def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
-    """Run the reassignment loop with one :class:`BandedJointSolver` (module docstring)."""
+    """Run the reassignment loop with one :class:`BandedJointSolver` (module docstring).
+
+    With the compiled kernel and no monotone progress, the whole loop is one compiled call
+    (:mod:`formulations._banded_loop_numba`); J is then summed by that kernel (the formula of
+    :func:`formulations.build.objective`, to rounding).
+    """
     start = time.perf_counter()
+    if not problem.monotone and kernel_in_use(options["kernel"]) == "numba":
+        fast = _solve_compiled(problem, options, start)
+        if fast is not None:
+            return fast
     solver = BandedJointSolver(
         problem.horizon, kernel=options["kernel"], max_iter=options["max_iter"]
     )

@@ -32,7 +32,16 @@ from formulations.problem import JointProblem
 from formulations.result import JointResult, Status, audited
 from us_core.extension import full_path
 
-__all__ = ["LoopOutcome", "Recover", "Recovery", "Round", "SolveFixed", "finish", "run"]
+__all__ = [
+    "LoopOutcome",
+    "Recover",
+    "Recovery",
+    "Round",
+    "SolveFixed",
+    "finish",
+    "run",
+    "same_assignment",
+]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -186,7 +195,7 @@ def run(
                 # Not accepted, but its projection is a new assignment to try from there.
                 assert out.prefix is not None
                 new_seg, new_tau = problem.reassigned(out.prefix + problem.origin)
-                if not _same(new_seg, seg):
+                if not same_assignment(new_seg, seg):
                     seg, tau, warm = new_seg, new_tau, out.prefix
                     rejected += 1
                     continue
@@ -240,7 +249,7 @@ def run(
         best_goal = goal_local
         history.append(total)
         new_seg, new_tau = problem.reassigned(out.prefix + problem.origin)
-        if _same(new_seg, seg):
+        if same_assignment(new_seg, seg):
             converged = True
             message = f"assignment stationary after {r} round(s)"
             if rejected:
@@ -278,7 +287,7 @@ def run(
     )
 
 
-def _same(a: IntArray, b: IntArray) -> bool:
+def same_assignment(a: IntArray, b: IntArray) -> bool:
     """Equal assignments (``np.array_equal`` of two int arrays, without its overhead)."""
     return a.shape == b.shape and bool((a == b).all())
 

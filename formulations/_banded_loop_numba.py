@@ -1,0 +1,197 @@
+"""Compiled reassignment loop of the ``banded`` back-end (the ``fast`` extra): one call per actor.
+
+The rounds of :func:`formulations.reassign.run` for a QP without order pairs (no monotone
+progress): the exact solve of :func:`formulations._banded_numba.solve_qp` with the assignment
+fixed, J from the arrays (the formula of :func:`formulations.build.objective`) and the
+reassignment Π_G(y_t) of every waypoint (ties to the smallest arc, the rule of
+:func:`us_core.geometry.project`), until the assignment stops changing. :mod:`formulations.banded`
+turns the outcome into the loop's result and checks the last assignment with us_core's own
+projection. Every call allocates its own arrays and releases the GIL. ImportError without numba.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from formulations._banded_numba import FAILED, solve_qp
+
+# Ties of the projection: a segment within this of the least squared distance counts as tied,
+# and the first of the tied ones (smallest arc length) wins (us_core's tie rule).
+_TIE_RTOL = 1e-12
+_TIE_ATOL = 1e-20
+
+#: How the loop stopped (the first field of :func:`run_loop`'s result).
+CONVERGED, FAILED_FIRST, FAILED_LATER, RAISED, CAPPED = 0, 1, 2, 3, 4
+
+
+@numba.njit(cache=True, nogil=True)
+def objective(prefix, goal, means, prec, lam, w, anchor, has_anchor):  # noqa: D103
+    # J of local-frame arrays, term by term (formulations.build.objective).
+    h = prefix.shape[0]
+    prior = 0.0
+    near = 0.0
+    for t in range(h):
+        d0 = prefix[t, 0] - means[t, 0]
+        d1 = prefix[t, 1] - means[t, 1]
+        prior += d0 * (prec[t, 0, 0] * d0 + prec[t, 0, 1] * d1)
+        prior += d1 * (prec[t, 1, 0] * d0 + prec[t, 1, 1] * d1)
+        e0 = prefix[t, 0] - goal[t, 0]
+        e1 = prefix[t, 1] - goal[t, 1]
+        near += lam[t] * (e0 * e0 + e1 * e1)
+    smooth = 0.0
+    if w != 0.0 and h + (1 if has_anchor else 0) >= 3:
+        first = -1 if has_anchor else 0
+        for r in range(first, h - 2):
+            # Second difference of chain points r, r+1, r+2 (chain point −1 is the anchor).
+            for c in range(2):
+                a = anchor[c] if r < 0 else prefix[r, c]
+                dd = a - 2.0 * prefix[r + 1, c] + prefix[r + 2, c]
+                smooth += dd * dd
+        smooth *= w
+    return prior + near + smooth
+
+
+@numba.njit(cache=True, nogil=True)
+def project(prefix, origin, gsx, gsy, gvx, gvy, gil2, nseg, seg, taus, qs, ts):  # noqa: D103
+    # Π_G(prefix + origin) into seg, taus; qs, ts: scratch of the goal's size.
+    for t in range(prefix.shape[0]):
+        px = prefix[t, 0] + origin[0]
+        py = prefix[t, 1] + origin[1]
+        best = np.inf
+        for k in range(nseg):
+            rx = px - gsx[0, k]
+            ry = py - gsy[0, k]
+            vx = gvx[0, k]
+            vy = gvy[0, k]
+            tk = (rx * vx + ry * vy) * gil2[0, k]
+            tk = min(max(tk, 0.0), 1.0)
+            ex = rx - tk * vx
+            ey = ry - tk * vy
+            q = ex * ex + ey * ey
+            qs[k] = q
+            ts[k] = tk
+            if q < best:
+                best = q
+        lim = best * (1.0 + _TIE_RTOL) + _TIE_ATOL
+        for k in range(nseg):
+            if qs[k] <= lim:
+                seg[t] = k
+                taus[t] = ts[k]
+                break
+
+
+@numba.njit(cache=True, nogil=True)
+def run_loop(  # noqa: D103
+    means, prec, lam, w, anchor, has_anchor, origin, gsx, gsy, gvx, gvy, gil2, nseg,
+    seg0, tau0, prefix0, max_rounds, pdas_iter, max_iter,
+):  # fmt: skip
+    # Returns (stop, rounds, solver iterations, history, best round, its code, kkt, primal,
+    # QP objective, segments, taus, prefix, goal points, the last round's kkt and primal, J of
+    # a round that raised it).
+    h = means.shape[0]
+    p00 = np.empty(h)
+    p01 = np.empty(h)
+    p11 = np.empty(h)
+    for t in range(h):
+        p00[t] = prec[t, 0, 0]
+        p01[t] = 0.5 * (prec[t, 0, 1] + prec[t, 1, 0])
+        p11[t] = prec[t, 1, 1]
+    lo = np.zeros(h)
+    hi = np.ones(h)
+    none = np.zeros(0, dtype=np.int64)
+    wl = np.zeros(h, dtype=np.bool_)
+    wu = np.zeros(h, dtype=np.bool_)
+    wp = np.zeros(0, dtype=np.bool_)
+    duals0 = np.zeros(h)
+    seg = seg0.copy()
+    tau = tau0.copy()
+    warm = prefix0.copy()
+    starts = np.empty((h, 2))
+    vectors = np.empty((h, 2))
+    x0 = np.empty(3 * h)
+    prefix = np.empty((h, 2))
+    taus = np.empty(h)
+    goal = np.empty((h, 2))
+    new_seg = np.empty(h, dtype=np.int64)
+    new_tau = np.empty(h)
+    qs = np.empty(nseg)
+    ts = np.empty(nseg)
+    history = np.empty(max_rounds)
+    best_seg = seg0.copy()
+    best_tau = np.full(h, np.nan)
+    best_prefix = np.full((h, 2), np.nan)
+    best_goal = np.full((h, 2), np.nan)
+    accepted = 0
+    best_round = 0
+    best_code = 0
+    best_kkt = np.nan
+    best_primal = False
+    best_reported = np.nan
+    best_total = np.inf
+    kkt = np.nan
+    primal = False
+    raised = np.nan
+    iterations = 0
+    rounds = 0
+    stop = CAPPED
+    for r in range(1, max_rounds + 1):
+        for t in range(h):
+            k = seg[t]
+            starts[t, 0] = gsx[0, k] - origin[0]
+            starts[t, 1] = gsy[0, k] - origin[1]
+            vectors[t, 0] = gvx[0, k]
+            vectors[t, 1] = gvy[0, k]
+            x0[2 * t] = warm[t, 0]
+            x0[2 * t + 1] = warm[t, 1]
+            x0[2 * h + t] = min(max(tau[t], 0.0), 1.0)
+        x, code, its, kkt, _duals, reported, primal = solve_qp(
+            means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor, x0, lo, hi,
+            none, none, duals0, False, wl, wu, wp, False, pdas_iter, max_iter,
+        )  # fmt: skip
+        rounds = r
+        iterations += its
+        finite = True
+        for i in range(3 * h):
+            if not math.isfinite(x[i]):
+                finite = False
+        if code == FAILED or not finite:
+            stop = FAILED_FIRST if accepted == 0 else FAILED_LATER
+            break
+        for t in range(h):
+            prefix[t, 0] = x[2 * t]
+            prefix[t, 1] = x[2 * t + 1]
+            taus[t] = min(max(x[2 * h + t], 0.0), 1.0)
+            goal[t, 0] = starts[t, 0] + taus[t] * vectors[t, 0]
+            goal[t, 1] = starts[t, 1] + taus[t] * vectors[t, 1]
+        j = objective(prefix, goal, means, prec, lam, w, anchor, has_anchor)
+        if accepted > 0 and j > best_total:
+            stop = RAISED
+            raised = j
+            break
+        history[accepted] = j
+        accepted += 1
+        best_round, best_code, best_kkt, best_primal = r, code, kkt, primal
+        best_reported, best_total = reported, j
+        best_seg[:] = seg
+        best_tau[:] = taus
+        best_prefix[:] = prefix
+        best_goal[:] = goal
+        project(prefix, origin, gsx, gsy, gvx, gvy, gil2, nseg, new_seg, new_tau, qs, ts)
+        same = True
+        for t in range(h):
+            if new_seg[t] != seg[t]:
+                same = False
+        if same:
+            stop = CONVERGED
+            break
+        seg[:] = new_seg
+        tau[:] = new_tau
+        warm[:] = prefix
+    return (
+        stop, rounds, iterations, history[:accepted], best_round, best_code, best_kkt,
+        best_primal, best_reported, best_seg, best_tau, best_prefix, best_goal, kkt, primal,
+        raised,
+    )  # fmt: skip
