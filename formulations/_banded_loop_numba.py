@@ -56,25 +56,21 @@ def objective(prefix, goal, means, prec, lam, w, anchor, has_anchor):  # noqa: D
 
 @numba.njit(cache=True, nogil=True)
 def project(prefix, origin, gsx, gsy, gvx, gvy, gil2, nseg, seg, taus, qs, ts):  # noqa: D103
-    # Π_G(prefix + origin) into seg, taus; qs, ts: scratch of the goal's size.
+    # Π_G(prefix + origin) into seg, taus; the goal's rows gsx.. (K,), qs, ts: scratch (K,).
     for t in range(prefix.shape[0]):
         px = prefix[t, 0] + origin[0]
         py = prefix[t, 1] + origin[1]
+        for k in range(nseg):  # no branch: the compiler vectorises it
+            rx = px - gsx[k]
+            ry = py - gsy[k]
+            tk = min(max((rx * gvx[k] + ry * gvy[k]) * gil2[k], 0.0), 1.0)
+            ex = rx - tk * gvx[k]
+            ey = ry - tk * gvy[k]
+            qs[k] = ex * ex + ey * ey
+            ts[k] = tk
         best = np.inf
         for k in range(nseg):
-            rx = px - gsx[0, k]
-            ry = py - gsy[0, k]
-            vx = gvx[0, k]
-            vy = gvy[0, k]
-            tk = (rx * vx + ry * vy) * gil2[0, k]
-            tk = min(max(tk, 0.0), 1.0)
-            ex = rx - tk * vx
-            ey = ry - tk * vy
-            q = ex * ex + ey * ey
-            qs[k] = q
-            ts[k] = tk
-            if q < best:
-                best = q
+            best = min(best, qs[k])
         lim = best * (1.0 + _TIE_RTOL) + _TIE_ATOL
         for k in range(nseg):
             if qs[k] <= lim:
@@ -140,10 +136,10 @@ def run_loop(  # noqa: D103
     for r in range(1, max_rounds + 1):
         for t in range(h):
             k = seg[t]
-            starts[t, 0] = gsx[0, k] - origin[0]
-            starts[t, 1] = gsy[0, k] - origin[1]
-            vectors[t, 0] = gvx[0, k]
-            vectors[t, 1] = gvy[0, k]
+            starts[t, 0] = gsx[k] - origin[0]
+            starts[t, 1] = gsy[k] - origin[1]
+            vectors[t, 0] = gvx[k]
+            vectors[t, 1] = gvy[k]
             x0[2 * t] = warm[t, 0]
             x0[2 * t + 1] = warm[t, 1]
             x0[2 * h + t] = min(max(tau[t], 0.0), 1.0)

@@ -664,7 +664,7 @@ def _solve_compiled(
     out = lp.run_loop(
         problem.means, problem.precisions, problem.lambdas, problem.smoothness,
         np.zeros(2) if anchor is None else anchor, anchor is not None, problem.origin,
-        *goal.packed.kernel_arrays[:5], goal.num_segments, seg0, first.taus, prefix0,
+        *(a[0] for a in goal.packed.kernel_arrays[:5]), goal.num_segments, seg0, first.taus, prefix0,
         max_rounds, _PDAS_STEPS, max_iter,
     )  # fmt: skip
     solve_time = time.perf_counter() - t0

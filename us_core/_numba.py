@@ -19,10 +19,12 @@ their inputs; the arrays they return are allocated inside them.
 
 from __future__ import annotations
 
+import types
 from typing import Any
 
 import numba
 import numpy as np
+from numpy.typing import NDArray
 
 from us_core._packed import CHUNK, TIE_ATOL, TIE_RTOL, FloatArray, IntArray, PackedGoals
 
@@ -476,10 +478,28 @@ def _stage_scores(
     return scores, big_t, pull
 
 
+def _renamed(func: Any, name: str) -> Any:
+    """``func`` as a function of its own name: a compilation of its own in numba's cache.
+
+    numba's cache index keys a compilation by the function's name, line, bytecode and argument
+    types, not by ``parallel``: the serial and threaded compilations of one function share an
+    entry, and a process would load whichever was saved first (the threaded one, under the
+    serial name, starts threads for one actor).
+    """
+    out = types.FunctionType(
+        func.__code__.replace(co_name=name), func.__globals__, name, func.__defaults__
+    )
+    out.__qualname__ = name
+    out.__doc__ = func.__doc__
+    return out
+
+
 # One body, two compilations: serial for one actor (no thread start-up), threads over the actors
 # of a batch. Each actor writes only its own rows, so both give the same numbers.
 stage_scores = numba.njit(cache=True)(_stage_scores)
-stage_scores_parallel = numba.njit(cache=True, parallel=True)(_stage_scores)
+stage_scores_parallel = numba.njit(cache=True, parallel=True)(
+    _renamed(_stage_scores, "_stage_scores_parallel")
+)
 
 
 @numba.njit(cache=True, inline="always")
@@ -495,6 +515,48 @@ def _shrunk_inverse(la, cov, i, t):
     m11 = la * s11 + 1.0
     det = m00 * m11 - m01 * m10
     return s00, s01, s10, s11, m11 / det, -m01 / det, -m10 / det, m00 / det
+
+
+@numba.njit(cache=True, inline="always")
+def _extend(
+    lx, ly, r, seed, samples_j, sample_distance, gsx, gsy, gvx, gvy, gil2, gbb, lengths,
+    seg_arcs, vert_arcs, nseg, total, samples, on_path,
+):  # fmt: skip
+    """The extension samples from (lx, ly) on path r into ``samples``, ``on_path`` (J, ...).
+
+    Returns the arc length after which the rest of G follows; ``seed`` as in :func:`_search`.
+    """
+    k0, t0, d2 = _project_one(lx, ly, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg, seed)
+    px = gsx[r, k0] + t0 * gvx[r, k0]
+    py = gsy[r, k0] + t0 * gvy[r, k0]
+    sigma = seg_arcs[r, k0] + t0 * lengths[r, k0]
+    cross = gvx[r, k0] * (ly - py) - gvy[r, k0] * (lx - px)
+    side = 1.0 if cross > 0 else (-1.0 if cross < 0 else 0.0)
+    e = side * np.sqrt(d2)
+    count = 0
+    for j in range(samples_j):
+        jj = j + 1.0
+        arc = sigma + jj * sample_distance
+        on = arc <= total[r] + 1e-9
+        on_path[j] = on
+        if on:
+            count += 1
+        kn = nseg[r]
+        k = 0
+        for m in range(1, kn):
+            if vert_arcs[r, m] <= arc:
+                k += 1
+        k = min(k, kn - 1)
+        seg_len = lengths[r, k]
+        tt = min(max((arc - seg_arcs[r, k]) / seg_len, 0.0), 1.0)
+        qx = gsx[r, k] + tt * gvx[r, k]
+        qy = gsy[r, k] + tt * gvy[r, k]
+        ux = gvx[r, k] / seg_len
+        uy = gvy[r, k] / seg_len
+        shrink = e * (1.0 - jj / samples_j)
+        samples[j, 0] = qx + shrink * (-uy)
+        samples[j, 1] = qy + shrink * ux
+    return sigma + count * sample_distance if count > 0 else sigma
 
 
 def _stage_solve(
@@ -598,44 +660,18 @@ def _stage_solve(
             post[i, t, 1, 1] = 0.5 * (q11 + q11)
         # Extension from y_H.
         n = hs[i]
-        lx = y[i, n - 1, 0]
-        ly = y[i, n - 1, 1]
-        k0, t0, d2 = _project_one(lx, ly, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg, seg[i, n - 1])
-        px = gsx[r, k0] + t0 * gvx[r, k0]
-        py = gsy[r, k0] + t0 * gvy[r, k0]
-        sigma = seg_arcs[r, k0] + t0 * lengths[r, k0]
-        cross = gvx[r, k0] * (ly - py) - gvy[r, k0] * (lx - px)
-        side = 1.0 if cross > 0 else (-1.0 if cross < 0 else 0.0)
-        e = side * np.sqrt(d2)
-        count = 0
-        for j in range(samples_j):
-            jj = j + 1.0
-            arc = sigma + jj * sample_distance
-            on = arc <= total[r] + 1e-9
-            on_path[i, j] = on
-            if on:
-                count += 1
-            kn = nseg[r]
-            k = 0
-            for m in range(1, kn):
-                if vert_arcs[r, m] <= arc:
-                    k += 1
-            k = min(k, kn - 1)
-            seg_len = lengths[r, k]
-            tt = min(max((arc - seg_arcs[r, k]) / seg_len, 0.0), 1.0)
-            qx = gsx[r, k] + tt * gvx[r, k]
-            qy = gsy[r, k] + tt * gvy[r, k]
-            ux = gvx[r, k] / seg_len
-            uy = gvy[r, k] / seg_len
-            shrink = e * (1.0 - jj / samples_j)
-            samples[i, j, 0] = qx + shrink * (-uy)
-            samples[i, j, 1] = qy + shrink * ux
-        after[i] = sigma + count * sample_distance if count > 0 else sigma
+        after[i] = _extend(
+            y[i, n - 1, 0], y[i, n - 1, 1], r, seg[i, n - 1], samples_j, sample_distance,
+            gsx, gsy, gvx, gvy, gil2, gbb, lengths, seg_arcs, vert_arcs, nseg, total,
+            samples[i], on_path[i],
+        )  # fmt: skip
     return y, g, seg, arcs, steps, obj, post, samples, on_path, after
 
 
 stage_solve = numba.njit(cache=True)(_stage_solve)
-stage_solve_parallel = numba.njit(cache=True, parallel=True)(_stage_solve)
+stage_solve_parallel = numba.njit(cache=True, parallel=True)(
+    _renamed(_stage_solve, "_stage_solve_parallel")
+)
 
 
 @numba.njit(cache=True)
@@ -701,4 +737,30 @@ def continue_alternating(
     arr = kernel_array
     return _call(_continue)(
         arr(means), arr(cov), arr(lam), arr(start), int(max_steps), float(tol), *goal_arrays(goals)
+    )
+
+
+@numba.njit(cache=True)
+def _extension_one(last, samples_j, sample_distance, gsx, gsy, gvx, gvy, gil2, gbb, nseg,
+                   lengths, seg_arcs, vert_arcs, total):  # fmt: skip
+    samples = np.zeros((samples_j, 2))
+    on_path = np.zeros(samples_j, dtype=np.bool_)
+    after = _extend(
+        last[0], last[1], 0, -1, samples_j, sample_distance, gsx, gsy, gvx, gvy, gil2, gbb,
+        lengths, seg_arcs, vert_arcs, nseg, total, samples, on_path,
+    )  # fmt: skip
+    return samples, on_path, after
+
+
+def extension_one(
+    last: FloatArray, goals: PackedGoals, samples_j: int, sample_distance: float
+) -> tuple[FloatArray, NDArray[np.bool_], float]:
+    """Compiled extension of :func:`us_core.extension.extension_packed` for one path (row 0).
+
+    The samples (J, 2), which lie on the path (J,), and the arc after which G follows: the
+    operations of the compiled pipeline's extension, which are the numpy ones.
+    """
+    ka = goals.kernel_arrays
+    return _call(_extension_one)(
+        kernel_array(last), int(samples_j), float(sample_distance), *ka[:7], *ka[7:11]
     )

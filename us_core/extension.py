@@ -95,5 +95,11 @@ def full_path(prefix: ArrayLike, goal: GoalPath, params: StitchParams | None = N
     """Path S: the prefix y_1..y_H, its extension, then the rest of G; shape (N, 2)."""
     params = check_params(params)
     y = as_points("prefix", prefix)
+    if K.USE_NUMBA and K._NB is not None:
+        # The compiled pipeline's extension on the goal's own packed row (the same floats).
+        samples, on, end = K._NB.extension_one(
+            y[-1], goal.packed, params.extension_samples, params.sample_distance
+        )
+        return assemble_path(y, samples[on], goal, end)
     samples, on_path, after = extension_packed(y[-1:], K.PackedGoals.pack([goal]), params)
     return assemble_path(y, samples[0][on_path[0]], goal, float(after[0]))
