@@ -4,9 +4,10 @@ The same algorithm as :meth:`formulations.refine.BandedKKT.refine` (which is the
 the QP of :mod:`formulations.build` assembled directly in the per-waypoint order (y_tx, y_ty,
 τ_t), bandwidth 6; primal-dual active-set steps seeded by the last solve's duals, projected
 Newton on the τ bounds ended by an exact KKT check, and, with order pairs, the primal
-active-set method with the active pairs in the range space. The banded Cholesky (A = UᵀU,
-LAPACK's upper band storage ab[6 + i − j, j] = a[i, j]) and its triangular solves are written
-out here. Every call allocates its own arrays: nothing is shared between calls, and the kernels
+active-set method with the active pairs in the range space. P is in LAPACK's upper band
+storage ab[6 + i − j, j] = a[i, j]; the banded Cholesky A = UᵀU (its factor stored by column,
+ub[j, 6 + i − j] = u[i, j], so the inner products read contiguous memory) and its triangular
+solves are written out here. Every call allocates its own arrays: nothing is shared between calls, and the kernels
 release the GIL. Importing this module raises ImportError when numba is missing.
 """
 
@@ -104,9 +105,9 @@ def _factor(ab, fixed, ub, inv):
     n = ab.shape[1]
     for j in range(n):
         for o in range(_BAND + 1):
-            ub[o, j] = 0.0
+            ub[j, o] = 0.0
         if fixed[j]:
-            ub[6, j] = 1.0
+            ub[j, 6] = 1.0
             inv[j] = 1.0
             continue
         lo = max(0, j - _BAND)
@@ -116,14 +117,14 @@ def _factor(ab, fixed, ub, inv):
                 continue
             s = ab[6 + i - j, j]
             for k in range(lo, i):
-                s -= ub[6 + k - i, i] * ub[6 + k - j, j]
+                s -= ub[i, 6 + k - i] * ub[j, 6 + k - j]
             u = s * inv[i]
-            ub[6 + i - j, j] = u
+            ub[j, 6 + i - j] = u
             d -= u * u
         if not d > 0.0:
             return False
         r = math.sqrt(d)
-        ub[6, j] = r
+        ub[j, 6] = r
         inv[j] = 1.0 / r
     return True
 
@@ -135,12 +136,12 @@ def _trisolve(ub, inv, b):
     for j in range(n):
         s = b[j]
         for k in range(max(0, j - _BAND), j):
-            s -= ub[6 + k - j, j] * b[k]
+            s -= ub[j, 6 + k - j] * b[k]
         b[j] = s * inv[j]
     for i in range(n - 1, -1, -1):
         s = b[i]
         for j in range(i + 1, min(n, i + _BAND + 1)):
-            s -= ub[6 + i - j, j] * b[j]
+            s -= ub[j, 6 + i - j] * b[j]
         b[i] = s * inv[i]
 
 
@@ -165,7 +166,7 @@ def _buffers(n):
     """A factor-and-solve loop's buffers: fixed and last fixed sets, the factor, tmp, x."""
     fixed = np.zeros(n, dtype=np.bool_)
     last = np.zeros(n, dtype=np.bool_)
-    return fixed, last, np.empty((_BAND + 1, n)), np.empty(n), np.empty(n), np.empty(n)
+    return fixed, last, np.empty((n, _BAND + 1)), np.empty(n), np.empty(n), np.empty(n)
 
 
 @numba.njit(cache=True, nogil=True)
