@@ -7,8 +7,9 @@ Newton on the τ bounds ended by an exact KKT check, and, with order pairs, the 
 active-set method with the active pairs in the range space. P is in LAPACK's upper band
 storage ab[6 + i − j, j] = a[i, j]; the banded Cholesky A = UᵀU (its factor stored by column,
 ub[j, 6 + i − j] = u[i, j], so the inner products read contiguous memory) and its triangular
-solves are written out here. Every call allocates its own arrays: nothing is shared between calls, and the kernels
-release the GIL. Importing this module raises ImportError when numba is missing.
+solves are written out here. Every call allocates its own arrays: nothing is shared between
+calls, and the kernels release the GIL. Importing this module raises ImportError when numba is
+missing.
 """
 
 from __future__ import annotations

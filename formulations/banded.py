@@ -23,7 +23,10 @@ tolerance:
 - the numpy path is :meth:`formulations.refine.BandedKKT.refine` (LAPACK ``pbtrf``/``pbtrs``
   through scipy); with the ``fast`` extra (numba) the whole solve, assembly included, is one
   compiled call (:mod:`formulations._banded_numba`), unless ``US_CORE_DISABLE_NUMBA=1`` or the
-  ``kernel`` option says otherwise. Both give the same optimum (to rounding).
+  ``kernel`` option says otherwise. Both give the same optimum (to rounding). Without monotone
+  progress the whole reassignment loop is then one compiled call too
+  (:mod:`formulations._banded_loop_numba`: the solves, J and the projections), its last
+  assignment checked by us_core's projection.
 
 :class:`BandedJointSolver` is the stateful fast path (setup → update → solve): a re-solve after
 a change of means or covariances starts from the previous solution and its working set, so an
@@ -659,12 +662,13 @@ def _solve_compiled(
     goal = problem.goal
     anchor = problem.anchor_local
     max_iter, max_rounds = options["max_iter"], options["max_rounds"]
+    rows = [a[0] for a in goal.packed.kernel_arrays[:5]]  # start x, y, vector x, y, 1/length²
     setup_time = time.perf_counter() - start
     t0 = time.perf_counter()
     out = lp.run_loop(
         problem.means, problem.precisions, problem.lambdas, problem.smoothness,
         np.zeros(2) if anchor is None else anchor, anchor is not None, problem.origin,
-        *(a[0] for a in goal.packed.kernel_arrays[:5]), goal.num_segments, seg0, first.taus, prefix0,
+        *rows, goal.num_segments, seg0, first.taus, prefix0,
         max_rounds, _PDAS_STEPS, max_iter,
     )  # fmt: skip
     solve_time = time.perf_counter() - t0

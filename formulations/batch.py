@@ -10,9 +10,10 @@ between the actors).
 
 Threads: a batch on the ``banded`` back-end with its compiled kernel (which releases the GIL)
 can spread the actors over a thread pool (``threads``); each actor's solve owns all its state,
-so the results do not depend on the threads or their order. The rest of a solve (the
-reassignment loop, the result and its audit) is Python and numpy under the GIL, so threads pay
-little on their own; by default the batch runs on one thread.
+so the results do not depend on the threads or their order. Without monotone progress the
+whole reassignment loop is one compiled call that releases the GIL; the result, its path and
+its audit are Python and numpy under the GIL, so threads pay only on a machine with idle
+cores; by default the batch runs on one thread.
 
 Examples
 --------

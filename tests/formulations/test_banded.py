@@ -198,6 +198,76 @@ def test_the_kernels_agree(monotone: bool) -> None:
         assert np.abs(a.prefix - b.prefix).max() <= TOL["numba"] * scale
 
 
+# --- the compiled loop ------------------------------------------------------------------------
+
+compiled_loop = pytest.mark.skipif(
+    "numba" not in KERNELS, reason="the compiled loop needs the 'fast' extra (numba)"
+)
+
+
+@compiled_loop
+def test_the_compiled_projection_is_us_cores() -> None:
+    from formulations import _banded_loop_numba as lp
+    from us_core.geometry import project_indices
+
+    rng = np.random.default_rng(7)
+    for i in range(40):
+        sc = make_scene(KINDS[i % 4], 900 + i, 30, 12 + i)
+        g = sc.goal
+        rows = [a[0] for a in g.packed.kernel_arrays[:5]]
+        origin = sc.trajectory.means[0].copy()
+        # Means, points near them, vertices and midpoints (ties between two segments).
+        picks = rng.integers(0, g.points.shape[0] - 1, 30)
+        for pts in (
+            sc.trajectory.means,
+            sc.trajectory.means + rng.normal(0.0, 3.0, (30, 2)),
+            g.points[picks],
+            0.5 * (g.points[picks] + g.points[picks + 1]),
+        ):
+            seg, tau = np.empty(30, np.int64), np.empty(30)
+            k = g.num_segments
+            project: Any = lp.project  # a numba dispatcher
+            project(pts - origin, origin, *rows, k, seg, tau, np.empty(k), np.empty(k))
+            want_seg, want_tau = project_indices(g, np.ascontiguousarray(pts - origin) + origin)
+            np.testing.assert_array_equal(seg, want_seg)
+            np.testing.assert_array_equal(tau, want_tau)
+
+
+@compiled_loop
+def test_the_compiled_loop_is_the_python_loop(monkeypatch) -> None:
+    """The loop as one compiled call against the same loop in Python with the same kernel."""
+    problems = []
+    for i in range(24):
+        sc = make_scene(KINDS[i % 4], 300 + i, 30, 40)
+        problems.append(
+            prepare(
+                sc.trajectory, sc.goal, smoothness=float(i % 3), anchor=sc.anchor if i % 2 else None
+            )
+        )
+    real = banded._solve_compiled
+    ran: list[bool] = []
+
+    def spy(*args: Any) -> JointResult | None:
+        out = real(*args)
+        ran.append(out is not None)
+        return out
+
+    monkeypatch.setattr(banded, "_solve_compiled", spy)
+    fast = [_solve(p, "numba") for p in problems]
+    assert all(ran) and len(ran) == len(problems)
+    monkeypatch.setattr(banded, "_solve_compiled", lambda *args: None)  # the Python loop
+    slow = [_solve(p, "numba") for p in problems]
+    for a, b in zip(fast, slow, strict=True):
+        assert a.status is b.status is Status.OPTIMAL, (a.message, b.message)
+        # J is summed by the kernel: the same to rounding (a round whose J ties the last one
+        # to rounding may then be kept or not, with the same J).
+        assert a.objective == pytest.approx(b.objective, rel=TOL["numba"])
+        assert a.solver_objective == pytest.approx(b.solver_objective, rel=TOL["numba"])
+        assert a.residuals().objective_error <= TOL["objective_error"]
+        assert a.extras["kernel"] == "numba"
+        _check_kkt(a)
+
+
 # --- monotone progress -------------------------------------------------------------------------
 
 

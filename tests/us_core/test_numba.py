@@ -145,3 +145,37 @@ def test_one_compilation_serves_every_layout() -> None:
     }
     counts = {name: len(k.signatures) for name, k in kernels.items()}
     assert counts == dict.fromkeys(kernels, 1), counts
+
+
+@compiled
+def test_serial_and_threaded_stages_are_cached_apart() -> None:
+    """The cache of numba does not tell parallel=True from serial compilations of one function.
+
+    The threaded stage kernels are the same body under names of their own, so each compilation
+    has its own cache entry (a serial call must not load the threaded one).
+    """
+    nb = K._NB
+    assert nb is not None
+    for serial, threaded in (
+        (nb.stage_scores, nb.stage_scores_parallel),
+        (nb.stage_solve, nb.stage_solve_parallel),
+    ):
+        assert serial.py_func.__qualname__ != threaded.py_func.__qualname__
+        assert serial.py_func.__code__.co_code == threaded.py_func.__code__.co_code
+        assert not serial.targetoptions.get("parallel") and threaded.targetoptions["parallel"]
+
+
+@compiled
+def test_the_compiled_full_path_is_the_numpy_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    from us_core import full_path
+
+    rng = np.random.default_rng(3)
+    for i in range(30):
+        traj, goal = random_scene(rng) if i % 3 else u_turn()
+        params = StitchParams(decay_distance=float(rng.uniform(2.0, 40.0)))
+        y = traj.means + rng.normal(0.0, 2.0, traj.means.shape)
+        fast = full_path(y, goal, params)
+        monkeypatch.setattr(K, "USE_NUMBA", False)
+        slow = full_path(y, goal, params)
+        monkeypatch.setattr(K, "USE_NUMBA", True)
+        np.testing.assert_array_equal(fast, slow)
