@@ -22,6 +22,11 @@ from formulations._banded_numba import FAILED, solve_qp
 # and the first of the tied ones (smallest arc length) wins (us_core's tie rule).
 _TIE_RTOL = 1e-12
 _TIE_ATOL = 1e-20
+# Runs of segments share a bounding box; a box farther than the best value so far by more than
+# this margin (rounding of the two squared distances) cannot hold the minimiser or a tie.
+_RUN = 8
+_PRUNE_RTOL = 1e-9
+_PRUNE_ATOL = 1e-18
 
 #: How the loop stopped (the first field of :func:`run_loop`'s result).
 CONVERGED, FAILED_FIRST, FAILED_LATER, RAISED, CAPPED = 0, 1, 2, 3, 4
@@ -55,27 +60,63 @@ def objective(prefix, goal, means, prec, lam, w, anchor, has_anchor):  # noqa: D
 
 
 @numba.njit(cache=True, nogil=True)
-def project(prefix, origin, gsx, gsy, gvx, gvy, gil2, nseg, seg, taus, qs, ts):  # noqa: D103
-    # Π_G(prefix + origin) into seg, taus; the goal's rows gsx.. (K,), qs, ts: scratch (K,).
+def boxes(gsx, gsy, gvx, gvy, nseg):  # noqa: D103
+    # Bounding boxes (min x, min y, max x, max y) of runs of _RUN segments, (C, 4).
+    nc = (nseg + _RUN - 1) // _RUN
+    out = np.empty((nc, 4))
+    for c in range(nc):
+        out[c, 0] = out[c, 1] = np.inf
+        out[c, 2] = out[c, 3] = -np.inf
+        for k in range(c * _RUN, min(nseg, (c + 1) * _RUN)):
+            for x, y in ((gsx[k], gsy[k]), (gsx[k] + gvx[k], gsy[k] + gvy[k])):
+                out[c, 0] = min(out[c, 0], x)
+                out[c, 1] = min(out[c, 1], y)
+                out[c, 2] = max(out[c, 2], x)
+                out[c, 3] = max(out[c, 3], y)
+    return out
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _box_d2(px, py, box, c):
+    dx = max(max(box[c, 0] - px, px - box[c, 2]), 0.0)
+    dy = max(max(box[c, 1] - py, py - box[c, 3]), 0.0)
+    return dx * dx + dy * dy
+
+
+@numba.njit(cache=True, nogil=True)
+def project(prefix, origin, gsx, gsy, gvx, gvy, gil2, nseg, box, seg, taus, qs, ts):  # noqa: D103
+    # Π_G(prefix + origin) into seg, taus: the least squared distance over the segments, then
+    # the first segment within the tie tolerance of it. A run of segments whose box is farther
+    # than the bound (with a margin for rounding) cannot hold either and is not evaluated; the
+    # previous waypoint's segment gives the first bound. qs, ts: scratch (K,).
+    seed = 0
     for t in range(prefix.shape[0]):
         px = prefix[t, 0] + origin[0]
         py = prefix[t, 1] + origin[1]
-        for k in range(nseg):  # no branch: the compiler vectorises it
-            rx = px - gsx[k]
-            ry = py - gsy[k]
-            tk = min(max((rx * gvx[k] + ry * gvy[k]) * gil2[k], 0.0), 1.0)
-            ex = rx - tk * gvx[k]
-            ey = ry - tk * gvy[k]
-            qs[k] = ex * ex + ey * ey
-            ts[k] = tk
-        best = np.inf
         for k in range(nseg):
-            best = min(best, qs[k])
+            qs[k] = np.inf  # not evaluated
+        best = np.inf
+        for step in range(box.shape[0] + 1):
+            c = seed // _RUN if step == 0 else step - 1
+            if step > 0 and c == seed // _RUN:
+                continue
+            if _box_d2(px, py, box, c) > best * (1.0 + _PRUNE_RTOL) + _PRUNE_ATOL:
+                continue
+            for k in range(c * _RUN, min(nseg, (c + 1) * _RUN)):
+                rx = px - gsx[k]
+                ry = py - gsy[k]
+                tk = min(max((rx * gvx[k] + ry * gvy[k]) * gil2[k], 0.0), 1.0)
+                ex = rx - tk * gvx[k]
+                ey = ry - tk * gvy[k]
+                qs[k] = ex * ex + ey * ey
+                ts[k] = tk
+                best = min(best, qs[k])
         lim = best * (1.0 + _TIE_RTOL) + _TIE_ATOL
         for k in range(nseg):
             if qs[k] <= lim:
                 seg[t] = k
                 taus[t] = ts[k]
+                seed = k
                 break
 
 
@@ -115,6 +156,7 @@ def run_loop(  # noqa: D103
     new_tau = np.empty(h)
     qs = np.empty(nseg)
     ts = np.empty(nseg)
+    box = boxes(gsx, gsy, gvx, gvy, nseg)
     history = np.empty(max_rounds)
     best_seg = seg0.copy()
     best_tau = np.full(h, np.nan)
@@ -175,7 +217,7 @@ def run_loop(  # noqa: D103
         best_tau[:] = taus
         best_prefix[:] = prefix
         best_goal[:] = goal
-        project(prefix, origin, gsx, gsy, gvx, gvy, gil2, nseg, new_seg, new_tau, qs, ts)
+        project(prefix, origin, gsx, gsy, gvx, gvy, gil2, nseg, box, new_seg, new_tau, qs, ts)
         same = True
         for t in range(h):
             if new_seg[t] != seg[t]:

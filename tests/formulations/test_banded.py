@@ -226,8 +226,10 @@ def test_the_compiled_projection_is_us_cores() -> None:
         ):
             seg, tau = np.empty(30, np.int64), np.empty(30)
             k = g.num_segments
-            project: Any = lp.project  # a numba dispatcher
-            project(pts - origin, origin, *rows, k, seg, tau, np.empty(k), np.empty(k))
+            project: Any = lp.project  # numba dispatchers
+            boxes: Any = lp.boxes
+            box = boxes(*rows[:4], k)
+            project(pts - origin, origin, *rows, k, box, seg, tau, np.empty(k), np.empty(k))
             want_seg, want_tau = project_indices(g, np.ascontiguousarray(pts - origin) + origin)
             np.testing.assert_array_equal(seg, want_seg)
             np.testing.assert_array_equal(tau, want_tau)
