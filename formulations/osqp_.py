@@ -74,6 +74,17 @@ _STATUS = {
 }
 
 
+@functools.cache
+def _algebra() -> str:
+    """OSQP's default linear-algebra back-end, looked up once per process.
+
+    ``osqp.OSQP()`` without ``algebra`` looks it up on every construction by importing the
+    optional ones (``osqp_cuda``, ``osqp_mkl``): a failed import searches ``sys.path`` each
+    time, about 50 µs per solver set up.
+    """
+    return str(osqp.default_algebra())
+
+
 def map_status(value: int) -> Status:
     """OSQP's status code as a :class:`Status`; anything unlisted is a solver error.
 
@@ -304,7 +315,7 @@ class OsqpJointSolver(StatefulSolver):
             self.warm_start(prefix, taus)
         qd = self._full_matrix().matvec(self._px, self._ref) + self._q
         lo, up = self._bounds(self._ref)
-        self._solver = osqp.OSQP()
+        self._solver = osqp.OSQP(algebra=_algebra())
         self._solver.setup(self._pattern.matrix(self._px), qd, rows, lo, up, **self.settings)
         self._p_dirty = False
         self._ref_dirty = False
