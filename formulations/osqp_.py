@@ -16,9 +16,11 @@ Accuracy, three measures that the facts of CONTRACT §3 need (the tests show the
   for the same J);
 - an exact polish (:mod:`formulations.refine`, on by default): the active set of the τ bounds
   that OSQP found, one banded KKT solve, the KKT signs checked; ``OPTIMAL`` then means exact to
-  rounding. When the polish cannot verify KKT the OSQP solution is kept as
-  ``OPTIMAL_INACCURATE``. OSQP's own polishing is off: it prints a line whenever no bound is
-  active, and it judges a point by its residuals, not by the KKT signs.
+  rounding. With the ``fast`` extra the polish of the τ bounds is the compiled kernel of the
+  ``banded`` back-end (:func:`formulations._banded_numba.solve_qp`, the same steps). When the
+  polish cannot verify KKT the OSQP solution is kept as ``OPTIMAL_INACCURATE``. OSQP's own
+  polishing is off: it prints a line whenever no bound is active, and it judges a point by its
+  residuals, not by the KKT signs.
 
 Under monotone progress (``monotone=True``) the constraint matrix also holds the order rows of
 :func:`formulations.build.order_bounds` (their bounds follow the segments and the anchor), the
@@ -41,7 +43,7 @@ import osqp
 import scipy.sparse as sp
 from numpy.typing import ArrayLike, NDArray
 
-from formulations import build, reassign, turn_convex
+from formulations import build, caching, reassign, turn_convex
 from formulations import options as opt
 from formulations import refine as refine_
 from formulations.monotone import anchor_position
@@ -72,6 +74,10 @@ _STATUS = {
     osqp.SolverStatus.OSQP_MAX_ITER_REACHED: Status.MAX_ITERATIONS,
     osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED: Status.TIME_LIMIT,
 }
+
+
+# Primal-dual steps of the polish before projected Newton (refine.BandedKKT.refine's default).
+_POLISH_STEPS = 10
 
 
 @functools.cache
@@ -410,7 +416,7 @@ class OsqpJointSolver(StatefulSolver):
                 out = self._kkt.refine_ordered(self._px, self._q, x, order)
             else:
                 y = np.asarray(res.y, dtype=float) if res.y is not None else None
-                out = self._kkt.refine(self._px, self._q, x, duals=y)
+                out = self._polish_compiled(x, y) or self._kkt.refine(self._px, self._q, x, duals=y)
             refined = -out.iterations
             if out.ok:
                 x, status, refined = out.x, Status.OPTIMAL, out.iterations
@@ -440,6 +446,34 @@ class OsqpJointSolver(StatefulSolver):
             refined=refined,
             objective=reported if status.has_solution else math.nan,
         )
+
+    def _polish_compiled(self, x: FloatArray, y: FloatArray | None) -> refine_.Refined | None:
+        """:meth:`formulations.refine.BandedKKT.refine` of the τ bounds by the compiled kernel.
+
+        The same steps (primal-dual from OSQP's duals, then projected Newton from ``x``) in
+        :func:`formulations._banded_numba.solve_qp`, which assembles the QP itself; None
+        without numba (the numpy polish runs).
+        """
+        nb = caching.compiled("_banded_numba")
+        if nb is None:
+            return None
+        d, h, origin = self._data, self.horizon, self._origin()
+        seg, goal, anchor = d["segments"], d["goal"], d["anchor"]
+        p00, p01, p11 = d["covariances"]
+        seeded = y is not None and y.shape == (h,) and bool(np.isfinite(y).all())
+        none, flags = np.zeros(0, np.int64), np.zeros(h, bool)
+        xo, code, iters, kkt, duals, _, _ = nb.solve_qp(
+            d["means"] - origin, p00, p01, p11, d["lambdas"], goal.starts[seg] - origin,
+            goal.vectors[seg], d["smoothness"], np.zeros(2) if anchor is None else anchor - origin,
+            anchor is not None, x, np.zeros(h), np.ones(h), none, none,
+            y if seeded and y is not None else np.zeros(h), seeded, flags, flags.copy(),
+            np.zeros(0, bool), False, _POLISH_STEPS, 8 * h,
+        )  # fmt: skip
+        failed = int(code) == 2 or not np.isfinite(xo).all()
+        return refine_.Refined(
+            x if failed else xo, int(code) == 0 and not failed, int(iters), float(kkt),
+            duals=duals, error="the banded factorisation failed" if failed else "",
+        )  # fmt: skip
 
     def step_data(self) -> tuple[Any, FloatArray, FloatArray, FloatArray]:
         """P (upper CSC), q, l, u of the next solve's QP in δ = x − x_ref (for raw calls).

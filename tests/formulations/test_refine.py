@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from benchmarks.scenes import KINDS, make_scene
-from formulations import build, refine
+from formulations import Status, banded, build, refine, solve_joint
 from formulations.problem import prepare
 from tests.tolerances import TOL
 from us_core import GaussianTrajectory
@@ -247,3 +247,30 @@ def test_ordered_refine_reports_failure_rather_than_guess() -> None:
     full = refine.banded_kkt(h).refine_ordered(qp.P.data, qp.q, x0, order)
     assert full.ok and full.iterations > 1  # one step is not enough from there ...
     assert not out.ok and out.iterations == 1  # ... and the capped run says so
+
+
+@pytest.mark.skipif(
+    banded.kernel_in_use() != "numba", reason="the compiled polish needs the 'fast' extra (numba)"
+)
+def test_the_osqp_polish_compiled_is_the_numpy_polish(monkeypatch: pytest.MonkeyPatch) -> None:
+    from formulations.osqp_ import OsqpJointSolver
+
+    real = OsqpJointSolver._polish_compiled
+    ran: list[bool] = []
+
+    def spy(self: OsqpJointSolver, x: np.ndarray, y: np.ndarray | None) -> refine.Refined | None:
+        out = real(self, x, y)
+        ran.append(out is not None and out.ok)
+        return out
+
+    for i in range(8):
+        sc = make_scene(KINDS[i % 4], 40 + i, horizon=30, segments=40)
+        kw = {"smoothness": float(i % 3), "anchor": sc.anchor if i % 2 else None}
+        monkeypatch.setattr(OsqpJointSolver, "_polish_compiled", spy)
+        fast = solve_joint(sc.trajectory, sc.goal, backend="osqp", **kw)
+        monkeypatch.setattr(OsqpJointSolver, "_polish_compiled", lambda self, x, y: None)
+        slow = solve_joint(sc.trajectory, sc.goal, backend="osqp", **kw)
+        assert fast.status is slow.status is Status.OPTIMAL, (fast.message, slow.message)
+        assert fast.objective == pytest.approx(slow.objective, rel=TOL["numba"])
+        assert fast.residuals().objective_error <= TOL["objective_error"]
+    assert ran and all(ran)
