@@ -155,6 +155,12 @@ CACHES = (
     ),
     (
         "compiled kernels",
+        "formulations._banded_loop_numba",
+        "the numba kernel of the banded back-end's reassignment loop (solves, J, projections), "
+        "compiled once per process (cache=True: loaded from __pycache__ on disk)",
+    ),
+    (
+        "compiled kernels",
         "formulations._audit_numba",
         "the numba kernel of the joint result's audit (τ bounds, goal points), compiled once "
         "per process (cache=True: loaded from __pycache__ on disk)",
