@@ -120,6 +120,8 @@ _SERIES = 0.05
 # Sigma point spread sqrt(n + κ) with n = 4, κ = 0, and the weights of the 2n points.
 _SPREAD = 2.0
 _WEIGHT = 1.0 / 8.0
+# numpy.sinc's stand-in for a zero argument.
+_EPS = float(np.finfo(np.float64).eps)
 
 
 @dataclass(frozen=True)
@@ -296,8 +298,14 @@ def fit_state(
 
 
 def _e1(x: FloatArray) -> NDArray[np.complex128]:
-    """∫₀¹ exp(ixu) du, stable at x = 0."""
-    return np.exp(0.5j * x) * np.sinc(x / (2.0 * np.pi))
+    """∫₀¹ exp(ixu) du, stable at x = 0.
+
+    ``exp(ix/2)·sinc(x/2π)``, the sinc written out as :func:`numpy.sinc` computes it (the same
+    operations, so the same bits, without its call overhead).
+    """
+    y = np.pi * (x / (2.0 * np.pi))
+    y = np.where(y, y, _EPS)
+    return np.exp(0.5j * x) * (np.sin(y) / y)
 
 
 def _g(x: FloatArray) -> NDArray[np.complex128]:
@@ -322,7 +330,8 @@ def _displacement(
     """Displacement z(t) − z0 as a complex number (all arguments broadcast).
 
     The acceleration acts for ``hold`` seconds, then the speed stays; the speed never goes
-    below zero.
+    below zero. ``e1`` and ``g`` are evaluated once each on their arguments stacked (the same
+    values as one call per argument, at a fraction of the calls).
     """
     t1 = np.minimum(t, hold)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):  # ±inf clips fine
@@ -330,13 +339,23 @@ def _displacement(
     # [s1, s2]: where v + a·s > 0 within [0, t1].
     s1 = np.where(a > 0, np.clip(root, 0.0, t1), 0.0)
     s2 = np.where(a < 0, np.clip(root, 0.0, t1), np.where((a == 0) & (v <= 0), 0.0, t1))
-    f1 = s2 * _e1(omega * s2) - s1 * _e1(omega * s1)
-    f2 = s2 * s2 * _g(omega * s2) - s1 * s1 * _g(omega * s1)
+    held = math.isfinite(hold)
+    shape = np.broadcast_shapes(s1.shape, s2.shape, np.shape(omega), np.shape(t))
+    args = np.empty((4 if held else 2, *shape))
+    np.multiply(omega, s2, out=args[0])
+    np.multiply(omega, s1, out=args[1])
+    if held:
+        np.multiply(omega, t, out=args[2])
+        np.multiply(omega, t1, out=args[3])
+    e = _e1(args)
+    g = _g(args[:2])
+    f1 = s2 * e[0] - s1 * e[1]
+    f2 = s2 * s2 * g[0] - s1 * s1 * g[1]
     z = v * f1 + a * f2
-    if math.isfinite(hold):
+    if held:
         # Constant speed v(t1) on [t1, t].
         v1 = np.maximum(v + a * t1, 0.0)
-        z = z + v1 * (t * _e1(omega * t) - t1 * _e1(omega * t1))
+        z = z + v1 * (t * e[2] - t1 * e[3])
     return np.exp(1j * psi) * z
 
 
@@ -536,20 +555,17 @@ class KinematicPredictor:
         if sm.shape != (m.shape[0],) or not (np.isfinite(sm) & (sm >= 0)).all():
             raise InputError("spreads", f"must be ({m.shape[0]},) finite and >= 0, got {sm!r}")
         shift = self.turn_rate_spread * sm[:, None] * np.array([-1.0, 0.0, 1.0])  # (A, 3)
-        centre = m[:, None, None, _NONLINEAR] + offsets[:, None, :, :]  # (A, 1, 8, 4)
-        centre = np.broadcast_to(centre, (m.shape[0], 3, 8, 4)).copy()
+        # The 8 sigma points and, as a ninth, their centre (the mode's central prediction): one
+        # evaluation of the motion for all of them, (A, 3, 9, 4).
+        centre = np.empty((m.shape[0], 3, 9, 4))
+        centre[:, :, :8] = (m[:, None, _NONLINEAR] + offsets)[:, None]
+        centre[:, :, 8] = m[:, None, _NONLINEAR]
         centre[..., 2] += shift[:, :, None]
-        psi, v, om, a = (centre[..., k, None] for k in range(4))  # (A, 3, 8, 1)
-        hold = self.acceleration_time
-        z = _displacement(psi, v, om, a, t, hold)  # (A, 3, 8, H)
-        mc = m[:, None, _NONLINEAR].repeat(3, axis=1)  # (A, 3, 4): the sigma points' centres
-        mc[..., 2] += shift
-        # (A, 3, H)
-        mean_z = _displacement(
-            mc[..., 0, None], mc[..., 1, None], mc[..., 2, None], mc[..., 3, None], t, hold
-        )
+        psi, v, om, a = (centre[..., k, None] for k in range(4))  # (A, 3, 9, 1)
+        z = _displacement(psi, v, om, a, t, self.acceleration_time)  # (A, 3, 9, H)
+        mean_z = z[:, :, 8]  # (A, 3, H)
         # Second moment about the central prediction (UT covariance + bias²), see the docstring.
-        dev = z - mean_z[:, :, None, :]
+        dev = z[:, :, :8] - mean_z[:, :, None, :]
         dx, dy = dev.real, dev.imag
         cxx = _WEIGHT * np.einsum("amsh,amsh->amh", dx, dx)
         cxy = _WEIGHT * np.einsum("amsh,amsh->amh", dx, dy)
