@@ -12,6 +12,7 @@ import functools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -61,56 +62,86 @@ def _tangents(futures: FloatArray) -> FloatArray:
     return np.where(norm[..., None] > 1e-9, d / np.maximum(norm, 1e-12)[..., None], 0.0)
 
 
+def _frozen(a: NDArray[Any]) -> NDArray[Any]:
+    """``a`` made read-only: a cached constant, shared by every call."""
+    a.setflags(write=False)
+    return a
+
+
+@functools.lru_cache(maxsize=8)
 def _grid(dt: float, horizon: int) -> NDArray[np.int64]:
-    """Waypoint indices every 0.5 s (every waypoint when dt does not divide 0.5 s)."""
+    """Waypoint indices every 0.5 s (every waypoint when dt does not divide 0.5 s); read-only."""
     k = round(_GRID / dt)
     if k < 1 or abs(k * dt - _GRID) > 1e-9:
-        return np.arange(horizon)
-    return np.arange(k - 1, horizon, k)
+        return _frozen(np.arange(horizon))
+    return _frozen(np.arange(k - 1, horizon, k))
 
 
+@functools.lru_cache(maxsize=8)
 def _prior_knots(dt: float, horizon: int) -> NDArray[np.int64]:
     """Waypoints where the kinematic prior is propagated: the first 0.5 s, then every 0.5 s."""
     grid = _grid(dt, horizon)
-    return np.union1d(np.arange(min(int(grid[0]), horizon)), grid)
+    return _frozen(np.union1d(np.arange(min(int(grid[0]), horizon)), grid))
+
+
+@functools.lru_cache(maxsize=8)
+def _prior_times(dt: float, horizon: int) -> FloatArray | None:
+    """The times [s] of :func:`_prior_knots`, or None when they are every waypoint's."""
+    times = np.arange(1, horizon + 1, dtype=np.float64) * dt  # KinematicPredictor.times
+    coarse = times[_prior_knots(dt, horizon)]
+    if len(coarse) == len(times) or not math.isclose(float(coarse[-1]), float(times[-1])):
+        return None
+    return _frozen(coarse)
 
 
 def _kmeans(x: FloatArray, w: FloatArray, modes: int) -> NDArray[np.int64]:
     """Weighted k-means of (B, k, D) samples: labels (B, k) (the model's step 3)."""
-    b, k, _ = x.shape
-    wsum = w.sum(axis=1, keepdims=True)
-    centres = [(w[..., None] * x).sum(axis=1) / wsum]
-    d2 = ((x - centres[0][:, None]) ** 2).sum(axis=2)
-    for _ in range(1, min(modes, k)):
+    b, k, d = x.shape
+    m = min(modes, k)
+    cen = np.empty((b, m, d))  # (B, M, D)
+    cen[:, 0] = (w[..., None] * x).sum(axis=1) / w.sum(axis=1, keepdims=True)
+    d2 = ((x - cen[:, :1]) ** 2).sum(axis=2)
+    rows = np.arange(b)
+    for c in range(1, m):
         far = np.argmax(w * d2, axis=1)
-        c = x[np.arange(b), far]
-        centres.append(c)
-        d2 = np.minimum(d2, ((x - c[:, None]) ** 2).sum(axis=2))
-    cen = np.stack(centres, axis=1)  # (B, M, D)
+        cen[:, c] = x[rows, far]
+        d2 = np.minimum(d2, ((x - cen[:, c, None]) ** 2).sum(axis=2))
     labels = np.full((b, k), -1, dtype=np.int64)
+    clusters = np.arange(m)
     for _ in range(_ITERATIONS):
         dist = ((x[:, :, None, :] - cen[:, None, :, :]) ** 2).sum(axis=3)  # (B, k, M)
         new_labels = np.argmin(dist, axis=2)
-        if np.array_equal(new_labels, labels):
+        if (new_labels == labels).all():
             break  # converged everywhere: more iterations would change nothing
         labels = new_labels
-        one = (labels[..., None] == np.arange(cen.shape[1])) * w[..., None]  # (B, k, M)
+        one = (labels[..., None] == clusters) * w[..., None]  # (B, k, M)
         mass = one.sum(axis=1)  # (B, M)
         new = (np.swapaxes(one, 1, 2) @ x) / np.maximum(mass, 1e-300)[..., None]
         cen = np.where(mass[..., None] > 0, new, cen)
     return labels
 
 
+@functools.lru_cache(maxsize=4)
+def _pairs(modes: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """The cluster pairs (i < j) of ``modes`` clusters, as two read-only index arrays."""
+    pairs = [(i, j) for i in range(modes) for j in range(i + 1, modes)]
+    return _frozen(np.array([i for i, _ in pairs], dtype=np.int64)), _frozen(
+        np.array([j for _, j in pairs], dtype=np.int64)
+    )
+
+
 def _merge(
     labels: NDArray[np.int64], x: FloatArray, w: FloatArray, modes: int, tau: float
 ) -> NDArray[np.int64]:
-    """Merge clusters closer than ``tau`` (the model's step 3); ``x`` is (B, k, G, 2)."""
+    """Merge clusters closer than ``tau`` (the model's step 3); ``x`` is (B, k, G, 2).
+
+    Each round tests all pairs at once and merges, per prediction, the closest pair below
+    ``tau`` (ties to the first pair in the order (0, 1), (0, 2), …, (1, 2), …).
+    """
     b = labels.shape[0]
-    pairs = [(i, j) for i in range(modes) for j in range(i + 1, modes)]
-    if not pairs:
+    dst_of, src_of = _pairs(modes)
+    if not len(dst_of):
         return labels
-    src_of = np.array([j for _, j in pairs])
-    dst_of = np.array([i for i, _ in pairs])
     g = x.shape[2]
     ref = (w[:, None, :] @ x.reshape(b, x.shape[1], -1)).reshape(b, g, 2) / w.sum(axis=1)[
         :, None, None
@@ -118,8 +149,10 @@ def _merge(
     xc = x - ref[:, None]
     prods = np.concatenate([xc, xc[..., :1] * xc, xc[..., 1:] * xc[..., 1:]], axis=-1)
     prods = prods.reshape(b, x.shape[1], g * 5)
+    clusters = np.arange(modes)
+    rows = np.arange(b)
     for _ in range(modes - 1):
-        one = (labels[..., None] == np.arange(modes)) * w[..., None]  # (B, k, M)
+        one = (labels[..., None] == clusters) * w[..., None]  # (B, k, M)
         mass = one.sum(axis=1)
         safe = np.maximum(mass, 1e-300)[..., None, None]
         mom = (np.swapaxes(one, 1, 2) @ prods).reshape(b, modes, g, 5) / safe
@@ -127,19 +160,18 @@ def _merge(
         cxx = mom[..., 2] - mean[..., 0] ** 2
         cxy = mom[..., 3] - mean[..., 0] * mean[..., 1]
         cyy = mom[..., 4] - mean[..., 1] ** 2
-        sep = np.full((b, len(pairs)), np.inf)
-        for p, (i, j) in enumerate(pairs):
-            sa = 0.5 * (cxx[:, i] + cxx[:, j]) + _MERGE_FLOOR
-            sc = 0.5 * (cyy[:, i] + cyy[:, j]) + _MERGE_FLOOR
-            sb = 0.5 * (cxy[:, i] + cxy[:, j])
-            d = mean[:, i] - mean[:, j]
-            q = (sc * d[..., 0] ** 2 - 2 * sb * d[..., 0] * d[..., 1] + sa * d[..., 1] ** 2) / (
-                sa * sc - sb * sb
-            )
-            both = (mass[:, i] > 0) & (mass[:, j] > 0)
-            sep[:, p] = np.where(both, q.max(axis=1), np.inf)
+        # All pairs at once, (B, P, G): the same operations per pair as one at a time.
+        sa = 0.5 * (cxx[:, dst_of] + cxx[:, src_of]) + _MERGE_FLOOR
+        sc = 0.5 * (cyy[:, dst_of] + cyy[:, src_of]) + _MERGE_FLOOR
+        sb = 0.5 * (cxy[:, dst_of] + cxy[:, src_of])
+        d = mean[:, dst_of] - mean[:, src_of]
+        q = (sc * d[..., 0] ** 2 - 2 * sb * d[..., 0] * d[..., 1] + sa * d[..., 1] ** 2) / (
+            sa * sc - sb * sb
+        )
+        both = (mass[:, dst_of] > 0) & (mass[:, src_of] > 0)
+        sep = np.where(both, q.max(axis=2), np.inf)  # (B, P)
         best = np.argmin(sep, axis=1)
-        go = sep[np.arange(b), best] < tau
+        go = sep[rows, best] < tau
         if not go.any():
             break
         move = go[:, None] & (labels == src_of[best][:, None])
@@ -182,24 +214,31 @@ def _kinematic_prior(
     kin: KinematicPredictor, frames: _Frames, rows: NDArray[np.int64]
 ) -> tuple[FloatArray, FloatArray]:
     """The kinematic modes in the actor frames, (B, 3, H, 2) and (B, 3, H, 2, 2)."""
-    m = frames.estimates[rows].copy()
+    m = frames.estimates[rows]  # a copy (fancy indexing)
     m[:, :3] = 0.0  # the actor frame: origin and heading zero
-    times = kin.times
-    coarse = times[_prior_knots(kin.dt, kin.horizon)]
-    if len(coarse) == len(times) or not math.isclose(float(coarse[-1]), float(times[-1])):
-        mu, cov, _ = kin.propagate(m, frames.covariances[rows], frames.spreads[rows])
+    p0 = frames.covariances[rows]
+    coarse = _prior_times(kin.dt, kin.horizon)
+    if coarse is None:
+        mu, cov, _ = kin.propagate(m, p0, frames.spreads[rows])
         return mu, cov
-    mu, cov, _ = kin.propagate(m, frames.covariances[rows], frames.spreads[rows], times=coarse)
+    mu, cov, _ = kin.propagate(m, p0, frames.spreads[rows], times=coarse)
     spline = _interpolation(kin.dt, kin.horizon)
     # The means: the cubic spline through (0, 0) and the coarse means, as one linear map.
     means = spline[:, 1:] @ mu
     # The covariances: the same spline through their Cholesky factors (the standard deviations
     # grow smoothly, about linearly in t; the variances do not), and Σ = F·Fᵀ stays positive
-    # semidefinite whatever the spline does.
-    chol = np.linalg.cholesky(cov)
-    sd0 = np.sqrt(frames.covariances[rows][:, 0, 0])  # the position's σ at t = 0
-    c0 = sd0[:, None, None, None, None] * np.broadcast_to(np.eye(2), cov.shape[:2] + (1, 2, 2))
-    stacked = np.concatenate([c0, chol], axis=2)
+    # semidefinite whatever the spline does. Knot 0 is σ_p·I (the position's σ at t = 0), the
+    # others the Cholesky factors of the coarse covariances, written out for 2 × 2 as LAPACK's
+    # potrf computes them (l10 = a10·(1/l00), the same bits as numpy.linalg.cholesky).
+    b, modes, knots = cov.shape[:3]
+    stacked = np.zeros((b, modes, knots + 1, 2, 2))
+    sd0 = np.sqrt(p0[:, 0, 0])[:, None]
+    stacked[:, :, 0, 0, 0] = stacked[:, :, 0, 1, 1] = sd0
+    l00 = np.sqrt(cov[..., 0, 0])
+    l10 = cov[..., 1, 0] * (1.0 / l00)
+    stacked[:, :, 1:, 0, 0] = l00
+    stacked[:, :, 1:, 1, 0] = l10
+    stacked[:, :, 1:, 1, 1] = np.sqrt(cov[..., 1, 1] - l10 * l10)
     factors = (spline @ stacked.reshape(stacked.shape[:3] + (4,))).reshape(means.shape[:3] + (2, 2))
     return means, factors @ np.swapaxes(factors, -1, -2)
 
