@@ -8,9 +8,11 @@ place-bound model. The neighbour bank, the modes and the calibration are in
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,6 +36,7 @@ _NO_LANE = 6.0  # [m] the lateral position standing for "no lane beside the acto
 _STRAIGHT = np.array([0.0, 0.0] + [v for a in _AHEAD for v in (a, 0.0)] * 2 + [_NO_LANE, -_NO_LANE])
 _CELL = 2.0  # [m] map cells of a place-bound model
 _MAP_SAMPLE = 1.0  # [m] lane sampling of the map check
+_ROWS = 2048  # candidates per block of the lane features' per-candidate rows
 
 
 # --------------------------------------------------------------------------------------------
@@ -173,15 +176,24 @@ def _poly_fits(values: FloatArray, dt: float, degree: int) -> tuple[FloatArray, 
     """
     n = values.shape[1]
     deg = min(degree, n - 1)
-    tau = (np.arange(n) - (n - 1)) * dt
-    x = tau[:, None] ** np.arange(deg + 1)  # (n, deg + 1): columns 1, τ, τ²
-    inv = np.linalg.inv(x.T @ x)
+    x, inv = _design(n, dt, deg)
     xtv = (values[:, None, :] * x.T[None]).sum(axis=2)  # (A, deg + 1)
     b = (xtv[:, None, :] * inv[None]).sum(axis=2)
     fitted = (b[:, None, :] * x[None]).sum(axis=2)  # (A, n)
     dof = n - deg - 1
     var = ((values - fitted) ** 2).sum(axis=1) / dof if dof > 0 else np.zeros(len(values))
     return b[:, :2], var[:, None, None] * inv[None, :2, :2]
+
+
+@functools.lru_cache(maxsize=16)
+def _design(n: int, dt: float, deg: int) -> tuple[FloatArray, FloatArray]:
+    """The design matrix (n, deg + 1) at τ = (1−n..0)·dt and (XᵀX)⁻¹ (read-only, cached)."""
+    tau = (np.arange(n) - (n - 1)) * dt
+    x = tau[:, None] ** np.arange(deg + 1)  # (n, deg + 1): columns 1, τ, τ²
+    inv = np.linalg.inv(x.T @ x)
+    x.setflags(write=False)
+    inv.setflags(write=False)
+    return x, inv
 
 
 def _to_actor(points: FloatArray, origin: FloatArray, heading: float) -> FloatArray:
@@ -233,14 +245,15 @@ def _lane_features(
     dist = np.where(ok, np.hypot(foot[:, 0], foot[:, 1]), np.inf)
     # The nearest segment of each candidate (the first of equals).
     dmin = np.minimum.reduceat(dist, seg_off[:-1])
-    hits = np.flatnonzero(dist == dmin[seg_cand])
-    _, first = np.unique(seg_cand[hits], return_index=True)
+    hits = np.flatnonzero(dist == dmin[seg_cand])  # every candidate has one (inf == inf)
+    owners_of_hits = seg_cand[hits]  # non-decreasing
+    first = np.flatnonzero(np.concatenate(([True], owners_of_hits[1:] != owners_of_hits[:-1])))
     best = hits[first]
     # Arc lengths per candidate (never summed across candidates or windows: a window's features
-    # do not depend on the others in its batch).
-    cum = np.concatenate(
-        [np.cumsum(ll[a:b]) for a, b in zip(seg_off[:-1], seg_off[1:], strict=True)]
-    )
+    # do not depend on the others in its batch): one row per candidate, padded after its end
+    # (cumsum runs along each row in order, the same sums as one candidate at a time).
+    slot = np.arange(seg_cand.size) - seg_off[seg_cand]  # the segment's place in its candidate
+    cum = _per_candidate(ll, seg_off, seg_cand, slot, 0.0, lambda rows, a, b: np.cumsum(rows, 1))
     length = cum[seg_off[1:] - 1]
     s0 = cum[best] - ll[best] + tau[best] * ll[best]
     tangent = vec[best] / safe[best, None]
@@ -249,11 +262,16 @@ def _lane_features(
     direction = np.arctan2(tangent[:, 1], tangent[:, 0])
     target = s0[:, None] + np.array(_AHEAD)  # (n, A)
     inside = np.minimum(target, length[:, None])
-    k = np.stack(
-        [
-            a + np.searchsorted(cum[a:b], inside[j], side="left")
-            for j, (a, b) in enumerate(zip(seg_off[:-1], seg_off[1:], strict=True))
-        ]
+    # searchsorted(side="left") in each candidate's (non-decreasing) arc lengths: how many of
+    # them lie below the target, the padding (inf) never.
+    k = seg_off[:-1, None] + _per_candidate(
+        cum,
+        seg_off,
+        seg_cand,
+        slot,
+        np.inf,
+        lambda rows, a, b: (rows[:, None, :] < inside[a:b, :, None]).sum(axis=2),
+        flat=False,
     )
     k = np.minimum(k, seg_off[1:, None] - 1)
     u = np.clip((inside - (cum[k] - ll[k])) / safe[k], 0.0, 1.0)
@@ -293,6 +311,37 @@ def _lane_features(
         np.isfinite(beside_right[windows]), beside_right[windows], -_NO_LANE
     )
     return out
+
+
+def _per_candidate(
+    values: FloatArray,
+    seg_off: NDArray[np.int64],
+    seg_cand: NDArray[np.int64],
+    slot: NDArray[np.int64],
+    pad: float,
+    apply: Callable[[FloatArray, int, int], NDArray[Any]],
+    *,
+    flat: bool = True,
+) -> NDArray[Any]:
+    """``apply`` to the per-segment ``values`` laid out one row per candidate.
+
+    Blocks of :data:`_ROWS` candidates: ``rows`` (candidates, most segments), padded with
+    ``pad`` after each candidate's end, and ``apply(rows, a, b)`` for candidates a..b. With
+    ``flat``, the result is read back per segment (like ``values``); otherwise it is one row per
+    candidate. Row-wise numpy operations (cumsum along a row) give the same bits as one
+    candidate at a time, at a fraction of the calls.
+    """
+    n = len(seg_off) - 1
+    parts = []
+    for a in range(0, n, _ROWS):
+        b = min(a + _ROWS, n)
+        lo, hi = seg_off[a], seg_off[b]
+        cand = seg_cand[lo:hi] - a
+        rows = np.full((b - a, int(slot[lo:hi].max()) + 1), pad)
+        rows[cand, slot[lo:hi]] = values[lo:hi]
+        out = apply(rows, a, b)
+        parts.append(out[cand, slot[lo:hi]] if flat else out)
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 def _first_per_owner(
