@@ -473,8 +473,8 @@ class KnnPredictor(Predictor):
             bank = _Bank.build(z[inside], futures[inside], speeds[inside])
             banks.append((bank, held))
             if len(held):
-                dist, _ = bank.tree.query(z[chosen[held]], k=min(neighbours, len(inside)))
-                kth[held] = np.asarray(dist, dtype=float).reshape(len(held), -1)[:, -1]
+                dist, _ = bank.query(z[chosen[held]], min(neighbours, len(inside)))
+                kth[held] = dist[:, -1]
         bandwidth = float(np.median(kth))
         if not (math.isfinite(bandwidth) and bandwidth > 0):
             bandwidth = 1.0  # every held-out window coincides with its neighbours

@@ -51,7 +51,24 @@ class _Bank:
 
     @classmethod
     def build(cls, features: FloatArray, futures: FloatArray, speeds: FloatArray) -> _Bank:
-        return cls(features, futures, _tangents(futures), speeds, cKDTree(features))
+        # Sliding-midpoint splits (balanced_tree=False): the same exact neighbours, found in
+        # about 3/4 of the time of median splits in these 20-odd dimensions (fewer cache misses).
+        tree = cKDTree(features, balanced_tree=False)
+        return cls(features, futures, _tangents(futures), speeds, tree)
+
+    def query(self, points: FloatArray, k: int) -> tuple[FloatArray, NDArray[np.int64]]:
+        """The k nearest windows of each point: distances and indices (B, k).
+
+        Nearest first; equal distances in the order of the windows (whatever the tree).
+        """
+        dist, idx = self.tree.query(points, k=k)
+        dist = np.asarray(dist, dtype=float).reshape(len(points), k)
+        idx = np.asarray(idx, dtype=np.int64).reshape(len(points), k)
+        if k > 1 and (dist[:, 1:] == dist[:, :-1]).any():
+            order = np.lexsort((idx, dist), axis=-1)
+            dist = np.take_along_axis(dist, order, axis=1)
+            idx = np.take_along_axis(idx, order, axis=1)
+        return dist, idx
 
 
 def _tangents(futures: FloatArray) -> FloatArray:
@@ -267,9 +284,7 @@ def _parts(
     """Steps 1–4 of the model (:mod:`compare.predictors.knn`), and each cluster's kinematic mode."""
     b = len(query)
     k = min(params.neighbours, bank.features.shape[0])
-    dist, idx = bank.tree.query(query, k=k)
-    dist = np.asarray(dist, dtype=float).reshape(b, k)
-    idx = np.asarray(idx, dtype=np.int64).reshape(b, k)
+    dist, idx = bank.query(query, k)
     # Floored so that far neighbours keep a (vanishing) weight: every cluster stays defined.
     w = np.exp(-0.5 * np.minimum((dist / params.bandwidth) ** 2, 1400.0))
     h = bank.futures.shape[1]
