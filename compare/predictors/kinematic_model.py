@@ -89,9 +89,12 @@ array([60.,  0.])
 
 from __future__ import annotations
 
+import importlib
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
+from types import ModuleType
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -122,6 +125,27 @@ _SPREAD = 2.0
 _WEIGHT = 1.0 / 8.0
 # numpy.sinc's stand-in for a zero argument.
 _EPS = float(np.finfo(np.float64).eps)
+# The modes' turn-rate offsets in units of k·σ_m (low, mid, high).
+_MODE_SIGNS = np.array([-1.0, 0.0, 1.0])
+_MODE_SIGNS.setflags(write=False)
+
+
+def _load_numba() -> ModuleType | None:
+    """The compiled propagation, or None without numba or with ``US_CORE_DISABLE_NUMBA``.
+
+    As :func:`us_core._kernels._load_numba`: only numba itself missing falls back to numpy.
+    """
+    if os.environ.get("US_CORE_DISABLE_NUMBA", "") not in ("", "0"):
+        return None
+    try:
+        return importlib.import_module("compare.predictors._numba_ctra")
+    except ModuleNotFoundError as e:
+        if e.name != "numba":
+            raise
+        return None
+
+
+_NB = _load_numba()
 
 
 @dataclass(frozen=True)
@@ -554,7 +578,23 @@ class KinematicPredictor:
         sm = np.asarray(spreads, dtype=float).reshape(-1)
         if sm.shape != (m.shape[0],) or not (np.isfinite(sm) & (sm >= 0)).all():
             raise InputError("spreads", f"must be ({m.shape[0]},) finite and >= 0, got {sm!r}")
-        shift = self.turn_rate_spread * sm[:, None] * np.array([-1.0, 0.0, 1.0])  # (A, 3)
+        shift = self.turn_rate_spread * sm[:, None] * _MODE_SIGNS  # (A, 3)
+        grow = t**3 / 3.0
+        ql, qt = self.noise.longitudinal * grow, self.noise.lateral * grow
+        if _NB is not None:  # the compiled twin: the same operations, the same bits
+            out, cov = _NB.propagate_moments(
+                np.ascontiguousarray(m),
+                np.ascontiguousarray(chol),
+                shift,
+                np.ascontiguousarray(t),
+                float(self.acceleration_time),
+                np.ascontiguousarray(p[:, 0, 0]),
+                ql,
+                qt,
+                _SPREAD,
+                _WEIGHT,
+            )
+            return out, cov, self.probabilities
         # The 8 sigma points and, as a ninth, their centre (the mode's central prediction): one
         # evaluation of the motion for all of them, (A, 3, 9, 4).
         centre = np.empty((m.shape[0], 3, 9, 4))
@@ -574,8 +614,6 @@ class KinematicPredictor:
         var_p = p[:, 0, 0][:, None, None]
         heading = (m[:, 2, None] + 0.0)[:, :, None] + (m[:, 4, None] + shift)[:, :, None] * t
         c, s = np.cos(heading), np.sin(heading)
-        grow = t**3 / 3.0
-        ql, qt = self.noise.longitudinal * grow, self.noise.lateral * grow
         cxx = cxx + var_p + ql * c * c + qt * s * s
         cyy = cyy + var_p + ql * s * s + qt * c * c
         cxy = cxy + (ql - qt) * c * s

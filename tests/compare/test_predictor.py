@@ -20,6 +20,7 @@ from compare.calibration import (
     mahalanobis_squared,
     main,
 )
+from compare.predictors import kinematic_model
 from compare.predictors.kinematic_model import (
     DEFAULT_NOISE,
     KinematicPredictor,
@@ -219,6 +220,42 @@ def test_covariances_are_spd_everywhere(
     for m in range(modes.count):
         GaussianTrajectory(modes.means[m], c[m])  # the library's own SPD check
     assert modes.probabilities.sum() == pytest.approx(1.0)
+
+
+@pytest.mark.skipif(kinematic_model._NB is None, reason="numba is not installed or is disabled")
+@pytest.mark.parametrize("hold", [2.0, math.inf])
+def test_compiled_propagation_gives_numpy_bits(
+    monkeypatch: pytest.MonkeyPatch, hold: float
+) -> None:
+    # Braking to a stop, accelerating, a = 0 with v = 0, turn rates below and above the series
+    # threshold of g, and the synthetic histories: the two paths agree to the last bit.
+    pred = KinematicPredictor(acceleration_time=hold)
+    suite = synthetic_suite(count_per_kind=2, with_modes=False)
+    est = [pred.estimate(s.history) for s in suite]
+    rng = np.random.default_rng(7)
+    extra = np.column_stack(
+        [
+            rng.normal(0, 50, 60),
+            rng.normal(0, 50, 60),
+            rng.uniform(-math.pi, math.pi, 60),
+            np.r_[np.zeros(10), rng.uniform(0, 20, 50)],
+            np.r_[rng.normal(0, 0.005, 30), rng.normal(0, 0.5, 30)],
+            np.r_[np.zeros(20), rng.normal(0, 3, 40)],
+        ]
+    )
+    means = np.concatenate([np.stack([e.mean for e in est]), extra])
+    covs = np.concatenate(
+        [
+            np.stack([e.covariance(pred.noise) for e in est]),
+            np.broadcast_to(np.diag([0.01, 0.01, 1e-4, 0.04, 1e-4, 0.09]), (60, 6, 6)),
+        ]
+    )
+    spreads = np.abs(rng.normal(0, 0.05, len(means)))
+    compiled = pred.propagate(means, covs, spreads)
+    monkeypatch.setattr(kinematic_model, "_NB", None)
+    plain = pred.propagate(means, covs, spreads)
+    np.testing.assert_array_equal(compiled[0], plain[0])
+    np.testing.assert_array_equal(compiled[1], plain[1])
 
 
 def test_predict_many_equals_one_by_one() -> None:

@@ -1,0 +1,177 @@
+"""The compiled twin of :meth:`KinematicPredictor.propagate`'s sigma-point propagation.
+
+Numba (the ``fast`` extra) runs the CTRA motion of the sigma points, their second moments and
+the process noise in one loop per actor, mode and time, where the numpy path makes about a
+hundred array calls. Every operation is the one numpy performs, in the same order (complex
+products written out component by component, the series and closed form of ``g``, the sums
+over the sigma points in their order), and sin, cos and the complex exp are the C library's,
+as numpy's are here, so the results are the same bits: ``tests/compare/test_predictors.py``
+holds the two paths equal. Importing this module without numba raises ``ModuleNotFoundError``
+and :mod:`compare.predictors.kinematic_model` keeps the numpy path.
+"""
+
+from __future__ import annotations
+
+import cmath
+import math
+from typing import Any
+
+import numba
+import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+_SERIES = 0.05  # as kinematic_model._SERIES
+
+
+def _numpy_fuses() -> bool:
+    """Whether numpy's complex product rounds ``ar·br − ai·bi`` once (fma).
+
+    Its AVX2 and AVX-512 loops do: with ar = br = 1 + 2⁻²⁷ and ai = bi = 1 the fused real part
+    keeps the 2⁻⁵⁴ that two roundings lose.
+    """
+    a = np.full(64, complex(1.0 + 2.0**-27, 1.0))
+    return bool(((a * a).real != 2.0**-26).all())
+
+
+#: numpy's complex product fuses on this machine (read at import; numba bakes it in).
+FUSED = _numpy_fuses()
+_EPS = float(np.finfo(np.float64).eps)  # numpy.sinc's stand-in for a zero argument
+
+
+@intrinsic
+def _fma(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
+    """a·b + c rounded once (LLVM's fma): numpy's complex product uses it."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
+        f64 = ir.DoubleType()
+        fnty = ir.FunctionType(f64, [f64, f64, f64])
+        fn = builder.module.declare_intrinsic("llvm.fma", [f64], fnty)
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, inline="always")
+def _e1(x: float) -> complex:
+    """exp(ix/2)·sinc(x/2π) as kinematic_model._e1 computes it."""
+    y = math.pi * (x / (2.0 * math.pi))
+    if y == 0.0:
+        y = _EPS
+    r = math.sin(y) / y
+    e = cmath.exp(complex(0.0 * x - 0.5 * 0.0, 0.0 * 0.0 + 0.5 * x))
+    return complex(e.real * r, e.imag * r)
+
+
+@numba.njit(cache=True, inline="always")
+def _g(x: float) -> complex:
+    """∫₀¹ u·exp(ixu) du as kinematic_model._g computes it (series below _SERIES)."""
+    if abs(x) < _SERIES:
+        x2 = x * x
+        s = 0.5 - x2 / 8.0 + x2 * x2 / 144.0
+        c = 1 / 3 - x2 / 30.0 + x2 * x2 / 840.0
+        return complex(s, x * c)
+    sin, cos = math.sin(x), math.cos(x)
+    a = x * sin + cos - 1.0
+    b = sin - x * cos
+    scl = 1.0 / (x * x)  # numpy's complex division by a real: (a + ib)·(1/d)
+    return complex(a * scl, b * scl)
+
+
+@numba.njit(cache=True, inline="always")
+def _displacement(psi: float, v: float, om: float, a: float, t: float, hold: float) -> complex:
+    """kinematic_model._displacement at one sigma point and time."""
+    t1 = min(t, hold)
+    root = -v / a if a != 0 else math.inf
+    clipped = min(max(root, 0.0), t1)
+    s1 = clipped if a > 0 else 0.0
+    if a < 0:
+        s2 = clipped
+    elif a == 0 and v <= 0:
+        s2 = 0.0
+    else:
+        s2 = t1
+    e_s2, e_s1 = _e1(om * s2), _e1(om * s1)
+    g_s2, g_s1 = _g(om * s2), _g(om * s1)
+    f1r = s2 * e_s2.real - s1 * e_s1.real
+    f1i = s2 * e_s2.imag - s1 * e_s1.imag
+    q2, q1 = s2 * s2, s1 * s1
+    f2r = q2 * g_s2.real - q1 * g_s1.real
+    f2i = q2 * g_s2.imag - q1 * g_s1.imag
+    zr = v * f1r + a * f2r
+    zi = v * f1i + a * f2i
+    if math.isfinite(hold):
+        v1 = max(v + a * t1, 0.0)
+        e_t, e_t1 = _e1(om * t), _e1(om * t1)
+        zr = zr + v1 * (t * e_t.real - t1 * e_t1.real)
+        zi = zi + v1 * (t * e_t.imag - t1 * e_t1.imag)
+    rot = cmath.exp(complex(0.0 * psi - 1.0 * 0.0, 0.0 * 0.0 + 1.0 * psi))
+    if FUSED:  # numpy's complex product (its SIMD loop): fma(ar, br, −ai·bi), fma(ar, bi, ai·br)
+        return complex(_fma(rot.real, zr, -(rot.imag * zi)), _fma(rot.real, zi, rot.imag * zr))
+    return complex(rot.real * zr - rot.imag * zi, rot.real * zi + rot.imag * zr)
+
+
+@numba.njit(cache=True)
+def propagate_moments(
+    m: FloatArray,
+    chol: FloatArray,
+    shift: FloatArray,
+    t: FloatArray,
+    hold: float,
+    var_p: FloatArray,
+    ql: FloatArray,
+    qt: FloatArray,
+    spread: float,
+    weight: float,
+) -> tuple[FloatArray, FloatArray]:
+    """Means (A, 3, T, 2) and covariances (A, 3, T, 2, 2) of the three modes.
+
+    ``m`` (A, 6) the state means, ``chol`` (A, 4, 4) the Cholesky factors of their (ψ, v, ω,
+    a) covariances (numpy's), ``shift`` (A, 3) the modes' turn-rate offsets, ``t`` (T,) the
+    times, ``hold`` the acceleration time, ``var_p`` (A,) the position variances, ``ql`` and
+    ``qt`` (T,) the process noise along and across the heading at those times, ``spread`` and
+    ``weight`` the sigma points' spread and weight.
+    """
+    n_a, n_t = m.shape[0], t.shape[0]
+    out = np.empty((n_a, 3, n_t, 2))
+    cov = np.empty((n_a, 3, n_t, 2, 2))
+    pts = np.empty((9, 4))
+    z = np.empty(9, dtype=np.complex128)
+    for i in range(n_a):
+        for k in range(4):
+            for j in range(4):
+                col = chol[i, j, k] * spread  # sigma point k: + column k; k + 4: − column k
+                pts[k, j] = m[i, 2 + j] + col
+                pts[k + 4, j] = m[i, 2 + j] + -col
+            pts[8, k] = m[i, 2 + k]
+        for mode in range(3):
+            for h in range(n_t):
+                for s in range(9):
+                    z[s] = _displacement(
+                        pts[s, 0], pts[s, 1], pts[s, 2] + shift[i, mode], pts[s, 3], t[h], hold
+                    )
+                cxx = 0.0
+                cxy = 0.0
+                cyy = 0.0
+                for s in range(8):
+                    dx = z[s].real - z[8].real
+                    dy = z[s].imag - z[8].imag
+                    cxx += dx * dx
+                    cxy += dx * dy
+                    cyy += dy * dy
+                cxx = weight * cxx
+                cxy = weight * cxy
+                cyy = weight * cyy
+                heading = (m[i, 2] + 0.0) + (m[i, 4] + shift[i, mode]) * t[h]
+                c, sn = math.cos(heading), math.sin(heading)
+                out[i, mode, h, 0] = m[i, 0] + z[8].real
+                out[i, mode, h, 1] = m[i, 1] + z[8].imag
+                cov[i, mode, h, 0, 0] = cxx + var_p[i] + ql[h] * c * c + qt[h] * sn * sn
+                cov[i, mode, h, 1, 1] = cyy + var_p[i] + ql[h] * sn * sn + qt[h] * c * c
+                cov[i, mode, h, 0, 1] = cov[i, mode, h, 1, 0] = cxy + (ql[h] - qt[h]) * c * sn
+    return out, cov
