@@ -175,3 +175,99 @@ def propagate_moments(
                 cov[i, mode, h, 1, 1] = cyy + var_p[i] + ql[h] * sn * sn + qt[h] * c * c
                 cov[i, mode, h, 0, 1] = cov[i, mode, h, 1, 0] = cxy + (ql[h] - qt[h]) * c * sn
     return out, cov
+
+
+@numba.njit(cache=True, inline="always")
+def _pairwise_sum(a: FloatArray) -> float:
+    """The sum of a contiguous row as numpy adds it (pairwise_sum: 8 partial sums from 8 on)."""
+    n = a.shape[0]
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[i]
+        return res
+    r = np.empty(8)
+    for j in range(8):
+        r[j] = a[j]
+    i = 8
+    while i < n - (n % 8):
+        for j in range(8):
+            r[j] += a[i + j]
+        i += 8
+    res = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+    while i < n:
+        res += a[i]
+        i += 1
+    return res
+
+
+@numba.njit(cache=True)
+def unwrap_rows(p: FloatArray) -> FloatArray:
+    """numpy.unwrap(p, axis=1) of (A, n) angles: the same operations (fmod-based mod)."""
+    n_a, n = p.shape
+    out = np.empty((n_a, n))
+    period = 2.0 * math.pi
+    high = period / 2
+    low = -high
+    for i in range(n_a):
+        out[i, 0] = p[i, 0]
+        acc = 0.0
+        for j in range(1, n):
+            dd = p[i, j] - p[i, j - 1]
+            x = dd - low
+            mod = np.fmod(x, period)
+            if mod != 0.0:
+                if (period < 0) != (mod < 0):
+                    mod += period
+            else:
+                mod = math.copysign(0.0, period)
+            ddmod = mod + low
+            if ddmod == low and dd > 0:
+                ddmod = high
+            correct = ddmod - dd
+            if abs(dd) < high:
+                correct = 0.0
+            acc += correct
+            out[i, j] = p[i, j] + acc
+    return out
+
+
+@numba.njit(cache=True)
+def poly_fit_rows(
+    values: FloatArray, x: FloatArray, inv: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """knn_features._poly_fits with its design ``x`` (n, d) and ``inv`` = (XᵀX)⁻¹ (d, d)."""
+    n_a, n = values.shape
+    d = x.shape[1]
+    dof = n - d
+    value = np.empty((n_a, 2))
+    cov = np.empty((n_a, 2, 2))
+    prod = np.empty(n)
+    xtv = np.empty(d)
+    b = np.empty(d)
+    for r in range(n_a):
+        for j in range(d):
+            # numpy's product (A, d, n) has its n axis strided: summed in order, not pairwise.
+            s = 0.0
+            for i in range(n):
+                s += values[r, i] * x[i, j]
+            xtv[j] = s
+        for i in range(d):
+            s = 0.0
+            for j in range(d):
+                s += xtv[j] * inv[i, j]
+            b[i] = s
+        var = 0.0
+        if dof > 0:
+            for i in range(n):
+                f = 0.0
+                for j in range(d):
+                    f += b[j] * x[i, j]
+                e = values[r, i] - f
+                prod[i] = e * e
+            var = _pairwise_sum(prod) / dof
+        for i in range(2):
+            value[r, i] = b[i]
+            for j in range(2):
+                cov[r, i, j] = var * inv[i, j]
+    return value, cov

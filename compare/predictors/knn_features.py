@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from compare.predictors.kinematic_model import KinematicPredictor
+from compare.predictors.kinematic_model import _NB, KinematicPredictor
 from compare.scenario import Scenario
 from us_core.errors import InputError
 from us_core.validation import check_number
@@ -142,8 +142,14 @@ def _frames(kin: KinematicPredictor, scenarios: Sequence[Scenario]) -> _Frames:
         n_h = int(min(total, max(2, round(w_h / kin.dt) + 1)))
         heading = np.stack([np.asarray(scenarios[i].history.heading, float)[-n_h:] for i in rows])
         speed = np.stack([np.asarray(scenarios[i].history.speed, float)[-n_v:] for i in rows])
-        psi, cov_psi = _poly_fits(np.unwrap(heading, axis=1), kin.dt, d_h)
-        vel, cov_vel = _poly_fits(speed, kin.dt, d_v)
+        if _NB is not None:  # the compiled twin: the same operations, the same bits
+            psi, cov_psi = _NB.poly_fit_rows(
+                _NB.unwrap_rows(heading), *_design(n_h, kin.dt, min(d_h, n_h - 1))
+            )
+            vel, cov_vel = _NB.poly_fit_rows(speed, *_design(n_v, kin.dt, min(d_v, n_v - 1)))
+        else:
+            psi, cov_psi = _poly_fits(np.unwrap(heading, axis=1), kin.dt, d_h)
+            vel, cov_vel = _poly_fits(speed, kin.dt, d_v)
         mean[idx, :2] = np.stack([np.asarray(scenarios[i].history.xy, float)[-1] for i in rows])
         mean[idx, 2], mean[idx, 4] = psi[:, 0], psi[:, 1]
         mean[idx, 3], mean[idx, 5] = vel[:, 0], vel[:, 1]

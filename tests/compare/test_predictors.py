@@ -22,6 +22,7 @@ from compare.predictors import (
     evaluate_modes,
     evaluate_predictor,
     fit_predictor,
+    knn_features,
     load_predictor,
     predictor_class,
     predictor_names,
@@ -136,6 +137,29 @@ def test_the_query_future_is_never_read(small_model, queries) -> None:
     for q in queries[:4]:
         blind = q.replace(future=np.full_like(q.future, np.nan))
         assert _same(small_model.predict(q), small_model.predict(blind))
+
+
+@pytest.mark.skipif(knn_features._NB is None, reason="numba is not installed or is disabled")
+def test_compiled_state_fits_give_numpy_bits(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The knn frames (unwrapped heading and speed polynomials of every window) with numba and
+    # with numpy: the same bits, including headings across ±π and 2-state histories.
+    suite = synthetic_suite(0, count_per_kind=3, with_modes=False)
+    wrapped = []
+    for s in suite[:5]:
+        h = s.history
+        turned = (np.asarray(h.heading) + 3.1 + math.pi) % (2 * math.pi) - math.pi
+        history = type(h)(h.xy, turned, h.speed, h.acceleration, h.yaw_rate, h.length, h.width)
+        wrapped.append(s.replace(history=history))
+    scenes = suite + wrapped
+    kin = KinematicPredictor()
+    short = KinematicPredictor(speed_fit=(0.1, 1), heading_fit=(0.1, 2))
+    for k in (kin, short):
+        compiled = knn_features._frames(k, scenes)
+        monkeypatch.setattr(knn_features, "_NB", None)
+        plain = knn_features._frames(k, scenes)
+        monkeypatch.undo()
+        for field in ("origin", "heading", "state", "estimates", "covariances", "spreads"):
+            np.testing.assert_array_equal(getattr(compiled, field), getattr(plain, field))
 
 
 def test_alone_or_in_a_batch_the_same_modes(small_model, queries) -> None:
