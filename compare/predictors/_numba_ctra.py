@@ -43,9 +43,8 @@ FUSED = _numpy_fuses()
 _EPS = float(np.finfo(np.float64).eps)  # numpy.sinc's stand-in for a zero argument
 
 
-@intrinsic
-def _fma(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
-    """a·b + c rounded once (LLVM's fma): numpy's complex product uses it."""
+def _fma_intrinsic(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
+    """``_fma(a, b, c)``: a·b + c rounded once (LLVM's fma), as numpy's complex product."""
     sig = types.float64(types.float64, types.float64, types.float64)
 
     def codegen(context: Any, builder: Any, signature: Any, args: Any) -> Any:
@@ -55,6 +54,9 @@ def _fma(typingctx: Any, a: Any, b: Any, c: Any) -> Any:
         return builder.call(fn, args)
 
     return sig, codegen
+
+
+_fma: Any = intrinsic(_fma_intrinsic)
 
 
 @numba.njit(cache=True, inline="always")

@@ -91,7 +91,6 @@ from __future__ import annotations
 
 import importlib
 import math
-import os
 from collections.abc import Sequence
 from dataclasses import dataclass, fields
 from types import ModuleType
@@ -131,18 +130,14 @@ _MODE_SIGNS.setflags(write=False)
 
 
 def _load_numba() -> ModuleType | None:
-    """The compiled propagation, or None without numba or with ``US_CORE_DISABLE_NUMBA``.
+    """The compiled propagation, or None where :mod:`us_core` keeps its numpy kernels.
 
-    As :func:`us_core._kernels._load_numba`: only numba itself missing falls back to numpy.
+    The same rule as :data:`us_core._kernels.USE_NUMBA`: numba installed and not disabled by
+    ``US_CORE_DISABLE_NUMBA=1``.
     """
-    if os.environ.get("US_CORE_DISABLE_NUMBA", "") not in ("", "0"):
-        return None
-    try:
-        return importlib.import_module("compare.predictors._numba_ctra")
-    except ModuleNotFoundError as e:
-        if e.name != "numba":
-            raise
-        return None
+    from us_core._kernels import USE_NUMBA
+
+    return importlib.import_module("compare.predictors._numba_ctra") if USE_NUMBA else None
 
 
 _NB = _load_numba()
