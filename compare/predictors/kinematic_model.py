@@ -552,6 +552,11 @@ class KinematicPredictor:
         means : ndarray, shape (A, 3, H, 2)
         covariances : ndarray, shape (A, 3, H, 2, 2)
         probabilities : ndarray, shape (3,)
+
+        Notes
+        -----
+        With numba (the ``fast`` extra) the sigma points are propagated by the compiled twin in
+        :mod:`compare.predictors._numba_ctra`: the same operations, the same bits.
         """
         m = np.asarray(means, dtype=float)
         p = np.asarray(covariances, dtype=float)
@@ -581,7 +586,7 @@ class KinematicPredictor:
                 np.ascontiguousarray(m),
                 np.ascontiguousarray(chol),
                 shift,
-                np.ascontiguousarray(t),
+                np.array(t, dtype=np.float64),  # writable: one compiled type for every caller
                 float(self.acceleration_time),
                 np.ascontiguousarray(p[:, 0, 0]),
                 ql,
