@@ -273,3 +273,66 @@ def poly_fit_rows(
             for j in range(2):
                 cov[r, i, j] = var * inv[i, j]
     return value, cov
+
+
+@numba.njit(cache=True)
+def finish_modes(
+    means: FloatArray,
+    covs: FloatArray,
+    mass: FloatArray,
+    prior_means: FloatArray,
+    prior_covs: FloatArray,
+    beta: FloatArray,
+    prior_strength: float,
+    floor: float,
+    calibration: FloatArray,
+    origin: FloatArray,
+    heading: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """knn_modes._blend, then _calibrate and _rotate, in one loop: map-frame modes (B, M, …)."""
+    b, m, h = means.shape[0], means.shape[1], means.shape[2]
+    mu = np.empty((b, m, h, 2))
+    cov = np.empty((b, m, h, 2, 2))
+    prob = np.zeros((b, m))
+    for i in range(b):
+        c, s = math.cos(heading[i]), math.sin(heading[i])
+        cc, ss, cs = c * c, s * s, c * s
+        count = 0
+        for j in range(m):
+            if mass[i, j] > 0:
+                count += 1
+        share = prior_strength / count
+        for j in range(m):
+            if mass[i, j] > 0:
+                prob[i, j] = mass[i, j] + share
+        total = 0.0
+        for j in range(m):
+            total += prob[i, j]
+        for j in range(m):
+            prob[i, j] = prob[i, j] / total
+        for j in range(m):
+            lam = mass[i, j] / (mass[i, j] + prior_strength)
+            for k in range(h):
+                tau = lam * beta[k]
+                d0 = means[i, j, k, 0] - prior_means[i, j, k, 0]
+                d1 = means[i, j, k, 1] - prior_means[i, j, k, 1]
+                x = prior_means[i, j, k, 0] + tau * d0
+                y = prior_means[i, j, k, 1] + tau * d1
+                mix = tau * (1.0 - tau)
+                keep = 1.0 - tau
+                a = tau * covs[i, j, k, 0, 0] + keep * prior_covs[i, j, k, 0, 0]
+                a = (a + mix * (d0 * d0)) + floor
+                e = tau * covs[i, j, k, 0, 1] + keep * prior_covs[i, j, k, 0, 1]
+                e = (e + mix * (d0 * d1)) + 0.0
+                d = tau * covs[i, j, k, 1, 1] + keep * prior_covs[i, j, k, 1, 1]
+                d = (d + mix * (d1 * d1)) + floor
+                s2, f2 = calibration[k, 0], calibration[k, 1]
+                a = s2 * (a + f2)
+                e = s2 * (e + 0.0)
+                d = s2 * (d + f2)
+                mu[i, j, k, 0] = (c * x - s * y) + origin[i, 0]
+                mu[i, j, k, 1] = (s * x + c * y) + origin[i, 1]
+                cov[i, j, k, 0, 0] = (cc * a - 2 * cs * e) + ss * d
+                cov[i, j, k, 1, 1] = (ss * a + 2 * cs * e) + cc * d
+                cov[i, j, k, 0, 1] = cov[i, j, k, 1, 0] = cs * (a - d) + (cc - ss) * e
+    return mu, cov, prob

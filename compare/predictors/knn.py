@@ -140,7 +140,7 @@ from numpy.typing import NDArray
 
 from compare.predictors.base import Arrays, Predictor
 from compare.predictors.evaluate import closest_mode
-from compare.predictors.kinematic_model import KinematicPredictor, PredictorNoise
+from compare.predictors.kinematic_model import _NB, KinematicPredictor, PredictorNoise
 from compare.predictors.knn_features import (
     DEFAULT_WEIGHTS,
     _cells,
@@ -148,12 +148,14 @@ from compare.predictors.knn_features import (
     _check_scenarios,
     _check_weights,
     _column_weights,
+    _Frames,
     _frames,
     _lane_samples,
     _raw_features,
     _to_actor,
 )
 from compare.predictors.knn_modes import (
+    _FLOOR,
     _Bank,
     _blend,
     _calibrate,
@@ -562,9 +564,9 @@ class KnnPredictor(Predictor):
             rows = np.arange(a, min(a + _CHUNK, len(scenarios)))
             prior_modes = _kinematic_prior(self.kinematic, frames, rows)
             parts = _parts(self._bank, z[rows], frames.state[rows, 0], prior_modes, p, self.dt)
-            mu, cov, prob = _blend(parts, self.blend, p.prior_strength)
-            cov = _calibrate(cov, self.calibration)
-            mu, cov = _rotate(mu, cov, frames.origin[rows], frames.heading[rows])
+            mu, cov, prob = _finish(
+                parts, self.blend, p.prior_strength, self.calibration, frames, rows
+            )
             for r in range(len(rows)):
                 keep = prob[r] > 0
                 out.append(
@@ -691,6 +693,40 @@ class KnnPredictor(Predictor):
             )
         except (KeyError, TypeError, ValueError, IndexError) as e:
             raise InputError("path", f"a malformed knn predictor file: {e!r}") from e
+
+
+def _finish(
+    parts: _Parts,
+    blend: FloatArray,
+    prior_strength: float,
+    calibration: FloatArray,
+    frames: _Frames,
+    rows: NDArray[np.int64],
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Steps 5–7 and the map frame: means, covariances and probabilities of B predictions.
+
+    With numba, one compiled loop (:func:`compare.predictors._numba_ctra.finish_modes`, the same
+    operations as :func:`_blend`, :func:`_calibrate` and :func:`_rotate`, so the same bits).
+    """
+    if _NB is not None:
+        result: tuple[FloatArray, FloatArray, FloatArray] = _NB.finish_modes(
+            np.ascontiguousarray(parts.means),
+            np.ascontiguousarray(parts.covariances),
+            np.ascontiguousarray(parts.mass),
+            np.ascontiguousarray(parts.prior_means),
+            np.ascontiguousarray(parts.prior_covariances),
+            np.array(blend, dtype=np.float64),
+            float(prior_strength),
+            _FLOOR,
+            np.array(calibration, dtype=np.float64),
+            np.array(frames.origin[rows], dtype=np.float64),
+            np.array(frames.heading[rows], dtype=np.float64),
+        )
+        return result
+    mu, cov, prob = _blend(parts, blend, prior_strength)
+    cov = _calibrate(cov, calibration)
+    mu, cov = _rotate(mu, cov, frames.origin[rows], frames.heading[rows])
+    return mu, cov, prob
 
 
 def _silent(stage: str, done: int, total: int) -> None:

@@ -22,6 +22,7 @@ from compare.predictors import (
     evaluate_modes,
     evaluate_predictor,
     fit_predictor,
+    kinematic_model,
     knn_features,
     load_predictor,
     predictor_class,
@@ -29,6 +30,7 @@ from compare.predictors import (
     split_scenarios,
     window_span,
 )
+from compare.predictors import knn as knn_module
 from compare.predictors.kinematic_model import KinematicPredictor
 from compare.scenario import LaneGraph, Modes, Scenario, save_scenarios
 from compare.synthetic import synthetic_suite
@@ -160,6 +162,20 @@ def test_compiled_state_fits_give_numpy_bits(monkeypatch: pytest.MonkeyPatch) ->
         monkeypatch.undo()
         for field in ("origin", "heading", "state", "estimates", "covariances", "spreads"):
             np.testing.assert_array_equal(getattr(compiled, field), getattr(plain, field))
+
+
+@pytest.mark.skipif(knn_features._NB is None, reason="numba is not installed or is disabled")
+def test_compiled_and_numpy_predictions_are_the_same(
+    small_model, queries, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # All the compiled twins (propagation, frames, blend-calibrate-rotate) at once, end to end.
+    compiled = small_model.predict_many(queries)
+    for module in (knn_features, kinematic_model, knn_module):
+        monkeypatch.setattr(module, "_NB", None)
+    plain = small_model.predict_many(queries)
+    assert len(compiled) == len(plain) == len(queries)
+    for a, b in zip(compiled, plain, strict=True):
+        assert _same(a, b)
 
 
 def test_alone_or_in_a_batch_the_same_modes(small_model, queries) -> None:
