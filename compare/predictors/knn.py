@@ -11,7 +11,8 @@ per-waypoint covariance of its cluster, shrunk toward the kinematic prediction
 (:class:`~compare.predictors.kinematic_model.KinematicPredictor`) where the neighbours are few
 or far and at the horizons where the kinematic model is the more accurate, with covariances
 scaled per waypoint so that the ellipses are calibrated on held-out training windows. numpy and
-scipy only.
+scipy; with numba (the ``fast`` extra) the kinematic prior's propagation, the state fits and the
+blend run as compiled twins (:mod:`compare.predictors._numba_ctra`) that give the same bits.
 
 Actor frame
 -----------
