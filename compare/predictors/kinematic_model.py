@@ -137,7 +137,7 @@ def _load_numba() -> ModuleType | None:
     """
     from us_core._kernels import USE_NUMBA
 
-    return importlib.import_module("compare.predictors._numba_ctra") if USE_NUMBA else None
+    return importlib.import_module("compare.predictors._numba") if USE_NUMBA else None
 
 
 _NB = _load_numba()
@@ -556,7 +556,7 @@ class KinematicPredictor:
         Notes
         -----
         With numba (the ``fast`` extra) the sigma points are propagated by the compiled twin in
-        :mod:`compare.predictors._numba_ctra`: the same operations, the same bits.
+        :mod:`compare.predictors._numba`: the same operations, the same bits.
         """
         m = np.asarray(means, dtype=float)
         p = np.asarray(covariances, dtype=float)

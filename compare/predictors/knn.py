@@ -12,7 +12,7 @@ per-waypoint covariance of its cluster, shrunk toward the kinematic prediction
 or far and at the horizons where the kinematic model is the more accurate, with covariances
 scaled per waypoint so that the ellipses are calibrated on held-out training windows. numpy and
 scipy; with numba (the ``fast`` extra) the kinematic prior's propagation, the state fits and the
-blend run as compiled twins (:mod:`compare.predictors._numba_ctra`) that give the same bits.
+blend run as compiled twins (:mod:`compare.predictors._numba`) that give the same bits.
 
 Actor frame
 -----------
@@ -706,7 +706,7 @@ def _finish(
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Steps 5–7 and the map frame: means, covariances and probabilities of B predictions.
 
-    With numba, one compiled loop (:func:`compare.predictors._numba_ctra.finish_modes`, the same
+    With numba, one compiled loop (:func:`compare.predictors._numba.finish_modes`, the same
     operations as :func:`_blend`, :func:`_calibrate` and :func:`_rotate`, so the same bits).
     """
     if _NB is not None:

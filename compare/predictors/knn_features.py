@@ -29,6 +29,7 @@ FloatArray = NDArray[np.float64]
 #: Feature group weights (see :mod:`compare.predictors.knn`).
 DEFAULT_WEIGHTS: dict[str, float] = {"state": 1.0, "history": 0.5, "lane": 1.0, "place": 0.0}
 _AHEAD = (15.0, 35.0, 60.0)  # [m] lane samples ahead of the actor's projection
+_AHEAD_ARRAY = np.array(_AHEAD)
 _GROUPS = {"state": 3, "history": 4, "lane": 4 + 4 * len(_AHEAD), "place": 4}
 _BASE = _GROUPS["state"] + _GROUPS["history"] + _GROUPS["lane"]
 _OWN_LANE = 1.0  # [m] own-lane candidates: within this of the nearest's distance
@@ -232,6 +233,19 @@ def _lane_features(
     n = len(lines)
     sizes = np.array([len(x) for x in lines])
     raw = np.concatenate(lines)
+    if _NB is not None:  # the compiled twin: the same operations, the same bits
+        start, vec, seg_off = _NB.lane_segments(raw, sizes, owner, origin, heading)
+        ll = np.hypot(vec[:, 0], vec[:, 1])
+        tau, foot = _NB.lane_feet(start, vec, ll)
+        dmin, lateral, tangent, samples, far = _NB.lane_along(
+            start, vec, ll, tau, foot, np.hypot(foot[:, 0], foot[:, 1]), seg_off, _AHEAD_ARRAY
+        )
+        direction = np.arctan2(tangent[:, 1], tangent[:, 0])
+        ahead_dir = np.arctan2(far[:, 1], far[:, 0])
+        _NB.lane_choose(
+            out, owner, dmin, lateral, direction, samples, ahead_dir, _OWN_LANE, _NO_LANE
+        )
+        return out
     of_point = np.repeat(owner, sizes)
     c, sn = np.cos(heading)[of_point], np.sin(heading)[of_point]
     d = raw - origin[of_point]

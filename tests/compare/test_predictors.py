@@ -178,6 +178,29 @@ def test_compiled_and_numpy_predictions_are_the_same(
         assert _same(a, b)
 
 
+@pytest.mark.skipif(knn_features._NB is None, reason="numba is not installed or is disabled")
+def test_compiled_lane_features_give_numpy_bits(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Real candidates plus degenerate ones: repeated points (zero-length segments), a path of
+    # zero length only, a reversed path, NaN and 1-point paths (ignored), no candidates.
+    suite = synthetic_suite(1, count_per_kind=4, with_modes=False)
+    frames = knn_features._frames(KinematicPredictor(), suite)
+    cands = [list(s.candidates) for s in suite]
+    for i, c in enumerate(cands):
+        if i % 4 == 0 and c:
+            c.append(np.repeat(np.asarray(c[0]), 2, axis=0))
+        if i % 4 == 1 and c:
+            c.append(np.asarray(c[0])[::-1])
+        if i % 4 == 2:
+            c += [np.array([[np.nan, 0.0], [1.0, 1.0]]), np.zeros((1, 2))]
+    cands[3] = []
+    cands[5] = [np.zeros((4, 2)) + frames.origin[5]]
+    compiled = knn_features._lane_features(cands, frames.origin, frames.heading)
+    monkeypatch.setattr(knn_features, "_NB", None)
+    plain = knn_features._lane_features(cands, frames.origin, frames.heading)
+    np.testing.assert_array_equal(compiled, plain)
+    assert (plain[3] == plain[5]).all()  # no usable candidate: the straight lane
+
+
 def test_alone_or_in_a_batch_the_same_modes(small_model, queries) -> None:
     batch = small_model.predict_many(queries)
     for q, b in zip(queries, batch, strict=True):

@@ -1,13 +1,15 @@
-"""The compiled twin of :meth:`KinematicPredictor.propagate`'s sigma-point propagation.
+"""Compiled twins (numba, the ``fast`` extra) of the predictors' numpy hot paths.
 
-Numba (the ``fast`` extra) runs the CTRA motion of the sigma points, their second moments and
-the process noise in one loop per actor, mode and time, where the numpy path makes about a
-hundred array calls. Every operation is the one numpy performs, in the same order (complex
-products written out component by component, the series and closed form of ``g``, the sums
-over the sigma points in their order), and sin, cos and the complex exp are the C library's,
-as numpy's are here, so the results are the same bits: ``tests/compare/test_predictors.py``
-holds the two paths equal. Importing this module without numba raises ``ModuleNotFoundError``
-and :mod:`compare.predictors.kinematic_model` keeps the numpy path.
+Here are the kinematic predictor's sigma-point propagation (:meth:`KinematicPredictor.propagate
+<compare.predictors.kinematic_model.KinematicPredictor.propagate>`), the knn frames' heading
+unwrap and polynomial fits, the knn lane features and the knn blend-calibrate-rotate step: one
+loop each where numpy makes tens to a hundred array calls. Every operation is the one numpy
+performs, in the same order: complex products written out as numpy's SIMD loop computes them
+(fused, :data:`FUSED`), sums in numpy's order (in order along a strided axis, pairwise along a
+contiguous one), sin, cos and the complex exp from the C library as numpy's are; numpy's own
+hypot and arctan2 stay numpy calls between the loops. So the results are the same bits
+(``tests/compare/test_predictor*.py`` hold the two paths equal). Importing this module without
+numba raises ``ModuleNotFoundError``; the callers then keep the numpy path.
 """
 
 from __future__ import annotations
@@ -336,3 +338,183 @@ def finish_modes(
                 cov[i, j, k, 1, 1] = (ss * a + 2 * cs * e) + cc * d
                 cov[i, j, k, 0, 1] = cov[i, j, k, 1, 0] = cs * (a - d) + (cc - ss) * e
     return mu, cov, prob
+
+
+# --------------------------------------------------------------------------------------------
+# The knn lane features (knn_features._lane_features), in four loops around numpy's hypot and
+# arctan2 (numpy's own vectorised versions, which the C library's do not match to the bit).
+# --------------------------------------------------------------------------------------------
+
+
+@numba.njit(cache=True)
+def lane_segments(
+    raw: FloatArray,
+    sizes: NDArray[np.int64],
+    owner: NDArray[np.int64],
+    origin: FloatArray,
+    heading: FloatArray,
+) -> tuple[FloatArray, FloatArray, NDArray[np.int64]]:
+    """The candidates' segments in their actor frames: starts, vectors (S, 2), offsets (n + 1,)."""
+    n = sizes.shape[0]
+    seg_off = np.zeros(n + 1, dtype=np.int64)
+    for j in range(n):
+        seg_off[j + 1] = seg_off[j] + sizes[j] - 1
+    start = np.empty((seg_off[n], 2))
+    vec = np.empty((seg_off[n], 2))
+    p = 0
+    for j in range(n):
+        b = owner[j]
+        c, sn = math.cos(heading[b]), math.sin(heading[b])
+        ox, oy = origin[b, 0], origin[b, 1]
+        px = py = 0.0
+        for i in range(sizes[j]):
+            dx = raw[p + i, 0] - ox
+            dy = raw[p + i, 1] - oy
+            x = c * dx + sn * dy
+            y = -sn * dx + c * dy
+            if i > 0:
+                s = seg_off[j] + i - 1
+                start[s, 0], start[s, 1] = px, py
+                vec[s, 0], vec[s, 1] = x - px, y - py
+            px, py = x, y
+        p += sizes[j]
+    return start, vec, seg_off
+
+
+@numba.njit(cache=True)
+def lane_feet(start: FloatArray, vec: FloatArray, ll: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The actor's projections on the segments: parameters τ (S,) and feet (S, 2)."""
+    s_n = ll.shape[0]
+    tau = np.empty(s_n)
+    foot = np.empty((s_n, 2))
+    for s in range(s_n):
+        safe = ll[s] if ll[s] > 1e-9 else 1.0
+        t = -(start[s, 0] * vec[s, 0] + start[s, 1] * vec[s, 1]) / (safe * safe)
+        t = min(max(t, 0.0), 1.0)
+        tau[s] = t
+        foot[s, 0] = start[s, 0] + t * vec[s, 0]
+        foot[s, 1] = start[s, 1] + t * vec[s, 1]
+    return tau, foot
+
+
+@numba.njit(cache=True)
+def lane_along(
+    start: FloatArray,
+    vec: FloatArray,
+    ll: FloatArray,
+    tau: FloatArray,
+    foot: FloatArray,
+    foot_distance: FloatArray,
+    seg_off: NDArray[np.int64],
+    ahead: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Per candidate: nearest distance, lateral offset, tangent, points ahead, last direction."""
+    n = seg_off.shape[0] - 1
+    n_ahead = ahead.shape[0]
+    dmin = np.empty(n)
+    lateral = np.empty(n)
+    tangent = np.empty((n, 2))
+    samples = np.empty((n, n_ahead, 2))
+    far = np.empty((n, 2))
+    for j in range(n):
+        a, e = seg_off[j], seg_off[j + 1]
+        best = a  # the nearest segment, the first of equals (the first when none is valid)
+        dm = math.inf
+        for s in range(a, e):
+            d = foot_distance[s] if ll[s] > 1e-9 else math.inf
+            if d < dm:
+                dm = d
+                best = s
+        dmin[j] = dm
+        cum = np.empty(e - a)
+        acc = 0.0
+        for s in range(a, e):
+            acc += ll[s]
+            cum[s - a] = acc
+        length = cum[e - a - 1]
+        safe_b = ll[best] if ll[best] > 1e-9 else 1.0
+        s0 = cum[best - a] - ll[best] + tau[best] * ll[best]
+        tx, ty = vec[best, 0] / safe_b, vec[best, 1] / safe_b
+        rx, ry = -foot[best, 0], -foot[best, 1]
+        tangent[j, 0], tangent[j, 1] = tx, ty
+        lateral[j] = tx * ry - ty * rx
+        last = e - 1
+        safe_l = ll[last] if ll[last] > 1e-9 else 1.0
+        lx, ly = vec[last, 0] / safe_l, vec[last, 1] / safe_l
+        for q in range(n_ahead):
+            target = s0 + ahead[q]
+            inside = min(target, length)
+            below = 0
+            for i in range(e - a):
+                if cum[i] < inside:
+                    below += 1
+            k = min(a + below, e - 1)
+            safe_k = ll[k] if ll[k] > 1e-9 else 1.0
+            u = (inside - (cum[k - a] - ll[k])) / safe_k
+            u = min(max(u, 0.0), 1.0)
+            beyond = max(target - length, 0.0)
+            samples[j, q, 0] = (start[k, 0] + u * vec[k, 0]) + beyond * lx
+            samples[j, q, 1] = (start[k, 1] + u * vec[k, 1]) + beyond * ly
+            if q == n_ahead - 1:
+                far[j, 0], far[j, 1] = vec[k, 0], vec[k, 1]
+    return dmin, lateral, tangent, samples, far
+
+
+@numba.njit(cache=True)
+def lane_choose(
+    out: FloatArray,
+    owner: NDArray[np.int64],
+    dmin: FloatArray,
+    lateral: FloatArray,
+    direction: FloatArray,
+    samples: FloatArray,
+    ahead_dir: FloatArray,
+    own_lane: float,
+    no_lane: float,
+) -> None:
+    """Write each window's lane features into ``out`` (B, L).
+
+    The nearest candidate, the points ahead of its own lane's left- and rightmost candidates,
+    the lanes beside; a window without a usable candidate keeps its straight-lane row.
+    """
+    n = owner.shape[0]
+    windows = out.shape[0]
+    width = samples.shape[1] * 2
+    nearest = np.full(windows, -1)
+    for j in range(n):  # the smallest dmin, ties to the first candidate
+        if math.isfinite(dmin[j]):
+            b = owner[j]
+            if nearest[b] < 0 or dmin[j] < dmin[nearest[b]]:
+                nearest[b] = j
+    left = np.full(windows, -1)
+    right = np.full(windows, -1)
+    beside_left = np.full(windows, math.inf)
+    beside_right = np.full(windows, -math.inf)
+    for j in range(n):
+        b = owner[j]
+        if not math.isfinite(dmin[j]) or nearest[b] < 0:
+            continue
+        near = nearest[b]
+        if dmin[j] <= dmin[near] + own_lane:
+            if left[b] < 0 or -ahead_dir[j] < -ahead_dir[left[b]]:
+                left[b] = j
+            if right[b] < 0 or ahead_dir[j] < ahead_dir[right[b]]:
+                right[b] = j
+        across, base = -lateral[j], -lateral[near]
+        if across > base + own_lane and across < beside_left[b]:
+            beside_left[b] = across
+        if across < base - own_lane and across > beside_right[b]:
+            beside_right[b] = across
+    for b in range(windows):
+        near = nearest[b]
+        if near < 0:
+            continue
+        out[b, 0] = lateral[near]
+        out[b, 1] = direction[near]
+        for q in range(samples.shape[1]):
+            out[b, 2 + 2 * q] = samples[left[b], q, 0]
+            out[b, 3 + 2 * q] = samples[left[b], q, 1]
+            out[b, 2 + width + 2 * q] = samples[right[b], q, 0]
+            out[b, 3 + width + 2 * q] = samples[right[b], q, 1]
+        out[b, out.shape[1] - 2] = beside_left[b] if math.isfinite(beside_left[b]) else no_lane
+        out[b, out.shape[1] - 1] = beside_right[b] if math.isfinite(beside_right[b]) else -no_lane
