@@ -144,7 +144,21 @@ CACHES = (
     (
         "predictor interpolation",
         "compare.predictors.knn_modes",
-        "lru_cache of the kinematic prior's spline weights per (dt, horizon): used when the "
+        "lru_caches of the kinematic prior's spline weights, knots and clustering grid per "
+        "(dt, horizon) (read only): used when the short-term trajectories are predicted, "
+        "before any method runs",
+    ),
+    (
+        "predictor fit matrices",
+        "compare.predictors.knn_features",
+        "lru_cache of the state fits' design matrices and (XᵀX)⁻¹ per (window, dt, degree) "
+        "(read only): used when the short-term trajectories are predicted",
+    ),
+    (
+        "compiled kernels",
+        "compare.predictors._numba",
+        "numba twins of the predictors' propagation, state fits, lane features and blend, "
+        "compiled once per process (cache=True: loaded from __pycache__ on disk); used when the "
         "short-term trajectories are predicted, before any method runs",
     ),
     (
