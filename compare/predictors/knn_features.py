@@ -8,14 +8,16 @@ place-bound model. The neighbour bank, the modes and the calibration are in
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from compare.predictors.kinematic_model import KinematicPredictor
+from compare.predictors.kinematic_model import _NB, KinematicPredictor
 from compare.scenario import Scenario
 from us_core.errors import InputError
 from us_core.validation import check_number
@@ -27,6 +29,7 @@ FloatArray = NDArray[np.float64]
 #: Feature group weights (see :mod:`compare.predictors.knn`).
 DEFAULT_WEIGHTS: dict[str, float] = {"state": 1.0, "history": 0.5, "lane": 1.0, "place": 0.0}
 _AHEAD = (15.0, 35.0, 60.0)  # [m] lane samples ahead of the actor's projection
+_AHEAD_ARRAY = np.array(_AHEAD)
 _GROUPS = {"state": 3, "history": 4, "lane": 4 + 4 * len(_AHEAD), "place": 4}
 _BASE = _GROUPS["state"] + _GROUPS["history"] + _GROUPS["lane"]
 _OWN_LANE = 1.0  # [m] own-lane candidates: within this of the nearest's distance
@@ -34,6 +37,7 @@ _NO_LANE = 6.0  # [m] the lateral position standing for "no lane beside the acto
 _STRAIGHT = np.array([0.0, 0.0] + [v for a in _AHEAD for v in (a, 0.0)] * 2 + [_NO_LANE, -_NO_LANE])
 _CELL = 2.0  # [m] map cells of a place-bound model
 _MAP_SAMPLE = 1.0  # [m] lane sampling of the map check
+_ROWS = 2048  # candidates per block of the lane features' per-candidate rows
 
 
 # --------------------------------------------------------------------------------------------
@@ -139,8 +143,14 @@ def _frames(kin: KinematicPredictor, scenarios: Sequence[Scenario]) -> _Frames:
         n_h = int(min(total, max(2, round(w_h / kin.dt) + 1)))
         heading = np.stack([np.asarray(scenarios[i].history.heading, float)[-n_h:] for i in rows])
         speed = np.stack([np.asarray(scenarios[i].history.speed, float)[-n_v:] for i in rows])
-        psi, cov_psi = _poly_fits(np.unwrap(heading, axis=1), kin.dt, d_h)
-        vel, cov_vel = _poly_fits(speed, kin.dt, d_v)
+        if _NB is not None:  # the compiled twin: the same operations, the same bits
+            psi, cov_psi = _NB.poly_fit_rows(
+                _NB.unwrap_rows(heading), *_design(n_h, kin.dt, min(d_h, n_h - 1))
+            )
+            vel, cov_vel = _NB.poly_fit_rows(speed, *_design(n_v, kin.dt, min(d_v, n_v - 1)))
+        else:
+            psi, cov_psi = _poly_fits(np.unwrap(heading, axis=1), kin.dt, d_h)
+            vel, cov_vel = _poly_fits(speed, kin.dt, d_v)
         mean[idx, :2] = np.stack([np.asarray(scenarios[i].history.xy, float)[-1] for i in rows])
         mean[idx, 2], mean[idx, 4] = psi[:, 0], psi[:, 1]
         mean[idx, 3], mean[idx, 5] = vel[:, 0], vel[:, 1]
@@ -173,15 +183,24 @@ def _poly_fits(values: FloatArray, dt: float, degree: int) -> tuple[FloatArray, 
     """
     n = values.shape[1]
     deg = min(degree, n - 1)
-    tau = (np.arange(n) - (n - 1)) * dt
-    x = tau[:, None] ** np.arange(deg + 1)  # (n, deg + 1): columns 1, τ, τ²
-    inv = np.linalg.inv(x.T @ x)
+    x, inv = _design(n, dt, deg)
     xtv = (values[:, None, :] * x.T[None]).sum(axis=2)  # (A, deg + 1)
     b = (xtv[:, None, :] * inv[None]).sum(axis=2)
     fitted = (b[:, None, :] * x[None]).sum(axis=2)  # (A, n)
     dof = n - deg - 1
     var = ((values - fitted) ** 2).sum(axis=1) / dof if dof > 0 else np.zeros(len(values))
     return b[:, :2], var[:, None, None] * inv[None, :2, :2]
+
+
+@functools.lru_cache(maxsize=16)
+def _design(n: int, dt: float, deg: int) -> tuple[FloatArray, FloatArray]:
+    """The design matrix (n, deg + 1) at τ = (1−n..0)·dt and (XᵀX)⁻¹ (read-only, cached)."""
+    tau = (np.arange(n) - (n - 1)) * dt
+    x = tau[:, None] ** np.arange(deg + 1)  # (n, deg + 1): columns 1, τ, τ²
+    inv = np.linalg.inv(x.T @ x)
+    x.setflags(write=False)
+    inv.setflags(write=False)
+    return x, inv
 
 
 def _to_actor(points: FloatArray, origin: FloatArray, heading: float) -> FloatArray:
@@ -214,6 +233,19 @@ def _lane_features(
     n = len(lines)
     sizes = np.array([len(x) for x in lines])
     raw = np.concatenate(lines)
+    if _NB is not None:  # the compiled twin: the same operations, the same bits
+        start, vec, seg_off = _NB.lane_segments(raw, sizes, owner, origin, heading)
+        ll = np.hypot(vec[:, 0], vec[:, 1])
+        tau, foot = _NB.lane_feet(start, vec, ll)
+        dmin, lateral, tangent, samples, far = _NB.lane_along(
+            start, vec, ll, tau, foot, np.hypot(foot[:, 0], foot[:, 1]), seg_off, _AHEAD_ARRAY
+        )
+        direction = np.arctan2(tangent[:, 1], tangent[:, 0])
+        ahead_dir = np.arctan2(far[:, 1], far[:, 0])
+        _NB.lane_choose(
+            out, owner, dmin, lateral, direction, samples, ahead_dir, _OWN_LANE, _NO_LANE
+        )
+        return out
     of_point = np.repeat(owner, sizes)
     c, sn = np.cos(heading)[of_point], np.sin(heading)[of_point]
     d = raw - origin[of_point]
@@ -233,14 +265,15 @@ def _lane_features(
     dist = np.where(ok, np.hypot(foot[:, 0], foot[:, 1]), np.inf)
     # The nearest segment of each candidate (the first of equals).
     dmin = np.minimum.reduceat(dist, seg_off[:-1])
-    hits = np.flatnonzero(dist == dmin[seg_cand])
-    _, first = np.unique(seg_cand[hits], return_index=True)
+    hits = np.flatnonzero(dist == dmin[seg_cand])  # every candidate has one (inf == inf)
+    owners_of_hits = seg_cand[hits]  # non-decreasing
+    first = np.flatnonzero(np.concatenate(([True], owners_of_hits[1:] != owners_of_hits[:-1])))
     best = hits[first]
     # Arc lengths per candidate (never summed across candidates or windows: a window's features
-    # do not depend on the others in its batch).
-    cum = np.concatenate(
-        [np.cumsum(ll[a:b]) for a, b in zip(seg_off[:-1], seg_off[1:], strict=True)]
-    )
+    # do not depend on the others in its batch): one row per candidate, padded after its end
+    # (cumsum runs along each row in order, the same sums as one candidate at a time).
+    slot = np.arange(seg_cand.size) - seg_off[seg_cand]  # the segment's place in its candidate
+    cum = _per_candidate(ll, seg_off, seg_cand, slot, 0.0, lambda rows, a, b: np.cumsum(rows, 1))
     length = cum[seg_off[1:] - 1]
     s0 = cum[best] - ll[best] + tau[best] * ll[best]
     tangent = vec[best] / safe[best, None]
@@ -249,11 +282,16 @@ def _lane_features(
     direction = np.arctan2(tangent[:, 1], tangent[:, 0])
     target = s0[:, None] + np.array(_AHEAD)  # (n, A)
     inside = np.minimum(target, length[:, None])
-    k = np.stack(
-        [
-            a + np.searchsorted(cum[a:b], inside[j], side="left")
-            for j, (a, b) in enumerate(zip(seg_off[:-1], seg_off[1:], strict=True))
-        ]
+    # searchsorted(side="left") in each candidate's (non-decreasing) arc lengths: how many of
+    # them lie below the target, the padding (inf) never.
+    k = seg_off[:-1, None] + _per_candidate(
+        cum,
+        seg_off,
+        seg_cand,
+        slot,
+        np.inf,
+        lambda rows, a, b: (rows[:, None, :] < inside[a:b, :, None]).sum(axis=2),
+        flat=False,
     )
     k = np.minimum(k, seg_off[1:, None] - 1)
     u = np.clip((inside - (cum[k] - ll[k])) / safe[k], 0.0, 1.0)
@@ -293,6 +331,37 @@ def _lane_features(
         np.isfinite(beside_right[windows]), beside_right[windows], -_NO_LANE
     )
     return out
+
+
+def _per_candidate(
+    values: FloatArray,
+    seg_off: NDArray[np.int64],
+    seg_cand: NDArray[np.int64],
+    slot: NDArray[np.int64],
+    pad: float,
+    apply: Callable[[FloatArray, int, int], NDArray[Any]],
+    *,
+    flat: bool = True,
+) -> NDArray[Any]:
+    """``apply`` to the per-segment ``values`` laid out one row per candidate.
+
+    Blocks of :data:`_ROWS` candidates: ``rows`` (candidates, most segments), padded with
+    ``pad`` after each candidate's end, and ``apply(rows, a, b)`` for candidates a..b. With
+    ``flat``, the result is read back per segment (like ``values``); otherwise it is one row per
+    candidate. Row-wise numpy operations (cumsum along a row) give the same bits as one
+    candidate at a time, at a fraction of the calls.
+    """
+    n = len(seg_off) - 1
+    parts = []
+    for a in range(0, n, _ROWS):
+        b = min(a + _ROWS, n)
+        lo, hi = seg_off[a], seg_off[b]
+        cand = seg_cand[lo:hi] - a
+        rows = np.full((b - a, int(slot[lo:hi].max()) + 1), pad)
+        rows[cand, slot[lo:hi]] = values[lo:hi]
+        out = apply(rows, a, b)
+        parts.append(out[cand, slot[lo:hi]] if flat else out)
+    return parts[0] if len(parts) == 1 else np.concatenate(parts)
 
 
 def _first_per_owner(

@@ -22,12 +22,15 @@ from compare.predictors import (
     evaluate_modes,
     evaluate_predictor,
     fit_predictor,
+    kinematic_model,
+    knn_features,
     load_predictor,
     predictor_class,
     predictor_names,
     split_scenarios,
     window_span,
 )
+from compare.predictors import knn as knn_module
 from compare.predictors.kinematic_model import KinematicPredictor
 from compare.scenario import LaneGraph, Modes, Scenario, save_scenarios
 from compare.synthetic import synthetic_suite
@@ -136,6 +139,66 @@ def test_the_query_future_is_never_read(small_model, queries) -> None:
     for q in queries[:4]:
         blind = q.replace(future=np.full_like(q.future, np.nan))
         assert _same(small_model.predict(q), small_model.predict(blind))
+
+
+@pytest.mark.skipif(knn_features._NB is None, reason="numba is not installed or is disabled")
+def test_compiled_state_fits_give_numpy_bits(monkeypatch: pytest.MonkeyPatch) -> None:
+    # The knn frames (unwrapped heading and speed polynomials of every window) with numba and
+    # with numpy: the same bits, including headings across ±π and 2-state histories.
+    suite = synthetic_suite(0, count_per_kind=3, with_modes=False)
+    wrapped = []
+    for s in suite[:5]:
+        h = s.history
+        turned = (np.asarray(h.heading) + 3.1 + math.pi) % (2 * math.pi) - math.pi
+        history = type(h)(h.xy, turned, h.speed, h.acceleration, h.yaw_rate, h.length, h.width)
+        wrapped.append(s.replace(history=history))
+    scenes = suite + wrapped
+    kin = KinematicPredictor()
+    short = KinematicPredictor(speed_fit=(0.1, 1), heading_fit=(0.1, 2))
+    for k in (kin, short):
+        compiled = knn_features._frames(k, scenes)
+        monkeypatch.setattr(knn_features, "_NB", None)
+        plain = knn_features._frames(k, scenes)
+        monkeypatch.undo()
+        for field in ("origin", "heading", "state", "estimates", "covariances", "spreads"):
+            np.testing.assert_array_equal(getattr(compiled, field), getattr(plain, field))
+
+
+@pytest.mark.skipif(knn_features._NB is None, reason="numba is not installed or is disabled")
+def test_compiled_and_numpy_predictions_are_the_same(
+    small_model, queries, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # All the compiled twins (propagation, frames, blend-calibrate-rotate) at once, end to end.
+    compiled = small_model.predict_many(queries)
+    for module in (knn_features, kinematic_model, knn_module):
+        monkeypatch.setattr(module, "_NB", None)
+    plain = small_model.predict_many(queries)
+    assert len(compiled) == len(plain) == len(queries)
+    for a, b in zip(compiled, plain, strict=True):
+        assert _same(a, b)
+
+
+@pytest.mark.skipif(knn_features._NB is None, reason="numba is not installed or is disabled")
+def test_compiled_lane_features_give_numpy_bits(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Real candidates plus degenerate ones: repeated points (zero-length segments), a path of
+    # zero length only, a reversed path, NaN and 1-point paths (ignored), no candidates.
+    suite = synthetic_suite(1, count_per_kind=4, with_modes=False)
+    frames = knn_features._frames(KinematicPredictor(), suite)
+    cands = [list(s.candidates) for s in suite]
+    for i, c in enumerate(cands):
+        if i % 4 == 0 and c:
+            c.append(np.repeat(np.asarray(c[0]), 2, axis=0))
+        if i % 4 == 1 and c:
+            c.append(np.asarray(c[0])[::-1])
+        if i % 4 == 2:
+            c += [np.array([[np.nan, 0.0], [1.0, 1.0]]), np.zeros((1, 2))]
+    cands[3] = []
+    cands[5] = [np.zeros((4, 2)) + frames.origin[5]]
+    compiled = knn_features._lane_features(cands, frames.origin, frames.heading)
+    monkeypatch.setattr(knn_features, "_NB", None)
+    plain = knn_features._lane_features(cands, frames.origin, frames.heading)
+    np.testing.assert_array_equal(compiled, plain)
+    assert (plain[3] == plain[5]).all()  # no usable candidate: the straight lane
 
 
 def test_alone_or_in_a_batch_the_same_modes(small_model, queries) -> None:
