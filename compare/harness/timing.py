@@ -175,6 +175,12 @@ CACHES = (
     ),
     (
         "compiled kernels",
+        "formulations._turn_ipm_numba",
+        "the numba kernel of the convex turn-radius mode's steps (a banded interior point), "
+        "compiled once per process (cache=True: loaded from __pycache__ on disk)",
+    ),
+    (
+        "compiled kernels",
         "formulations._audit_numba",
         "the numba kernel of the joint result's audit (τ bounds, goal points), compiled once "
         "per process (cache=True: loaded from __pycache__ on disk)",

@@ -16,7 +16,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from compare import harness as R
-from compare.harness import config, executors
+from compare.harness import config, executors, timing
 from compare.methods import get_method, registry
 from compare.metrics import cross_track_error
 from compare.report import write_report
@@ -218,7 +218,10 @@ def test_two_workers_give_the_numbers_of_one(suite: list[Scenario], tmp_path: Pa
     two = R.run(suite[:4], tmp_path / "two", cfg, progress=False, workers=2)
     assert two.workers == 2
     rows = _table(tmp_path / "two")
-    assert len({r["worker"] for r in rows}) == 2  # really two processes
+    # Really other processes: never the driver, one or two of them (a fast worker can take every
+    # chunk before the other has started).
+    workers = {r["worker"] for r in rows}
+    assert 1 <= len(workers) <= 2 and timing.WORKER not in workers
     _same(_table(tmp_path / "one"), rows)
 
 
