@@ -10,7 +10,8 @@ numbers. This module wires the stages (the numpy pipeline, or the two compiled c
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from itertools import pairwise
 from typing import NamedTuple
@@ -44,7 +45,7 @@ from us_core.solvers import (
     objective_packed,
     posterior_packed,
 )
-from us_core.validation import check_number
+from us_core.validation import check_integer, check_number
 
 __all__ = ["StitchResult", "stitch", "stitch_batch"]
 
@@ -210,6 +211,7 @@ def stitch_batch(
     shapes: Sequence[ActorShape | None] | ActorShape | None = None,
     params: StitchParams | None = None,
     method: str = "alternating",
+    threads: int | None = None,
 ) -> list[StitchResult]:
     """Stitch many actors in one call; the same numbers as :func:`stitch` on each.
 
@@ -227,6 +229,12 @@ def stitch_batch(
     params : StitchParams, optional
         Shared by all actors.
     method : {"alternating", "exact"}
+    threads : int, optional
+        Threads over the actors of the compiled pipeline (numba): by default numba's own count
+        (``NUMBA_NUM_THREADS``) from a batch of 8 actors up; 1 runs on the calling thread alone,
+        which is the faster choice on a machine whose cores are busy with other work (numba's
+        OpenMP threads wait by spinning). The numbers do not depend on it; the numpy pipeline
+        runs on the calling thread.
 
     Returns
     -------
@@ -234,6 +242,7 @@ def stitch_batch(
     """
     start = time.perf_counter()
     _check_method(method)
+    workers = None if threads is None else check_integer("threads", threads, low=1)
     params = check_params(params)
     if isinstance(trajectories, GaussianTrajectory) or not isinstance(trajectories, Iterable):
         raise InputError(
@@ -278,7 +287,8 @@ def stitch_batch(
     # Chunks of equal size (the last one is not left small); one chunk with numba.
     count = -(-a // step)
     bounds = [a * j // count for j in range(count + 1)]
-    chunks = [(lo, run(batch.part(lo, hi), params, method)) for lo, hi in pairwise(bounds)]
+    with _numba_threads(workers if run is _pipeline_compiled else None):
+        chunks = [(lo, run(batch.part(lo, hi), params, method)) for lo, hi in pairwise(bounds)]
     iterations = params.iterations if method == "alternating" else 1
     elapsed = (time.perf_counter() - start) / a
     out = []
@@ -411,6 +421,29 @@ def _pipeline_numpy(batch: _Batch, params: StitchParams, method: str) -> _Arrays
     return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, rest
 
 
+@contextmanager
+def _numba_threads(threads: int | None) -> Iterator[None]:
+    """Numba's thread count for the calling thread (it is thread-local), put back after."""
+    if threads is None:
+        yield
+        return
+    import numba
+
+    before = numba.get_num_threads()
+    most = numba.config.NUMBA_NUM_THREADS  # type: ignore[attr-defined]  # set at import; no stub
+    numba.set_num_threads(min(threads, most))
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)
+
+
+def _numba_thread_count() -> int:
+    import numba
+
+    return int(numba.get_num_threads())
+
+
 def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arrays:
     """The same pipeline as two compiled calls (numba); the schedule stays in numpy."""
     trajs, goal_list, poly_list, shape_list, hs = batch
@@ -452,8 +485,9 @@ def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arr
     # and C-contiguous, as those made here are; the inputs' frozen arrays are copied.
     arr = nb.kernel_array
     goal_arrays = nb.goal_arrays(packed)
-    # Threads over the actors of a batch; one actor stays on the serial compilation.
-    parallel = a >= PARALLEL_ACTORS
+    # Threads over the actors of a batch; one actor, or a thread count of 1 (stitch_batch's
+    # threads), stays on the serial compilation.
+    parallel = a >= PARALLEL_ACTORS and _numba_thread_count() > 1
     stage_scores = nb.stage_scores_parallel if parallel else nb.stage_scores
     stage_solve = nb.stage_solve_parallel if parallel else nb.stage_solve
     means, cov, prec, hs_k = arr(means), arr(cov), arr(prec), arr(hs, np.int64)

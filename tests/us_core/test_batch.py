@@ -14,6 +14,7 @@ from us_core import ActorShape, GaussianTrajectory, GoalPath, stitch, stitch_bat
 from us_core import _kernels as K
 from us_core._packed import CHUNK_ELEMENTS
 from us_core.compatibility import footprints
+from us_core.errors import InputError
 
 FIELDS = (
     "prefix",
@@ -75,3 +76,22 @@ def test_large_mixed_batch_equals_one_call_each_bit_for_bit(
         assert batch[i].breakaway == one.breakaway
         for name in FIELDS:
             np.testing.assert_array_equal(getattr(batch[i], name), getattr(one, name), name)
+
+
+@pytest.mark.parametrize("threads", [1, 2, None])
+def test_the_thread_count_changes_no_number(threads: int | None) -> None:
+    trajs, goals, polys, shapes = _mixed_batch(np.random.default_rng(2718))
+    serial = [
+        stitch(t, g, p, shape=s) for t, g, p, s in zip(trajs, goals, polys, shapes, strict=True)
+    ]
+    batch = stitch_batch(trajs, goals, polys, shapes=shapes, threads=threads)
+    for one, many in zip(serial, batch, strict=True):
+        for name in FIELDS:
+            np.testing.assert_array_equal(getattr(many, name), getattr(one, name), name)
+
+
+def test_threads_must_be_a_positive_integer() -> None:
+    trajs, goals, polys, shapes = _mixed_batch(np.random.default_rng(1))
+    for bad in (0, -1, 1.5, "2"):
+        with pytest.raises(InputError, match="threads"):
+            stitch_batch(trajs[:2], goals[:2], polys[:2], shapes=shapes[:2], threads=bad)
