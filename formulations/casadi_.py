@@ -65,7 +65,9 @@ OPTIONS: dict[str, opt.Option] = {
         True, check_bool, "the convex turn-radius mode where IPOPT finds no solution"
     ),
     "nlp_start": opt.Option(
-        "qp", opt.one_of("qp", "convex"), "the NLP's start: the QP's solution or the convex mode's"
+        "convex",
+        opt.one_of("qp", "convex"),
+        "the NLP's start: the convex mode's solution (default) or the QP's",
     ),
     **turn_convex.OPTIONS,
 }
@@ -75,7 +77,11 @@ _KEEP_MARGIN = 1.01
 _DROP_MARGIN = 0.99
 # Smooths ‖a‖ = sqrt(a·a + ε²) so that no iterate divides by zero.
 _EPS2 = 1e-12
-# The least limit of a curvature row after scaling (see turn_scale).
+# IPOPT's bound_push and bound_frac (default 1e-2). On the turn family (H = 60, 60 first
+# NLP calls from the convex start) 1e-8 took the median from 55 iterations (11 at the cap) to
+# 10 (none at it); from the QP's solution it changes little (70 → 58).
+_BOUND_PUSH = 1e-8
+# Below this limit of a squared-form curvature row the sine form is used (see is_fine).
 _TURN_FLOOR = 1e-6
 
 _QP_STATUS = {
@@ -183,15 +189,20 @@ def nlp_function(
 ) -> tuple[ca.Function, int, int, int]:
     """IPOPT for the turn-radius NLP of one horizon and one thinning of the chain.
 
-    Parameters p = [P nonzeros, q, y_0 (2), 1/(2R), s]; the chain is (y_0, y_1..y_H) when
+    Parameters p = [P nonzeros, q, y_0 (2), 1/(2R)]; the chain is (y_0, y_1..y_H) when
     ``anchored`` (chain index 0 is y_0), else y_1..y_H. Returns the function and the counts of
-    kept-step, dropped-point and curvature constraints (in that order in g; under monotone
-    progress the H − 1 order rows τ_t − τ_{t+1} follow). Each curvature row is
-    s_j·(‖â − b̂‖² − ((‖a‖ + ‖b‖)/(2R))²) ≤ 0. With ``fine`` (a radius so large that a row's
-    limit can be below 1e-6, :func:`is_fine`) ‖â − b̂‖² is the difference of unit vectors
-    squared directly, since 2 − 2·cos θ loses it to cancellation near a straight line, the
-    rows are scaled (:func:`turn_scales`) and IPOPT does not relax the bounds; otherwise
-    ‖â − b̂‖² = 2 − 2·â·b̂ and s_j = 1.
+    kept-step, dropped-point and curvature rows (in that order in g; with ``fine`` as many
+    rows â·b̂ ≥ 0 follow; under monotone progress the H − 1 order rows τ_t − τ_{t+1} close
+    it); :func:`turn_bounds` gives their bounds. Each curvature row is
+    ‖â − b̂‖² − ((‖a‖ + ‖b‖)/(2R))² ≤ 0, i.e. 2·sin(θ/2) ≤ mean step / R. With ``fine`` (a
+    radius so large that this row's limit can fall below 1e-6, :func:`is_fine`) it is the
+    sine form instead: with u = (‖a‖ + ‖b‖)/(4R) the check is θ ≤ 2·asin(u), which (for
+    u² ≤ ½, and safely beyond) is â·b̂ ≥ 0 and −1 ≤ (â × b̂)/(2u·√(1 − min(u², ½))) ≤ 1. The
+    squared form's gradient vanishes on a straight chain, so near the thin feasible set of a
+    huge R its rows are degenerate and IPOPT fails (restoration failure, even from a straight
+    start); the sine form's gradient does not vanish, and the row is relative to its limit
+    (IPOPT's absolute 1e-9 is a relative one there). The rows are built on whole index
+    vectors, not point by point (a few ms, not tens, for a new thinning).
     """
     pattern = build.pattern(horizon)
     n = pattern.n
@@ -202,36 +213,35 @@ def nlp_function(
     y0 = ca.SX.sym("y0", 2)
     half_inv_r = ca.SX.sym("half_inv_r")
     pairs, dropped, triples = _chain_indices(kept, (1 if anchored else 0) + h)
-    scale = ca.SX.sym("turn_scale", len(triples))
-    points = [ca.vertcat(x[2 * i], x[2 * i + 1]) for i in range(h)]
-    chain = ([y0] if anchored else []) + points
-    g = []
-    for i, j in pairs:
-        d = chain[j] - chain[i]
-        g.append(ca.dot(d, d))
-    for i, j in dropped:
-        d = chain[i] - chain[j]
-        g.append(ca.dot(d, d))
-    for row, (i, j, k) in enumerate(triples):
-        a = chain[j] - chain[i]
-        b = chain[k] - chain[j]
-        la = ca.sqrt(ca.dot(a, a) + _EPS2)
-        lb = ca.sqrt(ca.dot(b, b) + _EPS2)
+    points = ca.reshape(x[: 2 * h], 2, h)  # column t − 1 is y_t
+    chain = ca.horzcat(y0, points) if anchored else points
+
+    def steps(index: list[tuple[int, ...]], first: int, second: int) -> ca.SX:
+        return chain[:, [ij[second] for ij in index]] - chain[:, [ij[first] for ij in index]]
+
+    def sq(d: ca.SX) -> ca.SX:
+        return ca.sum1(d * d).T
+
+    g = [sq(steps(pairs, 0, 1)), sq(steps(dropped, 1, 0))] if pairs or dropped else []
+    if triples:
+        a, b = steps(triples, 0, 1), steps(triples, 1, 2)
+        la = ca.sqrt(ca.sum1(a * a) + _EPS2)
+        lb = ca.sqrt(ca.sum1(b * b) + _EPS2)
+        cos = ca.sum1(a * b) / (la * lb)
         if fine:
-            u = a / la - b / lb
-            turn2 = ca.dot(u, u)  # ‖â − b̂‖² = (2 sin(θ/2))²
+            u = 0.5 * (la + lb) * half_inv_r
+            sine = 2.0 * u * ca.sqrt(1.0 - ca.fmin(u * u, 0.5))
+            cross = (a[0, :] * b[1, :] - a[1, :] * b[0, :]) / (la * lb)
+            g += [(cross / sine).T, cos.T]
         else:
-            turn2 = 2.0 - 2.0 * ca.dot(a, b) / (la * lb)
-        g.append(scale[row] * (turn2 - ((la + lb) * half_inv_r) ** 2))
+            g.append((2.0 - 2.0 * cos - ((la + lb) * half_inv_r) ** 2).T)
     if monotone:
         g += _order_rows(horizon, x)
     f = _quadratic(pattern, x, pdata, q)
-    p = ca.vertcat(pdata, q, y0, half_inv_r, scale)
+    p = ca.vertcat(pdata, q, y0, half_inv_r)
     nlp = {"x": x, "p": p, "f": f, "g": ca.vertcat(*g)}
     settings: dict[str, Any] = {
         "ipopt": {
-            # The bound relaxation (1e-8 absolute) would be 1 % of a fine row's limit.
-            **({"bound_relax_factor": 0.0} if fine else {}),
             "print_level": 0,
             "sb": "yes",
             "tol": tol,
@@ -239,6 +249,10 @@ def nlp_function(
             "max_iter": max_iter,
             "mu_strategy": "adaptive",
             "warm_start_init_point": "yes",
+            # Keep a (feasible, near-optimal) start where it is: pushed 1e-2 into the interior
+            # of its active bounds, IPOPT walks away from it (see _BOUND_PUSH).
+            "bound_push": _BOUND_PUSH,
+            "bound_frac": _BOUND_PUSH,
         },
         "print_time": False,
         "error_on_fail": False,
@@ -246,32 +260,31 @@ def nlp_function(
     return ca.nlpsol("joint_nlp", "ipopt", nlp, settings), len(pairs), len(dropped), len(triples)
 
 
+def turn_bounds(
+    n_keep: int, n_drop: int, n_turn: int, fine: bool
+) -> tuple[FloatArray, FloatArray]:
+    """Lower and upper bounds of :func:`nlp_function`'s rows before the order rows."""
+    keep, drop = (_KEEP_MARGIN * turning.MIN_STEP) ** 2, (_DROP_MARGIN * turning.MIN_STEP) ** 2
+    low = [np.full(n_keep, keep), np.zeros(n_drop)]
+    high = [np.full(n_keep, np.inf), np.full(n_drop, drop)]
+    if fine:  # −1 ≤ sine ratio ≤ 1, cos ≥ 0
+        low += [np.full(n_turn, -1.0), np.zeros(n_turn)]
+        high += [np.ones(n_turn), np.full(n_turn, np.inf)]
+    else:
+        low.append(np.full(n_turn, -np.inf))
+        high.append(np.zeros(n_turn))
+    return np.concatenate(low), np.concatenate(high)
+
+
 def is_fine(radius: float) -> bool:
     """Whether a curvature row's limit ((‖a‖ + ‖b‖)/(2R))² can fall below 1e-6 (R > 50.5 m).
 
     The limit is least at the least kept steps; below 1e-6 IPOPT's absolute tolerances and
-    the cancellation in 2 − 2·cos θ are no longer small beside it (see :func:`turn_scales`).
+    the cancellation in 2 − 2·cos θ are no longer small beside it, and the rows are written
+    in the sine form (:func:`nlp_function`).
     """
     least = (2.0 * _KEEP_MARGIN * turning.MIN_STEP / (2.0 * radius)) ** 2
     return least < _TURN_FLOOR
-
-
-def turn_scales(chain: FloatArray, kept: tuple[int, ...], radius: float) -> FloatArray:
-    """The factors s_j of the curvature rows at a start chain: max(1, r_min / r_j).
-
-    Row j's limit is r_j = ((‖a‖ + ‖b‖)/(2R))² (steps at the start, at least the kept-step
-    bound). IPOPT meets a row to an absolute 1e-9 and pushes its slack to ~1e-2 at the start;
-    beside a limit of 2.5e-9 (R = 1e4, steps of 0.5 m) the first lets the curvature exceed
-    1/R by half and the second makes a straight start look infeasible. Scaled by s_j, a row's
-    limit is about r_min or more. All ones unless :func:`is_fine`.
-    """
-    pts = chain[list(kept)]
-    step = np.hypot(*np.diff(pts, axis=0).T)
-    step = np.maximum(step, _KEEP_MARGIN * turning.MIN_STEP)
-    r = ((step[:-1] + step[1:]) / (2.0 * radius)) ** 2
-    if not is_fine(radius):
-        return np.ones(r.shape[0])
-    return np.maximum(1.0, _TURN_FLOOR / r)
 
 
 class _QPData:
@@ -374,20 +387,7 @@ def _nlp_round(
     fn, n_keep, n_drop, n_turn = nlp_function(
         h, anchored, kept, options["ipopt_tol"], options["ipopt_max_iter"], rows, is_fine(radius)
     )
-    lbg_turn = np.concatenate(
-        (
-            np.full(n_keep, (_KEEP_MARGIN * turning.MIN_STEP) ** 2),
-            np.zeros(n_drop),
-            np.full(n_turn, -np.inf),
-        )
-    )
-    ubg_turn = np.concatenate(
-        (
-            np.full(n_keep, np.inf),
-            np.full(n_drop, (_DROP_MARGIN * turning.MIN_STEP) ** 2),
-            np.zeros(n_turn),
-        )
-    )
+    lbg_turn, ubg_turn = turn_bounds(n_keep, n_drop, n_turn, is_fine(radius))
     y0 = np.zeros(2) if problem.anchor_local is None else problem.anchor_local
     state: dict[str, Any] = {"lam_g": None, "lam_x": None}
 
@@ -455,8 +455,7 @@ def _nlp_round(
     def solve_fixed(segments: IntArray, warm: FloatArray, taus: FloatArray) -> reassign.Round:
         t0 = time.perf_counter()
         px, q, c = qp.data(segments)
-        chain = warm if not anchored else np.vstack((y0, warm))
-        p = np.concatenate((px, q, y0, [0.5 / radius], turn_scales(chain, kept, radius)))
+        p = np.concatenate((px, q, y0, [0.5 / radius]))
         limits = bounds(segments)
         order = problem.order(segments)
         tau0 = np.clip(taus, limits["lbx"][2 * h :], 1.0)
