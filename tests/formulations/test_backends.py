@@ -166,10 +166,12 @@ def test_the_nlp_restart_chain_is_feasible() -> None:
     assert turning.max_curvature(new_chain) == pytest.approx(0.0, abs=TOL["rounding"])
 
 
-def test_turn_radius_where_ipopt_needs_the_restart() -> None:
-    # Leaving the lane, the QP prefix stops and reverses; from it, and from the straight chain
-    # tried next, IPOPT ends over the limit in the first round. That round is no solution, but
-    # reassigned from it the loop converges.
+def test_turn_radius_where_ipopt_needs_the_restart(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Leaving the lane, the QP prefix stops and reverses; from it IPOPT ends over the limit in
+    # the first rounds. (From the straight chain tried next it now stays feasible, bound_push
+    # being 1e-8: the restart is made to start from the same point.) Those rounds are no
+    # solution, but reassigned from them the loop converges.
+    monkeypatch.setattr(casadi_, "_straight_chain", lambda warm, anchor, kept: warm)
     sc = make_scene("leaves_lane", 303)
     res = solve_joint(
         sc.trajectory,
@@ -178,9 +180,10 @@ def test_turn_radius_where_ipopt_needs_the_restart() -> None:
         anchor=sc.anchor,
         backend="casadi",
         turn_radius=6.0,
+        nlp_start="qp",
     )
     assert res.status is Status.OPTIMAL, res.message
-    assert "1 first rejected" in res.message
+    assert "2 first rejected" in res.message
     chain = np.vstack((sc.anchor, res.prefix))
     assert turning.max_curvature(chain) <= (1 + TOL["curvature_rel"]) / 6.0
     assert not res.residuals().violations()

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from benchmarks.scenes import make_scene
-from formulations import JointResult, Status, solve_joint, turning
+from formulations import JointResult, Status, casadi_, solve_joint, turning
 from formulations.result import audited
 from tests.tolerances import TOL
 from us_core import GaussianTrajectory, GoalPath, InputError
@@ -168,7 +168,40 @@ def test_stop_and_reverse_on_a_u_turn_lane_is_honest() -> None:
         assert turning.max_curvature(chain) <= (1 + TOL["curvature_rel"]) / R_LANE
 
 
-def test_a_capped_nlp_over_the_limit_is_a_constraint_violation() -> None:
+@pytest.mark.parametrize("radius", [1e4, 1e5, 1e6])
+@pytest.mark.parametrize("start", ["qp", "convex"])
+def test_stop_and_reverse_with_a_huge_radius_is_solved_by_the_nlp(
+    radius: float, start: str
+) -> None:
+    # A straight chain is feasible; IPOPT itself must find it (no convex fallback): once it
+    # ended CONSTRAINT_VIOLATION at R = 1e5 and SOLVER_ERROR (restoration failure, also from
+    # the straight chain) at R = 1e6, the squared curvature rows being degenerate there.
+    goal = _u_turn_lane()
+    for h, stop, w in ((40, 1.0, 0.0), (60, 1.0, 1.0), (60, 2.0, 0.0), (60, 1.5, 1.0)):
+        res = solve_joint(
+            _stop_and_reverse(h, stop),
+            goal,
+            smoothness=w,
+            anchor=ANCHOR,
+            backend="casadi",
+            turn_radius=radius,
+            nlp_start=start,
+            convex_fallback=False,
+        )
+        assert res.status is Status.OPTIMAL, (h, stop, res.message)
+        r = res.residuals()
+        assert not r.violations() and r.max_curvature * radius <= 1 + TOL["curvature_rel"]
+        free = solve_joint(_stop_and_reverse(h, stop), goal, smoothness=w, anchor=ANCHOR)
+        assert res.objective >= free.objective * (1 - TOL["turn_order_rel"])
+
+
+def test_a_capped_nlp_over_the_limit_is_a_constraint_violation(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # Capped at 5 iterations from the QP's solution IPOPT ends over the limit; the restart
+    # from a straight chain (feasible, and kept so by IPOPT since bound_push is 1e-8) is made
+    # to start from the same point, so that both attempts end over the limit.
+    monkeypatch.setattr(casadi_, "_straight_chain", lambda warm, anchor, kept: warm)
     res = solve_joint(
         _stop_and_reverse(60, 1.0),
         _u_turn_lane(),
@@ -177,6 +210,7 @@ def test_a_capped_nlp_over_the_limit_is_a_constraint_violation() -> None:
         backend="casadi",
         turn_radius=R_LANE,
         ipopt_max_iter=5,
+        nlp_start="qp",  # the convex mode's start is feasible
         convex_fallback=False,  # else the convex mode replaces what IPOPT found
     )
     r = res.residuals()

@@ -159,14 +159,37 @@ def test_casadi_with_a_huge_turn_radius_on_a_u_turn(radius: float) -> None:
     assert turning.max_curvature(chain) <= (1 + TOL["curvature_rel"]) / radius
 
 
-def test_the_curvature_rows_are_scaled_only_for_huge_radii() -> None:
-    chain = np.c_[np.arange(31) * 0.5, np.zeros(31)]
-    kept = tuple(range(31))
-    for radius in (5.0, 8.0, 12.0, 50.0):
-        assert not casadi_.is_fine(radius)
-        assert (casadi_.turn_scales(chain, kept, radius) == 1.0).all()
-    for radius in (1e4, 1e6):
-        assert casadi_.is_fine(radius)
-        s = casadi_.turn_scales(chain, kept, radius)
-        limit = ((0.5 + 0.5) / (2 * radius)) ** 2
-        np.testing.assert_allclose(s * limit, 1e-6, rtol=TOL["closed_form"])
+def test_huge_radii_take_the_sine_form_relative_to_its_limit() -> None:
+    # On a circle of radius R sampled at 0.5 m, the curvature rows sit exactly at their
+    # limit: 0 in the squared form (R ≤ 50.5 m), +1 in the sine form of huge radii, whose
+    # â·b̂ ≥ 0 rows follow; on a straight chain they are strictly inside (−1 < 0 < 1 for sine).
+    h = 8
+    kept = tuple(range(h + 1))
+    straight = np.c_[0.5 * np.arange(h + 1), np.zeros(h + 1)]
+    for radius in (5.0, 8.0, 12.0, 50.0, 1e4, 1e6):
+        fine = casadi_.is_fine(radius)
+        assert fine is (radius > 50.5)
+        fn, keep, drop, turn = casadi_.nlp_function(h, True, kept, 1e-8, 50, False, fine)
+        assert (keep, drop, turn) == (h, 0, h - 1)
+        lbg, ubg = casadi_.turn_bounds(keep, drop, turn, fine)
+        assert lbg.size == ubg.size == keep + drop + (2 if fine else 1) * turn
+        g_of = fn.get_function("nlp_g")
+        nnz = fn.size1_in("p") - 3 * h - 3
+
+        def rows(chain: np.ndarray, radius: float = radius) -> np.ndarray:
+            x = np.concatenate((chain[1:].ravel(), np.zeros(h)))
+            p = np.concatenate((np.zeros(nnz + 3 * h), chain[0], [0.5 / radius]))
+            return np.asarray(g_of(x, p), dtype=float).ravel()[keep + drop :]
+
+        phi = 2.0 * np.arcsin(0.25 / radius) * np.arange(h + 1)  # chords of 0.5 m
+        circle = np.c_[radius * np.sin(phi), 2.0 * radius * np.sin(0.5 * phi) ** 2]
+        assert turning.max_curvature(circle) * radius == pytest.approx(1.0, rel=TOL["circle_rel"])
+        on, flat = rows(circle), rows(straight)
+        if fine:
+            np.testing.assert_allclose(on[:turn], 1.0, rtol=TOL["circle_rel"])
+            assert (on[turn:] > 0).all()
+            np.testing.assert_allclose(flat[turn:], 1.0, rtol=TOL["closed_form"])  # ε² in ‖a‖
+            np.testing.assert_allclose(flat[:turn], 0.0, atol=TOL["rounding"])
+        else:
+            np.testing.assert_allclose(on, 0.0, atol=TOL["closed_form"])
+            assert (flat < 0).all()
