@@ -7,25 +7,23 @@ and ``stats()`` of its last call, so threads never share one (:mod:`formulations
 
 - **QP** (no turn radius): solved for the step δ = x − x_ref from the round's warm start (as
   :mod:`formulations.osqp_`), then polished exactly by :mod:`formulations.refine`.
-- **Turn radius R** (hard): first the QP reassignment loop; then the NLP, started from that
-  QP solution of the same frame (closer to the constrained optimum than the per-waypoint
-  solution, so IPOPT needs fewer iterations and ends in a worse local optimum less often),
-  again in reassignment rounds. The constraint is the check of :mod:`formulations.turning`
-  written smoothly: the chain (y_0 where given, then y_1..y_H) is thinned as the check does at
-  the QP solution, and the NLP keeps that thinning — every kept step ≥ 1.01·0.05 m, every
-  dropped point within 0.99·0.05 m of its kept predecessor — so the check sees exactly the
-  NLP's points. At each interior kept point, with steps a and b,
-  ‖â − b̂‖² ≤ ((‖a‖ + ‖b‖)/(2R))², i.e. 2·sin(θ/2) ≤ mean step / R. The lower bound on the
-  kept steps guards against vanishing steps: with the curvature form alone IPOPT may put
-  waypoints on top of each other, a kink that form does not see. A result is ``OPTIMAL`` only
-  if the measured curvature is ≤ 1/R within 1 %. For radii over 50.5 m a row's limit can fall
-  below 1e-6, where IPOPT's absolute tolerances (1e-9 on a row, 1e-8 of bound relaxation) and
-  the cancellation in 2 − 2·cos θ are no longer small beside it: there the rows are scaled to
-  limits of about 1e-6 at the start, ‖â − b̂‖² is computed from the unit vectors directly and
-  the bounds are not relaxed (:func:`is_fine`, :func:`turn_scales`). Where IPOPT ends
-  without a verified solution (also after the straight-chain restart), the convex mode of
-  :mod:`formulations.turn_convex` from the QP solution replaces it (option
-  ``convex_fallback``); its iterates all pass the check.
+- **Turn radius R** (hard): first the QP reassignment loop; then the NLP, started from the
+  convex mode of :mod:`formulations.turn_convex` (feasible and within a few % of the NLP's J;
+  ``nlp_start="qp"``: from the QP solution, infeasible), again in reassignment rounds. IPOPT
+  keeps a start's active bounds (bound_push 1e-8), so from the convex start it needs ~10
+  iterations, not ~55. The constraint is the check of :mod:`formulations.turning` written
+  smoothly: the chain (y_0 where given, then y_1..y_H) is thinned as the check does at the
+  start, and the NLP keeps that thinning — every kept step ≥ 1.01·0.05 m, every dropped point
+  within 0.99·0.05 m of its kept predecessor — so the check sees exactly the NLP's points. At
+  each interior kept point, with steps a and b, ‖â − b̂‖² ≤ ((‖a‖ + ‖b‖)/(2R))², i.e.
+  2·sin(θ/2) ≤ mean step / R. The lower bound on the kept steps guards against vanishing
+  steps: with the curvature form alone IPOPT may put waypoints on top of each other, a kink
+  that form does not see. A result is ``OPTIMAL`` only if the measured curvature is ≤ 1/R
+  within 1 %. For radii over 50.5 m (:func:`is_fine`) the rows take a sine form relative to
+  their limit (:func:`nlp_function`): the squared form is degenerate on the near-straight
+  chains a huge R asks for (IPOPT ended in restoration failures even from a straight chain).
+  Where IPOPT ends without a verified solution (also after the straight-chain restart), the
+  convex mode replaces it (option ``convex_fallback``); its iterates all pass the check.
 - **Monotone progress**: the order rows τ_t − τ_{t+1} join the QP's and the NLP's constraints,
   with bounds per assignment (:func:`formulations.build.order_bounds`); the QP's polish is
   :meth:`formulations.refine.BandedKKT.refine_ordered`, and τ's a solver met only to its
@@ -260,9 +258,7 @@ def nlp_function(
     return ca.nlpsol("joint_nlp", "ipopt", nlp, settings), len(pairs), len(dropped), len(triples)
 
 
-def turn_bounds(
-    n_keep: int, n_drop: int, n_turn: int, fine: bool
-) -> tuple[FloatArray, FloatArray]:
+def turn_bounds(n_keep: int, n_drop: int, n_turn: int, fine: bool) -> tuple[FloatArray, FloatArray]:
     """Lower and upper bounds of :func:`nlp_function`'s rows before the order rows."""
     keep, drop = (_KEEP_MARGIN * turning.MIN_STEP) ** 2, (_DROP_MARGIN * turning.MIN_STEP) ** 2
     low = [np.full(n_keep, keep), np.zeros(n_drop)]
@@ -523,7 +519,7 @@ def _straight_chain(
 
 
 def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
-    """QP reassignment loop, then (with a turn radius) the NLP loop from the QP solution."""
+    """QP reassignment loop, then (with a turn radius) the NLP loop from the convex mode's."""
     start = time.perf_counter()
     h = problem.horizon
     qp = _QPData(problem)
@@ -538,13 +534,15 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
         return reassign.finish(problem, outcome, "casadi", setup_time)
     qp_j = outcome.objective
     t1 = time.perf_counter()
-    first = turn_convex.nlp_start(problem, outcome, options)  # the QP's, or the convex mode's
+    first = turn_convex.nlp_start(problem, outcome, options)  # the convex mode's, or the QP's
+    t2 = time.perf_counter()
     chain = first.prefix
     if problem.anchor_local is not None:
         chain = np.vstack((problem.anchor_local, chain))
     kept = tuple(int(i) for i in turning.kept_indices(chain))
-    solve_nlp = _nlp_round(qp, problem, options, kept)
-    setup_time += time.perf_counter() - t1
+    solve_nlp = _nlp_round(qp, problem, options, kept)  # builds the NLP for a new thinning
+    t3 = time.perf_counter()
+    setup_time += t3 - t1
     nlp = reassign.run(
         problem,
         solve_nlp,
@@ -553,6 +551,7 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
         taus=first.taus,
         prefix=first.prefix,
     )
+    t4 = time.perf_counter()
     if options["convex_fallback"]:  # where IPOPT found nothing (formulations.turn_convex)
         nlp = turn_convex.fallback(problem, outcome, nlp, options, first)
     merged = reassign.LoopOutcome(
@@ -580,6 +579,11 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
             "nlp_rounds": nlp.rounds,
             "nlp_iterations": nlp.solver_iterations,
             "nlp_solve_time": nlp.solve_time,
+            # where the time went [s, wall]: the NLP's start (the convex mode), the NLP's
+            # construction (nonzero for a thinning new to this thread), the fallback
+            "nlp_start_time": t2 - t1,
+            "nlp_build_time": t3 - t2,
+            "fallback_time": time.perf_counter() - t4,
             "kept_points": len(kept),
         },
     )

@@ -175,16 +175,19 @@ def test_huge_radii_take_the_sine_form_relative_to_its_limit() -> None:
         assert lbg.size == ubg.size == keep + drop + (2 if fine else 1) * turn
         g_of = fn.get_function("nlp_g")
         nnz = fn.size1_in("p") - 3 * h - 3
-
-        def rows(chain: np.ndarray, radius: float = radius) -> np.ndarray:
-            x = np.concatenate((chain[1:].ravel(), np.zeros(h)))
-            p = np.concatenate((np.zeros(nnz + 3 * h), chain[0], [0.5 / radius]))
-            return np.asarray(g_of(x, p), dtype=float).ravel()[keep + drop :]
-
         phi = 2.0 * np.arcsin(0.25 / radius) * np.arange(h + 1)  # chords of 0.5 m
         circle = np.c_[radius * np.sin(phi), 2.0 * radius * np.sin(0.5 * phi) ** 2]
         assert turning.max_curvature(circle) * radius == pytest.approx(1.0, rel=TOL["circle_rel"])
-        on, flat = rows(circle), rows(straight)
+        on, flat = (
+            np.asarray(
+                g_of(
+                    np.concatenate((chain[1:].ravel(), np.zeros(h))),
+                    np.concatenate((np.zeros(nnz + 3 * h), chain[0], [0.5 / radius])),
+                ),
+                dtype=float,
+            ).ravel()[keep + drop :]
+            for chain in (circle, straight)
+        )
         if fine:
             np.testing.assert_allclose(on[:turn], 1.0, rtol=TOL["circle_rel"])
             assert (on[turn:] > 0).all()
