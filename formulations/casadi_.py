@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import casadi as ca
@@ -214,7 +215,7 @@ def nlp_function(
     points = ca.reshape(x[: 2 * h], 2, h)  # column t − 1 is y_t
     chain = ca.horzcat(y0, points) if anchored else points
 
-    def steps(index: list[tuple[int, ...]], first: int, second: int) -> ca.SX:
+    def steps(index: Sequence[tuple[int, ...]], first: int, second: int) -> ca.SX:
         return chain[:, [ij[second] for ij in index]] - chain[:, [ij[first] for ij in index]]
 
     def sq(d: ca.SX) -> ca.SX:
