@@ -199,7 +199,10 @@ def test_monotone_progress_with_a_turn_radius(backend: str, kind: str) -> None:
 
 def test_casadi_falls_back_to_the_convex_mode_where_ipopt_finds_nothing() -> None:
     sc = turn_scene("u_turn", 2, horizon=H)
+    # From the QP's (infeasible) solution: one iteration from the convex mode's start stays
+    # feasible, a solution with MAX_ITERATIONS.
     kw = {"smoothness": 1.0, "anchor": sc.anchor, "turn_radius": 8.0, "backend": "casadi"}
+    kw["nlp_start"] = "qp"
     res = solve_joint(sc.trajectory, sc.goal, ipopt_max_iter=1, **kw)
     assert res.status.has_solution, res.message
     assert "the convex mode instead" in res.message
@@ -277,13 +280,17 @@ def test_an_accepted_step_is_never_over_the_limit() -> None:
     assert out.reported <= j0
 
 
-def test_casadi_can_start_its_nlp_from_the_convex_mode() -> None:
+def test_casadi_starts_its_nlp_from_the_convex_mode_or_the_qp() -> None:
     sc = turn_scene("stop", 2, horizon=H)
     kw = {"smoothness": 1.0, "anchor": sc.anchor, "turn_radius": 5.0, "backend": "casadi"}
     res = solve_joint(sc.trajectory, sc.goal, nlp_start="convex", **kw)
-    assert res.status.has_solution, res.message
+    assert res.status is Status.OPTIMAL, res.message
     assert not res.residuals().violations()
-    qp_start = solve_joint(sc.trajectory, sc.goal, **kw)
+    default = solve_joint(sc.trajectory, sc.goal, **kw)  # the convex start is the default
+    assert default.objective == res.objective and default.status is res.status
+    assert all(default.extras[k] >= 0 for k in ("nlp_start_time", "nlp_build_time"))
+    qp_start = solve_joint(sc.trajectory, sc.goal, nlp_start="qp", **kw)
+    assert qp_start.status.has_solution, qp_start.message
     assert not qp_start.residuals().violations()
     with pytest.raises(InputError, match="nlp_start.*qp, convex"):
         solve_joint(sc.trajectory, sc.goal, nlp_start="warm", **kw)
