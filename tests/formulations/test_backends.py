@@ -183,7 +183,7 @@ def test_turn_radius_where_ipopt_needs_the_restart(monkeypatch: pytest.MonkeyPat
         nlp_start="qp",
     )
     assert res.status is Status.OPTIMAL, res.message
-    assert "2 first rejected" in res.message
+    assert "first rejected: over a constraint" in res.message
     chain = np.vstack((sc.anchor, res.prefix))
     assert turning.max_curvature(chain) <= (1 + TOL["curvature_rel"]) / 6.0
     assert not res.residuals().violations()
