@@ -148,19 +148,25 @@ def test_monotone_order_is_audited() -> None:
     assert "order" in r.violations()
 
 
-def test_stop_and_reverse_on_a_u_turn_lane_is_honest() -> None:
-    # IPOPT ends these at its iteration cap or "succeeds" over the limit from the QP solution;
-    # whatever it says, a result carries a solution status exactly when it passes the check.
-    goal = _u_turn_lane()
+def _casadi_on_reverse(h: int, stop: float, w: float, radius: float, **kw: object) -> JointResult:
+    """The ``casadi`` back-end with a turn radius on the stop-and-reverse trajectory."""
+    return solve_joint(
+        _stop_and_reverse(h, stop),
+        _u_turn_lane(),
+        smoothness=w,
+        anchor=ANCHOR,
+        backend="casadi",
+        turn_radius=radius,
+        **kw,
+    )
+
+
+@pytest.mark.parametrize("start", ["qp", "convex"])
+def test_stop_and_reverse_on_a_u_turn_lane_is_honest(start: str) -> None:
+    # IPOPT ended these at its iteration cap or "succeeded" over the limit from the QP
+    # solution; whatever it says, a result carries a solution status exactly when it passes.
     for h, stop, w in ((30, 1.0, 1.0), (40, 1.0, 0.0), (60, 1.0, 1.0), (60, 2.0, 0.0)):
-        res = solve_joint(
-            _stop_and_reverse(h, stop),
-            goal,
-            smoothness=w,
-            anchor=ANCHOR,
-            backend="casadi",
-            turn_radius=R_LANE,
-        )
+        res = _casadi_on_reverse(h, stop, w, R_LANE, nlp_start=start)
         r = res.residuals()
         assert res.status.has_solution is not bool(r.violations()), res.message
         assert res.status.has_solution, res.message  # the straight-chain restart is feasible
@@ -176,22 +182,12 @@ def test_stop_and_reverse_with_a_huge_radius_is_solved_by_the_nlp(
     # A straight chain is feasible; IPOPT itself must find it (no convex fallback): once it
     # ended CONSTRAINT_VIOLATION at R = 1e5 and SOLVER_ERROR (restoration failure, also from
     # the straight chain) at R = 1e6, the squared curvature rows being degenerate there.
-    goal = _u_turn_lane()
     for h, stop, w in ((40, 1.0, 0.0), (60, 1.0, 1.0), (60, 2.0, 0.0), (60, 1.5, 1.0)):
-        res = solve_joint(
-            _stop_and_reverse(h, stop),
-            goal,
-            smoothness=w,
-            anchor=ANCHOR,
-            backend="casadi",
-            turn_radius=radius,
-            nlp_start=start,
-            convex_fallback=False,
-        )
+        res = _casadi_on_reverse(h, stop, w, radius, nlp_start=start, convex_fallback=False)
         assert res.status is Status.OPTIMAL, (h, stop, res.message)
         r = res.residuals()
         assert not r.violations() and r.max_curvature * radius <= 1 + TOL["curvature_rel"]
-        free = solve_joint(_stop_and_reverse(h, stop), goal, smoothness=w, anchor=ANCHOR)
+        free = solve_joint(_stop_and_reverse(h, stop), _u_turn_lane(), smoothness=w, anchor=ANCHOR)
         assert res.objective >= free.objective * (1 - TOL["turn_order_rel"])
 
 
@@ -202,13 +198,11 @@ def test_a_capped_nlp_over_the_limit_is_a_constraint_violation(
     # from a straight chain (feasible, and kept so by IPOPT since bound_push is 1e-8) is made
     # to start from the same point, so that both attempts end over the limit.
     monkeypatch.setattr(casadi_, "_straight_chain", lambda warm, anchor, kept: warm)
-    res = solve_joint(
-        _stop_and_reverse(60, 1.0),
-        _u_turn_lane(),
-        smoothness=1.0,
-        anchor=ANCHOR,
-        backend="casadi",
-        turn_radius=R_LANE,
+    res = _casadi_on_reverse(
+        60,
+        1.0,
+        1.0,
+        R_LANE,
         ipopt_max_iter=5,
         nlp_start="qp",  # the convex mode's start is feasible
         convex_fallback=False,  # else the convex mode replaces what IPOPT found
