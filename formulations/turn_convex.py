@@ -703,9 +703,9 @@ def nlp_start(
 ) -> reassign.LoopOutcome:
     """Where ``casadi``'s NLP starts: the QP loop's outcome, or the convex mode's from it.
 
-    The convex one with ``nlp_start="convex"`` (Clarabel installed) when it has a solution.
-    Measured on the turn family (H = 30, 60 scenes, R cycling): the same pass rate (100 %) and
-    the same J (one scene 1 % lower, one 1 % higher) at 1.2× the CPU time: off by default.
+    The convex one with ``nlp_start="convex"`` (casadi's default; Clarabel installed) when it
+    has a solution. From it, with IPOPT's bound push at 1e-8, the first NLP call on the turn
+    family (H = 60) takes a median of 10 iterations against 55 from the QP's.
     """
     if options["nlp_start"] != "convex" or importlib.util.find_spec("clarabel") is None:
         return qp

@@ -121,6 +121,9 @@ TOL: dict[str, float] = {
     # the per-waypoint exact optimum when it is monotone, or a back-end's QP from the DP's
     # assignment): float64 rounding, relative.
     "dp_exact_rel": 1e-9,
+    # ... and the floor of that comparison for cvxpy, which has no exact polish: Clarabel stops
+    # at an absolute duality gap of 1e-10 (formulations.cvxpy_), which a J of 1e-6 shows.
+    "clarabel_abs": 1e-10,
     # Positions of two exact routes, relative to the scene's coordinate scale (|x| ~ 1e3 m).
     "dp_prefix_rel": 1e-9,
     # Exact J ≤ the brute force's J, up to rounding of the brute force's sums, relative.

@@ -17,7 +17,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from benchmarks.scenes import make_scene
@@ -109,6 +109,8 @@ scene_args = st.tuples(
     anchored=st.booleans(),
     lambda0=st.sampled_from([0.0, 0.55, 5.0]),
 )
+# J = 3.7e-6 at H = 1: cvxpy 3.5e-12 above the DP (9e-7 relative), within Clarabel's gap.
+@example(args=("curve", "stop", 110, 1, 1), backend="cvxpy", anchored=True, lambda0=0.55)
 def test_hypothesis_every_backend_is_the_exact_monotone_optimum(
     args: tuple[str, str, int, int, int], backend: str, anchored: bool, lambda0: float
 ) -> None:
@@ -121,7 +123,8 @@ def test_hypothesis_every_backend_is_the_exact_monotone_optimum(
         sc.trajectory, sc.goal, params=params, anchor=anchor, monotone=True, backend=backend
     )
     _audit(res)
-    assert res.objective == pytest.approx(ref.objective, rel=TOL["dp_exact_rel"], abs=1e-12)
+    floor = TOL["clarabel_abs"] if backend == "cvxpy" else 1e-12
+    assert res.objective == pytest.approx(ref.objective, rel=TOL["dp_exact_rel"], abs=floor)
 
 
 def test_the_start_is_the_exact_monotone_optimum() -> None:
