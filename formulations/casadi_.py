@@ -46,7 +46,13 @@ from formulations import options as opt
 from formulations import refine as refine_
 from formulations.caching import per_thread_cache
 from formulations.problem import JointProblem
-from formulations.result import TURN_RADIUS_TOL, JointResult, Status, give_back_interrupt
+from formulations.result import (
+    OSQP_SIGINT_LOCK,
+    TURN_RADIUS_TOL,
+    JointResult,
+    Status,
+    give_back_interrupt,
+)
 from us_core.validation import check_bool, check_positive
 
 __all__ = ["OPTIONS", "nlp_function", "qp_function", "solve"]
@@ -104,9 +110,16 @@ _NLP_STATUS = {
 }
 
 
-def _call(fn: ca.Function, **args: Any) -> dict[str, Any]:
-    """``fn(**args)``; a Ctrl-C that CasADi's OSQP took is delivered again (its error stays)."""
+def _call(fn: ca.Function, *, osqp: bool = False, **args: Any) -> dict[str, Any]:
+    """``fn(**args)``; a Ctrl-C that CasADi's OSQP took is delivered again (its error stays).
+
+    ``osqp``: ``fn`` solves with OSQP, which sets its own SIGINT handler for the solve: the call
+    holds :data:`~formulations.result.OSQP_SIGINT_LOCK`.
+    """
     try:
+        if osqp:
+            with OSQP_SIGINT_LOCK:
+                return fn(**args)
         return fn(**args)
     except RuntimeError as e:
         if _OSQP_INTERRUPTED in str(e):
@@ -336,7 +349,7 @@ def _qp_round(qp: _QPData, fn: ca.Function, use_refine: bool) -> reassign.SolveF
             if h >= 2:
                 args["lbg"] = np.full(h - 1, -np.inf)
                 args["ubg"] = order.upper - (tau_ref[:-1] - tau_ref[1:])
-        out = _call(fn, lbx=lbx, ubx=ubx, **args)
+        out = _call(fn, osqp=True, lbx=lbx, ubx=ubx, **args)
         stats = fn.stats()
         raw = str(stats.get("return_status", "unknown"))
         status = _QP_STATUS.get(raw, Status.SOLVER_ERROR)

@@ -78,11 +78,11 @@ from formulations import options as opt
 from formulations.caching import per_thread_cache
 from formulations.monotone import anchor_position
 from formulations.problem import JointProblem
-from formulations.result import JointResult, Status
+from formulations.result import OSQP_SIGINT_LOCK, JointResult, Status
 from us_core import GoalPath, InputError
 from us_core.validation import check_bool, check_integer
 
-__all__ = ["OPTIONS", "SOLVERS", "CvxpyJointSolver", "PluginContext", "solve"]
+__all__ = ["OPTIONS", "SOLVERS", "CvxpyJointSolver", "PluginContext", "solve", "solve_with"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -504,7 +504,7 @@ class CvxpyJointSolver:
     def _call(self, settings: dict[str, Any]) -> tuple[str, Status, str]:
         """One solve with these settings: cvxpy's raw status, the mapped one and a message."""
         try:
-            self.problem.solve(solver=self.solver, warm_start=False, **settings)
+            solve_with(self.problem, self.solver, warm_start=False, **settings)
             raw = str(self.problem.status)
             status = map_status(raw)
             message = "" if status is Status.OPTIMAL else f"cvxpy/{self.solver}: {raw}"
@@ -533,11 +533,23 @@ class CvxpySolution:
     objective: float
 
 
+def solve_with(problem: cp.Problem, solver: str, **settings: Any) -> None:
+    """``problem.solve(solver=solver, **settings)``; OSQP's under the SIGINT lock.
+
+    OSQP sets its own SIGINT handler for a solve (:data:`formulations.result.OSQP_SIGINT_LOCK`).
+    """
+    if solver == "OSQP":
+        with OSQP_SIGINT_LOCK:
+            problem.solve(solver=solver, **settings)
+    else:
+        problem.solve(solver=solver, **settings)
+
+
 def feasible_point(constraints: Sequence[Any], solver: str) -> bool:
     """Whether the constraints alone (zero cost) have a point the solver accepts as feasible."""
     check = cp.Problem(cp.Minimize(0), list(constraints))
     try:
-        check.solve(solver=solver, **_SETTINGS[solver])
+        solve_with(check, solver, **_SETTINGS[solver])
     except cp.error.SolverError:
         return False
     return map_status(check.status).has_solution
@@ -595,7 +607,7 @@ def relaxed_recovery(
     status = Status.SOLVER_ERROR
     for settings in (_SETTINGS[solver], {**_SETTINGS[solver], **_STRICT[solver]}):
         try:
-            relaxed.solve(solver=solver, **settings)
+            solve_with(relaxed, solver, **settings)
             status = map_status(relaxed.status)
         except cp.error.SolverError:
             status = Status.SOLVER_ERROR

@@ -48,7 +48,7 @@ from formulations import options as opt
 from formulations import refine as refine_
 from formulations.monotone import anchor_position
 from formulations.problem import JointProblem
-from formulations.result import JointResult, Status, give_back_interrupt
+from formulations.result import OSQP_SIGINT_LOCK, JointResult, Status, give_back_interrupt
 from formulations.stateful import StatefulSolver
 from us_core import GoalPath, InputError
 from us_core.validation import check_bool, check_integer
@@ -401,7 +401,8 @@ class OsqpJointSolver(StatefulSolver):
         if self._ref_dirty:
             self._solver.warm_start(x=np.zeros(self._n))
             self._ref_dirty = False
-        res = self._solver.solve(raise_error=False)
+        with OSQP_SIGINT_LOCK:
+            res = self._solver.solve(raise_error=False)
         if res.info.status_val == osqp.SolverStatus.OSQP_SIGINT:
             give_back_interrupt()  # OSQP's handler took a Ctrl-C: the process's own runs now
         x = ref + np.asarray(res.x, dtype=float)

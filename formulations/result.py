@@ -10,6 +10,7 @@ from __future__ import annotations
 import enum
 import math
 import signal
+import threading
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from types import ModuleType
@@ -474,6 +475,13 @@ def audited(result: JointResult) -> JointResult:
         path=np.full_like(result.path, np.nan),
         message=message,
     )
+
+
+#: Held around every solve by OSQP (its own and CasADi's): OSQP saves the process's SIGINT handler,
+#: installs its own for the solve and puts the saved one back, so two solves at once in two
+#: threads could leave OSQP's installed for good (the second saves the first's), and every later
+#: Ctrl-C of the process would be lost. Under the lock the save and the restore nest.
+OSQP_SIGINT_LOCK = threading.Lock()
 
 
 def give_back_interrupt() -> None:

@@ -23,6 +23,7 @@ import pytest
 from benchmarks.scenes import KINDS, make_scene
 from formulations import JointResult, available_backends, build, casadi_, cvxpy_, refine
 from formulations import solve_joint as solve
+from formulations.result import give_back_interrupt
 
 THREADS = 4
 HORIZONS = (8, 12, 16, 12)  # 12 twice as often: the same horizon from several threads at once
@@ -76,6 +77,10 @@ def _threaded(problems: list[tuple[Any, dict[str, Any]]]) -> tuple[list[JointRes
     with ThreadPoolExecutor(THREADS) as pool:
         done = list(pool.map(lambda order: [(int(i), run(int(i))) for i in order], orders))
     wrong = sum(not _same(res, serial[i]) for batch in done for i, res in batch)
+    # OSQP saves the SIGINT handler it finds and puts it back after its solve: solves at once
+    # must not leave its handler installed (every later Ctrl-C would be lost).
+    with pytest.raises(KeyboardInterrupt):
+        give_back_interrupt()
     return serial, wrong
 
 
