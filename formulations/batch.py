@@ -140,7 +140,7 @@ def solve_joint_batch(
     y0s = _anchors(anchors, count)
     params = us_core.inputs.DEFAULT_PARAMS if params is None else params
     stitched = us_core.stitch_batch(
-        trajs, goals, polygons, shapes=shapes, params=params, method="exact"
+        trajs, goals, polygons, shapes=shapes, params=params, method="exact", threads=workers
     )
     goal_list = [goals] * count if isinstance(goals, GoalPath) else list(goals)
     problems = [
