@@ -233,3 +233,52 @@ def run_loop(  # noqa: D103
         best_primal, best_reported, best_seg, best_tau, best_prefix, best_goal, kkt, primal,
         raised,
     )  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def run_batch(  # noqa: D103
+    means, prec, lam, w, anchors, has_anchor, origins, gsx, gsy, gvx, gvy, gil2, nseg, goff,
+    seg0, tau0, prefix0, off, max_rounds, pdas_iter, max_iter,
+):  # fmt: skip
+    # run_loop for actor i on rows off[i]:off[i + 1] of the stacked waypoint arrays and entries
+    # goff[i]:goff[i] + nseg[i] of the stacked segment arrays, one after another. Returns the
+    # scalars per actor (A, 11: stop, rounds, iterations, best round, its code, kkt, primal,
+    # QP objective, last kkt, last primal, raised), the accepted rounds per actor and their J
+    # (A, max_rounds), and the stacked segments, taus, prefixes and goal points.
+    a = off.shape[0] - 1
+    n = off[a]
+    scalars = np.empty((a, 11))
+    accepted = np.zeros(a, dtype=np.int64)
+    history = np.full((a, max_rounds), np.nan)
+    seg = np.empty(n, dtype=np.int64)
+    taus = np.empty(n)
+    prefix = np.empty((n, 2))
+    goal = np.empty((n, 2))
+    for i in range(a):
+        lo, hi = off[i], off[i + 1]
+        g0, g1 = goff[i], goff[i] + nseg[i]
+        out = run_loop(
+            means[lo:hi], prec[lo:hi], lam[lo:hi], w, anchors[i], has_anchor[i], origins[i],
+            gsx[g0:g1], gsy[g0:g1], gvx[g0:g1], gvy[g0:g1], gil2[g0:g1], nseg[i],
+            seg0[lo:hi], tau0[lo:hi], prefix0[lo:hi], max_rounds, pdas_iter, max_iter,
+        )  # fmt: skip
+        stop, rounds, iters, hist, best_round, code, kkt, primal, reported = out[:9]
+        s, t, p, gp, last_kkt, last_primal, raised = out[9:]
+        scalars[i, 0] = stop
+        scalars[i, 1] = rounds
+        scalars[i, 2] = iters
+        scalars[i, 3] = best_round
+        scalars[i, 4] = code
+        scalars[i, 5] = kkt
+        scalars[i, 6] = 1.0 if primal else 0.0
+        scalars[i, 7] = reported
+        scalars[i, 8] = last_kkt
+        scalars[i, 9] = 1.0 if last_primal else 0.0
+        scalars[i, 10] = raised
+        accepted[i] = hist.shape[0]
+        history[i, : hist.shape[0]] = hist
+        seg[lo:hi] = s
+        taus[lo:hi] = t
+        prefix[lo:hi] = p
+        goal[lo:hi] = gp
+    return scalars, accepted, history, seg, taus, prefix, goal

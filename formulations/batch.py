@@ -163,6 +163,10 @@ def solve_joint_batch(
         result: JointResult = module.solve(problem, parsed)
         return replace(result, setup_time=result.setup_time + prep)
 
+    many = getattr(module, "solve_batch", None)
+    if many is not None and (workers == 1 or count == 1):
+        batched: list[JointResult] = many(problems, parsed, prep)
+        return batched
     if workers == 1 or count == 1:
         return [run(p) for p in problems]
     with ThreadPoolExecutor(min(workers, count)) as pool:
