@@ -98,13 +98,16 @@ def _matvec(ab, x, out):
 
 
 @numba.njit(cache=True, nogil=True)
-def _factor(ab, fixed, ub, inv):
+def _factor(ab, fixed, ub, inv, first=0):
     """Banded Cholesky of P with the ``fixed`` variables as identity rows; False if not PD.
 
-    ``inv`` receives the reciprocals of U's diagonal (the solves multiply by them).
+    ``inv`` receives the reciprocals of U's diagonal (the solves multiply by them). Columns
+    before ``first`` are kept: column j reads only the columns before it and ``fixed`` up to j,
+    so a factor whose fixed set changed from ``first`` on is recomputed from there alone, with
+    the same operations (the same bits).
     """
     n = ab.shape[1]
-    for j in range(n):
+    for j in range(first, n):
         for o in range(_BAND + 1):
             ub[j, o] = 0.0
         if fixed[j]:
@@ -127,6 +130,30 @@ def _factor(ab, fixed, ub, inv):
         r = math.sqrt(d)
         ub[j, 6] = r
         inv[j] = 1.0 / r
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _refactor(ab, fixed, last, factored, ub, inv):
+    """The factor of ``fixed`` in ub, inv (``last``: the set they hold when ``factored``).
+
+    Only the columns from the first change of the fixed set on are recomputed; ``last``
+    becomes ``fixed``. False if P is not positive definite.
+    """
+    n = fixed.shape[0]
+    first = 0
+    if factored:
+        first = n
+        for j in range(n):
+            if fixed[j] != last[j]:
+                first = j
+                break
+        if first == n:
+            return True
+    if not _factor(ab, fixed, ub, inv, first):
+        return False
+    for j in range(first, n):
+        last[j] = fixed[j]
     return True
 
 
@@ -178,14 +205,6 @@ def bound_ratio(v, lo, hi, step):
     if step > 0.0:
         return (hi - v) / step, 2
     return np.inf, 0
-
-
-@numba.njit(cache=True, nogil=True)
-def _same(a, b):
-    for i in range(a.shape[0]):
-        if a[i] != b[i]:
-            return False
-    return True
 
 
 @numba.njit(cache=True, nogil=True)
@@ -361,11 +380,9 @@ def _primal(ab, q, x, tb, lo, hi, inert, ps, pu, wl, wu, wp, use_working, scale,
             j = tb[t]
             fixed[j] = at_lo[t] or at_up[t] or inert[t] or pinned[t]
             value[j] = hi[t] if at_up[t] else (lo[t] if at_lo[t] or pinned[t] else tau[t])
-        if not factored or not _same(fixed, last):
-            if not _factor(ab, fixed, ub, inv):
-                return FAILED, it, np.nan, duals
-            last[:] = fixed
-            factored = True
+        if not _refactor(ab, fixed, last, factored, ub, inv):
+            return FAILED, it, np.nan, duals
+        factored = True
         for i in range(m):
             nu[i] = 0.0
         if not _eqp(ab, ub, inv, q, fixed, value, bs, bu, on_pair, target, nu, tmp):
@@ -532,11 +549,9 @@ def _newton(ab, q, x, tb, lo, hi, inert, scale, max_iter, wl, wu):
             cur[k] = tau[t]
             if snap[k] != cur[k]:
                 same_snap = False
-        if not factored or not _same(fixed, last):
-            if not _factor(ab, fixed, ub, inv):
-                return FAILED, it, np.nan, duals
-            last[:] = fixed
-            factored = True
+        if not _refactor(ab, fixed, last, factored, ub, inv):
+            return FAILED, it, np.nan, duals
+        factored = True
         if not _solve_fixed(ab, ub, inv, q, fixed, snap, cand, tmp):
             return FAILED, it, np.nan, duals
         _matvec(ab, cand, gn)
@@ -649,11 +664,9 @@ def solve_qp(  # noqa: D103
                     j = tb[t]
                     fixed[j] = wu[t] or wl[t] or inert[t] or pinned[t]
                     value[j] = hi[t] if wu[t] else (tau[t] if inert[t] else lo[t])
-                if not factored or not _same(fixed, last):
-                    if not _factor(ab, fixed, ub, inv):
-                        return x0.copy(), FAILED, it, np.nan, duals, np.nan, False
-                    last[:] = fixed
-                    factored = True
+                if not _refactor(ab, fixed, last, factored, ub, inv):
+                    return x0.copy(), FAILED, it, np.nan, duals, np.nan, False
+                factored = True
                 if not _solve_fixed(ab, ub, inv, q, fixed, value, x, tmp):
                     return x0.copy(), FAILED, it, np.nan, duals, np.nan, False
                 _matvec(ab, x, grad)
