@@ -132,6 +132,35 @@ def test_threads_give_the_serial_results(kernel: str, interleave: None) -> None:
             _identical(a, b)
 
 
+@pytest.mark.skipif("numba" not in KERNELS, reason="the compiled loop needs numba")
+def test_an_actor_the_compiled_loop_hands_back_runs_alone(monkeypatch) -> None:
+    """Actors whose compiled outcome is refused (a tie us_core broke otherwise) run the loop
+    alone, in Python, as their single calls do; the others stay in the batched kernel."""
+    scs, shapes, polygons, anchors = _mixed(9)
+    refuse = {id(sc.trajectory) for sc in scs[1::3]}
+    real = banded._compiled_result
+    seen: list[bool] = []
+
+    def some(problem, options, out, setup_time, solve_time):  # type: ignore[no-untyped-def]
+        seen.append(id(problem.trajectory) in refuse)
+        if seen[-1]:
+            return None
+        return real(problem, options, out, setup_time, solve_time)
+
+    monkeypatch.setattr(banded, "_compiled_result", some)
+    args = ([sc.trajectory for sc in scs], [sc.goal for sc in scs], polygons)
+    out = solve_joint_batch(*args, shapes=shapes, smoothness=1.0, anchors=anchors)
+    # Every actor once in the batched kernel, then each refused one in its own compiled call.
+    assert len(seen) == len(scs) + len(refuse) and sum(seen) == 2 * len(refuse)
+    for i, sc in enumerate(scs):
+        one = solve_joint(
+            sc.trajectory, sc.goal, polygons[i], shape=shapes[i], smoothness=1.0,
+            anchor=anchors[i], backend="banded",
+        )  # fmt: skip
+        assert one.status is Status.OPTIMAL, one.message
+        _identical(out[i], one)
+
+
 def test_other_back_ends_and_shared_inputs() -> None:
     scs = [make_scene("random", 10 + i, 20, 30) for i in range(3)]
     goal = scs[0].goal
