@@ -66,7 +66,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from formulations import build, caching, reassign
+from formulations import banded_compiled, build, caching, reassign
 from formulations import options as opt
 from formulations import refine as refine_
 from formulations.problem import JointProblem
@@ -643,24 +643,6 @@ def _start(problem: JointProblem) -> tuple[IntArray, FloatArray, FloatArray]:
     return sol.segments, sol.taus, sol.prefix - problem.origin
 
 
-def _loop_kernel() -> ModuleType | None:
-    """The compiled reassignment loop, or None without numba."""
-    return caching.compiled("_banded_loop_numba")
-
-
-def _loop_inputs(problem: JointProblem) -> tuple[Any, ...]:
-    """The per-actor inputs of the compiled loop: waypoint arrays, anchor, origin, goal rows."""
-    first = problem.start
-    goal = problem.goal
-    anchor = problem.anchor_local
-    rows = [a[0] for a in goal.packed.kernel_arrays[:5]]  # start x, y, vector x, y, 1/length²
-    return (
-        problem.means, problem.precisions, problem.lambdas,
-        np.zeros(2) if anchor is None else anchor, anchor is not None, problem.origin,
-        rows, goal.num_segments, first.segments, first.taus, problem.start_prefix,
-    )  # fmt: skip
-
-
 def _solve_compiled(
     problem: JointProblem, options: dict[str, Any], start: float
 ) -> JointResult | None:
@@ -669,79 +651,7 @@ def _solve_compiled(
     None when us_core's projection of the last prefix disagrees with the kernel's (a tie the
     two broke differently): :func:`solve` then runs the loop in Python.
     """
-    lp = _loop_kernel()
-    assert lp is not None
-    means, prec, lam, anchor, has_anchor, origin, rows, nseg, seg0, tau0, prefix0 = _loop_inputs(
-        problem
-    )
-    setup_time = time.perf_counter() - start
-    t0 = time.perf_counter()
-    out = lp.run_loop(
-        means, prec, lam, problem.smoothness, anchor, has_anchor, origin, *rows, nseg, seg0,
-        tau0, prefix0, options["max_rounds"], _PDAS_STEPS, options["max_iter"],
-    )  # fmt: skip
-    solve_time = time.perf_counter() - t0
-    return _compiled_result(problem, options, out, setup_time, solve_time)
-
-
-def _compiled_result(
-    problem: JointProblem,
-    options: dict[str, Any],
-    out: tuple[Any, ...],
-    setup_time: float,
-    solve_time: float,
-) -> JointResult | None:
-    """The result of one compiled loop's outcome ``out`` (:func:`run_loop`'s tuple), or None.
-
-    None when us_core's projection of the last prefix disagrees with the kernel's.
-    """
-    lp = _loop_kernel()
-    assert lp is not None
-    max_iter, max_rounds = options["max_iter"], options["max_rounds"]
-    stop, rounds, iters, best_round, code = (int(v) for v in (out[0], *out[1:3], *out[4:6]))
-    history, kkt, primal, reported = out[3], float(out[6]), bool(out[7]), float(out[8])
-    seg, taus, prefix, goal_local = out[9:13]
-    last_kkt, last_primal, raised = float(out[13]), bool(out[14]), float(out[15])
-    failed = "the banded factorisation failed"
-    if stop == lp.FAILED_FIRST:
-        last = reassign.Round(
-            Status.SOLVER_ERROR, None, None, iters, solve_time, failed,
-            extras={"kkt": last_kkt, "primal": last_primal},
-        )  # fmt: skip
-        outcome = reassign.LoopOutcome.failed(
-            Status.SOLVER_ERROR, seg, rounds=rounds, solver_iterations=iters,
-            solve_time=solve_time, message=failed, last=last,
-        )  # fmt: skip
-        return reassign.finish(problem, outcome, "banded", setup_time, {"kernel": "numba"})
-    converged = stop == lp.CONVERGED
-    if converged and not reassign.same_assignment(
-        problem.reassigned(prefix + problem.origin)[0], seg
-    ):
-        return None
-    status = Status.OPTIMAL if code == 0 else Status.MAX_ITERATIONS
-    best_j = float(history[-1])
-    if converged:
-        message = f"assignment stationary after {rounds} round(s)"
-    elif stop == lp.FAILED_LATER:
-        message = f"round {rounds}: {failed}; kept round {best_round}"
-    elif stop == lp.RAISED:
-        message = (
-            f"round {rounds} raised J from {best_j:.9g} to {raised:.9g}; kept round {best_round}"
-        )
-    else:
-        status = Status.MAX_ITERATIONS
-        message = f"assignment still changing after max_rounds = {max_rounds} round(s)"
-    if code != 0:
-        message += f"; active set still changing after max_iter = {max_iter} iterations"
-    last = reassign.Round(
-        status, prefix, taus, iters, solve_time, extras={"kkt": kkt, "primal": primal},
-        reported=reported, goal_points=goal_local,
-    )  # fmt: skip
-    outcome = reassign.LoopOutcome(
-        status, seg, taus, prefix, best_j, tuple(history.tolist()), rounds, iters, solve_time,
-        message, converged, last, goal_local,
-    )  # fmt: skip
-    return reassign.finish(problem, outcome, "banded", setup_time, {"kernel": "numba"})
+    return banded_compiled.solve_one(problem, options, start, _PDAS_STEPS)
 
 
 def solve_batch(
@@ -749,54 +659,15 @@ def solve_batch(
 ) -> list[JointResult]:
     """:func:`solve` of each problem, the compiled loops of all of them in one call.
 
-    The same results as one :func:`solve` each (the same kernel runs on each actor's rows);
-    problems under monotone progress, or without the compiled kernel, go through
-    :func:`solve`. ``setup_time`` of each result adds ``setup_share``; ``solve_time`` is an
-    equal share of the batched kernel's time.
+    The same results as one :func:`solve` each (:func:`formulations.banded_compiled.solve_many`);
+    problems under monotone progress, without the compiled kernel, or whose compiled outcome is
+    refused, go through :func:`solve`. ``setup_time`` of each result adds ``setup_share``.
     """
-    start = time.perf_counter()
-    w = problems[0].smoothness if problems else 0.0
-    # One kernel call takes one w (solve_joint_batch shares it); other batches go one by one.
-    compiled = kernel_in_use(options["kernel"]) == "numba" and all(
-        p.smoothness == w for p in problems
-    )
-    fast = [i for i, p in enumerate(problems) if compiled and not p.monotone]
-    results: list[JointResult | None] = [None] * len(problems)
-    if fast:
-        lp = _loop_kernel()
-        assert lp is not None
-        parts = [_loop_inputs(problems[i]) for i in fast]
-        hs = np.array([problems[i].horizon for i in fast], dtype=np.int64)
-        ks = np.array([p[7] for p in parts], dtype=np.int64)
-        off = np.concatenate(([0], np.cumsum(hs)))
-        goff = np.concatenate(([0], np.cumsum(ks)))[:-1]
-
-        def stack(j: int) -> FloatArray:
-            return np.ascontiguousarray(np.concatenate([p[j] for p in parts]))
-
-        rows = [np.concatenate([p[6][r] for p in parts]) for r in range(5)]
-        anchors = np.array([p[3] for p in parts], dtype=float)
-        has_anchor = np.array([p[4] for p in parts], dtype=np.bool_)
-        origins = np.array([p[5] for p in parts], dtype=float)
-        args = (stack(0), stack(1), stack(2), w, anchors, has_anchor, origins, *rows, ks)
-        setup = (time.perf_counter() - start) / len(fast)
-        t0 = time.perf_counter()
-        scalars, accepted, history, seg, taus, prefix, goal = lp.run_batch(
-            *args, goff, stack(8).astype(np.int64), stack(9), stack(10), off,
-            options["max_rounds"], _PDAS_STEPS, options["max_iter"],
-        )  # fmt: skip
-        share = (time.perf_counter() - t0) / len(fast)
-        for j, i in enumerate(fast):
-            lo, hi = off[j], off[j + 1]
-            sc = scalars[j]
-            out = (
-                sc[0], sc[1], sc[2], history[j, : accepted[j]], sc[3], sc[4], sc[5], sc[6],
-                sc[7], seg[lo:hi], taus[lo:hi], prefix[lo:hi], goal[lo:hi], sc[8], sc[9], sc[10],
-            )  # fmt: skip
-            results[i] = _compiled_result(problems[i], options, out, setup + setup_share, share)
+    fast: list[JointResult | None] = [None] * len(problems)
+    if kernel_in_use(options["kernel"]) == "numba":
+        fast = banded_compiled.solve_many(problems, options, setup_share, _PDAS_STEPS)
     final: list[JointResult] = []
-    for i, p in enumerate(problems):
-        r = results[i]
+    for p, r in zip(problems, fast, strict=True):
         if r is None:
             r = solve(p, options)
             r = replace(r, setup_time=r.setup_time + setup_share)

@@ -11,7 +11,14 @@ import numpy as np
 import pytest
 
 from benchmarks.scenes import KINDS, Scene, make_scene
-from formulations import JointResult, Status, banded, solve_joint, solve_joint_batch
+from formulations import (
+    JointResult,
+    Status,
+    banded,
+    banded_compiled,
+    solve_joint,
+    solve_joint_batch,
+)
 from formulations.options import parse
 from formulations.problem import prepare
 from tests.formulations.test_monotone import make
@@ -134,20 +141,22 @@ def test_threads_give_the_serial_results(kernel: str, interleave: None) -> None:
 
 @pytest.mark.skipif("numba" not in KERNELS, reason="the compiled loop needs numba")
 def test_an_actor_the_compiled_loop_hands_back_runs_alone(monkeypatch) -> None:
-    """Actors whose compiled outcome is refused (a tie us_core broke otherwise) run the loop
-    alone, in Python, as their single calls do; the others stay in the batched kernel."""
+    """A refused compiled outcome (a tie us_core broke otherwise) runs that actor alone.
+
+    In Python, as its single call does; the other actors stay in the batched kernel.
+    """
     scs, shapes, polygons, anchors = _mixed(9)
     refuse = {id(sc.trajectory) for sc in scs[1::3]}
-    real = banded._compiled_result
+    real = banded_compiled.loop_result
     seen: list[bool] = []
 
-    def some(problem, options, out, setup_time, solve_time):  # type: ignore[no-untyped-def]
+    def some(problem, options, out, setup_time, solve_time):
         seen.append(id(problem.trajectory) in refuse)
         if seen[-1]:
             return None
         return real(problem, options, out, setup_time, solve_time)
 
-    monkeypatch.setattr(banded, "_compiled_result", some)
+    monkeypatch.setattr(banded_compiled, "loop_result", some)
     args = ([sc.trajectory for sc in scs], [sc.goal for sc in scs], polygons)
     out = solve_joint_batch(*args, shapes=shapes, smoothness=1.0, anchors=anchors)
     # Every actor once in the batched kernel, then each refused one in its own compiled call.

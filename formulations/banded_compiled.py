@@ -1,0 +1,173 @@
+"""The ``banded`` back-end's compiled reassignment loop, its inputs and results: one or many actors.
+
+:mod:`formulations._banded_loop_numba` runs the loop (no monotone progress); here are the
+arrays it takes from a :class:`JointProblem`, the :class:`JointResult` of its outcome (the last
+assignment checked by us_core's projection), and the batch of :func:`solve_many`: the loops of
+all actors in one compiled call over their stacked rows, the same kernel on the same numbers.
+"""
+
+from __future__ import annotations
+
+import time
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from formulations import caching, reassign
+from formulations.problem import JointProblem
+from formulations.result import JointResult, Status
+
+__all__ = ["loop_inputs", "loop_result", "solve_many", "solve_one"]
+
+FloatArray = NDArray[np.float64]
+
+
+def _kernel() -> ModuleType:
+    """The compiled loop (the callers check that numba is in use)."""
+    lp = caching.compiled("_banded_loop_numba")
+    if lp is None:
+        raise RuntimeError("the compiled banded loop needs numba")
+    return lp
+
+
+def loop_inputs(problem: JointProblem) -> tuple[Any, ...]:
+    """The per-actor inputs of the compiled loop: waypoint arrays, anchor, origin, goal rows."""
+    first = problem.start
+    goal = problem.goal
+    anchor = problem.anchor_local
+    rows = [a[0] for a in goal.packed.kernel_arrays[:5]]  # start x, y, vector x, y, 1/length²
+    return (
+        problem.means, problem.precisions, problem.lambdas,
+        np.zeros(2) if anchor is None else anchor, anchor is not None, problem.origin,
+        rows, goal.num_segments, first.segments, first.taus, problem.start_prefix,
+    )  # fmt: skip
+
+
+def solve_one(
+    problem: JointProblem, options: dict[str, Any], start: float, pdas_steps: int
+) -> JointResult | None:
+    """The reassignment loop of one problem as one compiled call (None: see :func:`loop_result`)."""
+    lp = _kernel()
+    means, prec, lam, anchor, has_anchor, origin, rows, nseg, seg0, tau0, prefix0 = loop_inputs(
+        problem
+    )
+    setup_time = time.perf_counter() - start
+    t0 = time.perf_counter()
+    out = lp.run_loop(
+        means, prec, lam, problem.smoothness, anchor, has_anchor, origin, *rows, nseg, seg0,
+        tau0, prefix0, options["max_rounds"], pdas_steps, options["max_iter"],
+    )  # fmt: skip
+    solve_time = time.perf_counter() - t0
+    return loop_result(problem, options, out, setup_time, solve_time)
+
+
+def loop_result(
+    problem: JointProblem,
+    options: dict[str, Any],
+    out: tuple[Any, ...],
+    setup_time: float,
+    solve_time: float,
+) -> JointResult | None:
+    """The result of one compiled loop's outcome ``out`` (``run_loop``'s tuple), or None.
+
+    None when us_core's projection of the last prefix disagrees with the kernel's.
+    """
+    lp = _kernel()
+    max_iter, max_rounds = options["max_iter"], options["max_rounds"]
+    stop, rounds, iters, best_round, code = (int(v) for v in (out[0], *out[1:3], *out[4:6]))
+    history, kkt, primal, reported = out[3], float(out[6]), bool(out[7]), float(out[8])
+    seg, taus, prefix, goal_local = out[9:13]
+    last_kkt, last_primal, raised = float(out[13]), bool(out[14]), float(out[15])
+    failed = "the banded factorisation failed"
+    if stop == lp.FAILED_FIRST:
+        last = reassign.Round(
+            Status.SOLVER_ERROR, None, None, iters, solve_time, failed,
+            extras={"kkt": last_kkt, "primal": last_primal},
+        )  # fmt: skip
+        outcome = reassign.LoopOutcome.failed(
+            Status.SOLVER_ERROR, seg, rounds=rounds, solver_iterations=iters,
+            solve_time=solve_time, message=failed, last=last,
+        )  # fmt: skip
+        return reassign.finish(problem, outcome, "banded", setup_time, {"kernel": "numba"})
+    converged = stop == lp.CONVERGED
+    if converged and not reassign.same_assignment(
+        problem.reassigned(prefix + problem.origin)[0], seg
+    ):
+        return None
+    status = Status.OPTIMAL if code == 0 else Status.MAX_ITERATIONS
+    best_j = float(history[-1])
+    if converged:
+        message = f"assignment stationary after {rounds} round(s)"
+    elif stop == lp.FAILED_LATER:
+        message = f"round {rounds}: {failed}; kept round {best_round}"
+    elif stop == lp.RAISED:
+        message = (
+            f"round {rounds} raised J from {best_j:.9g} to {raised:.9g}; kept round {best_round}"
+        )
+    else:
+        status = Status.MAX_ITERATIONS
+        message = f"assignment still changing after max_rounds = {max_rounds} round(s)"
+    if code != 0:
+        message += f"; active set still changing after max_iter = {max_iter} iterations"
+    last = reassign.Round(
+        status, prefix, taus, iters, solve_time, extras={"kkt": kkt, "primal": primal},
+        reported=reported, goal_points=goal_local,
+    )  # fmt: skip
+    outcome = reassign.LoopOutcome(
+        status, seg, taus, prefix, best_j, tuple(history.tolist()), rounds, iters, solve_time,
+        message, converged, last, goal_local,
+    )  # fmt: skip
+    return reassign.finish(problem, outcome, "banded", setup_time, {"kernel": "numba"})
+
+
+def solve_many(
+    problems: list[JointProblem], options: dict[str, Any], setup_share: float, pdas_steps: int
+) -> list[JointResult | None]:
+    """:func:`solve_one` of each problem, the loops of all of them in one compiled call.
+
+    None for a problem under monotone progress (no compiled loop) and where
+    :func:`loop_result` refuses the outcome; all None when the smoothness differs between
+    problems (one kernel call takes one w; ``solve_joint_batch`` shares it). ``setup_time``
+    adds ``setup_share``; ``solve_time`` is an equal share of the kernel's time.
+    """
+    start = time.perf_counter()
+    results: list[JointResult | None] = [None] * len(problems)
+    w = problems[0].smoothness if problems else 0.0
+    if not all(p.smoothness == w for p in problems):
+        return results
+    fast = [i for i, p in enumerate(problems) if not p.monotone]
+    if not fast:
+        return results
+    lp = _kernel()
+    parts = [loop_inputs(problems[i]) for i in fast]
+    hs = np.array([problems[i].horizon for i in fast], dtype=np.int64)
+    ks = np.array([p[7] for p in parts], dtype=np.int64)
+    off = np.concatenate(([0], np.cumsum(hs)))
+    goff = np.concatenate(([0], np.cumsum(ks)))[:-1]
+
+    def stack(j: int) -> FloatArray:
+        return np.ascontiguousarray(np.concatenate([p[j] for p in parts]))
+
+    rows = [np.concatenate([p[6][r] for p in parts]) for r in range(5)]
+    anchors = np.array([p[3] for p in parts], dtype=float)
+    has_anchor = np.array([p[4] for p in parts], dtype=np.bool_)
+    origins = np.array([p[5] for p in parts], dtype=float)
+    args = (stack(0), stack(1), stack(2), w, anchors, has_anchor, origins, *rows, ks, goff)
+    setup = (time.perf_counter() - start) / len(fast) + setup_share
+    t0 = time.perf_counter()
+    scalars, accepted, history, seg, taus, prefix, goal = lp.run_batch(
+        *args, stack(8).astype(np.int64), stack(9), stack(10), off, options["max_rounds"],
+        pdas_steps, options["max_iter"],
+    )  # fmt: skip
+    share = (time.perf_counter() - t0) / len(fast)
+    for j, i in enumerate(fast):
+        lo, hi = off[j], off[j + 1]
+        sc = scalars[j]
+        out = (
+            sc[0], sc[1], sc[2], history[j, : accepted[j]], sc[3], sc[4], sc[5], sc[6], sc[7],
+            seg[lo:hi], taus[lo:hi], prefix[lo:hi], goal[lo:hi], sc[8], sc[9], sc[10],
+        )  # fmt: skip
+        results[i] = loop_result(problems[i], options, out, setup, share)
+    return results
