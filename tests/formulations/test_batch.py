@@ -150,11 +150,11 @@ def test_an_actor_the_compiled_loop_hands_back_runs_alone(monkeypatch) -> None:
     real = banded_compiled.loop_result
     seen: list[bool] = []
 
-    def some(problem, options, out, setup_time, solve_time):
+    def some(problem, *rest):
         seen.append(id(problem.trajectory) in refuse)
         if seen[-1]:
             return None
-        return real(problem, options, out, setup_time, solve_time)
+        return real(problem, *rest)
 
     monkeypatch.setattr(banded_compiled, "loop_result", some)
     args = ([sc.trajectory for sc in scs], [sc.goal for sc in scs], polygons)
