@@ -1,12 +1,16 @@
-"""Compiled reassignment loop of the ``banded`` back-end (the ``fast`` extra): one call per actor.
+"""Compiled reassignment loop of the ``banded`` back-end (the ``fast`` extra): one actor or many.
 
 The rounds of :func:`formulations.reassign.run` for a QP without order pairs (no monotone
 progress): the exact solve of :func:`formulations._banded_numba.solve_qp` with the assignment
 fixed, J from the arrays (the formula of :func:`formulations.build.objective`) and the
 reassignment Π_G(y_t) of every waypoint (ties to the smallest arc, the rule of
-:func:`us_core.geometry.project`), until the assignment stops changing. :mod:`formulations.banded`
-turns the outcome into the loop's result and checks the last assignment with us_core's own
-projection. Every call allocates its own arrays and releases the GIL. ImportError without numba.
+:func:`us_core.geometry.project`), until the assignment stops changing. A round after an
+optimal one first takes primal-dual steps seeded by that round's duals (the active set of the
+last solution; one factorisation when it still holds), then projected Newton as the first.
+:mod:`formulations.banded_compiled` turns the outcome into the loop's result and checks the
+last assignment with us_core's own projection; :func:`run_batch` runs the loops of many actors
+on their stacked rows. Every call allocates its own arrays and releases the GIL. ImportError
+without numba.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import math
 import numba
 import numpy as np
 
-from formulations._banded_numba import FAILED, solve_qp
+from formulations._banded_numba import FAILED, OK, solve_qp
 
 # Ties of the projection: a segment within this of the least squared distance counts as tied,
 # and the first of the tied ones (smallest arc length) wins (us_core's tie rule).
@@ -175,6 +179,7 @@ def run_loop(  # noqa: D103
     iterations = 0
     rounds = 0
     stop = CAPPED
+    seeded = False
     for r in range(1, max_rounds + 1):
         for t in range(h):
             k = seg[t]
@@ -185,9 +190,9 @@ def run_loop(  # noqa: D103
             x0[2 * t] = warm[t, 0]
             x0[2 * t + 1] = warm[t, 1]
             x0[2 * h + t] = min(max(tau[t], 0.0), 1.0)
-        x, code, its, kkt, _duals, reported, primal = solve_qp(
+        x, code, its, kkt, duals, reported, primal = solve_qp(
             means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor, x0, lo, hi,
-            none, none, duals0, False, wl, wu, wp, False, pdas_iter, max_iter,
+            none, none, duals0, seeded, wl, wu, wp, False, pdas_iter, max_iter,
         )  # fmt: skip
         rounds = r
         iterations += its
@@ -225,6 +230,12 @@ def run_loop(  # noqa: D103
         if same:
             stop = CONVERGED
             break
+        # The next round first tries the active set of this one when it was optimal (primal-dual
+        # steps seeded by its duals, none where the segment changed); projected Newton from the
+        # start when those do not end at a KKT point, as in the first round.
+        seeded = code == OK
+        for t in range(h):
+            duals0[t] = duals[t] if new_seg[t] == seg[t] else 0.0
         seg[:] = new_seg
         tau[:] = new_tau
         warm[:] = prefix
