@@ -8,12 +8,17 @@ every result is the one :func:`formulations.solve_joint` returns for that actor,
 (``stitch_batch`` returns the numbers of one ``stitch`` call each, and nothing else is shared
 between the actors).
 
-Threads: a batch on the ``banded`` back-end with its compiled kernel (which releases the GIL)
-can spread the actors over a thread pool (``threads``); each actor's solve owns all its state,
-so the results do not depend on the threads or their order. Without monotone progress the
-whole reassignment loop is one compiled call that releases the GIL; the result, its path and
-its audit are Python and numpy under the GIL, so threads pay only on a machine with idle
-cores; by default the batch runs on one thread.
+On one thread (the default), a back-end with a ``solve_batch`` of its own takes all the
+problems at once: the ``banded`` back-end runs the compiled reassignment loops of all actors
+(without monotone progress) in one call (:mod:`formulations.banded_compiled`), the same kernel
+on the same numbers as one call each.
+
+Threads: ``threads`` is also ``stitch_batch``'s thread count (1: its serial kernels, which do
+not leave numba's OpenMP threads spinning while the solves run). A batch on the ``banded``
+back-end with its compiled kernel (which releases the GIL) can spread the actors over a thread
+pool; each actor's solve owns all its state, so the results do not depend on the threads or
+their order. The result, its path and its audit are Python and numpy under the GIL, so threads
+pay only on a machine with idle cores.
 
 Examples
 --------
@@ -108,7 +113,8 @@ def solve_joint_batch(
     monotone : bool
         Monotone progress of the goal points (CONTRACT §3) for every actor.
     threads : int, optional
-        Worker threads for the solves (default 1: see the module docstring).
+        Worker threads for the solves, and ``stitch_batch``'s thread count (default 1: see the
+        module docstring).
     **options
         Options of the back-end, as :func:`formulations.solve_joint` takes them.
 
