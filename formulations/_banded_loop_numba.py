@@ -1,12 +1,16 @@
-"""Compiled reassignment loop of the ``banded`` back-end (the ``fast`` extra): one call per actor.
+"""Compiled reassignment loop of the ``banded`` back-end (the ``fast`` extra): one actor or many.
 
 The rounds of :func:`formulations.reassign.run` for a QP without order pairs (no monotone
 progress): the exact solve of :func:`formulations._banded_numba.solve_qp` with the assignment
 fixed, J from the arrays (the formula of :func:`formulations.build.objective`) and the
 reassignment Π_G(y_t) of every waypoint (ties to the smallest arc, the rule of
-:func:`us_core.geometry.project`), until the assignment stops changing. :mod:`formulations.banded`
-turns the outcome into the loop's result and checks the last assignment with us_core's own
-projection. Every call allocates its own arrays and releases the GIL. ImportError without numba.
+:func:`us_core.geometry.project`), until the assignment stops changing. A round after an
+optimal one first takes primal-dual steps seeded by that round's duals (the active set of the
+last solution; one factorisation when it still holds), then projected Newton as the first.
+:mod:`formulations.banded_compiled` turns the outcome into the loop's result and checks the
+last assignment with us_core's own projection; :func:`run_batch` runs the loops of many actors
+on their stacked rows. Every call allocates its own arrays and releases the GIL. ImportError
+without numba.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ import math
 import numba
 import numpy as np
 
-from formulations._banded_numba import FAILED, solve_qp
+from formulations._banded_numba import FAILED, OK, solve_qp
 
 # Ties of the projection: a segment within this of the least squared distance counts as tied,
 # and the first of the tied ones (smallest arc length) wins (us_core's tie rule).
@@ -175,6 +179,7 @@ def run_loop(  # noqa: D103
     iterations = 0
     rounds = 0
     stop = CAPPED
+    seeded = False
     for r in range(1, max_rounds + 1):
         for t in range(h):
             k = seg[t]
@@ -185,9 +190,9 @@ def run_loop(  # noqa: D103
             x0[2 * t] = warm[t, 0]
             x0[2 * t + 1] = warm[t, 1]
             x0[2 * h + t] = min(max(tau[t], 0.0), 1.0)
-        x, code, its, kkt, _duals, reported, primal = solve_qp(
+        x, code, its, kkt, duals, reported, primal = solve_qp(
             means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor, x0, lo, hi,
-            none, none, duals0, False, wl, wu, wp, False, pdas_iter, max_iter,
+            none, none, duals0, seeded, wl, wu, wp, False, pdas_iter, max_iter,
         )  # fmt: skip
         rounds = r
         iterations += its
@@ -225,6 +230,12 @@ def run_loop(  # noqa: D103
         if same:
             stop = CONVERGED
             break
+        # The next round first tries the active set of this one when it was optimal (primal-dual
+        # steps seeded by its duals, none where the segment changed); projected Newton from the
+        # start when those do not end at a KKT point, as in the first round.
+        seeded = code == OK
+        for t in range(h):
+            duals0[t] = duals[t] if new_seg[t] == seg[t] else 0.0
         seg[:] = new_seg
         tau[:] = new_tau
         warm[:] = prefix
@@ -233,3 +244,52 @@ def run_loop(  # noqa: D103
         best_primal, best_reported, best_seg, best_tau, best_prefix, best_goal, kkt, primal,
         raised,
     )  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def run_batch(  # noqa: D103
+    means, prec, lam, w, anchors, has_anchor, origins, gsx, gsy, gvx, gvy, gil2, nseg, goff,
+    seg0, tau0, prefix0, off, max_rounds, pdas_iter, max_iter,
+):  # fmt: skip
+    # run_loop for actor i on rows off[i]:off[i + 1] of the stacked waypoint arrays and entries
+    # goff[i]:goff[i] + nseg[i] of the stacked segment arrays, one after another. Returns the
+    # scalars per actor (A, 11: stop, rounds, iterations, best round, its code, kkt, primal,
+    # QP objective, last kkt, last primal, raised), the accepted rounds per actor and their J
+    # (A, max_rounds), and the stacked segments, taus, prefixes and goal points.
+    a = off.shape[0] - 1
+    n = off[a]
+    scalars = np.empty((a, 11))
+    accepted = np.zeros(a, dtype=np.int64)
+    history = np.full((a, max_rounds), np.nan)
+    seg = np.empty(n, dtype=np.int64)
+    taus = np.empty(n)
+    prefix = np.empty((n, 2))
+    goal = np.empty((n, 2))
+    for i in range(a):
+        lo, hi = off[i], off[i + 1]
+        g0, g1 = goff[i], goff[i] + nseg[i]
+        out = run_loop(
+            means[lo:hi], prec[lo:hi], lam[lo:hi], w, anchors[i], has_anchor[i], origins[i],
+            gsx[g0:g1], gsy[g0:g1], gvx[g0:g1], gvy[g0:g1], gil2[g0:g1], nseg[i],
+            seg0[lo:hi], tau0[lo:hi], prefix0[lo:hi], max_rounds, pdas_iter, max_iter,
+        )  # fmt: skip
+        stop, rounds, iters, hist, best_round, code, kkt, primal, reported = out[:9]
+        s, t, p, gp, last_kkt, last_primal, raised = out[9:]
+        scalars[i, 0] = stop
+        scalars[i, 1] = rounds
+        scalars[i, 2] = iters
+        scalars[i, 3] = best_round
+        scalars[i, 4] = code
+        scalars[i, 5] = kkt
+        scalars[i, 6] = 1.0 if primal else 0.0
+        scalars[i, 7] = reported
+        scalars[i, 8] = last_kkt
+        scalars[i, 9] = 1.0 if last_primal else 0.0
+        scalars[i, 10] = raised
+        accepted[i] = hist.shape[0]
+        history[i, : hist.shape[0]] = hist
+        seg[lo:hi] = s
+        taus[lo:hi] = t
+        prefix[lo:hi] = p
+        goal[lo:hi] = gp
+    return scalars, accepted, history, seg, taus, prefix, goal

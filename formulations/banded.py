@@ -66,7 +66,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from formulations import build, caching, reassign
+from formulations import banded_compiled, build, caching, reassign
 from formulations import options as opt
 from formulations import refine as refine_
 from formulations.problem import JointProblem
@@ -84,6 +84,7 @@ __all__ = [
     "kernel_in_use",
     "order_constraints",
     "solve",
+    "solve_batch",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -642,11 +643,6 @@ def _start(problem: JointProblem) -> tuple[IntArray, FloatArray, FloatArray]:
     return sol.segments, sol.taus, sol.prefix - problem.origin
 
 
-def _loop_kernel() -> ModuleType | None:
-    """The compiled reassignment loop, or None without numba."""
-    return caching.compiled("_banded_loop_numba")
-
-
 def _solve_compiled(
     problem: JointProblem, options: dict[str, Any], start: float
 ) -> JointResult | None:
@@ -655,65 +651,28 @@ def _solve_compiled(
     None when us_core's projection of the last prefix disagrees with the kernel's (a tie the
     two broke differently): :func:`solve` then runs the loop in Python.
     """
-    lp = _loop_kernel()
-    assert lp is not None
-    first = problem.start
-    seg0, prefix0 = first.segments, problem.start_prefix
-    goal = problem.goal
-    anchor = problem.anchor_local
-    max_iter, max_rounds = options["max_iter"], options["max_rounds"]
-    rows = [a[0] for a in goal.packed.kernel_arrays[:5]]  # start x, y, vector x, y, 1/length²
-    setup_time = time.perf_counter() - start
-    t0 = time.perf_counter()
-    out = lp.run_loop(
-        problem.means, problem.precisions, problem.lambdas, problem.smoothness,
-        np.zeros(2) if anchor is None else anchor, anchor is not None, problem.origin,
-        *rows, goal.num_segments, seg0, first.taus, prefix0,
-        max_rounds, _PDAS_STEPS, max_iter,
-    )  # fmt: skip
-    solve_time = time.perf_counter() - t0
-    stop, rounds, iters, history, best_round, code, kkt, primal, reported = out[:9]
-    seg, taus, prefix, goal_local, last_kkt, last_primal, raised = out[9:]
-    failed = "the banded factorisation failed"
-    if stop == lp.FAILED_FIRST:
-        last = reassign.Round(
-            Status.SOLVER_ERROR, None, None, iters, solve_time, failed,
-            extras={"kkt": float(last_kkt), "primal": bool(last_primal)},
-        )  # fmt: skip
-        outcome = reassign.LoopOutcome.failed(
-            Status.SOLVER_ERROR, seg, rounds=rounds, solver_iterations=iters,
-            solve_time=solve_time, message=failed, last=last,
-        )  # fmt: skip
-        return reassign.finish(problem, outcome, "banded", setup_time, {"kernel": "numba"})
-    converged = stop == lp.CONVERGED
-    if converged and not reassign.same_assignment(
-        problem.reassigned(prefix + problem.origin)[0], seg
-    ):
-        return None
-    status = Status.OPTIMAL if code == 0 else Status.MAX_ITERATIONS
-    best_j = float(history[-1])
-    if converged:
-        message = f"assignment stationary after {rounds} round(s)"
-    elif stop == lp.FAILED_LATER:
-        message = f"round {rounds}: {failed}; kept round {best_round}"
-    elif stop == lp.RAISED:
-        message = (
-            f"round {rounds} raised J from {best_j:.9g} to {raised:.9g}; kept round {best_round}"
-        )
-    else:
-        status = Status.MAX_ITERATIONS
-        message = f"assignment still changing after max_rounds = {max_rounds} round(s)"
-    if code != 0:
-        message += f"; active set still changing after max_iter = {max_iter} iterations"
-    last = reassign.Round(
-        status, prefix, taus, iters, solve_time, extras={"kkt": float(kkt), "primal": primal},
-        reported=float(reported), goal_points=goal_local,
-    )  # fmt: skip
-    outcome = reassign.LoopOutcome(
-        status, seg, taus, prefix, best_j, tuple(history.tolist()), rounds, iters, solve_time,
-        message, converged, last, goal_local,
-    )  # fmt: skip
-    return reassign.finish(problem, outcome, "banded", setup_time, {"kernel": "numba"})
+    return banded_compiled.solve_one(problem, options, start, _PDAS_STEPS)
+
+
+def solve_batch(
+    problems: list[JointProblem], options: dict[str, Any], setup_share: float = 0.0
+) -> list[JointResult]:
+    """:func:`solve` of each problem, the compiled loops of all of them in one call.
+
+    The same results as one :func:`solve` each (:func:`formulations.banded_compiled.solve_many`);
+    problems under monotone progress, without the compiled kernel, or whose compiled outcome is
+    refused, go through :func:`solve`. ``setup_time`` of each result adds ``setup_share``.
+    """
+    fast: list[JointResult | None] = [None] * len(problems)
+    if kernel_in_use(options["kernel"]) == "numba":
+        fast = banded_compiled.solve_many(problems, options, setup_share, _PDAS_STEPS)
+    final: list[JointResult] = []
+    for p, r in zip(problems, fast, strict=True):
+        if r is None:
+            r = solve(p, options)
+            r = replace(r, setup_time=r.setup_time + setup_share)
+        final.append(r)
+    return final
 
 
 def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:

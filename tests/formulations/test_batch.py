@@ -11,7 +11,14 @@ import numpy as np
 import pytest
 
 from benchmarks.scenes import KINDS, Scene, make_scene
-from formulations import JointResult, Status, banded, solve_joint, solve_joint_batch
+from formulations import (
+    JointResult,
+    Status,
+    banded,
+    banded_compiled,
+    solve_joint,
+    solve_joint_batch,
+)
 from formulations.options import parse
 from formulations.problem import prepare
 from tests.formulations.test_monotone import make
@@ -130,6 +137,37 @@ def test_threads_give_the_serial_results(kernel: str, interleave: None) -> None:
     for threads in (2, 4):
         for a, b in zip(serial, solve_joint_batch(*args, threads=threads, **kw), strict=True):
             _identical(a, b)
+
+
+@pytest.mark.skipif("numba" not in KERNELS, reason="the compiled loop needs numba")
+def test_an_actor_the_compiled_loop_hands_back_runs_alone(monkeypatch) -> None:
+    """A refused compiled outcome (a tie us_core broke otherwise) runs that actor alone.
+
+    In Python, as its single call does; the other actors stay in the batched kernel.
+    """
+    scs, shapes, polygons, anchors = _mixed(9)
+    refuse = {id(sc.trajectory) for sc in scs[1::3]}
+    real = banded_compiled.loop_result
+    seen: list[bool] = []
+
+    def some(problem, *rest):
+        seen.append(id(problem.trajectory) in refuse)
+        if seen[-1]:
+            return None
+        return real(problem, *rest)
+
+    monkeypatch.setattr(banded_compiled, "loop_result", some)
+    args = ([sc.trajectory for sc in scs], [sc.goal for sc in scs], polygons)
+    out = solve_joint_batch(*args, shapes=shapes, smoothness=1.0, anchors=anchors)
+    # Every actor once in the batched kernel, then each refused one in its own compiled call.
+    assert len(seen) == len(scs) + len(refuse) and sum(seen) == 2 * len(refuse)
+    for i, sc in enumerate(scs):
+        one = solve_joint(
+            sc.trajectory, sc.goal, polygons[i], shape=shapes[i], smoothness=1.0,
+            anchor=anchors[i], backend="banded",
+        )  # fmt: skip
+        assert one.status is Status.OPTIMAL, one.message
+        _identical(out[i], one)
 
 
 def test_other_back_ends_and_shared_inputs() -> None:
