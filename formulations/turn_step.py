@@ -1,10 +1,11 @@
-"""The step QP of the convex turn-radius mode by the compiled banded interior point.
+"""The step QP of the convex turn-radius mode by the compiled interior point.
 
 :func:`ipm_step` gives the step solvers of :mod:`formulations.turn_convex` that solve each step
 with :mod:`formulations._turn_ipm_numba` (the ``fast`` extra): the step's P and rows put in the
-per-waypoint order (y_tx, y_ty, τ_t), where P + AᵀWA is banded. A step it does not solve to
-its tolerance (rounding, an infeasible step) is solved again by Clarabel, which also says
-whether it is infeasible; without numba the steps are Clarabel's alone.
+per-waypoint order (y_tx, y_ty, τ_t), where P + AᵀWA is nearly banded (its Cholesky is
+factored in its envelope). A step it does not solve to its tolerance (rounding, an infeasible
+step) is solved again by Clarabel, which also says whether it is infeasible; without numba
+the steps are Clarabel's alone.
 """
 
 from __future__ import annotations
@@ -43,17 +44,12 @@ def interleave(h: int) -> IntArray:
 
 
 def _csr(rows: IntArray, cols: IntArray, vals: FloatArray, m: int) -> tuple[Any, ...]:
-    """CSR arrays (indptr, indices, data) of m rows' triplets, and the largest row span."""
+    """CSR arrays (indptr, indices, data) of m rows' triplets."""
     order = np.argsort(rows, kind="stable")
     rows, cols, vals = rows[order], cols[order].astype(np.int64), vals[order]
     indptr = np.zeros(m + 1, dtype=np.int64)
     np.cumsum(np.bincount(rows, minlength=m), out=indptr[1:])
-    full = np.flatnonzero(indptr[1:] > indptr[:-1])
-    span = 0
-    if full.size:
-        starts = indptr[full]
-        span = int((np.maximum.reduceat(cols, starts) - np.minimum.reduceat(cols, starts)).max())
-    return indptr, cols, vals, span
+    return indptr, cols, vals
 
 
 def solve_interleaved(
@@ -68,7 +64,7 @@ def solve_interleaved(
     nb = kernel()
     assert nb is not None
     code, x, its = nb.solve_step(
-        p[0], p[1], p[2], q, a[0], a[1], a[2], b, max(p[3], a[3]), IPM_TOL, _MAX_ITER, scale
+        p[0], p[1], p[2], q, a[0], a[1], a[2], b, IPM_TOL, _MAX_ITER, scale
     )
     return int(code), x, int(its)
 
