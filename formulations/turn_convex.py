@@ -8,6 +8,7 @@ step solver of ``osqp``'s mode is :mod:`formulations.turn_step`.
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import math
 import time
@@ -132,7 +133,9 @@ def passes(problem: JointProblem, prefix: FloatArray) -> tuple[bool, float]:
 
 def _predecessors(kept: IntArray, n: int) -> tuple[IntArray, IntArray]:
     """The dropped chain indices and the kept point each was dropped against."""
-    dropped = np.setdiff1d(np.arange(n), kept)
+    is_kept = np.zeros(n, dtype=bool)
+    is_kept[kept] = True
+    dropped = np.flatnonzero(~is_kept)
     return dropped, kept[np.searchsorted(kept, dropped, side="right") - 1]
 
 
@@ -214,13 +217,15 @@ def feasible_start(problem: JointProblem, prefix: FloatArray) -> FloatArray:
 class Linearisation:
     """The rows of one step (:func:`linearise`), as a matrix and by kind (chain indices).
 
-    ``g``·δy ≤ ``rhs`` holds them all (δy = y − y_now, columns (y_1x, y_1y, ..., y_Hy)). By
-    kind: turn rows Σ_s coef_s·δc_{points_s} ≤ rhs over the (previous kept, centre, next kept)
-    points, the first of each pair the Δ − θ ≤ 0 row; kept-step rows over (start, end);
-    dropped points with their kept predecessor and the room of each coordinate.
+    ``g``·δy ≤ ``rhs`` holds them all (δy = y − y_now, columns (y_1x, y_1y, ..., y_Hy); ``g``
+    is built from ``triplets`` when first asked for). By kind: turn rows Σ_s coef_s·δc_{points_s}
+    ≤ rhs over the (previous kept, centre, next kept) points, the first of each pair the
+    Δ − θ ≤ 0 row; kept-step rows over (start, end); dropped points with their kept
+    predecessor and the room of each coordinate.
     """
 
-    g: sp.coo_matrix  # triplets (both step solvers take them as they are)
+    triplets: tuple[IntArray, IntArray, FloatArray]  # G's (row, column, value), row by row
+    shape: tuple[int, int]
     rhs: FloatArray
     kept: IntArray
     turn_points: IntArray  # (r, 3)
@@ -233,6 +238,12 @@ class Linearisation:
     dropped: IntArray
     pred: IntArray
     room: FloatArray
+
+    @functools.cached_property
+    def g(self) -> sp.coo_matrix:
+        """G as a sparse matrix (its triplets as they are)."""
+        rows, cols, vals = self.triplets
+        return sp.coo_matrix((vals, (rows, cols)), shape=self.shape)
 
 
 def linearise(
@@ -262,7 +273,7 @@ def linearise(
         unit = step / length[:, None]
         # −â·(c_j − c_i) ≤ |a| − min(KEEP, |a|)
         keep = (
-            np.c_[kept[:-1], kept[1:]],
+            np.stack((kept[:-1], kept[1:]), axis=1),
             np.stack((unit, -unit), axis=1),
             length - np.minimum(_KEEP, length),
         )
@@ -271,8 +282,8 @@ def linearise(
     dropped, pred = _predecessors(kept, n_chain)
     gap = chain[dropped] - chain[pred]
     room = np.maximum(0.0, _DROP - np.hypot(gap[:, 0], gap[:, 1])) / math.sqrt(2.0)
-    g, rhs = _matrix(n_chain, h, anchored, turn, keep, (dropped, pred, room))
-    return Linearisation(g, rhs, kept, *turn, *keep, dropped, pred, room)
+    triplets, shape, rhs = _matrix(n_chain, h, anchored, turn, keep, (dropped, pred, room))
+    return Linearisation(triplets, shape, rhs, kept, *turn, *keep, dropped, pred, room)
 
 
 def _turn_rows(
@@ -287,8 +298,8 @@ def _turn_rows(
     a, b = step[:-1], step[1:]
     la, lb = length[:-1], length[1:]
     delta = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.einsum("ij,ij->i", a, b))
-    grad_a = -np.c_[-a[:, 1], a[:, 0]] / (la**2)[:, None]
-    grad_b = np.c_[-b[:, 1], b[:, 0]] / (lb**2)[:, None]
+    grad_a = -np.stack((-a[:, 1], a[:, 0]), axis=1) / (la**2)[:, None]
+    grad_b = np.stack((-b[:, 1], b[:, 0]), axis=1) / (lb**2)[:, None]
     r_eff = radius * (1.0 + _MARGIN)
     ratio = 0.5 * (la + lb) / (2.0 * r_eff)
     live = np.flatnonzero(ratio < 1.0 - 1e-9)  # else any turn is allowed
@@ -298,7 +309,7 @@ def _turn_rows(
     ta = 0.5 * slope[:, None] * unit[:-1][live]
     tb = 0.5 * slope[:, None] * unit[1:][live]
     d = delta[live]
-    points = np.c_[kept[live], kept[live + 1], kept[live + 2]]
+    points = np.stack((kept[live], kept[live + 1], kept[live + 2]), axis=1)
     coefs, bounds = [], []
     for sign, bound in ((1.0, theta - d), (-1.0, theta + d)):
         ca, cb = sign * ga - ta, sign * gb - tb  # on a = c_j − c_i and b = c_k − c_j
@@ -322,29 +333,30 @@ def _matrix(
     turn: tuple[IntArray, FloatArray, FloatArray, NDArray[np.bool_]],
     keep: tuple[IntArray, FloatArray, FloatArray],
     drop: tuple[IntArray, IntArray, FloatArray],
-) -> tuple[sp.coo_matrix, FloatArray]:
-    """The rows by kind as one sparse G (on δy; the anchor's coefficients dropped) and h."""
+) -> tuple[tuple[IntArray, IntArray, FloatArray], tuple[int, int], FloatArray]:
+    """The rows by kind as G's triplets (on δy; the anchor's coefficients dropped), its shape, h."""
     var = np.arange(n_chain) - (1 if anchored else 0)  # y index of each chain point, −1: y_0
     dropped, pred, room = drop
     nd = dropped.shape[0]
     e = np.zeros((4 * nd, 2))
     for q, (coord, sign) in enumerate(((0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0))):
         e[q * nd : (q + 1) * nd, coord] = sign
-    box_points = np.c_[np.tile(dropped, 4), np.tile(pred, 4)]
+    box_points = np.stack((np.tile(dropped, 4), np.tile(pred, 4)), axis=1)
     box_coefs = np.stack((e, -e), axis=1)
     points = np.concatenate((turn[0].reshape(-1), keep[0].reshape(-1), box_points.reshape(-1)))
     coefs = np.concatenate(
         (turn[1].reshape(-1, 2), keep[1].reshape(-1, 2), box_coefs.reshape(-1, 2))
     )
-    widths = (3,) * turn[0].shape[0] + (2,) * (keep[0].shape[0] + 4 * nd)
-    rows = np.repeat(np.arange(len(widths)), widths)
+    n_turn, n_rows = turn[0].shape[0], turn[0].shape[0] + keep[0].shape[0] + 4 * nd
+    rows = np.concatenate(
+        (np.repeat(np.arange(n_turn), 3), np.repeat(np.arange(n_turn, n_rows), 2))
+    )
     rhs = np.concatenate((turn[2], keep[2], np.tile(room, 4)))
     v = var[points]
     free = v >= 0
     row_idx = np.repeat(rows[free], 2)
     col_idx = (2 * v[free][:, None] + np.arange(2)).ravel()
-    g = sp.coo_matrix((coefs[free].ravel(), (row_idx, col_idx)), shape=(len(widths), 2 * h))
-    return g, rhs
+    return (row_idx, col_idx, coefs[free].ravel()), (n_rows, 2 * h), rhs
 
 
 def _initial_trust(chain: FloatArray) -> float:

@@ -121,13 +121,13 @@ def ipm_step(
         def step(
             x_ref: FloatArray, lin: turn_convex.Linearisation, trust: float
         ) -> tuple[Status, Any, int]:
-            g = lin.g.tocoo()
+            g_rows, g_cols, g_vals = lin.triplets
             at = a_tau @ x_ref
             a = _csr(
-                np.concatenate((rows, m_fixed + g.row)),
-                np.concatenate((fixed_cols, new[g.col])),
-                np.concatenate((vals, g.data)),
-                m_fixed + g.shape[0],
+                np.concatenate((rows, m_fixed + g_rows)),
+                np.concatenate((fixed_cols, new[g_cols])),
+                np.concatenate((vals, g_vals)),
+                m_fixed + lin.shape[0],
             )
             b = np.concatenate(
                 ((u_tau - at)[upper], (at - l_tau)[lower], np.full(4 * h, trust), lin.rhs)
