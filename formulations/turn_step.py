@@ -115,7 +115,8 @@ def ipm_step(
         constant = float(sum(t.constant for t in terms))
         p = _csr(new[p_r], new[p_c], p_v, 3 * h)
         a_tau, l_tau, u_tau, rows, cols, vals, upper, lower, m_fixed = tau_rows(segments)
-        fixed_cols = new[cols]
+        # The fixed rows in CSR once; a step's rows (sorted by row already) are appended.
+        f_ptr, f_cols, f_vals = _csr(rows, new[cols], vals, m_fixed)
         instead: list[turn_convex.Steps] = []  # Clarabel's, made when first needed
 
         def step(
@@ -123,11 +124,11 @@ def ipm_step(
         ) -> tuple[Status, Any, int]:
             g_rows, g_cols, g_vals = lin.triplets
             at = a_tau @ x_ref
-            a = _csr(
-                np.concatenate((rows, m_fixed + g_rows)),
-                np.concatenate((fixed_cols, new[g_cols])),
-                np.concatenate((vals, g_vals)),
-                m_fixed + lin.shape[0],
+            g_ptr = np.cumsum(np.bincount(g_rows, minlength=lin.shape[0]))
+            a = (
+                np.concatenate((f_ptr, f_ptr[-1] + g_ptr)),
+                np.concatenate((f_cols, new[g_cols])),
+                np.concatenate((f_vals, g_vals)),
             )
             b = np.concatenate(
                 ((u_tau - at)[upper], (at - l_tau)[lower], np.full(4 * h, trust), lin.rhs)

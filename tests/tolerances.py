@@ -71,6 +71,9 @@ TOL: dict[str, float] = {
     # ... and the same x [m] (measured 1.3e-3 on these steps: Clarabel stops at 1e-7 on flat
     # optima, where a small change of J moves x far).
     "turn_step_x_abs": 2e-3,
+    # The kernel's Cholesky in the row envelope against numpy's dense one, relative to the
+    # largest entry (float64 rounding of sums of ≤ 180 terms).
+    "turn_envelope_rel": 1e-10,
     # Plug-in constraints at the returned arrays [m] (solver feasibility tolerance).
     "plugin_abs": 1e-6,
     # The build module's assembled QP against the formula, relative (float64 rounding of the

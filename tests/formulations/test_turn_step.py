@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from benchmarks.scenes import turn_family
-from formulations import turn_convex, turn_step
+from formulations import turn_convex, turn_step, turning
 from formulations.problem import JointProblem, prepare
 from formulations.result import Status
 from tests.tolerances import TOL
@@ -104,3 +104,49 @@ def test_a_step_the_kernel_gives_up_on_is_clarabels(monkeypatch: pytest.MonkeyPa
     st_c, x_c, _ = turn_convex.clarabel_step(problem)(segments).step(x_ref, lin, trust)
     assert st is st_c is Status.OPTIMAL
     np.testing.assert_array_equal(x, x_c)
+
+
+@needs_kernel
+def test_the_envelope_cholesky_is_numpys() -> None:
+    # P + AᵀWA of a stop: the dropped points' box rows span their run (the envelope holds
+    # them, rows of other lengths beside); factor and solve against numpy's dense ones.
+    nb = turn_step.kernel()
+    assert nb is not None
+    stop = next(p for p in problems() if _has_run(p))
+    y = turn_convex.feasible_start(stop, stop.start_prefix)
+    chain = np.vstack((stop.anchor_local, y))
+    lin = turn_convex.linearise(chain, True, stop.turn_radius)
+    assert lin.dropped.size and (np.diff(lin.triplets[0]) >= 0).all()  # sorted, as appended
+    new = turn_step.interleave(H)
+    rows, cols, vals = lin.triplets
+    a = turn_step._csr(rows, new[cols], vals, lin.shape[0])
+    rng = np.random.default_rng(3)
+    half = rng.normal(size=(3 * H, 3 * H)) * (
+        np.abs(np.subtract.outer(*[np.arange(3 * H)] * 2)) <= 3
+    )
+    dense_p = half @ half.T + np.eye(3 * H)
+    nz = np.nonzero(dense_p)
+    p = turn_step._csr(nz[0], nz[1], dense_p[nz], 3 * H)
+    first, ptr, last = nb._envelope(p[0], p[1], a[0], a[1])
+    assert (ptr[1:] - ptr[:-1]).max() > 12  # wider than the band of the other rows
+    w = rng.uniform(0.1, 10.0, size=lin.shape[0])
+    env = nb._normal(nb._prior(p[0], p[1], p[2], first, ptr), a[0], a[1], a[2], w, first, ptr)
+    g = np.zeros((lin.shape[0], 3 * H))
+    np.add.at(g, (rows, new[cols]), vals)
+    normal = dense_p + g.T @ np.diag(w) @ g + nb._REGULARISATION * np.eye(3 * H)
+    assert nb._factor(env, first, ptr)
+    lower = np.zeros_like(normal)
+    for i in range(3 * H):
+        lower[i, first[i] : i + 1] = env[ptr[i] : ptr[i + 1]]
+    scale = np.abs(normal).max()
+    assert np.abs(lower - np.linalg.cholesky(normal)).max() <= TOL["turn_envelope_rel"] * scale
+    r = rng.normal(size=3 * H)
+    x = nb._solve(env, first, ptr, last, r)
+    assert np.abs(normal @ x - r).max() <= TOL["turn_envelope_rel"] * scale * np.abs(x).max()
+
+
+def _has_run(problem: JointProblem) -> bool:
+    """Whether the feasible start drops a run of points (a stop)."""
+    y = turn_convex.feasible_start(problem, problem.start_prefix)
+    chain = np.vstack((problem.anchor_local, y))
+    return len(chain) - len(turning.kept_indices(chain)) >= 3
