@@ -689,10 +689,11 @@ def clarabel_step(problem: JointProblem) -> Callable[[IntArray], Steps]:
 def fast_step(problem: JointProblem) -> Callable[[IntArray], Steps]:
     """The compiled interior point's steps with numba, else Clarabel's (Clarabel installed).
 
-    :func:`formulations.turn_step.ipm_step`: each step solved by the banded interior point,
+    :func:`formulations.turn_step.ipm_step`: each step solved by the compiled interior point,
     Clarabel where it does not finish; measured on 124 steps of the turn family (H = 60): the
     same x within 4e-4 m, J of the step never above Clarabel's by more than 2e-8, at 0.45× its
-    CPU time (kernel alone, same run).
+    CPU time (kernel alone, same run) with a banded Cholesky; its envelope Cholesky since then
+    takes the same steps to the bit at 0.18× the banded one's CPU time (149 family steps).
     """
     from formulations import turn_step
 
