@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import machine, table, write_section
+from benchmarks.common import machine, quiet, table, write_section
 from benchmarks.scenes import Scene
 from formulations import Status, monotone, solve_joint
 from formulations.problem import JointProblem, prepare
@@ -158,14 +158,14 @@ def dp_main(args: argparse.Namespace, scs: list[Scene], repeats: int) -> None:
     text = table(HEADER, rows)
     print(text)
     print("\n".join(notes))
-    quiet = "otherwise quiet" if load_before[0] < 0.8 else "NOT quiet: other jobs shared it"
+    calm = quiet(load_before[0])
     h, k = scs[0].trajectory.horizon, scs[0].goal.num_segments
     body = "\n\n".join(
         [
             "## Joint program, the exact monotone DP (`benchmarks/bench_formulations.py --dp`)",
             machine(),
             f"Load average (1 min) before / after: {load_before[0]:.2f} / {load_after[0]:.2f} on "
-            f"{os.cpu_count()} cores; the machine was {quiet} (this run keeps one core busy). "
+            f"{os.cpu_count()} cores; the machine was {calm} (this run keeps one core busy). "
             "CPU columns are the process's CPU time, which the load inflates less than wall time.",
             f"{len(scs)} scenes of `benchmarks/scenes.py` (random, U-turn, sparse segments, "
             f"leaving the lane; H = {h}, K = {k}, x ≈ 1000 m), anchored, w_smooth = 0, no turn "

@@ -51,7 +51,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.common import machine, table, write_section
+from benchmarks.common import machine, quiet, table, write_section
 from benchmarks.scenes import KINDS, Scene, make_scene
 from formulations import Status, build, solve_joint
 from formulations.problem import JointProblem, prepare
@@ -606,13 +606,13 @@ BANDED_HEADER = [
 def banded_section(
     rows: list[list[str]], load: tuple[float, float], n_scenes: int, repeats: int
 ) -> str:
-    quiet = "otherwise quiet" if load[0] < 0.8 else "NOT quiet: other jobs shared it"
+    calm = quiet(load[0])
     return "\n\n".join(
         [
             "## Joint program, banded back-end (`benchmarks/bench_formulations.py`)",
             machine(),
             f"Load average (1 min) before / after: {load[0]:.2f} / {load[1]:.2f}; the machine was "
-            f"{quiet}. CPU p50 is the process's CPU time (all its threads), which the load "
+            f"{calm}. CPU p50 is the process's CPU time (all its threads), which the load "
             "inflates less than wall time.",
             f"{n_scenes} scenes (H = {H}, K = {K}, x ≈ 1000 m), smoothness w = {W} with the "
             f"anchor, {repeats} calls per scene, each beside the same call on osqp; the batch on "
@@ -797,13 +797,13 @@ def main() -> None:
     print(f"IPOPT converged on {100 * converged:.0f} % of the NLP scenes")
     scip = importlib.metadata.version("pyscipopt")
     # This run itself keeps one of the two cores busy (load ≈ 1).
-    quiet = "otherwise quiet" if load_before[0] < 0.8 else "NOT quiet: other jobs shared it"
+    calm = quiet(load_before[0])
     body = "\n\n".join(
         [
             "## Joint program (`benchmarks/bench_formulations.py`)",
             machine() + f" pyscipopt {scip}.",
             f"Load average (1 min) before / after: {load_before[0]:.2f} / {load_after[0]:.2f}; "
-            f"the machine was {quiet} (this run keeps one of the 2 cores busy).",
+            f"the machine was {calm} (this run keeps one of the 2 cores busy).",
             f"{n_scenes} scenes (random, U-turn, sparse segments, leaving the lane; "
             f"H = {H}, K = {K}, x ≈ 1000 m), smoothness w = {W} with the anchor; {repeats} warm "
             "frames per scene for OSQP. Wrapper times beside the raw solver call on the same "

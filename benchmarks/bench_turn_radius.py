@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from benchmarks.common import machine, table, write_section
+from benchmarks.common import machine, quiet, table, write_section
 from benchmarks.scenes import Scene, turn_family
 from formulations import solve_joint
 
@@ -144,13 +144,13 @@ def main() -> None:
     gap_header = ["J gap (J − J_NLP) / max(1, J_NLP)", "scenes", "median", "max", "min"]
     gap_table = table([*gap_header, "within 5 %", "≤ NLP + 5 %"], gap_rows(results))
     print(main_table, gap_table, sep="\n\n")
-    quiet = "otherwise quiet" if load_before < 0.8 else "NOT quiet: other jobs shared it"
+    calm = quiet(load_before)
     body = "\n\n".join(
         [
             "## Turn radius on every back-end (`benchmarks/bench_turn_radius.py`)",
             machine(),
             f"Load average (1 min) before / after: {load_before:.2f} / {load_after:.2f}; the "
-            f"machine was {quiet} (this run keeps one of the 2 cores busy).",
+            f"machine was {calm} (this run keeps one of the 2 cores busy).",
             f"{count} scenes of `benchmarks.scenes.turn_family` (H = {args.horizon}; U-turns, "
             "tight turns, sparse lanes, stops, breakaways), each with R = 5, 8, 12 m, "
             f"smoothness w = {W:g} with the anchor; `solve_joint` end to end, construction "

@@ -16,6 +16,16 @@ BENCHMARKS_MD = Path(__file__).resolve().parents[1] / "BENCHMARKS.md"
 PACKAGES = ("numpy", "shapely", "scipy", "numba", "osqp", "casadi", "cvxpy", "clarabel")
 
 
+def quiet(load_before: float) -> str:
+    """How quiet the machine was when a run started, from the 1-min load average then."""
+    if load_before < 0.8:
+        return "otherwise quiet"
+    return (
+        "not quiet when the run started (another job, or a benchmark that ran just before: "
+        "the 1-min average keeps it for a minute)"
+    )
+
+
 def machine() -> str:
     """One paragraph naming the machine, the Python and the package versions."""
     cpu = platform.processor() or platform.machine()

@@ -490,6 +490,8 @@ def give_back_interrupt() -> None:
     OSQP (on its own and inside CasADi) installs a SIGINT handler for the length of a solve and
     ends the solve as "interrupted", so the process's own handling never ran. Raising the signal
     again lets it run: a ``KeyboardInterrupt`` under Python's default handler, nothing where the
-    process ignores SIGINT (the harness's pool workers), an orderly stop under Dask's.
+    process ignores SIGINT (the harness's pool workers), an orderly stop under Dask's. A Ctrl-C
+    that reaches OSQP after its last look between iterations is lost all the same (OSQP's API
+    does not tell): the user's second one is then handled.
     """
     signal.raise_signal(signal.SIGINT)

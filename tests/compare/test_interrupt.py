@@ -39,21 +39,27 @@ TOTAL = 140
 
 
 def _interrupt_after(
-    seconds: float, started: threading.Event, cancel: threading.Event
+    seconds: float, started: threading.Event, cancel: threading.Event, again: float | None = None
 ) -> threading.Thread:
     # ``cancel`` keeps a late signal from reaching the test session once the task is over (a
     # task that ends before the signal fails its test; it must not stop the whole run).
+    # ``again``: a second Ctrl-C that many seconds later, as a user presses one when the first
+    # did nothing.
     def send() -> None:
         started.wait()
         if not cancel.wait(seconds):
             os.kill(os.getpid(), signal.SIGINT)
+            if again is not None and not cancel.wait(again):
+                os.kill(os.getpid(), signal.SIGINT)
 
     timer = threading.Thread(target=send, daemon=True)
     timer.start()
     return timer
 
 
-def _interrupted_task(task: Callable[[threading.Event], Any], delay: float) -> dict[str, Any]:
+def _interrupted_task(
+    task: Callable[[threading.Event], Any], delay: float, again: float | None = None
+) -> dict[str, Any]:
     """Run ``task`` in the serial executor with a SIGINT after ``delay`` s; what happened."""
     started, finished = threading.Event(), threading.Event()
     seen: dict[str, Any] = {}
@@ -71,7 +77,7 @@ def _interrupted_task(task: Callable[[threading.Event], Any], delay: float) -> d
             seen["stopped"] = executors.stop_requested()
 
     cancel = threading.Event()
-    _interrupt_after(delay, started, cancel)
+    _interrupt_after(delay, started, cancel, again)
     try:
         with pytest.raises(KeyboardInterrupt):
             for _ in executors.serial(fn, [0]):
@@ -103,7 +109,10 @@ def test_serial_executor_stops_during_ipopt() -> None:
             finished.set()  # ran its course: the interrupt was lost
         return n
 
-    seen = _interrupted_task(ipopt_loop, 1.0)
+    # OSQP (inside CasADi) holds its own SIGINT handler for the whole solve but looks at it only
+    # between iterations: a Ctrl-C after its last look is taken and lost (nothing in OSQP's API
+    # tells), so a user presses again, and so does this test if the task is still running.
+    seen = _interrupted_task(ipopt_loop, 1.0, again=10.0)
     assert not seen["finished_before"]  # raised while IPOPT was still solving ...
     # ... and the task saw the stop between two solves, or the interrupt landed in a solve
     # (OSQP inside CasADi takes a SIGINT during its solve; the back-end delivers it again).
