@@ -239,7 +239,6 @@ def _finish(summary: Any, paths: dict[str, Path], elapsed: float) -> int:
 @click.option("--quiet", "-q", is_flag=True, help="No progress bar.")
 def train_command(**o: Any) -> int:
     """Fit a short-term predictor on the windows of --data and write it to a file."""
-    from compare import harness
     from compare.predictors import (
         KinematicModel,
         evaluate_predictor,
@@ -267,16 +266,7 @@ def train_command(**o: Any) -> int:
         options["calibrate"] = True
     if o["split"] is None and o["eval_fraction"] is not None:
         raise InputError("--eval-fraction", "applies with --split only")
-    if o["data"] is not None and o["suite_size"] is not None:
-        raise InputError("--suite-size", "applies to the synthetic suite only, not with --data")
-    data = harness.load_scenario_set(
-        o["data"],
-        kind=o["data_format"],
-        seed=o["seed"],
-        suite_size=o["suite_size"],
-        limit=o["limit"],
-        predict=False,
-    )
+    data = _load(o, predict=False)
     windows = [s.replace(modes=None) for s in data.scenarios]
     held: list[Any] = []
     if o["split"] is not None:

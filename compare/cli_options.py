@@ -175,7 +175,10 @@ def _data_options(command: Any) -> Any:
 
 
 def _loader_options(o: dict[str, Any]) -> dict[str, Any]:
-    """The loader options given on the command line (those left out keep their defaults)."""
+    """The loader options given on the command line (those left out keep their defaults).
+
+    A command without the loader options (``train``) gives none.
+    """
     import math
 
     names = (
@@ -187,10 +190,10 @@ def _loader_options(o: dict[str, Any]) -> dict[str, Any]:
         "include_ego",
         "map_path",
     )
-    out = {n: o[n] for n in names if o[n] is not None}
-    if o["max_heading"] is not None:
+    out = {n: o[n] for n in names if o.get(n) is not None}
+    if o.get("max_heading") is not None:
         out["max_heading"] = math.radians(o["max_heading"])
-    radius = o["lane_radius"]
+    radius = o.get("lane_radius")
     if radius is not None:
         if radius.strip().lower() == "none":
             out["lane_radius"] = None
@@ -202,6 +205,7 @@ def _loader_options(o: dict[str, Any]) -> dict[str, Any]:
 
 
 def _load(o: dict[str, Any], *, model: Path | None = None, predict: bool = True) -> Any:
+    """The scenario set of the data options; ``predict=False``: without short-term modes."""
     from compare import harness
 
     if o["data"] is not None and o["suite_size"] is not None:
@@ -215,7 +219,7 @@ def _load(o: dict[str, Any], *, model: Path | None = None, predict: bool = True)
         model=model,
         loader_options=_loader_options(o),
         predict=predict,
-        predictor=o.get("predictor"),
+        predictor=o.get("predictor") if predict else None,
     )
 
 
