@@ -47,15 +47,29 @@ def first_min(values: FloatArray, *, exact: bool = False) -> IntArray:
     ``exact`` (``numpy.argmin``'s first minimum).
     """
     if exact:
-        return np.argmin(values, axis=-1)
+        return values.argmin(axis=-1)
     vmin = values.min(axis=-1, keepdims=True)
-    return np.argmax(values <= vmin * (1.0 + TIE_RTOL) + TIE_ATOL, axis=-1)
+    return (values <= vmin * (1.0 + TIE_RTOL) + TIE_ATOL).argmax(axis=-1)
+
+
+def _flat_index(values: FloatArray, k: IntArray) -> IntArray:
+    """Flat positions of values[a, n, k[a, n]] in a C-contiguous (A, N, K) ``values``."""
+    a, n = k.shape
+    return np.arange(0, a * n * values.shape[-1], values.shape[-1]).reshape(a, n) + k
 
 
 def _pick(values: FloatArray, k: IntArray) -> FloatArray:
     """values[a, n, k[a, n]] for values (A, N, K) and k (A, N)."""
     a, n = k.shape
     return values[np.arange(a)[:, None], np.arange(n)[None, :], k]
+
+
+def _pick_two(first: FloatArray, second: FloatArray, k: IntArray) -> tuple[FloatArray, ...]:
+    """:func:`_pick` of two arrays of one shape (A, N, K), the index built once."""
+    if first.flags.c_contiguous and second.flags.c_contiguous:
+        at = _flat_index(first, k)
+        return first.ravel().take(at), second.ravel().take(at)
+    return _pick(first, k), _pick(second, k)
 
 
 def clamped_projection(
@@ -107,10 +121,11 @@ def project_euclidean_np(
     rx = points[..., 0:1] - sx  # (A, N, K)
     ry = points[..., 1:2] - sy
     tau, d2 = clamped_projection(rx, ry, vx, vy, inv_norm2=inv_len2)
-    if not goals.valid.all():
+    if not goals.all_valid:
         d2 = np.where(goals.valid[:, None, :], d2, np.inf)
     k = first_min(d2)
-    return k, _pick(tau, k), _pick(d2, k)
+    tau_k, d2_k = _pick_two(tau, d2, k)
+    return k, tau_k, d2_k
 
 
 def project_mahalanobis_np(
@@ -159,10 +174,11 @@ def project_mahalanobis_np(
     np.multiply(ry, ry, out=rx)
     rx *= w11
     val += rx
-    if not goals.valid.all():
+    if not goals.all_valid:
         val = np.where(goals.valid[:, None, :], val, np.inf)
     k = first_min(val)
-    return k, _pick(tau, k), _pick(val, k)
+    tau_k, val_k = _pick_two(tau, val, k)
+    return k, tau_k, val_k
 
 
 def min_mahalanobis_np(
@@ -183,21 +199,26 @@ def min_mahalanobis_np(
     l00 = np.sqrt(a)
     l01 = b / l00
     l11 = np.sqrt(weights[:, 1, 1] - l01 * l01)
-
-    def whiten(x: FloatArray) -> FloatArray:
-        # x (R, M, 2) -> L x
-        shape = (-1,) + (1,) * (x.ndim - 2)
-        c00, c01, c11 = l00.reshape(shape), l01.reshape(shape), l11.reshape(shape)
-        return np.stack((c00 * x[..., 0] + c01 * x[..., 1], c11 * x[..., 1]), axis=-1)
-
-    s = whiten(goals.starts[actors])  # (R, K, 2)
-    v = whiten(goals.vectors[actors])
-    p = whiten(vertices)  # (R, V, 2)
-    rx = p[:, :, None, 0] - s[:, None, :, 0]
-    ry = p[:, :, None, 1] - s[:, None, :, 1]
-    vx, vy = v[:, None, :, 0], v[:, None, :, 1]
+    # L x = (l00 x + l01 y, l11 y), component by component (no gathered or stacked copies):
+    # the goal's segments of all rows' actors as (R, 1, K), or (1, K) broadcast when one path.
+    sx, sy, gx, gy, _ = goals.soa
+    if sx.shape[0] == 1:
+        sx, sy, gx, gy = sx[0], sy[0], gx[0], gy[0]
+    else:
+        sx, sy, gx, gy = sx[actors], sy[actors], gx[actors], gy[actors]
+    c00, c01, c11 = l00[:, None, None], l01[:, None, None], l11[:, None, None]
+    s_x = c00 * sx + c01 * sy  # (R, 1, K): whitened starts
+    s_y = c11 * sy
+    vx = c00 * gx + c01 * gy  # whitened vectors
+    vy = c11 * gy
+    px = vertices[..., 0]  # (R, V)
+    py = vertices[..., 1]
+    p_x = c00[..., 0] * px + c01[..., 0] * py
+    p_y = c11[..., 0] * py
+    rx = p_x[:, :, None] - s_x  # (R, V, K)
+    ry = p_y[:, :, None] - s_y
     _, d2 = clamped_projection(rx, ry, vx, vy, norm2=vx * vx + vy * vy)
-    if not goals.valid.all():
+    if not goals.all_valid:
         d2 = np.where(goals.valid[actors][:, None, :], d2, np.inf)
     return d2.min(axis=(1, 2))
 
@@ -274,10 +295,15 @@ def point_and_normal_at(goals: PackedGoals, arcs: FloatArray) -> tuple[FloatArra
     k = segment_at_arc(goals, arcs)
     rows = np.arange(k.shape[0])[:, None]
     seg_len = goals.lengths[rows, k]
-    tau = np.clip((arcs - goals.seg_arcs[rows, k]) / seg_len, 0.0, 1.0)
-    pts, _ = gather_points(goals, k, tau)
-    u = goals.vectors[rows, k] / seg_len[..., None]
-    return pts, np.stack((-u[..., 1], u[..., 0]), axis=-1)
+    tau = (arcs - goals.seg_arcs[rows, k]) / seg_len
+    np.clip(tau, 0.0, 1.0, out=tau)
+    vec = goals.vectors[rows, k]
+    pts = goals.starts[rows, k] + tau[..., None] * vec  # the points of gather_points
+    u = vec / seg_len[..., None]
+    normals = np.empty_like(u)
+    np.negative(u[..., 1], out=normals[..., 0])
+    normals[..., 1] = u[..., 0]
+    return pts, normals
 
 
 def thin_indices(points: FloatArray, min_distance: float) -> IntArray:

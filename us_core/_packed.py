@@ -100,6 +100,11 @@ class PackedGoals:
     valid: NDArray[np.bool_]  # (A, K)
 
     @cached_property
+    def all_valid(self) -> bool:
+        """Whether no segment is padding (the kernels then skip masking)."""
+        return bool(self.valid.all())
+
+    @cached_property
     def soa(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
         """Start x, y, vector x, y and 1/length² as contiguous (A, 1, K) arrays (numpy path)."""
 

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from us_core import _kernels as K
-from us_core._packed import FloatArray
+from us_core._packed import FloatArray, IntArray
 from us_core.errors import InputError
 from us_core.inputs import GoalPath, StitchParams, as_points, check_params
 
@@ -28,17 +28,24 @@ _END_TOL = 1e-9
 
 
 def extension_packed(
-    last: FloatArray, goals: K.PackedGoals, params: StitchParams
+    last: FloatArray,
+    goals: K.PackedGoals,
+    params: StitchParams,
+    projected: tuple[IntArray, FloatArray, FloatArray] | None = None,
 ) -> tuple[FloatArray, NDArray[np.bool_], FloatArray]:
     """Batched extension from the last prefix points (A, 2).
 
+    ``projected``: their Euclidean projection (segments, τ's, squared distances, each (A, 1))
+    when the caller has it (:func:`us_core._kernels.project_euclidean`).
     Returns the samples (A, J, 2), which of them lie on the path (A, J), and the arc length
     after which the rest of G follows (A,).
     """
-    seg, tau, d2 = K.project_euclidean(last[:, None, :], goals)
+    if projected is None:
+        projected = K.project_euclidean(last[:, None, :], goals)
+    seg, tau, d2 = projected
     p, sigma = K.gather_points(goals, seg, tau)
     p, sigma, seg = p[:, 0], sigma[:, 0], seg[:, 0]
-    v = np.take_along_axis(goals.vectors, seg[:, None, None], axis=1)[:, 0]
+    v = goals.vectors[np.arange(seg.shape[0]), seg]
     rel = last - p
     side = np.sign(v[:, 0] * rel[:, 1] - v[:, 1] * rel[:, 0])
     e = side * np.sqrt(d2[:, 0])

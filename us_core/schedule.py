@@ -48,13 +48,16 @@ def schedule_from_pulls(
 ) -> FloatArray:
     """λ (A, H) from the pull norms (A, H) and the breakaways (A,)."""
     a, h = norm.shape
+    if params.decay is None:
+        # (t − T)·norm/c after T, by broadcasting (1, H) against (A, 1): the same floats.
+        step = np.arange(1, h + 1, dtype=np.int64)[None, :] - breakaways[:, None]
+        pull = step * norm
+        pull /= params.c
+        return params.lambda0 + np.where(step > 0, pull, 0.0)
     t = np.broadcast_to(np.arange(1, h + 1, dtype=np.int64)[None, :], (a, h))
     big_t = np.broadcast_to(breakaways[:, None], (a, h))
     after = t > big_t
     lam = np.full((a, h), params.lambda0)
-    if params.decay is None:
-        lam += np.where(after, (t - big_t) * norm / params.c, 0.0)
-        return lam
     if after.any():
         f = np.asarray(params.decay(t[after], big_t[after]), dtype=float)
         if f.shape != (int(after.sum()),) or not np.isfinite(f).all() or (f <= 0).any():

@@ -105,23 +105,49 @@ def _identity_plus(lambdas: FloatArray, cov: FloatArray) -> FloatArray:
     return m
 
 
-def closed_form(
-    means: FloatArray, cov: FloatArray, lambdas: FloatArray, goal_points: FloatArray
-) -> FloatArray:
-    """Y = (I + λΣ)⁻¹(μ + λΣg) = (Σ⁻¹ + λI)⁻¹(Σ⁻¹μ + λg), batched over leading axes."""
+def identity_plus_inverse(lambdas: FloatArray, cov: FloatArray) -> FloatArray:
+    """(I + λΣ)⁻¹, batched.
+
+    The matrix of :func:`closed_form`, the exact solver's weight and the posterior's factor
+    (one computation for all three in :mod:`us_core.stitch`).
+    """
     inv, _ = K.inv2(_identity_plus(lambdas, cov))
+    return inv
+
+
+def closed_form(
+    means: FloatArray,
+    cov: FloatArray,
+    lambdas: FloatArray,
+    goal_points: FloatArray,
+    inv: FloatArray | None = None,
+) -> FloatArray:
+    """Y = (I + λΣ)⁻¹(μ + λΣg) = (Σ⁻¹ + λI)⁻¹(Σ⁻¹μ + λg), batched over leading axes.
+
+    ``inv``: (I + λΣ)⁻¹ when the caller has it (:func:`identity_plus_inverse`).
+    """
+    if inv is None:
+        inv = identity_plus_inverse(lambdas, cov)
     rhs = means + lambdas[..., None] * K.matvec2(cov, goal_points)
     return K.matvec2(inv, rhs)
 
 
 def exact_packed(
-    means: FloatArray, cov: FloatArray, lambdas: FloatArray, goals: K.PackedGoals
+    means: FloatArray,
+    cov: FloatArray,
+    lambdas: FloatArray,
+    goals: K.PackedGoals,
+    inv: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray, IntArray, FloatArray, FloatArray]:
-    """Batched exact solver: y, g (A, H, 2), segments, arcs and steps (zeros) (A, H)."""
-    weights, _ = K.inv2(_identity_plus(lambdas, cov))
+    """Batched exact solver: y, g (A, H, 2), segments, arcs and steps (zeros) (A, H).
+
+    ``inv``: (I + λΣ)⁻¹ when the caller has it (:func:`identity_plus_inverse`).
+    """
+    weights = identity_plus_inverse(lambdas, cov) if inv is None else inv
     seg, tau, _ = K.project_mahalanobis(means, weights, goals)
     g, arcs = K.gather_points(goals, seg, tau)
-    return closed_form(means, cov, lambdas, g), g, seg, arcs, np.zeros(lambdas.shape)
+    y = closed_form(means, cov, lambdas, g, weights)
+    return y, g, seg, arcs, np.zeros(lambdas.shape)
 
 
 def _step_lengths(y: FloatArray, prev: FloatArray, lambdas: FloatArray) -> FloatArray:
@@ -131,10 +157,19 @@ def _step_lengths(y: FloatArray, prev: FloatArray, lambdas: FloatArray) -> Float
 
 
 def alternating_packed(
-    means: FloatArray, cov: FloatArray, lambdas: FloatArray, goals: K.PackedGoals, iterations: int
+    means: FloatArray,
+    cov: FloatArray,
+    lambdas: FloatArray,
+    goals: K.PackedGoals,
+    iterations: int,
+    inv: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray, IntArray, FloatArray, FloatArray]:
-    """Batched alternating solver, the paper's M steps from y⁰ = μ; also the last steps (A, H)."""
-    inv, _ = K.inv2(_identity_plus(lambdas, cov))
+    """Batched alternating solver, the paper's M steps from y⁰ = μ; also the last steps (A, H).
+
+    ``inv``: (I + λΣ)⁻¹ when the caller has it (:func:`identity_plus_inverse`).
+    """
+    if inv is None:
+        inv = identity_plus_inverse(lambdas, cov)
     lam_cov = lambdas[..., None, None] * cov
     y = prev = means
     for _ in range(iterations):
@@ -192,15 +227,24 @@ def objective_packed(
     lambdas: FloatArray,
     y: FloatArray,
     goals: K.PackedGoals,
+    d2: FloatArray | None = None,
 ) -> FloatArray:
-    """F_t at y (A, H), with dist(y, G) measured by a fresh projection."""
-    _, _, d2 = K.project_euclidean(y, goals)
+    """F_t at y (A, H), with dist(y, G) measured by a fresh projection.
+
+    ``d2``: the squared distances of that projection (:func:`us_core._kernels.project_euclidean`
+    of ``y``) when the caller has them.
+    """
+    if d2 is None:
+        _, _, d2 = K.project_euclidean(y, goals)
     return K.quad2(precisions, y - means) + lambdas * d2
 
 
-def posterior_packed(cov: FloatArray, lambdas: FloatArray) -> FloatArray:
-    """(Σ⁻¹ + λI)⁻¹ = (I + λΣ)⁻¹Σ, symmetrised, batched."""
-    inv, _ = K.inv2(_identity_plus(lambdas, cov))
+def posterior_packed(
+    cov: FloatArray, lambdas: FloatArray, inv: FloatArray | None = None
+) -> FloatArray:
+    """(Σ⁻¹ + λI)⁻¹ = (I + λΣ)⁻¹Σ, symmetrised, batched (``inv``: (I + λΣ)⁻¹ if known)."""
+    if inv is None:
+        inv = identity_plus_inverse(lambdas, cov)
     p = inv @ cov
     return 0.5 * (p + np.swapaxes(p, -1, -2))
 

@@ -42,6 +42,7 @@ from us_core.solvers import (
     METHODS,
     alternating_packed,
     exact_packed,
+    identity_plus_inverse,
     objective_packed,
     posterior_packed,
 )
@@ -410,13 +411,19 @@ def _pipeline_numpy(batch: _Batch, params: StitchParams, method: str) -> _Arrays
         scores = np.where(np.arange(h)[None, :] < hs[:, None], scores, 0.0)
     big_t = breakaway_packed(scores, params.alpha)
     lam = lambdas_packed(means, prec, packed, big_t, params)
+    # (I + λΣ)⁻¹ once for the solver and the posterior; the projection of y once for F_t and
+    # the extension (from each actor's last y): the same floats as computing them in each.
+    inv = identity_plus_inverse(lam, cov)
     if method == "exact":
-        y, g, seg, arcs, steps = exact_packed(means, cov, lam, packed)
+        y, g, seg, arcs, steps = exact_packed(means, cov, lam, packed, inv)
     else:
-        y, g, seg, arcs, steps = alternating_packed(means, cov, lam, packed, params.iterations)
-    obj = objective_packed(means, prec, lam, y, packed)
-    post = posterior_packed(cov, lam)
-    samples, on_path, after = extension_packed(y[np.arange(a), hs - 1], packed, params)
+        y, g, seg, arcs, steps = alternating_packed(means, cov, lam, packed, params.iterations, inv)
+    y_seg, y_tau, y_d2 = K.project_euclidean(y, packed)
+    obj = objective_packed(means, prec, lam, y, packed, y_d2)
+    post = posterior_packed(cov, lam, inv)
+    ends = (np.arange(a), hs - 1)
+    last = (y_seg[ends][:, None], y_tau[ends][:, None], y_d2[ends][:, None])
+    samples, on_path, after = extension_packed(y[ends], packed, params, last)
     rest = rest_start(packed.vert_arcs, after)
     return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, rest
 
