@@ -585,7 +585,9 @@ class BandedJointSolver(StatefulSolver):
         code = 2 if out.error else (0 if out.ok else 1)
         objective = math.nan
         if code != 2:
-            g = self._kkt.gradient_original(px, q, out.x)
+            g = out.gradient
+            if g is None:
+                g = self._kkt.gradient_original(px, q, out.x)
             objective = 0.5 * float(out.x @ (g + q)) + constant
         primal = out.working is not None and bool(out.working.pairs.any())
         return out.x, code, out.iterations, out.kkt, out.duals, out.working, objective, primal

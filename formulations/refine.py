@@ -100,7 +100,9 @@ class Refined:
     ``duals`` are the multipliers of the τ bounds in OSQP's sign (−∂J/∂τ net of the pairs:
     > 0 at an upper bound, < 0 at a lower one, 0 when free), ``working`` the final working set;
     both seed a re-solve with the same constraints. ``error`` is non-empty when a
-    factorisation failed (x is then the guess, not a solve).
+    factorisation failed (x is then the guess, not a solve). ``gradient`` is P x + q at the
+    returned x (original order) when the solve computed it there (None: not kept), the floats
+    of :meth:`BandedKKT.gradient_original`.
     """
 
     x: FloatArray
@@ -110,6 +112,7 @@ class Refined:
     duals: FloatArray | None = None
     working: Working | None = None
     error: str = ""
+    gradient: FloatArray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -244,6 +247,8 @@ class BandedKKT:
         self.tau_b = lay.tau_b
         self._csr = build.CsrProduct(lay.indices, lay.indptr, lay.n)
         self._factor: tuple[FloatArray, IntArray, FloatArray] | None = None
+        # P x + q (banded order) at the x (banded, by identity) that the last solve returned.
+        self._gradient: tuple[FloatArray, FloatArray] | None = None
 
     def banded(self, data: FloatArray) -> FloatArray:
         """P in solveh_banded's upper form, per-waypoint order."""
@@ -311,7 +316,9 @@ class BandedKKT:
         lo = np.zeros(h) if lower is None else np.asarray(lower, dtype=float)
         hi = np.ones(h) if upper is None else np.asarray(upper, dtype=float)
         pr = np.zeros((0, 2), dtype=np.int64) if pairs is None else np.asarray(pairs, np.int64)
+        self._gradient = None
         ab0 = self.banded(data)
+        ab0.setflags(write=False)  # shared by this call's solves and the factor cache
         self.load(data)
         qb = np.empty(self.n)
         qb[pos] = q
@@ -434,7 +441,8 @@ class BandedKKT:
         tb = self.tau_b
         h = self.h
         pinned = (lo >= hi) & ~inert
-        free = ~inert & ~pinned
+        held = inert | pinned
+        free = ~held
         dt = np.where(inert, 1.0, ab0[_BAND, tb])
         x = xb.copy()
         tau = np.where(pinned, lo, build.clip(x[tb], lo, hi))
@@ -448,47 +456,58 @@ class BandedKKT:
         for it in range(1, max_iter + 1):
             gt = g[tb]
             width = np.where(free, tau - build.clip(tau - gt / dt, lo, hi), 0.0)
-            eps = min(_BINDING, float(np.abs(width).max(initial=0.0)))
+            eps = min(_BINDING, float(np.abs(width, out=width).max(initial=0.0)))
             lower_set = free & (tau <= lo + eps) & (gt > 0)
             upper_set = free & (tau >= hi - eps) & (gt < 0)
             binding = lower_set | upper_set
-            fixed = binding | inert | pinned
+            fixed = binding | held
+            fixed_b = tb[fixed]
             snap = np.where(lower_set, lo, np.where(upper_set, hi, tau))
-            cand = self._solve_fixed(ab0, qb, tb[fixed], snap[fixed])
+            cand = self._solve_fixed(ab0, qb, fixed_b, snap[fixed])
             if not np.isfinite(cand).all():
                 work = Working(lower_set, upper_set, np.zeros(0, dtype=bool))
                 return x, False, it, np.nan, lam, work, "the banded factorisation failed"
             tn = cand[tb]
-            gn = (self.matvec(cand) + qb)[tb]
+            gc = self.matvec(cand)
+            gc += qb
+            gn = gc[tb]
             outside = np.where(fixed, 0.0, np.maximum(lo - tn, tn - hi))
             wrong = np.where(lower_set, -gn, np.where(upper_set, gn, 0.0)) / scale
             kkt = max(float(outside.max(initial=0.0)), float(wrong.max(initial=0.0)))
             if kkt <= _KKT_TOL:
-                cand[tb] = build.clip(tn, lo, hi)
+                inside = build.clip(tn, lo, hi)
+                if bool((inside == tn).all()):
+                    self._gradient = (cand, gc)  # cand unchanged: gc is the gradient there
+                else:
+                    cand[tb] = inside
                 lam = np.where(binding, -gn, 0.0)
                 work = Working(lower_set, upper_set, np.zeros(0, dtype=bool))
                 return cand, True, it, kkt, lam, work, ""
             target = cand
-            if not np.array_equal(snap, tau):
-                target = self._solve_fixed(ab0, qb, tb[fixed], tau[fixed])
+            if bool((snap != tau).any()):  # np.array_equal(snap, tau), without its layers
+                target = self._solve_fixed(ab0, qb, fixed_b, tau[fixed])
             step = target - x
             step[tb[binding]] = -gt[binding] / dt[binding]
             alpha = 1.0
             while True:
-                xn = x + alpha * step
+                # x + 1·step is x + step to the bit: the full step skips the product.
+                xn = x + step if alpha == 1.0 else x + alpha * step
                 xn[tb] = np.where(free, build.clip(xn[tb], lo, hi), tau)
                 pn = self.matvec(xn)
                 jn = 0.5 * float(xn @ pn) + float(qb @ xn)
                 if jn <= j - _ARMIJO * float(g @ (x - xn)) or alpha < _MIN_STEP:
                     break
                 alpha *= 0.5
-            x, j, g, tau = xn, jn, pn + qb, xn[tb]
+            pn += qb
+            x, j, g, tau = xn, jn, pn, xn[tb]
         work = Working(lower_set, upper_set, np.zeros(0, dtype=bool))
         return x, False, max_iter, kkt, lam, work, ""
 
     def _refined(self, out: _Primal, before: int) -> Refined:
         x, ok, extra, kkt, duals, work, error = out
-        return Refined(x[self.pos], ok, before + extra, kkt, duals, work, error)
+        kept = self._gradient
+        grad = kept[1][self.pos] if kept is not None and kept[0] is x else None
+        return Refined(x[self.pos], ok, before + extra, kkt, duals, work, error, grad)
 
     def _primal(
         self, box: _Box, xb: FloatArray, pairs: IntArray, working: Working | None
@@ -627,13 +646,17 @@ class BandedKKT:
         """
         xfix = np.zeros(self.n)
         xfix[fixed] = value
-        rhs = -(self.matvec(xfix) + qb)  # moves the fixed columns to the right
+        rhs = self.matvec(xfix)  # −(P x_fix + q) moves the fixed columns to the right
+        rhs += qb
+        np.negative(rhs, out=rhs)
         rhs[fixed] = value
         cached = self._factor
         if (
             cached is not None
-            and np.array_equal(cached[0], ab0)
-            and np.array_equal(cached[1], fixed)
+            # ab0 is read-only (refine makes it so): the same object has the same values.
+            and (cached[0] is ab0 or np.array_equal(cached[0], ab0))
+            and cached[1].shape == fixed.shape
+            and bool((cached[1] == fixed).all())
         ):
             factor = cached[2]
         else:
@@ -644,12 +667,14 @@ class BandedKKT:
                 rpos = self.layout.row[fixed].ravel()
                 flat[rpos[rpos >= 0]] = 0.0
                 ab[_BAND, fixed] = 1.0  # identity rows for the fixed variables
-            factor, info = _PBTRF(ab, lower=0)
+            factor, info = _PBTRF(ab, lower=0, overwrite_ab=1)
             if info != 0:
                 self._factor = None
                 return np.full(self.n, np.nan)  # not positive definite
-            self._factor = (ab0.copy(), fixed.copy(), factor)
-        x, info = _PBTRS(factor, rhs, lower=0)
+            kept = ab0 if not ab0.flags.writeable else ab0.copy()
+            self._factor = (kept, fixed.copy(), factor)
+        # rhs is this call's own temporary: LAPACK may solve in it (no copy).
+        x, info = _PBTRS(factor, rhs, lower=0, overwrite_b=1)
         return np.asarray(x) if info == 0 else np.full(self.n, np.nan)
 
 

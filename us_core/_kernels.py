@@ -331,16 +331,18 @@ def thin_indices(points: FloatArray, min_distance: float) -> IntArray:
     return np.asarray(kept, dtype=np.int64)
 
 
+_ADJUGATE_SIGNS = np.array([[1.0, -1.0], [-1.0, 1.0]])
+
+
 def inv2(m: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Inverse and determinant of a stack of 2×2 matrices (..., 2, 2)."""
     a, b, c, d = m[..., 0, 0], m[..., 0, 1], m[..., 1, 0], m[..., 1, 1]
     det = a * d - b * c
-    out = np.empty_like(m)
-    out[..., 0, 0] = d / det
-    out[..., 0, 1] = -b / det
-    out[..., 1, 0] = -c / det
-    out[..., 1, 1] = a / det
-    return out, det
+    # The adjugate [[d, −b], [−c, a]] (a sign flip is exact, so (−b)/det is −b/det to the bit)
+    # divided by det in one call: m reversed on both axes and transposed is [[d, b], [c, a]].
+    adj = np.swapaxes(m[..., ::-1, ::-1], -1, -2) * _ADJUGATE_SIGNS
+    adj /= det[..., None, None]
+    return adj, det
 
 
 def quad2(m: FloatArray, v: FloatArray) -> FloatArray:
