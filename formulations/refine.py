@@ -40,6 +40,7 @@ Under monotone progress the inequalities of :class:`formulations.build.Order` (t
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -443,28 +444,37 @@ class BandedKKT:
         pinned = (lo >= hi) & ~inert
         held = inert | pinned
         free = ~held
-        dt = np.where(inert, 1.0, ab0[_BAND, tb])
+        # Usually every τ is free: the masks by ``free`` then change nothing and are skipped.
+        some_held = bool(held.any())
+        dt = np.where(inert, 1.0, ab0[_BAND, tb]) if some_held else ab0[_BAND, tb]
         x = xb.copy()
-        tau = np.where(pinned, lo, build.clip(x[tb], lo, hi))
+        tau = build.clip(x[tb], lo, hi)
+        if some_held:
+            tau = np.where(pinned, lo, tau)
         x[tb] = tau
         px = self.matvec(x)
-        j = 0.5 * float(x @ px) + float(qb @ x)
+        j = 0.5 * float(np.dot(x, px)) + float(np.dot(qb, x))
         g = px + qb
         kkt = np.inf
         lam = np.zeros(h)
         lower_set = upper_set = np.zeros(h, dtype=bool)
         for it in range(1, max_iter + 1):
             gt = g[tb]
-            width = np.where(free, tau - build.clip(tau - gt / dt, lo, hi), 0.0)
+            width = tau - build.clip(tau - gt / dt, lo, hi)
+            if some_held:
+                width = np.where(free, width, 0.0)
             eps = min(_BINDING, float(np.abs(width, out=width).max(initial=0.0)))
-            lower_set = free & (tau <= lo + eps) & (gt > 0)
-            upper_set = free & (tau >= hi - eps) & (gt < 0)
+            lower_set = (tau <= lo + eps) & (gt > 0)
+            upper_set = (tau >= hi - eps) & (gt < 0)
+            if some_held:
+                lower_set &= free
+                upper_set &= free
             binding = lower_set | upper_set
             fixed = binding | held
             fixed_b = tb[fixed]
             snap = np.where(lower_set, lo, np.where(upper_set, hi, tau))
             cand = self._solve_fixed(ab0, qb, fixed_b, snap[fixed])
-            if not np.isfinite(cand).all():
+            if not _finite(cand):
                 work = Working(lower_set, upper_set, np.zeros(0, dtype=bool))
                 return x, False, it, np.nan, lam, work, "the banded factorisation failed"
             tn = cand[tb]
@@ -472,8 +482,10 @@ class BandedKKT:
             gc += qb
             gn = gc[tb]
             outside = np.where(fixed, 0.0, np.maximum(lo - tn, tn - hi))
-            wrong = np.where(lower_set, -gn, np.where(upper_set, gn, 0.0)) / scale
-            kkt = max(float(outside.max(initial=0.0)), float(wrong.max(initial=0.0)))
+            wrong = np.where(lower_set, -gn, np.where(upper_set, gn, 0.0))
+            wrong /= scale
+            # The larger of the two maxima, as one maximum of both.
+            kkt = float(np.maximum(outside, wrong, out=outside).max(initial=0.0))
             if kkt <= _KKT_TOL:
                 inside = build.clip(tn, lo, hi)
                 if bool((inside == tn).all()):
@@ -492,10 +504,11 @@ class BandedKKT:
             while True:
                 # x + 1·step is x + step to the bit: the full step skips the product.
                 xn = x + step if alpha == 1.0 else x + alpha * step
-                xn[tb] = np.where(free, build.clip(xn[tb], lo, hi), tau)
+                tn = build.clip(xn[tb], lo, hi)
+                xn[tb] = np.where(free, tn, tau) if some_held else tn
                 pn = self.matvec(xn)
-                jn = 0.5 * float(xn @ pn) + float(qb @ xn)
-                if jn <= j - _ARMIJO * float(g @ (x - xn)) or alpha < _MIN_STEP:
+                jn = 0.5 * float(np.dot(xn, pn)) + float(np.dot(qb, xn))
+                if jn <= j - _ARMIJO * float(np.dot(g, x - xn)) or alpha < _MIN_STEP:
                     break
                 alpha *= 0.5
             pn += qb
@@ -676,6 +689,11 @@ class BandedKKT:
         # rhs is this call's own temporary: LAPACK may solve in it (no copy).
         x, info = _PBTRS(factor, rhs, lower=0, overwrite_b=1)
         return np.asarray(x) if info == 0 else np.full(self.n, np.nan)
+
+
+def _finite(x: FloatArray) -> bool:
+    """Whether every entry of x is finite: x·0 is 0 then, NaN otherwise (one BLAS call)."""
+    return math.isfinite(float(np.dot(x, np.zeros(x.shape[0]))))
 
 
 def _feasible(tau: FloatArray, s_ix: IntArray, u_ix: IntArray) -> FloatArray:
