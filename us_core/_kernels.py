@@ -20,6 +20,12 @@ import numpy as np
 
 from us_core._packed import TIE_ATOL, TIE_RTOL, FloatArray, IntArray, PackedGoals
 
+# np.clip's own ufunc: the same floats without np.clip's Python layers (hot paths).
+try:  # numpy >= 2
+    from numpy._core.umath import clip as _clip  # type: ignore[attr-defined]
+except ImportError:  # pragma: no cover - numpy 1.26
+    from numpy.core.umath import clip as _clip  # type: ignore[no-redef]
+
 __all__ = [
     "USE_NUMBA",
     "FloatArray",
@@ -48,7 +54,7 @@ def first_min(values: FloatArray, *, exact: bool = False) -> IntArray:
     """
     if exact:
         return values.argmin(axis=-1)
-    vmin = values.min(axis=-1, keepdims=True)
+    vmin = np.minimum.reduce(values, axis=-1, keepdims=True)  # values.min without its layers
     return (values <= vmin * (1.0 + TIE_RTOL) + TIE_ATOL).argmax(axis=-1)
 
 
@@ -95,7 +101,7 @@ def clamped_projection(
         tau *= inv_norm2
     else:
         tau /= norm2
-    np.clip(tau, 0.0, 1.0, out=tau)
+    _clip(tau, 0.0, 1.0, out=tau)
     rx -= np.multiply(tau, vx, out=tmp)
     ry -= np.multiply(tau, vy, out=tmp)
     d2 = np.multiply(rx, rx, out=rx)
@@ -162,7 +168,7 @@ def project_mahalanobis_np(
     tau = np.multiply(rx, wvx, out=wvx)
     tau += np.multiply(ry, wvy, out=tmp)
     tau /= dwd
-    np.clip(tau, 0.0, 1.0, out=tau)
+    _clip(tau, 0.0, 1.0, out=tau)
     rx -= np.multiply(tau, vx, out=tmp)
     ry -= np.multiply(tau, vy, out=tmp)
     val = np.multiply(rx, rx, out=dwd)
@@ -220,7 +226,7 @@ def min_mahalanobis_np(
     _, d2 = clamped_projection(rx, ry, vx, vy, norm2=vx * vx + vy * vy)
     if not goals.all_valid:
         d2 = np.where(goals.valid[actors][:, None, :], d2, np.inf)
-    return d2.min(axis=(1, 2))
+    return np.minimum.reduce(d2, axis=(1, 2))
 
 
 def _load_numba() -> ModuleType | None:
@@ -296,7 +302,7 @@ def point_and_normal_at(goals: PackedGoals, arcs: FloatArray) -> tuple[FloatArra
     rows = np.arange(k.shape[0])[:, None]
     seg_len = goals.lengths[rows, k]
     tau = (arcs - goals.seg_arcs[rows, k]) / seg_len
-    np.clip(tau, 0.0, 1.0, out=tau)
+    _clip(tau, 0.0, 1.0, out=tau)
     vec = goals.vectors[rows, k]
     pts = goals.starts[rows, k] + tau[..., None] * vec  # the points of gather_points
     u = vec / seg_len[..., None]

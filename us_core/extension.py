@@ -13,6 +13,8 @@ The projection and the points and normals at arc lengths are the kernels of
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -43,22 +45,35 @@ def extension_packed(
     if projected is None:
         projected = K.project_euclidean(last[:, None, :], goals)
     seg, tau, d2 = projected
-    p, sigma = K.gather_points(goals, seg, tau)
-    p, sigma, seg = p[:, 0], sigma[:, 0], seg[:, 0]
-    v = goals.vectors[np.arange(seg.shape[0]), seg]
+    # The point and arc of K.gather_points, the segment's vector gathered once for both.
+    rows = np.arange(seg.shape[0])
+    seg, tau = seg[:, 0], tau[:, 0]
+    v = goals.vectors[rows, seg]
+    p = goals.starts[rows, seg] + tau[:, None] * v
+    sigma = goals.seg_arcs[rows, seg] + tau * goals.lengths[rows, seg]
     rel = last - p
     side = np.sign(v[:, 0] * rel[:, 1] - v[:, 1] * rel[:, 0])
     e = side * np.sqrt(d2[:, 0])
-    j_count = params.extension_samples
-    j = np.arange(1, j_count + 1, dtype=float)
-    arcs = sigma[:, None] + j[None, :] * params.sample_distance
+    ahead, shrink_by = _sample_steps(params.extension_samples, params.sample_distance)
+    arcs = sigma[:, None] + ahead
     on_path = arcs <= goals.total[:, None] + _END_TOL
     pts, normals = K.point_and_normal_at(goals, arcs)
-    shrink = e[:, None] * (1.0 - j / j_count)[None, :]
+    shrink = e[:, None] * shrink_by
     samples = pts + shrink[..., None] * normals
     count = on_path.sum(axis=1)
     after = np.where(count > 0, sigma + count * params.sample_distance, sigma)
     return samples, on_path, after
+
+
+@functools.lru_cache(maxsize=8)
+def _sample_steps(j_count: int, distance: float) -> tuple[FloatArray, FloatArray]:
+    """j·s and 1 − j/J for j = 1..J, each (1, J), read-only (shared by every call)."""
+    j = np.arange(1, j_count + 1, dtype=float)
+    ahead = j[None, :] * distance
+    shrink = (1.0 - j / j_count)[None, :]
+    ahead.setflags(write=False)
+    shrink.setflags(write=False)
+    return ahead, shrink
 
 
 def rest_start(vert_arcs: FloatArray, after: FloatArray) -> NDArray[np.int64]:
