@@ -165,6 +165,9 @@ class KKTLayout:
         Banded positions of τ_1..τ_H.
     col, row : (n, BAND + 1), (n, BAND)
         Flat positions of the entries in column / row v of the banded matrix (−1: none).
+    cross : (n, 2 BAND + 1)
+        Both, ``row``'s −1 replaced by the flat position (BAND + 1)·n one past the band (a
+        scratch entry of the buffer a factorisation zeroes them in).
     take, indices, indptr
         P (both triangles) as CSR in the banded order: ``data[take]`` are its values.
     """
@@ -176,6 +179,7 @@ class KKTLayout:
     tau_b: IntArray
     col: IntArray
     row: IntArray
+    cross: IntArray
     take: IntArray
     indices: NDArray[np.int32 | np.int64]
     indptr: NDArray[np.int32 | np.int64]
@@ -214,8 +218,9 @@ class KKTLayout:
         take = (full.data - 1.0).astype(np.int64)
         indices, indptr = full.indices.copy(), full.indptr.copy()
         tau_b = pos[build.tau_index(h)]
-        _read_only(pos, flat, tau_b, col, row, take, indices, indptr)
-        return cls(n, h, pos, flat, tau_b, col, row, take, indices, indptr)
+        cross = np.concatenate((col, np.where(row >= 0, row, (_BAND + 1) * n)), axis=1)
+        _read_only(pos, flat, tau_b, col, row, cross, take, indices, indptr)
+        return cls(n, h, pos, flat, tau_b, col, row, cross, take, indices, indptr)
 
 
 @functools.lru_cache(maxsize=16)
@@ -673,12 +678,12 @@ class BandedKKT:
         ):
             factor = cached[2]
         else:
-            ab = ab0.copy()
+            # The band and one scratch entry after it (where row entries past the end go).
+            buf = np.empty(ab0.size + 1)
+            ab = buf[:-1].reshape(ab0.shape)
+            ab[...] = ab0
             if fixed.size:
-                flat = ab.reshape(-1)
-                flat[self.layout.col[fixed].ravel()] = 0.0
-                rpos = self.layout.row[fixed].ravel()
-                flat[rpos[rpos >= 0]] = 0.0
+                buf[self.layout.cross[fixed]] = 0.0  # the rows and columns of fixed variables
                 ab[_BAND, fixed] = 1.0  # identity rows for the fixed variables
             factor, info = _PBTRF(ab, lower=0, overwrite_ab=1)
             if info != 0:

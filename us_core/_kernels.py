@@ -36,6 +36,7 @@ __all__ = [
     "matvec2",
     "min_mahalanobis",
     "point_and_normal_at",
+    "points_on",
     "project_euclidean",
     "project_mahalanobis",
     "quad2",
@@ -289,6 +290,12 @@ def gather_points(
     return pts, arcs
 
 
+def points_on(goals: PackedGoals, segments: IntArray, taus: FloatArray) -> FloatArray:
+    """The points of :func:`gather_points` alone (A, N, 2), for callers without the arcs."""
+    rows = np.arange(segments.shape[0])[:, None]
+    return goals.starts[rows, segments] + taus[..., None] * goals.vectors[rows, segments]
+
+
 def segment_at_arc(goals: PackedGoals, arcs: FloatArray) -> IntArray:
     """Segment holding each arc length (A, N): the later one at a vertex, clamped to the path."""
     inner = goals.vert_arcs[:, None, 1:-1]  # vertices between segments
@@ -359,5 +366,7 @@ def quad2(m: FloatArray, v: FloatArray) -> FloatArray:
 
 def matvec2(m: FloatArray, v: FloatArray) -> FloatArray:
     """Mv for stacks (..., 2, 2) and (..., 2)."""
-    x, y = v[..., 0], v[..., 1]
-    return np.stack((m[..., 0, 0] * x + m[..., 0, 1] * y, m[..., 1, 0] * x + m[..., 1, 1] * y), -1)
+    # Row i is m_i0·x + m_i1·y: both rows at once from m's columns (no stacked copy).
+    out = m[..., 0] * v[..., None, 0]
+    out += m[..., 1] * v[..., None, 1]
+    return out

@@ -137,7 +137,7 @@ def scores_packed(
         return scores
     pts = verts.reshape(a, h * v, 2)
     seg, tau, _ = K.project_euclidean(pts, goals)
-    g, _ = K.gather_points(goals, seg, tau)
+    g = K.points_on(goals, seg, tau)
     d2 = K.quad2(precisions[:, :, None], (g - pts).reshape(a, h, v, 2)).min(axis=2)
     return np.where(hit, 1.0, np.exp(-0.5 * d2))
 

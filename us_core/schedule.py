@@ -27,7 +27,7 @@ def pull_norms_packed(
 ) -> FloatArray:
     """‖Σ_t⁻¹(μ_t − Π_G(μ_t))‖ for means and precisions (A, H, ...); shape (A, H)."""
     seg, tau, _ = K.project_euclidean(means, goals)
-    g, _ = K.gather_points(goals, seg, tau)
+    g = K.points_on(goals, seg, tau)
     pull = K.matvec2(precisions, means - g)
     return np.hypot(pull[..., 0], pull[..., 1])
 

@@ -208,7 +208,7 @@ def continue_packed(
     for _ in range(max_steps):
         ya = y[:, active]
         seg, tau, _ = K.project_euclidean(ya, goals)
-        ga, _ = K.gather_points(goals, seg, tau)
+        ga = K.points_on(goals, seg, tau)
         yn = K.matvec2(inv[:, active], means[:, active] + K.matvec2(lam_cov[:, active], ga))
         step = _step_lengths(yn, ya, lambdas[:, active])
         y[:, active] = yn
