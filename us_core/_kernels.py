@@ -55,7 +55,12 @@ def first_min(values: FloatArray, *, exact: bool = False) -> IntArray:
     """
     if exact:
         return values.argmin(axis=-1)
-    vmin = np.minimum.reduce(values, axis=-1, keepdims=True)  # values.min without its layers
+    if values.ndim == 3 and values.flags.c_contiguous:
+        # The least value read at argmin's index (one pass, cheaper than a min reduction);
+        # a NaN row gives NaN both ways.
+        vmin = values.ravel().take(_flat_index(values, values.argmin(axis=-1)))[..., None]
+    else:
+        vmin = np.minimum.reduce(values, axis=-1, keepdims=True)
     return (values <= vmin * (1.0 + TIE_RTOL) + TIE_ATOL).argmax(axis=-1)
 
 
