@@ -588,8 +588,9 @@ class BandedJointSolver(StatefulSolver):
             g = out.gradient
             if g is None:
                 g = self._kkt.gradient_original(px, q, out.x)
-            objective = 0.5 * float(out.x @ (g + q)) + constant
-        primal = out.working is not None and bool(out.working.pairs.any())
+            objective = 0.5 * float(np.dot(out.x, g + q)) + constant  # x @ (g + q)
+        work = out.working
+        primal = work is not None and work.pairs.size > 0 and bool(work.pairs.any())
         return out.x, code, out.iterations, out.kkt, out.duals, out.working, objective, primal
 
     def _solve_numba(self, order: Order) -> tuple[Any, ...]:

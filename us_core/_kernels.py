@@ -303,8 +303,14 @@ def points_on(goals: PackedGoals, segments: IntArray, taus: FloatArray) -> Float
 
 def segment_at_arc(goals: PackedGoals, arcs: FloatArray) -> IntArray:
     """Segment holding each arc length (A, N): the later one at a vertex, clamped to the path."""
-    inner = goals.vert_arcs[:, None, 1:-1]  # vertices between segments
-    k = (inner <= arcs[..., None]).sum(axis=-1)
+    inner = goals.vert_arcs[:, 1:-1]  # vertices between segments
+    if inner.shape[0] == 1 and arcs.shape[0] == 1:
+        # One path: its arcs never decrease, so the count of those ≤ σ is a binary search
+        # (side="right"); a NaN σ counts none, as the comparison does.
+        k = np.searchsorted(inner[0], arcs, side="right")
+        k[np.isnan(arcs)] = 0
+    else:
+        k = (inner[:, None, :] <= arcs[..., None]).sum(axis=-1)
     return np.minimum(k, goals.nseg[:, None] - 1).astype(np.int64)
 
 

@@ -124,6 +124,16 @@ def scores_packed(
         hit[rows] = shapely.intersects(np.repeat(line_arr, h), polys).reshape(rows.size, h)
     scores = np.ones((a, h))
     if projection == "mahalanobis":
+        if polygons is None and not K.USE_NUMBA:
+            # No footprint hits (there are none): every row, without gathered copies (the
+            # numpy kernel reads these views as it reads copies).
+            d2 = K.min_mahalanobis_np(
+                verts.reshape(a * h, v, 2),
+                precisions.reshape(a * h, 2, 2),
+                np.arange(a * h) // h,
+                goals,
+            )
+            return np.exp(-0.5 * d2).reshape(a, h)
         # Only footprints that miss the path need the vertex distances.
         todo = np.flatnonzero(~hit.ravel())
         if todo.size:
