@@ -40,7 +40,6 @@ Under monotone progress the inequalities of :class:`formulations.build.Order` (t
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -479,7 +478,7 @@ class BandedKKT:
             fixed_b = tb[fixed]
             snap = np.where(lower_set, lo, np.where(upper_set, hi, tau))
             cand = self._solve_fixed(ab0, qb, fixed_b, snap[fixed])
-            if not _finite(cand):
+            if not np.isfinite(cand).all():
                 work = Working(lower_set, upper_set, np.zeros(0, dtype=bool))
                 return x, False, it, np.nan, lam, work, "the banded factorisation failed"
             tn = cand[tb]
@@ -489,8 +488,7 @@ class BandedKKT:
             outside = np.where(fixed, 0.0, np.maximum(lo - tn, tn - hi))
             wrong = np.where(lower_set, -gn, np.where(upper_set, gn, 0.0))
             wrong /= scale
-            # The larger of the two maxima, as one maximum of both.
-            kkt = float(np.maximum(outside, wrong, out=outside).max(initial=0.0))
+            kkt = float(np.maximum(outside, wrong, out=outside).max(initial=0.0))  # both maxima
             if kkt <= _KKT_TOL:
                 inside = build.clip(tn, lo, hi)
                 if bool((inside == tn).all()):
@@ -664,9 +662,7 @@ class BandedKKT:
         """
         xfix = np.zeros(self.n)
         xfix[fixed] = value
-        rhs = self.matvec(xfix)  # −(P x_fix + q) moves the fixed columns to the right
-        rhs += qb
-        np.negative(rhs, out=rhs)
+        rhs = -(self.matvec(xfix) + qb)  # moves the fixed columns to the right
         rhs[fixed] = value
         cached = self._factor
         if (
@@ -685,7 +681,7 @@ class BandedKKT:
             if fixed.size:
                 buf[self.layout.cross[fixed]] = 0.0  # the rows and columns of fixed variables
                 ab[_BAND, fixed] = 1.0  # identity rows for the fixed variables
-            factor, info = _PBTRF(ab, lower=0, overwrite_ab=1)
+            factor, info = _PBTRF(ab, lower=0)
             if info != 0:
                 self._factor = None
                 return np.full(self.n, np.nan)  # not positive definite
@@ -694,11 +690,6 @@ class BandedKKT:
         # rhs is this call's own temporary: LAPACK may solve in it (no copy).
         x, info = _PBTRS(factor, rhs, lower=0, overwrite_b=1)
         return np.asarray(x) if info == 0 else np.full(self.n, np.nan)
-
-
-def _finite(x: FloatArray) -> bool:
-    """Whether every entry of x is finite: x·0 is 0 then, NaN otherwise (one BLAS call)."""
-    return math.isfinite(float(np.dot(x, np.zeros(x.shape[0]))))
 
 
 def _feasible(tau: FloatArray, s_ix: IntArray, u_ix: IntArray) -> FloatArray:

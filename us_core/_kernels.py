@@ -84,6 +84,17 @@ def _pick_two(first: FloatArray, second: FloatArray, k: IntArray) -> tuple[Float
     return _pick(first, k), _pick(second, k)
 
 
+def _least(
+    tau: FloatArray, values: FloatArray, goals: PackedGoals
+) -> tuple[IntArray, FloatArray, FloatArray]:
+    """The least value over the segments (padding excluded): its segment, τ and value (A, N)."""
+    if not goals.all_valid:
+        values = np.where(goals.valid[:, None, :], values, np.inf)
+    k = first_min(values)
+    tau_k, val_k = _pick_two(tau, values, k)
+    return k, tau_k, val_k
+
+
 def clamped_projection(
     rx: FloatArray,
     ry: FloatArray,
@@ -133,11 +144,7 @@ def project_euclidean_np(
     rx = points[..., 0:1] - sx  # (A, N, K)
     ry = points[..., 1:2] - sy
     tau, d2 = clamped_projection(rx, ry, vx, vy, inv_norm2=inv_len2)
-    if not goals.all_valid:
-        d2 = np.where(goals.valid[:, None, :], d2, np.inf)
-    k = first_min(d2)
-    tau_k, d2_k = _pick_two(tau, d2, k)
-    return k, tau_k, d2_k
+    return _least(tau, d2, goals)
 
 
 def project_mahalanobis_np(
@@ -186,11 +193,7 @@ def project_mahalanobis_np(
     np.multiply(ry, ry, out=rx)
     rx *= w11
     val += rx
-    if not goals.all_valid:
-        val = np.where(goals.valid[:, None, :], val, np.inf)
-    k = first_min(val)
-    tau_k, val_k = _pick_two(tau, val, k)
-    return k, tau_k, val_k
+    return _least(tau, val, goals)
 
 
 def min_mahalanobis_np(
