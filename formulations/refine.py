@@ -467,7 +467,7 @@ class BandedKKT:
             width = tau - build.clip(tau - gt / dt, lo, hi)
             if some_held:
                 width = np.where(free, width, 0.0)
-            eps = min(_BINDING, float(np.abs(width, out=width).max(initial=0.0)))
+            eps = min(_BINDING, float(np.maximum.reduce(np.abs(width, out=width), initial=0.0)))
             lower_set = (tau <= lo + eps) & (gt > 0)
             upper_set = (tau >= hi - eps) & (gt < 0)
             if some_held:
@@ -476,7 +476,9 @@ class BandedKKT:
             binding = lower_set | upper_set
             fixed = binding | held
             fixed_b = tb[fixed]
-            snap = np.where(lower_set, lo, np.where(upper_set, hi, tau))
+            snap = tau.copy()  # lo on the lower set, hi on the upper one (disjoint sets)
+            np.copyto(snap, lo, where=lower_set)
+            np.copyto(snap, hi, where=upper_set)
             cand = self._solve_fixed(ab0, qb, fixed_b, snap[fixed])
             if not np.isfinite(cand).all():
                 work = Working(lower_set, upper_set, np.zeros(0, dtype=bool))
@@ -485,10 +487,13 @@ class BandedKKT:
             gc = self.matvec(cand)
             gc += qb
             gn = gc[tb]
-            outside = np.where(fixed, 0.0, np.maximum(lo - tn, tn - hi))
+            outside = np.maximum(lo - tn, tn - hi)
+            if some_held:
+                outside = np.where(fixed, 0.0, outside)
+            # (else each fixed τ is exactly its lo or hi, identity rows: an entry ≤ 0, as masked)
             wrong = np.where(lower_set, -gn, np.where(upper_set, gn, 0.0))
             wrong /= scale
-            kkt = float(np.maximum(outside, wrong, out=outside).max(initial=0.0))  # both maxima
+            kkt = float(np.maximum.reduce(np.maximum(outside, wrong, out=outside), initial=0.0))
             if kkt <= _KKT_TOL:
                 inside = build.clip(tn, lo, hi)
                 if bool((inside == tn).all()):
