@@ -288,20 +288,29 @@ def min_mahalanobis(
     return min_mahalanobis_np(vertices, weights, actors, goals)
 
 
+def row_take(values: FloatArray, k: IntArray) -> FloatArray:
+    """values[a, k[a, n]] for per-actor arrays (A, K, ...) and indices (A, N): (A, N, ...).
+
+    One flat ``take`` (fancy indexing with a row and a column array costs several times more
+    on the small arrays of one actor); the same values.
+    """
+    a, kk = values.shape[:2]
+    idx = k if a == 1 else k + (np.arange(a) * kk)[:, None]
+    return values.reshape((a * kk, *values.shape[2:])).take(idx, axis=0)
+
+
 def gather_points(
     goals: PackedGoals, segments: IntArray, taus: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
     """Points ``a_k + τ(b_k − a_k)`` and their arc lengths, shapes (A, N, 2) and (A, N)."""
-    rows = np.arange(segments.shape[0])[:, None]
-    pts = goals.starts[rows, segments] + taus[..., None] * goals.vectors[rows, segments]
-    arcs = goals.seg_arcs[rows, segments] + taus * goals.lengths[rows, segments]
+    pts = row_take(goals.starts, segments) + taus[..., None] * row_take(goals.vectors, segments)
+    arcs = row_take(goals.seg_arcs, segments) + taus * row_take(goals.lengths, segments)
     return pts, arcs
 
 
 def points_on(goals: PackedGoals, segments: IntArray, taus: FloatArray) -> FloatArray:
     """The points of :func:`gather_points` alone (A, N, 2), for callers without the arcs."""
-    rows = np.arange(segments.shape[0])[:, None]
-    return goals.starts[rows, segments] + taus[..., None] * goals.vectors[rows, segments]
+    return row_take(goals.starts, segments) + taus[..., None] * row_take(goals.vectors, segments)
 
 
 def segment_at_arc(goals: PackedGoals, arcs: FloatArray) -> IntArray:
@@ -310,22 +319,21 @@ def segment_at_arc(goals: PackedGoals, arcs: FloatArray) -> IntArray:
     if inner.shape[0] == 1 and arcs.shape[0] == 1:
         # One path: its arcs never decrease, so the count of those ≤ σ is a binary search
         # (side="right"); a NaN σ counts none, as the comparison does.
-        k = np.searchsorted(inner[0], arcs, side="right")
+        k = np.searchsorted(inner[0], arcs, side="right").astype(np.int64, copy=False)
         k[np.isnan(arcs)] = 0
-    else:
-        k = (inner[:, None, :] <= arcs[..., None]).sum(axis=-1)
+        return np.minimum(k, int(goals.nseg[0]) - 1, out=k)
+    k = (inner[:, None, :] <= arcs[..., None]).sum(axis=-1)
     return np.minimum(k, goals.nseg[:, None] - 1).astype(np.int64)
 
 
 def point_and_normal_at(goals: PackedGoals, arcs: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Points G(σ) and left unit normals n(σ), each (A, N, 2); σ clamped to [0, length]."""
     k = segment_at_arc(goals, arcs)
-    rows = np.arange(k.shape[0])[:, None]
-    seg_len = goals.lengths[rows, k]
-    tau = (arcs - goals.seg_arcs[rows, k]) / seg_len
+    seg_len = row_take(goals.lengths, k)
+    tau = (arcs - row_take(goals.seg_arcs, k)) / seg_len
     _clip(tau, 0.0, 1.0, out=tau)
-    vec = goals.vectors[rows, k]
-    pts = goals.starts[rows, k] + tau[..., None] * vec  # the points of gather_points
+    vec = row_take(goals.vectors, k)
+    pts = row_take(goals.starts, k) + tau[..., None] * vec  # the points of gather_points
     u = vec / seg_len[..., None]
     normals = np.empty_like(u)
     np.negative(u[..., 1], out=normals[..., 0])

@@ -46,11 +46,10 @@ def extension_packed(
         projected = K.project_euclidean(last[:, None, :], goals)
     seg, tau, d2 = projected
     # The point and arc of K.gather_points, the segment's vector gathered once for both.
-    rows = np.arange(seg.shape[0])
-    seg, tau = seg[:, 0], tau[:, 0]
-    v = goals.vectors[rows, seg]
-    p = goals.starts[rows, seg] + tau[:, None] * v
-    sigma = goals.seg_arcs[rows, seg] + tau * goals.lengths[rows, seg]
+    v = K.row_take(goals.vectors, seg)[:, 0]
+    tau = tau[:, 0]
+    p = K.row_take(goals.starts, seg)[:, 0] + tau[:, None] * v
+    sigma = K.row_take(goals.seg_arcs, seg)[:, 0] + tau * K.row_take(goals.lengths, seg)[:, 0]
     rel = last - p
     side = np.sign(v[:, 0] * rel[:, 1] - v[:, 1] * rel[:, 0])
     e = side * np.sqrt(d2[:, 0])
