@@ -288,7 +288,10 @@ def stitch_batch(
     # Chunks of equal size (the last one is not left small); one chunk with numba.
     count = -(-a // step)
     bounds = [a * j // count for j in range(count + 1)]
-    with _numba_threads(workers if run is _pipeline_compiled else None):
+    if run is _pipeline_compiled:
+        with _numba_threads(workers):
+            chunks = [(0, run(batch, params, method))]  # one chunk with numba
+    else:
         chunks = [(lo, run(batch.part(lo, hi), params, method)) for lo, hi in pairwise(bounds)]
     iterations = params.iterations if method == "alternating" else 1
     elapsed = (time.perf_counter() - start) / a
@@ -421,9 +424,10 @@ def _pipeline_numpy(batch: _Batch, params: StitchParams, method: str) -> _Arrays
     y_seg, y_tau, y_d2 = K.project_euclidean(y, packed)
     obj = objective_packed(means, prec, lam, y, packed, y_d2)
     post = posterior_packed(cov, lam, inv)
-    ends = (np.arange(a), hs - 1)
-    last = (y_seg[ends][:, None], y_tau[ends][:, None], y_d2[ends][:, None])
-    samples, on_path, after = extension_packed(y[ends], packed, params, last)
+    # Each actor's last waypoint (one actor: the last column, as views).
+    ends = (slice(None), slice(h - 1, h)) if a == 1 else (np.arange(a)[:, None], hs[:, None] - 1)
+    last = (y_seg[ends], y_tau[ends], y_d2[ends])
+    samples, on_path, after = extension_packed(y[ends][:, 0], packed, params, last)
     rest = rest_start(packed.vert_arcs, after)
     return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, rest
 
