@@ -329,19 +329,20 @@ class BandedKKT:
         qb[pos] = q
         xb = np.empty(self.n)
         xb[pos] = x0
-        tau = build.clip(xb[tb], lo, hi)
         inert = ab0[_BAND, tb] <= _INERT
-        pinned = (lo >= hi) & ~inert
-        scale = max(1.0, float(np.abs(qb).max()), float(np.abs(data).max(initial=0.0)))
+        big_q = float(np.maximum.reduce(np.abs(qb)))
+        scale = max(1.0, big_q, float(np.maximum.reduce(np.abs(data), initial=0.0)))
         cap = 8 * h if primal_iter is None else primal_iter
         box = _Box(ab0, qb, inert, scale, cap, lo, hi)
         if pr.shape[0] and working is not None and working.pairs.shape == (pr.shape[0],):
             out = self._primal(box, xb, pr, working)
             return self._refined(out, 0)
         it = 0
-        if duals is not None and duals.shape == tau.shape and np.isfinite(duals).all():
+        if duals is not None and duals.shape == (h,) and np.isfinite(duals).all():
             # Primal-dual steps seeded by the duals: the first one solves with the active set
             # they name, so a good guess (OSQP's, or the last solve's) finishes in one.
+            tau = build.clip(xb[tb], lo, hi)
+            pinned = (lo >= hi) & ~inert
             lam = np.where(inert, 0.0, duals)
             for it in range(1, max_iter + 1):
                 # Active sets: τ + λ beyond a bound fixes τ there (λ = −∂J/∂τ, 0 when free).
