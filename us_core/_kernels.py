@@ -367,6 +367,7 @@ def thin_indices(points: FloatArray, min_distance: float) -> IntArray:
 
 
 _ADJUGATE_SIGNS = np.array([[1.0, -1.0], [-1.0, 1.0]])
+_ADJUGATE_SIGNS.setflags(write=False)
 
 
 def inv2(m: FloatArray) -> tuple[FloatArray, FloatArray]:
