@@ -104,6 +104,8 @@ def _check_finite(name: str, a: FloatArray) -> None:
 
 def _check_coordinates(name: str, a: FloatArray) -> None:
     """Finite coordinates of magnitude at most :data:`COORDINATE_LIMIT` (first axis: index)."""
+    if (np.abs(a) <= COORDINATE_LIMIT).all():
+        return  # one test for both (NaN fails it): the errors below name what is wrong
     _check_finite(name, a)
     big = np.abs(a) > COORDINATE_LIMIT
     if big.any():
