@@ -12,6 +12,7 @@ layout (:mod:`us_core._packed`) and the validated public functions (:mod:`us_cor
 
 from __future__ import annotations
 
+import functools
 import importlib
 import os
 from types import ModuleType
@@ -64,10 +65,18 @@ def first_min(values: FloatArray, *, exact: bool = False) -> IntArray:
     return (values <= vmin * (1.0 + TIE_RTOL) + TIE_ATOL).argmax(axis=-1)
 
 
+@functools.lru_cache(maxsize=64)
+def _row_starts(a: int, n: int, k: int) -> IntArray:
+    """Flat position of values[a, n, 0] in a C-contiguous (A, N, K) array (read-only, shared)."""
+    out = np.arange(0, a * n * k, k, dtype=np.int64).reshape(a, n)
+    out.setflags(write=False)
+    return out
+
+
 def _flat_index(values: FloatArray, k: IntArray) -> IntArray:
     """Flat positions of values[a, n, k[a, n]] in a C-contiguous (A, N, K) ``values``."""
     a, n = k.shape
-    return np.arange(0, a * n * values.shape[-1], values.shape[-1]).reshape(a, n) + k
+    return _row_starts(a, n, values.shape[-1]) + k
 
 
 def _pick(values: FloatArray, k: IntArray) -> FloatArray:
