@@ -86,6 +86,8 @@ _EPS2 = 1e-12
 # NLP calls from the convex start) 1e-8 took the median from 55 iterations (11 at the cap) to
 # 10 (none at it); from the QP's solution it changes little (70 → 58).
 _BOUND_PUSH = 1e-8
+# The stages of the CPU split in a turn-radius result's extras (``<stage>_cpu``, see solve).
+_CPU_SPLIT = ("qp", "nlp_start", "nlp_build", "nlp", "fallback")
 # Below this limit of a squared-form curvature row the sine form is used (see is_fine).
 _TURN_FLOOR = 1e-6
 
@@ -540,6 +542,7 @@ def _straight_chain(
 def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     """QP reassignment loop, then (with a turn radius) the NLP loop from the convex mode's."""
     start = time.perf_counter()
+    cpu = [time.thread_time()]  # this thread's CPU time at each stage's end (see below)
     h = problem.horizon
     qp = _QPData(problem)
     fn = qp_function(
@@ -552,15 +555,18 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     if problem.turn_radius is None or not outcome.status.has_solution:
         return reassign.finish(problem, outcome, "casadi", setup_time)
     qp_j = outcome.objective
+    cpu.append(time.thread_time())
     t1 = time.perf_counter()
     first = turn_convex.nlp_start(problem, outcome, options)  # the convex mode's, or the QP's
     t2 = time.perf_counter()
+    cpu.append(time.thread_time())
     chain = first.prefix
     if problem.anchor_local is not None:
         chain = np.vstack((problem.anchor_local, chain))
     kept = tuple(int(i) for i in turning.kept_indices(chain))
     solve_nlp = _nlp_round(qp, problem, options, kept)  # builds the NLP for a new thinning
     t3 = time.perf_counter()
+    cpu.append(time.thread_time())
     setup_time += t3 - t1
     nlp = reassign.run(
         problem,
@@ -571,8 +577,10 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
         prefix=first.prefix,
     )
     t4 = time.perf_counter()
+    cpu.append(time.thread_time())
     if options["convex_fallback"]:  # where IPOPT found nothing (formulations.turn_convex)
         nlp = turn_convex.fallback(problem, outcome, nlp, options, first)
+    cpu.append(time.thread_time())
     merged = reassign.LoopOutcome(
         nlp.status,
         nlp.segments,
@@ -604,5 +612,9 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
             "nlp_build_time": t3 - t2,
             "fallback_time": time.perf_counter() - t4,
             "kept_points": len(kept),
+            # the same split in this thread's CPU time [s] (time.thread_time: the machine's
+            # load and other threads aside), from the call's start: the QP loop (with the
+            # QP's set-up), the NLP's start, its construction, the NLP rounds, the fallback
+            **{f"{k}_cpu": b - a for k, a, b in zip(_CPU_SPLIT, cpu[:-1], cpu[1:], strict=True)},
         },
     )

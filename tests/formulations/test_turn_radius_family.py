@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import time
 
 import numpy as np
 import pytest
@@ -297,6 +298,13 @@ def test_casadi_starts_its_nlp_from_the_convex_mode_or_the_qp() -> None:
     default = solve_joint(sc.trajectory, sc.goal, **kw)  # the convex start is the default
     assert default.objective == res.objective and default.status is res.status
     assert all(default.extras[k] >= 0 for k in ("nlp_start_time", "nlp_build_time"))
+    # The CPU split of this thread: every stage once, none negative, together within the call.
+    c0 = time.thread_time()
+    timed = solve_joint(sc.trajectory, sc.goal, **kw)
+    total = time.thread_time() - c0
+    split = [timed.extras[f"{k}_cpu"] for k in ("qp", "nlp_start", "nlp_build", "nlp", "fallback")]
+    assert min(split) >= 0.0 and sum(split) <= total
+    assert timed.extras["nlp_start_cpu"] > 0.0 and timed.extras["nlp_cpu"] > 0.0
     qp_start = solve_joint(sc.trajectory, sc.goal, nlp_start="qp", **kw)
     assert qp_start.status.has_solution, qp_start.message
     assert not qp_start.residuals().violations()
