@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import replace
 from typing import Any
 
 from numpy.typing import ArrayLike
@@ -57,7 +56,7 @@ from formulations import registry
 from formulations.batch import solve_joint_batch
 from formulations.problem import JointProblem, prepare
 from formulations.registry import BackendUnavailableError, available_backends
-from formulations.result import JointResult, Residuals, Status
+from formulations.result import JointResult, Residuals, Status, with_setup_time
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
 from us_core.validation import check_bool
 
@@ -197,4 +196,4 @@ def solve_joint(
     )
     prep_time = time.perf_counter() - start
     result: JointResult = module.solve(problem, parsed)
-    return replace(result, setup_time=result.setup_time + prep_time)
+    return with_setup_time(result, prep_time)

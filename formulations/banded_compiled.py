@@ -75,13 +75,12 @@ def loop_result(
     None when us_core's projection of the last prefix disagrees with the kernel's.
     """
     lp = _kernel()
-    max_iter, max_rounds = options["max_iter"], options["max_rounds"]
-    stop, rounds, iters, best_round, code = (int(v) for v in (out[0], *out[1:3], *out[4:6]))
-    history, kkt, primal, reported = out[3], float(out[6]), bool(out[7]), float(out[8])
+    stop, rounds, iters = int(out[0]), int(out[1]), int(out[2])
+    best_round, code = int(out[4]), int(out[5])
     seg, taus, prefix, goal_local = out[9:13]
-    last_kkt, last_primal, raised = float(out[13]), bool(out[14]), float(out[15])
     failed = "the banded factorisation failed"
     if stop == lp.FAILED_FIRST:
+        last_kkt, last_primal = float(out[13]), bool(out[14])
         last = reassign.Round(
             Status.SOLVER_ERROR, None, None, iters, solve_time, failed,
             extras={"kkt": last_kkt, "primal": last_primal},
@@ -91,11 +90,11 @@ def loop_result(
             solve_time=solve_time, message=failed, last=last,
         )  # fmt: skip
         return reassign.finish(problem, outcome, "banded", setup_time, {"kernel": "numba"})
+    world = prefix + problem.origin
     converged = stop == lp.CONVERGED
-    if converged and not reassign.same_assignment(
-        problem.reassigned(prefix + problem.origin)[0], seg
-    ):
+    if converged and not reassign.same_assignment(problem.reassigned(world)[0], seg):
         return None
+    history = out[3]
     status = Status.OPTIMAL if code == 0 else Status.MAX_ITERATIONS
     best_j = float(history[-1])
     if converged:
@@ -104,22 +103,23 @@ def loop_result(
         message = f"round {rounds}: {failed}; kept round {best_round}"
     elif stop == lp.RAISED:
         message = (
-            f"round {rounds} raised J from {best_j:.9g} to {raised:.9g}; kept round {best_round}"
+            f"round {rounds} raised J from {best_j:.9g} to {float(out[15]):.9g}; "
+            f"kept round {best_round}"
         )
     else:
         status = Status.MAX_ITERATIONS
-        message = f"assignment still changing after max_rounds = {max_rounds} round(s)"
+        message = f"assignment still changing after max_rounds = {options['max_rounds']} round(s)"
     if code != 0:
-        message += f"; active set still changing after max_iter = {max_iter} iterations"
-    last = reassign.Round(
-        status, prefix, taus, iters, solve_time, extras={"kkt": kkt, "primal": primal},
-        reported=reported, goal_points=goal_local,
+        message += f"; active set still changing after max_iter = {options['max_iter']} iterations"
+    # reassign.finish of the LoopOutcome of this loop, its parts passed as they are.
+    return reassign.result_of(
+        problem, status, seg, taus, prefix, goal_local, best_j, backend="banded",
+        rounds=rounds, solver_iterations=iters, setup_time=setup_time, solve_time=solve_time,
+        history=tuple(history.tolist()), message=message,
+        extras={"converged": converged, "kkt": float(out[6]), "primal": bool(out[7]),
+                "kernel": "numba"},
+        reported=float(out[8]), prefix_world=world,
     )  # fmt: skip
-    outcome = reassign.LoopOutcome(
-        status, seg, taus, prefix, best_j, tuple(history.tolist()), rounds, iters, solve_time,
-        message, converged, last, goal_local,
-    )  # fmt: skip
-    return reassign.finish(problem, outcome, "banded", setup_time, {"kernel": "numba"})
 
 
 def solve_many(

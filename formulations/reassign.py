@@ -39,6 +39,7 @@ __all__ = [
     "Round",
     "SolveFixed",
     "finish",
+    "result_of",
     "run",
     "same_assignment",
 ]
@@ -319,21 +320,62 @@ def finish(
         info.update(outcome.last.extras)
     if extras:
         info.update(extras)
+    return result_of(
+        problem,
+        outcome.status,
+        outcome.segments,
+        outcome.taus,
+        outcome.prefix,
+        outcome.goal_points,
+        outcome.objective,
+        backend=backend,
+        rounds=outcome.rounds,
+        solver_iterations=outcome.solver_iterations,
+        setup_time=setup_time,
+        solve_time=outcome.solve_time,
+        history=outcome.history,
+        message=outcome.message,
+        extras=info,
+        reported=math.nan if outcome.last is None else outcome.last.reported,
+    )
+
+
+def result_of(
+    problem: JointProblem,
+    status: Status,
+    segments: IntArray,
+    taus: FloatArray,
+    prefix_local: FloatArray,
+    goal_local: FloatArray | None,
+    objective: float,
+    *,
+    backend: str,
+    rounds: int,
+    solver_iterations: int,
+    setup_time: float,
+    solve_time: float,
+    history: tuple[float, ...],
+    message: str,
+    extras: dict[str, Any],
+    reported: float,
+    prefix_world: FloatArray | None = None,
+) -> JointResult:
+    """:func:`finish` of a loop's best round given as its parts (no :class:`LoopOutcome`).
+
+    ``objective`` is J of ``prefix_local`` and ``goal_local`` (recomputed when ``goal_local``
+    is None); ``prefix_world`` is ``prefix_local + problem.origin`` when the caller has it.
+    """
     h = problem.horizon
-    if np.isfinite(outcome.prefix).all() and np.isfinite(outcome.taus).all():
+    if np.isfinite(prefix_local).all() and np.isfinite(taus).all():
         # A solution, or the arrays of a violation kept for inspection (no path to track).
-        goal_local = outcome.goal_points
         if goal_local is None:
-            goal_local = problem.goal_points_local(outcome.segments, outcome.taus)
-            objective = problem.local_objective(outcome.prefix, goal_local)
-        else:
-            objective = outcome.objective  # J of the same arrays, computed by the loop
-        prefix = outcome.prefix + problem.origin
+            goal_local = problem.goal_points_local(segments, taus)
+            objective = problem.local_objective(prefix_local, goal_local)
+        prefix = prefix_local + problem.origin if prefix_world is None else prefix_world
         goal_points = goal_local + problem.origin
-        taus = outcome.taus
         path = (
             full_path(prefix, problem.goal, problem.params)
-            if outcome.status.has_solution
+            if status.has_solution
             else np.full((h, 2), np.nan)
         )
     else:
@@ -346,22 +388,22 @@ def finish(
         JointResult(
             prefix=prefix,
             goal_points=goal_points,
-            segments=outcome.segments,
+            segments=segments,
             taus=taus,
             objective=objective,
-            status=outcome.status,
+            status=status,
             backend=backend,
-            iterations=outcome.rounds,
-            solver_iterations=outcome.solver_iterations,
+            iterations=rounds,
+            solver_iterations=solver_iterations,
             setup_time=setup_time,
-            solve_time=outcome.solve_time,
+            solve_time=solve_time,
             path=path,
             lambdas=problem.lambdas,
             breakaway=problem.stitched.breakaway,
-            history=outcome.history,
-            message=outcome.message,
-            extras=info,
+            history=history,
+            message=message,
+            extras=extras,
             problem=problem,
-            solver_objective=math.nan if outcome.last is None else outcome.last.reported,
+            solver_objective=reported,
         )
     )

@@ -34,6 +34,7 @@ __all__ = [
     "Status",
     "audited",
     "check_certificate",
+    "with_setup_time",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -415,6 +416,19 @@ class JointResult:
         from formulations.cvxpy_ import plugin_violation  # cvxpy only when there are plug-ins
 
         return plugin_violation(p, self.prefix, self.goal_points, self.taus)
+
+
+def with_setup_time(result: JointResult, extra: float) -> JointResult:
+    """``replace(result, setup_time=result.setup_time + extra)`` without its constructor call.
+
+    A new frozen result with the same fields (the arrays shared, as ``replace`` shares them):
+    one dict copy instead of ``replace``'s field-by-field rebuild of the 20 fields (3.6 µs).
+    """
+    new = object.__new__(JointResult)
+    fields = new.__dict__
+    fields.update(result.__dict__)
+    fields["setup_time"] = result.setup_time + extra
+    return new
 
 
 def _audit_kernel() -> ModuleType | None:

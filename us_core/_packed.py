@@ -74,6 +74,8 @@ def distinct(goals: Sequence[Polyline]) -> tuple[list[Polyline], IntArray]:
     Actors that share a path object (many actors on one lane) share its row, so a batch packs
     and reads each path once.
     """
+    if len(goals) == 1:
+        return [goals[0]], np.zeros(1, dtype=np.int64)
     first: dict[int, int] = {}
     unique: list[Polyline] = []
     rows = []

@@ -67,7 +67,7 @@ def assemble_path(
     prefix: FloatArray, samples: FloatArray, goal: GoalPath, after: float
 ) -> FloatArray:
     """Prefix, extension samples, then the vertices of G with arc length beyond ``after``."""
-    first = int(rest_start(goal.arcs[None], np.array([after]))[0])
+    first = int(np.count_nonzero(goal.arcs <= after + _END_TOL))  # rest_start of one path
     return np.concatenate((prefix, samples, goal.points[first:]), axis=0)
 
 

@@ -104,6 +104,8 @@ def _check_finite(name: str, a: FloatArray) -> None:
 
 def _check_coordinates(name: str, a: FloatArray) -> None:
     """Finite coordinates of magnitude at most :data:`COORDINATE_LIMIT` (first axis: index)."""
+    if np.abs(a).max(initial=0.0) <= COORDINATE_LIMIT:
+        return  # one pass for valid input: a NaN or inf fails the comparison, and is named below
     _check_finite(name, a)
     big = np.abs(a) > COORDINATE_LIMIT
     if big.any():

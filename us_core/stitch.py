@@ -178,6 +178,17 @@ def stitch(
     >>> res.breakaway, round(float(res.prefix[-1, 1]), 3)
     (60, 1.412)
     """
+    start = time.perf_counter()
+    if (
+        polygons is None
+        and shape is None
+        and isinstance(trajectory, GaussianTrajectory)
+        and isinstance(goal, GoalPath)
+        and method in METHODS
+    ):
+        # stitch_batch's checks of one actor without footprints, which these are.
+        params = check_params(params)
+        return _run([trajectory], [goal], [None], [None], params, method, None, start)[0]
     return stitch_batch(
         [trajectory],
         [goal],
@@ -270,7 +281,21 @@ def stitch_batch(
         if p is not None and shape_list[i] is not None:
             raise InputError("polygons", "give either polygons or shape, not both", i)
         poly_list.append(None if p is None else validate_polygons(p, trajs[i].horizon))  # type: ignore[arg-type]  # _broadcast returns objects; validate_polygons checks them
+    return _run(trajs, goal_list, poly_list, shape_list, params, method, workers, start)
 
+
+def _run(
+    trajs: list[GaussianTrajectory],
+    goal_list: list[GoalPath],
+    poly_list: list[FloatArray | None],
+    shape_list: list[object],
+    params: StitchParams,
+    method: str,
+    workers: int | None,
+    start: float,
+) -> list[StitchResult]:
+    """:func:`stitch_batch` of checked inputs (``start``: when the call began)."""
+    a = len(trajs)
     hs = np.array([tr.horizon for tr in trajs], dtype=np.int64)
     if K.USE_NUMBA and K._NB is not None:
         step = a
@@ -286,9 +311,13 @@ def stitch_batch(
     batch = _Batch(trajs, goal_list, poly_list, shape_list, hs)
     # Chunks of equal size (the last one is not left small); one chunk with numba.
     count = -(-a // step)
-    bounds = [a * j // count for j in range(count + 1)]
-    with _numba_threads(workers if run is _pipeline_compiled else None):
-        chunks = [(lo, run(batch.part(lo, hi), params, method)) for lo, hi in pairwise(bounds)]
+    threads = workers if run is _pipeline_compiled else None
+    if count == 1 and threads is None:
+        chunks = [(0, run(batch, params, method))]  # the whole batch, numba's threads as they are
+    else:
+        bounds = [a * j // count for j in range(count + 1)]
+        with _numba_threads(threads):
+            chunks = [(lo, run(batch.part(lo, hi), params, method)) for lo, hi in pairwise(bounds)]
     iterations = params.iterations if method == "alternating" else 1
     elapsed = (time.perf_counter() - start) / a
     out = []
