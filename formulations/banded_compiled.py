@@ -90,10 +90,12 @@ def loop_result(
             solve_time=solve_time, message=failed, last=last,
         )  # fmt: skip
         return reassign.finish(problem, outcome, "banded", setup_time, {"kernel": "numba"})
-    world = prefix + problem.origin
     converged = stop == lp.CONVERGED
-    if converged and not reassign.same_assignment(problem.reassigned(world)[0], seg):
-        return None
+    world = None  # the world prefix, checked by the projection (converged only)
+    if converged:
+        world = prefix + problem.origin
+        if not reassign.same_assignment(problem.reassigned(world)[0], seg):
+            return None
     history = out[3]
     status = Status.OPTIMAL if code == 0 else Status.MAX_ITERATIONS
     best_j = float(history[-1])

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status, audited
-from us_core.extension import full_path
+from us_core.extension import full_path, full_path_checked
 
 __all__ = [
     "LoopOutcome",
@@ -363,21 +363,24 @@ def result_of(
     """:func:`finish` of a loop's best round given as its parts (no :class:`LoopOutcome`).
 
     ``objective`` is J of ``prefix_local`` and ``goal_local`` (recomputed when ``goal_local``
-    is None); ``prefix_world`` is ``prefix_local + problem.origin`` when the caller has it.
+    is None). ``prefix_world``, when the caller has it, is ``prefix_local + problem.origin``
+    as :meth:`JointProblem.reassigned` has checked it (finite, within us_core's coordinate
+    limit: so is ``prefix_local`` then), which the path then takes unchecked.
     """
     h = problem.horizon
-    if np.isfinite(prefix_local).all() and np.isfinite(taus).all():
+    if (prefix_world is not None or np.isfinite(prefix_local).all()) and np.isfinite(taus).all():
         # A solution, or the arrays of a violation kept for inspection (no path to track).
         if goal_local is None:
             goal_local = problem.goal_points_local(segments, taus)
             objective = problem.local_objective(prefix_local, goal_local)
         prefix = prefix_local + problem.origin if prefix_world is None else prefix_world
         goal_points = goal_local + problem.origin
-        path = (
-            full_path(prefix, problem.goal, problem.params)
-            if status.has_solution
-            else np.full((h, 2), np.nan)
-        )
+        if not status.has_solution:
+            path = np.full((h, 2), np.nan)
+        elif prefix_world is None:
+            path = full_path(prefix, problem.goal, problem.params)
+        else:
+            path = full_path_checked(prefix, problem.goal, problem.params)
     else:
         prefix = np.full((h, 2), np.nan)
         goal_points = prefix.copy()

@@ -465,6 +465,9 @@ def audited(result: JointResult) -> JointResult:
             path=np.full_like(result.path, np.nan),
             message=f"non-finite arrays under status {result.status.value}: {result.message}",
         )
+    if fast is not None and not (p.monotone or p.turn_radius is not None or p.plugins):
+        if bound <= _TOLERANCES["tau_bounds"] and dist <= _TOLERANCES["goal_points"]:
+            return result  # order, turn radius and plug-ins measure 0: nothing is violated
     # The objective and the assignment gap are no constraints: only these are measured.
     kappa = 0.0 if p.turn_radius is None else result._max_curvature()
     if fast is not None:

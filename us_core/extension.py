@@ -21,7 +21,7 @@ from us_core._packed import FloatArray
 from us_core.errors import InputError
 from us_core.inputs import GoalPath, StitchParams, as_points, check_params
 
-__all__ = ["extension", "full_path"]
+__all__ = ["extension", "full_path", "full_path_checked"]
 
 # Samples a rounding error past the end still count as on the path.
 _END_TOL = 1e-9
@@ -93,8 +93,17 @@ def extension(
 
 def full_path(prefix: ArrayLike, goal: GoalPath, params: StitchParams | None = None) -> FloatArray:
     """Path S: the prefix y_1..y_H, its extension, then the rest of G; shape (N, 2)."""
-    params = check_params(params)
-    y = as_points("prefix", prefix)
+    return full_path_checked(as_points("prefix", prefix), goal, check_params(params))
+
+
+def full_path_checked(prefix: FloatArray, goal: GoalPath, params: StitchParams) -> FloatArray:
+    """:func:`full_path` of inputs the caller has checked, without checking them again.
+
+    ``prefix`` a float64 array (H, 2), H ≥ 1, of finite coordinates within the limit of
+    :func:`us_core.inputs.as_points` (as a loop that projected it has checked it); ``params``
+    validated. The same numbers as :func:`full_path`.
+    """
+    y = prefix
     if K.USE_NUMBA and K._NB is not None:
         # The compiled pipeline's extension on the goal's own packed row (the same floats).
         samples, on, end = K._NB.extension_one(

@@ -129,7 +129,9 @@ def as_points(name: str, value: ArrayLike) -> FloatArray:
     """Return ``value`` as an ``(N, 2)`` float array, accepting a single point ``(2,)``."""
     a = _float_array(name, value)
     if a.ndim == 1 and a.shape[0] == 2:
-        _check_coordinates(name, a)  # one point: the error's index names the coordinate
+        x, y = a.tolist()  # one point, checked in floats (a NaN fails the comparisons)
+        if not (abs(x) <= COORDINATE_LIMIT and abs(y) <= COORDINATE_LIMIT):
+            _check_coordinates(name, a)  # the error's index names the coordinate
         return a[None, :]
     if a.ndim != 2 or a.shape[1] != 2:
         raise InputError(name, f"must have shape (N, 2) or (2,), got {a.shape}")
