@@ -70,7 +70,7 @@ from formulations import banded_compiled, build, caching, reassign
 from formulations import options as opt
 from formulations import refine as refine_
 from formulations.problem import JointProblem
-from formulations.result import JointResult, Status
+from formulations.result import JointResult, Status, with_setup_time
 from formulations.stateful import StatefulSolver
 from us_core import GoalPath, InputError
 from us_core.geometry import project
@@ -123,7 +123,11 @@ def kernel_in_use(kernel: str = "auto") -> str:
     InputError
         ``kernel="numba"`` when numba is not installed or is disabled.
     """
-    kernel = opt.one_of("auto", "numba", "numpy")("kernel", kernel)
+    return _in_use(opt.one_of("auto", "numba", "numpy")("kernel", kernel))
+
+
+def _in_use(kernel: str) -> str:
+    """:func:`kernel_in_use` of a ``kernel`` option already checked (by ``opt.parse``)."""
     if kernel == "numpy":
         return "numpy"
     if _numba() is not None:
@@ -670,7 +674,7 @@ def solve_batch(
     for p, r in zip(problems, fast, strict=True):
         if r is None:
             r = solve(p, options)
-            r = replace(r, setup_time=r.setup_time + setup_share)
+            r = with_setup_time(r, setup_share)
         final.append(r)
     return final
 
@@ -683,7 +687,7 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     :func:`formulations.build.objective`, to rounding).
     """
     start = time.perf_counter()
-    if not problem.monotone and kernel_in_use(options["kernel"]) == "numba":
+    if not problem.monotone and _in_use(options["kernel"]) == "numba":
         fast = _solve_compiled(problem, options, start)
         if fast is not None:
             return fast

@@ -20,6 +20,7 @@ Examples
 60
 """
 
+from us_core import _kernels
 from us_core.compatibility import breakaway, compatibility_scores, footprints
 from us_core.errors import InputError, StitchError
 from us_core.extension import full_path
@@ -44,8 +45,6 @@ def compiled_kernels() -> bool:
     ``US_CORE_DISABLE_NUMBA=1`` in the environment. Packages built on us_core follow it, so that
     one switch chooses compiled or numpy arithmetic everywhere.
     """
-    from us_core import _kernels
-
     return bool(_kernels.USE_NUMBA and _kernels._NB is not None)
 
 

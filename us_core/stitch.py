@@ -14,7 +14,8 @@ from collections.abc import Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from itertools import pairwise
-from typing import NamedTuple
+from types import ModuleType
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -188,6 +189,8 @@ def stitch(
     ):
         # stitch_batch's checks of one actor without footprints, which these are.
         params = check_params(params)
+        if K.USE_NUMBA and K._NB is not None:
+            return _one_compiled(trajectory, goal, params, method, start)
         return _run([trajectory], [goal], [None], [None], params, method, None, start)[0]
     return stitch_batch(
         [trajectory],
@@ -318,38 +321,53 @@ def _run(
         bounds = [a * j // count for j in range(count + 1)]
         with _numba_threads(threads):
             chunks = [(lo, run(batch.part(lo, hi), params, method)) for lo, hi in pairwise(bounds)]
-    iterations = params.iterations if method == "alternating" else 1
     elapsed = (time.perf_counter() - start) / a
     out = []
     for lo, arrays in chunks:
-        y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, rest = arrays
-        # The samples on the path come first (their arcs increase), so a count picks them.
-        on = on_path.sum(axis=1).tolist()
-        ns = hs[lo : lo + y.shape[0]].tolist()
-        firsts = rest.tolist()
-        for i, n in enumerate(ns):
-            prefix = y[i, :n]
-            ext = samples[i, : on[i]]
-            points = goal_list[lo + i].points
-            out.append(
-                StitchResult(
-                    prefix=prefix,
-                    goal_points=g[i, :n],
-                    segments=seg[i, :n],
-                    arcs=arcs[i, :n],
-                    scores=scores[i, :n],
-                    breakaway=int(big_t[i]),
-                    lambdas=lam[i, :n],
-                    objective=obj[i, :n],
-                    covariances=post[i, :n],
-                    extension=ext,
-                    path=np.concatenate((prefix, ext, points[firsts[i] :]), axis=0),
-                    method=method,
-                    iterations=iterations,
-                    elapsed=elapsed,
-                    steps=steps[i, :n],
-                )
+        n = arrays[0].shape[0]
+        goals = goal_list[lo : lo + n]
+        out += _results(arrays, hs[lo : lo + n].tolist(), goals, params, method, elapsed)
+    return out
+
+
+def _results(
+    arrays: _Arrays,
+    hs: list[int],
+    goals: list[GoalPath],
+    params: StitchParams,
+    method: str,
+    elapsed: float,
+) -> list[StitchResult]:
+    """The results of the actors of one pipeline run (their horizons ``hs``, goal paths)."""
+    y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, rest = arrays
+    iterations = params.iterations if method == "alternating" else 1
+    # The samples on the path come first (their arcs increase), so a count picks them.
+    on = on_path.sum(axis=1).tolist()
+    firsts = rest.tolist()
+    breaks = big_t.tolist()
+    out = []
+    for i, n in enumerate(hs):
+        prefix = y[i, :n]
+        ext = samples[i, : on[i]]
+        out.append(
+            StitchResult(
+                prefix=prefix,
+                goal_points=g[i, :n],
+                segments=seg[i, :n],
+                arcs=arcs[i, :n],
+                scores=scores[i, :n],
+                breakaway=breaks[i],
+                lambdas=lam[i, :n],
+                objective=obj[i, :n],
+                covariances=post[i, :n],
+                extension=ext,
+                path=np.concatenate((prefix, ext, goals[i].points[firsts[i] :]), axis=0),
+                method=method,
+                iterations=iterations,
+                elapsed=elapsed,
+                steps=steps[i, :n],
             )
+        )
     return out
 
 
@@ -513,22 +531,70 @@ def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arr
     # Every array the kernels read in one layout (one compilation serves all calls): writable
     # and C-contiguous, as those made here are; the inputs' frozen arrays are copied.
     arr = nb.kernel_array
-    goal_arrays = nb.goal_arrays(packed)
     # Threads over the actors of a batch; one actor, or a thread count of 1 (stitch_batch's
     # threads), stays on the serial compilation.
     parallel = a >= PARALLEL_ACTORS and _numba_thread_count() > 1
+    footprints = (kind, dims, psi, has_psi, arr(verts))
+    return _stages(
+        nb, arr(means), arr(cov), arr(prec), arr(hs, np.int64), footprints, rows, packed, params,
+        method, parallel,
+    )  # fmt: skip
+
+
+def _one_compiled(
+    trajectory: GaussianTrajectory,
+    goal: GoalPath,
+    params: StitchParams,
+    method: str,
+    start: float,
+) -> StitchResult:
+    """:func:`stitch_batch`'s compiled run of one actor without a footprint, and its result.
+
+    The arrays of :func:`_pipeline_compiled` for this batch of one (row 0 of the path's own
+    packed layout), built directly.
+    """
+    nb = K._NB
+    if nb is None:  # stitch() chooses this path only with numba loaded
+        raise RuntimeError("the compiled pipeline needs us_core._numba")
+    h = trajectory.horizon
+    arr = nb.kernel_array
+    row = np.zeros(1, dtype=np.int64)
+    footprints = (row.copy(), np.zeros((1, 2)), np.zeros((1, h)), np.zeros(1, dtype=np.bool_),
+                  np.zeros((1, 1, 3, 2)))  # fmt: skip
+    arrays = _stages(
+        nb, arr(trajectory.means[None]), arr(trajectory.covariances[None]),
+        arr(trajectory.precisions[None]), np.array([h], dtype=np.int64), footprints, row,
+        K.PackedGoals.pack([goal]), params, method, False,
+    )  # fmt: skip
+    return _results(arrays, [h], [goal], params, method, time.perf_counter() - start)[0]
+
+
+def _stages(
+    nb: ModuleType,
+    means: FloatArray,
+    cov: FloatArray,
+    prec: FloatArray,
+    hs_k: NDArray[np.int64],
+    footprints: tuple[NDArray[Any], ...],
+    rows: NDArray[np.int64],
+    packed: K.PackedGoals,
+    params: StitchParams,
+    method: str,
+    parallel: bool,
+) -> _Arrays:
+    """The two compiled stages on arrays in the kernels' layout, and the rest of each path.
+
+    ``footprints``: the footprint kind, rectangle sizes, headings ψ, whether ψ is given and the
+    vertices, as the scores stage takes them.
+    """
+    goal_arrays = nb.goal_arrays(packed)
     stage_scores = nb.stage_scores_parallel if parallel else nb.stage_scores
     stage_solve = nb.stage_solve_parallel if parallel else nb.stage_solve
-    means, cov, prec, hs_k = arr(means), arr(cov), arr(prec), arr(hs, np.int64)
     scores, big_t, pull = stage_scores(
         means,
         prec,
         hs_k,
-        kind,
-        dims,
-        psi,
-        has_psi,
-        arr(verts),
+        *footprints,
         params.projection == "mahalanobis",
         params.alpha,
         rows,
@@ -536,6 +602,7 @@ def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arr
     )
     default = params.decay is None
     # The schedule is written by the kernel (default decay), into a fresh array.
+    arr = nb.kernel_array
     lam = np.empty_like(pull) if default else arr(schedule_from_pulls(pull, big_t, params))
     lengths, seg_arcs, vert_arcs, total = packed.kernel_arrays[7:]
     y, g, seg, arcs, steps, obj, post, samples, on_path, after = stage_solve(
