@@ -11,6 +11,7 @@ import pytest
 
 from benchmarks.scenes import make_scene
 from formulations import JointResult, Status, build, solve_joint
+from formulations.result import with_setup_time
 from tests.tolerances import TOL
 
 
@@ -29,6 +30,19 @@ def test_result_is_frozen_and_typed(result: JointResult) -> None:
     assert result.taus.shape == (h,) and result.lambdas.shape == (h,)
     assert result.segments.dtype.kind == "i"
     assert result.history[-1] == pytest.approx(result.objective, rel=TOL["rounding"])
+
+
+def test_with_setup_time_is_replace_of_the_setup_time_alone(result: JointResult) -> None:
+    before = result.setup_time
+    later = with_setup_time(result, 0.25)
+    assert later is not result and type(later) is JointResult
+    assert later.setup_time == dataclasses.replace(result, setup_time=before + 0.25).setup_time
+    assert result.setup_time == before
+    for f in dataclasses.fields(JointResult):
+        if f.name != "setup_time":
+            assert getattr(later, f.name) is getattr(result, f.name), f.name
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        later.setup_time = 0.0  # type: ignore[misc]
 
 
 def test_residuals_recompute_from_the_arrays(result: JointResult) -> None:

@@ -168,6 +168,7 @@ def test_serial_and_threaded_stages_are_cached_apart() -> None:
 @compiled
 def test_the_compiled_full_path_is_the_numpy_one(monkeypatch: pytest.MonkeyPatch) -> None:
     from us_core import full_path
+    from us_core.extension import full_path_checked
 
     rng = np.random.default_rng(3)
     for i in range(30):
@@ -175,7 +176,9 @@ def test_the_compiled_full_path_is_the_numpy_one(monkeypatch: pytest.MonkeyPatch
         params = StitchParams(decay_distance=float(rng.uniform(2.0, 40.0)))
         y = traj.means + rng.normal(0.0, 2.0, traj.means.shape)
         fast = full_path(y, goal, params)
+        np.testing.assert_array_equal(full_path_checked(y, goal, params), fast)
         monkeypatch.setattr(K, "USE_NUMBA", False)
         slow = full_path(y, goal, params)
+        np.testing.assert_array_equal(full_path_checked(y, goal, params), slow)
         monkeypatch.setattr(K, "USE_NUMBA", True)
         np.testing.assert_array_equal(fast, slow)
