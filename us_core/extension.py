@@ -93,7 +93,8 @@ def extension(
 
 def full_path(prefix: ArrayLike, goal: GoalPath, params: StitchParams | None = None) -> FloatArray:
     """Path S: the prefix y_1..y_H, its extension, then the rest of G; shape (N, 2)."""
-    return full_path_checked(as_points("prefix", prefix), goal, check_params(params))
+    params = check_params(params)
+    return full_path_checked(as_points("prefix", prefix), goal, params)
 
 
 def full_path_checked(prefix: FloatArray, goal: GoalPath, params: StitchParams) -> FloatArray:
