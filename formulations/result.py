@@ -34,6 +34,7 @@ __all__ = [
     "Status",
     "audited",
     "check_certificate",
+    "with_setup_time",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -417,6 +418,19 @@ class JointResult:
         return plugin_violation(p, self.prefix, self.goal_points, self.taus)
 
 
+def with_setup_time(result: JointResult, extra: float) -> JointResult:
+    """``replace(result, setup_time=result.setup_time + extra)`` without its constructor call.
+
+    A new frozen result with the same fields (the arrays shared, as ``replace`` shares them):
+    one dict copy instead of ``replace``'s field-by-field rebuild of the 20 fields (3.6 µs).
+    """
+    new = object.__new__(JointResult)
+    fields = new.__dict__
+    fields.update(result.__dict__)
+    fields["setup_time"] = result.setup_time + extra
+    return new
+
+
 def _audit_kernel() -> ModuleType | None:
     """The audit's compiled kernel, or None without numba (or with it disabled)."""
     return caching.compiled("_audit_numba")
@@ -451,6 +465,9 @@ def audited(result: JointResult) -> JointResult:
             path=np.full_like(result.path, np.nan),
             message=f"non-finite arrays under status {result.status.value}: {result.message}",
         )
+    if fast is not None and not (p.monotone or p.turn_radius is not None or p.plugins):
+        if bound <= _TOLERANCES["tau_bounds"] and dist <= _TOLERANCES["goal_points"]:
+            return result  # order, turn radius and plug-ins measure 0: nothing is violated
     # The objective and the assignment gap are no constraints: only these are measured.
     kappa = 0.0 if p.turn_radius is None else result._max_curvature()
     if fast is not None:
