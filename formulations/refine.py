@@ -100,7 +100,9 @@ class Refined:
     ``duals`` are the multipliers of the τ bounds in OSQP's sign (−∂J/∂τ net of the pairs:
     > 0 at an upper bound, < 0 at a lower one, 0 when free), ``working`` the final working set;
     both seed a re-solve with the same constraints. ``error`` is non-empty when a
-    factorisation failed (x is then the guess, not a solve).
+    factorisation failed (x is then the guess, not a solve). ``gradient`` is P x + q at the
+    returned x (original order) when the solve computed it there (None: not kept), the floats
+    of :meth:`BandedKKT.gradient_original`.
     """
 
     x: FloatArray
@@ -110,6 +112,7 @@ class Refined:
     duals: FloatArray | None = None
     working: Working | None = None
     error: str = ""
+    gradient: FloatArray | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -161,6 +164,9 @@ class KKTLayout:
         Banded positions of τ_1..τ_H.
     col, row : (n, BAND + 1), (n, BAND)
         Flat positions of the entries in column / row v of the banded matrix (−1: none).
+    cross : (n, 2 BAND + 1)
+        Both, ``row``'s −1 replaced by the flat position (BAND + 1)·n one past the band (a
+        scratch entry of the buffer a factorisation zeroes them in).
     take, indices, indptr
         P (both triangles) as CSR in the banded order: ``data[take]`` are its values.
     """
@@ -172,6 +178,7 @@ class KKTLayout:
     tau_b: IntArray
     col: IntArray
     row: IntArray
+    cross: IntArray
     take: IntArray
     indices: NDArray[np.int32 | np.int64]
     indptr: NDArray[np.int32 | np.int64]
@@ -210,8 +217,9 @@ class KKTLayout:
         take = (full.data - 1.0).astype(np.int64)
         indices, indptr = full.indices.copy(), full.indptr.copy()
         tau_b = pos[build.tau_index(h)]
-        _read_only(pos, flat, tau_b, col, row, take, indices, indptr)
-        return cls(n, h, pos, flat, tau_b, col, row, take, indices, indptr)
+        cross = np.concatenate((col, np.where(row >= 0, row, (_BAND + 1) * n)), axis=1)
+        _read_only(pos, flat, tau_b, col, row, cross, take, indices, indptr)
+        return cls(n, h, pos, flat, tau_b, col, row, cross, take, indices, indptr)
 
 
 @functools.lru_cache(maxsize=16)
@@ -244,6 +252,8 @@ class BandedKKT:
         self.tau_b = lay.tau_b
         self._csr = build.CsrProduct(lay.indices, lay.indptr, lay.n)
         self._factor: tuple[FloatArray, IntArray, FloatArray] | None = None
+        # P x + q (banded order) at the x (banded, by identity) that the last solve returned.
+        self._gradient: tuple[FloatArray, FloatArray] | None = None
 
     def banded(self, data: FloatArray) -> FloatArray:
         """P in solveh_banded's upper form, per-waypoint order."""
@@ -311,25 +321,28 @@ class BandedKKT:
         lo = np.zeros(h) if lower is None else np.asarray(lower, dtype=float)
         hi = np.ones(h) if upper is None else np.asarray(upper, dtype=float)
         pr = np.zeros((0, 2), dtype=np.int64) if pairs is None else np.asarray(pairs, np.int64)
+        self._gradient = None
         ab0 = self.banded(data)
+        ab0.setflags(write=False)  # shared by this call's solves and the factor cache
         self.load(data)
         qb = np.empty(self.n)
         qb[pos] = q
         xb = np.empty(self.n)
         xb[pos] = x0
-        tau = build.clip(xb[tb], lo, hi)
         inert = ab0[_BAND, tb] <= _INERT
-        pinned = (lo >= hi) & ~inert
-        scale = max(1.0, float(np.abs(qb).max()), float(np.abs(data).max(initial=0.0)))
+        big_q = float(np.maximum.reduce(np.abs(qb)))
+        scale = max(1.0, big_q, float(np.maximum.reduce(np.abs(data), initial=0.0)))
         cap = 8 * h if primal_iter is None else primal_iter
         box = _Box(ab0, qb, inert, scale, cap, lo, hi)
         if pr.shape[0] and working is not None and working.pairs.shape == (pr.shape[0],):
             out = self._primal(box, xb, pr, working)
             return self._refined(out, 0)
         it = 0
-        if duals is not None and duals.shape == tau.shape and np.isfinite(duals).all():
+        if duals is not None and duals.shape == (h,) and np.isfinite(duals).all():
             # Primal-dual steps seeded by the duals: the first one solves with the active set
             # they name, so a good guess (OSQP's, or the last solve's) finishes in one.
+            tau = build.clip(xb[tb], lo, hi)
+            pinned = (lo >= hi) & ~inert
             lam = np.where(inert, 0.0, duals)
             for it in range(1, max_iter + 1):
                 # Active sets: τ + λ beyond a bound fixes τ there (λ = −∂J/∂τ, 0 when free).
@@ -434,61 +447,89 @@ class BandedKKT:
         tb = self.tau_b
         h = self.h
         pinned = (lo >= hi) & ~inert
-        free = ~inert & ~pinned
-        dt = np.where(inert, 1.0, ab0[_BAND, tb])
+        held = inert | pinned
+        free = ~held
+        # Usually every τ is free: the masks by ``free`` then change nothing and are skipped.
+        some_held = bool(held.any())
+        dt = np.where(inert, 1.0, ab0[_BAND, tb]) if some_held else ab0[_BAND, tb]
         x = xb.copy()
-        tau = np.where(pinned, lo, build.clip(x[tb], lo, hi))
+        tau = build.clip(x[tb], lo, hi)
+        if some_held:
+            tau = np.where(pinned, lo, tau)
         x[tb] = tau
         px = self.matvec(x)
-        j = 0.5 * float(x @ px) + float(qb @ x)
+        j = 0.5 * float(np.dot(x, px)) + float(np.dot(qb, x))
         g = px + qb
         kkt = np.inf
         lam = np.zeros(h)
         lower_set = upper_set = np.zeros(h, dtype=bool)
         for it in range(1, max_iter + 1):
             gt = g[tb]
-            width = np.where(free, tau - build.clip(tau - gt / dt, lo, hi), 0.0)
-            eps = min(_BINDING, float(np.abs(width).max(initial=0.0)))
-            lower_set = free & (tau <= lo + eps) & (gt > 0)
-            upper_set = free & (tau >= hi - eps) & (gt < 0)
+            width = tau - build.clip(tau - gt / dt, lo, hi)
+            if some_held:
+                width = np.where(free, width, 0.0)
+            eps = min(_BINDING, float(np.maximum.reduce(np.abs(width, out=width), initial=0.0)))
+            lower_set = (tau <= lo + eps) & (gt > 0)
+            upper_set = (tau >= hi - eps) & (gt < 0)
+            if some_held:
+                lower_set &= free
+                upper_set &= free
             binding = lower_set | upper_set
-            fixed = binding | inert | pinned
-            snap = np.where(lower_set, lo, np.where(upper_set, hi, tau))
-            cand = self._solve_fixed(ab0, qb, tb[fixed], snap[fixed])
+            fixed = binding | held
+            fixed_b = tb[fixed]
+            snap = tau.copy()  # lo on the lower set, hi on the upper one (disjoint sets)
+            np.copyto(snap, lo, where=lower_set)
+            np.copyto(snap, hi, where=upper_set)
+            cand = self._solve_fixed(ab0, qb, fixed_b, snap[fixed])
             if not np.isfinite(cand).all():
                 work = Working(lower_set, upper_set, np.zeros(0, dtype=bool))
                 return x, False, it, np.nan, lam, work, "the banded factorisation failed"
             tn = cand[tb]
-            gn = (self.matvec(cand) + qb)[tb]
-            outside = np.where(fixed, 0.0, np.maximum(lo - tn, tn - hi))
-            wrong = np.where(lower_set, -gn, np.where(upper_set, gn, 0.0)) / scale
-            kkt = max(float(outside.max(initial=0.0)), float(wrong.max(initial=0.0)))
+            gc = self.matvec(cand)
+            gc += qb
+            gn = gc[tb]
+            outside = np.maximum(lo - tn, tn - hi)
+            if some_held:
+                outside = np.where(fixed, 0.0, outside)
+            # (else each fixed τ is exactly its lo or hi, identity rows: an entry ≤ 0, as masked)
+            wrong = np.where(lower_set, -gn, np.where(upper_set, gn, 0.0))
+            wrong /= scale
+            kkt = float(np.maximum.reduce(np.maximum(outside, wrong, out=outside), initial=0.0))
             if kkt <= _KKT_TOL:
-                cand[tb] = build.clip(tn, lo, hi)
+                inside = build.clip(tn, lo, hi)
+                if bool((inside == tn).all()):
+                    self._gradient = (cand, gc)  # cand unchanged: gc is the gradient there
+                else:
+                    cand[tb] = inside
                 lam = np.where(binding, -gn, 0.0)
                 work = Working(lower_set, upper_set, np.zeros(0, dtype=bool))
                 return cand, True, it, kkt, lam, work, ""
             target = cand
-            if not np.array_equal(snap, tau):
-                target = self._solve_fixed(ab0, qb, tb[fixed], tau[fixed])
+            if bool((snap != tau).any()):  # np.array_equal(snap, tau), without its layers
+                target = self._solve_fixed(ab0, qb, fixed_b, tau[fixed])
             step = target - x
             step[tb[binding]] = -gt[binding] / dt[binding]
             alpha = 1.0
             while True:
-                xn = x + alpha * step
-                xn[tb] = np.where(free, build.clip(xn[tb], lo, hi), tau)
+                # x + 1·step is x + step to the bit: the full step skips the product.
+                xn = x + step if alpha == 1.0 else x + alpha * step
+                tn = build.clip(xn[tb], lo, hi)
+                xn[tb] = np.where(free, tn, tau) if some_held else tn
                 pn = self.matvec(xn)
-                jn = 0.5 * float(xn @ pn) + float(qb @ xn)
-                if jn <= j - _ARMIJO * float(g @ (x - xn)) or alpha < _MIN_STEP:
+                jn = 0.5 * float(np.dot(xn, pn)) + float(np.dot(qb, xn))
+                if jn <= j - _ARMIJO * float(np.dot(g, x - xn)) or alpha < _MIN_STEP:
                     break
                 alpha *= 0.5
-            x, j, g, tau = xn, jn, pn + qb, xn[tb]
+            pn += qb
+            x, j, g, tau = xn, jn, pn, xn[tb]
         work = Working(lower_set, upper_set, np.zeros(0, dtype=bool))
         return x, False, max_iter, kkt, lam, work, ""
 
     def _refined(self, out: _Primal, before: int) -> Refined:
         x, ok, extra, kkt, duals, work, error = out
-        return Refined(x[self.pos], ok, before + extra, kkt, duals, work, error)
+        kept = self._gradient
+        grad = kept[1][self.pos] if kept is not None and kept[0] is x else None
+        return Refined(x[self.pos], ok, before + extra, kkt, duals, work, error, grad)
 
     def _primal(
         self, box: _Box, xb: FloatArray, pairs: IntArray, working: Working | None
@@ -632,24 +673,28 @@ class BandedKKT:
         cached = self._factor
         if (
             cached is not None
-            and np.array_equal(cached[0], ab0)
-            and np.array_equal(cached[1], fixed)
+            # ab0 is read-only (refine makes it so): the same object has the same values.
+            and (cached[0] is ab0 or np.array_equal(cached[0], ab0))
+            and cached[1].shape == fixed.shape
+            and bool((cached[1] == fixed).all())
         ):
             factor = cached[2]
         else:
-            ab = ab0.copy()
+            # The band and one scratch entry after it (where row entries past the end go).
+            buf = np.empty(ab0.size + 1)
+            ab = buf[:-1].reshape(ab0.shape)
+            ab[...] = ab0
             if fixed.size:
-                flat = ab.reshape(-1)
-                flat[self.layout.col[fixed].ravel()] = 0.0
-                rpos = self.layout.row[fixed].ravel()
-                flat[rpos[rpos >= 0]] = 0.0
+                buf[self.layout.cross[fixed]] = 0.0  # the rows and columns of fixed variables
                 ab[_BAND, fixed] = 1.0  # identity rows for the fixed variables
             factor, info = _PBTRF(ab, lower=0)
             if info != 0:
                 self._factor = None
                 return np.full(self.n, np.nan)  # not positive definite
-            self._factor = (ab0.copy(), fixed.copy(), factor)
-        x, info = _PBTRS(factor, rhs, lower=0)
+            kept = ab0 if not ab0.flags.writeable else ab0.copy()
+            self._factor = (kept, fixed.copy(), factor)
+        # rhs is this call's own temporary: LAPACK may solve in it (no copy).
+        x, info = _PBTRS(factor, rhs, lower=0, overwrite_b=1)
         return np.asarray(x) if info == 0 else np.full(self.n, np.nan)
 
 

@@ -12,6 +12,7 @@ layout (:mod:`us_core._packed`) and the validated public functions (:mod:`us_cor
 
 from __future__ import annotations
 
+import functools
 import importlib
 import os
 from types import ModuleType
@@ -19,6 +20,12 @@ from types import ModuleType
 import numpy as np
 
 from us_core._packed import TIE_ATOL, TIE_RTOL, FloatArray, IntArray, PackedGoals
+
+# np.clip's own ufunc: the same floats without np.clip's Python layers (hot paths).
+try:  # numpy >= 2
+    from numpy._core.umath import clip as _clip  # type: ignore[attr-defined]
+except ImportError:  # pragma: no cover - numpy 1.26
+    from numpy.core.umath import clip as _clip  # type: ignore[no-redef]
 
 __all__ = [
     "USE_NUMBA",
@@ -30,6 +37,7 @@ __all__ = [
     "matvec2",
     "min_mahalanobis",
     "point_and_normal_at",
+    "points_on",
     "project_euclidean",
     "project_mahalanobis",
     "quad2",
@@ -47,15 +55,53 @@ def first_min(values: FloatArray, *, exact: bool = False) -> IntArray:
     ``exact`` (``numpy.argmin``'s first minimum).
     """
     if exact:
-        return np.argmin(values, axis=-1)
-    vmin = values.min(axis=-1, keepdims=True)
-    return np.argmax(values <= vmin * (1.0 + TIE_RTOL) + TIE_ATOL, axis=-1)
+        return values.argmin(axis=-1)
+    if values.ndim == 3 and values.flags.c_contiguous:
+        # The least value read at argmin's index (one pass, cheaper than a min reduction);
+        # a NaN row gives NaN both ways.
+        vmin = values.ravel().take(_flat_index(values, values.argmin(axis=-1)))[..., None]
+    else:
+        vmin = np.minimum.reduce(values, axis=-1, keepdims=True)
+    return (values <= vmin * (1.0 + TIE_RTOL) + TIE_ATOL).argmax(axis=-1)
+
+
+@functools.lru_cache(maxsize=64)
+def _row_starts(a: int, n: int, k: int) -> IntArray:
+    """Flat position of values[a, n, 0] in a C-contiguous (A, N, K) array (read-only, shared)."""
+    out = np.arange(0, a * n * k, k, dtype=np.int64).reshape(a, n)
+    out.setflags(write=False)
+    return out
+
+
+def _flat_index(values: FloatArray, k: IntArray) -> IntArray:
+    """Flat positions of values[a, n, k[a, n]] in a C-contiguous (A, N, K) ``values``."""
+    a, n = k.shape
+    return _row_starts(a, n, values.shape[-1]) + k
 
 
 def _pick(values: FloatArray, k: IntArray) -> FloatArray:
     """values[a, n, k[a, n]] for values (A, N, K) and k (A, N)."""
     a, n = k.shape
     return values[np.arange(a)[:, None], np.arange(n)[None, :], k]
+
+
+def _pick_two(first: FloatArray, second: FloatArray, k: IntArray) -> tuple[FloatArray, ...]:
+    """:func:`_pick` of two arrays of one shape (A, N, K), the index built once."""
+    if first.flags.c_contiguous and second.flags.c_contiguous:
+        at = _flat_index(first, k)
+        return first.ravel().take(at), second.ravel().take(at)
+    return _pick(first, k), _pick(second, k)
+
+
+def _least(
+    tau: FloatArray, values: FloatArray, goals: PackedGoals
+) -> tuple[IntArray, FloatArray, FloatArray]:
+    """The least value over the segments (padding excluded): its segment, τ and value (A, N)."""
+    if not goals.all_valid:
+        values = np.where(goals.valid[:, None, :], values, np.inf)
+    k = first_min(values)
+    tau_k, val_k = _pick_two(tau, values, k)
+    return k, tau_k, val_k
 
 
 def clamped_projection(
@@ -81,7 +127,7 @@ def clamped_projection(
         tau *= inv_norm2
     else:
         tau /= norm2
-    np.clip(tau, 0.0, 1.0, out=tau)
+    _clip(tau, 0.0, 1.0, out=tau)
     rx -= np.multiply(tau, vx, out=tmp)
     ry -= np.multiply(tau, vy, out=tmp)
     d2 = np.multiply(rx, rx, out=rx)
@@ -107,10 +153,7 @@ def project_euclidean_np(
     rx = points[..., 0:1] - sx  # (A, N, K)
     ry = points[..., 1:2] - sy
     tau, d2 = clamped_projection(rx, ry, vx, vy, inv_norm2=inv_len2)
-    if not goals.valid.all():
-        d2 = np.where(goals.valid[:, None, :], d2, np.inf)
-    k = first_min(d2)
-    return k, _pick(tau, k), _pick(d2, k)
+    return _least(tau, d2, goals)
 
 
 def project_mahalanobis_np(
@@ -147,7 +190,7 @@ def project_mahalanobis_np(
     tau = np.multiply(rx, wvx, out=wvx)
     tau += np.multiply(ry, wvy, out=tmp)
     tau /= dwd
-    np.clip(tau, 0.0, 1.0, out=tau)
+    _clip(tau, 0.0, 1.0, out=tau)
     rx -= np.multiply(tau, vx, out=tmp)
     ry -= np.multiply(tau, vy, out=tmp)
     val = np.multiply(rx, rx, out=dwd)
@@ -159,10 +202,7 @@ def project_mahalanobis_np(
     np.multiply(ry, ry, out=rx)
     rx *= w11
     val += rx
-    if not goals.valid.all():
-        val = np.where(goals.valid[:, None, :], val, np.inf)
-    k = first_min(val)
-    return k, _pick(tau, k), _pick(val, k)
+    return _least(tau, val, goals)
 
 
 def min_mahalanobis_np(
@@ -183,23 +223,28 @@ def min_mahalanobis_np(
     l00 = np.sqrt(a)
     l01 = b / l00
     l11 = np.sqrt(weights[:, 1, 1] - l01 * l01)
-
-    def whiten(x: FloatArray) -> FloatArray:
-        # x (R, M, 2) -> L x
-        shape = (-1,) + (1,) * (x.ndim - 2)
-        c00, c01, c11 = l00.reshape(shape), l01.reshape(shape), l11.reshape(shape)
-        return np.stack((c00 * x[..., 0] + c01 * x[..., 1], c11 * x[..., 1]), axis=-1)
-
-    s = whiten(goals.starts[actors])  # (R, K, 2)
-    v = whiten(goals.vectors[actors])
-    p = whiten(vertices)  # (R, V, 2)
-    rx = p[:, :, None, 0] - s[:, None, :, 0]
-    ry = p[:, :, None, 1] - s[:, None, :, 1]
-    vx, vy = v[:, None, :, 0], v[:, None, :, 1]
+    # L x = (l00 x + l01 y, l11 y), component by component (no gathered or stacked copies):
+    # the goal's segments of all rows' actors as (R, 1, K), or (1, K) broadcast when one path.
+    sx, sy, gx, gy, _ = goals.soa
+    if sx.shape[0] == 1:
+        sx, sy, gx, gy = sx[0], sy[0], gx[0], gy[0]
+    else:
+        sx, sy, gx, gy = sx[actors], sy[actors], gx[actors], gy[actors]
+    c00, c01, c11 = l00[:, None, None], l01[:, None, None], l11[:, None, None]
+    s_x = c00 * sx + c01 * sy  # (R, 1, K): whitened starts
+    s_y = c11 * sy
+    vx = c00 * gx + c01 * gy  # whitened vectors
+    vy = c11 * gy
+    px = vertices[..., 0]  # (R, V)
+    py = vertices[..., 1]
+    p_x = c00[..., 0] * px + c01[..., 0] * py
+    p_y = c11[..., 0] * py
+    rx = p_x[:, :, None] - s_x  # (R, V, K)
+    ry = p_y[:, :, None] - s_y
     _, d2 = clamped_projection(rx, ry, vx, vy, norm2=vx * vx + vy * vy)
-    if not goals.valid.all():
+    if not goals.all_valid:
         d2 = np.where(goals.valid[actors][:, None, :], d2, np.inf)
-    return d2.min(axis=(1, 2))
+    return np.minimum.reduce(d2, axis=(1, 2))
 
 
 def _load_numba() -> ModuleType | None:
@@ -252,32 +297,57 @@ def min_mahalanobis(
     return min_mahalanobis_np(vertices, weights, actors, goals)
 
 
+def row_take(values: FloatArray, k: IntArray) -> FloatArray:
+    """values[a, k[a, n]] for per-actor arrays (A, K, ...) and indices (A, N): (A, N, ...).
+
+    One flat ``take`` (fancy indexing with a row and a column array costs several times more
+    on the small arrays of one actor); the same values.
+    """
+    a, kk = values.shape[:2]
+    idx = k if a == 1 else k + (np.arange(a) * kk)[:, None]
+    return values.reshape((a * kk, *values.shape[2:])).take(idx, axis=0)
+
+
 def gather_points(
     goals: PackedGoals, segments: IntArray, taus: FloatArray
 ) -> tuple[FloatArray, FloatArray]:
     """Points ``a_k + τ(b_k − a_k)`` and their arc lengths, shapes (A, N, 2) and (A, N)."""
-    rows = np.arange(segments.shape[0])[:, None]
-    pts = goals.starts[rows, segments] + taus[..., None] * goals.vectors[rows, segments]
-    arcs = goals.seg_arcs[rows, segments] + taus * goals.lengths[rows, segments]
+    pts = row_take(goals.starts, segments) + taus[..., None] * row_take(goals.vectors, segments)
+    arcs = row_take(goals.seg_arcs, segments) + taus * row_take(goals.lengths, segments)
     return pts, arcs
+
+
+def points_on(goals: PackedGoals, segments: IntArray, taus: FloatArray) -> FloatArray:
+    """The points of :func:`gather_points` alone (A, N, 2), for callers without the arcs."""
+    return row_take(goals.starts, segments) + taus[..., None] * row_take(goals.vectors, segments)
 
 
 def segment_at_arc(goals: PackedGoals, arcs: FloatArray) -> IntArray:
     """Segment holding each arc length (A, N): the later one at a vertex, clamped to the path."""
-    inner = goals.vert_arcs[:, None, 1:-1]  # vertices between segments
-    k = (inner <= arcs[..., None]).sum(axis=-1)
+    inner = goals.vert_arcs[:, 1:-1]  # vertices between segments
+    if inner.shape[0] == 1 and arcs.shape[0] == 1:
+        # One path: its arcs never decrease, so the count of those ≤ σ is a binary search
+        # (side="right"); a NaN σ counts none, as the comparison does.
+        k = np.searchsorted(inner[0], arcs, side="right").astype(np.int64, copy=False)
+        k[np.isnan(arcs)] = 0
+        return np.minimum(k, int(goals.nseg[0]) - 1, out=k)
+    k = (inner[:, None, :] <= arcs[..., None]).sum(axis=-1)
     return np.minimum(k, goals.nseg[:, None] - 1).astype(np.int64)
 
 
 def point_and_normal_at(goals: PackedGoals, arcs: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Points G(σ) and left unit normals n(σ), each (A, N, 2); σ clamped to [0, length]."""
     k = segment_at_arc(goals, arcs)
-    rows = np.arange(k.shape[0])[:, None]
-    seg_len = goals.lengths[rows, k]
-    tau = np.clip((arcs - goals.seg_arcs[rows, k]) / seg_len, 0.0, 1.0)
-    pts, _ = gather_points(goals, k, tau)
-    u = goals.vectors[rows, k] / seg_len[..., None]
-    return pts, np.stack((-u[..., 1], u[..., 0]), axis=-1)
+    seg_len = row_take(goals.lengths, k)
+    tau = (arcs - row_take(goals.seg_arcs, k)) / seg_len
+    _clip(tau, 0.0, 1.0, out=tau)
+    vec = row_take(goals.vectors, k)
+    pts = row_take(goals.starts, k) + tau[..., None] * vec  # the points of gather_points
+    u = vec / seg_len[..., None]
+    normals = np.empty_like(u)
+    np.negative(u[..., 1], out=normals[..., 0])
+    normals[..., 1] = u[..., 0]
+    return pts, normals
 
 
 def thin_indices(points: FloatArray, min_distance: float) -> IntArray:
@@ -305,16 +375,19 @@ def thin_indices(points: FloatArray, min_distance: float) -> IntArray:
     return np.asarray(kept, dtype=np.int64)
 
 
+_ADJUGATE_SIGNS = np.array([[1.0, -1.0], [-1.0, 1.0]])
+_ADJUGATE_SIGNS.setflags(write=False)
+
+
 def inv2(m: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Inverse and determinant of a stack of 2×2 matrices (..., 2, 2)."""
     a, b, c, d = m[..., 0, 0], m[..., 0, 1], m[..., 1, 0], m[..., 1, 1]
     det = a * d - b * c
-    out = np.empty_like(m)
-    out[..., 0, 0] = d / det
-    out[..., 0, 1] = -b / det
-    out[..., 1, 0] = -c / det
-    out[..., 1, 1] = a / det
-    return out, det
+    # The adjugate [[d, −b], [−c, a]] (a sign flip is exact, so (−b)/det is −b/det to the bit)
+    # divided by det in one call: m reversed on both axes and transposed is [[d, b], [c, a]].
+    adj = np.swapaxes(m[..., ::-1, ::-1], -1, -2) * _ADJUGATE_SIGNS
+    adj /= det[..., None, None]
+    return adj, det
 
 
 def quad2(m: FloatArray, v: FloatArray) -> FloatArray:
@@ -325,5 +398,7 @@ def quad2(m: FloatArray, v: FloatArray) -> FloatArray:
 
 def matvec2(m: FloatArray, v: FloatArray) -> FloatArray:
     """Mv for stacks (..., 2, 2) and (..., 2)."""
-    x, y = v[..., 0], v[..., 1]
-    return np.stack((m[..., 0, 0] * x + m[..., 0, 1] * y, m[..., 1, 0] * x + m[..., 1, 1] * y), -1)
+    # Row i is m_i0·x + m_i1·y: both rows at once from m's columns (no stacked copy).
+    out = m[..., 0] * v[..., None, 0]
+    out += m[..., 1] * v[..., None, 1]
+    return out

@@ -13,11 +13,13 @@ The projection and the points and normals at arc lengths are the kernels of
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from us_core import _kernels as K
-from us_core._packed import FloatArray
+from us_core._packed import FloatArray, IntArray
 from us_core.errors import InputError
 from us_core.inputs import GoalPath, StitchParams, as_points, check_params
 
@@ -28,30 +30,49 @@ _END_TOL = 1e-9
 
 
 def extension_packed(
-    last: FloatArray, goals: K.PackedGoals, params: StitchParams
+    last: FloatArray,
+    goals: K.PackedGoals,
+    params: StitchParams,
+    projected: tuple[IntArray, FloatArray, FloatArray] | None = None,
 ) -> tuple[FloatArray, NDArray[np.bool_], FloatArray]:
     """Batched extension from the last prefix points (A, 2).
 
+    ``projected``: their Euclidean projection (segments, τ's, squared distances, each (A, 1))
+    when the caller has it (:func:`us_core._kernels.project_euclidean`).
     Returns the samples (A, J, 2), which of them lie on the path (A, J), and the arc length
     after which the rest of G follows (A,).
     """
-    seg, tau, d2 = K.project_euclidean(last[:, None, :], goals)
-    p, sigma = K.gather_points(goals, seg, tau)
-    p, sigma, seg = p[:, 0], sigma[:, 0], seg[:, 0]
-    v = np.take_along_axis(goals.vectors, seg[:, None, None], axis=1)[:, 0]
+    if projected is None:
+        projected = K.project_euclidean(last[:, None, :], goals)
+    seg, tau, d2 = projected
+    # The point and arc of K.gather_points, the segment's vector gathered once for both.
+    v = K.row_take(goals.vectors, seg)[:, 0]
+    tau = tau[:, 0]
+    p = K.row_take(goals.starts, seg)[:, 0] + tau[:, None] * v
+    sigma = K.row_take(goals.seg_arcs, seg)[:, 0] + tau * K.row_take(goals.lengths, seg)[:, 0]
     rel = last - p
     side = np.sign(v[:, 0] * rel[:, 1] - v[:, 1] * rel[:, 0])
     e = side * np.sqrt(d2[:, 0])
-    j_count = params.extension_samples
-    j = np.arange(1, j_count + 1, dtype=float)
-    arcs = sigma[:, None] + j[None, :] * params.sample_distance
+    ahead, shrink_by = _sample_steps(params.extension_samples, params.sample_distance)
+    arcs = sigma[:, None] + ahead
     on_path = arcs <= goals.total[:, None] + _END_TOL
     pts, normals = K.point_and_normal_at(goals, arcs)
-    shrink = e[:, None] * (1.0 - j / j_count)[None, :]
+    shrink = e[:, None] * shrink_by
     samples = pts + shrink[..., None] * normals
     count = on_path.sum(axis=1)
     after = np.where(count > 0, sigma + count * params.sample_distance, sigma)
     return samples, on_path, after
+
+
+@functools.lru_cache(maxsize=8)
+def _sample_steps(j_count: int, distance: float) -> tuple[FloatArray, FloatArray]:
+    """j·s and 1 − j/J for j = 1..J, each (1, J), read-only (shared by every call)."""
+    j = np.arange(1, j_count + 1, dtype=float)
+    ahead = j[None, :] * distance
+    shrink = (1.0 - j / j_count)[None, :]
+    ahead.setflags(write=False)
+    shrink.setflags(write=False)
+    return ahead, shrink
 
 
 def rest_start(vert_arcs: FloatArray, after: FloatArray) -> NDArray[np.int64]:

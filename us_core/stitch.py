@@ -43,6 +43,7 @@ from us_core.solvers import (
     METHODS,
     alternating_packed,
     exact_packed,
+    identity_plus_inverse,
     objective_packed,
     posterior_packed,
 )
@@ -457,13 +458,20 @@ def _pipeline_numpy(batch: _Batch, params: StitchParams, method: str) -> _Arrays
         scores = np.where(np.arange(h)[None, :] < hs[:, None], scores, 0.0)
     big_t = breakaway_packed(scores, params.alpha)
     lam = lambdas_packed(means, prec, packed, big_t, params)
+    # (I + λΣ)⁻¹ once for the solver and the posterior; the projection of y once for F_t and
+    # the extension (from each actor's last y): the same floats as computing them in each.
+    inv = identity_plus_inverse(lam, cov)
     if method == "exact":
-        y, g, seg, arcs, steps = exact_packed(means, cov, lam, packed)
+        y, g, seg, arcs, steps = exact_packed(means, cov, lam, packed, inv)
     else:
-        y, g, seg, arcs, steps = alternating_packed(means, cov, lam, packed, params.iterations)
-    obj = objective_packed(means, prec, lam, y, packed)
-    post = posterior_packed(cov, lam)
-    samples, on_path, after = extension_packed(y[np.arange(a), hs - 1], packed, params)
+        y, g, seg, arcs, steps = alternating_packed(means, cov, lam, packed, params.iterations, inv)
+    y_seg, y_tau, y_d2 = K.project_euclidean(y, packed)
+    obj = objective_packed(means, prec, lam, y, packed, y_d2)
+    post = posterior_packed(cov, lam, inv)
+    # Each actor's last waypoint (one actor: the last column, as views).
+    ends = (slice(None), slice(h - 1, h)) if a == 1 else (np.arange(a)[:, None], hs[:, None] - 1)
+    last = (y_seg[ends], y_tau[ends], y_d2[ends])
+    samples, on_path, after = extension_packed(y[ends][:, 0], packed, params, last)
     rest = rest_start(packed.vert_arcs, after)
     return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, rest
 
