@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from formulations import build, reassign, turning
+from formulations import build, caching, reassign, turning
 from formulations import options as opt
 from formulations.problem import JointProblem
 from formulations.result import FEASIBILITY_TOL, TURN_RADIUS_TOL, JointResult, Status
@@ -69,6 +69,9 @@ _DROP = 0.99 * turning.MIN_STEP
 # Trust region on y [m]: its least size, how it shrinks after a rejected step and grows after
 # an accepted one that reached it, and its largest size.
 _TRUST_MIN = 1e-4
+# The first region: this many median steps, within 5 cm..2 m (measured on 90 runs of the turn
+# family, H = 60: 4 instead of 0.5, 12 % fewer step solves and J the same or lower).
+_FIRST_TRUST = 4.0
 _SHRINK = 0.3
 _GROW = 2.0
 _TRUST_MAX = 20.0
@@ -79,8 +82,9 @@ _POOR = 0.1
 # A first start whose J is within this share of the R-free J (a lower bound, up to the
 # reassignment) is kept without trying the second start.
 _CLOSE = 5e-3
-# Correction steps tried on a candidate over the limit before it is walked back.
-_CORRECTIONS = 2
+# Correction steps tried on a candidate over the limit before it is walked back (measured on
+# 90 runs of the turn family, H = 60: one instead of two, 24 % fewer step solves, J the same).
+_CORRECTIONS = 1
 # ... within this share of the trust region.
 _CORRECTION_TRUST = 0.3
 
@@ -160,26 +164,42 @@ def pursue(problem: JointProblem, prefix: FloatArray, look: int = 0) -> FloatArr
         length = np.hypot(step[:, 0], step[:, 1])
         heading = np.arctan2(step[:, 1], step[:, 0])
         limit = allowance(0.5 * (length[:-1] + length[1:]), radius * (1.0 + 2.0 * _MARGIN))
-        m = step.shape[0]
-        new = ref.copy()
-        phi = 0.0
-        for t in range(m):  # sequential by nature; H is small
-            want = heading[t]
-            if look:
-                d = ref[min(t + 1 + look, m)] - new[t]
-                if d @ d > 1e-12:
-                    want = math.atan2(d[1], d[0])
-            if t == 0:
-                phi = want
-            else:
-                turn = math.remainder(want - phi, 2.0 * math.pi)
-                phi += min(max(turn, -limit[t - 1]), limit[t - 1])
-            new[t + 1] = new[t] + length[t] * np.array([math.cos(phi), math.sin(phi)])
-        out[kept] = new
+        nb = caching.compiled("_turn_walk_numba")
+        out[kept] = (walk if nb is None else nb.walk)(ref, length, heading, limit, look)
         dropped, pred = _predecessors(kept, chain.shape[0])
         out[dropped] = out[pred]
     start = out if problem.anchor_local is None else out[1:]
     return start if passes(problem, start)[0] else None
+
+
+def walk(
+    ref: FloatArray, length: FloatArray, heading: FloatArray, limit: FloatArray, look: int
+) -> FloatArray:
+    """The walk of :func:`pursue` over kept points ``ref`` (compiled in ``_turn_walk_numba``).
+
+    Step t has length ``length[t]`` and heads for ``heading[t]`` (``look`` > 0: for the kept
+    point ``look`` steps beyond its end), turning by at most ``limit[t − 1]``.
+    """
+    m = length.shape[0]
+    new = ref.copy()
+    phi = 0.0
+    two_pi = 2.0 * math.pi
+    for t in range(m):  # sequential by nature; H is small
+        want = heading[t]
+        if look:
+            k = min(t + 1 + look, m)
+            d0, d1 = ref[k, 0] - new[t, 0], ref[k, 1] - new[t, 1]
+            if d0 * d0 + d1 * d1 > 1e-12:
+                want = math.atan2(d1, d0)
+        if t == 0:
+            phi = want
+        else:
+            turn = want - phi
+            turn -= two_pi * float(np.rint(turn / two_pi))
+            phi += min(max(turn, -limit[t - 1]), limit[t - 1])
+        new[t + 1, 0] = new[t, 0] + length[t] * math.cos(phi)
+        new[t + 1, 1] = new[t, 1] + length[t] * math.sin(phi)
+    return new
 
 
 #: The look-aheads :func:`feasible_start` tries.
@@ -362,7 +382,7 @@ def _matrix(
 def _initial_trust(chain: FloatArray) -> float:
     step = np.hypot(*np.diff(chain, axis=0).T)
     big = step[step >= turning.MIN_STEP]
-    return float(np.clip(0.5 * np.median(big), 0.05, 2.0)) if big.size else 0.05
+    return float(np.clip(_FIRST_TRUST * np.median(big), 0.05, 2.0)) if big.size else 0.05
 
 
 def scp(
@@ -393,7 +413,7 @@ def scp(
     check's, where no step lowers J); ``OPTIMAL_INACCURATE``: the trust region fell under
     0.1 mm without such a step; ``MAX_ITERATIONS``: ``scp_iterations`` steps. The iterate returned
     always passes the check (the start must). ``trust`` is the first trust region [m]
-    (default: half the median step); the last one is in ``extras["scp_trust"]``. With
+    (default: four median steps, within 5 cm..2 m); the last one is in ``extras["scp_trust"]``. With
     ``hand_back`` it also stops (``OPTIMAL``) after an accepted step whose projection onto G
     changes the assignment: the reassignment loop is the better step then.
     """
