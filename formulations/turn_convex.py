@@ -79,9 +79,11 @@ _TRUST_MAX = 20.0
 # corrections) grows the region when it reached it; under the second share it shrinks it.
 _GOOD = 0.5
 _POOR = 0.1
-# A first start whose J is within this share of the R-free J (a lower bound, up to the
-# reassignment) is kept without trying the second start.
-_CLOSE = 5e-3
+# A first loop whose J is within this share over the R-free J (a lower bound, up to the
+# reassignment) is kept without trying the second start. Measured on 130 runs of the turn
+# family (H = 60) that ran both: the second won (by 2-36 %) only where the first ended more
+# than 108 % over the R-free J.
+_FAR = 0.5
 # Correction steps tried on a candidate over the limit before it is walked back (measured on
 # 90 runs of the turn family, H = 60: one instead of two, 24 % fewer step solves, J the same).
 _CORRECTIONS = 1
@@ -556,8 +558,8 @@ def start_from(problem: JointProblem, prefix: FloatArray) -> FloatArray:
     :func:`pursue` without look-ahead (it keeps the given chain's shape), else
     :func:`feasible_start`. Measured on the turn family (H = 30, 200 scenes, before the trust
     region's update of :func:`scp`): the least-J start of :func:`feasible_start` ended more
-    than 5 % above the NLP's J on 13 scenes, this one on 4; :func:`refine_outcome` tries the
-    other where this one ends far above the R-free J.
+    than 5 % above the NLP's J on 13 scenes, this one on 4; :func:`refine_outcome` tries this
+    one where the other ends far above the R-free J.
     """
     first = pursue(problem, prefix, 0)
     return feasible_start(problem, prefix) if first is None else first
@@ -572,20 +574,21 @@ def refine_outcome(
     """The turn radius imposed on an R-free loop's outcome: a loop whose rounds pass the check.
 
     An outcome that already passes is returned as it is (the R-free optimum is feasible). Else
-    the loop starts from :func:`start_from` of its prefix, the goal points projected onto G for
-    it, and each round is :func:`scp` with the step solver of its assignment
-    (``step_for(segments)``). When that loop ends more than 0.5 % over the R-free J (a lower
-    bound, up to the reassignment), a second loop starts from :func:`feasible_start` (the
-    least-J look-ahead) and the better is kept: measured on the turn family (H = 60, 150 runs)
-    the largest gap over the NLP's J fell from +42 % to +5.5 %. The counts include the R-free
-    loop's and both loops'.
+    the loop starts from :func:`feasible_start` of its prefix (the least-J look-ahead), the goal
+    points projected onto G for it, and each round is :func:`scp` with the step solver of its
+    assignment (``step_for(segments)``). When that loop ends more than 50 % over the R-free J
+    (a lower bound, up to the reassignment), a second loop starts from :func:`start_from` (the
+    pursuit without look-ahead) and the better is kept. The two starts in the other order, the
+    second loop past 0.5 % over the R-free J, took 1.3× the step solves for the same J on 180
+    runs of the turn family (H = 60; the least-J start ends a median 13 steps from its start,
+    the other 22). The counts include the R-free loop's and both loops'.
     """
     if not outcome.status.has_solution or passes(problem, outcome.prefix)[0]:
         return outcome
-    loops = [_loop(problem, start_from(problem, outcome.prefix), step_for, options)]
+    loops = [_loop(problem, feasible_start(problem, outcome.prefix), step_for, options)]
     bound = _total(outcome)  # J without the radius: a lower bound, up to the reassignment
-    if not loops[0].status.has_solution or _total(loops[0]) > bound + _CLOSE * abs(bound):
-        loops.append(_loop(problem, feasible_start(problem, outcome.prefix), step_for, options))
+    if not loops[0].status.has_solution or _total(loops[0]) > bound + _FAR * abs(bound):
+        loops.append(_loop(problem, start_from(problem, outcome.prefix), step_for, options))
     done = [lp for lp in loops if lp.status.has_solution] or loops
     loop = min(done, key=_total)
     return replace(
