@@ -84,6 +84,8 @@ _FAR = 0.5
 _CORRECTIONS = 1
 # ... within this share of the trust region.
 _CORRECTION_TRUST = 0.3
+# The least trust region [m] the steps go on with after a change of assignment.
+_SWITCH_TRUST = 0.01
 
 #: ``step(x_ref, rows, trust) -> (status, x, iterations)``: the QP of one step (local frame,
 #: x = (y, τ) as :mod:`formulations.build`): J with the assignment fixed, its τ rows (bounds,
@@ -224,6 +226,7 @@ def scp(
     options: dict[str, Any],
     trust: float | None = None,
     hand_back: bool = False,
+    step_for: Callable[[IntArray], Steps] | None = None,
 ) -> reassign.Round:
     """Trust-region steps from a feasible prefix with the assignment fixed (a :class:`Round`).
 
@@ -245,7 +248,13 @@ def scp(
     always passes the check (the start must). ``trust`` is the first trust region [m]
     (default: four median steps, within 5 cm..2 m); the last one is in ``extras["scp_trust"]``. With
     ``hand_back`` it also stops (``OPTIMAL``) after an accepted step whose projection onto G
-    changes the assignment: the reassignment loop is the better step then.
+    changes the assignment: the reassignment loop is the better step then. With ``step_for``
+    (the step solvers of an assignment) it is that loop itself: where the steps would stop or
+    hand back, the goal points move to the projection's assignment (when it changes and J does
+    not rise, the plug-ins met) and the steps go on from the same iterate and trust region,
+    ``scp_iterations`` steps per assignment and at most ``max_rounds`` assignments (else
+    ``MAX_ITERATIONS``); the last assignment is in ``extras["scp_segments"]``, J at each
+    change and at the end in ``extras["scp_history"]``.
     """
     t0 = time.perf_counter()
     h = problem.horizon
@@ -271,8 +280,10 @@ def scp(
     j = objective(y, tau) + cost
     trust = _initial_trust(_chain(problem, y)) if trust is None else trust
     status, why = Status.MAX_ITERATIONS, "iteration cap"
-    iterations = accepted = rejected = corrected = 0
-    for _ in range(options["scp_iterations"]):
+    iterations = accepted = rejected = corrected = since = 0
+    history: list[float] = []
+    while since < options["scp_iterations"]:
+        since += 1
         x_ref = np.concatenate((y.ravel(), tau))
         st, x, its = steps.step(x_ref, linearise(_chain(problem, y), anchored, radius), trust)
         iterations += its
@@ -319,39 +330,54 @@ def scp(
             if cost == 0.0 and j - model <= options["scp_tol"] * max(1.0, abs(j)):
                 # The model's best is no lower than J: the iterate is stationary (it may sit
                 # over the rows' margin, within the check's, and no step can lower J there).
-                status, why = Status.OPTIMAL, "stationary"
-                break
-            trust *= _SHRINK
-            if trust < _TRUST_MIN:
-                status, why = Status.OPTIMAL_INACCURATE, "trust region under 0.1 mm"
-                break
-            continue
-        accepted += 1
-        corrected += fixed
-        assert y_new is not None
-        drop = math.inf if outside else j - j_new
-        # The model's decrease of J (plug-in costs aside: the drop alone decides with them).
-        predicted = j - cost - model if cost == cost_new == 0.0 else drop
-        # The share of the model's decrease that the accepted (corrected) step kept.
-        kept = drop / predicted if predicted > 0.0 else 1.0
-        y, tau, j, cost, off = y_new, tau_new, j_new, cost_new, violation
-        outside = off > FEASIBILITY_TOL
-        # The region limited a step the model predicted well: grow it (before a hand-back, so
-        # that the next assignment starts with it); a poor prediction shrinks it.
-        if reach >= 0.5 * trust and kept >= _GOOD:
-            trust = min(_GROW * trust, _TRUST_MAX)
-        elif kept < _POOR:
-            trust = max(_SHRINK * trust, _TRUST_MIN)
-        if predicted <= options["scp_tol"] * max(1.0, abs(j)):
-            # The model (J exact, the rows linearised) sees no more decrease than that.
-            status, why = Status.OPTIMAL, "stationary"
+                stop = Status.OPTIMAL, "stationary"
+            else:
+                trust *= _SHRINK
+                if trust >= _TRUST_MIN:
+                    continue
+                stop = Status.OPTIMAL_INACCURATE, "trust region under 0.1 mm"
+        else:
+            accepted += 1
+            corrected += fixed
+            assert y_new is not None
+            drop = math.inf if outside else j - j_new
+            # The model's decrease of J (plug-in costs aside: the drop alone decides with them).
+            predicted = j - cost - model if cost == cost_new == 0.0 else drop
+            # The share of the model's decrease that the accepted (corrected) step kept.
+            kept = drop / predicted if predicted > 0.0 else 1.0
+            y, tau, j, cost, off = y_new, tau_new, j_new, cost_new, violation
+            outside = off > FEASIBILITY_TOL
+            # The region limited a step the model predicted well: grow it (before a hand-back,
+            # so that the next assignment starts with it); a poor prediction shrinks it.
+            if reach >= 0.5 * trust and kept >= _GOOD:
+                trust = min(_GROW * trust, _TRUST_MAX)
+            elif kept < _POOR:
+                trust = max(_SHRINK * trust, _TRUST_MIN)
+            if predicted <= options["scp_tol"] * max(1.0, abs(j)):
+                # The model (J exact, the rows linearised) sees no more decrease than that.
+                stop = Status.OPTIMAL, "stationary"
+            elif step_for is None and hand_back and not reassign.same_assignment(
+                problem.reassigned(y + problem.origin)[0], segments
+            ):
+                # The goal points want other segments: the reassignment loop moves them first.
+                stop = Status.OPTIMAL, "assignment changes"
+            elif step_for is None or outside:
+                continue
+            else:
+                stop = None  # on, with the projection's assignment where it changes
+        moved = None if step_for is None or outside else _switch(problem, y, segments, j, step_for)
+        if moved is None:
+            if stop is None:
+                continue
+            status, why = stop
             break
-        if hand_back and not np.array_equal(
-            problem.reassign(y + problem.origin).segments, segments
-        ):
-            # The goal points want other segments: the reassignment loop moves them first.
-            status, why = Status.OPTIMAL, "assignment changes"
+        if len(history) + 1 >= options["max_rounds"]:
+            status, why = Status.MAX_ITERATIONS, "assignment still changing at max_rounds"
             break
+        history.append(j)
+        segments, tau, steps, j, cost, off = moved
+        order = problem.order(segments)
+        trust, since = max(trust, _SWITCH_TRUST), 0
     message = (
         ""
         if status is Status.OPTIMAL
@@ -375,9 +401,33 @@ def scp(
             "scp_trust": trust,
             "scp_stop": why,
             "plugin_cost": cost,
+            "scp_segments": segments,
+            "scp_history": (*history, j),
         },
         reported=j - cost,
     )
+
+
+def _switch(
+    problem: JointProblem,
+    y: FloatArray,
+    segments: IntArray,
+    j: float,
+    step_for: Callable[[IntArray], Steps],
+) -> tuple[IntArray, FloatArray, Steps, float, float, float] | None:
+    """The projection's assignment at ``y`` where it changes, J does not rise, plug-ins hold.
+
+    (segments, τ, its steps, J with plug-in costs, cost, violation); else None.
+    """
+    new, taus = problem.reassigned(y + problem.origin)
+    if reassign.same_assignment(new, segments):
+        return None
+    steps = step_for(new)
+    cost, violation = steps.evaluate(np.concatenate((y.ravel(), taus)))
+    j_new = problem.local_objective(y, problem.goal_points_local(new, taus)) + cost
+    if violation > FEASIBILITY_TOL or j_new > j + 1e-12 * max(1.0, abs(j)):
+        return None
+    return new, taus, steps, j_new, cost, violation
 
 
 def start_from(problem: JointProblem, prefix: FloatArray) -> FloatArray:
@@ -439,25 +489,41 @@ def _loop(
     step_for: Callable[[IntArray], Steps],
     options: dict[str, Any],
 ) -> reassign.LoopOutcome:
-    """The reassignment loop of :func:`scp` rounds from one feasible start."""
-    proj = problem.reassign(start + problem.origin)
-    state: dict[str, Any] = {"trust": None}
+    """The reassignment loop from one feasible start: :func:`scp` with ``step_for``.
 
-    def solve_fixed(segments: IntArray, warm: FloatArray, taus: FloatArray) -> reassign.Round:
-        if not passes(problem, warm)[0]:
-            warm = feasible_start(problem, warm)
-        out = scp(problem, segments, warm, taus, step_for(segments), options, state["trust"], True)
-        # The next assignment starts where this one's trust region ended (at least 1 cm).
-        state["trust"] = max(float(out.extras["scp_trust"]), 0.01)
-        return out
-
-    return reassign.run(
-        problem,
-        solve_fixed,
-        max_rounds=options["max_rounds"],
-        segments=proj.segments,
-        taus=proj.taus,
-        prefix=start,
+    The goal points projected onto G for the start, then one run of steps that moves them to
+    the projection's assignment where it changes (measured on 90 runs of the turn family,
+    H = 60, against a reassignment loop of rounds that each ended at such a change: ... ).
+    ``rounds`` counts the assignments.
+    """
+    segments, taus = problem.reassigned(start + problem.origin)
+    out = scp(problem, segments, start, taus, step_for(segments), options, step_for=step_for)
+    last = out.extras["scp_segments"]
+    history = out.extras["scp_history"]
+    if not out.status.has_solution or out.prefix is None or out.taus is None:
+        return reassign.LoopOutcome.failed(
+            out.status,
+            last,
+            rounds=len(history),
+            solver_iterations=out.iterations,
+            solve_time=out.solve_time,
+            message=out.message,
+            last=out,
+        )
+    stop = out.extras["scp_stop"]
+    return reassign.LoopOutcome(
+        out.status,
+        last,
+        out.taus,
+        out.prefix,
+        out.reported,
+        history,
+        len(history),
+        out.iterations,
+        out.solve_time,
+        f"{stop} after {len(history)} assignment(s)" + (f"; {out.message}" if out.message else ""),
+        out.status is Status.OPTIMAL,
+        out,
     )
 
 
