@@ -11,7 +11,8 @@ first call in the process; one untimed call per back-end first, for the imports 
 Wall time (``perf_counter``) and CPU time (``process_time``) per call.
 
 A result *passes* when its status has a solution and its own arrays pass every check
-(turn radius within 1 %); *honest* when it passes or has a non-solution status. The J gap
+(turn radius within 1 %); *honest* when it passes or has a non-solution status; *converged*
+when its status is ``OPTIMAL``. The J gap
 compares the convex mode's J with the NLP's where both pass (*within 5 %*: either side;
 *≤ NLP + 5 %*: not above it by more, the NLP being a local method too).
 
@@ -32,7 +33,7 @@ import numpy as np
 
 from benchmarks.common import machine, quiet, table, write_section
 from benchmarks.scenes import Scene, turn_family
-from formulations import solve_joint
+from formulations import Status, solve_joint
 
 BACKENDS = ("osqp", "cvxpy", "casadi")
 RADII = (5.0, 8.0, 12.0)
@@ -42,26 +43,28 @@ TARGETS = {"osqp": "p50 ≤ 5 ms", "cvxpy": "p50 ≤ 5 ms", "casadi": "p50 ≤ 1
 
 @dataclass(frozen=True)
 class Run:
-    """One call: the scene's index, R, whether it passed / was honest, J, wall and CPU [s]."""
+    """One call: the scene's index, R, whether it passed / was honest / converged, J, times."""
 
     scene: int
     radius: float
     passed: bool
     honest: bool
+    converged: bool
     objective: float
     wall: float
     cpu: float
 
 
-def solve(sc: Scene, backend: str, radius: float) -> tuple[bool, bool, float, float, float]:
-    """One timed ``solve_joint``: passed, honest, J, wall time and CPU time."""
+def solve(sc: Scene, backend: str, radius: float) -> tuple[bool, bool, bool, float, float, float]:
+    """One timed ``solve_joint``: passed, honest, converged, J, wall time and CPU time."""
     w0, c0 = time.perf_counter(), time.process_time()
     res = solve_joint(
         sc.trajectory, sc.goal, smoothness=W, anchor=sc.anchor, backend=backend, turn_radius=radius
     )
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
     passed = res.status.has_solution and not res.residuals().violations()
-    return passed, passed or not res.status.has_solution, res.objective, wall, cpu
+    honest = passed or not res.status.has_solution
+    return passed, honest, res.status is Status.OPTIMAL, res.objective, wall, cpu
 
 
 def bench(scenes: list[Scene], backend: str) -> list[Run]:
@@ -88,6 +91,7 @@ def rows_of(backend: str, runs: list[Run]) -> list[list[str]]:
                 str(len(sel)),
                 f"{100 * np.mean([r.passed for r in sel]):.1f} %",
                 f"{100 * np.mean([r.honest for r in sel]):.1f} %",
+                f"{100 * np.mean([r.converged for r in sel]):.1f} %",
                 ms([r.wall for r in sel]),
                 ms([r.cpu for r in sel]),
                 TARGETS[backend] if radius is None else "",
@@ -138,7 +142,7 @@ def main() -> None:
     load_before = os.getloadavg()[0]
     results = {b: bench(scenes, b) for b in backends}
     load_after = os.getloadavg()[0]
-    header = ["back-end", "R [m]", "runs", "pass", "honest", "wall p50 / p95 [ms]"]
+    header = ["back-end", "R [m]", "runs", "pass", "honest", "converged", "wall p50 / p95 [ms]"]
     header += ["CPU p50 / p95 [ms]", "target"]
     main_table = table(header, [row for b in backends for row in rows_of(b, results[b])])
     gap_header = ["J gap (J − J_NLP) / max(1, J_NLP)", "scenes", "median", "max", "min"]
@@ -155,7 +159,8 @@ def main() -> None:
             "tight turns, sparse lanes, stops, breakaways), each with R = 5, 8, 12 m, "
             f"smoothness w = {W:g} with the anchor; `solve_joint` end to end, construction "
             "included. *pass*: a solution status whose arrays pass every check; *honest*: "
-            "passes or has a non-solution status (must be 100 %).",
+            "passes or has a non-solution status (must be 100 %); *converged*: status OPTIMAL "
+            "(issue 9: ≥ 98 %).",
             main_table,
             gap_table,
         ]
