@@ -4,8 +4,9 @@ min ½xᵀPx + qᵀx subject to A·x ≤ b by a primal-dual interior point (Mehr
 corrector, infeasible start), the variables in the per-waypoint order (y_tx, y_ty, τ_t) where
 P + AᵀWA is nearly banded: its Cholesky in the row envelope of its lower triangle (row i from
 its least column on, packed; a dropped point's box row spans its run, not the whole band) and
-the triangular solves are written out here. Every call allocates its own arrays (nothing
-shared; the GIL is released). Importing this module raises ImportError when numba is missing.
+the triangular solves are written out here; a call may start from the duals of the step
+before (a warm start). Every call allocates its own arrays (nothing shared; the GIL is
+released). Importing this module raises ImportError when numba is missing.
 """
 
 from __future__ import annotations
@@ -166,9 +167,11 @@ def _normal(env_p, ap, ai, ad, w, first, ptr):  # noqa: D103
 
 
 @numba.njit(cache=True, nogil=True)
-def solve_step(pp, pi, pd, q, ap, ai, ad, b, tol, max_iter, scale):  # noqa: D103
+def solve_step(pp, pi, pd, q, ap, ai, ad, b, tol, max_iter, scale, z0, floor):  # noqa: D103
     # P (CSR, full symmetric), A (CSR), both in the per-waypoint order; the gap is relative to
-    # max(1, |objective|, scale). Returns (code, x, iterations).
+    # max(1, |objective|, scale). z0: duals to start from (x = 0, s = max(b, floor), z =
+    # max(z0, floor)) when it has m entries, else the cold start. Returns (code, x,
+    # iterations, z).
     n, m = q.shape[0], b.shape[0]
     first, ptr, last = _envelope(pp, pi, ap, ai)
     diagonal = ptr[1:] - 1
@@ -179,7 +182,7 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, tol, max_iter, scale):  # noqa: D10
     s = np.ones(m)
     z = np.ones(m)
     lf = _normal(env_p, ap, ai, ad, np.ones(m), first, ptr)
-    if _factor(lf, first, ptr):
+    if not (m and z0.shape[0] == m) and _factor(lf, first, ptr):
         x = _solve(lf, first, ptr, last, _rmatvec(ap, ai, ad, b, n) - q)
         z = _matvec(ap, ai, ad, x, m) - b
         s = -z
@@ -190,6 +193,10 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, tol, max_iter, scale):  # noqa: D10
             low = z.min()
             if low <= 0.0:
                 z += 1.0 - low
+    if m and z0.shape[0] == m:
+        x = np.zeros(n)
+        s = np.maximum(b, floor)
+        z = np.maximum(z0, floor)
     scale_b = 1.0 + np.abs(b).max() if m else 1.0
     scale_q = 1.0 + np.abs(q).max()
     best, best_x = math.inf, x.copy()
@@ -206,7 +213,7 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, tol, max_iter, scale):  # noqa: D10
             gap / max(1.0, abs(objective), scale),
         )
         if worst <= tol:
-            return OK, x, it
+            return OK, x, it, z
         if worst < best:
             best, best_x = worst, x.copy()
         elif worst > _STALL * best and best <= _NEAR * tol:
@@ -220,7 +227,7 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, tol, max_iter, scale):  # noqa: D10
         while not _factor(lf, first, ptr):
             shift *= 1e3
             if shift > _MAX_SHIFT:
-                return (OK if best <= _NEAR * tol else FAILED), best_x, it
+                return (OK if best <= _NEAR * tol else FAILED), best_x, it, z
             lf[:] = mn
             lf[diagonal] += shift * big
         mu = gap / m
@@ -235,5 +242,5 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, tol, max_iter, scale):  # noqa: D10
         s = s + alpha * ds
         z = z + alpha * dz
         if not (np.isfinite(x).all() and np.isfinite(z).all()):
-            return FAILED, best_x, it
-    return (OK if best <= _NEAR * tol else CAP), best_x, it + 1
+            return FAILED, best_x, it, z
+    return (OK if best <= _NEAR * tol else CAP), best_x, it + 1, z

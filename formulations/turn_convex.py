@@ -356,8 +356,12 @@ def scp(
             if predicted <= options["scp_tol"] * max(1.0, abs(j)):
                 # The model (J exact, the rows linearised) sees no more decrease than that.
                 stop = Status.OPTIMAL, "stationary"
-            elif step_for is None and hand_back and not reassign.same_assignment(
-                problem.reassigned(y + problem.origin)[0], segments
+            elif (
+                step_for is None
+                and hand_back
+                and not reassign.same_assignment(
+                    problem.reassigned(y + problem.origin)[0], segments
+                )
             ):
                 # The goal points want other segments: the reassignment loop moves them first.
                 stop = Status.OPTIMAL, "assignment changes"

@@ -21,7 +21,7 @@ from formulations import build, caching, turn_convex
 from formulations.problem import JointProblem
 from formulations.result import Status
 
-__all__ = ["IPM_TOL", "interleave", "ipm_step", "kernel", "solve_interleaved"]
+__all__ = ["IPM_TOL", "WARM_FLOOR", "interleave", "ipm_step", "kernel", "solve_interleaved"]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -30,6 +30,10 @@ IntArray = NDArray[np.int64]
 #: (Clarabel's, as the convex mode sets it).
 IPM_TOL = 1e-7
 _MAX_ITER = 60
+#: The least slack and dual of a warm start. Measured on 180 runs of the turn family (H = 60):
+#: each step from the duals of the one before takes 12 iterations instead of 18 (1e-1..1e-4
+#: alike), J the same within 0.5 % on 179 runs (the other 5.6 % lower).
+WARM_FLOOR = 1e-2
 
 
 def kernel() -> ModuleType | None:
@@ -53,26 +57,38 @@ def _csr(rows: IntArray, cols: IntArray, vals: FloatArray, m: int) -> tuple[Any,
 
 
 def solve_interleaved(
-    p: tuple[Any, ...], q: FloatArray, a: tuple[Any, ...], b: FloatArray, scale: float = 1.0
-) -> tuple[int, FloatArray, int]:
-    """Min ½xᵀPx + qᵀx subject to A·x ≤ b, in the interleaved order: (code, x, iterations).
+    p: tuple[Any, ...],
+    q: FloatArray,
+    a: tuple[Any, ...],
+    b: FloatArray,
+    scale: float = 1.0,
+    duals: FloatArray | None = None,
+) -> tuple[int, FloatArray, int, FloatArray]:
+    """Min ½xᵀPx + qᵀx subject to A·x ≤ b, in the interleaved order: (code, x, iterations, z).
 
     ``p`` and ``a`` are :func:`_csr`'s (P with both triangles); the duality gap is relative to
     max(1, |objective|, ``scale``) (the step's J, whose decrease the objective is). The code
-    is the kernel's (``OK``, ``CAP`` or ``FAILED``). Needs numba (:func:`kernel` not None).
+    is the kernel's (``OK``, ``CAP`` or ``FAILED``); z the rows' duals. With ``duals`` of the
+    same rows (a step before) the interior point starts from x = 0, their duals and the slack
+    at x = 0, each at least :data:`WARM_FLOOR`; else from CVXOPT's start. Needs numba
+    (:func:`kernel` not None).
     """
     nb = kernel()
     assert nb is not None
-    code, x, its = nb.solve_step(
-        p[0], p[1], p[2], q, a[0], a[1], a[2], b, IPM_TOL, _MAX_ITER, scale
+    z0 = np.zeros(0) if duals is None else duals
+    code, x, its, z = nb.solve_step(
+        p[0], p[1], p[2], q, a[0], a[1], a[2], b, IPM_TOL, _MAX_ITER, scale, z0, WARM_FLOOR
     )
-    return int(code), x, int(its)
+    return int(code), x, int(its), z
 
 
 def ipm_step(
     problem: JointProblem, fallback: bool = True
 ) -> Callable[[IntArray], turn_convex.Steps]:
     """Step solvers into the compiled interior point, with Clarabel where it does not finish.
+
+    Each step starts from the duals of the step before when it has as many rows (the steps of
+    one convex loop follow each other).
 
     Without numba: :func:`formulations.turn_convex.clarabel_step`. With ``fallback=False`` a
     step the kernel does not finish is ``SOLVER_ERROR`` (x None) instead of Clarabel's.
@@ -90,6 +106,9 @@ def ipm_step(
         build.smoothness_term(h, problem.smoothness, problem.anchor_local),
     )
     rows_cache: dict[bool, tuple[Any, ...]] = {}
+    # The duals of the last step solved (of this problem: one call's own), where the next
+    # step, of the same rows, starts.
+    memo: dict[str, Any] = {}
 
     def tau_rows(segments: IntArray) -> tuple[Any, ...]:
         order = problem.order(segments)
@@ -137,7 +156,10 @@ def ipm_step(
             px = np.bincount(p_r, p_v * x_ref[p_c], minlength=3 * h)
             q[new] = px + linear
             j_ref = 0.5 * float(x_ref @ px) + float(linear @ x_ref) + constant
-            code, x, its = solve_interleaved(p, q, a, b, abs(j_ref))
+            last = memo.get("duals")
+            warm = last if last is not None and last.shape == b.shape else None
+            code, x, its, z = solve_interleaved(p, q, a, b, abs(j_ref), warm)
+            memo["duals"] = z if code == nb.OK else None
             if code == nb.OK:
                 return Status.OPTIMAL, x_ref + x[new], its
             if not fallback:
