@@ -16,7 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from formulations import turning
+from formulations import caching, turning
 
 __all__ = ["MARGIN", "Linearisation", "allowance", "linearise", "predecessors"]
 
@@ -98,11 +98,23 @@ def linearise(
     A current chain over a turn row's bound (an accepted iterate may be, within
     :data:`ACCEPT_TOL`) is pulled back to it; with ``relax`` such a bound is the current value
     instead, so that δy = 0 is feasible. The anchor y_0 (chain index 0 where ``anchored``) is
-    fixed.
+    fixed. Compiled in :mod:`formulations._turn_rows_numba` where numba is (the same numbers).
     """
     n_chain = chain.shape[0]
     h = n_chain - 1 if anchored else n_chain
     kept = turning.kept_indices(chain)
+    nb = caching.compiled("_turn_rows_numba")
+    if nb is not None:
+        *kinds, row_idx, col_idx, vals, rhs = nb.rows(
+            np.ascontiguousarray(chain, dtype=np.float64),
+            kept,
+            anchored,
+            radius * (1.0 + MARGIN),
+            _KEEP,
+            _DROP,
+            relax,
+        )
+        return Linearisation((row_idx, col_idx, vals), (rhs.shape[0], 2 * h), rhs, kept, *kinds)
     z2, z3 = np.zeros((0, 2), np.int64), np.zeros((0, 3), np.int64)
     turn = (z3, np.zeros((0, 3, 2)), np.zeros(0), np.zeros(0, bool))
     keep = (z2, np.zeros((0, 2, 2)), np.zeros(0))

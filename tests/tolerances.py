@@ -74,6 +74,10 @@ TOL: dict[str, float] = {
     # The kernel's Cholesky in the row envelope against numpy's dense one, relative to the
     # largest entry (float64 rounding of sums of ≤ 180 terms).
     "turn_envelope_rel": 1e-10,
+    # The compiled rows of a convex turn step against numpy's: the turn rows' bounds θ ∓ Δ
+    # [rad] (libm's asin/atan2 against numpy's, an ulp or two of |θ|, |Δ| ≤ π; measured
+    # 8.9e-16); every other entry is equal.
+    "turn_rows_abs": 1e-14,
     # Plug-in constraints at the returned arrays [m] (solver feasibility tolerance).
     "plugin_abs": 1e-6,
     # The build module's assembled QP against the formula, relative (float64 rounding of the

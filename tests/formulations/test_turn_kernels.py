@@ -1,0 +1,82 @@
+"""The compiled helpers of the convex turn-radius mode against their numpy forms.
+
+:mod:`formulations._turn_rows_numba` (the rows of a step, :func:`formulations.turn_rows.linearise`)
+and :mod:`formulations._turn_walk_numba` (the walk of :func:`formulations.turn_convex.pursue`)
+on random chains: short and long steps, points that the check's thinning drops, anchored or
+not, relaxed or not.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from formulations import caching, turn_convex, turn_rows
+from tests.tolerances import TOL
+
+needs_numba = pytest.mark.skipif(
+    caching.compiled("_turn_rows_numba") is None or caching.compiled("_turn_walk_numba") is None,
+    reason="the compiled kernels need numba (the fast extra), not US_CORE_DISABLE_NUMBA=1",
+)
+
+FIELDS = (
+    *("kept", "turn_points", "turn_coefs", "turn_plus", "keep_points", "keep_coefs"),
+    *("keep_rhs", "dropped", "pred", "room"),
+)
+
+
+def chains(seed: int, count: int = 60) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(count):
+        n = int(rng.integers(2, 62))
+        scale = float(rng.choice([0.02, 0.3, 2.0]))  # 0.02: most points dropped by the thinning
+        out.append(np.cumsum(rng.normal(scale=scale, size=(n, 2)), axis=0))
+    out.append(np.zeros((5, 2)))  # a stop: one kept point, the others dropped
+    return out
+
+
+@needs_numba
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_compiled_rows_are_numpys(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    compiled = caching.compiled
+    for chain in chains(seed):
+        for anchored in (True, False):
+            for relax in (False, True):
+                radius = 5.0 if relax else 12.0
+                fast = turn_rows.linearise(chain, anchored, radius, relax)
+                monkeypatch.setattr(caching, "compiled", lambda name: None)
+                slow = turn_rows.linearise(chain, anchored, radius, relax)
+                monkeypatch.setattr(caching, "compiled", compiled)
+                assert fast.shape == slow.shape
+                for name in FIELDS:
+                    np.testing.assert_array_equal(getattr(fast, name), getattr(slow, name))
+                for a, b in zip(fast.triplets, slow.triplets, strict=True):
+                    np.testing.assert_array_equal(a, b)
+                for name in ("turn_rhs", "rhs"):
+                    a, b = getattr(fast, name), getattr(slow, name)
+                    assert a.shape == b.shape
+                    np.testing.assert_allclose(a, b, rtol=0.0, atol=TOL["turn_rows_abs"])
+    assert slow.turn_points.shape[0] == 0 and slow.dropped.shape[0] == 4  # the stop
+
+
+@needs_numba
+@pytest.mark.parametrize("look", [0, 1, 5, 20])
+def test_the_compiled_walk_is_the_python_loop(look: int) -> None:
+    nb = caching.compiled("_turn_walk_numba")
+    assert nb is not None
+    rng = np.random.default_rng(look)
+    for _ in range(40):
+        m = int(rng.integers(1, 60))
+        ref = np.cumsum(rng.normal(size=(m + 1, 2)), axis=0)
+        step = np.diff(ref, axis=0)
+        length = np.hypot(step[:, 0], step[:, 1])
+        heading = np.arctan2(step[:, 1], step[:, 0])
+        limit = rng.uniform(0.0, 1.0, size=m - 1)
+        slow = turn_convex.walk(ref, length, heading, limit, look)
+        np.testing.assert_array_equal(nb.walk(ref, length, heading, limit, look), slow)
+        # Each turn within its limit (the walk's purpose).
+        walked = np.diff(slow, axis=0)
+        angles = np.arctan2(walked[:, 1], walked[:, 0])
+        turns = np.abs(np.remainder(np.diff(angles) + np.pi, 2 * np.pi) - np.pi)
+        assert (turns <= limit + TOL["closed_form"]).all()
