@@ -8,6 +8,7 @@ triplets. Importing this module raises ImportError when numba is missing.
 from __future__ import annotations
 
 import math
+
 import numba
 import numpy as np
 
