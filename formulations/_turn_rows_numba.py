@@ -1,8 +1,10 @@
-"""Compiled rows of one convex turn-radius step (the ``fast`` extra).
+"""Compiled rows of one convex turn-radius step and the check's thinning (the ``fast`` extra).
 
 :func:`rows` computes what :func:`formulations.turn_rows.linearise` does with numpy (the same
 operations in the same order, element by element), in one call: the rows by kind and G's
-triplets. Importing this module raises ImportError when numba is missing.
+triplets. :func:`kept` is the walk of :func:`us_core.geometry.thin` and :func:`max_curvature`
+:func:`formulations.turning.max_curvature` (the same floats). Importing this module raises
+ImportError when numba is missing.
 """
 
 from __future__ import annotations
@@ -152,3 +154,33 @@ def rows(chain, kept, anchored, r_eff, keep_len, drop_len, relax):  # noqa: D103
         vals[:e],
         rhs,
     )
+
+
+@numba.njit(cache=True, nogil=True)
+def kept(points, min_distance):  # noqa: D103
+    n = points.shape[0]
+    out = np.empty(n, np.int64)
+    if n == 0:
+        return out
+    out[0] = 0
+    c = 1
+    for i in range(1, n):
+        j = out[c - 1]
+        if math.hypot(points[i, 0] - points[j, 0], points[i, 1] - points[j, 1]) >= min_distance:
+            out[c] = i
+            c += 1
+    return out[:c]
+
+
+@numba.njit(cache=True, nogil=True)
+def max_curvature(points, min_distance):  # noqa: D103
+    k = kept(points, min_distance)
+    best = 0.0
+    for t in range(k.shape[0] - 2):
+        i, j, m = k[t], k[t + 1], k[t + 2]
+        a0, a1 = points[j, 0] - points[i, 0], points[j, 1] - points[i, 1]
+        b0, b1 = points[m, 0] - points[j, 0], points[m, 1] - points[j, 1]
+        la, lb = math.hypot(a0, a1), math.hypot(b0, b1)
+        chord = math.hypot(b0 / lb - a0 / la, b1 / lb - a1 / la)
+        best = max(best, chord / (0.5 * (lb + la)))
+    return best

@@ -20,7 +20,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from formulations import build, caching, reassign, turning
+from formulations import build, caching, reassign, turn_rows, turning
 from formulations import options as opt
 from formulations.problem import JointProblem
 from formulations.result import FEASIBILITY_TOL, TURN_RADIUS_TOL, JointResult, Status
@@ -117,7 +117,7 @@ def passes(problem: JointProblem, prefix: FloatArray) -> tuple[bool, float]:
     assert radius is not None
     if not np.isfinite(prefix).all():
         return False, math.nan
-    kappa = turning.max_curvature(_chain(problem, prefix))
+    kappa = turn_rows.max_curvature(_chain(problem, prefix))
     return kappa * radius <= 1.0 + ACCEPT_TOL, kappa
 
 
@@ -134,7 +134,7 @@ def pursue(problem: JointProblem, prefix: FloatArray, look: int = 0) -> FloatArr
     radius = problem.turn_radius
     assert radius is not None
     chain = _chain(problem, prefix)
-    kept = turning.kept_indices(chain)
+    kept = turn_rows.kept_indices(chain)
     out = np.repeat(chain[:1], chain.shape[0], axis=0)
     if kept.shape[0] >= 2:
         ref = chain[kept]
@@ -203,7 +203,7 @@ def feasible_start(problem: JointProblem, prefix: FloatArray) -> FloatArray:
     if best is not None:
         return best
     chain = _chain(problem, prefix)
-    kept = turning.kept_indices(chain)
+    kept = turn_rows.kept_indices(chain)
     first = chain[kept[1]] - chain[kept[0]] if kept.shape[0] >= 2 else np.array([1.0, 0.0])
     unit = first / max(float(np.hypot(*first)), 1e-300)
     step = np.hypot(*np.diff(chain, axis=0).T)

@@ -1,8 +1,9 @@
 """The linearised turn-radius rows of one convex step (:mod:`formulations.turn_convex`).
 
-The allowance θ of a heading change, the check's thinning (kept points and the predecessor of
-each dropped one), and :func:`linearise`: the rows of a step at a chain as a sparse matrix and
-by kind (the compiled and Clarabel step solvers read the matrix, cvxpy's the kinds).
+The allowance θ of a heading change, the check's thinning and curvature (compiled where numba
+is), the predecessor of each dropped point, and :func:`linearise`: the rows of a step at a
+chain as a sparse matrix and by kind (the compiled and Clarabel step solvers read the matrix,
+cvxpy's the kinds).
 """
 
 from __future__ import annotations
@@ -18,7 +19,15 @@ from numpy.typing import NDArray
 
 from formulations import caching, turning
 
-__all__ = ["MARGIN", "Linearisation", "allowance", "linearise", "predecessors"]
+__all__ = [
+    "MARGIN",
+    "Linearisation",
+    "allowance",
+    "kept_indices",
+    "linearise",
+    "max_curvature",
+    "predecessors",
+]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -29,6 +38,22 @@ MARGIN = 2e-3
 # The thinning kept by the steps, with margins on both sides of the check's 0.05 m (as casadi).
 _KEEP = 1.01 * turning.MIN_STEP
 _DROP = 0.99 * turning.MIN_STEP
+
+
+def kept_indices(chain: FloatArray) -> IntArray:
+    """:func:`formulations.turning.kept_indices` of a chain (compiled where numba is)."""
+    nb = caching.compiled("_turn_rows_numba")
+    if nb is None:
+        return turning.kept_indices(chain)
+    return np.asarray(nb.kept(np.ascontiguousarray(chain, dtype=np.float64), turning.MIN_STEP))
+
+
+def max_curvature(chain: FloatArray) -> float:
+    """:func:`formulations.turning.max_curvature` of a chain (compiled where numba is)."""
+    nb = caching.compiled("_turn_rows_numba")
+    if nb is None:
+        return turning.max_curvature(chain)
+    return float(nb.max_curvature(np.ascontiguousarray(chain, dtype=np.float64), turning.MIN_STEP))
 
 
 def allowance(mean_step: Any, radius: float) -> FloatArray:
@@ -102,7 +127,7 @@ def linearise(
     """
     n_chain = chain.shape[0]
     h = n_chain - 1 if anchored else n_chain
-    kept = turning.kept_indices(chain)
+    kept = kept_indices(chain)
     nb = caching.compiled("_turn_rows_numba")
     if nb is not None:
         *kinds, row_idx, col_idx, vals, rhs = nb.rows(

@@ -1,6 +1,6 @@
 """The compiled helpers of the convex turn-radius mode against their numpy forms.
 
-:mod:`formulations._turn_rows_numba` (the rows of a step, :func:`formulations.turn_rows.linearise`)
+:mod:`formulations._turn_rows_numba` (the rows of a step, the check's thinning and curvature)
 and :mod:`formulations._turn_walk_numba` (the walk of :func:`formulations.turn_convex.pursue`)
 on random chains: short and long steps, points that the check's thinning drops, anchored or
 not, relaxed or not.
@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from formulations import caching, turn_convex, turn_rows
+from formulations import caching, turn_convex, turn_rows, turning
 from tests.tolerances import TOL
 
 needs_numba = pytest.mark.skipif(
@@ -80,3 +80,19 @@ def test_the_compiled_walk_is_the_python_loop(look: int) -> None:
         angles = np.arctan2(walked[:, 1], walked[:, 0])
         turns = np.abs(np.remainder(np.diff(angles) + np.pi, 2 * np.pi) - np.pi)
         assert (turns <= limit + TOL["closed_form"]).all()
+
+
+@needs_numba
+def test_the_compiled_thinning_and_curvature_are_the_checks(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    rng = np.random.default_rng(7)
+    for chain in [*chains(2), np.zeros((0, 2)), np.zeros((1, 2))]:
+        chain = chain + rng.normal(scale=0.01, size=chain.shape)  # near the 5 cm thinning
+        kept, kappa = turn_rows.kept_indices(chain), turn_rows.max_curvature(chain)
+        np.testing.assert_array_equal(kept, turning.kept_indices(chain))
+        assert kappa == turning.max_curvature(chain)
+        monkeypatch.setattr(caching, "compiled", lambda name: None)
+        np.testing.assert_array_equal(turn_rows.kept_indices(chain), kept)
+        assert turn_rows.max_curvature(chain) == kappa
+        monkeypatch.undo()
