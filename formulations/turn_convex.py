@@ -56,6 +56,9 @@ OPTIONS: dict[str, opt.Option] = {
     "scp_tol": opt.Option(
         1e-6, check_positive, "relative decrease of J under which the convex steps stop"
     ),
+    "scp_assignments": opt.Option(
+        300, opt.integer(1), "cap on the assignments one run of convex turn-radius steps visits"
+    ),
 }
 
 #: An iterate is accepted when κ_max·R ≤ 1 + ACCEPT_TOL: half the contract's 1 %, so that the
@@ -252,7 +255,7 @@ def scp(
     (the step solvers of an assignment) it is that loop itself: where the steps would stop or
     hand back, the goal points move to the projection's assignment (when it changes and J does
     not rise, the plug-ins met) and the steps go on from the same iterate and trust region,
-    ``scp_iterations`` steps per assignment and at most ``max_rounds`` assignments (else
+    ``scp_iterations`` steps per assignment and at most ``scp_assignments`` assignments (else
     ``MAX_ITERATIONS``); the last assignment is in ``extras["scp_segments"]``, J at each
     change and at the end in ``extras["scp_history"]``.
     """
@@ -375,8 +378,8 @@ def scp(
                 continue
             status, why = stop
             break
-        if len(history) + 1 >= options["max_rounds"]:
-            status, why = Status.MAX_ITERATIONS, "assignment still changing at max_rounds"
+        if len(history) + 1 >= options.get("scp_assignments", options["max_rounds"]):
+            status, why = Status.MAX_ITERATIONS, "assignment still changing at scp_assignments"
             break
         history.append(j)
         segments, tau, steps, j, cost, off = moved
@@ -458,18 +461,20 @@ def refine_outcome(
     An outcome that already passes is returned as it is (the R-free optimum is feasible). Else
     the loop starts from :func:`feasible_start` of its prefix (the least-J look-ahead), the goal
     points projected onto G for it, and each round is :func:`scp` with the step solver of its
-    assignment (``step_for(segments)``). When that loop ends more than 50 % over the R-free J
-    (a lower bound, up to the reassignment), a second loop starts from :func:`start_from` (the
-    pursuit without look-ahead) and the better is kept. The two starts in the other order, the
-    second loop past 0.5 % over the R-free J, took 1.3× the step solves for the same J on 180
-    runs of the turn family (H = 60; the least-J start ends a median 13 steps from its start,
-    the other 22). The counts include the R-free loop's and both loops'.
+    assignment (``step_for(segments)``). When that loop does not converge or ends more than
+    50 % over the R-free J (a lower bound, up to the reassignment), a second loop starts from
+    :func:`start_from` (the pursuit without look-ahead) and the better is kept. The two starts
+    in the other order, the second loop past 0.5 % over the R-free J, took 1.3× the step
+    solves for the same J on 180 runs of the turn family (H = 60; the least-J start ends a
+    median 13 steps from its start, the other 22). The counts include the R-free loop's and
+    both loops'.
     """
     if not outcome.status.has_solution or passes(problem, outcome.prefix)[0]:
         return outcome
     loops = [_loop(problem, feasible_start(problem, outcome.prefix), step_for, options)]
     bound = _total(outcome)  # J without the radius: a lower bound, up to the reassignment
-    if not loops[0].status.has_solution or _total(loops[0]) > bound + _FAR * abs(bound):
+    first = loops[0]
+    if first.status is not Status.OPTIMAL or _total(first) > bound + _FAR * abs(bound):
         loops.append(_loop(problem, start_from(problem, outcome.prefix), step_for, options))
     done = [lp for lp in loops if lp.status.has_solution] or loops
     loop = min(done, key=_total)
@@ -496,8 +501,11 @@ def _loop(
     """The reassignment loop from one feasible start: :func:`scp` with ``step_for``.
 
     The goal points projected onto G for the start, then one run of steps that moves them to
-    the projection's assignment where it changes (measured on 90 runs of the turn family,
-    H = 60, against a reassignment loop of rounds that each ended at such a change: ... ).
+    the projection's assignment where it changes: the steps and J of a reassignment loop of
+    :func:`scp` rounds that each end at such a change (the same on 180 runs of the turn
+    family, H = 60), without the rounds' cap of ``max_rounds`` (``scp_assignments``, 300;
+    with :func:`refine_outcome`'s second loop where the first does not converge: on the
+    family's 600 runs, 5 instead of 10 ``MAX_ITERATIONS``, J lower on 5, never higher).
     ``rounds`` counts the assignments.
     """
     segments, taus = problem.reassigned(start + problem.origin)
