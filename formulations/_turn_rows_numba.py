@@ -16,6 +16,18 @@ import numpy as np
 
 
 @numba.njit(cache=True, nogil=True)
+def _emit(w, points, coefs, off, row_idx, col_idx, vals, e):  # noqa: D103
+    # Row w's triplets over its points (the anchor, variable −1, left out); the next free slot.
+    for s in range(points.shape[0]):
+        v = points[s] - off
+        if v >= 0:
+            for d in range(2):
+                row_idx[e], col_idx[e], vals[e] = w, 2 * v + d, coefs[s, d]
+                e += 1
+    return e
+
+
+@numba.njit(cache=True, nogil=True)
 def rows(chain, kept, anchored, r_eff, keep_len, drop_len, relax):  # noqa: D103, C901
     # Returns (turn_points, turn_coefs, turn_rhs, turn_plus, keep_points, keep_coefs,
     # keep_rhs, dropped, pred, room, row_idx, col_idx, vals, rhs).
@@ -109,21 +121,10 @@ def rows(chain, kept, anchored, r_eff, keep_len, drop_len, relax):  # noqa: D103
     e = 0
     for w in range(n_turn):
         rhs[w] = turn_rhs[w]
-        for s in range(3):
-            v = turn_points[w, s] - off
-            if v >= 0:
-                for d in range(2):
-                    row_idx[e], col_idx[e], vals[e] = w, 2 * v + d, turn_coefs[w, s, d]
-                    e += 1
+        e = _emit(w, turn_points[w], turn_coefs[w], off, row_idx, col_idx, vals, e)
     for t in range(ns):
-        w = n_turn + t
-        rhs[w] = keep_rhs[t]
-        for s in range(2):
-            v = keep_points[t, s] - off
-            if v >= 0:
-                for d in range(2):
-                    row_idx[e], col_idx[e], vals[e] = w, 2 * v + d, keep_coefs[t, s, d]
-                    e += 1
+        rhs[n_turn + t] = keep_rhs[t]
+        e = _emit(n_turn + t, keep_points[t], keep_coefs[t], off, row_idx, col_idx, vals, e)
     for q in range(4):
         coord, sign = q // 2, 1.0 if q % 2 == 0 else -1.0
         for c in range(nd):
