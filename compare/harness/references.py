@@ -6,7 +6,8 @@ the run (:func:`global_indices`).
 
 On the ``us_alternating`` row: the per-waypoint gap ``F_t(alternating) − F_t(exact)``
 (``waypoint_gaps``, from :func:`us_core.stitch` with both methods on the same prepared state),
-its sum (``objective_gap``) and relative value, the largest distance between the two prefixes
+its sum (``objective_gap``) and relative value (over max(|J_ref|, 1): a J of rounding size
+makes no relative gap of solver noise), the largest distance between the two prefixes
 (``prefix_distance``, [m]), how many waypoints are farther apart than
 :data:`~compare.harness.store.SAME_POINT` = 1 mm (``different_waypoints``, ``differs``), and
 why, per CONTRACT §2 (:func:`convergence_labels`): each such waypoint is *not converged* when
@@ -122,7 +123,7 @@ def alternating_gap(row: dict[str, Any], state: Prepared, s: Scenario, cfg: RunC
         reference="us_exact",
         reference_status="ok",
         objective_gap=float(gaps.sum()),
-        objective_gap_rel=float(gaps.sum()) / max(abs(ref), 1e-12),
+        objective_gap_rel=float(gaps.sum()) / max(abs(ref), 1.0),
         waypoint_gaps=gaps.tolist(),
         **_distance(alt.prefix, ex.prefix),
         **labels,
@@ -235,5 +236,5 @@ def global_gap(
         if res.status.ok:  # a certified optimum; otherwise only the bound is
             row.update(
                 objective_gap=gap,
-                objective_gap_rel=gap / max(abs(float(res.objective)), 1e-12),
+                objective_gap_rel=gap / max(abs(float(res.objective)), 1.0),
             )

@@ -140,7 +140,7 @@ RESULT_SCHEMA = pa.schema(
         ("reference", pa.string()),  # "us_exact" / "global" / "" (no gap measured)
         ("reference_status", pa.string()),
         ("objective_gap", pa.float64()),  # objective − reference objective (certified only)
-        ("objective_gap_rel", pa.float64()),  # ... / max(|reference objective|, 1e-12)
+        ("objective_gap_rel", pa.float64()),  # ... / max(|reference objective|, 1)
         ("waypoint_gaps", _FLOATS),  # per waypoint (alternating vs exact only)
         ("prefix_distance", pa.float64()),  # [m] max over waypoints of ‖y − y_ref‖
         ("different_waypoints", pa.int64()),  # waypoints farther than SAME_POINT

@@ -57,7 +57,8 @@ the exact per-waypoint optimum ``us_exact``; ``joint_<backend>`` against ``globa
 ``reference``, ``compared`` (scenarios with a certified gap), ``waypoints`` (horizons of the
 compared problems: 60 for alternating, ``global_waypoints`` for the global back-end),
 ``objective_gap`` and ``objective_gap_rel`` (``{mean, median, p95, max, min}``: objective
-minus the reference's, absolute and relative, where the reference is a proven optimum),
+minus the reference's, absolute and relative to max(|reference's|, 1) as the certificates'
+tolerances are, where the reference is a proven optimum),
 ``gap_bound`` (the same five of the certified upper bound on the gap: objective minus the
 reference's lower bound),
 ``certificates`` (per candidate set of the reference's certificates, ``"all segments"`` — the

@@ -437,3 +437,22 @@ def test_a_users_model_file_replaces_the_predictor(suite: list[Scenario], tmp_pa
         mode, want = got[s.key].modes, s.modes
         assert mode is not None and want is not None
         np.testing.assert_allclose(mode.means, want.means + [0.0, 0.5])
+
+
+def test_a_gap_of_rounding_size_is_no_relative_gap(shared_data: Path, tmp_path: Path) -> None:
+    # The INTERACTION fixture's actors drive on their lane: J ~ 1e-12, and cvxpy's J sits
+    # ~1e-11 above the global optimum (Clarabel's tolerance). Over |J| alone that was a
+    # "relative gap" of 11 to 15 (1500 %) of two prefixes less than 1 mm apart; relative to
+    # max(|J|, 1), as the certificates' tolerances are, it is the rounding it is.
+    scenarios = R.load_scenario_set(shared_data / "interaction_format").scenarios
+    cfg = _cfg(methods=("joint_cvxpy",), repeats=1, warmup=0, global_limit=len(scenarios))
+    R.run(scenarios, tmp_path, cfg, progress=False)
+    rows = _table(tmp_path)
+    assert len(rows) == len(scenarios) >= 1
+    for row in rows:
+        assert row["reference"] == "global" and row["reference_status"] == "optimal"
+        assert not row["differs"]
+        gap, ref = row["objective_gap"], row["objective"] - row["objective_gap"]
+        assert abs(ref) < 1.0  # the case in point: a J far below 1
+        assert row["objective_gap_rel"] == pytest.approx(gap / max(abs(ref), 1.0), rel=1e-12)
+        assert abs(row["objective_gap_rel"]) <= TOL["agree_rel"]
