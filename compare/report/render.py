@@ -438,7 +438,9 @@ def _about(summary: Mapping[str, Any], manifest: Mapping[str, Any]) -> list[tupl
     settings = summary["settings"]
     smooth = settings.get("smoothness")
     radius = settings.get("turn_radius")
-    skipped = f"; loader skipped: {d['skipped']}" if d.get("skipped") else ""
+    # The loader's line says what it kept, then what it skipped (LoadReport.summary).
+    skipped = f"; the loader kept {d['skipped']}" if d.get("skipped") else ""
+    where = d["path"] if d["path"] and d["path"] not in d["description"] else ""
     radius_text = (
         "the actor's (5 m / 10 m) in the programs with one (the _r methods)"
         if radius is None
@@ -448,7 +450,7 @@ def _about(summary: Mapping[str, Any], manifest: Mapping[str, Any]) -> list[tupl
     return [
         (
             "Data",
-            f"{d['description']}{' at ' + d['path'] if d['path'] else ''}: "
+            f"{d['description']}{' at ' + where if where else ''}: "
             f"{d['scenarios']} scenarios ({maneuvers}){skipped}",
         ),
         ("Predictor", f'"{summary["predictor"]["label"]}" — {summary["predictor"]["model"]}'),

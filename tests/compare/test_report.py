@@ -328,3 +328,20 @@ def test_the_report_reads_the_store_and_never_the_run() -> None:
         m for ms in used.values() for m in ms if not f"{m}.".startswith("compare.harness.store.")
     }
     assert any(used.values()) and not other, used
+
+
+def test_the_data_line_says_what_the_loader_kept(run_dir: Path) -> None:
+    # An Argoverse 2 run with --limit 20: the loader's line is what it kept, then what it
+    # skipped; the report called all of it "skipped" and named the folder twice.
+    from compare.report.render import _about
+
+    summary = _summary(run_dir)
+    summary["data"].update(
+        kind="av2",
+        path="/data/av2",
+        description="Argoverse 2 data in /data/av2",
+        skipped="192 scenarios from 32 of 320 tracks (36 moving vehicles); skipped: 73 too short",
+    )
+    line = dict(_about(summary, {}))["Data"]
+    assert "skipped: 192" not in line and "the loader kept 192 scenarios from 32" in line
+    assert line.count("/data/av2") == 1 and "skipped: 73 too short" in line
