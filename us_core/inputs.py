@@ -90,9 +90,19 @@ def _frozen(a: FloatArray) -> FloatArray:
 
 
 def _float_array(name: str, value: Any) -> FloatArray:
+    """``value`` as a new float64 array; complex or boolean arrays are no coordinates.
+
+    numpy would drop an imaginary part with only a warning and read booleans as 0 and 1.
+    """
     try:
+        kind = np.asarray(value).dtype.kind
+        if kind in "cb":
+            what = "complex" if kind == "c" else "boolean"
+            raise InputError(name, f"must be an array of real numbers, got {what} values")
         return np.array(value, dtype=np.float64)
     except (TypeError, ValueError) as e:
+        if isinstance(e, InputError):
+            raise
         raise InputError(name, f"must be an array of numbers, got {type(value).__name__}") from e
 
 

@@ -264,3 +264,20 @@ def test_stitch_batch_rejects_what_is_not_a_sequence_of_trajectories() -> None:
     with pytest.raises(InputError, match=r"got GaussianTrajectory \(stitch\(\) takes one\)"):
         stitch_batch(traj, GOAL)
     assert len(stitch_batch((tr for tr in [traj, traj]), GOAL)) == 2  # any iterable
+
+
+@pytest.mark.parametrize(
+    ("make", "name", "what"),
+    [
+        (lambda: GaussianTrajectory(MEANS + 1j, EYE), "means", "complex"),
+        (lambda: GaussianTrajectory(MEANS, EYE + 0j), "covariances", "complex"),
+        (lambda: GaussianTrajectory(np.ones((3, 2), bool), EYE), "means", "boolean"),
+        (lambda: GoalPath(np.array([[0, 0], [10, 1j]])), "points", "complex"),
+        (lambda: GaussianTrajectory(MEANS, EYE, headings=np.ones(3, bool)), "headings", "boolean"),
+    ],
+)
+def test_complex_and_boolean_arrays_are_no_numbers(make: object, name: str, what: str) -> None:
+    # numpy turns complex means into real ones with only a ComplexWarning (the imaginary part
+    # dropped) and booleans into 0 and 1: both were accepted as coordinates.
+    with pytest.raises(InputError, match=rf"^{name}: must be an array of real numbers.*{what}"):
+        make()  # type: ignore[operator]
