@@ -221,3 +221,12 @@ def test_bad_input_names_the_argument() -> None:
         solve_joint_batch([sc.trajectory, sc.goal], sc.goal)  # type: ignore[list-item]
     with pytest.raises(InputError, match="goals"):
         solve_joint_batch(trajs, [sc.goal, GoalPath([[0, 0], [1, 0]]).points])  # type: ignore[list-item]
+
+
+@pytest.mark.parametrize("bad", [[np.nan, 0.0], [2e9, 0.0]])
+def test_a_bad_anchor_names_its_actor(bad: list[float]) -> None:
+    # The second actor's anchor is bad: the error said anchors[0] (the coordinate's index, as
+    # for the one point of solve_joint), which names the first actor.
+    sc = make_scene("random", 1, 8, 10)
+    with pytest.raises(InputError, match=r"^anchors\[1\]"):
+        solve_joint_batch([sc.trajectory] * 2, sc.goal, anchors=[[0.0, 0.0], bad])
