@@ -18,7 +18,7 @@ from benchmarks.scenes import make_scene
 from formulations import Status, casadi_, cvxpy_, solve_joint, turning
 from formulations.problem import prepare
 from tests.tolerances import TOL
-from us_core import ActorShape, GaussianTrajectory, GoalPath
+from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError
 
 #: J of the turning scene with the plug-in g_y ≥ 0.5 at w_smooth = 1, from the global back-end
 #: over every assignment (SCIP, window=None: all twenty goal points on the second segment).
@@ -196,3 +196,25 @@ def test_huge_radii_take_the_sine_form_relative_to_its_limit() -> None:
         else:
             np.testing.assert_allclose(on, 0.0, atol=TOL["closed_form"])
             assert (flat < 0).all()
+
+
+# --- a smoothness weight past what float64 holds ---------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("backend", "options"),
+    [("osqp", {}), ("casadi", {}), ("casadi", {"turn_radius": 8.0}), ("global", {})],
+)
+def test_an_extreme_smoothness_is_named_or_a_status(backend: str, options: dict) -> None:
+    # smoothness is checked finite and >= 0 only: at 1e200 OSQP raised OSQPException 4,
+    # CasADi a RuntimeError of its qpsol call, and the global back-end (at 1e20 already) a
+    # LinAlgError of its banded Cholesky, none of them naming the argument. A documented
+    # limit (an InputError naming smoothness, as the other inputs' limits in us_core.inputs)
+    # or a non-solution status are what CONTRACT §3 allows.
+    traj, goal = _turning_scene()
+    try:
+        res = solve_joint(traj, goal, smoothness=1e200, backend=backend, **options)
+    except InputError as e:
+        assert str(e).startswith("smoothness")
+        return
+    assert not res.status.has_solution and np.isnan(res.path).all()
