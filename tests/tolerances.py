@@ -12,6 +12,10 @@ TOL: dict[str, float] = {
     # Closed forms against each other (same maths, different order of operations), and
     # coordinates computed two ways: float64 noise on values of tens of metres.
     "closed_form": 1e-9,
+    # y_t from its own g_t and λ_t with Σ_t of condition 1e11 (inside us_core.inputs' limits)
+    # and λ_tΣ_t ~ 5e12, against a long-double reference [m]: g + (I + λΣ)⁻¹(μ − g) is good
+    # to ~1e-7 m there; (I + λΣ)⁻¹(μ + λΣg), whose λΣg swamps μ, was 0.6 mm off.
+    "ill_conditioned_abs": 1e-6,
     # numba kernels against the numpy kernels.
     "numba": 1e-9,
     # -- us_core ----------------------------------------------------------------------------

@@ -330,3 +330,25 @@ def test_extension_property(seed: int, offset: float, s: float, d: float) -> Non
     assert project(goal, ext[-1]).distances[0] < TOL["closed_form"]
     lat = lateral_offset(goal, ext[:-1])
     assert (np.sign(lat[np.abs(lat) > TOL["closed_form"]]) == np.sign(e)).all()
+
+
+@pytest.mark.parametrize("method", ["alternating", "exact"])
+def test_the_closed_form_keeps_its_digits_on_an_ill_conditioned_covariance(method: str) -> None:
+    # Σ of eigenvalues 1e6 and 1e-5 m² (condition 1e11, valid input), λ = 5.4e6: λΣg is ~3e14
+    # beside μ ~ 60 m in (I + λΣ)⁻¹(μ + λΣg), and y came out 0.6 mm from the minimiser of F_t
+    # for its own g_t (the monotone dynamic program's J then sat 3e-6 above OSQP's).
+    # y = g + (I + λΣ)⁻¹(μ − g) is the same formula without the cancellation.
+    c, s = np.cos(0.7), np.sin(0.7)
+    rot = np.array([[c, -s], [s, c]])
+    cov = (rot @ np.diag([1e6, 1e-5]) @ rot.T)[None]
+    traj = GaussianTrajectory([[55.0, 10.075]], cov)
+    goal = GoalPath([[0, 0], [30, 0], [60, 20], [100, 20]])
+    res = stitch(traj, goal, params=StitchParams(lambda0=5.4e6), method=method)
+    ld = np.longdouble
+    m = np.eye(2, dtype=ld) + ld(res.lambdas[0]) * cov[0].astype(ld)
+    inv = np.array([[m[1, 1], -m[0, 1]], [-m[1, 0], m[0, 0]]]) / (
+        m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+    )
+    g = res.goal_points[0].astype(ld)
+    want = (g + inv @ (traj.means[0].astype(ld) - g)).astype(float)
+    assert np.hypot(*(res.prefix[0] - want)) <= TOL["ill_conditioned_abs"]
