@@ -456,8 +456,9 @@ def _run_options(command: Any) -> Any:
             type=click.IntRange(min=0),
             default=4,
             show_default=True,
-            help="Certify the joint heuristics with the global (MIQP) back-end on the first N "
-            "scenarios (slow; 0: off).",
+            help="Certify the joint heuristics with the global back-end (branch and bound over "
+            "every goal assignment) on N scenarios spread evenly over the set, the first "
+            "included (slow; 0: off).",
         ),
         click.option(
             "--chunk-size",

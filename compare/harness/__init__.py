@@ -7,7 +7,7 @@ in the rest of :mod:`compare`, the report that reads a run in :mod:`compare.repo
 - :mod:`~compare.harness.timing`: a method's row (mode choice once per scenario, prepare, run,
   audit, goal fit) and the latency pass (the method and its tracking timed apart, first calls
   apart, in one process of its own);
-- :mod:`~compare.harness.references`: the gaps to the exact optimum and the global MIQP;
+- :mod:`~compare.harness.references`: the gaps to the exact optimum and the global optimum;
 - :mod:`~compare.harness.ablation`: the parameter grids, one row per cell;
 - :mod:`~compare.harness.store`: the schemas, the parts, the manifest, resuming, gathering;
 - :mod:`~compare.harness.executors`: this process, a local process pool, or Dask;

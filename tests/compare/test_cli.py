@@ -230,3 +230,14 @@ def test_python_dash_m_compare(tmp_path: Path) -> None:
     assert done.stderr.strip().splitlines() == [
         done.stderr.strip(),
     ] and done.stderr.startswith("us-compare: error: --methods: unknown 'nope'")
+
+
+def test_global_limit_help_says_which_scenarios(capsys: pytest.CaptureFixture[str]) -> None:
+    # The help said "on the first N scenarios" (and "MIQP"); the run certifies N scenarios
+    # spread evenly over the set, by branch and bound unless asked for SCIP.
+    from compare.harness.references import global_indices
+
+    option = next(p for p in _commands()["run"].params if p.name == "global_limit")
+    text = " ".join(str(option.help).split())
+    assert "first N" not in text and "spread evenly" in text and "MIQP" not in text
+    assert global_indices(10, 3) == {0, 3, 6}  # what "spread evenly, the first included" means
