@@ -539,8 +539,9 @@ _CAPTIONS = {
     "sum), from the latency pass; preparation and the mode choice outside the timers, first "
     "calls apart.",
     "objective_gap.png": "Signed objective gap of each approximate method to its reference (the "
-    "exact per-waypoint optimum, or the global back-end's certified optimum): relative, per scenario (left), and per "
-    "waypoint of the alternating method, split into the waypoints that were not converged and "
+    "exact per-waypoint optimum, or the global back-end's certified optimum): relative, per "
+    "scenario (left), and per waypoint of the alternating method, split into the waypoints "
+    "that were not converged and "
     "those at another stationary point (right; CONTRACT §2). Negative gaps would show left of "
     "zero.",
     "case_studies.png": "Case studies: lanes, goal lane, learned mode with its 1σ and 2σ "
