@@ -32,6 +32,38 @@ from us_core.errors import InputError
 __all__ = ["COMMANDS"]
 
 
+#: The ablation grid's axes and the options of ``run`` that give them.
+_GRID_OPTIONS = {
+    "lambda0": "--ablation-lambda0",
+    "alpha": "--ablation-alpha",
+    "smoothness": "--ablation-smoothness",
+    "turn_radius": "--ablation-turn-radius",
+}
+
+
+def _ablation_grid(o: dict[str, Any]) -> Any:
+    """The ablation grid of the options; a bad value's error names its ``--ablation-*`` option.
+
+    The grid's own checks name its fields (``lambda0``, ...), which are also the names of the
+    run's own ``--lambda0``, ... options: the error would blame the wrong option.
+    """
+    from compare import harness
+
+    try:
+        return harness.AblationGrid(
+            lambda0=_floats(o["ablation_lambda0"], "--ablation-lambda0"),
+            alpha=_floats(o["ablation_alpha"], "--ablation-alpha"),
+            smoothness=_floats(o["ablation_smoothness"], "--ablation-smoothness"),
+            turn_radius=_radii(o["ablation_turn_radius"]),
+        )
+    except InputError as e:
+        option = _GRID_OPTIONS.get(e.argument)
+        if option is None:
+            raise
+        where = "" if e.index is None else f"[{e.index}]"
+        raise InputError(option, str(e).removeprefix(f"{e.argument}{where}: "), e.index) from e
+
+
 @click.command("run")
 @_data_options
 @_run_options
@@ -51,14 +83,7 @@ def run_command(**o: Any) -> int:
         sample_distance=o["sample_distance"],
         decay_distance=o["decay_distance"],
     )
-    grid = None
-    if o["ablation"]:
-        grid = harness.AblationGrid(
-            lambda0=_floats(o["ablation_lambda0"], "--ablation-lambda0"),
-            alpha=_floats(o["ablation_alpha"], "--ablation-alpha"),
-            smoothness=_floats(o["ablation_smoothness"], "--ablation-smoothness"),
-            turn_radius=_radii(o["ablation_turn_radius"]),
-        )
+    grid = _ablation_grid(o) if o["ablation"] else None
     config = harness.RunConfig(
         methods=_method_list(o["methods"], o["exclude"]),
         horizons=_floats(o["horizons"], "--horizons"),

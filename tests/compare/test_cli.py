@@ -241,3 +241,20 @@ def test_global_limit_help_says_which_scenarios(capsys: pytest.CaptureFixture[st
     text = " ".join(str(option.help).split())
     assert "first N" not in text and "spread evenly" in text and "MIQP" not in text
     assert global_indices(10, 3) == {0, 3, 6}  # what "spread evenly, the first included" means
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "match"),
+    [
+        ("--ablation-lambda0", "0.3,-1", "--ablation-lambda0[1]: must be >= 0"),
+        ("--ablation-alpha", "2", "--ablation-alpha[0]: must be in (0, 1]"),
+        ("--ablation-smoothness", "nan", "--ablation-smoothness[0]: must be finite"),
+        ("--ablation-turn-radius", "none,-5", "--ablation-turn-radius[1]: must be > 0"),
+    ],
+)
+def test_a_bad_ablation_value_names_its_option(
+    option: str, value: str, match: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # The grid's checks named its fields, which the CLI turned into the run's own options:
+    # "--lambda0[1]: ...", "--turn-radius[1]: ..." for a value the user gave elsewhere.
+    _one_line_error(capsys, ["run", option, value], match)
