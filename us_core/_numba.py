@@ -518,6 +518,16 @@ def _shrunk_inverse(la, cov, i, t):
 
 
 @numba.njit(cache=True, inline="always")
+def _pulled(mx, my, gx, gy, la, i00, i01, i10, i11):
+    """The point g + (I + λΣ)⁻¹(μ − g); μ itself where λ = 0 (``solvers.closed_form``'s form)."""
+    if la == 0.0:
+        return mx, my
+    dx = mx - gx
+    dy = my - gy
+    return i00 * dx + i01 * dy + gx, i10 * dx + i11 * dy + gy
+
+
+@numba.njit(cache=True, inline="always")
 def _extend(
     lx, ly, r, seed, samples_j, sample_distance, gsx, gsy, gvx, gvy, gil2, gbb, lengths,
     seg_arcs, vert_arcs, nseg, total, samples, on_path,
@@ -605,15 +615,8 @@ def _stage_solve(
                 )  # fmt: skip
                 gx = gsx[r, kk] + tt * gvx[r, kk]
                 gy = gsy[r, kk] + tt * gvy[r, kk]
-                rhx = mx + la * (s00 * gx + s01 * gy)
-                rhy = my + la * (s10 * gx + s11 * gy)
-                yx = i00 * rhx + i01 * rhy
-                yy = i10 * rhx + i11 * rhy
+                yx, yy = _pulled(mx, my, gx, gy, la, i00, i01, i10, i11)
             else:
-                l00 = la * s00
-                l01 = la * s01
-                l10 = la * s10
-                l11 = la * s11
                 yx = mx
                 yy = my
                 tt = 0.0
@@ -625,12 +628,9 @@ def _stage_solve(
                     kk, tt, _d = _project_one(yx, yy, r, gsx, gsy, gvx, gvy, gil2, gbb, nseg, kk)
                     gx = gsx[r, kk] + tt * gvx[r, kk]
                     gy = gsy[r, kk] + tt * gvy[r, kk]
-                    rhx = mx + (l00 * gx + l01 * gy)
-                    rhy = my + (l10 * gx + l11 * gy)
                     qx = yx
                     qy = yy
-                    yx = i00 * rhx + i01 * rhy
-                    yy = i10 * rhx + i11 * rhy
+                    yx, yy = _pulled(mx, my, gx, gy, la, i00, i01, i10, i11)
                 if la != 0.0:
                     steps[i, t] = np.hypot(yx - qx, yy - qy)
             y[i, t, 0] = yx
@@ -689,10 +689,6 @@ def _continue(means, cov, lam, start, max_steps, tol, gsx, gsy, gvx, gvy, gil2, 
     for t in range(h):
         la = lam[0, t]
         s00, s01, s10, s11, i00, i01, i10, i11 = _shrunk_inverse(la, cov, 0, t)
-        l00 = la * s00
-        l01 = la * s01
-        l10 = la * s10
-        l11 = la * s11
         mx = means[0, t, 0]
         my = means[0, t, 1]
         yx = start[0, t, 0]
@@ -705,10 +701,7 @@ def _continue(means, cov, lam, start, max_steps, tol, gsx, gsy, gvx, gvy, gil2, 
             kk, tt, _d = _project_one(yx, yy, 0, gsx, gsy, gvx, gvy, gil2, gbb, nseg, kk)
             gx = gsx[0, kk] + tt * gvx[0, kk]
             gy = gsy[0, kk] + tt * gvy[0, kk]
-            rhx = mx + (l00 * gx + l01 * gy)
-            rhy = my + (l10 * gx + l11 * gy)
-            nx = i00 * rhx + i01 * rhy
-            ny = i10 * rhx + i11 * rhy
+            nx, ny = _pulled(mx, my, gx, gy, la, i00, i01, i10, i11)
             step = 0.0 if la == 0.0 else np.hypot(nx - yx, ny - yy)
             yx = nx
             yy = ny

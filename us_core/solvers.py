@@ -124,12 +124,20 @@ def closed_form(
 ) -> FloatArray:
     """Y = (I + λΣ)⁻¹(μ + λΣg) = (Σ⁻¹ + λI)⁻¹(Σ⁻¹μ + λg), batched over leading axes.
 
+    Evaluated as g + (I + λΣ)⁻¹(μ − g), the same point: the form μ + λΣg loses μ's digits
+    where λΣg is large (an ill-conditioned Σ under a large λ); y = μ exactly where λ = 0.
     ``inv``: (I + λΣ)⁻¹ when the caller has it (:func:`identity_plus_inverse`).
     """
     if inv is None:
         inv = identity_plus_inverse(lambdas, cov)
-    rhs = means + lambdas[..., None] * K.matvec2(cov, goal_points)
-    return K.matvec2(inv, rhs)
+    return _pulled(means, inv, lambdas, goal_points)
+
+
+def _pulled(means: FloatArray, inv: FloatArray, lambdas: FloatArray, g: FloatArray) -> FloatArray:
+    """The point g + (I + λΣ)⁻¹(μ − g); μ itself where λ = 0 (:func:`closed_form`)."""
+    y = K.matvec2(inv, means - g)
+    y += g
+    return np.where((lambdas == 0.0)[..., None], means, y)
 
 
 def exact_packed(
@@ -170,13 +178,12 @@ def alternating_packed(
     """
     if inv is None:
         inv = identity_plus_inverse(lambdas, cov)
-    lam_cov = lambdas[..., None, None] * cov
     y = prev = means
     for _ in range(iterations):
         seg, tau, _ = K.project_euclidean(y, goals)
         g, arcs = K.gather_points(goals, seg, tau)
         prev = y
-        y = K.matvec2(inv, means + K.matvec2(lam_cov, g))
+        y = _pulled(means, inv, lambdas, g)
     return y, g, seg, arcs, _step_lengths(y, prev, lambdas)
 
 
@@ -198,7 +205,6 @@ def continue_packed(
     if K.USE_NUMBA and K._NB is not None:
         return K._NB.continue_alternating(means, cov, lambdas, start, goals, max_steps, tol)
     inv, _ = K.inv2(_identity_plus(lambdas, cov))
-    lam_cov = lambdas[..., None, None] * cov
     y = np.array(start, dtype=np.float64)
     g = np.zeros_like(y)
     h = y.shape[1]
@@ -209,7 +215,7 @@ def continue_packed(
         ya = y[:, active]
         seg, tau, _ = K.project_euclidean(ya, goals)
         ga = K.points_on(goals, seg, tau)
-        yn = K.matvec2(inv[:, active], means[:, active] + K.matvec2(lam_cov[:, active], ga))
+        yn = _pulled(means[:, active], inv[:, active], lambdas[:, active], ga)
         step = _step_lengths(yn, ya, lambdas[:, active])
         y[:, active] = yn
         g[:, active] = ga
