@@ -22,10 +22,11 @@ from numpy.typing import ArrayLike, NDArray
 
 import us_core
 from formulations.build import Order, clip, objective, order_bounds
+from formulations.options import check_smoothness
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
 from us_core.geometry import Projection, project, project_indices
 from us_core.inputs import COORDINATE_LIMIT, as_points
-from us_core.validation import check_bool, check_number, check_positive
+from us_core.validation import check_bool, check_positive
 
 if TYPE_CHECKING:
     from formulations.monotone import MonotoneSolution, Ordered
@@ -60,7 +61,7 @@ class JointProblem:
     trajectory, goal, params
         The validated inputs (world coordinates).
     smoothness : float
-        w ≥ 0.
+        0 ≤ w ≤ ``options.SMOOTHNESS_LIMIT``.
     turn_radius : float or None
         R > 0 [m].
     anchor : (2,) or None
@@ -230,7 +231,13 @@ class JointProblem:
 
 def check_anchor(name: str, value: ArrayLike, index: int | None = None) -> FloatArray:
     """y_0 as a finite point (2,); an InputError naming ``name`` (and the actor) otherwise."""
-    y0 = us_core.inputs.as_points(name, value)
+    try:
+        y0 = us_core.inputs.as_points(name, value)
+    except InputError as e:
+        if index is None:
+            raise
+        # as_points names the coordinate; in a batch the actor's index is the one to name.
+        raise InputError(name, e.message, index) from None
     if y0.shape[0] != 1:
         raise InputError(name, f"must be one point (2,), got {y0.shape[0]} points", index)
     return y0[0]
@@ -258,7 +265,7 @@ def prepare(
         ``smoothness`` < 0, ``turn_radius`` ≤ 0, an ``anchor`` that is not a finite point and
         ``monotone`` not a bool.
     """
-    w = check_number("smoothness", smoothness, low=0.0)
+    w = check_smoothness(smoothness)
     ordered = check_bool("monotone", monotone)
     radius = None if turn_radius is None else check_positive("turn_radius", turn_radius)
     y0 = None

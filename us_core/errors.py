@@ -28,6 +28,7 @@ class InputError(StitchError, ValueError):
 
     def __init__(self, argument: str, message: str, index: int | tuple[int, ...] | None = None):
         self.argument = argument
+        self.message = message
         self.index = index
         where = "" if index is None else f"[{index}]"
         super().__init__(f"{argument}{where}: {message}")
