@@ -315,7 +315,8 @@ def _run_options(command: Any) -> Any:
             "--smoothness",
             type=float,
             default=None,
-            help="w_smooth [1/m²] of the joint program (default: the methods' default, 1.0).",
+            help="w_smooth [1/m²] of the joint program, 0 ≤ w ≤ 1e8 "
+            "(default: the methods' default, 1.0).",
         ),
         click.option(
             "--turn-radius",

@@ -120,7 +120,8 @@ def solve_joint(
     params : StitchParams, optional
         The paper's parameters (schedule λ_t, extension); the paper's defaults when omitted.
     smoothness : float
-        w ≥ 0, weight of the second differences [1/m²].
+        0 ≤ w ≤ 1e8 (``options.SMOOTHNESS_LIMIT``: past it J loses its digits to rounding),
+        weight of the second differences [1/m²].
     turn_radius : float, optional
         R > 0 [m], hard; back-ends with the ``turn_radius`` capability: ``"casadi"`` (an
         IPOPT NLP), ``"osqp"`` and ``"cvxpy"`` (convex steps, :mod:`formulations.turn_convex`).

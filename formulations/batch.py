@@ -49,7 +49,7 @@ from formulations import registry
 from formulations.problem import JointProblem, check_anchor, from_stitch
 from formulations.result import JointResult
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
-from us_core.validation import check_bool, check_integer, check_number
+from us_core.validation import check_bool, check_integer
 
 __all__ = ["solve_joint_batch"]
 
@@ -136,7 +136,7 @@ def solve_joint_batch(
     spec = registry.get(backend)
     module = registry.load(spec.name)
     parsed = opt.parse(backend, options, module.OPTIONS)
-    w = check_number("smoothness", smoothness, low=0.0)
+    w = opt.check_smoothness(smoothness)
     mono = check_bool("monotone", monotone)
     workers = 1 if threads is None else check_integer("threads", threads, low=1)
     trajs = list(trajectories)

@@ -21,6 +21,8 @@ from us_core.validation import check_bool, check_integer, check_number, check_po
 
 __all__ = [
     "COMMON",
+    "SMOOTHNESS_LIMIT",
+    "check_smoothness",
     "OSQP_QP",
     "Option",
     "check_keys",
@@ -30,6 +32,15 @@ __all__ = [
     "one_of",
     "parse",
 ]
+
+#: The largest smoothness weight w: past it J loses digits to the rounding of w·‖Δ²y‖² (at
+#: w = 1e12 the back-ends' optima differed by 2e-5 relative, each OPTIMAL; at 1e8 by 1e-12).
+SMOOTHNESS_LIMIT = 1e8
+
+
+def check_smoothness(value: object, index: int | None = None) -> float:
+    """W as a float in [0, :data:`SMOOTHNESS_LIMIT`]; an InputError naming ``smoothness``."""
+    return check_number("smoothness", value, low=0.0, high=SMOOTHNESS_LIMIT, index=index)
 
 
 @dataclass(frozen=True)
@@ -137,7 +148,7 @@ def check_update(key: str, value: Any, h: int) -> Any:
             raise InputError("segments", f"must be integers with shape ({h},), got {a.shape}")
         return a.astype(np.int64)
     if key == "smoothness":
-        return check_number("smoothness", value, low=0.0)
+        return check_smoothness(value)
     if key == "anchor":
         if value is None:
             return None

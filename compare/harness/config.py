@@ -16,6 +16,7 @@ import formulations
 from compare.methods import JOINT_PROGRAMS, Method, registry
 from compare.methods import handles_turn_radius as backend_handles_turn_radius
 from compare.metrics import HORIZONS
+from formulations.options import check_smoothness
 from us_core import StitchParams
 from us_core.errors import InputError
 from us_core.validation import (
@@ -69,7 +70,10 @@ class AblationGrid:
         if bad:  # the wording of StitchParams' own check
             raise InputError("alpha", f"must be in (0, 1], got {alpha[bad[0]]!r}", bad[0])
         object.__setattr__(self, "alpha", alpha)
-        object.__setattr__(self, "smoothness", check_numbers("smoothness", self.smoothness, low=0))
+        weights = check_numbers("smoothness", self.smoothness, low=0)
+        for i, w in enumerate(weights):  # the joint program's own limit
+            check_smoothness(w, i)
+        object.__setattr__(self, "smoothness", weights)
         radii = tuple(self.turn_radius)
         if not radii:
             raise InputError("turn_radius", "must not be empty (None is no limit)")
@@ -206,7 +210,7 @@ class RunConfig:
             "chunk_size": check_integer("chunk_size", self.chunk_size, low=1),
         }
         if self.smoothness is not None:
-            checked["smoothness"] = check_number("smoothness", self.smoothness, low=0)
+            checked["smoothness"] = check_smoothness(self.smoothness)
         if self.turn_radius is not None:
             checked["turn_radius"] = check_positive("turn_radius", self.turn_radius)
         if self.ablation_limit is not None:

@@ -29,6 +29,8 @@ def sc():
         ({"smoothness": -1.0}, "smoothness.*>= 0"),
         ({"smoothness": float("nan")}, "smoothness.*finite"),
         ({"smoothness": "1"}, "smoothness.*number"),
+        ({"smoothness": 1.0000001e8}, "smoothness.*<= 100000000.0, got 100000010.0"),
+        ({"smoothness": 1e8, "turn_radius": -1.0, "backend": "casadi"}, "turn_radius.*> 0"),
         ({"turn_radius": 0.0, "backend": "casadi"}, "turn_radius.*> 0"),
         ({"turn_radius": -3.0, "backend": "casadi"}, "turn_radius.*> 0"),
         (
@@ -60,6 +62,28 @@ def test_bad_input_names_the_argument(sc, kwargs, match) -> None:
     polygons = kwargs.pop("polygons", None)
     with pytest.raises(InputError, match=match):
         solve_joint(sc.trajectory, sc.goal, polygons, **kwargs)
+
+
+def test_the_smoothness_limit_holds_everywhere(sc) -> None:
+    # SMOOTHNESS_LIMIT itself is valid; past it solve_joint, the batch, a stateful solver's
+    # update and the harness's grid all name smoothness.
+    from compare.harness.config import AblationGrid
+    from formulations import banded, solve_joint_batch
+    from formulations.options import SMOOTHNESS_LIMIT
+    from formulations.problem import prepare
+
+    res = solve_joint(sc.trajectory, sc.goal, smoothness=SMOOTHNESS_LIMIT)
+    assert res.status is Status.OPTIMAL, res.message
+    over = 2 * SMOOTHNESS_LIMIT
+    with pytest.raises(InputError, match=r"^smoothness"):
+        solve_joint_batch([sc.trajectory], [sc.goal], smoothness=over)
+    solver = banded.BandedJointSolver(sc.trajectory.horizon)
+    p = prepare(sc.trajectory, sc.goal)
+    solver.setup_problem(p, p.start.segments, p.start_prefix, p.start.taus)
+    with pytest.raises(InputError, match=r"^smoothness"):
+        solver.update(smoothness=over)
+    with pytest.raises(InputError, match=r"^smoothness\[1\]"):
+        AblationGrid(smoothness=(1.0, over))
 
 
 def test_bad_trajectory_and_goal(sc) -> None:
