@@ -341,6 +341,7 @@ class BandedJointSolver(StatefulSolver):
         self._pattern: build.Pattern | None = None
         self._terms: list[build.Term] = []
         self._term_px: list[FloatArray] = []
+        self._qp: tuple[FloatArray, FloatArray, float] = (np.zeros(0), np.zeros(0), 0.0)
         self.setup_time = 0.0
 
     # -- inputs ---------------------------------------------------------------------------
@@ -392,16 +393,23 @@ class BandedJointSolver(StatefulSolver):
         if self.kernel != "numpy" or self._pattern is None:
             return
         h = self.horizon
+        terms, px = self._terms, self._term_px
         if "prior" in which:
-            self._terms[0] = build.prior_term_parts(self._means, *d["covariances"])
+            terms[0] = build.prior_term_parts(self._means, *d["covariances"])
+            px[0] = self._pattern.term_data(0, terms[0].values)
         if "goal" in which:
-            self._terms[1] = build.goal_term(d["lambdas"], self._starts, self._vectors)
+            terms[1] = build.goal_term(d["lambdas"], self._starts, self._vectors)
+            px[1] = self._pattern.term_data(1, terms[1].values)
         if "smoothness" in which:
             anchor = None if d["anchor"] is None else self._anchor
-            self._terms[2] = build.smoothness_term(h, d["smoothness"], anchor)
-        for i, name in enumerate(("prior", "goal", "smoothness")):
-            if name in which:
-                self._term_px[i] = self._pattern.term_data(i, self._terms[i].values)
+            terms[2] = build.smoothness_term(h, d["smoothness"], anchor)
+            px[2] = build.smoothness_data(h, d["smoothness"], anchor is not None)
+        # The QP of the current terms, summed once for the solves until the next change.
+        self._qp = (
+            px[0] + px[1] + px[2],
+            terms[0].linear + terms[1].linear + terms[2].linear,
+            terms[0].constant + terms[1].constant + terms[2].constant,
+        )
 
     def _load(self, data: dict[str, Any], y: FloatArray | None, taus: FloatArray | None) -> None:
         """Take checked inputs and a start point (local frame; default y = μ, τ = ½)."""
@@ -571,9 +579,7 @@ class BandedJointSolver(StatefulSolver):
 
     def _solve_numpy(self, order: Order) -> tuple[Any, ...]:
         assert self._kkt is not None and self._pattern is not None
-        px = self._term_px[0] + self._term_px[1] + self._term_px[2]
-        q = self._terms[0].linear + self._terms[1].linear + self._terms[2].linear
-        constant = self._terms[0].constant + self._terms[1].constant + self._terms[2].constant
+        px, q, constant = self._qp
         out = self._kkt.refine(
             px,
             q,

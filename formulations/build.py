@@ -69,6 +69,7 @@ __all__ = [
     "precision_factors",
     "precision_matrices",
     "prior_term",
+    "smoothness_data",
     "smoothness_term",
     "tau_bounds",
     "tau_index",
@@ -103,9 +104,12 @@ class CsrProduct:
 
 
 # np.clip's own ufunc: the same floats without np.clip's Python layers (for the hot loops).
+# np.einsum without ``optimize`` is c_einsum (the same floats without its Python layers).
 try:  # numpy >= 2
+    from numpy._core.multiarray import c_einsum as _einsum  # type: ignore[attr-defined]
     from numpy._core.umath import clip  # type: ignore[attr-defined]
 except ImportError:  # pragma: no cover - numpy 1.26
+    from numpy.core.multiarray import c_einsum as _einsum  # type: ignore[no-redef]
     from numpy.core.umath import clip  # type: ignore[no-redef]
 
 
@@ -209,16 +213,19 @@ def goal_term(lambdas: FloatArray, starts: FloatArray, vectors: FloatArray) -> T
     h = lambdas.shape[0]
     rows, cols = _goal_index(h)
     lam2 = 2.0 * lambdas
-    dd = np.einsum("ti,ti->t", vectors, vectors)
-    values = np.stack(
-        (lam2, lam2, -lam2 * vectors[:, 0], -lam2 * vectors[:, 1], lam2 * dd), axis=1
-    ).ravel()
-    da = np.einsum("ti,ti->t", vectors, starts)
-    linear = np.zeros(num_variables(h))
-    linear[: 2 * h] = (-lam2[:, None] * starts).ravel()
-    linear[2 * h :] = lam2 * da
-    constant = float(np.dot(lambdas, np.einsum("ti,ti->t", starts, starts)))
-    return Term("goal", rows, cols, values, linear, constant)
+    neg = -lam2
+    # The five entries per waypoint written in place (the floats of a stack of the columns).
+    block = np.empty((h, 5))
+    block[:, 0] = lam2
+    block[:, 1] = lam2
+    np.multiply(neg, vectors[:, 0], out=block[:, 2])
+    np.multiply(neg, vectors[:, 1], out=block[:, 3])
+    np.multiply(lam2, _einsum("ti,ti->t", vectors, vectors), out=block[:, 4])
+    linear = np.empty(num_variables(h))
+    np.multiply(neg[:, None], starts, out=linear[: 2 * h].reshape(h, 2))
+    np.multiply(lam2, _einsum("ti,ti->t", vectors, starts), out=linear[2 * h :])
+    constant = float(np.dot(lambdas, _einsum("ti,ti->t", starts, starts)))
+    return Term("goal", rows, cols, block.ravel(), linear, constant)
 
 
 # Pairs (a ≤ b) of the three points of a second difference, and the products of their
@@ -259,6 +266,14 @@ def _smooth_values(h: int, weight: float, anchored: bool) -> FloatArray:
     )
     values.setflags(write=False)
     return values
+
+
+@functools.lru_cache(maxsize=64)
+def smoothness_data(horizon: int, weight: float, anchored: bool) -> FloatArray:
+    """The smoothness term's CSC data on :func:`pattern` (read-only: cached and shared)."""
+    data = pattern(horizon).term_data(2, _smooth_values(horizon, float(weight), anchored))
+    data.setflags(write=False)
+    return data
 
 
 @functools.lru_cache(maxsize=64)
@@ -538,9 +553,9 @@ def objective(
         y_0 at the head of the smoothness chain.
     """
     d = prefix - means
-    prior = np.einsum("ti,tij,tj->", d, precisions, d)
+    prior = _einsum("ti,tij,tj->", d, precisions, d)
     e = prefix - goal_points
-    goal = np.dot(lambdas, np.einsum("ti,ti->t", e, e))
+    goal = np.dot(lambdas, _einsum("ti,ti->t", e, e))
     smooth = 0.0
     if smoothness != 0.0 and prefix.shape[0] + (anchor is not None) >= 3:
         chain = prefix
@@ -549,7 +564,7 @@ def objective(
             chain[0] = anchor
             chain[1:] = prefix
         dd = chain[:-2] - 2.0 * chain[1:-1] + chain[2:]
-        smooth = smoothness * float(np.einsum("ti,ti->", dd, dd))
+        smooth = smoothness * float(_einsum("ti,ti->", dd, dd))
     return float(prior + goal + smooth)
 
 
