@@ -106,7 +106,7 @@ class CsrProduct:
 # np.clip's own ufunc: the same floats without np.clip's Python layers (for the hot loops).
 # np.einsum without ``optimize`` is c_einsum (the same floats without its Python layers).
 try:  # numpy >= 2
-    from numpy._core.multiarray import c_einsum as _einsum  # type: ignore[attr-defined]
+    from numpy._core.multiarray import c_einsum as _einsum
     from numpy._core.umath import clip  # type: ignore[attr-defined]
 except ImportError:  # pragma: no cover - numpy 1.26
     from numpy.core.multiarray import c_einsum as _einsum  # type: ignore[no-redef]

@@ -388,14 +388,18 @@ class JointResult:
         }
         if not arrays:
             return out
+        bound, dist = self._on_segments()
+        return {"tau_bounds": bound, "goal_points": dist, **out}
+
+    def _on_segments(self) -> tuple[float, float]:
+        """The residuals of the τ bounds and of the goal points, of finite arrays."""
+        p = self.problem
+        assert p is not None
         origin, goal, k, t = p.origin, p.goal, self.segments, self.taus
         on_seg = (goal.starts[k] - origin) + t[:, None] * goal.vectors[k]
         e = (self.goal_points - origin) - on_seg
-        return {
-            "tau_bounds": float(np.maximum(np.maximum(-t, t - 1.0), 0.0).max()),
-            "goal_points": float(np.hypot(e[:, 0], e[:, 1]).max()),
-            **out,
-        }
+        bound = np.maximum(np.maximum(-t, t - 1.0), 0.0).max()
+        return float(bound), float(np.hypot(e[:, 0], e[:, 1]).max())
 
     def _order(self) -> float:
         """Largest step back of σ(g_t) along G under monotone progress, else 0."""
@@ -458,6 +462,8 @@ def audited(result: JointResult) -> JointResult:
         )  # fmt: skip
     else:
         finite = bool(np.isfinite(result.prefix).all() and np.isfinite(result.taus).all())
+        if finite:
+            bound, dist = result._on_segments()
     if not finite:
         return replace(
             result,
@@ -465,19 +471,16 @@ def audited(result: JointResult) -> JointResult:
             path=np.full_like(result.path, np.nan),
             message=f"non-finite arrays under status {result.status.value}: {result.message}",
         )
-    if fast is not None and not (p.monotone or p.turn_radius is not None or p.plugins):
+    if not (p.monotone or p.turn_radius is not None or p.plugins):
         if bound <= _TOLERANCES["tau_bounds"] and dist <= _TOLERANCES["goal_points"]:
             return result  # order, turn radius and plug-ins measure 0: nothing is violated
     # The objective and the assignment gap are no constraints: only these are measured.
     kappa = 0.0 if p.turn_radius is None else result._max_curvature()
-    if fast is not None:
-        values = {
-            "tau_bounds": float(bound),
-            "goal_points": float(dist),
-            **result._constraints(kappa, arrays=False),
-        }
-    else:
-        values = result._constraints(kappa)
+    values = {
+        "tau_bounds": float(bound),
+        "goal_points": float(dist),
+        **result._constraints(kappa, arrays=False),
+    }
     bad = _over(values)
     if not bad:
         return result
