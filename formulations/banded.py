@@ -91,11 +91,13 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
+_KERNELS = ("auto", "numba", "numpy")
+
 #: Options of this back-end (beside ``max_rounds``).
 OPTIONS: dict[str, opt.Option] = {
     "kernel": opt.Option(
         "auto",
-        opt.one_of("auto", "numba", "numpy"),
+        opt.one_of(*_KERNELS),
         "compiled kernel (numba, when installed and not disabled) or numpy/scipy",
     ),
     "max_iter": opt.Option(
@@ -123,7 +125,9 @@ def kernel_in_use(kernel: str = "auto") -> str:
     InputError
         ``kernel="numba"`` when numba is not installed or is disabled.
     """
-    return _in_use(opt.one_of("auto", "numba", "numpy")("kernel", kernel))
+    if not (isinstance(kernel, str) and kernel in _KERNELS):  # any case is valid too
+        kernel = opt.one_of(*_KERNELS)("kernel", kernel)
+    return _in_use(kernel)
 
 
 def _in_use(kernel: str) -> str:
@@ -401,9 +405,10 @@ class BandedJointSolver(StatefulSolver):
             terms[1] = build.goal_term(d["lambdas"], self._starts, self._vectors)
             px[1] = self._pattern.term_data(1, terms[1].values)
         if "smoothness" in which:
-            anchor = None if d["anchor"] is None else self._anchor
-            terms[2] = build.smoothness_term(h, d["smoothness"], anchor)
-            px[2] = build.smoothness_data(h, d["smoothness"], anchor is not None)
+            # The local anchor is the origin, y_0 − y_0 = (+0, +0): the cached term.
+            anchored = d["anchor"] is not None
+            terms[2] = build.centred_smoothness_term(h, d["smoothness"], anchored)
+            px[2] = build.smoothness_data(h, d["smoothness"], anchored)
         # The QP of the current terms, summed once for the solves until the next change.
         self._qp = (
             px[0] + px[1] + px[2],

@@ -58,6 +58,7 @@ __all__ = [
     "CsrProduct",
     "Term",
     "assemble",
+    "centred_smoothness_term",
     "constraint_rows",
     "goal_term",
     "num_variables",
@@ -266,6 +267,17 @@ def _smooth_values(h: int, weight: float, anchored: bool) -> FloatArray:
     )
     values.setflags(write=False)
     return values
+
+
+@functools.lru_cache(maxsize=64)
+def centred_smoothness_term(horizon: int, weight: float, anchored: bool) -> Term:
+    """:func:`smoothness_term` with the anchor at the local origin (0, 0), or without one.
+
+    The solvers' local frame is centred on the anchor; read-only: cached and shared.
+    """
+    term = smoothness_term(horizon, weight, np.zeros(2) if anchored else None)
+    term.linear.setflags(write=False)
+    return term
 
 
 @functools.lru_cache(maxsize=64)
