@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from formulations import caching, reassign
+from formulations import banded_many, caching, reassign
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
 
@@ -130,7 +130,8 @@ def solve_many(
     None for a problem under monotone progress (no compiled loop) and where
     :func:`loop_result` refuses the outcome; all None when the smoothness differs between
     problems (one kernel call takes one w; ``solve_joint_batch`` shares it). ``setup_time``
-    adds ``setup_share``; ``solve_time`` is an equal share of the kernel's time.
+    adds ``setup_share``; ``solve_time`` is an equal share of the kernel's time. The inputs
+    are stacked and the common results built in bulk (:mod:`formulations.banded_many`).
     """
     start = time.perf_counter()
     results: list[JointResult | None] = [None] * len(problems)
@@ -141,33 +142,32 @@ def solve_many(
     if not fast:
         return results
     lp = _kernel()
-    parts = [loop_inputs(problems[i]) for i in fast]
-    hs = np.array([problems[i].horizon for i in fast], dtype=np.int64)
-    ks = np.array([p[7] for p in parts], dtype=np.int64)
-    off = np.concatenate(([0], np.cumsum(hs)))
-    goff = np.concatenate(([0], np.cumsum(ks)))[:-1]
-
-    def stack(j: int) -> FloatArray:
-        return np.ascontiguousarray(np.concatenate([p[j] for p in parts]))
-
-    rows = [np.concatenate([p[6][r] for p in parts]) for r in range(5)]
-    anchors = np.array([p[3] for p in parts], dtype=float)
-    has_anchor = np.array([p[4] for p in parts], dtype=np.bool_)
-    origins = np.array([p[5] for p in parts], dtype=float)
-    args = (stack(0), stack(1), stack(2), w, anchors, has_anchor, origins, *rows, ks, goff)
+    audit = caching.compiled("_audit_numba")
+    if audit is None:
+        raise RuntimeError("the batch's audit needs numba")
+    mine = [problems[i] for i in fast]
+    means, prec, lam, anchors, has_anchor, origins, rows, ks, goff, seg0, tau0, prefix0, off = (
+        banded_many.stacked_inputs(mine)
+    )
     setup = (time.perf_counter() - start) / len(fast) + setup_share
     t0 = time.perf_counter()
-    scalars, accepted, history, seg, taus, prefix, goal = lp.run_batch(
-        *args, stack(8).astype(np.int64), stack(9), stack(10), off, options["max_rounds"],
-        pdas_steps, options["max_iter"],
+    out = lp.run_batch(
+        means, prec, lam, w, anchors, has_anchor, origins, *rows, ks, goff, seg0, tau0, prefix0,
+        off, options["max_rounds"], pdas_steps, options["max_iter"],
     )  # fmt: skip
     share = (time.perf_counter() - t0) / len(fast)
-    for j, i in enumerate(fast):
+    scalars, accepted, history, seg, taus, prefix, goal = out
+
+    def general(j: int) -> JointResult | None:
         lo, hi = off[j], off[j + 1]
         sc = scalars[j]
-        out = (
+        one = (
             sc[0], sc[1], sc[2], history[j, : accepted[j]], sc[3], sc[4], sc[5], sc[6], sc[7],
             seg[lo:hi], taus[lo:hi], prefix[lo:hi], goal[lo:hi], sc[8], sc[9], sc[10],
         )  # fmt: skip
-        results[i] = loop_result(problems[i], options, out, setup, share)
+        return loop_result(mine[j], options, one, setup, share)
+
+    done = banded_many.plain_results(lp, audit, mine, out, off, (setup, share), general)
+    for i, r in zip(fast, done, strict=True):
+        results[i] = r
     return results

@@ -15,7 +15,7 @@ from formulations import (
     JointResult,
     Status,
     banded,
-    banded_compiled,
+    banded_many,
     solve_joint,
     solve_joint_batch,
 )
@@ -143,24 +143,23 @@ def test_threads_give_the_serial_results(kernel: str, interleave: None) -> None:
 def test_an_actor_the_compiled_loop_hands_back_runs_alone(monkeypatch) -> None:
     """A refused compiled outcome (a tie us_core broke otherwise) runs that actor alone.
 
-    In Python, as its single call does; the other actors stay in the batched kernel.
+    In its own call, as its single call does; the other actors keep their batched results.
     """
     scs, shapes, polygons, anchors = _mixed(9)
-    refuse = {id(sc.trajectory) for sc in scs[1::3]}
-    real = banded_compiled.loop_result
+    refuse = {id(sc.goal) for sc in scs[1::3]}
+    real = banded_many.project_indices
     seen: list[bool] = []
 
-    def some(problem, *rest):
-        seen.append(id(problem.trajectory) in refuse)
-        if seen[-1]:
-            return None
-        return real(problem, *rest)
+    def some(goal, points):
+        seg, tau = real(goal, points)
+        seen.append(id(goal) in refuse)
+        return (seg + 1 if seen[-1] else seg), tau  # another assignment: refused
 
-    monkeypatch.setattr(banded_compiled, "loop_result", some)
+    monkeypatch.setattr(banded_many, "project_indices", some)
     args = ([sc.trajectory for sc in scs], [sc.goal for sc in scs], polygons)
     out = solve_joint_batch(*args, shapes=shapes, smoothness=1.0, anchors=anchors)
-    # Every actor once in the batched kernel, then each refused one in its own compiled call.
-    assert len(seen) == len(scs) + len(refuse) and sum(seen) == 2 * len(refuse)
+    # Every actor's batched outcome checked once; the refused ones then ran alone.
+    assert len(seen) == len(scs) and sum(seen) == len(refuse)
     for i, sc in enumerate(scs):
         one = solve_joint(
             sc.trajectory, sc.goal, polygons[i], shape=shapes[i], smoothness=1.0,
@@ -168,6 +167,31 @@ def test_an_actor_the_compiled_loop_hands_back_runs_alone(monkeypatch) -> None:
         )  # fmt: skip
         assert one.status is Status.OPTIMAL, one.message
         _identical(out[i], one)
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+@pytest.mark.parametrize("caps", [{"max_rounds": 1}, {"max_iter": 1}])
+def test_capped_loops_in_a_batch_are_one_call_each(kernel: str, caps: dict[str, int]) -> None:
+    """Loops stopped by a cap (not the batch's common outcome) give the single calls' results."""
+    scs = [make_scene(KINDS[i % 4], 100 + i, (60, 45)[i % 2], 90) for i in range(12)]
+    anchors = [sc.anchor if i % 3 else None for i, sc in enumerate(scs)]
+    out = solve_joint_batch(
+        [sc.trajectory for sc in scs],
+        [sc.goal for sc in scs],
+        smoothness=1.0,
+        anchors=anchors,
+        kernel=kernel,
+        **caps,
+    )
+    statuses = []
+    for i, sc in enumerate(scs):
+        one = solve_joint(
+            sc.trajectory, sc.goal, smoothness=1.0, anchor=anchors[i], backend="banded",
+            kernel=kernel, **caps,
+        )  # fmt: skip
+        _identical(out[i], one)
+        statuses.append(one.status)
+    assert Status.MAX_ITERATIONS in statuses and Status.OPTIMAL in statuses
 
 
 def test_other_back_ends_and_shared_inputs() -> None:

@@ -1,0 +1,156 @@
+"""The ``banded`` back-end's batch in bulk: the stacked inputs of many compiled loops, and results.
+
+:func:`stacked_inputs` builds the rows of :func:`formulations._banded_loop_numba.run_batch` for
+many problems without monotone progress at once (the floats of
+:func:`formulations.banded_compiled.loop_inputs`, operation by operation); :func:`plain_results`
+turns the common outcome (assignment stationary, active set settled, arrays clean under the
+audit) into the :class:`JointResult` that :func:`formulations.banded_compiled.loop_result` builds
+for it, with the world arrays and the audit's figures of all actors from one compiled call.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from formulations import reassign
+from formulations.build import clip
+from formulations.problem import JointProblem
+from formulations.result import FEASIBILITY_TOL, JointResult, Status
+from us_core.extension import full_path
+from us_core.geometry import project_indices
+from us_core.inputs import COORDINATE_LIMIT
+
+__all__ = ["plain_results", "stacked_inputs"]
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+
+def _offsets(sizes: IntArray) -> IntArray:
+    """Start of each part in the stacked rows, and the end: (A + 1,)."""
+    return np.concatenate(([0], np.cumsum(sizes))).astype(np.int64)
+
+
+def stacked_inputs(problems: list[JointProblem]) -> tuple[Any, ...]:
+    """The stacked rows of ``run_batch`` for problems without monotone progress.
+
+    Returns the waypoint arrays (means, precisions, λ), the anchors, whether each has one, the
+    origins, the five segment rows, the segment counts and offsets, the start segments, τ's and
+    prefixes (local frame), and the waypoint offsets (A + 1,). The start is the exact
+    per-waypoint solution (:attr:`JointProblem.start`), computed for all actors at once.
+    """
+    goals = [p.goal for p in problems]
+    stitched = [p.stitched for p in problems]
+    hs = np.array([p.horizon for p in problems], dtype=np.int64)
+    ks = np.array([g.num_segments for g in goals], dtype=np.int64)
+    off, goff = _offsets(hs), _offsets(ks)
+    origins = np.array([p.origin for p in problems], dtype=float)
+    has_anchor = np.array([p.anchor is not None for p in problems], dtype=np.bool_)
+    anchors = np.zeros((len(problems), 2))
+    if has_anchor.any():
+        anchors[has_anchor] = [p.anchor for p in problems if p.anchor is not None]
+        anchors[has_anchor] -= origins[has_anchor]  # anchor_local, y_0 − origin
+    rows = [np.concatenate([g.packed.kernel_arrays[r][0] for g in goals]) for r in range(5)]
+    seg0 = np.concatenate([s.segments for s in stitched]).astype(np.int64, copy=False)
+    # τ of the start: clip((σ − σ(a_k)) / ℓ_k, 0, 1), the floats of JointProblem.start.
+    voff = _offsets(ks + 1)
+    at_vertex = seg0 + np.repeat(voff[:-1], hs)
+    at_segment = seg0 + np.repeat(goff[:-1], hs)
+    arcs = np.concatenate([g.arcs for g in goals])
+    lengths = np.concatenate([g.lengths for g in goals])
+    sigma = np.concatenate([s.arcs for s in stitched])
+    tau0 = clip((sigma - arcs[at_vertex]) / lengths[at_segment], 0.0, 1.0)
+    prefix0 = np.concatenate([s.prefix for s in stitched]) - np.repeat(origins, hs, axis=0)
+    means = np.concatenate([p.means for p in problems])
+    prec = np.concatenate([p.precisions for p in problems])
+    lam = np.concatenate([p.lambdas for p in problems])
+    return (
+        means, prec, lam, anchors, has_anchor, origins, rows, ks, goff[:-1], seg0, tau0,
+        prefix0, off,
+    )  # fmt: skip
+
+
+def _plain(problem: JointProblem) -> bool:
+    """No constraint but the τ bounds to audit (no monotone order, turn radius or plug-ins)."""
+    return not problem.monotone and problem.turn_radius is None and not problem.plugins
+
+
+def plain_results(
+    lp: ModuleType,
+    audit: ModuleType,
+    problems: list[JointProblem],
+    out: tuple[Any, ...],
+    off: IntArray,
+    times: tuple[float, float],
+    general: Callable[[int], JointResult | None],
+) -> list[JointResult | None]:
+    """The results of ``run_batch``'s outcome ``out`` for ``problems`` (in its order).
+
+    An actor whose loop converged with an optimal last round and whose arrays pass the audit
+    gets the result :func:`formulations.banded_compiled.loop_result` gives it (us_core's
+    projection checks the last assignment, us_core's ``full_path`` is its path); None where
+    that projection disagrees; every other actor gets ``general(j)``. ``times``: the setup
+    and solve time of each actor.
+    """
+    scalars, accepted, history, seg, taus, prefix, goal = out
+    origins = np.array([p.origin for p in problems], dtype=float)
+    starts = np.concatenate([p.goal.starts for p in problems])
+    vectors = np.concatenate([p.goal.vectors for p in problems])
+    goff = _offsets(np.array([p.goal.num_segments for p in problems], dtype=np.int64))
+    world, goal_world, clean, bound, dist, size = audit.measure_many(
+        prefix, taus, goal, seg, off, origins, starts, vectors, goff
+    )
+    setup_time, solve_time = times
+    results: list[JointResult | None] = []
+    for j, p in enumerate(problems):
+        sc = scalars[j]
+        lo, hi = off[j], off[j + 1]
+        if not (
+            sc[0] == lp.CONVERGED
+            and sc[4] == 0
+            and clean[j]
+            and bound[j] <= FEASIBILITY_TOL
+            and dist[j] <= FEASIBILITY_TOL
+            and size[j] <= COORDINATE_LIMIT
+            and _plain(p)
+        ):
+            results.append(general(j))
+            continue
+        y = world[lo:hi]
+        segments = seg[lo:hi]
+        if not reassign.same_assignment(project_indices(p.goal, y)[0], segments):
+            results.append(None)
+            continue
+        rounds = int(sc[1])
+        results.append(
+            JointResult(
+                prefix=y,
+                goal_points=goal_world[lo:hi],
+                segments=segments,
+                taus=taus[lo:hi],
+                objective=float(history[j, accepted[j] - 1]),
+                status=Status.OPTIMAL,
+                backend="banded",
+                iterations=rounds,
+                solver_iterations=int(sc[2]),
+                setup_time=setup_time,
+                solve_time=solve_time,
+                path=full_path(y, p.goal, p.params),
+                lambdas=p.lambdas,
+                breakaway=p.stitched.breakaway,
+                history=tuple(history[j, : accepted[j]].tolist()),
+                message=f"assignment stationary after {rounds} round(s)",
+                extras={
+                    "converged": True, "kkt": float(sc[5]), "primal": bool(sc[6]),
+                    "kernel": "numba",
+                },  # fmt: skip
+                problem=p,
+                solver_objective=float(sc[7]),
+            )
+        )
+    return results
