@@ -20,7 +20,14 @@ from typing import Any
 import numba
 import numpy as np
 
-_BAND = 6
+from formulations._banded_linalg_numba import BAND as _BAND
+from formulations._banded_linalg_numba import buffers as _buffers
+from formulations._banded_linalg_numba import matvec as _matvec
+from formulations._banded_linalg_numba import refactor as _refactor
+from formulations._banded_linalg_numba import solve_fixed as _solve_fixed
+from formulations._banded_linalg_numba import solve_fixed2 as _solve_fixed2
+from formulations._banded_linalg_numba import trisolve as _trisolve
+
 _KKT_TOL = 1e-10
 _INERT = 1e-300
 _ON = 1e-12
@@ -80,121 +87,6 @@ def assemble(means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor):
         q[4] += 2.0 * w * anchor[1]
         c += w * (anchor[0] * anchor[0] + anchor[1] * anchor[1])
     return ab, q, c
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _matvec(ab, x, out):
-    n = x.shape[0]
-    for j in range(n):
-        out[j] = ab[6, j] * x[j]
-    for j in range(n):
-        for o in range(1, _BAND + 1):
-            i = j - o
-            if i < 0:
-                break
-            a = ab[6 - o, j]
-            out[i] += a * x[j]
-            out[j] += a * x[i]
-
-
-@numba.njit(cache=True, nogil=True)
-def _factor(ab, fixed, ub, inv, first=0):
-    """Banded Cholesky of P with the ``fixed`` variables as identity rows; False if not PD.
-
-    ``inv`` receives the reciprocals of U's diagonal (the solves multiply by them). Columns
-    before ``first`` are kept: column j reads only the columns before it and ``fixed`` up to j,
-    so a factor whose fixed set changed from ``first`` on is recomputed from there alone, with
-    the same operations (the same bits).
-    """
-    n = ab.shape[1]
-    for j in range(first, n):
-        for o in range(_BAND + 1):
-            ub[j, o] = 0.0
-        if fixed[j]:
-            ub[j, 6] = 1.0
-            inv[j] = 1.0
-            continue
-        lo = max(0, j - _BAND)
-        d = ab[6, j]
-        for i in range(lo, j):
-            if fixed[i]:
-                continue
-            s = ab[6 + i - j, j]
-            for k in range(lo, i):
-                s -= ub[i, 6 + k - i] * ub[j, 6 + k - j]
-            u = s * inv[i]
-            ub[j, 6 + i - j] = u
-            d -= u * u
-        if not d > 0.0:
-            return False
-        r = math.sqrt(d)
-        ub[j, 6] = r
-        inv[j] = 1.0 / r
-    return True
-
-
-@numba.njit(cache=True, nogil=True)
-def _refactor(ab, fixed, last, factored, ub, inv):
-    """The factor of ``fixed`` in ub, inv (``last``: the set they hold when ``factored``).
-
-    Only the columns from the first change of the fixed set on are recomputed; ``last``
-    becomes ``fixed``. False if P is not positive definite.
-    """
-    n = fixed.shape[0]
-    first = 0
-    if factored:
-        first = n
-        for j in range(n):
-            if fixed[j] != last[j]:
-                first = j
-                break
-        if first == n:
-            return True
-    if not _factor(ab, fixed, ub, inv, first):
-        return False
-    for j in range(first, n):
-        last[j] = fixed[j]
-    return True
-
-
-@numba.njit(cache=True, nogil=True)
-def _trisolve(ub, inv, b):
-    """Solve UᵀU x = b in place."""
-    n = b.shape[0]
-    for j in range(n):
-        s = b[j]
-        for k in range(max(0, j - _BAND), j):
-            s -= ub[j, 6 + k - j] * b[k]
-        b[j] = s * inv[j]
-    for i in range(n - 1, -1, -1):
-        s = b[i]
-        for j in range(i + 1, min(n, i + _BAND + 1)):
-            s -= ub[j, 6 + i - j] * b[j]
-        b[i] = s * inv[i]
-
-
-@numba.njit(cache=True, nogil=True)
-def _solve_fixed(ab, ub, inv, q, fixed, value, x, tmp):
-    """Minimise with the fixed variables at ``value`` into ``x`` (``ub``: that set's factor)."""
-    n = x.shape[0]
-    for j in range(n):
-        tmp[j] = value[j] if fixed[j] else 0.0
-    _matvec(ab, tmp, x)
-    for j in range(n):
-        x[j] = value[j] if fixed[j] else -(x[j] + q[j])
-    _trisolve(ub, inv, x)
-    for j in range(n):
-        if not math.isfinite(x[j]):
-            return False
-    return True
-
-
-@numba.njit(cache=True, nogil=True)
-def _buffers(n):
-    """A factor-and-solve loop's buffers: fixed and last fixed sets, the factor, tmp, x."""
-    fixed = np.zeros(n, dtype=np.bool_)
-    last = np.zeros(n, dtype=np.bool_)
-    return fixed, last, np.empty((n, _BAND + 1)), np.empty(n), np.empty(n), np.empty(n)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -552,7 +444,13 @@ def _newton(ab, q, x, tb, lo, hi, inert, scale, max_iter, wl, wu):
         if not _refactor(ab, fixed, last, factored, ub, inv):
             return FAILED, it, np.nan, duals
         factored = True
-        if not _solve_fixed(ab, ub, inv, q, fixed, snap, cand, tmp):
+        # The candidate (binding τ's at their bounds) and, unless the two coincide, the step's
+        # target (them kept where they are) in one pass of the solves.
+        if same_snap:
+            ok, ok_target = _solve_fixed(ab, ub, inv, q, fixed, snap, cand, tmp), True
+        else:
+            ok, ok_target = _solve_fixed2(ab, ub, inv, q, fixed, snap, cand, cur, target, tmp)
+        if not ok:
             return FAILED, it, np.nan, duals
         _matvec(ab, cand, gn)
         kkt = 0.0
@@ -576,7 +474,7 @@ def _newton(ab, q, x, tb, lo, hi, inert, scale, max_iter, wl, wu):
         if same_snap:
             for i in range(n):
                 target[i] = cand[i]
-        elif not _solve_fixed(ab, ub, inv, q, fixed, cur, target, tmp):
+        elif not ok_target:
             return FAILED, it, np.nan, duals
         for i in range(n):
             step[i] = target[i] - x[i]

@@ -1,0 +1,202 @@
+"""Banded linear algebra of the ``banded`` back-end's compiled kernels (the ``fast`` extra).
+
+P in LAPACK's upper band storage ab[6 + i − j, j] = a[i, j] (bandwidth 6); its Cholesky factor
+A = UᵀU with some variables fixed (identity rows), stored by column, ub[j, 6 + i − j] = u[i, j],
+recomputed from the first column that changed; the product P·x; the two triangular solves, for
+one right-hand side or two at once (their dependency chains then overlap). Each sum is taken in
+one fixed order, written out where the full band is in range, so the floats do not depend on the
+code path. Importing this module raises ImportError when numba is missing.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+BAND = 6
+
+
+@numba.njit(cache=True, nogil=True)
+def matvec(ab, x, out):  # noqa: D103
+    # out = P x, row by row; each sum in the order of a sweep over the columns: the diagonal,
+    # the entries left of it (nearest first), then those right of it (nearest first).
+    n = x.shape[0]
+    for j in range(n):
+        s = ab[6, j] * x[j]
+        for o in range(1, min(j, BAND) + 1):
+            s += ab[6 - o, j] * x[j - o]
+        for o in range(1, min(n - 1 - j, BAND) + 1):
+            s += ab[6 - o, j + o] * x[j + o]
+        out[j] = s
+
+
+@numba.njit(cache=True, nogil=True)
+def factor(ab, fixed, ub, inv, first=0):
+    """Banded Cholesky of P with the ``fixed`` variables as identity rows; False if not PD.
+
+    ``inv`` receives the reciprocals of U's diagonal (the solves multiply by them). Columns
+    before ``first`` are kept: column j reads only the columns before it and ``fixed`` up to j,
+    so a factor whose fixed set changed from ``first`` on is recomputed from there alone, with
+    the same operations (the same bits).
+    """
+    n = ab.shape[1]
+    for j in range(first, n):
+        for o in range(BAND + 1):
+            ub[j, o] = 0.0
+        if fixed[j]:
+            ub[j, 6] = 1.0
+            inv[j] = 1.0
+            continue
+        lo = max(0, j - BAND)
+        d = ab[6, j]
+        for i in range(lo, j):
+            if fixed[i]:
+                continue
+            s = ab[6 + i - j, j]
+            for k in range(lo, i):
+                s -= ub[i, 6 + k - i] * ub[j, 6 + k - j]
+            u = s * inv[i]
+            ub[j, 6 + i - j] = u
+            d -= u * u
+        if not d > 0.0:
+            return False
+        r = math.sqrt(d)
+        ub[j, 6] = r
+        inv[j] = 1.0 / r
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def refactor(ab, fixed, last, factored, ub, inv):
+    """The factor of ``fixed`` in ub, inv (``last``: the set they hold when ``factored``).
+
+    Only the columns from the first change of the fixed set on are recomputed; ``last``
+    becomes ``fixed``. False if P is not positive definite.
+    """
+    n = fixed.shape[0]
+    first = 0
+    if factored:
+        first = n
+        for j in range(n):
+            if fixed[j] != last[j]:
+                first = j
+                break
+        if first == n:
+            return True
+    if not factor(ab, fixed, ub, inv, first):
+        return False
+    for j in range(first, n):
+        last[j] = fixed[j]
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def trisolve2(ub, inv, b, c):  # noqa: D103
+    # Solve UᵀU x = b and UᵀU x = c in place (c may be b: then the one solve). Forward, then
+    # backward; each entry's sum runs over the band in ascending index order.
+    n = b.shape[0]
+    head = min(n, BAND)
+    for j in range(head):
+        s = b[j]
+        r = c[j]
+        for k in range(j):
+            s -= ub[j, 6 + k - j] * b[k]
+            r -= ub[j, 6 + k - j] * c[k]
+        b[j] = s * inv[j]
+        c[j] = r * inv[j]
+    for j in range(head, n):
+        u = ub[j]
+        s = b[j]
+        s -= u[0] * b[j - 6]
+        s -= u[1] * b[j - 5]
+        s -= u[2] * b[j - 4]
+        s -= u[3] * b[j - 3]
+        s -= u[4] * b[j - 2]
+        s -= u[5] * b[j - 1]
+        r = c[j]
+        r -= u[0] * c[j - 6]
+        r -= u[1] * c[j - 5]
+        r -= u[2] * c[j - 4]
+        r -= u[3] * c[j - 3]
+        r -= u[4] * c[j - 2]
+        r -= u[5] * c[j - 1]
+        b[j] = s * inv[j]
+        c[j] = r * inv[j]
+    tail = max(n - BAND, 0)
+    for i in range(n - 1, tail - 1, -1):
+        s = b[i]
+        r = c[i]
+        for j in range(i + 1, n):
+            s -= ub[j, 6 + i - j] * b[j]
+            r -= ub[j, 6 + i - j] * c[j]
+        b[i] = s * inv[i]
+        c[i] = r * inv[i]
+    for i in range(tail - 1, -1, -1):
+        s = b[i]
+        s -= ub[i + 1, 5] * b[i + 1]
+        s -= ub[i + 2, 4] * b[i + 2]
+        s -= ub[i + 3, 3] * b[i + 3]
+        s -= ub[i + 4, 2] * b[i + 4]
+        s -= ub[i + 5, 1] * b[i + 5]
+        s -= ub[i + 6, 0] * b[i + 6]
+        r = c[i]
+        r -= ub[i + 1, 5] * c[i + 1]
+        r -= ub[i + 2, 4] * c[i + 2]
+        r -= ub[i + 3, 3] * c[i + 3]
+        r -= ub[i + 4, 2] * c[i + 4]
+        r -= ub[i + 5, 1] * c[i + 5]
+        r -= ub[i + 6, 0] * c[i + 6]
+        b[i] = s * inv[i]
+        c[i] = r * inv[i]
+
+
+@numba.njit(cache=True, nogil=True)
+def trisolve(ub, inv, b):
+    """Solve UᵀU x = b in place."""
+    trisolve2(ub, inv, b, b)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _rhs(ab, q, fixed, value, x, tmp):
+    # −(P·v + q) on the free variables, the values on the fixed ones (v: the fixed values).
+    n = x.shape[0]
+    for j in range(n):
+        tmp[j] = value[j] if fixed[j] else 0.0
+    matvec(ab, tmp, x)
+    for j in range(n):
+        x[j] = value[j] if fixed[j] else -(x[j] + q[j])
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _finite(x):
+    for j in range(x.shape[0]):
+        if not math.isfinite(x[j]):
+            return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def solve_fixed(ab, ub, inv, q, fixed, value, x, tmp):
+    """Minimise with the fixed variables at ``value`` into ``x`` (``ub``: that set's factor)."""
+    _rhs(ab, q, fixed, value, x, tmp)
+    trisolve(ub, inv, x)
+    return _finite(x)
+
+
+@numba.njit(cache=True, nogil=True)
+def solve_fixed2(ab, ub, inv, q, fixed, value, x, value2, x2, tmp):
+    """:func:`solve_fixed` for two sets of fixed values at once; whether each is finite."""
+    _rhs(ab, q, fixed, value, x, tmp)
+    _rhs(ab, q, fixed, value2, x2, tmp)
+    trisolve2(ub, inv, x, x2)
+    return _finite(x), _finite(x2)
+
+
+@numba.njit(cache=True, nogil=True)
+def buffers(n):
+    """A factor-and-solve loop's buffers: fixed and last fixed sets, the factor, tmp, x."""
+    fixed = np.zeros(n, dtype=np.bool_)
+    last = np.zeros(n, dtype=np.bool_)
+    return fixed, last, np.empty((n, BAND + 1)), np.empty(n), np.empty(n), np.empty(n)
