@@ -69,26 +69,54 @@ def factor(ab, fixed, ub, inv, first=0):
 
 
 @numba.njit(cache=True, nogil=True)
-def refactor(ab, fixed, last, factored, ub, inv):
-    """The factor of ``fixed`` in ub, inv (``last``: the set they hold when ``factored``).
+def factor_state(n):
+    """A factor kept between solves: U, 1/diag(U), its fixed set, the P of its columns, and how
+    many of its columns hold (none yet)."""
+    return (
+        np.empty((n, BAND + 1)), np.empty(n), np.zeros(n, dtype=np.bool_),
+        np.zeros((BAND + 1, n)), np.zeros(1, dtype=np.int64),
+    )  # fmt: skip
 
-    Only the columns from the first change of the fixed set on are recomputed; ``last``
-    becomes ``fixed``. False if P is not positive definite.
+
+@numba.njit(cache=True, nogil=True)
+def keep(ab, kept):
+    """Make the kept factor's P ``ab``: its columns hold up to the first column ``ab`` changes."""
+    _, _, _, ab_kept, upto = kept
+    n = ab.shape[1]
+    for j in range(upto[0]):
+        same = True
+        for o in range(BAND + 1):
+            same = same and ab[o, j] == ab_kept[o, j]
+        if not same:
+            upto[0] = j
+            break
+    for j in range(upto[0], n):
+        for o in range(BAND + 1):
+            ab_kept[o, j] = ab[o, j]
+
+
+@numba.njit(cache=True, nogil=True)
+def refactor(ab, fixed, kept):
+    """The factor of ``fixed`` in the kept state (whose P is ``ab``: :func:`keep`).
+
+    Only the columns from the first that does not hold (a change of the fixed set, or of P
+    before it) on are recomputed. False if P is not positive definite.
     """
+    ub, inv, last, _, upto = kept
     n = fixed.shape[0]
-    first = 0
-    if factored:
-        first = n
-        for j in range(n):
-            if fixed[j] != last[j]:
-                first = j
-                break
-        if first == n:
-            return True
+    first = upto[0]
+    for j in range(first):
+        if fixed[j] != last[j]:
+            first = j
+            break
+    if first == n:
+        return True
     if not factor(ab, fixed, ub, inv, first):
+        upto[0] = first
         return False
     for j in range(first, n):
         last[j] = fixed[j]
+    upto[0] = n
     return True
 
 
@@ -196,7 +224,5 @@ def solve_fixed2(ab, ub, inv, q, fixed, value, x, value2, x2, tmp):
 
 @numba.njit(cache=True, nogil=True)
 def buffers(n):
-    """A factor-and-solve loop's buffers: fixed and last fixed sets, the factor, tmp, x."""
-    fixed = np.zeros(n, dtype=np.bool_)
-    last = np.zeros(n, dtype=np.bool_)
-    return fixed, last, np.empty((n, BAND + 1)), np.empty(n), np.empty(n), np.empty(n)
+    """A factor-and-solve loop's buffers: the fixed set, tmp, x."""
+    return np.zeros(n, dtype=np.bool_), np.empty(n), np.empty(n)

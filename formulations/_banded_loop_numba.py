@@ -20,7 +20,8 @@ import math
 import numba
 import numpy as np
 
-from formulations._banded_numba import FAILED, OK, solve_qp
+from formulations._banded_linalg_numba import factor_state
+from formulations._banded_numba import FAILED, OK, solve_kept
 
 # Ties of the projection: a segment within this of the least squared distance counts as tied,
 # and the first of the tied ones (smallest arc length) wins (us_core's tie rule).
@@ -161,6 +162,9 @@ def run_loop(  # noqa: D103
     qs = np.empty(nseg)
     ts = np.empty(nseg)
     box = boxes(gsx, gsy, gvx, gvy, nseg)
+    # One factor through the rounds: a round recomputes it from the first waypoint whose
+    # segment (or binding τ) changed.
+    kept = factor_state(3 * h)
     history = np.empty(max_rounds)
     best_seg = seg0.copy()
     best_tau = np.full(h, np.nan)
@@ -190,9 +194,9 @@ def run_loop(  # noqa: D103
             x0[2 * t] = warm[t, 0]
             x0[2 * t + 1] = warm[t, 1]
             x0[2 * h + t] = min(max(tau[t], 0.0), 1.0)
-        x, code, its, kkt, duals, reported, primal = solve_qp(
+        x, code, its, kkt, duals, reported, primal = solve_kept(
             means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor, x0, lo, hi,
-            none, none, duals0, seeded, wl, wu, wp, False, pdas_iter, max_iter,
+            none, none, duals0, seeded, wl, wu, wp, False, pdas_iter, max_iter, kept,
         )  # fmt: skip
         rounds = r
         iterations += its

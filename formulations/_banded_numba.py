@@ -22,6 +22,8 @@ import numpy as np
 
 from formulations._banded_linalg_numba import BAND as _BAND
 from formulations._banded_linalg_numba import buffers as _buffers
+from formulations._banded_linalg_numba import factor_state
+from formulations._banded_linalg_numba import keep as _keep
 from formulations._banded_linalg_numba import matvec as _matvec
 from formulations._banded_linalg_numba import refactor as _refactor
 from formulations._banded_linalg_numba import solve_fixed as _solve_fixed
@@ -188,7 +190,7 @@ def _eqp(ab, ub, inv, q, fixed, value, bs, bu, act, x, nu, tmp):
 
 
 @numba.njit(cache=True, nogil=True)
-def _primal(ab, q, x, tb, lo, hi, inert, ps, pu, wl, wu, wp, use_working, scale, max_iter):
+def _primal(ab, q, x, tb, lo, hi, inert, ps, pu, wl, wu, wp, use_working, scale, max_iter, kept):
     """Primal active-set method on the τ bounds and order pairs (refine.BandedKKT._primal).
 
     ``x`` (banded) is the start and is overwritten; returns (code, iterations, kkt, duals).
@@ -256,7 +258,8 @@ def _primal(ab, q, x, tb, lo, hi, inert, ps, pu, wl, wu, wp, use_working, scale,
     for i in range(m):
         bs[i] = tb[ps[i]]
         bu[i] = tb[pu[i]]
-    fixed, last, ub, inv, tmp, target = _buffers(n)
+    fixed, tmp, target = _buffers(n)
+    ub, inv = kept[0], kept[1]
     value = np.zeros(n)
     grad = np.empty(n)
     nu = np.zeros(m)
@@ -265,16 +268,14 @@ def _primal(ab, q, x, tb, lo, hi, inert, ps, pu, wl, wu, wp, use_working, scale,
     step = np.empty(h)
     group = np.empty(h, dtype=np.int64)
     grounded = np.empty(h + 1, dtype=np.bool_)
-    factored = False
     kkt = np.inf
     for it in range(1, max_iter + 1):
         for t in range(h):
             j = tb[t]
             fixed[j] = at_lo[t] or at_up[t] or inert[t] or pinned[t]
             value[j] = hi[t] if at_up[t] else (lo[t] if at_lo[t] or pinned[t] else tau[t])
-        if not _refactor(ab, fixed, last, factored, ub, inv):
+        if not _refactor(ab, fixed, kept):
             return FAILED, it, np.nan, duals
-        factored = True
         for i in range(m):
             nu[i] = 0.0
         if not _eqp(ab, ub, inv, q, fixed, value, bs, bu, on_pair, target, nu, tmp):
@@ -391,7 +392,7 @@ def _objective(ab, q, x, px):
 
 
 @numba.njit(cache=True, nogil=True)
-def _newton(ab, q, x, tb, lo, hi, inert, scale, max_iter, wl, wu):
+def _newton(ab, q, x, tb, lo, hi, inert, scale, max_iter, wl, wu, kept):
     """Projected Newton on the τ bounds (refine.BandedKKT._newton); ``x`` is overwritten.
 
     Returns (code, iterations, kkt, duals); wl, wu receive the binding set at the end.
@@ -412,7 +413,8 @@ def _newton(ab, q, x, tb, lo, hi, inert, scale, max_iter, wl, wu):
     j = _objective(ab, q, x, px)
     for i in range(n):
         g[i] = px[i] + q[i]
-    fixed, last, ub, inv, tmp, target = _buffers(n)
+    fixed, tmp, target = _buffers(n)
+    ub, inv = kept[0], kept[1]
     snap = np.zeros(n)
     cur = np.zeros(n)
     cand = np.empty(n)
@@ -420,7 +422,6 @@ def _newton(ab, q, x, tb, lo, hi, inert, scale, max_iter, wl, wu):
     xn = np.empty(n)
     gn = np.empty(n)
     duals = np.zeros(h)
-    factored = False
     kkt = np.inf
     for it in range(1, max_iter + 1):
         eps = 0.0
@@ -441,9 +442,8 @@ def _newton(ab, q, x, tb, lo, hi, inert, scale, max_iter, wl, wu):
             cur[k] = tau[t]
             if snap[k] != cur[k]:
                 same_snap = False
-        if not _refactor(ab, fixed, last, factored, ub, inv):
+        if not _refactor(ab, fixed, kept):
             return FAILED, it, np.nan, duals
-        factored = True
         # The candidate (binding τ's at their bounds) and, unless the two coincide, the step's
         # target (them kept where they are) in one pass of the solves.
         if same_snap:
@@ -512,7 +512,23 @@ def solve_qp(  # noqa: D103
 ):  # fmt: skip
     # Returns (x original order, code, iterations, kkt, duals, objective ½xᵀPx + qᵀx + c,
     # whether the primal method ran); wl, wu, wp receive the final working set.
+    return solve_kept(
+        means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor, x0, lo, hi, ps, pu,
+        duals0, use_duals, wl, wu, wp, use_working, pdas_iter, primal_iter,
+        factor_state(3 * means.shape[0]),
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def solve_kept(  # noqa: D103
+    means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor, x0, lo, hi, ps, pu,
+    duals0, use_duals, wl, wu, wp, use_working, pdas_iter, primal_iter, kept,
+):  # fmt: skip
+    # solve_qp with a factor kept from the caller's last solve (factor_state): its columns
+    # that still hold are not recomputed (the same floats as a new factor); it then holds this
+    # solve's last factor.
     ab, q, const = assemble(means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor)
+    _keep(ab, kept)
     h = means.shape[0]
     n = 3 * h
     tb = np.empty(h, dtype=np.int64)
@@ -551,9 +567,9 @@ def solve_qp(  # noqa: D103
             # Primal-dual steps seeded by the last solve's duals (its active set first).
             for t in range(h):
                 lam_[t] = 0.0 if inert[t] else duals0[t]
-            fixed, last, ub, inv, tmp, x = _buffers(n)
+            fixed, tmp, x = _buffers(n)
+            ub, inv = kept[0], kept[1]
             value = np.zeros(n)
-            factored = False
             for it in range(1, pdas_iter + 1):
                 iters = it
                 for t in range(h):
@@ -562,9 +578,8 @@ def solve_qp(  # noqa: D103
                     j = tb[t]
                     fixed[j] = wu[t] or wl[t] or inert[t] or pinned[t]
                     value[j] = hi[t] if wu[t] else (tau[t] if inert[t] else lo[t])
-                if not _refactor(ab, fixed, last, factored, ub, inv):
+                if not _refactor(ab, fixed, kept):
                     return x0.copy(), FAILED, it, np.nan, duals, np.nan, False
-                factored = True
                 if not _solve_fixed(ab, ub, inv, q, fixed, value, x, tmp):
                     return x0.copy(), FAILED, it, np.nan, duals, np.nan, False
                 _matvec(ab, x, grad)
@@ -591,7 +606,7 @@ def solve_qp(  # noqa: D103
         if not converged:
             # Projected Newton from the guess (xb is still the start point).
             code, extra, kkt, duals = _newton(
-                ab, q, xb, tb, lo, hi, inert, scale, primal_iter, wl, wu
+                ab, q, xb, tb, lo, hi, inert, scale, primal_iter, wl, wu, kept
             )
             iters += extra
         for i in range(m):
@@ -603,7 +618,8 @@ def solve_qp(  # noqa: D103
             use_working = False
     if primal:
         code, extra, kkt, duals = _primal(
-            ab, q, xb, tb, lo, hi, inert, ps, pu, wl, wu, wp, use_working, scale, primal_iter
+            ab, q, xb, tb, lo, hi, inert, ps, pu, wl, wu, wp, use_working, scale, primal_iter,
+            kept,
         )
         iters += extra
     out = np.empty(n)
