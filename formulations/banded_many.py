@@ -106,51 +106,48 @@ def plain_results(
         prefix, taus, goal, seg, off, origins, starts, vectors, goff
     )
     setup_time, solve_time = times
+    # Python numbers once for all actors (indexing numpy scalars one by one costs more).
+    rows = scalars.tolist()
+    ok = (
+        clean & (bound <= FEASIBILITY_TOL) & (dist <= FEASIBILITY_TOL) & (size <= COORDINATE_LIMIT)
+    ).tolist()
+    counts = accepted.tolist()
+    ends = off.tolist()
     results: list[JointResult | None] = []
     for j, p in enumerate(problems):
-        sc = scalars[j]
-        lo, hi = off[j], off[j + 1]
-        if not (
-            sc[0] == lp.CONVERGED
-            and sc[4] == 0
-            and clean[j]
-            and bound[j] <= FEASIBILITY_TOL
-            and dist[j] <= FEASIBILITY_TOL
-            and size[j] <= COORDINATE_LIMIT
-            and _plain(p)
-        ):
+        stop, rounds_f, iters, _, code, kkt, primal, reported = rows[j][:8]
+        if not (stop == lp.CONVERGED and code == 0 and ok[j] and _plain(p)):
             results.append(general(j))
             continue
+        lo, hi = ends[j], ends[j + 1]
         y = world[lo:hi]
         segments = seg[lo:hi]
         if not reassign.same_assignment(project_indices(p.goal, y)[0], segments):
             results.append(None)
             continue
-        rounds = int(sc[1])
+        rounds = int(rounds_f)
+        hist = history[j, : counts[j]].tolist()
         results.append(
             JointResult(
                 prefix=y,
                 goal_points=goal_world[lo:hi],
                 segments=segments,
                 taus=taus[lo:hi],
-                objective=float(history[j, accepted[j] - 1]),
+                objective=hist[-1],
                 status=Status.OPTIMAL,
                 backend="banded",
                 iterations=rounds,
-                solver_iterations=int(sc[2]),
+                solver_iterations=int(iters),
                 setup_time=setup_time,
                 solve_time=solve_time,
                 path=full_path(y, p.goal, p.params),
                 lambdas=p.lambdas,
                 breakaway=p.stitched.breakaway,
-                history=tuple(history[j, : accepted[j]].tolist()),
+                history=tuple(hist),
                 message=f"assignment stationary after {rounds} round(s)",
-                extras={
-                    "converged": True, "kkt": float(sc[5]), "primal": bool(sc[6]),
-                    "kernel": "numba",
-                },  # fmt: skip
+                extras={"converged": True, "kkt": kkt, "primal": primal != 0.0, "kernel": "numba"},
                 problem=p,
-                solver_objective=float(sc[7]),
+                solver_objective=reported,
             )
         )
     return results

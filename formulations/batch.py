@@ -49,6 +49,7 @@ from formulations import registry
 from formulations.problem import JointProblem, check_anchor, from_stitch
 from formulations.result import JointResult
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
+from us_core.inputs import COORDINATE_LIMIT
 from us_core.validation import check_bool, check_integer, check_number
 
 __all__ = ["solve_joint_batch"]
@@ -67,6 +68,16 @@ def _anchors(anchors: Any, count: int) -> list[FloatArray | None]:
     items = list(anchors)
     if len(items) != count:
         raise InputError("anchors", f"has {len(items)} entries for {count} trajectories")
+    given = [i for i, a in enumerate(items) if a is not None]
+    points = [items[i] for i in given]
+    if all(isinstance(a, np.ndarray) and a.dtype == np.float64 and a.shape == (2,) for a in points):
+        # Float points (2,) all at once: check_anchor's copies and checks, in one array.
+        stacked = np.array(points).reshape(-1, 2)
+        if np.isfinite(stacked).all() and (np.abs(stacked) <= COORDINATE_LIMIT).all():
+            fast: list[FloatArray | None] = [None] * count
+            for i, row in zip(given, stacked, strict=True):
+                fast[i] = row
+            return fast
     out: list[FloatArray | None] = []
     for i, a in enumerate(items):
         if a is None:
