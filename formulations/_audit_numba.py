@@ -60,9 +60,8 @@ def measure_many(prefix, taus, goal, segments, off, origins, starts, vectors, go
         ox, oy = origins[i, 0], origins[i, 1]
         local = True
         for t in range(lo, hi):
-            if not (
-                math.isfinite(prefix[t, 0]) and math.isfinite(prefix[t, 1]) and math.isfinite(taus[t])
-            ):
+            y0, y1 = prefix[t, 0], prefix[t, 1]
+            if not (math.isfinite(y0) and math.isfinite(y1) and math.isfinite(taus[t])):
                 local = False
             world[t, 0] = prefix[t, 0] + ox
             world[t, 1] = prefix[t, 1] + oy

@@ -70,8 +70,11 @@ def factor(ab, fixed, ub, inv, first=0):
 
 @numba.njit(cache=True, nogil=True)
 def factor_state(n):
-    """A factor kept between solves: U, 1/diag(U), its fixed set, the P of its columns, and how
-    many of its columns hold (none yet)."""
+    """A factor kept between solves (none of its columns holding yet).
+
+    U, 1/diag(U), the fixed set of its columns, the P they were computed from, and how many of
+    them hold (an array of one).
+    """
     return (
         np.empty((n, BAND + 1)), np.empty(n), np.zeros(n, dtype=np.bool_),
         np.zeros((BAND + 1, n)), np.zeros(1, dtype=np.int64),

@@ -2,8 +2,9 @@
 
 The rounds of :func:`formulations.reassign.run` for a QP without order pairs (no monotone
 progress): the exact solve of :func:`formulations._banded_numba.solve_qp` with the assignment
-fixed, J from the arrays (the formula of :func:`formulations.build.objective`) and the
-reassignment Π_G(y_t) of every waypoint (ties to the smallest arc, the rule of
+fixed (:func:`~formulations._banded_numba.solve_kept`, one factor kept through the rounds), J
+from the arrays (the formula of :func:`formulations.build.objective`) and the reassignment
+Π_G(y_t) of every waypoint (ties to the smallest arc, the rule of
 :func:`us_core.geometry.project`), until the assignment stops changing. A round after an
 optimal one first takes primal-dual steps seeded by that round's duals (the active set of the
 last solution; one factorisation when it still holds), then projected Newton as the first.

@@ -6,8 +6,11 @@ the QP of :mod:`formulations.build` assembled directly in the per-waypoint order
 Newton on the τ bounds ended by an exact KKT check, and, with order pairs, the primal
 active-set method with the active pairs in the range space. P is in LAPACK's upper band
 storage ab[6 + i − j, j] = a[i, j]; the banded Cholesky A = UᵀU (its factor stored by column,
-ub[j, 6 + i − j] = u[i, j], so the inner products read contiguous memory) and its triangular
-solves are written out here. Every call allocates its own arrays: nothing is shared between
+ub[j, 6 + i − j] = u[i, j], so the inner products read contiguous memory), its triangular
+solves and P·x are in :mod:`formulations._banded_linalg_numba`. :func:`solve_qp` allocates all
+its arrays; :func:`solve_kept` takes the factor of the caller's previous solve
+(:func:`~formulations._banded_linalg_numba.factor_state`, owned by that caller, e.g. one
+reassignment loop) and recomputes only its columns that changed. Nothing is shared between
 calls, and the kernels release the GIL. Importing this module raises ImportError when numba is
 missing.
 """
@@ -618,7 +621,21 @@ def solve_kept(  # noqa: D103
             use_working = False
     if primal:
         code, extra, kkt, duals = _primal(
-            ab, q, xb, tb, lo, hi, inert, ps, pu, wl, wu, wp, use_working, scale, primal_iter,
+            ab,
+            q,
+            xb,
+            tb,
+            lo,
+            hi,
+            inert,
+            ps,
+            pu,
+            wl,
+            wu,
+            wp,
+            use_working,
+            scale,
+            primal_iter,
             kept,
         )
         iters += extra

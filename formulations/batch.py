@@ -11,7 +11,8 @@ between the actors).
 On one thread (the default), a back-end with a ``solve_batch`` of its own takes all the
 problems at once: the ``banded`` back-end runs the compiled reassignment loops of all actors
 (without monotone progress) in one call (:mod:`formulations.banded_compiled`), the same kernel
-on the same numbers as one call each.
+on the same numbers as one call each, on inputs stacked for all actors at once and with the
+common results built in bulk (:mod:`formulations.banded_many`).
 
 Threads: ``threads`` is also ``stitch_batch``'s thread count (1: its serial kernels, which do
 not leave numba's OpenMP threads spinning while the solves run). A batch on the ``banded``
