@@ -18,18 +18,24 @@ import numpy as np
 BAND = 6
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _row(ab, x, j):
+    # (P x)_j in the order of a sweep over the columns: the diagonal, the entries left of it
+    # (nearest first), then those right of it (nearest first).
+    n = x.shape[0]
+    s = ab[6, j] * x[j]
+    for o in range(1, min(j, BAND) + 1):
+        s += ab[6 - o, j] * x[j - o]
+    for o in range(1, min(n - 1 - j, BAND) + 1):
+        s += ab[6 - o, j + o] * x[j + o]
+    return s
+
+
 @numba.njit(cache=True, nogil=True)
 def matvec(ab, x, out):  # noqa: D103
-    # out = P x, row by row; each sum in the order of a sweep over the columns: the diagonal,
-    # the entries left of it (nearest first), then those right of it (nearest first).
-    n = x.shape[0]
-    for j in range(n):
-        s = ab[6, j] * x[j]
-        for o in range(1, min(j, BAND) + 1):
-            s += ab[6 - o, j] * x[j - o]
-        for o in range(1, min(n - 1 - j, BAND) + 1):
-            s += ab[6 - o, j + o] * x[j + o]
-        out[j] = s
+    # out = P x, row by row.
+    for j in range(x.shape[0]):
+        out[j] = _row(ab, x, j)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -192,12 +198,24 @@ def trisolve(ub, inv, b):
 @numba.njit(cache=True, nogil=True, inline="always")
 def _rhs(ab, q, fixed, value, x, tmp):
     # −(P·v + q) on the free variables, the values on the fixed ones (v: the fixed values).
+    # A row without a nonzero v in its band sums zeros to +0 (exactly), so only the others
+    # are summed.
     n = x.shape[0]
     for j in range(n):
         tmp[j] = value[j] if fixed[j] else 0.0
-    matvec(ab, tmp, x)
+    last = -BAND - 1  # the last index up to j + BAND with a nonzero value
+    for k in range(min(n, BAND)):
+        if tmp[k] != 0.0:
+            last = k
     for j in range(n):
-        x[j] = value[j] if fixed[j] else -(x[j] + q[j])
+        if j + BAND < n and tmp[j + BAND] != 0.0:
+            last = j + BAND
+        if fixed[j]:
+            x[j] = value[j]
+        elif last >= j - BAND:
+            x[j] = -(_row(ab, tmp, j) + q[j])
+        else:
+            x[j] = -(0.0 + q[j])
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
