@@ -38,6 +38,22 @@ def matvec(ab, x, out):  # noqa: D103
         out[j] = _row(ab, x, j)
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _first_column(ab, fixed, ub, inv, j):
+    # What factor computes for column j < BAND (its band cut by the top of the matrix): d.
+    d = ab[6, j]
+    for i in range(j):
+        if fixed[i]:
+            continue
+        s = ab[6 + i - j, j]
+        for k in range(i):
+            s -= ub[i, 6 + k - i] * ub[j, 6 + k - j]
+        u = s * inv[i]
+        ub[j, 6 + i - j] = u
+        d -= u * u
+    return d
+
+
 @numba.njit(cache=True, nogil=True)
 def factor(ab, fixed, ub, inv, first=0):
     """Banded Cholesky of P with the ``fixed`` variables as identity rows; False if not PD.
@@ -45,31 +61,38 @@ def factor(ab, fixed, ub, inv, first=0):
     ``inv`` receives the reciprocals of U's diagonal (the solves multiply by them). Columns
     before ``first`` are kept: column j reads only the columns before it and ``fixed`` up to j,
     so a factor whose fixed set changed from ``first`` on is recomputed from there alone, with
-    the same operations (the same bits).
+    the same operations (the same bits). Entry u[i, j], i = j − 6 + a, is
+    (a[i, j] − Σ_{b < a} u[j − 6 + b, i] u[j − 6 + b, j]) / u[i, i] (the sum in that order),
+    and u[j, j]² = a[j, j] − Σ_a u[i, j]²; a fixed row's entries are 0.
     """
     n = ab.shape[1]
     for j in range(first, n):
+        uj = ub[j]
         for o in range(BAND + 1):
-            ub[j, o] = 0.0
+            uj[o] = 0.0
         if fixed[j]:
-            ub[j, 6] = 1.0
+            uj[6] = 1.0
             inv[j] = 1.0
             continue
-        lo = max(0, j - BAND)
-        d = ab[6, j]
-        for i in range(lo, j):
-            if fixed[i]:
-                continue
-            s = ab[6 + i - j, j]
-            for k in range(lo, i):
-                s -= ub[i, 6 + k - i] * ub[j, 6 + k - j]
-            u = s * inv[i]
-            ub[j, 6 + i - j] = u
-            d -= u * u
+        if j < BAND:
+            d = _first_column(ab, fixed, ub, inv, j)
+        else:
+            d = ab[6, j]
+            for a in range(BAND):
+                i = j - BAND + a
+                if fixed[i]:
+                    continue
+                ui = ub[i]
+                s = ab[a, j]
+                for b in range(a):
+                    s -= ui[6 + b - a] * uj[b]
+                u = s * inv[i]
+                uj[a] = u
+                d -= u * u
         if not d > 0.0:
             return False
         r = math.sqrt(d)
-        ub[j, 6] = r
+        uj[6] = r
         inv[j] = 1.0 / r
     return True
 
@@ -131,19 +154,49 @@ def refactor(ab, fixed, kept):
 
 @numba.njit(cache=True, nogil=True)
 def trisolve2(ub, inv, b, c):  # noqa: D103
-    # Solve UᵀU x = b and UᵀU x = c in place (c may be b: then the one solve). Forward, then
-    # backward; each entry's sum runs over the band in ascending index order.
+    # Solve UᵀU x = b and UᵀU x = c in place, the two chains of operations interleaved (each
+    # that of trisolve). Forward, then backward; each entry's sum runs over the band in
+    # ascending index order. (Loops over index ranges whose bounds are constants: numba then
+    # knows that j - 6 and i + 6 are in range, which keeps the loads cheap.)
     n = b.shape[0]
-    head = min(n, BAND)
-    for j in range(head):
+    for j in range(min(n, BAND)):
+        s, r = b[j], c[j]
+        for k in range(0, j):
+            s, r = s - ub[j, 6 + k - j] * b[k], r - ub[j, 6 + k - j] * c[k]
+        b[j], c[j] = s * inv[j], r * inv[j]
+    for j in range(BAND, n):
+        u = ub[j]
+        s, r = b[j], c[j]
+        s, r = s - u[0] * b[j - 6], r - u[0] * c[j - 6]
+        s, r = s - u[1] * b[j - 5], r - u[1] * c[j - 5]
+        s, r = s - u[2] * b[j - 4], r - u[2] * c[j - 4]
+        s, r = s - u[3] * b[j - 3], r - u[3] * c[j - 3]
+        s, r = s - u[4] * b[j - 2], r - u[4] * c[j - 2]
+        s, r = s - u[5] * b[j - 1], r - u[5] * c[j - 1]
+        b[j], c[j] = s * inv[j], r * inv[j]
+    for i in range(n - 1, max(n - BAND - 1, -1), -1):
+        s, r = b[i], c[i]
+        for j in range(i + 1, n):
+            s, r = s - ub[j, 6 + i - j] * b[j], r - ub[j, 6 + i - j] * c[j]
+        b[i], c[i] = s * inv[i], r * inv[i]
+    for i in range(n - BAND - 1, -1, -1):
+        s, r = b[i], c[i]
+        for o in range(1, BAND + 1):
+            v = ub[i + o, 6 - o]
+            s, r = s - v * b[i + o], r - v * c[i + o]
+        b[i], c[i] = s * inv[i], r * inv[i]
+
+
+@numba.njit(cache=True, nogil=True)
+def trisolve(ub, inv, b):
+    """Solve UᵀU x = b in place (the floats of :func:`trisolve2`'s)."""
+    n = b.shape[0]
+    for j in range(min(n, BAND)):
         s = b[j]
-        r = c[j]
-        for k in range(j):
+        for k in range(0, j):
             s -= ub[j, 6 + k - j] * b[k]
-            r -= ub[j, 6 + k - j] * c[k]
         b[j] = s * inv[j]
-        c[j] = r * inv[j]
-    for j in range(head, n):
+    for j in range(BAND, n):
         u = ub[j]
         s = b[j]
         s -= u[0] * b[j - 6]
@@ -152,25 +205,13 @@ def trisolve2(ub, inv, b, c):  # noqa: D103
         s -= u[3] * b[j - 3]
         s -= u[4] * b[j - 2]
         s -= u[5] * b[j - 1]
-        r = c[j]
-        r -= u[0] * c[j - 6]
-        r -= u[1] * c[j - 5]
-        r -= u[2] * c[j - 4]
-        r -= u[3] * c[j - 3]
-        r -= u[4] * c[j - 2]
-        r -= u[5] * c[j - 1]
         b[j] = s * inv[j]
-        c[j] = r * inv[j]
-    tail = max(n - BAND, 0)
-    for i in range(n - 1, tail - 1, -1):
+    for i in range(n - 1, max(n - BAND - 1, -1), -1):
         s = b[i]
-        r = c[i]
         for j in range(i + 1, n):
             s -= ub[j, 6 + i - j] * b[j]
-            r -= ub[j, 6 + i - j] * c[j]
         b[i] = s * inv[i]
-        c[i] = r * inv[i]
-    for i in range(tail - 1, -1, -1):
+    for i in range(n - BAND - 1, -1, -1):
         s = b[i]
         s -= ub[i + 1, 5] * b[i + 1]
         s -= ub[i + 2, 4] * b[i + 2]
@@ -178,21 +219,7 @@ def trisolve2(ub, inv, b, c):  # noqa: D103
         s -= ub[i + 4, 2] * b[i + 4]
         s -= ub[i + 5, 1] * b[i + 5]
         s -= ub[i + 6, 0] * b[i + 6]
-        r = c[i]
-        r -= ub[i + 1, 5] * c[i + 1]
-        r -= ub[i + 2, 4] * c[i + 2]
-        r -= ub[i + 3, 3] * c[i + 3]
-        r -= ub[i + 4, 2] * c[i + 4]
-        r -= ub[i + 5, 1] * c[i + 5]
-        r -= ub[i + 6, 0] * c[i + 6]
         b[i] = s * inv[i]
-        c[i] = r * inv[i]
-
-
-@numba.njit(cache=True, nogil=True)
-def trisolve(ub, inv, b):
-    """Solve UᵀU x = b in place."""
-    trisolve2(ub, inv, b, b)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
