@@ -33,9 +33,15 @@ def _row(ab, x, j):
 
 @numba.njit(cache=True, nogil=True)
 def matvec(ab, x, out):  # noqa: D103
-    # out = P x, row by row.
-    for j in range(x.shape[0]):
-        out[j] = _row(ab, x, j)
+    # out = P x, row by row (the sums of _row, written out: faster than calling it).
+    n = x.shape[0]
+    for j in range(n):
+        s = ab[6, j] * x[j]
+        for o in range(1, min(j, BAND) + 1):
+            s += ab[6 - o, j] * x[j - o]
+        for o in range(1, min(n - 1 - j, BAND) + 1):
+            s += ab[6 - o, j + o] * x[j + o]
+        out[j] = s
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
