@@ -94,20 +94,23 @@ def project(prefix, origin, gsx, gsy, gvx, gvy, gil2, nseg, box, seg, taus, qs, 
     # Π_G(prefix + origin) into seg, taus: the least squared distance over the segments, then
     # the first segment within the tie tolerance of it. A run of segments whose box is farther
     # than the bound (with a margin for rounding) cannot hold either and is not evaluated; the
-    # previous waypoint's segment gives the first bound. qs, ts: scratch (K,).
+    # previous waypoint's segment gives the first bound. qs, ts: scratch (K,); the runs
+    # evaluated are listed, and only their segments are searched for the first one tied.
     seed = 0
+    runs = np.empty(box.shape[0], dtype=np.int64)
     for t in range(prefix.shape[0]):
         px = prefix[t, 0] + origin[0]
         py = prefix[t, 1] + origin[1]
-        for k in range(nseg):
-            qs[k] = np.inf  # not evaluated
         best = np.inf
+        count = 0
         for step in range(box.shape[0] + 1):
             c = seed // _RUN if step == 0 else step - 1
             if step > 0 and c == seed // _RUN:
                 continue
             if _box_d2(px, py, box, c) > best * (1.0 + _PRUNE_RTOL) + _PRUNE_ATOL:
                 continue
+            runs[count] = c
+            count += 1
             for k in range(c * _RUN, min(nseg, (c + 1) * _RUN)):
                 rx = px - gsx[k]
                 ry = py - gsy[k]
@@ -118,12 +121,19 @@ def project(prefix, origin, gsx, gsy, gvx, gvy, gil2, nseg, box, seg, taus, qs, 
                 ts[k] = tk
                 best = min(best, qs[k])
         lim = best * (1.0 + _TIE_RTOL) + _TIE_ATOL
-        for k in range(nseg):
-            if qs[k] <= lim:
-                seg[t] = k
-                taus[t] = ts[k]
-                seed = k
-                break
+        first = nseg
+        for r in range(count):
+            c = runs[r]
+            if c * _RUN >= first:
+                continue
+            for k in range(c * _RUN, min(nseg, (c + 1) * _RUN)):
+                if qs[k] <= lim:
+                    first = min(first, k)
+                    break
+        if first < nseg:  # always, for a finite prefix
+            seg[t] = first
+            taus[t] = ts[first]
+            seed = first
 
 
 @numba.njit(cache=True, nogil=True)
