@@ -70,7 +70,7 @@ from formulations import banded_compiled, build, caching, reassign
 from formulations import options as opt
 from formulations import refine as refine_
 from formulations.problem import JointProblem
-from formulations.result import JointResult, Status
+from formulations.result import JointResult, Status, with_setup_time
 from formulations.stateful import StatefulSolver
 from us_core import GoalPath, InputError
 from us_core.geometry import project
@@ -123,7 +123,11 @@ def kernel_in_use(kernel: str = "auto") -> str:
     InputError
         ``kernel="numba"`` when numba is not installed or is disabled.
     """
-    kernel = opt.one_of("auto", "numba", "numpy")("kernel", kernel)
+    return _in_use(opt.one_of("auto", "numba", "numpy")("kernel", kernel))
+
+
+def _in_use(kernel: str) -> str:
+    """:func:`kernel_in_use` of a ``kernel`` option already checked (by ``opt.parse``)."""
     if kernel == "numpy":
         return "numpy"
     if _numba() is not None:
@@ -585,9 +589,12 @@ class BandedJointSolver(StatefulSolver):
         code = 2 if out.error else (0 if out.ok else 1)
         objective = math.nan
         if code != 2:
-            g = self._kkt.gradient_original(px, q, out.x)
-            objective = 0.5 * float(out.x @ (g + q)) + constant
-        primal = out.working is not None and bool(out.working.pairs.any())
+            g = out.gradient
+            if g is None:
+                g = self._kkt.gradient_original(px, q, out.x)
+            objective = 0.5 * float(np.dot(out.x, g + q)) + constant  # x @ (g + q)
+        work = out.working
+        primal = work is not None and work.pairs.size > 0 and bool(work.pairs.any())
         return out.x, code, out.iterations, out.kkt, out.duals, out.working, objective, primal
 
     def _solve_numba(self, order: Order) -> tuple[Any, ...]:
@@ -670,7 +677,7 @@ def solve_batch(
     for p, r in zip(problems, fast, strict=True):
         if r is None:
             r = solve(p, options)
-            r = replace(r, setup_time=r.setup_time + setup_share)
+            r = with_setup_time(r, setup_share)
         final.append(r)
     return final
 
@@ -683,7 +690,7 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     :func:`formulations.build.objective`, to rounding).
     """
     start = time.perf_counter()
-    if not problem.monotone and kernel_in_use(options["kernel"]) == "numba":
+    if not problem.monotone and _in_use(options["kernel"]) == "numba":
         fast = _solve_compiled(problem, options, start)
         if fast is not None:
             return fast

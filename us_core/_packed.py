@@ -74,6 +74,8 @@ def distinct(goals: Sequence[Polyline]) -> tuple[list[Polyline], IntArray]:
     Actors that share a path object (many actors on one lane) share its row, so a batch packs
     and reads each path once.
     """
+    if len(goals) == 1:
+        return [goals[0]], np.zeros(1, dtype=np.int64)
     first: dict[int, int] = {}
     unique: list[Polyline] = []
     rows = []
@@ -98,6 +100,11 @@ class PackedGoals:
     nseg: IntArray  # (A,) number of real segments
     total: FloatArray  # (A,) path length
     valid: NDArray[np.bool_]  # (A, K)
+
+    @cached_property
+    def all_valid(self) -> bool:
+        """Whether no segment is padding (the kernels then skip masking)."""
+        return bool(self.valid.all())
 
     @cached_property
     def soa(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:

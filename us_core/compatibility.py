@@ -124,6 +124,16 @@ def scores_packed(
         hit[rows] = shapely.intersects(np.repeat(line_arr, h), polys).reshape(rows.size, h)
     scores = np.ones((a, h))
     if projection == "mahalanobis":
+        if polygons is None and not K.USE_NUMBA:
+            # No footprint hits (there are none): every row, without gathered copies (the
+            # numpy kernel reads these views as it reads copies).
+            d2 = K.min_mahalanobis_np(
+                verts.reshape(a * h, v, 2),
+                precisions.reshape(a * h, 2, 2),
+                np.arange(a * h) // h,
+                goals,
+            )
+            return np.exp(-0.5 * d2).reshape(a, h)
         # Only footprints that miss the path need the vertex distances.
         todo = np.flatnonzero(~hit.ravel())
         if todo.size:
@@ -137,7 +147,7 @@ def scores_packed(
         return scores
     pts = verts.reshape(a, h * v, 2)
     seg, tau, _ = K.project_euclidean(pts, goals)
-    g, _ = K.gather_points(goals, seg, tau)
+    g = K.points_on(goals, seg, tau)
     d2 = K.quad2(precisions[:, :, None], (g - pts).reshape(a, h, v, 2)).min(axis=2)
     return np.where(hit, 1.0, np.exp(-0.5 * d2))
 
