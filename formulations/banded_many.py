@@ -21,7 +21,7 @@ from formulations import reassign
 from formulations.build import clip
 from formulations.problem import JointProblem
 from formulations.result import FEASIBILITY_TOL, JointResult, Status
-from us_core.extension import full_path
+from us_core.extension import full_path_checked
 from us_core.geometry import project_indices
 from us_core.inputs import COORDINATE_LIMIT
 
@@ -140,7 +140,7 @@ def plain_results(
                 solver_iterations=int(iters),
                 setup_time=setup_time,
                 solve_time=solve_time,
-                path=full_path(y, p.goal, p.params),
+                path=full_path_checked(y, p.goal, p.params),  # y checked by measure_many
                 lambdas=p.lambdas,
                 breakaway=p.stitched.breakaway,
                 history=tuple(hist),
