@@ -2,13 +2,13 @@
 
 Sequential convex steps on linearised headings in a trust region, the assignment fixed, each a
 QP; a step is accepted only when the exact check of :mod:`formulations.turning` passes and J
-does not rise. cvxpy's form of the rows is :mod:`formulations.turn_cvxpy`; the compiled
-step solver of ``osqp``'s mode is :mod:`formulations.turn_step`.
+does not rise. The rows of a step are :mod:`formulations.turn_rows`' (cvxpy's form of them
+:mod:`formulations.turn_cvxpy`); the compiled step solver of ``osqp``'s mode is
+:mod:`formulations.turn_step`.
 """
 
 from __future__ import annotations
 
-import functools
 import importlib.util
 import math
 import time
@@ -20,10 +20,11 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from formulations import build, reassign, turning
+from formulations import build, caching, reassign, turn_rows, turning
 from formulations import options as opt
 from formulations.problem import JointProblem
 from formulations.result import FEASIBILITY_TOL, TURN_RADIUS_TOL, JointResult, Status
+from formulations.turn_rows import MARGIN, Linearisation, allowance, linearise, predecessors
 from us_core.validation import check_positive
 
 __all__ = [
@@ -55,20 +56,20 @@ OPTIONS: dict[str, opt.Option] = {
     "scp_tol": opt.Option(
         1e-6, check_positive, "relative decrease of J under which the convex steps stop"
     ),
+    "scp_assignments": opt.Option(
+        300, opt.integer(1), "cap on the assignments one run of convex turn-radius steps visits"
+    ),
 }
 
 #: An iterate is accepted when κ_max·R ≤ 1 + ACCEPT_TOL: half the contract's 1 %, so that the
 #: audit of the returned arrays (in world coordinates) passes with room for rounding.
 ACCEPT_TOL = 0.5 * TURN_RADIUS_TOL
-# The linearised rows use R·(1 + _MARGIN): a little inside the limit, against the second-order
-# error of the linearisation; the feasible start uses R·(1 + 2·_MARGIN).
-_MARGIN = 2e-3
-# The thinning kept by the steps, with margins on both sides of the check's 0.05 m (as casadi).
-_KEEP = 1.01 * turning.MIN_STEP
-_DROP = 0.99 * turning.MIN_STEP
 # Trust region on y [m]: its least size, how it shrinks after a rejected step and grows after
 # an accepted one that reached it, and its largest size.
 _TRUST_MIN = 1e-4
+# The first region: this many median steps, within 5 cm..2 m (measured on 90 runs of the turn
+# family, H = 60: 4 instead of 0.5, 12 % fewer step solves and J the same or lower).
+_FIRST_TRUST = 4.0
 _SHRINK = 0.3
 _GROW = 2.0
 _TRUST_MAX = 20.0
@@ -76,13 +77,18 @@ _TRUST_MAX = 20.0
 # corrections) grows the region when it reached it; under the second share it shrinks it.
 _GOOD = 0.5
 _POOR = 0.1
-# A first start whose J is within this share of the R-free J (a lower bound, up to the
-# reassignment) is kept without trying the second start.
-_CLOSE = 5e-3
-# Correction steps tried on a candidate over the limit before it is walked back.
-_CORRECTIONS = 2
+# A first loop whose J is within this share over the R-free J (a lower bound, up to the
+# reassignment) is kept without trying the second start. Measured on 130 runs of the turn
+# family (H = 60) that ran both: the second won (by 2-36 %) only where the first ended more
+# than 108 % over the R-free J.
+_FAR = 0.5
+# Correction steps tried on a candidate over the limit before it is walked back (measured on
+# 90 runs of the turn family, H = 60: one instead of two, 24 % fewer step solves, J the same).
+_CORRECTIONS = 1
 # ... within this share of the trust region.
 _CORRECTION_TRUST = 0.3
+# The least trust region [m] the steps go on with after a change of assignment.
+_SWITCH_TRUST = 0.01
 
 #: ``step(x_ref, rows, trust) -> (status, x, iterations)``: the QP of one step (local frame,
 #: x = (y, τ) as :mod:`formulations.build`): J with the assignment fixed, its τ rows (bounds,
@@ -102,19 +108,6 @@ class Steps:
     evaluate: Callable[[FloatArray], tuple[float, float]] = _no_plugins
 
 
-def allowance(mean_step: Any, radius: float) -> FloatArray:
-    """The largest heading change θ [rad] at a point whose two steps have this mean length.
-
-    From κ = 2·sin(θ/2) / mean step ≤ 1/R (:mod:`formulations.turning`):
-    θ ≤ 2·asin(min(1, mean step / (2R))); π (a reversal) once the mean step reaches 2R.
-
-    >>> round(float(allowance(1.0, 0.5)), 12) == round(math.pi, 12)
-    True
-    """
-    ratio = np.minimum(1.0, np.asarray(mean_step, dtype=float) / (2.0 * radius))
-    return np.asarray(2.0 * np.arcsin(ratio))
-
-
 def _chain(problem: JointProblem, prefix: FloatArray) -> FloatArray:
     """The chain the check measures: (y_0, y_1..y_H) where anchored, else y_1..y_H (local)."""
     y0 = problem.anchor_local
@@ -127,16 +120,8 @@ def passes(problem: JointProblem, prefix: FloatArray) -> tuple[bool, float]:
     assert radius is not None
     if not np.isfinite(prefix).all():
         return False, math.nan
-    kappa = turning.max_curvature(_chain(problem, prefix))
+    kappa = turn_rows.max_curvature(_chain(problem, prefix))
     return kappa * radius <= 1.0 + ACCEPT_TOL, kappa
-
-
-def _predecessors(kept: IntArray, n: int) -> tuple[IntArray, IntArray]:
-    """The dropped chain indices and the kept point each was dropped against."""
-    is_kept = np.zeros(n, dtype=bool)
-    is_kept[kept] = True
-    dropped = np.flatnonzero(~is_kept)
-    return dropped, kept[np.searchsorted(kept, dropped, side="right") - 1]
 
 
 def pursue(problem: JointProblem, prefix: FloatArray, look: int = 0) -> FloatArray | None:
@@ -152,34 +137,50 @@ def pursue(problem: JointProblem, prefix: FloatArray, look: int = 0) -> FloatArr
     radius = problem.turn_radius
     assert radius is not None
     chain = _chain(problem, prefix)
-    kept = turning.kept_indices(chain)
+    kept = turn_rows.kept_indices(chain)
     out = np.repeat(chain[:1], chain.shape[0], axis=0)
     if kept.shape[0] >= 2:
         ref = chain[kept]
         step = np.diff(ref, axis=0)
         length = np.hypot(step[:, 0], step[:, 1])
         heading = np.arctan2(step[:, 1], step[:, 0])
-        limit = allowance(0.5 * (length[:-1] + length[1:]), radius * (1.0 + 2.0 * _MARGIN))
-        m = step.shape[0]
-        new = ref.copy()
-        phi = 0.0
-        for t in range(m):  # sequential by nature; H is small
-            want = heading[t]
-            if look:
-                d = ref[min(t + 1 + look, m)] - new[t]
-                if d @ d > 1e-12:
-                    want = math.atan2(d[1], d[0])
-            if t == 0:
-                phi = want
-            else:
-                turn = math.remainder(want - phi, 2.0 * math.pi)
-                phi += min(max(turn, -limit[t - 1]), limit[t - 1])
-            new[t + 1] = new[t] + length[t] * np.array([math.cos(phi), math.sin(phi)])
-        out[kept] = new
-        dropped, pred = _predecessors(kept, chain.shape[0])
+        limit = allowance(0.5 * (length[:-1] + length[1:]), radius * (1.0 + 2.0 * MARGIN))
+        nb = caching.compiled("_turn_walk_numba")
+        out[kept] = (walk if nb is None else nb.walk)(ref, length, heading, limit, look)
+        dropped, pred = predecessors(kept, chain.shape[0])
         out[dropped] = out[pred]
     start = out if problem.anchor_local is None else out[1:]
     return start if passes(problem, start)[0] else None
+
+
+def walk(
+    ref: FloatArray, length: FloatArray, heading: FloatArray, limit: FloatArray, look: int
+) -> FloatArray:
+    """The walk of :func:`pursue` over kept points ``ref`` (compiled in ``_turn_walk_numba``).
+
+    Step t has length ``length[t]`` and heads for ``heading[t]`` (``look`` > 0: for the kept
+    point ``look`` steps beyond its end), turning by at most ``limit[t − 1]``.
+    """
+    m = length.shape[0]
+    new = ref.copy()
+    phi = 0.0
+    two_pi = 2.0 * math.pi
+    for t in range(m):  # sequential by nature; H is small
+        want = heading[t]
+        if look:
+            k = min(t + 1 + look, m)
+            d0, d1 = ref[k, 0] - new[t, 0], ref[k, 1] - new[t, 1]
+            if d0 * d0 + d1 * d1 > 1e-12:
+                want = math.atan2(d1, d0)
+        if t == 0:
+            phi = want
+        else:
+            turn = want - phi
+            turn -= two_pi * float(np.rint(turn / two_pi))
+            phi += min(max(turn, -limit[t - 1]), limit[t - 1])
+        new[t + 1, 0] = new[t, 0] + length[t] * math.cos(phi)
+        new[t + 1, 1] = new[t, 1] + length[t] * math.sin(phi)
+    return new
 
 
 #: The look-aheads :func:`feasible_start` tries.
@@ -205,7 +206,7 @@ def feasible_start(problem: JointProblem, prefix: FloatArray) -> FloatArray:
     if best is not None:
         return best
     chain = _chain(problem, prefix)
-    kept = turning.kept_indices(chain)
+    kept = turn_rows.kept_indices(chain)
     first = chain[kept[1]] - chain[kept[0]] if kept.shape[0] >= 2 else np.array([1.0, 0.0])
     unit = first / max(float(np.hypot(*first)), 1e-300)
     step = np.hypot(*np.diff(chain, axis=0).T)
@@ -213,156 +214,10 @@ def feasible_start(problem: JointProblem, prefix: FloatArray) -> FloatArray:
     return out if problem.anchor_local is None else out[1:]
 
 
-@dataclass(frozen=True, eq=False)
-class Linearisation:
-    """The rows of one step (:func:`linearise`), as a matrix and by kind (chain indices).
-
-    ``g``·δy ≤ ``rhs`` holds them all (δy = y − y_now, columns (y_1x, y_1y, ..., y_Hy); ``g``
-    is built from ``triplets`` when first asked for). By kind: turn rows Σ_s coef_s·δc_{points_s}
-    ≤ rhs over the (previous kept, centre, next kept) points, the first of each pair the
-    Δ − θ ≤ 0 row; kept-step rows over (start, end); dropped points with their kept
-    predecessor and the room of each coordinate.
-    """
-
-    triplets: tuple[IntArray, IntArray, FloatArray]  # G's (row, column, value), row by row
-    shape: tuple[int, int]
-    rhs: FloatArray
-    kept: IntArray
-    turn_points: IntArray  # (r, 3)
-    turn_coefs: FloatArray  # (r, 3, 2)
-    turn_rhs: FloatArray  # (r,)
-    turn_plus: NDArray[np.bool_]  # (r,)
-    keep_points: IntArray  # (k, 2)
-    keep_coefs: FloatArray  # (k, 2, 2)
-    keep_rhs: FloatArray  # (k,)
-    dropped: IntArray
-    pred: IntArray
-    room: FloatArray
-
-    @functools.cached_property
-    def g(self) -> sp.coo_matrix:
-        """G as a sparse matrix (its triplets as they are)."""
-        rows, cols, vals = self.triplets
-        return sp.coo_matrix((vals, (rows, cols)), shape=self.shape)
-
-
-def linearise(
-    chain: FloatArray, anchored: bool, radius: float, relax: bool = False
-) -> Linearisation:
-    """The turn radius linearised at a chain (local) as linear rows in δy = y − y_now.
-
-    With the check's thinning of the chain: at each interior kept point, with steps a and b,
-    the signed heading change Δ = ∠(a, b) and the allowance θ(mean step) of :func:`allowance`
-    (at R·(1 + margin)) are linearised and |Δ| ≤ θ imposed (two rows, Δ − θ ≤ 0, −Δ − θ ≤ 0);
-    kept steps keep a length ≥ 1.01·0.05 m along their direction (â·a ≥ that, a convex
-    restriction); dropped points stay within 0.99·0.05 m of their kept predecessor (a box).
-    A current chain over a turn row's bound (an accepted iterate may be, within
-    :data:`ACCEPT_TOL`) is pulled back to it; with ``relax`` such a bound is the current value
-    instead, so that δy = 0 is feasible. The anchor y_0 (chain index 0 where ``anchored``) is
-    fixed.
-    """
-    n_chain = chain.shape[0]
-    h = n_chain - 1 if anchored else n_chain
-    kept = turning.kept_indices(chain)
-    z2, z3 = np.zeros((0, 2), np.int64), np.zeros((0, 3), np.int64)
-    turn = (z3, np.zeros((0, 3, 2)), np.zeros(0), np.zeros(0, bool))
-    keep = (z2, np.zeros((0, 2, 2)), np.zeros(0))
-    if kept.shape[0] >= 2:
-        step = np.diff(chain[kept], axis=0)
-        length = np.hypot(step[:, 0], step[:, 1])
-        unit = step / length[:, None]
-        # −â·(c_j − c_i) ≤ |a| − min(KEEP, |a|)
-        keep = (
-            np.stack((kept[:-1], kept[1:]), axis=1),
-            np.stack((unit, -unit), axis=1),
-            length - np.minimum(_KEEP, length),
-        )
-        if step.shape[0] >= 2:
-            turn = _turn_rows(kept, step, length, unit, radius, relax)
-    dropped, pred = _predecessors(kept, n_chain)
-    gap = chain[dropped] - chain[pred]
-    room = np.maximum(0.0, _DROP - np.hypot(gap[:, 0], gap[:, 1])) / math.sqrt(2.0)
-    triplets, shape, rhs = _matrix(n_chain, h, anchored, turn, keep, (dropped, pred, room))
-    return Linearisation(triplets, shape, rhs, kept, *turn, *keep, dropped, pred, room)
-
-
-def _turn_rows(
-    kept: IntArray,
-    step: FloatArray,
-    length: FloatArray,
-    unit: FloatArray,
-    radius: float,
-    relax: bool,
-) -> tuple[IntArray, FloatArray, FloatArray, NDArray[np.bool_]]:
-    """Points, coefficients, bounds and kind (Δ − θ ≤ 0 or −Δ − θ ≤ 0) of the turn rows."""
-    a, b = step[:-1], step[1:]
-    la, lb = length[:-1], length[1:]
-    delta = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.einsum("ij,ij->i", a, b))
-    grad_a = -np.stack((-a[:, 1], a[:, 0]), axis=1) / (la**2)[:, None]
-    grad_b = np.stack((-b[:, 1], b[:, 0]), axis=1) / (lb**2)[:, None]
-    r_eff = radius * (1.0 + _MARGIN)
-    ratio = 0.5 * (la + lb) / (2.0 * r_eff)
-    live = np.flatnonzero(ratio < 1.0 - 1e-9)  # else any turn is allowed
-    theta = allowance(0.5 * (la + lb), r_eff)[live]
-    slope = 1.0 / (r_eff * np.sqrt(1.0 - ratio[live] ** 2))
-    ga, gb = grad_a[live], grad_b[live]
-    ta = 0.5 * slope[:, None] * unit[:-1][live]
-    tb = 0.5 * slope[:, None] * unit[1:][live]
-    d = delta[live]
-    points = np.stack((kept[live], kept[live + 1], kept[live + 2]), axis=1)
-    coefs, bounds = [], []
-    for sign, bound in ((1.0, theta - d), (-1.0, theta + d)):
-        ca, cb = sign * ga - ta, sign * gb - tb  # on a = c_j − c_i and b = c_k − c_j
-        coefs.append(np.stack((-ca, ca - cb, cb), axis=1))
-        bounds.append(np.maximum(bound, 0.0) if relax else bound)
-    n = live.shape[0]
-    # Interleaved: the two rows of a point follow each other.
-    inter = np.stack(coefs, axis=1).reshape(2 * n, 3, 2)
-    return (
-        np.repeat(points, 2, axis=0),
-        inter,
-        np.stack(bounds, axis=1).ravel(),
-        np.tile([True, False], n),
-    )
-
-
-def _matrix(
-    n_chain: int,
-    h: int,
-    anchored: bool,
-    turn: tuple[IntArray, FloatArray, FloatArray, NDArray[np.bool_]],
-    keep: tuple[IntArray, FloatArray, FloatArray],
-    drop: tuple[IntArray, IntArray, FloatArray],
-) -> tuple[tuple[IntArray, IntArray, FloatArray], tuple[int, int], FloatArray]:
-    """The rows by kind as G's triplets (on δy; the anchor's coefficients dropped), its shape, h."""
-    var = np.arange(n_chain) - (1 if anchored else 0)  # y index of each chain point, −1: y_0
-    dropped, pred, room = drop
-    nd = dropped.shape[0]
-    e = np.zeros((4 * nd, 2))
-    for q, (coord, sign) in enumerate(((0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0))):
-        e[q * nd : (q + 1) * nd, coord] = sign
-    box_points = np.stack((np.tile(dropped, 4), np.tile(pred, 4)), axis=1)
-    box_coefs = np.stack((e, -e), axis=1)
-    points = np.concatenate((turn[0].reshape(-1), keep[0].reshape(-1), box_points.reshape(-1)))
-    coefs = np.concatenate(
-        (turn[1].reshape(-1, 2), keep[1].reshape(-1, 2), box_coefs.reshape(-1, 2))
-    )
-    n_turn, n_rows = turn[0].shape[0], turn[0].shape[0] + keep[0].shape[0] + 4 * nd
-    rows = np.concatenate(
-        (np.repeat(np.arange(n_turn), 3), np.repeat(np.arange(n_turn, n_rows), 2))
-    )
-    rhs = np.concatenate((turn[2], keep[2], np.tile(room, 4)))
-    v = var[points]
-    free = v >= 0
-    row_idx = np.repeat(rows[free], 2)
-    col_idx = (2 * v[free][:, None] + np.arange(2)).ravel()
-    return (row_idx, col_idx, coefs[free].ravel()), (n_rows, 2 * h), rhs
-
-
 def _initial_trust(chain: FloatArray) -> float:
     step = np.hypot(*np.diff(chain, axis=0).T)
     big = step[step >= turning.MIN_STEP]
-    return float(np.clip(0.5 * np.median(big), 0.05, 2.0)) if big.size else 0.05
+    return float(np.clip(_FIRST_TRUST * np.median(big), 0.05, 2.0)) if big.size else 0.05
 
 
 def scp(
@@ -374,6 +229,7 @@ def scp(
     options: dict[str, Any],
     trust: float | None = None,
     hand_back: bool = False,
+    step_for: Callable[[IntArray], Steps] | None = None,
 ) -> reassign.Round:
     """Trust-region steps from a feasible prefix with the assignment fixed (a :class:`Round`).
 
@@ -393,9 +249,15 @@ def scp(
     check's, where no step lowers J); ``OPTIMAL_INACCURATE``: the trust region fell under
     0.1 mm without such a step; ``MAX_ITERATIONS``: ``scp_iterations`` steps. The iterate returned
     always passes the check (the start must). ``trust`` is the first trust region [m]
-    (default: half the median step); the last one is in ``extras["scp_trust"]``. With
+    (default: four median steps, within 5 cm..2 m); the last one is in ``extras["scp_trust"]``. With
     ``hand_back`` it also stops (``OPTIMAL``) after an accepted step whose projection onto G
-    changes the assignment: the reassignment loop is the better step then.
+    changes the assignment: the reassignment loop is the better step then. With ``step_for``
+    (the step solvers of an assignment) it is that loop itself: where the steps would stop or
+    hand back, the goal points move to the projection's assignment (when it changes and J does
+    not rise, the plug-ins met) and the steps go on from the same iterate and trust region,
+    ``scp_iterations`` steps per assignment and at most ``scp_assignments`` assignments (else
+    ``MAX_ITERATIONS``); the last assignment is in ``extras["scp_segments"]``, J at each
+    change and at the end in ``extras["scp_history"]``.
     """
     t0 = time.perf_counter()
     h = problem.horizon
@@ -421,8 +283,10 @@ def scp(
     j = objective(y, tau) + cost
     trust = _initial_trust(_chain(problem, y)) if trust is None else trust
     status, why = Status.MAX_ITERATIONS, "iteration cap"
-    iterations = accepted = rejected = corrected = 0
-    for _ in range(options["scp_iterations"]):
+    iterations = accepted = rejected = corrected = since = 0
+    history: list[float] = []
+    while since < options["scp_iterations"]:
+        since += 1
         x_ref = np.concatenate((y.ravel(), tau))
         st, x, its = steps.step(x_ref, linearise(_chain(problem, y), anchored, radius), trust)
         iterations += its
@@ -469,39 +333,58 @@ def scp(
             if cost == 0.0 and j - model <= options["scp_tol"] * max(1.0, abs(j)):
                 # The model's best is no lower than J: the iterate is stationary (it may sit
                 # over the rows' margin, within the check's, and no step can lower J there).
-                status, why = Status.OPTIMAL, "stationary"
-                break
-            trust *= _SHRINK
-            if trust < _TRUST_MIN:
-                status, why = Status.OPTIMAL_INACCURATE, "trust region under 0.1 mm"
-                break
-            continue
-        accepted += 1
-        corrected += fixed
-        assert y_new is not None
-        drop = math.inf if outside else j - j_new
-        # The model's decrease of J (plug-in costs aside: the drop alone decides with them).
-        predicted = j - cost - model if cost == cost_new == 0.0 else drop
-        # The share of the model's decrease that the accepted (corrected) step kept.
-        kept = drop / predicted if predicted > 0.0 else 1.0
-        y, tau, j, cost, off = y_new, tau_new, j_new, cost_new, violation
-        outside = off > FEASIBILITY_TOL
-        # The region limited a step the model predicted well: grow it (before a hand-back, so
-        # that the next assignment starts with it); a poor prediction shrinks it.
-        if reach >= 0.5 * trust and kept >= _GOOD:
-            trust = min(_GROW * trust, _TRUST_MAX)
-        elif kept < _POOR:
-            trust = max(_SHRINK * trust, _TRUST_MIN)
-        if predicted <= options["scp_tol"] * max(1.0, abs(j)):
-            # The model (J exact, the rows linearised) sees no more decrease than that.
-            status, why = Status.OPTIMAL, "stationary"
+                stop = Status.OPTIMAL, "stationary"
+            else:
+                trust *= _SHRINK
+                if trust >= _TRUST_MIN:
+                    continue
+                stop = Status.OPTIMAL_INACCURATE, "trust region under 0.1 mm"
+        else:
+            accepted += 1
+            corrected += fixed
+            assert y_new is not None
+            drop = math.inf if outside else j - j_new
+            # The model's decrease of J (plug-in costs aside: the drop alone decides with them).
+            predicted = j - cost - model if cost == cost_new == 0.0 else drop
+            # The share of the model's decrease that the accepted (corrected) step kept.
+            kept = drop / predicted if predicted > 0.0 else 1.0
+            y, tau, j, cost, off = y_new, tau_new, j_new, cost_new, violation
+            outside = off > FEASIBILITY_TOL
+            # The region limited a step the model predicted well: grow it (before a hand-back,
+            # so that the next assignment starts with it); a poor prediction shrinks it.
+            if reach >= 0.5 * trust and kept >= _GOOD:
+                trust = min(_GROW * trust, _TRUST_MAX)
+            elif kept < _POOR:
+                trust = max(_SHRINK * trust, _TRUST_MIN)
+            if predicted <= options["scp_tol"] * max(1.0, abs(j)):
+                # The model (J exact, the rows linearised) sees no more decrease than that.
+                stop = Status.OPTIMAL, "stationary"
+            elif (
+                step_for is None
+                and hand_back
+                and not reassign.same_assignment(
+                    problem.reassigned(y + problem.origin)[0], segments
+                )
+            ):
+                # The goal points want other segments: the reassignment loop moves them first.
+                stop = Status.OPTIMAL, "assignment changes"
+            elif step_for is None or outside:
+                continue
+            else:
+                stop = None  # on, with the projection's assignment where it changes
+        moved = None if step_for is None or outside else _switch(problem, y, segments, j, step_for)
+        if moved is None:
+            if stop is None:
+                continue
+            status, why = stop
             break
-        if hand_back and not np.array_equal(
-            problem.reassign(y + problem.origin).segments, segments
-        ):
-            # The goal points want other segments: the reassignment loop moves them first.
-            status, why = Status.OPTIMAL, "assignment changes"
+        if len(history) + 1 >= options.get("scp_assignments", options["max_rounds"]):
+            status, why = Status.MAX_ITERATIONS, "assignment still changing at scp_assignments"
             break
+        history.append(j)
+        segments, tau, steps, j, cost, off = moved
+        order = problem.order(segments)
+        trust, since = max(trust, _SWITCH_TRUST), 0
     message = (
         ""
         if status is Status.OPTIMAL
@@ -525,9 +408,33 @@ def scp(
             "scp_trust": trust,
             "scp_stop": why,
             "plugin_cost": cost,
+            "scp_segments": segments,
+            "scp_history": (*history, j),
         },
         reported=j - cost,
     )
+
+
+def _switch(
+    problem: JointProblem,
+    y: FloatArray,
+    segments: IntArray,
+    j: float,
+    step_for: Callable[[IntArray], Steps],
+) -> tuple[IntArray, FloatArray, Steps, float, float, float] | None:
+    """The projection's assignment at ``y`` where it changes, J does not rise, plug-ins hold.
+
+    (segments, τ, its steps, J with plug-in costs, cost, violation); else None.
+    """
+    new, taus = problem.reassigned(y + problem.origin)
+    if reassign.same_assignment(new, segments):
+        return None
+    steps = step_for(new)
+    cost, violation = steps.evaluate(np.concatenate((y.ravel(), taus)))
+    j_new = problem.local_objective(y, problem.goal_points_local(new, taus)) + cost
+    if violation > FEASIBILITY_TOL or j_new > j + 1e-12 * max(1.0, abs(j)):
+        return None
+    return new, taus, steps, j_new, cost, violation
 
 
 def start_from(problem: JointProblem, prefix: FloatArray) -> FloatArray:
@@ -536,8 +443,8 @@ def start_from(problem: JointProblem, prefix: FloatArray) -> FloatArray:
     :func:`pursue` without look-ahead (it keeps the given chain's shape), else
     :func:`feasible_start`. Measured on the turn family (H = 30, 200 scenes, before the trust
     region's update of :func:`scp`): the least-J start of :func:`feasible_start` ended more
-    than 5 % above the NLP's J on 13 scenes, this one on 4; :func:`refine_outcome` tries the
-    other where this one ends far above the R-free J.
+    than 5 % above the NLP's J on 13 scenes, this one on 4; :func:`refine_outcome` tries this
+    one where the other ends far above the R-free J.
     """
     first = pursue(problem, prefix, 0)
     return feasible_start(problem, prefix) if first is None else first
@@ -552,20 +459,23 @@ def refine_outcome(
     """The turn radius imposed on an R-free loop's outcome: a loop whose rounds pass the check.
 
     An outcome that already passes is returned as it is (the R-free optimum is feasible). Else
-    the loop starts from :func:`start_from` of its prefix, the goal points projected onto G for
-    it, and each round is :func:`scp` with the step solver of its assignment
-    (``step_for(segments)``). When that loop ends more than 0.5 % over the R-free J (a lower
-    bound, up to the reassignment), a second loop starts from :func:`feasible_start` (the
-    least-J look-ahead) and the better is kept: measured on the turn family (H = 60, 150 runs)
-    the largest gap over the NLP's J fell from +42 % to +5.5 %. The counts include the R-free
-    loop's and both loops'.
+    the loop starts from :func:`feasible_start` of its prefix (the least-J look-ahead), the goal
+    points projected onto G for it, and each round is :func:`scp` with the step solver of its
+    assignment (``step_for(segments)``). When that loop does not converge or ends more than
+    50 % over the R-free J (a lower bound, up to the reassignment), a second loop starts from
+    :func:`start_from` (the pursuit without look-ahead) and the better is kept. The two starts
+    in the other order, the second loop past 0.5 % over the R-free J, took 1.3× the step
+    solves for the same J on 180 runs of the turn family (H = 60; the least-J start ends a
+    median 13 steps from its start, the other 22). The counts include the R-free loop's and
+    both loops'.
     """
     if not outcome.status.has_solution or passes(problem, outcome.prefix)[0]:
         return outcome
-    loops = [_loop(problem, start_from(problem, outcome.prefix), step_for, options)]
+    loops = [_loop(problem, feasible_start(problem, outcome.prefix), step_for, options)]
     bound = _total(outcome)  # J without the radius: a lower bound, up to the reassignment
-    if not loops[0].status.has_solution or _total(loops[0]) > bound + _CLOSE * abs(bound):
-        loops.append(_loop(problem, feasible_start(problem, outcome.prefix), step_for, options))
+    first = loops[0]
+    if first.status is not Status.OPTIMAL or _total(first) > bound + _FAR * abs(bound):
+        loops.append(_loop(problem, start_from(problem, outcome.prefix), step_for, options))
     done = [lp for lp in loops if lp.status.has_solution] or loops
     loop = min(done, key=_total)
     return replace(
@@ -588,25 +498,44 @@ def _loop(
     step_for: Callable[[IntArray], Steps],
     options: dict[str, Any],
 ) -> reassign.LoopOutcome:
-    """The reassignment loop of :func:`scp` rounds from one feasible start."""
-    proj = problem.reassign(start + problem.origin)
-    state: dict[str, Any] = {"trust": None}
+    """The reassignment loop from one feasible start: :func:`scp` with ``step_for``.
 
-    def solve_fixed(segments: IntArray, warm: FloatArray, taus: FloatArray) -> reassign.Round:
-        if not passes(problem, warm)[0]:
-            warm = feasible_start(problem, warm)
-        out = scp(problem, segments, warm, taus, step_for(segments), options, state["trust"], True)
-        # The next assignment starts where this one's trust region ended (at least 1 cm).
-        state["trust"] = max(float(out.extras["scp_trust"]), 0.01)
-        return out
-
-    return reassign.run(
-        problem,
-        solve_fixed,
-        max_rounds=options["max_rounds"],
-        segments=proj.segments,
-        taus=proj.taus,
-        prefix=start,
+    The goal points projected onto G for the start, then one run of steps that moves them to
+    the projection's assignment where it changes: the steps and J of a reassignment loop of
+    :func:`scp` rounds that each end at such a change (the same on 180 runs of the turn
+    family, H = 60), without the rounds' cap of ``max_rounds`` (``scp_assignments``, 300;
+    with :func:`refine_outcome`'s second loop where the first does not converge: on the
+    family's 600 runs, 5 instead of 10 ``MAX_ITERATIONS``, J lower on 5, never higher).
+    ``rounds`` counts the assignments.
+    """
+    segments, taus = problem.reassigned(start + problem.origin)
+    out = scp(problem, segments, start, taus, step_for(segments), options, step_for=step_for)
+    last = out.extras["scp_segments"]
+    history = out.extras["scp_history"]
+    if not out.status.has_solution or out.prefix is None or out.taus is None:
+        return reassign.LoopOutcome.failed(
+            out.status,
+            last,
+            rounds=len(history),
+            solver_iterations=out.iterations,
+            solve_time=out.solve_time,
+            message=out.message,
+            last=out,
+        )
+    stop = out.extras["scp_stop"]
+    return reassign.LoopOutcome(
+        out.status,
+        last,
+        out.taus,
+        out.prefix,
+        out.reported,
+        history,
+        len(history),
+        out.iterations,
+        out.solve_time,
+        f"{stop} after {len(history)} assignment(s)" + (f"; {out.message}" if out.message else ""),
+        out.status is Status.OPTIMAL,
+        out,
     )
 
 

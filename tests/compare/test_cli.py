@@ -230,3 +230,31 @@ def test_python_dash_m_compare(tmp_path: Path) -> None:
     assert done.stderr.strip().splitlines() == [
         done.stderr.strip(),
     ] and done.stderr.startswith("us-compare: error: --methods: unknown 'nope'")
+
+
+def test_global_limit_help_says_which_scenarios(capsys: pytest.CaptureFixture[str]) -> None:
+    # The help said "on the first N scenarios" (and "MIQP"); the run certifies N scenarios
+    # spread evenly over the set, by branch and bound unless asked for SCIP.
+    from compare.harness.references import global_indices
+
+    option = next(p for p in _commands()["run"].params if p.name == "global_limit")
+    text = " ".join(str(option.help).split())
+    assert "first N" not in text and "spread evenly" in text and "MIQP" not in text
+    assert global_indices(10, 3) == {0, 3, 6}  # what "spread evenly, the first included" means
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "match"),
+    [
+        ("--ablation-lambda0", "0.3,-1", "--ablation-lambda0[1]: must be >= 0"),
+        ("--ablation-alpha", "2", "--ablation-alpha[0]: must be in (0, 1]"),
+        ("--ablation-smoothness", "nan", "--ablation-smoothness[0]: must be finite"),
+        ("--ablation-turn-radius", "none,-5", "--ablation-turn-radius[1]: must be > 0"),
+    ],
+)
+def test_a_bad_ablation_value_names_its_option(
+    option: str, value: str, match: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # The grid's checks named its fields, which the CLI turned into the run's own options:
+    # "--lambda0[1]: ...", "--turn-radius[1]: ..." for a value the user gave elsewhere.
+    _one_line_error(capsys, ["run", option, value], match)

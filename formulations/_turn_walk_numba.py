@@ -1,0 +1,15 @@
+"""Compiled walk of :func:`formulations.turn_convex.pursue` (the ``fast`` extra).
+
+:func:`walk` is :func:`formulations.turn_convex.walk` (the chain walked along its kept points
+with the same step lengths, each step turned towards its target by at most the allowance)
+compiled by numba: the same function, so the same floating-point operations. Importing this
+module raises ImportError without numba.
+"""
+
+from __future__ import annotations
+
+import numba
+
+from formulations import turn_convex
+
+walk = numba.njit(cache=True, nogil=True)(turn_convex.walk)
