@@ -84,7 +84,14 @@ def _anchors(anchors: Any, count: int) -> list[FloatArray | None]:
         if a is None:
             out.append(None)
             continue
-        out.append(check_anchor("anchors", a, i))
+        try:
+            out.append(check_anchor("anchors", a, i))
+        except InputError as e:
+            if e.index == i:
+                raise
+            # as_points names the coordinate (its index for one point): name the actor.
+            what = str(e).split(": ", 1)[-1]
+            raise InputError("anchors", f"{what} (coordinate {e.index})", i) from e
     return out
 
 
