@@ -2,8 +2,9 @@
 
 The rounds of :func:`formulations.reassign.run` for a QP without order pairs (no monotone
 progress): the exact solve of :func:`formulations._banded_numba.solve_qp` with the assignment
-fixed, J from the arrays (the formula of :func:`formulations.build.objective`) and the
-reassignment Π_G(y_t) of every waypoint (ties to the smallest arc, the rule of
+fixed (:func:`~formulations._banded_numba.solve_kept`, one factor kept through the rounds), J
+from the arrays (the formula of :func:`formulations.build.objective`) and the reassignment
+Π_G(y_t) of every waypoint (ties to the smallest arc, the rule of
 :func:`us_core.geometry.project`), until the assignment stops changing. A round after an
 optimal one first takes primal-dual steps seeded by that round's duals (the active set of the
 last solution; one factorisation when it still holds), then projected Newton as the first.
@@ -20,7 +21,8 @@ import math
 import numba
 import numpy as np
 
-from formulations._banded_numba import FAILED, OK, solve_qp
+from formulations._banded_linalg_numba import factor_state
+from formulations._banded_numba import FAILED, OK, solve_kept
 
 # Ties of the projection: a segment within this of the least squared distance counts as tied,
 # and the first of the tied ones (smallest arc length) wins (us_core's tie rule).
@@ -92,20 +94,23 @@ def project(prefix, origin, gsx, gsy, gvx, gvy, gil2, nseg, box, seg, taus, qs, 
     # Π_G(prefix + origin) into seg, taus: the least squared distance over the segments, then
     # the first segment within the tie tolerance of it. A run of segments whose box is farther
     # than the bound (with a margin for rounding) cannot hold either and is not evaluated; the
-    # previous waypoint's segment gives the first bound. qs, ts: scratch (K,).
+    # previous waypoint's segment gives the first bound. qs, ts: scratch (K,); the runs
+    # evaluated are listed, and only their segments are searched for the first one tied.
     seed = 0
+    runs = np.empty(box.shape[0], dtype=np.int64)
     for t in range(prefix.shape[0]):
         px = prefix[t, 0] + origin[0]
         py = prefix[t, 1] + origin[1]
-        for k in range(nseg):
-            qs[k] = np.inf  # not evaluated
         best = np.inf
+        count = 0
         for step in range(box.shape[0] + 1):
             c = seed // _RUN if step == 0 else step - 1
             if step > 0 and c == seed // _RUN:
                 continue
             if _box_d2(px, py, box, c) > best * (1.0 + _PRUNE_RTOL) + _PRUNE_ATOL:
                 continue
+            runs[count] = c
+            count += 1
             for k in range(c * _RUN, min(nseg, (c + 1) * _RUN)):
                 rx = px - gsx[k]
                 ry = py - gsy[k]
@@ -116,12 +121,19 @@ def project(prefix, origin, gsx, gsy, gvx, gvy, gil2, nseg, box, seg, taus, qs, 
                 ts[k] = tk
                 best = min(best, qs[k])
         lim = best * (1.0 + _TIE_RTOL) + _TIE_ATOL
-        for k in range(nseg):
-            if qs[k] <= lim:
-                seg[t] = k
-                taus[t] = ts[k]
-                seed = k
-                break
+        first = nseg
+        for r in range(count):
+            c = runs[r]
+            if c * _RUN >= first:
+                continue
+            for k in range(c * _RUN, min(nseg, (c + 1) * _RUN)):
+                if qs[k] <= lim:
+                    first = min(first, k)
+                    break
+        if first < nseg:  # always, for a finite prefix
+            seg[t] = first
+            taus[t] = ts[first]
+            seed = first
 
 
 @numba.njit(cache=True, nogil=True)
@@ -161,6 +173,9 @@ def run_loop(  # noqa: D103
     qs = np.empty(nseg)
     ts = np.empty(nseg)
     box = boxes(gsx, gsy, gvx, gvy, nseg)
+    # One factor through the rounds: a round recomputes it from the first waypoint whose
+    # segment (or binding τ) changed.
+    kept = factor_state(3 * h)
     history = np.empty(max_rounds)
     best_seg = seg0.copy()
     best_tau = np.full(h, np.nan)
@@ -190,9 +205,9 @@ def run_loop(  # noqa: D103
             x0[2 * t] = warm[t, 0]
             x0[2 * t + 1] = warm[t, 1]
             x0[2 * h + t] = min(max(tau[t], 0.0), 1.0)
-        x, code, its, kkt, duals, reported, primal = solve_qp(
+        x, code, its, kkt, duals, reported, primal = solve_kept(
             means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor, x0, lo, hi,
-            none, none, duals0, seeded, wl, wu, wp, False, pdas_iter, max_iter,
+            none, none, duals0, seeded, wl, wu, wp, False, pdas_iter, max_iter, kept,
         )  # fmt: skip
         rounds = r
         iterations += its

@@ -6,8 +6,11 @@ the QP of :mod:`formulations.build` assembled directly in the per-waypoint order
 Newton on the τ bounds ended by an exact KKT check, and, with order pairs, the primal
 active-set method with the active pairs in the range space. P is in LAPACK's upper band
 storage ab[6 + i − j, j] = a[i, j]; the banded Cholesky A = UᵀU (its factor stored by column,
-ub[j, 6 + i − j] = u[i, j], so the inner products read contiguous memory) and its triangular
-solves are written out here. Every call allocates its own arrays: nothing is shared between
+ub[j, 6 + i − j] = u[i, j], so the inner products read contiguous memory), its triangular
+solves and P·x are in :mod:`formulations._banded_linalg_numba`. :func:`solve_qp` allocates all
+its arrays; :func:`solve_kept` takes the factor of the caller's previous solve
+(:func:`~formulations._banded_linalg_numba.factor_state`, owned by that caller, e.g. one
+reassignment loop) and recomputes only its columns that changed. Nothing is shared between
 calls, and the kernels release the GIL. Importing this module raises ImportError when numba is
 missing.
 """
@@ -20,7 +23,16 @@ from typing import Any
 import numba
 import numpy as np
 
-_BAND = 6
+from formulations._banded_linalg_numba import BAND as _BAND
+from formulations._banded_linalg_numba import buffers as _buffers
+from formulations._banded_linalg_numba import factor_state
+from formulations._banded_linalg_numba import keep as _keep
+from formulations._banded_linalg_numba import matvec as _matvec
+from formulations._banded_linalg_numba import refactor as _refactor
+from formulations._banded_linalg_numba import solve_fixed as _solve_fixed
+from formulations._banded_linalg_numba import solve_fixed2 as _solve_fixed2
+from formulations._banded_linalg_numba import trisolve as _trisolve
+
 _KKT_TOL = 1e-10
 _INERT = 1e-300
 _ON = 1e-12
@@ -80,121 +92,6 @@ def assemble(means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor):
         q[4] += 2.0 * w * anchor[1]
         c += w * (anchor[0] * anchor[0] + anchor[1] * anchor[1])
     return ab, q, c
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _matvec(ab, x, out):
-    n = x.shape[0]
-    for j in range(n):
-        out[j] = ab[6, j] * x[j]
-    for j in range(n):
-        for o in range(1, _BAND + 1):
-            i = j - o
-            if i < 0:
-                break
-            a = ab[6 - o, j]
-            out[i] += a * x[j]
-            out[j] += a * x[i]
-
-
-@numba.njit(cache=True, nogil=True)
-def _factor(ab, fixed, ub, inv, first=0):
-    """Banded Cholesky of P with the ``fixed`` variables as identity rows; False if not PD.
-
-    ``inv`` receives the reciprocals of U's diagonal (the solves multiply by them). Columns
-    before ``first`` are kept: column j reads only the columns before it and ``fixed`` up to j,
-    so a factor whose fixed set changed from ``first`` on is recomputed from there alone, with
-    the same operations (the same bits).
-    """
-    n = ab.shape[1]
-    for j in range(first, n):
-        for o in range(_BAND + 1):
-            ub[j, o] = 0.0
-        if fixed[j]:
-            ub[j, 6] = 1.0
-            inv[j] = 1.0
-            continue
-        lo = max(0, j - _BAND)
-        d = ab[6, j]
-        for i in range(lo, j):
-            if fixed[i]:
-                continue
-            s = ab[6 + i - j, j]
-            for k in range(lo, i):
-                s -= ub[i, 6 + k - i] * ub[j, 6 + k - j]
-            u = s * inv[i]
-            ub[j, 6 + i - j] = u
-            d -= u * u
-        if not d > 0.0:
-            return False
-        r = math.sqrt(d)
-        ub[j, 6] = r
-        inv[j] = 1.0 / r
-    return True
-
-
-@numba.njit(cache=True, nogil=True)
-def _refactor(ab, fixed, last, factored, ub, inv):
-    """The factor of ``fixed`` in ub, inv (``last``: the set they hold when ``factored``).
-
-    Only the columns from the first change of the fixed set on are recomputed; ``last``
-    becomes ``fixed``. False if P is not positive definite.
-    """
-    n = fixed.shape[0]
-    first = 0
-    if factored:
-        first = n
-        for j in range(n):
-            if fixed[j] != last[j]:
-                first = j
-                break
-        if first == n:
-            return True
-    if not _factor(ab, fixed, ub, inv, first):
-        return False
-    for j in range(first, n):
-        last[j] = fixed[j]
-    return True
-
-
-@numba.njit(cache=True, nogil=True)
-def _trisolve(ub, inv, b):
-    """Solve UᵀU x = b in place."""
-    n = b.shape[0]
-    for j in range(n):
-        s = b[j]
-        for k in range(max(0, j - _BAND), j):
-            s -= ub[j, 6 + k - j] * b[k]
-        b[j] = s * inv[j]
-    for i in range(n - 1, -1, -1):
-        s = b[i]
-        for j in range(i + 1, min(n, i + _BAND + 1)):
-            s -= ub[j, 6 + i - j] * b[j]
-        b[i] = s * inv[i]
-
-
-@numba.njit(cache=True, nogil=True)
-def _solve_fixed(ab, ub, inv, q, fixed, value, x, tmp):
-    """Minimise with the fixed variables at ``value`` into ``x`` (``ub``: that set's factor)."""
-    n = x.shape[0]
-    for j in range(n):
-        tmp[j] = value[j] if fixed[j] else 0.0
-    _matvec(ab, tmp, x)
-    for j in range(n):
-        x[j] = value[j] if fixed[j] else -(x[j] + q[j])
-    _trisolve(ub, inv, x)
-    for j in range(n):
-        if not math.isfinite(x[j]):
-            return False
-    return True
-
-
-@numba.njit(cache=True, nogil=True)
-def _buffers(n):
-    """A factor-and-solve loop's buffers: fixed and last fixed sets, the factor, tmp, x."""
-    fixed = np.zeros(n, dtype=np.bool_)
-    last = np.zeros(n, dtype=np.bool_)
-    return fixed, last, np.empty((n, _BAND + 1)), np.empty(n), np.empty(n), np.empty(n)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -296,7 +193,7 @@ def _eqp(ab, ub, inv, q, fixed, value, bs, bu, act, x, nu, tmp):
 
 
 @numba.njit(cache=True, nogil=True)
-def _primal(ab, q, x, tb, lo, hi, inert, ps, pu, wl, wu, wp, use_working, scale, max_iter):
+def _primal(ab, q, x, tb, lo, hi, inert, ps, pu, wl, wu, wp, use_working, scale, max_iter, kept):
     """Primal active-set method on the τ bounds and order pairs (refine.BandedKKT._primal).
 
     ``x`` (banded) is the start and is overwritten; returns (code, iterations, kkt, duals).
@@ -364,7 +261,8 @@ def _primal(ab, q, x, tb, lo, hi, inert, ps, pu, wl, wu, wp, use_working, scale,
     for i in range(m):
         bs[i] = tb[ps[i]]
         bu[i] = tb[pu[i]]
-    fixed, last, ub, inv, tmp, target = _buffers(n)
+    fixed, tmp, target = _buffers(n)
+    ub, inv = kept[0], kept[1]
     value = np.zeros(n)
     grad = np.empty(n)
     nu = np.zeros(m)
@@ -373,16 +271,14 @@ def _primal(ab, q, x, tb, lo, hi, inert, ps, pu, wl, wu, wp, use_working, scale,
     step = np.empty(h)
     group = np.empty(h, dtype=np.int64)
     grounded = np.empty(h + 1, dtype=np.bool_)
-    factored = False
     kkt = np.inf
     for it in range(1, max_iter + 1):
         for t in range(h):
             j = tb[t]
             fixed[j] = at_lo[t] or at_up[t] or inert[t] or pinned[t]
             value[j] = hi[t] if at_up[t] else (lo[t] if at_lo[t] or pinned[t] else tau[t])
-        if not _refactor(ab, fixed, last, factored, ub, inv):
+        if not _refactor(ab, fixed, kept):
             return FAILED, it, np.nan, duals
-        factored = True
         for i in range(m):
             nu[i] = 0.0
         if not _eqp(ab, ub, inv, q, fixed, value, bs, bu, on_pair, target, nu, tmp):
@@ -499,7 +395,7 @@ def _objective(ab, q, x, px):
 
 
 @numba.njit(cache=True, nogil=True)
-def _newton(ab, q, x, tb, lo, hi, inert, scale, max_iter, wl, wu):
+def _newton(ab, q, x, tb, lo, hi, inert, scale, max_iter, wl, wu, kept):
     """Projected Newton on the τ bounds (refine.BandedKKT._newton); ``x`` is overwritten.
 
     Returns (code, iterations, kkt, duals); wl, wu receive the binding set at the end.
@@ -520,7 +416,8 @@ def _newton(ab, q, x, tb, lo, hi, inert, scale, max_iter, wl, wu):
     j = _objective(ab, q, x, px)
     for i in range(n):
         g[i] = px[i] + q[i]
-    fixed, last, ub, inv, tmp, target = _buffers(n)
+    fixed, tmp, target = _buffers(n)
+    ub, inv = kept[0], kept[1]
     snap = np.zeros(n)
     cur = np.zeros(n)
     cand = np.empty(n)
@@ -528,7 +425,6 @@ def _newton(ab, q, x, tb, lo, hi, inert, scale, max_iter, wl, wu):
     xn = np.empty(n)
     gn = np.empty(n)
     duals = np.zeros(h)
-    factored = False
     kkt = np.inf
     for it in range(1, max_iter + 1):
         eps = 0.0
@@ -549,10 +445,15 @@ def _newton(ab, q, x, tb, lo, hi, inert, scale, max_iter, wl, wu):
             cur[k] = tau[t]
             if snap[k] != cur[k]:
                 same_snap = False
-        if not _refactor(ab, fixed, last, factored, ub, inv):
+        if not _refactor(ab, fixed, kept):
             return FAILED, it, np.nan, duals
-        factored = True
-        if not _solve_fixed(ab, ub, inv, q, fixed, snap, cand, tmp):
+        # The candidate (binding τ's at their bounds) and, unless the two coincide, the step's
+        # target (them kept where they are) in one pass of the solves.
+        if same_snap:
+            ok, ok_target = _solve_fixed(ab, ub, inv, q, fixed, snap, cand, tmp), True
+        else:
+            ok, ok_target = _solve_fixed2(ab, ub, inv, q, fixed, snap, cand, cur, target, tmp)
+        if not ok:
             return FAILED, it, np.nan, duals
         _matvec(ab, cand, gn)
         kkt = 0.0
@@ -576,7 +477,7 @@ def _newton(ab, q, x, tb, lo, hi, inert, scale, max_iter, wl, wu):
         if same_snap:
             for i in range(n):
                 target[i] = cand[i]
-        elif not _solve_fixed(ab, ub, inv, q, fixed, cur, target, tmp):
+        elif not ok_target:
             return FAILED, it, np.nan, duals
         for i in range(n):
             step[i] = target[i] - x[i]
@@ -614,7 +515,23 @@ def solve_qp(  # noqa: D103
 ):  # fmt: skip
     # Returns (x original order, code, iterations, kkt, duals, objective ½xᵀPx + qᵀx + c,
     # whether the primal method ran); wl, wu, wp receive the final working set.
+    return solve_kept(
+        means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor, x0, lo, hi, ps, pu,
+        duals0, use_duals, wl, wu, wp, use_working, pdas_iter, primal_iter,
+        factor_state(3 * means.shape[0]),
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def solve_kept(  # noqa: D103
+    means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor, x0, lo, hi, ps, pu,
+    duals0, use_duals, wl, wu, wp, use_working, pdas_iter, primal_iter, kept,
+):  # fmt: skip
+    # solve_qp with a factor kept from the caller's last solve (factor_state): its columns
+    # that still hold are not recomputed (the same floats as a new factor); it then holds this
+    # solve's last factor.
     ab, q, const = assemble(means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor)
+    _keep(ab, kept)
     h = means.shape[0]
     n = 3 * h
     tb = np.empty(h, dtype=np.int64)
@@ -653,9 +570,9 @@ def solve_qp(  # noqa: D103
             # Primal-dual steps seeded by the last solve's duals (its active set first).
             for t in range(h):
                 lam_[t] = 0.0 if inert[t] else duals0[t]
-            fixed, last, ub, inv, tmp, x = _buffers(n)
+            fixed, tmp, x = _buffers(n)
+            ub, inv = kept[0], kept[1]
             value = np.zeros(n)
-            factored = False
             for it in range(1, pdas_iter + 1):
                 iters = it
                 for t in range(h):
@@ -664,9 +581,8 @@ def solve_qp(  # noqa: D103
                     j = tb[t]
                     fixed[j] = wu[t] or wl[t] or inert[t] or pinned[t]
                     value[j] = hi[t] if wu[t] else (tau[t] if inert[t] else lo[t])
-                if not _refactor(ab, fixed, last, factored, ub, inv):
+                if not _refactor(ab, fixed, kept):
                     return x0.copy(), FAILED, it, np.nan, duals, np.nan, False
-                factored = True
                 if not _solve_fixed(ab, ub, inv, q, fixed, value, x, tmp):
                     return x0.copy(), FAILED, it, np.nan, duals, np.nan, False
                 _matvec(ab, x, grad)
@@ -693,7 +609,7 @@ def solve_qp(  # noqa: D103
         if not converged:
             # Projected Newton from the guess (xb is still the start point).
             code, extra, kkt, duals = _newton(
-                ab, q, xb, tb, lo, hi, inert, scale, primal_iter, wl, wu
+                ab, q, xb, tb, lo, hi, inert, scale, primal_iter, wl, wu, kept
             )
             iters += extra
         for i in range(m):
@@ -705,7 +621,22 @@ def solve_qp(  # noqa: D103
             use_working = False
     if primal:
         code, extra, kkt, duals = _primal(
-            ab, q, xb, tb, lo, hi, inert, ps, pu, wl, wu, wp, use_working, scale, primal_iter
+            ab,
+            q,
+            xb,
+            tb,
+            lo,
+            hi,
+            inert,
+            ps,
+            pu,
+            wl,
+            wu,
+            wp,
+            use_working,
+            scale,
+            primal_iter,
+            kept,
         )
         iters += extra
     out = np.empty(n)

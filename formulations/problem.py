@@ -237,7 +237,8 @@ def check_anchor(name: str, value: ArrayLike, index: int | None = None) -> Float
         if index is None:
             raise
         # as_points names the coordinate; in a batch the actor's index is the one to name.
-        raise InputError(name, e.message, index) from None
+        where = "" if e.index is None else f" (coordinate {e.index})"
+        raise InputError(name, e.message + where, index) from None
     if y0.shape[0] != 1:
         raise InputError(name, f"must be one point (2,), got {y0.shape[0]} points", index)
     return y0[0]
