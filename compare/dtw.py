@@ -13,6 +13,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from us_core import compiled_kernels
+from us_core.kernel_cache import fresh
+
+fresh(__file__)  # numba's cache of these kernels follows every source of this folder
 
 FloatArray = NDArray[np.float64]
 

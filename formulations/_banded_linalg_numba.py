@@ -15,6 +15,10 @@ import math
 import numba
 import numpy as np
 
+from us_core.kernel_cache import fresh
+
+fresh(__file__)  # numba's cache of these kernels follows every source of this folder
+
 BAND = 6
 
 

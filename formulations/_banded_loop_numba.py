@@ -23,6 +23,9 @@ import numpy as np
 
 from formulations._banded_linalg_numba import factor_state
 from formulations._banded_numba import FAILED, OK, solve_kept
+from us_core.kernel_cache import fresh
+
+fresh(__file__)  # numba's cache of these kernels follows every source of this folder
 
 # Ties of the projection: a segment within this of the least squared distance counts as tied,
 # and the first of the tied ones (smallest arc length) wins (us_core's tie rule).

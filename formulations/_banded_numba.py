@@ -32,6 +32,9 @@ from formulations._banded_linalg_numba import refactor as _refactor
 from formulations._banded_linalg_numba import solve_fixed as _solve_fixed
 from formulations._banded_linalg_numba import solve_fixed2 as _solve_fixed2
 from formulations._banded_linalg_numba import trisolve as _trisolve
+from us_core.kernel_cache import fresh
+
+fresh(__file__)  # numba's cache of these kernels follows every source of this folder
 
 _KKT_TOL = 1e-10
 _INERT = 1e-300

@@ -14,6 +14,9 @@ import numba
 import numpy as np
 
 from formulations._banded_numba import bound_ratio
+from us_core.kernel_cache import fresh
+
+fresh(__file__)  # numba's cache of these kernels follows every source of this folder
 
 
 @numba.njit(cache=True)

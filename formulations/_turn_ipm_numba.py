@@ -17,6 +17,10 @@ from typing import Any
 import numba
 import numpy as np
 
+from us_core.kernel_cache import fresh
+
+fresh(__file__)  # numba's cache of these kernels follows every source of this folder
+
 #: Outcome codes of :func:`solve_step`.
 OK, CAP, FAILED = 0, 1, 2
 

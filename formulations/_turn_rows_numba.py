@@ -14,6 +14,10 @@ import math
 import numba
 import numpy as np
 
+from us_core.kernel_cache import fresh
+
+fresh(__file__)  # numba's cache of these kernels follows every source of this folder
+
 
 @numba.njit(cache=True, nogil=True)
 def _emit(w, points, coefs, off, row_idx, col_idx, vals, e):  # noqa: D103

@@ -11,5 +11,8 @@ from __future__ import annotations
 import numba
 
 from formulations import turn_convex
+from us_core.kernel_cache import fresh
+
+fresh(__file__)  # numba's cache of these kernels follows every source of this folder
 
 walk = numba.njit(cache=True, nogil=True)(turn_convex.walk)

@@ -27,6 +27,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from us_core._packed import CHUNK, TIE_ATOL, TIE_RTOL, FloatArray, IntArray, PackedGoals
+from us_core.kernel_cache import fresh
+
+fresh(__file__)  # numba's cache of these kernels follows every source of this folder
 
 # Pruning: runs of CHUNK segments with their bounding boxes (PackedGoals.boxes). No point of a
 # run is nearer than its box, and (g − p)ᵀW(g − p) ≥ λ_min(W)·‖g − p‖², so a run whose box bound

@@ -59,6 +59,9 @@ from compare.metrics import HORIZONS, cross_track_error
 from compare.scenario import Scenario
 from us_core.errors import StitchError
 from us_core.geometry import project_polyline
+from us_core.kernel_cache import fresh
+
+fresh(__file__)  # numba's cache of these kernels follows every source of this folder
 
 __all__ = [
     "CACHES",

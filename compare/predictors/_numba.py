@@ -25,6 +25,10 @@ from numba import types
 from numba.extending import intrinsic
 from numpy.typing import NDArray
 
+from us_core.kernel_cache import fresh
+
+fresh(__file__)  # numba's cache of these kernels follows every source of this folder
+
 FloatArray = NDArray[np.float64]
 
 _SERIES = 0.05  # as kinematic_model._SERIES
