@@ -205,6 +205,40 @@ CACHES = (
         "numba kernels of the monotone dynamic program's stages, compiled once per process "
         "(cache=True: loaded from __pycache__ on disk)",
     ),
+    (
+        "compiled kernels",
+        "formulations._banded_linalg_numba",
+        "numba kernels of the banded back-end's factor and solves, compiled once per process "
+        "(cache=True: loaded from __pycache__ on disk)",
+    ),
+    (
+        "compiled kernels",
+        "formulations._turn_rows_numba",
+        "numba kernels of the convex turn-radius mode's rows, thinning and curvature check, "
+        "compiled once per process (cache=True: loaded from __pycache__ on disk)",
+    ),
+    (
+        "compiled kernels",
+        "formulations._turn_walk_numba",
+        "the numba kernel of the convex turn-radius mode's walk back within the limit, compiled "
+        "once per process (cache=True: loaded from __pycache__ on disk)",
+    ),
+    (
+        "projection offsets",
+        "us_core._kernels",
+        "lru_cache of the flat row offsets of the numpy projections per array shape (read only)",
+    ),
+    (
+        "extension steps",
+        "us_core.extension",
+        "lru_cache of the extension's sample offsets j·s and shrink factors per (J, s) (read only)",
+    ),
+    (
+        "kernel cache stamp",
+        "us_core.kernel_cache",
+        "once per process and folder: the stamp of the sources beside the numba kernels, which "
+        "drops their on-disk cache index when a source changed (before any kernel runs)",
+    ),
 )
 
 
