@@ -21,8 +21,8 @@ from formulations import reassign
 from formulations.build import clip
 from formulations.problem import JointProblem
 from formulations.result import FEASIBILITY_TOL, JointResult, Status
-from us_core.extension import full_path_checked
-from us_core.geometry import project_indices
+from us_core.extension import full_path_checked, full_paths_checked
+from us_core.geometry import pack_goals, project_indices_many
 from us_core.inputs import COORDINATE_LIMIT
 
 __all__ = ["plain_results", "stacked_inputs"]
@@ -113,20 +113,41 @@ def plain_results(
     ).tolist()
     counts = accepted.tolist()
     ends = off.tolist()
+    # The actors of the common outcome: us_core's projection of their last prefixes and their
+    # paths, each in one compiled call over all of them (the numbers of one call each).
+    plain = [
+        j
+        for j, p in enumerate(problems)
+        if rows[j][0] == lp.CONVERGED and rows[j][4] == 0 and ok[j] and _plain(p)
+    ]
+    picked = np.array(plain, dtype=np.int64)
+    goals = [p.goal for p in problems]
+    packed = pack_goals([goals[j] for j in plain]) if plain else None
+    projected = project_indices_many(goals, world, off, picked, packed)[0] if plain else seg
+    agree = [
+        reassign.same_assignment(projected[ends[j] : ends[j + 1]], seg[ends[j] : ends[j + 1]])
+        for j in plain
+    ]
+    kept = picked[np.array(agree, dtype=np.bool_)] if plain else picked
+    params = problems[0].params
+    same = all(p.params == params for p in problems)
+    paths = iter(full_paths_checked(world, off, goals, params, kept) if same and kept.size else [])
+    agreed = dict(zip(plain, agree, strict=True))
     results: list[JointResult | None] = []
     for j, p in enumerate(problems):
         stop, rounds_f, iters, _, code, kkt, primal, reported = rows[j][:8]
-        if not (stop == lp.CONVERGED and code == 0 and ok[j] and _plain(p)):
+        if j not in agreed:
             results.append(general(j))
+            continue
+        if not agreed[j]:
+            results.append(None)
             continue
         lo, hi = ends[j], ends[j + 1]
         y = world[lo:hi]
         segments = seg[lo:hi]
-        if not reassign.same_assignment(project_indices(p.goal, y)[0], segments):
-            results.append(None)
-            continue
         rounds = int(rounds_f)
         hist = history[j, : counts[j]].tolist()
+        path = next(paths) if same else full_path_checked(y, p.goal, p.params)
         results.append(
             JointResult(
                 prefix=y,
@@ -140,7 +161,7 @@ def plain_results(
                 solver_iterations=int(iters),
                 setup_time=setup_time,
                 solve_time=solve_time,
-                path=full_path_checked(y, p.goal, p.params),  # y checked by measure_many
+                path=path,  # y checked by measure_many
                 lambdas=p.lambdas,
                 breakaway=p.stitched.breakaway,
                 history=tuple(hist),

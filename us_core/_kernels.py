@@ -35,6 +35,7 @@ __all__ = [
     "gather_points",
     "inv2",
     "matvec2",
+    "many_kernels",
     "min_mahalanobis",
     "point_and_normal_at",
     "points_on",
@@ -268,6 +269,16 @@ _NB = _load_numba()
 #: True when the compiled kernels are in use (numba installed and not disabled by
 #: ``US_CORE_DISABLE_NUMBA=1``).
 USE_NUMBA: bool = _NB is not None
+
+
+def many_kernels() -> ModuleType | None:
+    """The compiled kernels over many actors' rows (:mod:`us_core._many_numba`), or None.
+
+    None when the compiled kernels are not in use (:data:`USE_NUMBA`).
+    """
+    if not (USE_NUMBA and _NB is not None):
+        return None
+    return importlib.import_module("us_core._many_numba")
 
 
 def project_euclidean(

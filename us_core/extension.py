@@ -14,6 +14,7 @@ The projection and the points and normals at arc lengths are the kernels of
 from __future__ import annotations
 
 import functools
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -23,7 +24,7 @@ from us_core._packed import FloatArray, IntArray
 from us_core.errors import InputError
 from us_core.inputs import GoalPath, StitchParams, as_points, check_params
 
-__all__ = ["extension", "full_path", "full_path_checked"]
+__all__ = ["extension", "full_path", "full_path_checked", "full_paths_checked"]
 
 # Samples a rounding error past the end still count as on the path.
 _END_TOL = 1e-9
@@ -134,3 +135,37 @@ def full_path_checked(prefix: FloatArray, goal: GoalPath, params: StitchParams) 
         return assemble_path(y, samples[on], goal, end)
     samples, on_path, after = extension_packed(y[-1:], K.PackedGoals.pack([goal]), params)
     return assemble_path(y, samples[0][on_path[0]], goal, float(after[0]))
+
+
+def full_paths_checked(
+    prefixes: FloatArray,
+    off: IntArray,
+    goals: Sequence[GoalPath],
+    params: StitchParams,
+    rows: IntArray | None = None,
+    packed: K.PackedGoals | None = None,
+) -> list[FloatArray]:
+    """:func:`full_path_checked` of many actors: the prefix ``prefixes[off[a]:off[a + 1]]``.
+
+    One path for each actor a in ``rows`` (default all), in that order, on ``goals[a]``: the
+    numbers of one :func:`full_path_checked` call each (one compiled call for the extensions
+    when numba is in use). ``packed``: the goals ``goals[rows[r]]`` packed, row r, when the
+    caller has them. The prefixes are checked as :func:`full_path_checked` requires.
+    """
+    todo = np.arange(len(goals), dtype=np.int64) if rows is None else rows
+    picked = todo.tolist()
+    ends = off.tolist()
+    many = K.many_kernels()
+    if many is None:
+        return [
+            full_path_checked(prefixes[ends[a] : ends[a + 1]], goals[a], params) for a in picked
+        ]
+    if packed is None:
+        packed = K.PackedGoals.pack([goals[a] for a in picked])
+    samples, on, after = many.extension_rows(
+        prefixes, off, todo, packed, params.extension_samples, params.sample_distance
+    )
+    return [
+        assemble_path(prefixes[ends[a] : ends[a + 1]], samples[r][on[r]], goals[a], end)
+        for r, (a, end) in enumerate(zip(picked, after.tolist(), strict=True))
+    ]

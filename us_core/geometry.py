@@ -19,13 +19,14 @@ Examples
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from us_core import _kernels as K
-from us_core._packed import FloatArray, PackedGoals
+from us_core._packed import FloatArray, IntArray, PackedGoals
 from us_core.errors import InputError
 from us_core.inputs import GoalPath, as_points
 from us_core.validation import check_number
@@ -33,10 +34,12 @@ from us_core.validation import check_number
 __all__ = [
     "Projection",
     "lateral_offset",
+    "pack_goals",
     "normal_at",
     "point_at",
     "project",
     "project_indices",
+    "project_indices_many",
     "project_mahalanobis",
     "project_polyline",
     "project_segments",
@@ -106,6 +109,45 @@ def project_indices(goal: GoalPath, points: FloatArray) -> tuple[NDArray[np.int6
     """
     seg, tau, _ = K.project_euclidean(points[None], goal.packed)
     return seg[0], tau[0]
+
+
+def pack_goals(goals: Sequence[GoalPath]) -> PackedGoals:
+    """Goal paths packed row by row, for the ``packed`` of the batched functions of many actors.
+
+    :func:`project_indices_many` and :func:`us_core.extension.full_paths_checked` take the goals
+    of the actors they work on packed (row r: the r-th actor done); one packing serves both.
+    """
+    return PackedGoals.pack(list(goals))
+
+
+def project_indices_many(
+    goals: Sequence[GoalPath],
+    points: FloatArray,
+    off: IntArray,
+    rows: IntArray | None = None,
+    packed: PackedGoals | None = None,
+) -> tuple[NDArray[np.int64], FloatArray]:
+    """:func:`project_indices` of many actors at once: the points of actor a on ``goals[a]``.
+
+    ``points`` (N, 2) stacks the actors' points, actor a's at ``off[a]:off[a + 1]``; only the
+    actors in ``rows`` (default all) are projected, the others' entries are 0. ``packed``: the
+    goals ``goals[rows[r]]`` packed, row r (:meth:`PackedGoals.pack`), when the caller has them.
+    Returns the segments and τ's (N,), each actor's the numbers of one :func:`project_indices`
+    call (the compiled kernels when numba is in use, else that call for each).
+    """
+    todo = np.arange(len(goals), dtype=np.int64) if rows is None else rows
+    many = K.many_kernels()
+    if many is not None:
+        if packed is None:
+            packed = pack_goals([goals[a] for a in todo.tolist()])
+        seg, tau = many.project_rows(points, off, todo, packed)
+        return seg, tau
+    seg = np.zeros(points.shape[0], dtype=np.int64)
+    tau = np.zeros(points.shape[0])
+    for a in todo.tolist():
+        lo, hi = int(off[a]), int(off[a + 1])
+        seg[lo:hi], tau[lo:hi] = project_indices(goals[a], points[lo:hi])
+    return seg, tau
 
 
 def project_polyline(polyline: ArrayLike, points: ArrayLike) -> Projection:

@@ -104,6 +104,13 @@ CACHES = (
         "from __pycache__ on disk); the first call that needs one pays for it",
     ),
     (
+        "compiled kernels",
+        "us_core._many_numba",
+        "numba kernels of us_core's batched projection and extension over many actors' rows "
+        "(the joint batch's results), compiled once per process (cache=True: loaded from "
+        "__pycache__ on disk)",
+    ),
+    (
         "problem patterns",
         "formulations.build",
         "lru_caches of the joint program's sparsity pattern and index arrays per horizon "

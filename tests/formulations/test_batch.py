@@ -147,15 +147,18 @@ def test_an_actor_the_compiled_loop_hands_back_runs_alone(monkeypatch) -> None:
     """
     scs, shapes, polygons, anchors = _mixed(9)
     refuse = {id(sc.goal) for sc in scs[1::3]}
-    real = banded_many.project_indices
+    real = banded_many.project_indices_many
     seen: list[bool] = []
 
-    def some(goal, points):
-        seg, tau = real(goal, points)
-        seen.append(id(goal) in refuse)
-        return (seg + 1 if seen[-1] else seg), tau  # another assignment: refused
+    def some(goals, points, off, rows, packed):
+        seg, tau = real(goals, points, off, rows, packed)
+        for a in rows.tolist():
+            seen.append(id(goals[a]) in refuse)
+            if seen[-1]:
+                seg[off[a] : off[a + 1]] += 1  # another assignment: refused
+        return seg, tau
 
-    monkeypatch.setattr(banded_many, "project_indices", some)
+    monkeypatch.setattr(banded_many, "project_indices_many", some)
     args = ([sc.trajectory for sc in scs], [sc.goal for sc in scs], polygons)
     out = solve_joint_batch(*args, shapes=shapes, smoothness=1.0, anchors=anchors)
     # Every actor's batched outcome checked once; the refused ones then ran alone.
