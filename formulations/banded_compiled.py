@@ -148,9 +148,22 @@ def solve_many(
     if audit is None:
         raise RuntimeError("the batch's audit needs numba")
     mine = [problems[i] for i in fast]
-    means, prec, lam, anchors, has_anchor, origins, rows, ks, goff, seg0, tau0, prefix0, off = (
-        banded_many.stacked_inputs(mine)
-    )
+    (
+        means,
+        prec,
+        lam,
+        anchors,
+        has_anchor,
+        origins,
+        rows,
+        ks,
+        goff,
+        seg0,
+        tau0,
+        prefix0,
+        off,
+        packed,
+    ) = banded_many.stacked_inputs(mine)
     setup = (time.perf_counter() - start) / len(fast) + setup_share
     t0 = time.perf_counter()
     out = lp.run_batch(
@@ -169,7 +182,7 @@ def solve_many(
         )  # fmt: skip
         return loop_result(mine[j], options, one, setup, share)
 
-    done = banded_many.plain_results(lp, audit, mine, out, off, (setup, share), general)
+    done = banded_many.plain_results(lp, audit, mine, out, off, (setup, share), general, packed)
     for i, r in zip(fast, done, strict=True):
         results[i] = r
     return results

@@ -41,7 +41,8 @@ def stacked_inputs(problems: list[JointProblem]) -> tuple[Any, ...]:
 
     Returns the waypoint arrays (means, precisions, λ), the anchors, whether each has one, the
     origins, the five segment rows, the segment counts and offsets, the start segments, τ's and
-    prefixes (local frame), and the waypoint offsets (A + 1,). The start is the exact
+    prefixes (local frame), the waypoint offsets (A + 1,) and us_core's :func:`pack_goals` of
+    the goals (the segment rows are its first five; None without numba). The start is the exact
     per-waypoint solution (:attr:`JointProblem.start`), computed for all actors at once.
     """
     goals = [p.goal for p in problems]
@@ -55,7 +56,12 @@ def stacked_inputs(problems: list[JointProblem]) -> tuple[Any, ...]:
     if has_anchor.any():
         anchors[has_anchor] = [p.anchor for p in problems if p.anchor is not None]
         anchors[has_anchor] -= origins[has_anchor]  # anchor_local, y_0 − origin
-    rows = [np.concatenate([g.packed.kernel_arrays[r][0] for g in goals]) for r in range(5)]
+    packed = pack_goals(goals)  # also what us_core's checks of the results take
+    rows = (
+        [np.concatenate([g.packed.kernel_arrays[r][0] for g in goals]) for r in range(5)]
+        if packed is None
+        else list(packed[:5])
+    )
     seg0 = np.concatenate([s.segments for s in stitched]).astype(np.int64, copy=False)
     # τ of the start: clip((σ − σ(a_k)) / ℓ_k, 0, 1), the floats of JointProblem.start.
     voff = _offsets(ks + 1)
@@ -71,7 +77,7 @@ def stacked_inputs(problems: list[JointProblem]) -> tuple[Any, ...]:
     lam = np.concatenate([p.lambdas for p in problems])
     return (
         means, prec, lam, anchors, has_anchor, origins, rows, ks, goff[:-1], seg0, tau0,
-        prefix0, off,
+        prefix0, off, packed,
     )  # fmt: skip
 
 
@@ -88,6 +94,7 @@ def plain_results(
     off: IntArray,
     times: tuple[float, float],
     general: Callable[[int], JointResult | None],
+    packed: Any = None,
 ) -> list[JointResult | None]:
     """The results of ``run_batch``'s outcome ``out`` for ``problems`` (in its order).
 
@@ -95,7 +102,8 @@ def plain_results(
     gets the result :func:`formulations.banded_compiled.loop_result` gives it (us_core's
     projection checks the last assignment, us_core's ``full_path`` is its path); None where
     that projection disagrees; every other actor gets ``general(j)``. ``times``: the setup
-    and solve time of each actor.
+    and solve time of each actor; ``packed``: us_core's :func:`pack_goals` of the
+    problems' goals (from :func:`stacked_inputs`).
     """
     scalars, accepted, history, seg, taus, prefix, goal = out
     origins = np.array([p.origin for p in problems], dtype=float)
@@ -122,7 +130,6 @@ def plain_results(
     ]
     picked = np.array(plain, dtype=np.int64)
     goals = [p.goal for p in problems]
-    packed = pack_goals([goals[j] for j in plain]) if plain else None
     projected = project_indices_many(goals, world, off, picked, packed)[0] if plain else seg
     agree = [
         reassign.same_assignment(projected[ends[j] : ends[j + 1]], seg[ends[j] : ends[j + 1]])
@@ -131,7 +138,9 @@ def plain_results(
     kept = picked[np.array(agree, dtype=np.bool_)] if plain else picked
     params = problems[0].params
     same = all(p.params == params for p in problems)
-    paths = iter(full_paths_checked(world, off, goals, params, kept) if same and kept.size else [])
+    paths = iter(
+        full_paths_checked(world, off, goals, params, kept, packed) if same and kept.size else []
+    )
     agreed = dict(zip(plain, agree, strict=True))
     results: list[JointResult | None] = []
     for j, p in enumerate(problems):

@@ -7,77 +7,127 @@ The Euclidean projection of :func:`us_core.geometry.project_indices` and the ext
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numba
 import numpy as np
 
 from us_core._numba import _extend, _project_one, kernel_array
-from us_core._packed import FloatArray, IntArray, PackedGoals
+from us_core._packed import CHUNK, FloatArray, IntArray
+from us_core.inputs import GoalPath
 from us_core.kernel_cache import fresh
 
 fresh(__file__)  # numba's cache of these kernels follows every source of this folder
 
-__all__ = ["extension_rows", "project_rows"]
+__all__ = ["extension_rows", "project_rows", "stack"]
+
+
+def stack(goals: Sequence[GoalPath]) -> tuple[Any, ...]:
+    """The segment arrays of the goals' own packed rows, concatenated, with their offsets.
+
+    The start x, y, vector x, y, 1/length², boxes, segment counts, lengths, segment and vertex
+    arcs and path lengths of each goal's ``packed.kernel_arrays`` (row 0), one after the other;
+    the kernels put them back into rows (the same floats as each goal's own row).
+    """
+    kas = [g.packed.kernel_arrays for g in goals]
+    rows = tuple(np.concatenate([ka[j][0] for ka in kas]) for j in (0, 1, 2, 3, 4, 5, 7, 8, 9))
+    nseg = np.concatenate([ka[6] for ka in kas])
+    total = np.concatenate([ka[10] for ka in kas])
+    zero = np.zeros(1, dtype=np.int64)
+    koff = np.concatenate((zero, np.cumsum(nseg)))
+    coff = np.concatenate((zero, np.cumsum((nseg + CHUNK - 1) // CHUNK)))
+    return (*rows, nseg, total, koff, coff)
 
 
 @numba.njit(cache=True)
-def _project_rows(points, off, rows, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
-    """Segment and τ of points[off[a]:off[a + 1]] on path r for each r, a = rows[r]."""
+def _pad(flat, off, width):
+    """Part r of ``flat`` (at off[r]:off[r + 1]) as row r of an (R, width) array, zero after."""
+    out = np.zeros((off.shape[0] - 1, width))
+    for r in range(off.shape[0] - 1):
+        for k in range(off[r + 1] - off[r]):
+            out[r, k] = flat[off[r] + k]
+    return out
+
+
+@numba.njit(cache=True)
+def _unstack(sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs, nseg, koff, coff):
+    """The rows of :func:`stack`'s arrays: each goal's kernel arrays on its own row."""
+    width = max(1, np.max(nseg))
+    chunks = (width + CHUNK - 1) // CHUNK
+    n = nseg.shape[0]
+    gbb = _pad(boxes.ravel(), coff * 4, chunks * 4).reshape((n, chunks, 4))
+    voff = koff + np.arange(n + 1)
+    return (
+        _pad(sx, koff, width), _pad(sy, koff, width), _pad(vx, koff, width),
+        _pad(vy, koff, width), _pad(il2, koff, width), gbb, _pad(lengths, koff, width),
+        _pad(seg_arcs, koff, width), _pad(vert_arcs, voff, width + 1),
+    )  # fmt: skip
+
+
+@numba.njit(cache=True)
+def _project_rows(points, off, rows, sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs,
+                  nseg, total, koff, coff):  # fmt: skip
+    """Segment and τ of points[off[a]:off[a + 1]] on path a for each a in ``rows``."""
+    gsx, gsy, gvx, gvy, gil2, gbb, _, _, _ = _unstack(
+        sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs, nseg, koff, coff
+    )
     seg = np.zeros(points.shape[0], dtype=np.int64)
     taus = np.zeros(points.shape[0])
     for r in range(rows.shape[0]):
         a = rows[r]
         for n in range(off[a], off[a + 1]):
             seg[n], taus[n], _ = _project_one(
-                points[n, 0], points[n, 1], r, gsx, gsy, gvx, gvy, gil2, gbb, nseg, -1
+                points[n, 0], points[n, 1], a, gsx, gsy, gvx, gvy, gil2, gbb, nseg, -1
             )
     return seg, taus
 
 
 @numba.njit(cache=True)
-def _extension_rows(points, off, rows, samples_j, sample_distance, gsx, gsy, gvx, gvy, gil2,
-                    gbb, nseg, lengths, seg_arcs, vert_arcs, total):  # fmt: skip
-    """The extension from the last of points[off[a]:off[a + 1]] on path r, a = rows[r]."""
+def _extension_rows(points, off, rows, samples_j, sample_distance, sx, sy, vx, vy, il2, boxes,
+                    lengths, seg_arcs, vert_arcs, nseg, total, koff, coff):  # fmt: skip
+    """The extension from the last of points[off[a]:off[a + 1]] on path a, a = rows[r]."""
+    gsx, gsy, gvx, gvy, gil2, gbb, glen, gsa, gva = _unstack(
+        sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs, nseg, koff, coff
+    )
     count = rows.shape[0]
     samples = np.zeros((count, samples_j, 2))
     on_path = np.zeros((count, samples_j), dtype=np.bool_)
     after = np.zeros(count)
     for r in range(count):
-        last = off[rows[r] + 1] - 1
+        a = rows[r]
+        last = off[a + 1] - 1
         after[r] = _extend(
-            points[last, 0], points[last, 1], r, -1, samples_j, sample_distance, gsx, gsy, gvx,
-            gvy, gil2, gbb, lengths, seg_arcs, vert_arcs, nseg, total, samples[r], on_path[r],
+            points[last, 0], points[last, 1], a, -1, samples_j, sample_distance, gsx, gsy, gvx,
+            gvy, gil2, gbb, glen, gsa, gva, nseg, total, samples[r], on_path[r],
         )  # fmt: skip
     return samples, on_path, after
 
 
 def project_rows(
-    points: FloatArray, off: IntArray, rows: IntArray, goals: PackedGoals
+    points: FloatArray, off: IntArray, rows: IntArray, goals: tuple[Any, ...]
 ) -> tuple[IntArray, FloatArray]:
-    """Segments and τ's (N,) of the points of actor rows[r] on path r of ``goals``.
+    """Segments and τ's (N,) of the points of each actor a in ``rows`` on goal a (:func:`stack`).
 
     Entries of actors not in ``rows`` are 0.
     """
     k: Any = _project_rows
-    ka = goals.kernel_arrays
     arr = kernel_array
-    return k(arr(points), arr(off, np.int64), arr(rows, np.int64), *ka[:7])  # type: ignore[no-any-return]
+    return k(arr(points), arr(off, np.int64), arr(rows, np.int64), *goals)
 
 
 def extension_rows(
     points: FloatArray,
     off: IntArray,
     rows: IntArray,
-    goals: PackedGoals,
+    goals: tuple[Any, ...],
     samples_j: int,
     sample_distance: float,
 ) -> tuple[FloatArray, Any, FloatArray]:
     """Extension samples (R, J, 2), which lie on the path (R, J) and the arcs after (R,)."""
     k: Any = _extension_rows
-    ka = goals.kernel_arrays
     arr = kernel_array
-    return k(  # type: ignore[no-any-return]
+    return k(
         arr(points), arr(off, np.int64), arr(rows, np.int64), int(samples_j),
-        float(sample_distance), *ka[:7], *ka[7:11],
+        float(sample_distance), *goals,
     )  # fmt: skip

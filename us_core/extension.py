@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -143,14 +144,15 @@ def full_paths_checked(
     goals: Sequence[GoalPath],
     params: StitchParams,
     rows: IntArray | None = None,
-    packed: K.PackedGoals | None = None,
+    packed: Any = None,
 ) -> list[FloatArray]:
     """:func:`full_path_checked` of many actors: the prefix ``prefixes[off[a]:off[a + 1]]``.
 
     One path for each actor a in ``rows`` (default all), in that order, on ``goals[a]``: the
     numbers of one :func:`full_path_checked` call each (one compiled call for the extensions
-    when numba is in use). ``packed``: the goals ``goals[rows[r]]`` packed, row r, when the
-    caller has them. The prefixes are checked as :func:`full_path_checked` requires.
+    when numba is in use). ``packed``:
+    :func:`us_core.geometry.pack_goals` of ``goals``, when the caller has it. The prefixes
+    are checked as :func:`full_path_checked` requires.
     """
     todo = np.arange(len(goals), dtype=np.int64) if rows is None else rows
     picked = todo.tolist()
@@ -161,7 +163,7 @@ def full_paths_checked(
             full_path_checked(prefixes[ends[a] : ends[a + 1]], goals[a], params) for a in picked
         ]
     if packed is None:
-        packed = K.PackedGoals.pack([goals[a] for a in picked])
+        packed = many.stack(goals)
     samples, on, after = many.extension_rows(
         prefixes, off, todo, packed, params.extension_samples, params.sample_distance
     )

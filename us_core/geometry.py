@@ -21,6 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -111,13 +112,17 @@ def project_indices(goal: GoalPath, points: FloatArray) -> tuple[NDArray[np.int6
     return seg[0], tau[0]
 
 
-def pack_goals(goals: Sequence[GoalPath]) -> PackedGoals:
-    """Goal paths packed row by row, for the ``packed`` of the batched functions of many actors.
+def pack_goals(goals: Sequence[GoalPath]) -> Any:
+    """The goals' segment arrays for the ``packed`` of the batched functions of many actors.
 
     :func:`project_indices_many` and :func:`us_core.extension.full_paths_checked` take the goals
-    of the actors they work on packed (row r: the r-th actor done); one packing serves both.
+    of all the actors in this form (one serves both). A tuple whose first five entries are the
+    start x, y, vector x, y and 1/length² of each goal's ``packed.kernel_arrays`` (row 0),
+    concatenated in order; None when the compiled kernels are not in use (the functions then
+    take it as not given).
     """
-    return PackedGoals.pack(list(goals))
+    many = K.many_kernels()
+    return None if many is None else many.stack(goals)
 
 
 def project_indices_many(
@@ -125,22 +130,22 @@ def project_indices_many(
     points: FloatArray,
     off: IntArray,
     rows: IntArray | None = None,
-    packed: PackedGoals | None = None,
+    packed: Any = None,
 ) -> tuple[NDArray[np.int64], FloatArray]:
     """:func:`project_indices` of many actors at once: the points of actor a on ``goals[a]``.
 
     ``points`` (N, 2) stacks the actors' points, actor a's at ``off[a]:off[a + 1]``; only the
-    actors in ``rows`` (default all) are projected, the others' entries are 0. ``packed``: the
-    goals ``goals[rows[r]]`` packed, row r (:meth:`PackedGoals.pack`), when the caller has them.
-    Returns the segments and τ's (N,), each actor's the numbers of one :func:`project_indices`
-    call (the compiled kernels when numba is in use, else that call for each).
+    actors in ``rows`` (default all) are projected, the others' entries are 0. ``packed``:
+    :func:`pack_goals` of ``goals``, when the caller has it. Returns the segments and τ's (N,),
+    each actor's the numbers of one :func:`project_indices` call (the compiled kernels when
+    numba is in use, else that call for each).
     """
     todo = np.arange(len(goals), dtype=np.int64) if rows is None else rows
     many = K.many_kernels()
     if many is not None:
-        if packed is None:
-            packed = pack_goals([goals[a] for a in todo.tolist()])
-        seg, tau = many.project_rows(points, off, todo, packed)
+        seg, tau = many.project_rows(
+            points, off, todo, many.stack(goals) if packed is None else packed
+        )
         return seg, tau
     seg = np.zeros(points.shape[0], dtype=np.int64)
     tau = np.zeros(points.shape[0])
