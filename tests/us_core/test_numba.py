@@ -14,7 +14,8 @@ from tests.tolerances import TOL
 from tests.us_core.conftest import random_scene, u_turn
 from us_core import ActorShape, GaussianTrajectory, GoalPath, StitchParams, stitch, stitch_batch
 from us_core import _kernels as K
-from us_core.geometry import project
+from us_core.extension import full_path_checked, full_paths_checked
+from us_core.geometry import pack_goals, project, project_indices, project_indices_many
 
 FIELDS = ("prefix", "goal_points", "scores", "lambdas", "objective", "covariances", "path", "steps")
 # Installed is what the finder sees, not what imports: a numba that fails to import is a
@@ -182,3 +183,51 @@ def test_the_compiled_full_path_is_the_numpy_one(monkeypatch: pytest.MonkeyPatch
         np.testing.assert_array_equal(full_path_checked(y, goal, params), slow)
         monkeypatch.setattr(K, "USE_NUMBA", True)
         np.testing.assert_array_equal(fast, slow)
+
+
+@pytest.mark.parametrize("numba", [True, False])
+def test_batched_projection_and_paths_are_one_call_each(
+    monkeypatch: pytest.MonkeyPatch, numba: bool
+) -> None:
+    """project_indices_many and full_paths_checked: the numbers of one call per actor, bit for bit.
+
+    Goals of 1 to 59 segments (padded rows in the compiled kernels), some actors left out,
+    a shared goal object, and the numpy path (no compiled kernels) as well.
+    """
+    if numba and not K.USE_NUMBA:
+        pytest.skip("the compiled path needs numba")
+    monkeypatch.setattr(K, "USE_NUMBA", numba)
+    rng = np.random.default_rng(11)
+    scenes = [
+        random_scene(rng, h=int(rng.integers(1, 40)), k=int(rng.integers(1, 60)), offset=1000.0)
+        for _ in range(10)
+    ] + [u_turn()]
+    goals = [s[1] for s in scenes] + [scenes[0][1]]
+    prefixes = [s[0].means for s in scenes] + [scenes[3][0].means]
+    off = np.concatenate(([0], np.cumsum([len(p) for p in prefixes]))).astype(np.int64)
+    points = np.concatenate(prefixes)
+    rows = np.array([a for a in range(len(goals)) if a % 4 != 1], dtype=np.int64)
+    params = StitchParams()
+    packed = pack_goals(goals)
+    assert (packed is None) is not numba
+    seg, tau = project_indices_many(goals, points, off, rows, packed)
+    paths = full_paths_checked(points, off, goals, params, rows, packed)
+    assert len(paths) == rows.size
+    for r, a in enumerate(rows.tolist()):
+        lo, hi = off[a], off[a + 1]
+        one_seg, one_tau = project_indices(goals[a], points[lo:hi])
+        np.testing.assert_array_equal(seg[lo:hi], one_seg)
+        assert np.array_equal(tau[lo:hi], one_tau) and np.array_equal(
+            np.signbit(tau[lo:hi]), np.signbit(one_tau)
+        )
+        one_path = full_path_checked(points[lo:hi], goals[a], params)
+        assert paths[r].shape == one_path.shape and np.array_equal(paths[r], one_path)
+    for a in range(len(goals)):
+        if a not in rows:  # left out: zeros
+            assert not seg[off[a] : off[a + 1]].any() and not tau[off[a] : off[a + 1]].any()
+    # Without ``packed`` or ``rows``: the goals packed anew, every actor.
+    seg_all, _ = project_indices_many(goals, points, off)
+    assert np.array_equal(
+        seg_all[off[rows[0]] : off[rows[0] + 1]], seg[off[rows[0]] : off[rows[0] + 1]]
+    )
+    assert len(full_paths_checked(points, off, goals, params)) == len(goals)
