@@ -20,7 +20,7 @@ from us_core.kernel_cache import fresh
 
 fresh(__file__)  # numba's cache of these kernels follows every source of this folder
 
-__all__ = ["extension_rows", "project_rows", "stack"]
+__all__ = ["paths_rows", "project_rows", "stack"]
 
 
 def stack(goals: Sequence[GoalPath]) -> tuple[Any, ...]:
@@ -28,7 +28,8 @@ def stack(goals: Sequence[GoalPath]) -> tuple[Any, ...]:
 
     The start x, y, vector x, y, 1/length², boxes, segment counts, lengths, segment and vertex
     arcs and path lengths of each goal's ``packed.kernel_arrays`` (row 0), one after the other;
-    the kernels put them back into rows (the same floats as each goal's own row).
+    the kernels put them back into rows (the same floats as each goal's own row). Then the
+    segment and box offsets, and the goals' vertices (their K + 1 points each).
     """
     kas = [g.packed.kernel_arrays for g in goals]
     rows = tuple(np.concatenate([ka[j][0] for ka in kas]) for j in (0, 1, 2, 3, 4, 5, 7, 8, 9))
@@ -37,7 +38,7 @@ def stack(goals: Sequence[GoalPath]) -> tuple[Any, ...]:
     zero = np.zeros(1, dtype=np.int64)
     koff = np.concatenate((zero, np.cumsum(nseg)))
     coff = np.concatenate((zero, np.cumsum((nseg + CHUNK - 1) // CHUNK)))
-    return (*rows, nseg, total, koff, coff)
+    return (*rows, nseg, total, koff, coff, np.concatenate([g.points for g in goals]))
 
 
 @numba.njit(cache=True)
@@ -67,7 +68,7 @@ def _unstack(sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs, nseg, kof
 
 @numba.njit(cache=True)
 def _project_rows(points, off, rows, sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs,
-                  nseg, total, koff, coff):  # fmt: skip
+                  nseg, total, koff, coff, vertices):  # fmt: skip
     """Segment and τ of points[off[a]:off[a + 1]] on path a for each a in ``rows``."""
     gsx, gsy, gvx, gvy, gil2, gbb, _, _, _ = _unstack(
         sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs, nseg, koff, coff
@@ -84,24 +85,59 @@ def _project_rows(points, off, rows, sx, sy, vx, vy, il2, boxes, lengths, seg_ar
 
 
 @numba.njit(cache=True)
-def _extension_rows(points, off, rows, samples_j, sample_distance, sx, sy, vx, vy, il2, boxes,
-                    lengths, seg_arcs, vert_arcs, nseg, total, koff, coff):  # fmt: skip
-    """The extension from the last of points[off[a]:off[a + 1]] on path a, a = rows[r]."""
+def _paths_rows(points, off, rows, samples_j, sample_distance, end_tol, sx, sy, vx, vy,
+                il2, boxes, lengths, seg_arcs, vert_arcs, nseg, total, koff, coff,
+                vertices):  # fmt: skip
+    """The full path of points[off[a]:off[a + 1]] on path a for a = rows[r], stacked.
+
+    Prefix, the extension samples on the path, then the vertices with arc length beyond
+    ``after + end_tol`` (:func:`us_core.extension.assemble_path`). Returns the stacked paths
+    and their offsets (R + 1,).
+    """
     gsx, gsy, gvx, gvy, gil2, gbb, glen, gsa, gva = _unstack(
         sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs, nseg, koff, coff
     )
     count = rows.shape[0]
     samples = np.zeros((count, samples_j, 2))
     on_path = np.zeros((count, samples_j), dtype=np.bool_)
-    after = np.zeros(count)
+    first = np.zeros(count, dtype=np.int64)
+    poff = np.zeros(count + 1, dtype=np.int64)
     for r in range(count):
         a = rows[r]
         last = off[a + 1] - 1
-        after[r] = _extend(
+        after = _extend(
             points[last, 0], points[last, 1], a, -1, samples_j, sample_distance, gsx, gsy, gvx,
             gvy, gil2, gbb, glen, gsa, gva, nseg, total, samples[r], on_path[r],
         )  # fmt: skip
-    return samples, on_path, after
+        f = 0
+        for m in range(nseg[a] + 1):
+            if gva[a, m] <= after + end_tol:
+                f += 1
+        first[r] = f
+        size = off[a + 1] - off[a] + nseg[a] + 1 - f
+        for j in range(samples_j):
+            if on_path[r, j]:
+                size += 1
+        poff[r + 1] = poff[r] + size
+    out = np.empty((poff[count], 2))
+    for r in range(count):
+        a = rows[r]
+        q = poff[r]
+        for n in range(off[a], off[a + 1]):
+            out[q, 0] = points[n, 0]
+            out[q, 1] = points[n, 1]
+            q += 1
+        for j in range(samples_j):
+            if on_path[r, j]:
+                out[q, 0] = samples[r, j, 0]
+                out[q, 1] = samples[r, j, 1]
+                q += 1
+        v0 = koff[a] + a  # the goal's first vertex
+        for m in range(first[r], nseg[a] + 1):
+            out[q, 0] = vertices[v0 + m, 0]
+            out[q, 1] = vertices[v0 + m, 1]
+            q += 1
+    return out, poff
 
 
 def project_rows(
@@ -116,18 +152,19 @@ def project_rows(
     return k(arr(points), arr(off, np.int64), arr(rows, np.int64), *goals)
 
 
-def extension_rows(
+def paths_rows(
     points: FloatArray,
     off: IntArray,
     rows: IntArray,
     goals: tuple[Any, ...],
     samples_j: int,
     sample_distance: float,
-) -> tuple[FloatArray, Any, FloatArray]:
-    """Extension samples (R, J, 2), which lie on the path (R, J) and the arcs after (R,)."""
-    k: Any = _extension_rows
+    end_tol: float,
+) -> tuple[FloatArray, IntArray]:
+    """The full paths of the actors in ``rows``, stacked (M, 2), and their offsets (R + 1,)."""
+    k: Any = _paths_rows
     arr = kernel_array
     return k(
         arr(points), arr(off, np.int64), arr(rows, np.int64), int(samples_j),
-        float(sample_distance), *goals,
+        float(sample_distance), float(end_tol), *goals,
     )  # fmt: skip

@@ -149,7 +149,7 @@ def full_paths_checked(
     """:func:`full_path_checked` of many actors: the prefix ``prefixes[off[a]:off[a + 1]]``.
 
     One path for each actor a in ``rows`` (default all), in that order, on ``goals[a]``: the
-    numbers of one :func:`full_path_checked` call each (one compiled call for the extensions
+    numbers of one :func:`full_path_checked` call each (one compiled call for all the paths
     when numba is in use). ``packed``:
     :func:`us_core.geometry.pack_goals` of ``goals``, when the caller has it. The prefixes
     are checked as :func:`full_path_checked` requires.
@@ -164,10 +164,8 @@ def full_paths_checked(
         ]
     if packed is None:
         packed = many.stack(goals)
-    samples, on, after = many.extension_rows(
-        prefixes, off, todo, packed, params.extension_samples, params.sample_distance
+    paths, poff = many.paths_rows(
+        prefixes, off, todo, packed, params.extension_samples, params.sample_distance, _END_TOL
     )
-    return [
-        assemble_path(prefixes[ends[a] : ends[a + 1]], samples[r][on[r]], goals[a], end)
-        for r, (a, end) in enumerate(zip(picked, after.tolist(), strict=True))
-    ]
+    cuts = poff.tolist()
+    return [paths[cuts[r] : cuts[r + 1]].copy() for r in range(len(picked))]
