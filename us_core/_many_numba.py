@@ -31,10 +31,11 @@ def stack(goals: Sequence[GoalPath]) -> tuple[Any, ...]:
     the kernels put them back into rows (the same floats as each goal's own row). Then the
     segment and box offsets, and the goals' vertices (their K + 1 points each).
     """
-    kas = [g.packed.kernel_arrays for g in goals]
-    rows = tuple(np.concatenate([ka[j][0] for ka in kas]) for j in (0, 1, 2, 3, 4, 5, 7, 8, 9))
-    nseg = np.concatenate([ka[6] for ka in kas])
-    total = np.concatenate([ka[10] for ka in kas])
+    cols = list(zip(*(g.packed.kernel_arrays for g in goals), strict=True))
+    # Along axis 1 of the (1, ...) rows (cheaper than taking row 0 of each first).
+    rows = tuple(np.concatenate(cols[j], axis=1)[0] for j in (0, 1, 2, 3, 4, 5, 7, 8, 9))
+    nseg = np.concatenate(cols[6])
+    total = np.concatenate(cols[10])
     zero = np.zeros(1, dtype=np.int64)
     koff = np.concatenate((zero, np.cumsum(nseg)))
     coff = np.concatenate((zero, np.cumsum((nseg + CHUNK - 1) // CHUNK)))
