@@ -1,0 +1,171 @@
+"""Compiled kernels over many actors' stacked points, each actor on its own row of a batch.
+
+The Euclidean projection of :func:`us_core.geometry.project_indices` and the extension of
+:func:`us_core.extension.full_path_checked` for many actors in one call: the same kernels of
+:mod:`us_core._numba` (``_project_one``, ``_extend``) on the same numbers, one row at a time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numba
+import numpy as np
+
+from us_core._numba import _extend, _project_one, kernel_array
+from us_core._packed import CHUNK, FloatArray, IntArray
+from us_core.inputs import GoalPath
+from us_core.kernel_cache import fresh
+
+fresh(__file__)  # numba's cache of these kernels follows every source of this folder
+
+__all__ = ["paths_rows", "project_rows", "stack"]
+
+
+def stack(goals: Sequence[GoalPath]) -> tuple[Any, ...]:
+    """The segment arrays of the goals' own packed rows, concatenated, with their offsets.
+
+    The start x, y, vector x, y, 1/length², boxes, segment counts, lengths, segment and vertex
+    arcs and path lengths of each goal's ``packed.kernel_arrays`` (row 0), one after the other;
+    the kernels put them back into rows (the same floats as each goal's own row). Then the
+    segment and box offsets, and the goals' vertices (their K + 1 points each).
+    """
+    cols = list(zip(*(g.packed.kernel_arrays for g in goals), strict=True))
+    # Along axis 1 of the (1, ...) rows (cheaper than taking row 0 of each first).
+    rows = tuple(np.concatenate(cols[j], axis=1)[0] for j in (0, 1, 2, 3, 4, 5, 7, 8, 9))
+    nseg = np.concatenate(cols[6])
+    total = np.concatenate(cols[10])
+    zero = np.zeros(1, dtype=np.int64)
+    koff = np.concatenate((zero, np.cumsum(nseg)))
+    coff = np.concatenate((zero, np.cumsum((nseg + CHUNK - 1) // CHUNK)))
+    return (*rows, nseg, total, koff, coff, np.concatenate([g.points for g in goals]))
+
+
+@numba.njit(cache=True)
+def _pad(flat, off, width):
+    """Part r of ``flat`` (at off[r]:off[r + 1]) as row r of an (R, width) array, zero after."""
+    out = np.zeros((off.shape[0] - 1, width))
+    for r in range(off.shape[0] - 1):
+        for k in range(off[r + 1] - off[r]):
+            out[r, k] = flat[off[r] + k]
+    return out
+
+
+@numba.njit(cache=True)
+def _unstack(sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs, nseg, koff, coff):
+    """The rows of :func:`stack`'s arrays: each goal's kernel arrays on its own row."""
+    width = max(1, np.max(nseg))
+    chunks = (width + CHUNK - 1) // CHUNK
+    n = nseg.shape[0]
+    gbb = _pad(boxes.ravel(), coff * 4, chunks * 4).reshape((n, chunks, 4))
+    voff = koff + np.arange(n + 1)
+    return (
+        _pad(sx, koff, width), _pad(sy, koff, width), _pad(vx, koff, width),
+        _pad(vy, koff, width), _pad(il2, koff, width), gbb, _pad(lengths, koff, width),
+        _pad(seg_arcs, koff, width), _pad(vert_arcs, voff, width + 1),
+    )  # fmt: skip
+
+
+@numba.njit(cache=True)
+def _project_rows(points, off, rows, sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs,
+                  nseg, total, koff, coff, vertices):  # fmt: skip
+    """Segment and τ of points[off[a]:off[a + 1]] on path a for each a in ``rows``."""
+    gsx, gsy, gvx, gvy, gil2, gbb, _, _, _ = _unstack(
+        sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs, nseg, koff, coff
+    )
+    seg = np.zeros(points.shape[0], dtype=np.int64)
+    taus = np.zeros(points.shape[0])
+    for r in range(rows.shape[0]):
+        a = rows[r]
+        for n in range(off[a], off[a + 1]):
+            seg[n], taus[n], _ = _project_one(
+                points[n, 0], points[n, 1], a, gsx, gsy, gvx, gvy, gil2, gbb, nseg, -1
+            )
+    return seg, taus
+
+
+@numba.njit(cache=True)
+def _paths_rows(points, off, rows, samples_j, sample_distance, end_tol, sx, sy, vx, vy,
+                il2, boxes, lengths, seg_arcs, vert_arcs, nseg, total, koff, coff,
+                vertices):  # fmt: skip
+    """The full path of points[off[a]:off[a + 1]] on path a for a = rows[r], stacked.
+
+    Prefix, the extension samples on the path, then the vertices with arc length beyond
+    ``after + end_tol`` (:func:`us_core.extension.assemble_path`). Returns the stacked paths
+    and their offsets (R + 1,).
+    """
+    gsx, gsy, gvx, gvy, gil2, gbb, glen, gsa, gva = _unstack(
+        sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs, nseg, koff, coff
+    )
+    count = rows.shape[0]
+    samples = np.zeros((count, samples_j, 2))
+    on_path = np.zeros((count, samples_j), dtype=np.bool_)
+    first = np.zeros(count, dtype=np.int64)
+    poff = np.zeros(count + 1, dtype=np.int64)
+    for r in range(count):
+        a = rows[r]
+        last = off[a + 1] - 1
+        after = _extend(
+            points[last, 0], points[last, 1], a, -1, samples_j, sample_distance, gsx, gsy, gvx,
+            gvy, gil2, gbb, glen, gsa, gva, nseg, total, samples[r], on_path[r],
+        )  # fmt: skip
+        f = 0
+        for m in range(nseg[a] + 1):
+            if gva[a, m] <= after + end_tol:
+                f += 1
+        first[r] = f
+        size = off[a + 1] - off[a] + nseg[a] + 1 - f
+        for j in range(samples_j):
+            if on_path[r, j]:
+                size += 1
+        poff[r + 1] = poff[r] + size
+    out = np.empty((poff[count], 2))
+    for r in range(count):
+        a = rows[r]
+        q = poff[r]
+        for n in range(off[a], off[a + 1]):
+            out[q, 0] = points[n, 0]
+            out[q, 1] = points[n, 1]
+            q += 1
+        for j in range(samples_j):
+            if on_path[r, j]:
+                out[q, 0] = samples[r, j, 0]
+                out[q, 1] = samples[r, j, 1]
+                q += 1
+        v0 = koff[a] + a  # the goal's first vertex
+        for m in range(first[r], nseg[a] + 1):
+            out[q, 0] = vertices[v0 + m, 0]
+            out[q, 1] = vertices[v0 + m, 1]
+            q += 1
+    return out, poff
+
+
+def project_rows(
+    points: FloatArray, off: IntArray, rows: IntArray, goals: tuple[Any, ...]
+) -> tuple[IntArray, FloatArray]:
+    """Segments and τ's (N,) of the points of each actor a in ``rows`` on goal a (:func:`stack`).
+
+    Entries of actors not in ``rows`` are 0.
+    """
+    k: Any = _project_rows
+    arr = kernel_array
+    return k(arr(points), arr(off, np.int64), arr(rows, np.int64), *goals)
+
+
+def paths_rows(
+    points: FloatArray,
+    off: IntArray,
+    rows: IntArray,
+    goals: tuple[Any, ...],
+    samples_j: int,
+    sample_distance: float,
+    end_tol: float,
+) -> tuple[FloatArray, IntArray]:
+    """The full paths of the actors in ``rows``, stacked (M, 2), and their offsets (R + 1,)."""
+    k: Any = _paths_rows
+    arr = kernel_array
+    return k(
+        arr(points), arr(off, np.int64), arr(rows, np.int64), int(samples_j),
+        float(sample_distance), float(end_tol), *goals,
+    )  # fmt: skip
