@@ -32,3 +32,7 @@ class InputError(StitchError, ValueError):
         self.index = index
         where = "" if index is None else f"[{index}]"
         super().__init__(f"{argument}{where}: {message}")
+
+    def __reduce__(self) -> tuple[type[InputError], tuple[str, str, int | tuple[int, ...] | None]]:
+        # Pickled whole (a worker's error reaches the driver as itself, not as a TypeError).
+        return type(self), (self.argument, self.message, self.index)

@@ -281,3 +281,18 @@ def test_complex_and_boolean_arrays_are_no_numbers(make: object, name: str, what
     # dropped) and booleans into 0 and 1: both were accepted as coordinates.
     with pytest.raises(InputError, match=rf"^{name}: must be an array of real numbers.*{what}"):
         make()  # type: ignore[operator]
+
+
+def test_an_input_error_pickles_whole() -> None:
+    # A worker's error reaches the driver through pickle: it unpickled as a TypeError
+    # (InputError.__init__ missing 'message') before.
+    import pickle
+
+    e = pickle.loads(pickle.dumps(InputError("anchors", "contains NaN", 3)))
+    assert isinstance(e, InputError)
+    assert (e.argument, e.message, e.index, str(e)) == (
+        "anchors",
+        "contains NaN",
+        3,
+        "anchors[3]: contains NaN",
+    )
