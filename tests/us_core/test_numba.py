@@ -185,7 +185,7 @@ def test_the_compiled_full_path_is_the_numpy_one(monkeypatch: pytest.MonkeyPatch
         np.testing.assert_array_equal(fast, slow)
 
 
-@pytest.mark.parametrize("numba", [True, False])
+@pytest.mark.parametrize("numba", [pytest.param(True, marks=compiled), False])
 def test_batched_projection_and_paths_are_one_call_each(
     monkeypatch: pytest.MonkeyPatch, numba: bool
 ) -> None:
@@ -194,8 +194,6 @@ def test_batched_projection_and_paths_are_one_call_each(
     Goals of 1 to 59 segments (padded rows in the compiled kernels), some actors left out,
     a shared goal object, and the numpy path (no compiled kernels) as well.
     """
-    if numba and not K.USE_NUMBA:
-        pytest.skip("the compiled path needs numba")
     monkeypatch.setattr(K, "USE_NUMBA", numba)
     rng = np.random.default_rng(11)
     scenes = [
