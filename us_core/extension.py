@@ -83,14 +83,19 @@ def rest_start(vert_arcs: FloatArray, after: FloatArray) -> NDArray[np.int64]:
     Arc lengths never decrease along a path, so the vertices beyond ``after`` are the ones from
     this index on: the rest of G that follows the extension. Padding (+inf) is never counted.
     """
-    return (vert_arcs <= (after + _END_TOL)[:, None]).sum(axis=1)
+    return _before(vert_arcs, after[:, None]).sum(axis=1)
+
+
+def _before(vert_arcs: FloatArray, after: Any) -> NDArray[np.bool_]:
+    """Which vertices have arc length up to ``after`` (with the end's rounding): not the rest."""
+    return np.asarray(vert_arcs <= after + _END_TOL)
 
 
 def assemble_path(
     prefix: FloatArray, samples: FloatArray, goal: GoalPath, after: float
 ) -> FloatArray:
     """Prefix, extension samples, then the vertices of G with arc length beyond ``after``."""
-    first = int(np.count_nonzero(goal.arcs <= after + _END_TOL))  # rest_start of one path
+    first = int(np.count_nonzero(_before(goal.arcs, after)))  # rest_start of one path
     return np.concatenate((prefix, samples, goal.points[first:]), axis=0)
 
 
