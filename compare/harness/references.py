@@ -131,6 +131,11 @@ def alternating_gap(row: dict[str, Any], state: Prepared, s: Scenario, cfg: RunC
         compared_cte=row["cte"],
         reference_waypoints=int(gaps.shape[0]),
         gap_bound=float(gaps.sum()),
+        # The exact optimum is the closed form's least over every segment (CONTRACT §2): a
+        # proven optimum over all segments, so its bound is the gap itself.
+        certificate_set="all segments",
+        certificate_method="closed form",
+        certificate_proven=True,
         reference_time=time.perf_counter() - t0,
     )
 

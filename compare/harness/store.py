@@ -158,8 +158,8 @@ RESULT_SCHEMA = pa.schema(
         ("reference_waypoints", pa.int64()),  # waypoints of the compared problem
         ("gap_bound", pa.float64()),  # certified bound on the gap (objective − lower bound)
         ("certificate_set", pa.string()),  # the certificate's candidate set ("all segments", …)
-        ("certificate_method", pa.string()),  # "branch and bound", "scip", "monotone dp", …
-        ("certificate_proven", pa.bool_()),  # its bound passed formulations' check
+        ("certificate_method", pa.string()),  # "branch and bound", "scip", "closed form", …
+        ("certificate_proven", pa.bool_()),  # its bound passed formulations' check (or is exact)
         ("certificate_nodes", pa.int64()),  # nodes of its search
         ("reference_time", pa.float64()),  # [s] one solve of the reference (not a latency)
         ("warnings", pa.string()),  # Python warnings raised by the method (null: none)

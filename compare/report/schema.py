@@ -62,8 +62,8 @@ tolerances are, where the reference is a proven optimum),
 ``gap_bound`` (the same five of the certified upper bound on the gap: objective minus the
 reference's lower bound),
 ``certificates`` (per candidate set of the reference's certificates, ``"all segments"`` — the
-only one called global — or ``"window ±k"``: ``{count, proven, methods}``, empty for a
-reference without certificates),
+only one called global — or ``"window ±k"``: ``{count, proven, methods}``; ``us_exact``'s are
+the closed form's, over all segments; empty for a reference without certificates),
 ``waypoint_gap`` (``{mean, max, by_waypoint}``: over all waypoints, and the mean at each
 waypoint t = 1..H; null where the objective is not a sum over waypoints),
 ``differs`` (``{count, rate, waypoints}``: scenarios whose prefix is farther than 1 mm from the

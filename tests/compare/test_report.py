@@ -70,7 +70,15 @@ def test_summary_follows_the_schema(run_dir: Path) -> None:
     assert summary["goal_choice"] == "oracle" and summary["predictor"]["label"] == "learned"
     assert summary["machine"]["cpu_count"] and summary["versions"]["numpy"]
     assert set(summary["ablation"]) == {"lambda0_alpha", "smoothness_turn_radius"}
-    assert summary["gaps"]["us_alternating"]["reference"] == "us_exact"
+    gap = summary["gaps"]["us_alternating"]
+    assert gap["reference"] == "us_exact"
+    assert gap["certificates"] == {
+        "all segments": {
+            "count": gap["compared"],
+            "proven": gap["compared"],
+            "methods": {"closed form": gap["compared"]},
+        }
+    }
 
 
 def test_the_validator_rejects_what_the_schema_forbids(run_dir: Path) -> None:

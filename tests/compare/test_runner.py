@@ -112,6 +112,10 @@ def test_alternating_gap_against_us_core(suite: list[Scenario], tmp_path: Path) 
         assert row["differs"] == bool(dist.max() > R.SAME_POINT)
         assert row["different_waypoints"] == int((dist > R.SAME_POINT).sum())
         assert row["reference"] == "us_exact" and row["compared_cte"] == row["cte"]
+        # The closed form's optimum over every segment: a certificate, named as one.
+        assert row["certificate_set"] == "all segments" and row["certificate_proven"]
+        assert row["certificate_method"] == "closed form"
+        assert row["gap_bound"] == row["objective_gap"]
         assert len(row["reference_cte"]) == 6
         # CONTRACT §2's labels, recomputed: every differing waypoint continued from y^M.
         np.testing.assert_allclose(row["last_steps"], alt.steps, atol=TOL["numba"])
