@@ -193,6 +193,18 @@ def stitch(
         if K.USE_NUMBA and K._NB is not None:
             return _one_compiled(trajectory, goal, params, method, start)
         return _run([trajectory], [goal], [None], [None], params, method, None, start)[0]
+    # One actor's checks under this function's names (stitch_batch's name the batch's
+    # arguments and the actor's index).
+    if not isinstance(trajectory, GaussianTrajectory):
+        raise InputError(
+            "trajectory", f"must be GaussianTrajectory, got {type(trajectory).__name__}"
+        )
+    if not isinstance(goal, GoalPath):
+        raise InputError("goal", f"must be a GoalPath, got {type(goal).__name__}")
+    if shape is not None and not isinstance(shape, ActorShape):
+        raise InputError("shape", f"must be an ActorShape, got {type(shape).__name__}")
+    if polygons is not None and shape is not None:
+        raise InputError("polygons", "give either polygons or shape, not both")
     return stitch_batch(
         [trajectory],
         [goal],

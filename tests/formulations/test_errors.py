@@ -43,7 +43,11 @@ def sc():
         ({"anchor": [0.0, np.inf]}, r"anchor\[1\].*NaN or inf"),  # the coordinate is named
         ({"anchor": [0.0, 1e12]}, r"anchor\[1\].*coordinate 1e\+12"),
         ({"params": "fast"}, "params"),
-        ({"shape": ActorShape(4.5, 1.9), "polygons": np.zeros((10, 4, 2))}, "polygons.*not both"),
+        (
+            {"shape": ActorShape(4.5, 1.9), "polygons": np.zeros((10, 4, 2))},
+            r"^polygons: give either polygons or shape, not both",
+        ),
+        ({"shape": "car"}, r"^shape: must be an ActorShape, got str"),
         ({"polygons": np.zeros((3, 4, 2))}, "polygons"),
         ({"plugins": 5, "backend": "cvxpy"}, "plugins.*sequence"),
         ({"tolerance": 1e-3}, "tolerance.*not an option of back-end 'osqp'.*eps_abs"),

@@ -144,8 +144,15 @@ def test_bad_method_and_polygons() -> None:
         stitch(traj, GOAL, np.zeros((3, 2, 2)))
     with pytest.raises(InputError, match=r"polygons\[1\]: contains NaN"):
         stitch(traj, GOAL, np.where(np.arange(3)[:, None, None] == 1, np.nan, np.zeros((3, 4, 2))))
-    with pytest.raises(InputError, match="either polygons or shape"):
+    # One actor's errors name stitch's own arguments, without a batch index.
+    with pytest.raises(InputError, match=r"^polygons: give either polygons or shape, not both"):
         stitch(traj, GOAL, np.zeros((3, 4, 2)), shape=ActorShape(4, 2))
+    with pytest.raises(InputError, match=r"^shape: must be an ActorShape, got str"):
+        stitch(traj, GOAL, shape="car")
+    with pytest.raises(InputError, match=r"^trajectory: must be GaussianTrajectory, got ndarray"):
+        stitch(MEANS, GOAL, shape=ActorShape(4, 2))
+    with pytest.raises(InputError, match=r"^goal: must be a GoalPath, got list"):
+        stitch(traj, [[0, 0], [1, 0]], shape=ActorShape(4, 2))
     with pytest.raises(InputError, match="width: must be > 0"):
         ActorShape(4.0, 0.0)
     with pytest.raises(InputError, match=r"goals: has 1 entries for 2 trajectories"):
