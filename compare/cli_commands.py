@@ -74,6 +74,8 @@ def run_command(**o: Any) -> int:
     from compare.report import write_report
 
     start = time.perf_counter()
+    if o["predictor"] is not None and o["model"] is not None:
+        raise click.UsageError("--predictor and --model both give the trajectories; pass one")
     params = StitchParams(
         lambda0=o["lambda0"],
         alpha=o["alpha"],

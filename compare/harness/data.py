@@ -174,7 +174,7 @@ def load_scenario_set(
     if limit is not None:
         limit = check_integer("limit", limit, low=1)
     if model is not None and predictor is not None:
-        raise InputError("predictor", "and model both give the trajectories; pass one of them")
+        raise InputError("predictor", "not with model: both give the trajectories; pass one")
     predict = check_bool("predict", predict)
     skipped = None
     options: dict[str, Any] = {}

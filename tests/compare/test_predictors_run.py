@@ -172,7 +172,9 @@ def test_run_predictor_errors_are_one_line(
     model = tmp_path / "mine.parquet"
     model.write_text("")
     _one_line_error(
-        capsys, [*argv, "--predictor", "kinematic", "--model", str(model)], "pass one of them"
+        capsys,
+        [*argv, "--predictor", "kinematic", "--model", str(model)],
+        "error: --predictor and --model both give the trajectories; pass one",
     )
 
 
@@ -330,6 +332,8 @@ def test_attach_keeps_given_modes_or_replaces_them() -> None:
     assert [p["predictor"] for p in info["calibration"]["predictors"]] == ["kinematic"]
     with pytest.raises(InputError, match="predictor: must be a name, a path or a Predictor"):
         attach(suite, 3)
+    with pytest.raises(InputError, match="^predictor: not with model: both give the trajec"):
+        load_scenario_set(None, suite_size=1, predictor="kinematic", model="mine.parquet")
 
 
 def test_cross_fitting_needs_two_recordings() -> None:
