@@ -53,8 +53,10 @@ OPTIONS: dict[str, opt.Option] = {
     "scp_iterations": opt.Option(
         60, opt.integer(1), "cap on trust-region steps per convex turn-radius solve"
     ),
+    # 1e-5 (was 1e-6): on 180 runs of the turn family (H = 60) 2 % fewer step solves, J the
+    # same within 0.12 %.
     "scp_tol": opt.Option(
-        1e-6, check_positive, "relative decrease of J under which the convex steps stop"
+        1e-5, check_positive, "relative decrease of J under which the convex steps stop"
     ),
     "scp_assignments": opt.Option(
         300, opt.integer(1), "cap on the assignments one run of convex turn-radius steps visits"
@@ -80,8 +82,20 @@ _POOR = 0.1
 # A first loop whose J is within this share over the R-free J (a lower bound, up to the
 # reassignment) is kept without trying the second start. Measured on 130 runs of the turn
 # family (H = 60) that ran both: the second won (by 2-36 %) only where the first ended more
-# than 108 % over the R-free J.
+# than 108 % over the R-free J (but on scene 72 of the family, R = 8, it won by 21 % where
+# the first ended 62 % over).
 _FAR = 0.5
+# A second loop stops once it has joined the first's basin: every point within _JOIN_Y [m] of
+# the first loop's end and J no lower, within _JOIN_J (relative) over the first's; or when it
+# cannot reach the first's J: its gap to it over _HOPELESS times the model's decrease of its
+# last step. Measured on the 66 second loops of 180 runs of the turn family (H = 60): 61 ended
+# where the first did or above it, most after coming within 2 m and 5 % of its end well
+# before; with both rules (and ``scp_tol`` 1e-5) 17 % fewer step solves on those runs and 19 %
+# on the next 180, J within 0.3 % of the loops run out on all 360 (30 instead of 100 saved
+# 7 % more, but cut a second loop's slow 3.6 % win).
+_JOIN_Y = 2.0
+_JOIN_J = 0.05
+_HOPELESS = 100.0
 # Correction steps tried on a candidate over the limit before it is walked back (measured on
 # 90 runs of the turn family, H = 60: one instead of two, 24 % fewer step solves, J the same).
 _CORRECTIONS = 1
@@ -230,6 +244,7 @@ def scp(
     trust: float | None = None,
     hand_back: bool = False,
     step_for: Callable[[IntArray], Steps] | None = None,
+    rival: tuple[FloatArray, float] | None = None,
 ) -> reassign.Round:
     """Trust-region steps from a feasible prefix with the assignment fixed (a :class:`Round`).
 
@@ -257,7 +272,10 @@ def scp(
     not rise, the plug-ins met) and the steps go on from the same iterate and trust region,
     ``scp_iterations`` steps per assignment and at most ``scp_assignments`` assignments (else
     ``MAX_ITERATIONS``); the last assignment is in ``extras["scp_segments"]``, J at each
-    change and at the end in ``extras["scp_history"]``.
+    change and at the end in ``extras["scp_history"]``. With ``rival`` (the end of another
+    run, its prefix and J, plug-in costs included) an accepted step also stops the steps where
+    they can no longer end below it (:func:`_beaten`): ``OPTIMAL`` when the iterate has joined
+    its basin, ``OPTIMAL_INACCURATE`` when its J is too far above for the model's decrease.
     """
     t0 = time.perf_counter()
     h = problem.horizon
@@ -356,6 +374,10 @@ def scp(
                 trust = min(_GROW * trust, _TRUST_MAX)
             elif kept < _POOR:
                 trust = max(_SHRINK * trust, _TRUST_MIN)
+            beaten = None if rival is None or outside else _beaten(y, j, predicted, rival)
+            if beaten is not None:
+                status, why = beaten
+                break
             if predicted <= options["scp_tol"] * max(1.0, abs(j)):
                 # The model (J exact, the rows linearised) sees no more decrease than that.
                 stop = Status.OPTIMAL, "stationary"
@@ -415,6 +437,25 @@ def scp(
     )
 
 
+def _beaten(
+    y: FloatArray, j: float, predicted: float, rival: tuple[FloatArray, float]
+) -> tuple[Status, str] | None:
+    """Why steps at ``y`` (local prefix, J, the model's last decrease) cannot end below ``rival``.
+
+    Every point within :data:`_JOIN_Y` of the rival's prefix and J within :data:`_JOIN_J` over
+    its J: they end in the same basin (``OPTIMAL``); J over the rival's by more than
+    :data:`_HOPELESS` model decreases (``OPTIMAL_INACCURATE``); else None.
+    """
+    y_end, j_end = rival
+    if j < j_end:
+        return None
+    if j <= j_end + _JOIN_J * max(1.0, abs(j_end)) and np.abs(y - y_end).max() <= _JOIN_Y:
+        return Status.OPTIMAL, "joins the first loop"
+    if j - j_end > _HOPELESS * predicted:
+        return Status.OPTIMAL_INACCURATE, "cannot reach the first loop's J"
+    return None
+
+
 def _switch(
     problem: JointProblem,
     y: FloatArray,
@@ -463,8 +504,10 @@ def refine_outcome(
     points projected onto G for it, and each round is :func:`scp` with the step solver of its
     assignment (``step_for(segments)``). When that loop does not converge or ends more than
     50 % over the R-free J (a lower bound, up to the reassignment), a second loop starts from
-    :func:`start_from` (the pursuit without look-ahead) and the better is kept. The two starts
-    in the other order, the second loop past 0.5 % over the R-free J, took 1.3× the step
+    :func:`start_from` (the pursuit without look-ahead) and the better is kept; after a first
+    loop that converged, the second stops where it can no longer end below it (``rival`` of
+    :func:`scp`). The two starts in the other order, the second loop past 0.5 % over the
+    R-free J, took 1.3× the step
     solves for the same J on 180 runs of the turn family (H = 60; the least-J start ends a
     median 13 steps from its start, the other 22). The counts include the R-free loop's and
     both loops'.
@@ -475,7 +518,10 @@ def refine_outcome(
     bound = _total(outcome)  # J without the radius: a lower bound, up to the reassignment
     first = loops[0]
     if first.status is not Status.OPTIMAL or _total(first) > bound + _FAR * abs(bound):
-        loops.append(_loop(problem, start_from(problem, outcome.prefix), step_for, options))
+        converged = first.status is Status.OPTIMAL and first.prefix is not None
+        rival = (first.prefix, _total(first)) if converged else None
+        other = start_from(problem, outcome.prefix)
+        loops.append(_loop(problem, other, step_for, options, rival))
     done = [lp for lp in loops if lp.status.has_solution] or loops
     loop = min(done, key=_total)
     return replace(
@@ -497,6 +543,7 @@ def _loop(
     start: FloatArray,
     step_for: Callable[[IntArray], Steps],
     options: dict[str, Any],
+    rival: tuple[FloatArray, float] | None = None,
 ) -> reassign.LoopOutcome:
     """The reassignment loop from one feasible start: :func:`scp` with ``step_for``.
 
@@ -506,10 +553,12 @@ def _loop(
     family, H = 60), without the rounds' cap of ``max_rounds`` (``scp_assignments``, 300;
     with :func:`refine_outcome`'s second loop where the first does not converge: on the
     family's 600 runs, 5 instead of 10 ``MAX_ITERATIONS``, J lower on 5, never higher).
-    ``rounds`` counts the assignments.
+    ``rounds`` counts the assignments; ``rival`` is :func:`scp`'s.
     """
     segments, taus = problem.reassigned(start + problem.origin)
-    out = scp(problem, segments, start, taus, step_for(segments), options, step_for=step_for)
+    out = scp(
+        problem, segments, start, taus, step_for(segments), options, step_for=step_for, rival=rival
+    )
     last = out.extras["scp_segments"]
     history = out.extras["scp_history"]
     if not out.status.has_solution or out.prefix is None or out.taus is None:

@@ -27,8 +27,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from benchmarks.scenes import TURN_KINDS, Scene, make_scene, turn_family, turn_scene
-from formulations import JointResult, Status, registry, solve_joint, turn_convex, turning
-from formulations.problem import prepare
+from formulations import JointResult, Status, reassign, registry, solve_joint, turn_convex, turning
+from formulations.problem import JointProblem, prepare
 from tests.tolerances import TOL
 from us_core import InputError
 
@@ -310,3 +310,57 @@ def test_casadi_starts_its_nlp_from_the_convex_mode_or_the_qp() -> None:
     assert not qp_start.residuals().violations()
     with pytest.raises(InputError, match="nlp_start.*qp, convex"):
         solve_joint(sc.trajectory, sc.goal, nlp_start="warm", **kw)
+
+
+def _loop_from_start(
+    radius: float, rival: tuple[np.ndarray, float] | None = None
+) -> tuple[JointProblem, reassign.Round]:
+    """A U-turn's convex loop (scp with its step solvers) from the pursuit start, and p."""
+    sc = turn_scene("u_turn", 4, horizon=H)
+    p = prepare(sc.trajectory, sc.goal, smoothness=1.0, anchor=sc.anchor, turn_radius=radius)
+    qp = solve_joint(sc.trajectory, sc.goal, smoothness=1.0, anchor=sc.anchor)
+    start = turn_convex.start_from(p, qp.prefix - p.origin)
+    proj = p.reassign(start + p.origin)
+    step_for = turn_convex.fast_step(p)  # its own (the steps' warm starts are per instance)
+    options = {"scp_iterations": 60, "scp_tol": 1e-5, "scp_assignments": 300, "max_rounds": 30}
+    steps = step_for(proj.segments)
+    out = turn_convex.scp(
+        p, proj.segments, start, proj.taus, steps, options, step_for=step_for, rival=rival
+    )
+    return p, out
+
+
+def test_a_second_loop_stops_where_it_joins_the_first() -> None:
+    # The same loop again with the first run's end as its rival: the same iterates, so it
+    # enters that end's basin (within 2 m, J within 5 %) and stops there, before the end.
+    p, first = _loop_from_start(5.0)
+    assert first.status is Status.OPTIMAL and first.prefix is not None
+    j_end = first.extras["scp_history"][-1]
+    _, again = _loop_from_start(5.0, (first.prefix, j_end))
+    assert again.status is Status.OPTIMAL and again.extras["scp_stop"] == "joins the first loop"
+    assert again.prefix is not None and turn_convex.passes(p, again.prefix)[0]
+    j = again.extras["scp_history"][-1]
+    assert j_end <= j <= j_end + 0.05 * max(1.0, abs(j_end))
+    assert np.abs(again.prefix - first.prefix).max() <= 2.0
+    assert again.iterations < first.iterations
+
+
+def test_a_second_loop_stops_where_it_cannot_reach_the_first() -> None:
+    # A rival far below: the loop ends once its gap exceeds 100 model decreases, within the
+    # limit, and refine_outcome would keep the first loop (lower J) over it.
+    p, first = _loop_from_start(8.0)
+    assert first.prefix is not None
+    far = (first.prefix + 10.0, 1e-3 * first.extras["scp_history"][-1])
+    _, cut = _loop_from_start(8.0, far)
+    assert cut.status is Status.OPTIMAL_INACCURATE
+    assert cut.extras["scp_stop"] == "cannot reach the first loop's J"
+    assert cut.prefix is not None and turn_convex.passes(p, cut.prefix)[0]
+    assert cut.extras["scp_history"][-1] > far[1]
+    assert cut.iterations <= first.iterations
+
+
+def test_the_kept_loop_never_stopped_on_its_rival() -> None:
+    # refine_outcome keeps the least J; a loop cut short by its rival is above the rival's J.
+    for r in results("osqp"):
+        assert "joins the first loop" not in r.message
+        assert "cannot reach the first loop" not in r.message
