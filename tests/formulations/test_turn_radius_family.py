@@ -362,5 +362,7 @@ def test_a_second_loop_stops_where_it_cannot_reach_the_first() -> None:
 def test_the_kept_loop_never_stopped_on_its_rival() -> None:
     # refine_outcome keeps the least J; a loop cut short by its rival is above the rival's J.
     for r in results("osqp"):
+        # (the message names the kept loop's stop where the radius was imposed)
+        assert not r.extras["turn_active"] or "; convex turn radius: " in r.message
         assert "joins the first loop" not in r.message
         assert "cannot reach the first loop" not in r.message
