@@ -400,7 +400,9 @@ def scp(
                 continue
             status, why = stop
             break
-        if len(history) + 1 >= options.get("scp_assignments", options["max_rounds"]):
+        # The back-ends' options have the cap; a bare options dict, max_rounds.
+        cap = options["scp_assignments"] if "scp_assignments" in options else options["max_rounds"]
+        if len(history) + 1 >= cap:
             status, why = Status.MAX_ITERATIONS, "assignment still changing at scp_assignments"
             break
         history.append(j)

@@ -322,7 +322,7 @@ def _loop_from_start(
     start = turn_convex.start_from(p, qp.prefix - p.origin)
     proj = p.reassign(start + p.origin)
     step_for = turn_convex.fast_step(p)  # its own (the steps' warm starts are per instance)
-    options = {"scp_iterations": 60, "scp_tol": 1e-5, "scp_assignments": 300, "max_rounds": 30}
+    options = {"scp_iterations": 60, "scp_tol": 1e-5, "scp_assignments": 300}  # no max_rounds
     steps = step_for(proj.segments)
     out = turn_convex.scp(
         p, proj.segments, start, proj.taus, steps, options, step_for=step_for, rival=rival
