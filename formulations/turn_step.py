@@ -56,6 +56,25 @@ def _csr(rows: IntArray, cols: IntArray, vals: FloatArray, m: int) -> tuple[Any,
     return indptr, cols, vals
 
 
+def split_rows(a: tuple[Any, ...]) -> tuple[IntArray, tuple[Any, ...], tuple[Any, ...]]:
+    """A's rows of one nonzero apart: (the others' indices, their CSR, (column, value) of each).
+
+    ``a`` is :func:`_csr`'s; the kernel takes a row of one nonzero c·x_i ≤ d as a bound on the
+    diagonal of its normal matrix (the trust box, τ's bounds) and its duals after the others'.
+    The row indices of the one-nonzero rows follow the others' in the returned order.
+    """
+    indptr, cols, vals = a
+    count = np.diff(indptr)
+    single = count == 1
+    general = np.flatnonzero(~single)
+    keep = np.repeat(~single, count)
+    g_ptr = np.zeros(general.shape[0] + 1, dtype=np.int64)
+    np.cumsum(count[general], out=g_ptr[1:])
+    at = indptr[:-1][single]
+    order = np.concatenate((general, np.flatnonzero(single)))
+    return order, (g_ptr, cols[keep], vals[keep]), (cols[at], vals[at])
+
+
 def solve_interleaved(
     p: tuple[Any, ...],
     q: FloatArray,
@@ -70,15 +89,21 @@ def solve_interleaved(
     max(1, |objective|, ``scale``) (the step's J, whose decrease the objective is). The code
     is the kernel's (``OK``, ``CAP`` or ``FAILED``); z the rows' duals. With ``duals`` of the
     same rows (a step before) the interior point starts from x = 0, their duals and the slack
-    at x = 0, each at least :data:`WARM_FLOOR`; else from CVXOPT's start. Needs numba
-    (:func:`kernel` not None).
+    at x = 0, each at least :data:`WARM_FLOOR`; else from CVXOPT's start. A's rows of one
+    nonzero are bounds to the kernel (:func:`split_rows`). Needs numba (:func:`kernel` not
+    None).
     """
     nb = kernel()
     assert nb is not None
-    z0 = np.zeros(0) if duals is None else duals
-    code, x, its, z = nb.solve_step(
-        p[0], p[1], p[2], q, a[0], a[1], a[2], b, IPM_TOL, _MAX_ITER, scale, z0, WARM_FLOOR
+    order, general, (bi, bv) = split_rows(a)
+    z0 = np.zeros(0) if duals is None else duals[order]
+    mg = general[0].shape[0] - 1
+    code, x, its, z_split = nb.solve_step(
+        *p, q, *general, b[order[:mg]], bi, bv, b[order[mg:]], IPM_TOL, _MAX_ITER, scale, z0,
+        WARM_FLOOR,
     )
+    z = np.empty_like(z_split)
+    z[order] = z_split
     return int(code), x, int(its), z
 
 
@@ -88,7 +113,9 @@ def ipm_step(
     """Step solvers into the compiled interior point, with Clarabel where it does not finish.
 
     Each step starts from the duals of the step before when it has as many rows (the steps of
-    one convex loop follow each other).
+    one convex loop follow each other). The rows of one variable (the trust box, τ's bounds
+    without monotone progress) are the kernel's bounds; P and those rows are set up once per
+    assignment, a step adds its linearised rows.
 
     Without numba: :func:`formulations.turn_convex.clarabel_step`. With ``fallback=False`` a
     step the kernel does not finish is ``SOLVER_ERROR`` (x None) instead of Clarabel's.
@@ -105,7 +132,15 @@ def ipm_step(
         build.prior_term(problem.means, problem.precisions),
         build.smoothness_term(h, problem.smoothness, problem.anchor_local),
     )
+    # P's pattern (both triangles, interleaved) and where each term's triplet goes in it.
+    pattern, to_fixed, to_goal = _pattern(h, fixed_terms, new)
+    p_fixed = np.bincount(to_fixed, _mirror(fixed_terms), minlength=pattern[1].shape[0])
+    linear_fixed = np.sum([t.linear for t in fixed_terms], axis=0)
+    constant_fixed = float(sum(t.constant for t in fixed_terms))
     rows_cache: dict[bool, tuple[Any, ...]] = {}
+    # Per assignment: the steps (revisited by the reassignment, e.g. a change tried and
+    # refused), each of this call's own.
+    steps_of: dict[bytes, turn_convex.Steps] = {}
     # The duals of the last step solved (of this problem: one call's own), where the next
     # step, of the same rows, starts.
     memo: dict[str, Any] = {}
@@ -114,61 +149,100 @@ def ipm_step(
         order = problem.order(segments)
         if order is None and False in rows_cache:
             return rows_cache[False]
-        a_tau, l_tau, u_tau = build.constraint_rows(h, order)
-        out = (a_tau, l_tau, u_tau, *turn_convex._one_sided(a_tau, l_tau, u_tau, h))
+        out = _fixed_rows(*build.constraint_rows(h, order), h, new)
         if order is None:
             rows_cache[False] = out
         return out
 
     def step_for(segments: IntArray) -> turn_convex.Steps:
+        key = np.asarray(segments, dtype=np.int64).tobytes()
+        if key not in steps_of:
+            steps_of[key] = steps(segments)
+        return steps_of[key]
+
+    def steps(segments: IntArray) -> turn_convex.Steps:
         a, d = problem.segment_arrays(segments)
-        terms = (*fixed_terms, build.goal_term(problem.lambdas, a, d))
-        upper_r = np.concatenate([t.rows for t in terms])
-        upper_c = np.concatenate([t.cols for t in terms])
-        upper_v = np.concatenate([t.values for t in terms])
-        off = upper_r != upper_c  # P in full: the upper triplets and their mirror
-        p_r = np.concatenate((upper_r, upper_c[off]))
-        p_c = np.concatenate((upper_c, upper_r[off]))
-        p_v = np.concatenate((upper_v, upper_v[off]))
-        linear = np.sum([t.linear for t in terms], axis=0)
-        constant = float(sum(t.constant for t in terms))
-        p = _csr(new[p_r], new[p_c], p_v, 3 * h)
-        a_tau, l_tau, u_tau, rows, cols, vals, upper, lower, m_fixed = tau_rows(segments)
-        # The fixed rows in CSR once; a step's rows (sorted by row already) are appended.
-        f_ptr, f_cols, f_vals = _csr(rows, new[cols], vals, m_fixed)
+        goal = build.goal_term(problem.lambdas, a, d)
+        p_data = p_fixed + np.bincount(to_goal, _mirror((goal,)), minlength=p_fixed.shape[0])
+        p = (*pattern, p_data)
+        linear = np.empty(3 * h)
+        linear[new] = linear_fixed + goal.linear
+        constant = constant_fixed + float(goal.constant)
+        fixed, bounds = tau_rows(segments)
         instead: list[turn_convex.Steps] = []  # Clarabel's, made when first needed
 
         def step(
             x_ref: FloatArray, lin: turn_convex.Linearisation, trust: float
         ) -> tuple[Status, Any, int]:
-            g_rows, g_cols, g_vals = lin.triplets
-            at = a_tau @ x_ref
-            g_ptr = np.cumsum(np.bincount(g_rows, minlength=lin.shape[0]))
-            a = (
-                np.concatenate((f_ptr, f_ptr[-1] + g_ptr)),
-                np.concatenate((f_cols, new[g_cols])),
-                np.concatenate((f_vals, g_vals)),
-            )
-            b = np.concatenate(
-                ((u_tau - at)[upper], (at - l_tau)[lower], np.full(4 * h, trust), lin.rhs)
-            )
-            q = np.empty(3 * h)
-            px = np.bincount(p_r, p_v * x_ref[p_c], minlength=3 * h)
-            q[new] = px + linear
-            j_ref = 0.5 * float(x_ref @ px) + float(linear @ x_ref) + constant
             last = memo.get("duals")
-            warm = last if last is not None and last.shape == b.shape else None
-            code, x, its, z = solve_interleaved(p, q, a, b, abs(j_ref), warm)
+            m = fixed[0].shape[0] - 1 + lin.shape[0] + bounds[0].shape[0]
+            code, x, its, z = nb.linearised_step(
+                p, linear, constant, new, x_ref, float(trust), fixed, bounds,
+                (*lin.triplets, lin.rhs), IPM_TOL, _MAX_ITER,
+                last if last is not None and last.shape[0] == m else np.zeros(0), WARM_FLOOR,
+            )  # fmt: skip
             memo["duals"] = z if code == nb.OK else None
             if code == nb.OK:
-                return Status.OPTIMAL, x_ref + x[new], its
+                return Status.OPTIMAL, x, int(its)
             if not fallback:
-                return Status.SOLVER_ERROR, None, its
+                return Status.SOLVER_ERROR, None, int(its)
             if not instead:
                 instead.append(clarabel_for(segments))
             st, xc, more = instead[0].step(x_ref, lin, trust)
-            return st, xc, its + more
+            return st, xc, int(its) + more
 
         return turn_convex.Steps(step)
 
     return step_for
+
+
+def _mirror(terms: tuple[build.Term, ...]) -> FloatArray:
+    """The terms' upper triplets' values, then those off the diagonal again (P in full)."""
+    values = np.concatenate([t.values for t in terms])
+    off = np.concatenate([t.rows != t.cols for t in terms])
+    return np.concatenate((values, values[off]))
+
+
+def _pattern(
+    h: int, fixed_terms: tuple[build.Term, ...], new: IntArray
+) -> tuple[tuple[IntArray, IntArray], IntArray, IntArray]:
+    """P's CSR pattern (indptr, indices; interleaved, both triangles) and each triplet's entry.
+
+    For the fixed terms' triplets and the goal term's (whose positions depend on H alone), in
+    :func:`_mirror`'s order: P's data is a ``bincount`` of the values into the entries.
+    """
+    zero = np.zeros((h, 2))
+    goal = build.goal_term(np.ones(h), zero, zero)
+    keys = []
+    for terms in (fixed_terms, (goal,)):
+        r = np.concatenate([t.rows for t in terms])
+        c = np.concatenate([t.cols for t in terms])
+        off = r != c
+        rows, cols = new[np.concatenate((r, c[off]))], new[np.concatenate((c, r[off]))]
+        keys.append(rows.astype(np.int64) * (3 * h) + cols)
+    unique, inverse = np.unique(np.concatenate(keys), return_inverse=True)
+    indptr = np.zeros(3 * h + 1, dtype=np.int64)
+    np.cumsum(np.bincount(unique // (3 * h), minlength=3 * h), out=indptr[1:])
+    split = keys[0].shape[0]
+    return (indptr, unique % (3 * h)), inverse[:split], inverse[split:]
+
+
+def _fixed_rows(
+    a_tau: Any, l_tau: FloatArray, u_tau: FloatArray, h: int, new: IntArray
+) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+    """The rows every step has, in the kernel's form (interleaved columns).
+
+    :func:`formulations.turn_convex._one_sided`'s rows (τ's, then the trust box): those of more
+    than one nonzero, F·δx ≤ c − F·x_ref, as (CSR, c); those of one, the bounds
+    c_k·δx_{i_k} ≤ d_k + t_k·trust − e_k·x_ref_{i_k}, as (i, c, d, t, e).
+    """
+    rows, cols, vals, upper, lower, m_fixed = turn_convex._one_sided(a_tau, l_tau, u_tau, h)
+    n_tau = upper.shape[0] + lower.shape[0]
+    const = np.concatenate((u_tau[upper], -l_tau[lower], np.zeros(4 * h)))
+    is_trust = np.arange(m_fixed) >= n_tau
+    order, general, (bi, bv) = split_rows(_csr(rows, new[cols], vals, m_fixed))
+    mg = general[0].shape[0] - 1
+    single = order[mg:]
+    assert not is_trust[order[:mg]].any()  # the trust box is one-variable rows
+    bounds = (bi, bv, const[single], is_trust[single].astype(float), np.where(is_trust[single], 0.0, bv))
+    return (*general, const[order[:mg]]), bounds

@@ -127,21 +127,31 @@ def test_the_envelope_cholesky_is_numpys() -> None:
     dense_p = half @ half.T + np.eye(3 * H)
     nz = np.nonzero(dense_p)
     p = turn_step._csr(nz[0], nz[1], dense_p[nz], 3 * H)
-    first, ptr, last = nb._envelope(p[0], p[1], a[0], a[1])
+    first, ptr = nb._envelope(p[0], p[1], a[0], a[1])
     assert (ptr[1:] - ptr[:-1]).max() > 12  # wider than the band of the other rows
     w = rng.uniform(0.1, 10.0, size=lin.shape[0])
-    env = nb._normal(nb._prior(p[0], p[1], p[2], first, ptr), a[0], a[1], a[2], w, first, ptr)
+    # Bounds on three coordinates (one twice), on the diagonal.
+    bi, bv = np.array([0, 7, 7, 3 * H - 1]), np.array([1.0, -2.0, 0.5, 3.0])
+    wb = rng.uniform(0.1, 10.0, size=bi.shape[0])
+    env = np.empty(ptr[-1])
+    spot, where, product = nb._scatter(*a, first, ptr)
+    prior = nb._prior(*p, first, ptr)
+    nb._normal(env, prior, spot, where, product, w, ptr[1:] - 1, bi, bv * bv, wb)
     g = np.zeros((lin.shape[0], 3 * H))
     np.add.at(g, (rows, new[cols]), vals)
     normal = dense_p + g.T @ np.diag(w) @ g + nb._REGULARISATION * np.eye(3 * H)
-    assert nb._factor(env, first, ptr)
+    np.add.at(normal, (bi, bi), wb * bv * bv)
+    inv = np.empty(3 * H)
+    assert nb._factor(env, first, ptr, inv)
     lower = np.zeros_like(normal)
     for i in range(3 * H):
         lower[i, first[i] : i + 1] = env[ptr[i] : ptr[i + 1]]
     scale = np.abs(normal).max()
     assert np.abs(lower - np.linalg.cholesky(normal)).max() <= TOL["turn_envelope_rel"] * scale
+    np.testing.assert_allclose(inv, 1.0 / np.diag(lower), rtol=1e-15)
     r = rng.normal(size=3 * H)
-    x = nb._solve(env, first, ptr, last, r)
+    x = r.copy()
+    nb._solve(env, first, ptr, inv, x)
     assert np.abs(normal @ x - r).max() <= TOL["turn_envelope_rel"] * scale * np.abs(x).max()
 
 
