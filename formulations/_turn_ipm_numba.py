@@ -61,16 +61,12 @@ def _scatter(ap: Any, ai: Any, ad: Any, first: Any, ptr: Any) -> Any:
     # Where each row's products a_rp·a_rk (column k ≤ column p) go in the envelope: row r's
     # run of (position, product) is at spot[r]..spot[r + 1], so AᵀWA is one pass per call.
     m = ap.shape[0] - 1
-    spot = np.zeros(m + 1, dtype=np.int64)
+    most = 0
     for r in range(m):
-        count = 0
-        for p in range(ap[r], ap[r + 1]):
-            for k in range(ap[r], ap[r + 1]):
-                if ai[k] <= ai[p]:
-                    count += 1
-        spot[r + 1] = spot[r] + count
-    where = np.empty(spot[m], dtype=np.int64)
-    product = np.empty(spot[m])
+        most += (ap[r + 1] - ap[r]) ** 2
+    spot = np.zeros(m + 1, dtype=np.int64)
+    where = np.empty(most, dtype=np.int64)
+    product = np.empty(most)
     e = 0
     for r in range(m):
         for p in range(ap[r], ap[r + 1]):
@@ -81,6 +77,7 @@ def _scatter(ap: Any, ai: Any, ad: Any, first: Any, ptr: Any) -> Any:
                     where[e] = o + ai[k]
                     product[e] = ad[p] * ad[k]
                     e += 1
+        spot[r + 1] = e
     return spot, where, product
 
 
@@ -179,19 +176,20 @@ def _add_transposed(ap, ai, ad, bi, bv, z, out):  # noqa: D103
 
 
 @numba.njit(cache=True, nogil=True)
-def _direction(rows, lf, first, ptr, inv, s, z, rd, rp, rc, t, dx, ds, dz):  # noqa: D103
-    # P dx + Aᵀdz = −rd, A dx + ds = −rp, Z ds + S dz = −rc (t: work of m entries).
+def _direction(rows, lf, first, ptr, inv, s_inv, z, rd, rp, rc, t, dx, ds, dz):  # noqa: D103
+    # P dx + Aᵀdz = −rd, A dx + ds = −rp, Z ds + S dz = −rc (s_inv = 1 / s; t: work of m
+    # entries).
     ap, ai, ad, bi, bv = rows
-    for r in range(s.shape[0]):
-        t[r] = (rc[r] - z[r] * rp[r]) / s[r]
+    for r in range(z.shape[0]):
+        t[r] = (rc[r] - z[r] * rp[r]) * s_inv[r]
     for i in range(rd.shape[0]):
         dx[i] = -rd[i]
     _add_transposed(ap, ai, ad, bi, bv, t, dx)
     _solve(lf, first, ptr, inv, dx)
     _times(ap, ai, ad, bi, bv, dx, ds)
-    for r in range(s.shape[0]):
+    for r in range(z.shape[0]):
         ds[r] = -rp[r] - ds[r]
-        dz[r] = (-rc[r] - z[r] * ds[r]) / s[r]
+        dz[r] = (-rc[r] - z[r] * ds[r]) * s_inv[r]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -229,7 +227,7 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, tol, max_iter, scale, z
     lf, inv = np.empty(ptr[n]), np.empty(n)
     x, px, rd, dx = np.zeros(n), np.empty(n), np.empty(n), np.empty(n)
     s, z, rp, w, t = np.ones(m), np.ones(m), np.empty(m), np.empty(m), np.empty(m)
-    ds, dz, rc = np.empty(m), np.empty(m), np.empty(m)
+    ds, dz, rc, s_inv = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
     warm = m > 0 and z0.shape[0] == m
     if warm:
         for r in range(m):
@@ -280,7 +278,8 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, tol, max_iter, scale, z
         elif worst > _STALL * best and best <= _NEAR * tol:
             break  # rounding: the dual residual grows again
         for r in range(m):
-            w[r] = z[r] / s[r]
+            s_inv[r] = 1.0 / s[r]
+            w[r] = z[r] * s_inv[r]
         _normal(lf, env_p, spot, where, product, w, diagonal, bi, bsq, w[mg:])
         # A factorisation lost to rounding (large z/s on nearly dependent rows) is tried again
         # with a larger diagonal, relative to the largest: the direction stays a descent one.
@@ -295,7 +294,7 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, tol, max_iter, scale, z
         mu = gap / m
         for r in range(m):
             rc[r] = s[r] * z[r]
-        _direction(rows, lf, first, ptr, inv, s, z, rd, rp, rc, t, dx, ds, dz)
+        _direction(rows, lf, first, ptr, inv, s_inv, z, rd, rp, rc, t, dx, ds, dz)
         alpha = _longest(z, dz, _longest(s, ds, 1.0))
         mu_aff = 0.0
         for r in range(m):
@@ -303,7 +302,7 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, tol, max_iter, scale, z
         sigma = (mu_aff / m / mu) ** 3
         for r in range(m):
             rc[r] = s[r] * z[r] + ds[r] * dz[r] - sigma * mu
-        _direction(rows, lf, first, ptr, inv, s, z, rd, rp, rc, t, dx, ds, dz)
+        _direction(rows, lf, first, ptr, inv, s_inv, z, rd, rp, rc, t, dx, ds, dz)
         alpha = min(1.0, _STEP_TO_BOUNDARY * _longest(z, dz, _longest(s, ds, 1e300)))
         finite = True
         for i in range(n):
