@@ -36,69 +36,233 @@ _MAX_SHIFT = 1e-5
 
 
 @numba.njit(cache=True, nogil=True)
-def _envelope(pp: Any, pi: Any, ap: Any, ai: Any) -> Any:
-    # The row envelope of P + AᵀA's lower triangle: first[i], the least column of row i, and
-    # where each row starts in the packed storage (row i: columns first[i]..i).
-    n, m = pp.shape[0] - 1, ap.shape[0] - 1
-    first = np.arange(n)
-    for r in range(n):
-        for p in range(pp[r], pp[r + 1]):
-            first[r] = min(first[r], pi[p])
-    for r in range(m):
-        low = n
+def _leaves(pp: Any, pi: Any, ap: Any, ai: Any, candidate: Any) -> Any:
+    # The candidates (τ's) none of whose neighbours in P + AᵀA is a candidate: each is
+    # eliminated on its own before the Cholesky (a Schur complement on its neighbours).
+    leaf = candidate.copy()
+    for r in range(pp.shape[0] - 1):
+        if candidate[r]:
+            for p in range(pp[r], pp[r + 1]):
+                if pi[p] != r and candidate[pi[p]]:
+                    leaf[r] = False
+    for r in range(ap.shape[0] - 1):
         for p in range(ap[r], ap[r + 1]):
-            low = min(low, ai[p])
-        for p in range(ap[r], ap[r + 1]):
-            first[ai[p]] = min(first[ai[p]], low)
-    ptr = np.zeros(n + 1, dtype=np.int64)
-    for i in range(n):
-        ptr[i + 1] = ptr[i] + i - first[i] + 1
-    return first, ptr
+            if candidate[ai[p]]:
+                for k in range(ap[r], ap[r + 1]):
+                    if ai[k] != ai[p] and candidate[ai[k]]:
+                        leaf[ai[p]] = False
+    return leaf
 
 
 @numba.njit(cache=True, nogil=True)
-def _scatter(ap: Any, ai: Any, ad: Any, first: Any, ptr: Any) -> Any:
-    # Where each row's products a_rp·a_rk (column k ≤ column p) go in the envelope: row r's
-    # run of (position, product) is at spot[r]..spot[r + 1], so AᵀWA is one pass per call.
+def _add(nbr: Any, lptr: Any, lcnt: Any, leaf: int, j: int) -> None:
+    # j among the neighbours of a leaf (once).
+    for e in range(lptr[leaf], lptr[leaf] + lcnt[leaf]):
+        if nbr[e] == j:
+            return
+    nbr[lptr[leaf] + lcnt[leaf]] = j
+    lcnt[leaf] += 1
+
+
+@numba.njit(cache=True, nogil=True)
+def _structure(pp: Any, pi: Any, ap: Any, ai: Any, leaf: Any) -> Any:
+    # Where P + AᵀWA lives: the kept variables' envelope (the Schur complement on them, row i
+    # of the reduced order from its least column first[i] on, packed from ptr[i]), then each
+    # leaf's diagonal (at E + its index), then its couplings to its neighbours (at C + e,
+    # e in lptr[l]..lptr[l] + lcnt[l], neighbour nbr[e] in the reduced order).
+    n, m = pp.shape[0] - 1, ap.shape[0] - 1
+    pos = np.empty(n, dtype=np.int64)
+    nk = nl = 0
+    for i in range(n):
+        if leaf[i]:
+            pos[i] = nl
+            nl += 1
+        else:
+            pos[i] = nk
+            nk += 1
+    var = np.empty(n, dtype=np.int64)  # the kept variables, then the leaves
+    for i in range(n):
+        var[pos[i] + (nk if leaf[i] else 0)] = i
+    lptr = np.zeros(nl + 1, dtype=np.int64)
+    for i in range(n):
+        if leaf[i]:
+            lptr[pos[i] + 1] += pp[i + 1] - pp[i]
+    for r in range(m):
+        for p in range(ap[r], ap[r + 1]):
+            if leaf[ai[p]]:
+                lptr[pos[ai[p]] + 1] += ap[r + 1] - ap[r]
+    for j in range(nl):
+        lptr[j + 1] += lptr[j]
+    nbr, lcnt = np.empty(lptr[nl], dtype=np.int64), np.zeros(nl, dtype=np.int64)
+    for i in range(n):
+        if leaf[i]:
+            for p in range(pp[i], pp[i + 1]):
+                if pi[p] != i:
+                    _add(nbr, lptr, lcnt, pos[i], pos[pi[p]])
+    for r in range(m):
+        for p in range(ap[r], ap[r + 1]):
+            if leaf[ai[p]]:
+                for k in range(ap[r], ap[r + 1]):
+                    if ai[k] != ai[p]:
+                        _add(nbr, lptr, lcnt, pos[ai[p]], pos[ai[k]])
+    first = np.arange(nk)
+    for i in range(n):
+        if not leaf[i]:
+            for p in range(pp[i], pp[i + 1]):
+                if not leaf[pi[p]]:
+                    first[pos[i]] = min(first[pos[i]], pos[pi[p]])
+    for r in range(m):
+        low = nk
+        for p in range(ap[r], ap[r + 1]):
+            if not leaf[ai[p]]:
+                low = min(low, pos[ai[p]])
+        for p in range(ap[r], ap[r + 1]):
+            if not leaf[ai[p]]:
+                first[pos[ai[p]]] = min(first[pos[ai[p]]], low)
+    for j in range(nl):
+        low = nk
+        for e in range(lptr[j], lptr[j] + lcnt[j]):
+            low = min(low, nbr[e])
+        for e in range(lptr[j], lptr[j] + lcnt[j]):
+            first[nbr[e]] = min(first[nbr[e]], low)
+    ptr = np.zeros(nk + 1, dtype=np.int64)
+    for i in range(nk):
+        ptr[i + 1] = ptr[i] + i - first[i] + 1
+    diag_at, coupling_at = ptr[nk], ptr[nk] + nl
+    return pos, leaf, var, first, ptr, nbr, lptr, lcnt, diag_at, coupling_at, coupling_at + lptr[nl]
+
+
+@numba.njit(cache=True, nogil=True)
+def _positions(st: Any, rows: Any, cols: Any) -> Any:
+    # Where each entry (rows[e], cols[e]) = (cols[e], rows[e]) of P + AᵀWA is kept (original
+    # indices; never two leaves).
+    pos, leaf, _, first, ptr, nbr, lptr, lcnt, diag_at, coupling_at, _ = st
+    out = np.empty(rows.shape[0], dtype=np.int64)
+    for e in range(rows.shape[0]):
+        i, j = rows[e], cols[e]
+        if leaf[j]:
+            i, j = j, i
+        if not leaf[i]:
+            a, b = max(pos[i], pos[j]), min(pos[i], pos[j])
+            out[e] = ptr[a] - first[a] + b
+        elif i == j:
+            out[e] = diag_at + pos[i]
+        else:
+            out[e] = -1  # not a neighbour: never asked
+            for k in range(lptr[pos[i]], lptr[pos[i]] + lcnt[pos[i]]):
+                if nbr[k] == pos[j]:
+                    out[e] = coupling_at + k
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _schur(st: Any) -> Any:
+    # The Schur complement's updates of the kept envelope: for each leaf and each pair of
+    # its neighbours (the lower one in the reduced order second), the entry, the two
+    # couplings' places and the leaf.
+    _, _, _, first, ptr, nbr, lptr, lcnt, _, coupling_at, _ = st
+    count = 0
+    for j in range(lcnt.shape[0]):
+        count += lcnt[j] * lcnt[j]
+    where, one = np.empty(count, dtype=np.int64), np.empty(count, dtype=np.int64)
+    two, of = np.empty(count, dtype=np.int64), np.empty(count, dtype=np.int64)
+    e = 0
+    for j in range(lcnt.shape[0]):
+        for e1 in range(lptr[j], lptr[j] + lcnt[j]):
+            for e2 in range(lptr[j], lptr[j] + lcnt[j]):
+                a, b = nbr[e1], nbr[e2]
+                if b <= a:
+                    where[e], one[e], two[e], of[e] = ptr[a] - first[a] + b, e1, e2, j
+                    e += 1
+    return where[:e], one[:e] + coupling_at, two[:e] + coupling_at, of[:e]
+
+
+@numba.njit(cache=True, nogil=True)
+def _pairs(ap: Any, ai: Any) -> Any:
+    # Each row's pairs of entries (p, k), column k ≤ column p: row r's run is at
+    # spot[r]..spot[r + 1], so AᵀWA is one pass.
     m = ap.shape[0] - 1
     most = 0
     for r in range(m):
         most += (ap[r + 1] - ap[r]) ** 2
     spot = np.zeros(m + 1, dtype=np.int64)
-    where = np.empty(most, dtype=np.int64)
-    product = np.empty(most)
+    one, two = np.empty(most, dtype=np.int64), np.empty(most, dtype=np.int64)
     e = 0
     for r in range(m):
         for p in range(ap[r], ap[r + 1]):
-            cp = ai[p]
-            o = ptr[cp] - first[cp]
             for k in range(ap[r], ap[r + 1]):
-                if ai[k] <= cp:
-                    where[e] = o + ai[k]
-                    product[e] = ad[p] * ad[k]
+                if ai[k] <= ai[p]:
+                    one[e], two[e] = p, k
                     e += 1
         spot[r + 1] = e
-    return spot, where, product
+    return spot, one[:e].copy(), two[:e].copy()
 
 
 @numba.njit(cache=True, nogil=True)
-def _prior(pp, pi, pd, first, ptr):  # noqa: D103
-    # P's lower triangle in the envelope (and a tiny diagonal).
+def _plan(pp: Any, pi: Any, ap: Any, ai: Any, leaves: Any) -> Any:
+    # What P + AᵀWA's storage and factor need from the patterns of P and A alone (kept for
+    # the next call with the same patterns): the patterns, the structure, the Schur
+    # complement's updates, A's pairs and where their products go, where P's lower entries
+    # go (−1: upper) and each diagonal entry.
     n = pp.shape[0] - 1
-    env = np.zeros(ptr[n])
+    st = _structure(pp, pi, ap, ai, _leaves(pp, pi, ap, ai, leaves))
+    spot, one, two = _pairs(ap, ai)
+    where = _positions(st, ai[one], ai[two])
+    rows = np.empty(pi.shape[0], dtype=np.int64)
     for r in range(n):
-        o = ptr[r] - first[r]
-        env[o + r] += _REGULARISATION
-        for p in range(pp[r], pp[r + 1]):
-            c = pi[p]
-            if c <= r:
-                env[o + c] += pd[p]
+        rows[pp[r] : pp[r + 1]] = r
+    p_at = _positions(st, rows, pi)
+    for p in range(pi.shape[0]):
+        if pi[p] > rows[p]:
+            p_at[p] = -1
+    diagonal = _positions(st, np.arange(n), np.arange(n))
+    patterns = (pp.copy(), pi.copy(), ap.copy(), ai.copy(), leaves.copy())
+    return patterns, st, _schur(st), (spot, one, two, where), p_at, diagonal
+
+
+@numba.njit(cache=True, nogil=True)
+def no_plan() -> Any:
+    """A plan of no pattern: the first call of a run makes its own."""
+    none = np.zeros(1, dtype=np.int64)
+    return _plan(none, none[:0], none, none[:0], np.zeros(0, dtype=np.bool_))
+
+
+@numba.njit(cache=True, nogil=True)
+def _equal(u: Any, v: Any) -> bool:
+    if u.shape[0] != v.shape[0]:
+        return False
+    for i in range(u.shape[0]):
+        if u[i] != v[i]:
+            return False
+    return True
+
+
+@numba.njit(cache=True, nogil=True)
+def _fits(plan: Any, pp: Any, pi: Any, ap: Any, ai: Any, leaves: Any) -> bool:
+    # Whether a plan was made for these patterns.
+    kp, ki, ka, kj, kl = plan[0]
+    return (
+        _equal(ka, ap) and _equal(kj, ai) and _equal(kp, pp) and _equal(ki, pi)
+        and _equal(kl, leaves)
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def _prior(pd, plan):  # noqa: D103
+    # P's lower triangle in the storage (and a tiny diagonal).
+    env = np.zeros(plan[1][-1])
+    for i in plan[5]:
+        env[i] += _REGULARISATION
+    p_at = plan[4]
+    for p in range(pd.shape[0]):
+        if p_at[p] >= 0:
+            env[p_at[p]] += pd[p]
     return env
 
 
 @numba.njit(cache=True, nogil=True)
 def _normal(out, env_p, spot, where, product, w, diag, bi, bsq, wb):  # noqa: D103
-    # out = P + Aᵀ·diag(w)·A + Σ_k wb_k·c_k²·e_{i_k}e_{i_k}ᵀ in the envelope (P's: env_p).
+    # out = P + Aᵀ·diag(w)·A + Σ_k wb_k·c_k²·e_{i_k}e_{i_k}ᵀ in the storage (P's: env_p).
     out[:] = env_p
     for r in range(spot.shape[0] - 1):
         wr = w[r]
@@ -151,6 +315,43 @@ def _solve(env: Any, first: Any, ptr: Any, inv: Any, y: Any) -> None:
 
 
 @numba.njit(cache=True, nogil=True)
+def _factor_all(buf: Any, st: Any, schur: Any, inv: Any, inv_leaf: Any) -> bool:
+    # In place: the leaves eliminated (inv_leaf: 1 / their diagonal), the Schur complement's
+    # Cholesky in the kept envelope (inv: 1 / its diagonal).
+    diag_at = st[8]
+    for j in range(inv_leaf.shape[0]):
+        d = buf[diag_at + j]
+        if not d > 0.0:
+            return False
+        inv_leaf[j] = 1.0 / d
+    where, one, two, of = schur
+    for e in range(where.shape[0]):
+        buf[where[e]] -= buf[one[e]] * buf[two[e]] * inv_leaf[of[e]]
+    return _factor(buf, st[3], st[4], inv)
+
+
+@numba.njit(cache=True, nogil=True)
+def _solve_all(buf: Any, st: Any, inv: Any, inv_leaf: Any, r: Any, y: Any) -> None:
+    # In place: r ← (P + AᵀWA)⁻¹ r by the leaves' elimination (y: work of the kept ones).
+    _, _, var, first, ptr, nbr, lptr, lcnt, _, coupling_at, _ = st
+    nk = y.shape[0]
+    for k in range(nk):
+        y[k] = r[var[k]]
+    for j in range(inv_leaf.shape[0]):
+        t = r[var[nk + j]] * inv_leaf[j]
+        for e in range(lptr[j], lptr[j] + lcnt[j]):
+            y[nbr[e]] -= buf[coupling_at + e] * t
+    _solve(buf, first, ptr, inv, y)
+    for j in range(inv_leaf.shape[0]):
+        v = r[var[nk + j]]
+        for e in range(lptr[j], lptr[j] + lcnt[j]):
+            v -= buf[coupling_at + e] * y[nbr[e]]
+        r[var[nk + j]] = v * inv_leaf[j]
+    for k in range(nk):
+        r[var[k]] = y[k]
+
+
+@numba.njit(cache=True, nogil=True)
 def _times(ap, ai, ad, bi, bv, x, out):  # noqa: D103
     # out = (A·x, c_k·x_{i_k}).
     mg = ap.shape[0] - 1
@@ -176,7 +377,7 @@ def _add_transposed(ap, ai, ad, bi, bv, z, out):  # noqa: D103
 
 
 @numba.njit(cache=True, nogil=True)
-def _direction(rows, lf, first, ptr, inv, s_inv, z, rd, rp, rc, t, dx, ds, dz):  # noqa: D103
+def _direction(rows, lf, st, inv, s_inv, z, rd, rp, rc, t, dx, ds, dz):  # noqa: D103
     # P dx + Aᵀdz = −rd, A dx + ds = −rp, Z ds + S dz = −rc (s_inv = 1 / s; t: work of m
     # entries).
     ap, ai, ad, bi, bv = rows
@@ -185,7 +386,7 @@ def _direction(rows, lf, first, ptr, inv, s_inv, z, rd, rp, rc, t, dx, ds, dz): 
     for i in range(rd.shape[0]):
         dx[i] = -rd[i]
     _add_transposed(ap, ai, ad, bi, bv, t, dx)
-    _solve(lf, first, ptr, inv, dx)
+    _solve_all(lf, st, inv[0], inv[1], dx, inv[2])
     _times(ap, ai, ad, bi, bv, dx, ds)
     for r in range(z.shape[0]):
         ds[r] = -rp[r] - ds[r]
@@ -209,22 +410,28 @@ def _abs_max(v: Any) -> float:
 
 
 @numba.njit(cache=True, nogil=True)
-def solve_step(pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, tol, max_iter, scale, z0, floor):  # noqa: D103
+def solve_step(pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, leaves, tol, max_iter, scale, z0, floor, plan):  # noqa: D103
     # P (CSR, full symmetric), A (CSR) with b, and the one-variable rows bv[k]·x[bi[k]] ≤ bb[k],
-    # in the per-waypoint order; z, s: A's rows, then the one-variable ones. The gap is
+    # in the per-waypoint order; z, s: A's rows, then the one-variable ones. leaves: the
+    # variables to eliminate first where none of their neighbours is one (τ's). The gap is
     # relative to max(1, |objective|, scale). z0: duals to start from (x = 0, s = max(b,
-    # floor), z = max(z0, floor)) when it has m entries, else the cold start. Returns (code,
-    # x, iterations, z).
+    # floor), z = max(z0, floor)) when it has m entries, else the cold start. plan: a plan of
+    # the patterns (_plan; made again unless it fits). Returns (code, x, iterations, z, plan).
     n, mg = q.shape[0], b.shape[0]
     m = mg + bb.shape[0]
     rows = (ap, ai, ad, bi, bv)
-    first, ptr = _envelope(pp, pi, ap, ai)
-    spot, where, product = _scatter(ap, ai, ad, first, ptr)
-    diagonal = ptr[1:] - 1
-    env_p = _prior(pp, pi, pd, first, ptr)
+    if not _fits(plan, pp, pi, ap, ai, leaves):
+        plan = _plan(pp, pi, ap, ai, leaves)
+    _, st, schur, (spot, one, two, where), _, diagonal = plan
+    nk = st[4].shape[0] - 1
+    product = np.empty(one.shape[0])
+    for e in range(one.shape[0]):
+        product[e] = ad[one[e]] * ad[two[e]]
+    env_p = _prior(pd, plan)
     bsq = bv * bv
     rhs_b = np.concatenate((b, bb))
-    lf, inv = np.empty(ptr[n]), np.empty(n)
+    lf = np.empty(env_p.shape[0])
+    inv = (np.empty(nk), np.empty(n - nk), np.empty(nk))  # 1 / diagonals, the kept's work
     x, px, rd, dx = np.zeros(n), np.empty(n), np.empty(n), np.empty(n)
     s, z, rp, w, t = np.ones(m), np.ones(m), np.empty(m), np.empty(m), np.empty(m)
     ds, dz, rc, s_inv = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
@@ -237,10 +444,10 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, tol, max_iter, scale, z
         # The start of CVXOPT's coneqp: x minimises ½xᵀPx + qᵀx + ½‖Ax − b‖², s = b − Ax and
         # z = Ax − b, each shifted inside its cone when it is not.
         _normal(lf, env_p, spot, where, product, s, diagonal, bi, bsq, s[mg:])
-        if _factor(lf, first, ptr, inv):
+        if _factor_all(lf, st, schur, inv[0], inv[1]):
             x[:] = -q
             _add_transposed(ap, ai, ad, bi, bv, rhs_b, x)
-            _solve(lf, first, ptr, inv, x)
+            _solve_all(lf, st, inv[0], inv[1], x, inv[2])
             _times(ap, ai, ad, bi, bv, x, z)
             z -= rhs_b
             s[:] = -z
@@ -271,7 +478,7 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, tol, max_iter, scale, z
             gap / max(1.0, abs(objective), scale),
         )
         if worst <= tol:
-            return OK, x, it, z
+            return OK, x, it, z, plan
         if worst < best:
             best = worst
             best_x[:] = x
@@ -285,16 +492,16 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, tol, max_iter, scale, z
         # with a larger diagonal, relative to the largest: the direction stays a descent one.
         big = lf[diagonal].max()
         shift = _REGULARISATION
-        while not _factor(lf, first, ptr, inv):
+        while not _factor_all(lf, st, schur, inv[0], inv[1]):
             shift *= 1e3
             if shift > _MAX_SHIFT:
-                return (OK if best <= _NEAR * tol else FAILED), best_x, it, z
+                return (OK if best <= _NEAR * tol else FAILED), best_x, it, z, plan
             _normal(lf, env_p, spot, where, product, w, diagonal, bi, bsq, w[mg:])
             lf[diagonal] += shift * big
         mu = gap / m
         for r in range(m):
             rc[r] = s[r] * z[r]
-        _direction(rows, lf, first, ptr, inv, s_inv, z, rd, rp, rc, t, dx, ds, dz)
+        _direction(rows, lf, st, inv, s_inv, z, rd, rp, rc, t, dx, ds, dz)
         alpha = _longest(z, dz, _longest(s, ds, 1.0))
         mu_aff = 0.0
         for r in range(m):
@@ -302,7 +509,7 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, tol, max_iter, scale, z
         sigma = (mu_aff / m / mu) ** 3
         for r in range(m):
             rc[r] = s[r] * z[r] + ds[r] * dz[r] - sigma * mu
-        _direction(rows, lf, first, ptr, inv, s_inv, z, rd, rp, rc, t, dx, ds, dz)
+        _direction(rows, lf, st, inv, s_inv, z, rd, rp, rc, t, dx, ds, dz)
         alpha = min(1.0, _STEP_TO_BOUNDARY * _longest(z, dz, _longest(s, ds, 1e300)))
         finite = True
         for i in range(n):
@@ -313,12 +520,12 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, tol, max_iter, scale, z
             z[r] += alpha * dz[r]
             finite = finite and math.isfinite(z[r])
         if not finite:
-            return FAILED, best_x, it, z
-    return (OK if best <= _NEAR * tol else CAP), best_x, it + 1, z
+            return FAILED, best_x, it, z, plan
+    return (OK if best <= _NEAR * tol else CAP), best_x, it + 1, z, plan
 
 
 @numba.njit(cache=True, nogil=True)
-def linearised_step(p, linear, constant, new, x_ref, trust, fixed, bounds, g, tol, max_iter, z0, floor):  # noqa: D103
+def linearised_step(p, linear, constant, new, x_ref, trust, fixed, bounds, g, leaves, tol, max_iter, z0, floor, plan):  # noqa: D103
     # The step QP at x_ref, in δx = x − x_ref: P (CSR of the interleaved order) with the
     # linear part and constant of J (interleaved); new[j], the interleaved index of x_j. The
     # fixed rows of more than one nonzero (CSR, interleaved) F·δx ≤ c − F·x_ref; the bounds
@@ -365,10 +572,11 @@ def linearised_step(p, linear, constant, new, x_ref, trust, fixed, bounds, g, to
     bb = np.empty(bi.shape[0])
     for k in range(bi.shape[0]):
         bb[k] = bd[k] + bt[k] * trust - be[k] * xr[bi[k]]
-    code, x, its, z = solve_step(
-        pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, tol, max_iter, abs(j_ref), z0, floor
-    )
+    code, x, its, z, plan = solve_step(
+        pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, leaves, tol, max_iter, abs(j_ref), z0, floor,
+        plan,
+    )  # fmt: skip
     out = np.empty(n)
     for j in range(n):
         out[j] = x_ref[j] + x[new[j]]
-    return code, out, its, z
+    return code, out, its, z, plan

@@ -98,10 +98,10 @@ def solve_interleaved(
     order, general, (bi, bv) = split_rows(a)
     z0 = np.zeros(0) if duals is None else duals[order]
     mg = general[0].shape[0] - 1
-    code, x, its, z_split = nb.solve_step(
-        *p, q, *general, b[order[:mg]], bi, bv, b[order[mg:]], IPM_TOL, _MAX_ITER, scale, z0,
-        WARM_FLOOR,
-    )
+    code, x, its, z_split, _ = nb.solve_step(
+        *p, q, *general, b[order[:mg]], bi, bv, b[order[mg:]], _taus(q.shape[0] // 3),
+        IPM_TOL, _MAX_ITER, scale, z0, WARM_FLOOR, nb.no_plan(),
+    )  # fmt: skip
     z = np.empty_like(z_split)
     z[order] = z_split
     return int(code), x, int(its), z
@@ -126,6 +126,7 @@ def ipm_step(
         return clarabel_for
     h = problem.horizon
     new = interleave(h)
+    leaves = _taus(h)
     # What does not depend on the assignment: the prior and smoothness terms, and the τ rows
     # without monotone progress.
     fixed_terms = (
@@ -143,7 +144,9 @@ def ipm_step(
     steps_of: dict[bytes, turn_convex.Steps] = {}
     # The duals of the last step solved (of this problem: one call's own), where the next
     # step, of the same rows, starts.
-    memo: dict[str, Any] = {}
+    # The kernel's plan of the last step's patterns (the next step's, mostly: the same
+    # thinning and rows), also of this call's own.
+    memo: dict[str, Any] = {"plan": nb.no_plan()}
 
     def tau_rows(segments: IntArray) -> tuple[Any, ...]:
         order = problem.order(segments)
@@ -176,10 +179,11 @@ def ipm_step(
         ) -> tuple[Status, Any, int]:
             last = memo.get("duals")
             m = fixed[0].shape[0] - 1 + lin.shape[0] + bounds[0].shape[0]
-            code, x, its, z = nb.linearised_step(
+            code, x, its, z, memo["plan"] = nb.linearised_step(
                 p, linear, constant, new, x_ref, float(trust), fixed, bounds,
-                (*lin.triplets, lin.rhs), IPM_TOL, _MAX_ITER,
+                (*lin.triplets, lin.rhs), leaves, IPM_TOL, _MAX_ITER,
                 last if last is not None and last.shape[0] == m else np.zeros(0), WARM_FLOOR,
+                memo["plan"],
             )  # fmt: skip
             memo["duals"] = z if code == nb.OK else None
             if code == nb.OK:
@@ -194,6 +198,13 @@ def ipm_step(
         return turn_convex.Steps(step)
 
     return step_for
+
+
+def _taus(h: int) -> NDArray[np.bool_]:
+    """The τ's of the interleaved order: the kernel eliminates them first where it can."""
+    out = np.zeros(3 * h, dtype=bool)
+    out[2::3] = True
+    return out
 
 
 def _mirror(terms: tuple[build.Term, ...]) -> FloatArray:

@@ -11,6 +11,8 @@ import functools
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as hst
 
 from benchmarks.scenes import turn_family
 from formulations import turn_convex, turn_step, turning
@@ -106,53 +108,148 @@ def test_a_step_the_kernel_gives_up_on_is_clarabels(monkeypatch: pytest.MonkeyPa
     np.testing.assert_array_equal(x, x_c)
 
 
+def _dense(csr: tuple[np.ndarray, ...], shape: tuple[int, int]) -> np.ndarray:
+    out = np.zeros(shape)
+    rows = np.repeat(np.arange(shape[0]), np.diff(csr[0]))
+    np.add.at(out, (rows, csr[1]), csr[2])
+    return out
+
+
 @needs_kernel
-def test_the_envelope_cholesky_is_numpys() -> None:
-    # P + AᵀWA of a stop: the dropped points' box rows span their run (the envelope holds
-    # them, rows of other lengths beside); factor and solve against numpy's dense ones.
+@pytest.mark.parametrize("band", [False, True])
+def test_the_normal_matrix_and_its_factor_are_numpys(band: bool) -> None:
+    # P + AᵀWA + bounds of a stop's step (the dropped points' box rows span their run: the
+    # envelope holds them, rows of other lengths beside): J's P, where each τ couples to its
+    # y_t alone and is eliminated first (a Schur complement), or a random band P that
+    # couples the τ's (none eliminated). Factor and solve against numpy's dense ones.
     nb = turn_step.kernel()
     assert nb is not None
     stop = next(p for p in problems() if _has_run(p))
     y = turn_convex.feasible_start(stop, stop.start_prefix)
-    chain = np.vstack((stop.anchor_local, y))
-    lin = turn_convex.linearise(chain, True, stop.turn_radius)
+    lin = turn_convex.linearise(np.vstack((stop.anchor_local, y)), True, stop.turn_radius)
     assert lin.dropped.size and (np.diff(lin.triplets[0]) >= 0).all()  # sorted, as appended
-    new = turn_step.interleave(H)
+    n, new = 3 * H, turn_step.interleave(H)
     rows, cols, vals = lin.triplets
     a = turn_step._csr(rows, new[cols], vals, lin.shape[0])
     rng = np.random.default_rng(3)
-    half = rng.normal(size=(3 * H, 3 * H)) * (
-        np.abs(np.subtract.outer(*[np.arange(3 * H)] * 2)) <= 3
-    )
-    dense_p = half @ half.T + np.eye(3 * H)
+    if band:
+        half = rng.normal(size=(n, n)) * (np.abs(np.subtract.outer(*[np.arange(n)] * 2)) <= 3)
+        dense_p = half @ half.T + np.eye(n)
+    else:
+        full = turn_convex._step_data(stop, stop.start.segments)[1].toarray()
+        dense_p = np.zeros((n, n))
+        dense_p[np.ix_(new, new)] = full
     nz = np.nonzero(dense_p)
-    p = turn_step._csr(nz[0], nz[1], dense_p[nz], 3 * H)
-    first, ptr = nb._envelope(p[0], p[1], a[0], a[1])
-    assert (ptr[1:] - ptr[:-1]).max() > 12  # wider than the band of the other rows
+    p = turn_step._csr(nz[0], nz[1], dense_p[nz], n)
     w = rng.uniform(0.1, 10.0, size=lin.shape[0])
-    # Bounds on three coordinates (one twice), on the diagonal.
-    bi, bv = np.array([0, 7, 7, 3 * H - 1]), np.array([1.0, -2.0, 0.5, 3.0])
+    # Bounds on four coordinates (one twice, one a τ), on the diagonal.
+    bi, bv = np.array([0, 7, 7, n - 1]), np.array([1.0, -2.0, 0.5, 3.0])
     wb = rng.uniform(0.1, 10.0, size=bi.shape[0])
-    env = np.empty(ptr[-1])
-    spot, where, product = nb._scatter(*a, first, ptr)
-    prior = nb._prior(*p, first, ptr)
-    nb._normal(env, prior, spot, where, product, w, ptr[1:] - 1, bi, bv * bv, wb)
-    g = np.zeros((lin.shape[0], 3 * H))
-    np.add.at(g, (rows, new[cols]), vals)
-    normal = dense_p + g.T @ np.diag(w) @ g + nb._REGULARISATION * np.eye(3 * H)
+    plan = nb._plan(p[0], p[1], *a[:2], turn_step._taus(H))
+    _, struct, schur, (spot, one, two, where), _, diagonal = plan
+    leaf = struct[1]
+    assert leaf.sum() == (0 if band else H)
+    g = _dense(a, (lin.shape[0], n))
+    normal = dense_p + g.T @ np.diag(w) @ g
+    normal += nb._REGULARISATION * np.eye(n)
     np.add.at(normal, (bi, bi), wb * bv * bv)
-    inv = np.empty(3 * H)
-    assert nb._factor(env, first, ptr, inv)
-    lower = np.zeros_like(normal)
-    for i in range(3 * H):
+    env = np.empty(struct[-1])
+    product = a[2][one] * a[2][two]
+    nb._normal(env, nb._prior(p[2], plan), spot, where, product, w, diagonal, bi, bv * bv, wb)
+    nk = n - int(leaf.sum())
+    inv, inv_leaf = np.empty(nk), np.empty(n - nk)
+    assert nb._factor_all(env, struct, schur, inv, inv_leaf)
+    # The kept variables' Schur complement, factored in its envelope.
+    kept, gone = np.flatnonzero(~leaf), np.flatnonzero(leaf)
+    schur_dense = normal[np.ix_(kept, kept)]
+    if gone.size:
+        schur_dense -= normal[np.ix_(kept, gone)] @ np.linalg.solve(
+            normal[np.ix_(gone, gone)], normal[np.ix_(gone, kept)]
+        )
+    first, ptr = struct[3], struct[4]
+    lower = np.zeros((nk, nk))
+    for i in range(nk):
         lower[i, first[i] : i + 1] = env[ptr[i] : ptr[i + 1]]
     scale = np.abs(normal).max()
-    assert np.abs(lower - np.linalg.cholesky(normal)).max() <= TOL["turn_envelope_rel"] * scale
+    reference = np.linalg.cholesky(schur_dense)
+    assert np.abs(lower - reference).max() <= TOL["turn_envelope_rel"] * scale
     np.testing.assert_allclose(inv, 1.0 / np.diag(lower), rtol=1e-15)
-    r = rng.normal(size=3 * H)
+    assert (ptr[1:] - ptr[:-1]).max() > 12  # wider than the band of the other rows
+    r = rng.normal(size=n)
     x = r.copy()
-    nb._solve(env, first, ptr, inv, x)
+    nb._solve_all(env, struct, inv, inv_leaf, x, np.empty(nk))
     assert np.abs(normal @ x - r).max() <= TOL["turn_envelope_rel"] * scale * np.abs(x).max()
+
+
+def _random_qp(
+    rng: np.random.Generator, h: int, rank: int, infeasible: bool
+) -> tuple[tuple[np.ndarray, ...], np.ndarray, tuple[np.ndarray, ...], np.ndarray]:
+    """A random step-like QP in the interleaved order: P of ``rank`` (band), rows over three
+    waypoints, a box on every coordinate (one-variable rows); ``infeasible``: two rows that
+    contradict each other."""
+    n = 3 * h
+    near = np.abs(np.subtract.outer(np.arange(n), np.arange(n))) <= 5
+    half = rng.normal(size=(n, rank)) * near[:, :rank]
+    dense_p = half @ half.T
+    q = rng.normal(size=n)
+    rows = []
+    for t in range(h - 2):
+        row = np.zeros(n)
+        row[3 * t : 3 * t + 8] = rng.normal(size=8) * (rng.random(8) < 0.7)
+        rows.append(row)
+    box = rng.uniform(0.1, 2.0, size=n)
+    eye = np.eye(n)
+    dense_a = np.vstack([*rows, eye, -eye])
+    b = np.concatenate((rng.uniform(-0.2, 1.0, size=h - 2), box, box))
+    if infeasible:  # x_0 ≥ box_0 + 1 beside x_0 ≤ box_0
+        dense_a = np.vstack((dense_a, -eye[0]))
+        b = np.append(b, -box[0] - 1.0)
+    nz_p, nz_a = np.nonzero(dense_p), np.nonzero(dense_a)
+    p = turn_step._csr(nz_p[0], nz_p[1], dense_p[nz_p], n)
+    a = turn_step._csr(nz_a[0], nz_a[1], dense_a[nz_a], dense_a.shape[0])
+    return p, q, a, b
+
+
+@needs_kernel
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=hst.integers(0, 2**31 - 1),
+    h=hst.integers(2, 8),
+    deficient=hst.booleans(),
+    infeasible=hst.booleans(),
+)
+def test_the_kernel_solves_random_qps_as_clarabel_does(
+    seed: int, h: int, deficient: bool, infeasible: bool
+) -> None:
+    # A rank-deficient P (a flat optimum) or none at all, rows of one variable and of
+    # several; an infeasible QP is never OK.
+    import clarabel
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(seed)
+    n = 3 * h
+    p, q, a, b = _random_qp(rng, h, 0 if deficient and h == 2 else (n // 2 if deficient else n), infeasible)
+    code, x, _, z = turn_step.solve_interleaved(p, q, a, b)
+    settings_c = clarabel.DefaultSettings()
+    settings_c.verbose = False
+    dense_p, dense_a = _dense(p, (n, n)), _dense(a, (b.shape[0], n))
+    solver = clarabel.DefaultSolver(
+        sp.csc_matrix(np.triu(dense_p)), q, sp.csc_matrix(dense_a), b,
+        [clarabel.NonnegativeConeT(b.shape[0])], settings_c,
+    )  # fmt: skip
+    sol = solver.solve()
+    nb = turn_step.kernel()
+    assert nb is not None
+    if infeasible:
+        assert code != nb.OK and "Infeasible" in str(sol.status)
+        return
+    assert code == nb.OK and str(sol.status) == "Solved"
+    scale = 1.0 + np.abs(b).max()
+    assert (dense_a @ x <= b + TOL["turn_step_feas_rel"] * scale).all()
+    assert (z >= 0.0).all()
+    j = 0.5 * x @ dense_p @ x + q @ x
+    j_c = 0.5 * np.asarray(sol.x) @ dense_p @ np.asarray(sol.x) + q @ np.asarray(sol.x)
+    assert abs(j - j_c) <= TOL["turn_step_rel"] * max(1.0, abs(j_c))
 
 
 def _has_run(problem: JointProblem) -> bool:
