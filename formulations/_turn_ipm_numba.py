@@ -22,8 +22,8 @@ from us_core.kernel_cache import fresh
 
 fresh(__file__)  # numba's cache of these kernels follows every source of this folder
 
-#: Outcome codes of :func:`solve_step`.
-OK, CAP, FAILED = 0, 1, 2
+#: Outcome codes of :func:`solve_step` (INFEASIBLE: with a checked certificate).
+OK, CAP, FAILED, INFEASIBLE = 0, 1, 2, 3
 
 _STEP_TO_BOUNDARY = 0.99
 _REGULARISATION = 1e-12
@@ -33,6 +33,11 @@ _NEAR = 100.0
 _STALL = 100.0
 # The largest diagonal shift (relative) tried before the solve gives up.
 _MAX_SHIFT = 1e-5
+# From this iteration on, a solve not yet done looks for a certificate of infeasibility in its
+# duals (a step whose rows the trust region cannot meet; they grow without bound), with this
+# margin relative to the sums' magnitudes.
+_CERTIFY_FROM = 8
+_CERTIFY_MARGIN = 1e-9
 
 
 @numba.njit(cache=True, nogil=True)
@@ -410,6 +415,47 @@ def _abs_max(v: Any) -> float:
 
 
 @numba.njit(cache=True, nogil=True)
+def _box(n: int, bi: Any, bv: Any, bb: Any) -> Any:
+    # The box the one-variable rows make: low ≤ x ≤ high (±inf where none).
+    low, high = np.full(n, -np.inf), np.full(n, np.inf)
+    for k in range(bi.shape[0]):
+        if bv[k] > 0.0:
+            high[bi[k]] = min(high[bi[k]], bb[k] / bv[k])
+        elif bv[k] < 0.0:
+            low[bi[k]] = max(low[bi[k]], bb[k] / bv[k])
+    return low, high
+
+
+@numba.njit(cache=True, nogil=True)
+def _infeasible(ap, ai, ad, b, z, low, high, c):  # noqa: D103
+    # Whether A's duals z ≥ 0 prove that no x of the box meets A·x ≤ b: then zᵀA·x ≤ zᵀb
+    # for every such x, so min over the box of (Aᵀz)ᵀx > zᵀb cannot be (c: work of n).
+    c[:] = 0.0
+    mg = ap.shape[0] - 1
+    for r in range(mg):
+        zr = max(z[r], 0.0)
+        for p in range(ap[r], ap[r + 1]):
+            c[ai[p]] += ad[p] * zr
+    least, size = 0.0, 0.0
+    for i in range(c.shape[0]):
+        if c[i] > 0.0:
+            v = c[i] * low[i]
+        elif c[i] < 0.0:
+            v = c[i] * high[i]
+        else:
+            continue
+        if not math.isfinite(v):
+            return False
+        least += v
+        size += abs(v)
+    zb = 0.0
+    for r in range(mg):
+        zb += max(z[r], 0.0) * b[r]
+        size += abs(max(z[r], 0.0) * b[r])
+    return least - zb > _CERTIFY_MARGIN * size
+
+
+@numba.njit(cache=True, nogil=True)
 def solve_step(pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, leaves, tol, max_iter, scale, z0, floor, plan):  # noqa: D103
     # P (CSR, full symmetric), A (CSR) with b, and the one-variable rows bv[k]·x[bi[k]] ≤ bb[k],
     # in the per-waypoint order; z, s: A's rows, then the one-variable ones. leaves: the
@@ -430,6 +476,9 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, leaves, tol, max_iter, 
     env_p = _prior(pd, plan)
     bsq = bv * bv
     rhs_b = np.concatenate((b, bb))
+    box_low, box_high = _box(n, bi, bv, bb)
+    if (box_low > box_high).any():  # one variable's rows contradict each other
+        return INFEASIBLE, np.zeros(n), 0, np.zeros(m), plan
     lf = np.empty(env_p.shape[0])
     inv = (np.empty(nk), np.empty(n - nk), np.empty(nk))  # 1 / diagonals, the kept's work
     x, px, rd, dx = np.zeros(n), np.empty(n), np.empty(n), np.empty(n)
@@ -484,6 +533,8 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, leaves, tol, max_iter, 
             best_x[:] = x
         elif worst > _STALL * best and best <= _NEAR * tol:
             break  # rounding: the dual residual grows again
+        if it >= _CERTIFY_FROM and _infeasible(ap, ai, ad, b, z, box_low, box_high, px):
+            return INFEASIBLE, best_x, it, z, plan
         for r in range(m):
             s_inv[r] = 1.0 / s[r]
             w[r] = z[r] * s_inv[r]

@@ -188,6 +188,8 @@ def ipm_step(
             memo["duals"] = z if code == nb.OK else None
             if code == nb.OK:
                 return Status.OPTIMAL, x, int(its)
+            if code == nb.INFEASIBLE:  # its duals prove it (Clarabel's word on these steps)
+                return Status.INFEASIBLE, None, int(its)
             if not fallback:
                 return Status.SOLVER_ERROR, None, int(its)
             if not instead:

@@ -83,6 +83,26 @@ def test_the_kernel_solves_random_steps_as_clarabel_does(seed: int) -> None:
         assert np.abs(x - x_c).max() <= TOL["turn_step_x_abs"]
 
 
+@needs_kernel
+def test_a_step_the_trust_region_cannot_pull_back_is_infeasible_as_clarabel_says() -> None:
+    # Chains over the limit, their rows not relaxed, in a small trust region: the kernel's
+    # own certificate (no fallback) where Clarabel finds the step infeasible, else both solve.
+    rng = np.random.default_rng(5)
+    infeasible = 0
+    for problem, segments, x_ref, _ in random_steps(6):
+        moved = x_ref.copy()
+        moved[: 2 * H] += rng.normal(scale=rng.choice([0.0, 0.5]), size=2 * H)
+        chain = np.vstack((problem.anchor_local, moved[: 2 * H].reshape(H, 2)))
+        lin = turn_convex.linearise(chain, True, problem.turn_radius)
+        trust = float(rng.choice([1e-3, 2.0]))
+        st, x, _ = turn_step.ipm_step(problem, fallback=False)(segments).step(moved, lin, trust)
+        st_c, _, _ = turn_convex.clarabel_step(problem)(segments).step(moved, lin, trust)
+        assert st is (Status.INFEASIBLE if st_c is Status.INFEASIBLE else Status.OPTIMAL)
+        assert (x is None) is (st is Status.INFEASIBLE)
+        infeasible += st is Status.INFEASIBLE
+    assert 0 < infeasible < len(random_steps(6))
+
+
 def test_without_the_kernel_the_steps_are_clarabels(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(turn_step, "kernel", lambda: None)
     problem, segments, x_ref, trust = random_steps(3)[0]
@@ -182,11 +202,11 @@ def test_the_normal_matrix_and_its_factor_are_numpys(band: bool) -> None:
 
 
 def _random_qp(
-    rng: np.random.Generator, h: int, rank: int, infeasible: bool
+    rng: np.random.Generator, h: int, rank: int, infeasible: str
 ) -> tuple[tuple[np.ndarray, ...], np.ndarray, tuple[np.ndarray, ...], np.ndarray]:
     """A random step-like QP in the interleaved order: P of ``rank`` (band), rows over three
-    waypoints, a box on every coordinate (one-variable rows); ``infeasible``: two rows that
-    contradict each other."""
+    waypoints, a box on every coordinate (one-variable rows); ``infeasible``: "box", a
+    coordinate's rows contradict each other; "rows", a row of several and its opposite do."""
     n = 3 * h
     near = np.abs(np.subtract.outer(np.arange(n), np.arange(n))) <= 5
     half = rng.normal(size=(n, rank)) * near[:, :rank]
@@ -201,9 +221,14 @@ def _random_qp(
     eye = np.eye(n)
     dense_a = np.vstack([*rows, eye, -eye])
     b = np.concatenate((rng.uniform(-0.2, 1.0, size=h - 2), box, box))
-    if infeasible:  # x_0 ≥ box_0 + 1 beside x_0 ≤ box_0
+    if infeasible == "box":  # x_0 ≥ box_0 + 1 beside x_0 ≤ box_0
         dense_a = np.vstack((dense_a, -eye[0]))
         b = np.append(b, -box[0] - 1.0)
+    elif infeasible == "rows":  # r·x ≥ β + 0.1 beside r·x ≤ β
+        row = np.zeros(n)
+        row[: min(n, 8)] = rng.normal(size=min(n, 8))
+        dense_a = np.vstack((dense_a, row, -row))
+        b = np.append(b, [0.3, -0.4])
     nz_p, nz_a = np.nonzero(dense_p), np.nonzero(dense_a)
     p = turn_step._csr(nz_p[0], nz_p[1], dense_p[nz_p], n)
     a = turn_step._csr(nz_a[0], nz_a[1], dense_a[nz_a], dense_a.shape[0])
@@ -216,13 +241,13 @@ def _random_qp(
     seed=hst.integers(0, 2**31 - 1),
     h=hst.integers(2, 8),
     deficient=hst.booleans(),
-    infeasible=hst.booleans(),
+    infeasible=hst.sampled_from(["", "box", "rows"]),
 )
 def test_the_kernel_solves_random_qps_as_clarabel_does(
-    seed: int, h: int, deficient: bool, infeasible: bool
+    seed: int, h: int, deficient: bool, infeasible: str
 ) -> None:
     # A rank-deficient P (a flat optimum) or none at all, rows of one variable and of
-    # several; an infeasible QP is never OK.
+    # several; an infeasible QP is INFEASIBLE, its duals a certificate, as Clarabel says.
     import clarabel
     import scipy.sparse as sp
 
@@ -241,7 +266,7 @@ def test_the_kernel_solves_random_qps_as_clarabel_does(
     nb = turn_step.kernel()
     assert nb is not None
     if infeasible:
-        assert code != nb.OK and "Infeasible" in str(sol.status)
+        assert code == nb.INFEASIBLE and "Infeasible" in str(sol.status)
         return
     assert code == nb.OK and str(sol.status) == "Solved"
     scale = 1.0 + np.abs(b).max()
