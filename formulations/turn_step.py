@@ -10,11 +10,13 @@ the steps are Clarabel's alone.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from types import ModuleType
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from formulations import build, caching, turn_convex
@@ -121,9 +123,8 @@ def ipm_step(
     step the kernel does not finish is ``SOLVER_ERROR`` (x None) instead of Clarabel's.
     """
     nb = kernel()
-    clarabel_for = turn_convex.clarabel_step(problem)
     if nb is None:
-        return clarabel_for
+        return turn_convex.clarabel_step(problem)
     h = problem.horizon
     new = interleave(h)
     leaves = _taus(h)
@@ -134,7 +135,7 @@ def ipm_step(
         build.smoothness_term(h, problem.smoothness, problem.anchor_local),
     )
     # P's pattern (both triangles, interleaved) and where each term's triplet goes in it.
-    pattern, to_fixed, to_goal = _pattern(h, fixed_terms, new)
+    pattern, to_fixed, to_goal = _pattern(h)
     p_fixed = np.bincount(to_fixed, _mirror(fixed_terms), minlength=pattern[1].shape[0])
     linear_fixed = np.sum([t.linear for t in fixed_terms], axis=0)
     constant_fixed = float(sum(t.constant for t in fixed_terms))
@@ -193,7 +194,7 @@ def ipm_step(
             if not fallback:
                 return Status.SOLVER_ERROR, None, int(its)
             if not instead:
-                instead.append(clarabel_for(segments))
+                instead.append(turn_convex.clarabel_step(problem)(segments))
             st, xc, more = instead[0].step(x_ref, lin, trust)
             return st, xc, int(its) + more
 
@@ -216,16 +217,26 @@ def _mirror(terms: tuple[build.Term, ...]) -> FloatArray:
     return np.concatenate((values, values[off]))
 
 
-def _pattern(
-    h: int, fixed_terms: tuple[build.Term, ...], new: IntArray
-) -> tuple[tuple[IntArray, IntArray], IntArray, IntArray]:
+def _pattern(h: int) -> tuple[tuple[IntArray, IntArray], IntArray, IntArray]:
     """P's CSR pattern (indptr, indices; interleaved, both triangles) and each triplet's entry.
 
-    For the fixed terms' triplets and the goal term's (whose positions depend on H alone), in
-    :func:`_mirror`'s order: P's data is a ``bincount`` of the values into the entries.
+    For the prior's and smoothness term's triplets and the goal term's (whose positions depend
+    on H alone), in :func:`_mirror`'s order: P's data is a ``bincount`` of the values into the
+    entries. Copies of :func:`_pattern_of`'s (read-only, cached per H).
     """
-    zero = np.zeros((h, 2))
-    goal = build.goal_term(np.ones(h), zero, zero)
+    (indptr, indices), to_fixed, to_goal = _pattern_of(h)
+    return (indptr.copy(), indices.copy()), to_fixed, to_goal
+
+
+@functools.lru_cache(maxsize=16)
+def _pattern_of(h: int) -> tuple[tuple[IntArray, IntArray], IntArray, IntArray]:
+    zero, one = np.zeros((h, 2)), np.ones(h)
+    fixed_terms = (
+        build.prior_term(zero, np.broadcast_to(np.eye(2), (h, 2, 2))),
+        build.smoothness_term(h, 1.0, zero[0]),
+    )
+    goal = build.goal_term(one, zero, zero)
+    new = interleave(h)
     keys = []
     for terms in (fixed_terms, (goal,)):
         r = np.concatenate([t.rows for t in terms])
@@ -237,7 +248,10 @@ def _pattern(
     indptr = np.zeros(3 * h + 1, dtype=np.int64)
     np.cumsum(np.bincount(unique // (3 * h), minlength=3 * h), out=indptr[1:])
     split = keys[0].shape[0]
-    return (indptr, unique % (3 * h)), inverse[:split], inverse[split:]
+    out = (indptr, unique % (3 * h)), inverse[:split], inverse[split:]
+    for a in (indptr, *out[0], out[1], out[2]):
+        a.setflags(write=False)
+    return out
 
 
 def _fixed_rows(
@@ -245,17 +259,29 @@ def _fixed_rows(
 ) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
     """The rows every step has, in the kernel's form (interleaved columns).
 
-    :func:`formulations.turn_convex._one_sided`'s rows (τ's, then the trust box): those of more
-    than one nonzero, F·δx ≤ c − F·x_ref, as (CSR, c); those of one, the bounds
+    The τ rows one-sided as :func:`formulations.turn_convex._one_sided` makes them (a finite
+    upper bound a·x ≤ u, then a finite lower one −a·x ≤ −l), then the trust box on δy: those
+    of more than one nonzero, F·δx ≤ c − F·x_ref, as (CSR, c); those of one, the bounds
     c_k·δx_{i_k} ≤ d_k + t_k·trust − e_k·x_ref_{i_k}, as (i, c, d, t, e).
     """
-    rows, cols, vals, upper, lower, m_fixed = turn_convex._one_sided(a_tau, l_tau, u_tau, h)
-    n_tau = upper.shape[0] + lower.shape[0]
-    const = np.concatenate((u_tau[upper], -l_tau[lower], np.zeros(4 * h)))
-    is_trust = np.arange(m_fixed) >= n_tau
-    order, general, (bi, bv) = split_rows(_csr(rows, new[cols], vals, m_fixed))
+    csr = sp.csr_matrix(a_tau)
+    upper, lower = np.flatnonzero(np.isfinite(u_tau)), np.flatnonzero(np.isfinite(l_tau))
+    picked = np.concatenate((upper, lower))
+    sign = np.concatenate((np.ones(upper.shape[0]), -np.ones(lower.shape[0])))
+    count = np.diff(csr.indptr)[picked]
+    ptr = np.zeros(picked.shape[0] + 1, dtype=np.int64)
+    np.cumsum(count, out=ptr[1:])
+    at = np.repeat(csr.indptr[picked] - ptr[:-1], count) + np.arange(ptr[-1])
+    one_sided = (ptr, new[csr.indices[at]], csr.data[at] * np.repeat(sign, count))
+    const = np.concatenate((u_tau[upper], -l_tau[lower]))
+    order, general, (bi, bv) = split_rows(one_sided)
     mg = general[0].shape[0] - 1
-    single = order[mg:]
-    assert not is_trust[order[:mg]].any()  # the trust box is one-variable rows
-    bounds = (bi, bv, const[single], is_trust[single].astype(float), np.where(is_trust[single], 0.0, bv))
+    y, ones = new[: 2 * h], np.ones(2 * h)
+    bounds = (
+        np.concatenate((bi, y, y)),
+        np.concatenate((bv, ones, -ones)),
+        np.concatenate((const[order[mg:]], np.zeros(4 * h))),
+        np.concatenate((np.zeros(bi.shape[0]), ones, ones)),
+        np.concatenate((bv, np.zeros(4 * h))),
+    )
     return (*general, const[order[:mg]]), bounds
