@@ -153,7 +153,7 @@ def ipm_step(
         order = problem.order(segments)
         if order is None and False in rows_cache:
             return rows_cache[False]
-        out = _fixed_rows(*build.constraint_rows(h, order), h, new)
+        out = _box_rows(h, new) if order is None else _fixed_rows(*build.constraint_rows(h, order), h, new)
         if order is None:
             rows_cache[False] = out
         return out
@@ -254,6 +254,17 @@ def _pattern_of(h: int) -> tuple[tuple[IntArray, IntArray], IntArray, IntArray]:
     return out
 
 
+def _box_rows(h: int, new: IntArray) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+    """:func:`_fixed_rows` of :func:`formulations.build.tau_bounds` (0 ≤ τ ≤ 1), without scipy."""
+    tau = new[2 * h :]
+    return _fixed_rows_of(
+        (np.arange(2 * h + 1), np.concatenate((tau, tau)), np.repeat([1.0, -1.0], h)),
+        np.concatenate((np.ones(h), np.zeros(h))),
+        h,
+        new,
+    )
+
+
 def _fixed_rows(
     a_tau: Any, l_tau: FloatArray, u_tau: FloatArray, h: int, new: IntArray
 ) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
@@ -273,7 +284,13 @@ def _fixed_rows(
     np.cumsum(count, out=ptr[1:])
     at = np.repeat(csr.indptr[picked] - ptr[:-1], count) + np.arange(ptr[-1])
     one_sided = (ptr, new[csr.indices[at]], csr.data[at] * np.repeat(sign, count))
-    const = np.concatenate((u_tau[upper], -l_tau[lower]))
+    return _fixed_rows_of(one_sided, np.concatenate((u_tau[upper], -l_tau[lower])), h, new)
+
+
+def _fixed_rows_of(
+    one_sided: tuple[Any, ...], const: FloatArray, h: int, new: IntArray
+) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+    """:func:`_fixed_rows` from the one-sided τ rows (CSR, interleaved) and their c."""
     order, general, (bi, bv) = split_rows(one_sided)
     mg = general[0].shape[0] - 1
     y, ones = new[: 2 * h], np.ones(2 * h)

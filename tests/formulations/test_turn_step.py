@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as hst
 
 from benchmarks.scenes import turn_family
-from formulations import turn_convex, turn_step, turning
+from formulations import build, turn_convex, turn_step, turning
 from formulations.problem import JointProblem, prepare
 from formulations.result import Status
 from tests.tolerances import TOL
@@ -31,23 +31,38 @@ RADII = (5.0, 8.0, 12.0)
 
 
 @functools.cache
-def problems() -> tuple[JointProblem, ...]:
+def problems(monotone: bool = False) -> tuple[JointProblem, ...]:
     return tuple(
-        prepare(sc.trajectory, sc.goal, smoothness=1.0, anchor=sc.anchor, turn_radius=RADII[i % 3])
+        prepare(
+            sc.trajectory,
+            sc.goal,
+            smoothness=1.0,
+            anchor=sc.anchor,
+            turn_radius=RADII[i % 3],
+            monotone=monotone,
+        )
         for i, sc in enumerate(turn_family(12, horizon=H))
     )
 
 
-def random_steps(seed: int) -> list[tuple[JointProblem, np.ndarray, np.ndarray, float]]:
-    """(problem, segments, x_ref, trust) of random steps, the linearisation made by the test."""
+def random_steps(
+    seed: int, monotone: bool = False
+) -> list[tuple[JointProblem, np.ndarray, np.ndarray, float]]:
+    """(problem, segments, x_ref, trust) of random steps, the linearisation made by the test.
+
+    Under monotone progress τ_ref is in the order (its rows couple the τ's: none is
+    eliminated before the kernel's Cholesky).
+    """
     rng = np.random.default_rng(seed)
     out = []
-    for problem in problems():
+    for problem in problems(monotone):
         start = problem.start
+        order = problem.order(start.segments)
         y = turn_convex.feasible_start(problem, problem.start_prefix)
         for _ in range(4):
             moved = y + rng.normal(scale=rng.choice([0.0, 0.05, 0.3]), size=y.shape)
             tau = np.clip(start.taus + rng.normal(scale=0.05, size=H), 0.0, 1.0)
+            tau = tau if order is None else order.project(tau)
             x_ref = np.concatenate((moved.ravel(), tau))
             out.append((problem, start.segments, x_ref, float(rng.uniform(0.02, 3.0))))
     return out
@@ -59,9 +74,9 @@ def step_objective(problem: JointProblem, segments: np.ndarray, x: np.ndarray) -
 
 
 @needs_kernel
-@pytest.mark.parametrize("seed", [0, 1])
-def test_the_kernel_solves_random_steps_as_clarabel_does(seed: int) -> None:
-    for problem, segments, x_ref, trust in random_steps(seed):
+@pytest.mark.parametrize(("seed", "monotone"), [(0, False), (1, False), (2, True)])
+def test_the_kernel_solves_random_steps_as_clarabel_does(seed: int, monotone: bool) -> None:
+    for problem, segments, x_ref, trust in random_steps(seed, monotone):
         anchored = problem.anchor_local is not None
         y_ref = x_ref[: 2 * H].reshape(H, 2)
         chain = y_ref if not anchored else np.vstack((problem.anchor_local, y_ref))
@@ -77,6 +92,9 @@ def test_the_kernel_solves_random_steps_as_clarabel_does(seed: int) -> None:
         assert np.abs(dy).max() <= trust * (1.0 + TOL["turn_step_feas_rel"])
         tau = x[2 * H :]
         assert (tau >= -TOL["turn_step_feas_rel"]).all() and (tau <= 1.0 + 1e-7).all()
+        a_tau, l_tau, u_tau = build.constraint_rows(H, problem.order(segments))
+        at = a_tau @ x
+        assert (at >= l_tau - 1e-7).all() and (at <= u_tau + 1e-7).all()  # the order rows too
         j, j_c = step_objective(problem, segments, x), step_objective(problem, segments, x_c)
         # Never worse than Clarabel's beyond the two solvers' tolerances, and the same x.
         assert j <= j_c + TOL["turn_step_rel"] * max(1.0, abs(j_c))
@@ -101,6 +119,14 @@ def test_a_step_the_trust_region_cannot_pull_back_is_infeasible_as_clarabel_says
         assert (x is None) is (st is Status.INFEASIBLE)
         infeasible += st is Status.INFEASIBLE
     assert 0 < infeasible < len(random_steps(6))
+
+
+def test_the_tau_bounds_without_scipy_are_the_general_rows() -> None:
+    new = turn_step.interleave(H)
+    fast = turn_step._box_rows(H, new)
+    general = turn_step._fixed_rows(*build.tau_bounds(H), H, new)
+    for got, want in zip((*fast[0], *fast[1]), (*general[0], *general[1]), strict=True):
+        np.testing.assert_array_equal(got, want)
 
 
 def test_without_the_kernel_the_steps_are_clarabels(monkeypatch: pytest.MonkeyPatch) -> None:
