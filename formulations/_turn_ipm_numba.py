@@ -37,6 +37,10 @@ _MAX_SHIFT = 1e-5
 # duals (a step whose rows the trust region cannot meet; they grow without bound), with this
 # margin relative to the sums' magnitudes.
 _CERTIFY_FROM = 8
+# A warm start's pairs of slack and dual whose product is under this share of their mean get
+# a larger dual (centred): measured on 1,500 steps of the turn family (H = 60), 8.7
+# iterations a step instead of 10.6 (0.02: 9.2; 0.5: 8.7; 1: 8.9).
+_CENTRE = 0.1
 _CERTIFY_MARGIN = 1e-9
 
 
@@ -486,9 +490,15 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, leaves, tol, max_iter, 
     ds, dz, rc, s_inv = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
     warm = m > 0 and z0.shape[0] == m
     if warm:
+        mu0 = 0.0
         for r in range(m):
             s[r] = max(rhs_b[r], floor)
             z[r] = max(z0[r], floor)
+            mu0 += s[r] * z[r]
+        mu0 *= _CENTRE / m
+        for r in range(m):
+            if s[r] * z[r] < mu0:
+                z[r] = mu0 / s[r]
     else:
         # The start of CVXOPT's coneqp: x minimises ½xᵀPx + qᵀx + ½‖Ax − b‖², s = b − Ax and
         # z = Ax − b, each shifted inside its cone when it is not.
