@@ -1,15 +1,18 @@
 """Compiled step QP of the convex turn-radius mode (the ``fast`` extra): one call per step.
 
 min ½xᵀPx + qᵀx subject to A·x ≤ b and the one-variable rows c_k·x_{i_k} ≤ d_k (the trust box,
-τ's bounds) by a primal-dual interior point (Mehrotra's predictor and corrector, infeasible
-start), the variables in the per-waypoint order (y_tx, y_ty, τ_t) where P + AᵀWA is nearly
-banded: its Cholesky in the row envelope of its lower triangle (row i from its least column on,
-packed; a dropped point's box row spans its run, not the whole band), the one-variable rows on
-its diagonal, and the triangular solves are written out here; a call may start from the duals
-of the step before (a warm start). Every call allocates its own arrays (nothing shared; the GIL
-is released). Importing this module raises ImportError when numba is missing.
+τ's bounds, on the normal matrix's diagonal) by a primal-dual interior point (Mehrotra's
+predictor and corrector, infeasible start), the variables in the per-waypoint order
+(y_tx, y_ty, τ_t) where P + AᵀWA is nearly banded. Each τ that couples to its y_t alone is
+eliminated first (a Schur complement on the y's); the rest is factored in the row envelope of
+its lower triangle (row i from its least column on, packed; a dropped point's box row spans its
+run, not the whole band), and the triangular solves are written out here. The patterns' plan
+(structure, where each product goes) is handed back for the next call, which keeps it while
+the patterns are the same; a call may start from the duals of the step before (a warm start,
+centred); duals that prove the step infeasible end it so. Every call allocates its own work
+arrays and reads the plan only (nothing shared; the GIL is released). Importing this module
+raises ImportError when numba is missing.
 """
-
 from __future__ import annotations
 
 import math
@@ -460,7 +463,9 @@ def _infeasible(ap, ai, ad, b, z, low, high, c):  # noqa: D103
 
 
 @numba.njit(cache=True, nogil=True)
-def solve_step(pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, leaves, tol, max_iter, scale, z0, floor, plan):  # noqa: D103
+def solve_step(
+    pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, leaves, tol, max_iter, scale, z0, floor, plan
+):  # noqa: D103
     # P (CSR, full symmetric), A (CSR) with b, and the one-variable rows bv[k]·x[bi[k]] ≤ bb[k],
     # in the per-waypoint order; z, s: A's rows, then the one-variable ones. leaves: the
     # variables to eliminate first where none of their neighbours is one (τ's). The gap is
@@ -586,17 +591,21 @@ def solve_step(pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, leaves, tol, max_iter, 
 
 
 @numba.njit(cache=True, nogil=True)
-def linearised_step(p, linear, constant, new, x_ref, trust, fixed, bounds, g, leaves, tol, max_iter, z0, floor, plan):  # noqa: D103
+def linearised_step(
+    p, linear, constant, new, x_ref, trust, fixed, bounds, g, leaves, how, z0, plan
+):  # noqa: D103
     # The step QP at x_ref, in δx = x − x_ref: P (CSR of the interleaved order) with the
     # linear part and constant of J (interleaved); new[j], the interleaved index of x_j. The
     # fixed rows of more than one nonzero (CSR, interleaved) F·δx ≤ c − F·x_ref; the bounds
     # c_k·δx_{i_k} ≤ d_k + t_k·trust − e_k·x_ref_{i_k} (the trust box: t = 1, e = 0; τ's:
     # t = 0, e = c); the step's rows G·δy ≤ g_rhs as triplets sorted by row (columns of y).
-    # Returns solve_step's (code, x_ref + δx in the original order, iterations, z).
+    # how: solve_step's (tol, max_iter, floor). Returns solve_step's (code, x_ref + δx in the
+    # original order, iterations, z, plan).
     pp, pi, pd = p
     fp, fi, fv, fc = fixed
     bi, bv, bd, bt, be = bounds
     gr, gc, gv, g_rhs = g
+    tol, max_iter, floor = how
     n, mf, mr = x_ref.shape[0], fp.shape[0] - 1, g_rhs.shape[0]
     xr = np.empty(n)
     for j in range(n):

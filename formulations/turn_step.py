@@ -1,13 +1,13 @@
 """The step QP of the convex turn-radius mode by the compiled interior point.
 
 :func:`ipm_step` gives the step solvers of :mod:`formulations.turn_convex` that solve each step
-with :mod:`formulations._turn_ipm_numba` (the ``fast`` extra): the step's P and rows put in the
-per-waypoint order (y_tx, y_ty, τ_t), where P + AᵀWA is nearly banded (its Cholesky is
-factored in its envelope). A step it does not solve to its tolerance (rounding, an infeasible
-step) is solved again by Clarabel, which also says whether it is infeasible; without numba
-the steps are Clarabel's alone.
+with :mod:`formulations._turn_ipm_numba` (the ``fast`` extra): P's pattern once per horizon,
+its data once per assignment, both in the per-waypoint order (y_tx, y_ty, τ_t), where
+P + AᵀWA is nearly banded; the rows of one variable (trust box, τ's bounds) are the kernel's
+bounds, and each step's QP is assembled by the kernel from the linearised rows. A step the
+kernel proves infeasible is ``INFEASIBLE``; one it does not solve to its tolerance (rounding)
+is solved again by Clarabel; without numba the steps are Clarabel's alone.
 """
-
 from __future__ import annotations
 
 import functools
@@ -115,12 +115,16 @@ def ipm_step(
     """Step solvers into the compiled interior point, with Clarabel where it does not finish.
 
     Each step starts from the duals of the step before when it has as many rows (the steps of
-    one convex loop follow each other). The rows of one variable (the trust box, τ's bounds
+    one convex loop follow each other), and with the kernel's plan of the step before (kept
+    while the patterns are the same). The rows of one variable (the trust box, τ's bounds
     without monotone progress) are the kernel's bounds; P and those rows are set up once per
-    assignment, a step adds its linearised rows.
+    assignment (the steps of an assignment met again are the same), a step adds its
+    linearised rows. A step whose duals prove it infeasible is ``INFEASIBLE`` (x None), as
+    Clarabel says of those steps, without Clarabel.
 
     Without numba: :func:`formulations.turn_convex.clarabel_step`. With ``fallback=False`` a
-    step the kernel does not finish is ``SOLVER_ERROR`` (x None) instead of Clarabel's.
+    step the kernel does not finish otherwise is ``SOLVER_ERROR`` (x None) instead of
+    Clarabel's.
     """
     nb = kernel()
     if nb is None:
@@ -153,7 +157,11 @@ def ipm_step(
         order = problem.order(segments)
         if order is None and False in rows_cache:
             return rows_cache[False]
-        out = _box_rows(h, new) if order is None else _fixed_rows(*build.constraint_rows(h, order), h, new)
+        out = (
+            _box_rows(h, new)
+            if order is None
+            else _fixed_rows(*build.constraint_rows(h, order), h, new)
+        )
         if order is None:
             rows_cache[False] = out
         return out
@@ -182,9 +190,8 @@ def ipm_step(
             m = fixed[0].shape[0] - 1 + lin.shape[0] + bounds[0].shape[0]
             code, x, its, z, memo["plan"] = nb.linearised_step(
                 p, linear, constant, new, x_ref, float(trust), fixed, bounds,
-                (*lin.triplets, lin.rhs), leaves, IPM_TOL, _MAX_ITER,
-                last if last is not None and last.shape[0] == m else np.zeros(0), WARM_FLOOR,
-                memo["plan"],
+                (*lin.triplets, lin.rhs), leaves, (IPM_TOL, _MAX_ITER, WARM_FLOOR),
+                last if last is not None and last.shape[0] == m else np.zeros(0), memo["plan"],
             )  # fmt: skip
             memo["duals"] = z if code == nb.OK else None
             if code == nb.OK:

@@ -230,9 +230,12 @@ def test_the_normal_matrix_and_its_factor_are_numpys(band: bool) -> None:
 def _random_qp(
     rng: np.random.Generator, h: int, rank: int, infeasible: str
 ) -> tuple[tuple[np.ndarray, ...], np.ndarray, tuple[np.ndarray, ...], np.ndarray]:
-    """A random step-like QP in the interleaved order: P of ``rank`` (band), rows over three
-    waypoints, a box on every coordinate (one-variable rows); ``infeasible``: "box", a
-    coordinate's rows contradict each other; "rows", a row of several and its opposite do."""
+    """A random step-like QP in the interleaved order (P of ``rank``, a band).
+
+    Rows over three waypoints, a box on every coordinate (one-variable rows); ``infeasible``:
+    "box", a coordinate's rows contradict each other; "rows", a row of several and its
+    opposite do.
+    """
     n = 3 * h
     near = np.abs(np.subtract.outer(np.arange(n), np.arange(n))) <= 5
     half = rng.normal(size=(n, rank)) * near[:, :rank]
@@ -279,7 +282,8 @@ def test_the_kernel_solves_random_qps_as_clarabel_does(
 
     rng = np.random.default_rng(seed)
     n = 3 * h
-    p, q, a, b = _random_qp(rng, h, 0 if deficient and h == 2 else (n // 2 if deficient else n), infeasible)
+    rank = (0 if h == 2 else n // 2) if deficient else n
+    p, q, a, b = _random_qp(rng, h, rank, infeasible)
     code, x, _, z = turn_step.solve_interleaved(p, q, a, b)
     settings_c = clarabel.DefaultSettings()
     settings_c.verbose = False
