@@ -8,11 +8,12 @@ eliminated first (a Schur complement on the y's); the rest is factored in the ro
 its lower triangle (row i from its least column on, packed; a dropped point's box row spans its
 run, not the whole band), and the triangular solves are written out here. The patterns' plan
 (structure, where each product goes) is handed back for the next call, which keeps it while
-the patterns are the same; a call may start from the duals of the step before (a warm start,
-centred); duals that prove the step infeasible end it so. Every call allocates its own work
-arrays and reads the plan only (nothing shared; the GIL is released). Importing this module
-raises ImportError when numba is missing.
+the patterns are the same; a call may start from the duals of the step before (a warm start);
+duals that prove the step infeasible end it so. Every call allocates its own work arrays and
+reads the plan only (nothing shared; the GIL is released). Importing this module raises
+ImportError when numba is missing.
 """
+
 from __future__ import annotations
 
 import math
@@ -40,10 +41,6 @@ _MAX_SHIFT = 1e-5
 # duals (a step whose rows the trust region cannot meet; they grow without bound), with this
 # margin relative to the sums' magnitudes.
 _CERTIFY_FROM = 8
-# A warm start's pairs of slack and dual whose product is under this share of their mean get
-# a larger dual (centred): measured on 1,500 steps of the turn family (H = 60), 8.7
-# iterations a step instead of 10.6 (0.02: 9.2; 0.5: 8.7; 1: 8.9).
-_CENTRE = 0.1
 _CERTIFY_MARGIN = 1e-9
 
 
@@ -495,15 +492,9 @@ def solve_step(
     ds, dz, rc, s_inv = np.empty(m), np.empty(m), np.empty(m), np.empty(m)
     warm = m > 0 and z0.shape[0] == m
     if warm:
-        mu0 = 0.0
         for r in range(m):
             s[r] = max(rhs_b[r], floor)
             z[r] = max(z0[r], floor)
-            mu0 += s[r] * z[r]
-        mu0 *= _CENTRE / m
-        for r in range(m):
-            if s[r] * z[r] < mu0:
-                z[r] = mu0 / s[r]
     else:
         # The start of CVXOPT's coneqp: x minimises ½xᵀPx + qᵀx + ½‖Ax − b‖², s = b − Ax and
         # z = Ax − b, each shifted inside its cone when it is not.

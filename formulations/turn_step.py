@@ -8,6 +8,7 @@ bounds, and each step's QP is assembled by the kernel from the linearised rows. 
 kernel proves infeasible is ``INFEASIBLE``; one it does not solve to its tolerance (rounding)
 is solved again by Clarabel; without numba the steps are Clarabel's alone.
 """
+
 from __future__ import annotations
 
 import functools
