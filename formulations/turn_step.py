@@ -1,20 +1,23 @@
 """The step QP of the convex turn-radius mode by the compiled interior point.
 
 :func:`ipm_step` gives the step solvers of :mod:`formulations.turn_convex` that solve each step
-with :mod:`formulations._turn_ipm_numba` (the ``fast`` extra): the step's P and rows put in the
-per-waypoint order (y_tx, y_ty, τ_t), where P + AᵀWA is nearly banded (its Cholesky is
-factored in its envelope). A step it does not solve to its tolerance (rounding, an infeasible
-step) is solved again by Clarabel, which also says whether it is infeasible; without numba
-the steps are Clarabel's alone.
+with :mod:`formulations._turn_ipm_numba` (the ``fast`` extra): P's pattern once per horizon,
+its data once per assignment, both in the per-waypoint order (y_tx, y_ty, τ_t), where
+P + AᵀWA is nearly banded; the rows of one variable (trust box, τ's bounds) are the kernel's
+bounds, and each step's QP is assembled by the kernel from the linearised rows. A step the
+kernel proves infeasible is ``INFEASIBLE``; one it does not solve to its tolerance (rounding)
+is solved again by Clarabel; without numba the steps are Clarabel's alone.
 """
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from types import ModuleType
 from typing import Any
 
 import numpy as np
+import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from formulations import build, caching, turn_convex
@@ -56,6 +59,25 @@ def _csr(rows: IntArray, cols: IntArray, vals: FloatArray, m: int) -> tuple[Any,
     return indptr, cols, vals
 
 
+def split_rows(a: tuple[Any, ...]) -> tuple[IntArray, tuple[Any, ...], tuple[Any, ...]]:
+    """A's rows of one nonzero apart: (the others' indices, their CSR, (column, value) of each).
+
+    ``a`` is :func:`_csr`'s; the kernel takes a row of one nonzero c·x_i ≤ d as a bound on the
+    diagonal of its normal matrix (the trust box, τ's bounds) and its duals after the others'.
+    The row indices of the one-nonzero rows follow the others' in the returned order.
+    """
+    indptr, cols, vals = a
+    count = np.diff(indptr)
+    single = count == 1
+    general = np.flatnonzero(~single)
+    keep = np.repeat(~single, count)
+    g_ptr = np.zeros(general.shape[0] + 1, dtype=np.int64)
+    np.cumsum(count[general], out=g_ptr[1:])
+    at = indptr[:-1][single]
+    order = np.concatenate((general, np.flatnonzero(single)))
+    return order, (g_ptr, cols[keep], vals[keep]), (cols[at], vals[at])
+
+
 def solve_interleaved(
     p: tuple[Any, ...],
     q: FloatArray,
@@ -70,15 +92,21 @@ def solve_interleaved(
     max(1, |objective|, ``scale``) (the step's J, whose decrease the objective is). The code
     is the kernel's (``OK``, ``CAP`` or ``FAILED``); z the rows' duals. With ``duals`` of the
     same rows (a step before) the interior point starts from x = 0, their duals and the slack
-    at x = 0, each at least :data:`WARM_FLOOR`; else from CVXOPT's start. Needs numba
-    (:func:`kernel` not None).
+    at x = 0, each at least :data:`WARM_FLOOR`; else from CVXOPT's start. A's rows of one
+    nonzero are bounds to the kernel (:func:`split_rows`). Needs numba (:func:`kernel` not
+    None).
     """
     nb = kernel()
     assert nb is not None
-    z0 = np.zeros(0) if duals is None else duals
-    code, x, its, z = nb.solve_step(
-        p[0], p[1], p[2], q, a[0], a[1], a[2], b, IPM_TOL, _MAX_ITER, scale, z0, WARM_FLOOR
-    )
+    order, general, (bi, bv) = split_rows(a)
+    z0 = np.zeros(0) if duals is None else duals[order]
+    mg = general[0].shape[0] - 1
+    code, x, its, z_split, _ = nb.solve_step(
+        *p, q, *general, b[order[:mg]], bi, bv, b[order[mg:]], _taus(q.shape[0] // 3),
+        IPM_TOL, _MAX_ITER, scale, z0, WARM_FLOOR, nb.no_plan(),
+    )  # fmt: skip
+    z = np.empty_like(z_split)
+    z[order] = z_split
     return int(code), x, int(its), z
 
 
@@ -88,87 +116,197 @@ def ipm_step(
     """Step solvers into the compiled interior point, with Clarabel where it does not finish.
 
     Each step starts from the duals of the step before when it has as many rows (the steps of
-    one convex loop follow each other).
+    one convex loop follow each other), and with the kernel's plan of the step before (kept
+    while the patterns are the same). The rows of one variable (the trust box, τ's bounds
+    without monotone progress) are the kernel's bounds; P and those rows are set up once per
+    assignment (the steps of an assignment met again are the same), a step adds its
+    linearised rows. A step whose duals prove it infeasible is ``INFEASIBLE`` (x None), as
+    Clarabel says of those steps, without Clarabel.
 
     Without numba: :func:`formulations.turn_convex.clarabel_step`. With ``fallback=False`` a
-    step the kernel does not finish is ``SOLVER_ERROR`` (x None) instead of Clarabel's.
+    step the kernel does not finish otherwise is ``SOLVER_ERROR`` (x None) instead of
+    Clarabel's.
     """
     nb = kernel()
-    clarabel_for = turn_convex.clarabel_step(problem)
     if nb is None:
-        return clarabel_for
+        return turn_convex.clarabel_step(problem)
     h = problem.horizon
     new = interleave(h)
+    leaves = _taus(h)
     # What does not depend on the assignment: the prior and smoothness terms, and the τ rows
     # without monotone progress.
     fixed_terms = (
         build.prior_term(problem.means, problem.precisions),
         build.smoothness_term(h, problem.smoothness, problem.anchor_local),
     )
+    # P's pattern (both triangles, interleaved) and where each term's triplet goes in it.
+    pattern, to_fixed, to_goal = _pattern(h)
+    p_fixed = np.bincount(to_fixed, _mirror(fixed_terms), minlength=pattern[1].shape[0])
+    linear_fixed = np.sum([t.linear for t in fixed_terms], axis=0)
+    constant_fixed = float(sum(t.constant for t in fixed_terms))
     rows_cache: dict[bool, tuple[Any, ...]] = {}
+    # Per assignment: the steps (revisited by the reassignment, e.g. a change tried and
+    # refused), each of this call's own.
+    steps_of: dict[bytes, turn_convex.Steps] = {}
     # The duals of the last step solved (of this problem: one call's own), where the next
     # step, of the same rows, starts.
-    memo: dict[str, Any] = {}
+    # The kernel's plan of the last step's patterns (the next step's, mostly: the same
+    # thinning and rows), also of this call's own.
+    memo: dict[str, Any] = {"plan": nb.no_plan()}
 
     def tau_rows(segments: IntArray) -> tuple[Any, ...]:
         order = problem.order(segments)
         if order is None and False in rows_cache:
             return rows_cache[False]
-        a_tau, l_tau, u_tau = build.constraint_rows(h, order)
-        out = (a_tau, l_tau, u_tau, *turn_convex._one_sided(a_tau, l_tau, u_tau, h))
+        out = (
+            _box_rows(h, new)
+            if order is None
+            else _fixed_rows(*build.constraint_rows(h, order), h, new)
+        )
         if order is None:
             rows_cache[False] = out
         return out
 
     def step_for(segments: IntArray) -> turn_convex.Steps:
+        key = np.asarray(segments, dtype=np.int64).tobytes()
+        if key not in steps_of:
+            steps_of[key] = steps(segments)
+        return steps_of[key]
+
+    def steps(segments: IntArray) -> turn_convex.Steps:
         a, d = problem.segment_arrays(segments)
-        terms = (*fixed_terms, build.goal_term(problem.lambdas, a, d))
-        upper_r = np.concatenate([t.rows for t in terms])
-        upper_c = np.concatenate([t.cols for t in terms])
-        upper_v = np.concatenate([t.values for t in terms])
-        off = upper_r != upper_c  # P in full: the upper triplets and their mirror
-        p_r = np.concatenate((upper_r, upper_c[off]))
-        p_c = np.concatenate((upper_c, upper_r[off]))
-        p_v = np.concatenate((upper_v, upper_v[off]))
-        linear = np.sum([t.linear for t in terms], axis=0)
-        constant = float(sum(t.constant for t in terms))
-        p = _csr(new[p_r], new[p_c], p_v, 3 * h)
-        a_tau, l_tau, u_tau, rows, cols, vals, upper, lower, m_fixed = tau_rows(segments)
-        # The fixed rows in CSR once; a step's rows (sorted by row already) are appended.
-        f_ptr, f_cols, f_vals = _csr(rows, new[cols], vals, m_fixed)
+        goal = build.goal_term(problem.lambdas, a, d)
+        p_data = p_fixed + np.bincount(to_goal, _mirror((goal,)), minlength=p_fixed.shape[0])
+        p = (*pattern, p_data)
+        linear = np.empty(3 * h)
+        linear[new] = linear_fixed + goal.linear
+        constant = constant_fixed + float(goal.constant)
+        fixed, bounds = tau_rows(segments)
         instead: list[turn_convex.Steps] = []  # Clarabel's, made when first needed
 
         def step(
             x_ref: FloatArray, lin: turn_convex.Linearisation, trust: float
         ) -> tuple[Status, Any, int]:
-            g_rows, g_cols, g_vals = lin.triplets
-            at = a_tau @ x_ref
-            g_ptr = np.cumsum(np.bincount(g_rows, minlength=lin.shape[0]))
-            a = (
-                np.concatenate((f_ptr, f_ptr[-1] + g_ptr)),
-                np.concatenate((f_cols, new[g_cols])),
-                np.concatenate((f_vals, g_vals)),
-            )
-            b = np.concatenate(
-                ((u_tau - at)[upper], (at - l_tau)[lower], np.full(4 * h, trust), lin.rhs)
-            )
-            q = np.empty(3 * h)
-            px = np.bincount(p_r, p_v * x_ref[p_c], minlength=3 * h)
-            q[new] = px + linear
-            j_ref = 0.5 * float(x_ref @ px) + float(linear @ x_ref) + constant
             last = memo.get("duals")
-            warm = last if last is not None and last.shape == b.shape else None
-            code, x, its, z = solve_interleaved(p, q, a, b, abs(j_ref), warm)
+            m = fixed[0].shape[0] - 1 + lin.shape[0] + bounds[0].shape[0]
+            code, x, its, z, memo["plan"] = nb.linearised_step(
+                p, linear, constant, new, x_ref, float(trust), fixed, bounds,
+                (*lin.triplets, lin.rhs), leaves, (IPM_TOL, _MAX_ITER, WARM_FLOOR),
+                last if last is not None and last.shape[0] == m else np.zeros(0), memo["plan"],
+            )  # fmt: skip
             memo["duals"] = z if code == nb.OK else None
             if code == nb.OK:
-                return Status.OPTIMAL, x_ref + x[new], its
+                return Status.OPTIMAL, x, int(its)
+            if code == nb.INFEASIBLE:  # its duals prove it (Clarabel's word on these steps)
+                return Status.INFEASIBLE, None, int(its)
             if not fallback:
-                return Status.SOLVER_ERROR, None, its
+                return Status.SOLVER_ERROR, None, int(its)
             if not instead:
-                instead.append(clarabel_for(segments))
+                instead.append(turn_convex.clarabel_step(problem)(segments))
             st, xc, more = instead[0].step(x_ref, lin, trust)
-            return st, xc, its + more
+            return st, xc, int(its) + more
 
         return turn_convex.Steps(step)
 
     return step_for
+
+
+def _taus(h: int) -> NDArray[np.bool_]:
+    """The τ's of the interleaved order: the kernel eliminates them first where it can."""
+    out = np.zeros(3 * h, dtype=bool)
+    out[2::3] = True
+    return out
+
+
+def _mirror(terms: tuple[build.Term, ...]) -> FloatArray:
+    """The terms' upper triplets' values, then those off the diagonal again (P in full)."""
+    values = np.concatenate([t.values for t in terms])
+    off = np.concatenate([t.rows != t.cols for t in terms])
+    return np.concatenate((values, values[off]))
+
+
+def _pattern(h: int) -> tuple[tuple[IntArray, IntArray], IntArray, IntArray]:
+    """P's CSR pattern (indptr, indices; interleaved, both triangles) and each triplet's entry.
+
+    For the prior's and smoothness term's triplets and the goal term's (whose positions depend
+    on H alone), in :func:`_mirror`'s order: P's data is a ``bincount`` of the values into the
+    entries. Copies of :func:`_pattern_of`'s (read-only, cached per H).
+    """
+    (indptr, indices), to_fixed, to_goal = _pattern_of(h)
+    return (indptr.copy(), indices.copy()), to_fixed, to_goal
+
+
+@functools.lru_cache(maxsize=16)
+def _pattern_of(h: int) -> tuple[tuple[IntArray, IntArray], IntArray, IntArray]:
+    zero, one = np.zeros((h, 2)), np.ones(h)
+    fixed_terms = (
+        build.prior_term(zero, np.broadcast_to(np.eye(2), (h, 2, 2))),
+        build.smoothness_term(h, 1.0, zero[0]),
+    )
+    goal = build.goal_term(one, zero, zero)
+    new = interleave(h)
+    keys = []
+    for terms in (fixed_terms, (goal,)):
+        r = np.concatenate([t.rows for t in terms])
+        c = np.concatenate([t.cols for t in terms])
+        off = r != c
+        rows, cols = new[np.concatenate((r, c[off]))], new[np.concatenate((c, r[off]))]
+        keys.append(rows.astype(np.int64) * (3 * h) + cols)
+    unique, inverse = np.unique(np.concatenate(keys), return_inverse=True)
+    indptr = np.zeros(3 * h + 1, dtype=np.int64)
+    np.cumsum(np.bincount(unique // (3 * h), minlength=3 * h), out=indptr[1:])
+    split = keys[0].shape[0]
+    out = (indptr, unique % (3 * h)), inverse[:split], inverse[split:]
+    for a in (indptr, *out[0], out[1], out[2]):
+        a.setflags(write=False)
+    return out
+
+
+def _box_rows(h: int, new: IntArray) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+    """:func:`_fixed_rows` of :func:`formulations.build.tau_bounds` (0 ≤ τ ≤ 1), without scipy."""
+    tau = new[2 * h :]
+    return _fixed_rows_of(
+        (np.arange(2 * h + 1), np.concatenate((tau, tau)), np.repeat([1.0, -1.0], h)),
+        np.concatenate((np.ones(h), np.zeros(h))),
+        h,
+        new,
+    )
+
+
+def _fixed_rows(
+    a_tau: Any, l_tau: FloatArray, u_tau: FloatArray, h: int, new: IntArray
+) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+    """The rows every step has, in the kernel's form (interleaved columns).
+
+    The τ rows one-sided as :func:`formulations.turn_convex._one_sided` makes them (a finite
+    upper bound a·x ≤ u, then a finite lower one −a·x ≤ −l), then the trust box on δy: those
+    of more than one nonzero, F·δx ≤ c − F·x_ref, as (CSR, c); those of one, the bounds
+    c_k·δx_{i_k} ≤ d_k + t_k·trust − e_k·x_ref_{i_k}, as (i, c, d, t, e).
+    """
+    csr = sp.csr_matrix(a_tau)
+    upper, lower = np.flatnonzero(np.isfinite(u_tau)), np.flatnonzero(np.isfinite(l_tau))
+    picked = np.concatenate((upper, lower))
+    sign = np.concatenate((np.ones(upper.shape[0]), -np.ones(lower.shape[0])))
+    count = np.diff(csr.indptr)[picked]
+    ptr = np.zeros(picked.shape[0] + 1, dtype=np.int64)
+    np.cumsum(count, out=ptr[1:])
+    at = np.repeat(csr.indptr[picked] - ptr[:-1], count) + np.arange(ptr[-1])
+    one_sided = (ptr, new[csr.indices[at]], csr.data[at] * np.repeat(sign, count))
+    return _fixed_rows_of(one_sided, np.concatenate((u_tau[upper], -l_tau[lower])), h, new)
+
+
+def _fixed_rows_of(
+    one_sided: tuple[Any, ...], const: FloatArray, h: int, new: IntArray
+) -> tuple[tuple[Any, ...], tuple[Any, ...]]:
+    """:func:`_fixed_rows` from the one-sided τ rows (CSR, interleaved) and their c."""
+    order, general, (bi, bv) = split_rows(one_sided)
+    mg = general[0].shape[0] - 1
+    y, ones = new[: 2 * h], np.ones(2 * h)
+    bounds = (
+        np.concatenate((bi, y, y)),
+        np.concatenate((bv, ones, -ones)),
+        np.concatenate((const[order[mg:]], np.zeros(4 * h))),
+        np.concatenate((np.zeros(bi.shape[0]), ones, ones)),
+        np.concatenate((bv, np.zeros(4 * h))),
+    )
+    return (*general, const[order[:mg]]), bounds
