@@ -47,10 +47,11 @@ from numpy.typing import ArrayLike, NDArray
 import us_core
 from formulations import options as opt
 from formulations import registry
-from formulations.problem import JointProblem, check_anchor, from_stitch
+from formulations.problem import check_anchor, from_stitch
 from formulations.result import JointResult
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
 from us_core.inputs import COORDINATE_LIMIT
+from us_core.stitch import stitch_batch_parts
 from us_core.validation import check_bool, check_integer
 
 __all__ = ["solve_joint_batch"]
@@ -157,35 +158,47 @@ def solve_joint_batch(
         return []
     y0s = _anchors(anchors, count)
     params = us_core.inputs.DEFAULT_PARAMS if params is None else params
-    stitched = us_core.stitch_batch(
-        trajs, goals, polygons, shapes=shapes, params=params, method="exact", threads=workers
+    parts = min(workers, count)
+    # Every input checked here; each part's exact stitch runs where the part is solved.
+    runs = stitch_batch_parts(
+        trajs, goals, polygons, shapes=shapes, params=params, method="exact", parts=parts
     )
     goal_list = [goals] * count if isinstance(goals, GoalPath) else list(goals)
-    problems = [
-        from_stitch(
-            trajs[i],
-            goal_list[i],
-            params,
-            stitched[i],
-            smoothness=w,
-            turn_radius=None,
-            anchor=y0s[i],
-            plugins=(),
-            monotone=mono,
-        )
-        for i in range(count)
-    ]
-    prep = (time.perf_counter() - start) / count
-
-    def run(problem: JointProblem) -> JointResult:
-        result: JointResult = module.solve(problem, parsed)
-        return replace(result, setup_time=result.setup_time + prep)
-
+    bounds = [count * j // parts for j in range(parts + 1)]
+    shared = (time.perf_counter() - start) / count
     many = getattr(module, "solve_batch", None)
-    if many is not None and (workers == 1 or count == 1):
-        batched: list[JointResult] = many(problems, parsed, prep)
-        return batched
-    if workers == 1 or count == 1:
-        return [run(p) for p in problems]
-    with ThreadPoolExecutor(min(workers, count)) as pool:
-        return list(pool.map(run, problems))
+
+    def part(j: int) -> list[JointResult]:
+        """Actors bounds[j]:bounds[j + 1]: their stitch, problems and solves, on one thread."""
+        begin = time.perf_counter()
+        lo, hi = bounds[j], bounds[j + 1]
+        stitched = runs[j]()
+        problems = [
+            from_stitch(
+                trajs[i],
+                goal_list[i],
+                params,
+                stitched[i - lo],
+                smoothness=w,
+                turn_radius=None,
+                anchor=y0s[i],
+                plugins=(),
+                monotone=mono,
+            )
+            for i in range(lo, hi)
+        ]
+        prep = shared + (time.perf_counter() - begin) / (hi - lo)
+        if many is not None:
+            batched: list[JointResult] = many(problems, parsed, prep)
+            return batched
+        out = []
+        for problem in problems:
+            result: JointResult = module.solve(problem, parsed)
+            out.append(replace(result, setup_time=result.setup_time + prep))
+        return out
+
+    if parts == 1:
+        return part(0)
+    with ThreadPoolExecutor(parts) as pool:
+        done = list(pool.map(part, range(parts)))
+    return [r for chunk in done for r in chunk]

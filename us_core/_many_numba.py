@@ -67,7 +67,7 @@ def _unstack(sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs, nseg, kof
     )  # fmt: skip
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _project_rows(points, off, rows, sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs,
                   nseg, total, koff, coff, vertices):  # fmt: skip
     """Segment and τ of points[off[a]:off[a + 1]] on path a for each a in ``rows``."""
@@ -85,7 +85,7 @@ def _project_rows(points, off, rows, sx, sy, vx, vy, il2, boxes, lengths, seg_ar
     return seg, taus
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _paths_rows(points, off, rows, samples_j, sample_distance, end_tol, sx, sy, vx, vy,
                 il2, boxes, lengths, seg_arcs, vert_arcs, nseg, total, koff, coff,
                 vertices):  # fmt: skip

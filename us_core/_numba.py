@@ -498,8 +498,9 @@ def _renamed(func: Any, name: str) -> Any:
 
 
 # One body, two compilations: serial for one actor (no thread start-up), threads over the actors
-# of a batch. Each actor writes only its own rows, so both give the same numbers.
-stage_scores = numba.njit(cache=True)(_stage_scores)
+# of a batch. Each actor writes only its own rows, so both give the same numbers. The serial one
+# releases the GIL (callers may run batches on threads of their own).
+stage_scores = numba.njit(cache=True, nogil=True)(_stage_scores)
 stage_scores_parallel = numba.njit(cache=True, parallel=True)(
     _renamed(_stage_scores, "_stage_scores_parallel")
 )
@@ -671,7 +672,7 @@ def _stage_solve(
     return y, g, seg, arcs, steps, obj, post, samples, on_path, after
 
 
-stage_solve = numba.njit(cache=True)(_stage_solve)
+stage_solve = numba.njit(cache=True, nogil=True)(_stage_solve)
 stage_solve_parallel = numba.njit(cache=True, parallel=True)(
     _renamed(_stage_solve, "_stage_solve_parallel")
 )

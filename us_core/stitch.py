@@ -10,7 +10,7 @@ numbers. This module wires the stages (the numpy pipeline, or the two compiled c
 from __future__ import annotations
 
 import time
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from itertools import pairwise
@@ -49,7 +49,7 @@ from us_core.solvers import (
 )
 from us_core.validation import check_integer, check_number
 
-__all__ = ["StitchResult", "stitch", "stitch_batch"]
+__all__ = ["StitchResult", "stitch", "stitch_batch", "stitch_batch_parts"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -192,7 +192,10 @@ def stitch(
         params = check_params(params)
         if K.USE_NUMBA and K._NB is not None:
             return _one_compiled(trajectory, goal, params, method, start)
-        return _run([trajectory], [goal], [None], [None], params, method, None, start)[0]
+        one = _Batch(
+            [trajectory], [goal], [None], [None], np.array([trajectory.horizon], dtype=np.int64)
+        )
+        return _run(one, params, method, None, start)[0]
     return stitch_batch(
         [trajectory],
         [goal],
@@ -258,6 +261,50 @@ def stitch_batch(
     start = time.perf_counter()
     _check_method(method)
     workers = None if threads is None else check_integer("threads", threads, low=1)
+    batch, params = _checked(trajectories, goals, polygons, shapes, params)
+    if not batch.trajs:
+        return []
+    return _run(batch, params, method, workers, start)
+
+
+def stitch_batch_parts(
+    trajectories: Sequence[GaussianTrajectory],
+    goals: Sequence[GoalPath] | GoalPath,
+    polygons: Sequence[ArrayLike | None] | None = None,
+    *,
+    shapes: Sequence[ActorShape | None] | ActorShape | None = None,
+    params: StitchParams | None = None,
+    method: str = "alternating",
+    parts: int = 1,
+) -> list[Callable[[], list[StitchResult]]]:
+    """:func:`stitch_batch` in contiguous parts: every input checked now, each part run later.
+
+    Returns one callable per part (``min(parts, actors)`` of them, of nearly equal sizes, in
+    order) that runs :func:`stitch_batch` with ``threads=1`` on its actors: the compiled
+    kernels release the GIL, so a caller can run the parts on threads of its own. Bad input
+    raises here, naming the actor's index in the whole batch.
+    """
+    _check_method(method)
+    count = check_integer("parts", parts, low=1)
+    batch, params = _checked(trajectories, goals, polygons, shapes, params)
+    a = len(batch.trajs)
+    n = min(count, a)
+    bounds = [a * j // n for j in range(n + 1)] if a else [0]
+
+    def part(lo: int, hi: int) -> Callable[[], list[StitchResult]]:
+        return lambda: _run(batch.part(lo, hi), params, method, 1, time.perf_counter())
+
+    return [part(lo, hi) for lo, hi in pairwise(bounds)]
+
+
+def _checked(
+    trajectories: Sequence[GaussianTrajectory],
+    goals: Sequence[GoalPath] | GoalPath,
+    polygons: Sequence[ArrayLike | None] | None,
+    shapes: Sequence[ActorShape | None] | ActorShape | None,
+    params: StitchParams | None,
+) -> tuple[_Batch, StitchParams]:
+    """The checked inputs of :func:`stitch_batch` (no actors: an empty batch)."""
     params = check_params(params)
     if isinstance(trajectories, GaussianTrajectory) or not isinstance(trajectories, Iterable):
         raise InputError(
@@ -268,7 +315,7 @@ def stitch_batch(
     trajs = list(trajectories)
     a = len(trajs)
     if a == 0:
-        return []
+        return _Batch([], [], [], [], np.zeros(0, dtype=np.int64)), params
     for i, tr in enumerate(trajs):
         if not isinstance(tr, GaussianTrajectory):
             raise InputError(
@@ -285,22 +332,19 @@ def stitch_batch(
         if p is not None and shape_list[i] is not None:
             raise InputError("polygons", "give either polygons or shape, not both", i)
         poly_list.append(None if p is None else validate_polygons(p, trajs[i].horizon))  # type: ignore[arg-type]  # _broadcast returns objects; validate_polygons checks them
-    return _run(trajs, goal_list, poly_list, shape_list, params, method, workers, start)
+    for i, s in enumerate(shape_list):
+        if s is not None and not isinstance(s, ActorShape):
+            raise InputError("shapes", f"must be an ActorShape, got {type(s).__name__}", i)
+    hs = np.array([tr.horizon for tr in trajs], dtype=np.int64)
+    return _Batch(trajs, goal_list, poly_list, shape_list, hs), params
 
 
 def _run(
-    trajs: list[GaussianTrajectory],
-    goal_list: list[GoalPath],
-    poly_list: list[FloatArray | None],
-    shape_list: list[object],
-    params: StitchParams,
-    method: str,
-    workers: int | None,
-    start: float,
+    batch: _Batch, params: StitchParams, method: str, workers: int | None, start: float
 ) -> list[StitchResult]:
     """:func:`stitch_batch` of checked inputs (``start``: when the call began)."""
+    trajs, goal_list, poly_list, _, hs = batch
     a = len(trajs)
-    hs = np.array([tr.horizon for tr in trajs], dtype=np.int64)
     if K.USE_NUMBA and K._NB is not None:
         step = a
         run = _pipeline_compiled
@@ -312,7 +356,6 @@ def _run(
         vmax = max([4] + [p.shape[1] for p in poly_list if p is not None])
         step = max(1, CHUNK_ELEMENTS // (int(hs.max()) * kmax * vmax))
         run = _pipeline_numpy
-    batch = _Batch(trajs, goal_list, poly_list, shape_list, hs)
     # Chunks of equal size (the last one is not left small); one chunk with numba.
     count = -(-a // step)
     threads = workers if run is _pipeline_compiled else None
@@ -402,7 +445,7 @@ class _Batch(NamedTuple):
     hs: NDArray[np.int64]
 
     def part(self, lo: int, hi: int) -> _Batch:
-        """Actors ``lo`` to ``hi`` (a chunk of a numpy run)."""
+        """Actors ``lo`` to ``hi`` (a chunk of a numpy run, a part of :func:`stitch_batch_parts`)."""
         return _Batch(
             self.trajs[lo:hi],
             self.goals[lo:hi],
