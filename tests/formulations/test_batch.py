@@ -27,23 +27,38 @@ from us_core import ActorShape, GoalPath, InputError
 KERNELS = ["numpy"] + (["numba"] if banded.kernel_in_use() == "numba" else [])
 
 
+def _same_bits(a: Any, b: Any) -> bool:
+    """Equal bit for bit: dtype, shape and bytes (the sign of a zero, NaN payloads)."""
+    x, y = np.asarray(a), np.asarray(b)
+    return x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
+
+
 def _identical(a: JointResult, b: JointResult) -> None:
-    """Every array and figure of two results equal bit for bit (times aside)."""
+    """Every array and figure of two results equal bit for bit (times aside), and their problems'."""
     assert a.status is b.status and a.backend == b.backend
     for name in ("prefix", "goal_points", "segments", "taus", "path", "lambdas"):
-        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
-    assert np.array_equal(a.objective, b.objective, equal_nan=True)
-    assert np.array_equal(a.solver_objective, b.solver_objective, equal_nan=True)
+        assert _same_bits(getattr(a, name), getattr(b, name)), name
+    assert _same_bits(a.objective, b.objective)
+    assert _same_bits(a.solver_objective, b.solver_objective)
     assert (a.iterations, a.solver_iterations, a.breakaway) == (
         b.iterations,
         b.solver_iterations,
         b.breakaway,
     )
-    assert a.history == b.history and a.message == b.message
+    assert _same_bits(a.history, b.history) and a.message == b.message
     assert a.extras.keys() == b.extras.keys()
     for k, v in a.extras.items():
         w = b.extras[k]
-        assert np.array_equal(v, w, equal_nan=True) if isinstance(v, float) else v == w, k
+        assert type(v) is type(w), k
+        assert _same_bits(v, w) if isinstance(v, float) else v == w, k
+    pa, pb = a.problem, b.problem
+    assert pa is not None and pb is not None
+    for name in ("means", "precisions", "lambdas", "origin"):
+        assert _same_bits(getattr(pa, name), getattr(pb, name)), name
+    sa, sb = pa.stitched, pb.stitched
+    assert sa.breakaway == sb.breakaway
+    for name in ("prefix", "segments", "arcs", "scores", "objective", "extension", "path"):
+        assert _same_bits(getattr(sa, name), getattr(sb, name)), name
 
 
 def _mixed(count: int) -> tuple[list[Scene], list[Any], list[Any], list[Any]]:

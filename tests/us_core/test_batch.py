@@ -6,6 +6,8 @@ reads shared and distinct goal rows (actors on one ``GoalPath`` object share a r
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import pytest
 
@@ -15,6 +17,7 @@ from us_core import _kernels as K
 from us_core._packed import CHUNK_ELEMENTS
 from us_core.compatibility import footprints
 from us_core.errors import InputError
+from us_core.stitch import stitch_batch_parts
 
 FIELDS = (
     "prefix",
@@ -95,3 +98,41 @@ def test_threads_must_be_a_positive_integer() -> None:
     for bad in (0, -1, 1.5, "2"):
         with pytest.raises(InputError, match="threads"):
             stitch_batch(trajs[:2], goals[:2], polys[:2], shapes=shapes[:2], threads=bad)
+
+
+def test_the_parts_of_a_batch_on_threads_are_the_batch() -> None:
+    """stitch_batch_parts: contiguous parts, run on threads at once, give stitch_batch's bits."""
+    trajs, goals, polys, shapes = _mixed_batch(np.random.default_rng(99))
+    trajs, goals, polys, shapes = trajs[:41], goals[:41], polys[:41], shapes[:41]
+    whole = stitch_batch(trajs, goals, polys, shapes=shapes, method="exact", threads=1)
+    for parts in (1, 2, 3, 50):
+        runs = stitch_batch_parts(
+            trajs, goals, polys, shapes=shapes, method="exact", parts=parts
+        )
+        assert len(runs) == min(parts, len(trajs))
+        with ThreadPoolExecutor(len(runs)) as pool:
+            done = list(pool.map(lambda run: run(), runs))
+        sizes = [len(d) for d in done]
+        assert sum(sizes) == len(trajs) and max(sizes) - min(sizes) <= 1
+        got = [r for d in done for r in d]
+        for one, many in zip(whole, got, strict=True):
+            assert one.breakaway == many.breakaway
+            for name in FIELDS:
+                x, y = getattr(one, name), getattr(many, name)
+                assert x.dtype == y.dtype and x.shape == y.shape, name
+                assert x.tobytes() == y.tobytes(), name  # the signs of zeros too
+    assert stitch_batch_parts([], goals[0], parts=2) == []
+
+
+def test_bad_input_to_the_parts_names_the_actor_of_the_whole_batch() -> None:
+    trajs, goals, polys, shapes = _mixed_batch(np.random.default_rng(5))
+    bad = list(shapes[:9])
+    bad[7] = "car"  # type: ignore[call-overload]
+    with pytest.raises(InputError, match=r"^shapes\[7\].*ActorShape"):
+        stitch_batch_parts(trajs[:9], goals[:9], shapes=bad, parts=3)
+    with pytest.raises(InputError, match=r"^shapes\[7\].*ActorShape"):
+        stitch_batch(trajs[:9], goals[:9], shapes=bad)
+    with pytest.raises(InputError, match="parts"):
+        stitch_batch_parts(trajs[:2], goals[:2], parts=0)
+    with pytest.raises(InputError, match="method"):
+        stitch_batch_parts(trajs[:2], goals[:2], method="fast", parts=2)
