@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from formulations import reassign
 from formulations.build import clip
 from formulations.problem import JointProblem
 from formulations.result import FEASIBILITY_TOL, JointResult, Status
@@ -131,10 +130,9 @@ def plain_results(
     picked = np.array(plain, dtype=np.int64)
     goals = [p.goal for p in problems]
     projected = project_indices_many(goals, world, off, picked, packed)[0] if plain else seg
-    agree = [
-        reassign.same_assignment(projected[ends[j] : ends[j + 1]], seg[ends[j] : ends[j + 1]])
-        for j in plain
-    ]
+    # reassign.same_assignment of each actor's rows, for all of them at once (no row is empty).
+    differ = np.add.reduceat(projected != seg, off[:-1]).tolist() if plain else []
+    agree = [differ[j] == 0 for j in plain]
     kept = picked[np.array(agree, dtype=np.bool_)] if plain else picked
     params = problems[0].params
     same = all(p.params == params for p in problems)
