@@ -20,7 +20,7 @@ from us_core.kernel_cache import fresh
 
 fresh(__file__)  # numba's cache of these kernels follows every source of this folder
 
-__all__ = ["paths_rows", "project_rows", "stack"]
+__all__ = ["boxes", "paths_rows", "project_rows", "stack"]
 
 
 def stack(goals: Sequence[GoalPath]) -> tuple[Any, ...]:
@@ -40,6 +40,41 @@ def stack(goals: Sequence[GoalPath]) -> tuple[Any, ...]:
     koff = np.concatenate((zero, np.cumsum(nseg)))
     coff = np.concatenate((zero, np.cumsum((nseg + CHUNK - 1) // CHUNK)))
     return (*rows, nseg, total, koff, coff, np.concatenate([g.points for g in goals]))
+
+
+@numba.njit(cache=True, inline="always")
+def _lower(a, b):
+    # np.minimum of two finite floats: b when they are equal (the sign of a zero included).
+    return a if a < b else b
+
+
+@numba.njit(cache=True, inline="always")
+def _upper(a, b):
+    # np.maximum of two finite floats: b when they are equal.
+    return a if a > b else b
+
+
+@numba.njit(cache=True, nogil=True)
+def boxes(starts, vectors, valid):
+    """:attr:`us_core._packed.PackedGoals.boxes` in one pass, the same floats bit for bit.
+
+    Each run's minimum taken in order from its first segment, as numpy's reduction does.
+    """
+    a, k = valid.shape
+    c = (k + CHUNK - 1) // CHUNK
+    out = np.empty((a, c, 4))
+    for i in range(a):
+        for r in range(c):
+            lx = ly = np.inf
+            hx = hy = -np.inf
+            for j in range(r * CHUNK, min(k, (r + 1) * CHUNK)):
+                if valid[i, j]:
+                    sx, sy = starts[i, j, 0], starts[i, j, 1]
+                    ex, ey = sx + vectors[i, j, 0], sy + vectors[i, j, 1]
+                    lx, ly = _lower(lx, _lower(sx, ex)), _lower(ly, _lower(sy, ey))
+                    hx, hy = _upper(hx, _upper(sx, ex)), _upper(hy, _upper(sy, ey))
+            out[i, r, 0], out[i, r, 1], out[i, r, 2], out[i, r, 3] = lx, ly, hx, hy
+    return out
 
 
 @numba.njit(cache=True)

@@ -151,6 +151,17 @@ class PackedGoals:
         (an exact pruning: no point of a run is nearer than its box).
         """
         a, k = self.lengths.shape
+        if a > 1 and k > 0:
+            from us_core import _kernels as K  # imports this module
+
+            if K.USE_NUMBA and K._NB is not None:
+                from us_core._many_numba import boxes
+
+                return boxes(  # type: ignore[no-any-return]  # numba kernel, untyped
+                    K._NB.kernel_array(self.starts),
+                    K._NB.kernel_array(self.vectors),
+                    K._NB.kernel_array(self.valid, np.bool_),
+                )
         c = -(-k // CHUNK)
         pad = c * CHUNK - k
         ends = self.starts + self.vectors

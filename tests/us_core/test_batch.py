@@ -136,3 +136,32 @@ def test_bad_input_to_the_parts_names_the_actor_of_the_whole_batch() -> None:
         stitch_batch_parts(trajs[:2], goals[:2], parts=0)
     with pytest.raises(InputError, match="method"):
         stitch_batch_parts(trajs[:2], goals[:2], method="fast", parts=2)
+
+
+def test_the_compiled_boxes_of_a_pack_are_numpys_bit_for_bit(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """PackedGoals.boxes of many paths (compiled with numba) against numpy's, zero signs too."""
+    if not K.USE_NUMBA:
+        pytest.skip(reason="the compiled boxes need numba")
+    from us_core._packed import PackedGoals
+
+    rng = np.random.default_rng(7)
+    goals = _mixed_batch(rng)[1][:60]
+    goals += [
+        GoalPath([[0.0, 0.0], [-0.0, 1.0], [1.0, 1.0], [-1.0, 0.0]]),
+        GoalPath([[-0.0, -0.0], [-0.0, 2.0], [0.0, -3.0]]),
+    ]
+    for _ in range(100):  # small integer paths with signed zeros: ties of ±0 in the boxes
+        pts = rng.integers(-2, 3, size=(int(rng.integers(2, 30)), 2)) * rng.choice([1.0, -0.0], 2)
+        kept = [pts[0]]
+        for q in pts[1:]:
+            if np.any(q != kept[-1]):
+                kept.append(q)
+        if len(kept) >= 2:
+            goals.append(GoalPath(np.array(kept)))
+    compiled = PackedGoals.pack(goals).boxes
+    monkeypatch.setattr(K, "USE_NUMBA", False)
+    reference = PackedGoals.pack(goals).boxes
+    assert compiled.shape == reference.shape and np.signbit(reference).any()
+    assert compiled.tobytes() == reference.tobytes()
