@@ -6,6 +6,8 @@ many problems without monotone progress at once (the floats of
 turns the common outcome (assignment stationary, active set settled, arrays clean under the
 audit) into the :class:`JointResult` that :func:`formulations.banded_compiled.loop_result` builds
 for it, with the world arrays and the audit's figures of all actors from one compiled call.
+Both hold no state: ``solve_joint_batch(threads=N)`` runs them on N parts of a batch at once,
+each part on its own thread, and the compiled calls release the GIL.
 """
 
 from __future__ import annotations

@@ -8,18 +8,22 @@ every result is the one :func:`formulations.solve_joint` returns for that actor,
 (``stitch_batch`` returns the numbers of one ``stitch`` call each, and nothing else is shared
 between the actors).
 
-On one thread (the default), a back-end with a ``solve_batch`` of its own takes all the
-problems at once: the ``banded`` back-end runs the compiled reassignment loops of all actors
-(without monotone progress) in one call (:mod:`formulations.banded_compiled`), the same kernel
-on the same numbers as one call each, on inputs stacked for all actors at once and with the
-common results built in bulk (:mod:`formulations.banded_many`).
+A back-end with a ``solve_batch`` of its own takes many problems at once: the ``banded``
+back-end runs the compiled reassignment loops of all actors (without monotone progress) in one
+call (:mod:`formulations.banded_compiled`), the same kernel on the same numbers as one call each,
+on inputs stacked for all actors at once and with the common results built in bulk
+(:mod:`formulations.banded_many`).
 
-Threads: ``threads`` is also ``stitch_batch``'s thread count (1: its serial kernels, which do
-not leave numba's OpenMP threads spinning while the solves run). A batch on the ``banded``
-back-end with its compiled kernel (which releases the GIL) can spread the actors over a thread
-pool; each actor's solve owns all its state, so the results do not depend on the threads or
-their order. The result, its path and its audit are Python and numpy under the GIL, so threads
-pay only on a machine with idle cores.
+Threads: ``threads=N`` splits the actors into N contiguous parts of nearly equal size (every
+input is checked first, for the whole batch: ``us_core.stitch.stitch_batch_parts``). Each part
+runs on its own thread: its exact stitch (us_core's serial kernels), its problems and its
+batched solve (one compiled call for its loops, one each for its projections, paths and audit).
+The compiled kernels release the GIL, and the Python between them (about a third of the time on
+one thread) takes turns, so two threads pay on a machine with an idle core and cost a few per
+cent of CPU on a busy one. No state is shared between the parts (each actor's arrays are its
+own; what is cached on a shared ``GoalPath`` is computed from it alone), so the results do not
+depend on the number of threads or the order of the actors. numba's OpenMP threads are not
+used (a ``stitch_batch`` with ``threads > 1`` leaves them spinning while the solves run).
 
 Examples
 --------
@@ -126,8 +130,8 @@ def solve_joint_batch(
     monotone : bool
         Monotone progress of the goal points (CONTRACT §3) for every actor.
     threads : int, optional
-        Worker threads for the solves, and ``stitch_batch``'s thread count (default 1: see the
-        module docstring).
+        Threads over contiguous parts of the actors, each part stitched and solved on its own
+        (default 1: all on the calling thread; see the module docstring).
     **options
         Options of the back-end, as :func:`formulations.solve_joint` takes them.
 
@@ -161,7 +165,7 @@ def solve_joint_batch(
     parts = min(workers, count)
     # Every input checked here; each part's exact stitch runs where the part is solved.
     runs = stitch_batch_parts(
-        trajs, goals, polygons, shapes=shapes, params=params, method="exact", parts=parts
+        parts, trajs, goals, polygons, shapes=shapes, params=params, method="exact"
     )
     goal_list = [goals] * count if isinstance(goals, GoalPath) else list(goals)
     bounds = [count * j // parts for j in range(parts + 1)]

@@ -157,11 +157,12 @@ class PackedGoals:
             if K.USE_NUMBA and K._NB is not None:
                 from us_core._many_numba import boxes
 
-                return boxes(  # type: ignore[no-any-return]  # numba kernel, untyped
+                out: FloatArray = boxes(
                     K._NB.kernel_array(self.starts),
                     K._NB.kernel_array(self.vectors),
                     K._NB.kernel_array(self.valid, np.bool_),
                 )
+                return out
         c = -(-k // CHUNK)
         pad = c * CHUNK - k
         ends = self.starts + self.vectors

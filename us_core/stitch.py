@@ -280,16 +280,12 @@ def stitch_batch(
 
 
 def stitch_batch_parts(
-    trajectories: Sequence[GaussianTrajectory],
-    goals: Sequence[GoalPath] | GoalPath,
-    polygons: Sequence[ArrayLike | None] | None = None,
-    *,
+    parts: int, trajectories: Sequence[GaussianTrajectory], goals: Sequence[GoalPath] | GoalPath,
+    polygons: Sequence[ArrayLike | None] | None = None, *,
     shapes: Sequence[ActorShape | None] | ActorShape | None = None,
-    params: StitchParams | None = None,
-    method: str = "alternating",
-    parts: int = 1,
-) -> list[Callable[[], list[StitchResult]]]:
-    """:func:`stitch_batch` in contiguous parts: every input checked now, each part run later.
+    params: StitchParams | None = None, method: str = "alternating",
+) -> list[Callable[[], list[StitchResult]]]:  # fmt: skip
+    """:func:`stitch_batch` in contiguous parts: all inputs checked now, each part run later.
 
     Returns one callable per part (``min(parts, actors)`` of them, of nearly equal sizes, in
     order) that runs :func:`stitch_batch` with ``threads=1`` on its actors: the compiled
@@ -457,7 +453,7 @@ class _Batch(NamedTuple):
     hs: NDArray[np.int64]
 
     def part(self, lo: int, hi: int) -> _Batch:
-        """Actors ``lo`` to ``hi`` (a chunk of a numpy run, a part of :func:`stitch_batch_parts`)."""
+        """Actors ``lo`` to ``hi`` (a chunk of a numpy run, or a part of a batch in parts)."""
         return _Batch(
             self.trajs[lo:hi],
             self.goals[lo:hi],

@@ -21,6 +21,7 @@ from formulations import (
 )
 from formulations.options import parse
 from formulations.problem import prepare
+from tests.formulations.test_monotone import Scene as MonotoneScene
 from tests.formulations.test_monotone import make
 from us_core import ActorShape, GoalPath, InputError
 
@@ -34,7 +35,7 @@ def _same_bits(a: Any, b: Any) -> bool:
 
 
 def _identical(a: JointResult, b: JointResult) -> None:
-    """Every array and figure of two results equal bit for bit (times aside), and their problems'."""
+    """Every array and figure of two results (and their problems') bit for bit, times aside."""
     assert a.status is b.status and a.backend == b.backend
     for name in ("prefix", "goal_points", "segments", "taus", "path", "lambdas"):
         assert _same_bits(getattr(a, name), getattr(b, name)), name
@@ -79,6 +80,36 @@ def _mixed(count: int) -> tuple[list[Scene], list[Any], list[Any], list[Any]]:
     return scs, shapes, polygons, anchors
 
 
+def _monotone_scenes() -> list[MonotoneScene]:
+    """Four monotone-progress scenes of test_monotone (hairpin, loop, S-curve, curve)."""
+    return [
+        make(lane, motion, seed, horizon=(20, 35)[seed % 2], segments=15)
+        for seed, (lane, motion) in enumerate(
+            [("hairpin", "reverse"), ("loop", "between"), ("s_curve", "stop"), ("curve", "cut")]
+        )
+    ]
+
+
+def _refusing(monkeypatch: pytest.MonkeyPatch, refuse: set[int]) -> list[bool]:
+    """us_core's batch projection made to disagree for the goals in ``refuse`` (by id).
+
+    Returns the list it appends to: for each actor checked, whether it was refused.
+    """
+    real = banded_many.project_indices_many
+    seen: list[bool] = []
+
+    def some(goals, points, off, rows, packed):
+        seg, tau = real(goals, points, off, rows, packed)
+        for a in rows.tolist():
+            seen.append(id(goals[a]) in refuse)
+            if seen[-1]:
+                seg[off[a] : off[a + 1]] += 1  # another assignment: refused
+        return seg, tau
+
+    monkeypatch.setattr(banded_many, "project_indices_many", some)
+    return seen
+
+
 @pytest.mark.parametrize("kernel", KERNELS)
 @pytest.mark.parametrize("w", [0.0, 1.0])
 def test_a_batch_is_one_call_each(kernel: str, w: float) -> None:
@@ -111,12 +142,7 @@ def test_a_batch_is_one_call_each(kernel: str, w: float) -> None:
 
 @pytest.mark.parametrize("kernel", KERNELS)
 def test_a_monotone_batch_is_one_solve_each(kernel: str) -> None:
-    scs = [
-        make(lane, motion, seed, horizon=(20, 35)[seed % 2], segments=15)
-        for seed, (lane, motion) in enumerate(
-            [("hairpin", "reverse"), ("loop", "between"), ("s_curve", "stop"), ("curve", "cut")]
-        )
-    ]
+    scs = _monotone_scenes()
     out = solve_joint_batch(
         [sc.trajectory for sc in scs],
         [sc.goal for sc in scs],
@@ -162,18 +188,7 @@ def test_an_actor_the_compiled_loop_hands_back_runs_alone(monkeypatch) -> None:
     """
     scs, shapes, polygons, anchors = _mixed(9)
     refuse = {id(sc.goal) for sc in scs[1::3]}
-    real = banded_many.project_indices_many
-    seen: list[bool] = []
-
-    def some(goals, points, off, rows, packed):
-        seg, tau = real(goals, points, off, rows, packed)
-        for a in rows.tolist():
-            seen.append(id(goals[a]) in refuse)
-            if seen[-1]:
-                seg[off[a] : off[a + 1]] += 1  # another assignment: refused
-        return seg, tau
-
-    monkeypatch.setattr(banded_many, "project_indices_many", some)
+    seen = _refusing(monkeypatch, refuse)
     args = ([sc.trajectory for sc in scs], [sc.goal for sc in scs], polygons)
     out = solve_joint_batch(*args, shapes=shapes, smoothness=1.0, anchors=anchors)
     # Every actor's batched outcome checked once; the refused ones then ran alone.

@@ -7,15 +7,15 @@ the actor takes the common compiled outcome or falls back to the general path.
 
 from __future__ import annotations
 
+import sys
 import threading
 from typing import Any
 
 import pytest
 
 from benchmarks.scenes import KINDS, make_scene
-from formulations import Status, banded_many, solve_joint, solve_joint_batch
-from tests.formulations.test_batch import KERNELS, _identical, _mixed
-from tests.formulations.test_monotone import make
+from formulations import Status, solve_joint, solve_joint_batch
+from tests.formulations.test_batch import KERNELS, _identical, _mixed, _monotone_scenes, _refusing
 from us_core import ActorShape, InputError
 
 THREADS = (1, 2, 3)
@@ -26,8 +26,13 @@ def _singles(scs: list[Any], shapes: list[Any], polygons: list[Any], anchors: li
     """One ``solve_joint`` per actor."""
     return [
         solve_joint(
-            sc.trajectory, sc.goal, polygons[i], shape=shapes[i], anchor=anchors[i],
-            backend="banded", **kw,
+            sc.trajectory,
+            sc.goal,
+            polygons[i],
+            shape=shapes[i],
+            anchor=anchors[i],
+            backend="banded",
+            **kw,
         )  # fmt: skip
         for i, sc in enumerate(scs)
     ]
@@ -80,12 +85,7 @@ def test_capped_actors_among_good_ones_on_threads(kernel: str, caps: dict[str, i
 @pytest.mark.parametrize("kernel", KERNELS)
 def test_a_monotone_batch_on_threads(kernel: str) -> None:
     """Monotone progress (no compiled loop: the general path of every actor) on 2 and 3 threads."""
-    scs = [
-        make(lane, motion, seed, horizon=(20, 35)[seed % 2], segments=15)
-        for seed, (lane, motion) in enumerate(
-            [("hairpin", "reverse"), ("loop", "between"), ("s_curve", "stop"), ("curve", "cut")]
-        )
-    ]
+    scs = _monotone_scenes()
     args = ([sc.trajectory for sc in scs], [sc.goal for sc in scs])
     kw = {"smoothness": 1.0, "anchors": [sc.anchor for sc in scs], "monotone": True}
     serial = solve_joint_batch(*args, kernel=kernel, **kw)
@@ -99,22 +99,13 @@ def test_a_monotone_batch_on_threads(kernel: str) -> None:
 
 @pytest.mark.skipif("numba" not in KERNELS, reason="the compiled loop needs numba")
 @pytest.mark.parametrize("threads", [2, 3])
-def test_a_refused_actor_on_a_part_runs_alone(monkeypatch: pytest.MonkeyPatch, threads: int) -> None:
+def test_a_refused_actor_on_a_part_runs_alone(
+    monkeypatch: pytest.MonkeyPatch, threads: int
+) -> None:
     """An actor whose compiled outcome is refused runs alone, on whichever part it is."""
     scs, shapes, polygons, anchors = _mixed(10)
     refuse = {id(sc.goal) for sc in scs[2::4]}
-    real = banded_many.project_indices_many
-    seen: list[bool] = []
-
-    def some(goals, points, off, rows, packed):  # type: ignore[no-untyped-def]
-        seg, tau = real(goals, points, off, rows, packed)
-        for a in rows.tolist():
-            seen.append(id(goals[a]) in refuse)
-            if seen[-1]:
-                seg[off[a] : off[a + 1]] += 1  # another assignment: refused
-        return seg, tau
-
-    monkeypatch.setattr(banded_many, "project_indices_many", some)
+    seen = _refusing(monkeypatch, refuse)
     args = ([sc.trajectory for sc in scs], [sc.goal for sc in scs], polygons)
     out = solve_joint_batch(*args, shapes=shapes, smoothness=1.0, anchors=anchors, threads=threads)
     assert len(seen) == len(scs) and sum(seen) == len(refuse)
@@ -146,10 +137,15 @@ def test_several_callers_at_once() -> None:
             errors.append(e)
 
     workers = [threading.Thread(target=caller, args=(j,)) for j in range(len(picks))]
-    for t in workers:
-        t.start()
-    for t in workers:
-        t.join()
+    old = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # the GIL changes hands as often as it can
+    try:
+        for t in workers:
+            t.start()
+        for t in workers:
+            t.join()
+    finally:
+        sys.setswitchinterval(old)
     assert not errors, errors
     for j, rows in enumerate(picks):
         assert len(outs[j]) == len(rows)

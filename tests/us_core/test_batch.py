@@ -106,9 +106,7 @@ def test_the_parts_of_a_batch_on_threads_are_the_batch() -> None:
     trajs, goals, polys, shapes = trajs[:41], goals[:41], polys[:41], shapes[:41]
     whole = stitch_batch(trajs, goals, polys, shapes=shapes, method="exact", threads=1)
     for parts in (1, 2, 3, 50):
-        runs = stitch_batch_parts(
-            trajs, goals, polys, shapes=shapes, method="exact", parts=parts
-        )
+        runs = stitch_batch_parts(parts, trajs, goals, polys, shapes=shapes, method="exact")
         assert len(runs) == min(parts, len(trajs))
         with ThreadPoolExecutor(len(runs)) as pool:
             done = list(pool.map(lambda run: run(), runs))
@@ -121,7 +119,7 @@ def test_the_parts_of_a_batch_on_threads_are_the_batch() -> None:
                 x, y = getattr(one, name), getattr(many, name)
                 assert x.dtype == y.dtype and x.shape == y.shape, name
                 assert x.tobytes() == y.tobytes(), name  # the signs of zeros too
-    assert stitch_batch_parts([], goals[0], parts=2) == []
+    assert stitch_batch_parts(2, [], goals[0]) == []
 
 
 def test_bad_input_to_the_parts_names_the_actor_of_the_whole_batch() -> None:
@@ -129,13 +127,13 @@ def test_bad_input_to_the_parts_names_the_actor_of_the_whole_batch() -> None:
     bad = list(shapes[:9])
     bad[7] = "car"  # type: ignore[call-overload]
     with pytest.raises(InputError, match=r"^shapes\[7\].*ActorShape"):
-        stitch_batch_parts(trajs[:9], goals[:9], shapes=bad, parts=3)
+        stitch_batch_parts(3, trajs[:9], goals[:9], shapes=bad)
     with pytest.raises(InputError, match=r"^shapes\[7\].*ActorShape"):
         stitch_batch(trajs[:9], goals[:9], shapes=bad)
     with pytest.raises(InputError, match="parts"):
-        stitch_batch_parts(trajs[:2], goals[:2], parts=0)
+        stitch_batch_parts(0, trajs[:2], goals[:2])
     with pytest.raises(InputError, match="method"):
-        stitch_batch_parts(trajs[:2], goals[:2], method="fast", parts=2)
+        stitch_batch_parts(2, trajs[:2], goals[:2], method="fast")
 
 
 def test_the_compiled_boxes_of_a_pack_are_numpys_bit_for_bit(
