@@ -1,7 +1,8 @@
 """The joint program for many actors in one call (as ``us_core.stitch_batch`` for the paper's).
 
 :func:`solve_joint_batch` runs the exact per-waypoint start of every actor in one
-``us_core.stitch_batch`` call (different horizons and goal paths allowed), builds each actor's
+``us_core.stitch_batch`` call (one per part with threads; different horizons and goal paths
+allowed), builds each actor's
 :class:`~formulations.problem.JointProblem` from it exactly as
 :func:`formulations.problem.prepare` does, and solves each with the back-end's own ``solve``:
 every result is the one :func:`formulations.solve_joint` returns for that actor, bit for bit
@@ -16,14 +17,15 @@ on inputs stacked for all actors at once and with the common results built in bu
 
 Threads: ``threads=N`` splits the actors into N contiguous parts of nearly equal size (every
 input is checked first, for the whole batch: ``us_core.stitch.stitch_batch_parts``). Each part
-runs on its own thread: its exact stitch (us_core's serial kernels), its problems and its
-batched solve (one compiled call for its loops, one each for its projections, paths and audit).
-The compiled kernels release the GIL, and the Python between them (about a third of the time on
-one thread) takes turns, so two threads pay on a machine with an idle core and cost a few per
-cent of CPU on a busy one. No state is shared between the parts (each actor's arrays are its
-own; what is cached on a shared ``GoalPath`` is computed from it alone), so the results do not
-depend on the number of threads or the order of the actors. numba's OpenMP threads are not
-used (a ``stitch_batch`` with ``threads > 1`` leaves them spinning while the solves run).
+runs on a thread of its own (the first on the calling thread): its exact stitch (us_core's
+serial kernels), its problems and its batched solve (one compiled call for its loops, one each
+for its projections, paths and audit). The compiled kernels release the GIL and the Python
+between them (about a third of the time on one thread) takes turns, so two threads pay on a
+machine with an idle core and cost a few per cent of CPU on a busy one. No state is shared
+between the parts (each actor's arrays are its own; what is cached on a shared ``GoalPath`` is
+computed from it alone), so the results do not depend on the number of threads or the order
+of the actors. numba's OpenMP threads are not used (a ``stitch_batch`` with ``threads > 1``
+leaves them spinning while the solves run).
 
 Examples
 --------
@@ -203,6 +205,8 @@ def solve_joint_batch(
 
     if parts == 1:
         return part(0)
-    with ThreadPoolExecutor(parts) as pool:
-        done = list(pool.map(part, range(parts)))
+    # Parts 1.. on pool threads, part 0 on the calling thread meanwhile.
+    with ThreadPoolExecutor(parts - 1) as pool:
+        later = [pool.submit(part, j) for j in range(1, parts)]
+        done = [part(0)] + [f.result() for f in later]
     return [r for chunk in done for r in chunk]
