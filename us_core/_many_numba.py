@@ -31,11 +31,11 @@ def stack(goals: Sequence[GoalPath]) -> tuple[Any, ...]:
     the kernels put them back into rows (the same floats as each goal's own row). Then the
     segment and box offsets, and the goals' vertices (their K + 1 points each).
     """
-    cols = list(zip(*(g.packed.kernel_arrays for g in goals), strict=True))
-    # Along axis 1 of the (1, ...) rows (cheaper than taking row 0 of each first).
-    rows = tuple(np.concatenate(cols[j], axis=1)[0] for j in (0, 1, 2, 3, 4, 5, 7, 8, 9))
-    nseg = np.concatenate(cols[6])
-    total = np.concatenate(cols[10])
+    cols = list(zip(*(g.packed.kernel_rows for g in goals), strict=True))
+    # Each goal's row 0, kept as views on its packed batch (cheaper than slicing them here).
+    rows = tuple(np.concatenate(cols[j]) for j in (0, 1, 2, 3, 4, 5, 7, 8, 9))
+    nseg = np.array(cols[6], dtype=np.int64)
+    total = np.array(cols[10], dtype=np.float64)
     zero = np.zeros(1, dtype=np.int64)
     koff = np.concatenate((zero, np.cumsum(nseg)))
     coff = np.concatenate((zero, np.cumsum((nseg + CHUNK - 1) // CHUNK)))

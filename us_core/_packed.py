@@ -144,6 +144,11 @@ class PackedGoals:
         )
 
     @cached_property
+    def kernel_rows(self) -> tuple[NDArray[Any], ...]:
+        """Row 0 of each of :attr:`kernel_arrays` (views): one path's arrays, for stacking."""
+        return tuple(x[0] for x in self.kernel_arrays)
+
+    @cached_property
     def boxes(self) -> FloatArray:
         """Bounding boxes (A, C, 4) = (min x, min y, max x, max y) of runs of ``CHUNK`` segments.
 
