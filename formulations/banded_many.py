@@ -6,6 +6,8 @@ many problems without monotone progress at once (the floats of
 turns the common outcome (assignment stationary, active set settled, arrays clean under the
 audit) into the :class:`JointResult` that :func:`formulations.banded_compiled.loop_result` builds
 for it, with the world arrays and the audit's figures of all actors from one compiled call.
+Both hold no state: ``solve_joint_batch(threads=N)`` runs them on N parts of a batch at once,
+each part on its own thread, and the compiled calls release the GIL.
 """
 
 from __future__ import annotations
@@ -17,7 +19,6 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from formulations import reassign
 from formulations.build import clip
 from formulations.problem import JointProblem
 from formulations.result import FEASIBILITY_TOL, JointResult, Status
@@ -131,10 +132,9 @@ def plain_results(
     picked = np.array(plain, dtype=np.int64)
     goals = [p.goal for p in problems]
     projected = project_indices_many(goals, world, off, picked, packed)[0] if plain else seg
-    agree = [
-        reassign.same_assignment(projected[ends[j] : ends[j + 1]], seg[ends[j] : ends[j + 1]])
-        for j in plain
-    ]
+    # reassign.same_assignment of each actor's rows, for all of them at once (no row is empty).
+    differ = np.add.reduceat(projected != seg, off[:-1]).tolist() if plain else []
+    agree = [differ[j] == 0 for j in plain]
     kept = picked[np.array(agree, dtype=np.bool_)] if plain else picked
     params = problems[0].params
     same = all(p.params == params for p in problems)

@@ -1,25 +1,31 @@
 """The joint program for many actors in one call (as ``us_core.stitch_batch`` for the paper's).
 
 :func:`solve_joint_batch` runs the exact per-waypoint start of every actor in one
-``us_core.stitch_batch`` call (different horizons and goal paths allowed), builds each actor's
+``us_core.stitch_batch`` call (one per part with threads; different horizons and goal paths
+allowed), builds each actor's
 :class:`~formulations.problem.JointProblem` from it exactly as
 :func:`formulations.problem.prepare` does, and solves each with the back-end's own ``solve``:
 every result is the one :func:`formulations.solve_joint` returns for that actor, bit for bit
 (``stitch_batch`` returns the numbers of one ``stitch`` call each, and nothing else is shared
 between the actors).
 
-On one thread (the default), a back-end with a ``solve_batch`` of its own takes all the
-problems at once: the ``banded`` back-end runs the compiled reassignment loops of all actors
-(without monotone progress) in one call (:mod:`formulations.banded_compiled`), the same kernel
-on the same numbers as one call each, on inputs stacked for all actors at once and with the
-common results built in bulk (:mod:`formulations.banded_many`).
+A back-end with a ``solve_batch`` of its own takes many problems at once: the ``banded``
+back-end runs the compiled reassignment loops of all actors (without monotone progress) in one
+call (:mod:`formulations.banded_compiled`), the same kernel on the same numbers as one call each,
+on inputs stacked for all actors at once and with the common results built in bulk
+(:mod:`formulations.banded_many`).
 
-Threads: ``threads`` is also ``stitch_batch``'s thread count (1: its serial kernels, which do
-not leave numba's OpenMP threads spinning while the solves run). A batch on the ``banded``
-back-end with its compiled kernel (which releases the GIL) can spread the actors over a thread
-pool; each actor's solve owns all its state, so the results do not depend on the threads or
-their order. The result, its path and its audit are Python and numpy under the GIL, so threads
-pay only on a machine with idle cores.
+Threads: ``threads=N`` splits the actors into N contiguous parts of nearly equal size (every
+input is checked first, for the whole batch: ``us_core.stitch.stitch_batch_parts``). Each part
+runs on a thread of its own (the first on the calling thread): its exact stitch (us_core's
+serial kernels), its problems and its batched solve (one compiled call for its loops, one each
+for its projections, paths and audit). The compiled kernels release the GIL and the Python
+between them (about a third of the time on one thread) takes turns, so two threads pay on a
+machine with an idle core and cost a few per cent of CPU on a busy one. No state is shared
+between the parts (each actor's arrays are its own; what is cached on a shared ``GoalPath`` is
+computed from it alone), so the results do not depend on the number of threads or the order
+of the actors. numba's OpenMP threads are not used (a ``stitch_batch`` with ``threads > 1``
+leaves them spinning while the solves run).
 
 Examples
 --------
@@ -47,10 +53,11 @@ from numpy.typing import ArrayLike, NDArray
 import us_core
 from formulations import options as opt
 from formulations import registry
-from formulations.problem import JointProblem, check_anchor, from_stitch
+from formulations.problem import check_anchor, from_stitch
 from formulations.result import JointResult
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
 from us_core.inputs import COORDINATE_LIMIT
+from us_core.stitch import stitch_batch_parts
 from us_core.validation import check_bool, check_integer
 
 __all__ = ["solve_joint_batch"]
@@ -125,8 +132,8 @@ def solve_joint_batch(
     monotone : bool
         Monotone progress of the goal points (CONTRACT §3) for every actor.
     threads : int, optional
-        Worker threads for the solves, and ``stitch_batch``'s thread count (default 1: see the
-        module docstring).
+        Threads over contiguous parts of the actors, each part stitched and solved on its own
+        (default 1: all on the calling thread; see the module docstring).
     **options
         Options of the back-end, as :func:`formulations.solve_joint` takes them.
 
@@ -157,35 +164,49 @@ def solve_joint_batch(
         return []
     y0s = _anchors(anchors, count)
     params = us_core.inputs.DEFAULT_PARAMS if params is None else params
-    stitched = us_core.stitch_batch(
-        trajs, goals, polygons, shapes=shapes, params=params, method="exact", threads=workers
+    parts = min(workers, count)
+    # Every input checked here; each part's exact stitch runs where the part is solved.
+    runs = stitch_batch_parts(
+        parts, trajs, goals, polygons, shapes=shapes, params=params, method="exact"
     )
     goal_list = [goals] * count if isinstance(goals, GoalPath) else list(goals)
-    problems = [
-        from_stitch(
-            trajs[i],
-            goal_list[i],
-            params,
-            stitched[i],
-            smoothness=w,
-            turn_radius=None,
-            anchor=y0s[i],
-            plugins=(),
-            monotone=mono,
-        )
-        for i in range(count)
-    ]
-    prep = (time.perf_counter() - start) / count
-
-    def run(problem: JointProblem) -> JointResult:
-        result: JointResult = module.solve(problem, parsed)
-        return replace(result, setup_time=result.setup_time + prep)
-
+    bounds = [count * j // parts for j in range(parts + 1)]
+    shared = (time.perf_counter() - start) / count
     many = getattr(module, "solve_batch", None)
-    if many is not None and (workers == 1 or count == 1):
-        batched: list[JointResult] = many(problems, parsed, prep)
-        return batched
-    if workers == 1 or count == 1:
-        return [run(p) for p in problems]
-    with ThreadPoolExecutor(min(workers, count)) as pool:
-        return list(pool.map(run, problems))
+
+    def part(j: int) -> list[JointResult]:
+        """Actors bounds[j]:bounds[j + 1]: their stitch, problems and solves, on one thread."""
+        begin = time.perf_counter()
+        lo, hi = bounds[j], bounds[j + 1]
+        stitched = runs[j]()
+        problems = [
+            from_stitch(
+                trajs[i],
+                goal_list[i],
+                params,
+                stitched[i - lo],
+                smoothness=w,
+                turn_radius=None,
+                anchor=y0s[i],
+                plugins=(),
+                monotone=mono,
+            )
+            for i in range(lo, hi)
+        ]
+        prep = shared + (time.perf_counter() - begin) / (hi - lo)
+        if many is not None:
+            batched: list[JointResult] = many(problems, parsed, prep)
+            return batched
+        out = []
+        for problem in problems:
+            result: JointResult = module.solve(problem, parsed)
+            out.append(replace(result, setup_time=result.setup_time + prep))
+        return out
+
+    if parts == 1:
+        return part(0)
+    # Parts 1.. on pool threads, part 0 on the calling thread meanwhile.
+    with ThreadPoolExecutor(parts - 1) as pool:
+        later = [pool.submit(part, j) for j in range(1, parts)]
+        done = [part(0)] + [f.result() for f in later]
+    return [r for chunk in done for r in chunk]

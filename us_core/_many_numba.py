@@ -20,7 +20,7 @@ from us_core.kernel_cache import fresh
 
 fresh(__file__)  # numba's cache of these kernels follows every source of this folder
 
-__all__ = ["paths_rows", "project_rows", "stack"]
+__all__ = ["boxes", "paths_rows", "project_rows", "stack"]
 
 
 def stack(goals: Sequence[GoalPath]) -> tuple[Any, ...]:
@@ -31,15 +31,50 @@ def stack(goals: Sequence[GoalPath]) -> tuple[Any, ...]:
     the kernels put them back into rows (the same floats as each goal's own row). Then the
     segment and box offsets, and the goals' vertices (their K + 1 points each).
     """
-    cols = list(zip(*(g.packed.kernel_arrays for g in goals), strict=True))
-    # Along axis 1 of the (1, ...) rows (cheaper than taking row 0 of each first).
-    rows = tuple(np.concatenate(cols[j], axis=1)[0] for j in (0, 1, 2, 3, 4, 5, 7, 8, 9))
-    nseg = np.concatenate(cols[6])
-    total = np.concatenate(cols[10])
+    cols = list(zip(*(g.packed.kernel_rows for g in goals), strict=True))
+    # Each goal's row 0, kept as views on its packed batch (cheaper than slicing them here).
+    rows = tuple(np.concatenate(cols[j]) for j in (0, 1, 2, 3, 4, 5, 7, 8, 9))
+    nseg = np.array(cols[6], dtype=np.int64)
+    total = np.array(cols[10], dtype=np.float64)
     zero = np.zeros(1, dtype=np.int64)
     koff = np.concatenate((zero, np.cumsum(nseg)))
     coff = np.concatenate((zero, np.cumsum((nseg + CHUNK - 1) // CHUNK)))
     return (*rows, nseg, total, koff, coff, np.concatenate([g.points for g in goals]))
+
+
+@numba.njit(cache=True, inline="always")
+def _lower(a, b):
+    # np.minimum of two finite floats: b when they are equal (the sign of a zero included).
+    return a if a < b else b
+
+
+@numba.njit(cache=True, inline="always")
+def _upper(a, b):
+    # np.maximum of two finite floats: b when they are equal.
+    return a if a > b else b
+
+
+@numba.njit(cache=True, nogil=True)
+def boxes(starts, vectors, valid):
+    """:attr:`us_core._packed.PackedGoals.boxes` in one pass, the same floats bit for bit.
+
+    Each run's minimum taken in order from its first segment, as numpy's reduction does.
+    """
+    a, k = valid.shape
+    c = (k + CHUNK - 1) // CHUNK
+    out = np.empty((a, c, 4))
+    for i in range(a):
+        for r in range(c):
+            lx = ly = np.inf
+            hx = hy = -np.inf
+            for j in range(r * CHUNK, min(k, (r + 1) * CHUNK)):
+                if valid[i, j]:
+                    sx, sy = starts[i, j, 0], starts[i, j, 1]
+                    ex, ey = sx + vectors[i, j, 0], sy + vectors[i, j, 1]
+                    lx, ly = _lower(lx, _lower(sx, ex)), _lower(ly, _lower(sy, ey))
+                    hx, hy = _upper(hx, _upper(sx, ex)), _upper(hy, _upper(sy, ey))
+            out[i, r, 0], out[i, r, 1], out[i, r, 2], out[i, r, 3] = lx, ly, hx, hy
+    return out
 
 
 @numba.njit(cache=True)
@@ -67,7 +102,7 @@ def _unstack(sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs, nseg, kof
     )  # fmt: skip
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _project_rows(points, off, rows, sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs,
                   nseg, total, koff, coff, vertices):  # fmt: skip
     """Segment and τ of points[off[a]:off[a + 1]] on path a for each a in ``rows``."""
@@ -85,7 +120,7 @@ def _project_rows(points, off, rows, sx, sy, vx, vy, il2, boxes, lengths, seg_ar
     return seg, taus
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, nogil=True)
 def _paths_rows(points, off, rows, samples_j, sample_distance, end_tol, sx, sy, vx, vy,
                 il2, boxes, lengths, seg_arcs, vert_arcs, nseg, total, koff, coff,
                 vertices):  # fmt: skip

@@ -144,6 +144,11 @@ class PackedGoals:
         )
 
     @cached_property
+    def kernel_rows(self) -> tuple[NDArray[Any], ...]:
+        """Row 0 of each of :attr:`kernel_arrays` (views): one path's arrays, for stacking."""
+        return tuple(x[0] for x in self.kernel_arrays)
+
+    @cached_property
     def boxes(self) -> FloatArray:
         """Bounding boxes (A, C, 4) = (min x, min y, max x, max y) of runs of ``CHUNK`` segments.
 
@@ -151,6 +156,18 @@ class PackedGoals:
         (an exact pruning: no point of a run is nearer than its box).
         """
         a, k = self.lengths.shape
+        if a > 1 and k > 0:
+            from us_core import _kernels as K  # imports this module
+
+            if K.USE_NUMBA and K._NB is not None:
+                from us_core._many_numba import boxes
+
+                out: FloatArray = boxes(
+                    K._NB.kernel_array(self.starts),
+                    K._NB.kernel_array(self.vectors),
+                    K._NB.kernel_array(self.valid, np.bool_),
+                )
+                return out
         c = -(-k // CHUNK)
         pad = c * CHUNK - k
         ends = self.starts + self.vectors

@@ -21,29 +21,45 @@ from formulations import (
 )
 from formulations.options import parse
 from formulations.problem import prepare
+from tests.formulations.test_monotone import Scene as MonotoneScene
 from tests.formulations.test_monotone import make
 from us_core import ActorShape, GoalPath, InputError
 
 KERNELS = ["numpy"] + (["numba"] if banded.kernel_in_use() == "numba" else [])
 
 
+def _same_bits(a: Any, b: Any) -> bool:
+    """Equal bit for bit: dtype, shape and bytes (the sign of a zero, NaN payloads)."""
+    x, y = np.asarray(a), np.asarray(b)
+    return x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
+
+
 def _identical(a: JointResult, b: JointResult) -> None:
-    """Every array and figure of two results equal bit for bit (times aside)."""
+    """Every array and figure of two results (and their problems') bit for bit, times aside."""
     assert a.status is b.status and a.backend == b.backend
     for name in ("prefix", "goal_points", "segments", "taus", "path", "lambdas"):
-        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
-    assert np.array_equal(a.objective, b.objective, equal_nan=True)
-    assert np.array_equal(a.solver_objective, b.solver_objective, equal_nan=True)
+        assert _same_bits(getattr(a, name), getattr(b, name)), name
+    assert _same_bits(a.objective, b.objective)
+    assert _same_bits(a.solver_objective, b.solver_objective)
     assert (a.iterations, a.solver_iterations, a.breakaway) == (
         b.iterations,
         b.solver_iterations,
         b.breakaway,
     )
-    assert a.history == b.history and a.message == b.message
+    assert _same_bits(a.history, b.history) and a.message == b.message
     assert a.extras.keys() == b.extras.keys()
     for k, v in a.extras.items():
         w = b.extras[k]
-        assert np.array_equal(v, w, equal_nan=True) if isinstance(v, float) else v == w, k
+        assert type(v) is type(w), k
+        assert _same_bits(v, w) if isinstance(v, float) else v == w, k
+    pa, pb = a.problem, b.problem
+    assert pa is not None and pb is not None
+    for name in ("means", "precisions", "lambdas", "origin"):
+        assert _same_bits(getattr(pa, name), getattr(pb, name)), name
+    sa, sb = pa.stitched, pb.stitched
+    assert sa.breakaway == sb.breakaway
+    for name in ("prefix", "segments", "arcs", "scores", "objective", "extension", "path"):
+        assert _same_bits(getattr(sa, name), getattr(sb, name)), name
 
 
 def _mixed(count: int) -> tuple[list[Scene], list[Any], list[Any], list[Any]]:
@@ -62,6 +78,36 @@ def _mixed(count: int) -> tuple[list[Scene], list[Any], list[Any], list[Any]]:
         assert polygons[i].shape == (h, 4, 2)
     anchors = [sc.anchor if i % 2 else None for i, sc in enumerate(scs)]
     return scs, shapes, polygons, anchors
+
+
+def _monotone_scenes() -> list[MonotoneScene]:
+    """Four monotone-progress scenes of test_monotone (hairpin, loop, S-curve, curve)."""
+    return [
+        make(lane, motion, seed, horizon=(20, 35)[seed % 2], segments=15)
+        for seed, (lane, motion) in enumerate(
+            [("hairpin", "reverse"), ("loop", "between"), ("s_curve", "stop"), ("curve", "cut")]
+        )
+    ]
+
+
+def _refusing(monkeypatch: pytest.MonkeyPatch, refuse: set[int]) -> list[bool]:
+    """us_core's batch projection made to disagree for the goals in ``refuse`` (by id).
+
+    Returns the list it appends to: for each actor checked, whether it was refused.
+    """
+    real = banded_many.project_indices_many
+    seen: list[bool] = []
+
+    def some(goals, points, off, rows, packed):
+        seg, tau = real(goals, points, off, rows, packed)
+        for a in rows.tolist():
+            seen.append(id(goals[a]) in refuse)
+            if seen[-1]:
+                seg[off[a] : off[a + 1]] += 1  # another assignment: refused
+        return seg, tau
+
+    monkeypatch.setattr(banded_many, "project_indices_many", some)
+    return seen
 
 
 @pytest.mark.parametrize("kernel", KERNELS)
@@ -96,12 +142,7 @@ def test_a_batch_is_one_call_each(kernel: str, w: float) -> None:
 
 @pytest.mark.parametrize("kernel", KERNELS)
 def test_a_monotone_batch_is_one_solve_each(kernel: str) -> None:
-    scs = [
-        make(lane, motion, seed, horizon=(20, 35)[seed % 2], segments=15)
-        for seed, (lane, motion) in enumerate(
-            [("hairpin", "reverse"), ("loop", "between"), ("s_curve", "stop"), ("curve", "cut")]
-        )
-    ]
+    scs = _monotone_scenes()
     out = solve_joint_batch(
         [sc.trajectory for sc in scs],
         [sc.goal for sc in scs],
@@ -147,18 +188,7 @@ def test_an_actor_the_compiled_loop_hands_back_runs_alone(monkeypatch) -> None:
     """
     scs, shapes, polygons, anchors = _mixed(9)
     refuse = {id(sc.goal) for sc in scs[1::3]}
-    real = banded_many.project_indices_many
-    seen: list[bool] = []
-
-    def some(goals, points, off, rows, packed):
-        seg, tau = real(goals, points, off, rows, packed)
-        for a in rows.tolist():
-            seen.append(id(goals[a]) in refuse)
-            if seen[-1]:
-                seg[off[a] : off[a + 1]] += 1  # another assignment: refused
-        return seg, tau
-
-    monkeypatch.setattr(banded_many, "project_indices_many", some)
+    seen = _refusing(monkeypatch, refuse)
     args = ([sc.trajectory for sc in scs], [sc.goal for sc in scs], polygons)
     out = solve_joint_batch(*args, shapes=shapes, smoothness=1.0, anchors=anchors)
     # Every actor's batched outcome checked once; the refused ones then ran alone.
