@@ -3,7 +3,8 @@
 :func:`rows` computes what :func:`formulations.turn_rows.linearise` does with numpy (the same
 operations in the same order, element by element), in one call: the rows by kind and G's
 triplets. :func:`kept` is the walk of :func:`us_core.geometry.thin` and :func:`max_curvature`
-:func:`formulations.turning.max_curvature` (the same floats). Importing this module raises
+:func:`formulations.turning.max_curvature` (the same floats); :func:`linearised` and
+:func:`curvature` join them in one call each (one dispatch). Importing this module raises
 ImportError when numba is missing.
 """
 
@@ -189,3 +190,19 @@ def max_curvature(points, min_distance):  # noqa: D103
         chord = math.hypot(b0 / lb - a0 / la, b1 / lb - a1 / la)
         best = max(best, chord / (0.5 * (lb + la)))
     return best
+
+
+@numba.njit(cache=True, nogil=True)
+def linearised(chain, anchored, r_eff, keep_len, drop_len, relax, min_step):  # noqa: D103
+    # kept() and rows() in one call: (kept, rows' tuple).
+    k = kept(chain, min_step)
+    return k, rows(chain, k, anchored, r_eff, keep_len, drop_len, relax)
+
+
+@numba.njit(cache=True, nogil=True)
+def curvature(chain, min_step):  # noqa: D103
+    # max_curvature() of a finite chain, NaN where a coordinate is not finite.
+    for i in range(chain.shape[0]):
+        if not (math.isfinite(chain[i, 0]) and math.isfinite(chain[i, 1])):
+            return math.nan
+    return max_curvature(chain, min_step)

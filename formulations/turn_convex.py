@@ -124,17 +124,24 @@ class Steps:
 
 def _chain(problem: JointProblem, prefix: FloatArray) -> FloatArray:
     """The chain the check measures: (y_0, y_1..y_H) where anchored, else y_1..y_H (local)."""
-    y0 = problem.anchor_local
-    return prefix if y0 is None else np.vstack((y0, prefix))
+    if problem.anchor is None:
+        return prefix
+    chain = np.empty((prefix.shape[0] + 1, 2))  # np.vstack((y0, prefix)) without its layers
+    chain[0] = problem.anchor - problem.origin
+    chain[1:] = prefix
+    return chain
 
 
 def passes(problem: JointProblem, prefix: FloatArray) -> tuple[bool, float]:
     """Whether a local prefix passes the turn-radius check with :data:`ACCEPT_TOL`, and κ_max."""
+    return _passes(problem, _chain(problem, prefix))
+
+
+def _passes(problem: JointProblem, chain: FloatArray) -> tuple[bool, float]:
+    """:func:`passes` of a prefix's chain (:func:`_chain`); κ_max NaN where it is not finite."""
     radius = problem.turn_radius
     assert radius is not None
-    if not np.isfinite(prefix).all():
-        return False, math.nan
-    kappa = turn_rows.max_curvature(_chain(problem, prefix))
+    kappa = turn_rows.curvature(chain)
     return kappa * radius <= 1.0 + ACCEPT_TOL, kappa
 
 
@@ -151,6 +158,26 @@ def pursue(problem: JointProblem, prefix: FloatArray, look: int = 0) -> FloatArr
     radius = problem.turn_radius
     assert radius is not None
     chain = _chain(problem, prefix)
+    r_walk = radius * (1.0 + 2.0 * MARGIN)
+    nb = caching.compiled("_turn_walk_numba")
+    if nb is None:
+        out = _pursued(chain, r_walk, look)
+    else:  # the same floats: numpy's arctan2 and arcsin between the compiled parts
+        kept, ref, step, length, ratio = nb.prepare(chain, turning.MIN_STEP, r_walk)
+        if kept.shape[0] >= 2:
+            heading = np.arctan2(step[:, 1], step[:, 0])
+            limit = 2.0 * np.arcsin(ratio)
+            out = nb.walked(chain, kept, ref, length, heading, limit, look)
+        else:
+            out = np.repeat(chain[:1], chain.shape[0], axis=0)
+    ok = _passes(problem, out)[0]
+    if not ok:
+        return None
+    return out if problem.anchor is None else out[1:]
+
+
+def _pursued(chain: FloatArray, radius: float, look: int) -> FloatArray:
+    """The walked chain of :func:`pursue` at R·(1 + 2·margin) = ``radius`` with numpy alone."""
     kept = turn_rows.kept_indices(chain)
     out = np.repeat(chain[:1], chain.shape[0], axis=0)
     if kept.shape[0] >= 2:
@@ -158,13 +185,11 @@ def pursue(problem: JointProblem, prefix: FloatArray, look: int = 0) -> FloatArr
         step = np.diff(ref, axis=0)
         length = np.hypot(step[:, 0], step[:, 1])
         heading = np.arctan2(step[:, 1], step[:, 0])
-        limit = allowance(0.5 * (length[:-1] + length[1:]), radius * (1.0 + 2.0 * MARGIN))
-        nb = caching.compiled("_turn_walk_numba")
-        out[kept] = (walk if nb is None else nb.walk)(ref, length, heading, limit, look)
+        limit = allowance(0.5 * (length[:-1] + length[1:]), radius)
+        out[kept] = walk(ref, length, heading, limit, look)
         dropped, pred = predecessors(kept, chain.shape[0])
         out[dropped] = out[pred]
-    start = out if problem.anchor_local is None else out[1:]
-    return start if passes(problem, start)[0] else None
+    return out
 
 
 def walk(
@@ -282,34 +307,33 @@ def scp(
     radius = problem.turn_radius
     assert radius is not None
     order = problem.order(segments)
-    anchored = problem.anchor_local is not None
-
-    def objective(y: FloatArray, tau: FloatArray) -> float:
-        return problem.local_objective(y, problem.goal_points_local(segments, tau))
+    anchored = problem.anchor is not None
+    objective = _Objective(problem, segments)
 
     def in_bounds(tau: FloatArray) -> FloatArray:
-        return np.clip(tau, 0.0, 1.0) if order is None else order.project(tau)
+        return build.clip(tau, 0.0, 1.0) if order is None else order.project(tau)
 
     y = np.array(prefix, dtype=float)
     tau = in_bounds(np.asarray(taus, dtype=float))
-    ok, kappa = passes(problem, y)
+    chain = _chain(problem, y)  # the iterate's
+    ok, kappa = _passes(problem, chain)
     if not ok:
         raise ValueError(f"scp needs a feasible start (κ·R = {kappa * radius:.6g})")
-    cost, violation = steps.evaluate(np.concatenate((y.ravel(), tau)))
+    cost, violation = _evaluate(steps, y, tau)
     off = violation  # the plug-ins' violation at the iterate
     outside = off > FEASIBILITY_TOL
     j = objective(y, tau) + cost
-    trust = _initial_trust(_chain(problem, y)) if trust is None else trust
+    trust = _initial_trust(chain) if trust is None else trust
     status, why = Status.MAX_ITERATIONS, "iteration cap"
     iterations = accepted = rejected = corrected = since = 0
     history: list[float] = []
     while since < options["scp_iterations"]:
         since += 1
         x_ref = np.concatenate((y.ravel(), tau))
-        st, x, its = steps.step(x_ref, linearise(_chain(problem, y), anchored, radius), trust)
+        st, x, its = steps.step(x_ref, linearise(chain, anchored, radius), trust)
         iterations += its
         if not st.has_solution:  # the trust region cannot pull the chain back: relax
-            lin = linearise(_chain(problem, y), anchored, radius, True)
+            lin = linearise(chain, anchored, radius, True)
             st, x, more = steps.step(x_ref, lin, trust)
             iterations += more
         good = False
@@ -320,24 +344,29 @@ def scp(
             reach = float(np.abs(y_new - y).max())  # how far the model's step went
             model = objective(y_new, tau_new)
             fixed = False
+            chain_new = _chain(problem, y_new)
+            ok = _passes(problem, chain_new)[0]
             for _ in range(_CORRECTIONS):
-                if passes(problem, y_new)[0]:
+                if ok:
                     break
                 # Over the limit by the linearisation's error (second order in the step): a
                 # correction step, linearised at the candidate, pulls it back.
                 fixed = True
                 x_c = np.concatenate((y_new.ravel(), tau_new))
-                lin = linearise(_chain(problem, y_new), anchored, radius)
+                lin = linearise(chain_new, anchored, radius)
                 st_c, x_c, its = steps.step(x_c, lin, _CORRECTION_TRUST * trust)
                 iterations += its
                 if not st_c.has_solution or x_c is None or not np.isfinite(x_c).all():
                     break
                 y_new, tau_new = x_c[: 2 * h].reshape(h, 2), in_bounds(x_c[2 * h :])
-            if not passes(problem, y_new)[0]:
+                chain_new = _chain(problem, y_new)
+                ok = _passes(problem, chain_new)[0]
+            if not ok:
                 # Still over: walk it back within the limit.
                 y_new, fixed = pursue(problem, y_new), True
+                chain_new = None if y_new is None else _chain(problem, y_new)
             if y_new is not None:
-                cost_new, violation = steps.evaluate(np.concatenate((y_new.ravel(), tau_new)))
+                cost_new, violation = _evaluate(steps, y_new, tau_new)
                 j_new = objective(y_new, tau_new) + cost_new
                 if outside:  # first within the plug-ins: any step that comes closer
                     good = violation <= FEASIBILITY_TOL or violation < (1.0 - 1e-3) * off
@@ -367,6 +396,8 @@ def scp(
             # The share of the model's decrease that the accepted (corrected) step kept.
             kept = drop / predicted if predicted > 0.0 else 1.0
             y, tau, j, cost, off = y_new, tau_new, j_new, cost_new, violation
+            assert chain_new is not None
+            chain = chain_new
             outside = off > FEASIBILITY_TOL
             # The region limited a step the model predicted well: grow it (before a hand-back,
             # so that the next assignment starts with it); a poor prediction shrinks it.
@@ -394,7 +425,11 @@ def scp(
                 continue
             else:
                 stop = None  # on, with the projection's assignment where it changes
-        moved = None if step_for is None or outside else _switch(problem, y, segments, j, step_for)
+        moved = (
+            None
+            if step_for is None or outside
+            else _switch(problem, y, segments, j, step_for, objective)
+        )
         if moved is None:
             if stop is None:
                 continue
@@ -406,7 +441,7 @@ def scp(
             status, why = Status.MAX_ITERATIONS, "assignment still changing at scp_assignments"
             break
         history.append(j)
-        segments, tau, steps, j, cost, off = moved
+        segments, tau, steps, j, cost, off, objective = moved
         order = problem.order(segments)
         trust, since = max(trust, _SWITCH_TRUST), 0
     message = (
@@ -464,20 +499,56 @@ def _switch(
     segments: IntArray,
     j: float,
     step_for: Callable[[IntArray], Steps],
-) -> tuple[IntArray, FloatArray, Steps, float, float, float] | None:
+    objective: _Objective,
+) -> tuple[IntArray, FloatArray, Steps, float, float, float, _Objective] | None:
     """The projection's assignment at ``y`` where it changes, J does not rise, plug-ins hold.
 
-    (segments, τ, its steps, J with plug-in costs, cost, violation); else None.
+    (segments, τ, its steps, J with plug-in costs, cost, violation, its :class:`_Objective`);
+    else None. ``objective`` is the current assignment's.
     """
     new, taus = problem.reassigned(y + problem.origin)
     if reassign.same_assignment(new, segments):
         return None
     steps = step_for(new)
-    cost, violation = steps.evaluate(np.concatenate((y.ravel(), taus)))
-    j_new = problem.local_objective(y, problem.goal_points_local(new, taus)) + cost
+    cost, violation = _evaluate(steps, y, taus)
+    moved = objective.moved(problem, new)
+    j_new = moved(y, taus) + cost
     if violation > FEASIBILITY_TOL or j_new > j + 1e-12 * max(1.0, abs(j)):
         return None
-    return new, taus, steps, j_new, cost, violation
+    return new, taus, steps, j_new, cost, violation, moved
+
+
+class _Objective:
+    """J of one assignment from local arrays, its segments' arrays and the problem's held.
+
+    The floats of ``problem.local_objective(y, problem.goal_points_local(segments, τ))``.
+    """
+
+    def __init__(self, problem: JointProblem, segments: IntArray, fixed: Any = None) -> None:
+        self.a, self.d = problem.segment_arrays(segments)
+        self.fixed = fixed or (
+            problem.means,
+            problem.precisions,
+            problem.lambdas,
+            problem.smoothness,
+            problem.anchor_local,
+        )
+
+    def moved(self, problem: JointProblem, segments: IntArray) -> _Objective:
+        """The same for another assignment."""
+        return _Objective(problem, segments, self.fixed)
+
+    def __call__(self, y: FloatArray, tau: FloatArray) -> float:
+        means, precisions, lambdas, w, y0 = self.fixed
+        goal = self.a + tau[:, None] * self.d
+        return build.objective(y, goal, means, precisions, lambdas, smoothness=w, anchor=y0)
+
+
+def _evaluate(steps: Steps, y: FloatArray, tau: FloatArray) -> tuple[float, float]:
+    """``steps.evaluate`` at (y, τ); (0, 0) without plug-ins, without building x."""
+    if steps.evaluate is _no_plugins:
+        return 0.0, 0.0
+    return steps.evaluate(np.concatenate((y.ravel(), tau)))
 
 
 def start_from(problem: JointProblem, prefix: FloatArray) -> FloatArray:

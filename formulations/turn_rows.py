@@ -23,6 +23,7 @@ __all__ = [
     "MARGIN",
     "Linearisation",
     "allowance",
+    "curvature",
     "kept_indices",
     "linearise",
     "max_curvature",
@@ -54,6 +55,14 @@ def max_curvature(chain: FloatArray) -> float:
     if nb is None:
         return turning.max_curvature(chain)
     return float(nb.max_curvature(np.ascontiguousarray(chain, dtype=np.float64), turning.MIN_STEP))
+
+
+def curvature(chain: FloatArray) -> float:
+    """:func:`max_curvature` of a chain, NaN when a coordinate is not finite (one call)."""
+    nb = caching.compiled("_turn_rows_numba")
+    if nb is None:
+        return turning.max_curvature(chain) if np.isfinite(chain).all() else math.nan
+    return float(nb.curvature(np.ascontiguousarray(chain, dtype=np.float64), turning.MIN_STEP))
 
 
 def allowance(mean_step: Any, radius: float) -> FloatArray:
@@ -127,19 +136,19 @@ def linearise(
     """
     n_chain = chain.shape[0]
     h = n_chain - 1 if anchored else n_chain
-    kept = kept_indices(chain)
     nb = caching.compiled("_turn_rows_numba")
     if nb is not None:
-        *kinds, row_idx, col_idx, vals, rhs = nb.rows(
+        kept, (*kinds, row_idx, col_idx, vals, rhs) = nb.linearised(
             np.ascontiguousarray(chain, dtype=np.float64),
-            kept,
             anchored,
             radius * (1.0 + MARGIN),
             _KEEP,
             _DROP,
             relax,
+            turning.MIN_STEP,
         )
         return Linearisation((row_idx, col_idx, vals), (rhs.shape[0], 2 * h), rhs, kept, *kinds)
+    kept = turning.kept_indices(chain)
     z2, z3 = np.zeros((0, 2), np.int64), np.zeros((0, 3), np.int64)
     turn = (z3, np.zeros((0, 3, 2)), np.zeros(0), np.zeros(0, bool))
     keep = (z2, np.zeros((0, 2, 2)), np.zeros(0))
