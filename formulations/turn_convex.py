@@ -521,17 +521,21 @@ def _switch(
 class _Objective:
     """J of one assignment from local arrays, its segments' arrays and the problem's held.
 
-    The floats of ``problem.local_objective(y, problem.goal_points_local(segments, τ))``.
+    ``problem.local_objective(y, problem.goal_points_local(segments, τ))``: its floats without
+    numba, else :mod:`formulations._turn_objective_numba`'s (the same up to rounding).
     """
 
     def __init__(self, problem: JointProblem, segments: IntArray, fixed: Any = None) -> None:
         self.a, self.d = problem.segment_arrays(segments)
+        y0 = problem.anchor_local
         self.fixed = fixed or (
             problem.means,
             problem.precisions,
             problem.lambdas,
-            problem.smoothness,
-            problem.anchor_local,
+            float(problem.smoothness),
+            y0,
+            np.zeros(0) if y0 is None else y0,
+            caching.compiled("_turn_objective_numba"),
         )
 
     def moved(self, problem: JointProblem, segments: IntArray) -> _Objective:
@@ -539,7 +543,9 @@ class _Objective:
         return _Objective(problem, segments, self.fixed)
 
     def __call__(self, y: FloatArray, tau: FloatArray) -> float:
-        means, precisions, lambdas, w, y0 = self.fixed
+        means, precisions, lambdas, w, y0, head, nb = self.fixed
+        if nb is not None:
+            return float(nb.objective(y, self.a, self.d, tau, means, precisions, lambdas, w, head))
         goal = self.a + tau[:, None] * self.d
         return build.objective(y, goal, means, precisions, lambdas, smoothness=w, anchor=y0)
 
