@@ -9,6 +9,7 @@ does not rise. The rows of a step are :mod:`formulations.turn_rows`' (cvxpy's fo
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import math
 import time
@@ -428,7 +429,7 @@ def scp(
         moved = (
             None
             if step_for is None or outside
-            else _switch(problem, y, segments, j, step_for, objective)
+            else _switch(problem, y, (segments, steps, objective), j, step_for)
         )
         if moved is None:
             if stop is None:
@@ -496,26 +497,31 @@ def _beaten(
 def _switch(
     problem: JointProblem,
     y: FloatArray,
-    segments: IntArray,
+    now: tuple[IntArray, Steps, _Objective],
     j: float,
     step_for: Callable[[IntArray], Steps],
-    objective: _Objective,
 ) -> tuple[IntArray, FloatArray, Steps, float, float, float, _Objective] | None:
     """The projection's assignment at ``y`` where it changes, J does not rise, plug-ins hold.
 
     (segments, τ, its steps, J with plug-in costs, cost, violation, its :class:`_Objective`);
-    else None. ``objective`` is the current assignment's.
+    else None. ``now``: the current assignment's segments, steps and :class:`_Objective`.
+    Steps without plug-ins (the compiled and Clarabel ones, whose ``step_for`` only sets up)
+    are asked for the new assignment only once it is taken; others (cvxpy's, which moves its
+    problem to the assignment) before its J, as they always were.
     """
+    segments, steps, objective = now
     new, taus = problem.reassigned(y + problem.origin)
     if reassign.same_assignment(new, segments):
         return None
-    steps = step_for(new)
+    lazy = steps.evaluate is _no_plugins
+    if not lazy:
+        steps = step_for(new)
     cost, violation = _evaluate(steps, y, taus)
     moved = objective.moved(problem, new)
     j_new = moved(y, taus) + cost
     if violation > FEASIBILITY_TOL or j_new > j + 1e-12 * max(1.0, abs(j)):
         return None
-    return new, taus, steps, j_new, cost, violation, moved
+    return new, taus, step_for(new) if lazy else steps, j_new, cost, violation, moved
 
 
 class _Objective:
@@ -757,9 +763,15 @@ def fast_step(problem: JointProblem) -> Callable[[IntArray], Steps]:
     return turn_step.ipm_step(problem)
 
 
+@functools.cache
+def _clarabel_installed() -> bool:
+    """Whether Clarabel can be imported (looked up once: it is not imported until needed)."""
+    return importlib.util.find_spec("clarabel") is not None
+
+
 def qp_step(problem: JointProblem, backend: str) -> Callable[[IntArray], Steps]:
     """:func:`fast_step`'s steps; without Clarabel, the mode is unavailable."""
-    if importlib.util.find_spec("clarabel") is None:
+    if not _clarabel_installed():
         from formulations.registry import BackendUnavailableError, available_backends
 
         raise BackendUnavailableError(
@@ -777,7 +789,7 @@ def nlp_start(
     has a solution. From it, with IPOPT's bound push at 1e-8, the first NLP call on the turn
     family (H = 60) takes a median of 10 iterations against 55 from the QP's.
     """
-    if options["nlp_start"] != "convex" or importlib.util.find_spec("clarabel") is None:
+    if options["nlp_start"] != "convex" or not _clarabel_installed():
         return qp
     convex = refine_outcome(problem, qp, fast_step(problem), options)
     return convex if convex.status.has_solution else qp
@@ -797,7 +809,7 @@ def fallback(
     Clarabel is installed; ``start``, the NLP's start, when it is the convex mode's already),
     whose rounds all pass the check; its counts exclude the QP loop's.
     """
-    if nlp.status.has_solution or importlib.util.find_spec("clarabel") is None:
+    if nlp.status.has_solution or not _clarabel_installed():
         return nlp
     convex = start if start is not None and start is not qp else None
     if convex is None:
