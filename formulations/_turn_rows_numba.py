@@ -206,3 +206,11 @@ def curvature(chain, min_step):  # noqa: D103
         if not (math.isfinite(chain[i, 0]) and math.isfinite(chain[i, 1])):
             return math.nan
     return max_curvature(chain, min_step)
+
+
+@numba.njit(cache=True, nogil=True)
+def assessed(chain, anchored, r_eff, keep_len, drop_len, min_step):  # noqa: D103
+    # curvature() and linearised() (not relaxed) of one chain in one call: (κ_max, kept, rows).
+    kappa = curvature(chain, min_step)
+    k, r = linearised(chain, anchored, r_eff, keep_len, drop_len, False, min_step)
+    return kappa, k, r

@@ -1,6 +1,6 @@
-"""Compiled walk of :func:`formulations.turn_convex.pursue` (the ``fast`` extra).
+"""Compiled walk of :func:`formulations.turn_start.pursue` (the ``fast`` extra).
 
-:func:`walk` is :func:`formulations.turn_convex.walk` (the chain walked along its kept points
+:func:`walk` is :func:`formulations.turn_start.walk` (the chain walked along its kept points
 with the same step lengths, each step turned towards its target by at most the allowance)
 compiled by numba: the same function, so the same floating-point operations. :func:`prepare`
 and :func:`walked` are the rest of the pursuit around it (numpy's arctan2 and arcsin stay
@@ -15,19 +15,19 @@ import math
 import numba
 import numpy as np
 
-from formulations import turn_convex
+from formulations import turn_start
 from formulations._turn_rows_numba import kept as _kept
 from us_core.kernel_cache import fresh
 
 fresh(__file__)  # numba's cache of these kernels follows every source of this folder
 
-walk = numba.njit(cache=True, nogil=True)(turn_convex.walk)
+walk = numba.njit(cache=True, nogil=True)(turn_start.walk)
 
 
 @numba.njit(cache=True, nogil=True)
 def prepare(chain, min_step, radius):  # noqa: D103
     # The kept indices, their points, steps, step lengths and allowance ratios
-    # min(1, mean step / 2R) of turn_convex.pursue (np.diff, np.hypot, np.minimum's floats).
+    # min(1, mean step / 2R) of turn_start.pursue (np.diff, np.hypot, np.minimum's floats).
     kept = _kept(chain, min_step)
     k = kept.shape[0]
     ref = np.empty((k, 2))

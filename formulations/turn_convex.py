@@ -3,7 +3,8 @@
 Sequential convex steps on linearised headings in a trust region, the assignment fixed, each a
 QP; a step is accepted only when the exact check of :mod:`formulations.turning` passes and J
 does not rise. The rows of a step are :mod:`formulations.turn_rows`' (cvxpy's form of them
-:mod:`formulations.turn_cvxpy`); the compiled step solver of ``osqp``'s mode is
+:mod:`formulations.turn_cvxpy`), the check and the feasible starts
+:mod:`formulations.turn_start`'s; the compiled step solver of ``osqp``'s mode is
 :mod:`formulations.turn_step`.
 """
 
@@ -21,15 +22,28 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from formulations import build, caching, reassign, turn_rows, turning
+from formulations import build, caching, reassign, turning
 from formulations import options as opt
 from formulations.problem import JointProblem
-from formulations.result import FEASIBILITY_TOL, TURN_RADIUS_TOL, JointResult, Status
-from formulations.turn_rows import MARGIN, Linearisation, allowance, linearise, predecessors
+from formulations.result import FEASIBILITY_TOL, JointResult, Status
+from formulations.turn_rows import Linearisation, allowance, linearise
+from formulations.turn_start import (
+    ACCEPT_TOL,
+    LOOKS,
+    _assess,
+    _chain,
+    _passes,
+    feasible_start,
+    passes,
+    pursue,
+    start_from,
+    walk,
+)
 from us_core.validation import check_positive
 
 __all__ = [
     "ACCEPT_TOL",
+    "LOOKS",
     "OPTIONS",
     "StepSolver",
     "Steps",
@@ -40,10 +54,12 @@ __all__ = [
     "linearise",
     "nlp_start",
     "passes",
+    "pursue",
     "refine_outcome",
     "scp",
     "start_from",
     "solve_after",
+    "walk",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -64,9 +80,6 @@ OPTIONS: dict[str, opt.Option] = {
     ),
 }
 
-#: An iterate is accepted when κ_max·R ≤ 1 + ACCEPT_TOL: half the contract's 1 %, so that the
-#: audit of the returned arrays (in world coordinates) passes with room for rounding.
-ACCEPT_TOL = 0.5 * TURN_RADIUS_TOL
 # Trust region on y [m]: its least size, how it shrinks after a rejected step and grows after
 # an accepted one that reached it, and its largest size.
 _TRUST_MIN = 1e-4
@@ -121,137 +134,6 @@ class Steps:
 
     step: StepSolver
     evaluate: Callable[[FloatArray], tuple[float, float]] = _no_plugins
-
-
-def _chain(problem: JointProblem, prefix: FloatArray) -> FloatArray:
-    """The chain the check measures: (y_0, y_1..y_H) where anchored, else y_1..y_H (local)."""
-    if problem.anchor is None:
-        return prefix
-    chain = np.empty((prefix.shape[0] + 1, 2))  # np.vstack((y0, prefix)) without its layers
-    chain[0] = problem.anchor - problem.origin
-    chain[1:] = prefix
-    return chain
-
-
-def passes(problem: JointProblem, prefix: FloatArray) -> tuple[bool, float]:
-    """Whether a local prefix passes the turn-radius check with :data:`ACCEPT_TOL`, and κ_max."""
-    return _passes(problem, _chain(problem, prefix))
-
-
-def _passes(problem: JointProblem, chain: FloatArray) -> tuple[bool, float]:
-    """:func:`passes` of a prefix's chain (:func:`_chain`); κ_max NaN where it is not finite."""
-    radius = problem.turn_radius
-    assert radius is not None
-    kappa = turn_rows.curvature(chain)
-    return kappa * radius <= 1.0 + ACCEPT_TOL, kappa
-
-
-def pursue(problem: JointProblem, prefix: FloatArray, look: int = 0) -> FloatArray | None:
-    """The chain walked with the turn limit, pursuing ``prefix`` (local); None if it fails.
-
-    Along the kept points of the check's thinning, with the same step lengths: each step
-    heads for the kept point ``look`` steps beyond its own end (``look = 0``: the given step's
-    own heading; more: towards a point ahead, which keeps the chain near the given one after
-    a turn it cannot follow), turning by at most the allowance (at R·(1 + 2·margin)); dropped
-    points sit on their kept predecessor. So the thinning is the same and every curvature is at
-    most 1/R, unless rounding defeats it: the result is checked, None when it fails.
-    """
-    radius = problem.turn_radius
-    assert radius is not None
-    chain = _chain(problem, prefix)
-    r_walk = radius * (1.0 + 2.0 * MARGIN)
-    nb = caching.compiled("_turn_walk_numba")
-    if nb is None:
-        out = _pursued(chain, r_walk, look)
-    else:  # the same floats: numpy's arctan2 and arcsin between the compiled parts
-        kept, ref, step, length, ratio = nb.prepare(chain, turning.MIN_STEP, r_walk)
-        if kept.shape[0] >= 2:
-            heading = np.arctan2(step[:, 1], step[:, 0])
-            limit = 2.0 * np.arcsin(ratio)
-            out = nb.walked(chain, kept, ref, length, heading, limit, look)
-        else:
-            out = np.repeat(chain[:1], chain.shape[0], axis=0)
-    ok = _passes(problem, out)[0]
-    if not ok:
-        return None
-    return out if problem.anchor is None else out[1:]
-
-
-def _pursued(chain: FloatArray, radius: float, look: int) -> FloatArray:
-    """The walked chain of :func:`pursue` at R·(1 + 2·margin) = ``radius`` with numpy alone."""
-    kept = turn_rows.kept_indices(chain)
-    out = np.repeat(chain[:1], chain.shape[0], axis=0)
-    if kept.shape[0] >= 2:
-        ref = chain[kept]
-        step = np.diff(ref, axis=0)
-        length = np.hypot(step[:, 0], step[:, 1])
-        heading = np.arctan2(step[:, 1], step[:, 0])
-        limit = allowance(0.5 * (length[:-1] + length[1:]), radius)
-        out[kept] = walk(ref, length, heading, limit, look)
-        dropped, pred = predecessors(kept, chain.shape[0])
-        out[dropped] = out[pred]
-    return out
-
-
-def walk(
-    ref: FloatArray, length: FloatArray, heading: FloatArray, limit: FloatArray, look: int
-) -> FloatArray:
-    """The walk of :func:`pursue` over kept points ``ref`` (compiled in ``_turn_walk_numba``).
-
-    Step t has length ``length[t]`` and heads for ``heading[t]`` (``look`` > 0: for the kept
-    point ``look`` steps beyond its end), turning by at most ``limit[t − 1]``.
-    """
-    m = length.shape[0]
-    new = ref.copy()
-    phi = 0.0
-    two_pi = 2.0 * math.pi
-    for t in range(m):  # sequential by nature; H is small
-        want = heading[t]
-        if look:
-            k = min(t + 1 + look, m)
-            d0, d1 = ref[k, 0] - new[t, 0], ref[k, 1] - new[t, 1]
-            if d0 * d0 + d1 * d1 > 1e-12:
-                want = math.atan2(d1, d0)
-        if t == 0:
-            phi = want
-        else:
-            turn = want - phi
-            turn -= two_pi * float(np.rint(turn / two_pi))
-            phi += min(max(turn, -limit[t - 1]), limit[t - 1])
-        new[t + 1, 0] = new[t, 0] + length[t] * math.cos(phi)
-        new[t + 1, 1] = new[t, 1] + length[t] * math.sin(phi)
-    return new
-
-
-#: The look-aheads :func:`feasible_start` tries.
-LOOKS = (0, 1, 2, 3, 5, 8, 12, 20)
-
-
-def feasible_start(problem: JointProblem, prefix: FloatArray) -> FloatArray:
-    """A prefix near ``prefix`` that passes the check (local frame).
-
-    The best (least J, goal points projected) of :func:`pursue` with the look-aheads
-    :data:`LOOKS`; if rounding defeats them all, the chain straight along its first kept step
-    with the same step lengths (κ = 0).
-    """
-    best, best_j = None, math.inf
-    for look in LOOKS:
-        y = pursue(problem, prefix, look)
-        if y is not None:
-            j = problem.local_objective(
-                y, problem.reassign(y + problem.origin).points - problem.origin
-            )
-            if j < best_j:
-                best, best_j = y, j
-    if best is not None:
-        return best
-    chain = _chain(problem, prefix)
-    kept = turn_rows.kept_indices(chain)
-    first = chain[kept[1]] - chain[kept[0]] if kept.shape[0] >= 2 else np.array([1.0, 0.0])
-    unit = first / max(float(np.hypot(*first)), 1e-300)
-    step = np.hypot(*np.diff(chain, axis=0).T)
-    out = chain[0] + np.concatenate(([0.0], np.cumsum(step)))[:, None] * unit
-    return out if problem.anchor_local is None else out[1:]
 
 
 def _initial_trust(chain: FloatArray) -> float:
@@ -328,10 +210,13 @@ def scp(
     status, why = Status.MAX_ITERATIONS, "iteration cap"
     iterations = accepted = rejected = corrected = since = 0
     history: list[float] = []
+    lin_now = None  # the rows at the iterate, where known (they depend on its chain alone)
     while since < options["scp_iterations"]:
         since += 1
         x_ref = np.concatenate((y.ravel(), tau))
-        st, x, its = steps.step(x_ref, linearise(chain, anchored, radius), trust)
+        if lin_now is None:
+            lin_now = linearise(chain, anchored, radius)
+        st, x, its = steps.step(x_ref, lin_now, trust)
         iterations += its
         if not st.has_solution:  # the trust region cannot pull the chain back: relax
             lin = linearise(chain, anchored, radius, True)
@@ -346,7 +231,7 @@ def scp(
             model = objective(y_new, tau_new)
             fixed = False
             chain_new = _chain(problem, y_new)
-            ok = _passes(problem, chain_new)[0]
+            ok, lin_new = _assess(problem, chain_new)
             for _ in range(_CORRECTIONS):
                 if ok:
                     break
@@ -354,21 +239,22 @@ def scp(
                 # correction step, linearised at the candidate, pulls it back.
                 fixed = True
                 x_c = np.concatenate((y_new.ravel(), tau_new))
-                lin = linearise(chain_new, anchored, radius)
+                lin = linearise(chain_new, anchored, radius) if lin_new is None else lin_new
                 st_c, x_c, its = steps.step(x_c, lin, _CORRECTION_TRUST * trust)
                 iterations += its
                 if not st_c.has_solution or x_c is None or not np.isfinite(x_c).all():
                     break
                 y_new, tau_new = x_c[: 2 * h].reshape(h, 2), in_bounds(x_c[2 * h :])
                 chain_new = _chain(problem, y_new)
-                ok = _passes(problem, chain_new)[0]
+                ok, lin_new = _assess(problem, chain_new)
             if not ok:
                 # Still over: walk it back within the limit.
-                y_new, fixed = pursue(problem, y_new), True
-                chain_new = None if y_new is None else _chain(problem, y_new)
+                y_new, fixed, lin_new = pursue(problem, y_new), True, None
+                chain_new = chain if y_new is None else _chain(problem, y_new)  # (unused if None)
             if y_new is not None:
                 cost_new, violation = _evaluate(steps, y_new, tau_new)
-                j_new = objective(y_new, tau_new) + cost_new
+                # J where the model's step was taken as it is: the model's (the same floats).
+                j_new = (objective(y_new, tau_new) if fixed else model) + cost_new
                 if outside:  # first within the plug-ins: any step that comes closer
                     good = violation <= FEASIBILITY_TOL or violation < (1.0 - 1e-3) * off
                 else:
@@ -397,8 +283,7 @@ def scp(
             # The share of the model's decrease that the accepted (corrected) step kept.
             kept = drop / predicted if predicted > 0.0 else 1.0
             y, tau, j, cost, off = y_new, tau_new, j_new, cost_new, violation
-            assert chain_new is not None
-            chain = chain_new
+            chain, lin_now = chain_new, lin_new
             outside = off > FEASIBILITY_TOL
             # The region limited a step the model predicted well: grow it (before a hand-back,
             # so that the next assignment starts with it); a poor prediction shrinks it.
@@ -561,19 +446,6 @@ def _evaluate(steps: Steps, y: FloatArray, tau: FloatArray) -> tuple[float, floa
     if steps.evaluate is _no_plugins:
         return 0.0, 0.0
     return steps.evaluate(np.concatenate((y.ravel(), tau)))
-
-
-def start_from(problem: JointProblem, prefix: FloatArray) -> FloatArray:
-    """The feasible start of the convex loop for a prefix over the limit.
-
-    :func:`pursue` without look-ahead (it keeps the given chain's shape), else
-    :func:`feasible_start`. Measured on the turn family (H = 30, 200 scenes, before the trust
-    region's update of :func:`scp`): the least-J start of :func:`feasible_start` ended more
-    than 5 % above the NLP's J on 13 scenes, this one on 4; :func:`refine_outcome` tries this
-    one where the other ends far above the R-free J.
-    """
-    first = pursue(problem, prefix, 0)
-    return feasible_start(problem, prefix) if first is None else first
 
 
 def refine_outcome(

@@ -23,6 +23,7 @@ __all__ = [
     "MARGIN",
     "Linearisation",
     "allowance",
+    "assess",
     "curvature",
     "kept_indices",
     "linearise",
@@ -138,7 +139,7 @@ def linearise(
     h = n_chain - 1 if anchored else n_chain
     nb = caching.compiled("_turn_rows_numba")
     if nb is not None:
-        kept, (*kinds, row_idx, col_idx, vals, rhs) = nb.linearised(
+        kept, parts = nb.linearised(
             np.ascontiguousarray(chain, dtype=np.float64),
             anchored,
             radius * (1.0 + MARGIN),
@@ -147,7 +148,7 @@ def linearise(
             relax,
             turning.MIN_STEP,
         )
-        return Linearisation((row_idx, col_idx, vals), (rhs.shape[0], 2 * h), rhs, kept, *kinds)
+        return _compiled(kept, parts, h)
     kept = turning.kept_indices(chain)
     z2, z3 = np.zeros((0, 2), np.int64), np.zeros((0, 3), np.int64)
     turn = (z3, np.zeros((0, 3, 2)), np.zeros(0), np.zeros(0, bool))
@@ -169,6 +170,31 @@ def linearise(
     room = np.maximum(0.0, _DROP - np.hypot(gap[:, 0], gap[:, 1])) / math.sqrt(2.0)
     triplets, shape, rhs = _matrix(n_chain, h, anchored, turn, keep, (dropped, pred, room))
     return Linearisation(triplets, shape, rhs, kept, *turn, *keep, dropped, pred, room)
+
+
+def assess(chain: FloatArray, anchored: bool, radius: float) -> tuple[float, Linearisation | None]:
+    """:func:`curvature` of a chain and, with numba, its :func:`linearise` (in one call).
+
+    Without numba the rows are not made (None): the caller linearises where it needs them.
+    """
+    nb = caching.compiled("_turn_rows_numba")
+    if nb is None:
+        return curvature(chain), None
+    kappa, kept, parts = nb.assessed(
+        np.ascontiguousarray(chain, dtype=np.float64),
+        anchored,
+        radius * (1.0 + MARGIN),
+        _KEEP,
+        _DROP,
+        turning.MIN_STEP,
+    )
+    return float(kappa), _compiled(kept, parts, chain.shape[0] - 1 if anchored else chain.shape[0])
+
+
+def _compiled(kept: IntArray, parts: tuple[Any, ...], h: int) -> Linearisation:
+    """The :class:`Linearisation` of the compiled rows' tuple."""
+    *kinds, row_idx, col_idx, vals, rhs = parts
+    return Linearisation((row_idx, col_idx, vals), (rhs.shape[0], 2 * h), rhs, kept, *kinds)
 
 
 def _turn_rows(
