@@ -22,7 +22,7 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from formulations import build, caching, reassign, turning
+from formulations import build, reassign, turning
 from formulations import options as opt
 from formulations.problem import JointProblem
 from formulations.result import FEASIBILITY_TOL, JointResult, Status
@@ -30,6 +30,7 @@ from formulations.turn_rows import Linearisation, allowance, linearise
 from formulations.turn_start import (
     ACCEPT_TOL,
     LOOKS,
+    Objective,
     _assess,
     _chain,
     _passes,
@@ -138,8 +139,12 @@ class Steps:
 
 def _initial_trust(chain: FloatArray) -> float:
     step = np.hypot(*np.diff(chain, axis=0).T)
-    big = step[step >= turning.MIN_STEP]
-    return float(np.clip(_FIRST_TRUST * np.median(big), 0.05, 2.0)) if big.size else 0.05
+    big = np.sort(step[step >= turning.MIN_STEP])
+    if not big.size:
+        return 0.05
+    n = big.shape[0]  # np.median's floats: the middle one, or the mean of the two middle ones
+    median = big[n // 2] if n % 2 else (big[n // 2 - 1] + big[n // 2]) / 2.0
+    return min(max(float(_FIRST_TRUST * median), 0.05), 2.0)
 
 
 def scp(
@@ -191,7 +196,7 @@ def scp(
     assert radius is not None
     order = problem.order(segments)
     anchored = problem.anchor is not None
-    objective = _Objective(problem, segments)
+    objective = Objective(problem, segments)
 
     def in_bounds(tau: FloatArray) -> FloatArray:
         return build.clip(tau, 0.0, 1.0) if order is None else order.project(tau)
@@ -382,14 +387,14 @@ def _beaten(
 def _switch(
     problem: JointProblem,
     y: FloatArray,
-    now: tuple[IntArray, Steps, _Objective],
+    now: tuple[IntArray, Steps, Objective],
     j: float,
     step_for: Callable[[IntArray], Steps],
-) -> tuple[IntArray, FloatArray, Steps, float, float, float, _Objective] | None:
+) -> tuple[IntArray, FloatArray, Steps, float, float, float, Objective] | None:
     """The projection's assignment at ``y`` where it changes, J does not rise, plug-ins hold.
 
-    (segments, τ, its steps, J with plug-in costs, cost, violation, its :class:`_Objective`);
-    else None. ``now``: the current assignment's segments, steps and :class:`_Objective`.
+    (segments, τ, its steps, J with plug-in costs, cost, violation, its :class:`Objective`);
+    else None. ``now``: the current assignment's segments, steps and :class:`Objective`.
     Steps without plug-ins (the compiled and Clarabel ones, whose ``step_for`` only sets up)
     are asked for the new assignment only once it is taken; others (cvxpy's, which moves its
     problem to the assignment) before its J, as they always were.
@@ -407,38 +412,6 @@ def _switch(
     if violation > FEASIBILITY_TOL or j_new > j + 1e-12 * max(1.0, abs(j)):
         return None
     return new, taus, step_for(new) if lazy else steps, j_new, cost, violation, moved
-
-
-class _Objective:
-    """J of one assignment from local arrays, its segments' arrays and the problem's held.
-
-    ``problem.local_objective(y, problem.goal_points_local(segments, τ))``: its floats without
-    numba, else :mod:`formulations._turn_objective_numba`'s (the same up to rounding).
-    """
-
-    def __init__(self, problem: JointProblem, segments: IntArray, fixed: Any = None) -> None:
-        self.a, self.d = problem.segment_arrays(segments)
-        y0 = problem.anchor_local
-        self.fixed = fixed or (
-            problem.means,
-            problem.precisions,
-            problem.lambdas,
-            float(problem.smoothness),
-            y0,
-            np.zeros(0) if y0 is None else y0,
-            caching.compiled("_turn_objective_numba"),
-        )
-
-    def moved(self, problem: JointProblem, segments: IntArray) -> _Objective:
-        """The same for another assignment."""
-        return _Objective(problem, segments, self.fixed)
-
-    def __call__(self, y: FloatArray, tau: FloatArray) -> float:
-        means, precisions, lambdas, w, y0, head, nb = self.fixed
-        if nb is not None:
-            return float(nb.objective(y, self.a, self.d, tau, means, precisions, lambdas, w, head))
-        goal = self.a + tau[:, None] * self.d
-        return build.objective(y, goal, means, precisions, lambdas, smoothness=w, anchor=y0)
 
 
 def _evaluate(steps: Steps, y: FloatArray, tau: FloatArray) -> tuple[float, float]:

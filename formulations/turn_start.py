@@ -2,22 +2,35 @@
 
 The turn-radius check of an iterate's chain with :data:`ACCEPT_TOL` (with its rows in the same
 compiled call), the pursuit of a chain within the turn limit (:func:`pursue`, :func:`walk`) and
-the starts built from it (:func:`feasible_start`, :func:`start_from`).
+the starts built from it (:func:`feasible_start`, :func:`start_from`); J of an assignment
+(:class:`Objective`).
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from formulations import caching, turn_rows, turning
+from formulations import build, caching, turn_rows, turning
 from formulations.problem import JointProblem
 from formulations.result import TURN_RADIUS_TOL
 from formulations.turn_rows import MARGIN, Linearisation, allowance, predecessors
 
-__all__ = ["ACCEPT_TOL", "LOOKS", "feasible_start", "passes", "pursue", "start_from", "walk"]
+__all__ = [
+    "ACCEPT_TOL",
+    "LOOKS",
+    "Objective",
+    "feasible_start",
+    "passes",
+    "pursue",
+    "pursuits",
+    "start_from",
+    "walk",
+    "walked",
+]
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -58,6 +71,39 @@ def _passes(problem: JointProblem, chain: FloatArray) -> tuple[bool, float]:
     return kappa * radius <= 1.0 + ACCEPT_TOL, kappa
 
 
+class Objective:
+    """J of one assignment from local arrays, its segments' arrays and the problem's held.
+
+    ``problem.local_objective(y, problem.goal_points_local(segments, τ))``: its floats without
+    numba, else :mod:`formulations._turn_objective_numba`'s (the same up to rounding).
+    """
+
+    def __init__(self, problem: JointProblem, segments: IntArray, fixed: Any = None) -> None:
+        self.a, self.d = problem.segment_arrays(segments)
+        y0 = problem.anchor_local
+        self.fixed = fixed or (
+            problem.means,
+            problem.precisions,
+            problem.lambdas,
+            float(problem.smoothness),
+            y0,
+            np.zeros(0) if y0 is None else y0,
+            caching.compiled("_turn_objective_numba"),
+        )
+
+    def moved(self, problem: JointProblem, segments: IntArray) -> Objective:
+        """The same for another assignment."""
+        return Objective(problem, segments, self.fixed)
+
+    def __call__(self, y: FloatArray, tau: FloatArray) -> float:
+        """J at a local prefix y and the assignment's τ."""
+        means, precisions, lambdas, w, y0, head, nb = self.fixed
+        if nb is not None:
+            return float(nb.objective(y, self.a, self.d, tau, means, precisions, lambdas, w, head))
+        goal = self.a + tau[:, None] * self.d
+        return build.objective(y, goal, means, precisions, lambdas, smoothness=w, anchor=y0)
+
+
 def pursue(problem: JointProblem, prefix: FloatArray, look: int = 0) -> FloatArray | None:
     """The chain walked with the turn limit, pursuing ``prefix`` (local); None if it fails.
 
@@ -68,29 +114,41 @@ def pursue(problem: JointProblem, prefix: FloatArray, look: int = 0) -> FloatArr
     points sit on their kept predecessor. So the thinning is the same and every curvature is at
     most 1/R, unless rounding defeats it: the result is checked, None when it fails.
     """
+    return pursuits(problem, prefix, (look,))[0]
+
+
+def pursuits(
+    problem: JointProblem, prefix: FloatArray, looks: tuple[int, ...]
+) -> list[FloatArray | None]:
+    """:func:`pursue` with each look-ahead of ``looks`` (the thinning and steps found once)."""
     radius = problem.turn_radius
     assert radius is not None
-    chain = _chain(problem, prefix)
-    r_walk = radius * (1.0 + 2.0 * MARGIN)
+    walks = walked(_chain(problem, prefix), radius * (1.0 + 2.0 * MARGIN), looks)
+    return [
+        (out if problem.anchor is None else out[1:]) if _passes(problem, out)[0] else None
+        for out in walks
+    ]
+
+
+def walked(chain: FloatArray, radius: float, looks: tuple[int, ...]) -> list[FloatArray]:
+    """The walked chains of :func:`pursuits` (before the check) at R·(1 + 2·margin) = ``radius``.
+
+    Compiled where numba is (:mod:`formulations._turn_walk_numba`), numpy's arctan2 and arcsin
+    between the compiled parts: the same floats as :func:`_pursued`'s numpy alone.
+    """
     nb = caching.compiled("_turn_walk_numba")
     if nb is None:
-        out = _pursued(chain, r_walk, look)
-    else:  # the same floats: numpy's arctan2 and arcsin between the compiled parts
-        kept, ref, step, length, ratio = nb.prepare(chain, turning.MIN_STEP, r_walk)
-        if kept.shape[0] >= 2:
-            heading = np.arctan2(step[:, 1], step[:, 0])
-            limit = 2.0 * np.arcsin(ratio)
-            out = nb.walked(chain, kept, ref, length, heading, limit, look)
-        else:
-            out = np.repeat(chain[:1], chain.shape[0], axis=0)
-    ok = _passes(problem, out)[0]
-    if not ok:
-        return None
-    return out if problem.anchor is None else out[1:]
+        return [_pursued(chain, radius, look) for look in looks]
+    kept, ref, step, length, ratio = nb.prepare(chain, turning.MIN_STEP, radius)
+    if kept.shape[0] < 2:
+        return [np.repeat(chain[:1], chain.shape[0], axis=0) for _ in looks]
+    heading = np.arctan2(step[:, 1], step[:, 0])
+    limit = 2.0 * np.arcsin(ratio)
+    return [nb.walked(chain, kept, ref, length, heading, limit, look) for look in looks]
 
 
 def _pursued(chain: FloatArray, radius: float, look: int) -> FloatArray:
-    """The walked chain of :func:`pursue` at R·(1 + 2·margin) = ``radius`` with numpy alone."""
+    """One walked chain of :func:`walked` with numpy alone."""
     kept = turn_rows.kept_indices(chain)
     out = np.repeat(chain[:1], chain.shape[0], axis=0)
     if kept.shape[0] >= 2:
@@ -147,12 +205,10 @@ def feasible_start(problem: JointProblem, prefix: FloatArray) -> FloatArray:
     with the same step lengths (κ = 0).
     """
     best, best_j = None, math.inf
-    for look in LOOKS:
-        y = pursue(problem, prefix, look)
+    for y in pursuits(problem, prefix, LOOKS):
         if y is not None:
-            j = problem.local_objective(
-                y, problem.reassign(y + problem.origin).points - problem.origin
-            )
+            segments, taus = problem.reassigned(y + problem.origin)
+            j = Objective(problem, segments)(y, taus)
             if j < best_j:
                 best, best_j = y, j
     if best is not None:
