@@ -190,6 +190,12 @@ CACHES = (
         "compiled once per process (cache=True: loaded from __pycache__ on disk)",
     ),
     (
+        "step patterns",
+        "formulations.turn_step",
+        "lru_cache of the convex turn-radius steps' P pattern per horizon (read only; each "
+        "call gets its own copies)",
+    ),
+    (
         "compiled kernels",
         "formulations._audit_numba",
         "the numba kernel of the joint result's audit (τ bounds, goal points), compiled once "
