@@ -233,8 +233,19 @@ CACHES = (
     (
         "compiled kernels",
         "formulations._turn_walk_numba",
-        "the numba kernel of the convex turn-radius mode's walk back within the limit, compiled "
+        "the numba kernels of the convex turn-radius mode's walk back within the limit, compiled "
         "once per process (cache=True: loaded from __pycache__ on disk)",
+    ),
+    (
+        "compiled kernels",
+        "formulations._turn_objective_numba",
+        "the numba kernel of the convex turn-radius mode's J of an assignment, compiled once "
+        "per process (cache=True: loaded from __pycache__ on disk)",
+    ),
+    (
+        "package lookup",
+        "formulations.turn_convex",
+        "a functools cache of whether Clarabel can be imported (looked up once per process)",
     ),
     (
         "projection offsets",
