@@ -3,12 +3,14 @@
 Sequential convex steps on linearised headings in a trust region, the assignment fixed, each a
 QP; a step is accepted only when the exact check of :mod:`formulations.turning` passes and J
 does not rise. The rows of a step are :mod:`formulations.turn_rows`' (cvxpy's form of them
-:mod:`formulations.turn_cvxpy`); the compiled step solver of ``osqp``'s mode is
+:mod:`formulations.turn_cvxpy`), the check and the feasible starts
+:mod:`formulations.turn_start`'s; the compiled step solver of ``osqp``'s mode is
 :mod:`formulations.turn_step`.
 """
 
 from __future__ import annotations
 
+import functools
 import importlib.util
 import math
 import time
@@ -20,15 +22,29 @@ import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from formulations import build, caching, reassign, turn_rows, turning
+from formulations import build, reassign, turning
 from formulations import options as opt
 from formulations.problem import JointProblem
-from formulations.result import FEASIBILITY_TOL, TURN_RADIUS_TOL, JointResult, Status
-from formulations.turn_rows import MARGIN, Linearisation, allowance, linearise, predecessors
+from formulations.result import FEASIBILITY_TOL, JointResult, Status
+from formulations.turn_rows import Linearisation, allowance, linearise
+from formulations.turn_start import (
+    ACCEPT_TOL,
+    LOOKS,
+    Objective,
+    _assess,
+    _chain,
+    _passes,
+    feasible_start,
+    passes,
+    pursue,
+    start_from,
+    walk,
+)
 from us_core.validation import check_positive
 
 __all__ = [
     "ACCEPT_TOL",
+    "LOOKS",
     "OPTIONS",
     "StepSolver",
     "Steps",
@@ -39,10 +55,12 @@ __all__ = [
     "linearise",
     "nlp_start",
     "passes",
+    "pursue",
     "refine_outcome",
     "scp",
     "start_from",
     "solve_after",
+    "walk",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -63,9 +81,6 @@ OPTIONS: dict[str, opt.Option] = {
     ),
 }
 
-#: An iterate is accepted when κ_max·R ≤ 1 + ACCEPT_TOL: half the contract's 1 %, so that the
-#: audit of the returned arrays (in world coordinates) passes with room for rounding.
-ACCEPT_TOL = 0.5 * TURN_RADIUS_TOL
 # Trust region on y [m]: its least size, how it shrinks after a rejected step and grows after
 # an accepted one that reached it, and its largest size.
 _TRUST_MIN = 1e-4
@@ -122,116 +137,14 @@ class Steps:
     evaluate: Callable[[FloatArray], tuple[float, float]] = _no_plugins
 
 
-def _chain(problem: JointProblem, prefix: FloatArray) -> FloatArray:
-    """The chain the check measures: (y_0, y_1..y_H) where anchored, else y_1..y_H (local)."""
-    y0 = problem.anchor_local
-    return prefix if y0 is None else np.vstack((y0, prefix))
-
-
-def passes(problem: JointProblem, prefix: FloatArray) -> tuple[bool, float]:
-    """Whether a local prefix passes the turn-radius check with :data:`ACCEPT_TOL`, and κ_max."""
-    radius = problem.turn_radius
-    assert radius is not None
-    if not np.isfinite(prefix).all():
-        return False, math.nan
-    kappa = turn_rows.max_curvature(_chain(problem, prefix))
-    return kappa * radius <= 1.0 + ACCEPT_TOL, kappa
-
-
-def pursue(problem: JointProblem, prefix: FloatArray, look: int = 0) -> FloatArray | None:
-    """The chain walked with the turn limit, pursuing ``prefix`` (local); None if it fails.
-
-    Along the kept points of the check's thinning, with the same step lengths: each step
-    heads for the kept point ``look`` steps beyond its own end (``look = 0``: the given step's
-    own heading; more: towards a point ahead, which keeps the chain near the given one after
-    a turn it cannot follow), turning by at most the allowance (at R·(1 + 2·margin)); dropped
-    points sit on their kept predecessor. So the thinning is the same and every curvature is at
-    most 1/R, unless rounding defeats it: the result is checked, None when it fails.
-    """
-    radius = problem.turn_radius
-    assert radius is not None
-    chain = _chain(problem, prefix)
-    kept = turn_rows.kept_indices(chain)
-    out = np.repeat(chain[:1], chain.shape[0], axis=0)
-    if kept.shape[0] >= 2:
-        ref = chain[kept]
-        step = np.diff(ref, axis=0)
-        length = np.hypot(step[:, 0], step[:, 1])
-        heading = np.arctan2(step[:, 1], step[:, 0])
-        limit = allowance(0.5 * (length[:-1] + length[1:]), radius * (1.0 + 2.0 * MARGIN))
-        nb = caching.compiled("_turn_walk_numba")
-        out[kept] = (walk if nb is None else nb.walk)(ref, length, heading, limit, look)
-        dropped, pred = predecessors(kept, chain.shape[0])
-        out[dropped] = out[pred]
-    start = out if problem.anchor_local is None else out[1:]
-    return start if passes(problem, start)[0] else None
-
-
-def walk(
-    ref: FloatArray, length: FloatArray, heading: FloatArray, limit: FloatArray, look: int
-) -> FloatArray:
-    """The walk of :func:`pursue` over kept points ``ref`` (compiled in ``_turn_walk_numba``).
-
-    Step t has length ``length[t]`` and heads for ``heading[t]`` (``look`` > 0: for the kept
-    point ``look`` steps beyond its end), turning by at most ``limit[t − 1]``.
-    """
-    m = length.shape[0]
-    new = ref.copy()
-    phi = 0.0
-    two_pi = 2.0 * math.pi
-    for t in range(m):  # sequential by nature; H is small
-        want = heading[t]
-        if look:
-            k = min(t + 1 + look, m)
-            d0, d1 = ref[k, 0] - new[t, 0], ref[k, 1] - new[t, 1]
-            if d0 * d0 + d1 * d1 > 1e-12:
-                want = math.atan2(d1, d0)
-        if t == 0:
-            phi = want
-        else:
-            turn = want - phi
-            turn -= two_pi * float(np.rint(turn / two_pi))
-            phi += min(max(turn, -limit[t - 1]), limit[t - 1])
-        new[t + 1, 0] = new[t, 0] + length[t] * math.cos(phi)
-        new[t + 1, 1] = new[t, 1] + length[t] * math.sin(phi)
-    return new
-
-
-#: The look-aheads :func:`feasible_start` tries.
-LOOKS = (0, 1, 2, 3, 5, 8, 12, 20)
-
-
-def feasible_start(problem: JointProblem, prefix: FloatArray) -> FloatArray:
-    """A prefix near ``prefix`` that passes the check (local frame).
-
-    The best (least J, goal points projected) of :func:`pursue` with the look-aheads
-    :data:`LOOKS`; if rounding defeats them all, the chain straight along its first kept step
-    with the same step lengths (κ = 0).
-    """
-    best, best_j = None, math.inf
-    for look in LOOKS:
-        y = pursue(problem, prefix, look)
-        if y is not None:
-            j = problem.local_objective(
-                y, problem.reassign(y + problem.origin).points - problem.origin
-            )
-            if j < best_j:
-                best, best_j = y, j
-    if best is not None:
-        return best
-    chain = _chain(problem, prefix)
-    kept = turn_rows.kept_indices(chain)
-    first = chain[kept[1]] - chain[kept[0]] if kept.shape[0] >= 2 else np.array([1.0, 0.0])
-    unit = first / max(float(np.hypot(*first)), 1e-300)
-    step = np.hypot(*np.diff(chain, axis=0).T)
-    out = chain[0] + np.concatenate(([0.0], np.cumsum(step)))[:, None] * unit
-    return out if problem.anchor_local is None else out[1:]
-
-
 def _initial_trust(chain: FloatArray) -> float:
     step = np.hypot(*np.diff(chain, axis=0).T)
-    big = step[step >= turning.MIN_STEP]
-    return float(np.clip(_FIRST_TRUST * np.median(big), 0.05, 2.0)) if big.size else 0.05
+    big = np.sort(step[step >= turning.MIN_STEP])
+    if not big.size:
+        return 0.05
+    n = big.shape[0]  # np.median's floats: the middle one, or the mean of the two middle ones
+    median = big[n // 2] if n % 2 else (big[n // 2 - 1] + big[n // 2]) / 2.0
+    return min(max(float(_FIRST_TRUST * median), 0.05), 2.0)
 
 
 def scp(
@@ -282,34 +195,36 @@ def scp(
     radius = problem.turn_radius
     assert radius is not None
     order = problem.order(segments)
-    anchored = problem.anchor_local is not None
-
-    def objective(y: FloatArray, tau: FloatArray) -> float:
-        return problem.local_objective(y, problem.goal_points_local(segments, tau))
+    anchored = problem.anchor is not None
+    objective = Objective(problem, segments)
 
     def in_bounds(tau: FloatArray) -> FloatArray:
-        return np.clip(tau, 0.0, 1.0) if order is None else order.project(tau)
+        return build.clip(tau, 0.0, 1.0) if order is None else order.project(tau)
 
     y = np.array(prefix, dtype=float)
     tau = in_bounds(np.asarray(taus, dtype=float))
-    ok, kappa = passes(problem, y)
+    chain = _chain(problem, y)  # the iterate's
+    ok, kappa = _passes(problem, chain)
     if not ok:
         raise ValueError(f"scp needs a feasible start (κ·R = {kappa * radius:.6g})")
-    cost, violation = steps.evaluate(np.concatenate((y.ravel(), tau)))
+    cost, violation = _evaluate(steps, y, tau)
     off = violation  # the plug-ins' violation at the iterate
     outside = off > FEASIBILITY_TOL
     j = objective(y, tau) + cost
-    trust = _initial_trust(_chain(problem, y)) if trust is None else trust
+    trust = _initial_trust(chain) if trust is None else trust
     status, why = Status.MAX_ITERATIONS, "iteration cap"
     iterations = accepted = rejected = corrected = since = 0
     history: list[float] = []
+    lin_now = None  # the rows at the iterate, where known (they depend on its chain alone)
     while since < options["scp_iterations"]:
         since += 1
         x_ref = np.concatenate((y.ravel(), tau))
-        st, x, its = steps.step(x_ref, linearise(_chain(problem, y), anchored, radius), trust)
+        if lin_now is None:
+            lin_now = linearise(chain, anchored, radius)
+        st, x, its = steps.step(x_ref, lin_now, trust)
         iterations += its
         if not st.has_solution:  # the trust region cannot pull the chain back: relax
-            lin = linearise(_chain(problem, y), anchored, radius, True)
+            lin = linearise(chain, anchored, radius, True)
             st, x, more = steps.step(x_ref, lin, trust)
             iterations += more
         good = False
@@ -320,25 +235,31 @@ def scp(
             reach = float(np.abs(y_new - y).max())  # how far the model's step went
             model = objective(y_new, tau_new)
             fixed = False
+            chain_new = _chain(problem, y_new)
+            ok, lin_new = _assess(problem, chain_new)
             for _ in range(_CORRECTIONS):
-                if passes(problem, y_new)[0]:
+                if ok:
                     break
                 # Over the limit by the linearisation's error (second order in the step): a
                 # correction step, linearised at the candidate, pulls it back.
                 fixed = True
                 x_c = np.concatenate((y_new.ravel(), tau_new))
-                lin = linearise(_chain(problem, y_new), anchored, radius)
+                lin = linearise(chain_new, anchored, radius) if lin_new is None else lin_new
                 st_c, x_c, its = steps.step(x_c, lin, _CORRECTION_TRUST * trust)
                 iterations += its
                 if not st_c.has_solution or x_c is None or not np.isfinite(x_c).all():
                     break
                 y_new, tau_new = x_c[: 2 * h].reshape(h, 2), in_bounds(x_c[2 * h :])
-            if not passes(problem, y_new)[0]:
+                chain_new = _chain(problem, y_new)
+                ok, lin_new = _assess(problem, chain_new)
+            if not ok:
                 # Still over: walk it back within the limit.
-                y_new, fixed = pursue(problem, y_new), True
+                y_new, fixed, lin_new = pursue(problem, y_new), True, None
+                chain_new = chain if y_new is None else _chain(problem, y_new)  # (unused if None)
             if y_new is not None:
-                cost_new, violation = steps.evaluate(np.concatenate((y_new.ravel(), tau_new)))
-                j_new = objective(y_new, tau_new) + cost_new
+                cost_new, violation = _evaluate(steps, y_new, tau_new)
+                # J where the model's step was taken as it is: the model's (the same floats).
+                j_new = (objective(y_new, tau_new) if fixed else model) + cost_new
                 if outside:  # first within the plug-ins: any step that comes closer
                     good = violation <= FEASIBILITY_TOL or violation < (1.0 - 1e-3) * off
                 else:
@@ -367,6 +288,7 @@ def scp(
             # The share of the model's decrease that the accepted (corrected) step kept.
             kept = drop / predicted if predicted > 0.0 else 1.0
             y, tau, j, cost, off = y_new, tau_new, j_new, cost_new, violation
+            chain, lin_now = chain_new, lin_new
             outside = off > FEASIBILITY_TOL
             # The region limited a step the model predicted well: grow it (before a hand-back,
             # so that the next assignment starts with it); a poor prediction shrinks it.
@@ -394,7 +316,11 @@ def scp(
                 continue
             else:
                 stop = None  # on, with the projection's assignment where it changes
-        moved = None if step_for is None or outside else _switch(problem, y, segments, j, step_for)
+        moved = (
+            None
+            if step_for is None or outside
+            else _switch(problem, y, (segments, steps, objective), j, step_for)
+        )
         if moved is None:
             if stop is None:
                 continue
@@ -406,7 +332,7 @@ def scp(
             status, why = Status.MAX_ITERATIONS, "assignment still changing at scp_assignments"
             break
         history.append(j)
-        segments, tau, steps, j, cost, off = moved
+        segments, tau, steps, j, cost, off, objective = moved
         order = problem.order(segments)
         trust, since = max(trust, _SWITCH_TRUST), 0
     message = (
@@ -461,36 +387,38 @@ def _beaten(
 def _switch(
     problem: JointProblem,
     y: FloatArray,
-    segments: IntArray,
+    now: tuple[IntArray, Steps, Objective],
     j: float,
     step_for: Callable[[IntArray], Steps],
-) -> tuple[IntArray, FloatArray, Steps, float, float, float] | None:
+) -> tuple[IntArray, FloatArray, Steps, float, float, float, Objective] | None:
     """The projection's assignment at ``y`` where it changes, J does not rise, plug-ins hold.
 
-    (segments, τ, its steps, J with plug-in costs, cost, violation); else None.
+    (segments, τ, its steps, J with plug-in costs, cost, violation, its :class:`Objective`);
+    else None. ``now``: the current assignment's segments, steps and :class:`Objective`.
+    Steps without plug-ins (the compiled and Clarabel ones, whose ``step_for`` only sets up)
+    are asked for the new assignment only once it is taken; others (cvxpy's, which moves its
+    problem to the assignment) before its J, as they always were.
     """
+    segments, steps, objective = now
     new, taus = problem.reassigned(y + problem.origin)
     if reassign.same_assignment(new, segments):
         return None
-    steps = step_for(new)
-    cost, violation = steps.evaluate(np.concatenate((y.ravel(), taus)))
-    j_new = problem.local_objective(y, problem.goal_points_local(new, taus)) + cost
+    lazy = steps.evaluate is _no_plugins
+    if not lazy:
+        steps = step_for(new)
+    cost, violation = _evaluate(steps, y, taus)
+    moved = objective.moved(problem, new)
+    j_new = moved(y, taus) + cost
     if violation > FEASIBILITY_TOL or j_new > j + 1e-12 * max(1.0, abs(j)):
         return None
-    return new, taus, steps, j_new, cost, violation
+    return new, taus, step_for(new) if lazy else steps, j_new, cost, violation, moved
 
 
-def start_from(problem: JointProblem, prefix: FloatArray) -> FloatArray:
-    """The feasible start of the convex loop for a prefix over the limit.
-
-    :func:`pursue` without look-ahead (it keeps the given chain's shape), else
-    :func:`feasible_start`. Measured on the turn family (H = 30, 200 scenes, before the trust
-    region's update of :func:`scp`): the least-J start of :func:`feasible_start` ended more
-    than 5 % above the NLP's J on 13 scenes, this one on 4; :func:`refine_outcome` tries this
-    one where the other ends far above the R-free J.
-    """
-    first = pursue(problem, prefix, 0)
-    return feasible_start(problem, prefix) if first is None else first
+def _evaluate(steps: Steps, y: FloatArray, tau: FloatArray) -> tuple[float, float]:
+    """``steps.evaluate`` at (y, τ); (0, 0) without plug-ins, without building x."""
+    if steps.evaluate is _no_plugins:
+        return 0.0, 0.0
+    return steps.evaluate(np.concatenate((y.ravel(), tau)))
 
 
 def refine_outcome(
@@ -680,9 +608,15 @@ def fast_step(problem: JointProblem) -> Callable[[IntArray], Steps]:
     return turn_step.ipm_step(problem)
 
 
+@functools.cache
+def _clarabel_installed() -> bool:
+    """Whether Clarabel can be imported (looked up once: it is not imported until needed)."""
+    return importlib.util.find_spec("clarabel") is not None
+
+
 def qp_step(problem: JointProblem, backend: str) -> Callable[[IntArray], Steps]:
     """:func:`fast_step`'s steps; without Clarabel, the mode is unavailable."""
-    if importlib.util.find_spec("clarabel") is None:
+    if not _clarabel_installed():
         from formulations.registry import BackendUnavailableError, available_backends
 
         raise BackendUnavailableError(
@@ -700,7 +634,7 @@ def nlp_start(
     has a solution. From it, with IPOPT's bound push at 1e-8, the first NLP call on the turn
     family (H = 60) takes a median of 10 iterations against 55 from the QP's.
     """
-    if options["nlp_start"] != "convex" or importlib.util.find_spec("clarabel") is None:
+    if options["nlp_start"] != "convex" or not _clarabel_installed():
         return qp
     convex = refine_outcome(problem, qp, fast_step(problem), options)
     return convex if convex.status.has_solution else qp
@@ -720,7 +654,7 @@ def fallback(
     Clarabel is installed; ``start``, the NLP's start, when it is the convex mode's already),
     whose rounds all pass the check; its counts exclude the QP loop's.
     """
-    if nlp.status.has_solution or importlib.util.find_spec("clarabel") is None:
+    if nlp.status.has_solution or not _clarabel_installed():
         return nlp
     convex = start if start is not None and start is not qp else None
     if convex is None:
