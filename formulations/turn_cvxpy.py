@@ -144,11 +144,20 @@ def cvxpy_step(problem: JointProblem, solver: Any) -> Callable[[IntArray], Steps
     par = solver.extra["turn"]
     origin = problem.origin
     anchored = problem.anchor_local is not None
+    on: list[IntArray | None] = [None]  # the assignment the solver's problem is on
 
     def step_for(segments: IntArray) -> Steps:
-        solver.update(segments=segments)
+        def move() -> None:
+            # The one solver is shared by the steps of every assignment asked for: a switch
+            # asked for and refused must not leave it on the refused assignment.
+            if on[0] is not segments:
+                solver.update(segments=segments)
+                on[0] = segments
+
+        move()
 
         def step(x_ref: FloatArray, lin: Linearisation, trust: float) -> tuple[Status, Any, int]:
+            move()
             for name, value in _cvxpy_values(
                 lin, x_ref[: 2 * h].reshape(h, 2), anchored, trust
             ).items():
@@ -164,6 +173,7 @@ def cvxpy_step(problem: JointProblem, solver: Any) -> Callable[[IntArray], Steps
                 return 0.0, 0.0
             y, tau = x[: 2 * h].reshape(h, 2), x[2 * h :]
             goal = problem.goal_points_local(segments, tau) + origin
+            move()
             solver.y.value, solver.taus.value = y, tau
             cost = float(sum(float(c.value) for c in solver.plugin_costs))
             return cost, plugin_violation(problem, y + origin, goal, tau)

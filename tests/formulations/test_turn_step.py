@@ -312,3 +312,45 @@ def _has_run(problem: JointProblem) -> bool:
     y = turn_convex.feasible_start(problem, problem.start_prefix)
     chain = np.vstack((problem.anchor_local, y))
     return len(chain) - len(turning.kept_indices(chain)) >= 3
+
+
+def _cvxpy_steps(problem: JointProblem):  # noqa: ANN202
+    """The step solvers of cvxpy's mode for ``problem``, on a solver of its own (as solve's)."""
+    pytest.importorskip("cvxpy")
+    from formulations import cvxpy_, turn_cvxpy
+
+    traj = problem.trajectory
+    solver = cvxpy_.CvxpyJointSolver(problem.horizon, solver="CLARABEL")
+    turn_cvxpy.cvxpy_rows(solver)
+    solver.update(
+        means=traj.means,
+        covariances=traj.covariances,
+        lambdas=problem.lambdas,
+        goal=problem.goal,
+        segments=problem.start.segments,
+        smoothness=problem.smoothness,
+        anchor=problem.anchor,
+    )
+    return turn_cvxpy.cvxpy_step(problem, solver)
+
+
+def test_cvxpy_steps_of_one_assignment_stay_on_it_after_another_is_asked_for() -> None:
+    # The convex mode asks for a new assignment's steps before it knows whether the switch is
+    # taken; a refused switch goes on with the old steps, which share cvxpy's one problem.
+    problem, segments, x_ref, trust = random_steps(3)[0]
+    other = np.minimum(segments + 1, problem.goal.num_segments - 1)
+    assert not np.array_equal(other, segments)
+    anchored = problem.anchor_local is not None
+    y_ref = x_ref[: 2 * H].reshape(H, 2)
+    chain = y_ref if not anchored else np.vstack((problem.anchor_local, y_ref))
+    lin = turn_convex.linearise(chain, anchored, problem.turn_radius, True)
+    alone = _cvxpy_steps(problem)(segments).step(x_ref, lin, trust)
+    step_for = _cvxpy_steps(problem)
+    mine = step_for(segments)
+    step_for(other)  # asked for, and (as the mode may) not taken
+    st, x, _ = mine.step(x_ref, lin, trust)
+    assert st is Status.OPTIMAL and alone[0] is Status.OPTIMAL
+    assert x is not None and alone[1] is not None
+    np.testing.assert_allclose(x, alone[1], atol=1e-9)
+    other_x = step_for(other).step(x_ref, lin, trust)[1]
+    assert other_x is not None and np.abs(other_x - x).max() > 1e-3  # the test can tell
