@@ -35,13 +35,14 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from formulations import build, reassign, turn_convex, turning
+from formulations import banded, build, reassign, turn_convex, turning
 from formulations import options as opt
 from formulations import refine as refine_
 from formulations.caching import per_thread_cache
@@ -73,6 +74,11 @@ OPTIONS: dict[str, opt.Option] = {
         "convex",
         opt.one_of("qp", "convex"),
         "the NLP's start: the convex mode's solution (default) or the QP's",
+    ),
+    "turn_qp": opt.Option(
+        "banded",
+        opt.one_of("banded", "casadi"),
+        "with a turn radius, the R-free loop before the NLP: the exact banded one, or qpsol's",
     ),
     **turn_convex.OPTIONS,
 }
@@ -258,7 +264,8 @@ def nlp_function(
         g += _order_rows(horizon, x)
     f = _quadratic(pattern, x, pdata, q)
     p = ca.vertcat(pdata, q, y0, half_inv_r)
-    nlp = {"x": x, "p": p, "f": f, "g": ca.vertcat(*g)}
+    rows = ca.vertcat(*g)
+    nlp = {"x": x, "p": p, "f": f, "g": rows}
     settings: dict[str, Any] = {
         "ipopt": {
             "print_level": 0,
@@ -275,8 +282,32 @@ def nlp_function(
         },
         "print_time": False,
         "error_on_fail": False,
+        **_derivatives(pattern, x, p, f, rows, pdata, q),
     }
     return ca.nlpsol("joint_nlp", "ipopt", nlp, settings), len(pairs), len(dropped), len(triples)
+
+
+def _derivatives(
+    pattern: build.Pattern, x: ca.SX, p: ca.SX, f: ca.SX, g: ca.SX, pdata: ca.SX, q: ca.SX
+) -> dict[str, ca.Function]:
+    """``nlpsol``'s ``grad_f``, ``jac_g`` and ``hess_lag``, J's parts written out, not derived.
+
+    J's Hessian is P (its upper triangle is ``pdata`` on the pattern) and its gradient P·x + q;
+    only the rows are differentiated. CasADi's own derivation of the whole Lagrangian took
+    ~45 ms of a new thinning's ~50 ms construction at H = 60, this ~20 ms; IPOPT sees the same
+    numbers (up to the order of the sums: the same iterations on the turn family).
+    """
+    n = pattern.n
+    upper = ca.SX(ca.Sparsity(n, n, pattern.indptr.tolist(), pattern.indices.tolist()), pdata)
+    full = upper + ca.triu(upper, False).T
+    lam_f = ca.SX.sym("lam_f")
+    lam_g = ca.SX.sym("lam_g", g.shape[0])
+    hess = ca.triu(lam_f * upper + ca.hessian(ca.dot(lam_g, g), x)[0])
+    return {
+        "grad_f": ca.Function("nlp_grad_f", [x, p], [f, full @ x + q]),
+        "jac_g": ca.Function("nlp_jac_g", [x, p], [g, ca.jacobian(g, x)]),
+        "hess_lag": ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [hess]),
+    }
 
 
 def turn_bounds(n_keep: int, n_drop: int, n_turn: int, fine: bool) -> tuple[FloatArray, FloatArray]:
@@ -539,19 +570,62 @@ def _straight_chain(
     return out if anchor is None else out[1:]
 
 
+def _banded_outcome(problem: JointProblem, options: dict[str, Any]) -> reassign.LoopOutcome | None:
+    """With a turn radius, the R-free loop's outcome from the ``banded`` back-end, or None.
+
+    That loop is only the convex mode's start (:func:`turn_convex.nlp_start`), and the banded
+    back-end computes the same exact optimum of each round as this one's polished OSQP (on the
+    turn family, H = 60: the same assignments, J within 1e-15 relative) in a compiled call
+    of ~0.2 ms against ~1.5 ms. Taken only when it is ``OPTIMAL`` with a stationary assignment
+    and the problem is not monotone; else None, and the loop is this back-end's own
+    (``turn_qp="casadi"`` always). Without a turn radius the QP is always ``qpsol``'s.
+    """
+    if problem.turn_radius is None or problem.monotone or options["turn_qp"] != "banded":
+        return None
+    res = banded.solve(
+        replace(problem, turn_radius=None),  # audited R-free: the radius would fail it
+        opt.parse("banded", {"max_rounds": options["max_rounds"]}, banded.OPTIONS),
+    )
+    if res.status is not Status.OPTIMAL or not res.extras.get("converged", False):
+        return None
+    goal_local = res.goal_points - problem.origin
+    return reassign.LoopOutcome(
+        res.status,
+        res.segments,
+        res.taus,
+        res.prefix - problem.origin,
+        res.objective,
+        res.history,
+        res.iterations,
+        res.solver_iterations,
+        res.solve_time,
+        f"banded: {res.message}",
+        True,
+        None,
+        goal_local,
+    )
+
+
 def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     """QP reassignment loop, then (with a turn radius) the NLP loop from the convex mode's."""
     start = time.perf_counter()
     cpu = [time.thread_time()]  # this thread's CPU time at each stage's end (see below)
     h = problem.horizon
     qp = _QPData(problem)
-    fn = qp_function(
-        h, options["eps_abs"], options["eps_rel"], options["max_iter"], problem.monotone and h >= 2
-    )
+    outcome = _banded_outcome(problem, options)
     setup_time = time.perf_counter() - start
-    outcome = reassign.run(
-        problem, _qp_round(qp, fn, options["refine"]), max_rounds=options["max_rounds"]
-    )
+    if outcome is None:
+        fn = qp_function(
+            h,
+            options["eps_abs"],
+            options["eps_rel"],
+            options["max_iter"],
+            problem.monotone and h >= 2,
+        )
+        setup_time = time.perf_counter() - start
+        outcome = reassign.run(
+            problem, _qp_round(qp, fn, options["refine"]), max_rounds=options["max_rounds"]
+        )
     if problem.turn_radius is None or not outcome.status.has_solution:
         return reassign.finish(problem, outcome, "casadi", setup_time)
     qp_j = outcome.objective
@@ -603,6 +677,7 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
         {
             "qp_objective": qp_j,
             "qp_rounds": outcome.rounds,
+            "qp_solver": "banded" if outcome.last is None else "casadi",
             "nlp_rounds": nlp.rounds,
             "nlp_iterations": nlp.solver_iterations,
             "nlp_solve_time": nlp.solve_time,
