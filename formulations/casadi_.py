@@ -274,6 +274,13 @@ def nlp_function(
             "constr_viol_tol": 1e-9,
             "max_iter": max_iter,
             "mu_strategy": "adaptive",
+            # The adaptive μ's globalisation by the KKT error, and a coarser search of its
+            # quality function (σ and the function to 10 %, not 1 % and 0): on 180 first NLP
+            # calls of the turn family (H = 60, from the convex start) a median of 8 iterations
+            # instead of 10, CPU p50 0.90x and mean 0.84x, the same J (within 1e-4 relative).
+            "adaptive_mu_globalization": "kkt-error",
+            "quality_function_section_sigma_tol": 0.1,
+            "quality_function_section_qf_tol": 0.1,
             "warm_start_init_point": "yes",
             # Keep a (feasible, near-optimal) start where it is: pushed 1e-2 into the interior
             # of its active bounds, IPOPT walks away from it (see _BOUND_PUSH).
