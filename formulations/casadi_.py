@@ -7,7 +7,10 @@ and ``stats()`` of its last call, so threads never share one (:mod:`formulations
 
 - **QP** (no turn radius): solved for the step δ = x − x_ref from the round's warm start (as
   :mod:`formulations.osqp_`), then polished exactly by :mod:`formulations.refine`.
-- **Turn radius R** (hard): first the QP reassignment loop; then the NLP, started from the
+- **Turn radius R** (hard): first the R-free reassignment loop (the exact one of the
+  ``banded`` back-end, the same optimum as this back-end's polished QP in a fraction of its
+  time, where it converges without monotone progress; else this back-end's, and always with
+  ``turn_qp="casadi"``); then the NLP, started from the
   convex mode of :mod:`formulations.turn_convex` (feasible and within a few % of the NLP's J;
   ``nlp_start="qp"``: from the QP solution, infeasible), again in reassignment rounds. IPOPT
   keeps a start's active bounds (bound_push 1e-8), so from the convex start it needs ~10
@@ -24,6 +27,8 @@ and ``stats()`` of its last call, so threads never share one (:mod:`formulations
   chains a huge R asks for (IPOPT ended in restoration failures even from a straight chain).
   Where IPOPT ends without a verified solution (also after the straight-chain restart), the
   convex mode replaces it (option ``convex_fallback``); its iterates all pass the check.
+  IPOPT is given J's gradient and Hessian written out (P·x + q and P) and differentiates the
+  rows only, which makes the NLP of a new thinning ~25 % cheaper to build.
 - **Monotone progress**: the order rows τ_t − τ_{t+1} join the QP's and the NLP's constraints,
   with bounds per assignment (:func:`formulations.build.order_bounds`); the QP's polish is
   :meth:`formulations.refine.BandedKKT.refine_ordered`, and τ's a solver met only to its
@@ -620,6 +625,7 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     h = problem.horizon
     qp = _QPData(problem)
     outcome = _banded_outcome(problem, options)
+    qp_solver = "casadi" if outcome is None else "banded"
     setup_time = time.perf_counter() - start
     if outcome is None:
         fn = qp_function(
@@ -684,7 +690,7 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
         {
             "qp_objective": qp_j,
             "qp_rounds": outcome.rounds,
-            "qp_solver": "banded" if outcome.last is None else "casadi",
+            "qp_solver": qp_solver,  # where the R-free loop came from (_banded_outcome)
             "nlp_rounds": nlp.rounds,
             "nlp_iterations": nlp.solver_iterations,
             "nlp_solve_time": nlp.solve_time,
