@@ -28,15 +28,8 @@ H = 30
 
 def _solve(kind: str, seed: int, radius: float, **options: Any) -> JointResult:
     sc = turn_scene(kind, seed, H)
-    return solve_joint(
-        sc.trajectory,
-        sc.goal,
-        smoothness=1.0,
-        anchor=sc.anchor,
-        backend="casadi",
-        turn_radius=radius,
-        **options,
-    )
+    kw = {"smoothness": 1.0, "anchor": sc.anchor, "backend": "casadi", "turn_radius": radius}
+    return solve_joint(sc.trajectory, sc.goal, **kw, **options)
 
 
 @pytest.mark.parametrize(
