@@ -18,6 +18,7 @@ import pytest
 from benchmarks.scenes import turn_scene
 from formulations import JointResult, Status, available_backends, build, casadi_, solve_joint
 from tests.tolerances import TOL
+from us_core import InputError
 
 pytestmark = pytest.mark.skipif(
     "casadi" not in available_backends(), reason="casadi is not installed"
@@ -48,6 +49,11 @@ def test_the_banded_r_free_start_is_the_optimum_of_casadis_own_loop(
     for res in (fast, own):
         assert res.status is Status.OPTIMAL
         assert not res.residuals().violations()
+
+
+def test_a_bad_turn_qp_is_an_input_error_naming_it() -> None:
+    with pytest.raises(InputError, match="turn_qp.*banded, casadi"):
+        _solve("u_turn", 0, 5.0, turn_qp="osqp")
 
 
 def test_the_r_free_loop_without_a_turn_radius_stays_qpsols() -> None:
