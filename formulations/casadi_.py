@@ -305,9 +305,10 @@ def _derivatives(
     """``nlpsol``'s ``grad_f``, ``jac_g`` and ``hess_lag``, J's parts written out, not derived.
 
     J's Hessian is P (its upper triangle is ``pdata`` on the pattern) and its gradient P·x + q;
-    only the rows are differentiated. CasADi's own derivation of the whole Lagrangian took
-    ~45 ms of a new thinning's ~50 ms construction at H = 60, this ~20 ms; IPOPT sees the same
-    numbers (up to the order of the sums: the same iterations on the turn family).
+    only the rows are differentiated. On the turn family (H = 60, 192 new thinnings) a new
+    thinning's NLP took a mean 37 ms of CPU to build instead of 48 (the Hessian of the rows
+    is most of what is left); IPOPT sees the same numbers up to the order of the sums (of 100
+    calls, 4 took a different number of iterations, x within 1.5e-8).
     """
     n = pattern.n
     upper = ca.SX(ca.Sparsity(n, n, pattern.indptr.tolist(), pattern.indices.tolist()), pdata)
