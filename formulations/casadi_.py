@@ -7,7 +7,10 @@ and ``stats()`` of its last call, so threads never share one (:mod:`formulations
 
 - **QP** (no turn radius): solved for the step δ = x − x_ref from the round's warm start (as
   :mod:`formulations.osqp_`), then polished exactly by :mod:`formulations.refine`.
-- **Turn radius R** (hard): first the QP reassignment loop; then the NLP, started from the
+- **Turn radius R** (hard): first the R-free reassignment loop (the exact one of the
+  ``banded`` back-end, the same optimum as this back-end's polished QP in a fraction of its
+  time, where it converges without monotone progress; else this back-end's, and always with
+  ``turn_qp="casadi"``); then the NLP, started from the
   convex mode of :mod:`formulations.turn_convex` (feasible and within a few % of the NLP's J;
   ``nlp_start="qp"``: from the QP solution, infeasible), again in reassignment rounds. IPOPT
   keeps a start's active bounds (bound_push 1e-8), so from the convex start it needs ~10
@@ -24,6 +27,8 @@ and ``stats()`` of its last call, so threads never share one (:mod:`formulations
   chains a huge R asks for (IPOPT ended in restoration failures even from a straight chain).
   Where IPOPT ends without a verified solution (also after the straight-chain restart), the
   convex mode replaces it (option ``convex_fallback``); its iterates all pass the check.
+  IPOPT is given J's gradient and Hessian written out (P·x + q and P) and differentiates the
+  rows only, which makes the NLP of a new thinning ~25 % cheaper to build.
 - **Monotone progress**: the order rows τ_t − τ_{t+1} join the QP's and the NLP's constraints,
   with bounds per assignment (:func:`formulations.build.order_bounds`); the QP's polish is
   :meth:`formulations.refine.BandedKKT.refine_ordered`, and τ's a solver met only to its
@@ -35,13 +40,14 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import Any
 
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from formulations import build, reassign, turn_convex, turning
+from formulations import banded, build, reassign, turn_convex, turning
 from formulations import options as opt
 from formulations import refine as refine_
 from formulations.caching import per_thread_cache
@@ -73,6 +79,11 @@ OPTIONS: dict[str, opt.Option] = {
         "convex",
         opt.one_of("qp", "convex"),
         "the NLP's start: the convex mode's solution (default) or the QP's",
+    ),
+    "turn_qp": opt.Option(
+        "banded",
+        opt.one_of("banded", "casadi"),
+        "with a turn radius, the R-free loop before the NLP: the exact banded one, or qpsol's",
     ),
     **turn_convex.OPTIONS,
 }
@@ -258,7 +269,8 @@ def nlp_function(
         g += _order_rows(horizon, x)
     f = _quadratic(pattern, x, pdata, q)
     p = ca.vertcat(pdata, q, y0, half_inv_r)
-    nlp = {"x": x, "p": p, "f": f, "g": ca.vertcat(*g)}
+    rows = ca.vertcat(*g)
+    nlp = {"x": x, "p": p, "f": f, "g": rows}
     settings: dict[str, Any] = {
         "ipopt": {
             "print_level": 0,
@@ -267,6 +279,13 @@ def nlp_function(
             "constr_viol_tol": 1e-9,
             "max_iter": max_iter,
             "mu_strategy": "adaptive",
+            # The adaptive μ's globalisation by the KKT error, and a coarser search of its
+            # quality function (σ and the function to 10 %, not 1 % and 0): on 180 first NLP
+            # calls of the turn family (H = 60, from the convex start) a median of 8 iterations
+            # instead of 10, CPU p50 0.90x and mean 0.84x, the same J (within 1e-4 relative).
+            "adaptive_mu_globalization": "kkt-error",
+            "quality_function_section_sigma_tol": 0.1,
+            "quality_function_section_qf_tol": 0.1,
             "warm_start_init_point": "yes",
             # Keep a (feasible, near-optimal) start where it is: pushed 1e-2 into the interior
             # of its active bounds, IPOPT walks away from it (see _BOUND_PUSH).
@@ -275,8 +294,33 @@ def nlp_function(
         },
         "print_time": False,
         "error_on_fail": False,
+        **_derivatives(pattern, x, p, f, rows, pdata, q),
     }
     return ca.nlpsol("joint_nlp", "ipopt", nlp, settings), len(pairs), len(dropped), len(triples)
+
+
+def _derivatives(
+    pattern: build.Pattern, x: ca.SX, p: ca.SX, f: ca.SX, g: ca.SX, pdata: ca.SX, q: ca.SX
+) -> dict[str, ca.Function]:
+    """``nlpsol``'s ``grad_f``, ``jac_g`` and ``hess_lag``, J's parts written out, not derived.
+
+    J's Hessian is P (its upper triangle is ``pdata`` on the pattern) and its gradient P·x + q;
+    only the rows are differentiated. On the turn family (H = 60, 192 new thinnings) a new
+    thinning's NLP took a mean 37 ms of CPU to build instead of 48 (the Hessian of the rows
+    is most of what is left); IPOPT sees the same numbers up to the order of the sums (of 100
+    calls, 4 took a different number of iterations, x within 1.5e-8).
+    """
+    n = pattern.n
+    upper = ca.SX(ca.Sparsity(n, n, pattern.indptr.tolist(), pattern.indices.tolist()), pdata)
+    full = upper + ca.triu(upper, False).T
+    lam_f = ca.SX.sym("lam_f")
+    lam_g = ca.SX.sym("lam_g", g.shape[0])
+    hess = ca.triu(lam_f * upper + ca.hessian(ca.dot(lam_g, g), x)[0])
+    return {
+        "grad_f": ca.Function("nlp_grad_f", [x, p], [f, full @ x + q]),
+        "jac_g": ca.Function("nlp_jac_g", [x, p], [g, ca.jacobian(g, x)]),
+        "hess_lag": ca.Function("nlp_hess_l", [x, p, lam_f, lam_g], [hess]),
+    }
 
 
 def turn_bounds(n_keep: int, n_drop: int, n_turn: int, fine: bool) -> tuple[FloatArray, FloatArray]:
@@ -539,19 +583,63 @@ def _straight_chain(
     return out if anchor is None else out[1:]
 
 
+def _banded_outcome(problem: JointProblem, options: dict[str, Any]) -> reassign.LoopOutcome | None:
+    """With a turn radius, the R-free loop's outcome from the ``banded`` back-end, or None.
+
+    That loop is only the convex mode's start (:func:`turn_convex.nlp_start`), and the banded
+    back-end computes the same exact optimum of each round as this one's polished OSQP (on the
+    turn family, H = 60: the same assignments, J within 1e-15 relative) in a compiled call
+    of ~0.2 ms against ~1.5 ms. Taken only when it is ``OPTIMAL`` with a stationary assignment
+    and the problem is not monotone; else None, and the loop is this back-end's own
+    (``turn_qp="casadi"`` always). Without a turn radius the QP is always ``qpsol``'s.
+    """
+    if problem.turn_radius is None or problem.monotone or options["turn_qp"] != "banded":
+        return None
+    res = banded.solve(
+        replace(problem, turn_radius=None),  # audited R-free: the radius would fail it
+        opt.parse("banded", {"max_rounds": options["max_rounds"]}, banded.OPTIONS),
+    )
+    if res.status is not Status.OPTIMAL or not res.extras.get("converged", False):
+        return None
+    goal_local = res.goal_points - problem.origin
+    return reassign.LoopOutcome(
+        res.status,
+        res.segments,
+        res.taus,
+        res.prefix - problem.origin,
+        res.objective,
+        res.history,
+        res.iterations,
+        res.solver_iterations,
+        res.solve_time,
+        f"banded: {res.message}",
+        True,
+        None,
+        goal_local,
+    )
+
+
 def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     """QP reassignment loop, then (with a turn radius) the NLP loop from the convex mode's."""
     start = time.perf_counter()
     cpu = [time.thread_time()]  # this thread's CPU time at each stage's end (see below)
     h = problem.horizon
     qp = _QPData(problem)
-    fn = qp_function(
-        h, options["eps_abs"], options["eps_rel"], options["max_iter"], problem.monotone and h >= 2
-    )
+    outcome = _banded_outcome(problem, options)
+    qp_solver = "casadi" if outcome is None else "banded"
     setup_time = time.perf_counter() - start
-    outcome = reassign.run(
-        problem, _qp_round(qp, fn, options["refine"]), max_rounds=options["max_rounds"]
-    )
+    if outcome is None:
+        fn = qp_function(
+            h,
+            options["eps_abs"],
+            options["eps_rel"],
+            options["max_iter"],
+            problem.monotone and h >= 2,
+        )
+        setup_time = time.perf_counter() - start
+        outcome = reassign.run(
+            problem, _qp_round(qp, fn, options["refine"]), max_rounds=options["max_rounds"]
+        )
     if problem.turn_radius is None or not outcome.status.has_solution:
         return reassign.finish(problem, outcome, "casadi", setup_time)
     qp_j = outcome.objective
@@ -603,6 +691,7 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
         {
             "qp_objective": qp_j,
             "qp_rounds": outcome.rounds,
+            "qp_solver": qp_solver,  # where the R-free loop came from (_banded_outcome)
             "nlp_rounds": nlp.rounds,
             "nlp_iterations": nlp.solver_iterations,
             "nlp_solve_time": nlp.solve_time,
