@@ -26,7 +26,10 @@ Back-ends (:func:`available_backends`, capability flags in :mod:`formulations.re
   (the default without plug-ins; needs osqp only), or the assignment as binary variables
   (SCIP's MIQP, ``solver="scip"`` and plug-ins; needs cvxpy and pyscipopt).
 
-With a turn radius, ``"osqp"`` and ``"cvxpy"`` run the convex mode of
+- ``"banded"``: the QP solved exactly by a banded Cholesky and an active set, the whole
+  reassignment loop one compiled call with numba (:mod:`formulations.banded`).
+
+With a turn radius, ``"osqp"``, ``"cvxpy"`` and ``"banded"`` run the convex mode of
 :mod:`formulations.turn_convex` after their R-free loop (linearised heading rows in a trust
 region, each accepted iterate checked; on cvxpy beside the plug-ins).
 
@@ -87,11 +90,6 @@ def _check_plugins(plugins: Any) -> tuple[Callable[..., Any], ...]:
     return tuple(plugins)
 
 
-def _keeps_order(spec: registry.Backend) -> bool:
-    """Whether a back-end keeps monotone progress (its registry flag ``monotone``)."""
-    return spec.monotone
-
-
 def solve_joint(
     trajectory: GaussianTrajectory,
     goal: GoalPath,
@@ -124,11 +122,12 @@ def solve_joint(
         weight of the second differences [1/m²].
     turn_radius : float, optional
         R > 0 [m], hard; back-ends with the ``turn_radius`` capability: ``"casadi"`` (an
-        IPOPT NLP), ``"osqp"`` and ``"cvxpy"`` (convex steps, :mod:`formulations.turn_convex`).
+        IPOPT NLP), ``"osqp"``, ``"cvxpy"`` and ``"banded"`` (convex steps,
+        :mod:`formulations.turn_convex`).
     anchor : (2,), optional
         y_0, the actor's current position, fixed at the head of the smoothness chain and of the
         turn-radius check; also the centre of the local frame.
-    backend : {"osqp", "casadi", "cvxpy", "global"}
+    backend : {"osqp", "casadi", "cvxpy", "global", "banded"}
     plugins : sequence of callables
         User constraints and cost terms (back-ends with the ``plugins`` capability; see
         :mod:`formulations.cvxpy_`).
@@ -163,24 +162,9 @@ def solve_joint(
     spec = registry.get(backend)
     plugs = _check_plugins(plugins)
     ordered = check_bool("monotone", monotone)
-    if ordered and not _keeps_order(spec):
-        capable = [b.name for b in registry.BACKENDS.values() if _keeps_order(b)]
-        raise InputError(
-            "monotone",
-            f"back-end {backend!r} does not keep monotone progress; use one of: "
-            f"{', '.join(capable)}",
-        )
-    if turn_radius is not None and not spec.turn_radius:
-        capable = [b.name for b in registry.BACKENDS.values() if b.turn_radius]
-        raise InputError(
-            "turn_radius",
-            f"back-end {backend!r} does not handle a turn radius; use one of: {', '.join(capable)}",
-        )
-    if plugs and not spec.plugins:
-        capable = [b.name for b in registry.BACKENDS.values() if b.plugins]
-        raise InputError(
-            "plugins", f"back-end {backend!r} takes no plug-ins; use one of: {', '.join(capable)}"
-        )
+    registry.require(spec, "monotone", ordered)
+    registry.require(spec, "turn_radius", turn_radius is not None)
+    registry.require(spec, "plugins", bool(plugs))
     module = registry.load(backend)
     parsed = opt.parse(backend, options, module.OPTIONS)
     problem = prepare(

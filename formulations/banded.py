@@ -27,6 +27,12 @@ tolerance:
   progress the whole reassignment loop is then one compiled call too
   (:mod:`formulations._banded_loop_numba`: the solves, J and the projections), its last
   assignment checked by us_core's projection.
+- with a turn radius R (``solve_joint(turn_radius=R)``), the exact R-free loop above (the
+  compiled one where it runs, else the Python loop, monotone progress included) starts the
+  convex mode of :mod:`formulations.turn_convex`, as ``osqp``'s does: linearised heading rows in
+  a trust region, each step solved by the compiled interior point of
+  :mod:`formulations.turn_step` (Clarabel where it does not finish, and without numba), every
+  accepted iterate checked. It needs the package clarabel.
 
 :class:`BandedJointSolver` is the stateful fast path (setup → update → solve): a re-solve after
 a change of means or covariances starts from the previous solution and its working set, so an
@@ -66,7 +72,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from formulations import banded_compiled, build, caching, reassign
+from formulations import banded_compiled, build, caching, reassign, turn_convex
 from formulations import options as opt
 from formulations import refine as refine_
 from formulations.problem import JointProblem
@@ -93,7 +99,7 @@ BoolArray = NDArray[np.bool_]
 
 _KERNELS = ("auto", "numba", "numpy")
 
-#: Options of this back-end (beside ``max_rounds``).
+#: Options of this back-end (beside ``max_rounds``); the convex turn-radius mode's too.
 OPTIONS: dict[str, opt.Option] = {
     "kernel": opt.Option(
         "auto",
@@ -103,6 +109,7 @@ OPTIONS: dict[str, opt.Option] = {
     "max_iter": opt.Option(
         500, opt.integer(1), "cap on the primal active-set iterations of one QP solve"
     ),
+    **turn_convex.OPTIONS,
 }
 
 # Primal-dual steps of a warm re-solve before projected Newton takes over (they finish in one
@@ -698,22 +705,27 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
 
     With the compiled kernel and no monotone progress, the whole loop is one compiled call
     (:mod:`formulations._banded_loop_numba`); J is then summed by that kernel (the formula of
-    :func:`formulations.build.objective`, to rounding).
+    :func:`formulations.build.objective`, to rounding). With a turn radius, the loop's
+    outcome (R-free, exact) starts the convex mode of :mod:`formulations.turn_convex`
+    (:func:`~formulations.turn_convex.solve_after`, its steps those of ``osqp``'s mode).
     """
     start = time.perf_counter()
-    if not problem.monotone and _in_use(options["kernel"]) == "numba":
-        fast = _solve_compiled(problem, options, start)
-        if fast is not None:
-            return fast
-    solver = BandedJointSolver(
-        problem.horizon, kernel=options["kernel"], max_iter=options["max_iter"]
-    )
+    kernel = _in_use(options["kernel"])
+    if not problem.monotone and kernel == "numba":
+        if problem.turn_radius is None:
+            fast = _solve_compiled(problem, options, start)
+            if fast is not None:
+                return fast
+        else:
+            loop = banded_compiled.outcome_one(problem, options, start, _PDAS_STEPS)
+            if loop is not None:
+                return _turned(problem, loop[0], loop[1], options, kernel)
+    solver = BandedJointSolver(problem.horizon, kernel=kernel, max_iter=options["max_iter"])
     seg0, tau0, prefix0 = _start(problem)
     solver.setup_problem(problem, seg0, prefix0, tau0)
     setup_time = time.perf_counter() - start
     current = [seg0]
     first = [True]
-
     def solve_fixed(segments: IntArray, warm: FloatArray, taus: FloatArray) -> reassign.Round:
         t0 = time.perf_counter()
         # The first round normally starts where setup_problem put the solver already.
@@ -748,4 +760,19 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
         taus=tau0,
         prefix=prefix0,
     )
+    if problem.turn_radius is not None:
+        return _turned(problem, outcome, setup_time, options, solver.kernel)
     return reassign.finish(problem, outcome, "banded", setup_time, {"kernel": solver.kernel})
+
+
+def _turned(
+    problem: JointProblem,
+    outcome: reassign.LoopOutcome,
+    setup_time: float,
+    options: dict[str, Any],
+    kernel: str,
+) -> JointResult:
+    """The convex turn-radius mode from the R-free loop's ``outcome``, as ``osqp`` runs it."""
+    step_for = turn_convex.qp_step(problem, "banded")
+    extras = {"kernel": kernel}
+    return turn_convex.solve_after(problem, outcome, "banded", setup_time, step_for, options, extras)

@@ -19,7 +19,7 @@ from formulations import banded_many, caching, reassign
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
 
-__all__ = ["loop_inputs", "loop_result", "solve_many", "solve_one"]
+__all__ = ["loop_inputs", "loop_result", "outcome_one", "solve_many", "solve_one"]
 
 FloatArray = NDArray[np.float64]
 
@@ -45,10 +45,10 @@ def loop_inputs(problem: JointProblem) -> tuple[Any, ...]:
     )  # fmt: skip
 
 
-def solve_one(
+def _run_one(
     problem: JointProblem, options: dict[str, Any], start: float, pdas_steps: int
-) -> JointResult | None:
-    """The reassignment loop of one problem as one compiled call (None: see :func:`loop_result`)."""
+) -> tuple[tuple[Any, ...], float, float]:
+    """``run_loop``'s outcome of one problem, its setup time (from ``start``) and solve time."""
     lp = _kernel()
     means, prec, lam, anchor, has_anchor, origin, rows, nseg, seg0, tau0, prefix0 = loop_inputs(
         problem
@@ -59,20 +59,54 @@ def solve_one(
         means, prec, lam, problem.smoothness, anchor, has_anchor, origin, *rows, nseg, seg0,
         tau0, prefix0, options["max_rounds"], pdas_steps, options["max_iter"],
     )  # fmt: skip
-    solve_time = time.perf_counter() - t0
+    return out, setup_time, time.perf_counter() - t0
+
+
+def solve_one(
+    problem: JointProblem, options: dict[str, Any], start: float, pdas_steps: int
+) -> JointResult | None:
+    """The reassignment loop of one problem as one compiled call (None: see :func:`loop_result`)."""
+    out, setup_time, solve_time = _run_one(problem, options, start, pdas_steps)
     return loop_result(problem, options, out, setup_time, solve_time)
 
 
-def loop_result(
-    problem: JointProblem,
-    options: dict[str, Any],
-    out: tuple[Any, ...],
-    setup_time: float,
-    solve_time: float,
-) -> JointResult | None:
-    """The result of one compiled loop's outcome ``out`` (``run_loop``'s tuple), or None.
+def outcome_one(
+    problem: JointProblem, options: dict[str, Any], start: float, pdas_steps: int
+) -> tuple[reassign.LoopOutcome, float] | None:
+    """:func:`solve_one`'s loop as the shared loop's outcome, and its setup time (or None).
 
-    None when us_core's projection of the last prefix disagrees with the kernel's.
+    What :func:`formulations.turn_convex.solve_after` goes on from under a turn radius: the
+    same numbers as :func:`loop_result` would give a result of (``extras`` of the best round:
+    ``kkt`` and ``primal``; the result's ``kernel`` is the caller's). None where
+    :func:`loop_result` is None.
+    """
+    out, setup_time, solve_time = _run_one(problem, options, start, pdas_steps)
+    loop = _loop_of(problem, options, out, solve_time)
+    if loop is None:
+        return None
+    if isinstance(loop, reassign.LoopOutcome):
+        return loop, setup_time
+    status, seg, taus, prefix, goal_local, best_j, history, message, extras, world = loop
+    rounds, iters = int(out[1]), int(out[2])
+    kept = {"kkt": extras["kkt"], "primal": extras["primal"]}
+    last = reassign.Round(
+        status, prefix, taus, iters, solve_time, extras=kept, reported=float(out[8]),
+        goal_points=goal_local,
+    )  # fmt: skip
+    outcome = reassign.LoopOutcome(
+        status, seg, taus, prefix, best_j, history, rounds, iters, solve_time, message,
+        bool(extras["converged"]), last, goal_local,
+    )  # fmt: skip
+    return outcome, setup_time
+
+
+def _loop_of(
+    problem: JointProblem, options: dict[str, Any], out: tuple[Any, ...], solve_time: float
+) -> reassign.LoopOutcome | tuple[Any, ...] | None:
+    """The parts of one compiled loop's outcome ``out``: a failed :class:`LoopOutcome`, or
+    (status, segments, τ, local prefix, local goal points, J, history, message, extras,
+    world prefix or None); None when us_core's projection of the last prefix disagrees with
+    the kernel's.
     """
     lp = _kernel()
     stop, rounds, iters = int(out[0]), int(out[1]), int(out[2])
@@ -85,11 +119,10 @@ def loop_result(
             Status.SOLVER_ERROR, None, None, iters, solve_time, failed,
             extras={"kkt": last_kkt, "primal": last_primal},
         )  # fmt: skip
-        outcome = reassign.LoopOutcome.failed(
+        return reassign.LoopOutcome.failed(
             Status.SOLVER_ERROR, seg, rounds=rounds, solver_iterations=iters,
             solve_time=solve_time, message=failed, last=last,
         )  # fmt: skip
-        return reassign.finish(problem, outcome, "banded", setup_time, {"kernel": "numba"})
     converged = stop == lp.CONVERGED
     world = None  # the world prefix, checked by the projection (converged only)
     if converged:
@@ -113,14 +146,34 @@ def loop_result(
         message = f"assignment still changing after max_rounds = {options['max_rounds']} round(s)"
     if code != 0:
         message += f"; active set still changing after max_iter = {options['max_iter']} iterations"
+    extras = {"converged": converged, "kkt": float(out[6]), "primal": bool(out[7])}
+    history_t = tuple(history.tolist())
+    return status, seg, taus, prefix, goal_local, best_j, history_t, message, extras, world
+
+
+def loop_result(
+    problem: JointProblem,
+    options: dict[str, Any],
+    out: tuple[Any, ...],
+    setup_time: float,
+    solve_time: float,
+) -> JointResult | None:
+    """The result of one compiled loop's outcome ``out`` (``run_loop``'s tuple), or None.
+
+    None when us_core's projection of the last prefix disagrees with the kernel's.
+    """
+    loop = _loop_of(problem, options, out, solve_time)
+    if loop is None:
+        return None
+    if isinstance(loop, reassign.LoopOutcome):
+        return reassign.finish(problem, loop, "banded", setup_time, {"kernel": "numba"})
+    status, seg, taus, prefix, goal_local, best_j, history, message, extras, world = loop
     # reassign.finish of the LoopOutcome of this loop, its parts passed as they are.
     return reassign.result_of(
         problem, status, seg, taus, prefix, goal_local, best_j, backend="banded",
-        rounds=rounds, solver_iterations=iters, setup_time=setup_time, solve_time=solve_time,
-        history=tuple(history.tolist()), message=message,
-        extras={"converged": converged, "kkt": float(out[6]), "primal": bool(out[7]),
-                "kernel": "numba"},
-        reported=float(out[8]), prefix_world=world,
+        rounds=int(out[1]), solver_iterations=int(out[2]), setup_time=setup_time,
+        solve_time=solve_time, history=history, message=message,
+        extras={**extras, "kernel": "numba"}, reported=float(out[8]), prefix_world=world,
     )  # fmt: skip
 
 
@@ -129,7 +182,8 @@ def solve_many(
 ) -> list[JointResult | None]:
     """:func:`solve_one` of each problem, the loops of all of them in one compiled call.
 
-    None for a problem under monotone progress (no compiled loop) and where
+    None for a problem under monotone progress (no compiled loop) or a turn radius (its
+    convex mode runs per problem, :func:`formulations.banded.solve`) and where
     :func:`loop_result` refuses the outcome; all None when the smoothness differs between
     problems (one kernel call takes one w; ``solve_joint_batch`` shares it). ``setup_time``
     adds ``setup_share``; ``solve_time`` is an equal share of the kernel's time. The inputs
@@ -140,7 +194,7 @@ def solve_many(
     w = problems[0].smoothness if problems else 0.0
     if not all(p.smoothness == w for p in problems):
         return results
-    fast = [i for i, p in enumerate(problems) if not p.monotone]
+    fast = [i for i, p in enumerate(problems) if not p.monotone and p.turn_radius is None]
     if not fast:
         return results
     lp = _kernel()

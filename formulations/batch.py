@@ -13,7 +13,8 @@ A back-end with a ``solve_batch`` of its own takes many problems at once: the ``
 back-end runs the compiled reassignment loops of all actors (without monotone progress) in one
 call (:mod:`formulations.banded_compiled`), the same kernel on the same numbers as one call each,
 on inputs stacked for all actors at once and with the common results built in bulk
-(:mod:`formulations.banded_many`).
+(:mod:`formulations.banded_many`); with a turn radius each actor goes through the back-end's
+``solve`` (the convex mode per problem).
 
 Threads: ``threads=N`` splits the actors into N contiguous parts of nearly equal size (every
 input is checked first, for the whole batch: ``us_core.stitch.stitch_batch_parts``). Each part
@@ -58,7 +59,7 @@ from formulations.result import JointResult
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
 from us_core.inputs import COORDINATE_LIMIT
 from us_core.stitch import stitch_batch_parts
-from us_core.validation import check_bool, check_integer
+from us_core.validation import check_bool, check_integer, check_positive
 
 __all__ = ["solve_joint_batch"]
 
@@ -103,6 +104,7 @@ def solve_joint_batch(
     shapes: Sequence[ActorShape | None] | ActorShape | None = None,
     params: StitchParams | None = None,
     smoothness: float = 0.0,
+    turn_radius: float | None = None,
     anchors: Sequence[ArrayLike | None] | None = None,
     backend: str = "banded",
     monotone: bool = False,
@@ -125,6 +127,10 @@ def solve_joint_batch(
         Shared by all actors; the paper's defaults when omitted.
     smoothness : float
         w ≥ 0, shared by all actors.
+    turn_radius : float, optional
+        R > 0 [m], shared by all actors, on a back-end with the ``turn_radius`` capability:
+        each actor is then solved on its own (the convex mode, or casadi's NLP, per problem),
+        as :func:`formulations.solve_joint` solves it.
     anchors : sequence of (2,) or None, optional
         y_0 of each actor (None for an actor without one).
     backend : str
@@ -157,6 +163,9 @@ def solve_joint_batch(
     parsed = opt.parse(backend, options, module.OPTIONS)
     w = opt.check_smoothness(smoothness)
     mono = check_bool("monotone", monotone)
+    radius = None if turn_radius is None else check_positive("turn_radius", turn_radius)
+    registry.require(spec, "monotone", mono)
+    registry.require(spec, "turn_radius", radius is not None)
     workers = 1 if threads is None else check_integer("threads", threads, low=1)
     trajs = list(trajectories)
     count = len(trajs)
@@ -186,7 +195,7 @@ def solve_joint_batch(
                 params,
                 stitched[i - lo],
                 smoothness=w,
-                turn_radius=None,
+                turn_radius=radius,
                 anchor=y0s[i],
                 plugins=(),
                 monotone=mono,

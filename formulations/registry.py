@@ -22,6 +22,7 @@ __all__ = [
     "available_backends",
     "get",
     "load",
+    "require",
 ]
 
 
@@ -117,10 +118,12 @@ BACKENDS: dict[str, Backend] = {
         name="banded",
         module="formulations.banded",
         monotone=True,
-        requires=("scipy",),
+        turn_radius=True,
+        requires=("scipy",),  # its turn-radius mode: clarabel (turn_convex.qp_step)
         qp=True,
         warm_start=True,
-        description="exact banded Cholesky + active set on the τ bounds and order (numba or scipy)",
+        description="exact banded Cholesky + active set on the τ bounds and order (numba or scipy);"
+        " turn radius by convex steps",
     ),
 }
 
@@ -167,6 +170,31 @@ def get(name: str) -> Backend:
     if not isinstance(name, str) or name not in BACKENDS:
         raise InputError("backend", f"unknown {name!r}; valid: {', '.join(BACKENDS)}")
     return BACKENDS[name]
+
+
+# What a back-end without the capability of an argument does not do (for require's error).
+_LACKS = {
+    "monotone": "does not keep monotone progress",
+    "turn_radius": "does not handle a turn radius",
+    "plugins": "takes no plug-ins",
+}
+
+
+def require(spec: Backend, capability: str, asked: bool) -> None:
+    """An InputError naming the argument ``capability`` when it is ``asked`` of a back-end
+    without that capability flag; the message lists the back-ends that have it.
+
+    ``capability`` is a flag of :class:`Backend` named as the argument of
+    :func:`formulations.solve_joint` that asks for it: ``monotone``, ``turn_radius`` or
+    ``plugins``.
+    """
+    if not asked or getattr(spec, capability):
+        return
+    capable = [b.name for b in BACKENDS.values() if getattr(b, capability)]
+    raise InputError(
+        capability,
+        f"back-end {spec.name!r} {_LACKS[capability]}; use one of: {', '.join(capable)}",
+    )
 
 
 def load(name: str) -> ModuleType:
