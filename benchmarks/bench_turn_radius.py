@@ -4,10 +4,11 @@ The family is :func:`benchmarks.scenes.turn_family` (the scenes of
 ``tests/formulations/test_turn_radius_family.py``): U-turns and tight turns cut or overshot,
 sparse lanes of 2–3 long segments, stops with coincident waypoints, lanes left at the
 breakaway; smoothness w = 1 with the anchor, every scene with R = 5, 8 and 12 m. Back-ends:
-``osqp`` and ``cvxpy`` in the convex mode of :mod:`formulations.turn_convex`, ``casadi`` with
-its IPOPT NLP. Each call is ``solve_joint`` end to end, construction included (the exact
-start, the solver's set-up, CasADi's NLP function for a new thinning, cvxpy's compile on its
-first call in the process; one untimed call per back-end first, for the imports and JIT).
+``osqp``, ``banded`` and ``cvxpy`` in the convex mode of :mod:`formulations.turn_convex` (the
+same steps after each one's own exact R-free loop), ``casadi`` with its IPOPT NLP. Each call
+is ``solve_joint`` end to end, construction included (the exact start, the solver's set-up,
+CasADi's NLP function for a new thinning, cvxpy's compile on its first call in the process;
+one untimed call per back-end first, for the imports and JIT).
 Wall time (``perf_counter``) and CPU time (``process_time``) per call.
 
 A result *passes* when its status has a solution and its own arrays pass every check
@@ -35,10 +36,15 @@ from benchmarks.common import machine, quiet, table, write_section
 from benchmarks.scenes import Scene, turn_family
 from formulations import Status, solve_joint
 
-BACKENDS = ("osqp", "cvxpy", "casadi")
+BACKENDS = ("osqp", "banded", "cvxpy", "casadi")
 RADII = (5.0, 8.0, 12.0)
 W = 1.0
-TARGETS = {"osqp": "p50 ≤ 5 ms", "cvxpy": "p50 ≤ 5 ms", "casadi": "p50 ≤ 15 ms"}
+TARGETS = {
+    "osqp": "p50 ≤ 5 ms",
+    "banded": "p50 ≤ 5 ms",
+    "cvxpy": "p50 ≤ 5 ms",
+    "casadi": "p50 ≤ 15 ms",
+}
 
 
 @dataclass(frozen=True)
@@ -105,7 +111,7 @@ def gap_rows(results: dict[str, list[Run]]) -> list[list[str]]:
     if not nlp:
         return []
     out = []
-    for backend in (b for b in ("osqp", "cvxpy") if b in results):
+    for backend in (b for b in ("osqp", "banded", "cvxpy") if b in results):
         gaps = np.array(
             [
                 (r.objective - nlp[r.scene, r.radius].objective)

@@ -132,7 +132,8 @@ JOINT_PROGRAMS: dict[str, JointProgram] = {
 def handles_turn_radius(backend: str) -> bool:
     """Whether a joint back-end imposes a turn radius (its registry ``turn_radius`` flag).
 
-    casadi as an IPOPT NLP, osqp and cvxpy by their convex mode (:mod:`formulations.turn_convex`).
+    casadi as an IPOPT NLP, osqp, cvxpy and banded by their convex mode
+    (:mod:`formulations.turn_convex`).
 
     False for a name the registry of :mod:`formulations` does not know.
     """

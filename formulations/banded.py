@@ -726,6 +726,7 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     setup_time = time.perf_counter() - start
     current = [seg0]
     first = [True]
+
     def solve_fixed(segments: IntArray, warm: FloatArray, taus: FloatArray) -> reassign.Round:
         t0 = time.perf_counter()
         # The first round normally starts where setup_problem put the solver already.
@@ -775,4 +776,6 @@ def _turned(
     """The convex turn-radius mode from the R-free loop's ``outcome``, as ``osqp`` runs it."""
     step_for = turn_convex.qp_step(problem, "banded")
     extras = {"kernel": kernel}
-    return turn_convex.solve_after(problem, outcome, "banded", setup_time, step_for, options, extras)
+    return turn_convex.solve_after(
+        problem, outcome, "banded", setup_time, step_for, options, extras
+    )

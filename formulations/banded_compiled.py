@@ -103,10 +103,11 @@ def outcome_one(
 def _loop_of(
     problem: JointProblem, options: dict[str, Any], out: tuple[Any, ...], solve_time: float
 ) -> reassign.LoopOutcome | tuple[Any, ...] | None:
-    """The parts of one compiled loop's outcome ``out``: a failed :class:`LoopOutcome`, or
-    (status, segments, τ, local prefix, local goal points, J, history, message, extras,
-    world prefix or None); None when us_core's projection of the last prefix disagrees with
-    the kernel's.
+    """The parts of one compiled loop's outcome ``out`` (None: refused).
+
+    A failed :class:`LoopOutcome`, or (status, segments, τ, local prefix, local goal points,
+    J, history, message, extras, world prefix or None); None when us_core's projection of the
+    last prefix disagrees with the kernel's.
     """
     lp = _kernel()
     stop, rounds, iters = int(out[0]), int(out[1]), int(out[2])

@@ -181,12 +181,12 @@ _LACKS = {
 
 
 def require(spec: Backend, capability: str, asked: bool) -> None:
-    """An InputError naming the argument ``capability`` when it is ``asked`` of a back-end
-    without that capability flag; the message lists the back-ends that have it.
+    """Refuse an argument the back-end cannot take (its capability flag off).
 
-    ``capability`` is a flag of :class:`Backend` named as the argument of
-    :func:`formulations.solve_joint` that asks for it: ``monotone``, ``turn_radius`` or
-    ``plugins``.
+    An InputError naming ``capability`` when it is ``asked`` of a back-end without that flag;
+    the message lists the back-ends that have it. ``capability`` is a flag of
+    :class:`Backend` named as the argument of :func:`formulations.solve_joint` that asks for
+    it: ``monotone``, ``turn_radius`` or ``plugins``.
     """
     if not asked or getattr(spec, capability):
         return

@@ -66,6 +66,15 @@ TOL: dict[str, float] = {
     "family_gap_share": 0.97,
     # ... and the median gap (measured 2e-4: the convex rows use R·(1 + 0.2 %)).
     "family_gap_median_rel": 2e-3,
+    # The R-free loops of two exact back-ends (banded, osqp polished by banded's kernel)
+    # against each other, relative (rounding of the same optimum).
+    "exact_loop_rel": 1e-9,
+    # ... and their convex turn-radius modes (the same steps after it): J equal to this,
+    # relative, on this share of the family's runs (measured 199 of 200 at H = 30 with
+    # numba; the numpy loop 196: the steps are nonconvex, and the start's rounding sends a
+    # few to another local optimum).
+    "convex_same_rel": 1e-6,
+    "convex_same_share": 0.97,
     # The compiled step of the convex turn-radius mode (tests/formulations/test_turn_step.py)
     # against Clarabel's on the same step (both stop at 1e-7 relative): its rows met within
     # this share of their scale, relative ...

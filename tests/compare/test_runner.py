@@ -6,6 +6,7 @@ computation (the methods and metrics called directly, us_core.stitch for the gap
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 from pathlib import Path
@@ -15,6 +16,7 @@ import numpy as np
 import pyarrow.parquet as pq
 import pytest
 
+import formulations
 from compare import harness as R
 from compare.harness import config, executors, timing
 from compare.methods import get_method, registry
@@ -291,10 +293,10 @@ def test_ablation_cells_agree_with_the_main_rows(suite: list[Scenario], tmp_path
     np.testing.assert_allclose(other[0]["cte"], cte, atol=TOL["closed_form"])
 
 
-def test_plan_leaves_turn_radii_to_backends_that_handle_them() -> None:
+def test_plan_leaves_turn_radii_to_backends_that_handle_them(monkeypatch) -> None:
     cfg = R.RunConfig(ablation=R.AblationGrid(joint_method="joint_banded"))
     plan = cfg.ablation_plan(["us_alternating", "joint_banded"])
-    assert plan["smoothness_turn_radius"]["turn_radius"] == [None]  # banded has no radius
+    assert plan["smoothness_turn_radius"]["turn_radius"] == [None, 5.0, 10.0]  # convex mode
     cfg = R.RunConfig(ablation=R.AblationGrid(joint_method="joint_osqp"))
     plan = cfg.ablation_plan(["us_alternating", "joint_osqp"])
     assert plan["smoothness_turn_radius"]["turn_radius"] == [None, 5.0, 10.0]  # convex mode
@@ -304,6 +306,12 @@ def test_plan_leaves_turn_radii_to_backends_that_handle_them() -> None:
     assert R.RunConfig(ablation=None).ablation_plan(["pp"]) == {}
     assert R.RunConfig().ablation_plan(["pp"]) == {}  # neither US nor a joint method runs
     assert set(R.RunConfig().ablation_plan(["us_alternating"])) == {"lambda0_alpha"}
+    # A back-end without the capability gets no radius (every joint back-end has one now).
+    spec = dataclasses.replace(formulations.registry.BACKENDS["banded"], turn_radius=False)
+    monkeypatch.setitem(formulations.registry.BACKENDS, "banded", spec)
+    cfg = R.RunConfig(ablation=R.AblationGrid(joint_method="joint_banded"))
+    plan = cfg.ablation_plan(["us_alternating", "joint_banded"])
+    assert plan["smoothness_turn_radius"]["turn_radius"] == [None]
 
 
 def test_global_certificate_on_a_small_problem(suite: list[Scenario], tmp_path: Path) -> None:

@@ -501,8 +501,11 @@ def test_options_and_capabilities(monkeypatch) -> None:
         solve_joint(sc.trajectory, sc.goal, backend="banded", max_iter=0)
     with pytest.raises(InputError, match="eps_abs.*not an option of back-end 'banded'"):
         solve_joint(sc.trajectory, sc.goal, backend="banded", eps_abs=1e-3)
-    with pytest.raises(InputError, match="turn_radius.*'banded' does not handle"):
-        solve_joint(sc.trajectory, sc.goal, backend="banded", turn_radius=8.0)
+    turned = solve_joint(sc.trajectory, sc.goal, backend="banded", turn_radius=8.0)
+    assert turned.status.has_solution and not turned.residuals().violations(), turned.message
+    assert turned.extras["turn_mode"] == "convex"  # the convex mode (test_turn_radius_family)
+    with pytest.raises(InputError, match="scp_tol.*> 0"):
+        solve_joint(sc.trajectory, sc.goal, backend="banded", turn_radius=8.0, scp_tol=0.0)
     with pytest.raises(InputError, match="plugins.*'banded' takes no plug-ins"):
         solve_joint(sc.trajectory, sc.goal, backend="banded", plugins=[lambda y, g, c: []])
     monkeypatch.setattr(us_kernels, "USE_NUMBA", False)

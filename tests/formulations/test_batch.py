@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from benchmarks.scenes import KINDS, Scene, make_scene
+from benchmarks.scenes import KINDS, Scene, make_scene, turn_family
 from formulations import (
     JointResult,
     Status,
@@ -251,6 +251,42 @@ def test_other_back_ends_and_shared_inputs() -> None:
     assert solve_joint_batch([], goal) == []
 
 
+# Extras that time a stage of the call (they differ between any two calls).
+_TIMINGS = ("turn_time",)
+
+
+@pytest.mark.parametrize("kernel", KERNELS)
+def test_a_batch_with_a_turn_radius_is_one_call_each(kernel: str, interleave: None) -> None:
+    # Each actor alone through the back-end's solve: its R-free loop, then the convex mode.
+    scs = turn_family(12, horizon=30)
+    radius = 8.0
+    args = ([sc.trajectory for sc in scs], [sc.goal for sc in scs])
+    kw = {"smoothness": 1.0, "kernel": kernel}
+    anchors = [sc.anchor for sc in scs]
+    out = solve_joint_batch(*args, anchors=anchors, turn_radius=radius, **kw)
+    threaded = solve_joint_batch(*args, anchors=anchors, turn_radius=radius, threads=3, **kw)
+    for sc, res, par in zip(scs, out, threaded, strict=True):
+        one = solve_joint(
+            sc.trajectory, sc.goal, anchor=sc.anchor, turn_radius=radius, backend="banded", **kw
+        )
+        assert res.status.has_solution and not res.residuals().violations(), res.message
+        for r in (res, par):
+            _identical(_untimed(r), _untimed(one))
+            assert r.extras["turn_mode"] == "convex" and r.problem is not None
+            assert r.problem.turn_radius == radius
+    assert sum(r.extras["turn_active"] for r in out) >= len(out) // 2
+
+
+def _untimed(r: JointResult) -> JointResult:
+    """``r`` without the extras that time a stage, and arrays in extras as tuples."""
+    extras = {
+        k: tuple(v.tolist()) if isinstance(v, np.ndarray) else v
+        for k, v in r.extras.items()
+        if k not in _TIMINGS
+    }
+    return dataclasses.replace(r, extras=extras)
+
+
 def test_bad_input_names_the_argument() -> None:
     sc = make_scene("random", 1, 8, 10)
     trajs = [sc.trajectory, sc.trajectory]
@@ -268,6 +304,12 @@ def test_bad_input_names_the_argument() -> None:
         solve_joint_batch(trajs, sc.goal, smoothness=-1.0)
     with pytest.raises(InputError, match="monotone"):
         solve_joint_batch(trajs, sc.goal, monotone="yes")
+    with pytest.raises(InputError, match="turn_radius.*> 0"):
+        solve_joint_batch(trajs, sc.goal, turn_radius=0.0)
+    with pytest.raises(InputError, match="turn_radius.*finite"):
+        solve_joint_batch(trajs, sc.goal, turn_radius=float("nan"))
+    with pytest.raises(InputError, match="turn_radius.*'global' does not handle.*banded"):
+        solve_joint_batch(trajs, sc.goal, turn_radius=8.0, backend="global")
     with pytest.raises(InputError, match="backend.*unknown 'fast'"):
         solve_joint_batch(trajs, sc.goal, backend="fast")
     with pytest.raises(InputError, match="tolerance.*not an option of back-end 'banded'"):

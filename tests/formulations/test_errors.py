@@ -34,9 +34,10 @@ def sc():
         ({"turn_radius": 0.0, "backend": "casadi"}, "turn_radius.*> 0"),
         ({"turn_radius": -3.0, "backend": "casadi"}, "turn_radius.*> 0"),
         (
-            {"turn_radius": 5.0, "backend": "banded"},
-            "turn_radius.*'banded' does not handle.*osqp, casadi, cvxpy",
+            {"turn_radius": 5.0, "backend": "global"},
+            "turn_radius.*'global' does not handle.*use one of: osqp, casadi, cvxpy, banded$",
         ),
+        ({"turn_radius": 0.0, "backend": "banded"}, "turn_radius.*> 0"),
         ({"backend": "gurobi"}, "backend.*unknown 'gurobi'.*osqp, casadi, cvxpy, global"),
         ({"anchor": [1.0, 2.0, 3.0]}, "anchor"),
         ({"anchor": [np.nan, 0.0]}, r"anchor\[0\].*NaN"),

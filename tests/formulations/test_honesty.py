@@ -54,6 +54,19 @@ def test_objective_error_compares_with_the_solvers_own_objective(backend: str) -
     assert moved.residuals().objective_error > 1e3 * TOL["objective_error"]
 
 
+@pytest.mark.parametrize("backend", ["osqp", "banded"])
+def test_the_convex_mode_reports_its_steps_objective(backend: str) -> None:
+    # The convex turn-radius mode: the solver's figure is the last accepted step's J.
+    sc = make_scene("u_turn", 1, horizon=30, segments=40)
+    res = solve_joint(
+        sc.trajectory, sc.goal, smoothness=1.0, anchor=sc.anchor, backend=backend, turn_radius=7.0
+    )
+    assert res.status is Status.OPTIMAL, res.message
+    assert res.extras["turn_active"] and not res.residuals().violations()
+    assert res.residuals().objective_error <= TOL["objective_error"]
+    assert res.solver_objective != res.extras["qp_objective"]
+
+
 def test_the_nlp_reports_ipopts_objective() -> None:
     sc = make_scene("u_turn", 1, horizon=30, segments=40)
     res = solve_joint(

@@ -1,12 +1,13 @@
 """Thread independence (CONTRACT §3): the same call gives the same answer from any thread.
 
 Four threads solve the same 50 problems (mixed horizons and repeats of one horizon, with and
-without smoothness, some under monotone progress; CasADi also with a turn radius), each in its
-own order, while the others solve too; every result must be the serial solve of the same
-problem bit for bit. Every back-end is deterministic once nothing is shared: OSQP and SCIP get a
-fresh solver per call, CasADi a Function per thread, cvxpy a compiled problem per thread solved
-without warm start (a warm start would make the answer depend on what the thread solved
-before). A tiny GIL switch interval makes the threads interleave inside the solves.
+without smoothness, some under monotone progress; CasADi and banded also with a turn radius),
+each in its own order, while the others solve too; every result must be the serial solve of
+the same problem bit for bit. Every back-end is deterministic once nothing is shared: OSQP and
+SCIP get a fresh solver per call, CasADi a Function per thread, cvxpy a compiled problem per
+thread solved without warm start (a warm start would make the answer depend on what the
+thread solved before). A tiny GIL switch interval makes the threads interleave inside the
+solves.
 """
 
 from __future__ import annotations
@@ -48,7 +49,7 @@ def _problems(backend: str, count: int, radius: bool = False) -> list[tuple[Any,
             "backend": backend,
             "monotone": i % 5 == 2,
         }
-        if backend == "casadi" and (i % 3 == 0 or radius):
+        if (backend == "casadi" and i % 3 == 0) or radius:
             kw["turn_radius"] = 6.0 + i % 5
         out.append((sc, kw))
     return out
@@ -94,12 +95,15 @@ def test_heuristics_from_four_threads_equal_the_serial_solves(backend: str) -> N
     assert all(r.status.ok for r in serial), [r.message for r in serial if not r.status.ok]
 
 
-def test_casadi_with_a_turn_radius_from_four_threads_equals_the_serial_solves() -> None:
-    # Every problem with a turn radius: the IPOPT Functions are compiled and called from four
-    # threads at once (one Function per thread and thinning), which used to crash the process.
-    if "casadi" not in available_backends():
-        pytest.skip(reason="casadi is not installed")
-    problems = _problems("casadi", 24, radius=True)
+@pytest.mark.parametrize("backend", ["casadi", "banded"])
+def test_a_turn_radius_from_four_threads_equals_the_serial_solves(backend: str) -> None:
+    # Every problem with a turn radius. casadi: the IPOPT Functions are compiled and called
+    # from four threads at once (one Function per thread and thinning), which used to crash
+    # the process; banded: its exact loop (compiled, or the Python one under monotone
+    # progress), then the convex mode's compiled steps (per-call state).
+    if backend not in available_backends():
+        pytest.skip(reason=f"{backend} is not installed")
+    problems = _problems(backend, 24, radius=True)
     assert all("turn_radius" in kw for _, kw in problems)
     serial, wrong = _threaded(problems)
     assert wrong == 0

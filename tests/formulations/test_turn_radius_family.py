@@ -5,13 +5,15 @@ The family is :func:`benchmarks.scenes.turn_family` (the benchmark's scenes too)
 stops with coincident waypoints, lanes left at the breakaway), at H = 30 waypoints (3 s: the
 turn starts within the first 40 % of the travel; the benchmark also runs H = 60, which takes
 too long for the suite on this machine), smoothness 1 with the anchor. Each scene is solved
-once by each of ``osqp`` and ``cvxpy`` (the convex mode of :mod:`formulations.turn_convex`) and
-``casadi`` (the IPOPT NLP), with R cycling through 5, 8 and 12 m (67/67/66 scenes); ``cvxpy``
+once by each of ``osqp``, ``banded`` and ``cvxpy`` (the convex mode of
+:mod:`formulations.turn_convex`) and ``casadi`` (the IPOPT NLP), with R cycling through 5, 8
+and 12 m (67/67/66 scenes); ``cvxpy``
 (the convex mode through cvxpy, about 4× the CPU time of ``osqp``'s) on every second scene (100,
 20 of each kind, R cycling the same way), to keep the file near 90 s here. Every result is
 checked: 100 % carry either a solution that passes the contract's check or a non-solution
 status, ≥ 98 % pass with a solution status, J never rises along the loop, and the convex J is
-compared with the NLP's where both pass.
+compared with the NLP's where both pass, and ``banded``'s with ``osqp``'s (the same steps after
+the same R-free optimum).
 """
 
 from __future__ import annotations
@@ -35,7 +37,7 @@ from us_core import InputError
 H = 30
 COUNT = 200
 RADII = (5.0, 8.0, 12.0)
-BACKENDS = ("osqp", "cvxpy", "casadi")
+BACKENDS = ("osqp", "banded", "cvxpy", "casadi")
 
 
 @functools.cache
@@ -106,7 +108,7 @@ def test_j_never_rises_along_the_loop(backend: str) -> None:
         assert r.objective == pytest.approx(h[-1], rel=TOL["closed_form"])
 
 
-@pytest.mark.parametrize("backend", ["osqp", "cvxpy"])
+@pytest.mark.parametrize("backend", ["osqp", "banded", "cvxpy"])
 def test_the_convex_mode_is_near_the_nlp(backend: str) -> None:
     nlp = results("casadi")
     pairs = [
@@ -120,10 +122,11 @@ def test_the_convex_mode_is_near_the_nlp(backend: str) -> None:
     assert (np.abs(gap) <= TOL["family_gap_rel"]).mean() >= TOL["family_gap_share"]
 
 
-def test_the_convex_mode_converges_without_a_collapsed_trust_region() -> None:
+@pytest.mark.parametrize("backend", ["osqp", "banded"])
+def test_the_convex_mode_converges_without_a_collapsed_trust_region(backend: str) -> None:
     # OPTIMAL_INACCURATE is the trust region falling under 0.1 mm; the model's stationarity
     # (formulations.turn_convex.scp) ends those runs now: measured 200 of 200 OPTIMAL here.
-    statuses = [r.status for r in results("osqp")]
+    statuses = [r.status for r in results(backend)]
     assert Status.OPTIMAL_INACCURATE not in statuses
     assert statuses.count(Status.OPTIMAL) >= TOL["family_pass_share"] * len(statuses)
 
@@ -138,16 +141,56 @@ def test_both_convex_modes_take_the_same_steps() -> None:
     assert sum(same) >= 0.9 * len(same)
 
 
+def _same_j(a: JointResult, b: JointResult) -> bool:
+    return abs(b.objective - a.objective) <= TOL["convex_same_rel"] * max(1.0, abs(a.objective))
+
+
+def test_banded_takes_osqps_steps() -> None:
+    # The same R-free optimum (each back-end's exact loop: J to 1e-9), then the same convex
+    # steps: the same J but where the start's rounding sends the (nonconvex) steps to another
+    # local optimum (measured at H = 30: 1 run of 200, scene 192, 13 % above osqp's, where
+    # cvxpy and the NLP end at banded's J too).
+    osqp, banded = results("osqp"), results("banded")
+    free = [
+        abs(b.extras["qp_objective"] - a.extras["qp_objective"])
+        <= TOL["exact_loop_rel"] * max(1.0, abs(a.extras["qp_objective"]))
+        for a, b in zip(osqp, banded, strict=True)
+    ]
+    assert all(free), [i for i, ok in enumerate(free) if not ok]
+    same = [_same_j(a, b) for a, b in zip(osqp, banded, strict=True)]
+    assert sum(same) >= TOL["convex_same_share"] * len(same), [
+        i for i, s in enumerate(same) if not s
+    ]
+    assert all(r.backend == "banded" and r.extras["turn_mode"] == "convex" for r in banded)
+    assert [r.extras["turn_active"] for r in banded] == [r.extras["turn_active"] for r in osqp]
+
+
+def test_bandeds_numpy_loop_starts_the_same_mode() -> None:
+    # The Python loop with the numpy/scipy kernel (what runs without numba) on every fifth
+    # scene: every result passes, J as the compiled loop's but where the rounding of the
+    # start differs (measured on all 200: 4 runs over 1e-6, 2 of them over 0.5 %).
+    picked = range(0, COUNT, 5)
+    compiled = results("banded")
+    same = []
+    for i in picked:
+        sc, radius = family()[i]
+        kw = {"smoothness": 1.0, "anchor": sc.anchor, "turn_radius": radius}
+        r = solve_joint(sc.trajectory, sc.goal, backend="banded", kernel="numpy", **kw)
+        assert _passes(r) and r.extras["kernel"] == "numpy", (i, r.message)
+        same.append(_same_j(compiled[i], r))
+    assert sum(same) >= TOL["convex_same_share"] * len(same)
+
+
 def test_the_capability_flag_and_its_error() -> None:
     capable = {b.name for b in registry.BACKENDS.values() if b.turn_radius}
-    assert capable == {"osqp", "casadi", "cvxpy"}
+    assert capable == {"osqp", "casadi", "cvxpy", "banded"}
     assert {b.name for b in registry.BACKENDS.values() if b.nlp} == {"casadi"}
     sc = make_scene("random", 0, horizon=5, segments=5)
-    with pytest.raises(InputError, match="turn_radius.*'global'.*osqp, casadi, cvxpy"):
+    with pytest.raises(InputError, match="turn_radius.*'global'.*osqp, casadi, cvxpy, banded"):
         solve_joint(sc.trajectory, sc.goal, backend="global", turn_radius=8.0)
 
 
-@pytest.mark.parametrize("backend", ["osqp", "cvxpy"])
+@pytest.mark.parametrize("backend", ["osqp", "banded", "cvxpy"])
 @pytest.mark.parametrize(
     ("value", "match"),
     [
@@ -187,7 +230,7 @@ def test_plugins_combine_with_a_turn_radius() -> None:
     assert res.objective >= free.objective * (1 - TOL["turn_order_rel"])
 
 
-@pytest.mark.parametrize("backend", ["osqp", "cvxpy"])
+@pytest.mark.parametrize("backend", ["osqp", "banded", "cvxpy"])
 @pytest.mark.parametrize("kind", ["u_turn", "stop"])
 def test_monotone_progress_with_a_turn_radius(backend: str, kind: str) -> None:
     sc = turn_scene(kind, 1, horizon=H)
