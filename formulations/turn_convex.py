@@ -1,10 +1,10 @@
-"""The convex turn-radius mode of ``osqp``, ``cvxpy`` and ``casadi``'s fallback (CONTRACT §3).
+"""The convex turn-radius mode of ``osqp``, ``banded``, ``cvxpy`` and ``casadi``'s fallback (§3).
 
 Sequential convex steps on linearised headings in a trust region, the assignment fixed, each a
 QP; a step is accepted only when the exact check of :mod:`formulations.turning` passes and J
 does not rise. The rows of a step are :mod:`formulations.turn_rows`' (cvxpy's form of them
-:mod:`formulations.turn_cvxpy`); the compiled step solver of ``osqp``'s mode is
-:mod:`formulations.turn_step`.
+:mod:`formulations.turn_cvxpy`); the compiled step solver of ``osqp``'s and ``banded``'s mode
+is :mod:`formulations.turn_step`.
 """
 
 from __future__ import annotations
