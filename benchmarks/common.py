@@ -26,8 +26,41 @@ def quiet(load_before: float) -> str:
     )
 
 
+#: The host probe's figure on this machine when its host is quiet (2026-12-24, several runs).
+PROBE_QUIET_US = (44.0, 47.0)
+
+
+def host_probe() -> str:
+    """How fast the host runs now: the numba ``stitch_batch`` of 100 actors (K = 90), 1 thread.
+
+    The CPU time per actor, the median of 10 batches after one untimed; the machine is a VM
+    whose speed changes with its host's other work (up to 3× on 2026-12-24), so each section
+    says how fast it ran beside :data:`PROBE_QUIET_US`.
+    """
+    import us_core
+    from benchmarks.scenes import KINDS, make_scene
+    from us_core import _kernels
+
+    if not (_kernels.USE_NUMBA and _kernels._NB is not None):
+        return "Host probe: not run (numba off)."
+    scenes = [make_scene(KINDS[i % 4], 100 + i, 60, 90) for i in range(100)]
+    trajs, goals = [s.trajectory for s in scenes], [s.goal for s in scenes]
+    us_core.stitch_batch(trajs, goals, threads=1)
+    cpu = []
+    for _ in range(10):
+        c0 = time.process_time()
+        us_core.stitch_batch(trajs, goals, threads=1)
+        cpu.append((time.process_time() - c0) / len(scenes))
+    low, high = PROBE_QUIET_US
+    return (
+        f"Host probe: numba `stitch_batch` (100 actors, K = 90, 1 thread) took "
+        f"{1e6 * float(np.median(cpu)):.0f} µs CPU per actor ({low:.0f}–{high:.0f} when the "
+        "host is quiet)."
+    )
+
+
 def machine() -> str:
-    """One paragraph naming the machine, the Python and the package versions."""
+    """One paragraph naming the machine, the Python, the package versions and the host probe."""
     cpu = platform.processor() or platform.machine()
     try:
         with open("/proc/cpuinfo") as f:
@@ -46,7 +79,8 @@ def machine() -> str:
         f"Machine: {cpu}, {os.cpu_count()} cores, {platform.system()} {platform.release()}; "
         f"Python {platform.python_version()}; {', '.join(versions)}"
         + (f"; {blas}" if blas else "")
-        + f". Measured {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}."
+        + f". Measured {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}. "
+        + host_probe()
     )
 
 
