@@ -685,29 +685,20 @@ def _footprints(
     """Footprints (A, H, V, 2) of all actors, or None when none has one.
 
     Rows of actors without a footprint hold their means at every vertex; footprints with fewer
-    vertices than the most repeat their last vertex (same polygon, same best vertex).
+    vertices than the most repeat their last vertex (same polygon, same best vertex). The
+    inputs are :func:`_checked`'s: polygons validated, shapes ActorShapes, never both.
     """
     a = len(trajs)
     if all(p is None for p in poly_list) and all(s is None for s in shape_list):
         return None
     if a == 1:
-        tr, p, s = trajs[0], poly_list[0], shape_list[0]
+        p, s = poly_list[0], shape_list[0]
         if p is not None:
-            if s is not None:
-                raise InputError("polygons", "give either polygons or shape, not both")
-            return validate_polygons(p, tr.horizon)[None]
-        if not isinstance(s, ActorShape):
-            raise InputError("shape", f"must be an ActorShape, got {type(s).__name__}")
+            return p[None]
+        assert isinstance(s, ActorShape)
         psi = given_psi if given_psi is not None else _headings_from_means(means)
         return _rectangles(means, psi, np.array([s.length]), np.array([s.width]))
-    explicit: dict[int, FloatArray] = {}
-    for i, (tr, p, s) in enumerate(zip(trajs, poly_list, shape_list, strict=True)):
-        if p is not None and s is not None:
-            raise InputError("polygons", "give either polygons or shape, not both", i)
-        if p is not None:
-            explicit[i] = validate_polygons(p, tr.horizon)
-        elif s is not None and not isinstance(s, ActorShape):
-            raise InputError("shapes", f"must be an ActorShape, got {type(s).__name__}", i)
+    explicit = {i: p for i, p in enumerate(poly_list) if p is not None}
     v = max([4] + [q.shape[1] for q in explicit.values()])
     out = np.repeat(means[:, :, None, :], v, axis=2)
     rect_rows = [i for i, s in enumerate(shape_list) if s is not None]
