@@ -5,7 +5,9 @@ A = UᵀU with some variables fixed (identity rows), stored by column, ub[j, 6 +
 recomputed from the first column that changed; the product P·x; the two triangular solves, for
 one right-hand side or two at once (their dependency chains then overlap). Each sum is taken in
 one fixed order, written out where the full band is in range, so the floats do not depend on the
-code path. Importing this module raises ImportError when numba is missing.
+code path. The system in the waypoints alone (τ eliminated, bandwidth 5) has its own factor and
+solve (:func:`factor5`, :func:`trisolve5`). Importing this module raises ImportError when numba
+is missing.
 """
 
 from __future__ import annotations
@@ -284,3 +286,82 @@ def solve_fixed2(ab, ub, inv, q, fixed, value, x, value2, x2, tmp):
 def buffers(n):
     """A factor-and-solve loop's buffers: the fixed set, tmp, x."""
     return np.zeros(n, dtype=np.bool_), np.empty(n), np.empty(n)
+
+
+#: Bandwidth of the system in the waypoints alone (τ eliminated): (y_tx, y_ty) per waypoint.
+YBAND = 5
+
+
+@numba.njit(cache=True, nogil=True)
+def factor5(ab, ub, inv, first):
+    """Banded Cholesky A = UᵀU of bandwidth 5 from column ``first`` on; the columns that hold.
+
+    ab[5 + i − j, j] = a[i, j], ub[j, 5 + i − j] = u[i, j] (by column, as :func:`factor`);
+    columns before ``first`` are kept. Returns the number of leading columns that hold: the
+    matrix size when A is positive definite, else the column where it is not.
+    """
+    n = ab.shape[1]
+    for j in range(first, n):
+        uj = ub[j]
+        d = ab[5, j]
+        if j >= YBAND:
+            for a in range(YBAND):
+                i = j - YBAND + a
+                ui = ub[i]
+                s = ab[a, j]
+                for b in range(a):
+                    s -= ui[5 + b - a] * uj[b]
+                u = s * inv[i]
+                uj[a] = u
+                d -= u * u
+        else:
+            for a in range(YBAND - j):
+                uj[a] = 0.0
+            for a in range(YBAND - j, YBAND):
+                i = j - YBAND + a
+                ui = ub[i]
+                s = ab[a, j]
+                for b in range(YBAND - j, a):
+                    s -= ui[5 + b - a] * uj[b]
+                u = s * inv[i]
+                uj[a] = u
+                d -= u * u
+        if not d > 0.0:
+            return j
+        r = math.sqrt(d)
+        uj[5] = r
+        inv[j] = 1.0 / r
+    return n
+
+
+@numba.njit(cache=True, nogil=True)
+def trisolve5(ub, inv, b):
+    """Solve UᵀU x = b in place for :func:`factor5`'s U."""
+    n = b.shape[0]
+    for j in range(min(n, YBAND)):
+        s = b[j]
+        for k in range(0, j):
+            s -= ub[j, 5 + k - j] * b[k]
+        b[j] = s * inv[j]
+    for j in range(YBAND, n):
+        u = ub[j]
+        s = b[j]
+        s -= u[0] * b[j - 5]
+        s -= u[1] * b[j - 4]
+        s -= u[2] * b[j - 3]
+        s -= u[3] * b[j - 2]
+        s -= u[4] * b[j - 1]
+        b[j] = s * inv[j]
+    for i in range(n - 1, max(n - YBAND - 1, -1), -1):
+        s = b[i]
+        for j in range(i + 1, n):
+            s -= ub[j, 5 + i - j] * b[j]
+        b[i] = s * inv[i]
+    for i in range(n - YBAND - 1, -1, -1):
+        s = b[i]
+        s -= ub[i + 1, 4] * b[i + 1]
+        s -= ub[i + 2, 3] * b[i + 2]
+        s -= ub[i + 3, 2] * b[i + 3]
+        s -= ub[i + 4, 1] * b[i + 4]
+        s -= ub[i + 5, 0] * b[i + 5]
+        b[i] = s * inv[i]

@@ -1,13 +1,16 @@
 """Compiled reassignment loop of the ``banded`` back-end (the ``fast`` extra): one actor or many.
 
 The rounds of :func:`formulations.reassign.run` for a QP without order pairs (no monotone
-progress): the exact solve of :func:`formulations._banded_numba.solve_qp` with the assignment
-fixed (:func:`~formulations._banded_numba.solve_kept`, one factor kept through the rounds), J
-from the arrays (the formula of :func:`formulations.build.objective`) and the reassignment
-Π_G(y_t) of every waypoint (ties to the smallest arc, the rule of
-:func:`us_core.geometry.project`), until the assignment stops changing. A round after an
-optimal one first takes primal-dual steps seeded by that round's duals (the active set of the
-last solution; one factorisation when it still holds), then projected Newton as the first.
+progress): the exact solve with the assignment fixed, J from the arrays (the formula of
+:func:`formulations.build.objective`) and the reassignment Π_G(y_t) of every waypoint (ties to
+the smallest arc, the rule of :func:`us_core.geometry.project`), until the assignment stops
+changing. τ_t enters only λ_t‖y_t − a_t − τ_t d_t‖², so a round solves for y alone (2H
+unknowns, bandwidth 5): a free τ_t leaves λ_t times the squared distance to the segment's line,
+a τ_t at a bound the distance to that end. Primal-dual active-set steps on the τ bounds, seeded
+by the exact stitch's τ in the first round and by the last round's active set after it, each
+one factor (kept through the steps and rounds, recomputed from the first waypoint whose block
+changed) and one solve, until the KKT error is at rounding level; projected Newton on the whole
+QP (:func:`formulations._banded_numba.solve_kept`) when they do not end there.
 :mod:`formulations.banded_compiled` turns the outcome into the loop's result and checks the
 last assignment with us_core's own projection; :func:`run_batch` runs the loops of many actors
 on their stacked rows. Every call allocates its own arrays and releases the GIL. ImportError
@@ -21,8 +24,8 @@ import math
 import numba
 import numpy as np
 
-from formulations._banded_linalg_numba import factor_state
-from formulations._banded_numba import FAILED, OK, solve_kept
+from formulations._banded_linalg_numba import YBAND, factor5, factor_state, matvec, trisolve5
+from formulations._banded_numba import _INERT, _KKT_TOL, CAP, FAILED, OK, assemble, solve_kept
 from us_core.kernel_cache import fresh
 
 fresh(__file__)  # numba's cache of these kernels follows every source of this folder
@@ -34,6 +37,8 @@ _TIE_ATOL = 1e-20
 # Runs of segments share a bounding box; a box farther than the best value so far by more than
 # this margin (rounding of the two squared distances) cannot hold the minimiser or a tie.
 _RUN = 8
+# Active-set steps of a round in y alone before projected Newton on the whole QP takes over.
+_STEPS = 10
 _PRUNE_RTOL = 1e-9
 _PRUNE_ATOL = 1e-18
 
@@ -140,6 +145,150 @@ def project(prefix, origin, gsx, gsy, gvx, gvy, gil2, nseg, box, seg, taus, qs, 
 
 
 @numba.njit(cache=True, nogil=True)
+def _base(means, p00, p01, p11, w, anchor, has_anchor):  # noqa: D103
+    # The QP's y-part without the goal term (2P + the smoothness's), in the upper band storage
+    # mb[5 + i − j, j] of the per-waypoint order (y_tx, y_ty), and its right-hand side 2Pm
+    # (minus the anchor's linear term): the same in every round.
+    h = means.shape[0]
+    n = 2 * h
+    mb = np.zeros((YBAND + 1, n))
+    ry = np.zeros(n)
+    for t in range(h):
+        i = 2 * t
+        mx, my = means[t, 0], means[t, 1]
+        mb[5, i] += 2.0 * p00[t]
+        mb[5, i + 1] += 2.0 * p11[t]
+        mb[4, i + 1] += 2.0 * p01[t]
+        ry[i] += 2.0 * (p00[t] * mx + p01[t] * my)
+        ry[i + 1] += 2.0 * (p01[t] * mx + p11[t] * my)
+    w2 = 2.0 * w
+    coef = np.array([1.0, -2.0, 1.0])
+    for r in range(1, h - 1):
+        for a in range(3):
+            for b in range(a, 3):
+                v = w2 * coef[a] * coef[b]
+                off = 2 * (b - a)
+                col = 2 * (r - 1 + b)
+                mb[5 - off, col] += v
+                mb[5 - off, col + 1] += v
+    if has_anchor and h >= 2:
+        mb[5, 0] += 4.0 * w2
+        mb[5, 1] += 4.0 * w2
+        mb[3, 2] += -2.0 * w2
+        mb[3, 3] += -2.0 * w2
+        mb[5, 2] += w2
+        mb[5, 3] += w2
+        ry[0] += 4.0 * w * anchor[0]
+        ry[1] += 4.0 * w * anchor[1]
+        ry[2] -= 2.0 * w * anchor[0]
+        ry[3] -= 2.0 * w * anchor[1]
+    return mb, ry
+
+
+@numba.njit(cache=True, nogil=True)
+def _round(mb, ry, off_max, lam, starts, vectors, region, fixv, fb, ub, inv, valid, y, taus, limit):  # noqa: D103
+    # The QP of one assignment with τ eliminated: a free τ_t leaves λ_t·dist²(y_t, line of
+    # the segment), a fixed one λ_t‖y_t − a_t − τ_t d_t‖²; primal-dual active-set steps on the
+    # τ bounds from ``region`` (0 free, 1 at 0, 2 at 1, 3 inert at fixv) until the KKT error
+    # is at rounding level. fb holds the factored matrix and valid[0] how many columns of its
+    # factor ub, inv hold. Returns (code: OK, CAP after ``limit`` steps, FAILED; or −1 when
+    # not converged within limit), steps, kkt; y, taus receive the last iterate.
+    h = lam.shape[0]
+    n = 2 * h
+    scale = max(1.0, off_max)
+    for t in range(h):
+        l2 = 2.0 * lam[t]
+        dx, dy = vectors[t, 0], vectors[t, 1]
+        ax, ay = starts[t, 0], starts[t, 1]
+        scale = max(scale, abs(mb[5, 2 * t] + l2), abs(mb[5, 2 * t + 1] + l2))
+        scale = max(scale, abs(l2 * dx), abs(l2 * dy), l2 * (dx * dx + dy * dy))
+        scale = max(scale, abs(ry[2 * t] + l2 * ax), abs(ry[2 * t + 1] + l2 * ay))
+        scale = max(scale, abs(l2 * (dx * ax + dy * ay)))
+    kkt = np.inf
+    for it in range(1, limit + 1):
+        first = n
+        for t in range(h):
+            l2 = 2.0 * lam[t]
+            dx, dy = vectors[t, 0], vectors[t, 1]
+            if region[t] == 0:
+                c = l2 / (dx * dx + dy * dy)
+                b00, b01, b11 = c * dy * dy, -c * dx * dy, c * dx * dx
+            else:
+                b00, b01, b11 = l2, 0.0, l2
+            i = 2 * t
+            v00 = mb[5, i] + b00
+            v01 = mb[4, i + 1] + b01
+            v11 = mb[5, i + 1] + b11
+            if v00 != fb[5, i] or v01 != fb[4, i + 1] or v11 != fb[5, i + 1]:
+                fb[5, i] = v00
+                fb[4, i + 1] = v01
+                fb[5, i + 1] = v11
+                first = min(first, i)
+        valid[0] = min(valid[0], first)
+        if valid[0] < n:
+            valid[0] = factor5(fb, ub, inv, valid[0])
+            if valid[0] < n:
+                return FAILED, it, np.nan
+        for t in range(h):
+            l2 = 2.0 * lam[t]
+            dx, dy = vectors[t, 0], vectors[t, 1]
+            ax, ay = starts[t, 0], starts[t, 1]
+            i = 2 * t
+            if region[t] == 0:
+                s = l2 / (dx * dx + dy * dy) * (dy * ax - dx * ay)
+                y[i] = ry[i] + s * dy
+                y[i + 1] = ry[i + 1] - s * dx
+            else:
+                v = 0.0 if region[t] == 1 else (1.0 if region[t] == 2 else fixv[t])
+                y[i] = ry[i] + l2 * (ax + v * dx)
+                y[i + 1] = ry[i + 1] + l2 * (ay + v * dy)
+        trisolve5(ub, inv, y)
+        kkt = 0.0
+        for t in range(h):
+            if region[t] == 3:
+                continue
+            dx, dy = vectors[t, 0], vectors[t, 1]
+            dd = dx * dx + dy * dy
+            tt = ((y[2 * t] - starts[t, 0]) * dx + (y[2 * t + 1] - starts[t, 1]) * dy) / dd
+            taus[t] = tt
+            if region[t] == 0:
+                kkt = max(kkt, -tt, tt - 1.0)
+            elif region[t] == 1:
+                kkt = max(kkt, 2.0 * lam[t] * dd * tt / scale)
+            else:
+                kkt = max(kkt, 2.0 * lam[t] * dd * (1.0 - tt) / scale)
+        done = kkt <= _KKT_TOL
+        if not done and it < limit:
+            for t in range(h):
+                if region[t] != 3:
+                    region[t] = 1 if taus[t] < 0.0 else (2 if taus[t] > 1.0 else 0)
+            continue
+        for t in range(h):
+            r = region[t]
+            taus[t] = min(max(taus[t], 0.0), 1.0) if r == 0 else (fixv[t] if r == 3 else r - 1.0)
+        return (OK if done else -1), it, kkt
+    return -1, 0, kkt
+
+
+@numba.njit(cache=True, nogil=True)
+def _reported(means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor, prefix, taus):
+    # The QP's own objective ½xᵀPx + qᵀx + c at (prefix, taus) (solve_kept's formula).
+    h = means.shape[0]
+    ab, q, const = assemble(means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor)
+    xb = np.empty(3 * h)
+    for t in range(h):
+        xb[3 * t] = prefix[t, 0]
+        xb[3 * t + 1] = prefix[t, 1]
+        xb[3 * t + 2] = taus[t]
+    grad = np.empty(3 * h)
+    matvec(ab, xb, grad)
+    obj = const
+    for j in range(3 * h):
+        obj += xb[j] * (0.5 * grad[j] + q[j])
+    return obj
+
+
+@numba.njit(cache=True, nogil=True)
 def run_loop(  # noqa: D103
     means, prec, lam, w, anchor, has_anchor, origin, gsx, gsy, gvx, gvy, gil2, nseg,
     seg0, tau0, prefix0, max_rounds, pdas_iter, max_iter,
@@ -148,6 +297,7 @@ def run_loop(  # noqa: D103
     # QP objective, segments, taus, prefix, goal points, the last round's kkt and primal, J of
     # a round that raised it).
     h = means.shape[0]
+    n = 2 * h
     p00 = np.empty(h)
     p01 = np.empty(h)
     p11 = np.empty(h)
@@ -155,19 +305,23 @@ def run_loop(  # noqa: D103
         p00[t] = prec[t, 0, 0]
         p01[t] = 0.5 * (prec[t, 0, 1] + prec[t, 1, 0])
         p11[t] = prec[t, 1, 1]
-    lo = np.zeros(h)
-    hi = np.ones(h)
-    none = np.zeros(0, dtype=np.int64)
-    wl = np.zeros(h, dtype=np.bool_)
-    wu = np.zeros(h, dtype=np.bool_)
-    wp = np.zeros(0, dtype=np.bool_)
-    duals0 = np.zeros(h)
+    mb, ry = _base(means, p00, p01, p11, w, anchor, has_anchor)
+    off_max = 0.0
+    for o in range(YBAND):
+        for j in range(n):
+            off_max = max(off_max, abs(mb[o, j]))
+    fb = mb.copy()
+    ub = np.empty((n, YBAND + 1))
+    inv = np.empty(n)
+    valid = np.zeros(1, dtype=np.int64)
+    y = np.empty(n)
+    region = np.empty(h, dtype=np.int64)
+    fixv = np.empty(h)
     seg = seg0.copy()
     tau = tau0.copy()
     warm = prefix0.copy()
     starts = np.empty((h, 2))
     vectors = np.empty((h, 2))
-    x0 = np.empty(3 * h)
     prefix = np.empty((h, 2))
     taus = np.empty(h)
     goal = np.empty((h, 2))
@@ -176,9 +330,6 @@ def run_loop(  # noqa: D103
     qs = np.empty(nseg)
     ts = np.empty(nseg)
     box = boxes(gsx, gsy, gvx, gvy, nseg)
-    # One factor through the rounds: a round recomputes it from the first waypoint whose
-    # segment (or binding τ) changed.
-    kept = factor_state(3 * h)
     history = np.empty(max_rounds)
     best_seg = seg0.copy()
     best_tau = np.full(h, np.nan)
@@ -188,16 +339,15 @@ def run_loop(  # noqa: D103
     best_round = 0
     best_code = 0
     best_kkt = np.nan
-    best_primal = False
-    best_reported = np.nan
     best_total = np.inf
     kkt = np.nan
-    primal = False
     raised = np.nan
     iterations = 0
     rounds = 0
     stop = CAPPED
-    seeded = False
+    for t in range(h):
+        v = min(max(tau[t], 0.0), 1.0)
+        region[t] = 1 if v <= 0.0 else (2 if v >= 1.0 else 0)
     for r in range(1, max_rounds + 1):
         for t in range(h):
             k = seg[t]
@@ -205,26 +355,54 @@ def run_loop(  # noqa: D103
             starts[t, 1] = gsy[k] - origin[1]
             vectors[t, 0] = gvx[k]
             vectors[t, 1] = gvy[k]
-            x0[2 * t] = warm[t, 0]
-            x0[2 * t + 1] = warm[t, 1]
-            x0[2 * h + t] = min(max(tau[t], 0.0), 1.0)
-        x, code, its, kkt, duals, reported, primal = solve_kept(
-            means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor, x0, lo, hi,
-            none, none, duals0, seeded, wl, wu, wp, False, pdas_iter, max_iter, kept,
-        )  # fmt: skip
+            fixv[t] = min(max(tau[t], 0.0), 1.0)
+            dx, dy = gvx[k], gvy[k]
+            if 2.0 * lam[t] * (dx * dx + dy * dy) <= _INERT:
+                region[t] = 3
+            elif region[t] == 3:
+                region[t] = 0
+        limit = min(_STEPS, max_iter)
+        code, its, kkt = _round(
+            mb, ry, off_max, lam, starts, vectors, region, fixv, fb, ub, inv, valid, y, taus, limit
+        )
+        for t in range(h):
+            prefix[t, 0] = y[2 * t]
+            prefix[t, 1] = y[2 * t + 1]
+        if code == -1 and its == max_iter:
+            code = CAP
+        elif code == -1:
+            # Projected Newton on the whole QP from the round's start (solve_kept's path).
+            x0 = np.empty(3 * h)
+            for t in range(h):
+                x0[2 * t] = warm[t, 0]
+                x0[2 * t + 1] = warm[t, 1]
+                x0[2 * h + t] = fixv[t]
+            none = np.zeros(0, dtype=np.int64)
+            x, code, extra, kkt, _, _, _ = solve_kept(
+                means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor, x0,
+                np.zeros(h), np.ones(h), none, none, np.zeros(h), False,
+                np.zeros(h, dtype=np.bool_), np.zeros(h, dtype=np.bool_),
+                np.zeros(0, dtype=np.bool_), False, pdas_iter, max_iter, factor_state(3 * h),
+            )  # fmt: skip
+            its += extra
+            for t in range(h):
+                prefix[t, 0] = x[2 * t]
+                prefix[t, 1] = x[2 * t + 1]
+                taus[t] = min(max(x[2 * h + t], 0.0), 1.0)
+                if region[t] != 3:
+                    region[t] = 1 if taus[t] <= 0.0 else (2 if taus[t] >= 1.0 else 0)
         rounds = r
         iterations += its
         finite = True
-        for i in range(3 * h):
-            if not math.isfinite(x[i]):
+        for t in range(h):
+            if not (math.isfinite(prefix[t, 0]) and math.isfinite(prefix[t, 1])):
+                finite = False
+            if not math.isfinite(taus[t]):
                 finite = False
         if code == FAILED or not finite:
             stop = FAILED_FIRST if accepted == 0 else FAILED_LATER
             break
         for t in range(h):
-            prefix[t, 0] = x[2 * t]
-            prefix[t, 1] = x[2 * t + 1]
-            taus[t] = min(max(x[2 * h + t], 0.0), 1.0)
             goal[t, 0] = starts[t, 0] + taus[t] * vectors[t, 0]
             goal[t, 1] = starts[t, 1] + taus[t] * vectors[t, 1]
         j = objective(prefix, goal, means, prec, lam, w, anchor, has_anchor)
@@ -234,8 +412,8 @@ def run_loop(  # noqa: D103
             break
         history[accepted] = j
         accepted += 1
-        best_round, best_code, best_kkt, best_primal = r, code, kkt, primal
-        best_reported, best_total = reported, j
+        best_round, best_code, best_kkt = r, code, kkt
+        best_total = j
         best_seg[:] = seg
         best_tau[:] = taus
         best_prefix[:] = prefix
@@ -248,18 +426,29 @@ def run_loop(  # noqa: D103
         if same:
             stop = CONVERGED
             break
-        # The next round first tries the active set of this one when it was optimal (primal-dual
-        # steps seeded by its duals, none where the segment changed); projected Newton from the
-        # start when those do not end at a KKT point, as in the first round.
-        seeded = code == OK
+        # The next round starts from this one's active set where the segment stays, and
+        # from the projection's τ (at an end: at that bound) where it changes.
         for t in range(h):
-            duals0[t] = duals[t] if new_seg[t] == seg[t] else 0.0
+            if new_seg[t] != seg[t]:
+                region[t] = 1 if new_tau[t] <= 0.0 else (2 if new_tau[t] >= 1.0 else 0)
         seg[:] = new_seg
         tau[:] = new_tau
         warm[:] = prefix
+    best_reported = np.nan
+    if accepted > 0:
+        for t in range(h):
+            k = best_seg[t]
+            starts[t, 0] = gsx[k] - origin[0]
+            starts[t, 1] = gsy[k] - origin[1]
+            vectors[t, 0] = gvx[k]
+            vectors[t, 1] = gvy[k]
+        best_reported = _reported(
+            means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor, best_prefix,
+            best_tau,
+        )  # fmt: skip
     return (
         stop, rounds, iterations, history[:accepted], best_round, best_code, best_kkt,
-        best_primal, best_reported, best_seg, best_tau, best_prefix, best_goal, kkt, primal,
+        False, best_reported, best_seg, best_tau, best_prefix, best_goal, kkt, False,
         raised,
     )  # fmt: skip
 
