@@ -5,9 +5,7 @@ A = UᵀU with some variables fixed (identity rows), stored by column, ub[j, 6 +
 recomputed from the first column that changed; the product P·x; the two triangular solves, for
 one right-hand side or two at once (their dependency chains then overlap). Each sum is taken in
 one fixed order, written out where the full band is in range, so the floats do not depend on the
-code path. The system in the waypoints alone (τ eliminated, bandwidth 5) has its own factor and
-solve (:func:`factor5`, :func:`trisolve5`). Importing this module raises ImportError when numba
-is missing.
+code path. Importing this module raises ImportError when numba is missing.
 """
 
 from __future__ import annotations
@@ -298,70 +296,83 @@ def factor5(ab, ub, inv, first):
 
     ab[5 + i − j, j] = a[i, j], ub[j, 5 + i − j] = u[i, j] (by column, as :func:`factor`);
     columns before ``first`` are kept. Returns the number of leading columns that hold: the
-    matrix size when A is positive definite, else the column where it is not.
+    matrix size when A is positive definite, else the column where it is not. Entry u[i, j],
+    i = j − 5 + a, is (a[i, j] − Σ_{b < a} u[j − 5 + b, i] u[j − 5 + b, j]) · (1 / u[i, i]).
     """
     n = ab.shape[1]
-    for j in range(first, n):
+    for j in range(first, min(n, YBAND)):
         uj = ub[j]
         d = ab[5, j]
-        if j >= YBAND:
-            for a in range(YBAND):
-                i = j - YBAND + a
-                ui = ub[i]
-                s = ab[a, j]
-                for b in range(a):
-                    s -= ui[5 + b - a] * uj[b]
-                u = s * inv[i]
-                uj[a] = u
-                d -= u * u
-        else:
-            for a in range(YBAND - j):
-                uj[a] = 0.0
-            for a in range(YBAND - j, YBAND):
-                i = j - YBAND + a
-                ui = ub[i]
-                s = ab[a, j]
-                for b in range(YBAND - j, a):
-                    s -= ui[5 + b - a] * uj[b]
-                u = s * inv[i]
-                uj[a] = u
-                d -= u * u
+        for a in range(YBAND - j):
+            uj[a] = 0.0
+        for a in range(YBAND - j, YBAND):
+            i = j - YBAND + a
+            ui = ub[i]
+            s = ab[a, j]
+            for b in range(YBAND - j, a):
+                s -= ui[5 + b - a] * uj[b]
+            u = s * inv[i]
+            uj[a] = u
+            d -= u * u
         if not d > 0.0:
             return j
         r = math.sqrt(d)
         uj[5] = r
         inv[j] = 1.0 / r
+    for j in range(max(first, YBAND), n):
+        # The full band, written out (the same operations as the loop above).
+        u1, u2, u3, u4 = ub[j - 4], ub[j - 3], ub[j - 2], ub[j - 1]
+        a0 = ab[0, j] * inv[j - 5]
+        a1 = (ab[1, j] - u1[4] * a0) * inv[j - 4]
+        a2 = (ab[2, j] - u2[3] * a0 - u2[4] * a1) * inv[j - 3]
+        a3 = (ab[3, j] - u3[2] * a0 - u3[3] * a1 - u3[4] * a2) * inv[j - 2]
+        a4 = (ab[4, j] - u4[1] * a0 - u4[2] * a1 - u4[3] * a2 - u4[4] * a3) * inv[j - 1]
+        d = ab[5, j] - a0 * a0 - a1 * a1 - a2 * a2 - a3 * a3 - a4 * a4
+        if not d > 0.0:
+            return j
+        r = math.sqrt(d)
+        uj = ub[j]
+        uj[0], uj[1], uj[2], uj[3], uj[4], uj[5] = a0, a1, a2, a3, a4, r
+        inv[j] = 1.0 / r
     return n
 
 
 @numba.njit(cache=True, nogil=True)
-def trisolve5(ub, inv, b):
-    """Solve UᵀU x = b in place for :func:`factor5`'s U."""
+def forward5(ub, inv, b, z, first):
+    """Z = U⁻ᵀ b from entry ``first`` on (the entries before it kept), for :func:`factor5`'s U."""
     n = b.shape[0]
-    for j in range(min(n, YBAND)):
+    for j in range(first, min(n, YBAND)):
         s = b[j]
         for k in range(0, j):
-            s -= ub[j, 5 + k - j] * b[k]
-        b[j] = s * inv[j]
-    for j in range(YBAND, n):
+            s -= ub[j, 5 + k - j] * z[k]
+        z[j] = s * inv[j]
+    start = max(first, YBAND)
+    if start >= n:
+        return
+    z5, z4, z3, z2, z1 = z[start - 5], z[start - 4], z[start - 3], z[start - 2], z[start - 1]
+    for j in range(start, n):
         u = ub[j]
-        s = b[j]
-        s -= u[0] * b[j - 5]
-        s -= u[1] * b[j - 4]
-        s -= u[2] * b[j - 3]
-        s -= u[3] * b[j - 2]
-        s -= u[4] * b[j - 1]
-        b[j] = s * inv[j]
+        s = b[j] - u[0] * z5 - u[1] * z4 - u[2] * z3 - u[3] * z2 - u[4] * z1
+        v = s * inv[j]
+        z[j] = v
+        z5, z4, z3, z2, z1 = z4, z3, z2, z1, v
+
+
+@numba.njit(cache=True, nogil=True)
+def backward5(ub, inv, z, x):
+    """X = U⁻¹ z (the second of the solves of UᵀU x = b, after :func:`forward5`)."""
+    n = z.shape[0]
     for i in range(n - 1, max(n - YBAND - 1, -1), -1):
-        s = b[i]
+        s = z[i]
         for j in range(i + 1, n):
-            s -= ub[j, 5 + i - j] * b[j]
-        b[i] = s * inv[i]
+            s -= ub[j, 5 + i - j] * x[j]
+        x[i] = s * inv[i]
+    if n <= YBAND:
+        return
+    c1, c2, c3, c4, c5 = x[n - 5], x[n - 4], x[n - 3], x[n - 2], x[n - 1]
     for i in range(n - YBAND - 1, -1, -1):
-        s = b[i]
-        s -= ub[i + 1, 4] * b[i + 1]
-        s -= ub[i + 2, 3] * b[i + 2]
-        s -= ub[i + 3, 2] * b[i + 3]
-        s -= ub[i + 4, 1] * b[i + 4]
-        s -= ub[i + 5, 0] * b[i + 5]
-        b[i] = s * inv[i]
+        s = z[i] - ub[i + 1, 4] * c1 - ub[i + 2, 3] * c2 - ub[i + 3, 2] * c3
+        s = s - ub[i + 4, 1] * c4 - ub[i + 5, 0] * c5
+        v = s * inv[i]
+        x[i] = v
+        c1, c2, c3, c4, c5 = v, c1, c2, c3, c4

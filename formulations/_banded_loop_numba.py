@@ -24,8 +24,8 @@ import math
 import numba
 import numpy as np
 
-from formulations._banded_linalg_numba import YBAND, factor5, factor_state, matvec, trisolve5
-from formulations._banded_numba import _INERT, _KKT_TOL, CAP, FAILED, OK, assemble, solve_kept
+from formulations._banded_linalg_numba import YBAND, backward5, factor5, factor_state, forward5
+from formulations._banded_numba import _INERT, _KKT_TOL, CAP, FAILED, OK, solve_kept
 from us_core.kernel_cache import fresh
 
 fresh(__file__)  # numba's cache of these kernels follows every source of this folder
@@ -75,47 +75,49 @@ def objective(prefix, goal, means, prec, lam, w, anchor, has_anchor):  # noqa: D
 
 @numba.njit(cache=True, nogil=True)
 def boxes(gsx, gsy, gvx, gvy, nseg):  # noqa: D103
-    # Bounding boxes (min x, min y, max x, max y) of runs of _RUN segments, (C, 4).
+    # Bounding boxes of runs of _RUN segments, (4, C): min x, min y, max x, max y of run c.
     nc = (nseg + _RUN - 1) // _RUN
-    out = np.empty((nc, 4))
+    out = np.empty((4, nc))
     for c in range(nc):
-        out[c, 0] = out[c, 1] = np.inf
-        out[c, 2] = out[c, 3] = -np.inf
+        out[0, c] = out[1, c] = np.inf
+        out[2, c] = out[3, c] = -np.inf
         for k in range(c * _RUN, min(nseg, (c + 1) * _RUN)):
             for x, y in ((gsx[k], gsy[k]), (gsx[k] + gvx[k], gsy[k] + gvy[k])):
-                out[c, 0] = min(out[c, 0], x)
-                out[c, 1] = min(out[c, 1], y)
-                out[c, 2] = max(out[c, 2], x)
-                out[c, 3] = max(out[c, 3], y)
+                out[0, c] = min(out[0, c], x)
+                out[1, c] = min(out[1, c], y)
+                out[2, c] = max(out[2, c], x)
+                out[3, c] = max(out[3, c], y)
     return out
-
-
-@numba.njit(cache=True, nogil=True, inline="always")
-def _box_d2(px, py, box, c):
-    dx = max(max(box[c, 0] - px, px - box[c, 2]), 0.0)
-    dy = max(max(box[c, 1] - py, py - box[c, 3]), 0.0)
-    return dx * dx + dy * dy
 
 
 @numba.njit(cache=True, nogil=True)
 def project(prefix, origin, gsx, gsy, gvx, gvy, gil2, nseg, box, seg, taus, qs, ts):  # noqa: D103
     # Π_G(prefix + origin) into seg, taus: the least squared distance over the segments, then
-    # the first segment within the tie tolerance of it. A run of segments whose box is farther
-    # than the bound (with a margin for rounding) cannot hold either and is not evaluated; the
-    # previous waypoint's segment gives the first bound. qs, ts: scratch (K,); the runs
-    # evaluated are listed, and only their segments are searched for the first one tied.
+    # the first segment within the tie tolerance of it. A run of segments whose box (boxes)
+    # is farther than the bound (with a margin for rounding) cannot hold either and is not
+    # evaluated; the previous waypoint's segment gives the first bound. qs, ts: scratch
+    # (K,); the runs evaluated are listed, and only their segments are searched for the first
+    # one tied.
     seed = 0
-    runs = np.empty(box.shape[0], dtype=np.int64)
+    nc = box.shape[1]
+    runs = np.empty(nc, dtype=np.int64)
+    far = np.empty(nc)
     for t in range(prefix.shape[0]):
         px = prefix[t, 0] + origin[0]
         py = prefix[t, 1] + origin[1]
+        for c in range(nc):
+            # The squared distances to all boxes at once (a loop without branches).
+            dx = max(max(box[0, c] - px, px - box[2, c]), 0.0)
+            dy = max(max(box[1, c] - py, py - box[3, c]), 0.0)
+            far[c] = dx * dx + dy * dy
         best = np.inf
         count = 0
-        for step in range(box.shape[0] + 1):
-            c = seed // _RUN if step == 0 else step - 1
-            if step > 0 and c == seed // _RUN:
+        home = seed // _RUN
+        for step in range(nc + 1):
+            c = home if step == 0 else step - 1
+            if step > 0 and c == home:
                 continue
-            if _box_d2(px, py, box, c) > best * (1.0 + _PRUNE_RTOL) + _PRUNE_ATOL:
+            if far[c] > best * (1.0 + _PRUNE_RTOL) + _PRUNE_ATOL:
                 continue
             runs[count] = c
             count += 1
@@ -152,32 +154,32 @@ def _base(means, p00, p01, p11, w, anchor, has_anchor):  # noqa: D103
     h = means.shape[0]
     n = 2 * h
     mb = np.zeros((YBAND + 1, n))
-    ry = np.zeros(n)
+    ry = np.empty(n)
     for t in range(h):
         i = 2 * t
         mx, my = means[t, 0], means[t, 1]
-        mb[5, i] += 2.0 * p00[t]
-        mb[5, i + 1] += 2.0 * p11[t]
-        mb[4, i + 1] += 2.0 * p01[t]
-        ry[i] += 2.0 * (p00[t] * mx + p01[t] * my)
-        ry[i + 1] += 2.0 * (p01[t] * mx + p11[t] * my)
+        mb[5, i] = 2.0 * p00[t]
+        mb[5, i + 1] = 2.0 * p11[t]
+        mb[4, i + 1] = 2.0 * p01[t]
+        ry[i] = 2.0 * (p00[t] * mx + p01[t] * my)
+        ry[i + 1] = 2.0 * (p01[t] * mx + p11[t] * my)
     w2 = 2.0 * w
-    coef = np.array([1.0, -2.0, 1.0])
     for r in range(1, h - 1):
-        for a in range(3):
-            for b in range(a, 3):
-                v = w2 * coef[a] * coef[b]
-                off = 2 * (b - a)
-                col = 2 * (r - 1 + b)
-                mb[5 - off, col] += v
-                mb[5 - off, col + 1] += v
+        # Row y_{r−1} − 2y_r + y_{r+1}, per coordinate: the products of its coefficients.
+        c0 = 2 * (r - 1)
+        for e in range(2):
+            mb[5, c0 + e] += w2
+            mb[3, c0 + 2 + e] += -2.0 * w2
+            mb[1, c0 + 4 + e] += w2
+            mb[5, c0 + 2 + e] += 4.0 * w2
+            mb[3, c0 + 4 + e] += -2.0 * w2
+            mb[5, c0 + 4 + e] += w2
     if has_anchor and h >= 2:
-        mb[5, 0] += 4.0 * w2
-        mb[5, 1] += 4.0 * w2
-        mb[3, 2] += -2.0 * w2
-        mb[3, 3] += -2.0 * w2
-        mb[5, 2] += w2
-        mb[5, 3] += w2
+        # Row y_0 − 2y_1 + y_2 with y_0 the anchor: (−2, 1) on the first two waypoints.
+        for e in range(2):
+            mb[5, e] += 4.0 * w2
+            mb[3, 2 + e] += -2.0 * w2
+            mb[5, 2 + e] += w2
         ry[0] += 4.0 * w * anchor[0]
         ry[1] += 4.0 * w * anchor[1]
         ry[2] -= 2.0 * w * anchor[0]
@@ -186,36 +188,62 @@ def _base(means, p00, p01, p11, w, anchor, has_anchor):  # noqa: D103
 
 
 @numba.njit(cache=True, nogil=True)
-def _round(mb, ry, off_max, lam, starts, vectors, region, fixv, fb, ub, inv, valid, y, taus, limit):  # noqa: D103
+def _round(mb, ry, off_max, lam, starts, vectors, region, fixv, state, limit):  # noqa: D103
     # The QP of one assignment with τ eliminated: a free τ_t leaves λ_t·dist²(y_t, line of
     # the segment), a fixed one λ_t‖y_t − a_t − τ_t d_t‖²; primal-dual active-set steps on the
     # τ bounds from ``region`` (0 free, 1 at 0, 2 at 1, 3 inert at fixv) until the KKT error
-    # is at rounding level. fb holds the factored matrix and valid[0] how many columns of its
-    # factor ub, inv hold. Returns (code: OK, CAP after ``limit`` steps, FAILED; or −1 when
-    # not converged within limit), steps, kkt; y, taus receive the last iterate.
+    # is at rounding level. ``state`` (_state) holds the matrix and right-hand side of the
+    # last solve, its factor and forward solve, and how many of their leading entries hold.
+    # Returns (code: OK, CAP after ``limit`` steps, FAILED; or −1 when not converged within
+    # limit), steps, kkt; state's y and taus receive the last iterate.
+    fb, rb, ub, inv, z, y, taus, pre, moved, valid = state
     h = lam.shape[0]
     n = 2 * h
     scale = max(1.0, off_max)
     for t in range(h):
+        # Per waypoint: a free τ_t's block 2λ_t n nᵀ and right-hand side 2Pm + 2λ_t n nᵀ a_t
+        # (n the segment's normal over its length), 1/‖d‖², 2λ‖d‖², those of τ_t at 0 and 1.
         l2 = 2.0 * lam[t]
         dx, dy = vectors[t, 0], vectors[t, 1]
         ax, ay = starts[t, 0], starts[t, 1]
-        scale = max(scale, abs(mb[5, 2 * t] + l2), abs(mb[5, 2 * t + 1] + l2))
-        scale = max(scale, abs(l2 * dx), abs(l2 * dy), l2 * (dx * dx + dy * dy))
-        scale = max(scale, abs(ry[2 * t] + l2 * ax), abs(ry[2 * t + 1] + l2 * ay))
+        i = 2 * t
+        dd = dx * dx + dy * dy
+        scale = max(scale, abs(mb[5, i] + l2), abs(mb[5, i + 1] + l2))
+        scale = max(scale, abs(l2 * dx), abs(l2 * dy), l2 * dd)
+        scale = max(scale, abs(ry[i] + l2 * ax), abs(ry[i + 1] + l2 * ay))
         scale = max(scale, abs(l2 * (dx * ax + dy * ay)))
+        if region[t] != 3:
+            c = l2 / dd
+            e = c * (dy * ax - dx * ay)
+            pre[t, 0], pre[t, 1], pre[t, 2] = c * dy * dy, -c * dx * dy, c * dx * dx
+            pre[t, 3], pre[t, 4] = ry[i] + e * dy, ry[i + 1] - e * dx
+            pre[t, 5], pre[t, 6] = 1.0 / dd, l2 * dd
+            pre[t, 7], pre[t, 8] = ry[i] + l2 * ax, ry[i + 1] + l2 * ay
+            pre[t, 9], pre[t, 10] = ry[i] + l2 * (ax + dx), ry[i + 1] + l2 * (ay + dy)
+        moved[t] = t
+    count = h  # the waypoints whose region may have changed since the last solve
     kkt = np.inf
     for it in range(1, limit + 1):
-        first = n
-        for t in range(h):
-            l2 = 2.0 * lam[t]
-            dx, dy = vectors[t, 0], vectors[t, 1]
-            if region[t] == 0:
-                c = l2 / (dx * dx + dy * dy)
-                b00, b01, b11 = c * dy * dy, -c * dx * dy, c * dx * dx
-            else:
-                b00, b01, b11 = l2, 0.0, l2
+        first = n  # the first entry of the matrix that changed
+        first_b = n  # ... of the right-hand side
+        for m in range(count):
+            # Waypoint t's blocks of the matrix and of the right-hand side for its region.
+            t = moved[m]
             i = 2 * t
+            r = region[t]
+            if r == 0:
+                b00, b01, b11, r0, r1 = pre[t, 0], pre[t, 1], pre[t, 2], pre[t, 3], pre[t, 4]
+            else:
+                l2 = 2.0 * lam[t]
+                b00, b01, b11 = l2, 0.0, l2
+                if r == 1:
+                    r0, r1 = pre[t, 7], pre[t, 8]
+                elif r == 2:
+                    r0, r1 = pre[t, 9], pre[t, 10]
+                else:
+                    v = fixv[t]
+                    r0 = ry[i] + l2 * (starts[t, 0] + v * vectors[t, 0])
+                    r1 = ry[i + 1] + l2 * (starts[t, 1] + v * vectors[t, 1])
             v00 = mb[5, i] + b00
             v01 = mb[4, i + 1] + b01
             v11 = mb[5, i + 1] + b11
@@ -224,44 +252,45 @@ def _round(mb, ry, off_max, lam, starts, vectors, region, fixv, fb, ub, inv, val
                 fb[4, i + 1] = v01
                 fb[5, i + 1] = v11
                 first = min(first, i)
+            if r0 != rb[i] or r1 != rb[i + 1]:
+                rb[i] = r0
+                rb[i + 1] = r1
+                first_b = min(first_b, i)
         valid[0] = min(valid[0], first)
+        valid[1] = min(valid[1], first, first_b)
         if valid[0] < n:
             valid[0] = factor5(fb, ub, inv, valid[0])
             if valid[0] < n:
+                valid[1] = min(valid[1], valid[0])
                 return FAILED, it, np.nan
-        for t in range(h):
-            l2 = 2.0 * lam[t]
-            dx, dy = vectors[t, 0], vectors[t, 1]
-            ax, ay = starts[t, 0], starts[t, 1]
-            i = 2 * t
-            if region[t] == 0:
-                s = l2 / (dx * dx + dy * dy) * (dy * ax - dx * ay)
-                y[i] = ry[i] + s * dy
-                y[i + 1] = ry[i + 1] - s * dx
-            else:
-                v = 0.0 if region[t] == 1 else (1.0 if region[t] == 2 else fixv[t])
-                y[i] = ry[i] + l2 * (ax + v * dx)
-                y[i + 1] = ry[i + 1] + l2 * (ay + v * dy)
-        trisolve5(ub, inv, y)
+        forward5(ub, inv, rb, z, valid[1])
+        valid[1] = n
+        backward5(ub, inv, z, y)
         kkt = 0.0
         for t in range(h):
-            if region[t] == 3:
+            r = region[t]
+            if r == 3:
                 continue
-            dx, dy = vectors[t, 0], vectors[t, 1]
-            dd = dx * dx + dy * dy
-            tt = ((y[2 * t] - starts[t, 0]) * dx + (y[2 * t + 1] - starts[t, 1]) * dy) / dd
+            ex = y[2 * t] - starts[t, 0]
+            ey = y[2 * t + 1] - starts[t, 1]
+            tt = (ex * vectors[t, 0] + ey * vectors[t, 1]) * pre[t, 5]
             taus[t] = tt
-            if region[t] == 0:
+            if r == 0:
                 kkt = max(kkt, -tt, tt - 1.0)
-            elif region[t] == 1:
-                kkt = max(kkt, 2.0 * lam[t] * dd * tt / scale)
             else:
-                kkt = max(kkt, 2.0 * lam[t] * dd * (1.0 - tt) / scale)
+                kkt = max(kkt, pre[t, 6] * (tt if r == 1 else 1.0 - tt) / scale)
         done = kkt <= _KKT_TOL
         if not done and it < limit:
+            count = 0
             for t in range(h):
-                if region[t] != 3:
-                    region[t] = 1 if taus[t] < 0.0 else (2 if taus[t] > 1.0 else 0)
+                r = region[t]
+                if r != 3:
+                    tt = taus[t]
+                    nr = 1 if tt < 0.0 else (2 if tt > 1.0 else 0)
+                    if nr != r:
+                        region[t] = nr
+                        moved[count] = t
+                        count += 1
             continue
         for t in range(h):
             r = region[t]
@@ -271,20 +300,47 @@ def _round(mb, ry, off_max, lam, starts, vectors, region, fixv, fb, ub, inv, val
 
 
 @numba.njit(cache=True, nogil=True)
-def _reported(means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor, prefix, taus):
-    # The QP's own objective ½xᵀPx + qᵀx + c at (prefix, taus) (solve_kept's formula).
-    h = means.shape[0]
-    ab, q, const = assemble(means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor)
-    xb = np.empty(3 * h)
+def _state(mb):  # noqa: D103
+    # A round's arrays kept through the loop (see _round): the matrix (from mb), right-hand
+    # side, factor, 1/diag, forward solve, y, τ, per-waypoint constants, the waypoints to
+    # place; the leading columns of the factor and of the forward solve that hold.
+    n = mb.shape[1]
+    h = n // 2
+    return (
+        mb.copy(), np.zeros(n), np.empty((n, YBAND + 1)), np.empty(n), np.empty(n),
+        np.empty(n), np.empty(h), np.empty((h, 11)), np.empty(h, dtype=np.int64),
+        np.zeros(2, dtype=np.int64),
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def _reported(  # noqa: D103
+    mb, ry, means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor, x, taus
+):
+    # The QP's own objective ½xᵀPx + qᵀx + c at (x, taus), x the prefix (h, 2), from its
+    # parts: ½yᵀ(mb + 2Λ)y, the τ terms of the goal term, the linear terms and the constant.
+    h = lam.shape[0]
+    obj = 0.0
+    for j in range(2 * h):
+        yj = x[j // 2, j % 2]
+        s = 0.5 * mb[5, j] * yj
+        for o in range(1, min(j, YBAND) + 1):
+            s += mb[5 - o, j] * x[(j - o) // 2, (j - o) % 2]
+        obj += yj * s
     for t in range(h):
-        xb[3 * t] = prefix[t, 0]
-        xb[3 * t + 1] = prefix[t, 1]
-        xb[3 * t + 2] = taus[t]
-    grad = np.empty(3 * h)
-    matvec(ab, xb, grad)
-    obj = const
-    for j in range(3 * h):
-        obj += xb[j] * (0.5 * grad[j] + q[j])
+        lt = lam[t]
+        yx, yy = x[t, 0], x[t, 1]
+        tau = taus[t]
+        dx, dy = vectors[t, 0], vectors[t, 1]
+        ax, ay = starts[t, 0], starts[t, 1]
+        mx, my = means[t, 0], means[t, 1]
+        obj += lt * (yx * yx + yy * yy) - 2.0 * lt * tau * (dx * yx + dy * yy)
+        obj += lt * (dx * dx + dy * dy) * tau * tau + 2.0 * lt * (dx * ax + dy * ay) * tau
+        obj -= (ry[2 * t] + 2.0 * lt * ax) * yx + (ry[2 * t + 1] + 2.0 * lt * ay) * yy
+        obj += mx * (p00[t] * mx + p01[t] * my) + my * (p01[t] * mx + p11[t] * my)
+        obj += lt * (ax * ax + ay * ay)
+    if has_anchor and h >= 2:
+        obj += w * (anchor[0] * anchor[0] + anchor[1] * anchor[1])
     return obj
 
 
@@ -295,7 +351,9 @@ def run_loop(  # noqa: D103
 ):  # fmt: skip
     # Returns (stop, rounds, solver iterations, history, best round, its code, kkt, primal,
     # QP objective, segments, taus, prefix, goal points, the last round's kkt and primal, J of
-    # a round that raised it).
+    # a round that raised it). A round takes up to _STEPS active-set steps (max_iter if
+    # fewer), then projected Newton with max_iter; pdas_iter goes to solve_kept, which has no
+    # duals to start from here and does not use it.
     h = means.shape[0]
     n = 2 * h
     p00 = np.empty(h)
@@ -310,11 +368,8 @@ def run_loop(  # noqa: D103
     for o in range(YBAND):
         for j in range(n):
             off_max = max(off_max, abs(mb[o, j]))
-    fb = mb.copy()
-    ub = np.empty((n, YBAND + 1))
-    inv = np.empty(n)
-    valid = np.zeros(1, dtype=np.int64)
-    y = np.empty(n)
+    state = _state(mb)
+    y, taus = state[5], state[6]
     region = np.empty(h, dtype=np.int64)
     fixv = np.empty(h)
     seg = seg0.copy()
@@ -323,7 +378,6 @@ def run_loop(  # noqa: D103
     starts = np.empty((h, 2))
     vectors = np.empty((h, 2))
     prefix = np.empty((h, 2))
-    taus = np.empty(h)
     goal = np.empty((h, 2))
     new_seg = np.empty(h, dtype=np.int64)
     new_tau = np.empty(h)
@@ -361,10 +415,8 @@ def run_loop(  # noqa: D103
                 region[t] = 3
             elif region[t] == 3:
                 region[t] = 0
-        limit = min(_STEPS, max_iter)
-        code, its, kkt = _round(
-            mb, ry, off_max, lam, starts, vectors, region, fixv, fb, ub, inv, valid, y, taus, limit
-        )
+        limit = max(1, min(_STEPS, max_iter))
+        code, its, kkt = _round(mb, ry, off_max, lam, starts, vectors, region, fixv, state, limit)
         for t in range(h):
             prefix[t, 0] = y[2 * t]
             prefix[t, 1] = y[2 * t + 1]
@@ -443,8 +495,8 @@ def run_loop(  # noqa: D103
             vectors[t, 0] = gvx[k]
             vectors[t, 1] = gvy[k]
         best_reported = _reported(
-            means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor, best_prefix,
-            best_tau,
+            mb, ry, means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor,
+            best_prefix, best_tau,
         )  # fmt: skip
     return (
         stop, rounds, iterations, history[:accepted], best_round, best_code, best_kkt,
