@@ -300,33 +300,20 @@ def factor5(ab, ub, inv, first):
     i = j − 5 + a, is (a[i, j] − Σ_{b < a} u[j − 5 + b, i] u[j − 5 + b, j]) · (1 / u[i, i]).
     """
     n = ab.shape[1]
-    for j in range(first, min(n, YBAND)):
-        uj = ub[j]
-        d = ab[5, j]
-        for a in range(YBAND - j):
-            uj[a] = 0.0
-        for a in range(YBAND - j, YBAND):
-            i = j - YBAND + a
-            ui = ub[i]
-            s = ab[a, j]
-            for b in range(YBAND - j, a):
-                s -= ui[5 + b - a] * uj[b]
-            u = s * inv[i]
-            uj[a] = u
-            d -= u * u
-        if not d > 0.0:
-            return j
-        r = math.sqrt(d)
-        uj[5] = r
-        inv[j] = 1.0 / r
-    for j in range(max(first, YBAND), n):
-        # The full band, written out (the same operations as the loop above).
-        u1, u2, u3, u4 = ub[j - 4], ub[j - 3], ub[j - 2], ub[j - 1]
-        a0 = ab[0, j] * inv[j - 5]
-        a1 = (ab[1, j] - u1[4] * a0) * inv[j - 4]
-        a2 = (ab[2, j] - u2[3] * a0 - u2[4] * a1) * inv[j - 3]
-        a3 = (ab[3, j] - u3[2] * a0 - u3[3] * a1 - u3[4] * a2) * inv[j - 2]
-        a4 = (ab[4, j] - u4[1] * a0 - u4[2] * a1 - u4[3] * a2 - u4[4] * a3) * inv[j - 1]
+    for j in range(first, n):
+        # The column written out; an entry above the top of the matrix (i < 0) is 0, and so
+        # are its products with the entries below it.
+        a0 = ab[0, j] * inv[j - 5] if j >= 5 else 0.0
+        a1 = (ab[1, j] - ub[j - 4, 4] * a0) * inv[j - 4] if j >= 4 else 0.0
+        a2 = (ab[2, j] - ub[j - 3, 3] * a0 - ub[j - 3, 4] * a1) * inv[j - 3] if j >= 3 else 0.0
+        a3 = 0.0
+        if j >= 2:
+            u3 = ub[j - 2]
+            a3 = (ab[3, j] - u3[2] * a0 - u3[3] * a1 - u3[4] * a2) * inv[j - 2]
+        a4 = 0.0
+        if j >= 1:
+            u4 = ub[j - 1]
+            a4 = (ab[4, j] - u4[1] * a0 - u4[2] * a1 - u4[3] * a2 - u4[4] * a3) * inv[j - 1]
         d = ab[5, j] - a0 * a0 - a1 * a1 - a2 * a2 - a3 * a3 - a4 * a4
         if not d > 0.0:
             return j
@@ -339,7 +326,7 @@ def factor5(ab, ub, inv, first):
 
 @numba.njit(cache=True, nogil=True)
 def forward5(ub, inv, b, z, first):
-    """Z = U⁻ᵀ b from entry ``first`` on (the entries before it kept), for :func:`factor5`'s U."""
+    """The forward solve z = U⁻ᵀ b from entry ``first`` on (those before it kept), U of factor5."""
     n = b.shape[0]
     for j in range(first, min(n, YBAND)):
         s = b[j]

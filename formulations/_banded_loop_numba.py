@@ -389,6 +389,8 @@ def run_loop(  # noqa: D103
     best_tau = np.full(h, np.nan)
     best_prefix = np.full((h, 2), np.nan)
     best_goal = np.full((h, 2), np.nan)
+    best_starts = np.empty((h, 2))
+    best_vectors = np.empty((h, 2))
     accepted = 0
     best_round = 0
     best_code = 0
@@ -467,6 +469,8 @@ def run_loop(  # noqa: D103
         best_round, best_code, best_kkt = r, code, kkt
         best_total = j
         best_seg[:] = seg
+        best_starts[:] = starts
+        best_vectors[:] = vectors
         best_tau[:] = taus
         best_prefix[:] = prefix
         best_goal[:] = goal
@@ -488,14 +492,8 @@ def run_loop(  # noqa: D103
         warm[:] = prefix
     best_reported = np.nan
     if accepted > 0:
-        for t in range(h):
-            k = best_seg[t]
-            starts[t, 0] = gsx[k] - origin[0]
-            starts[t, 1] = gsy[k] - origin[1]
-            vectors[t, 0] = gvx[k]
-            vectors[t, 1] = gvy[k]
         best_reported = _reported(
-            mb, ry, means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor,
+            mb, ry, means, p00, p01, p11, lam, best_starts, best_vectors, w, anchor, has_anchor,
             best_prefix, best_tau,
         )  # fmt: skip
     return (
