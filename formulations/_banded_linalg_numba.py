@@ -284,3 +284,82 @@ def solve_fixed2(ab, ub, inv, q, fixed, value, x, value2, x2, tmp):
 def buffers(n):
     """A factor-and-solve loop's buffers: the fixed set, tmp, x."""
     return np.zeros(n, dtype=np.bool_), np.empty(n), np.empty(n)
+
+
+#: Bandwidth of the system in the waypoints alone (τ eliminated): (y_tx, y_ty) per waypoint.
+YBAND = 5
+
+
+@numba.njit(cache=True, nogil=True)
+def factor5(ab, ub, inv, first):
+    """Banded Cholesky A = UᵀU of bandwidth 5 from column ``first`` on; the columns that hold.
+
+    ab[5 + i − j, j] = a[i, j], ub[j, 5 + i − j] = u[i, j] (by column, as :func:`factor`);
+    columns before ``first`` are kept. Returns the number of leading columns that hold: the
+    matrix size when A is positive definite, else the column where it is not. Entry u[i, j],
+    i = j − 5 + a, is (a[i, j] − Σ_{b < a} u[j − 5 + b, i] u[j − 5 + b, j]) · (1 / u[i, i]).
+    """
+    n = ab.shape[1]
+    for j in range(first, n):
+        # The column written out; an entry above the top of the matrix (i < 0) is 0, and so
+        # are its products with the entries below it.
+        a0 = ab[0, j] * inv[j - 5] if j >= 5 else 0.0
+        a1 = (ab[1, j] - ub[j - 4, 4] * a0) * inv[j - 4] if j >= 4 else 0.0
+        a2 = (ab[2, j] - ub[j - 3, 3] * a0 - ub[j - 3, 4] * a1) * inv[j - 3] if j >= 3 else 0.0
+        a3 = 0.0
+        if j >= 2:
+            u3 = ub[j - 2]
+            a3 = (ab[3, j] - u3[2] * a0 - u3[3] * a1 - u3[4] * a2) * inv[j - 2]
+        a4 = 0.0
+        if j >= 1:
+            u4 = ub[j - 1]
+            a4 = (ab[4, j] - u4[1] * a0 - u4[2] * a1 - u4[3] * a2 - u4[4] * a3) * inv[j - 1]
+        d = ab[5, j] - a0 * a0 - a1 * a1 - a2 * a2 - a3 * a3 - a4 * a4
+        if not d > 0.0:
+            return j
+        r = math.sqrt(d)
+        uj = ub[j]
+        uj[0], uj[1], uj[2], uj[3], uj[4], uj[5] = a0, a1, a2, a3, a4, r
+        inv[j] = 1.0 / r
+    return n
+
+
+@numba.njit(cache=True, nogil=True)
+def forward5(ub, inv, b, z, first):
+    """The forward solve z = U⁻ᵀ b from entry ``first`` on (those before it kept), U of factor5."""
+    n = b.shape[0]
+    for j in range(first, min(n, YBAND)):
+        s = b[j]
+        for k in range(0, j):
+            s -= ub[j, 5 + k - j] * z[k]
+        z[j] = s * inv[j]
+    start = max(first, YBAND)
+    if start >= n:
+        return
+    z5, z4, z3, z2, z1 = z[start - 5], z[start - 4], z[start - 3], z[start - 2], z[start - 1]
+    for j in range(start, n):
+        u = ub[j]
+        s = b[j] - u[0] * z5 - u[1] * z4 - u[2] * z3 - u[3] * z2 - u[4] * z1
+        v = s * inv[j]
+        z[j] = v
+        z5, z4, z3, z2, z1 = z4, z3, z2, z1, v
+
+
+@numba.njit(cache=True, nogil=True)
+def backward5(ub, inv, z, x):
+    """X = U⁻¹ z (the second of the solves of UᵀU x = b, after :func:`forward5`)."""
+    n = z.shape[0]
+    for i in range(n - 1, max(n - YBAND - 1, -1), -1):
+        s = z[i]
+        for j in range(i + 1, n):
+            s -= ub[j, 5 + i - j] * x[j]
+        x[i] = s * inv[i]
+    if n <= YBAND:
+        return
+    c1, c2, c3, c4, c5 = x[n - 5], x[n - 4], x[n - 3], x[n - 2], x[n - 1]
+    for i in range(n - YBAND - 1, -1, -1):
+        s = z[i] - ub[i + 1, 4] * c1 - ub[i + 2, 3] * c2 - ub[i + 3, 2] * c3
+        s = s - ub[i + 4, 1] * c4 - ub[i + 5, 0] * c5
+        v = s * inv[i]
+        x[i] = v
+        c1, c2, c3, c4, c5 = v, c1, c2, c3, c4
