@@ -111,11 +111,26 @@ _FAR = 0.5
 _JOIN_Y = 2.0
 _JOIN_J = 0.05
 _HOPELESS = 100.0
+# No second loop after a first that converged in fewer than _SETTLED step solves, or when the
+# second start lies within _NEAR_START [m] of the first at every point (also where they are
+# the same: the second loop would retrace the first). Measured on the 118 second loops of 360
+# runs of the turn family (scenes 0-119, H = 60): the 12 that won (by 0.1-33 %) all followed
+# a first loop of 25 or more solves from a start 6 m or more away; the rule skips 76 of the
+# others (1007 of 11074 step solves, the median at R = 12 from 21 to 13), J the same on all.
+_SETTLED = 20
+_NEAR_START = 4.0
 # Correction steps tried on a candidate over the limit before it is walked back (measured on
 # 90 runs of the turn family, H = 60: one instead of two, 24 % fewer step solves, J the same).
 _CORRECTIONS = 1
-# ... within this share of the trust region.
+# ... within this share of the trust region, unless the candidate's κ·R is over _LOST: then its
+# linearisation is lost (its tightest turn sits at steps near the thinning's 0.05 m, mostly,
+# where the heading moves with the square of the step) and it is walked back at once. Measured
+# on the 1055 corrections of 60 scenes of the turn family at R = 12 (H = 60): of the 552 over 5,
+# 14 ended within the limit (against 119 of the 158 under 1.05); with 6, on scenes 0-119 at
+# R = 5, 8, 12: 0.72x the CPU at R = 12 (mean), J within 0.5 % on 345 of 360 runs (7 higher,
+# 8 lower), converged 99.4 % (99.7 %).
 _CORRECTION_TRUST = 0.3
+_LOST = 6.0
 # The least trust region [m] the steps go on with after a change of assignment.
 _SWITCH_TRUST = 0.01
 
@@ -162,13 +177,14 @@ def scp(
     """Trust-region steps from a feasible prefix with the assignment fixed (a :class:`Round`).
 
     Each step solves the QP of :func:`linearise` at the iterate. A candidate over the limit (by
-    the linearisation's error, second order in the step) gets up to two correction steps
-    linearised at itself, then is walked back by :func:`pursue`. It is accepted only when
-    :func:`passes`, its plug-in constraints hold (re-evaluated) and J (plus plug-in costs)
-    does not rise. J is exact in the step's QP, so the model's decrease is J's at the QP's
-    step: an accepted step that reached the trust region and kept half of that decrease after
-    its corrections grows the region (also before a hand-back, so that the next assignment
-    starts with it), one that kept under a tenth shrinks it, as a rejected one does. From a
+    the linearisation's error, second order in the step) gets a correction step linearised at
+    itself (unless κ·R is over :data:`_LOST`), then is walked back by :func:`pursue`; the step
+    solves are counted in ``extras["scp_solves"]``. It is accepted only when :func:`passes`,
+    its plug-in constraints hold (re-evaluated) and J (plus plug-in costs) does not rise. J
+    is exact in the step's QP, so the model's decrease is J's at the QP's step: an accepted
+    step that reached the trust region and kept half of that decrease after its corrections
+    grows the region (also before a hand-back, so that the next assignment starts with it), one
+    that kept under a tenth shrinks it, as a rejected one does. From a
     start over a plug-in constraint (the turn-radius start is not built for them) a step is
     accepted when it comes closer to them, whatever its J, until they hold; a round that ends
     outside them is ``CONSTRAINT_VIOLATION``. ``OPTIMAL``: the model's decrease is under
@@ -213,7 +229,7 @@ def scp(
     j = objective(y, tau) + cost
     trust = _initial_trust(chain) if trust is None else trust
     status, why = Status.MAX_ITERATIONS, "iteration cap"
-    iterations = accepted = rejected = corrected = since = 0
+    iterations = accepted = rejected = corrected = since = solves = 0
     history: list[float] = []
     lin_now = None  # the rows at the iterate, where known (they depend on its chain alone)
     while since < options["scp_iterations"]:
@@ -223,10 +239,12 @@ def scp(
             lin_now = linearise(chain, anchored, radius)
         st, x, its = steps.step(x_ref, lin_now, trust)
         iterations += its
+        solves += 1
         if not st.has_solution:  # the trust region cannot pull the chain back: relax
             lin = linearise(chain, anchored, radius, True)
             st, x, more = steps.step(x_ref, lin, trust)
             iterations += more
+            solves += 1
         good = False
         model = math.inf  # the model's J at its step (J is exact in the step QP)
         if st.has_solution and x is not None and np.isfinite(x).all():
@@ -236,9 +254,9 @@ def scp(
             model = objective(y_new, tau_new)
             fixed = False
             chain_new = _chain(problem, y_new)
-            ok, lin_new = _assess(problem, chain_new)
+            ok, lin_new, over = _assess(problem, chain_new)
             for _ in range(_CORRECTIONS):
-                if ok:
+                if ok or over > _LOST:
                     break
                 # Over the limit by the linearisation's error (second order in the step): a
                 # correction step, linearised at the candidate, pulls it back.
@@ -247,11 +265,12 @@ def scp(
                 lin = linearise(chain_new, anchored, radius) if lin_new is None else lin_new
                 st_c, x_c, its = steps.step(x_c, lin, _CORRECTION_TRUST * trust)
                 iterations += its
+                solves += 1
                 if not st_c.has_solution or x_c is None or not np.isfinite(x_c).all():
                     break
                 y_new, tau_new = x_c[: 2 * h].reshape(h, 2), in_bounds(x_c[2 * h :])
                 chain_new = _chain(problem, y_new)
-                ok, lin_new = _assess(problem, chain_new)
+                ok, lin_new, over = _assess(problem, chain_new)
             if not ok:
                 # Still over: walk it back within the limit.
                 y_new, fixed, lin_new = pursue(problem, y_new), True, None
@@ -355,6 +374,7 @@ def scp(
             "scp_accepted": accepted,
             "scp_rejected": rejected,
             "scp_corrected": corrected,
+            "scp_solves": solves,
             "scp_trust": trust,
             "scp_stop": why,
             "plugin_cost": cost,
@@ -436,22 +456,24 @@ def refine_outcome(
     50 % over the R-free J (a lower bound, up to the reassignment), a second loop starts from
     :func:`start_from` (the pursuit without look-ahead) and the better is kept; after a first
     loop that converged, the second stops where it can no longer end below it (``rival`` of
-    :func:`scp`). The two starts in the other order, the second loop past 0.5 % over the
-    R-free J, took 1.3× the step
-    solves for the same J on 180 runs of the turn family (H = 60; the least-J start ends a
-    median 13 steps from its start, the other 22). The counts include the R-free loop's and
-    both loops'.
+    :func:`scp`), and it is not run after a first loop that converged in few step solves or
+    from a start near the first's (:data:`_SETTLED`). The two starts in the other order, the
+    second loop past 0.5 % over the R-free J, took 1.3× the step solves for the same J on 180
+    runs of the turn family (H = 60; the least-J start ends a median 13 steps from its start,
+    the other 22). The counts include the R-free loop's and both loops'.
     """
     if not outcome.status.has_solution or passes(problem, outcome.prefix)[0]:
         return outcome
-    loops = [_loop(problem, feasible_start(problem, outcome.prefix), step_for, options)]
+    start = feasible_start(problem, outcome.prefix)
+    loops = [_loop(problem, start, step_for, options)]
     bound = _total(outcome)  # J without the radius: a lower bound, up to the reassignment
     first = loops[0]
     if first.status is not Status.OPTIMAL or _total(first) > bound + _FAR * abs(bound):
         converged = first.status is Status.OPTIMAL and first.prefix is not None
         rival = (first.prefix, _total(first)) if converged else None
         other = start_from(problem, outcome.prefix)
-        loops.append(_loop(problem, other, step_for, options, rival))
+        if not (converged and _settled(first, start, other)):
+            loops.append(_loop(problem, other, step_for, options, rival))
     done = [lp for lp in loops if lp.status.has_solution] or loops
     loop = min(done, key=_total)
     return replace(
@@ -461,6 +483,12 @@ def refine_outcome(
         solve_time=outcome.solve_time + sum(lp.solve_time for lp in loops),
         message=f"QP: {outcome.message}; convex turn radius: {loop.message}",
     )
+
+
+def _settled(first: reassign.LoopOutcome, start: FloatArray, other: FloatArray) -> bool:
+    """Whether a converged first loop leaves nothing to the second start (:data:`_SETTLED`)."""
+    solves = first.last.extras.get("scp_solves", 0) if first.last is not None else 0
+    return solves < _SETTLED or float(np.abs(other - start).max()) < _NEAR_START
 
 
 def _total(outcome: reassign.LoopOutcome) -> float:
