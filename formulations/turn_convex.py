@@ -122,15 +122,8 @@ _NEAR_START = 4.0
 # Correction steps tried on a candidate over the limit before it is walked back (measured on
 # 90 runs of the turn family, H = 60: one instead of two, 24 % fewer step solves, J the same).
 _CORRECTIONS = 1
-# ... within this share of the trust region, unless the candidate's κ·R is over _LOST: then its
-# linearisation is lost (its tightest turn sits at steps near the thinning's 0.05 m, mostly,
-# where the heading moves with the square of the step) and it is walked back at once. Measured
-# on the 1055 corrections of 60 scenes of the turn family at R = 12 (H = 60): of the 552 over 5,
-# 14 ended within the limit (against 119 of the 158 under 1.05); with 6, on scenes 0-119 at
-# R = 5, 8, 12: 0.72x the CPU at R = 12 (mean), J within 0.5 % on 345 of 360 runs (7 higher,
-# 8 lower), converged 99.4 % (99.7 %).
+# ... within this share of the trust region.
 _CORRECTION_TRUST = 0.3
-_LOST = 6.0
 # The least trust region [m] the steps go on with after a change of assignment.
 _SWITCH_TRUST = 0.01
 
@@ -178,8 +171,8 @@ def scp(
 
     Each step solves the QP of :func:`linearise` at the iterate. A candidate over the limit (by
     the linearisation's error, second order in the step) gets a correction step linearised at
-    itself (unless κ·R is over :data:`_LOST`), then is walked back by :func:`pursue`; the step
-    solves are counted in ``extras["scp_solves"]``. It is accepted only when :func:`passes`,
+    itself, then is walked back by :func:`pursue`; the step solves are counted in
+    ``extras["scp_solves"]``. It is accepted only when :func:`passes`,
     its plug-in constraints hold (re-evaluated) and J (plus plug-in costs) does not rise. J
     is exact in the step's QP, so the model's decrease is J's at the QP's step: an accepted
     step that reached the trust region and kept half of that decrease after its corrections
@@ -254,9 +247,9 @@ def scp(
             model = objective(y_new, tau_new)
             fixed = False
             chain_new = _chain(problem, y_new)
-            ok, lin_new, over = _assess(problem, chain_new)
+            ok, lin_new = _assess(problem, chain_new)
             for _ in range(_CORRECTIONS):
-                if ok or over > _LOST:
+                if ok:
                     break
                 # Over the limit by the linearisation's error (second order in the step): a
                 # correction step, linearised at the candidate, pulls it back.
@@ -270,7 +263,7 @@ def scp(
                     break
                 y_new, tau_new = x_c[: 2 * h].reshape(h, 2), in_bounds(x_c[2 * h :])
                 chain_new = _chain(problem, y_new)
-                ok, lin_new, over = _assess(problem, chain_new)
+                ok, lin_new = _assess(problem, chain_new)
             if not ok:
                 # Still over: walk it back within the limit.
                 y_new, fixed, lin_new = pursue(problem, y_new), True, None

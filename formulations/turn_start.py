@@ -55,12 +55,12 @@ def passes(problem: JointProblem, prefix: FloatArray) -> tuple[bool, float]:
     return _passes(problem, _chain(problem, prefix))
 
 
-def _assess(problem: JointProblem, chain: FloatArray) -> tuple[bool, Linearisation | None, float]:
-    """:func:`_passes` of a chain, its rows (:func:`turn_rows.assess`: None without numba), κ·R."""
+def _assess(problem: JointProblem, chain: FloatArray) -> tuple[bool, Linearisation | None]:
+    """:func:`_passes` of a chain, and its rows (:func:`turn_rows.assess`: None without numba)."""
     radius = problem.turn_radius
     assert radius is not None
     kappa, lin = turn_rows.assess(chain, problem.anchor is not None, radius)
-    return kappa * radius <= 1.0 + ACCEPT_TOL, lin, kappa * radius
+    return kappa * radius <= 1.0 + ACCEPT_TOL, lin
 
 
 def _passes(problem: JointProblem, chain: FloatArray) -> tuple[bool, float]:
