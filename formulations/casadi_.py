@@ -291,11 +291,6 @@ def nlp_function(
             # of its active bounds, IPOPT walks away from it (see _BOUND_PUSH).
             "bound_push": _BOUND_PUSH,
             "bound_frac": _BOUND_PUSH,
-            # MUMPS's solution taken without IPOPT's residual check and iterative refinement:
-            # replayed on 100 NLP calls of the turn family (H = 60, R = 5, 8, 12, from the convex
-            # start; interleaved, same process) 0.88x the CPU time, the same iterations on 94,
-            # x within 8e-7.
-            "fast_step_computation": "yes",
         },
         "print_time": False,
         "error_on_fail": False,
