@@ -80,6 +80,7 @@ from formulations.result import JointResult, Status, with_setup_time
 from formulations.stateful import StatefulSolver
 from us_core import GoalPath, InputError
 from us_core.geometry import project
+from us_core.stitch import StitchedBatch
 from us_core.validation import check_integer
 
 __all__ = [
@@ -680,17 +681,21 @@ def _solve_compiled(
 
 
 def solve_batch(
-    problems: list[JointProblem], options: dict[str, Any], setup_share: float = 0.0
+    problems: list[JointProblem],
+    options: dict[str, Any],
+    setup_share: float = 0.0,
+    stitched: StitchedBatch | None = None,
 ) -> list[JointResult]:
     """:func:`solve` of each problem, the compiled loops of all of them in one call.
 
     The same results as one :func:`solve` each (:func:`formulations.banded_compiled.solve_many`);
     problems under monotone progress, without the compiled kernel, or whose compiled outcome is
     refused, go through :func:`solve`. ``setup_time`` of each result adds ``setup_share``.
+    ``stitched``: the problems' exact stitch as one run (``us_core.stitch.StitchedBatch``).
     """
     fast: list[JointResult | None] = [None] * len(problems)
     if kernel_in_use(options["kernel"]) == "numba":
-        fast = banded_compiled.solve_many(problems, options, setup_share, _PDAS_STEPS)
+        fast = banded_compiled.solve_many(problems, options, setup_share, _PDAS_STEPS, stitched)
     final: list[JointResult] = []
     for p, r in zip(problems, fast, strict=True):
         if r is None:

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from formulations import banded_many, caching, reassign
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
+from us_core.stitch import StitchedBatch
 
 __all__ = ["loop_inputs", "loop_result", "outcome_one", "solve_many", "solve_one"]
 
@@ -37,7 +38,7 @@ def loop_inputs(problem: JointProblem) -> tuple[Any, ...]:
     first = problem.start
     goal = problem.goal
     anchor = problem.anchor_local
-    rows = [a[0] for a in goal.packed.kernel_arrays[:5]]  # start x, y, vector x, y, 1/length²
+    rows = list(goal.packed.kernel_rows[:5])  # start x, y, vector x, y, 1/length² (row 0)
     return (
         problem.means, problem.precisions, problem.lambdas,
         np.zeros(2) if anchor is None else anchor, anchor is not None, problem.origin,
@@ -128,7 +129,7 @@ def _loop_of(
     world = None  # the world prefix, checked by the projection (converged only)
     if converged:
         world = prefix + problem.origin
-        if not reassign.same_assignment(problem.reassigned(world)[0], seg):
+        if not reassign.same_assignment(problem.reassigned(world, seg)[0], seg):
             return None
     history = out[3]
     status = Status.OPTIMAL if code == 0 else Status.MAX_ITERATIONS
@@ -179,7 +180,11 @@ def loop_result(
 
 
 def solve_many(
-    problems: list[JointProblem], options: dict[str, Any], setup_share: float, pdas_steps: int
+    problems: list[JointProblem],
+    options: dict[str, Any],
+    setup_share: float,
+    pdas_steps: int,
+    stitched: StitchedBatch | None = None,
 ) -> list[JointResult | None]:
     """:func:`solve_one` of each problem, the loops of all of them in one compiled call.
 
@@ -188,7 +193,9 @@ def solve_many(
     :func:`loop_result` refuses the outcome; all None when the smoothness differs between
     problems (one kernel call takes one w; ``solve_joint_batch`` shares it). ``setup_time``
     adds ``setup_share``; ``solve_time`` is an equal share of the kernel's time. The inputs
-    are stacked and the common results built in bulk (:mod:`formulations.banded_many`).
+    are stacked and the common results built in bulk (:mod:`formulations.banded_many`);
+    ``stitched``: the problems' exact stitch in one run (``us_core.stitch.StitchedBatch``, the
+    problems in its order), whose arrays the inputs are then cut from.
     """
     start = time.perf_counter()
     results: list[JointResult | None] = [None] * len(problems)
@@ -203,6 +210,7 @@ def solve_many(
     if audit is None:
         raise RuntimeError("the batch's audit needs numba")
     mine = [problems[i] for i in fast]
+    whole = stitched if len(fast) == len(problems) else None  # its rows are all the problems'
     (
         means,
         prec,
@@ -217,8 +225,8 @@ def solve_many(
         tau0,
         prefix0,
         off,
-        packed,
-    ) = banded_many.stacked_inputs(mine)
+        where,
+    ) = banded_many.stacked_inputs(mine, whole)
     setup = (time.perf_counter() - start) / len(fast) + setup_share
     t0 = time.perf_counter()
     out = lp.run_batch(
@@ -237,7 +245,9 @@ def solve_many(
         )  # fmt: skip
         return loop_result(mine[j], options, one, setup, share)
 
-    done = banded_many.plain_results(lp, audit, mine, out, off, (setup, share), general, packed)
+    done = banded_many.plain_results(
+        lp, audit, mine, out, off, (setup, share), general, where, origins
+    )
     for i, r in zip(fast, done, strict=True):
         results[i] = r
     return results

@@ -9,7 +9,9 @@ every result is the one :func:`formulations.solve_joint` returns for that actor,
 (``stitch_batch`` returns the numbers of one ``stitch`` call each, and nothing else is shared
 between the actors).
 
-A back-end with a ``solve_batch`` of its own takes many problems at once: the ``banded``
+A back-end with a ``solve_batch(problems, options, setup_share, stitched=...)`` of its own takes
+many problems at once (``stitched``: their exact stitch with its padded arrays,
+``us_core.stitch.StitchedBatch``, or None on the numpy pipeline): the ``banded``
 back-end runs the compiled reassignment loops of all actors (without monotone progress) in one
 call (:mod:`formulations.banded_compiled`), the same kernel on the same numbers as one call each,
 on inputs stacked for all actors at once and with the common results built in bulk
@@ -17,15 +19,16 @@ on inputs stacked for all actors at once and with the common results built in bu
 ``solve`` (the convex mode per problem).
 
 Threads: ``threads=N`` splits the actors into N contiguous parts of nearly equal size (every
-input is checked first, for the whole batch: ``us_core.stitch.stitch_batch_parts``). Each part
-runs on a thread of its own (the first on the calling thread): its exact stitch (us_core's
-serial kernels), its problems and its batched solve (one compiled call for its loops, one each
-for its projections, paths and audit). The compiled kernels release the GIL and the Python
-between them (about a third of the time on one thread) takes turns, so two threads pay on a
-machine with an idle core and cost a few per cent of CPU on a busy one. No state is shared
-between the parts (each actor's arrays are its own; what is cached on a shared ``GoalPath`` is
-computed from it alone), so the results do not depend on the number of threads or the order
-of the actors. numba's OpenMP threads are not used (a ``stitch_batch`` with ``threads > 1``
+input is checked first, for the whole batch: ``us_core.stitch.stitch_batch_parts_stacked``).
+Each part runs on a thread of its own (the first on the calling thread): its exact stitch
+(us_core's serial kernels), its problems and its batched solve (one compiled call for its
+loops, one each for its projections, paths and audit). The compiled kernels release the GIL
+and the Python between them (about a third of the time on one thread) takes turns, so two
+threads pay on a machine with an idle core and cost a few per cent of CPU on a busy one. No
+state is shared between the parts (each part's arrays are its own, and nothing writes them
+after they are made; what is cached on a shared ``GoalPath`` is computed from it alone), so
+the results do not depend on the number of threads or the order of the actors. numba's OpenMP
+threads are not used (a ``stitch_batch`` with ``threads > 1``
 leaves them spinning while the solves run).
 
 Examples
@@ -54,11 +57,11 @@ from numpy.typing import ArrayLike, NDArray
 import us_core
 from formulations import options as opt
 from formulations import registry
-from formulations.problem import check_anchor, from_stitch
+from formulations.problem import check_anchor, from_stitch_many
 from formulations.result import JointResult
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
 from us_core.inputs import COORDINATE_LIMIT
-from us_core.stitch import stitch_batch_parts
+from us_core.stitch import StitchedBatch, stitch_batch_parts_stacked
 from us_core.validation import check_bool, check_integer, check_positive
 
 __all__ = ["solve_joint_batch"]
@@ -175,7 +178,7 @@ def solve_joint_batch(
     params = us_core.inputs.DEFAULT_PARAMS if params is None else params
     parts = min(workers, count)
     # Every input checked here; each part's exact stitch runs where the part is solved.
-    runs = stitch_batch_parts(
+    runs = stitch_batch_parts_stacked(
         parts, trajs, goals, polygons, shapes=shapes, params=params, method="exact"
     )
     goal_list = [goals] * count if isinstance(goals, GoalPath) else list(goals)
@@ -187,24 +190,23 @@ def solve_joint_batch(
         """Actors bounds[j]:bounds[j + 1]: their stitch, problems and solves, on one thread."""
         begin = time.perf_counter()
         lo, hi = bounds[j], bounds[j + 1]
-        stitched = runs[j]()
-        problems = [
-            from_stitch(
-                trajs[i],
-                goal_list[i],
-                params,
-                stitched[i - lo],
-                smoothness=w,
-                turn_radius=radius,
-                anchor=y0s[i],
-                plugins=(),
-                monotone=mono,
-            )
-            for i in range(lo, hi)
-        ]
+        run = runs[j]()
+        stacked = run if isinstance(run, StitchedBatch) else None
+        stitched = run.results if isinstance(run, StitchedBatch) else run
+        problems = from_stitch_many(
+            trajs[lo:hi],
+            goal_list[lo:hi],
+            params,
+            stitched,
+            smoothness=w,
+            turn_radius=radius,
+            anchors=y0s[lo:hi],
+            monotone=mono,
+            means=None if stacked is None else stacked.means,
+        )
         prep = shared + (time.perf_counter() - begin) / (hi - lo)
         if many is not None:
-            batched: list[JointResult] = many(problems, parsed, prep)
+            batched: list[JointResult] = many(problems, parsed, prep, stitched=stacked)
             return batched
         out = []
         for problem in problems:

@@ -24,7 +24,7 @@ import us_core
 from formulations.build import Order, clip, objective, order_bounds
 from formulations.options import check_smoothness
 from us_core import ActorShape, GaussianTrajectory, GoalPath, InputError, StitchParams
-from us_core.geometry import Projection, project, project_indices
+from us_core.geometry import Projection, project, project_indices, project_indices_seeded
 from us_core.inputs import COORDINATE_LIMIT, as_points
 from us_core.validation import check_bool, check_positive
 
@@ -36,6 +36,7 @@ __all__ = [
     "JointProblem",
     "check_anchor",
     "from_stitch",
+    "from_stitch_many",
     "prepare",
 ]
 
@@ -184,11 +185,15 @@ class JointProblem:
         values = np.einsum("ti,ti->t", y - points, y - points)
         return Projection(points, o.arcs, o.segments, o.taus, values)
 
-    def reassigned(self, prefix: FloatArray) -> tuple[IntArray, FloatArray]:
+    def reassigned(
+        self, prefix: FloatArray, seeds: IntArray | None = None
+    ) -> tuple[IntArray, FloatArray]:
         """The segments and τ's of :meth:`reassign` (the reassignment loop's step), alone.
 
         The same numbers without the points, arcs and distances that the loop does not use
         (the projection kernel of :func:`us_core.geometry.project`, its input checked alike).
+        ``seeds``: segments for the compiled search to try first (the assignment to check;
+        without monotone progress), which find the same numbers sooner.
         """
         if self.monotone:
             o = self._ordered(np.asarray(prefix, dtype=float))
@@ -200,6 +205,8 @@ class JointProblem:
             and np.abs(y).max(initial=0.0) <= COORDINATE_LIMIT
         ):
             y = as_points("points", prefix)  # what project() checks (and its error)
+        if seeds is not None:
+            return project_indices_seeded(self.goal, y, seeds)
         return project_indices(self.goal, y)
 
     def _ordered(self, prefix: FloatArray) -> Ordered:
@@ -309,19 +316,81 @@ def from_stitch(
 ) -> JointProblem:
     """The :class:`JointProblem` of checked inputs and their exact stitch (the local frame)."""
     origin = (anchor if anchor is not None else trajectory.means[0]).copy()
-    return JointProblem(
-        trajectory=trajectory,
-        goal=goal,
-        params=params,
-        smoothness=smoothness,
-        turn_radius=turn_radius,
-        anchor=anchor,
-        origin=origin,
-        means=trajectory.means - origin,
-        covariances=trajectory.covariances,
-        precisions=trajectory.precisions,
-        lambdas=stitched.lambdas,
-        stitched=stitched,
-        plugins=plugins,
-        monotone=monotone,
+    return _problem(
+        trajectory, goal, params, smoothness, turn_radius, anchor, origin,
+        trajectory.means - origin, stitched, plugins, monotone,
+    )  # fmt: skip
+
+
+def from_stitch_many(
+    trajectories: list[GaussianTrajectory],
+    goals: list[GoalPath],
+    params: StitchParams,
+    stitched: list[us_core.StitchResult],
+    *,
+    smoothness: float,
+    turn_radius: float | None,
+    anchors: list[FloatArray | None],
+    monotone: bool,
+    means: FloatArray | None = None,
+) -> list[JointProblem]:
+    """:func:`from_stitch` of many actors (no plug-ins), their origins and local means at once.
+
+    ``means``: the actors' means padded into one (A, H, 2) array (``us_core``'s batch's), else
+    each trajectory's. The same floats as one :func:`from_stitch` each (origin and μ_t − origin
+    by the same operations), the arrays views of one array per batch.
+    """
+    origins = np.array(
+        [a if a is not None else tr.means[0] for a, tr in zip(anchors, trajectories, strict=True)],
+        dtype=float,
     )
+    if means is None:
+        local = [tr.means - o for tr, o in zip(trajectories, origins, strict=True)]
+    else:
+        padded = means - origins[:, None, :]
+        local = [padded[i, : tr.horizon] for i, tr in enumerate(trajectories)]
+    return [
+        _problem(tr, g, params, smoothness, turn_radius, a, o, m, s, (), monotone)
+        for tr, g, a, o, m, s in zip(
+            trajectories, goals, anchors, origins, local, stitched, strict=True
+        )
+    ]
+
+
+def _problem(
+    trajectory: GaussianTrajectory,
+    goal: GoalPath,
+    params: StitchParams,
+    smoothness: float,
+    turn_radius: float | None,
+    anchor: FloatArray | None,
+    origin: FloatArray,
+    means: FloatArray,
+    stitched: us_core.StitchResult,
+    plugins: tuple[Callable[..., Any], ...],
+    monotone: bool,
+) -> JointProblem:
+    """``JointProblem(...)`` of these fields, set at once.
+
+    Not by the dataclass constructor's 14 guarded assignments (about 2 µs of a problem).
+    """
+    new = object.__new__(JointProblem)
+    new.__dict__.update(
+        {
+            "trajectory": trajectory,
+            "goal": goal,
+            "params": params,
+            "smoothness": smoothness,
+            "turn_radius": turn_radius,
+            "anchor": anchor,
+            "origin": origin,
+            "means": means,
+            "covariances": trajectory.covariances,
+            "precisions": trajectory.precisions,
+            "lambdas": stitched.lambdas,
+            "stitched": stitched,
+            "plugins": plugins,
+            "monotone": monotone,
+        }
+    )
+    return new

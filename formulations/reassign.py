@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formulations.problem import JointProblem
-from formulations.result import JointResult, Status, audited
+from formulations.result import JointResult, Status, audited, result_from
 from us_core.extension import full_path, full_path_checked
 
 __all__ = [
@@ -388,25 +388,28 @@ def result_of(
         objective = math.nan
         path = prefix.copy()
     return audited(
-        JointResult(
-            prefix=prefix,
-            goal_points=goal_points,
-            segments=segments,
-            taus=taus,
-            objective=objective,
-            status=status,
-            backend=backend,
-            iterations=rounds,
-            solver_iterations=solver_iterations,
-            setup_time=setup_time,
-            solve_time=solve_time,
-            path=path,
-            lambdas=problem.lambdas,
-            breakaway=problem.stitched.breakaway,
-            history=history,
-            message=message,
-            extras=extras,
-            problem=problem,
-            solver_objective=reported,
+        result_from(
+            {
+                "prefix": prefix,
+                "goal_points": goal_points,
+                "segments": segments,
+                "taus": taus,
+                "objective": objective,
+                "status": status,
+                "backend": backend,
+                "iterations": rounds,
+                "solver_iterations": solver_iterations,
+                "setup_time": setup_time,
+                "solve_time": solve_time,
+                "path": path,
+                "lambdas": problem.lambdas,
+                "breakaway": problem.stitched.breakaway,
+                "history": history,
+                "message": message,
+                "extras": extras,
+                "problem": problem,
+                "solver_objective": reported,
+                "certificate": None,
+            }
         )
     )

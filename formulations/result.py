@@ -34,6 +34,7 @@ __all__ = [
     "Status",
     "audited",
     "check_certificate",
+    "result_from",
     "with_setup_time",
 ]
 
@@ -420,6 +421,17 @@ class JointResult:
         from formulations.cvxpy_ import plugin_violation  # cvxpy only when there are plug-ins
 
         return plugin_violation(p, self.prefix, self.goal_points, self.taus)
+
+
+def result_from(fields: dict[str, Any]) -> JointResult:
+    """``JointResult(**fields)`` without its constructor call: ``fields`` names all 20 fields.
+
+    The same frozen result, its fields set at once instead of by the dataclass constructor's
+    20 guarded assignments (about 3 µs); for the hot paths that build one per actor.
+    """
+    new = object.__new__(JointResult)
+    new.__dict__.update(fields)
+    return new
 
 
 def with_setup_time(result: JointResult, extra: float) -> JointResult:

@@ -278,6 +278,12 @@ def many_kernels() -> ModuleType | None:
     """
     if not (USE_NUMBA and _NB is not None):
         return None
+    return _many_module()
+
+
+@functools.cache
+def _many_module() -> ModuleType:
+    """:mod:`us_core._many_numba`, imported on first use (its kernels load then)."""
     return importlib.import_module("us_core._many_numba")
 
 

@@ -14,13 +14,22 @@ import numba
 import numpy as np
 
 from us_core._numba import _extend, _project_one, kernel_array
-from us_core._packed import CHUNK, FloatArray, IntArray
+from us_core._packed import CHUNK, FloatArray, IntArray, PackedGoals
 from us_core.inputs import GoalPath
 from us_core.kernel_cache import fresh
 
 fresh(__file__)  # numba's cache of these kernels follows every source of this folder
 
-__all__ = ["boxes", "paths_rows", "project_rows", "stack"]
+__all__ = [
+    "boxes",
+    "paths_batch",
+    "paths_packed",
+    "paths_rows",
+    "project_batch",
+    "project_packed",
+    "project_rows",
+    "stack",
+]
 
 
 def stack(goals: Sequence[GoalPath]) -> tuple[Any, ...]:
@@ -103,21 +112,39 @@ def _unstack(sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs, nseg, kof
 
 
 @numba.njit(cache=True, nogil=True)
-def _project_rows(points, off, rows, sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs,
-                  nseg, total, koff, coff, vertices):  # fmt: skip
+def _project_rows(points, off, rows, seeds, sx, sy, vx, vy, il2, boxes, lengths, seg_arcs,
+                  vert_arcs, nseg, total, koff, coff, vertices):  # fmt: skip
     """Segment and τ of points[off[a]:off[a + 1]] on path a for each a in ``rows``."""
     gsx, gsy, gvx, gvy, gil2, gbb, _, _, _ = _unstack(
         sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs, nseg, koff, coff
     )
+    return _project_core(points, off, rows, np.arange(nseg.shape[0]), seeds, gsx, gsy, gvx, gvy,
+                         gil2, gbb, nseg)  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def _project_core(points, off, actors, rows, seeds, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
+    """Segment and τ of points[off[a]:off[a + 1]] on path rows[a] for each a in ``actors``.
+
+    ``seeds`` (N,): a segment to try first for each point (−1: none), as in ``_search``: the
+    numbers do not depend on it.
+    """
     seg = np.zeros(points.shape[0], dtype=np.int64)
     taus = np.zeros(points.shape[0])
-    for r in range(rows.shape[0]):
-        a = rows[r]
+    for r in range(actors.shape[0]):
+        a = actors[r]
+        i = rows[a]
         for n in range(off[a], off[a + 1]):
             seg[n], taus[n], _ = _project_one(
-                points[n, 0], points[n, 1], a, gsx, gsy, gvx, gvy, gil2, gbb, nseg, -1
+                points[n, 0], points[n, 1], i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, seeds[n]
             )
     return seg, taus
+
+
+@numba.njit(cache=True, nogil=True)
+def project_packed(points, off, actors, rows, seeds, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
+    """:func:`_project_core` on a batch's packed goal rows (``PackedGoals.kernel_arrays``)."""
+    return _project_core(points, off, actors, rows, seeds, gsx, gsy, gvx, gvy, gil2, gbb, nseg)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -126,38 +153,65 @@ def _paths_rows(points, off, rows, samples_j, sample_distance, end_tol, sx, sy, 
                 vertices):  # fmt: skip
     """The full path of points[off[a]:off[a + 1]] on path a for a = rows[r], stacked.
 
-    Prefix, the extension samples on the path, then the vertices with arc length beyond
-    ``after + end_tol`` (:func:`us_core.extension.assemble_path`). Returns the stacked paths
-    and their offsets (R + 1,).
+    :func:`_paths_core` on the rows of :func:`stack`'s arrays.
     """
     gsx, gsy, gvx, gvy, gil2, gbb, glen, gsa, gva = _unstack(
         sx, sy, vx, vy, il2, boxes, lengths, seg_arcs, vert_arcs, nseg, koff, coff
     )
-    count = rows.shape[0]
+    return _paths_core(
+        points, off, rows, np.arange(nseg.shape[0]), samples_j, sample_distance, end_tol, gsx,
+        gsy, gvx, gvy, gil2, gbb, glen, gsa, gva, nseg, total, vertices, koff + np.arange(
+            nseg.shape[0] + 1),
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def paths_packed(points, off, actors, rows, samples_j, sample_distance, end_tol, gsx, gsy, gvx,
+                 gvy, gil2, gbb, lengths, seg_arcs, vert_arcs, nseg, total, vertices,
+                 voff):  # fmt: skip
+    """:func:`_paths_core` on a batch's packed goal rows (``PackedGoals.kernel_arrays``)."""
+    return _paths_core(
+        points, off, actors, rows, samples_j, sample_distance, end_tol, gsx, gsy, gvx, gvy,
+        gil2, gbb, lengths, seg_arcs, vert_arcs, nseg, total, vertices, voff,
+    )  # fmt: skip
+
+
+@numba.njit(cache=True, nogil=True)
+def _paths_core(points, off, actors, rows, samples_j, sample_distance, end_tol, gsx, gsy, gvx,
+                gvy, gil2, gbb, glen, gsa, gva, nseg, total, vertices, voff):  # fmt: skip
+    """The full path of points[off[a]:off[a + 1]] on path rows[a] for a = actors[r], stacked.
+
+    Prefix, the extension samples on the path, then the vertices with arc length beyond
+    ``after + end_tol`` (:func:`us_core.extension.assemble_path`); path i's vertices are
+    ``vertices[voff[i]:voff[i + 1]]``. Returns the stacked paths and their offsets (R + 1,).
+    """
+    count = actors.shape[0]
     samples = np.zeros((count, samples_j, 2))
     on_path = np.zeros((count, samples_j), dtype=np.bool_)
     first = np.zeros(count, dtype=np.int64)
     poff = np.zeros(count + 1, dtype=np.int64)
     for r in range(count):
-        a = rows[r]
+        a = actors[r]
+        i = rows[a]
         last = off[a + 1] - 1
         after = _extend(
-            points[last, 0], points[last, 1], a, -1, samples_j, sample_distance, gsx, gsy, gvx,
+            points[last, 0], points[last, 1], i, -1, samples_j, sample_distance, gsx, gsy, gvx,
             gvy, gil2, gbb, glen, gsa, gva, nseg, total, samples[r], on_path[r],
         )  # fmt: skip
         f = 0
-        for m in range(nseg[a] + 1):
-            if gva[a, m] <= after + end_tol:
+        for m in range(nseg[i] + 1):
+            if gva[i, m] <= after + end_tol:
                 f += 1
         first[r] = f
-        size = off[a + 1] - off[a] + nseg[a] + 1 - f
+        size = off[a + 1] - off[a] + nseg[i] + 1 - f
         for j in range(samples_j):
             if on_path[r, j]:
                 size += 1
         poff[r + 1] = poff[r] + size
     out = np.empty((poff[count], 2))
     for r in range(count):
-        a = rows[r]
+        a = actors[r]
+        i = rows[a]
         q = poff[r]
         for n in range(off[a], off[a + 1]):
             out[q, 0] = points[n, 0]
@@ -168,8 +222,8 @@ def _paths_rows(points, off, rows, samples_j, sample_distance, end_tol, sx, sy, 
                 out[q, 0] = samples[r, j, 0]
                 out[q, 1] = samples[r, j, 1]
                 q += 1
-        v0 = koff[a] + a  # the goal's first vertex
-        for m in range(first[r], nseg[a] + 1):
+        v0 = voff[i]  # the goal's first vertex
+        for m in range(first[r], nseg[i] + 1):
             out[q, 0] = vertices[v0 + m, 0]
             out[q, 1] = vertices[v0 + m, 1]
             q += 1
@@ -177,15 +231,21 @@ def _paths_rows(points, off, rows, samples_j, sample_distance, end_tol, sx, sy, 
 
 
 def project_rows(
-    points: FloatArray, off: IntArray, rows: IntArray, goals: tuple[Any, ...]
+    points: FloatArray,
+    off: IntArray,
+    rows: IntArray,
+    goals: tuple[Any, ...],
+    seeds: IntArray | None = None,
 ) -> tuple[IntArray, FloatArray]:
     """Segments and τ's (N,) of the points of each actor a in ``rows`` on goal a (:func:`stack`).
 
-    Entries of actors not in ``rows`` are 0.
+    Entries of actors not in ``rows`` are 0. ``seeds`` (N,): a segment to try first for each
+    point (e.g. an assignment to check), which makes the search shorter, not its result other.
     """
     k: Any = _project_rows
     arr = kernel_array
-    return k(arr(points), arr(off, np.int64), arr(rows, np.int64), *goals)
+    first = np.full(points.shape[0], -1, dtype=np.int64) if seeds is None else arr(seeds, np.int64)
+    return k(arr(points), arr(off, np.int64), arr(rows, np.int64), first, *goals)
 
 
 def paths_rows(
@@ -203,4 +263,48 @@ def paths_rows(
     return k(
         arr(points), arr(off, np.int64), arr(rows, np.int64), int(samples_j),
         float(sample_distance), float(end_tol), *goals,
+    )  # fmt: skip
+
+
+def project_batch(
+    points: FloatArray,
+    off: IntArray,
+    actors: IntArray,
+    seeds: IntArray,
+    goals: PackedGoals,
+    rows: IntArray,
+) -> tuple[IntArray, FloatArray]:
+    """:func:`project_rows` of actor a on row ``rows[a]`` of a batch's packed ``goals``.
+
+    The same kernel on the same floats as on each goal's own row; entries of actors not in
+    ``actors`` are 0.
+    """
+    k: Any = project_packed
+    arr = kernel_array
+    return k(arr(points), arr(off, np.int64), arr(actors, np.int64), arr(rows, np.int64),
+             arr(seeds, np.int64), *goals.kernel_arrays[:7])  # fmt: skip
+
+
+def paths_batch(
+    points: FloatArray,
+    off: IntArray,
+    actors: IntArray,
+    goals: PackedGoals,
+    rows: IntArray,
+    vertices: tuple[FloatArray, IntArray],
+    samples_j: int,
+    sample_distance: float,
+    end_tol: float,
+) -> tuple[FloatArray, IntArray]:
+    """:func:`paths_rows` of actor a on row ``rows[a]`` of a batch's packed ``goals``.
+
+    ``vertices``: the paths' vertices stacked and the offset of each row's (R + 1,).
+    """
+    k: Any = paths_packed
+    arr = kernel_array
+    ka = goals.kernel_arrays
+    return k(
+        arr(points), arr(off, np.int64), arr(actors, np.int64), arr(rows, np.int64),
+        int(samples_j), float(sample_distance), float(end_tol), *ka[:6], *ka[7:10], ka[6], ka[10],
+        arr(vertices[0]), arr(vertices[1], np.int64),
     )  # fmt: skip

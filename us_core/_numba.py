@@ -548,6 +548,11 @@ def _extend(
     side = 1.0 if cross > 0 else (-1.0 if cross < 0 else 0.0)
     e = side * np.sqrt(d2)
     count = 0
+    kn = nseg[r]
+    # k: how many interior vertices have arc length up to the sample's (at most K − 1). The
+    # vertex arcs never decrease along the path and the samples' arcs increase, so each count
+    # goes on from the last one (the same count as comparing every vertex again).
+    below = 0
     for j in range(samples_j):
         jj = j + 1.0
         arc = sigma + jj * sample_distance
@@ -555,12 +560,9 @@ def _extend(
         on_path[j] = on
         if on:
             count += 1
-        kn = nseg[r]
-        k = 0
-        for m in range(1, kn):
-            if vert_arcs[r, m] <= arc:
-                k += 1
-        k = min(k, kn - 1)
+        while below + 1 < kn and vert_arcs[r, below + 1] <= arc:
+            below += 1
+        k = below
         seg_len = lengths[r, k]
         tt = min(max((arc - seg_arcs[r, k]) / seg_len, 0.0), 1.0)
         qx = gsx[r, k] + tt * gvx[r, k]
@@ -602,6 +604,8 @@ def _stage_solve(
     samples = np.zeros((a, samples_j, 2))
     on_path = np.zeros((a, samples_j), dtype=np.bool_)
     after = np.zeros(a)
+    ons = np.zeros(a, dtype=np.int64)
+    rest = np.zeros(a, dtype=np.int64)
     for i in numba.prange(a):
         r = numba.uint64(rows[i])  # unsigned: an index numba need not wrap around
         kk = -1  # the goal segment of the last waypoint or iteration: the next searches' seed
@@ -669,7 +673,26 @@ def _stage_solve(
             gsx, gsy, gvx, gvy, gil2, gbb, lengths, seg_arcs, vert_arcs, nseg, total,
             samples[i], on_path[i],
         )  # fmt: skip
-    return y, g, seg, arcs, steps, obj, post, samples, on_path, after
+        ons[i], rest[i] = _path_counts(on_path[i], after[i], r, vert_arcs, nseg)
+    return y, g, seg, arcs, steps, obj, post, samples, on_path, after, ons, rest
+
+
+@numba.njit(cache=True, inline="always")
+def _path_counts(on_path, after, r, vert_arcs, nseg):
+    """The samples on the path (they come first) and the first vertex of G after ``after``.
+
+    ``us_core.extension.rest_start``: the vertices with arc length up to ``after`` plus the
+    end's rounding (1e-9 m, ``extension._END_TOL``) are not the rest.
+    """
+    on = 0
+    for j in range(on_path.shape[0]):
+        if on_path[j]:
+            on += 1
+    first = 0
+    for m in range(nseg[r] + 1):
+        if vert_arcs[r, m] <= after + 1e-9:
+            first += 1
+    return on, first
 
 
 stage_solve = numba.njit(cache=True, nogil=True)(_stage_solve)
@@ -746,16 +769,19 @@ def _extension_one(last, samples_j, sample_distance, gsx, gsy, gvx, gvy, gil2, g
         last[0], last[1], 0, -1, samples_j, sample_distance, gsx, gsy, gvx, gvy, gil2, gbb,
         lengths, seg_arcs, vert_arcs, nseg, total, samples, on_path,
     )  # fmt: skip
-    return samples, on_path, after
+    on, first = _path_counts(on_path, after, 0, vert_arcs, nseg)
+    return samples, on_path, after, on, first
 
 
 def extension_one(
     last: FloatArray, goals: PackedGoals, samples_j: int, sample_distance: float
-) -> tuple[FloatArray, NDArray[np.bool_], float]:
+) -> tuple[FloatArray, NDArray[np.bool_], float, int, int]:
     """Compiled extension of :func:`us_core.extension.extension_packed` for one path (row 0).
 
-    The samples (J, 2), which lie on the path (J,), and the arc after which G follows: the
-    operations of the compiled pipeline's extension, which are the numpy ones.
+    The samples (J, 2), which lie on the path (J,), the arc after which G follows, how many
+    samples lie on the path (the first ones) and the first vertex of G after that arc
+    (:func:`us_core.extension.rest_start`): the operations of the compiled pipeline's
+    extension, which are the numpy ones.
     """
     ka = goals.kernel_arrays
     return _call(_extension_one)(

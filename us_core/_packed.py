@@ -214,12 +214,13 @@ class PackedGoals:
         lengths = np.ones((a, k))
         vert = np.full((a, k + 1), np.inf)
         valid = np.arange(k)[None, :] < nseg[:, None]
-        for i, g in enumerate(goals):
-            n = int(nseg[i])
-            starts[i, :n] = g.starts
-            vectors[i, :n] = g.vectors
-            lengths[i, :n] = g.lengths
-            vert[i, : n + 1] = g.arcs
+        # Each path's arrays in its row, all at once: a boolean mask fills rows in order (on
+        # (A, 2K) views of the points, where numpy's masked assignment is fast).
+        pairs = np.arange(2 * k)[None, :] < 2 * nseg[:, None]
+        starts.reshape(a, 2 * k)[pairs] = np.concatenate([g.starts for g in goals]).ravel()
+        vectors.reshape(a, 2 * k)[pairs] = np.concatenate([g.vectors for g in goals]).ravel()
+        lengths[valid] = np.concatenate([g.lengths for g in goals])
+        vert[np.arange(k + 1)[None, :] <= nseg[:, None]] = np.concatenate([g.arcs for g in goals])
         return cls(
             starts=starts,
             vectors=vectors,
@@ -228,6 +229,6 @@ class PackedGoals:
             seg_arcs=vert[:, :-1],
             vert_arcs=vert,
             nseg=nseg,
-            total=np.array([float(g.arcs[-1]) for g in goals]),
+            total=vert[np.arange(a), nseg],  # each path's last vertex arc
             valid=valid,
         )

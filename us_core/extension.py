@@ -25,7 +25,13 @@ from us_core._packed import FloatArray, IntArray
 from us_core.errors import InputError
 from us_core.inputs import GoalPath, StitchParams, as_points, check_params
 
-__all__ = ["extension", "full_path", "full_path_checked", "full_paths_checked"]
+__all__ = [
+    "extension",
+    "full_path",
+    "full_path_checked",
+    "full_paths_checked",
+    "full_paths_packed",
+]
 
 # Samples a rounding error past the end still count as on the path.
 _END_TOL = 1e-9
@@ -135,10 +141,11 @@ def full_path_checked(prefix: FloatArray, goal: GoalPath, params: StitchParams) 
     y = prefix
     if K.USE_NUMBA and K._NB is not None:
         # The compiled pipeline's extension on the goal's own packed row (the same floats).
-        samples, on, end = K._NB.extension_one(
+        samples, _, _, on, first = K._NB.extension_one(
             y[-1], goal.packed, params.extension_samples, params.sample_distance
         )
-        return assemble_path(y, samples[on], goal, end)
+        # assemble_path's path, its rest counted by the kernel (the samples on G come first).
+        return np.concatenate((y, samples[:on], goal.points[first:]), axis=0)
     samples, on_path, after = extension_packed(y[-1:], K.PackedGoals.pack([goal]), params)
     return assemble_path(y, samples[0][on_path[0]], goal, float(after[0]))
 
@@ -174,3 +181,31 @@ def full_paths_checked(
     )
     cuts = poff.tolist()
     return [paths[cuts[r] : cuts[r + 1]].copy() for r in range(len(picked))]
+
+
+def full_paths_packed(
+    prefixes: FloatArray,
+    off: IntArray,
+    actors: IntArray,
+    packed: K.PackedGoals,
+    rows: IntArray,
+    unique: Sequence[GoalPath],
+    params: StitchParams,
+) -> list[FloatArray]:
+    """:func:`full_paths_checked` on a batch's packed goals (numba only).
+
+    Actor a's prefix ``prefixes[off[a]:off[a + 1]]`` on row ``rows[a]`` of ``packed``, the
+    distinct paths ``unique`` packed (``us_core.stitch.StitchedBatch``), for a in ``actors``,
+    in that order: the numbers of one :func:`full_path_checked` call each.
+    """
+    many = K.many_kernels()
+    if many is None:
+        raise RuntimeError("full_paths_packed needs the compiled kernels")
+    vertices = np.concatenate([g.points for g in unique])
+    voff = np.concatenate(([0], np.cumsum(packed.nseg + 1))).astype(np.int64)
+    paths, poff = many.paths_batch(
+        prefixes, off, actors, packed, rows, (vertices, voff), params.extension_samples,
+        params.sample_distance, _END_TOL,
+    )  # fmt: skip
+    cuts = poff.tolist()
+    return [paths[cuts[r] : cuts[r + 1]].copy() for r in range(actors.shape[0])]

@@ -41,12 +41,18 @@ __all__ = [
     "project",
     "project_indices",
     "project_indices_many",
+    "project_indices_packed",
+    "project_indices_seeded",
     "project_mahalanobis",
     "project_polyline",
     "project_segments",
     "tangent_at",
     "thin",
 ]
+
+
+# Actor 0 on row 0: the index arrays of one path's seeded projection (the kernels only read them).
+_ZERO = np.zeros(1, dtype=np.int64)
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,6 +118,42 @@ def project_indices(goal: GoalPath, points: FloatArray) -> tuple[NDArray[np.int6
     return seg[0], tau[0]
 
 
+def project_indices_seeded(
+    goal: GoalPath, points: FloatArray, seeds: IntArray
+) -> tuple[NDArray[np.int64], FloatArray]:
+    """:func:`project_indices` whose compiled search tries ``seeds`` (N,) first: the same numbers.
+
+    A near seed (the assignment being checked) prunes most of the path at once; the search
+    returns the least value over all segments, ties to the smallest arc, whatever it tried
+    first.
+    """
+    many = K.many_kernels()
+    if many is None:
+        return project_indices(goal, points)
+    n = points.shape[0]
+    return many.project_batch(points, np.array([0, n]), _ZERO, seeds, goal.packed, _ZERO)
+
+
+def project_indices_packed(
+    points: FloatArray,
+    off: IntArray,
+    actors: IntArray,
+    seeds: IntArray,
+    packed: K.PackedGoals,
+    rows: IntArray,
+) -> tuple[NDArray[np.int64], FloatArray]:
+    """:func:`project_indices_many` on a batch's packed goals (numba only).
+
+    Actor a's points ``points[off[a]:off[a + 1]]`` on row ``rows[a]`` of ``packed`` (the
+    ``goals`` and ``rows`` of ``us_core.stitch.StitchedBatch``), for a in ``actors``; ``seeds``
+    as in :func:`project_indices_many`. The numbers of one :func:`project_indices` call each.
+    """
+    many = K.many_kernels()
+    if many is None:
+        raise RuntimeError("project_indices_packed needs the compiled kernels")
+    return many.project_batch(points, off, actors, seeds, packed, rows)
+
+
 def pack_goals(goals: Sequence[GoalPath]) -> Any:
     """The goals' segment arrays for the ``packed`` of the batched functions of many actors.
 
@@ -131,6 +173,8 @@ def project_indices_many(
     off: IntArray,
     rows: IntArray | None = None,
     packed: Any = None,
+    *,
+    seeds: IntArray | None = None,
 ) -> tuple[NDArray[np.int64], FloatArray]:
     """:func:`project_indices` of many actors at once: the points of actor a on ``goals[a]``.
 
@@ -138,13 +182,14 @@ def project_indices_many(
     actors in ``rows`` (default all) are projected, the others' entries are 0. ``packed``:
     :func:`pack_goals` of ``goals``, when the caller has it. Returns the segments and τ's (N,),
     each actor's the numbers of one :func:`project_indices` call (the compiled kernels when
-    numba is in use, else that call for each).
+    numba is in use, else that call for each). ``seeds`` (N,): a segment for the compiled
+    search to try first for each point (an assignment to check): the same numbers, sooner.
     """
     todo = np.arange(len(goals), dtype=np.int64) if rows is None else rows
     many = K.many_kernels()
     if many is not None:
         seg, tau = many.project_rows(
-            points, off, todo, many.stack(goals) if packed is None else packed
+            points, off, todo, many.stack(goals) if packed is None else packed, seeds
         )
         return seg, tau
     seg = np.zeros(points.shape[0], dtype=np.int64)

@@ -9,6 +9,7 @@ numbers. This module wires the stages (the numpy pipeline, or the two compiled c
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
@@ -49,7 +50,14 @@ from us_core.solvers import (
 )
 from us_core.validation import check_integer, check_number
 
-__all__ = ["StitchResult", "stitch", "stitch_batch", "stitch_batch_parts"]
+__all__ = [
+    "StitchResult",
+    "StitchedBatch",
+    "stitch",
+    "stitch_batch",
+    "stitch_batch_parts",
+    "stitch_batch_parts_stacked",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -292,17 +300,85 @@ def stitch_batch_parts(
     kernels release the GIL, so a caller can run the parts on threads of its own. Bad input
     raises here, naming the actor's index in the whole batch.
     """
-    _check_method(method)
-    count = check_integer("parts", parts, low=1)
-    batch, params = _checked(trajectories, goals, polygons, shapes, params)
-    a = len(batch.trajs)
-    n = min(count, a)
-    bounds = [a * j // n for j in range(n + 1)] if a else [0]
+    batch, params, bounds = _parts(parts, trajectories, goals, polygons, shapes, params, method)
 
     def part(lo: int, hi: int) -> Callable[[], list[StitchResult]]:
         return lambda: _run(batch.part(lo, hi), params, method, 1, time.perf_counter())
 
     return [part(lo, hi) for lo, hi in pairwise(bounds)]
+
+
+class StitchedBatch(NamedTuple):
+    """A part's results with the padded arrays of the compiled run they were cut from.
+
+    ``results`` are :func:`stitch_batch`'s; the arrays are (A, H, ...) padded to the longest
+    horizon (actor i's first ``hs[i]`` rows are its own): the means, precisions, prefixes,
+    segments, arcs and λ's of the results, and ``goals`` the distinct goal paths packed, actor
+    i's on row ``rows[i]``. None of them is written after the run.
+    """
+
+    results: list[StitchResult]
+    hs: NDArray[np.int64]
+    means: FloatArray
+    precisions: FloatArray
+    prefix: FloatArray
+    segments: NDArray[np.int64]
+    arcs: FloatArray
+    lambdas: FloatArray
+    goals: K.PackedGoals
+    rows: NDArray[np.int64]
+
+
+def stitch_batch_parts_stacked(
+    parts: int, trajectories: Sequence[GaussianTrajectory], goals: Sequence[GoalPath] | GoalPath,
+    polygons: Sequence[ArrayLike | None] | None = None, *,
+    shapes: Sequence[ActorShape | None] | ActorShape | None = None,
+    params: StitchParams | None = None, method: str = "alternating",
+) -> list[Callable[[], StitchedBatch | list[StitchResult]]]:  # fmt: skip
+    """:func:`stitch_batch_parts` whose parts also give their run's arrays.
+
+    Each callable returns a :class:`StitchedBatch` when the compiled pipeline runs (numba),
+    else the results alone (the numpy pipeline runs in chunks of its own).
+    """
+    batch, params, bounds = _parts(parts, trajectories, goals, polygons, shapes, params, method)
+
+    def part(lo: int, hi: int) -> Callable[[], StitchedBatch | list[StitchResult]]:
+        return lambda: _run_stacked(batch.part(lo, hi), params, method, time.perf_counter())
+
+    return [part(lo, hi) for lo, hi in pairwise(bounds)]
+
+
+def _parts(
+    parts: int,
+    trajectories: Sequence[GaussianTrajectory],
+    goals: Sequence[GoalPath] | GoalPath,
+    polygons: Sequence[ArrayLike | None] | None,
+    shapes: Sequence[ActorShape | None] | ActorShape | None,
+    params: StitchParams | None,
+    method: str,
+) -> tuple[_Batch, StitchParams, list[int]]:
+    """The checked inputs of :func:`stitch_batch_parts` and the bounds of its parts."""
+    _check_method(method)
+    count = check_integer("parts", parts, low=1)
+    batch, params = _checked(trajectories, goals, polygons, shapes, params)
+    a = len(batch.trajs)
+    n = min(count, a)
+    return batch, params, [a * j // n for j in range(n + 1)] if a else [0]
+
+
+def _run_stacked(
+    batch: _Batch, params: StitchParams, method: str, start: float
+) -> StitchedBatch | list[StitchResult]:
+    """:func:`_run` on one thread, with the compiled run's arrays (the results alone on numpy)."""
+    if not (K.USE_NUMBA and K._NB is not None):
+        return _run(batch, params, method, 1, start)
+    with _numba_threads(1):
+        arrays, means, prec, packed, rows = _compiled_run(batch, params, method)
+    hs = batch.hs
+    elapsed = (time.perf_counter() - start) / len(batch.trajs)
+    results = _results(arrays, hs.tolist(), batch.goals, params, method, elapsed)
+    y, _, seg, arcs, _, _, _, lam = arrays[:8]
+    return StitchedBatch(results, hs, means, prec, y, seg, arcs, lam, packed, rows)
 
 
 def _checked(
@@ -391,41 +467,46 @@ def _results(
     elapsed: float,
 ) -> list[StitchResult]:
     """The results of the actors of one pipeline run (their horizons ``hs``, goal paths)."""
-    y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, rest = arrays
+    y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, ons, rest = arrays
     iterations = params.iterations if method == "alternating" else 1
     # The samples on the path come first (their arcs increase), so a count picks them.
-    on = on_path.sum(axis=1).tolist()
+    on = ons.tolist()
     firsts = rest.tolist()
     breaks = big_t.tolist()
     out = []
+    new = object.__new__
     for i, n in enumerate(hs):
         prefix = y[i, :n]
         ext = samples[i, : on[i]]
-        out.append(
-            StitchResult(
-                prefix=prefix,
-                goal_points=g[i, :n],
-                segments=seg[i, :n],
-                arcs=arcs[i, :n],
-                scores=scores[i, :n],
-                breakaway=breaks[i],
-                lambdas=lam[i, :n],
-                objective=obj[i, :n],
-                covariances=post[i, :n],
-                extension=ext,
-                path=np.concatenate((prefix, ext, goals[i].points[firsts[i] :]), axis=0),
-                method=method,
-                iterations=iterations,
-                elapsed=elapsed,
-                steps=steps[i, :n],
-            )
+        # StitchResult(...) with its fields set directly: the same frozen object, without the
+        # dataclass constructor's 15 guarded assignments (about 3 µs of an actor's result).
+        r = new(StitchResult)
+        r.__dict__.update(
+            {
+                "prefix": prefix,
+                "goal_points": g[i, :n],
+                "segments": seg[i, :n],
+                "arcs": arcs[i, :n],
+                "scores": scores[i, :n],
+                "breakaway": breaks[i],
+                "lambdas": lam[i, :n],
+                "objective": obj[i, :n],
+                "covariances": post[i, :n],
+                "extension": ext,
+                "path": np.concatenate((prefix, ext, goals[i].points[firsts[i] :]), axis=0),
+                "method": method,
+                "iterations": iterations,
+                "elapsed": elapsed,
+                "steps": steps[i, :n],
+            }
         )
+        out.append(r)
     return out
 
 
 # The arrays of a pipeline run: y, g, segments, arcs, last steps, scores, breakaways, lambdas,
-# objective, posterior covariances, extension samples, which samples lie on the path, and the
-# index of the first vertex of G that follows them (the rest of the path).
+# objective, posterior covariances, extension samples, how many samples lie on the path (the
+# first ones), and the index of the first vertex of G that follows them (the rest of the path).
 _Arrays = tuple[
     FloatArray,
     FloatArray,
@@ -438,7 +519,7 @@ _Arrays = tuple[
     FloatArray,
     FloatArray,
     FloatArray,
-    NDArray[np.bool_],
+    NDArray[np.int64],
     NDArray[np.int64],
 ]
 
@@ -524,7 +605,8 @@ def _pipeline_numpy(batch: _Batch, params: StitchParams, method: str) -> _Arrays
     last = (y_seg[ends], y_tau[ends], y_d2[ends])
     samples, on_path, after = extension_packed(y[ends][:, 0], packed, params, last)
     rest = rest_start(packed.vert_arcs, after)
-    return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, rest
+    ons = on_path.sum(axis=1)
+    return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, ons, rest
 
 
 @contextmanager
@@ -552,6 +634,16 @@ def _numba_thread_count() -> int:
 
 def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arrays:
     """The same pipeline as two compiled calls (numba); the schedule stays in numpy."""
+    return _compiled_run(batch, params, method)[0]
+
+
+def _compiled_run(
+    batch: _Batch, params: StitchParams, method: str
+) -> tuple[_Arrays, FloatArray, FloatArray, K.PackedGoals, NDArray[np.int64]]:
+    """:func:`_pipeline_compiled`'s arrays, and the padded means, precisions and goals it read.
+
+    The goals: the distinct paths packed, and each actor's row of them.
+    """
     trajs, goal_list, poly_list, shape_list, hs = batch
     nb = K._NB
     if nb is None:  # the dispatch in stitch_batch chooses this pipeline only with numba loaded
@@ -594,10 +686,12 @@ def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arr
     # threads), stays on the serial compilation.
     parallel = a >= PARALLEL_ACTORS and _numba_thread_count() > 1
     footprints = (kind, dims, psi, has_psi, arr(verts))
-    return _stages(
-        nb, arr(means), arr(cov), arr(prec), arr(hs, np.int64), footprints, rows, packed, params,
-        method, parallel,
+    means, prec = arr(means), arr(prec)
+    arrays = _stages(
+        nb, means, arr(cov), prec, arr(hs, np.int64), footprints, rows, packed, params, method,
+        parallel,
     )  # fmt: skip
+    return arrays, means, prec, packed, rows
 
 
 def _one_compiled(
@@ -617,15 +711,25 @@ def _one_compiled(
         raise RuntimeError("the compiled pipeline needs us_core._numba")
     h = trajectory.horizon
     arr = nb.kernel_array
+    row, footprints, hs = _no_footprints(h)
+    arrays = _stages(
+        nb, arr(trajectory.means[None]), arr(trajectory.covariances[None]),
+        arr(trajectory.precisions[None]), hs, footprints, row, K.PackedGoals.pack([goal]),
+        params, method, False,
+    )  # fmt: skip
+    return _results(arrays, [h], [goal], params, method, time.perf_counter() - start)[0]
+
+
+@functools.lru_cache(maxsize=64)
+def _no_footprints(h: int) -> tuple[NDArray[np.int64], tuple[NDArray[Any], ...], NDArray[np.int64]]:
+    """Row 0, the footprint arrays of one actor without a footprint and its horizon (1,).
+
+    Made once per horizon and shared by every call: the kernels only read their inputs.
+    """
     row = np.zeros(1, dtype=np.int64)
     footprints = (row.copy(), np.zeros((1, 2)), np.zeros((1, h)), np.zeros(1, dtype=np.bool_),
                   np.zeros((1, 1, 3, 2)))  # fmt: skip
-    arrays = _stages(
-        nb, arr(trajectory.means[None]), arr(trajectory.covariances[None]),
-        arr(trajectory.precisions[None]), np.array([h], dtype=np.int64), footprints, row,
-        K.PackedGoals.pack([goal]), params, method, False,
-    )  # fmt: skip
-    return _results(arrays, [h], [goal], params, method, time.perf_counter() - start)[0]
+    return row, footprints, np.array([h], dtype=np.int64)
 
 
 def _stages(
@@ -664,14 +768,13 @@ def _stages(
     arr = nb.kernel_array
     lam = np.empty_like(pull) if default else arr(schedule_from_pulls(pull, big_t, params))
     lengths, seg_arcs, vert_arcs, total = packed.kernel_arrays[7:]
-    y, g, seg, arcs, steps, obj, post, samples, on_path, after = stage_solve(
+    y, g, seg, arcs, steps, obj, post, samples, _, _, ons, rest = stage_solve(
         means, cov, prec, lam, pull, big_t, params.lambda0, params.c,
         default, hs_k, method == "exact", params.iterations, params.extension_samples,
         params.sample_distance, rows, *goal_arrays[:6], lengths, seg_arcs, vert_arcs,
         goal_arrays[6], total,
     )  # fmt: skip
-    rest = rest_start(vert_arcs[rows], after)
-    return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, rest
+    return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, ons, rest
 
 
 def _footprints(

@@ -95,18 +95,18 @@ def _refusing(monkeypatch: pytest.MonkeyPatch, refuse: set[int]) -> list[bool]:
 
     Returns the list it appends to: for each actor checked, whether it was refused.
     """
-    real = banded_many.project_indices_many
+    real = banded_many.project_check
     seen: list[bool] = []
 
-    def some(goals, points, off, rows, packed):
-        seg, tau = real(goals, points, off, rows, packed)
+    def some(where, points, off, rows, seeds):
+        seg = real(where, points, off, rows, seeds)
         for a in rows.tolist():
-            seen.append(id(goals[a]) in refuse)
+            seen.append(id(where.goals[a]) in refuse)
             if seen[-1]:
                 seg[off[a] : off[a + 1]] += 1  # another assignment: refused
-        return seg, tau
+        return seg
 
-    monkeypatch.setattr(banded_many, "project_indices_many", some)
+    monkeypatch.setattr(banded_many, "project_check", some)
     return seen
 
 
