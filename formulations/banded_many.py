@@ -25,7 +25,6 @@ from formulations.build import clip
 from formulations.problem import JointProblem
 from formulations.result import FEASIBILITY_TOL, JointResult, Status, result_from
 from us_core import GoalPath
-from us_core._packed import PackedGoals
 from us_core.extension import full_path_checked, full_paths_checked, full_paths_packed
 from us_core.geometry import pack_goals, project_indices_many, project_indices_packed
 from us_core.inputs import COORDINATE_LIMIT
@@ -48,7 +47,7 @@ class Goals(NamedTuple):
 
     goals: list[GoalPath]
     stack: Any
-    packed: PackedGoals | None
+    packed: Any  # us_core's PackedGoals of the distinct paths, or None
     rows: IntArray | None
     unique: list[GoalPath] | None
     starts: FloatArray
