@@ -205,6 +205,17 @@ def _paths(
     return full_paths_checked(points, off, where.goals, params, actors, where.stack)
 
 
+def _per_actor(x: NDArray[Any], ends: list[int], equal: bool) -> list[NDArray[Any]]:
+    """The views ``x[ends[j]:ends[j + 1]]`` of the stacked rows ``x``, one per actor.
+
+    ``equal``: all parts of one size, the rows of an (A, H, ...) view then (made at once).
+    """
+    a = len(ends) - 1
+    if equal and a:
+        return list(x.reshape((a, ends[1], *x.shape[1:])))
+    return [x[ends[j] : ends[j + 1]] for j in range(a)]
+
+
 def _plain(problem: JointProblem) -> bool:
     """No constraint but the τ bounds to audit (no monotone order, turn radius or plug-ins)."""
     return not problem.monotone and problem.turn_radius is None and not problem.plugins
@@ -260,8 +271,11 @@ def plain_results(
     paths = iter(_paths(where, world, off, kept, params) if same and kept.size else [])
     agreed = dict(zip(plain, agree, strict=True))
     hist_rows = history.tolist()
+    sizes = np.diff(off)
+    equal = bool((sizes == sizes[0]).all())
+    cols = zip(*(_per_actor(x, ends, equal) for x in (world, goal_world, seg, taus)), strict=True)
     results: list[JointResult | None] = []
-    for j, p in enumerate(problems):
+    for j, (p, (y, gj, sj, tj)) in enumerate(zip(problems, cols, strict=True)):
         if j not in agreed:
             results.append(general(j))
             continue
@@ -269,8 +283,6 @@ def plain_results(
             results.append(None)
             continue
         _, rounds_f, iters, _, _, kkt, primal, reported = rows[j][:8]
-        lo, hi = ends[j], ends[j + 1]
-        y = world[lo:hi]
         rounds = int(rounds_f)
         hist = hist_rows[j][: counts[j]]
         # JointResult(...) of these fields (loop_result's for this outcome), set directly.
@@ -278,9 +290,9 @@ def plain_results(
             result_from(
                 {
                     "prefix": y,
-                    "goal_points": goal_world[lo:hi],
-                    "segments": seg[lo:hi],
-                    "taus": taus[lo:hi],
+                    "goal_points": gj,
+                    "segments": sj,
+                    "taus": tj,
                     "objective": hist[-1],
                     "status": Status.OPTIMAL,
                     "backend": "banded",

@@ -473,10 +473,17 @@ def _results(
     on = ons.tolist()
     firsts = rest.tolist()
     breaks = big_t.tolist()
+    full = all(n == y.shape[1] for n in hs)
+
+    def per_actor(x: NDArray[Any]) -> list[NDArray[Any]]:
+        """Actor i's first hs[i] rows of ``x``, views (all rows: the array's own rows)."""
+        return list(x) if full else [x[i, :n] for i, n in enumerate(hs)]
+
     out = []
     new = object.__new__
-    for i, n in enumerate(hs):
-        prefix = y[i, :n]
+    each = (y, g, seg, arcs, scores, lam, obj, post, steps)
+    cols = zip(*(per_actor(x) for x in each), strict=True)
+    for i, (prefix, gi, si, ai, sci, li, oi, pi, sti) in enumerate(cols):
         ext = samples[i, : on[i]]
         # StitchResult(...) with its fields set directly: the same frozen object, without the
         # dataclass constructor's 15 guarded assignments (about 3 µs of an actor's result).
@@ -484,20 +491,20 @@ def _results(
         r.__dict__.update(
             {
                 "prefix": prefix,
-                "goal_points": g[i, :n],
-                "segments": seg[i, :n],
-                "arcs": arcs[i, :n],
-                "scores": scores[i, :n],
+                "goal_points": gi,
+                "segments": si,
+                "arcs": ai,
+                "scores": sci,
                 "breakaway": breaks[i],
-                "lambdas": lam[i, :n],
-                "objective": obj[i, :n],
-                "covariances": post[i, :n],
+                "lambdas": li,
+                "objective": oi,
+                "covariances": pi,
                 "extension": ext,
                 "path": np.concatenate((prefix, ext, goals[i].points[firsts[i] :]), axis=0),
                 "method": method,
                 "iterations": iterations,
                 "elapsed": elapsed,
-                "steps": steps[i, :n],
+                "steps": sti,
             }
         )
         out.append(r)
