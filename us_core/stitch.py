@@ -23,12 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from us_core import _kernels as K
 from us_core._packed import CHUNK_ELEMENTS, PARALLEL_ACTORS, FloatArray, distinct
-from us_core.compatibility import (
-    _headings_from_means,
-    _rectangles,
-    breakaway_packed,
-    scores_packed,
-)
+from us_core.compatibility import breakaway_packed, scores_packed
 from us_core.errors import InputError
 from us_core.extension import extension_packed, rest_start
 from us_core.inputs import (
@@ -39,6 +34,7 @@ from us_core.inputs import (
     check_params,
     validate_polygons,
 )
+from us_core.padding import padded_footprints, stack_trajectories
 from us_core.schedule import lambdas_packed, schedule_from_pulls
 from us_core.solvers import (
     METHODS,
@@ -551,43 +547,14 @@ class _Batch(NamedTuple):
         )
 
 
-def _stack(
-    trajs: list[GaussianTrajectory], hs: NDArray[np.int64]
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Means, covariances and precisions padded to the longest horizon.
-
-    Padding repeats the last waypoint with a unit covariance; its results are dropped.
-    """
-    if len(trajs) == 1:
-        tr = trajs[0]
-        return tr.means[None], tr.covariances[None], tr.precisions[None]
-    a, h = len(trajs), int(hs.max())
-    if int(hs.min()) == h:
-        return (
-            np.stack([tr.means for tr in trajs]),
-            np.stack([tr.covariances for tr in trajs]),
-            np.stack([tr.precisions for tr in trajs]),
-        )
-    means = np.empty((a, h, 2))
-    cov = np.tile(np.eye(2), (a, h, 1, 1))
-    prec = cov.copy()
-    for i, tr in enumerate(trajs):
-        n = tr.horizon
-        means[i, :n] = tr.means
-        means[i, n:] = tr.means[-1]
-        cov[i, :n] = tr.covariances
-        prec[i, :n] = tr.precisions
-    return means, cov, prec
-
-
 def _pipeline_numpy(batch: _Batch, params: StitchParams, method: str) -> _Arrays:
     """The reference pipeline in numpy, on padded arrays."""
     trajs, goal_list, poly_list, shape_list, hs = batch
     a, h = len(trajs), int(hs.max())
-    means, cov, prec = _stack(trajs, hs)
+    means, cov, prec = stack_trajectories(trajs, hs)
     given_psi = trajs[0].headings[None] if a == 1 and trajs[0].headings is not None else None
     packed = K.PackedGoals.pack(goal_list)
-    polys = _footprints(trajs, poly_list, shape_list, means, given_psi, h)
+    polys = padded_footprints(trajs, poly_list, shape_list, means, given_psi, h)
     has_polygon = np.array(
         [p is not None or s is not None for p, s in zip(poly_list, shape_list, strict=True)]
     )
@@ -656,7 +623,7 @@ def _compiled_run(
     if nb is None:  # the dispatch in stitch_batch chooses this pipeline only with numba loaded
         raise RuntimeError("the compiled pipeline needs us_core._numba")
     a, h = len(trajs), int(hs.max())
-    means, cov, prec = _stack(trajs, hs)
+    means, cov, prec = stack_trajectories(trajs, hs)
     # Each distinct path packed once: actors on one lane read the same row.
     unique, rows = distinct(goal_list)
     packed = K.PackedGoals.pack(unique)
@@ -666,7 +633,7 @@ def _compiled_run(
     has_psi = np.zeros(a, dtype=np.bool_)
     verts = np.zeros((1, 1, 3, 2))
     if any(p is not None for p in poly_list):
-        built = _footprints(trajs, poly_list, shape_list, means, None, h)
+        built = padded_footprints(trajs, poly_list, shape_list, means, None, h)
         if built is not None:
             verts = np.ascontiguousarray(built)
         for i, (p, s) in enumerate(zip(poly_list, shape_list, strict=True)):
@@ -782,55 +749,3 @@ def _stages(
         goal_arrays[6], total,
     )  # fmt: skip
     return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, ons, rest
-
-
-def _footprints(
-    trajs: list[GaussianTrajectory],
-    poly_list: Sequence[FloatArray | None],
-    shape_list: Sequence[object],
-    means: FloatArray,
-    given_psi: FloatArray | None,
-    h: int,
-) -> FloatArray | None:
-    """Footprints (A, H, V, 2) of all actors, or None when none has one.
-
-    Rows of actors without a footprint hold their means at every vertex; footprints with fewer
-    vertices than the most repeat their last vertex (same polygon, same best vertex). The
-    inputs are :func:`_checked`'s: polygons validated, shapes ActorShapes, never both.
-    """
-    a = len(trajs)
-    if all(p is None for p in poly_list) and all(s is None for s in shape_list):
-        return None
-    if a == 1:
-        p, s = poly_list[0], shape_list[0]
-        if p is not None:
-            return p[None]
-        assert isinstance(s, ActorShape)
-        psi = given_psi if given_psi is not None else _headings_from_means(means)
-        return _rectangles(means, psi, np.array([s.length]), np.array([s.width]))
-    explicit = {i: p for i, p in enumerate(poly_list) if p is not None}
-    v = max([4] + [q.shape[1] for q in explicit.values()])
-    out = np.repeat(means[:, :, None, :], v, axis=2)
-    rect_rows = [i for i, s in enumerate(shape_list) if s is not None]
-    if rect_rows:
-        if len({trajs[i].horizon for i in rect_rows}) == 1:
-            psi = _headings_from_means(means[rect_rows])
-        else:
-            # Headings depend on each actor's own horizon (one-sided gradient at its end).
-            psi = np.zeros((len(rect_rows), h))
-            for j, i in enumerate(rect_rows):
-                psi[j, : trajs[i].horizon] = _headings_from_means(trajs[i].means[None])[0]
-        for j, i in enumerate(rect_rows):
-            hd = trajs[i].headings
-            if hd is not None:
-                psi[j, : hd.shape[0]] = hd
-        dims = np.array([[s.length, s.width] for s in shape_list if isinstance(s, ActorShape)])
-        rects = _rectangles(means[rect_rows], psi, dims[:, 0], dims[:, 1])
-        out[rect_rows, :, :4] = rects
-        out[rect_rows, :, 4:] = rects[:, :, 3:4]
-    for i, q in explicit.items():
-        n, qv = q.shape[0], q.shape[1]
-        out[i, :n, :qv] = q
-        out[i, :n, qv:] = q[:, -1:]
-        out[i, n:] = out[i, n - 1]
-    return out
