@@ -582,10 +582,11 @@ def _stage_solve(
 ):  # fmt: skip
     """Prefix, goal points, segments, arcs, last steps, objective, posterior, extension samples.
 
-    With ``default_decay`` the schedule λ0 + (t − T)·pull/c is computed here into ``lam``
-    (f(t) = 1/(t − T)); otherwise ``lam`` holds the caller's schedule. The last step
-    ‖y^M − y^{M−1}‖ is 0 for the exact solver and where λ_t = 0. Actor i's path is row
-    ``rows[i]`` of the goal arrays.
+    Then per actor how many samples lie on the path (the first ones) and the first vertex of
+    G after the extension (the rest of the path). With ``default_decay`` the schedule
+    λ0 + (t − T)·pull/c is computed here into ``lam`` (f(t) = 1/(t − T)); otherwise ``lam``
+    holds the caller's schedule. The last step ‖y^M − y^{M−1}‖ is 0 for the exact solver and
+    where λ_t = 0. Actor i's path is row ``rows[i]`` of the goal arrays.
     """
     a, h = means.shape[0], means.shape[1]
     if default_decay:
@@ -674,7 +675,7 @@ def _stage_solve(
             samples[i], on_path[i],
         )  # fmt: skip
         ons[i], rest[i] = _path_counts(on_path[i], after[i], r, vert_arcs, nseg)
-    return y, g, seg, arcs, steps, obj, post, samples, on_path, after, ons, rest
+    return y, g, seg, arcs, steps, obj, post, samples, ons, rest
 
 
 @numba.njit(cache=True, inline="always")

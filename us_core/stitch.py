@@ -469,16 +469,15 @@ def _results(
     on = ons.tolist()
     firsts = rest.tolist()
     breaks = big_t.tolist()
-    full = all(n == y.shape[1] for n in hs)
-
-    def per_actor(x: NDArray[Any]) -> list[NDArray[Any]]:
-        """Actor i's first hs[i] rows of ``x``, views (all rows: the array's own rows)."""
-        return list(x) if full else [x[i, :n] for i, n in enumerate(hs)]
-
+    each = (y, g, seg, arcs, scores, lam, obj, post, steps)
+    # Actor i's first hs[i] rows of each, as views: with every horizon the longest, the rows
+    # numpy iterates over (made in C), else slices.
+    if all(n == y.shape[1] for n in hs):
+        cols: Iterable[tuple[NDArray[Any], ...]] = zip(*each, strict=True)
+    else:
+        cols = (tuple(x[i, :n] for x in each) for i, n in enumerate(hs))
     out = []
     new = object.__new__
-    each = (y, g, seg, arcs, scores, lam, obj, post, steps)
-    cols = zip(*(per_actor(x) for x in each), strict=True)
     for i, (prefix, gi, si, ai, sci, li, oi, pi, sti) in enumerate(cols):
         ext = samples[i, : on[i]]
         # StitchResult(...) with its fields set directly: the same frozen object, without the
@@ -742,7 +741,7 @@ def _stages(
     arr = nb.kernel_array
     lam = np.empty_like(pull) if default else arr(schedule_from_pulls(pull, big_t, params))
     lengths, seg_arcs, vert_arcs, total = packed.kernel_arrays[7:]
-    y, g, seg, arcs, steps, obj, post, samples, _, _, ons, rest = stage_solve(
+    y, g, seg, arcs, steps, obj, post, samples, ons, rest = stage_solve(
         means, cov, prec, lam, pull, big_t, params.lambda0, params.c,
         default, hs_k, method == "exact", params.iterations, params.extension_samples,
         params.sample_distance, rows, *goal_arrays[:6], lengths, seg_arcs, vert_arcs,
