@@ -15,6 +15,7 @@ from __future__ import annotations
 import functools
 import importlib
 import os
+import sys
 from types import ModuleType
 
 import numpy as np
@@ -278,13 +279,8 @@ def many_kernels() -> ModuleType | None:
     """
     if not (USE_NUMBA and _NB is not None):
         return None
-    return _many_module()
-
-
-@functools.cache
-def _many_module() -> ModuleType:
-    """:mod:`us_core._many_numba`, imported on first use (its kernels load then)."""
-    return importlib.import_module("us_core._many_numba")
+    # The module once imported (its kernels load then), without import_module's machinery.
+    return sys.modules.get("us_core._many_numba") or importlib.import_module("us_core._many_numba")
 
 
 def project_euclidean(

@@ -9,7 +9,6 @@ numbers. This module wires the stages (the numpy pipeline, or the two compiled c
 
 from __future__ import annotations
 
-import functools
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
@@ -693,12 +692,8 @@ def _one_compiled(
     return _results(arrays, [h], [goal], params, method, time.perf_counter() - start)[0]
 
 
-@functools.lru_cache(maxsize=64)
 def _no_footprints(h: int) -> tuple[NDArray[np.int64], tuple[NDArray[Any], ...], NDArray[np.int64]]:
-    """Row 0, the footprint arrays of one actor without a footprint and its horizon (1,).
-
-    Made once per horizon and shared by every call: the kernels only read their inputs.
-    """
+    """Row 0, the footprint arrays of one actor without a footprint and its horizon (1,)."""
     row = np.zeros(1, dtype=np.int64)
     footprints = (row.copy(), np.zeros((1, 2)), np.zeros((1, h)), np.zeros(1, dtype=np.bool_),
                   np.zeros((1, 1, 3, 2)))  # fmt: skip
