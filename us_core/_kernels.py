@@ -15,7 +15,6 @@ from __future__ import annotations
 import functools
 import importlib
 import os
-import sys
 from types import ModuleType
 
 import numpy as np
@@ -279,8 +278,7 @@ def many_kernels() -> ModuleType | None:
     """
     if not (USE_NUMBA and _NB is not None):
         return None
-    # The module once imported (its kernels load then), without import_module's machinery.
-    return sys.modules.get("us_core._many_numba") or importlib.import_module("us_core._many_numba")
+    return importlib.import_module("us_core._many_numba")
 
 
 def project_euclidean(
