@@ -22,12 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from us_core import _kernels as K
 from us_core._packed import CHUNK_ELEMENTS, PARALLEL_ACTORS, FloatArray, distinct
-from us_core.compatibility import (
-    _headings_from_means,
-    _rectangles,
-    breakaway_packed,
-    scores_packed,
-)
+from us_core.compatibility import breakaway_packed, scores_packed
 from us_core.errors import InputError
 from us_core.extension import extension_packed, rest_start
 from us_core.inputs import (
@@ -38,6 +33,7 @@ from us_core.inputs import (
     check_params,
     validate_polygons,
 )
+from us_core.padding import padded_footprints, stack_trajectories
 from us_core.schedule import lambdas_packed, schedule_from_pulls
 from us_core.solvers import (
     METHODS,
@@ -49,7 +45,14 @@ from us_core.solvers import (
 )
 from us_core.validation import check_integer, check_number
 
-__all__ = ["StitchResult", "stitch", "stitch_batch", "stitch_batch_parts"]
+__all__ = [
+    "StitchResult",
+    "StitchedBatch",
+    "stitch",
+    "stitch_batch",
+    "stitch_batch_parts",
+    "stitch_batch_parts_stacked",
+]
 
 
 @dataclass(frozen=True, eq=False)
@@ -292,17 +295,85 @@ def stitch_batch_parts(
     kernels release the GIL, so a caller can run the parts on threads of its own. Bad input
     raises here, naming the actor's index in the whole batch.
     """
-    _check_method(method)
-    count = check_integer("parts", parts, low=1)
-    batch, params = _checked(trajectories, goals, polygons, shapes, params)
-    a = len(batch.trajs)
-    n = min(count, a)
-    bounds = [a * j // n for j in range(n + 1)] if a else [0]
+    batch, params, bounds = _parts(parts, trajectories, goals, polygons, shapes, params, method)
 
     def part(lo: int, hi: int) -> Callable[[], list[StitchResult]]:
         return lambda: _run(batch.part(lo, hi), params, method, 1, time.perf_counter())
 
     return [part(lo, hi) for lo, hi in pairwise(bounds)]
+
+
+class StitchedBatch(NamedTuple):
+    """A part's results with the padded arrays of the compiled run they were cut from.
+
+    ``results`` are :func:`stitch_batch`'s; the arrays are (A, H, ...) padded to the longest
+    horizon (actor i's first ``hs[i]`` rows are its own): the means, precisions, prefixes,
+    segments, arcs and λ's of the results, and ``goals`` the distinct goal paths packed, actor
+    i's on row ``rows[i]``. None of them is written after the run.
+    """
+
+    results: list[StitchResult]
+    hs: NDArray[np.int64]
+    means: FloatArray
+    precisions: FloatArray
+    prefix: FloatArray
+    segments: NDArray[np.int64]
+    arcs: FloatArray
+    lambdas: FloatArray
+    goals: K.PackedGoals
+    rows: NDArray[np.int64]
+
+
+def stitch_batch_parts_stacked(
+    parts: int, trajectories: Sequence[GaussianTrajectory], goals: Sequence[GoalPath] | GoalPath,
+    polygons: Sequence[ArrayLike | None] | None = None, *,
+    shapes: Sequence[ActorShape | None] | ActorShape | None = None,
+    params: StitchParams | None = None, method: str = "alternating",
+) -> list[Callable[[], StitchedBatch | list[StitchResult]]]:  # fmt: skip
+    """:func:`stitch_batch_parts` whose parts also give their run's arrays.
+
+    Each callable returns a :class:`StitchedBatch` when the compiled pipeline runs (numba),
+    else the results alone (the numpy pipeline runs in chunks of its own).
+    """
+    batch, params, bounds = _parts(parts, trajectories, goals, polygons, shapes, params, method)
+
+    def part(lo: int, hi: int) -> Callable[[], StitchedBatch | list[StitchResult]]:
+        return lambda: _run_stacked(batch.part(lo, hi), params, method, time.perf_counter())
+
+    return [part(lo, hi) for lo, hi in pairwise(bounds)]
+
+
+def _parts(
+    parts: int,
+    trajectories: Sequence[GaussianTrajectory],
+    goals: Sequence[GoalPath] | GoalPath,
+    polygons: Sequence[ArrayLike | None] | None,
+    shapes: Sequence[ActorShape | None] | ActorShape | None,
+    params: StitchParams | None,
+    method: str,
+) -> tuple[_Batch, StitchParams, list[int]]:
+    """The checked inputs of :func:`stitch_batch_parts` and the bounds of its parts."""
+    _check_method(method)
+    count = check_integer("parts", parts, low=1)
+    batch, params = _checked(trajectories, goals, polygons, shapes, params)
+    a = len(batch.trajs)
+    n = min(count, a)
+    return batch, params, [a * j // n for j in range(n + 1)] if a else [0]
+
+
+def _run_stacked(
+    batch: _Batch, params: StitchParams, method: str, start: float
+) -> StitchedBatch | list[StitchResult]:
+    """:func:`_run` on one thread, with the compiled run's arrays (the results alone on numpy)."""
+    if not (K.USE_NUMBA and K._NB is not None):
+        return _run(batch, params, method, 1, start)
+    with _numba_threads(1):
+        arrays, means, prec, packed, rows = _compiled_run(batch, params, method)
+    hs = batch.hs
+    elapsed = (time.perf_counter() - start) / len(batch.trajs)
+    results = _results(arrays, hs.tolist(), batch.goals, params, method, elapsed)
+    y, _, seg, arcs, _, _, _, lam = arrays[:8]
+    return StitchedBatch(results, hs, means, prec, y, seg, arcs, lam, packed, rows)
 
 
 def _checked(
@@ -391,41 +462,52 @@ def _results(
     elapsed: float,
 ) -> list[StitchResult]:
     """The results of the actors of one pipeline run (their horizons ``hs``, goal paths)."""
-    y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, rest = arrays
+    y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, ons, rest = arrays
     iterations = params.iterations if method == "alternating" else 1
     # The samples on the path come first (their arcs increase), so a count picks them.
-    on = on_path.sum(axis=1).tolist()
+    on = ons.tolist()
     firsts = rest.tolist()
     breaks = big_t.tolist()
+    each = (y, g, seg, arcs, scores, lam, obj, post, steps)
+    # Actor i's first hs[i] rows of each, as views: with every horizon the longest, the rows
+    # numpy iterates over (made in C), else slices.
+    if all(n == y.shape[1] for n in hs):
+        cols: Iterable[tuple[NDArray[Any], ...]] = zip(*each, strict=True)
+    else:
+        cols = (tuple(x[i, :n] for x in each) for i, n in enumerate(hs))
     out = []
-    for i, n in enumerate(hs):
-        prefix = y[i, :n]
+    new = object.__new__
+    for i, (prefix, gi, si, ai, sci, li, oi, pi, sti) in enumerate(cols):
         ext = samples[i, : on[i]]
-        out.append(
-            StitchResult(
-                prefix=prefix,
-                goal_points=g[i, :n],
-                segments=seg[i, :n],
-                arcs=arcs[i, :n],
-                scores=scores[i, :n],
-                breakaway=breaks[i],
-                lambdas=lam[i, :n],
-                objective=obj[i, :n],
-                covariances=post[i, :n],
-                extension=ext,
-                path=np.concatenate((prefix, ext, goals[i].points[firsts[i] :]), axis=0),
-                method=method,
-                iterations=iterations,
-                elapsed=elapsed,
-                steps=steps[i, :n],
-            )
+        # StitchResult(...) with its fields set directly: the same frozen object, without the
+        # dataclass constructor's 15 guarded assignments (about 3 µs of an actor's result).
+        r = new(StitchResult)
+        r.__dict__.update(
+            {
+                "prefix": prefix,
+                "goal_points": gi,
+                "segments": si,
+                "arcs": ai,
+                "scores": sci,
+                "breakaway": breaks[i],
+                "lambdas": li,
+                "objective": oi,
+                "covariances": pi,
+                "extension": ext,
+                "path": np.concatenate((prefix, ext, goals[i].points[firsts[i] :]), axis=0),
+                "method": method,
+                "iterations": iterations,
+                "elapsed": elapsed,
+                "steps": sti,
+            }
         )
+        out.append(r)
     return out
 
 
 # The arrays of a pipeline run: y, g, segments, arcs, last steps, scores, breakaways, lambdas,
-# objective, posterior covariances, extension samples, which samples lie on the path, and the
-# index of the first vertex of G that follows them (the rest of the path).
+# objective, posterior covariances, extension samples, how many samples lie on the path (the
+# first ones), and the index of the first vertex of G that follows them (the rest of the path).
 _Arrays = tuple[
     FloatArray,
     FloatArray,
@@ -438,7 +520,7 @@ _Arrays = tuple[
     FloatArray,
     FloatArray,
     FloatArray,
-    NDArray[np.bool_],
+    NDArray[np.int64],
     NDArray[np.int64],
 ]
 
@@ -463,43 +545,14 @@ class _Batch(NamedTuple):
         )
 
 
-def _stack(
-    trajs: list[GaussianTrajectory], hs: NDArray[np.int64]
-) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Means, covariances and precisions padded to the longest horizon.
-
-    Padding repeats the last waypoint with a unit covariance; its results are dropped.
-    """
-    if len(trajs) == 1:
-        tr = trajs[0]
-        return tr.means[None], tr.covariances[None], tr.precisions[None]
-    a, h = len(trajs), int(hs.max())
-    if int(hs.min()) == h:
-        return (
-            np.stack([tr.means for tr in trajs]),
-            np.stack([tr.covariances for tr in trajs]),
-            np.stack([tr.precisions for tr in trajs]),
-        )
-    means = np.empty((a, h, 2))
-    cov = np.tile(np.eye(2), (a, h, 1, 1))
-    prec = cov.copy()
-    for i, tr in enumerate(trajs):
-        n = tr.horizon
-        means[i, :n] = tr.means
-        means[i, n:] = tr.means[-1]
-        cov[i, :n] = tr.covariances
-        prec[i, :n] = tr.precisions
-    return means, cov, prec
-
-
 def _pipeline_numpy(batch: _Batch, params: StitchParams, method: str) -> _Arrays:
     """The reference pipeline in numpy, on padded arrays."""
     trajs, goal_list, poly_list, shape_list, hs = batch
     a, h = len(trajs), int(hs.max())
-    means, cov, prec = _stack(trajs, hs)
+    means, cov, prec = stack_trajectories(trajs, hs)
     given_psi = trajs[0].headings[None] if a == 1 and trajs[0].headings is not None else None
     packed = K.PackedGoals.pack(goal_list)
-    polys = _footprints(trajs, poly_list, shape_list, means, given_psi, h)
+    polys = padded_footprints(trajs, poly_list, shape_list, means, given_psi, h)
     has_polygon = np.array(
         [p is not None or s is not None for p, s in zip(poly_list, shape_list, strict=True)]
     )
@@ -524,7 +577,8 @@ def _pipeline_numpy(batch: _Batch, params: StitchParams, method: str) -> _Arrays
     last = (y_seg[ends], y_tau[ends], y_d2[ends])
     samples, on_path, after = extension_packed(y[ends][:, 0], packed, params, last)
     rest = rest_start(packed.vert_arcs, after)
-    return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, rest
+    ons = on_path.sum(axis=1)
+    return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, ons, rest
 
 
 @contextmanager
@@ -552,12 +606,22 @@ def _numba_thread_count() -> int:
 
 def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arrays:
     """The same pipeline as two compiled calls (numba); the schedule stays in numpy."""
+    return _compiled_run(batch, params, method)[0]
+
+
+def _compiled_run(
+    batch: _Batch, params: StitchParams, method: str
+) -> tuple[_Arrays, FloatArray, FloatArray, K.PackedGoals, NDArray[np.int64]]:
+    """:func:`_pipeline_compiled`'s arrays, and the padded means, precisions and goals it read.
+
+    The goals: the distinct paths packed, and each actor's row of them.
+    """
     trajs, goal_list, poly_list, shape_list, hs = batch
     nb = K._NB
     if nb is None:  # the dispatch in stitch_batch chooses this pipeline only with numba loaded
         raise RuntimeError("the compiled pipeline needs us_core._numba")
     a, h = len(trajs), int(hs.max())
-    means, cov, prec = _stack(trajs, hs)
+    means, cov, prec = stack_trajectories(trajs, hs)
     # Each distinct path packed once: actors on one lane read the same row.
     unique, rows = distinct(goal_list)
     packed = K.PackedGoals.pack(unique)
@@ -567,7 +631,7 @@ def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arr
     has_psi = np.zeros(a, dtype=np.bool_)
     verts = np.zeros((1, 1, 3, 2))
     if any(p is not None for p in poly_list):
-        built = _footprints(trajs, poly_list, shape_list, means, None, h)
+        built = padded_footprints(trajs, poly_list, shape_list, means, None, h)
         if built is not None:
             verts = np.ascontiguousarray(built)
         for i, (p, s) in enumerate(zip(poly_list, shape_list, strict=True)):
@@ -594,10 +658,12 @@ def _pipeline_compiled(batch: _Batch, params: StitchParams, method: str) -> _Arr
     # threads), stays on the serial compilation.
     parallel = a >= PARALLEL_ACTORS and _numba_thread_count() > 1
     footprints = (kind, dims, psi, has_psi, arr(verts))
-    return _stages(
-        nb, arr(means), arr(cov), arr(prec), arr(hs, np.int64), footprints, rows, packed, params,
-        method, parallel,
+    means, prec = arr(means), arr(prec)
+    arrays = _stages(
+        nb, means, arr(cov), prec, arr(hs, np.int64), footprints, rows, packed, params, method,
+        parallel,
     )  # fmt: skip
+    return arrays, means, prec, packed, rows
 
 
 def _one_compiled(
@@ -617,15 +683,21 @@ def _one_compiled(
         raise RuntimeError("the compiled pipeline needs us_core._numba")
     h = trajectory.horizon
     arr = nb.kernel_array
+    row, footprints, hs = _no_footprints(h)
+    arrays = _stages(
+        nb, arr(trajectory.means[None]), arr(trajectory.covariances[None]),
+        arr(trajectory.precisions[None]), hs, footprints, row, K.PackedGoals.pack([goal]),
+        params, method, False,
+    )  # fmt: skip
+    return _results(arrays, [h], [goal], params, method, time.perf_counter() - start)[0]
+
+
+def _no_footprints(h: int) -> tuple[NDArray[np.int64], tuple[NDArray[Any], ...], NDArray[np.int64]]:
+    """Row 0, the footprint arrays of one actor without a footprint and its horizon (1,)."""
     row = np.zeros(1, dtype=np.int64)
     footprints = (row.copy(), np.zeros((1, 2)), np.zeros((1, h)), np.zeros(1, dtype=np.bool_),
                   np.zeros((1, 1, 3, 2)))  # fmt: skip
-    arrays = _stages(
-        nb, arr(trajectory.means[None]), arr(trajectory.covariances[None]),
-        arr(trajectory.precisions[None]), np.array([h], dtype=np.int64), footprints, row,
-        K.PackedGoals.pack([goal]), params, method, False,
-    )  # fmt: skip
-    return _results(arrays, [h], [goal], params, method, time.perf_counter() - start)[0]
+    return row, footprints, np.array([h], dtype=np.int64)
 
 
 def _stages(
@@ -664,63 +736,10 @@ def _stages(
     arr = nb.kernel_array
     lam = np.empty_like(pull) if default else arr(schedule_from_pulls(pull, big_t, params))
     lengths, seg_arcs, vert_arcs, total = packed.kernel_arrays[7:]
-    y, g, seg, arcs, steps, obj, post, samples, on_path, after = stage_solve(
+    y, g, seg, arcs, steps, obj, post, samples, ons, rest = stage_solve(
         means, cov, prec, lam, pull, big_t, params.lambda0, params.c,
         default, hs_k, method == "exact", params.iterations, params.extension_samples,
         params.sample_distance, rows, *goal_arrays[:6], lengths, seg_arcs, vert_arcs,
         goal_arrays[6], total,
     )  # fmt: skip
-    rest = rest_start(vert_arcs[rows], after)
-    return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, on_path, rest
-
-
-def _footprints(
-    trajs: list[GaussianTrajectory],
-    poly_list: Sequence[FloatArray | None],
-    shape_list: Sequence[object],
-    means: FloatArray,
-    given_psi: FloatArray | None,
-    h: int,
-) -> FloatArray | None:
-    """Footprints (A, H, V, 2) of all actors, or None when none has one.
-
-    Rows of actors without a footprint hold their means at every vertex; footprints with fewer
-    vertices than the most repeat their last vertex (same polygon, same best vertex). The
-    inputs are :func:`_checked`'s: polygons validated, shapes ActorShapes, never both.
-    """
-    a = len(trajs)
-    if all(p is None for p in poly_list) and all(s is None for s in shape_list):
-        return None
-    if a == 1:
-        p, s = poly_list[0], shape_list[0]
-        if p is not None:
-            return p[None]
-        assert isinstance(s, ActorShape)
-        psi = given_psi if given_psi is not None else _headings_from_means(means)
-        return _rectangles(means, psi, np.array([s.length]), np.array([s.width]))
-    explicit = {i: p for i, p in enumerate(poly_list) if p is not None}
-    v = max([4] + [q.shape[1] for q in explicit.values()])
-    out = np.repeat(means[:, :, None, :], v, axis=2)
-    rect_rows = [i for i, s in enumerate(shape_list) if s is not None]
-    if rect_rows:
-        if len({trajs[i].horizon for i in rect_rows}) == 1:
-            psi = _headings_from_means(means[rect_rows])
-        else:
-            # Headings depend on each actor's own horizon (one-sided gradient at its end).
-            psi = np.zeros((len(rect_rows), h))
-            for j, i in enumerate(rect_rows):
-                psi[j, : trajs[i].horizon] = _headings_from_means(trajs[i].means[None])[0]
-        for j, i in enumerate(rect_rows):
-            hd = trajs[i].headings
-            if hd is not None:
-                psi[j, : hd.shape[0]] = hd
-        dims = np.array([[s.length, s.width] for s in shape_list if isinstance(s, ActorShape)])
-        rects = _rectangles(means[rect_rows], psi, dims[:, 0], dims[:, 1])
-        out[rect_rows, :, :4] = rects
-        out[rect_rows, :, 4:] = rects[:, :, 3:4]
-    for i, q in explicit.items():
-        n, qv = q.shape[0], q.shape[1]
-        out[i, :n, :qv] = q
-        out[i, :n, qv:] = q[:, -1:]
-        out[i, n:] = out[i, n - 1]
-    return out
+    return y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, ons, rest
