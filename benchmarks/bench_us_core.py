@@ -225,9 +225,10 @@ TARGETS = [
         30.0,
         "max",
         "the compiled batch spreads the actors over the machine's 2 cores (numba prange, the "
-        "same numbers as one call each), but each actor is ~70 µs of arithmetic in this scene, "
-        "mostly the vertex scores of the footprints that miss the lane: two cores halve it, "
-        "and a further 2× would need a cheaper score",
+        "same numbers as one call each); its figure follows the host's speed more than the "
+        "code's (the machine line's probe runs this kernel on 1 thread): on 2026-12-24 the same "
+        "code took 20.9 µs per actor at 13:57 UTC and 41.5 µs at 14:10. Most of an actor is "
+        "the vertex scores of the footprints that miss the lane",
     ),
 ]
 

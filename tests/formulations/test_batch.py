@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import sys
 from collections.abc import Iterator
 from typing import Any
@@ -34,8 +35,23 @@ def _same_bits(a: Any, b: Any) -> bool:
     return x.dtype == y.dtype and x.shape == y.shape and x.tobytes() == y.tobytes()
 
 
+def _whole(obj: Any) -> None:
+    """``obj`` holds its dataclass's fields (the hot paths set them without __init__).
+
+    Nothing else, but the values its cached properties have kept.
+    """
+    names = {f.name for f in dataclasses.fields(obj)}
+    kept = set(vars(obj)) - names
+    assert names <= set(vars(obj)), (type(obj).__name__, names - set(vars(obj)))
+    assert all(isinstance(getattr(type(obj), k, None), functools.cached_property) for k in kept)
+
+
 def _identical(a: JointResult, b: JointResult) -> None:
     """Every array and figure of two results (and their problems') bit for bit, times aside."""
+    for r in (a, b):
+        assert r.problem is not None
+        for obj in (r, r.problem, r.problem.stitched):
+            _whole(obj)
     assert a.status is b.status and a.backend == b.backend
     for name in ("prefix", "goal_points", "segments", "taus", "path", "lambdas"):
         assert _same_bits(getattr(a, name), getattr(b, name)), name
