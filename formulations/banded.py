@@ -72,7 +72,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from formulations import banded_compiled, build, caching, reassign, turn_convex
+from formulations import banded_compiled, banded_loop, build, caching, reassign, turn_convex
 from formulations import options as opt
 from formulations import refine as refine_
 from formulations.problem import JointProblem
@@ -680,6 +680,17 @@ def _solve_compiled(
     return banded_compiled.solve_one(problem, options, start, _PDAS_STEPS)
 
 
+def _solve_numpy_loop(problem: JointProblem, options: dict[str, Any], start: float) -> JointResult:
+    """The loop of :func:`solve` without numba and order pairs (:mod:`formulations.banded_loop`)."""
+    setup_time = time.perf_counter() - start
+    t0 = time.perf_counter()
+    out = banded_loop.run_loop(problem, options["max_rounds"], options["max_iter"])
+    solve_time = time.perf_counter() - t0
+    res = banded_compiled.loop_result(problem, options, out, setup_time, solve_time, "numpy")
+    assert res is not None  # its last assignment is us_core's projection: never refused
+    return res
+
+
 def solve_batch(
     problems: list[JointProblem],
     options: dict[str, Any],
@@ -716,6 +727,8 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     """
     start = time.perf_counter()
     kernel = _in_use(options["kernel"])
+    if not problem.monotone and kernel == "numpy" and problem.turn_radius is None:
+        return _solve_numpy_loop(problem, options, start)
     if not problem.monotone and kernel == "numba":
         if problem.turn_radius is None:
             fast = _solve_compiled(problem, options, start)

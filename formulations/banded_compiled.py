@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from formulations import banded_many, caching, reassign
+from formulations import banded_loop, banded_many, caching, reassign
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
 from us_core.stitch import StitchedBatch
@@ -102,15 +102,20 @@ def outcome_one(
 
 
 def _loop_of(
-    problem: JointProblem, options: dict[str, Any], out: tuple[Any, ...], solve_time: float
+    problem: JointProblem,
+    options: dict[str, Any],
+    out: tuple[Any, ...],
+    solve_time: float,
+    checked: bool = False,
 ) -> reassign.LoopOutcome | tuple[Any, ...] | None:
     """The parts of one compiled loop's outcome ``out`` (None: refused).
 
     A failed :class:`LoopOutcome`, or (status, segments, τ, local prefix, local goal points,
     J, history, message, extras, world prefix or None); None when us_core's projection of the
-    last prefix disagrees with the kernel's.
+    last prefix disagrees with the kernel's. ``checked``: the loop reassigned by us_core's
+    projection itself (:mod:`formulations.banded_loop`), which is then not asked again.
     """
-    lp = _kernel()
+    lp = banded_loop  # the stop codes (the compiled loop's own, the same values)
     stop, rounds, iters = int(out[0]), int(out[1]), int(out[2])
     best_round, code = int(out[4]), int(out[5])
     seg, taus, prefix, goal_local = out[9:13]
@@ -129,7 +134,7 @@ def _loop_of(
     world = None  # the world prefix, checked by the projection (converged only)
     if converged:
         world = prefix + problem.origin
-        if not reassign.same_assignment(problem.reassigned(world, seg)[0], seg):
+        if not checked and not reassign.same_assignment(problem.reassigned(world, seg)[0], seg):
             return None
     history = out[3]
     status = Status.OPTIMAL if code == 0 else Status.MAX_ITERATIONS
@@ -159,23 +164,26 @@ def loop_result(
     out: tuple[Any, ...],
     setup_time: float,
     solve_time: float,
+    kernel: str = "numba",
 ) -> JointResult | None:
     """The result of one compiled loop's outcome ``out`` (``run_loop``'s tuple), or None.
 
     None when us_core's projection of the last prefix disagrees with the kernel's.
+    ``kernel="numpy"``: the outcome of :func:`formulations.banded_loop.run_loop`, whose last
+    assignment is us_core's projection already.
     """
-    loop = _loop_of(problem, options, out, solve_time)
+    loop = _loop_of(problem, options, out, solve_time, checked=kernel == "numpy")
     if loop is None:
         return None
     if isinstance(loop, reassign.LoopOutcome):
-        return reassign.finish(problem, loop, "banded", setup_time, {"kernel": "numba"})
+        return reassign.finish(problem, loop, "banded", setup_time, {"kernel": kernel})
     status, seg, taus, prefix, goal_local, best_j, history, message, extras, world = loop
     # reassign.finish of the LoopOutcome of this loop, its parts passed as they are.
     return reassign.result_of(
         problem, status, seg, taus, prefix, goal_local, best_j, backend="banded",
         rounds=int(out[1]), solver_iterations=int(out[2]), setup_time=setup_time,
         solve_time=solve_time, history=history, message=message,
-        extras={**extras, "kernel": "numba"}, reported=float(out[8]), prefix_world=world,
+        extras={**extras, "kernel": kernel}, reported=float(out[8]), prefix_world=world,
     )  # fmt: skip
 
 
