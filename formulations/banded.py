@@ -680,15 +680,19 @@ def _solve_compiled(
     return banded_compiled.solve_one(problem, options, start, _PDAS_STEPS)
 
 
-def _solve_numpy_loop(problem: JointProblem, options: dict[str, Any], start: float) -> JointResult:
-    """The loop of :func:`solve` without numba and order pairs (:mod:`formulations.banded_loop`)."""
+def _solve_numpy_loop(
+    problem: JointProblem, options: dict[str, Any], start: float
+) -> JointResult | None:
+    """The loop of :func:`solve` without numba and order pairs (:mod:`formulations.banded_loop`).
+
+    Never None (its last assignment is us_core's projection already); the tests replace it
+    by one that is, to run the Python loop instead.
+    """
     setup_time = time.perf_counter() - start
     t0 = time.perf_counter()
     out = banded_loop.run_loop(problem, options["max_rounds"], options["max_iter"])
     solve_time = time.perf_counter() - t0
-    res = banded_compiled.loop_result(problem, options, out, setup_time, solve_time, "numpy")
-    assert res is not None  # its last assignment is us_core's projection: never refused
-    return res
+    return banded_compiled.loop_result(problem, options, out, setup_time, solve_time, "numpy")
 
 
 def solve_batch(
@@ -728,7 +732,9 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     start = time.perf_counter()
     kernel = _in_use(options["kernel"])
     if not problem.monotone and kernel == "numpy" and problem.turn_radius is None:
-        return _solve_numpy_loop(problem, options, start)
+        loop_result = _solve_numpy_loop(problem, options, start)
+        if loop_result is not None:
+            return loop_result
     if not problem.monotone and kernel == "numba":
         if problem.turn_radius is None:
             fast = _solve_compiled(problem, options, start)

@@ -270,6 +270,50 @@ def test_the_compiled_loop_is_the_python_loop(monkeypatch) -> None:
         _check_kkt(a)
 
 
+@pytest.mark.parametrize("steps", [None, 1])
+def test_the_numpy_loop_is_the_python_loop(monkeypatch, steps: int | None) -> None:
+    """The loop in y alone (formulations.banded_loop) against the Python loop, both numpy.
+
+    ``steps=1``: one active-set step per round, then projected Newton on the whole QP (the
+    loop's fallback) in most rounds.
+    """
+    from formulations import banded_loop
+
+    if steps is not None:
+        monkeypatch.setattr(banded_loop, "_STEPS", steps)
+    problems = []
+    for i in range(24):
+        sc = make_scene(KINDS[i % 4], 500 + i, (30, 8, 60)[i % 3], (40, 12, 90)[i % 3])
+        anchor = sc.anchor if i % 2 else None
+        problems.append(prepare(sc.trajectory, sc.goal, smoothness=float(i % 3), anchor=anchor))
+    fast = [_solve(p, "numpy") for p in problems]
+    monkeypatch.setattr(banded, "_solve_numpy_loop", lambda *args: None)  # the Python loop
+    slow = [_solve(p, "numpy") for p in problems]
+    fell_back = 0
+    for a, b in zip(fast, slow, strict=True):
+        assert a.status is b.status is Status.OPTIMAL, (a.message, b.message)
+        assert a.objective == pytest.approx(b.objective, rel=TOL["exact_loop_rel"])
+        assert a.solver_objective == pytest.approx(b.solver_objective, rel=TOL["exact_loop_rel"])
+        assert a.residuals().objective_error <= TOL["objective_error"]
+        assert a.extras["kernel"] == b.extras["kernel"] == "numpy"
+        _check_kkt(a)
+        fell_back += a.solver_iterations > a.iterations * (steps or banded_loop._STEPS)
+    if steps == 1:
+        assert fell_back > 0  # projected Newton ran
+
+
+def test_the_numpy_loop_keeps_the_compiled_loops_codes() -> None:
+    from formulations import banded_loop
+
+    assert banded_loop._STEPS == 10 and banded_loop._KKT_TOL == refine._KKT_TOL
+    if "numba" in KERNELS:
+        from formulations import _banded_loop_numba as lp
+
+        codes = ("CONVERGED", "FAILED_FIRST", "FAILED_LATER", "RAISED", "CAPPED")
+        assert [getattr(lp, c) for c in codes] == [getattr(banded_loop, c) for c in codes]
+        assert lp._STEPS == banded_loop._STEPS
+
+
 # --- monotone progress -------------------------------------------------------------------------
 
 
