@@ -39,6 +39,7 @@ _YBAND = 5
 _FLIP = np.array([1.0, -1.0])
 # A free τ's violation, max(−τ, τ − 1): the lines (a, b) of _Round._kkt.
 _FREE_LINES = np.array([-1.0, 0.0, 1.0, -1.0])
+_NONE = np.zeros(0)
 
 
 @functools.lru_cache(maxsize=32)
@@ -110,23 +111,22 @@ class _Round:
         self._scale = math.nan  # the KKT test's, when a step needs it (:meth:`_kkt`)
         self._lines: FloatArray | None = None
         # Per region (0 free, 1 at τ = 0, 2 at τ = 1, 3 inert) and waypoint, the band's rows 4
-        # and 5 of the waypoint's two columns (the base plus the goal block) and its
-        # right-hand side: fixed.table's copy with the free rows and the ends' right-hand sides.
+        # and 5 in the waypoint's two columns (the base plus the goal block), and its
+        # right-hand side, at [region·H + t]: fixed.band's copy with the free τ's entries.
         # A free τ leaves 2λ n nᵀ (n = (d_y, −d_x)/‖d‖) and 2Pm + 2λ n nᵀ a.
         c = l2 / dd
         cv = c[:, None] * vectors
         normal = vectors[:, ::-1] * _FLIP  # (d_y, −d_x)
         e = c * np.einsum("ti,ti->t", normal, starts)
-        table = fixed.table.copy()
-        free = table[0]
-        free[:, 1] = fixed.mb4y - cv[:, 0] * vectors[:, 1]
-        free[:, 2:4] = fixed.mb5 + (cv * vectors)[:, ::-1]
-        free[:, 4:] = fixed.ry2 + e[:, None] * normal
+        band = fixed.band.copy()  # [row 4 or 5, region·H + t, coordinate]
+        band[0, :h, 1] = fixed.mb4y - cv[:, 0] * vectors[:, 1]
+        band[1, :h] = fixed.mb5 + (cv * vectors)[:, ::-1]
+        rhs = np.empty((4 * h, 2))
+        rhs[:h] = fixed.ry2 + e[:, None] * normal
         self.at0 = fixed.ry2 + fixed.l2c * starts
-        table[1, :, 4:] = self.at0
-        table[2, :, 4:] = self.at0 + fixed.l2c * vectors
-        self.table3 = table
-        self.table = table.reshape(4 * h, 6)
+        rhs[h : 2 * h] = self.at0
+        np.add(self.at0, fixed.l2c * vectors, out=rhs[2 * h : 3 * h])
+        self.band, self.rhs = band, rhs
 
     @property
     def scale(self) -> float:
@@ -146,7 +146,8 @@ class _Round:
     def fixed_at(self, fixv: FloatArray) -> None:
         """The right-hand side of the inert waypoints, their τ held at ``fixv``."""
         f = self.fixed
-        self.table3[3, :, 4:] = f.ry2 + f.l2c * (self.starts + fixv[:, None] * self.vectors)
+        h = f.h
+        self.rhs[3 * h :] = f.ry2 + f.l2c * (self.starts + fixv[:, None] * self.vectors)
 
     def run(
         self, region: IntArray, fixv: FloatArray, limit: int
@@ -159,16 +160,15 @@ class _Round:
         f = self.fixed
         h = f.h
         kkt = math.inf
-        y = np.full(2 * h, np.nan)
-        tt = np.full(h, np.nan)
+        y = tt = _NONE
         for it in range(1, limit + 1):
-            blk = self.table.take(np.add(f.rows, h * region), axis=0)
+            at = np.add(f.rows, h * region)
             fb = f.mb.copy(order="F")
-            fb[4:] = blk[:, :4].reshape(h, 2, 2).transpose(1, 0, 2).reshape(2, 2 * h)
+            fb[4:] = self.band.take(at, axis=1).reshape(2, 2 * h)
             u, info = refine_._PBTRF(fb, lower=0)
             if info != 0:
                 return _FAILED, it, math.nan, y, tt
-            y, info = refine_._PBTRS(u, blk[:, 4:].ravel(), lower=0, overwrite_b=1)
+            y, info = refine_._PBTRS(u, self.rhs.take(at, axis=0).ravel(), lower=0, overwrite_b=1)
             if info != 0:
                 return _FAILED, it, math.nan, y, tt
             tt = np.einsum("ti,ti->t", np.asarray(y).reshape(h, 2) - self.starts, self.vectors)
@@ -228,7 +228,7 @@ class _Fixed:
     mb4y: FloatArray  # the band's entries that the goal block adds to: (y_tx, y_ty) ...
     mb5: FloatArray  # ... and the diagonal, (H, 2)
     scale: float
-    table: FloatArray  # (4, H, 6): the fixed regions' band rows, the right-hand sides 0
+    band: FloatArray  # (2, 4H, 2): the fixed regions' band rows 4 and 5 (:class:`_Round`)
     rows: IntArray
 
 
@@ -242,17 +242,17 @@ def _fixed(problem: JointProblem) -> _Fixed:
     mb5 = mb[5].reshape(h, 2)
     diag = mb5 + l2c  # the diagonal with τ fixed: 2λ on both coordinates
     scale = max(1.0, float(np.abs(mb[:_YBAND]).max(initial=0.0)), float(np.abs(diag).max()))
-    table = np.zeros((4, h, 6))
-    table[1:, :, 1] = mb4y
-    table[1:, :, 2:4] = diag
+    band = np.zeros((2, 4, h, 2))
+    band[0, 1:, :, 1] = mb4y
+    band[1, 1:] = diag
     ry2 = ry.reshape(h, 2)
-    return _Fixed(h, mb, ry, ry2, l2, l2c, mb4y, mb5, scale, table, np.arange(h))
+    by_row = band.reshape(2, 4 * h, 2)
+    return _Fixed(h, mb, ry, ry2, l2, l2c, mb4y, mb5, scale, by_row, np.arange(h))
 
 
 def _regions(taus: FloatArray) -> IntArray:
-    """0 inside (0, 1), 1 at or below 0, 2 at or above 1."""
-    v = build.clip(taus, 0.0, 1.0)
-    return np.where(v <= 0.0, 1, np.where(v >= 1.0, 2, 0))
+    """0 inside (0, 1), 1 at or below 0, 2 at or above 1 (τ's in [0, 1])."""
+    return np.add(taus <= 0.0, (taus >= 1.0) * 2)
 
 
 def _newton(
@@ -320,6 +320,7 @@ def run_loop(problem: JointProblem, max_rounds: int, max_iter: int) -> tuple[Any
     """
     h = problem.horizon
     first = problem.start
+    path = problem.goal
     fixed = _fixed(problem)
     seg = first.segments
     tau = first.taus
@@ -334,8 +335,10 @@ def run_loop(problem: JointProblem, max_rounds: int, max_iter: int) -> tuple[Any
     limit = max(1, min(_STEPS, max_iter))
     fixed_before = False  # some waypoint inert in the last round (region 3)
     for r in range(1, max_rounds + 1):
-        starts, vectors = problem.segment_arrays(seg)
-        fixv = build.clip(tau, 0.0, 1.0)
+        starts = path.starts.take(seg, axis=0)  # problem.segment_arrays(seg), by take
+        starts -= problem.origin
+        vectors = path.vectors.take(seg, axis=0)
+        fixv = tau  # in [0, 1]: the projection's, or the start's
         rnd = _Round(fixed, starts, vectors)
         if rnd.some_inert or fixed_before:
             region = np.where(rnd.inert, 3, np.where(region == 3, 0, region))
@@ -351,7 +354,7 @@ def run_loop(problem: JointProblem, max_rounds: int, max_iter: int) -> tuple[Any
             region = np.where(rnd.inert, 3, _regions(taus))
         rounds = r
         iterations += its
-        if code == _FAILED or not (np.isfinite(prefix).all() and np.isfinite(taus).all()):
+        if code == _FAILED or not math.isfinite(float(prefix.sum()) + float(taus.sum())):
             stop = FAILED_FIRST if best is None else FAILED_LATER
             break
         goal = starts + taus[:, None] * vectors
