@@ -167,10 +167,10 @@ class _Round:
             fb[4:] = self.band.take(at, axis=1).reshape(2, 2 * h)
             u, info = refine_._PBTRF(fb, lower=0)
             if info != 0:
-                return _FAILED, it, math.nan, y, tt
+                return _FAILED, it, math.nan, np.full(2 * h, np.nan), np.full(h, np.nan)
             y, info = refine_._PBTRS(u, self.rhs.take(at, axis=0).ravel(), lower=0, overwrite_b=1)
             if info != 0:
-                return _FAILED, it, math.nan, y, tt
+                return _FAILED, it, math.nan, np.full(2 * h, np.nan), np.full(h, np.nan)
             tt = np.einsum("ti,ti->t", np.asarray(y).reshape(h, 2) - self.starts, self.vectors)
             tt *= self.inv_dd
             # The next active set: τ below 0 at 0, above 1 at 1 (the inert ones stay).
