@@ -40,6 +40,12 @@ _FLIP = np.array([1.0, -1.0])
 # A free τ's violation, max(−τ, τ − 1): the lines (a, b) of _Round._kkt.
 _FREE_LINES = np.array([-1.0, 0.0, 1.0, -1.0])
 _NONE = np.zeros(0)
+# The regions of a τ (its code in the tables of _Round): at 0, free, at 1, not in J (λ = 0).
+_R_LOWER, _R_FREE, _R_UPPER, _R_INERT = 0, 1, 2, 3
+# Region of a step's τ by a binary search (side="right"): below 0, in [0, 1], above 1 ...
+_STEP_EDGES = np.array([0.0, np.nextafter(1.0, 2.0)])
+# ... and of a τ in [0, 1] at a round's start: 0, inside, 1.
+_START_EDGES = np.array([np.nextafter(0.0, 1.0), 1.0])
 
 
 @functools.lru_cache(maxsize=32)
@@ -110,23 +116,24 @@ class _Round:
         self.some_inert = bool(self.inert.any())
         self._scale = math.nan  # the KKT test's, when a step needs it (:meth:`_kkt`)
         self._lines: FloatArray | None = None
-        # Per region (0 free, 1 at τ = 0, 2 at τ = 1, 3 inert) and waypoint, the band's rows 4
+        # Per waypoint and region (_R_LOWER, _R_FREE, _R_UPPER, _R_INERT), the band's rows 4
         # and 5 in the waypoint's two columns (the base plus the goal block), and its
-        # right-hand side, at [region·H + t]: fixed.band's copy with the free τ's entries.
-        # A free τ leaves 2λ n nᵀ (n = (d_y, −d_x)/‖d‖) and 2Pm + 2λ n nᵀ a.
+        # right-hand side, at [4t + region]: fixed.band's copy with the free τ's entries. A
+        # free τ leaves 2λ n nᵀ (n = (d_y, −d_x)/‖d‖) and 2Pm + 2λ n nᵀ a.
         c = l2 / dd
         cv = c[:, None] * vectors
         normal = vectors[:, ::-1] * _FLIP  # (d_y, −d_x)
         e = c * np.einsum("ti,ti->t", normal, starts)
-        band = fixed.band.copy()  # [row 4 or 5, region·H + t, coordinate]
-        band[0, :h, 1] = fixed.mb4y - cv[:, 0] * vectors[:, 1]
-        band[1, :h] = fixed.mb5 + (cv * vectors)[:, ::-1]
-        rhs = np.empty((4 * h, 2))
-        rhs[:h] = fixed.ry2 + e[:, None] * normal
+        band = fixed.band.copy()  # [row 4 or 5, t, region, coordinate]
+        band[0, :, _R_FREE, 1] = fixed.mb4y - cv[:, 0] * vectors[:, 1]
+        band[1, :, _R_FREE] = fixed.mb5 + (cv * vectors)[:, ::-1]
+        rhs = np.empty((h, 4, 2))
+        rhs[:, _R_FREE] = fixed.ry2 + e[:, None] * normal
         self.at0 = fixed.ry2 + fixed.l2c * starts
-        rhs[h : 2 * h] = self.at0
-        np.add(self.at0, fixed.l2c * vectors, out=rhs[2 * h : 3 * h])
-        self.band, self.rhs = band, rhs
+        rhs[:, _R_LOWER] = self.at0
+        np.add(self.at0, fixed.l2c * vectors, out=rhs[:, _R_UPPER])
+        self.rhs3 = rhs
+        self.band, self.rhs = band.reshape(2, 4 * h, 2), rhs.reshape(4 * h, 2)
 
     @property
     def scale(self) -> float:
@@ -146,8 +153,7 @@ class _Round:
     def fixed_at(self, fixv: FloatArray) -> None:
         """The right-hand side of the inert waypoints, their τ held at ``fixv``."""
         f = self.fixed
-        h = f.h
-        self.rhs[3 * h :] = f.ry2 + f.l2c * (self.starts + fixv[:, None] * self.vectors)
+        self.rhs3[:, _R_INERT] = f.ry2 + f.l2c * (self.starts + fixv[:, None] * self.vectors)
 
     def run(
         self, region: IntArray, fixv: FloatArray, limit: int
@@ -162,7 +168,7 @@ class _Round:
         kkt = math.inf
         y = tt = _NONE
         for it in range(1, limit + 1):
-            at = np.add(f.rows, h * region)
+            at = np.add(f.rows4, region)
             fb = f.mb.copy(order="F")
             fb[4:] = self.band.take(at, axis=1).reshape(2, 2 * h)
             u, info = refine_._PBTRF(fb, lower=0)
@@ -174,9 +180,9 @@ class _Round:
             tt = np.einsum("ti,ti->t", np.asarray(y).reshape(h, 2) - self.starts, self.vectors)
             tt *= self.inv_dd
             # The next active set: τ below 0 at 0, above 1 at 1 (the inert ones stay).
-            new = np.add(tt < 0.0, (tt > 1.0) * 2)
+            new = np.searchsorted(_STEP_EDGES, tt, side="right")
             if self.some_inert:
-                new[self.inert] = 3
+                new[self.inert] = _R_INERT
             if (new == region).all():
                 # Every free τ in [0, 1] and every fixed one pushing outward: KKT holds exactly.
                 kkt = 0.0
@@ -189,8 +195,11 @@ class _Round:
             if not done and it < limit:
                 region[:] = new
                 continue
+            at_end = region * 0.5  # 0 at _R_LOWER, 1 at _R_UPPER
             taus = np.where(
-                region == 0, build.clip(tt, 0.0, 1.0), np.where(region == 3, fixv, region - 1.0)
+                region == _R_FREE,
+                build.clip(tt, 0.0, 1.0),
+                np.where(region == _R_INERT, fixv, at_end),
             )
             return (_OK if done else _OPEN), it, kkt, y, taus
         return _OPEN, 0, kkt, y, tt
@@ -204,13 +213,13 @@ class _Round:
         """
         if self._lines is None:
             c = self.l2dd / self.scale
-            lines = np.zeros((4, self.fixed.h, 4))
-            lines[0] = _FREE_LINES
-            lines[1, :, 0] = lines[1, :, 2] = c
-            lines[2, :, 0] = lines[2, :, 2] = -c
-            lines[2, :, 1] = lines[2, :, 3] = c
+            lines = np.zeros((self.fixed.h, 4, 4))
+            lines[:, _R_FREE] = _FREE_LINES
+            lines[:, _R_LOWER, 0] = lines[:, _R_LOWER, 2] = c
+            lines[:, _R_UPPER, 0] = lines[:, _R_UPPER, 2] = -c
+            lines[:, _R_UPPER, 1] = lines[:, _R_UPPER, 3] = c
             self._lines = lines.reshape(-1, 4)
-        ab = self._lines.take(np.add(self.fixed.rows, self.fixed.h * region), axis=0)
+        ab = self._lines.take(np.add(self.fixed.rows4, region), axis=0)
         viol = np.maximum(tt * ab[:, 0] + ab[:, 1], tt * ab[:, 2] + ab[:, 3])
         return max(0.0, float(viol.max(initial=0.0)))
 
@@ -228,8 +237,8 @@ class _Fixed:
     mb4y: FloatArray  # the band's entries that the goal block adds to: (y_tx, y_ty) ...
     mb5: FloatArray  # ... and the diagonal, (H, 2)
     scale: float
-    band: FloatArray  # (2, 4H, 2): the fixed regions' band rows 4 and 5 (:class:`_Round`)
-    rows: IntArray
+    band: FloatArray  # (2, H, 4, 2): the fixed regions' band rows 4 and 5 (:class:`_Round`)
+    rows4: IntArray  # 4t: where waypoint t's regions start in the tables of :class:`_Round`
 
 
 def _fixed(problem: JointProblem) -> _Fixed:
@@ -242,17 +251,17 @@ def _fixed(problem: JointProblem) -> _Fixed:
     mb5 = mb[5].reshape(h, 2)
     diag = mb5 + l2c  # the diagonal with τ fixed: 2λ on both coordinates
     scale = max(1.0, float(np.abs(mb[:_YBAND]).max(initial=0.0)), float(np.abs(diag).max()))
-    band = np.zeros((2, 4, h, 2))
-    band[0, 1:, :, 1] = mb4y
-    band[1, 1:] = diag
+    band = np.zeros((2, h, 4, 2))
+    for r in (_R_LOWER, _R_UPPER, _R_INERT):
+        band[0, :, r, 1] = mb4y
+        band[1, :, r] = diag
     ry2 = ry.reshape(h, 2)
-    by_row = band.reshape(2, 4 * h, 2)
-    return _Fixed(h, mb, ry, ry2, l2, l2c, mb4y, mb5, scale, by_row, np.arange(h))
+    return _Fixed(h, mb, ry, ry2, l2, l2c, mb4y, mb5, scale, band, 4 * np.arange(h))
 
 
 def _regions(taus: FloatArray) -> IntArray:
-    """0 inside (0, 1), 1 at or below 0, 2 at or above 1 (τ's in [0, 1])."""
-    return np.add(taus <= 0.0, (taus >= 1.0) * 2)
+    """_R_LOWER at 0, _R_FREE inside (0, 1), _R_UPPER at 1 (τ's in [0, 1])."""
+    return np.searchsorted(_START_EDGES, taus, side="right")
 
 
 def _newton(
@@ -341,7 +350,7 @@ def run_loop(problem: JointProblem, max_rounds: int, max_iter: int) -> tuple[Any
         fixv = tau  # in [0, 1]: the projection's, or the start's
         rnd = _Round(fixed, starts, vectors)
         if rnd.some_inert or fixed_before:
-            region = np.where(rnd.inert, 3, np.where(region == 3, 0, region))
+            region = np.where(rnd.inert, _R_INERT, np.where(region == _R_INERT, _R_FREE, region))
             rnd.fixed_at(fixv)
         fixed_before = rnd.some_inert
         code, its, kkt, y, taus = rnd.run(region, fixv, limit)
@@ -351,7 +360,7 @@ def run_loop(problem: JointProblem, max_rounds: int, max_iter: int) -> tuple[Any
         elif code == _OPEN:
             code, extra, kkt, prefix, taus = _newton(problem, seg, warm, fixv, max_iter)
             its += extra
-            region = np.where(rnd.inert, 3, _regions(taus))
+            region = np.where(rnd.inert, _R_INERT, _regions(taus))
         rounds = r
         iterations += its
         if code == _FAILED or not math.isfinite(float(prefix.sum()) + float(taus.sum())):
