@@ -26,7 +26,9 @@ tolerance:
   ``kernel`` option says otherwise. Both give the same optimum (to rounding). Without monotone
   progress the whole reassignment loop is then one compiled call too
   (:mod:`formulations._banded_loop_numba`: the solves, J and the projections), its last
-  assignment checked by us_core's projection.
+  assignment checked by us_core's projection; on the numpy path that loop (τ eliminated,
+  y alone, bandwidth 5) is :mod:`formulations.banded_loop`, vectorised over the waypoints,
+  reassigning by us_core's projection itself.
 - with a turn radius R (``solve_joint(turn_radius=R)``), the exact R-free loop above (the
   compiled one where it runs, else the Python loop, monotone progress included) starts the
   convex mode of :mod:`formulations.turn_convex`, as ``osqp``'s does: linearised heading rows in
