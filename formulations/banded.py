@@ -74,7 +74,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from formulations import banded_compiled, banded_loop, build, caching, reassign, turn_convex
+from formulations import banded_compiled, build, caching, reassign, turn_convex
 from formulations import options as opt
 from formulations import refine as refine_
 from formulations.problem import JointProblem
@@ -682,19 +682,9 @@ def _solve_compiled(
     return banded_compiled.solve_one(problem, options, start, _PDAS_STEPS)
 
 
-def _solve_numpy_loop(
-    problem: JointProblem, options: dict[str, Any], start: float
-) -> JointResult | None:
-    """The loop of :func:`solve` without numba and order pairs (:mod:`formulations.banded_loop`).
-
-    Never None (its last assignment is us_core's projection already); the tests replace it
-    by one that is, to run the Python loop instead.
-    """
-    setup_time = time.perf_counter() - start
-    t0 = time.perf_counter()
-    out = banded_loop.run_loop(problem, options["max_rounds"], options["max_iter"])
-    solve_time = time.perf_counter() - t0
-    return banded_compiled.loop_result(problem, options, out, setup_time, solve_time, "numpy")
+# The loop of solve() without numba and order pairs (never None; the tests replace it by one
+# that is, to run the Python loop instead).
+_solve_numpy_loop = banded_compiled.solve_numpy
 
 
 def solve_batch(

@@ -1,6 +1,7 @@
 """The ``banded`` back-end's compiled reassignment loop, its inputs and results: one or many actors.
 
-:mod:`formulations._banded_loop_numba` runs the loop (no monotone progress); here are the
+:mod:`formulations._banded_loop_numba` runs the loop (no monotone progress; without numba,
+:mod:`formulations.banded_loop`, whose result is built here alike); here are the
 arrays it takes from a :class:`JointProblem`, the :class:`JointResult` of its outcome (the last
 assignment checked by us_core's projection), and the batch of :func:`solve_many`: the loops of
 all actors in one compiled call over their stacked rows, the same kernel on the same numbers.
@@ -20,7 +21,7 @@ from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
 from us_core.stitch import StitchedBatch
 
-__all__ = ["loop_inputs", "loop_result", "outcome_one", "solve_many", "solve_one"]
+__all__ = ["loop_inputs", "loop_result", "outcome_one", "solve_many", "solve_numpy", "solve_one"]
 
 FloatArray = NDArray[np.float64]
 
@@ -185,6 +186,21 @@ def loop_result(
         solve_time=solve_time, history=history, message=message,
         extras={**extras, "kernel": kernel}, reported=float(out[8]), prefix_world=world,
     )  # fmt: skip
+
+
+def solve_numpy(problem: JointProblem, options: dict[str, Any], start: float) -> JointResult:
+    """The loop of :func:`formulations.banded.solve` without numba (no monotone progress).
+
+    :func:`formulations.banded_loop.run_loop`, its result as :func:`loop_result` builds it
+    (never refused: its last assignment is us_core's projection already).
+    """
+    setup_time = time.perf_counter() - start
+    t0 = time.perf_counter()
+    out = banded_loop.run_loop(problem, options["max_rounds"], options["max_iter"])
+    solve_time = time.perf_counter() - t0
+    res = loop_result(problem, options, out, setup_time, solve_time, "numpy")
+    assert res is not None
+    return res
 
 
 def solve_many(
