@@ -26,7 +26,9 @@ tolerance:
   ``kernel`` option says otherwise. Both give the same optimum (to rounding). Without monotone
   progress the whole reassignment loop is then one compiled call too
   (:mod:`formulations._banded_loop_numba`: the solves, J and the projections), its last
-  assignment checked by us_core's projection.
+  assignment checked by us_core's projection; on the numpy path that loop (τ eliminated,
+  y alone, bandwidth 5) is :mod:`formulations.banded_loop`, vectorised over the waypoints,
+  reassigning by us_core's projection itself.
 - with a turn radius R (``solve_joint(turn_radius=R)``), the exact R-free loop above (the
   compiled one where it runs, else the Python loop, monotone progress included) starts the
   convex mode of :mod:`formulations.turn_convex`, as ``osqp``'s does: linearised heading rows in
@@ -680,6 +682,11 @@ def _solve_compiled(
     return banded_compiled.solve_one(problem, options, start, _PDAS_STEPS)
 
 
+# The loop of solve() without numba and order pairs (never None; the tests replace it by one
+# that is, to run the Python loop instead).
+_solve_numpy_loop = banded_compiled.solve_numpy
+
+
 def solve_batch(
     problems: list[JointProblem],
     options: dict[str, Any],
@@ -716,6 +723,10 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
     """
     start = time.perf_counter()
     kernel = _in_use(options["kernel"])
+    if not problem.monotone and kernel == "numpy" and problem.turn_radius is None:
+        loop_result = _solve_numpy_loop(problem, options, start)
+        if loop_result is not None:
+            return loop_result
     if not problem.monotone and kernel == "numba":
         if problem.turn_radius is None:
             fast = _solve_compiled(problem, options, start)

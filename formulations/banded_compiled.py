@@ -1,6 +1,7 @@
 """The ``banded`` back-end's compiled reassignment loop, its inputs and results: one or many actors.
 
-:mod:`formulations._banded_loop_numba` runs the loop (no monotone progress); here are the
+:mod:`formulations._banded_loop_numba` runs the loop (no monotone progress; without numba,
+:mod:`formulations.banded_loop`, whose result is built here alike); here are the
 arrays it takes from a :class:`JointProblem`, the :class:`JointResult` of its outcome (the last
 assignment checked by us_core's projection), and the batch of :func:`solve_many`: the loops of
 all actors in one compiled call over their stacked rows, the same kernel on the same numbers.
@@ -15,12 +16,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from formulations import banded_many, caching, reassign
+from formulations import banded_loop, banded_many, caching, reassign
 from formulations.problem import JointProblem
 from formulations.result import JointResult, Status
 from us_core.stitch import StitchedBatch
 
-__all__ = ["loop_inputs", "loop_result", "outcome_one", "solve_many", "solve_one"]
+__all__ = ["loop_inputs", "loop_result", "outcome_one", "solve_many", "solve_numpy", "solve_one"]
 
 FloatArray = NDArray[np.float64]
 
@@ -102,15 +103,20 @@ def outcome_one(
 
 
 def _loop_of(
-    problem: JointProblem, options: dict[str, Any], out: tuple[Any, ...], solve_time: float
+    problem: JointProblem,
+    options: dict[str, Any],
+    out: tuple[Any, ...],
+    solve_time: float,
+    checked: bool = False,
 ) -> reassign.LoopOutcome | tuple[Any, ...] | None:
     """The parts of one compiled loop's outcome ``out`` (None: refused).
 
     A failed :class:`LoopOutcome`, or (status, segments, τ, local prefix, local goal points,
     J, history, message, extras, world prefix or None); None when us_core's projection of the
-    last prefix disagrees with the kernel's.
+    last prefix disagrees with the kernel's. ``checked``: the loop reassigned by us_core's
+    projection itself (:mod:`formulations.banded_loop`), which is then not asked again.
     """
-    lp = _kernel()
+    lp = banded_loop  # the stop codes (the compiled loop's own, the same values)
     stop, rounds, iters = int(out[0]), int(out[1]), int(out[2])
     best_round, code = int(out[4]), int(out[5])
     seg, taus, prefix, goal_local = out[9:13]
@@ -129,7 +135,7 @@ def _loop_of(
     world = None  # the world prefix, checked by the projection (converged only)
     if converged:
         world = prefix + problem.origin
-        if not reassign.same_assignment(problem.reassigned(world, seg)[0], seg):
+        if not checked and not reassign.same_assignment(problem.reassigned(world, seg)[0], seg):
             return None
     history = out[3]
     status = Status.OPTIMAL if code == 0 else Status.MAX_ITERATIONS
@@ -159,24 +165,42 @@ def loop_result(
     out: tuple[Any, ...],
     setup_time: float,
     solve_time: float,
+    kernel: str = "numba",
 ) -> JointResult | None:
     """The result of one compiled loop's outcome ``out`` (``run_loop``'s tuple), or None.
 
     None when us_core's projection of the last prefix disagrees with the kernel's.
+    ``kernel="numpy"``: the outcome of :func:`formulations.banded_loop.run_loop`, whose last
+    assignment is us_core's projection already.
     """
-    loop = _loop_of(problem, options, out, solve_time)
+    loop = _loop_of(problem, options, out, solve_time, checked=kernel == "numpy")
     if loop is None:
         return None
     if isinstance(loop, reassign.LoopOutcome):
-        return reassign.finish(problem, loop, "banded", setup_time, {"kernel": "numba"})
+        return reassign.finish(problem, loop, "banded", setup_time, {"kernel": kernel})
     status, seg, taus, prefix, goal_local, best_j, history, message, extras, world = loop
     # reassign.finish of the LoopOutcome of this loop, its parts passed as they are.
     return reassign.result_of(
         problem, status, seg, taus, prefix, goal_local, best_j, backend="banded",
         rounds=int(out[1]), solver_iterations=int(out[2]), setup_time=setup_time,
         solve_time=solve_time, history=history, message=message,
-        extras={**extras, "kernel": "numba"}, reported=float(out[8]), prefix_world=world,
+        extras={**extras, "kernel": kernel}, reported=float(out[8]), prefix_world=world,
     )  # fmt: skip
+
+
+def solve_numpy(problem: JointProblem, options: dict[str, Any], start: float) -> JointResult:
+    """The loop of :func:`formulations.banded.solve` without numba (no monotone progress).
+
+    :func:`formulations.banded_loop.run_loop`, its result as :func:`loop_result` builds it
+    (never refused: its last assignment is us_core's projection already).
+    """
+    setup_time = time.perf_counter() - start
+    t0 = time.perf_counter()
+    out = banded_loop.run_loop(problem, options["max_rounds"], options["max_iter"])
+    solve_time = time.perf_counter() - t0
+    res = loop_result(problem, options, out, setup_time, solve_time, "numpy")
+    assert res is not None
+    return res
 
 
 def solve_many(
