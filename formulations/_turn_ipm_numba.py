@@ -21,6 +21,7 @@ from typing import Any
 
 import numba
 import numpy as np
+from numba.typed import List
 
 from us_core.kernel_cache import fresh
 
@@ -44,7 +45,7 @@ _CERTIFY_FROM = 8
 _CERTIFY_MARGIN = 1e-9
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _leaves(pp: Any, pi: Any, ap: Any, ai: Any, candidate: Any) -> Any:
     # The candidates (τ's) none of whose neighbours in P + AᵀA is a candidate: each is
     # eliminated on its own before the Cholesky (a Schur complement on its neighbours).
@@ -63,7 +64,7 @@ def _leaves(pp: Any, pi: Any, ap: Any, ai: Any, candidate: Any) -> Any:
     return leaf
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _add(nbr: Any, lptr: Any, lcnt: Any, leaf: int, j: int) -> None:
     # j among the neighbours of a leaf (once).
     for e in range(lptr[leaf], lptr[leaf] + lcnt[leaf]):
@@ -73,7 +74,7 @@ def _add(nbr: Any, lptr: Any, lcnt: Any, leaf: int, j: int) -> None:
     lcnt[leaf] += 1
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _structure(pp: Any, pi: Any, ap: Any, ai: Any, leaf: Any) -> Any:
     # Where P + AᵀWA lives: the kept variables' envelope (the Schur complement on them, row i
     # of the reduced order from its least column first[i] on, packed from ptr[i]), then each
@@ -141,7 +142,7 @@ def _structure(pp: Any, pi: Any, ap: Any, ai: Any, leaf: Any) -> Any:
     return pos, leaf, var, first, ptr, nbr, lptr, lcnt, diag_at, coupling_at, coupling_at + lptr[nl]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _positions(st: Any, rows: Any, cols: Any) -> Any:
     # Where each entry (rows[e], cols[e]) = (cols[e], rows[e]) of P + AᵀWA is kept (original
     # indices; never two leaves).
@@ -164,7 +165,7 @@ def _positions(st: Any, rows: Any, cols: Any) -> Any:
     return out
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _schur(st: Any) -> Any:
     # The Schur complement's updates of the kept envelope: for each leaf and each pair of
     # its neighbours (the lower one in the reduced order second), the entry, the two
@@ -186,7 +187,7 @@ def _schur(st: Any) -> Any:
     return where[:e], one[:e] + coupling_at, two[:e] + coupling_at, of[:e]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _pairs(ap: Any, ai: Any) -> Any:
     # Each row's pairs of entries (p, k), column k ≤ column p: row r's run is at
     # spot[r]..spot[r + 1], so AᵀWA is one pass.
@@ -207,7 +208,7 @@ def _pairs(ap: Any, ai: Any) -> Any:
     return spot, one[:e].copy(), two[:e].copy()
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _plan(pp: Any, pi: Any, ap: Any, ai: Any, leaves: Any) -> Any:
     # What P + AᵀWA's storage and factor need from the patterns of P and A alone (kept for
     # the next call with the same patterns): the patterns, the structure, the Schur
@@ -229,14 +230,14 @@ def _plan(pp: Any, pi: Any, ap: Any, ai: Any, leaves: Any) -> Any:
     return patterns, st, _schur(st), (spot, one, two, where), p_at, diagonal
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def no_plan() -> Any:
     """A plan of no pattern: the first call of a run makes its own."""
     none = np.zeros(1, dtype=np.int64)
     return _plan(none, none[:0], none, none[:0], np.zeros(0, dtype=np.bool_))
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _equal(u: Any, v: Any) -> bool:
     if u.shape[0] != v.shape[0]:
         return False
@@ -246,7 +247,7 @@ def _equal(u: Any, v: Any) -> bool:
     return True
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _fits(plan: Any, pp: Any, pi: Any, ap: Any, ai: Any, leaves: Any) -> bool:
     # Whether a plan was made for these patterns.
     kp, ki, ka, kj, kl = plan[0]
@@ -256,7 +257,7 @@ def _fits(plan: Any, pp: Any, pi: Any, ap: Any, ai: Any, leaves: Any) -> bool:
     )  # fmt: skip
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _prior(pd, plan):  # noqa: D103
     # P's lower triangle in the storage (and a tiny diagonal).
     env = np.zeros(plan[1][-1])
@@ -269,7 +270,7 @@ def _prior(pd, plan):  # noqa: D103
     return env
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _normal(out, env_p, spot, where, product, w, diag, bi, bsq, wb):  # noqa: D103
     # out = P + Aᵀ·diag(w)·A + Σ_k wb_k·c_k²·e_{i_k}e_{i_k}ᵀ in the storage (P's: env_p).
     out[:] = env_p
@@ -281,7 +282,7 @@ def _normal(out, env_p, spot, where, product, w, diag, bi, bsq, wb):  # noqa: D1
         out[diag[bi[k]]] += wb[k] * bsq[k]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _factor(env: Any, first: Any, ptr: Any, inv: Any) -> bool:
     # In place: env becomes L (row-wise), inv[i] = 1 / L_ii. The entries outside the envelope
     # are zero in L too, and their products are left out.
@@ -305,7 +306,7 @@ def _factor(env: Any, first: Any, ptr: Any, inv: Any) -> bool:
     return True
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _solve(env: Any, first: Any, ptr: Any, inv: Any, y: Any) -> None:
     # In place: y ← (L Lᵀ)⁻¹ y; Lᵀ's solve walks L's rows (each row's entries in a run).
     n = y.shape[0]
@@ -323,7 +324,7 @@ def _solve(env: Any, first: Any, ptr: Any, inv: Any, y: Any) -> None:
             y[k] -= env[oi + k] * v
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _factor_all(buf: Any, st: Any, schur: Any, inv: Any, inv_leaf: Any) -> bool:
     # In place: the leaves eliminated (inv_leaf: 1 / their diagonal), the Schur complement's
     # Cholesky in the kept envelope (inv: 1 / its diagonal).
@@ -339,7 +340,7 @@ def _factor_all(buf: Any, st: Any, schur: Any, inv: Any, inv_leaf: Any) -> bool:
     return _factor(buf, st[3], st[4], inv)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _solve_all(buf: Any, st: Any, inv: Any, inv_leaf: Any, r: Any, y: Any) -> None:
     # In place: r ← (P + AᵀWA)⁻¹ r by the leaves' elimination (y: work of the kept ones).
     _, _, var, first, ptr, nbr, lptr, lcnt, _, coupling_at, _ = st
@@ -360,7 +361,7 @@ def _solve_all(buf: Any, st: Any, inv: Any, inv_leaf: Any, r: Any, y: Any) -> No
         r[var[k]] = y[k]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _times(ap, ai, ad, bi, bv, x, out):  # noqa: D103
     # out = (A·x, c_k·x_{i_k}).
     mg = ap.shape[0] - 1
@@ -373,7 +374,7 @@ def _times(ap, ai, ad, bi, bv, x, out):  # noqa: D103
         out[mg + k] = bv[k] * x[bi[k]]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _add_transposed(ap, ai, ad, bi, bv, z, out):  # noqa: D103
     # out += Aᵀ·z over both kinds of rows.
     mg = ap.shape[0] - 1
@@ -385,7 +386,7 @@ def _add_transposed(ap, ai, ad, bi, bv, z, out):  # noqa: D103
         out[bi[k]] += bv[k] * z[mg + k]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _direction(rows, lf, st, inv, s_inv, z, rd, rp, rc, t, dx, ds, dz):  # noqa: D103
     # P dx + Aᵀdz = −rd, A dx + ds = −rp, Z ds + S dz = −rc (s_inv = 1 / s; t: work of m
     # entries).
@@ -402,7 +403,7 @@ def _direction(rows, lf, st, inv, s_inv, z, rd, rp, rc, t, dx, ds, dz):  # noqa:
         dz[r] = (-rc[r] - z[r] * ds[r]) * s_inv[r]
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _longest(v: Any, dv: Any, alpha: float) -> float:  # the largest α ≤ alpha with v + α·dv ≥ 0
     for i in range(v.shape[0]):
         if dv[i] < 0.0:
@@ -410,7 +411,7 @@ def _longest(v: Any, dv: Any, alpha: float) -> float:  # the largest α ≤ alph
     return alpha
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _abs_max(v: Any) -> float:
     out = 0.0
     for i in range(v.shape[0]):
@@ -418,7 +419,7 @@ def _abs_max(v: Any) -> float:
     return out
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _box(n: int, bi: Any, bv: Any, bb: Any) -> Any:
     # The box the one-variable rows make: low ≤ x ≤ high (±inf where none).
     low, high = np.full(n, -np.inf), np.full(n, np.inf)
@@ -430,7 +431,7 @@ def _box(n: int, bi: Any, bv: Any, bb: Any) -> Any:
     return low, high
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def _infeasible(ap, ai, ad, b, z, low, high, c):  # noqa: D103
     # Whether A's duals z ≥ 0 prove that no x of the box meets A·x ≤ b: then zᵀA·x ≤ zᵀb
     # for every such x, so min over the box of (Aᵀz)ᵀx > zᵀb cannot be (c: work of n).
@@ -459,7 +460,7 @@ def _infeasible(ap, ai, ad, b, z, low, high, c):  # noqa: D103
     return least - zb > _CERTIFY_MARGIN * size
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def solve_step(
     pp, pi, pd, q, ap, ai, ad, b, bi, bv, bb, leaves, tol, max_iter, scale, z0, floor, plan
 ):  # noqa: D103
@@ -518,7 +519,8 @@ def solve_step(
     best, best_x = math.inf, x.copy()
     for it in range(max_iter):
         _times(pp, pi, pd, bi[:0], bv[:0], x, px)
-        rd[:] = px + q
+        for i in range(n):
+            rd[i] = px[i] + q[i]
         _add_transposed(ap, ai, ad, bi, bv, z, rd)
         _times(ap, ai, ad, bi, bv, x, rp)
         gap = 0.0
@@ -547,7 +549,11 @@ def solve_step(
         _normal(lf, env_p, spot, where, product, w, diagonal, bi, bsq, w[mg:])
         # A factorisation lost to rounding (large z/s on nearly dependent rows) is tried again
         # with a larger diagonal, relative to the largest: the direction stays a descent one.
-        big = lf[diagonal].max()
+        big = lf[diagonal[0]]  # lf[diagonal].max() without its copy (NaN kept alike)
+        for i in range(1, n):
+            v = lf[diagonal[i]]
+            if v > big or v != v:
+                big = v
         shift = _REGULARISATION
         while not _factor_all(lf, st, schur, inv[0], inv[1]):
             shift *= 1e3
@@ -581,7 +587,7 @@ def solve_step(
     return (OK if best <= _NEAR * tol else CAP), best_x, it + 1, z, plan
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, error_model="numpy")
 def linearised_step(
     p, linear, constant, new, x_ref, trust, fixed, bounds, g, leaves, how, z0, plan
 ):  # noqa: D103
@@ -641,3 +647,24 @@ def linearised_step(
     for j in range(n):
         out[j] = x_ref[j] + x[new[j]]
     return code, out, its, z, plan
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def plan_box() -> Any:
+    """A typed list of one plan (:func:`no_plan`) for :func:`linearised_step_boxed`."""
+    box = List()
+    box.append(no_plan())
+    return box
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def linearised_step_boxed(
+    p, linear, constant, new, x_ref, trust, fixed, bounds, g, leaves, how, z0, box
+):  # noqa: D103
+    # linearised_step with its plan kept in box[0] (plan_box's, one caller's own): the plan
+    # is not boxed into Python objects on every return. Returns (code, x, iterations, z).
+    code, out, its, z, plan = linearised_step(
+        p, linear, constant, new, x_ref, trust, fixed, bounds, g, leaves, how, z0, box[0]
+    )
+    box[0] = plan
+    return code, out, its, z

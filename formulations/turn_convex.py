@@ -413,7 +413,9 @@ def _switch(
     problem to the assignment) before its J, as they always were.
     """
     segments, steps, objective = now
-    new, taus = problem.reassigned(y + problem.origin)
+    # Seeded with the current segments (the compiled search prunes with them): the same
+    # numbers as without.
+    new, taus = problem.reassigned(y + problem.origin, None if problem.monotone else segments)
     if reassign.same_assignment(new, segments):
         return None
     lazy = steps.evaluate is _no_plugins

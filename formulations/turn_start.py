@@ -205,9 +205,11 @@ def feasible_start(problem: JointProblem, prefix: FloatArray) -> FloatArray:
     with the same step lengths (κ = 0).
     """
     best, best_j = None, math.inf
+    seeds = None  # the last look's segments seed the next projection (the same numbers)
     for y in pursuits(problem, prefix, LOOKS):
         if y is not None:
-            segments, taus = problem.reassigned(y + problem.origin)
+            segments, taus = problem.reassigned(y + problem.origin, seeds)
+            seeds = None if problem.monotone else segments
             j = Objective(problem, segments)(y, taus)
             if j < best_j:
                 best, best_j = y, j

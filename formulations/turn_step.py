@@ -151,8 +151,9 @@ def ipm_step(
     # The duals of the last step solved (of this problem: one call's own), where the next
     # step, of the same rows, starts.
     # The kernel's plan of the last step's patterns (the next step's, mostly: the same
-    # thinning and rows), also of this call's own.
-    memo: dict[str, Any] = {"plan": nb.no_plan()}
+    # thinning and rows), also of this call's own: in the kernel's box (a typed list of one),
+    # which the kernel updates in place (no plan boxed into Python objects per step).
+    memo: dict[str, Any] = {"plan": nb.plan_box()}
 
     def tau_rows(segments: IntArray) -> tuple[Any, ...]:
         order = problem.order(segments)
@@ -176,7 +177,10 @@ def ipm_step(
     def steps(segments: IntArray) -> turn_convex.Steps:
         a, d = problem.segment_arrays(segments)
         goal = build.goal_term(problem.lambdas, a, d)
-        p_data = p_fixed + np.bincount(to_goal, _mirror((goal,)), minlength=p_fixed.shape[0])
+        # The goal term's entries are distinct (to_goal has no repeats): the floats of
+        # p_fixed + bincount(to_goal, values) without its pass over all of P.
+        p_data = p_fixed.copy()
+        p_data[to_goal] += _mirror((goal,))
         p = (*pattern, p_data)
         linear = np.empty(3 * h)
         linear[new] = linear_fixed + goal.linear
@@ -189,7 +193,7 @@ def ipm_step(
         ) -> tuple[Status, Any, int]:
             last = memo.get("duals")
             m = fixed[0].shape[0] - 1 + lin.shape[0] + bounds[0].shape[0]
-            code, x, its, z, memo["plan"] = nb.linearised_step(
+            code, x, its, z = nb.linearised_step_boxed(
                 p, linear, constant, new, x_ref, float(trust), fixed, bounds,
                 (*lin.triplets, lin.rhs), leaves, (IPM_TOL, _MAX_ITER, WARM_FLOOR),
                 last if last is not None and last.shape[0] == m else np.zeros(0), memo["plan"],
