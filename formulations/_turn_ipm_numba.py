@@ -8,10 +8,12 @@ eliminated first (a Schur complement on the y's); the rest is factored in the ro
 its lower triangle (row i from its least column on, packed; a dropped point's box row spans its
 run, not the whole band), and the triangular solves are written out here. The patterns' plan
 (structure, where each product goes) is handed back for the next call, which keeps it while
-the patterns are the same; a call may start from the duals of the step before (a warm start);
-duals that prove the step infeasible end it so. Every call allocates its own work arrays and
-reads the plan only (nothing shared; the GIL is released). Importing this module raises
-ImportError when numba is missing.
+the patterns are the same (:func:`linearised_step_boxed` keeps it in its caller's box instead,
+a typed list of one made by :func:`plan_box`: the plan is not boxed into Python objects on
+every return); a call may start from the duals of the step before (a warm start); duals that
+prove the step infeasible end it so. Every call allocates its own work arrays and reads the
+plan only, or writes its caller's own box (nothing shared; the GIL is released). Importing
+this module raises ImportError when numba is missing.
 """
 
 from __future__ import annotations

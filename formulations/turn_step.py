@@ -141,7 +141,9 @@ def ipm_step(
     )
     # P's pattern (both triangles, interleaved) and where each term's triplet goes in it.
     pattern, to_fixed, to_goal = _pattern(h)
-    p_fixed = np.bincount(to_fixed, _mirror(fixed_terms), minlength=pattern[1].shape[0])
+    p_fixed = np.bincount(to_fixed, _mirror(fixed_terms), minlength=pattern[1].shape[0]).astype(
+        np.float64, copy=False
+    )  # (float already: the weights'; for the type checker)
     linear_fixed = np.sum([t.linear for t in fixed_terms], axis=0)
     constant_fixed = float(sum(t.constant for t in fixed_terms))
     rows_cache: dict[bool, tuple[Any, ...]] = {}

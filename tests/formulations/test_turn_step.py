@@ -8,6 +8,7 @@ the kernel alone (no fallback) must solve every one, meet the rows, and agree wi
 from __future__ import annotations
 
 import functools
+from typing import Any
 
 import numpy as np
 import pytest
@@ -119,6 +120,55 @@ def test_a_step_the_trust_region_cannot_pull_back_is_infeasible_as_clarabel_says
         assert (x is None) is (st is Status.INFEASIBLE)
         infeasible += st is Status.INFEASIBLE
     assert 0 < infeasible < len(random_steps(6))
+
+
+@needs_kernel
+def test_the_plan_kept_in_the_box_gives_the_steps_of_the_plan_handed_back(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # The steps of one solver per problem (its plan reused from step to step, and made again
+    # where the rows' pattern changes), through the boxed kernel and through the kernel that
+    # hands its plan back: the same floats, step by step.
+    nb: Any = turn_step.kernel()
+    assert nb is not None
+
+    def run() -> list[tuple[Status, np.ndarray | None, int]]:
+        out = []
+        solvers: dict[int, object] = {}
+        for problem, segments, x_ref, trust in random_steps(3):
+            step_for = solvers.setdefault(id(problem), turn_step.ipm_step(problem, fallback=False))
+            chain = np.vstack((problem.anchor_local, x_ref[: 2 * H].reshape(H, 2)))
+            lin = turn_convex.linearise(chain, True, problem.turn_radius, True)
+            out.append(step_for(segments).step(x_ref, lin, trust))  # type: ignore[operator]
+        return out
+
+    boxed = run()
+    plans: dict[int, object] = {}
+
+    class HandedBack:
+        def __getattr__(self, name: str) -> object:
+            return getattr(nb, name)
+
+        def linearised_step_boxed(self, *args: object) -> tuple[object, ...]:
+            *rest, box = args
+            code, x, its, z, plan = nb.linearised_step(*rest, plans.get(id(box), nb.no_plan()))
+            plans[id(box)] = plan
+            return code, x, its, z
+
+    monkeypatch.setattr(turn_step, "kernel", lambda: HandedBack())
+    handed = run()
+    assert len(plans) == len(problems())  # one box per solver, each kept for its steps
+    for (st, x, its), (st_h, x_h, its_h) in zip(boxed, handed, strict=True):
+        assert st is Status.OPTIMAL and st_h is Status.OPTIMAL and its == its_h
+        assert x is not None and x_h is not None and np.array_equal(x, x_h)
+
+
+@pytest.mark.parametrize("h", [1, 2, 7, 30, 60])
+def test_the_goal_terms_entries_of_p_are_distinct(h: int) -> None:
+    # ipm_step adds the goal term's values into P's data in place (p[to_goal] += values): the
+    # floats of a bincount only where no two of its entries share a place.
+    _, _, to_goal = turn_step._pattern_of(h)
+    assert np.unique(to_goal).shape[0] == to_goal.shape[0] == 7 * h
 
 
 def test_the_tau_bounds_without_scipy_are_the_general_rows() -> None:
