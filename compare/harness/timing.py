@@ -184,6 +184,12 @@ CACHES = (
         "compiled once per process (cache=True: loaded from __pycache__ on disk)",
     ),
     (
+        "smoothness bands",
+        "formulations.banded_loop",
+        "lru_cache of 2w DᵀD in the banded numpy loop's band storage per (horizon, w, anchor) "
+        "(read only; each call adds its own terms to a copy)",
+    ),
+    (
         "compiled kernels",
         "formulations._turn_ipm_numba",
         "the numba kernel of the convex turn-radius mode's steps (a banded interior point), "
