@@ -46,6 +46,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
+from scipy.optimize import nnls
 
 from formulations import banded, build, reassign, turn_convex, turning
 from formulations import options as opt
@@ -80,6 +81,11 @@ OPTIONS: dict[str, opt.Option] = {
         opt.one_of("qp", "convex"),
         "the NLP's start: the convex mode's solution (default) or the QP's",
     ),
+    "nlp_duals": opt.Option(
+        True,
+        check_bool,
+        "IPOPT's first call from multipliers estimated at its start (else from none)",
+    ),
     "turn_qp": opt.Option(
         "banded",
         opt.one_of("banded", "casadi"),
@@ -97,10 +103,21 @@ _EPS2 = 1e-12
 # NLP calls from the convex start) 1e-8 took the median from 55 iterations (11 at the cap) to
 # 10 (none at it); from the QP's solution it changes little (70 → 58).
 _BOUND_PUSH = 1e-8
+# The warm variant's (nlp_function) first μ and its pushes of the start and its multipliers.
+_WARM_MU = 1e-9
+# A multiplier estimate whose stationarity residual is over this share of ‖∇J‖ is not used:
+# that start goes to the cold variant without multipliers (_dual_start).
+_POOR_FIT = 0.1
 # The stages of the CPU split in a turn-radius result's extras (``<stage>_cpu``, see solve).
 _CPU_SPLIT = ("qp", "nlp_start", "nlp_build", "nlp", "fallback")
 # Below this limit of a squared-form curvature row the sine form is used (see is_fine).
 _TURN_FLOOR = 1e-6
+# A row the NLP's start meets within this share of its bound's scale is active for the
+# multiplier estimate (:func:`_dual_start`): the convex start meets its rows with a margin
+# of 2e-3 (formulations.turn_rows.MARGIN) and the check within 1 %.
+_ACTIVE = 0.02
+# ... the order rows and τ's bounds within this much.
+_ACTIVE_TAU = 1e-6
 
 _QP_STATUS = {
     "solved": Status.OPTIMAL,
@@ -216,14 +233,70 @@ def nlp_function(
     max_iter: int,
     monotone: bool = False,
     fine: bool = False,
+    warm: bool = False,
 ) -> tuple[ca.Function, int, int, int]:
     """IPOPT for the turn-radius NLP of one horizon and one thinning of the chain.
 
+    The NLP is :func:`_nlp_parts`' (shared by both variants). IPOPT's adaptive μ (and no
+    multipliers given: none) for a start without multipliers; with ``warm``, for a start with
+    multipliers that fit it (:func:`_dual_start`, or the previous round's), the monotone μ
+    from 1e-9 with the start and its multipliers pushed only 1e-9 into their bounds: on 120
+    first NLP calls of the turn family (H = 60, scenes 20-59, from the convex start with the
+    estimated multipliers) a median of 4 iterations and 3.2 ms of CPU against 9 and 5.9 ms
+    cold (adaptive μ, estimated multipliers: 6 and 4.5 ms), x within 4.1e-5 m, J within
+    3e-11 relative. (Measured without the sub-ms estimate.)
+    """
+    nlp, derivatives, counts = _nlp_parts(horizon, anchored, kept, monotone, fine)
+    ipopt: dict[str, Any] = {
+        "print_level": 0,
+        "sb": "yes",
+        "tol": tol,
+        "constr_viol_tol": 1e-9,
+        "max_iter": max_iter,
+        "warm_start_init_point": "yes",
+        # Keep a (feasible, near-optimal) start where it is: pushed 1e-2 into the interior
+        # of its active bounds, IPOPT walks away from it (see _BOUND_PUSH).
+        "bound_push": _BOUND_PUSH,
+        "bound_frac": _BOUND_PUSH,
+    }
+    if warm:
+        ipopt.update(
+            mu_strategy="monotone",
+            mu_init=_WARM_MU,
+            warm_start_bound_push=_WARM_MU,
+            warm_start_mult_bound_push=_WARM_MU,
+        )
+    else:
+        ipopt.update(
+            {
+                "mu_strategy": "adaptive",
+                # The adaptive μ's globalisation by the KKT error, and a coarser search of its
+                # quality function (σ and the function to 10 %, not 1 % and 0): on 180 first
+                # NLP calls of the turn family (H = 60, from the convex start) a median of 8
+                # iterations instead of 10, CPU p50 0.90x and mean 0.84x, the same J (within
+                # 1e-4 relative).
+                "adaptive_mu_globalization": "kkt-error",
+                "quality_function_section_sigma_tol": 0.1,
+                "quality_function_section_qf_tol": 0.1,
+            }
+        )
+    settings: dict[str, Any] = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
+    settings.update(derivatives)
+    return ca.nlpsol("joint_nlp", "ipopt", nlp, settings), *counts
+
+
+@per_thread_cache(maxsize=32)
+def _nlp_parts(
+    horizon: int, anchored: bool, kept: tuple[int, ...], monotone: bool, fine: bool
+) -> tuple[dict[str, ca.SX], dict[str, ca.Function], tuple[int, int, int]]:
+    """The turn-radius NLP of :func:`nlp_function`: its expressions, derivatives, row counts.
+
     Parameters p = [P nonzeros, q, y_0 (2), 1/(2R)]; the chain is (y_0, y_1..y_H) when
-    ``anchored`` (chain index 0 is y_0), else y_1..y_H. Returns the function and the counts of
-    kept-step, dropped-point and curvature rows (in that order in g; with ``fine`` as many
-    rows â·b̂ ≥ 0 follow; under monotone progress the H − 1 order rows τ_t − τ_{t+1} close
-    it); :func:`turn_bounds` gives their bounds. Each curvature row is
+    ``anchored`` (chain index 0 is y_0), else y_1..y_H. Returns the NLP (x, p, f, g), its
+    derivatives (:func:`_derivatives`) and the counts of kept-step, dropped-point and
+    curvature rows (in that order in g; with ``fine`` as many rows â·b̂ ≥ 0 follow; under
+    monotone progress the H − 1 order rows τ_t − τ_{t+1} close it); :func:`turn_bounds`
+    gives their bounds. Each curvature row is
     ‖â − b̂‖² − ((‖a‖ + ‖b‖)/(2R))² ≤ 0, i.e. 2·sin(θ/2) ≤ mean step / R. With ``fine`` (a
     radius so large that this row's limit can fall below 1e-6, :func:`is_fine`) it is the
     sine form instead: with u = (‖a‖ + ‖b‖)/(4R) the check is θ ≤ 2·asin(u), which (for
@@ -271,32 +344,8 @@ def nlp_function(
     p = ca.vertcat(pdata, q, y0, half_inv_r)
     rows = ca.vertcat(*g)
     nlp = {"x": x, "p": p, "f": f, "g": rows}
-    settings: dict[str, Any] = {
-        "ipopt": {
-            "print_level": 0,
-            "sb": "yes",
-            "tol": tol,
-            "constr_viol_tol": 1e-9,
-            "max_iter": max_iter,
-            "mu_strategy": "adaptive",
-            # The adaptive μ's globalisation by the KKT error, and a coarser search of its
-            # quality function (σ and the function to 10 %, not 1 % and 0): on 180 first NLP
-            # calls of the turn family (H = 60, from the convex start) a median of 8 iterations
-            # instead of 10, CPU p50 0.90x and mean 0.84x, the same J (within 1e-4 relative).
-            "adaptive_mu_globalization": "kkt-error",
-            "quality_function_section_sigma_tol": 0.1,
-            "quality_function_section_qf_tol": 0.1,
-            "warm_start_init_point": "yes",
-            # Keep a (feasible, near-optimal) start where it is: pushed 1e-2 into the interior
-            # of its active bounds, IPOPT walks away from it (see _BOUND_PUSH).
-            "bound_push": _BOUND_PUSH,
-            "bound_frac": _BOUND_PUSH,
-        },
-        "print_time": False,
-        "error_on_fail": False,
-        **_derivatives(pattern, x, p, f, rows, pdata, q),
-    }
-    return ca.nlpsol("joint_nlp", "ipopt", nlp, settings), len(pairs), len(dropped), len(triples)
+    derivatives = _derivatives(pattern, x, p, f, rows, pdata, q)
+    return nlp, derivatives, (len(pairs), len(dropped), len(triples))
 
 
 def _derivatives(
@@ -346,6 +395,79 @@ def is_fine(radius: float) -> bool:
     """
     least = (2.0 * _KEEP_MARGIN * turning.MIN_STEP / (2.0 * radius)) ** 2
     return least < _TURN_FLOOR
+
+
+def _row_scales(
+    chain: FloatArray,
+    triples: IntArray,
+    counts: tuple[int, int, int],
+    fine: bool,
+    half_inv_r: float,
+    n_order: int,
+) -> FloatArray:
+    """The scale of each row's bound of :func:`nlp_function` at a chain (:func:`_dual_start`).
+
+    Kept steps and dropped points: their bounds; a curvature row: its limit
+    ((‖a‖ + ‖b‖)/(2R))² at the chain (the sine form's rows: 1); order rows: so that
+    :data:`_ACTIVE` of it is :data:`_ACTIVE_TAU`.
+    """
+    n_keep, n_drop, n_turn = counts
+    keep, drop = (_KEEP_MARGIN * turning.MIN_STEP) ** 2, (_DROP_MARGIN * turning.MIN_STEP) ** 2
+    parts = [np.full(n_keep, keep), np.full(n_drop, drop)]
+    if fine:
+        parts.append(np.ones(2 * n_turn))
+    elif n_turn:
+        a = chain[triples[:, 1]] - chain[triples[:, 0]]
+        b = chain[triples[:, 2]] - chain[triples[:, 1]]
+        parts.append(((np.hypot(a[:, 0], a[:, 1]) + np.hypot(b[:, 0], b[:, 1])) * half_inv_r) ** 2)
+    parts.append(np.full(n_order, _ACTIVE_TAU / _ACTIVE))
+    return np.concatenate(parts)
+
+
+def _dual_start(
+    jac_g: ca.Function,
+    x0: FloatArray,
+    p: FloatArray,
+    grad: FloatArray,
+    limits: dict[str, FloatArray],
+    scale: FloatArray,
+) -> tuple[FloatArray, FloatArray, float]:
+    """Multipliers of the NLP's rows and bounds for a start x0, from stationarity at x0.
+
+    ∇J(x0) + J_g(x0)ᵀλ_g + λ_x = 0 (CasADi's signs: λ ≥ 0 at an upper bound, ≤ 0 at a lower
+    one) in the least-squares sense over the rows that x0 meets within :data:`_ACTIVE` of
+    their ``scale`` (:func:`_row_scales`) and the τ's at a bound, each multiplier of its
+    bound's sign (nonnegative least squares on unit columns); the others 0. ``jac_g`` is
+    the NLP's (rows, Jacobian), ``grad`` J's gradient at x0. Also the residual's norm
+    relative to ‖∇J‖ (at least 1).
+    """
+    rows_at, jac = jac_g(x0, p)
+    g = np.asarray(rows_at, dtype=float).ravel()
+    pattern = jac.sparsity().get_triplet()
+    room = _ACTIVE * scale
+    upper = limits["ubg"] - g <= room
+    lower = ~upper & (g - limits["lbg"] <= room)
+    tau_up = limits["ubx"] - x0 <= _ACTIVE_TAU
+    tau_low = ~tau_up & (x0 - limits["lbx"] <= _ACTIVE_TAU)
+    rows = np.flatnonzero(upper | lower)
+    sign_g = np.where(upper[rows], 1.0, -1.0)
+    bounds = np.flatnonzero(tau_up | tau_low)
+    sign_x = np.where(tau_up[bounds], 1.0, -1.0)
+    n, k = x0.shape[0], rows.shape[0]
+    dense = np.zeros((g.shape[0], n))  # the Jacobian from its nonzeros (DM.full is slow)
+    dense[pattern] = jac.nonzeros()
+    a = np.zeros((n, k + bounds.shape[0]))
+    a[:, :k] = (dense[rows] * sign_g[:, None]).T
+    a[bounds, k + np.arange(bounds.shape[0])] = sign_x
+    norm = np.linalg.norm(a, axis=0)
+    norm[norm == 0.0] = 1.0
+    mu, residual = nnls(a / norm, -grad)
+    mu /= norm
+    lam_g = np.zeros(g.shape[0])
+    lam_g[rows] = sign_g * mu[:k]
+    lam_x = np.zeros(n)
+    lam_x[bounds] = sign_x * mu[k:]
+    return lam_g, lam_x, float(residual) / max(1.0, float(np.linalg.norm(grad)))
 
 
 class _QPData:
@@ -445,12 +567,29 @@ def _nlp_round(
     assert radius is not None
     anchored = problem.anchor is not None
     rows = problem.monotone and h >= 2
-    fn, n_keep, n_drop, n_turn = nlp_function(
-        h, anchored, kept, options["ipopt_tol"], options["ipopt_max_iter"], rows, is_fine(radius)
+    key = (
+        h,
+        anchored,
+        kept,
+        options["ipopt_tol"],
+        options["ipopt_max_iter"],
+        rows,
+        is_fine(radius),
     )
+    dual = options["nlp_duals"]
+    # Starts with multipliers that fit them go to the warm variant (see nlp_function), others
+    # (the straight chain, a poor fit) to the cold one, built when first needed.
+    fn_warm, n_keep, n_drop, n_turn = nlp_function(*key, warm=dual)
     lbg_turn, ubg_turn = turn_bounds(n_keep, n_drop, n_turn, is_fine(radius))
     y0 = np.zeros(2) if problem.anchor_local is None else problem.anchor_local
     state: dict[str, Any] = {"lam_g": None, "lam_x": None}
+    jac_g = fn_warm.get_function("nlp_jac_g") if dual else None
+
+    def cold() -> ca.Function:
+        return nlp_function(*key)[0] if dual else fn_warm
+
+    triples = np.array(_chain_indices(kept, (1 if anchored else 0) + h)[2], dtype=np.int64)
+    triples = triples.reshape(-1, 3)
 
     def bounds(segments: IntArray) -> dict[str, FloatArray]:
         """Variable and row bounds of an assignment (the order rows under monotone progress)."""
@@ -466,17 +605,17 @@ def _nlp_round(
         return {"lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
 
     def attempt(
+        fn: ca.Function,
         x0: FloatArray,
         p: FloatArray,
         c: float,
-        warm_duals: bool,
+        duals: tuple[FloatArray, FloatArray] | None,
         limits: dict[str, FloatArray],
         order: build.Order | None,
     ) -> dict[str, Any]:
         args: dict[str, Any] = {"p": p, "x0": x0, **limits}
-        if warm_duals and state["lam_g"] is not None:
-            args["lam_g0"] = state["lam_g"]
-            args["lam_x0"] = state["lam_x"]
+        if duals is not None:
+            args["lam_g0"], args["lam_x0"] = duals
         t_call = time.perf_counter()
         out = _call(fn, **args)
         t_call = time.perf_counter() - t_call
@@ -520,14 +659,32 @@ def _nlp_round(
         limits = bounds(segments)
         order = problem.order(segments)
         tau0 = np.clip(taus, limits["lbx"][2 * h :], 1.0)
-        res = attempt(np.concatenate((warm.ravel(), tau0)), p, c, True, limits, order)
+        x0 = np.concatenate((warm.ravel(), tau0))
+        duals = None if state["lam_g"] is None else (state["lam_g"], state["lam_x"])
+        fn = fn_warm if dual else cold()
+        if duals is None and jac_g is not None:
+            # The first round: multipliers that fit the start (the convex mode's, near the
+            # NLP's optimum), not IPOPT's default of none (see _dual_start).
+            chain = warm if not anchored else np.vstack((y0, warm))
+            counts = (n_keep, n_drop, n_turn)
+            scale = _row_scales(
+                chain, triples, counts, is_fine(radius), 0.5 / radius, h - 1 if rows else 0
+            )
+            grad = qp.kkt.gradient_original(px, q, x0)
+            lam_g, lam_x, fit = _dual_start(jac_g, x0, p, grad, limits, scale)
+            if fit <= _POOR_FIT:
+                duals = lam_g, lam_x
+            else:
+                fn = cold()
+        res = attempt(fn, x0, p, c, duals, limits, order)
         iters, t_call, restarted = res["iters"], res["time"], False
         if res["status"] is not Status.OPTIMAL:
             # From the warm start IPOPT may fail to untie a reversal (restoration failure, an
             # iteration cap at a kink); a straight chain with the same thinning is feasible by
             # construction, so it is tried whenever the first attempt is not a verified optimum.
             straight = _straight_chain(warm, y0 if anchored else None, kept)
-            again = attempt(np.concatenate((straight.ravel(), tau0)), p, c, False, limits, order)
+            x_straight = np.concatenate((straight.ravel(), tau0))
+            again = attempt(cold(), x_straight, p, c, None, limits, order)
             iters += again["iters"]
             t_call += again["time"]
             if again["status"] is Status.OPTIMAL or not res["status"].has_solution:
