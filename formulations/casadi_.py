@@ -144,8 +144,12 @@ def _call(fn: ca.Function, *, osqp: bool = False, **args: Any) -> dict[str, Any]
     """``fn(**args)``; a Ctrl-C that CasADi's OSQP took is delivered again (its error stays).
 
     ``osqp``: ``fn`` solves with OSQP, which sets its own SIGINT handler for the solve: the call
-    holds :data:`~formulations.result.OSQP_SIGINT_LOCK`.
+    holds :data:`~formulations.result.OSQP_SIGINT_LOCK`. NumPy arguments are handed over as
+    ``DM``s (the same numbers): CasADi's Python wrapper tries its overloads on NumPy arrays
+    first (an IPOPT call of H = 60 that takes one iteration: 1.8 ms of CPU with DMs, 3.3 ms
+    with arrays, the conversion 0.26 ms).
     """
+    args = {k: ca.DM(v) if isinstance(v, np.ndarray) else v for k, v in args.items()}
     try:
         if osqp:
             with OSQP_SIGINT_LOCK:
@@ -441,7 +445,7 @@ def _dual_start(
     the NLP's (rows, Jacobian), ``grad`` J's gradient at x0. Also the residual's norm
     relative to ‖∇J‖ (at least 1).
     """
-    rows_at, jac = jac_g(x0, p)
+    rows_at, jac = jac_g(ca.DM(x0), ca.DM(p))  # DMs: see _call
     g = np.asarray(rows_at, dtype=float).ravel()
     pattern = jac.sparsity().get_triplet()
     room = _ACTIVE * scale
