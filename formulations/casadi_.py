@@ -465,8 +465,11 @@ def _dual_start(
     a[bounds, k + np.arange(bounds.shape[0])] = sign_x
     norm = np.linalg.norm(a, axis=0)
     norm[norm == 0.0] = 1.0
-    mu, residual = nnls(a / norm, -grad)
-    mu /= norm
+    if a.shape[1]:
+        mu, fitted = nnls(a / norm, -grad)
+        mu, residual = mu / norm, float(fitted)
+    else:  # nothing active (scipy's nnls must not see an empty matrix: it crashes)
+        mu, residual = np.zeros(0), float(np.linalg.norm(grad))
     lam_g = np.zeros(g.shape[0])
     lam_g[rows] = sign_g * mu[:k]
     lam_x = np.zeros(n)
@@ -586,7 +589,7 @@ def _nlp_round(
     fn_warm, n_keep, n_drop, n_turn = nlp_function(*key, warm=dual)
     lbg_turn, ubg_turn = turn_bounds(n_keep, n_drop, n_turn, is_fine(radius))
     y0 = np.zeros(2) if problem.anchor_local is None else problem.anchor_local
-    state: dict[str, Any] = {"lam_g": None, "lam_x": None}
+    state: dict[str, Any] = {"lam_g": None, "lam_x": None, "fit": math.nan}
     jac_g = fn_warm.get_function("nlp_jac_g") if dual else None
 
     def cold() -> ca.Function:
@@ -676,6 +679,7 @@ def _nlp_round(
             )
             grad = qp.kkt.gradient_original(px, q, x0)
             lam_g, lam_x, fit = _dual_start(jac_g, x0, p, grad, limits, scale)
+            state["fit"] = fit
             if fit <= _POOR_FIT:
                 duals = lam_g, lam_x
             else:
@@ -710,6 +714,8 @@ def _nlp_round(
                 "nlp_status": res["raw"],
                 "ipopt_call_time": t_call,
                 "nlp_restarted": restarted,
+                # the first round's multiplier estimate: its relative residual (NaN: none)
+                "nlp_dual_fit": state["fit"],
             },
             reported=res["f"] if res["status"].has_solution else math.nan,
         )

@@ -91,6 +91,12 @@ TOL: dict[str, float] = {
     # [rad] (libm's asin/atan2 against numpy's, an ulp or two of |θ|, |Δ| ≤ π; measured
     # 8.9e-16); every other entry is equal.
     "turn_rows_abs": 1e-14,
+    # casadi's NLP from multipliers estimated at its start (nlp_duals) against the same NLP
+    # from none: IPOPT stops at tol 1e-8 on its scaled problem either way; J relative
+    # (measured 3.7e-8 on 120 runs of the turn family at H = 60) and the prefix [m]
+    # (measured 2.4e-5).
+    "nlp_warm_rel": 1e-6,
+    "nlp_warm_abs": 1e-3,
     # Plug-in constraints at the returned arrays [m] (solver feasibility tolerance).
     "plugin_abs": 1e-6,
     # The build module's assembled QP against the formula, relative (float64 rounding of the

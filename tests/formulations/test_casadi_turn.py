@@ -4,7 +4,9 @@ The R-free loop before the NLP comes from the exact ``banded`` back-end by defau
 (``turn_qp="banded"``) and must be the optimum of casadi's own loop; the NLP's gradient,
 Jacobian and Hessian of the Lagrangian (J's parts written out, :func:`casadi_._derivatives`)
 must be CasADi's derivatives of the same functions; an NLP taken from the per-thread cache must
-give what a freshly built one gives, from any thread.
+give what a freshly built one gives, from any thread; the NLP started from multipliers estimated
+at the convex start (``nlp_duals``) must end where the one started from none does, in no more
+IPOPT iterations.
 """
 
 from __future__ import annotations
@@ -163,3 +165,65 @@ def test_a_cached_nlp_gives_what_a_fresh_one_gives_from_any_thread() -> None:
     with ThreadPoolExecutor(4) as pool:
         done = list(pool.map(twice, orders))
     assert all(_same(res, fresh[i]) for batch in done for i, res in batch)
+
+
+_WARM_CASES = [
+    ("u_turn", 0, 5.0),
+    ("tight_turn", 1, 8.0),
+    ("stop", 2, 12.0),
+    ("breakaway", 3, 8.0),
+    ("sparse", 4, 5.0),
+    ("u_turn", 5, 12.0),
+]
+
+
+def test_the_nlp_from_estimated_multipliers_ends_where_the_cold_one_does() -> None:
+    warm = [_solve(*c) for c in _WARM_CASES]
+    cold = [_solve(*c, nlp_duals=False) for c in _WARM_CASES]
+    for a, b in zip(warm, cold, strict=True):
+        assert a.status is Status.OPTIMAL
+        assert b.status is Status.OPTIMAL
+        assert not a.residuals().violations()
+        # The estimate fitted its start (else that start goes to the cold variant) ...
+        assert a.extras["nlp_dual_fit"] <= casadi_._POOR_FIT
+        assert np.isnan(b.extras["nlp_dual_fit"])
+        # ... and IPOPT ended at the same point, to its tolerance.
+        assert abs(a.objective - b.objective) <= TOL["nlp_warm_rel"] * max(1.0, abs(b.objective))
+        assert np.abs(a.prefix - b.prefix).max() <= TOL["nlp_warm_abs"]
+    its_warm = sum(r.extras["nlp_iterations"] for r in warm)
+    its_cold = sum(r.extras["nlp_iterations"] for r in cold)
+    assert its_warm <= its_cold
+
+
+def test_the_multiplier_estimate_finds_the_active_rows_and_their_signs() -> None:
+    import casadi as ca
+
+    # Rows g = x: row 0 at its upper bound, row 1 at its lower one, row 2 inactive (1 from its
+    # bound, over 2 % of its scale); x_2 at its upper bound. Stationarity ∇J + λ_g + λ_x = 0.
+    x, p = ca.SX.sym("x", 3), ca.SX.sym("p", 1)
+    jac_g = ca.Function("jac_g", [x, p], [x, ca.jacobian(x, x)])
+    inf = np.inf
+    limits = {
+        "lbg": np.array([-inf, 0.0, -inf]),
+        "ubg": np.array([0.0, inf, 0.0]),
+        "lbx": np.full(3, -inf),
+        "ubx": np.array([inf, inf, -1.0]),
+    }
+    x0 = np.array([0.0, 0.0, -1.0])
+
+    def estimate(at: np.ndarray, grad: list[float]) -> tuple[np.ndarray, np.ndarray, float]:
+        return casadi_._dual_start(jac_g, at, np.zeros(1), np.array(grad), limits, np.ones(3))
+
+    lam_g, lam_x, fit = estimate(x0, [-1.0, 2.0, -0.5])
+    assert np.abs(lam_g - [1.0, -2.0, 0.0]).max() <= TOL["rounding"]
+    assert np.abs(lam_x - [0.0, 0.0, 0.5]).max() <= TOL["rounding"]
+    assert fit <= TOL["rounding"]
+    # A gradient that pushes out of the active rows has no multipliers of the right sign:
+    # none, and the whole gradient left over.
+    lam_g, lam_x, fit = estimate(x0, [1.0, -2.0, 0.5])
+    assert not lam_g.any() and not lam_x.any()
+    assert abs(fit - 1.0) <= TOL["rounding"]  # ‖∇J‖ = √5.25 > 1
+    # Nothing active: no multipliers (and no empty least-squares problem).
+    lam_g, lam_x, fit = estimate(np.array([-1.0, 1.0, -2.0]), [0.3, 0.4, 0.0])
+    assert not lam_g.any() and not lam_x.any()
+    assert abs(fit - 0.5) <= TOL["rounding"]  # ‖∇J‖ = 0.5, relative to max(1, ‖∇J‖)
