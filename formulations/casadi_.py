@@ -105,6 +105,10 @@ _EPS2 = 1e-12
 _BOUND_PUSH = 1e-8
 # The warm variant's (nlp_function) first μ and its pushes of the start and its multipliers.
 _WARM_MU = 1e-9
+# The warm variant's iteration cap: past it, the start goes to the cold variant (measured on
+# the family's 600 runs, H = 60: the warm attempts that converge take a median of 4, and the
+# few that went on to IPOPT's cap of 500 mostly ended where the cold variant ends too).
+_WARM_ITER = 30
 # A multiplier estimate whose stationarity residual is over this share of ‖∇J‖ is not used:
 # that start goes to the cold variant without multipliers (_dual_start).
 _POOR_FIT = 0.1
@@ -574,26 +578,23 @@ def _nlp_round(
     assert radius is not None
     anchored = problem.anchor is not None
     rows = problem.monotone and h >= 2
-    key = (
-        h,
-        anchored,
-        kept,
-        options["ipopt_tol"],
-        options["ipopt_max_iter"],
-        rows,
-        is_fine(radius),
-    )
+    fine = is_fine(radius)
+    tol, cap = options["ipopt_tol"], options["ipopt_max_iter"]
     dual = options["nlp_duals"]
-    # Starts with multipliers that fit them go to the warm variant (see nlp_function), others
-    # (the straight chain, a poor fit) to the cold one, built when first needed.
-    fn_warm, n_keep, n_drop, n_turn = nlp_function(*key, warm=dual)
-    lbg_turn, ubg_turn = turn_bounds(n_keep, n_drop, n_turn, is_fine(radius))
+    # A start with multipliers that fit it goes to the warm variant (see nlp_function) first,
+    # with at most _WARM_ITER iterations; where that ends without a verified optimum, and for
+    # the straight chain, the cold one (built when first needed) takes the start as it would
+    # without the warm attempt.
+    fn_warm, n_keep, n_drop, n_turn = nlp_function(
+        h, anchored, kept, tol, min(cap, _WARM_ITER) if dual else cap, rows, fine, warm=dual
+    )
+    lbg_turn, ubg_turn = turn_bounds(n_keep, n_drop, n_turn, fine)
     y0 = np.zeros(2) if problem.anchor_local is None else problem.anchor_local
     state: dict[str, Any] = {"lam_g": None, "lam_x": None, "fit": math.nan}
     jac_g = fn_warm.get_function("nlp_jac_g") if dual else None
 
     def cold() -> ca.Function:
-        return nlp_function(*key)[0] if dual else fn_warm
+        return nlp_function(h, anchored, kept, tol, cap, rows, fine)[0] if dual else fn_warm
 
     triples = np.array(_chain_indices(kept, (1 if anchored else 0) + h)[2], dtype=np.int64)
     triples = triples.reshape(-1, 3)
@@ -667,25 +668,29 @@ def _nlp_round(
         order = problem.order(segments)
         tau0 = np.clip(taus, limits["lbx"][2 * h :], 1.0)
         x0 = np.concatenate((warm.ravel(), tau0))
-        duals = None if state["lam_g"] is None else (state["lam_g"], state["lam_x"])
-        fn = fn_warm if dual else cold()
+        previous = None if state["lam_g"] is None else (state["lam_g"], state["lam_x"])
+        duals = previous
         if duals is None and jac_g is not None:
             # The first round: multipliers that fit the start (the convex mode's, near the
             # NLP's optimum), not IPOPT's default of none (see _dual_start).
             chain = warm if not anchored else np.vstack((y0, warm))
             counts = (n_keep, n_drop, n_turn)
-            scale = _row_scales(
-                chain, triples, counts, is_fine(radius), 0.5 / radius, h - 1 if rows else 0
-            )
+            scale = _row_scales(chain, triples, counts, fine, 0.5 / radius, h - 1 if rows else 0)
             grad = qp.kkt.gradient_original(px, q, x0)
             lam_g, lam_x, fit = _dual_start(jac_g, x0, p, grad, limits, scale)
             state["fit"] = fit
-            if fit <= _POOR_FIT:
-                duals = lam_g, lam_x
-            else:
-                fn = cold()
-        res = attempt(fn, x0, p, c, duals, limits, order)
-        iters, t_call, restarted = res["iters"], res["time"], False
+            duals = (lam_g, lam_x) if fit <= _POOR_FIT else None
+        iters, t_call, restarted = 0, 0.0, False
+        res = None
+        if dual and duals is not None:
+            res = attempt(fn_warm, x0, p, c, duals, limits, order)
+            iters, t_call = res["iters"], res["time"]
+            if res["status"] is not Status.OPTIMAL:
+                res = None  # no verified optimum within _WARM_ITER: the cold variant's turn
+        if res is None:
+            res = attempt(cold(), x0, p, c, previous, limits, order)
+            iters += res["iters"]
+            t_call += res["time"]
         if res["status"] is not Status.OPTIMAL:
             # From the warm start IPOPT may fail to untie a reversal (restoration failure, an
             # iteration cap at a kink); a straight chain with the same thinning is feasible by
