@@ -7,28 +7,30 @@ and ``stats()`` of its last call, so threads never share one (:mod:`formulations
 
 - **QP** (no turn radius): solved for the step δ = x − x_ref from the round's warm start (as
   :mod:`formulations.osqp_`), then polished exactly by :mod:`formulations.refine`.
-- **Turn radius R** (hard): first the R-free reassignment loop (the exact one of the
-  ``banded`` back-end, the same optimum as this back-end's polished QP in a fraction of its
-  time, where it converges without monotone progress; else this back-end's, and always with
-  ``turn_qp="casadi"``); then the NLP, started from the
-  convex mode of :mod:`formulations.turn_convex` (feasible and within a few % of the NLP's J;
-  ``nlp_start="qp"``: from the QP solution, infeasible), again in reassignment rounds. IPOPT
-  keeps a start's active bounds (bound_push 1e-8), so from the convex start it needs ~10
-  iterations, not ~55. The constraint is the check of :mod:`formulations.turning` written
-  smoothly: the chain (y_0 where given, then y_1..y_H) is thinned as the check does at the
-  start, and the NLP keeps that thinning — every kept step ≥ 1.01·0.05 m, every dropped point
-  within 0.99·0.05 m of its kept predecessor — so the check sees exactly the NLP's points. At
-  each interior kept point, with steps a and b, ‖â − b̂‖² ≤ ((‖a‖ + ‖b‖)/(2R))², i.e.
-  2·sin(θ/2) ≤ mean step / R. The lower bound on the kept steps guards against vanishing
-  steps: with the curvature form alone IPOPT may put waypoints on top of each other, a kink
-  that form does not see. A result is ``OPTIMAL`` only if the measured curvature is ≤ 1/R
-  within 1 %. For radii over 50.5 m (:func:`is_fine`) the rows take a sine form relative to
-  their limit (:func:`nlp_function`): the squared form is degenerate on the near-straight
-  chains a huge R asks for (IPOPT ended in restoration failures even from a straight chain).
-  Where IPOPT ends without a verified solution (also after the straight-chain restart), the
-  convex mode replaces it (option ``convex_fallback``); its iterates all pass the check.
-  IPOPT is given J's gradient and Hessian written out (P·x + q and P) and differentiates the
-  rows only, which makes the NLP of a new thinning ~25 % cheaper to build.
+- **Turn radius R** (hard): first the R-free reassignment loop (the exact one of the ``banded``
+  back-end, the same optimum as this back-end's polished QP in a fraction of its time, where it
+  converges without monotone progress; else this back-end's, and always with ``turn_qp="casadi"``);
+  then the NLP, started from the convex mode of :mod:`formulations.turn_convex` (feasible and
+  within a few % of the NLP's J; ``nlp_start="qp"``: from the QP solution, infeasible), again in
+  reassignment rounds. IPOPT keeps a start's active bounds (bound_push 1e-8), so from the convex
+  start it needs ~10 iterations, not ~55; given multipliers that fit the start as well
+  (:func:`~formulations.nlp_duals.dual_start`: a nonnegative least-squares fit of stationarity over
+  the rows active there) and the monotone μ from 1e-9 (the warm variant of :func:`nlp_function`, at
+  most 30 iterations, else the cold one from the same start as before), a median of 4. The
+  constraint is the check of :mod:`formulations.turning` written smoothly: the chain (y_0 where
+  given, then y_1..y_H) is thinned as the check does at the start, and the NLP keeps that thinning
+  — every kept step ≥ 1.01·0.05 m, every dropped point within 0.99·0.05 m of its kept predecessor —
+  so the check sees exactly the NLP's points. At each interior kept point, with steps a and b, ‖â −
+  b̂‖² ≤ ((‖a‖ + ‖b‖)/(2R))², i.e. 2·sin(θ/2) ≤ mean step / R. The lower bound on the kept steps
+  guards against vanishing steps: with the curvature form alone IPOPT may put waypoints on top of
+  each other, a kink that form does not see. A result is ``OPTIMAL`` only if the measured curvature
+  is ≤ 1/R within 1 %. For radii over 50.5 m (:func:`is_fine`) the rows take a sine form relative
+  to their limit (:func:`nlp_function`): the squared form is degenerate on the near-straight chains
+  a huge R asks for (IPOPT ended in restoration failures even from a straight chain). Where IPOPT
+  ends without a verified solution (also after the straight-chain restart), the convex mode
+  replaces it (option ``convex_fallback``); its iterates all pass the check. IPOPT is given J's
+  gradient and Hessian written out (P·x + q and P) and differentiates the rows only, which makes
+  the NLP of a new thinning ~25 % cheaper to build.
 - **Monotone progress**: the order rows τ_t − τ_{t+1} join the QP's and the NLP's constraints,
   with bounds per assignment (:func:`formulations.build.order_bounds`); the QP's polish is
   :meth:`formulations.refine.BandedKKT.refine_ordered`, and τ's a solver met only to its
@@ -46,9 +48,8 @@ from typing import Any
 import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import nnls
 
-from formulations import banded, build, reassign, turn_convex, turning
+from formulations import banded, build, nlp_duals, reassign, turn_convex, turning
 from formulations import options as opt
 from formulations import refine as refine_
 from formulations.caching import per_thread_cache
@@ -97,6 +98,8 @@ OPTIONS: dict[str, opt.Option] = {
 # Thinning kept by the NLP, with margins on both sides of the check's 0.05 m.
 _KEEP_MARGIN = 1.01
 _DROP_MARGIN = 0.99
+# ... the squared bounds of those rows: kept steps from below, dropped points from above.
+_STEP_BOUNDS = ((_KEEP_MARGIN * turning.MIN_STEP) ** 2, (_DROP_MARGIN * turning.MIN_STEP) ** 2)
 # Smooths ‖a‖ = sqrt(a·a + ε²) so that no iterate divides by zero.
 _EPS2 = 1e-12
 # IPOPT's bound_push and bound_frac (default 1e-2). On the turn family (H = 60, 60 first
@@ -110,18 +113,12 @@ _WARM_MU = 1e-9
 # few that went on to IPOPT's cap of 500 mostly ended where the cold variant ends too).
 _WARM_ITER = 30
 # A multiplier estimate whose stationarity residual is over this share of ‖∇J‖ is not used:
-# that start goes to the cold variant without multipliers (_dual_start).
+# that start goes to the cold variant without multipliers (nlp_duals.dual_start).
 _POOR_FIT = 0.1
 # The stages of the CPU split in a turn-radius result's extras (``<stage>_cpu``, see solve).
 _CPU_SPLIT = ("qp", "nlp_start", "nlp_build", "nlp", "fallback")
 # Below this limit of a squared-form curvature row the sine form is used (see is_fine).
 _TURN_FLOOR = 1e-6
-# A row the NLP's start meets within this share of its bound's scale is active for the
-# multiplier estimate (:func:`_dual_start`): the convex start meets its rows with a margin
-# of 2e-3 (formulations.turn_rows.MARGIN) and the check within 1 %.
-_ACTIVE = 0.02
-# ... the order rows and τ's bounds within this much.
-_ACTIVE_TAU = 1e-6
 
 _QP_STATUS = {
     "solved": Status.OPTIMAL,
@@ -247,12 +244,12 @@ def nlp_function(
 
     The NLP is :func:`_nlp_parts`' (shared by both variants). IPOPT's adaptive μ (and no
     multipliers given: none) for a start without multipliers; with ``warm``, for a start with
-    multipliers that fit it (:func:`_dual_start`, or the previous round's), the monotone μ
-    from 1e-9 with the start and its multipliers pushed only 1e-9 into their bounds: on 120
-    first NLP calls of the turn family (H = 60, scenes 20-59, from the convex start with the
-    estimated multipliers) a median of 4 iterations and 3.2 ms of CPU against 9 and 5.9 ms
-    cold (adaptive μ, estimated multipliers: 6 and 4.5 ms), x within 4.1e-5 m, J within
-    3e-11 relative. (Measured without the sub-ms estimate.)
+    multipliers that fit it (:func:`~formulations.nlp_duals.dual_start`, or the last round's),
+    the monotone μ from 1e-9 with the start and its multipliers pushed only 1e-9 into their
+    bounds: on 120 first NLP calls of the turn family (H = 60, scenes 20-59, from the convex
+    start with the estimated multipliers) a median of 4 iterations and 3.2 ms of CPU against 9
+    and 5.9 ms cold (adaptive μ, estimated multipliers: 6 and 4.5 ms), x within 4.1e-5 m, J
+    within 3e-11 relative. (Measured without the sub-ms estimate.)
     """
     nlp, derivatives, counts = _nlp_parts(horizon, anchored, kept, monotone, fine)
     ipopt: dict[str, Any] = {
@@ -267,26 +264,19 @@ def nlp_function(
         "bound_push": _BOUND_PUSH,
         "bound_frac": _BOUND_PUSH,
     }
-    if warm:
-        ipopt.update(
-            mu_strategy="monotone",
-            mu_init=_WARM_MU,
-            warm_start_bound_push=_WARM_MU,
-            warm_start_mult_bound_push=_WARM_MU,
-        )
+    if warm:  # the monotone μ from _WARM_MU; the start and its multipliers pushed as little
+        pushes = ("mu_init", "warm_start_bound_push", "warm_start_mult_bound_push")
+        ipopt.update({"mu_strategy": "monotone"}, **dict.fromkeys(pushes, _WARM_MU))
     else:
         ipopt.update(
-            {
-                "mu_strategy": "adaptive",
-                # The adaptive μ's globalisation by the KKT error, and a coarser search of its
-                # quality function (σ and the function to 10 %, not 1 % and 0): on 180 first
-                # NLP calls of the turn family (H = 60, from the convex start) a median of 8
-                # iterations instead of 10, CPU p50 0.90x and mean 0.84x, the same J (within
-                # 1e-4 relative).
-                "adaptive_mu_globalization": "kkt-error",
-                "quality_function_section_sigma_tol": 0.1,
-                "quality_function_section_qf_tol": 0.1,
-            }
+            mu_strategy="adaptive",
+            # The adaptive μ's globalisation by the KKT error, and a coarser search of its
+            # quality function (σ and the function to 10 %, not 1 % and 0): on 180 first NLP
+            # calls of the turn family (H = 60, from the convex start) a median of 8 iterations
+            # instead of 10, CPU p50 0.90x and mean 0.84x, the same J (within 1e-4 relative).
+            adaptive_mu_globalization="kkt-error",
+            quality_function_section_sigma_tol=0.1,
+            quality_function_section_qf_tol=0.1,
         )
     settings: dict[str, Any] = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
     settings.update(derivatives)
@@ -382,7 +372,7 @@ def _derivatives(
 
 def turn_bounds(n_keep: int, n_drop: int, n_turn: int, fine: bool) -> tuple[FloatArray, FloatArray]:
     """Lower and upper bounds of :func:`nlp_function`'s rows before the order rows."""
-    keep, drop = (_KEEP_MARGIN * turning.MIN_STEP) ** 2, (_DROP_MARGIN * turning.MIN_STEP) ** 2
+    keep, drop = _STEP_BOUNDS
     low = [np.full(n_keep, keep), np.zeros(n_drop)]
     high = [np.full(n_keep, np.inf), np.full(n_drop, drop)]
     if fine:  # −1 ≤ sine ratio ≤ 1, cos ≥ 0
@@ -403,82 +393,6 @@ def is_fine(radius: float) -> bool:
     """
     least = (2.0 * _KEEP_MARGIN * turning.MIN_STEP / (2.0 * radius)) ** 2
     return least < _TURN_FLOOR
-
-
-def _row_scales(
-    chain: FloatArray,
-    triples: IntArray,
-    counts: tuple[int, int, int],
-    fine: bool,
-    half_inv_r: float,
-    n_order: int,
-) -> FloatArray:
-    """The scale of each row's bound of :func:`nlp_function` at a chain (:func:`_dual_start`).
-
-    Kept steps and dropped points: their bounds; a curvature row: its limit
-    ((‖a‖ + ‖b‖)/(2R))² at the chain (the sine form's rows: 1); order rows: so that
-    :data:`_ACTIVE` of it is :data:`_ACTIVE_TAU`.
-    """
-    n_keep, n_drop, n_turn = counts
-    keep, drop = (_KEEP_MARGIN * turning.MIN_STEP) ** 2, (_DROP_MARGIN * turning.MIN_STEP) ** 2
-    parts = [np.full(n_keep, keep), np.full(n_drop, drop)]
-    if fine:
-        parts.append(np.ones(2 * n_turn))
-    elif n_turn:
-        a = chain[triples[:, 1]] - chain[triples[:, 0]]
-        b = chain[triples[:, 2]] - chain[triples[:, 1]]
-        parts.append(((np.hypot(a[:, 0], a[:, 1]) + np.hypot(b[:, 0], b[:, 1])) * half_inv_r) ** 2)
-    parts.append(np.full(n_order, _ACTIVE_TAU / _ACTIVE))
-    return np.concatenate(parts)
-
-
-def _dual_start(
-    jac_g: ca.Function,
-    x0: FloatArray,
-    p: FloatArray,
-    grad: FloatArray,
-    limits: dict[str, FloatArray],
-    scale: FloatArray,
-) -> tuple[FloatArray, FloatArray, float]:
-    """Multipliers of the NLP's rows and bounds for a start x0, from stationarity at x0.
-
-    ∇J(x0) + J_g(x0)ᵀλ_g + λ_x = 0 (CasADi's signs: λ ≥ 0 at an upper bound, ≤ 0 at a lower
-    one) in the least-squares sense over the rows that x0 meets within :data:`_ACTIVE` of
-    their ``scale`` (:func:`_row_scales`) and the τ's at a bound, each multiplier of its
-    bound's sign (nonnegative least squares on unit columns); the others 0. ``jac_g`` is
-    the NLP's (rows, Jacobian), ``grad`` J's gradient at x0. Also the residual's norm
-    relative to ‖∇J‖ (at least 1).
-    """
-    rows_at, jac = jac_g(ca.DM(x0), ca.DM(p))  # DMs: see _call
-    g = np.asarray(rows_at, dtype=float).ravel()
-    pattern = jac.sparsity().get_triplet()
-    room = _ACTIVE * scale
-    upper = limits["ubg"] - g <= room
-    lower = ~upper & (g - limits["lbg"] <= room)
-    tau_up = limits["ubx"] - x0 <= _ACTIVE_TAU
-    tau_low = ~tau_up & (x0 - limits["lbx"] <= _ACTIVE_TAU)
-    rows = np.flatnonzero(upper | lower)
-    sign_g = np.where(upper[rows], 1.0, -1.0)
-    bounds = np.flatnonzero(tau_up | tau_low)
-    sign_x = np.where(tau_up[bounds], 1.0, -1.0)
-    n, k = x0.shape[0], rows.shape[0]
-    dense = np.zeros((g.shape[0], n))  # the Jacobian from its nonzeros (DM.full is slow)
-    dense[pattern] = jac.nonzeros()
-    a = np.zeros((n, k + bounds.shape[0]))
-    a[:, :k] = (dense[rows] * sign_g[:, None]).T
-    a[bounds, k + np.arange(bounds.shape[0])] = sign_x
-    norm = np.linalg.norm(a, axis=0)
-    norm[norm == 0.0] = 1.0
-    if a.shape[1]:
-        mu, fitted = nnls(a / norm, -grad)
-        mu, residual = mu / norm, float(fitted)
-    else:  # nothing active (scipy's nnls must not see an empty matrix: it crashes)
-        mu, residual = np.zeros(0), float(np.linalg.norm(grad))
-    lam_g = np.zeros(g.shape[0])
-    lam_g[rows] = sign_g * mu[:k]
-    lam_x = np.zeros(n)
-    lam_x[bounds] = sign_x * mu[k:]
-    return lam_g, lam_x, float(residual) / max(1.0, float(np.linalg.norm(grad)))
 
 
 class _QPData:
@@ -672,12 +586,14 @@ def _nlp_round(
         duals = previous
         if duals is None and jac_g is not None:
             # The first round: multipliers that fit the start (the convex mode's, near the
-            # NLP's optimum), not IPOPT's default of none (see _dual_start).
+            # NLP's optimum), not IPOPT's default of none (see nlp_duals.dual_start).
             chain = warm if not anchored else np.vstack((y0, warm))
             counts = (n_keep, n_drop, n_turn)
-            scale = _row_scales(chain, triples, counts, fine, 0.5 / radius, h - 1 if rows else 0)
+            scale = nlp_duals.row_scales(
+                chain, triples, counts, _STEP_BOUNDS, fine, 0.5 / radius, h - 1 if rows else 0
+            )
             grad = qp.kkt.gradient_original(px, q, x0)
-            lam_g, lam_x, fit = _dual_start(jac_g, x0, p, grad, limits, scale)
+            lam_g, lam_x, fit = nlp_duals.dual_start(jac_g, x0, p, grad, limits, scale)
             state["fit"] = fit
             duals = (lam_g, lam_x) if fit <= _POOR_FIT else None
         iters, t_call, restarted = 0, 0.0, False

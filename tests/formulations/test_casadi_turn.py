@@ -18,7 +18,15 @@ import numpy as np
 import pytest
 
 from benchmarks.scenes import turn_scene
-from formulations import JointResult, Status, available_backends, build, casadi_, solve_joint
+from formulations import (
+    JointResult,
+    Status,
+    available_backends,
+    build,
+    casadi_,
+    nlp_duals,
+    solve_joint,
+)
 from tests.tolerances import TOL
 from us_core import InputError
 
@@ -212,7 +220,7 @@ def test_the_multiplier_estimate_finds_the_active_rows_and_their_signs() -> None
     x0 = np.array([0.0, 0.0, -1.0])
 
     def estimate(at: np.ndarray, grad: list[float]) -> tuple[np.ndarray, np.ndarray, float]:
-        return casadi_._dual_start(jac_g, at, np.zeros(1), np.array(grad), limits, np.ones(3))
+        return nlp_duals.dual_start(jac_g, at, np.zeros(1), np.array(grad), limits, np.ones(3))
 
     lam_g, lam_x, fit = estimate(x0, [-1.0, 2.0, -0.5])
     assert np.abs(lam_g - [1.0, -2.0, 0.0]).max() <= TOL["rounding"]
