@@ -108,13 +108,16 @@ _EPS2 = 1e-12
 _BOUND_PUSH = 1e-8
 # The warm variant's (nlp_function) first μ and its pushes of the start and its multipliers.
 _WARM_MU = 1e-9
-# The warm variant's iteration cap: past it, the start goes to the cold variant (measured on
-# the family's 600 runs, H = 60: the warm attempts that converge take a median of 4, and the
-# few that went on to IPOPT's cap of 500 mostly ended where the cold variant ends too).
+# The warm variant's iteration cap: past it, the start goes to the cold variant. On the
+# family's 600 runs (H = 60) the warm attempts that converge take a median of 4; uncapped, the
+# few that did not went on to IPOPT's cap of 500 (one to a J 22 % higher, then restarted).
 _WARM_ITER = 30
-# A multiplier estimate whose stationarity residual is over this share of ‖∇J‖ is not used:
-# that start goes to the cold variant without multipliers (nlp_duals.dual_start).
-_POOR_FIT = 0.1
+# A multiplier estimate whose stationarity residual is over this share of ‖∇J‖ (that explains
+# under a tenth of it) is not used: that start goes to the cold variant without multipliers
+# (nlp_duals.dual_start). On the family 8 % of the first calls fit worse than 0.1, 1 % worse
+# than 0.7, none worse than 0.88; sending those over 0.1 to the cold variant (a second IPOPT
+# set-up per thinning) took the CPU p50 from 0.85x to 0.92x main's.
+_POOR_FIT = 0.9
 # The stages of the CPU split in a turn-radius result's extras (``<stage>_cpu``, see solve).
 _CPU_SPLIT = ("qp", "nlp_start", "nlp_build", "nlp", "fallback")
 # Below this limit of a squared-form curvature row the sine form is used (see is_fine).
