@@ -513,8 +513,7 @@ def _nlp_round(
     def cold() -> ca.Function:
         return nlp_function(h, anchored, kept, tol, cap, rows, fine)[0] if dual else fn_warm
 
-    triples = np.array(_chain_indices(kept, (1 if anchored else 0) + h)[2], dtype=np.int64)
-    triples = triples.reshape(-1, 3)
+    triples = np.array(_chain_indices(kept, anchored + h)[2], dtype=np.int64).reshape(-1, 3)
 
     def bounds(segments: IntArray) -> dict[str, FloatArray]:
         """Variable and row bounds of an assignment (the order rows under monotone progress)."""
