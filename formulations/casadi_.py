@@ -7,28 +7,30 @@ and ``stats()`` of its last call, so threads never share one (:mod:`formulations
 
 - **QP** (no turn radius): solved for the step δ = x − x_ref from the round's warm start (as
   :mod:`formulations.osqp_`), then polished exactly by :mod:`formulations.refine`.
-- **Turn radius R** (hard): first the R-free reassignment loop (the exact one of the
-  ``banded`` back-end, the same optimum as this back-end's polished QP in a fraction of its
-  time, where it converges without monotone progress; else this back-end's, and always with
-  ``turn_qp="casadi"``); then the NLP, started from the
-  convex mode of :mod:`formulations.turn_convex` (feasible and within a few % of the NLP's J;
-  ``nlp_start="qp"``: from the QP solution, infeasible), again in reassignment rounds. IPOPT
-  keeps a start's active bounds (bound_push 1e-8), so from the convex start it needs ~10
-  iterations, not ~55. The constraint is the check of :mod:`formulations.turning` written
-  smoothly: the chain (y_0 where given, then y_1..y_H) is thinned as the check does at the
-  start, and the NLP keeps that thinning — every kept step ≥ 1.01·0.05 m, every dropped point
-  within 0.99·0.05 m of its kept predecessor — so the check sees exactly the NLP's points. At
-  each interior kept point, with steps a and b, ‖â − b̂‖² ≤ ((‖a‖ + ‖b‖)/(2R))², i.e.
-  2·sin(θ/2) ≤ mean step / R. The lower bound on the kept steps guards against vanishing
-  steps: with the curvature form alone IPOPT may put waypoints on top of each other, a kink
-  that form does not see. A result is ``OPTIMAL`` only if the measured curvature is ≤ 1/R
-  within 1 %. For radii over 50.5 m (:func:`is_fine`) the rows take a sine form relative to
-  their limit (:func:`nlp_function`): the squared form is degenerate on the near-straight
-  chains a huge R asks for (IPOPT ended in restoration failures even from a straight chain).
-  Where IPOPT ends without a verified solution (also after the straight-chain restart), the
-  convex mode replaces it (option ``convex_fallback``); its iterates all pass the check.
-  IPOPT is given J's gradient and Hessian written out (P·x + q and P) and differentiates the
-  rows only, which makes the NLP of a new thinning ~25 % cheaper to build.
+- **Turn radius R** (hard): first the R-free reassignment loop (the exact one of the ``banded``
+  back-end, the same optimum as this back-end's polished QP in a fraction of its time, where it
+  converges without monotone progress; else this back-end's, and always with ``turn_qp="casadi"``);
+  then the NLP, started from the convex mode of :mod:`formulations.turn_convex` (feasible and
+  within a few % of the NLP's J; ``nlp_start="qp"``: from the QP solution, infeasible), again in
+  reassignment rounds. IPOPT keeps a start's active bounds (bound_push 1e-8), so from the convex
+  start it needs ~10 iterations, not ~55; given multipliers that fit the start as well
+  (:func:`~formulations.nlp_duals.dual_start`: a nonnegative least-squares fit of stationarity over
+  the rows active there) and the monotone μ from 1e-9 (the warm variant of :func:`nlp_function`, at
+  most 30 iterations, else the cold one from the same start as before), a median of 4. The
+  constraint is the check of :mod:`formulations.turning` written smoothly: the chain (y_0 where
+  given, then y_1..y_H) is thinned as the check does at the start, and the NLP keeps that thinning
+  — every kept step ≥ 1.01·0.05 m, every dropped point within 0.99·0.05 m of its kept predecessor —
+  so the check sees exactly the NLP's points. At each interior kept point, with steps a and b, ‖â −
+  b̂‖² ≤ ((‖a‖ + ‖b‖)/(2R))², i.e. 2·sin(θ/2) ≤ mean step / R. The lower bound on the kept steps
+  guards against vanishing steps: with the curvature form alone IPOPT may put waypoints on top of
+  each other, a kink that form does not see. A result is ``OPTIMAL`` only if the measured curvature
+  is ≤ 1/R within 1 %. For radii over 50.5 m (:func:`is_fine`) the rows take a sine form relative
+  to their limit (:func:`nlp_function`): the squared form is degenerate on the near-straight chains
+  a huge R asks for (IPOPT ended in restoration failures even from a straight chain). Where IPOPT
+  ends without a verified solution (also after the straight-chain restart), the convex mode
+  replaces it (option ``convex_fallback``); its iterates all pass the check. IPOPT is given J's
+  gradient and Hessian written out (P·x + q and P) and differentiates the rows only, which makes
+  the NLP of a new thinning ~25 % cheaper to build.
 - **Monotone progress**: the order rows τ_t − τ_{t+1} join the QP's and the NLP's constraints,
   with bounds per assignment (:func:`formulations.build.order_bounds`); the QP's polish is
   :meth:`formulations.refine.BandedKKT.refine_ordered`, and τ's a solver met only to its
@@ -47,7 +49,7 @@ import casadi as ca
 import numpy as np
 from numpy.typing import NDArray
 
-from formulations import banded, build, reassign, turn_convex, turning
+from formulations import banded, build, nlp_duals, reassign, turn_convex, turning
 from formulations import options as opt
 from formulations import refine as refine_
 from formulations.caching import per_thread_cache
@@ -80,6 +82,11 @@ OPTIONS: dict[str, opt.Option] = {
         opt.one_of("qp", "convex"),
         "the NLP's start: the convex mode's solution (default) or the QP's",
     ),
+    "nlp_duals": opt.Option(
+        True,
+        check_bool,
+        "IPOPT's first call from multipliers estimated at its start (else from none)",
+    ),
     "turn_qp": opt.Option(
         "banded",
         opt.one_of("banded", "casadi"),
@@ -91,12 +98,26 @@ OPTIONS: dict[str, opt.Option] = {
 # Thinning kept by the NLP, with margins on both sides of the check's 0.05 m.
 _KEEP_MARGIN = 1.01
 _DROP_MARGIN = 0.99
+# ... the squared bounds of those rows: kept steps from below, dropped points from above.
+_STEP_BOUNDS = ((_KEEP_MARGIN * turning.MIN_STEP) ** 2, (_DROP_MARGIN * turning.MIN_STEP) ** 2)
 # Smooths ‖a‖ = sqrt(a·a + ε²) so that no iterate divides by zero.
 _EPS2 = 1e-12
 # IPOPT's bound_push and bound_frac (default 1e-2). On the turn family (H = 60, 60 first
 # NLP calls from the convex start) 1e-8 took the median from 55 iterations (11 at the cap) to
 # 10 (none at it); from the QP's solution it changes little (70 → 58).
 _BOUND_PUSH = 1e-8
+# The warm variant's (nlp_function) first μ and its pushes of the start and its multipliers.
+_WARM_MU = 1e-9
+# The warm variant's iteration cap: past it, the start goes to the cold variant. On the
+# family's 600 runs (H = 60) the warm attempts that converge take a median of 4; uncapped, the
+# few that did not went on to IPOPT's cap of 500 (one to a J 22 % higher, then restarted).
+_WARM_ITER = 30
+# A multiplier estimate whose stationarity residual is over this share of ‖∇J‖ (that explains
+# under a tenth of it) is not used: that start goes to the cold variant without multipliers
+# (nlp_duals.dual_start). On the family 8 % of the first calls fit worse than 0.1, 1 % worse
+# than 0.7, none worse than 0.88; sending those over 0.1 to the cold variant (a second IPOPT
+# set-up per thinning) took the CPU p50 from 0.85x to 0.92x main's.
+_POOR_FIT = 0.9
 # The stages of the CPU split in a turn-radius result's extras (``<stage>_cpu``, see solve).
 _CPU_SPLIT = ("qp", "nlp_start", "nlp_build", "nlp", "fallback")
 # Below this limit of a squared-form curvature row the sine form is used (see is_fine).
@@ -127,8 +148,12 @@ def _call(fn: ca.Function, *, osqp: bool = False, **args: Any) -> dict[str, Any]
     """``fn(**args)``; a Ctrl-C that CasADi's OSQP took is delivered again (its error stays).
 
     ``osqp``: ``fn`` solves with OSQP, which sets its own SIGINT handler for the solve: the call
-    holds :data:`~formulations.result.OSQP_SIGINT_LOCK`.
+    holds :data:`~formulations.result.OSQP_SIGINT_LOCK`. NumPy arguments are handed over as
+    ``DM``s (the same numbers): CasADi's Python wrapper tries its overloads on NumPy arrays
+    first (an IPOPT call of H = 60 that takes one iteration: 1.8 ms of CPU with DMs, 3.3 ms
+    with arrays, the conversion 0.26 ms).
     """
+    args = {k: ca.DM(v) if isinstance(v, np.ndarray) else v for k, v in args.items()}
     try:
         if osqp:
             with OSQP_SIGINT_LOCK:
@@ -216,14 +241,63 @@ def nlp_function(
     max_iter: int,
     monotone: bool = False,
     fine: bool = False,
+    warm: bool = False,
 ) -> tuple[ca.Function, int, int, int]:
     """IPOPT for the turn-radius NLP of one horizon and one thinning of the chain.
 
+    The NLP is :func:`_nlp_parts`' (shared by both variants). IPOPT's adaptive μ (and no
+    multipliers given: none) for a start without multipliers; with ``warm``, for a start with
+    multipliers that fit it (:func:`~formulations.nlp_duals.dual_start`, or the last round's),
+    the monotone μ from 1e-9 with the start and its multipliers pushed only 1e-9 into their
+    bounds: on 120 first NLP calls of the turn family (H = 60, scenes 20-59, from the convex
+    start with the estimated multipliers) a median of 4 iterations and 3.2 ms of CPU against 9
+    and 5.9 ms cold (adaptive μ, estimated multipliers: 6 and 4.5 ms), x within 4.1e-5 m, J
+    within 3e-11 relative. (Measured without the sub-ms estimate.)
+    """
+    nlp, derivatives, counts = _nlp_parts(horizon, anchored, kept, monotone, fine)
+    ipopt: dict[str, Any] = {
+        "print_level": 0,
+        "sb": "yes",
+        "tol": tol,
+        "constr_viol_tol": 1e-9,
+        "max_iter": max_iter,
+        "warm_start_init_point": "yes",
+        # Keep a (feasible, near-optimal) start where it is: pushed 1e-2 into the interior
+        # of its active bounds, IPOPT walks away from it (see _BOUND_PUSH).
+        "bound_push": _BOUND_PUSH,
+        "bound_frac": _BOUND_PUSH,
+    }
+    if warm:  # the monotone μ from _WARM_MU; the start and its multipliers pushed as little
+        pushes = ("mu_init", "warm_start_bound_push", "warm_start_mult_bound_push")
+        ipopt.update({"mu_strategy": "monotone"}, **dict.fromkeys(pushes, _WARM_MU))
+    else:
+        ipopt.update(
+            mu_strategy="adaptive",
+            # The adaptive μ's globalisation by the KKT error, and a coarser search of its
+            # quality function (σ and the function to 10 %, not 1 % and 0): on 180 first NLP
+            # calls of the turn family (H = 60, from the convex start) a median of 8 iterations
+            # instead of 10, CPU p50 0.90x and mean 0.84x, the same J (within 1e-4 relative).
+            adaptive_mu_globalization="kkt-error",
+            quality_function_section_sigma_tol=0.1,
+            quality_function_section_qf_tol=0.1,
+        )
+    settings: dict[str, Any] = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
+    settings.update(derivatives)
+    return ca.nlpsol("joint_nlp", "ipopt", nlp, settings), *counts
+
+
+@per_thread_cache(maxsize=32)
+def _nlp_parts(
+    horizon: int, anchored: bool, kept: tuple[int, ...], monotone: bool, fine: bool
+) -> tuple[dict[str, ca.SX], dict[str, ca.Function], tuple[int, int, int]]:
+    """The turn-radius NLP of :func:`nlp_function`: its expressions, derivatives, row counts.
+
     Parameters p = [P nonzeros, q, y_0 (2), 1/(2R)]; the chain is (y_0, y_1..y_H) when
-    ``anchored`` (chain index 0 is y_0), else y_1..y_H. Returns the function and the counts of
-    kept-step, dropped-point and curvature rows (in that order in g; with ``fine`` as many
-    rows â·b̂ ≥ 0 follow; under monotone progress the H − 1 order rows τ_t − τ_{t+1} close
-    it); :func:`turn_bounds` gives their bounds. Each curvature row is
+    ``anchored`` (chain index 0 is y_0), else y_1..y_H. Returns the NLP (x, p, f, g), its
+    derivatives (:func:`_derivatives`) and the counts of kept-step, dropped-point and
+    curvature rows (in that order in g; with ``fine`` as many rows â·b̂ ≥ 0 follow; under
+    monotone progress the H − 1 order rows τ_t − τ_{t+1} close it); :func:`turn_bounds`
+    gives their bounds. Each curvature row is
     ‖â − b̂‖² − ((‖a‖ + ‖b‖)/(2R))² ≤ 0, i.e. 2·sin(θ/2) ≤ mean step / R. With ``fine`` (a
     radius so large that this row's limit can fall below 1e-6, :func:`is_fine`) it is the
     sine form instead: with u = (‖a‖ + ‖b‖)/(4R) the check is θ ≤ 2·asin(u), which (for
@@ -271,32 +345,8 @@ def nlp_function(
     p = ca.vertcat(pdata, q, y0, half_inv_r)
     rows = ca.vertcat(*g)
     nlp = {"x": x, "p": p, "f": f, "g": rows}
-    settings: dict[str, Any] = {
-        "ipopt": {
-            "print_level": 0,
-            "sb": "yes",
-            "tol": tol,
-            "constr_viol_tol": 1e-9,
-            "max_iter": max_iter,
-            "mu_strategy": "adaptive",
-            # The adaptive μ's globalisation by the KKT error, and a coarser search of its
-            # quality function (σ and the function to 10 %, not 1 % and 0): on 180 first NLP
-            # calls of the turn family (H = 60, from the convex start) a median of 8 iterations
-            # instead of 10, CPU p50 0.90x and mean 0.84x, the same J (within 1e-4 relative).
-            "adaptive_mu_globalization": "kkt-error",
-            "quality_function_section_sigma_tol": 0.1,
-            "quality_function_section_qf_tol": 0.1,
-            "warm_start_init_point": "yes",
-            # Keep a (feasible, near-optimal) start where it is: pushed 1e-2 into the interior
-            # of its active bounds, IPOPT walks away from it (see _BOUND_PUSH).
-            "bound_push": _BOUND_PUSH,
-            "bound_frac": _BOUND_PUSH,
-        },
-        "print_time": False,
-        "error_on_fail": False,
-        **_derivatives(pattern, x, p, f, rows, pdata, q),
-    }
-    return ca.nlpsol("joint_nlp", "ipopt", nlp, settings), len(pairs), len(dropped), len(triples)
+    derivatives = _derivatives(pattern, x, p, f, rows, pdata, q)
+    return nlp, derivatives, (len(pairs), len(dropped), len(triples))
 
 
 def _derivatives(
@@ -325,7 +375,7 @@ def _derivatives(
 
 def turn_bounds(n_keep: int, n_drop: int, n_turn: int, fine: bool) -> tuple[FloatArray, FloatArray]:
     """Lower and upper bounds of :func:`nlp_function`'s rows before the order rows."""
-    keep, drop = (_KEEP_MARGIN * turning.MIN_STEP) ** 2, (_DROP_MARGIN * turning.MIN_STEP) ** 2
+    keep, drop = _STEP_BOUNDS
     low = [np.full(n_keep, keep), np.zeros(n_drop)]
     high = [np.full(n_keep, np.inf), np.full(n_drop, drop)]
     if fine:  # −1 ≤ sine ratio ≤ 1, cos ≥ 0
@@ -445,12 +495,25 @@ def _nlp_round(
     assert radius is not None
     anchored = problem.anchor is not None
     rows = problem.monotone and h >= 2
-    fn, n_keep, n_drop, n_turn = nlp_function(
-        h, anchored, kept, options["ipopt_tol"], options["ipopt_max_iter"], rows, is_fine(radius)
+    fine = is_fine(radius)
+    tol, cap = options["ipopt_tol"], options["ipopt_max_iter"]
+    dual = options["nlp_duals"]
+    # A start with multipliers that fit it goes to the warm variant (see nlp_function) first,
+    # with at most _WARM_ITER iterations; where that ends without a verified optimum, and for
+    # the straight chain, the cold one (built when first needed) takes the start as it would
+    # without the warm attempt.
+    fn_warm, n_keep, n_drop, n_turn = nlp_function(
+        h, anchored, kept, tol, min(cap, _WARM_ITER) if dual else cap, rows, fine, warm=dual
     )
-    lbg_turn, ubg_turn = turn_bounds(n_keep, n_drop, n_turn, is_fine(radius))
+    lbg_turn, ubg_turn = turn_bounds(n_keep, n_drop, n_turn, fine)
     y0 = np.zeros(2) if problem.anchor_local is None else problem.anchor_local
-    state: dict[str, Any] = {"lam_g": None, "lam_x": None}
+    state: dict[str, Any] = {"lam_g": None, "lam_x": None, "fit": math.nan}
+    jac_g = fn_warm.get_function("nlp_jac_g") if dual else None
+
+    def cold() -> ca.Function:
+        return nlp_function(h, anchored, kept, tol, cap, rows, fine)[0] if dual else fn_warm
+
+    triples = np.array(_chain_indices(kept, anchored + h)[2], dtype=np.int64).reshape(-1, 3)
 
     def bounds(segments: IntArray) -> dict[str, FloatArray]:
         """Variable and row bounds of an assignment (the order rows under monotone progress)."""
@@ -466,17 +529,17 @@ def _nlp_round(
         return {"lbx": lbx, "ubx": ubx, "lbg": lbg, "ubg": ubg}
 
     def attempt(
+        fn: ca.Function,
         x0: FloatArray,
         p: FloatArray,
         c: float,
-        warm_duals: bool,
+        duals: tuple[FloatArray, FloatArray] | None,
         limits: dict[str, FloatArray],
         order: build.Order | None,
     ) -> dict[str, Any]:
         args: dict[str, Any] = {"p": p, "x0": x0, **limits}
-        if warm_duals and state["lam_g"] is not None:
-            args["lam_g0"] = state["lam_g"]
-            args["lam_x0"] = state["lam_x"]
+        if duals is not None:
+            args["lam_g0"], args["lam_x0"] = duals
         t_call = time.perf_counter()
         out = _call(fn, **args)
         t_call = time.perf_counter() - t_call
@@ -520,14 +583,39 @@ def _nlp_round(
         limits = bounds(segments)
         order = problem.order(segments)
         tau0 = np.clip(taus, limits["lbx"][2 * h :], 1.0)
-        res = attempt(np.concatenate((warm.ravel(), tau0)), p, c, True, limits, order)
-        iters, t_call, restarted = res["iters"], res["time"], False
+        x0 = np.concatenate((warm.ravel(), tau0))
+        previous = None if state["lam_g"] is None else (state["lam_g"], state["lam_x"])
+        duals = previous
+        if duals is None and jac_g is not None:
+            # The first round: multipliers that fit the start (the convex mode's, near the
+            # NLP's optimum), not IPOPT's default of none (see nlp_duals.dual_start).
+            chain = warm if not anchored else np.vstack((y0, warm))
+            counts = (n_keep, n_drop, n_turn)
+            scale = nlp_duals.row_scales(
+                chain, triples, counts, _STEP_BOUNDS, fine, 0.5 / radius, h - 1 if rows else 0
+            )
+            grad = qp.kkt.gradient_original(px, q, x0)
+            lam_g, lam_x, fit = nlp_duals.dual_start(jac_g, x0, p, grad, limits, scale)
+            state["fit"] = fit
+            duals = (lam_g, lam_x) if fit <= _POOR_FIT else None
+        iters, t_call, restarted = 0, 0.0, False
+        res = None
+        if dual and duals is not None:
+            res = attempt(fn_warm, x0, p, c, duals, limits, order)
+            iters, t_call = res["iters"], res["time"]
+            if res["status"] is not Status.OPTIMAL:
+                res = None  # no verified optimum within _WARM_ITER: the cold variant's turn
+        if res is None:
+            res = attempt(cold(), x0, p, c, previous, limits, order)
+            iters += res["iters"]
+            t_call += res["time"]
         if res["status"] is not Status.OPTIMAL:
             # From the warm start IPOPT may fail to untie a reversal (restoration failure, an
             # iteration cap at a kink); a straight chain with the same thinning is feasible by
             # construction, so it is tried whenever the first attempt is not a verified optimum.
             straight = _straight_chain(warm, y0 if anchored else None, kept)
-            again = attempt(np.concatenate((straight.ravel(), tau0)), p, c, False, limits, order)
+            x_straight = np.concatenate((straight.ravel(), tau0))
+            again = attempt(cold(), x_straight, p, c, None, limits, order)
             iters += again["iters"]
             t_call += again["time"]
             if again["status"] is Status.OPTIMAL or not res["status"].has_solution:
@@ -549,6 +637,8 @@ def _nlp_round(
                 "nlp_status": res["raw"],
                 "ipopt_call_time": t_call,
                 "nlp_restarted": restarted,
+                # the first round's multiplier estimate: its relative residual (NaN: none)
+                "nlp_dual_fit": state["fit"],
             },
             reported=res["f"] if res["status"].has_solution else math.nan,
         )
