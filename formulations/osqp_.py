@@ -160,6 +160,108 @@ def _full_layout(horizon: int) -> tuple[IntArray, NDArray[Any], NDArray[Any], in
     return take, indices, indptr, pattern.n
 
 
+def upper_layout(pattern: build.Pattern) -> tuple[NDArray[np.int32], NDArray[np.int32]]:
+    """A pattern's CSC indices and indptr as OSQP's int32 (read-only), checked for OSQP.
+
+    Checked here (upper triangular, indices strictly increasing in each column), as OSQP's
+    interface would check them on every set-up (:meth:`_Osqp.setup_exact`); ValueError if not.
+    """
+    indices, indptr = pattern.indices.astype(np.int32), pattern.indptr.astype(np.int32)
+    cols = np.repeat(np.arange(pattern.n), np.diff(indptr))
+    same_column = cols[1:] == cols[:-1]
+    if (indices > cols).any() or not (np.diff(indices)[same_column] > 0).all():
+        raise ValueError("the pattern is not an upper triangle with sorted indices")
+    for a in (indices, indptr):
+        a.setflags(write=False)
+    return indices, indptr
+
+
+@functools.lru_cache(maxsize=16)
+def _upper_layout(horizon: int) -> tuple[NDArray[np.int32], NDArray[np.int32]]:
+    """:func:`upper_layout` of the horizon's pattern (cached, shared)."""
+    return upper_layout(build.pattern(horizon))
+
+
+def upper_matrix(horizon: int, data: FloatArray) -> sp.csc_matrix:
+    """P as OSQP takes it: the pattern's upper triangle, int32 indices sorted per column.
+
+    Equal to :meth:`formulations.build.Pattern.matrix` (values, indices, order); the index
+    arrays are :func:`_upper_layout`'s shared read-only ones.
+    """
+    indices, indptr = _upper_layout(horizon)
+    n = build.num_variables(horizon)
+    return sp.csc_matrix((data, indices, indptr), shape=(n, n), copy=False)
+
+
+@functools.cache
+def _infinity() -> float:
+    """OSQP's OSQP_INFTY (its interface looks it up by import on every update)."""
+    return float(osqp.constant("OSQP_INFTY"))
+
+
+class _Osqp(osqp.OSQP):
+    """``osqp.OSQP`` (osqp 1.x) with a set-up and a solve that skip the interface's re-checks.
+
+    ``osqp.OSQP.setup`` extracts the lower triangle of P (``scipy.sparse.tril``), sorts P and A
+    and copies both (``astype``) on every set-up, about 0.2 ms at H = 60; its ``solve`` copies
+    every field of the info. :meth:`setup_exact` takes P from :func:`upper_matrix` and A from
+    :func:`_rows` (both already upper / sorted CSC of OSQP's types) and hands them to the
+    extension as they are: the C solver gets the same numbers as through ``setup``.
+    """
+
+    def constant(self, which: str) -> Any:
+        if which == "OSQP_INFTY":
+            return _infinity()
+        return super().constant(which)
+
+    def setup_exact(
+        self,
+        p: sp.csc_matrix,
+        q: FloatArray,
+        a: sp.csc_matrix,
+        lo: FloatArray,
+        up: FloatArray,
+        **settings: Any,
+    ) -> None:
+        """``setup`` for P, A already in OSQP's form (float64 data, sorted int32 indices)."""
+        exact = (np.float64, np.int32)
+        if (self._dtype, self._itype) != exact or any(
+            (m.data.dtype, m.indices.dtype, m.indptr.dtype) != (exact[0], exact[1], exact[1])
+            for m in (p, a)
+        ):
+            self.setup(p, q, a, lo, up, **settings)  # another build of OSQP: its own checks
+            return
+        inf = _infinity()
+        lo, up = np.maximum(lo, -inf), np.minimum(up, inf)
+        self._derivative_cache.update({"P": p, "q": q, "A": a, "l": lo, "u": up})
+        self.m, self.n = a.shape[0], p.shape[0]
+        self.settings = self.ext.OSQPSettings()
+        self.ext.osqp_set_default_settings(self.settings)
+        self.update_settings(**settings)
+        self._solver = self.raises_error(
+            self.ext.OSQPSolver,
+            self.ext.CSC(p),
+            q,
+            self.ext.CSC(a),
+            lo,
+            up,
+            self.m,
+            self.n,
+            self.settings,
+        )
+        if "rho" in settings:
+            self._solver.update_rho(settings["rho"])
+
+    def solve_exact(self) -> tuple[Any, FloatArray, FloatArray | None]:
+        """Solve; (OSQP's info object, x, y), without the copies of ``solve``."""
+        self._solver.solve()
+        self._derivative_cache.pop("results", None)  # no derivatives of this solve
+        info, solution = self._solver.info, self._solver.solution
+        if info.status_val == osqp.SolverStatus.OSQP_NON_CVX:
+            info.obj_val = np.nan  # as ``solve`` reports it
+        return info, solution.x, solution.y
+
+
 @functools.lru_cache(maxsize=32)
 def _rows(horizon: int, monotone: bool) -> sp.csc_matrix:
     """The constraint matrix: the τ bounds [0 | I_H], and the order rows under monotone progress.
@@ -321,8 +423,8 @@ class OsqpJointSolver(StatefulSolver):
             self.warm_start(prefix, taus)
         qd = self._full_matrix().matvec(self._px, self._ref) + self._q
         lo, up = self._bounds(self._ref)
-        self._solver = osqp.OSQP(algebra=_algebra())
-        self._solver.setup(self._pattern.matrix(self._px), qd, rows, lo, up, **self.settings)
+        self._solver = _Osqp(algebra=_algebra())
+        self._solver.setup_exact(upper_matrix(h, self._px), qd, rows, lo, up, **self.settings)
         self._p_dirty = False
         self._ref_dirty = False
 
@@ -402,21 +504,21 @@ class OsqpJointSolver(StatefulSolver):
             self._solver.warm_start(x=np.zeros(self._n))
             self._ref_dirty = False
         with OSQP_SIGINT_LOCK:
-            res = self._solver.solve(raise_error=False)
-        if res.info.status_val == osqp.SolverStatus.OSQP_SIGINT:
+            info, res_x, res_y = self._solver.solve_exact()
+        if info.status_val == osqp.SolverStatus.OSQP_SIGINT:
             give_back_interrupt()  # OSQP's handler took a Ctrl-C: the process's own runs now
-        x = ref + np.asarray(res.x, dtype=float)
-        status = map_status(res.info.status_val)
+        x = ref + np.asarray(res_x, dtype=float)
+        status = map_status(info.status_val)
         constant = self._terms[0].constant + self._terms[1].constant + self._terms[2].constant
         # OSQP's obj_val is J at x = ref + δ less J(ref) = ½ refᵀ(P ref + 2q) + c.
-        reported = float(res.info.obj_val) + 0.5 * float(ref @ (qd + self._q)) + constant
+        reported = float(info.obj_val) + 0.5 * float(ref @ (qd + self._q)) + constant
         refined = 0
         order = self._order
         if self.refine and self._kkt is not None and np.isfinite(x).all():
             if order is not None:
                 out = self._kkt.refine_ordered(self._px, self._q, x, order)
             else:
-                y = np.asarray(res.y, dtype=float) if res.y is not None else None
+                y = np.asarray(res_y, dtype=float) if res_y is not None else None
                 out = self._polish_compiled(x, y) or self._kkt.refine(self._px, self._q, x, duals=y)
             refined = -out.iterations
             if out.ok:
@@ -440,8 +542,8 @@ class OsqpJointSolver(StatefulSolver):
             prefix=x[: 2 * h].reshape(h, 2) + self._origin(),
             taus=build.clip(x[2 * h :], 0.0, 1.0),
             status=status,
-            raw_status=str(res.info.status),
-            iterations=int(res.info.iter),
+            raw_status=str(info.status),
+            iterations=int(info.iter),
             solve_time=elapsed,
             x=x,
             refined=refined,
