@@ -83,14 +83,16 @@ def test_direct_setup_solves_to_the_bit_as_osqps_setup(monotone: bool, smoothnes
     a = osqp_._rows(30, monotone)
     out = []
     for direct in (True, False):
-        solver = osqp_._Osqp(algebra="builtin")
         if direct:
-            solver.setup_exact(osqp_.upper_matrix(30, p.data), q, a, lo, up, **s.settings)
-            info, x, y = solver.solve_exact()
+            mine = osqp_._Osqp(algebra="builtin")
+            mine.setup_exact(osqp_.upper_matrix(30, p.data), q, a, lo, up, **s.settings)
+            info, x, y = mine.solve_exact()
         else:
-            solver.setup(p, q, a, lo, up, **s.settings)
-            res = solver.solve(raise_error=False)
+            theirs = osqp.OSQP(algebra="builtin")
+            theirs.setup(p, q, a, lo, up, **s.settings)
+            res = theirs.solve(raise_error=False)
             info, x, y = res.info, res.x, res.y
-        out.append((info.status_val, info.iter, info.obj_val, x.tobytes(), y.tobytes()))
+        got = (np.asarray(x).tobytes(), np.asarray(y).tobytes())
+        out.append((info.status_val, info.iter, info.obj_val, *got))
     assert out[0][0] == osqp.SolverStatus.OSQP_SOLVED
     assert out[0] == out[1]
