@@ -28,6 +28,10 @@ polish is :meth:`formulations.refine.BandedKKT.refine_ordered`, and a solution t
 verify has its τ's put in order exactly (:meth:`formulations.build.Order.project`).
 
 J is never taken from OSQP: it is recomputed from the returned arrays.
+
+OSQP is set up through :meth:`_Osqp.setup_exact`: P as the pattern's upper triangle with
+sorted int32 indices (checked once per horizon, :func:`upper_layout`), A from :func:`_rows`,
+handed to OSQP's extension without the interface's re-checks and copies (the same numbers).
 """
 
 from __future__ import annotations
