@@ -37,6 +37,7 @@ handed to OSQP's extension without the interface's re-checks and copies (the sam
 from __future__ import annotations
 
 import functools
+import importlib.metadata
 import math
 import time
 from dataclasses import dataclass
@@ -197,6 +198,17 @@ def upper_matrix(horizon: int, data: FloatArray) -> sp.csc_matrix:
     return sp.csc_matrix((data, indices, indptr), shape=(n, n), copy=False)
 
 
+# The osqp releases whose ``setup`` _Osqp.setup_exact repeats step by step (checked against
+# ``setup`` in tests/formulations/test_osqp_setup.py); any other release gets ``setup`` itself.
+_EXACT_RELEASES = ("1.0.", "1.1.")
+
+
+@functools.cache
+def _exact_release() -> bool:
+    """Whether the installed osqp is one of :data:`_EXACT_RELEASES`."""
+    return importlib.metadata.version("osqp").startswith(_EXACT_RELEASES)
+
+
 @functools.cache
 def _infinity() -> float:
     """OSQP's OSQP_INFTY (its interface looks it up by import on every update)."""
@@ -229,11 +241,15 @@ class _Osqp(osqp.OSQP):
     ) -> None:
         """``setup`` for P, A already in OSQP's form (float64 data, sorted int32 indices)."""
         exact = (np.float64, np.int32)
-        if (self._dtype, self._itype) != exact or any(
-            (m.data.dtype, m.indices.dtype, m.indptr.dtype) != (exact[0], exact[1], exact[1])
-            for m in (p, a)
+        if (
+            not _exact_release()
+            or (self._dtype, self._itype) != exact
+            or any(
+                (m.data.dtype, m.indices.dtype, m.indptr.dtype) != (exact[0], exact[1], exact[1])
+                for m in (p, a)
+            )
         ):
-            self.setup(p, q, a, lo, up, **settings)  # another build of OSQP: its own checks
+            self.setup(p, q, a, lo, up, **settings)  # another release or build: its own checks
             return
         inf = _infinity()
         lo, up = np.maximum(lo, -inf), np.minimum(up, inf)

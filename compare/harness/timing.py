@@ -119,8 +119,9 @@ CACHES = (
     (
         "OSQP layouts",
         "formulations.osqp_",
-        "lru_caches of the CSR layout and the τ-bound rows per horizon (read only; the OSQP "
-        "solver itself is set up anew in every call)",
+        "lru_caches of the CSR layout, the upper triangle's int32 indices and the τ-bound rows "
+        "per horizon, OSQP_INFTY and the release check (read only; the OSQP solver itself is "
+        "set up anew in every call)",
     ),
     (
         "polish layouts",

@@ -96,3 +96,32 @@ def test_direct_setup_solves_to_the_bit_as_osqps_setup(monotone: bool, smoothnes
         out.append((info.status_val, info.iter, info.obj_val, *got))
     assert out[0][0] == osqp.SolverStatus.OSQP_SOLVED
     assert out[0] == out[1]
+
+
+def test_another_osqp_release_gets_osqps_own_setup(monkeypatch: pytest.MonkeyPatch) -> None:
+    # A release whose setup _Osqp does not repeat step by step: setup_exact hands over to
+    # osqp's setup (its checks, its copies), observed by the call, with the same solution.
+    sc = make_scene("sparse", 1, horizon=20)
+    s = osqp_.OsqpJointSolver(20)
+    tr = sc.trajectory
+    s.setup(tr.means, tr.covariances, np.ones(20), sc.goal, np.zeros(20, dtype=int))
+    p, q, lo, up = s.step_data()
+    a = osqp_._rows(20, False)
+    calls = []
+    original = osqp.OSQP.setup
+
+    def counted(self: osqp.OSQP, *args: object, **kwargs: object) -> None:
+        calls.append(1)
+        original(self, *args, **kwargs)
+
+    monkeypatch.setattr(osqp.OSQP, "setup", counted)
+    solutions = []
+    for exact in (True, False):
+        monkeypatch.setattr(osqp_, "_exact_release", lambda exact=exact: exact)
+        mine = osqp_._Osqp(algebra="builtin")
+        mine.setup_exact(osqp_.upper_matrix(20, p.data), q, a, lo, up, **s.settings)
+        info, x, _ = mine.solve_exact()
+        assert info.status_val == osqp.SolverStatus.OSQP_SOLVED
+        solutions.append(np.asarray(x).tobytes())
+    assert calls == [1]  # only the release that is not exact went through setup
+    assert solutions[0] == solutions[1]
