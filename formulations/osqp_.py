@@ -37,7 +37,6 @@ handed to OSQP's extension without the interface's re-checks and copies (the sam
 from __future__ import annotations
 
 import functools
-import importlib.metadata
 import math
 import time
 from dataclasses import dataclass
@@ -205,8 +204,8 @@ _EXACT_RELEASES = ("1.0.", "1.1.")
 
 @functools.cache
 def _exact_release() -> bool:
-    """Whether the installed osqp is one of :data:`_EXACT_RELEASES`."""
-    return importlib.metadata.version("osqp").startswith(_EXACT_RELEASES)
+    """Whether the imported osqp is one of :data:`_EXACT_RELEASES` (no version: it is not)."""
+    return str(getattr(osqp, "__version__", "")).startswith(_EXACT_RELEASES)
 
 
 @functools.cache
