@@ -1,11 +1,13 @@
 """Throughput of the comparison harness: scenarios per second per worker, per method.
 
 Each method runs alone through :func:`compare.harness.run` over the built-in synthetic suite (56
-scenarios) in one process, with one timed call per scenario and no warm-up, ablation or gaps:
-the harness's whole cost per scenario (goal choice, ``prepare`` with the DTW mode choice, the
-method, pure pursuit, the cross-track errors, the streamed parquet parts). Then every method
-together with the default settings but no ablation, on 1 and 2 local workers (spawned
-processes, so their start-up is in the wall time), and optionally the README's main job
+scenarios) in one process, with one timed call per scenario and no warm-up, ablation, gaps or
+latency pass (that pass runs in a fresh process of its own, whose start-up would dominate a
+single method's figure): the harness's whole cost per scenario (goal choice, ``prepare`` with
+the DTW mode choice, the method, pure pursuit, the cross-track errors, the streamed parquet
+parts). Then every method together with the default settings but no ablation (the latency pass
+included), on 1 and 2 local workers (spawned processes, so their start-up is in the wall
+time), and optionally the README's main job
 (``us-compare run`` with every default). Writes the ``harness`` section of BENCHMARKS.md.
 
 Run: ``python -m benchmarks.bench_harness`` (``--quick``: 14 scenarios; ``--main-job``: also
@@ -55,6 +57,7 @@ def main() -> None:
                 ablation=None,
                 gaps=False,
                 global_limit=0,
+                latency_limit=0,  # no latency pass: its fresh process would be most of it
             )
             wall, _, errors = _timed_run(data, cfg, 1, tmp / name)
             rows.append([name, f"{n / wall:.1f}", f"{1e3 * wall / n:.1f}", errors])
@@ -79,7 +82,8 @@ def main() -> None:
             machine(),
             "",
             f"Built-in synthetic suite, {n} scenarios. Per method alone, one process, one timed "
-            "call per scenario (no warm-up, ablation or gap measurement): the harness's whole "
+            "call per scenario (no warm-up, ablation, gap measurement or latency pass, which "
+            "runs in a fresh process of its own): the harness's whole "
             "cost per scenario — goal choice, `prepare` (validation, DTW mode choice), the "
             "method, pure pursuit, cross-track errors, streaming the parquet parts.",
             "",
@@ -87,7 +91,8 @@ def main() -> None:
             "",
             "Every method together, default latency settings (1 warm-up + up to 5 timed calls "
             "per scenario and method), the exact-vs-alternating gaps on, no ablation and no "
-            "global certificate; workers are spawned processes (start-up included):",
+            "global certificate; workers are spawned processes (start-up included), and so is "
+            "the latency pass's process:",
             "",
             table(
                 ["workers", "wall [s]", "scenarios/s", "scenarios/s per worker", "results ok"],
