@@ -347,13 +347,13 @@ def _reported(  # noqa: D103
 @numba.njit(cache=True, nogil=True)
 def run_loop(  # noqa: D103
     means, prec, lam, w, anchor, has_anchor, origin, gsx, gsy, gvx, gvy, gil2, nseg,
-    seg0, tau0, prefix0, max_rounds, pdas_iter, max_iter,
+    seg0, tau0, prefix0, max_rounds, max_iter,
 ):  # fmt: skip
     # Returns (stop, rounds, solver iterations, history, best round, its code, kkt, primal,
     # QP objective, segments, taus, prefix, goal points, the last round's kkt and primal, J of
     # a round that raised it). A round takes up to _STEPS active-set steps (max_iter if
-    # fewer), then projected Newton with max_iter; pdas_iter goes to solve_kept, which has no
-    # duals to start from here and does not use it.
+    # fewer), then projected Newton with max_iter (solve_kept without duals to start from:
+    # no primal-dual steps, 0 of them).
     h = means.shape[0]
     n = 2 * h
     p00 = np.empty(h)
@@ -436,7 +436,7 @@ def run_loop(  # noqa: D103
                 means, p00, p01, p11, lam, starts, vectors, w, anchor, has_anchor, x0,
                 np.zeros(h), np.ones(h), none, none, np.zeros(h), False,
                 np.zeros(h, dtype=np.bool_), np.zeros(h, dtype=np.bool_),
-                np.zeros(0, dtype=np.bool_), False, pdas_iter, max_iter, factor_state(3 * h),
+                np.zeros(0, dtype=np.bool_), False, 0, max_iter, factor_state(3 * h),
             )  # fmt: skip
             its += extra
             for t in range(h):
@@ -506,7 +506,7 @@ def run_loop(  # noqa: D103
 @numba.njit(cache=True, nogil=True)
 def run_batch(  # noqa: D103
     means, prec, lam, w, anchors, has_anchor, origins, gsx, gsy, gvx, gvy, gil2, nseg, goff,
-    seg0, tau0, prefix0, off, max_rounds, pdas_iter, max_iter,
+    seg0, tau0, prefix0, off, max_rounds, max_iter,
 ):  # fmt: skip
     # run_loop for actor i on rows off[i]:off[i + 1] of the stacked waypoint arrays and entries
     # goff[i]:goff[i] + nseg[i] of the stacked segment arrays, one after another. Returns the
@@ -528,7 +528,7 @@ def run_batch(  # noqa: D103
         out = run_loop(
             means[lo:hi], prec[lo:hi], lam[lo:hi], w, anchors[i], has_anchor[i], origins[i],
             gsx[g0:g1], gsy[g0:g1], gvx[g0:g1], gvy[g0:g1], gil2[g0:g1], nseg[i],
-            seg0[lo:hi], tau0[lo:hi], prefix0[lo:hi], max_rounds, pdas_iter, max_iter,
+            seg0[lo:hi], tau0[lo:hi], prefix0[lo:hi], max_rounds, max_iter,
         )  # fmt: skip
         stop, rounds, iters, hist, best_round, code, kkt, primal, reported = out[:9]
         s, t, p, gp, last_kkt, last_primal, raised = out[9:]

@@ -679,7 +679,7 @@ def _solve_compiled(
     None when us_core's projection of the last prefix disagrees with the kernel's (a tie the
     two broke differently): :func:`solve` then runs the loop in Python.
     """
-    return banded_compiled.solve_one(problem, options, start, _PDAS_STEPS)
+    return banded_compiled.solve_one(problem, options, start)
 
 
 # The loop of solve() without numba and order pairs (never None; the tests replace it by one
@@ -702,7 +702,7 @@ def solve_batch(
     """
     fast: list[JointResult | None] = [None] * len(problems)
     if kernel_in_use(options["kernel"]) == "numba":
-        fast = banded_compiled.solve_many(problems, options, setup_share, _PDAS_STEPS, stitched)
+        fast = banded_compiled.solve_many(problems, options, setup_share, stitched)
     final: list[JointResult] = []
     for p, r in zip(problems, fast, strict=True):
         if r is None:
@@ -733,7 +733,7 @@ def solve(problem: JointProblem, options: dict[str, Any]) -> JointResult:
             if fast is not None:
                 return fast
         else:
-            loop = banded_compiled.outcome_one(problem, options, start, _PDAS_STEPS)
+            loop = banded_compiled.outcome_one(problem, options, start)
             if loop is not None:
                 return _turned(problem, loop[0], loop[1], options, kernel)
     solver = BandedJointSolver(problem.horizon, kernel=kernel, max_iter=options["max_iter"])

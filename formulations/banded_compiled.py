@@ -48,7 +48,7 @@ def loop_inputs(problem: JointProblem) -> tuple[Any, ...]:
 
 
 def _run_one(
-    problem: JointProblem, options: dict[str, Any], start: float, pdas_steps: int
+    problem: JointProblem, options: dict[str, Any], start: float
 ) -> tuple[tuple[Any, ...], float, float]:
     """``run_loop``'s outcome of one problem, its setup time (from ``start``) and solve time."""
     lp = _kernel()
@@ -59,21 +59,19 @@ def _run_one(
     t0 = time.perf_counter()
     out = lp.run_loop(
         means, prec, lam, problem.smoothness, anchor, has_anchor, origin, *rows, nseg, seg0,
-        tau0, prefix0, options["max_rounds"], pdas_steps, options["max_iter"],
+        tau0, prefix0, options["max_rounds"], options["max_iter"],
     )  # fmt: skip
     return out, setup_time, time.perf_counter() - t0
 
 
-def solve_one(
-    problem: JointProblem, options: dict[str, Any], start: float, pdas_steps: int
-) -> JointResult | None:
+def solve_one(problem: JointProblem, options: dict[str, Any], start: float) -> JointResult | None:
     """The reassignment loop of one problem as one compiled call (None: see :func:`loop_result`)."""
-    out, setup_time, solve_time = _run_one(problem, options, start, pdas_steps)
+    out, setup_time, solve_time = _run_one(problem, options, start)
     return loop_result(problem, options, out, setup_time, solve_time)
 
 
 def outcome_one(
-    problem: JointProblem, options: dict[str, Any], start: float, pdas_steps: int
+    problem: JointProblem, options: dict[str, Any], start: float
 ) -> tuple[reassign.LoopOutcome, float] | None:
     """:func:`solve_one`'s loop as the shared loop's outcome, and its setup time (or None).
 
@@ -82,7 +80,7 @@ def outcome_one(
     ``kkt`` and ``primal``; the result's ``kernel`` is the caller's). None where
     :func:`loop_result` is None.
     """
-    out, setup_time, solve_time = _run_one(problem, options, start, pdas_steps)
+    out, setup_time, solve_time = _run_one(problem, options, start)
     loop = _loop_of(problem, options, out, solve_time)
     if loop is None:
         return None
@@ -207,7 +205,6 @@ def solve_many(
     problems: list[JointProblem],
     options: dict[str, Any],
     setup_share: float,
-    pdas_steps: int,
     stitched: StitchedBatch | None = None,
 ) -> list[JointResult | None]:
     """:func:`solve_one` of each problem, the loops of all of them in one compiled call.
@@ -255,7 +252,7 @@ def solve_many(
     t0 = time.perf_counter()
     out = lp.run_batch(
         means, prec, lam, w, anchors, has_anchor, origins, *rows, ks, goff, seg0, tau0, prefix0,
-        off, options["max_rounds"], pdas_steps, options["max_iter"],
+        off, options["max_rounds"], options["max_iter"],
     )  # fmt: skip
     share = (time.perf_counter() - t0) / len(fast)
     scalars, accepted, history, seg, taus, prefix, goal = out

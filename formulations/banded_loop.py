@@ -172,9 +172,9 @@ class _Round:
             fb = f.mb.copy(order="F")
             fb[4:] = self.band.take(at, axis=1).reshape(2, 2 * h)
             u, info = refine_._PBTRF(fb, lower=0)
-            if info != 0:
-                return _FAILED, it, math.nan, np.full(2 * h, np.nan), np.full(h, np.nan)
-            y, info = refine_._PBTRS(u, self.rhs.take(at, axis=0).ravel(), lower=0, overwrite_b=1)
+            if info == 0:
+                rhs = self.rhs.take(at, axis=0).ravel()
+                y, info = refine_._PBTRS(u, rhs, lower=0, overwrite_b=1)
             if info != 0:
                 return _FAILED, it, math.nan, np.full(2 * h, np.nan), np.full(h, np.nan)
             tt = np.einsum("ti,ti->t", np.asarray(y).reshape(h, 2) - self.starts, self.vectors)
