@@ -31,7 +31,9 @@ the problem's preparation by ``us_core`` not), nodes, the proven gap. It writes 
   in the same run (the ratio column); the split of its p50 into setup (the exact stitch and
   the solver's set-up), the banded solves and the rest (the loop's projections and J, the
   path and the audit, in :mod:`formulations.reassign`); the stateful warm re-solve beside
-  OSQP's; and ``solve_joint_batch`` per actor at 100 actors beside osqp's batch.
+  OSQP's; and ``solve_joint_batch`` per actor at 100 actors beside osqp's batch. The rows
+  with a target are measured twice: as the calls come, and again at the host's quiet speed
+  (:meth:`benchmarks.common.HostProbe.at_quiet_speed`; ``--quiet-wait`` bounds that pass).
 
 A solve counts only if its status is ``OPTIMAL`` (raw: the solver's own success). Writes its
 table into the ``formulations`` section of BENCHMARKS.md, the banded table into ``banded``.
@@ -49,11 +51,20 @@ import importlib.metadata
 import math
 import os
 import time
+from functools import partial
 from typing import Any
 
 import numpy as np
 
-from benchmarks.common import machine, quiet, table, write_section
+from benchmarks.common import (
+    PROBE_QUIET_LIMIT_US,
+    HostProbe,
+    machine,
+    quiet,
+    quiet_pass,
+    table,
+    write_section,
+)
 from benchmarks.scenes import KINDS, Scene, make_scene
 from formulations import Status, build, solve_joint
 from formulations.problem import JointProblem, prepare
@@ -390,27 +401,44 @@ BANDED_TARGETS = {
 }
 
 
+def _pair(first: Any, second: Any) -> tuple[float, float, float, Any]:
+    """``first`` then ``second``: the first's wall and CPU time, the second's wall, the result.
+
+    CPU time is the process's (every thread of a batch counted), which a loaded machine
+    inflates less than wall time.
+    """
+    t0, c0 = time.perf_counter(), time.process_time()
+    result = first()
+    cpu = time.process_time() - c0
+    wall = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    second()
+    return wall, cpu, time.perf_counter() - t0, result
+
+
 def _alternate(
     first: Any, second: Any, repeats: int
 ) -> tuple[list[float], list[float], list[float], list[Any]]:
-    """Wall times of ``first`` and ``second`` called in turn, ``first``'s CPU times and results.
+    """:func:`_pair` ``repeats`` times after two untimed: the columns of its figures.
 
-    Alternating the two keeps a loaded machine's slow spells from favouring either. CPU time is
-    the process's (every thread of a batch counted), which a loaded machine inflates less than
-    wall time.
+    Alternating the two keeps a loaded machine's slow spells from favouring either.
     """
     for _ in range(2):
         first(), second()
-    wall, cpu, other, results = [], [], [], []
-    for _ in range(repeats):
-        t0, c0 = time.perf_counter(), time.process_time()
-        results.append(first())
-        cpu.append(time.process_time() - c0)
-        wall.append(time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        second()
-        other.append(time.perf_counter() - t0)
+    got = [_pair(first, second) for _ in range(repeats)]
+    wall, cpu, other, results = (list(c) for c in zip(*got, strict=True))
     return wall, cpu, other, results
+
+
+def _quiet_cell(probe: HostProbe, pairs: list[Any], per: int = 1) -> str:
+    """The p50 of :func:`_pair` calls at the quiet host's speed, its osqp ratio and count."""
+    got = quiet_pass(probe, pairs)
+    if not got:
+        return "–"
+    p50 = float(np.median([g[0] for g in got])) / per
+    ref = float(np.median([g[2] for g in got])) / per
+    ratio = f"{p50 / ref:.2f}, " if ref > 0.0 else ""
+    return f"{fmt(p50)} ({ratio}{len(got)}/{len(pairs)})"
 
 
 def _banded_row(
@@ -420,6 +448,7 @@ def _banded_row(
     ref: list[float] | None,
     runs: str,
     target: str,
+    at_quiet: str = "",
 ) -> list[str]:
     a, b = stats(data)
     cells = [name, fmt(a), fmt(b), fmt(stats(cpu)[0]) if cpu else "–"]
@@ -428,10 +457,12 @@ def _banded_row(
         cells += [fmt(ra), fmt(rb), f"{a / ra:.2f}"]
     else:
         cells += ["–", "–", "–"]
-    return [*cells, runs, target]
+    return [*cells, runs, at_quiet, target]
 
 
-def _bench_batch(many: list[Scene], threads: int, repeats: int, path: str) -> list[str]:
+def _bench_batch(
+    many: list[Scene], threads: int, repeats: int, path: str, probe: HostProbe
+) -> list[str]:
     """``solve_joint_batch`` per actor, alternately on banded and on osqp."""
     from formulations import solve_joint_batch
 
@@ -447,6 +478,9 @@ def _bench_batch(many: list[Scene], threads: int, repeats: int, path: str) -> li
     per, cpu, ref, results = _alternate(batch, lambda: batch("osqp"), repeats)
     good = sum(r.status is Status.OPTIMAL for out in results for r in out)
     n = len(many)
+    target = path == "numba"
+    # At the quiet host's speed: the banded batch alone, 10 calls (osqp's takes ~0.3 s).
+    alone = [partial(_pair, batch, lambda: None) for _ in range(10)] if target else []
     return _banded_row(
         f"`solve_joint_batch` per actor, {n} actors, {threads} thread(s), {path} "
         "(osqp columns: osqp's batch)",
@@ -454,11 +488,14 @@ def _bench_batch(many: list[Scene], threads: int, repeats: int, path: str) -> li
         [t / n for t in cpu],
         [t / n for t in ref],
         f"{good}/{n * len(per)}",
-        BANDED_TARGETS["batch"] if path == "numba" else "–",
+        BANDED_TARGETS["batch"] if target else "–",
+        _quiet_cell(probe, alone, n) if target else "",
     )
 
 
-def bench_banded(scs: list[Scene], repeats: int, actors: int) -> list[list[str]]:
+def bench_banded(
+    scs: list[Scene], repeats: int, actors: int, quiet_wait: float = 900.0
+) -> list[list[str]]:
     """The banded back-end end to end, its split, warm re-solves and the batch, beside osqp."""
     from formulations.banded import BandedJointSolver
     from us_core import _kernels as K
@@ -466,6 +503,7 @@ def bench_banded(scs: list[Scene], repeats: int, actors: int) -> list[list[str]]
     rows: list[list[str]] = []
     many = scenes(actors)
     paths = (["numba"] if K._NB is not None else []) + ["numpy"]
+    probe = HostProbe(quiet_wait)
     for path in paths:
         K.USE_NUMBA = path == "numba"
         wall: list[float] = []
@@ -475,6 +513,7 @@ def bench_banded(scs: list[Scene], repeats: int, actors: int) -> list[list[str]]
         solves: list[float] = []
         rest: list[float] = []
         rounds: list[int] = []
+        pairs: list[Any] = []  # each scene's calls again, for the quiet host's pass
         ok = 0
         for sc in scs:
 
@@ -484,6 +523,7 @@ def bench_banded(scs: list[Scene], repeats: int, actors: int) -> list[list[str]]
                 )
 
             w_, c_, o_, results = _alternate(one, lambda sc=sc: one(sc, "osqp"), repeats)
+            pairs += [partial(_pair, one, lambda sc=sc: one(sc, "osqp"))] * repeats
             wall += w_
             cpu += c_
             ref += o_
@@ -504,6 +544,7 @@ def bench_banded(scs: list[Scene], repeats: int, actors: int) -> list[list[str]]
                 ref,
                 f"{ok}/{n}",
                 BANDED_TARGETS[path],
+                _quiet_cell(probe, pairs),
             )
         )
         r50 = float(np.median(rounds))
@@ -587,7 +628,7 @@ def bench_banded(scs: list[Scene], repeats: int, actors: int) -> list[list[str]]
             )
         )
         for threads in (1, 2):
-            rows.append(_bench_batch(many, threads, max(2, repeats // 10), path))
+            rows.append(_bench_batch(many, threads, max(2, repeats // 10), path, probe))
     K.USE_NUMBA = K._NB is not None
     return rows
 
@@ -601,6 +642,7 @@ BANDED_HEADER = [
     "osqp p95",
     "p50 ratio",
     "OPTIMAL / runs",
+    f"p50 at the quiet host's speed (osqp ratio, calls; probe ≤ {PROBE_QUIET_LIMIT_US:.0f} µs)",
     "target",
 ]
 
@@ -619,6 +661,12 @@ def banded_section(
             f"{n_scenes} scenes (H = {H}, K = {K}, x ≈ 1000 m), smoothness w = {W} with the "
             f"anchor, {repeats} calls per scene, each beside the same call on osqp; the batch on "
             "the scenes of the same generator.",
+            "The quiet host's column runs a target's calls again at the host's quiet speed "
+            "(`benchmarks.common.HostProbe.at_quiet_speed`): in blocks of about 0.5 s between two "
+            f"host probes, kept only when both read ≤ {PROBE_QUIET_LIMIT_US:.0f} µs, else run "
+            "again later; the count is the calls kept (of all; the batch: 10 calls, osqp's batch "
+            "not beside it). The other columns are the calls as they came, at the host's speed "
+            "of the moment.",
             table(BANDED_HEADER, rows),
         ]
     )
@@ -637,6 +685,13 @@ def main() -> None:
         "<repo>/../shared/data/av2)",
     )
     ap.add_argument("--dp", action="store_true", help="the exact monotone DP's section only")
+    ap.add_argument(
+        "--quiet-wait",
+        type=float,
+        default=900.0,
+        help="seconds the banded table's quiet-host passes may take in all, waiting for the host "
+        "to run at its quiet speed included (0: none; their cells are then –)",
+    )
     args = ap.parse_args()
     if args.certificate:
         from benchmarks.bench_certificate import certificate_main
@@ -652,7 +707,7 @@ def main() -> None:
     actors = 20 if args.quick else 100
     load_before = os.getloadavg()
     scs = scenes(n_scenes)
-    banded_rows = bench_banded(scs, repeats, actors)
+    banded_rows = bench_banded(scs, repeats, actors, args.quiet_wait)
     banded_text = banded_section(
         banded_rows, (load_before[0], os.getloadavg()[0]), n_scenes, repeats
     )

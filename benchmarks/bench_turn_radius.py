@@ -9,7 +9,11 @@ same steps after each one's own exact R-free loop), ``casadi`` with its IPOPT NL
 is ``solve_joint`` end to end, construction included (the exact start, the solver's set-up,
 CasADi's NLP function for a new thinning, cvxpy's compile on its first call in the process;
 one untimed call per back-end first, for the imports and JIT).
-Wall time (``perf_counter``) and CPU time (``process_time``) per call.
+Wall time (``perf_counter``) and CPU time (``process_time``) per call. The host probe is read
+between blocks of about 0.5 s of calls (:meth:`benchmarks.common.HostProbe.tagged`): a call
+counts as *at the quiet host's speed* when both readings around its block are within
+:data:`benchmarks.common.PROBE_QUIET_LIMIT_US`, and those calls' p50 is shown beside all calls'
+(each call runs once: a first call's construction cannot be repeated).
 
 A result *passes* when its status has a solution and its own arrays pass every check
 (turn radius within 1 %); *honest* when it passes or has a non-solution status; *converged*
@@ -32,7 +36,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from benchmarks.common import machine, quiet, table, write_section
+from benchmarks.common import PROBE_QUIET_LIMIT_US, HostProbe, machine, quiet, table, write_section
 from benchmarks.scenes import Scene, turn_family
 from formulations import Status, solve_joint
 
@@ -49,7 +53,10 @@ TARGETS = {
 
 @dataclass(frozen=True)
 class Run:
-    """One call: the scene's index, R, whether it passed / was honest / converged, J, times."""
+    """One call: the scene's index, R, whether it passed / was honest / converged, J, times.
+
+    ``quiet``: whether the host ran at its quiet speed around the call (:meth:`HostProbe.tagged`).
+    """
 
     scene: int
     radius: float
@@ -59,6 +66,7 @@ class Run:
     objective: float
     wall: float
     cpu: float
+    quiet: bool = False
 
 
 def solve(sc: Scene, backend: str, radius: float) -> tuple[bool, bool, bool, float, float, float]:
@@ -73,17 +81,23 @@ def solve(sc: Scene, backend: str, radius: float) -> tuple[bool, bool, bool, flo
     return passed, honest, res.status is Status.OPTIMAL, res.objective, wall, cpu
 
 
-def bench(scenes: list[Scene], backend: str) -> list[Run]:
+def bench(scenes: list[Scene], backend: str, probe: HostProbe) -> list[Run]:
     solve(scenes[0], backend, RADII[0])  # imports, JIT, first compile
-    runs = []
-    for i, sc in enumerate(scenes):
-        for radius in RADII:
-            runs.append(Run(i, radius, *solve(sc, backend, radius)))
-    return runs
+    keys = [(i, radius) for i in range(len(scenes)) for radius in RADII]
+    calls = [lambda i=i, r=r: solve(scenes[i], backend, r) for i, r in keys]
+    got, quiet_at = probe.tagged(calls)
+    return [Run(i, r, *g, quiet=q) for (i, r), g, q in zip(keys, got, quiet_at, strict=True)]
 
 
 def ms(seconds: list[float]) -> str:
     return f"{1e3 * float(np.median(seconds)):.1f} / {1e3 * float(np.percentile(seconds, 95)):.1f}"
+
+
+def at_quiet(seconds: list[float]) -> str:
+    """The wall p50 [ms] of the calls at the quiet host's speed and their count."""
+    if not seconds:
+        return "– (0)"
+    return f"{1e3 * float(np.median(seconds)):.1f} ({len(seconds)})"
 
 
 def rows_of(backend: str, runs: list[Run]) -> list[list[str]]:
@@ -100,6 +114,7 @@ def rows_of(backend: str, runs: list[Run]) -> list[list[str]]:
                 f"{100 * np.mean([r.converged for r in sel]):.1f} %",
                 ms([r.wall for r in sel]),
                 ms([r.cpu for r in sel]),
+                at_quiet([r.wall for r in sel if r.quiet]),
                 TARGETS[backend] if radius is None else "",
             ]
         )
@@ -146,10 +161,11 @@ def main() -> None:
     count = 10 if args.quick else args.count
     scenes = turn_family(count, horizon=args.horizon)
     load_before = os.getloadavg()[0]
-    results = {b: bench(scenes, b) for b in backends}
+    probe = HostProbe()
+    results = {b: bench(scenes, b, probe) for b in backends}
     load_after = os.getloadavg()[0]
     header = ["back-end", "R [m]", "runs", "pass", "honest", "converged", "wall p50 / p95 [ms]"]
-    header += ["CPU p50 / p95 [ms]", "target"]
+    header += ["CPU p50 / p95 [ms]", "wall p50 at the quiet host's speed [ms] (runs)", "target"]
     main_table = table(header, [row for b in backends for row in rows_of(b, results[b])])
     gap_header = ["J gap (J − J_NLP) / max(1, J_NLP)", "scenes", "median", "max", "min"]
     gap_table = table([*gap_header, "within 5 %", "≤ NLP + 5 %"], gap_rows(results))
@@ -166,7 +182,10 @@ def main() -> None:
             f"smoothness w = {W:g} with the anchor; `solve_joint` end to end, construction "
             "included. *pass*: a solution status whose arrays pass every check; *honest*: "
             "passes or has a non-solution status (must be 100 %); *converged*: status OPTIMAL "
-            "(issue 9: ≥ 98 %).",
+            "(issue 9: ≥ 98 %). *At the quiet host's speed*: the calls whose block of about "
+            f"0.5 s had a host probe ≤ {PROBE_QUIET_LIMIT_US:.0f} µs before and after it "
+            "(`benchmarks.common.HostProbe.tagged`; each call runs once, so these are the calls "
+            "that happened to run while the host was quiet).",
             main_table,
             gap_table,
         ]

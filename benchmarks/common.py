@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import functools
 import importlib.metadata
+import math
 import os
 import platform
 import re
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -30,33 +33,118 @@ def quiet(load_before: float) -> str:
 PROBE_QUIET_US = (44.0, 47.0)
 
 
-def host_probe() -> str:
-    """How fast the host runs now: the numba ``stitch_batch`` of 100 actors (K = 90), 1 thread.
+#: A probe reading up to this is the host at its quiet speed (the quiet figure's top, 1.3×):
+#: the figures "at the quiet host's speed" keep only times taken between two such readings.
+PROBE_QUIET_LIMIT_US = 60.0
 
-    The CPU time per actor, the median of 10 batches after one untimed; the machine is a VM
-    whose speed changes with its host's other work (up to 3× on 2026-12-24), so each section
-    says how fast it ran beside :data:`PROBE_QUIET_US`.
+T = TypeVar("T")
+
+
+class HostProbe:
+    """The host probe: numba ``stitch_batch`` of 100 actors (K = 90) on 1 thread, CPU per actor.
+
+    The machine is a VM whose speed changes with its host's other work, also when nothing else
+    runs in it: 1.3–3× slower than its quiet speed (:data:`PROBE_QUIET_US`) for spells of
+    seconds to minutes. So each section says how fast the host ran, and a target's figure is
+    also measured at the host's quiet speed (:meth:`at_quiet_speed`, :meth:`tagged`).
+    ``available`` is false when numba is off (then nothing is read); ``budget`` is how long
+    [s] the quiet passes of this probe may take in all, waiting included.
     """
-    import us_core
-    from benchmarks.scenes import KINDS, make_scene
-    from us_core import _kernels
 
-    if not (_kernels.USE_NUMBA and _kernels._NB is not None):
+    def __init__(self, budget: float = 900.0) -> None:
+        import us_core
+        from benchmarks.scenes import KINDS, make_scene
+        from us_core import _kernels
+
+        self.available = bool(_kernels.USE_NUMBA and _kernels._NB is not None)
+        scenes = [make_scene(KINDS[i % 4], 100 + i, 60, 90) for i in range(100)]
+        self._args = ([s.trajectory for s in scenes], [s.goal for s in scenes])
+        self._stitch = us_core.stitch_batch
+        self.deadline = time.monotonic() + budget
+        if self.available:
+            self._stitch(*self._args, threads=1)  # the JIT, untimed
+
+    def read(self, batches: int = 3) -> float:
+        """µs of CPU per actor, the median of ``batches`` batches (3: about 15–40 ms)."""
+        cpu = []
+        for _ in range(batches):
+            c0 = time.process_time()
+            self._stitch(*self._args, threads=1)
+            cpu.append((time.process_time() - c0) / len(self._args[0]))
+        return 1e6 * float(np.median(cpu))
+
+    def at_quiet_speed(
+        self, calls: Sequence[Callable[[], T]], block: float = 0.5
+    ) -> tuple[list[T | None], int]:
+        """Each call's result from a run at the host's quiet speed (None where none came).
+
+        The calls run in order, in blocks of about ``block`` seconds between two readings; a
+        block counts only when both are within :data:`PROBE_QUIET_LIMIT_US`, else its calls
+        run again in a later block (so a call must give the same figure when repeated: no
+        first-call caches in it). While the host is slow it is only read, every ``block``
+        seconds. Past the probe's ``budget`` the calls left get None. Also returns how many
+        blocks were discarded.
+        """
+        out: list[T | None] = [None] * len(calls)
+        nxt, dropped = 0, 0
+        while self.available and nxt < len(calls) and time.monotonic() < self.deadline:
+            if self.read() > PROBE_QUIET_LIMIT_US:
+                time.sleep(block)
+                continue
+            start, t0 = nxt, time.monotonic()
+            got: list[T] = []
+            while nxt < len(calls) and (not got or time.monotonic() - t0 < block):
+                got.append(calls[nxt]())
+                nxt += 1
+            if self.read() <= PROBE_QUIET_LIMIT_US:
+                out[start:nxt] = got
+            else:
+                nxt, dropped = start, dropped + 1
+        return out, dropped
+
+    def tagged(
+        self, calls: Sequence[Callable[[], T]], block: float = 0.5
+    ) -> tuple[list[T], list[bool]]:
+        """Each call's result from one run as it comes, and whether the host was quiet then.
+
+        For calls that must run once (a first call that builds a cache): they run in order
+        in blocks of about ``block`` seconds between readings, and a call counts as at quiet
+        speed when both readings around its block are within :data:`PROBE_QUIET_LIMIT_US`.
+        """
+        out: list[T] = []
+        quiet_at: list[bool] = []
+        before = self.read() if self.available else math.inf
+        while len(out) < len(calls):
+            start, t0 = len(out), time.monotonic()
+            while len(out) < len(calls) and (len(out) == start or time.monotonic() - t0 < block):
+                out.append(calls[len(out)]())
+            after = self.read() if self.available else math.inf
+            quiet_at += [max(before, after) <= PROBE_QUIET_LIMIT_US] * (len(out) - start)
+            before = after
+        return out, quiet_at
+
+
+@functools.cache
+def _probe() -> HostProbe:
+    return HostProbe()
+
+
+def host_probe() -> str:
+    """How fast the host runs now (:class:`HostProbe`): the median of 10 batches."""
+    probe = _probe()
+    if not probe.available:
         return "Host probe: not run (numba off)."
-    scenes = [make_scene(KINDS[i % 4], 100 + i, 60, 90) for i in range(100)]
-    trajs, goals = [s.trajectory for s in scenes], [s.goal for s in scenes]
-    us_core.stitch_batch(trajs, goals, threads=1)
-    cpu = []
-    for _ in range(10):
-        c0 = time.process_time()
-        us_core.stitch_batch(trajs, goals, threads=1)
-        cpu.append((time.process_time() - c0) / len(scenes))
     low, high = PROBE_QUIET_US
     return (
         f"Host probe: numba `stitch_batch` (100 actors, K = 90, 1 thread) took "
-        f"{1e6 * float(np.median(cpu)):.0f} µs CPU per actor ({low:.0f}–{high:.0f} when the "
-        "host is quiet)."
+        f"{probe.read(10):.0f} µs CPU per actor ({low:.0f}–{high:.0f} when the host is quiet)."
     )
+
+
+def quiet_pass(probe: HostProbe, calls: Sequence[Callable[[], T]]) -> list[T]:
+    """:meth:`HostProbe.at_quiet_speed` of ``calls``: the results that came (in order)."""
+    got, _ = probe.at_quiet_speed(calls)
+    return [g for g in got if g is not None]
 
 
 def machine() -> str:
