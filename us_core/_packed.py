@@ -40,10 +40,13 @@ TIE_ATOL = 1e-20
 CHUNK = 8
 #: Bound on the elements of one numpy temporary (actors × waypoints × vertices × segments): a
 #: larger batch runs the numpy pipeline in chunks of actors of about equal size. Sized for the
-#: cache (about 3 MiB per temporary), not only for memory: larger chunks leave the cache and
-#: cost more per actor, smaller ones pay the pipeline's fixed cost of some 40 array calls more
-#: often (BENCHMARKS.md, the us_core batch rows).
-CHUNK_ELEMENTS = 400_000
+#: allocator as much as for the cache (about 2 MB per temporary): with 400,000 elements (3.2
+#: MB) the chunks of a 1000-actor batch took new pages for their temporaries (some 1,300 page
+#: faults a chunk at K = 90) and an actor cost 1.05–1.6× one of a 10-actor batch at K = 50, 90
+#: and 200; with 250,000, no page faults, 0.98–1.08×, and a 10-actor batch at K ≤ 90 is still
+#: one chunk. Smaller chunks pay the pipeline's fixed cost of some 40 array calls more often
+#: (200,000 splits that batch: 1.05–1.14× slower; BENCHMARKS.md, the us_core batch rows).
+CHUNK_ELEMENTS = 250_000
 #: Batches of at least this many actors run the compiled stages on threads.
 PARALLEL_ACTORS = 8
 

@@ -429,28 +429,52 @@ def _run(
         run = _pipeline_compiled
     else:
         # The numpy kernels build (actors × waypoints × vertices × segments) temporaries: large
-        # batches run in chunks of actors small enough for those to stay in cache (a loop over
-        # chunks, not actors), which also bounds the memory.
+        # batches run in chunks of actors small enough for those to stay in cache and on the
+        # allocator's reused pages (a loop over chunks, not actors; CHUNK_ELEMENTS), which also
+        # bounds the memory.
         kmax = max(g.num_segments for g in goal_list)
         vmax = max([4] + [p.shape[1] for p in poly_list if p is not None])
         step = max(1, CHUNK_ELEMENTS // (int(hs.max()) * kmax * vmax))
         run = _pipeline_numpy
     # Chunks of equal size (the last one is not left small); one chunk with numba.
     count = -(-a // step)
-    threads = workers if run is _pipeline_compiled else None
-    if count == 1 and threads is None:
-        chunks = [(0, run(batch, params, method))]  # the whole batch, numba's threads as they are
+    if run is _pipeline_numpy and count > 1:
+        arrays = _gathered(batch, [a * j // count for j in range(count + 1)], params, method)
+    elif run is _pipeline_numpy or workers is None:
+        arrays = run(batch, params, method)  # numba's threads as they are
     else:
-        bounds = [a * j // count for j in range(count + 1)]
-        with _numba_threads(threads):
-            chunks = [(lo, run(batch.part(lo, hi), params, method)) for lo, hi in pairwise(bounds)]
+        with _numba_threads(workers):
+            arrays = run(batch, params, method)
     elapsed = (time.perf_counter() - start) / a
-    out = []
-    for lo, arrays in chunks:
-        n = arrays[0].shape[0]
-        goals = goal_list[lo : lo + n]
-        out += _results(arrays, hs[lo : lo + n].tolist(), goals, params, method, elapsed)
-    return out
+    return _results(arrays, hs.tolist(), goal_list, params, method, elapsed)
+
+
+def _gathered(batch: _Batch, bounds: list[int], params: StitchParams, method: str) -> _Arrays:
+    """The numpy pipeline on the chunks of actors between ``bounds``, in arrays of the batch.
+
+    Each chunk's arrays are copied into arrays of the whole batch (made before the first
+    chunk's temporaries) and dropped before the next chunk runs. Kept instead, every chunk's
+    small arrays would sit among its freed temporaries (megabytes each), and the next chunk's
+    temporaries would take new pages of the heap: at 1000 actors and K = 90, some 2,300 page
+    faults per chunk, the last chunks 1.8× slower than the first. The same numbers either way.
+    """
+    whole: list[NDArray[Any]] = []
+    h = int(batch.hs.max())
+    for lo, hi in pairwise(bounds):
+        part = _pipeline_numpy(batch.part(lo, hi), params, method)
+        if not whole:
+            whole = [
+                np.zeros((bounds[-1], h, *x.shape[2:]) if wide else (bounds[-1], *x.shape[1:]),
+                         dtype=x.dtype)
+                for x, wide in zip(part, _BY_WAYPOINT, strict=True)
+            ]  # fmt: skip
+        for out, x, wide in zip(whole, part, _BY_WAYPOINT, strict=True):
+            if wide:
+                out[lo:hi, : x.shape[1]] = x
+            else:
+                out[lo:hi] = x
+        del part
+    return tuple(whole)  # type: ignore[return-value]  # the pipeline's 13 arrays, in order
 
 
 def _results(
@@ -523,6 +547,10 @@ _Arrays = tuple[
     NDArray[np.int64],
     NDArray[np.int64],
 ]
+
+
+# Which of the _Arrays have a waypoint axis (second, padded to the run's longest horizon).
+_BY_WAYPOINT = (True, True, True, True, True, True, False, True, True, True, False, False, False)
 
 
 class _Batch(NamedTuple):
