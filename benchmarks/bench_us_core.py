@@ -99,6 +99,27 @@ def at_quiet(probe: HostProbe, fn: Callable[[], object], calls: int, per: int = 
     return stats(np.array(got), per)[0] if got else None
 
 
+def size_ratios(
+    trajs: list[GaussianTrajectory], goal: GoalPath, rounds: int = 6
+) -> dict[int, float]:
+    """CPU per actor of batches of 100 and 1000 actors over that of batches of 10.
+
+    The sizes run in turn, each on the first 1000 actors (in batches of its size), ``rounds``
+    times; the ratio is the median over the rounds of the ratios within a round, so the host's
+    slow spells (seconds to minutes) fall on all sizes alike.
+    """
+
+    def per_actor(a: int) -> float:
+        c0 = time.process_time()
+        for lo in range(0, 1000, a):
+            stitch_batch(trajs[lo : lo + a], goal, shapes=SHAPE, method="exact")
+        return time.process_time() - c0
+
+    per_actor(10), per_actor(1000)  # warm
+    got = np.array([[per_actor(a) for a in (10, 100, 1000)] for _ in range(rounds)])
+    return {a: float(np.median(got[:, j] / got[:, 0])) for j, a in ((1, 100), (2, 1000))}
+
+
 def peak_mib(fn: Callable[[], object]) -> float:
     tracemalloc.start()
     fn()
@@ -151,6 +172,13 @@ def run(
                 measured[(path, k, f"batch {a}")] = p50
                 if path == "numba" and k == 90 and a == 100:
                     quiet[(path, k, f"batch {a}")] = at_quiet(probe, call, 30, a)
+            if path == "numpy" and k == 90:
+                trajs = [
+                    GaussianTrajectory(traj.means + rng.normal(0, 0.3, (H, 2)), traj.covariances)
+                    for _ in range(1000)
+                ]
+                for a, ratio in size_ratios(trajs, goal, 3 if repeats < 100 else 10).items():
+                    measured[(path, k, f"batch {a} / batch 10")] = ratio
                 print(" | ".join(map(str, batch_rows[-1])), flush=True)
     K.USE_NUMBA = K._NB is not None
     r = stitch(*scene(90, np.random.default_rng(0)), shape=SHAPE, method="exact")
@@ -241,6 +269,20 @@ TARGETS = [
         "the compiled path is the batch path",
     ),
     (
+        "numpy",
+        "batch 100 / batch 10",
+        1.0,
+        "max",
+        "the chunks of a batch pay the pipeline's fixed cost each (CHUNK_ELEMENTS)",
+    ),
+    (
+        "numpy",
+        "batch 1000 / batch 10",
+        1.0,
+        "max",
+        "the chunks of a batch pay the pipeline's fixed cost each (CHUNK_ELEMENTS)",
+    ),
+    (
         "numba",
         "exact",
         100.0,
@@ -273,7 +315,7 @@ def _verdict(value: float | None, bound: float, kind: str) -> str:
 def _shown(value: float | None, unit: str) -> str:
     if value is None:
         return "–"
-    return f"{value:.1f}{unit}" if unit == "×" else f"{value:.0f}{unit}"
+    return f"{value:.2f}{unit}" if unit == "×" else f"{value:.0f}{unit}"
 
 
 def targets(
@@ -287,7 +329,7 @@ def targets(
         value = measured.get((path, 90, what))
         if value is None:
             continue
-        unit = "×" if "speed-up" in what else " µs"
+        unit = "×" if "speed-up" in what or "/" in what else " µs"
         sign = "≤" if kind == "max" else "≥"
         at_quiet = quiet.get((path, 90, what))
         ok = "met" in (_verdict(value, bound, kind), _verdict(at_quiet, bound, kind))
@@ -311,7 +353,9 @@ def targets(
         "speed*: the compiled path's calls again, in blocks of about 0.5 s between two host "
         f"probes, kept only when both read ≤ {PROBE_QUIET_LIMIT_US:.0f} µs "
         "(`benchmarks.common.HostProbe.at_quiet_speed`; as many calls as the row above, the "
-        "batch 30).",
+        "batch 30). *batch 100 / batch 10* and *batch 1000 / batch 10*: CPU per actor of the "
+        "numpy batch at that size over its CPU per actor at 10 actors, the sizes run in turn "
+        "on the same 1000 actors (`size_ratios`: the median of the rounds' ratios).",
         table([*header, "target", "why missed"], rows),
     ])  # fmt: skip
 
