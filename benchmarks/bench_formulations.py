@@ -494,7 +494,7 @@ def _bench_batch(
 
 
 def bench_banded(
-    scs: list[Scene], repeats: int, actors: int, quiet_wait: float = 900.0
+    scs: list[Scene], repeats: int, actors: int, quiet_wait: float = 300.0
 ) -> list[list[str]]:
     """The banded back-end end to end, its split, warm re-solves and the batch, beside osqp."""
     from formulations.banded import BandedJointSolver
@@ -688,7 +688,7 @@ def main() -> None:
     ap.add_argument(
         "--quiet-wait",
         type=float,
-        default=900.0,
+        default=300.0,
         help="seconds the banded table's quiet-host passes may take in all, waiting for the host "
         "to run at its quiet speed included (0: none; their cells are then –)",
     )

@@ -129,7 +129,7 @@ def peak_mib(fn: Callable[[], object]) -> float:
 
 
 def run(
-    ks: list[int], actors: list[int], repeats: int, paths: list[str], quiet_wait: float = 900.0
+    ks: list[int], actors: list[int], repeats: int, paths: list[str], quiet_wait: float = 300.0
 ) -> str:
     rng = np.random.default_rng(0)
     params = StitchParams()
@@ -369,7 +369,7 @@ def main() -> None:
     parser.add_argument(
         "--quiet-wait",
         type=float,
-        default=900.0,
+        default=300.0,
         help="seconds the passes at the quiet host's speed may take in all, waiting for the "
         "host to be quiet included (0: none)",
     )

@@ -47,30 +47,38 @@ class HostProbe:
     runs in it: 1.3–3× slower than its quiet speed (:data:`PROBE_QUIET_US`) for spells of
     seconds to minutes. So each section says how fast the host ran, and a target's figure is
     also measured at the host's quiet speed (:meth:`at_quiet_speed`, :meth:`tagged`).
-    ``available`` is false when numba is off (then nothing is read); ``budget`` is how long
+    ``available`` is false without numba (then nothing is read); ``budget`` is how long
     [s] the quiet passes of this probe may take in all, waiting included.
     """
 
-    def __init__(self, budget: float = 900.0) -> None:
+    def __init__(self, budget: float = 300.0) -> None:
         import us_core
         from benchmarks.scenes import KINDS, make_scene
         from us_core import _kernels
 
-        self.available = bool(_kernels.USE_NUMBA and _kernels._NB is not None)
+        self.available = _kernels._NB is not None
+        self._kernels = _kernels
         scenes = [make_scene(KINDS[i % 4], 100 + i, 60, 90) for i in range(100)]
         self._args = ([s.trajectory for s in scenes], [s.goal for s in scenes])
         self._stitch = us_core.stitch_batch
         self.deadline = time.monotonic() + budget
         if self.available:
-            self._stitch(*self._args, threads=1)  # the JIT, untimed
+            self.read(1)  # the JIT, untimed
 
     def read(self, batches: int = 3) -> float:
-        """µs of CPU per actor, the median of ``batches`` batches (3: about 15–40 ms)."""
+        """µs of CPU per actor, the median of ``batches`` batches (3: about 15–40 ms).
+
+        Always on the compiled path, also while a benchmark times the numpy one.
+        """
         cpu = []
-        for _ in range(batches):
-            c0 = time.process_time()
-            self._stitch(*self._args, threads=1)
-            cpu.append((time.process_time() - c0) / len(self._args[0]))
+        before, self._kernels.USE_NUMBA = self._kernels.USE_NUMBA, True
+        try:
+            for _ in range(batches):
+                c0 = time.process_time()
+                self._stitch(*self._args, threads=1)
+                cpu.append((time.process_time() - c0) / len(self._args[0]))
+        finally:
+            self._kernels.USE_NUMBA = before
         return 1e6 * float(np.median(cpu))
 
     def at_quiet_speed(

@@ -452,8 +452,8 @@ def _run(
 def _gathered(batch: _Batch, bounds: list[int], params: StitchParams, method: str) -> _Arrays:
     """The numpy pipeline on the chunks of actors between ``bounds``, in arrays of the batch.
 
-    Each chunk's arrays are copied into arrays of the whole batch (made before the first
-    chunk's temporaries) and dropped before the next chunk runs. Kept instead, every chunk's
+    Each chunk's arrays are copied into arrays of the whole batch (made once, to the first
+    chunk's shapes) and dropped before the next chunk runs. Kept instead, every chunk's
     small arrays would sit among its freed temporaries (megabytes each), and the next chunk's
     temporaries would take new pages of the heap: at 1000 actors and K = 90, some 2,300 page
     faults per chunk, the last chunks 1.8× slower than the first. The same numbers either way.
