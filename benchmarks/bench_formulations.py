@@ -27,13 +27,17 @@ the problem's preparation by ``us_core`` not), nodes, the proven gap. It writes 
 
 - ``banded``: ``solve_joint(backend="banded")`` end to end (exact stitch start, reassignment
   rounds, audited result) with the numba kernel and on the numpy path (``K.USE_NUMBA`` off for
-  us_core too), each timed alternately with ``solve_joint(backend="osqp")`` on the same scene
-  in the same run (the ratio column); the split of its p50 into setup (the exact stitch and
-  the solver's set-up), the banded solves and the rest (the loop's projections and J, the
-  path and the audit, in :mod:`formulations.reassign`); the stateful warm re-solve beside
-  OSQP's; and ``solve_joint_batch`` per actor at 100 actors beside osqp's batch. The rows
-  with a target are measured twice: as the calls come, and again at the host's quiet speed
-  (:meth:`benchmarks.common.HostProbe.at_quiet_speed`; ``--quiet-wait`` bounds that pass).
+  us_core too), beside ``solve_joint(backend="osqp")`` on the same scenes in the same run (the
+  ratio column) in two ways: the scenes' calls in a row, as a stack calls it for a frame's
+  actors, in passes that alternate with osqp's pass over the same scenes (the row with the
+  target); and each call right after osqp's on the same scene, whose work then fills the
+  caches (a call between other work: 1.5–2× slower on this machine); the split of its p50
+  into setup (the exact stitch and the solver's set-up), the banded solves and the rest (the
+  loop's projections and J, the path and the audit, in :mod:`formulations.reassign`); the
+  stateful warm re-solve beside OSQP's; and ``solve_joint_batch`` per actor at 100 actors
+  beside osqp's batch. The rows with a target are measured twice: as the calls come, and
+  again at the host's quiet speed (:meth:`benchmarks.common.HostProbe.at_quiet_speed`;
+  ``--quiet-wait`` bounds that pass).
 
 A solve counts only if its status is ``OPTIMAL`` (raw: the solver's own success). Writes its
 table into the ``formulations`` section of BENCHMARKS.md, the banded table into ``banded``.
@@ -401,6 +405,11 @@ BANDED_TARGETS = {
 }
 
 
+def _solve(sc: Scene, backend: str) -> Any:
+    """``solve_joint`` of a scene as the banded table times it (w = W, anchored)."""
+    return solve_joint(sc.trajectory, sc.goal, smoothness=W, anchor=sc.anchor, backend=backend)
+
+
 def _pair(first: Any, second: Any) -> tuple[float, float, float, Any]:
     """``first`` then ``second``: the first's wall and CPU time, the second's wall, the result.
 
@@ -430,15 +439,61 @@ def _alternate(
     return wall, cpu, other, results
 
 
+def _passes(
+    calls: list[Any], refs: list[Any], repeats: int
+) -> tuple[list[float], list[float], list[float], list[Any]]:
+    """``repeats`` passes of ``calls`` in a row, each beside a pass of ``refs`` (after two untimed).
+
+    A pass runs every call once, one after the other (as a frame's actors come), and the
+    reference pass the same scenes on the other back-end; which pass goes first alternates.
+    The columns of :func:`_alternate`: call i's figures with ``refs[i]``'s wall time.
+    """
+    for _ in range(2):
+        _pass_pair(calls, refs, 0)
+    got = [g for r in range(repeats) for g in _pass_pair(calls, refs, r)]
+    wall, cpu, other, results = (list(c) for c in zip(*got, strict=True))
+    return wall, cpu, other, results
+
+
+def _pass_pair(calls: list[Any], refs: list[Any], turn: int) -> list[tuple[Any, ...]]:
+    """One pass of ``calls`` and one of ``refs``, the refs first on odd ``turn``.
+
+    Per call i: its wall and CPU time, ``refs[i]``'s wall time and its result.
+    """
+    ref_wall: list[float] = []
+
+    def reference() -> None:
+        for ref in refs:
+            t0 = time.perf_counter()
+            ref()
+            ref_wall.append(time.perf_counter() - t0)
+
+    if turn % 2:
+        reference()
+    mine = []
+    for call in calls:
+        t0, c0 = time.perf_counter(), time.process_time()
+        result = call()
+        mine.append((time.perf_counter() - t0, time.process_time() - c0, result))
+    if not turn % 2:
+        reference()
+    return [(w, c, o, r) for (w, c, r), o in zip(mine, ref_wall, strict=True)]
+
+
 def _quiet_cell(probe: HostProbe, pairs: list[Any], per: int = 1) -> str:
-    """The p50 of :func:`_pair` calls at the quiet host's speed, its osqp ratio and count."""
-    got = quiet_pass(probe, pairs)
-    if not got:
+    """The p50 of :func:`_pair` calls at the quiet host's speed, its osqp ratio and count.
+
+    Also of :func:`_pass_pair` passes (each a list of its calls' figures).
+    """
+    came = quiet_pass(probe, pairs)
+    got = [g for c in came for g in (c if isinstance(c, list) else [c])]
+    if not came:
         return "–"
-    p50 = float(np.median([g[0] for g in got])) / per
-    ref = float(np.median([g[2] for g in got])) / per
+    p50 = 1e6 * float(np.median([g[0] for g in got])) / per  # µs, as fmt takes them
+    ref = 1e6 * float(np.median([g[2] for g in got])) / per
     ratio = f"{p50 / ref:.2f}, " if ref > 0.0 else ""
-    return f"{fmt(p50)} ({ratio}{len(got)}/{len(pairs)})"
+    unit = "" if len(got) == len(came) else f" calls in {len(came)}/{len(pairs)} passes"
+    return f"{fmt(p50)} ({ratio}{len(got)}{unit or f'/{len(pairs)}'})"
 
 
 def _banded_row(
@@ -506,47 +561,41 @@ def bench_banded(
     probe = HostProbe(quiet_wait)
     for path in paths:
         K.USE_NUMBA = path == "numba"
-        wall: list[float] = []
-        cpu: list[float] = []
-        ref: list[float] = []
-        setup: list[float] = []
-        solves: list[float] = []
-        rest: list[float] = []
-        rounds: list[int] = []
-        pairs: list[Any] = []  # each scene's calls again, for the quiet host's pass
-        ok = 0
-        for sc in scs:
-
-            def one(sc: Scene = sc, backend: str = "banded") -> Any:
-                return solve_joint(
-                    sc.trajectory, sc.goal, smoothness=W, anchor=sc.anchor, backend=backend
-                )
-
-            w_, c_, o_, results = _alternate(one, lambda sc=sc: one(sc, "osqp"), repeats)
-            pairs += [partial(_pair, one, lambda sc=sc: one(sc, "osqp"))] * repeats
-            wall += w_
-            cpu += c_
-            ref += o_
-            for t, res in zip(w_, results, strict=True):
-                ok += res.status is Status.OPTIMAL
-                setup.append(res.setup_time)
-                solves.append(res.solve_time)
-                rest.append(t - res.setup_time - res.solve_time)
-                rounds.append(res.iterations)
+        calls = [partial(_solve, sc, "banded") for sc in scs]
+        refs = [partial(_solve, sc, "osqp") for sc in scs]
+        wall, cpu, ref, results = _passes(calls, refs, repeats)
+        # The passes again, for the quiet host's pass.
+        again = [partial(_pass_pair, calls, refs, r) for r in range(repeats)]
+        ok = sum(res.status is Status.OPTIMAL for res in results)
+        setup = [res.setup_time for res in results]
+        solves = [res.solve_time for res in results]
+        rest = [t - res.setup_time - res.solve_time for t, res in zip(wall, results, strict=True)]
+        rounds = [res.iterations for res in results]
         n = len(wall)
         label = "numba kernel" if path == "numba" else "numpy path (us_core on numpy too)"
         rows.append(
             _banded_row(
-                f'`solve_joint(backend="banded")` end to end, {label} '
-                f'(osqp columns: `solve_joint(backend="osqp")`)',
+                f'`solve_joint(backend="banded")` end to end, {label}: the scenes\' calls in '
+                'a row, as a frame\'s actors (osqp columns: `solve_joint(backend="osqp")`, '
+                "the same pass)",
                 wall,
                 cpu,
                 ref,
                 f"{ok}/{n}",
                 BANDED_TARGETS[path],
-                _quiet_cell(probe, pairs),
+                _quiet_cell(probe, again),
             )
         )
+        # Each call right after osqp's on the same scene: the caches hold osqp's work.
+        c_wall: list[float] = []
+        c_cpu: list[float] = []
+        c_ref: list[float] = []
+        c_results: list[Any] = []
+        for sc in scs:
+            got = _alternate(partial(_solve, sc, "banded"), partial(_solve, sc, "osqp"), repeats)
+            for column, part in zip((c_wall, c_cpu, c_ref, c_results), got, strict=True):
+                column += part
+        c_ok = sum(res.status is Status.OPTIMAL for res in c_results)
         r50 = float(np.median(rounds))
         rows.append(
             _banded_row("… of which setup: exact stitch + solver set-up", setup, None, None, "", "")
@@ -564,6 +613,18 @@ def bench_banded(
                 None,
                 "",
                 "",
+            )
+        )
+        rows.append(
+            _banded_row(
+                f'`solve_joint(backend="banded")` end to end, {label}: each call right after '
+                '`solve_joint(backend="osqp")` on the same scene, whose work the caches then '
+                "hold (osqp columns: that call)",
+                c_wall,
+                c_cpu,
+                c_ref,
+                f"{c_ok}/{len(c_wall)}",
+                "–",
             )
         )
         # One QP solve from the exact start (the first round's), and warm re-solves of the
@@ -659,14 +720,19 @@ def banded_section(
             f"{calm}. CPU p50 is the process's CPU time (all its threads), which the load "
             "inflates less than wall time.",
             f"{n_scenes} scenes (H = {H}, K = {K}, x ≈ 1000 m), smoothness w = {W} with the "
-            f"anchor, {repeats} calls per scene, each beside the same call on osqp; the batch on "
-            "the scenes of the same generator.",
+            f"anchor, {repeats} calls per scene and path in each of two ways: in {repeats} "
+            "passes over the scenes, the calls of a pass in a row (as a stack calls it for a "
+            "frame's actors: the rows with the target), each pass beside osqp's pass over the "
+            "same scenes (which goes first alternates); and each call right after osqp's call "
+            "on the same scene, whose work then fills the caches. The stateful solvers' rows "
+            "alternate call by call with osqp's; the batch runs on the scenes of the same "
+            "generator.",
             "The quiet host's column runs a target's calls again at the host's quiet speed "
             "(`benchmarks.common.HostProbe.at_quiet_speed`): in blocks of about 0.5 s between two "
             f"host probes, kept only when both read ≤ {PROBE_QUIET_LIMIT_US:.0f} µs, else run "
             "again later; the count is the calls kept (of all; the batch: 10 calls, osqp's batch "
-            "not beside it). The other columns are the calls as they came, at the host's speed "
-            "of the moment.",
+            "not beside it; the passes: the calls kept, in how many passes of all). The other "
+            "columns are the calls as they came, at the host's speed of the moment.",
             table(BANDED_HEADER, rows),
         ]
     )

@@ -78,3 +78,40 @@ def test_tagged_marks_nothing_quiet_without_numba() -> None:
     probe.available = False
     got, quiet_at = probe.tagged(calls, block=0.0)
     assert got == [0, 1, 2] and quiet_at == [False] * 3
+
+
+def test_pass_pair_runs_each_pass_in_a_row_and_alternates_which_goes_first() -> None:
+    from benchmarks.bench_formulations import _pass_pair, _passes
+
+    log: list[str] = []
+    calls = [lambda i=i: log.append(f"b{i}") or i for i in range(3)]
+    refs = [lambda i=i: log.append(f"o{i}") for i in range(3)]
+    even = _pass_pair(calls, refs, 0)
+    assert log == ["b0", "b1", "b2", "o0", "o1", "o2"]
+    log.clear()
+    _pass_pair(calls, refs, 1)
+    assert log == ["o0", "o1", "o2", "b0", "b1", "b2"]
+    # Per call: wall, CPU, the reference's wall on the same scene, the call's result.
+    assert [r[3] for r in even] == [0, 1, 2]
+    assert all(w >= 0.0 and c >= 0.0 and o >= 0.0 for w, c, o, _ in even)
+    log.clear()
+    wall, cpu, other, results = _passes(calls, refs, 3)
+    # Two untimed passes, then three timed ones: each call once per pass.
+    assert log.count("b0") == 5 and log.count("o2") == 5
+    assert len(wall) == len(cpu) == len(other) == 9 and results == [0, 1, 2] * 3
+
+
+def test_quiet_cell_counts_the_calls_of_the_passes_kept() -> None:
+    from benchmarks.bench_formulations import _quiet_cell
+
+    # Each pass: two calls of 100 and 300 µs beside references of 1 ms; block=0.5 s keeps
+    # both passes in one block between two quiet readings.
+    def one_pass() -> list[tuple[float, float, float, None]]:
+        return [(1e-4, 1e-4, 1e-3, None), (3e-4, 3e-4, 1e-3, None)]
+
+    probe = Scripted([QUIET, QUIET, QUIET])
+    assert _quiet_cell(probe, [one_pass, one_pass]) == "200 µs (0.20, 4 calls in 2/2 passes)"
+    assert _quiet_cell(Scripted([SLOW], budget=0.0), [one_pass]) == "–"
+    # Single calls (:func:`_pair`'s figures), per actor of a batch of 10.
+    single = [lambda: (2e-3, 2e-3, 4e-3, None)] * 3
+    assert _quiet_cell(Scripted([QUIET] * 4), single, 10) == "200 µs (0.50, 3/3)"
