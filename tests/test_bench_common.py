@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
+from functools import partial
 
 from benchmarks.common import PROBE_QUIET_LIMIT_US, HostProbe
 
@@ -84,8 +85,13 @@ def test_pass_pair_runs_each_pass_in_a_row_and_alternates_which_goes_first() -> 
     from benchmarks.bench_formulations import _pass_pair, _passes
 
     log: list[str] = []
-    calls = [lambda i=i: log.append(f"b{i}") or i for i in range(3)]
-    refs = [lambda i=i: log.append(f"o{i}") for i in range(3)]
+
+    def call(name: str, i: int) -> int:
+        log.append(f"{name}{i}")
+        return i
+
+    calls = [partial(call, "b", i) for i in range(3)]
+    refs = [partial(call, "o", i) for i in range(3)]
     even = _pass_pair(calls, refs, 0)
     assert log == ["b0", "b1", "b2", "o0", "o1", "o2"]
     log.clear()

@@ -9,6 +9,7 @@ numbers. This module wires the stages (the numpy pipeline, or the two compiled c
 
 from __future__ import annotations
 
+import functools
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from contextlib import contextmanager
@@ -487,7 +488,6 @@ def _results(
 ) -> list[StitchResult]:
     """The results of the actors of one pipeline run (their horizons ``hs``, goal paths)."""
     y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, ons, rest = arrays
-    iterations = params.iterations if method == "alternating" else 1
     # The samples on the path come first (their arcs increase), so a count picks them.
     on = ons.tolist()
     firsts = rest.tolist()
@@ -500,33 +500,55 @@ def _results(
     else:
         cols = (tuple(x[i, :n] for x in each) for i, n in enumerate(hs))
     out = []
-    new = object.__new__
     for i, (prefix, gi, si, ai, sci, li, oi, pi, sti) in enumerate(cols):
         ext = samples[i, : on[i]]
-        # StitchResult(...) with its fields set directly: the same frozen object, without the
-        # dataclass constructor's 15 guarded assignments (about 3 µs of an actor's result).
-        r = new(StitchResult)
-        r.__dict__.update(
-            {
-                "prefix": prefix,
-                "goal_points": gi,
-                "segments": si,
-                "arcs": ai,
-                "scores": sci,
-                "breakaway": breaks[i],
-                "lambdas": li,
-                "objective": oi,
-                "covariances": pi,
-                "extension": ext,
-                "path": np.concatenate((prefix, ext, goals[i].points[firsts[i] :]), axis=0),
-                "method": method,
-                "iterations": iterations,
-                "elapsed": elapsed,
-                "steps": sti,
-            }
-        )
-        out.append(r)
+        path = np.concatenate((prefix, ext, goals[i].points[firsts[i] :]), axis=0)
+        fields = (prefix, gi, si, ai, sci, breaks[i], li, oi, pi, ext, path)
+        out.append(_result(fields, params, method, elapsed, sti))
     return out
+
+
+def _result_one(
+    arrays: _Arrays, goal: GoalPath, params: StitchParams, method: str, elapsed: float
+) -> StitchResult:
+    """:func:`_results` of a run of one actor (its rows 0: the same arrays and numbers)."""
+    y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, ons, rest = arrays
+    prefix = y[0]
+    ext = samples[0, : int(ons[0])]
+    path = np.concatenate((prefix, ext, goal.points[int(rest[0]) :]), axis=0)
+    fields = (prefix, g[0], seg[0], arcs[0], scores[0], int(big_t[0]), lam[0], obj[0], post[0])
+    return _result((*fields, ext, path), params, method, elapsed, steps[0])
+
+
+def _result(
+    fields: tuple[Any, ...], params: StitchParams, method: str, elapsed: float, steps: FloatArray
+) -> StitchResult:
+    """``StitchResult(...)`` of ``fields`` (prefix … path, as unpacked below), set directly.
+
+    The same frozen object, without the constructor's 15 guarded assignments (about 3 µs).
+    """
+    prefix, gi, si, ai, sci, big_t, li, oi, pi, ext, path = fields
+    r = object.__new__(StitchResult)
+    r.__dict__.update(
+        {
+            "prefix": prefix,
+            "goal_points": gi,
+            "segments": si,
+            "arcs": ai,
+            "scores": sci,
+            "breakaway": big_t,
+            "lambdas": li,
+            "objective": oi,
+            "covariances": pi,
+            "extension": ext,
+            "path": path,
+            "method": method,
+            "iterations": params.iterations if method == "alternating" else 1,
+            "elapsed": elapsed,
+            "steps": steps,
+        }
+    )
+    return r
 
 
 # The arrays of a pipeline run: y, g, segments, arcs, last steps, scores, breakaways, lambdas,
@@ -717,11 +739,15 @@ def _one_compiled(
         arr(trajectory.precisions[None]), hs, footprints, row, K.PackedGoals.pack([goal]),
         params, method, False,
     )  # fmt: skip
-    return _results(arrays, [h], [goal], params, method, time.perf_counter() - start)[0]
+    return _result_one(arrays, goal, params, method, time.perf_counter() - start)
 
 
+@functools.cache
 def _no_footprints(h: int) -> tuple[NDArray[np.int64], tuple[NDArray[Any], ...], NDArray[np.int64]]:
-    """Row 0, the footprint arrays of one actor without a footprint and its horizon (1,)."""
+    """Row 0, the footprint arrays of one actor without a footprint and its horizon (1,).
+
+    Made once per horizon and shared by every call (and thread): the kernels only read them.
+    """
     row = np.zeros(1, dtype=np.int64)
     footprints = (row.copy(), np.zeros((1, 2)), np.zeros((1, h)), np.zeros(1, dtype=np.bool_),
                   np.zeros((1, 1, 3, 2)))  # fmt: skip
