@@ -31,6 +31,12 @@ from us_core.kernel_cache import fresh
 
 fresh(__file__)  # numba's cache of these kernels follows every source of this folder
 
+# Division by zero gives inf or NaN, as in the numpy kernels, instead of raising (numba's
+# "python" model checks every division: the per-waypoint solve runs 17 % slower with it).
+# On checked inputs no divisor here is zero: segments are ≥ 1e-9 m (GoalPath merges closer
+# points), covariances positive definite (det(I + λΣ) ≥ 1), c > 0.
+ERRORS = "numpy"
+
 # Pruning: runs of CHUNK segments with their bounding boxes (PackedGoals.boxes). No point of a
 # run is nearer than its box, and (g − p)ᵀW(g − p) ≥ λ_min(W)·‖g − p‖², so a run whose box bound
 # exceeds the best value so far (with a margin for rounding) cannot hold the minimiser or a tie.
@@ -38,14 +44,14 @@ _PRUNE_RTOL = 1e-9
 _PRUNE_ATOL = 1e-18
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model=ERRORS, inline="always")
 def _box_d2(px, py, gbb, i, c):
     dx = max(max(gbb[i, c, 0] - px, px - gbb[i, c, 2]), 0.0)
     dy = max(max(gbb[i, c, 1] - py, py - gbb[i, c, 3]), 0.0)
     return dx * dx + dy * dy
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model=ERRORS, inline="always")
 def _lambda_min(w00, w01, w11):
     """Least eigenvalue of a symmetric 2×2 matrix, shrunk a little to stay a lower bound."""
     half = 0.5 * (w00 + w11)
@@ -53,7 +59,7 @@ def _lambda_min(w00, w01, w11):
     return max(half - d, 0.0) * (1.0 - 1e-9)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model=ERRORS, inline="always")
 def _seg_euclid(px, py, i, k, gsx, gsy, gvx, gvy, gil2):
     rx = px - gsx[i, k]
     ry = py - gsy[i, k]
@@ -66,7 +72,7 @@ def _seg_euclid(px, py, i, k, gsx, gsy, gvx, gvy, gil2):
     return t, ex * ex + ey * ey
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model=ERRORS, inline="always")
 def _seg_mahal(px, py, w00, w01, w11, i, k, gsx, gsy, gvx, gvy):
     rx = px - gsx[i, k]
     ry = py - gsy[i, k]
@@ -82,14 +88,14 @@ def _seg_mahal(px, py, w00, w01, w11, i, k, gsx, gsy, gvx, gvy):
     return t, w00 * ex * ex + 2.0 * w01 * ex * ey + w11 * ey * ey
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model=ERRORS, inline="always")
 def _seg_value(px, py, w00, w01, w11, euclid, i, k, gsx, gsy, gvx, gvy, gil2):
     if euclid:
         return _seg_euclid(px, py, i, k, gsx, gsy, gvx, gvy, gil2)
     return _seg_mahal(px, py, w00, w01, w11, i, k, gsx, gsy, gvx, gvy)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model=ERRORS, inline="always")
 def _search(
     px, py, w00, w01, w11, euclid, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, best, want_arg, seed
 ):  # fmt: skip
@@ -152,7 +158,7 @@ def _search(
     return kbest, tbest, best
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model=ERRORS, inline="always")
 def _project_one(px, py, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, seed):
     """Euclidean projection of one point on path i: (segment, tau, d2); ``seed`` as in _search."""
     return _search(px, py, 1.0, 0.0, 1.0, True, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, np.inf,
@@ -162,7 +168,7 @@ def _project_one(px, py, i, gsx, gsy, gvx, gvy, gil2, gbb, nseg, seed):
 # --- The per-function kernels behind us_core._kernels (public geometry functions).
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model=ERRORS)
 def _project(points, weights, euclid, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
     """Projection of each actor's points on its path; ``weights`` unread when ``euclid``."""
     a, n = points.shape[0], points.shape[1]
@@ -185,7 +191,7 @@ def _project(points, weights, euclid, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
 _NO_WEIGHTS = np.zeros((0, 0, 2, 2))
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model=ERRORS)
 def _min_mahal(vertices, weights, actors, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
     out = np.empty(vertices.shape[0])
     for r in range(vertices.shape[0]):
@@ -265,18 +271,18 @@ def project_mahalanobis(
 _CORNERS = np.array([[0.5, 0.5], [-0.5, 0.5], [-0.5, -0.5], [0.5, -0.5]])
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model=ERRORS)
 def _orient(ax, ay, bx, by, cx, cy):
     return (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model=ERRORS)
 def _on_segment(ax, ay, bx, by, cx, cy):
     """Whether c lies in the bounding box of ab (used once c is collinear with ab)."""
     return min(ax, bx) <= cx <= max(ax, bx) and min(ay, by) <= cy <= max(ay, by)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model=ERRORS)
 def _segments_touch(ax, ay, bx, by, cx, cy, dx, dy):
     d1 = _orient(cx, cy, dx, dy, ax, ay)
     d2 = _orient(cx, cy, dx, dy, bx, by)
@@ -295,7 +301,7 @@ def _segments_touch(ax, ay, bx, by, cx, cy, dx, dy):
     return d4 == 0 and _on_segment(ax, ay, bx, by, dx, dy)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model=ERRORS)
 def _polygon_hits_path(poly, i, gsx, gsy, gvx, gvy, gbb, nseg):
     """Whether the closed polygon (V, 2) meets actor i's polyline (touching counts)."""
     v = poly.shape[0]
@@ -317,7 +323,7 @@ def _polygon_hits_path(poly, i, gsx, gsy, gvx, gvy, gbb, nseg):
     return _path_inside_polygon(poly, v, i, gsx, gsy)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model=ERRORS)
 def _segment_hits_polygon(poly, v, i, k, gsx, gsy, gvx, gvy, minx, maxx, miny, maxy):
     """Whether segment k of actor i's path meets an edge of the polygon."""
     ax = gsx[i, k]
@@ -336,7 +342,7 @@ def _segment_hits_polygon(poly, v, i, k, gsx, gsy, gvx, gvy, minx, maxx, miny, m
     return False
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model=ERRORS)
 def _path_inside_polygon(poly, v, i, gsx, gsy):
     """With no edge meeting the path, it is wholly inside or outside: test its first vertex."""
     px = gsx[i, 0]
@@ -353,7 +359,7 @@ def _path_inside_polygon(poly, v, i, gsx, gsy):
     return inside
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model=ERRORS)
 def _headings(means, n, out):
     """Directions of numpy.gradient(means[:n], axis=0), carrying over steps < 1e-6 m."""
     if n < 2:
@@ -500,13 +506,13 @@ def _renamed(func: Any, name: str) -> Any:
 # One body, two compilations: serial for one actor (no thread start-up), threads over the actors
 # of a batch. Each actor writes only its own rows, so both give the same numbers. The serial one
 # releases the GIL (callers may run batches on threads of their own).
-stage_scores = numba.njit(cache=True, nogil=True)(_stage_scores)
-stage_scores_parallel = numba.njit(cache=True, parallel=True)(
+stage_scores = numba.njit(cache=True, error_model=ERRORS, nogil=True)(_stage_scores)
+stage_scores_parallel = numba.njit(cache=True, error_model=ERRORS, parallel=True)(
     _renamed(_stage_scores, "_stage_scores_parallel")
 )
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model=ERRORS, inline="always")
 def _shrunk_inverse(la, cov, i, t):
     """The entries of Σ = cov[i, t] and of (I + λΣ)⁻¹: s00, s01, s10, s11, i00, i01, i10, i11."""
     s00 = cov[i, t, 0, 0]
@@ -521,7 +527,7 @@ def _shrunk_inverse(la, cov, i, t):
     return s00, s01, s10, s11, m11 / det, -m01 / det, -m10 / det, m00 / det
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model=ERRORS, inline="always")
 def _pulled(mx, my, gx, gy, la, i00, i01, i10, i11):
     """The point g + (I + λΣ)⁻¹(μ − g); μ itself where λ = 0 (``solvers.closed_form``'s form)."""
     if la == 0.0:
@@ -531,7 +537,7 @@ def _pulled(mx, my, gx, gy, la, i00, i01, i10, i11):
     return i00 * dx + i01 * dy + gx, i10 * dx + i11 * dy + gy
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model=ERRORS, inline="always")
 def _extend(
     lx, ly, r, seed, samples_j, sample_distance, gsx, gsy, gvx, gvy, gil2, gbb, lengths,
     seg_arcs, vert_arcs, nseg, total, samples, on_path,
@@ -678,7 +684,7 @@ def _stage_solve(
     return y, g, seg, arcs, steps, obj, post, samples, ons, rest
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True, error_model=ERRORS, inline="always")
 def _path_counts(on_path, after, r, vert_arcs, nseg):
     """The samples on the path (they come first) and the first vertex of G after ``after``.
 
@@ -696,13 +702,13 @@ def _path_counts(on_path, after, r, vert_arcs, nseg):
     return on, first
 
 
-stage_solve = numba.njit(cache=True, nogil=True)(_stage_solve)
-stage_solve_parallel = numba.njit(cache=True, parallel=True)(
+stage_solve = numba.njit(cache=True, error_model=ERRORS, nogil=True)(_stage_solve)
+stage_solve_parallel = numba.njit(cache=True, error_model=ERRORS, parallel=True)(
     _renamed(_stage_solve, "_stage_solve_parallel")
 )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model=ERRORS)
 def _continue(means, cov, lam, start, max_steps, tol, gsx, gsy, gvx, gvy, gil2, gbb, nseg):
     """The alternating iteration of :func:`_stage_solve` from ``start``, per waypoint of actor 0.
 
@@ -761,7 +767,7 @@ def continue_alternating(
     )
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, error_model=ERRORS)
 def _extension_one(last, samples_j, sample_distance, gsx, gsy, gvx, gvy, gil2, gbb, nseg,
                    lengths, seg_arcs, vert_arcs, total):  # fmt: skip
     samples = np.zeros((samples_j, 2))
