@@ -229,3 +229,28 @@ def test_batched_projection_and_paths_are_one_call_each(
         seg_all[off[rows[0]] : off[rows[0] + 1]], seg[off[rows[0]] : off[rows[0] + 1]]
     )
     assert len(full_paths_checked(points, off, goals, params)) == len(goals)
+
+
+@compiled
+def test_one_actor_call_equals_its_batch_of_one_and_leaves_the_shared_arrays_alone() -> None:
+    # stitch() of one actor without a footprint builds its result from row 0 directly, with
+    # footprint arrays made once per horizon and shared by every call: the batch of one's
+    # numbers, types and shapes, and the shared arrays as they were made (the kernels only
+    # read them).
+    from us_core.stitch import _no_footprints
+
+    rng = np.random.default_rng(23)
+    for h, k in ((1, 1), (7, 3), (40, 90)):
+        traj, goal = random_scene(rng, h=h, k=k, offset=800.0)
+        for method in ("alternating", "exact"):
+            one = stitch(traj, goal, method=method)
+            batch = stitch_batch([traj], [goal], method=method)[0]
+            for name, value in one.__dict__.items():
+                if name == "elapsed":
+                    continue
+                other = getattr(batch, name)
+                assert type(value) is type(other), name
+                np.testing.assert_array_equal(value, other, err_msg=name)
+        row, footprints, hs = _no_footprints(h)
+        assert row.tolist() == [0] and hs.tolist() == [h]
+        assert all(not np.any(a) for a in footprints)
