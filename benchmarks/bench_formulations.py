@@ -480,10 +480,11 @@ def _pass_pair(calls: list[Any], refs: list[Any], turn: int) -> list[tuple[Any, 
     return [(w, c, o, r) for (w, c, r), o in zip(mine, ref_wall, strict=True)]
 
 
-def _quiet_cell(probe: HostProbe, pairs: list[Any], per: int = 1) -> str:
+def _quiet_cell(probe: HostProbe, pairs: list[Any], per: int = 1, beside: bool = True) -> str:
     """The p50 of :func:`_pair` calls at the quiet host's speed, its osqp ratio and count.
 
-    Also of :func:`_pass_pair` passes (each a list of its calls' figures).
+    Also of :func:`_pass_pair` passes (each a list of its calls' figures). ``beside``: the
+    calls' second figure is osqp's (else no ratio: the batch's quiet pass runs it alone).
     """
     came = quiet_pass(probe, pairs)
     got = [g for c in came for g in (c if isinstance(c, list) else [c])]
@@ -491,7 +492,7 @@ def _quiet_cell(probe: HostProbe, pairs: list[Any], per: int = 1) -> str:
         return "–"
     p50 = 1e6 * float(np.median([g[0] for g in got])) / per  # µs, as fmt takes them
     ref = 1e6 * float(np.median([g[2] for g in got])) / per
-    ratio = f"{p50 / ref:.2f}, " if ref > 0.0 else ""
+    ratio = f"{p50 / ref:.2f}, " if beside and ref > 0.0 else ""  # beside: osqp ran there
     unit = "" if len(got) == len(came) else f" calls in {len(came)}/{len(pairs)} passes"
     return f"{fmt(p50)} ({ratio}{len(got)}{unit or f'/{len(pairs)}'})"
 
@@ -544,7 +545,7 @@ def _bench_batch(
         [t / n for t in ref],
         f"{good}/{n * len(per)}",
         BANDED_TARGETS["batch"] if target else "–",
-        _quiet_cell(probe, alone, n) if target else "",
+        _quiet_cell(probe, alone, n, beside=False) if target else "",
     )
 
 
@@ -689,7 +690,7 @@ def bench_banded(
             )
         )
         for threads in (1, 2):
-            rows.append(_bench_batch(many, threads, max(2, repeats // 10), path, probe))
+            rows.append(_bench_batch(many, threads, max(2, repeats // 3), path, probe))
     K.USE_NUMBA = K._NB is not None
     return rows
 

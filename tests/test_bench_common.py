@@ -121,3 +121,5 @@ def test_quiet_cell_counts_the_calls_of_the_passes_kept() -> None:
     # Single calls (:func:`_pair`'s figures), per actor of a batch of 10.
     single = [lambda: (2e-3, 2e-3, 4e-3, None)] * 3
     assert _quiet_cell(Scripted([QUIET] * 4), single, 10) == "200 µs (0.50, 3/3)"
+    # Alone (nothing beside it): no ratio.
+    assert _quiet_cell(Scripted([QUIET] * 4), single, 10, beside=False) == "200 µs (3/3)"
