@@ -20,7 +20,7 @@ their inputs; the arrays they return are allocated inside them.
 from __future__ import annotations
 
 import types
-from typing import Any
+from typing import Any, Final
 
 import numba
 import numpy as np
@@ -35,7 +35,7 @@ fresh(__file__)  # numba's cache of these kernels follows every source of this f
 # "python" model checks every division: the per-waypoint solve runs 17 % slower with it).
 # On checked inputs no divisor here is zero: segments are ≥ 1e-9 m (GoalPath merges closer
 # points), covariances positive definite (det(I + λΣ) ≥ 1), c > 0.
-ERRORS = "numpy"
+ERRORS: Final = "numpy"  # Final: the Literal numba.njit takes
 
 # Pruning: runs of CHUNK segments with their bounding boxes (PackedGoals.boxes). No point of a
 # run is nearer than its box, and (g − p)ᵀW(g − p) ≥ λ_min(W)·‖g − p‖², so a run whose box bound
