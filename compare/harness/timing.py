@@ -111,6 +111,12 @@ CACHES = (
         "__pycache__ on disk)",
     ),
     (
+        "no-footprint rows",
+        "us_core.stitch",
+        "the footprint arrays one actor without a footprint passes to the compiled stages, "
+        "made once per horizon (read only)",
+    ),
+    (
         "problem patterns",
         "formulations.build",
         "lru_caches of the joint program's sparsity pattern and index arrays per horizon "
