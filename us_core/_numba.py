@@ -32,7 +32,7 @@ from us_core.kernel_cache import fresh
 fresh(__file__)  # numba's cache of these kernels follows every source of this folder
 
 # Division by zero gives inf or NaN, as in the numpy kernels, instead of raising (numba's
-# "python" model checks every division: the per-waypoint solve runs 17 % slower with it).
+# "python" model checks every division: without it the per-waypoint solve takes 0.83× the time).
 # On checked inputs no divisor here is zero: segments are ≥ 1e-9 m (GoalPath merges closer
 # points), covariances positive definite (det(I + λΣ) ≥ 1), c > 0.
 ERRORS: Final = "numpy"  # Final: the Literal numba.njit takes
