@@ -592,8 +592,8 @@ def bench_banded(
         c_cpu: list[float] = []
         c_ref: list[float] = []
         c_results: list[Any] = []
-        for sc in scs:
-            got = _alternate(partial(_solve, sc, "banded"), partial(_solve, sc, "osqp"), repeats)
+        for call, ref_call in zip(calls, refs, strict=True):
+            got = _alternate(call, ref_call, repeats)
             for column, part in zip((c_wall, c_cpu, c_ref, c_results), got, strict=True):
                 column += part
         c_ok = sum(res.status is Status.OPTIMAL for res in c_results)

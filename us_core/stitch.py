@@ -488,6 +488,7 @@ def _results(
 ) -> list[StitchResult]:
     """The results of the actors of one pipeline run (their horizons ``hs``, goal paths)."""
     y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, ons, rest = arrays
+    iterations = params.iterations if method == "alternating" else 1
     # The samples on the path come first (their arcs increase), so a count picks them.
     on = ons.tolist()
     firsts = rest.tolist()
@@ -504,7 +505,7 @@ def _results(
         ext = samples[i, : on[i]]
         path = np.concatenate((prefix, ext, goals[i].points[firsts[i] :]), axis=0)
         fields = (prefix, gi, si, ai, sci, breaks[i], li, oi, pi, ext, path)
-        out.append(_result(fields, params, method, elapsed, sti))
+        out.append(_result(fields, method, iterations, elapsed, sti))
     return out
 
 
@@ -513,20 +514,18 @@ def _result_one(
 ) -> StitchResult:
     """:func:`_results` of a run of one actor (its rows 0: the same arrays and numbers)."""
     y, g, seg, arcs, steps, scores, big_t, lam, obj, post, samples, ons, rest = arrays
+    iterations = params.iterations if method == "alternating" else 1
     prefix = y[0]
     ext = samples[0, : int(ons[0])]
     path = np.concatenate((prefix, ext, goal.points[int(rest[0]) :]), axis=0)
     fields = (prefix, g[0], seg[0], arcs[0], scores[0], int(big_t[0]), lam[0], obj[0], post[0])
-    return _result((*fields, ext, path), params, method, elapsed, steps[0])
+    return _result((*fields, ext, path), method, iterations, elapsed, steps[0])
 
 
 def _result(
-    fields: tuple[Any, ...], params: StitchParams, method: str, elapsed: float, steps: FloatArray
+    fields: tuple[Any, ...], method: str, iterations: int, elapsed: float, steps: FloatArray
 ) -> StitchResult:
-    """``StitchResult(...)`` of ``fields`` (prefix … path, as unpacked below), set directly.
-
-    The same frozen object, without the constructor's 15 guarded assignments (about 3 µs).
-    """
+    """``StitchResult(...)`` set directly (not by the constructor's 15 guarded assignments)."""
     prefix, gi, si, ai, sci, big_t, li, oi, pi, ext, path = fields
     r = object.__new__(StitchResult)
     r.__dict__.update(
@@ -543,7 +542,7 @@ def _result(
             "extension": ext,
             "path": path,
             "method": method,
-            "iterations": params.iterations if method == "alternating" else 1,
+            "iterations": iterations,
             "elapsed": elapsed,
             "steps": steps,
         }
